@@ -1,0 +1,3 @@
+from quadlog.cli.main import run
+
+run()

@@ -1,0 +1,125 @@
+"""`quadlog` entry point.
+
+Each command lives in its own module ``quadlog/cli/cmd_<name>.py`` exposing ``register(app)``;
+heavy libraries (cv2, mcap, rosbags, dask) are imported inside the command functions so that
+``quadlog --help`` stays fast.
+
+Errors: a :class:`~quadlog.errors.QuadlogError` prints one line on stderr and exits with its code;
+``--debug`` (anywhere on the command line, or QUADLOG_DEBUG=1) shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import traceback
+
+import click
+import typer
+
+from quadlog import __version__
+from quadlog.errors import EXIT_BAD_INPUT, EXIT_OK, QuadlogError
+
+EXIT_CODES_HELP = (
+    "Exit codes: 0 ok; 1 a check failed (regression, verdict); "
+    "2 unreadable input or bad usage; 3 internal error (a bug: rerun with --debug and report it)."
+)
+EXIT_INTERNAL = 3
+
+app = typer.Typer(
+    name="quadlog",
+    help=(
+        "Replay, report and regression-check vision-based safety-critical quadrotor landings "
+        "(EEQ observer, saturated PBVS, CBF-QP, geometric RISE) on MCAP and ROS bags.\n\n"
+        + EXIT_CODES_HELP
+    ),
+    epilog=EXIT_CODES_HELP + " Add --debug anywhere for a traceback.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+#: command modules, registered in this order (a missing module is skipped so that partial
+#: checkouts still start).
+COMMAND_MODULES = (
+    "cmd_replay",
+    "cmd_info",
+    "cmd_simulate",
+    "cmd_detect",
+    "cmd_batch",
+    "cmd_config",
+)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"quadlog {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True,
+                                 help="Print the version and exit."),
+    debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors."),
+) -> None:
+    """quadlog."""
+
+
+def _register() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(f"quadlog.cli.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"quadlog.cli.{name}":
+                continue
+            raise
+        mod.register(app)
+
+
+_register()
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Console-script entry: returns (and exits with) the documented exit code."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = os.environ.get("QUADLOG_DEBUG", "") not in ("", "0") or "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    command = typer.main.get_command(app)
+    code = EXIT_OK
+    try:
+        rv = command.main(args=args, prog_name="quadlog", standalone_mode=False)
+        code = rv if isinstance(rv, int) else EXIT_OK
+    except click.exceptions.Exit as err:
+        code = err.exit_code
+    except click.exceptions.Abort:
+        print("quadlog: aborted", file=sys.stderr)
+        code = 130
+    except click.ClickException as err:
+        if debug:
+            traceback.print_exc()
+        err.show()
+        code = EXIT_BAD_INPUT
+    except QuadlogError as err:
+        if debug:
+            traceback.print_exc()
+        print(f"quadlog: error: {err}", file=sys.stderr)
+        code = err.exit_code
+    except KeyboardInterrupt:
+        print("quadlog: interrupted", file=sys.stderr)
+        code = 130
+    except Exception as err:  # noqa: BLE001 - the one place where everything is caught
+        if debug:
+            traceback.print_exc()
+        print(f"quadlog: internal error: {type(err).__name__}: {err} "
+              "(a bug; rerun with --debug and report it)", file=sys.stderr)
+        code = EXIT_INTERNAL
+    if argv is None:
+        sys.exit(code)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    run()

@@ -1,0 +1,72 @@
+"""Error hierarchy. Every error a user can cause is a QuadlogError with an exit code.
+
+The CLI prints ``str(err)`` as one line on stderr and exits with ``err.exit_code``; ``--debug``
+shows the traceback. Messages are built from fields so that callers never format them by hand.
+
+Exit codes (documented in the README and ``quadlog --help``):
+    0  ok
+    1  a check failed (regression, verdict)
+    2  unreadable input or bad usage (damaged log, missing topic, bad config key, ...)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+EXIT_OK = 0
+EXIT_CHECK_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+class QuadlogError(Exception):
+    """Root of quadlog's errors. ``exit_code`` is what the CLI exits with."""
+
+    exit_code: int = EXIT_BAD_INPUT
+
+    def __init__(self, message: str, *, path: str | Path | None = None) -> None:
+        self.path = str(path) if path is not None else None
+        self.detail = message
+        super().__init__(self._format())
+
+    def _format(self) -> str:
+        if self.path:
+            return f"{self.path}: {self.detail}"
+        return self.detail
+
+
+class ConfigError(QuadlogError):
+    """A config file has an unknown key, a wrong type or a value out of range."""
+
+    def __init__(
+        self, message: str, *, path: str | Path | None = None, key: str | None = None
+    ) -> None:
+        self.key = key
+        if key:
+            message = f"[{key}] {message}" if not message.startswith("[") else message
+        super().__init__(message, path=path)
+
+
+class LogReadError(QuadlogError):
+    """A log cannot be read (damaged, empty, unsupported). ``recovered`` counts messages kept."""
+
+    def __init__(
+        self, message: str, *, path: str | Path | None = None, recovered: int | None = None
+    ) -> None:
+        self.recovered = recovered
+        if recovered is not None:
+            message = f"{message} ({recovered} messages recovered before the damage)"
+        super().__init__(message, path=path)
+
+
+class MissingTopicError(QuadlogError):
+    """A role needed for the requested job has no topic in the log."""
+
+
+class UsageError(QuadlogError):
+    """Bad command-line usage that Typer cannot detect by itself."""
+
+
+class CheckFailed(QuadlogError):
+    """A check (regression, verdict) failed. Not an input problem: exit code 1."""
+
+    exit_code = EXIT_CHECK_FAILED

@@ -1,0 +1,40 @@
+"""Shared fixtures. ``shared_dir`` is ../shared (paper, real data); tests using it skip cleanly
+when it is absent, as on a user's fresh clone."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("QUADLOG_SHARED", ROOT.parent / "shared"))
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    if not SHARED.is_dir():
+        pytest.skip(f"{SHARED} not present (shared material is not part of a clone)")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def real_bags(shared_dir: Path) -> Path:
+    d = shared_dir / "data" / "real-bags"
+    if not d.is_dir():
+        pytest.skip(f"{d} not present")
+    return d
+
+
+@pytest.fixture(scope="session")
+def apriltag_real(shared_dir: Path) -> Path:
+    d = shared_dir / "data" / "apriltag-real"
+    if not d.is_dir():
+        pytest.skip(f"{d} not present")
+    return d
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return ROOT
