@@ -1,0 +1,125 @@
+"""Observer figures: reconstruction of eta_f from truth or mocap and the EEQ bounds (12), (20).
+
+Pure numpy. The visual dynamics (7) give e_v' = -(f/m) R e3 + g e3 + eta_f, so with the logged
+(applied) thrust f and attitude R,
+
+    eta_f = de_v/dt - U_applied - g e3,   U_applied = -(f/m) R e3.
+
+de_v/dt is a noisy derivative, so both terms are low-passed by the same centred window
+(a local-linear fit for the derivative, a moving mean for U_applied): the reconstruction is then
+eta_f averaged over the window, which is what can be compared with eta_hat. The window is
+centred (non-causal): this is post-flight analysis, and a causal filter would add a lag that
+shows up as spurious observer error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _windows(t_s: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    # a little slack so that uniform stamps get symmetric windows despite round-off (an
+    # asymmetric window biases the slope by x'' times the asymmetry)
+    half = 0.5 * window_s * (1 + 1e-9) + 1e-12
+    lo = np.searchsorted(t_s, t_s - half, side="left")
+    hi = np.searchsorted(t_s, t_s + half, side="right")
+    return lo, hi
+
+
+def _csum(x: np.ndarray) -> np.ndarray:
+    return np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(x, axis=0)], axis=0)
+
+
+def moving_mean(t_s: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving mean of ``x`` (N,) or (N, k) over +-window_s/2 around each stamp [s]."""
+    t_s = np.asarray(t_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    lo, hi = _windows(t_s, window_s)
+    c = _csum(x)
+    n = (hi - lo).astype(float)
+    if x.ndim > 1:
+        n = n[:, None]
+    return (c[hi] - c[lo]) / n
+
+
+def filtered_derivative(t_s: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
+    """Slope of a least-squares line through the samples within +-window_s/2 of each stamp.
+
+    Works on non-uniform stamps [s]; ``x`` is (N,) or (N, k); the result has x's units per
+    second. Windows holding fewer than two distinct stamps give NaN. Exact for signals linear in
+    t; for a smooth signal the bias is O(window^2 x''') and white noise of std sigma at rate r
+    leaves about sigma * sqrt(12 / (r * window^3)).
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    x = np.asarray(x, dtype=float)
+    lo, hi = _windows(t_s, window_s)
+    tc = t_s - (t_s.mean() if t_s.size else 0.0)  # centre t to limit cancellation in S_tt
+    xx = x if x.ndim > 1 else x[:, None]
+    St, Stt = _csum(tc), _csum(tc * tc)
+    Sx, Stx = _csum(xx), _csum(tc[:, None] * xx)
+    n = (hi - lo).astype(float)
+    st = St[hi] - St[lo]
+    stt = Stt[hi] - Stt[lo]
+    den = stt - st * st / np.maximum(n, 1.0)
+    num = (Stx[hi] - Stx[lo]) - st[:, None] * (Sx[hi] - Sx[lo]) / np.maximum(n, 1.0)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where((n >= 2)[:, None] & (den > 1e-18)[:, None], num / den[:, None], np.nan)
+    return d if x.ndim > 1 else d[:, 0]
+
+
+def U_applied(f_N: np.ndarray, R: np.ndarray, m: float) -> np.ndarray:
+    """U_applied = -(f/m) R e3 [m/s^2] (the bracket of (7)): thrust (N,), attitude (N, 3, 3)."""
+    f_N = np.asarray(f_N, dtype=float)
+    return -(f_N / m)[:, None] * np.asarray(R, dtype=float)[:, :, 2]
+
+
+def reconstruct_eta_f(t_s: np.ndarray, e_v: np.ndarray, f_N: np.ndarray, R: np.ndarray,
+                      m: float, g: float, window_s: float) -> np.ndarray:
+    """eta_f [m/s^2] (N, 3) from the relative velocity e_v (world, m/s), the applied thrust f [N]
+    and attitude R (body->world) via (7), both terms filtered by the same centred window."""
+    dv = filtered_derivative(t_s, e_v, window_s)
+    Ua = moving_mean(t_s, U_applied(f_N, R, m), window_s)
+    out = dv - Ua
+    out[:, 2] -= g
+    return out
+
+
+def bound_stats(t_s: np.ndarray, err: np.ndarray, bound: np.ndarray) -> dict:
+    """Violations of ``err <= bound``: count, worst ratio err/bound and its time [s].
+
+    Steps with a non-finite error or bound are ignored; a zero bound counts as a violation when
+    the error is positive (ratio inf -> reported as None with the count still telling).
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    err = np.asarray(err, dtype=float)
+    bound = np.asarray(bound, dtype=float)
+    ok = np.isfinite(err) & np.isfinite(bound)
+    if not ok.any():
+        return {"violations": None, "max_ratio": None, "worst_time_s": None}
+    e, b, t = err[ok], bound[ok], t_s[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(b > 0, e / b, np.where(e > 0, np.inf, 0.0))
+    i = int(np.argmax(ratio))
+    r = float(ratio[i])
+    return {"violations": int(np.sum(e > b)), "max_ratio": r if np.isfinite(r) else None,
+            "worst_time_s": float(t[i])}
+
+
+def observer_summary(t_s: np.ndarray, eta_hat: np.ndarray, eta_f: np.ndarray | None,
+                     M_b: np.ndarray, M_b_tight: np.ndarray, eta_f_source: str | None) -> dict:
+    """summary.json ``observer``: ||eta_hat - eta_f|| against M_b (20) and the ERRATA bound."""
+    M_b = np.asarray(M_b, dtype=float)
+    fin = M_b[np.isfinite(M_b)]
+    out: dict = {"eta_f_source": None, "bound_violations": None, "max_error_over_bound": None,
+                 "worst_time_s": None, "tight_bound_violations": None,
+                 "max_error_over_tight_bound": None,
+                 "M_b_final": float(fin[-1]) if fin.size else None}
+    if eta_f is None:
+        return out
+    e = np.linalg.norm(np.asarray(eta_hat, dtype=float) - np.asarray(eta_f, dtype=float), axis=1)
+    a = bound_stats(t_s, e, M_b)
+    b = bound_stats(t_s, e, M_b_tight)
+    out.update(eta_f_source=eta_f_source, bound_violations=a["violations"],
+               max_error_over_bound=a["max_ratio"], worst_time_s=a["worst_time_s"],
+               tight_bound_violations=b["violations"], max_error_over_tight_bound=b["max_ratio"])
+    return out

@@ -1,0 +1,89 @@
+"""Tracking figures (issue 6 item 5): position, attitude and rate errors, vision error and the
+detection timeline. Pure numpy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def norm_rows(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm of each row of (N, 3)."""
+    return np.linalg.norm(np.asarray(x, dtype=float).reshape(-1, 3), axis=1)
+
+
+def rms(x: np.ndarray) -> float | None:
+    """RMS of the finite entries of a 1-D array; None when there are none."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return math.sqrt(float(np.mean(x * x))) if x.size else None
+
+
+def maxf(x: np.ndarray) -> float | None:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.max()) if x.size else None
+
+
+def settling_time(t_s: np.ndarray, err: np.ndarray, band: float) -> float | None:
+    """First time [s, relative to t_s[0]] after which ``err`` stays within ``band`` to the end.
+
+    0 when it is inside from the start; None when the last finite sample is outside (never
+    settled). Non-finite samples are ignored.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    err = np.asarray(err, dtype=float)
+    ok = np.isfinite(err)
+    if not ok.any():
+        return None
+    t, e = t_s[ok], err[ok]
+    outside = np.flatnonzero(e > band)
+    if outside.size == 0:
+        return 0.0
+    last = int(outside[-1])
+    if last == e.size - 1:
+        return None
+    return float(t[last + 1] - t_s[0])
+
+
+def detection_stats(frame_t_s: np.ndarray, n_tags: np.ndarray) -> dict:
+    """Per-frame detection rate, number of dropouts (maximal runs of frames without a tag) and
+    the longest dropout [s], measured from the last frame with a tag before the run to the first
+    one after it (to the last frame when the run lasts to the end)."""
+    t = np.asarray(frame_t_s, dtype=float)
+    n = np.asarray(n_tags)
+    if t.size == 0:
+        return {"detection_rate": None, "dropouts": None, "longest_dropout_s": None}
+    miss = n <= 0
+    edges = np.diff(np.concatenate([[0], miss.astype(np.int8), [0]]))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)
+    longest = 0.0
+    for a, b in zip(starts, ends, strict=True):
+        t0 = t[a - 1] if a > 0 else t[a]
+        t1 = t[b] if b < t.size else t[-1]
+        longest = max(longest, float(t1 - t0))
+    return {"detection_rate": float(np.mean(~miss)), "dropouts": int(starts.size),
+            "longest_dropout_s": longest}
+
+
+def tracking_summary(t_s: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, e_Omega: np.ndarray, *,
+                     settle_band_m: float, e_p_true: np.ndarray | None = None,
+                     s_est: np.ndarray | None = None, s_true: np.ndarray | None = None) -> dict:
+    """summary.json ``tracking`` without the detection figures. Errors are vector norms:
+    ||e_p|| [m] (21), ||e_R|| [rad] (29), ||e_Omega|| [rad/s] (30)."""
+    ep = norm_rows(e_p)
+    out = {
+        "position_rmse_m": rms(ep),
+        "position_max_m": maxf(ep),
+        "position_true_rmse_m": rms(norm_rows(e_p_true)) if e_p_true is not None else None,
+        "attitude_rmse_rad": rms(norm_rows(e_R)),
+        "attitude_max_rad": maxf(norm_rows(e_R)),
+        "omega_rmse_rad_s": rms(norm_rows(e_Omega)),
+        "settling_time_s": settling_time(t_s, ep, settle_band_m),
+        "vision_rmse_m": None,
+    }
+    if s_est is not None and s_true is not None:
+        out["vision_rmse_m"] = rms(norm_rows(np.asarray(s_est) - np.asarray(s_true)))
+    return out

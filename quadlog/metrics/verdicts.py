@@ -1,0 +1,85 @@
+"""Pass/fail verdicts from a summary dict (docs/INTERFACES.md "summary.json"). Pure.
+
+Each verdict is ``{"status": "pass" | "fail" | "n/a", "detail": str}``; ``overall`` is "fail" if
+any verdict fails, "pass" if at least one passes and none fails, "n/a" otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+
+def _v(status: str, detail: str) -> dict[str, str]:
+    return {"status": status, "detail": detail}
+
+
+def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
+                     torque_tol_Nm: float) -> dict[str, str]:
+    """Pass when the thrust RMSE <= thrust_tol_N and every torque RMSE <= torque_tol_Nm."""
+    if not commands.get("present") or not commands.get("n_compared"):
+        return _v("n/a", "the log has no commands to compare with")
+    th = commands["thrust"]["rmse_N"]
+    tq = commands["torque"]["rmse_Nm"]
+    if th is None or any(x is None for x in tq):
+        return _v("n/a", "no finite command pairs")
+    ok = th <= thrust_tol_N and all(x <= torque_tol_Nm for x in tq)
+    detail = (f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), torque RMSE "
+              f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
+    return _v("pass" if ok else "fail", detail)
+
+
+def safety_verdict(safety: Mapping[str, Any], gamma: float) -> dict[str, str]:
+    """Pass when the clearance |s_z| - gamma never went negative: on truth when present (what
+    physically happened), else on the estimate."""
+    true = safety.get("min_clearance_true_m")
+    est = safety.get("min_clearance_m")
+    if true is not None:
+        return _v("pass" if true >= 0 else "fail",
+                  f"minimum clearance on truth {true:.3f} m (gamma {gamma:g} m)")
+    if est is not None:
+        return _v("pass" if est >= 0 else "fail",
+                  f"minimum clearance on the estimate {est:.3f} m (gamma {gamma:g} m; no truth)")
+    return _v("n/a", "no relative altitude available")
+
+
+def observer_verdict(observer: Mapping[str, Any]) -> dict[str, str]:
+    """Pass when ||eta_hat - eta_f|| <= M_b (20) at every step."""
+    n = observer.get("bound_violations")
+    if observer.get("eta_f_source") is None or n is None:
+        return _v("n/a", "no eta_f reference (needs /sim/eta_f or mocap)")
+    r = observer.get("max_error_over_bound")
+    rt = f"{r:.3g}" if r is not None else "inf"
+    return _v("pass" if n == 0 else "fail",
+              f"{n} steps above M_b, worst ratio {rt} (eta_f from {observer['eta_f_source']})")
+
+
+def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, str]:
+    """Pass when ||e_p|| settles inside the band and stays there to the end."""
+    if tracking.get("position_rmse_m") is None:
+        return _v("n/a", "no position error available")
+    ts = tracking.get("settling_time_s")
+    if ts is None:
+        return _v("fail", f"||e_p|| does not settle within {band_m:g} m by the end")
+    return _v("pass", f"||e_p|| within {band_m:g} m from t = {ts:.2f} s to the end")
+
+
+def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
+             torque_tol_Nm: float, settle_band_m: float) -> dict[str, dict[str, str]]:
+    """All verdicts plus ``overall`` from the summary sections."""
+    out = {
+        "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
+                                           torque_tol_Nm),
+        "safety": safety_verdict(summary.get("safety", {}), gamma),
+        "observer_bound": observer_verdict(summary.get("observer", {})),
+        "tracking_converged": tracking_verdict(summary.get("tracking", {}), settle_band_m),
+    }
+    st = [v["status"] for v in out.values()]
+    failed = [k for k, v in out.items() if v["status"] == "fail"]
+    if failed:
+        out["overall"] = _v("fail", "failed: " + ", ".join(failed))
+    elif "pass" in st:
+        out["overall"] = _v("pass", "no verdict failed")
+    else:
+        out["overall"] = _v("n/a", "nothing could be judged")
+    return out

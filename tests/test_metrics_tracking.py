@@ -1,0 +1,65 @@
+"""Tracking figures and verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadlog.metrics.tracking import detection_stats, settling_time, tracking_summary
+from quadlog.metrics.verdicts import verdicts
+
+
+def test_settling_time():
+    t = np.arange(10) * 0.5 + 2.0
+    e = np.array([1, 0.5, 0.05, 0.2, 0.05, 0.01, 0.01, 0.0, 0.0, 0.0])
+    assert settling_time(t, e, 0.1) == pytest.approx(2.0)  # from t[4] - t[0]
+    assert settling_time(t, np.zeros(10), 0.1) == 0.0
+    e2 = e.copy()
+    e2[-1] = 1.0
+    assert settling_time(t, e2, 0.1) is None
+
+
+def test_detection_stats():
+    t = np.arange(10) * 0.05
+    n = np.array([1, 1, 0, 0, 1, 0, 1, 1, 0, 0])
+    d = detection_stats(t, n)
+    assert d["detection_rate"] == pytest.approx(0.5)
+    assert d["dropouts"] == 3
+    assert d["longest_dropout_s"] == pytest.approx(0.15)  # frame 1 -> frame 4
+    assert detection_stats(np.array([]), np.array([]))["detection_rate"] is None
+
+
+def test_tracking_summary_norms():
+    t = np.arange(4.0)
+    e_p = np.array([[3.0, 4, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    out = tracking_summary(t, e_p, np.zeros((4, 3)), np.ones((4, 3)), settle_band_m=0.1,
+                           s_est=np.zeros((4, 3)), s_true=np.full((4, 3), 2.0))
+    assert out["position_rmse_m"] == pytest.approx(2.5)
+    assert out["position_max_m"] == 5.0
+    assert out["omega_rmse_rad_s"] == pytest.approx(np.sqrt(3))
+    assert out["vision_rmse_m"] == pytest.approx(np.sqrt(12))
+    assert out["settling_time_s"] == 1.0
+    assert out["position_true_rmse_m"] is None
+
+
+def _summary(th=0.01, min_true=0.2, viol=0, settle=3.0):
+    return {"commands": {"present": True, "n_compared": 10,
+                         "thrust": {"rmse_N": th}, "torque": {"rmse_Nm": [0.0, 0.0, 0.0]}},
+            "safety": {"min_clearance_m": 0.5, "min_clearance_true_m": min_true},
+            "observer": {"eta_f_source": "truth", "bound_violations": viol,
+                         "max_error_over_bound": 0.5},
+            "tracking": {"position_rmse_m": 0.3, "settling_time_s": settle}}
+
+
+def test_verdicts():
+    kw = dict(gamma=0.7, thrust_tol_N=0.05, torque_tol_Nm=0.01, settle_band_m=0.1)
+    v = verdicts(_summary(), **kw)
+    assert {k: x["status"] for k, x in v.items()} == {
+        "commands_match": "pass", "safety": "pass", "observer_bound": "pass",
+        "tracking_converged": "pass", "overall": "pass"}
+    v = verdicts(_summary(th=1.0, min_true=-0.1, viol=3, settle=None), **kw)
+    assert v["overall"]["status"] == "fail"
+    assert all(v[k]["status"] == "fail" for k in ("commands_match", "safety", "observer_bound",
+                                                   "tracking_converged"))
+    v = verdicts({"commands": {"present": False}}, **kw)
+    assert v["commands_match"]["status"] == "n/a" and v["overall"]["status"] == "n/a"
