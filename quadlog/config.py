@@ -91,8 +91,12 @@ class ControllerConfig:
     scheme: str = _f("euler", choices=("euler", "exact"),
                      doc="discretisation of the internal integrators (ERRATA: euler is the reference)")
     apf: bool = _f(False, doc="use the artificial-potential-field baseline instead of the CBF")
-    apf_gain: float = _f(4.0, **POS, doc="APF repulsive gain k_rep [m^3/s^2]")
+    apf_gain: float = _f(4.0, **POS, doc="APF repulsive gain k_rep [m^4/s^2]")
     apf_influence: float = _f(1.0, **POS, doc="APF influence altitude rho_0 [m] (> gamma)")
+    psi_guard_tol: float = _f(1e-3, **POS, hi=0.5,
+                              doc="(25) guard: ||r3d x Psi|| below this keeps the previous heading")
+    exact_substeps: int = _f(8, lo=1, hi=1000,
+                             doc="scheme 'exact': Euler sub-steps of the differentiator per period")
 
     @property
     def s_d_array(self) -> np.ndarray:

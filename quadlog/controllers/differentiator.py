@@ -1,0 +1,64 @@
+"""Levant's second-order sliding-mode differentiator (28), as corrected in ERRATA (28).
+
+The printed (28) has the exponents swapped (1/3 on the first line, 2/3 on the second) and a
+matrix norm; the differentiator that converges is Levant's, elementwise, with e = f - x1:
+
+    dx1/dt = kx1 |e|^{2/3} sign(e) + x2
+    dx2/dt = kx2 |e|^{1/3} sign(e) + x3        x2 ~ df/dt
+    dx3/dt = kx3 sign(e)                       x3 ~ d2f/dt2
+
+applied to each of the 9 elements of R_d (f = R_d). Initial values (ERRATA): x1 = R_d(0),
+x2 = x3 = 0.
+
+Discretisations over one controller period dt with f held (zero-order hold):
+- ``levant_step_euler``: one forward-Euler step (the reference, ERRATA "Discretisation").
+- ``levant_step_substeps``: ``n`` Euler sub-steps of dt/n, used by scheme "exact"; it reduces
+  the sign-term chattering (amplitude ~ kx3 dt) while keeping the same ZOH input.
+
+Works on any equal-length sequences (9 for R_d, 1 for a scalar signal); returns tuples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+_cbrt = math.cbrt
+
+
+def levant_step_euler(x1: Sequence[float], x2: Sequence[float], x3: Sequence[float],
+                      f: Sequence[float], kx1: float, kx2: float, kx3: float, dt: float
+                      ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """One forward-Euler step of (28) (ERRATA form) for every element; returns (x1, x2, x3)."""
+    n1: list[float] = []
+    n2: list[float] = []
+    n3: list[float] = []
+    a1, a2, a3 = kx1 * dt, kx2 * dt, kx3 * dt
+    for a, b, c, y in zip(x1, x2, x3, f, strict=True):
+        e = y - a
+        if e > 0.0:
+            r = _cbrt(e)                   # |e|^{1/3}
+            n1.append(a + a1 * r * r + dt * b)
+            n2.append(b + a2 * r + dt * c)
+            n3.append(c + a3)
+        elif e < 0.0:
+            r = _cbrt(-e)
+            n1.append(a - a1 * r * r + dt * b)
+            n2.append(b - a2 * r + dt * c)
+            n3.append(c - a3)
+        else:                              # sign(0) = 0
+            n1.append(a + dt * b)
+            n2.append(b + dt * c)
+            n3.append(c)
+    return tuple(n1), tuple(n2), tuple(n3)
+
+
+def levant_step_substeps(x1: Sequence[float], x2: Sequence[float], x3: Sequence[float],
+                         f: Sequence[float], kx1: float, kx2: float, kx3: float, dt: float,
+                         n: int) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """``n`` forward-Euler sub-steps of dt/n with f held (scheme "exact")."""
+    h = dt / n
+    a, b, c = tuple(x1), tuple(x2), tuple(x3)
+    for _ in range(n):
+        a, b, c = levant_step_euler(a, b, c, f, kx1, kx2, kx3, h)
+    return a, b, c
