@@ -1,0 +1,731 @@
+"""Write flight logs in the default layout of ../shared/LOG_FORMAT.md, in three formats.
+
+``LogWriter`` takes everything in the paper's frames (world z down, NED-like; body FRD; ``R``
+maps body to world) and writes ROS REP 103 frames (world ENU, body FLU) through
+:mod:`quadlog.geometry.so3`; the tag pose stays in the camera optical frame. All values are
+written as float64, so a log round-trips bit-exactly apart from the attitude, which is stored
+as a quaternion (1 ulp-level error).
+
+Formats
+-------
+- ``"mcap"``: one ``.mcap`` file, profile ``ros2``, CDR messages with their ``ros2msg`` schemas
+  embedded (``mcap.writer.Writer``); chunk compression zstd (default), lz4 or none.
+- ``"bag"``: ROS1 Noetic ``.bag`` (``rosbags.rosbag1.Writer``); chunk compression lz4
+  (default), bz2 or none.
+- ``"ros2"``: rosbag2 folder with MCAP storage and ``metadata.yaml``
+  (``rosbags.rosbag2.Writer``, version 9); compression zstd (default, per MCAP chunk — what
+  rosbag2's storage presets do) or none. Its chunk size is fixed at 1 MiB by rosbags.
+
+Message order
+-------------
+The simulator emits sensors in sim-time order per sensor, but different sensors can be a little
+out of step (a camera frame is written after its processing delay, a command before the next
+IMU sample). The writer therefore keeps a reorder buffer: messages are held in a heap keyed by
+log time and written once the newest log time seen is ``reorder_window_s`` past them, and all
+at close. Output is thus in non-decreasing log time whenever no message arrives more than the
+window late. A later message is still written (every format stays valid: ROS1 chunk records
+carry their own time range, MCAP allows unordered messages in a chunk), counted in
+``stats.late`` and reported once in ``warnings``.
+
+Imitating a real recording
+--------------------------
+``effects=RecordingEffects(...)`` adds per-topic clock offsets, Gaussian stamp jitter,
+receive latency and dropped messages, drawn from a ``numpy.random.Generator`` (deterministic
+per seed). Keys are a topic name, a role name or ``"*"`` (every role except the ``truth_*``
+ones, which stay exact so metrics can be checked against them).
+"""
+
+from __future__ import annotations
+
+import heapq
+import shutil
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from quadlog import __version__
+from quadlog.bagio.msgdefs import (
+    DEFAULT_TOPICS,
+    FRAME_IDS,
+    NS_PER_S,
+    ROLE_MSGTYPES,
+    TRUTH_ROLES,
+    MsgFactory,
+    register_msg_text,
+    to_ros1_name,
+)
+from quadlog.camera import CameraModel
+from quadlog.config import TopicsConfig
+from quadlog.errors import QuadlogError, UsageError
+from quadlog.geometry.so3 import (
+    R_ned_frd_to_enu_flu,
+    frd_to_flu,
+    matrix_to_quat_xyzw,
+    ned_to_enu,
+)
+
+FORMATS = ("mcap", "bag", "ros2")
+IMAGE_ENCODINGS = ("raw", "jpeg", "png")
+#: allowed chunk compressions per format; the first is the default
+COMPRESSIONS: dict[str, tuple[str, ...]] = {
+    "mcap": ("zstd", "lz4", "none"),
+    "bag": ("lz4", "bz2", "none"),
+    "ros2": ("zstd", "none"),
+}
+#: file suffix each format's path gets when it has none
+SUFFIX = {"mcap": ".mcap", "bag": ".bag", "ros2": ""}
+
+_MAX_STAMP_NS = (2**31 - 1) * NS_PER_S  # ROS2 Time.sec is int32; ROS1 uint32 covers it too
+
+
+class LogWriteError(QuadlogError):
+    """A log cannot be written (target exists, unwritable, bad value handed to the writer)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# recording imperfections
+
+
+@dataclass
+class RecordingEffects:
+    """Imperfections of a real recording, applied as messages are written.
+
+    Every mapping is keyed by topic name, role name (``"imu"``, ``"mocap_vehicle"``, ...) or
+    ``"*"``; the most specific key wins. ``"*"`` never applies to ``truth_*`` roles.
+
+    - ``clock_offset_s``: constant added to the header stamp (a sensor clock that is off; a
+      reader corrects it with ``[topics] clock_offsets_s = {topic = -offset}``).
+    - ``stamp_jitter_s``: standard deviation of zero-mean Gaussian noise on the header stamp.
+    - ``latency_s``: mean of an exponential delay from the true stamp to the log (receive)
+      time, used when the caller does not give ``log_ns``.
+    - ``drop_prob``: probability that a message is not written at all.
+    """
+
+    clock_offset_s: Mapping[str, float] = field(default_factory=dict)
+    stamp_jitter_s: Mapping[str, float] = field(default_factory=dict)
+    latency_s: Mapping[str, float] = field(default_factory=dict)
+    drop_prob: Mapping[str, float] = field(default_factory=dict)
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if f.name == "rng":
+                continue
+            for key, val in getattr(self, f.name).items():
+                v = float(val)
+                bad = (not np.isfinite(v)) or (f.name != "clock_offset_s" and v < 0) or (
+                    f.name == "drop_prob" and v > 1)
+                if bad:
+                    raise UsageError(f"RecordingEffects.{f.name}[{key!r}] = {val} is out of range")
+
+    def _lookup(self, table: Mapping[str, float], topic: str, role: str) -> float:
+        if topic in table:
+            return float(table[topic])
+        if role in table:
+            return float(table[role])
+        if "*" in table and role not in TRUTH_ROLES:
+            return float(table["*"])
+        return 0.0
+
+    def apply(self, topic: str, role: str, stamp_ns: int,
+              log_ns: int | None) -> tuple[int, int] | None:
+        """Return (stamp_ns, log_ns) as recorded, or None when the message is dropped."""
+        p = self._lookup(self.drop_prob, topic, role)
+        if p > 0.0 and self.rng.random() < p:
+            return None
+        if log_ns is None:
+            lat = self._lookup(self.latency_s, topic, role)
+            log_ns = stamp_ns + (int(round(self.rng.exponential(lat) * NS_PER_S)) if lat > 0 else 0)
+        off = self._lookup(self.clock_offset_s, topic, role)
+        jit = self._lookup(self.stamp_jitter_s, topic, role)
+        delta = off + (self.rng.normal(0.0, jit) if jit > 0 else 0.0)
+        return max(0, stamp_ns + int(round(delta * NS_PER_S))), log_ns
+
+
+@dataclass
+class WriterStats:
+    """What a writer did: messages written and dropped per topic, late (out-of-window)
+    messages, and payload bytes serialised."""
+
+    written: Counter = field(default_factory=Counter)
+    dropped: Counter = field(default_factory=Counter)
+    late: int = 0
+    payload_bytes: int = 0
+
+    @property
+    def total(self) -> int:
+        return sum(self.written.values())
+
+
+# ---------------------------------------------------------------------------------------------
+# backends: one per container format. They receive serialised payloads in write order.
+
+
+class _Backend:
+    ros_version = 2
+
+    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
+        raise NotImplementedError
+
+    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class _McapBackend(_Backend):
+    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self._fh = path.open("xb")
+        self._w = Writer(self._fh, chunk_size=chunk_size,
+                         compression={"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                                      "none": CompressionType.NONE}[compression])
+        self._w.start(profile="ros2", library=f"quadlog {__version__}")
+        self._schemas: dict[str, int] = {}
+
+    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> int:
+        if msgtype not in self._schemas:
+            text, _ = factory.ts.generate_msgdef(msgtype, ros_version=2)
+            self._schemas[msgtype] = self._w.register_schema(
+                name=msgtype, encoding="ros2msg", data=text.encode())
+        return self._w.register_channel(topic=topic, message_encoding="cdr",
+                                        schema_id=self._schemas[msgtype])
+
+    def write(self, conn: int, log_ns: int, data: bytes, seq: int) -> None:
+        # publish_time = log_time: the simulator has no separate publish clock
+        self._w.add_message(channel_id=conn, log_time=log_ns, data=data, publish_time=log_ns,
+                            sequence=seq)
+
+    def close(self) -> None:
+        try:
+            self._w.finish()
+        finally:
+            self._fh.close()
+
+
+class _Ros1Backend(_Backend):
+    ros_version = 1
+
+    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
+        from rosbags.rosbag1 import Writer
+
+        self._w = Writer(path)
+        if compression != "none":
+            self._w.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
+        self._w.chunk_threshold = int(chunk_size)
+        self._w.open()
+
+    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
+        return self._w.add_connection(topic, msgtype, typestore=factory.ts,
+                                      callerid="/quadlog_sim")
+
+    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
+        self._w.write(conn, log_ns, data)
+
+    def close(self) -> None:
+        self._w.close()
+
+
+class _Ros2Backend(_Backend):
+    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+        self._w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression == "zstd":
+            self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._w.set_custom_data("quadlog_version", __version__)
+        self._w.open()
+
+    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
+        return self._w.add_connection(topic, msgtype, typestore=factory.ts)
+
+    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
+        self._w.write(conn, log_ns, data)
+
+    def close(self) -> None:
+        self._w.close()
+
+
+_BACKENDS: dict[str, type[_Backend]] = {"mcap": _McapBackend, "bag": _Ros1Backend,
+                                        "ros2": _Ros2Backend}
+
+
+# ---------------------------------------------------------------------------------------------
+# input checking
+
+
+def _ns(value: Any, what: str) -> int:
+    """Integer nanoseconds; floats are refused so that seconds are never passed by mistake."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise LogWriteError(f"{what} must be integer nanoseconds, got {value!r}")
+    v = int(value)
+    if v < 0 or v > _MAX_STAMP_NS:
+        raise LogWriteError(f"{what} = {v} ns is outside [0, {_MAX_STAMP_NS}]")
+    return v
+
+
+def _vec3(value: Any, what: str) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64).reshape(3)
+    except (ValueError, TypeError):
+        raise LogWriteError(f"{what} must be a 3-vector, got shape "
+                            f"{np.shape(value)}") from None
+    return v
+
+
+def _mat3(value: Any, what: str) -> np.ndarray:
+    try:
+        R = np.asarray(value, dtype=np.float64).reshape(3, 3)
+    except (ValueError, TypeError):
+        raise LogWriteError(f"{what} must be a 3x3 matrix, got shape "
+                            f"{np.shape(value)}") from None
+    return R
+
+
+def _resolve_topics(topics: TopicsConfig | Mapping[str, str] | None) -> dict[str, str]:
+    out = dict(DEFAULT_TOPICS)
+    if topics is None:
+        return out
+    if isinstance(topics, TopicsConfig):
+        items = {r: getattr(topics, r) for r in DEFAULT_TOPICS if hasattr(topics, r)}
+    else:
+        items = dict(topics)
+        unknown = sorted(set(items) - set(DEFAULT_TOPICS))
+        if unknown:
+            raise UsageError(f"unknown topic role(s) {unknown}; known: {sorted(DEFAULT_TOPICS)}")
+    for role, name in items.items():
+        if name:
+            if not isinstance(name, str) or not name.startswith("/"):
+                raise UsageError(f"topic for role {role!r} must start with '/', got {name!r}")
+            out[role] = name
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+class LogWriter:
+    """Write a flight log in the default topic layout (LOG_FORMAT.md), as a context manager.
+
+    Args:
+        path: output file (``mcap``, ``bag``) or folder (``ros2``). Must not exist unless
+            ``overwrite`` (a folder is only removed if it is empty or a rosbag2 folder).
+        fmt: ``"mcap"`` | ``"bag"`` | ``"ros2"``.
+        image_encoding: ``"raw"`` (sensor_msgs/Image mono8 on ``/camera/image_raw``) or
+            ``"jpeg"`` / ``"png"`` (sensor_msgs/CompressedImage on
+            ``/camera/image_raw/compressed``).
+        jpeg_quality: 1..100, for ``"jpeg"``.
+        topics: per-role topic overrides: a :class:`TopicsConfig` (its non-empty role fields)
+            or a mapping role -> topic (any role, truth roles included). Its ``frames`` field,
+            when set, selects the frame convention.
+        compression: chunk compression, see :data:`COMPRESSIONS` (None: the format default).
+        chunk_size: target uncompressed chunk size [bytes] (mcap and bag).
+        frames: ``"enu_flu"`` (default, REP 103) or ``"ned_frd"`` (write the paper's frames
+            unconverted, frame ids ``world_ned`` / ``base_link_frd``).
+        effects: optional :class:`RecordingEffects` (clock offsets, jitter, latency, drops).
+        reorder_window_s: how long [s of log time] messages are held to be written in order.
+        overwrite: replace an existing output.
+    """
+
+    def __init__(self, path: str | Path, fmt: str = "mcap", image_encoding: str = "raw", *,
+                 jpeg_quality: int = 90,
+                 topics: TopicsConfig | Mapping[str, str] | None = None,
+                 compression: str | None = None, chunk_size: int = 1 << 20,
+                 frames: str | None = None, effects: RecordingEffects | None = None,
+                 reorder_window_s: float = 1.0, overwrite: bool = False) -> None:
+        if fmt not in FORMATS:
+            raise UsageError(f"unknown log format {fmt!r}; choose one of {', '.join(FORMATS)}")
+        if image_encoding not in IMAGE_ENCODINGS:
+            raise UsageError(f"unknown image encoding {image_encoding!r}; choose one of "
+                             f"{', '.join(IMAGE_ENCODINGS)}")
+        compression = COMPRESSIONS[fmt][0] if compression is None else compression
+        if compression not in COMPRESSIONS[fmt]:
+            raise UsageError(f"compression {compression!r} is not available for format {fmt!r}; "
+                             f"choose one of {', '.join(COMPRESSIONS[fmt])}")
+        if not 1 <= int(jpeg_quality) <= 100:
+            raise UsageError(f"jpeg_quality must be in 1..100, got {jpeg_quality}")
+        if int(chunk_size) < 1024:
+            raise UsageError(f"chunk_size must be at least 1024 bytes, got {chunk_size}")
+        if not reorder_window_s >= 0:
+            raise UsageError(f"reorder_window_s must be >= 0, got {reorder_window_s}")
+        if frames is None:
+            frames = (topics.frames if isinstance(topics, TopicsConfig) and topics.frames
+                      else "enu_flu")
+        if frames not in FRAME_IDS:
+            raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd")
+
+        self.path = Path(path)
+        self.fmt = fmt
+        self.image_encoding = image_encoding
+        self.jpeg_quality = int(jpeg_quality)
+        self.compression = compression
+        self.frames = frames
+        self.frame_ids = FRAME_IDS[frames]
+        self.topics = _resolve_topics(topics)
+        self.effects = effects
+        self.stats = WriterStats()
+        self.warnings: list[str] = []
+
+        self._convert = frames == "enu_flu"
+        self._window_ns = int(round(reorder_window_s * NS_PER_S))
+        self._heap: list[tuple[int, int, str, bytes]] = []
+        self._push_seq = 0
+        self._max_log_ns = -1
+        self._last_written_ns = -1
+        self._conns: dict[str, tuple[Any, str]] = {}  # topic -> (backend handle, msgtype)
+        self._seq: Counter = Counter()  # per-topic count of messages written (MCAP sequence)
+        self._seq_hdr: dict[str, int] = {}  # per-topic count of headers built (ROS1 seq)
+        self._closed = False
+
+        self._prepare_path(overwrite)
+        try:
+            self._backend = _BACKENDS[fmt](self.path, compression, int(chunk_size))
+        except (OSError, ValueError) as exc:
+            raise LogWriteError(f"cannot create log: {exc}", path=self.path) from None
+        self._factory = MsgFactory(self._backend.ros_version)
+        self._serialize = (self._factory.ts.serialize_ros1 if self._backend.ros_version == 1
+                           else self._factory.ts.serialize_cdr)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def _prepare_path(self, overwrite: bool) -> None:
+        p = self.path
+        if not p.parent.exists():
+            raise LogWriteError("parent folder does not exist", path=p)
+        if not (p.exists() or p.is_symlink()):
+            return
+        if not overwrite:
+            raise LogWriteError("exists already; not overwriting (use overwrite / --force)",
+                                path=p)
+        if p.is_dir():
+            # only ever delete something that is plainly a rosbag2 folder (or empty)
+            if any(p.iterdir()) and not (p / "metadata.yaml").exists():
+                raise LogWriteError("is a folder that is not a rosbag2 log; refusing to delete "
+                                    "it", path=p)
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        # On an exception the log is still closed properly, so a crashed simulation leaves a
+        # valid (truncated) log; a second failure while closing must not mask the first.
+        if exc_type is None:
+            self.close()
+        else:
+            try:
+                self.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def close(self) -> None:
+        """Write everything still buffered and finish the file (index, summary, metadata)."""
+        if self._closed:
+            return
+        self._closed = True
+        while self._heap:
+            self._write_entry(heapq.heappop(self._heap))
+        try:
+            self._backend.close()
+        except OSError as exc:
+            raise LogWriteError(f"cannot finish log: {exc}", path=self.path) from None
+
+    # -- core ----------------------------------------------------------------------------------
+    def _times(self, role: str, topic: str, stamp_ns: Any,
+               log_ns: Any) -> tuple[int, int] | None:
+        s = _ns(stamp_ns, f"{role} stamp_ns")
+        lg = None if log_ns is None else _ns(log_ns, f"{role} log_ns")
+        if self.effects is not None:
+            out = self.effects.apply(topic, role, s, lg)
+            if out is None:
+                self.stats.dropped[topic] += 1
+            return out
+        return s, (s if lg is None else lg)
+
+    def _connection(self, topic: str, msgtype: str) -> Any:
+        got = self._conns.get(topic)
+        if got is None:
+            try:
+                handle = self._backend.add_connection(topic, msgtype, self._factory)
+            except KeyError:
+                raise LogWriteError(f"unknown message type {msgtype!r} for {topic}; register it "
+                                    "with LogWriter.register_msgdef") from None
+            got = self._conns[topic] = (handle, msgtype)
+        elif got[1] != msgtype:
+            raise LogWriteError(f"topic {topic} already carries {got[1]}, not {msgtype}",
+                                path=self.path)
+        return got[0]
+
+    def _push(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
+        if self._closed:
+            raise LogWriteError("writer is closed", path=self.path)
+        self._connection(topic, msgtype)
+        data = bytes(self._serialize(msg, msgtype))
+        self.stats.payload_bytes += len(data)
+        if log_ns > self._max_log_ns:
+            self._max_log_ns = log_ns
+        heapq.heappush(self._heap, (log_ns, self._push_seq, topic, data))
+        self._push_seq += 1
+        limit = self._max_log_ns - self._window_ns
+        while self._heap and self._heap[0][0] <= limit:
+            self._write_entry(heapq.heappop(self._heap))
+
+    def _write_entry(self, entry: tuple[int, int, str, bytes]) -> None:
+        log_ns, _, topic, data = entry
+        if log_ns < self._last_written_ns:
+            self.stats.late += 1
+            if self.stats.late == 1:
+                self.warnings.append(
+                    f"{topic}: message at log time {log_ns} ns arrived more than the reorder "
+                    f"window late and was written out of log-time order")
+        else:
+            self._last_written_ns = log_ns
+        handle, _ = self._conns[topic]
+        self._backend.write(handle, log_ns, data, self._seq[topic])
+        self._seq[topic] += 1
+        self.stats.written[topic] += 1
+
+    def _header(self, topic: str, stamp_ns: int, frame_key: str) -> Any:
+        # ROS1 header.seq: per-topic counter of messages built (dropped ones included, as a
+        # real publisher's seq would show the gap)
+        seq = self._seq_hdr.get(topic, 0)
+        self._seq_hdr[topic] = seq + 1
+        return self._factory.header(stamp_ns, self.frame_ids.get(frame_key, frame_key), seq)
+
+    # -- frame conversion (paper frames -> log frames) -----------------------------------------
+    def _world(self, v: np.ndarray) -> np.ndarray:
+        return ned_to_enu(v) if self._convert else v
+
+    def _body(self, v: np.ndarray) -> np.ndarray:
+        return frd_to_flu(v) if self._convert else v
+
+    def _quat(self, R: np.ndarray) -> np.ndarray:
+        return matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(R) if self._convert else R)
+
+    # -- role methods (INTERFACES.md "Logs — Writing") -----------------------------------------
+    def imu(self, stamp_ns: int, R: np.ndarray, omega: np.ndarray, accel: np.ndarray,
+            log_ns: int | None = None) -> None:
+        """sensor_msgs/Imu: orientation = attitude R (body FRD -> world NED) as an ENU/FLU
+        quaternion, angular_velocity = body rates Omega [rad/s] (FLU), linear_acceleration =
+        specific force [m/s^2] (FLU; +g along body up in hover)."""
+        topic = self.topics["imu"]
+        t = self._times("imu", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        R = _mat3(R, "imu R")
+        msg = self._factory.imu(self._header(topic, t[0], "body"), self._quat(R),
+                                self._body(_vec3(omega, "imu omega")),
+                                self._body(_vec3(accel, "imu accel")))
+        self._push(topic, ROLE_MSGTYPES["imu"], msg, t[1])
+
+    def pose(self, role: str, stamp_ns: int, p: np.ndarray, R: np.ndarray,
+             log_ns: int | None = None) -> None:
+        """geometry_msgs/PoseStamped of a rigid body in the world frame (mocap): position p [m]
+        (NED -> ENU) and attitude R (body FRD -> world NED, written as ENU/FLU)."""
+        if role not in ("mocap_vehicle", "mocap_target"):
+            raise UsageError(f"pose role must be mocap_vehicle or mocap_target, got {role!r}")
+        topic = self.topics[role]
+        t = self._times(role, topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        msg = self._factory.pose_stamped(self._header(topic, t[0], "world"),
+                                         self._world(_vec3(p, f"{role} p")),
+                                         self._quat(_mat3(R, f"{role} R")))
+        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+
+    def tag_pose(self, stamp_ns: int, t_M_C: np.ndarray, R_M_C: np.ndarray,
+                 log_ns: int | None = None) -> None:
+        """geometry_msgs/PoseStamped of the tag in the camera optical frame (R_M^C, t_M^C [m]);
+        no frame conversion (the optical frame is the same in every convention)."""
+        topic = self.topics["tag_pose"]
+        t = self._times("tag_pose", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        msg = self._factory.pose_stamped(self._header(topic, t[0], "camera"),
+                                         _vec3(t_M_C, "tag_pose t_M_C"),
+                                         matrix_to_quat_xyzw(_mat3(R_M_C, "tag_pose R_M_C")))
+        self._push(topic, ROLE_MSGTYPES["tag_pose"], msg, t[1])
+
+    def command(self, stamp_ns: int, f: float, tau: np.ndarray,
+                log_ns: int | None = None) -> None:
+        """geometry_msgs/WrenchStamped: force.z = collective thrust f [N] along body up (FLU +z,
+        the paper's -z FRD), so positive in hover; torque = tau [N m] (FRD -> FLU)."""
+        topic = self.topics["command"]
+        t = self._times("command", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        f = float(f)
+        # the thrust acts along -e3 in FRD; in FLU that is +z with magnitude f. In ned_frd
+        # logs force is written as the FRD vector (0, 0, -f).
+        force = np.array([0.0, 0.0, f if self._convert else -f])
+        msg = self._factory.wrench_stamped(self._header(topic, t[0], "body"), force,
+                                           self._body(_vec3(tau, "command tau")))
+        self._push(topic, ROLE_MSGTYPES["command"], msg, t[1])
+
+    def relative_state(self, stamp_ns: int, s: np.ndarray, e_v: np.ndarray,
+                       log_ns: int | None = None) -> None:
+        """nav_msgs/Odometry: pose.position = s = p - p_t [m], twist.linear = e_v = v - v_t
+        [m/s], both world frame (NED -> ENU); orientation identity, covariances zero."""
+        topic = self.topics["relative_state"]
+        t = self._times("relative_state", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        msg = self._factory.odometry(self._header(topic, t[0], "world"), self.frame_ids["body"],
+                                     self._world(_vec3(s, "relative_state s")),
+                                     np.array([0.0, 0.0, 0.0, 1.0]),
+                                     self._world(_vec3(e_v, "relative_state e_v")),
+                                     np.zeros(3))
+        self._push(topic, ROLE_MSGTYPES["relative_state"], msg, t[1])
+
+    def relative_velocity(self, stamp_ns: int, e_v: np.ndarray,
+                          log_ns: int | None = None) -> None:
+        """geometry_msgs/TwistStamped: twist.linear = e_v [m/s] from optical flow, world frame."""
+        topic = self.topics["relative_velocity"]
+        t = self._times("relative_velocity", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        msg = self._factory.twist_stamped(self._header(topic, t[0], "world"),
+                                          self._world(_vec3(e_v, "relative_velocity e_v")),
+                                          np.zeros(3))
+        self._push(topic, ROLE_MSGTYPES["relative_velocity"], msg, t[1])
+
+    def image(self, stamp_ns: int, gray_uint8: np.ndarray, log_ns: int | None = None) -> None:
+        """A grey frame (H x W uint8): sensor_msgs/Image mono8, or CompressedImage (format
+        "jpeg" / "png", encoded with cv2.imencode) per ``image_encoding``."""
+        role = "image" if self.image_encoding == "raw" else "image_compressed"
+        topic = self.topics[role]
+        t = self._times(role, topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        img = np.asarray(gray_uint8)
+        if img.dtype != np.uint8 or img.ndim != 2 or img.size == 0:
+            raise LogWriteError(f"image must be a non-empty H x W uint8 array, got "
+                                f"{img.dtype} {img.shape}")
+        header = self._header(topic, t[0], "camera")
+        if self.image_encoding == "raw":
+            msg = self._factory.image_mono8(header, img)
+        else:
+            import cv2
+
+            if self.image_encoding == "jpeg":
+                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+            else:
+                ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+            if not ok:
+                raise LogWriteError(f"cv2 could not encode a {img.shape} frame as "
+                                    f"{self.image_encoding}")
+            msg = self._factory.compressed_image(header, self.image_encoding, buf.tobytes())
+        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+
+    def camera_info(self, stamp_ns: int, camera: CameraModel, log_ns: int | None = None) -> None:
+        """sensor_msgs/CameraInfo: K, D (plumb_bob), width, height, R = I, P = [K | 0]."""
+        topic = self.topics["camera_info"]
+        t = self._times("camera_info", topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        msg = self._factory.camera_info(self._header(topic, t[0], "camera"), camera.K, camera.D,
+                                        camera.width, camera.height, camera.distortion_model)
+        self._push(topic, ROLE_MSGTYPES["camera_info"], msg, t[1])
+
+    def truth_odom(self, role: str, stamp_ns: int, p: np.ndarray, v: np.ndarray, R: np.ndarray,
+                   omega: np.ndarray, log_ns: int | None = None) -> None:
+        """Simulator truth as nav_msgs/Odometry: pose = world pose (p [m], R), twist.linear =
+        world velocity v [m/s], twist.angular = body rates omega [rad/s]; child_frame_id set.
+        (Unlike REP 105 odometry the linear twist is in the world frame, as LOG_FORMAT.md's
+        relative state.)"""
+        if role not in ("truth_vehicle", "truth_target"):
+            raise UsageError(f"truth_odom role must be truth_vehicle or truth_target, got {role!r}")
+        topic = self.topics[role]
+        t = self._times(role, topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        child = self.frame_ids["body" if role == "truth_vehicle" else "target"]
+        msg = self._factory.odometry(self._header(topic, t[0], "world"), child,
+                                     self._world(_vec3(p, f"{role} p")),
+                                     self._quat(_mat3(R, f"{role} R")),
+                                     self._world(_vec3(v, f"{role} v")),
+                                     self._body(_vec3(omega, f"{role} omega")))
+        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+
+    def truth_vector(self, role: str, stamp_ns: int, v: np.ndarray,
+                     log_ns: int | None = None) -> None:
+        """geometry_msgs/Vector3Stamped: truth_d_f (force disturbance [N], world),
+        truth_d_tau (torque disturbance [N m], body), truth_eta_f (lumped eta_f [m/s^2], world)."""
+        if role not in ("truth_d_f", "truth_d_tau", "truth_eta_f"):
+            raise UsageError(f"truth_vector role must be truth_d_f, truth_d_tau or truth_eta_f, "
+                             f"got {role!r}")
+        topic = self.topics[role]
+        t = self._times(role, topic, stamp_ns, log_ns)
+        if t is None:
+            return
+        vec = _vec3(v, f"{role} v")
+        if role == "truth_d_tau":
+            vec, frame = self._body(vec), "body"
+        else:
+            vec, frame = self._world(vec), "world"
+        msg = self._factory.vector3_stamped(self._header(topic, t[0], frame), vec)
+        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+
+    # -- escape hatch --------------------------------------------------------------------------
+    def register_msgdef(self, msgtype: str, text: str) -> None:
+        """Make a custom message type (``pkg/msg/Name`` and its ``.msg`` text, ROS2 spelling)
+        available to :meth:`generic`; its schema is embedded like the standard ones."""
+        try:
+            register_msg_text(msgtype, text)
+        except Exception as exc:  # rosbags raises several parser error types
+            raise LogWriteError(f"bad message definition for {msgtype}: {exc}") from None
+
+    def generic(self, topic: str, msgtype: str, msg: Any, stamp_ns: int | None = None,
+                log_ns: int | None = None, frame_id: str = "") -> None:
+        """Write any message: ``msg`` is a typestore instance or a (nested) dict of fields.
+
+        ``msgtype`` is ``pkg/msg/Name`` (``pkg/Name`` is accepted). For a dict without a
+        ``header`` on a type that has one, the header is filled from ``stamp_ns`` and
+        ``frame_id``. Log time = ``log_ns``, else ``stamp_ns``. No frame conversion is applied
+        and recording effects are not (the caller owns the content).
+        """
+        if not isinstance(topic, str) or not topic.startswith("/"):
+            raise UsageError(f"topic must start with '/', got {topic!r}")
+        if "/msg/" not in msgtype and msgtype.count("/") == 1:
+            msgtype = msgtype.replace("/", "/msg/")
+        if stamp_ns is None and log_ns is None:
+            raise UsageError(f"{topic}: generic() needs stamp_ns or log_ns")
+        s = None if stamp_ns is None else _ns(stamp_ns, f"{topic} stamp_ns")
+        lg = s if log_ns is None else _ns(log_ns, f"{topic} log_ns")
+        assert lg is not None
+        if isinstance(msg, Mapping):
+            values = dict(msg)
+            fdefs = self._factory.ts.fielddefs.get(msgtype)
+            if fdefs is None:
+                raise LogWriteError(f"unknown message type {msgtype!r} for {topic}; register it "
+                                    "with LogWriter.register_msgdef")
+            has_header = any(n == "header" for n, _ in fdefs[1])
+            if has_header and "header" not in values:
+                values["header"] = self._header(topic, s if s is not None else lg, frame_id)
+            try:
+                msg = self._factory.from_dict(msgtype, values)
+            except (TypeError, ValueError, KeyError) as exc:
+                raise LogWriteError(f"{topic}: cannot build {msgtype} from the given fields: "
+                                    f"{exc}") from None
+        self._push(topic, msgtype, msg, lg)
+
+    @property
+    def msg_factory(self) -> MsgFactory:
+        """The message factory (and its ``ts`` typestore) this writer serialises with."""
+        return self._factory
+
+    @property
+    def ros_msgtype_names(self) -> dict[str, str]:
+        """topic -> message type as stored (ROS1 ``pkg/Type`` for bags)."""
+        conv = to_ros1_name if self.fmt == "bag" else (lambda x: x)
+        return {t: conv(mt) for t, (_, mt) in self._conns.items()}
