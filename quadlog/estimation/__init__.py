@@ -1,0 +1,3 @@
+"""State estimation (pure numpy/filterpy; no cv2 or I/O libraries here)."""
+
+from quadlog.estimation.kalman import RelativeKalman  # noqa: F401
