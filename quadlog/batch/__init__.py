@@ -1,0 +1,234 @@
+"""Batch replays over many logs x config variants x state sources, locally or on Dask.
+
+```python
+from quadlog.batch import load_pipeline, run_batch
+res = run_batch(load_pipeline("pipelines/paper.toml"), workers=2)
+res.index_paths["html"], res.n_failed
+```
+
+Layout of an output folder::
+
+    OUT/index.json, index.csv, index.html   deterministic (compare them across executors)
+    OUT/batch-run.json                      timings and cache hits of the last run
+    OUT/runs/<log>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
+                                           replay.mcap, .quadlog-run.json (cache stamp)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from quadlog.batch.cache import result_config_dict
+from quadlog.batch.executor import (
+    ReplayTask,
+    SimulateTask,
+    TaskResult,
+    default_workers,
+    run_replay_task,
+    run_simulate_task,
+    run_tasks,
+)
+from quadlog.batch.index import DEFAULT_METRICS, columns_for, make_row, write_index
+from quadlog.batch.pipeline import Pipeline, adhoc_pipeline, load_pipeline
+from quadlog.errors import UsageError
+
+__all__ = ["BatchResult", "Pipeline", "ReplayTask", "TaskResult", "adhoc_pipeline",
+           "load_pipeline", "plan_tasks", "run_batch"]
+
+
+@dataclass
+class BatchResult:
+    """The outcome of a batch: per-task results (task order) and the index files."""
+
+    out_dir: Path
+    tasks: list[ReplayTask]
+    results: list[TaskResult]
+    rows: list[dict[str, Any]]
+    index_paths: dict[str, Path]
+    elapsed_s: float
+    sim_results: list[TaskResult] = field(default_factory=list)
+
+    @property
+    def n_failed(self) -> int:
+        return sum(1 for r in self.results if r.status != "ok")
+
+    @property
+    def n_cached(self) -> int:
+        return sum(1 for r in self.results if r.cached)
+
+
+def log_ids(logs: Sequence[Path]) -> list[str]:
+    """Short unique folder names for logs: the file stem, or the relative path when stems clash."""
+    stems = [_stem(p) for p in logs]
+    if len(set(stems)) == len(stems):
+        return stems
+    common = Path(os.path.commonpath([str(p.parent) for p in logs])) if logs else Path()
+    out = []
+    for p in logs:
+        rel = p.relative_to(common) if p.is_relative_to(common) else p
+        out.append("__".join((*rel.parent.parts, _stem(p))))
+    return out
+
+
+def _stem(p: Path) -> str:
+    return p.name if p.is_dir() or not p.suffix else p.stem
+
+
+def _label(p: Path, base: Path) -> str:
+    """The log as shown in the index: relative to the pipeline folder when inside it."""
+    try:
+        return p.resolve().relative_to(base.resolve()).as_posix()
+    except ValueError:
+        return p.as_posix()
+
+
+def _relpath(p: Path, start: Path) -> str:
+    return os.path.relpath(p, start).replace(os.sep, "/")
+
+
+def stable_config_hash(cfg: Any) -> str:
+    """Hash of the result-relevant config (execution-only keys excluded)."""
+    text = json.dumps(result_config_dict(cfg), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def plan_tasks(pipeline: Pipeline, *, force: bool = False,
+               variants: Sequence[str] | None = None,
+               logs: Sequence[Path] | None = None) -> list[ReplayTask]:
+    """One ReplayTask per log x variant x state source, in a deterministic order."""
+    logs = list(logs if logs is not None else pipeline.resolve_logs())
+    if not logs:
+        raise UsageError("no logs matched "
+                         + ", ".join(pipeline.log_patterns or ("the pipeline",)))
+    chosen = list(pipeline.variants)
+    if variants:
+        names = {v.name for v in chosen}
+        for v in variants:
+            if v not in names:
+                raise UsageError(f"no variant {v!r} in the pipeline (variants: "
+                                 f"{', '.join(sorted(names))})")
+        chosen = [v for v in chosen if v.name in set(variants)]
+    ids = log_ids(logs)
+    tasks = []
+    for log, lid in zip(logs, ids, strict=True):
+        for var in chosen:
+            for src in pipeline.state_sources:
+                tid = f"{lid}/{var.name}/{src}"
+                tasks.append(ReplayTask(
+                    task_id=tid, log_path=str(log), config=var.config, state_source=src,
+                    out_dir=str(pipeline.out_dir / "runs" / lid / var.name / src),
+                    profile=pipeline.profile, rate_hz=pipeline.rate_hz, keep=pipeline.keep,
+                    force=force))
+    return tasks
+
+
+def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,
+              progress: bool) -> list[TaskResult]:
+    sim = pipeline.simulate
+    assert sim is not None
+    args: list[str] = ["--format", sim.format]
+    if sim.duration_s is not None:
+        args += ["--duration", repr(sim.duration_s)]
+    if sim.seed is not None:
+        args += ["--seed", str(sim.seed)]
+    if sim.images:
+        args += ["--images", sim.images]
+    if sim.estimator:
+        args += ["--estimator", sim.estimator]
+    if sim.config is not None:
+        args += ["--config", str(sim.config)]
+    tasks = []
+    for sc in sim.scenarios:
+        digest = _scenario_digest(sc, pipeline.base_dir, sim.config)
+        tasks.append(SimulateTask(task_id=f"simulate/{Path(sc).stem}", scenario=sc,
+                                  out_path=str(sim.log_path(sc)), args=tuple(args), force=force,
+                                  scenario_digest=digest))
+    return run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
+                     progress=progress, label="simulate")
+
+
+def _scenario_digest(sc: str, base: Path, config: Path | None) -> str:
+    """Hash the scenario file (and --config) when they can be found, so that editing a scenario
+    re-simulates. A bare name is looked up in pipelines/scenarios/ beside the pipeline."""
+    h = hashlib.sha256()
+    cands = [Path(sc)] if sc.endswith(".toml") else [
+        base / "scenarios" / f"{sc}.toml", base / "pipelines" / "scenarios" / f"{sc}.toml"]
+    for c in [*cands, *([config] if config else [])]:
+        try:
+            h.update(c.read_bytes())
+        except OSError:
+            h.update(str(c).encode())
+    return h.hexdigest()
+
+
+def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = False,
+              variants: Sequence[str] | None = None,
+              task_fn: Callable[[ReplayTask], TaskResult] | None = None,
+              out_dir: str | Path | None = None) -> BatchResult:
+    """Run a pipeline (simulate step first, when it has one) and write the index.
+
+    ``workers``/``scheduler`` override the pipeline's [executor]; ``task_fn`` replaces the replay
+    task (tests). One failing log never stops the others: it is a failed row of the index.
+    """
+    t0 = time.perf_counter()
+    if out_dir is not None:
+        from dataclasses import replace
+
+        pipeline = replace(pipeline, out_dir=Path(out_dir))
+    n_workers = pipeline.workers if workers is None else workers
+    sched = scheduler if scheduler is not None else pipeline.scheduler
+    sim_results: list[TaskResult] = []
+    sim_fail: dict[str, str] = {}
+    if pipeline.simulate is not None:
+        sim_results = _simulate(pipeline, force=force, workers=n_workers, scheduler=sched,
+                                progress=progress)
+        for r in sim_results:
+            if r.status != "ok" and r.out_dir:
+                sim_fail[os.path.normpath(r.out_dir)] = r.reason or "simulation failed"
+    logs = pipeline.resolve_logs()
+    tasks = plan_tasks(pipeline, force=force, variants=variants, logs=logs)
+    parallel = 1 if sched else (n_workers or default_workers())
+    if len(tasks) > 1 and (sched or parallel > 1):
+        from dataclasses import replace
+
+        tasks = [replace(t, vision_workers=1) for t in tasks]
+    fn = task_fn or run_replay_task
+    to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
+    ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
+                                           progress=progress, label="replay")}
+    results = [ran.get(t.task_id) or t.failed(sim_fail[os.path.normpath(t.log_path)])
+               for t in tasks]
+
+    out = pipeline.out_dir
+    metrics = list(dict.fromkeys([*DEFAULT_METRICS, *pipeline.columns]))
+    rows = []
+    for t, r in zip(tasks, results, strict=True):
+        lid, var, src = t.task_id.split("/")
+        rep = Path(t.out_dir) / "report.html"
+        link = _relpath(rep, out) if r.status == "ok" and rep.exists() else None
+        summ = _relpath(Path(t.out_dir) / "summary.json", out) if r.status == "ok" else None
+        rows.append(make_row(log=_label(Path(t.log_path), pipeline.base_dir), variant=var,
+                             state_source=src, status=r.status, reason=r.reason,
+                             summary=r.summary, report=link,
+                             config_hash=stable_config_hash(t.config), metrics=metrics,
+                             log_id=lid, summary_path=summ))
+    paths = write_index(out, rows, columns_for(metrics), pipeline.title)
+    elapsed = time.perf_counter() - t0
+    run_info = {
+        "elapsed_s": elapsed, "executor": sched or f"local processes x{min(parallel, len(tasks))}",
+        "tasks": [{"task_id": r.task_id, "status": r.status, "cached": r.cached,
+                   "elapsed_s": r.elapsed_s} for r in results],
+        "simulate": [{"task_id": r.task_id, "status": r.status, "cached": r.cached,
+                      "elapsed_s": r.elapsed_s, "reason": r.reason} for r in sim_results],
+    }
+    (out / "batch-run.json").write_text(json.dumps(run_info, indent=1) + "\n")
+    return BatchResult(out_dir=out, tasks=tasks, results=results, rows=rows, index_paths=paths,
+                       elapsed_s=elapsed, sim_results=sim_results)

@@ -1,0 +1,362 @@
+"""Run batch tasks in local processes or on an existing Dask distributed cluster.
+
+A task is a picklable spec (:class:`ReplayTask`, :class:`SimulateTask`) and a top-level function
+that turns it into a result and never raises for a bad log: every failure becomes a result with a
+one-line reason. The executor adds the failures a task cannot report itself (a worker process that
+crashed, a Dask worker that was lost), so one log never stops the others.
+
+Local processes use ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` context (safe
+with threads and C extensions, the same on every OS); one process per core by default. With a
+scheduler address (``tcp://host:8786``) the same task function runs on a Dask cluster through
+``dask.distributed.Client`` (imported only then).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from quadlog.batch import cache
+from quadlog.config import Config
+from quadlog.errors import QuadlogError, UsageError
+
+MP_CONTEXT = os.environ.get("QUADLOG_MP_CONTEXT", "spawn")
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """What a task returns. ``status`` is "ok" or "failed"; ``reason`` is one line when failed."""
+
+    task_id: str
+    status: str
+    reason: str | None = None
+    cached: bool = False
+    elapsed_s: float = 0.0
+    out_dir: str | None = None
+    summary: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class ReplayTask:
+    """Replay one log with one config and one state source into ``out_dir``."""
+
+    task_id: str
+    log_path: str
+    config: Config
+    state_source: str
+    out_dir: str
+    profile: str = "auto"
+    rate_hz: float | None = None
+    keep: tuple[str, ...] = ("summary.json", "report.html", "traces.parquet", "replay.mcap")
+    force: bool = False
+    #: detection processes per task (None: the config's own); set to 1 when tasks run in
+    #: parallel so that N batch workers do not each start one detector per core.
+    vision_workers: int | None = None
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
+        return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
+                          elapsed_s=elapsed_s)
+
+
+@dataclass(frozen=True)
+class SimulateTask:
+    """Run ``quadlog simulate`` for one scenario (skipped when the log is up to date)."""
+
+    task_id: str
+    scenario: str
+    out_path: str
+    args: tuple[str, ...] = ()
+    force: bool = False
+    scenario_digest: str = ""
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
+        return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_path,
+                          elapsed_s=elapsed_s)
+
+
+def one_line(text: str) -> str:
+    """The first non-empty line of a message (index cells and JUnit messages are one line)."""
+    for line in str(text).splitlines():
+        if line.strip():
+            return line.strip()
+    return str(text).strip() or "unknown error"
+
+
+def error_reason(err: BaseException) -> str:
+    """A failure's one-line reason: the QuadlogError message, or a labelled internal error."""
+    if isinstance(err, QuadlogError):
+        return one_line(str(err))
+    return one_line(f"internal error: {type(err).__name__}: {err}")
+
+
+# ---------------------------------------------------------------------------------------------
+# the task functions (run in the workers)
+
+
+def _load_summary(out_dir: Path) -> dict[str, Any]:
+    import json
+
+    p = out_dir / "summary.json"
+    try:
+        with p.open() as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise QuadlogError("replay finished without writing summary.json", path=out_dir) from None
+    except ValueError as err:
+        raise QuadlogError(f"summary.json is not valid JSON: {err}", path=p) from None
+    if not isinstance(data, dict):
+        raise QuadlogError("summary.json is not a JSON object", path=p)
+    return data
+
+
+def _clear_outputs(out_dir: Path, names: Sequence[str]) -> None:
+    for n in names:
+        q = out_dir / n
+        if q.is_dir():
+            shutil.rmtree(q, ignore_errors=True)
+        elif q.exists():
+            q.unlink()
+
+
+def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = None) -> TaskResult:
+    """Replay ``task.log_path`` unless its outputs are up to date. Never raises for bad input.
+
+    ``replay_fn`` defaults to :func:`quadlog.replay.replay` (the contract of docs/INTERFACES.md
+    "Replay"); tests may pass another callable with the same signature.
+    """
+    from quadlog.batch.pipeline import OUTPUT_FILES
+
+    t0 = time.perf_counter()
+    out = Path(task.out_dir)
+    try:
+        try:
+            log_sha = cache.hash_log(task.log_path)
+        except FileNotFoundError:
+            raise QuadlogError("no such file", path=task.log_path) from None
+        except OSError as err:
+            raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
+        key = cache.run_key(log_sha, task.config, state_source=task.state_source,
+                            profile=task.profile, rate_hz=task.rate_hz, keep=task.keep)
+        if not task.force and cache.is_up_to_date(out, key):
+            return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
+                              summary=_load_summary(out),
+                              elapsed_s=time.perf_counter() - t0)
+        cache.invalidate(out)
+        _clear_outputs(out, OUTPUT_FILES)  # a failed rerun must not leave the old report behind
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = task.config
+        if task.vision_workers is not None:
+            cfg = cfg.with_overrides({"vision": {"workers": task.vision_workers}})
+        if replay_fn is None:
+            from quadlog.replay import replay as replay_fn
+        try:
+            replay_fn(task.log_path, config=cfg, state_source=task.state_source, out_dir=out,
+                      profile=task.profile, rate_hz=task.rate_hz, progress=False)
+        except BaseException as err:
+            if not isinstance(err, Exception):
+                raise
+            cache.write_stamp(out, key, status="failed", reason=error_reason(err))
+            raise
+        summary = _load_summary(out)
+        _clear_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
+        written = [n for n in task.keep if (out / n).exists()]
+        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=summary,
+                          elapsed_s=time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
+        return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+def run_simulate_task(task: SimulateTask) -> TaskResult:
+    """``quadlog simulate`` in a subprocess: the simulator's CLI is its contract, and a crash in
+    it cannot take the worker down. Skipped when the log exists with the same arguments."""
+    import hashlib
+    import json
+
+    from quadlog import __version__
+
+    t0 = time.perf_counter()
+    out = Path(task.out_path)
+    stamp = out.parent / (out.name + ".sim.json")
+    argv = [sys.executable, "-m", "quadlog", "simulate", task.scenario, "--out", str(out),
+            *task.args]
+    key = hashlib.sha256(json.dumps(
+        {"args": [task.scenario, *task.args], "scenario": task.scenario_digest,
+         "quadlog_version": __version__}, sort_keys=True).encode()).hexdigest()
+    try:
+        if not task.force and out.exists():
+            try:
+                if json.loads(stamp.read_text()).get("key") == key:
+                    return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
+                                      elapsed_s=time.perf_counter() - t0)
+            except (OSError, ValueError):
+                pass
+        out.parent.mkdir(parents=True, exist_ok=True)
+        stamp.unlink(missing_ok=True)
+        proc = subprocess.run(argv, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            msg = lines[-1] if lines else f"exit code {proc.returncode}"
+            if msg.startswith("quadlog: error: "):
+                msg = msg[len("quadlog: error: "):]
+            raise QuadlogError(f"simulate {task.scenario} failed: {msg}")
+        stamp.write_text(json.dumps({"key": key, "argv": argv[3:]}, indent=1))
+        return TaskResult(task.task_id, "ok", out_dir=str(out),
+                          elapsed_s=time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001
+        return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# executors
+
+
+def default_workers() -> int:
+    """One worker per usable core."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass
+class _Progress:
+    """A rich progress bar over tasks (or nothing)."""
+
+    total: int
+    label: str
+    enabled: bool
+    _bar: Any = field(default=None, init=False)
+    _tid: Any = field(default=None, init=False)
+
+    def __enter__(self) -> _Progress:
+        if self.enabled and self.total:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
+                                 MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[note]}"),
+                                 console=Console(stderr=True))
+            self._bar.__enter__()
+            self._tid = self._bar.add_task(self.label, total=self.total, note="")
+        return self
+
+    def advance(self, res: TaskResult) -> None:
+        if self._bar is not None:
+            note = "" if res.status == "ok" else f"[red]failed: {res.task_id}"
+            self._bar.update(self._tid, advance=1, note=note)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+
+def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
+              workers: int = 0, scheduler: str | None = None, progress: bool = False,
+              label: str = "tasks") -> list[TaskResult]:
+    """Run ``task_fn`` over ``tasks`` and return the results in task order.
+
+    ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
+    cluster at ``scheduler`` when given. ``task_fn`` must be a picklable top-level function.
+    """
+    if not tasks:
+        return []
+    with _Progress(len(tasks), label, progress) as bar:
+        if scheduler:
+            results = _run_dask(tasks, task_fn, scheduler, bar)
+        else:
+            n = workers or default_workers()
+            results = _run_local(tasks, task_fn, max(1, min(n, len(tasks))), bar)
+    return [results[t.task_id] for t in tasks]
+
+
+def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
+               bar: _Progress) -> dict[str, TaskResult]:
+    ctx = multiprocessing.get_context(MP_CONTEXT)
+    results: dict[str, TaskResult] = {}
+    orphans: list[Any] = []
+    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+        pending = {pool.submit(task_fn, t): t for t in tasks}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                t = pending.pop(fut)
+                try:
+                    res = fut.result()
+                except BrokenProcessPool:
+                    orphans.append(t)  # a worker died; which task killed it is not known yet
+                    continue
+                except Exception as err:  # noqa: BLE001 - e.g. the result did not pickle
+                    res = t.failed(error_reason(err))
+                results[t.task_id] = res
+                bar.advance(res)
+    # A crashed worker breaks the whole pool. Rerun the tasks it took down one at a time, each in
+    # its own process, so that only the task that crashes is marked failed.
+    for t in orphans:
+        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
+            try:
+                res = solo.submit(task_fn, t).result()
+            except BrokenProcessPool:
+                res = t.failed("the worker process died (crash or out of memory) on this task")
+            except Exception as err:  # noqa: BLE001
+                res = t.failed(error_reason(err))
+        results[t.task_id] = res
+        bar.advance(res)
+    return results
+
+
+def connect_dask(scheduler: str) -> Any:
+    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise UsageError("--scheduler needs dask.distributed, which is not installed: "
+                         "pip install 'quadlog[dask]'") from None
+    try:
+        return Client(scheduler, timeout="10s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
+                         ) from None
+
+
+def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], scheduler: str,
+              bar: _Progress) -> dict[str, TaskResult]:
+    from dask.distributed import as_completed
+
+    client = connect_dask(scheduler)
+    results: dict[str, TaskResult] = {}
+    try:
+        # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
+        futures = client.map(task_fn, list(tasks), pure=False,
+                             key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
+                                  for t in tasks])
+        by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+        for fut in as_completed(futures):
+            t = by_key[fut.key]
+            try:
+                res = fut.result()
+            except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
+                res = t.failed(f"the Dask task failed: {error_reason(err)}")
+            results[t.task_id] = res
+            bar.advance(res)
+    finally:
+        client.close()
+    return results

@@ -1,0 +1,241 @@
+"""The batch index: one row per log x variant x state source, as index.json, index.csv and
+index.html.
+
+The content is deterministic: it depends only on the runs' results (no timings, no cache flags,
+no absolute paths), so a batch run through local processes and one through a Dask cluster give
+byte-identical index files. Timings live in ``batch-run.json`` beside them.
+
+index.html comes from the report engineer's ``quadlog.report.index.write_index_html`` (sortable,
+offline); while that module is absent a minimal self-contained table is written instead.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+INDEX_SCHEMA = "quadlog.batch-index/1"
+VERDICTS = ("commands_match", "safety", "observer_bound", "tracking_converged")
+
+#: the summary figures every index shows (dotted keys of summary.json)
+DEFAULT_METRICS = (
+    "n_steps",
+    "commands.thrust.rmse_N",
+    "commands.thrust.rel_rmse",
+    "safety.min_clearance_m",
+    "safety.min_clearance_true_m",
+    "safety.time_below_gamma_true_s",
+    "safety.cbf_active_fraction",
+    "observer.bound_violations",
+    "tracking.position_rmse_m",
+    "tracking.settling_time_s",
+)
+ID_COLUMNS = ("log", "variant", "state_source", "status", "overall")
+TAIL_COLUMNS = ("config_hash", "reason", "report")
+
+
+def get_dotted(data: Any, key: str) -> Any:
+    """``data["a"]["b"]`` for key ``"a.b"``; ``x[1]`` indexes a list. None when absent."""
+    cur = data
+    for part in key.split("."):
+        idx = None
+        if part.endswith("]") and "[" in part:
+            part, _, rest = part.partition("[")
+            try:
+                idx = int(rest[:-1])
+            except ValueError:
+                return None
+        if not isinstance(cur, Mapping) or part not in cur:
+            return None
+        cur = cur[part]
+        if idx is not None:
+            if not isinstance(cur, list) or not -len(cur) <= idx < len(cur):
+                return None
+            cur = cur[idx]
+    return cur
+
+
+def verdict_status(summary: Mapping[str, Any] | None, name: str) -> str | None:
+    """The status string of a verdict (accepts {status: ...} or a bare string)."""
+    v = get_dotted(summary or {}, f"verdicts.{name}")
+    if isinstance(v, Mapping):
+        v = v.get("status")
+    return v if isinstance(v, str) else None
+
+
+def _scalar(v: Any) -> Any:
+    """Index cells are scalars: numbers, strings, bools or None (non-finite floats -> None)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (int, float, str, bool)) or v is None:
+        return v
+    return json.dumps(v, sort_keys=True)
+
+
+def make_row(*, log: str, variant: str, state_source: str, status: str, reason: str | None,
+             summary: Mapping[str, Any] | None, report: str | None, config_hash: str,
+             metrics: Sequence[str], log_id: str | None = None,
+             summary_path: str | None = None) -> dict[str, Any]:
+    """One index row. ``report`` and ``summary_path`` are relative to the index folder (or None).
+
+    ``log_id`` (the run folder name, the key regress matches on) and ``summary`` (the path of
+    summary.json) are in index.json but not among the displayed columns.
+    """
+    row: dict[str, Any] = {"log": log, "variant": variant, "state_source": state_source,
+                           "status": status}
+    overall = verdict_status(summary, "overall")
+    if overall is None and summary is not None:
+        # INTERFACES: overall = fail if any verdict fails
+        st = [verdict_status(summary, v) for v in VERDICTS]
+        overall = "fail" if "fail" in st else ("pass" if "pass" in st else None)
+    row["overall"] = overall if status == "ok" else "error"
+    for v in VERDICTS:
+        row[v] = verdict_status(summary, v)
+    for m in metrics:
+        row[m] = _scalar(get_dotted(summary, m)) if summary is not None else None
+    row["config_hash"] = config_hash
+    row["reason"] = reason
+    row["report"] = report
+    row["log_id"] = log_id
+    row["summary"] = summary_path
+    return row
+
+
+def columns_for(metrics: Sequence[str]) -> list[str]:
+    """The column order of the index."""
+    return [*ID_COLUMNS, *VERDICTS, *metrics, *TAIL_COLUMNS]
+
+
+def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+                title: str) -> dict[str, Path]:
+    """Write index.json, index.csv and index.html into ``out_dir``; returns their paths."""
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    paths = {"json": d / "index.json", "csv": d / "index.csv", "html": d / "index.html"}
+    n_failed = sum(1 for r in rows if r.get("status") != "ok")
+    doc = {"schema": INDEX_SCHEMA, "title": title, "columns": list(columns),
+           "n_rows": len(rows), "n_failed": n_failed, "rows": [dict(r) for r in rows]}
+    _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
+                  + "\n")
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: _csv_cell(r.get(c)) for c in columns})
+    _atomic_write(paths["csv"], buf.getvalue())
+    write_index_html(paths["html"], rows, columns, title)
+    return paths
+
+
+def _csv_cell(v: Any) -> Any:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)  # shortest round-trip text: deterministic and lossless
+    return v
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_index_html(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
+                     title: str) -> Path:
+    """index.html through the report package when it provides it, else the fallback table."""
+    try:
+        from quadlog.report.index import write_index_html as report_index
+    except ImportError:
+        report_index = None
+    if report_index is not None:
+        out = report_index(path, [dict(r) for r in rows], list(columns), title)
+        return Path(out) if out is not None else path
+    _atomic_write(path, fallback_html(rows, columns, title))
+    return path
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+_CLASS = {"pass": "pass", "ok": "pass", "fail": "fail", "failed": "fail", "error": "fail",
+          "n/a": "na"}
+
+
+def fallback_html(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], title: str) -> str:
+    """A self-contained, offline, sortable table (click a header). Used until the report
+    package's index page exists."""
+    head = "".join(f'<th data-col="{i}">{html.escape(c)}</th>' for i, c in enumerate(columns))
+    body = []
+    for r in rows:
+        cells = []
+        for c in columns:
+            v = r.get(c)
+            if c == "report" and v:
+                cells.append(f'<td><a href="{html.escape(str(v))}">report</a></td>')
+                continue
+            cls = _CLASS.get(str(v), "") if isinstance(v, str) else ""
+            sort = f' data-v="{v!r}"' if isinstance(v, (int, float)) and not isinstance(v, bool) \
+                else ""
+            cells.append(f'<td class="{cls}"{sort}>{html.escape(_fmt(v))}</td>')
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>
+body{{font-family:system-ui,sans-serif;margin:1.5em}} table{{border-collapse:collapse}}
+th,td{{border:1px solid #ccc;padding:.25em .5em;font-size:90%}} th{{cursor:pointer;background:#eee}}
+td.pass{{background:#d9f2d9}} td.fail{{background:#f7d4d4}} td.na{{color:#888}}
+</style></head><body>
+<h1>{html.escape(title)}</h1>
+<p>{len(rows)} runs, {sum(1 for r in rows if r.get("status") != "ok")} failed.
+Click a column header to sort.</p>
+<table id="index"><thead><tr>{head}</tr></thead><tbody>
+{chr(10).join(body)}
+</tbody></table>
+<script>
+document.querySelectorAll('#index th').forEach(function(th){{
+  th.addEventListener('click',function(){{
+    var i=+th.dataset.col, tb=document.querySelector('#index tbody');
+    var asc=th.dataset.dir!=='asc'; th.dataset.dir=asc?'asc':'desc';
+    var rs=Array.from(tb.rows);
+    rs.sort(function(a,b){{
+      var x=a.cells[i], y=b.cells[i];
+      var xv=x.dataset.v!==undefined?parseFloat(x.dataset.v):x.textContent;
+      var yv=y.dataset.v!==undefined?parseFloat(y.dataset.v):y.textContent;
+      var c=(typeof xv==='number'&&typeof yv==='number')?xv-yv:String(xv).localeCompare(yv);
+      return asc?c:-c;}});
+    rs.forEach(function(r){{tb.appendChild(r);}});
+  }});
+}});
+</script></body></html>
+"""
+
+
+def read_index(path: str | Path) -> dict[str, Any]:
+    """Read an index.json (a batch output folder or the file itself)."""
+    from quadlog.errors import QuadlogError
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "index.json"
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise QuadlogError("no index.json (not a batch output folder)", path=p) from None
+    except (OSError, ValueError) as err:
+        raise QuadlogError(f"unreadable index.json: {err}", path=p) from None
+    if not isinstance(data, dict) or data.get("schema") != INDEX_SCHEMA:
+        raise QuadlogError(f"not a quadlog batch index (schema {INDEX_SCHEMA} expected)", path=p)
+    return data

@@ -1,0 +1,474 @@
+"""Regression checks: compare a candidate's summaries against a baseline's, per metric.
+
+Results folders are batch outputs (index.json) or baselines written by ``quadlog baseline
+update`` (manifest.json). Entries are matched on (log id, variant, state source); with
+``baseline_variant`` every candidate variant of a log is compared with that one baseline variant
+(a gain change against the paper's gains on the same logs).
+
+Tolerances (TOML, docs/batch.md)::
+
+    [metrics."safety.min_clearance_m"]
+    direction = "higher_is_better"   # higher_is_better | lower_is_better | both | equal
+    abs = 0.02                       # allowed change (one-sided: worsening) in the metric's unit
+    rel = 0.05                       # ... as a fraction of |baseline|
+
+    [verdicts]
+    no_new_failures = true           # a verdict that passed in the baseline must not fail
+
+The allowed change is ``max(abs, rel * |baseline|)`` (either given alone is that one; neither:
+0, i.e. no worsening at all). One-sided directions only fail on a worsening: an improvement of
+any size passes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+from quadlog import __version__
+from quadlog.batch.index import VERDICTS, get_dotted, read_index, verdict_status
+from quadlog.config import read_toml
+from quadlog.errors import ConfigError, QuadlogError, UsageError
+
+BASELINE_SCHEMA = "quadlog.baseline/1"
+DIRECTIONS = ("higher_is_better", "lower_is_better", "both", "equal")
+
+Key = tuple[str, str, str]  # (log_id, variant, state_source)
+
+
+# ---------------------------------------------------------------------------------------------
+# tolerances
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How much one metric may change. ``abs``/``rel`` None: not given."""
+
+    metric: str
+    direction: str = "both"
+    abs: float | None = None
+    rel: float | None = None
+
+    def allowed(self, baseline: float) -> float:
+        """The allowed change for this baseline value (same unit as the metric)."""
+        a = self.abs or 0.0
+        r = (self.rel or 0.0) * abs(baseline)
+        return max(a, r)
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """A parsed tolerance file."""
+
+    metrics: tuple[Tolerance, ...]
+    no_new_failures: bool = False
+    verdict_names: tuple[str, ...] = (*VERDICTS, "overall")
+    source: str = "<tolerances>"
+
+
+def _num_or_none(v: Any, key: str, path: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ConfigError(f"must be a finite number >= 0, got {v!r}", path=path, key=key)
+    return float(v)
+
+
+def parse_tolerances(data: Mapping[str, Any], source: str = "<tolerances>") -> Tolerances:
+    """Validate tolerance data (the parsed TOML). ConfigError naming the key on any problem."""
+    for k in data:
+        if k not in ("metrics", "verdicts", "defaults"):
+            raise ConfigError(f"unknown section [{k}]; known: metrics, verdicts, defaults",
+                              path=source, key=k)
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, Mapping):
+        raise ConfigError("must be a table", path=source, key="defaults")
+    for k in defaults:
+        if k not in ("direction", "abs", "rel"):
+            raise ConfigError(f"unknown key {k!r}; known: direction, abs, rel", path=source,
+                              key=f"defaults.{k}")
+    mets = data.get("metrics", {})
+    if not isinstance(mets, Mapping):
+        raise ConfigError('must be a table of [metrics."dotted.key"] tables', path=source,
+                          key="metrics")
+    out = []
+    for name, spec in mets.items():
+        key = f'metrics."{name}"'
+        if not isinstance(spec, Mapping):
+            raise ConfigError("must be a table with direction / abs / rel", path=source, key=key)
+        for k in spec:
+            if k not in ("direction", "abs", "rel"):
+                raise ConfigError(f"unknown key {k!r}; known: direction, abs, rel",
+                                  path=source, key=f"{key}.{k}")
+        merged = {**defaults, **spec}
+        d = merged.get("direction", "both")
+        if d not in DIRECTIONS:
+            raise ConfigError(f"= {d!r} is not allowed; allowed: {', '.join(DIRECTIONS)}",
+                              path=source, key=f"{key}.direction")
+        out.append(Tolerance(str(name), d, _num_or_none(merged.get("abs"), f"{key}.abs", source),
+                             _num_or_none(merged.get("rel"), f"{key}.rel", source)))
+    ver = data.get("verdicts", {})
+    if not isinstance(ver, Mapping):
+        raise ConfigError("must be a table", path=source, key="verdicts")
+    for k in ver:
+        if k not in ("no_new_failures", "names"):
+            raise ConfigError(f"unknown key {k!r}; known: no_new_failures, names", path=source,
+                              key=f"verdicts.{k}")
+    nnf = ver.get("no_new_failures", False)
+    if not isinstance(nnf, bool):
+        raise ConfigError("must be true or false", path=source, key="verdicts.no_new_failures")
+    names = ver.get("names", [*VERDICTS, "overall"])
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        raise ConfigError("must be a list of verdict names", path=source, key="verdicts.names")
+    if not out and not nnf:
+        raise ConfigError("checks nothing: add [metrics.\"...\"] tables or "
+                          "[verdicts] no_new_failures = true", path=source)
+    return Tolerances(tuple(out), nnf, tuple(names), source)
+
+
+def load_tolerances(path: str | Path) -> Tolerances:
+    """Read a tolerance TOML file."""
+    return parse_tolerances(read_toml(path), str(path))
+
+
+# ---------------------------------------------------------------------------------------------
+# results folders
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One stored run: its key, status and summary (None when the run failed)."""
+
+    key: Key
+    log: str
+    status: str
+    reason: str | None
+    summary: dict[str, Any] | None
+
+
+def _read_summary(p: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise QuadlogError("summary.json listed but missing", path=p) from None
+    except (OSError, ValueError) as err:
+        raise QuadlogError(f"unreadable summary.json: {err}", path=p) from None
+    if not isinstance(data, dict):
+        raise QuadlogError("summary.json is not a JSON object", path=p)
+    return data
+
+
+def load_results(path: str | Path) -> dict[Key, Entry]:
+    """Entries of a batch output folder (index.json) or a baseline (manifest.json)."""
+    d = Path(path)
+    if not d.is_dir():
+        raise UsageError("is not a folder (expected a batch output or a baseline)", path=d)
+    if (d / "manifest.json").is_file():
+        try:
+            man = json.loads((d / "manifest.json").read_text())
+        except (OSError, ValueError) as err:
+            raise QuadlogError(f"unreadable manifest.json: {err}", path=d) from None
+        if not isinstance(man, dict) or man.get("schema") != BASELINE_SCHEMA:
+            raise QuadlogError(f"manifest.json is not a quadlog baseline ({BASELINE_SCHEMA})",
+                               path=d)
+        rows = man.get("entries", [])
+    elif (d / "index.json").is_file():
+        rows = read_index(d)["rows"]
+    else:
+        raise UsageError("has neither index.json (batch output) nor manifest.json (baseline)",
+                         path=d)
+    out: dict[Key, Entry] = {}
+    for r in rows:
+        key = (str(r.get("log_id") or r["log"]), str(r["variant"]), str(r["state_source"]))
+        summ = None
+        if r.get("status") == "ok" and r.get("summary"):
+            summ = _read_summary(d / r["summary"])
+        out[key] = Entry(key, str(r.get("log", key[0])), str(r.get("status")), r.get("reason"),
+                         summ)
+    return out
+
+
+def update_baseline(results_dir: str | Path, baseline_dir: str | Path, *,
+                    variants: Sequence[str] | None = None,
+                    allow_failed: bool = False) -> dict[str, Any]:
+    """Write a baseline on purpose: copy the summaries of ``results_dir`` and a manifest.
+
+    Failed runs are not copied; they make this an error unless ``allow_failed`` (a baseline with
+    holes is rarely what one wants). An existing baseline at ``baseline_dir`` is replaced; any
+    other non-empty folder is refused.
+    """
+    src = Path(results_dir)
+    dst = Path(baseline_dir)
+    entries = load_results(src)
+    if variants:
+        have = {k[1] for k in entries}
+        for v in variants:
+            if v not in have:
+                raise UsageError(f"no variant {v!r} in {src} (variants: {', '.join(sorted(have))})")
+        entries = {k: e for k, e in entries.items() if k[1] in set(variants)}
+    failed = [e for e in entries.values() if e.summary is None]
+    if failed and not allow_failed:
+        raise UsageError(f"{len(failed)} run(s) have no result (first: {'/'.join(failed[0].key)}"
+                         f": {failed[0].reason}); rerun them or pass --allow-failed", path=src)
+    if not any(e.summary is not None for e in entries.values()):
+        raise UsageError("no successful runs to make a baseline from", path=src)
+    if dst.exists() and any(dst.iterdir()) and not (dst / "manifest.json").is_file():
+        raise UsageError("exists and is not a quadlog baseline; refusing to overwrite", path=dst)
+    if (dst / "runs").is_dir():
+        shutil.rmtree(dst / "runs")
+    dst.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for key in sorted(entries):
+        e = entries[key]
+        if e.summary is None:
+            continue
+        rel = Path("runs", *key, "summary.json")
+        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+        (dst / rel).write_text(json.dumps(e.summary, indent=1, sort_keys=True) + "\n")
+        rows.append({"log": e.log, "log_id": key[0], "variant": key[1], "state_source": key[2],
+                     "status": "ok", "reason": None, "summary": rel.as_posix(),
+                     "config_hash": e.summary.get("config_hash"),
+                     "quadlog_version": e.summary.get("quadlog_version")})
+    man = {"schema": BASELINE_SCHEMA, "created_utc": datetime.now(UTC).isoformat(),
+           "quadlog_version": __version__, "source": str(src.resolve()), "entries": rows}
+    (dst / "manifest.json").write_text(json.dumps(man, indent=1) + "\n")
+    return man
+
+
+# ---------------------------------------------------------------------------------------------
+# comparison
+
+
+@dataclass(frozen=True)
+class Check:
+    """One log x metric comparison."""
+
+    key: Key  # the candidate's key
+    metric: str
+    status: str  # "pass" | "fail" | "n/a"
+    baseline: Any = None
+    candidate: Any = None
+    delta: float | None = None  # candidate - baseline
+    allowed: float | None = None
+    direction: str = ""
+    detail: str = ""
+
+    @property
+    def rel_delta(self) -> float | None:
+        if self.delta is None or not isinstance(self.baseline, (int, float)) or not self.baseline:
+            return None
+        return self.delta / abs(float(self.baseline))
+
+
+@dataclass
+class Comparison:
+    """All checks of a regress run, plus notes (unmatched entries)."""
+
+    checks: list[Check] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def failures(self) -> list[Check]:
+        return [c for c in self.checks if c.status == "fail"]
+
+    @property
+    def passed(self) -> bool:
+        return not self.failures
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _expand(metric: str, base: Any, cand: Any) -> list[tuple[str, Any, Any]]:
+    """A list-valued metric (torque per axis) becomes one check per element."""
+    if isinstance(base, list) or isinstance(cand, list):
+        n = max(len(base) if isinstance(base, list) else 0,
+                len(cand) if isinstance(cand, list) else 0)
+        return [(f"{metric}[{i}]",
+                 base[i] if isinstance(base, list) and i < len(base) else None,
+                 cand[i] if isinstance(cand, list) and i < len(cand) else None)
+                for i in range(n)]
+    return [(metric, base, cand)]
+
+
+def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance) -> Check:
+    """Compare one value against its tolerance (see the module docstring for the rule)."""
+    d = tol.direction
+    if base is None and cand is None:
+        return Check(key, metric, "n/a", None, None, direction=d,
+                     detail="null in both (not computable for this log)")
+    if base is None:
+        return Check(key, metric, "pass", None, cand, direction=d,
+                     detail="new: null in the baseline")
+    if cand is None:
+        return Check(key, metric, "fail", base, None, direction=d,
+                     detail="null in the candidate but not in the baseline")
+    if not (_is_num(base) and _is_num(cand)) or d == "equal":
+        ok = base == cand
+        return Check(key, metric, "pass" if ok else "fail", base, cand, direction=d,
+                     detail="equal" if ok else f"changed from {base!r} to {cand!r}")
+    b, c = float(base), float(cand)
+    delta = c - b
+    allowed = tol.allowed(b)
+    if d == "higher_is_better":
+        worse = -delta
+    elif d == "lower_is_better":
+        worse = delta
+    else:
+        worse = abs(delta)
+    ok = worse <= allowed
+    if ok:
+        detail = "unchanged" if delta == 0 else ("improved" if worse < 0 else "within tolerance")
+    else:
+        word = {"higher_is_better": "decreased", "lower_is_better": "increased"}.get(d, "changed")
+        detail = f"{word} by {abs(delta):.6g} (allowed {allowed:.6g})"
+    return Check(key, metric, "pass" if ok else "fail", b, c, delta, allowed, d, detail)
+
+
+def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: Tolerances, *,
+            baseline_variant: str | None = None) -> Comparison:
+    """Compare every candidate entry with its baseline entry.
+
+    A candidate run that failed, or a baseline entry without a candidate, is a failure of every
+    checked metric (a regression is also "this log no longer replays").
+    """
+    comp = Comparison()
+    pairs: list[tuple[Key, Entry | None, Entry | None]] = []
+    if baseline_variant is None:
+        for k in sorted(set(baseline) | set(candidate)):
+            pairs.append((k, baseline.get(k), candidate.get(k)))
+    else:
+        base_by = {(k[0], k[2]): e for k, e in baseline.items() if k[1] == baseline_variant}
+        if not base_by:
+            raise UsageError(f"the baseline has no runs of variant {baseline_variant!r}")
+        seen = set()
+        for k in sorted(candidate):
+            b = base_by.get((k[0], k[2]))
+            seen.add((k[0], k[2]))
+            pairs.append((k, b, candidate[k]))
+        for lk, e in sorted(base_by.items()):
+            if lk not in seen:
+                pairs.append(((lk[0], baseline_variant, lk[1]), e, None))
+    if not pairs:
+        raise UsageError("nothing to compare: both result sets are empty")
+
+    for k, b, c in pairs:
+        label = "/".join(k)
+        if b is None:
+            comp.notes.append(f"{label}: not in the baseline (not checked)")
+            continue
+        if b.summary is None:
+            comp.notes.append(f"{label}: the baseline run failed ({b.reason}); not checked")
+            continue
+        if c is None or c.summary is None:
+            why = ("missing from the candidate" if c is None
+                   else f"the candidate run failed: {c.reason}")
+            for t in tol.metrics:
+                comp.checks.append(Check(k, t.metric, "fail", get_dotted(b.summary, t.metric),
+                                         None, direction=t.direction, detail=why))
+            if not tol.metrics:
+                comp.checks.append(Check(k, "run", "fail", detail=why))
+            continue
+        for t in tol.metrics:
+            bv, cv = get_dotted(b.summary, t.metric), get_dotted(c.summary, t.metric)
+            for name, x, y in _expand(t.metric, bv, cv):
+                comp.checks.append(compare_value(k, name, x, y, t))
+        if tol.no_new_failures:
+            for v in tol.verdict_names:
+                bs, cs = verdict_status(b.summary, v), verdict_status(c.summary, v)
+                status = "fail" if (bs == "pass" and cs == "fail") else (
+                    "n/a" if bs is None and cs is None else "pass")
+                detail = f"{bs} -> {cs}" if bs != cs else str(bs)
+                comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs, direction="verdict",
+                                         detail=detail))
+    return comp
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None) -> None:
+    """A rich table of what changed (and every failure); ``show_all`` lists unchanged ones too."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    con = console or Console()
+    rows = [c for c in comp.checks
+            if show_all or c.status == "fail" or (c.delta not in (None, 0.0))
+            or (c.delta is None and c.baseline != c.candidate)]
+    n_fail = len(comp.failures)
+    table = Table(title=f"quadlog regress: {len(comp.checks)} checks, {n_fail} regression(s)",
+                  show_lines=False)
+    for col, just in (("run", "left"), ("metric", "left"), ("baseline", "right"),
+                      ("candidate", "right"), ("change", "right"), ("change %", "right"),
+                      ("allowed", "right"), ("result", "left")):
+        table.add_column(col, justify=just)  # type: ignore[arg-type]
+    for c in rows:
+        rd = c.rel_delta
+        style = {"fail": "bold red", "pass": "green", "n/a": "dim"}[c.status]
+        table.add_row(escape("/".join(c.key)), escape(c.metric), escape(_fmt(c.baseline)),
+                      escape(_fmt(c.candidate)),
+                      f"{c.delta:+.6g}" if c.delta is not None else "-",
+                      f"{100 * rd:+.3g}%" if rd is not None else "-",
+                      _fmt(c.allowed), f"[{style}]{c.status}[/] {escape(c.detail)}")
+    if rows:
+        con.print(table)
+    else:
+        con.print(f"quadlog regress: {len(comp.checks)} checks, no changes")
+    for n in comp.notes:
+        con.print(f"[yellow]note:[/] {escape(n)}")
+
+
+def write_junit(comp: Comparison, path: str | Path, *, name: str = "quadlog regress") -> Path:
+    """JUnit XML: one testcase per log x metric (classname = the run, name = the metric)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    n_fail = len(comp.failures)
+    n_skip = sum(1 for c in comp.checks if c.status == "n/a")
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f"<testsuites name={quoteattr(name)} tests=\"{len(comp.checks)}\" "
+             f"failures=\"{n_fail}\">",
+             f"  <testsuite name={quoteattr(name)} tests=\"{len(comp.checks)}\" "
+             f"failures=\"{n_fail}\" errors=\"0\" skipped=\"{n_skip}\">"]
+    for c in comp.checks:
+        cls = ".".join(k.replace(".", "_") for k in c.key)
+        head = f"    <testcase classname={quoteattr(cls)} name={quoteattr(c.metric)} time=\"0\""
+        msg = (f"{c.metric}: baseline {_fmt(c.baseline)}, candidate {_fmt(c.candidate)}; "
+               f"{c.detail}")
+        if c.status == "fail":
+            lines += [head + ">", f"      <failure message={quoteattr(msg)} type=\"regression\"/>",
+                      "    </testcase>"]
+        elif c.status == "n/a":
+            lines += [head + ">", f"      <skipped message={quoteattr(c.detail)}/>",
+                      "    </testcase>"]
+        else:
+            lines.append(head + "/>")
+    lines += ["  </testsuite>", "</testsuites>", ""]
+    p.write_text("\n".join(lines), encoding="utf-8")
+    return p
+
+
+def failure_message(comp: Comparison) -> str:
+    """One line for CheckFailed: how many regressions and the first few metrics they are in."""
+    f = comp.failures
+    first = "; ".join(f"{c.metric} on {'/'.join(c.key)} ({c.detail})" for c in f[:3])
+    more = f" and {len(f) - 3} more" if len(f) > 3 else ""
+    return f"{len(f)} regression(s): {first}{more}"

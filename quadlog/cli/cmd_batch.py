@@ -1,0 +1,204 @@
+"""`quadlog batch`, `quadlog regress` and `quadlog baseline update` (issue 7; docs/batch.md)."""
+# ruff: noqa: B008  (typer declares options as call defaults)
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from quadlog.errors import EXIT_OK
+
+_SOURCES_HELP = "State source(s): auto, vision, detections, logged, mocap (repeatable)."
+
+
+def _is_pipeline(p: str) -> bool:
+    return p.endswith(".toml")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("batch")
+    def batch(
+        inputs: list[str] = typer.Argument(..., metavar="PIPELINE.toml | LOG...",
+                                           help="A pipeline file, or logs (globs allowed)."),
+        config: Path | None = typer.Option(None, "--config", "-c",
+                                           help="Base config TOML (ad hoc logs only)."),
+        out: Path | None = typer.Option(None, "--out", "-o",
+                                        help="Output folder (default: the pipeline's "
+                                             "outputs.dir, or reports/batch)."),
+        workers: int | None = typer.Option(None, "--workers", "-j", min=0,
+                                           help="Local worker processes (0: one per core)."),
+        scheduler: str | None = typer.Option(None, "--scheduler",
+                                             help="Run on an existing Dask cluster, "
+                                                  "e.g. tcp://host:8786."),
+        force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
+        state_source: list[str] | None = typer.Option(None, "--state-source", "-s",
+                                                      help=_SOURCES_HELP),
+        variant: list[str] | None = typer.Option(None, "--variant",
+                                                 help="Only these pipeline variants."),
+        profile: str | None = typer.Option(None, "--profile", help="Topic profile."),
+        rate: float | None = typer.Option(None, "--rate", min=0.0,
+                                          help="Fixed replay rate [Hz] for logs without "
+                                               "commands."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    ) -> int:
+        """Replay many logs x config variants in parallel and write index.html/json/csv.
+
+        Exit 0 when every run succeeded, 2 when some failed (they are in the index with their
+        reason; the others still ran).
+        """
+        from quadlog.batch import run_batch
+        from quadlog.errors import QuadlogError
+
+        res = run_batch(_pipeline_from(inputs, config, out, state_source, profile, rate),
+                        force=force, workers=workers, scheduler=scheduler, progress=not quiet,
+                        variants=variant or None)
+        _print_batch(res)
+        if res.n_failed:
+            first = next(r for r in res.results if r.status != "ok")
+            raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
+                               f"(see {res.index_paths['html']}); first: {first.task_id}: "
+                               f"{first.reason}")
+        return EXIT_OK
+
+    @app.command("regress")
+    def regress(
+        inputs: list[str] = typer.Argument(..., metavar="BASELINE_DIR CANDIDATE_DIR | "
+                                                        "PIPELINE.toml",
+                                           help="Two results folders, or a pipeline to replay "
+                                                "now (with --baseline)."),
+        baseline: Path | None = typer.Option(None, "--baseline", "-b",
+                                             help="Baseline folder (with a PIPELINE.toml)."),
+        tolerances: Path | None = typer.Option(None, "--tolerances", "-t",
+                                               help="Tolerance TOML (default: the pipeline's "
+                                                    "[regress] tolerances)."),
+        baseline_variant: str | None = typer.Option(
+            None, "--baseline-variant",
+            help="Compare every candidate variant with this baseline variant."),
+        junit: Path | None = typer.Option(None, "--junit", help="Write JUnit XML here."),
+        show_all: bool = typer.Option(False, "--all", help="List unchanged metrics too."),
+        out: Path | None = typer.Option(None, "--out", "-o", help="Candidate output folder "
+                                                                  "(pipeline mode)."),
+        workers: int | None = typer.Option(None, "--workers", "-j", min=0),
+        scheduler: str | None = typer.Option(None, "--scheduler"),
+        force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    ) -> int:
+        """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
+        from quadlog.batch import load_pipeline, run_batch
+        from quadlog.batch.regress import (
+            compare,
+            failure_message,
+            load_results,
+            load_tolerances,
+            print_table,
+            write_junit,
+        )
+        from quadlog.errors import CheckFailed, UsageError
+
+        pipe = None
+        if len(inputs) == 1 and _is_pipeline(inputs[0]):
+            pipe = load_pipeline(inputs[0])
+            base_dir = baseline or pipe.baseline
+            if base_dir is None:
+                raise UsageError("regress PIPELINE.toml needs --baseline DIR (or [regress] "
+                                 "baseline in the pipeline)")
+            tol_path = tolerances or pipe.tolerances
+            bvar = baseline_variant or pipe.baseline_variant
+        elif len(inputs) == 2 and not any(_is_pipeline(i) for i in inputs):
+            if baseline is not None:
+                raise UsageError("give either BASELINE_DIR CANDIDATE_DIR or --baseline DIR "
+                                 "PIPELINE.toml, not both")
+            base_dir = Path(inputs[0])
+            tol_path = tolerances
+            bvar = baseline_variant
+        else:
+            raise UsageError("usage: quadlog regress BASELINE_DIR CANDIDATE_DIR, or "
+                             "quadlog regress --baseline DIR PIPELINE.toml")
+        if tol_path is None:
+            raise UsageError("no tolerances: pass --tolerances FILE (format: docs/batch.md)")
+        tol = load_tolerances(tol_path)
+        base = load_results(base_dir)  # bad baseline: fail before replaying anything
+        if pipe is not None:
+            res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
+                            progress=not quiet, out_dir=out)
+            _print_batch(res)
+            cand = load_results(res.out_dir)
+        else:
+            cand = load_results(Path(inputs[1]))
+        comp = compare(base, cand, tol, baseline_variant=bvar)
+        print_table(comp, show_all=show_all)
+        if junit is not None:
+            write_junit(comp, junit)
+            typer.echo(f"JUnit XML: {junit}")
+        if not comp.passed:
+            raise CheckFailed(failure_message(comp))
+        typer.echo(f"regress: pass ({len(comp.checks)} checks)")
+        return EXIT_OK
+
+    base_app = typer.Typer(help="Manage regression baselines (written only on purpose).",
+                           no_args_is_help=True)
+
+    @base_app.command("update")
+    def update(
+        results: Path = typer.Argument(..., help="A batch output folder (with index.json)."),
+        baseline: Path = typer.Argument(..., help="The baseline folder to (re)write."),
+        variant: list[str] | None = typer.Option(None, "--variant",
+                                                 help="Only these variants."),
+        allow_failed: bool = typer.Option(False, "--allow-failed",
+                                          help="Write the baseline even if some runs failed."),
+    ) -> int:
+        """Copy the summaries of RESULTS into BASELINE with a manifest.json."""
+        from quadlog.batch.regress import update_baseline
+
+        man = update_baseline(results, baseline, variants=variant or None,
+                              allow_failed=allow_failed)
+        typer.echo(f"baseline {baseline}: {len(man['entries'])} runs from {results}")
+        return EXIT_OK
+
+    app.add_typer(base_app, name="baseline")
+
+
+def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
+                   state_source: list[str] | None, profile: str | None, rate: float | None):
+    """A pipeline file (with command-line overrides) or an ad hoc pipeline over logs."""
+    from dataclasses import replace
+
+    from quadlog.batch import adhoc_pipeline, load_pipeline
+    from quadlog.batch.pipeline import _state_sources
+    from quadlog.errors import UsageError
+
+    if len(inputs) == 1 and _is_pipeline(inputs[0]):
+        pipe = load_pipeline(inputs[0])
+        if config is not None:
+            raise UsageError("--config is for ad hoc logs; a pipeline names its config")
+        changes: dict = {}
+        if out is not None:
+            changes["out_dir"] = out
+        if state_source:
+            changes["state_sources"] = _state_sources(state_source, "--state-source",
+                                                      "<command line>")
+        if profile is not None:
+            changes["profile"] = profile
+        if rate is not None:
+            changes["rate_hz"] = rate or None
+        return replace(pipe, **changes) if changes else pipe
+    if any(_is_pipeline(i) for i in inputs):
+        raise UsageError("give one PIPELINE.toml, or logs; not both")
+    return adhoc_pipeline(inputs, config=config, out_dir=out,
+                          state_sources=state_source or ("auto",), profile=profile or "auto",
+                          rate_hz=rate or None)
+
+
+def _print_batch(res) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+
+    con = Console()
+    n = len(res.results)
+    con.print(f"batch: {n} runs, {n - res.n_failed} ok ({res.n_cached} up to date), "
+              f"{res.n_failed} failed, {res.elapsed_s:.1f} s -> {res.index_paths['html']}")
+    for r in res.results:
+        if r.status != "ok":
+            con.print(f"  [red]failed[/] {escape(r.task_id)}: {escape(str(r.reason))}",
+                      highlight=False)
