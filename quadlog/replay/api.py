@@ -1,0 +1,615 @@
+"""``replay()``: the library entry behind ``quadlog replay`` (issue 6).
+
+    from quadlog.replay import replay
+    r = replay("flight.mcap", state_source="logged")
+    r.traces            # pandas DataFrame, one row per controller step (docs/INTERFACES.md)
+    r.summary.to_dict() # summary.json (schema "quadlog.summary/1")
+
+With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
+there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,
+the report) becomes a warning in the summary: partial results are always written.
+"""
+
+from __future__ import annotations
+
+import collections
+import datetime as _dt
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog.config import Config, config_hash, load_config, to_dict
+from quadlog.errors import MissingTopicError, UsageError
+from quadlog.replay import sources as src
+from quadlog.replay.loop import run_loop
+
+SCHEMA = "quadlog.summary/1"
+DEFAULT_RATE_HZ = 200.0
+#: centred window of the derivative that turns mocap s into e_v [s]
+MOCAP_DIFF_WINDOW_S = 0.05
+#: centred window of the eta_f reconstruction from mocap (7) [s]
+ETA_F_WINDOW_S = 0.2
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+
+
+@dataclass
+class Summary:
+    """summary.json as a dataclass; ``to_dict()`` gives the JSON document."""
+
+    log: dict[str, Any]
+    config: dict[str, Any]
+    config_hash: str
+    state_source: str
+    n_steps: int
+    rate_hz: float | None
+    commands: dict[str, Any]
+    safety: dict[str, Any]
+    observer: dict[str, Any]
+    tracking: dict[str, Any]
+    verdicts: dict[str, Any]
+    skipped: dict[str, int]
+    warnings: list[str]
+    schema: str = SCHEMA
+    quadlog_version: str = ""
+    created_utc: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
+                 "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
+                 "tracking", "verdicts", "skipped", "warnings"]
+        return _jsonable({k: d[k] for k in order})
+
+
+@dataclass
+class ReplayResult:
+    summary: Summary
+    traces: pd.DataFrame
+    out_dir: Path | None = None
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def _jsonable(x: Any) -> Any:
+    """Plain JSON types; NaN/inf -> None (summary.json is strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _resolve_config(config: Config | str | Path | None) -> Config:
+    if isinstance(config, Config):
+        return config
+    return load_config(config)
+
+
+def available_sources(roles: dict[str, str]) -> list[str]:
+    """State sources the log's roles allow, in the order ``auto`` prefers them."""
+    out = []
+    if "image" in roles or "image_compressed" in roles:
+        out.append("vision")
+    if "relative_state" in roles:
+        out.append("logged")
+    if "tag_pose" in roles:
+        out.append("detections")
+    if "mocap_vehicle" in roles and "mocap_target" in roles:
+        out.append("mocap")
+    return out
+
+
+def choose_source(requested: str, roles: dict[str, str], log_path: str) -> str:
+    """Resolve ``auto`` and check the requested source against the log's topics."""
+    avail = available_sources(roles)
+    if requested in ("auto", "", None):
+        if not avail:
+            raise MissingTopicError(
+                "no state source: the log has no images, /estimator/relative_state, "
+                "/vision/tag_pose or mocap of both vehicle and target", path=log_path)
+        return avail[0]
+    if requested not in src.SOURCES:
+        raise UsageError(f"unknown state source {requested!r}; choose one of "
+                         + ", ".join(src.SOURCES))
+    if requested not in avail:
+        need = {"vision": "camera images (/camera/image_raw or .../compressed)",
+                "logged": "the onboard estimate /estimator/relative_state",
+                "detections": "tag poses /vision/tag_pose",
+                "mocap": "mocap poses of both vehicle and target"}[requested]
+        have = ", ".join(avail) if avail else "none"
+        raise MissingTopicError(f"state source {requested!r} needs {need}, which the log does "
+                                f"not have; available state sources: {have}", path=log_path)
+    return requested
+
+
+def _stamps(stream: Any, which: str) -> np.ndarray:
+    return np.asarray(stream.log_ns if which == "log" else stream.stamp_ns, dtype=np.int64)
+
+
+def _interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (N, k) samples to t_ns; NaN outside the sampled span."""
+    tx = (x_ns - base) * 1e-9
+    tq = (t_ns - base) * 1e-9
+    out = np.stack([np.interp(tq, tx, x[:, i]) for i in range(x.shape[1])], axis=1)
+    outside = (tq < tx[0]) | (tq > tx[-1])
+    out[outside] = np.nan
+    return out
+
+
+def _log_size(path: Path) -> int | None:
+    try:
+        if path.is_dir():
+            return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        return path.stat().st_size
+    except OSError:
+        return None
+
+
+def _log_name(path: Path) -> str:
+    name = path.name
+    for ext in (".mcap", ".bag", ".db3"):
+        if name.endswith(ext):
+            return name[: -len(ext)]
+    return name
+
+
+# ---------------------------------------------------------------------------------------------
+# the replay
+
+
+def replay(log_path: str | Path, config: Config | str | Path | None = None,
+           state_source: str = "auto", out_dir: str | Path | None = None,
+           profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
+           *, report: bool = True, overlay: bool = True, stack_factory: Any = None,
+           log: Any = None) -> ReplayResult:
+    """Replay a log through the ControllerStack and compute the summary figures.
+
+    Args:
+        log_path: the log (MCAP, ROS1 .bag, rosbag2 folder).
+        config: a Config, a TOML path, or None for the defaults.
+        state_source: "auto" | "vision" | "detections" | "logged" | "mocap" ("auto": the
+            config's [replay] state_source, then vision when images exist, else logged,
+            detections, mocap).
+        out_dir: where to write summary.json, traces.parquet, replay.mcap, report.html; None
+            writes nothing.
+        profile: topic profile for the reader.
+        rate_hz: fixed replay rate [Hz] for logs without commands (default cfg.replay.rate_hz,
+            0 meaning 200 Hz). Ignored, with a warning, when the log has commands.
+        progress: show a rich progress bar on stderr.
+        report, overlay: write report.html / replay.mcap (when out_dir is given).
+        stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
+
+    Raises:
+        MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
+        LogReadError: the log cannot be read (exit 2).
+    """
+    cfg = _resolve_config(config)
+    log_path = Path(log_path)
+    own_log = log is None
+    if own_log:
+        from quadlog.bagio import open_log
+
+        log = open_log(str(log_path), profile=profile, topics=cfg.topics)
+    try:
+        return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
+                            report, overlay, stack_factory)
+    finally:
+        if own_log:
+            log.close()
+
+
+def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
+                 out_dir: str | Path | None, rate_hz: float | None, progress: bool,
+                 report: bool, overlay: bool, stack_factory: Any) -> ReplayResult:
+    warnings: list[str] = list(getattr(log, "warnings", []) or [])
+    skipped: collections.Counter = collections.Counter()
+    roles = dict(log.roles)
+    which = cfg.replay.stamps
+    requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
+    source_name = choose_source(requested, roles, str(log_path))
+    if "imu" not in roles:
+        raise MissingTopicError("replay needs the IMU (/imu/data) for attitude and body rates; "
+                                "the log has none", path=str(log_path))
+
+    imu = log.read("imu", stamps=which)
+    imu_ns, imu_R, imu_w, ooo = src.sorted_stream(_stamps(imu, which), imu.R, imu.omega)
+    if imu_ns.size == 0:
+        raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
+    skipped["imu_out_of_order"] += ooo
+
+    # ---- the step grid: the command stamps, or a fixed rate
+    cmd = None
+    f_log = tau_log = grid_log = None
+    if "command" in roles:
+        cmd = log.read("command", stamps=which)
+        if len(cmd.stamp_ns) == 0:
+            cmd = None
+    if cmd is not None:
+        c_ns, c_f, c_tau, c_log, ooo = src.sorted_stream(_stamps(cmd, which), cmd.f, cmd.tau,
+                                                         np.asarray(cmd.log_ns, dtype=np.int64))
+        skipped["command_out_of_order"] += ooo
+        keep = np.concatenate([[True], np.diff(c_ns) > 0])
+        skipped["duplicate_stamps"] += int((~keep).sum())
+        grid, f_log, tau_log, grid_log = c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]
+        nan_cmd = int(np.sum(~(np.isfinite(f_log) & np.all(np.isfinite(tau_log), axis=1))))
+        if nan_cmd:
+            skipped["nan_commands"] += nan_cmd
+            warnings.append(f"{nan_cmd} logged commands are NaN: left out of the comparison")
+        if rate_hz:
+            warnings.append(f"--rate {rate_hz:g} ignored: the log has commands, the replay runs "
+                            "on their stamps")
+        rate_used = None
+    else:
+        rate_used = float(rate_hz or cfg.replay.rate_hz or DEFAULT_RATE_HZ)
+        warnings.append("the log has no commands (/controller/command): no command comparison; "
+                        f"replayed at a fixed {rate_used:g} Hz")
+        period = int(round(1e9 / rate_used))
+        start = int(imu_ns[0])
+        end = int(imu_ns[-1])
+        grid = np.arange(start, end + 1, period, dtype=np.int64)
+        grid_log = grid
+
+    # ---- the state source
+    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, grid, warnings)
+    StackCls = stack_factory
+    if StackCls is None:
+        from quadlog.controllers.stack import ControllerStack as StackCls
+    stack = StackCls(cfg)
+
+    default_dt = 1.0 / (rate_used or DEFAULT_RATE_HZ)
+    bar = _progress_bar(len(grid), source_name) if progress else None
+    try:
+        res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
+                       default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
+                       tau_log=tau_log, progress=bar[1] if bar else None)
+    finally:
+        if bar:
+            bar[0].stop()
+        source.close()
+    skipped.update(res.skipped)
+    skipped["source_out_of_order"] += int(getattr(source, "out_of_order", 0))
+    warnings.extend(getattr(source, "warnings", []))
+    warnings.extend(_dedupe_jump_warnings(res.warnings))
+    if res.error:
+        warnings.append(f"{res.error}; the results below cover the steps computed before it")
+    for key, why in (("no_imu_yet", "before the first IMU sample"),
+                     ("no_state_yet", f"before the first {source_name} state estimate"),
+                     ("nan_steps", "with non-finite inputs (NaN/inf in s, e_v, R or Omega)")):
+        if skipped.get(key):
+            warnings.append(f"{skipped[key]} steps skipped {why}")
+
+    traces = pd.DataFrame.from_records(res.rows) if res.rows else pd.DataFrame(
+        {"stamp_ns": pd.Series(dtype="int64"), "t_s": pd.Series(dtype=float)})
+    if not res.rows:
+        warnings.append("no step could be replayed")
+    fig_errors: list[str] = []
+    try:
+        eta_src = _add_truth(traces, log, roles, cfg, which, warnings)
+    except Exception as err:  # noqa: BLE001
+        eta_src = None
+        fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
+    summary = _summarise(traces, log, log_path, cfg, source_name, source, f_log is not None,
+                         rate_used, eta_src, skipped, warnings + fig_errors)
+    result = ReplayResult(summary=summary, traces=traces)
+    if out_dir is not None:
+        _write_outputs(result, Path(out_dir), report, overlay)
+    if res.interrupted:
+        raise KeyboardInterrupt
+    return result
+
+
+def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:
+    if len(ws) <= keep:
+        return ws
+    return ws[:keep] + [f"... and {len(ws) - keep} more time jumps"]
+
+
+def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    p = Progress(TextColumn(f"replay ({source})"), BarColumn(),
+                 TextColumn("{task.completed}/{task.total} steps"), TimeRemainingColumn(),
+                 transient=True)
+    task = p.add_task("replay", total=total)
+    p.start()
+    return p, lambda k: p.update(task, completed=k)
+
+
+def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
+                 imu_R: np.ndarray, grid: np.ndarray, warnings: list[str]) -> Any:
+    stale = cfg.kalman.stale_after_s
+    R_C_B = np.array(cfg.camera.R_C_B, dtype=float)
+    t_C_B = np.array(cfg.camera.t_C_B, dtype=float)
+    base = int(grid[0]) if grid.size else int(imu_ns[0])
+    if name == "logged":
+        rs = log.read("relative_state", stamps=which)
+        return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
+    if name == "mocap":
+        pv = log.read("mocap_vehicle", stamps=which)
+        pt = log.read("mocap_target", stamps=which)
+        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
+                                        MOCAP_DIFF_WINDOW_S)
+        return src.ZohSource("mocap", ns, s, e_v, stale)
+    velocity = None
+    if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
+        rv = log.read("relative_velocity", stamps=which)
+        velocity = src.velocity_measurements(_stamps(rv, which), rv.v)
+    if name == "detections":
+        tp = log.read("tag_pose", stamps=which)
+        meas = src.tag_pose_measurements(_stamps(tp, which), tp.p, imu_ns, imu_R, R_C_B, t_C_B)
+        warnings.append("detection rate and dropouts need the images (state source vision)")
+        closer = None
+    else:  # vision
+        camera = log.camera_model(cfg.camera)
+        workers = src.default_workers(cfg.vision)
+        frames = log.iter_images()
+        if which == "log":
+            frames = (_restamp(fr) for fr in frames)
+        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=workers)
+        meas = src.vision_measurements(pipe, cfg.vision.target_id, imu_ns, imu_R, R_C_B, t_C_B)
+        closer = pipe.close
+    if velocity is not None:
+        meas = src.merge_by_stamp(meas, velocity)
+    return src.KalmanSource(name, meas, cfg.kalman, base, cfg.kalman.fuse_velocity, closer)
+
+
+@dataclass
+class _Frame:
+    stamp_ns: int
+    log_ns: int
+    gray: np.ndarray
+
+
+def _restamp(fr: Any) -> _Frame:
+    return _Frame(int(fr.log_ns), int(fr.log_ns), fr.gray)
+
+
+def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,
+               warnings: list[str]) -> str | None:
+    """Truth columns (docs/INTERFACES.md "Traces"); returns the eta_f source or None."""
+    n = len(tr)
+    nan3 = np.full((n, 3), np.nan)
+    gamma = cfg.controller.gamma
+    if n:
+        s_est = tr[["s_x", "s_y", "s_z"]].to_numpy()
+        tr["clearance_m"] = np.abs(s_est[:, 2]) - gamma
+    else:
+        tr["clearance_m"] = np.array([], dtype=float)
+    t_ns = tr["stamp_ns"].to_numpy(dtype=np.int64) if n else np.zeros(0, dtype=np.int64)
+    base = int(t_ns[0]) if n else 0
+    s_true = e_v_true = p_v = p_t = None
+    if n and "truth_vehicle" in roles and "truth_target" in roles:
+        tv = log.read("truth_vehicle", stamps=which)
+        tt = log.read("truth_target", stamps=which)
+        vns, vp, vv, _ = src.sorted_stream(_stamps(tv, which), tv.p, tv.v)
+        tns, tp, tvv, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v)
+        p_v, p_t = _interp(t_ns, base, vns, vp), _interp(t_ns, base, tns, tp)
+        s_true = p_v - p_t
+        e_v_true = _interp(t_ns, base, vns, vv) - _interp(t_ns, base, tns, tvv)
+    elif n and "mocap_vehicle" in roles and "mocap_target" in roles:
+        pv = log.read("mocap_vehicle", stamps=which)
+        pt = log.read("mocap_target", stamps=which)
+        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
+                                        MOCAP_DIFF_WINDOW_S)
+        s_true = _interp(t_ns, base, ns, s)
+        e_v_true = _interp(t_ns, base, ns, np.nan_to_num(e_v))
+        vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
+        tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
+        p_v, p_t = _interp(t_ns, base, vns, vp), _interp(t_ns, base, tns, tp)
+    elif n:
+        warnings.append("no mocap of both vehicle and target: truth figures (true clearance, "
+                        "vision error, true tracking error) are null")
+    for name, arr in (("s_true", s_true), ("e_v_true", e_v_true), ("p_vehicle", p_v),
+                      ("p_target", p_t)):
+        a = nan3 if arr is None else arr
+        for i, ax in enumerate("xyz"):
+            tr[f"{name}_{ax}"] = a[:, i] if n else np.array([], dtype=float)
+    tr["clearance_true_m"] = (np.abs(s_true[:, 2]) - gamma) if s_true is not None else (
+        np.full(n, np.nan))
+
+    eta_src = None
+    eta = None
+    if n and "truth_eta_f" in roles:
+        te = log.read("truth_eta_f", stamps=which)
+        ens, ev, _ = src.sorted_stream(_stamps(te, which), te.v)
+        # ZOH: the simulator logs eta_f at its own instants; the observer is compared at steps
+        idx = np.clip(np.searchsorted(ens, t_ns, side="right") - 1, 0, None)
+        eta = np.asarray(ev, dtype=float)[idx]
+        eta_src = "truth"
+    elif n and e_v_true is not None:
+        from quadlog.metrics.observer import reconstruct_eta_f
+
+        if "f_log" in tr:
+            f_app = tr["f_log"].to_numpy(dtype=float)
+        else:
+            f_app = tr["f"].to_numpy(dtype=float)
+            warnings.append("eta_f reconstructed with the recomputed thrust (the log has no "
+                            "applied commands)")
+        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy().reshape(-1, 3, 3)
+        t_s = tr["t_s"].to_numpy(dtype=float)
+        eta = reconstruct_eta_f(t_s, e_v_true, f_app, R, cfg.vehicle.m, cfg.vehicle.g,
+                                ETA_F_WINDOW_S)
+        eta_src = "mocap"
+    elif n:
+        warnings.append("no eta_f reference (neither /sim/eta_f nor mocap of both bodies): "
+                        "observer bound figures are null")
+    a = nan3 if eta is None else eta
+    for i, ax in enumerate("xyz"):
+        tr[f"eta_f_true_{ax}"] = a[:, i] if n else np.array([], dtype=float)
+    if n and eta is not None and "eta_hat_x" in tr:
+        eh = tr[["eta_hat_x", "eta_hat_y", "eta_hat_z"]].to_numpy(dtype=float)
+        tr["e_eta_norm"] = np.linalg.norm(eh - eta, axis=1)
+    else:
+        tr["e_eta_norm"] = np.full(n, np.nan)
+    return eta_src
+
+
+def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
+    cols = [f"{name}_{a}" for a in "xyz"]
+    if not all(c in tr for c in cols):
+        return None
+    return tr[cols].to_numpy(dtype=float)
+
+
+def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
+               source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
+               skipped: collections.Counter, warnings: list[str]) -> Summary:
+    from quadlog import __version__
+    from quadlog import metrics as M
+
+    n = len(tr)
+    t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
+    rc = cfg.replay
+
+    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
+        try:
+            return fn()
+        except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
+            warnings.append(f"{name} figures could not be computed: {type(err).__name__}: {err}")
+            return null
+
+    # commands
+    null_cmd = {"present": has_cmd, "n_compared": 0,
+                "thrust": dict.fromkeys(("rmse_N", "max_abs_N", "bias_N", "corr", "lag_s",
+                                         "first_divergence_s", "rel_rmse")),
+                "torque": {k: [None] * 3 for k in ("rmse_Nm", "max_abs_Nm", "bias_Nm", "corr",
+                                                   "lag_s", "first_divergence_s", "rel_rmse")}}
+
+    def commands() -> dict[str, Any]:
+        if not has_cmd or not n:
+            return null_cmd
+        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
+                               tr["f"].to_numpy(float), _col3(tr, "tau"),
+                               thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
+                               max_lag_s=rc.max_lag_s)
+        return {"present": True, **d}
+
+    null_safety = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
+                                     "min_clearance_true_m", "time_below_gamma_s",
+                                     "fraction_below_gamma", "time_below_gamma_true_s",
+                                     "cbf_active_fraction", "correction_max", "correction_mean",
+                                     "qp_slack_min", "qp_iter_max")}
+    null_safety.update(violations=[], qp_status_counts={})
+
+    def safety() -> dict[str, Any]:
+        if not n:
+            return null_safety
+        st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
+        d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
+        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
+                                _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
+                                tr["qp_status"].astype(str).tolist(),
+                                tr["qp_iter"].to_numpy(float)))
+        if not cfg.controller.cbf:
+            warnings.append("the CBF is off in this config: cbf_active_fraction is 0 by design")
+        return d
+
+    null_obs = M.observer_summary(np.zeros(0), np.zeros((0, 3)), None, np.zeros(0), np.zeros(0),
+                                  None)
+
+    def observer() -> dict[str, Any]:
+        if not n:
+            return null_obs
+        eta = _col3(tr, "eta_f_true") if eta_src else None
+        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
+                                  tr["M_b_tight"].to_numpy(float), eta_src)
+
+    null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
+                                  "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
+                                  "settling_time_s", "vision_rmse_m", "detection_rate",
+                                  "dropouts", "longest_dropout_s")}
+
+    def tracking() -> dict[str, Any]:
+        if not n:
+            return null_trk
+        s_true = _col3(tr, "s_true")
+        have_true = s_true is not None and np.isfinite(s_true).any()
+        e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
+        d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
+                               settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
+                               s_est=_col3(tr, "s") if have_true else None,
+                               s_true=s_true if have_true else None)
+        if source_name == "vision" and source.frame_stamps_ns:
+            ft = (np.asarray(source.frame_stamps_ns, dtype=np.int64) - int(tr["stamp_ns"].iloc[0]))
+            d.update(M.detection_stats(ft * 1e-9, np.asarray(source.frame_n_tags)))
+        else:
+            d.update(detection_rate=None, dropouts=None, longest_dropout_s=None)
+        return d
+
+    cmd_d = section("command", commands, null_cmd)
+    saf_d = section("safety", safety, null_safety)
+    obs_d = section("observer", observer, null_obs)
+    trk_d = section("tracking", tracking, null_trk)
+    body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d}
+    ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
+                                                thrust_tol_N=rc.thrust_tol_N,
+                                                torque_tol_Nm=rc.torque_tol_Nm,
+                                                settle_band_m=rc.settle_band_m), {})
+    dur = float(t[-1] - t[0]) if n > 1 else 0.0
+    rate = (n - 1) / dur if dur > 0 else rate_used
+    logd = {"path": str(log_path), "name": _log_name(log_path),
+            "format": getattr(log, "format", None),
+            "duration_s": getattr(log, "duration_s", None), "size_bytes": _log_size(log_path)}
+    return Summary(
+        log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
+        n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
+        verdicts=ver, skipped={k: int(v) for k, v in sorted(skipped.items()) if v},
+        warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
+        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+
+
+def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool) -> None:
+    """summary.json, traces.parquet, replay.mcap, report.html; failures become warnings."""
+    out.mkdir(parents=True, exist_ok=True)
+    result.out_dir = out
+    warnings = result.summary.warnings
+    tr = result.traces
+    p = out / "traces.parquet"
+    try:
+        tr.to_parquet(p, engine="pyarrow", index=False)
+        result.files["traces"] = p
+    except Exception as err:  # noqa: BLE001
+        warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
+    if overlay and len(tr):
+        p = out / "replay.mcap"
+        try:
+            from quadlog.bagio.overlay import write_overlay
+
+            log_ns = tr["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in tr else None
+            write_overlay(p, tr, log_ns)
+            result.files["overlay"] = p
+        except Exception as err:  # noqa: BLE001
+            warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
+    summary = result.summary.to_dict()
+    if report:
+        try:
+            from quadlog.report import write_report
+
+            result.files["report"] = Path(write_report(out, summary, tr))
+        except Exception as err:  # noqa: BLE001
+            warnings.append(f"report.html not written: {type(err).__name__}: {err}")
+            summary = result.summary.to_dict()
+    p = out / "summary.json"
+    p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    result.files["summary"] = p

@@ -1,0 +1,136 @@
+"""The replay loop: one ControllerStack step per grid stamp (issue 6 item 1).
+
+Per step k at stamp t_k (integer ns):
+- attitude R and body rates Omega from the IMU sample with the newest stamp <= t_k (ZOH,
+  LOG_FORMAT.md "Time");
+- s, e_v from the state source at t_k;
+- dt_k = t_{k+1} - t_k, the period this step's integrator update covers (ERRATA "Discretisation
+  for replay"); the last step reuses the previous dt;
+- t = seconds since the first replayed step (the controller's time origin; M_b counts from it).
+
+Steps whose inputs are not finite are skipped (counted, the controller is not stepped). A step
+followed by a gap longer than ``max_dt_s`` is a time jump: its integrator update uses the
+previous dt instead of integrating across the gap, and the controller is reset at the next step
+(so the observer bound M_b restarts with it). Both are reported. If a step raises, the loop stops
+and the rows computed so far are returned with the error, so that partial results are written.
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from quadlog.replay.sources import StateAt
+
+_R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
+
+
+@dataclass
+class LoopOutput:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    skipped: collections.Counter = field(default_factory=collections.Counter)
+    warnings: list[str] = field(default_factory=list)
+    error: str | None = None
+    interrupted: bool = False
+    t0_ns: int | None = None
+    n_grid: int = 0
+
+
+def _vec(row: dict[str, Any], name: str, v: np.ndarray) -> None:
+    row[f"{name}_x"] = float(v[0])
+    row[f"{name}_y"] = float(v[1])
+    row[f"{name}_z"] = float(v[2])
+
+
+def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_omega: np.ndarray,
+             source: Any, stack: Any, *, max_dt_s: float, default_dt_s: float,
+             grid_log_ns: np.ndarray | None = None, f_log: np.ndarray | None = None,
+             tau_log: np.ndarray | None = None,
+             progress: Callable[[int], None] | None = None) -> LoopOutput:
+    """Drive ``stack`` over ``grid_ns`` (sorted, unique int64 stamps). Returns the trace rows.
+
+    ``f_log`` (N,) and ``tau_log`` (N, 3) are the logged commands at the grid stamps (copied
+    into the rows as ``f_log``, ``tau_log_*``); ``grid_log_ns`` the log time of each grid
+    stamp's input (kept as ``log_ns`` for the overlay).
+    """
+    out = LoopOutput(n_grid=int(grid_ns.size))
+    n = int(grid_ns.size)
+    if n == 0:
+        return out
+    dts = np.empty(n)
+    if n > 1:
+        dts[:-1] = np.diff(grid_ns) * 1e-9
+        dts[-1] = dts[-2]
+    else:
+        dts[0] = default_dt_s
+    imu_idx = np.searchsorted(imu_ns, grid_ns, side="right") - 1
+    need_reset = True
+    last_dt = default_dt_s
+    k = 0
+    try:
+        for k in range(n):
+            if progress is not None and k % 256 == 0:
+                progress(k)
+            t_ns = int(grid_ns[k])
+            dt = float(dts[k])
+            jump = dt > max_dt_s
+            dt_use = last_dt if jump else dt
+            i = int(imu_idx[k])
+            if i < 0:
+                out.skipped["no_imu_yet"] += 1
+                continue
+            st: StateAt | None = source.at(t_ns, dt)
+            if st is None:
+                out.skipped["no_state_yet"] += 1
+                continue
+            R = imu_R[i]
+            Om = imu_omega[i]
+            if not (np.all(np.isfinite(st.s)) and np.all(np.isfinite(st.e_v))
+                    and np.all(np.isfinite(R)) and np.all(np.isfinite(Om))):
+                out.skipped["nan_steps"] += 1
+                continue
+            if out.t0_ns is None:
+                out.t0_ns = t_ns
+            t_s = (t_ns - out.t0_ns) * 1e-9
+            if need_reset:
+                stack.reset(st.s, st.e_v, R, t=t_s)
+                need_reset = False
+            so = stack.step(t_s, dt_use, st.s, st.e_v, R, Om)
+            row: dict[str, Any] = {"stamp_ns": t_ns, "t_s": t_s,
+                                   "log_ns": int(grid_log_ns[k]) if grid_log_ns is not None
+                                   else t_ns}
+            _vec(row, "s", st.s)
+            _vec(row, "e_v", st.e_v)
+            Rf = R.reshape(9)
+            for j, name in enumerate(_R_NAMES):
+                row[name] = float(Rf[j])
+            _vec(row, "Omega", Om)
+            row["input_age_s"] = float(st.age_s)
+            row["vision_stale"] = bool(st.stale)
+            row["n_tags"] = int(st.n_tags)
+            row["dt_s"] = dt_use
+            row.update(so.as_row())
+            if f_log is not None:
+                row["f_log"] = float(f_log[k])
+                _vec(row, "tau_log", tau_log[k])
+            out.rows.append(row)
+            if jump:
+                out.skipped["time_jumps"] += 1
+                out.warnings.append(
+                    f"time jump of {dt:.3f} s after t = {t_s:.3f} s (> max_dt_s "
+                    f"{max_dt_s:g} s): not integrated across, controller reset after it")
+                need_reset = True
+            else:
+                last_dt = dt
+    except KeyboardInterrupt:
+        out.interrupted = True
+        out.error = f"interrupted at step {k} of {n}"
+    except Exception as err:  # noqa: BLE001 - partial results must still be written
+        out.error = f"replay stopped at step {k} of {n}: {type(err).__name__}: {err}"
+    if progress is not None:
+        progress(n)
+    return out
