@@ -411,6 +411,8 @@ def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None
     from rich.table import Table
 
     con = console or Console()
+    if console is None and not con.is_terminal:
+        con = Console(width=200)  # CI logs: keep metric names whole rather than wrapped at 80
     rows = [c for c in comp.checks
             if show_all or c.status == "fail" or (c.delta not in (None, 0.0))
             or (c.delta is None and c.baseline != c.candidate)]
@@ -420,7 +422,7 @@ def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None
     for col, just in (("run", "left"), ("metric", "left"), ("baseline", "right"),
                       ("candidate", "right"), ("change", "right"), ("change %", "right"),
                       ("allowed", "right"), ("result", "left")):
-        table.add_column(col, justify=just)  # type: ignore[arg-type]
+        table.add_column(col, justify=just, overflow="fold")  # type: ignore[arg-type]
     for c in rows:
         rd = c.rel_delta
         style = {"fail": "bold red", "pass": "green", "n/a": "dim"}[c.status]
