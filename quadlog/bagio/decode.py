@@ -1,0 +1,232 @@
+"""Message decoding: fast fixed-layout decoders for the hot types, rosbags for everything else.
+
+The hot types (Imu, PoseStamped, PoseWithCovarianceStamped, WrenchStamped, TwistStamped,
+Vector3Stamped, Odometry) are a std_msgs/Header followed by float64 blocks, so after the header's
+frame_id string their layout is fixed; ``struct.unpack_from`` at the right offset decodes one
+in about a microsecond, in both ROS1 serialisation and CDR (ROS2, with its 8-byte alignment of
+float64 relative to the end of the 4-byte encapsulation header). Other types go through rosbags'
+generated deserialisers (measured about 2x faster than mcap_ros2 on small CDR messages), with types
+registered from the log's embedded definitions; types without definitions fall back to rosbags'
+bundled ROS1 Noetic / ROS2 stores.
+
+Every fast decoder returns ``(sec, nsec, v0, v1, ...)`` (floats) for one "kind":
+- ``pose``: p(3), q xyzw(4)
+- ``imu``: q xyzw(4), omega(3), accel(3)
+- ``wrench``: force(3), torque(3)
+- ``twist``: linear(3), angular(3)
+- ``vector``: v(3)
+- ``odom``: p(3), q xyzw(4), linear(3), angular(3)
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from collections.abc import Callable
+from typing import Any
+
+#: normalised msgtype -> kind of row its fast decoder returns
+KIND_OF_TYPE = {
+    "sensor_msgs/msg/Imu": "imu",
+    "geometry_msgs/msg/PoseStamped": "pose",
+    "geometry_msgs/msg/PoseWithCovarianceStamped": "pose",
+    "geometry_msgs/msg/WrenchStamped": "wrench",
+    "geometry_msgs/msg/TwistStamped": "twist",
+    "geometry_msgs/msg/Vector3Stamped": "vector",
+    "nav_msgs/msg/Odometry": "odom",
+}
+
+#: number of float values after (sec, nsec) per kind
+KIND_WIDTH = {"pose": 7, "imu": 10, "wrench": 6, "twist": 6, "vector": 3, "odom": 13}
+
+# bodies after the header (ROS1 and CDR share them once aligned; only the endianness differs)
+_BODY = {
+    "sensor_msgs/msg/Imu": "4d72x3d72x3d",  # orientation, cov, angular_velocity, cov, accel
+    "geometry_msgs/msg/PoseStamped": "7d",
+    "geometry_msgs/msg/PoseWithCovarianceStamped": "7d",
+    "geometry_msgs/msg/WrenchStamped": "6d",
+    "geometry_msgs/msg/TwistStamped": "6d",
+    "geometry_msgs/msg/Vector3Stamped": "3d",
+    "nav_msgs/msg/Odometry": "7d288x6d",  # pose, cov(36), twist; after child_frame_id
+}
+
+
+def normalize_msgtype(name: str) -> str:
+    """'pkg/Type' or 'pkg/msg/Type' -> 'pkg/msg/Type' (rosbags' spelling)."""
+    parts = name.strip().split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name.strip()
+
+
+def make_fast_decoder(msgtype: str, encoding: str
+                      ) -> Callable[[bytes | memoryview], tuple[float, ...]] | None:
+    """The fixed-layout decoder for (normalised type, "ros1"|"cdr"), or None."""
+    body = _BODY.get(msgtype)
+    if body is None:
+        return None
+    odom = msgtype == "nav_msgs/msg/Odometry"
+    if encoding == "ros1":
+        st = struct.Struct("<" + body)
+        u32 = struct.Struct("<I").unpack_from
+        time = struct.Struct("<II").unpack_from
+        unpack = st.unpack_from
+
+        if odom:
+            def dec_ros1_odom(b: bytes | memoryview) -> tuple[float, ...]:
+                (n,) = u32(b, 12)
+                o = 16 + n
+                (m,) = u32(b, o)
+                return time(b, 4) + unpack(b, o + 4 + m)
+            return dec_ros1_odom
+
+        def dec_ros1(b: bytes | memoryview) -> tuple[float, ...]:
+            (n,) = u32(b, 12)
+            return time(b, 4) + unpack(b, 16 + n)
+        return dec_ros1
+
+    if encoding == "cdr":
+        le = struct.Struct("<" + body).unpack_from
+        be = struct.Struct(">" + body).unpack_from
+        u32le, u32be = struct.Struct("<I").unpack_from, struct.Struct(">I").unpack_from
+        tle, tbe = struct.Struct("<iI").unpack_from, struct.Struct(">iI").unpack_from
+
+        def dec_cdr(b: bytes | memoryview) -> tuple[float, ...]:
+            little = b[1] == 1
+            u32 = u32le if little else u32be
+            # offsets below are relative to the CDR origin (after the 4-byte encapsulation)
+            (n,) = u32(b, 12)
+            o = 12 + n  # past frame_id (its length includes the NUL)
+            if odom:
+                o = (o + 3) & ~3
+                (m,) = u32(b, 4 + o)
+                o += 4 + m
+            o = (o + 7) & ~7
+            return (tle if little else tbe)(b, 4) + (le if little else be)(b, 4 + o)
+        return dec_cdr
+    return None
+
+
+# -----------------------------------------------------------------------------------------------
+# header stamps (for every topic, during the stamp scan)
+
+def _first_field_type(msgdef: str) -> str | None:
+    for line in msgdef.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line or line.startswith("==="):
+            continue
+        if line.startswith("MSG:"):
+            return None
+        parts = line.split()
+        if len(parts) >= 2 and "=" not in parts[1] and "=" not in line.split()[0]:
+            return parts[0]
+        # a constant (TYPE NAME=VALUE): keep looking
+    return None
+
+
+_HEADER_TYPES = {"Header", "std_msgs/Header", "std_msgs/msg/Header"}
+# well-known types that start with a Header (when the log has no definition)
+_STAMPED_PREFIXES = ("sensor_msgs/msg/", "geometry_msgs/msg/", "nav_msgs/msg/")
+
+
+def stamp_kind(msgtype: str, msgdef: str) -> str:
+    """How to read a per-message stamp: "header" (std_msgs/Header first), "px4" (PX4 uORB
+    ``uint64 timestamp`` [us] first) or "log" (none; the log time is used)."""
+    first = _first_field_type(msgdef) if msgdef else None
+    if first is None and not msgdef:
+        if msgtype in KIND_OF_TYPE or msgtype in ("sensor_msgs/msg/Image",
+                                                  "sensor_msgs/msg/CompressedImage",
+                                                  "sensor_msgs/msg/CameraInfo"):
+            return "header"
+        return "log"
+    if first in _HEADER_TYPES:
+        return "header"
+    if msgtype.startswith("px4_msgs/") and first == "uint64":
+        for line in msgdef.splitlines():
+            s = line.split("#", 1)[0].split()
+            if len(s) >= 2 and "=" not in line.split("#", 1)[0]:
+                return "px4" if s[1] == "timestamp" else "log"
+    return "log"
+
+
+def make_stamp_reader(kind: str, encoding: str) -> Callable[[bytes | memoryview], int] | None:
+    """A function bytes -> stamp_ns for a stamp kind, or None for "log"."""
+    if kind == "header":
+        if encoding == "ros1":
+            t = struct.Struct("<II").unpack_from
+            return lambda b: (lambda s: s[0] * 1_000_000_000 + s[1])(t(b, 4))
+        if encoding == "cdr":
+            tle, tbe = struct.Struct("<iI").unpack_from, struct.Struct(">iI").unpack_from
+
+            def cdr_stamp(b: bytes | memoryview) -> int:
+                s, ns = (tle if b[1] == 1 else tbe)(b, 4)
+                return s * 1_000_000_000 + ns
+            return cdr_stamp
+    if kind == "px4" and encoding == "cdr":
+        qle, qbe = struct.Struct("<Q").unpack_from, struct.Struct(">Q").unpack_from
+        return lambda b: (qle if b[1] == 1 else qbe)(b, 4)[0] * 1000
+    return None
+
+
+# -----------------------------------------------------------------------------------------------
+# generic decoding through rosbags
+
+_MSG_SPLIT = re.compile(r"^=+\s*$", re.M)
+
+
+class TypeRegistry:
+    """rosbags typestores for one log: embedded definitions first, bundled stores second."""
+
+    def __init__(self) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self._embedded = {"ros1": get_typestore(Stores.EMPTY), "cdr": get_typestore(Stores.EMPTY)}
+        self._bundled: dict[str, Any] = {}
+        self._stores = Stores
+        self._get = get_typestore
+        self._where: dict[tuple[str, str], Any] = {}
+
+    def _bundle(self, encoding: str) -> Any:
+        if encoding not in self._bundled:
+            store = self._stores.ROS1_NOETIC if encoding == "ros1" else self._stores.ROS2_HUMBLE
+            self._bundled[encoding] = self._get(store)
+        return self._bundled[encoding]
+
+    def prepare(self, msgtype: str, encoding: str, msgdef: str, schema_encoding: str = "") -> str:
+        """Make ``msgtype`` decodable; returns "" when it is, else the reason it is not."""
+        key = (msgtype, encoding)
+        if key in self._where:
+            return ""
+        if encoding not in ("ros1", "cdr"):
+            return f"unsupported serialization format {encoding!r}"
+        reason = ""
+        if msgdef.strip():
+            from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+            try:
+                if schema_encoding == "ros2idl":
+                    types = get_types_from_idl(msgdef)
+                else:
+                    types = get_types_from_msg(msgdef, msgtype)
+                store = self._embedded[encoding]
+                try:
+                    store.register(types)
+                except Exception:  # noqa: BLE001 - conflicting duplicate: use a fresh store
+                    store = self._get(self._stores.EMPTY)
+                    store.register(types)
+                self._where[key] = store
+                return ""
+            except Exception as err:  # noqa: BLE001 - rosbags parse errors of many kinds
+                reason = f"its embedded definition does not parse ({type(err).__name__}: {err})"
+        bundle = self._bundle(encoding)
+        if msgtype in bundle.fielddefs:
+            self._where[key] = bundle
+            return ""
+        return reason or ("no message definition in the log and the type is unknown to the "
+                          f"bundled {'ROS1' if encoding == 'ros1' else 'ROS2'} types")
+
+    def decoder(self, msgtype: str, encoding: str) -> Callable[[bytes | memoryview], Any]:
+        store = self._where[(msgtype, encoding)]
+        if encoding == "ros1":
+            return lambda b: store.deserialize_ros1(b, msgtype)
+        return lambda b: store.deserialize_cdr(b, msgtype)

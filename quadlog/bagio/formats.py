@@ -1,0 +1,428 @@
+"""Raw message sources, one per container format. Each yields (connection id, log_ns, bytes).
+
+- MCAP files: mcap's SeekingReader (summary + chunk indexes, CRCs validated, only the chunks
+  holding the wanted channels are read). Without a usable summary (a file cut short) mcap's
+  StreamReader walks the file and every message before the damage is recovered.
+- ROS1 .bag: quadlog.bagio.ros1 (index-driven, see there).
+- rosbag2 folders: metadata.yaml lists the storage files, which are read directly: .mcap as
+  above, .db3 through sqlite3. Reading the storage directly sidesteps rosbags' folder reader
+  yielding nothing when the QoS text in metadata.yaml differs from the file's; the promised
+  per-topic counts are still compared with what the storage holds.
+
+Library exceptions stop here: sources raise ``SourceError`` (unreadable) or ``Damage`` (damaged
+after ``recovered`` messages); the reader turns both into one-line LogReadErrors.
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from quadlog.bagio.decode import normalize_msgtype
+
+#: exceptions the libraries raise on bad files besides their own classes
+LIB_ERRORS: tuple[type[BaseException], ...] = (
+    TypeError, KeyError, IndexError, ValueError, struct.error, OSError, EOFError, zlib.error,
+    RuntimeError, UnicodeDecodeError, AttributeError, AssertionError, sqlite3.Error, MemoryError,
+    OverflowError,
+)
+
+
+def _mcap_errors() -> tuple[type[BaseException], ...]:
+    from mcap.exceptions import McapError
+
+    return (McapError, *LIB_ERRORS)
+
+
+class SourceError(Exception):
+    """The file cannot be read at all."""
+
+
+class Damage(Exception):
+    """Damage found while reading after ``recovered`` messages."""
+
+    def __init__(self, what: str, recovered: int) -> None:
+        self.what = what
+        self.recovered = recovered
+        super().__init__(what)
+
+
+@dataclass
+class Conn:
+    gid: int  # unique within the log
+    topic: str
+    msgtype: str  # normalised pkg/msg/Type
+    encoding: str  # "ros1" | "cdr" | anything else (then not decodable)
+    msgdef: str
+    schema_encoding: str = ""
+    count: int | None = None
+    file: str = ""
+
+
+class Source:
+    path: str
+    format: str
+    conns: list[Conn]
+    warnings: list[str]
+    damage: str | None = None  # what is wrong, when found at open
+    recovered: int | None = None  # messages readable before that damage
+    size_bytes: int = 0
+
+    def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        raise NotImplementedError
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        pass
+
+
+def _err_text(err: BaseException) -> str:
+    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+# -----------------------------------------------------------------------------------------------
+# MCAP
+
+
+class McapSource(Source):
+    def __init__(self, path: str, gid_base: int = 0, fmt: str = "mcap") -> None:
+        from mcap.reader import SeekingReader
+
+        self.path, self.format, self.conns, self.warnings = path, fmt, [], []
+        self.size_bytes = os.path.getsize(path)
+        errors = _mcap_errors()
+        self._fh = open(path, "rb")  # noqa: SIM115 - closed in close()
+        self._gid: dict[int, int] = {}
+        self._mode = "seek"
+        try:
+            self._reader: Any = SeekingReader(self._fh, validate_crcs=True)
+        except errors as err:
+            self._fh.close()
+            raise SourceError(f"not a valid MCAP file ({_err_text(err)})") from None
+        summary = None
+        try:
+            summary = self._reader.get_summary()
+        except errors as err:
+            self.warnings.append(f"summary section unreadable ({_err_text(err)})")
+        if summary is None or (summary.statistics is not None
+                               and summary.statistics.message_count > 0
+                               and not summary.chunk_indexes):
+            self._mode = "stream"
+            self._scan(gid_base)
+            return
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        for i, (cid, ch) in enumerate(sorted(summary.channels.items())):
+            sch = summary.schemas.get(ch.schema_id)
+            self._add(gid_base + i, cid, ch, sch, counts.get(cid, 0) if counts else None)
+
+    def _add(self, gid: int, cid: int, ch: Any, sch: Any, count: int | None) -> None:
+        enc = ch.message_encoding
+        self._gid[cid] = gid
+        self.conns.append(Conn(
+            gid=gid, topic=ch.topic,
+            msgtype=normalize_msgtype(sch.name) if sch is not None else "",
+            encoding=enc, msgdef=sch.data.decode("utf-8", "replace") if sch is not None else "",
+            schema_encoding=sch.encoding if sch is not None else "", count=count, file=self.path))
+
+    def _scan(self, gid_base: int) -> None:
+        """No summary: walk the file once for channels and counts, stopping at the damage."""
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        schemas: dict[int, Any] = {}
+        counts: dict[int, int] = {}
+        n = 0
+        self._fh.seek(0)
+        try:
+            for rec in StreamReader(self._fh, validate_crcs=True).records:
+                if isinstance(rec, Message):
+                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+                    n += 1
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel) and rec.id not in self._gid:
+                    self._add(gid_base + len(self.conns), rec.id, rec, schemas.get(rec.schema_id),
+                              0)
+        except _mcap_errors() as err:
+            self.damage = f"truncated or damaged MCAP ({_err_text(err)})"
+            self.recovered = n
+        for c in self.conns:
+            cid = next(k for k, g in self._gid.items() if g == c.gid)
+            c.count = counts.get(cid, 0)
+
+    def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        want = {cid: g for cid, g in self._gid.items() if g in gids}
+        if not want:
+            return
+        n = 0
+        errors = _mcap_errors()
+        if self._mode == "seek":
+            topics = sorted({c.topic for c in self.conns if c.gid in gids})
+            it = self._reader.iter_messages(topics=topics, log_time_order=False)
+            try:
+                for _sch, ch, msg in it:
+                    g = want.get(ch.id)
+                    if g is not None:
+                        n += 1
+                        yield g, msg.log_time, msg.data
+            except errors as err:
+                raise Damage(f"damaged MCAP chunk ({_err_text(err)})", n) from None
+            return
+        from mcap.records import Message
+        from mcap.stream_reader import StreamReader
+
+        self._fh.seek(0)
+        try:
+            for rec in StreamReader(self._fh, validate_crcs=True).records:
+                if isinstance(rec, Message):
+                    g = want.get(rec.channel_id)
+                    if g is not None:
+                        n += 1
+                        yield g, rec.log_time, rec.data
+        except errors as err:
+            if self.damage is None:
+                raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
+            # the damage reported at open: the messages before it are all there is
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+# -----------------------------------------------------------------------------------------------
+# ROS1 bag
+
+
+class BagSource(Source):
+    def __init__(self, path: str, gid_base: int = 0) -> None:
+        from quadlog.bagio.ros1 import Ros1Bag
+
+        self.path, self.format, self.conns, self.warnings = path, "ros1bag", [], []
+        self.size_bytes = os.path.getsize(path)
+        try:
+            self._bag = Ros1Bag(path)
+        except (ValueError, OSError, EOFError, struct.error, KeyError) as err:
+            raise SourceError(str(err)) from None
+        self._gid: dict[int, int] = {}
+        for i, (cid, c) in enumerate(sorted(self._bag.connections.items())):
+            g = gid_base + i
+            self._gid[cid] = g
+            self.conns.append(Conn(gid=g, topic=c.topic, msgtype=normalize_msgtype(c.msgtype),
+                                   encoding="ros1", msgdef=c.msgdef, schema_encoding="ros1msg",
+                                   count=c.count, file=path))
+        if not self._bag.indexed:
+            self.warnings.append(f"bag index unusable ({self._bag.index_problem}); read by"
+                                 " scanning the file")
+        if self._bag.damage is not None:
+            self.damage = f"damaged bag: {self._bag.damage}"
+            self.recovered = self._bag.damage.recovered
+
+    def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        from quadlog.bagio.ros1 import BagDamage
+
+        back = {g: cid for cid, g in self._gid.items()}
+        want = {back[g] for g in gids if g in back}
+        if not want:
+            return
+        fwd = self._gid
+        try:
+            for cid, t, data in self._bag.iter_raw(want):
+                yield fwd[cid], t, data
+        except BagDamage as dmg:
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+
+    def close(self) -> None:
+        self._bag.close()
+
+
+# -----------------------------------------------------------------------------------------------
+# rosbag2 sqlite3 storage
+
+
+class Db3Source(Source):
+    def __init__(self, path: str, gid_base: int = 0, fmt: str = "ros2-sqlite3",
+                 serialization: dict[str, str] | None = None) -> None:
+        self.path, self.format, self.conns, self.warnings = path, fmt, [], []
+        self.size_bytes = os.path.getsize(path)
+        try:
+            self._db = sqlite3.connect(f"file:{Path(path).resolve()}?mode=ro", uri=True)
+            tables = {r[0] for r in self._db.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+            if not {"topics", "messages"} <= tables:
+                raise SourceError("not a rosbag2 sqlite3 storage file (no topics/messages tables)")
+            defs: dict[str, tuple[str, str]] = {}
+            if "message_definitions" in tables:
+                for typ, enc, text in self._db.execute(
+                        "SELECT topic_type, encoding, encoded_message_definition"
+                        " FROM message_definitions"):
+                    defs[normalize_msgtype(typ)] = (enc, text)
+            counts = dict(self._db.execute(
+                "SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
+            self._gid: dict[int, int] = {}
+            rows = self._db.execute(
+                "SELECT id, name, type, serialization_format FROM topics ORDER BY id").fetchall()
+        except sqlite3.Error as err:
+            raise SourceError(f"not a readable sqlite3 database ({_err_text(err)})") from None
+        for i, (tid, name, typ, ser) in enumerate(rows):
+            g = gid_base + i
+            self._gid[tid] = g
+            mt = normalize_msgtype(typ)
+            enc, text = defs.get(mt, ("", ""))
+            self.conns.append(Conn(gid=g, topic=name, msgtype=mt, encoding=ser, msgdef=text,
+                                   schema_encoding=enc, count=int(counts.get(tid, 0)), file=path))
+
+    def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        back = {g: tid for tid, g in self._gid.items() if g in gids}
+        if not back:
+            return
+        fwd = self._gid
+        q = ("SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ("
+             + ",".join("?" * len(back)) + ") ORDER BY id")
+        n = 0
+        try:
+            for tid, t, data in self._db.execute(q, list(back.values())):
+                n += 1
+                yield fwd[tid], int(t), data
+        except sqlite3.Error as err:
+            raise Damage(f"damaged sqlite3 storage ({_err_text(err)})", n) from None
+
+    def close(self) -> None:
+        self._db.close()
+
+
+# -----------------------------------------------------------------------------------------------
+# rosbag2 folder and several files
+
+
+class MultiSource(Source):
+    """Several sources read as one log (split bags, or a rosbag2 folder's storage files)."""
+
+    def __init__(self, path: str, fmt: str, parts: list[Source]) -> None:
+        self.path, self.format, self.parts = path, fmt, parts
+        self.conns = [c for p in parts for c in p.conns]
+        self.warnings = [w for p in parts for w in p.warnings]
+        self.size_bytes = sum(p.size_bytes for p in parts)
+        damaged = [p for p in parts if p.damage]
+        if damaged:
+            self.damage = "; ".join(f"{Path(p.path).name}: {p.damage}" for p in damaged)
+            self.recovered = sum(p.recovered or 0 for p in damaged)
+
+    def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        done = 0
+        for p in self.parts:
+            n = 0
+            try:
+                for item in p.iter_raw(gids):
+                    n += 1
+                    yield item
+            except Damage as dmg:
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+            done += n
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+
+def _open_ros2_folder(folder: Path) -> Source:
+    import yaml
+
+    meta_path = folder / "metadata.yaml"
+    storage = sorted([*folder.glob("*.db3"), *folder.glob("*.mcap")])
+    if not meta_path.is_file():
+        if not storage:
+            raise SourceError("not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap"
+                              " storage files")
+        src = _parts_source(folder, storage, {})
+        src.warnings.insert(0, "no metadata.yaml: read the storage files directly")
+        return src
+    try:
+        meta = yaml.safe_load(meta_path.read_text())
+        info = meta["rosbag2_bagfile_information"]
+    except (yaml.YAMLError, KeyError, TypeError, OSError, UnicodeDecodeError) as err:
+        raise SourceError(f"metadata.yaml is not rosbag2 metadata ({_err_text(err)})") from None
+    promised: dict[str, int] = {}
+    for t in info.get("topics_with_message_count") or []:
+        try:
+            promised[t["topic_metadata"]["name"]] = int(t.get("message_count", 0))
+        except (KeyError, TypeError, ValueError):
+            continue
+    files = [folder / p for p in (info.get("relative_file_paths") or [])]
+    missing = [f for f in files if not f.is_file()]
+    present = [f for f in files if f.is_file()]
+    comp = (info.get("compression_format") or "").strip()
+    if comp:
+        raise SourceError(f"compressed rosbag2 ({comp!r} {info.get('compression_mode')}) is not"
+                          " supported; decompress it with `ros2 bag convert` first")
+    if not present:
+        if storage:
+            present = storage
+        else:
+            raise SourceError("metadata.yaml lists storage files that are not in the folder: "
+                              + ", ".join(f.name for f in files))
+    src = _parts_source(folder, present, promised)
+    if missing:
+        src.warnings.append("storage files listed in metadata.yaml are missing: "
+                            + ", ".join(f.name for f in missing))
+    return src
+
+
+def _parts_source(folder: Path, files: list[Path], promised: dict[str, int]) -> Source:
+    parts: list[Source] = []
+    base = 0
+    kind = "ros2-sqlite3"
+    for f in files:
+        if f.suffix == ".db3":
+            p: Source = Db3Source(str(f), base)
+        else:
+            p = McapSource(str(f), base, fmt="ros2-mcap")
+            kind = "ros2-mcap"
+        base += len(p.conns) + 1
+        parts.append(p)
+    src = MultiSource(str(folder), kind, parts)
+    have: dict[str, int] = {}
+    for c in src.conns:
+        have[c.topic] = have.get(c.topic, 0) + (c.count or 0)
+    short = [(t, n, have.get(t, 0)) for t, n in promised.items() if have.get(t, 0) < n]
+    if short:
+        src.warnings.append(
+            "metadata.yaml promises more messages than the storage holds: "
+            + ", ".join(f"{t} {h}/{n}" for t, n, h in short))
+    elif promised:
+        # rosbags' folder reader matches topics by their QoS text as well; when the text in
+        # metadata.yaml differs from the storage's it yields nothing although the counts agree.
+        # We read the storage directly, so all promised messages are read; say so for users who
+        # compare with `rosbags`/`ros2 bag info`.
+        src.qos_checked = True  # type: ignore[attr-defined]
+    return src
+
+
+def open_source(path: Path) -> Source:
+    """Open one path: an MCAP file, a ROS1 bag, a rosbag2 folder or a .db3 file."""
+    if path.is_dir():
+        return _open_ros2_folder(path)
+    if not path.exists():
+        raise SourceError("no such file or folder")
+    size = path.stat().st_size
+    if size == 0:
+        raise SourceError("empty file (0 bytes)")
+    with path.open("rb") as fh:
+        head = fh.read(16)
+    if head.startswith(b"\x89MCAP"):
+        return McapSource(str(path))
+    if head.startswith(b"#ROSBAG"):
+        return BagSource(str(path))
+    if head.startswith(b"SQLite format 3"):
+        return Db3Source(str(path))
+    ext = path.suffix.lower()
+    kinds = {".mcap": "an MCAP file", ".bag": "a ROS1 bag", ".db3": "a sqlite3 database"}
+    if ext in kinds:
+        raise SourceError(f"not {kinds[ext]}: the file does not start with its magic bytes"
+                          f" (starts with {head[:8]!r})")
+    raise SourceError("unknown log format: expected an MCAP file, a ROS1 .bag, a rosbag2 folder"
+                      " or a .db3 file")

@@ -1,0 +1,63 @@
+"""Camera frames to grey uint8: sensor_msgs/Image and sensor_msgs/CompressedImage.
+
+Raw encodings: mono8 / 8UC1 as is; mono16 / 16UC1 scaled by 1/257 (full 16-bit range to 8 bit;
+the byte order follows ``is_bigendian``); rgb8, bgr8, rgba8, bgra8 (and 8UC3 as bgr8) through
+OpenCV's ITU-R BT.601 grey conversion. Rows honour ``step`` (padding is dropped). Compressed:
+jpeg or png through cv2.imdecode straight to grey.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+_CHANNELS = {"rgb8": 3, "bgr8": 3, "8UC3": 3, "rgba8": 4, "bgra8": 4, "8UC4": 4}
+
+
+def raw_to_gray(data: np.ndarray | bytes, encoding: str, height: int, width: int, step: int,
+                is_bigendian: bool = False) -> np.ndarray:
+    """Decode one raw image buffer into grey uint8 (height, width)."""
+    import cv2
+
+    buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else \
+        data.view(np.uint8).ravel()
+    enc = encoding.strip()
+    if height <= 0 or width <= 0:
+        raise ValueError(f"image has no pixels ({width}x{height})")
+    if step * height > buf.size:
+        raise ValueError(f"image data too short: {buf.size} bytes for {height} rows of {step}")
+    rows = buf[: step * height].reshape(height, step)
+    if enc in ("mono8", "8UC1"):
+        return np.ascontiguousarray(rows[:, :width])
+    if enc in ("mono16", "16UC1"):
+        px = rows[:, : 2 * width].copy().view(">u2" if is_bigendian else "<u2")
+        return (px.astype(np.uint32) * 255 // 65535).astype(np.uint8)
+    if enc in _CHANNELS:
+        ch = _CHANNELS[enc]
+        img = np.ascontiguousarray(rows[:, : ch * width]).reshape(height, width, ch)
+        code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY,
+                "8UC3": cv2.COLOR_BGR2GRAY, "rgba8": cv2.COLOR_RGBA2GRAY,
+                "bgra8": cv2.COLOR_BGRA2GRAY, "8UC4": cv2.COLOR_BGRA2GRAY}[enc]
+        return cv2.cvtColor(img, code)
+    raise ValueError(f"unsupported image encoding {enc!r}")
+
+
+def compressed_to_gray(data: np.ndarray | bytes, fmt: str = "") -> np.ndarray:
+    """Decode jpeg/png bytes into grey uint8."""
+    import cv2
+
+    buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else \
+        data.view(np.uint8).ravel()
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError(f"compressed image ({fmt or 'unknown format'}) does not decode")
+    return img
+
+
+def decode_image(msg: Any, compressed: bool) -> np.ndarray:
+    """A decoded (rosbags) Image or CompressedImage message -> grey uint8."""
+    if compressed:
+        return compressed_to_gray(msg.data, str(getattr(msg, "format", "")))
+    return raw_to_gray(msg.data, str(msg.encoding), int(msg.height), int(msg.width),
+                       int(msg.step), bool(msg.is_bigendian))

@@ -1,0 +1,196 @@
+"""Topic profiles: which topic plays which role, and in which frames the log is written.
+
+- ``default``: LOG_FORMAT.md (what quadlog's simulator writes), ENU world / FLU body.
+- ``mavros``: a PX4/ArduPilot rig under ROS1 with mavros and vrpn_client_ros. mavros already
+  publishes ROS frames (ENU / FLU "base_link"), so the conversion is the default one. IMU:
+  ``/mavros/imu/data``. Mocap: ``/vrpn_client_node/<name>/pose``; a body whose name suggests the
+  landing target (target, platform, pad, deck, boat, ugv, rover, car) is the target, the other
+  the vehicle. Command: mavros' own command topics carry *normalised* thrust
+  (``/mavros/setpoint_raw/attitude`` AttitudeTarget.thrust in [0, 1], body *rates* not torque;
+  ``/mavros/actuator_control`` normalised mixer inputs), which cannot be compared with the
+  controller's f [N] and tau [N m] without an unknown motor model; so the command role is only
+  mapped from a WrenchStamped topic (``/controller/command`` as in the default layout), and
+  otherwise left empty with that reason.
+- ``px4``: the PX4 ROS2 bridge (uXRCE-DDS, ``/fmu/out/...``), NED / FRD, so no conversion.
+  ``px4_msgs`` types are not in rosbags' bundled stores and are decoded from the log's embedded
+  definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
+  angular_velocity) gives both the imu role (R, omega; accel NaN) and mocap_vehicle (when the
+  EKF is fed by mocap this is the mocap-aided estimate); ``/fmu/out/vehicle_attitude`` is the
+  imu fallback (R only). Stamps come from the messages' ``timestamp`` [us, PX4 boot clock].
+
+Auto-detection looks at names and types: ``px4_msgs`` types or ``/fmu/`` topics mean px4;
+``/mavros/`` or ``/vrpn_client_node/`` topics mean mavros; otherwise default. Roles a profile
+cannot place by name are then placed by type when exactly one topic has the role's type
+(e.g. the only sensor_msgs/Imu topic becomes imu), with a note.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+PROFILE_NAMES = ("default", "mavros", "px4")
+
+ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
+         "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
+         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f")
+
+_POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+               "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
+
+#: types each role accepts (normalised names)
+ROLE_TYPES: dict[str, tuple[str, ...]] = {
+    "image": ("sensor_msgs/msg/Image",),
+    "image_compressed": ("sensor_msgs/msg/CompressedImage",),
+    "camera_info": ("sensor_msgs/msg/CameraInfo",),
+    "imu": ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
+            "px4_msgs/msg/VehicleAttitude"),
+    "mocap_vehicle": _POSE_TYPES,
+    "mocap_target": _POSE_TYPES,
+    "command": ("geometry_msgs/msg/WrenchStamped",),
+    "relative_state": ("nav_msgs/msg/Odometry",),
+    "tag_pose": ("geometry_msgs/msg/PoseStamped",),
+    "relative_velocity": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Vector3Stamped"),
+    "truth_vehicle": ("nav_msgs/msg/Odometry",),
+    "truth_target": ("nav_msgs/msg/Odometry",),
+    "truth_d_f": ("geometry_msgs/msg/Vector3Stamped",),
+    "truth_d_tau": ("geometry_msgs/msg/Vector3Stamped",),
+    "truth_eta_f": ("geometry_msgs/msg/Vector3Stamped",),
+}
+
+#: roles placed by type when a profile's names are absent and the type is unique in the log
+BY_TYPE_ROLES = ("image", "image_compressed", "camera_info", "imu", "command")
+
+DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
+    "image": ("/camera/image_raw",),
+    "image_compressed": ("/camera/image_raw/compressed",),
+    "camera_info": ("/camera/camera_info",),
+    "imu": ("/imu/data",),
+    "mocap_vehicle": ("/mocap/quadrotor/pose",),
+    "mocap_target": ("/mocap/target/pose",),
+    "command": ("/controller/command",),
+    "relative_state": ("/estimator/relative_state",),
+    "tag_pose": ("/vision/tag_pose",),
+    "relative_velocity": ("/vision/relative_velocity",),
+    "truth_vehicle": ("/sim/vehicle/odom",),
+    "truth_target": ("/sim/target/odom",),
+    "truth_d_f": ("/sim/disturbance/force",),
+    "truth_d_tau": ("/sim/disturbance/torque",),
+    "truth_eta_f": ("/sim/eta_f",),
+}
+
+_TARGET_WORDS = re.compile(r"target|platform|pad|deck|boat|ship|ugv|rover|car|landing", re.I)
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    frames: str  # "enu_flu" | "ned_frd"
+    topics: dict[str, tuple[str, ...]] = field(default_factory=dict)  # role -> candidates
+    notes: dict[str, str] = field(default_factory=dict)  # role -> why it is absent/how mapped
+
+
+def _mavros() -> Profile:
+    t = dict(DEFAULT_TOPICS)
+    t.update({
+        "image": ("/camera/image_raw", "/usb_cam/image_raw", "/camera/color/image_raw"),
+        "image_compressed": ("/camera/image_raw/compressed", "/usb_cam/image_raw/compressed"),
+        "camera_info": ("/camera/camera_info", "/usb_cam/camera_info",
+                        "/camera/color/camera_info"),
+        "imu": ("/mavros/imu/data", "/imu/data"),
+        "mocap_vehicle": (),  # from /vrpn_client_node/<name>/pose, see resolve()
+        "mocap_target": (),
+        "command": ("/controller/command",),
+    })
+    notes = {"command": "mavros command topics (/mavros/setpoint_raw/attitude,"
+                        " /mavros/actuator_control) are normalised, not N / N m: not compared"}
+    return Profile("mavros", "enu_flu", t, notes)
+
+
+def _px4() -> Profile:
+    t = {r: () for r in ROLES}
+    t.update({
+        "image": ("/camera/image_raw", "/camera"),
+        "image_compressed": ("/camera/image_raw/compressed",),
+        "camera_info": ("/camera/camera_info", "/camera_info"),
+        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude"),
+        "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
+                          "/fmu/in/vehicle_mocap_odometry"),
+        "tag_pose": ("/vision/tag_pose",),
+        "relative_state": ("/estimator/relative_state",),
+    })
+    notes = {"command": "PX4 thrust/torque setpoints are normalised: not compared"}
+    return Profile("px4", "ned_frd", t, notes)
+
+
+PROFILES: dict[str, Profile] = {
+    "default": Profile("default", "enu_flu", dict(DEFAULT_TOPICS)),
+    "mavros": _mavros(),
+    "px4": _px4(),
+}
+
+
+def detect_profile(topic_types: dict[str, str]) -> str:
+    """Choose a profile name from the log's {topic: normalised type}."""
+    if any(t.startswith("px4_msgs/") for t in topic_types.values()) or any(
+            n.startswith("/fmu/") for n in topic_types):
+        return "px4"
+    if any(n.startswith(("/mavros/", "/vrpn_client_node/")) for n in topic_types):
+        return "mavros"
+    return "default"
+
+
+def resolve(profile: Profile, topic_types: dict[str, str],
+            overrides: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
+    """Map roles to topics present in the log. Returns (role -> topic, notes).
+
+    Order: explicit overrides (must exist and have an accepted type), the profile's candidate
+    names, the mavros vrpn rule, then by unique type for BY_TYPE_ROLES.
+    """
+    roles: dict[str, str] = {}
+    notes: list[str] = []
+    overrides = {k: v for k, v in (overrides or {}).items() if v}
+    used: set[str] = set()
+    for role, topic in overrides.items():
+        if topic not in topic_types:
+            notes.append(f"role {role}: configured topic {topic} is not in the log")
+            continue
+        if topic_types[topic] not in ROLE_TYPES[role]:
+            notes.append(f"role {role}: configured topic {topic} has type {topic_types[topic]},"
+                         f" expected {' or '.join(ROLE_TYPES[role])}")
+            continue
+        roles[role] = topic
+        used.add(topic)
+    for role in ROLES:
+        if role in roles or role in overrides:
+            continue
+        for cand in profile.topics.get(role, ()):
+            if cand in topic_types and topic_types[cand] in ROLE_TYPES[role]:
+                roles[role] = cand
+                used.add(cand)
+                break
+    if profile.name == "mavros":
+        poses = sorted(n for n, t in topic_types.items()
+                       if re.fullmatch(r"/vrpn_client_node/[^/]+/pose", n)
+                       and t in ROLE_TYPES["mocap_vehicle"])
+        targets = [n for n in poses if _TARGET_WORDS.search(n.split("/")[2])]
+        vehicles = [n for n in poses if n not in targets]
+        if "mocap_target" not in roles and targets:
+            roles["mocap_target"] = targets[0]
+            used.add(targets[0])
+        if "mocap_vehicle" not in roles and vehicles:
+            roles["mocap_vehicle"] = vehicles[0]
+            used.add(vehicles[0])
+            if len(vehicles) > 1:
+                notes.append(f"mocap_vehicle: several vrpn bodies ({', '.join(vehicles)});"
+                             f" using {vehicles[0]} (set [topics] mocap_vehicle to choose)")
+    for role in BY_TYPE_ROLES:
+        if role in roles or role in overrides:
+            continue
+        cands = [n for n, t in topic_types.items()
+                 if t == ROLE_TYPES[role][0] and n not in used]
+        if len(cands) == 1:
+            roles[role] = cands[0]
+            used.add(cands[0])
+            notes.append(f"role {role} mapped by type to {cands[0]} ({ROLE_TYPES[role][0]})")
+    return roles, notes

@@ -1,0 +1,584 @@
+"""``open_log`` and ``Log``: one reader over MCAP, ROS1 .bag, rosbag2 folders and split logs.
+
+Reading is role by role (``Log.read(role)``): only the chunks holding that role's topic are
+decompressed, the hot message types are decoded by fixed-layout ``struct`` decoders
+(quadlog.bagio.decode), rows are gathered in blocks and stacked into columnar numpy arrays, and
+the frames are converted once, here, into the paper's (world NED-like z down, body FRD) with
+quadlog.geometry.so3. Images are decoded lazily, one at a time (``iter_images``).
+
+Damage policy: a damaged or truncated file raises ``LogReadError`` naming the file, what is
+wrong and how many messages precede the damage. ``open_log(..., recover=True)`` instead keeps the
+messages before the damage and records a warning.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings as _warnings
+from array import array
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadlog.bagio import decode as dec
+from quadlog.bagio.formats import (
+    LIB_ERRORS,
+    Conn,
+    Damage,
+    MultiSource,
+    Source,
+    SourceError,
+    open_source,
+)
+from quadlog.bagio.profiles import (
+    PROFILE_NAMES,
+    PROFILES,
+    ROLE_TYPES,
+    ROLES,
+    detect_profile,
+    resolve,
+)
+from quadlog.bagio.streams import ROLE_STREAM, CameraInfoStream, ImageFrame, Stream
+from quadlog.bagio.timing import StampDiagnostics, diagnose
+from quadlog.config import CameraConfig, TopicsConfig
+from quadlog.errors import LogReadError, MissingTopicError, UsageError
+from quadlog.geometry import so3
+
+_BLOCK = 8192  # rows gathered before stacking into a numpy block
+
+
+@dataclass
+class TopicInfo:
+    """One topic of the log. ``stamps`` is filled by ``Log.check_stamps()`` or by reading it."""
+
+    name: str
+    msgtype: str
+    count: int | None
+    encoding: str
+    role: str | None = None
+    rate_hz: float | None = None
+    stamps: StampDiagnostics | None = None
+    decodable: bool = True
+    skip_reason: str = ""
+    n_connections: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "type": self.msgtype, "count": self.count,
+            "encoding": self.encoding, "role": self.role, "rate_hz": self.rate_hz,
+            "stamps": self.stamps.to_dict() if self.stamps else None,
+            "decodable": self.decodable, "skip_reason": self.skip_reason or None,
+        }
+
+
+def _as_paths(path_or_paths: Any) -> list[Path]:
+    if isinstance(path_or_paths, (str, Path)):
+        return [Path(path_or_paths)]
+    return [Path(p) for p in path_or_paths]
+
+
+def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "auto",
+             topics: TopicsConfig | None = None, *, recover: bool = False) -> Log:
+    """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files (a
+    split bag, read as one log in start-time order).
+
+    profile: "auto" (detected from topic names/types), "default", "mavros" or "px4"; a
+    ``topics`` config may also name it and override single roles' topics, the frames and
+    per-topic clock offsets [s]. ``recover``: keep the messages before a damage instead of
+    raising. Raises LogReadError (one line naming the file) when the log cannot be read.
+    """
+    paths = _as_paths(path_or_paths)
+    if not paths:
+        raise UsageError("no log given")
+    if profile not in ("auto", *PROFILE_NAMES):
+        raise UsageError(f"unknown profile {profile!r}; choose auto, {', '.join(PROFILE_NAMES)}")
+    srcs: list[Source] = []
+    try:
+        for i, p in enumerate(paths):
+            try:
+                src = open_source(p)
+            except SourceError as err:
+                raise LogReadError(str(err), path=p) from None
+            except (*LIB_ERRORS,) as err:
+                raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
+                                   path=p) from None
+            if src.damage and not recover:
+                hint = "; open with recover=True (--recover) to read them" if src.recovered else ""
+                src.close()
+                raise LogReadError(src.damage + hint, path=p, recovered=src.recovered or 0)
+            if i and srcs:
+                base = max((c.gid for s in srcs for c in s.conns), default=-1) + 1
+                for c in src.conns:
+                    c.gid += base
+                _rebase(src, base)
+            srcs.append(src)
+    except BaseException:
+        for s in srcs:
+            s.close()
+        raise
+    if len(srcs) == 1:
+        source = srcs[0]
+    else:
+        source = MultiSource(str(paths[0]), "multi", srcs)
+    return Log(source, profile, topics or TopicsConfig(), recover)
+
+
+def _rebase(src: Source, base: int) -> None:
+    """Shift a source's connection ids (used when several files form one log)."""
+    parts = getattr(src, "parts", None)
+    if parts is not None:
+        for p in parts:
+            _rebase(p, base)
+        return
+    gid = getattr(src, "_gid", None)
+    if gid is not None:
+        for k in list(gid):
+            gid[k] += base
+
+
+class Log:
+    """An open log. See ``open_log``."""
+
+    def __init__(self, source: Source, profile: str, topics_cfg: TopicsConfig,
+                 recover: bool) -> None:
+        self._src = source
+        self.path = source.path
+        self.format = source.format
+        self.size_bytes = source.size_bytes
+        self.recover = recover
+        self.warnings: list[str] = list(source.warnings)
+        if source.damage:
+            self.warnings.append(f"{source.damage}: {source.recovered} messages recovered"
+                                 " before the damage")
+        self._cfg = topics_cfg
+        self._registry: dec.TypeRegistry | None = None
+        self._conns: dict[str, list[Conn]] = {}
+        for c in source.conns:
+            self._conns.setdefault(c.topic, []).append(c)
+        self.topics: dict[str, TopicInfo] = {}
+        for name, cs in self._conns.items():
+            types = {c.msgtype for c in cs}
+            if len(types) > 1:
+                self.warnings.append(f"{name}: several types {sorted(types)};"
+                                     f" using {cs[0].msgtype}")
+            counts = [c.count for c in cs]
+            self.topics[name] = TopicInfo(
+                name=name, msgtype=cs[0].msgtype, encoding=cs[0].encoding,
+                count=None if any(n is None for n in counts) else sum(counts),  # type: ignore[misc]
+                n_connections=len(cs))
+        # profile and roles
+        name = profile if profile != "auto" else (topics_cfg.profile or "auto")
+        if name == "auto":
+            name = detect_profile({t: i.msgtype for t, i in self.topics.items()})
+        if name not in PROFILES:
+            raise UsageError(f"unknown profile {name!r}; choose auto, {', '.join(PROFILE_NAMES)}")
+        self.profile = PROFILES[name]
+        self.frames = topics_cfg.frames or self.profile.frames
+        overrides = {r: getattr(topics_cfg, r, "") for r in ROLES}
+        self.roles, notes = resolve(self.profile, {t: i.msgtype for t, i in self.topics.items()},
+                                    overrides)
+        self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
+                              if r not in self.roles]
+        for role, topic in self.roles.items():
+            self.topics[topic].role = role
+        self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
+        self.start_ns, self.end_ns = None, None
+        self._stamped = False
+        for t in self.topics.values():
+            reason = self._prepare(t.name)
+            if reason:
+                t.decodable, t.skip_reason = False, reason
+
+    # ---------------------------------------------------------------------------------------
+    # context manager
+
+    def close(self) -> None:
+        self._src.close()
+
+    def __enter__(self) -> Log:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Log({self.path!r}, format={self.format!r}, profile={self.profile.name!r})"
+
+    # ---------------------------------------------------------------------------------------
+
+    @property
+    def duration_s(self) -> float:
+        """Log-time span [s] (from a stamp scan if the index gave none)."""
+        self._ensure_span()
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) * 1e-9
+
+    def _ensure_span(self) -> None:
+        if self.start_ns is None:
+            self.check_stamps()
+
+    def _prepare(self, topic: str) -> str:
+        """Make the topic decodable; "" or the reason it is skipped."""
+        cs = self._conns[topic]
+        c = cs[0]
+        if c.encoding not in ("ros1", "cdr"):
+            return f"unsupported serialization format {c.encoding!r}"
+        if not c.msgtype:
+            return "no schema (message type unknown)"
+        if dec.make_fast_decoder(c.msgtype, c.encoding) is not None:
+            return ""
+        if self._registry is None:
+            self._registry = dec.TypeRegistry()
+        return self._registry.prepare(c.msgtype, c.encoding, c.msgdef, c.schema_encoding)
+
+    def _iter(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        try:
+            yield from self._src.iter_raw(gids)
+        except Damage as dmg:
+            if not self.recover:
+                hint = "; open with recover=True (--recover) to read them" if dmg.recovered else ""
+                raise LogReadError(dmg.what + hint, path=self.path,
+                                   recovered=dmg.recovered) from None
+            msg = f"{dmg.what}: stopped reading there"
+            if msg not in self.warnings:
+                self.warnings.append(msg)
+        except (*LIB_ERRORS,) as err:
+            raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
+                               path=self.path) from None
+
+    def check_stamps(self) -> dict[str, TopicInfo]:
+        """One pass over every message (raw bytes only): counts, rates, log-time span and
+        header-stamp problems per topic. Returns ``topics``."""
+        if self._stamped:
+            return self.topics
+        readers: dict[int, tuple[str, Any]] = {}
+        kinds: dict[str, str] = {}
+        for name, cs in self._conns.items():
+            kind = dec.stamp_kind(cs[0].msgtype, cs[0].msgdef)
+            fn = dec.make_stamp_reader(kind, cs[0].encoding) if kind != "log" else None
+            kinds[name] = kind if fn is not None else "log"
+            for c in cs:
+                readers[c.gid] = (name, fn)
+        logs: dict[str, array] = {n: array("q") for n in self._conns}
+        stamps: dict[str, array] = {n: array("q") for n in self._conns}
+        bad: dict[str, int] = {}
+        for gid, t, data in self._iter(set(readers)):
+            name, fn = readers[gid]
+            logs[name].append(t)
+            if fn is not None:
+                try:
+                    stamps[name].append(fn(data))
+                except Exception:  # noqa: BLE001 - a message too short for its header
+                    bad[name] = bad.get(name, 0) + 1
+                    stamps[name].append(t)
+        lo, hi = None, None
+        for name, info in self.topics.items():
+            lt = (np.frombuffer(logs[name], dtype=np.int64) if len(logs[name])
+                  else np.zeros(0, np.int64))
+            order = np.argsort(lt, kind="stable")
+            kind = kinds[name]
+            st = (np.frombuffer(stamps[name], dtype=np.int64)[order] if kind != "log"
+                  else lt[order])
+            info.count = int(lt.size)
+            info.stamps = diagnose(st, source=kind)
+            if lt.size:
+                lo = int(lt.min()) if lo is None else min(lo, int(lt.min()))
+                hi = int(lt.max()) if hi is None else max(hi, int(lt.max()))
+            span = (st.max() - st.min()) * 1e-9 if st.size >= 2 else 0.0
+            info.rate_hz = (st.size - 1) / span if span > 0 else None
+            if bad.get(name):
+                self.warnings.append(f"{name}: {bad[name]} messages too short for a header stamp")
+        self.start_ns, self.end_ns = lo, hi
+        self._stamped = True
+        return self.topics
+
+    # ---------------------------------------------------------------------------------------
+    # reading scalar streams
+
+    def topic_of(self, role: str) -> str:
+        """The topic mapped to ``role``; MissingTopicError if none."""
+        if role not in ROLES:
+            raise UsageError(f"unknown role {role!r}; roles: {', '.join(ROLES)}")
+        topic = self.roles.get(role)
+        if topic is None:
+            accepted = " or ".join(ROLE_TYPES[role])
+            raise MissingTopicError(f"no topic for role {role} ({accepted}) in this log"
+                                    f" (profile {self.profile.name}; set [topics] {role} to"
+                                    " choose one)", path=self.path)
+        return topic
+
+    def has(self, role: str) -> bool:
+        return role in self.roles and self.topics[self.roles[role]].decodable
+
+    def read(self, role: str, stamps: str = "header") -> Any:
+        """Read one role as a stream dataclass (see quadlog.bagio.streams) in paper frames,
+        sorted by the chosen time base ``stamps`` ("header" stamps or "log" time) plus the
+        topic's configured clock offset."""
+        if stamps not in ("header", "log"):
+            raise UsageError(f"stamps must be 'header' or 'log', got {stamps!r}")
+        if role in ("image", "image_compressed"):
+            raise UsageError("images are read with iter_images(), one frame at a time")
+        topic = self.topic_of(role)
+        info = self.topics[topic]
+        if not info.decodable:
+            raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
+                               f" {info.skip_reason}", path=self.path)
+        cs = self._conns[topic]
+        c0 = cs[0]
+        gids = {c.gid for c in cs}
+        if role == "camera_info":
+            return self._read_camera_info(topic, gids, stamps)
+        fast = dec.make_fast_decoder(c0.msgtype, c0.encoding)
+        if fast is not None:
+            kind = dec.KIND_OF_TYPE[c0.msgtype]
+            decoder = fast
+        else:
+            kind, decoder = _generic_row_decoder(c0.msgtype, self._registry.decoder(  # type: ignore[union-attr]
+                c0.msgtype, c0.encoding))
+        width = 2 + dec.KIND_WIDTH[kind]
+        blocks: list[np.ndarray] = []
+        log_blocks: list[np.ndarray] = []
+        rows: list[tuple[float, ...]] = []
+        logt = array("q")
+        skipped = 0
+        for _gid, t, data in self._iter(gids):
+            try:
+                row = decoder(data)
+            except Exception:  # noqa: BLE001 - a malformed message is skipped and counted
+                skipped += 1
+                continue
+            rows.append(row)
+            logt.append(t)
+            if len(rows) >= _BLOCK:
+                blocks.append(np.array(rows, dtype=np.float64))
+                log_blocks.append(np.frombuffer(logt, dtype=np.int64).copy())
+                rows, logt = [], array("q")
+        if rows:
+            blocks.append(np.array(rows, dtype=np.float64))
+            log_blocks.append(np.frombuffer(logt, dtype=np.int64).copy())
+        if skipped:
+            self.warnings.append(f"{topic}: {skipped} malformed messages skipped")
+        M = np.concatenate(blocks) if blocks else np.zeros((0, width))
+        log_ns = np.concatenate(log_blocks) if log_blocks else np.zeros(0, np.int64)
+        order = np.argsort(log_ns, kind="stable")  # receive order
+        M, log_ns = M[order], log_ns[order]
+        # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
+        header_ns = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
+        diag = diagnose(header_ns, source="header" if fast is not None else "px4")
+        info.stamps = diag
+        base = header_ns if stamps == "header" else log_ns
+        stamp_ns = base + self._offsets_ns.get(topic, 0)
+        srt = np.argsort(stamp_ns, kind="stable")
+        vals = M[srt, 2:]
+        return self._build(role, topic, kind, stamp_ns[srt], log_ns[srt], header_ns[srt], vals,
+                           diag)
+
+    def _build(self, role: str, topic: str, kind: str, stamp_ns: np.ndarray, log_ns: np.ndarray,
+               header_ns: np.ndarray, V: np.ndarray, diag: StampDiagnostics) -> Stream:
+        enu = self.frames == "enu_flu"
+        W = so3.enu_to_ned if enu else (lambda v: np.asarray(v, dtype=float))
+        B = so3.flu_to_frd if enu else (lambda v: np.asarray(v, dtype=float))
+
+        def RR(q_xyzw: np.ndarray, convert: bool = True) -> np.ndarray:
+            R = _quat_rows_to_R(q_xyzw)
+            return so3.R_enu_flu_to_ned_frd(R) if (enu and convert) else R
+
+        n = V.shape[0]
+        nan3 = np.full((n, 3), np.nan)
+        common = {"stamp_ns": stamp_ns, "log_ns": log_ns, "header_ns": header_ns,
+                  "topic": topic, "role": role, "diagnostics": diag}
+        cls = ROLE_STREAM[role]
+        if role == "imu":
+            if kind == "imu":
+                return cls(**common, R=RR(V[:, 0:4]), omega=B(V[:, 4:7]), accel=B(V[:, 7:10]))
+            if kind == "odom":
+                return cls(**common, R=RR(V[:, 3:7]), omega=B(V[:, 10:13]), accel=nan3)
+            if kind == "pose":
+                return cls(**common, R=RR(V[:, 3:7]), omega=nan3, accel=nan3)
+        if role in ("mocap_vehicle", "mocap_target", "tag_pose") and kind in ("pose", "odom"):
+            if role == "tag_pose":  # camera optical frame: never converted
+                return cls(**common, p=V[:, 0:3].copy(), R=_quat_rows_to_R(V[:, 3:7]))
+            return cls(**common, p=W(V[:, 0:3]), R=RR(V[:, 3:7]))
+        if role == "command" and kind == "wrench":
+            # force.z is the thrust along body +z (FLU: up), positive in hover; in FRD the
+            # thrust acts along -z so a ned_frd log carries f as -force.z
+            f = V[:, 2].copy() if enu else -V[:, 2]
+            return cls(**common, f=f, tau=B(V[:, 3:6]))
+        if role == "relative_state" and kind == "odom":
+            return cls(**common, s=W(V[:, 0:3]), e_v=W(V[:, 7:10]))
+        if role == "relative_velocity" and kind in ("twist", "vector"):
+            return cls(**common, v=W(V[:, 0:3]))
+        if role in ("truth_vehicle", "truth_target") and kind == "odom":
+            return cls(**common, p=W(V[:, 0:3]), v=W(V[:, 7:10]), R=RR(V[:, 3:7]),
+                       omega=B(V[:, 10:13]))
+        if role in ("truth_d_f", "truth_eta_f") and kind == "vector":
+            return cls(**common, v=W(V[:, 0:3]))
+        if role == "truth_d_tau" and kind == "vector":
+            return cls(**common, v=B(V[:, 0:3]))
+        raise LogReadError(f"topic {topic}: role {role} cannot be built from {kind} messages",
+                           path=self.path)
+
+    def _read_camera_info(self, topic: str, gids: set[int], stamps: str) -> CameraInfoStream:
+        c0 = self._conns[topic][0]
+        assert self._registry is not None
+        decode = self._registry.decoder(c0.msgtype, c0.encoding)
+        Ks, Ds, ws, hs, hdr, logs = [], [], [], [], [], []
+        for _gid, t, data in self._iter(gids):
+            try:
+                m = decode(data)
+                K = np.asarray(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
+                D = np.zeros(5)
+                d = np.asarray(_attr(m, "D", "d"), dtype=float).ravel()[:5]
+                D[: d.size] = d
+                st = m.header.stamp
+                hdr.append(int(st.sec) * 1_000_000_000 + int(_attr(st, "nanosec", "nsec")))
+            except Exception:  # noqa: BLE001 - a malformed message is skipped
+                continue
+            Ks.append(K)
+            Ds.append(D)
+            ws.append(int(m.width))
+            hs.append(int(m.height))
+            logs.append(t)
+        header_ns = np.array(hdr, dtype=np.int64)
+        log_ns = np.array(logs, dtype=np.int64)
+        base = (header_ns if stamps == "header" else log_ns) + self._offsets_ns.get(topic, 0)
+        o = np.argsort(base, kind="stable")
+        return CameraInfoStream(
+            stamp_ns=base[o], log_ns=log_ns[o], header_ns=header_ns[o], topic=topic,
+            role="camera_info", diagnostics=diagnose(header_ns),
+            K=np.array(Ks).reshape(-1, 3, 3)[o], D=np.array(Ds).reshape(-1, 5)[o],
+            width=np.array(ws, dtype=np.int64)[o], height=np.array(hs, dtype=np.int64)[o])
+
+    # ---------------------------------------------------------------------------------------
+    # camera
+
+    def camera_model(self, fallback: CameraConfig | None = None) -> Any:
+        """The camera model from the first valid CameraInfo; else ``fallback`` (the config's
+        intrinsics) with a warning."""
+        from quadlog.camera import CameraModel
+
+        fallback = fallback or CameraConfig()
+        why = "the log has no CameraInfo"
+        if self.has("camera_info"):
+            ci = self.read("camera_info")
+            for i in range(len(ci)):
+                K = ci.K[i]
+                if K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0 and ci.width[i] > 0:
+                    return CameraModel(K=K / K[2, 2], D=ci.D[i].copy(), width=int(ci.width[i]),
+                                       height=int(ci.height[i]), source="camera_info")
+            why = f"{self.roles['camera_info']} has no valid intrinsics (K zero)"
+        msg = f"{why}: using the config's camera intrinsics"
+        if msg not in self.warnings:
+            self.warnings.append(msg)
+        _warnings.warn(f"{self.path}: {msg}", stacklevel=2)
+        return CameraModel.from_config(fallback)
+
+    def iter_images(self, stamps: str = "header", role: str | None = None
+                    ) -> Iterator[ImageFrame]:
+        """Decode camera frames lazily, one at a time, in receive order: sensor_msgs/Image
+        (mono8, mono16, rgb8, bgr8, rgba8, bgra8) or CompressedImage (jpeg, png) into grey uint8.
+        Frames that cannot be decoded are skipped with a warning."""
+        from quadlog.bagio.images import decode_image
+
+        if role not in (None, "image", "image_compressed"):
+            raise UsageError(f"iter_images role must be image or image_compressed, not {role!r}")
+        if role is None:
+            role = "image" if self.has("image") or not self.has("image_compressed") \
+                else "image_compressed"
+        topic = self.topic_of(role)
+        info = self.topics[topic]
+        if not info.decodable:
+            raise LogReadError(f"topic {topic} cannot be decoded: {info.skip_reason}",
+                               path=self.path)
+        c0 = self._conns[topic][0]
+        assert self._registry is not None
+        decode = self._registry.decoder(c0.msgtype, c0.encoding)
+        off = self._offsets_ns.get(topic, 0)
+        bad: dict[str, int] = {}
+        for _gid, t, data in self._iter({c.gid for c in self._conns[topic]}):
+            try:
+                m = decode(data)
+                st = m.header.stamp
+                hdr = int(st.sec) * 1_000_000_000 + int(_attr(st, "nanosec", "nsec"))
+                gray = decode_image(m, compressed=role == "image_compressed")
+            except Exception as err:  # noqa: BLE001 - skip the frame, count why
+                key = str(err).split("\n")[0][:80]
+                bad[key] = bad.get(key, 0) + 1
+                continue
+            yield ImageFrame(stamp_ns=(hdr if stamps == "header" else t) + off, log_ns=t,
+                             gray=gray, topic=topic)
+        for why, n in bad.items():
+            self.warnings.append(f"{topic}: {n} frames skipped ({why})")
+
+    # ---------------------------------------------------------------------------------------
+    # what the log allows
+
+    def capabilities(self) -> list[str]:
+        """Plain sentences about what this log allows."""
+        out = []
+        cam = self.has("image") or self.has("image_compressed")
+        out.append("camera present: vision replay possible" if cam
+                   else "no camera: vision replay impossible")
+        if cam and not self.has("camera_info"):
+            out.append("no CameraInfo: the config's intrinsics will be used")
+        out.append("IMU present: attitude and rates available" if self.has("imu")
+                   else "no IMU: attitude and body rates unavailable (replay needs them)")
+        if self.has("mocap_vehicle") and self.has("mocap_target"):
+            out.append("mocap present (vehicle and target): truth metrics available")
+        elif self.has("mocap_vehicle"):
+            out.append("mocap of the vehicle only: no relative truth (target pose missing)")
+        elif self.has("truth_vehicle"):
+            out.append("simulator truth present: truth metrics available")
+        else:
+            out.append("no mocap: truth metrics unavailable")
+        out.append("logged commands present: replayed commands can be compared"
+                   if self.has("command") else "no logged commands: nothing to compare against")
+        if self.has("relative_state"):
+            out.append("onboard relative state present: replay from the logged estimate possible")
+        if self.has("tag_pose"):
+            out.append("onboard tag detections present: replay from detections possible")
+        return out
+
+
+def _attr(m: Any, *names: str) -> Any:
+    for n in names:
+        if hasattr(m, n):
+            return getattr(m, n)
+    raise AttributeError(names[0])
+
+
+def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
+    """(N, 4) xyzw -> (N, 3, 3); zero or non-finite quaternions give NaN matrices."""
+    q = np.asarray(q_xyzw, dtype=float)
+    n = np.linalg.norm(q, axis=1)
+    ok = np.isfinite(n) & (n > 1e-12)
+    R = np.full((q.shape[0], 3, 3), np.nan)
+    if ok.any():
+        R[ok] = so3.quat_xyzw_to_matrix(q[ok])
+    return R
+
+
+def _generic_row_decoder(msgtype: str, decode: Any) -> tuple[str, Any]:
+    """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages)."""
+    if msgtype == "px4_msgs/msg/VehicleOdometry":
+        def odom(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            us = int(m.timestamp)
+            w, x, y, z = (float(v) for v in m.q)
+            return (us // 1_000_000, (us % 1_000_000) * 1000, *map(float, m.position),
+                    x, y, z, w, *map(float, m.velocity), *map(float, m.angular_velocity))
+        return "odom", odom
+    if msgtype == "px4_msgs/msg/VehicleAttitude":
+        def att(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            us = int(m.timestamp)
+            w, x, y, z = (float(v) for v in m.q)
+            return (us // 1_000_000, (us % 1_000_000) * 1000, math.nan, math.nan, math.nan,
+                    x, y, z, w)
+        return "pose", att
+    raise LogReadError(f"no reader for message type {msgtype}")
+

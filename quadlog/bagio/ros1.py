@@ -1,0 +1,331 @@
+"""A direct reader of ROS1 bag files (format 2.0).
+
+Why our own: rosbags' ROS1 reader is 5-6x slower than mcap on the same messages, mostly in
+per-message record parsing and generic deserialisation. A bag's index (connection and chunk-info
+records at ``index_pos``, and the index-data records after each chunk) tells exactly which chunks
+hold a topic and where each of its messages sits in the uncompressed chunk, so a role is read by
+decompressing only the chunks that contain it and slicing its messages at the indexed offsets.
+
+When the index is missing or damaged (a bag cut short while recording, ``webviz_invalid.bag``)
+the file is scanned sequentially instead and every message before the damage is recovered.
+
+Record layout (http://wiki.ros.org/Bags/Format/2.0): ``header_len u32, header, data_len u32,
+data``; the header is a sequence of ``field_len u32, name=value`` fields; ``op`` is one byte.
+"""
+
+from __future__ import annotations
+
+import bz2
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+MAGIC = b"#ROSBAG V2.0\n"
+OP_MSG_DATA = 0x02
+OP_BAG_HEADER = 0x03
+OP_INDEX_DATA = 0x04
+OP_CHUNK = 0x05
+OP_CHUNK_INFO = 0x06
+OP_CONNECTION = 0x07
+
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_TIME = struct.Struct("<II")
+
+
+class BagDamage(Exception):
+    """The bag is damaged at ``offset``; ``recovered`` messages were read before it."""
+
+    def __init__(self, what: str, offset: int, recovered: int = 0) -> None:
+        self.what = what
+        self.offset = offset
+        self.recovered = recovered
+        super().__init__(what)
+
+
+@dataclass
+class BagConnection:
+    id: int
+    topic: str
+    msgtype: str  # as in the bag: pkg/Type
+    msgdef: str
+    md5sum: str = ""
+    count: int = 0
+
+
+@dataclass
+class ChunkInfo:
+    pos: int  # file offset of the chunk record
+    start_ns: int
+    end_ns: int
+    counts: dict[int, int] = field(default_factory=dict)  # connection id -> messages
+
+
+def _fields(buf: bytes | memoryview, off: int, end: int) -> dict[str, bytes]:
+    """Parse a record header's ``len name=value`` fields between off and end."""
+    out: dict[str, bytes] = {}
+    while off + 4 <= end:
+        (n,) = _U32.unpack_from(buf, off)
+        off += 4
+        if n > end - off:
+            raise ValueError("header field runs past the record header")
+        raw = bytes(buf[off:off + n])
+        off += n
+        eq = raw.find(b"=")
+        if eq < 0:
+            raise ValueError("header field without '='")
+        out[raw[:eq].decode("latin-1")] = raw[eq + 1:]
+    return out
+
+
+def _time_ns(raw: bytes) -> int:
+    sec, nsec = _TIME.unpack(raw[:8])
+    return sec * 1_000_000_000 + nsec
+
+
+def _conn_from(hdr: dict[str, bytes], data: dict[str, bytes]) -> BagConnection:
+    cid = _U32.unpack(hdr["conn"][:4])[0]
+    topic = hdr.get("topic", data.get("topic", b"")).decode("utf-8", "replace")
+    return BagConnection(
+        id=cid, topic=topic,
+        msgtype=data.get("type", b"").decode("utf-8", "replace"),
+        msgdef=data.get("message_definition", b"").decode("utf-8", "replace"),
+        md5sum=data.get("md5sum", b"").decode("latin-1"),
+    )
+
+
+def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
+    """Decompress one chunk's data ("none", "bz2" or "lz4") and check its promised size."""
+    if compression == "none":
+        out = bytes(data)
+    elif compression == "bz2":
+        out = bz2.decompress(data)
+    elif compression == "lz4":
+        import lz4.frame
+
+        out = lz4.frame.decompress(bytes(data))
+    else:
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    if len(out) != size:
+        raise ValueError(f"chunk decompressed to {len(out)} bytes, header says {size}")
+    return out
+
+
+class Ros1Bag:
+    """An open ROS1 bag. ``connections`` and per-connection ``count`` come from the index, or,
+    when the index is unusable, from one sequential scan (``indexed`` is then False and
+    ``damage`` describes where the scan stopped, if it did)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = str(path)
+        self.size = os.path.getsize(self.path)
+        self._fh = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        self.connections: dict[int, BagConnection] = {}
+        self.chunks: list[ChunkInfo] = []
+        self.indexed = False
+        self.damage: BagDamage | None = None
+        self.index_problem = ""
+        self.messages_scanned = 0
+        magic = self._fh.read(len(MAGIC))
+        if magic != MAGIC:
+            if magic.startswith(b"#ROSBAG V"):
+                raise ValueError(f"unsupported bag version {magic.strip().decode('latin-1')!r}"
+                                 " (only 2.0)")
+            raise ValueError("not a ROS1 bag (no '#ROSBAG V2.0' magic)")
+        try:
+            self._read_index()
+            self.indexed = True
+        except (ValueError, KeyError, struct.error, OSError, EOFError) as err:
+            self.index_problem = str(err)
+            self.connections.clear()
+            self.chunks.clear()
+            self._scan_for_connections()
+
+    def close(self) -> None:
+        self._fh.close()
+
+    # ---------------------------------------------------------------------------------------
+    # records
+
+    def _read_record_at(self, pos: int) -> tuple[dict[str, bytes], bytes, int]:
+        """Read the record at ``pos``: (header fields, data, position after the record)."""
+        fh = self._fh
+        fh.seek(pos)
+        raw = fh.read(4)
+        if len(raw) < 4:
+            raise EOFError("file ends inside a record length")
+        (hlen,) = _U32.unpack(raw)
+        if hlen > self.size - pos:
+            raise ValueError(f"record header length {hlen} runs past the end of the file")
+        hbuf = fh.read(hlen)
+        raw = fh.read(4)
+        if len(hbuf) < hlen or len(raw) < 4:
+            raise EOFError("file ends inside a record header")
+        (dlen,) = _U32.unpack(raw)
+        end = pos + 8 + hlen + dlen
+        if end > self.size:
+            raise EOFError(f"record data ({dlen} bytes) runs past the end of the file")
+        data = fh.read(dlen)
+        return _fields(hbuf, 0, hlen), data, end
+
+    def _read_index(self) -> None:
+        hdr, _data, _end = self._read_record_at(len(MAGIC))
+        if hdr.get("op") != bytes([OP_BAG_HEADER]):
+            raise ValueError("first record is not the bag header")
+        index_pos = _U64.unpack(hdr["index_pos"][:8])[0]
+        conn_count = _U32.unpack(hdr["conn_count"][:4])[0]
+        chunk_count = _U32.unpack(hdr["chunk_count"][:4])[0]
+        if index_pos == 0:
+            raise ValueError("bag was not closed (index_pos is 0, the bag is unindexed)")
+        if index_pos >= self.size and (conn_count or chunk_count):
+            raise ValueError(f"header points to the index at byte {index_pos}, past the end of"
+                             f" the file ({self.size} bytes)")
+        pos = index_pos
+        for _ in range(conn_count):
+            h, d, pos = self._read_record_at(pos)
+            if h.get("op") != bytes([OP_CONNECTION]):
+                raise ValueError("expected a connection record in the index")
+            c = _conn_from(h, _fields(d, 0, len(d)))
+            self.connections[c.id] = c
+        for _ in range(chunk_count):
+            h, d, pos = self._read_record_at(pos)
+            if h.get("op") != bytes([OP_CHUNK_INFO]):
+                raise ValueError("expected a chunk-info record in the index")
+            ci = ChunkInfo(pos=_U64.unpack(h["chunk_pos"][:8])[0],
+                           start_ns=_time_ns(h["start_time"]), end_ns=_time_ns(h["end_time"]))
+            n = _U32.unpack(h["count"][:4])[0]
+            for k in range(n):
+                cid, cnt = struct.unpack_from("<II", d, 8 * k)
+                ci.counts[cid] = cnt
+                if cid in self.connections:
+                    self.connections[cid].count += cnt
+            self.chunks.append(ci)
+
+    # ---------------------------------------------------------------------------------------
+    # sequential scan (no usable index)
+
+    def _iter_sequential(self) -> Iterator[tuple[str, object]]:
+        """Yield ("conn", BagConnection) and ("msg", (conn_id, log_ns, data)) in file order;
+        raises BagDamage where the file stops making sense."""
+        pos = len(MAGIC)
+        n_msgs = 0
+        while pos < self.size:
+            try:
+                h, d, nxt = self._read_record_at(pos)
+                op = h.get("op", b"\xff")[0]
+                if op == OP_CHUNK:
+                    comp = h.get("compression", b"none").decode("latin-1")
+                    size = _U32.unpack(h["size"][:4])[0]
+                    inner = decompress(comp, d, size)
+                    items = list(self._iter_chunk_records(inner))
+                elif op == OP_CONNECTION:
+                    items = [("conn", _conn_from(h, _fields(d, 0, len(d))))]
+                elif op == OP_MSG_DATA:
+                    items = [("msg", (_U32.unpack(h["conn"][:4])[0], _time_ns(h["time"]), d))]
+                else:
+                    items = []
+            except (ValueError, KeyError, IndexError, struct.error, OSError, EOFError) as err:
+                raise BagDamage(f"truncated or corrupt record at byte {pos} of {self.size} ({err})",
+                                pos, n_msgs) from None
+            for kind, item in items:
+                if kind == "msg":
+                    n_msgs += 1
+                yield kind, item
+            pos = nxt
+
+    @staticmethod
+    def _iter_chunk_records(inner: bytes) -> Iterator[tuple[str, object]]:
+        off, end = 0, len(inner)
+        while off < end:
+            (hlen,) = _U32.unpack_from(inner, off)
+            h = _fields(inner, off + 4, off + 4 + hlen)
+            (dlen,) = _U32.unpack_from(inner, off + 4 + hlen)
+            d0 = off + 8 + hlen
+            if d0 + dlen > end:
+                raise ValueError("message record runs past the end of its chunk")
+            op = h.get("op", b"\xff")[0]
+            if op == OP_MSG_DATA:
+                yield "msg", (_U32.unpack(h["conn"][:4])[0], _time_ns(h["time"]),
+                              inner[d0:d0 + dlen])
+            elif op == OP_CONNECTION:
+                yield "conn", _conn_from(h, _fields(inner, d0, d0 + dlen))
+            off = d0 + dlen
+
+    def _scan_for_connections(self) -> None:
+        try:
+            for kind, item in self._iter_sequential():
+                if kind == "conn":
+                    assert isinstance(item, BagConnection)
+                    self.connections.setdefault(item.id, item)
+                else:
+                    cid = item[0]  # type: ignore[index]
+                    if cid in self.connections:
+                        self.connections[cid].count += 1
+                    self.messages_scanned += 1
+        except BagDamage as dmg:
+            self.damage = dmg
+
+    # ---------------------------------------------------------------------------------------
+    # reading
+
+    def iter_raw(self, conn_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+        """Yield (connection id, log time ns, serialized message) for the given connections,
+        chunk by chunk in file order. Raises BagDamage on a damaged chunk (``recovered`` counts
+        the messages already yielded)."""
+        if not self.indexed:
+            yield from self._iter_raw_sequential(conn_ids)
+            return
+        n = 0
+        for ci in self.chunks:
+            if not any(c in ci.counts for c in conn_ids):
+                continue
+            try:
+                msgs = self._chunk_messages(ci, conn_ids)
+            except (ValueError, KeyError, IndexError, struct.error, OSError, EOFError) as err:
+                raise BagDamage(f"corrupt chunk at byte {ci.pos} ({err})", ci.pos, n) from None
+            for m in msgs:
+                n += 1
+                yield m
+
+    def _chunk_messages(self, ci: ChunkInfo, conn_ids: set[int]) -> list[tuple[int, int, bytes]]:
+        h, d, pos = self._read_record_at(ci.pos)
+        if h.get("op") != bytes([OP_CHUNK]):
+            raise ValueError("chunk-info points at a record that is not a chunk")
+        inner = decompress(h.get("compression", b"none").decode("latin-1"), d,
+                           _U32.unpack(h["size"][:4])[0])
+        # the index-data records for this chunk follow it directly, one per connection
+        entries: list[tuple[int, int, int]] = []
+        for _ in range(len(ci.counts)):
+            ih, idata, pos = self._read_record_at(pos)
+            if ih.get("op") != bytes([OP_INDEX_DATA]):
+                raise ValueError("expected an index-data record after the chunk")
+            cid = _U32.unpack(ih["conn"][:4])[0]
+            if cid not in conn_ids:
+                continue
+            cnt = _U32.unpack(ih["count"][:4])[0]
+            for k in range(cnt):
+                sec, nsec, off = struct.unpack_from("<III", idata, 12 * k)
+                entries.append((off, cid, sec * 1_000_000_000 + nsec))
+        entries.sort()
+        out = []
+        unpack = _U32.unpack_from
+        for off, cid, t in entries:
+            (hlen,) = unpack(inner, off)
+            d0 = off + 8 + hlen
+            (dlen,) = unpack(inner, d0 - 4)
+            if d0 + dlen > len(inner):
+                raise ValueError("indexed message runs past the end of its chunk")
+            out.append((cid, t, inner[d0:d0 + dlen]))
+        return out
+
+    def _iter_raw_sequential(self, conn_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+        stop = self.damage.offset if self.damage else None
+        try:
+            for kind, item in self._iter_sequential():
+                if kind == "msg" and item[0] in conn_ids:  # type: ignore[index]
+                    yield item  # type: ignore[misc]
+        except BagDamage as dmg:
+            if stop is not None and dmg.offset >= stop:
+                return  # the damage already reported at open
+            raise
