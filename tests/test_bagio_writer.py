@@ -272,6 +272,24 @@ def test_float64_exact_and_attitude_round_trip(tmp_path: Path, fmt: str) -> None
         assert np.max(np.abs(R_back - R[k])) < 2e-15
 
 
+def test_conversions_equal_so3_maps(tmp_path: Path) -> None:
+    """The writer's inline conversions are exactly so3's documented maps."""
+    from quadlog.geometry import so3
+
+    w = LogWriter(tmp_path / "x.mcap")
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        v = rng.normal(size=3)
+        R = so3.exp_so3(rng.normal(size=3))
+        np.testing.assert_array_equal(w._world(v), so3.ned_to_enu(v))
+        np.testing.assert_array_equal(w._body(v), so3.frd_to_flu(v))
+        np.testing.assert_array_equal(w._quat(R), so3.matrix_to_quat_xyzw(
+            so3.R_ned_frd_to_enu_flu(R)))
+    nan = np.array([np.nan, 1.0, 2.0])
+    np.testing.assert_array_equal(w._world(nan), [1.0, np.nan, -2.0])  # NaN stays put
+    w.close()
+
+
 @pytest.mark.parametrize("fmt", FORMATS)
 @pytest.mark.parametrize("enc", ["jpeg", "png"])
 def test_compressed_images(tmp_path: Path, fmt: str, enc: str) -> None:
@@ -580,3 +598,60 @@ def test_writer_closed_refuses_more(tmp_path: Path) -> None:
     w.close()  # idempotent
     with pytest.raises(LogWriteError, match="closed"):
         w.command(T0, 1.0, np.zeros(3))
+
+
+# ---------------------------------------------------------------------------------------------
+# the fast serialisers are byte-identical to rosbags' for every type, version and alignment
+
+
+def _as_dict(msgtype: str, v: np.ndarray, child: str) -> dict[str, Any]:
+    def vec(a: np.ndarray) -> dict[str, float]:
+        return {"x": a[0], "y": a[1], "z": a[2]}
+
+    def q(a: np.ndarray) -> dict[str, float]:
+        return {"x": a[0], "y": a[1], "z": a[2], "w": a[3]}
+
+    if msgtype == "geometry_msgs/msg/PoseStamped":
+        return {"pose": {"position": vec(v[:3]), "orientation": q(v[3:7])}}
+    if msgtype == "geometry_msgs/msg/WrenchStamped":
+        return {"wrench": {"force": vec(v[:3]), "torque": vec(v[3:6])}}
+    if msgtype == "geometry_msgs/msg/TwistStamped":
+        return {"twist": {"linear": vec(v[:3]), "angular": vec(v[3:6])}}
+    if msgtype == "geometry_msgs/msg/Vector3Stamped":
+        return {"vector": vec(v)}
+    if msgtype == "sensor_msgs/msg/Imu":
+        return {"orientation": q(v[:4]), "orientation_covariance": v[4:13],
+                "angular_velocity": vec(v[13:16]), "angular_velocity_covariance": v[16:25],
+                "linear_acceleration": vec(v[25:28]),
+                "linear_acceleration_covariance": v[28:37]}
+    assert msgtype == "nav_msgs/msg/Odometry"
+    return {"child_frame_id": child,
+            "pose": {"pose": {"position": vec(v[:3]), "orientation": q(v[3:7])},
+                     "covariance": v[7:43]},
+            "twist": {"twist": {"linear": vec(v[43:46]), "angular": vec(v[46:49])},
+                      "covariance": v[49:85]}}
+
+
+@pytest.mark.parametrize("ros_version", [1, 2])
+def test_fast_serializer_matches_rosbags(ros_version: int) -> None:
+    from quadlog.bagio.msgdefs import MsgFactory
+    from quadlog.bagio.ros_types import FLOAT_LAYOUT, FastSerializer
+
+    fast = FastSerializer(ros_version)
+    fac = MsgFactory(ros_version)
+    ser = fac.ts.serialize_ros1 if ros_version == 1 else fac.ts.serialize_cdr
+    rng = np.random.default_rng(ros_version)
+    for msgtype, n in FLOAT_LAYOUT.items():
+        for flen in range(10):  # every alignment of the strings
+            frame_id = "abcdefghij"[:flen]
+            child = "xyz_012345"[: (flen * 3) % 10]
+            v = rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, n)
+            stamp = int(rng.integers(0, 2**31 - 1)) * 1_000_000_000 + int(rng.integers(0, 10**9))
+            seq = int(rng.integers(0, 2**32))
+            values = _as_dict(msgtype, v, child)
+            values["header"] = fac.header(stamp, frame_id, seq)
+            expected = bytes(ser(fac.from_dict(msgtype, values), msgtype))
+            got = fast.serialize(msgtype, stamp, frame_id, v.tolist(), seq, child)
+            assert got == expected, (msgtype, flen)
+    with pytest.raises(ValueError):
+        fast.serialize("geometry_msgs/msg/Vector3Stamped", 0, "", [1.0, 2.0])

@@ -59,15 +59,11 @@ from quadlog.bagio.msgdefs import (
     register_msg_text,
     to_ros1_name,
 )
+from quadlog.bagio.ros_types import FastSerializer, imu_values, odometry_values
 from quadlog.camera import CameraModel
 from quadlog.config import TopicsConfig
 from quadlog.errors import QuadlogError, UsageError
-from quadlog.geometry.so3 import (
-    R_ned_frd_to_enu_flu,
-    frd_to_flu,
-    matrix_to_quat_xyzw,
-    ned_to_enu,
-)
+from quadlog.geometry.so3 import matrix_to_quat_xyzw
 
 FORMATS = ("mcap", "bag", "ros2")
 IMAGE_ENCODINGS = ("raw", "jpeg", "png")
@@ -81,6 +77,14 @@ COMPRESSIONS: dict[str, tuple[str, ...]] = {
 SUFFIX = {"mcap": ".mcap", "bag": ".bag", "ros2": ""}
 
 _MAX_STAMP_NS = (2**31 - 1) * NS_PER_S  # ROS2 Time.sec is int32; ROS1 uint32 covers it too
+_Q_IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+# T_W = [[0,1,0],[1,0,0],[0,0,-1]] (x_enu = T_W x_ned), T_B = diag(1,-1,-1) (x_flu = T_B x_frd),
+# R_enu_flu = T_W R T_B: rows permuted by T_W, columns signed by T_B.
+_PERM_W = np.array([1, 0, 2])
+_SIGN_W = np.array([1.0, 1.0, -1.0])
+_SIGN_B = np.array([1.0, -1.0, -1.0])
+_SIGN_R = np.outer(_SIGN_W, _SIGN_B)
+_ZERO3 = np.zeros(3)
 
 
 class LogWriteError(QuadlogError):
@@ -393,6 +397,8 @@ class LogWriter:
         self._factory = MsgFactory(self._backend.ros_version)
         self._serialize = (self._factory.ts.serialize_ros1 if self._backend.ros_version == 1
                            else self._factory.ts.serialize_cdr)
+        # header + float64-block messages (the high-rate ones) bypass the typestore
+        self._fast = FastSerializer(self._backend.ros_version)
 
     # -- lifecycle -------------------------------------------------------------------------
     def _prepare_path(self, overwrite: bool) -> None:
@@ -467,10 +473,25 @@ class LogWriter:
         return got[0]
 
     def _push(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
+        """Serialise a typestore message and queue it."""
         if self._closed:
             raise LogWriteError("writer is closed", path=self.path)
         self._connection(topic, msgtype)
-        data = bytes(self._serialize(msg, msgtype))
+        self._push_bytes(topic, bytes(self._serialize(msg, msgtype)), log_ns)
+
+    def _push_fast(self, topic: str, msgtype: str, stamp_ns: int, frame_key: str,
+                   values: list[float], log_ns: int, child_frame_id: str = "") -> None:
+        """Queue a header + float64-block message serialised by :class:`FastSerializer`."""
+        if self._closed:
+            raise LogWriteError("writer is closed", path=self.path)
+        self._connection(topic, msgtype)
+        seq = self._seq_hdr.get(topic, 0)
+        self._seq_hdr[topic] = seq + 1
+        data = self._fast.serialize(msgtype, stamp_ns, self.frame_ids.get(frame_key, frame_key),
+                                    values, seq, child_frame_id)
+        self._push_bytes(topic, data, log_ns)
+
+    def _push_bytes(self, topic: str, data: bytes, log_ns: int) -> None:
         self.stats.payload_bytes += len(data)
         if log_ns > self._max_log_ns:
             self._max_log_ns = log_ns
@@ -503,14 +524,17 @@ class LogWriter:
         return self._factory.header(stamp_ns, self.frame_ids.get(frame_key, frame_key), seq)
 
     # -- frame conversion (paper frames -> log frames) -----------------------------------------
+    # The same maps as so3.ned_to_enu / frd_to_flu / R_ned_frd_to_enu_flu (checked against them
+    # in the tests), written as index permutations and sign flips: exact, NaN stays in its own
+    # component, and several times faster than np.stack for one vector at a time.
     def _world(self, v: np.ndarray) -> np.ndarray:
-        return ned_to_enu(v) if self._convert else v
+        return v[_PERM_W] * _SIGN_W if self._convert else v
 
     def _body(self, v: np.ndarray) -> np.ndarray:
-        return frd_to_flu(v) if self._convert else v
+        return v * _SIGN_B if self._convert else v
 
     def _quat(self, R: np.ndarray) -> np.ndarray:
-        return matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(R) if self._convert else R)
+        return matrix_to_quat_xyzw(R[_PERM_W] * _SIGN_R if self._convert else R)
 
     # -- role methods (INTERFACES.md "Logs — Writing") -----------------------------------------
     def imu(self, stamp_ns: int, R: np.ndarray, omega: np.ndarray, accel: np.ndarray,
@@ -522,11 +546,9 @@ class LogWriter:
         t = self._times("imu", topic, stamp_ns, log_ns)
         if t is None:
             return
-        R = _mat3(R, "imu R")
-        msg = self._factory.imu(self._header(topic, t[0], "body"), self._quat(R),
-                                self._body(_vec3(omega, "imu omega")),
-                                self._body(_vec3(accel, "imu accel")))
-        self._push(topic, ROLE_MSGTYPES["imu"], msg, t[1])
+        vals = imu_values(self._quat(_mat3(R, "imu R")), self._body(_vec3(omega, "imu omega")),
+                          self._body(_vec3(accel, "imu accel")))
+        self._push_fast(topic, ROLE_MSGTYPES["imu"], t[0], "body", vals, t[1])
 
     def pose(self, role: str, stamp_ns: int, p: np.ndarray, R: np.ndarray,
              log_ns: int | None = None) -> None:
@@ -538,10 +560,9 @@ class LogWriter:
         t = self._times(role, topic, stamp_ns, log_ns)
         if t is None:
             return
-        msg = self._factory.pose_stamped(self._header(topic, t[0], "world"),
-                                         self._world(_vec3(p, f"{role} p")),
-                                         self._quat(_mat3(R, f"{role} R")))
-        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+        vals = [*self._world(_vec3(p, f"{role} p")).tolist(),
+                *self._quat(_mat3(R, f"{role} R")).tolist()]
+        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], "world", vals, t[1])
 
     def tag_pose(self, stamp_ns: int, t_M_C: np.ndarray, R_M_C: np.ndarray,
                  log_ns: int | None = None) -> None:
@@ -551,10 +572,9 @@ class LogWriter:
         t = self._times("tag_pose", topic, stamp_ns, log_ns)
         if t is None:
             return
-        msg = self._factory.pose_stamped(self._header(topic, t[0], "camera"),
-                                         _vec3(t_M_C, "tag_pose t_M_C"),
-                                         matrix_to_quat_xyzw(_mat3(R_M_C, "tag_pose R_M_C")))
-        self._push(topic, ROLE_MSGTYPES["tag_pose"], msg, t[1])
+        vals = [*_vec3(t_M_C, "tag_pose t_M_C").tolist(),
+                *matrix_to_quat_xyzw(_mat3(R_M_C, "tag_pose R_M_C")).tolist()]
+        self._push_fast(topic, ROLE_MSGTYPES["tag_pose"], t[0], "camera", vals, t[1])
 
     def command(self, stamp_ns: int, f: float, tau: np.ndarray,
                 log_ns: int | None = None) -> None:
@@ -567,10 +587,9 @@ class LogWriter:
         f = float(f)
         # the thrust acts along -e3 in FRD; in FLU that is +z with magnitude f. In ned_frd
         # logs force is written as the FRD vector (0, 0, -f).
-        force = np.array([0.0, 0.0, f if self._convert else -f])
-        msg = self._factory.wrench_stamped(self._header(topic, t[0], "body"), force,
-                                           self._body(_vec3(tau, "command tau")))
-        self._push(topic, ROLE_MSGTYPES["command"], msg, t[1])
+        vals = [0.0, 0.0, f if self._convert else -f,
+                *self._body(_vec3(tau, "command tau")).tolist()]
+        self._push_fast(topic, ROLE_MSGTYPES["command"], t[0], "body", vals, t[1])
 
     def relative_state(self, stamp_ns: int, s: np.ndarray, e_v: np.ndarray,
                        log_ns: int | None = None) -> None:
@@ -580,12 +599,10 @@ class LogWriter:
         t = self._times("relative_state", topic, stamp_ns, log_ns)
         if t is None:
             return
-        msg = self._factory.odometry(self._header(topic, t[0], "world"), self.frame_ids["body"],
-                                     self._world(_vec3(s, "relative_state s")),
-                                     np.array([0.0, 0.0, 0.0, 1.0]),
-                                     self._world(_vec3(e_v, "relative_state e_v")),
-                                     np.zeros(3))
-        self._push(topic, ROLE_MSGTYPES["relative_state"], msg, t[1])
+        vals = odometry_values(self._world(_vec3(s, "relative_state s")), _Q_IDENTITY,
+                               self._world(_vec3(e_v, "relative_state e_v")), _ZERO3)
+        self._push_fast(topic, ROLE_MSGTYPES["relative_state"], t[0], "world", vals, t[1],
+                        self.frame_ids["body"])
 
     def relative_velocity(self, stamp_ns: int, e_v: np.ndarray,
                           log_ns: int | None = None) -> None:
@@ -594,10 +611,8 @@ class LogWriter:
         t = self._times("relative_velocity", topic, stamp_ns, log_ns)
         if t is None:
             return
-        msg = self._factory.twist_stamped(self._header(topic, t[0], "world"),
-                                          self._world(_vec3(e_v, "relative_velocity e_v")),
-                                          np.zeros(3))
-        self._push(topic, ROLE_MSGTYPES["relative_velocity"], msg, t[1])
+        vals = [*self._world(_vec3(e_v, "relative_velocity e_v")).tolist(), 0.0, 0.0, 0.0]
+        self._push_fast(topic, ROLE_MSGTYPES["relative_velocity"], t[0], "world", vals, t[1])
 
     def image(self, stamp_ns: int, gray_uint8: np.ndarray, log_ns: int | None = None) -> None:
         """A grey frame (H x W uint8): sensor_msgs/Image mono8, or CompressedImage (format
@@ -650,12 +665,11 @@ class LogWriter:
         if t is None:
             return
         child = self.frame_ids["body" if role == "truth_vehicle" else "target"]
-        msg = self._factory.odometry(self._header(topic, t[0], "world"), child,
-                                     self._world(_vec3(p, f"{role} p")),
-                                     self._quat(_mat3(R, f"{role} R")),
-                                     self._world(_vec3(v, f"{role} v")),
-                                     self._body(_vec3(omega, f"{role} omega")))
-        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+        vals = odometry_values(self._world(_vec3(p, f"{role} p")),
+                               self._quat(_mat3(R, f"{role} R")),
+                               self._world(_vec3(v, f"{role} v")),
+                               self._body(_vec3(omega, f"{role} omega")))
+        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], "world", vals, t[1], child)
 
     def truth_vector(self, role: str, stamp_ns: int, v: np.ndarray,
                      log_ns: int | None = None) -> None:
@@ -673,8 +687,7 @@ class LogWriter:
             vec, frame = self._body(vec), "body"
         else:
             vec, frame = self._world(vec), "world"
-        msg = self._factory.vector3_stamped(self._header(topic, t[0], frame), vec)
-        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], frame, vec.tolist(), t[1])
 
     # -- escape hatch --------------------------------------------------------------------------
     def register_msgdef(self, msgtype: str, text: str) -> None:

@@ -1,0 +1,120 @@
+"""Fast serialisers for the fixed-layout, high-rate messages the writer emits.
+
+A rosbags typestore message is a tree of dataclasses that its generated serialiser walks; for
+the IMU at 400 Hz, commands at 500 Hz and mocap at 120 Hz that dominated the writer's time.
+The messages here are a ``std_msgs/Header`` (plus ``child_frame_id`` for Odometry) followed by
+float64 fields only, so their wire form is the header bytes followed by one packed float64
+block:
+
+- ROS2 CDR (little endian): 4-byte encapsulation header ``00 01 00 00``; ``int32 sec,
+  uint32 nanosec``; strings as ``uint32 length-with-NUL`` + bytes + NUL; every float64
+  aligned to 8 bytes relative to the end of the encapsulation header.
+- ROS1: ``uint32 seq, uint32 sec, uint32 nsec``; strings as ``uint32 length`` + bytes; no
+  padding.
+
+``tests/test_bagio_writer.py`` checks these bytes against rosbags' own serialisers for every
+type, both ROS versions and frame ids of every alignment.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+NS_PER_S = 1_000_000_000
+
+#: message type -> number of float64 values after the header (and child_frame_id), in field
+#: order
+FLOAT_LAYOUT: dict[str, int] = {
+    "geometry_msgs/msg/PoseStamped": 7,  # position xyz, orientation xyzw
+    "geometry_msgs/msg/WrenchStamped": 6,  # force xyz, torque xyz
+    "geometry_msgs/msg/TwistStamped": 6,  # linear xyz, angular xyz
+    "geometry_msgs/msg/Vector3Stamped": 3,
+    # orientation xyzw, covariance[9], angular_velocity xyz, covariance[9],
+    # linear_acceleration xyz, covariance[9]
+    "sensor_msgs/msg/Imu": 37,
+    # child_frame_id, pose (position, orientation), covariance[36], twist (linear, angular),
+    # covariance[36]
+    "nav_msgs/msg/Odometry": 85,
+}
+HAS_CHILD_FRAME = frozenset({"nav_msgs/msg/Odometry"})
+
+_CDR_ENCAP = b"\x00\x01\x00\x00"
+_STAMP2 = struct.Struct("<iI")
+_HDR1 = struct.Struct("<III")
+
+
+def _cdr_string(s: bytes, offset: int) -> tuple[bytes, int]:
+    """CDR string at payload ``offset`` (after the encapsulation header): align 4, length with
+    the NUL, bytes, NUL. Returns the bytes and the new offset."""
+    pad = (-offset) % 4
+    out = b"\x00" * pad + struct.pack("<I", len(s) + 1) + s + b"\x00"
+    return out, offset + len(out)
+
+
+class FastSerializer:
+    """Serialise header + float64-block messages for one ROS version (1 or 2)."""
+
+    def __init__(self, ros_version: int) -> None:
+        if ros_version not in (1, 2):
+            raise ValueError(f"ros_version must be 1 or 2, got {ros_version}")
+        self.ros_version = ros_version
+        self._mid: dict[tuple[str, str, str], bytes] = {}
+        self._floats = {n: struct.Struct(f"<{n}d") for n in set(FLOAT_LAYOUT.values())}
+
+    def supports(self, msgtype: str) -> bool:
+        return msgtype in FLOAT_LAYOUT
+
+    def _middle(self, msgtype: str, frame_id: str, child_frame_id: str) -> bytes:
+        """The bytes between the stamp and the float block (strings and padding): constant
+        per (type, frame ids), so cached."""
+        key = (msgtype, frame_id, child_frame_id)
+        mid = self._mid.get(key)
+        if mid is not None:
+            return mid
+        fid = frame_id.encode()
+        cid = child_frame_id.encode()
+        if self.ros_version == 1:
+            mid = struct.pack("<I", len(fid)) + fid
+            if msgtype in HAS_CHILD_FRAME:
+                mid += struct.pack("<I", len(cid)) + cid
+        else:
+            offset = 8  # after sec, nanosec
+            mid, offset = _cdr_string(fid, offset)
+            if msgtype in HAS_CHILD_FRAME:
+                more, offset = _cdr_string(cid, offset)
+                mid += more
+            mid += b"\x00" * ((-offset) % 8)  # align the first float64
+        self._mid[key] = mid
+        return mid
+
+    def serialize(self, msgtype: str, stamp_ns: int, frame_id: str, values: Sequence[float],
+                  seq: int = 0, child_frame_id: str = "") -> bytes:
+        """Wire bytes of ``msgtype`` with header stamp ``stamp_ns`` [ns] (>= 0), ``frame_id``,
+        ROS1 ``seq`` and the float64 ``values`` in field order (see :data:`FLOAT_LAYOUT`)."""
+        n = FLOAT_LAYOUT[msgtype]
+        if len(values) != n:
+            raise ValueError(f"{msgtype} needs {n} float64 values, got {len(values)}")
+        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+        mid = self._middle(msgtype, frame_id, child_frame_id)
+        floats = self._floats[n].pack(*values)
+        if self.ros_version == 1:
+            return _HDR1.pack(seq & 0xFFFFFFFF, sec, nsec) + mid + floats
+        return _CDR_ENCAP + _STAMP2.pack(sec, nsec) + mid + floats
+
+
+_Z9 = (0.0,) * 9
+_Z36 = (0.0,) * 36
+
+
+def imu_values(q_xyzw: np.ndarray, omega: np.ndarray, accel: np.ndarray) -> list[float]:
+    """Float block of sensor_msgs/Imu with zero ("unknown") covariances."""
+    return [*q_xyzw.tolist(), *_Z9, *omega.tolist(), *_Z9, *accel.tolist(), *_Z9]
+
+
+def odometry_values(p: np.ndarray, q_xyzw: np.ndarray, v_lin: np.ndarray,
+                    v_ang: np.ndarray) -> list[float]:
+    """Float block of nav_msgs/Odometry with zero covariances."""
+    return [*p.tolist(), *q_xyzw.tolist(), *_Z36, *v_lin.tolist(), *v_ang.tolist(), *_Z36]
