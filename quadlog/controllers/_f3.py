@@ -127,7 +127,11 @@ def C_times(e: Vec, v: Vec) -> Vec:
     else:
         th = math.sqrt(th2)
         k = (1.0 - 0.5 * th / math.tan(0.5 * th)) / th2
-    ev = cross(e, v)
-    eev = cross(e, ev)
-    return (v[0] + 0.5 * ev[0] + k * eev[0], v[1] + 0.5 * ev[1] + k * eev[1],
-            v[2] + 0.5 * ev[2] + k * eev[2])
+    e0, e1, e2 = e
+    v0, v1, v2 = v
+    c0 = e1 * v2 - e2 * v1                   # e x v
+    c1 = e2 * v0 - e0 * v2
+    c2 = e0 * v1 - e1 * v0
+    return (v0 + 0.5 * c0 + k * (e1 * c2 - e2 * c1),   # + k e x (e x v)
+            v1 + 0.5 * c1 + k * (e2 * c0 - e0 * c2),
+            v2 + 0.5 * c2 + k * (e0 * c1 - e1 * c0))

@@ -25,46 +25,48 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from quadlog.controllers._f3 import C_times, Mat, Vec, log_so3, mat_T_mat, mat_vec
+from quadlog.controllers._f3 import C_times, Vec, log_so3
 
 
-def attitude_errors(R: Sequence[float], R_d: Sequence[float], Omega: Sequence[float],
-                    Omega_d: Sequence[float]) -> tuple[Mat, Vec, Vec]:
-    """(29)-(30): (R_e, e_R [rad], e_Omega [rad/s]) for body->world R, R_d and body rates."""
-    R_e = mat_T_mat(R, R_d)
-    e_R = log_so3(R_e)
-    w = mat_vec(R_e, Omega_d)
-    e_O = (w[0] - Omega[0], w[1] - Omega[1], w[2] - Omega[2])
-    return R_e, e_R, e_O
+def rise_control(R: Sequence[float], R_d: Sequence[float], Omega: Sequence[float],
+                 Omega_d: Sequence[float], dOmega_d: Sequence[float], V_T: Sequence[float],
+                 J: Sequence[float], kr1: float, kr2: float, kr3: float
+                 ) -> tuple[Vec, Vec, Vec, Vec]:
+    """(29)-(35) for body->world R, R_d (row-major 9-tuples), body rates Omega, Omega_d
+    [rad/s], dOmega_d [rad/s^2], the RISE integral V_T [N m] and inertia J (row-major).
 
-
-def rise_torque(R_e: Sequence[float], e_R: Sequence[float], e_Omega: Sequence[float],
-                Omega: Sequence[float], Omega_d: Sequence[float], dOmega_d: Sequence[float],
-                V_T: Sequence[float], J: Sequence[float], kr1: float, kr2: float, kr3: float
-                ) -> tuple[Vec, Vec]:
-    """(32)-(35): returns (tau [N m, body FRD], ebar [rad/s])."""
-    eb = (e_Omega[0] + kr1 * e_R[0], e_Omega[1] + kr1 * e_R[1], e_Omega[2] + kr1 * e_R[2])
-    # D = -Omega x (R_e Omega_d) + R_e dOmega_d                                    (32)
-    w = mat_vec(R_e, Omega_d)
-    a = mat_vec(R_e, dOmega_d)
-    o0, o1, o2 = Omega[0], Omega[1], Omega[2]
-    D0 = a[0] - (o1 * w[2] - o2 * w[1])
-    D1 = a[1] - (o2 * w[0] - o0 * w[2])
-    D2 = a[2] - (o0 * w[1] - o1 * w[0])
-    c = C_times(e_R, e_Omega)
+    Returns (tau [N m, body FRD], e_R [rad], e_Omega [rad/s], ebar [rad/s]).
+    """
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = R
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = R_d
+    # R_e = R^T R_d
+    E = (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
+         a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
+         a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
+    e_R = log_so3(E)                                                            # (29)
+    d0, d1, d2 = Omega_d
+    w0 = E[0] * d0 + E[1] * d1 + E[2] * d2                                      # R_e Omega_d
+    w1 = E[3] * d0 + E[4] * d1 + E[5] * d2
+    w2 = E[6] * d0 + E[7] * d1 + E[8] * d2
+    o0, o1, o2 = Omega
+    e_O = (w0 - o0, w1 - o1, w2 - o2)                                           # (30)
+    eb = (e_O[0] + kr1 * e_R[0], e_O[1] + kr1 * e_R[1], e_O[2] + kr1 * e_R[2])  # (33)
+    # D = -Omega x (R_e Omega_d) + R_e dOmega_d                                   (32)
+    d0, d1, d2 = dOmega_d
+    D0 = E[0] * d0 + E[1] * d1 + E[2] * d2 - (o1 * w2 - o2 * w1)
+    D1 = E[3] * d0 + E[4] * d1 + E[5] * d2 - (o2 * w0 - o0 * w2)
+    D2 = E[6] * d0 + E[7] * d1 + E[8] * d2 - (o0 * w1 - o1 * w0)
+    c = C_times(e_R, e_O)                                                       # C(e_R) e_Omega
     q0, q1, q2 = D0 + kr1 * c[0], D1 + kr1 * c[1], D2 + kr1 * c[2]
-    # J q and Omega x J Omega
-    Jq0 = J[0] * q0 + J[1] * q1 + J[2] * q2
-    Jq1 = J[3] * q0 + J[4] * q1 + J[5] * q2
-    Jq2 = J[6] * q0 + J[7] * q1 + J[8] * q2
-    h0 = J[0] * o0 + J[1] * o1 + J[2] * o2
-    h1 = J[3] * o0 + J[4] * o1 + J[5] * o2
-    h2 = J[6] * o0 + J[7] * o1 + J[8] * o2
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = J
+    h0 = j0 * o0 + j1 * o1 + j2 * o2                                            # J Omega
+    h1 = j3 * o0 + j4 * o1 + j5 * o2
+    h2 = j6 * o0 + j7 * o1 + j8 * o2
     k = kr3 + kr2
-    tau = (k * eb[0] + (o1 * h2 - o2 * h1) + Jq0 + V_T[0],
-           k * eb[1] + (o2 * h0 - o0 * h2) + Jq1 + V_T[1],
-           k * eb[2] + (o0 * h1 - o1 * h0) + Jq2 + V_T[2])
-    return tau, eb
+    tau = (k * eb[0] + (o1 * h2 - o2 * h1) + (j0 * q0 + j1 * q1 + j2 * q2) + V_T[0],  # (35)
+           k * eb[1] + (o2 * h0 - o0 * h2) + (j3 * q0 + j4 * q1 + j5 * q2) + V_T[1],
+           k * eb[2] + (o0 * h1 - o1 * h0) + (j6 * q0 + j7 * q1 + j8 * q2) + V_T[2])
+    return tau, e_R, e_O, eb
 
 
 def _sgn(x: float) -> float:

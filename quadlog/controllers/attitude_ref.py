@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from quadlog.controllers._f3 import Mat, Vec, mat_mat, mat_T_mat, skew_vee_T_mat
+from quadlog.controllers._f3 import Mat, Vec, skew_vee_T_mat
 
 #: ||r3d x Psi|| (the sine of the angle between them) below which the guard engages
 PSI_GUARD_TOL = 1e-3
@@ -89,17 +89,30 @@ def desired_rates(R_d: Sequence[float], x2: Sequence[float], x3: Sequence[float]
                   ) -> tuple[Vec, Vec]:
     """(26)-(27): Omega_d [rad/s] and dOmega_d [rad/s^2] (body) from R_d and the
     differentiator's x2 ~ dR_d/dt, x3 ~ d2R_d/dt2 (row-major 9-tuples); skew parts before vee."""
-    W = mat_T_mat(R_d, x2)          # R_d^T dR_d/dt, ~skew
-    o0 = 0.5 * (W[7] - W[5])
-    o1 = 0.5 * (W[2] - W[6])
-    o2 = 0.5 * (W[3] - W[1])
-    # (27): M = (Omega_d^)^T W + R_d^T x3; (Omega_d^)^T = -Omega_d^ ; skew part of M, then vee.
-    # (Omega_d^ W)[r][c] = sum_k O[r][k] W[k][c], with O = hat(Omega_d)
-    O = (0.0, -o2, o1, o2, 0.0, -o0, -o1, o0, 0.0)
-    OW = mat_mat(O, W)
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_d
+    p0, p1, p2, p3, p4, p5, p6, p7, p8 = x2
+    # W = R_d^T x2 (~ Omega_d^)
+    w00 = r0 * p0 + r3 * p3 + r6 * p6
+    w01 = r0 * p1 + r3 * p4 + r6 * p7
+    w02 = r0 * p2 + r3 * p5 + r6 * p8
+    w10 = r1 * p0 + r4 * p3 + r7 * p6
+    w11 = r1 * p1 + r4 * p4 + r7 * p7
+    w12 = r1 * p2 + r4 * p5 + r7 * p8
+    w20 = r2 * p0 + r5 * p3 + r8 * p6
+    w21 = r2 * p1 + r5 * p4 + r8 * p7
+    w22 = r2 * p2 + r5 * p5 + r8 * p8
+    # (26): Omega_d = vee(skew(W))
+    o0 = 0.5 * (w21 - w12)
+    o1 = 0.5 * (w02 - w20)
+    o2 = 0.5 * (w10 - w01)
+    # (27): M = (Omega_d^)^T W + R_d^T x3 = -Omega_d^ W + R_d^T x3; dOmega_d = vee(skew(M)).
+    # Off-diagonal entries of N = Omega_d^ W (rows of Omega_d^: (0,-o2,o1), (o2,0,-o0), (-o1,o0,0))
+    n21 = -o1 * w01 + o0 * w11
+    n12 = o2 * w02 - o0 * w22
+    n02 = -o2 * w12 + o1 * w22
+    n20 = -o1 * w00 + o0 * w10
+    n10 = o2 * w00 - o0 * w20
+    n01 = -o2 * w11 + o1 * w21
     v = skew_vee_T_mat(R_d, x3)
-    d0 = 0.5 * (-(OW[7] - OW[5])) + v[0]
-    d1 = 0.5 * (-(OW[2] - OW[6])) + v[1]
-    d2 = 0.5 * (-(OW[3] - OW[1])) + v[2]
-    return (o0, o1, o2), (d0, d1, d2)
-
+    return (o0, o1, o2), (v[0] - 0.5 * (n21 - n12), v[1] - 0.5 * (n02 - n20),
+                          v[2] - 0.5 * (n10 - n01))

@@ -126,25 +126,12 @@ class StepOutput:
 
     def as_row(self) -> dict[str, Any]:
         """Flat dict with the docs/INTERFACES.md "Traces" naming (keys: ``ROW_KEYS``)."""
-        row: dict[str, Any] = {"f": self._f}
-        for name in _VEC_FIELDS:
-            v = getattr(self, "_" + name)
-            row[name + "_x"] = v[0]
-            row[name + "_y"] = v[1]
-            row[name + "_z"] = v[2]
-        Rd = self._R_d
-        for r in range(3):
-            for c in range(3):
-                row[f"R_d_{r}{c}"] = Rd[3 * r + c]
-        row["M_b"] = self._M_b
-        row["M_b_tight"] = self._M_b_tight
-        row["h"] = self._h
-        row["qp_slack"] = self._qp_slack
-        row["cbf_active"] = self.cbf_active
-        row["psi_guard"] = self.psi_guard
-        row["qp_iter"] = self.qp_iter
-        row["qp_status"] = self.qp_status
-        return row
+        vals = ((self._f,) + self._tau + self._U + self._U_c + self._eta_hat + self._Omega_d
+                + self._dOmega_d + self._e_R + self._e_Omega + self._ebar + self._V_T + self._e_p
+                + tuple(self._R_d) + (self._M_b, self._M_b_tight, self._h, self._qp_slack,
+                                      self.cbf_active, self.psi_guard, self.qp_iter,
+                                      self.qp_status))
+        return dict(zip(ROW_KEYS, vals, strict=True))
 
     def __repr__(self) -> str:
         return (f"StepOutput(f={self._f:.6g}, tau={tuple(round(x, 6) for x in self._tau)}, "
@@ -213,7 +200,7 @@ def _vec(v: Any) -> list[float]:
 def _mat(M: Any) -> list[float]:
     if type(M) is np.ndarray:
         return M.ravel().tolist()
-    return [float(x) for row in M for x in row]
+    return np.asarray(M, dtype=np.float64).reshape(9).tolist()
 
 
 _I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
@@ -354,7 +341,7 @@ class ControllerStack:
         sv, ev, Rm, Om = _vec(s), _vec(e_v), _mat(R), _vec(Omega)
         self._check(sv, ev, Rm, Om, t, dt)
         if not self._initialized:
-            self.reset(sv, ev, Rm if type(R) is np.ndarray else R, t)
+            self.reset(s, e_v, R, t)
         a = self._alpha
         # 1. (13)
         eta = _obs.eta_hat(self._z, ev, a)
@@ -367,10 +354,9 @@ class ControllerStack:
         # 4. (26)-(27) from the differentiator's current x2, x3
         Od, dOd = _ref.desired_rates(Rd, self._x2, self._x3)
         # 5. (29)-(35)
-        R_e, e_R, e_O = _att.attitude_errors(Rm, Rd, Om, Od)
         VT = self._VT
-        tau, eb = _att.rise_torque(R_e, e_R, e_O, Om, Od, dOd, VT, self._J,
-                                   self._kr1, self._kr2, self._kr3)
+        tau, e_R, e_O, eb = _att.rise_control(Rm, Rd, Om, Od, dOd, VT, self._J,
+                                              self._kr1, self._kr2, self._kr3)
         # 6. integrators, with this step's values
         kx1, kx2, kx3 = self._kx
         if self._exact:
