@@ -655,3 +655,128 @@ def test_fast_serializer_matches_rosbags(ros_version: int) -> None:
             assert got == expected, (msgtype, flen)
     with pytest.raises(ValueError):
         fast.serialize("geometry_msgs/msg/Vector3Stamped", 0, "", [1.0, 2.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# round trips through quadlog's own reader (open_log): paper frames in, paper frames out
+
+
+def _random_flight(n: int, seed: int) -> dict[str, np.ndarray]:
+    from quadlog.geometry.so3 import exp_so3
+
+    rng = np.random.default_rng(seed)
+    return {"t": T0 + np.cumsum(rng.integers(1_000_000, 9_000_000, n)),
+            "p": rng.normal(0, 3, (n, 3)), "v": rng.normal(0, 1, (n, 3)),
+            "R": exp_so3(rng.normal(0, 1.2, (n, 3))), "w": rng.normal(0, 2, (n, 3)),
+            "f": rng.uniform(0, 30, n), "tau": rng.normal(0, 0.2, (n, 3))}
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("frames", ["enu_flu", "ned_frd"])
+def test_round_trip_through_open_log(tmp_path: Path, fmt: str, frames: str) -> None:
+    reader = pytest.importorskip("quadlog.bagio.reader")
+    d = _random_flight(25, seed=42)
+    n = len(d["t"])
+    topics = TopicsConfig(frames=frames) if frames == "ned_frd" else None
+    p = out_path(tmp_path, fmt)
+    cam = CameraModel(K=np.array([[500.0, 0, 320.5], [0, 510.0, 240.25], [0, 0, 1]]),
+                      D=np.array([0.01, -0.02, 0.001, 0.002, 0.003]), width=640, height=480)
+    with LogWriter(p, fmt, topics=topics) as w:
+        for k in range(n):
+            t = int(d["t"][k])
+            w.imu(t, d["R"][k], d["w"][k], d["v"][k], log_ns=t + 7)
+            w.pose("mocap_vehicle", t, d["p"][k], d["R"][k])
+            w.pose("mocap_target", t, -d["p"][k], d["R"][-1 - k])
+            w.tag_pose(t, d["v"][k], d["R"][k])
+            w.command(t, d["f"][k], d["tau"][k])
+            w.relative_state(t, d["p"][k], d["v"][k])
+            w.relative_velocity(t, d["v"][k])
+            w.truth_odom("truth_vehicle", t, d["p"][k], d["v"][k], d["R"][k], d["w"][k])
+            w.truth_odom("truth_target", t, -d["p"][k], -d["v"][k], d["R"][-1 - k], -d["w"][k])
+            w.truth_vector("truth_d_f", t, d["v"][k])
+            w.truth_vector("truth_d_tau", t, d["tau"][k])
+            w.truth_vector("truth_eta_f", t, d["p"][k])
+        w.camera_info(int(d["t"][0]), cam)
+    with reader.open_log(p, topics=topics) as log:
+        assert log.format == {"mcap": "mcap", "bag": "ros1bag", "ros2": "ros2-mcap"}[fmt]
+        for role in ("imu", "mocap_vehicle", "mocap_target", "tag_pose", "command",
+                     "relative_state", "relative_velocity", "truth_vehicle", "truth_target",
+                     "truth_d_f", "truth_d_tau", "truth_eta_f"):
+            assert log.has(role), role
+        imu = log.read("imu")
+        np.testing.assert_array_equal(imu.stamp_ns, d["t"])
+        np.testing.assert_array_equal(imu.log_ns, d["t"] + 7)
+        np.testing.assert_allclose(imu.R, d["R"], rtol=0, atol=2e-15)
+        np.testing.assert_array_equal(imu.omega, d["w"])
+        np.testing.assert_array_equal(imu.accel, d["v"])
+        mv = log.read("mocap_vehicle")
+        np.testing.assert_array_equal(mv.p, d["p"])
+        np.testing.assert_allclose(mv.R, d["R"], rtol=0, atol=2e-15)
+        np.testing.assert_array_equal(log.read("mocap_target").p, -d["p"])
+        tag = log.read("tag_pose")  # optical frame: as written in every convention
+        np.testing.assert_array_equal(tag.p, d["v"])
+        np.testing.assert_allclose(tag.R, d["R"], rtol=0, atol=2e-15)
+        cmd = log.read("command")
+        np.testing.assert_array_equal(cmd.f, d["f"])  # exact: the replay compares to 1e-9
+        np.testing.assert_array_equal(cmd.tau, d["tau"])
+        rel = log.read("relative_state")
+        np.testing.assert_array_equal(rel.s, d["p"])
+        np.testing.assert_array_equal(rel.e_v, d["v"])
+        np.testing.assert_array_equal(log.read("relative_velocity").v, d["v"])
+        tv = log.read("truth_vehicle")
+        np.testing.assert_array_equal(tv.p, d["p"])
+        np.testing.assert_array_equal(tv.v, d["v"])
+        np.testing.assert_array_equal(tv.omega, d["w"])
+        np.testing.assert_allclose(tv.R, d["R"], rtol=0, atol=2e-15)
+        tt = log.read("truth_target")
+        np.testing.assert_array_equal(tt.v, -d["v"])
+        np.testing.assert_array_equal(tt.omega, -d["w"])
+        np.testing.assert_array_equal(log.read("truth_d_f").v, d["v"])
+        np.testing.assert_array_equal(log.read("truth_d_tau").v, d["tau"])
+        np.testing.assert_array_equal(log.read("truth_eta_f").v, d["p"])
+        got = log.camera_model()
+        assert got.source == "camera_info" and (got.width, got.height) == (640, 480)
+        np.testing.assert_array_equal(got.K, cam.K)
+        np.testing.assert_array_equal(got.D, cam.D)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("enc", ["raw", "png", "jpeg"])
+def test_images_round_trip_through_open_log(tmp_path: Path, fmt: str, enc: str) -> None:
+    reader = pytest.importorskip("quadlog.bagio.reader")
+    rng = np.random.default_rng(9)
+    yy, xx = np.mgrid[0:60, 0:80]
+    frames = [((xx * 3 + yy * (k + 1)) % 256).astype(np.uint8) for k in range(4)]
+    frames[0] = rng.integers(0, 256, (60, 80), dtype=np.uint8) if enc != "jpeg" else frames[0]
+    p = out_path(tmp_path, fmt)
+    with LogWriter(p, fmt, image_encoding=enc, jpeg_quality=98) as w:
+        for k, fr in enumerate(frames):
+            w.image(T0 + k * 50_000_000, fr, log_ns=T0 + k * 50_000_000 + 3_000_000)
+    with reader.open_log(p) as log:
+        got = list(log.iter_images())
+    assert [g.stamp_ns for g in got] == [T0 + k * 50_000_000 for k in range(4)]
+    assert [g.log_ns for g in got] == [T0 + k * 50_000_000 + 3_000_000 for k in range(4)]
+    for g, fr in zip(got, frames, strict=True):
+        assert g.gray.dtype == np.uint8 and g.gray.shape == fr.shape
+        if enc == "jpeg":
+            assert np.mean(np.abs(g.gray.astype(int) - fr)) < 3.0
+        else:
+            np.testing.assert_array_equal(g.gray, fr)
+
+
+def test_clock_offset_is_undone_by_reader_config(tmp_path: Path) -> None:
+    """A sensor clock 0.3 s ahead, written by RecordingEffects, is corrected by the reader's
+    ``[topics] clock_offsets_s`` with the opposite sign (config doc: "added to stamps")."""
+    reader = pytest.importorskip("quadlog.bagio.reader")
+    p = tmp_path / "x.mcap"
+    eff = RecordingEffects(clock_offset_s={"mocap_vehicle": 0.3})
+    stamps = [T0 + k * 8_333_333 for k in range(10)]
+    with LogWriter(p, effects=eff) as w:
+        for t in stamps:
+            w.pose("mocap_vehicle", t, np.zeros(3), np.eye(3))
+    with reader.open_log(p) as log:
+        np.testing.assert_array_equal(log.read("mocap_vehicle").stamp_ns,
+                                      np.array(stamps) + 300_000_000)
+    cfg = TopicsConfig(clock_offsets_s=(("/mocap/quadrotor/pose", -0.3),))
+    with reader.open_log(p, topics=cfg) as log:
+        np.testing.assert_array_equal(log.read("mocap_vehicle").stamp_ns, stamps)
