@@ -20,7 +20,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from quadlog.batch.executor import (
 )
 from quadlog.batch.index import DEFAULT_METRICS, columns_for, make_row, write_index
 from quadlog.batch.pipeline import Pipeline, adhoc_pipeline, load_pipeline
+from quadlog.config import Config
 from quadlog.errors import UsageError
 
 __all__ = ["BatchResult", "Pipeline", "ReplayTask", "TaskResult", "adhoc_pipeline",
@@ -101,8 +102,13 @@ def stable_config_hash(cfg: Any) -> str:
 
 def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                variants: Sequence[str] | None = None,
-               logs: Sequence[Path] | None = None) -> list[ReplayTask]:
-    """One ReplayTask per log x variant x state source, in a deterministic order."""
+               logs: Sequence[Path] | None = None,
+               log_configs: Mapping[str, Config] | None = None) -> list[ReplayTask]:
+    """One ReplayTask per log x variant x state source, in a deterministic order.
+
+    ``log_configs`` (normalised log path -> Config) replaces the base config for those logs (the
+    simulated ones: their scenario's config); the variant's overrides apply on top.
+    """
     logs = list(logs if logs is not None else pipeline.resolve_logs())
     if not logs:
         raise UsageError("no logs matched "
@@ -118,11 +124,16 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
     ids = log_ids(logs)
     tasks = []
     for log, lid in zip(logs, ids, strict=True):
+        own = (log_configs or {}).get(os.path.normpath(str(log)))
         for var in chosen:
+            cfg = var.config
+            if own is not None:
+                cfg = own.with_overrides(var.overrides, source=f"[variants.{var.name}]") \
+                    if var.overrides else own
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"
                 tasks.append(ReplayTask(
-                    task_id=tid, log_path=str(log), config=var.config, state_source=src,
+                    task_id=tid, log_path=str(log), config=cfg, state_source=src,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / src),
                     profile=pipeline.profile, rate_hz=pipeline.rate_hz, keep=pipeline.keep,
                     force=force))
@@ -130,7 +141,11 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
 
 
 def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,
-              progress: bool) -> list[TaskResult]:
+              progress: bool) -> tuple[list[TaskResult], dict[str, Config]]:
+    """Run the [simulate] step; returns its results and the config each log's scenario flew."""
+    from quadlog.config import read_toml
+    from quadlog.sim.scenario import get_scenario, resolve_scenario
+
     sim = pipeline.simulate
     assert sim is not None
     args: list[str] = ["--format", sim.format]
@@ -144,28 +159,26 @@ def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str |
         args += ["--estimator", sim.estimator]
     if sim.config is not None:
         args += ["--config", str(sim.config)]
-    tasks = []
+    extra = read_toml(sim.config) if sim.config is not None else None
+    tasks, configs = [], {}
     for sc in sim.scenarios:
-        digest = _scenario_digest(sc, pipeline.base_dir, sim.config)
-        tasks.append(SimulateTask(task_id=f"simulate/{Path(sc).stem}", scenario=sc,
-                                  out_path=str(sim.log_path(sc)), args=tuple(args), force=force,
+        # a bare name with a copy in scenarios/ beside the pipeline means that copy (pipeline
+        # paths are relative to the pipeline, not to the cwd); else the simulator's lookup
+        local = pipeline.base_dir / "scenarios" / f"{sc}.toml"
+        path = local if not sc.endswith(".toml") and local.is_file() else resolve_scenario(sc)
+        out_path = sim.log_path(sc)
+        if sim.replay_config == "scenario":
+            cfg = get_scenario(path).config
+            configs[os.path.normpath(str(out_path))] = (
+                cfg.with_overrides(extra, source=str(sim.config)) if extra else cfg)
+        digest = hashlib.sha256(Path(path).read_bytes()
+                                + (sim.config.read_bytes() if sim.config else b"")).hexdigest()
+        tasks.append(SimulateTask(task_id=f"simulate/{Path(sc).stem}", scenario=str(path),
+                                  out_path=str(out_path), args=tuple(args), force=force,
                                   scenario_digest=digest))
-    return run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
-                     progress=progress, label="simulate")
-
-
-def _scenario_digest(sc: str, base: Path, config: Path | None) -> str:
-    """Hash the scenario file (and --config) when they can be found, so that editing a scenario
-    re-simulates. A bare name is looked up in pipelines/scenarios/ beside the pipeline."""
-    h = hashlib.sha256()
-    cands = [Path(sc)] if sc.endswith(".toml") else [
-        base / "scenarios" / f"{sc}.toml", base / "pipelines" / "scenarios" / f"{sc}.toml"]
-    for c in [*cands, *([config] if config else [])]:
-        try:
-            h.update(c.read_bytes())
-        except OSError:
-            h.update(str(c).encode())
-    return h.hexdigest()
+    results = run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
+                        progress=progress, label="simulate")
+    return results, configs
 
 
 def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = None,
@@ -187,14 +200,16 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     sched = scheduler if scheduler is not None else pipeline.scheduler
     sim_results: list[TaskResult] = []
     sim_fail: dict[str, str] = {}
+    log_configs: dict[str, Config] = {}
     if pipeline.simulate is not None:
-        sim_results = _simulate(pipeline, force=force, workers=n_workers, scheduler=sched,
-                                progress=progress)
+        sim_results, log_configs = _simulate(pipeline, force=force, workers=n_workers,
+                                             scheduler=sched, progress=progress)
         for r in sim_results:
             if r.status != "ok" and r.out_dir:
                 sim_fail[os.path.normpath(r.out_dir)] = r.reason or "simulation failed"
     logs = pipeline.resolve_logs()
-    tasks = plan_tasks(pipeline, force=force, variants=variants, logs=logs)
+    tasks = plan_tasks(pipeline, force=force, variants=variants, logs=logs,
+                       log_configs=log_configs)
     parallel = 1 if sched else (n_workers or default_workers())
     if len(tasks) > 1 and (sched or parallel > 1):
         from dataclasses import replace

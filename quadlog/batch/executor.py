@@ -349,7 +349,7 @@ def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], schedu
                              key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
                                   for t in tasks])
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
-        for fut in as_completed(futures):
+        for fut in as_completed(futures, loop=client.loop):
             t = by_key[fut.key]
             try:
                 res = fut.result()

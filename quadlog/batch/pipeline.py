@@ -27,7 +27,8 @@ scheduler = ""                         # "tcp://host:8786": run on an existing D
 [simulate]                             # optional: make the logs first
 scenarios = ["sim_a", "sim_b"]
 out = "../out/logs"
-format = "mcap"
+format = "mcap"                        # bag | mcap | ros2
+replay_config = "scenario"             # replay with the scenario's own config (or "base")
 
 [regress]
 tolerances = "gain_change_tolerances.toml"
@@ -56,7 +57,8 @@ _TOP_KEYS = {"title", "logs", "config", "state_sources", "profile", "rate_hz", "
              "outputs", "executor", "simulate", "regress"}
 _OUTPUT_KEYS = {"dir", "keep", "columns"}
 _EXECUTOR_KEYS = {"workers", "scheduler"}
-_SIM_KEYS = {"scenarios", "out", "format", "duration_s", "seed", "images", "estimator", "config"}
+_SIM_KEYS = {"scenarios", "out", "format", "duration_s", "seed", "images", "estimator", "config",
+             "replay_config"}
 _REGRESS_KEYS = {"tolerances", "baseline_variant", "baseline"}
 
 
@@ -81,6 +83,9 @@ class SimulateStep:
     images: str | None = None
     estimator: str | None = None
     config: Path | None = None
+    #: "scenario": replay each simulated log with the config its scenario flew (plus the
+    #: variant's overrides); "base": with the pipeline's base config like any other log
+    replay_config: str = "scenario"
 
     def log_path(self, scenario: str) -> Path:
         """Where the simulated log of ``scenario`` is written (``ros2`` logs are folders)."""
@@ -309,9 +314,16 @@ def _simulate_step(raw: Any, base: Path, sp: str) -> SimulateStep:
         if k in raw and not isinstance(raw[k], str):
             raise ConfigError(f"must be a string, got {raw[k]!r}", path=sp, key=f"simulate.{k}")
     cfg = _rel(base, raw["config"]) if raw.get("config") else None
+    if cfg is not None and not cfg.is_file():
+        raise ConfigError(f"config {cfg} does not exist", path=sp, key="simulate.config")
+    rc = raw.get("replay_config", "scenario")
+    if rc not in ("scenario", "base"):
+        raise ConfigError(f"= {rc!r} is not allowed; allowed: 'scenario', 'base'", path=sp,
+                          key="simulate.replay_config")
     return SimulateStep(scenarios=scen, out_dir=_rel(base, raw.get("out", "logs")), format=fmt,
                         duration_s=float(dur) if dur is not None else None, seed=seed,
-                        images=raw.get("images"), estimator=raw.get("estimator"), config=cfg)
+                        images=raw.get("images"), estimator=raw.get("estimator"), config=cfg,
+                        replay_config=rc)
 
 
 def adhoc_pipeline(logs: Sequence[str | Path], *, config: str | Path | None = None,
