@@ -71,6 +71,7 @@ class Source:
     conns: list[Conn]
     warnings: list[str]
     damage: str | None = None  # what is wrong, when found at open
+    skip_damaged: bool = False  # skip a damaged chunk (with a warning) instead of raising
     recovered: int | None = None  # messages readable before that damage
     size_bytes: int = 0
 
@@ -163,16 +164,7 @@ class McapSource(Source):
         n = 0
         errors = _mcap_errors()
         if self._mode == "seek":
-            topics = sorted({c.topic for c in self.conns if c.gid in gids})
-            it = self._reader.iter_messages(topics=topics, log_time_order=False)
-            try:
-                for _sch, ch, msg in it:
-                    g = want.get(ch.id)
-                    if g is not None:
-                        n += 1
-                        yield g, msg.log_time, msg.data
-            except errors as err:
-                raise Damage(f"damaged MCAP chunk ({_err_text(err)})", n) from None
+            yield from self._iter_chunks(want)
             return
         from mcap.records import Message
         from mcap.stream_reader import StreamReader
@@ -189,6 +181,37 @@ class McapSource(Source):
             if self.damage is None:
                 raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
             # the damage reported at open: the messages before it are all there is
+
+    def _iter_chunks(self, want: dict[int, int]) -> Iterator[tuple[int, int, bytes]]:
+        """Chunks holding the wanted channels, in file order, each CRC-checked; a damaged chunk
+        raises Damage (or, with ``skip_damaged``, is skipped with a warning)."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk, Message
+        from mcap.stream_reader import breakup_chunk
+
+        summary = self._reader.get_summary()
+        errors = _mcap_errors()
+        chunks = sorted((ci for ci in summary.chunk_indexes
+                         if not ci.message_index_offsets
+                         or any(c in ci.message_index_offsets for c in want)),
+                        key=lambda ci: ci.chunk_start_offset)
+        n = 0
+        for ci in chunks:
+            try:
+                self._fh.seek(ci.chunk_start_offset + 1 + 8)
+                chunk = Chunk.read(ReadDataStream(self._fh))
+                msgs = [(want[r.channel_id], r.log_time, r.data)
+                        for r in breakup_chunk(chunk, validate_crc=True)
+                        if isinstance(r, Message) and r.channel_id in want]
+            except errors as err:
+                what = (f"damaged MCAP chunk at byte {ci.chunk_start_offset}"
+                        f" ({_err_text(err)})")
+                if not self.skip_damaged:
+                    raise Damage(what, n) from None
+                self.warnings.append(f"{what}: skipped")
+                continue
+            n += len(msgs)
+            yield from msgs
 
     def close(self) -> None:
         self._fh.close()
@@ -231,7 +254,7 @@ class BagSource(Source):
             return
         fwd = self._gid
         try:
-            for cid, t, data in self._bag.iter_raw(want):
+            for cid, t, data in self._bag.iter_raw(want, self.skip_damaged, self.warnings):
                 yield fwd[cid], t, data
         except BagDamage as dmg:
             raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
@@ -315,6 +338,8 @@ class MultiSource(Source):
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         done = 0
         for p in self.parts:
+            p.skip_damaged = self.skip_damaged
+            p.warnings = self.warnings
             n = 0
             try:
                 for item in p.iter_raw(gids):

@@ -145,11 +145,12 @@ class Log:
     def __init__(self, source: Source, profile: str, topics_cfg: TopicsConfig,
                  recover: bool) -> None:
         self._src = source
+        source.skip_damaged = recover
         self.path = source.path
         self.format = source.format
         self.size_bytes = source.size_bytes
         self.recover = recover
-        self.warnings: list[str] = list(source.warnings)
+        self.warnings: list[str] = source.warnings  # shared: sources add read-time warnings
         if source.damage:
             self.warnings.append(f"{source.damage}: {source.recovered} messages recovered"
                                  " before the damage")

@@ -29,6 +29,10 @@ OP_CHUNK = 0x05
 OP_CHUNK_INFO = 0x06
 OP_CONNECTION = 0x07
 
+# lz4 raises RuntimeError on corrupt frames, bz2 OSError/ValueError
+_CHUNK_ERRORS = (ValueError, KeyError, IndexError, struct.error, OSError, EOFError,
+                 RuntimeError, MemoryError)
+
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _TIME = struct.Struct("<II")
@@ -127,12 +131,22 @@ class Ros1Bag:
         self.damage: BagDamage | None = None
         self.index_problem = ""
         self.messages_scanned = 0
+        try:
+            self._open()
+        except BaseException:
+            self._fh.close()
+            raise
+
+    def _open(self) -> None:
         magic = self._fh.read(len(MAGIC))
         if magic != MAGIC:
             if magic.startswith(b"#ROSBAG V"):
                 raise ValueError(f"unsupported bag version {magic.strip().decode('latin-1')!r}"
                                  " (only 2.0)")
             raise ValueError("not a ROS1 bag (no '#ROSBAG V2.0' magic)")
+        if self.size <= len(MAGIC):
+            raise ValueError("the file ends right after the '#ROSBAG V2.0' magic (no bag header,"
+                             " no messages)")
         try:
             self._read_index()
             self.indexed = True
@@ -225,7 +239,7 @@ class Ros1Bag:
                     items = [("msg", (_U32.unpack(h["conn"][:4])[0], _time_ns(h["time"]), d))]
                 else:
                     items = []
-            except (ValueError, KeyError, IndexError, struct.error, OSError, EOFError) as err:
+            except _CHUNK_ERRORS as err:
                 raise BagDamage(f"truncated or corrupt record at byte {pos} of {self.size} ({err})",
                                 pos, n_msgs) from None
             for kind, item in items:
@@ -269,7 +283,8 @@ class Ros1Bag:
     # ---------------------------------------------------------------------------------------
     # reading
 
-    def iter_raw(self, conn_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    def iter_raw(self, conn_ids: set[int], skip_damaged: bool = False,
+                 warnings: list[str] | None = None) -> Iterator[tuple[int, int, bytes]]:
         """Yield (connection id, log time ns, serialized message) for the given connections,
         chunk by chunk in file order. Raises BagDamage on a damaged chunk (``recovered`` counts
         the messages already yielded)."""
@@ -282,8 +297,13 @@ class Ros1Bag:
                 continue
             try:
                 msgs = self._chunk_messages(ci, conn_ids)
-            except (ValueError, KeyError, IndexError, struct.error, OSError, EOFError) as err:
-                raise BagDamage(f"corrupt chunk at byte {ci.pos} ({err})", ci.pos, n) from None
+            except _CHUNK_ERRORS as err:
+                what = f"corrupt chunk at byte {ci.pos} ({type(err).__name__}: {err})"
+                if not skip_damaged:
+                    raise BagDamage(what, ci.pos, n) from None
+                if warnings is not None:
+                    warnings.append(f"{what}: skipped")
+                continue
             for m in msgs:
                 n += 1
                 yield m
