@@ -619,6 +619,10 @@ def _as_dict(msgtype: str, v: np.ndarray, child: str) -> dict[str, Any]:
         return {"twist": {"linear": vec(v[:3]), "angular": vec(v[3:6])}}
     if msgtype == "geometry_msgs/msg/Vector3Stamped":
         return {"vector": vec(v)}
+    if msgtype == "geometry_msgs/msg/QuaternionStamped":
+        return {"quaternion": q(v)}
+    if msgtype == "quadlog_msgs/msg/Float64Stamped":
+        return {"data": v[0]}
     if msgtype == "sensor_msgs/msg/Imu":
         return {"orientation": q(v[:4]), "orientation_covariance": v[4:13],
                 "angular_velocity": vec(v[13:16]), "angular_velocity_covariance": v[16:25],

@@ -74,6 +74,13 @@ FRAME_IDS: dict[str, dict[str, str]] = {
 
 NS_PER_S = 1_000_000_000
 
+#: quadlog's own message types (the replay overlay's stamped scalar); registered in every
+#: typestore so their schemas are embedded like the standard ones. std_msgs/Float64 has no
+#: header, and the overlay needs header stamps beside log times.
+QUADLOG_MSGS: dict[str, str] = {
+    "quadlog_msgs/msg/Float64Stamped": "std_msgs/Header header\nfloat64 data\n",
+}
+
 _TYPESTORES: dict[int, Typestore] = {}
 
 
@@ -84,8 +91,10 @@ def typestore_for(ros_version: int) -> Typestore:
     (registering the same definition twice is a no-op).
     """
     if ros_version not in _TYPESTORES:
-        _TYPESTORES[ros_version] = get_typestore(
-            Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
+        ts = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
+        for name, text in QUADLOG_MSGS.items():
+            ts.register(get_types_from_msg(text, name))
+        _TYPESTORES[ros_version] = ts
     return _TYPESTORES[ros_version]
 
 

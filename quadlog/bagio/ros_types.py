@@ -38,6 +38,8 @@ FLOAT_LAYOUT: dict[str, int] = {
     # child_frame_id, pose (position, orientation), covariance[36], twist (linear, angular),
     # covariance[36]
     "nav_msgs/msg/Odometry": 85,
+    "geometry_msgs/msg/QuaternionStamped": 4,  # xyzw
+    "quadlog_msgs/msg/Float64Stamped": 1,  # data (a stamped scalar, see msgdefs.QUADLOG_MSGS)
 }
 HAS_CHILD_FRAME = frozenset({"nav_msgs/msg/Odometry"})
 

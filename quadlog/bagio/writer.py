@@ -732,6 +732,17 @@ class LogWriter:
                                     f"{exc}") from None
         self._push(topic, msgtype, msg, lg)
 
+    def floats(self, topic: str, msgtype: str, stamp_ns: int, frame_id: str,
+               values: list[float], log_ns: int | None = None, child_frame_id: str = "") -> None:
+        """Fast path for a header + float64-block message (``ros_types.FLOAT_LAYOUT``): the
+        ``values`` in field order, already in the log's frames (no conversion, no effects).
+        Used by the replay overlay to write tens of thousands of rows quickly."""
+        if not self._fast.supports(msgtype):
+            raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
+        s = _ns(stamp_ns, f"{topic} stamp_ns")
+        lg = s if log_ns is None else _ns(log_ns, f"{topic} log_ns")
+        self._push_fast(topic, msgtype, s, frame_id, values, lg, child_frame_id)
+
     @property
     def msg_factory(self) -> MsgFactory:
         """The message factory (and its ``ts`` typestore) this writer serialises with."""

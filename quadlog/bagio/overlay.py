@@ -1,0 +1,187 @@
+"""The replay overlay: recomputed signals as an MCAP beside the original log.
+
+LOG_FORMAT.md "Outputs written back": one MCAP (ROS2 CDR, ``ros2msg`` schemas embedded) whose
+messages carry the header stamp of the replay step (``traces.stamp_ns``) and the log time of
+the input that step came from (``source_log_ns``), under ``/quadlog/...``, so Foxglove or
+PlotJuggler can open it together with the original log and show logged and recomputed signals on
+one timeline.
+
+Topics (written only for columns present in the traces, see docs/INTERFACES.md "Traces"):
+
+============================  ===================================  ===========================
+topic                         type                                 content (frames as the log)
+============================  ===================================  ===========================
+/quadlog/command              geometry_msgs/WrenchStamped          f, tau: force.z = f (FLU up)
+/quadlog/command_logged       geometry_msgs/WrenchStamped          f_log, tau_log (aligned)
+/quadlog/U, U_c, eta_hat,     geometry_msgs/Vector3Stamped         world vectors (ENU)
+e_p, s, e_v, s_true,
+e_v_true, eta_f_true
+/quadlog/e_R, e_Omega, ebar,  geometry_msgs/Vector3Stamped         body vectors (FLU)
+Omega_d, dOmega_d, V_T, Omega
+/quadlog/R_d                  geometry_msgs/QuaternionStamped      desired attitude (ENU/FLU)
+/quadlog/h, M_b, M_b_tight,   quadlog_msgs/Float64Stamped          scalars (booleans as 0/1)
+qp_slack, clearance,
+clearance_true, e_eta_norm,
+input_age, cbf_active,
+psi_guard, vision_stale,
+qp_iter, n_tags
+============================  ===================================  ===========================
+
+Frames: the paper's frames are converted as the input would have been (``frames="enu_flu"``,
+REP 103), or written unconverted (``"ned_frd"``). ``e_R`` and the other body vectors map by
+T_B = diag(1, -1, -1) (det T_B = +1, so vee(T_B M T_B) = T_B vee(M)).
+
+Rows: messages are written in ``source_log_ns`` order (stable, so rows of equal log time keep
+their order), which makes the file's log times non-decreasing without buffering. A row whose
+values for a topic are not all finite (a skipped step, truth absent) is left out of that topic;
+a topic with no finite row is not created. ``OverlayStats`` says what was written and skipped.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from quadlog.bagio.writer import LogWriteError, LogWriter
+from quadlog.errors import UsageError
+from quadlog.geometry.so3 import R_ned_frd_to_enu_flu, frd_to_flu, matrix_to_quat_xyzw, ned_to_enu
+
+NAMESPACE = "/quadlog"
+F64S = "quadlog_msgs/msg/Float64Stamped"
+V3S = "geometry_msgs/msg/Vector3Stamped"
+WRS = "geometry_msgs/msg/WrenchStamped"
+QS = "geometry_msgs/msg/QuaternionStamped"
+
+#: traces vector prefix -> overlay topic suffix, by frame
+WORLD_VECTORS = ("U", "U_c", "eta_hat", "e_p", "s", "e_v", "s_true", "e_v_true", "eta_f_true")
+BODY_VECTORS = ("e_R", "e_Omega", "ebar", "Omega_d", "dOmega_d", "V_T", "Omega")
+#: traces scalar column -> overlay topic suffix
+SCALARS = {
+    "h": "h", "M_b": "M_b", "M_b_tight": "M_b_tight", "qp_slack": "qp_slack",
+    "clearance_m": "clearance", "clearance_true_m": "clearance_true",
+    "e_eta_norm": "e_eta_norm", "input_age_s": "input_age", "cbf_active": "cbf_active",
+    "psi_guard": "psi_guard", "vision_stale": "vision_stale", "qp_iter": "qp_iter",
+    "n_tags": "n_tags",
+}
+
+
+@dataclass
+class OverlayStats:
+    """Messages written per topic, rows left out per topic (non-finite values)."""
+
+    written: Counter = field(default_factory=Counter)
+    skipped: Counter = field(default_factory=Counter)
+    path: Path | None = None
+
+
+def _vec_cols(df: pd.DataFrame, name: str) -> np.ndarray | None:
+    cols = [f"{name}_{a}" for a in "xyz"]
+    if not all(c in df.columns for c in cols):
+        return None
+    return df[cols].to_numpy(dtype=np.float64)
+
+
+def write_overlay(path: str | Path, traces: pd.DataFrame,
+                  source_log_ns: np.ndarray | None = None, *, frames: str = "enu_flu",
+                  compression: str = "zstd", overwrite: bool = True) -> OverlayStats:
+    """Write the replay's recomputed signals to an MCAP at ``path`` (see the module doc).
+
+    Args:
+        traces: one row per replay step, docs/INTERFACES.md "Traces" columns; ``stamp_ns``
+            (int64 header stamps [ns]) is required.
+        source_log_ns: (N,) log time [ns] of the input each row came from; None: ``stamp_ns``.
+        frames: ``"enu_flu"`` (convert, as the default input profile) or ``"ned_frd"``.
+        overwrite: replace an existing file (the overlay is a generated output).
+
+    Returns the per-topic counts. Raises UsageError / LogWriteError (one line) on bad input.
+    """
+    path = Path(path)
+    if "stamp_ns" not in traces.columns:
+        raise UsageError("traces have no stamp_ns column; cannot write the overlay", path=path)
+    n = len(traces)
+    stamp = traces["stamp_ns"].to_numpy()
+    if stamp.dtype.kind not in "iu":
+        raise UsageError(f"traces.stamp_ns must be integer nanoseconds, got {stamp.dtype}",
+                         path=path)
+    stamp = stamp.astype(np.int64)
+    if source_log_ns is None:
+        log = stamp.copy()
+    else:
+        log = np.asarray(source_log_ns)
+        if log.shape != (n,) or log.dtype.kind not in "iu":
+            raise UsageError(f"source_log_ns must be ({n},) integer nanoseconds, got "
+                             f"{log.dtype} {log.shape}", path=path)
+        log = log.astype(np.int64)
+    if n and (stamp.min() < 0 or log.min() < 0):
+        raise UsageError("negative stamps in traces / source_log_ns", path=path)
+    if frames not in ("enu_flu", "ned_frd"):
+        raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
+    conv = frames == "enu_flu"
+
+    # topic -> (msgtype, frame key, (N, k) float64 values already in the log's frames)
+    series: dict[str, tuple[str, str, np.ndarray]] = {}
+
+    def world(a: np.ndarray) -> np.ndarray:
+        return ned_to_enu(a) if conv else a
+
+    def body(a: np.ndarray) -> np.ndarray:
+        return frd_to_flu(a) if conv else a
+
+    for prefix, topic, fcol in (("tau", "command", "f"), ("tau_log", "command_logged", "f_log")):
+        tau = _vec_cols(traces, prefix)
+        if tau is not None and fcol in traces.columns:
+            f = traces[fcol].to_numpy(dtype=np.float64)
+            force_z = f if conv else -f  # thrust along body up (FLU +z) / -z in FRD
+            z = np.zeros(n)
+            series[f"{NAMESPACE}/{topic}"] = (WRS, "body",
+                                              np.column_stack([z, z, force_z, body(tau)]))
+    for name in WORLD_VECTORS:
+        v = _vec_cols(traces, name)
+        if v is not None:
+            series[f"{NAMESPACE}/{name}"] = (V3S, "world", world(v))
+    for name in BODY_VECTORS:
+        v = _vec_cols(traces, name)
+        if v is not None:
+            series[f"{NAMESPACE}/{name}"] = (V3S, "body", body(v))
+    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
+    if all(c in traces.columns for c in rd_cols):
+        Rd = traces[rd_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
+        q = np.full((n, 4), np.nan)
+        ok = np.isfinite(Rd).all(axis=(1, 2))
+        if ok.any():  # non-finite matrices would give a meaningless quaternion: left out
+            q[ok] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(Rd[ok]) if conv else Rd[ok])
+        series[f"{NAMESPACE}/R_d"] = (QS, "body", q)
+    for col, suffix in SCALARS.items():
+        if col in traces.columns:
+            vals = pd.to_numeric(traces[col], errors="coerce").to_numpy(dtype=np.float64)
+            series[f"{NAMESPACE}/{suffix}"] = (F64S, "world", vals[:, None])
+
+    stats = OverlayStats(path=path)
+    finite = {t: np.isfinite(v).all(axis=1) for t, (_, _, v) in series.items()}
+    for t, ok in finite.items():
+        if not ok.any():
+            stats.skipped[t] += int(n)
+    topics = [t for t in series if finite[t].any()]
+    order = np.argsort(log, kind="stable")
+    rows = {t: series[t][2].tolist() for t in topics}
+    stamp_l = stamp.tolist()
+    log_l = log.tolist()
+    try:
+        with LogWriter(path, "mcap", compression=compression, frames=frames,
+                       overwrite=overwrite, reorder_window_s=0.0) as w:
+            for i in order.tolist():
+                s, lg = stamp_l[i], log_l[i]
+                for t in topics:
+                    if finite[t][i]:
+                        msgtype, frame, _ = series[t]
+                        w.floats(t, msgtype, s, frame, rows[t][i], lg)
+                        stats.written[t] += 1
+                    else:
+                        stats.skipped[t] += 1
+    except OSError as exc:
+        raise LogWriteError(f"cannot write the overlay: {exc}", path=path) from None
+    return stats

@@ -1,0 +1,215 @@
+"""The replay overlay MCAP: read back with mcap + mcap_ros2 (and open_log for the command),
+checked for topics, counts, stamps, log times, order and values against the traces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quadlog.bagio.overlay import BODY_VECTORS, SCALARS, WORLD_VECTORS, write_overlay
+from quadlog.errors import QuadlogError, UsageError
+
+T0 = 1_700_000_000_000_000_000
+T_W = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
+T_B = np.diag([1.0, -1, -1])
+
+
+def make_traces(n: int = 30, seed: int = 0) -> tuple[pd.DataFrame, np.ndarray]:
+    from quadlog.geometry.so3 import exp_so3
+
+    rng = np.random.default_rng(seed)
+    stamp = T0 + np.arange(n, dtype=np.int64) * 2_000_000  # 500 Hz steps
+    cols: dict[str, Any] = {"stamp_ns": stamp, "t_s": (stamp - stamp[0]) * 1e-9}
+    for name in (*WORLD_VECTORS, *BODY_VECTORS, "tau", "tau_log", "p_vehicle", "p_target"):
+        for a in "xyz":
+            cols[f"{name}_{a}"] = rng.normal(size=n)
+    Rd = exp_so3(rng.normal(0, 1, (n, 3)))
+    for r in range(3):
+        for c in range(3):
+            cols[f"R_d_{r}{c}"] = Rd[:, r, c]
+            cols[f"R_{r}{c}"] = Rd[:, c, r]
+    cols["f"] = rng.uniform(5, 25, n)
+    cols["f_log"] = cols["f"] + 1e-3
+    for c in ("h", "M_b", "M_b_tight", "qp_slack", "clearance_m", "e_eta_norm", "input_age_s"):
+        cols[c] = rng.normal(size=n)
+    cols["clearance_true_m"] = np.full(n, np.nan)  # no truth in this log
+    cols["cbf_active"] = rng.random(n) < 0.5
+    cols["psi_guard"] = np.zeros(n, dtype=bool)
+    cols["vision_stale"] = np.zeros(n, dtype=bool)
+    cols["qp_iter"] = rng.integers(0, 4, n)
+    cols["n_tags"] = rng.integers(0, 2, n)
+    cols["qp_status"] = ["ok"] * n
+    df = pd.DataFrame(cols)
+    assert n > 5
+    df.loc[3, "U_x"] = np.nan  # a skipped step for U only
+    for c in [f"R_d_{r}{c}" for r in range(3) for c in range(3)]:
+        df.loc[5, c] = np.nan
+    # the input each row came from: log times 0..3 ms after the stamp, not monotonic
+    log = stamp + rng.integers(0, 3_000_000, n)
+    return df, log
+
+
+def read_overlay(path: Path) -> tuple[dict[str, list[tuple[int, Any]]], list[int], dict]:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[str, list[tuple[int, Any]]] = {}
+    order: list[int] = []
+    with path.open("rb") as fh:
+        r = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summ = r.get_summary()
+        assert summ is not None
+        schemas = {c.topic: summ.schemas[c.schema_id] for c in summ.channels.values()}
+        for _, ch, m, dec in r.iter_decoded_messages(log_time_order=False):
+            out.setdefault(ch.topic, []).append((m.log_time, dec))
+            order.append(m.log_time)
+    return out, order, schemas
+
+
+def stamp_ns(m: Any) -> int:
+    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+
+def xyz(v: Any) -> np.ndarray:
+    return np.array([v.x, v.y, v.z])
+
+
+def test_topics_counts_stamps_log_times(tmp_path: Path) -> None:
+    df, log = make_traces()
+    p = tmp_path / "replay.mcap"
+    stats = write_overlay(p, df, log)
+    msgs, order, schemas = read_overlay(p)
+    n = len(df)
+    expected = ({"/quadlog/command", "/quadlog/command_logged", "/quadlog/R_d"}
+                | {f"/quadlog/{v}" for v in (*WORLD_VECTORS, *BODY_VECTORS)}
+                | {f"/quadlog/{s}" for c, s in SCALARS.items() if c != "clearance_true_m"})
+    assert set(msgs) == expected  # clearance_true: all NaN -> no topic
+    assert stats.skipped["/quadlog/clearance_true"] == n
+    counts = {t: len(v) for t, v in msgs.items()}
+    assert counts.pop("/quadlog/U") == n - 1 and stats.skipped["/quadlog/U"] == 1
+    assert counts.pop("/quadlog/R_d") == n - 1
+    assert set(counts.values()) == {n}
+    assert dict(stats.written) == {t: len(v) for t, v in msgs.items()}
+    assert order == sorted(order)  # file order non-decreasing in log time
+    log_of = dict(zip(df["stamp_ns"].tolist(), log.tolist(), strict=True))
+    for topic, lst in msgs.items():
+        for ln, m in lst:
+            assert ln == log_of[stamp_ns(m)], topic  # header = step stamp, log = its input's
+    assert schemas["/quadlog/h"].name == "quadlog_msgs/msg/Float64Stamped"
+    assert schemas["/quadlog/h"].encoding == "ros2msg"
+    assert schemas["/quadlog/h"].data.decode().startswith("std_msgs/Header header\nfloat64 data")
+    assert schemas["/quadlog/command"].name == "geometry_msgs/msg/WrenchStamped"
+    assert schemas["/quadlog/R_d"].name == "geometry_msgs/msg/QuaternionStamped"
+
+
+def test_values_and_frames(tmp_path: Path) -> None:
+    from quadlog.geometry.so3 import quat_xyzw_to_matrix
+
+    df, log = make_traces(seed=1)
+    p = tmp_path / "replay.mcap"
+    write_overlay(p, df, log)
+    msgs, _, _ = read_overlay(p)
+    row = {int(s): i for i, s in enumerate(df["stamp_ns"])}
+
+    def vec(name: str, i: int) -> np.ndarray:
+        return df.loc[i, [f"{name}_{a}" for a in "xyz"]].to_numpy(dtype=float)
+
+    for _, m in msgs["/quadlog/command"]:
+        i = row[stamp_ns(m)]
+        assert m.header.frame_id == "base_link"
+        assert m.wrench.force.z == df["f"][i] > 0 and m.wrench.force.x == 0.0
+        np.testing.assert_array_equal(T_B @ xyz(m.wrench.torque), vec("tau", i))
+    for _, m in msgs["/quadlog/command_logged"]:
+        assert m.wrench.force.z == df["f_log"][row[stamp_ns(m)]]
+    for name in WORLD_VECTORS:
+        for _, m in msgs[f"/quadlog/{name}"]:
+            assert m.header.frame_id == "world"
+            np.testing.assert_array_equal(T_W @ xyz(m.vector), vec(name, row[stamp_ns(m)]))
+    for name in BODY_VECTORS:
+        for _, m in msgs[f"/quadlog/{name}"]:
+            assert m.header.frame_id == "base_link"
+            np.testing.assert_array_equal(T_B @ xyz(m.vector), vec(name, row[stamp_ns(m)]))
+    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
+    for _, m in msgs["/quadlog/R_d"]:
+        i = row[stamp_ns(m)]
+        q = np.array([m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w])
+        R = T_W @ quat_xyzw_to_matrix(q) @ T_B
+        np.testing.assert_allclose(R, df.loc[i, rd_cols].to_numpy(float).reshape(3, 3),
+                                   atol=2e-15, rtol=0)
+    for col, suffix in SCALARS.items():
+        if col == "clearance_true_m":
+            continue
+        for _, m in msgs[f"/quadlog/{suffix}"]:
+            assert m.data == float(df[col][row[stamp_ns(m)]]), col
+    assert {m.data for _, m in msgs["/quadlog/cbf_active"]} == {0.0, 1.0}
+
+
+def test_command_readable_by_open_log(tmp_path: Path) -> None:
+    """The overlay's command is a normal command topic: open_log reads it back exactly."""
+    reader = pytest.importorskip("quadlog.bagio.reader")
+    from quadlog.config import TopicsConfig
+
+    df, log = make_traces(seed=2)
+    p = tmp_path / "replay.mcap"
+    write_overlay(p, df, log)
+    with reader.open_log(p, topics=TopicsConfig(command="/quadlog/command")) as lg:
+        cmd = lg.read("command")
+        np.testing.assert_array_equal(cmd.stamp_ns, df["stamp_ns"].to_numpy())
+        np.testing.assert_array_equal(cmd.f, df["f"].to_numpy())
+        np.testing.assert_array_equal(cmd.tau, df[["tau_x", "tau_y", "tau_z"]].to_numpy())
+        np.testing.assert_array_equal(np.sort(cmd.log_ns), np.sort(log))
+
+
+def test_ned_frames_default_log_times_and_overwrite(tmp_path: Path) -> None:
+    df, _ = make_traces(n=8, seed=3)
+    p = tmp_path / "replay.mcap"
+    write_overlay(p, df.iloc[:4])
+    write_overlay(p, df, None, frames="ned_frd")  # replaces the first file
+    msgs, order, _ = read_overlay(p)
+    assert len(msgs["/quadlog/command"]) == 8
+    for ln, m in msgs["/quadlog/U_c"]:
+        assert ln == stamp_ns(m)  # no source log times: log time = stamp
+        i = int((stamp_ns(m) - T0) // 2_000_000)
+        np.testing.assert_array_equal(xyz(m.vector), df.loc[i, ["U_c_x", "U_c_y", "U_c_z"]])
+        assert m.header.frame_id == "world_ned"
+    for _, m in msgs["/quadlog/command"]:
+        assert m.wrench.force.z == -df["f"][int((stamp_ns(m) - T0) // 2_000_000)]
+
+
+def test_missing_columns_are_skipped(tmp_path: Path) -> None:
+    df = pd.DataFrame({"stamp_ns": np.array([T0, T0 + 1], dtype=np.int64),
+                       "h": [0.5, -0.5], "U_x": [1.0, 2.0], "U_y": [0.0, 0.0]})  # no U_z
+    p = tmp_path / "replay.mcap"
+    stats = write_overlay(p, df)
+    msgs, _, _ = read_overlay(p)
+    assert set(msgs) == {"/quadlog/h"} and stats.written["/quadlog/h"] == 2
+
+
+def test_bad_input(tmp_path: Path) -> None:
+    p = tmp_path / "replay.mcap"
+    df, log = make_traces(n=6)
+    with pytest.raises(UsageError, match="stamp_ns"):
+        write_overlay(p, df.drop(columns=["stamp_ns"]))
+    with pytest.raises(UsageError, match="integer"):
+        write_overlay(p, df.assign(stamp_ns=df["stamp_ns"] * 1.0))
+    with pytest.raises(UsageError, match="source_log_ns"):
+        write_overlay(p, df, log[:3])
+    with pytest.raises(UsageError, match="source_log_ns"):
+        write_overlay(p, df, log * 1.0)
+    with pytest.raises(UsageError):
+        write_overlay(p, df, log, frames="xyz")
+    with pytest.raises(QuadlogError):
+        write_overlay(tmp_path / "nope" / "x.mcap", df, log)
+
+
+def test_every_stack_output_column_has_a_topic() -> None:
+    """Each numeric StepOutput.as_row() key is written somewhere (no silent omissions)."""
+    stack = pytest.importorskip("quadlog.controllers.stack")
+    covered = {f"{v}_{a}" for v in (*WORLD_VECTORS, *BODY_VECTORS, "tau") for a in "xyz"}
+    covered |= {f"R_d_{r}{c}" for r in range(3) for c in range(3)} | set(SCALARS) | {"f"}
+    missing = [k for k in stack.ROW_KEYS if k not in covered and k != "qp_status"]
+    assert not missing
