@@ -1,0 +1,176 @@
+"""End to end with the real replay on simulated logs: local processes vs a Dask LocalCluster,
+failed logs as rows, the [simulate] step and its cache.
+
+Logs are short Sim B flights (3 s, no images, noisy-truth onboard estimate) made once per
+session with ``quadlog simulate``; runs use state source ``logged`` so that they are fast and the
+replay must reproduce the flown commands (commands_match = pass with the scenario's config).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from quadlog.batch import load_pipeline, run_batch
+from quadlog.cli.main import run
+
+SCENARIO = "sim_b"
+DURATION_S = 3.0
+
+
+def simulate(out: Path, seed: int, duration_s: float = DURATION_S) -> Path:
+    code = run(["simulate", SCENARIO, "--out", str(out), "--format", "mcap", "--seed", str(seed),
+                "--duration", str(duration_s), "--images", "none",
+                "--estimator", "noisy_truth"])
+    assert code == 0, f"quadlog simulate failed with exit code {code}"
+    return out
+
+
+@pytest.fixture(scope="session")
+def sim_logs(tmp_path_factory) -> Path:
+    """Two short simulated logs (logs/flight_1.mcap, logs/flight_2.mcap) and a damaged copy."""
+    d = tmp_path_factory.mktemp("batch_e2e")
+    logs = d / "logs"
+    logs.mkdir()
+    for i in (1, 2):
+        simulate(logs / f"flight_{i}.mcap", seed=i)
+    bad = d / "damaged"
+    bad.mkdir()
+    data = (logs / "flight_1.mcap").read_bytes()
+    (bad / "truncated.mcap").write_bytes(data[: len(data) // 3])
+    (bad / "garbage.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x07" * 4000)
+    return d
+
+
+def write_pipeline(d: Path, name: str, body: str) -> Path:
+    p = d / f"{name}.toml"
+    p.write_text(body)
+    return p
+
+
+def flight_config(d: Path) -> Path:
+    """The config the flights flew (the scenario's), as a base config file."""
+    from quadlog.config import to_toml
+    from quadlog.sim.scenario import get_scenario
+
+    p = d / "flown.toml"
+    if not p.exists():
+        p.write_text(to_toml(get_scenario(SCENARIO).config, comments=False))
+    return p
+
+
+@pytest.fixture(scope="session")
+def local_batch(sim_logs):
+    flight_config(sim_logs)
+    pipe = load_pipeline(write_pipeline(sim_logs, "two", """
+title = "two flights"
+logs = ["logs/*.mcap"]
+config = "flown.toml"
+state_sources = ["logged"]
+[outputs]
+dir = "out_local"
+keep = ["summary.json", "report.html"]
+"""))
+    return pipe, run_batch(pipe, workers=2, force=True)
+
+
+def test_two_log_batch_local_processes(local_batch):
+    _, res = local_batch
+    assert res.n_failed == 0, [r.reason for r in res.results]
+    assert [r["log"] for r in res.rows] == ["logs/flight_1.mcap", "logs/flight_2.mcap"]
+    for row in res.rows:
+        assert row["status"] == "ok" and row["reason"] is None
+        # logged replay with the flown config reproduces the flown commands
+        assert row["commands_match"] == "pass"
+        assert row["commands.thrust.rmse_N"] is not None
+        assert row["commands.thrust.rmse_N"] <= 1e-6
+        assert (res.out_dir / row["report"]).is_file()
+        summ = json.loads((res.out_dir / row["summary"]).read_text())
+        assert summ["schema"] == "quadlog.summary/1" and summ["state_source"] == "logged"
+        assert row["n_steps"] == summ["n_steps"] > 0
+
+
+@pytest.mark.slow
+def test_localcluster_gives_the_identical_index(local_batch, sim_logs):
+    distributed = pytest.importorskip("dask.distributed")
+    pipe, res = local_batch
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", protocol="tcp",
+                                  dashboard_address=None) as cluster:
+        dres = run_batch(pipe, scheduler=cluster.scheduler_address, force=True,
+                         out_dir=sim_logs / "out_dask")
+    assert dres.n_failed == 0 and dres.n_cached == 0
+    for name in ("index.json", "index.csv"):
+        assert (dres.out_dir / name).read_bytes() == (res.out_dir / name).read_bytes(), name
+    run_info = json.loads((dres.out_dir / "batch-run.json").read_text())
+    assert run_info["executor"].startswith("tcp://127.0.0.1")
+
+
+def test_rerun_is_cached_and_index_unchanged(local_batch):
+    pipe, res = local_batch
+    before = (res.out_dir / "index.json").read_bytes()
+    again = run_batch(pipe, workers=2)
+    assert again.n_cached == 2
+    assert (again.out_dir / "index.json").read_bytes() == before
+
+
+def test_missing_and_damaged_logs_are_failed_rows(sim_logs, capsys):
+    flight_config(sim_logs)
+    p = write_pipeline(sim_logs, "with_bad", """
+logs = ["logs/flight_2.mcap", "damaged/*.mcap", "logs/not_flown.mcap"]
+config = "flown.toml"
+state_sources = ["logged"]
+[outputs]
+dir = "out_bad"
+keep = ["summary.json"]
+""")
+    code = run(["batch", str(p), "--workers", "2", "--quiet"])
+    assert code == 2  # some runs failed: bad input; the batch still finished
+    err = capsys.readouterr().err
+    assert "3 of 4 runs failed" in err
+    doc = json.loads((sim_logs / "out_bad" / "index.json").read_text())
+    rows = {r["log"]: r for r in doc["rows"]}
+    assert rows["logs/flight_2.mcap"]["status"] == "ok"
+    for name in ("damaged/truncated.mcap", "damaged/garbage.mcap", "logs/not_flown.mcap"):
+        assert rows[name]["status"] == "failed", name
+        reason = rows[name]["reason"]
+        assert reason and "\n" not in reason and "Traceback" not in reason
+        assert not reason.startswith("internal error"), reason
+        assert rows[name]["overall"] == "error" and rows[name]["report"] is None
+    assert "no such file" in rows["logs/not_flown.mcap"]["reason"]
+    assert doc["n_failed"] == 3
+    html = (sim_logs / "out_bad" / "index.html").read_text()
+    assert "truncated.mcap" in html and "not_flown.mcap" in html
+
+
+@pytest.mark.slow
+def test_simulate_step_then_replay_and_its_cache(tmp_path):
+    p = write_pipeline(tmp_path, "simpipe", f"""
+state_sources = ["logged"]
+[simulate]
+scenarios = ["{SCENARIO}"]
+out = "logs"
+duration_s = 2.0
+seed = 3
+images = "none"
+estimator = "noisy_truth"
+[outputs]
+dir = "out"
+keep = ["summary.json"]
+""")
+    pipe = load_pipeline(p)
+    r1 = run_batch(pipe, workers=1)
+    assert [s.status for s in r1.sim_results] == ["ok"], r1.sim_results
+    assert (tmp_path / "logs" / f"{SCENARIO}.mcap").is_file()
+    # replayed with the scenario's own config: the flown commands are reproduced
+    assert r1.n_failed == 0 and r1.rows[0]["commands_match"] == "pass"
+    r2 = run_batch(pipe, workers=1)
+    assert r2.sim_results[0].cached and r2.n_cached == 1
+    # a different seed re-simulates, and the replay reruns because the log changed
+    p.write_text(p.read_text().replace("seed = 3", "seed = 4"))
+    r3 = run_batch(load_pipeline(p), workers=1)
+    assert not r3.sim_results[0].cached and r3.n_cached == 0
+    shutil.rmtree(tmp_path / "out")
