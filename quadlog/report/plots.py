@@ -256,15 +256,22 @@ def _scope_svg(svg: str, prefix: str, title: str) -> str:
     return svg
 
 
-def render(fig: Any, fmt: str, plot_id: str, title: str, alt: str) -> str:
-    """Render and close ``fig``: inline SVG markup or an ``<img>`` with a base64 PNG."""
+def render(fig: Any, fmt: str, plot_id: str, title: str, alt: str, *,
+           tight: bool = False) -> str:
+    """Render and close ``fig``: inline SVG markup or an ``<img>`` with a base64 PNG.
+
+    Figures are laid out with fixed margins in inches (:func:`_figure`), not with matplotlib's
+    constrained layout or ``bbox_inches="tight"``, which double the time per figure; ``tight``
+    is for the 3-D view, whose labels stick out of the axes box.
+    """
     plt = _mpl()
     buf = io.BytesIO()
+    bbox = "tight" if tight else None
     try:
         if fmt == "svg":
-            fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
+            fig.savefig(buf, format="svg", bbox_inches=bbox, metadata={"Date": None})
             return _scope_svg(buf.getvalue().decode("utf-8"), plot_id, title)
-        fig.savefig(buf, format="png", bbox_inches="tight", dpi=100)
+        fig.savefig(buf, format="png", bbox_inches=bbox, dpi=100)
         from html import escape
 
         b64 = base64.b64encode(buf.getvalue()).decode("ascii")
@@ -274,10 +281,16 @@ def render(fig: Any, fmt: str, plot_id: str, title: str, alt: str) -> str:
 
 
 def _figure(nrows: int = 1, ncols: int = 1, *, height_in: float = 3.0, width_in: float = 9.0,
-            sharex: bool = True, **kw: Any) -> tuple[Any, Any]:
+            sharex: bool = True, top_in: float = 0.32, bottom_in: float = 0.48,
+            hspace: float = 0.12, wspace: float = 0.22, **kw: Any) -> tuple[Any, Any]:
+    """A figure with fixed margins [in]: room for 8-character tick labels plus the y label on
+    the left, the title on top and the time axis label at the bottom."""
     plt = _mpl()
     fig, axes = plt.subplots(nrows, ncols, figsize=(width_in, height_in), sharex=sharex,
-                             squeeze=False, layout="constrained", **kw)
+                             squeeze=False, **kw)
+    fig.subplots_adjust(left=0.85 / width_in, right=1.0 - 0.12 / width_in,
+                        top=1.0 - top_in / height_in, bottom=bottom_in / height_in,
+                        hspace=hspace, wspace=wspace)
     return fig, axes
 
 
@@ -310,7 +323,8 @@ def _finish(ax: Any, ylabel: str, *, legend: bool = True, ncol: int = 4,
     if not legend or not ax.get_legend_handles_labels()[0]:
         return
     if outside:
-        ax.figure.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=ncol)
+        ax.figure.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=ncol,
+                         bbox_to_anchor=(0.5, 0.0))
     else:
         ax.legend(loc="best", ncol=ncol)
 
@@ -369,7 +383,7 @@ def plot_trajectory_3d(ctx: PlotContext) -> Plot:
     plt = _mpl()  # sets the Agg backend before the 3-D toolkit is imported
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the projection)
 
-    fig = plt.figure(figsize=(6.4, 4.8), layout="constrained")
+    fig = plt.figure(figsize=(6.4, 4.8))
     ax = fig.add_subplot(1, 1, 1, projection="3d")
     ax.set_title(title)
 
@@ -402,10 +416,14 @@ def plot_trajectory_3d(ctx: PlotContext) -> Plot:
         ax.set_xlabel("y_w (east) [m]")
         ax.set_ylabel("x_w (north) [m]")
         ax.set_zlabel("-z_w (up) [m]")
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(5))  # the default crowds the slanted tick labels
     ax.legend(loc="upper left")
     alt = f"{title}. {caption}"
     p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+             markup=render(fig, ctx.fmt, pid, title, alt, tight=True))
     if not relative and not all(a is not None for a in pt):
         p.notes.append("no target position in the traces: only the vehicle is drawn")
     return p
@@ -481,7 +499,8 @@ def _xyz_plot(ctx: PlotContext, pid: str, title: str, caption: str, base: str, y
     if not any_present(comps):
         return _empty(pid, title, caption, f"no {base}_x/y/z columns")
     over = vec(ctx.df, overlay) if overlay else [None, None, None]
-    fig, axes = _figure(height_in=3.0)
+    has_over = any_present(over)
+    fig, axes = _figure(height_in=3.3 if has_over else 3.0, bottom_in=0.78 if has_over else 0.48)
     ax = axes[0, 0]
     ax.set_title(title)
     for c, y, yo, colour in zip("xyz", comps, over, XYZ_COLOURS, strict=True):
@@ -489,7 +508,7 @@ def _xyz_plot(ctx: PlotContext, pid: str, title: str, caption: str, base: str, y
         _line(ctx, ax, yo, f"{overlay}_{c} ({overlay_label})", color=colour, ls="--", lw=0.9)
     ax.axhline(0.0, color="black", lw=0.6)
     _xlabel(axes)
-    if any_present(over):
+    if has_over:
         _finish(ax, ylabel, ncol=6, outside=True)
     else:
         _finish(ax, ylabel, ncol=3)
@@ -558,7 +577,8 @@ def plot_torque(ctx: PlotContext) -> Plot:
     tau, tlog = vec(ctx.df, "tau"), vec(ctx.df, "tau_log")
     if not any_present(tau) and not any_present(tlog):
         return _empty(pid, title, caption, "no torque columns (tau_*, tau_log_*)")
-    fig, axes = _figure(3, 2, height_in=5.6, gridspec_kw={"width_ratios": [3, 2]})
+    fig, axes = _figure(3, 2, height_in=5.6, top_in=0.5, wspace=0.2,
+                        gridspec_kw={"width_ratios": [3, 2]})
     fig.suptitle(title, fontsize=10)
     compared = False
     for i, c in enumerate("xyz"):
