@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'implementation':<44}{'us/step':>10}{'vs plain':>10}")
     print(f"{'plain numpy (obvious per-step)':<44}{plain:>10.1f}{1.0:>10.1f}x")
     print(f"{'ControllerStack euler + closed form':<44}{fast:>10.1f}{plain / fast:>10.1f}x")
-    print(f"{'ControllerStack exact (8 sub-steps)':<44}{fast_exact:>10.1f}"
+    print(f"{'ControllerStack exact (ZOH observer)':<44}{fast_exact:>10.1f}"
           f"{plain / fast_exact:>10.1f}x")
     print(f"{'ControllerStack euler + OSQP':<44}{fast_osqp:>10.1f}{plain / fast_osqp:>10.1f}x")
     print(f"{'ControllerStack step + as_row()':<44}{row_us:>10.1f}{plain / row_us:>10.1f}x")

@@ -95,7 +95,7 @@ class ControllerConfig:
     apf_influence: float = _f(1.0, **POS, doc="APF influence altitude rho_0 [m] (> gamma)")
     psi_guard_tol: float = _f(1e-3, **POS, hi=0.5,
                               doc="(25) guard: ||r3d x Psi|| below this keeps the previous heading")
-    exact_substeps: int = _f(8, lo=1, hi=1000,
+    exact_substeps: int = _f(1, lo=1, hi=1000,
                              doc="scheme 'exact': Euler sub-steps of the differentiator per period")
 
     @property

@@ -12,8 +12,12 @@ x2 = x3 = 0.
 
 Discretisations over one controller period dt with f held (zero-order hold):
 - ``levant_step_euler``: one forward-Euler step (the reference, ERRATA "Discretisation").
-- ``levant_step_substeps``: ``n`` Euler sub-steps of dt/n, used by scheme "exact"; it reduces
-  the sign-term chattering (amplitude ~ kx3 dt) while keeping the same ZOH input.
+- ``levant_step_substeps``: ``n`` Euler sub-steps of dt/n with f held, offered by scheme
+  "exact" through ``controller.exact_substeps`` (default 1, i.e. plain Euler). Sub-stepping
+  does NOT help here: f = R_d is itself a zero-order-hold staircase, and the finer steps follow
+  the staircase's jumps. Measured on sin t at 500 Hz, gains 10/20/30: RMS error of x2 after 5 s
+  is 0.00075 with one Euler step per period and 0.0075 with 8 sub-steps (and 1.55 with the
+  printed exponents). See tests/test_controllers_differentiator.py.
 
 Works on any equal-length sequences (9 for R_d, 1 for a scalar signal); returns tuples.
 """

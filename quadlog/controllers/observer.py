@@ -65,9 +65,10 @@ def M_b_paper(t_s: float, alpha: float, eta_dot_bound: float, err0_bound: float)
     """(20): bound [m/s^2] on ||eta_hat - eta_f|| at t_s seconds after the observer started."""
     if t_s < 0.0:
         t_s = 0.0
+    # (E0^2 - ss) x + ss written as E0^2 x + ss (1 - x): same value, no cancellation
+    x = math.exp(-alpha * t_s)
     ss = (eta_dot_bound / alpha) ** 2
-    v = (err0_bound * err0_bound - ss) * math.exp(-alpha * t_s) + ss
-    return math.sqrt(v) if v > 0.0 else 0.0
+    return math.sqrt(err0_bound * err0_bound * x - ss * math.expm1(-alpha * t_s))
 
 
 def M_b_tight(t_s: float, alpha: float, eta_dot_bound: float, err0_bound: float) -> float:
@@ -75,4 +76,4 @@ def M_b_tight(t_s: float, alpha: float, eta_dot_bound: float, err0_bound: float)
     if t_s < 0.0:
         t_s = 0.0
     ss = eta_dot_bound / alpha
-    return (err0_bound - ss) * math.exp(-alpha * t_s) + ss
+    return err0_bound * math.exp(-alpha * t_s) - ss * math.expm1(-alpha * t_s)

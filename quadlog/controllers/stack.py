@@ -15,9 +15,10 @@ Omega [rad/s] (body), covering the period dt [s] (ERRATA "Discretisation for rep
 (R_d(0) from steps 1-3 evaluated at the reset inputs). The first ``step`` resets implicitly.
 
 Schemes (``controller.scheme``): "euler" (default, the reference) integrates every internal
-state with one forward-Euler step over dt; "exact" uses the exact zero-order-hold solution for
-the linear observer, ``exact_substeps`` Euler sub-steps for the differentiator, and Euler for
-V_T (exact with ebar held).
+state with one forward-Euler step over dt; "exact" uses the exact zero-order-hold solution of
+the linear observer, ``exact_substeps`` Euler sub-steps for the differentiator (default 1: the
+differentiator's input R_d is a ZOH staircase and sub-stepping makes its derivative estimate
+worse, see differentiator.py) and Euler for V_T, which is exact with ebar held over the step.
 
 Speed: the hot path is plain float arithmetic on tuples (see ``_f3``); StepOutput keeps the
 tuples and builds numpy arrays only when a field is read. The state is explicit
@@ -233,8 +234,8 @@ class ControllerStack:
         self._mode = "apf" if c.apf else ("cbf" if c.cbf else "off")
         self._apf = (c.apf_gain, c.apf_influence)
         self._exact = c.scheme == "exact"
-        self._nsub = int(getattr(c, "exact_substeps", 8))
-        self._psi_tol = float(getattr(c, "psi_guard_tol", _ref.PSI_GUARD_TOL))
+        self._nsub = int(c.exact_substeps)
+        self._psi_tol = float(c.psi_guard_tol)
         self._osqp: _cbf.OsqpCbfSolver | None = None
         if c.qp_solver == "osqp" and self._mode == "cbf":
             self._osqp = _cbf.OsqpCbfSolver()
@@ -361,8 +362,12 @@ class ControllerStack:
         kx1, kx2, kx3 = self._kx
         if self._exact:
             self._z = _obs.z_step_exact(self._z, ev, U_c, a, self._g, dt)
-            self._x1, self._x2, self._x3 = _lev.levant_step_substeps(
-                self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt, self._nsub)
+            if self._nsub > 1:
+                self._x1, self._x2, self._x3 = _lev.levant_step_substeps(
+                    self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt, self._nsub)
+            else:
+                self._x1, self._x2, self._x3 = _lev.levant_step_euler(
+                    self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt)
         else:
             self._z = _obs.z_step_euler(self._z, ev, U_c, a, self._g, dt)
             self._x1, self._x2, self._x3 = _lev.levant_step_euler(
