@@ -7,6 +7,10 @@ JPEG). The baseline, measured in the same run, is mcap's own writer storing the 
 already-serialised payloads (no message building, no frame conversion): the ratio shows what the
 typed, frame-converting path costs on top of raw container writing.
 
+A second table times ``write_overlay`` (the replay's /quadlog/... MCAP) on a synthetic 500 Hz
+trace with every INTERFACES.md column: rows/s and messages/s, against the same raw-mcap
+baseline.
+
 Run: ``python benchmarks/bench_write.py [--duration 5] [--repeat 3]``; numbers on a loaded
 2-core machine are indicative.
 """
@@ -100,6 +104,49 @@ def payloads_of(path: Path) -> list[tuple[int, int, bytes]]:
                 for _, _, m in make_reader(fh).iter_messages(log_time_order=False)]
 
 
+def overlay_traces(duration_s: float):  # -> pandas.DataFrame
+    import pandas as pd
+
+    from quadlog.bagio.overlay import BODY_VECTORS, SCALARS, WORLD_VECTORS
+
+    n = int(duration_s * 500)
+    rng = np.random.default_rng(0)
+    cols = {"stamp_ns": 1_000_000_000 + np.arange(n, dtype=np.int64) * 2_000_000,
+            "f": rng.uniform(5, 25, n)}
+    for name in (*WORLD_VECTORS, *BODY_VECTORS, "tau", "tau_log"):
+        for a in "xyz":
+            cols[f"{name}_{a}"] = rng.normal(size=n)
+    cols["f_log"] = cols["f"]
+    Rd = exp_so3(rng.normal(0, 0.3, (n, 3)))
+    for r in range(3):
+        for c in range(3):
+            cols[f"R_d_{r}{c}"] = Rd[:, r, c]
+    for c in SCALARS:
+        cols[c] = rng.normal(size=n)
+    return pd.DataFrame(cols)
+
+
+def bench_overlay(tmp: Path, duration_s: float, repeat: int) -> None:
+    from quadlog.bagio.overlay import write_overlay
+
+    tr = overlay_traces(duration_s)
+    log = tr["stamp_ns"].to_numpy() + 1000
+    best = None
+    for r in range(repeat):
+        t0 = time.perf_counter()
+        st = write_overlay(tmp / f"ov_{r}.mcap", tr, log)
+        dt = time.perf_counter() - t0
+        best = dt if best is None else min(best, dt)
+    assert best is not None
+    nmsg = sum(st.written.values())
+    bdt = min(run_baseline(tmp / f"ovb_{r}.mcap", payloads_of(tmp / "ov_0.mcap"))
+              for r in range(repeat))
+    print(f"\noverlay: {len(tr)} rows (500 Hz, {duration_s:.1f} s), {len(st.written)} topics")
+    print(f"{'rows/s':>9} {'msgs/s':>9} {'x realtime':>10} {'vs raw mcap':>11}")
+    print(f"{len(tr) / best:>9.0f} {nmsg / best:>9.0f} {duration_s / best:>10.1f} "
+          f"{bdt / best:>11.3f}")
+
+
 def size_of(path: Path) -> int:
     if path.is_dir():
         return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
@@ -143,6 +190,7 @@ def main() -> None:
         for fmt, label, n, mps, mbps, fmb, rt, ratio in rows:
             print(f"{fmt:<6} {label:<6} {n:>7d} {mps:>9.0f} {mbps:>8.2f} {fmb:>8.2f} {rt:>10.1f} "
                   f"{ratio:>11.3f}")
+        bench_overlay(tmp, args.duration, args.repeat)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -392,8 +392,9 @@ class LogWriter:
         self._prepare_path(overwrite)
         try:
             self._backend = _BACKENDS[fmt](self.path, compression, int(chunk_size))
-        except (OSError, ValueError) as exc:
-            raise LogWriteError(f"cannot create log: {exc}", path=self.path) from None
+        except Exception as exc:  # OSError, rosbags' WriterError, ...: one line for the user
+            raise LogWriteError(f"cannot create log ({type(exc).__name__}: {exc})",
+                                path=self.path) from None
         self._factory = MsgFactory(self._backend.ros_version)
         self._serialize = (self._factory.ts.serialize_ros1 if self._backend.ros_version == 1
                            else self._factory.ts.serialize_cdr)
