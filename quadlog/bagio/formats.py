@@ -186,8 +186,8 @@ class McapSource(Source):
         """Chunks holding the wanted channels, in file order, each CRC-checked; a damaged chunk
         raises Damage (or, with ``skip_damaged``, is skipped with a warning)."""
         from mcap.data_stream import ReadDataStream
-        from mcap.records import Chunk, Message
-        from mcap.stream_reader import breakup_chunk
+        from mcap.records import Chunk
+
 
         summary = self._reader.get_summary()
         errors = _mcap_errors()
@@ -200,9 +200,7 @@ class McapSource(Source):
             try:
                 self._fh.seek(ci.chunk_start_offset + 1 + 8)
                 chunk = Chunk.read(ReadDataStream(self._fh))
-                msgs = [(want[r.channel_id], r.log_time, r.data)
-                        for r in breakup_chunk(chunk, validate_crc=True)
-                        if isinstance(r, Message) and r.channel_id in want]
+                msgs = _chunk_messages(_chunk_bytes(chunk), want)
             except errors as err:
                 what = (f"damaged MCAP chunk at byte {ci.chunk_start_offset}"
                         f" ({_err_text(err)})")
@@ -215,6 +213,51 @@ class McapSource(Source):
 
     def close(self) -> None:
         self._fh.close()
+
+
+_REC = struct.Struct("<BQ")
+_MSG_HEAD = struct.Struct("<HIQ")  # channel_id, sequence, log_time (publish_time follows)
+
+
+def _chunk_bytes(chunk: Any) -> bytes:
+    """Decompress an MCAP chunk and check its CRC (as mcap's reader does)."""
+    from mcap import stream_reader as sr
+
+    if chunk.compression == "zstd":
+        data = sr.zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        data = sr.lz4.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError("chunk CRC mismatch (the chunk is corrupt)")
+    return data
+
+
+def _chunk_messages(data: bytes, want: dict[int, int]) -> list[tuple[int, int, bytes]]:
+    """The wanted channels' messages in one decompressed chunk. Walking the records with
+    struct and slicing only the wanted payloads avoids building a record object per message of
+    every channel (mcap's breakup_chunk), which dominated reading one role of many."""
+    out = []
+    off, end = 0, len(data)
+    rec, head = _REC.unpack_from, _MSG_HEAD.unpack_from
+    view = memoryview(data)
+    while off < end:
+        op, length = rec(data, off)
+        c = off + 9
+        if op == 0x05:
+            cid, _seq, log_time = head(data, c)
+            g = want.get(cid)
+            if g is not None:
+                if c + length > end or length < 22:
+                    raise ValueError("message record runs past the end of its chunk")
+                out.append((g, log_time, view[c + 22:c + length]))
+        off = c + length
+    if off != end:
+        raise ValueError("chunk records do not fill the chunk")
+    return out
 
 
 # -----------------------------------------------------------------------------------------------

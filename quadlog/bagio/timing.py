@@ -5,7 +5,7 @@ system saw them:
 - out_of_order: a stamp smaller than the one before it;
 - duplicates: a stamp equal to the one before it;
 - gaps: a forward step longer than ``GAP_FACTOR`` times the nominal period (the larger of
-  the median and the mean step) (a dropout) but shorter
+  the median step and the mean step without jumps) (a dropout) but shorter
   than a jump;
 - jumps: a step, either way, of at least ``JUMP_S`` seconds and more than ``JUMP_FACTOR``
   median steps (a clock reset or a recording pause).
@@ -79,9 +79,11 @@ def diagnose(stamps_ns: np.ndarray, source: str = "header") -> StampDiagnostics:
     d.median_dt_s = med * 1e-9
     # the nominal period: the median step, or the mean step when several publishers interleave
     # on one topic (then the median step is the tiny offset between them)
-    span = float(t.max() - t.min())
-    med = max(med, span / (t.size - 1))
     jump_ns = max(JUMP_S * 1e9, JUMP_FACTOR * med)
+    steady = dt[(dt >= 0) & (dt < jump_ns)]
+    if steady.size:
+        med = max(med, float(steady.mean()))
+        jump_ns = max(JUMP_S * 1e9, JUMP_FACTOR * med)
     is_jump = np.abs(dt) >= jump_ns
     d.jumps = int(np.count_nonzero(is_jump))
     d.out_of_order = int(np.count_nonzero((dt < 0) & ~is_jump))

@@ -1,0 +1,148 @@
+"""Read throughput of quadlog.bagio against plain loops over the underlying libraries.
+
+    python benchmarks/bench_read.py [--seconds 60] [--repeat 3]
+
+Writes one synthetic flight (IMU 400 Hz, mocap 200 Hz, command 100 Hz, relative state 100 Hz)
+with quadlog's LogWriter as MCAP, ROS1 .bag and a rosbag2 folder, then times, in the same run:
+- quadlog: ``open_log`` + ``read`` of every role (decoded, frame-converted numpy arrays);
+- the library's plain loop, decoded: mcap ``iter_decoded_messages`` (mcap_ros2) for MCAP,
+  rosbags ``AnyReader.messages`` + ``deserialize`` for .bag and the rosbag2 folder;
+- the library's plain loop, raw bytes only (no decoding; a lower bound on any reader's cost).
+Ratios are baseline_time / quadlog_time (> 1: quadlog faster). Targets: >= 0.9 against the
+decoded loop for every format, >= 3 for ROS1 .bag against rosbags. Numbers on a busy 2-core
+machine are indicative; the best of ``--repeat`` runs is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROLES = ("imu", "mocap_vehicle", "command", "relative_state")
+
+
+def make_logs(d: Path, seconds: float) -> dict[str, Path]:
+    from quadlog.bagio import LogWriter
+    from quadlog.geometry import so3
+
+    rng = np.random.default_rng(0)
+    n = int(seconds * 400)
+    R = so3.exp_so3(rng.normal(size=(n, 3)) * 0.2)
+    out = {}
+    for fmt, name in (("mcap", "flight.mcap"), ("bag", "flight.bag"), ("ros2", "flight_ros2")):
+        p = d / name
+        with LogWriter(p, fmt=fmt, overwrite=True) as w:
+            for i in range(n):
+                t = 10**9 + i * 2_500_000
+                w.imu(t, R[i], rng.normal(size=3), rng.normal(size=3))
+                if i % 2 == 0:
+                    w.pose("mocap_vehicle", t, rng.normal(size=3), R[i])
+                if i % 4 == 0:
+                    w.command(t, 14.7, rng.normal(size=3) * 0.1)
+                    w.relative_state(t, rng.normal(size=3), rng.normal(size=3))
+        out[fmt] = p
+    return out
+
+
+def size_of(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.iterdir()) if p.is_dir() else p.stat().st_size
+
+
+def best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
+    times, n = [], 0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        n = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), n
+
+
+def quadlog_read(p: Path) -> int:
+    from quadlog.bagio import open_log
+
+    with open_log(p) as log:
+        return sum(len(log.read(r)) for r in ROLES)
+
+
+def mcap_decoded(p: Path) -> int:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    n = 0
+    with p.open("rb") as fh:
+        for _ in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n += 1
+    return n
+
+
+def mcap_raw(p: Path) -> int:
+    from mcap.reader import make_reader
+
+    n = 0
+    with p.open("rb") as fh:
+        for _ in make_reader(fh).iter_messages():
+            n += 1
+    return n
+
+
+def rosbags_decoded(p: Path) -> int:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE)
+    n = 0
+    with AnyReader([p], default_typestore=store) as r:
+        for c, _t, raw in r.messages():
+            r.deserialize(raw, c.msgtype)
+            n += 1
+    return n
+
+
+def rosbags_raw(p: Path) -> int:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if p.suffix == ".bag" else Stores.ROS2_HUMBLE)
+    n = 0
+    with AnyReader([p], default_typestore=store) as r:
+        for _ in r.messages():
+            n += 1
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="flight length [s]")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = make_logs(Path(tmp), args.seconds)
+        rows = []
+        for fmt, p in logs.items():
+            mb = size_of(p) / 1e6
+            tq, nq = best(lambda p=p: quadlog_read(p), args.repeat)
+            if fmt == "mcap":
+                base = [("mcap decoded (mcap_ros2)", mcap_decoded), ("mcap raw", mcap_raw)]
+            else:
+                base = [("rosbags decoded", rosbags_decoded), ("rosbags raw", rosbags_raw)]
+            for name, fn in base:
+                tb, nb = best(lambda p=p, fn=fn: fn(p), args.repeat)
+                rows.append((fmt, name, mb, nq, tq, nb, tb))
+        hdr = (f"{'format':7} {'baseline':26} {'MB':>6} {'quadlog msg/s':>14} {'MB/s':>7}"
+               f" {'baseline msg/s':>15} {'MB/s':>7} {'ratio':>6}")
+        print(hdr)
+        print("-" * len(hdr))
+        for fmt, name, mb, nq, tq, nb, tb in rows:
+            print(f"{fmt:7} {name:26} {mb:6.2f} {nq / tq:14,.0f} {mb / tq:7.1f}"
+                  f" {nb / tb:15,.0f} {mb / tb:7.1f} {tb / tq * nq / nb:6.2f}")
+        print("ratio = quadlog msg/s / baseline msg/s (targets: >= 0.9 vs the decoded loops;"
+              " ros1 .bag >= 3 vs rosbags decoded)")
+
+
+if __name__ == "__main__":
+    main()
