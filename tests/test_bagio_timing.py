@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from quadlog.bagio.streams import ImuStream, VectorStream
-from quadlog.bagio.timing import diagnose, rotmat_to_quat_wxyz, quat_wxyz_to_rotmat, sample
+from quadlog.bagio.timing import diagnose, quat_wxyz_to_rotmat, rotmat_to_quat_wxyz, sample
 from quadlog.geometry import so3
 
 MS = 1_000_000
