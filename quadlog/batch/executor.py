@@ -31,6 +31,8 @@ from quadlog.config import Config
 from quadlog.errors import QuadlogError, UsageError
 
 MP_CONTEXT = os.environ.get("QUADLOG_MP_CONTEXT", "spawn")
+#: how long to wait for a Dask scheduler before giving up [s]
+DASK_CONNECT_TIMEOUT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -331,7 +333,7 @@ def connect_dask(scheduler: str) -> Any:
         raise UsageError("--scheduler needs dask.distributed, which is not installed: "
                          "pip install 'quadlog[dask]'") from None
     try:
-        return Client(scheduler, timeout="10s", set_as_default=False)
+        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as err:
         raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
                          ) from None
