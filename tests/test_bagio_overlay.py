@@ -60,7 +60,7 @@ def read_overlay(path: Path) -> tuple[dict[str, list[tuple[int, Any]]], list[int
     out: dict[str, list[tuple[int, Any]]] = {}
     order: list[int] = []
     with path.open("rb") as fh:
-        r = make_reader(fh, decoder_factories=[DecoderFactory()])
+        r = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
         summ = r.get_summary()
         assert summ is not None
         schemas = {c.topic: summ.schemas[c.schema_id] for c in summ.channels.values()}

@@ -43,7 +43,7 @@ def read_all(path: Path, fmt: str) -> dict[str, list[tuple[int, Any]]]:
         from mcap_ros2.decoder import DecoderFactory
 
         with path.open("rb") as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            reader = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
             for _, ch, m, dec in reader.iter_decoded_messages(log_time_order=False):
                 out.setdefault(ch.topic, []).append((m.log_time, dec))
         return out
@@ -374,8 +374,15 @@ def test_ros2_folder_metadata(tmp_path: Path) -> None:
     assert counts["/imu/data"] == 5 and len(counts) == 14
     assert all(t["topic_metadata"]["serialization_format"] == "cdr"
                for t in meta["topics_with_message_count"])
+    qos = meta["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"]
+    assert len(qos) == 1 and qos[0]["history"] == "keep_last" and qos[0]["depth"] == 10
+    assert qos[0]["reliability"] == "reliable"
     files = meta["relative_file_paths"]
     assert len(files) == 1 and (p / files[0]).is_file() and files[0].endswith(".mcap")
+    # the storage file is a standalone MCAP too (Foxglove opens it directly)
+    inner = read_all(p / files[0], "mcap")
+    assert sum(len(v) for v in inner.values()) == 70
+    assert inner["/controller/command"][0][1].wrench.force.z == 1.5 * G
 
 
 # ---------------------------------------------------------------------------------------------

@@ -249,7 +249,22 @@ class _Ros2Backend(_Backend):
         self._w.open()
 
     def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
-        return self._w.add_connection(topic, msgtype, typestore=factory.ts)
+        # the publisher QoS a recording keeps; `ros2 bag play` offers it again. Reliable,
+        # volatile, keep-last 10: the rclcpp default (durations 0 = unspecified).
+        from rosbags.interfaces import (
+            Qos,
+            QosDurability,
+            QosHistory,
+            QosLiveliness,
+            QosReliability,
+            QosTime,
+        )
+
+        zero = QosTime(sec=0, nsec=0)
+        qos = Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE,
+                  zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+        return self._w.add_connection(topic, msgtype, typestore=factory.ts,
+                                      offered_qos_profiles=[qos])
 
     def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
         self._w.write(conn, log_ns, data)
