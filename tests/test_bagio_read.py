@@ -101,6 +101,8 @@ def test_rosbag2_folders_read_all_promised_messages(real_bags: Path) -> None:
             assert t["/topic"].msgtype == "std_msgs/msg/String"
             assert t["/topic"].rate_hz == pytest.approx(2.0, rel=0.01)
             assert not any("promises more" in w for w in log.warnings)
+            # the QoS mismatch that makes rosbags' folder reader yield nothing is detected
+            assert any("QoS text differs" in w and "/topic" in w for w in log.warnings)
             assert log.duration_s == pytest.approx(4.531096768, abs=1e-9)
 
 

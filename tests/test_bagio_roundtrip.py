@@ -210,3 +210,71 @@ def test_split_log_clock_offset_and_log_time(tmp_path: Path) -> None:
         assert np.array_equal(imu.omega, sig["w"])
         by_log = log.read("imu", stamps="log")
         assert np.array_equal(by_log.stamp_ns, sig["t"] + 7 + 250_000_000)
+
+
+def _mcap_to_db3(src: Path, dst: Path) -> None:
+    """Copy the CDR messages of a ROS2 MCAP into a rosbag2 sqlite3 folder (rosbags' writer)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with src.open("rb") as fh, Writer(dst, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns: dict[int, object] = {}
+        for sch, ch, msg in make_reader(fh).iter_messages(log_time_order=True):
+            if ch.id not in conns:
+                conns[ch.id] = w.add_connection(ch.topic, sch.name, typestore=store)
+            w.write(conns[ch.id], msg.log_time, msg.data)  # type: ignore[arg-type]
+
+
+def test_roundtrip_rosbag2_sqlite3(tmp_path: Path) -> None:
+    sig = _signals(5)
+    _write_all(tmp_path / "a.mcap", "mcap", sig)
+    _mcap_to_db3(tmp_path / "a.mcap", tmp_path / "db3_bag")
+    with open_log(tmp_path / "db3_bag") as log:
+        assert log.format == "ros2-sqlite3"
+        assert not any("QoS" in w or "promises" in w for w in log.warnings), log.warnings
+        _check_all(log, sig)
+
+
+def test_roundtrip_mcap_ros1_encoding(tmp_path: Path) -> None:
+    """ROS1 messages in MCAP (``mcap convert`` of a .bag): ros1msg schemas, ros1 encoding."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    sig = _signals(6)
+    Imu = store.types["sensor_msgs/msg/Imu"]
+    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    Q, V3 = store.types["geometry_msgs/msg/Quaternion"], store.types["geometry_msgs/msg/Vector3"]
+    R_enu = so3.R_ned_frd_to_enu_flu(sig["R"])
+    q = so3.matrix_to_quat_xyzw(R_enu)
+    w_flu, a_flu = so3.frd_to_flu(sig["w"]), so3.frd_to_flu(sig["a"])
+    text, _md5 = store.generate_msgdef("sensor_msgs/msg/Imu", ros_version=1)
+    p = tmp_path / "ros1.mcap"
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros1")
+        sid = w.register_schema("sensor_msgs/Imu", "ros1msg", text.encode())
+        cid = w.register_channel("/imu/data", "ros1", sid)
+        z9 = np.zeros(9)
+        for i in range(N):
+            t = int(sig["t"][i])
+            m = Imu(header=Header(seq=i, stamp=Time(sec=t // 10**9, nanosec=t % 10**9),
+                                  frame_id="base_link"),
+                    orientation=Q(x=q[i, 0], y=q[i, 1], z=q[i, 2], w=q[i, 3]),
+                    orientation_covariance=z9,
+                    angular_velocity=V3(x=w_flu[i, 0], y=w_flu[i, 1], z=w_flu[i, 2]),
+                    angular_velocity_covariance=z9,
+                    linear_acceleration=V3(x=a_flu[i, 0], y=a_flu[i, 1], z=a_flu[i, 2]),
+                    linear_acceleration_covariance=z9)
+            data = bytes(store.serialize_ros1(m, "sensor_msgs/msg/Imu"))
+            w.add_message(cid, log_time=t, data=data, publish_time=t)
+        w.finish()
+    with open_log(p) as log:
+        assert log.format == "mcap" and log.topics["/imu/data"].encoding == "ros1"
+        imu = log.read("imu")
+        assert np.array_equal(imu.stamp_ns, sig["t"])
+        assert np.allclose(imu.R, sig["R"], atol=1e-12)
+        assert np.allclose(imu.omega, sig["w"], atol=1e-15)
+        assert np.allclose(imu.accel, sig["a"], atol=1e-15)

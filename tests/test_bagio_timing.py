@@ -75,3 +75,12 @@ def test_quaternion_helpers_roundtrip() -> None:
     q = rotmat_to_quat_wxyz(R)
     assert np.allclose(np.linalg.norm(q, axis=1), 1) and np.all(q[:, 0] >= 0)
     assert np.allclose(quat_wxyz_to_rotmat(q), R, atol=1e-9)
+
+
+def test_stream_to_frame_columns() -> None:
+    t = np.array([0, 5], dtype=np.int64)
+    R = np.stack([np.eye(3), so3.exp_so3(np.array([0.0, 0.0, 0.5]))])
+    df = _imu(t, R, np.array([[1.0, 2, 3], [4, 5, 6]])).to_frame()
+    assert list(df["omega_y"]) == [2.0, 5.0]
+    assert df["R_01"].iloc[1] == pytest.approx(-np.sin(0.5))
+    assert len(df) == 2 and "stamp_ns" in df

@@ -63,6 +63,7 @@ class Conn:
     schema_encoding: str = ""
     count: int | None = None
     file: str = ""
+    qos: str = ""  # rosbag2: offered_qos_profiles text stored with the topic
 
 
 class Source:
@@ -129,7 +130,8 @@ class McapSource(Source):
             gid=gid, topic=ch.topic,
             msgtype=normalize_msgtype(sch.name) if sch is not None else "",
             encoding=enc, msgdef=sch.data.decode("utf-8", "replace") if sch is not None else "",
-            schema_encoding=sch.encoding if sch is not None else "", count=count, file=self.path))
+            schema_encoding=sch.encoding if sch is not None else "", count=count, file=self.path,
+            qos=str(ch.metadata.get("offered_qos_profiles", ""))))
 
     def _scan(self, gid_base: int) -> None:
         """No summary: walk the file once for channels and counts, stopping at the damage."""
@@ -330,17 +332,21 @@ class Db3Source(Source):
             counts = dict(self._db.execute(
                 "SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
             self._gid: dict[int, int] = {}
+            cols = {r[1] for r in self._db.execute("PRAGMA table_info(topics)")}
+            qos_col = "offered_qos_profiles" if "offered_qos_profiles" in cols else "''"
             rows = self._db.execute(
-                "SELECT id, name, type, serialization_format FROM topics ORDER BY id").fetchall()
+                f"SELECT id, name, type, serialization_format, {qos_col} FROM topics"
+                " ORDER BY id").fetchall()
         except sqlite3.Error as err:
             raise SourceError(f"not a readable sqlite3 database ({_err_text(err)})") from None
-        for i, (tid, name, typ, ser) in enumerate(rows):
+        for i, (tid, name, typ, ser, qos) in enumerate(rows):
             g = gid_base + i
             self._gid[tid] = g
             mt = normalize_msgtype(typ)
             enc, text = defs.get(mt, ("", ""))
             self.conns.append(Conn(gid=g, topic=name, msgtype=mt, encoding=ser, msgdef=text,
-                                   schema_encoding=enc, count=int(counts.get(tid, 0)), file=path))
+                                   schema_encoding=enc, count=int(counts.get(tid, 0)), file=path,
+                                   qos=str(qos or "")))
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         back = {g: tid for tid, g in self._gid.items() if g in gids}
@@ -415,10 +421,13 @@ def _open_ros2_folder(folder: Path) -> Source:
     except (yaml.YAMLError, KeyError, TypeError, OSError, UnicodeDecodeError) as err:
         raise SourceError(f"metadata.yaml is not rosbag2 metadata ({_err_text(err)})") from None
     promised: dict[str, int] = {}
+    meta_qos: dict[str, str] = {}
     for t in info.get("topics_with_message_count") or []:
         try:
             promised[t["topic_metadata"]["name"]] = int(t.get("message_count", 0))
-        except (KeyError, TypeError, ValueError):
+            meta_qos[t["topic_metadata"]["name"]] = str(
+                t["topic_metadata"].get("offered_qos_profiles", ""))
+        except (KeyError, TypeError, ValueError, AttributeError):
             continue
     files = [folder / p for p in (info.get("relative_file_paths") or [])]
     missing = [f for f in files if not f.is_file()]
@@ -434,6 +443,18 @@ def _open_ros2_folder(folder: Path) -> Source:
             raise SourceError("metadata.yaml lists storage files that are not in the folder: "
                               + ", ".join(f.name for f in files))
     src = _parts_source(folder, present, promised)
+    # rosbags' folder reader matches the storage's topics to metadata.yaml's including the QoS
+    # text, and yields nothing for a topic whose texts differ although the messages are there
+    # (../shared/data/README.md, rosbag2_talker_*). We read the storage directly; say so.
+    differ = sorted({c.topic for c in src.conns
+                     if c.topic in meta_qos and c.qos and meta_qos[c.topic]
+                     and _norm_qos(c.qos) != _norm_qos(meta_qos[c.topic])})
+    if differ:
+        n = sum(promised.get(t, 0) for t in differ)
+        src.warnings.append(
+            f"metadata.yaml's QoS text differs from the storage's for {', '.join(differ)}"
+            f" (a folder reader matching on it yields none of their {n} messages): read the"
+            " storage directly")
     if missing:
         src.warnings.append("storage files listed in metadata.yaml are missing: "
                             + ", ".join(f.name for f in missing))
@@ -461,13 +482,11 @@ def _parts_source(folder: Path, files: list[Path], promised: dict[str, int]) -> 
         src.warnings.append(
             "metadata.yaml promises more messages than the storage holds: "
             + ", ".join(f"{t} {h}/{n}" for t, n, h in short))
-    elif promised:
-        # rosbags' folder reader matches topics by their QoS text as well; when the text in
-        # metadata.yaml differs from the storage's it yields nothing although the counts agree.
-        # We read the storage directly, so all promised messages are read; say so for users who
-        # compare with `rosbags`/`ros2 bag info`.
-        src.qos_checked = True  # type: ignore[attr-defined]
     return src
+
+
+def _norm_qos(text: str) -> str:
+    return " ".join(text.split())
 
 
 def open_source(path: Path) -> Source:

@@ -42,6 +42,29 @@ class Stream:
         base = {"stamp_ns", "log_ns", "header_ns", "topic", "role", "diagnostics"}
         return [f.name for f in fields(self) if f.name not in base]
 
+    def to_frame(self) -> Any:
+        """A pandas DataFrame, one row per sample: the time columns, vectors as ``name_x/y/z``,
+        3x3 matrices as ``name_RC`` (the trace naming of docs/INTERFACES.md)."""
+        import pandas as pd
+
+        cols: dict[str, np.ndarray] = {"stamp_ns": self.stamp_ns, "log_ns": self.log_ns,
+                                       "header_ns": self.header_ns}
+        for name in self.data_fields():
+            a = np.asarray(getattr(self, name))
+            if a.ndim == 1:
+                cols[name] = a
+            elif a.ndim == 2 and a.shape[1] == 3:
+                for k, ax in enumerate("xyz"):
+                    cols[f"{name}_{ax}"] = a[:, k]
+            elif a.ndim == 2:
+                for k in range(a.shape[1]):
+                    cols[f"{name}_{k}"] = a[:, k]
+            else:
+                for r in range(a.shape[1]):
+                    for c in range(a.shape[2]):
+                        cols[f"{name}_{r}{c}"] = a[:, r, c]
+        return pd.DataFrame(cols)
+
     def take(self, idx: np.ndarray) -> Any:
         """A new stream with the samples at ``idx`` (an index or boolean array)."""
         changes = {name: getattr(self, name)[idx]

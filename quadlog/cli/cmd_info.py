@@ -71,7 +71,8 @@ def _print_rich(d: dict) -> None:
     tab = Table(show_lines=False)
     for col, just in (("topic", "left"), ("type", "left"), ("count", "right"),
                       ("rate Hz", "right"), ("stamps", "left"), ("role", "left")):
-        tab.add_column(col, justify=just)  # type: ignore[arg-type]
+        # fold, never truncate: a topic name cut with an ellipsis is useless for [topics]
+        tab.add_column(col, justify=just, overflow="fold")  # type: ignore[arg-type]
     for t in d["topics"]:
         st = t["stamps"]
         stamps = "-" if st is None else _stamp_text(st)
