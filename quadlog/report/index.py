@@ -47,6 +47,7 @@ th,td{border:1px solid var(--line);padding:4px 8px;text-align:left;vertical-alig
 thead th{background:var(--bg2);position:sticky;top:0;z-index:1}
 th button{all:unset;cursor:pointer;display:block;font-weight:600}
 th button:focus-visible{outline:2px solid #0969da}
+th button::after{content:" \\21C5";color:#8c959f;font-weight:400}
 th[aria-sort=ascending] button::after{content:" \\25B2"}
 th[aria-sort=descending] button::after{content:" \\25BC"}
 td.num{font-variant-numeric:tabular-nums;text-align:right;white-space:nowrap}

@@ -1,0 +1,115 @@
+"""Batch index page: columns and rows as given, status/verdict badges readable without colour,
+relative report links, sortable markup, deterministic bytes, escaping, offline."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from quadlog.errors import QuadlogError
+from quadlog.report.index import render_index_html, write_index_html
+
+COLUMNS = ["log", "variant", "status", "overall", "safety", "safety.min_clearance_m",
+           "n_steps", "report"]
+
+
+def rows() -> list[dict]:
+    return [
+        {"log": "flight_b.mcap", "variant": "base", "status": "ok", "overall": "pass",
+         "safety": "pass", "safety.min_clearance_m": 0.25, "n_steps": 12000,
+         "report": "runs/flight_b/base/report.html", "reason": None},
+        {"log": "flight_a.mcap", "variant": "kp=4", "status": "ok", "overall": "fail",
+         "safety": "fail", "safety.min_clearance_m": -0.0312345678, "n_steps": 900,
+         "report": "runs/flight_a/kp=4/report.html", "reason": None},
+        {"log": "broken <1>.bag", "variant": "base", "status": "failed", "overall": "error",
+         "safety": None, "safety.min_clearance_m": None, "n_steps": None, "report": None,
+         "reason": "LogReadError: truncated chunk at byte 1234"},
+        {"log": "c.mcap", "variant": "base", "status": "skipped", "overall": None,
+         "safety": "n/a", "safety.min_clearance_m": float("nan"), "n_steps": 0,
+         "report": None, "reason": "no images and --state-source vision"},
+    ]
+
+
+def body_rows(html: str) -> list[str]:
+    tbody = html[html.index("<tbody>"):html.index("</tbody>")]
+    return re.findall(r"<tr>(.*?)</tr>", tbody, flags=re.S)
+
+
+def cells(row: str) -> list[str]:
+    return re.findall(r"<td[^>]*>.*?</td>", row, flags=re.S)
+
+
+def test_columns_rows_and_required_columns() -> None:
+    html = render_index_html(rows(), COLUMNS, "Gain sweep")
+    heads = re.findall(r'<th scope="col" title="([^"]+)"', html)
+    assert heads == [*COLUMNS, "reason"]  # status/report given, reason appended
+    rs = body_rows(html)
+    assert len(rs) == 4
+    assert all(len(cells(r)) == len(heads) for r in rs)
+    assert "<h1>Gain sweep</h1>" in html and "<title>Gain sweep</title>" in html
+    assert "4 runs" in html and "<b>failed</b> 1" in html and "<b>ok</b> 2" in html
+
+
+def test_links_badges_numbers_and_escaping() -> None:
+    html = render_index_html(rows(), COLUMNS, "t")
+    r0, r1, r2, r3 = body_rows(html)
+    assert '<a href="runs/flight_b/base/report.html">report</a>' in r0
+    assert 'href="runs/flight_a/kp=4/report.html"' in r1
+    assert "<a " not in r2 and "\u2014" in r2  # no report: a dash, and the reason
+    assert "truncated chunk at byte 1234" in r2
+    assert "broken &lt;1&gt;.bag" in r2 and "<1>" not in html
+    # badges carry a word and a symbol, not only a colour
+    assert 'class="st st-pass"' in r0 and "PASS" not in r0 and "pass</td>" in r0
+    assert "\u2714" in r0 and "\u2718" in r1 and "\u2718" in r2 and "\u25cb" in r3
+    assert 'class="st st-fail"' in r1 and 'class="st st-skip"' in r3
+    # numbers: short text, exact value for sorting
+    assert 'data-v="-0.0312345678"' in r1 and ">-0.03123<" in r1
+    assert 'data-v="12000"' in r0 and ">12000<" in r0
+    # NaN and None are empty cells (sorted last), never "nan"
+    assert "nan" not in r3.lower()
+    assert r3.count('class="empty"') >= 2
+
+
+def test_self_contained_and_sortable_markup() -> None:
+    html = render_index_html(rows(), COLUMNS, "t")
+    assert "<script src" not in html and "<link" not in html
+    assert not re.search(r'(src|href)="(https?:)?//', html)
+    assert "<script>" in html and "addEventListener('click'" in html
+    assert html.count('<button type="button">') == len(COLUMNS) + 1
+    assert 'id="filter"' in html
+
+
+def test_deterministic_and_written(tmp_path: Path) -> None:
+    p = write_index_html(tmp_path / "out" / "index.html", rows(), COLUMNS, "t")
+    assert p == tmp_path / "out" / "index.html"
+    again = write_index_html(tmp_path / "again.html", rows(), COLUMNS, "t")
+    assert p.read_bytes() == again.read_bytes()
+    assert not list((tmp_path / "out").glob(".index-*"))
+
+
+def test_empty_batch(tmp_path: Path) -> None:
+    html = render_index_html([], ["log", "status"], "Nothing")
+    assert "No runs in this batch" in html and "0 runs" in html
+
+
+def test_unwritable_path_is_a_quadlog_error(tmp_path: Path) -> None:
+    f = tmp_path / "f"
+    f.write_text("x")
+    with pytest.raises(QuadlogError):
+        write_index_html(f / "index.html", rows(), COLUMNS, "t")
+
+
+def test_batch_index_uses_this_page(tmp_path: Path) -> None:
+    bi = pytest.importorskip("quadlog.batch.index")
+    summary = {"verdicts": {"overall": {"status": "pass", "detail": ""},
+                            "safety": {"status": "pass", "detail": ""}},
+               "safety": {"min_clearance_m": 0.3}, "n_steps": 10}
+    row = bi.make_row(log="a.mcap", variant="base", state_source="logged", status="ok",
+                      reason=None, summary=summary, report="runs/a/report.html",
+                      config_hash="abc", metrics=["safety.min_clearance_m"])
+    paths = bi.write_index(tmp_path, [row], bi.columns_for(["safety.min_clearance_m"]), "B")
+    html = paths["html"].read_text(encoding="utf-8")
+    assert 'id="filter"' in html  # produced by quadlog.report.index, not the fallback
+    assert 'href="runs/a/report.html"' in html and 'data-v="0.3"' in html
