@@ -3,10 +3,12 @@
     python benchmarks/bench_read.py [--seconds 60] [--repeat 3]
 
 Writes one synthetic flight (IMU 400 Hz, mocap 200 Hz, command 100 Hz, relative state 100 Hz)
-with quadlog's LogWriter as MCAP, ROS1 .bag and a rosbag2 folder, then times, in the same run:
+with quadlog's LogWriter as MCAP (ROS2), ROS1 .bag and a rosbag2 folder (mcap storage), copies
+it into a rosbag2 sqlite3 folder and a ROS1-encoded MCAP, then times, in the same run:
 - quadlog: ``open_log`` + ``read`` of every role (decoded, frame-converted numpy arrays);
 - the library's plain loop, decoded: mcap ``iter_decoded_messages`` (mcap_ros2) for MCAP,
-  rosbags ``AnyReader.messages`` + ``deserialize`` for .bag and the rosbag2 folder;
+  mcap_ros1 for the ROS1-encoded MCAP, rosbags ``AnyReader.messages`` + ``deserialize`` for
+  .bag and the rosbag2 folders;
 - the library's plain loop, raw bytes only (no decoding; a lower bound on any reader's cost).
 Ratios are baseline_time / quadlog_time (> 1: quadlog faster). Targets: >= 0.9 against the
 decoded loop for every format, >= 3 for ROS1 .bag against rosbags. Numbers on a busy 2-core
@@ -46,7 +48,44 @@ def make_logs(d: Path, seconds: float) -> dict[str, Path]:
                     w.command(t, 14.7, rng.normal(size=3) * 0.1)
                     w.relative_state(t, rng.normal(size=3), rng.normal(size=3))
         out[fmt] = p
+    out["ros2-db3"] = _to_db3(out["mcap"], d / "flight_db3")
+    out["mcap-ros1"] = _bag_to_ros1_mcap(out["bag"], d / "flight_ros1.mcap")
     return out
+
+
+def _to_db3(src: Path, dst: Path) -> Path:
+    """The same CDR messages in a rosbag2 sqlite3 folder (rosbags' writer)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with src.open("rb") as fh, Writer(dst, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns: dict = {}
+        for sch, ch, msg in make_reader(fh).iter_messages(log_time_order=True):
+            if ch.id not in conns:
+                conns[ch.id] = w.add_connection(ch.topic, sch.name, typestore=store)
+            w.write(conns[ch.id], msg.log_time, msg.data)
+    return dst
+
+
+def _bag_to_ros1_mcap(src: Path, dst: Path) -> Path:
+    """The .bag's ROS1 messages in an MCAP (what `mcap convert` makes): ros1msg schemas."""
+    from mcap.writer import Writer
+    from rosbags.rosbag1 import Reader
+
+    with Reader(src) as r, dst.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros1")
+        chans = {}
+        for c in r.connections:
+            name = c.msgtype.replace("/msg/", "/")
+            sid = w.register_schema(name, "ros1msg", c.msgdef.data.encode())
+            chans[c.id] = w.register_channel(c.topic, "ros1", sid)
+        for c, t, raw in r.messages():
+            w.add_message(chans[c.id], log_time=t, data=raw, publish_time=t)
+        w.finish()
+    return dst
 
 
 def size_of(p: Path) -> int:
@@ -72,6 +111,17 @@ def quadlog_read(p: Path) -> int:
 def mcap_decoded(p: Path) -> int:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
+    n = 0
+    with p.open("rb") as fh:
+        for _ in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n += 1
+    return n
+
+
+def mcap_ros1_decoded(p: Path) -> int:
+    from mcap.reader import make_reader
+    from mcap_ros1.decoder import DecoderFactory
 
     n = 0
     with p.open("rb") as fh:
@@ -128,17 +178,19 @@ def main() -> None:
             tq, nq = best(lambda p=p: quadlog_read(p), args.repeat)
             if fmt == "mcap":
                 base = [("mcap decoded (mcap_ros2)", mcap_decoded), ("mcap raw", mcap_raw)]
+            elif fmt == "mcap-ros1":
+                base = [("mcap decoded (mcap_ros1)", mcap_ros1_decoded), ("mcap raw", mcap_raw)]
             else:
                 base = [("rosbags decoded", rosbags_decoded), ("rosbags raw", rosbags_raw)]
             for name, fn in base:
                 tb, nb = best(lambda p=p, fn=fn: fn(p), args.repeat)
                 rows.append((fmt, name, mb, nq, tq, nb, tb))
-        hdr = (f"{'format':7} {'baseline':26} {'MB':>6} {'quadlog msg/s':>14} {'MB/s':>7}"
+        hdr = (f"{'format':9} {'baseline':26} {'MB':>6} {'quadlog msg/s':>14} {'MB/s':>7}"
                f" {'baseline msg/s':>15} {'MB/s':>7} {'ratio':>6}")
         print(hdr)
         print("-" * len(hdr))
         for fmt, name, mb, nq, tq, nb, tb in rows:
-            print(f"{fmt:7} {name:26} {mb:6.2f} {nq / tq:14,.0f} {mb / tq:7.1f}"
+            print(f"{fmt:9} {name:26} {mb:6.2f} {nq / tq:14,.0f} {mb / tq:7.1f}"
                   f" {nb / tb:15,.0f} {mb / tb:7.1f} {tb / tq * nq / nb:6.2f}")
         print("ratio = quadlog msg/s / baseline msg/s (targets: >= 0.9 vs the decoded loops;"
               " ros1 .bag >= 3 vs rosbags decoded)")
