@@ -183,8 +183,6 @@ class Log:
                                     overrides)
         self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
                               if r not in self.roles]
-        for role, topic in self.roles.items():
-            self.topics[topic].role = role
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
         self.start_ns, self.end_ns = None, None
         self._stamped = False
@@ -192,6 +190,14 @@ class Log:
             reason = self._prepare(t.name)
             if reason:
                 t.decodable, t.skip_reason = False, reason
+        # a role whose topic cannot be decoded is not offered (callers test `role in roles`)
+        for role, topic in list(self.roles.items()):
+            if not self.topics[topic].decodable:
+                del self.roles[role]
+                self.notes.append(f"role {role}: {topic} cannot be decoded"
+                                  f" ({self.topics[topic].skip_reason})")
+            else:
+                self.topics[topic].role = role
 
     # ---------------------------------------------------------------------------------------
     # context manager
@@ -307,6 +313,9 @@ class Log:
         topic = self.roles.get(role)
         if topic is None:
             accepted = " or ".join(ROLE_TYPES[role])
+            why = [n for n in self.notes if n.startswith(f"role {role}: ")]
+            if why:
+                raise MissingTopicError(why[0], path=self.path)
             raise MissingTopicError(f"no topic for role {role} ({accepted}) in this log"
                                     f" (profile {self.profile.name}; set [topics] {role} to"
                                     " choose one)", path=self.path)
