@@ -45,6 +45,10 @@ def main() -> None:
     ap.add_argument("--state-source", default="logged")
     ap.add_argument("--workdir", type=Path, default=None,
                     help="keep logs here between runs (default: a temporary folder)")
+    ap.add_argument("--existing", nargs="+", default=None, metavar="LOG",
+                    help="benchmark on these logs instead of simulating (with --config)")
+    ap.add_argument("--config", type=Path, default=None,
+                    help="config for --existing logs (default: the defaults)")
     args = ap.parse_args()
 
     from dask.distributed import LocalCluster
@@ -56,11 +60,16 @@ def main() -> None:
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_batch_"))
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    logs = make_logs(work, args.logs, args.duration, args.scenario)
-    print(f"{len(logs)} logs of {args.duration:g} s ({args.scenario}) ready in "
-          f"{time.perf_counter() - t0:.1f} s in {work}")
-    flown = work / "flown.toml"
-    flown.write_text(to_toml(get_scenario(args.scenario).config, comments=False))
+    if args.existing:
+        logs = [Path(p) for p in args.existing]
+        flown = args.config
+        print(f"{len(logs)} existing logs")
+    else:
+        logs = make_logs(work, args.logs, args.duration, args.scenario)
+        print(f"{len(logs)} logs of {args.duration:g} s ({args.scenario}) ready in "
+              f"{time.perf_counter() - t0:.1f} s in {work}")
+        flown = work / "flown.toml"
+        flown.write_text(to_toml(get_scenario(args.scenario).config, comments=False))
 
     def pipe(out: str):
         return adhoc_pipeline([str(p) for p in logs], config=flown, out_dir=work / out,
@@ -68,14 +77,14 @@ def main() -> None:
 
     rows = []
 
-    def timed(label: str, workers: int, **kw) -> None:
+    def timed(label: str, n_workers: int, **kw) -> None:
         t = time.perf_counter()
         res = run_batch(pipe(f"out_{label.replace(' ', '_')}"), force=True, **kw)
         wall = time.perf_counter() - t
         if res.n_failed:
             sys.exit(f"{label}: {res.n_failed} runs failed: "
                      + "; ".join(r.reason or "" for r in res.results if r.status != "ok"))
-        rows.append((label, workers, len(logs), wall, 60.0 * len(logs) / wall))
+        rows.append((label, n_workers, len(logs), wall, 60.0 * len(logs) / wall))
 
     timed("local", 1, workers=1)
     timed("local", 2, workers=2)

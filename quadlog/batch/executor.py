@@ -13,13 +13,14 @@ scheduler address (``tcp://host:8786``) the same task function runs on a Dask cl
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -290,11 +291,39 @@ def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
     return [results[t.task_id] for t in tasks]
 
 
+#: thread pools of numerical libraries, one thread each in a worker (as Dask's nanny does):
+#: parallelism is across tasks, and N workers x N BLAS threads on N cores thrash
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _worker_env() -> Iterator[None]:
+    """Environment inherited by spawned workers: one thread per numerical library, unless the
+    user set the variable."""
+    added = [k for k in _THREAD_ENV if k not in os.environ]
+    for k in added:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
                bar: _Progress) -> dict[str, TaskResult]:
     ctx = multiprocessing.get_context(MP_CONTEXT)
     results: dict[str, TaskResult] = {}
     orphans: list[Any] = []
+    with _worker_env():
+        return _run_local_pool(tasks, task_fn, n, bar, ctx, results, orphans)
+
+
+def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
+                    bar: _Progress, ctx: Any, results: dict[str, TaskResult],
+                    orphans: list[Any]) -> dict[str, TaskResult]:
+    # spawn starts every worker at the first submit, inside _worker_env
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
         pending = {pool.submit(task_fn, t): t for t in tasks}
         while pending:

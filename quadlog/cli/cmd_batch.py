@@ -195,6 +195,8 @@ def _print_batch(res) -> None:
     from rich.markup import escape
 
     con = Console()
+    if not con.is_terminal:
+        con = Console(width=200)  # logs of CI jobs: one line per failure, not wrapped at 80
     n = len(res.results)
     con.print(f"batch: {n} runs, {n - res.n_failed} ok ({res.n_cached} up to date), "
               f"{res.n_failed} failed, {res.elapsed_s:.1f} s -> {res.index_paths['html']}")
