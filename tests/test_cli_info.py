@@ -77,3 +77,19 @@ def test_info_recover(flight: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     assert run(["info", str(cut), "--recover", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert any("recovered" in w for w in d["warnings"])
+
+
+def test_info_split_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    parts = []
+    for k in range(2):
+        p = tmp_path / f"split_{k}.bag"
+        with LogWriter(p, fmt="bag") as w:
+            for i in range(30):
+                w.imu(10**9 + (k * 30 + i) * 10_000_000, np.eye(3), np.zeros(3), np.zeros(3))
+        parts.append(str(p))
+    assert run(["info", *parts, "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["format"] == "multi"
+    imu = next(t for t in d["topics"] if t["name"] == "/imu/data")
+    assert imu["count"] == 60 and imu["stamps"]["problems"] == 0
+    assert d["duration_s"] == pytest.approx(0.59)

@@ -404,7 +404,14 @@ class Log:
         cls = ROLE_STREAM[role]
         if role == "imu":
             if kind == "imu":
-                return cls(**common, R=RR(V[:, 0:4]), omega=B(V[:, 4:7]), accel=B(V[:, 7:10]))
+                R = RR(V[:, 0:4])
+                bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
+                if bad:
+                    # REP 145: an IMU without an orientation estimate sends a zero quaternion
+                    # (orientation_covariance[0] = -1)
+                    self.warnings.append(f"{topic}: {bad} of {n} IMU messages carry no"
+                                         " orientation (zero quaternion): R is NaN there")
+                return cls(**common, R=R, omega=B(V[:, 4:7]), accel=B(V[:, 7:10]))
             if kind == "odom":
                 return cls(**common, R=RR(V[:, 3:7]), omega=B(V[:, 10:13]), accel=nan3)
             if kind == "pose":
