@@ -116,7 +116,8 @@ class PlainNumpyStack:
                 "e_Omega": e_O, "ebar": ebar, "V_T": V_T, "e_p": e_p}
 
 
-def record_inputs(cfg: Config, n: int, rate_hz: float = 200.0, seed: int = 0):
+def record_inputs(cfg: Config, n: int, rate_hz: float = 200.0, seed: int = 0,
+                  p0: tuple[float, float, float] = (0.4, -0.3, -1.8)):
     """A landing-like input sequence: a tiny rigid-body plant closed around the fast stack
     (Simulation A/B target and disturbances), so inputs exercise every branch realistically."""
     from quadlog.controllers import ControllerStack
@@ -126,7 +127,7 @@ def record_inputs(cfg: Config, n: int, rate_hz: float = 200.0, seed: int = 0):
     m, g = cfg.vehicle.m, cfg.vehicle.g
     J = cfg.vehicle.J_array
     Ji = np.linalg.inv(J)
-    p = np.array([0.4, -0.3, -1.8]) + 0.1 * rng.standard_normal(3)
+    p = np.array(p0) + 0.1 * rng.standard_normal(3)
     v = np.zeros(3)
     R = np.eye(3)
     Om = np.zeros(3)

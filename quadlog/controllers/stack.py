@@ -143,7 +143,7 @@ _STATE_ARRAYS = {"z": (3,), "x1": (3, 3), "x2": (3, 3), "x3": (3, 3), "V_T": (3,
                  "R_d_prev": (3, 3)}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class StackState:
     """The complete internal state of a :class:`ControllerStack` (read-only numpy arrays).
 
@@ -186,6 +186,15 @@ class StackState:
             raise QuadlogError(f"controller state: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
             raise QuadlogError(f"controller state: {err}") from None
+
+    def __eq__(self, other: object) -> bool:
+        """Exact (bitwise-value) equality of every field."""
+        if not isinstance(other, StackState):
+            return NotImplemented
+        return (all(np.array_equal(getattr(self, k), getattr(other, k)) for k in _STATE_ARRAYS)
+                and self.t_reset == other.t_reset and self.initialized == other.initialized)
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
 
     def copy(self) -> StackState:
         """Independent copy (the arrays are read-only, so this is rarely needed)."""
