@@ -278,3 +278,29 @@ def test_roundtrip_mcap_ros1_encoding(tmp_path: Path) -> None:
         assert np.allclose(imu.R, sig["R"], atol=1e-12)
         assert np.allclose(imu.omega, sig["w"], atol=1e-15)
         assert np.allclose(imu.accel, sig["a"], atol=1e-15)
+
+
+@pytest.mark.parametrize("fmt,compression", [("mcap", "lz4"), ("mcap", "none"),
+                                             ("bag", "bz2"), ("bag", "none")])
+def test_roundtrip_compressions(tmp_path: Path, fmt: str, compression: str) -> None:
+    sig = _signals(7)
+    p = tmp_path / f"c.{fmt}"
+    _write_all(p, fmt, sig, compression=compression, chunk_size=4096)
+    with open_log(p) as log:
+        _check_all(log, sig)
+
+
+def test_unindexed_bag_is_read_by_scanning(tmp_path: Path) -> None:
+    """A bag whose recorder died before writing the index (index_pos = 0) still reads."""
+    sig = _signals(8)
+    p = tmp_path / "u.bag"
+    _write_all(p, "bag", sig, chunk_size=4096)
+    data = bytearray(p.read_bytes())
+    k = data.find(b"index_pos=", 0, 4096)
+    assert k > 0
+    data[k + 10:k + 18] = bytes(8)
+    p.write_bytes(bytes(data))
+    with open_log(p) as log:
+        assert any("unindexed" in w for w in log.warnings), log.warnings
+        _check_all(log, sig)
+        assert log.check_stamps()["/imu/data"].count == N
