@@ -134,3 +134,18 @@ def test_each_plot_returns_markup_or_a_reason() -> None:
     by_id = {p.id: p for p in P.make_plots(ctx2)}
     assert by_id["plot-detection"].missing
     assert all(by_id[i].markup for i in P.PLOT_IDS if i != "plot-detection")
+
+
+def test_negative_n_tags_means_no_detector() -> None:
+    from quadlog.report.synthetic import synthetic_traces
+
+    df = synthetic_traces(2.0, 200.0)
+    df["n_tags"] = -1  # replay's marker in logged/mocap modes
+    ctx = P.PlotContext.build(df, gamma_m=0.7, s_d_m=[0, 0, -1], g_mps2=9.81)
+    p = P.plot_detection(ctx)
+    assert p.markup and "no detections in this replay" in p.markup
+    assert not any("frames with no tag" in n for n in p.notes)
+    df["n_tags"] = 2
+    p = P.plot_detection(P.PlotContext.build(df, gamma_m=0.7, s_d_m=[0, 0, -1], g_mps2=9.81))
+    assert "no detections" not in (p.markup or "")
+    assert "frames with no tag: 0.0 % of steps" in p.notes

@@ -702,6 +702,11 @@ def plot_detection(ctx: PlotContext) -> Plot:
         return _empty(pid, title, caption, why)
     n_tags, stale, age = (col(ctx.df, "n_tags"), col(ctx.df, "vision_stale"),
                           col(ctx.df, "input_age_s"))
+    if n_tags is not None:
+        # a negative count is the replay's "no detector in this mode" marker, not a count
+        n_tags = np.where(n_tags >= 0, n_tags, np.nan)
+        if not np.isfinite(n_tags).any():
+            n_tags = None
     if n_tags is None and stale is None and age is None:
         return _empty(pid, title, caption,
                       "no n_tags, vision_stale or input_age_s columns (not a vision replay)")
@@ -715,7 +720,8 @@ def plot_detection(ctx: PlotContext) -> Plot:
         top = np.nanmax(n_tags)
         a0.set_ylim(-0.2, max(1.0, float(top)) + 0.5)
     else:
-        a0.text(0.5, 0.5, "no n_tags column", transform=a0.transAxes, ha="center",
+        a0.text(0.5, 0.5, "no detections in this replay (n_tags absent or < 0: the state "
+                "source runs no detector)", transform=a0.transAxes, ha="center",
                 va="center", color=C_GREY)
     _finish(a0, "tags", ncol=2)
     if not _line(ctx, a1, age, "input_age_s", color=C_GREEN):
