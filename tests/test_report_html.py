@@ -344,3 +344,20 @@ def test_fmt_num_limits() -> None:
     assert fmt_num(0.000123456, "m") == "0.0001235 m"
     assert fmt_num([1.0, None], "N m") == "[1, n/a] N m"
     assert fmt_num("<b>") == "&lt;b&gt;"
+
+
+def test_bad_figures_are_flagged_without_relying_on_colour() -> None:
+    df = synthetic_traces(2.0, 200.0)
+    s = synthetic_summary(df)
+    s["safety"]["min_clearance_true_m"] = -0.12
+    s["safety"]["min_clearance_m"] = 0.05
+    s["observer"]["bound_violations"] = 4
+    html = render_report(s, df)
+    kf = html[html.index('id="key-figures"'):html.index('id="warnings"')]
+    rows = re.findall(r"<tr( class=flag)?><th scope=\"row\">(.*?)</th><td[^>]*>(.*?)</td>", kf)
+    flagged = {name for cls, name, _ in rows if cls}
+    assert "Minimum clearance (truth)" in flagged
+    assert "Observer bound violations (M_b, eq. 20)" in flagged
+    assert "Minimum clearance |s_z| - gamma (estimate)" not in flagged
+    for cls, _name, value in rows:
+        assert ("\u26a0" in value) == bool(cls)

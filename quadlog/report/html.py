@@ -38,6 +38,7 @@ VERDICT_LABELS = {
     "tracking_converged": "Tracking converged (e_p settles)",
 }
 # text symbols make the status readable without colour (print, colour-vision deficiency)
+FLAG = '<span class="flag-mark" title="outside the safe or bounded range">\u26a0 </span>'
 STATUS_TEXT = {"pass": ("\u2714", "PASS"), "fail": ("\u2718", "FAIL"), "n/a": ("\u2013", "N/A")}
 
 
@@ -202,7 +203,8 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
          "mocap / simulator truth"),
         ("Time below gamma (estimate)", fmt_num(g("safety.time_below_gamma_s"), "s"),
          f"{fmt_pct(g('safety.fraction_below_gamma'))} of the replay"),
-        ("Time below gamma (truth)", fmt_num(g("safety.time_below_gamma_true_s"), "s"), ""),
+        ("Time below gamma (truth)", fmt_num(g("safety.time_below_gamma_true_s"), "s"),
+         "mocap / simulator truth"),
         ("CBF active fraction", fmt_pct(g("safety.cbf_active_fraction")),
          f"largest correction ||U_c - U|| {fmt_num(g('safety.correction_max'), 'm/s^2')}"),
         ("Thrust RMSE (recomputed vs logged)", fmt_num(g("commands.thrust.rmse_N"), "N"),
@@ -234,8 +236,23 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
          f"status {_fmt_counts(g('safety.qp_status_counts'))}; max iterations "
          f"{fmt_num(g('safety.qp_iter_max'))}"),
     ]
-    trs = "".join(f'<tr><th scope="row">{escape(a)}</th><td class="num">{b}</td>'
-                  f"<td>{c}</td></tr>" for a, b, c in rows)
+    # figures that mean "something went wrong" get a marker (symbol + colour) next to the value
+    def bad(key: str, limit: float, below: bool) -> bool:
+        v = g(key)
+        return _is_num(v) and math.isfinite(float(v)) and (v < limit if below else v > limit)
+
+    flagged = {
+        0: bad("safety.min_clearance_m", 0.0, True),
+        1: bad("safety.min_clearance_true_m", 0.0, True),
+        2: bad("safety.time_below_gamma_s", 0.0, False),
+        3: bad("safety.time_below_gamma_true_s", 0.0, False),
+        7: bad("observer.bound_violations", 0, False),
+        8: bad("observer.tight_bound_violations", 0, False),
+    }
+    trs = "".join(
+        f'<tr{" class=flag" if flagged.get(i) else ""}><th scope="row">{escape(a)}</th>'
+        f'<td class="num">{FLAG if flagged.get(i) else ""}{b}</td><td>{c}</td></tr>'
+        for i, (a, b, c) in enumerate(rows))
     return ('<section id="key-figures"><h2>Key figures</h2><table class="figures"><caption>'
             'Computed on the full traces ("n/a": not computable from this log; see warnings)'
             '</caption><thead><tr><th scope="col">Figure</th><th scope="col">Value</th>'
@@ -400,7 +417,7 @@ margin:.2em 0 .6em;border:2px solid currentColor}
 padding:4px 16px 8px;background:var(--bg2)}
 .notices.warn{border-left-color:#bf8700;background:#fff8c5}
 .notices h2{border:0;margin-top:.5em}.notices table{width:auto;background:#fff}
-.note{color:var(--muted)}
+.note{color:var(--muted)}tr.flag td.num{color:var(--fail);font-weight:700}
 .toc{display:grid;grid-template-columns:1fr 2fr;gap:0 32px}
 nav h3{font-size:1em;margin:.3em 0}nav ol{margin:.2em 0;padding-left:1.6em}
 nav li{margin:1px 0}.na{color:var(--muted)}
