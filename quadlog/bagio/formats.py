@@ -37,7 +37,14 @@ LIB_ERRORS: tuple[type[BaseException], ...] = (
 def _mcap_errors() -> tuple[type[BaseException], ...]:
     from mcap.exceptions import McapError
 
-    return (McapError, *LIB_ERRORS)
+    extra: list[type[BaseException]] = []
+    try:  # zstd chunk corruption raises zstandard's own error class
+        import zstandard
+
+        extra.append(zstandard.ZstdError)
+    except ImportError:  # pragma: no cover - mcap depends on it
+        pass
+    return (McapError, *LIB_ERRORS, *extra)
 
 
 class SourceError(Exception):

@@ -571,7 +571,8 @@ def _attr(m: Any, *names: str) -> Any:
 def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     """(N, 4) xyzw -> (N, 3, 3); zero or non-finite quaternions give NaN matrices."""
     q = np.asarray(q_xyzw, dtype=float)
-    n = np.linalg.norm(q, axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):  # garbage values become NaN rows
+        n = np.linalg.norm(q, axis=1)
     ok = np.isfinite(n) & (n > 1e-12)
     R = np.full((q.shape[0], 3, 3), np.nan)
     if ok.any():
