@@ -1,0 +1,278 @@
+"""Sensor models of the simulated rig (paper frames: world z down, body FRD).
+
+Every model draws from its own ``numpy.random.Generator`` (spawned from the run's seed), so a
+seed reproduces a run exactly and switching one sensor on or off does not change another's
+noise.
+
+* :class:`ImuModel`: orientation = attitude with small noise (a body-frame rotation of
+  std ``attitude_noise`` per axis), angular_velocity = body rates + constant bias + white noise,
+  linear_acceleration = specific force R^T (dv/dt - g e3) + bias + noise (hover: -g e3 in FRD,
+  i.e. +g along FLU z once written).
+* :class:`MocapModel`: OptiTrack poses, position and attitude noise (mm, mrad).
+* :class:`NoisyTruthEstimator`: the fast onboard estimate (true s, e_v + white noise).
+* :class:`VisionEstimator`: the real onboard pipeline, render -> detect -> pose -> eq. (6) ->
+  Kalman of Remark 1, with the rendering/detection callables injected (they live in
+  quadlog.vision, which imports cv2; sim/ never does).
+* :class:`StampModel`: recording imperfections on sensor topics (clock offset, latency-like
+  jitter, drops, receive latency).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from quadlog.sim.scenario import ImuSensor, MocapSensor, NoisyTruth, Recording
+
+
+def quat_mul(a: tuple[float, float, float, float],
+             b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """Hamilton product of [w, x, y, z] quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """Rotation vector [rad] -> unit quaternion [w, x, y, z]."""
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if th < 1e-12:
+        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
+    s = math.sin(0.5 * th) / th
+    return (math.cos(0.5 * th), rx * s, ry * s, rz * s)
+
+
+def quat_to_R(q: tuple[float, float, float, float]) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] -> (3, 3) rotation matrix."""
+    w, x, y, z = q
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+@dataclass
+class ImuSample:
+    """One IMU message as logged (paper frames) and the stamps it was logged with."""
+
+    stamp_ns: int  #: header stamp (absolute) [ns]
+    log_ns: int  #: receive time [ns]
+    R: np.ndarray  #: (3, 3) orientation body FRD -> world
+    omega: np.ndarray  #: (3,) body rates [rad/s], FRD
+    accel: np.ndarray  #: (3,) specific force [m/s^2], FRD
+
+
+class ImuModel:
+    """IMU: noisy attitude, biased noisy rates and specific force (see module docstring)."""
+
+    def __init__(self, cfg: ImuSensor, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.gyro_bias = rng.normal(0.0, cfg.gyro_bias, 3) if cfg.gyro_bias > 0 else np.zeros(3)
+        self.accel_bias = (rng.normal(0.0, cfg.accel_bias, 3) if cfg.accel_bias > 0
+                           else np.zeros(3))
+
+    def measure(self, q_wxyz: tuple[float, float, float, float], omega: list[float],
+                sf_body: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(R, omega, accel) from the true attitude quaternion, body rates [rad/s] and
+        specific force [m/s^2] (all body FRD)."""
+        c = self.cfg
+        n = self.rng.standard_normal(9)
+        if c.attitude_noise > 0:
+            a = c.attitude_noise
+            q = quat_mul(q_wxyz, quat_exp(a * n[0], a * n[1], a * n[2]))
+        else:
+            q = q_wxyz
+        R = quat_to_R(q)
+        om = np.array(omega) + self.gyro_bias + c.gyro_noise * n[3:6]
+        acc = np.array(sf_body) + self.accel_bias + c.accel_noise * n[6:9]
+        return R, om, acc
+
+
+class MocapModel:
+    """OptiTrack: position noise [m] and attitude noise [rad] per axis."""
+
+    def __init__(self, cfg: MocapSensor, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+
+    def measure(self, p: list[float], q_wxyz: tuple[float, float, float, float]
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(p [m], R) of one body, world frame."""
+        n = self.rng.standard_normal(6)
+        a = self.cfg.attitude_noise
+        q = quat_mul(q_wxyz, quat_exp(a * n[3], a * n[4], a * n[5])) if a > 0 else q_wxyz
+        return np.array(p) + self.cfg.position_noise * n[:3], quat_to_R(q)
+
+
+class NoisyTruthEstimator:
+    """The option ``estimator = "noisy_truth"``: true (s, e_v) + smooth coloured noise at every
+    control step (fast runs without images).
+
+    The noise is white noise through three cascaded first-order low-pass filters of time
+    constant correlation_s / 3 each, scaled to the stationary std ``*_noise``. It stands in for
+    a filtered estimate: a smooth error with a continuous second derivative. (White or
+    first-order noise has steps; through eta_hat = z + alpha e_v (13) and the second-order
+    differentiator (28) each step becomes a torque spike of tens of N m with Table I's gains.)
+    """
+
+    def __init__(self, cfg: NoisyTruth, rng: np.random.Generator, dt_s: float) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        tau = cfg.correlation_s / 3.0
+        self.a = math.exp(-dt_s / tau) if tau > 0 else 0.0
+        a = self.a
+        if a > 0.0:
+            k = np.arange(int(60 * tau / dt_s) + 10, dtype=float)
+            h = (1 - a) ** 3 * (k + 1) * (k + 2) / 2 * a**k  # impulse response of the cascade
+            gain = 1.0 / math.sqrt(float(np.sum(h * h)))
+        else:
+            gain = 1.0
+        self.sigma = np.array([cfg.position_noise] * 3 + [cfg.velocity_noise] * 3) * gain
+        self.x = np.zeros((3, 6))
+        # start from the stationary distribution: run the filter in for 10 time constants
+        for _ in range(int(10 * 3 * tau / dt_s) if a > 0 else 0):
+            self._step()
+
+    def _step(self) -> np.ndarray:
+        a, x = self.a, self.x
+        w = self.sigma * self.rng.standard_normal(6)
+        x[0] = a * x[0] + (1 - a) * w
+        x[1] = a * x[1] + (1 - a) * x[0]
+        x[2] = a * x[2] + (1 - a) * x[1]
+        return x[2] if a > 0 else w
+
+    def estimate(self, s: list[float], e_v: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(s [m], e_v [m/s]) as the controller gets them (one control step later)."""
+        n = self._step()
+        return np.array(s) + n[:3], np.array(e_v) + n[3:]
+
+    def tag_pose(self, R_W_C: np.ndarray, p_W_C: np.ndarray, R_W_M: np.ndarray,
+                 p_W_M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t_M_C, R_M_C): the true tag pose in the optical frame + position noise."""
+        t, R = tag_pose_in_camera(R_W_C, p_W_C, R_W_M, p_W_M)
+        return t + self.cfg.tag_position_noise * self.rng.standard_normal(3), R
+
+
+def tag_pose_in_camera(R_W_C: np.ndarray, p_W_C: np.ndarray, R_W_M: np.ndarray,
+                       p_W_M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True (t_M^C [m], R_M^C) of the tag in the camera optical frame (eq. 5's extrinsics)."""
+    R_C_W = np.asarray(R_W_C).T
+    return R_C_W @ (np.asarray(p_W_M) - np.asarray(p_W_C)), R_C_W @ np.asarray(R_W_M)
+
+
+@dataclass
+class VisionFix:
+    """What the vision pipeline made of one frame."""
+
+    n_tags: int
+    t_M_C: np.ndarray | None = None
+    R_M_C: np.ndarray | None = None
+    s: np.ndarray | None = None  #: eq. (6) relative position [m], world
+
+
+class VisionEstimator:
+    """render -> detect -> pose -> eq. (6) -> Kalman (Remark 1), the default onboard estimate.
+
+    ``detect(gray) -> list[Detection]``, ``pose(det) -> TagPose | None`` (tag size and camera
+    bound), ``relative(t_M_C, R) -> s`` and ``kalman`` (a RelativeKalman) are injected by the
+    runner from quadlog.vision / quadlog.estimation.
+    """
+
+    def __init__(self, detect: Callable[[np.ndarray], list[Any]],
+                 pose: Callable[[Any], Any], relative: Callable[[np.ndarray, np.ndarray],
+                                                                np.ndarray],
+                 kalman: Any, target_id: int, fuse_velocity: bool, flow_noise: float) -> None:
+        self.detect = detect
+        self.pose = pose
+        self.relative = relative
+        self.kalman = kalman
+        self.target_id = int(target_id)
+        self.fuse_velocity = bool(fuse_velocity)
+        self.flow_noise = float(flow_noise)
+        self.n_frames = 0
+        self.n_fixes = 0
+
+    def frame(self, t_s: float, gray: np.ndarray, R_imu: np.ndarray) -> VisionFix:
+        """Process one frame taken at t_s [s]: detect, pose, (6), Kalman position update."""
+        self.n_frames += 1
+        dets = self.detect(gray)
+        cands = [d for d in dets if self.target_id < 0 or int(d.tag_id) == self.target_id]
+        fix = VisionFix(n_tags=len(dets))
+        if not cands:
+            return fix
+        # the most confident detection of the target id
+        det = max(cands, key=lambda d: (d.decision_margin or 0.0))
+        tp = self.pose(det)
+        if tp is None:
+            return fix
+        s = np.asarray(self.relative(tp.t_M_C, R_imu), dtype=float)
+        self.kalman.predict_to(t_s)
+        self.kalman.update_position(s, t_s)
+        self.n_fixes += 1
+        fix.t_M_C, fix.R_M_C, fix.s = np.asarray(tp.t_M_C), np.asarray(tp.R_M_C), s
+        return fix
+
+    def flow(self, t_s: float, e_v_meas: np.ndarray) -> None:
+        """Fuse an optical-flow e_v (Assumption 1) when cfg.kalman.fuse_velocity."""
+        if self.fuse_velocity:
+            self.kalman.predict_to(t_s)
+            self.kalman.update_velocity(e_v_meas, t_s)
+
+    def estimate(self, t_s: float, accel_world: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(s, e_v) predicted to t_s [s], or None before the first position fix.
+
+        ``accel_world`` [m/s^2]: the vehicle's acceleration from the IMU (R a_imu + g e3),
+        applied as a known input over the prediction interval (IMU-aided prediction; the
+        target's acceleration is unknown and taken as 0, Remark 1's constant-velocity
+        assumption for the target)."""
+        if not self.kalman.initialized:
+            return None
+        t_prev = self.kalman.t
+        self.kalman.predict_to(t_s)
+        if accel_world is not None and t_prev is not None and t_s > t_prev:
+            dt = t_s - t_prev
+            x = self.kalman.kf.x
+            for i in range(3):
+                x[i, 0] += 0.5 * accel_world[i] * dt * dt
+                x[3 + i, 0] += accel_world[i] * dt
+        s, e_v = self.kalman.x
+        return s, e_v
+
+
+class StampModel:
+    """Recording imperfections on sensor topics: clock offset (mocap and camera clocks),
+    non-negative jitter (stamp later than the true time, like a driver's latency), drops and
+    receive latency (log time = stamp + latency). Commands and the relative state are never
+    passed through this model."""
+
+    def __init__(self, rec: Recording, rng: np.random.Generator) -> None:
+        self.rec = rec
+        self.rng = rng
+        self.t0_ns = int(round(rec.start_time_s * 1e9))
+        self.offset_ns = int(round(rec.clock_offset_s * 1e9))
+        self.latency_ns = int(round(rec.receive_latency_s * 1e9))
+
+    def stamps(self, t_ns: int, offset: bool) -> tuple[int, int] | None:
+        """(stamp_ns, log_ns) absolute for a sample taken at sim time t_ns, None if dropped."""
+        r = self.rec
+        if r.drop_prob > 0 and self.rng.random() < r.drop_prob:
+            return None
+        stamp = self.t0_ns + t_ns
+        if r.jitter_s > 0:
+            stamp += int(round(abs(self.rng.normal(0.0, r.jitter_s)) * 1e9))
+        log = stamp + self.latency_ns
+        if offset:
+            stamp += self.offset_ns
+        return stamp, log
