@@ -417,6 +417,7 @@ margin:.2em 0 .6em;border:2px solid currentColor}
 padding:4px 16px 8px;background:var(--bg2)}
 .notices.warn{border-left-color:#bf8700;background:#fff8c5}
 .notices h2{border:0;margin-top:.5em}.notices table{width:auto;background:#fff}
+.notices caption{white-space:nowrap}
 .note{color:var(--muted)}tr.flag td.num{color:var(--fail);font-weight:700}
 .toc{display:grid;grid-template-columns:1fr 2fr;gap:0 32px}
 nav h3{font-size:1em;margin:.3em 0}nav ol{margin:.2em 0;padding-left:1.6em}
