@@ -14,16 +14,16 @@ from quadlog.errors import QuadlogError
 ROLES = ("imu", "mocap_vehicle", "command", "camera_info")
 
 
-@pytest.fixture(scope="module", params=["mcap", "bag", "ros2"])
+@pytest.fixture(scope="module", params=["mcap", "bag", "ros2", "db3"])
 def small(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     from quadlog.camera import CameraModel
     from quadlog.config import CameraConfig
 
     fmt = request.param
     d = tmp_path_factory.mktemp("fuzz")
-    p = d / {"mcap": "s.mcap", "bag": "s.bag", "ros2": "s_ros2"}[fmt]
+    p = d / {"mcap": "s.mcap", "bag": "s.bag", "ros2": "s_ros2", "db3": "s.mcap"}[fmt]
     rng = np.random.default_rng(2)
-    with LogWriter(p, fmt=fmt, chunk_size=2048) as w:
+    with LogWriter(p, fmt="mcap" if fmt == "db3" else fmt, chunk_size=2048) as w:
         for i in range(60):
             t = 10**9 + i * 10_000_000
             w.imu(t, np.eye(3), rng.normal(size=3), rng.normal(size=3))
@@ -32,6 +32,11 @@ def small(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
             if i % 20 == 0:
                 w.image(t, np.zeros((8, 8), np.uint8))
                 w.camera_info(t, CameraModel.from_config(CameraConfig()))
+    if fmt == "db3":
+        from test_bagio_roundtrip import _mcap_to_db3
+
+        _mcap_to_db3(p, d / "s_db3")
+        return d / "s_db3"
     return p
 
 
@@ -49,7 +54,7 @@ def _exercise(path: Path, recover: bool) -> None:
 
 
 def _file_of(p: Path) -> Path:
-    return next(p.glob("*.mcap")) if p.is_dir() else p
+    return next(f for f in p.iterdir() if f.suffix in (".mcap", ".db3")) if p.is_dir() else p
 
 
 @pytest.mark.parametrize("recover", [False, True])
