@@ -122,6 +122,14 @@ def test_osqp_warm_start_and_reuse() -> None:
     assert Uc[2] == pytest.approx(-15.0, abs=1e-6)
     Uc, active, _, status, _ = solver.solve((1.0, 0.0, -9.81), -2.0, 100.0)  # inactive
     assert not active and np.allclose(Uc, (1.0, 0.0, -9.81), atol=1e-6)
+    # degenerate s_z = 0 with B < 0: infeasible, U passed through like the closed form
+    U = (1.0, 2.0, -9.0)
+    Uc, active, slack, status, _ = solver.solve(U, 0.0, -5.0)
+    assert (Uc, active, slack, status) == (U, False, -5.0, "infeasible")
+    assert cbf.solve_closed_form(U, 0.0, -5.0) == (U, False, -5.0, "infeasible")
+    # and the solver recovers on the next, feasible problem
+    Uc, active, _, status, _ = solver.solve((0.0, 0.0, -9.81), 2.0, -30.0)
+    assert status == "solved" and Uc[2] == pytest.approx(-15.0, abs=1e-6)
 
 
 def _U_rep(rho: float, k: float, rho0: float) -> float:

@@ -101,7 +101,11 @@ class OsqpCbfSolver:
         status = str(res.info.status)
         it = int(res.info.iter)
         x = res.x
-        if x is None or not np.all(np.isfinite(x)):
+        if status == "primal infeasible":
+            status = "infeasible"          # same word as the closed form
+        if status not in ("solved", "solved inaccurate") or x is None \
+                or not np.all(np.isfinite(x)):
+            # no usable solution (x then holds OSQP's sentinel values): pass U through
             return (U[0], U[1], U[2]), False, B - a_z * U[2], status, it
         U_c = (float(x[0]), float(x[1]), float(x[2]))
         active = a_z * U[2] - B > 0.0 and abs(a_z) >= A_EPS
