@@ -39,6 +39,15 @@ class FakeLog:
     def close(self) -> None:
         pass
 
+    def iter_images(self, stamps: str = "header"):
+        for t, g in self.frames:
+            yield SimpleNamespace(stamp_ns=t, log_ns=t, gray=g)
+
+    def camera_model(self, fallback):
+        from quadlog.camera import CameraModel
+
+        return CameraModel.from_config(fallback)
+
 
 def _stream(stamp_ns, **arrays):
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
@@ -47,12 +56,15 @@ def _stream(stamp_ns, **arrays):
 
 
 def closed_loop_log(duration_s: float = 3.0, ctrl_hz: float = 200.0, imu_hz: float = 400.0,
-                    cbf: bool = True, seed: int = 0, t0_ns: int = 1_700_000_000_000_000_000):
+                    cbf: bool = True, seed: int = 0, t0_ns: int = 1_700_000_000_000_000_000,
+                    frames_hz: float = 0.0):
     """A closed-loop flight written the way LOG_FORMAT.md "Time" says: each command stamped t
     was computed from the newest IMU sample with stamp <= t and the relative state logged at t.
 
     Plant (4a)-(4d) integrated with Euler at 1 kHz; a target moving at constant velocity with a
     sinusoidal disturbance; IMU with noise (the controller uses the noisy samples, as logged).
+    With ``frames_hz`` the downward camera renders the target's tag (clean rendering) and the
+    true tag pose in the camera frame is logged as the onboard detection.
     """
     rng = np.random.default_rng(seed)
     cfg = load_config().with_overrides({"controller": {"cbf": cbf, "s_d": [0.0, 0.0, -0.5]}})
@@ -72,7 +84,16 @@ def closed_loop_log(duration_s: float = 3.0, ctrl_hz: float = 200.0, imu_hz: flo
     imu = {"t": [], "R": [], "w": []}
     cmd = {"t": [], "f": [], "tau": []}
     rel = {"t": [], "s": [], "e_v": []}
-    truth = {"t": [], "pv": [], "vv": [], "pt": [], "vt": [], "eta": []}
+    truth = {"t": [], "pv": [], "vv": [], "pt": [], "vt": [], "eta": [], "R": [], "w": []}
+    frames: list = []
+    tags = {"t": [], "t_M_C": [], "R_M_C": []}
+    frame_ns = int(round(1e9 / frames_hz)) if frames_hz else 0
+    if frames_hz:
+        from quadlog.camera import CameraModel
+        from quadlog.vision.render import RenderParams, flat_tag_pose, render_tag_frame
+
+        cam = CameraModel.from_config(cfg.camera)
+        R_C_B = np.array(cfg.camera.R_C_B)
     n = int(round(duration_s * 1e9 / plant_dt_ns))
     t_first = None
     for k in range(n + 1):
@@ -104,6 +125,17 @@ def closed_loop_log(duration_s: float = 3.0, ctrl_hz: float = 200.0, imu_hz: flo
             truth["pt"].append(pt.copy())
             truth["vt"].append(vt.copy())
             truth["eta"].append(d_f)  # target velocity constant: eta_f = d_f
+            truth["R"].append(R.copy())
+            truth["w"].append(Om.copy())
+        if frame_ns and (t_ns - t0_ns) % frame_ns == 0:
+            R_W_M, p_W_M = flat_tag_pose(pt)
+            R_W_C = R @ R_C_B
+            fr = render_tag_frame(cam, R_W_C, p, (R_W_M, p_W_M), 0, cfg.vision.tag_size, rng,
+                                  RenderParams.clean())
+            frames.append((t_ns, fr.gray))
+            tags["t"].append(t_ns)
+            tags["t_M_C"].append(R_W_C.T @ (p_W_M - p))
+            tags["R_M_C"].append(R_W_C.T @ R_W_M)
         dtp = plant_dt_ns * 1e-9
         acc = -(f / m) * R[:, 2] + g * np.array([0, 0, 1.0]) + d_f
         dOm = np.linalg.solve(J, tau - np.cross(Om, J @ Om))
@@ -115,13 +147,21 @@ def closed_loop_log(duration_s: float = 3.0, ctrl_hz: float = 200.0, imu_hz: flo
         "imu": _stream(imu["t"], R=imu["R"], omega=imu["w"], accel=np.zeros((len(imu["t"]), 3))),
         "command": _stream(cmd["t"], f=cmd["f"], tau=cmd["tau"]),
         "relative_state": _stream(rel["t"], s=rel["s"], e_v=rel["e_v"]),
-        "truth_vehicle": _stream(truth["t"], p=truth["pv"], v=truth["vv"]),
-        "truth_target": _stream(truth["t"], p=truth["pt"], v=truth["vt"]),
+        "truth_vehicle": _stream(truth["t"], p=truth["pv"], v=truth["vv"], R=truth["R"],
+                                 omega=truth["w"]),
+        "truth_target": _stream(truth["t"], p=truth["pt"], v=truth["vt"],
+                                R=[np.eye(3)] * len(truth["t"]),
+                                omega=np.zeros((len(truth["t"]), 3))),
         "mocap_vehicle": _stream(truth["t"], p=truth["pv"]),
         "mocap_target": _stream(truth["t"], p=truth["pt"]),
         "truth_eta_f": _stream(truth["t"], v=truth["eta"]),
     }
-    return FakeLog(streams, duration_s), cfg
+    if frames_hz:
+        streams["tag_pose"] = _stream(tags["t"], p=tags["t_M_C"], R=tags["R_M_C"])
+        streams["image"] = SimpleNamespace()
+    log = FakeLog(streams, duration_s)
+    log.frames = frames
+    return log, cfg
 
 
 @pytest.fixture(scope="module")

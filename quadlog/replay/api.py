@@ -362,27 +362,13 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         closer = None
     else:  # vision
         camera = log.camera_model(cfg.camera)
-        workers = src.default_workers(cfg.vision)
-        frames = log.iter_images()
-        if which == "log":
-            frames = (_restamp(fr) for fr in frames)
-        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=workers)
+        frames = log.iter_images(stamps=which)
+        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
         meas = src.vision_measurements(pipe, cfg.vision.target_id, imu_ns, imu_R, R_C_B, t_C_B)
         closer = pipe.close
     if velocity is not None:
         meas = src.merge_by_stamp(meas, velocity)
     return src.KalmanSource(name, meas, cfg.kalman, base, cfg.kalman.fuse_velocity, closer)
-
-
-@dataclass
-class _Frame:
-    stamp_ns: int
-    log_ns: int
-    gray: np.ndarray
-
-
-def _restamp(fr: Any) -> _Frame:
-    return _Frame(int(fr.log_ns), int(fr.log_ns), fr.gray)
 
 
 def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,

@@ -19,9 +19,8 @@ A source returns ``None`` until it has a first estimate; the replay skips those 
 from __future__ import annotations
 
 import collections
-import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -235,28 +234,15 @@ def tag_pose_measurements(stamp_ns: np.ndarray, t_M_C: np.ndarray, imu_ns: np.nd
 # ---------------------------------------------------------------------------------------------
 # vision: detection in worker processes, overlapped with the control loop
 
-_WORKER: dict[str, Any] = {}
 
-
-def _worker_init(vision_cfg: Any, camera: Any) -> None:
-    from quadlog.vision import make_detector
-
-    _WORKER["det"] = make_detector(vision_cfg)
-    _WORKER["cfg"] = vision_cfg
-    _WORKER["camera"] = camera
-
-
-def _worker_detect(gray: np.ndarray) -> list[tuple[int, float, np.ndarray]]:
-    """Detect and estimate poses in one frame: [(tag_id, decision_margin, t_M_C)]."""
+def poses_of(dets: list[Any], camera: Any, vision_cfg: Any) -> list[tuple[int, float, np.ndarray]]:
+    """(tag_id, decision_margin, t_M_C) of each detection whose pose IPPE can solve."""
     from quadlog.vision import estimate_pose
 
-    det, cfg, cam = _WORKER["det"], _WORKER["cfg"], _WORKER["camera"]
     out = []
-    for d in det.detect(gray):
-        try:
-            pose = estimate_pose(d, cam, cfg.size_of(d.tag_id))
-        except Exception:  # noqa: BLE001 - a degenerate quad must not stop the stream
-            continue
+    for d in dets:
+        pose = estimate_pose(d, camera, vision_cfg.size_of(d.tag_id),
+                             ambiguity_ratio=vision_cfg.ambiguity_ratio)
         if pose is None:
             continue
         margin = d.decision_margin if d.decision_margin is not None else 0.0
@@ -273,54 +259,44 @@ def choose_target(dets: list[tuple[int, float, np.ndarray]], target_id: int
     return max(cand, key=lambda d: d[1])[2]
 
 
-@dataclass
 class DetectionPipeline:
-    """Frames -> detections, ``workers`` processes ahead of the consumer (bounded window).
+    """Frames -> (stamp_ns, [(tag_id, margin, t_M_C)]) in frame order.
 
-    ``workers == 0`` runs in-process (no overlap), used for tiny logs and tests.
+    Detection runs in :class:`quadlog.vision.parallel.DetectPool` worker processes, a bounded
+    number of frames ahead of the consumer: while the control loop integrates up to a frame's
+    stamp, the next frames are being detected. Frames are pulled lazily from the log, so only
+    the in-flight ones are in memory. ``workers``: 0 = cfg.vision.workers or one per core,
+    1 = in-process.
     """
 
-    frames: Iterator[Any]
-    vision_cfg: Any
-    camera: Any
-    workers: int = 0
-    window: int = 0
-    _pool: Any = field(default=None, repr=False)
+    def __init__(self, frames: Iterator[Any], vision_cfg: Any, camera: Any,
+                 workers: int = 0) -> None:
+        self.frames = frames
+        self.vision_cfg = vision_cfg
+        self.camera = camera
+        self.workers = workers
+        self._pool: Any = None
 
     def __iter__(self) -> Iterator[tuple[int, list[tuple[int, float, np.ndarray]]]]:
-        if self.workers <= 0:
-            _worker_init(self.vision_cfg, self.camera)
-            for fr in self.frames:
-                yield int(fr.stamp_ns), _worker_detect(fr.gray)
-            return
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from quadlog.vision.parallel import DetectPool
 
-        ctx = mp.get_context("forkserver" if os.name == "posix" else "spawn")
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_worker_init,
-                                         initargs=(self.vision_cfg, self.camera))
-        window = self.window or 3 * self.workers
-        q: collections.deque = collections.deque()
-        frames = iter(self.frames)
+        stamps: collections.deque[int] = collections.deque()
+
+        def grays() -> Iterator[np.ndarray]:
+            for fr in self.frames:
+                stamps.append(int(fr.stamp_ns))
+                yield fr.gray
+
+        self._pool = DetectPool(self.vision_cfg, self.workers)
         try:
-            exhausted = False
-            while True:
-                while not exhausted and len(q) < window:
-                    fr = next(frames, None)
-                    if fr is None:
-                        exhausted = True
-                        break
-                    q.append((int(fr.stamp_ns), self._pool.submit(_worker_detect, fr.gray)))
-                if not q:
-                    return
-                stamp, fut = q.popleft()
-                yield stamp, fut.result()
+            for dets in self._pool.map(grays()):
+                yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
         finally:
             self.close()
 
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool.close()
             self._pool = None
 
 
@@ -337,7 +313,3 @@ def vision_measurements(pipeline: DetectionPipeline, target_id: int, imu_ns: np.
         yield Measurement(stamp, s, len(dets))
 
 
-def default_workers(vision_cfg: Any) -> int:
-    """cfg.vision.workers, 0 meaning one per core."""
-    w = int(getattr(vision_cfg, "workers", 0) or 0)
-    return w if w > 0 else (os.cpu_count() or 1)

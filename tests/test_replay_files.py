@@ -1,0 +1,132 @@
+"""Replay through real log files: LogWriter -> file -> reader -> replay, every state source.
+
+The flight is the closed loop of test_replay_loop.closed_loop_log (ControllerStack + a small
+plant), written in the LOG_FORMAT.md layout, so a ``logged`` replay must reproduce the commands
+to 1e-9 relative RMSE (issue 6 item 2) and the vision replay must see the tag it was rendered
+with.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_replay_loop import closed_loop_log
+
+from quadlog.bagio.writer import LogWriter
+from quadlog.errors import MissingTopicError
+from quadlog.replay import replay
+
+
+def write_flight(path: Path, fmt: str, log, cfg, *, images: bool = True,
+                 commands: bool = True) -> Path:
+    from quadlog.camera import CameraModel
+
+    with LogWriter(path, fmt=fmt, image_encoding="png") as w:
+        im = log.read("imu")
+        for t, R, om, a in zip(im.stamp_ns, im.R, im.omega, im.accel, strict=True):
+            w.imu(int(t), R, om, a)
+        if commands:
+            c = log.read("command")
+            for t, f, tau in zip(c.stamp_ns, c.f, c.tau, strict=True):
+                w.command(int(t), float(f), tau)
+        rs = log.read("relative_state")
+        for t, s, ev in zip(rs.stamp_ns, rs.s, rs.e_v, strict=True):
+            w.relative_state(int(t), s, ev)
+        for role in ("mocap_vehicle", "mocap_target"):
+            st = log.read(role)
+            for t, p in zip(st.stamp_ns, st.p, strict=True):
+                w.pose(role, int(t), p, np.eye(3))
+        for role in ("truth_vehicle", "truth_target"):
+            st = log.read(role)
+            for t, p, v, R, om in zip(st.stamp_ns, st.p, st.v, st.R, st.omega, strict=True):
+                w.truth_odom(role, int(t), p, v, R, om)
+        te = log.read("truth_eta_f")
+        for t, v in zip(te.stamp_ns, te.v, strict=True):
+            w.truth_vector("truth_eta_f", int(t), v)
+        if images and log.frames:
+            w.camera_info(int(log.frames[0][0]), CameraModel.from_config(cfg.camera))
+            for t, g in log.frames:
+                w.image(int(t), g)
+            tp = log.read("tag_pose")
+            for t, tm, Rm in zip(tp.stamp_ns, tp.p, tp.R, strict=True):
+                w.tag_pose(int(t), tm, Rm)
+    return path
+
+
+@pytest.fixture(scope="module")
+def flight_files(tmp_path_factory):
+    log, cfg = closed_loop_log(duration_s=2.0, frames_hz=20.0)
+    d = tmp_path_factory.mktemp("flights")
+    return {
+        "mcap": write_flight(d / "flight.mcap", "mcap", log, cfg),
+        "bag": write_flight(d / "flight.bag", "bag", log, cfg, images=False),
+        "nocmd": write_flight(d / "nocmd.mcap", "mcap", log, cfg, images=False, commands=False),
+    }, cfg
+
+
+@pytest.mark.parametrize("kind", ["mcap", "bag"])
+def test_logged_replay_of_a_file_matches_to_1e9(flight_files, kind):
+    files, cfg = flight_files
+    r = replay(files[kind], config=cfg, state_source="logged")
+    c = r.summary.commands
+    assert c["n_compared"] == 401
+    assert c["thrust"]["rel_rmse"] <= 1e-9
+    assert max(c["torque"]["rel_rmse"]) <= 1e-9
+    assert r.summary.observer["eta_f_source"] == "truth"
+
+
+def test_outputs_written_and_consistent(flight_files, tmp_path):
+    files, cfg = flight_files
+    out = tmp_path / "rep"
+    r = replay(files["mcap"], config=cfg, state_source="detections", out_dir=out)
+    d = json.loads((out / "summary.json").read_text())
+    assert d["schema"] == "quadlog.summary/1"
+    assert d["state_source"] == "detections"
+    for key in ("log", "config", "commands", "safety", "observer", "tracking", "warnings",
+                "verdicts", "skipped"):
+        assert key in d
+    assert d["log"]["name"] == "flight" and d["log"]["size_bytes"] > 0
+    assert len(d["commands"]["torque"]["rmse_Nm"]) == 3
+    tr = pd.read_parquet(out / "traces.parquet")
+    assert len(tr) == d["n_steps"] == len(r.traces)
+    for col in ("stamp_ns", "t_s", "s_x", "e_v_z", "R_22", "Omega_x", "input_age_s",
+                "vision_stale", "n_tags", "f", "tau_x", "U_c_z", "eta_hat_x", "M_b", "h",
+                "f_log", "tau_log_z", "s_true_x", "e_v_true_x", "eta_f_true_x", "e_eta_norm",
+                "p_vehicle_x", "p_target_z", "clearance_m", "clearance_true_m"):
+        assert col in tr, col
+    # detections + Kalman track the true relative position closely (exact tag poses logged)
+    assert d["tracking"]["vision_rmse_m"] < 0.05
+    # every artefact either exists or its absence is explained
+    for name, what in (("report.html", "report.html"), ("replay.mcap", "replay.mcap")):
+        assert (out / name).exists() or any(what in w for w in d["warnings"])
+
+
+def test_vision_replay_detects_rendered_tag(flight_files):
+    files, cfg = flight_files
+    r = replay(files["mcap"], config=cfg, state_source="auto")
+    s = r.summary
+    assert s.state_source == "vision"
+    assert s.tracking["detection_rate"] > 0.9
+    assert s.tracking["dropouts"] is not None
+    assert s.tracking["vision_rmse_m"] < 0.05
+    assert (r.traces["n_tags"] >= 0).all()
+
+
+def test_vision_without_images_is_a_clear_error(flight_files):
+    files, cfg = flight_files
+    with pytest.raises(MissingTopicError) as ei:
+        replay(files["bag"], config=cfg, state_source="vision")
+    msg = str(ei.value)
+    assert "flight.bag" in msg and "available state sources: logged, mocap" in msg
+
+
+def test_log_without_commands(flight_files):
+    files, cfg = flight_files
+    r = replay(files["nocmd"], config=cfg, state_source="logged", rate_hz=100)
+    assert not r.summary.commands["present"]
+    assert r.summary.n_steps > 150
+    assert any("no commands" in w for w in r.summary.warnings)
