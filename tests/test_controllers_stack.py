@@ -360,3 +360,22 @@ def test_bad_inputs_raise_one_line_errors() -> None:
     assert not st.initialized
     st.step(0.0, 0.005, *good)                 # still usable afterwards
     assert st.initialized
+
+
+def test_psi_guard_flows_through_the_stack() -> None:
+    """Make U_c horizontal along Psi (e_p = e_v = 0, so U = -z - g e3) and check the flag,
+    a valid R_d, the thrust axis and a finite torque."""
+    cfg = _cfg(cbf=False, psi_d=0.0)
+    st = ControllerStack(cfg)
+    s_d = cfg.controller.s_d_array
+    st.reset(s_d, np.zeros(3), np.eye(3))
+    d = st.state.to_dict()
+    d["z"] = [-5.0, 0.0, -cfg.vehicle.g]             # U = (5, 0, 0): r3d = -e1 = -Psi
+    st.set_state(StackState.from_dict(d))
+    out = st.step(0.0, 0.005, s_d, np.zeros(3), np.eye(3), np.zeros(3))
+    assert out.psi_guard
+    np.testing.assert_allclose(out.U_c, [5.0, 0.0, 0.0], atol=1e-12)
+    Rd = out.R_d
+    np.testing.assert_allclose(Rd @ Rd.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(Rd[:, 2], [-1.0, 0.0, 0.0], atol=1e-12)
+    assert np.all(np.isfinite(out.tau)) and out.as_row()["psi_guard"] is True
