@@ -1,0 +1,173 @@
+"""`quadlog simulate SCENARIO --out FILE ...`, `quadlog simulate --list`,
+`quadlog simulate compare`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from quadlog.errors import EXIT_OK, UsageError
+
+FORMATS = ("bag", "mcap", "ros2")
+IMAGES = ("raw", "jpeg", "png", "none")
+ESTIMATORS = ("vision", "noisy_truth")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("simulate")
+    def simulate_cmd(
+        scenario: str | None = typer.Argument(
+            None, metavar="SCENARIO",
+            help="Scenario name (see --list) or path to a scenario .toml; 'compare' runs "
+                 "Sim C's CBF-vs-APF table."),
+        out: Path | None = typer.Option(None, "--out", "-o",  # noqa: B008
+                                        help="Output log (.mcap/.bag file, or ros2 folder)."),
+        fmt: str = typer.Option("mcap", "--format", "-f", help="bag | mcap | ros2."),
+        duration: float | None = typer.Option(None, "--duration", help="Flight time [s]."),
+        seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the "
+                                        "scenario's); a seed reproduces a log exactly."),
+        images: str = typer.Option("jpeg", "--images", help="raw | jpeg | png | none."),
+        estimator: str | None = typer.Option(None, "--estimator",
+                                             help="vision | noisy_truth (default: the "
+                                                  "scenario's)."),
+        config: Path | None = typer.Option(None, "--config", "-c",  # noqa: B008
+                                           help="quadlog config TOML applied on top of the "
+                                                "scenario's [config] (defaults < scenario < "
+                                                "this file)."),
+        force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
+        list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
+        json_out: bool = typer.Option(False, "--json", help="compare: print JSON."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    ) -> int:
+        """Fly a scenario of the paper in closed loop (plant (4a)-(4d), sensors, onboard
+        estimator, the ControllerStack) and write a realistic flight log.
+
+        Deterministic per seed. `quadlog simulate --list` shows the scenarios;
+        `quadlog simulate compare` prints Sim C's table (minimum clearance, jerk, thrust
+        energy for the CBF-QP vs the APF baseline).
+        """
+        from quadlog.sim.scenario import list_scenarios
+
+        if list_:
+            from quadlog.sim.scenario import load_scenario
+
+            for name, path in list_scenarios().items():
+                try:
+                    desc = load_scenario(path).description
+                except Exception as err:  # noqa: BLE001 - a broken user file is listed as such
+                    desc = f"(invalid: {err})"
+                typer.echo(f"{name:<18} {desc}  [{path}]")
+            return EXIT_OK
+        if scenario is None:
+            raise UsageError("missing SCENARIO (a name from `quadlog simulate --list`, a path "
+                             "to a .toml file, or 'compare')")
+        if fmt not in FORMATS:
+            raise UsageError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
+        if images not in IMAGES:
+            raise UsageError(f"--images {images!r}: choose one of {', '.join(IMAGES)}")
+        if estimator is not None and estimator not in ESTIMATORS:
+            raise UsageError(f"--estimator {estimator!r}: choose one of {', '.join(ESTIMATORS)}")
+        if duration is not None and not duration > 0:
+            raise UsageError(f"--duration must be > 0 s, got {duration}")
+        if scenario == "compare":
+            return _compare(duration, seed, estimator, config, json_out, quiet)
+        if out is None:
+            raise UsageError("missing --out FILE")
+        sc = _load(scenario, config)
+        dur = sc.duration_s if duration is None else duration
+        from quadlog.sim.runner import simulate_to_log
+
+        with _Progress(quiet, dur, f"simulating {sc.name}") as prog:
+            res, stats = simulate_to_log(sc, out, fmt=fmt, images=images, seed=seed,
+                                         duration_s=duration, estimator=estimator,
+                                         overwrite=force, progress=prog.update)
+        c = res.counts
+        typer.echo(f"{out}: {dur:g} s of {sc.name} (seed {res.seed}, {res.estimator}, "
+                   f"{fmt}, images {images}): {c['commands']} commands, {c['imu']} IMU, "
+                   f"{c['frames']} frames, {c['tag_poses']} tag poses; min |s_z| - gamma = "
+                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)")
+        return EXIT_OK
+
+    _ = simulate_cmd
+
+
+def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazily imported
+    from quadlog.config import read_toml
+    from quadlog.sim.scenario import get_scenario
+
+    sc = get_scenario(scenario)
+    if config is not None:
+        data = read_toml(config)
+        cfg = sc.config.with_overrides(data, source=str(config))
+        sc = sc.replace(config=cfg)
+    return sc
+
+
+def _compare(duration: float | None, seed: int | None, estimator: str | None,
+             config: Path | None, json_out: bool, quiet: bool) -> int:
+    from quadlog.sim.compare import compare_sim_c
+
+    sc = _load("sim_c", config)
+    dur = sc.duration_s if duration is None else duration
+    with _Progress(quiet or json_out, 2 * dur, "Sim C: CBF vs APF") as prog:
+        def cb(name: str, t: float) -> None:
+            prog.update(t + (0.0 if name.startswith("CBF") else dur))
+
+        cmp_ = compare_sim_c(sc, seed=seed, duration_s=duration,
+                             estimator=estimator or "noisy_truth", progress=cb)
+    if json_out:
+        typer.echo(json.dumps(cmp_.to_dict(), indent=2))
+        return EXIT_OK
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"Simulation C ({cmp_.scenario}, {cmp_.duration_s:g} s, seed {cmp_.seed}, "
+                    f"{'ideal sensors' if cmp_.ideal else 'noisy sensors'})")
+    t.add_column("controller")
+    t.add_column("min clearance [m]", justify="right")
+    t.add_column("RMS jerk [m/s^3]", justify="right")
+    t.add_column("max jerk [m/s^3]", justify="right")
+    t.add_column("int f^2 dt [N^2 s]", justify="right")
+    t.add_column("mean f [N]", justify="right")
+    t.add_column("CBF active", justify="right")
+    for r in (cmp_.cbf, cmp_.apf):
+        t.add_row(r.name, f"{r.min_clearance_m:+.3f}", f"{r.jerk_rms_m_s3:.3f}",
+                  f"{r.jerk_max_m_s3:.1f}", f"{r.thrust_energy_N2s:.2f}",
+                  f"{r.thrust_mean_N:.3f}", f"{100 * r.cbf_active_fraction:.0f} %")
+    con = Console()
+    con.print(t)
+    for line in cmp_.findings():
+        con.print(f"paper's claim {line}")
+    return EXIT_OK
+
+
+class _Progress:
+    """A rich progress bar over simulated seconds (silent when quiet)."""
+
+    def __init__(self, quiet: bool, total_s: float, label: str) -> None:
+        self.quiet = quiet
+        self.total = total_s
+        self.label = label
+        self._p = None
+        self._task = None
+
+    def __enter__(self) -> _Progress:
+        if not self.quiet:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._p = Progress(TextColumn("{task.description}"), BarColumn(),
+                               TextColumn("{task.completed:.1f}/{task.total:.1f} s"),
+                               TimeRemainingColumn(), transient=True)
+            self._p.start()
+            self._task = self._p.add_task(self.label, total=self.total)
+        return self
+
+    def update(self, t_s: float) -> None:
+        if self._p is not None:
+            self._p.update(self._task, completed=min(t_s, self.total))
+
+    def __exit__(self, *exc: object) -> None:
+        if self._p is not None:
+            self._p.stop()
