@@ -89,6 +89,8 @@ def test_roundtrip_default_profile(tmp_path: Path, fmt: str, expect: str) -> Non
     _write_all(p, fmt, sig)
     with open_log(p) as log:
         assert log.format == expect and log.profile.name == "default"
+        # the span comes from the index/summary (no scan yet) and matches the messages
+        assert log.start_ns == int(sig["t"][0]) and log.end_ns == int(sig["t"][-1]) + 1000
         _check_all(log, sig)
         info = log.check_stamps()
         assert info["/imu/data"].count == N and info["/imu/data"].rate_hz == pytest.approx(100.0)

@@ -86,6 +86,10 @@ class Source:
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         raise NotImplementedError
 
+    def span(self) -> tuple[int, int] | None:
+        """(first, last) log time [ns] from the file's index, or None when it has none."""
+        return None
+
     def close(self) -> None:  # pragma: no cover - overridden
         pass
 
@@ -109,6 +113,7 @@ class McapSource(Source):
         self._fh = open(path, "rb")  # noqa: SIM115 - closed in close()
         self._gid: dict[int, int] = {}
         self._mode = "seek"
+        self._span: tuple[int, int] | None = None
         try:
             self._reader: Any = SeekingReader(self._fh, validate_crcs=True)
         except errors as err:
@@ -125,6 +130,9 @@ class McapSource(Source):
             self._mode = "stream"
             self._scan(gid_base)
             return
+        st = summary.statistics
+        if st is not None and st.message_count > 0:
+            self._span = (int(st.message_start_time), int(st.message_end_time))
         counts = summary.statistics.channel_message_counts if summary.statistics else {}
         for i, (cid, ch) in enumerate(sorted(summary.channels.items())):
             sch = summary.schemas.get(ch.schema_id)
@@ -154,6 +162,9 @@ class McapSource(Source):
                 if isinstance(rec, Message):
                     counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
                     n += 1
+                    t = rec.log_time
+                    self._span = (t, t) if self._span is None else (
+                        min(self._span[0], t), max(self._span[1], t))
                 elif isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel) and rec.id not in self._gid:
@@ -190,6 +201,9 @@ class McapSource(Source):
             if self.damage is None:
                 raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
             # the damage reported at open: the messages before it are all there is
+
+    def span(self) -> tuple[int, int] | None:
+        return self._span
 
     def _iter_chunks(self, want: dict[int, int]) -> Iterator[tuple[int, int, bytes]]:
         """Chunks holding the wanted channels, in file order, each CRC-checked; a damaged chunk
@@ -297,6 +311,12 @@ class BagSource(Source):
             self.damage = f"damaged bag: {self._bag.damage}"
             self.recovered = self._bag.damage.recovered
 
+    def span(self) -> tuple[int, int] | None:
+        b = self._bag
+        if b.indexed and b.chunks and any(c.counts for c in b.chunks):
+            return (min(c.start_ns for c in b.chunks), max(c.end_ns for c in b.chunks))
+        return None
+
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         from quadlog.bagio.ros1 import BagDamage
 
@@ -355,6 +375,14 @@ class Db3Source(Source):
                                    schema_encoding=enc, count=int(counts.get(tid, 0)), file=path,
                                    qos=str(qos or "")))
 
+    def span(self) -> tuple[int, int] | None:
+        try:
+            lo, hi = self._db.execute("SELECT MIN(timestamp), MAX(timestamp) FROM messages"
+                                      ).fetchone()
+        except sqlite3.Error:
+            return None
+        return None if lo is None else (int(lo), int(hi))
+
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         back = {g: tid for tid, g in self._gid.items() if g in gids}
         if not back:
@@ -390,6 +418,13 @@ class MultiSource(Source):
         if damaged:
             self.damage = "; ".join(f"{Path(p.path).name}: {p.damage}" for p in damaged)
             self.recovered = sum(p.recovered or 0 for p in damaged)
+
+    def span(self) -> tuple[int, int] | None:
+        spans = [p.span() for p in self.parts]
+        if any(sp is None for sp in spans) and any(c.count for c in self.conns):
+            return None  # a part without an index: only a scan knows
+        got = [sp for sp in spans if sp is not None]
+        return (min(a for a, _ in got), max(b for _, b in got)) if got else None
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         done = 0

@@ -184,7 +184,8 @@ class Log:
         self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
                               if r not in self.roles]
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
-        self.start_ns, self.end_ns = None, None
+        span = source.span()
+        self._start_ns, self._end_ns = span if span else (None, None)
         self._stamped = False
         for t in self.topics.values():
             reason = self._prepare(t.name)
@@ -217,16 +218,26 @@ class Log:
     # ---------------------------------------------------------------------------------------
 
     @property
-    def duration_s(self) -> float:
-        """Log-time span [s] (from a stamp scan if the index gave none)."""
-        self._ensure_span()
-        if self.start_ns is None or self.end_ns is None:
-            return 0.0
-        return (self.end_ns - self.start_ns) * 1e-9
-
-    def _ensure_span(self) -> None:
-        if self.start_ns is None:
+    def start_ns(self) -> int | None:
+        """First log time [ns]: from the index/summary, else from a scan; None if empty."""
+        if self._start_ns is None and not self._stamped:
             self.check_stamps()
+        return self._start_ns
+
+    @property
+    def end_ns(self) -> int | None:
+        """Last log time [ns]."""
+        if self._end_ns is None and not self._stamped:
+            self.check_stamps()
+        return self._end_ns
+
+    @property
+    def duration_s(self) -> float:
+        """Log-time span [s] (last minus first message); 0 for an empty log."""
+        lo, hi = self.start_ns, self.end_ns
+        if lo is None or hi is None:
+            return 0.0
+        return (hi - lo) * 1e-9
 
     def _prepare(self, topic: str) -> str:
         """Make the topic decodable; "" or the reason it is skipped."""
@@ -299,7 +310,7 @@ class Log:
             info.rate_hz = (st.size - 1) / span if span > 0 else None
             if bad.get(name):
                 self.warnings.append(f"{name}: {bad[name]} messages too short for a header stamp")
-        self.start_ns, self.end_ns = lo, hi
+        self._start_ns, self._end_ns = lo, hi
         self._stamped = True
         return self.topics
 
