@@ -150,6 +150,9 @@ class VisionConfig:
     ambiguity_ratio: float = _f(0.6, **POS, hi=1.0,
                                 doc="flag a pose ambiguous when err_best/err_second > this")
     workers: int = _f(0, lo=0, hi=256, doc="detection processes (0: one per core)")
+    corner_refine: str = _f("edges", choices=("edges", "none"),
+                            doc="sub-pixel corners from the tag's 4 edge lines (edges) or the"
+                                " detector's own corners (none, as AprilTag reports them)")
 
     def size_of(self, tag_id: int) -> float:
         for i, s in self.tag_sizes:

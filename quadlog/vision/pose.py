@@ -65,7 +65,8 @@ def undistort_corners(corners_px: np.ndarray, camera: CameraModel) -> np.ndarray
         return c.reshape(-1, 2).copy()
     K = np.asarray(camera.K, dtype=np.float64)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-    und = cv2.undistortPointsIter(c, K, np.asarray(camera.D, dtype=np.float64), None, K, crit)
+    und = cv2.undistortPoints(c, K, np.asarray(camera.D, dtype=np.float64), R=None, P=K,
+                              criteria=crit)
     return und.reshape(-1, 2)
 
 

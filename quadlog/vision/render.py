@@ -134,7 +134,12 @@ def _distortion_maps(K_bytes: bytes, D_bytes: bytes, width: int, height: int
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
-    und = cv2.undistortPointsIter(pts, K, D, None, K, crit).reshape(height, width, 2)
+    und = cv2.undistortPoints(pts, K, D, R=None, P=K, criteria=crit).reshape(height, width, 2)
+    # the iteration may not converge at the far corners of a strongly distorted image: those
+    # pixels (and anything beyond half a frame outside) are drawn from the canvas border
+    lim = np.array([width, height], dtype=np.float64)
+    bad = ~np.all(np.isfinite(und), axis=-1)
+    und = np.clip(np.where(bad[..., None], -lim / 2, und), -lim / 2, 1.5 * lim)
     pad_x = int(np.ceil(max(0.0, -und[..., 0].min(), und[..., 0].max() - (width - 1)))) + 2
     pad_y = int(np.ceil(max(0.0, -und[..., 1].min(), und[..., 1].max() - (height - 1)))) + 2
     map_x = (und[..., 0] + pad_x).astype(np.float32)

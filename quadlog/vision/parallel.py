@@ -1,0 +1,222 @@
+"""Tag detection of an image stream in parallel across cores (a process pool).
+
+AprilTag detection is CPU-bound C code that holds the GIL for most of a frame, so threads do not
+scale; processes do. Each worker builds its own detector once (single-threaded: the pool is the
+parallelism) and frames reach it without needless copies:
+
+* raw grey frames (numpy arrays) are written once into a ring of shared-memory slots and the
+  worker reads them in place (one copy, into the slot; none on the way back);
+* encoded frames (JPEG/PNG ``bytes``, as ``sensor_msgs/CompressedImage`` carries them) are sent
+  as they are and decoded by the worker, so the parent never decodes them at all.
+
+Results come back in input order, at most ``max_in_flight`` frames ahead of the consumer, so
+memory stays bounded on long logs. ``workers=1`` runs in the calling process (no pool).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from multiprocessing import get_all_start_methods, get_context
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+import numpy as np
+
+from quadlog.config import VisionConfig
+from quadlog.vision.detect import Detection, make_detector
+
+Frame = np.ndarray | bytes | bytearray | memoryview
+
+# -- worker side ---------------------------------------------------------------------------
+_W: dict[str, Any] = {}
+
+
+def _worker_init(vision: VisionConfig, overrides: dict[str, Any], shm_name: str | None) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # the pool is the parallelism; avoid oversubscribing the cores
+    _W["det"] = make_detector(vision, threads=1, **overrides)
+    _W["shm"] = SharedMemory(name=shm_name) if shm_name else None
+
+
+def _decode(data: bytes) -> np.ndarray:
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ValueError("cannot decode image bytes (not JPEG/PNG?)")
+    return img
+
+
+def _worker_detect(kind: str, payload: Any) -> list[Detection]:
+    det = _W["det"]
+    if kind == "shm":
+        offset, shape = payload
+        shm = _W["shm"]
+        gray = np.ndarray(shape, dtype=np.uint8, buffer=shm.buf, offset=offset)
+        try:
+            return det.detect(gray)
+        finally:
+            del gray  # release the buffer export before the parent reuses the slot
+    if kind == "bytes":
+        return det.detect(_decode(payload))
+    return det.detect(payload)
+
+
+def _in_process(det: Any, frame: Frame) -> list[Detection]:
+    if isinstance(frame, (bytes, bytearray, memoryview)):
+        return det.detect(_decode(bytes(frame)))
+    return det.detect(frame)
+
+
+def default_workers(vision: VisionConfig | None = None) -> int:
+    """``vision.workers``, or one per available core when 0."""
+    if vision is not None and vision.workers > 0:
+        return int(vision.workers)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class DetectPool:
+    """A reusable pool of detector processes.
+
+    Args:
+        vision: detector settings (backend, quad_decimate, refine_edges, family).
+        workers: processes; 0 uses ``vision.workers`` or one per core. 1 runs in-process.
+        max_in_flight: frames submitted ahead of the consumer (default 2 per worker + 2).
+        start_method: multiprocessing start method; default "forkserver" ("spawn" where that is
+            missing). Scripts using the pool need the ``if __name__ == "__main__":`` guard.
+        **overrides: ``backend``, ``quad_decimate``, ``refine_edges`` (as for make_detector).
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, vision: VisionConfig | None = None, workers: int = 0, *,
+                 max_in_flight: int | None = None, start_method: str | None = None,
+                 **overrides: Any) -> None:
+        self.vision = vision or VisionConfig()
+        self.workers = int(workers) if workers > 0 else default_workers(self.vision)
+        self.overrides = {k: v for k, v in overrides.items() if v is not None}
+        self.max_in_flight = int(max_in_flight or (2 * self.workers + 2))
+        self._start_method = start_method
+        self._pool: ProcessPoolExecutor | None = None
+        self._shm: SharedMemory | None = None
+        self._slot_bytes = 0
+        self._local = None
+        if self.workers == 1:
+            self._local = make_detector(self.vision, **self.overrides)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def _ensure_pool(self, slot_bytes: int) -> None:
+        if self._pool is not None and (slot_bytes <= self._slot_bytes or slot_bytes == 0):
+            return
+        self.close()
+        if slot_bytes > 0:
+            self._slot_bytes = slot_bytes
+            self._shm = SharedMemory(create=True, size=slot_bytes * self.max_in_flight)
+        # not "fork": OpenCV's (and OpenMP's) worker threads do not survive a fork, and a forked
+        # child that touches them deadlocks. forkserver starts clean children cheaply.
+        method = self._start_method or (
+            "forkserver" if "forkserver" in get_all_start_methods() else "spawn")
+        self._pool = ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=get_context(method),
+            initializer=_worker_init,
+            initargs=(self.vision, self.overrides, self._shm.name if self._shm else None))
+
+    def start(self, frame_shape: tuple[int, int] = (480, 640)) -> DetectPool:
+        """Start the workers now (otherwise on the first frame) for frames up to this shape."""
+        if self._local is None:
+            self._ensure_pool(int(frame_shape[0]) * int(frame_shape[1]))
+            # make every worker build its detector before timing-sensitive work starts
+            futs = [self._pool.submit(_worker_detect, "array", np.zeros((8, 8), np.uint8))
+                    for _ in range(self.workers)]
+            for f in futs:
+                f.result()
+        return self
+
+    def close(self) -> None:
+        """Stop the workers and free the shared memory."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        if self._shm is not None:
+            self._shm.close()
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:  # pragma: no cover
+                pass
+            self._shm = None
+            self._slot_bytes = 0
+
+    def __enter__(self) -> DetectPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+    # -- work ------------------------------------------------------------------------------
+    def map(self, frames: Iterable[Frame]) -> Iterator[list[Detection]]:
+        """Detections of each frame, in input order. Frames: grey uint8 (H, W) arrays or
+        encoded JPEG/PNG bytes. A frame that cannot be decoded raises ValueError."""
+        if self._local is not None:
+            for fr in frames:
+                yield _in_process(self._local, fr)
+            return
+        pending: deque[tuple[Future, int | None]] = deque()
+        free: list[int] = list(range(self.max_in_flight)) if self._shm is not None else []
+        try:
+            for fr in frames:
+                if len(pending) >= self.max_in_flight:
+                    fut, slot = pending.popleft()
+                    res = fut.result()
+                    if slot is not None:
+                        free.append(slot)
+                    yield res
+                if isinstance(fr, (bytes, bytearray, memoryview)):
+                    self._ensure_pool(0)
+                    pending.append((self._pool.submit(_worker_detect, "bytes", bytes(fr)), None))
+                    continue
+                a = np.asarray(fr)
+                if a.ndim != 2 or a.dtype != np.uint8:
+                    # colour or non-uint8: let the detector convert it (pickled, rare)
+                    self._ensure_pool(0)
+                    pending.append((self._pool.submit(_worker_detect, "array", a), None))
+                    continue
+                if self._shm is None or a.nbytes > self._slot_bytes:
+                    if pending:  # a resize restarts the pool: drain first
+                        while pending:
+                            fut, _ = pending.popleft()
+                            yield fut.result()
+                    self._ensure_pool(max(a.nbytes, self._slot_bytes))
+                    free = list(range(self.max_in_flight))
+                slot = free.pop()
+                off = slot * self._slot_bytes
+                view = np.ndarray(a.shape, np.uint8, buffer=self._shm.buf, offset=off)
+                view[...] = a  # the one copy
+                del view
+                pending.append((self._pool.submit(_worker_detect, "shm", (off, a.shape)), slot))
+            while pending:
+                fut, slot = pending.popleft()
+                res = fut.result()
+                yield res
+        finally:
+            for fut, _ in pending:
+                fut.cancel()
+
+
+def detect_stream(frames: Iterable[Frame], vision: VisionConfig | None = None, workers: int = 0,
+                  **overrides: Any) -> Iterator[list[Detection]]:
+    """One-shot parallel detection of ``frames`` (see :class:`DetectPool`)."""
+    with DetectPool(vision, workers, **overrides) as pool:
+        yield from pool.map(frames)
