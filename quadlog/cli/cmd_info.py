@@ -60,10 +60,13 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_rich(d: dict) -> None:
+    import sys
+
     from rich.console import Console
     from rich.table import Table
 
-    con = Console(highlight=False, soft_wrap=True)
+    # piped output (files, grep) gets a wide table rather than rich's 80-column default
+    con = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
     con.print(f"[bold]{d['path']}[/bold]")
     con.print(f"format {d['format']}, {d['size_bytes'] / 1e6:.3g} MB, duration "
               f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile {d['profile']}"
