@@ -149,3 +149,14 @@ def test_negative_n_tags_means_no_detector() -> None:
     p = P.plot_detection(P.PlotContext.build(df, gamma_m=0.7, s_d_m=[0, 0, -1], g_mps2=9.81))
     assert "no detections" not in (p.markup or "")
     assert "frames with no tag: 0.0 % of steps" in p.notes
+
+
+def test_altitude_marks_when_gamma_was_entered() -> None:
+    from quadlog.report.synthetic import synthetic_traces
+
+    df = synthetic_traces(4.0, 200.0, mocap=False)
+    ctx = P.PlotContext.build(df, gamma_m=0.7, s_d_m=[0, 0, -1], g_mps2=9.81)
+    assert "Vertical red bands" not in P.plot_altitude(ctx).caption  # never below gamma
+    df.loc[100:150, "s_z"] = -0.3  # 0.3 m above the target, inside gamma = 0.7 m
+    p = P.plot_altitude(P.PlotContext.build(df, gamma_m=0.7, s_d_m=[0, 0, -1], g_mps2=9.81))
+    assert "Vertical red bands" in p.caption and "|s_z| &lt; gamma (estimate)" in p.markup

@@ -406,6 +406,7 @@ table{border-collapse:collapse;width:100%;margin:.4em 0 1em;font-size:.95em}
 caption{text-align:left;color:var(--muted);font-size:.9em;padding:2px 0 6px}
 th,td{border:1px solid var(--line);padding:5px 9px;text-align:left;vertical-align:top}
 thead th{background:var(--bg2)}td.num{font-variant-numeric:tabular-nums;white-space:nowrap}
+table.cmp td.num,table.viol td.num,table.skipped td.num{text-align:right}
 tbody th{font-weight:500}
 .st{font-weight:700;white-space:nowrap;width:7em}
 .st-pass{color:var(--pass);background:var(--pass-bg)}

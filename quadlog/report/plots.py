@@ -41,6 +41,7 @@ DEFAULT_BINS = 750
 C_BLUE, C_ORANGE, C_GREEN, C_RED = "#0072B2", "#E69F00", "#009E73", "#D55E00"
 C_PURPLE, C_SKY, C_YELLOW, C_GREY = "#CC79A7", "#56B4E9", "#F0E442", "#555555"
 XYZ_COLOURS = (C_BLUE, C_ORANGE, C_GREEN)
+C_DANGER = "#B2182B"  # collision radius and its violations: a true red, apart from vermilion
 
 _RC = {
     "figure.dpi": 100,
@@ -446,20 +447,26 @@ def plot_altitude(ctx: PlotContext) -> Plot:
     ax.set_title(title)
     alt_est = -sz if sz is not None else None
     alt_true = -sz_true if sz_true is not None else None
+    # when the collision radius was entered: on truth when present (what physically happened)
+    viol = (np.abs(sz_true) < g) if sz_true is not None else np.abs(sz) < g  # type: ignore[arg-type]
+    n_viol = _shade(ctx, ax, viol, "|s_z| < gamma " + ("(truth)" if sz_true is not None
+                                                        else "(estimate)"), C_DANGER, alpha=0.3)
     _line(ctx, ax, alt_est, "-s_z (estimate)", color=C_BLUE)
     _line(ctx, ax, alt_true, "-s_z (truth)", color=C_GREY, ls="--", lw=1.0)
     ax.axhline(-ctx.s_d_m[2], color=C_ORANGE, ls=":", lw=1.6, label=f"-s_d_z = {-ctx.s_d_m[2]:g} m")
-    ax.axhline(g, color=C_RED, ls="--", lw=1.2, label=f"gamma = {g:g} m")
+    ax.axhline(g, color=C_DANGER, ls="--", lw=1.2, label=f"gamma = {g:g} m")
     mm = _finite_minmax(alt_est, alt_true) or (0.0, 1.0)
     lo = min(0.0, mm[0], -ctx.s_d_m[2])
     hi = max(mm[1], g, -ctx.s_d_m[2])
     pad = 0.05 * (hi - lo or 1.0)
     if mm[0] < -g * 0.5:  # vehicle went below the target plane: show the lower edge too
-        ax.axhline(-g, color=C_RED, ls="--", lw=1.2)
-    ax.axhspan(max(-g, lo - pad), g, color=C_RED, alpha=0.10, lw=0, label="|s_z| < gamma")
+        ax.axhline(-g, color=C_DANGER, ls="--", lw=1.2)
+    ax.axhspan(max(-g, lo - pad), g, color=C_DANGER, alpha=0.07, lw=0, label="forbidden band")
     ax.set_ylim(lo - pad, hi + pad)
     _finish(ax, "height above target [m]", ncol=3)
     _xlabel(axes)
+    if n_viol:
+        caption += " Vertical red bands: when the vehicle was inside the collision radius."
     alt = f"{title}. {caption}"
     return Plot(id=pid, title=title, caption=caption, alt=alt,
                 markup=render(fig, ctx.fmt, pid, title, alt))
