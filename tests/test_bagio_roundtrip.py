@@ -212,6 +212,9 @@ def test_split_log_clock_offset_and_log_time(tmp_path: Path) -> None:
         assert np.array_equal(imu.omega, sig["w"])
         by_log = log.read("imu", stamps="log")
         assert np.array_equal(by_log.stamp_ns, sig["t"] + 7 + 250_000_000)
+    # an offset may also be given per role
+    with open_log([a, b], topics=TopicsConfig(clock_offsets_s=(("imu", -0.5),))) as log:
+        assert np.array_equal(log.read("imu").stamp_ns, sig["t"] - 500_000_000)
 
 
 def _mcap_to_db3(src: Path, dst: Path) -> None:

@@ -152,7 +152,7 @@ class Log:
         self.recover = recover
         self.warnings: list[str] = source.warnings  # shared: sources add read-time warnings
         if source.damage:
-            self.warnings.append(f"{source.damage}: {source.recovered} messages recovered"
+            self._warn(f"{source.damage}: {source.recovered} messages recovered"
                                  " before the damage")
         self._cfg = topics_cfg
         self._registry: dec.TypeRegistry | None = None
@@ -163,7 +163,7 @@ class Log:
         for name, cs in self._conns.items():
             types = {c.msgtype for c in cs}
             if len(types) > 1:
-                self.warnings.append(f"{name}: several types {sorted(types)};"
+                self._warn(f"{name}: several types {sorted(types)};"
                                      f" using {cs[0].msgtype}")
             counts = [c.count for c in cs]
             self.topics[name] = TopicInfo(
@@ -199,6 +199,14 @@ class Log:
                                   f" ({self.topics[topic].skip_reason})")
             else:
                 self.topics[topic].role = role
+
+    def _warn(self, msg: str) -> None:
+        if msg not in self.warnings:  # reading a role twice must not repeat its warnings
+            self.warnings.append(msg)
+
+    def _offset_ns(self, topic: str, role: str) -> int:
+        """Clock offset of a topic [ns]; [topics] clock_offsets_s may name the topic or role."""
+        return self._offsets_ns.get(topic, self._offsets_ns.get(role, 0))
 
     # ---------------------------------------------------------------------------------------
     # context manager
@@ -261,9 +269,7 @@ class Log:
                 hint = "; open with recover=True (--recover) to read them" if dmg.recovered else ""
                 raise LogReadError(dmg.what + hint, path=self.path,
                                    recovered=dmg.recovered) from None
-            msg = f"{dmg.what}: stopped reading there"
-            if msg not in self.warnings:
-                self.warnings.append(msg)
+            self._warn(f"{dmg.what}: stopped reading there")
         except (*LIB_ERRORS,) as err:
             raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
                                path=self.path) from None
@@ -309,7 +315,7 @@ class Log:
             span = (st.max() - st.min()) * 1e-9 if st.size >= 2 else 0.0
             info.rate_hz = (st.size - 1) / span if span > 0 else None
             if bad.get(name):
-                self.warnings.append(f"{name}: {bad[name]} messages too short for a header stamp")
+                self._warn(f"{name}: {bad[name]} messages too short for a header stamp")
         self._start_ns, self._end_ns = lo, hi
         self._stamped = True
         return self.topics
@@ -382,7 +388,7 @@ class Log:
             blocks.append(np.array(rows, dtype=np.float64))
             log_blocks.append(np.frombuffer(logt, dtype=np.int64).copy())
         if skipped:
-            self.warnings.append(f"{topic}: {skipped} malformed messages skipped")
+            self._warn(f"{topic}: {skipped} malformed messages skipped")
         M = np.concatenate(blocks) if blocks else np.zeros((0, width))
         log_ns = np.concatenate(log_blocks) if log_blocks else np.zeros(0, np.int64)
         order = np.argsort(log_ns, kind="stable")  # receive order
@@ -392,7 +398,7 @@ class Log:
         diag = diagnose(header_ns, source="header" if fast is not None else "px4")
         info.stamps = diag
         base = header_ns if stamps == "header" else log_ns
-        stamp_ns = base + self._offsets_ns.get(topic, 0)
+        stamp_ns = base + self._offset_ns(topic, role)
         srt = np.argsort(stamp_ns, kind="stable")
         vals = M[srt, 2:]
         return self._build(role, topic, kind, stamp_ns[srt], log_ns[srt], header_ns[srt], vals,
@@ -420,7 +426,7 @@ class Log:
                 if bad:
                     # REP 145: an IMU without an orientation estimate sends a zero quaternion
                     # (orientation_covariance[0] = -1)
-                    self.warnings.append(f"{topic}: {bad} of {n} IMU messages carry no"
+                    self._warn(f"{topic}: {bad} of {n} IMU messages carry no"
                                          " orientation (zero quaternion): R is NaN there")
                 return cls(**common, R=R, omega=B(V[:, 4:7]), accel=B(V[:, 7:10]))
             if kind == "odom":
@@ -473,7 +479,8 @@ class Log:
             logs.append(t)
         header_ns = np.array(hdr, dtype=np.int64)
         log_ns = np.array(logs, dtype=np.int64)
-        base = (header_ns if stamps == "header" else log_ns) + self._offsets_ns.get(topic, 0)
+        base = (header_ns if stamps == "header" else log_ns) + self._offset_ns(topic,
+                                                                               "camera_info")
         o = np.argsort(base, kind="stable")
         return CameraInfoStream(
             stamp_ns=base[o], log_ns=log_ns[o], header_ns=header_ns[o], topic=topic,
@@ -500,8 +507,7 @@ class Log:
                                        height=int(ci.height[i]), source="camera_info")
             why = f"{self.roles['camera_info']} has no valid intrinsics (K zero)"
         msg = f"{why}: using the config's camera intrinsics"
-        if msg not in self.warnings:
-            self.warnings.append(msg)
+        self._warn(msg)
         _warnings.warn(f"{self.path}: {msg}", stacklevel=2)
         return CameraModel.from_config(fallback)
 
@@ -525,7 +531,7 @@ class Log:
         c0 = self._conns[topic][0]
         assert self._registry is not None
         decode = self._registry.decoder(c0.msgtype, c0.encoding)
-        off = self._offsets_ns.get(topic, 0)
+        off = self._offset_ns(topic, role)
         bad: dict[str, int] = {}
         for _gid, t, data in self._iter({c.gid for c in self._conns[topic]}):
             try:
@@ -540,7 +546,7 @@ class Log:
             yield ImageFrame(stamp_ns=(hdr if stamps == "header" else t) + off, log_ns=t,
                              gray=gray, topic=topic)
         for why, n in bad.items():
-            self.warnings.append(f"{topic}: {n} frames skipped ({why})")
+            self._warn(f"{topic}: {n} frames skipped ({why})")
 
     # ---------------------------------------------------------------------------------------
     # what the log allows
