@@ -379,3 +379,17 @@ def test_psi_guard_flows_through_the_stack() -> None:
     np.testing.assert_allclose(Rd @ Rd.T, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(Rd[:, 2], [-1.0, 0.0, 0.0], atol=1e-12)
     assert np.all(np.isfinite(out.tau)) and out.as_row()["psi_guard"] is True
+
+
+def test_inputs_of_other_types_and_shapes() -> None:
+    cfg = _cfg()
+    rows = BENCH.record_inputs(cfg, 10)
+    a, b = ControllerStack(cfg), ControllerStack(cfg)
+    for t, dt, s, e_v, R, Om in rows:
+        ra = a.step(t, dt, s, e_v, R, Om).as_row()
+        rb = b.step(t, dt, list(s), tuple(e_v), R.tolist(), Om.reshape(3, 1))
+        assert ra == rb.as_row()
+    with pytest.raises(ValueError, match="3-vector"):
+        a.step(1.0, 0.005, np.zeros(4), np.zeros(3), np.eye(3), np.zeros(3))
+    with pytest.raises(ValueError, match="3x3"):
+        a.step(1.0, 0.005, np.zeros(3), np.zeros(3), np.eye(4), np.zeros(3))

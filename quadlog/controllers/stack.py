@@ -202,15 +202,23 @@ class StackState:
 
 
 def _vec(v: Any) -> list[float]:
-    if type(v) is np.ndarray:
+    """A 3-vector as a list of floats (fast path for float64 arrays of shape (3,))."""
+    if type(v) is np.ndarray and v.shape == (3,):
         return v.tolist()
-    return [float(v[0]), float(v[1]), float(v[2])]
+    a = np.asarray(v, dtype=np.float64)
+    if a.size != 3:
+        raise ValueError(f"expected a 3-vector, got shape {a.shape}")
+    return a.reshape(3).tolist()
 
 
 def _mat(M: Any) -> list[float]:
-    if type(M) is np.ndarray:
+    """A 3x3 matrix as 9 floats, row-major."""
+    if type(M) is np.ndarray and M.shape == (3, 3):
         return M.ravel().tolist()
-    return np.asarray(M, dtype=np.float64).reshape(9).tolist()
+    a = np.asarray(M, dtype=np.float64)
+    if a.size != 9:
+        raise ValueError(f"expected a 3x3 matrix, got shape {a.shape}")
+    return a.reshape(9).tolist()
 
 
 _I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
