@@ -136,3 +136,21 @@ def test_no_messages_bag(real_bags: Path) -> None:
         assert log.check_stamps() == {} or all(t.count == 0 for t in log.topics.values())
         assert log.duration_s == 0.0
         assert "no camera: vision replay impossible" in log.capabilities()
+
+
+def test_generic_messages_from_embedded_definitions(real_bags: Path) -> None:
+    """turtlesim types are not in rosbags' bundled stores: the bag's definitions decode them."""
+    from rosbags.typesys import Stores, get_typestore
+
+    assert "turtlesim/msg/Pose" not in get_typestore(Stores.ROS1_NOETIC).fielddefs
+    with open_log(real_bags / "rosbagjs_example-lz4.bag") as log:
+        msgs = list(log.iter_messages("/turtle1/pose"))
+        assert len(msgs) == 1344
+        t, m = msgs[0]
+        assert isinstance(t, int) and all(hasattr(m, f) for f in ("x", "y", "theta"))
+        assert 0 <= m.x <= 12 and 0 <= m.y <= 12  # turtlesim's 11.09 m square
+    with open_log(real_bags / "webviz_bag-with-empty-message-definition.bag") as log:
+        with pytest.raises(LogReadError, match="no message definition"):
+            next(log.iter_messages("/led_array_status"))
+        with pytest.raises(MissingTopicError):
+            next(log.iter_messages("/nope"))

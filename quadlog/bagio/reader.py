@@ -488,6 +488,35 @@ class Log:
             K=np.array(Ks).reshape(-1, 3, 3)[o], D=np.array(Ds).reshape(-1, 5)[o],
             width=np.array(ws, dtype=np.int64)[o], height=np.array(hs, dtype=np.int64)[o])
 
+    def iter_messages(self, topic: str) -> Iterator[tuple[int, Any]]:
+        """Any topic, decoded generically (rosbags message objects, the log's embedded
+        definitions first): yields (log_ns, message) lazily, in file order. The escape hatch
+        for topics without a role (tf_static, diagnostics, custom types)."""
+        if topic not in self.topics:
+            raise MissingTopicError(f"no topic {topic} in this log", path=self.path)
+        info = self.topics[topic]
+        c0 = self._conns[topic][0]
+        if not info.decodable:
+            raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
+                               f" {info.skip_reason}", path=self.path)
+        if self._registry is None:
+            self._registry = dec.TypeRegistry()
+        reason = self._registry.prepare(c0.msgtype, c0.encoding, c0.msgdef, c0.schema_encoding)
+        if reason:
+            raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded: {reason}",
+                               path=self.path)
+        decode = self._registry.decoder(c0.msgtype, c0.encoding)
+        bad = 0
+        for _gid, t, data in self._iter({c.gid for c in self._conns[topic]}):
+            try:
+                m = decode(data)
+            except Exception:  # noqa: BLE001 - a malformed message is skipped and counted
+                bad += 1
+                continue
+            yield t, m
+        if bad:
+            self._warn(f"{topic}: {bad} malformed messages skipped")
+
     # ---------------------------------------------------------------------------------------
     # camera
 
