@@ -309,3 +309,35 @@ def test_failure_mid_way_keeps_partial_rows():
 def test_state_at_fields():
     st = StateAt(np.zeros(3), np.ones(3), 0.1, False, 2)
     assert st.n_tags == 2 and not st.stale
+
+
+def test_observer_driven_by_applied_command_is_euler_13():
+    """One step with observer_drive: z_1 = z_0 - alpha dt (U_applied + g e3 + z_0 + alpha e_v)."""
+    cfg = load_config()
+    stack = ControllerStack(cfg)
+    s, e_v = np.array([0.1, -0.2, -1.5]), np.array([0.3, 0.0, 0.2])
+    R = exp_so3(np.array([0.1, 0.05, 0.3]))
+    f_log = np.array([12.0])
+    src = ZohSource("logged", np.array([0], dtype=np.int64), s[None], e_v[None], 1.0)
+    run_loop(np.array([0], dtype=np.int64), np.array([0], dtype=np.int64), R[None],
+             np.zeros((1, 3)), src, stack, max_dt_s=0.1, default_dt_s=0.005,
+             f_log=f_log, tau_log=np.zeros((1, 3)),
+             observer_drive=(cfg.vehicle.m, cfg.controller.alpha))
+    a, dt, g, m = cfg.controller.alpha, 0.005, cfg.vehicle.g, cfg.vehicle.m
+    z0 = -a * e_v
+    U_app = -(f_log[0] / m) * R[:, 2]
+    expect = z0 - a * dt * (U_app + np.array([0, 0, g]) + z0 + a * e_v)
+    assert np.allclose(stack.state.z, expect, rtol=0, atol=1e-12)
+
+
+def test_open_loop_observer_drift_is_removed_by_the_applied_drive(flight):
+    log, cfg = flight
+    errs = {}
+    for mode in ("replayed", "logged"):
+        r = replay("flight.mcap", config=cfg, state_source="mocap", log=log,
+                   observer_input=mode)
+        errs[mode] = float(np.nanmax(r.traces["e_eta_norm"].to_numpy()[100:]))
+    # open loop on inputs that differ from the onboard ones, the self-driven observer
+    # integrates the command mismatch; driven by the applied thrust it stays near eta_f
+    assert errs["logged"] < errs["replayed"]
+    assert errs["logged"] < 5.0

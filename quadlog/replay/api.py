@@ -181,8 +181,8 @@ def _log_name(path: Path) -> str:
 def replay(log_path: str | Path, config: Config | str | Path | None = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
-           *, report: bool = True, overlay: bool = True, stack_factory: Any = None,
-           log: Any = None) -> ReplayResult:
+           *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
+           stack_factory: Any = None, log: Any = None) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -198,6 +198,11 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
             0 meaning 200 Hz). Ignored, with a warning, when the log has commands.
         progress: show a rich progress bar on stderr.
         report, overlay: write report.html / replay.mcap (when out_dir is given).
+        observer_input: what drives the EEQ observer (13): "replayed" (the replayed U_c, as
+            the stack does in closed loop), "logged" (the applied command from the logged
+            thrust and IMU attitude), or "auto": "replayed" for the logged source (exact
+            reproduction) and for logs without commands, "logged" otherwise (see
+            :func:`quadlog.replay.loop.run_loop` for why an open-loop replay needs it).
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
 
     Raises:
@@ -213,7 +218,7 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         log = open_log(str(log_path), profile=profile, topics=cfg.topics)
     try:
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
-                            report, overlay, stack_factory)
+                            report, overlay, stack_factory, observer_input)
     finally:
         if own_log:
             log.close()
@@ -221,7 +226,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
-                 report: bool, overlay: bool, stack_factory: Any) -> ReplayResult:
+                 report: bool, overlay: bool, stack_factory: Any,
+                 observer_input: str = "auto") -> ReplayResult:
     warnings: list[str] = list(getattr(log, "warnings", []) or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
@@ -277,12 +283,30 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         from quadlog.controllers.stack import ControllerStack as StackCls
     stack = StackCls(cfg)
 
+    if observer_input not in ("auto", "replayed", "logged"):
+        raise UsageError(f"observer_input must be auto, replayed or logged, got {observer_input!r}")
+    obs_in = observer_input
+    if obs_in == "auto":
+        obs_in = "replayed" if (source_name == "logged" or f_log is None) else "logged"
+    if obs_in == "logged" and f_log is None:
+        warnings.append("observer_input 'logged' needs logged commands: using the replayed U_c")
+        obs_in = "replayed"
+    if obs_in == "logged" and cfg.controller.scheme != "euler":
+        warnings.append("observer_input 'logged' is implemented for the euler scheme only: "
+                        "using the replayed U_c")
+        obs_in = "replayed"
+    if obs_in == "logged":
+        warnings.append("the observer (13) is driven by the applied command U = -(f_log/m) R e3 "
+                        "from the logged thrust, not by the replayed U_c (open-loop replay on "
+                        f"{source_name} inputs; set observer_input='replayed' to change)")
+    drive = (cfg.vehicle.m, cfg.controller.alpha) if obs_in == "logged" else None
     default_dt = 1.0 / (rate_used or DEFAULT_RATE_HZ)
     bar = _progress_bar(len(grid), source_name) if progress else None
     try:
         res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
-                       tau_log=tau_log, progress=bar[1] if bar else None)
+                       tau_log=tau_log, progress=bar[1] if bar else None,
+                       observer_drive=drive)
     finally:
         if bar:
             bar[0].stop()

@@ -18,6 +18,8 @@ and the rows computed so far are returned with the error, so that partial result
 from __future__ import annotations
 
 import collections
+import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,12 +52,21 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
              source: Any, stack: Any, *, max_dt_s: float, default_dt_s: float,
              grid_log_ns: np.ndarray | None = None, f_log: np.ndarray | None = None,
              tau_log: np.ndarray | None = None,
-             progress: Callable[[int], None] | None = None) -> LoopOutput:
+             progress: Callable[[int], None] | None = None,
+             observer_drive: tuple[float, float] | None = None) -> LoopOutput:
     """Drive ``stack`` over ``grid_ns`` (sorted, unique int64 stamps). Returns the trace rows.
 
     ``f_log`` (N,) and ``tau_log`` (N, 3) are the logged commands at the grid stamps (copied
     into the rows as ``f_log``, ``tau_log_*``); ``grid_log_ns`` the log time of each grid
     stamp's input (kept as ``log_ns`` for the overlay).
+
+    ``observer_drive=(m, alpha)`` drives the EEQ observer (13) with the command that was applied
+    on board, U_applied = -(f_log/m) R e3, instead of the replayed U_c (ERRATA (13): the
+    observer takes the applied command). Needed whenever the replay's inputs differ from the
+    onboard ones: open loop, d(eta_hat)/dt = alpha (de_v/dt + b1 tanh(.) + b2 tanh(.)) does not
+    depend on eta_hat, so any difference between replayed and onboard commands is integrated
+    without bound. The update is the stack's forward-Euler step (13) with U_c swapped for
+    U_applied, applied to the stack's state after each step (z is linear in U).
     """
     out = LoopOutput(n_grid=int(grid_ns.size))
     n = int(grid_ns.size)
@@ -100,6 +111,13 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 stack.reset(st.s, st.e_v, R, t=t_s)
                 need_reset = False
             so = stack.step(t_s, dt_use, st.s, st.e_v, R, Om)
+            if observer_drive is not None and f_log is not None and math.isfinite(f_log[k]):
+                m, alpha = observer_drive
+                U_app = -(float(f_log[k]) / m) * R[:, 2]
+                state = stack.state
+                z = np.array(state.z, dtype=float) + alpha * dt_use * (np.asarray(so.U_c) - U_app)
+                z.setflags(write=False)
+                stack.set_state(dataclasses.replace(state, z=z))
             row: dict[str, Any] = {"stamp_ns": t_ns, "t_s": t_s,
                                    "log_ns": int(grid_log_ns[k]) if grid_log_ns is not None
                                    else t_ns}
