@@ -393,3 +393,32 @@ def test_inputs_of_other_types_and_shapes() -> None:
         a.step(1.0, 0.005, np.zeros(4), np.zeros(3), np.eye(3), np.zeros(3))
     with pytest.raises(ValueError, match="3x3"):
         a.step(1.0, 0.005, np.zeros(3), np.zeros(3), np.eye(4), np.zeros(3))
+
+
+def test_random_inputs_give_finite_consistent_outputs() -> None:
+    """Any finite input, including upside-down attitudes and large rates: finite outputs,
+    R_d a rotation, |e_R| <= pi, the CBF constraint satisfied when feasible."""
+    rng = np.random.default_rng(11)
+    cfg = _cfg()
+    c = cfg.controller
+    st = ControllerStack(cfg)
+    t = 0.0
+    for k in range(2000):
+        s = rng.uniform(-5, 5, 3)
+        e_v = rng.uniform(-5, 5, 3)
+        R = _exp(rng.uniform(-1, 1, 3) * math.pi / math.sqrt(3))
+        Om = rng.uniform(-20, 20, 3)
+        if k % 500 == 0:
+            st.reset(s, e_v, R, t=t)
+        out = st.step(t, 0.005, s, e_v, R, Om)
+        t += 0.005
+        row = out.as_row()
+        assert all(math.isfinite(v) for k_, v in row.items() if k_ != "qp_status")
+        Rd = out.R_d
+        np.testing.assert_allclose(Rd @ Rd.T, np.eye(3), atol=1e-9)
+        assert np.linalg.norm(out.e_R) <= math.pi + 1e-9
+        assert out.f == pytest.approx(-cfg.vehicle.m * out.U_c @ R[:, 2], rel=1e-12, abs=1e-12)
+        if out.qp_status == "solved":
+            assert out.qp_slack >= -1e-9 * (1 + abs(out.qp_slack))
+        assert out.M_b_tight <= out.M_b + 1e-12
+        assert out.h == pytest.approx(s[2] ** 2 - c.gamma**2)
