@@ -205,7 +205,8 @@ class McapSource(Source):
     def span(self) -> tuple[int, int] | None:
         return self._span
 
-    def _iter_chunks(self, want: dict[int, int]) -> Iterator[tuple[int, int, bytes]]:
+    def _iter_chunks(self, want: dict[int, int]
+                     ) -> Iterator[tuple[int, int, bytes | memoryview]]:
         """Chunks holding the wanted channels, in file order, each CRC-checked; a damaged chunk
         raises Damage (or, with ``skip_damaged``, is skipped with a warning)."""
         from mcap.data_stream import ReadDataStream
@@ -259,11 +260,12 @@ def _chunk_bytes(chunk: Any) -> bytes:
     return data
 
 
-def _chunk_messages(data: bytes, want: dict[int, int]) -> list[tuple[int, int, bytes]]:
+def _chunk_messages(data: bytes, want: dict[int, int]
+                    ) -> list[tuple[int, int, bytes | memoryview]]:
     """The wanted channels' messages in one decompressed chunk. Walking the records with
     struct and slicing only the wanted payloads avoids building a record object per message of
     every channel (mcap's breakup_chunk), which dominated reading one role of many."""
-    out = []
+    out: list[tuple[int, int, bytes | memoryview]] = []
     off, end = 0, len(data)
     rec, head = _REC.unpack_from, _MSG_HEAD.unpack_from
     view = memoryview(data)

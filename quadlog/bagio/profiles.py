@@ -108,7 +108,7 @@ def _mavros() -> Profile:
 
 
 def _px4() -> Profile:
-    t = {r: () for r in ROLES}
+    t: dict[str, tuple[str, ...]] = {r: () for r in ROLES}
     t.update({
         "image": ("/camera/image_raw", "/camera"),
         "image_compressed": ("/camera/image_raw/compressed",),

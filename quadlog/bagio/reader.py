@@ -163,13 +163,12 @@ class Log:
         for name, cs in self._conns.items():
             types = {c.msgtype for c in cs}
             if len(types) > 1:
-                self._warn(f"{name}: several types {sorted(types)};"
-                                     f" using {cs[0].msgtype}")
+                self._warn(f"{name}: several types {sorted(types)}; using {cs[0].msgtype}")
             counts = [c.count for c in cs]
-            self.topics[name] = TopicInfo(
-                name=name, msgtype=cs[0].msgtype, encoding=cs[0].encoding,
-                count=None if any(n is None for n in counts) else sum(counts),  # type: ignore[misc]
-                n_connections=len(cs))
+            total = None if any(n is None for n in counts) else sum(n or 0 for n in counts)
+            self.topics[name] = TopicInfo(name=name, msgtype=cs[0].msgtype,
+                                          encoding=cs[0].encoding, count=total,
+                                          n_connections=len(cs))
         # profile and roles
         name = profile if profile != "auto" else (topics_cfg.profile or "auto")
         if name == "auto":
@@ -185,7 +184,8 @@ class Log:
                               if r not in self.roles]
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
         span = source.span()
-        self._start_ns, self._end_ns = span if span else (None, None)
+        self._start_ns: int | None = span[0] if span else None
+        self._end_ns: int | None = span[1] if span else None
         self._stamped = False
         for t in self.topics.values():
             reason = self._prepare(t.name)
