@@ -87,6 +87,39 @@ def _as_gray(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+_SAFE_PUPIL: type | None = None
+
+
+def _safe_pupil_class() -> type:
+    """pupil_apriltags.Detector with its destructor fixed.
+
+    pupil-apriltags 1.0.4 frees the tag family before the detector that still references it
+    (pupil-labs/apriltags PR #65, unmerged), which corrupts the heap when a second detector is
+    deleted: seen here as "malloc(): mismatching next->prev_size" and segfaults at exit. The
+    subclass destroys the detector first, then the families, as AprilTag's own example does.
+    """
+    global _SAFE_PUPIL
+    if _SAFE_PUPIL is None:
+        import pupil_apriltags
+
+        class _SafeDetector(pupil_apriltags.Detector):  # type: ignore[misc]
+            def __del__(self) -> None:
+                ptr = getattr(self, "tag_detector_ptr", None)
+                if ptr is None:
+                    return
+                self.tag_detector_ptr = None
+                libc = self.libc
+                libc.apriltag_detector_destroy.restype = None
+                libc.apriltag_detector_destroy(ptr)
+                for family, tf in self.tag_families.items():
+                    destroy = getattr(libc, f"{family}_destroy")
+                    destroy.restype = None
+                    destroy(tf)
+
+        _SAFE_PUPIL = _SafeDetector
+    return _SAFE_PUPIL
+
+
 class PupilDetector:
     """pupil-apriltags (AprilTag 3). Corners are shifted by -0.5 px to OpenCV's convention."""
 
@@ -96,8 +129,6 @@ class PupilDetector:
                  refine_edges: bool = False, decode_sharpening: float = 0.25,
                  quad_sigma: float = 0.0, corner_refine: str = "none",
                  camera: Any | None = None) -> None:
-        import pupil_apriltags
-
         _check_refine(corner_refine)
         self.corner_refine = corner_refine
         self.camera = camera
@@ -105,7 +136,7 @@ class PupilDetector:
         self.quad_decimate = float(quad_decimate)
         self.threads = int(threads)
         self.refine_edges = bool(refine_edges)
-        self._det = pupil_apriltags.Detector(
+        self._det = _safe_pupil_class()(
             families=family, nthreads=self.threads, quad_decimate=self.quad_decimate,
             quad_sigma=quad_sigma, refine_edges=int(self.refine_edges),
             decode_sharpening=decode_sharpening)
