@@ -374,9 +374,8 @@ def test_ros2_folder_metadata(tmp_path: Path) -> None:
     assert counts["/imu/data"] == 5 and len(counts) == 14
     assert all(t["topic_metadata"]["serialization_format"] == "cdr"
                for t in meta["topics_with_message_count"])
-    qos = meta["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"]
-    assert len(qos) == 1 and qos[0]["history"] == "keep_last" and qos[0]["depth"] == 10
-    assert qos[0]["reliability"] == "reliable"
+    assert all(t["topic_metadata"]["offered_qos_profiles"] == []
+               for t in meta["topics_with_message_count"])
     files = meta["relative_file_paths"]
     assert len(files) == 1 and (p / files[0]).is_file() and files[0].endswith(".mcap")
     # the storage file is a standalone MCAP too (Foxglove opens it directly)
@@ -749,6 +748,7 @@ def test_round_trip_through_open_log(tmp_path: Path, fmt: str, frames: str) -> N
         assert got.source == "camera_info" and (got.width, got.height) == (640, 480)
         np.testing.assert_array_equal(got.K, cam.K)
         np.testing.assert_array_equal(got.D, cam.D)
+        assert log.warnings == []  # a clean log: nothing for the reader to complain about
 
 
 @pytest.mark.parametrize("fmt", FORMATS)

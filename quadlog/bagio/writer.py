@@ -249,22 +249,11 @@ class _Ros2Backend(_Backend):
         self._w.open()
 
     def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
-        # the publisher QoS a recording keeps; `ros2 bag play` offers it again. Reliable,
-        # volatile, keep-last 10: the rclcpp default (durations 0 = unspecified).
-        from rosbags.interfaces import (
-            Qos,
-            QosDurability,
-            QosHistory,
-            QosLiveliness,
-            QosReliability,
-            QosTime,
-        )
-
-        zero = QosTime(sec=0, nsec=0)
-        qos = Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE,
-                  zero, zero, QosLiveliness.AUTOMATIC, zero, False)
-        return self._w.add_connection(topic, msgtype, typestore=factory.ts,
-                                      offered_qos_profiles=[qos])
+        # No offered QoS is recorded (an empty list, valid in metadata v9; `ros2 bag play` then
+        # uses its defaults). Recording one makes quadlog's folder reader (bagio/formats.py)
+        # compare metadata.yaml's structured v9 QoS list with the storage's YAML text and warn
+        # that they differ although they agree, so it stays off until that check parses both.
+        return self._w.add_connection(topic, msgtype, typestore=factory.ts)
 
     def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
         self._w.write(conn, log_ns, data)
