@@ -422,3 +422,29 @@ def test_random_inputs_give_finite_consistent_outputs() -> None:
             assert out.qp_slack >= -1e-9 * (1 + abs(out.qp_slack))
         assert out.M_b_tight <= out.M_b + 1e-12
         assert out.h == pytest.approx(s[2] ** 2 - c.gamma**2)
+
+
+@pytest.mark.parametrize("scheme", ["euler", "exact"])
+def test_observer_can_be_driven_by_an_applied_command(scheme: str) -> None:
+    """U_applied replaces U_c in the observer update (13) only."""
+    cfg = _cfg(scheme=scheme)
+    c, g = cfg.controller, cfg.vehicle.g
+    rows = BENCH.record_inputs(cfg, 40)
+    a, b = ControllerStack(cfg), ControllerStack(cfg)
+    for r in rows[:20]:
+        oa = a.step(*r)
+        ob = b.step(*r, U_applied=oa.U_c)              # the same command: identical
+        assert oa.as_row() == ob.as_row()
+    assert a.state == b.state
+    t, dt, s, e_v, R, Om = rows[20]
+    U_app = np.array([0.5, -0.2, -9.0])
+    z0 = a.state.z
+    oa = a.step(t, dt, s, e_v, R, Om, U_applied=U_app)
+    w = U_app + g * E3 + c.alpha * np.asarray(e_v)
+    expect = (z0 - dt * c.alpha * (w + z0) if scheme == "euler"
+              else -w + (z0 + w) * math.exp(-c.alpha * dt))
+    np.testing.assert_allclose(a.state.z, expect, rtol=1e-13, atol=1e-13)
+    ob = b.step(t, dt, s, e_v, R, Om)
+    assert oa.as_row() == ob.as_row()                  # this step's outputs do not change
+    assert not np.array_equal(a.state.z, b.state.z)
+    np.testing.assert_array_equal(a.state.x1, b.state.x1)

@@ -350,11 +350,17 @@ class ControllerStack:
             U_c, active, slack, status = U, False, B - a_z * U[2], "off"
         return e_p, U_c, U, Mb, Mbt, B, slack, active, it, status
 
-    def step(self, t: float, dt: float, s: Any, e_v: Any, R: Any, Omega: Any) -> StepOutput:
+    def step(self, t: float, dt: float, s: Any, e_v: Any, R: Any, Omega: Any, *,
+             U_applied: Any = None) -> StepOutput:
         """One controller step at time ``t`` [s] covering the period ``dt`` [s] (ERRATA order).
 
         s [m], e_v [m/s] in the world frame (z down), R (3, 3) body FRD -> world, Omega [rad/s]
         body. Returns a :class:`StepOutput`; f and tau are what the vehicle should apply now.
+
+        ``U_applied`` (optional, [m/s^2], world): the outer-loop command that was actually
+        applied over this period, when it is not this step's U_c — e.g. a replay of logged
+        commands, U_applied = -(f_log / m) R e3. The observer (13) is then driven by it (ERRATA
+        (13)); everything else is unchanged. Works with both schemes.
         """
         sv, ev, Rm, Om = _vec(s), _vec(e_v), _mat(R), _vec(Omega)
         self._check(sv, ev, Rm, Om, t, dt)
@@ -377,8 +383,9 @@ class ControllerStack:
                                               self._kr1, self._kr2, self._kr3)
         # 6. integrators, with this step's values
         kx1, kx2, kx3 = self._kx
+        U_obs = U_c if U_applied is None else _vec(U_applied)
         if self._exact:
-            self._z = _obs.z_step_exact(self._z, ev, U_c, a, self._g, dt)
+            self._z = _obs.z_step_exact(self._z, ev, U_obs, a, self._g, dt)
             if self._nsub > 1:
                 self._x1, self._x2, self._x3 = _lev.levant_step_substeps(
                     self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt, self._nsub)
@@ -386,7 +393,7 @@ class ControllerStack:
                 self._x1, self._x2, self._x3 = _lev.levant_step_euler(
                     self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt)
         else:
-            self._z = _obs.z_step_euler(self._z, ev, U_c, a, self._g, dt)
+            self._z = _obs.z_step_euler(self._z, ev, U_obs, a, self._g, dt)
             self._x1, self._x2, self._x3 = _lev.levant_step_euler(
                 self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt)
         self._VT = _att.V_T_step(VT, eb, self._kr2, self._kr3, self._beta, self._rise_sign, dt)
