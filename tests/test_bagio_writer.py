@@ -475,6 +475,16 @@ def test_effects_offsets_drops_jitter_deterministic(tmp_path: Path) -> None:
     assert 0.0005 < jit.std() < 0.002 and abs(jit.mean()) < 0.0005
 
 
+def test_effects_image_key_covers_compressed_frames(tmp_path: Path) -> None:
+    eff = RecordingEffects(drop_prob={"image": 1.0})
+    with LogWriter(tmp_path / "x.mcap", image_encoding="png", effects=eff) as w:
+        for k in range(3):
+            w.image(T0 + k, np.zeros((4, 4), np.uint8))
+        w.command(T0, 1.0, np.zeros(3))
+    assert w.stats.dropped["/camera/image_raw/compressed"] == 3
+    assert set(read_all(tmp_path / "x.mcap", "mcap")) == {"/controller/command"}
+
+
 def test_effects_reject_bad_values() -> None:
     with pytest.raises(UsageError):
         RecordingEffects(drop_prob={"imu": 1.5})

@@ -132,6 +132,8 @@ class RecordingEffects:
             return float(table[topic])
         if role in table:
             return float(table[role])
+        if role == "image_compressed" and "image" in table:  # one camera, either encoding
+            return float(table["image"])
         if "*" in table and role not in TRUTH_ROLES:
             return float(table["*"])
         return 0.0
