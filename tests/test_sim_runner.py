@@ -71,8 +71,8 @@ def test_log_has_every_role_and_truth(tmp_path: Path) -> None:
     res, _ = simulate_to_log(sc, out, fmt="mcap", images="jpeg", seed=1)
     with open_log(out) as log:
         roles = set(log.roles)
-        for r in ("image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target", "command",
-                  "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
+        for r in ("image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
+                  "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
                   "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f"):
             assert r in roles, r
         frames = list(log.iter_images())
