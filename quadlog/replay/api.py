@@ -392,7 +392,10 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         closer = pipe.close
     if velocity is not None:
         meas = src.merge_by_stamp(meas, velocity)
-    return src.KalmanSource(name, meas, cfg.kalman, base, cfg.kalman.fuse_velocity, closer)
+    ks = src.KalmanSource(name, meas, cfg.kalman, base, cfg.kalman.fuse_velocity, closer)
+    if name == "vision":
+        ks.warnings = pipe.warnings  # the pipeline's warnings surface through the source
+    return ks
 
 
 def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,

@@ -276,21 +276,39 @@ class DetectionPipeline:
         self.camera = camera
         self.workers = workers
         self._pool: Any = None
+        self.warnings: list[str] = []
+        self.lost_frames = 0
 
     def __iter__(self) -> Iterator[tuple[int, list[tuple[int, float, np.ndarray]]]]:
+        from concurrent.futures.process import BrokenProcessPool
+
         from quadlog.vision.parallel import DetectPool
 
+        frames = iter(self.frames)
         stamps: collections.deque[int] = collections.deque()
 
         def grays() -> Iterator[np.ndarray]:
-            for fr in self.frames:
+            for fr in frames:
                 stamps.append(int(fr.stamp_ns))
                 yield fr.gray
 
         self._pool = DetectPool(self.vision_cfg, self.workers)
         try:
-            for dets in self._pool.map(grays()):
-                yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
+            try:
+                for dets in self._pool.map(grays()):
+                    yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
+            except BrokenProcessPool:
+                # a worker died (killed, out of memory, or the platform cannot start workers):
+                # the frames in flight are lost; detect the rest in this process
+                self.warnings.append(
+                    f"detection worker pool failed: {len(stamps)} frames in flight lost, the "
+                    "remaining frames detected in-process")
+                self.lost_frames += len(stamps)
+                stamps.clear()
+                self.close()
+                self._pool = DetectPool(self.vision_cfg, 1)
+                for dets in self._pool.map(grays()):
+                    yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
         finally:
             self.close()
 

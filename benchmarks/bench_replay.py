@@ -1,0 +1,138 @@
+"""Replay speed and memory (issue 6 "Speed"). A benchmark, not a test: prints a table.
+
+    python benchmarks/bench_replay.py [--duration 60] [--mem 30,120] [--sources ...]
+
+1. Simulates (once, cached in the temp folder) the ``landing`` scenario at 200 Hz control with
+   20 Hz JPEG frames: a 60 s log for the timings, 30 s and 120 s logs for memory.
+2. Wall time of ``replay()`` for each state source against the flight time.
+3. The detection floor measured in the same run on the same cores: the log's frames read and
+   decoded (``Log.iter_images``) and pushed through ``quadlog.vision.parallel.DetectPool``
+   with the same worker count the replay uses, nothing else. The vision replay's ratio to it is
+   the figure of merit (target <= 1.3: detection overlapped with everything else).
+4. Peak resident memory of the replaying process (ru_maxrss) for the 30 s and 120 s logs: it
+   must not grow with the log's length beyond the traces themselves (images are streamed).
+
+Every measurement runs in a fresh subprocess so that they do not share caches or pools.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SCENARIO = "landing"
+CACHE = Path(tempfile.gettempdir()) / "quadlog_bench_replay"
+
+
+def _scenario(duration_s: float):  # noqa: ANN202
+    from quadlog.sim.scenario import get_scenario
+
+    sc = get_scenario(SCENARIO)
+    return sc.with_overrides({"rates": {"control_hz": 200.0, "camera_hz": 20.0}}).replace(
+        duration_s=duration_s)
+
+
+def make_log(duration_s: float) -> Path:
+    """Simulate (or reuse) a log of ``duration_s`` seconds."""
+    from quadlog.sim.runner import simulate_to_log
+
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"{SCENARIO}_200hz_{int(duration_s)}s.mcap"
+    if not path.exists():
+        t = time.perf_counter()
+        simulate_to_log(_scenario(duration_s), path, fmt="mcap", images="jpeg",
+                        estimator="noisy_truth", overwrite=True)
+        print(f"  simulated {path.name} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    return path
+
+
+def child_replay(log: str, source: str, duration_s: float) -> dict:
+    from quadlog.replay import replay
+
+    cfg = _scenario(duration_s).config
+    t = time.perf_counter()
+    r = replay(log, config=cfg, state_source=source, report=False, overlay=False)
+    wall = time.perf_counter() - t
+    return {"wall_s": wall, "n_steps": r.summary.n_steps,
+            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "warnings": r.summary.warnings[:3]}
+
+
+def child_detect(log: str, duration_s: float) -> dict:
+    from quadlog.bagio import open_log
+    from quadlog.vision.parallel import DetectPool
+
+    cfg = _scenario(duration_s).config
+    with open_log(log) as lg:
+        t = time.perf_counter()
+        n = sum(1 for _ in lg.iter_images())
+        decode = time.perf_counter() - t
+    with open_log(log) as lg, DetectPool(cfg.vision, 0) as pool:
+        t = time.perf_counter()
+        k = 0
+        for _ in pool.map(fr.gray for fr in lg.iter_images()):
+            k += 1
+        detect = time.perf_counter() - t
+        workers = pool.workers
+    return {"frames": n, "decode_s": decode, "detect_s": detect, "workers": workers}
+
+
+def _run_child(*args: str) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--child", *args], capture_output=True,
+                         text=True, check=False)
+    if out.returncode != 0:
+        raise RuntimeError(f"child {args} failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--mem", default="30,120", help="log lengths [s] for the memory rows")
+    ap.add_argument("--sources", default="logged,mocap,detections,vision")
+    ap.add_argument("--child", nargs="+")
+    a = ap.parse_args()
+    if a.child:
+        kind = a.child[0]
+        if kind == "replay":
+            res = child_replay(a.child[1], a.child[2], float(a.child[3]))
+        else:
+            res = child_detect(a.child[1], float(a.child[2]))
+        print(json.dumps(res))
+        return
+
+    print(f"bench_replay: {os.cpu_count()} cores, scenario {SCENARIO} (200 Hz control, "
+          "20 Hz JPEG frames)", flush=True)
+    log = make_log(a.duration)
+    print(f"\n{a.duration:g} s log ({log.stat().st_size / 1e6:.1f} MB)")
+    print(f"{'source':<12}{'steps':>8}{'wall [s]':>10}{'x real time':>13}")
+    walls = {}
+    for src in a.sources.split(","):
+        r = _run_child("replay", str(log), src, str(a.duration))
+        walls[src] = r["wall_s"]
+        print(f"{src:<12}{r['n_steps']:>8}{r['wall_s']:>10.2f}{a.duration / r['wall_s']:>13.1f}",
+              flush=True)
+    d = _run_child("detect", str(log), str(a.duration))
+    print(f"\ndetection floor: {d['frames']} frames, decode only {d['decode_s']:.2f} s, "
+          f"decode + DetectPool ({d['workers']} workers) {d['detect_s']:.2f} s")
+    if "vision" in walls:
+        print(f"vision replay / detection floor = {walls['vision'] / d['detect_s']:.2f} "
+              "(target <= 1.3)")
+
+    print(f"\n{'log [s]':<10}{'source':<12}{'peak RSS [MB]':>15}")
+    for dur in (float(x) for x in a.mem.split(",") if x):
+        lg = make_log(dur)
+        for src in ("logged", "vision"):
+            r = _run_child("replay", str(lg), src, str(dur))
+            print(f"{dur:<10g}{src:<12}{r['maxrss_mb']:>15.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
