@@ -44,7 +44,8 @@ def test_object_points_are_ippe_square_order() -> None:
     L = 0.2
     P = tag_object_points(L)
     # OpenCV's documented SOLVEPNP_IPPE_SQUARE object points
-    ippe = np.array([[-L / 2, L / 2, 0], [L / 2, L / 2, 0], [L / 2, -L / 2, 0], [-L / 2, -L / 2, 0]])
+    h = L / 2
+    ippe = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
     assert np.allclose(P, ippe)
     assert np.allclose(P.mean(axis=0), 0)
 

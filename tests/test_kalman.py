@@ -1,0 +1,167 @@
+"""The constant-velocity Kalman filter of Remark 1 (quadlog.estimation.kalman)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from quadlog.config import KalmanConfig
+from quadlog.estimation.kalman import RelativeKalman
+
+
+class NumpyRemark1:
+    """Remark 1 written out directly from the paper's five lines (independent of filterpy)."""
+
+    def __init__(self, x0: np.ndarray, P0: np.ndarray, q: float, o: float) -> None:
+        self.x, self.P, self.q, self.o = x0.copy(), P0.copy(), q, o
+
+    def predict(self, Ts: float) -> None:
+        Phi = np.block([[np.eye(3), Ts * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+        Gam = np.block([[np.zeros((3, 3)), np.zeros((3, 3))], [np.zeros((3, 3)), np.eye(3)]])
+        Q = self.q**2 * Ts * np.eye(6)
+        self.x = Phi @ self.x
+        self.P = Phi @ self.P @ Phi.T + Gam @ Q @ Gam.T
+
+    def update(self, Z: np.ndarray, H: np.ndarray, O: np.ndarray) -> None:
+        K = self.P @ H.T @ np.linalg.inv(H @ self.P @ H.T + O)
+        self.x = self.x + K @ (Z - H @ self.x)
+        self.P = (np.eye(6) - K @ H) @ self.P
+
+
+H = np.hstack([np.eye(3), np.zeros((3, 3))])
+HV = np.hstack([np.zeros((3, 3)), np.eye(3)])
+
+
+def test_matches_independent_implementation() -> None:
+    cfg = KalmanConfig(accel_noise=2.0, position_noise=0.03, init_velocity_std=0.5)
+    kf = RelativeKalman(cfg)
+    rng = np.random.default_rng(0)
+    z0 = np.array([0.3, -0.2, -1.5])
+    kf.update_position(z0, 0.0)
+    ref = NumpyRemark1(np.r_[z0, 0, 0, 0], np.diag([0.03**2] * 3 + [0.5**2] * 3), 2.0, 0.03)
+    t = 0.0
+    for k in range(1, 400):
+        dt = rng.uniform(0.004, 0.012)  # jittered controller period
+        t += dt
+        kf.predict(dt)
+        ref.predict(dt)
+        if k % 10 == 0:
+            z = z0 + 0.01 * k * np.array([1, 0.5, 0.2]) + rng.normal(0, 0.03, 3)
+            kf.update_position(z, t)
+            ref.update(z, H, 0.03**2 * np.eye(3))
+        if k % 7 == 0:
+            v = np.array([0.5, 0.2, 0.1]) + rng.normal(0, 0.1, 3)
+            kf.update_velocity(v, t)
+            ref.update(v, HV, 0.1**2 * np.eye(3))
+        s, e_v = kf.x
+        assert np.allclose(np.r_[s, e_v], ref.x, rtol=1e-9, atol=1e-12)
+        assert np.allclose(kf.P, ref.P, rtol=1e-9, atol=1e-15)
+
+
+def test_tracks_constant_velocity_truth() -> None:
+    """Camera at 20 Hz, controller at 200 Hz, noisy positions only: the velocity is recovered
+    and the position error falls well below the measurement noise."""
+    cfg = KalmanConfig(accel_noise=0.1, position_noise=0.02)
+    kf = RelativeKalman(cfg)
+    rng = np.random.default_rng(1)
+    s0, v = np.array([1.0, -0.5, -2.0]), np.array([0.4, -0.3, 0.2])
+    dt, errs, verrs = 0.005, [], []
+    for k in range(1200):  # 6 s
+        t = k * dt
+        if k > 0:
+            kf.predict(dt)
+        if k % 10 == 0:
+            kf.update_position(s0 + v * t + rng.normal(0, 0.02, 3), t)
+        if k > 600:
+            s, e_v = kf.x
+            errs.append(np.linalg.norm(s - (s0 + v * t)))
+            verrs.append(np.linalg.norm(e_v - v))
+    assert np.sqrt(np.mean(np.square(verrs))) < 0.05
+    assert np.sqrt(np.mean(np.square(errs))) < 0.6 * np.sqrt(3) * 0.02  # 0.6 x raw fixes
+
+
+def test_dropouts_predict_only_and_stale_flag() -> None:
+    cfg = KalmanConfig(stale_after_s=0.25)
+    kf = RelativeKalman(cfg)
+    assert kf.stale(0.0) and not kf.initialized
+    assert np.all(np.isnan(kf.x[0]))
+    kf.predict(0.01)  # nothing known yet: a no-op, not a crash
+    kf.update_position([0.0, 0.0, -1.0], 0.0)
+    for k in range(1, 21):
+        kf.predict(0.005)
+        kf.update_position([0.01 * k * 0.005 * 20, 0.0, -1.0], k * 0.005)
+    t = 20 * 0.005
+    s1, v1 = kf.x
+    P1 = kf.P
+    assert not kf.stale(t)
+    # dropout: 0.4 s of predictions only -> state moves by Phi, covariance grows
+    for _ in range(80):
+        kf.predict(0.005)
+    s2, v2 = kf.x
+    assert np.allclose(v2, v1)
+    assert np.allclose(s2, s1 + 0.4 * v1)
+    assert np.all(np.diag(kf.P) > np.diag(P1) - 1e-15) and kf.P[0, 0] > P1[0, 0]
+    assert kf.age(t + 0.2) == pytest.approx(0.2)
+    assert not kf.stale(t + 0.2) and kf.stale(t + 0.4)
+    assert kf.t == pytest.approx(t + 0.4)
+    # a velocity update does not refresh staleness; a position fix does
+    kf.update_velocity([0.0, 0.0, 0.0], t + 0.4)
+    assert kf.stale(t + 0.4)
+    kf.update_position([0.1, 0.0, -1.0], t + 0.4)
+    assert not kf.stale(t + 0.4)
+
+
+def test_predict_to_and_bad_dt() -> None:
+    kf = RelativeKalman()
+    kf.update_position([0.0, 0.0, -1.0], 1.0)
+    kf.update_velocity([1.0, 0.0, 0.0], 1.0)
+    kf.predict_to(1.5)
+    assert kf.t == pytest.approx(1.5)
+    assert kf.x[0][0] > 0.3  # moved with the fused velocity
+    kf.predict_to(1.2)  # not later: no-op
+    assert kf.t == pytest.approx(1.5)
+    with pytest.raises(ValueError):
+        kf.predict(-0.1)
+    with pytest.raises(ValueError):
+        kf.predict(float("nan"))
+    # non-finite measurements are ignored (a bad frame is a dropout)
+    before = kf.x[0].copy()
+    kf.update_position([np.nan, 0.0, 0.0], 1.5)
+    assert np.allclose(kf.x[0], before)
+
+
+def test_velocity_first_then_position() -> None:
+    kf = RelativeKalman(KalmanConfig(velocity_noise=0.1))
+    kf.update_velocity([0.2, 0.0, 0.0], 0.0)
+    s, e_v = kf.x
+    assert np.all(np.isnan(s)) and np.allclose(e_v, [0.2, 0, 0])
+    kf.predict(0.1)
+    kf.update_position([1.0, 2.0, -1.0], 0.1)
+    s, e_v = kf.x
+    assert np.allclose(s, [1.0, 2.0, -1.0]) and np.allclose(e_v, [0.2, 0, 0])
+    assert kf.P[0, 0] == pytest.approx(KalmanConfig().position_noise ** 2)
+
+
+def test_velocity_fusion_shrinks_velocity_covariance() -> None:
+    a, b = RelativeKalman(), RelativeKalman()
+    for kf in (a, b):
+        kf.update_position([0, 0, -1.0], 0.0)
+    for k in range(1, 50):
+        for kf in (a, b):
+            kf.predict(0.01)
+        if k % 5 == 0:
+            for kf in (a, b):
+                kf.update_position([0, 0, -1.0], 0.01 * k)
+        b.update_velocity([0, 0, 0], 0.01 * k)
+    assert b.P[3, 3] < 0.5 * a.P[3, 3]
+
+
+def test_estimation_does_not_import_cv2() -> None:
+    code = ("import sys, quadlog.estimation, quadlog.vision.relative; "
+            "bad = [m for m in ('cv2', 'mcap', 'rosbags', 'typer') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
