@@ -130,3 +130,19 @@ def test_log_without_commands(flight_files):
     assert not r.summary.commands["present"]
     assert r.summary.n_steps > 150
     assert any("no commands" in w for w in r.summary.warnings)
+
+
+def test_simulator_log_replays_exactly_in_logged_mode(tmp_path):
+    """`quadlog simulate`'s writer path (simulate_to_log) -> logged replay, same config."""
+    sim = pytest.importorskip("quadlog.sim.runner")
+    from quadlog.sim.scenario import get_scenario
+
+    sc = get_scenario("landing").replace(duration_s=1.0)
+    path = tmp_path / "sim.mcap"
+    sim.simulate_to_log(sc, path, fmt="mcap", images="none", estimator="noisy_truth")
+    r = replay(path, config=sc.config, state_source="logged")
+    c = r.summary.commands
+    assert c["n_compared"] >= 400
+    assert c["thrust"]["rel_rmse"] <= 1e-9
+    assert max(c["torque"]["rel_rmse"]) <= 1e-9
+    assert r.summary.observer["eta_f_source"] == "truth"

@@ -76,6 +76,11 @@ def register(app: typer.Typer) -> None:
             "--out", "-o", help="Output folder (default reports/<log name>/).")] = None,
         rate: Annotated[float | None, typer.Option(
             "--rate", min=1.0, help="Replay rate [Hz] for logs without commands.")] = None,
+        observer_input: Annotated[str, typer.Option(
+            "--observer-input",
+            help="What drives the EEQ observer (13): replayed (the replayed U_c), logged (the "
+                 "applied thrust from the log), auto (replayed for --state-source logged, "
+                 "logged otherwise).")] = "auto",
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip report.html.")] = False,
         no_overlay: Annotated[bool, typer.Option("--no-overlay",
                                                  help="Skip replay.mcap.")] = False,
@@ -98,7 +103,7 @@ def register(app: typer.Typer) -> None:
         out_dir = out if out is not None else Path("reports") / _log_name(log)
         r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
                    profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
-                   overlay=not no_overlay)
+                   overlay=not no_overlay, observer_input=observer_input)
         d = r.summary.to_dict()
         if not quiet:
             _print_summary(d, out_dir)

@@ -335,6 +335,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
     summary = _summarise(traces, log, log_path, cfg, source_name, source, f_log is not None,
                          rate_used, eta_src, skipped, warnings + fig_errors)
+    summary.observer["observer_input"] = obs_in
     result = ReplayResult(summary=summary, traces=traces)
     if out_dir is not None:
         _write_outputs(result, Path(out_dir), report, overlay)
