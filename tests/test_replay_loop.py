@@ -341,3 +341,55 @@ def test_open_loop_observer_drift_is_removed_by_the_applied_drive(flight):
     # integrates the command mismatch; driven by the applied thrust it stays near eta_f
     assert errs["logged"] < errs["replayed"]
     assert errs["logged"] < 5.0
+
+
+def _without(log, *roles):
+    return FakeLog({k: log.read(k) for k in log.roles if k not in roles})
+
+
+def test_eta_f_from_mocap_when_no_sim_truth(flight):
+    log, cfg = flight
+    lg = _without(log, "truth_eta_f", "truth_vehicle", "truth_target")
+    r = replay("flight.mcap", config=cfg, state_source="logged", log=lg)
+    o = r.summary.observer
+    assert o["eta_f_source"] == "mocap"
+    # the reconstruction from mocap (7) recovers the simulated d_f (= eta_f here) closely
+    tr = r.traces
+    ref = np.stack([log.read("truth_eta_f").v[:, i] for i in range(3)], axis=1)
+    rec = tr[["eta_f_true_x", "eta_f_true_y", "eta_f_true_z"]].to_numpy()
+    inner = slice(60, -60)
+    assert np.sqrt(np.mean(np.sum((rec[inner] - ref[inner]) ** 2, axis=1))) < 0.5
+
+
+def test_nan_and_jump_reported_in_summary_and_partial_outputs(flight, tmp_path):
+    log, cfg = flight
+    rs = log.read("relative_state")
+    s = rs.s.copy()
+    s[100:105] = np.nan
+    stamps = rs.stamp_ns.copy()
+    streams = {k: log.read(k) for k in log.roles}
+    streams["relative_state"] = SimpleNamespace(stamp_ns=stamps, log_ns=stamps, s=s, e_v=rs.e_v)
+    c = log.read("command")
+    keep = np.ones(len(c.stamp_ns), bool)
+    keep[300:340] = False  # a 0.2 s hole in the commands: a time jump
+    streams["command"] = SimpleNamespace(stamp_ns=c.stamp_ns[keep], log_ns=c.log_ns[keep],
+                                         f=c.f[keep], tau=c.tau[keep])
+
+    class Boom(ControllerStack):
+        n = 0
+
+        def step(self, *a, **k):
+            Boom.n += 1
+            if Boom.n == 450:
+                raise RuntimeError("numerical trouble")
+            return super().step(*a, **k)
+
+    out = tmp_path / "partial"
+    r = replay("flight.mcap", config=cfg, state_source="logged", log=FakeLog(streams),
+               out_dir=out, report=False, overlay=False, stack_factory=Boom)
+    sk = r.summary.skipped
+    assert sk["nan_steps"] == 5 and sk["time_jumps"] == 1
+    assert any("time jump" in w for w in r.summary.warnings)
+    assert any("numerical trouble" in w for w in r.summary.warnings)
+    assert r.summary.n_steps == 449
+    assert (out / "summary.json").exists() and (out / "traces.parquet").exists()
