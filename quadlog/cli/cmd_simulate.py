@@ -29,6 +29,8 @@ def register(app: typer.Typer) -> None:
         seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the "
                                         "scenario's); a seed reproduces a log exactly."),
         images: str = typer.Option("jpeg", "--images", help="raw | jpeg | png | none."),
+        jpeg_quality: int = typer.Option(90, "--jpeg-quality", min=1, max=100,
+                                         help="JPEG quality of the frames (1-100)."),
         estimator: str | None = typer.Option(None, "--estimator",
                                              help="vision | noisy_truth (default: the "
                                                   "scenario's)."),
@@ -82,7 +84,8 @@ def register(app: typer.Typer) -> None:
         with _Progress(quiet, dur, f"simulating {sc.name}") as prog:
             res, stats = simulate_to_log(sc, out, fmt=fmt, images=images, seed=seed,
                                          duration_s=duration, estimator=estimator,
-                                         overwrite=force, progress=prog.update)
+                                         overwrite=force, progress=prog.update,
+                                         jpeg_quality=jpeg_quality)
         c = res.counts
         typer.echo(f"{out}: {dur:g} s of {sc.name} (seed {res.seed}, {res.estimator}, "
                    f"{fmt}, images {images}): {c['commands']} commands, {c['imu']} IMU, "

@@ -99,6 +99,8 @@ class DisturbanceModel:
         self.gust = tuple((2 * math.pi * float(f), float(p)) for f, p in zip(freqs, phases,
                                                                             strict=True))
         self.fan_on = fan.enabled and fan.speed_ref > 0.0 and fan.drag_coeff > 0.0
+        self._cache_t = math.nan
+        self._cache = (0.0,) * 6
 
     def wind_speed(self, t: float, px: float, py: float, pz: float) -> float:
         """Fan wind speed at the vehicle [m/s] (0 when the fan is off)."""
@@ -114,11 +116,31 @@ class DisturbanceModel:
         return f.speed_ref * gain * (1.0 + f.gust_rel * g / 3.0)
 
     def eval(self, t: float, px: float, py: float, pz: float,
-             R: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+             R: Sequence[float] | None) -> tuple[float, float, float, float, float, float]:
         """(d_f x, y, z [m/s^2, world], d_tau x, y, z [N m, body]) at time t and position p.
 
-        R is the attitude as a row-major 9-tuple (body -> world), needed for the fan torque.
+        R is the attitude as a row-major 9-tuple (body -> world), needed for the fan torque
+        only (may be None when :attr:`time_only`).
         """
+        if self.time_only:
+            if t == self._cache_t:
+                return self._cache
+            self._cache_t = t
+            self._cache = self._harmonic(t)
+            return self._cache
+        return self._full(t, px, py, pz, R)
+
+    @property
+    def time_only(self) -> bool:
+        """True when the disturbances depend on time alone (no fan): the plant then skips the
+        attitude and results are cached per time (RK4's two mid-point stages share one)."""
+        return not self.fan_on
+
+    def _harmonic(self, t: float) -> tuple[float, float, float, float, float, float]:
+        return self._full(t, 0.0, 0.0, 0.0, None)
+
+    def _full(self, t: float, px: float, py: float, pz: float,
+              R: Sequence[float] | None) -> tuple[float, float, float, float, float, float]:
         dfx = dfy = dfz = 0.0
         dtx = dty = dtz = 0.0
         for ax, a, w, ph in self.force_terms:
@@ -137,7 +159,7 @@ class DisturbanceModel:
                 dty += c
             else:
                 dtz += c
-        if self.fan_on:
+        if self.fan_on and R is not None:
             u = self.wind_speed(t, px, py, pz)
             k = self.fan.drag_coeff * u
             Fx, Fy, Fz = k * self.fan_dir[0], k * self.fan_dir[1], k * self.fan_dir[2]

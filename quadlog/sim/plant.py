@@ -128,6 +128,8 @@ class QuadPlant:
         self.J = tuple(float(x) for x in J.ravel())
         self.Ji = tuple(float(x) for x in Ji.ravel())
         self.dist = dist
+        #: the disturbance ignores the attitude (set by the runner for harmonic-only models)
+        self.dist_time_only = False
         self.max_step_s = float(max_step_s)
         self.state: State = [0.0] * 13
         self.state[6] = 1.0
@@ -177,7 +179,7 @@ class QuadPlant:
         r12 = 2 * (qy * qz - qw * qx)
         r22 = 1 - 2 * (qx * qx + qy * qy)
         if self.dist is not None:
-            R9 = quat_wxyz_to_R9(qw, qx, qy, qz)
+            R9 = None if self.dist_time_only else quat_wxyz_to_R9(qw, qx, qy, qz)
             dfx, dfy, dfz, dtx, dty, dtz = self.dist(t, px, py, pz, R9)
         else:
             dfx = dfy = dfz = dtx = dty = dtz = 0.0

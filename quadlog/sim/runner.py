@@ -185,6 +185,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     target = TargetMotion(sc.target, sc.initial.target_p)
     dist = DisturbanceModel(sc.disturbance, m, rng["gust"])
     plant = QuadPlant(veh, dist.eval, max_step_s=1.0 / sc.rates.plant_hz)
+    plant.dist_time_only = dist.time_only
     ini = sc.initial
     R0 = rpy_to_R(*(math.radians(a) for a in ini.rpy_deg))
     plant.set_state(0.0, ini.p, ini.v, R0, ini.omega)
