@@ -1,0 +1,217 @@
+"""`quadlog detect INPUT... [--json] [--draw DIR] [--backend pupil|opencv] [--decimate F]
+[--refine-edges/--no-refine-edges]`: AprilTag detection on image files or a log's camera topic.
+
+Inputs: image files (png, jpg, bmp, tif, pgm, ...), folders of images, or logs (.mcap, ROS1
+.bag, rosbag2 folder/.db3), whose image topic is decoded lazily and detected in parallel.
+
+``--json`` prints ONE JSON array on stdout, one object per detected tag::
+
+    {"image": "frame.png" | <log time ns>, "stamp_ns": <header stamp> (logs only),
+     "family": "tag36h11", "id": 0, "corners": [[x, y] x 4], "center": [x, y],
+     "decision_margin": float | null, "hamming": int | null,
+     "pose": {"R_M_C", "t_M_C", "reproj_err_px", "alt_err_px", "ambiguous", "tag_size"} | absent}
+
+Pixel coordinates are OpenCV's (pixel centres at integers; AprilTag's +0.5 removed), corners in
+quadlog's documented order (official tag image bottom-left, bottom-right, top-right, top-left =
+OpenCV IPPE_SQUARE object points). A pose is given when a camera is known: the log's CameraInfo,
+or the config's intrinsics for logs without one and for image files when ``--config`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from quadlog.errors import EXIT_OK, QuadlogError, UsageError
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm",
+                  ".webp"}
+LOG_SUFFIXES = {".mcap", ".bag", ".db3"}
+
+
+def _classify(p: Path) -> str:
+    if not p.exists():
+        raise QuadlogError("no such file or folder", path=p)
+    if p.is_dir():
+        if (p / "metadata.yaml").exists() or any(p.glob("*.db3")) or any(p.glob("*.mcap")):
+            return "log"
+        return "dir"
+    suf = p.suffix.lower()
+    if suf in IMAGE_SUFFIXES:
+        return "image"
+    if suf in LOG_SUFFIXES:
+        return "log"
+    raise QuadlogError(f"not an image ({', '.join(sorted(IMAGE_SUFFIXES))}) or a log "
+                       f"({', '.join(sorted(LOG_SUFFIXES))}, rosbag2 folder)", path=p)
+
+
+def _read_image(p: Path) -> Any:
+    import cv2
+    import numpy as np
+
+    try:
+        data = np.fromfile(str(p), dtype=np.uint8)
+    except OSError as err:
+        raise QuadlogError(f"cannot read image: {err.strerror or err}", path=p) from None
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
+    if img is None:
+        raise QuadlogError("cannot read image (empty, damaged or not an image format)", path=p)
+    return img
+
+
+def _draw(gray: Any, dets: list, poses: list, camera: Any, out: Path) -> None:
+    import cv2
+    import numpy as np
+
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    for d, p in zip(dets, poses, strict=True):
+        c = np.asarray(d.corners, dtype=np.float64)
+        pts = np.round(c * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], True, (0, 255, 0), 1, cv2.LINE_AA, shift=4)
+        c0 = tuple(int(round(v)) for v in c[0])
+        cv2.circle(img, c0, 4, (0, 0, 255), 1, cv2.LINE_AA)  # corner 0 (bottom-left)
+        ctr = tuple(int(round(v)) for v in d.center)
+        cv2.putText(img, str(d.tag_id), (ctr[0] + 4, ctr[1] - 4), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.6, (0, 200, 255), 2, cv2.LINE_AA)
+        if p is not None and camera is not None:
+            rvec, _ = cv2.Rodrigues(np.asarray(p.R_M_C, dtype=np.float64))
+            cv2.drawFrameAxes(img, np.asarray(camera.K, np.float64),
+                              np.asarray(camera.D, np.float64), rvec,
+                              np.asarray(p.t_M_C, np.float64).reshape(3, 1), 0.5 * p.tag_size, 2)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), img):
+        raise QuadlogError("cannot write annotated frame", path=out)
+
+
+def _record(image: Any, det: Any, pose: Any, stamp_ns: int | None) -> dict:
+    rec: dict[str, Any] = {"image": image}
+    if stamp_ns is not None:
+        rec["stamp_ns"] = int(stamp_ns)
+    rec.update(det.to_dict())
+    if pose is not None:
+        rec["pose"] = pose.to_dict()
+    return rec
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("detect")
+    def detect(
+        inputs: Annotated[list[Path], typer.Argument(
+            help="Image files, folders of images, or logs (.mcap, .bag, rosbag2 folder).")],
+        as_json: bool = typer.Option(False, "--json",
+                                     help="Print one JSON array of detections on stdout."),
+        draw: Annotated[Path | None, typer.Option(
+            "--draw", metavar="DIR", help="Save annotated frames (corners, id, axes).")] = None,
+        backend: str | None = typer.Option(None, "--backend",
+                                           help="pupil (AprilTag 3, default) or opencv."),
+        decimate: float = typer.Option(1.0, "--decimate", min=1.0, max=8.0,
+                                       help="pupil quad_decimate (small tags are lost at 2)."),
+        refine_edges: bool = typer.Option(False, "--refine-edges/--no-refine-edges",
+                                          help="pupil refine_edges."),
+        corner_refine: str | None = typer.Option(
+            None, "--corner-refine",
+            help="edges: sub-pixel corners from the tag's edge lines (config default); "
+                 "none: the detector's corners as they are (AprilTag's own output)."),
+        config: Annotated[Path | None, typer.Option(
+            "--config", help="Config TOML (camera, vision).")] = None,
+        tag_size: float | None = typer.Option(None, "--tag-size", min=1e-6,
+                                              help="Tag side [m] for every id (pose)."),
+        workers: int = typer.Option(0, "--workers", min=0,
+                                    help="Detection processes for logs (0: one per core)."),
+    ) -> int:
+        """Detect AprilTags (tag36h11) in images or a log's camera frames. Exit 2 when an input
+        cannot be read."""
+        import dataclasses
+
+        from quadlog.camera import CameraModel
+        from quadlog.config import load_config
+        from quadlog.vision.detect import make_detector
+        from quadlog.vision.parallel import DetectPool
+        from quadlog.vision.pose import estimate_pose
+
+        if backend is not None and backend not in ("pupil", "opencv"):
+            raise UsageError(f"--backend {backend!r}: allowed: pupil, opencv")
+        if corner_refine is not None and corner_refine not in ("edges", "none"):
+            raise UsageError(f"--corner-refine {corner_refine!r}: allowed: edges, none")
+        cfg = load_config(config)
+        vision = dataclasses.replace(
+            cfg.vision, backend=backend or cfg.vision.backend, quad_decimate=float(decimate),
+            refine_edges=bool(refine_edges),
+            corner_refine=corner_refine or cfg.vision.corner_refine)
+        if tag_size is not None:
+            vision = dataclasses.replace(vision, tag_size=float(tag_size), tag_sizes=())
+
+        kinds = [(p, _classify(p)) for p in inputs]  # fail fast on a bad path, before work
+        jobs: list[tuple[Path, str]] = []
+        for p, k in kinds:
+            if k == "dir":
+                imgs = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+                if not imgs:
+                    raise QuadlogError("folder has no images and is not a rosbag2 folder", path=p)
+                jobs.extend((q, "image") for q in imgs)
+            else:
+                jobs.append((p, k))
+
+        records: list[dict] = []
+        n_frames = 0
+
+        def emit(image: Any, gray: Any, dets: list, camera: Any, stamp_ns: int | None,
+                 draw_name: str) -> None:
+            nonlocal n_frames
+            n_frames += 1
+            poses = [estimate_pose(d, camera, vision.size_of(d.tag_id),
+                                   ambiguity_ratio=vision.ambiguity_ratio)
+                     if camera is not None else None for d in dets]
+            for d, p in zip(dets, poses, strict=True):
+                records.append(_record(image, d, p, stamp_ns))
+                if not as_json:
+                    rng = f"  range {p.range_m:.3f} m" if p is not None else ""
+                    dm = "-" if d.decision_margin is None else f"{d.decision_margin:.1f}"
+                    typer.echo(f"{image}: id {d.tag_id}  centre ({d.center[0]:.2f}, "
+                               f"{d.center[1]:.2f})  margin {dm}{rng}")
+            if draw is not None:
+                _draw(gray, dets, poses, camera, draw / draw_name)
+
+        cfg_camera = CameraModel.from_config(cfg.camera) if config is not None else None
+        image_det = None
+        for p, k in jobs:
+            if k == "image":
+                if image_det is None:
+                    image_det = make_detector(vision, camera=cfg_camera)
+                gray = _read_image(p)
+                emit(p.name, gray, image_det.detect(gray), cfg_camera, None,
+                     f"{p.stem}_det.png")
+                continue
+            from quadlog.bagio.reader import open_log
+
+            with open_log(p, topics=cfg.topics) as lg:
+                if not (lg.has("image") or lg.has("image_compressed")):
+                    raise QuadlogError("the log has no camera image topic", path=p)
+                camera = lg.camera_model(cfg.camera)
+                vis = vision
+                pending: deque = deque()
+
+                def frames(lg: Any = lg, pending: deque = pending) -> Iterator[Any]:
+                    for fr in lg.iter_images():
+                        pending.append(fr)
+                        yield fr.gray
+
+                with DetectPool(vis, workers, camera=camera) as pool:
+                    for dets in pool.map(frames()):
+                        fr = pending.popleft()
+                        emit(int(fr.log_ns), fr.gray, dets, camera, int(fr.stamp_ns),
+                             f"{p.stem}_{int(fr.log_ns)}.png")
+                for w in lg.warnings:
+                    print(f"quadlog: warning: {p}: {w}", file=sys.stderr)
+
+        if as_json:
+            typer.echo(json.dumps(records))
+        else:
+            typer.echo(f"{len(records)} tags in {n_frames} frames")
+        return EXIT_OK

@@ -1,0 +1,130 @@
+"""`quadlog detect` on image files, folders and a log's camera topic."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from quadlog.camera import CameraModel
+from quadlog.cli.main import run
+from quadlog.config import CameraConfig
+from quadlog.vision.render import flat_tag_pose, render_tag_frame
+
+CAM = CameraModel.from_config(CameraConfig())
+
+
+def _frame(tag_id: int, z: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    fr = render_tag_frame(CAM, np.eye(3), np.array([0.0, 0.0, -z]),
+                          flat_tag_pose([0.05, -0.03, 0.0], 0.4), tag_id, 0.2,
+                          np.random.default_rng(seed))
+    return fr.gray, fr.corners_px
+
+
+def _json(capsys: pytest.CaptureFixture[str], argv: list[str]) -> list[dict]:
+    code = run(argv)
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    data = json.loads(out.out)
+    assert isinstance(data, list)
+    return data
+
+
+def test_images_json_and_draw(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    g1, c1 = _frame(4, 1.2, 0)
+    g2, _ = _frame(9, 2.0, 1)
+    cv2.imwrite(str(tmp_path / "a.png"), g1)
+    cv2.imwrite(str(tmp_path / "b.png"), g2)
+    cv2.imwrite(str(tmp_path / "empty.png"), np.full((480, 640), 120, np.uint8))
+    draw = tmp_path / "draw"
+    data = _json(capsys, ["detect", str(tmp_path / "a.png"), str(tmp_path / "b.png"),
+                          str(tmp_path / "empty.png"), "--json", "--draw", str(draw)])
+    assert [(d["image"], d["id"]) for d in data] == [("a.png", 4), ("b.png", 9)]
+    d = data[0]
+    assert d["family"] == "tag36h11" and isinstance(d["decision_margin"], float)
+    assert np.abs(np.array(d["corners"]) - c1).max() < 0.3  # OpenCV px, documented order
+    assert d["hamming"] == 0 and len(d["center"]) == 2
+    assert "pose" not in d  # no camera known for bare image files
+    assert sorted(p.name for p in draw.iterdir()) == ["a_det.png", "b_det.png", "empty_det.png"]
+    ann = cv2.imread(str(draw / "a_det.png"))
+    assert ann.shape == (480, 640, 3) and not np.array_equal(ann[..., 0], ann[..., 1])
+
+
+def test_backend_flags_and_pose_with_config(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    g, _ = _frame(2, 1.5, 3)
+    img = tmp_path / "f.png"
+    cv2.imwrite(str(img), g)
+    cfgf = tmp_path / "c.toml"
+    cfgf.write_text("[vision]\ntag_size = 0.2\n")
+    a = _json(capsys, ["detect", str(img), "--json", "--backend", "opencv"])
+    b = _json(capsys, ["detect", str(img), "--json", "--decimate", "2", "--refine-edges",
+                       "--corner-refine", "none", "--config", str(cfgf)])
+    assert [x["id"] for x in a] == [x["id"] for x in b] == [2]
+    assert a[0]["decision_margin"] is None and a[0]["hamming"] is None
+    pose = b[0]["pose"]
+    assert abs(pose["t_M_C"][2] - 1.5) < 0.02 and pose["tag_size"] == 0.2
+    # human output
+    assert run(["detect", str(img)]) == 0
+    assert re.search(r"f\.png: id 2", capsys.readouterr().out)
+
+
+def test_folder_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), _frame(i + 10, 1.0, i)[0])
+    data = _json(capsys, ["detect", str(tmp_path), "--json"])
+    assert [d["id"] for d in data] == [10, 11, 12]
+
+
+def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not a png at all")
+    assert run(["detect", str(bad), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.png" in err[0] and "Traceback" not in err[0]
+    assert run(["detect", str(tmp_path / "missing.jpg")]) == 2
+    assert "missing.jpg" in capsys.readouterr().err
+    txt = tmp_path / "notes.txt"
+    txt.write_text("hello")
+    assert run(["detect", str(txt)]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert run(["detect", str(bad), "--backend", "nope"]) == 2
+
+
+def test_real_reference_image(apriltag_real: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """With AprilTag's own corners, the CLI reproduces the library's reference output."""
+    jpg = apriltag_real / "34139872896_defdb2f8d9_c.jpg"
+    data = _json(capsys, ["detect", str(jpg), "--json", "--corner-refine", "none"])
+    ref = []
+    for line in jpg.with_suffix(".txt").read_text().splitlines():
+        nums = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", line)]
+        ref.append(np.array(nums[1:9]).reshape(4, 2) - 0.5)
+    got = [np.array(d["corners"]) for d in data]
+    sq = []
+    for rc in ref:
+        best = min(got, key=lambda c: np.linalg.norm(c.mean(0) - rc.mean(0)))
+        assert np.linalg.norm(best.mean(0) - rc.mean(0)) < 1.0
+        sq.extend(np.sum((best - rc) ** 2, axis=1))
+    assert np.sqrt(np.mean(sq)) < 0.05
+
+
+def test_log_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    writer = pytest.importorskip("quadlog.bagio.writer")
+    path = tmp_path / "cam.mcap"
+    truth = []
+    with writer.LogWriter(path, fmt="mcap", image_encoding="png") as w:
+        w.camera_info(1_000_000_000, CAM)
+        for k in range(4):
+            g, c = _frame(k + 20, 1.0 + 0.3 * k, k)
+            truth.append(c)
+            w.image(1_000_000_000 + k * 50_000_000, g)
+    data = _json(capsys, ["detect", str(path), "--json", "--workers", "2"])
+    assert [d["id"] for d in data] == [20, 21, 22, 23]
+    assert [d["image"] for d in data] == [1_000_000_000 + k * 50_000_000 for k in range(4)]
+    for d, c in zip(data, truth, strict=True):
+        assert np.abs(np.array(d["corners"]) - c).max() < 0.3
+        assert "pose" in d and abs(d["pose"]["t_M_C"][2] - (1.0 + 0.3 * (d["id"] - 20))) < 0.02
