@@ -25,6 +25,8 @@ import struct
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 #: normalised msgtype -> kind of row its fast decoder returns
 KIND_OF_TYPE = {
     "sensor_msgs/msg/Imu": "imu",
@@ -105,6 +107,57 @@ def make_fast_decoder(msgtype: str, encoding: str
             return (tle if little else tbe)(b, 4) + (le if little else be)(b, 4 + o)
         return dec_cdr
     return None
+
+
+def _double_offsets(body: str) -> np.ndarray:
+    """Byte offsets of the float64 fields of a body format like "4d72x3d"."""
+    offs: list[int] = []
+    pos = 0
+    for num, code in re.findall(r"(\d*)([dx])", body):
+        k = int(num) if num else 1
+        if code == "d":
+            offs.extend(pos + 8 * i for i in range(k))
+            pos += 8 * k
+        else:
+            pos += k
+    return np.array(offs, dtype=np.int64)
+
+
+_DOUBLE_BYTES = {t: (_double_offsets(b)[:, None] + np.arange(8)).ravel() for t, b in _BODY.items()}
+_BODY_SIZE = {t: struct.calcsize("<" + b) for t, b in _BODY.items()}
+
+
+def bulk_decode_ros1(msgtype: str, data: bytes, start: np.ndarray, end: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Decode many ROS1-serialised messages of one fast type at once.
+
+    ``data[start[i]:end[i]]`` is message i. Returns (rows (N, 2 + width): sec, nsec, values as
+    the per-message decoders give them; ok (N,) bool: False for a message too short for its
+    layout, whose row is then garbage). The header's frame_id (and Odometry's child_frame_id)
+    may differ in length from message to message: the body offsets are computed per message.
+    """
+    from quadlog.bagio.ros1 import u32_at
+
+    buf = np.frombuffer(data, dtype=np.uint8)
+    size = buf.size
+    n = start.size
+    ok = start + 16 <= end
+    s = np.where(ok, start, 0)
+    sec = u32_at(buf, s + 4)
+    nsec = u32_at(buf, s + 8)
+    body = s + 16 + u32_at(buf, s + 12)
+    if msgtype == "nav_msgs/msg/Odometry":
+        ok &= body + 4 <= end
+        body = np.where(ok, body, 0)
+        body = body + 4 + u32_at(buf, np.minimum(body, max(size - 4, 0)))
+    ok &= body + _BODY_SIZE[msgtype] <= end
+    body = np.where(ok, body, 0)
+    idx = body[:, None] + _DOUBLE_BYTES[msgtype][None, :]
+    np.minimum(idx, size - 1, out=idx)  # rows of bad messages read garbage, never out of range
+    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, -1)
+    rows = np.empty((n, 2 + vals.shape[1]))
+    rows[:, 0], rows[:, 1], rows[:, 2:] = sec, nsec, vals
+    return rows, ok
 
 
 # -----------------------------------------------------------------------------------------------

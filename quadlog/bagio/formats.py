@@ -90,6 +90,10 @@ class Source:
         """(first, last) log time [ns] from the file's index, or None when it has none."""
         return None
 
+    def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
+        """ROS1 bags with an index: ros1.ChunkBatch per chunk (bulk decoding); else None."""
+        return None
+
     def close(self) -> None:  # pragma: no cover - overridden
         pass
 
@@ -319,6 +323,23 @@ class BagSource(Source):
             return (min(c.start_ns for c in b.chunks), max(c.end_ns for c in b.chunks))
         return None
 
+    def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
+        if not self._bag.indexed:
+            return None
+        return self._batches(gids)
+
+    def _batches(self, gids: set[int]) -> Iterator[Any]:
+        from quadlog.bagio.ros1 import BagDamage
+
+        back = {g: cid for cid, g in self._gid.items()}
+        want = {back[g] for g in gids if g in back}
+        if not want:
+            return
+        try:
+            yield from self._bag.iter_batches(want, self.skip_damaged, self.warnings)
+        except BagDamage as dmg:
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         from quadlog.bagio.ros1 import BagDamage
 
@@ -427,6 +448,27 @@ class MultiSource(Source):
             return None  # a part without an index: only a scan knows
         got = [sp for sp in spans if sp is not None]
         return (min(a for a, _ in got), max(b for _, b in got)) if got else None
+
+    def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
+        for p in self.parts:
+            p.skip_damaged = self.skip_damaged
+            p.warnings = self.warnings
+        its = [p.iter_batches(gids) for p in self.parts]
+        if any(it is None for it in its):
+            return None
+        return self._chain(its)  # type: ignore[arg-type]
+
+    def _chain(self, its: list[Iterator[Any]]) -> Iterator[Any]:
+        done = 0
+        for p, it in zip(self.parts, its, strict=True):
+            n = 0
+            try:
+                for b in it:
+                    n += b.conn.size
+                    yield b
+            except Damage as dmg:
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+            done += n
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         done = 0

@@ -261,9 +261,16 @@ class Log:
             self._registry = dec.TypeRegistry()
         return self._registry.prepare(c.msgtype, c.encoding, c.msgdef, c.schema_encoding)
 
-    def _iter(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
+    def _iter(self, gids: set[int], batches: bool = False) -> Iterator[Any]:
+        """Raw messages (or, with ``batches``, the source's chunk batches) with the damage
+        policy applied and library errors turned into LogReadError."""
         try:
-            yield from self._src.iter_raw(gids)
+            if batches:
+                it = self._src.iter_batches(gids)
+                assert it is not None
+                yield from it
+            else:
+                yield from self._src.iter_raw(gids)
         except Damage as dmg:
             if not self.recover:
                 hint = "; open with recover=True (--recover) to read them" if dmg.recovered else ""
@@ -372,7 +379,22 @@ class Log:
         rows: list[tuple[float, ...]] = []
         logt = array("q")
         skipped = 0
-        for _gid, t, data in self._iter(gids):
+        bulk = (fast is not None and c0.encoding == "ros1"
+                and self._src.iter_batches(set()) is not None)
+        if bulk:
+            # indexed ROS1 bag: decode each chunk's messages at once with numpy
+            for b in self._iter(gids, batches=True):
+                if b.conn.size == 0:
+                    continue
+                R, ok = dec.bulk_decode_ros1(c0.msgtype, b.data, b.start, b.end)
+                if not ok.all():
+                    skipped += int((~ok).sum())
+                    R, lt = R[ok], b.log_ns[ok]
+                else:
+                    lt = b.log_ns
+                blocks.append(R)
+                log_blocks.append(lt)
+        for _gid, t, data in (() if bulk else self._iter(gids)):
             try:
                 row = decoder(data)
             except Exception:  # noqa: BLE001 - a malformed message is skipped and counted

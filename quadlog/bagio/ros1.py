@@ -21,6 +21,8 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
+import numpy as np
+
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG_DATA = 0x02
 OP_BAG_HEADER = 0x03
@@ -64,6 +66,28 @@ class ChunkInfo:
     start_ns: int
     end_ns: int
     counts: dict[int, int] = field(default_factory=dict)  # connection id -> messages
+
+
+_INDEX_DT = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("off", "<u4")])
+_B4 = np.arange(4)
+
+
+def u32_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Little-endian uint32 at arbitrary (unaligned) byte offsets of a uint8 buffer -> int64."""
+    b = buf[offsets[:, None] + _B4].astype(np.int64)
+    return b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
+
+
+@dataclass
+class ChunkBatch:
+    """The wanted messages of one decompressed chunk: ``data[start[i]:end[i]]`` is message i
+    (connection ``conn[i]``, log time ``log_ns[i]``), in chunk order."""
+
+    data: bytes
+    conn: np.ndarray
+    log_ns: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
 
 
 def _fields(buf: bytes | memoryview, off: int, end: int) -> dict[str, bytes]:
@@ -291,12 +315,23 @@ class Ros1Bag:
         if not self.indexed:
             yield from self._iter_raw_sequential(conn_ids)
             return
+        for batch in self.iter_batches(conn_ids, skip_damaged, warnings):
+            inner = batch.data
+            yield from zip(batch.conn.tolist(), batch.log_ns.tolist(),
+                           [inner[a:b] for a, b in zip(batch.start.tolist(),
+                                                       batch.end.tolist(), strict=True)],
+                           strict=True)
+
+    def iter_batches(self, conn_ids: set[int], skip_damaged: bool = False,
+                     warnings: list[str] | None = None) -> Iterator[ChunkBatch]:
+        """Indexed bags only: one ChunkBatch per chunk holding the connections, in file order.
+        Raises BagDamage on a damaged chunk unless ``skip_damaged`` (then a warning)."""
         n = 0
         for ci in self.chunks:
             if not any(c in ci.counts for c in conn_ids):
                 continue
             try:
-                msgs = self._chunk_messages(ci, conn_ids)
+                batch = self._chunk_batch(ci, conn_ids)
             except _CHUNK_ERRORS as err:
                 what = f"corrupt chunk at byte {ci.pos} ({type(err).__name__}: {err})"
                 if not skip_damaged:
@@ -304,18 +339,18 @@ class Ros1Bag:
                 if warnings is not None:
                     warnings.append(f"{what}: skipped")
                 continue
-            for m in msgs:
-                n += 1
-                yield m
+            n += batch.conn.size
+            yield batch
 
-    def _chunk_messages(self, ci: ChunkInfo, conn_ids: set[int]) -> list[tuple[int, int, bytes]]:
+    def _chunk_batch(self, ci: ChunkInfo, conn_ids: set[int]) -> ChunkBatch:
         h, d, pos = self._read_record_at(ci.pos)
         if h.get("op") != bytes([OP_CHUNK]):
             raise ValueError("chunk-info points at a record that is not a chunk")
         inner = decompress(h.get("compression", b"none").decode("latin-1"), d,
                            _U32.unpack(h["size"][:4])[0])
-        # the index-data records for this chunk follow it directly, one per connection
-        entries: list[tuple[int, int, int]] = []
+        # the index-data records for this chunk follow it directly, one per connection; each
+        # holds (sec u32, nsec u32, offset u32) per message, parsed here in bulk
+        cids, entries = [], []
         for _ in range(len(ci.counts)):
             ih, idata, pos = self._read_record_at(pos)
             if ih.get("op") != bytes([OP_INDEX_DATA]):
@@ -324,20 +359,33 @@ class Ros1Bag:
             if cid not in conn_ids:
                 continue
             cnt = _U32.unpack(ih["count"][:4])[0]
-            for k in range(cnt):
-                sec, nsec, off = struct.unpack_from("<III", idata, 12 * k)
-                entries.append((off, cid, sec * 1_000_000_000 + nsec))
-        entries.sort()
-        out = []
-        unpack = _U32.unpack_from
-        for off, cid, t in entries:
-            (hlen,) = unpack(inner, off)
-            d0 = off + 8 + hlen
-            (dlen,) = unpack(inner, d0 - 4)
-            if d0 + dlen > len(inner):
-                raise ValueError("indexed message runs past the end of its chunk")
-            out.append((cid, t, inner[d0:d0 + dlen]))
-        return out
+            if 12 * cnt > len(idata):
+                raise ValueError("index-data record shorter than its count")
+            e = np.frombuffer(idata, dtype=_INDEX_DT, count=cnt)
+            entries.append(e)
+            cids.append(np.full(cnt, cid, dtype=np.int64))
+        if not entries:
+            z = np.zeros(0, np.int64)
+            return ChunkBatch(inner, z, z, z, z)
+        e = np.concatenate(entries)
+        conn = np.concatenate(cids)
+        order = np.argsort(e["off"], kind="stable")
+        e, conn = e[order], conn[order]
+        buf = np.frombuffer(inner, dtype=np.uint8)
+        off = e["off"].astype(np.int64)
+        size = len(inner)
+        if off.size and off.max() + 4 > size:
+            raise ValueError("index points past the end of its chunk")
+        hlen = u32_at(buf, off)
+        start = off + 8 + hlen
+        if start.size and start.max() > size:
+            raise ValueError("indexed message header runs past the end of its chunk")
+        dlen = u32_at(buf, start - 4)
+        end = start + dlen
+        if end.size and end.max() > size:
+            raise ValueError("indexed message runs past the end of its chunk")
+        log_ns = e["sec"].astype(np.int64) * 1_000_000_000 + e["nsec"].astype(np.int64)
+        return ChunkBatch(inner, conn, log_ns, start, end)
 
     def _iter_raw_sequential(self, conn_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
         stop = self.damage.offset if self.damage else None
