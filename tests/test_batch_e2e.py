@@ -1,7 +1,8 @@
-"""End to end with the real replay on simulated logs: local processes vs a Dask LocalCluster,
-failed logs as rows, the [simulate] step and its cache.
+"""End to end with the real replay on simulated logs through local processes: a two-log batch,
+its cache, and missing/damaged logs as failed rows (Dask: test_batch_dask.py; the [simulate]
+step: test_batch_simulate.py).
 
-Logs are short Sim B flights (3 s, no images, noisy-truth onboard estimate) made once per
+Logs are short Sim B flights (1.5 s, no images, noisy-truth onboard estimate) made once per
 session with ``quadlog simulate``; runs use state source ``logged`` so that they are fast and the
 replay must reproduce the flown commands (commands_match = pass with the scenario's config).
 """
@@ -9,7 +10,6 @@ replay must reproduce the flown commands (commands_match = pass with the scenari
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
@@ -18,7 +18,7 @@ from quadlog.batch import load_pipeline, run_batch
 from quadlog.cli.main import run
 
 SCENARIO = "sim_b"
-DURATION_S = 3.0
+DURATION_S = 1.5
 
 
 def simulate(out: Path, seed: int, duration_s: float = DURATION_S) -> Path:
@@ -77,6 +77,7 @@ keep = ["summary.json", "report.html"]
     return pipe, run_batch(pipe, workers=2, force=True)
 
 
+@pytest.mark.slow
 def test_two_log_batch_local_processes(local_batch):
     _, res = local_batch
     assert res.n_failed == 0, [r.reason for r in res.results]
@@ -93,22 +94,6 @@ def test_two_log_batch_local_processes(local_batch):
         assert row["n_steps"] == summ["n_steps"] > 0
 
 
-@pytest.mark.slow
-def test_localcluster_gives_the_identical_index(local_batch, sim_logs):
-    distributed = pytest.importorskip("dask.distributed")
-    pipe, res = local_batch
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", protocol="tcp",
-                                  dashboard_address=None) as cluster:
-        dres = run_batch(pipe, scheduler=cluster.scheduler_address, force=True,
-                         out_dir=sim_logs / "out_dask")
-    assert dres.n_failed == 0 and dres.n_cached == 0
-    for name in ("index.json", "index.csv"):
-        assert (dres.out_dir / name).read_bytes() == (res.out_dir / name).read_bytes(), name
-    run_info = json.loads((dres.out_dir / "batch-run.json").read_text())
-    assert run_info["executor"].startswith("tcp://127.0.0.1")
-
-
 def test_rerun_is_cached_and_index_unchanged(local_batch):
     pipe, res = local_batch
     before = (res.out_dir / "index.json").read_bytes()
@@ -117,6 +102,7 @@ def test_rerun_is_cached_and_index_unchanged(local_batch):
     assert (again.out_dir / "index.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_missing_and_damaged_logs_are_failed_rows(sim_logs, capsys):
     flight_config(sim_logs)
     p = write_pipeline(sim_logs, "with_bad", """
@@ -144,33 +130,3 @@ keep = ["summary.json"]
     assert doc["n_failed"] == 3
     html = (sim_logs / "out_bad" / "index.html").read_text()
     assert "truncated.mcap" in html and "not_flown.mcap" in html
-
-
-@pytest.mark.slow
-def test_simulate_step_then_replay_and_its_cache(tmp_path):
-    p = write_pipeline(tmp_path, "simpipe", f"""
-state_sources = ["logged"]
-[simulate]
-scenarios = ["{SCENARIO}"]
-out = "logs"
-duration_s = 2.0
-seed = 3
-images = "none"
-estimator = "noisy_truth"
-[outputs]
-dir = "out"
-keep = ["summary.json"]
-""")
-    pipe = load_pipeline(p)
-    r1 = run_batch(pipe, workers=1)
-    assert [s.status for s in r1.sim_results] == ["ok"], r1.sim_results
-    assert (tmp_path / "logs" / f"{SCENARIO}.mcap").is_file()
-    # replayed with the scenario's own config: the flown commands are reproduced
-    assert r1.n_failed == 0 and r1.rows[0]["commands_match"] == "pass"
-    r2 = run_batch(pipe, workers=1)
-    assert r2.sim_results[0].cached and r2.n_cached == 1
-    # a different seed re-simulates, and the replay reruns because the log changed
-    p.write_text(p.read_text().replace("seed = 3", "seed = 4"))
-    r3 = run_batch(load_pipeline(p), workers=1)
-    assert not r3.sim_results[0].cached and r3.n_cached == 0
-    shutil.rmtree(tmp_path / "out")

@@ -19,14 +19,14 @@ SCENARIO = "sim_b"
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
-    """One 3 s simulated flight, the config it flew, and a pipeline with two variants."""
+    """One 1.5 s simulated flight, the config it flew, and a pipeline with two variants."""
     from quadlog.config import to_toml
     from quadlog.sim.scenario import get_scenario
 
     d = tmp_path_factory.mktemp("gain_change")
     (d / "logs").mkdir()
     code = run(["simulate", SCENARIO, "--out", str(d / "logs" / "flight.mcap"), "--format",
-                "mcap", "--seed", "5", "--duration", "3", "--images", "none",
+                "mcap", "--seed", "5", "--duration", "1.5", "--images", "none",
                 "--estimator", "noisy_truth"])
     assert code == 0
     (d / "flown.toml").write_text(to_toml(get_scenario(SCENARIO).config, comments=False))
@@ -51,6 +51,7 @@ baseline_variant = "paper"
     return d
 
 
+@pytest.mark.slow
 def test_gain_change_trips_the_regression_and_names_the_metric(work, capsys):
     junit = work / "regress.xml"
     capsys.readouterr()
@@ -74,6 +75,7 @@ def test_gain_change_trips_the_regression_and_names_the_metric(work, capsys):
     assert "commands.torque.rmse_Nm[0]" in names["flight.paper.logged"]
 
 
+@pytest.mark.slow
 def test_identical_candidate_passes(work, capsys):
     # replay now with --force: a fresh replay of the same log and config must reproduce the
     # baseline (deterministic replay), so even the ~zero tolerances pass

@@ -191,8 +191,10 @@ def run_simulate_task(task: SimulateTask) -> TaskResult:
     t0 = time.perf_counter()
     out = Path(task.out_path)
     stamp = out.parent / (out.name + ".sim.json")
+    # --force: the simulator refuses to overwrite; this task only reaches it when the log is
+    # missing or out of date.  --quiet: no progress bar from the subprocess.
     argv = [sys.executable, "-m", "quadlog", "simulate", task.scenario, "--out", str(out),
-            *task.args]
+            *task.args, "--force", "--quiet"]
     key = hashlib.sha256(json.dumps(
         {"args": [task.scenario, *task.args], "scenario": task.scenario_digest,
          "quadlog_version": __version__}, sort_keys=True).encode()).hexdigest()
@@ -214,6 +216,8 @@ def run_simulate_task(task: SimulateTask) -> TaskResult:
                 msg = msg[len("quadlog: error: "):]
             raise QuadlogError(f"simulate {task.scenario} failed: {msg}")
         stamp.write_text(json.dumps({"key": key, "argv": argv[3:]}, indent=1))
+        if not out.exists():
+            raise QuadlogError(f"simulate {task.scenario} exited 0 but wrote no log", path=out)
         return TaskResult(task.task_id, "ok", out_dir=str(out),
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001
