@@ -287,7 +287,7 @@ def test_time_jump_resets_and_does_not_integrate_across():
     assert np.allclose(dts, [0.01, 0.01, 0.01, 0.01, 0.01, 0.01])  # 20 ms step reuses 10 ms
     assert out.skipped["time_jumps"] == 1
     assert stack.resets == pytest.approx([0.0, 0.5])  # reset at the step after the gap
-    assert len(out.rows) == 6
+    assert out.n_rows == 6
 
 
 def test_failure_mid_way_keeps_partial_rows():
@@ -302,7 +302,7 @@ def test_failure_mid_way_keeps_partial_rows():
                     np.zeros((1, 3)), 1.0)
     out = run_loop(grid, np.array([0], dtype=np.int64), np.eye(3)[None], np.zeros((1, 3)), src,
                    Boom(), max_dt_s=0.1, default_dt_s=0.005)
-    assert len(out.rows) == 3
+    assert out.n_rows == 3
     assert "solver exploded" in out.error
 
 
@@ -393,3 +393,15 @@ def test_nan_and_jump_reported_in_summary_and_partial_outputs(flight, tmp_path):
     assert any("numerical trouble" in w for w in r.summary.warnings)
     assert r.summary.n_steps == 449
     assert (out / "summary.json").exists() and (out / "traces.parquet").exists()
+
+
+def test_chunked_rows_give_the_same_traces(flight, monkeypatch):
+    import quadlog.replay.loop as loop_mod
+
+    log, cfg = flight
+    a = replay("flight.mcap", config=cfg, state_source="logged", log=log).traces
+    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 7)
+    b = replay("flight.mcap", config=cfg, state_source="logged", log=log).traces
+    assert len(a) == len(b) == 601
+    pd_testing = pytest.importorskip("pandas.testing")
+    pd_testing.assert_frame_equal(a, b)

@@ -323,9 +323,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         if skipped.get(key):
             warnings.append(f"{skipped[key]} steps skipped {why}")
 
-    traces = pd.DataFrame.from_records(res.rows) if res.rows else pd.DataFrame(
-        {"stamp_ns": pd.Series(dtype="int64"), "t_s": pd.Series(dtype=float)})
-    if not res.rows:
+    traces = res.frame()
+    if traces.empty:
+        traces = pd.DataFrame({"stamp_ns": pd.Series(dtype="int64"),
+                               "t_s": pd.Series(dtype=float)})
         warnings.append("no step could be replayed")
     fig_errors: list[str] = []
     try:

@@ -25,21 +25,47 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from quadlog.replay.sources import StateAt
 
 _R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
 
 
+#: rows are packed into a columnar chunk every this many steps: a dict per row costs ~7 kB,
+#: a packed row ~1 kB, so memory stays close to the size of the traces themselves
+CHUNK_ROWS = 2048
+
+
 @dataclass
 class LoopOutput:
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    rows: list[dict[str, Any]] = field(default_factory=list)  # the newest, not yet packed
+    chunks: list[pd.DataFrame] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     interrupted: bool = False
     t0_ns: int | None = None
     n_grid: int = 0
+
+    def pack(self) -> None:
+        """Move the buffered rows into a columnar chunk."""
+        if self.rows:
+            self.chunks.append(pd.DataFrame.from_records(self.rows))
+            self.rows = []
+
+    @property
+    def n_rows(self) -> int:
+        return sum(len(c) for c in self.chunks) + len(self.rows)
+
+    def frame(self) -> pd.DataFrame:
+        """All rows as one DataFrame (empty when no step ran)."""
+        self.pack()
+        if not self.chunks:
+            return pd.DataFrame()
+        if len(self.chunks) == 1:
+            return self.chunks[0]
+        return pd.concat(self.chunks, ignore_index=True)
 
 
 def _vec(row: dict[str, Any], name: str, v: np.ndarray) -> None:
@@ -136,6 +162,8 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 row["f_log"] = float(f_log[k])
                 _vec(row, "tau_log", tau_log[k])
             out.rows.append(row)
+            if len(out.rows) >= CHUNK_ROWS:
+                out.pack()
             if jump:
                 out.skipped["time_jumps"] += 1
                 out.warnings.append(
