@@ -92,6 +92,23 @@ def test_log_has_every_role_and_truth(tmp_path: Path) -> None:
     assert np.median(imu.accel[:, 2]) < -5.0
 
 
+def test_log_carries_the_effective_config(tmp_path: Path) -> None:
+    import tomllib
+
+    from quadlog.bagio import open_log
+    from quadlog.config import config_from_dict
+    from quadlog.sim.runner import CONFIG_TOPIC
+
+    sc = get_scenario("landing_cbf_off").with_overrides({"duration_s": 0.2})
+    out = tmp_path / "c.mcap"
+    simulate_to_log(sc, out, images="none", estimator="noisy_truth")
+    with open_log(out) as log:
+        (stamp, msg), = list(log.iter_messages(CONFIG_TOPIC))
+    assert "landing_cbf_off" in msg.data.splitlines()[0]
+    assert config_from_dict(tomllib.loads(msg.data)) == sc.config
+    assert stamp == int(sc.recording.start_time_s * 1e9)
+
+
 def test_deterministic_per_seed() -> None:
     sc = _short("sim_a")
     a = simulate(sc, seed=7)

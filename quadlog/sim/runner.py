@@ -31,6 +31,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -47,6 +48,9 @@ from quadlog.sim.sensors import (
     StampModel,
     VisionEstimator,
 )
+
+#: topic of the effective config (std_msgs/String, TOML) written at the first stamp
+CONFIG_TOPIC = "/sim/config"
 
 
 class SimulationError(QuadlogError):
@@ -495,8 +499,19 @@ def simulate_to_log(scenario: Scenario, out: Any, *, fmt: str = "mcap", images: 
     if images not in ("raw", "jpeg", "png", "none"):
         raise QuadlogError(f"unknown --images {images!r}; choose raw, jpeg, png or none")
     enc = "raw" if images == "none" else images
+    from quadlog.config import to_toml
+
     with LogWriter(out, fmt=fmt, image_encoding=enc, topics=scenario.config.topics,
                    overwrite=overwrite, jpeg_quality=jpeg_quality) as w:
+        # the effective config the simulated controller flew, as TOML, so that a replay can
+        # use the same gains and s_d (a real rig would log its parameters the same way)
+        seed_v = scenario.seed if seed is None else int(seed)
+        text = (f"# quadlog simulate: scenario {scenario.name} "
+                f"({Path(scenario.source).name}), seed {seed_v}, "
+                f"estimator {estimator or scenario.sensors.estimator}\n"
+                + to_toml(scenario.config, comments=False))
+        t0 = int(round(scenario.recording.start_time_s * 1e9))
+        w.generic(CONFIG_TOPIC, "std_msgs/msg/String", {"data": text}, stamp_ns=t0)
         res = simulate(scenario, seed=seed, duration_s=duration_s, estimator=estimator,
                        render_frames=images != "none", sink=w, progress=progress)
     return res, w.stats
