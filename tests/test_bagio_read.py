@@ -154,3 +154,27 @@ def test_generic_messages_from_embedded_definitions(real_bags: Path) -> None:
             next(log.iter_messages("/led_array_status"))
         with pytest.raises(MissingTopicError):
             next(log.iter_messages("/nope"))
+
+
+def test_stamp_scan_matches_rosbags(real_bags: Path) -> None:
+    """check_stamps (bulk header-stamp gathering on indexed bags) against rosbags' decode."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from quadlog.bagio.timing import diagnose
+
+    path = real_bags / "robot_localization_test2.bag"
+    per_topic: dict[str, list[tuple[int, int]]] = {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS1_NOETIC)) as r:
+        for c, t, raw in r.messages():
+            st = r.deserialize(raw, c.msgtype).header.stamp
+            per_topic.setdefault(c.topic, []).append((t, st.sec * 10**9 + st.nanosec))
+    with open_log(path) as log:
+        topics = log.check_stamps()
+        assert log.start_ns == min(t for v in per_topic.values() for t, _ in v)
+    for name, pairs in per_topic.items():
+        pairs.sort(key=lambda p: p[0])
+        ref = diagnose(np.array([s for _, s in pairs], dtype=np.int64))
+        got = topics[name].stamps
+        assert got is not None and topics[name].count == len(pairs)
+        assert got.to_dict() == ref.to_dict()

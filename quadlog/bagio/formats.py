@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from quadlog.bagio.decode import normalize_msgtype
 
 #: exceptions the libraries raise on bad files besides their own classes
@@ -335,8 +337,13 @@ class BagSource(Source):
         want = {back[g] for g in gids if g in back}
         if not want:
             return
+        lut = np.full(max(self._gid) + 1, -1, dtype=np.int64)
+        for cid, g in self._gid.items():
+            lut[cid] = g
         try:
-            yield from self._bag.iter_batches(want, self.skip_damaged, self.warnings)
+            for b in self._bag.iter_batches(want, self.skip_damaged, self.warnings):
+                b.conn = lut[b.conn]  # bag connection ids -> the log's ids
+                yield b
         except BagDamage as dmg:
             raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
 

@@ -297,6 +297,10 @@ class Log:
         logs: dict[str, array] = {n: array("q") for n in self._conns}
         stamps: dict[str, array] = {n: array("q") for n in self._conns}
         bad: dict[str, int] = {}
+        all_ros1 = all(c.encoding == "ros1" for cs in self._conns.values() for c in cs)
+        if all_ros1 and readers and self._src.iter_batches(set()) is not None:
+            self._stamps_bulk(readers, kinds, logs, stamps, bad)
+            readers = {}  # done
         for gid, t, data in self._iter(set(readers)):
             name, fn = readers[gid]
             logs[name].append(t)
@@ -326,6 +330,35 @@ class Log:
         self._start_ns, self._end_ns = lo, hi
         self._stamped = True
         return self.topics
+
+    def _stamps_bulk(self, readers: dict[int, tuple[str, Any]], kinds: dict[str, str],
+                     logs: dict[str, array], stamps: dict[str, array], bad: dict[str, int]
+                     ) -> None:
+        """check_stamps for indexed ROS1 bags: header stamps gathered per chunk with numpy."""
+        from quadlog.bagio.ros1 import u32_at
+
+        gids = np.array(sorted(readers), dtype=np.int64)
+        names = [readers[int(g)][0] for g in gids]
+        for b in self._iter(set(readers), batches=True):
+            if b.conn.size == 0:
+                continue
+            buf = np.frombuffer(b.data, dtype=np.uint8)
+            pos = np.searchsorted(gids, b.conn)
+            for k in np.unique(pos):
+                sel = pos == k
+                name = names[int(k)]
+                lt = b.log_ns[sel]
+                logs[name].extend(lt.tolist())
+                if kinds[name] != "header":
+                    continue
+                st, en = b.start[sel], b.end[sel]
+                ok = st + 12 <= en
+                s0 = np.where(ok, st, 0)
+                ns = u32_at(buf, s0 + 4) * 1_000_000_000 + u32_at(buf, s0 + 8)
+                if not ok.all():
+                    bad[name] = bad.get(name, 0) + int((~ok).sum())
+                    ns = np.where(ok, ns, lt)
+                stamps[name].extend(ns.tolist())
 
     # ---------------------------------------------------------------------------------------
     # reading scalar streams
