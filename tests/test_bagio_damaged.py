@@ -146,6 +146,9 @@ def test_folder_without_metadata(logs: dict[str, Path], tmp_path: Path,
     with pytest.raises(LogReadError, match="no metadata.yaml"):
         open_log(empty)
     _cli_fails(empty, capsys, "no metadata.yaml")
+    shutil.copy(logs["bag"], empty / "split_0.bag")
+    with pytest.raises(LogReadError, match="1 ROS1 .bag file"):
+        open_log(empty)
     # with its storage file still there, the folder is read from the storage, with a warning
     partial = tmp_path / "no_meta"
     shutil.copytree(logs["ros2"], partial)

@@ -503,8 +503,11 @@ def _open_ros2_folder(folder: Path) -> Source:
     storage = sorted([*folder.glob("*.db3"), *folder.glob("*.mcap")])
     if not meta_path.is_file():
         if not storage:
+            bags = sorted(folder.glob("*.bag"))
+            hint = (f"; it holds {len(bags)} ROS1 .bag file(s): pass them as the log instead"
+                    if bags else "")
             raise SourceError("not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap"
-                              " storage files")
+                              " storage files" + hint)
         src = _parts_source(folder, storage, {})
         src.warnings.insert(0, "no metadata.yaml: read the storage files directly")
         return src
