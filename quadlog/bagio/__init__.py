@@ -12,6 +12,11 @@ _EXPORTS = {
     "open_log": "quadlog.bagio.reader",
     "Log": "quadlog.bagio.reader",
     "LogWriter": "quadlog.bagio.writer",
+    "TopicInfo": "quadlog.bagio.reader",
+    "sample": "quadlog.bagio.timing",
+    "Sampled": "quadlog.bagio.timing",
+    "StampDiagnostics": "quadlog.bagio.timing",
+    "ImageFrame": "quadlog.bagio.streams",
 }
 
 
