@@ -11,6 +11,12 @@ from test_batch_e2e import DURATION_S, flight_config, simulate, write_pipeline
 from quadlog.batch import load_pipeline, run_batch
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.fixture(scope="module")
 def local_batch(tmp_path_factory):
     d = tmp_path_factory.mktemp("batch_dask")

@@ -21,6 +21,12 @@ SCENARIO = "sim_b"
 DURATION_S = 1.5
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 def simulate(out: Path, seed: int, duration_s: float = DURATION_S) -> Path:
     code = run(["simulate", SCENARIO, "--out", str(out), "--format", "mcap", "--seed", str(seed),
                 "--duration", str(duration_s), "--images", "none",

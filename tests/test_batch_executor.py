@@ -22,6 +22,12 @@ from quadlog.config import Config
 from quadlog.errors import LogReadError
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 def fake_replay(log_path, config=None, state_source="auto", out_dir=None, profile="auto",
                 rate_hz=None, progress=False):
     """Stand-in with replay's signature: figures are functions of the log bytes and the gains,

@@ -16,6 +16,12 @@ from quadlog.errors import ConfigError, UsageError
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 def _p(tmp_path: Path, body: str, name: str = "p.toml") -> Path:
     p = tmp_path / name
     p.write_text(body)
@@ -33,7 +39,7 @@ def test_paths_are_relative_to_the_pipeline_file(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # somewhere else: paths must not depend on the cwd
     pipe = load_pipeline(p)
     assert [x.name for x in pipe.resolve_logs()] == ["a.mcap", "b.mcap"]  # sorted, json skipped
-    assert pipe.out_dir == (tmp_path / "sub" / "out" / "p").resolve()
+    assert pipe.out_dir == tmp_path / "reports" / "p"  # default, like replay's: under the cwd
     va, vb = pipe.variants
     assert va.config.controller.kp == 2.5 and va.config.controller.kv == 5.0
     assert vb.config.controller.kp == 2.5 and vb.config.controller.kv == 6.0

@@ -11,6 +11,12 @@ from test_batch_e2e import SCENARIO, write_pipeline
 from quadlog.batch import load_pipeline, run_batch
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.mark.slow
 def test_simulate_step_then_replay_and_its_cache(tmp_path):
     p = write_pipeline(tmp_path, "simpipe", f"""

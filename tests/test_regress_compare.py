@@ -27,6 +27,12 @@ from quadlog.errors import ConfigError, UsageError
 K = ("log1", "paper", "logged")
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 def _entry(key, summary, status="ok", reason=None):
     return Entry(key, key[0], status, reason, summary)
 

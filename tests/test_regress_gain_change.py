@@ -17,6 +17,12 @@ TOLERANCES = ROOT / "pipelines" / "gain_change_tolerances.toml"
 SCENARIO = "sim_b"
 
 
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    """Default output folders are under the cwd: keep them out of the source tree."""
+    monkeypatch.chdir(tmp_path)
+
+
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
     """One 1.5 s simulated flight, the config it flew, and a pipeline with two variants."""

@@ -16,7 +16,7 @@ rate_hz = 0.0                          # 0: replay on the command stamps
 controller = { kp = 4.5 }              # sections of quadlog.config, validated
 
 [outputs]
-dir = "../out/gain_change"             # where runs and the index go
+dir = "../reports/gain_change"         # where runs and the index go (default reports/<name>)
 keep = ["summary.json", "report.html", "traces.parquet", "replay.mcap"]
 columns = ["safety.min_clearance_m"]   # extra dotted summary keys shown in the index
 
@@ -26,7 +26,7 @@ scheduler = ""                         # "tcp://host:8786": run on an existing D
 
 [simulate]                             # optional: make the logs first
 scenarios = ["sim_a", "sim_b"]
-out = "../out/logs"
+out = "../reports/logs"
 format = "mcap"                        # bag | mcap | ros2
 replay_config = "scenario"             # replay with the scenario's own config (or "base")
 
@@ -241,7 +241,8 @@ def load_pipeline(path: str | Path) -> Pipeline:
 
     outputs = data.get("outputs", {})
     _check_keys(outputs, _OUTPUT_KEYS, "outputs.", sp)
-    out_dir = _rel(base, outputs.get("dir", f"out/{p.stem}"))
+    # default like `quadlog replay`'s: reports/<name> under the current folder
+    out_dir = _rel(base, outputs["dir"]) if outputs.get("dir") else Path.cwd() / "reports" / p.stem
     keep = _str_list(outputs.get("keep", list(OUTPUT_FILES)), "outputs.keep", sp)
     for k in keep:
         if k not in OUTPUT_FILES:
