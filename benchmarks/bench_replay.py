@@ -66,7 +66,10 @@ def child_replay(log: str, source: str, duration_s: float) -> dict:
 
 
 def child_detect(log: str, duration_s: float) -> dict:
+    """Detection alone over the log's frames, fed the way the vision replay feeds them
+    (encoded bytes decoded by the workers when the log holds CompressedImage frames)."""
     from quadlog.bagio import open_log
+    from quadlog.replay.api import _encoded_frames
     from quadlog.vision.parallel import DetectPool
 
     cfg = _scenario(duration_s).config
@@ -75,10 +78,10 @@ def child_detect(log: str, duration_s: float) -> dict:
         n = sum(1 for _ in lg.iter_images())
         decode = time.perf_counter() - t
     with open_log(log) as lg, DetectPool(cfg.vision, 0) as pool:
+        frames = _encoded_frames(lg, cfg, "header") or lg.iter_images()
         t = time.perf_counter()
-        k = 0
-        for _ in pool.map(fr.gray for fr in lg.iter_images()):
-            k += 1
+        for _ in pool.map(fr.gray for fr in frames):
+            pass
         detect = time.perf_counter() - t
         workers = pool.workers
     return {"frames": n, "decode_s": decode, "detect_s": detect, "workers": workers}
@@ -119,12 +122,19 @@ def main() -> None:
         walls[src] = r["wall_s"]
         print(f"{src:<12}{r['n_steps']:>8}{r['wall_s']:>10.2f}{a.duration / r['wall_s']:>13.1f}",
               flush=True)
-    d = _run_child("detect", str(log), str(a.duration))
+    # the floor and the vision replay alternately, twice, best of each: the machine is shared
+    floors, visions = [], [walls["vision"]] if "vision" in walls else []
+    for rep in range(2):
+        d = _run_child("detect", str(log), str(a.duration))
+        floors.append(d["detect_s"])
+        if "vision" in walls and rep == 0:
+            visions.append(_run_child("replay", str(log), "vision", str(a.duration))["wall_s"])
     print(f"\ndetection floor: {d['frames']} frames, decode only {d['decode_s']:.2f} s, "
-          f"decode + DetectPool ({d['workers']} workers) {d['detect_s']:.2f} s")
-    if "vision" in walls:
-        print(f"vision replay / detection floor = {walls['vision'] / d['detect_s']:.2f} "
-              "(target <= 1.3)")
+          f"DetectPool ({d['workers']} workers, frames as the replay feeds them) "
+          f"{min(floors):.2f} s (runs: {', '.join(f'{x:.2f}' for x in floors)})")
+    if visions:
+        print(f"vision replay {min(visions):.2f} s (runs: {', '.join(f'{x:.2f}' for x in visions)})"
+              f"; vision / floor = {min(visions) / min(floors):.2f} (target <= 1.3)")
 
     print(f"\n{'log [s]':<10}{'source':<12}{'peak RSS [MB]':>15}")
     for dur in (float(x) for x in a.mem.split(",") if x):

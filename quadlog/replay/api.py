@@ -388,7 +388,9 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         closer = None
     else:  # vision
         camera = log.camera_model(cfg.camera)
-        frames = log.iter_images(stamps=which)
+        frames = _encoded_frames(log, cfg, which)
+        if frames is None:
+            frames = log.iter_images(stamps=which)
         pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
         meas = src.vision_measurements(pipe, cfg.vision.target_id, imu_ns, imu_R, R_C_B, t_C_B)
         closer = pipe.close
@@ -398,6 +400,35 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     if name == "vision":
         ks.warnings = pipe.warnings  # the pipeline's warnings surface through the source
     return ks
+
+
+@dataclass
+class _EncodedFrame:
+    stamp_ns: int
+    log_ns: int
+    gray: bytes  # JPEG/PNG bytes: the detection workers decode them
+
+
+def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
+    """CompressedImage frames as their encoded bytes, so that the detection workers decode them
+    instead of the replaying process (it has the control loop to run). None when the log's
+    images are raw, or when a clock offset applies to them (the reader's iter_images handles
+    that case)."""
+    roles = log.roles
+    if "image" in roles or "image_compressed" not in roles or cfg.topics.clock_offsets_s:
+        return None
+    if not hasattr(log, "iter_messages"):
+        return None
+    topic = roles["image_compressed"]
+
+    def gen() -> Any:
+        for t, m in log.iter_messages(topic):
+            st = m.header.stamp
+            hdr = int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+            data = m.data.tobytes() if hasattr(m.data, "tobytes") else bytes(m.data)
+            yield _EncodedFrame(hdr if which == "header" else int(t), int(t), data)
+
+    return gen()
 
 
 def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,
