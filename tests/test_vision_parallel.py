@@ -46,6 +46,7 @@ def test_pool_equals_serial_loop(frames: list[np.ndarray]) -> None:
         par_png = list(pool.map(pngs))
         # the pool is reusable, and a mix of kinds keeps the order
         mixed = list(pool.map([frames[0], pngs[1], frames[2]]))
+        assert pool.frames_done == 2 * len(frames) + 3 and pool.detect_cpu_s > 0
     assert all(_same(a, b) for a, b in zip(serial, par, strict=True))
     assert all(_same(a, b) for a, b in zip(serial, par_png, strict=True))
     assert all(_same(a, b) for a, b in zip(serial[:3], mixed, strict=True))

@@ -16,6 +16,7 @@ memory stays bounded on long logs. ``workers=1`` runs in the calling process (no
 from __future__ import annotations
 
 import os
+import time
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -51,7 +52,13 @@ def _decode(data: bytes) -> np.ndarray:
     return img
 
 
-def _worker_detect(kind: str, payload: Any) -> list[Detection]:
+def _worker_detect(kind: str, payload: Any) -> tuple[list[Detection], float]:
+    """Detect one frame; returns the detections and the worker CPU time it took [s]."""
+    c0 = time.process_time()
+    return _detect_payload(kind, payload), time.process_time() - c0
+
+
+def _detect_payload(kind: str, payload: Any) -> list[Detection]:
     det = _W["det"]
     if kind == "shm":
         offset, shape = payload
@@ -108,6 +115,9 @@ class DetectPool:
         self._shm: SharedMemory | None = None
         self._slot_bytes = 0
         self._local = None
+        #: CPU seconds spent detecting in the workers (or in-process), and frames done
+        self.detect_cpu_s = 0.0
+        self.frames_done = 0
         if self.workers == 1:
             self._local = make_detector(self.vision, **self.overrides)
 
@@ -171,7 +181,11 @@ class DetectPool:
         encoded JPEG/PNG bytes. A frame that cannot be decoded raises ValueError."""
         if self._local is not None:
             for fr in frames:
-                yield _in_process(self._local, fr)
+                c0 = time.process_time()
+                res = _in_process(self._local, fr)
+                self.detect_cpu_s += time.process_time() - c0
+                self.frames_done += 1
+                yield res
             return
         pending: deque[tuple[Future, int | None]] = deque()
         free: list[int] = list(range(self.max_in_flight)) if self._shm is not None else []
@@ -179,7 +193,7 @@ class DetectPool:
             for fr in frames:
                 if len(pending) >= self.max_in_flight:
                     fut, slot = pending.popleft()
-                    res = fut.result()
+                    res = self._take(fut)
                     if slot is not None:
                         free.append(slot)
                     yield res
@@ -197,7 +211,7 @@ class DetectPool:
                     if pending:  # a resize restarts the pool: drain first
                         while pending:
                             fut, _ = pending.popleft()
-                            yield fut.result()
+                            yield self._take(fut)
                     self._ensure_pool(max(a.nbytes, self._slot_bytes))
                     free = list(range(self.max_in_flight))
                 slot = free.pop()
@@ -207,12 +221,18 @@ class DetectPool:
                 del view
                 pending.append((self._pool.submit(_worker_detect, "shm", (off, a.shape)), slot))
             while pending:
-                fut, slot = pending.popleft()
-                res = fut.result()
-                yield res
+                fut, _slot = pending.popleft()
+                yield self._take(fut)
         finally:
             for fut, _ in pending:
                 fut.cancel()
+
+
+    def _take(self, fut: Future) -> list[Detection]:
+        dets, cpu_s = fut.result()
+        self.detect_cpu_s += cpu_s
+        self.frames_done += 1
+        return dets
 
 
 def detect_stream(frames: Iterable[Frame], vision: VisionConfig | None = None, workers: int = 0,
