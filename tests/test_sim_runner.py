@@ -109,6 +109,13 @@ def test_log_carries_the_effective_config(tmp_path: Path) -> None:
     assert stamp == int(sc.recording.start_time_s * 1e9)
 
 
+def test_writing_a_log_does_not_change_the_flight(tmp_path: Path) -> None:
+    sc = _short("sim_b", recording={"jitter_s": 0.0005, "drop_prob": 0.05})
+    a = simulate(sc, seed=4)
+    b, _ = simulate_to_log(sc, tmp_path / "x.mcap", images="jpeg", seed=4)
+    assert np.array_equal(a.f, b.f) and np.array_equal(a.tau, b.tau)
+
+
 def test_deterministic_per_seed() -> None:
     sc = _short("sim_a")
     a = simulate(sc, seed=7)

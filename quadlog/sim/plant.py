@@ -122,6 +122,7 @@ class QuadPlant:
     def __init__(self, vehicle: VehicleConfig, dist: DistFn | None = None,
                  max_step_s: float = 1e-3) -> None:
         self.m = float(vehicle.m)
+        self.m_inv = 1.0 / self.m
         self.g = float(vehicle.g)
         J = vehicle.J_array
         Ji = np.linalg.inv(J)
@@ -183,7 +184,7 @@ class QuadPlant:
             dfx, dfy, dfz, dtx, dty, dtz = self.dist(t, px, py, pz, R9)
         else:
             dfx = dfy = dfz = dtx = dty = dtz = 0.0
-        fm = f / self.m
+        fm = f * self.m_inv
         ax = -fm * r02 + dfx
         ay = -fm * r12 + dfy
         az = -fm * r22 + self.g + dfz
@@ -206,28 +207,46 @@ class QuadPlant:
                 Ji[6] * m0 + Ji[7] * m1 + Ji[8] * m2]
 
     def rk4_step(self, h: float, f: float, tau: Sequence[float]) -> None:
-        """One classical RK4 step of length h [s] with the wrench held; q re-normalised."""
-        s = self.state
+        """One classical RK4 step of length h [s] with the wrench held; q re-normalised.
+
+        Written out stage by stage in local floats (this is the simulator's hot loop: about
+        a thousand calls per simulated second)."""
         t = self.t
         tx, ty, tz = tau
         d = self.deriv
+        s = self.state
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
         k1 = d(t, s, f, tx, ty, tz)
         h2 = 0.5 * h
-        s2 = [a + h2 * b for a, b in zip(s, k1, strict=True)]
-        k2 = d(t + h2, s2, f, tx, ty, tz)
-        s3 = [a + h2 * b for a, b in zip(s, k2, strict=True)]
-        k3 = d(t + h2, s3, f, tx, ty, tz)
-        s4 = [a + h * b for a, b in zip(s, k3, strict=True)]
-        k4 = d(t + h, s4, f, tx, ty, tz)
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = k1
+        k2 = d(t + h2, (px + h2 * a0, py + h2 * a1, pz + h2 * a2, vx + h2 * a3, vy + h2 * a4,
+                        vz + h2 * a5, qw + h2 * a6, qx + h2 * a7, qy + h2 * a8, qz + h2 * a9,
+                        wx + h2 * a10, wy + h2 * a11, wz + h2 * a12), f, tx, ty, tz)
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = k2
+        k3 = d(t + h2, (px + h2 * b0, py + h2 * b1, pz + h2 * b2, vx + h2 * b3, vy + h2 * b4,
+                        vz + h2 * b5, qw + h2 * b6, qx + h2 * b7, qy + h2 * b8, qz + h2 * b9,
+                        wx + h2 * b10, wy + h2 * b11, wz + h2 * b12), f, tx, ty, tz)
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12 = k3
+        k4 = d(t + h, (px + h * c0, py + h * c1, pz + h * c2, vx + h * c3, vy + h * c4,
+                       vz + h * c5, qw + h * c6, qx + h * c7, qy + h * c8, qz + h * c9,
+                       wx + h * c10, wy + h * c11, wz + h * c12), f, tx, ty, tz)
+        e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10, e11, e12 = k4
         h6 = h / 6.0
-        new = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-               for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)]
-        n = 1.0 / math.sqrt(new[6] * new[6] + new[7] * new[7] + new[8] * new[8] + new[9] * new[9])
-        new[6] *= n
-        new[7] *= n
-        new[8] *= n
-        new[9] *= n
-        self.state = new
+        qw += h6 * (a6 + 2.0 * (b6 + c6) + e6)
+        qx += h6 * (a7 + 2.0 * (b7 + c7) + e7)
+        qy += h6 * (a8 + 2.0 * (b8 + c8) + e8)
+        qz += h6 * (a9 + 2.0 * (b9 + c9) + e9)
+        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        self.state = [px + h6 * (a0 + 2.0 * (b0 + c0) + e0),
+                      py + h6 * (a1 + 2.0 * (b1 + c1) + e1),
+                      pz + h6 * (a2 + 2.0 * (b2 + c2) + e2),
+                      vx + h6 * (a3 + 2.0 * (b3 + c3) + e3),
+                      vy + h6 * (a4 + 2.0 * (b4 + c4) + e4),
+                      vz + h6 * (a5 + 2.0 * (b5 + c5) + e5),
+                      qw * n, qx * n, qy * n, qz * n,
+                      wx + h6 * (a10 + 2.0 * (b10 + c10) + e10),
+                      wy + h6 * (a11 + 2.0 * (b11 + c11) + e11),
+                      wz + h6 * (a12 + 2.0 * (b12 + c12) + e12)]
         self.t = t + h
 
     def advance(self, t_end: float, f: float, tau: Sequence[float]) -> None:

@@ -138,7 +138,8 @@ class SimResult:
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
-    names = ("imu", "mocap", "camera", "render", "estimate", "flow", "stamps", "gust", "frames")
+    names = ("imu", "mocap", "camera", "render", "estimate", "flow", "stamps", "gust", "frames",
+             "stamps_mocap", "stamps_camera", "tag")
     kids = np.random.SeedSequence(int(seed)).spawn(len(names))
     return {n: np.random.default_rng(k) for n, k in zip(names, kids, strict=True)}
 
@@ -196,7 +197,10 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     mixer = QuadXMixer(veh) if sc.actuators.limits else None
     imu = ImuModel(sc.sensors.imu, rng["imu"])
     mocap = MocapModel(sc.sensors.mocap, rng["mocap"])
+    # one stamp stream per sensor, so that skipping a sensor (no log) changes nothing else
     stamps = StampModel(sc.recording, rng["stamps"])
+    stamps_mocap = StampModel(sc.recording, rng["stamps_mocap"])
+    stamps_cam = StampModel(sc.recording, rng["stamps_camera"])
     t0 = stamps.t0_ns
     cam_cfg = sc.sensors.camera
     camera = CameraModel.from_config(cfg.camera)
@@ -205,7 +209,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     tag_id = int(cam_cfg.tag_id)
     tag_size = float(cfg.vision.size_of(tag_id))
     truth_est = NoisyTruthEstimator(sc.sensors.noisy_truth, rng["estimate"],
-                                    period_ns(sc.rates.control_hz) * 1e-9)
+                                    period_ns(sc.rates.control_hz) * 1e-9, rng["tag"])
     flow_sd = float(sc.sensors.flow_noise)
     imu_aided = bool(sc.sensors.imu_aided)
 
@@ -342,19 +346,22 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             if S is not None:
                 S.imu(stp[0], R_m, om_m, acc_m, log_ns=stp[1])
         elif kind == 1:  # ---------------------------------------------------- mocap
+            counts["mocap"] += 1
+            if S is None:  # mocap only feeds the log (own random stream: skipping is exact)
+                continue
             pt = target.position(t_s)
             psi, _ = target.yaw(t_s)
             p_v, R_v = mocap.measure(st[0:3], (st[6], st[7], st[8], st[9]))
             p_tg, R_tg = mocap.measure(pt, _quat_yaw(psi))
-            counts["mocap"] += 1
-            if S is not None:
-                for role, p_, R_ in (("mocap_vehicle", p_v, R_v), ("mocap_target", p_tg, R_tg)):
-                    stp = stamps.stamps(t_ns, offset=True)
-                    if stp is None:
-                        counts["dropped"] += 1
-                        continue
-                    S.pose(role, stp[0], p_, R_, log_ns=stp[1])
+            for role, p_, R_ in (("mocap_vehicle", p_v, R_v), ("mocap_target", p_tg, R_tg)):
+                stp = stamps_mocap.stamps(t_ns, offset=True)
+                if stp is None:
+                    counts["dropped"] += 1
+                    continue
+                S.pose(role, stp[0], p_, R_, log_ns=stp[1])
         elif kind == 3:  # ---------------------------------------------------- camera
+            if vis is None and S is None:  # frames only feed the log here
+                continue
             R_true = plant.R
             p_true = np.array(st[0:3])
             R_W_C = R_true @ R_C_B
@@ -366,7 +373,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             if lost:
                 counts["frames_lost"] += 1
                 continue
-            stp = stamps.stamps(t_ns, offset=True)
+            stp = stamps_cam.stamps(t_ns, offset=True)
             gray = render(R_W_C, p_W_C, (R_W_M, pt)) if render is not None else None
             counts["frames"] += 1
             ev_flow = (np.array([st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]])

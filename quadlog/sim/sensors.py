@@ -126,9 +126,11 @@ class NoisyTruthEstimator:
     differentiator (28) each step becomes a torque spike of tens of N m with Table I's gains.)
     """
 
-    def __init__(self, cfg: NoisyTruth, rng: np.random.Generator, dt_s: float) -> None:
+    def __init__(self, cfg: NoisyTruth, rng: np.random.Generator, dt_s: float,
+                 tag_rng: np.random.Generator | None = None) -> None:
         self.cfg = cfg
         self.rng = rng
+        self.tag_rng = rng if tag_rng is None else tag_rng  # logged tag poses only
         tau = cfg.correlation_s / 3.0
         self.a = math.exp(-dt_s / tau) if tau > 0 else 0.0
         a = self.a
@@ -161,7 +163,7 @@ class NoisyTruthEstimator:
                  p_W_M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(t_M_C, R_M_C): the true tag pose in the optical frame + position noise."""
         t, R = tag_pose_in_camera(R_W_C, p_W_C, R_W_M, p_W_M)
-        return t + self.cfg.tag_position_noise * self.rng.standard_normal(3), R
+        return t + self.cfg.tag_position_noise * self.tag_rng.standard_normal(3), R
 
 
 def tag_pose_in_camera(R_W_C: np.ndarray, p_W_C: np.ndarray, R_W_M: np.ndarray,
