@@ -352,11 +352,12 @@ def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:
 
 
 def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
+    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     p = Progress(TextColumn(f"replay ({source})"), BarColumn(),
                  TextColumn("{task.completed}/{task.total} steps"), TimeRemainingColumn(),
-                 transient=True)
+                 transient=True, console=Console(stderr=True))
     task = p.add_task("replay", total=total)
     p.start()
     return p, lambda k: p.update(task, completed=k)
@@ -620,9 +621,19 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     return Summary(
         log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
         n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
-        verdicts=ver, skipped={k: int(v) for k, v in sorted(skipped.items()) if v},
+        verdicts=ver, skipped=_skipped_dict(skipped),
         warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
         created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+
+
+def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
+    """What was dropped and why: nan_steps, time_jumps and out_of_order always present (the
+    latter the sum of the per-stream counts), other causes when they occurred."""
+    d = {k: int(v) for k, v in sorted(skipped.items()) if v}
+    d["out_of_order"] = sum(v for k, v in d.items() if k.endswith("_out_of_order"))
+    for k in ("nan_steps", "time_jumps"):
+        d.setdefault(k, 0)
+    return dict(sorted(d.items()))
 
 
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool) -> None:
