@@ -194,7 +194,6 @@ def register(app: typer.Typer) -> None:
                 if not (lg.has("image") or lg.has("image_compressed")):
                     raise QuadlogError("the log has no camera image topic", path=p)
                 camera = lg.camera_model(cfg.camera)
-                vis = vision
                 pending: deque = deque()
 
                 def frames(lg: Any = lg, pending: deque = pending) -> Iterator[Any]:
@@ -202,7 +201,7 @@ def register(app: typer.Typer) -> None:
                         pending.append(fr)
                         yield fr.gray
 
-                with DetectPool(vis, workers, camera=camera) as pool:
+                with DetectPool(vision, workers, camera=camera) as pool:
                     for dets in pool.map(frames()):
                         fr = pending.popleft()
                         emit(int(fr.log_ns), fr.gray, dets, camera, int(fr.stamp_ns),

@@ -306,8 +306,6 @@ def render_tag_frame(
             f += noise
         np.clip(f, 0.0, 255.0, out=f)
         img = f.astype(np.uint8)
-    elif img is canvas and not distorted:
-        img = canvas
 
     corners = camera.project(tag_C) if np.all(tag_C[:, 2] > p.near_m) \
         else np.full((4, 2), np.nan)
