@@ -146,3 +146,11 @@ def test_simulator_log_replays_exactly_in_logged_mode(tmp_path):
     assert c["thrust"]["rel_rmse"] <= 1e-9
     assert max(c["torque"]["rel_rmse"]) <= 1e-9
     assert r.summary.observer["eta_f_source"] == "truth"
+    # without --config the replay uses the config the flight ran (/sim/config) and says so
+    r0 = replay(path, state_source="logged")
+    assert r0.summary.commands["thrust"]["rel_rmse"] <= 1e-9
+    assert any("/sim/config" in w for w in r0.summary.warnings)
+    # with another config it warns which keys differ
+    other = sc.config.with_overrides({"controller": {"kr1": 30.0}})
+    r1 = replay(path, config=other, state_source="logged")
+    assert any("controller.kr1" in w for w in r1.summary.warnings)

@@ -187,7 +187,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 
     Args:
         log_path: the log (MCAP, ROS1 .bag, rosbag2 folder).
-        config: a Config, a TOML path, or None for the defaults.
+        config: a Config, a TOML path, or None: the config the flight ran when the log
+            carries it (/sim/config, written by ``quadlog simulate``), else the defaults.
         state_source: "auto" | "vision" | "detections" | "logged" | "mocap" ("auto": the
             config's [replay] state_source, then vision when images exist, else logged,
             detections, mocap).
@@ -217,18 +218,58 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 
         log = open_log(str(log_path), profile=profile, topics=cfg.topics)
     try:
+        notes: list[str] = []
+        embedded = _embedded_config(log, str(log_path), notes)
+        if embedded is not None:
+            if config is None:
+                cfg = embedded
+                notes.append(f"using the config the flight's controller ran ({CONFIG_TOPIC} in "
+                             "the log); pass --config to replay another one")
+            elif config_hash(embedded) != config_hash(cfg):
+                notes.append(f"the replay config differs from the one the flight ran "
+                             f"({CONFIG_TOPIC}) in {_config_diff(embedded, cfg)}: commands "
+                             "are not expected to match")
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
-                            report, overlay, stack_factory, observer_input)
+                            report, overlay, stack_factory, observer_input, notes)
     finally:
         if own_log:
             log.close()
 
 
+#: topic on which ``quadlog simulate`` records the effective config (std_msgs/String, TOML)
+CONFIG_TOPIC = "/sim/config"
+
+
+def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None:
+    """The config carried by the log on /sim/config, if any (a bad one becomes a note)."""
+    import tomllib
+
+    from quadlog.config import config_from_dict
+
+    topics = getattr(log, "topics", None) or {}
+    if CONFIG_TOPIC not in topics or not hasattr(log, "iter_messages"):
+        return None
+    try:
+        for _t, m in log.iter_messages(CONFIG_TOPIC):
+            return config_from_dict(tomllib.loads(str(m.data)), source=f"{log_path}:{CONFIG_TOPIC}")
+    except Exception as err:  # noqa: BLE001 - an unreadable embedded config is only a note
+        notes.append(f"{CONFIG_TOPIC} could not be used: {err}")
+    return None
+
+
+def _config_diff(a: Config, b: Config, most: int = 4) -> str:
+    da, db = to_dict(a), to_dict(b)
+    keys = [f"{sec}.{k}" for sec in da for k in da[sec] if da[sec][k] != db.get(sec, {}).get(k)]
+    more = f" and {len(keys) - most} more" if len(keys) > most else ""
+    return ", ".join(keys[:most]) + more if keys else "no key (hash only)"
+
+
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
                  report: bool, overlay: bool, stack_factory: Any,
-                 observer_input: str = "auto") -> ReplayResult:
-    warnings: list[str] = list(getattr(log, "warnings", []) or [])
+                 observer_input: str = "auto", notes: list[str] | None = None
+                 ) -> ReplayResult:
+    warnings: list[str] = list(getattr(log, "warnings", []) or []) + list(notes or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
     which = cfg.replay.stamps
