@@ -140,24 +140,36 @@ class NoisyTruthEstimator:
             gain = 1.0 / math.sqrt(float(np.sum(h * h)))
         else:
             gain = 1.0
-        self.sigma = np.array([cfg.position_noise] * 3 + [cfg.velocity_noise] * 3) * gain
-        self.x = np.zeros((3, 6))
+        self.sigma = [cfg.position_noise * gain] * 3 + [cfg.velocity_noise * gain] * 3
+        self.x1 = [0.0] * 6
+        self.x2 = [0.0] * 6
+        self.x3 = [0.0] * 6
+        self._w: list[float] = []
         # start from the stationary distribution: run the filter in for 10 time constants
         for _ in range(int(10 * 3 * tau / dt_s) if a > 0 else 0):
             self._step()
 
-    def _step(self) -> np.ndarray:
-        a, x = self.a, self.x
-        w = self.sigma * self.rng.standard_normal(6)
-        x[0] = a * x[0] + (1 - a) * w
-        x[1] = a * x[1] + (1 - a) * x[0]
-        x[2] = a * x[2] + (1 - a) * x[1]
-        return x[2] if a > 0 else w
+    def _step(self) -> list[float]:
+        if len(self._w) < 6:  # white noise drawn in blocks (same stream, fewer calls)
+            self._w = self.rng.standard_normal(6 * 512).tolist()[::-1]
+        w = self._w
+        sig = self.sigma
+        a = self.a
+        b = 1.0 - a
+        x1, x2, x3 = self.x1, self.x2, self.x3
+        if a == 0.0:
+            return [sig[i] * w.pop() for i in range(6)]
+        for i in range(6):
+            x1[i] = a * x1[i] + b * sig[i] * w.pop()
+            x2[i] = a * x2[i] + b * x1[i]
+            x3[i] = a * x3[i] + b * x2[i]
+        return x3
 
     def estimate(self, s: list[float], e_v: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(s [m], e_v [m/s]) as the controller gets them (one control step later)."""
         n = self._step()
-        return np.array(s) + n[:3], np.array(e_v) + n[3:]
+        return (np.array([s[0] + n[0], s[1] + n[1], s[2] + n[2]]),
+                np.array([e_v[0] + n[3], e_v[1] + n[4], e_v[2] + n[5]]))
 
     def tag_pose(self, R_W_C: np.ndarray, p_W_C: np.ndarray, R_W_M: np.ndarray,
                  p_W_M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
