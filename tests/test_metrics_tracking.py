@@ -63,3 +63,13 @@ def test_verdicts():
                                                    "tracking_converged"))
     v = verdicts({"commands": {"present": False}}, **kw)
     assert v["commands_match"]["status"] == "n/a" and v["overall"]["status"] == "n/a"
+
+
+def test_commands_verdict_notes_open_loop_sources():
+    kw = dict(gamma=0.7, thrust_tol_N=0.05, torque_tol_Nm=0.01, settle_band_m=0.1)
+    s = _summary(th=1.0)
+    s["state_source"] = "vision"
+    v = verdicts(s, **kw)["commands_match"]
+    assert v["status"] == "fail" and "open-loop" in v["detail"]
+    s["state_source"] = "logged"
+    assert "open-loop" not in verdicts(s, **kw)["commands_match"]["detail"]

@@ -15,7 +15,7 @@ def _v(status: str, detail: str) -> dict[str, str]:
 
 
 def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
-                     torque_tol_Nm: float) -> dict[str, str]:
+                     torque_tol_Nm: float, state_source: str | None = None) -> dict[str, str]:
     """Pass when the thrust RMSE <= thrust_tol_N and every torque RMSE <= torque_tol_Nm."""
     if not commands.get("present") or not commands.get("n_compared"):
         return _v("n/a", "the log has no commands to compare with")
@@ -26,6 +26,9 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     ok = th <= thrust_tol_N and all(x <= torque_tol_Nm for x in tq)
     detail = (f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), torque RMSE "
               f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
+    if state_source not in (None, "logged"):
+        detail += (f"; open-loop replay on {state_source} inputs, where integrator drift is "
+                   "expected: the logged source is the exact check")
     return _v("pass" if ok else "fail", detail)
 
 
@@ -69,7 +72,7 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
     """All verdicts plus ``overall`` from the summary sections."""
     out = {
         "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
-                                           torque_tol_Nm),
+                                           torque_tol_Nm, summary.get("state_source")),
         "safety": safety_verdict(summary.get("safety", {}), gamma),
         "observer_bound": observer_verdict(summary.get("observer", {})),
         "tracking_converged": tracking_verdict(summary.get("tracking", {}), settle_band_m),

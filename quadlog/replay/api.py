@@ -649,7 +649,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)
-    body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d}
+    body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
+            "state_source": source_name}
+    if has_cmd and source_name != "logged":
+        warnings.append(
+            f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
+            "(RISE V_T (36), the differentiator (28)) integrate the difference between its "
+            "attitude reference and the onboard one, so command differences grow with time; "
+            "--state-source logged is the exact check of the controller")
     ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
                                                 thrust_tol_N=rc.thrust_tol_N,
                                                 torque_tol_Nm=rc.torque_tol_Nm,
