@@ -47,11 +47,11 @@ def _replay_logged(path: Path, cfg) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return cmd.f, cmd.tau, f, tau
 
 
-@pytest.mark.parametrize("fmt,ext", [("mcap", ".mcap"), ("bag", ".bag")])
+@pytest.mark.parametrize("fmt,ext", [("mcap", ".mcap"), ("bag", ".bag"), ("ros2", "")])
 def test_logged_inputs_reproduce_the_commands(tmp_path: Path, fmt: str, ext: str) -> None:
     # sensor-topic imperfections on: IMU jitter and drops must not break the rule
     sc = _short(recording={"jitter_s": 0.0008, "drop_prob": 0.05, "clock_offset_s": 0.01})
-    out = tmp_path / f"log{ext}"
+    out = tmp_path / f"log_{fmt}{ext}"
     res, stats = simulate_to_log(sc, out, fmt=fmt, images="none", seed=3)
     f_log, tau_log, f_re, tau_re = _replay_logged(out, sc.config)
     assert len(f_log) == len(res.f) > 900
