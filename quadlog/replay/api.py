@@ -352,6 +352,9 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         if bar:
             bar[0].stop()
         source.close()
+    # the reader may have added warnings while the replay read (camera_info fallback, frames
+    # that could not be decoded): take them over
+    warnings.extend(w for w in list(getattr(log, "warnings", []) or []) if w not in warnings)
     skipped.update(res.skipped)
     skipped["source_out_of_order"] += int(getattr(source, "out_of_order", 0))
     warnings.extend(getattr(source, "warnings", []))
