@@ -91,9 +91,11 @@ def test_deterministic_per_seed() -> None:
 @pytest.mark.slow
 def test_sim_c_table_cbf_smoother_and_no_more_energy() -> None:
     """Sim C (Fig. 5): the CBF trajectory is smoother than the APF's at no more energy.
-    Holds on our runs (32 s, ideal sensors). Finding printed by `quadlog simulate compare`:
-    with the APF gain/influence of the config defaults the APF run dips a few cm inside the
-    collision radius, the CBF run does not."""
+    Holds on our runs (32 s, ideal sensors) for the RMS jerk after the common 2 s attitude
+    transient and for int f^2 dt, by small margins (about 2 % and 0.003 %). Findings printed
+    by `quadlog simulate compare`: with the APF gain/influence of the config defaults the APF
+    run dips a few cm inside the collision radius, the CBF run does not; the CBF's *peak* jerk
+    after 2 s is higher than the APF's (6.1 vs 5.5 m/s^3)."""
     c = compare_sim_c("sim_c", seed=0)
     assert c.cbf_smoother
     assert c.cbf_no_more_energy

@@ -110,7 +110,7 @@ def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazil
 
 def _compare(duration: float | None, seed: int | None, estimator: str | None,
              config: Path | None, json_out: bool, quiet: bool) -> int:
-    from quadlog.sim.compare import compare_sim_c
+    from quadlog.sim.compare import SETTLE_S, compare_sim_c
 
     sc = _load("sim_c", config)
     dur = sc.duration_s if duration is None else duration
@@ -124,25 +124,29 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
         typer.echo(json.dumps(cmp_.to_dict(), indent=2))
         return EXIT_OK
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     t = Table(title=f"Simulation C ({cmp_.scenario}, {cmp_.duration_s:g} s, seed {cmp_.seed}, "
-                    f"{'ideal sensors' if cmp_.ideal else 'noisy sensors'})")
+                    f"{'ideal sensors' if cmp_.ideal else 'noisy sensors'}; jerk after "
+                    f"{SETTLE_S:g} s unless 'all')")
     t.add_column("controller")
-    t.add_column("min clearance [m]", justify="right")
-    t.add_column("RMS jerk [m/s^3]", justify="right")
-    t.add_column("max jerk [m/s^3]", justify="right")
-    t.add_column("int f^2 dt [N^2 s]", justify="right")
-    t.add_column("mean f [N]", justify="right")
+    t.add_column(escape("min clearance [m]"), justify="right")
+    t.add_column(escape("RMS jerk [m/s^3]"), justify="right")
+    t.add_column(escape("max jerk [m/s^3]"), justify="right")
+    t.add_column(escape("RMS jerk, all [m/s^3]"), justify="right")
+    t.add_column(escape("int f^2 dt [N^2 s]"), justify="right")
+    t.add_column(escape("mean f [N]"), justify="right")
     t.add_column("CBF active", justify="right")
     for r in (cmp_.cbf, cmp_.apf):
         t.add_row(r.name, f"{r.min_clearance_m:+.3f}", f"{r.jerk_rms_m_s3:.3f}",
-                  f"{r.jerk_max_m_s3:.1f}", f"{r.thrust_energy_N2s:.2f}",
+                  f"{r.jerk_max_m_s3:.2f}", f"{r.jerk_rms_all_m_s3:.2f}",
+                  f"{r.thrust_energy_N2s:.2f}",
                   f"{r.thrust_mean_N:.3f}", f"{100 * r.cbf_active_fraction:.0f} %")
     con = Console()
     con.print(t)
     for line in cmp_.findings():
-        con.print(f"paper's claim {line}")
+        con.print(escape(f"paper's claim {line}"))
     return EXIT_OK
 
 

@@ -5,7 +5,9 @@ energy cost". Figures, both on the true state of the simulated flight:
 
 * minimum clearance  min_t |s_z(t)| - gamma  [m] (negative: the collision radius was entered);
 * jerk: RMS and max of ||d a / dt|| [m/s^3], a the vehicle's true acceleration (4b) after each
-  control step's command, differentiated over the control period;
+  control step's command, differentiated over the control period, after the first
+  ``SETTLE_S`` = 2 s (the initial attitude transient is the same for both and would dominate:
+  RMS over the whole run is reported too);
 * thrust energy: integral of f^2 dt [N^2 s] (the paper's "energy" is unstated; f^2 is the usual
   effort measure) and the mean thrust [N].
 """
@@ -29,6 +31,10 @@ IDEAL_SENSORS: dict[str, Any] = {"sensors": {
     "flow_noise": 0.0}}
 
 
+#: jerk figures skip the first SETTLE_S seconds (common initial attitude transient) [s]
+SETTLE_S = 2.0
+
+
 @dataclass(frozen=True)
 class CompareRow:
     """One controller's figures on Sim C."""
@@ -37,6 +43,7 @@ class CompareRow:
     min_clearance_m: float
     jerk_rms_m_s3: float
     jerk_max_m_s3: float
+    jerk_rms_all_m_s3: float
     thrust_energy_N2s: float
     thrust_mean_N: float
     cbf_active_fraction: float
@@ -46,11 +53,16 @@ def figures(name: str, r: SimResult) -> CompareRow:
     """Sim C's figures of one run (see the module docstring)."""
     dt = np.diff(r.t_s)
     jerk = np.linalg.norm(np.diff(r.accel, axis=0), axis=1) / dt
+    late = r.t_s[1:] >= r.t_s[0] + SETTLE_S
+    if not np.any(late):
+        late = np.ones_like(jerk, dtype=bool)
     f = r.f_applied
     energy = float(np.sum(0.5 * (f[1:] ** 2 + f[:-1] ** 2) * dt))
     return CompareRow(name=name, min_clearance_m=float(np.min(r.clearance_true_m)),
-                      jerk_rms_m_s3=float(np.sqrt(np.mean(jerk**2))),
-                      jerk_max_m_s3=float(np.max(jerk)), thrust_energy_N2s=energy,
+                      jerk_rms_m_s3=float(np.sqrt(np.mean(jerk[late] ** 2))),
+                      jerk_max_m_s3=float(np.max(jerk[late])),
+                      jerk_rms_all_m_s3=float(np.sqrt(np.mean(jerk**2))),
+                      thrust_energy_N2s=energy,
                       thrust_mean_N=float(np.mean(f)),
                       cbf_active_fraction=float(np.mean(r.cbf_active)))
 
@@ -77,8 +89,9 @@ class Comparison:
         """The paper's qualitative claims checked on these runs, one line each."""
         out = []
         out.append(("holds" if self.cbf_smoother else "does NOT hold")
-                   + f": CBF smoother than APF (RMS jerk {self.cbf.jerk_rms_m_s3:.3g} vs "
-                   f"{self.apf.jerk_rms_m_s3:.3g} m/s^3)")
+                   + f": CBF smoother than APF (RMS jerk after {SETTLE_S:g} s "
+                   f"{self.cbf.jerk_rms_m_s3:.4g} vs {self.apf.jerk_rms_m_s3:.4g} m/s^3; peak "
+                   f"{self.cbf.jerk_max_m_s3:.3g} vs {self.apf.jerk_max_m_s3:.3g})")
         out.append(("holds" if self.cbf_no_more_energy else "does NOT hold")
                    + ": CBF uses no more thrust energy (int f^2 dt "
                    f"{self.cbf.thrust_energy_N2s:.5g} vs {self.apf.thrust_energy_N2s:.5g} N^2 s)")
