@@ -53,6 +53,7 @@ class RenderParams:
     floor_depth_m: float = 0.3  #: floor below the tag plane [m] (the target's height)
     floor_period_m: float = 8.0  #: the floor texture repeats every this many metres
     floor_seed: int = 0  #: which floor texture (the floor does not change between frames)
+    floor_half_res: bool = True  #: warp the floor at half resolution (4x cheaper; it is smooth)
     blur_sigma_px: float = 0.6  #: Gaussian optical blur std [px]; jittered by +-20 % per frame
     motion_blur_px: float = 0.0  #: max length of a linear motion blur [px] (random direction)
     exposure_gain: float = 0.15  #: gain drawn uniformly in [1 - g, 1 + g]
@@ -216,8 +217,18 @@ def render_tag_frame(
         origin = np.array([0.5 * s_f, 0.5 * s_f, z_floor])  # texel centres at integer coords
         Hf = Kc @ np.column_stack([R_C_W[:, 0] * s_f, R_C_W[:, 1] * s_f,
                                    R_C_W @ (origin - p_W_C)])
-        canvas = cv2.warpPerspective(floor, Hf, (Wc, Hc), flags=cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_WRAP)
+        if p.floor_half_res:
+            # the floor is smooth background: warp at half resolution and upsample (4x fewer
+            # warped pixels). Half-res pixel i is centred on full-res 2 i + 0.5.
+            S_inv = np.array([[0.5, 0.0, -0.25], [0.0, 0.5, -0.25], [0.0, 0.0, 1.0]])
+            wh, hh = (Wc + 1) // 2, (Hc + 1) // 2
+            half = cv2.warpPerspective(floor, S_inv @ Hf, (wh, hh), flags=cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_WRAP)
+            canvas = cv2.resize(half, None, fx=2.0, fy=2.0,
+                                interpolation=cv2.INTER_LINEAR)[:Hc, :Wc].copy()
+        else:
+            canvas = cv2.warpPerspective(floor, Hf, (Wc, Hc), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_WRAP)
     else:  # camera at or below the floor plane: nothing sensible to show
         canvas = np.full((Hc, Wc), int(p.plate_dn), np.uint8)
 
@@ -289,21 +300,26 @@ def render_tag_frame(
     gain = 1.0 + (rng.uniform(-p.exposure_gain, p.exposure_gain) if p.exposure_gain > 0 else 0.0)
     offset = rng.uniform(-p.exposure_offset_dn, p.exposure_offset_dn) \
         if p.exposure_offset_dn > 0 else 0.0
-    if p.read_noise_dn > 0 or p.shot_noise > 0 or gain != 1.0 or offset != 0.0:
+    if p.shot_noise <= 0 and (p.read_noise_dn > 0 or gain != 1.0 or offset != 0.0):
+        # fast path, all in 8 bits: out = sat(gain * img + (noise + 128) + offset - 128); the
+        # noise is drawn as uint8 around 128 (cv2.randn, ~4x faster than numpy's normal),
+        # seeded from rng so that a seed reproduces the frame
+        if p.read_noise_dn > 0:
+            noise = np.empty((H, W), np.uint8)
+            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+            cv2.randn(noise, 128.0, float(p.read_noise_dn))
+            img = cv2.addWeighted(img, gain, noise, 1.0, offset - 128.0)
+        else:
+            img = cv2.addWeighted(img, gain, img, 0.0, offset)
+    elif p.shot_noise > 0:
         f = img.astype(np.float32)
         f *= gain
         f += offset + 0.5  # + 0.5: round to nearest on the truncating cast below
-        if p.read_noise_dn > 0 or p.shot_noise > 0:
-            noise = np.empty((H, W), np.float32)
-            # cv2.randn is ~4x faster than numpy's normal for a frame; seed it from rng
-            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-            cv2.randn(noise, 0.0, 1.0)
-            if p.shot_noise > 0:
-                sig = np.sqrt(p.read_noise_dn**2 + p.shot_noise * np.maximum(f, 0.0))
-                noise *= sig
-            else:
-                noise *= p.read_noise_dn
-            f += noise
+        noise = np.empty((H, W), np.float32)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        cv2.randn(noise, 0.0, 1.0)
+        noise *= np.sqrt(p.read_noise_dn**2 + p.shot_noise * np.maximum(f, 0.0))
+        f += noise
         np.clip(f, 0.0, 255.0, out=f)
         img = f.astype(np.uint8)
 
