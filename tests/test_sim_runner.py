@@ -82,6 +82,9 @@ def test_log_has_every_role_and_truth(tmp_path: Path) -> None:
         imu = log.read("imu")
     assert len(frames) >= 10 and frames[0].gray.shape == (480, 640)
     assert res.counts["fixes"] >= 10  # the real pipeline found the tag in the loop
+    # eq. (6) fixes and the onboard Kalman estimate are close to the truth (cm level)
+    assert np.sqrt(np.mean(res.vision_errors_m**2)) < 0.03
+    assert np.sqrt(np.mean((res.s - res.s_true) ** 2)) < 0.03
     # truth: s = p - p_t at the truth stamps agrees with the runner's own record
     s_truth = tv.p - tt.p
     k = np.searchsorted(res.stamp_ns, tv.stamp_ns[5])

@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
         out: Path | None = typer.Option(None, "--out", "-o",  # noqa: B008
                                         help="Output log (.mcap/.bag file, or ros2 folder)."),
         fmt: str = typer.Option("mcap", "--format", "-f", help="bag | mcap | ros2."),
-        duration: float | None = typer.Option(None, "--duration", help="Flight time [s]."),
+        duration: float | None = typer.Option(None, "--duration", help="Flight time in seconds."),
         seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the "
                                         "scenario's); a seed reproduces a log exactly."),
         images: str = typer.Option("jpeg", "--images", help="raw | jpeg | png | none."),
@@ -36,7 +36,7 @@ def register(app: typer.Typer) -> None:
                                                   "scenario's)."),
         config: Path | None = typer.Option(None, "--config", "-c",  # noqa: B008
                                            help="quadlog config TOML applied on top of the "
-                                                "scenario's [config] (defaults < scenario < "
+                                                "scenario's config tables (defaults < scenario < "
                                                 "this file)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
         list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
