@@ -119,6 +119,22 @@ def test_writing_a_log_does_not_change_the_flight(tmp_path: Path) -> None:
     assert np.array_equal(a.f, b.f) and np.array_equal(a.tau, b.tau)
 
 
+def test_actuator_limits_log_the_applied_wrench(tmp_path: Path) -> None:
+    from quadlog.bagio import open_log
+    from quadlog.sim.runner import APPLIED_TOPIC
+
+    sc = _short("sim_b", actuators={"limits": True}, duration_s=0.05)
+    res, _ = simulate_to_log(sc, tmp_path / "w.mcap", images="none")
+    assert res.saturated.any()  # Table I's first torques exceed a 0.5 m quad's authority
+    with open_log(tmp_path / "w.mcap") as log:
+        msgs = list(log.iter_messages(APPLIED_TOPIC))
+    assert len(msgs) == len(res.f)
+    fz = np.array([m.wrench.force.z for _, m in msgs])
+    assert fz == pytest.approx(res.f_applied) and np.all(fz >= 0)
+    tx = np.array([m.wrench.torque.x for _, m in msgs])
+    assert tx == pytest.approx(res.tau_applied[:, 0])
+
+
 def test_deterministic_per_seed() -> None:
     sc = _short("sim_a")
     a = simulate(sc, seed=7)

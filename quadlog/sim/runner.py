@@ -51,6 +51,8 @@ from quadlog.sim.sensors import (
 
 #: topic of the effective config (std_msgs/String, TOML) written at the first stamp
 CONFIG_TOPIC = "/sim/config"
+#: with actuator limits on: the wrench the motors produced (geometry_msgs/WrenchStamped, FLU)
+APPLIED_TOPIC = "/sim/actuator/wrench"
 
 
 class SimulationError(QuadlogError):
@@ -317,6 +319,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             if mixer is not None:
                 f_app, tau_app, sat = mixer.limit(f_cmd, tau_cmd)
                 counts["saturated"] += int(sat)
+                if S is not None and hasattr(S, "generic"):
+                    # what the motors produced (truth), ENU/FLU like /controller/command
+                    S.generic(APPLIED_TOPIC, "geometry_msgs/msg/WrenchStamped", {
+                        "wrench": {"force": {"x": 0.0, "y": 0.0, "z": f_app},
+                                   "torque": {"x": tau_app[0], "y": -tau_app[1],
+                                              "z": -tau_app[2]}}},
+                        stamp_ns=stamp, frame_id="base_link")
             else:
                 f_app = f_cmd
                 tau_app = (float(tau_cmd[0]), float(tau_cmd[1]), float(tau_cmd[2]))
