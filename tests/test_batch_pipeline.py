@@ -149,3 +149,17 @@ def test_shipped_pipelines_parse():
         if p.exists():
             pipe = load_pipeline(p)
             assert pipe.simulate is not None and pipe.simulate.scenarios
+
+
+def test_scenario_digest_follows_extends(tmp_path):
+    """Editing the scenario a simulated log extends must re-simulate it: the chain is hashed."""
+    from quadlog.batch import _scenario_chain
+
+    (tmp_path / "base.toml").write_text('name = "base"\n')
+    (tmp_path / "mid.toml").write_text('extends = "base"\n')
+    (tmp_path / "leaf.toml").write_text('extends = "mid"\n')
+    chain = _scenario_chain(tmp_path / "leaf.toml")
+    assert [p.name for p in chain] == ["leaf.toml", "mid.toml", "base.toml"]
+    (tmp_path / "a.toml").write_text('extends = "b"\n')
+    (tmp_path / "b.toml").write_text('extends = "a"\n')
+    assert [p.name for p in _scenario_chain(tmp_path / "a.toml")] == ["a.toml", "b.toml"]

@@ -83,11 +83,12 @@ def _stem(p: Path) -> str:
 
 
 def _label(p: Path, base: Path) -> str:
-    """The log as shown in the index: relative to the pipeline folder when inside it."""
-    try:
-        return p.resolve().relative_to(base.resolve()).as_posix()
-    except ValueError:
-        return p.as_posix()
+    """The log as shown in the index: relative to the pipeline folder (portable between machines
+    and executors), unless that climbs more than two folders up."""
+    rel = Path(os.path.relpath(p.resolve(), base.resolve()))
+    if rel.parts[:3] == ("..", "..", ".."):
+        return p.resolve().as_posix()
+    return rel.as_posix()
 
 
 def _relpath(p: Path, start: Path) -> str:
@@ -171,14 +172,35 @@ def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str |
             cfg = get_scenario(path).config
             configs[os.path.normpath(str(out_path))] = (
                 cfg.with_overrides(extra, source=str(sim.config)) if extra else cfg)
-        digest = hashlib.sha256(Path(path).read_bytes()
-                                + (sim.config.read_bytes() if sim.config else b"")).hexdigest()
+        h = hashlib.sha256()
+        for f in [*_scenario_chain(Path(path)), *([sim.config] if sim.config else [])]:
+            h.update(f.read_bytes())
+        digest = h.hexdigest()
         tasks.append(SimulateTask(task_id=f"simulate/{Path(sc).stem}", scenario=str(path),
                                   out_path=str(out_path), args=tuple(args), force=force,
                                   scenario_digest=digest))
     results = run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
                         progress=progress, label="simulate")
     return results, configs
+
+
+def _scenario_chain(path: Path) -> list[Path]:
+    """A scenario file and the files it ``extends`` (the simulator's rule: a name beside the
+    file first, then the simulator's lookup), so that editing a base re-simulates its variants."""
+    from quadlog.config import read_toml
+    from quadlog.sim.scenario import resolve_scenario
+
+    chain = [path]
+    while len(chain) < 32:
+        ref = read_toml(chain[-1]).get("extends")
+        if not isinstance(ref, str) or not ref:
+            break
+        local = chain[-1].parent / f"{ref}.toml"
+        nxt = local if local.is_file() else resolve_scenario(ref)
+        if any(nxt.resolve() == c.resolve() for c in chain):
+            break  # a cycle: the simulator reports it
+        chain.append(nxt)
+    return chain
 
 
 def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = None,

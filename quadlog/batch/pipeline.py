@@ -172,7 +172,7 @@ def _str_list(v: Any, key: str, path: str) -> tuple[str, ...]:
 
 def _rel(base: Path, v: str) -> Path:
     p = Path(os.path.expanduser(v))
-    return p if p.is_absolute() else base / p
+    return Path(os.path.normpath(p if p.is_absolute() else base / p))
 
 
 def _state_sources(v: Any, key: str, path: str) -> tuple[str, ...]:
