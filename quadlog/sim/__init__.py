@@ -5,7 +5,7 @@
 and returns a :class:`SimResult`; ``simulate_to_log(...)`` also writes the log (LogWriter).
 """
 
-from quadlog.sim.runner import SimResult, SimulationError, simulate
+from quadlog.sim.runner import SimResult, SimulationError, simulate, simulate_to_log
 from quadlog.sim.scenario import (
     Scenario,
     get_scenario,
@@ -15,4 +15,4 @@ from quadlog.sim.scenario import (
 )
 
 __all__ = ["Scenario", "SimResult", "SimulationError", "get_scenario", "list_scenarios",
-           "load_scenario", "resolve_scenario", "simulate"]
+           "load_scenario", "resolve_scenario", "simulate", "simulate_to_log"]
