@@ -43,6 +43,8 @@ def test_config_file_overrides_the_scenario(tmp_path: Path) -> None:
 
     sc = _load("sim_b", cfg)
     assert sc.config.controller.gamma == 0.6 and sc.config.controller.cbf  # scenario kept
+    # kept through later scenario overrides (what compare does)
+    assert sc.with_overrides({"duration_s": 1.0}).config.controller.gamma == 0.6
     bad = tmp_path / "bad.toml"
     bad.write_text("[controller]\ngama = 0.6\n")
     assert run(["simulate", "sim_b", "--out", str(tmp_path / "x.mcap"), "--config", str(bad),

@@ -102,9 +102,9 @@ def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazil
 
     sc = get_scenario(scenario)
     if config is not None:
-        data = read_toml(config)
-        cfg = sc.config.with_overrides(data, source=str(config))
-        sc = sc.replace(config=cfg)
+        # merged into the scenario's own [config] overrides (the file wins), so that later
+        # scenario overrides (compare's CBF/APF switch) keep it
+        sc = sc.with_overrides({"config": read_toml(config)}, source=str(config))
     return sc
 
 
