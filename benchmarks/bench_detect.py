@@ -107,6 +107,20 @@ def main() -> None:
             (pool.detect_cpu_s - c_before) / (pool.frames_done - n_before) * n)
         pools_jpg.append(time_pool(pool, jpgs))
         pools_ref.append(time_pool(pool_ref, frames))
+    # block-interleaved: alternate 25-frame blocks of loop and pool so that load changes on a
+    # shared machine hit both sides alike (the pool pays a pipeline fill/drain per block)
+    blk_loop = blk_pool = 0.0
+    for _ in range(args.reps):
+        for i in range(0, n, 25):
+            blk = frames[i:i + 25]
+            t0 = time.perf_counter()
+            for f in blk:
+                base.detect(f)
+            blk_loop += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            for _r in pool.map(blk):
+                pass
+            blk_pool += time.perf_counter() - t0
     pool.close()
     pool_ref.close()
 
@@ -132,7 +146,8 @@ def main() -> None:
         print(f"{name:58s} {fps(t):8.1f} {1e3 * t / n:9.2f} {min(loops) / t:7.2f}x")
     paired = [a / b for a, b in zip(loops, pools, strict=True)]
     print(f"\nparallel speed-up (raw frames): best-of {min(loops) / min(pools):.2f}x, "
-          f"median of paired reps {statistics.median(paired):.2f}x (target >= 1.8x on 2 cores)")
+          f"median of paired reps {statistics.median(paired):.2f}x, "
+          f"block-interleaved {blk_loop / blk_pool:.2f}x (target >= 1.8x on 2 cores)")
     loop_cpu = 1e3 * min(CPU["loop"]) / n
     pool_cpu = 1e3 * min(CPU["pool"]) / n
     print(f"CPU per frame: loop {loop_cpu:.2f} ms, inside a pool worker {pool_cpu:.2f} ms; "
