@@ -128,3 +128,13 @@ def test_log_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for d, c in zip(data, truth, strict=True):
         assert np.abs(np.array(d["corners"]) - c).max() < 0.3
         assert "pose" in d and abs(d["pose"]["t_M_C"][2] - (1.0 + 0.3 * (d["id"] - 20))) < 0.02
+
+
+def test_real_bags(real_bags: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A real ROS1 bag with an rgb8 Image: runs, no tags; a bag without camera: exit 2."""
+    data = _json(capsys, ["detect", str(real_bags / "ros_numpy_images.bag"), "--json",
+                          "--workers", "1"])
+    assert data == []
+    assert run(["detect", str(real_bags / "robot_localization_test2.bag")]) == 2
+    err = capsys.readouterr().err
+    assert "robot_localization_test2.bag" in err and "image" in err

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
@@ -193,7 +194,12 @@ def register(app: typer.Typer) -> None:
             with open_log(p, topics=cfg.topics) as lg:
                 if not (lg.has("image") or lg.has("image_compressed")):
                     raise QuadlogError("the log has no camera image topic", path=p)
-                camera = lg.camera_model(cfg.camera)
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    camera = lg.camera_model(cfg.camera)
+                for w in caught:  # one plain line each (unless the log lists it below)
+                    if not any(str(w.message).endswith(x) for x in lg.warnings):
+                        print(f"quadlog: warning: {w.message}", file=sys.stderr)
                 pending: deque = deque()
 
                 def frames(lg: Any = lg, pending: deque = pending) -> Iterator[Any]:
