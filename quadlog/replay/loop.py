@@ -37,9 +37,19 @@ _R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
 CHUNK_ROWS = 2048
 
 
+_IN_COLS = (["stamp_ns", "t_s", "log_ns"] + [f"s_{a}" for a in "xyz"]
+            + [f"e_v_{a}" for a in "xyz"] + _R_NAMES + [f"Omega_{a}" for a in "xyz"]
+            + ["input_age_s", "vision_stale", "n_tags", "dt_s"])
+_CMD_COLS = ["f_log", "tau_log_x", "tau_log_y", "tau_log_z"]
+
+
 @dataclass
 class LoopOutput:
-    rows: list[dict[str, Any]] = field(default_factory=list)  # the newest, not yet packed
+    # the newest rows, not yet packed: inputs as flat lists (columns ``in_cols``), the
+    # StepOutput.as_row() dicts beside them
+    rows: list[list[Any]] = field(default_factory=list)
+    out_rows: list[dict[str, Any]] = field(default_factory=list)
+    in_cols: list[str] = field(default_factory=lambda: list(_IN_COLS))
     chunks: list[pd.DataFrame] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
     warnings: list[str] = field(default_factory=list)
@@ -51,8 +61,12 @@ class LoopOutput:
     def pack(self) -> None:
         """Move the buffered rows into a columnar chunk."""
         if self.rows:
-            self.chunks.append(pd.DataFrame.from_records(self.rows))
+            a = pd.DataFrame(self.rows, columns=self.in_cols)
+            b = pd.DataFrame.from_records(self.out_rows)
+            cmd = [c for c in _CMD_COLS if c in a]
+            self.chunks.append(pd.concat([a.drop(columns=cmd), b, a[cmd]], axis=1))
             self.rows = []
+            self.out_rows = []
 
     @property
     def n_rows(self) -> int:
@@ -66,12 +80,6 @@ class LoopOutput:
         if len(self.chunks) == 1:
             return self.chunks[0]
         return pd.concat(self.chunks, ignore_index=True)
-
-
-def _vec(row: dict[str, Any], name: str, v: np.ndarray) -> None:
-    row[f"{name}_x"] = float(v[0])
-    row[f"{name}_y"] = float(v[1])
-    row[f"{name}_z"] = float(v[2])
 
 
 def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_omega: np.ndarray,
@@ -95,6 +103,8 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     U_applied, applied to the stack's state after each step (z is linear in U).
     """
     out = LoopOutput(n_grid=int(grid_ns.size))
+    if f_log is not None:
+        out.in_cols = list(_IN_COLS) + _CMD_COLS
     n = int(grid_ns.size)
     if n == 0:
         return out
@@ -126,8 +136,12 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 continue
             R = imu_R[i]
             Om = imu_omega[i]
-            if not (np.all(np.isfinite(st.s)) and np.all(np.isfinite(st.e_v))
-                    and np.all(np.isfinite(R)) and np.all(np.isfinite(Om))):
+            s_l = st.s.tolist()
+            ev_l = st.e_v.tolist()
+            R_l = R.ravel().tolist()
+            Om_l = Om.tolist()
+            # one finiteness test on the sum (NaN/inf anywhere makes it non-finite)
+            if not math.isfinite(sum(s_l) + sum(ev_l) + sum(R_l) + sum(Om_l)):
                 out.skipped["nan_steps"] += 1
                 continue
             if out.t0_ns is None:
@@ -136,7 +150,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
             if need_reset:
                 stack.reset(st.s, st.e_v, R, t=t_s)
                 need_reset = False
-            so = stack.step(t_s, dt_use, st.s, st.e_v, R, Om)
+            so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l)
             if observer_drive is not None and f_log is not None and math.isfinite(f_log[k]):
                 m, alpha = observer_drive
                 U_app = -(float(f_log[k]) / m) * R[:, 2]
@@ -144,24 +158,14 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 z = np.array(state.z, dtype=float) + alpha * dt_use * (np.asarray(so.U_c) - U_app)
                 z.setflags(write=False)
                 stack.set_state(dataclasses.replace(state, z=z))
-            row: dict[str, Any] = {"stamp_ns": t_ns, "t_s": t_s,
-                                   "log_ns": int(grid_log_ns[k]) if grid_log_ns is not None
-                                   else t_ns}
-            _vec(row, "s", st.s)
-            _vec(row, "e_v", st.e_v)
-            Rf = R.reshape(9)
-            for j, name in enumerate(_R_NAMES):
-                row[name] = float(Rf[j])
-            _vec(row, "Omega", Om)
-            row["input_age_s"] = float(st.age_s)
-            row["vision_stale"] = bool(st.stale)
-            row["n_tags"] = int(st.n_tags)
-            row["dt_s"] = dt_use
-            row.update(so.as_row())
+            vals = [t_ns, t_s, int(grid_log_ns[k]) if grid_log_ns is not None else t_ns,
+                    *s_l, *ev_l, *R_l, *Om_l, float(st.age_s), bool(st.stale), int(st.n_tags),
+                    dt_use]
             if f_log is not None:
-                row["f_log"] = float(f_log[k])
-                _vec(row, "tau_log", tau_log[k])
-            out.rows.append(row)
+                vals.append(float(f_log[k]))
+                vals.extend(tau_log[k].tolist())
+            out.rows.append(vals)
+            out.out_rows.append(so.as_row())
             if len(out.rows) >= CHUNK_ROWS:
                 out.pack()
             if jump:
