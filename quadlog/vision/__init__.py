@@ -11,7 +11,7 @@ from typing import Any
 
 _EXPORTS = {
     "Detection": "detect", "Detector": "detect", "PupilDetector": "detect",
-    "OpenCVDetector": "detect", "make_detector": "detect",
+    "OpenCVDetector": "detect", "make_detector": "detect", "refine_corners": "detect",
     "TagPose": "pose", "estimate_pose": "pose", "estimate_poses": "pose",
     "undistort_corners": "pose",
     "relative_position": "relative", "attitude_at": "relative", "attitude_gap_s": "relative",
