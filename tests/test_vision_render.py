@@ -118,3 +118,20 @@ def test_distorted_corners_follow_the_camera_model() -> None:
     inside = np.round(c + 3 * u).astype(int)
     outside = np.round(c - 3 * u).astype(int)
     assert fr.gray[inside[1], inside[0]] < 80 < fr.gray[outside[1], outside[0]]
+
+
+def test_above_the_horizon_is_sky_not_mirrored_floor() -> None:
+    p = RenderParams.clean()
+    R = exp_so3(np.array([1.2, 0.0, 0.0]))  # pitched 69 deg: the horizon is in view
+    fr = render_tag_frame(CAM, R, np.array([0.0, 0.0, -1.5]), flat_tag_pose([0, 0, 0]), 0, 0.2,
+                          np.random.default_rng(0), p)
+    # rays through row v go down iff r3 . K^-1 [u, v, 1] > 0; find the first such row
+    line = R[2] @ np.linalg.inv(CAM.K)
+    v_h = -(line[0] * 319.5 + line[2]) / line[1]
+    assert 2 < v_h < 470
+    assert np.all(fr.gray[: int(v_h) - 2] == round(p.sky_dn))
+    assert fr.gray[int(v_h) + 30:].std() > 5  # floor texture below
+    # a level camera sees no sky at all
+    lv = render_tag_frame(CAM, np.eye(3), np.array([0.0, 0.0, -1.5]), flat_tag_pose([0, 0, 0]),
+                          0, 0.2, np.random.default_rng(0), p)
+    assert not np.any(np.all(lv.gray == round(p.sky_dn), axis=1))

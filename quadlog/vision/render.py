@@ -23,9 +23,9 @@ Frames: ``R_W_C`` maps camera optical-frame vectors to the world (paper frames, 
 ``p_W_C`` is the optical centre in the world; the tag pose is ``(R_W_M, p_W_M)`` in the tag frame
 of :mod:`quadlog.vision.tags` (z into the tag; face up on a level target that is world +z).
 
-Limits (documented, not hidden): the floor is one infinite plane, so at tilts where the horizon
-enters the image (more than about 55 degrees for the default lens) the sky shows floor texture;
-a plate crossing the camera's z = 0 plane (within ``near_m``) is not drawn.
+Limits (documented, not hidden): the floor is one infinite plane; at tilts where the horizon
+enters the image (more than about 55 degrees for the default lens) the part above it is a flat
+``sky_dn`` grey. A plate crossing the camera's z = 0 plane (within ``near_m``) is not drawn.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ class RenderParams:
     floor_period_m: float = 8.0  #: the floor texture repeats every this many metres
     floor_seed: int = 0  #: which floor texture (the floor does not change between frames)
     floor_half_res: bool = True  #: warp the floor at half resolution (4x cheaper; it is smooth)
+    sky_dn: float = 200.0  #: grey of whatever is above the horizon (large tilts only)
     blur_sigma_px: float = 0.6  #: Gaussian optical blur std [px]; jittered by +-20 % per frame
     motion_blur_px: float = 0.0  #: max length of a linear motion blur [px] (random direction)
     exposure_gain: float = 0.15  #: gain drawn uniformly in [1 - g, 1 + g]
@@ -148,6 +149,29 @@ def _distortion_maps(K_bytes: bytes, D_bytes: bytes, width: int, height: int
     return map_x, map_y, pad_x, pad_y
 
 
+def _paint_above_horizon(canvas: np.ndarray, line: np.ndarray, value: int) -> None:
+    """Fill the part of the image where ``line @ [u, v, 1] <= eps`` (rays not going down)."""
+    h, w = canvas.shape
+    nrm = float(np.linalg.norm(line[:2])) + 1e-300
+    eps = 1e-3 * nrm * max(w, h)  # a hair below the horizon: grazing rays hit the floor far away
+    rect = [(-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)]
+    val = [float(line @ [x, y, 1.0]) - eps for x, y in rect]
+    if min(val) > 0:
+        return
+    poly = []  # Sutherland-Hodgman: keep the part with val <= 0
+    for i in range(4):
+        (x0, y0), (x1, y1) = rect[i], rect[(i + 1) % 4]
+        v0, v1 = val[i], val[(i + 1) % 4]
+        if v0 <= 0:
+            poly.append((x0, y0))
+        if (v0 <= 0) != (v1 <= 0):
+            a = v0 / (v0 - v1)
+            poly.append((x0 + a * (x1 - x0), y0 + a * (y1 - y0)))
+    if len(poly) >= 3:
+        pts = np.round((np.array(poly) + 0.5) * 16).astype(np.int32)
+        cv2.fillConvexPoly(canvas, pts, int(value), lineType=cv2.LINE_AA, shift=4)
+
+
 def _motion_kernel(length: float, angle: float) -> np.ndarray:
     k = int(np.ceil(length)) | 1
     ker = np.zeros((k, k), np.float32)
@@ -229,6 +253,9 @@ def render_tag_frame(
         else:
             canvas = cv2.warpPerspective(floor, Hf, (Wc, Hc), flags=cv2.INTER_LINEAR,
                                          borderMode=cv2.BORDER_WRAP)
+        # pixels whose ray does not go down hit no floor (above the horizon): the homography
+        # would show the floor mirrored there, so paint them as a bright, flat "sky"
+        _paint_above_horizon(canvas, R_W_C[2] @ np.linalg.inv(Kc), int(p.sky_dn))
     else:  # camera at or below the floor plane: nothing sensible to show
         canvas = np.full((Hc, Wc), int(p.plate_dn), np.uint8)
 
