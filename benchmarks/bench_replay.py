@@ -122,12 +122,12 @@ def main() -> None:
         walls[src] = r["wall_s"]
         print(f"{src:<12}{r['n_steps']:>8}{r['wall_s']:>10.2f}{a.duration / r['wall_s']:>13.1f}",
               flush=True)
-    # the floor and the vision replay alternately, twice, best of each: the machine is shared
+    # the floor and the vision replay alternately, three times, best of each: the machine is shared
     floors, visions = [], [walls["vision"]] if "vision" in walls else []
-    for rep in range(2):
+    for rep in range(3):
         d = _run_child("detect", str(log), str(a.duration))
         floors.append(d["detect_s"])
-        if "vision" in walls and rep == 0:
+        if "vision" in walls and rep < 2:
             visions.append(_run_child("replay", str(log), "vision", str(a.duration))["wall_s"])
     print(f"\ndetection floor: {d['frames']} frames, decode only {d['decode_s']:.2f} s, "
           f"DetectPool ({d['workers']} workers, frames as the replay feeds them) "

@@ -270,8 +270,9 @@ class DetectionPipeline:
     """
 
     def __init__(self, frames: Iterator[Any], vision_cfg: Any, camera: Any,
-                 workers: int = 0) -> None:
+                 workers: int = 0, window: int = 16) -> None:
         self.frames = frames
+        self.window = window
         self.vision_cfg = vision_cfg
         self.camera = camera
         self.workers = workers
@@ -292,7 +293,10 @@ class DetectionPipeline:
                 stamps.append(int(fr.stamp_ns))
                 yield fr.gray
 
-        self._pool = DetectPool(self.vision_cfg, self.workers)
+        # a deep window: the pool's helper threads share the GIL with the control loop, so
+        # frames reach the workers in bursts; queued frames keep the workers busy meanwhile
+        # (JPEG bytes are small; raw frames take one shared-memory slot each)
+        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window)
         try:
             try:
                 for dets in self._pool.map(grays()):
