@@ -15,6 +15,12 @@ camera, mild noise), then measures on the SAME frames, in the same run:
 The machine may be shared, so baseline and pool runs are interleaved ``--reps`` times and both
 the best-of ratio and the median of the paired ratios are printed. Pool start-up (workers
 importing cv2 and building detectors) is reported separately; it is paid once per replay.
+
+On Linux with ``sched_autogroup_enabled = 1`` every process of one login session shares one
+scheduler share: while other sessions keep the cores busy, the pool's workers together get no
+more CPU than the single loop, and the measured ratio collapses towards 1 whatever the pool
+does. The script prints the cores each side actually used and the CPU-time bound (workers x
+loop CPU/frame / worker CPU/frame), which is what the ratio becomes on a quiet machine.
 """
 
 from __future__ import annotations
@@ -69,6 +75,14 @@ def time_pool(pool, frames) -> float:
     dt = time.perf_counter() - t0
     assert n > 0
     return dt
+
+
+def _autogroup() -> str:
+    try:
+        with open("/proc/sys/kernel/sched_autogroup_enabled") as fh:
+            return fh.read().strip()
+    except OSError:
+        return "n/a"
 
 
 def main() -> None:
@@ -152,8 +166,14 @@ def main() -> None:
     pool_cpu = 1e3 * min(CPU["pool"]) / n
     print(f"CPU per frame: loop {loop_cpu:.2f} ms, inside a pool worker {pool_cpu:.2f} ms; "
           f"CPU-bound bound on an idle machine: {workers * loop_cpu / pool_cpu:.2f}x")
-    print(f"CPU share this run: loop got {min(CPU['loop']) / min(loops):.2f} of a core "
-          f"(1.00 on an idle machine); a ratio < 1.8x with a share < 1 means other load")
+    loop_cores = statistics.median(c / w for c, w in zip(CPU["loop"], loops, strict=True))
+    pool_cores = statistics.median(c / w for c, w in zip(CPU["pool"], pools, strict=True))
+    print(f"cores used: loop {loop_cores:.2f} (1.00 idle), pool {pool_cores:.2f} "
+          f"({workers:.2f} idle); speed-up per core used "
+          f"{(min(loops) / min(pools)) * loop_cores / max(pool_cores, 1e-9):.2f}x")
+    print(f"sched_autogroup_enabled = {_autogroup()}: with 1, all processes of this session "
+          "share one CPU share, so under load from other sessions the pool cannot get more "
+          "CPU than the single loop did; rerun on a quiet machine for the real ratio")
     print(f"pupil decimate 1 -> 2: {min(loops) / dec2:.2f}x faster single-process")
     print(f"pool start-up: {startup:.2f} s (once per pool)")
     print(f"render: median {1e3 * statistics.median(rt):.2f} ms/frame, "
