@@ -138,3 +138,23 @@ def test_real_bags(real_bags: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["detect", str(real_bags / "robot_localization_test2.bag")]) == 2
     err = capsys.readouterr().err
     assert "robot_localization_test2.bag" in err and "image" in err
+
+
+def test_many_images_in_the_pool(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """>= 8 image files in a row go through the process pool (workers decode the bytes):
+    same answers, same order; a damaged one is still one line and exit 2."""
+    files = []
+    for i in range(9):
+        f = tmp_path / f"im{i}.jpg" if i % 2 else tmp_path / f"im{i}.png"
+        cv2.imwrite(str(f), _frame(30 + i, 1.1, i)[0])
+        files.append(str(f))
+    data = _json(capsys, ["detect", *files, "--json", "--workers", "2"])
+    assert [d["id"] for d in data] == list(range(30, 39))
+    assert [d["image"] for d in data] == [Path(f).name for f in files]
+    one = _json(capsys, ["detect", files[3], "--json"])  # serial path, same corners
+    assert np.allclose(one[0]["corners"], data[3]["corners"], atol=1e-9)
+    bad = tmp_path / "im_bad.png"
+    bad.write_bytes(b"\x89PNG garbage")
+    assert run(["detect", *files, str(bad), "--json", "--workers", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "im_bad.png" in err[0]

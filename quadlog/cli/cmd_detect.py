@@ -2,7 +2,9 @@
 [--refine-edges/--no-refine-edges]`: AprilTag detection on image files or a log's camera topic.
 
 Inputs: image files (png, jpg, bmp, tif, pgm, ...), folders of images, or logs (.mcap, ROS1
-.bag, rosbag2 folder/.db3), whose image topic is decoded lazily and detected in parallel.
+.bag, rosbag2 folder/.db3), whose image topic is decoded lazily and detected in parallel. Eight
+or more image files in a row (without --draw) are detected in the process pool too, the workers
+decoding the files' bytes.
 
 ``--json`` prints ONE JSON array on stdout, one object per detected tag::
 
@@ -88,6 +90,37 @@ def _draw(gray: Any, dets: list, poses: list, camera: Any, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), img):
         raise QuadlogError("cannot write annotated frame", path=out)
+
+
+#: this many image files in a row (and no --draw) are detected in the process pool
+PARALLEL_IMAGES = 8
+
+
+def _images_parallel(paths: list[Path], vision: Any, workers: int, camera: Any,
+                     emit: Any) -> None:
+    """Detect many image files in the pool: the parent reads the file bytes, the workers decode
+    them (the parent never holds decoded frames)."""
+    from quadlog.vision.parallel import DetectPool
+
+    def blobs() -> Iterator[bytes]:
+        for q in paths:
+            try:
+                data = q.read_bytes()
+            except OSError as err:
+                raise QuadlogError(f"cannot read image: {err.strerror or err}", path=q) from None
+            if not data:
+                raise QuadlogError("cannot read image (empty file)", path=q)
+            yield data
+
+    with DetectPool(vision, workers, camera=camera) as pool:
+        results = pool.map(blobs())
+        for q in paths:
+            try:
+                dets = next(results)
+            except ValueError:
+                raise QuadlogError("cannot read image (empty, damaged or not an image "
+                                   "format)", path=q) from None
+            emit(q.name, None, dets, camera, None, f"{q.stem}_det.png")
 
 
 def _record(image: Any, det: Any, pose: Any, stamp_ns: int | None) -> dict:
@@ -181,13 +214,26 @@ def register(app: typer.Typer) -> None:
 
         cfg_camera = CameraModel.from_config(cfg.camera) if config is not None else None
         image_det = None
-        for p, k in jobs:
+        done: set[int] = set()
+        for j, (p, k) in enumerate(jobs):
+            if j in done:
+                continue
             if k == "image":
+                run_ = [j]  # this and the following image files
+                while run_[-1] + 1 < len(jobs) and jobs[run_[-1] + 1][1] == "image":
+                    run_.append(run_[-1] + 1)
+                done.update(run_)
+                if len(run_) >= PARALLEL_IMAGES and draw is None and workers != 1:
+                    _images_parallel([jobs[i][0] for i in run_], vision, workers, cfg_camera,
+                                     emit)
+                    continue
                 if image_det is None:
                     image_det = make_detector(vision, camera=cfg_camera)
-                gray = _read_image(p)
-                emit(p.name, gray, image_det.detect(gray), cfg_camera, None,
-                     f"{p.stem}_det.png")
+                for i in run_:
+                    q = jobs[i][0]
+                    gray = _read_image(q)
+                    emit(q.name, gray, image_det.detect(gray), cfg_camera, None,
+                         f"{q.stem}_det.png")
                 continue
             from quadlog.bagio.reader import open_log
 
