@@ -62,3 +62,16 @@ def test_bad_inputs_exit_2(tmp_path, capsys):
     assert run(["replay", str(junk), "--quiet", "--out", str(tmp_path / "z")]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
+
+
+def test_quadlog_simulate_then_replay_logged_matches(tmp_path):
+    """The README's round trip through the two commands: exact in logged mode."""
+    log = tmp_path / "sim.mcap"
+    assert run(["simulate", "landing", "--out", str(log), "--duration", "1", "--images", "none",
+                "--estimator", "noisy_truth", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert run(["replay", str(log), "-s", "logged", "--out", str(out), "--no-report",
+                "--no-overlay", "--quiet"]) == 0
+    d = json.loads((out / "summary.json").read_text())
+    assert d["commands"]["thrust"]["rel_rmse"] <= 1e-9
+    assert max(d["commands"]["torque"]["rel_rmse"]) <= 1e-9
