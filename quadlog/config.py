@@ -171,6 +171,8 @@ class KalmanConfig:
     fuse_velocity: bool = _f(True, doc="fuse /vision/relative_velocity when present")
     stale_after_s: float = _f(0.25, **POS, doc="flag the estimate stale after this long without a fix [s]")
     init_velocity_std: float = _f(1.0, **POS, doc="initial e_v std [m/s]")
+    imu_aided: bool = _f(False, doc="predict with the IMU's acceleration R a_imu + g e3 as a "
+                         "known input (extension of Remark 1; false = the paper's filter)")
 
 
 @dataclass(frozen=True)

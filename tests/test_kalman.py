@@ -165,3 +165,53 @@ def test_estimation_does_not_import_cv2() -> None:
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_imu_aided_predict_matches_independent_computation() -> None:
+    """x_{k,k-1} = Phi x + [u T^2/2; u T] with the covariance of Remark 1 unchanged."""
+    cfg = KalmanConfig(accel_noise=1.5, position_noise=0.02, init_velocity_std=0.4)
+    kf = RelativeKalman(cfg)
+    P0 = np.diag([0.02**2] * 3 + [0.4**2] * 3)
+    ref = NumpyRemark1(np.zeros((6, 1)), P0, 1.5, 0.02)
+    rng = np.random.default_rng(3)
+    z0 = np.array([0.3, -0.2, -1.0])
+    kf.update_position(z0, 0.0)
+    ref.x[:3, 0] = z0
+    t = 0.0
+    for k in range(40):
+        Ts = 0.002 + 0.001 * (k % 3)
+        u = rng.normal(0.0, 2.0, 3)
+        kf.predict(Ts, accel=u)
+        ref.predict(Ts)
+        ref.x[:3, 0] += 0.5 * Ts * Ts * u
+        ref.x[3:, 0] += Ts * u
+        t += Ts
+        if k % 5 == 4:
+            Z = z0 + rng.normal(0.0, 0.02, 3)
+            kf.update_position(Z, t)
+            ref.update(Z.reshape(3, 1), H, 0.02**2 * np.eye(3))
+        s, e_v = kf.x
+        np.testing.assert_allclose(np.concatenate([s, e_v]), ref.x[:, 0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(kf.P, ref.P, rtol=1e-12, atol=1e-15)
+
+
+def test_imu_aided_constant_acceleration_is_exact() -> None:
+    """With a known constant relative acceleration and no noise the prediction is the exact
+    kinematics s(t) = s0 + v0 t + a t^2/2 (Remark 1 alone would lag by a t^2/2)."""
+    kf = RelativeKalman(KalmanConfig())
+    s0, a = np.array([1.0, 0.0, -2.0]), np.array([0.5, -1.0, 2.0])
+    kf.update_position(s0, 0.0)
+    kf.predict_to(0.0)
+    for k in range(1, 101):
+        kf.predict_to(k * 0.01, accel=a)
+    s, e_v = kf.x
+    np.testing.assert_allclose(s, s0 + 0.5 * a * 1.0**2, atol=1e-12)
+    np.testing.assert_allclose(e_v, a * 1.0, atol=1e-12)
+    # without the input: constant velocity (zero) -> s stays at s0
+    kf2 = RelativeKalman(KalmanConfig())
+    kf2.update_position(s0, 0.0)
+    kf2.predict_to(1.0)
+    np.testing.assert_allclose(kf2.x[0], s0, atol=1e-15)
+    with pytest.raises(ValueError):
+        kf.predict(0.01, accel=np.array([np.nan, 0.0, 0.0]))
+    assert KalmanConfig().imu_aided is False  # the paper's filter by default

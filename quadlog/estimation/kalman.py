@@ -29,6 +29,15 @@ Choices the paper leaves open (documented here, tested in tests/test_kalman.py):
   ``H_v = [0 I]`` and ``velocity_noise^2 I``.
 * Measurements are applied at the filter's current time (no retrodiction); the caller predicts to
   a measurement's time before updating (:meth:`RelativeKalman.predict_to`).
+
+Extension of Remark 1 (``[kalman] imu_aided``, default off = the paper's filter): IMU-aided
+prediction. The vehicle's acceleration ``u = R a_imu + g e3`` (world, m/s^2, from the IMU's
+specific force) is a known input, so ``e_v' = u - a_t`` with the target's acceleration ``a_t``
+still unknown (white, as in Remark 1). The prediction becomes
+
+    X_{k,k-1} = Phi X_{k-1,k-1} + B u,    B = [[T_s^2/2 I], [T_s I]]
+
+(s += e_v T_s + u T_s^2/2, e_v += u T_s); the covariance propagation is unchanged.
 """
 
 from __future__ import annotations
@@ -111,25 +120,40 @@ class RelativeKalman:
         return self.age(t) > self.cfg.stale_after_s
 
     # -- prediction ------------------------------------------------------------------------
-    def predict(self, dt: float) -> None:
-        """Propagate by ``dt`` [s] with Phi(dt) and Gamma Q Gamma^T (Remark 1, first two lines)."""
+    def predict(self, dt: float, accel: np.ndarray | None = None) -> None:
+        """Propagate by ``dt`` [s] with Phi(dt) and Gamma Q Gamma^T (Remark 1, first two lines).
+
+        ``accel`` (3,) [m/s^2, world]: the vehicle's known acceleration over the interval
+        (IMU-aided extension, module docstring): ``s += accel dt^2/2``, ``e_v += accel dt``
+        after Phi. ``None`` = Remark 1 as printed."""
         dt = float(dt)
         if not math.isfinite(dt) or dt < 0:
             raise ValueError(f"predict: dt must be finite and >= 0, got {dt}")
+        u = None
+        if accel is not None:
+            u = np.asarray(accel, dtype=float).reshape(3)
+            if not np.all(np.isfinite(u)):
+                raise ValueError(f"predict: accel must be finite, got {u}")
         if self.t is not None:
             self.t += dt
         if not (self.has_position or self.has_velocity) or dt == 0.0:
             return
         self.kf.predict(F=phi(dt), Q=process_noise(dt, self.cfg.accel_noise))
+        if u is not None:
+            x = self.kf.x
+            x[0:3, 0] += (0.5 * dt * dt) * u
+            x[3:6, 0] += dt * u
+            self.kf.x_prior = x.copy()
         self.n_predicts += 1
 
-    def predict_to(self, t: float) -> None:
-        """Predict from the filter's time to ``t`` [s] (no-op when ``t`` is not later)."""
+    def predict_to(self, t: float, accel: np.ndarray | None = None) -> None:
+        """Predict from the filter's time to ``t`` [s] (no-op when ``t`` is not later);
+        ``accel`` as in :meth:`predict`."""
         if self.t is None:
             self.t = float(t)
             return
         if t > self.t:
-            self.predict(t - self.t)
+            self.predict(t - self.t, accel)
 
     # -- updates ---------------------------------------------------------------------------
     def update_position(self, s: np.ndarray, t: float | None = None,
