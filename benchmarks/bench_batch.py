@@ -4,7 +4,8 @@ LocalCluster with 2 workers (issue 7 "Speed").
     python benchmarks/bench_batch.py [--logs 8] [--duration 20] [--state-source logged]
 
 Targets: >= 1.8x from 1 to 2 local workers; the Dask path within 15 % of local processes.
-Every configuration replays the same simulated logs with --force (no cache hits). Local timings
+Every configuration replays the same simulated logs with --force (no cache hits); the best of
+--repeat interleaved rounds is reported. Local timings
 include starting the process pool (what `quadlog batch` pays); the Dask cluster is started
 before the clock (the use case is an existing cluster) and warmed with one untimed task so that
 its workers have imported quadlog, as a long-lived cluster's would have.
@@ -43,6 +44,9 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0, help="flight length [s]")
     ap.add_argument("--scenario", default="sim_b")
     ap.add_argument("--state-source", default="logged")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="rounds; the best (shortest) wall time of each executor is reported, "
+                         "rounds interleave the executors so that load changes hit all alike")
     ap.add_argument("--workdir", type=Path, default=None,
                     help="keep logs here between runs (default: a temporary folder)")
     ap.add_argument("--existing", nargs="+", default=None, metavar="LOG",
@@ -75,25 +79,30 @@ def main() -> None:
         return adhoc_pipeline([str(p) for p in logs], config=flown, out_dir=work / out,
                               state_sources=[args.state_source])
 
-    rows = []
+    best: dict[tuple[str, int], float] = {}
 
     def timed(label: str, n_workers: int, **kw) -> None:
         t = time.perf_counter()
-        res = run_batch(pipe(f"out_{label.replace(' ', '_')}"), force=True, **kw)
+        res = run_batch(pipe(f"out_{label.replace(' ', '_')}_{n_workers}"), force=True, **kw)
         wall = time.perf_counter() - t
         if res.n_failed:
             sys.exit(f"{label}: {res.n_failed} runs failed: "
                      + "; ".join(r.reason or "" for r in res.results if r.status != "ok"))
-        rows.append((label, n_workers, len(logs), wall, 60.0 * len(logs) / wall))
+        key = (label, n_workers)
+        best[key] = min(best.get(key, float("inf")), wall)
+        print(f"  round: {label} x{n_workers}: {wall:.2f} s", flush=True)
 
-    timed("local", 1, workers=1)
-    timed("local", 2, workers=2)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       protocol="tcp", dashboard_address=None) as cluster:
         run_batch(adhoc_pipeline([str(logs[0])], config=flown, out_dir=work / "warm",
                                  state_sources=[args.state_source]),
                   scheduler=cluster.scheduler_address, force=True)
-        timed("dask LocalCluster", 2, scheduler=cluster.scheduler_address)
+        for _ in range(max(1, args.repeat)):
+            timed("local", 1, workers=1)
+            timed("local", 2, workers=2)
+            timed("dask LocalCluster", 2, scheduler=cluster.scheduler_address)
+    rows = [(label, w, len(logs), wall, 60.0 * len(logs) / wall)
+            for (label, w), wall in best.items()]
 
     base = rows[0][4]
     local2 = rows[1][4]

@@ -31,7 +31,14 @@ from quadlog.batch import cache
 from quadlog.config import Config
 from quadlog.errors import QuadlogError, UsageError
 
-MP_CONTEXT = os.environ.get("QUADLOG_MP_CONTEXT", "spawn")
+#: start method of local workers. forkserver (POSIX): one clean single-threaded server process
+#: imports the replay stack once (PRELOAD) and forks each worker from it, so a worker starts in
+#: milliseconds instead of re-importing numpy/pandas/pyarrow; spawn elsewhere. Both are safe
+#: with threads in the parent (plain fork is not).
+MP_CONTEXT = os.environ.get(
+    "QUADLOG_MP_CONTEXT",
+    "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
+PRELOAD = ("quadlog.batch.executor", "quadlog.replay", "quadlog.report", "quadlog.bagio")
 #: how long to wait for a Dask scheduler before giving up [s]
 DASK_CONNECT_TIMEOUT_S = 10.0
 
@@ -318,6 +325,9 @@ def _worker_env() -> Iterator[None]:
 def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
                bar: _Progress) -> dict[str, TaskResult]:
     ctx = multiprocessing.get_context(MP_CONTEXT)
+    if MP_CONTEXT == "forkserver":
+        # a module that fails to import here is simply imported (and reported) in the task
+        ctx.set_forkserver_preload(list(PRELOAD))
     results: dict[str, TaskResult] = {}
     orphans: list[Any] = []
     with _worker_env():
