@@ -5,8 +5,9 @@ that turns it into a result and never raises for a bad log: every failure become
 one-line reason. The executor adds the failures a task cannot report itself (a worker process that
 crashed, a Dask worker that was lost), so one log never stops the others.
 
-Local processes use ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` context (safe
-with threads and C extensions, the same on every OS); one process per core by default. With a
+Local processes use ``concurrent.futures.ProcessPoolExecutor`` with the ``forkserver`` context
+(``spawn`` where it does not exist; both safe with threads and C extensions in the parent); one
+process per core by default. With a
 scheduler address (``tcp://host:8786``) the same task function runs on a Dask cluster through
 ``dask.distributed.Client`` (imported only then).
 """
@@ -322,12 +323,27 @@ def _worker_env() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
+def _importable(names: Sequence[str]) -> list[str]:
+    """The modules that import cleanly here. The forkserver only survives ImportError in its
+    preload; anything else (a broken module) must surface in the task, with its reason, instead
+    of killing the server and with it every worker."""
+    import importlib
+
+    ok = []
+    for n in names:
+        try:
+            importlib.import_module(n)
+        except Exception:  # noqa: BLE001 - reported by the task that needs it
+            continue
+        ok.append(n)
+    return ok
+
+
 def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
                bar: _Progress) -> dict[str, TaskResult]:
     ctx = multiprocessing.get_context(MP_CONTEXT)
     if MP_CONTEXT == "forkserver":
-        # a module that fails to import here is simply imported (and reported) in the task
-        ctx.set_forkserver_preload(list(PRELOAD))
+        ctx.set_forkserver_preload(_importable(PRELOAD))
     results: dict[str, TaskResult] = {}
     orphans: list[Any] = []
     with _worker_env():
