@@ -87,10 +87,13 @@ def test_log_has_every_role_and_truth(tmp_path: Path) -> None:
     assert np.sqrt(np.mean((res.s - res.s_true) ** 2)) < 0.03
     # truth: s = p - p_t at the truth stamps agrees with the runner's own record
     s_truth = tv.p - tt.p
-    k = np.searchsorted(res.stamp_ns, tv.stamp_ns[5])
-    assert res.stamp_ns[k] == tv.stamp_ns[5]
-    assert s_truth[5] == pytest.approx(res.s_true[k], abs=1e-12)
-    assert eta.v[5] == pytest.approx(res.eta_f_true[k], abs=1e-12)
+    # (a truth sample after the controller started: with the camera's stamp jitter the first
+    # frame can be stamped before any IMU sample, so the first fix may come one frame later)
+    j = 10
+    k = np.searchsorted(res.stamp_ns, tv.stamp_ns[j])
+    assert res.stamp_ns[k] == tv.stamp_ns[j]
+    assert s_truth[j] == pytest.approx(res.s_true[k], abs=1e-12)
+    assert eta.v[j] == pytest.approx(res.eta_f_true[k], abs=1e-12)
     # the IMU measures specific force: about -(f/m) e3 in the body (z down), |a| ~ f/m
     assert np.median(imu.accel[:, 2]) < -5.0
 

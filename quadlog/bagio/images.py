@@ -61,3 +61,22 @@ def decode_image(msg: Any, compressed: bool) -> np.ndarray:
         return compressed_to_gray(msg.data, str(getattr(msg, "format", "")))
     return raw_to_gray(msg.data, str(msg.encoding), int(msg.height), int(msg.width),
                        int(msg.step), bool(msg.is_bigendian))
+
+
+def encode_gray(gray: np.ndarray, encoding: str, jpeg_quality: int = 90) -> bytes:
+    """Grey uint8 -> JPEG/PNG bytes with the parameters of
+    :meth:`quadlog.bagio.writer.LogWriter.image` (JPEG at ``jpeg_quality``, PNG at compression
+    3), so that a caller (the simulated camera driver) can see exactly the pixels the log
+    stores: ``compressed_to_gray(encode_gray(g, enc, q))``."""
+    import cv2
+
+    img = np.asarray(gray)
+    if encoding == "jpeg":
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+    elif encoding == "png":
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    else:
+        raise ValueError(f"unknown image encoding {encoding!r}; choose jpeg or png")
+    if not ok:
+        raise ValueError(f"cv2 could not encode a {img.shape} frame as {encoding}")
+    return buf.tobytes()

@@ -202,7 +202,9 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         observer_input: what drives the EEQ observer (13): "replayed" (the replayed U_c, as
             the stack does in closed loop), "logged" (the applied command from the logged
             thrust and IMU attitude), or "auto": "replayed" for the logged source (exact
-            reproduction) and for logs without commands, "logged" otherwise (see
+            reproduction), for logs without commands, and for simulated logs (/sim/config)
+            replayed on detections/vision (the shared onboard estimator reproduces the onboard
+            estimate, so the replayed U_c is the onboard one); "logged" otherwise (see
             :func:`quadlog.replay.loop.run_loop` for why an open-loop replay needs it).
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
 
@@ -280,7 +282,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                                 "the log has none", path=str(log_path))
 
     imu = log.read("imu", stamps=which)
-    imu_ns, imu_R, imu_w, ooo = src.sorted_stream(_stamps(imu, which), imu.R, imu.omega)
+    imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
+                                                            imu.omega, imu.accel)
     if imu_ns.size == 0:
         raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
     skipped["imu_out_of_order"] += ooo
@@ -318,7 +321,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         grid_log = grid
 
     # ---- the state source
-    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, grid, warnings)
+    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings)
     StackCls = stack_factory
     if StackCls is None:
         from quadlog.controllers.stack import ControllerStack as StackCls
@@ -327,14 +330,21 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     if observer_input not in ("auto", "replayed", "logged"):
         raise UsageError(f"observer_input must be auto, replayed or logged, got {observer_input!r}")
     obs_in = observer_input
+    onboard_repro = _reproduces_onboard(log, source_name)
     if obs_in == "auto":
-        obs_in = "replayed" if (source_name == "logged" or f_log is None) else "logged"
+        obs_in = "replayed" if (source_name == "logged" or f_log is None or onboard_repro) \
+            else "logged"
+        if f_log is not None and source_name != "logged":
+            why = ("the log carries the simulator's config (/sim/config): the replayed "
+                   f"{source_name} pipeline is the onboard one, so its U_c is the onboard U_c, "
+                   "which drove the simulated observer" if onboard_repro else
+                   "the replay's estimate is not the onboard one (no /sim/config in the log)")
+            warnings.append(f"observer_input auto -> {obs_in}: {why} (auto rule: 'replayed' "
+                            "for the logged source, logs without commands and simulated logs "
+                            "replayed on detections/vision; 'logged' otherwise; pass "
+                            "observer_input to choose)")
     if obs_in == "logged" and f_log is None:
         warnings.append("observer_input 'logged' needs logged commands: using the replayed U_c")
-        obs_in = "replayed"
-    if obs_in == "logged" and cfg.controller.scheme != "euler":
-        warnings.append("observer_input 'logged' is implemented for the euler scheme only: "
-                        "using the replayed U_c")
         obs_in = "replayed"
     if obs_in == "logged":
         warnings.append("the observer (13) is driven by the applied command U = -(f_log/m) R e3 "
@@ -389,6 +399,14 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     return result
 
 
+def _reproduces_onboard(log: Any, source_name: str) -> bool:
+    """True when the replay is expected to reproduce the onboard pipeline exactly: a simulated
+    log (it carries /sim/config, the config the onboard stack flew) replayed on detections or
+    vision, which run the simulator's own estimator (quadlog.estimation.onboard)."""
+    topics = getattr(log, "topics", None) or {}
+    return source_name in ("detections", "vision") and CONFIG_TOPIC in topics
+
+
 def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:
     if len(ws) <= keep:
         return ws
@@ -408,11 +426,9 @@ def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
 
 
 def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
-                 imu_R: np.ndarray, grid: np.ndarray, warnings: list[str]) -> Any:
+                 imu_R: np.ndarray, imu_acc: np.ndarray, grid: np.ndarray,
+                 warnings: list[str]) -> Any:
     stale = cfg.kalman.stale_after_s
-    R_C_B = np.array(cfg.camera.R_C_B, dtype=float)
-    t_C_B = np.array(cfg.camera.t_C_B, dtype=float)
-    base = int(grid[0]) if grid.size else int(imu_ns[0])
     if name == "logged":
         rs = log.read("relative_state", stamps=which)
         return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
@@ -422,29 +438,31 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
                                         MOCAP_DIFF_WINDOW_S)
         return src.ZohSource("mocap", ns, s, e_v, stale)
-    velocity = None
+    # detections / vision: the onboard estimator pipeline, the simulator's own code
+    from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
+
+    imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc)
+    flow = None
     if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
         rv = log.read("relative_velocity", stamps=which)
-        velocity = src.velocity_measurements(_stamps(rv, which), rv.v)
+        flow = (_stamps(rv, which), rv.v)
     if name == "detections":
         tp = log.read("tag_pose", stamps=which)
-        meas = src.tag_pose_measurements(_stamps(tp, which), tp.p, imu_ns, imu_R, R_C_B, t_C_B)
+        est = OnboardEstimator.from_config(cfg, imu)
         warnings.append("detection rate and dropouts need the images (state source vision)")
-        closer = None
-    else:  # vision
-        camera = log.camera_model(cfg.camera)
-        frames = _encoded_frames(log, cfg, which)
-        if frames is None:
-            frames = log.iter_images(stamps=which)
-        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
-        meas = src.vision_measurements(pipe, cfg.vision.target_id, imu_ns, imu_R, R_C_B, t_C_B)
-        closer = pipe.close
-    if velocity is not None:
-        meas = src.merge_by_stamp(meas, velocity)
-    ks = src.KalmanSource(name, meas, cfg.kalman, base, cfg.kalman.fuse_velocity, closer)
-    if name == "vision":
-        ks.warnings = pipe.warnings  # the pipeline's warnings surface through the source
-    return ks
+        return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
+                                 tag_poses=True)
+    from quadlog.vision import estimate_pose
+
+    camera = log.camera_model(cfg.camera)
+    frames = _encoded_frames(log, cfg, which)
+    if frames is None:
+        frames = log.iter_images(stamps=which)
+    pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
+    est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision))
+    source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
+    source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
+    return source
 
 
 @dataclass
@@ -654,7 +672,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     trk_d = section("tracking", tracking, null_trk)
     body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
             "state_source": source_name}
-    if has_cmd and source_name != "logged":
+    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
         warnings.append(
             f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
             "(RISE V_T (36), the differentiator (28)) integrate the difference between its "

@@ -18,7 +18,6 @@ and the rows computed so far are returned with the error, so that partial result
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -99,8 +98,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     observer takes the applied command). Needed whenever the replay's inputs differ from the
     onboard ones: open loop, d(eta_hat)/dt = alpha (de_v/dt + b1 tanh(.) + b2 tanh(.)) does not
     depend on eta_hat, so any difference between replayed and onboard commands is integrated
-    without bound. The update is the stack's forward-Euler step (13) with U_c swapped for
-    U_applied, applied to the stack's state after each step (z is linear in U).
+    without bound. It is passed as ``ControllerStack.step(..., U_applied=U)`` (either scheme).
     """
     out = LoopOutput(n_grid=int(grid_ns.size))
     if f_log is not None:
@@ -150,14 +148,12 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
             if need_reset:
                 stack.reset(st.s, st.e_v, R, t=t_s)
                 need_reset = False
-            so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l)
             if observer_drive is not None and f_log is not None and math.isfinite(f_log[k]):
-                m, alpha = observer_drive
-                U_app = -(float(f_log[k]) / m) * R[:, 2]
-                state = stack.state
-                z = np.array(state.z, dtype=float) + alpha * dt_use * (np.asarray(so.U_c) - U_app)
-                z.setflags(write=False)
-                stack.set_state(dataclasses.replace(state, z=z))
+                # the observer (13) takes the command applied on board (ERRATA (13))
+                U_app = -(float(f_log[k]) / observer_drive[0]) * R[:, 2]
+                so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l, U_applied=U_app)
+            else:
+                so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l)
             vals = [t_ns, t_s, int(grid_log_ns[k]) if grid_log_ns is not None else t_ns,
                     *s_l, *ev_l, *R_l, *Om_l, float(st.age_s), bool(st.stale), int(st.n_tags),
                     dt_use]

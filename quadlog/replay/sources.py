@@ -6,12 +6,13 @@ Four sources (issue 6 item 1), all answering ``at(t_ns, dt_s)`` in increasing ti
   sample with stamp <= t, LOG_FORMAT.md "Time"); this is what the onboard controller used.
 - ``mocap``: OptiTrack truth, s = p_vehicle - p_target (target interpolated to the vehicle's
   stamps), e_v from a centred filtered derivative of s (post-flight, so non-causal), then ZOH.
-- ``detections``: the logged tag poses /vision/tag_pose (camera optical frame) turned into s by
-  eq. (6) with the IMU attitude slerped to the tag's stamp, filtered by the Kalman filter of
-  Remark 1 (predicted to each step, updated at the tag stamps).
-- ``vision``: detection + pose rerun on the log's images (in worker processes, overlapped with
-  the control loop: a bounded window of frames is in flight, so memory does not grow with the
-  log), then as ``detections``.
+- ``detections``: the logged tag poses /vision/tag_pose (camera optical frame) through the
+  onboard estimator pipeline (quadlog.estimation.onboard: eq. (6) with the IMU attitude of the
+  newest sample at the tag's stamp, Kalman of Remark 1, IMU-aided per ``[kalman] imu_aided``,
+  optical flow), the same code and event order as the simulator's onboard estimator.
+- ``vision``: detection rerun on the log's images (in worker processes, overlapped with the
+  control loop: a bounded window of frames is in flight, so memory does not grow with the
+  log), then target choice, pose and the rest of the same onboard pipeline.
 
 A source returns ``None`` until it has a first estimate; the replay skips those steps.
 """
@@ -24,8 +25,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from quadlog.geometry.so3 import slerp_so3
 
 SOURCES = ("vision", "detections", "logged", "mocap")
 
@@ -53,19 +52,6 @@ def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray
 def zoh_index(stamp_ns: np.ndarray, t_ns: int | np.ndarray) -> np.ndarray | int:
     """Index of the newest sample with stamp <= t (-1 when none): LOG_FORMAT.md "Time"."""
     return np.searchsorted(stamp_ns, t_ns, side="right") - 1
-
-
-def rotation_at(stamp_ns: np.ndarray, R: np.ndarray, t_ns: int) -> np.ndarray:
-    """Attitude at ``t_ns`` by slerp between the bracketing samples (clamped at the ends)."""
-    i = int(np.searchsorted(stamp_ns, t_ns, side="right"))
-    if i <= 0:
-        return R[0]
-    if i >= stamp_ns.size:
-        return R[-1]
-    t0, t1 = int(stamp_ns[i - 1]), int(stamp_ns[i])
-    if t1 == t0:
-        return R[i]
-    return slerp_so3(R[i - 1], R[i], (t_ns - t0) / (t1 - t0))
 
 
 class ZohSource:
@@ -110,95 +96,75 @@ def mocap_relative(vehicle_ns: np.ndarray, p_vehicle: np.ndarray, target_ns: np.
 
 
 # ---------------------------------------------------------------------------------------------
-# Kalman-filtered sources (detections, vision)
+# the onboard estimator's sources (detections, vision)
 
 
-@dataclass
-class Measurement:
-    """One camera-derived observation, in time order."""
+class OnboardSource:
+    """The onboard estimator pipeline (:class:`quadlog.estimation.onboard.OnboardEstimator`,
+    the one the simulator flies) fed from the log.
 
-    stamp_ns: int
-    s: np.ndarray | None  # eq. (6) relative position [m], or None (frame without the target)
-    n_tags: int = 0
-    e_v: np.ndarray | None = None  # optical-flow relative velocity [m/s] (fused if enabled)
-
-
-class KalmanSource:
-    """Remark 1's constant-velocity Kalman filter driven by a time-ordered measurement stream.
-
-    At each step the measurements with stamp <= t are applied in order (the filter predicted to
-    each measurement's stamp, then updated), then the filter is predicted to t. Times handed to
-    the filter are seconds since ``base_ns``.
+    ``frames`` yields ``(stamp_ns, detections)`` (vision: detections on the logged images) or
+    ``(stamp_ns, t_M_C)`` (detections: the logged /vision/tag_pose), in log order; ``flow`` is
+    the logged /vision/relative_velocity ``(stamp_ns (N,), e_v (N, 3))``. At each step t the
+    frames and flow samples with stamp <= t are handed to the estimator, which applies them in
+    its documented event order and predicts to t (IMU rules of quadlog.estimation.onboard).
     """
 
-    def __init__(self, name: str, measurements: Iterator[Measurement], kalman_cfg: Any,
-                 base_ns: int, fuse_velocity: bool = True,
+    def __init__(self, name: str, estimator: Any, frames: Iterator[tuple[int, Any]],
+                 flow: tuple[np.ndarray, np.ndarray] | None = None, *, tag_poses: bool = False,
                  closer: Callable[[], None] | None = None) -> None:
-        from quadlog.estimation.kalman import RelativeKalman
-
         self.name = name
-        self._it = iter(measurements)
-        self._next: Measurement | None = None
-        self._kf = RelativeKalman(kalman_cfg)
-        self._base = base_ns
-        self._kf_ns: int | None = None  # time the filter state refers to
-        self._last_fix_ns: int | None = None
-        self._last_n_tags = 0
-        self._fuse_v = fuse_velocity
+        self.est = estimator
+        self._frames = iter(frames)
+        self._next: tuple[int, Any] | None = None
+        self._tag_poses = tag_poses
+        if flow is not None:
+            f_ns, f_v, _ = sorted_stream(flow[0], flow[1])
+            self._flow_ns = f_ns.tolist()
+            self._flow_v = f_v
+        else:
+            self._flow_ns, self._flow_v = [], np.zeros((0, 3))
+        self._fi = 0
         self._closer = closer
-        self._stale_after_s = float(getattr(kalman_cfg, "stale_after_s", 0.25))
-        self.out_of_order = 0
+        self._last_n_tags = 0 if not tag_poses else -1
         self.frame_stamps_ns: list[int] = []
         self.frame_n_tags: list[int] = []
         self.warnings: list[str] = []
 
-    def _t(self, ns: int) -> float:
-        return (ns - self._base) * 1e-9
+    @property
+    def out_of_order(self) -> int:
+        return int(self.est.out_of_order)
 
-    def _pull(self) -> Measurement | None:
-        if self._next is None:
-            self._next = next(self._it, None)
-        return self._next
-
-    def _predict_to(self, ns: int) -> None:
-        if self._kf_ns is not None and ns > self._kf_ns:
-            self._kf.predict((ns - self._kf_ns) * 1e-9)
-        if self._kf_ns is None or ns > self._kf_ns:
-            self._kf_ns = ns
-
-    def _apply(self, m: Measurement) -> None:
-        if m.n_tags >= 0:
-            self.frame_stamps_ns.append(m.stamp_ns)
-            self.frame_n_tags.append(m.n_tags)
-            self._last_n_tags = m.n_tags
-        if m.s is None and m.e_v is None:
-            return
-        if self._kf_ns is not None and m.stamp_ns < self._kf_ns:
-            self.out_of_order += 1  # the filter cannot go back in time
-            return
-        if self._kf_ns is None and m.s is None:
-            return  # no position fix yet: nothing to initialise from
-        self._predict_to(m.stamp_ns)
-        t = self._t(m.stamp_ns)
-        if m.s is not None and np.all(np.isfinite(m.s)):
-            self._kf.update_position(np.asarray(m.s, dtype=float), t)
-            self._last_fix_ns = m.stamp_ns
-        if self._fuse_v and m.e_v is not None and np.all(np.isfinite(m.e_v)):
-            self._kf.update_velocity(np.asarray(m.e_v, dtype=float), t)
+    def _feed(self, t_ns: int) -> None:
+        while True:
+            if self._next is None:
+                self._next = next(self._frames, None)
+                if self._next is None:
+                    break
+            ns, payload = self._next
+            if ns > t_ns:
+                break
+            self._next = None
+            if self._tag_poses:
+                self.est.add_tag_pose(ns, payload)
+            else:
+                self.est.add_frame(ns, payload)
+                self.frame_stamps_ns.append(int(ns))
+                self.frame_n_tags.append(len(payload))
+                self._last_n_tags = len(payload)
+        fl = self._flow_ns
+        while self._fi < len(fl) and fl[self._fi] <= t_ns:
+            self.est.add_flow(fl[self._fi], self._flow_v[self._fi])
+            self._fi += 1
 
     def at(self, t_ns: int, dt_s: float) -> StateAt | None:
-        while (m := self._pull()) is not None and m.stamp_ns <= t_ns:
-            self._next = None
-            self._apply(m)
-        if self._last_fix_ns is None:
+        self._feed(int(t_ns))
+        est = self.est.estimate(int(t_ns))
+        if est is None:
             return None
-        self._predict_to(t_ns)
-        s, e_v = self._kf.x
-        age = (t_ns - self._last_fix_ns) * 1e-9
-        stale = bool(self._kf.stale(self._t(t_ns))) if hasattr(self._kf, "stale") else (
-            age > self._stale_after_s)
+        s, e_v = est
         return StateAt(np.array(s, dtype=float).reshape(3), np.array(e_v, dtype=float).reshape(3),
-                       age, stale, self._last_n_tags)
+                       self.est.age_s(t_ns), bool(self.est.stale(t_ns)), self._last_n_tags)
 
     def close(self) -> None:
         if self._closer is not None:
@@ -206,67 +172,26 @@ class KalmanSource:
             self._closer = None
 
 
-def merge_by_stamp(*streams: Iterator[Measurement]) -> Iterator[Measurement]:
-    """Merge time-ordered measurement iterators (lazily) into one time-ordered stream."""
-    import heapq
-
-    return heapq.merge(*streams, key=lambda m: m.stamp_ns)
-
-
-def velocity_measurements(stamp_ns: np.ndarray, v: np.ndarray) -> Iterator[Measurement]:
-    """Optical-flow e_v samples as measurements (n_tags = -1: not a frame)."""
-    stamp_ns, v, _ = sorted_stream(stamp_ns, v)
-    for t, vi in zip(stamp_ns, v, strict=True):
-        yield Measurement(int(t), None, -1, vi)
-
-
-def tag_pose_measurements(stamp_ns: np.ndarray, t_M_C: np.ndarray, imu_ns: np.ndarray,
-                          imu_R: np.ndarray, R_C_B: np.ndarray, t_C_B: np.ndarray
-                          ) -> Iterator[Measurement]:
-    """Logged tag poses -> eq. (6) s = -R (R_C^B t_M^C + t_C^B), R slerped to the tag stamp."""
+def tag_pose_frames(stamp_ns: np.ndarray, t_M_C: np.ndarray) -> Iterator[tuple[int, np.ndarray]]:
+    """Logged tag poses (camera optical frame) as ``(stamp_ns, t_M_C)`` in stamp order."""
     stamp_ns, t_M_C, _ = sorted_stream(stamp_ns, t_M_C)
-    for t, tm in zip(stamp_ns, t_M_C, strict=True):
-        R = rotation_at(imu_ns, imu_R, int(t))
-        s = -R @ (R_C_B @ tm + t_C_B)
-        yield Measurement(int(t), s, 1)
+    for t, tm in zip(stamp_ns.tolist(), t_M_C, strict=True):
+        yield int(t), tm
 
 
 # ---------------------------------------------------------------------------------------------
 # vision: detection in worker processes, overlapped with the control loop
 
 
-def poses_of(dets: list[Any], camera: Any, vision_cfg: Any) -> list[tuple[int, float, np.ndarray]]:
-    """(tag_id, decision_margin, t_M_C) of each detection whose pose IPPE can solve."""
-    from quadlog.vision import estimate_pose
-
-    out = []
-    for d in dets:
-        pose = estimate_pose(d, camera, vision_cfg.size_of(d.tag_id),
-                             ambiguity_ratio=vision_cfg.ambiguity_ratio)
-        if pose is None:
-            continue
-        margin = d.decision_margin if d.decision_margin is not None else 0.0
-        out.append((int(d.tag_id), float(margin), np.asarray(pose.t_M_C, dtype=float)))
-    return out
-
-
-def choose_target(dets: list[tuple[int, float, np.ndarray]], target_id: int
-                  ) -> np.ndarray | None:
-    """The target tag's t_M^C: tag ``target_id`` (any when -1) with the best decision margin."""
-    cand = [d for d in dets if target_id < 0 or d[0] == target_id]
-    if not cand:
-        return None
-    return max(cand, key=lambda d: d[1])[2]
-
-
 class DetectionPipeline:
-    """Frames -> (stamp_ns, [(tag_id, margin, t_M_C)]) in frame order.
+    """Frames -> (stamp_ns, list[Detection]) in frame order.
 
     Detection runs in :class:`quadlog.vision.parallel.DetectPool` worker processes, a bounded
     number of frames ahead of the consumer: while the control loop integrates up to a frame's
     stamp, the next frames are being detected. Frames are pulled lazily from the log, so only
     the in-flight ones are in memory. ``workers``: 0 = cfg.vision.workers or one per core,
-    1 = in-process.
+    1 = in-process. The detector is ``make_detector(cfg.vision, camera=camera)``, the settings
+    the simulator's onboard detector uses (the corner refinement sees the lens model).
     """
 
     def __init__(self, frames: Iterator[Any], vision_cfg: Any, camera: Any,
@@ -280,7 +205,7 @@ class DetectionPipeline:
         self.warnings: list[str] = []
         self.lost_frames = 0
 
-    def __iter__(self) -> Iterator[tuple[int, list[tuple[int, float, np.ndarray]]]]:
+    def __iter__(self) -> Iterator[tuple[int, list[Any]]]:
         from concurrent.futures.process import BrokenProcessPool
 
         from quadlog.vision.parallel import DetectPool
@@ -296,11 +221,12 @@ class DetectionPipeline:
         # a deep window: the pool's helper threads share the GIL with the control loop, so
         # frames reach the workers in bursts; queued frames keep the workers busy meanwhile
         # (JPEG bytes are small; raw frames take one shared-memory slot each)
-        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window)
+        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
+                                camera=self.camera)
         try:
             try:
                 for dets in self._pool.map(grays()):
-                    yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
+                    yield stamps.popleft(), dets
             except BrokenProcessPool:
                 # a worker died (killed, out of memory, or the platform cannot start workers):
                 # the frames in flight are lost; detect the rest in this process
@@ -310,9 +236,9 @@ class DetectionPipeline:
                 self.lost_frames += len(stamps)
                 stamps.clear()
                 self.close()
-                self._pool = DetectPool(self.vision_cfg, 1)
+                self._pool = DetectPool(self.vision_cfg, 1, camera=self.camera)
                 for dets in self._pool.map(grays()):
-                    yield stamps.popleft(), poses_of(dets, self.camera, self.vision_cfg)
+                    yield stamps.popleft(), dets
         finally:
             self.close()
 
@@ -320,18 +246,3 @@ class DetectionPipeline:
         if self._pool is not None:
             self._pool.close()
             self._pool = None
-
-
-def vision_measurements(pipeline: DetectionPipeline, target_id: int, imu_ns: np.ndarray,
-                        imu_R: np.ndarray, R_C_B: np.ndarray, t_C_B: np.ndarray
-                        ) -> Iterator[Measurement]:
-    """Per frame: the target's eq. (6) relative position (None without a detection)."""
-    for stamp, dets in pipeline:
-        tm = choose_target(dets, target_id)
-        s = None
-        if tm is not None:
-            R = rotation_at(imu_ns, imu_R, stamp)
-            s = -R @ (R_C_B @ tm + t_C_B)
-        yield Measurement(stamp, s, len(dets))
-
-

@@ -28,7 +28,6 @@ quadlog.estimation and quadlog.bagio through lazy imports (or a caller's ``sink`
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,7 +45,6 @@ from quadlog.sim.sensors import (
     MocapModel,
     NoisyTruthEstimator,
     StampModel,
-    VisionEstimator,
 )
 
 #: topic of the effective config (std_msgs/String, TOML) written at the first stamp
@@ -158,7 +156,8 @@ def _quat_yaw(psi: float) -> tuple[float, float, float, float]:
 def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float | None = None,
              estimator: str | None = None, render_frames: bool = False,
              sink: Sink | None = None, progress: Callable[[float], None] | None = None,
-             stack_factory: Callable[[Any], Any] | None = None) -> SimResult:
+             stack_factory: Callable[[Any], Any] | None = None,
+             image_encoding: str = "raw", jpeg_quality: int = 90) -> SimResult:
     """Run one scenario in closed loop.
 
     Args:
@@ -171,6 +170,10 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
         sink: receives every message (a LogWriter, or None for no log).
         progress: called with the simulated time [s] every 0.1 s of flight.
         stack_factory: builds the controller from the Config (default ControllerStack).
+        image_encoding: ``"raw"`` | ``"jpeg"`` | ``"png"``: how the camera driver delivers the
+            frames (and the log stores them, as delivered). With jpeg/png the vision estimator
+            detects on the decoded frame, i.e. exactly the pixels that are logged.
+        jpeg_quality: 1..100, for ``"jpeg"`` (the writer's parameter).
 
     Returns:
         :class:`SimResult` with per-control-step arrays and counters.
@@ -213,7 +216,6 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     truth_est = NoisyTruthEstimator(sc.sensors.noisy_truth, rng["estimate"],
                                     period_ns(sc.rates.control_hz) * 1e-9, rng["tag"])
     flow_sd = float(sc.sensors.flow_noise)
-    imu_aided = bool(sc.sensors.imu_aided)
 
     if stack_factory is None:
         from quadlog.controllers.stack import ControllerStack
@@ -241,9 +243,17 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             return render_tag_frame(camera, R_W_C, p_W_C, tag_pose, tag_id, tag_size,
                                     rng["render"], rparams).gray
 
-    vis: VisionEstimator | None = None
+    # logged IMU samples (what the controller and the onboard estimator may use)
+    from quadlog.estimation.onboard import ImuHistory, OnboardEstimator
+
+    imu_hist = ImuHistory(keep=1024)
+    vis: OnboardEstimator | None = None
+    detect = None
+    deliver = None
     if est_kind == "vision":
-        vis = _make_vision(cfg, camera, tag_size, R_C_B, t_C_B, flow_sd)
+        vis, detect = _make_vision(cfg, camera, imu_hist)
+        deliver = _camera_driver(image_encoding, jpeg_quality)
+    fix_truth: dict[int, np.ndarray] = {}  # frame stamp -> true s (vision error statistics)
 
     # -- timeline ----------------------------------------------------------------------------
     dur_ns = int(round(dur_s * 1e9))
@@ -261,7 +271,6 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     # -- loop state ----------------------------------------------------------------------------
     f_app, tau_app = m * g, (0.0, 0.0, 0.0)
-    imu_buf: deque = deque(maxlen=64)  # (stamp_ns, R, omega) of logged IMU samples
     first_ctrl_ns: int | None = None
     rows: list[tuple] = []
     vis_err: list[np.ndarray] = []
@@ -271,12 +280,6 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     S = sink
     if S is not None:
         S.camera_info(t0, camera) if cam_cfg.enabled else None
-
-    def newest_imu(limit_ns: int) -> tuple | None:
-        for item in reversed(imu_buf):
-            if item[0] <= limit_ns:
-                return item
-        return None
 
     for t_ns, kind in zip(times_l, kinds_l, strict=True):
         t_s = t_ns * 1e-9
@@ -293,13 +296,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                                       "check the rates (control >= 200 Hz) and the gains",
                                       path=sc.source)
             stamp = t0 + t_ns
-            sample = newest_imu(stamp)
+            sample = imu_hist.at(stamp)  # (R, accel, omega): newest logged, stamp <= t
             est = None
             if sample is not None:
                 if vis is not None:
-                    acc_w = (sample[1] @ sample[3] + np.array([0.0, 0.0, g])
-                             if imu_aided else None)
-                    est = vis.estimate(t_s, acc_w)
+                    # the shared event order (quadlog.estimation.onboard): frames and flow
+                    # with stamp <= t, then the prediction to t (IMU-aided per cfg.kalman)
+                    est = vis.estimate(stamp)
                 else:
                     est = truth_est.estimate(s_true, ev_true)
             if sample is None or est is None:
@@ -308,7 +311,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             if first_ctrl_ns is None:
                 first_ctrl_ns = stamp
             out = stack.step((stamp - first_ctrl_ns) * 1e-9, dt_ctrl, s_used, ev_used,
-                             sample[1], sample[2])
+                             sample[0], sample[2])
             f_cmd = float(out.f)
             tau_cmd = out.tau
             if S is not None:
@@ -350,7 +353,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             if stp is None:
                 counts["dropped"] += 1
                 continue
-            imu_buf.append((stp[0], R_m, om_m, acc_m))
+            imu_hist.append(stp[0], R_m, acc_m, om_m)
             counts["imu"] += 1
             if S is not None:
                 S.imu(stp[0], R_m, om_m, acc_m, log_ns=stp[1])
@@ -389,14 +392,16 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                        + flow_sd * rng["flow"].standard_normal(3))
             tag = None
             if vis is not None:
-                sample = newest_imu(t0 + t_ns)
-                R_imu = sample[1] if sample is not None else R_true
-                fix = vis.frame(t_s, gray, R_imu)
-                vis.flow(t_s, ev_flow)
-                if fix.s is not None:
-                    counts["fixes"] += 1
+                # the stamp the onboard stack sees is the one in the frame's header, i.e. the
+                # logged stamp (with the recording's jitter/offset, as a real driver's); a
+                # frame the recorder dropped still reached the estimator, at its nominal stamp
+                f_ns = stp[0] if stp is not None else t0 + t_ns + stamps_cam.offset_ns
+                seen, _ = deliver(gray)  # the log gets `gray`, encoded the same way
+                fix = vis.add_frame(f_ns, detect(seen))
+                vis.add_flow(f_ns, ev_flow)
+                if fix.t_M_C is not None:
                     tag = (fix.t_M_C, fix.R_M_C)
-                    vis_err.append(fix.s - (p_true - pt))
+                    fix_truth[f_ns] = p_true - pt
             else:
                 t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, pt)
                 if t_M_C[2] > 0.05:
@@ -405,7 +410,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                         tag = (t_M_C, R_M_C)
             if S is not None and stp is not None:
                 if gray is not None and render_frames:
-                    S.image(stp[0], gray, log_ns=stp[1])
+                    S.image(stp[0], gray, log_ns=stp[1])  # the writer encodes as delivered
                     S.camera_info(stp[0], camera, log_ns=stp[1])
                 if tag is not None:
                     S.tag_pose(stp[0], tag[0], tag[1], log_ns=stp[1])
@@ -441,6 +446,8 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                               path=sc.source)
     if vis is not None:
         counts["frames_processed"] = vis.n_frames
+        counts["fixes"] = vis.n_fixes
+        vis_err = [f.s - fix_truth[f.stamp_ns] for f in vis.fixes if f.stamp_ns in fix_truth]
     if progress is not None:
         progress(dur_s)
     A = np.array([r_[:-1] for r_ in rows], dtype=float)
@@ -471,26 +478,37 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
         vision_errors_m=np.array(vis_err).reshape(-1, 3))
 
 
-def _make_vision(cfg: Any, camera: CameraModel, tag_size: float, R_C_B: np.ndarray,
-                 t_C_B: np.ndarray, flow_sd: float) -> VisionEstimator:
-    """The onboard vision pipeline from quadlog.vision / quadlog.estimation (lazy imports:
-    they pull in cv2, which sim/ must not import itself)."""
-    from quadlog.estimation.kalman import RelativeKalman
+def _make_vision(cfg: Any, camera: CameraModel, imu: Any) -> tuple[Any, Any]:
+    """The onboard estimator (quadlog.estimation.onboard, shared with the replay) and its
+    detector, with the replay's settings: ``make_detector(cfg.vision, camera=camera)`` (the
+    corner refinement uses the lens model). Lazy imports: quadlog.vision pulls in cv2, which
+    sim/ must not import itself."""
+    from quadlog.estimation.onboard import OnboardEstimator, make_pose
     from quadlog.vision.detect import make_detector
     from quadlog.vision.pose import estimate_pose
-    from quadlog.vision.relative import relative_position
 
-    det = make_detector(cfg.vision)
-    ratio = float(cfg.vision.ambiguity_ratio)
+    det = make_detector(cfg.vision, camera=camera)
+    est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision))
+    return est, det.detect
 
-    def pose(d: Any) -> Any:
-        return estimate_pose(d, camera, tag_size, ambiguity_ratio=ratio)
 
-    def rel(t_M_C: np.ndarray, R: np.ndarray) -> np.ndarray:
-        return relative_position(t_M_C, R, R_C_B, t_C_B)
+def _camera_driver(encoding: str, jpeg_quality: int) -> Callable[[np.ndarray], tuple]:
+    """What the simulated camera driver delivers: ``gray -> (pixels the onboard stack sees,
+    encoded bytes or None)``. With jpeg/png the driver delivers compressed frames and the
+    recording stores them as delivered, so the estimator detects on the decoded image: the
+    same pixels a replay decodes from the log (same encoder call and parameters as
+    :meth:`quadlog.bagio.writer.LogWriter.image`, decoded by quadlog.bagio.images)."""
+    if encoding == "raw":
+        return lambda gray: (gray, None)
+    if encoding not in ("jpeg", "png"):
+        raise QuadlogError(f"unknown image encoding {encoding!r}; choose raw, jpeg or png")
+    from quadlog.bagio.images import compressed_to_gray, encode_gray
 
-    return VisionEstimator(det.detect, pose, rel, RelativeKalman(cfg.kalman),
-                           int(cfg.vision.target_id), bool(cfg.kalman.fuse_velocity), flow_sd)
+    def deliver(gray: np.ndarray) -> tuple[np.ndarray, bytes]:
+        data = encode_gray(gray, encoding, jpeg_quality)
+        return compressed_to_gray(data, encoding), data
+
+    return deliver
 
 
 def simulate_to_log(scenario: Scenario, out: Any, *, fmt: str = "mcap", images: str = "jpeg",
@@ -529,5 +547,6 @@ def simulate_to_log(scenario: Scenario, out: Any, *, fmt: str = "mcap", images: 
         t0 = int(round(scenario.recording.start_time_s * 1e9))
         w.generic(CONFIG_TOPIC, "std_msgs/msg/String", {"data": text}, stamp_ns=t0)
         res = simulate(scenario, seed=seed, duration_s=duration_s, estimator=estimator,
-                       render_frames=images != "none", sink=w, progress=progress)
+                       render_frames=images != "none", sink=w, progress=progress,
+                       image_encoding=enc, jpeg_quality=jpeg_quality)
     return res, w.stats

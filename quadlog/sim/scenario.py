@@ -196,8 +196,6 @@ class Sensors:
                         doc="onboard estimator: render->detect->pose->(6)->Kalman, or truth+noise")
     flow_noise: float = _f(0.005, **NONNEG,
                            doc="std of the optical-flow e_v on /vision/relative_velocity [m/s]")
-    imu_aided: bool = _f(True, doc="vision estimator: predict the Kalman with the IMU's "
-                         "acceleration as a known input (see VisionEstimator.estimate)")
     imu: ImuSensor = field(default_factory=ImuSensor)
     mocap: MocapSensor = field(default_factory=MocapSensor)
     camera: CameraSensor = field(default_factory=CameraSensor)

@@ -10,9 +10,9 @@ noise.
   i.e. +g along FLU z once written).
 * :class:`MocapModel`: OptiTrack poses, position and attitude noise (mm, mrad).
 * :class:`NoisyTruthEstimator`: the fast onboard estimate (true s, e_v + white noise).
-* :class:`VisionEstimator`: the real onboard pipeline, render -> detect -> pose -> eq. (6) ->
-  Kalman of Remark 1, with the rendering/detection callables injected (they live in
-  quadlog.vision, which imports cv2; sim/ never does).
+* The vision estimator (render -> detect -> pose -> eq. (6) -> Kalman of Remark 1) is not
+  here: it is :class:`quadlog.estimation.onboard.OnboardEstimator`, the one implementation
+  shared with the replay (the runner injects the detection/pose callables from quadlog.vision).
 * :class:`StampModel`: recording imperfections on sensor topics (clock offset, latency-like
   jitter, drops, receive latency).
 """
@@ -20,9 +20,7 @@ noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -183,86 +181,6 @@ def tag_pose_in_camera(R_W_C: np.ndarray, p_W_C: np.ndarray, R_W_M: np.ndarray,
     """True (t_M^C [m], R_M^C) of the tag in the camera optical frame (eq. 5's extrinsics)."""
     R_C_W = np.asarray(R_W_C).T
     return R_C_W @ (np.asarray(p_W_M) - np.asarray(p_W_C)), R_C_W @ np.asarray(R_W_M)
-
-
-@dataclass
-class VisionFix:
-    """What the vision pipeline made of one frame."""
-
-    n_tags: int
-    t_M_C: np.ndarray | None = None
-    R_M_C: np.ndarray | None = None
-    s: np.ndarray | None = None  #: eq. (6) relative position [m], world
-
-
-class VisionEstimator:
-    """render -> detect -> pose -> eq. (6) -> Kalman (Remark 1), the default onboard estimate.
-
-    ``detect(gray) -> list[Detection]``, ``pose(det) -> TagPose | None`` (tag size and camera
-    bound), ``relative(t_M_C, R) -> s`` and ``kalman`` (a RelativeKalman) are injected by the
-    runner from quadlog.vision / quadlog.estimation.
-    """
-
-    def __init__(self, detect: Callable[[np.ndarray], list[Any]],
-                 pose: Callable[[Any], Any], relative: Callable[[np.ndarray, np.ndarray],
-                                                                np.ndarray],
-                 kalman: Any, target_id: int, fuse_velocity: bool, flow_noise: float) -> None:
-        self.detect = detect
-        self.pose = pose
-        self.relative = relative
-        self.kalman = kalman
-        self.target_id = int(target_id)
-        self.fuse_velocity = bool(fuse_velocity)
-        self.flow_noise = float(flow_noise)
-        self.n_frames = 0
-        self.n_fixes = 0
-
-    def frame(self, t_s: float, gray: np.ndarray, R_imu: np.ndarray) -> VisionFix:
-        """Process one frame taken at t_s [s]: detect, pose, (6), Kalman position update."""
-        self.n_frames += 1
-        dets = self.detect(gray)
-        cands = [d for d in dets if self.target_id < 0 or int(d.tag_id) == self.target_id]
-        fix = VisionFix(n_tags=len(dets))
-        if not cands:
-            return fix
-        # the most confident detection of the target id
-        det = max(cands, key=lambda d: (d.decision_margin or 0.0))
-        tp = self.pose(det)
-        if tp is None:
-            return fix
-        s = np.asarray(self.relative(tp.t_M_C, R_imu), dtype=float)
-        self.kalman.predict_to(t_s)
-        self.kalman.update_position(s, t_s)
-        self.n_fixes += 1
-        fix.t_M_C, fix.R_M_C, fix.s = np.asarray(tp.t_M_C), np.asarray(tp.R_M_C), s
-        return fix
-
-    def flow(self, t_s: float, e_v_meas: np.ndarray) -> None:
-        """Fuse an optical-flow e_v (Assumption 1) when cfg.kalman.fuse_velocity."""
-        if self.fuse_velocity:
-            self.kalman.predict_to(t_s)
-            self.kalman.update_velocity(e_v_meas, t_s)
-
-    def estimate(self, t_s: float, accel_world: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray] | None:
-        """(s, e_v) predicted to t_s [s], or None before the first position fix.
-
-        ``accel_world`` [m/s^2]: the vehicle's acceleration from the IMU (R a_imu + g e3),
-        applied as a known input over the prediction interval (IMU-aided prediction; the
-        target's acceleration is unknown and taken as 0, Remark 1's constant-velocity
-        assumption for the target)."""
-        if not self.kalman.initialized:
-            return None
-        t_prev = self.kalman.t
-        self.kalman.predict_to(t_s)
-        if accel_world is not None and t_prev is not None and t_s > t_prev:
-            dt = t_s - t_prev
-            x = self.kalman.kf.x
-            for i in range(3):
-                x[i, 0] += 0.5 * accel_world[i] * dt * dt
-                x[3 + i, 0] += accel_world[i] * dt
-        s, e_v = self.kalman.x
-        return s, e_v
 
 
 class StampModel:
