@@ -15,13 +15,12 @@ import os
 import sys
 import traceback
 
-import click
 import typer
 
-try:  # typer >= 0.2x vendors its own click
+try:  # typer >= 0.2x vendors its own click (and does not install click)
     from typer._click import exceptions as _tcx
-except ImportError:  # pragma: no cover
-    from click import exceptions as _tcx
+except ImportError:  # pragma: no cover - older typer on top of click
+    from click import exceptions as _tcx  # type: ignore[no-redef]
 
 from quadlog import __version__
 from quadlog.errors import EXIT_BAD_INPUT, EXIT_OK, QuadlogError
@@ -97,12 +96,12 @@ def run(argv: list[str] | None = None) -> int:
     try:
         rv = command.main(args=args, prog_name="quadlog", standalone_mode=False)
         code = rv if isinstance(rv, int) else EXIT_OK
-    except (click.exceptions.Exit, typer.Exit) as err:
+    except typer.Exit as err:
         code = err.exit_code
-    except (click.exceptions.Abort, typer.Abort):
+    except typer.Abort:
         print("quadlog: aborted", file=sys.stderr)
         code = 130
-    except (click.ClickException, _tcx.ClickException) as err:
+    except _tcx.ClickException as err:
         if debug:
             traceback.print_exc()
         err.show()
