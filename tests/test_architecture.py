@@ -29,3 +29,30 @@ def test_pure_packages_import_no_io_libraries(pkg: str) -> None:
     for f in files:
         bad = _imports(f) & FORBIDDEN
         assert not bad, f"{f.relative_to(PKG.parent)} imports {sorted(bad)}"
+
+
+# import name -> the distribution in pyproject.toml that provides it
+DECLARED = {
+    "numpy": "numpy", "scipy": "scipy", "pandas": "pandas", "filterpy": "filterpy",
+    "osqp": "osqp", "cv2": "opencv-python-headless", "mcap": "mcap",
+    "mcap_ros1": "mcap-ros1-support", "mcap_ros2": "mcap-ros2-support", "rosbags": "rosbags",
+    "typer": "typer", "rich": "rich", "pupil_apriltags": "pupil-apriltags", "pyarrow": "pyarrow",
+    "matplotlib": "matplotlib", "lz4": "lz4", "zstandard": "zstandard", "yaml": "pyyaml",
+    "dask": "dask[distributed] (extra 'dask')", "distributed": "dask[distributed] (extra 'dask')",
+}
+
+
+def test_every_third_party_import_is_a_declared_dependency(repo_root: Path) -> None:
+    """A fresh `pip install .` must have every module quadlog imports (typer 0.29, for one,
+    no longer installs click)."""
+    import sys
+    import tomllib
+
+    deps = tomllib.loads((repo_root / "pyproject.toml").read_text())["project"]
+    declared = " ".join(deps["dependencies"] + sum(deps["optional-dependencies"].values(), []))
+    for f in sorted(PKG.rglob("*.py")):
+        for name in _imports(f):
+            if name in sys.stdlib_module_names or name in ("quadlog", "__future__"):
+                continue
+            assert name in DECLARED, f"{f.relative_to(PKG.parent)} imports undeclared {name!r}"
+            assert DECLARED[name].split(" ")[0].split("[")[0] in declared, name
