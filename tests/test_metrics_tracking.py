@@ -73,3 +73,49 @@ def test_commands_verdict_notes_open_loop_sources():
     assert v["status"] == "fail" and "open-loop" in v["detail"]
     s["state_source"] = "logged"
     assert "open-loop" not in verdicts(s, **kw)["commands_match"]["detail"]
+
+
+def test_feasible_reference_clamps_only_with_cbf_inside_gamma():
+    from quadlog.metrics.tracking import feasible_reference
+
+    sd, c = feasible_reference(np.array([0.1, 0.0, -0.4]), 0.7, True)
+    assert c and sd.tolist() == [0.1, 0.0, -0.7]
+    sd, c = feasible_reference(np.array([0.0, 0.0, 0.3]), 0.7, True)  # below: sign kept
+    assert c and sd[2] == 0.7
+    sd, c = feasible_reference(np.array([0.0, 0.0, 0.0]), 0.7, True)  # on the target: above
+    assert c and sd[2] == -0.7
+    for args in ((np.array([0.0, 0.0, -0.4]), 0.7, False), (np.array([0.0, 0.0, -1.0]), 0.7,
+                                                              True)):
+        sd, c = feasible_reference(*args)
+        assert not c and sd.tolist() == args[0].tolist()
+
+
+def test_settling_against_cbf_feasible_reference():
+    """A vehicle held at |s_z| = gamma by the CBF, reference 0.4 m above: ||e_p|| = 0.3 m never
+    settles in a 0.1 m band, ||s - s_d'|| does; the verdict says which reference it used."""
+    from quadlog.metrics.tracking import feasible_reference
+
+    gamma, band = 0.7, 0.1
+    t = np.linspace(0.0, 5.0, 501)
+    z = -gamma - 0.5 * np.exp(-t)  # descends onto the CBF boundary
+    s = np.stack([np.zeros_like(t), np.zeros_like(t), z], axis=1)
+    s_d = np.array([0.0, 0.0, -0.4])
+    e_p = s - s_d
+    plain = tracking_summary(t, e_p, np.zeros((t.size, 3)), np.zeros((t.size, 3)),
+                             settle_band_m=band)
+    assert plain["settling_time_s"] is None and plain["settling_reference"] == "s_d"
+    sd_f, clamped = feasible_reference(s_d, gamma, True)
+    out = tracking_summary(t, e_p, np.zeros((t.size, 3)), np.zeros((t.size, 3)),
+                           settle_band_m=band, s=s, s_d_settle=sd_f)
+    t_expect = float(t[np.flatnonzero(0.5 * np.exp(-t) > band)[-1] + 1])  # 0.5 e^-t = band
+    assert clamped and out["settling_time_s"] == pytest.approx(t_expect)
+    assert out["settling_time_s"] == pytest.approx(np.log(0.5 / band), abs=0.011)
+    assert out["settling_reference"] == "cbf_feasible" and out["settling_s_d_m"][2] == -gamma
+    kw = dict(gamma=gamma, thrust_tol_N=0.05, torque_tol_Nm=0.01, settle_band_m=band)
+    summ = _summary()
+    summ["tracking"] = out
+    v = verdicts(summ, **kw)["tracking_converged"]
+    assert v["status"] == "pass" and "CBF-feasible" in v["detail"] and "-0.7" in v["detail"]
+    summ["tracking"] = plain
+    v = verdicts(summ, **kw)["tracking_converged"]
+    assert v["status"] == "fail" and "CBF-feasible" not in v["detail"]

@@ -68,12 +68,39 @@ def detection_stats(frame_t_s: np.ndarray, n_tags: np.ndarray) -> dict:
             "longest_dropout_s": longest}
 
 
+def feasible_reference(s_d: np.ndarray, gamma: float, cbf: bool) -> tuple[np.ndarray, bool]:
+    """The reference the CBF lets the vehicle reach: ``(s_d_feasible (3,) [m], clamped)``.
+
+    With the CBF on, the safe set is |s_z| >= gamma (h = s_z^2 - gamma^2 >= 0): a reference
+    with |s_d_z| < gamma cannot be reached, the QP holds the vehicle at |s_z| = gamma. Its
+    feasible counterpart is s_d with z clamped to magnitude gamma, the sign kept (s_d_z = 0
+    counts as above the target: -gamma, z down). Otherwise s_d itself (clamped = False).
+    """
+    sd = np.asarray(s_d, dtype=float).reshape(3).copy()
+    if not cbf or abs(sd[2]) >= gamma:
+        return sd, False
+    sd[2] = math.copysign(gamma, sd[2]) if sd[2] != 0.0 else -gamma
+    return sd, True
+
+
 def tracking_summary(t_s: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, e_Omega: np.ndarray, *,
                      settle_band_m: float, e_p_true: np.ndarray | None = None,
-                     s_est: np.ndarray | None = None, s_true: np.ndarray | None = None) -> dict:
+                     s_est: np.ndarray | None = None, s_true: np.ndarray | None = None,
+                     s: np.ndarray | None = None, s_d_settle: np.ndarray | None = None) -> dict:
     """summary.json ``tracking`` without the detection figures. Errors are vector norms:
-    ||e_p|| [m] (21), ||e_R|| [rad] (29), ||e_Omega|| [rad/s] (30)."""
+    ||e_p|| [m] (21), ||e_R|| [rad] (29), ||e_Omega|| [rad/s] (30).
+
+    ``s`` (N, 3) and ``s_d_settle`` (3,): judge settling on ||s - s_d_settle|| instead of
+    ||e_p|| (the CBF-feasible reference, :func:`feasible_reference`); ``settling_reference``
+    says which ("s_d" or "cbf_feasible") and ``settling_s_d_m`` gives the reference used."""
     ep = norm_rows(e_p)
+    settle_err = ep
+    ref = "s_d"
+    ref_v = None
+    if s is not None and s_d_settle is not None:
+        ref_v = np.asarray(s_d_settle, dtype=float).reshape(3)
+        settle_err = norm_rows(np.asarray(s, dtype=float) - ref_v)
+        ref = "cbf_feasible"
     out = {
         "position_rmse_m": rms(ep),
         "position_max_m": maxf(ep),
@@ -81,7 +108,9 @@ def tracking_summary(t_s: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, e_Omega:
         "attitude_rmse_rad": rms(norm_rows(e_R)),
         "attitude_max_rad": maxf(norm_rows(e_R)),
         "omega_rmse_rad_s": rms(norm_rows(e_Omega)),
-        "settling_time_s": settling_time(t_s, ep, settle_band_m),
+        "settling_time_s": settling_time(t_s, settle_err, settle_band_m),
+        "settling_reference": ref,
+        "settling_s_d_m": None if ref_v is None else ref_v.tolist(),
         "vision_rmse_m": None,
     }
     if s_est is not None and s_true is not None:

@@ -26,7 +26,7 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     ok = th <= thrust_tol_N and all(x <= torque_tol_Nm for x in tq)
     detail = (f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), torque RMSE "
               f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
-    if state_source not in (None, "logged"):
+    if not ok and state_source not in (None, "logged"):
         detail += (f"; open-loop replay on {state_source} inputs, where integrator drift is "
                    "expected: the logged source is the exact check")
     return _v("pass" if ok else "fail", detail)
@@ -62,9 +62,18 @@ def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, st
     if tracking.get("position_rmse_m") is None:
         return _v("n/a", "no position error available")
     ts = tracking.get("settling_time_s")
+    what = "||e_p||"
+    note = ""
+    if tracking.get("settling_reference") == "cbf_feasible":
+        ref = tracking.get("settling_s_d_m")
+        ref_s = (f"[{', '.join(f'{x:g}' for x in ref)}] m" if ref is not None else "")
+        what = "||s - s_d'||"
+        note = (f" (judged against the CBF-feasible reference s_d' = {ref_s}: s_d asks for "
+                "|s_d_z| < gamma, which the CBF does not allow, so s_d's z is clamped to "
+                "magnitude gamma)")
     if ts is None:
-        return _v("fail", f"||e_p|| does not settle within {band_m:g} m by the end")
-    return _v("pass", f"||e_p|| within {band_m:g} m from t = {ts:.2f} s to the end")
+        return _v("fail", f"{what} does not settle within {band_m:g} m by the end{note}")
+    return _v("pass", f"{what} within {band_m:g} m from t = {ts:.2f} s to the end{note}")
 
 
 def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,

@@ -646,7 +646,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
 
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
                                   "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
-                                  "settling_time_s", "vision_rmse_m", "detection_rate",
+                                  "settling_time_s", "settling_reference", "settling_s_d_m",
+                                  "vision_rmse_m", "detection_rate",
                                   "dropouts", "longest_dropout_s")}
 
     def tracking() -> dict[str, Any]:
@@ -655,10 +656,17 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         s_true = _col3(tr, "s_true")
         have_true = s_true is not None and np.isfinite(s_true).any()
         e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
+        from quadlog.metrics.tracking import feasible_reference
+
+        # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
+        sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
+                                           bool(cfg.controller.cbf))
         d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
                                settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
                                s_est=_col3(tr, "s") if have_true else None,
-                               s_true=s_true if have_true else None)
+                               s_true=s_true if have_true else None,
+                               s=_col3(tr, "s") if clamped else None,
+                               s_d_settle=sd_f if clamped else None)
         if source_name == "vision" and source.frame_stamps_ns:
             ft = (np.asarray(source.frame_stamps_ns, dtype=np.int64) - int(tr["stamp_ns"].iloc[0]))
             d.update(M.detection_stats(ft * 1e-9, np.asarray(source.frame_n_tags)))
