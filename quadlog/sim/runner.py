@@ -21,6 +21,18 @@ Replay contract (LOG_FORMAT.md "Time"): a command stamped t was computed from th
 Before the first estimate exists (vision: before the first tag fix) the onboard controller has
 not started: the vehicle holds hover thrust m g and zero torque and no command is logged.
 
+The vision estimator is :class:`quadlog.estimation.onboard.OnboardEstimator`, the same object
+the replay's vision/detections sources run, fed the same way: each camera frame is queued with
+the stamp that is logged for it (the header stamp a real driver gives, jitter included) and the
+detections on the pixels that are logged (with jpeg/png images the simulated camera driver
+delivers compressed frames and the recording stores them as delivered, so the detector runs on
+the decoded frame), its tag pose logged on /vision/tag_pose and its optical flow on
+/vision/relative_velocity; at each control step the estimator applies the events with stamp
+<= t and predicts to t (its event order and IMU rules: quadlog.estimation.onboard). The
+replay therefore reproduces the onboard estimate exactly, with two documented exceptions: a
+frame the recording model drops (``recording.drop_prob``) still reached the onboard estimator
+(at its nominal stamp), and a clock offset on the camera stamps is seen by both.
+
 This module imports no I/O library: rendering, detection and writing come from quadlog.vision,
 quadlog.estimation and quadlog.bagio through lazy imports (or a caller's ``sink``).
 """
