@@ -244,3 +244,30 @@ def test_replay_with_paper_filter_differs(sim_log: Path) -> None:
                observer_input="replayed")
     e_v = r.traces[["e_v_x", "e_v_y", "e_v_z"]].to_numpy()
     assert _rel_rmse(e_v[:, 0], rs.e_v[:, 0]) > 1e-3
+
+
+@pytest.mark.slow
+def test_detections_replay_exact_with_stamp_jitter(tmp_path: Path) -> None:
+    """With the recording's (latency-like) stamp jitter the estimator uses the jittered, logged
+    stamps on both sides: frames stamped after a control step wait for the next one, in the
+    simulator as in the replay."""
+    from quadlog.bagio import open_log
+    from quadlog.replay import replay
+    from quadlog.sim import get_scenario, simulate_to_log
+
+    sc = get_scenario("landing").with_overrides(
+        {"duration_s": 1.5, "recording": {"jitter_s": 0.002, "drop_prob": 0.0}})
+    out = tmp_path / "j.mcap"
+    simulate_to_log(sc, out, fmt="mcap", images="none", seed=4)
+    with open_log(out) as log:
+        rs = log.read("relative_state")
+        tp = log.read("tag_pose")
+    assert np.any(tp.stamp_ns % 1_000_000 != tp.stamp_ns[0] % 1_000_000)  # jittered stamps
+    r = replay(out, state_source="detections", report=False, overlay=False)
+    s = r.traces[["s_x", "s_y", "s_z"]].to_numpy()
+    e_v = r.traces[["e_v_x", "e_v_y", "e_v_z"]].to_numpy()
+    for i in range(3):
+        assert _rel_rmse(s[:, i], rs.s[:, i]) <= 1e-9
+        assert _rel_rmse(e_v[:, i], rs.e_v[:, i]) <= 1e-9
+    c = r.summary.commands
+    assert c["thrust"]["rel_rmse"] <= 1e-9 and max(c["torque"]["rel_rmse"]) <= 1e-9
