@@ -47,6 +47,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2,
                     help="rounds; the best (shortest) wall time of each executor is reported, "
                          "rounds interleave the executors so that load changes hit all alike")
+    ap.add_argument("--dask-profile", action="store_true",
+                    help="leave Dask's statistical profiler on (default: off, as recommended)")
     ap.add_argument("--workdir", type=Path, default=None,
                     help="keep logs here between runs (default: a temporary folder)")
     ap.add_argument("--existing", nargs="+", default=None, metavar="LOG",
@@ -92,6 +94,12 @@ def main() -> None:
         best[key] = min(best.get(key, float("inf")), wall)
         print(f"  round: {label} x{n_workers}: {wall:.2f} s", flush=True)
 
+    import dask
+
+    # Dask's statistical profiler samples every worker thread every 10 ms; on pure-Python replay
+    # work it costs ~30 % here (docs/batch.md recommends turning it off on batch clusters).
+    # --dask-profile keeps it on to show that cost.
+    dask.config.set({"distributed.worker.profile.enabled": bool(args.dask_profile)})
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       protocol="tcp", dashboard_address=None) as cluster:
         run_batch(adhoc_pipeline([str(logs[0])], config=flown, out_dir=work / "warm",
