@@ -219,3 +219,11 @@ def test_baseline_update_copies_summaries_and_is_explicit(tmp_path):
         update_baseline(part, tmp_path / "bl3")
     update_baseline(part, tmp_path / "bl3", allow_failed=True)
     assert set(load_results(tmp_path / "bl3")) == {("a", "paper", "logged")}
+
+
+def test_relative_change_is_not_shown_for_a_zero_baseline():
+    t = Tolerance("m", "lower_is_better", abs=1e-6)
+    assert compare_value(K, "m", 0.2, 0.3, t).rel_delta == pytest.approx(0.5)
+    assert compare_value(K, "m", -0.2, -0.3, t).rel_delta == pytest.approx(-0.5)
+    assert compare_value(K, "m", 4e-16, 41.5, t).rel_delta is None  # replay noise floor
+    assert compare_value(K, "m", 0.0, 1.0, t).rel_delta is None

@@ -262,9 +262,14 @@ class Check:
 
     @property
     def rel_delta(self) -> float | None:
-        if self.delta is None or not isinstance(self.baseline, (int, float)) or not self.baseline:
+        """delta / |baseline|; None when the baseline is (numerically) zero: a percentage of a
+        ~1e-16 baseline is noise, not information."""
+        if self.delta is None or not _is_num(self.baseline):
             return None
-        return self.delta / abs(float(self.baseline))
+        b = abs(float(self.baseline))
+        if b <= 1e-12 * max(1.0, abs(self.delta)) or b == 0.0:
+            return None
+        return self.delta / b
 
 
 @dataclass
