@@ -47,7 +47,8 @@ class VehicleConfig:
     m: float = _f(1.5, **POS, doc="mass [kg]")
     g: float = _f(9.81, **POS, doc="gravity [m/s^2]")
     J: Mat3 = _f(((0.0756, 0.0, 0.0), (0.0, 0.0756, 0.0), (0.0, 0.0, 0.1277)), shape="mat3spd",
-                 doc="inertia [kg m^2]: 3 diagonal values or a 3x3 symmetric positive definite matrix")
+                 doc="inertia [kg m^2]: 3 diagonal values or a 3x3 symmetric positive "
+                     "definite matrix")
     arm_length: float = _f(0.25, **POS, doc="centre-to-rotor distance of the quad-X mixer [m]"
                            " (0.5 m frame)")
     yaw_moment_coeff: float = _f(0.016, **POS, doc="rotor torque/thrust ratio c_tau [m]")
@@ -83,13 +84,15 @@ class ControllerConfig:
     eta_dot_bound: float = _f(5.0, lo=0.0, doc="bound on ||d(eta_f)/dt|| [m/s^3] used by M_b (20)")
     eta_err0_bound: float = _f(4.0, lo=0.0, doc="bound on ||e_eta(0)|| [m/s^2] used by M_b (20)")
     cbf: bool = _f(True, doc="apply the CBF-QP safety filter (43)")
-    rise_sign: int = _f(1, choices=(1, -1), doc="sign of beta*sign(ebar) in (36): +1 ERRATA, -1 as printed")
+    rise_sign: int = _f(1, choices=(1, -1),
+                        doc="sign of beta*sign(ebar) in (36): +1 ERRATA, -1 as printed")
     mb_bound: str = _f("paper", choices=("paper", "tight"),
                        doc="M_b used inside the CBF: (20) or the tighter ERRATA bound")
     qp_solver: str = _f("closed_form", choices=("closed_form", "osqp"),
                         doc="how (43) is solved; both agree to 1e-6")
     scheme: str = _f("euler", choices=("euler", "exact"),
-                     doc="discretisation of the internal integrators (ERRATA: euler is the reference)")
+                     doc="discretisation of the internal integrators "
+                         "(ERRATA: euler is the reference)")
     apf: bool = _f(False, doc="use the artificial-potential-field baseline instead of the CBF")
     apf_gain: float = _f(4.0, **POS, doc="APF repulsive gain k_rep [m^4/s^2]")
     apf_influence: float = _f(1.0, **POS, doc="APF influence altitude rho_0 [m] (> gamma)")
@@ -165,11 +168,13 @@ class VisionConfig:
 class KalmanConfig:
     """[kalman]: constant-velocity filter of Remark 1."""
 
-    accel_noise: float = _f(4.0, **POS, doc="process noise: white acceleration std [m/s^2/sqrt(Hz)]")
+    accel_noise: float = _f(4.0, **POS,
+                            doc="process noise: white acceleration std [m/s^2/sqrt(Hz)]")
     position_noise: float = _f(0.02, **POS, doc="observation noise std O [m]")
     velocity_noise: float = _f(0.1, **POS, doc="optical-flow e_v noise std [m/s]")
     fuse_velocity: bool = _f(True, doc="fuse /vision/relative_velocity when present")
-    stale_after_s: float = _f(0.25, **POS, doc="flag the estimate stale after this long without a fix [s]")
+    stale_after_s: float = _f(0.25, **POS,
+                              doc="flag the estimate stale after this long without a fix [s]")
     init_velocity_std: float = _f(1.0, **POS, doc="initial e_v std [m/s]")
     imu_aided: bool = _f(False, doc="predict with the IMU's acceleration R a_imu + g e3 as a "
                          "known input (extension of Remark 1; false = the paper's filter)")
@@ -181,8 +186,10 @@ class ReplayConfig:
 
     state_source: str = _f("auto", choices=("auto", "vision", "detections", "logged", "mocap"),
                            doc="where s and e_v come from")
-    rate_hz: float = _f(0.0, lo=0.0, doc="fixed replay rate when the log has no commands (0: 200 Hz)")
-    stamps: str = _f("header", choices=("header", "log"), doc="time base: header stamps or log time")
+    rate_hz: float = _f(0.0, lo=0.0,
+                        doc="fixed replay rate when the log has no commands (0: 200 Hz)")
+    stamps: str = _f("header", choices=("header", "log"),
+                     doc="time base: header stamps or log time")
     thrust_tol_N: float = _f(0.05, **POS, doc="divergence tolerance on thrust [N]")
     torque_tol_Nm: float = _f(0.01, **POS, doc="divergence tolerance on torque [N m]")
     max_lag_s: float = _f(0.1, lo=0.0, doc="largest lag searched when aligning commands [s]")
@@ -207,7 +214,8 @@ class TopicsConfig:
     relative_velocity: str = _f("", doc="override topic for relative_velocity")
     frames: str = _f("", choices=("", "enu_flu", "ned_frd"), doc="override the profile's frames")
     clock_offsets_s: tuple[tuple[str, float], ...] = _f((), shape="strmap",
-                                                       doc="per-topic clock offset [s], added to stamps")
+                                                       doc="per-topic clock offset [s], "
+                                                           "added to stamps")
 
 
 @dataclass(frozen=True)
@@ -276,7 +284,8 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
             raise bad("must be finite")
         return vals
     if shape == "vec5":
-        if not (isinstance(value, list) and len(value) in (4, 5, 8) and all(_is_num(x) for x in value)):
+        if not (isinstance(value, list) and len(value) in (4, 5, 8)
+                and all(_is_num(x) for x in value)):
             raise bad(f"must be a list of 4, 5 or 8 numbers (plumb_bob), got {value!r}")
         return tuple(float(x) for x in value)
     if shape in ("mat3spd", "mat3rot"):
@@ -285,7 +294,8 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
                 raise bad("must be a 3x3 rotation matrix")
             mat = np.diag([float(x) for x in value])
         elif (isinstance(value, list) and len(value) == 3
-              and all(isinstance(r, list) and len(r) == 3 and all(_is_num(x) for x in r) for r in value)):
+              and all(isinstance(r, list) and len(r) == 3 and all(_is_num(x) for x in r)
+                      for r in value)):
             mat = np.array(value, dtype=float)
         else:
             raise bad(f"must be 3 diagonal values or a 3x3 matrix, got {value!r}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
@@ -89,5 +90,5 @@ def test_missing_file() -> None:
 
 def test_config_is_frozen() -> None:
     c = Config()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         c.controller.alpha = 3.0  # type: ignore[misc]
