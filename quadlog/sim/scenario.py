@@ -331,6 +331,8 @@ def _load_section(cls: Any, data: Any, path: str, prefix: str, base: Any = None)
         if key not in fmap or key in hidden:
             close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
+            if key == "imu_aided":  # moved: the onboard estimator is shared with the replay
+                hint = " (moved to [config.kalman] imu_aided)"
             raise ConfigError(f"unknown scenario key{hint}; known keys here: {', '.join(known)}",
                               path=path, key=dotted)
         sub_t = hints[key]
