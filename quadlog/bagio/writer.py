@@ -637,16 +637,15 @@ class LogWriter:
         if self.image_encoding == "raw":
             msg = self._factory.image_mono8(header, img)
         else:
-            import cv2
+            # the one encoder, shared with the simulated camera driver (it must detect on exactly
+            # the pixels the log stores)
+            from quadlog.bagio.images import encode_gray
 
-            if self.image_encoding == "jpeg":
-                ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-            else:
-                ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-            if not ok:
-                raise LogWriteError(f"cv2 could not encode a {img.shape} frame as "
-                                    f"{self.image_encoding}")
-            msg = self._factory.compressed_image(header, self.image_encoding, buf.tobytes())
+            try:
+                data = encode_gray(img, self.image_encoding, self.jpeg_quality)
+            except ValueError as err:
+                raise LogWriteError(str(err)) from err
+            msg = self._factory.compressed_image(header, self.image_encoding, data)
         self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
 
     def camera_info(self, stamp_ns: int, camera: CameraModel, log_ns: int | None = None) -> None:
