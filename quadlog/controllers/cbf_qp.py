@@ -97,7 +97,8 @@ class OsqpCbfSolver:
         self._Ax[0] = a_z
         self._u[0] = B
         self._solver.update(q=q, Ax=self._Ax, u=self._u)
-        res = self._solver.solve()
+        # infeasible/unsolved results are handled below from res.info.status, not as exceptions
+        res = self._solver.solve(raise_error=False)
         status = str(res.info.status)
         it = int(res.info.iter)
         x = res.x
