@@ -442,6 +442,13 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"cannot read: {err}", path=p) from err
 
 
+#: The field/validation helpers, shared with the scenario files of quadlog.sim (one validator,
+#: one message style for every TOML file the tool reads).
+field_spec = _f
+coerce_value = _coerce
+is_number = _is_num
+
+
 def config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Config:
     """Build a config from a parsed TOML-like mapping (used by scenario and pipeline files)."""
     return _apply(Config(), data, source)

@@ -26,21 +26,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from quadlog.config import Config, config_from_dict, read_toml
+from quadlog.config import POS, Config, coerce_value, config_from_dict, is_number, read_toml
+from quadlog.config import field_spec as _f
 from quadlog.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 
 
-def _f(default: Any, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-       choices: tuple[Any, ...] | None = None, doc: str = "") -> Any:
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
-    if isinstance(default, (list, tuple)) and default and not isinstance(default[0], float):
-        return field(default_factory=lambda: default, metadata=meta)  # pragma: no cover
-    return field(default=default, metadata=meta)
-
-
-POS = {"lo": 0.0, "lo_open": True}
 NONNEG = {"lo": 0.0}
 Z3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -249,46 +241,9 @@ class Scenario:
 # loading and validation
 
 
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _check_range(value: Any, meta: Mapping[str, Any], key: str, path: str) -> None:
-    choices = meta.get("choices")
-    if choices is not None and value not in choices:
-        raise ConfigError(f"= {value!r} is not allowed; allowed: "
-                          + ", ".join(repr(c) for c in choices), path=path, key=key)
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if _num(value):
-        if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-            rel = ">" if meta.get("lo_open") else ">="
-            raise ConfigError(f"= {value!r} is out of range; allowed: {rel} {lo:g}"
-                              + (f" and <= {hi:g}" if hi is not None else ""), path=path, key=key)
-        if hi is not None and value > hi:
-            raise ConfigError(f"= {value!r} is out of range; allowed: <= {hi:g}",
-                              path=path, key=key)
-
-
 def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) -> Any:
-    if typ is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"must be true or false, got {value!r}", path=path, key=key)
-        return value
-    if typ is int:
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ConfigError(f"must be an integer, got {value!r}", path=path, key=key)
-        _check_range(value, meta, key, path)
-        return value
-    if typ is float:
-        if not _num(value) or not math.isfinite(float(value)):
-            raise ConfigError(f"must be a finite number, got {value!r}", path=path, key=key)
-        _check_range(float(value), meta, key, path)
-        return float(value)
-    if typ is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"must be a string, got {value!r}", path=path, key=key)
-        _check_range(value, meta, key, path)
-        return value
+    if typ in (bool, int, float, str):
+        return coerce_value(value, typ, meta, key, path)
     if get_origin(typ) is tuple:
         args = get_args(typ)
         if len(args) == 2 and args[1] is Ellipsis and dataclasses.is_dataclass(args[0]):
@@ -298,7 +253,7 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
                 raise ConfigError("must be an array of tables ([[...]])", path=path, key=key)
             return tuple(_load_section(args[0], v, path, f"{key}[{i}]")
                          for i, v in enumerate(value))
-        if not (isinstance(value, list) and len(value) == 3 and all(_num(x) for x in value)):
+        if not (isinstance(value, list) and len(value) == 3 and all(is_number(x) for x in value)):
             raise ConfigError(f"must be a list of 3 numbers, got {value!r}", path=path, key=key)
         out = tuple(float(x) for x in value)
         if not all(math.isfinite(x) for x in out):
