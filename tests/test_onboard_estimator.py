@@ -71,6 +71,23 @@ def test_imu_history_zoh_and_out_of_order_appends() -> None:
         assert np.array_equal(h.at(q)[0], R[i]) and np.array_equal(h2.at(q)[1], acc[i])
 
 
+def test_replay_estimator_state_does_not_grow_per_frame() -> None:
+    """Issue 6 (replay memory must not grow with the log): without ``keep_fixes`` no per-frame
+    record is kept, and a history built from arrays holds no per-sample Python objects (and
+    answers like the list-backed one, also after an append)."""
+    ns, R, acc = _imu(50)
+    h = ImuHistory.from_arrays(ns, R, acc)
+    assert h._items == [] and h._ns == [] and len(h) == 50
+    est = OnboardEstimator(KalmanConfig(), h, pose=fake_pose, keep_fixes=False)
+    for k in range(40):
+        est.add_frame(int(ns[5]) + k * 1000, [Det(0, 1.0, np.array([0.0, 0.1, 1.0]))])
+        est.estimate(int(ns[5]) + k * 1000)
+    assert est.n_fixes == 40 and est.fixes == [] and est.pending == 0
+    h.append(int(ns[10]) + 1, R[0], acc[0])  # array-backed -> lists, same look-ups
+    assert len(h) == 51 and np.array_equal(h.at(int(ns[10]) + 1)[0], R[0])
+    assert np.array_equal(h.at(int(ns[10]))[0], R[10])
+
+
 def test_event_order_matches_a_hand_written_sequence() -> None:
     """Frames and flow queued out of order are applied in stamp order (frame before flow at
     equal stamps), each predicted-to then updated, then predicted to the control step; with

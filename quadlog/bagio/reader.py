@@ -519,7 +519,9 @@ class Log:
         for _gid, t, data in self._iter(gids):
             try:
                 m = decode(data)
-                K = np.asarray(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
+                # a copy: the decoded array is a view into the message's chunk, and holding
+                # one view per message kept every decompressed chunk of the log alive
+                K = np.array(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
                 D = np.zeros(5)
                 d = np.asarray(_attr(m, "D", "d"), dtype=float).ravel()[:5]
                 D[: d.size] = d

@@ -73,29 +73,40 @@ class ImuHistory:
     def __init__(self, keep: int = 0) -> None:
         self._ns: list[int] = []
         self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._arr: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.keep = int(keep)
 
     @classmethod
     def from_arrays(cls, stamp_ns: np.ndarray, R: np.ndarray, accel: np.ndarray,
                     omega: np.ndarray | None = None) -> ImuHistory:
-        """From logged arrays (N,), (N,3,3), (N,3) [m/s^2, FRD], optional (N,3) [rad/s]."""
+        """From logged arrays (N,), (N,3,3), (N,3) [m/s^2, FRD], optional (N,3) [rad/s].
+
+        The samples stay in (stamp-sorted) arrays: a Python tuple of three array views per
+        sample cost ~0.5 kB each, i.e. memory growing with the log (issue 6)."""
         h = cls()
         ns = np.asarray(stamp_ns, dtype=np.int64)
         order = np.argsort(ns, kind="stable")
         om = np.zeros((ns.size, 3)) if omega is None else np.asarray(omega, dtype=float)
-        Rs = np.asarray(R, dtype=float)
-        acc = np.asarray(accel, dtype=float)
-        h._ns = ns[order].tolist()
-        h._items = [(Rs[i], acc[i], om[i]) for i in order.tolist()]
+        h._arr = (ns[order], np.asarray(R, dtype=float)[order],
+                  np.asarray(accel, dtype=float)[order], om[order])
         return h
 
+    def _unpack(self) -> None:
+        """Array-backed -> lists (before an append; the replay never appends)."""
+        if self._arr is not None:
+            ns, Rs, acc, om = self._arr
+            self._arr = None
+            self._ns = ns.tolist()
+            self._items = list(zip(Rs, acc, om, strict=True))
+
     def __len__(self) -> int:
-        return len(self._ns)
+        return len(self._ns) if self._arr is None else int(self._arr[0].size)
 
     def append(self, stamp_ns: int, R: np.ndarray, accel: np.ndarray,
                omega: np.ndarray | None = None) -> None:
         """Add one sample: attitude (3,3) body->world, specific force (3,) [m/s^2] FRD, body
         rates (3,) [rad/s]."""
+        self._unpack()
         i = bisect.bisect_right(self._ns, int(stamp_ns))
         self._ns.insert(i, int(stamp_ns))
         self._items.insert(i, (R, accel, np.zeros(3) if omega is None else omega))
@@ -105,6 +116,10 @@ class ImuHistory:
 
     def at(self, stamp_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(R, accel, omega) of the newest sample with stamp <= ``stamp_ns`` (None if none)."""
+        if self._arr is not None:
+            ns, Rs, acc, om = self._arr
+            i = int(np.searchsorted(ns, int(stamp_ns), side="right")) - 1
+            return None if i < 0 else (Rs[i], acc[i], om[i])
         i = bisect.bisect_right(self._ns, int(stamp_ns)) - 1
         return None if i < 0 else self._items[i]
 
@@ -161,11 +176,14 @@ class OnboardEstimator:
         g: gravity [m/s^2] (``cfg.vehicle.g``), for u = R a + g e3.
         pose: ``pose(det) -> TagPose | None`` (see :func:`make_pose`); needed for
             :meth:`add_frame` only.
+        keep_fixes: keep every processed fix in ``fixes`` (the simulator's truth comparison);
+            False keeps none, so that memory does not grow per frame (the replay).
     """
 
     def __init__(self, kalman_cfg: Any, imu: Callable[[int], Any], *, target_id: int = -1,
                  R_C_B: np.ndarray | None = None, t_C_B: np.ndarray | None = None,
-                 g: float = 9.81, pose: Callable[[Any], Any] | None = None) -> None:
+                 g: float = 9.81, pose: Callable[[Any], Any] | None = None,
+                 keep_fixes: bool = True) -> None:
         self.cfg = kalman_cfg
         self.kalman = RelativeKalman(kalman_cfg)
         self.imu = imu
@@ -184,16 +202,21 @@ class OnboardEstimator:
         self.n_frames = 0  #: frames processed
         self.n_fixes = 0  #: position updates
         self.out_of_order = 0  #: events older than the filter's time
-        self.fixes: list[FrameFix] = []  #: processed frames with a fix, in processing order
+        #: processed frames with a fix, in processing order (kept only with ``keep_fixes``: the
+        #: simulator compares them with the truth; the replay does not, and must not let memory
+        #: grow per frame)
+        self.keep_fixes = bool(keep_fixes)
+        self.fixes: list[FrameFix] = []
 
     @classmethod
     def from_config(cls, cfg: Any, imu: Callable[[int], Any],
-                    pose: Callable[[Any], Any] | None = None) -> OnboardEstimator:
+                    pose: Callable[[Any], Any] | None = None, *,
+                    keep_fixes: bool = True) -> OnboardEstimator:
         """From a full :class:`quadlog.config.Config`."""
         return cls(cfg.kalman, imu, target_id=int(cfg.vision.target_id),
                    R_C_B=np.array(cfg.camera.R_C_B, dtype=float),
                    t_C_B=np.array(cfg.camera.t_C_B, dtype=float), g=float(cfg.vehicle.g),
-                   pose=pose)
+                   pose=pose, keep_fixes=keep_fixes)
 
     # -- inputs ----------------------------------------------------------------------------
     def _push(self, stamp_ns: int, kind: int, payload: Any) -> None:
@@ -273,7 +296,8 @@ class OnboardEstimator:
                 self._kf_ns = ns
             self.last_fix_ns = ns if self.last_fix_ns is None else max(self.last_fix_ns, ns)
             fix.s = s
-            self.fixes.append(fix)
+            if self.keep_fixes:
+                self.fixes.append(fix)
             self.n_fixes += 1
         else:
             if not self.kalman.initialized:

@@ -448,7 +448,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         flow = (_stamps(rv, which), rv.v)
     if name == "detections":
         tp = log.read("tag_pose", stamps=which)
-        est = OnboardEstimator.from_config(cfg, imu)
+        est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
         warnings.append("detection rate and dropouts need the images (state source vision)")
         return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
                                  tag_poses=True)
@@ -459,7 +459,8 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     if frames is None:
         frames = log.iter_images(stamps=which)
     pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
-    est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision))
+    est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision),
+                                       keep_fixes=False)
     source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
     source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
     return source

@@ -76,9 +76,10 @@ class LoopOutput:
         self.pack()
         if not self.chunks:
             return pd.DataFrame()
-        if len(self.chunks) == 1:
-            return self.chunks[0]
-        return pd.concat(self.chunks, ignore_index=True)
+        if len(self.chunks) > 1:
+            # one frame replaces the chunks: holding both would double the traces' memory
+            self.chunks = [pd.concat(self.chunks, ignore_index=True)]
+        return self.chunks[0]
 
 
 def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_omega: np.ndarray,
