@@ -517,12 +517,12 @@ def _open_ros2_folder(folder: Path) -> Source:
     except (yaml.YAMLError, KeyError, TypeError, OSError, UnicodeDecodeError) as err:
         raise SourceError(f"metadata.yaml is not rosbag2 metadata ({_err_text(err)})") from None
     promised: dict[str, int] = {}
-    meta_qos: dict[str, str] = {}
+    meta_qos: dict[str, Any] = {}
     for t in info.get("topics_with_message_count") or []:
         try:
             promised[t["topic_metadata"]["name"]] = int(t.get("message_count", 0))
-            meta_qos[t["topic_metadata"]["name"]] = str(
-                t["topic_metadata"].get("offered_qos_profiles", ""))
+            meta_qos[t["topic_metadata"]["name"]] = t["topic_metadata"].get(
+                "offered_qos_profiles", "")
         except (KeyError, TypeError, ValueError, AttributeError):
             continue
     files = [folder / p for p in (info.get("relative_file_paths") or [])]
@@ -544,7 +544,7 @@ def _open_ros2_folder(folder: Path) -> Source:
     # (../shared/data/README.md, rosbag2_talker_*). We read the storage directly; say so.
     differ = sorted({c.topic for c in src.conns
                      if c.topic in meta_qos and c.qos and meta_qos[c.topic]
-                     and _norm_qos(c.qos) != _norm_qos(meta_qos[c.topic])})
+                     and _qos_differs(c.qos, meta_qos[c.topic])})
     if differ:
         n = sum(promised.get(t, 0) for t in differ)
         src.warnings.append(
@@ -583,6 +583,21 @@ def _parts_source(folder: Path, files: list[Path], promised: dict[str, int]) -> 
 
 def _norm_qos(text: str) -> str:
     return " ".join(text.split())
+
+
+def _qos_differs(storage_text: str, meta_value: Any) -> bool:
+    """Whether metadata.yaml's QoS for a topic differs from the storage's. Older metadata
+    (version <= 8) stores the QoS as YAML text, compared as text (whitespace-normalised: that is
+    what a folder reader matching on it sees); newer metadata stores it as a structure, compared
+    with the storage's text parsed, so that equal profiles written in two forms are not flagged."""
+    if isinstance(meta_value, str):
+        return _norm_qos(storage_text) != _norm_qos(meta_value)
+    import yaml
+
+    try:
+        return yaml.safe_load(storage_text) != meta_value
+    except yaml.YAMLError:
+        return True
 
 
 def open_source(path: Path) -> Source:
