@@ -1,7 +1,8 @@
 """Pinhole camera model shared by log reading (CameraInfo), vision and the simulator.
 
 Pixel convention: OpenCV's (pixel centres at integer coordinates, origin at the centre of the
-top-left pixel). Distortion: ROS ``plumb_bob`` (k1, k2, p1, p2, k3), OpenCV's order.
+top-left pixel). Distortion: ROS ``plumb_bob`` (k1, k2, p1, p2, k3), OpenCV's order, or the
+8-coefficient ``rational_polynomial`` model (k1, k2, p1, p2, k3, k4, k5, k6).
 """
 
 from __future__ import annotations
@@ -48,16 +49,18 @@ class CameraModel:
         return bool(np.any(self.D != 0))
 
     def project(self, P_C: np.ndarray) -> np.ndarray:
-        """Project optical-frame points (N, 3) to pixels (N, 2), with plumb_bob distortion."""
+        """Project optical-frame points (N, 3) to pixels (N, 2), with the lens distortion."""
         P = np.atleast_2d(np.asarray(P_C, dtype=float))
         x = P[:, 0] / P[:, 2]
         y = P[:, 1] / P[:, 2]
         if self.has_distortion:
-            d = np.zeros(5)
-            d[: min(5, len(self.D))] = self.D[:5]
-            k1, k2, p1, p2, k3 = d
+            # plumb_bob (k1 k2 p1 p2 k3) or OpenCV's rational model (+ k4 k5 k6), OpenCV's order
+            d = np.zeros(8)
+            d[: min(8, len(self.D))] = self.D[:8]
+            k1, k2, p1, p2, k3, k4, k5, k6 = d
             r2 = x * x + y * y
-            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3
+            radial = ((1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3)
+                      / (1 + k4 * r2 + k5 * r2 * r2 + k6 * r2**3))
             xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
             yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
             x, y = xd, yd
