@@ -75,3 +75,29 @@ def test_quadlog_simulate_then_replay_logged_matches(tmp_path):
     d = json.loads((out / "summary.json").read_text())
     assert d["commands"]["thrust"]["rel_rmse"] <= 1e-9
     assert max(d["commands"]["torque"]["rel_rmse"]) <= 1e-9
+
+
+def test_truncated_log_fails_then_replays_with_recover(repo_root, tmp_path, capsys):
+    """Nothing lost: a log cut in half fails with one line that points at --recover, and with
+    --recover replays the flight before the damage and says what it kept."""
+    sample = repo_root / "data_samples" / "landing_cbf_on.mcap"
+    data = sample.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    args = ["replay", str(cut), "--state-source", "logged", "--out", str(tmp_path / "r"),
+            "--no-report", "--no-overlay", "--quiet"]
+    assert run(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cut.mcap" in err and "--recover" in err
+    assert run(args + ["--recover"]) == 0
+    d = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert d["n_steps"] > 500
+    assert any("recovered" in w for w in d["warnings"])
+    # what was kept replays exactly, except the last few steps, whose newest IMU sample (logged
+    # 2 ms after its stamp) was in the damaged part
+    import numpy as np
+    import pandas as pd
+
+    t = pd.read_parquet(tmp_path / "r" / "traces.parquet")
+    head = t.iloc[: len(t) - 20]
+    np.testing.assert_allclose(head["f"], head["f_log"], rtol=1e-9, atol=1e-9)

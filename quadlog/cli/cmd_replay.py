@@ -89,6 +89,9 @@ def register(app: typer.Typer) -> None:
                                       "completed replay).")] = False,
         quiet: Annotated[bool, typer.Option(
             "--quiet", "-q", help="No progress bar and no summary table.")] = False,
+        recover: Annotated[bool, typer.Option(
+            "--recover", help="Replay a damaged log on the messages before the damage instead "
+                              "of failing (the summary's warnings say what was kept).")] = False,
     ) -> int:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
@@ -103,7 +106,7 @@ def register(app: typer.Typer) -> None:
         out_dir = out if out is not None else Path("reports") / _log_name(log)
         r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
                    profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
-                   overlay=not no_overlay, observer_input=observer_input)
+                   overlay=not no_overlay, observer_input=observer_input, recover=recover)
         d = r.summary.to_dict()
         if not quiet:
             _print_summary(d, out_dir)

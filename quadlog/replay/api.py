@@ -182,7 +182,7 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
-           stack_factory: Any = None, log: Any = None) -> ReplayResult:
+           stack_factory: Any = None, log: Any = None, recover: bool = False) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -207,6 +207,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
             estimate, so the replayed U_c is the onboard one); "logged" otherwise (see
             :func:`quadlog.replay.loop.run_loop` for why an open-loop replay needs it).
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
+        recover: replay a damaged log on the messages before the damage (the reader skips the
+            damaged chunks and says how many messages it kept) instead of failing.
 
     Raises:
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
@@ -218,7 +220,7 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
     if own_log:
         from quadlog.bagio import open_log
 
-        log = open_log(str(log_path), profile=profile, topics=cfg.topics)
+        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
     try:
         notes: list[str] = []
         embedded = _embedded_config(log, str(log_path), notes)
