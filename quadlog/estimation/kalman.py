@@ -68,6 +68,24 @@ def process_noise(dt: float, accel_noise: float) -> np.ndarray:
     return GAMMA @ Q @ GAMMA.T
 
 
+#: (dt, accel_noise) -> (Phi, Gamma Q Gamma^T), read-only: the replay predicts over the same
+#: few periods thousands of times, and building the two 6x6 matrices dominated the predict
+_PRED_CACHE: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _predict_mats(dt: float, accel_noise: float) -> tuple[np.ndarray, np.ndarray]:
+    key = (dt, accel_noise)
+    m = _PRED_CACHE.get(key)
+    if m is None:
+        F, Q = phi(dt), process_noise(dt, accel_noise)
+        F.flags.writeable = False
+        Q.flags.writeable = False
+        if len(_PRED_CACHE) >= 256:
+            _PRED_CACHE.clear()
+        m = _PRED_CACHE[key] = (F, Q)
+    return m
+
+
 class RelativeKalman:
     """Remark 1's filter of ``[s, e_v]``. Times ``t`` in seconds on the caller's clock."""
 
@@ -138,7 +156,8 @@ class RelativeKalman:
             self.t += dt
         if not (self.has_position or self.has_velocity) or dt == 0.0:
             return
-        self.kf.predict(F=phi(dt), Q=process_noise(dt, self.cfg.accel_noise))
+        F, Q = _predict_mats(dt, self.cfg.accel_noise)
+        self.kf.predict(F=F, Q=Q)
         if u is not None:
             x = self.kf.x
             x[0:3, 0] += (0.5 * dt * dt) * u

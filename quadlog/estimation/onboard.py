@@ -118,7 +118,7 @@ class ImuHistory:
         """(R, accel, omega) of the newest sample with stamp <= ``stamp_ns`` (None if none)."""
         if self._arr is not None:
             ns, Rs, acc, om = self._arr
-            i = int(np.searchsorted(ns, int(stamp_ns), side="right")) - 1
+            i = int(ns.searchsorted(int(stamp_ns), side="right")) - 1
             return None if i < 0 else (Rs[i], acc[i], om[i])
         i = bisect.bisect_right(self._ns, int(stamp_ns)) - 1
         return None if i < 0 else self._items[i]

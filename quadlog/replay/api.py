@@ -283,6 +283,42 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         raise MissingTopicError("replay needs the IMU (/imu/data) for attitude and body rates; "
                                 "the log has none", path=str(log_path))
 
+    # vision: the detection workers start, and are handed the first frames, before the other
+    # streams are read, so that detection overlaps the replay's setup (detection is the floor)
+    early = _early_pipeline(log, cfg, which) if source_name == "vision" else None
+    try:
+        parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
+                       skipped, stack_factory, early)
+    except BaseException:
+        if early is not None:
+            early.close()
+        raise
+    imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack = parts
+    return _run_and_summarise(log, log_path, cfg, which, source_name, roles, warnings, skipped,
+                              out_dir, report, overlay, observer_input, imu_ns, imu_R, imu_w,
+                              grid, f_log, tau_log, grid_log, rate_used, source, stack, progress)
+
+
+def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
+    """The vision source's detection pipeline, started with its first frames in flight; None
+    when the frames are not the encoded ones (raw images: built later, as before)."""
+    if _encoded_frames(log, cfg, which) is None:
+        return None
+    camera = log.camera_model(cfg.camera)
+    pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
+                                 workers=0, window=VISION_WINDOW)
+    pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
+    return pipe
+
+
+#: frames in flight in the vision replay: JPEG frames are small (~50 kB), and a deep window
+#: lets the workers run ahead through the replay's setup and the consumer's bursts
+VISION_WINDOW = 128
+
+
+def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
+           roles: dict[str, str], rate_hz: float | None, warnings: list[str],
+           skipped: collections.Counter, stack_factory: Any, early: Any) -> tuple:
     imu = log.read("imu", stamps=which)
     imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
                                                             imu.omega, imu.accel)
@@ -323,11 +359,26 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         grid_log = grid
 
     # ---- the state source
-    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings)
-    StackCls = stack_factory
-    if StackCls is None:
-        from quadlog.controllers.stack import ControllerStack as StackCls
-    stack = StackCls(cfg)
+    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
+                          early)
+    try:
+        StackCls = stack_factory
+        if StackCls is None:
+            from quadlog.controllers.stack import ControllerStack as StackCls
+        stack = StackCls(cfg)
+    except BaseException:
+        source.close()
+        raise
+    return imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack
+
+
+def _run_and_summarise(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
+                       roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
+                       out_dir: str | Path | None, report: bool, overlay: bool,
+                       observer_input: str, imu_ns: np.ndarray, imu_R: np.ndarray,
+                       imu_w: np.ndarray, grid: np.ndarray, f_log: Any, tau_log: Any,
+                       grid_log: Any, rate_used: float | None, source: Any, stack: Any,
+                       progress: bool) -> ReplayResult:
 
     if observer_input not in ("auto", "replayed", "logged"):
         raise UsageError(f"observer_input must be auto, replayed or logged, got {observer_input!r}")
@@ -429,7 +480,7 @@ def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
 
 def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
                  imu_R: np.ndarray, imu_acc: np.ndarray, grid: np.ndarray,
-                 warnings: list[str]) -> Any:
+                 warnings: list[str], early: Any = None) -> Any:
     stale = cfg.kalman.stale_after_s
     if name == "logged":
         rs = log.read("relative_state", stamps=which)
@@ -456,11 +507,14 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
                                  tag_poses=True)
     from quadlog.vision import estimate_pose
 
-    camera = log.camera_model(cfg.camera)
-    frames = _encoded_frames(log, cfg, which)
-    if frames is None:
-        frames = log.iter_images(stamps=which)
-    pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
+    if early is not None:
+        pipe, camera = early, early.camera
+    else:
+        camera = log.camera_model(cfg.camera)
+        frames = _encoded_frames(log, cfg, which)
+        if frames is None:
+            frames = log.iter_images(stamps=which)
+        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
     est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision),
                                        keep_fixes=False)
     source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)

@@ -20,6 +20,7 @@ A source returns ``None`` until it has a first estimate; the replay skips those 
 from __future__ import annotations
 
 import collections
+import itertools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -202,8 +203,35 @@ class DetectionPipeline:
         self.camera = camera
         self.workers = workers
         self._pool: Any = None
+        self._head: collections.deque[Any] = collections.deque()
         self.warnings: list[str] = []
         self.lost_frames = 0
+
+    def prefetch(self, reopen: Callable[[], Iterator[Any]]) -> int:
+        """Start the workers and submit the first ``window`` frames now, so that detection
+        overlaps the rest of the replay's setup (reading the other streams, building the
+        estimator and the controller). The frames are read from ``self.frames``, which is
+        then closed (the log may be read for other streams meanwhile, which a suspended reader
+        must not see); the rest come from ``reopen()`` (the same frames from the start, the
+        prefetched ones skipped), which is not read before the replay iterates. Returns the
+        number of frames prefetched."""
+        from quadlog.vision.parallel import DetectPool
+
+        it = iter(self.frames)
+        head = list(itertools.islice(it, self.window))
+        close = getattr(it, "close", None)
+        if close is not None:
+            close()
+        self.frames = itertools.islice(reopen(), len(head), None)
+        self._head = collections.deque(head)
+        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
+                                camera=self.camera)
+        try:
+            self._pool.prefetch([fr.gray for fr in head])
+        except BaseException:
+            self.close()
+            raise
+        return len(head)
 
     def __iter__(self) -> Iterator[tuple[int, list[Any]]]:
         from concurrent.futures.process import BrokenProcessPool
@@ -211,9 +239,14 @@ class DetectionPipeline:
         from quadlog.vision.parallel import DetectPool
 
         frames = iter(self.frames)
+        head = self._head
         stamps: collections.deque[int] = collections.deque()
 
         def grays() -> Iterator[np.ndarray]:
+            while head:  # the prefetched frames first (released as they are handed over)
+                fr = head.popleft()
+                stamps.append(int(fr.stamp_ns))
+                yield fr.gray
             for fr in frames:
                 stamps.append(int(fr.stamp_ns))
                 yield fr.gray
@@ -221,8 +254,9 @@ class DetectionPipeline:
         # a deep window: the pool's helper threads share the GIL with the control loop, so
         # frames reach the workers in bursts; queued frames keep the workers busy meanwhile
         # (JPEG bytes are small; raw frames take one shared-memory slot each)
-        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
-                                camera=self.camera)
+        if self._pool is None:
+            self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
+                                    camera=self.camera)
         try:
             try:
                 for dets in self._pool.map(grays()):

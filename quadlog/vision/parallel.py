@@ -118,6 +118,8 @@ class DetectPool:
         #: CPU seconds spent detecting in the workers (or in-process), and frames done
         self.detect_cpu_s = 0.0
         self.frames_done = 0
+        # encoded frames submitted by prefetch() before map() reaches them: (frame, future)
+        self._ahead: deque[tuple[Any, Future]] = deque()
         if self.workers == 1:
             self._local = make_detector(self.vision, **self.overrides)
 
@@ -149,8 +151,26 @@ class DetectPool:
                 f.result()
         return self
 
+    def prefetch(self, frames: Iterable[Frame]) -> int:
+        """Submit encoded frames (JPEG/PNG bytes) now, without waiting for any result: the
+        workers start on them while the caller does other work. ``map()`` must then be given
+        the same frame objects first, in the same order; it takes their pending results instead
+        of submitting them again. Stops at the first frame that is not bytes-like. A no-op
+        in-process (``workers=1``). Returns the number of frames submitted."""
+        if self._local is not None:
+            return 0
+        n = 0
+        for fr in frames:
+            if not isinstance(fr, (bytes, bytearray, memoryview)):
+                break
+            self._ensure_pool(0)
+            self._ahead.append((fr, self._pool.submit(_worker_detect, "bytes", bytes(fr))))
+            n += 1
+        return n
+
     def close(self) -> None:
         """Stop the workers and free the shared memory."""
+        self._ahead.clear()
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
@@ -198,6 +218,9 @@ class DetectPool:
                         free.append(slot)
                     yield res
                 if isinstance(fr, (bytes, bytearray, memoryview)):
+                    if self._ahead and self._ahead[0][0] is fr:  # submitted by prefetch()
+                        pending.append((self._ahead.popleft()[1], None))
+                        continue
                     self._ensure_pool(0)
                     pending.append((self._pool.submit(_worker_detect, "bytes", bytes(fr)), None))
                     continue
@@ -226,6 +249,8 @@ class DetectPool:
         finally:
             for fut, _ in pending:
                 fut.cancel()
+            while self._ahead:
+                self._ahead.popleft()[1].cancel()
 
 
     def _take(self, fut: Future) -> list[Detection]:
