@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_batch_e2e import DURATION_S, flight_config, simulate, write_pipeline
 
-from quadlog.batch import load_pipeline, run_batch
+# the same two simulated logs and local-process batch as the end-to-end tests (session fixtures)
+from test_batch_e2e import local_batch, sim_logs  # noqa: F401
+
+from quadlog.batch import run_batch
 
 
 @pytest.fixture(autouse=True)
@@ -17,31 +19,12 @@ def _in_tmp(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
 
 
-@pytest.fixture(scope="module")
-def local_batch(tmp_path_factory):
-    d = tmp_path_factory.mktemp("batch_dask")
-    (d / "logs").mkdir()
-    for i in (1, 2):
-        simulate(d / "logs" / f"flight_{i}.mcap", seed=10 + i, duration_s=DURATION_S)
-    flight_config(d)
-    pipe = load_pipeline(write_pipeline(d, "two", """
-title = "two flights"
-logs = ["logs/*.mcap"]
-config = "flown.toml"
-state_sources = ["logged"]
-[outputs]
-dir = "out_local"
-keep = ["summary.json", "report.html"]
-"""))
-    res = run_batch(pipe, workers=2, force=True)
-    assert res.n_failed == 0, [r.reason for r in res.results]
-    return d, pipe, res
-
-
 @pytest.mark.slow
-def test_localcluster_gives_the_identical_index(local_batch):
+def test_localcluster_gives_the_identical_index(local_batch, sim_logs):  # noqa: F811
     distributed = pytest.importorskip("dask.distributed")
-    d, pipe, res = local_batch
+    pipe, res = local_batch
+    d = sim_logs
+    assert res.n_failed == 0, [r.reason for r in res.results]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", protocol="tcp",
                                   dashboard_address=None) as cluster:
