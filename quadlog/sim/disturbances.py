@@ -141,24 +141,8 @@ class DisturbanceModel:
 
     def _full(self, t: float, px: float, py: float, pz: float,
               R: Sequence[float] | None) -> tuple[float, float, float, float, float, float]:
-        dfx = dfy = dfz = 0.0
-        dtx = dty = dtz = 0.0
-        for ax, a, w, ph in self.force_terms:
-            c = a * math.cos(w * t + ph)
-            if ax == 0:
-                dfx += c
-            elif ax == 1:
-                dfy += c
-            else:
-                dfz += c
-        for ax, a, w, ph in self.torque_terms:
-            c = a * math.cos(w * t + ph)
-            if ax == 0:
-                dtx += c
-            elif ax == 1:
-                dty += c
-            else:
-                dtz += c
+        dfx, dfy, dfz = harmonic(self.force_terms, t)
+        dtx, dty, dtz = harmonic(self.torque_terms, t)
         if self.fan_on and R is not None:
             u = self.wind_speed(t, px, py, pz)
             k = self.fan.drag_coeff * u
