@@ -355,6 +355,14 @@ def _empty(pid: str, title: str, caption: str, why: str) -> Plot:
                 missing=why)
 
 
+def _drawn(ctx: PlotContext, fig: Any, pid: str, title: str, caption: str,
+           tight: bool = False) -> Plot:
+    """A drawn panel: the figure rendered with the caption as its alt text."""
+    alt = f"{title}. {caption}"
+    return Plot(id=pid, title=title, caption=caption, alt=alt,
+                markup=render(fig, ctx.fmt, pid, title, alt, tight=tight))
+
+
 def _no_rows(ctx: PlotContext) -> str | None:
     return "the replay produced no steps (empty traces)" if len(ctx.df) == 0 else None
 
@@ -422,9 +430,7 @@ def plot_trajectory_3d(ctx: PlotContext) -> Plot:
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.set_major_locator(MaxNLocator(5))  # the default crowds the slanted tick labels
     ax.legend(loc="upper left")
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt, tight=True))
+    p = _drawn(ctx, fig, pid, title, caption, tight=True)
     if not relative and not all(a is not None for a in pt):
         p.notes.append("no target position in the traces: only the vehicle is drawn")
     return p
@@ -467,9 +473,7 @@ def plot_altitude(ctx: PlotContext) -> Plot:
     _xlabel(axes)
     if n_viol:
         caption += " Vertical red bands: when the vehicle was inside the collision radius."
-    alt = f"{title}. {caption}"
-    return Plot(id=pid, title=title, caption=caption, alt=alt,
-                markup=render(fig, ctx.fmt, pid, title, alt))
+    return _drawn(ctx, fig, pid, title, caption)
 
 
 def plot_u_z(ctx: PlotContext) -> Plot:
@@ -493,9 +497,7 @@ def plot_u_z(ctx: PlotContext) -> Plot:
     ax.axhline(-ctx.g_mps2, color=C_GREY, ls=":", lw=1.0, label="hover (-g)")
     _finish(ax, "U_z [m/s^2] (z down)")
     _xlabel(axes)
-    alt = f"{title}. {caption}"
-    return Plot(id=pid, title=title, caption=caption, alt=alt,
-                markup=render(fig, ctx.fmt, pid, title, alt))
+    return _drawn(ctx, fig, pid, title, caption)
 
 
 def _xyz_plot(ctx: PlotContext, pid: str, title: str, caption: str, base: str, ylabel: str,
@@ -519,9 +521,7 @@ def _xyz_plot(ctx: PlotContext, pid: str, title: str, caption: str, base: str, y
         _finish(ax, ylabel, ncol=6, outside=True)
     else:
         _finish(ax, ylabel, ncol=3)
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+    p = _drawn(ctx, fig, pid, title, caption)
     missing = [f"{base}_{c}" for c, y in zip("xyz", comps, strict=True) if y is None]
     if missing:
         p.notes.append("missing: " + ", ".join(missing))
@@ -603,9 +603,7 @@ def plot_torque(ctx: PlotContext) -> Plot:
                      va="center", color=C_GREY)
     axes[0, 1].set_title("recomputed - logged")
     _xlabel(axes)
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+    p = _drawn(ctx, fig, pid, title, caption)
     if not compared:
         p.notes.append("no logged commands in this log: nothing to compare"
                        if not any_present(tlog) else "no recomputed torque in the traces")
@@ -640,9 +638,7 @@ def plot_observer(ctx: PlotContext) -> Plot:
         ax.set_ylim(max(float(pos.min()), float(pos.max()) * 1e-4) * 0.8, float(pos.max()) * 1.5)
     _finish(ax, "[m/s^2]")
     _xlabel(axes)
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+    p = _drawn(ctx, fig, pid, title, caption)
     if err is None:
         p.notes.append("no eta_f reference (no mocap or simulator truth): only the bounds are "
                        "drawn, the error itself is not available")
@@ -691,9 +687,7 @@ def plot_cbf(ctx: PlotContext) -> Plot:
     _line(ctx, a2, corr, "||U_c - U||", color=C_PURPLE)
     _finish(a2, "[m/s^2]", ncol=2)
     _xlabel(axes)
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+    p = _drawn(ctx, fig, pid, title, caption)
     if active is not None:
         p.notes.append(f"CBF active on {100.0 * np.nanmean(active > 0.5):.1f} % of the steps")
     return p
@@ -736,9 +730,7 @@ def plot_detection(ctx: PlotContext) -> Plot:
                 va="center", color=C_GREY)
     _finish(a1, "age [s]", legend=False)
     _xlabel(axes)
-    alt = f"{title}. {caption}"
-    p = Plot(id=pid, title=title, caption=caption, alt=alt,
-             markup=render(fig, ctx.fmt, pid, title, alt))
+    p = _drawn(ctx, fig, pid, title, caption)
     if n_tags is not None:
         p.notes.append(f"frames with no tag: {100.0 * np.nanmean(n_tags < 0.5):.1f} % of steps")
     return p
