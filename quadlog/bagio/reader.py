@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import warnings as _warnings
 from array import array
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -261,7 +261,7 @@ class Log:
             self._registry = dec.TypeRegistry()
         return self._registry.prepare(c.msgtype, c.encoding, c.msgdef, c.schema_encoding)
 
-    def _iter(self, gids: set[int], batches: bool = False) -> Iterator[Any]:
+    def _iter(self, gids: set[int], batches: bool = False) -> Generator[Any, None, None]:
         """Raw messages (or, with ``batches``, the source's chunk batches) with the damage
         policy applied and library errors turned into LogReadError."""
         try:
@@ -384,80 +384,74 @@ class Log:
     def read(self, role: str, stamps: str = "header") -> Any:
         """Read one role as a stream dataclass (see quadlog.bagio.streams) in paper frames,
         sorted by the chosen time base ``stamps`` ("header" stamps or "log" time) plus the
-        topic's configured clock offset."""
+        topic's configured clock offset. ``read_many([role], stamps)[role]``."""
+        return self.read_many([role], stamps)[role]
+
+    def read_many(self, roles: Iterable[str], stamps: str = "header", *,
+                  missing: str = "raise") -> dict[str, Any]:
+        """Read several roles in ONE pass over the file: ``{role: stream}``, each stream equal,
+        array for array, to what ``read(role, stamps)`` returns (same warnings, same
+        ``topics[topic].stamps`` diagnostics). Worth it for MCAP and ROS1 logs, whose chunks mix
+        topics: one pass decompresses and CRC-checks each chunk once instead of once per role.
+
+        missing: "raise" (default) raises MissingTopicError for a role without a topic before
+        anything is read; "skip" leaves such roles out of the result. Unknown roles and image
+        roles raise UsageError either way. Damage follows the log's policy as in ``read``: a
+        damaged part raises LogReadError (its ``recovered`` then counts the messages of all the
+        requested roles before the damage), or with ``recover`` is skipped/stops the pass with a
+        warning, every role keeping its messages before the damage.
+        """
         if stamps not in ("header", "log"):
             raise UsageError(f"stamps must be 'header' or 'log', got {stamps!r}")
-        if role in ("image", "image_compressed"):
-            raise UsageError("images are read with iter_images(), one frame at a time")
-        topic = self.topic_of(role)
-        info = self.topics[topic]
-        if not info.decodable:
-            raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
-                               f" {info.skip_reason}", path=self.path)
-        cs = self._conns[topic]
-        c0 = cs[0]
-        gids = {c.gid for c in cs}
-        if role == "camera_info":
-            return self._read_camera_info(topic, gids, stamps)
-        fast = dec.make_fast_decoder(c0.msgtype, c0.encoding)
-        if fast is not None:
-            kind = dec.KIND_OF_TYPE[c0.msgtype]
-            decoder = fast
-        else:
-            kind, decoder = _generic_row_decoder(c0.msgtype, self._registry.decoder(  # type: ignore[union-attr]
-                c0.msgtype, c0.encoding))
-        width = 2 + dec.KIND_WIDTH[kind]
-        blocks: list[np.ndarray] = []
-        log_blocks: list[np.ndarray] = []
-        rows: list[tuple[float, ...]] = []
-        logt = array("q")
-        skipped = 0
-        bulk = (fast is not None and c0.encoding == "ros1"
-                and self._src.iter_batches(set()) is not None)
-        if bulk:
-            # indexed ROS1 bag: decode each chunk's messages at once with numpy
+        if missing not in ("raise", "skip"):
+            raise UsageError(f"missing must be 'raise' or 'skip', got {missing!r}")
+        accs: dict[str, _RoleRows] = {}
+        for role in roles:
+            if role in accs:
+                continue
+            if role in ("image", "image_compressed"):
+                raise UsageError("images are read with iter_images(), one frame at a time")
+            try:
+                topic = self.topic_of(role)
+            except MissingTopicError:
+                if missing == "skip":
+                    continue
+                raise
+            info = self.topics[topic]
+            if not info.decodable:
+                raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
+                                   f" {info.skip_reason}", path=self.path)
+            accs[role] = (_CameraInfoRows(self, role, topic) if role == "camera_info"
+                          else _ScalarRows(self, role, topic))
+        self._gather(list(accs.values()))
+        return {role: acc.finish(stamps) for role, acc in accs.items()}
+
+    def _gather(self, accs: Sequence[_RoleRows]) -> None:
+        """The one pass: every message of the accumulators' connections, dispatched to its
+        role(s). Indexed ROS1 bags are read chunk batch by chunk batch (bulk numpy decoding),
+        everything else message by message."""
+        gids: set[int] = set()
+        for a in accs:
+            gids |= a.gids
+        if not gids:
+            return
+        if self._src.iter_batches(set()) is not None:
+            sel_of = [(a, np.array(sorted(a.gids), dtype=np.int64)) for a in accs]
             for b in self._iter(gids, batches=True):
                 if b.conn.size == 0:
                     continue
-                R, ok = dec.bulk_decode_ros1(c0.msgtype, b.data, b.start, b.end)
-                if not ok.all():
-                    skipped += int((~ok).sum())
-                    R, lt = R[ok], b.log_ns[ok]
-                else:
-                    lt = b.log_ns
-                blocks.append(R)
-                log_blocks.append(lt)
-        for _gid, t, data in (() if bulk else self._iter(gids)):
-            try:
-                row = decoder(data)
-            except Exception:  # noqa: BLE001 - a malformed message is skipped and counted
-                skipped += 1
-                continue
-            rows.append(row)
-            logt.append(t)
-            if len(rows) >= _BLOCK:
-                blocks.append(np.array(rows, dtype=np.float64))
-                log_blocks.append(np.frombuffer(logt, dtype=np.int64).copy())
-                rows, logt = [], array("q")
-        if rows:
-            blocks.append(np.array(rows, dtype=np.float64))
-            log_blocks.append(np.frombuffer(logt, dtype=np.int64).copy())
-        if skipped:
-            self._warn(f"{topic}: {skipped} malformed messages skipped")
-        M = np.concatenate(blocks) if blocks else np.zeros((0, width))
-        log_ns = np.concatenate(log_blocks) if log_blocks else np.zeros(0, np.int64)
-        order = np.argsort(log_ns, kind="stable")  # receive order
-        M, log_ns = M[order], log_ns[order]
-        # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
-        header_ns = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
-        diag = diagnose(header_ns, source="header" if fast is not None else "px4")
-        info.stamps = diag
-        base = header_ns if stamps == "header" else log_ns
-        stamp_ns = base + self._offset_ns(topic, role)
-        srt = np.argsort(stamp_ns, kind="stable")
-        vals = M[srt, 2:]
-        return self._build(role, topic, kind, stamp_ns[srt], log_ns[srt], header_ns[srt], vals,
-                           diag)
+                for a, role_gids in sel_of:
+                    sel = np.isin(b.conn, role_gids)
+                    if sel.any():
+                        a.add_batch(b, sel)
+            return
+        by_gid: dict[int, list[_RoleRows]] = {}
+        for a in accs:
+            for g in a.gids:
+                by_gid.setdefault(g, []).append(a)
+        add = {g: (lst[0].add if len(lst) == 1 else _fan_out(lst)) for g, lst in by_gid.items()}
+        for gid, t, data in self._iter(gids):
+            add[gid](t, data)
 
     def _build(self, role: str, topic: str, kind: str, stamp_ns: np.ndarray, log_ns: np.ndarray,
                header_ns: np.ndarray, V: np.ndarray, diag: StampDiagnostics) -> Stream:
@@ -511,40 +505,6 @@ class Log:
         raise LogReadError(f"topic {topic}: role {role} cannot be built from {kind} messages",
                            path=self.path)
 
-    def _read_camera_info(self, topic: str, gids: set[int], stamps: str) -> CameraInfoStream:
-        c0 = self._conns[topic][0]
-        assert self._registry is not None
-        decode = self._registry.decoder(c0.msgtype, c0.encoding)
-        Ks, Ds, ws, hs, hdr, logs = [], [], [], [], [], []
-        for _gid, t, data in self._iter(gids):
-            try:
-                m = decode(data)
-                # a copy: the decoded array is a view into the message's chunk, and holding
-                # one view per message kept every decompressed chunk of the log alive
-                K = np.array(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
-                D = np.zeros(5)
-                d = np.asarray(_attr(m, "D", "d"), dtype=float).ravel()[:5]
-                D[: d.size] = d
-                st = m.header.stamp
-                hdr.append(int(st.sec) * 1_000_000_000 + int(_attr(st, "nanosec", "nsec")))
-            except Exception:  # noqa: BLE001 - a malformed message is skipped
-                continue
-            Ks.append(K)
-            Ds.append(D)
-            ws.append(int(m.width))
-            hs.append(int(m.height))
-            logs.append(t)
-        header_ns = np.array(hdr, dtype=np.int64)
-        log_ns = np.array(logs, dtype=np.int64)
-        base = (header_ns if stamps == "header" else log_ns) + self._offset_ns(topic,
-                                                                               "camera_info")
-        o = np.argsort(base, kind="stable")
-        return CameraInfoStream(
-            stamp_ns=base[o], log_ns=log_ns[o], header_ns=header_ns[o], topic=topic,
-            role="camera_info", diagnostics=diagnose(header_ns),
-            K=np.array(Ks).reshape(-1, 3, 3)[o], D=np.array(Ds).reshape(-1, 5)[o],
-            width=np.array(ws, dtype=np.int64)[o], height=np.array(hs, dtype=np.int64)[o])
-
     def iter_messages(self, topic: str) -> Iterator[tuple[int, Any]]:
         """Any topic, decoded generically (rosbags message objects, the log's embedded
         definitions first): yields (log_ns, message) lazily, in file order. The escape hatch
@@ -578,20 +538,32 @@ class Log:
     # camera
 
     def camera_model(self, fallback: CameraConfig | None = None) -> Any:
-        """The camera model from the first valid CameraInfo; else ``fallback`` (the config's
-        intrinsics) with a warning."""
+        """The camera model from the first valid CameraInfo (in receive order); else
+        ``fallback`` (the config's intrinsics) with a warning.
+
+        The topic's messages are decoded lazily and reading stops at the first valid one
+        (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0): usually one chunk is decompressed and one
+        message decoded, not the whole topic."""
         from quadlog.camera import CameraModel
 
         fallback = fallback or CameraConfig()
         why = "the log has no CameraInfo"
         if self.has("camera_info"):
-            ci = self.read("camera_info")
-            for i in range(len(ci)):
-                K = ci.K[i]
-                if K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0 and ci.width[i] > 0:
-                    return CameraModel(K=K / K[2, 2], D=ci.D[i].copy(), width=int(ci.width[i]),
-                                       height=int(ci.height[i]), source="camera_info")
-            why = f"{self.roles['camera_info']} has no valid intrinsics (K zero)"
+            topic = self.roles["camera_info"]
+            c0 = self._conns[topic][0]
+            assert self._registry is not None
+            decode = self._registry.decoder(c0.msgtype, c0.encoding)
+            raw = self._iter({c.gid for c in self._conns[topic]})
+            try:
+                for _gid, _t, data in raw:
+                    row = _camera_info_row(decode, data)
+                    if row is not None and _valid_intrinsics(row[0], row[2]):
+                        K, D, width, height, _hdr = row
+                        return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
+                                           source="camera_info")
+            finally:
+                raw.close()  # stop the source's pass (no further chunks are read)
+            why = f"{topic} has no valid intrinsics (K zero)"
         msg = f"{why}: using the config's camera intrinsics"
         self._warn(msg)
         _warnings.warn(f"{self.path}: {msg}", stacklevel=2)
@@ -703,3 +675,164 @@ def _generic_row_decoder(msgtype: str, decode: Any) -> tuple[str, Any]:
         return "pose", att
     raise LogReadError(f"no reader for message type {msgtype}")
 
+
+class _RoleRows:
+    """One role's messages gathered during a pass (``Log._gather``), turned into its stream by
+    ``finish``. ``add`` takes one raw message; ``add_batch`` the role's messages of a ROS1 chunk
+    batch (``sel`` selects them), by default message by message as ``iter_raw`` yields them."""
+
+    def __init__(self, log: Log, role: str, topic: str) -> None:
+        self.log, self.role, self.topic = log, role, topic
+        cs = log._conns[topic]
+        self.c0 = cs[0]
+        self.gids = {c.gid for c in cs}
+
+    def add(self, t: int, data: bytes | memoryview) -> None:
+        raise NotImplementedError
+
+    def add_batch(self, b: Any, sel: np.ndarray) -> None:
+        data = b.data
+        for t, s, e in zip(b.log_ns[sel].tolist(), b.start[sel].tolist(), b.end[sel].tolist(),
+                           strict=True):
+            self.add(t, data[s:e])
+
+    def finish(self, stamps: str) -> Any:
+        raise NotImplementedError
+
+
+class _ScalarRows(_RoleRows):
+    """Scalar roles: fixed-layout (or generic PX4) row decoders, rows stacked in blocks."""
+
+    def __init__(self, log: Log, role: str, topic: str) -> None:
+        super().__init__(log, role, topic)
+        c0 = self.c0
+        self.fast = dec.make_fast_decoder(c0.msgtype, c0.encoding)
+        if self.fast is not None:
+            self.kind, self.decoder = dec.KIND_OF_TYPE[c0.msgtype], self.fast
+        else:
+            assert log._registry is not None
+            self.kind, self.decoder = _generic_row_decoder(
+                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding))
+        self.width = 2 + dec.KIND_WIDTH[self.kind]
+        self.bulk = self.fast is not None and c0.encoding == "ros1"
+        self.blocks: list[np.ndarray] = []
+        self.log_blocks: list[np.ndarray] = []
+        self.rows: list[tuple[float, ...]] = []
+        self.logt = array("q")
+        self.skipped = 0
+
+    def add(self, t: int, data: bytes | memoryview) -> None:
+        try:
+            row = self.decoder(data)
+        except Exception:  # noqa: BLE001 - a malformed message is skipped and counted
+            self.skipped += 1
+            return
+        self.rows.append(row)
+        self.logt.append(t)
+        if len(self.rows) >= _BLOCK:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self.rows:
+            self.blocks.append(np.array(self.rows, dtype=np.float64))
+            self.log_blocks.append(np.frombuffer(self.logt, dtype=np.int64).copy())
+            self.rows, self.logt = [], array("q")
+
+    def add_batch(self, b: Any, sel: np.ndarray) -> None:
+        if not self.bulk:
+            super().add_batch(b, sel)
+            return
+        # indexed ROS1 bag: decode the chunk's messages of this role at once with numpy
+        R, ok = dec.bulk_decode_ros1(self.c0.msgtype, b.data, b.start[sel], b.end[sel])
+        lt = b.log_ns[sel]
+        if not ok.all():
+            self.skipped += int((~ok).sum())
+            R, lt = R[ok], lt[ok]
+        self.blocks.append(R)
+        self.log_blocks.append(lt)
+
+    def finish(self, stamps: str) -> Any:
+        log, topic, role = self.log, self.topic, self.role
+        self._flush()
+        if self.skipped:
+            log._warn(f"{topic}: {self.skipped} malformed messages skipped")
+        M = np.concatenate(self.blocks) if self.blocks else np.zeros((0, self.width))
+        log_ns = (np.concatenate(self.log_blocks) if self.log_blocks
+                  else np.zeros(0, np.int64))
+        self.blocks, self.log_blocks = [], []
+        order = np.argsort(log_ns, kind="stable")  # receive order
+        M, log_ns = M[order], log_ns[order]
+        # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
+        header_ns = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
+        diag = diagnose(header_ns, source="header" if self.fast is not None else "px4")
+        log.topics[topic].stamps = diag
+        base = header_ns if stamps == "header" else log_ns
+        stamp_ns = base + log._offset_ns(topic, role)
+        srt = np.argsort(stamp_ns, kind="stable")
+        return log._build(role, topic, self.kind, stamp_ns[srt], log_ns[srt], header_ns[srt],
+                          M[srt, 2:], diag)
+
+
+def _camera_info_row(decode: Any, data: bytes | memoryview
+                     ) -> tuple[np.ndarray, np.ndarray, int, int, int] | None:
+    """(K 3x3, D (5,), width, height, header stamp [ns]) of one serialized CameraInfo, or None
+    when it is malformed."""
+    try:
+        m = decode(data)
+        # a copy: the decoded array is a view into the message's chunk, and holding one view
+        # per message kept every decompressed chunk of the log alive
+        K = np.array(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
+        D = np.zeros(5)
+        d = np.asarray(_attr(m, "D", "d"), dtype=float).ravel()[:5]
+        D[: d.size] = d
+        st = m.header.stamp
+        hdr = int(st.sec) * 1_000_000_000 + int(_attr(st, "nanosec", "nsec"))
+        return K, D, int(m.width), int(m.height), hdr
+    except Exception:  # noqa: BLE001 - a malformed message is skipped
+        return None
+
+
+def _valid_intrinsics(K: np.ndarray, width: int) -> bool:
+    return bool(K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0 and width > 0)
+
+
+def _fan_out(accs: list[_RoleRows]) -> Any:
+    """One message to several roles mapped to the same topic."""
+    adds = [a.add for a in accs]
+
+    def add(t: int, data: bytes | memoryview) -> None:
+        for f in adds:
+            f(t, data)
+    return add
+
+
+class _CameraInfoRows(_RoleRows):
+    """sensor_msgs/CameraInfo, decoded generically (rosbags)."""
+
+    def __init__(self, log: Log, role: str, topic: str) -> None:
+        super().__init__(log, role, topic)
+        assert log._registry is not None
+        self.decode = log._registry.decoder(self.c0.msgtype, self.c0.encoding)
+        self.got: list[tuple[np.ndarray, np.ndarray, int, int, int]] = []
+        self.logs: list[int] = []
+
+    def add(self, t: int, data: bytes | memoryview) -> None:
+        row = _camera_info_row(self.decode, data)
+        if row is not None:
+            self.got.append(row)
+            self.logs.append(t)
+
+    def finish(self, stamps: str) -> CameraInfoStream:
+        got = self.got
+        header_ns = np.array([r[4] for r in got], dtype=np.int64)
+        log_ns = np.array(self.logs, dtype=np.int64)
+        base = (header_ns if stamps == "header" else log_ns) + self.log._offset_ns(
+            self.topic, "camera_info")
+        o = np.argsort(base, kind="stable")
+        return CameraInfoStream(
+            stamp_ns=base[o], log_ns=log_ns[o], header_ns=header_ns[o], topic=self.topic,
+            role="camera_info", diagnostics=diagnose(header_ns),
+            K=np.array([r[0] for r in got]).reshape(-1, 3, 3)[o],
+            D=np.array([r[1] for r in got]).reshape(-1, 5)[o],
+            width=np.array([r[2] for r in got], dtype=np.int64)[o],
+            height=np.array([r[3] for r in got], dtype=np.int64)[o])
