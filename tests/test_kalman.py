@@ -215,3 +215,54 @@ def test_imu_aided_constant_acceleration_is_exact() -> None:
     with pytest.raises(ValueError):
         kf.predict(0.01, accel=np.array([np.nan, 0.0, 0.0]))
     assert KalmanConfig().imu_aided is False  # the paper's filter by default
+
+
+def test_lazy_covariance_equals_filterpy_step_by_step() -> None:
+    """The deferred covariance propagation (module docstring) against filterpy's own predict
+    called every step with Phi(T) and Gamma Q Gamma^T, IMU-aided, with jittered periods, long
+    runs without a fix and interleaved position and velocity updates."""
+    from filterpy.kalman import KalmanFilter
+
+    from quadlog.estimation.kalman import H_POS, H_VEL, phi, process_noise
+
+    cfg = KalmanConfig(accel_noise=3.0, position_noise=0.02, velocity_noise=0.08,
+                       init_velocity_std=0.4, imu_aided=True)
+    kf = RelativeKalman(cfg)
+    ref = KalmanFilter(dim_x=6, dim_z=3)
+    rng = np.random.default_rng(7)
+    z0 = np.array([0.2, 0.1, -1.2])
+    kf.update_position(z0, 0.0)
+    ref.x = np.r_[z0, 0, 0, 0].reshape(6, 1)
+    ref.P = np.diag([0.02**2] * 3 + [0.4**2] * 3)
+    for k in range(1, 1500):
+        dt = rng.uniform(0.001, 0.02) if k % 97 else 0.0  # some zero periods
+        u = rng.normal(0.0, 2.0, 3)
+        kf.predict(dt, u)
+        if dt > 0:
+            ref.predict(F=phi(dt), Q=process_noise(dt, cfg.accel_noise))
+            ref.x[0:3, 0] += 0.5 * dt * dt * u
+            ref.x[3:6, 0] += dt * u
+        if k % 25 == 0 or (300 < k < 900 and k % 200 == 0):  # a 0.6 s gap without fixes
+            z = z0 + rng.normal(0, 0.02, 3)
+            kf.update_position(z, k * 0.01)
+            ref.update(z.reshape(3, 1), R=0.02**2 * np.eye(3), H=H_POS)
+        if k % 40 == 0:
+            v = rng.normal(0, 0.3, 3)
+            kf.update_velocity(v, k * 0.01)
+            ref.update(v.reshape(3, 1), R=0.08**2 * np.eye(3), H=H_VEL)
+        if k % 13 == 0:  # reading P forms the pending propagation; it must not change anything
+            np.testing.assert_allclose(kf.P, ref.P, rtol=1e-11, atol=1e-16)
+        s, e_v = kf.x
+        np.testing.assert_allclose(np.r_[s, e_v], ref.x[:, 0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(kf.P, ref.P, rtol=1e-11, atol=1e-16)
+    assert kf.x_list() == np.r_[kf.x[0], kf.x[1]].tolist()
+
+
+def test_predict_rejects_nan_period_and_accel() -> None:
+    kf = RelativeKalman(KalmanConfig())
+    kf.update_position(np.zeros(3), 0.0)
+    for bad in (float("nan"), float("inf"), -1e-3):
+        with pytest.raises(ValueError, match="dt must be finite"):
+            kf.predict(bad)
+    with pytest.raises(ValueError, match="accel must be finite"):
+        kf.predict(0.01, np.array([0.0, float("nan"), 0.0]))

@@ -125,14 +125,19 @@ class StepOutput:
     V_T = property(lambda self: _arr(self._V_T), doc="RISE integral (36) [N m]")
     e_p = property(lambda self: _arr(self._e_p), doc="position error (21) [m]")
 
-    def as_row(self) -> dict[str, Any]:
-        """Flat dict with the docs/INTERFACES.md "Traces" naming (keys: ``ROW_KEYS``)."""
-        vals = ((self._f,) + self._tau + self._U + self._U_c + self._eta_hat + self._Omega_d
+    def as_values(self) -> tuple[Any, ...]:
+        """The trace values in ``ROW_KEYS`` order (floats; cbf_active and psi_guard bool,
+        qp_iter int, qp_status str): what :meth:`as_row` zips with the keys, without the dict
+        (the replay stores one tuple per step)."""
+        return ((self._f,) + self._tau + self._U + self._U_c + self._eta_hat + self._Omega_d
                 + self._dOmega_d + self._e_R + self._e_Omega + self._ebar + self._V_T + self._e_p
                 + tuple(self._R_d) + (self._M_b, self._M_b_tight, self._h, self._qp_slack,
                                       self.cbf_active, self.psi_guard, self.qp_iter,
                                       self.qp_status))
-        return dict(zip(ROW_KEYS, vals, strict=True))
+
+    def as_row(self) -> dict[str, Any]:
+        """Flat dict with the docs/INTERFACES.md "Traces" naming (keys: ``ROW_KEYS``)."""
+        return dict(zip(ROW_KEYS, self.as_values(), strict=True))
 
     def __repr__(self) -> str:
         return (f"StepOutput(f={self._f:.6g}, tau={tuple(round(x, 6) for x in self._tau)}, "

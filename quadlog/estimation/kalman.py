@@ -38,11 +38,30 @@ still unknown (white, as in Remark 1). The prediction becomes
     X_{k,k-1} = Phi X_{k-1,k-1} + B u,    B = [[T_s^2/2 I], [T_s I]]
 
 (s += e_v T_s + u T_s^2/2, e_v += u T_s); the covariance propagation is unchanged.
+
+Implementation: the updates are filterpy's ``KalmanFilter.update``. The prediction runs at every
+control step (200-500 Hz) while updates come at the camera rate (20 Hz), so it is written out
+for Phi's structure instead of calling ``KalmanFilter.predict`` (two 6x6 products per step):
+
+* the state is propagated per step in closed form on plain floats (the two lines above);
+* the covariance is propagated lazily: with ``P0`` the covariance at the last update and the
+  periods ``T_1 .. T_n`` predicted since, the n printed recursions compose exactly to
+
+      P_n = Phi(D) P0 Phi(D)^T + q^2 [[A2 I, A1 I], [A1 I, A0 I]],
+      D = sum T_i,  A0 = sum T_i,  A1 = sum T_i tau_i,  A2 = sum T_i tau_i^2,
+
+  tau_i being the time from the end of period i to now (Phi(a) Phi(b) = Phi(a + b), and
+  Phi(tau) Gamma Q_i Gamma^T Phi(tau)^T = q^2 T_i [[tau^2 I, tau I], [tau I, I]]). The three
+  sums are updated in O(1) per step (A2 += 2 T A1 + T^2 A0; A1 += T A0; A0 += T) and P_n is
+  formed only when an update or a caller needs it. The result equals the step-by-step
+  recursion up to round-off (tests/test_kalman.py checks it against a direct numpy transcript
+  of the five printed lines and against filterpy's own predict).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -68,24 +87,6 @@ def process_noise(dt: float, accel_noise: float) -> np.ndarray:
     return GAMMA @ Q @ GAMMA.T
 
 
-#: (dt, accel_noise) -> (Phi, Gamma Q Gamma^T), read-only: the replay predicts over the same
-#: few periods thousands of times, and building the two 6x6 matrices dominated the predict
-_PRED_CACHE: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _predict_mats(dt: float, accel_noise: float) -> tuple[np.ndarray, np.ndarray]:
-    key = (dt, accel_noise)
-    m = _PRED_CACHE.get(key)
-    if m is None:
-        F, Q = phi(dt), process_noise(dt, accel_noise)
-        F.flags.writeable = False
-        Q.flags.writeable = False
-        if len(_PRED_CACHE) >= 256:
-            _PRED_CACHE.clear()
-        m = _PRED_CACHE[key] = (F, Q)
-    return m
-
-
 class RelativeKalman:
     """Remark 1's filter of ``[s, e_v]``. Times ``t`` in seconds on the caller's clock."""
 
@@ -101,6 +102,11 @@ class RelativeKalman:
         """Forget everything (the next position fix initialises the filter)."""
         self.kf.x = np.zeros((6, 1))
         self.kf.P = np.eye(6) * 1e6
+        # the current state [s, e_v] as floats (kf.x is synced from it before an update), and
+        # the covariance propagation pending since kf.P was last formed: (D, A0, A1, A2), see
+        # the module docstring
+        self._x = [0.0] * 6
+        self._pend = (0.0, 0.0, 0.0, 0.0)
         self.has_position = False
         self.has_velocity = False
         self.t: float | None = None  # time of the current estimate [s]
@@ -116,18 +122,44 @@ class RelativeKalman:
     @property
     def x(self) -> tuple[np.ndarray, np.ndarray]:
         """``(s, e_v)``, each (3,) [m], [m/s]; NaN where nothing is known yet."""
-        v = self.kf.x.reshape(6).copy()
-        s, e_v = v[:3], v[3:]
-        if not self.has_position:
-            s = np.full(3, np.nan)
-        if not (self.has_position or self.has_velocity):
-            e_v = np.full(3, np.nan)
+        v = self._x
+        s = np.array(v[:3]) if self.has_position else np.full(3, np.nan)
+        e_v = (np.array(v[3:]) if (self.has_position or self.has_velocity)
+               else np.full(3, np.nan))
         return s, e_v
+
+    def x_list(self) -> list[float]:
+        """``[s_x, s_y, s_z, e_v_x, e_v_y, e_v_z]`` as floats, without array copies (the
+        replay's per-step read); only meaningful once :attr:`initialized`."""
+        return list(self._x)
 
     @property
     def P(self) -> np.ndarray:
-        """(6, 6) posterior covariance."""
+        """(6, 6) covariance of the current estimate (predicted to the filter's time)."""
+        self._sync()
         return np.array(self.kf.P, dtype=float)
+
+    def _sync(self) -> None:
+        """Form the pending covariance propagation into kf.P and copy the state into kf.x
+        (before filterpy's update, or when P is read)."""
+        D, A0, A1, A2 = self._pend
+        if D != 0.0:
+            P = self.kf.P
+            P11, P12, P21, P22 = P[:3, :3], P[:3, 3:], P[3:, :3], P[3:, 3:]
+            q2 = self.cfg.accel_noise**2
+            I3 = np.eye(3)
+            Pn = np.empty((6, 6))
+            Pn[:3, :3] = P11 + D * (P12 + P21) + (D * D) * P22 + (q2 * A2) * I3
+            Pn[:3, 3:] = P12 + D * P22 + (q2 * A1) * I3
+            Pn[3:, :3] = P21 + D * P22 + (q2 * A1) * I3
+            Pn[3:, 3:] = P22 + (q2 * A0) * I3
+            self.kf.P = Pn
+            self._pend = (0.0, 0.0, 0.0, 0.0)
+        self.kf.x = np.array(self._x, dtype=float).reshape(6, 1)
+
+    def _load(self) -> None:
+        """The state back from kf.x after filterpy changed it."""
+        self._x = self.kf.x.reshape(6).tolist()
 
     def age(self, t: float) -> float:
         """Seconds since the newest position fix (inf if none)."""
@@ -138,31 +170,40 @@ class RelativeKalman:
         return self.age(t) > self.cfg.stale_after_s
 
     # -- prediction ------------------------------------------------------------------------
-    def predict(self, dt: float, accel: np.ndarray | None = None) -> None:
-        """Propagate by ``dt`` [s] with Phi(dt) and Gamma Q Gamma^T (Remark 1, first two lines).
+    def predict(self, dt: float, accel: Any = None) -> None:
+        """Propagate by ``dt`` [s] with Phi(dt) and Gamma Q Gamma^T (Remark 1, first two lines;
+        the covariance part is deferred, module docstring).
 
         ``accel`` (3,) [m/s^2, world]: the vehicle's known acceleration over the interval
         (IMU-aided extension, module docstring): ``s += accel dt^2/2``, ``e_v += accel dt``
         after Phi. ``None`` = Remark 1 as printed."""
         dt = float(dt)
-        if not math.isfinite(dt) or dt < 0:
+        if not (dt >= 0.0 and dt != math.inf):  # also rejects NaN
             raise ValueError(f"predict: dt must be finite and >= 0, got {dt}")
-        u = None
         if accel is not None:
-            u = np.asarray(accel, dtype=float).reshape(3)
-            if not np.all(np.isfinite(u)):
-                raise ValueError(f"predict: accel must be finite, got {u}")
+            ux, uy, uz = (float(a) for a in (accel.reshape(3) if isinstance(accel, np.ndarray)
+                                            else accel))
+            if not math.isfinite(ux + uy + uz):
+                raise ValueError(f"predict: accel must be finite, got {[ux, uy, uz]}")
         if self.t is not None:
             self.t += dt
         if not (self.has_position or self.has_velocity) or dt == 0.0:
             return
-        F, Q = _predict_mats(dt, self.cfg.accel_noise)
-        self.kf.predict(F=F, Q=Q)
-        if u is not None:
-            x = self.kf.x
-            x[0:3, 0] += (0.5 * dt * dt) * u
-            x[3:6, 0] += dt * u
-            self.kf.x_prior = x.copy()
+        x = self._x
+        sx, sy, sz, vx, vy, vz = x
+        x[0] = sx + dt * vx
+        x[1] = sy + dt * vy
+        x[2] = sz + dt * vz
+        if accel is not None:
+            h = 0.5 * dt * dt
+            x[0] += h * ux
+            x[1] += h * uy
+            x[2] += h * uz
+            x[3] = vx + dt * ux
+            x[4] = vy + dt * uy
+            x[5] = vz + dt * uz
+        D, A0, A1, A2 = self._pend
+        self._pend = (D + dt, A0 + dt, A1 + dt * A0, A2 + 2.0 * dt * A1 + (dt * dt) * A0)
         self.n_predicts += 1
 
     def predict_to(self, t: float, accel: np.ndarray | None = None) -> None:
@@ -190,6 +231,7 @@ class RelativeKalman:
             self.last_fix_t = tf if self.last_fix_t is None else max(self.last_fix_t, tf)
         elif self.t is not None:
             self.last_fix_t = self.t
+        self._sync()
         if not self.has_position:
             x = self.kf.x.reshape(6).copy()
             P = np.array(self.kf.P, dtype=float)
@@ -205,6 +247,7 @@ class RelativeKalman:
             self.has_position = True
         else:
             self.kf.update(z.reshape(3, 1), R=O, H=H_POS)
+        self._load()
         self.n_updates += 1
 
     def update_velocity(self, e_v: np.ndarray, t: float | None = None,
@@ -217,6 +260,7 @@ class RelativeKalman:
         Rv = (o**2) * np.eye(3)
         if t is not None and self.t is None:
             self.t = float(t)
+        self._sync()
         if not (self.has_position or self.has_velocity):
             x = np.zeros(6)
             x[3:] = z
@@ -226,5 +270,6 @@ class RelativeKalman:
             self.kf.P = P
         else:
             self.kf.update(z.reshape(3, 1), R=Rv, H=H_VEL)
+        self._load()
         self.has_velocity = True
         self.n_updates += 1

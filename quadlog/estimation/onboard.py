@@ -74,6 +74,7 @@ class ImuHistory:
         self._ns: list[int] = []
         self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._arr: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._u: tuple[float, list[list[float]]] | None = None  # (g, u per sample), array mode
         self.keep = int(keep)
 
     @classmethod
@@ -124,6 +125,41 @@ class ImuHistory:
         return None if i < 0 else self._items[i]
 
     __call__ = at
+
+    def accel_world(self, stamp_ns: int, g: float) -> tuple[float, float, float] | None:
+        """u = R a + g e3 [m/s^2, world] of the newest sample with stamp <= ``stamp_ns``
+        (None if none), as floats, by :func:`world_accel`. Array-backed histories (the replay)
+        compute it once for every sample with the same arithmetic, element for element, so
+        both modes give the same floats."""
+        if self._arr is not None:
+            ns = self._arr[0]
+            i = int(ns.searchsorted(int(stamp_ns), side="right")) - 1
+            if i < 0:
+                return None
+            if self._u is None or self._u[0] != g:
+                self._u = (g, world_accel(self._arr[1], self._arr[2], g).tolist())
+            u = self._u[1][i]
+            return u[0], u[1], u[2]
+        smp = self.at(stamp_ns)
+        if smp is None:
+            return None
+        u = world_accel(np.asarray(smp[0], dtype=float)[None],
+                        np.asarray(smp[1], dtype=float).reshape(1, 3), g)[0]
+        return float(u[0]), float(u[1]), float(u[2])
+
+
+def world_accel(R: np.ndarray, accel: np.ndarray, g: float) -> np.ndarray:
+    """u = R a + g e3 for (N, 3, 3) attitudes and (N, 3) specific forces [m/s^2, FRD] -> (N, 3)
+    [m/s^2, world, z down]. Written element by element (no matrix product) so that the result
+    does not depend on how many samples are computed at once (BLAS kernels may fuse
+    multiply-adds): the simulator (one sample at a time) and the replay (all at once) get the
+    same floats."""
+    a0, a1, a2 = accel[:, 0], accel[:, 1], accel[:, 2]
+    u = np.empty((R.shape[0], 3))
+    for r in range(3):
+        u[:, r] = R[:, r, 0] * a0 + R[:, r, 1] * a1 + R[:, r, 2] * a2
+    u[:, 2] += g
+    return u
 
 
 def choose_target(detections: Sequence[Any], target_id: int) -> Any | None:
@@ -191,6 +227,7 @@ class OnboardEstimator:
         self.R_C_B = np.eye(3) if R_C_B is None else np.asarray(R_C_B, dtype=float)
         self.t_C_B = np.zeros(3) if t_C_B is None else np.asarray(t_C_B, dtype=float)
         self.g_e3 = np.array([0.0, 0.0, float(g)])
+        self._g = float(g)
         self.pose = pose
         self.imu_aided = bool(getattr(kalman_cfg, "imu_aided", False))
         self.fuse_velocity = bool(getattr(kalman_cfg, "fuse_velocity", True))
@@ -253,15 +290,20 @@ class OnboardEstimator:
             self._push(stamp_ns, _FLOW, np.asarray(e_v, dtype=float).reshape(3))
 
     # -- filter ----------------------------------------------------------------------------
-    def accel_at(self, stamp_ns: int) -> np.ndarray | None:
-        """u = R a + g e3 [m/s^2, world] of the newest IMU sample with stamp <= stamp_ns."""
+    def accel_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """u = R a + g e3 [m/s^2, world] of the newest IMU sample with stamp <= stamp_ns
+        (:func:`world_accel`)."""
+        aw = getattr(self.imu, "accel_world", None)
+        if aw is not None:
+            return aw(stamp_ns, self._g)
         smp = self.imu(stamp_ns)
         if smp is None:
             return None
-        R, acc = smp[0], smp[1]
-        return R @ np.asarray(acc, dtype=float) + self.g_e3
+        u = world_accel(np.asarray(smp[0], dtype=float)[None],
+                        np.asarray(smp[1], dtype=float).reshape(1, 3), self._g)[0]
+        return float(u[0]), float(u[1]), float(u[2])
 
-    def _predict_to(self, ns: int, accel: np.ndarray | None = None, *,
+    def _predict_to(self, ns: int, accel: Any = None, *,
                     use_imu: bool = True) -> None:
         if self._kf_ns is None or ns <= self._kf_ns:
             return
@@ -324,6 +366,16 @@ class OnboardEstimator:
         self._predict_to(t_ns, accel_world)
         s, e_v = self.kalman.x
         return s, e_v
+
+    def estimate_list(self, t_ns: int) -> list[float] | None:
+        """:meth:`estimate` (IMU rule for the input) as six floats ``[s, e_v]``, without
+        array copies: the replay's per-step call."""
+        t_ns = int(t_ns)
+        self.process_until(t_ns)
+        if not self.kalman.initialized:
+            return None
+        self._predict_to(t_ns)
+        return self.kalman.x_list()
 
     # -- status ----------------------------------------------------------------------------
     @property

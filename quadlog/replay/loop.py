@@ -31,8 +31,8 @@ from quadlog.replay.sources import StateAt
 _R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
 
 
-#: rows are packed into a columnar chunk every this many steps: a dict per row costs ~7 kB,
-#: a packed row ~1 kB, so memory stays close to the size of the traces themselves
+#: rows are packed into a columnar chunk every this many steps: Python rows cost ~2 kB each,
+#: a packed row ~0.7 kB, so memory stays close to the size of the traces themselves
 CHUNK_ROWS = 2048
 
 
@@ -42,12 +42,20 @@ _IN_COLS = (["stamp_ns", "t_s", "log_ns"] + [f"s_{a}" for a in "xyz"]
 _CMD_COLS = ["f_log", "tau_log_x", "tau_log_y", "tau_log_z"]
 
 
+def _column(values: tuple[Any, ...]) -> np.ndarray:
+    """One trace column from its per-step values (float, int, bool; str as object)."""
+    if isinstance(values[0], str):
+        return np.array(values, dtype=object)
+    return np.array(values)
+
+
 @dataclass
 class LoopOutput:
     # the newest rows, not yet packed: inputs as flat lists (columns ``in_cols``), the
-    # StepOutput.as_row() dicts beside them
+    # StepOutput.as_values() tuples (columns ROW_KEYS) beside them (as_row() dicts for a
+    # stack whose outputs have no as_values)
     rows: list[list[Any]] = field(default_factory=list)
-    out_rows: list[dict[str, Any]] = field(default_factory=list)
+    out_rows: list[Any] = field(default_factory=list)
     in_cols: list[str] = field(default_factory=lambda: list(_IN_COLS))
     chunks: list[pd.DataFrame] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
@@ -58,14 +66,29 @@ class LoopOutput:
     n_grid: int = 0
 
     def pack(self) -> None:
-        """Move the buffered rows into a columnar chunk."""
-        if self.rows:
-            a = pd.DataFrame(self.rows, columns=self.in_cols)
-            b = pd.DataFrame.from_records(self.out_rows)
-            cmd = [c for c in _CMD_COLS if c in a]
-            self.chunks.append(pd.concat([a.drop(columns=cmd), b, a[cmd]], axis=1))
-            self.rows = []
-            self.out_rows = []
+        """Move the buffered rows into a columnar chunk: the inputs, the stack's outputs
+        (``ROW_KEYS``), then the logged commands."""
+        if not self.rows:
+            return
+        from quadlog.controllers.stack import ROW_KEYS
+
+        cols: dict[str, np.ndarray] = {}
+        ins = dict(zip(self.in_cols, zip(*self.rows, strict=True), strict=True))
+        for name in self.in_cols:
+            if name not in _CMD_COLS:
+                cols[name] = _column(ins[name])
+        if isinstance(self.out_rows[0], dict):  # a stack whose outputs have only as_row()
+            outs = pd.DataFrame.from_records(self.out_rows)
+            cols.update((name, outs[name].to_numpy()) for name in outs.columns)
+        else:
+            for name, vals in zip(ROW_KEYS, zip(*self.out_rows, strict=True), strict=True):
+                cols[name] = _column(vals)
+        for name in _CMD_COLS:
+            if name in ins:
+                cols[name] = _column(ins[name])
+        self.chunks.append(pd.DataFrame(cols, copy=False))
+        self.rows = []
+        self.out_rows = []
 
     @property
     def n_rows(self) -> int:
@@ -80,6 +103,10 @@ class LoopOutput:
             # one frame replaces the chunks: holding both would double the traces' memory
             self.chunks = [pd.concat(self.chunks, ignore_index=True)]
         return self.chunks[0]
+
+
+def _floats(x: Any) -> list[float]:
+    return x if type(x) is list else x.tolist()
 
 
 def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_omega: np.ndarray,
@@ -114,18 +141,32 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     else:
         dts[0] = default_dt_s
     imu_idx = np.searchsorted(imu_ns, grid_ns, side="right") - 1
+    glog = grid_log_ns if grid_log_ns is not None else grid_ns
+    f_all = np.asarray(f_log, dtype=float) if f_log is not None else None
+    tau_all = np.asarray(tau_log, dtype=float) if f_log is not None else None
+    f_l = tau_l = None
     need_reset = True
     last_dt = default_dt_s
     k = 0
     try:
         for k in range(n):
+            j = k % CHUNK_ROWS
+            if j == 0:
+                # the next block's per-step values as Python numbers (indexing numpy arrays
+                # per step costs more; a block at a time keeps memory flat)
+                blk = slice(k, k + CHUNK_ROWS)
+                grid_l, dts_l, glog_l = (grid_ns[blk].tolist(), dts[blk].tolist(),
+                                         glog[blk].tolist())
+                idx_l = imu_idx[blk].tolist()
+                if f_all is not None:
+                    f_l, tau_l = f_all[blk].tolist(), tau_all[blk].tolist()
             if progress is not None and k % 256 == 0:
                 progress(k)
-            t_ns = int(grid_ns[k])
-            dt = float(dts[k])
+            t_ns = grid_l[j]
+            dt = dts_l[j]
             jump = dt > max_dt_s
             dt_use = last_dt if jump else dt
-            i = int(imu_idx[k])
+            i = idx_l[j]
             if i < 0:
                 out.skipped["no_imu_yet"] += 1
                 continue
@@ -134,11 +175,10 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 out.skipped["no_state_yet"] += 1
                 continue
             R = imu_R[i]
-            Om = imu_omega[i]
-            s_l = st.s.tolist()
-            ev_l = st.e_v.tolist()
+            s_l = _floats(st.s)
+            ev_l = _floats(st.e_v)
             R_l = R.ravel().tolist()
-            Om_l = Om.tolist()
+            Om_l = imu_omega[i].tolist()
             # one finiteness test on the sum (NaN/inf anywhere makes it non-finite)
             if not math.isfinite(sum(s_l) + sum(ev_l) + sum(R_l) + sum(Om_l)):
                 out.skipped["nan_steps"] += 1
@@ -147,22 +187,21 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 out.t0_ns = t_ns
             t_s = (t_ns - out.t0_ns) * 1e-9
             if need_reset:
-                stack.reset(st.s, st.e_v, R, t=t_s)
+                stack.reset(s_l, ev_l, R, t=t_s)
                 need_reset = False
-            if observer_drive is not None and f_log is not None and math.isfinite(f_log[k]):
+            if observer_drive is not None and f_l is not None and math.isfinite(f_l[j]):
                 # the observer (13) takes the command applied on board (ERRATA (13))
-                U_app = -(float(f_log[k]) / observer_drive[0]) * R[:, 2]
+                U_app = -(f_l[j] / observer_drive[0]) * R[:, 2]
                 so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l, U_applied=U_app)
             else:
                 so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l)
-            vals = [t_ns, t_s, int(grid_log_ns[k]) if grid_log_ns is not None else t_ns,
-                    *s_l, *ev_l, *R_l, *Om_l, float(st.age_s), bool(st.stale), int(st.n_tags),
-                    dt_use]
-            if f_log is not None:
-                vals.append(float(f_log[k]))
-                vals.extend(tau_log[k].tolist())
+            vals = [t_ns, t_s, glog_l[j], *s_l, *ev_l, *R_l, *Om_l, float(st.age_s),
+                    bool(st.stale), int(st.n_tags), dt_use]
+            if f_l is not None:
+                vals.append(f_l[j])
+                vals.extend(tau_l[j])
             out.rows.append(vals)
-            out.out_rows.append(so.as_row())
+            out.out_rows.append(so.as_values() if hasattr(so, "as_values") else so.as_row())
             if len(out.rows) >= CHUNK_ROWS:
                 out.pack()
             if jump:

@@ -34,8 +34,8 @@ SOURCES = ("vision", "detections", "logged", "mocap")
 class StateAt:
     """The state estimate handed to the controller at one step."""
 
-    s: np.ndarray  # (3,) relative position [m], world (z down)
-    e_v: np.ndarray  # (3,) relative velocity [m/s], world
+    s: np.ndarray | list[float]  # (3,) relative position [m], world (z down)
+    e_v: np.ndarray | list[float]  # (3,) relative velocity [m/s], world
     age_s: float  # time since the newest measurement behind the estimate [s]
     stale: bool  # the estimate is older than the staleness limit
     n_tags: int = -1  # detections in the newest frame (vision modes), -1 otherwise
@@ -127,6 +127,7 @@ class OnboardSource:
             self._flow_ns, self._flow_v = [], np.zeros((0, 3))
         self._fi = 0
         self._closer = closer
+        self._stale_after_s = float(getattr(estimator.cfg, "stale_after_s", 0.25))
         self._last_n_tags = 0 if not tag_poses else -1
         self.frame_stamps_ns: list[int] = []
         self.frame_n_tags: list[int] = []
@@ -159,13 +160,13 @@ class OnboardSource:
             self._fi += 1
 
     def at(self, t_ns: int, dt_s: float) -> StateAt | None:
-        self._feed(int(t_ns))
-        est = self.est.estimate(int(t_ns))
-        if est is None:
+        t_ns = int(t_ns)
+        self._feed(t_ns)
+        x = self.est.estimate_list(t_ns)
+        if x is None:
             return None
-        s, e_v = est
-        return StateAt(np.array(s, dtype=float).reshape(3), np.array(e_v, dtype=float).reshape(3),
-                       self.est.age_s(t_ns), bool(self.est.stale(t_ns)), self._last_n_tags)
+        age = self.est.age_s(t_ns)
+        return StateAt(x[:3], x[3:], age, age > self._stale_after_s, self._last_n_tags)
 
     def close(self) -> None:
         if self._closer is not None:
