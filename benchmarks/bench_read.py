@@ -1,6 +1,6 @@
 """Read throughput of quadlog.bagio against plain loops over the underlying libraries.
 
-    python benchmarks/bench_read.py [--seconds 60] [--repeat 3]
+    python benchmarks/bench_read.py [--seconds 60] [--repeat 3] [--log PATH ...]
 
 Writes one synthetic flight (IMU 400 Hz, mocap 200 Hz, command 100 Hz, relative state 100 Hz)
 with quadlog's LogWriter as MCAP (ROS2), ROS1 .bag and a rosbag2 folder (mcap storage), copies
@@ -10,6 +10,9 @@ it into a rosbag2 sqlite3 folder and a ROS1-encoded MCAP, then times, in the sam
   mcap_ros1 for the ROS1-encoded MCAP, rosbags ``AnyReader.messages`` + ``deserialize`` for
   .bag and the rosbag2 folders;
 - the library's plain loop, raw bytes only (no decoding; a lower bound on any reader's cost).
+A second table: ``Log.read_many`` of all the scalar roles a log has (one pass) against ``read()``
+of each role (one pass per role), process CPU time, for every format and, with ``--log PATH``,
+for a given log as well (there the replay's roles, camera_info included).
 Ratios are baseline_time / quadlog_time (> 1: quadlog faster). Targets: >= 0.9 against the
 decoded loop for every format, >= 3 for ROS1 .bag against rosbags. Numbers on a busy 2-core
 machine are indicative; the best of ``--repeat`` runs is kept.
@@ -26,6 +29,13 @@ from pathlib import Path
 import numpy as np
 
 ROLES = ("imu", "mocap_vehicle", "command", "relative_state")
+SCALAR_ROLES = ("imu", "command", "relative_velocity", "tag_pose", "relative_state",
+                "truth_vehicle", "truth_target", "mocap_vehicle", "mocap_target", "truth_d_f",
+                "truth_d_tau", "truth_eta_f")
+#: what ``quadlog replay`` reads (quadlog/replay/api.py)
+REPLAY_ROLES = ("imu", "command", "relative_velocity", "tag_pose", "relative_state",
+                "truth_vehicle", "truth_target", "mocap_vehicle", "mocap_target", "truth_eta_f",
+                "camera_info")
 
 
 def make_logs(d: Path, seconds: float) -> dict[str, Path]:
@@ -92,13 +102,36 @@ def size_of(p: Path) -> int:
     return sum(f.stat().st_size for f in p.iterdir()) if p.is_dir() else p.stat().st_size
 
 
-def best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
+def best(fn: Callable[[], int], repeat: int,
+         clock: Callable[[], float] = time.perf_counter) -> tuple[float, int]:
     times, n = [], 0
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         n = fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return min(times), n
+
+
+def many_vs_per_role(p: Path, roles: tuple[str, ...], repeat: int
+                     ) -> tuple[list[str], int, float, float]:
+    """(roles read, messages, CPU s of read() per role, CPU s of one read_many)."""
+    from quadlog.bagio import open_log
+
+    with open_log(p) as log:
+        have = [r for r in roles if log.has(r)]
+
+    def per_role() -> int:
+        with open_log(p) as log:
+            return sum(len(log.read(r)) for r in have)
+
+    def many() -> int:
+        with open_log(p) as log:
+            return sum(len(s) for s in log.read_many(have).values())
+
+    t_one, n_one = best(per_role, repeat, time.process_time)
+    t_many, n_many = best(many, repeat, time.process_time)
+    assert n_one == n_many, (n_one, n_many)
+    return have, n_many, t_one, t_many
 
 
 def quadlog_read(p: Path) -> int:
@@ -169,6 +202,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="flight length [s]")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--log", type=Path, action="append", default=[],
+                    help="also compare read_many with read() per role on this log (replay roles)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         logs = make_logs(Path(tmp), args.seconds)
@@ -194,6 +229,20 @@ def main() -> None:
                   f" {nb / tb:15,.0f} {mb / tb:7.1f} {tb / tq * nq / nb:6.2f}")
         print("ratio = quadlog msg/s / baseline msg/s (targets: >= 0.9 vs the decoded loops;"
               " ros1 .bag >= 3 vs rosbags decoded)")
+        print()
+        many = [(fmt, size_of(p) / 1e6, *many_vs_per_role(p, SCALAR_ROLES, args.repeat))
+                for fmt, p in logs.items()]
+        many += [(p.name, size_of(p) / 1e6, *many_vs_per_role(p, REPLAY_ROLES, args.repeat))
+                 for p in args.log]
+        hdr = (f"{'read_many(all scalar roles) vs read() per role':46} {'MB':>7} {'roles':>5}"
+               f" {'msgs':>9} {'read() CPU s':>12} {'read_many CPU s':>15} {'ratio':>6}")
+        print(hdr)
+        print("-" * len(hdr))
+        for name, mb, have, n, t_one, t_many in many:
+            print(f"{name:46} {mb:7.2f} {len(have):5d} {n:9,d} {t_one:12.3f} {t_many:15.3f}"
+                  f" {t_one / t_many:6.2f}")
+        print("ratio = CPU of read() per role / CPU of one read_many (> 1: read_many cheaper);"
+              " --log rows read the replay's roles, camera_info included")
 
 
 if __name__ == "__main__":
