@@ -194,19 +194,69 @@ class DetectionPipeline:
     the in-flight ones are in memory. ``workers``: 0 = cfg.vision.workers or one per core,
     1 = in-process. The detector is ``make_detector(cfg.vision, camera=camera)``, the settings
     the simulator's onboard detector uses (the corner refinement sees the lens model).
+
+    ``poses=True``: the workers also solve the pose of the detection the onboard estimator
+    chooses (``DetectPool(pose=PoseSpec(camera, vision_cfg))``: the estimator's choose_target
+    and make_pose(estimate_pose), so the numbers are bit-identical to solving it here), and
+    :meth:`pose_callable` hands them to the estimator: the replay's main process, which runs
+    the control loop, then spends almost nothing per frame. The yielded detections are then
+    :class:`quadlog.vision.parallel.FrameDetections` (a list of Detection with ``target`` and
+    ``pose``).
     """
 
+    #: frames handed out whose worker poses :meth:`pose_callable` still finds (the estimator
+    #: asks for a frame's pose as soon as it gets the frame)
+    RECENT = 8
+
     def __init__(self, frames: Iterator[Any], vision_cfg: Any, camera: Any,
-                 workers: int = 0, window: int = 16) -> None:
+                 workers: int = 0, window: int = 16, *, poses: bool = False) -> None:
         self.frames = frames
         self.window = window
         self.vision_cfg = vision_cfg
         self.camera = camera
         self.workers = workers
+        self.poses = bool(poses)
         self._pool: Any = None
         self._head: collections.deque[Any] = collections.deque()
+        self._recent: collections.deque[Any] = collections.deque(maxlen=self.RECENT)
         self.warnings: list[str] = []
         self.lost_frames = 0
+        #: poses handed to the estimator from the workers / solved here (fallback)
+        self.worker_poses = 0
+        self.local_poses = 0
+
+    def _new_pool(self, workers: int, **kw: Any) -> Any:
+        from quadlog.vision.parallel import DetectPool, PoseSpec
+
+        spec = PoseSpec(self.camera, self.vision_cfg) if self.poses else None
+        return DetectPool(self.vision_cfg, workers, camera=self.camera, pose=spec, **kw)
+
+    def pose_callable(self, fallback: Callable[[Any], Any] | None = None
+                      ) -> Callable[[Any], Any]:
+        """``pose(det) -> TagPose | None`` for :class:`OnboardEstimator` (its ``pose=``).
+
+        Returns the worker's pose when ``det`` is (the very object) the target the worker chose
+        in one of the last :attr:`RECENT` frames this pipeline yielded; otherwise (``poses``
+        off, another target rule, a consumer that buffers frames) ``fallback(det)``, by default
+        ``make_pose(estimate_pose, camera, vision_cfg)``: the same answer, solved here.
+        """
+        if fallback is None:
+            from quadlog.estimation.onboard import make_pose
+            from quadlog.vision.pose import estimate_pose
+
+            fallback = make_pose(estimate_pose, self.camera, self.vision_cfg)
+        recent = self._recent
+
+        def pose(det: Any) -> Any:
+            for fd in reversed(recent):
+                i = fd.target_index
+                if i >= 0 and fd[i] is det:
+                    self.worker_poses += 1
+                    return fd.pose
+            self.local_poses += 1
+            return fallback(det)
+
+        return pose
 
     def prefetch(self, reopen: Callable[[], Iterator[Any]]) -> int:
         """Start the workers and submit the first ``window`` frames now, so that detection
@@ -216,7 +266,6 @@ class DetectionPipeline:
         must not see); the rest come from ``reopen()`` (the same frames from the start, the
         prefetched ones skipped), which is not read before the replay iterates. Returns the
         number of frames prefetched."""
-        from quadlog.vision.parallel import DetectPool
 
         it = iter(self.frames)
         head = list(itertools.islice(it, self.window))
@@ -225,8 +274,7 @@ class DetectionPipeline:
             close()
         self.frames = itertools.islice(reopen(), len(head), None)
         self._head = collections.deque(head)
-        self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
-                                camera=self.camera)
+        self._pool = self._new_pool(self.workers, max_in_flight=self.window)
         try:
             self._pool.prefetch([fr.gray for fr in head])
         except BaseException:
@@ -236,8 +284,6 @@ class DetectionPipeline:
 
     def __iter__(self) -> Iterator[tuple[int, list[Any]]]:
         from concurrent.futures.process import BrokenProcessPool
-
-        from quadlog.vision.parallel import DetectPool
 
         frames = iter(self.frames)
         head = self._head
@@ -256,11 +302,13 @@ class DetectionPipeline:
         # frames reach the workers in bursts; queued frames keep the workers busy meanwhile
         # (JPEG bytes are small; raw frames take one shared-memory slot each)
         if self._pool is None:
-            self._pool = DetectPool(self.vision_cfg, self.workers, max_in_flight=self.window,
-                                    camera=self.camera)
+            self._pool = self._new_pool(self.workers, max_in_flight=self.window)
+        recent = self._recent if self.poses else None
         try:
             try:
                 for dets in self._pool.map(grays()):
+                    if recent is not None:
+                        recent.append(dets)
                     yield stamps.popleft(), dets
             except BrokenProcessPool:
                 # a worker died (killed, out of memory, or the platform cannot start workers):
@@ -271,8 +319,10 @@ class DetectionPipeline:
                 self.lost_frames += len(stamps)
                 stamps.clear()
                 self.close()
-                self._pool = DetectPool(self.vision_cfg, 1, camera=self.camera)
+                self._pool = self._new_pool(1)
                 for dets in self._pool.map(grays()):
+                    if recent is not None:
+                        recent.append(dets)
                     yield stamps.popleft(), dets
         finally:
             self.close()
