@@ -1,10 +1,12 @@
 """``open_log`` and ``Log``: one reader over MCAP, ROS1 .bag, rosbag2 folders and split logs.
 
-Reading is role by role (``Log.read(role)``): only the chunks holding that role's topic are
-decompressed, the hot message types are decoded by fixed-layout ``struct`` decoders
-(quadlog.bagio.decode), rows are gathered in blocks and stacked into columnar numpy arrays, and
-the frames are converted once, here, into the paper's (world NED-like z down, body FRD) with
-quadlog.geometry.so3. Images are decoded lazily, one at a time (``iter_images``).
+Reading is role by role (``Log.read(role)``: only the chunks holding that role's topic are
+decompressed) or several roles in one pass (``Log.read_many(roles)``: each chunk decompressed
+once for all of them, which matters when chunks mix topics). The hot message types are decoded
+by fixed-layout ``struct`` decoders (quadlog.bagio.decode), rows are gathered in blocks and
+stacked into columnar numpy arrays, and the frames are converted once, here, into the paper's
+(world NED-like z down, body FRD) with quadlog.geometry.so3. Images are decoded lazily, one at a
+time (``iter_images``).
 
 Damage policy: a damaged or truncated file raises ``LogReadError`` naming the file, what is
 wrong and how many messages precede the damage. ``open_log(..., recover=True)`` instead keeps the
