@@ -154,3 +154,61 @@ def test_simulator_log_replays_exactly_in_logged_mode(tmp_path):
     other = sc.config.with_overrides({"controller": {"kr1": 30.0}})
     r1 = replay(path, config=other, state_source="logged")
     assert any("controller.kr1" in w for w in r1.summary.warnings)
+
+
+@pytest.mark.parametrize(("source", "kind"), [("logged", "mcap"), ("detections", "mcap"),
+                                              ("mocap", "bag")])
+def test_scalar_streams_are_read_in_one_pass(flight_files, source, kind, monkeypatch):
+    """The replay reads every scalar stream it needs (IMU, commands, the source's, the truth)
+    in ONE pass over the file (Log.read_many), not one pass per role: on MCAP and ROS1 logs
+    every pass decompresses all chunks again. Counted at the format source; /sim/config is
+    not in these logs, and no images are read for these sources."""
+    from quadlog.bagio.reader import Log
+
+    files, cfg = flight_files
+    passes: list[str] = []
+    real_read_many, real_read = Log.read_many, Log.read
+
+    def counting_read_many(self, roles, *a, **k):
+        passes.append("read_many:" + ",".join(sorted(roles)))
+        return real_read_many(self, roles, *a, **k)
+
+    def counting_read(self, role, *a, **k):
+        passes.append("read:" + role)
+        return real_read(self, role, *a, **k)
+
+    monkeypatch.setattr(Log, "read_many", counting_read_many)
+    monkeypatch.setattr(Log, "read", counting_read)
+    r = replay(files[kind], config=cfg, state_source=source)
+    assert r.summary.commands["n_compared"] == 401
+    reads = [p for p in passes if p.startswith("read_many")]
+    assert len(reads) == 1, passes
+    for role in ("imu", "command", "truth_vehicle", "truth_target", "truth_eta_f"):
+        assert role in reads[0]
+    # read() is read_many([role]) inside the reader: no other read reached the file
+    assert [p for p in passes if p.startswith("read:")] == [], passes
+
+
+def test_streams_fall_back_when_an_optional_stream_fails():
+    """A truth stream that cannot be read must not fail the replay's joint read: the
+    essential roles are then read together, the optional ones later one by one."""
+    from quadlog.errors import LogReadError
+    from quadlog.replay.api import _Streams
+
+    calls = []
+
+    class FakeLog:
+        def read_many(self, roles, stamps="header", missing="raise"):
+            calls.append(list(roles))
+            if "truth_eta_f" in roles:
+                raise LogReadError("topic /sim/eta_f cannot be decoded", path="x.mcap")
+            return {r: f"stream:{r}" for r in roles}
+
+        def read(self, role, stamps="header"):
+            raise LogReadError(f"{role} cannot be decoded", path="x.mcap")
+
+    st = _Streams(FakeLog(), "header", ["imu", "command"], ["truth_eta_f"])
+    assert calls == [["imu", "command", "truth_eta_f"], ["imu", "command"]]
+    assert st.read("imu") == "stream:imu"
+    with pytest.raises(LogReadError, match="truth_eta_f"):
+        st.read("truth_eta_f", stamps="header")

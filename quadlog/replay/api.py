@@ -268,6 +268,59 @@ def _config_diff(a: Config, b: Config, most: int = 4) -> str:
     return ", ".join(keys[:most]) + more if keys else "no key (hash only)"
 
 
+class _Streams:
+    """The scalar streams one replay uses, read together in ONE pass over the log
+    (``Log.read_many``: a log's chunks mix topics, so each per-role read decompressed and
+    CRC-checked the whole file again). ``read(role, stamps)`` answers like ``Log.read``.
+
+    ``essential`` roles (IMU, commands, the state source's) fail the replay as ``Log.read``
+    would; ``optional`` ones (truth) must not: if the joint read fails, the essential roles
+    are read together and the optional ones later one by one (their errors then reach the
+    caller's handling, as before). Logs without ``read_many`` (test fakes) read per role."""
+
+    def __init__(self, log: Any, which: str, essential: list[str], optional: list[str]) -> None:
+        self.log, self.which = log, which
+        self._got: dict[str, Any] = {}
+        many = getattr(log, "read_many", None)
+        if many is None:
+            return
+        try:
+            self._got = many([*essential, *optional], stamps=which, missing="skip")
+        except Exception:  # noqa: BLE001 - an optional stream's error is handled where it is used
+            self._got = many(essential, stamps=which, missing="skip")
+
+    def read(self, role: str, stamps: str | None = None) -> Any:
+        got = self._got.get(role)
+        if got is not None and (stamps is None or stamps == self.which):
+            return got
+        return self.log.read(role, stamps=stamps or self.which)
+
+    def release(self, *roles: str) -> None:
+        """Forget streams no longer needed (memory)."""
+        for r in roles:
+            self._got.pop(r, None)
+
+
+def _stream_roles(source_name: str, roles: dict[str, str], cfg: Config
+                  ) -> tuple[list[str], list[str]]:
+    """(essential, optional) roles a replay on ``source_name`` reads (see _Streams)."""
+    ess = ["imu"] + (["command"] if "command" in roles else [])
+    ess += {"logged": ["relative_state"], "mocap": ["mocap_vehicle", "mocap_target"],
+            "detections": ["tag_pose"]}.get(source_name, [])
+    if source_name in ("detections", "vision") and cfg.kalman.fuse_velocity \
+            and "relative_velocity" in roles:
+        ess.append("relative_velocity")
+    if "truth_vehicle" in roles and "truth_target" in roles:
+        opt = ["truth_vehicle", "truth_target"]
+    elif "mocap_vehicle" in roles and "mocap_target" in roles:
+        opt = ["mocap_vehicle", "mocap_target"]
+    else:
+        opt = []
+    if "truth_eta_f" in roles:
+        opt.append("truth_eta_f")
+    return ess, [r for r in opt if r not in ess]
+
+
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
                  report: bool, overlay: bool, stack_factory: Any,
@@ -287,16 +340,18 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # streams are read, so that detection overlaps the replay's setup (detection is the floor)
     early = _early_pipeline(log, cfg, which) if source_name == "vision" else None
     try:
+        streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg))
         parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
-                       skipped, stack_factory, early)
+                       skipped, stack_factory, early, streams)
     except BaseException:
         if early is not None:
             early.close()
         raise
     imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack = parts
-    return _run_and_summarise(log, log_path, cfg, which, source_name, roles, warnings, skipped,
-                              out_dir, report, overlay, observer_input, imu_ns, imu_R, imu_w,
-                              grid, f_log, tau_log, grid_log, rate_used, source, stack, progress)
+    return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
+                              skipped, out_dir, report, overlay, observer_input, imu_ns, imu_R,
+                              imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack,
+                              progress)
 
 
 def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
@@ -318,8 +373,9 @@ VISION_WINDOW = 128
 
 def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
            roles: dict[str, str], rate_hz: float | None, warnings: list[str],
-           skipped: collections.Counter, stack_factory: Any, early: Any) -> tuple:
-    imu = log.read("imu", stamps=which)
+           skipped: collections.Counter, stack_factory: Any, early: Any,
+           streams: _Streams) -> tuple:
+    imu = streams.read("imu")
     imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
                                                             imu.omega, imu.accel)
     if imu_ns.size == 0:
@@ -330,7 +386,7 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     cmd = None
     f_log = tau_log = grid_log = None
     if "command" in roles:
-        cmd = log.read("command", stamps=which)
+        cmd = streams.read("command")
         if len(cmd.stamp_ns) == 0:
             cmd = None
     if cmd is not None:
@@ -360,7 +416,8 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
 
     # ---- the state source
     source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
-                          early)
+                          early, streams)
+    streams.release("imu", "command", "relative_state", "tag_pose", "relative_velocity")
     try:
         StackCls = stack_factory
         if StackCls is None:
@@ -372,7 +429,8 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     return imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack
 
 
-def _run_and_summarise(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
+def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: str,
+                       source_name: str,
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, imu_ns: np.ndarray, imu_R: np.ndarray,
@@ -380,6 +438,7 @@ def _run_and_summarise(log: Any, log_path: Path, cfg: Config, which: str, source
                        grid_log: Any, rate_used: float | None, source: Any, stack: Any,
                        progress: bool) -> ReplayResult:
 
+    log = streams.log
     if observer_input not in ("auto", "replayed", "logged"):
         raise UsageError(f"observer_input must be auto, replayed or logged, got {observer_input!r}")
     obs_in = observer_input
@@ -437,7 +496,7 @@ def _run_and_summarise(log: Any, log_path: Path, cfg: Config, which: str, source
         warnings.append("no step could be replayed")
     fig_errors: list[str] = []
     try:
-        eta_src = _add_truth(traces, log, roles, cfg, which, warnings)
+        eta_src = _add_truth(traces, streams, roles, cfg, which, warnings)
     except Exception as err:  # noqa: BLE001
         eta_src = None
         fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
@@ -480,14 +539,15 @@ def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
 
 def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
                  imu_R: np.ndarray, imu_acc: np.ndarray, grid: np.ndarray,
-                 warnings: list[str], early: Any = None) -> Any:
+                 warnings: list[str], early: Any = None, streams: Any = None) -> Any:
+    reads = streams if streams is not None else log  # .read(role, stamps=...)
     stale = cfg.kalman.stale_after_s
     if name == "logged":
-        rs = log.read("relative_state", stamps=which)
+        rs = reads.read("relative_state", stamps=which)
         return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
     if name == "mocap":
-        pv = log.read("mocap_vehicle", stamps=which)
-        pt = log.read("mocap_target", stamps=which)
+        pv = reads.read("mocap_vehicle", stamps=which)
+        pt = reads.read("mocap_target", stamps=which)
         ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
                                         MOCAP_DIFF_WINDOW_S)
         return src.ZohSource("mocap", ns, s, e_v, stale)
@@ -497,10 +557,10 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc)
     flow = None
     if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
-        rv = log.read("relative_velocity", stamps=which)
+        rv = reads.read("relative_velocity", stamps=which)
         flow = (_stamps(rv, which), rv.v)
     if name == "detections":
-        tp = log.read("tag_pose", stamps=which)
+        tp = reads.read("tag_pose", stamps=which)
         est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
         warnings.append("detection rate and dropouts need the images (state source vision)")
         return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
@@ -553,7 +613,8 @@ def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
 
 def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,
                warnings: list[str]) -> str | None:
-    """Truth columns (docs/INTERFACES.md "Traces"); returns the eta_f source or None."""
+    """Truth columns (docs/INTERFACES.md "Traces"); returns the eta_f source or None. ``log``:
+    anything with ``read(role, stamps=...)`` (the Log, or the replay's _Streams)."""
     n = len(tr)
     nan3 = np.full((n, 3), np.nan)
     gamma = cfg.controller.gamma
