@@ -8,7 +8,10 @@
 3. The detection floor measured in the same run on the same cores: the log's frames read and
    decoded (``Log.iter_images``) and pushed through ``quadlog.vision.parallel.DetectPool``
    with the same worker count the replay uses, nothing else. The vision replay's ratio to it is
-   the figure of merit (target <= 1.3: detection overlapped with everything else).
+   the figure of merit (target <= 1.3: detection overlapped with everything else). Both
+   children import their modules before the clock starts (``WARM_IMPORTS``) and start their
+   worker pools inside it; one more vision row puts the replay's imports inside the clock too
+   (a cold ``quadlog replay``).
 4. Peak resident memory of the replaying process (ru_maxrss) for the 30 s and 120 s logs: it
    must not grow with the log's length beyond the traces themselves (images are streamed).
 
@@ -53,14 +56,27 @@ def make_log(duration_s: float) -> Path:
     return path
 
 
-def child_replay(log: str, source: str, duration_s: float) -> dict:
+#: what replay() imports on first use (filterpy pulls in scipy.stats: ~0.5-1 s of CPU on this
+#: machine). Imported before the clock starts unless --cold: the detection floor's child also
+#: imports its modules before its clock, and a batch worker or notebook pays them once.
+WARM_IMPORTS = ("quadlog.replay.api", "quadlog.estimation.onboard", "quadlog.estimation.kalman",
+                "quadlog.controllers.stack", "quadlog.vision", "quadlog.vision.pose",
+                "quadlog.vision.parallel", "quadlog.metrics", "quadlog.bagio")
+
+
+def child_replay(log: str, source: str, duration_s: float, cold: bool = False) -> dict:
+    import importlib
+
     from quadlog.replay import replay
 
+    if not cold:
+        for m in WARM_IMPORTS:
+            importlib.import_module(m)
     cfg = _scenario(duration_s).config
     t = time.perf_counter()
     r = replay(log, config=cfg, state_source=source, report=False, overlay=False)
     wall = time.perf_counter() - t
-    return {"wall_s": wall, "n_steps": r.summary.n_steps,
+    return {"wall_s": wall, "n_steps": r.summary.n_steps, "cpu_s": time.process_time(),
             "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "warnings": r.summary.warnings[:3]}
 
@@ -104,8 +120,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.child:
         kind = a.child[0]
-        if kind == "replay":
-            res = child_replay(a.child[1], a.child[2], float(a.child[3]))
+        if kind in ("replay", "replay_cold"):
+            res = child_replay(a.child[1], a.child[2], float(a.child[3]), kind == "replay_cold")
         else:
             res = child_detect(a.child[1], float(a.child[2]))
         print(json.dumps(res))
@@ -135,6 +151,9 @@ def main() -> None:
     if visions:
         print(f"vision replay {min(visions):.2f} s (runs: {', '.join(f'{x:.2f}' for x in visions)})"
               f"; vision / floor = {min(visions) / min(floors):.2f} (target <= 1.3)")
+        cold = _run_child("replay_cold", str(log), "vision", str(a.duration))
+        print(f"vision replay with its imports inside the clock (a cold `quadlog replay`): "
+              f"{cold['wall_s']:.2f} s; / floor = {cold['wall_s'] / min(floors):.2f}")
 
     print(f"\n{'log [s]':<10}{'source':<12}{'peak RSS [MB]':>15}")
     for dur in (float(x) for x in a.mem.split(",") if x):
