@@ -291,7 +291,8 @@ class DetectPool:
         self._shm: SharedMemory | None = None
         self._slot_bytes = 0
         self._local = None
-        #: CPU seconds spent detecting in the workers (or in-process), and frames done
+        #: CPU seconds spent detecting (and solving poses) in the workers or in-process, and
+        #: frames done
         self.detect_cpu_s = 0.0
         self.frames_done = 0
         # encoded frames submitted by prefetch() before map() reaches them: (frame, future)
