@@ -105,9 +105,21 @@ def test_outputs_written_and_consistent(flight_files, tmp_path):
         assert (out / name).exists() or any(what in w for w in d["warnings"])
 
 
-def test_vision_replay_detects_rendered_tag(flight_files):
+def test_vision_replay_detects_rendered_tag(flight_files, monkeypatch):
+    from quadlog.replay import sources
+
     files, cfg = flight_files
+    used = []
+    close = sources.DetectionPipeline.close
+
+    def record(self):
+        used.append((self.worker_poses, self.local_poses))
+        close(self)
+
+    monkeypatch.setattr(sources.DetectionPipeline, "close", record)
     r = replay(files["mcap"], config=cfg, state_source="auto")
+    # every target pose came solved from the detection workers, none was solved in the loop
+    assert used and used[-1][0] > 30 and used[-1][1] == 0
     s = r.summary
     assert s.state_source == "vision"
     assert s.tracking["detection_rate"] > 0.9

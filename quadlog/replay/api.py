@@ -361,7 +361,7 @@ def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
         return None
     camera = log.camera_model(cfg.camera)
     pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
-                                 workers=0, window=VISION_WINDOW)
+                                 workers=0, window=VISION_WINDOW, poses=True)
     pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
     return pipe
 
@@ -489,17 +489,22 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         if skipped.get(key):
             warnings.append(f"{skipped[key]} steps skipped {why}")
 
-    traces = res.frame()
-    if traces.empty:
-        traces = pd.DataFrame({"stamp_ns": pd.Series(dtype="int64"),
-                               "t_s": pd.Series(dtype=float)})
+    # the traces are built once, from the loop's columns and the truth columns, without
+    # copying them (a DataFrame and its columns held at once would double the traces' memory)
+    cols = dict(res.columns())
+    if not cols:
+        cols = {"stamp_ns": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)}
         warnings.append("no step could be replayed")
     fig_errors: list[str] = []
+    n_loop = len(cols)
     try:
-        eta_src = _add_truth(traces, streams, roles, cfg, which, warnings)
+        eta_src = _add_truth(cols, streams, roles, cfg, which, warnings)
     except Exception as err:  # noqa: BLE001
         eta_src = None
         fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
+    extra = dict(list(cols.items())[n_loop:])
+    traces = res.frame(extra) if res.n_rows else pd.DataFrame(cols)
+    del cols, extra
     summary = _summarise(traces, log, log_path, cfg, source_name, source, f_log is not None,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
@@ -574,9 +579,13 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         frames = _encoded_frames(log, cfg, which)
         if frames is None:
             frames = log.iter_images(stamps=which)
-        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0)
-    est = OnboardEstimator.from_config(cfg, imu, pose=make_pose(estimate_pose, camera, cfg.vision),
-                                       keep_fixes=False)
+        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0, poses=True)
+    # the target's pose comes solved from the detection workers (the estimator's own choice
+    # and make_pose(estimate_pose), bit-identical), so the control loop's process does not
+    # spend its time on it; any other detection is solved here by the same function
+    est = OnboardEstimator.from_config(
+        cfg, imu, pose=pipe.pose_callable(make_pose(estimate_pose, camera, cfg.vision)),
+        keep_fixes=False)
     source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
     source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
     return source
@@ -611,19 +620,24 @@ def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
     return gen()
 
 
-def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, which: str,
-               warnings: list[str]) -> str | None:
-    """Truth columns (docs/INTERFACES.md "Traces"); returns the eta_f source or None. ``log``:
-    anything with ``read(role, stamps=...)`` (the Log, or the replay's _Streams)."""
-    n = len(tr)
+def _add_truth(tr: dict[str, np.ndarray], log: Any, roles: dict[str, str], cfg: Config,
+               which: str, warnings: list[str]) -> str | None:
+    """Add the truth columns (docs/INTERFACES.md "Traces") to the trace columns ``tr``; returns
+    the eta_f source or None. ``log``: anything with ``read(role, stamps=...)`` (the Log, or
+    the replay's _Streams)."""
+
+    def stack(names: list[str]) -> np.ndarray:
+        return np.column_stack([np.asarray(tr[c], dtype=float) for c in names])
+
+    n = len(tr["stamp_ns"])
     nan3 = np.full((n, 3), np.nan)
     gamma = cfg.controller.gamma
     if n:
-        s_est = tr[["s_x", "s_y", "s_z"]].to_numpy()
+        s_est = stack(["s_x", "s_y", "s_z"])
         tr["clearance_m"] = np.abs(s_est[:, 2]) - gamma
     else:
         tr["clearance_m"] = np.array([], dtype=float)
-    t_ns = tr["stamp_ns"].to_numpy(dtype=np.int64) if n else np.zeros(0, dtype=np.int64)
+    t_ns = np.asarray(tr["stamp_ns"], dtype=np.int64)
     base = int(t_ns[0]) if n else 0
     s_true = e_v_true = p_v = p_t = None
     if n and "truth_vehicle" in roles and "truth_target" in roles:
@@ -668,13 +682,13 @@ def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, w
         from quadlog.metrics.observer import reconstruct_eta_f
 
         if "f_log" in tr:
-            f_app = tr["f_log"].to_numpy(dtype=float)
+            f_app = np.asarray(tr["f_log"], dtype=float)
         else:
-            f_app = tr["f"].to_numpy(dtype=float)
+            f_app = np.asarray(tr["f"], dtype=float)
             warnings.append("eta_f reconstructed with the recomputed thrust (the log has no "
                             "applied commands)")
-        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy().reshape(-1, 3, 3)
-        t_s = tr["t_s"].to_numpy(dtype=float)
+        R = stack([f"R_{i}{j}" for i in range(3) for j in range(3)]).reshape(-1, 3, 3)
+        t_s = np.asarray(tr["t_s"], dtype=float)
         eta = reconstruct_eta_f(t_s, e_v_true, f_app, R, cfg.vehicle.m, cfg.vehicle.g,
                                 ETA_F_WINDOW_S)
         eta_src = "mocap"
@@ -685,7 +699,7 @@ def _add_truth(tr: pd.DataFrame, log: Any, roles: dict[str, str], cfg: Config, w
     for i, ax in enumerate("xyz"):
         tr[f"eta_f_true_{ax}"] = a[:, i] if n else np.array([], dtype=float)
     if n and eta is not None and "eta_hat_x" in tr:
-        eh = tr[["eta_hat_x", "eta_hat_y", "eta_hat_z"]].to_numpy(dtype=float)
+        eh = stack(["eta_hat_x", "eta_hat_y", "eta_hat_z"])
         tr["e_eta_norm"] = np.linalg.norm(eh - eta, axis=1)
     else:
         tr["e_eta_norm"] = np.full(n, np.nan)

@@ -57,13 +57,16 @@ class LoopOutput:
     rows: list[list[Any]] = field(default_factory=list)
     out_rows: list[Any] = field(default_factory=list)
     in_cols: list[str] = field(default_factory=lambda: list(_IN_COLS))
-    chunks: list[pd.DataFrame] = field(default_factory=list)
+    #: packed chunks, each {column: array} (inputs, the stack's ROW_KEYS, logged commands)
+    chunks: list[dict[str, np.ndarray]] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     interrupted: bool = False
     t0_ns: int | None = None
     n_grid: int = 0
+    _joined: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    _block: tuple[np.ndarray, list[str]] | None = field(default=None, repr=False)
 
     def pack(self) -> None:
         """Move the buffered rows into a columnar chunk: the inputs, the stack's outputs
@@ -86,23 +89,59 @@ class LoopOutput:
         for name in _CMD_COLS:
             if name in ins:
                 cols[name] = _column(ins[name])
-        self.chunks.append(pd.DataFrame(cols, copy=False))
+        self.chunks.append(cols)
         self.rows = []
         self.out_rows = []
 
     @property
     def n_rows(self) -> int:
-        return sum(len(c) for c in self.chunks) + len(self.rows)
+        if self._joined is not None:
+            return len(next(iter(self._joined.values())))
+        return sum(len(next(iter(c.values()))) for c in self.chunks) + len(self.rows)
 
-    def frame(self) -> pd.DataFrame:
-        """All rows as one DataFrame (empty when no step ran)."""
+    def columns(self) -> dict[str, np.ndarray]:
+        """All rows as ``{column: array}`` (empty when no step ran). The float columns are the
+        rows of one 2-D block (what :meth:`frame` wraps without a copy); the chunks are joined
+        one column at a time and freed as they are, so that the traces are never held twice."""
         self.pack()
+        if self._joined is not None:
+            return self._joined
         if not self.chunks:
-            return pd.DataFrame()
-        if len(self.chunks) > 1:
-            # one frame replaces the chunks: holding both would double the traces' memory
-            self.chunks = [pd.concat(self.chunks, ignore_index=True)]
-        return self.chunks[0]
+            return {}
+        names = list(self.chunks[0])
+        n = sum(len(c[names[0]]) for c in self.chunks)
+        fnames = [k for k in names if all(c[k].dtype == np.float64 for c in self.chunks)]
+        F = np.empty((len(fnames), n))
+        for r, k in enumerate(fnames):
+            o = 0
+            for c in self.chunks:
+                a = c.pop(k)
+                F[r, o:o + a.size] = a
+                o += a.size
+        rows = {k: r for r, k in enumerate(fnames)}
+        joined = {k: (F[rows[k]] if k in rows else np.concatenate([c.pop(k) for c in self.chunks]))
+                  for k in names}
+        self.chunks = []
+        self._block = (F, fnames)
+        self._joined = joined
+        return joined
+
+    def frame(self, extra: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
+        """All rows as one DataFrame (empty when no step ran), then the ``extra`` columns (of
+        the same length). Shares the columns' memory: the float columns are one block, the
+        others one block each (few, so that a caller's later inserts stay fast)."""
+        cols = self.columns()
+        if not cols:
+            return pd.DataFrame(extra or {})
+        F, fnames = self._block
+        df = pd.DataFrame(F.T, columns=fnames, copy=False)
+        fset = set(fnames)
+        for loc, k in enumerate(cols):
+            if k not in fset:
+                df.insert(loc, k, cols[k])
+        for k, v in (extra or {}).items():
+            df[k] = v
+        return df
 
 
 def _floats(x: Any) -> list[float]:
