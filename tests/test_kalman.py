@@ -167,6 +167,18 @@ def test_estimation_does_not_import_cv2() -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+def test_detection_workers_do_not_import_filterpy() -> None:
+    """The detection workers import the onboard pipeline's pure functions (target choice,
+    pose) at start-up; filterpy pulls in scipy.stats (~0.5-1 s per worker, measured: it
+    delayed the vision replay's first detections by ~0.7 s), so it is imported only when a
+    filter is built."""
+    code = ("import sys, quadlog.estimation.onboard, quadlog.vision.parallel; "
+            "bad = [m for m in ('filterpy', 'scipy.stats') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
 def test_imu_aided_predict_matches_independent_computation() -> None:
     """x_{k,k-1} = Phi x + [u T^2/2; u T] with the covariance of Remark 1 unchanged."""
     cfg = KalmanConfig(accel_noise=1.5, position_noise=0.02, init_velocity_std=0.4)

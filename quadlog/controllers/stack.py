@@ -207,7 +207,10 @@ class StackState:
 
 
 def _vec(v: Any) -> list[float]:
-    """A 3-vector as a list of floats (fast path for float64 arrays of shape (3,))."""
+    """A 3-vector as a list of floats (fast paths: a list of 3 floats, used as it is — the
+    stack never keeps or changes its inputs — and float64 arrays of shape (3,))."""
+    if type(v) is list and len(v) == 3 and type(v[0]) is type(v[1]) is type(v[2]) is float:
+        return v
     if type(v) is np.ndarray and v.shape == (3,):
         return v.tolist()
     a = np.asarray(v, dtype=np.float64)
@@ -217,7 +220,9 @@ def _vec(v: Any) -> list[float]:
 
 
 def _mat(M: Any) -> list[float]:
-    """A 3x3 matrix as 9 floats, row-major."""
+    """A 3x3 matrix as 9 floats, row-major (a flat list of 9 floats is used as it is)."""
+    if type(M) is list and len(M) == 9 and all(type(x) is float for x in M):
+        return M
     if type(M) is np.ndarray and M.shape == (3, 3):
         return M.ravel().tolist()
     a = np.asarray(M, dtype=np.float64)

@@ -64,7 +64,6 @@ import math
 from typing import Any
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from quadlog.config import KalmanConfig
 
@@ -92,6 +91,11 @@ class RelativeKalman:
 
     def __init__(self, cfg: KalmanConfig | None = None) -> None:
         self.cfg = cfg or KalmanConfig()
+        # imported here, not at module level: filterpy imports scipy.stats (~0.5-1 s), and the
+        # modules that only need the onboard pipeline's pure functions (the detection workers'
+        # target choice, quadlog.estimation.onboard) must not pay that at start-up
+        from filterpy.kalman import KalmanFilter
+
         self.kf = KalmanFilter(dim_x=6, dim_z=3)
         self.kf.H = H_POS.copy()
         self.kf.R = (self.cfg.position_noise**2) * np.eye(3)

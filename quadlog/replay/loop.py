@@ -226,14 +226,14 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 out.t0_ns = t_ns
             t_s = (t_ns - out.t0_ns) * 1e-9
             if need_reset:
-                stack.reset(s_l, ev_l, R, t=t_s)
+                stack.reset(s_l, ev_l, R_l, t=t_s)
                 need_reset = False
             if observer_drive is not None and f_l is not None and math.isfinite(f_l[j]):
                 # the observer (13) takes the command applied on board (ERRATA (13))
                 U_app = -(f_l[j] / observer_drive[0]) * R[:, 2]
-                so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l, U_applied=U_app)
+                so = stack.step(t_s, dt_use, s_l, ev_l, R_l, Om_l, U_applied=U_app)
             else:
-                so = stack.step(t_s, dt_use, s_l, ev_l, R, Om_l)
+                so = stack.step(t_s, dt_use, s_l, ev_l, R_l, Om_l)
             vals = [t_ns, t_s, glog_l[j], *s_l, *ev_l, *R_l, *Om_l, float(st.age_s),
                     bool(st.stale), int(st.n_tags), dt_use]
             if f_l is not None:
