@@ -1,6 +1,6 @@
 """Replay speed and memory (issue 6 "Speed"). A benchmark, not a test: prints a table.
 
-    python benchmarks/bench_replay.py [--duration 60] [--mem 30,120] [--sources ...]
+    python benchmarks/bench_replay.py [--duration 60] [--mem 30,120] [--sources ...] [--pairs 5]
 
 1. Simulates (once, cached in the temp folder) the ``landing`` scenario at 200 Hz control with
    20 Hz JPEG frames: a 60 s log for the timings, 30 s and 120 s logs for memory.
@@ -93,7 +93,11 @@ def child_detect(log: str, duration_s: float) -> dict:
         t = time.perf_counter()
         n = sum(1 for _ in lg.iter_images())
         decode = time.perf_counter() - t
-    with open_log(log) as lg, DetectPool(cfg.vision, 0) as pool:
+    with open_log(log) as lg:
+        # the replay's detector: the same [vision] settings and the log's camera model (the
+        # corner refinement sees the lens model); no pose, no estimator, no control loop
+        camera = lg.camera_model(cfg.camera)
+    with open_log(log) as lg, DetectPool(cfg.vision, 0, camera=camera) as pool:
         frames = _encoded_frames(lg, cfg, "header") or lg.iter_images()
         t = time.perf_counter()
         for _ in pool.map(fr.gray for fr in frames):
@@ -116,6 +120,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--mem", default="30,120", help="log lengths [s] for the memory rows")
     ap.add_argument("--sources", default="logged,mocap,detections,vision")
+    ap.add_argument("--pairs", type=int, default=5, help="floor / vision run pairs")
     ap.add_argument("--child", nargs="+")
     a = ap.parse_args()
     if a.child:
@@ -138,22 +143,28 @@ def main() -> None:
         walls[src] = r["wall_s"]
         print(f"{src:<12}{r['n_steps']:>8}{r['wall_s']:>10.2f}{a.duration / r['wall_s']:>13.1f}",
               flush=True)
-    # the floor and the vision replay alternately, three times, best of each: the machine is shared
-    floors, visions = [], [walls["vision"]] if "vision" in walls else []
-    for rep in range(3):
+    # the floor and the vision replay alternately, --pairs times: the machine is shared and
+    # its speed drifts by 10-30 % between runs, so each vision run is divided by the floor
+    # run next to it (paired ratios, their median), besides the best of each
+    floors, visions = [], []
+    for _ in range(a.pairs if "vision" in walls else 1):
         d = _run_child("detect", str(log), str(a.duration))
         floors.append(d["detect_s"])
-        if "vision" in walls and rep < 2:
+        if "vision" in walls:
             visions.append(_run_child("replay", str(log), "vision", str(a.duration))["wall_s"])
     print(f"\ndetection floor: {d['frames']} frames, decode only {d['decode_s']:.2f} s, "
-          f"DetectPool ({d['workers']} workers, frames as the replay feeds them) "
-          f"{min(floors):.2f} s (runs: {', '.join(f'{x:.2f}' for x in floors)})")
+          f"DetectPool ({d['workers']} workers, the replay's detector, frames as the replay "
+          f"feeds them) {min(floors):.2f} s (runs: {', '.join(f'{x:.2f}' for x in floors)})")
     if visions:
-        print(f"vision replay {min(visions):.2f} s (runs: {', '.join(f'{x:.2f}' for x in visions)})"
-              f"; vision / floor = {min(visions) / min(floors):.2f} (target <= 1.3)")
+        paired = sorted(v / f for v, f in zip(visions, floors, strict=True))
+        runs = ", ".join(f"{x:.2f}" for x in visions)
+        print(f"vision replay {min(visions):.2f} s (runs: {runs})")
+        print(f"vision / floor: best / best = {min(visions) / min(floors):.2f}; paired runs: "
+              f"median {paired[len(paired) // 2]:.2f} (each: "
+              f"{', '.join(f'{x:.2f}' for x in paired)}) (target <= 1.3)")
         cold = _run_child("replay_cold", str(log), "vision", str(a.duration))
         print(f"vision replay with its imports inside the clock (a cold `quadlog replay`): "
-              f"{cold['wall_s']:.2f} s; / floor = {cold['wall_s'] / min(floors):.2f}")
+              f"{cold['wall_s']:.2f} s; / best floor = {cold['wall_s'] / min(floors):.2f}")
 
     print(f"\n{'log [s]':<10}{'source':<12}{'peak RSS [MB]':>15}")
     for dur in (float(x) for x in a.mem.split(",") if x):

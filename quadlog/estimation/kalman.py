@@ -185,8 +185,10 @@ class RelativeKalman:
         if not (dt >= 0.0 and dt != math.inf):  # also rejects NaN
             raise ValueError(f"predict: dt must be finite and >= 0, got {dt}")
         if accel is not None:
-            ux, uy, uz = (float(a) for a in (accel.reshape(3) if isinstance(accel, np.ndarray)
-                                            else accel))
+            if type(accel) is tuple:  # the onboard estimator's (3 floats), as they are
+                ux, uy, uz = accel
+            else:
+                ux, uy, uz = (float(a) for a in np.asarray(accel, dtype=float).reshape(3))
             if not math.isfinite(ux + uy + uz):
                 raise ValueError(f"predict: accel must be finite, got {[ux, uy, uz]}")
         if self.t is not None:

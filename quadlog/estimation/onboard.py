@@ -228,6 +228,7 @@ class OnboardEstimator:
         self.t_C_B = np.zeros(3) if t_C_B is None else np.asarray(t_C_B, dtype=float)
         self.g_e3 = np.array([0.0, 0.0, float(g)])
         self._g = float(g)
+        self._accel_world = getattr(imu, "accel_world", None)
         self.pose = pose
         self.imu_aided = bool(getattr(kalman_cfg, "imu_aided", False))
         self.fuse_velocity = bool(getattr(kalman_cfg, "fuse_velocity", True))
@@ -293,7 +294,7 @@ class OnboardEstimator:
     def accel_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
         """u = R a + g e3 [m/s^2, world] of the newest IMU sample with stamp <= stamp_ns
         (:func:`world_accel`)."""
-        aw = getattr(self.imu, "accel_world", None)
+        aw = self._accel_world
         if aw is not None:
             return aw(stamp_ns, self._g)
         smp = self.imu(stamp_ns)
