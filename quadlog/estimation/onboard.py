@@ -74,7 +74,7 @@ class ImuHistory:
         self._ns: list[int] = []
         self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._arr: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._u: tuple[float, list[list[float]]] | None = None  # (g, u per sample), array mode
+        self._u: tuple[float, np.ndarray] | None = None  # (g, u (N, 3) per sample), array mode
         self.keep = int(keep)
 
     @classmethod
@@ -86,10 +86,15 @@ class ImuHistory:
         sample cost ~0.5 kB each, i.e. memory growing with the log (issue 6)."""
         h = cls()
         ns = np.asarray(stamp_ns, dtype=np.int64)
-        order = np.argsort(ns, kind="stable")
-        om = np.zeros((ns.size, 3)) if omega is None else np.asarray(omega, dtype=float)
-        h._arr = (ns[order], np.asarray(R, dtype=float)[order],
-                  np.asarray(accel, dtype=float)[order], om[order])
+        R = np.asarray(R, dtype=float)
+        accel = np.asarray(accel, dtype=float)
+        # no rates given: one shared zero row (a read-only view), not an (N, 3) array
+        om = (np.broadcast_to(np.zeros(3), (ns.size, 3)) if omega is None
+              else np.asarray(omega, dtype=float))
+        if ns.size > 1 and not np.all(ns[1:] >= ns[:-1]):
+            order = np.argsort(ns, kind="stable")
+            ns, R, accel, om = ns[order], R[order], accel[order], om[order]
+        h._arr = (ns, R, accel, om)  # already sorted (the replay's arrays): no copies
         return h
 
     def _unpack(self) -> None:
@@ -137,9 +142,9 @@ class ImuHistory:
             if i < 0:
                 return None
             if self._u is None or self._u[0] != g:
-                self._u = (g, world_accel(self._arr[1], self._arr[2], g).tolist())
-            u = self._u[1][i]
-            return u[0], u[1], u[2]
+                self._u = (g, world_accel(self._arr[1], self._arr[2], g))
+            ux, uy, uz = self._u[1][i].tolist()
+            return ux, uy, uz
         smp = self.at(stamp_ns)
         if smp is None:
             return None

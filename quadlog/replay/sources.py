@@ -46,6 +46,8 @@ def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray
     where n_ooo counts samples whose stamp was below their predecessor's."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     n_ooo = int(np.sum(np.diff(stamp_ns) < 0)) if stamp_ns.size > 1 else 0
+    if n_ooo == 0:  # already in order (the reader sorts streams): no copies
+        return (stamp_ns, *(np.asarray(a) for a in arrays), 0)
     order = np.argsort(stamp_ns, kind="stable")
     return (stamp_ns[order], *(np.asarray(a)[order] for a in arrays), n_ooo)
 
