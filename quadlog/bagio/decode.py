@@ -160,6 +160,73 @@ def bulk_decode_ros1(msgtype: str, data: bytes, start: np.ndarray, end: np.ndarr
     return rows, ok
 
 
+_DOUBLE_OFFS = {t: _double_offsets(b) for t, b in _BODY.items()}
+_B4 = np.arange(4)
+_B4_BE = _B4[::-1].copy()
+
+
+def _u32_endian(buf: np.ndarray, offsets: np.ndarray, little: np.ndarray | None
+                ) -> np.ndarray:
+    """uint32 at arbitrary byte offsets, little- or big-endian per row (``little`` None: all
+    little-endian) -> int64."""
+    pat = _B4 if little is None else np.where(little[:, None], _B4, _B4_BE)
+    return np.ascontiguousarray(buf[offsets[:, None] + pat]).view("<u4").ravel().astype(np.int64)
+
+
+def bulk_decode_cdr(msgtype: str, data: bytes | memoryview, start: np.ndarray, end: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Decode many CDR-serialised (ROS2) messages of one fast type at once: the bulk twin of
+    ``make_fast_decoder(msgtype, "cdr")``, row for row bit-identical to it.
+
+    ``data[start[i]:end[i]]`` is message i, starting with its 4-byte encapsulation header
+    (byte 1 == 1: little-endian, else big-endian, decided per message as the per-message
+    decoder does). Offsets follow CDR alignment relative to the end of that header: after the
+    header's frame_id (whose length varies per message) Odometry's child_frame_id length is
+    4-aligned and the float64 body 8-aligned. Returns (rows (N, 2 + width): sec (int32), nanosec,
+    values; ok (N,) bool: False where the per-message decoder raises, i.e. a message too short
+    for its layout, whose row is then garbage).
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    size = buf.size
+    start = np.asarray(start, dtype=np.int64)
+    end = np.asarray(end, dtype=np.int64)
+    n = start.size
+    rows = np.empty((n, 2 + _DOUBLE_OFFS[msgtype].size))
+    if size < 16:  # no message of this buffer can hold a header
+        rows[:] = 0.0
+        return rows, np.zeros(n, dtype=bool)
+    ok = start + 16 <= end  # encapsulation(4) + stamp(8) + frame_id length(4)
+    s = np.where(ok, start, 0)
+    little_rows = buf[s + 1] == 1
+    # the usual case, every message little-endian, indexes without a per-row choice
+    little = None if little_rows.all() else little_rows
+    sec = _u32_endian(buf, np.minimum(s + 4, max(size - 4, 0)), little)
+    sec = np.where(sec >= 2**31, sec - 2**32, sec)  # int32
+    nsec = _u32_endian(buf, np.minimum(s + 8, max(size - 4, 0)), little)
+    o = 12 + _u32_endian(buf, np.minimum(s + 12, max(size - 4, 0)), little)  # CDR offsets
+    if msgtype == "nav_msgs/msg/Odometry":
+        o = (o + 3) & ~3
+        ok &= s + 4 + o + 4 <= end
+        at = np.where(ok, s + 4 + o, 0)
+        o = o + 4 + _u32_endian(buf, np.minimum(at, max(size - 4, 0)), little)
+    o = (o + 7) & ~7
+    body = s + 4 + o
+    ok &= body + _BODY_SIZE[msgtype] <= end
+    body = np.where(ok, body, 0)
+    offs = _DOUBLE_OFFS[msgtype]
+    # byte i of each float64, reversed for big-endian rows, so one little-endian view reads all
+    le = _DOUBLE_BYTES[msgtype]
+    if little is None:
+        idx = body[:, None] + le[None, :]
+    else:
+        be = (offs[:, None] + np.arange(7, -1, -1)).ravel()
+        idx = body[:, None] + np.where(little[:, None], le[None, :], be[None, :])
+    np.minimum(idx, size - 1, out=idx)  # rows of bad messages read garbage, never out of range
+    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, -1)
+    rows[:, 0], rows[:, 1], rows[:, 2:] = sec, nsec, vals
+    return rows, ok
+
+
 # -----------------------------------------------------------------------------------------------
 # header stamps (for every topic, during the stamp scan)
 

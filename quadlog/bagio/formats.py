@@ -93,7 +93,8 @@ class Source:
         return None
 
     def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
-        """ROS1 bags with an index: ros1.ChunkBatch per chunk (bulk decoding); else None."""
+        """ros1.ChunkBatch per chunk (bulk decoding) for indexed ROS1 bags and MCAP files with a
+        summary; else None (then only ``iter_raw``)."""
         return None
 
     def close(self) -> None:  # pragma: no cover - overridden
@@ -208,6 +209,121 @@ class McapSource(Source):
                 raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
             # the damage reported at open: the messages before it are all there is
 
+    def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
+        """With a summary (chunk indexes): one ros1.ChunkBatch per chunk holding a wanted
+        channel, the same chunks in the same order with the same CRC check and damage policy as
+        ``iter_raw``; messages in record order within a chunk. Without one (a file cut short,
+        read by streaming): None."""
+        if self._mode != "seek":
+            return None
+        return self._iter_chunk_batches(gids)
+
+    def _wanted_chunks(self, want: dict[int, int]) -> list[Any]:
+        summary = self._reader.get_summary()
+        return sorted((ci for ci in summary.chunk_indexes
+                       if not ci.message_index_offsets
+                       or any(c in ci.message_index_offsets for c in want)),
+                      key=lambda ci: ci.chunk_start_offset)
+
+    def _iter_chunk_batches(self, gids: set[int]) -> Iterator[Any]:
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Chunk
+
+        from quadlog.bagio.ros1 import ChunkBatch
+
+        want = {cid: g for cid, g in self._gid.items() if g in gids}
+        if not want:
+            return
+        errors = _mcap_errors()
+        n = 0
+        for ci in self._wanted_chunks(want):
+            try:
+                self._fh.seek(ci.chunk_start_offset + 1 + 8)
+                chunk = Chunk.read(ReadDataStream(self._fh))
+                data = _chunk_bytes(chunk)
+                # the message index locates the wanted records without walking every record;
+                # it is only trusted for a CRC-checked chunk and when every entry points at a
+                # well-formed message record of its channel (else: the walk, as iter_raw)
+                got = (self._indexed_records(ci, data, want) if chunk.uncompressed_crc != 0
+                       else None)
+                if got is None:
+                    got = _walk_chunk(data, want)
+            except errors as err:
+                what = (f"damaged MCAP chunk at byte {ci.chunk_start_offset}"
+                        f" ({_err_text(err)})")
+                if not self.skip_damaged:
+                    raise Damage(what, n) from None
+                self.warnings.append(f"{what}: skipped")
+                continue
+            g, t, st, en = got
+            n += int(g.size)
+            yield ChunkBatch(data=data, conn=g, log_ns=t, start=st, end=en)
+
+    def _indexed_records(self, ci: Any, data: bytes, want: dict[int, int]
+                         ) -> tuple[np.ndarray, ...] | None:
+        """(gid, log_ns, start, end) of the wanted channels' messages in a decompressed chunk,
+        from the chunk's MessageIndex records, sorted by offset (record order); None when the
+        index is missing, unreadable or inconsistent with the chunk (then the caller walks)."""
+        offs = ci.message_index_offsets
+        base = ci.chunk_start_offset + ci.chunk_length
+        size = ci.message_index_length
+        if not offs or size <= 0 or any(o < base or o >= base + size for o in offs.values()):
+            return None
+        try:
+            self._fh.seek(base)
+            block = self._fh.read(size)
+        except OSError:
+            return None
+        if len(block) != size:
+            return None
+        parts = []
+        for cid, g in want.items():
+            o = offs.get(cid)
+            if o is None:
+                continue
+            o -= base
+            if o + 15 > size or block[o] != 0x07:
+                return None
+            rec_len, ch, nbytes = _MIDX_HEAD.unpack_from(block, o + 1)
+            if ch != cid or nbytes % 16 or 6 + nbytes > rec_len or o + 9 + rec_len > size:
+                return None
+            e = np.frombuffer(block, dtype="<u8", count=nbytes // 8, offset=o + 15)
+            parts.append((g, e[0::2], e[1::2]))
+        if not parts:
+            return _EMPTY_BATCH
+        gid = np.concatenate([np.full(t.size, g, dtype=np.int64) for g, t, _ in parts])
+        log_ns = np.concatenate([t for _, t, _ in parts])
+        off = np.concatenate([o for _, _, o in parts])
+        if off.size == 0:
+            return _EMPTY_BATCH
+        end = len(data)
+        if int(off.max()) + 31 > end:
+            return None
+        order = np.argsort(off, kind="stable")
+        gid, log_ns, off = gid[order], log_ns[order], off[order].astype(np.int64)
+        buf = np.frombuffer(data, dtype=np.uint8)
+        length_u = _u64_at(buf, off + 1)
+        if not ((length_u >= 22) & (length_u <= end)).all():
+            return None
+        length = length_u.astype(np.int64)
+        start = off + 31  # opcode, length, channel_id, sequence, log_time, publish_time
+        stop = off + 9 + length
+        # every entry must point at a message record of its channel with the indexed log time,
+        # inside the chunk, the records not overlapping
+        if not ((buf[off] == 0x05) & (stop <= end)).all():
+            return None
+        if off.size > 1 and not (stop[:-1] <= off[1:]).all():
+            return None
+        lut = np.full(max(want) + 1, -1, dtype=np.int64)
+        for cid, g in want.items():
+            lut[cid] = g
+        rec_cid = buf[off + 9].astype(np.int64) | (buf[off + 10].astype(np.int64) << 8)
+        if (rec_cid >= lut.size).any() or not (lut[rec_cid] == gid).all():
+            return None
+        if not (_u64_at(buf, off + 15) == log_ns).all():
+            return None
+        return gid, log_ns.astype(np.int64), start, stop
+
     def span(self) -> tuple[int, int] | None:
         return self._span
 
@@ -219,14 +335,9 @@ class McapSource(Source):
         from mcap.records import Chunk
 
 
-        summary = self._reader.get_summary()
         errors = _mcap_errors()
-        chunks = sorted((ci for ci in summary.chunk_indexes
-                         if not ci.message_index_offsets
-                         or any(c in ci.message_index_offsets for c in want)),
-                        key=lambda ci: ci.chunk_start_offset)
         n = 0
-        for ci in chunks:
+        for ci in self._wanted_chunks(want):
             try:
                 self._fh.seek(ci.chunk_start_offset + 1 + 8)
                 chunk = Chunk.read(ReadDataStream(self._fh))
@@ -289,6 +400,46 @@ def _chunk_messages(data: bytes, want: dict[int, int]
     if off != end:
         raise ValueError("chunk records do not fill the chunk")
     return out
+
+
+_MIDX_HEAD = struct.Struct("<QHI")  # MessageIndex: record length, channel_id, records length
+_EMPTY_BATCH = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                np.zeros(0, np.int64))
+_B8 = np.arange(8)
+
+
+def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Little-endian uint64 at arbitrary (unaligned) byte offsets of a uint8 buffer -> uint64."""
+    return np.ascontiguousarray(buf[offsets[:, None] + _B8]).view("<u8").ravel()
+
+
+def _walk_chunk(data: bytes, want: dict[int, int]) -> tuple[np.ndarray, ...]:
+    """``_chunk_messages`` as arrays (gid, log_ns, start, end of the payloads): the fallback of
+    the batch path for a chunk without a usable message index. Same checks, same errors."""
+    gs: list[int] = []
+    ts: list[int] = []
+    ss: list[int] = []
+    es: list[int] = []
+    off, end = 0, len(data)
+    rec, head = _REC.unpack_from, _MSG_HEAD.unpack_from
+    while off < end:
+        op, length = rec(data, off)
+        c = off + 9
+        if op == 0x05:
+            cid, _seq, log_time = head(data, c)
+            g = want.get(cid)
+            if g is not None:
+                if c + length > end or length < 22:
+                    raise ValueError("message record runs past the end of its chunk")
+                gs.append(g)
+                ts.append(log_time)
+                ss.append(c + 22)
+                es.append(c + length)
+        off = c + length
+    if off != end:
+        raise ValueError("chunk records do not fill the chunk")
+    return (np.array(gs, dtype=np.int64), np.array(ts, dtype=np.int64),
+            np.array(ss, dtype=np.int64), np.array(es, dtype=np.int64))
 
 
 # -----------------------------------------------------------------------------------------------

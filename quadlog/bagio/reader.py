@@ -438,12 +438,19 @@ class Log:
         if not gids:
             return
         if self._src.iter_batches(set()) is not None:
-            sel_of = [(a, np.array(sorted(a.gids), dtype=np.int64)) for a in accs]
+            # per role, a lookup table gid -> wanted (one gather per batch and role)
+            # (one spare False entry last: a batch's -1 for an unknown connection hits it)
+            top = max(max(gids), max((c.gid for c in self._src.conns), default=0)) + 1
+            sel_of = []
+            for a in accs:
+                lut = np.zeros(top + 1, dtype=bool)
+                lut[sorted(a.gids)] = True
+                sel_of.append((a, lut))
             for b in self._iter(gids, batches=True):
                 if b.conn.size == 0:
                     continue
-                for a, role_gids in sel_of:
-                    sel = np.isin(b.conn, role_gids)
+                for a, lut in sel_of:
+                    sel = lut[b.conn]
                     if sel.any():
                         a.add_batch(b, sel)
             return
@@ -716,7 +723,9 @@ class _ScalarRows(_RoleRows):
             self.kind, self.decoder = _generic_row_decoder(
                 c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding))
         self.width = 2 + dec.KIND_WIDTH[self.kind]
-        self.bulk = self.fast is not None and c0.encoding == "ros1"
+        # chunk batches (indexed ROS1 bags, MCAP with a summary) of a fast type: numpy decoding
+        self.bulk = (dec.bulk_decode_ros1 if c0.encoding == "ros1" else dec.bulk_decode_cdr
+                     ) if self.fast is not None and c0.encoding in ("ros1", "cdr") else None
         self.blocks: list[np.ndarray] = []
         self.log_blocks: list[np.ndarray] = []
         self.rows: list[tuple[float, ...]] = []
@@ -741,11 +750,11 @@ class _ScalarRows(_RoleRows):
             self.rows, self.logt = [], array("q")
 
     def add_batch(self, b: Any, sel: np.ndarray) -> None:
-        if not self.bulk:
+        if self.bulk is None:
             super().add_batch(b, sel)
             return
-        # indexed ROS1 bag: decode the chunk's messages of this role at once with numpy
-        R, ok = dec.bulk_decode_ros1(self.c0.msgtype, b.data, b.start[sel], b.end[sel])
+        # decode the chunk's messages of this role at once with numpy
+        R, ok = self.bulk(self.c0.msgtype, b.data, b.start[sel], b.end[sel])
         lt = b.log_ns[sel]
         if not ok.all():
             self.skipped += int((~ok).sum())
@@ -763,16 +772,25 @@ class _ScalarRows(_RoleRows):
                   else np.zeros(0, np.int64))
         self.blocks, self.log_blocks = [], []
         order = np.argsort(log_ns, kind="stable")  # receive order
-        M, log_ns = M[order], log_ns[order]
+        log_ns = log_ns[order]
         # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
-        header_ns = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
+        header_ns = (M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64))[order]
         diag = diagnose(header_ns, source="header" if self.fast is not None else "px4")
         log.topics[topic].stamps = diag
         base = header_ns if stamps == "header" else log_ns
         stamp_ns = base + log._offset_ns(topic, role)
         srt = np.argsort(stamp_ns, kind="stable")
+        # the rows are permuted once (receive order, then stamp order, composed), and not at
+        # all when already in order: the transient memory is one copy of the values at most
+        perm = order[srt]
+        V = M[:, 2:] if _is_identity(perm) else M[perm, 2:]
         return log._build(role, topic, self.kind, stamp_ns[srt], log_ns[srt], header_ns[srt],
-                          M[srt, 2:], diag)
+                          V, diag)
+
+
+def _is_identity(perm: np.ndarray) -> bool:
+    """Whether an index array is 0, 1, ..., n-1."""
+    return bool(perm.size == 0 or (perm[0] == 0 and (np.diff(perm) == 1).all()))
 
 
 def _camera_info_row(decode: Any, data: bytes | memoryview
