@@ -13,6 +13,10 @@ it into a rosbag2 sqlite3 folder and a ROS1-encoded MCAP, then times, in the sam
 A second table: ``Log.read_many`` of all the scalar roles a log has (one pass) against ``read()``
 of each role (one pass per role), process CPU time, for every format and, with ``--log PATH``,
 for a given log as well (there the replay's roles, camera_info included).
+A third table (MCAP-based logs): one ``read_many`` through the bulk path (chunk batches found
+through the MessageIndex, numpy decoding: ``McapSource.iter_batches``, ``bulk_decode_cdr``)
+against the same ``read_many`` with the batches switched off (message by message, struct),
+process CPU time; ``--log`` logs read the replay's roles.
 Ratios are baseline_time / quadlog_time (> 1: quadlog faster). Targets: >= 0.9 against the
 decoded loop for every format, >= 3 for ROS1 .bag against rosbags. Numbers on a busy 2-core
 machine are indicative; the best of ``--repeat`` runs is kept.
@@ -134,6 +138,30 @@ def many_vs_per_role(p: Path, roles: tuple[str, ...], repeat: int
     return have, n_many, t_one, t_many
 
 
+def bulk_vs_per_message(p: Path, roles: tuple[str, ...], repeat: int
+                        ) -> tuple[int, float, float]:
+    """(messages, CPU s of read_many per message, CPU s of read_many in bulk) on an MCAP-based
+    log; the per-message baseline is the same reader with ``McapSource.iter_batches`` off."""
+    from quadlog.bagio import formats, open_log
+
+    with open_log(p) as log:
+        have = [r for r in roles if log.has(r)]
+
+    def many() -> int:
+        with open_log(p) as log:
+            return sum(len(s) for s in log.read_many(have).values())
+
+    real = formats.McapSource.iter_batches
+    formats.McapSource.iter_batches = lambda self, gids: None  # type: ignore[method-assign]
+    try:
+        t_msg, n_msg = best(many, repeat, time.process_time)
+    finally:
+        formats.McapSource.iter_batches = real  # type: ignore[method-assign]
+    t_bulk, n_bulk = best(many, repeat, time.process_time)
+    assert n_msg == n_bulk, (n_msg, n_bulk)
+    return n_bulk, t_msg, t_bulk
+
+
 def quadlog_read(p: Path) -> int:
     from quadlog.bagio import open_log
 
@@ -243,6 +271,19 @@ def main() -> None:
                   f" {t_one / t_many:6.2f}")
         print("ratio = CPU of read() per role / CPU of one read_many (> 1: read_many cheaper);"
               " --log rows read the replay's roles, camera_info included")
+        print()
+        bulk = [(fmt, *bulk_vs_per_message(p, SCALAR_ROLES, args.repeat))
+                for fmt, p in logs.items() if fmt in ("mcap", "ros2", "mcap-ros1")]
+        bulk += [(p.name, *bulk_vs_per_message(p, REPLAY_ROLES, args.repeat))
+                 for p in args.log if p.suffix == ".mcap" or p.is_dir()]
+        hdr = (f"{'read_many: bulk vs per message (MCAP)':46} {'msgs':>9}"
+               f" {'per-msg CPU s':>13} {'bulk CPU s':>10} {'ratio':>6}")
+        print(hdr)
+        print("-" * len(hdr))
+        for name, n, t_msg, t_bulk in bulk:
+            print(f"{name:46} {n:9,d} {t_msg:13.3f} {t_bulk:10.3f} {t_msg / t_bulk:6.2f}")
+        print("ratio = CPU of the per-message read_many / CPU of the bulk one (> 1: bulk"
+              " cheaper)")
 
 
 if __name__ == "__main__":

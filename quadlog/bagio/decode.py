@@ -4,7 +4,9 @@ The hot types (Imu, PoseStamped, PoseWithCovarianceStamped, WrenchStamped, Twist
 Vector3Stamped, Odometry) are a std_msgs/Header followed by float64 blocks, so after the header's
 frame_id string their layout is fixed; ``struct.unpack_from`` at the right offset decodes one
 in about a microsecond, in both ROS1 serialisation and CDR (ROS2, with its 8-byte alignment of
-float64 relative to the end of the 4-byte encapsulation header). Other types go through rosbags'
+float64 relative to the end of the 4-byte encapsulation header). ``bulk_decode_ros1`` and
+``bulk_decode_cdr`` decode a whole chunk's messages of one such type with numpy, row for row
+bit-identical to the per-message decoders. Other types go through rosbags'
 generated deserialisers (measured about 2x faster than mcap_ros2 on small CDR messages), with types
 registered from the log's embedded definitions; types without definitions fall back to rosbags'
 bundled ROS1 Noetic / ROS2 stores.
@@ -154,7 +156,7 @@ def bulk_decode_ros1(msgtype: str, data: bytes, start: np.ndarray, end: np.ndarr
     body = np.where(ok, body, 0)
     idx = body[:, None] + _DOUBLE_BYTES[msgtype][None, :]
     np.minimum(idx, size - 1, out=idx)  # rows of bad messages read garbage, never out of range
-    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, -1)
+    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, _DOUBLE_BYTES[msgtype].size // 8)
     rows = np.empty((n, 2 + vals.shape[1]))
     rows[:, 0], rows[:, 1], rows[:, 2:] = sec, nsec, vals
     return rows, ok
@@ -192,7 +194,7 @@ def bulk_decode_cdr(msgtype: str, data: bytes | memoryview, start: np.ndarray, e
     end = np.asarray(end, dtype=np.int64)
     n = start.size
     rows = np.empty((n, 2 + _DOUBLE_OFFS[msgtype].size))
-    if size < 16:  # no message of this buffer can hold a header
+    if size < 16 or n == 0:  # no message of this buffer can hold a header
         rows[:] = 0.0
         return rows, np.zeros(n, dtype=bool)
     ok = start + 16 <= end  # encapsulation(4) + stamp(8) + frame_id length(4)
@@ -222,7 +224,7 @@ def bulk_decode_cdr(msgtype: str, data: bytes | memoryview, start: np.ndarray, e
         be = (offs[:, None] + np.arange(7, -1, -1)).ravel()
         idx = body[:, None] + np.where(little[:, None], le[None, :], be[None, :])
     np.minimum(idx, size - 1, out=idx)  # rows of bad messages read garbage, never out of range
-    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, -1)
+    vals = np.ascontiguousarray(buf[idx]).view("<f8").reshape(n, offs.size)
     rows[:, 0], rows[:, 1], rows[:, 2:] = sec, nsec, vals
     return rows, ok
 

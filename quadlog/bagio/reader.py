@@ -430,8 +430,10 @@ class Log:
 
     def _gather(self, accs: Sequence[_RoleRows]) -> None:
         """The one pass: every message of the accumulators' connections, dispatched to its
-        role(s). Indexed ROS1 bags are read chunk batch by chunk batch (bulk numpy decoding),
-        everything else message by message."""
+        role(s). Indexed ROS1 bags and MCAP files with a summary (ROS2 CDR or ROS1 encoding,
+        rosbag2 folders with mcap storage too) are read chunk batch by chunk batch (bulk numpy
+        decoding of the fast types), everything else (.db3, a truncated MCAP read by streaming,
+        an unindexed bag) message by message."""
         gids: set[int] = set()
         for a in accs:
             gids |= a.gids
