@@ -557,3 +557,22 @@ def test_index_entry_pointing_at_another_channels_record(tmp_path: Path,
         ref, _, _ = _read(p, roles)
     for r in ref:
         _assert_same(got[r], ref[r])
+
+
+def test_real_rosbag2_mcap_batches_match_iter_raw(real_bags: Path) -> None:
+    """MCAP files written by ros2 bag (rosbag2_storage_mcap, real CRCs and message indexes):
+    the chunk batches hold exactly iter_raw's messages."""
+    files = sorted(real_bags.glob("*/*.mcap"))
+    assert files
+    for f in files:
+        src = fmts.McapSource(str(f))
+        try:
+            want = {c.gid for c in src.conns}
+            raw = [(g, t, bytes(d)) for g, t, d in src.iter_raw(want)]
+            it = src.iter_batches(want)
+            assert it is not None
+            got = [(int(g), int(t), b.data[s:e]) for b in it
+                   for g, t, s, e in zip(b.conn, b.log_ns, b.start, b.end, strict=True)]
+            assert got == raw, f.name
+        finally:
+            src.close()
