@@ -733,6 +733,27 @@ class _ScalarRows(_RoleRows):
         self.rows: list[tuple[float, ...]] = []
         self.logt = array("q")
         self.skipped = 0
+        # bulk rows go straight into one buffer sized by the index's message count (grown if
+        # the count was short): thousands of per-chunk blocks and their concatenation held
+        # two copies at the end of a pass, and the freed blocks stayed in the heap
+        self._buf: tuple[np.ndarray, np.ndarray] | None = None
+        self._nbuf = 0
+        # (a count from a damaged index can be anything: never more rows than the file could
+        # hold at 16 bytes a message)
+        size = int(getattr(log, "size_bytes", 0) or 0) or (1 << 30)
+        self._expect = min(int(sum(c.count or 0 for c in log._conns[topic])), size // 16)
+
+    def _put(self, R: np.ndarray, lt: np.ndarray) -> None:
+        n, k = self._nbuf, R.shape[0]
+        if self._buf is None or n + k > self._buf[0].shape[0]:
+            cap = max(self._expect, 2 * n + k, 1024) if self._buf is None else 2 * (n + k)
+            M, L = np.empty((cap, self.width)), np.empty(cap, dtype=np.int64)
+            if self._buf is not None:
+                M[:n], L[:n] = self._buf[0][:n], self._buf[1][:n]
+            self._buf = (M, L)
+        self._buf[0][n:n + k] = R
+        self._buf[1][n:n + k] = lt
+        self._nbuf = n + k
 
     def add(self, t: int, data: bytes | memoryview) -> None:
         try:
@@ -761,17 +782,23 @@ class _ScalarRows(_RoleRows):
         if not ok.all():
             self.skipped += int((~ok).sum())
             R, lt = R[ok], lt[ok]
-        self.blocks.append(R)
-        self.log_blocks.append(lt)
+        self._put(R, lt)
 
     def finish(self, stamps: str) -> Any:
         log, topic, role = self.log, self.topic, self.role
         self._flush()
         if self.skipped:
             log._warn(f"{topic}: {self.skipped} malformed messages skipped")
-        M = np.concatenate(self.blocks) if self.blocks else np.zeros((0, self.width))
-        log_ns = (np.concatenate(self.log_blocks) if self.log_blocks
-                  else np.zeros(0, np.int64))
+        if self._buf is not None:  # the bulk rows first (a pass feeds one path or the other)
+            self.blocks.insert(0, self._buf[0][:self._nbuf])
+            self.log_blocks.insert(0, self._buf[1][:self._nbuf])
+            self._buf = None
+        if len(self.blocks) == 1:
+            M, log_ns = self.blocks[0], self.log_blocks[0]
+        else:
+            M = np.concatenate(self.blocks) if self.blocks else np.zeros((0, self.width))
+            log_ns = (np.concatenate(self.log_blocks) if self.log_blocks
+                      else np.zeros(0, np.int64))
         self.blocks, self.log_blocks = [], []
         order = np.argsort(log_ns, kind="stable")  # receive order
         log_ns = log_ns[order]

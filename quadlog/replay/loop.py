@@ -57,7 +57,7 @@ class LoopOutput:
     rows: list[list[Any]] = field(default_factory=list)
     out_rows: list[Any] = field(default_factory=list)
     in_cols: list[str] = field(default_factory=lambda: list(_IN_COLS))
-    #: packed chunks, each {column: array} (inputs, the stack's ROW_KEYS, logged commands)
+    #: packed chunks of the non-float columns, each {column: array}
     chunks: list[dict[str, np.ndarray]] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
     warnings: list[str] = field(default_factory=list)
@@ -66,82 +66,99 @@ class LoopOutput:
     t0_ns: int | None = None
     n_grid: int = 0
     _joined: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    #: the float columns' block (n_float, capacity) and their names; rows packed so far
     _block: tuple[np.ndarray, list[str]] | None = field(default=None, repr=False)
+    _frow: dict[str, int] = field(default_factory=dict, repr=False)
+    _names: list[str] = field(default_factory=list, repr=False)
+    _n_packed: int = 0
 
     def pack(self) -> None:
-        """Move the buffered rows into a columnar chunk: the inputs, the stack's outputs
-        (``ROW_KEYS``), then the logged commands."""
+        """Move the buffered rows into columnar storage: the float columns straight into one
+        preallocated 2-D block (capacity ``n_grid`` rows: pages never written are never
+        touched, so memory follows the rows actually replayed), the few others (stamps,
+        flags, counters, status) into per-chunk arrays. Column order: the inputs, the stack's
+        outputs (``ROW_KEYS``), then the logged commands."""
         if not self.rows:
             return
         from quadlog.controllers.stack import ROW_KEYS
 
-        cols: dict[str, np.ndarray] = {}
+        cols: dict[str, Any] = {}
         ins = dict(zip(self.in_cols, zip(*self.rows, strict=True), strict=True))
         for name in self.in_cols:
             if name not in _CMD_COLS:
-                cols[name] = _column(ins[name])
+                cols[name] = ins[name]
         if isinstance(self.out_rows[0], dict):  # a stack whose outputs have only as_row()
             outs = pd.DataFrame.from_records(self.out_rows)
             cols.update((name, outs[name].to_numpy()) for name in outs.columns)
         else:
-            for name, vals in zip(ROW_KEYS, zip(*self.out_rows, strict=True), strict=True):
-                cols[name] = _column(vals)
+            cols.update(zip(ROW_KEYS, zip(*self.out_rows, strict=True), strict=True))
         for name in _CMD_COLS:
             if name in ins:
-                cols[name] = _column(ins[name])
-        self.chunks.append(cols)
+                cols[name] = ins[name]
+        n = len(self.rows)
+        if self._block is None:  # the first chunk fixes the columns and which are float
+            self._names = list(cols)
+            fnames = [k for k, v in cols.items() if _column(v).dtype == np.float64]
+            self._block = (np.empty((len(fnames), max(self.n_grid, n))), fnames)
+            self._frow = {k: r for r, k in enumerate(fnames)}
+        F, fnames = self._block
+        o = self._n_packed
+        if o + n > F.shape[1]:  # more rows than announced (n_grid): grow
+            G = np.empty((F.shape[0], max(2 * F.shape[1], o + n)))
+            G[:, :o] = F[:, :o]
+            F = G
+            self._block = (F, fnames)
+        chunk: dict[str, np.ndarray] = {}
+        for k, v in cols.items():
+            r = self._frow.get(k)
+            if r is not None:
+                F[r, o:o + n] = v
+            else:
+                chunk[k] = _column(v)
+        self.chunks.append(chunk)
+        self._n_packed = o + n
         self.rows = []
         self.out_rows = []
 
     @property
     def n_rows(self) -> int:
-        if self._joined is not None:
-            return len(next(iter(self._joined.values())))
-        return sum(len(next(iter(c.values()))) for c in self.chunks) + len(self.rows)
+        return self._n_packed + len(self.rows)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """All rows as ``{column: array}`` (empty when no step ran). The float columns are the
-        rows of one 2-D block (what :meth:`frame` wraps without a copy); the chunks are joined
-        one column at a time and freed as they are, so that the traces are never held twice."""
+        """All rows as ``{column: array}`` (empty when no step ran). The float columns are
+        rows of one 2-D block (views, what :meth:`frame` wraps without a copy); the others are
+        joined from their chunks, which are freed as they are."""
         self.pack()
         if self._joined is not None:
             return self._joined
-        if not self.chunks:
+        if self._block is None:
             return {}
-        names = list(self.chunks[0])
-        n = sum(len(c[names[0]]) for c in self.chunks)
-        fnames = [k for k in names if all(c[k].dtype == np.float64 for c in self.chunks)]
-        F = np.empty((len(fnames), n))
-        for r, k in enumerate(fnames):
-            o = 0
-            for c in self.chunks:
-                a = c.pop(k)
-                F[r, o:o + a.size] = a
-                o += a.size
-        rows = {k: r for r, k in enumerate(fnames)}
-        joined = {k: (F[rows[k]] if k in rows else np.concatenate([c.pop(k) for c in self.chunks]))
-                  for k in names}
+        F, _ = self._block
+        n = self._n_packed
+        joined: dict[str, np.ndarray] = {}
+        for k in self._names:
+            r = self._frow.get(k)
+            joined[k] = F[r, :n] if r is not None else np.concatenate(
+                [c.pop(k) for c in self.chunks])
         self.chunks = []
-        self._block = (F, fnames)
         self._joined = joined
         return joined
 
     def frame(self, extra: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
         """All rows as one DataFrame (empty when no step ran), then the ``extra`` columns (of
-        the same length). Shares the columns' memory: the float columns are one block, the
-        others one block each (few, so that a caller's later inserts stay fast)."""
+        the same length). No column is copied (pandas' copy-on-write concat and column
+        selection are views): the float columns stay one block, the others one block each."""
         cols = self.columns()
         if not cols:
             return pd.DataFrame(extra or {})
         F, fnames = self._block
-        df = pd.DataFrame(F.T, columns=fnames, copy=False)
         fset = set(fnames)
-        for loc, k in enumerate(cols):
-            if k not in fset:
-                df.insert(loc, k, cols[k])
-        for k, v in (extra or {}).items():
-            df[k] = v
-        return df
+        parts = [pd.DataFrame(F[:, :self._n_packed].T, columns=fnames, copy=False),
+                 pd.DataFrame({k: v for k, v in cols.items() if k not in fset}, copy=False)]
+        if extra:
+            parts.append(pd.DataFrame(extra, copy=False))
+        df = pd.concat(parts, axis=1)
+        return df[[*cols, *(extra or {})]]
 
 
 def _floats(x: Any) -> list[float]:
