@@ -213,3 +213,18 @@ def test_every_stack_output_column_has_a_topic() -> None:
     covered |= {f"R_d_{r}{c}" for r in range(3) for c in range(3)} | set(SCALARS) | {"f"}
     missing = [k for k in stack.ROW_KEYS if k not in covered and k != "qp_status"]
     assert not missing
+
+
+def test_blockwise_writing_gives_the_same_file(tmp_path: Path, monkeypatch) -> None:
+    """The overlay is built a block of rows at a time (memory flat in the log's length): any
+    block size gives the same file, byte for byte, with out-of-order source log times and
+    non-finite rows falling on block edges, and the same counts."""
+    import quadlog.bagio.overlay as ov
+
+    tr, log = make_traces(n=53, seed=3)
+    ref = write_overlay(tmp_path / "one.mcap", tr, log)  # default block: all rows at once
+    for blk in (1, 4, 7):
+        monkeypatch.setattr(ov, "_BLOCK", blk)
+        st = write_overlay(tmp_path / f"b{blk}.mcap", tr, log)
+        assert (tmp_path / f"b{blk}.mcap").read_bytes() == (tmp_path / "one.mcap").read_bytes()
+        assert st.written == ref.written and st.skipped == ref.skipped

@@ -224,3 +224,20 @@ def test_streams_fall_back_when_an_optional_stream_fails():
     assert st.read("imu") == "stream:imu"
     with pytest.raises(LogReadError, match="truth_eta_f"):
         st.read("truth_eta_f", stamps="header")
+
+
+def test_parquet_written_in_row_groups_equals_pandas(flight_files, tmp_path, monkeypatch):
+    """traces.parquet is converted to Arrow a row group at a time (no second copy of the
+    traces): the table equals pandas' own to_parquet of the same traces."""
+    import pyarrow.parquet as pq
+
+    import quadlog.replay.api as api
+
+    files, cfg = flight_files
+    monkeypatch.setattr(api, "PARQUET_ROWS", 64)
+    r = replay(files["mcap"], config=cfg, state_source="logged", out_dir=tmp_path / "rep",
+               report=False, overlay=False)
+    r.traces.to_parquet(tmp_path / "ref.parquet", engine="pyarrow", index=False)
+    got = pq.ParquetFile(tmp_path / "rep" / "traces.parquet")
+    assert got.metadata.num_row_groups == -(-len(r.traces) // 64) > 1
+    assert got.read().equals(pq.read_table(tmp_path / "ref.parquet"))

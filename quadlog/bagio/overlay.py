@@ -85,6 +85,53 @@ def _vec_cols(df: pd.DataFrame, name: str) -> np.ndarray | None:
     return df[cols].to_numpy(dtype=np.float64)
 
 
+#: rows converted to Python floats at once while writing
+_BLOCK = 4096
+
+
+def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.ndarray]]:
+    """topic -> (msgtype, frame key, (N, k) float64 values in the log's frames) for the rows
+    of ``traces`` (a block of the replay's traces)."""
+    n = len(traces)
+    series: dict[str, tuple[str, str, np.ndarray]] = {}
+
+    def world(a: np.ndarray) -> np.ndarray:
+        return ned_to_enu(a) if conv else a
+
+    def body(a: np.ndarray) -> np.ndarray:
+        return frd_to_flu(a) if conv else a
+
+    for prefix, topic, fcol in (("tau", "command", "f"), ("tau_log", "command_logged", "f_log")):
+        tau = _vec_cols(traces, prefix)
+        if tau is not None and fcol in traces.columns:
+            f = traces[fcol].to_numpy(dtype=np.float64)
+            force_z = f if conv else -f  # thrust along body up (FLU +z) / -z in FRD
+            z = np.zeros(n)
+            series[f"{NAMESPACE}/{topic}"] = (WRS, "body",
+                                              np.column_stack([z, z, force_z, body(tau)]))
+    for name in WORLD_VECTORS:
+        v = _vec_cols(traces, name)
+        if v is not None:
+            series[f"{NAMESPACE}/{name}"] = (V3S, "world", world(v))
+    for name in BODY_VECTORS:
+        v = _vec_cols(traces, name)
+        if v is not None:
+            series[f"{NAMESPACE}/{name}"] = (V3S, "body", body(v))
+    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
+    if all(c in traces.columns for c in rd_cols):
+        Rd = traces[rd_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
+        q = np.full((n, 4), np.nan)
+        ok = np.isfinite(Rd).all(axis=(1, 2))
+        if ok.any():  # non-finite matrices would give a meaningless quaternion: left out
+            q[ok] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(Rd[ok]) if conv else Rd[ok])
+        series[f"{NAMESPACE}/R_d"] = (QS, "body", q)
+    for col, suffix in SCALARS.items():
+        if col in traces.columns:
+            vals = pd.to_numeric(traces[col], errors="coerce").to_numpy(dtype=np.float64)
+            series[f"{NAMESPACE}/{suffix}"] = (F64S, "world", vals[:, None])
+    return series
+
+
 def write_overlay(path: str | Path, traces: pd.DataFrame,
                   source_log_ns: np.ndarray | None = None, *, frames: str = "enu_flu",
                   compression: str = "zstd", overwrite: bool = True) -> OverlayStats:
@@ -122,66 +169,27 @@ def write_overlay(path: str | Path, traces: pd.DataFrame,
         raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
     conv = frames == "enu_flu"
 
-    # topic -> (msgtype, frame key, (N, k) float64 values already in the log's frames)
-    series: dict[str, tuple[str, str, np.ndarray]] = {}
-
-    def world(a: np.ndarray) -> np.ndarray:
-        return ned_to_enu(a) if conv else a
-
-    def body(a: np.ndarray) -> np.ndarray:
-        return frd_to_flu(a) if conv else a
-
-    for prefix, topic, fcol in (("tau", "command", "f"), ("tau_log", "command_logged", "f_log")):
-        tau = _vec_cols(traces, prefix)
-        if tau is not None and fcol in traces.columns:
-            f = traces[fcol].to_numpy(dtype=np.float64)
-            force_z = f if conv else -f  # thrust along body up (FLU +z) / -z in FRD
-            z = np.zeros(n)
-            series[f"{NAMESPACE}/{topic}"] = (WRS, "body",
-                                              np.column_stack([z, z, force_z, body(tau)]))
-    for name in WORLD_VECTORS:
-        v = _vec_cols(traces, name)
-        if v is not None:
-            series[f"{NAMESPACE}/{name}"] = (V3S, "world", world(v))
-    for name in BODY_VECTORS:
-        v = _vec_cols(traces, name)
-        if v is not None:
-            series[f"{NAMESPACE}/{name}"] = (V3S, "body", body(v))
-    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
-    if all(c in traces.columns for c in rd_cols):
-        Rd = traces[rd_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
-        q = np.full((n, 4), np.nan)
-        ok = np.isfinite(Rd).all(axis=(1, 2))
-        if ok.any():  # non-finite matrices would give a meaningless quaternion: left out
-            q[ok] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(Rd[ok]) if conv else Rd[ok])
-        series[f"{NAMESPACE}/R_d"] = (QS, "body", q)
-    for col, suffix in SCALARS.items():
-        if col in traces.columns:
-            vals = pd.to_numeric(traces[col], errors="coerce").to_numpy(dtype=np.float64)
-            series[f"{NAMESPACE}/{suffix}"] = (F64S, "world", vals[:, None])
-
     stats = OverlayStats(path=path)
-    finite = {t: np.isfinite(v).all(axis=1) for t, (_, _, v) in series.items()}
-    for t, ok in finite.items():
-        if not ok.any():
-            stats.skipped[t] += int(n)
-    topics = [t for t in series if finite[t].any()]
     order = np.argsort(log, kind="stable")
-    rows = {t: series[t][2].tolist() for t in topics}
-    stamp_l = stamp.tolist()
-    log_l = log.tolist()
+    in_order = bool(n == 0 or (np.diff(order) == 1).all())
     try:
         with LogWriter(path, "mcap", compression=compression, frames=frames,
                        overwrite=overwrite, reorder_window_s=0.0) as w:
-            for i in order.tolist():
-                s, lg = stamp_l[i], log_l[i]
-                for t in topics:
-                    if finite[t][i]:
-                        msgtype, frame, _ = series[t]
-                        w.floats(t, msgtype, s, frame, rows[t][i], lg)
-                        stats.written[t] += 1
-                    else:
-                        stats.skipped[t] += 1
+            # a block of rows at a time (values converted to the log's frames, then to Python
+            # floats): the whole traces at once cost memory growing with the log (issue 6)
+            for b0 in range(0, n, _BLOCK):
+                blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
+                series = _series(traces.iloc[blk], conv)
+                rows = {t: v.tolist() for t, (_, _, v) in series.items()}
+                oks = {t: np.isfinite(v).all(axis=1).tolist() for t, (_, _, v) in series.items()}
+                for j, (s, lg) in enumerate(zip(stamp[blk].tolist(), log[blk].tolist(),
+                                                strict=True)):
+                    for t, (msgtype, frame, _) in series.items():
+                        if oks[t][j]:
+                            w.floats(t, msgtype, s, frame, rows[t][j], lg)
+                            stats.written[t] += 1
+                        else:
+                            stats.skipped[t] += 1
     except OSError as exc:
         raise LogWriteError(f"cannot write the overlay: {exc}", path=path) from None
     return stats

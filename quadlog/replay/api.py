@@ -845,6 +845,26 @@ def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
     return dict(sorted(d.items()))
 
 
+#: rows per parquet row group: the traces are converted to Arrow one group at a time, so
+#: writing them holds one group's copy, not a second copy of the whole traces
+PARQUET_ROWS = 16384
+
+
+def _write_parquet(tr: pd.DataFrame, path: Path) -> None:
+    """traces.parquet in row groups of PARQUET_ROWS (same file content as to_parquet)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    n = len(tr)
+    first = pa.Table.from_pandas(tr.iloc[:PARQUET_ROWS], preserve_index=False)
+    with pq.ParquetWriter(path, first.schema) as w:
+        w.write_table(first)
+        del first
+        for b0 in range(PARQUET_ROWS, n, PARQUET_ROWS):
+            w.write_table(pa.Table.from_pandas(tr.iloc[b0:b0 + PARQUET_ROWS],
+                                               preserve_index=False))
+
+
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool) -> None:
     """summary.json, traces.parquet, replay.mcap, report.html; failures become warnings."""
     out.mkdir(parents=True, exist_ok=True)
@@ -853,7 +873,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool)
     tr = result.traces
     p = out / "traces.parquet"
     try:
-        tr.to_parquet(p, engine="pyarrow", index=False)
+        _write_parquet(tr, p)
         result.files["traces"] = p
     except Exception as err:  # noqa: BLE001
         warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
