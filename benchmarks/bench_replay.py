@@ -56,12 +56,14 @@ def make_log(duration_s: float) -> Path:
     return path
 
 
-#: what replay() imports on first use (filterpy pulls in scipy.stats: ~0.5-1 s of CPU on this
-#: machine). Imported before the clock starts unless --cold: the detection floor's child also
-#: imports its modules before its clock, and a batch worker or notebook pays them once.
+#: what replay() imports on first use (filterpy, imported when the Kalman filter is built,
+#: pulls in scipy.stats: ~0.5-1 s of CPU on this machine). Imported before the clock starts
+#: unless --cold: the detection floor's child also imports its modules before its clock,
+#: and a batch worker or notebook pays them once.
 WARM_IMPORTS = ("quadlog.replay.api", "quadlog.estimation.onboard", "quadlog.estimation.kalman",
-                "quadlog.controllers.stack", "quadlog.vision", "quadlog.vision.pose",
-                "quadlog.vision.parallel", "quadlog.metrics", "quadlog.bagio")
+                "filterpy.kalman", "quadlog.controllers.stack", "quadlog.vision",
+                "quadlog.vision.pose", "quadlog.vision.parallel", "quadlog.metrics",
+                "quadlog.bagio")
 
 
 def child_replay(log: str, source: str, duration_s: float, cold: bool = False) -> dict:
