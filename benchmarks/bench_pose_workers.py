@@ -29,8 +29,6 @@ import sys
 import time
 from pathlib import Path
 
-LOG = Path("/tmp/quadlog_bench_replay/landing_200hz_60s.mcap")
-
 
 def child(log: str, mode: str) -> dict:
     from quadlog.bagio import open_log
@@ -88,7 +86,8 @@ def child(log: str, mode: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--log", default=str(LOG))
+    ap.add_argument("--log", default=None,
+                    help="default: bench_replay.py's 60 s landing log (simulated if missing)")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--modes", default="main,worker")
     ap.add_argument("--child", nargs=2)
@@ -96,8 +95,13 @@ def main() -> None:
     if a.child:
         print(json.dumps(child(*a.child)))
         return
+    if a.log is None:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from bench_replay import make_log
+
+        a.log = str(make_log(60.0))
     if not Path(a.log).exists():
-        raise SystemExit(f"{a.log} missing: run benchmarks/bench_replay.py once to simulate it")
+        raise SystemExit(f"{a.log} missing")
     modes = a.modes.split(",")
     runs: dict[str, list[dict]] = {m: [] for m in modes}
     for _ in range(a.reps):

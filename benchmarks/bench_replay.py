@@ -44,10 +44,15 @@ def _scenario(duration_s: float):  # noqa: ANN202
 
 def make_log(duration_s: float) -> Path:
     """Simulate (or reuse) a log of ``duration_s`` seconds."""
+    import quadlog
+    from quadlog.config import config_hash
     from quadlog.sim.runner import simulate_to_log
 
     CACHE.mkdir(parents=True, exist_ok=True)
-    path = CACHE / f"{SCENARIO}_200hz_{int(duration_s)}s.mcap"
+    # the cache key names the config and the package version: a log simulated by an older
+    # quadlog (e.g. without /sim/config) is not reused
+    key = f"{config_hash(_scenario(duration_s).config)[:8]}_{quadlog.__version__}"
+    path = CACHE / f"{SCENARIO}_200hz_{int(duration_s)}s_{key}.mcap"
     if not path.exists():
         t = time.perf_counter()
         simulate_to_log(_scenario(duration_s), path, fmt="mcap", images="jpeg",
