@@ -226,37 +226,21 @@ class McapSource(Source):
                       key=lambda ci: ci.chunk_start_offset)
 
     def _iter_chunk_batches(self, gids: set[int]) -> Iterator[Any]:
-        from mcap.data_stream import ReadDataStream
-        from mcap.records import Chunk
-
         from quadlog.bagio.ros1 import ChunkBatch
 
         want = {cid: g for cid, g in self._gid.items() if g in gids}
         if not want:
             return
-        errors = _mcap_errors()
-        n = 0
-        for ci in self._wanted_chunks(want):
-            try:
-                self._fh.seek(ci.chunk_start_offset + 1 + 8)
-                chunk = Chunk.read(ReadDataStream(self._fh))
-                data = _chunk_bytes(chunk)
-                # the message index locates the wanted records without walking every record;
-                # it is only trusted for a CRC-checked chunk and when every entry points at a
-                # well-formed message record of its channel (else: the walk, as iter_raw)
-                got = (self._indexed_records(ci, data, want) if chunk.uncompressed_crc != 0
-                       else None)
-                if got is None:
-                    got = _walk_chunk(data, want)
-            except errors as err:
-                what = (f"damaged MCAP chunk at byte {ci.chunk_start_offset}"
-                        f" ({_err_text(err)})")
-                if not self.skip_damaged:
-                    raise Damage(what, n) from None
-                self.warnings.append(f"{what}: skipped")
-                continue
-            g, t, st, en = got
-            n += int(g.size)
+
+        def locate(ci: Any, chunk: Any, data: bytes) -> tuple[bytes, tuple[np.ndarray, ...]]:
+            # the message index locates the wanted records without walking every record; it
+            # is only trusted for a CRC-checked chunk and when every entry points at a
+            # well-formed message record of its channel (else: the walk, as iter_raw)
+            got = (self._indexed_records(ci, data, want) if chunk.uncompressed_crc != 0
+                   else None)
+            return data, (got if got is not None else _walk_chunk(data, want))
+
+        for data, (g, t, st, en) in self._each_chunk(want, locate, lambda r: int(r[1][0].size)):
             yield ChunkBatch(data=data, conn=g, log_ns=t, start=st, end=en)
 
     def _indexed_records(self, ci: Any, data: bytes, want: dict[int, int]
@@ -331,9 +315,17 @@ class McapSource(Source):
                      ) -> Iterator[tuple[int, int, bytes | memoryview]]:
         """Chunks holding the wanted channels, in file order, each CRC-checked; a damaged chunk
         raises Damage (or, with ``skip_damaged``, is skipped with a warning)."""
+        for msgs in self._each_chunk(want, lambda ci, chunk, data: _chunk_messages(data, want),
+                                     len):
+            yield from msgs
+
+    def _each_chunk(self, want: dict[int, int], process: Any, count: Any) -> Iterator[Any]:
+        """``process(chunk_index, chunk, decompressed CRC-checked bytes)`` of each chunk holding
+        the wanted channels, in file order, with the damage policy: an error reading or
+        processing a chunk raises Damage (messages so far: the sum of ``count(result)``), or
+        with ``skip_damaged`` skips the chunk with a warning."""
         from mcap.data_stream import ReadDataStream
         from mcap.records import Chunk
-
 
         errors = _mcap_errors()
         n = 0
@@ -341,7 +333,7 @@ class McapSource(Source):
             try:
                 self._fh.seek(ci.chunk_start_offset + 1 + 8)
                 chunk = Chunk.read(ReadDataStream(self._fh))
-                msgs = _chunk_messages(_chunk_bytes(chunk), want)
+                res = process(ci, chunk, _chunk_bytes(chunk))
             except errors as err:
                 what = (f"damaged MCAP chunk at byte {ci.chunk_start_offset}"
                         f" ({_err_text(err)})")
@@ -349,8 +341,8 @@ class McapSource(Source):
                     raise Damage(what, n) from None
                 self.warnings.append(f"{what}: skipped")
                 continue
-            n += len(msgs)
-            yield from msgs
+            n += count(res)
+            yield res
 
     def close(self) -> None:
         self._fh.close()
@@ -382,40 +374,15 @@ def _chunk_messages(data: bytes, want: dict[int, int]
     """The wanted channels' messages in one decompressed chunk. Walking the records with
     struct and slicing only the wanted payloads avoids building a record object per message of
     every channel (mcap's breakup_chunk), which dominated reading one role of many."""
-    out: list[tuple[int, int, bytes | memoryview]] = []
-    off, end = 0, len(data)
-    rec, head = _REC.unpack_from, _MSG_HEAD.unpack_from
+    gs, ts, ss, es = _walk_records(data, want)
     view = memoryview(data)
-    while off < end:
-        op, length = rec(data, off)
-        c = off + 9
-        if op == 0x05:
-            cid, _seq, log_time = head(data, c)
-            g = want.get(cid)
-            if g is not None:
-                if c + length > end or length < 22:
-                    raise ValueError("message record runs past the end of its chunk")
-                out.append((g, log_time, view[c + 22:c + length]))
-        off = c + length
-    if off != end:
-        raise ValueError("chunk records do not fill the chunk")
-    return out
+    return [(g, t, view[st:en]) for g, t, st, en in zip(gs, ts, ss, es, strict=True)]
 
 
-_MIDX_HEAD = struct.Struct("<QHI")  # MessageIndex: record length, channel_id, records length
-_EMPTY_BATCH = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                np.zeros(0, np.int64))
-_B8 = np.arange(8)
-
-
-def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Little-endian uint64 at arbitrary (unaligned) byte offsets of a uint8 buffer -> uint64."""
-    return np.ascontiguousarray(buf[offsets[:, None] + _B8]).view("<u8").ravel()
-
-
-def _walk_chunk(data: bytes, want: dict[int, int]) -> tuple[np.ndarray, ...]:
-    """``_chunk_messages`` as arrays (gid, log_ns, start, end of the payloads): the fallback of
-    the batch path for a chunk without a usable message index. Same checks, same errors."""
+def _walk_records(data: bytes, want: dict[int, int]
+                  ) -> tuple[list[int], list[int], list[int], list[int]]:
+    """(gid, log_ns, start, end) of the wanted channels' message payloads in a decompressed
+    chunk, in record order; ValueError when the records do not tile the chunk."""
     gs: list[int] = []
     ts: list[int] = []
     ss: list[int] = []
@@ -438,8 +405,24 @@ def _walk_chunk(data: bytes, want: dict[int, int]) -> tuple[np.ndarray, ...]:
         off = c + length
     if off != end:
         raise ValueError("chunk records do not fill the chunk")
-    return (np.array(gs, dtype=np.int64), np.array(ts, dtype=np.int64),
-            np.array(ss, dtype=np.int64), np.array(es, dtype=np.int64))
+    return gs, ts, ss, es
+
+
+_MIDX_HEAD = struct.Struct("<QHI")  # MessageIndex: record length, channel_id, records length
+_EMPTY_BATCH = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                np.zeros(0, np.int64))
+_B8 = np.arange(8)
+
+
+def _u64_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Little-endian uint64 at arbitrary (unaligned) byte offsets of a uint8 buffer -> uint64."""
+    return np.ascontiguousarray(buf[offsets[:, None] + _B8]).view("<u8").ravel()
+
+
+def _walk_chunk(data: bytes, want: dict[int, int]) -> tuple[np.ndarray, ...]:
+    """``_chunk_messages`` as arrays (gid, log_ns, start, end of the payloads): the fallback of
+    the batch path for a chunk without a usable message index. Same checks, same errors."""
+    return tuple(np.array(x, dtype=np.int64) for x in _walk_records(data, want))
 
 
 # -----------------------------------------------------------------------------------------------
