@@ -4,6 +4,8 @@ when it is absent, as on a user's fresh clone."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -38,3 +40,13 @@ def apriltag_real(shared_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return ROOT
+
+
+def loaded_in_fresh_python(imports: tuple[str, ...], watched: tuple[str, ...]) -> list[str]:
+    """The ``watched`` modules present in ``sys.modules`` after a fresh interpreter imports
+    ``imports`` (what a module really pulls in at import time, not what it names)."""
+    code = (f"import sys, {', '.join(imports)}; "
+            f"print(','.join(m for m in {watched!r} if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return [m for m in r.stdout.strip().split(",") if m]

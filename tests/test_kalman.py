@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from conftest import loaded_in_fresh_python
 
 from quadlog.config import KalmanConfig
 from quadlog.estimation.kalman import RelativeKalman
@@ -160,11 +158,8 @@ def test_velocity_fusion_shrinks_velocity_covariance() -> None:
 
 
 def test_estimation_does_not_import_cv2() -> None:
-    code = ("import sys, quadlog.estimation, quadlog.vision.relative; "
-            "bad = [m for m in ('cv2', 'mcap', 'rosbags', 'typer') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert loaded_in_fresh_python(("quadlog.estimation", "quadlog.vision.relative"),
+                                  ("cv2", "mcap", "rosbags", "typer")) == []
 
 
 def test_detection_workers_do_not_import_filterpy() -> None:
@@ -172,11 +167,8 @@ def test_detection_workers_do_not_import_filterpy() -> None:
     pose) at start-up; filterpy pulls in scipy.stats (~0.5-1 s per worker, measured: it
     delayed the vision replay's first detections by ~0.7 s), so it is imported only when a
     filter is built."""
-    code = ("import sys, quadlog.estimation.onboard, quadlog.vision.parallel; "
-            "bad = [m for m in ('filterpy', 'scipy.stats') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert loaded_in_fresh_python(("quadlog.estimation.onboard", "quadlog.vision.parallel"),
+                                  ("filterpy", "scipy.stats")) == []
 
 
 def test_imu_aided_predict_matches_independent_computation() -> None:

@@ -4,13 +4,12 @@ reproduces the logged onboard estimate and commands to round-off."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import loaded_in_fresh_python
 
 from quadlog.config import KalmanConfig
 from quadlog.estimation.kalman import RelativeKalman
@@ -189,11 +188,8 @@ def test_no_imu_before_frame_gives_no_fix_and_plain_remark1() -> None:
 
 
 def test_onboard_module_does_not_import_cv2() -> None:
-    code = ("import sys, quadlog.estimation.onboard; "
-            "bad = [m for m in ('cv2', 'mcap', 'rosbags', 'typer') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert loaded_in_fresh_python(("quadlog.estimation.onboard",),
+                                  ("cv2", "mcap", "rosbags", "typer")) == []
 
 
 # ---------------------------------------------------------------------------------------------
