@@ -226,18 +226,27 @@ def test_streams_fall_back_when_an_optional_stream_fails():
         st.read("truth_eta_f", stamps="header")
 
 
-def test_parquet_written_in_row_groups_equals_pandas(flight_files, tmp_path, monkeypatch):
-    """traces.parquet is converted to Arrow a row group at a time (no second copy of the
-    traces): the table equals pandas' own to_parquet of the same traces."""
+def test_traces_written_while_replaying_equal_the_in_memory_ones(flight_files, tmp_path,
+                                                                 monkeypatch):
+    """With out_dir the rows go to traces.parquet (a row group per segment) and the overlay
+    while the loop runs, and the summary is computed from the file's columns: the traces and
+    the summary equal those of the in-memory replay (out_dir=None)."""
     import pyarrow.parquet as pq
 
-    import quadlog.replay.api as api
+    import quadlog.replay.loop as loop
+    import quadlog.replay.sink as sink
 
     files, cfg = flight_files
-    monkeypatch.setattr(api, "PARQUET_ROWS", 64)
-    r = replay(files["mcap"], config=cfg, state_source="logged", out_dir=tmp_path / "rep",
-               report=False, overlay=False)
-    r.traces.to_parquet(tmp_path / "ref.parquet", engine="pyarrow", index=False)
+    mem = replay(files["mcap"], config=cfg, state_source="mocap")
+    monkeypatch.setattr(loop, "CHUNK_ROWS", 24)  # the loop hands over rows 24 at a time
+    monkeypatch.setattr(sink, "SEGMENT_ROWS", 64)
+    disk = replay(files["mcap"], config=cfg, state_source="mocap", out_dir=tmp_path / "rep",
+                  report=False)
     got = pq.ParquetFile(tmp_path / "rep" / "traces.parquet")
-    assert got.metadata.num_row_groups == -(-len(r.traces) // 64) > 1
-    assert got.read().equals(pq.read_table(tmp_path / "ref.parquet"))
+    assert got.metadata.num_row_groups >= len(mem.traces) // 64 > 1
+    assert disk._traces is None  # not held in memory: read from the file on first use
+    pd.testing.assert_frame_equal(disk.traces, mem.traces, check_dtype=False, rtol=0, atol=0)
+    a, b = mem.summary.to_dict(), disk.summary.to_dict()
+    a.pop("created_utc"), b.pop("created_utc")
+    assert a == b
+    assert (tmp_path / "rep" / "replay.mcap").stat().st_size > 0

@@ -86,7 +86,7 @@ def _vec_cols(df: pd.DataFrame, name: str) -> np.ndarray | None:
 
 
 #: rows converted to Python floats at once while writing
-_BLOCK = 4096
+_BLOCK = 512
 
 
 def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.ndarray]]:
@@ -132,21 +132,9 @@ def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.nd
     return series
 
 
-def write_overlay(path: str | Path, traces: pd.DataFrame,
-                  source_log_ns: np.ndarray | None = None, *, frames: str = "enu_flu",
-                  compression: str = "zstd", overwrite: bool = True) -> OverlayStats:
-    """Write the replay's recomputed signals to an MCAP at ``path`` (see the module doc).
-
-    Args:
-        traces: one row per replay step, docs/INTERFACES.md "Traces" columns; ``stamp_ns``
-            (int64 header stamps [ns]) is required.
-        source_log_ns: (N,) log time [ns] of the input each row came from; None: ``stamp_ns``.
-        frames: ``"enu_flu"`` (convert, as the default input profile) or ``"ned_frd"``.
-        overwrite: replace an existing file (the overlay is a generated output).
-
-    Returns the per-topic counts. Raises UsageError / LogWriteError (one line) on bad input.
-    """
-    path = Path(path)
+def _stamps(path: Path, traces: pd.DataFrame, source_log_ns: np.ndarray | None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(header stamps, log times) of the rows as int64, checked (UsageError, one line)."""
     if "stamp_ns" not in traces.columns:
         raise UsageError("traces have no stamp_ns column; cannot write the overlay", path=path)
     n = len(traces)
@@ -165,21 +153,57 @@ def write_overlay(path: str | Path, traces: pd.DataFrame,
         log = log.astype(np.int64)
     if n and (stamp.min() < 0 or log.min() < 0):
         raise UsageError("negative stamps in traces / source_log_ns", path=path)
-    if frames not in ("enu_flu", "ned_frd"):
-        raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
-    conv = frames == "enu_flu"
+    return stamp, log
 
-    stats = OverlayStats(path=path)
-    order = np.argsort(log, kind="stable")
-    in_order = bool(n == 0 or (np.diff(order) == 1).all())
-    try:
-        with LogWriter(path, "mcap", compression=compression, frames=frames,
-                       overwrite=overwrite, reorder_window_s=0.0) as w:
+
+class OverlayWriter:
+    """The overlay written a block of rows at a time (the replay writes it while it runs, so
+    that its memory does not grow with the log). ``add`` takes consecutive blocks of the
+    traces; within a block rows are written in ``source_log_ns`` order (stable), and across
+    blocks the writer's reorder window (``reorder_window_s`` of log time) restores the order
+    of rows that arrive late. The messages (order, log times, sequence numbers, bytes) are those
+    :func:`write_overlay` writes for all rows at once (tested); only the channel records sit
+    elsewhere in the first chunk (registered before the window lets the first message out).
+
+    Use as a context manager, or call :meth:`close`, which returns the :class:`OverlayStats`.
+    Raises UsageError / LogWriteError (one line) on bad input.
+    """
+
+    def __init__(self, path: str | Path, *, frames: str = "enu_flu", compression: str = "zstd",
+                 overwrite: bool = True, reorder_window_s: float = 1.0) -> None:
+        self.path = Path(path)
+        if frames not in ("enu_flu", "ned_frd"):
+            raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd",
+                             path=self.path)
+        self._conv = frames == "enu_flu"
+        self.stats = OverlayStats(path=self.path)
+        try:
+            self._w = LogWriter(self.path, "mcap", compression=compression, frames=frames,
+                                overwrite=overwrite, reorder_window_s=reorder_window_s)
+        except OSError as exc:
+            raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
+
+    def __enter__(self) -> OverlayWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def add(self, traces: pd.DataFrame, source_log_ns: np.ndarray | None = None) -> None:
+        """Write the rows of ``traces`` (``stamp_ns`` int64 header stamps required;
+        ``source_log_ns`` (N,) the log time of each row's input, None: ``stamp_ns``)."""
+        path = self.path
+        stamp, log = _stamps(path, traces, source_log_ns)
+        n = len(stamp)
+        order = np.argsort(log, kind="stable")
+        in_order = bool(n == 0 or (np.diff(order) == 1).all())
+        w, stats = self._w, self.stats
+        try:
             # a block of rows at a time (values converted to the log's frames, then to Python
             # floats): the whole traces at once cost memory growing with the log (issue 6)
             for b0 in range(0, n, _BLOCK):
                 blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
-                series = _series(traces.iloc[blk], conv)
+                series = _series(traces.iloc[blk], self._conv)
                 rows = {t: v.tolist() for t, (_, _, v) in series.items()}
                 oks = {t: np.isfinite(v).all(axis=1).tolist() for t, (_, _, v) in series.items()}
                 for j, (s, lg) in enumerate(zip(stamp[blk].tolist(), log[blk].tolist(),
@@ -190,6 +214,40 @@ def write_overlay(path: str | Path, traces: pd.DataFrame,
                             stats.written[t] += 1
                         else:
                             stats.skipped[t] += 1
-    except OSError as exc:
-        raise LogWriteError(f"cannot write the overlay: {exc}", path=path) from None
+        except OSError as exc:
+            raise LogWriteError(f"cannot write the overlay: {exc}", path=path) from None
+
+    def close(self) -> OverlayStats:
+        try:
+            self._w.close()
+        except OSError as exc:
+            raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
+        return self.stats
+
+
+def write_overlay(path: str | Path, traces: pd.DataFrame,
+                  source_log_ns: np.ndarray | None = None, *, frames: str = "enu_flu",
+                  compression: str = "zstd", overwrite: bool = True) -> OverlayStats:
+    """Write the replay's recomputed signals to an MCAP at ``path`` (see the module doc).
+
+    Args:
+        traces: one row per replay step, docs/INTERFACES.md "Traces" columns; ``stamp_ns``
+            (int64 header stamps [ns]) is required.
+        source_log_ns: (N,) log time [ns] of the input each row came from; None: ``stamp_ns``.
+        frames: ``"enu_flu"`` (convert, as the default input profile) or ``"ned_frd"``.
+        overwrite: replace an existing file (the overlay is a generated output).
+
+    Returns the per-topic counts. Raises UsageError / LogWriteError (one line) on bad input.
+    """
+    path = Path(path)
+    _stamps(path, traces, source_log_ns)  # checked before the file is created
+    if frames not in ("enu_flu", "ned_frd"):
+        raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
+    # all rows in one add(): they are ordered by log time as a whole, so no reorder window
+    w = OverlayWriter(path, frames=frames, compression=compression, overwrite=overwrite,
+                      reorder_window_s=0.0)
+    try:
+        w.add(traces, source_log_ns)
+    finally:
+        stats = w.close()
     return stats

@@ -16,7 +16,7 @@ import collections
 import datetime as _dt
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,13 +27,11 @@ from quadlog.config import Config, config_hash, load_config, to_dict
 from quadlog.errors import MissingTopicError, UsageError
 from quadlog.replay import sources as src
 from quadlog.replay.loop import run_loop
+from quadlog.replay.truth import ETA_F_WINDOW_S, MOCAP_DIFF_WINDOW_S, Truth  # noqa: F401
+from quadlog.replay.truth import _stamps as _stamps
 
 SCHEMA = "quadlog.summary/1"
 DEFAULT_RATE_HZ = 200.0
-#: centred window of the derivative that turns mocap s into e_v [s]
-MOCAP_DIFF_WINDOW_S = 0.05
-#: centred window of the eta_f reconstruction from mocap (7) [s]
-ETA_F_WINDOW_S = 0.2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -69,12 +67,32 @@ class Summary:
         return _jsonable({k: d[k] for k in order})
 
 
-@dataclass
 class ReplayResult:
-    summary: Summary
-    traces: pd.DataFrame
-    out_dir: Path | None = None
-    files: dict[str, Path] = field(default_factory=dict)
+    """What :func:`replay` returns: ``summary`` (:class:`Summary`), ``traces`` (a pandas
+    DataFrame, one row per step), ``out_dir`` and ``files`` (what was written there).
+
+    When the replay wrote traces.parquet (``out_dir`` given), the traces were not kept in
+    memory: ``traces`` reads them from the file on first use."""
+
+    def __init__(self, summary: Summary, traces: pd.DataFrame | None = None,
+                 out_dir: Path | None = None, files: dict[str, Path] | None = None, *,
+                 traces_file: Path | None = None) -> None:
+        self.summary = summary
+        self._traces = traces
+        self._traces_file = traces_file
+        self.out_dir = out_dir
+        self.files = files if files is not None else {}
+
+    @property
+    def traces(self) -> pd.DataFrame:
+        if self._traces is None:
+            self._traces = (pd.read_parquet(self._traces_file)
+                            if self._traces_file is not None else pd.DataFrame())
+        return self._traces
+
+    def __repr__(self) -> str:
+        return (f"ReplayResult(state_source={self.summary.state_source!r}, "
+                f"n_steps={self.summary.n_steps}, out_dir={self.out_dir!r})")
 
 
 def _jsonable(x: Any) -> Any:
@@ -141,20 +159,6 @@ def choose_source(requested: str, roles: dict[str, str], log_path: str) -> str:
         raise MissingTopicError(f"state source {requested!r} needs {need}, which the log does "
                                 f"not have; available state sources: {have}", path=log_path)
     return requested
-
-
-def _stamps(stream: Any, which: str) -> np.ndarray:
-    return np.asarray(stream.log_ns if which == "log" else stream.stamp_ns, dtype=np.int64)
-
-
-def _interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Linear interpolation of (N, k) samples to t_ns; NaN outside the sampled span."""
-    tx = (x_ns - base) * 1e-9
-    tq = (t_ns - base) * 1e-9
-    out = np.stack([np.interp(tq, tx, x[:, i]) for i in range(x.shape[1])], axis=1)
-    outside = (tq < tx[0]) | (tq > tx[-1])
-    out[outside] = np.nan
-    return out
 
 
 def _log_size(path: Path) -> int | None:
@@ -464,16 +468,35 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                         f"{source_name} inputs; set observer_input='replayed' to change)")
     drive = (cfg.vehicle.m, cfg.controller.alpha) if obs_in == "logged" else None
     default_dt = 1.0 / (rate_used or DEFAULT_RATE_HZ)
+    fig_errors: list[str] = []
+    try:
+        truth = Truth(streams, roles, cfg, which, int(grid[0]) if len(grid) else 0,
+                      f_log is not None)
+    except Exception as err:  # noqa: BLE001 - the truth figures are lost, not the replay
+        truth = None
+        fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
+    out = Path(out_dir) if out_dir is not None else None
+    sink, files, memory = _make_sink(truth, out, len(grid), fig_errors)
     bar = _progress_bar(len(grid), source_name) if progress else None
     try:
         res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
                        tau_log=tau_log, progress=bar[1] if bar else None,
-                       observer_drive=drive)
+                       observer_drive=drive, sink=sink)
     finally:
         if bar:
             bar[0].stop()
         source.close()
+    # the last rows, then the files are closed: an error here ends the traces where it came
+    try:
+        res.pack()
+    except Exception as err:  # noqa: BLE001 - partial results must still be written
+        res.error = res.error or f"replay stopped at the last rows: {type(err).__name__}: {err}"
+    try:
+        sink.close()
+    except Exception as err:  # noqa: BLE001
+        fig_errors.append(f"traces not completely written: {type(err).__name__}: {err}")
+    fig_errors.extend(sink.errors)
     # the reader may have added warnings while the replay read (camera_info fallback, frames
     # that could not be decoded): take them over
     warnings.extend(w for w in list(getattr(log, "warnings", []) or []) if w not in warnings)
@@ -489,31 +512,62 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         if skipped.get(key):
             warnings.append(f"{skipped[key]} steps skipped {why}")
 
-    # the traces are built once, from the loop's columns and the truth columns, without
-    # copying them (a DataFrame and its columns held at once would double the traces' memory)
-    cols = dict(res.columns())
-    if not cols:
-        cols = {"stamp_ns": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)}
+    # the traces: in memory (no out_dir), else read back from traces.parquet column by column
+    # by the summary and the report (they were written while the loop ran)
+    traces_file = files.get("traces")
+    empty = pd.DataFrame({"stamp_ns": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)})
+    traces: Any = empty
+    if sink.n_rows == 0:
         warnings.append("no step could be replayed")
-    fig_errors: list[str] = []
-    n_loop = len(cols)
-    try:
-        eta_src = _add_truth(cols, streams, roles, cfg, which, warnings)
-    except Exception as err:  # noqa: BLE001
-        eta_src = None
-        fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
-    extra = dict(list(cols.items())[n_loop:])
-    traces = res.frame(extra) if res.n_rows else pd.DataFrame(cols)
-    del cols, extra
+        files.pop("traces", None)
+        traces_file = None
+    elif memory is not None:
+        traces = memory.frame()
+    else:
+        from quadlog.replay.sink import ParquetColumns
+
+        try:
+            traces = ParquetColumns(traces_file)
+        except Exception as err:  # noqa: BLE001 - e.g. a disk that filled up mid-way
+            fig_errors.append(f"traces.parquet cannot be read back: {type(err).__name__}: "
+                              f"{err}; the figures below are null")
+            files.pop("traces", None)
+            traces_file = None
+    if truth is not None and sink.n_rows:
+        warnings.extend(truth.warnings)
+    eta_src = truth.eta_src if truth is not None and not sink.errors else None
     summary = _summarise(traces, log, log_path, cfg, source_name, source, f_log is not None,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
-    result = ReplayResult(summary=summary, traces=traces)
-    if out_dir is not None:
-        _write_outputs(result, Path(out_dir), report, overlay)
+    if memory is not None or traces_file is None:
+        result = ReplayResult(summary=summary, traces=traces if memory is not None else None)
+    else:
+        result = ReplayResult(summary=summary, traces_file=traces_file)
+    result.files.update(files)
+    if out is not None:
+        _write_outputs(result, out, report, overlay, traces)
     if res.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str]
+               ) -> tuple[Any, dict[str, Path], Any]:
+    """The trace sink of a replay: (sink, files it writes, the in-memory writer or None).
+    Without ``out`` the rows stay in memory; with it they go to traces.parquet while the loop
+    runs. A folder or file that cannot be created falls back to memory, with a warning."""
+    from quadlog.replay import sink as S
+
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            path = out / "traces.parquet"
+            path.unlink(missing_ok=True)  # an older replay's file is not mistaken for this one's
+            return S.TraceSink(truth, [S.ParquetTraces(path)]), {"traces": path}, None
+        except OSError as err:
+            errors.append(f"cannot write to {out}: {err.strerror or err}; traces kept in memory")
+    memory = S.MemoryTraces(n_grid)
+    return S.TraceSink(truth, [memory]), {}, memory
 
 
 def _reproduces_onboard(log: Any, source_name: str) -> bool:
@@ -620,92 +674,6 @@ def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
     return gen()
 
 
-def _add_truth(tr: dict[str, np.ndarray], log: Any, roles: dict[str, str], cfg: Config,
-               which: str, warnings: list[str]) -> str | None:
-    """Add the truth columns (docs/INTERFACES.md "Traces") to the trace columns ``tr``; returns
-    the eta_f source or None. ``log``: anything with ``read(role, stamps=...)`` (the Log, or
-    the replay's _Streams)."""
-
-    def stack(names: list[str]) -> np.ndarray:
-        return np.column_stack([np.asarray(tr[c], dtype=float) for c in names])
-
-    n = len(tr["stamp_ns"])
-    nan3 = np.full((n, 3), np.nan)
-    gamma = cfg.controller.gamma
-    if n:
-        s_est = stack(["s_x", "s_y", "s_z"])
-        tr["clearance_m"] = np.abs(s_est[:, 2]) - gamma
-    else:
-        tr["clearance_m"] = np.array([], dtype=float)
-    t_ns = np.asarray(tr["stamp_ns"], dtype=np.int64)
-    base = int(t_ns[0]) if n else 0
-    s_true = e_v_true = p_v = p_t = None
-    if n and "truth_vehicle" in roles and "truth_target" in roles:
-        tv = log.read("truth_vehicle", stamps=which)
-        tt = log.read("truth_target", stamps=which)
-        vns, vp, vv, _ = src.sorted_stream(_stamps(tv, which), tv.p, tv.v)
-        tns, tp, tvv, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v)
-        p_v, p_t = _interp(t_ns, base, vns, vp), _interp(t_ns, base, tns, tp)
-        s_true = p_v - p_t
-        e_v_true = _interp(t_ns, base, vns, vv) - _interp(t_ns, base, tns, tvv)
-    elif n and "mocap_vehicle" in roles and "mocap_target" in roles:
-        pv = log.read("mocap_vehicle", stamps=which)
-        pt = log.read("mocap_target", stamps=which)
-        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
-                                        MOCAP_DIFF_WINDOW_S)
-        s_true = _interp(t_ns, base, ns, s)
-        e_v_true = _interp(t_ns, base, ns, np.nan_to_num(e_v))
-        vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
-        tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
-        p_v, p_t = _interp(t_ns, base, vns, vp), _interp(t_ns, base, tns, tp)
-    elif n:
-        warnings.append("no mocap of both vehicle and target: truth figures (true clearance, "
-                        "vision error, true tracking error) are null")
-    for name, arr in (("s_true", s_true), ("e_v_true", e_v_true), ("p_vehicle", p_v),
-                      ("p_target", p_t)):
-        a = nan3 if arr is None else arr
-        for i, ax in enumerate("xyz"):
-            tr[f"{name}_{ax}"] = a[:, i] if n else np.array([], dtype=float)
-    tr["clearance_true_m"] = (np.abs(s_true[:, 2]) - gamma) if s_true is not None else (
-        np.full(n, np.nan))
-
-    eta_src = None
-    eta = None
-    if n and "truth_eta_f" in roles:
-        te = log.read("truth_eta_f", stamps=which)
-        ens, ev, _ = src.sorted_stream(_stamps(te, which), te.v)
-        # ZOH: the simulator logs eta_f at its own instants; the observer is compared at steps
-        idx = np.clip(np.searchsorted(ens, t_ns, side="right") - 1, 0, None)
-        eta = np.asarray(ev, dtype=float)[idx]
-        eta_src = "truth"
-    elif n and e_v_true is not None:
-        from quadlog.metrics.observer import reconstruct_eta_f
-
-        if "f_log" in tr:
-            f_app = np.asarray(tr["f_log"], dtype=float)
-        else:
-            f_app = np.asarray(tr["f"], dtype=float)
-            warnings.append("eta_f reconstructed with the recomputed thrust (the log has no "
-                            "applied commands)")
-        R = stack([f"R_{i}{j}" for i in range(3) for j in range(3)]).reshape(-1, 3, 3)
-        t_s = np.asarray(tr["t_s"], dtype=float)
-        eta = reconstruct_eta_f(t_s, e_v_true, f_app, R, cfg.vehicle.m, cfg.vehicle.g,
-                                ETA_F_WINDOW_S)
-        eta_src = "mocap"
-    elif n:
-        warnings.append("no eta_f reference (neither /sim/eta_f nor mocap of both bodies): "
-                        "observer bound figures are null")
-    a = nan3 if eta is None else eta
-    for i, ax in enumerate("xyz"):
-        tr[f"eta_f_true_{ax}"] = a[:, i] if n else np.array([], dtype=float)
-    if n and eta is not None and "eta_hat_x" in tr:
-        eh = stack(["eta_hat_x", "eta_hat_y", "eta_hat_z"])
-        tr["e_eta_norm"] = np.linalg.norm(eh - eta, axis=1)
-    else:
-        tr["e_eta_norm"] = np.full(n, np.nan)
-    return eta_src
-
-
 def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     cols = [f"{name}_{a}" for a in "xyz"]
     if not all(c in tr for c in cols):
@@ -713,7 +681,7 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
-def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
+def _summarise(tr: Any, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str]) -> Summary:
     from quadlog import __version__
@@ -729,6 +697,10 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
             warnings.append(f"{name} figures could not be computed: {type(err).__name__}: {err}")
             return null
+        finally:
+            release()  # columns read back from traces.parquet are held one section at a time
+
+    release = getattr(tr, "release", lambda: None)
 
     # commands
     null_cmd = {"present": has_cmd, "n_compared": 0,
@@ -845,45 +817,35 @@ def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
     return dict(sorted(d.items()))
 
 
-#: rows per parquet row group: the traces are converted to Arrow one group at a time, so
-#: writing them holds one group's copy, not a second copy of the whole traces
-PARQUET_ROWS = 16384
-
-
-def _write_parquet(tr: pd.DataFrame, path: Path) -> None:
-    """traces.parquet in row groups of PARQUET_ROWS (same file content as to_parquet)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    n = len(tr)
-    first = pa.Table.from_pandas(tr.iloc[:PARQUET_ROWS], preserve_index=False)
-    with pq.ParquetWriter(path, first.schema) as w:
-        w.write_table(first)
-        del first
-        for b0 in range(PARQUET_ROWS, n, PARQUET_ROWS):
-            w.write_table(pa.Table.from_pandas(tr.iloc[b0:b0 + PARQUET_ROWS],
-                                               preserve_index=False))
-
-
-def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool) -> None:
-    """summary.json, traces.parquet, replay.mcap, report.html; failures become warnings."""
-    out.mkdir(parents=True, exist_ok=True)
+def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
+                   traces: Any) -> None:
+    """What the loop did not write (traces.parquet when the traces stayed in memory), then
+    replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
+    DataFrame, or the columns of traces.parquet (read back a row group / a column at a time)."""
     result.out_dir = out
     warnings = result.summary.warnings
-    tr = result.traces
-    p = out / "traces.parquet"
     try:
-        _write_parquet(tr, p)
-        result.files["traces"] = p
-    except Exception as err:  # noqa: BLE001
-        warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
-    if overlay and len(tr):
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        warnings.append(f"cannot create {out}: {err.strerror or err}")
+    in_memory = isinstance(traces, pd.DataFrame)
+    if "traces" not in result.files and in_memory:
+        p = out / "traces.parquet"
+        try:
+            traces.to_parquet(p, engine="pyarrow", index=False)
+            result.files["traces"] = p
+        except Exception as err:  # noqa: BLE001
+            warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
+    if overlay and len(traces):
+        # after the loop, not during it: the loop shares the cores with the detection workers
         p = out / "replay.mcap"
         try:
-            from quadlog.bagio.overlay import write_overlay
+            from quadlog.bagio.overlay import OverlayWriter
 
-            log_ns = tr["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in tr else None
-            write_overlay(p, tr, log_ns)
+            with OverlayWriter(p) as w:
+                for blk in ([traces] if in_memory else traces.row_groups()):
+                    log_ns = blk["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in blk else None
+                    w.add(blk, log_ns)
             result.files["overlay"] = p
         except Exception as err:  # noqa: BLE001
             warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
@@ -892,10 +854,13 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool)
         try:
             from quadlog.report import write_report
 
-            result.files["report"] = Path(write_report(out, summary, tr))
+            result.files["report"] = Path(write_report(out, summary, traces))
         except Exception as err:  # noqa: BLE001
             warnings.append(f"report.html not written: {type(err).__name__}: {err}")
             summary = result.summary.to_dict()
     p = out / "summary.json"
-    p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    result.files["summary"] = p
+    try:
+        p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        result.files["summary"] = p
+    except OSError as err:
+        raise UsageError(f"cannot write the summary: {err.strerror or err}", path=p) from None

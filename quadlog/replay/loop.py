@@ -31,8 +31,8 @@ from quadlog.replay.sources import StateAt
 _R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
 
 
-#: rows are packed into a columnar chunk every this many steps: Python rows cost ~2 kB each,
-#: a packed row ~0.7 kB, so memory stays close to the size of the traces themselves
+#: rows are packed into columns and handed to the sink every this many steps (Python rows
+#: cost ~2 kB each, a packed row ~0.8 kB)
 CHUNK_ROWS = 2048
 
 
@@ -57,27 +57,28 @@ class LoopOutput:
     rows: list[list[Any]] = field(default_factory=list)
     out_rows: list[Any] = field(default_factory=list)
     in_cols: list[str] = field(default_factory=lambda: list(_IN_COLS))
-    #: packed chunks of the non-float columns, each {column: array}
-    chunks: list[dict[str, np.ndarray]] = field(default_factory=list)
     skipped: collections.Counter = field(default_factory=collections.Counter)
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     interrupted: bool = False
     t0_ns: int | None = None
     n_grid: int = 0
-    _joined: dict[str, np.ndarray] | None = field(default=None, repr=False)
-    #: the float columns' block (n_float, capacity) and their names; rows packed so far
-    _block: tuple[np.ndarray, list[str]] | None = field(default=None, repr=False)
-    _frow: dict[str, int] = field(default_factory=dict, repr=False)
-    _names: list[str] = field(default_factory=list, repr=False)
+    #: where packed rows go (quadlog.replay.sink.TraceSink); None: kept in memory for frame()
+    sink: Any = None
+    _memory: Any = field(default=None, repr=False)
     _n_packed: int = 0
 
+    def __post_init__(self) -> None:
+        if self.sink is None:
+            from quadlog.replay.sink import MemoryTraces, TraceSink
+
+            self._memory = MemoryTraces(self.n_grid)
+            self.sink = TraceSink(None, [self._memory])
+
     def pack(self) -> None:
-        """Move the buffered rows into columnar storage: the float columns straight into one
-        preallocated 2-D block (capacity ``n_grid`` rows: pages never written are never
-        touched, so memory follows the rows actually replayed), the few others (stamps,
-        flags, counters, status) into per-chunk arrays. Column order: the inputs, the stack's
-        outputs (``ROW_KEYS``), then the logged commands."""
+        """Hand the buffered rows to the sink as columns (one array each; the first chunk
+        fixes the dtypes). Column order: the inputs, the stack's outputs (``ROW_KEYS``), then
+        the logged commands."""
         if not self.rows:
             return
         from quadlog.controllers.stack import ROW_KEYS
@@ -86,79 +87,34 @@ class LoopOutput:
         ins = dict(zip(self.in_cols, zip(*self.rows, strict=True), strict=True))
         for name in self.in_cols:
             if name not in _CMD_COLS:
-                cols[name] = ins[name]
+                cols[name] = _column(ins[name])
         if isinstance(self.out_rows[0], dict):  # a stack whose outputs have only as_row()
             outs = pd.DataFrame.from_records(self.out_rows)
             cols.update((name, outs[name].to_numpy()) for name in outs.columns)
         else:
-            cols.update(zip(ROW_KEYS, zip(*self.out_rows, strict=True), strict=True))
+            cols.update((k, _column(v)) for k, v in
+                        zip(ROW_KEYS, zip(*self.out_rows, strict=True), strict=True))
         for name in _CMD_COLS:
             if name in ins:
-                cols[name] = ins[name]
+                cols[name] = _column(ins[name])
         n = len(self.rows)
-        if self._block is None:  # the first chunk fixes the columns and which are float
-            self._names = list(cols)
-            fnames = [k for k, v in cols.items() if _column(v).dtype == np.float64]
-            self._block = (np.empty((len(fnames), max(self.n_grid, n))), fnames)
-            self._frow = {k: r for r, k in enumerate(fnames)}
-        F, fnames = self._block
-        o = self._n_packed
-        if o + n > F.shape[1]:  # more rows than announced (n_grid): grow
-            G = np.empty((F.shape[0], max(2 * F.shape[1], o + n)))
-            G[:, :o] = F[:, :o]
-            F = G
-            self._block = (F, fnames)
-        chunk: dict[str, np.ndarray] = {}
-        for k, v in cols.items():
-            r = self._frow.get(k)
-            if r is not None:
-                F[r, o:o + n] = v
-            else:
-                chunk[k] = _column(v)
-        self.chunks.append(chunk)
-        self._n_packed = o + n
         self.rows = []
         self.out_rows = []
+        self._n_packed += n
+        self.sink.add(cols)
 
     @property
     def n_rows(self) -> int:
         return self._n_packed + len(self.rows)
 
-    def columns(self) -> dict[str, np.ndarray]:
-        """All rows as ``{column: array}`` (empty when no step ran). The float columns are
-        rows of one 2-D block (views, what :meth:`frame` wraps without a copy); the others are
-        joined from their chunks, which are freed as they are."""
+    def frame(self) -> pd.DataFrame:
+        """All rows as one DataFrame (the default in-memory sink only; empty when no step
+        ran). No column is copied."""
+        if self._memory is None:
+            raise RuntimeError("the rows went to a sink; frame() needs the in-memory one")
         self.pack()
-        if self._joined is not None:
-            return self._joined
-        if self._block is None:
-            return {}
-        F, _ = self._block
-        n = self._n_packed
-        joined: dict[str, np.ndarray] = {}
-        for k in self._names:
-            r = self._frow.get(k)
-            joined[k] = F[r, :n] if r is not None else np.concatenate(
-                [c.pop(k) for c in self.chunks])
-        self.chunks = []
-        self._joined = joined
-        return joined
-
-    def frame(self, extra: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
-        """All rows as one DataFrame (empty when no step ran), then the ``extra`` columns (of
-        the same length). No column is copied (pandas' copy-on-write concat and column
-        selection are views): the float columns stay one block, the others one block each."""
-        cols = self.columns()
-        if not cols:
-            return pd.DataFrame(extra or {})
-        F, fnames = self._block
-        fset = set(fnames)
-        parts = [pd.DataFrame(F[:, :self._n_packed].T, columns=fnames, copy=False),
-                 pd.DataFrame({k: v for k, v in cols.items() if k not in fset}, copy=False)]
-        if extra:
-            parts.append(pd.DataFrame(extra, copy=False))
-        df = pd.concat(parts, axis=1)
-        return df[[*cols, *(extra or {})]]
+        self.sink.close()
+        return self._memory.frame()
 
 
 def _floats(x: Any) -> list[float]:
@@ -170,7 +126,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
              grid_log_ns: np.ndarray | None = None, f_log: np.ndarray | None = None,
              tau_log: np.ndarray | None = None,
              progress: Callable[[int], None] | None = None,
-             observer_drive: tuple[float, float] | None = None) -> LoopOutput:
+             observer_drive: tuple[float, float] | None = None, sink: Any = None) -> LoopOutput:
     """Drive ``stack`` over ``grid_ns`` (sorted, unique int64 stamps). Returns the trace rows.
 
     ``f_log`` (N,) and ``tau_log`` (N, 3) are the logged commands at the grid stamps (copied
@@ -184,7 +140,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     depend on eta_hat, so any difference between replayed and onboard commands is integrated
     without bound. It is passed as ``ControllerStack.step(..., U_applied=U)`` (either scheme).
     """
-    out = LoopOutput(n_grid=int(grid_ns.size))
+    out = LoopOutput(n_grid=int(grid_ns.size), sink=sink)
     if f_log is not None:
         out.in_cols = list(_IN_COLS) + _CMD_COLS
     n = int(grid_ns.size)

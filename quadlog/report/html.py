@@ -438,13 +438,19 @@ details>pre{max-height:none}h2{break-after:avoid}}
 """
 
 
+def _is_columns(x: Any) -> bool:
+    return all(hasattr(x, a) for a in ("columns", "__getitem__", "__len__"))
+
+
 def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None, *,
                   fmt: str = "svg", bins: int = DEFAULT_BINS) -> str:
     """The report as one HTML string (see :func:`write_report`)."""
     from quadlog.config import ControllerConfig, VehicleConfig
 
     summary = summary if isinstance(summary, Mapping) else {}
-    df = traces if isinstance(traces, pd.DataFrame) else pd.DataFrame()
+    # a DataFrame, or columns read on demand (quadlog.replay.sink.ParquetColumns: the replay's
+    # traces.parquet, so that the report holds a few columns, not the traces)
+    df = traces if isinstance(traces, pd.DataFrame) or _is_columns(traces) else pd.DataFrame()
     used_defaults: list[str] = []
     gamma = _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults)
     s_d = _config_value(summary, "controller.s_d", ControllerConfig().s_d, used_defaults)

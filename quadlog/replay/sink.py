@@ -1,0 +1,249 @@
+"""Where the replay's trace rows go while the loop runs (issue 6, memory flat in log length).
+
+The loop hands its rows over in packed chunks (:meth:`TraceSink.add`). The sink gathers them
+into segments of about SEGMENT_ROWS rows, adds the truth columns (quadlog.replay.truth) to each
+segment, and passes the finished segment to its writers:
+
+- :class:`MemoryTraces` keeps every column in one preallocated array (the library's
+  ``replay(out_dir=None)``, which returns the traces as a DataFrame);
+- :class:`ParquetTraces` writes the segment as a row group of traces.parquet.
+
+With the file writer (``quadlog replay``), the rows of a segment are dropped once written, so
+memory holds one segment whatever the log's length; the summary and the report then read the
+columns they need back from traces.parquet (:class:`ParquetColumns`), and the overlay is
+written from it a row group at a time (:meth:`ParquetColumns.row_groups`).
+
+Truth columns that need context (the centred window of the eta_f reconstruction) are computed
+with ``halo_s`` of rows on either side: a segment's last rows wait for the next segment, and the
+rows before it are kept as context, so the values do not depend on where segments end beyond
+round-off (the window's sums are taken over a different span).
+"""
+
+from __future__ import annotations
+
+import collections
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+#: rows per segment (one parquet row group): ~0.8 kB per row, so ~6.5 MB held at most
+SEGMENT_ROWS = 4096
+
+
+def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    if len(parts) == 1:
+        return parts[0]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _take(cols: dict[str, np.ndarray], sl: slice) -> dict[str, np.ndarray]:
+    return {k: v[sl] for k, v in cols.items()}
+
+
+class TraceSink:
+    """Rows in, segments with truth columns out to ``writers`` (each with ``write(cols)`` and
+    ``close()``). ``truth`` is a :class:`~quadlog.replay.truth.Truth` or None (no truth
+    columns)."""
+
+    def __init__(self, truth: Any, writers: list[Any], segment_rows: int | None = None) -> None:
+        self.truth = truth
+        self.writers = writers
+        self.segment_rows = int(segment_rows or SEGMENT_ROWS)
+        self.halo_s = float(truth.halo_s) if truth is not None else 0.0
+        self._pending: list[dict[str, np.ndarray]] = []
+        self._n_pending = 0
+        self._context: dict[str, np.ndarray] | None = None  # rows already written, as context
+        self.n_rows = 0
+        self.columns: list[str] = []
+        self._dtypes: dict[str, np.dtype] | None = None
+        self.errors: list[str] = []
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        """Consecutive rows ({column: array}); the first call fixes the columns and dtypes."""
+        if self._dtypes is None:
+            self._dtypes = {k: np.asarray(v).dtype for k, v in cols.items()}
+        else:  # later chunks keep the first chunk's dtypes (a float column stays float)
+            cols = {k: np.asarray(cols[k], dtype=dt) for k, dt in self._dtypes.items()}
+        n = len(next(iter(cols.values())))
+        if not n:
+            return
+        self._pending.append(cols)
+        self._n_pending += n
+        if self._n_pending >= self.segment_rows:
+            self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
+        if not self._pending:
+            return
+        pend = _concat(self._pending)
+        self._pending, self._n_pending = [], 0
+        n_ctx = 0 if self._context is None else len(self._context["t_s"])
+        seg = pend if not n_ctx else _concat([self._context, pend])
+        t = np.asarray(seg["t_s"], dtype=float)
+        n = len(t)
+        if final or self.halo_s <= 0:
+            cut = n
+        else:  # rows closer than halo_s to the newest row wait for the next segment
+            cut = max(int(np.searchsorted(t, t[-1] - self.halo_s, side="left")), n_ctx)
+        if cut > n_ctx:
+            extra = self._truth_columns(seg)
+            out = _take(seg, slice(n_ctx, cut))
+            out.update(_take(extra, slice(n_ctx, cut)))
+            if not self.columns:
+                self.columns = list(out)
+            for w in self.writers:
+                w.write(out)
+            self.n_rows += cut - n_ctx
+        if cut < n:  # keep the unwritten rows, and halo_s of written ones before them
+            lo = int(np.searchsorted(t, t[cut] - self.halo_s, side="left"))
+            lo = min(lo, cut)
+            self._context = _take(seg, slice(lo, cut)) if lo < cut else None
+            self._pending = [_take(seg, slice(cut, n))]
+            self._n_pending = n - cut
+        else:
+            self._context = None
+
+    def _truth_columns(self, seg: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self.truth is None:
+            return {}
+        if not self.errors:
+            try:
+                return self.truth.columns(seg)
+            except Exception as err:  # noqa: BLE001 - a figure's input, not the replay's
+                self.errors.append(f"truth columns could not be computed: "
+                                   f"{type(err).__name__}: {err}")
+        from quadlog.replay.truth import nan_columns
+
+        return nan_columns(len(seg["t_s"]))
+
+    def close(self) -> None:
+        """Write what is left and close the writers (all of them, even if one fails)."""
+        try:
+            self._flush(final=True)
+        finally:
+            err = None
+            for w in self.writers:
+                try:
+                    w.close()
+                except Exception as e:  # noqa: BLE001 - the first error is re-raised below
+                    err = err or e
+            if err is not None:
+                raise err
+
+
+class MemoryTraces:
+    """All rows in memory, one preallocated array per column (capacity ``capacity`` rows:
+    pages never written are never touched), for :meth:`frame`."""
+
+    role = None
+    error = None
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = max(int(capacity), 1)
+        self._cols: dict[str, np.ndarray] = {}
+        self.n = 0
+
+    def write(self, cols: dict[str, np.ndarray]) -> None:
+        m = len(next(iter(cols.values())))
+        if not self._cols:
+            self._cols = {k: np.empty(max(self.capacity, m), dtype=np.asarray(v).dtype)
+                          for k, v in cols.items()}
+        if self.n + m > len(next(iter(self._cols.values()))):  # more rows than announced
+            size = max(2 * self.n, self.n + m)
+            for k, a in self._cols.items():
+                b = np.empty(size, dtype=a.dtype)
+                b[:self.n] = a[:self.n]
+                self._cols[k] = b
+        for k, a in self._cols.items():
+            a[self.n:self.n + m] = cols[k]
+        self.n += m
+
+    def close(self) -> None:
+        pass
+
+    def frame(self) -> pd.DataFrame:
+        """The rows as a DataFrame (no column copied)."""
+        return pd.DataFrame({k: a[:self.n] for k, a in self._cols.items()}, copy=False)
+
+
+class ParquetTraces:
+    """traces.parquet, one row group per segment (pyarrow's schema of the first segment)."""
+
+    role = "traces"
+    error = None
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._w: Any = None
+        self.n = 0
+
+    def write(self, cols: dict[str, np.ndarray]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pandas(pd.DataFrame(cols, copy=False), preserve_index=False)
+        if self._w is None:
+            self._w = pq.ParquetWriter(self.path, table.schema)
+        self._w.write_table(table)
+        self.n += len(table)
+
+    def close(self) -> None:
+        if self._w is not None:
+            self._w.close()
+            self._w = None
+
+
+class ParquetColumns:
+    """Columns of traces.parquet read on demand, for the summary and the report: supports
+    ``len``, ``name in``, ``.columns``, ``[name]`` (a Series) and ``[[names]]`` (a DataFrame).
+    At most ``keep`` columns are cached (least recently used first out), so that the figures
+    computed from it hold a few columns, not the traces."""
+
+    def __init__(self, path: Path, keep: int = 12) -> None:
+        import pyarrow.parquet as pq
+
+        self.path = Path(path)
+        self._pf = pq.ParquetFile(self.path)
+        self.columns = pd.Index(self._pf.schema_arrow.names)
+        self._n = int(self._pf.metadata.num_rows)
+        self._cache: collections.OrderedDict[str, pd.Series] = collections.OrderedDict()
+        self.keep = int(keep)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.columns
+
+    def _column(self, name: str) -> pd.Series:
+        s = self._cache.get(name)
+        if s is None:
+            if name not in self.columns:
+                raise KeyError(name)
+            s = self._pf.read(columns=[name]).column(0).to_pandas()
+            s.name = name
+            self._cache[name] = s
+            while len(self._cache) > self.keep:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(name)
+        return s
+
+    def __getitem__(self, key: str | list[str]) -> Any:
+        if isinstance(key, list):
+            return pd.DataFrame({k: self._column(k) for k in key})
+        return self._column(key)
+
+    def release(self) -> None:
+        """Forget the cached columns."""
+        self._cache.clear()
+
+    def frame(self) -> pd.DataFrame:
+        return self._pf.read().to_pandas()
+
+    def row_groups(self) -> Any:
+        """The rows, one DataFrame per row group (a segment of the replay)."""
+        for i in range(self._pf.metadata.num_row_groups):
+            yield self._pf.read_row_group(i).to_pandas()

@@ -1,0 +1,170 @@
+"""The replay's truth columns (docs/INTERFACES.md "Traces"): clearance on the estimate and on
+truth, s and e_v from truth or mocap, the bodies' positions, eta_f (logged by the simulator, or
+reconstructed from mocap by (7)) and the observer error ||eta_hat - eta_f||.
+
+:class:`Truth` reads the truth streams once; :meth:`Truth.columns` then computes the columns
+for any consecutive run of trace rows, so that the replay can add them a block of rows at a
+time while it runs (memory flat in the log's length). Every column is a function of its own
+row, except the reconstruction of eta_f from mocap, whose centred window (ETA_F_WINDOW_S) needs
+the rows within half a window on either side: ``halo_s`` says how much context a block needs
+(the trace sink, quadlog.replay.sink, hands it over).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from quadlog.config import Config
+from quadlog.replay import sources as src
+
+#: centred window of the derivative that turns mocap s into e_v [s]
+MOCAP_DIFF_WINDOW_S = 0.05
+#: centred window of the eta_f reconstruction from mocap (7) [s]
+ETA_F_WINDOW_S = 0.2
+
+_R_COLS = [f"R_{i}{j}" for i in range(3) for j in range(3)]
+
+#: the columns :meth:`Truth.columns` adds, in trace order
+NAMES = (["clearance_m"] + [f"{v}_{a}" for v in ("s_true", "e_v_true", "p_vehicle", "p_target")
+                            for a in "xyz"]
+         + ["clearance_true_m"] + [f"eta_f_true_{a}" for a in "xyz"] + ["e_eta_norm"])
+
+
+def nan_columns(n: int) -> dict[str, np.ndarray]:
+    """The truth columns for ``n`` rows where they could not be computed."""
+    return {k: np.full(n, np.nan) for k in NAMES}
+
+
+def _stamps(stream: Any, which: str) -> np.ndarray:
+    return np.asarray(stream.log_ns if which == "log" else stream.stamp_ns, dtype=np.int64)
+
+
+def interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (N, k) samples to t_ns; NaN outside the sampled span. Times are
+    taken relative to ``base`` [ns] (a fixed stamp, so that a block of rows gets the values
+    the whole series would)."""
+    tx = (x_ns - base) * 1e-9
+    tq = (t_ns - base) * 1e-9
+    out = np.stack([np.interp(tq, tx, x[:, i]) for i in range(x.shape[1])], axis=1)
+    outside = (tq < tx[0]) | (tq > tx[-1])
+    out[outside] = np.nan
+    return out
+
+
+class Truth:
+    """Truth streams of one replay and the columns they give.
+
+    Args:
+        reads: anything with ``read(role, stamps=...)`` (the Log, or the replay's _Streams).
+        roles: the log's roles; cfg: the replay's config; which: "header" | "log" stamps.
+        base_ns: the time base of the interpolation (the replay grid's first stamp).
+        has_cmd: the traces carry the logged thrust ``f_log`` (else eta_f is reconstructed
+            with the recomputed ``f``, and a warning says so).
+    """
+
+    def __init__(self, reads: Any, roles: dict[str, str], cfg: Config, which: str,
+                 base_ns: int, has_cmd: bool) -> None:
+        self.gamma = cfg.controller.gamma
+        self.m, self.g = cfg.vehicle.m, cfg.vehicle.g
+        self.base = int(base_ns)
+        self.warnings: list[str] = []
+        #: (stamps, p_vehicle, p_target, s, e_v) as (stamp, values) pairs per quantity
+        self._pv = self._pt = self._s = self._ev = None
+        self._eta: tuple[np.ndarray, np.ndarray] | None = None
+        self.eta_src: str | None = None
+        self.f_col = "f_log" if has_cmd else "f"
+        if "truth_vehicle" in roles and "truth_target" in roles:
+            tv = reads.read("truth_vehicle", stamps=which)
+            tt = reads.read("truth_target", stamps=which)
+            vns, vp, vv, _ = src.sorted_stream(_stamps(tv, which), tv.p, tv.v)
+            tns, tp, tvv, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v)
+            self._pv, self._pt = (vns, vp), (tns, tp)
+            self._vv, self._tv = (vns, vv), (tns, tvv)
+            self._mode = "truth"
+        elif "mocap_vehicle" in roles and "mocap_target" in roles:
+            pv = reads.read("mocap_vehicle", stamps=which)
+            pt = reads.read("mocap_target", stamps=which)
+            ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
+                                            MOCAP_DIFF_WINDOW_S)
+            self._s, self._ev = (ns, s), (ns, np.nan_to_num(e_v))
+            vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
+            tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
+            self._pv, self._pt = (vns, vp), (tns, tp)
+            self._mode = "mocap"
+        else:
+            self._mode = None
+            self.warnings.append("no mocap of both vehicle and target: truth figures (true "
+                                 "clearance, vision error, true tracking error) are null")
+        if "truth_eta_f" in roles:
+            te = reads.read("truth_eta_f", stamps=which)
+            ens, ev, _ = src.sorted_stream(_stamps(te, which), te.v)
+            self._eta = (ens, np.asarray(ev, dtype=float))
+            self.eta_src = "truth"
+        elif self._mode is not None:
+            self.eta_src = "mocap"
+            if not has_cmd:
+                self.warnings.append("eta_f reconstructed with the recomputed thrust (the log "
+                                     "has no applied commands)")
+        else:
+            self.warnings.append("no eta_f reference (neither /sim/eta_f nor mocap of both "
+                                 "bodies): observer bound figures are null")
+
+    @property
+    def halo_s(self) -> float:
+        """Context [s] a block of rows needs on either side for its columns to be those of
+        the whole series (the eta_f reconstruction's window; 0 when not reconstructing)."""
+        return ETA_F_WINDOW_S if self.eta_src == "mocap" else 0.0
+
+    def columns(self, tr: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The truth columns for the trace rows ``tr`` ({column: array}, consecutive rows,
+        with at least stamp_ns, t_s, s_*, R_*, eta_hat_* and f_log or f), in trace order."""
+        t_ns = np.asarray(tr["stamp_ns"], dtype=np.int64)
+        n = len(t_ns)
+        out: dict[str, np.ndarray] = {}
+        out["clearance_m"] = (np.abs(np.asarray(tr["s_z"], dtype=float)) - self.gamma
+                              if n else np.zeros(0))
+        b = self.base
+
+        def at(pair: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+            return None if pair is None or not n else interp(t_ns, b, pair[0], pair[1])
+
+        p_v, p_t = at(self._pv), at(self._pt)
+        if self._mode == "truth":
+            s_true = p_v - p_t
+            e_v_true = at(self._vv) - at(self._tv)
+        elif self._mode == "mocap":
+            s_true, e_v_true = at(self._s), at(self._ev)
+        else:
+            s_true = e_v_true = None
+        nan3 = np.full((n, 3), np.nan)
+        for name, arr in (("s_true", s_true), ("e_v_true", e_v_true), ("p_vehicle", p_v),
+                          ("p_target", p_t)):
+            a = nan3 if arr is None else arr
+            for i, ax in enumerate("xyz"):
+                out[f"{name}_{ax}"] = a[:, i]
+        out["clearance_true_m"] = (np.abs(s_true[:, 2]) - self.gamma) if s_true is not None \
+            else np.full(n, np.nan)
+        eta = None
+        if n and self._eta is not None:
+            ens, ev = self._eta
+            # ZOH: the simulator logs eta_f at its own instants; the observer is compared at steps
+            idx = np.clip(np.searchsorted(ens, t_ns, side="right") - 1, 0, None)
+            eta = ev[idx]
+        elif n and self.eta_src == "mocap" and e_v_true is not None:
+            from quadlog.metrics.observer import reconstruct_eta_f
+
+            R = np.column_stack([np.asarray(tr[c], dtype=float) for c in _R_COLS])
+            eta = reconstruct_eta_f(np.asarray(tr["t_s"], dtype=float), e_v_true,
+                                    np.asarray(tr[self.f_col], dtype=float),
+                                    R.reshape(-1, 3, 3), self.m, self.g, ETA_F_WINDOW_S)
+        a = nan3 if eta is None else eta
+        for i, ax in enumerate("xyz"):
+            out[f"eta_f_true_{ax}"] = a[:, i]
+        if eta is not None and "eta_hat_x" in tr:
+            eh = np.column_stack([np.asarray(tr[f"eta_hat_{c}"], dtype=float) for c in "xyz"])
+            out["e_eta_norm"] = np.linalg.norm(eh - eta, axis=1)
+        else:
+            out["e_eta_norm"] = np.full(n, np.nan)
+        return out

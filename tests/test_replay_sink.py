@@ -1,0 +1,149 @@
+"""The replay's trace sink (quadlog.replay.sink): rows handed over in chunks, truth columns
+added a segment at a time, written while the loop runs (issue 6, memory flat in log length)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quadlog.config import load_config
+from quadlog.replay.sink import MemoryTraces, ParquetColumns, ParquetTraces, TraceSink
+from quadlog.replay.truth import NAMES, Truth
+
+NS = 1_000_000_000
+
+
+class _Reads:
+    """Mocap of a vehicle on a smooth 3-D path over a target moving at constant speed, at
+    120 Hz with slightly irregular stamps: read(role) like a Log."""
+
+    def __init__(self, duration_s: float = 3.0) -> None:
+        rng = np.random.default_rng(1)
+        t = np.arange(0.0, duration_s, 1 / 120) + rng.uniform(-1e-4, 1e-4, int(duration_s * 120))
+        t.sort()
+        self.ns = (1_700_000_000 * NS + np.round(t * NS)).astype(np.int64)
+        self.pv = np.column_stack([np.sin(1.3 * t), 0.5 * np.cos(0.7 * t), -2 + 0.3 * t])
+        self.pt = np.column_stack([0.1 * t, 0 * t, 0 * t])
+
+    def read(self, role: str, stamps: str = "header") -> SimpleNamespace:
+        p = {"mocap_vehicle": self.pv, "mocap_target": self.pt}[role]
+        return SimpleNamespace(stamp_ns=self.ns, log_ns=self.ns, p=p)
+
+
+def _rows(reads: _Reads, n: int, rate: float = 200.0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(2)
+    stamp = reads.ns[0] + (np.arange(n) * (NS / rate)).astype(np.int64) + NS // 10
+    rows: dict[str, np.ndarray] = {"stamp_ns": stamp, "t_s": (stamp - stamp[0]) * 1e-9}
+    for a in "xyz":
+        rows[f"s_{a}"] = rng.normal(size=n)
+        rows[f"eta_hat_{a}"] = rng.normal(scale=0.1, size=n)
+    for i in range(3):
+        for j in range(3):
+            rows[f"R_{i}{j}"] = np.full(n, float(i == j))
+    rows["f_log"] = 14.0 + rng.normal(scale=0.2, size=n)
+    rows["qp_status"] = np.array(["solved"] * n, dtype=object)
+    rows["cbf_active"] = rng.random(n) > 0.5
+    return rows
+
+
+def _truth(reads: _Reads) -> Truth:
+    roles = {"mocap_vehicle": "/mocap/v", "mocap_target": "/mocap/t"}
+    return Truth(reads, roles, load_config(), "header", int(reads.ns[0]), has_cmd=True)
+
+
+def _feed(sink: TraceSink, rows: dict[str, np.ndarray], chunk: int) -> None:
+    n = len(rows["t_s"])
+    for a in range(0, n, chunk):
+        sink.add({k: v[a:a + chunk] for k, v in rows.items()})
+    sink.close()
+
+
+@pytest.mark.parametrize(("segment", "chunk"), [(7, 3), (50, 13), (333, 64), (10_000, 64)])
+def test_segments_with_halo_give_the_whole_series_columns(segment, chunk):
+    """eta_f reconstructed from mocap needs a centred window (ETA_F_WINDOW_S): a segment's
+    last rows wait for the next one and the rows before it are kept as context, so the columns
+    are those of the whole series (to round-off: the window sums span other rows), for any
+    segment and chunk size, even segments shorter than the window."""
+    reads = _Reads()
+    truth = _truth(reads)
+    assert truth.eta_src == "mocap" and truth.halo_s > 0
+    rows = _rows(reads, 500)
+    ref = truth.columns(rows)
+    mem = MemoryTraces(10)  # fewer rows announced than come: it grows
+    sink = TraceSink(truth, [mem], segment_rows=segment)
+    _feed(sink, rows, chunk)
+    got = mem.frame()
+    assert sink.n_rows == len(got) == 500
+    assert list(got.columns) == [*rows, *NAMES]
+    for k, v in rows.items():
+        assert np.array_equal(got[k].to_numpy(), v), k
+    for k in NAMES:
+        a, b = got[k].to_numpy(), ref[k]
+        if k.startswith("eta_f_true") or k == "e_eta_norm":
+            assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), k
+            assert np.isfinite(a).all()
+        else:
+            assert np.array_equal(a, b, equal_nan=True), k
+
+
+def test_without_halo_segments_are_exact():
+    reads = _Reads()
+    truth = _truth(reads)
+    truth.eta_src = None  # no reconstruction: every column is a function of its row
+    rows = _rows(reads, 300)
+    ref = truth.columns(rows)
+    mem = MemoryTraces(300)
+    _feed(TraceSink(truth, [mem], segment_rows=17), rows, 5)
+    got = mem.frame()
+    for k in NAMES:
+        assert np.array_equal(got[k].to_numpy(), ref[k], equal_nan=True), k
+
+
+def test_later_chunks_keep_the_first_chunks_dtypes():
+    mem = MemoryTraces(4)
+    sink = TraceSink(None, [mem], segment_rows=1)
+    sink.add({"t_s": np.array([0.0, 1.0]), "n": np.array([1, 2]), "x": np.array([0.5, 1.5])})
+    sink.add({"t_s": np.array([2.0]), "n": np.array([3.0]), "x": np.array([2])})
+    sink.close()
+    df = mem.frame()
+    assert df["n"].dtype == np.int64 and df["x"].dtype == np.float64
+    assert df["x"].tolist() == [0.5, 1.5, 2.0]
+
+
+def test_truth_failure_gives_nan_columns_and_an_error():
+    class Broken:
+        halo_s = 0.0
+
+        def columns(self, seg):
+            raise ValueError("bad truth")
+
+    mem = MemoryTraces(8)
+    sink = TraceSink(Broken(), [mem], segment_rows=2)
+    _feed(sink, {"t_s": np.arange(5.0), "s_z": np.ones(5)}, 2)
+    df = mem.frame()
+    assert len(df) == 5 and list(df.columns) == ["t_s", "s_z", *NAMES]
+    assert df[NAMES].isna().all().all()
+    assert sink.errors == ["truth columns could not be computed: ValueError: bad truth"]
+
+
+def test_parquet_writer_and_column_reader(tmp_path: Path):
+    reads = _Reads()
+    rows = _rows(reads, 230)
+    path = tmp_path / "t.parquet"
+    pw = ParquetTraces(path)
+    _feed(TraceSink(None, [pw], segment_rows=50), rows, 20)
+    cols = ParquetColumns(path, keep=2)
+    assert len(cols) == 230 and "s_x" in cols and "nope" not in cols
+    assert np.array_equal(cols["s_y"].to_numpy(), rows["s_y"])
+    assert cols[["s_x", "s_z"]].to_numpy().shape == (230, 2)
+    assert cols["qp_status"].tolist() == ["solved"] * 230
+    assert len(cols._cache) == 2  # at most ``keep`` columns held
+    cols.release()
+    assert not cols._cache
+    with pytest.raises(KeyError):
+        cols["nope"]
+    pd.testing.assert_frame_equal(cols.frame(), pd.DataFrame(rows), check_dtype=False)
