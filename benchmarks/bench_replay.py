@@ -12,8 +12,10 @@
    children import their modules before the clock starts (``WARM_IMPORTS``) and start their
    worker pools inside it; one more vision row puts the replay's imports inside the clock too
    (a cold ``quadlog replay``).
-4. Peak resident memory of the replaying process (ru_maxrss) for the 30 s and 120 s logs: it
-   must not grow with the log's length beyond the traces themselves (images are streamed).
+4. Peak resident memory of the replaying process (ru_maxrss) for the 30 s and 120 s logs, for
+   the CLI job (``quadlog replay --out``: the traces go to traces.parquet while the loop runs,
+   images are streamed) and for ``replay()`` returning the traces in memory (which grow with
+   the log by design: the DataFrame is what it returns); and the growth per minute of flight.
 
 Every measurement runs in a fresh subprocess so that they do not share caches or pools.
 """
@@ -134,6 +136,8 @@ def main() -> None:
         kind = a.child[0]
         if kind in ("replay", "replay_cold"):
             res = child_replay(a.child[1], a.child[2], float(a.child[3]), kind == "replay_cold")
+        elif kind == "cli":
+            res = child_cli(a.child[1], a.child[2])
         else:
             res = child_detect(a.child[1], float(a.child[2]))
         print(json.dumps(res))
@@ -173,12 +177,42 @@ def main() -> None:
         print(f"vision replay with its imports inside the clock (a cold `quadlog replay`): "
               f"{cold['wall_s']:.2f} s; / best floor = {cold['wall_s'] / min(floors):.2f}")
 
-    print(f"\n{'log [s]':<10}{'source':<12}{'peak RSS [MB]':>15}")
-    for dur in (float(x) for x in a.mem.split(",") if x):
+    # peak memory: the CLI job (all outputs written; the traces go to traces.parquet while the
+    # loop runs) and the library call that returns the traces as an in-memory DataFrame
+    durs = [float(x) for x in a.mem.split(",") if x]
+    print("\npeak RSS of the replaying process [MB] (ru_maxrss)")
+    print(f"{'log [s]':<10}{'source':<10}{'quadlog replay --out':>22}{'replay() in memory':>20}")
+    peaks: dict[tuple[str, str], list[float]] = {}
+    for dur in durs:
         lg = make_log(dur)
         for src in ("logged", "vision"):
-            r = _run_child("replay", str(lg), src, str(dur))
-            print(f"{dur:<10g}{src:<12}{r['maxrss_mb']:>15.0f}", flush=True)
+            c = _run_child("cli", str(lg), src, str(dur))["maxrss_mb"]
+            r = _run_child("replay", str(lg), src, str(dur))["maxrss_mb"]
+            peaks.setdefault(("cli", src), []).append(c)
+            peaks.setdefault(("api", src), []).append(r)
+            print(f"{dur:<10g}{src:<10}{c:>22.0f}{r:>20.0f}", flush=True)
+    if len(durs) > 1:
+        span_min = (durs[-1] - durs[0]) / 60.0
+        for src in ("logged", "vision"):
+            c, r = peaks[("cli", src)], peaks[("api", src)]
+            print(f"growth per minute of flight, {src}: CLI {(c[-1] - c[0]) / span_min:+.1f} MB, "
+                  f"replay() {(r[-1] - r[0]) / span_min:+.1f} MB "
+                  f"(the returned traces alone: {98 * 8 * 200 * 60 / 1e6:.1f} MB/min)")
+
+
+def child_cli(log: str, source: str) -> dict:
+    """``quadlog replay LOG --state-source SOURCE --out TMP -q`` in this process (so that
+    ru_maxrss is the replaying process's own, not a worker's)."""
+    from quadlog.cli.main import run
+
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        code = run(["replay", log, "--state-source", source, "--out", out, "-q"])
+        wall = time.perf_counter() - t
+    if code != 0:
+        raise RuntimeError(f"quadlog replay exited with {code}")
+    return {"wall_s": wall,
+            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
 if __name__ == "__main__":

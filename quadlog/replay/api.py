@@ -18,6 +18,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -351,10 +352,11 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         if early is not None:
             early.close()
         raise
-    imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack = parts
+    # handed over in a list that the callee empties: the inputs are freed once the loop ran
+    inputs = list(parts)
+    del parts
     return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
-                              skipped, out_dir, report, overlay, observer_input, imu_ns, imu_R,
-                              imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack,
+                              skipped, out_dir, report, overlay, observer_input, inputs,
                               progress)
 
 
@@ -422,6 +424,9 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
                           early, streams)
     streams.release("imu", "command", "relative_state", "tag_pose", "relative_velocity")
+    from quadlog._heap import trim_heap
+
+    trim_heap()  # what the read pass freed (decompressed chunks, record buffers)
     try:
         StackCls = stack_factory
         if StackCls is None:
@@ -437,10 +442,14 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        source_name: str,
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
-                       observer_input: str, imu_ns: np.ndarray, imu_R: np.ndarray,
-                       imu_w: np.ndarray, grid: np.ndarray, f_log: Any, tau_log: Any,
-                       grid_log: Any, rate_used: float | None, source: Any, stack: Any,
-                       progress: bool) -> ReplayResult:
+                       observer_input: str, inputs: list[Any], progress: bool
+                       ) -> ReplayResult:
+    """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
+    grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
+    input streams are freed when the loop is done (the summary and the report, where the
+    process's memory peaks, do not need them)."""
+    imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack = inputs
+    inputs.clear()
 
     log = streams.log
     if observer_input not in ("auto", "replayed", "logged"):
@@ -475,6 +484,9 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     except Exception as err:  # noqa: BLE001 - the truth figures are lost, not the replay
         truth = None
         fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
+    # Truth keeps the arrays it uses (positions, velocities, eta_f), not the streams' others
+    streams.release("truth_vehicle", "truth_target", "truth_eta_f", "mocap_vehicle",
+                    "mocap_target")
     out = Path(out_dir) if out_dir is not None else None
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors)
     bar = _progress_bar(len(grid), source_name) if progress else None
@@ -512,6 +524,20 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         if skipped.get(key):
             warnings.append(f"{skipped[key]} steps skipped {why}")
 
+    # the loop's inputs are freed before the summary and the report (where memory peaks): they
+    # need the traces, the source's frame counts, and whether the log had commands
+    has_cmd = f_log is not None
+    source = SimpleNamespace(frame_stamps_ns=list(getattr(source, "frame_stamps_ns", [])),
+                             frame_n_tags=list(getattr(source, "frame_n_tags", [])))
+    truth_notes = list(truth.warnings) if truth is not None else []
+    eta_src = truth.eta_src if truth is not None and not sink.errors else None
+    sink.truth = truth = None
+    del imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, stack
+    streams.release(*list(streams._got))
+    from quadlog._heap import trim_heap
+
+    trim_heap()
+
     # the traces: in memory (no out_dir), else read back from traces.parquet column by column
     # by the summary and the report (they were written while the loop ran)
     traces_file = files.get("traces")
@@ -533,10 +559,9 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                               f"{err}; the figures below are null")
             files.pop("traces", None)
             traces_file = None
-    if truth is not None and sink.n_rows:
-        warnings.extend(truth.warnings)
-    eta_src = truth.eta_src if truth is not None and not sink.errors else None
-    summary = _summarise(traces, log, log_path, cfg, source_name, source, f_log is not None,
+    if sink.n_rows:
+        warnings.extend(truth_notes)
+    summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
     if memory is not None or traces_file is None:
@@ -700,7 +725,12 @@ def _summarise(tr: Any, log: Any, log_path: Path, cfg: Config, source_name: str,
         finally:
             release()  # columns read back from traces.parquet are held one section at a time
 
-    release = getattr(tr, "release", lambda: None)
+    def release() -> None:
+        if hasattr(tr, "release"):
+            tr.release()
+            from quadlog._heap import trim_heap
+
+            trim_heap()
 
     # commands
     null_cmd = {"present": has_cmd, "n_compared": 0,
@@ -840,12 +870,15 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         # after the loop, not during it: the loop shares the cores with the detection workers
         p = out / "replay.mcap"
         try:
+            from quadlog._heap import trim_heap
             from quadlog.bagio.overlay import OverlayWriter
 
             with OverlayWriter(p) as w:
                 for blk in ([traces] if in_memory else traces.row_groups()):
                     log_ns = blk["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in blk else None
                     w.add(blk, log_ns)
+                    del blk
+                    trim_heap()
             result.files["overlay"] = p
         except Exception as err:  # noqa: BLE001
             warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")

@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog._heap import trim_heap
+
 #: rows per segment (one parquet row group): ~0.8 kB per row, so ~6.5 MB held at most
 SEGMENT_ROWS = 4096
 
@@ -96,6 +98,8 @@ class TraceSink:
             for w in self.writers:
                 w.write(out)
             self.n_rows += cut - n_ctx
+            del out, extra
+            trim_heap()
         if cut < n:  # keep the unwritten rows, and halo_s of written ones before them
             lo = int(np.searchsorted(t, t[cut] - self.halo_s, side="left"))
             lo = min(lo, cut)
@@ -201,7 +205,7 @@ class ParquetColumns:
     At most ``keep`` columns are cached (least recently used first out), so that the figures
     computed from it hold a few columns, not the traces."""
 
-    def __init__(self, path: Path, keep: int = 12) -> None:
+    def __init__(self, path: Path, keep: int = 6) -> None:
         import pyarrow.parquet as pq
 
         self.path = Path(path)

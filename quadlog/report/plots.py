@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog._heap import trim_heap
+
 #: default number of min/max bins per drawn line (two samples each): ~1.5k points on a ~900 px
 #: wide axis, i.e. more than one point per pixel column.
 DEFAULT_BINS = 750
@@ -774,4 +776,5 @@ def make_plots(ctx: PlotContext) -> list[Plot]:
                 name = (fn.__doc__ or pid).strip().splitlines()[0]
                 out.append(_empty(pid, name, "", f"could not be drawn: "
                                   f"{type(err).__name__}: {err}"))
+            trim_heap()  # a panel's full-length columns are freed: memory flat in log length
     return out
