@@ -187,7 +187,10 @@ class ParquetTraces:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        table = pa.Table.from_pandas(pd.DataFrame(cols, copy=False), preserve_index=False)
+        # one thread: pyarrow's worker threads allocate from their own malloc arenas, which
+        # the process keeps (its memory grew row group by row group)
+        table = pa.Table.from_pandas(pd.DataFrame(cols, copy=False), preserve_index=False,
+                                     nthreads=1)
         if self._w is None:
             self._w = pq.ParquetWriter(self.path, table.schema)
         self._w.write_table(table)
@@ -226,7 +229,7 @@ class ParquetColumns:
         if s is None:
             if name not in self.columns:
                 raise KeyError(name)
-            s = self._pf.read(columns=[name]).column(0).to_pandas()
+            s = self._pf.read(columns=[name], use_threads=False).column(0).to_pandas()
             s.name = name
             self._cache[name] = s
             while len(self._cache) > self.keep:
@@ -248,6 +251,8 @@ class ParquetColumns:
         return self._pf.read().to_pandas()
 
     def row_groups(self) -> Any:
-        """The rows, one DataFrame per row group (a segment of the replay)."""
+        """The rows, one DataFrame per row group (a segment of the replay). Read on one
+        thread, as the columns are: with pyarrow's threads the process's memory grew by ~2 MB
+        per row group (their malloc arenas), flat without."""
         for i in range(self._pf.metadata.num_row_groups):
-            yield self._pf.read_row_group(i).to_pandas()
+            yield self._pf.read_row_group(i, use_threads=False).to_pandas(use_threads=False)
