@@ -405,3 +405,38 @@ def test_chunked_rows_give_the_same_traces(flight, monkeypatch):
     assert len(a) == len(b) == 601
     pd_testing = pytest.importorskip("pandas.testing")
     pd_testing.assert_frame_equal(a, b)
+
+
+def test_eta_f_from_mocap_written_in_segments_equals_in_memory(flight, tmp_path, monkeypatch):
+    """The eta_f reconstruction's centred window across the sink's segments, in a real replay:
+    traces.parquet written 64 rows at a time (the loop handing over 16) holds the in-memory
+    replay's columns, eta_f to round-off, everything else exactly."""
+    import quadlog.replay.loop as loop_mod
+    import quadlog.replay.sink as sink_mod
+
+    log, cfg = flight
+    lg = _without(log, "truth_eta_f", "truth_vehicle", "truth_target")
+    a = replay("flight.mcap", config=cfg, state_source="logged", log=lg)
+    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 16)
+    monkeypatch.setattr(sink_mod, "SEGMENT_ROWS", 64)
+    b = replay("flight.mcap", config=cfg, state_source="logged", log=lg, out_dir=tmp_path / "o",
+               report=False, overlay=False)
+    assert b.summary.observer["eta_f_source"] == "mocap"
+    ta, tb = a.traces, b.traces
+    assert list(ta.columns) == list(tb.columns) and len(ta) == len(tb) == 601
+    eta = ["eta_f_true_x", "eta_f_true_y", "eta_f_true_z", "e_eta_norm"]
+    assert np.allclose(ta[eta].to_numpy(), tb[eta].to_numpy(), rtol=0, atol=1e-9)
+    rest = [c for c in ta.columns if c not in eta]
+    pd_testing = pytest.importorskip("pandas.testing")
+    pd_testing.assert_frame_equal(ta[rest], tb[rest], check_dtype=False)
+
+
+def test_unwritable_out_dir_is_one_clear_error(flight, tmp_path):
+    from quadlog.errors import QuadlogError
+
+    log, cfg = flight
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(QuadlogError, match="cannot write the summary"):
+        replay("flight.mcap", config=cfg, state_source="logged", log=log,
+               out_dir=blocker / "out", report=False)
