@@ -472,7 +472,9 @@ class Log:
 
         def RR(q_xyzw: np.ndarray, convert: bool = True) -> np.ndarray:
             R = _quat_rows_to_R(q_xyzw)
-            return so3.R_enu_flu_to_ned_frd(R) if (enu and convert) else R
+            if enu and convert:  # T_W R T_B (so3.R_enu_flu_to_ned_frd), the product into R
+                np.matmul(so3.T_W @ R, so3.T_B, out=R)
+            return R
 
         n = V.shape[0]
         nan3 = np.full((n, 3), np.nan)
@@ -660,6 +662,8 @@ def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     with np.errstate(over="ignore", invalid="ignore"):  # garbage values become NaN rows
         n = np.linalg.norm(q, axis=1)
     ok = np.isfinite(n) & (n > 1e-12)
+    if ok.all():  # the usual case: no NaN-filled copy to scatter into (memory, long logs)
+        return so3.quat_xyzw_to_matrix(q)
     R = np.full((q.shape[0], 3, 3), np.nan)
     if ok.any():
         R[ok] = so3.quat_xyzw_to_matrix(q[ok])
