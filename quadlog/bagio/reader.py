@@ -464,11 +464,14 @@ class Log:
         for gid, t, data in self._iter(gids):
             add[gid](t, data)
 
-    def _build(self, role: str, topic: str, kind: str, stamp_ns: np.ndarray, log_ns: np.ndarray,
-               header_ns: np.ndarray, V: np.ndarray, diag: StampDiagnostics) -> Stream:
+    def _fields(self, role: str, topic: str, kind: str, V: np.ndarray) -> dict[str, np.ndarray]:
+        """The stream's value arrays for rows ``V`` (the decoded values after the stamp), in
+        paper frames. Row by row, so a pass converts its rows a batch at a time (the raw rows
+        are then never held whole). Raises LogReadError when the role cannot be built from the
+        topic's kind of message."""
         enu = self.frames == "enu_flu"
-        W = so3.enu_to_ned if enu else (lambda v: np.asarray(v, dtype=float))
-        B = so3.flu_to_frd if enu else (lambda v: np.asarray(v, dtype=float))
+        W = so3.enu_to_ned if enu else (lambda v: np.array(v, dtype=float))
+        B = so3.flu_to_frd if enu else (lambda v: np.array(v, dtype=float))
 
         def RR(q_xyzw: np.ndarray, convert: bool = True) -> np.ndarray:
             R = _quat_rows_to_R(q_xyzw)
@@ -477,46 +480,51 @@ class Log:
             return R
 
         n = V.shape[0]
-        nan3 = np.full((n, 3), np.nan)
-        common = {"stamp_ns": stamp_ns, "log_ns": log_ns, "header_ns": header_ns,
-                  "topic": topic, "role": role, "diagnostics": diag}
-        cls = ROLE_STREAM[role]
         if role == "imu":
             if kind == "imu":
-                R = RR(V[:, 0:4])
-                bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
-                if bad:
-                    # REP 145: an IMU without an orientation estimate sends a zero quaternion
-                    # (orientation_covariance[0] = -1)
-                    self._warn(f"{topic}: {bad} of {n} IMU messages carry no"
-                                         " orientation (zero quaternion): R is NaN there")
-                return cls(**common, R=R, omega=B(V[:, 4:7]), accel=B(V[:, 7:10]))
+                return {"R": RR(V[:, 0:4]), "omega": B(V[:, 4:7]), "accel": B(V[:, 7:10])}
             if kind == "odom":
-                return cls(**common, R=RR(V[:, 3:7]), omega=B(V[:, 10:13]), accel=nan3)
+                return {"R": RR(V[:, 3:7]), "omega": B(V[:, 10:13]),
+                        "accel": np.full((n, 3), np.nan)}
             if kind == "pose":
-                return cls(**common, R=RR(V[:, 3:7]), omega=nan3, accel=nan3)
+                return {"R": RR(V[:, 3:7]), "omega": np.full((n, 3), np.nan),
+                        "accel": np.full((n, 3), np.nan)}
         if role in ("mocap_vehicle", "mocap_target", "tag_pose") and kind in ("pose", "odom"):
             if role == "tag_pose":  # camera optical frame: never converted
-                return cls(**common, p=V[:, 0:3].copy(), R=_quat_rows_to_R(V[:, 3:7]))
-            return cls(**common, p=W(V[:, 0:3]), R=RR(V[:, 3:7]))
+                return {"p": V[:, 0:3].copy(), "R": _quat_rows_to_R(V[:, 3:7])}
+            return {"p": W(V[:, 0:3]), "R": RR(V[:, 3:7])}
         if role == "command" and kind == "wrench":
             # force.z is the thrust along body +z (FLU: up), positive in hover; in FRD the
             # thrust acts along -z so a ned_frd log carries f as -force.z
-            f = V[:, 2].copy() if enu else -V[:, 2]
-            return cls(**common, f=f, tau=B(V[:, 3:6]))
+            return {"f": V[:, 2].copy() if enu else -V[:, 2], "tau": B(V[:, 3:6])}
         if role == "relative_state" and kind == "odom":
-            return cls(**common, s=W(V[:, 0:3]), e_v=W(V[:, 7:10]))
+            return {"s": W(V[:, 0:3]), "e_v": W(V[:, 7:10])}
         if role == "relative_velocity" and kind in ("twist", "vector"):
-            return cls(**common, v=W(V[:, 0:3]))
+            return {"v": W(V[:, 0:3])}
         if role in ("truth_vehicle", "truth_target") and kind == "odom":
-            return cls(**common, p=W(V[:, 0:3]), v=W(V[:, 7:10]), R=RR(V[:, 3:7]),
-                       omega=B(V[:, 10:13]))
+            return {"p": W(V[:, 0:3]), "v": W(V[:, 7:10]), "R": RR(V[:, 3:7]),
+                    "omega": B(V[:, 10:13])}
         if role in ("truth_d_f", "truth_eta_f") and kind == "vector":
-            return cls(**common, v=W(V[:, 0:3]))
+            return {"v": W(V[:, 0:3])}
         if role == "truth_d_tau" and kind == "vector":
-            return cls(**common, v=B(V[:, 0:3]))
+            return {"v": B(V[:, 0:3])}
         raise LogReadError(f"topic {topic}: role {role} cannot be built from {kind} messages",
                            path=self.path)
+
+    def _build(self, role: str, topic: str, stamp_ns: np.ndarray, log_ns: np.ndarray,
+               header_ns: np.ndarray, fields: dict[str, np.ndarray],
+               diag: StampDiagnostics) -> Stream:
+        """The role's stream from its sorted stamps and value arrays (:meth:`_fields`)."""
+        if role == "imu":
+            R = fields["R"]
+            bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
+            if bad:
+                # REP 145: an IMU without an orientation estimate sends a zero quaternion
+                # (orientation_covariance[0] = -1)
+                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no"
+                           " orientation (zero quaternion): R is NaN there")
+        return ROLE_STREAM[role](stamp_ns=stamp_ns, log_ns=log_ns, header_ns=header_ns,
+                                 topic=topic, role=role, diagnostics=diag, **fields)
 
     def iter_messages(self, topic: str) -> Iterator[tuple[int, Any]]:
         """Any topic, decoded generically (rosbags message objects, the log's embedded
@@ -732,31 +740,46 @@ class _ScalarRows(_RoleRows):
         # chunk batches (indexed ROS1 bags, MCAP with a summary) of a fast type: numpy decoding
         self.bulk = (dec.bulk_decode_ros1 if c0.encoding == "ros1" else dec.bulk_decode_cdr
                      ) if self.fast is not None and c0.encoding in ("ros1", "cdr") else None
-        self.blocks: list[np.ndarray] = []
-        self.log_blocks: list[np.ndarray] = []
         self.rows: list[tuple[float, ...]] = []
         self.logt = array("q")
         self.skipped = 0
-        # bulk rows go straight into one buffer sized by the index's message count (grown if
-        # the count was short): thousands of per-chunk blocks and their concatenation held
-        # two copies at the end of a pass, and the freed blocks stayed in the heap
-        self._buf: tuple[np.ndarray, np.ndarray] | None = None
+        # rows are converted to the stream's arrays a batch at a time (Log._fields), straight
+        # into arrays sized by the index's message count (grown if the count was short): the
+        # raw rows are never held whole, nor thousands of per-chunk blocks and their
+        # concatenation (two copies at the end of a pass, and the freed blocks stayed in the
+        # heap)
+        self._out: dict[str, np.ndarray] | None = None
+        self._hdr = self._logt = np.zeros(0, dtype=np.int64)
         self._nbuf = 0
         # (a count from a damaged index can be anything: never more rows than the file could
         # hold at 16 bytes a message)
         size = int(getattr(log, "size_bytes", 0) or 0) or (1 << 30)
         self._expect = min(int(sum(c.count or 0 for c in log._conns[topic])), size // 16)
+        # the role must be buildable from this kind of message (LogReadError before the pass)
+        self._empty = log._fields(role, topic, self.kind,
+                                  np.zeros((0, self.width - 2), dtype=np.float64))
 
-    def _put(self, R: np.ndarray, lt: np.ndarray) -> None:
-        n, k = self._nbuf, R.shape[0]
-        if self._buf is None or n + k > self._buf[0].shape[0]:
-            cap = max(self._expect, 2 * n + k, 1024) if self._buf is None else 2 * (n + k)
-            M, L = np.empty((cap, self.width)), np.empty(cap, dtype=np.int64)
-            if self._buf is not None:
-                M[:n], L[:n] = self._buf[0][:n], self._buf[1][:n]
-            self._buf = (M, L)
-        self._buf[0][n:n + k] = R
-        self._buf[1][n:n + k] = lt
+    def _put(self, M: np.ndarray, lt: np.ndarray) -> None:
+        """Raw rows (sec, nsec, values...) and their log times, converted and stored."""
+        n, k = self._nbuf, M.shape[0]
+        if k == 0:
+            return
+        fields = self.log._fields(self.role, self.topic, self.kind, M[:, 2:])
+        # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
+        hdr = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
+        if self._out is None or n + k > self._hdr.shape[0]:
+            cap = max(self._expect, 2 * n + k, 1024) if self._out is None else 2 * (n + k)
+            out = {f: np.empty((cap,) + v.shape[1:], dtype=v.dtype) for f, v in fields.items()}
+            H, L = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            if self._out is not None:
+                for f, v in self._out.items():
+                    out[f][:n] = v[:n]
+                H[:n], L[:n] = self._hdr[:n], self._logt[:n]
+            self._out, self._hdr, self._logt = out, H, L
+        for f, v in fields.items():
+            self._out[f][n:n + k] = v
+        self._hdr[n:n + k] = hdr
+        self._logt[n:n + k] = lt
         self._nbuf = n + k
 
     def add(self, t: int, data: bytes | memoryview) -> None:
@@ -772,8 +795,8 @@ class _ScalarRows(_RoleRows):
 
     def _flush(self) -> None:
         if self.rows:
-            self.blocks.append(np.array(self.rows, dtype=np.float64))
-            self.log_blocks.append(np.frombuffer(self.logt, dtype=np.int64).copy())
+            self._put(np.array(self.rows, dtype=np.float64),
+                      np.frombuffer(self.logt, dtype=np.int64))
             self.rows, self.logt = [], array("q")
 
     def add_batch(self, b: Any, sel: np.ndarray) -> None:
@@ -793,32 +816,28 @@ class _ScalarRows(_RoleRows):
         self._flush()
         if self.skipped:
             log._warn(f"{topic}: {self.skipped} malformed messages skipped")
-        if self._buf is not None:  # the bulk rows first (a pass feeds one path or the other)
-            self.blocks.insert(0, self._buf[0][:self._nbuf])
-            self.log_blocks.insert(0, self._buf[1][:self._nbuf])
-            self._buf = None
-        if len(self.blocks) == 1:
-            M, log_ns = self.blocks[0], self.log_blocks[0]
-        else:
-            M = np.concatenate(self.blocks) if self.blocks else np.zeros((0, self.width))
-            log_ns = (np.concatenate(self.log_blocks) if self.log_blocks
-                      else np.zeros(0, np.int64))
-        self.blocks, self.log_blocks = [], []
+        n = self._nbuf
+        out = self._out if self._out is not None else self._empty
+        fields = {f: v[:n] for f, v in out.items()}
+        log_ns, hdr = self._logt[:n], self._hdr[:n]
+        self._out, self._nbuf = None, 0
+        self._hdr = self._logt = np.zeros(0, dtype=np.int64)
         order = np.argsort(log_ns, kind="stable")  # receive order
         log_ns = log_ns[order]
-        # every row starts with (sec, nsec): the header stamp, or PX4's timestamp [us]
-        header_ns = (M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64))[order]
+        header_ns = hdr[order]
         diag = diagnose(header_ns, source="header" if self.fast is not None else "px4")
         log.topics[topic].stamps = diag
         base = header_ns if stamps == "header" else log_ns
         stamp_ns = base + log._offset_ns(topic, role)
         srt = np.argsort(stamp_ns, kind="stable")
         # the rows are permuted once (receive order, then stamp order, composed), and not at
-        # all when already in order: the transient memory is one copy of the values at most
+        # all when already in order: the transient memory is one field's copy at most
         perm = order[srt]
-        V = M[:, 2:] if _is_identity(perm) else M[perm, 2:]
-        return log._build(role, topic, self.kind, stamp_ns[srt], log_ns[srt], header_ns[srt],
-                          V, diag)
+        if not _is_identity(perm):
+            for f in fields:
+                fields[f] = fields[f][perm]
+        return log._build(role, topic, stamp_ns[srt], log_ns[srt], header_ns[srt], fields,
+                          diag)
 
 
 def _is_identity(perm: np.ndarray) -> bool:
