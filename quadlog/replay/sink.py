@@ -141,9 +141,6 @@ class MemoryTraces:
     """All rows in memory, one preallocated array per column (capacity ``capacity`` rows:
     pages never written are never touched), for :meth:`frame`."""
 
-    role = None
-    error = None
-
     def __init__(self, capacity: int) -> None:
         self.capacity = max(int(capacity), 1)
         self._cols: dict[str, np.ndarray] = {}
@@ -174,9 +171,6 @@ class MemoryTraces:
 
 class ParquetTraces:
     """traces.parquet, one row group per segment (pyarrow's schema of the first segment)."""
-
-    role = "traces"
-    error = None
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
