@@ -230,35 +230,39 @@ def test_blockwise_writing_gives_the_same_file(tmp_path: Path, monkeypatch) -> N
         assert st.written == ref.written and st.skipped == ref.skipped
 
 
-def _records(path: Path) -> tuple[list, dict]:
-    from mcap.reader import make_reader
-
-    with path.open("rb") as fh:
-        r = make_reader(fh)
-        msgs = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
-                for _, c, m in r.iter_messages(log_time_order=False)]
-        chans = {c.topic: (c.message_encoding, r.get_summary().schemas[c.schema_id].data)
-                 for c in r.get_summary().channels.values()}
-    return msgs, chans
-
-
-def test_overlay_written_in_consecutive_adds_gives_the_same_messages(tmp_path: Path) -> None:
+def test_overlay_written_in_consecutive_adds_gives_the_same_file(tmp_path: Path) -> None:
     """The replay writes the overlay a row group at a time (OverlayWriter.add per segment):
-    the messages (order in the file, log times, sequence numbers, bytes) and channels equal
-    write_overlay's on all rows at once, also when source log times are out of order across
-    the adds (the writer's reorder window). Only where the channel records sit in the first
-    chunk differs (registered before the first message is written)."""
+    the file equals write_overlay's on all rows at once, byte for byte, also when source log
+    times are out of order across the adds (rows within the reorder window are held back and
+    sorted in with the next add), for adds of any size, even a single row."""
     from quadlog.bagio.overlay import OverlayWriter
 
     tr, log = make_traces(n=53, seed=4)
+    assert (np.diff(log) < 0).any()  # out of order, also across the cuts below
     ref = write_overlay(tmp_path / "one.mcap", tr, log)
-    want = _records(tmp_path / "one.mcap")
-    assert len(want[0]) > 1000
-    for cuts in ((10, 20, 30, 40), (1, 52), (26,)):
+    for cuts in ((10, 20, 30, 40), (1, 52), (26,), tuple(range(1, 53))):
         p = tmp_path / f"adds{len(cuts)}.mcap"
         edges = [0, *cuts, len(tr)]
         with OverlayWriter(p) as w:
             for a, b in zip(edges[:-1], edges[1:], strict=True):
                 w.add(tr.iloc[a:b], log[a:b])
-        assert _records(p) == want, cuts
+        assert p.read_bytes() == (tmp_path / "one.mcap").read_bytes(), cuts
         assert w.stats.written == ref.written and w.stats.skipped == ref.skipped
+
+
+def test_overlay_rows_later_than_the_window_are_written_late_not_lost(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from quadlog.bagio.overlay import OverlayWriter
+
+    tr, log = make_traces(n=20, seed=5)
+    log = log.copy()
+    log[15:] -= 5_000_000_000  # the last rows' inputs are 5 s older than the first rows'
+    with OverlayWriter(tmp_path / "late.mcap", reorder_window_s=1.0) as w:
+        w.add(tr.iloc[:15], log[:15])
+        w.add(tr.iloc[15:], log[15:])
+    ref = write_overlay(tmp_path / "ref.mcap", tr, log)
+    assert w.stats.written == ref.written
+    with (tmp_path / "late.mcap").open("rb") as fh:
+        n = sum(1 for _ in make_reader(fh).iter_messages())
+    assert n == sum(ref.written.values())

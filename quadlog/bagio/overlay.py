@@ -157,13 +157,14 @@ def _stamps(path: Path, traces: pd.DataFrame, source_log_ns: np.ndarray | None
 
 
 class OverlayWriter:
-    """The overlay written a block of rows at a time (the replay writes it while it runs, so
-    that its memory does not grow with the log). ``add`` takes consecutive blocks of the
-    traces; within a block rows are written in ``source_log_ns`` order (stable), and across
-    blocks the writer's reorder window (``reorder_window_s`` of log time) restores the order
-    of rows that arrive late. The messages (order, log times, sequence numbers, bytes) are those
-    :func:`write_overlay` writes for all rows at once (tested); only the channel records sit
-    elsewhere in the first chunk (registered before the window lets the first message out).
+    """The overlay written a block of rows at a time (the replay writes it from traces.parquet
+    a row group at a time, so that its memory does not grow with the log). ``add`` takes
+    consecutive blocks of the traces. Rows are written in ``source_log_ns`` order (stable): a
+    block's rows within ``reorder_window_s`` of log time of its newest one are held back and
+    sorted in with the next block's, so the file is byte-identical to :func:`write_overlay`
+    on all rows at once whenever no row arrives more than the window late (tested). Rows are
+    held, not messages: the writer's own reorder heap stays empty (a 1 s message heap cost
+    ~1 s per 120 s of log in heap operations).
 
     Use as a context manager, or call :meth:`close`, which returns the :class:`OverlayStats`.
     Raises UsageError / LogWriteError (one line) on bad input.
@@ -175,11 +176,16 @@ class OverlayWriter:
         if frames not in ("enu_flu", "ned_frd"):
             raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd",
                              path=self.path)
+        if not reorder_window_s >= 0:
+            raise UsageError(f"reorder_window_s must be >= 0, got {reorder_window_s}",
+                             path=self.path)
         self._conv = frames == "enu_flu"
+        self._window_ns = int(round(reorder_window_s * 1e9))
+        self._held: tuple[pd.DataFrame, np.ndarray] | None = None  # rows not yet written
         self.stats = OverlayStats(path=self.path)
         try:
             self._w = LogWriter(self.path, "mcap", compression=compression, frames=frames,
-                                overwrite=overwrite, reorder_window_s=reorder_window_s)
+                                overwrite=overwrite, reorder_window_s=0.0)
         except OSError as exc:
             raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
 
@@ -192,11 +198,25 @@ class OverlayWriter:
     def add(self, traces: pd.DataFrame, source_log_ns: np.ndarray | None = None) -> None:
         """Write the rows of ``traces`` (``stamp_ns`` int64 header stamps required;
         ``source_log_ns`` (N,) the log time of each row's input, None: ``stamp_ns``)."""
-        path = self.path
-        stamp, log = _stamps(path, traces, source_log_ns)
-        n = len(stamp)
+        _, log = _stamps(self.path, traces, source_log_ns)
+        if self._held is not None:  # the held rows first: they came before these
+            traces = pd.concat([self._held[0], traces], ignore_index=True)
+            log = np.concatenate([self._held[1], log])
+            self._held = None
+        if not len(log):
+            return
         order = np.argsort(log, kind="stable")
-        in_order = bool(n == 0 or (np.diff(order) == 1).all())
+        n_out = int(np.searchsorted(log[order], int(log.max()) - self._window_ns, side="right"))
+        if n_out < len(log):  # the newest rows wait for the next block, in their own order
+            keep = np.sort(order[n_out:])
+            self._held = (traces.iloc[keep].reset_index(drop=True), log[keep])
+        self._write(traces, log, order[:n_out])
+
+    def _write(self, traces: pd.DataFrame, log: np.ndarray, order: np.ndarray) -> None:
+        """Write rows ``order`` of ``traces`` (already in log-time order)."""
+        n = len(order)
+        stamp = traces["stamp_ns"].to_numpy().astype(np.int64)
+        in_order = bool(n == len(traces) and (n == 0 or (np.diff(order) == 1).all()))
         w, stats = self._w, self.stats
         try:
             # a block of rows at a time (values converted to the log's frames, then to Python
@@ -215,13 +235,19 @@ class OverlayWriter:
                         else:
                             stats.skipped[t] += 1
         except OSError as exc:
-            raise LogWriteError(f"cannot write the overlay: {exc}", path=path) from None
+            raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
 
     def close(self) -> OverlayStats:
         try:
-            self._w.close()
-        except OSError as exc:
-            raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
+            if self._held is not None:
+                held, self._held = self._held, None
+                self._write(held[0], held[1], np.argsort(held[1], kind="stable"))
+        finally:
+            try:
+                self._w.close()
+            except OSError as exc:
+                raise LogWriteError(f"cannot write the overlay: {exc}",
+                                    path=self.path) from None
         return self.stats
 
 
@@ -243,7 +269,7 @@ def write_overlay(path: str | Path, traces: pd.DataFrame,
     _stamps(path, traces, source_log_ns)  # checked before the file is created
     if frames not in ("enu_flu", "ned_frd"):
         raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
-    # all rows in one add(): they are ordered by log time as a whole, so no reorder window
+    # all rows in one add(): they are ordered by log time as a whole, so nothing is held
     w = OverlayWriter(path, frames=frames, compression=compression, overwrite=overwrite,
                       reorder_window_s=0.0)
     try:
