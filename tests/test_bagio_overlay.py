@@ -266,3 +266,36 @@ def test_overlay_rows_later_than_the_window_are_written_late_not_lost(tmp_path: 
     with (tmp_path / "late.mcap").open("rb") as fh:
         n = sum(1 for _ in make_reader(fh).iter_messages())
     assert n == sum(ref.written.values())
+
+
+def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> None:
+    """LogWriter.floats_rows (numpy payloads, no reorder heap) against LogWriter.floats one
+    message at a time: the same file byte for byte, with topics first seen at different rows,
+    rows left out per topic, log times out of order (late messages counted the same)."""
+    from quadlog.bagio.writer import LogWriter
+
+    rng = np.random.default_rng(7)
+    n = 40
+    stamp = T0 + np.arange(n, dtype=np.int64) * 5_000_000
+    log = stamp + rng.integers(0, 9_000_000, n)  # out of order
+    topics = [("/q/a", "geometry_msgs/msg/Vector3Stamped", "world"),
+              ("/q/b", "quadlog_msgs/msg/Float64Stamped", "world"),
+              ("/q/c", "geometry_msgs/msg/WrenchStamped", "body")]
+    vals = [rng.normal(size=(n, 3)), rng.normal(size=(n, 1)), rng.normal(size=(n, 6))]
+    vals[0][3, 1] = -0.0
+    ok = [np.ones(n, bool), np.arange(n) >= 7, rng.random(n) < 0.6]
+    with LogWriter(tmp_path / "loop.mcap", "mcap", reorder_window_s=0.0) as w1:
+        for j in range(n):
+            for t, (topic, msgtype, frame) in enumerate(topics):
+                if ok[t][j]:
+                    w1.floats(topic, msgtype, int(stamp[j]), frame, vals[t][j].tolist(),
+                              int(log[j]))
+    with LogWriter(tmp_path / "bulk.mcap", "mcap", reorder_window_s=0.0) as w2:
+        w2.floats_rows(topics, stamp[:25], log[:25], [v[:25] for v in vals],
+                       [o[:25] for o in ok])
+        w2.floats_rows(topics, stamp[25:], log[25:], [v[25:] for v in vals],
+                       [o[25:] for o in ok])
+    assert w1.stats.late > 0 and w2.stats.late == w1.stats.late
+    assert w2.stats.written == w1.stats.written
+    assert w2.stats.payload_bytes == w1.stats.payload_bytes
+    assert (tmp_path / "bulk.mcap").read_bytes() == (tmp_path / "loop.mcap").read_bytes()

@@ -224,16 +224,16 @@ class OverlayWriter:
             for b0 in range(0, n, _BLOCK):
                 blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
                 series = _series(traces.iloc[blk], self._conv)
-                rows = {t: v.tolist() for t, (_, _, v) in series.items()}
-                oks = {t: np.isfinite(v).all(axis=1).tolist() for t, (_, _, v) in series.items()}
-                for j, (s, lg) in enumerate(zip(stamp[blk].tolist(), log[blk].tolist(),
-                                                strict=True)):
-                    for t, (msgtype, frame, _) in series.items():
-                        if oks[t][j]:
-                            w.floats(t, msgtype, s, frame, rows[t][j], lg)
-                            stats.written[t] += 1
-                        else:
-                            stats.skipped[t] += 1
+                oks = [np.isfinite(v).all(axis=1) for _, _, v in series.values()]
+                # row by row, topic by topic, as LogWriter.floats would write them one by one
+                w.floats_rows([(t, msgtype, frame) for t, (msgtype, frame, _) in series.items()],
+                              stamp[blk], log[blk], [v for _, _, v in series.values()], oks)
+                for t, o in zip(series, oks, strict=True):
+                    k = int(o.sum())
+                    if k:
+                        stats.written[t] += k
+                    if len(o) - k:
+                        stats.skipped[t] += len(o) - k
         except OSError as exc:
             raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 import heapq
 import shutil
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -59,7 +59,13 @@ from quadlog.bagio.msgdefs import (
     register_msg_text,
     to_ros1_name,
 )
-from quadlog.bagio.ros_types import FastSerializer, imu_values, odometry_values
+from quadlog.bagio.ros_types import (
+    _CDR_ENCAP,
+    FLOAT_LAYOUT,
+    FastSerializer,
+    imu_values,
+    odometry_values,
+)
 from quadlog.camera import CameraModel
 from quadlog.config import TopicsConfig
 from quadlog.errors import QuadlogError, UsageError
@@ -748,6 +754,96 @@ class LogWriter:
         s = _ns(stamp_ns, f"{topic} stamp_ns")
         lg = s if log_ns is None else _ns(log_ns, f"{topic} log_ns")
         self._push_fast(topic, msgtype, s, frame_id, values, lg, child_frame_id)
+
+    def floats_rows(self, topics: Sequence[tuple[str, str, str]], stamp_ns: np.ndarray,
+                    log_ns: np.ndarray, values: Sequence[np.ndarray],
+                    ok: Sequence[np.ndarray]) -> None:
+        """Many :meth:`floats` messages at once, in the order the loop
+
+            for j in rows: for t in topics: if ok[t][j]: floats(topic_t, ..., values[t][j])
+
+        would write them, with the same bytes: ``topics`` are (topic, msgtype, frame key),
+        ``stamp_ns`` / ``log_ns`` (n,) integer nanoseconds, ``values[t]`` (n, k_t) float64 in
+        field order and ``ok[t]`` (n,) which rows carry topic t. The payloads of a topic are
+        serialised together with numpy, and nothing goes through the reorder heap: this path
+        is taken for ROS2 CDR writers whose heap is empty and whose reorder window is 0 (the
+        overlay's); any other writer takes the per-message loop."""
+        stamp = np.asarray(stamp_ns)
+        logt = np.asarray(log_ns)
+        n = stamp.shape[0]
+        if self._closed:
+            raise LogWriteError("writer is closed", path=self.path)
+        for _topic, msgtype, _ in topics:
+            if not self._fast.supports(msgtype):
+                raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
+        if n and (stamp.dtype.kind not in "iu" or logt.dtype.kind not in "iu"
+                  or int(stamp.min()) < 0 or int(logt.min()) < 0
+                  or int(stamp.max()) > _MAX_STAMP_NS or int(logt.max()) > _MAX_STAMP_NS):
+            raise LogWriteError(f"stamps must be integer nanoseconds in [0, {_MAX_STAMP_NS}]")
+        if self._window_ns != 0 or self._heap or self._fast.ros_version != 2:
+            st, lg = stamp.tolist(), logt.tolist()
+            rows = [v.tolist() for v in values]
+            oks = [o.tolist() for o in ok]
+            for j in range(n):
+                for t, (topic, msgtype, frame) in enumerate(topics):
+                    if oks[t][j]:
+                        self.floats(topic, msgtype, st[j], frame, rows[t][j], lg[j])
+            return
+        sec, nsec = np.divmod(stamp.astype(np.int64), NS_PER_S)
+        payloads = []
+        for t, (_topic, msgtype, frame) in enumerate(topics):
+            mid = self._fast._middle(msgtype, self.frame_ids.get(frame, frame), "")
+            v = np.ascontiguousarray(values[t], dtype="<f8")
+            if v.shape != (n, FLOAT_LAYOUT[msgtype]):
+                raise LogWriteError(f"{msgtype} needs {FLOAT_LAYOUT[msgtype]} float64 values "
+                                    f"per row, got {v.shape[1:]}")
+            head = len(_CDR_ENCAP) + 8 + len(mid)
+            buf = np.empty((n, head + 8 * v.shape[1]), dtype=np.uint8)
+            buf[:, :4] = np.frombuffer(_CDR_ENCAP, dtype=np.uint8)
+            buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+            buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+            buf[:, 12:head] = np.frombuffer(mid, dtype=np.uint8)
+            buf[:, head:] = v.view(np.uint8).reshape(n, -1)
+            raw = buf.tobytes()
+            size = buf.shape[1]
+            payloads.append((raw, size))
+        oks = [np.asarray(o, dtype=bool).tolist() for o in ok]
+        lg = logt.tolist()
+        conns = self._conns
+        seq, seq_hdr, written = self._seq, self._seq_hdr, self.stats.written
+        write = self._backend.write
+        last = self._last_written_ns
+        late = 0
+        nbytes = 0
+        try:
+            for j in range(n):
+                lj = lg[j]
+                for t, (topic, msgtype, _) in enumerate(topics):
+                    if not oks[t][j]:
+                        continue
+                    if topic not in conns:
+                        self._connection(topic, msgtype)
+                    raw, size = payloads[t]
+                    data = raw[j * size:(j + 1) * size]
+                    nbytes += size
+                    seq_hdr[topic] = seq_hdr.get(topic, 0) + 1
+                    if lj < last:
+                        late += 1
+                        if self.stats.late + late == 1:
+                            self.warnings.append(
+                                f"{topic}: message at log time {lj} ns arrived more than the "
+                                "reorder window late and was written out of log-time order")
+                    else:
+                        last = lj
+                    write(conns[topic][0], lj, data, seq[topic])
+                    seq[topic] += 1
+                    written[topic] += 1
+                    if lj > self._max_log_ns:
+                        self._max_log_ns = lj
+        finally:
+            self._last_written_ns = last
+            self.stats.late += late
+            self.stats.payload_bytes += nbytes
 
     @property
     def msg_factory(self) -> MsgFactory:
