@@ -122,9 +122,12 @@ def col(df: pd.DataFrame, name: str) -> np.ndarray | None:
     if name not in df.columns or len(df) == 0:
         return None
     s = df[name]
-    if s.dtype == bool or s.dtype == object:
-        s = pd.to_numeric(s.map(_boolish), errors="coerce")
-    a = pd.to_numeric(s, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    if s.dtype == np.float64:  # the common case: the column itself (read-only), no copy
+        a = s.to_numpy()
+    else:
+        if s.dtype == bool or s.dtype == object:
+            s = pd.to_numeric(s.map(_boolish), errors="coerce")
+        a = pd.to_numeric(s, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
     if not np.isfinite(a).any():
         return None
     return a
