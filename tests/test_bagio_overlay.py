@@ -299,3 +299,11 @@ def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> 
     assert w2.stats.written == w1.stats.written
     assert w2.stats.payload_bytes == w1.stats.payload_bytes
     assert (tmp_path / "bulk.mcap").read_bytes() == (tmp_path / "loop.mcap").read_bytes()
+    # a topic keeps its type, as with floats()
+    from quadlog.bagio.writer import LogWriteError
+
+    with LogWriter(tmp_path / "clash.mcap", "mcap", reorder_window_s=0.0) as w3:
+        w3.floats_rows(topics[:1], stamp[:2], log[:2], [vals[0][:2]], [ok[0][:2]])
+        with pytest.raises(LogWriteError, match="already carries"):
+            w3.floats_rows([("/q/a", topics[1][1], "world")], stamp[:2], log[:2],
+                           [vals[1][:2]], [ok[1][:2]])

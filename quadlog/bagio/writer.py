@@ -773,9 +773,11 @@ class LogWriter:
         n = stamp.shape[0]
         if self._closed:
             raise LogWriteError("writer is closed", path=self.path)
-        for _topic, msgtype, _ in topics:
+        for topic, msgtype, _ in topics:
             if not self._fast.supports(msgtype):
                 raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
+            if topic in self._conns:  # a topic keeps its type (raises otherwise)
+                self._connection(topic, msgtype)
         if n and (stamp.dtype.kind not in "iu" or logt.dtype.kind not in "iu"
                   or int(stamp.min()) < 0 or int(logt.min()) < 0
                   or int(stamp.max()) > _MAX_STAMP_NS or int(logt.max()) > _MAX_STAMP_NS):
