@@ -267,8 +267,6 @@ def write_overlay(path: str | Path, traces: pd.DataFrame,
     """
     path = Path(path)
     _stamps(path, traces, source_log_ns)  # checked before the file is created
-    if frames not in ("enu_flu", "ned_frd"):
-        raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd", path=path)
     # all rows in one add(): they are ordered by log time as a whole, so nothing is held
     w = OverlayWriter(path, frames=frames, compression=compression, overwrite=overwrite,
                       reorder_window_s=0.0)

@@ -514,14 +514,18 @@ class LogWriter:
         while self._heap and self._heap[0][0] <= limit:
             self._write_entry(heapq.heappop(self._heap))
 
+    def _late(self, topic: str, log_ns: int) -> None:
+        """Count a message written out of log-time order (the first one is warned about)."""
+        self.stats.late += 1
+        if self.stats.late == 1:
+            self.warnings.append(
+                f"{topic}: message at log time {log_ns} ns arrived more than the reorder "
+                f"window late and was written out of log-time order")
+
     def _write_entry(self, entry: tuple[int, int, str, bytes]) -> None:
         log_ns, _, topic, data = entry
         if log_ns < self._last_written_ns:
-            self.stats.late += 1
-            if self.stats.late == 1:
-                self.warnings.append(
-                    f"{topic}: message at log time {log_ns} ns arrived more than the reorder "
-                    f"window late and was written out of log-time order")
+            self._late(topic, log_ns)
         else:
             self._last_written_ns = log_ns
         handle, _ = self._conns[topic]
@@ -815,7 +819,6 @@ class LogWriter:
         seq, seq_hdr, written = self._seq, self._seq_hdr, self.stats.written
         write = self._backend.write
         last = self._last_written_ns
-        late = 0
         nbytes = 0
         try:
             for j in range(n):
@@ -830,11 +833,7 @@ class LogWriter:
                     nbytes += size
                     seq_hdr[topic] = seq_hdr.get(topic, 0) + 1
                     if lj < last:
-                        late += 1
-                        if self.stats.late + late == 1:
-                            self.warnings.append(
-                                f"{topic}: message at log time {lj} ns arrived more than the "
-                                "reorder window late and was written out of log-time order")
+                        self._late(topic, lj)
                     else:
                         last = lj
                     write(conns[topic][0], lj, data, seq[topic])
@@ -844,7 +843,6 @@ class LogWriter:
                         self._max_log_ns = lj
         finally:
             self._last_written_ns = last
-            self.stats.late += late
             self.stats.payload_bytes += nbytes
 
     @property

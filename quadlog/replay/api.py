@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog._heap import trim_heap
 from quadlog.config import Config, config_hash, load_config, to_dict
 from quadlog.errors import MissingTopicError, UsageError
 from quadlog.replay import sources as src
 from quadlog.replay.loop import run_loop
-from quadlog.replay.truth import ETA_F_WINDOW_S, MOCAP_DIFF_WINDOW_S, Truth  # noqa: F401
-from quadlog.replay.truth import _stamps as _stamps
+from quadlog.replay.truth import MOCAP_DIFF_WINDOW_S, Truth, _stamps
 
 SCHEMA = "quadlog.summary/1"
 DEFAULT_RATE_HZ = 200.0
@@ -424,8 +424,6 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
                           early, streams)
     streams.release("imu", "command", "relative_state", "tag_pose", "relative_velocity")
-    from quadlog._heap import trim_heap
-
     trim_heap()  # what the read pass freed (decompressed chunks, record buffers)
     try:
         StackCls = stack_factory
@@ -534,8 +532,6 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     sink.truth = truth = None
     del imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, stack
     streams.release(*list(streams._got))
-    from quadlog._heap import trim_heap
-
     trim_heap()
 
     # the traces: in memory (no out_dir), else read back from traces.parquet column by column
@@ -564,10 +560,9 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
-    if memory is not None or traces_file is None:
-        result = ReplayResult(summary=summary, traces=traces if memory is not None else None)
-    else:
-        result = ReplayResult(summary=summary, traces_file=traces_file)
+    # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
+    result = ReplayResult(summary=summary, traces=traces if memory is not None else None,
+                          traces_file=traces_file)
     result.files.update(files)
     if out is not None:
         _write_outputs(result, out, report, overlay, traces)
@@ -728,8 +723,6 @@ def _summarise(tr: Any, log: Any, log_path: Path, cfg: Config, source_name: str,
     def release() -> None:
         if hasattr(tr, "release"):
             tr.release()
-            from quadlog._heap import trim_heap
-
             trim_heap()
 
     # commands
@@ -870,7 +863,6 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         # after the loop, not during it: the loop shares the cores with the detection workers
         p = out / "replay.mcap"
         try:
-            from quadlog._heap import trim_heap
             from quadlog.bagio.overlay import OverlayWriter
 
             with OverlayWriter(p) as w:

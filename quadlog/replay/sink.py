@@ -58,7 +58,6 @@ class TraceSink:
         self._n_pending = 0
         self._context: dict[str, np.ndarray] | None = None  # rows already written, as context
         self.n_rows = 0
-        self.columns: list[str] = []
         self._dtypes: dict[str, np.dtype] | None = None
         self.errors: list[str] = []
 
@@ -93,8 +92,6 @@ class TraceSink:
             extra = self._truth_columns(seg)
             out = _take(seg, slice(n_ctx, cut))
             out.update(_take(extra, slice(n_ctx, cut)))
-            if not self.columns:
-                self.columns = list(out)
             for w in self.writers:
                 w.write(out)
             self.n_rows += cut - n_ctx
@@ -175,7 +172,6 @@ class ParquetTraces:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._w: Any = None
-        self.n = 0
 
     def write(self, cols: dict[str, np.ndarray]) -> None:
         import pyarrow as pa
@@ -188,7 +184,6 @@ class ParquetTraces:
         if self._w is None:
             self._w = pq.ParquetWriter(self.path, table.schema)
         self._w.write_table(table)
-        self.n += len(table)
 
     def close(self) -> None:
         if self._w is not None:
