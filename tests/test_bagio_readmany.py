@@ -344,3 +344,50 @@ def test_camera_model_on_folder_copy(logs: dict[str, Path], tmp_path: Path) -> N
         ca, cb = a.camera_model(), b.camera_model()
         assert np.array_equal(ca.K, cb.K) and np.array_equal(ca.D, cb.D)
         b.read("imu")  # the storage is still usable after the early stop
+
+
+@pytest.mark.parametrize("key", FORMATS)
+@pytest.mark.parametrize("stamps", ["header", "log"])
+def test_read_many_with_a_spill_gives_the_same_streams(logs: dict[str, Path], key: str,
+                                                       stamps: str, tmp_path: Path) -> None:
+    """File-backed stream arrays (quadlog._spill, what the replay reads into) hold the same
+    values; releasing after every batch (release_every=1) loses nothing."""
+    from quadlog._spill import Spill
+
+    with open_log(logs[key]) as log:
+        want = log.read_many(SCALAR, stamps)
+    sp = Spill(tmp_path / "spill", release_every=1)
+    with open_log(logs[key]) as log:
+        got = log.read_many(SCALAR, stamps, spill=sp)
+    for r in SCALAR:
+        _assert_same(got[r], want[r])
+    assert sp.n_files >= 3 * len(SCALAR)  # every stream's values and stamps are file-backed
+    assert list((tmp_path / "spill").iterdir()) == []  # unlinked as soon as mapped
+
+
+def test_spilled_streams_out_of_order_are_sorted_as_in_memory(tmp_path: Path) -> None:
+    """Header stamps out of order (the permuting path of the reader): the sorted copies go to
+    the spill and equal the in-memory ones."""
+    from quadlog._spill import Spill
+    from quadlog.geometry import so3
+
+    rng = np.random.default_rng(3)
+    n = 500
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 2_500_000
+    hdr = t.copy()
+    swap = rng.choice(n - 1, 40, replace=False)
+    hdr[swap], hdr[swap + 1] = t[swap + 1], t[swap]
+    R = so3.exp_so3(rng.normal(size=(n, 3)))
+    path = tmp_path / "ooo.mcap"
+    with LogWriter(path, overwrite=True) as w:
+        for i in range(n):
+            w.imu(int(hdr[i]), R[i], rng.normal(size=3), rng.normal(size=3), log_ns=int(t[i]))
+            w.command(int(hdr[i]), 10.0 + i, rng.normal(size=3), log_ns=int(t[i]))
+    with open_log(path) as log:
+        want = log.read_many(["imu", "command"])
+    with open_log(path) as log:
+        got = log.read_many(["imu", "command"], spill=Spill(tmp_path / "sp", release_every=1))
+    for r in ("imu", "command"):
+        _assert_same(got[r], want[r])
+        assert np.all(np.diff(got[r].stamp_ns) >= 0)
+    assert not np.array_equal(got["command"].f, 10.0 + np.arange(n))  # it was permuted

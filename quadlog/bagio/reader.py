@@ -390,7 +390,7 @@ class Log:
         return self.read_many([role], stamps)[role]
 
     def read_many(self, roles: Iterable[str], stamps: str = "header", *,
-                  missing: str = "raise") -> dict[str, Any]:
+                  missing: str = "raise", spill: Any = None) -> dict[str, Any]:
         """Read several roles in ONE pass over the file: ``{role: stream}``, each stream equal,
         array for array, to what ``read(role, stamps)`` returns (same warnings, same
         ``topics[topic].stamps`` diagnostics). Worth it for MCAP and ROS1 logs, whose chunks mix
@@ -402,6 +402,10 @@ class Log:
         damaged part raises LogReadError (its ``recovered`` then counts the messages of all the
         requested roles before the damage), or with ``recover`` is skipped/stops the pass with a
         warning, every role keeping its messages before the damage.
+
+        spill: a :class:`quadlog._spill.Spill`: the scalar streams' arrays (values and stamps)
+        are then file-backed, and released from memory as the pass fills them (same values;
+        the replay's memory does not grow with the log).
         """
         if stamps not in ("header", "log"):
             raise UsageError(f"stamps must be 'header' or 'log', got {stamps!r}")
@@ -424,7 +428,7 @@ class Log:
                 raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
                                    f" {info.skip_reason}", path=self.path)
             accs[role] = (_CameraInfoRows(self, role, topic) if role == "camera_info"
-                          else _ScalarRows(self, role, topic))
+                          else _ScalarRows(self, role, topic, spill))
         self._gather(list(accs.values()))
         return {role: acc.finish(stamps) for role, acc in accs.items()}
 
@@ -726,8 +730,10 @@ class _RoleRows:
 class _ScalarRows(_RoleRows):
     """Scalar roles: fixed-layout (or generic PX4) row decoders, rows stacked in blocks."""
 
-    def __init__(self, log: Log, role: str, topic: str) -> None:
+    def __init__(self, log: Log, role: str, topic: str, spill: Any = None) -> None:
         super().__init__(log, role, topic)
+        self.spill = spill
+        self.alloc = np.empty if spill is None else spill.empty
         c0 = self.c0
         self.fast = dec.make_fast_decoder(c0.msgtype, c0.encoding)
         if self.fast is not None:
@@ -769,8 +775,9 @@ class _ScalarRows(_RoleRows):
         hdr = M[:, 0].astype(np.int64) * 1_000_000_000 + M[:, 1].astype(np.int64)
         if self._out is None or n + k > self._hdr.shape[0]:
             cap = max(self._expect, 2 * n + k, 1024) if self._out is None else 2 * (n + k)
-            out = {f: np.empty((cap,) + v.shape[1:], dtype=v.dtype) for f, v in fields.items()}
-            H, L = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+            alloc = self.alloc
+            out = {f: alloc((cap,) + v.shape[1:], dtype=v.dtype) for f, v in fields.items()}
+            H, L = alloc(cap, dtype=np.int64), alloc(cap, dtype=np.int64)
             if self._out is not None:
                 for f, v in self._out.items():
                     out[f][:n] = v[:n]
@@ -781,6 +788,8 @@ class _ScalarRows(_RoleRows):
         self._hdr[n:n + k] = hdr
         self._logt[n:n + k] = lt
         self._nbuf = n + k
+        if self.spill is not None:
+            self.spill.touch(16 * k + sum(v.nbytes for v in fields.values()))
 
     def add(self, t: int, data: bytes | memoryview) -> None:
         try:
@@ -822,27 +831,42 @@ class _ScalarRows(_RoleRows):
         log_ns, hdr = self._logt[:n], self._hdr[:n]
         self._out, self._nbuf = None, 0
         self._hdr = self._logt = np.zeros(0, dtype=np.int64)
-        order = np.argsort(log_ns, kind="stable")  # receive order
-        log_ns = log_ns[order]
-        header_ns = hdr[order]
+        alloc = self.alloc
+        order = _sort_perm(log_ns)  # receive order
+        log_ns = _take(log_ns, order, alloc)
+        header_ns = _take(hdr, order, alloc)
         diag = diagnose(header_ns, source="header" if self.fast is not None else "px4")
         log.topics[topic].stamps = diag
         base = header_ns if stamps == "header" else log_ns
-        stamp_ns = base + log._offset_ns(topic, role)
-        srt = np.argsort(stamp_ns, kind="stable")
+        stamp_ns = alloc(n, dtype=np.int64)
+        np.add(base, log._offset_ns(topic, role), out=stamp_ns)
+        srt = _sort_perm(stamp_ns)
         # the rows are permuted once (receive order, then stamp order, composed), and not at
         # all when already in order: the transient memory is one field's copy at most
-        perm = order[srt]
-        if not _is_identity(perm):
-            for f in fields:
-                fields[f] = fields[f][perm]
-        return log._build(role, topic, stamp_ns[srt], log_ns[srt], header_ns[srt], fields,
-                          diag)
+        perm = order if srt is None else srt if order is None else order[srt]
+        for f in fields:
+            fields[f] = _take(fields[f], perm, alloc)
+        out = log._build(role, topic, _take(stamp_ns, srt, alloc), _take(log_ns, srt, alloc),
+                         _take(header_ns, srt, alloc), fields, diag)
+        if self.spill is not None:
+            self.spill.release()
+        return out
 
 
-def _is_identity(perm: np.ndarray) -> bool:
-    """Whether an index array is 0, 1, ..., n-1."""
-    return bool(perm.size == 0 or (perm[0] == 0 and (np.diff(perm) == 1).all()))
+def _sort_perm(a: np.ndarray) -> np.ndarray | None:
+    """The stable sort order of ``a``; None when ``a`` is already sorted (no copy needed)."""
+    if a.size < 2 or bool((a[1:] >= a[:-1]).all()):
+        return None
+    return np.argsort(a, kind="stable")
+
+
+def _take(a: np.ndarray, perm: np.ndarray | None, alloc: Any) -> np.ndarray:
+    """``a[perm]`` (rows) in an array from ``alloc``; ``a`` itself when ``perm`` is None."""
+    if perm is None:
+        return a
+    out = alloc(a.shape, dtype=a.dtype)
+    np.take(a, perm, axis=0, out=out)
+    return out
 
 
 def _camera_info_row(decode: Any, data: bytes | memoryview
