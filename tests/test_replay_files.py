@@ -226,22 +226,35 @@ def test_streams_fall_back_when_an_optional_stream_fails():
         st.read("truth_eta_f", stamps="header")
 
 
+@pytest.mark.parametrize("source", ["mocap", "detections"])
 def test_traces_written_while_replaying_equal_the_in_memory_ones(flight_files, tmp_path,
-                                                                 monkeypatch):
-    """With out_dir the rows go to traces.parquet (a row group per segment) and the overlay
-    while the loop runs, and the summary is computed from the file's columns: the traces and
-    the summary equal those of the in-memory replay (out_dir=None)."""
+                                                                 monkeypatch, source):
+    """With out_dir the input streams are file-backed (quadlog._spill, released after every
+    block of steps), the rows go to traces.parquet (a row group per segment) and the summary
+    is computed from the file's columns: the traces and the summary equal those of the
+    in-memory replay (out_dir=None)."""
     import pyarrow.parquet as pq
 
+    import quadlog._spill as spill_mod
+    import quadlog.replay.api as api
     import quadlog.replay.loop as loop
     import quadlog.replay.sink as sink
 
     files, cfg = flight_files
-    mem = replay(files["mcap"], config=cfg, state_source="mocap")
+    mem = replay(files["mcap"], config=cfg, state_source=source)
     monkeypatch.setattr(loop, "CHUNK_ROWS", 24)  # the loop hands over rows 24 at a time
     monkeypatch.setattr(sink, "SEGMENT_ROWS", 64)
-    disk = replay(files["mcap"], config=cfg, state_source="mocap", out_dir=tmp_path / "rep",
+    spills = []
+
+    class Counting(spill_mod.Spill):
+        def __init__(self, *a, **k):
+            super().__init__(*a, release_every=1, **k)  # released after every batch
+            spills.append(self)
+
+    monkeypatch.setattr(api, "Spill", Counting)
+    disk = replay(files["mcap"], config=cfg, state_source=source, out_dir=tmp_path / "rep",
                   report=False)
+    assert len(spills) == 1 and spills[0].n_files > 20 and spills[0].note is None
     got = pq.ParquetFile(tmp_path / "rep" / "traces.parquet")
     assert got.metadata.num_row_groups >= len(mem.traces) // 64 > 1
     assert disk._traces is None  # not held in memory: read from the file on first use

@@ -440,3 +440,22 @@ def test_unwritable_out_dir_is_one_clear_error(flight, tmp_path):
     with pytest.raises(QuadlogError, match="cannot write the summary"):
         replay("flight.mcap", config=cfg, state_source="logged", log=log,
                out_dir=blocker / "out", report=False)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 8, 9, 16, 17])
+def test_block_dts_are_the_whole_grids(n, monkeypatch):
+    """dt per block of steps (run_loop takes its inputs a block at a time) equals the
+    whole grid's: to the next stamp, the last step reusing the one before."""
+    import quadlog.replay.loop as loop_mod
+
+    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 4)
+    rng = np.random.default_rng(n)
+    grid = np.cumsum(rng.integers(1, 10_000_000, n)).astype(np.int64)
+    want = np.empty(n)
+    if n > 1:
+        want[:-1] = np.diff(grid) * 1e-9
+        want[-1] = want[-2]
+    else:
+        want[0] = 0.005
+    got = [d for k in range(0, n, 4) for d in loop_mod._block_dts(grid, k, 0.005)]
+    assert got == want.tolist()

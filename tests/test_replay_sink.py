@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from quadlog.config import load_config
-from quadlog.replay.sink import MemoryTraces, ParquetColumns, ParquetTraces, TraceSink
-from quadlog.replay.truth import NAMES, Truth
+from quadlog.replay.sink import MemoryTraces, ParquetTraces, TraceSink
+from quadlog.replay.truth import NAMES, Truth, interp
 
 NS = 1_000_000_000
 
@@ -130,20 +130,47 @@ def test_truth_failure_gives_nan_columns_and_an_error():
     assert sink.errors == ["truth columns could not be computed: ValueError: bad truth"]
 
 
-def test_parquet_writer_and_column_reader(tmp_path: Path):
+def test_parquet_writer_and_file_backed_memory_traces(tmp_path: Path):
+    """Segments go to traces.parquet (a row group each) and to a MemoryTraces on file-backed
+    arrays (what quadlog replay does): both hold the rows."""
+    import pyarrow.parquet as pq
+
+    from quadlog._spill import Spill
+
     reads = _Reads()
     rows = _rows(reads, 230)
     path = tmp_path / "t.parquet"
-    pw = ParquetTraces(path)
-    _feed(TraceSink(None, [pw], segment_rows=50), rows, 20)
-    cols = ParquetColumns(path, keep=2)
-    assert len(cols) == 230 and "s_x" in cols and "nope" not in cols
-    assert np.array_equal(cols["s_y"].to_numpy(), rows["s_y"])
-    assert cols[["s_x", "s_z"]].to_numpy().shape == (230, 2)
-    assert cols["qp_status"].tolist() == ["solved"] * 230
-    assert len(cols._cache) == 2  # at most ``keep`` columns held
-    cols.release()
-    assert not cols._cache
-    with pytest.raises(KeyError):
-        cols["nope"]
-    pd.testing.assert_frame_equal(cols.frame(), pd.DataFrame(rows), check_dtype=False)
+    sp = Spill(tmp_path / "spill", release_every=1)
+    mem = MemoryTraces(100, alloc=sp.empty)  # announced too few rows: grown on the spill
+    _feed(TraceSink(None, [ParquetTraces(path), mem], segment_rows=50), rows, 20)
+    assert pq.ParquetFile(path).metadata.num_row_groups == 4  # 60, 60, 60, 50 rows
+    want = pd.DataFrame(rows)
+    pd.testing.assert_frame_equal(pd.read_parquet(path), want, check_dtype=False)
+    sp.release()
+    got = mem.frame()
+    pd.testing.assert_frame_equal(got, want)
+    assert sp.n_files >= len(rows) - 1  # every column but the strings is file-backed
+
+
+def _interp_whole(t_ns, base, x_ns, x):
+    """The interpolation over the whole stream (what interp computed before it took only the
+    samples around the queries)."""
+    tx = (x_ns - base) * 1e-9
+    tq = (t_ns - base) * 1e-9
+    out = np.stack([np.interp(tq, tx, x[:, i]) for i in range(x.shape[1])], axis=1)
+    out[(tq < tx[0]) | (tq > tx[-1])] = np.nan
+    return out
+
+
+def test_interp_on_the_samples_around_a_block_is_the_whole_streams():
+    rng = np.random.default_rng(5)
+    x_ns = np.sort(rng.integers(0, 10_000_000_000, 3000))
+    x_ns[100:103] = x_ns[100]  # repeated stamps
+    x = rng.normal(size=(x_ns.size, 3))
+    base = int(x_ns[0]) + 123
+    q = np.sort(np.concatenate([rng.integers(-500_000_000, 10_500_000_000, 4000),
+                                x_ns[::7], x_ns[[0, 100, -1]]]))  # exact hits, both ends
+    for size in (1, 2, 37, 500, q.size):
+        got = np.concatenate([interp(q[i:i + size], base, x_ns, x)
+                              for i in range(0, q.size, size)])
+        np.testing.assert_array_equal(got, _interp_whole(q, base, x_ns, x))

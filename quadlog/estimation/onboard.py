@@ -75,16 +75,21 @@ class ImuHistory:
         self._items: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._arr: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._u: tuple[float, np.ndarray] | None = None  # (g, u (N, 3) per sample), array mode
+        self._alloc: Callable[..., np.ndarray] = np.empty
         self.keep = int(keep)
 
     @classmethod
     def from_arrays(cls, stamp_ns: np.ndarray, R: np.ndarray, accel: np.ndarray,
-                    omega: np.ndarray | None = None) -> ImuHistory:
+                    omega: np.ndarray | None = None, *,
+                    alloc: Callable[..., np.ndarray] = np.empty) -> ImuHistory:
         """From logged arrays (N,), (N,3,3), (N,3) [m/s^2, FRD], optional (N,3) [rad/s].
 
         The samples stay in (stamp-sorted) arrays: a Python tuple of three array views per
-        sample cost ~0.5 kB each, i.e. memory growing with the log (issue 6)."""
+        sample cost ~0.5 kB each, i.e. memory growing with the log (issue 6). ``alloc(shape,
+        dtype)`` makes the one array derived from them (the world accelerations of
+        :meth:`accel_world`; the replay passes its file-backed allocator, quadlog._spill)."""
         h = cls()
+        h._alloc = alloc
         ns = np.asarray(stamp_ns, dtype=np.int64)
         R = np.asarray(R, dtype=float)
         accel = np.asarray(accel, dtype=float)
@@ -131,6 +136,17 @@ class ImuHistory:
 
     __call__ = at
 
+    def _world_accel_all(self, g: float) -> np.ndarray:
+        """:func:`world_accel` of every sample (array mode), computed a block at a time into
+        one array from ``alloc`` (element for element the same floats: no temporaries of
+        the log's length)."""
+        assert self._arr is not None
+        Rs, acc = self._arr[1], self._arr[2]
+        u = self._alloc((Rs.shape[0], 3), dtype=float)
+        for i in range(0, Rs.shape[0], 8192):
+            u[i:i + 8192] = world_accel(Rs[i:i + 8192], acc[i:i + 8192], g)
+        return u
+
     def accel_world(self, stamp_ns: int, g: float) -> tuple[float, float, float] | None:
         """u = R a + g e3 [m/s^2, world] of the newest sample with stamp <= ``stamp_ns``
         (None if none), as floats, by :func:`world_accel`. Array-backed histories (the replay)
@@ -142,7 +158,7 @@ class ImuHistory:
             if i < 0:
                 return None
             if self._u is None or self._u[0] != g:
-                self._u = (g, world_accel(self._arr[1], self._arr[2], g))
+                self._u = (g, self._world_accel_all(g))
             ux, uy, uz = self._u[1][i].tolist()
             return ux, uy, uz
         smp = self.at(stamp_ns)

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from quadlog._heap import trim_heap
+from quadlog._spill import Spill
 from quadlog.config import Config, config_hash, load_config, to_dict
 from quadlog.errors import MissingTopicError, UsageError
 from quadlog.replay import sources as src
@@ -283,22 +284,28 @@ class _Streams:
     are read together and the optional ones later one by one (their errors then reach the
     caller's handling, as before). Logs without ``read_many`` (test fakes) read per role."""
 
-    def __init__(self, log: Any, which: str, essential: list[str], optional: list[str]) -> None:
-        self.log, self.which = log, which
+    def __init__(self, log: Any, which: str, essential: list[str], optional: list[str],
+                 spill: Any = None) -> None:
+        self.log, self.which, self.spill = log, which, spill
         self._got: dict[str, Any] = {}
         many = getattr(log, "read_many", None)
         if many is None:
             return
+        kw = {} if spill is None else {"spill": spill}
         try:
-            self._got = many([*essential, *optional], stamps=which, missing="skip")
+            self._got = many([*essential, *optional], stamps=which, missing="skip", **kw)
         except Exception:  # noqa: BLE001 - an optional stream's error is handled where it is used
-            self._got = many(essential, stamps=which, missing="skip")
+            self._got = many(essential, stamps=which, missing="skip", **kw)
 
     def read(self, role: str, stamps: str | None = None) -> Any:
         got = self._got.get(role)
         if got is not None and (stamps is None or stamps == self.which):
             return got
         return self.log.read(role, stamps=stamps or self.which)
+
+    def alloc(self, shape: Any, dtype: Any = np.float64) -> np.ndarray:
+        """An array for a stream-length result: file-backed like the streams when they are."""
+        return (self.spill.empty if self.spill is not None else np.empty)(shape, dtype)
 
     def release(self, *roles: str) -> None:
         """Forget streams no longer needed (memory)."""
@@ -344,8 +351,13 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # vision: the detection workers start, and are handed the first frames, before the other
     # streams are read, so that detection overlaps the replay's setup (detection is the floor)
     early = _early_pipeline(log, cfg, which) if source_name == "vision" else None
+    # with an output folder, the input streams live in files there (quadlog._spill): the loop
+    # walks them in time order, and only the pages of its current block stay in memory
+    spill = Spill(Path(out_dir)) if out_dir is not None else None
     try:
-        streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg))
+        streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
+        if spill is not None and spill.note:
+            warnings.append(spill.note)
         parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
                        skipped, stack_factory, early, streams)
     except BaseException:
@@ -357,7 +369,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     del parts
     return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                               skipped, out_dir, report, overlay, observer_input, inputs,
-                              progress)
+                              progress, spill)
 
 
 def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
@@ -400,8 +412,11 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
                                                          np.asarray(cmd.log_ns, dtype=np.int64))
         skipped["command_out_of_order"] += ooo
         keep = np.concatenate([[True], np.diff(c_ns) > 0])
-        skipped["duplicate_stamps"] += int((~keep).sum())
-        grid, f_log, tau_log, grid_log = c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]
+        n_dup = int((~keep).sum())
+        skipped["duplicate_stamps"] += n_dup
+        grid, f_log, tau_log, grid_log = ((c_ns, c_f, c_tau, c_log) if n_dup == 0 else
+                                          (c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]))
+        del keep
         nan_cmd = int(np.sum(~(np.isfinite(f_log) & np.all(np.isfinite(tau_log), axis=1))))
         if nan_cmd:
             skipped["nan_commands"] += nan_cmd
@@ -440,8 +455,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        source_name: str,
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
-                       observer_input: str, inputs: list[Any], progress: bool
-                       ) -> ReplayResult:
+                       observer_input: str, inputs: list[Any], progress: bool,
+                       spill: Any = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -486,17 +501,20 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     streams.release("truth_vehicle", "truth_target", "truth_eta_f", "mocap_vehicle",
                     "mocap_target")
     out = Path(out_dir) if out_dir is not None else None
-    sink, files, memory = _make_sink(truth, out, len(grid), fig_errors)
+    sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
     bar = _progress_bar(len(grid), source_name) if progress else None
     try:
         res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
                        tau_log=tau_log, progress=bar[1] if bar else None,
-                       observer_drive=drive, sink=sink)
+                       observer_drive=drive, sink=sink,
+                       on_block=spill.release if spill is not None else None)
     finally:
         if bar:
             bar[0].stop()
         source.close()
+        if spill is not None:
+            spill.release()
     # the last rows, then the files are closed: an error here ends the traces where it came
     try:
         res.pack()
@@ -534,34 +552,23 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     streams.release(*list(streams._got))
     trim_heap()
 
-    # the traces: in memory (no out_dir), else read back from traces.parquet column by column
-    # by the summary and the report (they were written while the loop ran)
+    # the traces for the summary, the overlay and the report: the sink's columns (with
+    # out_dir file-backed, and traces.parquet was written while the loop ran)
     traces_file = files.get("traces")
-    empty = pd.DataFrame({"stamp_ns": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)})
-    traces: Any = empty
+    traces = pd.DataFrame({"stamp_ns": np.zeros(0, dtype=np.int64), "t_s": np.zeros(0)})
     if sink.n_rows == 0:
         warnings.append("no step could be replayed")
         files.pop("traces", None)
         traces_file = None
-    elif memory is not None:
-        traces = memory.frame()
     else:
-        from quadlog.replay.sink import ParquetColumns
-
-        try:
-            traces = ParquetColumns(traces_file)
-        except Exception as err:  # noqa: BLE001 - e.g. a disk that filled up mid-way
-            fig_errors.append(f"traces.parquet cannot be read back: {type(err).__name__}: "
-                              f"{err}; the figures below are null")
-            files.pop("traces", None)
-            traces_file = None
+        traces = memory.frame()
     if sink.n_rows:
         warnings.extend(truth_notes)
     summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
-    result = ReplayResult(summary=summary, traces=traces if memory is not None else None,
+    result = ReplayResult(summary=summary, traces=traces if out is None else None,
                           traces_file=traces_file)
     result.files.update(files)
     if out is not None:
@@ -571,22 +578,23 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     return result
 
 
-def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str]
-               ) -> tuple[Any, dict[str, Path], Any]:
-    """The trace sink of a replay: (sink, files it writes, the in-memory writer or None).
-    Without ``out`` the rows stay in memory; with it they go to traces.parquet while the loop
-    runs. A folder or file that cannot be created falls back to memory, with a warning."""
+def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str],
+               spill: Spill | None = None) -> tuple[Any, dict[str, Path], Any]:
+    """The trace sink of a replay: (sink, files it writes, the column store). The rows go to
+    a MemoryTraces (file-backed arrays with ``spill``) and, with ``out``, to traces.parquet
+    while the loop runs. A folder or file that cannot be created leaves the traces to be
+    written after the loop (_write_outputs), with a warning."""
     from quadlog.replay import sink as S
 
+    memory = S.MemoryTraces(n_grid, alloc=spill.empty if spill is not None else np.empty)
     if out is not None:
         try:
             out.mkdir(parents=True, exist_ok=True)
             path = out / "traces.parquet"
             path.unlink(missing_ok=True)  # an older replay's file is not mistaken for this one's
-            return S.TraceSink(truth, [S.ParquetTraces(path)]), {"traces": path}, None
+            return S.TraceSink(truth, [S.ParquetTraces(path), memory]), {"traces": path}, memory
         except OSError as err:
             errors.append(f"cannot write to {out}: {err.strerror or err}; traces kept in memory")
-    memory = S.MemoryTraces(n_grid)
     return S.TraceSink(truth, [memory]), {}, memory
 
 
@@ -633,7 +641,8 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     # detections / vision: the onboard estimator pipeline, the simulator's own code
     from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
 
-    imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc)
+    imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc,
+                                 alloc=getattr(streams, "alloc", np.empty))
     flow = None
     if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
         rv = reads.read("relative_velocity", stamps=which)
@@ -718,12 +727,7 @@ def _summarise(tr: Any, log: Any, log_path: Path, cfg: Config, source_name: str,
             warnings.append(f"{name} figures could not be computed: {type(err).__name__}: {err}")
             return null
         finally:
-            release()  # columns read back from traces.parquet are held one section at a time
-
-    def release() -> None:
-        if hasattr(tr, "release"):
-            tr.release()
-            trim_heap()
+            trim_heap()  # a section's temporaries, and the pages of the columns it read
 
     # commands
     null_cmd = {"present": has_cmd, "n_compared": 0,
@@ -840,19 +844,23 @@ def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
     return dict(sorted(d.items()))
 
 
+#: rows handed to the overlay writer at a time
+OVERLAY_BLOCK_ROWS = 4096
+
+
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: Any) -> None:
+                   traces: pd.DataFrame) -> None:
     """What the loop did not write (traces.parquet when the traces stayed in memory), then
     replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
-    DataFrame, or the columns of traces.parquet (read back a row group / a column at a time)."""
+    sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a block of rows or
+    a report panel reads is resident, and released after it)."""
     result.out_dir = out
     warnings = result.summary.warnings
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         warnings.append(f"cannot create {out}: {err.strerror or err}")
-    in_memory = isinstance(traces, pd.DataFrame)
-    if "traces" not in result.files and in_memory:
+    if "traces" not in result.files:
         p = out / "traces.parquet"
         try:
             traces.to_parquet(p, engine="pyarrow", index=False)
@@ -865,11 +873,12 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         try:
             from quadlog.bagio.overlay import OverlayWriter
 
+            log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
             with OverlayWriter(p) as w:
-                for blk in ([traces] if in_memory else traces.row_groups()):
-                    log_ns = blk["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in blk else None
-                    w.add(blk, log_ns)
-                    del blk
+                # a block of rows at a time (the overlay is the same for any blocks)
+                for i in range(0, len(traces), OVERLAY_BLOCK_ROWS):
+                    w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],
+                          None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
                     trim_heap()
             result.files["overlay"] = p
         except Exception as err:  # noqa: BLE001

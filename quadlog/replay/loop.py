@@ -121,12 +121,25 @@ def _floats(x: Any) -> list[float]:
     return x if type(x) is list else x.tolist()
 
 
+def _block_dts(grid_ns: np.ndarray, k: int, default_dt_s: float) -> list[float]:
+    """dt of the steps k .. k+CHUNK_ROWS-1 [s]: to the next stamp; the last step reuses the
+    one before (a single-step grid: ``default_dt_s``)."""
+    n = grid_ns.size
+    if n == 1:
+        return [default_dt_s]
+    d = (np.diff(grid_ns[k:k + CHUNK_ROWS + 1]) * 1e-9).tolist()
+    if k + CHUNK_ROWS >= n:  # the block holding the last step
+        d.append(d[-1] if d else (int(grid_ns[-1]) - int(grid_ns[-2])) * 1e-9)
+    return d
+
+
 def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_omega: np.ndarray,
              source: Any, stack: Any, *, max_dt_s: float, default_dt_s: float,
              grid_log_ns: np.ndarray | None = None, f_log: np.ndarray | None = None,
              tau_log: np.ndarray | None = None,
              progress: Callable[[int], None] | None = None,
-             observer_drive: tuple[float, float] | None = None, sink: Any = None) -> LoopOutput:
+             observer_drive: tuple[float, float] | None = None, sink: Any = None,
+             on_block: Callable[[], None] | None = None) -> LoopOutput:
     """Drive ``stack`` over ``grid_ns`` (sorted, unique int64 stamps). Returns the trace rows.
 
     ``f_log`` (N,) and ``tau_log`` (N, 3) are the logged commands at the grid stamps (copied
@@ -139,6 +152,10 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     onboard ones: open loop, d(eta_hat)/dt = alpha (de_v/dt + b1 tanh(.) + b2 tanh(.)) does not
     depend on eta_hat, so any difference between replayed and onboard commands is integrated
     without bound. It is passed as ``ControllerStack.step(..., U_applied=U)`` (either scheme).
+
+    ``on_block`` is called before each block of CHUNK_ROWS steps (the replay releases its
+    file-backed input streams there, quadlog._spill). The per-step inputs are taken a block at
+    a time, so that nothing of the grid's length is allocated here.
     """
     out = LoopOutput(n_grid=int(grid_ns.size), sink=sink)
     if f_log is not None:
@@ -146,13 +163,6 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     n = int(grid_ns.size)
     if n == 0:
         return out
-    dts = np.empty(n)
-    if n > 1:
-        dts[:-1] = np.diff(grid_ns) * 1e-9
-        dts[-1] = dts[-2]
-    else:
-        dts[0] = default_dt_s
-    imu_idx = np.searchsorted(imu_ns, grid_ns, side="right") - 1
     glog = grid_log_ns if grid_log_ns is not None else grid_ns
     f_all = np.asarray(f_log, dtype=float) if f_log is not None else None
     tau_all = np.asarray(tau_log, dtype=float) if f_log is not None else None
@@ -166,10 +176,13 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
             if j == 0:
                 # the next block's per-step values as Python numbers (indexing numpy arrays
                 # per step costs more; a block at a time keeps memory flat)
+                if on_block is not None:
+                    on_block()
                 blk = slice(k, k + CHUNK_ROWS)
-                grid_l, dts_l, glog_l = (grid_ns[blk].tolist(), dts[blk].tolist(),
+                g_blk = grid_ns[blk]
+                grid_l, dts_l, glog_l = (g_blk.tolist(), _block_dts(grid_ns, k, default_dt_s),
                                          glog[blk].tolist())
-                idx_l = imu_idx[blk].tolist()
+                idx_l = (np.searchsorted(imu_ns, g_blk, side="right") - 1).tolist()
                 if f_all is not None:
                     f_l, tau_l = f_all[blk].tolist(), tau_all[blk].tolist()
             if progress is not None and k % 256 == 0:

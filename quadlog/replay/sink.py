@@ -8,10 +8,10 @@ segment, and passes the finished segment to its writers:
   ``replay(out_dir=None)``, which returns the traces as a DataFrame);
 - :class:`ParquetTraces` writes the segment as a row group of traces.parquet.
 
-With the file writer (``quadlog replay``), the rows of a segment are dropped once written, so
-memory holds one segment whatever the log's length; the summary and the report then read the
-columns they need back from traces.parquet (:class:`ParquetColumns`), and the overlay is
-written from it a row group at a time (:meth:`ParquetColumns.row_groups`).
+``quadlog replay`` uses both: the rows of a segment are written to traces.parquet, and kept in
+a MemoryTraces whose arrays are file-backed (quadlog._spill), from which the summary, the
+overlay and the report read them; memory holds one segment and the pages in use, whatever the
+log's length.
 
 Truth columns that need context (the centred window of the eta_f reconstruction) are computed
 with ``halo_s`` of rows on either side: a segment's last rows wait for the next segment, and the
@@ -21,7 +21,6 @@ round-off (the window's sums are taken over a different span).
 
 from __future__ import annotations
 
-import collections
 from pathlib import Path
 from typing import Any
 
@@ -135,23 +134,27 @@ class TraceSink:
 
 
 class MemoryTraces:
-    """All rows in memory, one preallocated array per column (capacity ``capacity`` rows:
-    pages never written are never touched), for :meth:`frame`."""
+    """All rows, one preallocated array per column (capacity ``capacity`` rows: pages never
+    written are never touched), for :meth:`frame`. ``alloc(shape, dtype)`` makes the arrays:
+    ``np.empty`` (the library's in-memory replay), or a file-backed Spill's (``quadlog
+    replay``: the summary and the report read the columns from there, and only the pages
+    they touch are resident, quadlog._spill)."""
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, alloc: Any = np.empty) -> None:
         self.capacity = max(int(capacity), 1)
+        self.alloc = alloc
         self._cols: dict[str, np.ndarray] = {}
         self.n = 0
 
     def write(self, cols: dict[str, np.ndarray]) -> None:
         m = len(next(iter(cols.values())))
         if not self._cols:
-            self._cols = {k: np.empty(max(self.capacity, m), dtype=np.asarray(v).dtype)
+            self._cols = {k: self.alloc(max(self.capacity, m), dtype=np.asarray(v).dtype)
                           for k, v in cols.items()}
         if self.n + m > len(next(iter(self._cols.values()))):  # more rows than announced
             size = max(2 * self.n, self.n + m)
             for k, a in self._cols.items():
-                b = np.empty(size, dtype=a.dtype)
+                b = self.alloc(size, dtype=a.dtype)
                 b[:self.n] = a[:self.n]
                 self._cols[k] = b
         for k, a in self._cols.items():
@@ -189,59 +192,3 @@ class ParquetTraces:
         if self._w is not None:
             self._w.close()
             self._w = None
-
-
-class ParquetColumns:
-    """Columns of traces.parquet read on demand, for the summary and the report: supports
-    ``len``, ``name in``, ``.columns``, ``[name]`` (a Series) and ``[[names]]`` (a DataFrame).
-    At most ``keep`` columns are cached (least recently used first out), so that the figures
-    computed from it hold a few columns, not the traces."""
-
-    def __init__(self, path: Path, keep: int = 6) -> None:
-        import pyarrow.parquet as pq
-
-        self.path = Path(path)
-        self._pf = pq.ParquetFile(self.path)
-        self.columns = pd.Index(self._pf.schema_arrow.names)
-        self._n = int(self._pf.metadata.num_rows)
-        self._cache: collections.OrderedDict[str, pd.Series] = collections.OrderedDict()
-        self.keep = int(keep)
-
-    def __len__(self) -> int:
-        return self._n
-
-    def __contains__(self, name: object) -> bool:
-        return name in self.columns
-
-    def _column(self, name: str) -> pd.Series:
-        s = self._cache.get(name)
-        if s is None:
-            if name not in self.columns:
-                raise KeyError(name)
-            s = self._pf.read(columns=[name], use_threads=False).column(0).to_pandas()
-            s.name = name
-            self._cache[name] = s
-            while len(self._cache) > self.keep:
-                self._cache.popitem(last=False)
-        else:
-            self._cache.move_to_end(name)
-        return s
-
-    def __getitem__(self, key: str | list[str]) -> Any:
-        if isinstance(key, list):
-            return pd.DataFrame({k: self._column(k) for k in key})
-        return self._column(key)
-
-    def release(self) -> None:
-        """Forget the cached columns."""
-        self._cache.clear()
-
-    def frame(self) -> pd.DataFrame:
-        return self._pf.read().to_pandas()
-
-    def row_groups(self) -> Any:
-        """The rows, one DataFrame per row group (a segment of the replay). Read on one
-        thread, as the columns are: with pyarrow's threads the process's memory grew by ~2 MB
-        per row group (their malloc arenas), flat without."""
-        for i in range(self._pf.metadata.num_row_groups):
-            yield self._pf.read_row_group(i, use_threads=False).to_pandas(use_threads=False)

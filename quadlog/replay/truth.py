@@ -44,11 +44,24 @@ def _stamps(stream: Any, which: str) -> np.ndarray:
 def interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Linear interpolation of (N, k) samples to t_ns; NaN outside the sampled span. Times are
     taken relative to ``base`` [ns] (a fixed stamp, so that a block of rows gets the values
-    the whole series would)."""
-    tx = (x_ns - base) * 1e-9
+    the whole series would).
+
+    Only the samples from the last one before min(t_ns) to the first one after max(t_ns) take
+    part (a block of rows reads a block of samples, not the stream: memory flat in the log's
+    length). A query's value depends only on its two bracketing samples, which are among
+    them, so the values are the whole stream's, bit for bit."""
+    x_ns = np.asarray(x_ns)
+    if t_ns.size and x_ns.size:
+        lo = max(int(np.searchsorted(x_ns, t_ns.min(), side="left")) - 1, 0)
+        hi = int(np.searchsorted(x_ns, t_ns.max(), side="right")) + 1
+    else:
+        lo, hi = 0, x_ns.size
+    first, last = ((x_ns[[0, -1]] - base) * 1e-9).tolist() if x_ns.size else (0.0, 0.0)
+    tx = (x_ns[lo:hi] - base) * 1e-9
+    xs = x[lo:hi]
     tq = (t_ns - base) * 1e-9
-    out = np.stack([np.interp(tq, tx, x[:, i]) for i in range(x.shape[1])], axis=1)
-    outside = (tq < tx[0]) | (tq > tx[-1])
+    out = np.stack([np.interp(tq, tx, xs[:, i]) for i in range(x.shape[1])], axis=1)
+    outside = (tq < first) | (tq > last)
     out[outside] = np.nan
     return out
 

@@ -448,8 +448,8 @@ def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None
     from quadlog.config import ControllerConfig, VehicleConfig
 
     summary = summary if isinstance(summary, Mapping) else {}
-    # a DataFrame, or columns read on demand (quadlog.replay.sink.ParquetColumns: the replay's
-    # traces.parquet, so that the report holds a few columns, not the traces)
+    # a DataFrame, or any column store with .columns, [name] and len (the replay passes a
+    # DataFrame of file-backed columns, quadlog._spill: each panel's pages are released after it)
     df = traces if isinstance(traces, pd.DataFrame) or _is_columns(traces) else pd.DataFrame()
     used_defaults: list[str] = []
     gamma = _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults)
