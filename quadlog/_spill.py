@@ -57,6 +57,7 @@ class Spill:
         self.note: str | None = None
         self._maps: list[weakref.ref[mmap.mmap]] = []
         self._pending = 0
+        self._made_dir = False
         self.n_files = 0
         self.nbytes = 0
 
@@ -69,7 +70,9 @@ class Spill:
         if nbytes == 0 or not _CAN or dt.hasobject:
             return np.empty(shape, dtype=dt)
         try:
-            self.dir.mkdir(parents=True, exist_ok=True)
+            if not self.dir.is_dir():
+                self.dir.mkdir(parents=True)
+                self._made_dir = True
             fd, path = tempfile.mkstemp(prefix=".quadlog-spill-", dir=self.dir)
             try:
                 os.unlink(path)
@@ -79,8 +82,8 @@ class Spill:
                 os.close(fd)
         except (OSError, ValueError) as err:
             if self.note is None:
-                self.note = (f"input streams kept in memory: cannot map a file in {self.dir} "
-                             f"({err})")
+                self.note = (f"cannot map files in {self.dir} ({err}): the replay's streams "
+                             "and traces are kept in memory instead")
             return np.empty(shape, dtype=dt)
         self._maps.append(weakref.ref(mm))
         self.n_files += 1
@@ -110,6 +113,16 @@ class Spill:
                 continue
             live.append(ref)
         self._maps = live
+
+    def discard_dir(self) -> None:
+        """Remove the directory if this Spill made it and it is still empty (a replay that
+        failed before writing anything leaves no empty output folder behind)."""
+        if self._made_dir:
+            try:
+                self.dir.rmdir()
+            except OSError:  # not empty (or gone): leave it
+                pass
+            self._made_dir = False
 
     @property
     def n_live(self) -> int:

@@ -89,6 +89,7 @@ def test_truncated_log_fails_then_replays_with_recover(repo_root, tmp_path, caps
     assert run(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "cut.mcap" in err and "--recover" in err
+    assert not (tmp_path / "r").exists()  # no empty output folder left behind
     assert run(args + ["--recover"]) == 0
     d = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert d["n_steps"] > 500

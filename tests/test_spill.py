@@ -71,3 +71,21 @@ def test_without_madvise_arrays_come_from_the_heap(tmp_path: Path,
     a = sp.empty(100)
     a[:] = 1
     assert sp.n_files == 0 and a.sum() == 100 and sp.note is None
+
+
+def test_discard_dir_removes_only_an_empty_folder_it_made(tmp_path: Path) -> None:
+    made = Spill(tmp_path / "new" / "out")
+    made.empty(10)
+    assert (tmp_path / "new" / "out").is_dir()
+    made.discard_dir()
+    assert not (tmp_path / "new" / "out").exists()
+    kept = Spill(tmp_path / "k")
+    kept.empty(10)
+    (tmp_path / "k" / "summary.json").write_text("{}")
+    kept.discard_dir()  # not empty: kept
+    assert (tmp_path / "k" / "summary.json").exists()
+    (tmp_path / "old").mkdir()
+    old = Spill(tmp_path / "old")
+    old.empty(10)
+    old.discard_dir()  # existed before: kept
+    assert (tmp_path / "old").is_dir()

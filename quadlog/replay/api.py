@@ -356,13 +356,13 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     spill = Spill(Path(out_dir)) if out_dir is not None else None
     try:
         streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
-        if spill is not None and spill.note:
-            warnings.append(spill.note)
         parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
                        skipped, stack_factory, early, streams)
     except BaseException:
         if early is not None:
             early.close()
+        if spill is not None:
+            spill.discard_dir()
         raise
     # handed over in a list that the callee empties: the inputs are freed once the loop ran
     inputs = list(parts)
@@ -515,6 +515,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         source.close()
         if spill is not None:
             spill.release()
+            if spill.note:
+                warnings.append(spill.note)
     # the last rows, then the files are closed: an error here ends the traces where it came
     try:
         res.pack()
