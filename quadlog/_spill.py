@@ -23,6 +23,7 @@ import mmap
 import os
 import tempfile
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,11 @@ def release_all() -> None:
         sp.release()
 
 
+def allocator(spill: Spill | None) -> Callable[..., np.ndarray]:
+    """``spill.empty``, or ``np.empty`` without a Spill: ``alloc(shape, dtype)``."""
+    return np.empty if spill is None else spill.empty
+
+
 class Spill:
     """A source of file-backed arrays in ``directory`` (made if missing).
 
@@ -59,7 +65,6 @@ class Spill:
         self._pending = 0
         self._made_dir = False
         self.n_files = 0
-        self.nbytes = 0
 
     def empty(self, shape: int | tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
         """An uninitialised array (zeros in practice), file-backed when possible."""
@@ -87,11 +92,7 @@ class Spill:
             return np.empty(shape, dtype=dt)
         self._maps.append(weakref.ref(mm))
         self.n_files += 1
-        self.nbytes += nbytes
         return np.frombuffer(mm, dtype=dt, count=count).reshape(shape)
-
-    def empty_like(self, a: np.ndarray) -> np.ndarray:
-        return self.empty(a.shape, a.dtype)
 
     def touch(self, nbytes: int) -> None:
         """Say that ``nbytes`` were written or read; releases every ``release_every`` bytes."""

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from quadlog._spill import allocator
 from quadlog.bagio import decode as dec
 from quadlog.bagio.formats import (
     LIB_ERRORS,
@@ -733,7 +734,7 @@ class _ScalarRows(_RoleRows):
     def __init__(self, log: Log, role: str, topic: str, spill: Any = None) -> None:
         super().__init__(log, role, topic)
         self.spill = spill
-        self.alloc = np.empty if spill is None else spill.empty
+        self.alloc = allocator(spill)
         c0 = self.c0
         self.fast = dec.make_fast_decoder(c0.msgtype, c0.encoding)
         if self.fast is not None:

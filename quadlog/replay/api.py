@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from quadlog._heap import trim_heap
-from quadlog._spill import Spill
+from quadlog._spill import Spill, allocator
 from quadlog.config import Config, config_hash, load_config, to_dict
 from quadlog.errors import MissingTopicError, UsageError
 from quadlog.replay import sources as src
@@ -305,7 +305,7 @@ class _Streams:
 
     def alloc(self, shape: Any, dtype: Any = np.float64) -> np.ndarray:
         """An array for a stream-length result: file-backed like the streams when they are."""
-        return (self.spill.empty if self.spill is not None else np.empty)(shape, dtype)
+        return allocator(self.spill)(shape, dtype)
 
     def release(self, *roles: str) -> None:
         """Forget streams no longer needed (memory)."""
@@ -588,7 +588,7 @@ def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str],
     written after the loop (_write_outputs), with a warning."""
     from quadlog.replay import sink as S
 
-    memory = S.MemoryTraces(n_grid, alloc=spill.empty if spill is not None else np.empty)
+    memory = S.MemoryTraces(n_grid, alloc=allocator(spill))
     if out is not None:
         try:
             out.mkdir(parents=True, exist_ok=True)
