@@ -226,6 +226,28 @@ def test_streams_fall_back_when_an_optional_stream_fails():
         st.read("truth_eta_f", stamps="header")
 
 
+def test_no_space_for_the_spill_keeps_the_streams_in_memory_and_says_so(flight_files, tmp_path,
+                                                                      monkeypatch):
+    """A disk without room for the file-backed arrays (posix_fallocate fails): the replay
+    keeps them on the heap, gives the same results, and the summary says why."""
+    import errno
+    import os
+
+    files, cfg = flight_files
+    mem = replay(files["mcap"], config=cfg, state_source="logged")
+
+    def full(fd, offset, length):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "posix_fallocate", full)
+    r = replay(files["mcap"], config=cfg, state_source="logged", out_dir=tmp_path / "o",
+               report=False, overlay=False)
+    notes = [w for w in r.summary.warnings if "cannot map files in" in w]
+    assert len(notes) == 1 and "No space left on device" in notes[0], r.summary.warnings
+    pd.testing.assert_frame_equal(r.traces, mem.traces, check_dtype=False, rtol=0, atol=0)
+    assert r.summary.commands == mem.summary.commands
+
+
 @pytest.mark.parametrize("source", ["mocap", "detections"])
 def test_traces_written_while_replaying_equal_the_in_memory_ones(flight_files, tmp_path,
                                                                  monkeypatch, source):
