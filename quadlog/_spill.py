@@ -22,6 +22,7 @@ import math
 import mmap
 import os
 import tempfile
+import threading
 import weakref
 from collections.abc import Callable
 from pathlib import Path
@@ -35,13 +36,16 @@ _CAN = hasattr(os, "posix_fallocate") and hasattr(mmap, "MADV_DONTNEED")
 RELEASE_EVERY = 4 << 20
 
 
-#: every Spill alive, for :func:`release_all`
+#: every Spill alive, for :func:`release_all` (replays may run in threads: dask workers)
 _LIVE: weakref.WeakSet[Spill] = weakref.WeakSet()
+_LIVE_LOCK = threading.Lock()
 
 
 def release_all() -> None:
     """:meth:`Spill.release` on every Spill alive (quadlog._heap.trim_heap calls it)."""
-    for sp in list(_LIVE):
+    with _LIVE_LOCK:
+        spills = list(_LIVE)
+    for sp in spills:
         sp.release()
 
 
@@ -57,7 +61,9 @@ class Spill:
     file system without shared mappings); the arrays are then ordinary ones."""
 
     def __init__(self, directory: str | Path, release_every: int = RELEASE_EVERY) -> None:
-        _LIVE.add(self)
+        with _LIVE_LOCK:
+            _LIVE.add(self)
+        self._lock = threading.Lock()
         self.dir = Path(directory)
         self.release_every = int(release_every)
         self.note: str | None = None
@@ -90,8 +96,9 @@ class Spill:
                 self.note = (f"cannot map files in {self.dir} ({err}): the replay's streams "
                              "and traces are kept in memory instead")
             return np.empty(shape, dtype=dt)
-        self._maps.append(weakref.ref(mm))
-        self.n_files += 1
+        with self._lock:
+            self._maps.append(weakref.ref(mm))
+            self.n_files += 1
         return np.frombuffer(mm, dtype=dt, count=count).reshape(shape)
 
     def touch(self, nbytes: int) -> None:
@@ -102,18 +109,19 @@ class Spill:
 
     def release(self) -> None:
         """Drop every array's pages from the resident set (their contents stay in the files)."""
-        self._pending = 0
-        live = []
-        for ref in self._maps:
-            mm = ref()
-            if mm is None:
-                continue
-            try:
-                mm.madvise(mmap.MADV_DONTNEED)
-            except (ValueError, OSError):  # closed meanwhile
-                continue
-            live.append(ref)
-        self._maps = live
+        with self._lock:
+            self._pending = 0
+            live = []
+            for ref in self._maps:
+                mm = ref()
+                if mm is None:
+                    continue
+                try:
+                    mm.madvise(mmap.MADV_DONTNEED)
+                except (ValueError, OSError):  # closed meanwhile
+                    continue
+                live.append(ref)
+            self._maps = live
 
     def discard_dir(self) -> None:
         """Remove the directory if this Spill made it and it is still empty (a replay that
@@ -128,4 +136,5 @@ class Spill:
     @property
     def n_live(self) -> int:
         """Mapped files still referenced by an array."""
-        return sum(1 for ref in self._maps if ref() is not None)
+        with self._lock:
+            return sum(1 for ref in self._maps if ref() is not None)

@@ -89,3 +89,23 @@ def test_discard_dir_removes_only_an_empty_folder_it_made(tmp_path: Path) -> Non
     old.empty(10)
     old.discard_dir()  # existed before: kept
     assert (tmp_path / "old").is_dir()
+
+
+def test_threads_making_and_releasing_arrays(tmp_path: Path) -> None:
+    """Replays may share a process (dask workers run tasks in threads): making arrays and
+    releasing every spill (trim_heap) at the same time loses no value and raises nothing."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def work(i: int) -> bool:
+        sp = Spill(tmp_path / f"s{i}", release_every=1)
+        arrays = []
+        for k in range(40):
+            a = sp.empty(1000 + k)
+            a[:] = i * 1000 + k
+            sp.touch(a.nbytes)
+            _spill.release_all()
+            arrays.append(a)
+        return all(float(a[-1]) == i * 1000 + k for k, a in enumerate(arrays))
+
+    with ThreadPoolExecutor(4) as pool:
+        assert all(pool.map(work, range(8)))
