@@ -268,10 +268,14 @@ def test_overlay_rows_later_than_the_window_are_written_late_not_lost(tmp_path: 
     assert n == sum(ref.written.values())
 
 
-def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> None:
-    """LogWriter.floats_rows (numpy payloads, no reorder heap) against LogWriter.floats one
-    message at a time: the same file byte for byte, with topics first seen at different rows,
-    rows left out per topic, log times out of order (late messages counted the same)."""
+@pytest.mark.parametrize("compression, chunk_size", [("zstd", 1 << 20), ("lz4", 1100),
+                                                     ("none", 1024)])
+def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path, compression: str,
+                                                             chunk_size: int) -> None:
+    """LogWriter.floats_rows (numpy payloads, no reorder heap, the MCAP backend's inlined
+    write_many) against LogWriter.floats one message at a time (mcap's add_message): the same
+    file byte for byte, with topics first seen at different rows, rows left out per topic, log
+    times out of order (late messages counted the same), one chunk or many, each codec."""
     from quadlog.bagio.writer import LogWriter
 
     rng = np.random.default_rng(7)
@@ -284,13 +288,14 @@ def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> 
     vals = [rng.normal(size=(n, 3)), rng.normal(size=(n, 1)), rng.normal(size=(n, 6))]
     vals[0][3, 1] = -0.0
     ok = [np.ones(n, bool), np.arange(n) >= 7, rng.random(n) < 0.6]
-    with LogWriter(tmp_path / "loop.mcap", "mcap", reorder_window_s=0.0) as w1:
+    kw = {"compression": compression, "chunk_size": chunk_size}
+    with LogWriter(tmp_path / "loop.mcap", "mcap", reorder_window_s=0.0, **kw) as w1:
         for j in range(n):
             for t, (topic, msgtype, frame) in enumerate(topics):
                 if ok[t][j]:
                     w1.floats(topic, msgtype, int(stamp[j]), frame, vals[t][j].tolist(),
                               int(log[j]))
-    with LogWriter(tmp_path / "bulk.mcap", "mcap", reorder_window_s=0.0) as w2:
+    with LogWriter(tmp_path / "bulk.mcap", "mcap", reorder_window_s=0.0, **kw) as w2:
         w2.floats_rows(topics, stamp[:25], log[:25], [v[:25] for v in vals],
                        [o[:25] for o in ok])
         w2.floats_rows(topics, stamp[25:], log[25:], [v[25:] for v in vals],
@@ -299,6 +304,11 @@ def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> 
     assert w2.stats.written == w1.stats.written
     assert w2.stats.payload_bytes == w1.stats.payload_bytes
     assert (tmp_path / "bulk.mcap").read_bytes() == (tmp_path / "loop.mcap").read_bytes()
+    if chunk_size < 2000:  # the many-chunk case really is one
+        from mcap.reader import make_reader
+
+        with (tmp_path / "bulk.mcap").open("rb") as fh:
+            assert len(make_reader(fh).get_summary().chunk_indexes) > 5
     # a topic keeps its type, as with floats()
     from quadlog.bagio.writer import LogWriteError
 
@@ -307,3 +317,26 @@ def test_floats_rows_writes_what_the_per_message_loop_writes(tmp_path: Path) -> 
         with pytest.raises(LogWriteError, match="already carries"):
             w3.floats_rows([("/q/a", topics[1][1], "world")], stamp[:2], log[:2],
                            [vals[1][:2]], [ok[1][:2]])
+
+
+def test_mcap_write_many_falls_back_without_the_writers_private_state(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another mcap version (its Writer's private state not where write_many looks): the
+    messages go through add_message one by one, the same file."""
+    import quadlog.bagio.writer as W
+
+    def write(path: Path) -> bytes:
+        with W.LogWriter(path, "mcap", reorder_window_s=0.0, chunk_size=1024) as w:
+            st = T0 + np.arange(30, dtype=np.int64) * 5_000_000
+            w.floats_rows([("/q/a", "geometry_msgs/msg/Vector3Stamped", "world")], st, st,
+                          [np.arange(90.0).reshape(30, 3)], [np.ones(30, bool)])
+        return path.read_bytes()
+
+    fast = write(tmp_path / "fast.mcap")
+    calls = []
+    monkeypatch.setattr(W, "_CHUNK_BUILDER_ATTRS", (*W._CHUNK_BUILDER_ATTRS, "not_in_mcap"))
+    real = W._McapBackend.write
+    monkeypatch.setattr(W._McapBackend, "write",
+                        lambda self, *a: (calls.append(a), real(self, *a))[1])
+    assert write(tmp_path / "slow.mcap") == fast
+    assert len(calls) == 30

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import heapq
 import shutil
+import struct
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -187,6 +188,11 @@ class _Backend:
     def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
         raise NotImplementedError
 
+    def write_many(self, msgs: Sequence[tuple[Any, int, bytes, int]]) -> None:
+        """``write(*m)`` for each ``m`` of ``msgs`` (conn, log_ns, data, seq), in order."""
+        for m in msgs:
+            self.write(*m)
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -215,11 +221,63 @@ class _McapBackend(_Backend):
         self._w.add_message(channel_id=conn, log_time=log_ns, data=data, publish_time=log_ns,
                             sequence=seq)
 
+    def write_many(self, msgs: Sequence[tuple[Any, int, bytes, int]]) -> None:
+        """What ``write`` does message by message, with the same bytes, at ~1/5 of the cost:
+        Writer.add_message -> ChunkBuilder.add_message -> Message.write, inlined (statistics,
+        the chunk's times and message index, one packed record header, the chunk-size check).
+        It reaches into the mcap Writer's private state, so it checks for it and falls back
+        to ``write`` when it is not there (another mcap version); a test compares the files
+        byte for byte."""
+        w = self._w
+        st = getattr(w, "_Writer__statistics", None)
+        cb = getattr(w, "_Writer__chunk_builder", None)
+        fin = getattr(w, "_Writer__maybe_finalize_chunk", None)
+        if (st is None or fin is None or cb is None
+                or not all(hasattr(cb, a) for a in _CHUNK_BUILDER_ATTRS)
+                or not hasattr(cb.record_writer, "_buffer")):
+            super().write_many(msgs)
+            return
+        from mcap.records import MessageIndex
+
+        pack = _MCAP_MESSAGE_HEAD.pack
+        counts = st.channel_message_counts
+        for conn, lt, data, seq in msgs:
+            if st.message_count == 0:
+                st.message_start_time = lt
+            elif lt < st.message_start_time:
+                st.message_start_time = lt
+            if lt > st.message_end_time:
+                st.message_end_time = lt
+            counts[conn] += 1
+            st.message_count += 1
+            if cb.num_messages == 0:
+                cb.message_start_time = lt
+            elif lt < cb.message_start_time:
+                cb.message_start_time = lt
+            if lt > cb.message_end_time:
+                cb.message_end_time = lt
+            idx = cb.message_indices.get(conn)
+            if not idx:
+                idx = cb.message_indices[conn] = MessageIndex(channel_id=conn, records=[])
+            buf = cb.record_writer._buffer  # a new one after each chunk: fetched per message
+            idx.records.append((lt, buf.tell()))
+            cb.num_messages += 1
+            # opcode MESSAGE, record length, channel, sequence, log time, publish time = log
+            buf.write(pack(0x05, 22 + len(data), conn, seq, lt, lt))
+            buf.write(data)
+            fin()
+
     def close(self) -> None:
         try:
             self._w.finish()
         finally:
             self._fh.close()
+
+
+#: a Message record's head: opcode, length, channel_id, sequence, log_time, publish_time
+_MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_CHUNK_BUILDER_ATTRS = ("num_messages", "message_start_time", "message_end_time",
+                        "message_indices", "record_writer")
 
 
 class _Ros1Backend(_Backend):
@@ -817,7 +875,8 @@ class LogWriter:
         lg = logt.tolist()
         conns = self._conns
         seq, seq_hdr, written = self._seq, self._seq_hdr, self.stats.written
-        write = self._backend.write
+        batch: list[tuple[Any, int, bytes, int]] = []
+        write = batch.append
         last = self._last_written_ns
         nbytes = 0
         try:
@@ -827,6 +886,10 @@ class LogWriter:
                     if not oks[t][j]:
                         continue
                     if topic not in conns:
+                        # the messages before it first: a chunked MCAP writes the channel
+                        # record where it is registered
+                        self._backend.write_many(batch)
+                        batch.clear()
                         self._connection(topic, msgtype)
                     raw, size = payloads[t]
                     data = raw[j * size:(j + 1) * size]
@@ -836,11 +899,15 @@ class LogWriter:
                         self._late(topic, lj)
                     else:
                         last = lj
-                    write(conns[topic][0], lj, data, seq[topic])
+                    write((conns[topic][0], lj, data, seq[topic]))
+                    if len(batch) >= 4096:  # a bounded batch: memory flat in the rows
+                        self._backend.write_many(batch)
+                        batch.clear()
                     seq[topic] += 1
                     written[topic] += 1
                     if lj > self._max_log_ns:
                         self._max_log_ns = lj
+            self._backend.write_many(batch)
         finally:
             self._last_written_ns = last
             self.stats.payload_bytes += nbytes
