@@ -242,6 +242,8 @@ class _McapBackend(_Backend):
         pack = _MCAP_MESSAGE_HEAD.pack
         counts = st.channel_message_counts
         for conn, lt, data, seq in msgs:
+            # the file's Statistics, then the chunk's times: the same update on two mcap
+            # objects, written out twice on purpose (a helper call per message costs ~10 %)
             if st.message_count == 0:
                 st.message_start_time = lt
             elif lt < st.message_start_time:
