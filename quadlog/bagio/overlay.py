@@ -157,8 +157,8 @@ def _stamps(path: Path, traces: pd.DataFrame, source_log_ns: np.ndarray | None
 
 
 class OverlayWriter:
-    """The overlay written a block of rows at a time (the replay writes it from traces.parquet
-    a row group at a time, so that its memory does not grow with the log). ``add`` takes
+    """The overlay written a block of rows at a time (the replay hands it its traces 4096
+    rows at a time, so that its memory does not grow with the log). ``add`` takes
     consecutive blocks of the traces. Rows are written in ``source_log_ns`` order (stable): a
     block's rows within ``reorder_window_s`` of log time of its newest one are held back and
     sorted in with the next block's, so the file is byte-identical to :func:`write_overlay`

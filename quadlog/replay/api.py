@@ -712,7 +712,7 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
-def _summarise(tr: Any, log: Any, log_path: Path, cfg: Config, source_name: str,
+def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str]) -> Summary:
     from quadlog import __version__

@@ -438,19 +438,15 @@ details>pre{max-height:none}h2{break-after:avoid}}
 """
 
 
-def _is_columns(x: Any) -> bool:
-    return all(hasattr(x, a) for a in ("columns", "__getitem__", "__len__"))
-
-
 def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None, *,
                   fmt: str = "svg", bins: int = DEFAULT_BINS) -> str:
     """The report as one HTML string (see :func:`write_report`)."""
     from quadlog.config import ControllerConfig, VehicleConfig
 
     summary = summary if isinstance(summary, Mapping) else {}
-    # a DataFrame, or any column store with .columns, [name] and len (the replay passes a
-    # DataFrame of file-backed columns, quadlog._spill: each panel's pages are released after it)
-    df = traces if isinstance(traces, pd.DataFrame) or _is_columns(traces) else pd.DataFrame()
+    # (the replay passes a DataFrame of file-backed columns, quadlog._spill: each panel's
+    # pages are released after it)
+    df = traces if isinstance(traces, pd.DataFrame) else pd.DataFrame()
     used_defaults: list[str] = []
     gamma = _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults)
     s_d = _config_value(summary, "controller.s_d", ControllerConfig().s_d, used_defaults)
