@@ -36,7 +36,7 @@ ROLES = ("imu", "mocap_vehicle", "command", "relative_state")
 SCALAR_ROLES = ("imu", "command", "relative_velocity", "tag_pose", "relative_state",
                 "truth_vehicle", "truth_target", "mocap_vehicle", "mocap_target", "truth_d_f",
                 "truth_d_tau", "truth_eta_f")
-#: what ``quadlog replay`` reads (quadlog/replay/api.py)
+#: what ``quadlog replay`` reads (quadlog/replay/inputs.py)
 REPLAY_ROLES = ("imu", "command", "relative_velocity", "tag_pose", "relative_state",
                 "truth_vehicle", "truth_target", "mocap_vehicle", "mocap_target", "truth_eta_f",
                 "camera_info")

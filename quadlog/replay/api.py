@@ -8,15 +8,22 @@
 With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
 there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,
 the report) becomes a warning in the summary: partial results are always written.
+
+The replay's parts, each in its own module:
+
+- :mod:`quadlog.replay.configs`: which config runs (the user's, the log's /sim/config, defaults);
+- :mod:`quadlog.replay.inputs`: the state source, the streams read in one pass, the step grid;
+- :mod:`quadlog.replay.loop`: the loop over the steps (:func:`run_loop`);
+- :mod:`quadlog.replay.summary`: summary.json's figures from the traces;
+- :mod:`quadlog.replay.outputs`: the trace sink, replay.mcap, report.html, summary.json;
+- :mod:`quadlog.replay.results`: :class:`Summary` and :class:`ReplayResult`.
+
+This module ties them together.
 """
 
 from __future__ import annotations
 
 import collections
-import datetime as _dt
-import json
-import math
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -25,160 +32,42 @@ import numpy as np
 import pandas as pd
 
 from quadlog._heap import trim_heap
-from quadlog._spill import Spill, allocator
-from quadlog.config import Config, config_hash, load_config, to_dict
+from quadlog._spill import Spill
+from quadlog.config import Config
 from quadlog.errors import MissingTopicError, UsageError
-from quadlog.replay import sources as src
+from quadlog.replay.configs import (  # noqa: F401 - re-exported
+    CONFIG_TOPIC,
+    _config_diff,
+    _embedded_config,
+    _resolve_config,
+    resolve_config,
+)
+from quadlog.replay.inputs import (  # noqa: F401 - re-exported
+    DEFAULT_RATE_HZ,
+    VISION_WINDOW,
+    _early_pipeline,
+    _encoded_frames,
+    _EncodedFrame,
+    _make_source,
+    _setup,
+    _stream_roles,
+    _Streams,
+    available_sources,
+    choose_source,
+)
 from quadlog.replay.loop import run_loop
-from quadlog.replay.truth import MOCAP_DIFF_WINDOW_S, Truth, _stamps
-
-SCHEMA = "quadlog.summary/1"
-DEFAULT_RATE_HZ = 200.0
-
-
-# ---------------------------------------------------------------------------------------------
-# results
-
-
-@dataclass
-class Summary:
-    """summary.json as a dataclass; ``to_dict()`` gives the JSON document."""
-
-    log: dict[str, Any]
-    config: dict[str, Any]
-    config_hash: str
-    state_source: str
-    n_steps: int
-    rate_hz: float | None
-    commands: dict[str, Any]
-    safety: dict[str, Any]
-    observer: dict[str, Any]
-    tracking: dict[str, Any]
-    verdicts: dict[str, Any]
-    skipped: dict[str, int]
-    warnings: list[str]
-    schema: str = SCHEMA
-    quadlog_version: str = ""
-    created_utc: str = ""
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
-                 "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
-                 "tracking", "verdicts", "skipped", "warnings"]
-        return _jsonable({k: d[k] for k in order})
-
-
-class ReplayResult:
-    """What :func:`replay` returns: ``summary`` (:class:`Summary`), ``traces`` (a pandas
-    DataFrame, one row per step), ``out_dir`` and ``files`` (what was written there).
-
-    When the replay wrote traces.parquet (``out_dir`` given), the traces were not kept in
-    memory: ``traces`` reads them from the file on first use."""
-
-    def __init__(self, summary: Summary, traces: pd.DataFrame | None = None,
-                 out_dir: Path | None = None, files: dict[str, Path] | None = None, *,
-                 traces_file: Path | None = None) -> None:
-        self.summary = summary
-        self._traces = traces
-        self._traces_file = traces_file
-        self.out_dir = out_dir
-        self.files = files if files is not None else {}
-
-    @property
-    def traces(self) -> pd.DataFrame:
-        if self._traces is None:
-            self._traces = (pd.read_parquet(self._traces_file)
-                            if self._traces_file is not None else pd.DataFrame())
-        return self._traces
-
-    def __repr__(self) -> str:
-        return (f"ReplayResult(state_source={self.summary.state_source!r}, "
-                f"n_steps={self.summary.n_steps}, out_dir={self.out_dir!r})")
-
-
-def _jsonable(x: Any) -> Any:
-    """Plain JSON types; NaN/inf -> None (summary.json is strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
-# ---------------------------------------------------------------------------------------------
-# helpers
-
-
-def _resolve_config(config: Config | str | Path | None) -> Config:
-    if isinstance(config, Config):
-        return config
-    return load_config(config)
-
-
-def available_sources(roles: dict[str, str]) -> list[str]:
-    """State sources the log's roles allow, in the order ``auto`` prefers them."""
-    out = []
-    if "image" in roles or "image_compressed" in roles:
-        out.append("vision")
-    if "relative_state" in roles:
-        out.append("logged")
-    if "tag_pose" in roles:
-        out.append("detections")
-    if "mocap_vehicle" in roles and "mocap_target" in roles:
-        out.append("mocap")
-    return out
-
-
-def choose_source(requested: str, roles: dict[str, str], log_path: str) -> str:
-    """Resolve ``auto`` and check the requested source against the log's topics."""
-    avail = available_sources(roles)
-    if requested in ("auto", "", None):
-        if not avail:
-            raise MissingTopicError(
-                "no state source: the log has no images, /estimator/relative_state, "
-                "/vision/tag_pose or mocap of both vehicle and target", path=log_path)
-        return avail[0]
-    if requested not in src.SOURCES:
-        raise UsageError(f"unknown state source {requested!r}; choose one of "
-                         + ", ".join(src.SOURCES))
-    if requested not in avail:
-        need = {"vision": "camera images (/camera/image_raw or .../compressed)",
-                "logged": "the onboard estimate /estimator/relative_state",
-                "detections": "tag poses /vision/tag_pose",
-                "mocap": "mocap poses of both vehicle and target"}[requested]
-        have = ", ".join(avail) if avail else "none"
-        raise MissingTopicError(f"state source {requested!r} needs {need}, which the log does "
-                                f"not have; available state sources: {have}", path=log_path)
-    return requested
-
-
-def _log_size(path: Path) -> int | None:
-    try:
-        if path.is_dir():
-            return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-        return path.stat().st_size
-    except OSError:
-        return None
-
-
-def _log_name(path: Path) -> str:
-    name = path.name
-    for ext in (".mcap", ".bag", ".db3"):
-        if name.endswith(ext):
-            return name[: -len(ext)]
-    return name
-
+from quadlog.replay.outputs import OVERLAY_BLOCK_ROWS, _make_sink, _write_outputs  # noqa: F401
+from quadlog.replay.results import SCHEMA, ReplayResult, Summary, _jsonable  # noqa: F401
+from quadlog.replay.summary import (  # noqa: F401 - re-exported
+    _col3,
+    _dedupe_jump_warnings,
+    _log_name,
+    _log_size,
+    _reproduces_onboard,
+    _skipped_dict,
+    _summarise,
+)
+from quadlog.replay.truth import Truth
 
 # ---------------------------------------------------------------------------------------------
 # the replay
@@ -228,109 +117,12 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 
         log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
     try:
-        notes: list[str] = []
-        embedded = _embedded_config(log, str(log_path), notes)
-        if embedded is not None:
-            if config is None:
-                cfg = embedded
-                notes.append(f"using the config the flight's controller ran ({CONFIG_TOPIC} in "
-                             "the log); pass --config to replay another one")
-            elif config_hash(embedded) != config_hash(cfg):
-                notes.append(f"the replay config differs from the one the flight ran "
-                             f"({CONFIG_TOPIC}) in {_config_diff(embedded, cfg)}: commands "
-                             "are not expected to match")
+        cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                             report, overlay, stack_factory, observer_input, notes)
     finally:
         if own_log:
             log.close()
-
-
-#: topic on which ``quadlog simulate`` records the effective config (std_msgs/String, TOML)
-CONFIG_TOPIC = "/sim/config"
-
-
-def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None:
-    """The config carried by the log on /sim/config, if any (a bad one becomes a note)."""
-    import tomllib
-
-    from quadlog.config import config_from_dict
-
-    topics = getattr(log, "topics", None) or {}
-    if CONFIG_TOPIC not in topics or not hasattr(log, "iter_messages"):
-        return None
-    try:
-        for _t, m in log.iter_messages(CONFIG_TOPIC):
-            return config_from_dict(tomllib.loads(str(m.data)), source=f"{log_path}:{CONFIG_TOPIC}")
-    except Exception as err:  # noqa: BLE001 - an unreadable embedded config is only a note
-        notes.append(f"{CONFIG_TOPIC} could not be used: {err}")
-    return None
-
-
-def _config_diff(a: Config, b: Config, most: int = 4) -> str:
-    da, db = to_dict(a), to_dict(b)
-    keys = [f"{sec}.{k}" for sec in da for k in da[sec] if da[sec][k] != db.get(sec, {}).get(k)]
-    more = f" and {len(keys) - most} more" if len(keys) > most else ""
-    return ", ".join(keys[:most]) + more if keys else "no key (hash only)"
-
-
-class _Streams:
-    """The scalar streams one replay uses, read together in ONE pass over the log
-    (``Log.read_many``: a log's chunks mix topics, so each per-role read decompressed and
-    CRC-checked the whole file again). ``read(role, stamps)`` answers like ``Log.read``.
-
-    ``essential`` roles (IMU, commands, the state source's) fail the replay as ``Log.read``
-    would; ``optional`` ones (truth) must not: if the joint read fails, the essential roles
-    are read together and the optional ones later one by one (their errors then reach the
-    caller's handling, as before). Logs without ``read_many`` (test fakes) read per role."""
-
-    def __init__(self, log: Any, which: str, essential: list[str], optional: list[str],
-                 spill: Any = None) -> None:
-        self.log, self.which, self.spill = log, which, spill
-        self._got: dict[str, Any] = {}
-        many = getattr(log, "read_many", None)
-        if many is None:
-            return
-        kw = {} if spill is None else {"spill": spill}
-        try:
-            self._got = many([*essential, *optional], stamps=which, missing="skip", **kw)
-        except Exception:  # noqa: BLE001 - an optional stream's error is handled where it is used
-            self._got = many(essential, stamps=which, missing="skip", **kw)
-
-    def read(self, role: str, stamps: str | None = None) -> Any:
-        got = self._got.get(role)
-        if got is not None and (stamps is None or stamps == self.which):
-            return got
-        return self.log.read(role, stamps=stamps or self.which)
-
-    def alloc(self, shape: Any, dtype: Any = np.float64) -> np.ndarray:
-        """An array for a stream-length result: file-backed like the streams when they are."""
-        return allocator(self.spill)(shape, dtype)
-
-    def release(self, *roles: str) -> None:
-        """Forget streams no longer needed (memory)."""
-        for r in roles:
-            self._got.pop(r, None)
-
-
-def _stream_roles(source_name: str, roles: dict[str, str], cfg: Config
-                  ) -> tuple[list[str], list[str]]:
-    """(essential, optional) roles a replay on ``source_name`` reads (see _Streams)."""
-    ess = ["imu"] + (["command"] if "command" in roles else [])
-    ess += {"logged": ["relative_state"], "mocap": ["mocap_vehicle", "mocap_target"],
-            "detections": ["tag_pose"]}.get(source_name, [])
-    if source_name in ("detections", "vision") and cfg.kalman.fuse_velocity \
-            and "relative_velocity" in roles:
-        ess.append("relative_velocity")
-    if "truth_vehicle" in roles and "truth_target" in roles:
-        opt = ["truth_vehicle", "truth_target"]
-    elif "mocap_vehicle" in roles and "mocap_target" in roles:
-        opt = ["mocap_vehicle", "mocap_target"]
-    else:
-        opt = []
-    if "truth_eta_f" in roles:
-        opt.append("truth_eta_f")
-    return ess, [r for r in opt if r not in ess]
 
 
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
@@ -370,85 +162,6 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                               skipped, out_dir, report, overlay, observer_input, inputs,
                               progress, spill)
-
-
-def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
-    """The vision source's detection pipeline, started with its first frames in flight; None
-    when the frames are not the encoded ones (raw images: built later, as before)."""
-    if _encoded_frames(log, cfg, which) is None:
-        return None
-    camera = log.camera_model(cfg.camera)
-    pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
-                                 workers=0, window=VISION_WINDOW, poses=True)
-    pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
-    return pipe
-
-
-#: frames in flight in the vision replay: JPEG frames are small (~50 kB), and a deep window
-#: lets the workers run ahead through the replay's setup and the consumer's bursts
-VISION_WINDOW = 128
-
-
-def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
-           roles: dict[str, str], rate_hz: float | None, warnings: list[str],
-           skipped: collections.Counter, stack_factory: Any, early: Any,
-           streams: _Streams) -> tuple:
-    imu = streams.read("imu")
-    imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
-                                                            imu.omega, imu.accel)
-    if imu_ns.size == 0:
-        raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
-    skipped["imu_out_of_order"] += ooo
-
-    # ---- the step grid: the command stamps, or a fixed rate
-    cmd = None
-    f_log = tau_log = grid_log = None
-    if "command" in roles:
-        cmd = streams.read("command")
-        if len(cmd.stamp_ns) == 0:
-            cmd = None
-    if cmd is not None:
-        c_ns, c_f, c_tau, c_log, ooo = src.sorted_stream(_stamps(cmd, which), cmd.f, cmd.tau,
-                                                         np.asarray(cmd.log_ns, dtype=np.int64))
-        skipped["command_out_of_order"] += ooo
-        keep = np.concatenate([[True], np.diff(c_ns) > 0])
-        n_dup = int((~keep).sum())
-        skipped["duplicate_stamps"] += n_dup
-        grid, f_log, tau_log, grid_log = ((c_ns, c_f, c_tau, c_log) if n_dup == 0 else
-                                          (c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]))
-        del keep
-        nan_cmd = int(np.sum(~(np.isfinite(f_log) & np.all(np.isfinite(tau_log), axis=1))))
-        if nan_cmd:
-            skipped["nan_commands"] += nan_cmd
-            warnings.append(f"{nan_cmd} logged commands are NaN: left out of the comparison")
-        if rate_hz:
-            warnings.append(f"--rate {rate_hz:g} ignored: the log has commands, the replay runs "
-                            "on their stamps")
-        rate_used = None
-    else:
-        rate_used = float(rate_hz or cfg.replay.rate_hz or DEFAULT_RATE_HZ)
-        warnings.append("the log has no commands (/controller/command): no command comparison; "
-                        f"replayed at a fixed {rate_used:g} Hz")
-        period = int(round(1e9 / rate_used))
-        start = int(imu_ns[0])
-        end = int(imu_ns[-1])
-        grid = np.arange(start, end + 1, period, dtype=np.int64)
-        grid_log = grid
-
-    # ---- the state source
-    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
-                          early, streams)
-    streams.release("imu", "command", "relative_state", "tag_pose", "relative_velocity")
-    trim_heap()  # what the read pass freed (decompressed chunks, record buffers)
-    try:
-        StackCls = stack_factory
-        if StackCls is None:
-            from quadlog.controllers.stack import ControllerStack as StackCls
-        stack = StackCls(cfg)
-    except BaseException:
-        source.close()
-        raise
-    return imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack
 
 
 def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: str,
@@ -580,40 +293,6 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     return result
 
 
-def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str],
-               spill: Spill | None = None) -> tuple[Any, dict[str, Path], Any]:
-    """The trace sink of a replay: (sink, files it writes, the column store). The rows go to
-    a MemoryTraces (file-backed arrays with ``spill``) and, with ``out``, to traces.parquet
-    while the loop runs. A folder or file that cannot be created leaves the traces to be
-    written after the loop (_write_outputs), with a warning."""
-    from quadlog.replay import sink as S
-
-    memory = S.MemoryTraces(n_grid, alloc=allocator(spill))
-    if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            path = out / "traces.parquet"
-            path.unlink(missing_ok=True)  # an older replay's file is not mistaken for this one's
-            return S.TraceSink(truth, [S.ParquetTraces(path), memory]), {"traces": path}, memory
-        except OSError as err:
-            errors.append(f"cannot write to {out}: {err.strerror or err}; traces kept in memory")
-    return S.TraceSink(truth, [memory]), {}, memory
-
-
-def _reproduces_onboard(log: Any, source_name: str) -> bool:
-    """True when the replay is expected to reproduce the onboard pipeline exactly: a simulated
-    log (it carries /sim/config, the config the onboard stack flew) replayed on detections or
-    vision, which run the simulator's own estimator (quadlog.estimation.onboard)."""
-    topics = getattr(log, "topics", None) or {}
-    return source_name in ("detections", "vision") and CONFIG_TOPIC in topics
-
-
-def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:
-    if len(ws) <= keep:
-        return ws
-    return ws[:keep] + [f"... and {len(ws) - keep} more time jumps"]
-
-
 def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -624,279 +303,3 @@ def _progress_bar(total: int, source: str) -> tuple[Any, Any]:
     task = p.add_task("replay", total=total)
     p.start()
     return p, lambda k: p.update(task, completed=k)
-
-
-def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
-                 imu_R: np.ndarray, imu_acc: np.ndarray, grid: np.ndarray,
-                 warnings: list[str], early: Any = None, streams: Any = None) -> Any:
-    reads = streams if streams is not None else log  # .read(role, stamps=...)
-    stale = cfg.kalman.stale_after_s
-    if name == "logged":
-        rs = reads.read("relative_state", stamps=which)
-        return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
-    if name == "mocap":
-        pv = reads.read("mocap_vehicle", stamps=which)
-        pt = reads.read("mocap_target", stamps=which)
-        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
-                                        MOCAP_DIFF_WINDOW_S)
-        return src.ZohSource("mocap", ns, s, e_v, stale)
-    # detections / vision: the onboard estimator pipeline, the simulator's own code
-    from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
-
-    imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc,
-                                 alloc=getattr(streams, "alloc", np.empty))
-    flow = None
-    if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
-        rv = reads.read("relative_velocity", stamps=which)
-        flow = (_stamps(rv, which), rv.v)
-    if name == "detections":
-        tp = reads.read("tag_pose", stamps=which)
-        est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
-        warnings.append("detection rate and dropouts need the images (state source vision)")
-        return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
-                                 tag_poses=True)
-    from quadlog.vision import estimate_pose
-
-    if early is not None:
-        pipe, camera = early, early.camera
-    else:
-        camera = log.camera_model(cfg.camera)
-        frames = _encoded_frames(log, cfg, which)
-        if frames is None:
-            frames = log.iter_images(stamps=which)
-        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0, poses=True)
-    # the target's pose comes solved from the detection workers (the estimator's own choice
-    # and make_pose(estimate_pose), bit-identical), so the control loop's process does not
-    # spend its time on it; any other detection is solved here by the same function
-    est = OnboardEstimator.from_config(
-        cfg, imu, pose=pipe.pose_callable(make_pose(estimate_pose, camera, cfg.vision)),
-        keep_fixes=False)
-    source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
-    source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
-    return source
-
-
-@dataclass
-class _EncodedFrame:
-    stamp_ns: int
-    log_ns: int
-    gray: bytes  # JPEG/PNG bytes: the detection workers decode them
-
-
-def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
-    """CompressedImage frames as their encoded bytes, so that the detection workers decode them
-    instead of the replaying process (it has the control loop to run). None when the log's
-    images are raw, or when a clock offset applies to them (the reader's iter_images handles
-    that case)."""
-    roles = log.roles
-    if "image" in roles or "image_compressed" not in roles or cfg.topics.clock_offsets_s:
-        return None
-    if not hasattr(log, "iter_messages"):
-        return None
-    topic = roles["image_compressed"]
-
-    def gen() -> Any:
-        for t, m in log.iter_messages(topic):
-            st = m.header.stamp
-            hdr = int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
-            data = m.data.tobytes() if hasattr(m.data, "tobytes") else bytes(m.data)
-            yield _EncodedFrame(hdr if which == "header" else int(t), int(t), data)
-
-    return gen()
-
-
-def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
-    cols = [f"{name}_{a}" for a in "xyz"]
-    if not all(c in tr for c in cols):
-        return None
-    return tr[cols].to_numpy(dtype=float)
-
-
-def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
-               source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
-               skipped: collections.Counter, warnings: list[str]) -> Summary:
-    from quadlog import __version__
-    from quadlog import metrics as M
-
-    n = len(tr)
-    t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
-    rc = cfg.replay
-
-    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
-        try:
-            return fn()
-        except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
-            warnings.append(f"{name} figures could not be computed: {type(err).__name__}: {err}")
-            return null
-        finally:
-            trim_heap()  # a section's temporaries, and the pages of the columns it read
-
-    # commands
-    null_cmd = {"present": has_cmd, "n_compared": 0,
-                "thrust": dict.fromkeys(("rmse_N", "max_abs_N", "bias_N", "corr", "lag_s",
-                                         "first_divergence_s", "rel_rmse")),
-                "torque": {k: [None] * 3 for k in ("rmse_Nm", "max_abs_Nm", "bias_Nm", "corr",
-                                                   "lag_s", "first_divergence_s", "rel_rmse")}}
-
-    def commands() -> dict[str, Any]:
-        if not has_cmd or not n:
-            return null_cmd
-        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
-                               tr["f"].to_numpy(float), _col3(tr, "tau"),
-                               thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
-                               max_lag_s=rc.max_lag_s)
-        return {"present": True, **d}
-
-    null_safety = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
-                                     "min_clearance_true_m", "time_below_gamma_s",
-                                     "fraction_below_gamma", "time_below_gamma_true_s",
-                                     "cbf_active_fraction", "correction_max", "correction_mean",
-                                     "qp_slack_min", "qp_iter_max")}
-    null_safety.update(violations=[], qp_status_counts={})
-
-    def safety() -> dict[str, Any]:
-        if not n:
-            return null_safety
-        st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
-        d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
-        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
-                                _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
-                                tr["qp_status"].astype(str).tolist(),
-                                tr["qp_iter"].to_numpy(float)))
-        if not cfg.controller.cbf:
-            warnings.append("the CBF is off in this config: cbf_active_fraction is 0 by design")
-        return d
-
-    null_obs = M.observer_summary(np.zeros(0), np.zeros((0, 3)), None, np.zeros(0), np.zeros(0),
-                                  None)
-
-    def observer() -> dict[str, Any]:
-        if not n:
-            return null_obs
-        eta = _col3(tr, "eta_f_true") if eta_src else None
-        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
-                                  tr["M_b_tight"].to_numpy(float), eta_src)
-
-    null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
-                                  "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
-                                  "settling_time_s", "settling_reference", "settling_s_d_m",
-                                  "vision_rmse_m", "detection_rate",
-                                  "dropouts", "longest_dropout_s")}
-
-    def tracking() -> dict[str, Any]:
-        if not n:
-            return null_trk
-        s_true = _col3(tr, "s_true")
-        have_true = s_true is not None and np.isfinite(s_true).any()
-        e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
-        from quadlog.metrics.tracking import feasible_reference
-
-        # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
-        sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
-                                           bool(cfg.controller.cbf))
-        d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
-                               settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
-                               s_est=_col3(tr, "s") if have_true else None,
-                               s_true=s_true if have_true else None,
-                               s=_col3(tr, "s") if clamped else None,
-                               s_d_settle=sd_f if clamped else None)
-        if source_name == "vision" and source.frame_stamps_ns:
-            ft = (np.asarray(source.frame_stamps_ns, dtype=np.int64) - int(tr["stamp_ns"].iloc[0]))
-            d.update(M.detection_stats(ft * 1e-9, np.asarray(source.frame_n_tags)))
-        else:
-            d.update(detection_rate=None, dropouts=None, longest_dropout_s=None)
-        return d
-
-    cmd_d = section("command", commands, null_cmd)
-    saf_d = section("safety", safety, null_safety)
-    obs_d = section("observer", observer, null_obs)
-    trk_d = section("tracking", tracking, null_trk)
-    body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
-            "state_source": source_name}
-    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
-        warnings.append(
-            f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
-            "(RISE V_T (36), the differentiator (28)) integrate the difference between its "
-            "attitude reference and the onboard one, so command differences grow with time; "
-            "--state-source logged is the exact check of the controller")
-    ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
-                                                thrust_tol_N=rc.thrust_tol_N,
-                                                torque_tol_Nm=rc.torque_tol_Nm,
-                                                settle_band_m=rc.settle_band_m), {})
-    dur = float(t[-1] - t[0]) if n > 1 else 0.0
-    rate = (n - 1) / dur if dur > 0 else rate_used
-    logd = {"path": str(log_path), "name": _log_name(log_path),
-            "format": getattr(log, "format", None),
-            "duration_s": getattr(log, "duration_s", None), "size_bytes": _log_size(log_path)}
-    return Summary(
-        log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
-        n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
-        verdicts=ver, skipped=_skipped_dict(skipped),
-        warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
-        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
-
-
-def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
-    """What was dropped and why: nan_steps, time_jumps and out_of_order always present (the
-    latter the sum of the per-stream counts), other causes when they occurred."""
-    d = {k: int(v) for k, v in sorted(skipped.items()) if v}
-    d["out_of_order"] = sum(v for k, v in d.items() if k.endswith("_out_of_order"))
-    for k in ("nan_steps", "time_jumps"):
-        d.setdefault(k, 0)
-    return dict(sorted(d.items()))
-
-
-#: rows handed to the overlay writer at a time
-OVERLAY_BLOCK_ROWS = 4096
-
-
-def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: pd.DataFrame) -> None:
-    """What the loop did not write (traces.parquet when the traces stayed in memory), then
-    replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
-    sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a block of rows or
-    a report panel reads is resident, and released after it)."""
-    result.out_dir = out
-    warnings = result.summary.warnings
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        warnings.append(f"cannot create {out}: {err.strerror or err}")
-    if "traces" not in result.files:
-        p = out / "traces.parquet"
-        try:
-            traces.to_parquet(p, engine="pyarrow", index=False)
-            result.files["traces"] = p
-        except Exception as err:  # noqa: BLE001
-            warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
-    if overlay and len(traces):
-        # after the loop, not during it: the loop shares the cores with the detection workers
-        p = out / "replay.mcap"
-        try:
-            from quadlog.bagio.overlay import OverlayWriter
-
-            log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
-            with OverlayWriter(p) as w:
-                # a block of rows at a time (the overlay is the same for any blocks)
-                for i in range(0, len(traces), OVERLAY_BLOCK_ROWS):
-                    w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],
-                          None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
-                    trim_heap()
-            result.files["overlay"] = p
-        except Exception as err:  # noqa: BLE001
-            warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
-    summary = result.summary.to_dict()
-    if report:
-        try:
-            from quadlog.report import write_report
-
-            result.files["report"] = Path(write_report(out, summary, traces))
-        except Exception as err:  # noqa: BLE001
-            warnings.append(f"report.html not written: {type(err).__name__}: {err}")
-            summary = result.summary.to_dict()
-    p = out / "summary.json"
-    try:
-        p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-        result.files["summary"] = p
-    except OSError as err:
-        raise UsageError(f"cannot write the summary: {err.strerror or err}", path=p) from None

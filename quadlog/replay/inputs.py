@@ -1,0 +1,274 @@
+"""The replay's inputs: which state source a log allows, the streams read in one pass, the
+step grid (command stamps or a fixed rate) and the state source built over them."""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadlog._heap import trim_heap
+from quadlog._spill import allocator
+from quadlog.config import Config
+from quadlog.errors import MissingTopicError, UsageError
+from quadlog.replay import sources as src
+from quadlog.replay.truth import MOCAP_DIFF_WINDOW_S, _stamps
+
+DEFAULT_RATE_HZ = 200.0
+
+
+def available_sources(roles: dict[str, str]) -> list[str]:
+    """State sources the log's roles allow, in the order ``auto`` prefers them."""
+    out = []
+    if "image" in roles or "image_compressed" in roles:
+        out.append("vision")
+    if "relative_state" in roles:
+        out.append("logged")
+    if "tag_pose" in roles:
+        out.append("detections")
+    if "mocap_vehicle" in roles and "mocap_target" in roles:
+        out.append("mocap")
+    return out
+
+
+def choose_source(requested: str, roles: dict[str, str], log_path: str) -> str:
+    """Resolve ``auto`` and check the requested source against the log's topics."""
+    avail = available_sources(roles)
+    if requested in ("auto", "", None):
+        if not avail:
+            raise MissingTopicError(
+                "no state source: the log has no images, /estimator/relative_state, "
+                "/vision/tag_pose or mocap of both vehicle and target", path=log_path)
+        return avail[0]
+    if requested not in src.SOURCES:
+        raise UsageError(f"unknown state source {requested!r}; choose one of "
+                         + ", ".join(src.SOURCES))
+    if requested not in avail:
+        need = {"vision": "camera images (/camera/image_raw or .../compressed)",
+                "logged": "the onboard estimate /estimator/relative_state",
+                "detections": "tag poses /vision/tag_pose",
+                "mocap": "mocap poses of both vehicle and target"}[requested]
+        have = ", ".join(avail) if avail else "none"
+        raise MissingTopicError(f"state source {requested!r} needs {need}, which the log does "
+                                f"not have; available state sources: {have}", path=log_path)
+    return requested
+
+
+class _Streams:
+    """The scalar streams one replay uses, read together in ONE pass over the log
+    (``Log.read_many``: a log's chunks mix topics, so each per-role read decompressed and
+    CRC-checked the whole file again). ``read(role, stamps)`` answers like ``Log.read``.
+
+    ``essential`` roles (IMU, commands, the state source's) fail the replay as ``Log.read``
+    would; ``optional`` ones (truth) must not: if the joint read fails, the essential roles
+    are read together and the optional ones later one by one (their errors then reach the
+    caller's handling, as before). Logs without ``read_many`` (test fakes) read per role."""
+
+    def __init__(self, log: Any, which: str, essential: list[str], optional: list[str],
+                 spill: Any = None) -> None:
+        self.log, self.which, self.spill = log, which, spill
+        self._got: dict[str, Any] = {}
+        many = getattr(log, "read_many", None)
+        if many is None:
+            return
+        kw = {} if spill is None else {"spill": spill}
+        try:
+            self._got = many([*essential, *optional], stamps=which, missing="skip", **kw)
+        except Exception:  # noqa: BLE001 - an optional stream's error is handled where it is used
+            self._got = many(essential, stamps=which, missing="skip", **kw)
+
+    def read(self, role: str, stamps: str | None = None) -> Any:
+        got = self._got.get(role)
+        if got is not None and (stamps is None or stamps == self.which):
+            return got
+        return self.log.read(role, stamps=stamps or self.which)
+
+    def alloc(self, shape: Any, dtype: Any = np.float64) -> np.ndarray:
+        """An array for a stream-length result: file-backed like the streams when they are."""
+        return allocator(self.spill)(shape, dtype)
+
+    def release(self, *roles: str) -> None:
+        """Forget streams no longer needed (memory)."""
+        for r in roles:
+            self._got.pop(r, None)
+
+
+def _stream_roles(source_name: str, roles: dict[str, str], cfg: Config
+                  ) -> tuple[list[str], list[str]]:
+    """(essential, optional) roles a replay on ``source_name`` reads (see _Streams)."""
+    ess = ["imu"] + (["command"] if "command" in roles else [])
+    ess += {"logged": ["relative_state"], "mocap": ["mocap_vehicle", "mocap_target"],
+            "detections": ["tag_pose"]}.get(source_name, [])
+    if source_name in ("detections", "vision") and cfg.kalman.fuse_velocity \
+            and "relative_velocity" in roles:
+        ess.append("relative_velocity")
+    if "truth_vehicle" in roles and "truth_target" in roles:
+        opt = ["truth_vehicle", "truth_target"]
+    elif "mocap_vehicle" in roles and "mocap_target" in roles:
+        opt = ["mocap_vehicle", "mocap_target"]
+    else:
+        opt = []
+    if "truth_eta_f" in roles:
+        opt.append("truth_eta_f")
+    return ess, [r for r in opt if r not in ess]
+
+
+def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
+    """The vision source's detection pipeline, started with its first frames in flight; None
+    when the frames are not the encoded ones (raw images: built later, as before)."""
+    if _encoded_frames(log, cfg, which) is None:
+        return None
+    camera = log.camera_model(cfg.camera)
+    pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
+                                 workers=0, window=VISION_WINDOW, poses=True)
+    pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
+    return pipe
+
+
+#: frames in flight in the vision replay: JPEG frames are small (~50 kB), and a deep window
+#: lets the workers run ahead through the replay's setup and the consumer's bursts
+VISION_WINDOW = 128
+
+
+def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
+           roles: dict[str, str], rate_hz: float | None, warnings: list[str],
+           skipped: collections.Counter, stack_factory: Any, early: Any,
+           streams: _Streams) -> tuple:
+    imu = streams.read("imu")
+    imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
+                                                            imu.omega, imu.accel)
+    if imu_ns.size == 0:
+        raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
+    skipped["imu_out_of_order"] += ooo
+
+    # ---- the step grid: the command stamps, or a fixed rate
+    cmd = None
+    f_log = tau_log = grid_log = None
+    if "command" in roles:
+        cmd = streams.read("command")
+        if len(cmd.stamp_ns) == 0:
+            cmd = None
+    if cmd is not None:
+        c_ns, c_f, c_tau, c_log, ooo = src.sorted_stream(_stamps(cmd, which), cmd.f, cmd.tau,
+                                                         np.asarray(cmd.log_ns, dtype=np.int64))
+        skipped["command_out_of_order"] += ooo
+        keep = np.concatenate([[True], np.diff(c_ns) > 0])
+        n_dup = int((~keep).sum())
+        skipped["duplicate_stamps"] += n_dup
+        grid, f_log, tau_log, grid_log = ((c_ns, c_f, c_tau, c_log) if n_dup == 0 else
+                                          (c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]))
+        del keep
+        nan_cmd = int(np.sum(~(np.isfinite(f_log) & np.all(np.isfinite(tau_log), axis=1))))
+        if nan_cmd:
+            skipped["nan_commands"] += nan_cmd
+            warnings.append(f"{nan_cmd} logged commands are NaN: left out of the comparison")
+        if rate_hz:
+            warnings.append(f"--rate {rate_hz:g} ignored: the log has commands, the replay runs "
+                            "on their stamps")
+        rate_used = None
+    else:
+        rate_used = float(rate_hz or cfg.replay.rate_hz or DEFAULT_RATE_HZ)
+        warnings.append("the log has no commands (/controller/command): no command comparison; "
+                        f"replayed at a fixed {rate_used:g} Hz")
+        period = int(round(1e9 / rate_used))
+        start = int(imu_ns[0])
+        end = int(imu_ns[-1])
+        grid = np.arange(start, end + 1, period, dtype=np.int64)
+        grid_log = grid
+
+    # ---- the state source
+    source = _make_source(source_name, log, cfg, which, imu_ns, imu_R, imu_acc, grid, warnings,
+                          early, streams)
+    streams.release("imu", "command", "relative_state", "tag_pose", "relative_velocity")
+    trim_heap()  # what the read pass freed (decompressed chunks, record buffers)
+    try:
+        StackCls = stack_factory
+        if StackCls is None:
+            from quadlog.controllers.stack import ControllerStack as StackCls
+        stack = StackCls(cfg)
+    except BaseException:
+        source.close()
+        raise
+    return imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, rate_used, source, stack
+
+
+def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarray,
+                 imu_R: np.ndarray, imu_acc: np.ndarray, grid: np.ndarray,
+                 warnings: list[str], early: Any = None, streams: Any = None) -> Any:
+    reads = streams if streams is not None else log  # .read(role, stamps=...)
+    stale = cfg.kalman.stale_after_s
+    if name == "logged":
+        rs = reads.read("relative_state", stamps=which)
+        return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
+    if name == "mocap":
+        pv = reads.read("mocap_vehicle", stamps=which)
+        pt = reads.read("mocap_target", stamps=which)
+        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
+                                        MOCAP_DIFF_WINDOW_S)
+        return src.ZohSource("mocap", ns, s, e_v, stale)
+    # detections / vision: the onboard estimator pipeline, the simulator's own code
+    from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
+
+    imu = ImuHistory.from_arrays(imu_ns, imu_R, imu_acc,
+                                 alloc=getattr(streams, "alloc", np.empty))
+    flow = None
+    if cfg.kalman.fuse_velocity and "relative_velocity" in log.roles:
+        rv = reads.read("relative_velocity", stamps=which)
+        flow = (_stamps(rv, which), rv.v)
+    if name == "detections":
+        tp = reads.read("tag_pose", stamps=which)
+        est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
+        warnings.append("detection rate and dropouts need the images (state source vision)")
+        return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
+                                 tag_poses=True)
+    from quadlog.vision import estimate_pose
+
+    if early is not None:
+        pipe, camera = early, early.camera
+    else:
+        camera = log.camera_model(cfg.camera)
+        frames = _encoded_frames(log, cfg, which)
+        if frames is None:
+            frames = log.iter_images(stamps=which)
+        pipe = src.DetectionPipeline(frames, cfg.vision, camera, workers=0, poses=True)
+    # the target's pose comes solved from the detection workers (the estimator's own choice
+    # and make_pose(estimate_pose), bit-identical), so the control loop's process does not
+    # spend its time on it; any other detection is solved here by the same function
+    est = OnboardEstimator.from_config(
+        cfg, imu, pose=pipe.pose_callable(make_pose(estimate_pose, camera, cfg.vision)),
+        keep_fixes=False)
+    source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
+    source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
+    return source
+
+
+@dataclass
+class _EncodedFrame:
+    stamp_ns: int
+    log_ns: int
+    gray: bytes  # JPEG/PNG bytes: the detection workers decode them
+
+
+def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
+    """CompressedImage frames as their encoded bytes, so that the detection workers decode them
+    instead of the replaying process (it has the control loop to run). None when the log's
+    images are raw, or when a clock offset applies to them (the reader's iter_images handles
+    that case)."""
+    roles = log.roles
+    if "image" in roles or "image_compressed" not in roles or cfg.topics.clock_offsets_s:
+        return None
+    if not hasattr(log, "iter_messages"):
+        return None
+    topic = roles["image_compressed"]
+
+    def gen() -> Any:
+        for t, m in log.iter_messages(topic):
+            st = m.header.stamp
+            hdr = int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+            data = m.data.tobytes() if hasattr(m.data, "tobytes") else bytes(m.data)
+            yield _EncodedFrame(hdr if which == "header" else int(t), int(t), data)
+
+    return gen()

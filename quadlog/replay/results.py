@@ -1,0 +1,90 @@
+"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/1``) and
+:class:`ReplayResult` (the summary, the traces, and the files written)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+SCHEMA = "quadlog.summary/1"
+
+
+@dataclass
+class Summary:
+    """summary.json as a dataclass; ``to_dict()`` gives the JSON document."""
+
+    log: dict[str, Any]
+    config: dict[str, Any]
+    config_hash: str
+    state_source: str
+    n_steps: int
+    rate_hz: float | None
+    commands: dict[str, Any]
+    safety: dict[str, Any]
+    observer: dict[str, Any]
+    tracking: dict[str, Any]
+    verdicts: dict[str, Any]
+    skipped: dict[str, int]
+    warnings: list[str]
+    schema: str = SCHEMA
+    quadlog_version: str = ""
+    created_utc: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
+                 "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
+                 "tracking", "verdicts", "skipped", "warnings"]
+        return _jsonable({k: d[k] for k in order})
+
+
+class ReplayResult:
+    """What :func:`replay` returns: ``summary`` (:class:`Summary`), ``traces`` (a pandas
+    DataFrame, one row per step), ``out_dir`` and ``files`` (what was written there).
+
+    When the replay wrote traces.parquet (``out_dir`` given), the traces were not kept in
+    memory: ``traces`` reads them from the file on first use."""
+
+    def __init__(self, summary: Summary, traces: pd.DataFrame | None = None,
+                 out_dir: Path | None = None, files: dict[str, Path] | None = None, *,
+                 traces_file: Path | None = None) -> None:
+        self.summary = summary
+        self._traces = traces
+        self._traces_file = traces_file
+        self.out_dir = out_dir
+        self.files = files if files is not None else {}
+
+    @property
+    def traces(self) -> pd.DataFrame:
+        if self._traces is None:
+            self._traces = (pd.read_parquet(self._traces_file)
+                            if self._traces_file is not None else pd.DataFrame())
+        return self._traces
+
+    def __repr__(self) -> str:
+        return (f"ReplayResult(state_source={self.summary.state_source!r}, "
+                f"n_steps={self.summary.n_steps}, out_dir={self.out_dir!r})")
+
+
+def _jsonable(x: Any) -> Any:
+    """Plain JSON types; NaN/inf -> None (summary.json is strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x

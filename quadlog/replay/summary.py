@@ -1,0 +1,189 @@
+"""summary.json's figures from the traces: the command comparison, safety, the observer
+bound, tracking, and the verdicts (quadlog.metrics), with what was skipped and why."""
+
+from __future__ import annotations
+
+import collections
+import datetime as _dt
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog._heap import trim_heap
+from quadlog.config import Config, config_hash, to_dict
+from quadlog.replay.configs import CONFIG_TOPIC
+from quadlog.replay.results import Summary
+
+
+def _log_size(path: Path) -> int | None:
+    try:
+        if path.is_dir():
+            return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        return path.stat().st_size
+    except OSError:
+        return None
+
+
+def _log_name(path: Path) -> str:
+    name = path.name
+    for ext in (".mcap", ".bag", ".db3"):
+        if name.endswith(ext):
+            return name[: -len(ext)]
+    return name
+
+
+def _reproduces_onboard(log: Any, source_name: str) -> bool:
+    """True when the replay is expected to reproduce the onboard pipeline exactly: a simulated
+    log (it carries /sim/config, the config the onboard stack flew) replayed on detections or
+    vision, which run the simulator's own estimator (quadlog.estimation.onboard)."""
+    topics = getattr(log, "topics", None) or {}
+    return source_name in ("detections", "vision") and CONFIG_TOPIC in topics
+
+
+def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:
+    if len(ws) <= keep:
+        return ws
+    return ws[:keep] + [f"... and {len(ws) - keep} more time jumps"]
+
+
+def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
+    cols = [f"{name}_{a}" for a in "xyz"]
+    if not all(c in tr for c in cols):
+        return None
+    return tr[cols].to_numpy(dtype=float)
+
+
+def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
+               source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
+               skipped: collections.Counter, warnings: list[str]) -> Summary:
+    from quadlog import __version__
+    from quadlog import metrics as M
+
+    n = len(tr)
+    t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
+    rc = cfg.replay
+
+    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
+        try:
+            return fn()
+        except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
+            warnings.append(f"{name} figures could not be computed: {type(err).__name__}: {err}")
+            return null
+        finally:
+            trim_heap()  # a section's temporaries, and the pages of the columns it read
+
+    # commands
+    null_cmd = {"present": has_cmd, "n_compared": 0,
+                "thrust": dict.fromkeys(("rmse_N", "max_abs_N", "bias_N", "corr", "lag_s",
+                                         "first_divergence_s", "rel_rmse")),
+                "torque": {k: [None] * 3 for k in ("rmse_Nm", "max_abs_Nm", "bias_Nm", "corr",
+                                                   "lag_s", "first_divergence_s", "rel_rmse")}}
+
+    def commands() -> dict[str, Any]:
+        if not has_cmd or not n:
+            return null_cmd
+        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
+                               tr["f"].to_numpy(float), _col3(tr, "tau"),
+                               thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
+                               max_lag_s=rc.max_lag_s)
+        return {"present": True, **d}
+
+    null_safety = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
+                                     "min_clearance_true_m", "time_below_gamma_s",
+                                     "fraction_below_gamma", "time_below_gamma_true_s",
+                                     "cbf_active_fraction", "correction_max", "correction_mean",
+                                     "qp_slack_min", "qp_iter_max")}
+    null_safety.update(violations=[], qp_status_counts={})
+
+    def safety() -> dict[str, Any]:
+        if not n:
+            return null_safety
+        st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
+        d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
+        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
+                                _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
+                                tr["qp_status"].astype(str).tolist(),
+                                tr["qp_iter"].to_numpy(float)))
+        if not cfg.controller.cbf:
+            warnings.append("the CBF is off in this config: cbf_active_fraction is 0 by design")
+        return d
+
+    null_obs = M.observer_summary(np.zeros(0), np.zeros((0, 3)), None, np.zeros(0), np.zeros(0),
+                                  None)
+
+    def observer() -> dict[str, Any]:
+        if not n:
+            return null_obs
+        eta = _col3(tr, "eta_f_true") if eta_src else None
+        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
+                                  tr["M_b_tight"].to_numpy(float), eta_src)
+
+    null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
+                                  "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
+                                  "settling_time_s", "settling_reference", "settling_s_d_m",
+                                  "vision_rmse_m", "detection_rate",
+                                  "dropouts", "longest_dropout_s")}
+
+    def tracking() -> dict[str, Any]:
+        if not n:
+            return null_trk
+        s_true = _col3(tr, "s_true")
+        have_true = s_true is not None and np.isfinite(s_true).any()
+        e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
+        from quadlog.metrics.tracking import feasible_reference
+
+        # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
+        sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
+                                           bool(cfg.controller.cbf))
+        d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
+                               settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
+                               s_est=_col3(tr, "s") if have_true else None,
+                               s_true=s_true if have_true else None,
+                               s=_col3(tr, "s") if clamped else None,
+                               s_d_settle=sd_f if clamped else None)
+        if source_name == "vision" and source.frame_stamps_ns:
+            ft = (np.asarray(source.frame_stamps_ns, dtype=np.int64) - int(tr["stamp_ns"].iloc[0]))
+            d.update(M.detection_stats(ft * 1e-9, np.asarray(source.frame_n_tags)))
+        else:
+            d.update(detection_rate=None, dropouts=None, longest_dropout_s=None)
+        return d
+
+    cmd_d = section("command", commands, null_cmd)
+    saf_d = section("safety", safety, null_safety)
+    obs_d = section("observer", observer, null_obs)
+    trk_d = section("tracking", tracking, null_trk)
+    body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
+            "state_source": source_name}
+    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
+        warnings.append(
+            f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
+            "(RISE V_T (36), the differentiator (28)) integrate the difference between its "
+            "attitude reference and the onboard one, so command differences grow with time; "
+            "--state-source logged is the exact check of the controller")
+    ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
+                                                thrust_tol_N=rc.thrust_tol_N,
+                                                torque_tol_Nm=rc.torque_tol_Nm,
+                                                settle_band_m=rc.settle_band_m), {})
+    dur = float(t[-1] - t[0]) if n > 1 else 0.0
+    rate = (n - 1) / dur if dur > 0 else rate_used
+    logd = {"path": str(log_path), "name": _log_name(log_path),
+            "format": getattr(log, "format", None),
+            "duration_s": getattr(log, "duration_s", None), "size_bytes": _log_size(log_path)}
+    return Summary(
+        log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
+        n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
+        verdicts=ver, skipped=_skipped_dict(skipped),
+        warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
+        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+
+
+def _skipped_dict(skipped: collections.Counter) -> dict[str, int]:
+    """What was dropped and why: nan_steps, time_jumps and out_of_order always present (the
+    latter the sum of the per-stream counts), other causes when they occurred."""
+    d = {k: int(v) for k, v in sorted(skipped.items()) if v}
+    d["out_of_order"] = sum(v for k, v in d.items() if k.endswith("_out_of_order"))
+    for k in ("nan_steps", "time_jumps"):
+        d.setdefault(k, 0)
+    return dict(sorted(d.items()))
