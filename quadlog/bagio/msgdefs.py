@@ -79,6 +79,9 @@ NS_PER_S = 1_000_000_000
 #: header, and the overlay needs header stamps beside log times.
 QUADLOG_MSGS: dict[str, str] = {
     "quadlog_msgs/msg/Float64Stamped": "std_msgs/Header header\nfloat64 data\n",
+    # the simulated controller's internal states (quadlog.sim.runner.CONTROLLER_STATE_TOPIC):
+    # z (3), x1, x2, x3 (3x3 row-major each), V_T (3)
+    "quadlog_msgs/msg/ControllerState": "std_msgs/Header header\nfloat64[33] data\n",
 }
 
 _TYPESTORES: dict[int, Typestore] = {}

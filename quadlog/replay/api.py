@@ -40,6 +40,7 @@ from quadlog.replay.configs import (  # noqa: F401 - re-exported
     _config_diff,
     _embedded_config,
     _resolve_config,
+    flown_estimator,
     resolve_config,
 )
 from quadlog.replay.inputs import (  # noqa: F401 - re-exported
@@ -186,14 +187,23 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         obs_in = "replayed" if (source_name == "logged" or f_log is None or onboard_repro) \
             else "logged"
         if f_log is not None and source_name != "logged":
-            why = ("the log carries the simulator's config (/sim/config): the replayed "
-                   f"{source_name} pipeline is the onboard one, so its U_c is the onboard U_c, "
-                   "which drove the simulated observer" if onboard_repro else
-                   "the replay's estimate is not the onboard one (no /sim/config in the log)")
+            est, where = flown_estimator(log)
+            if onboard_repro:
+                why = (f"the flight's controller was fed the vision estimator ({where}): the "
+                       f"replayed {source_name} pipeline is the onboard one, so its U_c is the "
+                       "onboard U_c, which drove the onboard observer")
+            elif est is not None:
+                why = (f"the flight's controller was fed the {est} estimator ({where}), not "
+                       f"this replay's {source_name} estimate, so the replayed U_c is not the "
+                       "one that drove the onboard observer")
+            else:
+                why = (f"which estimator the flight's controller was fed is unknown ({where}): "
+                       f"the replayed {source_name} estimate is not assumed to be the onboard "
+                       "one")
             warnings.append(f"observer_input auto -> {obs_in}: {why} (auto rule: 'replayed' "
-                            "for the logged source, logs without commands and simulated logs "
-                            "replayed on detections/vision; 'logged' otherwise; pass "
-                            "observer_input to choose)")
+                            "for the logged source, logs without commands and logs flown on "
+                            "the vision estimator replayed on detections/vision; 'logged' "
+                            "otherwise; pass observer_input to choose)")
     if obs_in == "logged" and f_log is None:
         warnings.append("observer_input 'logged' needs logged commands: using the replayed U_c")
         obs_in = "replayed"

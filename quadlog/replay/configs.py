@@ -18,6 +18,39 @@ def _resolve_config(config: Config | str | Path | None) -> Config:
 
 #: topic on which ``quadlog simulate`` records the effective config (std_msgs/String, TOML)
 CONFIG_TOPIC = "/sim/config"
+#: topic on which ``quadlog simulate`` records which onboard estimator flew (std_msgs/String:
+#: "vision" or "noisy_truth")
+ESTIMATOR_TOPIC = "/sim/estimator"
+
+
+def flown_estimator(log: Any) -> tuple[str | None, str]:
+    """Which estimator the flight's controller was fed, and where that comes from.
+
+    ESTIMATOR_TOPIC when the log has it; else the header comment ``# quadlog simulate: ...,
+    estimator X`` that every ``quadlog simulate`` wrote on /sim/config; else ``(None, why)``:
+    unknown (a real flight, or an old simulated log without the record)."""
+    import re
+
+    topics = getattr(log, "topics", None) or {}
+    if not hasattr(log, "iter_messages"):
+        return None, "the log cannot be searched for the record"
+    try:
+        if ESTIMATOR_TOPIC in topics:
+            for _t, m in log.iter_messages(ESTIMATOR_TOPIC):
+                return str(m.data).strip(), ESTIMATOR_TOPIC
+        if CONFIG_TOPIC in topics:
+            for _t, m in log.iter_messages(CONFIG_TOPIC):
+                first = str(m.data).split("\n", 1)[0]
+                hit = re.match(r"#\s*quadlog simulate:.*\bestimator\s+([A-Za-z_]+)", first)
+                if hit:
+                    return hit.group(1), f"{CONFIG_TOPIC}'s header comment"
+                break
+    except Exception as err:  # noqa: BLE001 - an unreadable record is "unknown"
+        return None, f"the record could not be read ({type(err).__name__}: {err})"
+    if CONFIG_TOPIC in topics:
+        return None, (f"the log carries {CONFIG_TOPIC} but no record of the estimator that "
+                      f"flew ({ESTIMATOR_TOPIC})")
+    return None, f"the log has no record of the onboard estimator ({ESTIMATOR_TOPIC})"
 
 
 def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None:

@@ -13,7 +13,7 @@ import pandas as pd
 
 from quadlog._heap import trim_heap
 from quadlog.config import Config, config_hash, to_dict
-from quadlog.replay.configs import CONFIG_TOPIC
+from quadlog.replay.configs import CONFIG_TOPIC, flown_estimator
 from quadlog.replay.results import Summary
 
 
@@ -35,11 +35,13 @@ def _log_name(path: Path) -> str:
 
 
 def _reproduces_onboard(log: Any, source_name: str) -> bool:
-    """True when the replay is expected to reproduce the onboard pipeline exactly: a simulated
-    log (it carries /sim/config, the config the onboard stack flew) replayed on detections or
-    vision, which run the simulator's own estimator (quadlog.estimation.onboard)."""
-    topics = getattr(log, "topics", None) or {}
-    return source_name in ("detections", "vision") and CONFIG_TOPIC in topics
+    """True when the replay is expected to reproduce the onboard pipeline exactly: a log whose
+    controller flew the vision estimator (the record of :func:`flown_estimator`) replayed on
+    detections or vision, which run that same estimator (quadlog.estimation.onboard). A log
+    flown on ``noisy_truth`` (Sims A, B, C) or whose estimator is unknown does not."""
+    if source_name not in ("detections", "vision"):
+        return False
+    return flown_estimator(log)[0] == "vision"
 
 
 def _dedupe_jump_warnings(ws: list[str], keep: int = 5) -> list[str]:

@@ -63,6 +63,14 @@ from quadlog.sim.sensors import (
 CONFIG_TOPIC = "/sim/config"
 #: with actuator limits on: the wrench the motors produced (geometry_msgs/WrenchStamped, FLU)
 APPLIED_TOPIC = "/sim/actuator/wrench"
+#: which onboard estimator flew: "vision" or "noisy_truth" (std_msgs/String, written once at
+#: the first stamp beside /sim/config); the replay's observer-input auto rule reads it
+ESTIMATOR_TOPIC = "/sim/estimator"
+#: the onboard controller's internal states before each control step (z (3), x1, x2, x3 (3x3
+#: row-major each), V_T (3): 33 float64, quadlog_msgs/ControllerState, the command's stamp);
+#: ``quadlog replay --resync`` sets the replayed stack to them
+CONTROLLER_STATE_TOPIC = "/sim/controller/state"
+CONTROLLER_STATE_TYPE = "quadlog_msgs/msg/ControllerState"
 
 
 class SimulationError(QuadlogError):
@@ -322,8 +330,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             s_used, ev_used = est
             if first_ctrl_ns is None:
                 first_ctrl_ns = stamp
-            out = stack.step((stamp - first_ctrl_ns) * 1e-9, dt_ctrl, s_used, ev_used,
-                             sample[0], sample[2])
+            t_ctrl = (stamp - first_ctrl_ns) * 1e-9
+            if S is not None and hasattr(S, "generic"):
+                if not stack.initialized:  # what step() would do first, done here to log it
+                    stack.reset(s_used, ev_used, sample[0], t=t_ctrl)
+                S.generic(CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE,
+                          {"data": _controller_state_values(stack)}, stamp_ns=stamp)
+            out = stack.step(t_ctrl, dt_ctrl, s_used, ev_used, sample[0], sample[2])
             f_cmd = float(out.f)
             tau_cmd = out.tau
             if S is not None:
@@ -490,6 +503,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
         vision_errors_m=np.array(vis_err).reshape(-1, 3))
 
 
+def _controller_state_values(stack: Any) -> np.ndarray:
+    """The stack's z, x1, x2, x3, V_T as the 33 floats of CONTROLLER_STATE_TOPIC."""
+    st = stack.state
+    return np.concatenate([st.z, st.x1.ravel(), st.x2.ravel(), st.x3.ravel(), st.V_T])
+
+
 def _make_vision(cfg: Any, camera: CameraModel, imu: Any) -> tuple[Any, Any]:
     """The onboard estimator (quadlog.estimation.onboard, shared with the replay) and its
     detector, with the replay's settings: ``make_detector(cfg.vision, camera=camera)`` (the
@@ -558,6 +577,8 @@ def simulate_to_log(scenario: Scenario, out: Any, *, fmt: str = "mcap", images: 
                 + to_toml(scenario.config, comments=False))
         t0 = int(round(scenario.recording.start_time_s * 1e9))
         w.generic(CONFIG_TOPIC, "std_msgs/msg/String", {"data": text}, stamp_ns=t0)
+        w.generic(ESTIMATOR_TOPIC, "std_msgs/msg/String",
+                  {"data": str(estimator or scenario.sensors.estimator)}, stamp_ns=t0)
         res = simulate(scenario, seed=seed, duration_s=duration_s, estimator=estimator,
                        render_frames=images != "none", sink=w, progress=progress,
                        image_encoding=enc, jpeg_quality=jpeg_quality)
