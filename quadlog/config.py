@@ -517,8 +517,31 @@ def to_toml(cfg: Config, *, comments: bool = True) -> str:
     return "\n".join(lines)
 
 
+#: (section, key) of the keys that change only how fast a result is computed, never the
+#: result (detection processes and detector threads). They are left out of config_hash, of
+#: batch's cache key, and of the replay's "the replay config differs from the one the flight
+#: ran" note. The one definition of that set.
+SPEED_ONLY_KEYS: frozenset[tuple[str, str]] = frozenset({("vision", "workers"),
+                                                         ("vision", "threads")})
+
+
+def without_speed_only(cfg: Config) -> Config:
+    """``cfg`` with every SPEED_ONLY_KEYS key at its default (the result-relevant config)."""
+    from dataclasses import replace
+
+    secs: dict[str, Any] = {}
+    for sec, key in SPEED_ONLY_KEYS:
+        obj = secs.get(sec, getattr(cfg, sec))
+        default = type(obj)()
+        secs[sec] = replace(obj, **{key: getattr(default, key)})
+    return replace(cfg, **secs)
+
+
 def config_hash(cfg: Config) -> str:
-    """A stable short hash of the effective config (for caching and reports)."""
+    """A stable short hash of the effective config (for caching and reports). The speed-only
+    keys (SPEED_ONLY_KEYS) do not enter it: two configs that give the same results hash
+    alike."""
     import hashlib
 
-    return hashlib.sha256(to_toml(cfg, comments=False).encode()).hexdigest()[:16]
+    text = to_toml(without_speed_only(cfg), comments=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

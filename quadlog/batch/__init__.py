@@ -126,19 +126,50 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
     tasks = []
     for log, lid in zip(logs, ids, strict=True):
         own = (log_configs or {}).get(os.path.normpath(str(log)))
+        own_src = "scenario"
+        if own is None and chosen:
+            own, own_src = _log_config(log, pipeline)
         for var in chosen:
             cfg = var.config
+            src_label = (f"base {pipeline.base_config_path.name}"
+                         if pipeline.base_config_path is not None else "defaults")
             if own is not None:
                 cfg = own.with_overrides(var.overrides, source=f"[variants.{var.name}]") \
                     if var.overrides else own
+                src_label = own_src
+            if var.overrides:
+                src_label += f" + [variants.{var.name}]"
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"
                 tasks.append(ReplayTask(
                     task_id=tid, log_path=str(log), config=cfg, state_source=src,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / src),
                     profile=pipeline.profile, rate_hz=pipeline.rate_hz, keep=pipeline.keep,
-                    force=force))
+                    force=force, config_source=src_label))
     return tasks
+
+
+def _log_config(log: Path, pipeline: Pipeline) -> tuple[Config | None, str]:
+    """The config ``quadlog replay LOG [--config BASE]`` would run, by the same resolution
+    (:func:`quadlog.replay.configs.resolve_config`): the log's /sim/config unless the pipeline
+    names a base config. ``(None, "")`` when that is the pipeline's own base config or
+    defaults (the variants' configs are used as they are), or when the log cannot be opened
+    (the replay then fails with the reason)."""
+    from quadlog.bagio import open_log
+    from quadlog.config import load_config
+    from quadlog.replay.configs import CONFIG_TOPIC, resolve_config
+
+    if pipeline.base_config_path is not None:
+        return None, ""  # the user's config wins, as with replay --config
+    base = load_config(None)
+    try:
+        with open_log(str(log), profile=pipeline.profile, topics=base.topics) as lg:
+            cfg, _notes = resolve_config(lg, log, None, resolved=base)
+    except Exception:  # noqa: BLE001 - the replay task reports an unreadable log
+        return None, ""
+    if cfg is base:
+        return None, ""
+    return cfg, CONFIG_TOPIC
 
 
 def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,
@@ -256,7 +287,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,
                              config_hash=stable_config_hash(t.config), metrics=metrics,
-                             log_id=lid, summary_path=summ))
+                             log_id=lid, summary_path=summ, config_source=t.config_source))
     paths = write_index(out, rows, columns_for(metrics), pipeline.title)
     elapsed = time.perf_counter() - t0
     run_info = {

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from quadlog import __version__
-from quadlog.config import Config, to_dict
+from quadlog.config import SPEED_ONLY_KEYS, Config, to_dict
 
 STAMP_FILE = ".quadlog-run.json"
 _CHUNK = 1 << 20
@@ -50,7 +50,8 @@ def _update_file(h: Any, p: Path) -> None:
 def result_config_dict(cfg: Config) -> dict[str, Any]:
     """The config as data, without keys that only change speed (so they do not bust the cache)."""
     d = to_dict(cfg)
-    d["vision"] = {k: v for k, v in d["vision"].items() if k not in ("workers", "threads")}
+    for sec, key in SPEED_ONLY_KEYS:
+        d[sec].pop(key, None)
     return d
 
 

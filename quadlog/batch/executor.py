@@ -73,6 +73,10 @@ class ReplayTask:
     #: detection processes per task (None: the config's own); set to 1 when tasks run in
     #: parallel so that N batch workers do not each start one detector per core.
     vision_workers: int | None = None
+    #: where ``config`` comes from (shown in the index): "/sim/config" (the config the flight
+    #: ran, as ``quadlog replay`` resolves it), "scenario", "base <file>", "defaults"; with a
+    #: variant's overrides on top when it has any
+    config_source: str = ""
 
     def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,

@@ -38,7 +38,7 @@ DEFAULT_METRICS = (
     "tracking.settling_time_s",
 )
 ID_COLUMNS = ("log", "variant", "state_source", "status", "overall")
-TAIL_COLUMNS = ("config_hash", "reason", "report")
+TAIL_COLUMNS = ("config", "config_hash", "reason", "report")
 
 
 def get_dotted(data: Any, key: str) -> Any:
@@ -82,7 +82,7 @@ def _scalar(v: Any) -> Any:
 def make_row(*, log: str, variant: str, state_source: str, status: str, reason: str | None,
              summary: Mapping[str, Any] | None, report: str | None, config_hash: str,
              metrics: Sequence[str], log_id: str | None = None,
-             summary_path: str | None = None) -> dict[str, Any]:
+             summary_path: str | None = None, config_source: str = "") -> dict[str, Any]:
     """One index row. ``report`` and ``summary_path`` are relative to the index folder (or None).
 
     ``log_id`` (the run folder name, the key regress matches on) and ``summary`` (the path of
@@ -100,6 +100,7 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
         row[v] = verdict_status(summary, v)
     for m in metrics:
         row[m] = _scalar(get_dotted(summary, m)) if summary is not None else None
+    row["config"] = config_source or None  # which config the row ran (batch's resolution)
     row["config_hash"] = config_hash
     row["reason"] = reason
     row["report"] = report

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from quadlog.config import Config, config_hash, load_config, to_dict
+from quadlog.config import SPEED_ONLY_KEYS, Config, config_hash, load_config, to_dict
 
 
 def _resolve_config(config: Config | str | Path | None) -> Config:
@@ -72,7 +72,8 @@ def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None
 
 def _config_diff(a: Config, b: Config, most: int = 4) -> str:
     da, db = to_dict(a), to_dict(b)
-    keys = [f"{sec}.{k}" for sec in da for k in da[sec] if da[sec][k] != db.get(sec, {}).get(k)]
+    keys = [f"{sec}.{k}" for sec in da for k in da[sec] if da[sec][k] != db.get(sec, {}).get(k)
+            and (sec, k) not in SPEED_ONLY_KEYS]
     more = f" and {len(keys) - most} more" if len(keys) > most else ""
     return ", ".join(keys[:most]) + more if keys else "no key (hash only)"
 
