@@ -13,7 +13,7 @@ import pandas as pd
 
 from quadlog._heap import trim_heap
 from quadlog.config import Config, config_hash, to_dict
-from quadlog.replay.configs import CONFIG_TOPIC, flown_estimator
+from quadlog.replay.configs import flown_estimator
 from quadlog.replay.results import Summary
 
 
