@@ -192,6 +192,9 @@ class ReplayConfig:
                      doc="time base: header stamps or log time")
     thrust_tol_N: float = _f(0.05, **POS, doc="divergence tolerance on thrust [N]")
     torque_tol_Nm: float = _f(0.01, **POS, doc="divergence tolerance on torque [N m]")
+    command_rel_tol: float = _f(1e-6, **POS, doc="commands_match: RMSE within this share of "
+                                "the command's own RMS (thrust; torque norm), at most the "
+                                "absolute tolerances")
     max_lag_s: float = _f(0.1, lo=0.0, doc="largest lag searched when aligning commands [s]")
     settle_band_m: float = _f(0.1, **POS, doc="settling band on ||e_p|| [m]")
     max_dt_s: float = _f(0.1, **POS, doc="a step longer than this is a time jump: skipped, reset")

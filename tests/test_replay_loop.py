@@ -208,7 +208,7 @@ def test_truth_figures_and_observer(flight):
     assert np.allclose(tr["e_eta_norm"], e)
     assert s.observer["bound_violations"] == int(np.sum(e > tr["M_b"].to_numpy()))
     assert set(s.verdicts) == {"commands_match", "safety", "observer_bound",
-                               "tracking_converged", "overall"}
+                               "tracking_converged", "plausibility", "overall"}
 
 
 def test_mocap_source_close_to_logged(flight):
@@ -425,7 +425,9 @@ def test_eta_f_from_mocap_written_in_segments_equals_in_memory(flight, tmp_path,
     ta, tb = a.traces, b.traces
     assert list(ta.columns) == list(tb.columns) and len(ta) == len(tb) == 601
     eta = ["eta_f_true_x", "eta_f_true_y", "eta_f_true_z", "e_eta_norm"]
-    assert np.allclose(ta[eta].to_numpy(), tb[eta].to_numpy(), rtol=0, atol=1e-9)
+    # (the rows within half a window of the flight's ends are NaN in both: dropped edges)
+    assert np.allclose(ta[eta].to_numpy(), tb[eta].to_numpy(), rtol=0, atol=1e-9, equal_nan=True)
+    assert np.isfinite(ta[eta].to_numpy()).any()
     rest = [c for c in ta.columns if c not in eta]
     pd_testing = pytest.importorskip("pandas.testing")
     pd_testing.assert_frame_equal(ta[rest], tb[rest], check_dtype=False)

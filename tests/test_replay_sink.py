@@ -85,7 +85,13 @@ def test_segments_with_halo_give_the_whole_series_columns(segment, chunk):
         a, b = got[k].to_numpy(), ref[k]
         if k.startswith("eta_f_true") or k == "e_eta_norm":
             assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), k
-            assert np.isfinite(a).all()
+            # the rows whose centred window runs off the flight are dropped (NaN), the
+            # others are finite: a segment's own edges are not the flight's
+            from quadlog.metrics.observer import truncated_windows
+            from quadlog.replay.truth import ETA_F_WINDOW_S
+
+            edge = truncated_windows(rows["t_s"], ETA_F_WINDOW_S)
+            assert edge.any() and np.isfinite(a[~edge]).all() and np.isnan(a[edge]).all()
         else:
             assert np.array_equal(a, b, equal_nan=True), k
 

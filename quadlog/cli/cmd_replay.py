@@ -22,7 +22,7 @@ def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
     return f"{x}{unit}"
 
 
-def _print_summary(d: dict, out_dir: Path | None) -> None:
+def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -33,8 +33,10 @@ def _print_summary(d: dict, out_dir: Path | None) -> None:
     tab.add_column("verdict")
     tab.add_column("status")
     tab.add_column("detail")
-    colour = {"pass": "green", "fail": "red", "n/a": "yellow"}
-    for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged"):
+    colour = {"pass": "green", "fail": "red", "n/a": "yellow", "diverged": "red",
+              "partial": "yellow", "info": "cyan"}
+    for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged",
+                 "plausibility"):
         if name in v:
             st = v[name]["status"]
             tab.add_row(name, f"[{colour.get(st, 'white')}]{st}[/]", v[name]["detail"])
@@ -55,7 +57,24 @@ def _print_summary(d: dict, out_dir: Path | None) -> None:
     for w in d.get("warnings", []):
         con.print(f"[yellow]warning:[/] {w}", markup=True, highlight=False)
     if out_dir is not None:
-        con.print(f"wrote {out_dir}/ (summary.json, traces.parquet, replay.mcap, report.html)")
+        names = ", ".join(Path(p).name for p in (written or {}).values())
+        con.print(f"wrote {out_dir}/ ({names or 'nothing'})")
+
+
+def _check_out(out_dir: Path) -> None:
+    """--out must be a folder that exists or can be created, and writable: one clear line
+    (exit 2) now rather than after the whole replay."""
+    import os
+
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out {out_dir}: exists and is not a folder")
+    anc = out_dir
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise UsageError(f"--out {out_dir}: {anc} is not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out_dir}: {anc} is not writable")
 
 
 def register(app: typer.Typer) -> None:
@@ -89,6 +108,11 @@ def register(app: typer.Typer) -> None:
                                       "completed replay).")] = False,
         quiet: Annotated[bool, typer.Option(
             "--quiet", "-q", help="No progress bar and no summary table.")] = False,
+        resync: Annotated[float | None, typer.Option(
+            "--resync", min=0.0, help="Every S seconds set the replayed stack's internal "
+                                      "states (z, x1-x3, V_T) to the onboard controller's "
+                                      "(/sim/controller/state): a k-step-ahead command "
+                                      "comparison for long inexact replays.")] = None,
         recover: Annotated[bool, typer.Option(
             "--recover", help="Replay a damaged log on the messages before the damage instead "
                               "of failing (the summary's warnings say what was kept).")] = False,
@@ -104,12 +128,21 @@ def register(app: typer.Typer) -> None:
         if not log.exists():
             raise UsageError(f"{log}: no such file or folder")
         out_dir = out if out is not None else Path("reports") / _log_name(log)
-        r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
-                   profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
-                   overlay=not no_overlay, observer_input=observer_input, recover=recover)
+        _check_out(out_dir)  # before the replay, not after it
+        extra = {"resync_s": resync} if resync is not None else {}
+        import warnings
+
+        from quadlog.replay.api import ReplayWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ReplayWarning)  # printed below from the summary
+            r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
+                       profile=profile, rate_hz=rate, progress=not quiet,
+                       report=not no_report, overlay=not no_overlay,
+                       observer_input=observer_input, recover=recover, **extra)
         d = r.summary.to_dict()
         if not quiet:
-            _print_summary(d, out_dir)
+            _print_summary(d, out_dir, r.files)
         if fail_on_verdict and d.get("verdicts", {}).get("overall", {}).get("status") == "fail":
             typer.echo("quadlog: a verdict failed (--fail-on-verdict)", err=True)
             return EXIT_CHECK_FAILED

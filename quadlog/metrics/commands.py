@@ -12,6 +12,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+#: "first divergence" needs the error above the tolerance for this long [s] (one sample over
+#: it is noise, not a divergence)
+DIVERGENCE_PERSIST_S = 0.05
+
 
 @dataclass(frozen=True)
 class ChannelComparison:
@@ -25,6 +29,8 @@ class ChannelComparison:
     lag_s: float | None
     first_divergence_s: float | None
     rel_rmse: float | None
+    #: the best lag is at the edge of the searched +-max_lag_s (the true lag may be larger)
+    lag_at_limit: bool = False
 
     def as_dict(self) -> dict[str, float | int | None]:
         return asdict(self)
@@ -82,7 +88,8 @@ def compare_channel(t_s: np.ndarray, logged: np.ndarray, recomputed: np.ndarray,
     """Compare one channel sampled at the same stamps ``t_s`` [s].
 
     Steps where either value is not finite are left out. ``first_divergence_s`` is the first
-    ``t_s`` at which ``|recomputed - logged| > tol`` (units of the channel), ``None`` if never.
+    ``t_s`` that starts a run of ``|recomputed - logged| > tol`` (units of the channel) lasting
+    DIVERGENCE_PERSIST_S (or to the end), ``None`` if never.
     ``rel_rmse`` is the RMSE over the RMS of the logged channel (``None`` if that is zero and the
     RMSE is not).
     """
@@ -94,6 +101,7 @@ def compare_channel(t_s: np.ndarray, logged: np.ndarray, recomputed: np.ndarray,
     n = int(ok.sum())
     if n == 0:
         return ChannelComparison(0, None, None, None, None, None, None, None)
+    from quadlog.metrics.feasibility import first_persistent
     err = b - a
     rmse = math.sqrt(float(np.mean(err * err)))
     rms_log = math.sqrt(float(np.mean(a * a)))
@@ -101,16 +109,23 @@ def compare_channel(t_s: np.ndarray, logged: np.ndarray, recomputed: np.ndarray,
         rel = rmse / rms_log
     else:
         rel = 0.0 if rmse == 0 else math.inf
-    div = np.flatnonzero(np.abs(err) > tol)
+    lag = best_lag(t, a, b, max_lag_s)
+    at_limit = False
+    if lag is not None and n >= 3 and lag != 0.0:
+        dt = float(np.median(np.diff(t)))
+        kmax = min(int(math.floor(max_lag_s / dt + 1e-9)), n // 2)
+        at_limit = abs(round(lag / dt)) >= kmax
+    first = first_persistent(t, np.abs(err) > tol, DIVERGENCE_PERSIST_S)
     return ChannelComparison(
         n=n,
         rmse=rmse,
         max_abs=float(np.max(np.abs(err))),
         bias=float(np.mean(err)),
         corr=pearson(a, b),
-        lag_s=best_lag(t, a, b, max_lag_s),
-        first_divergence_s=float(t[div[0]]) if div.size else None,
+        lag_s=lag,
+        first_divergence_s=first,
         rel_rmse=_f(rel),
+        lag_at_limit=bool(at_limit),
     )
 
 
@@ -128,14 +143,24 @@ def compare_commands(t_s: np.ndarray, f_log: np.ndarray, tau_log: np.ndarray, f:
           for i in range(3)]
     ok = (np.isfinite(np.asarray(f_log, dtype=float)) & np.isfinite(np.asarray(f, dtype=float))
           & np.all(np.isfinite(tau_log), axis=1) & np.all(np.isfinite(tau), axis=1))
+    fl = np.asarray(f_log, dtype=float)[ok]
+    tl, tr = tau_log[ok], tau[ok]
+    rms_f = math.sqrt(float(np.mean(fl * fl))) if fl.size else None
+    rms_tau = math.sqrt(float(np.mean(np.sum(tl * tl, axis=1)))) if tl.size else None
+    d = tr - tl
+    norm_rmse = math.sqrt(float(np.mean(np.sum(d * d, axis=1)))) if d.size else None
     return {
         "n_compared": int(ok.sum()),
         "thrust": {"rmse_N": th.rmse, "max_abs_N": th.max_abs, "bias_N": th.bias,
                    "corr": th.corr, "lag_s": th.lag_s,
-                   "first_divergence_s": th.first_divergence_s, "rel_rmse": th.rel_rmse},
+                   "first_divergence_s": th.first_divergence_s, "rel_rmse": th.rel_rmse,
+                   "rms_N": rms_f, "lag_at_limit": th.lag_at_limit},
         "torque": {"rmse_Nm": [c.rmse for c in tq], "max_abs_Nm": [c.max_abs for c in tq],
                    "bias_Nm": [c.bias for c in tq], "corr": [c.corr for c in tq],
                    "lag_s": [c.lag_s for c in tq],
                    "first_divergence_s": [c.first_divergence_s for c in tq],
-                   "rel_rmse": [c.rel_rmse for c in tq]},
+                   "rel_rmse": [c.rel_rmse for c in tq],
+                   "rms_norm_Nm": rms_tau, "norm_rmse_Nm": norm_rmse,
+                   "lag_at_limit": [c.lag_at_limit for c in tq]},
+        "max_lag_s": float(max_lag_s),
     }

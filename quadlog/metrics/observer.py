@@ -73,15 +73,64 @@ def U_applied(f_N: np.ndarray, R: np.ndarray, m: float) -> np.ndarray:
     return -(f_N / m)[:, None] * np.asarray(R, dtype=float)[:, :, 2]
 
 
+def truncated_windows(t_s: np.ndarray, window_s: float) -> np.ndarray:
+    """True where the centred window runs off the series (within half a window of its first
+    or last stamp): there the window is one-sided and the local-linear slope is biased by
+    about x'' window / 4 (0.81 m/s^2 on eta_f in the first and last 0.5 s of a flight)."""
+    t = np.asarray(t_s, dtype=float)
+    if t.size == 0:
+        return np.zeros(0, dtype=bool)
+    half = 0.5 * window_s * (1 - 1e-9)
+    return (t - t[0] < half) | (t[-1] - t < half)
+
+
 def reconstruct_eta_f(t_s: np.ndarray, e_v: np.ndarray, f_N: np.ndarray, R: np.ndarray,
-                      m: float, g: float, window_s: float) -> np.ndarray:
+                      m: float, g: float, window_s: float, *,
+                      drop_edges: bool = True) -> np.ndarray:
     """eta_f [m/s^2] (N, 3) from the relative velocity e_v (world, m/s), the applied thrust f [N]
-    and attitude R (body->world) via (7), both terms filtered by the same centred window."""
+    and attitude R (body->world) via (7), both terms filtered by the same centred window.
+
+    ``drop_edges``: rows whose window runs off the given series (:func:`truncated_windows`)
+    are NaN (left out of the bound figures), not a one-sided, biased estimate. Pass the whole
+    flight (or a block with half a window of context, as the replay's sink does)."""
     dv = filtered_derivative(t_s, e_v, window_s)
     Ua = moving_mean(t_s, U_applied(f_N, R, m), window_s)
     out = dv - Ua
     out[:, 2] -= g
+    if drop_edges:
+        out[truncated_windows(t_s, window_s)] = np.nan
     return out
+
+
+def measured_constants(t_s: np.ndarray, eta_f: np.ndarray, eta_hat: np.ndarray) -> dict:
+    """The constants of (20) measured on a reference eta_f: E0 = ||eta_f(0) - eta_hat(0)||
+    [m/s^2] at the first finite sample and eta2 = max ||d eta_f / dt|| [m/s^3] (finite
+    differences between consecutive finite samples). None when fewer than two are finite."""
+    t = np.asarray(t_s, dtype=float)
+    ef = np.asarray(eta_f, dtype=float).reshape(-1, 3)
+    eh = np.asarray(eta_hat, dtype=float).reshape(-1, 3)
+    ok = np.all(np.isfinite(ef), axis=1) & np.all(np.isfinite(eh), axis=1) & np.isfinite(t)
+    if ok.sum() < 2:
+        return {"E0": None, "eta2": None}
+    i0 = int(np.flatnonzero(ok)[0])
+    tt, e = t[ok], ef[ok]
+    dt = np.diff(tt)
+    good = dt > 0
+    rates = np.linalg.norm(np.diff(e, axis=0)[good], axis=1) / dt[good]
+    return {"E0": float(np.linalg.norm(ef[i0] - eh[i0])),
+            "eta2": float(rates.max()) if rates.size else None}
+
+
+def bounds_with(t_s: np.ndarray, alpha: float, eta2: float, E0: float) -> tuple[np.ndarray,
+                                                                                np.ndarray]:
+    """(M_b (20), ERRATA's tight bound) [m/s^2] at t_s [s since the observer started] with the
+    constants eta2, E0 (the same formulas the controller uses, quadlog.controllers.observer)."""
+    from quadlog.controllers.observer import M_b_paper, M_b_tight
+
+    t = np.asarray(t_s, dtype=float) - float(np.asarray(t_s, dtype=float)[0]) if len(t_s) else \
+        np.zeros(0)
+    return (np.array([M_b_paper(x, alpha, eta2, E0) for x in t.tolist()]),
+            np.array([M_b_tight(x, alpha, eta2, E0) for x in t.tolist()]))
 
 
 def bound_stats(t_s: np.ndarray, err: np.ndarray, bound: np.ndarray) -> dict:
@@ -106,14 +155,22 @@ def bound_stats(t_s: np.ndarray, err: np.ndarray, bound: np.ndarray) -> dict:
 
 
 def observer_summary(t_s: np.ndarray, eta_hat: np.ndarray, eta_f: np.ndarray | None,
-                     M_b: np.ndarray, M_b_tight: np.ndarray, eta_f_source: str | None) -> dict:
-    """summary.json ``observer``: ||eta_hat - eta_f|| against M_b (20) and the ERRATA bound."""
+                     M_b: np.ndarray, M_b_tight: np.ndarray, eta_f_source: str | None, *,
+                     alpha: float | None = None, assumed: dict | None = None) -> dict:
+    """summary.json ``observer``: ||eta_hat - eta_f|| against M_b (20) and the ERRATA bound.
+
+    With ``alpha`` and ``assumed`` ({"E0", "eta2"}: the config's eta_err0_bound and
+    eta_dot_bound) and an eta_f from the simulator's truth, the constants are also measured
+    (:func:`measured_constants`) and the bounds recomputed with them (``measured`` section).
+    From mocap eta2 would be a third derivative of position: reported as n/a."""
     M_b = np.asarray(M_b, dtype=float)
     fin = M_b[np.isfinite(M_b)]
     out: dict = {"eta_f_source": None, "bound_violations": None, "max_error_over_bound": None,
                  "worst_time_s": None, "tight_bound_violations": None,
                  "max_error_over_tight_bound": None,
-                 "M_b_final": float(fin[-1]) if fin.size else None}
+                 "M_b_final": float(fin[-1]) if fin.size else None,
+                 "assumed_constants": dict(assumed) if assumed else None,
+                 "measured_constants": None}
     if eta_f is None:
         return out
     e = np.linalg.norm(np.asarray(eta_hat, dtype=float) - np.asarray(eta_f, dtype=float), axis=1)
@@ -121,5 +178,23 @@ def observer_summary(t_s: np.ndarray, eta_hat: np.ndarray, eta_f: np.ndarray | N
     b = bound_stats(t_s, e, M_b_tight)
     out.update(eta_f_source=eta_f_source, bound_violations=a["violations"],
                max_error_over_bound=a["max_ratio"], worst_time_s=a["worst_time_s"],
-               tight_bound_violations=b["violations"], max_error_over_tight_bound=b["max_ratio"])
+               tight_bound_violations=b["violations"], max_error_over_tight_bound=b["max_ratio"],
+               n_compared=int(np.sum(np.isfinite(e))))
+    if alpha is not None and assumed is not None:
+        if eta_f_source == "truth":
+            mc = measured_constants(t_s, eta_f, eta_hat)
+            meas: dict = {**mc, "source": "truth (the simulator's eta_f)"}
+            if mc["E0"] is not None and mc["eta2"] is not None:
+                mb, mbt = bounds_with(t_s, alpha, mc["eta2"], mc["E0"])
+                a2, b2 = bound_stats(t_s, e, mb), bound_stats(t_s, e, mbt)
+                meas.update(bound_violations=a2["violations"],
+                            max_error_over_bound=a2["max_ratio"],
+                            tight_bound_violations=b2["violations"],
+                            max_error_over_tight_bound=b2["max_ratio"])
+            out["measured_constants"] = meas
+        else:
+            out["measured_constants"] = {
+                "E0": None, "eta2": None, "source": f"n/a: from {eta_f_source}, eta2 is a "
+                "third derivative of position (mocap noise over a 0.2 s window leaves it "
+                "uncertain by more than its size)"}
     return out

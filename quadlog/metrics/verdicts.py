@@ -1,7 +1,9 @@
 """Pass/fail verdicts from a summary dict (docs/INTERFACES.md "summary.json"). Pure.
 
-Each verdict is ``{"status": "pass" | "fail" | "n/a", "detail": str}``; ``overall`` is "fail" if
-any verdict fails, "pass" if at least one passes and none fails, "n/a" otherwise.
+Each verdict is ``{"status": S, "detail": str}`` with S one of "pass", "fail", "n/a",
+"partial" (computed on part of the flight), "diverged" (an open-loop replay left its physical
+bounds: "diverged at t = ..."), "info". ``overall`` is "fail" if any verdict is "fail" or
+"diverged", "pass" if at least one passes and none fails or is partial, else "partial" / "n/a".
 """
 
 from __future__ import annotations
@@ -14,22 +16,90 @@ def _v(status: str, detail: str) -> dict[str, str]:
     return {"status": status, "detail": detail}
 
 
+def _allowed(abs_tol: float, rel_tol: float | None, rms: Any) -> float:
+    """The RMSE a command may have: ``rel_tol`` of its own RMS (a reproduction is at round-off,
+    ~1e-15 of it), never more than the absolute tolerance; with no RMS known, the absolute one."""
+    if rel_tol is None or not isinstance(rms, (int, float)):
+        return abs_tol
+    return min(abs_tol, max(rel_tol * float(rms), 1e-12))
+
+
 def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
-                     torque_tol_Nm: float, state_source: str | None = None) -> dict[str, str]:
-    """Pass when the thrust RMSE <= thrust_tol_N and every torque RMSE <= torque_tol_Nm."""
+                     torque_tol_Nm: float, state_source: str | None = None, *,
+                     rel_tol: float | None = None,
+                     divergence: Mapping[str, Any] | None = None) -> dict[str, str]:
+    """Pass when the thrust RMSE and every torque RMSE are within their allowed size
+    (:func:`_allowed`: ``rel_tol`` of the thrust's RMS / the torque's RMS norm, at most
+    thrust_tol_N / torque_tol_Nm). A failing open-loop replay whose internal states left their
+    physical bounds (``divergence``, quadlog.metrics.feasibility.state_divergence) is
+    "diverged", not "fail": its command errors measure the divergence, not the controller."""
     if not commands.get("present") or not commands.get("n_compared"):
         return _v("n/a", "the log has no commands to compare with")
     th = commands["thrust"]["rmse_N"]
     tq = commands["torque"]["rmse_Nm"]
     if th is None or any(x is None for x in tq):
         return _v("n/a", "no finite command pairs")
-    ok = th <= thrust_tol_N and all(x <= torque_tol_Nm for x in tq)
-    detail = (f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), torque RMSE "
-              f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
-    if not ok and state_source not in (None, "logged"):
-        detail += (f"; open-loop replay on {state_source} inputs, where integrator drift is "
-                   "expected: the logged source is the exact check")
-    return _v("pass" if ok else "fail", detail)
+    a_th = _allowed(thrust_tol_N, rel_tol, commands["thrust"].get("rms_N"))
+    a_tq = _allowed(torque_tol_Nm, rel_tol, commands["torque"].get("rms_norm_Nm"))
+    ok = th <= a_th and all(x <= a_tq for x in tq)
+    detail = (f"thrust RMSE {th:.3g} N (allowed {a_th:.3g}), torque RMSE "
+              f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (allowed {a_tq:.3g})")
+    if rel_tol is not None:
+        detail += f"; allowed = {rel_tol:g} of the command's RMS, at most the tolerance"
+    if ok:
+        return _v("pass", detail)
+    if divergence and divergence.get("diverged") and state_source not in (None, "logged"):
+        t = divergence.get("t_s")
+        name = divergence.get("state")
+        bound = (divergence.get("bounds") or {}).get(name)
+        peak = (divergence.get("peak") or {}).get(name)
+        return _v("diverged",
+                  f"diverged at t = {t:.2f} s: the replayed {name} left its physical bound "
+                  f"({bound:.3g}; peak {peak:.3g}) for {divergence.get('window_s', 0):g} s; "
+                  f"open-loop replay on {state_source} inputs integrates their difference "
+                  f"from the onboard ones; {detail}; --resync S compares k-step-ahead commands, "
+                  "--state-source logged is the exact check")
+    rms_tq = commands["torque"].get("rms_norm_Nm")
+    nrm = commands["torque"].get("norm_rmse_Nm")
+    if (rel_tol is not None and th <= a_th and isinstance(rms_tq, (int, float)) and rms_tq > 0
+            and isinstance(nrm, (int, float)) and nrm <= 0.3 * rms_tq):
+        detail += (f"; the thrust matches but the torque differs by {100 * nrm / rms_tq:.2g} % "
+                   "of its RMS: the differentiator (28) takes sign(0) = 0 at step 0 "
+                   "(x1(0) = R_d(0)), so a 1e-12 difference in U_c (another QP solver, "
+                   "another discretisation path) flips sign(e) and moves x3 by kx3 dt "
+                   "(docs/equations.md)")
+    elif state_source not in (None, "logged"):
+        detail += (f"; open-loop replay on {state_source} inputs: the differences include "
+                   "those of the estimate from the onboard one; --state-source logged is the "
+                   "exact check")
+    return _v("fail", detail)
+
+
+def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, str]:
+    """Fail ("implausible") when the log's commands sit far outside what the mixer can produce
+    for the vehicle config (quadlog.metrics.feasibility.wrench_feasibility); a flag, not an
+    exit code."""
+    if not feas or feas.get("plausible") is None:
+        return _v("n/a", "no commands to check against the vehicle's motors")
+    which = feas.get("of", "commands")
+    tq = feas.get("max_abs_torque_Nm") or [None] * 3
+    tq_s = ", ".join("n/a" if x is None else f"{x:.3g}" for x in tq)
+    hov = feas.get("hover_authority_Nm") or {}
+    hov_s = (f"; at hover the motors give at most {hov['x']:.2g} N m about a body axis and "
+             f"{hov['xy_diagonal']:.2g} N m about the roll-pitch diagonal"
+             if "x" in hov and "xy_diagonal" in hov else "")
+    share = feas.get("far_outside_share") or 0.0
+    out_share = feas.get("outside_share") or 0.0
+    mth = feas.get("max_abs_thrust_N")
+    base = (f"{which}: |f| up to {mth if mth is None else f'{mth:.3g}'} N, |tau| up to "
+            f"[{tq_s}] N m; {100 * out_share:.3g} % of the steps outside the attainable set "
+            f"(motor thrusts in [0, {feas.get('t_max_N', 0):g}] N), {100 * share:.3g} % far "
+            f"outside{hov_s}")
+    if feas.get("absurd_steps"):
+        base += f"; {feas['absurd_steps']} steps with non-finite or absurd values"
+    if feas["plausible"]:
+        return _v("pass", base)
+    return _v("fail", "implausible for the vehicle config: " + base)
 
 
 def safety_verdict(safety: Mapping[str, Any], gamma: float) -> dict[str, str]:
@@ -53,8 +123,34 @@ def observer_verdict(observer: Mapping[str, Any]) -> dict[str, str]:
         return _v("n/a", "no eta_f reference (needs /sim/eta_f or mocap)")
     r = observer.get("max_error_over_bound")
     rt = f"{r:.3g}" if r is not None else "inf"
-    return _v("pass" if n == 0 else "fail",
-              f"{n} steps above M_b, worst ratio {rt} (eta_f from {observer['eta_f_source']})")
+    detail = f"{n} steps above M_b, worst ratio {rt} (eta_f from {observer['eta_f_source']})"
+    a = observer.get("assumed_constants") or {}
+    mc = observer.get("measured_constants") or {}
+    if a:
+        detail += (f"; M_b assumes ||e_eta(0)|| <= {a.get('E0'):g} m/s^2 and "
+                   f"||d eta_f/dt|| <= {a.get('eta2'):g} m/s^3")
+    if mc.get("E0") is not None and mc.get("eta2") is not None:
+        mr = mc.get("max_error_over_bound")
+        mt = mc.get("max_error_over_tight_bound")
+        detail += (f"; measured on {mc.get('source', 'truth')}: E0 = {mc['E0']:.3g}, eta2 = "
+                   f"{mc['eta2']:.3g}, worst ratio with them {_g(mr)} (tight {_g(mt)})")
+        over = [k for k in ("E0", "eta2") if a.get(k) is not None and mc[k] > a[k]]
+        if n == 0 and over:
+            detail += (f"; the pass rests on the assumed {' and '.join(over)}, which the "
+                       "measured flight exceeds")
+        elif n == 0:
+            detail += "; the measured constants are within the assumed ones"
+    elif mc.get("source"):
+        detail += f"; measured constants {mc['source']}"
+    if n and observer.get("e_v_from") not in (None, "mocap"):
+        detail += (f". Why: the bound (15)-(20) assumes the observer is fed the exact e_v; here "
+                   f"it is fed {observer['e_v_from']}, whose noise enters eta_hat = z + alpha "
+                   "e_v directly (docs/equations.md)")
+    return _v("pass" if n == 0 else "fail", detail)
+
+
+def _g(x: Any) -> str:
+    return "n/a" if x is None else f"{x:.3g}"
 
 
 def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, str]:
@@ -77,21 +173,31 @@ def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, st
 
 
 def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
-             torque_tol_Nm: float, settle_band_m: float) -> dict[str, dict[str, str]]:
-    """All verdicts plus ``overall`` from the summary sections."""
+             torque_tol_Nm: float, settle_band_m: float,
+             command_rel_tol: float | None = None) -> dict[str, dict[str, str]]:
+    """All verdicts plus ``overall`` from the summary sections (``plausibility`` when the
+    summary has a ``feasibility`` section). ``overall`` is "fail" if any verdict is "fail" or
+    "diverged"; a "partial" verdict is never a pass."""
     out = {
         "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
-                                           torque_tol_Nm, summary.get("state_source")),
+                                           torque_tol_Nm, summary.get("state_source"),
+                                           rel_tol=command_rel_tol,
+                                           divergence=summary.get("divergence")),
         "safety": safety_verdict(summary.get("safety", {}), gamma),
         "observer_bound": observer_verdict(summary.get("observer", {})),
         "tracking_converged": tracking_verdict(summary.get("tracking", {}), settle_band_m),
     }
+    if "feasibility" in summary:
+        out["plausibility"] = plausibility_verdict(summary.get("feasibility") or {})
     st = [v["status"] for v in out.values()]
-    failed = [k for k, v in out.items() if v["status"] == "fail"]
+    failed = [k for k, v in out.items() if v["status"] in ("fail", "diverged")]
     if failed:
         out["overall"] = _v("fail", "failed: " + ", ".join(failed))
-    elif "pass" in st:
+    elif "pass" in st and "partial" not in st:
         out["overall"] = _v("pass", "no verdict failed")
+    elif "partial" in st:
+        out["overall"] = _v("partial", "n/a (partial: a verdict covers only part of the "
+                                       "flight)")
     else:
         out["overall"] = _v("n/a", "nothing could be judged")
     return out

@@ -24,6 +24,8 @@ This module ties them together.
 from __future__ import annotations
 
 import collections
+import warnings as _warnings
+from collections.abc import Mapping
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -74,11 +76,17 @@ from quadlog.replay.truth import Truth
 # the replay
 
 
+class ReplayWarning(UserWarning):
+    """A warning of the replay's summary, also emitted through :mod:`warnings`."""
+
+
+
 def replay(log_path: str | Path, config: Config | str | Path | None = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
-           stack_factory: Any = None, log: Any = None, recover: bool = False) -> ReplayResult:
+           stack_factory: Any = None, log: Any = None, recover: bool = False,
+           resync_s: float | None = None) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -105,11 +113,21 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
         recover: replay a damaged log on the messages before the damage (the reader skips the
             damaged chunks and says how many messages it kept) instead of failing.
+        resync_s: every this many seconds set the replayed stack's internal states (z, x1-x3,
+            V_T) to the onboard controller's, from the log's /sim/controller/state (a k-step-
+            ahead comparison of long inexact replays; UsageError when the log has none).
 
     Raises:
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
         LogReadError: the log cannot be read (exit 2).
     """
+    if isinstance(config, Mapping):
+        from quadlog.config import config_from_dict
+
+        config = config_from_dict(config, source="replay(config={...})")
+    elif config is not None and not isinstance(config, (Config, str, Path)):
+        raise UsageError(f"replay(config=...) takes a Config, a TOML path or a dict of "
+                         f"sections, got {type(config).__name__}")
     cfg = _resolve_config(config)
     log_path = Path(log_path)
     own_log = log is None
@@ -119,8 +137,13 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
     try:
         cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
-        return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
-                            report, overlay, stack_factory, observer_input, notes)
+        result = _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
+                              report, overlay, stack_factory, observer_input, notes,
+                              resync_s=resync_s)
+        # a notebook user sees them too (the CLI prints them from the summary and filters these)
+        for w in result.summary.warnings:
+            _warnings.warn(w, ReplayWarning, stacklevel=2)
+        return result
     finally:
         if own_log:
             log.close()
@@ -129,12 +152,13 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
                  report: bool, overlay: bool, stack_factory: Any,
-                 observer_input: str = "auto", notes: list[str] | None = None
-                 ) -> ReplayResult:
+                 observer_input: str = "auto", notes: list[str] | None = None, *,
+                 resync_s: float | None = None) -> ReplayResult:
     warnings: list[str] = list(getattr(log, "warnings", []) or []) + list(notes or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
     which = cfg.replay.stamps
+    resync = _read_resync(log, log_path, resync_s) if resync_s is not None else None
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
     source_name = choose_source(requested, roles, str(log_path))
     if "imu" not in roles:
@@ -162,7 +186,34 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     del parts
     return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                               skipped, out_dir, report, overlay, observer_input, inputs,
-                              progress, spill)
+                              progress, spill, resync=resync)
+
+
+#: the onboard controller's internal states, recorded by ``quadlog simulate``
+CONTROLLER_STATE_TOPIC = "/sim/controller/state"
+
+
+def _read_resync(log: Any, log_path: Path, period_s: float) -> Any:
+    """The onboard states for ``--resync``; UsageError (exit 2) when the log has none."""
+    from quadlog.replay.loop import Resync
+
+    if not (period_s > 0):
+        raise UsageError(f"--resync must be a positive period in seconds, got {period_s!r}")
+    topics = getattr(log, "topics", None) or {}
+    if CONTROLLER_STATE_TOPIC not in topics:
+        raise UsageError(
+            f"--resync needs the onboard controller's internal states (z, x1-x3, V_T) on "
+            f"{CONTROLLER_STATE_TOPIC} (LOG_FORMAT: optional topics; `quadlog simulate` "
+            "writes them); this log has none, and resetting by the initial rule would replay "
+            "the start transient each time", path=str(log_path))
+    ns, vals = [], []
+    for _t, m in log.iter_messages(CONTROLLER_STATE_TOPIC):
+        st = m.header.stamp
+        ns.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
+        vals.append(np.asarray(m.data, dtype=np.float64).reshape(33))
+    order = np.argsort(np.asarray(ns, dtype=np.int64), kind="stable")
+    return Resync(period_s, np.asarray(ns, dtype=np.int64)[order],
+                  np.asarray(vals).reshape(-1, 33)[order])
 
 
 def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: str,
@@ -170,7 +221,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, inputs: list[Any], progress: bool,
-                       spill: Any = None) -> ReplayResult:
+                       spill: Any = None, *, resync: Any = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -231,7 +282,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
                        tau_log=tau_log, progress=bar[1] if bar else None,
                        observer_drive=drive, sink=sink,
-                       on_block=spill.release if spill is not None else None)
+                       on_block=spill.release if spill is not None else None, resync=resync)
     finally:
         if bar:
             bar[0].stop()
@@ -292,6 +343,13 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
+    if resync is not None:
+        summary.commands["resync"] = {"period_s": resync.period_s, "n": resync.n}
+        summary.warnings.append(
+            f"--resync {resync.period_s:g}: the replayed stack's z, x1-x3, V_T were set to the "
+            f"onboard ones {resync.n} times; the command figures are k-step-ahead errors "
+            f"(at most {resync.period_s:g} s from onboard states), not an open-loop replay; "
+            "closed-loop questions belong to `quadlog whatif`")
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
     result = ReplayResult(summary=summary, traces=traces if out is None else None,
                           traces_file=traces_file)

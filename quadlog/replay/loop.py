@@ -117,6 +117,43 @@ class LoopOutput:
         return self._memory.frame()
 
 
+class Resync:
+    """``--resync S``: every ``period_s`` seconds of replay time (from the first step, t = 0
+    included) set the replayed stack's internal states z, x1-x3, V_T to the onboard
+    controller's, as the log records them before each control step (the simulator's
+    /sim/controller/state), so that the command comparison stays a k-step-ahead error over
+    long inexact replays. ``stamps_ns`` (sorted) and ``states`` (n, 33: z, x1, x2, x3 row-major,
+    V_T) come from the log. A step without a recorded state at its stamp waits for the next
+    step that has one. ``n`` counts the resyncs done."""
+
+    def __init__(self, period_s: float, stamps_ns: np.ndarray, states: np.ndarray) -> None:
+        self.period_s = float(period_s)
+        self.stamps = np.asarray(stamps_ns, dtype=np.int64)
+        self.states = np.asarray(states, dtype=np.float64).reshape(-1, 33)
+        self.next_t = 0.0
+        self.n = 0
+        self.times_s: list[float] = []
+
+    def __call__(self, t_ns: int, t_s: float, stack: Any) -> None:
+        if t_s + 1e-12 < self.next_t:
+            return
+        i = int(np.searchsorted(self.stamps, t_ns))
+        if i >= self.stamps.size or int(self.stamps[i]) != t_ns:
+            return  # no onboard state at this stamp: try the next step
+        from quadlog.controllers.stack import StackState
+
+        cur = stack.state
+        v = self.states[i]
+        stack.set_state(StackState(z=v[0:3], x1=v[3:12].reshape(3, 3),
+                                   x2=v[12:21].reshape(3, 3), x3=v[21:30].reshape(3, 3),
+                                   V_T=v[30:33], R_d_prev=cur.R_d_prev, t_reset=cur.t_reset,
+                                   initialized=True))
+        self.n += 1
+        self.times_s.append(t_s)
+        while self.next_t <= t_s + 1e-12:
+            self.next_t += self.period_s
+
+
 def _floats(x: Any) -> list[float]:
     return x if type(x) is list else x.tolist()
 
@@ -139,7 +176,8 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
              tau_log: np.ndarray | None = None,
              progress: Callable[[int], None] | None = None,
              observer_drive: tuple[float, float] | None = None, sink: Any = None,
-             on_block: Callable[[], None] | None = None) -> LoopOutput:
+             on_block: Callable[[], None] | None = None,
+             resync: Resync | None = None) -> LoopOutput:
     """Drive ``stack`` over ``grid_ns`` (sorted, unique int64 stamps). Returns the trace rows.
 
     ``f_log`` (N,) and ``tau_log`` (N, 3) are the logged commands at the grid stamps (copied
@@ -152,6 +190,8 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     onboard ones: open loop, d(eta_hat)/dt = alpha (de_v/dt + b1 tanh(.) + b2 tanh(.)) does not
     depend on eta_hat, so any difference between replayed and onboard commands is integrated
     without bound. It is passed as ``ControllerStack.step(..., U_applied=U)`` (either scheme).
+
+    ``resync`` (:class:`Resync`) sets the stack's states to the onboard ones on its schedule.
 
     ``on_block`` is called before each block of CHUNK_ROWS steps (the replay releases its
     file-backed input streams there, quadlog._spill). The per-step inputs are taken a block at
@@ -214,6 +254,8 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
             if need_reset:
                 stack.reset(s_l, ev_l, R_l, t=t_s)
                 need_reset = False
+            if resync is not None:
+                resync(t_ns, t_s, stack)
             if observer_drive is not None and f_l is not None and math.isfinite(f_l[j]):
                 # the observer (13) takes the command applied on board (ERRATA (13))
                 U_app = -(f_l[j] / observer_drive[0]) * R[:, 2]

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +34,16 @@ class Summary:
     schema: str = SCHEMA
     quadlog_version: str = ""
     created_utc: str = ""
+    #: the commands against the mixer's attainable set (quadlog.metrics.feasibility)
+    feasibility: dict[str, Any] = field(default_factory=dict)
+    #: the replayed internal states against their physical bounds (state_divergence)
+    divergence: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
                  "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
-                 "tracking", "verdicts", "skipped", "warnings"]
+                 "tracking", "feasibility", "divergence", "verdicts", "skipped", "warnings"]
         return _jsonable({k: d[k] for k in order})
 
 

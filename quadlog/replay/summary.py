@@ -119,8 +119,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return null_obs
         eta = _col3(tr, "eta_f_true") if eta_src else None
-        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
-                                  tr["M_b_tight"].to_numpy(float), eta_src)
+        c = cfg.controller
+        d = M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
+                               tr["M_b_tight"].to_numpy(float), eta_src, alpha=c.alpha,
+                               assumed={"E0": c.eta_err0_bound, "eta2": c.eta_dot_bound})
+        est, _where = flown_estimator(log)
+        d["e_v_from"] = ("mocap" if source_name == "mocap" else
+                         f"the {est} estimate" if est is not None else "an onboard estimate")
+        return d
 
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
                                   "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
@@ -152,22 +158,65 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             d.update(detection_rate=None, dropouts=None, longest_dropout_s=None)
         return d
 
+    def feasibility() -> dict[str, Any]:
+        from quadlog.metrics.feasibility import hover_authority, wrench_feasibility
+        from quadlog.sim.plant import QuadXMixer
+
+        if not n:
+            return {}
+        mx = QuadXMixer(cfg.vehicle)
+        if has_cmd:
+            d = wrench_feasibility(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
+                                   mx.A, mx.t_max)
+            d["of"] = "the log's commands"
+        else:
+            d = wrench_feasibility(t, tr["f"].to_numpy(float), _col3(tr, "tau"), mx.A,
+                                   mx.t_max)
+            d["of"] = "the replayed commands"
+        d["hover_authority_Nm"] = hover_authority(cfg.vehicle.m, cfg.vehicle.g, mx.A, mx.t_max)
+        return d
+
+    def divergence() -> dict[str, Any]:
+        from quadlog.metrics.feasibility import state_bounds, state_divergence
+        from quadlog.sim.plant import QuadXMixer
+
+        if not n:
+            return {}
+        mx = QuadXMixer(cfg.vehicle)
+        J = cfg.vehicle.J_array
+        bounds = state_bounds(cfg.vehicle.m, cfg.vehicle.g, float(np.min(np.diag(J))), mx.A,
+                              mx.t_max)
+        names = {"V_T_Nm": "V_T", "Omega_d_rad_s": "Omega_d", "dOmega_d_rad_s2": "dOmega_d",
+                 "eta_hat_m_s2": "eta_hat"}
+        states = {k: _col3(tr, col) for k, col in names.items() if _col3(tr, col) is not None}
+        return state_divergence(t, states, {k: bounds[k] for k in states})
+
     cmd_d = section("command", commands, null_cmd)
+    feas_d = section("feasibility", feasibility, {})
+    div_d = section("divergence", divergence, {})
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)
     body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
-            "state_source": source_name}
+            "state_source": source_name, "feasibility": feas_d, "divergence": div_d}
+    if feas_d and feas_d.get("plausible") is False:
+        warnings.append(f"implausible for the vehicle config: {100 * feas_d['far_outside_share']:.3g} "
+                        f"% of {feas_d['of']} lie far outside what the mixer can produce with "
+                        f"motor thrusts in [0, {feas_d['t_max_N']:g}] N (see verdict "
+                        "plausibility)")
     if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
         warnings.append(
             f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
             "(RISE V_T (36), the differentiator (28)) integrate the difference between its "
-            "attitude reference and the onboard one, so command differences grow with time; "
-            "--state-source logged is the exact check of the controller")
+            "attitude reference and the onboard one, so command differences grow with time "
+            "(the divergence section says when they leave their physical bounds); "
+            "--state-source logged is the exact check of the controller, --resync S a "
+            "k-step-ahead comparison")
     ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
                                                 thrust_tol_N=rc.thrust_tol_N,
                                                 torque_tol_Nm=rc.torque_tol_Nm,
-                                                settle_band_m=rc.settle_band_m), {})
+                                                settle_band_m=rc.settle_band_m,
+                                                command_rel_tol=rc.command_rel_tol), {})
     dur = float(t[-1] - t[0]) if n > 1 else 0.0
     rate = (n - 1) / dur if dur > 0 else rate_used
     logd = {"path": str(log_path), "name": _log_name(log_path),
@@ -176,7 +225,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     return Summary(
         log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
         n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
-        verdicts=ver, skipped=_skipped_dict(skipped),
+        verdicts=ver, skipped=_skipped_dict(skipped), feasibility=feas_d, divergence=div_d,
         warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
         created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
 

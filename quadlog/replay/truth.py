@@ -162,9 +162,9 @@ class Truth:
         eta = None
         if n and self._eta is not None:
             ens, ev = self._eta
-            # ZOH: the simulator logs eta_f at its own instants; the observer is compared at steps
-            idx = np.clip(np.searchsorted(ens, t_ns, side="right") - 1, 0, None)
-            eta = ev[idx]
+            # linear interpolation between the simulator's instants (a ZOH lags eta_f by up to
+            # one truth period: 0.036 m/s^2, 7 % of the steady bound, at 100 Hz)
+            eta = interp(t_ns, b, ens, ev)
         elif n and self.eta_src == "mocap" and e_v_true is not None:
             from quadlog.metrics.observer import reconstruct_eta_f
 
