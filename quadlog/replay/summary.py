@@ -165,14 +165,15 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return {}
         mx = QuadXMixer(cfg.vehicle)
-        if has_cmd:
-            d = wrench_feasibility(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
-                                   mx.A, mx.t_max)
+        tau_log, tau = _col3(tr, "tau_log"), _col3(tr, "tau")
+        if has_cmd and tau_log is not None:
+            d = wrench_feasibility(t, tr["f_log"].to_numpy(float), tau_log, mx.A, mx.t_max)
             d["of"] = "the log's commands"
-        else:
-            d = wrench_feasibility(t, tr["f"].to_numpy(float), _col3(tr, "tau"), mx.A,
-                                   mx.t_max)
+        elif tau is not None:
+            d = wrench_feasibility(t, tr["f"].to_numpy(float), tau, mx.A, mx.t_max)
             d["of"] = "the replayed commands"
+        else:
+            return {}
         d["hover_authority_Nm"] = hover_authority(cfg.vehicle.m, cfg.vehicle.g, mx.A, mx.t_max)
         return d
 
@@ -188,7 +189,11 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                               mx.t_max)
         names = {"V_T_Nm": "V_T", "Omega_d_rad_s": "Omega_d", "dOmega_d_rad_s2": "dOmega_d",
                  "eta_hat_m_s2": "eta_hat"}
-        states = {k: _col3(tr, col) for k, col in names.items() if _col3(tr, col) is not None}
+        states: dict[str, np.ndarray] = {}
+        for k, col in names.items():
+            x = _col3(tr, col)
+            if x is not None:
+                states[k] = x
         return state_divergence(t, states, {k: bounds[k] for k in states})
 
     cmd_d = section("command", commands, null_cmd)
@@ -200,8 +205,9 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
             "state_source": source_name, "feasibility": feas_d, "divergence": div_d}
     if feas_d and feas_d.get("plausible") is False:
-        warnings.append(f"implausible for the vehicle config: {100 * feas_d['far_outside_share']:.3g} "
-                        f"% of {feas_d['of']} lie far outside what the mixer can produce with "
+        share = 100 * feas_d["far_outside_share"]
+        warnings.append(f"implausible for the vehicle config: {share:.3g} % of "
+                        f"{feas_d['of']} lie far outside what the mixer can produce with "
                         f"motor thrusts in [0, {feas_d['t_max_N']:g}] N (see verdict "
                         "plausibility)")
     if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
