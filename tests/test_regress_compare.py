@@ -121,6 +121,11 @@ def test_failed_missing_and_new_runs_and_verdicts():
     assert "candidate run failed: x.mcap: truncated" in fails[("log2", "a")]
     assert "missing from the candidate" in fails[("log3", "a")]
     assert ("log1", "a") not in fails
+    # a candidate run no baseline row checks fails the gate (it used to pass as "not checked")
+    assert "unmatched" in fails[("log4", "run")]
+    comp = compare(base, cand, tol, allow_unmatched=True)
+    fails = {(c.key[0], c.metric): c.detail for c in comp.failures}
+    assert ("log4", "run") not in fails and ("log3", "a") not in fails
     assert any("log4" in n and "not in the baseline" in n for n in comp.notes)
 
 
@@ -192,7 +197,7 @@ def test_cli_regress_on_stored_results(tmp_path, capsys):
     assert len(ET.parse(junit).getroot().findall(".//testcase")) == 4
     # bad input: exit 2
     assert run(["regress", str(base), str(tmp_path / "nope"), "-t", str(tol)]) == 2
-    assert run(["regress", str(base), str(same)]) == 2  # no tolerances
+    assert run(["regress", str(base), str(same)]) == 0  # the documented default tolerances
     (tmp_path / "bad_tol.toml").write_text('[metrics."x"]\ndirection = "up"\n')
     assert run(["regress", str(base), str(same), "-t", str(tmp_path / "bad_tol.toml")]) == 2
 

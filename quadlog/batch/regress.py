@@ -12,8 +12,14 @@ Tolerances (TOML, docs/batch.md)::
     abs = 0.02                       # allowed change (one-sided: worsening) in the metric's unit
     rel = 0.05                       # ... as a fraction of |baseline|
 
+    scale = "commands.thrust.rms_N"  # optional: rel is a fraction of this metric's baseline
+    sources = ["logged"]             # optional: only runs of these state sources
+
     [verdicts]
     no_new_failures = true           # a verdict that passed in the baseline must not fail
+                                     # (nor become "diverged" or "partial")
+
+Without a tolerance file the documented defaults apply (DEFAULT_TOLERANCES_TOML).
 
 The allowed change is ``max(abs, rel * |baseline|)`` (either given alone is that one; neither:
 0, i.e. no worsening at all). One-sided directions only fail on a worsening: an improvement of
@@ -49,18 +55,90 @@ Key = tuple[str, str, str]  # (log_id, variant, state_source)
 
 @dataclass(frozen=True)
 class Tolerance:
-    """How much one metric may change. ``abs``/``rel`` None: not given."""
+    """How much one metric may change. ``abs``/``rel`` None: not given.
+
+    ``scale``: ``rel`` is a fraction of the baseline's value of this other metric instead of
+    the metric's own (a command RMSE allowed 1e-6 of the command's RMS). ``sources``: the check
+    applies only to runs of these state sources (empty: all)."""
 
     metric: str
     direction: str = "both"
     abs: float | None = None
     rel: float | None = None
+    scale: str | None = None
+    sources: tuple[str, ...] = ()
 
-    def allowed(self, baseline: float) -> float:
+    def allowed(self, baseline: float, scale_value: float | None = None) -> float:
         """The allowed change for this baseline value (same unit as the metric)."""
         a = self.abs or 0.0
-        r = (self.rel or 0.0) * abs(baseline)
+        ref = baseline if self.scale is None else (scale_value or 0.0)
+        r = (self.rel or 0.0) * abs(ref)
         return max(a, r)
+
+
+#: verdict statuses that fail the gate when the baseline passed (contract: "diverged" and
+#: "n/a (partial ...)" are failures, not passes)
+FAILING_VERDICTS = ("fail", "diverged", "partial")
+
+#: the tolerances ``quadlog regress`` uses without ``-t`` (docs/batch.md "Default tolerances")
+DEFAULT_TOLERANCES_TOML = """\
+# logged mode reproduces the onboard commands to round-off: a command RMSE may grow by at most
+# 1e-6 of the command's own RMS (thrust; the torque's RMS norm). A rerun of the same code and
+# log gives the same bits (the sign(0) effect of the differentiator at step 0 flips only on a
+# different numerical path, e.g. another QP solver, and then the torques really differ).
+[metrics."commands.thrust.rmse_N"]
+direction = "lower_is_better"
+abs = 1e-9
+rel = 1e-6
+scale = "commands.thrust.rms_N"
+sources = ["logged"]
+
+[metrics."commands.torque.norm_rmse_Nm"]
+direction = "lower_is_better"
+abs = 1e-9
+rel = 1e-6
+scale = "commands.torque.rms_norm_Nm"
+sources = ["logged"]
+
+# safety: the minimum clearance may not shrink by more than 5 mm, nor the time inside gamma
+# grow by more than 10 ms
+[metrics."safety.min_clearance_m"]
+direction = "higher_is_better"
+abs = 0.005
+
+[metrics."safety.min_clearance_true_m"]
+direction = "higher_is_better"
+abs = 0.005
+
+[metrics."safety.time_below_gamma_s"]
+direction = "lower_is_better"
+abs = 0.01
+
+# tracking: RMSEs may grow by at most 5 mm or 5 %, settling by 0.1 s
+[metrics."tracking.position_rmse_m"]
+direction = "lower_is_better"
+abs = 0.005
+rel = 0.05
+
+[metrics."tracking.steady_position_rmse_m"]
+direction = "lower_is_better"
+abs = 0.005
+rel = 0.05
+
+[metrics."tracking.settling_time_s"]
+direction = "lower_is_better"
+abs = 0.1
+
+[verdicts]
+no_new_failures = true
+"""
+
+
+def default_tolerances() -> Tolerances:
+    """The documented default tolerances (DEFAULT_TOLERANCES_TOML)."""
+    import tomllib
+
+    return parse_tolerances(tomllib.loads(DEFAULT_TOLERANCES_TOML), "<default tolerances>")
 
 
 @dataclass(frozen=True)
@@ -104,16 +182,24 @@ def parse_tolerances(data: Mapping[str, Any], source: str = "<tolerances>") -> T
         if not isinstance(spec, Mapping):
             raise ConfigError("must be a table with direction / abs / rel", path=source, key=key)
         for k in spec:
-            if k not in ("direction", "abs", "rel"):
-                raise ConfigError(f"unknown key {k!r}; known: direction, abs, rel",
-                                  path=source, key=f"{key}.{k}")
+            if k not in ("direction", "abs", "rel", "scale", "sources"):
+                raise ConfigError(f"unknown key {k!r}; known: direction, abs, rel, scale, "
+                                  "sources", path=source, key=f"{key}.{k}")
         merged = {**defaults, **spec}
         d = merged.get("direction", "both")
         if d not in DIRECTIONS:
             raise ConfigError(f"= {d!r} is not allowed; allowed: {', '.join(DIRECTIONS)}",
                               path=source, key=f"{key}.direction")
+        sc = merged.get("scale")
+        if sc is not None and not isinstance(sc, str):
+            raise ConfigError("must be a dotted metric name", path=source, key=f"{key}.scale")
+        srcs = merged.get("sources", [])
+        if not (isinstance(srcs, list) and all(isinstance(x, str) for x in srcs)):
+            raise ConfigError("must be a list of state sources", path=source,
+                              key=f"{key}.sources")
         out.append(Tolerance(str(name), d, _num_or_none(merged.get("abs"), f"{key}.abs", source),
-                             _num_or_none(merged.get("rel"), f"{key}.rel", source)))
+                             _num_or_none(merged.get("rel"), f"{key}.rel", source), sc,
+                             tuple(srcs)))
     ver = data.get("verdicts", {})
     if not isinstance(ver, Mapping):
         raise ConfigError("must be a table", path=source, key="verdicts")
@@ -304,7 +390,8 @@ def _expand(metric: str, base: Any, cand: Any) -> list[tuple[str, Any, Any]]:
     return [(metric, base, cand)]
 
 
-def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance) -> Check:
+def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance,
+                  scale_value: float | None = None) -> Check:
     """Compare one value against its tolerance (see the module docstring for the rule)."""
     d = tol.direction
     if base is None and cand is None:
@@ -322,7 +409,7 @@ def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance) -
                      detail="equal" if ok else f"changed from {base!r} to {cand!r}")
     b, c = float(base), float(cand)
     delta = c - b
-    allowed = tol.allowed(b)
+    allowed = tol.allowed(b, scale_value)
     if d == "higher_is_better":
         worse = -delta
     elif d == "lower_is_better":
@@ -339,11 +426,13 @@ def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance) -
 
 
 def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: Tolerances, *,
-            baseline_variant: str | None = None) -> Comparison:
+            baseline_variant: str | None = None, allow_unmatched: bool = False) -> Comparison:
     """Compare every candidate entry with its baseline entry.
 
     A candidate run that failed, or a baseline entry without a candidate, is a failure of every
-    checked metric (a regression is also "this log no longer replays").
+    checked metric (a regression is also "this log no longer replays"). A candidate without a
+    baseline entry is a failure too ("unmatched": nothing checked it), unless
+    ``allow_unmatched``, when it is listed as n/a.
     """
     comp = Comparison()
     pairs: list[tuple[Key, Entry | None, Entry | None]] = []
@@ -368,13 +457,28 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
     for k, b, c in pairs:
         label = "/".join(k)
         if b is None:
-            comp.notes.append(f"{label}: not in the baseline (not checked)")
+            if allow_unmatched:
+                comp.checks.append(Check(k, "run", "n/a", direction="match",
+                                         detail="unmatched: not in the baseline (allowed by "
+                                                "--allow-unmatched)"))
+                comp.notes.append(f"{label}: not in the baseline (not checked; "
+                                  "--allow-unmatched)")
+            else:
+                comp.checks.append(Check(k, "run", "fail", direction="match",
+                                         detail="unmatched: no baseline row for this run, so "
+                                                "nothing checked it (--allow-unmatched to "
+                                                "accept)"))
             continue
         if b.summary is None:
             comp.notes.append(f"{label}: the baseline run failed ({b.reason}); not checked")
             continue
+        if c is None and allow_unmatched:
+            comp.checks.append(Check(k, "run", "n/a", direction="match",
+                                     detail="unmatched: not in the candidate (allowed by "
+                                            "--allow-unmatched)"))
+            continue
         if c is None or c.summary is None:
-            why = ("missing from the candidate" if c is None
+            why = ("unmatched: missing from the candidate" if c is None
                    else f"the candidate run failed: {c.reason}")
             for t in tol.metrics:
                 comp.checks.append(Check(k, t.metric, "fail", get_dotted(b.summary, t.metric),
@@ -383,13 +487,18 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
                 comp.checks.append(Check(k, "run", "fail", detail=why))
             continue
         for t in tol.metrics:
+            if t.sources and k[2] not in t.sources and \
+                    str(c.summary.get("state_source")) not in t.sources:
+                continue
             bv, cv = get_dotted(b.summary, t.metric), get_dotted(c.summary, t.metric)
+            sv = get_dotted(b.summary, t.scale) if t.scale else None
+            sv = float(sv) if _is_num(sv) else None
             for name, x, y in _expand(t.metric, bv, cv):
-                comp.checks.append(compare_value(k, name, x, y, t))
+                comp.checks.append(compare_value(k, name, x, y, t, sv))
         if tol.no_new_failures:
             for v in tol.verdict_names:
                 bs, cs = verdict_status(b.summary, v), verdict_status(c.summary, v)
-                status = "fail" if (bs == "pass" and cs == "fail") else (
+                status = "fail" if (bs == "pass" and cs in FAILING_VERDICTS) else (
                     "n/a" if bs is None and cs is None else "pass")
                 detail = f"{bs} -> {cs}" if bs != cs else str(bs)
                 comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs, direction="verdict",
@@ -419,7 +528,8 @@ def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None
     if console is None and not con.is_terminal:
         con = Console(width=200)  # CI logs: keep metric names whole rather than wrapped at 80
     rows = [c for c in comp.checks
-            if show_all or c.status == "fail" or (c.delta not in (None, 0.0))
+            if show_all or c.status == "fail" or c.direction == "match"
+            or (c.delta not in (None, 0.0))
             or (c.delta is None and c.baseline != c.candidate)]
     n_fail = len(comp.failures)
     table = Table(title=f"quadlog regress: {len(comp.checks)} checks, {n_fail} regression(s)",

@@ -83,6 +83,9 @@ def register(app: typer.Typer) -> None:
         scheduler: str | None = typer.Option(None, "--scheduler"),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        allow_unmatched: bool = typer.Option(
+            False, "--allow-unmatched", help="A run without a matching row on the other side "
+                                             "is n/a instead of a failure."),
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
         from quadlog.batch import load_pipeline, run_batch
@@ -116,8 +119,12 @@ def register(app: typer.Typer) -> None:
             raise UsageError("usage: quadlog regress BASELINE_DIR CANDIDATE_DIR, or "
                              "quadlog regress --baseline DIR PIPELINE.toml")
         if tol_path is None:
-            raise UsageError("no tolerances: pass --tolerances FILE (format: docs/batch.md)")
-        tol = load_tolerances(tol_path)
+            from quadlog.batch.regress import default_tolerances
+
+            tol = default_tolerances()  # documented in docs/batch.md "Default tolerances"
+            typer.echo("regress: default tolerances (docs/batch.md; -t FILE for others)")
+        else:
+            tol = load_tolerances(tol_path)
         base = load_results(base_dir)  # bad baseline: fail before replaying anything
         if pipe is not None:
             res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
@@ -126,7 +133,7 @@ def register(app: typer.Typer) -> None:
             cand = load_results(res.out_dir)
         else:
             cand = load_results(Path(inputs[1]))
-        comp = compare(base, cand, tol, baseline_variant=bvar)
+        comp = compare(base, cand, tol, baseline_variant=bvar, allow_unmatched=allow_unmatched)
         print_table(comp, show_all=show_all)
         if junit is not None:
             write_junit(comp, junit)
