@@ -199,7 +199,8 @@ def test_truth_figures_and_observer(flight):
     s = r.summary
     tr = r.traces
     # logged s equals truth here, so the vision error is zero and both clearances agree
-    assert s.tracking["vision_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert s.tracking["estimate_rmse_m"] == pytest.approx(0.0, abs=1e-12)
+    assert s.tracking["vision_rmse_m"] is None  # the estimator that flew is not known as vision
     assert s.safety["min_clearance_true_m"] == pytest.approx(s.safety["min_clearance_m"])
     assert np.allclose(tr["clearance_m"], np.abs(tr["s_z"]) - cfg.controller.gamma)
     assert s.observer["eta_f_source"] == "truth"

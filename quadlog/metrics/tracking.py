@@ -116,3 +116,53 @@ def tracking_summary(t_s: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, e_Omega:
     if s_est is not None and s_true is not None:
         out["vision_rmse_m"] = rms(norm_rows(np.asarray(s_est) - np.asarray(s_true)))
     return out
+
+
+#: without a settled interval, the steady figures cover this last share of the run
+STEADY_TAIL_SHARE = 0.25
+
+
+def steady_tracking(t_s: np.ndarray, s: np.ndarray, s_ref: np.ndarray | None,
+                    band_m: float, *, tail_share: float = STEADY_TAIL_SHARE) -> dict:
+    """Steady-state tracking after settling, against a reachable reference.
+
+    Args:
+        t_s: (N,) [s]; s: (N, 3) relative position [m] (paper frames, z down).
+        s_ref: (3,) the reference the vehicle can reach (:func:`feasible_reference` for the
+            CBF, s_d without a safety layer), or None: no closed form (the APF's equilibrium),
+            then the mean of s over the last ``tail_share`` of the run is the reference.
+        band_m: settling band on ||s - s_ref|| [m].
+
+    Returns ``steady_position_rmse_m`` (RMS of ||s - s_ref|| over the steady window),
+    ``steady_window_s`` ([start, end], from the first time t_s[0] + settling time, else the last
+    ``tail_share`` of the run), ``steady_window_rule`` ("after settling" | "last 25 % (not
+    settled)"), ``settling_time_s`` (relative to t_s[0], None when never settled),
+    ``steady_reference`` ("given" | "settled_mean") and ``steady_s_ref_m`` (3,)."""
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    x = np.asarray(s, dtype=float).reshape(-1, 3)
+    out: dict = {"steady_position_rmse_m": None, "steady_window_s": None,
+                 "steady_window_rule": None, "settling_time_s": None,
+                 "steady_reference": None, "steady_s_ref_m": None}
+    ok = np.all(np.isfinite(x), axis=1) & np.isfinite(t)
+    if ok.sum() < 2:
+        return out
+    t0, t1 = float(t[ok][0]), float(t[ok][-1])
+    tail = ok & (t >= t1 - tail_share * (t1 - t0))
+    if s_ref is None:
+        ref = np.mean(x[tail], axis=0)
+        kind = "settled_mean"
+    else:
+        ref = np.asarray(s_ref, dtype=float).reshape(3)
+        kind = "given"
+    err = norm_rows(x - ref)
+    err[~ok] = np.nan
+    ts = settling_time(t, err, band_m)
+    if ts is not None:
+        start, rule = float(t[0]) + ts, "after settling"
+    else:
+        start, rule = float(t[tail][0]), f"last {100 * tail_share:g} % (not settled)"
+    win = ok & (t >= start)
+    out.update(steady_position_rmse_m=rms(err[win]), steady_window_s=[start, t1],
+               steady_window_rule=rule, settling_time_s=ts, steady_reference=kind,
+               steady_s_ref_m=ref.tolist())
+    return out

@@ -108,8 +108,9 @@ def safety_verdict(safety: Mapping[str, Any], gamma: float) -> dict[str, str]:
     true = safety.get("min_clearance_true_m")
     est = safety.get("min_clearance_m")
     if true is not None:
+        src = safety.get("true_source") or "truth"
         return _v("pass" if true >= 0 else "fail",
-                  f"minimum clearance on truth {true:.3f} m (gamma {gamma:g} m)")
+                  f"minimum clearance on {src} {true:.3f} m (gamma {gamma:g} m)")
     if est is not None:
         return _v("pass" if est >= 0 else "fail",
                   f"minimum clearance on the estimate {est:.3f} m (gamma {gamma:g} m; no truth)")
@@ -160,13 +161,25 @@ def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, st
     ts = tracking.get("settling_time_s")
     what = "||e_p||"
     note = ""
-    if tracking.get("settling_reference") == "cbf_feasible":
+    if tracking.get("settling_reference") == "settled_mean":
+        ref = tracking.get("settling_s_d_m")
+        ref_s = (f"[{', '.join(f'{x:.3g}' for x in ref)}] m" if ref is not None else "")
+        what = "||s - s_ref||"
+        note = (f" (judged against where the APF settles, s_ref = {ref_s}, the mean of s over "
+                "the last 25 % of the run: the APF's equilibrium has no closed form)")
+    elif tracking.get("settling_reference") == "cbf_feasible":
         ref = tracking.get("settling_s_d_m")
         ref_s = (f"[{', '.join(f'{x:g}' for x in ref)}] m" if ref is not None else "")
         what = "||s - s_d'||"
         note = (f" (judged against the CBF-feasible reference s_d' = {ref_s}: s_d asks for "
                 "|s_d_z| < gamma, which the CBF does not allow, so s_d's z is clamped to "
                 "magnitude gamma)")
+    steady = tracking.get("steady_position_rmse_m")
+    win = tracking.get("steady_window_s")
+    if steady is not None and win:
+        note += (f"; steady RMSE {steady:.3g} m over {win[0]:.2f}-{win[1]:.2f} s "
+                 f"({tracking.get('steady_window_rule')}); whole-run RMSE "
+                 f"{tracking['position_rmse_m']:.3g} m includes the transient")
     if ts is None:
         return _v("fail", f"{what} does not settle within {band_m:g} m by the end{note}")
     return _v("pass", f"{what} within {band_m:g} m from t = {ts:.2f} s to the end{note}")

@@ -104,6 +104,10 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             return null_safety
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
         d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
+        roles = getattr(log, "roles", None) or {}
+        # what "true" is: the simulator's truth, or mocap (an independent measurement)
+        d["true_source"] = ("simulator truth" if "truth_vehicle" in roles else
+                            "mocap" if "mocap_vehicle" in roles else None)
         d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
                                 _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
                                 tr["qp_status"].astype(str).tolist(),
@@ -131,7 +135,10 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
                                   "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
                                   "settling_time_s", "settling_reference", "settling_s_d_m",
-                                  "vision_rmse_m", "detection_rate",
+                                  "vision_rmse_m", "detection_rate", "estimate_rmse_m",
+                                  "estimate_source", "steady_position_rmse_m",
+                                  "steady_window_s", "steady_window_rule", "steady_reference",
+                                  "steady_s_ref_m",
                                   "dropouts", "longest_dropout_s")}
 
     def tracking() -> dict[str, Any]:
@@ -140,17 +147,37 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         s_true = _col3(tr, "s_true")
         have_true = s_true is not None and np.isfinite(s_true).any()
         e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
-        from quadlog.metrics.tracking import feasible_reference
+        from quadlog.metrics.tracking import feasible_reference, steady_tracking
 
-        # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
-        sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
-                                           bool(cfg.controller.cbf))
+        # the reference the safety layer lets the vehicle reach: the CBF's clamp when
+        # |s_d_z| < gamma; for the APF (no closed-form equilibrium) the settled mean
+        c = cfg.controller
+        apf = bool(c.apf)
+        sd_f, clamped = feasible_reference(c.s_d_array, c.gamma, bool(c.cbf) and not apf)
+        s_est = _col3(tr, "s")
         d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
                                settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
-                               s_est=_col3(tr, "s") if have_true else None,
+                               s_est=s_est if have_true else None,
                                s_true=s_true if have_true else None,
-                               s=_col3(tr, "s") if clamped else None,
+                               s=s_est if clamped else None,
                                s_d_settle=sd_f if clamped else None)
+        if s_est is not None:
+            st = steady_tracking(t, s_est, None if apf else sd_f, rc.settle_band_m)
+            d.update({k: v for k, v in st.items() if k != "settling_time_s"})
+            if apf:
+                # judged against where the APF settles (said in the verdict)
+                d["settling_time_s"] = st["settling_time_s"]
+                d["settling_reference"] = "settled_mean"
+                d["settling_s_d_m"] = st["steady_s_ref_m"]
+        # the estimate's error against truth, named by what the estimate is
+        est, _w = flown_estimator(log)
+        vision_based = source_name in ("vision", "detections") or (
+            source_name == "logged" and est == "vision")
+        d["estimate_rmse_m"] = d.get("vision_rmse_m")
+        d["estimate_source"] = (source_name if source_name != "logged"
+                                else f"logged ({est or 'unknown'} estimator)")
+        if not vision_based:
+            d["vision_rmse_m"] = None
         if source_name == "vision" and source.frame_stamps_ns:
             ft = (np.asarray(source.frame_stamps_ns, dtype=np.int64) - int(tr["stamp_ns"].iloc[0]))
             d.update(M.detection_stats(ft * 1e-9, np.asarray(source.frame_n_tags)))
