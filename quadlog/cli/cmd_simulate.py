@@ -41,6 +41,10 @@ def register(app: typer.Typer) -> None:
         force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
         list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
         json_out: bool = typer.Option(False, "--json", help="compare: print JSON."),
+        seeds: int = typer.Option(1, "--seeds", min=1,
+                                  help="compare: fly each controller on this many seeds with "
+                                       "the noisy estimator and judge each difference against "
+                                       "its spread (1: ideal sensors, a 1 % tie threshold)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> int:
         """Fly a scenario of the paper in closed loop (plant (4a)-(4d), sensors, onboard
@@ -74,7 +78,7 @@ def register(app: typer.Typer) -> None:
         if duration is not None and not duration > 0:
             raise UsageError(f"--duration must be > 0 s, got {duration}")
         if scenario == "compare":
-            return _compare(duration, seed, estimator, config, json_out, quiet)
+            return _compare(duration, seed, estimator, config, json_out, quiet, seeds)
         if out is None:
             raise UsageError("missing --out FILE")
         sc = _load(scenario, config)
@@ -109,17 +113,18 @@ def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazil
 
 
 def _compare(duration: float | None, seed: int | None, estimator: str | None,
-             config: Path | None, json_out: bool, quiet: bool) -> int:
+             config: Path | None, json_out: bool, quiet: bool, seeds: int = 1) -> int:
     from quadlog.sim.compare import SETTLE_S, compare_sim_c
 
     sc = _load("sim_c", config)
     dur = sc.duration_s if duration is None else duration
-    with _Progress(quiet or json_out, 2 * dur, "Sim C: CBF vs APF") as prog:
+    with _Progress(quiet or json_out or seeds > 1, 2 * dur, "Sim C: CBF vs APF") as prog:
         def cb(name: str, t: float) -> None:
             prog.update(t + (0.0 if name.startswith("CBF") else dur))
 
         cmp_ = compare_sim_c(sc, seed=seed, duration_s=duration,
-                             estimator=estimator or "noisy_truth", progress=cb)
+                             estimator=estimator or "noisy_truth", progress=cb,
+                             ideal=seeds == 1, seeds=seeds)
     if json_out:
         typer.echo(json.dumps(cmp_.to_dict(), indent=2))
         return EXIT_OK
@@ -146,7 +151,7 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
     con = Console()
     con.print(t)
     for line in cmp_.findings():
-        con.print(escape(f"paper's claim {line}"))
+        con.print(escape(f"paper's claim: {line}"))
     return EXIT_OK
 
 

@@ -10,6 +10,11 @@ energy cost". Figures, both on the true state of the simulated flight:
   RMS over the whole run is reported too);
 * thrust energy: integral of f^2 dt [N^2 s] (the paper's "energy" is unstated; f^2 is the usual
   effort measure) and the mean thrust [N].
+
+Each claim is "holds", "does NOT hold" or "tie" (:func:`claim`): with ideal sensors the runs are
+bit-identical across seeds, so there is no spread and a difference below TIE_REL (1 %) is a tie
+(the energies differ by 0.003 %); with ``seeds`` > 1 and the noisy estimator each difference is
+judged against its spread over the paired seeds.
 """
 
 from __future__ import annotations
@@ -67,6 +72,45 @@ def figures(name: str, r: SimResult) -> CompareRow:
                       cbf_active_fraction=float(np.mean(r.cbf_active)))
 
 
+#: with no spread to compare with (ideal sensors: runs are bit-identical across seeds), a
+#: relative difference below this is a tie
+TIE_REL = 0.01
+#: over seeds, a mean paired difference within this many standard errors is a tie
+TIE_SE = 2.0
+
+
+def claim(values_cbf: list[float], values_apf: list[float], *, lower_is_better: bool = True
+          ) -> dict[str, Any]:
+    """Whether the CBF beats the APF on one figure, with the size of the difference.
+
+    One run each (or paired runs without spread): "tie" when |cbf - apf| < TIE_REL of
+    max(|cbf|, |apf|). Paired runs over seeds with a spread: "tie" when the mean paired
+    difference is within TIE_SE standard errors of 0, or below TIE_REL (a consistent
+    0.003 % is still no difference that matters). Else "holds" (the CBF is better) or
+    "does NOT hold". Returns the status, mean difference cbf - apf, its relative size, the
+    spread (std of the paired differences, None without) and n."""
+    c = np.asarray(values_cbf, dtype=float)
+    a = np.asarray(values_apf, dtype=float)
+    d = c - a
+    n = int(d.size)
+    mean = float(np.mean(d))
+    scale = max(float(np.mean(np.abs(c))), float(np.mean(np.abs(a))), 1e-300)
+    rel = mean / scale
+    sd = float(np.std(d, ddof=1)) if n >= 2 else 0.0
+    if n >= 2 and sd > 0:
+        # a difference must stand out of the spread and be of a size that matters
+        tie = abs(mean) <= TIE_SE * sd / np.sqrt(n) or abs(rel) < TIE_REL
+        rule = (f"mean of {n} paired seeds within {TIE_SE:g} standard errors, or below "
+                f"{100 * TIE_REL:g} %")
+    else:
+        tie = abs(rel) < TIE_REL
+        rule = f"below {100 * TIE_REL:g} % (no spread to compare with)"
+    better = mean < 0 if lower_is_better else mean > 0
+    status = "tie" if tie else ("holds" if better else "does NOT hold")
+    return {"status": status, "difference": mean, "relative": rel,
+            "spread": sd if n >= 2 else None, "n": n, "tie_rule": rule}
+
+
 @dataclass(frozen=True)
 class Comparison:
     cbf: CompareRow
@@ -76,29 +120,60 @@ class Comparison:
     seed: int
     estimator: str
     ideal: bool = True
+    #: every seed's rows (the first is ``cbf`` / ``apf``)
+    cbf_runs: tuple[CompareRow, ...] = ()
+    apf_runs: tuple[CompareRow, ...] = ()
+
+    def _vals(self, field: str) -> tuple[list[float], list[float]]:
+        cr = self.cbf_runs or (self.cbf,)
+        ar = self.apf_runs or (self.apf,)
+        return [getattr(r, field) for r in cr], [getattr(r, field) for r in ar]
+
+    def claims(self) -> dict[str, dict[str, Any]]:
+        """The paper's claims, each a :func:`claim` (RMS and peak jerk, thrust energy)."""
+        return {k: claim(*self._vals(f)) for k, f in (
+            ("smoother_rms_jerk", "jerk_rms_m_s3"), ("smoother_peak_jerk", "jerk_max_m_s3"),
+            ("lower_energy", "thrust_energy_N2s"))}
 
     @property
     def cbf_smoother(self) -> bool:
-        return self.cbf.jerk_rms_m_s3 < self.apf.jerk_rms_m_s3
+        return self.claims()["smoother_rms_jerk"]["status"] == "holds"
 
     @property
     def cbf_no_more_energy(self) -> bool:
-        return self.cbf.thrust_energy_N2s <= self.apf.thrust_energy_N2s * (1 + 1e-3)
+        return self.claims()["lower_energy"]["status"] in ("holds", "tie")
 
     def findings(self) -> list[str]:
-        """The paper's qualitative claims checked on these runs, one line each."""
-        out = []
-        out.append(("holds" if self.cbf_smoother else "does NOT hold")
-                   + f": CBF smoother than APF (RMS jerk after {SETTLE_S:g} s "
-                   f"{self.cbf.jerk_rms_m_s3:.4g} vs {self.apf.jerk_rms_m_s3:.4g} m/s^3; peak "
-                   f"{self.cbf.jerk_max_m_s3:.3g} vs {self.apf.jerk_max_m_s3:.3g})")
-        out.append(("holds" if self.cbf_no_more_energy else "does NOT hold")
-                   + ": CBF uses no more thrust energy (int f^2 dt "
-                   f"{self.cbf.thrust_energy_N2s:.5g} vs {self.apf.thrust_energy_N2s:.5g} N^2 s)")
-        both = self.cbf.min_clearance_m >= 0 and self.apf.min_clearance_m >= 0
+        """The paper's qualitative claims checked on these runs, one line each: "holds",
+        "does NOT hold" or "tie", with each difference's size (relative, and against the
+        spread over seeds when there is one)."""
+        cl = self.claims()
+
+        def size(c: dict[str, Any], unit: str) -> str:
+            out = f"difference {c['difference']:+.3g} {unit} ({100 * c['relative']:+.2g} %"
+            if c["spread"] is not None:
+                out += f"; spread over {c['n']} seeds {c['spread']:.3g} {unit}"
+            return out + f"; tie rule: {c['tie_rule']})"
+
+        cr, ar = self._vals("jerk_rms_m_s3")
+        cm, am = self._vals("jerk_max_m_s3")
+        ce, ae = self._vals("thrust_energy_N2s")
+        out = [
+            f"{cl['smoother_rms_jerk']['status']}: CBF smoother than APF by RMS jerk after "
+            f"{SETTLE_S:g} s ({np.mean(cr):.4g} vs {np.mean(ar):.4g} m/s^3; "
+            f"{size(cl['smoother_rms_jerk'], 'm/s^3')})",
+            f"{cl['smoother_peak_jerk']['status']}: CBF smoother than APF by peak jerk after "
+            f"{SETTLE_S:g} s ({np.mean(cm):.3g} vs {np.mean(am):.3g} m/s^3; "
+            f"{size(cl['smoother_peak_jerk'], 'm/s^3')})",
+            f"{cl['lower_energy']['status']}: CBF uses less thrust energy (int f^2 dt "
+            f"{np.mean(ce):.6g} vs {np.mean(ae):.6g} N^2 s; {size(cl['lower_energy'], 'N^2 s')})",
+        ]
+        cmin = min(r.min_clearance_m for r in (self.cbf_runs or (self.cbf,)))
+        amin = min(r.min_clearance_m for r in (self.apf_runs or (self.apf,)))
+        both = cmin >= 0 and amin >= 0
         out.append(("holds" if both else "does NOT hold")
-                   + ": both avoid the collision radius (min clearance "
-                   f"{self.cbf.min_clearance_m:.3f} / {self.apf.min_clearance_m:.3f} m)")
+                   + f": both avoid the collision radius (min clearance {cmin:.3f} / "
+                   f"{amin:.3f} m)")
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -106,30 +181,37 @@ class Comparison:
 
         return {"scenario": self.scenario, "duration_s": self.duration_s, "seed": self.seed,
                 "estimator": self.estimator, "ideal_sensors": self.ideal,
-                "cbf": asdict(self.cbf), "apf": asdict(self.apf), "findings": self.findings()}
+                "cbf": asdict(self.cbf), "apf": asdict(self.apf),
+                "seeds": len(self.cbf_runs) or 1, "claims": self.claims(),
+                "findings": self.findings()}
 
 
 def compare_sim_c(scenario: Scenario | str = "sim_c", *, seed: int | None = None,
                   duration_s: float | None = None, estimator: str | None = "noisy_truth",
-                  ideal: bool = True,
+                  ideal: bool = True, seeds: int = 1,
                   progress: Callable[[str, float], None] | None = None) -> Comparison:
     """Fly ``scenario`` (default sim_c) with the CBF-QP and again with the APF baseline
     (cfg.controller.cbf = false, apf = true; everything else identical, same seed).
 
     ``ideal``: perfect measurements, as in the paper's simulations (no estimate or IMU noise,
-    no gyro bias); otherwise the scenario's sensor noise is kept (jerk is then dominated by
-    noise, the same for both)."""
+    no gyro bias); the runs are then bit-identical across seeds, so there is no spread and a
+    difference below TIE_REL is a tie. ``seeds`` > 1: fly each controller on seeds seed,
+    seed + 1, ... (use with ``ideal=False``: the noisy estimator gives the spread the
+    differences are judged against, paired by seed)."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     if ideal:
         sc = sc.with_overrides(IDEAL_SENSORS)
     cbf_sc = sc.with_overrides({"config": {"controller": {"cbf": True, "apf": False}}})
     apf_sc = sc.with_overrides({"config": {"controller": {"cbf": False, "apf": True}}})
     seed_v = sc.seed if seed is None else int(seed)
-    rows = []
-    for name, s in (("CBF-QP (43)", cbf_sc), ("APF baseline", apf_sc)):
-        cb = (lambda t, n=name: progress(n, t)) if progress is not None else None
-        r = simulate(s, seed=seed_v, duration_s=duration_s, estimator=estimator, progress=cb)
-        rows.append(figures(name, r))
-    return Comparison(cbf=rows[0], apf=rows[1], scenario=sc.name,
+    runs: dict[str, list[CompareRow]] = {"cbf": [], "apf": []}
+    for k in range(max(1, int(seeds))):
+        for key, name, s in (("cbf", "CBF-QP (43)", cbf_sc), ("apf", "APF baseline", apf_sc)):
+            cb = (lambda t, n=name: progress(n, t)) if progress is not None else None
+            r = simulate(s, seed=seed_v + k, duration_s=duration_s, estimator=estimator,
+                         progress=cb)
+            runs[key].append(figures(name, r))
+    return Comparison(cbf=runs["cbf"][0], apf=runs["apf"][0], scenario=sc.name,
                       duration_s=sc.duration_s if duration_s is None else float(duration_s),
-                      seed=seed_v, estimator=estimator or sc.sensors.estimator, ideal=ideal)
+                      seed=seed_v, estimator=estimator or sc.sensors.estimator, ideal=ideal,
+                      cbf_runs=tuple(runs["cbf"]), apf_runs=tuple(runs["apf"]))
