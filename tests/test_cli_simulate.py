@@ -83,7 +83,8 @@ def test_compare_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert d["scenario"] == "sim_c" and d["duration_s"] == 3.0
     for k in ("min_clearance_m", "jerk_rms_m_s3", "thrust_energy_N2s"):
         assert k in d["cbf"] and k in d["apf"]
-    assert len(d["findings"]) == 3
+    assert len(d["findings"]) == 4  # RMS jerk, peak jerk, energy, clearance
+    assert set(d["claims"]) == {"smoother_rms_jerk", "smoother_peak_jerk", "lower_energy"}
 
 
 def test_compare_table(capsys: pytest.CaptureFixture[str]) -> None:
