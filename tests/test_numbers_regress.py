@@ -78,39 +78,32 @@ def _folder(tmp_path: Path, name: str, logs: list[str]) -> Path:
     return d
 
 
-def test_unmatched_rows_fail_the_two_folder_form(tmp_path):
-    from typer.testing import CliRunner
-
-    from quadlog.cli.main import app
+def test_unmatched_rows_fail_the_two_folder_form(tmp_path, capsys):
+    from quadlog.cli.main import run
 
     base = _folder(tmp_path, "base", ["a"])
     cand = _folder(tmp_path, "cand", ["a", "b"])
-    run = CliRunner()
-    r = run.invoke(app, ["regress", str(base), str(cand)])
-    assert r.exit_code == 1, r.output
-    assert "unmatched" in r.output
-    r = run.invoke(app, ["regress", str(base), str(cand), "--allow-unmatched"])
-    assert r.exit_code == 0, r.output
-    assert "unmatched" in r.output
+    assert run(["regress", str(base), str(cand)]) == 1
+    assert "unmatched" in capsys.readouterr().out
+    assert run(["regress", str(base), str(cand), "--allow-unmatched"]) == 0
+    assert "unmatched" in capsys.readouterr().out
+    assert run(["regress", str(cand), str(base)]) == 1  # missing from the candidate
+    assert "unmatched" in capsys.readouterr().out
 
 
 @pytest.mark.slow
-def test_regress_of_a_batch_against_its_rerun_passes_with_defaults(tmp_path):
-    from typer.testing import CliRunner
-
-    from quadlog.cli.main import app
+def test_regress_of_a_batch_against_its_rerun_passes_with_defaults(tmp_path, capsys):
+    from quadlog.cli.main import run
 
     sample = Path(__file__).resolve().parents[1] / "data_samples" / "landing_cbf_on.mcap"
     if not sample.exists():
         pytest.skip("no bundled sample")
     log = tmp_path / "landing_cbf_on.mcap"
     shutil.copy(sample, log)
-    run = CliRunner()
     for out in ("R", "R2"):
-        r = run.invoke(app, ["batch", str(log), "-s", "logged", "--out", str(tmp_path / out),
-                             "-j", "1", "--force"])
-        assert r.exit_code == 0, r.output
+        assert run(["batch", str(log), "-s", "logged", "--out", str(tmp_path / out), "-j",
+                    "1", "--force"]) == 0
+    capsys.readouterr()
     for a, b in (("R", "R"), ("R", "R2")):
-        r = run.invoke(app, ["regress", str(tmp_path / a), str(tmp_path / b)])
-        assert r.exit_code == 0, r.output
-        assert "default tolerances" in r.output
+        assert run(["regress", str(tmp_path / a), str(tmp_path / b)]) == 0
+        assert "default tolerances" in capsys.readouterr().out

@@ -749,7 +749,8 @@ class LogWriter:
 
     def truth_vector(self, role: str, stamp_ns: int, v: np.ndarray,
                      log_ns: int | None = None) -> None:
-        """geometry_msgs/Vector3Stamped: truth_d_f (force disturbance [N], world),
+        """geometry_msgs/Vector3Stamped: truth_d_f (the disturbance d_f of (4b), an
+        acceleration [m/s^2], world: d_f enters v' = -f R e3 / m + g e3 + d_f),
         truth_d_tau (torque disturbance [N m], body), truth_eta_f (lumped eta_f [m/s^2], world)."""
         if role not in ("truth_d_f", "truth_d_tau", "truth_eta_f"):
             raise UsageError(f"truth_vector role must be truth_d_f, truth_d_tau or truth_eta_f, "

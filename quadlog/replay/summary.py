@@ -224,6 +224,16 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         return state_divergence(t, states, {k: bounds[k] for k in states})
 
     cmd_d = section("command", commands, null_cmd)
+    at_lim = ([("thrust", cmd_d["thrust"].get("lag_s"))]
+              if cmd_d["thrust"].get("lag_at_limit") else [])
+    at_lim += [(f"torque {a}", lag) for a, lag, lim in zip(
+        "xyz", cmd_d["torque"].get("lag_s") or [None] * 3,
+        cmd_d["torque"].get("lag_at_limit") or [False] * 3, strict=True) if lim]
+    if at_lim:
+        warnings.append(
+            "the best command lag of " + ", ".join(f"{n} ({lag:+.3f} s)" for n, lag in at_lim)
+            + f" is at the edge of the searched +-{rc.max_lag_s:g} s: the search is clipped "
+            "there, the true lag may be larger ([replay] max_lag_s)")
     feas_d = section("feasibility", feasibility, {})
     div_d = section("divergence", divergence, {})
     saf_d = section("safety", safety, null_safety)
