@@ -175,8 +175,15 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         if replay_fn is None:
             from quadlog.replay import replay as replay_fn
         try:
-            replay_fn(task.log_path, config=cfg, state_source=task.state_source, out_dir=out,
-                      profile=task.profile, rate_hz=task.rate_hz, progress=False)
+            import warnings
+
+            from quadlog.replay.api import ReplayWarning
+
+            with warnings.catch_warnings():  # they are in each run's summary and report
+                warnings.simplefilter("ignore", ReplayWarning)
+                replay_fn(task.log_path, config=cfg, state_source=task.state_source,
+                          out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
+                          progress=False)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise

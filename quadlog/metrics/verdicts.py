@@ -136,11 +136,16 @@ def observer_verdict(observer: Mapping[str, Any]) -> dict[str, str]:
         detail += (f"; measured on {mc.get('source', 'truth')}: E0 = {mc['E0']:.3g}, eta2 = "
                    f"{mc['eta2']:.3g}, worst ratio with them {_g(mr)} (tight {_g(mt)})")
         over = [k for k in ("E0", "eta2") if a.get(k) is not None and mc[k] > a[k]]
+        broken = any(isinstance(x, (int, float)) and x > 1 for x in (mr, mt))
         if n == 0 and over:
             detail += (f"; the pass rests on the assumed {' and '.join(over)}, which the "
                        "measured flight exceeds")
+        elif n == 0 and broken:
+            detail += ("; the pass rests on the slack of the assumed constants: with the "
+                       "measured ones the bound is exceeded, which (15)-(20) do not allow (the "
+                       "initial attitude transient's coupling, docs/equations.md)")
         elif n == 0:
-            detail += "; the measured constants are within the assumed ones"
+            detail += "; it holds with the measured constants too"
     elif mc.get("source"):
         detail += f"; measured constants {mc['source']}"
     if n and observer.get("e_v_from") not in (None, "mocap"):
