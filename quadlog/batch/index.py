@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 INDEX_SCHEMA = "quadlog.batch-index/1"
-VERDICTS = ("commands_match", "safety", "observer_bound", "tracking_converged")
+VERDICTS = ("commands_match", "safety", "observer_bound", "tracking_converged", "plausibility")
 
 #: the summary figures every index shows (dotted keys of summary.json)
 DEFAULT_METRICS = (
