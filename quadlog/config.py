@@ -18,7 +18,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, TypedDict, get_args, get_origin, get_type_hints
 
 import numpy as np
 
@@ -37,7 +37,14 @@ def _f(default: Any, *, lo: float | None = None, hi: float | None = None, lo_ope
     return field(default=default, metadata=meta)
 
 
-POS = {"lo": 0.0, "lo_open": True}
+class Bounds(TypedDict, total=False):
+    """Lower-bound keywords of :func:`_f`, typed so that ``_f(..., **POS, hi=...)`` checks."""
+
+    lo: float
+    lo_open: bool
+
+
+POS: Bounds = {"lo": 0.0, "lo_open": True}
 
 
 @dataclass(frozen=True)

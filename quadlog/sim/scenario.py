@@ -26,14 +26,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from quadlog.config import POS, Config, coerce_value, config_from_dict, is_number, read_toml
+from quadlog.config import POS, Bounds, Config, coerce_value, config_from_dict, is_number, read_toml
 from quadlog.config import field_spec as _f
 from quadlog.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 
 
-NONNEG = {"lo": 0.0}
+NONNEG: Bounds = {"lo": 0.0}
 Z3: Vec3 = (0.0, 0.0, 0.0)
 
 
