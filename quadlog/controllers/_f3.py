@@ -11,6 +11,7 @@ These mirror :mod:`quadlog.geometry.so3` (the vectorised numpy reference used ev
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 Vec = tuple[float, float, float]
 Mat = tuple[float, float, float, float, float, float, float, float, float]
@@ -64,8 +65,10 @@ def mat_mat(A: Mat, B: Mat) -> Mat:
             a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
 
 
-def skew_vee_T_mat(A: Mat, B: Mat) -> Vec:
-    """vee(skew(A^T B)) = vee((A^T B - B^T A)/2) without forming the product's diagonal."""
+def skew_vee_T_mat(A: Sequence[float], B: Sequence[float]) -> Vec:
+    """vee(skew(A^T B)) = vee((A^T B - B^T A)/2) without forming the product's diagonal.
+
+    Takes any 9-sequence: the stack keeps R_d and the differentiator's x3 as float tuples."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
     # (A^T B)[r][c] = sum_k A[k][r] B[k][c]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from typing import Any
 
 import numpy as np
 
@@ -116,7 +117,8 @@ def safety_summary(t_s: np.ndarray, s_z: np.ndarray, gamma: float,
     c = clearance(s_z, gamma)
     mn, mn_t = min_with_time(t_s, c)
     below, frac = below_gamma_time(t_s, c)
-    out = {"min_clearance_m": mn, "min_clearance_time_s": mn_t, "min_clearance_true_m": None,
+    out: dict[str, Any] = {"min_clearance_m": mn, "min_clearance_time_s": mn_t,
+           "min_clearance_true_m": None,
            "time_below_gamma_s": below, "fraction_below_gamma": frac,
            "time_below_gamma_true_s": None,
            "violations": violation_intervals(t_s, c, "estimate")}
