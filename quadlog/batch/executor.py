@@ -169,7 +169,9 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         if task.vision_workers is not None:
             cfg = cfg.with_overrides({"vision": {"workers": task.vision_workers}})
         if replay_fn is None:
-            from quadlog.replay import replay as replay_fn
+            from quadlog.replay import replay
+
+            replay_fn = replay
         try:
             replay_fn(task.log_path, config=cfg, state_source=task.state_source, out_dir=out,
                       profile=task.profile, rate_hz=task.rate_hz, progress=False)

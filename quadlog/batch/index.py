@@ -154,12 +154,10 @@ def write_index_html(path: Path, rows: Sequence[Mapping[str, Any]], columns: Seq
     try:
         from quadlog.report.index import write_index_html as report_index
     except ImportError:
-        report_index = None
-    if report_index is not None:
-        out = report_index(path, [dict(r) for r in rows], list(columns), title)
-        return Path(out) if out is not None else path
-    _atomic_write(path, fallback_html(rows, columns, title))
-    return path
+        _atomic_write(path, fallback_html(rows, columns, title))
+        return path
+    out = report_index(path, [dict(r) for r in rows], list(columns), title)
+    return Path(out) if out is not None else path
 
 
 def _fmt(v: Any) -> str:
