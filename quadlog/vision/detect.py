@@ -164,9 +164,9 @@ class PupilDetector:
                 "corner_refine": self.corner_refine, "camera": self.camera}
 
     def __setstate__(self, st: dict) -> None:
-        self.__init__(st["family"], quad_decimate=st["quad_decimate"], threads=st["threads"],
-                      refine_edges=st["refine_edges"], corner_refine=st["corner_refine"],
-                      camera=st["camera"])
+        PupilDetector.__init__(self, st["family"], quad_decimate=st["quad_decimate"],
+                               threads=st["threads"], refine_edges=st["refine_edges"],
+                               corner_refine=st["corner_refine"], camera=st["camera"])
 
 
 _ARUCO_DICTS = {"tag36h11": cv2.aruco.DICT_APRILTAG_36h11}
@@ -218,8 +218,8 @@ class OpenCVDetector:
                 "corner_refine": self.corner_refine, "camera": self.camera}
 
     def __setstate__(self, st: dict) -> None:
-        self.__init__(st["family"], refine=st["refine"], corner_refine=st["corner_refine"],
-                      camera=st["camera"])
+        OpenCVDetector.__init__(self, st["family"], refine=st["refine"],
+                                corner_refine=st["corner_refine"], camera=st["camera"])
 
 
 def _check_refine(corner_refine: str) -> None:

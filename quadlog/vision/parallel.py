@@ -303,9 +303,10 @@ class DetectPool:
             self._local_solve = pose.solver() if pose is not None else None
 
     # -- lifecycle -------------------------------------------------------------------------
-    def _ensure_pool(self, slot_bytes: int) -> None:
+    def _ensure_pool(self, slot_bytes: int) -> ProcessPoolExecutor:
+        """The running pool; (re)started when there is none or its slots are under slot_bytes."""
         if self._pool is not None and (slot_bytes <= self._slot_bytes or slot_bytes == 0):
-            return
+            return self._pool
         self.close()
         if slot_bytes > 0:
             self._slot_bytes = slot_bytes
@@ -319,13 +320,14 @@ class DetectPool:
             initializer=_worker_init,
             initargs=(self.vision, self.overrides, self._shm.name if self._shm else None,
                       self.pose))
+        return self._pool
 
     def start(self, frame_shape: tuple[int, int] = (480, 640)) -> DetectPool:
         """Start the workers now (otherwise on the first frame) for frames up to this shape."""
         if self._local is None:
-            self._ensure_pool(int(frame_shape[0]) * int(frame_shape[1]))
+            pool = self._ensure_pool(int(frame_shape[0]) * int(frame_shape[1]))
             # make every worker build its detector before timing-sensitive work starts
-            futs = [self._pool.submit(_worker_detect, "array", np.zeros((8, 8), np.uint8))
+            futs = [pool.submit(_worker_detect, "array", np.zeros((8, 8), np.uint8))
                     for _ in range(self.workers)]
             for f in futs:
                 f.result()
@@ -343,8 +345,8 @@ class DetectPool:
         for fr in frames:
             if not isinstance(fr, (bytes, bytearray, memoryview)):
                 break
-            self._ensure_pool(0)
-            self._ahead.append((fr, self._pool.submit(_worker_detect, "bytes", bytes(fr))))
+            pool = self._ensure_pool(0)
+            self._ahead.append((fr, pool.submit(_worker_detect, "bytes", bytes(fr))))
             n += 1
         return n
 
@@ -405,14 +407,14 @@ class DetectPool:
                     if self._ahead and self._ahead[0][0] is fr:  # submitted by prefetch()
                         pending.append((self._ahead.popleft()[1], None))
                         continue
-                    self._ensure_pool(0)
-                    pending.append((self._pool.submit(_worker_detect, "bytes", bytes(fr)), None))
+                    pool = self._ensure_pool(0)
+                    pending.append((pool.submit(_worker_detect, "bytes", bytes(fr)), None))
                     continue
                 a = np.asarray(fr)
                 if a.ndim != 2 or a.dtype != np.uint8:
                     # colour or non-uint8: let the detector convert it (pickled, rare)
-                    self._ensure_pool(0)
-                    pending.append((self._pool.submit(_worker_detect, "array", a), None))
+                    pool = self._ensure_pool(0)
+                    pending.append((pool.submit(_worker_detect, "array", a), None))
                     continue
                 if self._shm is None or a.nbytes > self._slot_bytes:
                     if pending:  # a resize restarts the pool: drain first
@@ -421,12 +423,14 @@ class DetectPool:
                             yield self._take(fut)
                     self._ensure_pool(max(a.nbytes, self._slot_bytes))
                     free = list(range(self.max_in_flight))
+                pool, shm = self._ensure_pool(a.nbytes), self._shm  # no restart: a fits a slot
+                assert shm is not None  # made by _ensure_pool(a.nbytes > 0) above
                 slot = free.pop()
                 off = slot * self._slot_bytes
-                view = np.ndarray(a.shape, np.uint8, buffer=self._shm.buf, offset=off)
+                view = np.ndarray(a.shape, np.uint8, buffer=shm.buf, offset=off)
                 view[...] = a  # the one copy
                 del view
-                pending.append((self._pool.submit(_worker_detect, "shm", (off, a.shape)), slot))
+                pending.append((pool.submit(_worker_detect, "shm", (off, a.shape)), slot))
             while pending:
                 fut, _slot = pending.popleft()
                 yield self._take(fut)

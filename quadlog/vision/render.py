@@ -334,7 +334,7 @@ def render_tag_frame(
         if p.read_noise_dn > 0:
             noise = np.empty((H, W), np.uint8)
             cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-            cv2.randn(noise, 128.0, float(p.read_noise_dn))
+            cv2.randn(noise, np.array([128.0]), np.array([float(p.read_noise_dn)]))
             img = cv2.addWeighted(img, gain, noise, 1.0, offset - 128.0)
         else:
             img = cv2.addWeighted(img, gain, img, 0.0, offset)
@@ -344,7 +344,7 @@ def render_tag_frame(
         f += offset + 0.5  # + 0.5: round to nearest on the truncating cast below
         noise = np.empty((H, W), np.float32)
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        cv2.randn(noise, 0.0, 1.0)
+        cv2.randn(noise, np.array([0.0]), np.array([1.0]))
         noise *= np.sqrt(p.read_noise_dn**2 + p.shot_noise * np.maximum(f, 0.0))
         f += noise
         np.clip(f, 0.0, 255.0, out=f)
