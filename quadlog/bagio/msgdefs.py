@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -237,22 +238,23 @@ class MsgFactory:
             raise KeyError(msgtype)
         _, fields = self.ts.fielddefs[msgtype]
         kwargs: dict[str, Any] = {}
-        for name, (node, detail) in fields:
+        for name, desc in fields:  # desc[0] tells desc[1]'s shape (rosbags' FieldDesc union)
             if name in values:
                 val = values[name]
-                if node.name == "NAME" and isinstance(val, Mapping):
-                    if detail == "std_msgs/msg/Header" and "stamp_ns" in val:
+                if desc[0] is Nodetype.NAME and isinstance(val, Mapping):
+                    if desc[1] == "std_msgs/msg/Header" and "stamp_ns" in val:
                         val = self.header(val["stamp_ns"], val.get("frame_id", ""),
                                           val.get("seq", 0))
                     else:
-                        val = self.from_dict(detail, val)
-                elif node.name in ("ARRAY", "SEQUENCE") and not isinstance(val, np.ndarray):
-                    sub = detail[0]
-                    if sub[0].name == "BASE" and sub[1][0] not in ("string",):
+                        val = self.from_dict(desc[1], val)
+                elif (desc[0] is Nodetype.ARRAY or desc[0] is Nodetype.SEQUENCE) \
+                        and not isinstance(val, np.ndarray):
+                    sub = desc[1][0]
+                    if sub[0] is Nodetype.BASE and sub[1][0] not in ("string",):
                         val = np.asarray(val, dtype=_NUMPY_OF.get(sub[1][0], float))
                 kwargs[name] = val
             else:
-                kwargs[name] = self._default(node, detail)
+                kwargs[name] = self._default(desc[0], desc[1])
         return self.ts.types[msgtype](**kwargs)
 
     def _default(self, node: Any, detail: Any) -> Any:

@@ -847,11 +847,11 @@ class _ScalarRows(_RoleRows):
         perm = order if srt is None else srt if order is None else order[srt]
         for f in fields:
             fields[f] = _take(fields[f], perm, alloc)
-        out = log._build(role, topic, _take(stamp_ns, srt, alloc), _take(log_ns, srt, alloc),
-                         _take(header_ns, srt, alloc), fields, diag)
+        stream = log._build(role, topic, _take(stamp_ns, srt, alloc), _take(log_ns, srt, alloc),
+                            _take(header_ns, srt, alloc), fields, diag)
         if self.spill is not None:
             self.spill.release()
-        return out
+        return stream
 
 
 def _sort_perm(a: np.ndarray) -> np.ndarray | None:

@@ -41,7 +41,7 @@ import heapq
 import shutil
 import struct
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -330,8 +330,8 @@ class _Ros2Backend(_Backend):
         self._w.close()
 
 
-_BACKENDS: dict[str, type[_Backend]] = {"mcap": _McapBackend, "bag": _Ros1Backend,
-                                        "ros2": _Ros2Backend}
+_BACKENDS: dict[str, Callable[[Path, str, int], _Backend]] = {
+    "mcap": _McapBackend, "bag": _Ros1Backend, "ros2": _Ros2Backend}
 
 
 # ---------------------------------------------------------------------------------------------
