@@ -29,7 +29,7 @@ import numpy as np
 from quadlog.config import VehicleConfig
 
 State = list[float]  # [px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
-DistFn = Callable[[float, float, float, float, Sequence[float]],
+DistFn = Callable[[float, float, float, float, Sequence[float] | None],  # R9 None: time only
                   tuple[float, float, float, float, float, float]]
 
 

@@ -260,8 +260,8 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     imu_hist = ImuHistory(keep=1024)
     vis: OnboardEstimator | None = None
-    detect = None
-    deliver = None
+    detect: Callable[[np.ndarray], Any] | None = None
+    deliver: Callable[[np.ndarray], tuple] | None = None
     if est_kind == "vision":
         vis, detect = _make_vision(cfg, camera, imu_hist)
         deliver = _camera_driver(image_encoding, jpeg_quality)
@@ -390,7 +390,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             p_true = np.array(st[0:3])
             R_W_C = R_true @ R_C_B
             p_W_C = p_true + R_true @ t_C_B
-            pt = np.array(target.position(t_s))
+            p_W_M = np.array(target.position(t_s))
             vt = target.velocity(t_s)
             R_W_M = target.R(t_s)
             lost = cam_cfg.dropout_prob > 0 and rng["frames"].random() < cam_cfg.dropout_prob
@@ -398,7 +398,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 counts["frames_lost"] += 1
                 continue
             stp = stamps_cam.stamps(t_ns, offset=True)
-            gray = render(R_W_C, p_W_C, (R_W_M, pt)) if render is not None else None
+            gray = render(R_W_C, p_W_C, (R_W_M, p_W_M)) if render is not None else None
             counts["frames"] += 1
             ev_flow = (np.array([st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]])
                        + flow_sd * rng["flow"].standard_normal(3))
@@ -408,14 +408,15 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 # logged stamp (with the recording's jitter/offset, as a real driver's); a
                 # frame the recorder dropped still reached the estimator, at its nominal stamp
                 f_ns = stp[0] if stp is not None else t0 + t_ns + stamps_cam.offset_ns
+                assert detect is not None and deliver is not None  # made with vis
                 seen, _ = deliver(gray)  # the log gets `gray`, encoded the same way
                 fix = vis.add_frame(f_ns, detect(seen))
                 vis.add_flow(f_ns, ev_flow)
-                if fix.t_M_C is not None:
+                if fix.t_M_C is not None and fix.R_M_C is not None:  # a frame fix has both
                     tag = (fix.t_M_C, fix.R_M_C)
-                    fix_truth[f_ns] = p_true - pt
+                    fix_truth[f_ns] = p_true - p_W_M
             else:
-                t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, pt)
+                t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, p_W_M)
                 if t_M_C[2] > 0.05:
                     uv = camera.project(t_M_C[None, :])[0]
                     if 0 <= uv[0] <= camera.width - 1 and 0 <= uv[1] <= camera.height - 1:
