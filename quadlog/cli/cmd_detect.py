@@ -258,8 +258,8 @@ def register(app: typer.Typer) -> None:
                         fr = pending.popleft()
                         emit(int(fr.log_ns), fr.gray, dets, camera, int(fr.stamp_ns),
                              f"{p.stem}_{int(fr.log_ns)}.png")
-                for w in lg.warnings:
-                    print(f"quadlog: warning: {p}: {w}", file=sys.stderr)
+                for msg in lg.warnings:
+                    print(f"quadlog: warning: {p}: {msg}", file=sys.stderr)
 
         if as_json:
             typer.echo(json.dumps(records))

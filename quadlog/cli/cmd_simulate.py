@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from quadlog.errors import EXIT_OK, UsageError
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 FORMATS = ("bag", "mcap", "ros2")
 IMAGES = ("raw", "jpeg", "png", "none")
@@ -157,8 +161,8 @@ class _Progress:
         self.quiet = quiet
         self.total = total_s
         self.label = label
-        self._p = None
-        self._task = None
+        self._p: Progress | None = None
+        self._task: TaskID | None = None
 
     def __enter__(self) -> _Progress:
         if not self.quiet:
@@ -172,7 +176,7 @@ class _Progress:
         return self
 
     def update(self, t_s: float) -> None:
-        if self._p is not None:
+        if self._p is not None and self._task is not None:  # set together
             self._p.update(self._task, completed=min(t_s, self.total))
 
     def __exit__(self, *exc: object) -> None:
