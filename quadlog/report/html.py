@@ -19,7 +19,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from html import escape
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 import pandas as pd
@@ -56,7 +56,7 @@ def get(d: Any, dotted: str, default: Any = None) -> Any:
     return default if cur is None else cur
 
 
-def _is_num(v: Any) -> bool:
+def _is_num(v: Any) -> TypeGuard[int | float | np.integer | np.floating]:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
@@ -239,7 +239,7 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
     # figures that mean "something went wrong" get a marker (symbol + colour) next to the value
     def bad(key: str, limit: float, below: bool) -> bool:
         v = g(key)
-        return _is_num(v) and math.isfinite(float(v)) and (v < limit if below else v > limit)
+        return _is_num(v) and math.isfinite(float(v)) and bool(v < limit if below else v > limit)
 
     flagged = {
         0: bad("safety.min_clearance_m", 0.0, True),

@@ -28,12 +28,15 @@ import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from quadlog._heap import trim_heap
+
+if TYPE_CHECKING:
+    from matplotlib.typing import RcKeyType
 
 #: default number of min/max bins per drawn line (two samples each): ~1.5k points on a ~900 px
 #: wide axis, i.e. more than one point per pixel column.
@@ -45,7 +48,7 @@ C_PURPLE, C_SKY, C_YELLOW, C_GREY = "#CC79A7", "#56B4E9", "#F0E442", "#555555"
 XYZ_COLOURS = (C_BLUE, C_ORANGE, C_GREEN)
 C_DANGER = "#B2182B"  # collision radius and its violations: a true red, apart from vermilion
 
-_RC = {
+_RC: dict[RcKeyType, Any] = {
     "figure.dpi": 100,
     "savefig.dpi": 100,
     "font.size": 9,
@@ -93,7 +96,8 @@ class PlotContext:
     decimated: bool = False
 
     @classmethod
-    def build(cls, df: pd.DataFrame | None, *, gamma_m: float, s_d_m: Sequence[float],
+    def build(cls, df: pd.DataFrame | None, *, gamma_m: float,
+              s_d_m: Sequence[float] | np.ndarray,
               g_mps2: float, fmt: str = "svg", bins: int = DEFAULT_BINS) -> PlotContext:
         """Build a context; the time axis is ``t_s``, else ``stamp_ns`` from its first value,
         else the row index (and a note says so)."""
@@ -598,9 +602,10 @@ def plot_torque(ctx: PlotContext) -> Plot:
         _line(ctx, ax, tlog[i], f"tau_{c} logged", color=C_GREY, lw=1.6)
         _line(ctx, ax, tau[i], f"tau_{c} recomputed", color=XYZ_COLOURS[i], ls="--")
         _finish(ax, f"tau_{c} [N m]", ncol=2)
-        if tau[i] is not None and tlog[i] is not None:
+        ti, li = tau[i], tlog[i]
+        if ti is not None and li is not None:
             compared = True
-            _line(ctx, axd, tau[i] - tlog[i], f"d tau_{c}", color=C_RED)
+            _line(ctx, axd, ti - li, f"d tau_{c}", color=C_RED)
             axd.axhline(0.0, color="black", lw=0.6)
             _finish(axd, "diff [N m]", legend=False)
         else:
