@@ -174,3 +174,22 @@ def test_interp_on_the_samples_around_a_block_is_the_whole_streams():
         got = np.concatenate([interp(q[i:i + size], base, x_ns, x)
                               for i in range(0, q.size, size)])
         np.testing.assert_array_equal(got, _interp_whole(q, base, x_ns, x))
+
+
+def test_truth_mode_columns_of_no_rows_are_empty_not_an_error():
+    """With /sim truth streams, a block of no rows gets empty columns: at() gives None for it,
+    and s_true = p_v - p_t must not subtract two Nones (TypeError, found by mypy)."""
+    reads = _Reads()
+    z = np.zeros_like(reads.pv)
+
+    def read(role: str, stamps: str = "header") -> SimpleNamespace:
+        p = reads.pv if role == "truth_vehicle" else reads.pt
+        return SimpleNamespace(stamp_ns=reads.ns, log_ns=reads.ns, p=p, v=z)
+
+    roles = {"truth_vehicle": "/sim/v", "truth_target": "/sim/t"}
+    truth = Truth(SimpleNamespace(read=read), roles, load_config(), "header", int(reads.ns[0]),
+                  has_cmd=True)
+    cols = truth.columns({k: v[:0] for k, v in _rows(reads, 4).items()})
+    assert set(cols) >= set(NAMES) and all(len(v) == 0 for v in cols.values())
+    full = truth.columns(_rows(reads, 4))
+    np.testing.assert_allclose(full["s_true_z"], full["p_vehicle_z"] - full["p_target_z"])

@@ -183,7 +183,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 grid_l, dts_l, glog_l = (g_blk.tolist(), _block_dts(grid_ns, k, default_dt_s),
                                          glog[blk].tolist())
                 idx_l = (np.searchsorted(imu_ns, g_blk, side="right") - 1).tolist()
-                if f_all is not None:
+                if f_all is not None and tau_all is not None:  # both or neither
                     f_l, tau_l = f_all[blk].tolist(), tau_all[blk].tolist()
             if progress is not None and k % 256 == 0:
                 progress(k)
@@ -222,7 +222,7 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
                 so = stack.step(t_s, dt_use, s_l, ev_l, R_l, Om_l)
             vals = [t_ns, t_s, glog_l[j], *s_l, *ev_l, *R_l, *Om_l, float(st.age_s),
                     bool(st.stale), int(st.n_tags), dt_use]
-            if f_l is not None:
+            if f_l is not None and tau_l is not None:  # both or neither
                 vals.append(f_l[j])
                 vals.extend(tau_l[j])
             out.rows.append(vals)

@@ -79,8 +79,9 @@ class TraceSink:
             return
         pend = _concat(self._pending)
         self._pending, self._n_pending = [], 0
-        n_ctx = 0 if self._context is None else len(self._context["t_s"])
-        seg = pend if not n_ctx else _concat([self._context, pend])
+        ctx = self._context
+        n_ctx = 0 if ctx is None else len(ctx["t_s"])
+        seg = pend if ctx is None or not n_ctx else _concat([ctx, pend])
         t = np.asarray(seg["t_s"], dtype=float)
         n = len(t)
         if final or self.halo_s <= 0:

@@ -41,7 +41,7 @@ class StateAt:
     n_tags: int = -1  # detections in the newest frame (vision modes), -1 otherwise
 
 
-def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[Any, ...]:
     """Stable sort by stamp (logs may hold out-of-order stamps); returns (stamp, *arrays, n_ooo)
     where n_ooo counts samples whose stamp was below their predecessor's."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)

@@ -95,7 +95,7 @@ class Truth:
             tns, tp, tvv, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v)
             self._pv, self._pt = (vns, vp), (tns, tp)
             self._vv, self._tv = (vns, vv), (tns, tvv)
-            self._mode = "truth"
+            self._mode: str | None = "truth"
         elif "mocap_vehicle" in roles and "mocap_target" in roles:
             pv = reads.read("mocap_vehicle", stamps=which)
             pt = reads.read("mocap_target", stamps=which)
@@ -144,13 +144,13 @@ class Truth:
             return None if pair is None or not n else interp(t_ns, b, pair[0], pair[1])
 
         p_v, p_t = at(self._pv), at(self._pt)
+        s_true = e_v_true = None
         if self._mode == "truth":
-            s_true = p_v - p_t
-            e_v_true = at(self._vv) - at(self._tv)
+            v_v, v_t = at(self._vv), at(self._tv)
+            if p_v is not None and p_t is not None and v_v is not None and v_t is not None:
+                s_true, e_v_true = p_v - p_t, v_v - v_t  # else no rows: all are None
         elif self._mode == "mocap":
             s_true, e_v_true = at(self._s), at(self._ev)
-        else:
-            s_true = e_v_true = None
         nan3 = np.full((n, 3), np.nan)
         for name, arr in (("s_true", s_true), ("e_v_true", e_v_true), ("p_vehicle", p_v),
                           ("p_target", p_t)):
