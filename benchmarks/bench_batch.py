@@ -1,5 +1,5 @@
 """Batch throughput: logs per minute with 1 and 2 local worker processes and through a Dask
-LocalCluster with 2 workers (issue 7 "Speed").
+LocalCluster with 2 workers.
 
     python benchmarks/bench_batch.py [--logs 8] [--duration 20] [--state-source logged]
 

@@ -1,4 +1,4 @@
-"""Main-process CPU of the vision replay's detection stream (issue 6 "Speed"). Prints a table.
+"""Main-process CPU of the vision replay's detection stream. Prints a table.
 
     python benchmarks/bench_pose_workers.py [--log PATH] [--reps 3]
 
@@ -10,7 +10,7 @@ camera override), the parent's cost per log of:
 
 * ``_take``: taking each frame's result off its future and turning it into ``list[Detection]``
   (``time.process_time`` around it, which counts every thread of the process during the call,
-  as the issue measured it, and ``time.thread_time``, the calling thread alone);
+  and ``time.thread_time``, the calling thread alone);
 * ``pose``: the target's pose (choose_target + make_pose(estimate_pose)) as the onboard
   estimator does it, in the parent (mode ``main``) or read from the worker's result (``worker``,
   ``DetectPool(pose=PoseSpec(...))``);

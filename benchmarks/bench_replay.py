@@ -1,4 +1,4 @@
-"""Replay speed and memory (issue 6 "Speed"). A benchmark, not a test: prints a table.
+"""Replay speed and memory. A benchmark, not a test: prints a table.
 
     python benchmarks/bench_replay.py [--duration 60] [--mem 30,120] [--sources ...] [--pairs 5]
 

@@ -13,7 +13,7 @@ Rows (each the best of --repeat runs, same seed):
   vision in loop    landing: render -> detect -> pose -> (6) -> Kalman onboard, no log
   vision + log      the same with JPEG frames written to MCAP
 
-Targets (issue 3, 2-core machine): >= 20x without images, >= 5x with 20 Hz rendering. Numbers
+Targets (2-core machine): >= 20x without images, >= 5x with 20 Hz rendering. Numbers
 on a loaded machine are indicative; rerun on a quiet one.
 """
 

@@ -1,4 +1,4 @@
-"""Resident memory around each phase of one replay (issue 6: where does the peak sit?).
+"""Resident memory around each phase of one replay: where does the peak sit?
 
     python benchmarks/mem_stages.py LOG [--source logged] [--out DIR]
 

@@ -1,4 +1,4 @@
-"""File-backed arrays for the replay's input streams (issue 6: memory flat in the log's length).
+"""File-backed arrays for the replay's input streams, so that memory stays flat in the log's length.
 
 The replay reads its scalar streams (IMU, commands, estimate, truth: ~0.1 MB per second of
 flight) in one pass, then walks them in time order. Held on the heap they made the process grow

@@ -1,6 +1,7 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loaded from TOML.
 
-Section and key names of ``[vehicle]`` and ``[controller]`` are a public interface (issue #2).
+Section and key names of ``[vehicle]`` and ``[controller]`` are a public interface: user TOML files
+and pipelines name them, so they are kept exactly (renaming one breaks those files).
 Precedence is defaults < TOML file < explicit overrides (CLI flags). Unknown sections or keys,
 wrong types and out-of-range values raise :class:`~quadlog.errors.ConfigError` naming the file,
 the key and the allowed range.

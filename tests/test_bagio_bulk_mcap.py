@@ -1,6 +1,6 @@
-"""Bulk numpy decoding of MCAP logs (issue 6): ``McapSource.iter_batches`` (chunk batches found
-through the MessageIndex records, or by walking the chunk) and ``decode.bulk_decode_cdr`` give
-exactly what the per-message path gives.
+"""Bulk numpy decoding of MCAP logs: ``McapSource.iter_batches`` (chunk batches found through
+the MessageIndex records, or by walking the chunk) and ``decode.bulk_decode_cdr`` give exactly
+what the per-message path gives.
 
 References are independent of the code under test where possible: payloads are serialised by
 rosbags (CDR little- and big-endian, ROS1), the per-message fast decoders (struct) are the

@@ -26,7 +26,8 @@ def test_defaults_are_table_one() -> None:
     # one metre above the target in the paper's z-down frame (ERRATA "Frames and signs")
     np.testing.assert_array_equal(ctl.s_d_array, [0.0, 0.0, -1.0])
     assert ctl.rise_sign == 1 and ctl.cbf is True
-    # 1.8 mm lens, 3 um pitch: f = 600 px (issue 5's "f near 600 px")
+    # 1.8 mm lens, 3 um pitch: f = 1.8e-3 / 3e-6 = 600 px, the focal length the pose accuracy
+    # targets are stated for
     assert c.camera.f_px == pytest.approx(600.0)
 
 

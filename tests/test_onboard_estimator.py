@@ -71,7 +71,7 @@ def test_imu_history_zoh_and_out_of_order_appends() -> None:
 
 
 def test_replay_estimator_state_does_not_grow_per_frame() -> None:
-    """Issue 6 (replay memory must not grow with the log): without ``keep_fixes`` no per-frame
+    """Replay memory must not grow with the log: without ``keep_fixes`` no per-frame
     record is kept, and a history built from arrays holds no per-sample Python objects (and
     answers like the list-backed one, also after an append)."""
     ns, R, acc = _imu(50)

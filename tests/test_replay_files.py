@@ -2,8 +2,8 @@
 
 The flight is the closed loop of test_replay_loop.closed_loop_log (ControllerStack + a small
 plant), written in the LOG_FORMAT.md layout, so a ``logged`` replay must reproduce the commands
-to 1e-9 relative RMSE (issue 6 item 2) and the vision replay must see the tag it was rendered
-with.
+to 1e-9 relative RMSE (same stack, same config, same stamps) and the vision replay must see
+the tag it was rendered with.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The replay's trace sink (quadlog.replay.sink): rows handed over in chunks, truth columns
-added a segment at a time, written while the loop runs (issue 6, memory flat in log length)."""
+added a segment at a time, written while the loop runs (memory flat in log length)."""
 
 from __future__ import annotations
 

@@ -95,8 +95,9 @@ def _accuracy(cam: CameraModel, vision: VisionConfig, n: int, seed: int
 
 @pytest.mark.parametrize("cam", [CAM, DIST], ids=["pinhole", "plumb_bob"])
 def test_accuracy_on_rendered_frames(cam: CameraModel) -> None:
-    """Issue 5: median translation error <= 0.2 % of range and rotation <= 0.5 deg at 0.7-3 m
-    (default pipeline: pupil-apriltags + edge refinement + IPPE)."""
+    """The pose accuracy target: median translation error <= 0.2 % of range and rotation
+    <= 0.5 deg at 0.7-3 m with a 0.2 m tag, f = 600 px and mild noise (default pipeline:
+    pupil-apriltags + edge refinement + IPPE)."""
     te, re = _accuracy(cam, VisionConfig(), 40, 1)
     assert np.median(te) <= 0.002
     assert np.median(re) <= 0.5

@@ -220,7 +220,7 @@ class OverlayWriter:
         w, stats = self._w, self.stats
         try:
             # a block of rows at a time (values converted to the log's frames, then to Python
-            # floats): the whole traces at once cost memory growing with the log (issue 6)
+            # floats): the whole traces at once cost memory growing with the log
             for b0 in range(0, n, _BLOCK):
                 blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
                 series = _series(traces.iloc[blk], self._conv)

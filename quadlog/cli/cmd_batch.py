@@ -1,4 +1,4 @@
-"""`quadlog batch`, `quadlog regress` and `quadlog baseline update` (issue 7; docs/batch.md)."""
+"""`quadlog batch`, `quadlog regress` and `quadlog baseline update` (docs/batch.md)."""
 # ruff: noqa: B008  (typer declares options as call defaults)
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ def run(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     # pyarrow's default allocator (mimalloc) keeps the memory it freed: the replay writes and
     # reads traces.parquet a row group / a column at a time, and with it the process's peak
-    # memory grew with the log's length (issue 6). The system allocator returns it. Read by
+    # memory grew with the log's length. The system allocator returns it. Read by
     # pyarrow at its import (the commands import it lazily); a user's setting wins.
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
     debug = os.environ.get("QUADLOG_DEBUG", "") not in ("", "0") or "--debug" in args

@@ -85,7 +85,7 @@ class ImuHistory:
         """From logged arrays (N,), (N,3,3), (N,3) [m/s^2, FRD], optional (N,3) [rad/s].
 
         The samples stay in (stamp-sorted) arrays: a Python tuple of three array views per
-        sample cost ~0.5 kB each, i.e. memory growing with the log (issue 6). ``alloc(shape,
+        sample cost ~0.5 kB each, i.e. memory growing with the log. ``alloc(shape,
         dtype)`` makes the one array derived from them (the world accelerations of
         :meth:`accel_world`; the replay passes its file-backed allocator, quadlog._spill)."""
         h = cls()

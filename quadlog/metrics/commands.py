@@ -1,4 +1,4 @@
-"""Logged vs recomputed command comparison (issue 6 item 2). Pure numpy.
+"""Logged vs recomputed command comparison per channel (f, tau_x, tau_y, tau_z). Pure numpy.
 
 Conventions: the error is ``recomputed - logged``, so ``bias > 0`` means the replayed controller
 asks for more than the onboard one did. ``lag_s > 0`` means the logged command lags the

@@ -1,5 +1,5 @@
-"""Tracking figures (issue 6 item 5): position, attitude and rate errors, vision error and the
-detection timeline. Pure numpy."""
+"""Tracking figures: position, attitude and rate errors (RMSE, max, settling time), vision error
+(estimated vs mocap s) and the detection timeline. Pure numpy."""
 
 from __future__ import annotations
 

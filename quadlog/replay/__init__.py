@@ -1,4 +1,4 @@
-"""Replay a flight log through the paper's controller stack (issue 6).
+"""Replay a flight log through the paper's controller stack and compare with what flew.
 
 ``replay(log_path, config=None, state_source="auto", out_dir=None, ...) -> ReplayResult`` with
 ``.traces`` (pandas DataFrame) and ``.summary`` (:class:`Summary`, ``.to_dict()`` is

@@ -1,4 +1,5 @@
-"""The replay loop: one ControllerStack step per grid stamp (issue 6 item 1).
+"""The replay loop: one ControllerStack step per grid stamp (the log's command stamps, or a fixed
+rate when the log has none).
 
 Per step k at stamp t_k (integer ns):
 - attitude R and body rates Omega from the IMU sample with the newest stamp <= t_k (ZOH,

@@ -1,4 +1,4 @@
-"""Where the replay's trace rows go while the loop runs (issue 6, memory flat in log length).
+"""Where the replay's trace rows go while the loop runs (so that memory stays flat in log length).
 
 The loop hands its rows over in packed chunks (:meth:`TraceSink.add`). The sink gathers them
 into segments of about SEGMENT_ROWS rows, adds the truth columns (quadlog.replay.truth) to each

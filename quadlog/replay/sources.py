@@ -1,6 +1,6 @@
 """State sources for the replay: where s and e_v come from at each controller step.
 
-Four sources (issue 6 item 1), all answering ``at(t_ns, dt_s)`` in increasing time:
+Four sources, all answering ``at(t_ns, dt_s)`` in increasing time:
 
 - ``logged``: the onboard estimate /estimator/relative_state, zero-order hold (the newest
   sample with stamp <= t, LOG_FORMAT.md "Time"); this is what the onboard controller used.
