@@ -158,7 +158,7 @@ def test_velocity_fusion_shrinks_velocity_covariance() -> None:
 
 
 def test_estimation_does_not_import_cv2() -> None:
-    assert loaded_in_fresh_python(("quadlog.estimation", "quadlog.vision.relative"),
+    assert loaded_in_fresh_python(("quadlog.estimation", "quadlog.geometry.relative"),
                                   ("cv2", "mcap", "rosbags", "typer")) == []
 
 

@@ -1,7 +1,7 @@
 """The onboard estimator pipeline, ONE implementation for the simulator and the replay.
 
 Per camera frame: choose the target among the detections, estimate its pose, eq. (6) (with the
-camera mounting offset, :func:`quadlog.vision.relative.relative_position`) with the IMU attitude
+camera mounting offset, :func:`quadlog.geometry.relative.relative_position`) with the IMU attitude
 at the frame's stamp, and a Kalman position update (Remark 1, :class:`RelativeKalman`); per
 optical-flow sample a velocity update; at each control step a prediction to the step's stamp.
 The simulator (quadlog.sim.runner) runs it in the loop; the replay (quadlog.replay.sources) runs
@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from quadlog.estimation.kalman import RelativeKalman
-from quadlog.vision.relative import relative_position
+from quadlog.geometry.relative import relative_position
 
 _FRAME, _FLOW = 0, 1  # tie order at equal stamps: frames first
 

@@ -1,7 +1,8 @@
-"""AprilTag vision: detection, pose (eq. 5), the relative position (eq. 6), tag rendering.
+"""AprilTag vision: detection, pose (eq. 5), tag rendering, detection in parallel.
 
-Names are imported lazily so that ``quadlog.vision.relative`` (pure numpy) can be used without
-loading cv2 or pupil-apriltags.
+Names are imported lazily so that importing one submodule does not load cv2 or pupil-apriltags
+for the others. Eq. (6), the relative position from a tag pose, is frame geometry:
+:mod:`quadlog.geometry.relative`.
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ _EXPORTS = {
     "OpenCVDetector": "detect", "make_detector": "detect", "refine_corners": "detect",
     "TagPose": "pose", "estimate_pose": "pose", "estimate_poses": "pose",
     "undistort_corners": "pose",
-    "relative_position": "relative", "attitude_at": "relative", "attitude_gap_s": "relative",
-    "camera_pose_world": "relative",
     "RenderParams": "render", "RenderedFrame": "render", "render_tag_frame": "render",
     "flat_tag_pose": "render",
     "tag_bitmap": "tags", "tag_image": "tags", "tag_object_points": "tags",

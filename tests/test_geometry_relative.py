@@ -7,15 +7,15 @@ import pytest
 
 from quadlog.camera import CameraModel
 from quadlog.config import CameraConfig, VisionConfig
-from quadlog.geometry.so3 import exp_so3, log_so3
-from quadlog.vision.detect import make_detector
-from quadlog.vision.pose import estimate_pose
-from quadlog.vision.relative import (
+from quadlog.geometry.relative import (
     attitude_at,
     attitude_gap_s,
     camera_pose_world,
     relative_position,
 )
+from quadlog.geometry.so3 import exp_so3, log_so3
+from quadlog.vision.detect import make_detector
+from quadlog.vision.pose import estimate_pose
 from quadlog.vision.render import flat_tag_pose, render_tag_frame
 
 CAM = CameraModel.from_config(CameraConfig())

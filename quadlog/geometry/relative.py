@@ -7,8 +7,9 @@ of mass. With the camera at ``t_C^B`` (body FRD) the tag centre is at
     s = p - p_t = -R (R_C^B t_M^C + t_C^B),
 
 which is (6) when ``t_C^B = 0``. ``R`` (body -> world) is the IMU attitude at the image's stamp,
-interpolated on SO(3) between the two IMU samples around it (:func:`attitude_at`). This module is
-pure numpy (no cv2) so that estimation code may use it.
+interpolated on SO(3) between the two IMU samples around it (:func:`attitude_at`). Frame
+geometry of the pure core: the onboard estimator (quadlog.estimation.onboard) applies eq. (6)
+with it, and vision, sim and the tests build on it; it imports nothing above geometry.
 """
 
 from __future__ import annotations
