@@ -29,13 +29,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from xml.sax.saxutils import quoteattr
 
 from quadlog import __version__
 from quadlog.batch.index import VERDICTS, get_dotted, read_index, verdict_status
 from quadlog.config import read_toml
 from quadlog.errors import ConfigError, QuadlogError, UsageError
+
+if TYPE_CHECKING:
+    from rich.console import JustifyMethod
 
 BASELINE_SCHEMA = "quadlog.baseline/1"
 DIRECTIONS = ("higher_is_better", "lower_is_better", "both", "equal")
@@ -424,10 +427,11 @@ def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None
     n_fail = len(comp.failures)
     table = Table(title=f"quadlog regress: {len(comp.checks)} checks, {n_fail} regression(s)",
                   show_lines=False)
-    for col, just in (("run", "left"), ("metric", "left"), ("baseline", "right"),
-                      ("candidate", "right"), ("change", "right"), ("change %", "right"),
-                      ("allowed", "right"), ("result", "left")):
-        table.add_column(col, justify=just, overflow="fold")  # type: ignore[arg-type]
+    columns: tuple[tuple[str, JustifyMethod], ...] = (
+        ("run", "left"), ("metric", "left"), ("baseline", "right"), ("candidate", "right"),
+        ("change", "right"), ("change %", "right"), ("allowed", "right"), ("result", "left"))
+    for col, just in columns:
+        table.add_column(col, justify=just, overflow="fold")
     for c in rows:
         rd = c.rel_delta
         style = {"fail": "bold red", "pass": "green", "n/a": "dim"}[c.status]

@@ -4,33 +4,38 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from quadlog.errors import EXIT_OK
 
+if TYPE_CHECKING:
+    from rich.console import JustifyMethod
 
-def info_dict(log: object) -> dict:
+    from quadlog.bagio.reader import Log
+
+
+def info_dict(log: Log) -> dict:
     """The machine-readable summary of an open Log (after check_stamps)."""
-    lg = log  # typed loosely: quadlog.bagio.reader.Log
-    topics = lg.check_stamps()  # type: ignore[attr-defined]
+    lg = log
+    topics = lg.check_stamps()
     return {
         "schema": "quadlog.info/1",
-        "path": str(lg.path),  # type: ignore[attr-defined]
-        "format": lg.format,  # type: ignore[attr-defined]
-        "size_bytes": lg.size_bytes,  # type: ignore[attr-defined]
-        "profile": lg.profile.name,  # type: ignore[attr-defined]
-        "frames": lg.frames,  # type: ignore[attr-defined]
-        "start_ns": lg.start_ns,  # type: ignore[attr-defined]
-        "end_ns": lg.end_ns,  # type: ignore[attr-defined]
-        "duration_s": lg.duration_s,  # type: ignore[attr-defined]
+        "path": str(lg.path),
+        "format": lg.format,
+        "size_bytes": lg.size_bytes,
+        "profile": lg.profile.name,
+        "frames": lg.frames,
+        "start_ns": lg.start_ns,
+        "end_ns": lg.end_ns,
+        "duration_s": lg.duration_s,
         "message_count": sum(t.count or 0 for t in topics.values()),
         "topics": [t.to_dict() for t in topics.values()],
-        "roles": dict(lg.roles),  # type: ignore[attr-defined]
-        "allows": lg.capabilities(),  # type: ignore[attr-defined]
-        "notes": list(lg.notes),  # type: ignore[attr-defined]
-        "warnings": list(lg.warnings),  # type: ignore[attr-defined]
+        "roles": dict(lg.roles),
+        "allows": lg.capabilities(),
+        "notes": list(lg.notes),
+        "warnings": list(lg.warnings),
     }
 
 
@@ -72,10 +77,12 @@ def _print_rich(d: dict) -> None:
               f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile {d['profile']}"
               f" ({d['frames']})")
     tab = Table(show_lines=False)
-    for col, just in (("topic", "left"), ("type", "left"), ("count", "right"),
-                      ("rate Hz", "right"), ("stamps", "left"), ("role", "left")):
+    columns: tuple[tuple[str, JustifyMethod], ...] = (
+        ("topic", "left"), ("type", "left"), ("count", "right"), ("rate Hz", "right"),
+        ("stamps", "left"), ("role", "left"))
+    for col, just in columns:
         # fold, never truncate: a topic name cut with an ellipsis is useless for [topics]
-        tab.add_column(col, justify=just, overflow="fold")  # type: ignore[arg-type]
+        tab.add_column(col, justify=just, overflow="fold")
     for t in d["topics"]:
         st = t["stamps"]
         stamps = "-" if st is None else _stamp_text(st)

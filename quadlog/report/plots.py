@@ -406,7 +406,7 @@ def plot_trajectory_3d(ctx: PlotContext) -> Plot:
     ax.set_title(title)
 
     def draw(p: list[np.ndarray | None], label: str, colour: str, ls: str = "-") -> None:
-        x, y, z = (np.asarray(a) for a in p)  # type: ignore[arg-type]
+        x, y, z = (np.asarray(a) for a in p)
         good = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
         if not good.any():
             return

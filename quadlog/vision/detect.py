@@ -102,7 +102,7 @@ def _safe_pupil_class() -> type:
     if _SAFE_PUPIL is None:
         import pupil_apriltags
 
-        class _SafeDetector(pupil_apriltags.Detector):  # type: ignore[misc]
+        class _SafeDetector(pupil_apriltags.Detector):
             def __del__(self) -> None:
                 ptr = getattr(self, "tag_detector_ptr", None)
                 if ptr is None:
