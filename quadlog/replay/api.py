@@ -1,4 +1,4 @@
-"""``replay()``: the library entry behind ``quadlog replay`` (issue 6).
+"""``replay()``: the library entry behind ``quadlog replay``.
 
     from quadlog.replay import replay
     r = replay("flight.mcap", state_source="logged")

@@ -55,6 +55,15 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
+def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
+    """name_x, name_y, name_z as (N, 3); a KeyError naming them when the traces lack one (the
+    section that needs them then becomes a warning)."""
+    x = _col3(tr, name)
+    if x is None:
+        raise KeyError(f"the traces have no {name}_x/y/z columns")
+    return x
+
+
 def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str]) -> Summary:
@@ -84,13 +93,13 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     def commands() -> dict[str, Any]:
         if not has_cmd or not n:
             return null_cmd
-        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
-                               tr["f"].to_numpy(float), _col3(tr, "tau"),
+        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _need3(tr, "tau_log"),
+                               tr["f"].to_numpy(float), _need3(tr, "tau"),
                                thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
                                max_lag_s=rc.max_lag_s)
         return {"present": True, **d}
 
-    null_safety = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
+    null_safety: dict[str, Any] = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
                                      "min_clearance_true_m", "time_below_gamma_s",
                                      "fraction_below_gamma", "time_below_gamma_true_s",
                                      "cbf_active_fraction", "correction_max", "correction_mean",
@@ -102,8 +111,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             return null_safety
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
         d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
-        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
-                                _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
+        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _need3(tr, "U"),
+                                _need3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
                                 tr["qp_status"].astype(str).tolist(),
                                 tr["qp_iter"].to_numpy(float)))
         if not cfg.controller.cbf:
@@ -117,7 +126,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return null_obs
         eta = _col3(tr, "eta_f_true") if eta_src else None
-        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
+        return M.observer_summary(t, _need3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
                                   tr["M_b_tight"].to_numpy(float), eta_src)
 
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
@@ -137,7 +146,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
         sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
                                            bool(cfg.controller.cbf))
-        d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
+        d = M.tracking_summary(t, _need3(tr, "e_p"), _need3(tr, "e_R"), _need3(tr, "e_Omega"),
                                settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
                                s_est=_col3(tr, "s") if have_true else None,
                                s_true=s_true if have_true else None,
