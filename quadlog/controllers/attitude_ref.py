@@ -60,7 +60,8 @@ def desired_attitude(U_c: Sequence[float], psi_d: float, R_d_prev: Sequence[floa
     nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
     if nu < U_EPS:
         if R_d_prev is not None:
-            return tuple(R_d_prev), True  # type: ignore[return-value]
+            p0, p1, p2, p3, p4, p5, p6, p7, p8 = R_d_prev
+            return (p0, p1, p2, p3, p4, p5, p6, p7, p8), True
         u0, u1, u2, nu = 0.0, 0.0, -1.0, 1.0  # hover thrust direction
     r3 = (-u0 / nu, -u1 / nu, -u2 / nu)
     c, s = math.cos(psi_d), math.sin(psi_d)
