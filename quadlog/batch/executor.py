@@ -173,7 +173,9 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         if task.vision_workers is not None:
             cfg = cfg.with_overrides({"vision": {"workers": task.vision_workers}})
         if replay_fn is None:
-            from quadlog.replay import replay as replay_fn
+            from quadlog.replay import replay
+
+            replay_fn = replay
         try:
             import warnings
 

@@ -1,6 +1,6 @@
 """State sources for the replay: where s and e_v come from at each controller step.
 
-Four sources (issue 6 item 1), all answering ``at(t_ns, dt_s)`` in increasing time:
+Four sources, all answering ``at(t_ns, dt_s)`` in increasing time:
 
 - ``logged``: the onboard estimate /estimator/relative_state, zero-order hold (the newest
   sample with stamp <= t, LOG_FORMAT.md "Time"); this is what the onboard controller used.
@@ -41,7 +41,7 @@ class StateAt:
     n_tags: int = -1  # detections in the newest frame (vision modes), -1 otherwise
 
 
-def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[Any, ...]:
     """Stable sort by stamp (logs may hold out-of-order stamps); returns (stamp, *arrays, n_ooo)
     where n_ooo counts samples whose stamp was below their predecessor's."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
