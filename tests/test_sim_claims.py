@@ -101,5 +101,9 @@ def test_sim_c_table_cbf_smoother_and_no_more_energy() -> None:
     assert c.cbf_no_more_energy
     assert c.cbf.min_clearance_m >= 0.0
     assert c.cbf.cbf_active_fraction > 0.2 and c.apf.cbf_active_fraction == 0.0
-    assert any("does NOT hold" in line for line in c.findings()) == (
-        c.apf.min_clearance_m < 0)
+    lines = c.findings()
+    clear = [x for x in lines if "collision radius" in x][0]
+    assert clear.startswith("does NOT hold") == (c.apf.min_clearance_m < 0)
+    # the energies differ by 0.003 %: a tie, called one; the CBF's peak jerk is higher
+    assert [x for x in lines if "thrust energy" in x][0].startswith("tie")
+    assert [x for x in lines if "peak jerk" in x][0].startswith("does NOT hold")
