@@ -78,36 +78,42 @@ def xyz(v: Any) -> np.ndarray:
     return np.array([v.x, v.y, v.z])
 
 
+GROUPS = {"/quadlog/command", "/quadlog/command_logged", "/quadlog/world", "/quadlog/body",
+          "/quadlog/scalars"}
+
+
 def test_topics_counts_stamps_log_times(tmp_path: Path) -> None:
+    """Five wide messages per step (one per signal group), not one per vector: 30 rows give
+    150 messages where the one-signal-per-topic overlay wrote about 900."""
     df, log = make_traces()
     p = tmp_path / "replay.mcap"
     stats = write_overlay(p, df, log)
     msgs, order, schemas = read_overlay(p)
     n = len(df)
-    expected = ({"/quadlog/command", "/quadlog/command_logged", "/quadlog/R_d"}
-                | {f"/quadlog/{v}" for v in (*WORLD_VECTORS, *BODY_VECTORS)}
-                | {f"/quadlog/{s}" for c, s in SCALARS.items() if c != "clearance_true_m"})
-    assert set(msgs) == expected  # clearance_true: all NaN -> no topic
-    assert stats.skipped["/quadlog/clearance_true"] == n
+    assert set(msgs) == GROUPS
     counts = {t: len(v) for t, v in msgs.items()}
-    assert counts.pop("/quadlog/U") == n - 1 and stats.skipped["/quadlog/U"] == 1
-    assert counts.pop("/quadlog/R_d") == n - 1
-    assert set(counts.values()) == {n}
-    assert dict(stats.written) == {t: len(v) for t, v in msgs.items()}
+    assert set(counts.values()) == {n}  # a NaN in one field keeps the group's row
+    assert sum(counts.values()) == 5 * n
+    assert dict(stats.written) == counts and not stats.skipped
     assert order == sorted(order)  # file order non-decreasing in log time
     log_of = dict(zip(df["stamp_ns"].tolist(), log.tolist(), strict=True))
     for topic, lst in msgs.items():
         for ln, m in lst:
             assert ln == log_of[stamp_ns(m)], topic  # header = step stamp, log = its input's
-    assert schemas["/quadlog/h"].name == "quadlog_msgs/msg/Float64Stamped"
-    assert schemas["/quadlog/h"].encoding == "ros2msg"
-    assert schemas["/quadlog/h"].data.decode().startswith("std_msgs/Header header\nfloat64 data")
+    for topic in ("/quadlog/world", "/quadlog/body", "/quadlog/scalars"):
+        assert schemas[topic].encoding == "ros2msg"
+        assert schemas[topic].data.decode().startswith("std_msgs/Header header\n")
+    assert schemas["/quadlog/scalars"].name == "quadlog_msgs/msg/ReplayScalars"
+    assert "geometry_msgs/Vector3 u_c" in schemas["/quadlog/world"].data.decode()
+    assert "geometry_msgs/Quaternion r_d" in schemas["/quadlog/body"].data.decode()
     assert schemas["/quadlog/command"].name == "geometry_msgs/msg/WrenchStamped"
-    assert schemas["/quadlog/R_d"].name == "geometry_msgs/msg/QuaternionStamped"
 
 
 def test_values_and_frames(tmp_path: Path) -> None:
-    from quadlog.geometry.so3 import quat_xyzw_to_matrix
+    """Every field read back with mcap-ros2's decoder (what Foxglove and PlotJuggler parse:
+    the embedded ros2msg schema) equals the traces, in the log's frames."""
+    from quadlog.bagio.overlay import field_name
+    from quadlog.geometry.so3 import enu_to_ned, flu_to_frd, quat_xyzw_to_matrix
 
     df, log = make_traces(seed=1)
     p = tmp_path / "replay.mcap"
@@ -125,27 +131,37 @@ def test_values_and_frames(tmp_path: Path) -> None:
         np.testing.assert_array_equal(T_B @ xyz(m.wrench.torque), vec("tau", i))
     for _, m in msgs["/quadlog/command_logged"]:
         assert m.wrench.force.z == df["f_log"][row[stamp_ns(m)]]
-    for name in WORLD_VECTORS:
-        for _, m in msgs[f"/quadlog/{name}"]:
-            assert m.header.frame_id == "world"
-            np.testing.assert_array_equal(T_W @ xyz(m.vector), vec(name, row[stamp_ns(m)]))
-    for name in BODY_VECTORS:
-        for _, m in msgs[f"/quadlog/{name}"]:
-            assert m.header.frame_id == "base_link"
-            np.testing.assert_array_equal(T_B @ xyz(m.vector), vec(name, row[stamp_ns(m)]))
-    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
-    for _, m in msgs["/quadlog/R_d"]:
+    for _, m in msgs["/quadlog/world"]:
+        assert m.header.frame_id == "world"
         i = row[stamp_ns(m)]
-        q = np.array([m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w])
+        for name in WORLD_VECTORS:
+            np.testing.assert_array_equal(enu_to_ned(xyz(getattr(m, field_name(name)))),
+                                          vec(name, i), err_msg=name)
+    for _, m in msgs["/quadlog/body"]:
+        assert m.header.frame_id == "base_link"
+        i = row[stamp_ns(m)]
+        for name in BODY_VECTORS:
+            np.testing.assert_array_equal(flu_to_frd(xyz(getattr(m, field_name(name)))),
+                                          vec(name, i), err_msg=name)
+    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
+    for _, m in msgs["/quadlog/body"]:
+        i = row[stamp_ns(m)]
+        q = np.array([m.r_d.x, m.r_d.y, m.r_d.z, m.r_d.w])
+        if i == 5:  # R_d not finite on this row: NaN, the other fields still there
+            assert np.isnan(q).all() and np.isfinite(xyz(m.e_r)).all()
+            continue
         R = T_W @ quat_xyzw_to_matrix(q) @ T_B
         np.testing.assert_allclose(R, df.loc[i, rd_cols].to_numpy(float).reshape(3, 3),
                                    atol=2e-15, rtol=0)
-    for col, suffix in SCALARS.items():
-        if col == "clearance_true_m":
-            continue
-        for _, m in msgs[f"/quadlog/{suffix}"]:
-            assert m.data == float(df[col][row[stamp_ns(m)]]), col
-    assert {m.data for _, m in msgs["/quadlog/cbf_active"]} == {0.0, 1.0}
+    for _, m in msgs["/quadlog/scalars"]:
+        i = row[stamp_ns(m)]
+        for col, fld in SCALARS.items():
+            want = float(df[col][i])
+            got = getattr(m, fld)
+            assert got == want or (np.isnan(got) and np.isnan(want)), col
+    u3 = [m.u for _, m in msgs["/quadlog/world"] if row[stamp_ns(m)] == 3][0]
+    assert np.isnan(u3.y) and u3.x == df["U_y"][3]  # one NaN component stays NaN (ENU: x<->y)
+    assert {m.cbf_active for _, m in msgs["/quadlog/scalars"]} == {0.0, 1.0}
 
 
 def test_command_readable_by_open_log(tmp_path: Path) -> None:
@@ -171,10 +187,10 @@ def test_ned_frames_default_log_times_and_overwrite(tmp_path: Path) -> None:
     write_overlay(p, df, None, frames="ned_frd")  # replaces the first file
     msgs, order, _ = read_overlay(p)
     assert len(msgs["/quadlog/command"]) == 8
-    for ln, m in msgs["/quadlog/U_c"]:
+    for ln, m in msgs["/quadlog/world"]:
         assert ln == stamp_ns(m)  # no source log times: log time = stamp
         i = int((stamp_ns(m) - T0) // 2_000_000)
-        np.testing.assert_array_equal(xyz(m.vector), df.loc[i, ["U_c_x", "U_c_y", "U_c_z"]])
+        np.testing.assert_array_equal(xyz(m.u_c), df.loc[i, ["U_c_x", "U_c_y", "U_c_z"]])
         assert m.header.frame_id == "world_ned"
     for _, m in msgs["/quadlog/command"]:
         assert m.wrench.force.z == -df["f"][int((stamp_ns(m) - T0) // 2_000_000)]
@@ -186,7 +202,19 @@ def test_missing_columns_are_skipped(tmp_path: Path) -> None:
     p = tmp_path / "replay.mcap"
     stats = write_overlay(p, df)
     msgs, _, _ = read_overlay(p)
-    assert set(msgs) == {"/quadlog/h"} and stats.written["/quadlog/h"] == 2
+    # U is incomplete (no U_z) and no other world vector is present: no world group
+    assert set(msgs) == {"/quadlog/scalars"} and stats.written["/quadlog/scalars"] == 2
+    assert [m.h for _, m in msgs["/quadlog/scalars"]] == [0.5, -0.5]
+    assert np.isnan(msgs["/quadlog/scalars"][0][1].m_b)
+
+
+def test_rows_with_no_finite_value_in_a_group_are_left_out(tmp_path: Path) -> None:
+    df = pd.DataFrame({"stamp_ns": np.array([T0, T0 + 1, T0 + 2], dtype=np.int64),
+                       "h": [0.5, np.nan, 1.0], "M_b": [1.0, np.nan, np.nan]})
+    stats = write_overlay(tmp_path / "r.mcap", df)
+    msgs, _, _ = read_overlay(tmp_path / "r.mcap")
+    assert [m.h for _, m in msgs["/quadlog/scalars"]] == [0.5, 1.0]
+    assert stats.skipped["/quadlog/scalars"] == 1
 
 
 def test_bad_input(tmp_path: Path) -> None:

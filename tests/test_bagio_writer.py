@@ -639,6 +639,19 @@ def _as_dict(msgtype: str, v: np.ndarray, child: str) -> dict[str, Any]:
         return {"quaternion": q(v)}
     if msgtype == "quadlog_msgs/msg/Float64Stamped":
         return {"data": v[0]}
+    from quadlog.bagio.overlay import MSG_DEFS
+
+    if msgtype in MSG_DEFS:  # the overlay's signal groups: Vector3 / Quaternion / float64
+        out: dict[str, Any] = {}
+        k = 0
+        for line in MSG_DEFS[msgtype].splitlines()[1:]:
+            typ, name = line.split()
+            width = {"geometry_msgs/Vector3": 3, "geometry_msgs/Quaternion": 4}.get(typ, 1)
+            part = v[k:k + width]
+            out[name] = vec(part) if width == 3 else q(part) if width == 4 else part[0]
+            k += width
+        assert k == len(v)
+        return out
     if msgtype == "sensor_msgs/msg/Imu":
         return {"orientation": q(v[:4]), "orientation_covariance": v[4:13],
                 "angular_velocity": vec(v[13:16]), "angular_velocity_covariance": v[16:25],
@@ -654,6 +667,7 @@ def _as_dict(msgtype: str, v: np.ndarray, child: str) -> dict[str, Any]:
 
 @pytest.mark.parametrize("ros_version", [1, 2])
 def test_fast_serializer_matches_rosbags(ros_version: int) -> None:
+    import quadlog.bagio.overlay  # noqa: F401  (declares the signal-group layouts, checked too)
     from quadlog.bagio.msgdefs import MsgFactory
     from quadlog.bagio.ros_types import FLOAT_LAYOUT, FastSerializer
 

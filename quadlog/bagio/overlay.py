@@ -6,26 +6,36 @@ the input that step came from (``source_log_ns``), under ``/quadlog/...``, so Fo
 PlotJuggler can open it together with the original log and show logged and recomputed signals on
 one timeline.
 
-Topics (written only for columns present in the traces, see docs/INTERFACES.md "Traces"):
+Topics: few, wide messages. A 60 s replay at 500 Hz wrote 959k one-vector messages in 30
+topics, and the writer's per-message cost was 80 % of a logged replay's output time; the same
+signals are now five messages per step, one per signal group (written only when one of the
+group's columns is in the traces, see docs/INTERFACES.md "Traces"):
 
-============================  ===================================  ===========================
-topic                         type                                 content (frames as the log)
-============================  ===================================  ===========================
-/quadlog/command              geometry_msgs/WrenchStamped          f, tau: force.z = f (FLU up)
-/quadlog/command_logged       geometry_msgs/WrenchStamped          f_log, tau_log (aligned)
-/quadlog/U, U_c, eta_hat,     geometry_msgs/Vector3Stamped         world vectors (ENU)
-e_p, s, e_v, s_true,
-e_v_true, eta_f_true
-/quadlog/e_R, e_Omega, ebar,  geometry_msgs/Vector3Stamped         body vectors (FLU)
-Omega_d, dOmega_d, V_T, Omega
-/quadlog/R_d                  geometry_msgs/QuaternionStamped      desired attitude (ENU/FLU)
-/quadlog/h, M_b, M_b_tight,   quadlog_msgs/Float64Stamped          scalars (booleans as 0/1)
-qp_slack, clearance,
-clearance_true, e_eta_norm,
-input_age, cbf_active,
-psi_guard, vision_stale,
-qp_iter, n_tags
-============================  ===================================  ===========================
+==========================  ====================================  ============================
+topic                       type                                  content (frames as the log)
+==========================  ====================================  ============================
+/quadlog/command            geometry_msgs/WrenchStamped           f, tau: force.z = f (FLU up)
+/quadlog/command_logged     geometry_msgs/WrenchStamped           f_log, tau_log (aligned)
+/quadlog/world              quadlog_msgs/ReplayWorld              Vector3 fields u, u_c,
+                                                                  eta_hat, e_p, s, e_v, s_true,
+                                                                  e_v_true, eta_f_true (ENU)
+/quadlog/body               quadlog_msgs/ReplayBody               Vector3 fields e_r, e_omega,
+                                                                  ebar, omega_d, domega_d, v_t,
+                                                                  omega (FLU); Quaternion r_d
+/quadlog/scalars            quadlog_msgs/ReplayScalars            float64 h, m_b, m_b_tight,
+                                                                  qp_slack, clearance,
+                                                                  clearance_true, e_eta_norm,
+                                                                  input_age, cbf_active,
+                                                                  psi_guard, vision_stale,
+                                                                  qp_iter, n_tags (0/1 bools)
+==========================  ====================================  ============================
+
+Field names are the traces' prefixes in lower case (ROS 2 field names are snake case). The
+group types are plain ``.msg`` definitions built from std_msgs/Header, geometry_msgs/Vector3 and
+Quaternion, embedded as ``ros2msg`` schemas, so Foxglove and PlotJuggler decode them like any
+ROS 2 message (plot ``/quadlog/world.u_c.z``, ``/quadlog/scalars.h``); tests/test_bagio_overlay.py
+reads every field back with the mcap library and mcap-ros2's decoder. A field whose columns are
+absent, or not finite on a row, is NaN (plotted as a gap).
 
 Frames: the paper's frames are converted as the input would have been (``frames="enu_flu"``,
 REP 103), or written unconverted (``"ned_frd"``). ``e_R`` and the other body vectors map by
@@ -33,8 +43,9 @@ T_B = diag(1, -1, -1) (det T_B = +1, so vee(T_B M T_B) = T_B vee(M)).
 
 Rows: messages are written in ``source_log_ns`` order (stable, so rows of equal log time keep
 their order), which makes the file's log times non-decreasing without buffering. A row whose
-values for a topic are not all finite (a skipped step, truth absent) is left out of that topic;
-a topic with no finite row is not created. ``OverlayStats`` says what was written and skipped.
+values for a group are all non-finite (a skipped step) is left out of that group, a command
+row with any non-finite value is left out of the command; a topic with no finite row is not
+created. ``OverlayStats`` says what was written and skipped.
 """
 
 from __future__ import annotations
@@ -51,17 +62,18 @@ from quadlog.errors import UsageError
 from quadlog.geometry.so3 import R_ned_frd_to_enu_flu, frd_to_flu, matrix_to_quat_xyzw, ned_to_enu
 
 NAMESPACE = "/quadlog"
-F64S = "quadlog_msgs/msg/Float64Stamped"
 V3S = "geometry_msgs/msg/Vector3Stamped"
 WRS = "geometry_msgs/msg/WrenchStamped"
-QS = "geometry_msgs/msg/QuaternionStamped"
+WORLD_T = "quadlog_msgs/msg/ReplayWorld"
+BODY_T = "quadlog_msgs/msg/ReplayBody"
+SCALARS_T = "quadlog_msgs/msg/ReplayScalars"
 
-#: traces vector prefix -> overlay topic suffix, by frame
+#: traces vector prefixes of the world group (ENU) and the body group (FLU), in field order
 WORLD_VECTORS = ("U", "U_c", "eta_hat", "e_p", "s", "e_v", "s_true", "e_v_true", "eta_f_true")
 BODY_VECTORS = ("e_R", "e_Omega", "ebar", "Omega_d", "dOmega_d", "V_T", "Omega")
-#: traces scalar column -> overlay topic suffix
+#: traces scalar column -> field of the scalars group, in field order
 SCALARS = {
-    "h": "h", "M_b": "M_b", "M_b_tight": "M_b_tight", "qp_slack": "qp_slack",
+    "h": "h", "M_b": "m_b", "M_b_tight": "m_b_tight", "qp_slack": "qp_slack",
     "clearance_m": "clearance", "clearance_true_m": "clearance_true",
     "e_eta_norm": "e_eta_norm", "input_age_s": "input_age", "cbf_active": "cbf_active",
     "psi_guard": "psi_guard", "vision_stale": "vision_stale", "qp_iter": "qp_iter",
@@ -69,9 +81,39 @@ SCALARS = {
 }
 
 
+def field_name(prefix: str) -> str:
+    """ROS 2 field names are lower snake case: ``U_c`` -> ``u_c``, ``e_R`` -> ``e_r``."""
+    return prefix.lower()
+
+
+#: the group message definitions (ROS 2 .msg text, embedded as ros2msg schemas)
+MSG_DEFS: dict[str, str] = {
+    WORLD_T: "std_msgs/Header header\n" + "".join(
+        f"geometry_msgs/Vector3 {field_name(v)}\n" for v in WORLD_VECTORS),
+    BODY_T: "std_msgs/Header header\n" + "".join(
+        f"geometry_msgs/Vector3 {field_name(v)}\n" for v in BODY_VECTORS)
+        + "geometry_msgs/Quaternion r_d\n",
+    SCALARS_T: "std_msgs/Header header\n" + "".join(f"float64 {f}\n" for f in SCALARS.values()),
+}
+_N_FLOATS = {WORLD_T: 3 * len(WORLD_VECTORS), BODY_T: 3 * len(BODY_VECTORS) + 4,
+             SCALARS_T: len(SCALARS)}
+
+
+def _register() -> None:
+    from quadlog.bagio.msgdefs import register_msg_text
+    from quadlog.bagio.ros_types import register_float_layout
+
+    for msgtype, text in MSG_DEFS.items():
+        register_msg_text(msgtype, text)
+        register_float_layout(msgtype, _N_FLOATS[msgtype])
+
+
+_register()
+
+
 @dataclass
 class OverlayStats:
-    """Messages written per topic, rows left out per topic (non-finite values)."""
+    """Messages written per topic, rows left out per topic (no finite value)."""
 
     written: Counter = field(default_factory=Counter)
     skipped: Counter = field(default_factory=Counter)
@@ -85,13 +127,14 @@ def _vec_cols(df: pd.DataFrame, name: str) -> np.ndarray | None:
     return df[cols].to_numpy(dtype=np.float64)
 
 
-#: rows converted to Python floats at once while writing
-_BLOCK = 512
+#: rows converted at once while writing
+_BLOCK = 4096
 
 
 def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.ndarray]]:
     """topic -> (msgtype, frame key, (N, k) float64 values in the log's frames) for the rows
-    of ``traces`` (a block of the replay's traces)."""
+    of ``traces`` (a block of the replay's traces). A group's field whose columns are absent
+    is NaN; a group none of whose columns is present is left out."""
     n = len(traces)
     series: dict[str, tuple[str, str, np.ndarray]] = {}
 
@@ -109,26 +152,34 @@ def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.nd
             z = np.zeros(n)
             series[f"{NAMESPACE}/{topic}"] = (WRS, "body",
                                               np.column_stack([z, z, force_z, body(tau)]))
-    for name in WORLD_VECTORS:
-        v = _vec_cols(traces, name)
-        if v is not None:
-            series[f"{NAMESPACE}/{name}"] = (V3S, "world", world(v))
-    for name in BODY_VECTORS:
-        v = _vec_cols(traces, name)
-        if v is not None:
-            series[f"{NAMESPACE}/{name}"] = (V3S, "body", body(v))
-    rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
-    if all(c in traces.columns for c in rd_cols):
-        Rd = traces[rd_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
-        q = np.full((n, 4), np.nan)
-        ok = np.isfinite(Rd).all(axis=(1, 2))
-        if ok.any():  # non-finite matrices would give a meaningless quaternion: left out
-            q[ok] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(Rd[ok]) if conv else Rd[ok])
-        series[f"{NAMESPACE}/R_d"] = (QS, "body", q)
-    for col, suffix in SCALARS.items():
+    for topic, msgtype, names, fn in (("world", WORLD_T, WORLD_VECTORS, world),
+                                      ("body", BODY_T, BODY_VECTORS, body)):
+        block = np.full((n, _N_FLOATS[msgtype]), np.nan)
+        present = False
+        for i, name in enumerate(names):
+            v = _vec_cols(traces, name)
+            if v is not None:
+                block[:, 3 * i:3 * i + 3] = fn(v)
+                present = True
+        if msgtype == BODY_T:
+            rd_cols = [f"R_d_{r}{c}" for r in range(3) for c in range(3)]
+            if all(c in traces.columns for c in rd_cols):
+                Rd = traces[rd_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
+                ok = np.isfinite(Rd).all(axis=(1, 2))
+                if ok.any():  # non-finite matrices would give a meaningless quaternion: NaN
+                    block[ok, -4:] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(Rd[ok]) if conv
+                                                         else Rd[ok])
+                present = True
+        if present:
+            series[f"{NAMESPACE}/{topic}"] = (msgtype, topic, block)
+    block = np.full((n, len(SCALARS)), np.nan)
+    present = False
+    for i, col in enumerate(SCALARS):
         if col in traces.columns:
-            vals = pd.to_numeric(traces[col], errors="coerce").to_numpy(dtype=np.float64)
-            series[f"{NAMESPACE}/{suffix}"] = (F64S, "world", vals[:, None])
+            block[:, i] = pd.to_numeric(traces[col], errors="coerce").to_numpy(dtype=np.float64)
+            present = True
+    if present:
+        series[f"{NAMESPACE}/scalars"] = (SCALARS_T, "world", block)
     return series
 
 
@@ -224,7 +275,9 @@ class OverlayWriter:
             for b0 in range(0, n, _BLOCK):
                 blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
                 series = _series(traces.iloc[blk], self._conv)
-                oks = [np.isfinite(v).all(axis=1) for _, _, v in series.values()]
+                # a command is written when it is complete, a group when any field is finite
+                oks = [np.isfinite(v).all(axis=1) if msgtype == WRS else
+                       np.isfinite(v).any(axis=1) for msgtype, _, v in series.values()]
                 # row by row, topic by topic, as LogWriter.floats would write them one by one
                 w.floats_rows([(t, msgtype, frame) for t, (msgtype, frame, _) in series.items()],
                               stamp[blk], log[blk], [v for _, _, v in series.values()], oks)

@@ -43,6 +43,14 @@ FLOAT_LAYOUT: dict[str, int] = {
 }
 HAS_CHILD_FRAME = frozenset({"nav_msgs/msg/Odometry"})
 
+
+def register_float_layout(msgtype: str, n_floats: int) -> None:
+    """Declare a header + ``n_floats`` float64 message type (e.g. the replay overlay's signal
+    groups, quadlog.bagio.overlay) so that the writer's fast paths serialise it."""
+    if FLOAT_LAYOUT.get(msgtype, n_floats) != n_floats:
+        raise ValueError(f"{msgtype} is already declared with {FLOAT_LAYOUT[msgtype]} floats")
+    FLOAT_LAYOUT[msgtype] = int(n_floats)
+
 _CDR_ENCAP = b"\x00\x01\x00\x00"
 _STAMP2 = struct.Struct("<iI")
 _HDR1 = struct.Struct("<III")
@@ -101,7 +109,10 @@ class FastSerializer:
             raise ValueError(f"{msgtype} needs {n} float64 values, got {len(values)}")
         sec, nsec = divmod(int(stamp_ns), NS_PER_S)
         mid = self._middle(msgtype, frame_id, child_frame_id)
-        floats = self._floats[n].pack(*values)
+        packer = self._floats.get(n)
+        if packer is None:  # a layout declared after this serialiser was made
+            packer = self._floats[n] = struct.Struct(f"<{n}d")
+        floats = packer.pack(*values)
         if self.ros_version == 1:
             return _HDR1.pack(seq & 0xFFFFFFFF, sec, nsec) + mid + floats
         return _CDR_ENCAP + _STAMP2.pack(sec, nsec) + mid + floats
