@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 
 from quadlog.errors import QuadlogError
-from quadlog.report import plots as P
-from quadlog.report import render_report, write_report
+from quadlog.report import panels as P
+from quadlog.report import render_comparison_report, render_report, write_report
 from quadlog.report.html import fmt_num
 from quadlog.report.synthetic import synthetic_summary, synthetic_traces
 
@@ -92,6 +92,34 @@ def check(html: str) -> Checker:
     return c
 
 
+def spec_of(html: str) -> dict:
+    """The chart data block of a report: {"runs": [...], "panels": [...]}."""
+    import json
+
+    m = re.search(r'<script id="qd-data" type="application/json">(.*?)</script>', html,
+                  flags=re.S)
+    return json.loads(m.group(1).replace("<\\/", "</")) if m else {"runs": [], "panels": []}
+
+
+def charted(html: str) -> dict[str, list[list[str]]]:
+    """panel id -> its charts' series labels (only charts with data are in the block)."""
+    return {p["panel"]: [[s["label"] for s in ch["series"]] for ch in p["charts"]]
+            for p in spec_of(html)["panels"]}
+
+
+def decode(html: str, run: int, key: str) -> np.ndarray:
+    r = spec_of(html)["runs"][run]
+    return np.frombuffer(base64.b64decode(r["cols"][key]),
+                         dtype="<f8" if key.startswith("x") else "<f4")
+
+
+ALWAYS = ("plot-altitude", "plot-clearance", "plot-u-z", "plot-relative-position",
+          "plot-position-errors", "plot-velocity", "plot-attitude-errors",
+          "plot-attitude-setpoints", "plot-rate-setpoints", "plot-thrust", "plot-torque",
+          "plot-motors", "plot-observer", "plot-eta-hat", "plot-cbf", "plot-detection",
+          "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames")
+
+
 def parse_figures(html: str) -> dict[str, str]:
     """figure id -> its inner HTML (figures do not nest)."""
     return {m.group(1): m.group(2) for m in
@@ -123,16 +151,72 @@ def test_full_report_structure(full) -> None:
     missing_refs = set(c.refs) - set(c.ids)
     assert not missing_refs, f"dangling references {sorted(missing_refs)[:5]}"
     figs = parse_figures(html)
-    for pid in P.PLOT_IDS:
-        assert pid in figs, pid
-        assert "<svg" in figs[pid], f"{pid} not drawn"
+    assert set(ALWAYS) == set(figs), set(ALWAYS) ^ set(figs)
+    drawn = charted(html)
+    for pid in ALWAYS:
         assert "<figcaption>" in figs[pid]
-        assert f'aria-labelledby="{pid}-title"' in figs[pid], "svg has no accessible name"
+        if pid in ("plot-raw-imu", "plot-spectra", "plot-frames"):  # no extras given
+            assert "Not available" in figs[pid], pid
+        elif pid == "plot-top-view":
+            assert "<svg" in figs[pid] and "<polyline" in figs[pid]
+        else:
+            assert f'id="{pid}-charts"' in figs[pid], f"{pid} has no chart box"
+            assert pid in drawn, f"{pid} has no data"
     # a table of contents links every figure
     toc = html[html.index('<nav id="contents"'):html.index("</nav>")]
-    for pid in P.PLOT_IDS:
+    for pid in ALWAYS:
         assert f'href="#{pid}"' in toc
     assert "<table" in html and "<th scope=\"col\">" in html
+
+
+def test_truth_is_drawn_after_the_estimates(full) -> None:
+    """Truth lines are the last series of their charts (drawn on top of the estimates)."""
+    _, _, html = full
+    for p in spec_of(html)["panels"]:
+        for ch in p["charts"]:
+            truth = [s["truth"] for s in ch["series"]]
+            assert truth == sorted(truth), (p["panel"], [s["label"] for s in ch["series"]])
+    alt = charted(html)["plot-altitude"][0]
+    assert alt == ["-s_z (estimate)", "-s_z (truth)"]
+
+
+def test_events_and_shading(full) -> None:
+    s, df, html = full
+    sp = spec_of(html)
+    ev = {e["label"]: e["t"] for e in sp["runs"][0]["events"]}
+    assert ev["min clearance"] == pytest.approx(s["safety"]["min_clearance_time_s"])
+    assert ev["settled"] == pytest.approx(s["tracking"]["settling_time_s"])
+    first = float(df["t_s"][df["cbf_active"].astype(bool)].iloc[0])
+    assert ev["CBF on"] == pytest.approx(first)
+    assert "diverged" not in ev
+    uz = [p for p in sp["panels"] if p["panel"] == "plot-u-z"][0]["charts"][0]
+    iv = uz["shades"][0]["iv"]
+    assert uz["shades"][0]["label"] == "CBF active" and iv
+    assert iv[0][0] == pytest.approx(first)
+    cbf = [p for p in sp["panels"] if p["panel"] == "plot-cbf"][0]["charts"]
+    assert cbf[1]["ylabel"] == "QP slack [m^2/s^2]"  # the slack has its unit
+
+
+def test_decimation_keeps_every_extreme_in_the_data(full) -> None:
+    """The drawn series of a long log keep its min and max exactly (float32)."""
+    s, df, html = full
+    sp = spec_of(html)
+    alt = [p for p in sp["panels"] if p["panel"] == "plot-altitude"][0]["charts"][0]
+    est = alt["series"][0]["runs"]["0"]
+    y = decode(html, 0, est["y"][0])
+    x = decode(html, 0, est["x"])
+    assert len(y) == len(x) < len(df)
+    ref = -df["s_z"].to_numpy()
+    assert y.max() == np.float32(ref.max()) and y.min() == np.float32(ref.min())
+    assert np.all(np.diff(x) >= 0)
+
+
+def test_attitude_chatter_is_an_envelope(full) -> None:
+    _, _, html = full
+    sp = spec_of(html)
+    att = [p for p in sp["panels"] if p["panel"] == "plot-attitude-errors"][0]["charts"][0]
+    s0 = att["series"][0]
+    assert s0["envelope"] and len(s0["runs"]["0"]["y"]) == 3  # mean, min, max
 
 
 def test_verdicts_come_first_then_key_figures(full) -> None:
@@ -178,7 +262,7 @@ def test_warnings_and_skipped_visible_and_escaped(full) -> None:
     s, df, html = full
     box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
     assert "camera_info missing" in box
-    assert "<script>" not in html, "a warning was not escaped"
+    assert "<script>alert(" not in html, "a warning was not escaped"
     assert "&lt;script&gt;alert(" in box
     for k in s["skipped"]:
         assert k in box
@@ -189,28 +273,36 @@ def test_self_contained(full, minimal) -> None:
     for _, _, html in (full, minimal):
         c = check(html)
         assert c.external == []
-        assert "<link" not in html and "<script" not in html
-        assert "@import" not in html
-        # the only http(s) strings are XML namespaces of the inline SVGs
-        others = [u for u in re.findall(r"https?://[^\s\"'<>)]+", html)
-                  if not u.startswith(("http://www.w3.org/", "http://purl.org/",
-                                       "http://creativecommons.org/"))]
-        assert others == []
+        assert "<link" not in html and "@import" not in html
+        assert not re.search(r"<script[^>]*\ssrc=", html), "a script is not inline"
+        assert "uPlot" in html and "qd-data" in html  # the library and the data are inline
+        assert "script-src 'unsafe-inline'" in html and "default-src 'none'" in html
 
 
-def test_size_of_60s_report_is_small(full) -> None:
-    assert len(full[2].encode("utf-8")) < 2_000_000
+def test_size_of_60s_report_is_small() -> None:
+    """A 60 s log at 500 Hz (30k steps, every column) stays under the 3 MB target."""
+    df = synthetic_traces(60.0, 500.0, seed=9)
+    assert len(render_report(synthetic_summary(df), df).encode("utf-8")) < 3_000_000
 
 
 def test_decimation_note_and_altitude_lines(full) -> None:
     s, df, html = full
-    assert "decimated" in html and "of 12000 points" in html
+    assert "decimated" in html and "for 12000 steps" in html
     alt = parse_figures(html)["plot-altitude"]
-    # the legend names the desired altitude and gamma with the config's values
     g = s["config"]["controller"]["gamma"]
     sd = -s["config"]["controller"]["s_d"][2]
     assert f"gamma = {g:g} m" in alt and f"-s_d_z = {sd:g} m" in alt
-    assert "(truth)" in alt  # mocap present: truth overlaid
+    ch = [p for p in spec_of(html)["panels"] if p["panel"] == "plot-altitude"][0]["charts"][0]
+    assert {r["label"]: r["y"] for r in ch["refs"]} == {"-s_d_z": sd, "gamma": g}
+
+
+def test_short_log_is_embedded_at_full_resolution() -> None:
+    df = synthetic_traces(5.0, 200.0, seed=6)
+    html = render_report(synthetic_summary(df), df)
+    assert "decimated" not in html
+    ch = [p for p in spec_of(html)["panels"] if p["panel"] == "plot-u-z"][0]["charts"][0]
+    y = decode(html, 0, ch["series"][0]["runs"]["0"]["y"][0])
+    np.testing.assert_array_equal(y, df["U_z"].to_numpy(np.float32))
 
 
 def test_minimal_log_says_what_is_missing(minimal) -> None:
@@ -218,18 +310,17 @@ def test_minimal_log_says_what_is_missing(minimal) -> None:
     c = check(html)
     assert c.errors == [] and c.stack == []
     figs = parse_figures(html)
-    assert set(P.PLOT_IDS) <= set(figs)
+    assert set(ALWAYS) == set(figs)
     assert 'class="plot missing"' in html
     det = figs["plot-detection"]
     assert "Not available" in det and "n_tags" in det
-    # 3-D falls back to the relative trajectory
-    assert "relative trajectory" in figs["plot-trajectory-3d"]
-    assert "<svg" in figs["plot-trajectory-3d"]
-    # no commands: the comparison section says so, the thrust plot notes it
+    # the top view falls back to the relative position
+    assert "relative position" in figs["plot-top-view"] and "<polyline" in figs["plot-top-view"]
     cmp_ = html[html.index('id="commands"'):html.index('id="violations"')]
     assert "no logged commands" in cmp_ and "<table" not in cmp_
-    assert "nothing to compare" in figs["plot-thrust"]
-    assert "no eta_f reference" in figs["plot-observer"]
+    drawn = charted(html)
+    assert drawn["plot-thrust"] == [["f recomputed"]]  # no logged side, no difference chart
+    assert drawn["plot-observer"] == [["M_b (eq. 20)", "tight bound (ERRATA)"]]
     box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
     assert "Not plotted" in box and 'href="#plot-detection"' in box
     kf = html[html.index('id="key-figures"'):html.index('id="warnings"')]
@@ -254,16 +345,16 @@ def test_nan_values_in_traces_and_summary() -> None:
     html = render_report(s, df)
     c = check(html)
     assert c.errors == [] and c.stack == []
-    figs = parse_figures(html)
-    assert "<svg" in figs["plot-altitude"] and "<svg" in figs["plot-thrust"]
-    assert "missing: e_R_y" in figs["plot-attitude-errors"]
+    drawn = charted(html)
+    assert "plot-altitude" in drawn and "plot-thrust" in drawn
+    assert drawn["plot-attitude-errors"] == [["e_R_x", "e_R_z"]]  # e_R_y: no data
     kf = html[html.index('id="key-figures"'):html.index('id="warnings"')]
     row = re.search(r"Minimum clearance \|s_z\| - gamma \(estimate\)</th><td[^>]*>(.*?)</td>", kf)
     assert row and row.group(1) == "n/a"
     assert "[n/a, n/a, 0.5] N m" in kf
     assert "1234" in html
-    assert "nan" not in re.sub(r"<svg.*?</svg>", "", html, flags=re.S).lower().replace(
-        "nan_steps", "")
+    text = re.sub(r"<script.*?</script>", "", html, flags=re.S).lower()
+    assert "nan" not in text.replace("nan_steps", "")
 
 
 @pytest.mark.parametrize("traces", [pd.DataFrame(), None, "columns-no-rows"])
@@ -275,8 +366,9 @@ def test_empty_traces(tmp_path: Path, traces) -> None:
     c = check(html)
     assert c.errors == [] and c.stack == []
     figs = parse_figures(html)
-    assert set(P.PLOT_IDS) <= set(figs)
-    assert all("Not available" in f and "<svg" not in f for f in figs.values())
+    assert set(ALWAYS) == set(figs)
+    assert all("Not available" in f for f in figs.values())
+    assert "qd-data" not in html  # nothing to draw: no script at all
     assert "traces are empty" in html
     assert "replay aborted at step 0" in html
     assert "no verdicts" in html
@@ -302,29 +394,112 @@ def test_unwritable_folder_is_a_quadlog_error(tmp_path: Path) -> None:
     assert str(blocker) in str(ei.value)
 
 
-def test_png_format(tmp_path: Path) -> None:
-    df = synthetic_traces(3.0, 200.0, seed=5)
-    html = render_report(synthetic_summary(df), df, fmt="png")
-    figs = parse_figures(html)
-    m = re.search(r'src="data:image/png;base64,([^"]+)"', figs["plot-altitude"])
-    assert m
-    assert base64.b64decode(m.group(1))[:8] == b"\x89PNG\r\n\x1a\n"
-    c = check(html)
-    assert all(a for a in c.img_alts), "an image has no alt text"
-
-
 def test_a_failing_panel_does_not_lose_the_report(monkeypatch) -> None:
-    def boom(ctx):
+    def panel_altitude(ctx):
+        """Relative altitude above the target."""
         raise RuntimeError("unexpected shape")
 
-    plots = list(P.PLOTS)
-    plots[1] = boom
-    monkeypatch.setattr(P, "PLOTS", tuple(plots))
+    panels = list(P.PANELS)
+    panels[0] = panel_altitude
+    monkeypatch.setattr(P, "PANELS", panels)
     df = synthetic_traces(2.0, 200.0)
     html = render_report(synthetic_summary(df), df)
     fig = parse_figures(html)["plot-altitude"]
     assert "could not be drawn" in fig and "unexpected shape" in fig
-    assert "<svg" in parse_figures(html)["plot-u-z"]
+    assert "plot-u-z" in charted(html)
+
+
+def test_adding_a_panel_is_adding_one_function(monkeypatch) -> None:
+    panels = list(P.PANELS)
+    monkeypatch.setattr(P, "PANELS", panels)
+
+    @P.panel
+    def panel_qp_iterations(ctx: P.Ctx) -> P.Panel:
+        """QP iterations."""
+        return P.Panel("plot-qp-iter", "QP iterations", "per step",
+                       [P.Chart("iterations", [P.Series("qp_iter", P.c("qp_iter"), "#000000")])])
+
+    df = synthetic_traces(2.0, 200.0)
+    html = render_report(synthetic_summary(df), df)
+    assert charted(html)["plot-qp-iter"] == [["qp_iter"]]
+    assert 'href="#plot-qp-iter"' in html
+    html = render_report(synthetic_summary(df), df.drop(columns=["qp_iter"]))
+    assert "plot-qp-iter" not in charted(html)  # drawn only when the data exists
+    assert "Not available: no data in the traces for qp_iter" in parse_figures(html)[
+        "plot-qp-iter"]
+
+
+def test_config_table_highlights_non_defaults() -> None:
+    df = synthetic_traces(2.0, 200.0)
+    s = synthetic_summary(df)
+    s["config"]["controller"]["gamma"] = 0.55
+    html = render_report(s, df)
+    changed = html[html.index('id="params-changed"'):]
+    changed = changed[:changed.index("</table>")]
+    assert "controller.gamma" in changed and "0.55" in changed and "0.7" in changed
+    assert "controller.kp" not in changed  # a default value is not listed as changed
+    rows = re.findall(r'<tr class=nondefault><th scope="row"><code>([^<]+)</code>', html)
+    assert "controller.gamma" in rows
+
+
+def test_diverged_run_is_flagged_and_shaded() -> None:
+    df = synthetic_traces(10.0, 100.0, seed=3)
+    s = synthetic_summary(df)
+    s["commands"]["diverged_t_s"] = 4.25
+    html = render_report(s, df)
+    sp = spec_of(html)
+    assert sp["runs"][0]["diverged_at_s"] == 4.25
+    assert {"t": 4.25, "label": "diverged", "color": "#000000"} in sp["runs"][0]["events"]
+    box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
+    assert "diverged at t = 4.250 s" in box
+    # a ``diverged`` trace column says the same
+    df2 = df.assign(diverged=df["t_s"] >= 7.0)
+    sp2 = spec_of(render_report(synthetic_summary(df2), df2))
+    assert sp2["runs"][0]["diverged_at_s"] == pytest.approx(7.0)
+
+
+def test_comparison_report_overlays_runs(tmp_path: Path) -> None:
+    logged = synthetic_traces(10.0, 100.0, seed=1)
+    base = synthetic_traces(8.0, 50.0, seed=2)  # its own length and rate
+    cand = synthetic_traces(10.0, 100.0, seed=3).drop(columns=["f_log"])
+    table = pd.DataFrame({"run": ["baseline", "kp=4"], "min clearance [m]": [0.1, -0.05]})
+    out = render_comparison_report(
+        tmp_path / "whatif" / "whatif.html", "What if: kp", [("logged", logged),
+                                                             ("baseline", base), ("kp=4", cand)],
+        tables=[("Candidates", table)],
+        summaries={"logged": synthetic_summary(logged)}, diverged_at_s={"kp=4": 6.5})
+    html = out.read_text(encoding="utf-8")
+    c = check(html)
+    assert c.errors == [] and c.stack == [] and c.external == []
+    sp = spec_of(html)
+    assert [r["name"] for r in sp["runs"]] == ["logged", "baseline", "kp=4"]
+    assert len({r["color"] for r in sp["runs"]}) == 3
+    assert sp["runs"][2]["diverged_at_s"] == 6.5 and sp["runs"][0]["diverged_at_s"] is None
+    alt = [p for p in sp["panels"] if p["panel"] == "plot-altitude"][0]["charts"][0]
+    est = alt["series"][0]
+    assert set(est["runs"]) == {"0", "1", "2"}  # every run on the same chart
+    th = [p for p in sp["panels"] if p["panel"] == "plot-thrust"][0]["charts"][0]
+    assert set(th["series"][0]["runs"]) == {"0", "1"}  # f_log absent from the candidate
+    assert "Candidates" in html and "-0.05" in html
+    assert "kp=4 diverged at t = 6.500 s" in html
+    with pytest.raises(ValueError):
+        render_comparison_report(tmp_path / "x.html", "none", [])
+
+
+def test_frames_are_drawn_with_their_corners() -> None:
+    from quadlog.report.frames import png_bytes
+
+    img = (np.arange(48 * 64) % 251).astype(np.uint8).reshape(48, 64)
+    corners = [np.array([[10.0, 10], [30, 10], [30, 30], [10, 30]])]
+    df = synthetic_traces(2.0, 200.0)
+    html = render_report(synthetic_summary(df), df, extras={"frames": [
+        {"label": "min clearance", "t_s": 1.5, "image": img, "corners": corners},
+        {"label": "worst vision error", "t_s": 0.5, "image": png_bytes(img), "corners": []}]})
+    fig = parse_figures(html)["plot-frames"]
+    assert fig.count("data:image/png;base64,") == 2
+    assert '<polygon points="10.0,10.0 30.0,10.0 30.0,30.0 10.0,30.0"' in fig
+    assert "1 detection drawn" in fig and "0 detections drawn" in fig
+    assert 'viewBox="0 0 64 48"' in fig
 
 
 def test_non_numeric_columns_are_treated_as_missing() -> None:
@@ -332,6 +507,7 @@ def test_non_numeric_columns_are_treated_as_missing() -> None:
     df["s_z"] = "garbage"
     html = render_report(synthetic_summary(df, mocap=False), df)
     assert "Not available" in parse_figures(html)["plot-altitude"]
+    assert "plot-altitude" not in charted(html)
 
 
 def test_fmt_num_limits() -> None:

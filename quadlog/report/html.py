@@ -1,11 +1,18 @@
-"""The self-contained replay report, ``report.html``.
+"""The self-contained replay report, ``report.html``, and the what-if comparison report.
 
-Everything is inline (CSS and the figures as SVG), there is no script and no network reference, so
-the file opens offline, in a mail attachment or from an archive, and prints. Reading order is what
-a flight-test engineer needs first: the verdicts, then the key figures, the warnings and what was
-skipped, then the plots (with a table of contents). Every value that is missing, null or NaN in
-the summary is shown as "n/a" rather than failing: the report must exist even for a log with no
-commands, no mocap and no images, and says what was missing.
+One HTML file with everything inline: the page's CSS, the vendored uPlot (quadlog/report/vendor,
+51 KB, MIT) and the report's own script (report.js), and the data as base64 float32 in a JSON
+block; no network reference (the Content-Security-Policy forbids any), so the file opens
+offline, from a mail attachment or an archive. Reading order is what a flight-test engineer
+needs first: the verdicts, then the key figures, the warnings and what was skipped, then the
+interactive panels (quadlog.report.panels: zoom, pan, a cursor linked across every panel with a
+value readout in each legend, legend toggles, event markers), the parameter table with the
+non-default values highlighted and the camera frames at key moments. Every value that is
+missing, null or NaN in the summary is shown as "n/a" rather than failing: the report must
+exist even for a log with no commands, no mocap and no images, and says what was missing.
+
+Without script (print, a locked-down viewer) the tables and captions remain; the charts need
+JavaScript.
 
 Input contracts: docs/INTERFACES.md "summary.json" (``summary``) and "Traces" (``traces``).
 """
@@ -25,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from quadlog.errors import QuadlogError
-from quadlog.report.plots import DEFAULT_BINS, Plot, PlotContext, make_plots
+from quadlog.report import panels as PN
 
 REPORT_NAME = "report.html"
 
@@ -265,7 +272,7 @@ def _fmt_counts(d: Any) -> str:
     return escape(", ".join(f"{k}: {v}" for k, v in d.items()))
 
 
-def _notices(summary: Mapping[str, Any], plots: Sequence[Plot], extra: Sequence[str]) -> str:
+def _notices(summary: Mapping[str, Any], plots: Sequence[PN.Panel], extra: Sequence[str]) -> str:
     warnings = get(summary, "warnings", [])
     if not isinstance(warnings, (list, tuple)):
         warnings = [str(warnings)]
@@ -338,7 +345,7 @@ def _violations(summary: Mapping[str, Any], limit: int = 50) -> str:
         if not isinstance(item, Mapping):
             continue
         a, b = item.get("start_s"), item.get("end_s")
-        dur = (float(b) - float(a)) if _is_num(a) and _is_num(b) else None
+        dur = (float(b) - float(a)) if _is_num(a) and _is_num(b) else None  # type: ignore[arg-type]
         rows.append(f"<tr><td>{escape(str(item.get('source', 'n/a')))}</td>"
                     f'<td class="num">{fmt_num(a)}</td><td class="num">{fmt_num(b)}</td>'
                     f'<td class="num">{fmt_num(dur)}</td>'
@@ -352,20 +359,20 @@ def _violations(summary: Mapping[str, Any], limit: int = 50) -> str:
             f"<tbody>{''.join(rows)}</tbody></table>{more}</section>")
 
 
-def _figure_html(p: Plot) -> str:
+def _figure_html(p: PN.Panel) -> str:
     notes = "".join(f'<p class="fignote">{escape(n)}</p>' for n in p.notes)
-    if p.markup is None:
+    cap = (f"<figcaption><strong>{escape(p.title)}.</strong> {escape(p.caption)}</figcaption>"
+           f"{notes}")
+    if p.missing is not None:
         return (f'<figure id="{p.id}" class="plot missing" data-plot="{p.id}">'
-                f'<div class="placeholder" role="img" aria-label="{escape(p.alt)}">'
-                f"Not available: {escape(p.missing or 'no data')}</div>"
-                f"<figcaption><strong>{escape(p.title)}.</strong> {escape(p.caption)}"
-                f"</figcaption>{notes}</figure>")
-    return (f'<figure id="{p.id}" class="plot" data-plot="{p.id}">{p.markup}'
-            f"<figcaption><strong>{escape(p.title)}.</strong> {escape(p.caption)}</figcaption>"
-            f"{notes}</figure>")
+                f'<div class="placeholder" role="img" aria-label="{escape(p.title)}: not '
+                f'available">Not available: {escape(p.missing)}</div>{cap}</figure>')
+    body = p.html if p.html is not None else \
+        f'<div class="charts" id="{p.id}-charts" role="img" aria-label="{escape(p.title)}"></div>'
+    return f'<figure id="{p.id}" class="plot" data-plot="{p.id}">{body}{cap}</figure>'
 
 
-def _toc(plots: Sequence[Plot]) -> str:
+def _toc(plots: Sequence[PN.Panel]) -> str:
     fixed = [("verdicts", "Verdicts"), ("key-figures", "Key figures"),
              ("warnings", "Warnings and skipped data"), ("commands", "Command comparison"),
              ("violations", "Safety violations"), ("plots", "Plots"),
@@ -379,15 +386,56 @@ def _toc(plots: Sequence[Plot]) -> str:
             f'<div><h3>Plots</h3><ol>{pl}</ol></div></div></nav>')
 
 
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float)))
+    except (TypeError, ValueError):
+        return a == b
+
+
 def _config(summary: Mapping[str, Any]) -> str:
+    """The parameter list (Flight Review's "non-default parameters" first): every key of the
+    effective configuration, with the default beside it and the changed ones highlighted."""
     cfg = get(summary, "config")
     if not isinstance(cfg, Mapping):
         return ('<section id="config"><h2>Configuration</h2><p>The summary carries no '
                 "configuration.</p></section>")
-    text = json.dumps(cfg, indent=1, sort_keys=False, default=str)
-    return ('<section id="config"><h2>Configuration</h2><details><summary>Effective '
-            f"configuration (hash {escape(str(get(summary, 'config_hash', 'n/a')))})</summary>"
-            f"<pre>{escape(text)}</pre></details></section>")
+    from quadlog.config import Config, to_dict
+
+    defaults = _flatten(to_dict(Config()))
+    flat = _flatten(cfg)
+    rows = []
+    changed = 0
+    for k in sorted(flat, key=lambda k: (k in defaults and _same(flat[k], defaults[k]), k)):
+        v = flat[k]
+        d = defaults.get(k, "(not a known key)")
+        diff = k not in defaults or not _same(v, d)
+        changed += diff
+        rows.append(f'<tr{" class=nondefault" if diff else ""}><th scope="row"><code>'
+                    f"{escape(k)}</code></th><td>{escape(json.dumps(v, default=str))}</td>"
+                    f"<td>{escape(json.dumps(d, default=str))}</td>"
+                    f'<td>{"changed" if diff else ""}</td></tr>')
+    head = ('<thead><tr><th scope="col">key</th><th scope="col">value</th>'
+            '<th scope="col">default</th><th scope="col"></th></tr></thead>')
+    return ('<section id="config"><h2>Configuration</h2>'
+            f'<p>{changed} of {len(flat)} parameters differ from the defaults (highlighted). '
+            f"Config hash <code>{escape(str(get(summary, 'config_hash', 'n/a')))}</code>.</p>"
+            f'<table class="params" id="params-changed"><caption>Non-default parameters'
+            f"</caption>{head}<tbody>" + ("".join(rows[:changed]) or
+                                         '<tr><td colspan="4">none: the defaults</td></tr>')
+            + '</tbody></table><details><summary>All parameters</summary><table class="params">'
+            f'{head}<tbody>' + "".join(rows) + "</tbody></table></details></section>")
 
 
 CSS = """
@@ -395,7 +443,7 @@ CSS = """
 --pass:#116329;--pass-bg:#dafbe1;--fail:#a40e26;--fail-bg:#ffebe9;--na:#59636e;--na-bg:#eff2f5}
 *{box-sizing:border-box}
 body{font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,"DejaVu Sans",sans-serif;
-color:var(--fg);max-width:1120px;margin:0 auto;padding:16px 24px 48px;background:#fff}
+color:var(--fg);max-width:1280px;margin:0 auto;padding:16px 24px 48px;background:#fff}
 h1{font-size:1.6em;margin:.2em 0 .4em}h2{font-size:1.25em;margin:1.4em 0 .5em;
 border-bottom:1px solid var(--line);padding-bottom:.2em}
 .meta{display:grid;grid-template-columns:repeat(auto-fill,minmax(250px,1fr));gap:4px 18px;
@@ -424,9 +472,24 @@ padding:4px 16px 8px;background:var(--bg2)}
 nav h3{font-size:1em;margin:.3em 0}nav ol{margin:.2em 0;padding-left:1.6em}
 nav li{margin:1px 0}.na{color:var(--muted)}
 figure.plot{margin:1.2em 0 2em;break-inside:avoid;page-break-inside:avoid}
-figure.plot svg,figure.plot img{width:100%;height:auto;max-width:1000px;display:block}
-#plot-trajectory-3d svg,#plot-trajectory-3d img{max-width:680px}
-figcaption{font-size:.92em;color:var(--fg);margin-top:4px;max-width:1000px}
+figcaption{font-size:.92em;color:var(--fg);margin-top:4px}
+.charts{width:100%}.chart{margin:0 0 6px}.chartkey{font-size:.82em;color:var(--muted);
+margin:0 0 4px 64px}.key{margin-right:12px;white-space:nowrap}
+.key i{display:inline-block;width:14px;height:10px;margin-right:4px;vertical-align:middle}
+.key i.ev{width:0;height:12px;border-left:2px dashed}
+.u-legend{font-size:12px;text-align:left;margin-left:60px}.u-legend th{font-weight:500}
+.u-legend .u-series{padding:0 6px 0 0}.u-legend td{border:0;padding:1px 3px}
+.u-legend th,.u-legend td{border:0}.u-legend .u-value{font-variant-numeric:tabular-nums}
+.tools{position:sticky;top:0;background:#fffe;z-index:5;padding:4px 0;font-size:.9em;
+color:var(--muted);border-bottom:1px solid var(--line)}
+.tools button{font:inherit;padding:2px 10px;margin-right:10px}
+svg.topview{max-width:100%;height:auto;border:1px solid var(--line);background:#fff}
+table.params td,table.params th{padding:2px 8px;font-size:.9em}
+tr.nondefault{background:#fff8c5}tr.nondefault td:last-child{color:#7d4e00;font-weight:600}
+.frames{display:flex;flex-wrap:wrap;gap:16px}.frame{margin:0;max-width:48%}
+.framebox{position:relative;display:inline-block;max-width:100%}
+.framebox img{display:block;max-width:100%;height:auto}
+.framebox svg{position:absolute;left:0;top:0;width:100%;height:100%}
 .fignote{font-size:.88em;color:var(--muted);margin:2px 0}
 .placeholder{border:2px dashed var(--line);color:var(--muted);background:var(--bg2);
 padding:28px;text-align:center;border-radius:6px;max-width:1000px}
@@ -438,15 +501,15 @@ details>pre{max-height:none}h2{break-after:avoid}}
 """
 
 
-def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None, *,
-                  fmt: str = "svg", bins: int = DEFAULT_BINS) -> str:
-    """The report as one HTML string (see :func:`write_report`)."""
+def _asset(name: str) -> str:
+    return (Path(__file__).parent / name).read_text(encoding="utf-8")
+
+
+def _reference(summary: Mapping[str, Any], extra: list[str]) -> tuple[float, np.ndarray, float]:
+    """gamma [m], s_d [m], g [m/s^2] from the summary's config (defaults, and a note, when
+    missing or unreadable)."""
     from quadlog.config import ControllerConfig, VehicleConfig
 
-    summary = summary if isinstance(summary, Mapping) else {}
-    # (the replay passes a DataFrame of file-backed columns, quadlog._spill: each panel's
-    # pages are released after it)
-    df = traces if isinstance(traces, pd.DataFrame) else pd.DataFrame()
     used_defaults: list[str] = []
     gamma = _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults)
     s_d = _config_value(summary, "controller.s_d", ControllerConfig().s_d, used_defaults)
@@ -458,84 +521,241 @@ def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None
         used_defaults.append("controller.s_d/gamma, vehicle.g (unreadable)")
         s_d_arr = np.asarray(ControllerConfig().s_d, dtype=float)
         gamma, g = ControllerConfig().gamma, VehicleConfig().g
-    ctx = PlotContext.build(df, gamma_m=gamma, s_d_m=s_d_arr, g_mps2=g, fmt=fmt, bins=bins)
-    plots = make_plots(ctx)
-
-    extra: list[str] = []
-    if len(df) == 0:
-        extra.append("the traces are empty: the replay produced no steps, so nothing is plotted")
     if used_defaults:
         extra.append("the summary has no " + ", ".join(f"config.{k}" for k in used_defaults)
                      + ": the plots' reference lines use the default configuration")
-    if "t_s" not in df.columns and len(df):
-        extra.append("traces have no t_s column: plots use "
-                     + ("stamp_ns" if "stamp_ns" in df.columns else "the step index"))
-    n = len(df)
-    decim = ""
-    if ctx.decimated:
-        decim = (f'<p class="note">Plots are decimated for drawing: each line keeps the minimum '
-                 f"and maximum of each of {bins} consecutive groups of samples (at most "
-                 f"{2 * bins} of {n} points), so peaks and minima are never hidden. All "
-                 "figures in the tables use the full traces.</p>")
-    name = _log_name(summary)
-    parts = [
+    return gamma, s_d_arr, g
+
+
+def _run(name: str, df: pd.DataFrame | None, summary: Mapping[str, Any] | None,
+         diverged_at_s: float | None = None) -> PN.Run:
+    d = df if isinstance(df, pd.DataFrame) else pd.DataFrame()
+    summ = summary if isinstance(summary, Mapping) else {}
+    t0 = None
+    if "stamp_ns" in d.columns and len(d) and d["stamp_ns"].dtype.kind in "iu":
+        t0 = int(d["stamp_ns"].iloc[0])
+    div = diverged_at_s if diverged_at_s is not None else PN.diverged_at(summ, d)
+    return PN.Run(name=name, df=d, t=PN.time_axis(d), summary=summ, diverged_at_s=div, t0_ns=t0)
+
+
+def _data_block(built: PN.Built) -> str:
+    text = json.dumps(built.spec, separators=(",", ":"), allow_nan=False, default=_json_num)
+    return ('<script id="qd-data" type="application/json">'
+            + text.replace("</", "<\\/") + "</script>")
+
+
+def _json_num(v: Any) -> Any:
+    if isinstance(v, (np.floating, np.integer)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
+
+
+def _page(title: str, header: str, main: Sequence[str], built: PN.Built | None,
+          footer: str) -> str:
+    scripts = ""
+    if built is not None and built.spec["panels"]:
+        scripts = (_data_block(built) + f"<script>{_asset('vendor/uPlot.iife.min.js')}</script>"
+                   f"<script>{_asset('report.js')}</script>")
+    return "\n".join([
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         "<meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; "
-        "style-src 'unsafe-inline'; img-src data:\">",
+        "style-src 'unsafe-inline'; script-src 'unsafe-inline'; img-src data:\">",
         '<meta name="generator" content="quadlog">',
-        f"<title>quadlog replay: {escape(name)}</title>",
+        f"<title>{escape(title)}</title>",
+        f"<style>{_asset('vendor/uPlot.min.css')}</style>",
         f"<style>{CSS}</style></head><body>",
-        _header(summary, n),
-        "<main>",
+        header,
+        "<main>", *main, "</main>",
+        f"<footer>{footer}</footer>",
+        scripts,
+        "</body></html>",
+    ])
+
+
+def _plots_section(built: PN.Built, n_rows: int) -> str:
+    decim = ""
+    if built.decimated:
+        decim = ("<p class=\"note\">Long signals are decimated for drawing: each line keeps the "
+                 "minimum and maximum of every group of consecutive samples, in their order, so "
+                 "peaks and minima are never hidden; as many groups as the 3 MB size budget "
+                 f"allows ({built.points} time points over all runs, for {n_rows} steps). Every "
+                 "figure in the tables uses the full traces.</p>")
+    tools = ('<div class="tools"><button type="button" id="reset-zoom">reset zoom</button>'
+             "Drag across a chart to zoom in time (all charts follow), mouse wheel to zoom about "
+             "the cursor, shift + drag to pan, double-click to reset; click a legend entry to "
+             "hide or show its line. The legends read the values under the cursor.</div>")
+    return (f'<section id="plots"><h2>Plots</h2>{decim}{tools}'
+            + "".join(_figure_html(p) for p in built.panels) + "</section>")
+
+
+def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None, *,
+                  extras: Mapping[str, Any] | None = None,
+                  budget_bytes: int = PN.DATA_BUDGET_BYTES) -> str:
+    """The report as one HTML string (see :func:`write_report`)."""
+    summary = summary if isinstance(summary, Mapping) else {}
+    # (the replay passes a DataFrame of file-backed columns, quadlog._spill)
+    df = traces if isinstance(traces, pd.DataFrame) else pd.DataFrame()
+    extra: list[str] = []
+    gamma, s_d, g = _reference(summary, extra)
+    run = _run(_log_name(summary), df, summary)
+    cfg = get(summary, "config", {})
+    ctx = PN.Ctx(runs=[run], gamma_m=gamma, s_d_m=s_d, g_mps2=g,
+                 config=cfg if isinstance(cfg, Mapping) else {}, extras=dict(extras or {}))
+    built = PN.build(ctx, budget_bytes=budget_bytes)
+    if len(df) == 0:
+        extra.append("the traces are empty: the replay produced no steps, so nothing is plotted")
+    if "t_s" not in df.columns and len(df):
+        extra.append("traces have no t_s column: plots use "
+                     + ("stamp_ns" if "stamp_ns" in df.columns else "the step index"))
+    if run.diverged_at_s is not None:
+        extra.append(f"the run diverged at t = {run.diverged_at_s:.3f} s: everything after it is "
+                     "shaded in the plots and is not a valid replay of the flight")
+    n = len(df)
+    name = _log_name(summary)
+    main = [
         _verdicts(summary),
         _key_figures(summary),
-        _notices(summary, plots, extra),
-        _toc(plots),
+        _notices(summary, built.panels, extra),
+        _toc(built.panels),
         _commands_table(summary),
         _violations(summary),
-        f'<section id="plots"><h2>Plots</h2>{decim}',
-        "".join(_figure_html(p) for p in plots),
-        "</section>",
+        _plots_section(built, n),
         _config(summary),
-        "</main>",
-        f"<footer>Generated by quadlog {escape(str(get(summary, 'quadlog_version', '')))} "
-        f"(schema {escape(str(get(summary, 'schema', 'n/a')))}). Frames: paper world z down, "
-        "body FRD; altitudes are shown positive up (-s_z).</footer>",
-        "</body></html>",
     ]
-    return "\n".join(parts)
+    footer = (f"Generated by quadlog {escape(str(get(summary, 'quadlog_version', '')))} "
+              f"(schema {escape(str(get(summary, 'schema', 'n/a')))}). Frames: paper world z "
+              "down, body FRD; altitudes are shown positive up (-s_z). Charts: uPlot 1.6.32 "
+              "(MIT), inlined.")
+    return _page(f"quadlog replay: {name}", _header(summary, n), main, built, footer)
+
+
+def _atomic_write(target: Path, text: str, what: str) -> Path:
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise QuadlogError(f"cannot create the {what} folder: {err.strerror}",
+                           path=target.parent) from None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".report-", suffix=".html", dir=target.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a report is meant to be shared
+        os.replace(tmp, target)
+    except OSError as err:
+        raise QuadlogError(f"cannot write the {what}: {err.strerror}", path=target) from None
+    return target
 
 
 def write_report(out_dir: str | os.PathLike[str], summary: Mapping[str, Any] | None,
-                 traces: pd.DataFrame | None, *, fmt: str = "svg",
-                 bins: int = DEFAULT_BINS) -> Path:
+                 traces: pd.DataFrame | None, *, extras: Mapping[str, Any] | None = None,
+                 budget_bytes: int = PN.DATA_BUDGET_BYTES) -> Path:
     """Write ``out_dir/report.html`` and return its path.
 
     Args:
         out_dir: output folder (created when missing).
         summary: the summary.json dict (docs/INTERFACES.md); any key may be missing or null.
         traces: one row per replay step (docs/INTERFACES.md "Traces"); may be empty or None.
-        fmt: "svg" (default: crisp, printable, smallest for decimated lines) or "png".
-        bins: min/max bins per drawn line (at most ``2 * bins`` points per line).
+        extras: what the replay computed beside the traces: ``"spectra"`` (the raw-IMU PSD of
+            :func:`quadlog.report.spectra.imu_spectra`), ``"imu"`` (``stamp_ns``, ``gyro``,
+            ``accel`` arrays at the IMU's rate, drawn as raw-sensor panels) and ``"frames"``
+            (camera frames with detected corners, :mod:`quadlog.report.frames`). Panels whose
+            extra is absent say so.
+        budget_bytes: size budget of the embedded chart data.
 
     The file is written to a temporary name and renamed, so a crash never leaves half a
     report. Raises :class:`~quadlog.errors.QuadlogError` when the folder cannot be written.
     """
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise QuadlogError(f"cannot create the report folder: {err.strerror}", path=out) from None
-    text = render_report(summary, traces, fmt=fmt, bins=bins)
-    target = out / REPORT_NAME
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=".report-", suffix=".html", dir=out)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a report is meant to be shared
-        os.replace(tmp, target)
-    except OSError as err:
-        raise QuadlogError(f"cannot write the report: {err.strerror}", path=target) from None
-    return target
+    text = render_report(summary, traces, extras=extras, budget_bytes=budget_bytes)
+    return _atomic_write(Path(out_dir) / REPORT_NAME, text, "report")
+
+
+def _table_html(caption: str, table: Any) -> str:
+    if isinstance(table, pd.DataFrame):
+        head = "".join(f'<th scope="col">{escape(str(c))}</th>' for c in table.columns)
+        rows = "".join("<tr>" + "".join(
+            f'<td class="num">{fmt_num(v)}</td>' if _is_num(v) else f"<td>{fmt_num(v)}</td>"
+            for v in r) + "</tr>" for r in table.itertuples(index=False))
+    else:  # (columns, rows)
+        cols, body = table
+        head = "".join(f'<th scope="col">{escape(str(c))}</th>' for c in cols)
+        rows = "".join("<tr>" + "".join(
+            f'<td class="num">{fmt_num(v)}</td>' if _is_num(v) else f"<td>{fmt_num(v)}</td>"
+            for v in r) + "</tr>" for r in body)
+    return (f'<table class="cmp"><caption>{escape(caption)}</caption><thead><tr>{head}</tr>'
+            f"</thead><tbody>{rows}</tbody></table>")
+
+
+def render_comparison_report(path: str | os.PathLike[str], title: str,
+                             runs: Sequence[tuple[str, pd.DataFrame]],
+                             tables: Sequence[tuple[str, Any]] | Mapping[str, Any] | None = None,
+                             *, summaries: Mapping[str, Mapping[str, Any]] | None = None,
+                             diverged_at_s: Mapping[str, float | None] | None = None,
+                             notes: Sequence[str] = (),
+                             config: Mapping[str, Any] | None = None,
+                             budget_bytes: int = PN.DATA_BUDGET_BYTES) -> Path:
+    """Write one self-contained HTML page overlaying several runs on the same panels.
+
+    For the what-if comparison: e.g. ``runs = [("logged", logged_traces), ("baseline",
+    baseline_reflight), ("kp=4", candidate)]``. Every panel of the replay report is drawn with
+    each run in its own colour (each series of a chart in its own dash), a cursor linked
+    across all charts and runs, and each run's event markers.
+
+    Args:
+        path: the HTML file to write (folder created when missing).
+        title: page title and heading.
+        runs: (name, traces) pairs, traces with the docs/INTERFACES.md "Traces" columns (any
+            may be missing; each run has its own time axis ``t_s``, or ``stamp_ns``).
+        tables: tables shown above the plots: (caption, pandas.DataFrame) pairs, (caption,
+            (columns, rows)) pairs, or a {caption: DataFrame} mapping (e.g. the candidates'
+            metrics and verdicts).
+        summaries: run name -> its summary dict (events: minimum clearance, settling; the
+            divergence time; the first run's config gives gamma and s_d).
+        diverged_at_s: run name -> time [s] the run diverged (overrides the summary's
+            ``diverged_at_s`` / ``commands.diverged_t_s`` and a ``diverged`` trace column).
+            A diverged run is shaded and hatched after that time and its legend says so.
+        notes: lines shown in the warnings box (e.g. assumptions of the re-flight).
+        config: the configuration dict for the reference lines and the parameter table
+            (default: the first run's summary's ``config``).
+
+    Returns the path. Raises :class:`~quadlog.errors.QuadlogError` when it cannot be written,
+    ValueError when ``runs`` is empty.
+    """
+    if not runs:
+        raise ValueError("render_comparison_report needs at least one run")
+    summaries = summaries or {}
+    diverged_at_s = diverged_at_s or {}
+    first = summaries.get(runs[0][0], {})
+    base: dict[str, Any] = dict(first) if isinstance(first, Mapping) else {}
+    if config is not None:
+        base["config"] = config
+    extra: list[str] = [str(n) for n in notes]
+    gamma, s_d, g = _reference(base, extra)
+    rs = [_run(name, df, summaries.get(name), diverged_at_s.get(name)) for name, df in runs]
+    cfg = base.get("config") if isinstance(base.get("config"), Mapping) else {}
+    ctx = PN.Ctx(runs=rs, gamma_m=gamma, s_d_m=s_d, g_mps2=g, config=cfg or {})
+    built = PN.build(ctx, budget_bytes=budget_bytes)
+    for r in rs:
+        if r.diverged_at_s is not None:
+            extra.append(f"{r.name} diverged at t = {r.diverged_at_s:.3f} s: shaded after it")
+        if len(r.df) == 0:
+            extra.append(f"{r.name}: no steps")
+    if isinstance(tables, Mapping):
+        tables = list(tables.items())
+    tparts = "".join(_table_html(cap, t) for cap, t in (tables or []))
+    runs_tbl = _table_html("Runs overlaid (colour in the charts)", (
+        ["run", "steps", "duration [s]", "diverged at [s]"],
+        [[r.name, len(r.df), float(r.t[-1] - r.t[0]) if len(r.t) > 1 else None,
+          r.diverged_at_s] for r in rs]))
+    header = (f"<header><h1>{escape(title)}</h1><p>" + ", ".join(
+        f'<span style="color:{escape(str(d["color"]))};font-weight:700">\u25a0 '
+        f"{escape(d['name'])}</span>" for d in built.spec["runs"]) + "</p></header>")
+    main = [f'<section id="tables"><h2>Comparison</h2>{runs_tbl}{tparts}</section>',
+            _notices({}, built.panels, extra), _toc(built.panels),
+            _plots_section(built, max((len(r.df) for r in rs), default=0)),
+            _config({"config": cfg}) if cfg else ""]
+    return _atomic_write(Path(path), _page(title, header, main, built,
+                                           "Generated by quadlog (comparison report)."),
+                         "comparison report")

@@ -1,0 +1,299 @@
+/* quadlog report charts: draws the panels of the JSON in #qd-data with the vendored uPlot.
+ *
+ * Every time chart shares one cursor (the legend of every chart reads the values at the same
+ * time) and one zoom: drag to zoom in x, mouse wheel to zoom about the cursor, shift + drag
+ * to pan, double-click (or the "reset zoom" button) for the whole run. Clicking a legend entry
+ * hides / shows its series. Shaded intervals, reference lines, event markers and the part of a
+ * diverged run after its divergence are drawn by hooks on the canvas.
+ */
+(function () {
+  "use strict";
+  var el = document.getElementById("qd-data");
+  if (!el || typeof uPlot === "undefined") { return; }
+  var SPEC = JSON.parse(el.textContent);
+  var state = {charts: [], groups: {}, ready: false};
+  window.QUADLOG = state;
+  var cache = {};
+
+  function decode(run, key) {
+    var ck = run + "/" + key;
+    if (cache[ck]) { return cache[ck]; }
+    var b = atob(SPEC.runs[run].cols[key]);
+    var u = new Uint8Array(b.length);
+    for (var i = 0; i < b.length; i++) { u[i] = b.charCodeAt(i); }
+    var a = key.charAt(0) === "x" ? new Float64Array(u.buffer) : new Float32Array(u.buffer);
+    var out = new Array(a.length);
+    for (var j = 0; j < a.length; j++) { out[j] = a[j] !== a[j] ? null : a[j]; }
+    cache[ck] = out;
+    return out;
+  }
+
+  function fmt(v) {
+    if (v == null || v !== v) { return "--"; }
+    var a = Math.abs(v);
+    if (a !== 0 && (a < 1e-3 || a >= 1e5)) { return v.toExponential(3); }
+    return Number(v.toPrecision(4)).toString();
+  }
+
+  var DASHES = [[], [7, 4], [2, 3], [10, 3, 2, 3], [4, 4]];
+
+  function hexA(c, a) {
+    var n = parseInt(c.slice(1), 16);
+    return "rgba(" + ((n >> 16) & 255) + "," + ((n >> 8) & 255) + "," + (n & 255) + "," + a + ")";
+  }
+
+  function buildData(ch) {
+    // one table per run: [x, y...]; several runs are joined on their x (uPlot.join)
+    var nruns = SPEC.runs.length;
+    var tables = [], series = [{}], bands = [], meta = [];
+    for (var r = 0; r < nruns; r++) {
+      var xkey = null, cols = [];
+      ch.series.forEach(function (s, si) {
+        var pr = s.runs[String(r)];
+        if (!pr) { return; }
+        xkey = pr.x;
+        cols.push({s: s, si: si, keys: pr.y});
+      });
+      if (xkey === null) { continue; }
+      var tab = [decode(r, xkey)];
+      var run = SPEC.runs[r];
+      cols.forEach(function (cc) {
+        var s = cc.s;
+        var colour = nruns > 1 ? run.color : s.color;
+        var dash = nruns > 1 ? DASHES[cc.si % DASHES.length] : (s.dash ? [7, 4] : []);
+        var label = nruns > 1 ? run.name + ": " + s.label : s.label;
+        if (run.diverged_at_s != null) { label += " (diverged at " + fmt(run.diverged_at_s) + " s)"; }
+        var base = {label: label, stroke: colour, width: s.width, dash: dash, spanGaps: false,
+                    points: {show: false}, value: function (u, v) { return fmt(v); }};
+        if (s.step) { base.paths = uPlot.paths.stepped({align: 1}); }
+        if (s.envelope) {
+          var mean = decode(r, cc.keys[0]), lo = decode(r, cc.keys[1]), hi = decode(r, cc.keys[2]);
+          tab.push(mean, hi, lo);
+          var k = series.length;
+          series.push(base);
+          series.push({label: s.label + " max", stroke: hexA(colour, 0.25), width: 0.5,
+                       points: {show: false}, value: function (u, v) { return fmt(v); }});
+          series.push({label: s.label + " min", stroke: hexA(colour, 0.25), width: 0.5,
+                       points: {show: false}, value: function (u, v) { return fmt(v); }});
+          bands.push({series: [k + 1, k + 2], fill: hexA(colour, 0.18)});
+        } else {
+          tab.push(decode(r, cc.keys[0]));
+          series.push(base);
+        }
+      });
+      tables.push(tab);
+      meta.push(r);
+    }
+    var data;
+    if (tables.length === 1) { data = tables[0]; }
+    else { data = uPlot.join(tables); }
+    if (ch.log) {  // a log axis cannot show values <= 0
+      for (var i = 1; i < data.length; i++) {
+        data[i] = Array.prototype.map.call(data[i], function (v) { return v != null && v > 0 ? v : null; });
+      }
+    }
+    return {data: data, series: series, bands: bands, runs: meta};
+  }
+
+  function drawShades(u, ch) {
+    var ctx = u.ctx, top = u.bbox.top, h = u.bbox.height;
+    ctx.save();
+    ch.shades.forEach(function (sh) {
+      ctx.fillStyle = hexA(sh.color, 0.16);
+      sh.iv.forEach(function (iv) {
+        var a = u.valToPos(iv[0], "x", true), b = u.valToPos(iv[1], "x", true);
+        a = Math.max(a, u.bbox.left); b = Math.min(b, u.bbox.left + u.bbox.width);
+        if (b > a - 1) { ctx.fillRect(a, top, Math.max(b - a, 1), h); }
+      });
+    });
+    if (ch.time) {
+      SPEC.runs.forEach(function (run) {
+        if (run.diverged_at_s == null) { return; }
+        var a = Math.max(u.valToPos(run.diverged_at_s, "x", true), u.bbox.left);
+        var right = u.bbox.left + u.bbox.width;
+        if (a >= right) { return; }
+        ctx.fillStyle = "rgba(0,0,0,0.07)";
+        ctx.fillRect(a, top, right - a, h);
+        ctx.strokeStyle = "rgba(0,0,0,0.18)";
+        ctx.lineWidth = 1;
+        ctx.beginPath();
+        for (var x = a - h; x < right; x += 12 * devicePixelRatio) {
+          ctx.moveTo(Math.max(x, a), top + h - Math.max(0, a - x));
+          ctx.lineTo(Math.min(x + h, right), top + Math.max(0, x + h - right));
+        }
+        ctx.stroke();
+      });
+    }
+    ctx.restore();
+  }
+
+  function drawMarks(u, ch) {
+    var ctx = u.ctx, top = u.bbox.top, h = u.bbox.height, dpr = devicePixelRatio;
+    ctx.save();
+    ctx.font = (10 * dpr) + "px system-ui,sans-serif";
+    ch.refs.forEach(function (rf) {
+      if (ch.log && rf.y <= 0) { return; }
+      var y = u.valToPos(rf.y, "y", true);
+      if (y < top || y > top + h) { return; }
+      ctx.strokeStyle = rf.color; ctx.lineWidth = 1.2 * dpr; ctx.setLineDash([4 * dpr, 3 * dpr]);
+      ctx.beginPath(); ctx.moveTo(u.bbox.left, y); ctx.lineTo(u.bbox.left + u.bbox.width, y); ctx.stroke();
+      if (rf.label) {
+        ctx.fillStyle = rf.color; ctx.textAlign = "right";
+        ctx.fillText(rf.label, u.bbox.left + u.bbox.width - 4 * dpr, y - 3 * dpr);
+        ctx.textAlign = "left";
+      }
+    });
+    if (ch.time) {
+      SPEC.runs.forEach(function (run, ri) {
+        var k = 0;
+        run.events.forEach(function (ev) {
+          var x = u.valToPos(ev.t, "x", true);
+          if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) { return; }
+          ctx.strokeStyle = ev.color; ctx.lineWidth = 1.2 * dpr; ctx.setLineDash([2 * dpr, 2 * dpr]);
+          ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + h); ctx.stroke();
+          ctx.fillStyle = ev.color;
+          var lbl = SPEC.runs.length > 1 ? run.name + ": " + ev.label : ev.label;
+          ctx.fillText(lbl, x + 3 * dpr, top + (11 + 11 * ((k++) % 3)) * dpr);
+        });
+      });
+    }
+    ctx.restore();
+  }
+
+  function keyLine(ch) {
+    var items = [];
+    ch.shades.forEach(function (sh) {
+      items.push('<span class="key"><i style="background:' + hexA(sh.color, 0.3) + '"></i>' +
+                 esc(sh.label) + " (shaded)</span>");
+    });
+    if (ch.time) {
+      SPEC.runs.forEach(function (run) {
+        run.events.forEach(function (ev) {
+          items.push('<span class="key"><i class="ev" style="border-color:' + ev.color + '"></i>' +
+                     esc((SPEC.runs.length > 1 ? run.name + ": " : "") + ev.label) + " at " +
+                     fmt(ev.t) + " s</span>");
+        });
+      });
+    }
+    return items.join(" ");
+  }
+
+  function esc(s) {
+    return String(s).replace(/[&<>"]/g, function (c) {
+      return {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c];
+    });
+  }
+
+  var syncing = false;
+  function syncScales(u, key) {
+    if (key !== "x" || syncing) { return; }
+    var g = state.groups[u.qdSync] || [];
+    var mn = u.scales.x.min, mx = u.scales.x.max;
+    syncing = true;
+    try {
+      g.forEach(function (o) {
+        if (o !== u && (o.scales.x.min !== mn || o.scales.x.max !== mx)) {
+          o.setScale("x", {min: mn, max: mx});
+        }
+      });
+    } finally { syncing = false; }
+  }
+
+  function interact(u) {
+    var over = u.over;
+    over.addEventListener("wheel", function (e) {
+      e.preventDefault();
+      var rect = over.getBoundingClientRect();
+      var xv = u.posToVal(e.clientX - rect.left, "x");
+      var mn = u.scales.x.min, mx = u.scales.x.max;
+      var f = e.deltaY < 0 ? 0.75 : 1 / 0.75;
+      u.setScale("x", {min: xv - (xv - mn) * f, max: xv + (mx - xv) * f});
+    }, {passive: false});
+    var pan = null;
+    u.root.addEventListener("mousedown", function (e) {
+      if (!e.shiftKey) { return; }
+      e.stopPropagation(); e.preventDefault();
+      pan = {x: e.clientX, min: u.scales.x.min, max: u.scales.x.max};
+    }, true);
+    window.addEventListener("mousemove", function (e) {
+      if (!pan) { return; }
+      var dx = (e.clientX - pan.x) / u.bbox.width * devicePixelRatio * (pan.max - pan.min);
+      u.setScale("x", {min: pan.min - dx, max: pan.max - dx});
+    });
+    window.addEventListener("mouseup", function () { pan = null; });
+  }
+
+  function width(box) { return Math.max(320, box.clientWidth - 8); }
+
+  SPEC.panels.forEach(function (ps) {
+    var box = document.getElementById(ps.panel + "-charts");
+    if (!box) { return; }
+    ps.charts.forEach(function (ch) {
+      var d = buildData(ch);
+      var div = document.createElement("div");
+      div.className = "chart";
+      box.appendChild(div);
+      var opts = {
+        width: width(box), height: ch.height,
+        series: d.series, bands: d.bands,
+        scales: {x: {time: false}, y: ch.log ? {distr: 3} : {}},
+        axes: [{label: ch.xlabel, labelSize: 18, size: 36},
+               {label: ch.ylabel, labelSize: 18, size: 64,
+                values: function (u, vals) { return vals.map(fmt); }}],
+        cursor: {sync: {key: ch.sync, setSeries: false}, drag: {x: true, y: false}},
+        legend: {live: true},
+        hooks: {
+          drawClear: [function (u) { drawShades(u, ch); }],
+          draw: [function (u) { drawMarks(u, ch); }],
+          setScale: [syncScales]
+        }
+      };
+      if (!ch.log) {  // the reference lines (gamma, the setpoint, limits) stay in view
+        opts.scales.y.range = function (u, mn, mx) {
+          if (mn == null || mx == null) { return [0, 1]; }
+          ch.refs.forEach(function (rf) { mn = Math.min(mn, rf.y); mx = Math.max(mx, rf.y); });
+          if (ch.ylim) {
+            if (ch.ylim[0] != null) { mn = ch.ylim[0]; }
+            if (ch.ylim[1] != null) { mx = ch.ylim[1]; }
+          }
+          var pad = (mx - mn) * 0.05 || Math.abs(mx) * 0.1 || 1;
+          return [mn - pad, mx + pad];
+        };
+      }
+      var u = new uPlot(opts, d.data, div);
+      u.qdSync = ch.sync;
+      (state.groups[ch.sync] = state.groups[ch.sync] || []).push(u);
+      interact(u);
+      var k = keyLine(ch);
+      if (k) {
+        var kd = document.createElement("div");
+        kd.className = "chartkey";
+        kd.innerHTML = k;
+        div.appendChild(kd);
+      }
+      state.charts.push({panel: ps.panel, plot: u, points: d.data[0].length,
+                         series: d.series.length - 1});
+    });
+  });
+
+  var reset = document.getElementById("reset-zoom");
+  if (reset) {
+    reset.addEventListener("click", function () {
+      state.charts.forEach(function (c) {
+        var x = c.plot.data[0];
+        if (x.length) { c.plot.setScale("x", {min: x[0], max: x[x.length - 1]}); }
+      });
+    });
+  }
+  var timer = null;
+  window.addEventListener("resize", function () {
+    clearTimeout(timer);
+    timer = setTimeout(function () {
+      state.charts.forEach(function (c) {
+        var box = c.plot.root.parentNode.parentNode;
+        c.plot.setSize({width: width(box), height: c.plot.height});
+      });
+    }, 100);
+  });
+  state.ready = true;
+})();
