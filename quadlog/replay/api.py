@@ -287,7 +287,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                           traces_file=traces_file)
     result.files.update(files)
     if out is not None:
-        _write_outputs(result, out, report, overlay, traces)
+        _write_outputs(result, out, report, overlay, traces, streams.report_extras)
     if res.interrupted:
         raise KeyboardInterrupt
     return result

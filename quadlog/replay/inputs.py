@@ -71,6 +71,8 @@ class _Streams:
                  spill: Any = None) -> None:
         self.log, self.which, self.spill = log, which, spill
         self._got: dict[str, Any] = {}
+        #: the raw IMU's spectra and a decimated copy for report.html (quadlog.report.spectra)
+        self.report_extras: dict[str, Any] = {}
         many = getattr(log, "read_many", None)
         if many is None:
             return
@@ -143,6 +145,12 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     if imu_ns.size == 0:
         raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
     skipped["imu_out_of_order"] += ooo
+    try:  # vibration spectra from the raw IMU at its own rate (the per-step samples alias)
+        from quadlog.report.spectra import imu_extras
+
+        streams.report_extras = imu_extras(imu_ns, imu_acc, imu_w)
+    except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
+        warnings.append(f"IMU spectra not computed: {type(err).__name__}: {err}")
 
     # ---- the step grid: the command stamps, or a fixed rate
     cmd = None

@@ -41,7 +41,7 @@ OVERLAY_BLOCK_ROWS = 4096
 
 
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: pd.DataFrame) -> None:
+                   traces: pd.DataFrame, extras: dict[str, Any] | None = None) -> None:
     """What the loop did not write (traces.parquet when the traces stayed in memory), then
     replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
     sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a block of rows or
@@ -80,7 +80,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         try:
             from quadlog.report import write_report
 
-            result.files["report"] = Path(write_report(out, summary, traces))
+            result.files["report"] = Path(write_report(out, summary, traces, extras=extras))
         except Exception as err:  # noqa: BLE001
             warnings.append(f"report.html not written: {type(err).__name__}: {err}")
             summary = result.summary.to_dict()

@@ -31,7 +31,9 @@
   function fmt(v) {
     if (v == null || v !== v) { return "--"; }
     var a = Math.abs(v);
-    if (a !== 0 && (a < 1e-3 || a >= 1e5)) { return v.toExponential(3); }
+    if (a !== 0 && (a < 1e-3 || a >= 1e5)) {
+      return v.toExponential(3).replace(/\.?0+e/, "e").replace("e+", "e");
+    }
     return Number(v.toPrecision(4)).toString();
   }
 
@@ -238,8 +240,15 @@
         series: d.series, bands: d.bands,
         scales: {x: {time: false}, y: ch.log ? {distr: 3} : {}},
         axes: [{label: ch.xlabel, labelSize: 18, size: 36},
-               {label: ch.ylabel, labelSize: 18, size: 64,
-                values: function (u, vals) { return vals.map(fmt); }}],
+               {label: ch.ylabel, labelSize: 18, size: 70,
+                values: function (u, vals) {
+                  return vals.map(function (v) {  // log axes: label the decades only
+                    if (ch.log && Math.abs(Math.log10(v) - Math.round(Math.log10(v))) > 1e-6) {
+                      return "";
+                    }
+                    return fmt(v);
+                  });
+                }}],
         cursor: {sync: {key: ch.sync, setSeries: false}, drag: {x: true, y: false}},
         legend: {live: true},
         hooks: {
