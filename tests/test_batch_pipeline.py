@@ -163,3 +163,29 @@ def test_scenario_digest_follows_extends(tmp_path):
     (tmp_path / "a.toml").write_text('extends = "b"\n')
     (tmp_path / "b.toml").write_text('extends = "a"\n')
     assert [p.name for p in _scenario_chain(tmp_path / "a.toml")] == ["a.toml", "b.toml"]
+
+
+def test_expected_outcomes_beside_plain_entries(tmp_path):
+    """A log or scenario entry may be {name, expect}: plain strings still work, the
+    expectation follows the log (globs too), and bad ones are one-line config errors."""
+    from quadlog.errors import ConfigError
+
+    pipe = load_pipeline(_p(tmp_path, (
+        'logs = ["a.mcap", {name = "gust/*.mcap", expect = {safety = "fail"}}]\n'
+        '[simulate]\nscenarios = [{name = "sim_a", expect = {safety = "fail", '
+        'overall = "fail"}}, "sim_b"]\nout = "logs"\n')))
+    assert pipe.log_patterns == ("a.mcap", "gust/*.mcap")
+    assert pipe.simulate.scenarios == ("sim_a", "sim_b")
+    assert pipe.expect_for(pipe.simulate.log_path("sim_a")) == {"safety": "fail",
+                                                                "overall": "fail"}
+    assert pipe.expect_for(pipe.simulate.log_path("sim_b")) == {}
+    assert pipe.expect_for(tmp_path / "gust" / "x.mcap") == {"safety": "fail"}
+    assert pipe.expect_for(tmp_path / "a.mcap") == {}
+    for body, match in (
+            ('logs = [{name = "a", expect = {safty = "fail"}}]', "not a verdict"),
+            ('logs = [{name = "a", expect = {safety = "bad"}}]', "not an outcome"),
+            ('logs = [{expect = {safety = "fail"}}]', "needs name"),
+            ('logs = [{name = "a", expected = {}}]', "expected"),
+            ('logs = [3]', "string or a")):
+        with pytest.raises(ConfigError, match=match):
+            load_pipeline(_p(tmp_path, body))

@@ -34,7 +34,7 @@ def rows() -> list[dict]:
 
 def body_rows(html: str) -> list[str]:
     tbody = html[html.index("<tbody>"):html.index("</tbody>")]
-    return re.findall(r"<tr>(.*?)</tr>", tbody, flags=re.S)
+    return re.findall(r"<tr[^>]*>(.*?)</tr>", tbody, flags=re.S)
 
 
 def cells(row: str) -> list[str]:
@@ -43,8 +43,9 @@ def cells(row: str) -> list[str]:
 
 def test_columns_rows_and_required_columns() -> None:
     html = render_index_html(rows(), COLUMNS, "Gain sweep")
-    heads = re.findall(r'<th scope="col" title="([^"]+)"', html)
-    assert heads == [*COLUMNS, "reason"]  # status/report given, reason appended
+    heads = re.findall(r'<th scope="col" class="c\d+" title="([^"]+)"', html)
+    # the report link first; status/report given, reason appended
+    assert heads == ["report", *[c for c in COLUMNS if c != "report"], "reason"]
     rs = body_rows(html)
     assert len(rs) == 4
     assert all(len(cells(r)) == len(heads) for r in rs)
@@ -61,15 +62,15 @@ def test_links_badges_numbers_and_escaping() -> None:
     assert "truncated chunk at byte 1234" in r2
     assert "broken &lt;1&gt;.bag" in r2 and "<1>" not in html
     # badges carry a word and a symbol, not only a colour
-    assert 'class="st st-pass"' in r0 and "PASS" not in r0 and "pass</td>" in r0
+    assert 'st st-pass"' in r0 and "PASS" not in r0 and "pass</td>" in r0
     assert "\u2714" in r0 and "\u2718" in r1 and "\u2718" in r2 and "\u25cb" in r3
-    assert 'class="st st-fail"' in r1 and 'class="st st-skip"' in r3
+    assert 'st st-fail"' in r1 and 'st st-skip"' in r3
     # numbers: short text, exact value for sorting
     assert 'data-v="-0.0312345678"' in r1 and ">-0.03123<" in r1
     assert 'data-v="12000"' in r0 and ">12000<" in r0
     # NaN and None are empty cells (sorted last), never "nan"
     assert "nan" not in r3.lower()
-    assert r3.count('class="empty"') >= 2
+    assert r3.count(' empty"') >= 2
 
 
 def test_self_contained_and_sortable_markup() -> None:
@@ -78,6 +79,7 @@ def test_self_contained_and_sortable_markup() -> None:
     assert not re.search(r'(src|href)="(https?:)?//', html)
     assert "<script>" in html and "addEventListener('click'" in html
     assert html.count('<button type="button">') == len(COLUMNS) + 1
+    assert html.count('<input type="checkbox" data-col=') == len(COLUMNS) + 1  # the chooser
     assert 'id="filter"' in html
 
 
@@ -113,3 +115,69 @@ def test_batch_index_uses_this_page(tmp_path: Path) -> None:
     html = paths["html"].read_text(encoding="utf-8")
     assert 'id="filter"' in html  # produced by quadlog.report.index, not the fallback
     assert 'href="runs/a/report.html"' in html and 'data-v="0.3"' in html
+
+
+def test_readable_labels_units_and_tooltips() -> None:
+    from quadlog.report.index import label
+
+    html = render_index_html(rows(), COLUMNS, "t")
+    assert ('title="safety.min_clearance_m"><button type="button">Min clearance, estimate [m]'
+            in html)
+    assert label("tracking.settling_time_s") == "Settling time [s]"
+    assert label("commands.torque.rmse_Nm") == "rmse [N m]"  # unknown keys: last part + unit
+    assert label("foo.peak_accel_mps2") == "peak accel [m/s^2]"
+
+
+def test_log_names_not_relative_paths_and_resolved_source() -> None:
+    r = rows()[:1]
+    r[0] = {**r[0], "log": "../../logs/flight_b.mcap", "state_source": "auto",
+            "source_used": "logged", "config_hash": "0123456789abcdef"}
+    html = render_index_html(r, [*COLUMNS, "state_source", "config_hash"], "t")
+    (row,) = body_rows(html)
+    assert ">flight_b.mcap<" in row and 'title="../../logs/flight_b.mcap"' in row
+    assert ">../" not in row
+    assert "auto \u2192 <b>logged</b>" in row
+    assert "<code>01234567</code>" in row and 'title="0123456789abcdef"' in row
+
+
+def test_failed_rows_stay_one_line_and_columns_can_be_hidden() -> None:
+    r = rows()
+    r[2]["reason"] = "LogReadError: " + "very long reason " * 40
+    html = render_index_html(r, COLUMNS, "t")
+    assert "td.reason{max-width:16em;overflow:hidden;text-overflow:ellipsis;white-space:nowrap" \
+        in html
+    # n_steps and status are hidden by default (the chooser shows them), by a CSS rule
+    i = ["report", *[c for c in COLUMNS if c != "report"], "reason"].index("n_steps")
+    assert f".c{i}{{display:none}}" in html
+    assert f'data-col="{i}">' in html  # unchecked
+
+
+def test_expected_outcomes() -> None:
+    import quadlog.batch.index as bi
+
+    def summ(safety: str, overall: str) -> dict:
+        return {"verdicts": {"overall": {"status": overall}, "safety": {"status": safety}}}
+
+    kw = {"variant": "base", "state_source": "logged", "status": "ok", "reason": None,
+          "report": "r.html", "config_hash": "h", "metrics": []}
+    xfail = bi.make_row(log="sim_a.mcap", summary=summ("fail", "fail"),
+                        expect={"safety": "fail"}, **kw)
+    xpass = bi.make_row(log="sim_a2.mcap", summary=summ("pass", "pass"),
+                        expect={"safety": "fail"}, **kw)
+    plain = bi.make_row(log="sim_b.mcap", summary=summ("fail", "fail"), **kw)
+    assert xfail["outcome"] == "as expected"
+    assert xpass["outcome"] == "unexpected: safety pass (expected fail)"
+    assert plain["outcome"] is None and plain["expect"] is None
+    html = render_index_html([xfail, xpass, plain], bi.columns_for([]), "t")
+    r0, r1, r2 = body_rows(html)
+    assert "st-xfail" in r0 and "fail (expected)" in r0 and "st-fail" not in r0
+    assert "pass (unexpected)" in r1 and "\u26a0" in r1
+    assert "st-xfail" not in r2 and "st st-fail" in r2
+    assert "1 expected fail" in html and "1 unexpected" in html
+
+
+def test_charts_across_runs() -> None:
+    html = render_index_html(rows(), COLUMNS + ["tracking.settling_time_s"], "t")
+    charts = html[html.index('class="runcharts"'):html.index("</section>")]
+    assert "Minimum clearance" in charts and charts.count("<rect") == 2  # two finite values
+    assert 'fill="#a40e26"' in charts  # the negative clearance is red

@@ -61,6 +61,13 @@ class BatchResult:
         return sum(1 for r in self.results if r.status != "ok")
 
     @property
+    def n_unexpected(self) -> int:
+        """Completed runs whose verdicts contradict their expected outcomes (an expected fail
+        that failed is not counted: it is what the pipeline asked for)."""
+        return sum(1 for r in self.rows if r.get("status") == "ok"
+                   and str(r.get("outcome") or "").startswith("unexpected"))
+
+    @property
     def n_cached(self) -> int:
         return sum(1 for r in self.results if r.cached)
 
@@ -256,7 +263,8 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,
                              config_hash=stable_config_hash(t.config), metrics=metrics,
-                             log_id=lid, summary_path=summ))
+                             log_id=lid, summary_path=summ,
+                             expect=pipeline.expect_for(t.log_path)))
     paths = write_index(out, rows, columns_for(metrics), pipeline.title)
     elapsed = time.perf_counter() - t0
     run_info = {

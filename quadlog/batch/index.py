@@ -37,7 +37,7 @@ DEFAULT_METRICS = (
     "tracking.position_rmse_m",
     "tracking.settling_time_s",
 )
-ID_COLUMNS = ("log", "variant", "state_source", "status", "overall")
+ID_COLUMNS = ("log", "variant", "state_source", "status", "overall", "outcome")
 TAIL_COLUMNS = ("config_hash", "reason", "report")
 
 
@@ -79,14 +79,33 @@ def _scalar(v: Any) -> Any:
     return json.dumps(v, sort_keys=True)
 
 
+def outcome(row: Mapping[str, Any], expect: Mapping[str, str] | None) -> str | None:
+    """How a row's verdicts meet its expected outcomes (None: nothing expected).
+
+    "as expected", or "unexpected: safety pass (expected fail), ..." naming every verdict that
+    differs (an expected fail that passes is flagged like an unexpected fail). A run that did
+    not complete is "unexpected: the run failed"."""
+    if not expect:
+        return None
+    if row.get("status") != "ok":
+        return "unexpected: the run failed"
+    bad = [f"{k} {row.get(k) or 'missing'} (expected {v})" for k, v in expect.items()
+           if row.get(k) != v]
+    return "unexpected: " + ", ".join(bad) if bad else "as expected"
+
+
 def make_row(*, log: str, variant: str, state_source: str, status: str, reason: str | None,
              summary: Mapping[str, Any] | None, report: str | None, config_hash: str,
              metrics: Sequence[str], log_id: str | None = None,
-             summary_path: str | None = None) -> dict[str, Any]:
+             summary_path: str | None = None,
+             expect: Mapping[str, str] | None = None) -> dict[str, Any]:
     """One index row. ``report`` and ``summary_path`` are relative to the index folder (or None).
 
     ``log_id`` (the run folder name, the key regress matches on) and ``summary`` (the path of
-    summary.json) are in index.json but not among the displayed columns.
+    summary.json) are in index.json but not among the displayed columns. ``source_used`` is
+    the state source the replay resolved (``auto`` -> ``logged``...), from the summary.
+    ``expect`` ({verdict: outcome}, from the pipeline entry) gives ``expect`` and ``outcome``
+    (:func:`outcome`).
     """
     row: dict[str, Any] = {"log": log, "variant": variant, "state_source": state_source,
                            "status": status}
@@ -105,6 +124,10 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
     row["report"] = report
     row["log_id"] = log_id
     row["summary"] = summary_path
+    used = get_dotted(summary or {}, "state_source")
+    row["source_used"] = used if isinstance(used, str) else None
+    row["expect"] = dict(expect) if expect else None
+    row["outcome"] = outcome(row, expect)
     return row
 
 
@@ -137,6 +160,8 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
 def _csv_cell(v: Any) -> Any:
     if v is None:
         return ""
+    if isinstance(v, Mapping):
+        return json.dumps(v, sort_keys=True)
     if isinstance(v, float):
         return repr(v)  # shortest round-trip text: deterministic and lossless
     return v
@@ -154,7 +179,7 @@ def write_index_html(path: Path, rows: Sequence[Mapping[str, Any]], columns: Seq
     try:
         from quadlog.report.index import write_index_html as report_index
     except ImportError:
-        report_index = None
+        report_index = None  # type: ignore[assignment]
     if report_index is not None:
         out = report_index(path, [dict(r) for r in rows], list(columns), title)
         return Path(out) if out is not None else path

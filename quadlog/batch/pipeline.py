@@ -5,7 +5,8 @@ relative to the pipeline file's folder, so a pipeline can be run from any workin
 
 ```toml
 title = "Gain change"
-logs = ["logs/*.mcap"]                 # globs; ** recurses
+logs = ["logs/*.mcap",                 # globs; ** recurses
+        {name = "logs/gust.mcap", expect = {safety = "fail"}}]  # an expected outcome
 config = "base.toml"                   # optional base config (quadlog config TOML)
 state_sources = ["logged"]             # one task per log x variant x state source
 profile = "auto"                       # topic profile passed to replay
@@ -25,7 +26,7 @@ workers = 0                            # 0: one process per core
 scheduler = ""                         # "tcp://host:8786": run on an existing Dask cluster
 
 [simulate]                             # optional: make the logs first
-scenarios = ["sim_a", "sim_b"]
+scenarios = [{name = "sim_a", expect = {safety = "fail"}}, "sim_b"]
 out = "../reports/logs"
 format = "mcap"                        # bag | mcap | ros2
 replay_config = "scenario"             # replay with the scenario's own config (or "base")
@@ -38,6 +39,7 @@ baseline_variant = "paper"
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 import os
 from collections.abc import Mapping, Sequence
@@ -116,6 +118,21 @@ class Pipeline:
     baseline_variant: str | None = None
     baseline: Path | None = None
     extra_logs: tuple[Path, ...] = field(default_factory=tuple)
+    #: expected outcomes: log pattern (as written, relative to ``base_dir``) or simulated
+    #: log path -> {verdict: "pass" | "fail" | "n/a"} (see :func:`parse_entries`)
+    expect: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
+
+    def expect_for(self, log_path: str | Path) -> dict[str, str]:
+        """The expected outcomes of one log (empty: none declared). A log matching several
+        entries gets them merged, later entries winning."""
+        key = os.path.normpath(str(log_path))
+        out: dict[str, str] = {}
+        for pat, exp in self.expect.items():
+            full = pat if os.path.isabs(pat) else str(self.base_dir / pat)
+            full = os.path.normpath(full)
+            if key == full or (glob.has_magic(full) and fnmatch.fnmatch(key, full)):
+                out.update(exp)
+        return out
 
     def resolve_logs(self) -> list[Path]:
         """Expand the log globs (sorted, de-duplicated) plus the simulated logs.
@@ -160,6 +177,54 @@ def _check_keys(d: Mapping[str, Any], allowed: set[str], where: str, path: str) 
         if k not in allowed:
             raise ConfigError(f"unknown key {k!r}; known keys: {', '.join(sorted(allowed))}",
                               path=path, key=f"{where}{k}" if where else k)
+
+
+#: what an expectation may name, and the outcomes it may expect
+EXPECT_VERDICTS = ("overall", "commands_match", "safety", "observer_bound", "tracking_converged")
+EXPECT_VALUES = ("pass", "fail", "n/a")
+
+
+def parse_entries(v: Any, key: str, path: str
+                  ) -> tuple[tuple[str, ...], dict[str, dict[str, str]]]:
+    """A list of entries, each a plain string or a table ``{name = "sim_a", expect =
+    {safety = "fail"}}``: (the names, {name: expectations}). ConfigError (exit 2) naming the
+    key on anything else, an unknown verdict or an outcome other than pass / fail / n/a."""
+    if isinstance(v, (str, Mapping)):
+        v = [v]
+    if not isinstance(v, list):
+        raise ConfigError(f"must be a string or a list of strings / {{name, expect}} tables, "
+                          f"got {v!r}", path=path, key=key)
+    names: list[str] = []
+    expect: dict[str, dict[str, str]] = {}
+    for i, e in enumerate(v):
+        where = f"{key}[{i}]"
+        if isinstance(e, str):
+            names.append(e)
+            continue
+        if not isinstance(e, Mapping):
+            raise ConfigError(f"must be a string or a {{name, expect}} table, got {e!r}",
+                              path=path, key=where)
+        _check_keys(e, {"name", "expect"}, where + ".", path)
+        name = e.get("name")
+        if not isinstance(name, str) or not name:
+            raise ConfigError("needs name = \"...\" (a string)", path=path, key=where)
+        exp = e.get("expect", {})
+        if not isinstance(exp, Mapping):
+            raise ConfigError(f"must be a table like {{safety = \"fail\"}}, got {exp!r}",
+                              path=path, key=where + ".expect")
+        for vk, vv in exp.items():
+            if vk not in EXPECT_VERDICTS:
+                raise ConfigError(f"{vk!r} is not a verdict; expect one of "
+                                  f"{', '.join(EXPECT_VERDICTS)}", path=path,
+                                  key=f"{where}.expect")
+            if vv not in EXPECT_VALUES:
+                raise ConfigError(f"= {vv!r} is not an outcome; allowed: "
+                                  f"{', '.join(EXPECT_VALUES)}", path=path,
+                                  key=f"{where}.expect.{vk}")
+        names.append(name)
+        if exp:
+            expect[name] = {str(k): str(x) for k, x in exp.items()}
+    return tuple(names), expect
 
 
 def _str_list(v: Any, key: str, path: str) -> tuple[str, ...]:
@@ -222,7 +287,7 @@ def load_pipeline(path: str | Path) -> Pipeline:
     base = p.resolve().parent
     _check_keys(data, _TOP_KEYS, "", sp)
 
-    logs = _str_list(data.get("logs", []), "logs", sp)
+    logs, expect = parse_entries(data.get("logs", []), "logs", sp)
     cfg_path = _rel(base, data["config"]) if data.get("config") else None
     if cfg_path is not None and not cfg_path.is_file():
         raise ConfigError(f"base config {cfg_path} does not exist", path=sp, key="config")
@@ -265,7 +330,9 @@ def load_pipeline(path: str | Path) -> Pipeline:
 
     sim = None
     if "simulate" in data:
-        sim = _simulate_step(data["simulate"], base, sp)
+        sim, sim_expect = _simulate_step(data["simulate"], base, sp)
+        for sc, exp in sim_expect.items():  # keyed by the log the scenario writes
+            expect[str(sim.log_path(sc))] = exp
     if not logs and sim is None:
         raise ConfigError("names no logs: give logs = [...] globs or a [simulate] step",
                           path=sp, key="logs")
@@ -284,14 +351,15 @@ def load_pipeline(path: str | Path) -> Pipeline:
                     state_sources=sources, out_dir=out_dir, keep=keep, columns=columns,
                     profile=profile, rate_hz=float(rate) if rate else None, workers=workers,
                     scheduler=scheduler, simulate=sim, tolerances=tol, baseline_variant=bvar,
-                    baseline=bdir)
+                    baseline=bdir, expect=expect)
 
 
-def _simulate_step(raw: Any, base: Path, sp: str) -> SimulateStep:
+def _simulate_step(raw: Any, base: Path, sp: str
+                   ) -> tuple[SimulateStep, dict[str, dict[str, str]]]:
     if not isinstance(raw, Mapping):
         raise ConfigError("must be a table", path=sp, key="simulate")
     _check_keys(raw, _SIM_KEYS, "simulate.", sp)
-    scen = _str_list(raw.get("scenarios", []), "simulate.scenarios", sp)
+    scen, expect = parse_entries(raw.get("scenarios", []), "simulate.scenarios", sp)
     if not scen:
         raise ConfigError("must name at least one scenario", path=sp, key="simulate.scenarios")
     fmt = raw.get("format", "mcap")
@@ -324,7 +392,7 @@ def _simulate_step(raw: Any, base: Path, sp: str) -> SimulateStep:
     return SimulateStep(scenarios=scen, out_dir=_rel(base, raw.get("out", "logs")), format=fmt,
                         duration_s=float(dur) if dur is not None else None, seed=seed,
                         images=raw.get("images"), estimator=raw.get("estimator"), config=cfg,
-                        replay_config=rc)
+                        replay_config=rc), expect
 
 
 def adhoc_pipeline(logs: Sequence[str | Path], *, config: str | Path | None = None,

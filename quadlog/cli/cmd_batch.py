@@ -45,7 +45,8 @@ def register(app: typer.Typer) -> None:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
         Exit 0 when every run succeeded, 2 when some failed (they are in the index with their
-        reason; the others still ran).
+        reason; the others still ran), 1 when every run completed but some verdict contradicts
+        an expected outcome of the pipeline (expect = {...}; docs/batch.md).
         """
         from quadlog.batch import run_batch
         from quadlog.errors import QuadlogError
@@ -59,6 +60,13 @@ def register(app: typer.Typer) -> None:
             raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
                                f"(see {res.index_paths['html']}); first: {first.task_id}: "
                                f"{first.reason}")
+        if res.n_unexpected:
+            from quadlog.errors import CheckFailed
+
+            bad = next(r for r in res.rows if str(r.get("outcome") or "").startswith("unexp"))
+            raise CheckFailed(f"{res.n_unexpected} runs contradict their expected outcomes "
+                              f"(see {res.index_paths['html']}); first: {bad['log']} "
+                              f"{bad['variant']}: {bad['outcome']}")
         return EXIT_OK
 
     @app.command("regress")
