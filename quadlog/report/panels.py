@@ -681,7 +681,7 @@ def panel_thrust(ctx: Ctx) -> Panel:
                  [Chart("f [N]", [Series("f logged", c("f_log"), C_GREY, width=2.5),
                                   Series("f recomputed", c("f"), C_BLUE, dash=True)]),
                   Chart("diff [N]", [Series("f - f_log", diff("f", "f_log"), C_RED)],
-                        refs=[(0.0, "", "#999999")], height=130)])
+                        refs=[(0.0, "", "#999999")], height=150)])
 
 
 @panel
@@ -808,9 +808,9 @@ def panel_detection(ctx: Ctx) -> Panel:
                  "(no fix for longer than kalman.stale_after_s); age of the state estimate used "
                  "at each step (input_age_s).",
                  [Chart("tags", [Series("n_tags", tags, C_BLUE, step=True)],
-                        shades=[Shade("estimate stale", c("vision_stale"), C_RED)], height=130),
+                        shades=[Shade("estimate stale", c("vision_stale"), C_RED)], height=150),
                   Chart("age [s]", [Series("input_age_s", c("input_age_s"), C_GREEN)],
-                        height=130)])
+                        height=150)])
 
 
 def _imu(ctx: Ctx, run: Run) -> Mapping[str, Any] | None:
