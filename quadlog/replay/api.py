@@ -57,6 +57,7 @@ from quadlog.replay.inputs import (  # noqa: F401 - re-exported
 )
 from quadlog.replay.loop import run_loop
 from quadlog.replay.outputs import OVERLAY_BLOCK_ROWS, _make_sink, _write_outputs  # noqa: F401
+from quadlog.replay.progress import Phases
 from quadlog.replay.results import SCHEMA, ReplayResult, Summary, _jsonable  # noqa: F401
 from quadlog.replay.summary import (  # noqa: F401 - re-exported
     _col3,
@@ -146,11 +147,14 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # with an output folder, the input streams live in files there (quadlog._spill): the loop
     # walks them in time order, and only the pages of its current block stay in memory
     spill = Spill(Path(out_dir)) if out_dir is not None else None
+    phases = Phases(progress)  # a line per phase on stderr (reading, detection, loop, outputs)
     try:
-        streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
-        parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
-                       skipped, stack_factory, early, streams)
+        with phases.phase("reading the log"):
+            streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
+            parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
+                           skipped, stack_factory, early, streams)
     except BaseException:
+        phases.stop()
         if early is not None:
             early.close()
         if spill is not None:
@@ -159,9 +163,12 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # handed over in a list that the callee empties: the inputs are freed once the loop ran
     inputs = list(parts)
     del parts
-    return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
-                              skipped, out_dir, report, overlay, observer_input, inputs,
-                              progress, spill)
+    try:
+        return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
+                                  skipped, out_dir, report, overlay, observer_input, inputs,
+                                  progress, spill, phases=phases)
+    finally:
+        phases.stop()
 
 
 def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: str,
@@ -169,7 +176,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, inputs: list[Any], progress: bool,
-                       spill: Any = None) -> ReplayResult:
+                       spill: Any = None, phases: Phases | None = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -215,16 +222,26 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                     "mocap_target")
     out = Path(out_dir) if out_dir is not None else None
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
-    bar = _progress_bar(len(grid), source_name) if progress else None
+    ph = phases if phases is not None else Phases(progress)
+    loop_name = f"control loop ({source_name})"
+    n_frames = _n_frames(log, roles) if source_name == "vision" else None
+    n_grid = len(grid)
+
+    def on_progress(k: int) -> None:
+        ph.update(loop_name, k, n_grid)
+        if n_frames:  # frames detected and handed to the estimator so far
+            ph.update("detection (frames)", len(getattr(source, "frame_stamps_ns", ())),
+                      n_frames)
+
     try:
         res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
-                       tau_log=tau_log, progress=bar[1] if bar else None,
+                       tau_log=tau_log, progress=on_progress if progress else None,
                        observer_drive=drive, sink=sink,
                        on_block=spill.release if spill is not None else None)
     finally:
-        if bar:
-            bar[0].stop()
+        ph.done("detection (frames)")
+        ph.done(loop_name)
         source.close()
         if spill is not None:
             spill.release()
@@ -287,10 +304,35 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                           traces_file=traces_file)
     result.files.update(files)
     if out is not None:
-        _write_outputs(result, out, report, overlay, traces, streams.report_extras)
+        if report and sink.n_rows:
+            with ph.phase("camera frames at key moments"):
+                _key_frames(streams, log, traces, result, cfg, which)
+        _write_outputs(result, out, report, overlay, traces, streams.report_extras, phases=ph)
     if res.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _n_frames(log: Any, roles: dict[str, str]) -> int | None:
+    """Camera frames in the log (the detection phase's total), None when unknown."""
+    topic = roles.get("image") or roles.get("image_compressed")
+    info = getattr(log, "topics", {}).get(topic) if topic else None
+    n = getattr(info, "count", None)
+    return int(n) if isinstance(n, int) and n > 0 else None
+
+
+def _key_frames(streams: _Streams, log: Any, traces: pd.DataFrame, result: ReplayResult,
+                cfg: Config, which: str) -> None:
+    """Frames at the minimum clearance and the worst vision error, for report.html."""
+    try:
+        from quadlog.report.keyframes import key_frames
+
+        frames, why = key_frames(log, traces, result.summary.to_dict(), cfg, which)
+    except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
+        frames, why = [], f"frames not extracted: {type(err).__name__}: {err}"
+    streams.report_extras["frames"] = frames
+    if why:
+        streams.report_extras["frames_missing"] = why
 
 
 def _progress_bar(total: int, source: str) -> tuple[Any, Any]:

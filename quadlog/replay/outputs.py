@@ -41,7 +41,8 @@ OVERLAY_BLOCK_ROWS = 4096
 
 
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: pd.DataFrame, extras: dict[str, Any] | None = None) -> None:
+                   traces: pd.DataFrame, extras: dict[str, Any] | None = None,
+                   phases: Any = None) -> None:
     """What the loop did not write (traces.parquet when the traces stayed in memory), then
     replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
     sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a block of rows or
@@ -52,10 +53,15 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         warnings.append(f"cannot create {out}: {err.strerror or err}")
+    if phases is None:
+        from quadlog.replay.progress import Phases
+
+        phases = Phases(False)
     if "traces" not in result.files:
         p = out / "traces.parquet"
         try:
-            traces.to_parquet(p, engine="pyarrow", index=False)
+            with phases.phase("writing traces.parquet"):
+                traces.to_parquet(p, engine="pyarrow", index=False)
             result.files["traces"] = p
         except Exception as err:  # noqa: BLE001
             warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
@@ -66,12 +72,14 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
             from quadlog.bagio.overlay import OverlayWriter
 
             log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
-            with OverlayWriter(p) as w:
+            n_rows = len(traces)
+            with OverlayWriter(p) as w, phases.phase("writing replay.mcap", n_rows):
                 # a block of rows at a time (the overlay is the same for any blocks)
-                for i in range(0, len(traces), OVERLAY_BLOCK_ROWS):
+                for i in range(0, n_rows, OVERLAY_BLOCK_ROWS):
                     w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],
                           None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
                     trim_heap()
+                    phases.update("writing replay.mcap", min(i + OVERLAY_BLOCK_ROWS, n_rows))
             result.files["overlay"] = p
         except Exception as err:  # noqa: BLE001
             warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
@@ -80,7 +88,9 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         try:
             from quadlog.report import write_report
 
-            result.files["report"] = Path(write_report(out, summary, traces, extras=extras))
+            with phases.phase("writing report.html"):
+                result.files["report"] = Path(write_report(out, summary, traces,
+                                                           extras=extras))
         except Exception as err:  # noqa: BLE001
             warnings.append(f"report.html not written: {type(err).__name__}: {err}")
             summary = result.summary.to_dict()

@@ -613,7 +613,7 @@ def panel_relative_position(ctx: Ctx) -> Panel:
                  "dashed, on top: mocap / simulator truth.",
                  [Chart(f"s_{a} [m]", [Series(f"s_{a}", c(f"s_{a}"), XYZ[i]),
                                        Series(f"s_true_{a} (truth)", c(f"s_true_{a}"), C_TRUTH,
-                                              dash=True, width=1.5, truth=True)], height=150)
+                                              dash=True, width=1.5, truth=True)], height=170)
                   for i, a in enumerate("xyz")])
 
 
@@ -633,7 +633,7 @@ def panel_velocity(ctx: Ctx) -> Panel:
                  [Chart(f"e_v_{a} [m/s]", [Series(f"e_v_{a}", c(f"e_v_{a}"), XYZ[i]),
                                            Series(f"e_v_true_{a} (truth)", c(f"e_v_true_{a}"),
                                                   C_TRUTH, dash=True, width=1.2, truth=True)],
-                        height=150) for i, a in enumerate("xyz")])
+                        height=170) for i, a in enumerate("xyz")])
 
 
 @panel
@@ -656,7 +656,7 @@ def panel_attitude_setpoints(ctx: Ctx) -> Panel:
                  "(body FRD to world z down), degrees; yaw unwrapped.",
                  [Chart(f"{names[k]} [deg]",
                         [Series(f"{names[k]} setpoint", euler_deg("R_d", k), C_ORANGE, dash=True),
-                         Series(f"{names[k]} actual", euler_deg("R", k), C_BLUE)], height=150)
+                         Series(f"{names[k]} actual", euler_deg("R", k), C_BLUE)], height=170)
                   for k in range(3)])
 
 
@@ -669,7 +669,7 @@ def panel_rate_setpoints(ctx: Ctx) -> Panel:
                  [Chart(f"Omega_{a} [rad/s]",
                         [Series(f"Omega_d_{a} setpoint", c(f"Omega_d_{a}"), C_ORANGE, dash=True),
                          Series(f"Omega_{a} actual", c(f"Omega_{a}"), C_BLUE, envelope=True)],
-                        height=150) for a in "xyz"])
+                        height=170) for a in "xyz"])
 
 
 @panel
@@ -681,7 +681,7 @@ def panel_thrust(ctx: Ctx) -> Panel:
                  [Chart("f [N]", [Series("f logged", c("f_log"), C_GREY, width=2.5),
                                   Series("f recomputed", c("f"), C_BLUE, dash=True)]),
                   Chart("diff [N]", [Series("f - f_log", diff("f", "f_log"), C_RED)],
-                        refs=[(0.0, "", "#999999")], height=150)])
+                        refs=[(0.0, "", "#999999")], height=170)])
 
 
 @panel
@@ -695,7 +695,7 @@ def panel_torque(ctx: Ctx) -> Panel:
                              Series(f"tau_{a} recomputed", c(f"tau_{a}"), XYZ[i], dash=True,
                                     envelope=True),
                              Series(f"tau_{a} - logged", diff(f"tau_{a}", f"tau_log_{a}"),
-                                    C_RED, width=1.0)], height=150))
+                                    C_RED, width=1.0)], height=170))
     return Panel("plot-torque", "Torque: logged vs recomputed (body FRD)",
                  "Body torques tau (eq. 35): logged command (grey, wide), recomputed (dashed) and "
                  "their difference (red). Lines: mean per drawing bin; bands: min..max in the "
@@ -768,7 +768,7 @@ def panel_eta_hat(ctx: Ctx) -> Panel:
                  [Chart(f"eta_{a} [m/s^2]", [Series(f"eta_hat_{a}", c(f"eta_hat_{a}"), XYZ[i]),
                                              Series(f"eta_f_{a} (truth)", c(f"eta_f_true_{a}"),
                                                     C_TRUTH, dash=True, width=1.2, truth=True)],
-                        height=150) for i, a in enumerate("xyz")])
+                        height=170) for i, a in enumerate("xyz")])
 
 
 @panel
@@ -787,10 +787,10 @@ def panel_cbf(ctx: Ctx) -> Panel:
                                     Series("h(s) truth", h_true, C_TRUTH, dash=True, truth=True)],
                         refs=[(0.0, "h = 0", C_DANGER)]),
                   Chart("QP slack [m^2/s^2]", [Series("slack B - A U_c", c("qp_slack"),
-                                                      C_GREEN)], height=150),
+                                                      C_GREEN)], height=170),
                   Chart("||U_c - U|| [m/s^2]", [Series("||U_c - U||", _norm_diff("U", "U_c"),
                                                        C_PURPLE)],
-                        shades=[Shade("CBF active", c("cbf_active"), C_PURPLE)], height=150)])
+                        shades=[Shade("CBF active", c("cbf_active"), C_PURPLE)], height=170)])
 
 
 @panel
@@ -808,9 +808,9 @@ def panel_detection(ctx: Ctx) -> Panel:
                  "(no fix for longer than kalman.stale_after_s); age of the state estimate used "
                  "at each step (input_age_s).",
                  [Chart("tags", [Series("n_tags", tags, C_BLUE, step=True)],
-                        shades=[Shade("estimate stale", c("vision_stale"), C_RED)], height=150),
+                        shades=[Shade("estimate stale", c("vision_stale"), C_RED)], height=170),
                   Chart("age [s]", [Series("input_age_s", c("input_age_s"), C_GREEN)],
-                        height=150)])
+                        height=170)])
 
 
 def _imu(ctx: Ctx, run: Run) -> Mapping[str, Any] | None:

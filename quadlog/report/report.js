@@ -240,7 +240,15 @@
         series: d.series, bands: d.bands,
         scales: {x: {time: false}, y: ch.log ? {distr: 3} : {}},
         axes: [{label: ch.xlabel, labelSize: 18, size: 36},
-               {label: ch.ylabel, labelSize: 18, size: 70,
+               {label: ch.ylabel, labelSize: 16, size: 70, labelFont: "600 11px system-ui,sans-serif",
+                splits: ch.log ? function (u, ai, mn, mx) {  // log axes: the decades only
+                  var out = [];
+                  if (!(mn > 0) || !(mx > 0)) { return out; }
+                  for (var e = Math.ceil(Math.log10(mn) - 1e-9); e <= Math.floor(Math.log10(mx) + 1e-9); e++) {
+                    out.push(Math.pow(10, e));
+                  }
+                  return out.length ? out : [mn, mx];
+                } : undefined,
                 values: function (u, vals) {
                   return vals.map(function (v) {  // log axes: label the decades only
                     if (ch.log && Math.abs(Math.log10(v) - Math.round(Math.log10(v))) > 1e-6) {
