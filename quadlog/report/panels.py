@@ -847,13 +847,16 @@ def panel_raw_imu(ctx: Ctx) -> Panel:
     imu = ctx.extras.get("imu") if isinstance(ctx.extras.get("imu"), Mapping) else {}
     rate = imu.get("rate_hz") if isinstance(imu, Mapping) else None
     rtxt = f" ({rate:.0f} Hz)" if isinstance(rate, (int, float)) and math.isfinite(rate) else ""
+    missing = None if imu else ("no raw IMU stream was handed to the report (it comes from the "
+                                "replay, which reads the IMU at its own rate)")
     return Panel("plot-raw-imu", "Raw sensors: IMU gyro and accelerometer",
                  f"The IMU stream as logged{rtxt}, at its own rate (not the per-step samples the "
                  "controller used), in the paper's body frame FRD. Min/max per drawing bin.",
                  [Chart("gyro [rad/s]", [Series(f"gyro_{a}", _imu_get(ctx, "gyro", i), XYZ[i])
                                          for i, a in enumerate("xyz")], x=xt),
                   Chart("accel [m/s^2]", [Series(f"accel_{a}", _imu_get(ctx, "accel", i), XYZ[i])
-                                          for i, a in enumerate("xyz")], x=xt)])
+                                          for i, a in enumerate("xyz")], x=xt)],
+                 missing=missing)
 
 
 @panel
@@ -893,7 +896,10 @@ def panel_spectra(ctx: Ctx) -> Panel:
                   Chart("gyro PSD [(rad/s)^2/Hz]",
                         [Series(f"gyro_{a}", psd("gyro_psd", i), XYZ[i]) for i, a in
                          enumerate("xyz")], x=fx, xlabel="frequency [Hz]", sync="f", log=True)],
-                 notes=notes)
+                 notes=notes,
+                 missing=None if isinstance(sp, Mapping) else
+                 "no IMU spectra were handed to the report (the replay computes them from the "
+                 "raw IMU stream; too short or no usable IMU rate gives none)")
 
 
 @panel

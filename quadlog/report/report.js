@@ -155,7 +155,11 @@
           ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + h); ctx.stroke();
           ctx.fillStyle = ev.color;
           var lbl = SPEC.runs.length > 1 ? run.name + ": " + ev.label : ev.label;
-          ctx.fillText(lbl, x + 3 * dpr, top + (11 + 11 * ((k++) % 3)) * dpr);
+          var wl = ctx.measureText(lbl).width;
+          var right = x + 3 * dpr + wl > u.bbox.left + u.bbox.width;  // keep it inside
+          ctx.textAlign = right ? "right" : "left";
+          ctx.fillText(lbl, right ? x - 3 * dpr : x + 3 * dpr, top + (11 + 11 * ((k++) % 3)) * dpr);
+          ctx.textAlign = "left";
         });
       });
     }
