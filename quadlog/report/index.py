@@ -58,7 +58,8 @@ td.st{font-weight:700;white-space:nowrap}
 .st-na{color:var(--muted);background:#eff2f5}.st-skip{color:#7d4e00;background:#fff8c5}
 td.empty{color:var(--muted)}tr.hidden{display:none}
 td.reason{max-width:16em;overflow:hidden;text-overflow:ellipsis;white-space:nowrap;
-color:#7d4e00}td.unexp{white-space:normal;max-width:14em}
+color:#7d4e00}td.unexp{white-space:normal;max-width:10em}
+td.st-xfail,td.st-unexp{white-space:normal;max-width:7.5em}
 .st-xfail{color:#3e1f79;background:#e8defa}.st-unexp{color:#7d4e00;background:#ffd8a8}
 span.st{padding:0 4px;border-radius:3px;font-weight:600}
 .runcharts{display:flex;flex-wrap:wrap;gap:8px 32px;margin:.2em 0 .6em}
@@ -208,7 +209,7 @@ def _cell(i: int, col: str, v: Any, row: Mapping[str, Any]) -> str:
         s = str(v)
         if s == "as expected":
             return _td(i, "\u2714 as expected", "st st-pass", ' data-s="0"')
-        return _td(i, f"\u26a0 {escape(s.removeprefix('unexpected: '))}", "st st-fail unexp",
+        return _td(i, f"\u26a0 {escape(s.removeprefix('unexpected: '))}", "st st-unexp unexp",
                    f' data-s="1" title="{escape(s)}"')
     if col == "reason":
         return _td(i, escape(str(v)), "reason", f' title="{escape(str(v))}"')
@@ -326,7 +327,9 @@ def render_index_html(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
         exp = (f'; expected outcomes: <span class="st st-xfail">{n_xfail} expected fail'
                f'{"s" if n_xfail != 1 else ""}</span>, <span class="st '
                f'{"st-fail" if n_unexp else "st-pass"}">{n_unexp} unexpected</span>')
-    hidden = [i for i, c in enumerate(cols) if c in HIDDEN]
+    # (and the reason column when no run failed: it would be an empty column)
+    no_reason = not any(r.get("reason") for r in rows)
+    hidden = [i for i, c in enumerate(cols) if c in HIDDEN or (c == "reason" and no_reason)]
     head = "".join(f'<th scope="col" class="c{i}" title="{escape(c)}"><button type="button">'
                    f"{escape(label(c))}</button></th>" for i, c in enumerate(cols))
     body = "".join(
