@@ -189,6 +189,15 @@ def test_events_and_shading(full) -> None:
     first = float(df["t_s"][df["cbf_active"].astype(bool)].iloc[0])
     assert ev["CBF on"] == pytest.approx(first)
     assert "diverged" not in ev
+    assert ev["commands differ"] == min(  # the first time a channel leaves the tolerance
+        v for v in s["commands"]["torque"]["first_divergence_s"] if v is not None)
+    import copy
+
+    s2 = copy.deepcopy(s)
+    s2["commands"]["thrust"]["first_divergence_s"] = 3.5
+    s2["commands"]["torque"]["first_divergence_s"] = [None, 2.0, 4.0]
+    ev2 = {e["label"]: e["t"] for e in spec_of(render_report(s2, df))["runs"][0]["events"]}
+    assert ev2["commands differ"] == 2.0
     uz = [p for p in sp["panels"] if p["panel"] == "plot-u-z"][0]["charts"][0]
     iv = uz["shades"][0]["iv"]
     assert uz["shades"][0]["label"] == "CBF active" and iv

@@ -318,6 +318,12 @@ def _events(run: Run) -> list[dict[str, Any]]:
     if act is not None and (act > 0.5).any():
         add(float(run.t[int(np.argmax(act > 0.5))]), "CBF on", C_PURPLE)
     add(get(s, "tracking.settling_time_s"), "settled", C_GREEN)
+    # the first time recomputed and logged commands differ by more than the replay tolerance
+    fd = [v for v in [get(s, "commands.thrust.first_divergence_s"),
+                      *(get(s, "commands.torque.first_divergence_s") or [])]
+          if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    if fd:
+        add(min(fd), "commands differ", C_ORANGE)
     add(run.diverged_at_s, "diverged", "#000000")
     return ev
 
