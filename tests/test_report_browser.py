@@ -81,7 +81,9 @@ def shot(d: Any, page: Path, name: str) -> Path:
 def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("reports")
     df = synthetic_traces(60.0, 200.0, seed=11)
-    out = {"full": write_report(d / "full", synthetic_summary(df), df)}
+    from test_report_html import MIXER
+
+    out = {"full": write_report(d / "full", synthetic_summary(df), df, extras=MIXER)}
     dm = synthetic_traces(20.0, 100.0, seed=12, commands=False, mocap=False, vision=False)
     out["minimal"] = write_report(d / "minimal", synthetic_summary(dm, commands=False,
                                                                    mocap=False), dm)

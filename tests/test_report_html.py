@@ -126,12 +126,23 @@ def parse_figures(html: str) -> dict[str, str]:
             re.finditer(r'<figure id="([^"]+)"[^>]*>(.*?)</figure>', html, flags=re.S)}
 
 
+def _mixer() -> dict:
+    from quadlog.config import VehicleConfig
+    from quadlog.sim.plant import QuadXMixer
+
+    m = QuadXMixer(VehicleConfig())
+    return {"mixer": {"allocation": m.A_inv, "motor_thrust_max": m.t_max}}
+
+
+MIXER = _mixer()
+
+
 @pytest.fixture(scope="module")
 def full() -> tuple[dict, pd.DataFrame, str]:
     df = synthetic_traces(60.0, 200.0, seed=1)
     s = synthetic_summary(df)
     s["warnings"].append("topic </li><script>alert('x')</script> & more")
-    return s, df, render_report(s, df)
+    return s, df, render_report(s, df, extras=MIXER)
 
 
 @pytest.fixture(scope="module")
@@ -329,6 +340,7 @@ def test_minimal_log_says_what_is_missing(minimal) -> None:
     assert "no logged commands" in cmp_ and "<table" not in cmp_
     drawn = charted(html)
     assert drawn["plot-thrust"] == [["f recomputed"]]  # no logged side, no difference chart
+    assert "no mixer handed to the report" in figs["plot-motors"]  # rendered outside a replay
     assert drawn["plot-observer"] == [["M_b (eq. 20)", "tight bound (ERRATA)"]]
     box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
     assert "Not plotted" in box and 'href="#plot-detection"' in box

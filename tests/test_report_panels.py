@@ -98,7 +98,8 @@ def test_motor_thrusts_use_the_simulators_mixer() -> None:
 
     df = pd.DataFrame({"f": [14.7, 10.0], "tau_x": [0.1, 0.0], "tau_y": [0.0, -0.2],
                        "tau_z": [0.01, 0.0]})
-    T = P.motor_thrusts({}, "f", "tau")(P.Run("r", df, np.zeros(2), {}))
     mixer = QuadXMixer(VehicleConfig())
+    T = P.motor_thrusts(mixer.A_inv, "f", "tau")(P.Run("r", df, np.zeros(2), {}))
+    assert P.motor_thrusts(None, "f", "tau")(P.Run("r", df, np.zeros(2), {})) is None
     np.testing.assert_allclose(T[0], mixer.motor_thrusts(14.7, [0.1, 0.0, 0.01]))  # type: ignore[index]
     np.testing.assert_allclose(T.sum(axis=1), df["f"])  # type: ignore[union-attr]

@@ -29,6 +29,9 @@ def test_replay_report_has_spectra_raw_imu_and_key_frames(flight, tmp_path) -> N
     drawn = charted(html)
     assert drawn["plot-spectra"][0] == ["accel_x", "accel_y", "accel_z"]
     assert drawn["plot-raw-imu"][0] == ["gyro_x", "gyro_y", "gyro_z"]
+    # the replay hands over the vehicle's quad-X mixer: motor thrusts from both wrenches
+    assert [x for x in drawn["plot-motors"][0] if x.startswith("T1")] == [
+        "T1 from the recomputed wrench", "T1 from the logged wrench"]
     sp = spec_of(html)
     spectra = [p for p in sp["panels"] if p["panel"] == "plot-spectra"][0]["charts"][0]
     assert spectra["log"] and spectra["sync"] == "f" and spectra["xlabel"] == "frequency [Hz]"

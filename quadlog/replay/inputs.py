@@ -71,7 +71,8 @@ class _Streams:
                  spill: Any = None) -> None:
         self.log, self.which, self.spill = log, which, spill
         self._got: dict[str, Any] = {}
-        #: the raw IMU's spectra and a decimated copy for report.html (quadlog.report.spectra)
+        #: for report.html: the raw IMU's spectra and a decimated copy (quadlog.report.spectra),
+        #: the vehicle's motor allocation, the camera frames at key moments
         self.report_extras: dict[str, Any] = {}
         many = getattr(log, "read_many", None)
         if many is None:
@@ -149,6 +150,11 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         from quadlog.report.spectra import imu_extras
 
         streams.report_extras = imu_extras(imu_ns, imu_acc, imu_w)
+        from quadlog.sim.plant import QuadXMixer  # motor thrusts for the report, one mixer
+
+        mixer = QuadXMixer(cfg.vehicle)
+        streams.report_extras["mixer"] = {"allocation": mixer.A_inv,
+                                          "motor_thrust_max": mixer.t_max}
     except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
         warnings.append(f"IMU spectra not computed: {type(err).__name__}: {err}")
 

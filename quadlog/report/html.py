@@ -26,7 +26,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from html import escape
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 import pandas as pd
@@ -63,7 +63,7 @@ def get(d: Any, dotted: str, default: Any = None) -> Any:
     return default if cur is None else cur
 
 
-def _is_num(v: Any) -> bool:
+def _is_num(v: Any) -> TypeGuard[int | float | np.integer | np.floating]:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
 
 
@@ -246,7 +246,7 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
     # figures that mean "something went wrong" get a marker (symbol + colour) next to the value
     def bad(key: str, limit: float, below: bool) -> bool:
         v = g(key)
-        return _is_num(v) and math.isfinite(float(v)) and (v < limit if below else v > limit)
+        return _is_num(v) and math.isfinite(float(v)) and bool(v < limit if below else v > limit)
 
     flagged = {
         0: bad("safety.min_clearance_m", 0.0, True),
@@ -660,9 +660,10 @@ def write_report(out_dir: str | os.PathLike[str], summary: Mapping[str, Any] | N
         traces: one row per replay step (docs/INTERFACES.md "Traces"); may be empty or None.
         extras: what the replay computed beside the traces: ``"spectra"`` (the raw-IMU PSD of
             :func:`quadlog.report.spectra.imu_spectra`), ``"imu"`` (``stamp_ns``, ``gyro``,
-            ``accel`` arrays at the IMU's rate, drawn as raw-sensor panels) and ``"frames"``
-            (camera frames with detected corners, :mod:`quadlog.report.frames`). Panels whose
-            extra is absent say so.
+            ``accel`` arrays at the IMU's rate, drawn as raw-sensor panels), ``"mixer"``
+            (``{"allocation": (4, 4) motor thrusts per (f, tau), "motor_thrust_max": N}``, the
+            simulator's quad-X mixer) and ``"frames"`` (camera frames with detected corners,
+            :mod:`quadlog.report.frames`). Panels whose extra is absent say so.
         budget_bytes: size budget of the embedded chart data.
 
     The file is written to a temporary name and renamed, so a crash never leaves half a
@@ -695,6 +696,7 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
                              diverged_at_s: Mapping[str, float | None] | None = None,
                              notes: Sequence[str] = (),
                              config: Mapping[str, Any] | None = None,
+                             extras: Mapping[str, Any] | None = None,
                              budget_bytes: int = PN.DATA_BUDGET_BYTES) -> Path:
     """Write one self-contained HTML page overlaying several runs on the same panels.
 
@@ -719,6 +721,9 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
         notes: lines shown in the warnings box (e.g. assumptions of the re-flight).
         config: the configuration dict for the reference lines and the parameter table
             (default: the first run's summary's ``config``).
+        extras: as :func:`write_report`'s (e.g. ``{"mixer": {"allocation":
+            QuadXMixer(cfg.vehicle).A_inv, "motor_thrust_max": ...}}`` for the motor panel;
+            the raw-IMU extras belong to the first run).
 
     Returns the path. Raises :class:`~quadlog.errors.QuadlogError` when it cannot be written,
     ValueError when ``runs`` is empty.
@@ -735,7 +740,8 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
     gamma, s_d, g = _reference(base, extra)
     rs = [_run(name, df, summaries.get(name), diverged_at_s.get(name)) for name, df in runs]
     cfg = base.get("config") if isinstance(base.get("config"), Mapping) else {}
-    ctx = PN.Ctx(runs=rs, gamma_m=gamma, s_d_m=s_d, g_mps2=g, config=cfg or {})
+    ctx = PN.Ctx(runs=rs, gamma_m=gamma, s_d_m=s_d, g_mps2=g, config=cfg or {},
+                 extras=dict(extras or {}))
     built = PN.build(ctx, budget_bytes=budget_bytes)
     for r in rs:
         if r.diverged_at_s is not None:

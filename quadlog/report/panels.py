@@ -515,21 +515,19 @@ def euler_deg(base: str, axis: int) -> Getter:
     return g
 
 
-def motor_thrusts(vehicle: Mapping[str, Any], f: str, tau: str) -> Callable[[Run], np.ndarray |
-                                                                            None]:
-    """(n, 4) per-motor thrusts [N] allocated from the wrench (f, tau) by the simulator's quad-X
-    mixer (quadlog.sim.plant.QuadXMixer: one implementation), or None."""
-    def g(r: Run) -> np.ndarray | None:
-        if not has(r, f, f"{tau}_x", f"{tau}_y", f"{tau}_z"):
-            return None
-        from quadlog.config import VehicleConfig
-        from quadlog.sim.plant import QuadXMixer
+def motor_thrusts(allocation: Any, f: str, tau: str) -> Callable[[Run], np.ndarray | None]:
+    """(n, 4) per-motor thrusts [N] = ``allocation`` (4, 4) @ (f, tau_x, tau_y, tau_z), or None.
 
-        kw = {k: vehicle[k] for k in ("arm_length", "yaw_moment_coeff", "motor_thrust_max")
-              if isinstance(vehicle.get(k), (int, float))}
-        mixer = QuadXMixer(VehicleConfig(**kw))
+    The allocation is the vehicle's mixer inverse, handed over by the caller (the replay
+    passes the simulator's quad-X mixer, quadlog.sim.plant.QuadXMixer.A_inv: one
+    implementation; the report, an I/O module, does not import the simulator)."""
+    A = None if allocation is None else np.asarray(allocation, dtype=float)
+
+    def g(r: Run) -> np.ndarray | None:
+        if A is None or A.shape != (4, 4) or not has(r, f, f"{tau}_x", f"{tau}_y", f"{tau}_z"):
+            return None
         w = r.df[[f, f"{tau}_x", f"{tau}_y", f"{tau}_z"]].to_numpy(dtype=float)
-        return w @ mixer.A_inv.T  # type: ignore[no-any-return]
+        return w @ A.T  # type: ignore[no-any-return]
     return g
 
 
@@ -713,11 +711,12 @@ def panel_motors(ctx: Ctx) -> Panel:
     """Motor thrusts and saturation."""
     from quadlog.report.html import get
 
-    veh = get(ctx.config, "vehicle", {}) or {}
-    tmax = veh.get("motor_thrust_max") if isinstance(veh, Mapping) else None
-    tmax = float(tmax) if isinstance(tmax, (int, float)) else 8.0
-    rec = _cache(motor_thrusts(veh if isinstance(veh, Mapping) else {}, "f", "tau"))
-    logd = _cache(motor_thrusts(veh if isinstance(veh, Mapping) else {}, "f_log", "tau_log"))
+    mixer = ctx.extras.get("mixer") if isinstance(ctx.extras.get("mixer"), Mapping) else {}
+    tmax = mixer.get("motor_thrust_max", get(ctx.config, "vehicle.motor_thrust_max"))
+    tmax = float(tmax) if isinstance(tmax, (int, float)) else float("nan")
+    alloc = mixer.get("allocation")
+    rec = _cache(motor_thrusts(alloc, "f", "tau"))
+    logd = _cache(motor_thrusts(alloc, "f_log", "tau_log"))
 
     def direct(j: int) -> Getter:
         return lambda r: col(r.df, f"motor_{j}")
@@ -737,15 +736,20 @@ def panel_motors(ctx: Ctx) -> Panel:
                for j in range(4)]
     series += [Series(f"T{j + 1} from the logged wrench", _pick(logd, j), RUN_COLOURS[j + 1],
                       dash=True, width=1.0) for j in range(4)]
+    missing = None
+    if alloc is None and not any("motor_0" in r.df.columns for r in ctx.runs):
+        missing = ("no motor outputs in the log and no mixer handed to the report (the replay "
+                   "passes the vehicle's quad-X allocation)")
     return Panel("plot-motors", "Motor thrusts and saturation",
                  f"Per-motor thrusts: logged motor outputs when the log has them, else allocated "
-                 f"from the wrench (f, tau) by the quad-X mixer of the simulator "
-                 f"(quadlog.sim.plant.QuadXMixer, vehicle.arm_length, yaw_moment_coeff). Red "
+                 f"from the wrench (f, tau) by the simulator's quad-X mixer "
+                 f"(quadlog.sim.plant.QuadXMixer: vehicle.arm_length, yaw_moment_coeff). Red "
                  f"lines: the actuator range [0, motor_thrust_max = {tmax:g} N]; shaded where a "
                  f"motor would be outside it (saturated).",
                  [Chart("motor thrust [N]", series,
                         refs=[(0.0, "0", C_DANGER), (tmax, "T max", C_DANGER)],
-                        shades=[Shade("saturated (recomputed)", sat(rec), C_DANGER)])])
+                        shades=[Shade("saturated (recomputed)", sat(rec), C_DANGER)])],
+                 missing=missing)
 
 
 @panel
