@@ -345,7 +345,7 @@ def _violations(summary: Mapping[str, Any], limit: int = 50) -> str:
         if not isinstance(item, Mapping):
             continue
         a, b = item.get("start_s"), item.get("end_s")
-        dur = (float(b) - float(a)) if _is_num(a) and _is_num(b) else None  # type: ignore[arg-type]
+        dur = (float(b) - float(a)) if _is_num(a) and _is_num(b) else None
         rows.append(f"<tr><td>{escape(str(item.get('source', 'n/a')))}</td>"
                     f'<td class="num">{fmt_num(a)}</td><td class="num">{fmt_num(b)}</td>'
                     f'<td class="num">{fmt_num(dur)}</td>'

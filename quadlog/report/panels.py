@@ -527,7 +527,7 @@ def motor_thrusts(allocation: Any, f: str, tau: str) -> Callable[[Run], np.ndarr
         if A is None or A.shape != (4, 4) or not has(r, f, f"{tau}_x", f"{tau}_y", f"{tau}_z"):
             return None
         w = r.df[[f, f"{tau}_x", f"{tau}_y", f"{tau}_z"]].to_numpy(dtype=float)
-        return w @ A.T  # type: ignore[no-any-return]
+        return w @ A.T
     return g
 
 
@@ -711,7 +711,8 @@ def panel_motors(ctx: Ctx) -> Panel:
     """Motor thrusts and saturation."""
     from quadlog.report.html import get
 
-    mixer = ctx.extras.get("mixer") if isinstance(ctx.extras.get("mixer"), Mapping) else {}
+    got = ctx.extras.get("mixer")
+    mixer: Mapping[str, Any] = got if isinstance(got, Mapping) else {}
     tmax = mixer.get("motor_thrust_max", get(ctx.config, "vehicle.motor_thrust_max"))
     tmax = float(tmax) if isinstance(tmax, (int, float)) else float("nan")
     alloc = mixer.get("allocation")
@@ -837,7 +838,7 @@ def _imu_t(ctx: Ctx) -> Getter:
             return None
         ns = np.asarray(imu["stamp_ns"], dtype=np.int64)
         t0 = r.t0_ns if r.t0_ns is not None else int(ns[0]) if len(ns) else 0
-        return (ns - t0) * 1e-9  # type: ignore[no-any-return]
+        return (ns - t0) * 1e-9
     return _cache(g)
 
 
