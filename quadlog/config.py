@@ -53,10 +53,35 @@ class VehicleConfig:
                            " (0.5 m frame)")
     yaw_moment_coeff: float = _f(0.016, **POS, doc="rotor torque/thrust ratio c_tau [m]")
     motor_thrust_max: float = _f(8.0, **POS, doc="per-motor thrust limit [N] (actuator limits)")
+    # the scale of logged *normalised* commands (mavros AttitudeTarget.thrust in [0, 1], PX4
+    # vehicle_thrust_setpoint / vehicle_torque_setpoint or actuator_controls_0 in [-1, 1]):
+    # f = thrust_scale_N * u_f, tau_i = torque_scale_Nm[i] * u_tau_i. 0 = derived from the
+    # quad-X motor model above (docs/INTERFACES.md "Normalised commands"), an assumption
+    # the replay's summary flags.
+    thrust_scale_N: float = _f(0.0, lo=0.0, doc="thrust [N] of a normalised thrust of 1 "
+                               "(0: 4 motor_thrust_max, the motor model)")
+    torque_scale_Nm: Vec3 = _f((0.0, 0.0, 0.0), shape="vec3",
+                               doc="torque [N m] of a normalised torque of 1 per body axis "
+                                   "(0: from the quad-X motor model)")
 
     @property
     def J_array(self) -> np.ndarray:
         return np.array(self.J, dtype=float)
+
+    @property
+    def thrust_scale(self) -> float:
+        """[N] per unit of normalised thrust: the key, else all four motors at their limit."""
+        return self.thrust_scale_N if self.thrust_scale_N > 0 else 4.0 * self.motor_thrust_max
+
+    @property
+    def torque_scale(self) -> np.ndarray:
+        """[N m] per unit of normalised torque (roll, pitch, yaw): the key's non-zero entries,
+        else the quad-X motor model: roll/pitch sqrt(2) L T_max (two motors at the limit on
+        one side, arm L at 45 degrees), yaw 2 c_tau T_max."""
+        model = np.array([math.sqrt(2.0) * self.arm_length * self.motor_thrust_max] * 2
+                         + [2.0 * self.yaw_moment_coeff * self.motor_thrust_max])
+        given = np.array(self.torque_scale_Nm, dtype=float)
+        return np.where(given > 0, given, model)
 
 
 @dataclass(frozen=True)
@@ -111,21 +136,34 @@ class CameraConfig:
     """[camera]: intrinsics used when the log has no CameraInfo, and the mounting on the body.
 
     Defaults: the paper's 1.8 mm lens on a 640x480 sensor with a 3.0 um pixel pitch, so
-    f = 1.8 mm / 3.0 um = 600 px. ``R_C_B`` maps optical-frame vectors to the FRD body frame;
-    the identity is the paper's mounting (looking down, image x along body forward).
+    f = 1.8 mm / 3.0 um = 600 px. ``fx``/``fy`` [px] give a real calibration's two focal
+    lengths; when 0, both are focal_length_mm / pixel_pitch_um (the shorthand).
+    ``distortion_model``: plumb_bob (k1 k2 p1 p2 k3) and rational_polynomial (+ k4 k5 k6) go
+    through cv2.projectPoints / undistortPoints, equidistant (fisheye k1 k2 k3 k4) through
+    cv2.fisheye. ``R_C_B`` maps optical-frame vectors to the FRD body frame; the identity is
+    the paper's mounting (looking down, image x along body forward).
     """
 
     width: int = _f(640, lo=1, doc="image width [px]")
     height: int = _f(480, lo=1, doc="image height [px]")
     focal_length_mm: float = _f(1.8, **POS, doc="lens focal length [mm]")
     pixel_pitch_um: float = _f(3.0, **POS, doc="pixel pitch [um]")
+    fx: float = _f(0.0, lo=0.0, doc="focal length x [px] (0: focal_length_mm / pixel_pitch_um)")
+    fy: float = _f(0.0, lo=0.0, doc="focal length y [px] (0: focal_length_mm / pixel_pitch_um)")
     cx: float = _f(319.5, doc="principal point x [px] (OpenCV convention)")
     cy: float = _f(239.5, doc="principal point y [px]")
     distortion: tuple[float, ...] = _f((0.0, 0.0, 0.0, 0.0, 0.0), shape="vec5",
-                                      doc="plumb_bob k1 k2 p1 p2 k3")
+                                      doc="coefficients in OpenCV's order: plumb_bob k1 k2 p1"
+                                          " p2 k3, rational_polynomial 8, equidistant k1..k4")
+    distortion_model: str = _f("plumb_bob",
+                               choices=("plumb_bob", "rational_polynomial", "equidistant"),
+                               doc="lens model of distortion")
     R_C_B: Mat3 = _f(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), shape="mat3rot",
                      doc="rotation optical -> body FRD")
     t_C_B: Vec3 = _f((0.0, 0.0, 0.0), shape="vec3", doc="camera origin in body FRD [m]")
+    info_file: str = _f("", doc="calibration file (ROS camera_info YAML, Kalibr camchain, "
+                        "OpenCV FileStorage; --camera-info): wins over the log's CameraInfo; "
+                        "a relative path is taken from the config file's folder")
 
     @property
     def f_px(self) -> float:
@@ -134,7 +172,14 @@ class CameraConfig:
     @property
     def K(self) -> np.ndarray:
         f = self.f_px
-        return np.array([[f, 0.0, self.cx], [0.0, f, self.cy], [0.0, 0.0, 1.0]])
+        fx = self.fx if self.fx > 0 else f
+        fy = self.fy if self.fy > 0 else f
+        return np.array([[fx, 0.0, self.cx], [0.0, fy, self.cy], [0.0, 0.0, 1.0]])
+
+    #: the keys that describe the intrinsics (a user setting one of them overrides the log's
+    #: CameraInfo)
+    INTRINSIC_KEYS = ("width", "height", "focal_length_mm", "pixel_pitch_um", "fx", "fy", "cx",
+                      "cy", "distortion", "distortion_model")
 
 
 @dataclass(frozen=True)
@@ -195,6 +240,10 @@ class ReplayConfig:
     max_lag_s: float = _f(0.1, lo=0.0, doc="largest lag searched when aligning commands [s]")
     settle_band_m: float = _f(0.1, **POS, doc="settling band on ||e_p|| [m]")
     max_dt_s: float = _f(0.1, **POS, doc="a step longer than this is a time jump: skipped, reset")
+    target_position: Vec3 = _f((0.0, 0.0, 0.0), shape="vec3",
+                               doc="a fixed landing pad in the log's world frame [m], used when"
+                                   " the log has no target pose (PX4 ULog without"
+                                   " landing_target_pose); only when set")
 
 
 @dataclass(frozen=True)
@@ -229,6 +278,29 @@ class Config:
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    #: the keys a user set, ``("section.key", source)`` with source a file name or the flag
+    #: that set it: a default value is not an override (the log's CameraInfo wins over the
+    #: default intrinsics, not over intrinsics written in the user's [camera]). Not part of
+    #: the config's value (equality, hash, TOML).
+    origins: tuple[tuple[str, str], ...] = field(default=(), compare=False, repr=False,
+                                                 metadata={"internal": True})
+
+    def origin(self, section: str, key: str) -> str | None:
+        """Where ``[section] key`` was set (a file name or a flag), None for a default."""
+        want = f"{section}.{key}"
+        for k, src in reversed(self.origins):
+            if k == want:
+                return src
+        return None
+
+    def user_set(self, section: str) -> dict[str, str]:
+        """``{key: source}`` of the keys of ``section`` that a user set."""
+        out: dict[str, str] = {}
+        for k, src in self.origins:
+            sec, _, key = k.partition(".")
+            if sec == section:
+                out[key] = src
+        return out
 
     def replace(self, **sections: Any) -> Config:
         """Return a copy with whole sections replaced, e.g. ``cfg.replace(controller=c)``."""
@@ -240,7 +312,8 @@ class Config:
         return _apply(self, overrides, source)
 
 
-SECTIONS: dict[str, type] = {f.name: f.type for f in fields(Config)}  # type: ignore[misc]
+SECTIONS: dict[str, type] = {f.name: f.type for f in fields(Config)  # type: ignore[misc]
+                             if not f.metadata.get("internal")}
 
 
 def _section_types() -> dict[str, type]:
@@ -367,6 +440,7 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
 def _apply(base: Config, data: Mapping[str, Any], path: str) -> Config:
     types = _section_types()
     new_sections: dict[str, Any] = {}
+    set_keys: list[tuple[str, str]] = []
     for sec_name, sec_val in data.items():
         if sec_name not in types:
             close = difflib.get_close_matches(sec_name, list(types), n=1, cutoff=0.6)
@@ -391,9 +465,20 @@ def _apply(base: Config, data: Mapping[str, Any], path: str) -> Config:
             changes[key] = _coerce(value, _base_type(hints[key]), fmap[key].metadata,
                                    f"{sec_name}.{key}", path)
         new_sections[sec_name] = dataclasses.replace(current, **changes)
-    cfg = dataclasses.replace(base, **new_sections)
+        set_keys.extend((f"{sec_name}.{k}", path) for k in changes)
+    cam = new_sections.get("camera")
+    if cam is not None and cam.info_file and "info_file" in sec_val_keys(data, "camera") \
+            and not Path(cam.info_file).is_absolute() and Path(path).is_file():
+        new_sections["camera"] = dataclasses.replace(
+            cam, info_file=str(Path(path).parent / cam.info_file))
+    cfg = dataclasses.replace(base, **new_sections, origins=base.origins + tuple(set_keys))
     _cross_check(cfg, path)
     return cfg
+
+
+def sec_val_keys(data: Mapping[str, Any], section: str) -> set[str]:
+    sec = data.get(section)
+    return set(sec) if isinstance(sec, Mapping) else set()
 
 
 def _base_type(t: Any) -> Any:
@@ -410,6 +495,13 @@ def _cross_check(cfg: Config, path: str) -> None:
     if c.cbf and c.apf:
         raise ConfigError("cbf and apf are both true; choose one safety layer",
                           path=path, key="controller.apf")
+    cam = cfg.camera
+    if cam.distortion_model == "equidistant" and any(x != 0 for x in cam.distortion[4:]):
+        raise ConfigError("equidistant takes 4 coefficients k1..k4", path=path,
+                          key="camera.distortion")
+    if cam.distortion_model == "rational_polynomial" and len(cam.distortion) != 8:
+        raise ConfigError("rational_polynomial takes 8 coefficients (k1 k2 p1 p2 k3 k4 k5 k6)",
+                          path=path, key="camera.distortion")
     if c.apf and c.apf_influence <= c.gamma:
         raise ConfigError(f"= {c.apf_influence} must be > controller.gamma ({c.gamma})",
                           path=path, key="controller.apf_influence")
@@ -422,7 +514,7 @@ def load_config(path: str | Path | None = None,
     if path is not None:
         cfg = _apply(cfg, read_toml(path), str(path))
     if overrides:
-        cfg = _apply(cfg, overrides, "<command line>")
+        cfg = _apply(cfg, overrides, "overrides")
     return cfg
 
 
@@ -473,10 +565,14 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} as TOML")  # pragma: no cover
 
 
+def _section_fields(cfg: Config) -> list[Any]:
+    return [f for f in fields(cfg) if not f.metadata.get("internal")]
+
+
 def to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
     """The config as plain TOML-able data (tuples as lists, maps as dicts)."""
     out: dict[str, dict[str, Any]] = {}
-    for sec in fields(cfg):
+    for sec in _section_fields(cfg):
         obj = getattr(cfg, sec.name)
         d: dict[str, Any] = {}
         for f in fields(obj):
@@ -497,7 +593,7 @@ def to_toml(cfg: Config, *, comments: bool = True) -> str:
     """The effective config as TOML text; with ``comments`` each key carries its doc and range."""
     lines: list[str] = []
     data = to_dict(cfg)
-    for sec in fields(cfg):
+    for sec in _section_fields(cfg):
         lines.append(f"[{sec.name}]")
         obj = getattr(cfg, sec.name)
         for f in fields(obj):

@@ -46,7 +46,7 @@ from quadlog.bagio.profiles import (
 )
 from quadlog.bagio.streams import ROLE_STREAM, CameraInfoStream, ImageFrame, Stream
 from quadlog.bagio.timing import StampDiagnostics, diagnose
-from quadlog.config import CameraConfig, TopicsConfig
+from quadlog.config import CameraConfig, Config, TopicsConfig
 from quadlog.errors import LogReadError, MissingTopicError, UsageError
 from quadlog.geometry import so3
 
@@ -563,37 +563,132 @@ class Log:
     # ---------------------------------------------------------------------------------------
     # camera
 
-    def camera_model(self, fallback: CameraConfig | None = None) -> Any:
-        """The camera model from the first valid CameraInfo (in receive order); else
-        ``fallback`` (the config's intrinsics) with a warning.
+    def camera_model(self, fallback: CameraConfig | Config | None = None) -> Any:
+        """The camera model, in this order (each choice is a note, or a warning for the last):
 
-        The topic's messages are decoded lazily and reading stops at the first valid one
-        (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0): usually one chunk is decompressed and one
-        message decoded, not the whole topic."""
+        1. ``[camera] info_file`` (``--camera-info FILE``): a calibration file
+           (quadlog.bagio.calibration), over the log's CameraInfo;
+        2. intrinsics a user wrote in ``[camera]`` (fx, fy, cx, ...; known from
+           ``Config.origins``: a default value is not an override), over the log's CameraInfo;
+        3. the first valid CameraInfo of the log (in receive order);
+        4. the config's (default) intrinsics, with a warning.
+
+        ``fallback``: the whole Config (then 1 and 2 apply) or only its [camera] section (then
+        only 3 and 4, as before). The model is then checked against the log's first image:
+        a frame of another size is an error, unless it is the calibrated size scaled by the
+        same factor on both axes (binning, a resized stream), where K is scaled with a warning
+        (:meth:`quadlog.camera.CameraModel.scaled_to`).
+
+        The CameraInfo topic's messages are decoded lazily and reading stops at the first valid
+        one (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0)."""
+        cam = self._choose_camera(fallback)
+        return self._check_image_size(cam)
+
+    def _choose_camera(self, fallback: CameraConfig | Config | None) -> Any:
         from quadlog.camera import CameraModel
 
-        fallback = fallback or CameraConfig()
+        user: dict[str, str] = {}
+        if isinstance(fallback, Config):
+            user = fallback.user_set("camera")
+            cam_cfg = fallback.camera
+        else:
+            cam_cfg = fallback or CameraConfig()
+        log_cam = self._log_camera_info()
+        where = " (over the log's CameraInfo)" if log_cam is not None else ""
+        if cam_cfg.info_file:
+            from quadlog.bagio.calibration import read_camera_info
+
+            cam, note = read_camera_info(cam_cfg.info_file)
+            self._note(note + where)
+            return cam
+        keys = [k for k in CameraConfig.INTRINSIC_KEYS if k in user]
+        if keys:
+            src = sorted({user[k] for k in keys})
+            self._note(f"camera intrinsics from [camera] ({', '.join(keys)}) in "
+                       f"{', '.join(src)}{where}")
+            return CameraModel.from_config(cam_cfg)
+        if log_cam is not None:
+            return log_cam
         why = "the log has no CameraInfo"
         if self.has("camera_info"):
-            topic = self.roles["camera_info"]
-            c0 = self._conns[topic][0]
-            assert self._registry is not None
-            decode = self._registry.decoder(c0.msgtype, c0.encoding)
-            raw = self._iter({c.gid for c in self._conns[topic]})
-            try:
-                for _gid, _t, data in raw:
-                    row = _camera_info_row(decode, data)
-                    if row is not None and _valid_intrinsics(row[0], row[2]):
-                        K, D, width, height, _hdr = row
-                        return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
-                                           source="camera_info")
-            finally:
-                raw.close()  # stop the source's pass (no further chunks are read)
-            why = f"{topic} has no valid intrinsics (K zero)"
+            why = f"{self.roles['camera_info']} has no valid intrinsics (K zero)"
         msg = f"{why}: using the config's camera intrinsics"
         self._warn(msg)
-        _warnings.warn(f"{self.path}: {msg}", stacklevel=2)
-        return CameraModel.from_config(fallback)
+        _warnings.warn(f"{self.path}: {msg}", stacklevel=3)
+        return CameraModel.from_config(cam_cfg)
+
+    def _note(self, msg: str) -> None:
+        if msg not in self.notes:
+            self.notes.append(msg)
+
+    def _log_camera_info(self) -> Any:
+        """The first valid CameraInfo as a CameraModel, or None."""
+        from quadlog.camera import MODEL_ALIASES, CameraModel
+
+        if not self.has("camera_info"):
+            return None
+        topic = self.roles["camera_info"]
+        c0 = self._conns[topic][0]
+        assert self._registry is not None
+        decode = self._registry.decoder(c0.msgtype, c0.encoding)
+        raw = self._iter({c.gid for c in self._conns[topic]})
+        try:
+            for _gid, _t, data in raw:
+                row = _camera_info_row(decode, data)
+                if row is not None and _valid_intrinsics(row[0], row[2]):
+                    K, D, width, height, _hdr = row
+                    model = MODEL_ALIASES.get(self._camera_info_model(decode, data),
+                                              "plumb_bob")
+                    if model == "equidistant":
+                        D = D[:4]
+                    elif model == "rational_polynomial":
+                        D = self._camera_info_D(decode, data, 8)
+                    return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
+                                       distortion_model=model, source="camera_info")
+        finally:
+            raw.close()  # stop the source's pass (no further chunks are read)
+        return None
+
+    @staticmethod
+    def _camera_info_model(decode: Any, data: Any) -> str:
+        try:
+            return str(decode(data).distortion_model).strip().lower()
+        except Exception:  # noqa: BLE001 - a malformed message: the default model
+            return "plumb_bob"
+
+    @staticmethod
+    def _camera_info_D(decode: Any, data: Any, n: int) -> np.ndarray:
+        d = np.asarray(_attr(decode(data), "D", "d"), dtype=float).ravel()[:n]
+        return np.concatenate([d, np.zeros(n - d.size)])
+
+    def _check_image_size(self, cam: Any) -> Any:
+        """The camera against the size of the log's first decodable image (see camera_model)."""
+        if not (self.has("image") or self.has("image_compressed")):
+            return cam
+        frame = None
+        it = self.iter_images()
+        try:
+            frame = next(it, None)
+        finally:
+            getattr(it, "close", lambda: None)()
+        if frame is None:
+            return cam
+        h, w = frame.gray.shape[:2]
+        if (w, h) == (cam.width, cam.height):
+            return cam
+        sx, sy = w / cam.width, h / cam.height
+        what = {"file": "the calibration file", "camera_info": "the log's CameraInfo",
+                "config": "[camera]"}.get(cam.source, cam.source)
+        if abs(sx - sy) > 1e-9:
+            raise LogReadError(
+                f"images on {frame.topic} are {w}x{h} but the camera from {what} is "
+                f"{cam.width}x{cam.height} (not the same scale on both axes: a calibration of "
+                "another camera or crop); give the matching calibration (--camera-info FILE or "
+                "[camera] width/height/fx/fy/cx/cy)", path=self.path)
+        self._warn(f"images on {frame.topic} are {w}x{h}, the camera from {what} is "
+                   f"{cam.width}x{cam.height}: K scaled by {sx:.4g} (binned or resized images;"
+                   " check the calibration)")
+        return cam.scaled_to(w, h)
 
     def iter_images(self, stamps: str = "header", role: str | None = None
                     ) -> Iterator[ImageFrame]:

@@ -360,10 +360,9 @@ def _fit_line(pts: np.ndarray) -> np.ndarray | None:
 
 
 def _undistort_px(p: np.ndarray, camera: Any) -> np.ndarray:
-    K = np.asarray(camera.K, dtype=np.float64)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-    return cv2.undistortPoints(p.reshape(-1, 1, 2), K, np.asarray(camera.D, np.float64),
-                               R=None, P=K, criteria=crit).reshape(-1, 2)
+    from quadlog.vision.lens import undistort_px
+
+    return undistort_px(p, camera)
 
 
 def _distort_px(p: np.ndarray, camera: Any) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Tag pose from the four corners: eq. (5) inverted with OpenCV's IPPE_SQUARE.
 
-The corners are undistorted first (plumb_bob, ``cv2.undistortPoints`` back into pixels with the
-same K), then ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns both planar-pose
-solutions (a square seen nearly fronto-parallel has two poses that fit about equally well; the
+The corners are undistorted first (``cv2.undistortPoints``, or ``cv2.fisheye.undistortPoints``
+for the equidistant model, back into pixels with the same K: quadlog.vision.lens), then
+``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns both planar-pose solutions (a square seen nearly fronto-parallel has two poses that fit about equally well; the
 wrong one is the tag "flipped" about an axis in its plane). Each solution's RMS reprojection error
 is measured in the raw image through the full camera model; the better one is returned, and the
 pose is flagged ``ambiguous`` when ``err_best / err_second > ambiguity_ratio``.
@@ -22,6 +22,7 @@ import numpy as np
 from quadlog.camera import CameraModel
 from quadlog.config import VisionConfig
 from quadlog.vision.detect import Detection
+from quadlog.vision.lens import project_points, undistort_px
 from quadlog.vision.tags import tag_object_points
 
 DEFAULT_AMBIGUITY_RATIO = 0.6
@@ -60,21 +61,12 @@ class TagPose:
 
 def undistort_corners(corners_px: np.ndarray, camera: CameraModel) -> np.ndarray:
     """Distorted pixel corners (N, 2) -> ideal pinhole pixel coordinates (N, 2) with the same K."""
-    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 1, 2)
-    if not camera.has_distortion:
-        return c.reshape(-1, 2).copy()
-    K = np.asarray(camera.K, dtype=np.float64)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-    und = cv2.undistortPoints(c, K, np.asarray(camera.D, dtype=np.float64), R=None, P=K,
-                              criteria=crit)
-    return und.reshape(-1, 2)
+    return undistort_px(corners_px, camera)
 
 
 def _rms_reproj(obj: np.ndarray, img: np.ndarray, rvec: np.ndarray, tvec: np.ndarray,
                 camera: CameraModel) -> float:
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, np.asarray(camera.K, dtype=np.float64),
-                                np.asarray(camera.D, dtype=np.float64))
-    d = proj.reshape(-1, 2) - img
+    d = project_points(obj, rvec, tvec, camera) - img
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
