@@ -2,10 +2,11 @@
 
 The corners are undistorted first (``cv2.undistortPoints``, or ``cv2.fisheye.undistortPoints``
 for the equidistant model, back into pixels with the same K: quadlog.vision.lens), then
-``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns both planar-pose solutions (a square seen nearly fronto-parallel has two poses that fit about equally well; the
-wrong one is the tag "flipped" about an axis in its plane). Each solution's RMS reprojection error
-is measured in the raw image through the full camera model; the better one is returned, and the
-pose is flagged ``ambiguous`` when ``err_best / err_second > ambiguity_ratio``.
+``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns both planar-pose solutions (a square
+seen nearly fronto-parallel has two poses that fit about equally well; the wrong one is the tag
+"flipped" about an axis in its plane). Each solution's RMS reprojection error is measured in the
+raw image through the full camera model; the better one is returned, and the pose is flagged
+``ambiguous`` when ``err_best / err_second > ambiguity_ratio``.
 
 ``R_M_C`` maps tag-frame vectors to the camera optical frame and ``t_M_C`` is the tag centre in
 the optical frame [m]: ``P_C = R_M_C P_M + t_M_C`` (eq. 5).
