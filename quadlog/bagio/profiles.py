@@ -140,27 +140,68 @@ def detect_profile(topic_types: dict[str, str]) -> str:
     return "default"
 
 
+def match_topic(name: str, topic_types: dict[str, str]) -> str | None:
+    """The log's topic that ``name`` means: itself, or with/without its leading slash (as ROS
+    tools resolve a relative name in the root namespace); None when absent."""
+    if name in topic_types:
+        return name
+    alt = name[1:] if name.startswith("/") else "/" + name
+    return alt if alt in topic_types else None
+
+
+def topics_of_types(topic_types: dict[str, str], types: tuple[str, ...]) -> list[str]:
+    return sorted(n for n, t in topic_types.items() if t in types)
+
+
+class MappingError(ValueError):
+    """A role mapped (by config or flag) to a topic that is absent or of the wrong type."""
+
+
 def resolve(profile: Profile, topic_types: dict[str, str],
-            overrides: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
+            overrides: dict[str, str] | None = None, *,
+            origins: dict[str, str] | None = None, strict: bool = False,
+            why: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
     """Map roles to topics present in the log. Returns (role -> topic, notes).
 
-    Order: explicit overrides (must exist and have an accepted type), the profile's candidate
-    names, the mavros vrpn rule, then by unique type for BY_TYPE_ROLES.
+    Order: explicit overrides (must exist and have an accepted type; a name without its leading
+    slash matches too), the profile's candidate names, the mavros vrpn rule, then by unique type
+    for BY_TYPE_ROLES.
+
+    ``origins``: role -> where its override came from (a config file, ``--topic``), used in the
+    messages. ``strict``: a bad override raises :class:`MappingError` naming the role, the
+    topic and the log's topics of an accepted type (else it is a note, as before). ``why``: a
+    dict filled with role -> how the role was resolved (``config FILE``, ``--topic``,
+    ``profile NAME``, ``type``).
     """
     roles: dict[str, str] = {}
     notes: list[str] = []
+    why = why if why is not None else {}
+    origins = origins or {}
     overrides = {k: v for k, v in (overrides or {}).items() if v}
     used: set[str] = set()
     for role, topic in overrides.items():
-        if topic not in topic_types:
-            notes.append(f"role {role}: configured topic {topic} is not in the log")
+        src = origins.get(role, "config")
+        src_text = src if src.startswith("--") else f"[topics] {role} in {src}" \
+            if src != "config" else f"[topics] {role}"
+        found = match_topic(topic, topic_types)
+        accepted = ROLE_TYPES[role]
+        if found is None or topic_types[found] not in accepted:
+            alts = topics_of_types(topic_types, accepted)
+            have = (f"topics of type {' or '.join(accepted)} in the log: {', '.join(alts)}"
+                    if alts else f"the log has no topic of type {' or '.join(accepted)}")
+            if found is None:
+                msg = f"role {role}: topic {topic} ({src_text}) is not in the log; {have}"
+            else:
+                msg = (f"role {role}: topic {found} ({src_text}) has type {topic_types[found]},"
+                       f" expected {' or '.join(accepted)}; {have}")
+            if strict:
+                raise MappingError(msg)
+            notes.append(msg)
             continue
-        if topic_types[topic] not in ROLE_TYPES[role]:
-            notes.append(f"role {role}: configured topic {topic} has type {topic_types[topic]},"
-                         f" expected {' or '.join(ROLE_TYPES[role])}")
-            continue
-        roles[role] = topic
-        used.add(topic)
+        roles[role] = found
+        used.add(found)
+        why[role] = src if src.startswith("--") else f"config {src}" if src != "config" \
+            else "config"
     for role in ROLES:
         if role in roles or role in overrides:
             continue
@@ -168,6 +209,7 @@ def resolve(profile: Profile, topic_types: dict[str, str],
             if cand in topic_types and topic_types[cand] in ROLE_TYPES[role]:
                 roles[role] = cand
                 used.add(cand)
+                why[role] = f"profile {profile.name}"
                 break
     if profile.name == "mavros":
         poses = sorted(n for n, t in topic_types.items()
@@ -178,12 +220,15 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if "mocap_target" not in roles and targets:
             roles["mocap_target"] = targets[0]
             used.add(targets[0])
+            why["mocap_target"] = "profile mavros (vrpn body name)"
         if "mocap_vehicle" not in roles and vehicles:
             roles["mocap_vehicle"] = vehicles[0]
             used.add(vehicles[0])
+            why["mocap_vehicle"] = "profile mavros (vrpn body name)"
             if len(vehicles) > 1:
                 notes.append(f"mocap_vehicle: several vrpn bodies ({', '.join(vehicles)});"
-                             f" using {vehicles[0]} (set [topics] mocap_vehicle to choose)")
+                             f" using {vehicles[0]} (set [topics] mocap_vehicle or --topic "
+                             "mocap_vehicle=TOPIC to choose)")
     for role in BY_TYPE_ROLES:
         if role in roles or role in overrides:
             continue
@@ -192,5 +237,6 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if len(cands) == 1:
             roles[role] = cands[0]
             used.add(cands[0])
+            why[role] = f"guessed from the message type {ROLE_TYPES[role][0]}"
             notes.append(f"role {role} mapped by type to {cands[0]} ({ROLE_TYPES[role][0]})")
     return roles, notes

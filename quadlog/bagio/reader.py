@@ -41,6 +41,7 @@ from quadlog.bagio.profiles import (
     PROFILES,
     ROLE_TYPES,
     ROLES,
+    MappingError,
     detect_profile,
     resolve,
 )
@@ -68,9 +69,18 @@ class TopicInfo:
     skip_reason: str = ""
     n_connections: int = 1
 
+    @property
+    def native_type(self) -> str:
+        """The type as the log's own ecosystem spells it: ``sensor_msgs/Imu`` in a ROS1 bag
+        (quadlog normalises every name to ROS 2's ``pkg/msg/Type`` internally)."""
+        if self.encoding == "ros1":
+            return self.msgtype.replace("/msg/", "/", 1)
+        return self.msgtype
+
     def to_dict(self) -> dict[str, Any]:
         return {
-            "name": self.name, "type": self.msgtype, "count": self.count,
+            "name": self.name, "type": self.native_type, "type_normalised": self.msgtype,
+            "count": self.count,
             "encoding": self.encoding, "role": self.role, "rate_hz": self.rate_hz,
             "stamps": self.stamps.to_dict() if self.stamps else None,
             "decodable": self.decodable, "skip_reason": self.skip_reason or None,
@@ -84,14 +94,19 @@ def _as_paths(path_or_paths: Any) -> list[Path]:
 
 
 def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "auto",
-             topics: TopicsConfig | None = None, *, recover: bool = False) -> Log:
+             topics: TopicsConfig | None = None, *, recover: bool = False,
+             origins: dict[str, str] | None = None) -> Log:
     """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files (a
     split bag, read as one log in start-time order).
 
     profile: "auto" (detected from topic names/types), "default", "mavros" or "px4"; a
     ``topics`` config may also name it and override single roles' topics, the frames and
-    per-topic clock offsets [s]. ``recover``: keep the messages before a damage instead of
-    raising. Raises LogReadError (one line naming the file) when the log cannot be read.
+    per-topic clock offsets [s]. A role mapped to a topic that is not in the log, or of a type
+    the role cannot take, raises MissingTopicError naming the role, the topic and the log's
+    topics of a matching type. ``origins``: role -> where its topic came from (a config file,
+    ``--topic``; ``Config.user_set("topics")``), named in messages and in ``Log.role_why``.
+    ``recover``: keep the messages before a damage instead of raising. Raises LogReadError (one
+    line naming the file) when the log cannot be read.
     """
     paths = _as_paths(path_or_paths)
     if not paths:
@@ -126,7 +141,11 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
         source = srcs[0]
     else:
         source = MultiSource(str(paths[0]), "multi", srcs)
-    return Log(source, profile, topics or TopicsConfig(), recover)
+    try:
+        return Log(source, profile, topics or TopicsConfig(), recover, origins=origins)
+    except BaseException:
+        source.close()
+        raise
 
 
 def _rebase(src: Source, base: int) -> None:
@@ -146,7 +165,7 @@ class Log:
     """An open log. See ``open_log``."""
 
     def __init__(self, source: Source, profile: str, topics_cfg: TopicsConfig,
-                 recover: bool) -> None:
+                 recover: bool, origins: dict[str, str] | None = None) -> None:
         self._src = source
         source.skip_damaged = recover
         self.path = source.path
@@ -181,8 +200,15 @@ class Log:
         self.profile = PROFILES[name]
         self.frames = topics_cfg.frames or self.profile.frames
         overrides = {r: getattr(topics_cfg, r, "") for r in ROLES}
-        self.roles, notes = resolve(self.profile, {t: i.msgtype for t, i in self.topics.items()},
-                                    overrides)
+        #: role -> how it was resolved ("--topic", "config FILE", "profile NAME", "guessed from
+        #: the message type ...")
+        self.role_why: dict[str, str] = {}
+        try:
+            self.roles, notes = resolve(
+                self.profile, {t: i.msgtype for t, i in self.topics.items()}, overrides,
+                origins=origins, strict=True, why=self.role_why)
+        except MappingError as err:
+            raise MissingTopicError(str(err), path=self.path) from None
         self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
                               if r not in self.roles]
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
@@ -582,7 +608,9 @@ class Log:
         The CameraInfo topic's messages are decoded lazily and reading stops at the first valid
         one (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0)."""
         cam = self._choose_camera(fallback)
-        return self._check_image_size(cam)
+        return self._check_image_size(cam, assumed=cam.source == "config" and not (
+            isinstance(fallback, Config) and any(
+                k in fallback.user_set("camera") for k in CameraConfig.INTRINSIC_KEYS)))
 
     def _choose_camera(self, fallback: CameraConfig | Config | None) -> Any:
         from quadlog.camera import CameraModel
@@ -661,8 +689,10 @@ class Log:
         d = np.asarray(_attr(decode(data), "D", "d"), dtype=float).ravel()[:n]
         return np.concatenate([d, np.zeros(n - d.size)])
 
-    def _check_image_size(self, cam: Any) -> Any:
-        """The camera against the size of the log's first decodable image (see camera_model)."""
+    def _check_image_size(self, cam: Any, assumed: bool = False) -> Any:
+        """The camera against the size of the log's first decodable image (see camera_model).
+        ``assumed``: the camera is the config's defaults (no calibration at all): then it is
+        only rescaled to the images, with a warning, whatever the two sizes."""
         if not (self.has("image") or self.has("image_compressed")):
             return cam
         frame = None
@@ -679,6 +709,11 @@ class Log:
         sx, sy = w / cam.width, h / cam.height
         what = {"file": "the calibration file", "camera_info": "the log's CameraInfo",
                 "config": "[camera]"}.get(cam.source, cam.source)
+        if assumed:
+            self._warn(f"images on {frame.topic} are {w}x{h}, the default camera "
+                       f"{cam.width}x{cam.height}: its K scaled to the images (an assumption:"
+                       " give the calibration, --camera-info FILE or [camera])")
+            return cam.scaled_to(w, h)
         if abs(sx - sy) > 1e-9:
             raise LogReadError(
                 f"images on {frame.topic} are {w}x{h} but the camera from {what} is "
@@ -730,6 +765,36 @@ class Log:
     # ---------------------------------------------------------------------------------------
     # what the log allows
 
+    def state_sources(self, target_position: bool = False) -> dict[str, dict[str, Any]]:
+        """What each replay state source needs and whether this log has it:
+        ``{source: {"needs": text, "ok": bool, "missing": [what]}}``.
+
+        Attitude and body rates come from the IMU, or without one from the mocap pose's
+        orientation (rates differentiated from it). ``target_position``: a fixed pad is
+        configured (``[replay] target_position``), standing in for a target pose."""
+        att = self.has("imu") or self.has("mocap_vehicle")
+        att_txt = "attitude (IMU, or the vehicle's mocap pose)"
+        cam = self.has("image") or self.has("image_compressed")
+        tgt = self.has("mocap_target") or target_position
+        spec = {
+            "vision": ("camera images and " + att_txt,
+                       [] if cam else ["camera images"]),
+            "detections": ("logged tag poses (tag_pose) and " + att_txt,
+                           [] if self.has("tag_pose") else ["tag_pose"]),
+            "logged": ("the onboard relative state (relative_state) and " + att_txt,
+                       [] if self.has("relative_state") else ["relative_state"]),
+            "mocap": ("mocap poses of the vehicle and of the target (or [replay] "
+                      "target_position, a fixed pad)",
+                      ([] if self.has("mocap_vehicle") else ["mocap_vehicle"])
+                      + ([] if tgt else ["mocap_target or [replay] target_position"])),
+        }
+        out: dict[str, dict[str, Any]] = {}
+        for name, (needs, missing) in spec.items():
+            if not att and "attitude" not in " ".join(missing):
+                missing = [*missing, "imu or mocap_vehicle (attitude)"]
+            out[name] = {"needs": needs, "ok": not missing, "missing": missing}
+        return out
+
     def capabilities(self) -> list[str]:
         """Plain sentences about what this log allows."""
         out = []
@@ -738,8 +803,14 @@ class Log:
                    else "no camera: vision replay impossible")
         if cam and not self.has("camera_info"):
             out.append("no CameraInfo: the config's intrinsics will be used")
-        out.append("IMU present: attitude and rates available" if self.has("imu")
-                   else "no IMU: attitude and body rates unavailable (replay needs them)")
+        if self.has("imu"):
+            out.append("IMU present: attitude and rates available")
+        elif self.has("mocap_vehicle"):
+            out.append("no IMU: attitude from the vehicle's mocap pose, body rates "
+                       "differentiated from it")
+        else:
+            out.append("no IMU and no vehicle pose: attitude and body rates unavailable "
+                       "(replay needs them)")
         if self.has("mocap_vehicle") and self.has("mocap_target"):
             out.append("mocap present (vehicle and target): truth metrics available")
         elif self.has("mocap_vehicle"):

@@ -1,20 +1,30 @@
-"""`quadlog info LOG [--json] [--profile NAME] [--recover]`: what is in a log and what it allows."""
+"""`quadlog info LOG [-c FILE] [--topic ROLE=TOPIC] [-j] [--profile NAME] [--recover]`: what is
+in a log, which topic plays each role and why, and what the log allows."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from quadlog.cli.options import (
+    ConfigOpt,
+    JsonOpt,
+    ProfileOpt,
+    RecoverOpt,
+    TopicOpt,
+    load_with_flags,
+)
 from quadlog.errors import EXIT_OK
 
 
-def info_dict(log: object) -> dict:
+def info_dict(log: object, target_position: bool = False) -> dict:
     """The machine-readable summary of an open Log (after check_stamps)."""
-    lg = log  # typed loosely: quadlog.bagio.reader.Log
-    topics = lg.check_stamps()  # type: ignore[attr-defined]
+    lg: Any = log  # typed loosely: quadlog.bagio.reader.Log
+    topics = lg.check_stamps()
+    why = getattr(lg, "role_why", {})
     return {
         "schema": "quadlog.info/1",
         "path": str(lg.path),  # type: ignore[attr-defined]
@@ -27,7 +37,10 @@ def info_dict(log: object) -> dict:
         "duration_s": lg.duration_s,  # type: ignore[attr-defined]
         "message_count": sum(t.count or 0 for t in topics.values()),
         "topics": [t.to_dict() for t in topics.values()],
-        "roles": dict(lg.roles),  # type: ignore[attr-defined]
+        "roles": dict(lg.roles),
+        "role_details": [{"role": r, "topic": t, "why": why.get(r, "")}
+                         for r, t in lg.roles.items()],
+        "state_sources": lg.state_sources(target_position),
         "allows": lg.capabilities(),  # type: ignore[attr-defined]
         "notes": list(lg.notes),  # type: ignore[attr-defined]
         "warnings": list(lg.warnings),  # type: ignore[attr-defined]
@@ -40,18 +53,22 @@ def register(app: typer.Typer) -> None:
         log: Annotated[list[Path], typer.Argument(
             help="Log: .mcap, ROS1 .bag, rosbag2 folder or .db3; several files are read as one"
                  " (split bag).")],
-        as_json: bool = typer.Option(False, "--json", help="Print JSON for machines."),
-        profile: str = typer.Option("auto", "--profile",
-                                    help="Topic profile: auto, default, mavros, px4."),
-        recover: bool = typer.Option(False, "--recover",
-                                     help="On a damaged file, show what precedes the damage."),
+        config: ConfigOpt = None,
+        topic: TopicOpt = None,
+        as_json: JsonOpt = False,
+        profile: ProfileOpt = "auto",
+        recover: RecoverOpt = False,
     ) -> int:
-        """Format, duration, topics (type, count, rate, stamp problems, role) and what the log
-        allows. Exit 2 when the log cannot be read."""
+        """Format, duration, topics (type, count, rate, stamp problems, role), each role's
+        topic and why (profile, config, flag, or guessed from the message type), what each
+        replay state source needs, and what the log allows. With --config / --topic, shows the
+        mapping a replay would use. Exit 2 when the log cannot be read or a mapping is wrong."""
         from quadlog.bagio.reader import open_log
 
-        with open_log(log if len(log) > 1 else log[0], profile=profile, recover=recover) as lg:
-            d = info_dict(lg)
+        cfg = load_with_flags(config, topic)
+        with open_log(log if len(log) > 1 else log[0], profile=profile, topics=cfg.topics,
+                      recover=recover, origins=cfg.user_set("topics")) as lg:
+            d = info_dict(lg, cfg.origin("replay", "target_position") is not None)
         if as_json:
             typer.echo(json.dumps(d, indent=2))
             return EXIT_OK
@@ -60,13 +77,13 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_rich(d: dict) -> None:
-    import sys
-
-    from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
+    from quadlog.cli.options import console
+
     # piped output (files, grep) gets a wide table rather than rich's 80-column default
-    con = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
+    con = console()
     con.print(f"[bold]{d['path']}[/bold]")
     con.print(f"format {d['format']}, {d['size_bytes'] / 1e6:.3g} MB, duration "
               f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile {d['profile']}"
@@ -85,6 +102,17 @@ def _print_rich(d: dict) -> None:
         rate = f"{t['rate_hz']:.1f}" if t["rate_hz"] else "-"
         tab.add_row(t["name"], t["type"], str(t["count"]), rate, stamps, role)
     con.print(tab)
+    if d.get("role_details"):
+        rt = Table(show_lines=False, title="roles")
+        for col in ("role", "topic", "why"):
+            rt.add_column(col, overflow="fold")
+        for r in d["role_details"]:
+            rt.add_row(r["role"], r["topic"], r["why"])
+        con.print(rt)
+    for name, st in d.get("state_sources", {}).items():
+        mark = "[green]ok[/green]" if st["ok"] else "[red]missing " + escape(", ".join(
+            st["missing"])) + "[/red]"
+        con.print(f"state source {name}: needs {escape(st['needs'])}: {mark}")
     for line in d["allows"]:
         con.print(f"- {line}")
     for line in d["notes"]:

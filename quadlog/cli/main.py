@@ -14,8 +14,10 @@ import importlib
 import os
 import sys
 import traceback
+from typing import Any
 
 import typer
+import typer.core
 
 try:  # typer >= 0.2x vendors its own click (and does not install click)
     from typer._click import exceptions as _tcx
@@ -40,10 +42,44 @@ app = typer.Typer(
     ),
     epilog=EXIT_CODES_HELP + " Add --debug anywhere for a traceback.",
     no_args_is_help=True,
-    add_completion=False,
+    # shell completion: `quadlog --install-completion` (bash, zsh, fish, PowerShell), or
+    # `quadlog --show-completion` to copy the script (README "Shell completion")
+    add_completion=True,
+    # markdown, not rich markup: help texts are full of [m], [regress], [camera] that rich
+    # markup would take for style tags and drop
+    rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+def _plain_flags() -> None:
+    """Flags (``--json``, ``--quiet``) shown as flags in the help, not as ``<bool>`` options
+    taking a value (typer >= 0.2x prints every parameter's type)."""
+    opt = getattr(getattr(typer, "core", None), "TyperOption", None)
+    orig = getattr(opt, "display_type_rich", None)
+    if opt is None or orig is None or getattr(orig, "_quadlog", False):
+        return
+
+    def display_type_rich(self: Any, ctx: Any) -> str | None:
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return orig(self, ctx)
+
+    display_type_rich._quadlog = True  # type: ignore[attr-defined]
+    opt.display_type_rich = display_type_rich
+
+
+def _wide_help_when_piped() -> None:
+    """Help piped into a file or pager keeps its lines (rich's default is 80 columns)."""
+    try:
+        import typer.rich_utils as ru
+    except ImportError:  # pragma: no cover - typer without rich
+        return
+    if getattr(ru, "MAX_WIDTH", 0) is None and not sys.stdout.isatty():
+        ru.MAX_WIDTH = 120
+
+
+_plain_flags()
 
 #: command modules, registered in this order (a missing module is skipped so that partial
 #: checkouts still start).
@@ -54,6 +90,7 @@ COMMAND_MODULES = (
     "cmd_detect",
     "cmd_batch",
     "cmd_config",
+    "cmd_init",
 )
 
 
@@ -96,6 +133,7 @@ def run(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
     debug = os.environ.get("QUADLOG_DEBUG", "") not in ("", "0") or "--debug" in args
     args = [a for a in args if a != "--debug"]
+    _wide_help_when_piped()
     command = typer.main.get_command(app)
     code = EXIT_OK
     try:
@@ -107,9 +145,17 @@ def run(argv: list[str] | None = None) -> int:
         print("quadlog: aborted", file=sys.stderr)
         code = 130
     except _tcx.ClickException as err:
+        # Click's own usage and range errors in quadlog's one-line format (exit 2), naming
+        # the command: "quadlog: error: replay: No such option: --nope"
         if debug:
             traceback.print_exc()
-        err.show()
+        ctx = getattr(err, "ctx", None)
+        where = ""
+        if ctx is not None and getattr(ctx, "info_name", None) not in (None, "quadlog"):
+            where = f"{ctx.command_path.removeprefix('quadlog ')}: "
+        msg = " ".join(err.format_message().split())
+        print(f"quadlog: error: {where}{msg} (see quadlog {where[:-2] + ' ' if where else ''}"
+              "--help)", file=sys.stderr)
         code = EXIT_BAD_INPUT
     except QuadlogError as err:
         if debug:

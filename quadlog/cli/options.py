@@ -1,0 +1,120 @@
+"""Options shared by the commands, so that every command spells them the same way.
+
+``-c/--config``, ``-o/--out``, ``-s/--state-source``, ``-j/--json``, ``-q/--quiet``,
+``--topic ROLE=TOPIC`` (repeatable), ``--camera-info FILE``, ``-w/--workers``,
+``--profile``, ``--recover``: each is an ``Annotated`` type to use as a parameter's annotation,
+e.g. ``config: ConfigOpt = None``. ``apply_flags`` turns ``--topic`` / ``--camera-info`` into
+config overrides whose origin is the flag (``Config.origins``), so the reader can say where a
+mapping came from and a flag's calibration wins over the log's CameraInfo.
+
+Used by info, replay, detect, batch, init and whatif (docs/INTERFACES.md "CLI options").
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from quadlog.errors import UsageError
+
+#: state sources of the replay (``auto`` picks per log)
+STATE_SOURCES = ("auto", "vision", "detections", "logged", "mocap")
+#: onboard estimators of simulate and whatif
+ESTIMATORS = ("vision", "noisy_truth")
+#: the roles a --topic flag (or [topics]) can map
+TOPIC_ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle",
+               "mocap_target", "command", "relative_state", "tag_pose", "relative_velocity")
+
+ConfigOpt = Annotated[Path | None, typer.Option(
+    "--config", "-c", metavar="FILE",
+    help="Config TOML (defaults: the paper's Table I; see quadlog config show).")]
+OutOpt = Annotated[Path | None, typer.Option(
+    "--out", "-o", metavar="PATH", help="Output folder or file.")]
+StateSourceOpt = Annotated[str, typer.Option(
+    "--state-source", "-s", metavar="SOURCE",
+    help="Where s and e_v come from: auto, vision (rerun detection on the images), detections "
+         "(logged tag poses + Kalman), logged (the onboard estimate), mocap (motion capture).")]
+JsonOpt = Annotated[bool, typer.Option("--json", "-j", help="Print JSON for machines.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q",
+                                        help="No progress bar and no summary table.")]
+TopicOpt = Annotated[list[str] | None, typer.Option(
+    "--topic", metavar="ROLE=TOPIC",
+    help="Map a role to a topic, e.g. --topic imu=/mavros/imu/data (repeatable; over "
+         "[topics] in the config). A topic without its leading slash matches too. Roles: "
+         + ", ".join(TOPIC_ROLES) + ".")]
+CameraInfoOpt = Annotated[Path | None, typer.Option(
+    "--camera-info", metavar="FILE",
+    help="Camera calibration file (ROS camera_info YAML, Kalibr camchain, OpenCV "
+         "FileStorage); wins over the log's CameraInfo and [camera].")]
+ProfileOpt = Annotated[str, typer.Option(
+    "--profile", metavar="NAME", help="Topic profile: auto, default, mavros, px4.")]
+RecoverOpt = Annotated[bool, typer.Option(
+    "--recover", help="On a damaged log, use the messages before the damage (with a warning) "
+                      "instead of failing.")]
+WorkersOpt = Annotated[int | None, typer.Option(
+    "--workers", "-w", min=0, metavar="N", help="Worker processes (0: one per core).")]
+
+
+def parse_topics(values: list[str] | None) -> dict[str, str]:
+    """``["imu=/imu/data", ...]`` -> ``{"imu": "/imu/data"}``; UsageError naming a bad one."""
+    out: dict[str, str] = {}
+    for v in values or ():
+        role, sep, topic = v.partition("=")
+        role, topic = role.strip(), topic.strip()
+        if not sep or not role or not topic:
+            raise UsageError(f"--topic {v!r}: expected ROLE=TOPIC, e.g. imu=/imu/data")
+        if role not in TOPIC_ROLES:
+            import difflib
+
+            close = difflib.get_close_matches(role, TOPIC_ROLES, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise UsageError(f"--topic {v!r}: unknown role {role!r}{hint}; roles: "
+                             + ", ".join(TOPIC_ROLES))
+        if role in out and out[role] != topic:
+            raise UsageError(f"--topic {role} given twice ({out[role]}, {topic})")
+        out[role] = topic
+    return out
+
+
+def apply_flags(cfg: Any, topics: list[str] | None = None, camera_info: Path | None = None,
+                profile: str | None = None) -> Any:
+    """``cfg`` with ``--topic``, ``--camera-info`` and ``--profile`` applied as overrides whose
+    origin (``Config.origin``) is the flag."""
+    mapping = parse_topics(topics)
+    if mapping:
+        cfg = cfg.with_overrides({"topics": mapping}, source="--topic")
+    if camera_info is not None:
+        if not camera_info.is_file():
+            raise UsageError(f"--camera-info {camera_info}: no such file")
+        cfg = cfg.with_overrides({"camera": {"info_file": str(camera_info.resolve())}},
+                                 source="--camera-info")
+    if profile not in (None, "", "auto"):
+        cfg = cfg.with_overrides({"topics": {"profile": profile}}, source="--profile")
+    return cfg
+
+
+def load_with_flags(config: Path | None, topics: list[str] | None = None,
+                    camera_info: Path | None = None, profile: str | None = None) -> Any:
+    """``load_config(config)`` then :func:`apply_flags`."""
+    from quadlog.config import load_config
+
+    return apply_flags(load_config(config), topics, camera_info, profile)
+
+
+def check_choice(flag: str, value: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise UsageError(f"{flag} {value!r}: choose one of {', '.join(choices)}")
+    return value
+
+
+def console(stderr: bool = False) -> Any:
+    """A rich Console for tables and summaries: the terminal's width, or 200 columns when the
+    output is piped (files, grep, CI logs), not rich's 80."""
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    return Console(stderr=stderr, highlight=False, width=None if tty else 200)
