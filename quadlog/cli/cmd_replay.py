@@ -7,9 +7,21 @@ from typing import Annotated
 
 import typer
 
+from quadlog.cli.options import (
+    STATE_SOURCES,
+    CameraInfoOpt,
+    ConfigOpt,
+    JsonOpt,
+    ProfileOpt,
+    QuietOpt,
+    RecoverOpt,
+    StateSourceOpt,
+    TopicOpt,
+    load_with_flags,
+)
 from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 
-SOURCES = ("auto", "vision", "detections", "logged", "mocap")
+SOURCES = STATE_SOURCES
 
 
 def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
@@ -23,10 +35,11 @@ def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
 
 
 def _print_summary(d: dict, out_dir: Path | None) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    con = Console(stderr=False, highlight=False)
+    from quadlog.cli.options import console
+
+    con = console()
     v = d.get("verdicts", {})
     tab = Table(title=f"quadlog replay: {d['log']['name']} ({d['state_source']}, "
                       f"{d['n_steps']} steps)", show_lines=False)
@@ -63,21 +76,19 @@ def register(app: typer.Typer) -> None:
     def replay_cmd(
         log: Annotated[Path, typer.Argument(
             help="Flight log: .mcap, ROS1 .bag, or rosbag2 folder.")],
-        config: Annotated[Path | None, typer.Option(
-            "--config", "-c", help="Config TOML (defaults: the paper's Table I).")] = None,
-        profile: Annotated[str, typer.Option(
-            "--profile", help="Topic profile: auto, default, mavros, px4.")] = "auto",
-        state_source: Annotated[str, typer.Option(
-            "--state-source", "-s",
-            help="Where s and e_v come from: vision (rerun detection on the images; the "
-                 "default when the log has images), detections (logged tag poses + Kalman), "
-                 "logged (/estimator/relative_state), mocap (OptiTrack truth).")] = "auto",
+        config: ConfigOpt = None,
+        topic: TopicOpt = None,
+        camera_info: CameraInfoOpt = None,
+        profile: ProfileOpt = "auto",
+        state_source: StateSourceOpt = "auto",
         out: Annotated[Path | None, typer.Option(
-            "--out", "-o", help="Output folder (default reports/<log name>/).")] = None,
+            "--out", "-o", metavar="DIR",
+            help="Output folder (default reports/LOG_NAME/).")] = None,
         rate: Annotated[float | None, typer.Option(
-            "--rate", min=1.0, help="Replay rate [Hz] for logs without commands.")] = None,
+            "--rate", min=1.0, metavar="HZ",
+            help="Replay rate [Hz] for logs without commands.")] = None,
         observer_input: Annotated[str, typer.Option(
-            "--observer-input",
+            "--observer-input", metavar="WHAT",
             help="What drives the EEQ observer (13): replayed (the replayed U_c), logged (the "
                  "applied thrust from the log), auto (replayed for --state-source logged, "
                  "logged otherwise).")] = "auto",
@@ -87,11 +98,9 @@ def register(app: typer.Typer) -> None:
         fail_on_verdict: Annotated[bool, typer.Option(
             "--fail-on-verdict", help="Exit 1 when a verdict fails (default: exit 0 for every "
                                       "completed replay).")] = False,
-        quiet: Annotated[bool, typer.Option(
-            "--quiet", "-q", help="No progress bar and no summary table.")] = False,
-        recover: Annotated[bool, typer.Option(
-            "--recover", help="Replay a damaged log on the messages before the damage instead "
-                              "of failing (the summary's warnings say what was kept).")] = False,
+        as_json: JsonOpt = False,
+        quiet: QuietOpt = False,
+        recover: RecoverOpt = False,
     ) -> int:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
@@ -104,11 +113,22 @@ def register(app: typer.Typer) -> None:
         if not log.exists():
             raise UsageError(f"{log}: no such file or folder")
         out_dir = out if out is not None else Path("reports") / _log_name(log)
-        r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
+        # flags become config overrides (their origin is the flag); without any, the path
+        # (or None: a simulated log's own /sim/config) goes to the replay as before
+        cfg: object = config
+        if topic or camera_info is not None:
+            cfg = load_with_flags(config, topic, camera_info)
+        r = replay(log, config=cfg, state_source=state_source, out_dir=out_dir,
                    profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
                    overlay=not no_overlay, observer_input=observer_input, recover=recover)
         d = r.summary.to_dict()
-        if not quiet:
+        if as_json:
+            import json
+
+            from quadlog.replay.api import _jsonable
+
+            typer.echo(json.dumps(_jsonable(d)))
+        elif not quiet:
             _print_summary(d, out_dir)
         if fail_on_verdict and d.get("verdicts", {}).get("overall", {}).get("status") == "fail":
             typer.echo("quadlog: a verdict failed (--fail-on-verdict)", err=True)
