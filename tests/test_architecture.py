@@ -38,7 +38,7 @@ DECLARED = {
     "mcap_ros1": "mcap-ros1-support", "mcap_ros2": "mcap-ros2-support", "rosbags": "rosbags",
     "typer": "typer", "rich": "rich", "pupil_apriltags": "pupil-apriltags", "pyarrow": "pyarrow",
     "matplotlib": "matplotlib", "mpl_toolkits": "matplotlib",
-    "lz4": "lz4", "zstandard": "zstandard", "yaml": "pyyaml",
+    "lz4": "lz4", "zstandard": "zstandard", "yaml": "pyyaml", "pyulog": "pyulog",
     "click": "typer",  # only as the fallback for typer < 0.29, which depends on click
     "dask": "dask[distributed] (extra 'dask')",
     "distributed": "dask[distributed] (extra 'dask')",

@@ -735,7 +735,7 @@ def _qos_differs(storage_text: str, meta_value: Any) -> bool:
 
 
 def open_source(path: Path) -> Source:
-    """Open one path: an MCAP file, a ROS1 bag, a rosbag2 folder or a .db3 file."""
+    """Open one path: an MCAP file, a ROS1 bag, a rosbag2 folder, a .db3 file or a PX4 ULog."""
     if path.is_dir():
         return _open_ros2_folder(path)
     if not path.exists():
@@ -751,10 +751,15 @@ def open_source(path: Path) -> Source:
         return BagSource(str(path))
     if head.startswith(b"SQLite format 3"):
         return Db3Source(str(path))
+    from quadlog.bagio.ulog import UlogSource, is_ulog
+
+    if is_ulog(head):
+        return UlogSource(str(path))
     ext = path.suffix.lower()
-    kinds = {".mcap": "an MCAP file", ".bag": "a ROS1 bag", ".db3": "a sqlite3 database"}
+    kinds = {".mcap": "an MCAP file", ".bag": "a ROS1 bag", ".db3": "a sqlite3 database",
+             ".ulg": "a PX4 ULog"}
     if ext in kinds:
         raise SourceError(f"not {kinds[ext]}: the file does not start with its magic bytes"
                           f" (starts with {head[:8]!r})")
-    raise SourceError("unknown log format: expected an MCAP file, a ROS1 .bag, a rosbag2 folder"
-                      " or a .db3 file")
+    raise SourceError("unknown log format: expected an MCAP file, a ROS1 .bag, a rosbag2 folder,"
+                      " a .db3 file or a PX4 ULog (.ulg)")

@@ -5,12 +5,16 @@
   publishes ROS frames (ENU / FLU "base_link"), so the conversion is the default one. IMU:
   ``/mavros/imu/data``. Mocap: ``/vrpn_client_node/<name>/pose``; a body whose name suggests the
   landing target (target, platform, pad, deck, boat, ugv, rover, car) is the target, the other
-  the vehicle. Command: mavros' own command topics carry *normalised* thrust
-  (``/mavros/setpoint_raw/attitude`` AttitudeTarget.thrust in [0, 1], body *rates* not torque;
-  ``/mavros/actuator_control`` normalised mixer inputs), which cannot be compared with the
-  controller's f [N] and tau [N m] without an unknown motor model; so the command role is only
-  mapped from a WrenchStamped topic (``/controller/command`` as in the default layout), and
-  otherwise left empty with that reason.
+  the vehicle. Command: a WrenchStamped ``/controller/command`` (the default layout), else
+  mavros' AttitudeTarget (``/mavros/setpoint_raw/target_attitude``, what the FCU reports, or
+  ``/mavros/setpoint_raw/attitude``): its thrust is *normalised* in [0, 1] and scaled to N with
+  ``[vehicle] thrust_scale_N`` (a motor model, flagged as an assumption); it carries body rates
+  and no torque, so only the thrust is compared.
+- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog): vehicle_attitude (imu, with the
+  rates of vehicle_angular_velocity or sensor_combined), vehicle_local_position
+  (mocap_vehicle: the EKF estimate), landing_target_pose (mocap_target), and the normalised
+  vehicle_thrust_setpoint + vehicle_torque_setpoint or actuator_controls_0 (command, scaled
+  by [vehicle] thrust_scale_N / torque_scale_Nm).
 - ``px4``: the PX4 ROS2 bridge (uXRCE-DDS, ``/fmu/out/...``), NED / FRD, so no conversion.
   ``px4_msgs`` types are not in rosbags' bundled stores and are decoded from the log's embedded
   definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
@@ -44,10 +48,14 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "image_compressed": ("sensor_msgs/msg/CompressedImage",),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
     "imu": ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
-            "px4_msgs/msg/VehicleAttitude"),
-    "mocap_vehicle": _POSE_TYPES,
-    "mocap_target": _POSE_TYPES,
-    "command": ("geometry_msgs/msg/WrenchStamped",),
+            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude"),
+    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_local_position"),
+    "mocap_target": (*_POSE_TYPES, "px4_ulog/landing_target_pose"),
+    # f [N], tau [N m]; or normalised (mavros AttitudeTarget thrust in [0, 1]; PX4's thrust /
+    # torque setpoints, actuator_controls_0), scaled with [vehicle] thrust_scale_N and
+    # torque_scale_Nm by the reader
+    "command": ("geometry_msgs/msg/WrenchStamped", "mavros_msgs/msg/AttitudeTarget",
+                "px4_ulog/vehicle_thrust_setpoint", "px4_ulog/actuator_controls_0"),
     "relative_state": ("nav_msgs/msg/Odometry",),
     "tag_pose": ("geometry_msgs/msg/PoseStamped",),
     "relative_velocity": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Vector3Stamped"),
@@ -100,10 +108,11 @@ def _mavros() -> Profile:
         "imu": ("/mavros/imu/data", "/imu/data"),
         "mocap_vehicle": (),  # from /vrpn_client_node/<name>/pose, see resolve()
         "mocap_target": (),
-        "command": ("/controller/command",),
+        "command": ("/controller/command", "/mavros/setpoint_raw/target_attitude",
+                    "/mavros/setpoint_raw/attitude"),
     })
-    notes = {"command": "mavros command topics (/mavros/setpoint_raw/attitude,"
-                        " /mavros/actuator_control) are normalised, not N / N m: not compared"}
+    notes = {"command": "no command topic (/controller/command WrenchStamped, or mavros' "
+                        "AttitudeTarget on /mavros/setpoint_raw/target_attitude)"}
     return Profile("mavros", "enu_flu", t, notes)
 
 
@@ -113,13 +122,17 @@ def _px4() -> Profile:
         "image": ("/camera/image_raw", "/camera"),
         "image_compressed": ("/camera/image_raw/compressed",),
         "camera_info": ("/camera/camera_info", "/camera_info"),
-        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude"),
+        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "vehicle_attitude"),
         "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
-                          "/fmu/in/vehicle_mocap_odometry"),
+                          "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
+        "mocap_target": ("landing_target_pose",),
+        "command": ("vehicle_thrust_setpoint", "actuator_controls_0"),
         "tag_pose": ("/vision/tag_pose",),
         "relative_state": ("/estimator/relative_state",),
     })
-    notes = {"command": "PX4 thrust/torque setpoints are normalised: not compared"}
+    notes = {"command": "no thrust setpoint (ULog vehicle_thrust_setpoint or "
+                        "actuator_controls_0); the ROS 2 bridge's split thrust/torque "
+                        "setpoints are not read"}
     return Profile("px4", "ned_frd", t, notes)
 
 
@@ -132,7 +145,7 @@ PROFILES: dict[str, Profile] = {
 
 def detect_profile(topic_types: dict[str, str]) -> str:
     """Choose a profile name from the log's {topic: normalised type}."""
-    if any(t.startswith("px4_msgs/") for t in topic_types.values()) or any(
+    if any(t.startswith(("px4_msgs/", "px4_ulog/")) for t in topic_types.values()) or any(
             n.startswith("/fmu/") for n in topic_types):
         return "px4"
     if any(n.startswith(("/mavros/", "/vrpn_client_node/")) for n in topic_types):

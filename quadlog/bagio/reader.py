@@ -47,7 +47,7 @@ from quadlog.bagio.profiles import (
 )
 from quadlog.bagio.streams import ROLE_STREAM, CameraInfoStream, ImageFrame, Stream
 from quadlog.bagio.timing import StampDiagnostics, diagnose
-from quadlog.config import CameraConfig, Config, TopicsConfig
+from quadlog.config import CameraConfig, Config, TopicsConfig, VehicleConfig
 from quadlog.errors import LogReadError, MissingTopicError, UsageError
 from quadlog.geometry import so3
 
@@ -95,7 +95,8 @@ def _as_paths(path_or_paths: Any) -> list[Path]:
 
 def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "auto",
              topics: TopicsConfig | None = None, *, recover: bool = False,
-             origins: dict[str, str] | None = None) -> Log:
+             origins: dict[str, str] | None = None,
+             vehicle: VehicleConfig | None = None) -> Log:
     """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files (a
     split bag, read as one log in start-time order).
 
@@ -105,8 +106,10 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
     the role cannot take, raises MissingTopicError naming the role, the topic and the log's
     topics of a matching type. ``origins``: role -> where its topic came from (a config file,
     ``--topic``; ``Config.user_set("topics")``), named in messages and in ``Log.role_why``.
-    ``recover``: keep the messages before a damage instead of raising. Raises LogReadError (one
-    line naming the file) when the log cannot be read.
+    ``recover``: keep the messages before a damage instead of raising. ``vehicle``: the
+    [vehicle] section whose thrust_scale / torque_scale turn normalised commands (mavros
+    AttitudeTarget, PX4 setpoints) into N and N m (default: the default VehicleConfig's motor
+    model). Raises LogReadError (one line naming the file) when the log cannot be read.
     """
     paths = _as_paths(path_or_paths)
     if not paths:
@@ -142,7 +145,8 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
     else:
         source = MultiSource(str(paths[0]), "multi", srcs)
     try:
-        return Log(source, profile, topics or TopicsConfig(), recover, origins=origins)
+        return Log(source, profile, topics or TopicsConfig(), recover, origins=origins,
+                   vehicle=vehicle)
     except BaseException:
         source.close()
         raise
@@ -165,8 +169,14 @@ class Log:
     """An open log. See ``open_log``."""
 
     def __init__(self, source: Source, profile: str, topics_cfg: TopicsConfig,
-                 recover: bool, origins: dict[str, str] | None = None) -> None:
+                 recover: bool, origins: dict[str, str] | None = None,
+                 vehicle: VehicleConfig | None = None) -> None:
         self._src = source
+        self.vehicle = vehicle or VehicleConfig()
+        #: how the logged command is expressed: "wrench" (f [N], tau [N m]) or "normalised"
+        #: (scaled by the reader; see command_note)
+        self.command_convention = "wrench"
+        self.command_note = ""
         source.skip_damaged = recover
         self.path = source.path
         self.format = source.format
@@ -228,6 +238,20 @@ class Log:
                                   f" ({self.topics[topic].skip_reason})")
             else:
                 self.topics[topic].role = role
+        cmd = self.roles.get("command")
+        if cmd is not None and self.topics[cmd].msgtype != "geometry_msgs/msg/WrenchStamped":
+            v = self.vehicle
+            f_src = ("[vehicle] thrust_scale_N" if v.thrust_scale_N > 0 else
+                     "4 x [vehicle] motor_thrust_max, a motor model: an assumption")
+            tau = ", ".join(f"{x:.3g}" for x in v.torque_scale)
+            self.command_convention = "normalised"
+            self.command_note = (
+                f"command {cmd} ({self.topics[cmd].msgtype}) is normalised: thrust scaled by "
+                f"{v.thrust_scale:.4g} N ({f_src})"
+                + ("" if self.topics[cmd].msgtype == "mavros_msgs/msg/AttitudeTarget" else
+                   f", torque by [{tau}] N m ([vehicle] torque_scale_Nm"
+                   f"{'' if all(x > 0 for x in v.torque_scale_Nm) else ' / quad-X motor model'})"))
+            self.notes.append(self.command_note)
 
     def _warn(self, msg: str) -> None:
         if msg not in self.warnings:  # reading a role twice must not repeat its warnings
@@ -280,6 +304,8 @@ class Log:
         """Make the topic decodable; "" or the reason it is skipped."""
         cs = self._conns[topic]
         c = cs[0]
+        if c.encoding == "ulog":
+            return ""  # read as arrays by role (quadlog.bagio.ulog)
         if c.encoding not in ("ros1", "cdr"):
             return f"unsupported serialization format {c.encoding!r}"
         if not c.msgtype:
@@ -318,7 +344,8 @@ class Log:
         readers: dict[int, tuple[str, Any]] = {}
         kinds: dict[str, str] = {}
         for name, cs in self._conns.items():
-            kind = dec.stamp_kind(cs[0].msgtype, cs[0].msgdef)
+            kind = (dec.stamp_kind(cs[0].msgtype, cs[0].msgdef) if cs[0].encoding != "ulog"
+                    else "log")
             fn = dec.make_stamp_reader(kind, cs[0].encoding) if kind != "log" else None
             kinds[name] = kind if fn is not None else "log"
             for c in cs:
@@ -356,6 +383,8 @@ class Log:
             info.rate_hz = (st.size - 1) / span if span > 0 else None
             if bad.get(name):
                 self._warn(f"{name}: {bad[name]} messages too short for a header stamp")
+        if self.format == "ulog" and self._src.span() is not None:
+            lo, hi = self._src.span()  # type: ignore[misc]  # (records stamped 0 are no start)
         self._start_ns, self._end_ns = lo, hi
         self._stamped = True
         return self.topics
@@ -454,6 +483,9 @@ class Log:
             if not info.decodable:
                 raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
                                    f" {info.skip_reason}", path=self.path)
+            if info.encoding == "ulog":
+                accs[role] = _UlogRows(self, role, topic)
+                continue
             accs[role] = (_CameraInfoRows(self, role, topic) if role == "camera_info"
                           else _ScalarRows(self, role, topic, spill))
         self._gather(list(accs.values()))
@@ -568,6 +600,9 @@ class Log:
         if not info.decodable:
             raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
                                f" {info.skip_reason}", path=self.path)
+        if c0.encoding == "ulog":
+            raise LogReadError(f"topic {topic}: ULog topics are read by role (Log.read); for "
+                               "any field use pyulog directly", path=self.path)
         if self._registry is None:
             self._registry = dec.TypeRegistry()
         reason = self._registry.prepare(c0.msgtype, c0.encoding, c0.msgdef, c0.schema_encoding)
@@ -849,8 +884,22 @@ def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     return R
 
 
-def _generic_row_decoder(msgtype: str, decode: Any) -> tuple[str, Any]:
-    """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages)."""
+def _generic_row_decoder(msgtype: str, decode: Any, log: Any = None) -> tuple[str, Any]:
+    """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages, mavros'
+    AttitudeTarget)."""
+    if msgtype == "mavros_msgs/msg/AttitudeTarget":
+        # normalised thrust in [0, 1] -> f [N] (the log's thrust_scale); written as a wrench
+        # row whose force.z is the thrust along body up (FLU), or -f in a ned_frd log; the
+        # message carries body rates, not torque: NaN (not compared)
+        scale = log.vehicle.thrust_scale if log is not None else VehicleConfig().thrust_scale
+        sign = 1.0 if log is None or log.frames == "enu_flu" else -1.0
+
+        def att_target(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            st = m.header.stamp
+            return (int(st.sec), int(_attr(st, "nanosec", "nsec")), 0.0, 0.0,
+                    sign * float(m.thrust) * scale, math.nan, math.nan, math.nan)
+        return "wrench", att_target
     if msgtype == "px4_msgs/msg/VehicleOdometry":
         def odom(b: Any) -> tuple[float, ...]:
             m = decode(b)
@@ -908,7 +957,7 @@ class _ScalarRows(_RoleRows):
         else:
             assert log._registry is not None
             self.kind, self.decoder = _generic_row_decoder(
-                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding))
+                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding), log)
         self.width = 2 + dec.KIND_WIDTH[self.kind]
         # chunk batches (indexed ROS1 bags, MCAP with a summary) of a fast type: numpy decoding
         self.bulk = (dec.bulk_decode_ros1 if c0.encoding == "ros1" else dec.bulk_decode_cdr
@@ -1099,3 +1148,34 @@ class _CameraInfoRows(_RoleRows):
             D=np.array([r[1] for r in got]).reshape(-1, 5)[o],
             width=np.array([r[2] for r in got], dtype=np.int64)[o],
             height=np.array([r[3] for r in got], dtype=np.int64)[o])
+
+
+class _UlogRows(_RoleRows):
+    """A role of a PX4 ULog: built from pyulog's arrays (quadlog.bagio.ulog.role_arrays), not
+    from a pass over raw messages (``gids`` is empty, so ``_gather`` skips it)."""
+
+    def __init__(self, log: Log, role: str, topic: str) -> None:
+        super().__init__(log, role, topic)
+        self.gids = set()
+
+    def add(self, t: int, data: bytes | memoryview) -> None:  # pragma: no cover - no pass
+        pass
+
+    def finish(self, stamps: str) -> Any:
+        from quadlog.bagio.ulog import UlogSource, role_arrays
+
+        log, role, topic = self.log, self.role, self.topic
+        src = log._src
+        assert isinstance(src, UlogSource)
+        try:
+            t, fields, notes = role_arrays(src, role, topic, (log.vehicle.thrust_scale,
+                                                              log.vehicle.torque_scale))
+        except (KeyError, ValueError) as err:
+            raise LogReadError(f"topic {topic}: role {role} cannot be read ({err})",
+                               path=log.path) from None
+        for n in notes:
+            log._note(n)
+        diag = diagnose(t, source="px4")
+        log.topics[topic].stamps = diag
+        stamp_ns = t + log._offset_ns(topic, role)
+        return log._build(role, topic, stamp_ns, t.copy(), t.copy(), fields, diag)

@@ -1,0 +1,133 @@
+"""PX4 ULog, the fourth format (pyulog, PX4's own parser): counts against pyulog on real
+flights (skipped without ../shared), synthetic ULogs for the roles, the normalised commands'
+scale, mapping errors and damaged files."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _ulog_writer import hover_ulog, write_ulog
+
+from quadlog.bagio import open_log
+from quadlog.cli.main import run
+from quadlog.config import TopicsConfig, VehicleConfig
+from quadlog.errors import LogReadError, MissingTopicError
+
+
+@pytest.fixture(scope="module")
+def real_logs(shared_dir: Path) -> Path:
+    d = shared_dir / "data" / "real-logs"
+    if not d.is_dir():
+        pytest.skip(f"{d} not present")
+    return d
+
+
+@pytest.mark.parametrize("name", ["sample_log_small.ulg", "sample_px4_events.ulg"])
+def test_info_counts_agree_with_pyulog(real_logs: Path, name: str,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from pyulog import ULog
+
+    u = ULog(str(real_logs / name))
+    want: Counter = Counter()
+    for d in u.data_list:
+        want[d.name] += len(d.data["timestamp"])
+    assert run(["info", str(real_logs / name), "-j"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    got = {t["name"]: t["count"] for t in d["topics"]}
+    assert got == dict(want)
+    assert d["format"] == "ulog" and d["profile"] == "px4" and d["frames"] == "ned_frd"
+    assert d["duration_s"] == pytest.approx((u.last_timestamp - u.start_timestamp) * 1e-6)
+    assert d["roles"]["imu"] == "vehicle_attitude"
+    assert d["roles"]["mocap_vehicle"] == "vehicle_local_position"
+    assert d["roles"]["command"] == ("actuator_controls_0" if "small" in name
+                                     else "vehicle_thrust_setpoint")
+    # no landing target: the mocap source needs one (or a fixed pad)
+    assert d["state_sources"]["mocap"]["ok"] is False
+    assert "mocap_target or [replay] target_position" in d["state_sources"]["mocap"]["missing"]
+
+
+def test_real_ulog_roles_read(real_logs: Path) -> None:
+    with open_log(real_logs / "sample_px4_events.ulg") as lg:
+        s = lg.read_many(["imu", "mocap_vehicle", "command"])
+        assert len(s["imu"]) == 622 and len(s["mocap_vehicle"]) == 313
+        R = s["imu"].R
+        np.testing.assert_allclose(np.einsum("nij,nkj->nik", R, R),
+                                   np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
+        assert np.isfinite(s["imu"].omega).all()
+        assert len(s["command"]) == 1558 and np.all(s["command"].f >= 0)
+
+
+def test_synthetic_ulog_roles(tmp_path: Path) -> None:
+    p = hover_ulog(tmp_path / "hover.ulg", landing_target=True)
+    with open_log(p) as lg:
+        assert lg.format == "ulog" and lg.profile.name == "px4"
+        assert lg.check_stamps()["sensor_combined"].count == 400
+        assert lg.duration_s == pytest.approx(1.995)
+        s = lg.read_many(["imu", "mocap_vehicle", "mocap_target", "command"])
+        imu = s["imu"]
+        assert len(imu) == 100 and imu.stamp_ns[0] == 1_000_000_000
+        # yaw 0.05 rad/s about NED z: R = Rz(yaw), FRD body -> NED
+        yaw = 0.05 * (imu.stamp_ns[50] - imu.stamp_ns[0]) * 1e-9
+        np.testing.assert_allclose(imu.R[50][:2, :2], [[np.cos(yaw), -np.sin(yaw)],
+                                                       [np.sin(yaw), np.cos(yaw)]], atol=1e-6)
+        np.testing.assert_allclose(imu.omega[10], [0, 0, 0.05], atol=1e-7)
+        np.testing.assert_allclose(imu.accel[10], [0, 0, -9.81], atol=1e-5)
+        np.testing.assert_allclose(s["mocap_vehicle"].p[5], [0, 0, -1.0])
+        np.testing.assert_allclose(s["mocap_target"].p[5], [0.1, 0, 0], atol=1e-7)
+        # the normalised thrust times the default scale, 4 x 8 N: m g
+        np.testing.assert_allclose(s["command"].f, 1.5 * 9.81, rtol=1e-6)
+        assert lg.command_convention == "normalised"
+        assert any("32 N" in n and "an assumption" in n for n in lg.notes)
+
+
+def test_old_layout_and_configured_scale(tmp_path: Path) -> None:
+    p = hover_ulog(tmp_path / "old.ulg", old_layout=True)
+    veh = VehicleConfig(thrust_scale_N=40.0, torque_scale_Nm=(1.0, 1.0, 0.5))
+    with open_log(p, vehicle=veh) as lg:
+        assert lg.roles["command"] == "actuator_controls_0"
+        c = lg.read("command")
+        np.testing.assert_allclose(c.f, 1.5 * 9.81 / 32.0 * 40.0, rtol=1e-6)
+        assert any("thrust scaled by 40 N ([vehicle] thrust_scale_N)" in n for n in lg.notes)
+
+
+def test_multi_instance_counts_are_summed(tmp_path: Path) -> None:
+    t = np.arange(5, dtype=np.uint64) * 1000 + 1000
+    p = write_ulog(tmp_path / "multi.ulg", {"sensor_baro": (
+        [("uint64_t", "timestamp"), ("float", "pressure")],
+        {"timestamp": t, "pressure": np.ones(5)})}, instances={"sensor_baro": 2})
+    with open_log(p) as lg:
+        assert lg.check_stamps()["sensor_baro"].count == 10
+        assert lg.topics["sensor_baro"].n_connections == 2
+
+
+def test_ulog_mapping_errors(tmp_path: Path) -> None:
+    p = hover_ulog(tmp_path / "hover.ulg")
+    with pytest.raises(MissingTopicError, match="role mocap_target: topic vision_target .*"
+                       "is not in the log; the log has no topic of type"):
+        open_log(p, topics=TopicsConfig(mocap_target="vision_target"))
+    with pytest.raises(MissingTopicError, match="role imu: topic sensor_combined .* has type "
+                       "px4_ulog/sensor_combined.*in the log: vehicle_attitude"):
+        open_log(p, topics=TopicsConfig(imu="/sensor_combined"))
+
+
+def test_damaged_ulogs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    good = hover_ulog(tmp_path / "hover.ulg").read_bytes()
+    bad = tmp_path / "garbage.ulg"
+    bad.write_bytes(b"not a ulog at all" * 10)
+    with pytest.raises(LogReadError, match="not a PX4 ULog"):
+        open_log(bad)
+    head = tmp_path / "head.ulg"
+    head.write_bytes(good[:12])
+    with pytest.raises(LogReadError, match="not a valid ULog"):
+        open_log(head)
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(good[: len(good) // 2])
+    with open_log(cut) as lg:  # pyulog keeps the records before the cut
+        n = sum(t.count or 0 for t in lg.check_stamps().values())
+        assert 0 < n < 1220
+    assert run(["info", str(bad)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
