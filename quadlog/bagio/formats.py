@@ -56,9 +56,11 @@ class SourceError(Exception):
 class Damage(Exception):
     """Damage found while reading after ``recovered`` messages."""
 
-    def __init__(self, what: str, recovered: int) -> None:
+    def __init__(self, what: str, recovered: int, recoverable: int | None = None) -> None:
         self.what = what
         self.recovered = recovered
+        #: what a reading that skips the damaged chunk keeps, when the index tells
+        self.recoverable = recoverable
         super().__init__(what)
 
 
@@ -479,7 +481,7 @@ class BagSource(Source):
                 b.conn = lut[b.conn]  # bag connection ids -> the log's ids
                 yield b
         except BagDamage as dmg:
-            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered, dmg.recoverable) from None
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         from quadlog.bagio.ros1 import BagDamage
@@ -493,7 +495,7 @@ class BagSource(Source):
             for cid, t, data in self._bag.iter_raw(want, self.skip_damaged, self.warnings):
                 yield fwd[cid], t, data
         except BagDamage as dmg:
-            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered, dmg.recoverable) from None
 
     def close(self) -> None:
         self._bag.close()

@@ -9,8 +9,9 @@ stacked into columnar numpy arrays, and the frames are converted once, here, int
 time (``iter_images``).
 
 Damage policy: a damaged or truncated file raises ``LogReadError`` naming the file, what is
-wrong and how many messages precede the damage. ``open_log(..., recover=True)`` instead keeps the
-messages before the damage and records a warning.
+wrong and how many messages precede the damage. ``open_log(..., recover=True)`` (the CLI's
+``--recover``) instead keeps the messages before the damage (a cut file) or skips the damaged
+chunk and reads on (a corrupt chunk of an indexed file), and records a warning.
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
                 raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
                                    path=p) from None
             if src.damage and not recover:
-                hint = "; open with recover=True (--recover) to read them" if src.recovered else ""
+                hint = "; --recover reads them" if src.recovered else ""
                 src.close()
                 raise LogReadError(src.damage + hint, path=p, recovered=src.recovered or 0)
             if i and srcs:
@@ -328,7 +329,13 @@ class Log:
                 yield from self._src.iter_raw(gids)
         except Damage as dmg:
             if not self.recover:
-                hint = "; open with recover=True (--recover) to read them" if dmg.recovered else ""
+                # a damaged chunk: --recover skips it and reads on (more than the messages
+                # before the damage, which is all a cut file has)
+                if dmg.recoverable is not None:
+                    hint = (f"; --recover skips the damaged chunk and keeps {dmg.recoverable}"
+                            " messages (per the index)")
+                else:
+                    hint = "; --recover skips the damaged chunk and reads the rest"
                 raise LogReadError(dmg.what + hint, path=self.path,
                                    recovered=dmg.recovered) from None
             self._warn(f"{dmg.what}: stopped reading there")
@@ -697,32 +704,17 @@ class Log:
         raw = self._iter({c.gid for c in self._conns[topic]})
         try:
             for _gid, _t, data in raw:
-                row = _camera_info_row(decode, data)
-                if row is not None and _valid_intrinsics(row[0], row[2]):
-                    K, D, width, height, _hdr = row
-                    model = MODEL_ALIASES.get(self._camera_info_model(decode, data),
-                                              "plumb_bob")
-                    if model == "equidistant":
-                        D = D[:4]
-                    elif model == "rational_polynomial":
-                        D = self._camera_info_D(decode, data, 8)
+                full = _camera_info_full(decode, data)
+                if full is not None and _valid_intrinsics(full[0], full[2]):
+                    K, D_all, width, height, name = full
+                    model = MODEL_ALIASES.get(name, "plumb_bob")
+                    n = {"equidistant": 4, "rational_polynomial": 8}.get(model, 5)
+                    D = np.concatenate([D_all, np.zeros(8)])[:n]
                     return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
                                        distortion_model=model, source="camera_info")
         finally:
             raw.close()  # stop the source's pass (no further chunks are read)
         return None
-
-    @staticmethod
-    def _camera_info_model(decode: Any, data: Any) -> str:
-        try:
-            return str(decode(data).distortion_model).strip().lower()
-        except Exception:  # noqa: BLE001 - a malformed message: the default model
-            return "plumb_bob"
-
-    @staticmethod
-    def _camera_info_D(decode: Any, data: Any, n: int) -> np.ndarray:
-        d = np.asarray(_attr(decode(data), "D", "d"), dtype=float).ravel()[:n]
-        return np.concatenate([d, np.zeros(n - d.size)])
 
     def _check_image_size(self, cam: Any, assumed: bool = False) -> Any:
         """The camera against the size of the log's first decodable image (see camera_model).
@@ -1100,6 +1092,19 @@ def _camera_info_row(decode: Any, data: bytes | memoryview
         st = m.header.stamp
         hdr = int(st.sec) * 1_000_000_000 + int(_attr(st, "nanosec", "nsec"))
         return K, D, int(m.width), int(m.height), hdr
+    except Exception:  # noqa: BLE001 - a malformed message is skipped
+        return None
+
+
+def _camera_info_full(decode: Any, data: bytes | memoryview
+                      ) -> tuple[np.ndarray, np.ndarray, int, int, str] | None:
+    """(K 3x3, every D coefficient, width, height, distortion_model lower-case) of one
+    serialized CameraInfo, or None when it is malformed (one decode)."""
+    try:
+        m = decode(data)
+        K = np.array(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
+        D = np.array(_attr(m, "D", "d"), dtype=float).ravel()
+        return K, D, int(m.width), int(m.height), str(m.distortion_model).strip().lower()
     except Exception:  # noqa: BLE001 - a malformed message is skipped
         return None
 

@@ -41,12 +41,16 @@ _TIME = struct.Struct("<II")
 
 
 class BagDamage(Exception):
-    """The bag is damaged at ``offset``; ``recovered`` messages were read before it."""
+    """The bag is damaged at ``offset``; ``recovered`` messages were read before it.
+    ``recoverable``: what a reading that skips the damaged chunk keeps (per the index), when
+    known."""
 
-    def __init__(self, what: str, offset: int, recovered: int = 0) -> None:
+    def __init__(self, what: str, offset: int, recovered: int = 0,
+                 recoverable: int | None = None) -> None:
         self.what = what
         self.offset = offset
         self.recovered = recovered
+        self.recoverable = recoverable
         super().__init__(what)
 
 
@@ -153,6 +157,7 @@ class Ros1Bag:
         self.chunks: list[ChunkInfo] = []
         self.indexed = False
         self.damage: BagDamage | None = None
+        self._index_pos: int | None = None  # from the bag header, once read
         self.index_problem = ""
         self.messages_scanned = 0
         try:
@@ -179,6 +184,13 @@ class Ros1Bag:
             self.connections.clear()
             self.chunks.clear()
             self._scan_for_connections()
+            ip = self._index_pos
+            if self.damage is None and ip is not None and ip >= self.size:
+                # cut at a record boundary (e.g. right after the bag header): the scan meets
+                # no broken record, but the header promised an index past the end of the file
+                self.damage = BagDamage(
+                    f"truncated: the bag header points to its index at byte {ip}, past the end "
+                    f"of the file ({self.size} bytes)", self.size, self.messages_scanned)
 
     def close(self) -> None:
         self._fh.close()
@@ -212,6 +224,7 @@ class Ros1Bag:
         if hdr.get("op") != bytes([OP_BAG_HEADER]):
             raise ValueError("first record is not the bag header")
         index_pos = _U64.unpack(hdr["index_pos"][:8])[0]
+        self._index_pos = index_pos if index_pos else None
         conn_count = _U32.unpack(hdr["conn_count"][:4])[0]
         chunk_count = _U32.unpack(hdr["chunk_count"][:4])[0]
         if index_pos == 0:
@@ -327,7 +340,7 @@ class Ros1Bag:
         """Indexed bags only: one ChunkBatch per chunk holding the connections, in file order.
         Raises BagDamage on a damaged chunk unless ``skip_damaged`` (then a warning)."""
         n = 0
-        for ci in self.chunks:
+        for k, ci in enumerate(self.chunks):
             if not any(c in ci.counts for c in conn_ids):
                 continue
             try:
@@ -335,7 +348,11 @@ class Ros1Bag:
             except _CHUNK_ERRORS as err:
                 what = f"corrupt chunk at byte {ci.pos} ({type(err).__name__}: {err})"
                 if not skip_damaged:
-                    raise BagDamage(what, ci.pos, n) from None
+                    # skipping this chunk keeps the messages before it and those of the later
+                    # chunks (per the index; a later chunk may be damaged too)
+                    later = sum(c.counts.get(i, 0) for c in self.chunks[k + 1:]
+                                for i in conn_ids)
+                    raise BagDamage(what, ci.pos, n, n + later) from None
                 if warnings is not None:
                     warnings.append(f"{what}: skipped")
                 continue
