@@ -43,7 +43,8 @@ def test_images_json_and_draw(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     draw = tmp_path / "draw"
     data = _json(capsys, ["detect", str(tmp_path / "a.png"), str(tmp_path / "b.png"),
                           str(tmp_path / "empty.png"), "--json", "--draw", str(draw)])
-    assert [(d["image"], d["id"]) for d in data] == [("a.png", 4), ("b.png", 9)]
+    assert [(d["image"], d["id"]) for d in data] == [(str(tmp_path / "a.png"), 4),
+                                                      (str(tmp_path / "b.png"), 9)]
     d = data[0]
     assert d["family"] == "tag36h11" and isinstance(d["decision_margin"], float)
     assert np.abs(np.array(d["corners"]) - c1).max() < 0.3  # OpenCV px, documented order
@@ -124,7 +125,12 @@ def test_log_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
             w.image(1_000_000_000 + k * 50_000_000, g)
     data = _json(capsys, ["detect", str(path), "--json", "--workers", "2"])
     assert [d["id"] for d in data] == [20, 21, 22, 23]
-    assert [d["image"] for d in data] == [1_000_000_000 + k * 50_000_000 for k in range(4)]
+    assert {d["image"] for d in data} == {str(path)}
+    assert [d["log_ns"] for d in data] == [1_000_000_000 + k * 50_000_000 for k in range(4)]
+    assert [d["t_s"] for d in data] == pytest.approx([k * 0.05 for k in range(4)])
+    assert run(["detect", str(path)]) == 0  # human output: seconds, not nanoseconds
+    out = capsys.readouterr().out
+    assert f"{path} at 0.150 s: id 23" in out and "1000000000" not in out
     for d, c in zip(data, truth, strict=True):
         assert np.abs(np.array(d["corners"]) - c).max() < 0.3
         assert "pose" in d and abs(d["pose"]["t_M_C"][2] - (1.0 + 0.3 * (d["id"] - 20))) < 0.02
@@ -150,7 +156,7 @@ def test_many_images_in_the_pool(tmp_path: Path, capsys: pytest.CaptureFixture[s
         files.append(str(f))
     data = _json(capsys, ["detect", *files, "--json", "--workers", "2"])
     assert [d["id"] for d in data] == list(range(30, 39))
-    assert [d["image"] for d in data] == [Path(f).name for f in files]
+    assert [d["image"] for d in data] == files
     one = _json(capsys, ["detect", files[3], "--json"])  # serial path, same corners
     assert np.allclose(one[0]["corners"], data[3]["corners"], atol=1e-9)
     bad = tmp_path / "im_bad.png"
@@ -158,3 +164,50 @@ def test_many_images_in_the_pool(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert run(["detect", *files, str(bad), "--json", "--workers", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "im_bad.png" in err[0]
+
+
+def test_same_name_in_two_folders_and_tag_size_without_camera(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    cv2.imwrite(str(tmp_path / "a" / "f.png"), _frame(1, 1.2, 0)[0])
+    cv2.imwrite(str(tmp_path / "b" / "f.png"), _frame(2, 1.2, 1)[0])
+    code = run(["detect", str(tmp_path / "a"), str(tmp_path / "b"), "-j", "--tag-size", "0.2"])
+    out = capsys.readouterr()
+    assert code == 0
+    data = json.loads(out.out)
+    assert [d["image"] for d in data] == [str(tmp_path / "a" / "f.png"),
+                                          str(tmp_path / "b" / "f.png")]
+    assert all("pose" not in d for d in data)
+    assert "no camera calibration" in out.err and "--camera-info" in out.err
+    # with a calibration file the pose is there; an image of another size is an error
+    calib = tmp_path / "ost.yaml"
+    calib.write_text(f"""image_width: 640
+image_height: 480
+camera_matrix: {{rows: 3, cols: 3, data: {CAM.K.ravel().tolist()}}}
+distortion_model: plumb_bob
+distortion_coefficients: {{rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}}
+""")
+    data = _json(capsys, ["detect", str(tmp_path / "a" / "f.png"), "-j", "--camera-info",
+                          str(calib)])
+    assert abs(data[0]["pose"]["t_M_C"][2] - 1.2) < 0.02
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), cv2.resize(_frame(1, 1.2, 0)[0], (320, 240)))
+    assert run(["detect", str(small), "--camera-info", str(calib)]) == 2
+    assert "the image is 320x240 but the camera calibration is 640x480" in capsys.readouterr().err
+
+
+def test_detect_recover_on_a_damaged_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                         ) -> None:
+    writer = pytest.importorskip("quadlog.bagio.writer")
+    path = tmp_path / "cam.mcap"
+    with writer.LogWriter(path, fmt="mcap", image_encoding="png", chunk_size=4096) as w:
+        w.camera_info(1_000_000_000, CAM)
+        for k in range(6):
+            w.image(1_000_000_000 + k * 50_000_000, _frame(k + 20, 1.2, k)[0])
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
+    assert run(["detect", str(cut), "-j"]) == 2
+    assert "--recover" in capsys.readouterr().err
+    data = _json(capsys, ["detect", str(cut), "-j", "--recover", "-w", "1"])
+    assert 0 < len(data) < 6

@@ -8,15 +8,21 @@ decoding the files' bytes.
 
 ``--json`` prints ONE JSON array on stdout, one object per detected tag::
 
-    {"image": "frame.png" | <log time ns>, "stamp_ns": <header stamp> (logs only),
+    {"image": "path/to/frame.png" (the path as given, so that two inputs with the same file
+              name are told apart) | "path/to/log.mcap",
+     "log_ns": <log time [ns]>, "stamp_ns": <header stamp [ns]>,
+     "t_s": <seconds since the log's first message> (these three for logs only),
      "family": "tag36h11", "id": 0, "corners": [[x, y] x 4], "center": [x, y],
      "decision_margin": float | null, "hamming": int | null,
      "pose": {"R_M_C", "t_M_C", "reproj_err_px", "alt_err_px", "ambiguous", "tag_size"} | absent}
 
 Pixel coordinates are OpenCV's (pixel centres at integers; AprilTag's +0.5 removed), corners in
 quadlog's documented order (official tag image bottom-left, bottom-right, top-right, top-left =
-OpenCV IPPE_SQUARE object points). A pose is given when a camera is known: the log's CameraInfo,
-or the config's intrinsics for logs without one and for image files when ``--config`` is given.
+OpenCV IPPE_SQUARE object points). A pose is given when a camera is known: ``--camera-info
+FILE``, intrinsics written in the config's [camera], or the log's CameraInfo (in this order;
+quadlog.bagio.reader.Log.camera_model). Image files have no CameraInfo: they use
+``--camera-info FILE``, else the [camera] of ``--config``; without either they get no pose, and
+a ``--tag-size`` then says what is missing on stderr.
 """
 
 from __future__ import annotations
@@ -31,6 +37,15 @@ from typing import Annotated, Any
 
 import typer
 
+from quadlog.cli.options import (
+    CameraInfoOpt,
+    ConfigOpt,
+    JsonOpt,
+    QuietOpt,
+    RecoverOpt,
+    TopicOpt,
+    load_with_flags,
+)
 from quadlog.errors import EXIT_OK, QuadlogError, UsageError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm",
@@ -120,13 +135,13 @@ def _images_parallel(paths: list[Path], vision: Any, workers: int, camera: Any,
             except ValueError:
                 raise QuadlogError("cannot read image (empty, damaged or not an image "
                                    "format)", path=q) from None
-            emit(q.name, None, dets, camera, None, f"{q.stem}_det.png")
+            emit(str(q), None, dets, camera, None, f"{q.stem}_det.png")
 
 
-def _record(image: Any, det: Any, pose: Any, stamp_ns: int | None) -> dict:
+def _record(image: Any, det: Any, pose: Any, stamps: tuple[int, int, float] | None) -> dict:
     rec: dict[str, Any] = {"image": image}
-    if stamp_ns is not None:
-        rec["stamp_ns"] = int(stamp_ns)
+    if stamps is not None:
+        rec["log_ns"], rec["stamp_ns"], rec["t_s"] = int(stamps[0]), int(stamps[1]), stamps[2]
     rec.update(det.to_dict())
     if pose is not None:
         rec["pose"] = pose.to_dict()
@@ -138,8 +153,7 @@ def register(app: typer.Typer) -> None:
     def detect(
         inputs: Annotated[list[Path], typer.Argument(
             help="Image files, folders of images, or logs (.mcap, .bag, rosbag2 folder).")],
-        as_json: bool = typer.Option(False, "--json",
-                                     help="Print one JSON array of detections on stdout."),
+        as_json: JsonOpt = False,
         draw: Annotated[Path | None, typer.Option(
             "--draw", metavar="DIR", help="Save annotated frames (corners, id, axes).")] = None,
         backend: str | None = typer.Option(None, "--backend",
@@ -152,19 +166,20 @@ def register(app: typer.Typer) -> None:
             None, "--corner-refine",
             help="edges: sub-pixel corners from the tag's edge lines (config default); "
                  "none: the detector's corners as they are (AprilTag's own output)."),
-        config: Annotated[Path | None, typer.Option(
-            "--config", help="Config TOML (camera, vision).")] = None,
+        config: ConfigOpt = None,
+        camera_info: CameraInfoOpt = None,
+        topic: TopicOpt = None,
         tag_size: float | None = typer.Option(None, "--tag-size", min=1e-6,
                                               help="Tag side [m] for every id (pose)."),
-        workers: int = typer.Option(0, "--workers", min=0,
+        workers: int = typer.Option(0, "--workers", "-w", min=0,
                                     help="Detection processes for logs (0: one per core)."),
+        quiet: QuietOpt = False,
+        recover: RecoverOpt = False,
     ) -> int:
         """Detect AprilTags (tag36h11) in images or a log's camera frames. Exit 2 when an input
         cannot be read."""
         import dataclasses
 
-        from quadlog.camera import CameraModel
-        from quadlog.config import load_config
         from quadlog.vision.detect import make_detector
         from quadlog.vision.parallel import DetectPool
         from quadlog.vision.pose import estimate_pose
@@ -173,7 +188,7 @@ def register(app: typer.Typer) -> None:
             raise UsageError(f"--backend {backend!r}: allowed: pupil, opencv")
         if corner_refine is not None and corner_refine not in ("edges", "none"):
             raise UsageError(f"--corner-refine {corner_refine!r}: allowed: edges, none")
-        cfg = load_config(config)
+        cfg = load_with_flags(config, topic, camera_info)
         vision = dataclasses.replace(
             cfg.vision, backend=backend or cfg.vision.backend, quad_decimate=float(decimate),
             refine_edges=bool(refine_edges),
@@ -195,24 +210,36 @@ def register(app: typer.Typer) -> None:
         records: list[dict] = []
         n_frames = 0
 
-        def emit(image: Any, gray: Any, dets: list, camera: Any, stamp_ns: int | None,
-                 draw_name: str) -> None:
+        def emit(image: Any, gray: Any, dets: list, camera: Any,
+                 stamps: tuple[int, int, float] | None, draw_name: str) -> None:
             nonlocal n_frames
             n_frames += 1
             poses = [estimate_pose(d, camera, vision.size_of(d.tag_id),
                                    ambiguity_ratio=vision.ambiguity_ratio)
                      if camera is not None else None for d in dets]
+            if camera is not None and gray is not None and (
+                    gray.shape[1], gray.shape[0]) != (camera.width, camera.height):
+                raise QuadlogError(
+                    f"the image is {gray.shape[1]}x{gray.shape[0]} but the camera calibration"
+                    f" is {camera.width}x{camera.height}; give the matching calibration "
+                    "(--camera-info FILE or [camera] width/height/fx/fy/cx/cy)", path=image)
             for d, p in zip(dets, poses, strict=True):
-                records.append(_record(image, d, p, stamp_ns))
-                if not as_json:
+                records.append(_record(image, d, p, stamps))
+                if not as_json and not quiet:
                     rng = f"  range {p.range_m:.3f} m" if p is not None else ""
                     dm = "-" if d.decision_margin is None else f"{d.decision_margin:.1f}"
-                    typer.echo(f"{image}: id {d.tag_id}  centre ({d.center[0]:.2f}, "
+                    where = image if stamps is None else f"{image} at {stamps[2]:.3f} s"
+                    typer.echo(f"{where}: id {d.tag_id}  centre ({d.center[0]:.2f}, "
                                f"{d.center[1]:.2f})  margin {dm}{rng}")
             if draw is not None:
                 _draw(gray, dets, poses, camera, draw / draw_name)
 
-        cfg_camera = CameraModel.from_config(cfg.camera) if config is not None else None
+        cfg_camera = _file_camera(cfg, config is not None)
+        if cfg_camera is None and tag_size is not None and any(k != "log" for _p, k in jobs):
+            print("quadlog: warning: --tag-size: image files have no camera calibration, so "
+                  "no pose is computed; give --camera-info FILE, or -c FILE with the "
+                  "intrinsics in its camera section (fx, fy, cx, cy, width, height)",
+                  file=sys.stderr)
         image_det = None
         done: set[int] = set()
         for j, (p, k) in enumerate(jobs):
@@ -232,20 +259,22 @@ def register(app: typer.Typer) -> None:
                 for i in run_:
                     q = jobs[i][0]
                     gray = _read_image(q)
-                    emit(q.name, gray, image_det.detect(gray), cfg_camera, None,
+                    emit(str(q), gray, image_det.detect(gray), cfg_camera, None,
                          f"{q.stem}_det.png")
                 continue
             from quadlog.bagio.reader import open_log
 
-            with open_log(p, topics=cfg.topics) as lg:
+            with open_log(p, topics=cfg.topics, recover=recover,
+                          origins=cfg.user_set("topics")) as lg:
                 if not (lg.has("image") or lg.has("image_compressed")):
                     raise QuadlogError("the log has no camera image topic", path=p)
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always")
-                    camera = lg.camera_model(cfg.camera)
-                for w in caught:  # one plain line each (unless the log lists it below)
-                    if not any(str(w.message).endswith(x) for x in lg.warnings):
-                        print(f"quadlog: warning: {w.message}", file=sys.stderr)
+                    camera = lg.camera_model(cfg)
+                for wm in caught:  # one plain line each (unless the log lists it below)
+                    if not any(str(wm.message).endswith(x) for x in lg.warnings):
+                        print(f"quadlog: warning: {wm.message}", file=sys.stderr)
+                t0 = lg.start_ns or 0
                 pending: deque = deque()
 
                 def frames(lg: Any = lg, pending: deque = pending) -> Iterator[Any]:
@@ -256,13 +285,28 @@ def register(app: typer.Typer) -> None:
                 with DetectPool(vision, workers, camera=camera) as pool:
                     for dets in pool.map(frames()):
                         fr = pending.popleft()
-                        emit(int(fr.log_ns), fr.gray, dets, camera, int(fr.stamp_ns),
+                        emit(str(p), fr.gray, dets, camera,
+                             (int(fr.log_ns), int(fr.stamp_ns), (int(fr.log_ns) - t0) * 1e-9),
                              f"{p.stem}_{int(fr.log_ns)}.png")
                 for w in lg.warnings:
                     print(f"quadlog: warning: {p}: {w}", file=sys.stderr)
 
         if as_json:
             typer.echo(json.dumps(records))
-        else:
+        elif not quiet:
             typer.echo(f"{len(records)} tags in {n_frames} frames")
         return EXIT_OK
+
+
+def _file_camera(cfg: Any, config_given: bool) -> Any:
+    """The camera for image files: ``--camera-info`` / ``[camera] info_file``, else the
+    config's [camera] when a config was given; None without either (no pose)."""
+    from quadlog.camera import CameraModel
+
+    if cfg.camera.info_file:
+        from quadlog.bagio.calibration import read_camera_info
+
+        return read_camera_info(cfg.camera.info_file)[0]
+    if config_given:
+        return CameraModel.from_config(cfg.camera)
+    return None
