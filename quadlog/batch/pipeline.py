@@ -334,9 +334,9 @@ def adhoc_pipeline(logs: Sequence[str | Path], *, config: str | Path | None = No
                    scheduler: str | None = None) -> Pipeline:
     """A pipeline from command-line arguments: ``quadlog batch LOG... [--config FILE]``."""
     cfg_path = Path(config) if config is not None else None
-    srcs = _state_sources(list(state_sources), "--state-source", "<command line>")
+    srcs = _state_sources(list(state_sources), "--state-source", "the command line")
     return Pipeline(path=None, base_dir=Path.cwd(), title="quadlog batch",
                     log_patterns=tuple(str(x) for x in logs), base_config_path=cfg_path,
-                    variants=build_variants(cfg_path, None, "<command line>"),
+                    variants=build_variants(cfg_path, None, "the command line"),
                     state_sources=srcs, out_dir=Path(out_dir or "reports/batch"),
                     profile=profile, rate_hz=rate_hz, workers=workers, scheduler=scheduler)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from quadlog.cli.options import CameraInfoOpt, JsonOpt, TopicOpt
 from quadlog.errors import EXIT_OK
 
 _SOURCES_HELP = "State source(s): auto, vision, detections, logged, mocap (repeatable)."
@@ -26,7 +27,7 @@ def register(app: typer.Typer) -> None:
         out: Path | None = typer.Option(None, "--out", "-o",
                                         help="Output folder (default: the pipeline's "
                                              "outputs.dir, or reports/batch)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0,
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
                                            help="Local worker processes (0: one per core)."),
         scheduler: str | None = typer.Option(None, "--scheduler",
                                              help="Run on an existing Dask cluster, "
@@ -41,6 +42,9 @@ def register(app: typer.Typer) -> None:
                                           help="Fixed replay rate [Hz] for logs without "
                                                "commands."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        topic: TopicOpt = None,
+        camera_info: CameraInfoOpt = None,
+        as_json: JsonOpt = False,
     ) -> int:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
@@ -50,10 +54,21 @@ def register(app: typer.Typer) -> None:
         from quadlog.batch import run_batch
         from quadlog.errors import QuadlogError
 
-        res = run_batch(_pipeline_from(inputs, config, out, state_source, profile, rate),
-                        force=force, workers=workers, scheduler=scheduler, progress=not quiet,
-                        variants=variant or None)
-        _print_batch(res)
+        pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
+                           topic, camera_info)
+        res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
+                        progress=not quiet and not as_json, variants=variant or None)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "runs": len(res.results), "failed": res.n_failed, "up_to_date": res.n_cached,
+                "elapsed_s": res.elapsed_s, "index": {k: str(v) for k, v in
+                                                      res.index_paths.items()},
+                "failures": [{"task": r.task_id, "reason": str(r.reason)}
+                             for r in res.results if r.status != "ok"]}))
+        else:
+            _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
             raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
@@ -79,8 +94,12 @@ def register(app: typer.Typer) -> None:
         show_all: bool = typer.Option(False, "--all", help="List unchanged metrics too."),
         out: Path | None = typer.Option(None, "--out", "-o", help="Candidate output folder "
                                                                   "(pipeline mode)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0),
-        scheduler: str | None = typer.Option(None, "--scheduler"),
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
+                                           help="Local worker processes (pipeline mode; 0: "
+                                                "one per core)."),
+        scheduler: str | None = typer.Option(None, "--scheduler",
+                                             help="Run on an existing Dask cluster, "
+                                                  "e.g. tcp://host:8786 (pipeline mode)."),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> int:
@@ -159,6 +178,20 @@ def register(app: typer.Typer) -> None:
     app.add_typer(base_app, name="baseline")
 
 
+def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None):
+    """The pipeline with --topic / --camera-info applied to every variant's config (their
+    origin is the flag, as in replay)."""
+    from dataclasses import replace
+
+    from quadlog.cli.options import apply_flags
+
+    if not topic and camera_info is None:
+        return pipe
+    variants = tuple(replace(v, config=apply_flags(v.config, topic, camera_info))
+                     for v in pipe.variants)
+    return replace(pipe, variants=variants)
+
+
 def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
                    state_source: list[str] | None, profile: str | None, rate: float | None):
     """A pipeline file (with command-line overrides) or an ad hoc pipeline over logs."""
@@ -177,7 +210,7 @@ def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
             changes["out_dir"] = out
         if state_source:
             changes["state_sources"] = _state_sources(state_source, "--state-source",
-                                                      "<command line>")
+                                                      "the command line")
         if profile is not None:
             changes["profile"] = profile
         if rate is not None:

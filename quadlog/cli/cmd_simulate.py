@@ -8,11 +8,11 @@ from pathlib import Path
 
 import typer
 
+from quadlog.cli.options import ESTIMATORS  # the values whatif's --estimator takes too
 from quadlog.errors import EXIT_OK, UsageError
 
 FORMATS = ("bag", "mcap", "ros2")
 IMAGES = ("raw", "jpeg", "png", "none")
-ESTIMATORS = ("vision", "noisy_truth")
 
 
 def register(app: typer.Typer) -> None:
@@ -31,8 +31,8 @@ def register(app: typer.Typer) -> None:
         images: str = typer.Option("jpeg", "--images", help="raw | jpeg | png | none."),
         jpeg_quality: int = typer.Option(90, "--jpeg-quality", min=1, max=100,
                                          help="JPEG quality of the frames (1-100)."),
-        estimator: str | None = typer.Option(None, "--estimator",
-                                             help="vision | noisy_truth (default: the "
+        estimator: str | None = typer.Option(None, "--estimator", metavar="NAME",
+                                             help=" | ".join(ESTIMATORS) + " (default: the "
                                                   "scenario's)."),
         config: Path | None = typer.Option(None, "--config", "-c",  # noqa: B008
                                            help="quadlog config TOML applied on top of the "
@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
                                                 "this file)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
         list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
-        json_out: bool = typer.Option(False, "--json", help="compare: print JSON."),
+        json_out: bool = typer.Option(False, "--json", "-j", help="compare: print JSON."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> int:
         """Fly a scenario of the paper in closed loop (plant (4a)-(4d), sensors, onboard
