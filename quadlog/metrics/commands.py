@@ -120,14 +120,19 @@ def compare_commands(t_s: np.ndarray, f_log: np.ndarray, tau_log: np.ndarray, f:
     """The summary.json ``commands`` section (without ``present``) from aligned arrays.
 
     ``f_log``, ``f`` are thrust [N] (N,); ``tau_log``, ``tau`` torque [N m] (N, 3) body FRD.
+    A log that carries no torque (``tau_log`` all NaN) is compared on its thrust: ``n_compared``
+    counts the finite thrust pairs, the torque entries are None.
     """
     tau_log = np.asarray(tau_log, dtype=float).reshape(-1, 3)
     tau = np.asarray(tau, dtype=float).reshape(-1, 3)
     th = compare_channel(t_s, f_log, f, tol=thrust_tol_N, max_lag_s=max_lag_s)
     tq = [compare_channel(t_s, tau_log[:, i], tau[:, i], tol=torque_tol_Nm, max_lag_s=max_lag_s)
           for i in range(3)]
-    ok = (np.isfinite(np.asarray(f_log, dtype=float)) & np.isfinite(np.asarray(f, dtype=float))
-          & np.all(np.isfinite(tau_log), axis=1) & np.all(np.isfinite(tau), axis=1))
+    ok = (np.isfinite(np.asarray(f_log, dtype=float)) & np.isfinite(np.asarray(f, dtype=float)))
+    if np.isfinite(tau_log).any():
+        ok &= np.all(np.isfinite(tau_log), axis=1) & np.all(np.isfinite(tau), axis=1)
+    # else the log carries no torque (mavros AttitudeTarget: thrust and body rates): the
+    # thrust is compared alone, the torque figures are None
     return {
         "n_compared": int(ok.sum()),
         "thrust": {"rmse_N": th.rmse, "max_abs_N": th.max_abs, "bias_N": th.bias,

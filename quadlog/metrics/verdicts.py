@@ -14,18 +14,38 @@ def _v(status: str, detail: str) -> dict[str, str]:
     return {"status": status, "detail": detail}
 
 
+DIFFERENT_CONTROLLER = "different controller"
+
+
 def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
-                     torque_tol_Nm: float, state_source: str | None = None) -> dict[str, str]:
-    """Pass when the thrust RMSE <= thrust_tol_N and every torque RMSE <= torque_tol_Nm."""
+                     torque_tol_Nm: float, state_source: str | None = None,
+                     other_controller: str | None = None) -> dict[str, str]:
+    """Pass when the thrust RMSE <= thrust_tol_N and every torque RMSE <= torque_tol_Nm; a log
+    without torque (mavros AttitudeTarget) is judged on its thrust.
+
+    ``other_controller``: the log was flown by another controller (PX4's, mavros'; see
+    ``commands.controller`` in the summary), which the paper's stack cannot be expected to
+    match: the comparison is informative only, status "n/a" with ``reason`` "different
+    controller" (never fail); tracking, safety and what-if figures are the point there."""
     if not commands.get("present") or not commands.get("n_compared"):
         return _v("n/a", "the log has no commands to compare with")
     th = commands["thrust"]["rmse_N"]
     tq = commands["torque"]["rmse_Nm"]
-    if th is None or any(x is None for x in tq):
+    if th is None:
         return _v("n/a", "no finite command pairs")
-    ok = th <= thrust_tol_N and all(x <= torque_tol_Nm for x in tq)
-    detail = (f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), torque RMSE "
-              f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
+    no_torque = all(x is None for x in tq)
+    if not no_torque and any(x is None for x in tq):
+        return _v("n/a", "no finite command pairs")
+    tq_text = ("torque not in the log (compared on thrust)" if no_torque else
+               f"torque RMSE [{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
+    if other_controller:
+        v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, not "
+                      f"the paper's stack; informative only: thrust RMSE {th:.3g} N, "
+                      f"{tq_text.split(' (tol')[0]}")
+        v["reason"] = DIFFERENT_CONTROLLER
+        return v
+    ok = th <= thrust_tol_N and (no_torque or all(x <= torque_tol_Nm for x in tq))
+    detail = f"thrust RMSE {th:.3g} N (tol {thrust_tol_N:g}), {tq_text}"
     if not ok and state_source not in (None, "logged"):
         detail += (f"; open-loop replay on {state_source} inputs, where integrator drift is "
                    "expected: the logged source is the exact check")
@@ -81,7 +101,8 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
     """All verdicts plus ``overall`` from the summary sections."""
     out = {
         "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
-                                           torque_tol_Nm, summary.get("state_source")),
+                                           torque_tol_Nm, summary.get("state_source"),
+                                           summary.get("commands", {}).get("controller")),
         "safety": safety_verdict(summary.get("safety", {}), gamma),
         "observer_bound": observer_verdict(summary.get("observer", {})),
         "tracking_converged": tracking_verdict(summary.get("tracking", {}), settle_band_m),
