@@ -333,3 +333,52 @@ class DetectionPipeline:
         if self._pool is not None:
             self._pool.close()
             self._pool = None
+
+
+# ---------------------------------------------------------------------------------------------
+# logs without an IMU: the attitude from the vehicle's pose
+
+
+def attitude_from_pose(stamp_ns: np.ndarray, R: np.ndarray, max_gap_s: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """(stamps, R, omega, accel, notes) standing in for the IMU when the log has none: the
+    vehicle pose's orientation R (body FRD -> world), and body rates from consecutive
+    orientations, Omega_k = log(R_k^T R_{k+1}) / dt (the body-frame rate that carries R_k to
+    R_{k+1} in dt, exact for a constant rate), held at the last sample; accel NaN (no specific
+    force). Rates across a gap longer than ``max_gap_s`` (the replay's time-jump limit) are
+    NaN, and so are those of NaN orientations; the replay skips those steps."""
+    from quadlog.geometry.so3 import log_so3
+
+    stamp_ns, R, _ = sorted_stream(stamp_ns, R)
+    n = stamp_ns.shape[0]
+    omega = np.full((n, 3), np.nan)
+    notes: list[str] = []
+    if n >= 2:
+        dt = np.diff(stamp_ns).astype(float) * 1e-9
+        rel = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_k^T R_{k+1}
+        ok = (dt > 0) & (dt <= max_gap_s) & np.isfinite(rel).all(axis=(1, 2))
+        w = np.full((n - 1, 3), np.nan)
+        if ok.any():
+            w[ok] = log_so3(rel[ok]) / dt[ok, None]
+        omega[:-1] = w
+        omega[-1] = w[-1]
+        n_gap = int(np.sum(dt > max_gap_s))
+        if n_gap:
+            notes.append(f"{n_gap} gaps longer than {max_gap_s:g} s in the pose stream: no body "
+                         "rates across them")
+    return stamp_ns, R, omega, np.full((n, 3), np.nan), notes
+
+
+def pose_gaps(stamp_ns: np.ndarray, rate_hz: float | None = None, factor: float = 3.0
+              ) -> tuple[int, float]:
+    """(number of gaps, longest gap [s]) of a stamp series: intervals longer than ``factor``
+    times the median interval (or than ``factor / rate_hz`` when given)."""
+    t = np.asarray(stamp_ns, dtype=np.int64)
+    if t.size < 3:
+        return 0, 0.0
+    dt = np.diff(t).astype(float) * 1e-9
+    ref = (1.0 / rate_hz) if rate_hz else float(np.median(dt[dt > 0])) if (dt > 0).any() else 0
+    if ref <= 0:
+        return 0, 0.0
+    gaps = dt > factor * ref
+    return int(gaps.sum()), float(dt[gaps].max()) if gaps.any() else 0.0
