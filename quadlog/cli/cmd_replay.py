@@ -50,7 +50,8 @@ def _print_summary(d: dict, out_dir: Path | None) -> None:
     for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged"):
         if name in v:
             st = v[name]["status"]
-            tab.add_row(name, f"[{colour.get(st, 'white')}]{st}[/]", v[name]["detail"])
+            shown = v[name].get("reason") or st  # "different controller": informative
+            tab.add_row(name, f"[{colour.get(st, 'white')}]{shown}[/]", v[name]["detail"])
     con.print(tab)
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):

@@ -34,7 +34,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import MissingTopicError, UsageError
+from quadlog.errors import UsageError
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -54,6 +54,7 @@ from quadlog.replay.inputs import (  # noqa: F401 - re-exported
     _Streams,
     available_sources,
     choose_source,
+    fixed_target,
 )
 from quadlog.replay.loop import run_loop
 from quadlog.replay.outputs import OVERLAY_BLOCK_ROWS, _make_sink, _write_outputs  # noqa: F401
@@ -115,7 +116,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
     if own_log:
         from quadlog.bagio import open_log
 
-        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
+        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover,
+                       origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
         cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
@@ -135,10 +137,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     roles = dict(log.roles)
     which = cfg.replay.stamps
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path))
-    if "imu" not in roles:
-        raise MissingTopicError("replay needs the IMU (/imu/data) for attitude and body rates; "
-                                "the log has none", path=str(log_path))
+    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    note = getattr(log, "command_note", "")
+    if note and note not in warnings:
+        warnings.append(note)  # normalised commands: their scale rests on [vehicle]
 
     # vision: the detection workers start, and are handed the first frames, before the other
     # streams are read, so that detection overlaps the replay's setup (detection is the floor)

@@ -20,40 +20,70 @@ from quadlog.replay.truth import MOCAP_DIFF_WINDOW_S, _stamps
 DEFAULT_RATE_HZ = 200.0
 
 
-def available_sources(roles: dict[str, str]) -> list[str]:
-    """State sources the log's roles allow, in the order ``auto`` prefers them."""
-    out = []
+def available_sources(roles: dict[str, str], target_position: bool = False) -> list[str]:
+    """State sources the log's roles allow, in the order ``auto`` prefers them. Each needs an
+    attitude too: the IMU, or the vehicle's pose (``has_attitude``). ``target_position``: a
+    fixed pad is configured ([replay] target_position), standing in for the target's pose."""
+    out: list[str] = []
+    if not has_attitude(roles):
+        return out
     if "image" in roles or "image_compressed" in roles:
         out.append("vision")
     if "relative_state" in roles:
         out.append("logged")
     if "tag_pose" in roles:
         out.append("detections")
-    if "mocap_vehicle" in roles and "mocap_target" in roles:
+    if "mocap_vehicle" in roles and ("mocap_target" in roles or target_position):
         out.append("mocap")
     return out
 
 
-def choose_source(requested: str, roles: dict[str, str], log_path: str) -> str:
+def has_attitude(roles: dict[str, str]) -> bool:
+    """The replay needs R and Omega: from the IMU, or without one from the vehicle's pose."""
+    return "imu" in roles or "mocap_vehicle" in roles
+
+
+def fixed_target(cfg: Config) -> bool:
+    """A fixed landing pad was configured: ``[replay] target_position`` set by the user."""
+    return cfg.origin("replay", "target_position") is not None
+
+
+def choose_source(requested: str, roles: dict[str, str], log_path: str,
+                  target_position: bool = False) -> str:
     """Resolve ``auto`` and check the requested source against the log's topics."""
-    avail = available_sources(roles)
+    if not has_attitude(roles):
+        raise MissingTopicError(
+            "replay needs the attitude and body rates: an IMU (role imu), or the vehicle's pose "
+            "(role mocap_vehicle, whose orientation then stands in); the log has neither (map "
+            "one with --topic imu=TOPIC or --topic mocap_vehicle=TOPIC)", path=log_path)
+    avail = available_sources(roles, target_position)
     if requested in ("auto", "", None):
         if not avail:
             raise MissingTopicError(
-                "no state source: the log has no images, /estimator/relative_state, "
-                "/vision/tag_pose or mocap of both vehicle and target", path=log_path)
+                "no state source: the log has no images, relative_state, tag_pose or mocap of "
+                "both vehicle and target (or a fixed pad, [replay] target_position)",
+                path=log_path)
         return avail[0]
     if requested not in src.SOURCES:
         raise UsageError(f"unknown state source {requested!r}; choose one of "
                          + ", ".join(src.SOURCES))
     if requested not in avail:
-        need = {"vision": "camera images (/camera/image_raw or .../compressed)",
-                "logged": "the onboard estimate /estimator/relative_state",
-                "detections": "tag poses /vision/tag_pose",
-                "mocap": "mocap poses of both vehicle and target"}[requested]
+        need = {"vision": "camera images (role image or image_compressed)",
+                "logged": "the onboard estimate (role relative_state)",
+                "detections": "tag poses (role tag_pose)",
+                "mocap": "mocap poses of the vehicle and of the target (roles mocap_vehicle "
+                         "and mocap_target), or the vehicle's and a fixed pad ([replay] "
+                         "target_position)"}[requested]
         have = ", ".join(avail) if avail else "none"
+        missing = [r for r in {"vision": ["image"], "logged": ["relative_state"],
+                               "detections": ["tag_pose"],
+                               "mocap": ["mocap_vehicle", "mocap_target"]}[requested]
+                   if r not in roles]
+        hint = (f" (map {' and '.join(missing)} with --topic ROLE=TOPIC, or see quadlog info)"
+                if missing else "")
         raise MissingTopicError(f"state source {requested!r} needs {need}, which the log does "
-                                f"not have; available state sources: {have}", path=log_path)
+                                f"not have{hint}; available state sources: {have}",
+                                path=log_path)
     return requested
 
 
@@ -99,9 +129,13 @@ class _Streams:
 def _stream_roles(source_name: str, roles: dict[str, str], cfg: Config
                   ) -> tuple[list[str], list[str]]:
     """(essential, optional) roles a replay on ``source_name`` reads (see _Streams)."""
-    ess = ["imu"] + (["command"] if "command" in roles else [])
-    ess += {"logged": ["relative_state"], "mocap": ["mocap_vehicle", "mocap_target"],
+    # without an IMU the vehicle's pose gives the attitude (src.attitude_from_pose)
+    ess = (["imu"] if "imu" in roles else ["mocap_vehicle"]) + (
+        ["command"] if "command" in roles else [])
+    ess += {"logged": ["relative_state"],
+            "mocap": ["mocap_vehicle"] + (["mocap_target"] if "mocap_target" in roles else []),
             "detections": ["tag_pose"]}.get(source_name, [])
+    ess = list(dict.fromkeys(ess))
     if source_name in ("detections", "vision") and cfg.kalman.fuse_velocity \
             and "relative_velocity" in roles:
         ess.append("relative_velocity")
@@ -121,7 +155,7 @@ def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
     when the frames are not the encoded ones (raw images: built later, as before)."""
     if _encoded_frames(log, cfg, which) is None:
         return None
-    camera = log.camera_model(cfg.camera)
+    camera = log.camera_model(cfg)
     pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
                                  workers=0, window=VISION_WINDOW, poses=True)
     pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
@@ -137,12 +171,28 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
            roles: dict[str, str], rate_hz: float | None, warnings: list[str],
            skipped: collections.Counter, stack_factory: Any, early: Any,
            streams: _Streams) -> tuple:
-    imu = streams.read("imu")
-    imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
-                                                            imu.omega, imu.accel)
-    if imu_ns.size == 0:
-        raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
-    skipped["imu_out_of_order"] += ooo
+    if "imu" in roles:
+        imu = streams.read("imu")
+        imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
+                                                                imu.omega, imu.accel)
+        if imu_ns.size == 0:
+            raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
+        skipped["imu_out_of_order"] += ooo
+    else:
+        # no IMU: the vehicle pose's orientation, and rates differentiated from it
+        pv = streams.read("mocap_vehicle")
+        pv_ns = _stamps(pv, which)
+        # a gap is longer than the time-jump limit and than 3 pose intervals (a 5 Hz pose is
+        # not one gap after another)
+        imu_ns, imu_R, imu_w, imu_acc, notes = src.attitude_from_pose(
+            pv_ns, pv.R, max(cfg.replay.max_dt_s, 3.0 * src.median_interval_s(pv_ns)))
+        if imu_ns.size == 0:
+            raise MissingTopicError("the vehicle pose topic has no messages", path=str(log_path))
+        warnings.append(f"no IMU: attitude from the vehicle pose ({roles['mocap_vehicle']}), "
+                        "body rates differentiated from it (log(R_k^T R_k+1) / dt), no "
+                        "specific force (the Kalman filter's IMU aiding is off)")
+        warnings.extend(notes)
+    _report_pose_gaps(log, roles, streams, which, warnings)
 
     # ---- the step grid: the command stamps, or a fixed rate
     cmd = None
@@ -161,7 +211,11 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         grid, f_log, tau_log, grid_log = ((c_ns, c_f, c_tau, c_log) if n_dup == 0 else
                                           (c_ns[keep], c_f[keep], c_tau[keep], c_log[keep]))
         del keep
-        nan_cmd = int(np.sum(~(np.isfinite(f_log) & np.all(np.isfinite(tau_log), axis=1))))
+        # a log that carries no torque at all (mavros AttitudeTarget: thrust and body rates)
+        # is compared on its thrust: its NaN torque is not a NaN command
+        tau_ok = (np.all(np.isfinite(tau_log), axis=1) if np.isfinite(tau_log).any()
+                  else np.ones(len(f_log), dtype=bool))
+        nan_cmd = int(np.sum(~(np.isfinite(f_log) & tau_ok)))
         if nan_cmd:
             skipped["nan_commands"] += nan_cmd
             warnings.append(f"{nan_cmd} logged commands are NaN: left out of the comparison")
@@ -171,7 +225,7 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         rate_used = None
     else:
         rate_used = float(rate_hz or cfg.replay.rate_hz or DEFAULT_RATE_HZ)
-        warnings.append("the log has no commands (/controller/command): no command comparison; "
+        warnings.append("the log has no commands (role command): no command comparison; "
                         f"replayed at a fixed {rate_used:g} Hz")
         period = int(round(1e9 / rate_used))
         start = int(imu_ns[0])
@@ -205,8 +259,16 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
     if name == "mocap":
         pv = reads.read("mocap_vehicle", stamps=which)
-        pt = reads.read("mocap_target", stamps=which)
-        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
+        if "mocap_target" in log.roles:
+            pt = reads.read("mocap_target", stamps=which)
+            t_ns, t_p = _stamps(pt, which), pt.p
+        else:  # a fixed pad, in the log's world frame converted like the poses
+            t_ns = np.zeros(1, dtype=np.int64)
+            t_p = _pad_position(log, cfg)[None, :]
+            warnings.append(f"no target pose: the target is the fixed pad [replay] "
+                            f"target_position = {list(cfg.replay.target_position)} (log world "
+                            f"frame), [{', '.join(f'{x:g}' for x in t_p[0])}] m in the paper's")
+        ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, t_ns, t_p,
                                         MOCAP_DIFF_WINDOW_S)
         return src.ZohSource("mocap", ns, s, e_v, stale)
     # detections / vision: the onboard estimator pipeline, the simulator's own code
@@ -220,6 +282,10 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         flow = (_stamps(rv, which), rv.v)
     if name == "detections":
         tp = reads.read("tag_pose", stamps=which)
+        if cfg.camera.info_file:  # a Kalibr camchain's mounting applies to the logged poses
+            from quadlog.bagio.calibration import read_camera_info
+
+            cfg = _with_mounting(cfg, read_camera_info(cfg.camera.info_file)[0], warnings)
         est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
         warnings.append("detection rate and dropouts need the images (state source vision)")
         return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
@@ -229,7 +295,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     if early is not None:
         pipe, camera = early, early.camera
     else:
-        camera = log.camera_model(cfg.camera)
+        camera = log.camera_model(cfg)
         frames = _encoded_frames(log, cfg, which)
         if frames is None:
             frames = log.iter_images(stamps=which)
@@ -237,6 +303,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     # the target's pose comes solved from the detection workers (the estimator's own choice
     # and make_pose(estimate_pose), bit-identical), so the control loop's process does not
     # spend its time on it; any other detection is solved here by the same function
+    cfg = _with_mounting(cfg, camera, warnings)
     est = OnboardEstimator.from_config(
         cfg, imu, pose=pipe.pose_callable(make_pose(estimate_pose, camera, cfg.vision)),
         keep_fixes=False)
@@ -272,3 +339,49 @@ def _encoded_frames(log: Any, cfg: Config, which: str) -> Any:
             yield _EncodedFrame(hdr if which == "header" else int(t), int(t), data)
 
     return gen()
+
+
+def _with_mounting(cfg: Config, camera: Any, warnings: list[str]) -> Config:
+    """``cfg`` with the camera mounting of the calibration (a Kalibr camchain's T_cam_imu),
+    when it gives one; else ``cfg``."""
+    R, t = getattr(camera, "R_C_B", None), getattr(camera, "t_C_B", None)
+    if R is None or t is None:
+        return cfg
+    import dataclasses
+
+    Rm = [[float(x) for x in r] for r in np.asarray(R, dtype=float)]
+    tv = [float(x) for x in np.asarray(t, dtype=float)]
+    cam = dataclasses.replace(
+        cfg.camera, R_C_B=((Rm[0][0], Rm[0][1], Rm[0][2]), (Rm[1][0], Rm[1][1], Rm[1][2]),
+                           (Rm[2][0], Rm[2][1], Rm[2][2])), t_C_B=(tv[0], tv[1], tv[2]))
+    warnings.append("camera mounting (R_C_B, t_C_B) from the calibration file's T_cam_imu, "
+                    "not [camera]")
+    return cfg.replace(camera=cam)
+
+
+def _pad_position(log: Any, cfg: Config) -> np.ndarray:
+    """[replay] target_position (the log's world frame) in the paper's world frame."""
+    p = np.array(cfg.replay.target_position, dtype=float)
+    if getattr(log, "frames", "enu_flu") == "enu_flu":
+        from quadlog.geometry import so3
+
+        return np.asarray(so3.enu_to_ned(p), dtype=float)
+    return p
+
+
+def _report_pose_gaps(log: Any, roles: dict[str, str], streams: Any, which: str,
+                      warnings: list[str]) -> None:
+    """Gaps and jumps of the pose streams the replay uses, as warnings (the state is held,
+    zero-order, across a gap)."""
+    for role in ("mocap_vehicle", "mocap_target"):
+        got = getattr(streams, "_got", {}).get(role)
+        if got is None or len(got) < 3:
+            continue
+        n, longest = src.pose_gaps(_stamps(got, which))
+        diag = getattr(got, "diagnostics", None)
+        jumps = int(getattr(diag, "jumps", 0) or 0)
+        if n or jumps:
+            rate = 1.0 / max(src.median_interval_s(_stamps(got, which)), 1e-9)
+            warnings.append(f"{role} ({roles[role]}, {rate:.3g} Hz): {n} gaps (longest "
+                            f"{longest:.3g} s){f', {jumps} time jumps' if jumps else ''}; the "
+                            "state is held across them")

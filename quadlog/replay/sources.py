@@ -52,6 +52,13 @@ def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray
     return (stamp_ns[order], *(np.asarray(a)[order] for a in arrays), n_ooo)
 
 
+def median_interval_s(stamp_ns: np.ndarray) -> float:
+    """Median positive interval of a stamp series [s]; 0 for fewer than two distinct stamps."""
+    d = np.diff(np.asarray(stamp_ns, dtype=np.int64))
+    d = d[d > 0]
+    return float(np.median(d)) * 1e-9 if d.size else 0.0
+
+
 def zoh_index(stamp_ns: np.ndarray, t_ns: int | np.ndarray) -> np.ndarray | int:
     """Index of the newest sample with stamp <= t (-1 when none): LOG_FORMAT.md "Time"."""
     return np.searchsorted(stamp_ns, t_ns, side="right") - 1
@@ -84,11 +91,15 @@ def mocap_relative(vehicle_ns: np.ndarray, p_vehicle: np.ndarray, target_ns: np.
                    p_target: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray,
                                                                    np.ndarray]:
     """(stamps, s, e_v) from mocap poses: s = p_v - p_t with p_t linearly interpolated to the
-    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``."""
+    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``, widened to
+    2.5 median sample intervals for poses logged at a low rate (a window holding fewer than two
+    samples gives no derivative: a 10 Hz pose had none with the 50 ms window). A target
+    given as one sample (a fixed pad) is held."""
     from quadlog.metrics.observer import filtered_derivative
 
     vehicle_ns, p_vehicle, _ = sorted_stream(vehicle_ns, p_vehicle)
     target_ns, p_target, _ = sorted_stream(target_ns, p_target)
+    window_s = max(window_s, 2.5 * median_interval_s(vehicle_ns))
     base = int(vehicle_ns[0])
     tv = (vehicle_ns - base) * 1e-9
     tt = (target_ns - base) * 1e-9

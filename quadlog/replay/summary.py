@@ -55,6 +55,20 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
+def other_controller(log: Any) -> str | None:
+    """Who flew a log whose commands are not the paper's stack's: the log's commands are
+    normalised setpoints (PX4's thrust/torque setpoints or actuator_controls_0, mavros'
+    AttitudeTarget), not a WrenchStamped of f and tau; None otherwise."""
+    if getattr(log, "command_convention", "wrench") != "normalised":
+        return None
+    topic = getattr(log, "roles", {}).get("command", "")
+    info = getattr(log, "topics", {}).get(topic)
+    msgtype = getattr(info, "msgtype", "")
+    if msgtype.startswith("mavros_msgs/"):
+        return f"the autopilot's controller behind mavros ({topic}, AttitudeTarget)"
+    return f"PX4's controller ({topic}, normalised setpoints)"
+
+
 def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str]) -> Summary:
@@ -151,12 +165,15 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         return d
 
     cmd_d = section("command", commands, null_cmd)
+    cmd_d = dict(cmd_d, convention=getattr(log, "command_convention", "wrench"),
+                 controller=other_controller(log) if has_cmd else None)
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)
     body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
             "state_source": source_name}
-    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
+    if has_cmd and cmd_d["controller"] is None and source_name != "logged" \
+            and not _reproduces_onboard(log, source_name):
         warnings.append(
             f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
             "(RISE V_T (36), the differentiator (28)) integrate the difference between its "

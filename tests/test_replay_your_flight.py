@@ -1,0 +1,97 @@
+"""Replaying flights recorded in other layouts: a pose-only bag through --topic mappings (no
+IMU, no images, low-rate poses with gaps), a PX4 ULog with a fixed pad, and the verdict of a
+log flown by another controller."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _ulog_writer import hover_ulog
+
+from quadlog.bagio import LogWriter
+from quadlog.cli.main import run
+from quadlog.geometry import so3
+
+
+def _pose_only_bag(path: Path, rate_hz: float = 10.0, seconds: float = 6.0) -> Path:
+    """OptiTrack poses only, in a layout of its own: the vehicle descending 2 m -> 1 m above
+    the pad at 10 Hz with a slow yaw, a gap of 0.8 s in the middle; no IMU, no camera."""
+    names = {"mocap_vehicle": "/optitrack/uav/pose", "mocap_target": "/optitrack/pad/pose"}
+    n = int(seconds * rate_hz)
+    with LogWriter(path, fmt="bag", topics=names) as w:
+        for k in range(n):
+            t = 10**9 + int(k * 1e9 / rate_hz)
+            if 2.5e9 < t - 10**9 < 3.3e9:
+                continue  # the gap
+            z = -2.0 + 1.0 * k / n
+            w.pose("mocap_vehicle", t, np.array([0.1, 0.0, z]),
+                   so3.exp_so3(np.array([0.0, 0.0, 0.05 * k / rate_hz])))
+            w.pose("mocap_target", t, np.zeros(3), np.eye(3))
+    return path
+
+
+def test_pose_only_bag_through_topic_flags(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    bag = _pose_only_bag(tmp_path / "poses.bag")
+    out = tmp_path / "out"
+    # the poses are not where the default layout puts them: nothing to replay without a map
+    assert run(["replay", str(bag), "-s", "mocap", "-q", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--topic" in err
+    code = run(["replay", str(bag), "-s", "mocap", "--topic", "mocap_vehicle=optitrack/uav/pose",
+                "--topic", "mocap_target=/optitrack/pad/pose", "--rate", "50", "-q", "-o",
+                str(out), "--no-report", "--no-overlay"])
+    assert code == 0, capsys.readouterr().err
+    d = json.loads((out / "summary.json").read_text())
+    assert d["state_source"] == "mocap"
+    # replayed at --rate over the poses' span, the steps before the first estimate aside
+    assert d["n_steps"] > 0.8 * 50 * 5.9
+    w = " | ".join(d["warnings"])
+    assert "no IMU: attitude from the vehicle pose (/optitrack/uav/pose)" in w
+    assert "mocap_vehicle (/optitrack/uav/pose, 10 Hz): 1 gaps (longest 0.8 s)" in w
+    assert d["skipped"]["nan_steps"] > 0 and "no body rates across them" in w
+    assert d["tracking"]["position_rmse_m"] is not None
+    assert d["safety"]["min_clearance_m"] == pytest.approx(1.0 - 0.7, abs=0.05)
+
+
+def test_ulog_replay_with_a_fixed_pad(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                      ) -> None:
+    ulg = hover_ulog(tmp_path / "hover.ulg")
+    # no landing target in the log: the mocap source needs the fixed pad
+    assert run(["replay", str(ulg), "-s", "mocap", "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "target_position" in err and err.count("\n") == 1
+    toml = tmp_path / "pad.toml"
+    toml.write_text("[replay]\ntarget_position = [0.0, 0.0, 0.0]\n")
+    out = tmp_path / "out"
+    code = run(["replay", str(ulg), "-c", str(toml), "-s", "mocap", "-q", "-o", str(out),
+                "--no-report", "--no-overlay"])
+    assert code == 0, capsys.readouterr().err
+    d = json.loads((out / "summary.json").read_text())
+    assert d["log"]["format"] == "ulog"
+    assert d["commands"]["convention"] == "normalised"
+    assert d["commands"]["controller"].startswith("PX4's controller")
+    v = d["verdicts"]["commands_match"]
+    assert v["status"] == "n/a" and v["reason"] == "different controller"
+    assert d["verdicts"]["overall"]["status"] != "fail" or "commands_match" not in \
+        d["verdicts"]["overall"]["detail"]
+    w = " | ".join(d["warnings"])
+    assert "thrust scaled by 32 N" in w and "an assumption" in w
+    assert "fixed pad" in w
+    # hovering 1 m above the pad: s_z = -1 (z down)
+    assert d["safety"]["min_clearance_m"] == pytest.approx(0.3, abs=0.01)
+    # the table reads "different controller"
+    assert run(["replay", str(ulg), "-c", str(toml), "-s", "mocap", "-o", str(out),
+                "--no-report", "--no-overlay"]) == 0
+    assert "different controller" in capsys.readouterr().out
+
+
+def test_ulog_with_landing_target(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ulg = hover_ulog(tmp_path / "lt.ulg", landing_target=True)
+    assert run(["replay", str(ulg), "-s", "mocap", "-j", "--no-report", "--no-overlay",
+                "-o", str(tmp_path / "o")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["state_source"] == "mocap" and d["n_steps"] > 100
