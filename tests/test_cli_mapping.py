@@ -129,3 +129,58 @@ def test_help_keeps_brackets_and_shows_flags(cmd: str, capsys: pytest.CaptureFix
 def test_help_of_the_root_mentions_completion(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["--help"]) == 0
     assert "--install-completion" in capsys.readouterr().out
+
+
+def test_every_option_has_help() -> None:
+    import typer
+
+    from quadlog.cli.main import app
+
+    missing = []
+
+    def walk(c: object, path: str) -> None:
+        for p in getattr(c, "params", []):
+            if not getattr(p, "help", None):
+                missing.append(f"{path} {p.opts if p.param_type_name == 'option' else p.name}")
+        for name, sub in getattr(c, "commands", {}).items():
+            walk(sub, f"{path} {name}")
+
+    walk(typer.main.get_command(app), "quadlog")
+    assert missing == []
+
+
+def test_piped_output_is_not_cut_at_80_columns(other_layout: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["info", str(other_layout)]) == 0
+    out = capsys.readouterr().out
+    # the mocap state source line is longer than 80 columns and stays one line
+    line = next(x for x in out.splitlines() if x.startswith("state source mocap"))
+    assert len(line) > 80 and line.endswith("or [replay] target_position")
+    assert run(["replay", "--help"]) == 0
+    assert max(len(x) for x in capsys.readouterr().out.splitlines()) > 80
+
+
+def test_no_python_api_names_in_messages(tmp_path: Path) -> None:
+    from quadlog.errors import LogWriteError
+
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"")
+    with pytest.raises(LogWriteError) as ei:
+        LogWriter(p, fmt="mcap")
+    assert "overwrite" not in str(ei.value).replace("not overwriting", "")
+    assert "--force" in str(ei.value)
+    from quadlog.config import load_config
+    from quadlog.errors import ConfigError
+
+    with pytest.raises(ConfigError) as ce:
+        load_config(overrides={"controller": {"kp": -1.0}})
+    assert "<command line>" not in str(ce.value)
+
+
+def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["batch", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "-w" in out and "--workers" in out
+    assert run(["batch", "x.mcap", "-j", "2"]) == 2  # -j is --json now: "2" is a log
+    assert run(["regress", "--help"]) == 0
+    assert "-w" in capsys.readouterr().out

@@ -481,7 +481,7 @@ class LogWriter:
         if not (p.exists() or p.is_symlink()):
             return
         if not overwrite:
-            raise LogWriteError("exists already; not overwriting (use overwrite / --force)",
+            raise LogWriteError("exists already; not overwriting (--force replaces it)",
                                 path=p)
         if p.is_dir():
             # only ever delete something that is plainly a rosbag2 folder (or empty)
