@@ -161,7 +161,7 @@ def test_piped_output_is_not_cut_at_80_columns(other_layout: Path,
 
 
 def test_no_python_api_names_in_messages(tmp_path: Path) -> None:
-    from quadlog.errors import LogWriteError
+    from quadlog.bagio.writer import LogWriteError
 
     p = tmp_path / "x.mcap"
     p.write_bytes(b"")
