@@ -95,3 +95,54 @@ def test_ulog_with_landing_target(tmp_path: Path, capsys: pytest.CaptureFixture[
                 "-o", str(tmp_path / "o")]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["state_source"] == "mocap" and d["n_steps"] > 100
+
+
+ATTITUDE_TARGET = """std_msgs/Header header
+uint8 type_mask
+geometry_msgs/Quaternion orientation
+geometry_msgs/Vector3 body_rate
+float32 thrust
+"""
+
+
+def test_mavros_attitude_target_is_a_thrust_only_command(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    """A mavros rig: /mavros/imu/data, vrpn bodies and the FCU's AttitudeTarget (normalised
+    thrust, body rates): compared on the scaled thrust, verdict 'different controller'."""
+    from quadlog.bagio import open_log
+
+    path = tmp_path / "mavros.bag"
+    names = {"imu": "/mavros/imu/data", "mocap_vehicle": "/vrpn_client_node/quad/pose",
+             "mocap_target": "/vrpn_client_node/landing_pad/pose"}
+    u = 1.5 * 9.81 / 40.0
+    with LogWriter(path, fmt="bag", topics=names) as w:
+        w.register_msgdef("mavros_msgs/msg/AttitudeTarget", ATTITUDE_TARGET)
+        for k in range(200):
+            t = 10**9 + k * 10_000_000
+            w.imu(t, np.eye(3), np.zeros(3), np.array([0.0, 0.0, 9.81]))
+            w.pose("mocap_vehicle", t, np.array([0.0, 0.0, -1.0]), np.eye(3))
+            w.pose("mocap_target", t, np.zeros(3), np.eye(3))
+            w.generic("/mavros/setpoint_raw/target_attitude", "mavros_msgs/msg/AttitudeTarget",
+                      {"type_mask": 0, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                       "body_rate": {"x": 0.0, "y": 0.0, "z": 0.0}, "thrust": u}, stamp_ns=t)
+    toml = tmp_path / "v.toml"
+    toml.write_text("[vehicle]\nthrust_scale_N = 40.0\n")
+    from quadlog.config import load_config
+
+    cfg = load_config(toml)
+    with open_log(path, vehicle=cfg.vehicle) as lg:
+        assert lg.profile.name == "mavros"
+        assert lg.roles["command"] == "/mavros/setpoint_raw/target_attitude"
+        c = lg.read("command")
+        np.testing.assert_allclose(c.f, 1.5 * 9.81, rtol=1e-6)
+        assert np.isnan(c.tau).all()
+    out = tmp_path / "out"
+    assert run(["replay", str(path), "-c", str(toml), "-s", "mocap", "-q", "-o", str(out),
+                "--no-report", "--no-overlay"]) == 0, capsys.readouterr().err
+    d = json.loads((out / "summary.json").read_text())
+    assert d["commands"]["n_compared"] > 150  # the thrust, though the torque is absent
+    assert d["commands"]["torque"]["rmse_Nm"] == [None, None, None]
+    assert d["commands"]["controller"].startswith("the autopilot's controller behind mavros")
+    assert d["verdicts"]["commands_match"]["reason"] == "different controller"
+    assert not any("logged commands are NaN" in w for w in d["warnings"])
