@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -17,7 +17,8 @@ from quadlog.cli.options import (
     RecoverOpt,
     StateSourceOpt,
     TopicOpt,
-    load_with_flags,
+    apply_flags,
+    parse_topics,
 )
 from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 
@@ -116,12 +117,17 @@ def register(app: typer.Typer) -> None:
         out_dir = out if out is not None else Path("reports") / _log_name(log)
         # flags become config overrides (their origin is the flag); without any, the path
         # (or None: a simulated log's own /sim/config) goes to the replay as before
-        cfg: object = config
-        if topic or camera_info is not None:
-            cfg = load_with_flags(config, topic, camera_info)
-        r = replay(log, config=cfg, state_source=state_source, out_dir=out_dir,
+        # flags become config overrides whose origin is the flag, applied to whichever config
+        # runs (a simulated log's own /sim/config too, when no --config is given)
+        parse_topics(topic)  # a bad --topic fails before the log is opened
+
+        def adjust(c: Any) -> Any:
+            return apply_flags(c, topic, camera_info)
+
+        r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
                    profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
-                   overlay=not no_overlay, observer_input=observer_input, recover=recover)
+                   overlay=not no_overlay, observer_input=observer_input, recover=recover,
+                   adjust=adjust if topic or camera_info is not None else None)
         d = r.summary.to_dict()
         if as_json:
             import json

@@ -24,6 +24,7 @@ This module ties them together.
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -78,7 +79,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
-           stack_factory: Any = None, log: Any = None, recover: bool = False) -> ReplayResult:
+           stack_factory: Any = None, log: Any = None, recover: bool = False,
+           adjust: Callable[[Config], Config] | None = None) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -105,12 +107,17 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
         recover: replay a damaged log on the messages before the damage (the reader skips the
             damaged chunks and says how many messages it kept) instead of failing.
+        adjust: applied to the config wherever it comes from (the user's, the log's
+            /sim/config, the defaults): the CLI's --topic / --camera-info
+            (quadlog.cli.options.apply_flags), so a flag keeps a simulated log's own config.
 
     Raises:
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
         LogReadError: the log cannot be read (exit 2).
     """
     cfg = _resolve_config(config)
+    if adjust is not None:
+        cfg = adjust(cfg)
     log_path = Path(log_path)
     own_log = log is None
     if own_log:
@@ -120,6 +127,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
                        origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
         cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
+        if adjust is not None:
+            cfg = adjust(cfg)
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                             report, overlay, stack_factory, observer_input, notes)
     finally:
