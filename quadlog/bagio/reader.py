@@ -846,8 +846,17 @@ class Log:
             out.append("simulator truth present: truth metrics available")
         else:
             out.append("no mocap: truth metrics unavailable")
-        out.append("logged commands present: replayed commands can be compared"
-                   if self.has("command") else "no logged commands: nothing to compare against")
+        if self.has("command") and self.command_convention == "normalised":
+            out.append("logged commands are another controller's normalised setpoints: "
+                       "compared for information only (different controller), scaled by "
+                       "[vehicle] thrust_scale_N / torque_scale_Nm")
+        else:
+            out.append("logged commands present: replayed commands can be compared"
+                       if self.has("command") else
+                       "no logged commands: nothing to compare against")
+        if self.format == "ulog" and not self.has("mocap_target"):
+            out.append("no landing_target_pose: a mocap replay needs a fixed pad "
+                       "([replay] target_position, in the log's NED frame)")
         if self.has("relative_state"):
             out.append("onboard relative state present: replay from the logged estimate possible")
         if self.has("tag_pose"):
