@@ -77,7 +77,10 @@ def _check_all(log: object, sig: dict[str, np.ndarray]) -> None:
     assert [int(f.gray[0, 0]) for f in frames] == list(range(0, N, 20))
     assert all(f.gray.shape == (48, 64) for f in frames)
     cam = lg.camera_model(CameraConfig())  # type: ignore[attr-defined]
-    assert cam.source == "camera_info" and cam.fx == 500.0 and cam.fy == 510.0
+    # the CameraInfo is 640x480, the frames 64x48: the same lens scaled by 0.1, with a warning
+    assert cam.source == "camera_info" and (cam.width, cam.height) == (64, 48)
+    assert cam.fx == pytest.approx(50.0) and cam.fy == pytest.approx(51.0)
+    assert any("K scaled by 0.1" in w for w in lg.warnings)  # type: ignore[attr-defined]
     assert np.allclose(cam.D, [0.1, -0.01, 0.001, 0.002, 0.0])
 
 
@@ -131,7 +134,8 @@ def test_mavros_profile_auto_detected(tmp_path: Path) -> None:
                              "mocap_target": "/vrpn_client_node/landing_pad/pose"}
         assert np.array_equal(log.read("mocap_target").p, sig["q"])
         assert np.allclose(log.read("imu").R, sig["R"], atol=1e-12)
-        assert any("normalised" in n for n in log.notes)  # why command stays unmapped
+        # why command stays unmapped (mavros' AttitudeTarget would be taken, normalised)
+        assert any("no command topic" in n and "AttitudeTarget" in n for n in log.notes)
     with open_log(p, profile="default") as log:  # by-type fallback still finds the IMU
         assert log.roles == {"imu": "/mavros/imu/data"}
 
