@@ -249,3 +249,30 @@ def test_image_size_differs_from_calibration(tmp_path: Path) -> None:
     odd = _log_with_camera(tmp_path / "odd.mcap", img_size=(640, 360))
     with open_log(odd) as lg, pytest.raises(LogReadError, match="are 640x360 but the camera"):
         lg.camera_model(load_config())
+
+
+def test_fisheye_end_to_end_render_detect_pose() -> None:
+    """A tag seen through an equidistant lens: rendered through cv2.fisheye, detected, its
+    corners refined with the lens model and its pose solved through cv2.fisheye: the range
+    comes back (the plumb_bob path would read the k1..k4 as k1 k2 p1 p2)."""
+    from quadlog.config import VisionConfig
+    from quadlog.vision.detect import make_detector
+    from quadlog.vision.pose import estimate_pose
+    from quadlog.vision.render import RenderParams, flat_tag_pose, render_tag_frame
+    from quadlog.vision.tags import tag_object_points
+
+    K = np.array([[420.0, 0.0, 319.5], [0.0, 418.0, 239.5], [0.0, 0.0, 1.0]])
+    cam = CameraModel(K=K, D=np.array([0.08, -0.03, 0.01, -0.002]), width=640, height=480,
+                      distortion_model="equidistant")
+    pose = flat_tag_pose([0.35, 0.2, 0.0], 0.3)
+    fr = render_tag_frame(cam, np.eye(3), np.array([0.0, 0.0, -1.2]), pose, 3, 0.25,
+                          np.random.default_rng(0), RenderParams.clean())
+    truth = cam.project(tag_object_points(0.25) @ pose[0].T + pose[1] - [0, 0, -1.2])
+    np.testing.assert_allclose(fr.corners_px, truth)
+    det = make_detector(VisionConfig(), camera=cam).detect(fr.gray)
+    assert [d.tag_id for d in det] == [3]
+    assert np.abs(np.asarray(det[0].corners) - truth).max() < 0.5
+    p = estimate_pose(det[0], cam, 0.25)
+    assert p is not None
+    want = np.linalg.norm(pose[1] - [0, 0, -1.2])
+    assert abs(p.range_m - want) < 0.01 * want

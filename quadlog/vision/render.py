@@ -128,15 +128,21 @@ def _floor_texture(seed: int, size: int = _TEXTURE_FLOOR_PX, period_m: float = 8
 
 
 @lru_cache(maxsize=8)
-def _distortion_maps(K_bytes: bytes, D_bytes: bytes, width: int, height: int
-                     ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """For every distorted pixel, where it lies in a padded ideal (undistorted) canvas."""
+def _distortion_maps(K_bytes: bytes, D_bytes: bytes, width: int, height: int,
+                     model: str = "plumb_bob") -> tuple[np.ndarray, np.ndarray, int, int]:
+    """For every distorted pixel, where it lies in a padded ideal (undistorted) canvas
+    (cv2.undistortPoints, or cv2.fisheye.undistortPoints for the equidistant model)."""
     K = np.frombuffer(K_bytes).reshape(3, 3)
     D = np.frombuffer(D_bytes)
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
-    und = cv2.undistortPoints(pts, K, D, R=None, P=K, criteria=crit).reshape(height, width, 2)
+    if model == "equidistant":
+        D4 = np.concatenate([D, np.zeros(4)])[:4].reshape(4, 1)
+        und = cv2.fisheye.undistortPoints(pts, K, D4, R=np.eye(3), P=K, criteria=crit
+                                          ).reshape(height, width, 2)
+    else:
+        und = cv2.undistortPoints(pts, K, D, R=None, P=K, criteria=crit).reshape(height, width, 2)
     # the iteration may not converge at the far corners of a strongly distorted image: those
     # pixels (and anything beyond half a frame outside) are drawn from the canvas border
     lim = np.array([width, height], dtype=np.float64)
@@ -225,7 +231,8 @@ def render_tag_frame(
     distorted = camera.has_distortion
     if distorted:
         map_x, map_y, pad_x, pad_y = _distortion_maps(
-            np.ascontiguousarray(K).tobytes(), np.asarray(camera.D, dtype=float).tobytes(), W, H)
+            np.ascontiguousarray(K).tobytes(), np.asarray(camera.D, dtype=float).tobytes(), W, H,
+            getattr(camera, "distortion_model", "plumb_bob"))
         Wc, Hc = W + 2 * pad_x, H + 2 * pad_y
         Kc = K.copy()
         Kc[0, 2] += pad_x
