@@ -184,3 +184,20 @@ def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["batch", "x.mcap", "-j", "2"]) == 2  # -j is --json now: "2" is a log
     assert run(["regress", "--help"]) == 0
     assert "-w" in capsys.readouterr().out
+
+
+def test_shell_completion(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    def complete(words: str) -> list[str]:
+        env = dict(os.environ, _QUADLOG_COMPLETE="complete_bash", COMP_WORDS=words,
+                   COMP_CWORD=str(len(words.split()) - 1))
+        r = subprocess.run([sys.executable, "-m", "quadlog"], env=env, capture_output=True,
+                           text=True, cwd=tmp_path)
+        return r.stdout.split()
+
+    assert "replay" in complete("quadlog rep")
+    assert complete("quadlog info x --topic mocap_") == ["mocap_vehicle=", "mocap_target="]
+    assert complete("quadlog replay x -s mo") == ["mocap"]

@@ -28,20 +28,28 @@ ESTIMATORS = ("vision", "noisy_truth")
 TOPIC_ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle",
                "mocap_target", "command", "relative_state", "tag_pose", "relative_velocity")
 
+def _complete_roles(incomplete: str) -> list[str]:
+    return [f"{r}=" for r in TOPIC_ROLES if r.startswith(incomplete)]
+
+
+def _complete_sources(incomplete: str) -> list[str]:
+    return [s for s in STATE_SOURCES if s.startswith(incomplete)]
+
+
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", "-c", metavar="FILE",
     help="Config TOML (defaults: the paper's Table I; see quadlog config show).")]
 OutOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", metavar="PATH", help="Output folder or file.")]
 StateSourceOpt = Annotated[str, typer.Option(
-    "--state-source", "-s", metavar="SOURCE",
+    "--state-source", "-s", metavar="SOURCE", autocompletion=_complete_sources,
     help="Where s and e_v come from: auto, vision (rerun detection on the images), detections "
          "(logged tag poses + Kalman), logged (the onboard estimate), mocap (motion capture).")]
 JsonOpt = Annotated[bool, typer.Option("--json", "-j", help="Print JSON for machines.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q",
                                         help="No progress bar and no summary table.")]
 TopicOpt = Annotated[list[str] | None, typer.Option(
-    "--topic", metavar="ROLE=TOPIC",
+    "--topic", metavar="ROLE=TOPIC", autocompletion=_complete_roles,
     help="Map a role to a topic, e.g. --topic imu=/mavros/imu/data (repeatable; over "
          "[topics] in the config). A topic without its leading slash matches too. Roles: "
          + ", ".join(TOPIC_ROLES) + ".")]
