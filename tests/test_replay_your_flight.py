@@ -146,3 +146,21 @@ def test_mavros_attitude_target_is_a_thrust_only_command(tmp_path: Path,
     assert d["commands"]["controller"].startswith("the autopilot's controller behind mavros")
     assert d["verdicts"]["commands_match"]["reason"] == "different controller"
     assert not any("logged commands are NaN" in w for w in d["warnings"])
+
+
+def test_a_simulated_logs_own_config_is_no_user_override(tmp_path: Path) -> None:
+    """/sim/config holds every key: none of them may count as the user's (its [camera] must
+    not override the log's CameraInfo with a note, its target_position is no fixed pad)."""
+    from quadlog.bagio import open_log
+    from quadlog.config import Config, to_toml
+    from quadlog.replay.configs import resolve_config
+
+    p = tmp_path / "sim.mcap"
+    with LogWriter(p, fmt="mcap") as w:
+        w.generic("/sim/config", "std_msgs/msg/String", {"data": to_toml(Config())},
+                  stamp_ns=10**9)
+        w.imu(10**9, np.eye(3), np.zeros(3), np.zeros(3))
+    with open_log(p) as lg:
+        cfg, notes = resolve_config(lg, p, None)
+    assert any("using the config the flight's controller ran" in n for n in notes)
+    assert cfg.user_set("camera") == {} and cfg.origin("replay", "target_position") is None

@@ -31,7 +31,10 @@ def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None
         return None
     try:
         for _t, m in log.iter_messages(CONFIG_TOPIC):
-            return config_from_dict(tomllib.loads(str(m.data)), source=f"{log_path}:{CONFIG_TOPIC}")
+            cfg = config_from_dict(tomllib.loads(str(m.data)), source=f"{log_path}:{CONFIG_TOPIC}")
+            # every key is written there: none of them is a user's override (the log's
+            # CameraInfo still wins over its [camera], no fixed pad is "set")
+            return cfg.replace(origins=())
     except Exception as err:  # noqa: BLE001 - an unreadable embedded config is only a note
         notes.append(f"{CONFIG_TOPIC} could not be used: {err}")
     return None
