@@ -61,3 +61,18 @@ def test_bag_cut_right_after_its_header(tmp_path: Path, capsys: pytest.CaptureFi
     assert run(["info", str(cut)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(cut) in err
+
+
+def test_cut_files_promise_the_messages_before_the_cut(tmp_path: Path) -> None:
+    """A cut file has nothing after the damage: the hint says --recover reads the messages
+    before it, and does not promise a chunk skip."""
+    bag = _bag(tmp_path / "ok.bag")
+    for src in (bag,):
+        cut = tmp_path / f"cut{src.suffix}"
+        cut.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+        with pytest.raises(LogReadError) as ei, open_log(cut) as lg:
+            lg.check_stamps()
+        text = str(ei.value)
+        assert "skips the damaged chunk" not in text
+        if ei.value.recovered:
+            assert "--recover reads them" in text

@@ -208,7 +208,7 @@ class McapSource(Source):
                         yield g, rec.log_time, rec.data
         except errors as err:
             if self.damage is None:
-                raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
+                raise Damage(f"damaged MCAP ({_err_text(err)})", n, n) from None
             # the damage reported at open: the messages before it are all there is
 
     def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
@@ -562,7 +562,7 @@ class Db3Source(Source):
                 n += 1
                 yield fwd[tid], int(t), data
         except sqlite3.Error as err:
-            raise Damage(f"damaged sqlite3 storage ({_err_text(err)})", n) from None
+            raise Damage(f"damaged sqlite3 storage ({_err_text(err)})", n, n) from None
 
     def close(self) -> None:
         self._db.close()
@@ -610,7 +610,8 @@ class MultiSource(Source):
                     n += b.conn.size
                     yield b
             except Damage as dmg:
-                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered,
+                             None) from None
             done += n
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
@@ -624,7 +625,8 @@ class MultiSource(Source):
                     n += 1
                     yield item
             except Damage as dmg:
-                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered,
+                             None) from None
             done += n
 
     def close(self) -> None:

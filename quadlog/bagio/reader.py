@@ -331,7 +331,9 @@ class Log:
             if not self.recover:
                 # a damaged chunk: --recover skips it and reads on (more than the messages
                 # before the damage, which is all a cut file has)
-                if dmg.recoverable is not None:
+                if dmg.recoverable is not None and dmg.recoverable == dmg.recovered:
+                    hint = "; --recover reads them" if dmg.recovered else ""
+                elif dmg.recoverable is not None:
                     hint = (f"; --recover skips the damaged chunk and keeps {dmg.recoverable}"
                             " messages (per the index)")
                 else:

@@ -278,7 +278,7 @@ class Ros1Bag:
                     items = []
             except _CHUNK_ERRORS as err:
                 raise BagDamage(f"truncated or corrupt record at byte {pos} of {self.size} ({err})",
-                                pos, n_msgs) from None
+                                pos, n_msgs, n_msgs) from None
             for kind, item in items:
                 if kind == "msg":
                     n_msgs += 1
