@@ -211,3 +211,18 @@ def test_detect_recover_on_a_damaged_log(tmp_path: Path, capsys: pytest.CaptureF
     assert "--recover" in capsys.readouterr().err
     data = _json(capsys, ["detect", str(cut), "-j", "--recover", "-w", "1"])
     assert 0 < len(data) < 6
+
+
+def test_many_images_of_another_size_than_the_calibration(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    files = []
+    for i in range(8):  # the process-pool path
+        f = tmp_path / f"s{i}.png"
+        cv2.imwrite(str(f), cv2.resize(_frame(30 + i, 1.1, i)[0], (320, 240)))
+        files.append(str(f))
+    toml = tmp_path / "c.toml"
+    toml.write_text("[camera]\nfx = 600.0\nfy = 600.0\n")
+    assert run(["detect", *files, "-j", "-c", str(toml), "-w", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "s0.png" in err and "320x240 but the camera calibration is 640x480" in err

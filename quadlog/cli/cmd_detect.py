@@ -127,6 +127,9 @@ def _images_parallel(paths: list[Path], vision: Any, workers: int, camera: Any,
                 raise QuadlogError("cannot read image (empty file)", path=q)
             yield data
 
+    if camera is not None and paths:  # the calibration's size, checked on the first file
+        first = _read_image(paths[0])
+        _check_size(first, camera, paths[0])
     with DetectPool(vision, workers, camera=camera) as pool:
         results = pool.map(blobs())
         for q in paths:
@@ -217,12 +220,8 @@ def register(app: typer.Typer) -> None:
             poses = [estimate_pose(d, camera, vision.size_of(d.tag_id),
                                    ambiguity_ratio=vision.ambiguity_ratio)
                      if camera is not None else None for d in dets]
-            if camera is not None and gray is not None and (
-                    gray.shape[1], gray.shape[0]) != (camera.width, camera.height):
-                raise QuadlogError(
-                    f"the image is {gray.shape[1]}x{gray.shape[0]} but the camera calibration"
-                    f" is {camera.width}x{camera.height}; give the matching calibration "
-                    "(--camera-info FILE or [camera] width/height/fx/fy/cx/cy)", path=image)
+            if camera is not None and gray is not None:
+                _check_size(gray, camera, image)
             for d, p in zip(dets, poses, strict=True):
                 records.append(_record(image, d, p, stamps))
                 if not as_json and not quiet:
@@ -296,6 +295,14 @@ def register(app: typer.Typer) -> None:
         elif not quiet:
             typer.echo(f"{len(records)} tags in {n_frames} frames")
         return EXIT_OK
+
+
+def _check_size(gray: Any, camera: Any, image: Any) -> None:
+    if (gray.shape[1], gray.shape[0]) != (camera.width, camera.height):
+        raise QuadlogError(
+            f"the image is {gray.shape[1]}x{gray.shape[0]} but the camera calibration is "
+            f"{camera.width}x{camera.height}; give the matching calibration (--camera-info "
+            "FILE or [camera] width/height/fx/fy/cx/cy)", path=image)
 
 
 def _file_camera(cfg: Any, config_given: bool) -> Any:

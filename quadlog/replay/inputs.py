@@ -304,6 +304,10 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     # and make_pose(estimate_pose), bit-identical), so the control loop's process does not
     # spend its time on it; any other detection is solved here by the same function
     cfg = _with_mounting(cfg, camera, warnings)
+    # where the intrinsics came from, when not the log's CameraInfo (a file, the user's
+    # [camera]): the reader's note, in the summary
+    warnings.extend(n for n in getattr(log, "notes", []) if n.startswith("camera ")
+                    and n not in warnings)
     est = OnboardEstimator.from_config(
         cfg, imu, pose=pipe.pose_callable(make_pose(estimate_pose, camera, cfg.vision)),
         keep_fixes=False)
