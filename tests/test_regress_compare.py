@@ -190,6 +190,13 @@ def test_cli_regress_on_stored_results(tmp_path, capsys):
     out = capsys.readouterr()
     assert "safety.min_clearance_m" in out.out and "safety.min_clearance_m on b" in out.err
     assert len(ET.parse(junit).getroot().findall(".//testcase")) == 4
+    # -j: the failing checks as JSON on stdout (the one-line reason still on stderr)
+    assert run(["regress", str(base), str(bad), "-t", str(tol), "-j"]) == 1
+    out = capsys.readouterr()
+    d = json.loads(out.out)
+    assert d["passed"] is False
+    assert [c["metric"] for c in d["checks"] if c["status"] == "fail"] == [
+        "safety.min_clearance_m"]
     # bad input: exit 2
     assert run(["regress", str(base), str(tmp_path / "nope"), "-t", str(tol)]) == 2
     assert run(["regress", str(base), str(same)]) == 2  # no tolerances

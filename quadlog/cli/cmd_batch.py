@@ -102,6 +102,7 @@ def register(app: typer.Typer) -> None:
                                                   "e.g. tcp://host:8786 (pipeline mode)."),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        as_json: JsonOpt = False,
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
         from quadlog.batch import load_pipeline, run_batch
@@ -146,13 +147,26 @@ def register(app: typer.Typer) -> None:
         else:
             cand = load_results(Path(inputs[1]))
         comp = compare(base, cand, tol, baseline_variant=bvar)
-        print_table(comp, show_all=show_all)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "passed": comp.passed, "notes": comp.notes,
+                "checks": [{"key": list(c.key) if isinstance(c.key, tuple) else c.key,
+                            "metric": c.metric, "status": c.status, "baseline": c.baseline,
+                            "candidate": c.candidate, "delta": c.delta, "allowed": c.allowed,
+                            "direction": c.direction, "detail": c.detail}
+                           for c in comp.checks if show_all or c.status != "pass"]},
+                default=str))
+        else:
+            print_table(comp, show_all=show_all)
         if junit is not None:
             write_junit(comp, junit)
             typer.echo(f"JUnit XML: {junit}")
         if not comp.passed:
             raise CheckFailed(failure_message(comp))
-        typer.echo(f"regress: pass ({len(comp.checks)} checks)")
+        if not as_json:
+            typer.echo(f"regress: pass ({len(comp.checks)} checks)")
         return EXIT_OK
 
     base_app = typer.Typer(help="Manage regression baselines (written only on purpose).",
