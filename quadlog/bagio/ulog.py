@@ -77,7 +77,7 @@ class UlogSource(Source):
 
     def arrays(self, gid: int) -> dict[str, np.ndarray]:
         """The connection's fields as numpy arrays (pyulog's names: ``q[0]``, ``xyz[2]``)."""
-        return self._data[gid].data  # type: ignore[no-any-return]
+        return self._data[gid].data
 
     def multi_id(self, gid: int) -> int:
         return int(self._data[gid].multi_id)

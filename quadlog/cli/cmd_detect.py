@@ -287,8 +287,8 @@ def register(app: typer.Typer) -> None:
                         emit(str(p), fr.gray, dets, camera,
                              (int(fr.log_ns), int(fr.stamp_ns), (int(fr.log_ns) - t0) * 1e-9),
                              f"{p.stem}_{int(fr.log_ns)}.png")
-                for w in lg.warnings:
-                    print(f"quadlog: warning: {p}: {w}", file=sys.stderr)
+                for msg in lg.warnings:
+                    print(f"quadlog: warning: {p}: {msg}", file=sys.stderr)
 
         if as_json:
             typer.echo(json.dumps(records))
