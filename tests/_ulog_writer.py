@@ -105,6 +105,10 @@ def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False
         topics["vehicle_torque_setpoint"] = (
             [("uint64_t", "timestamp"), ("float[3]", "xyz")],
             {"timestamp": t_sp, "xyz": np.zeros((t_sp.size, 3))})
+    topics["vehicle_rates_setpoint"] = (
+        [("uint64_t", "timestamp"), ("float", "roll"), ("float", "pitch"), ("float", "yaw")],
+        {"timestamp": t_sp, "roll": np.zeros(t_sp.size), "pitch": np.zeros(t_sp.size),
+         "yaw": np.full(t_sp.size, 0.05)})
     if landing_target:
         t_lt = ts(20.0)
         topics["landing_target_pose"] = (

@@ -67,7 +67,8 @@ def test_synthetic_ulog_roles(tmp_path: Path) -> None:
         assert lg.format == "ulog" and lg.profile.name == "px4"
         assert lg.check_stamps()["sensor_combined"].count == 400
         assert lg.duration_s == pytest.approx(1.995)
-        s = lg.read_many(["imu", "mocap_vehicle", "mocap_target", "command"])
+        s = lg.read_many(["imu", "mocap_vehicle", "mocap_target", "command", "rate_setpoint"])
+        np.testing.assert_allclose(s["rate_setpoint"].v[3], [0, 0, 0.05], atol=1e-7)
         imu = s["imu"]
         assert len(imu) == 100 and imu.stamp_ns[0] == 1_000_000_000
         # yaw 0.05 rad/s about NED z: R = Rz(yaw), FRD body -> NED

@@ -81,6 +81,7 @@ def test_ulog_replay_with_a_fixed_pad(tmp_path: Path, capsys: pytest.CaptureFixt
     w = " | ".join(d["warnings"])
     assert "thrust scaled by 32 N" in w and "an assumption" in w
     assert "fixed pad" in w
+    assert d["commands"]["rates"]["topic"] == "vehicle_rates_setpoint"
     # hovering 1 m above the pad: s_z = -1 (z down)
     assert d["safety"]["min_clearance_m"] == pytest.approx(0.3, abs=0.01)
     # the table reads "different controller"
@@ -146,6 +147,11 @@ def test_mavros_attitude_target_is_a_thrust_only_command(tmp_path: Path,
     assert d["commands"]["controller"].startswith("the autopilot's controller behind mavros")
     assert d["verdicts"]["commands_match"]["reason"] == "different controller"
     assert not any("logged commands are NaN" in w for w in d["warnings"])
+    # the body rates it carries are compared with the replayed Omega_d (26)
+    r = d["commands"]["rates"]
+    assert r["topic"] == "/mavros/setpoint_raw/target_attitude" and r["n_compared"] > 150
+    assert all(x is not None for x in r["rmse_rad_s"])
+    assert "body-rate setpoint RMSE" in d["verdicts"]["commands_match"]["detail"]
 
 
 def test_a_simulated_logs_own_config_is_no_user_override(tmp_path: Path) -> None:

@@ -37,7 +37,7 @@ PROFILE_NAMES = ("default", "mavros", "px4")
 
 ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
          "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
-         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f")
+         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "rate_setpoint")
 
 _POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
                "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
@@ -64,6 +64,9 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_d_tau": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_eta_f": ("geometry_msgs/msg/Vector3Stamped",),
+    # body-rate setpoints of another controller (what it carries besides the thrust):
+    # compared with the replayed stack's desired rate Omega_d (26), informative
+    "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
 }
 
 #: roles placed by type when a profile's names are absent and the type is unique in the log
@@ -85,6 +88,7 @@ DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("/sim/disturbance/force",),
     "truth_d_tau": ("/sim/disturbance/torque",),
     "truth_eta_f": ("/sim/eta_f",),
+    "rate_setpoint": (),
 }
 
 _TARGET_WORDS = re.compile(r"target|platform|pad|deck|boat|ship|ugv|rover|car|landing", re.I)
@@ -110,6 +114,8 @@ def _mavros() -> Profile:
         "mocap_target": (),
         "command": ("/controller/command", "/mavros/setpoint_raw/target_attitude",
                     "/mavros/setpoint_raw/attitude"),
+        "rate_setpoint": ("/mavros/setpoint_raw/target_attitude",
+                          "/mavros/setpoint_raw/attitude"),
     })
     notes = {"command": "no command topic (/controller/command WrenchStamped, or mavros' "
                         "AttitudeTarget on /mavros/setpoint_raw/target_attitude)"}
@@ -127,6 +133,7 @@ def _px4() -> Profile:
                           "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
         "mocap_target": ("landing_target_pose",),
         "command": ("vehicle_thrust_setpoint", "actuator_controls_0"),
+        "rate_setpoint": ("vehicle_rates_setpoint",),
         "tag_pose": ("/vision/tag_pose",),
         "relative_state": ("/estimator/relative_state",),
     })

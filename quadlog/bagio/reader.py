@@ -578,7 +578,7 @@ class Log:
                     "omega": B(V[:, 10:13])}
         if role in ("truth_d_f", "truth_eta_f") and kind == "vector":
             return {"v": W(V[:, 0:3])}
-        if role == "truth_d_tau" and kind == "vector":
+        if role in ("truth_d_tau", "rate_setpoint") and kind == "vector":
             return {"v": B(V[:, 0:3])}
         raise LogReadError(f"topic {topic}: role {role} cannot be built from {kind} messages",
                            path=self.path)
@@ -887,9 +887,18 @@ def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     return R
 
 
-def _generic_row_decoder(msgtype: str, decode: Any, log: Any = None) -> tuple[str, Any]:
+def _generic_row_decoder(msgtype: str, decode: Any, log: Any = None,
+                         role: str = "") -> tuple[str, Any]:
     """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages, mavros'
-    AttitudeTarget)."""
+    AttitudeTarget: its thrust for the command role, its body rates for rate_setpoint)."""
+    if msgtype == "mavros_msgs/msg/AttitudeTarget" and role == "rate_setpoint":
+        def att_rates(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            st = m.header.stamp
+            br = m.body_rate
+            return (int(st.sec), int(_attr(st, "nanosec", "nsec")), float(br.x), float(br.y),
+                    float(br.z))
+        return "vector", att_rates
     if msgtype == "mavros_msgs/msg/AttitudeTarget":
         # normalised thrust in [0, 1] -> f [N] (the log's thrust_scale); written as a wrench
         # row whose force.z is the thrust along body up (FLU), or -f in a ned_frd log; the
@@ -960,7 +969,7 @@ class _ScalarRows(_RoleRows):
         else:
             assert log._registry is not None
             self.kind, self.decoder = _generic_row_decoder(
-                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding), log)
+                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding), log, role)
         self.width = 2 + dec.KIND_WIDTH[self.kind]
         # chunk batches (indexed ROS1 bags, MCAP with a summary) of a fast type: numpy decoding
         self.bulk = (dec.bulk_decode_ros1 if c0.encoding == "ros1" else dec.bulk_decode_cdr

@@ -142,5 +142,6 @@ ROLE_STREAM = {
     "truth_d_f": VectorStream,
     "truth_d_tau": VectorStream,
     "truth_eta_f": VectorStream,
+    "rate_setpoint": VectorStream,  # body rates [rad/s], FRD
     "camera_info": CameraInfoStream,
 }

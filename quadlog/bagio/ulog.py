@@ -16,6 +16,7 @@ The roles (px4 profile, quadlog.bagio.profiles):
   (nearest earlier sample) to its stamps. This is PX4's EKF estimate (mocap-aided when mocap
   feeds the EKF), not raw motion capture; the log's notes say so.
 - mocap_target: ``landing_target_pose`` (x_abs, y_abs, z_abs where abs_pos_valid), when logged.
+- rate_setpoint: ``vehicle_rates_setpoint`` (roll, pitch, yaw [rad/s], FRD).
 - command: ``vehicle_thrust_setpoint`` / ``vehicle_torque_setpoint`` (normalised, body FRD:
   thrust z < 0 is up) or, in older logs, ``actuator_controls_0`` (control[0..2] roll, pitch, yaw
   torque in [-1, 1], control[3] thrust in [0, 1]); scaled to N and N m by the reader with
@@ -260,4 +261,8 @@ def role_arrays(src: UlogSource, role: str, topic: str, scale: tuple[float, np.n
             tau = np.full((t.size, 3), np.nan)
             notes.append("command: no vehicle_torque_setpoint: torque not compared")
         return t, {"f": f, "tau": tau}, notes
+    if role == "rate_setpoint":
+        v = np.column_stack([np.asarray(d[k], dtype=float)[order]
+                             for k in ("roll", "pitch", "yaw")])
+        return t, {"v": v}, notes
     raise ValueError(f"role {role} cannot be read from the ULog topic {topic}")

@@ -38,10 +38,16 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
         return _v("n/a", "no finite command pairs")
     tq_text = ("torque not in the log (compared on thrust)" if no_torque else
                f"torque RMSE [{', '.join(f'{x:.3g}' for x in tq)}] N m (tol {torque_tol_Nm:g})")
+    rates = commands.get("rates") or {}
+    rt = rates.get("rmse_rad_s")
+    rt_text = ""
+    if rt:
+        vals = ", ".join(f"{x:.3g}" if x is not None else "n/a" for x in rt)
+        rt_text = f", body-rate setpoint RMSE [{vals}] rad/s against Omega_d (26)"
     if other_controller:
         v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, not "
                       f"the paper's stack; informative only: thrust RMSE {th:.3g} N, "
-                      f"{tq_text.split(' (tol')[0]}")
+                      f"{tq_text.split(' (tol')[0]}{rt_text}")
         v["reason"] = DIFFERENT_CONTROLLER
         return v
     ok = th <= thrust_tol_N and (no_torque or all(x <= torque_tol_Nm for x in tq))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import datetime as _dt
+import math
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +70,32 @@ def other_controller(log: Any) -> str | None:
     return f"PX4's controller ({topic}, normalised setpoints)"
 
 
+def rate_setpoints(tr: pd.DataFrame, log: Any, cfg: Config) -> dict[str, Any] | None:
+    """The log's body-rate setpoints (role rate_setpoint: mavros AttitudeTarget.body_rate, PX4
+    vehicle_rates_setpoint), held at each step (newest stamp <= the step's), against the
+    replayed desired rate Omega_d (26): per axis RMSE, bias, correlation [rad/s]. What such a
+    log carries besides its thrust; None when it has none."""
+    if "rate_setpoint" not in getattr(log, "roles", {}) or not len(tr) or \
+            not all(f"Omega_d_{a}" in tr for a in "xyz"):
+        return None
+    from quadlog import metrics as M
+
+    st = log.read("rate_setpoint", stamps=cfg.replay.stamps)
+    ns = np.asarray(st.stamp_ns, dtype=np.int64)
+    steps = tr["stamp_ns"].to_numpy(np.int64)
+    i = np.searchsorted(ns, steps, side="right") - 1
+    logged = np.full((steps.size, 3), np.nan)
+    ok = i >= 0
+    logged[ok] = np.asarray(st.v, dtype=float)[i[ok]]
+    t = tr["t_s"].to_numpy(float)
+    om = _need3(tr, "Omega_d")
+    ch = [M.compare_channel(t, logged[:, k], om[:, k], tol=math.inf, max_lag_s=0.0)
+          for k in range(3)]
+    return {"topic": log.roles["rate_setpoint"], "n_compared": int(ok.sum()),
+            "rmse_rad_s": [c.rmse for c in ch], "bias_rad_s": [c.bias for c in ch],
+            "corr": [c.corr for c in ch]}
+
+
 def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
     """name_x, name_y, name_z as (N, 3); a KeyError naming them when the traces lack one (the
     section that needs them then becomes a warning)."""
@@ -88,7 +115,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
     rc = cfg.replay
 
-    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
+    def section(name: str, fn: Any, null: Any) -> Any:
         try:
             return fn()
         except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
@@ -175,7 +202,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
 
     cmd_d = section("command", commands, null_cmd)
     cmd_d = dict(cmd_d, convention=getattr(log, "command_convention", "wrench"),
-                 controller=other_controller(log) if has_cmd else None)
+                 controller=other_controller(log) if has_cmd else None,
+                 rates=section("rate setpoint", lambda: rate_setpoints(tr, log, cfg), None))
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)
