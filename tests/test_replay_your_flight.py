@@ -170,3 +170,21 @@ def test_a_simulated_logs_own_config_is_no_user_override(tmp_path: Path) -> None
         cfg, notes = resolve_config(lg, p, None)
     assert any("using the config the flight's controller ran" in n for n in notes)
     assert cfg.user_set("camera") == {} and cfg.origin("replay", "target_position") is None
+
+
+def test_logged_source_without_images_or_imu(tmp_path: Path) -> None:
+    """The logged source needs no camera, and without an IMU takes the vehicle pose's
+    attitude: a log of the onboard estimate and a mocap pose alone replays."""
+    from quadlog.replay import replay
+
+    p = tmp_path / "est.mcap"
+    with LogWriter(p, fmt="mcap") as w:
+        for k in range(300):
+            t = 10**9 + k * 10_000_000
+            w.relative_state(t, np.array([0.0, 0.0, -1.5 + 0.001 * k]), np.zeros(3))
+            w.pose("mocap_vehicle", t, np.array([0.0, 0.0, -1.5]), np.eye(3))
+    r = replay(p, state_source="logged", rate_hz=100.0)
+    d = r.summary.to_dict()
+    assert d["state_source"] == "logged" and d["n_steps"] > 250
+    assert any(w.startswith("no IMU: attitude from the vehicle pose") for w in d["warnings"])
+    assert d["tracking"]["position_rmse_m"] is not None
