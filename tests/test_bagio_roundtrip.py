@@ -313,3 +313,42 @@ def test_unindexed_bag_is_read_by_scanning(tmp_path: Path) -> None:
         assert any("unindexed" in w for w in log.warnings), log.warnings
         _check_all(log, sig)
         assert log.check_stamps()["/imu/data"].count == N
+
+
+PX4_THRUST = """uint64 timestamp
+uint64 timestamp_sample
+float32[3] xyz
+"""
+
+
+def test_px4_bridge_thrust_setpoint_is_a_normalised_command(tmp_path: Path) -> None:
+    """/fmu/out/vehicle_thrust_setpoint (normalised, FRD z up-negative) -> f [N] by the
+    [vehicle] scale, torque not carried."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from quadlog.config import VehicleConfig
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(PX4_THRUST, "px4_msgs/msg/VehicleThrustSetpoint"))
+    cls = store.types["px4_msgs/msg/VehicleThrustSetpoint"]
+    p = tmp_path / "px4_thrust.mcap"
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2")
+        sid = w.register_schema("px4_msgs/msg/VehicleThrustSetpoint", "ros2msg",
+                                PX4_THRUST.encode())
+        cid = w.register_channel("/fmu/out/vehicle_thrust_setpoint", "cdr", sid)
+        for i in range(20):
+            us = 5_000_000 + i * 10_000
+            m = cls(timestamp=us, timestamp_sample=us,
+                    xyz=np.array([0.0, 0.0, -0.5], np.float32))
+            w.add_message(cid, log_time=T0 + i, data=bytes(store.serialize_cdr(m, cls.__msgtype__)),
+                          publish_time=T0 + i)
+        w.finish()
+    with open_log(p, vehicle=VehicleConfig(thrust_scale_N=30.0)) as log:
+        assert log.profile.name == "px4"
+        assert log.roles["command"] == "/fmu/out/vehicle_thrust_setpoint"
+        c = log.read("command")
+        assert np.allclose(c.f, 15.0) and np.isnan(c.tau).all()
+        assert log.command_convention == "normalised"

@@ -20,7 +20,9 @@
   definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
   angular_velocity) gives both the imu role (R, omega; accel NaN) and mocap_vehicle (when the
   EKF is fed by mocap this is the mocap-aided estimate); ``/fmu/out/vehicle_attitude`` is the
-  imu fallback (R only). Stamps come from the messages' ``timestamp`` [us, PX4 boot clock].
+  imu fallback (R only). ``/fmu/out/vehicle_thrust_setpoint`` (normalised, FRD) is the
+  command, compared on its thrust (the torque setpoint is a topic of its own, not joined).
+  Stamps come from the messages' ``timestamp`` [us, PX4 boot clock].
 
 Auto-detection looks at names and types: ``px4_msgs`` types or ``/fmu/`` topics mean px4;
 ``/mavros/`` or ``/vrpn_client_node/`` topics mean mavros; otherwise default. Roles a profile
@@ -55,7 +57,8 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     # torque setpoints, actuator_controls_0), scaled with [vehicle] thrust_scale_N and
     # torque_scale_Nm by the reader
     "command": ("geometry_msgs/msg/WrenchStamped", "mavros_msgs/msg/AttitudeTarget",
-                "px4_ulog/vehicle_thrust_setpoint", "px4_ulog/actuator_controls_0"),
+                "px4_ulog/vehicle_thrust_setpoint", "px4_ulog/actuator_controls_0",
+                "px4_msgs/msg/VehicleThrustSetpoint"),
     "relative_state": ("nav_msgs/msg/Odometry",),
     "tag_pose": ("geometry_msgs/msg/PoseStamped",),
     "relative_velocity": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Vector3Stamped"),
@@ -132,14 +135,14 @@ def _px4() -> Profile:
         "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
                           "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
         "mocap_target": ("landing_target_pose",),
-        "command": ("vehicle_thrust_setpoint", "actuator_controls_0"),
+        "command": ("vehicle_thrust_setpoint", "actuator_controls_0",
+                    "/fmu/out/vehicle_thrust_setpoint"),
         "rate_setpoint": ("vehicle_rates_setpoint",),
         "tag_pose": ("/vision/tag_pose",),
         "relative_state": ("/estimator/relative_state",),
     })
     notes = {"command": "no thrust setpoint (ULog vehicle_thrust_setpoint or "
-                        "actuator_controls_0); the ROS 2 bridge's split thrust/torque "
-                        "setpoints are not read"}
+                        "actuator_controls_0, the bridge's /fmu/out/vehicle_thrust_setpoint)"}
     return Profile("px4", "ned_frd", t, notes)
 
 

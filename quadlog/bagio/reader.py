@@ -912,6 +912,17 @@ def _generic_row_decoder(msgtype: str, decode: Any, log: Any = None,
             return (int(st.sec), int(_attr(st, "nanosec", "nsec")), 0.0, 0.0,
                     sign * float(m.thrust) * scale, math.nan, math.nan, math.nan)
         return "wrench", att_target
+    if msgtype == "px4_msgs/msg/VehicleThrustSetpoint":
+        # normalised thrust along body z (FRD: up is -z), as a wrench row in the log's
+        # ned_frd frames (force.z = -f, see Log._fields); torque NaN (a separate topic)
+        scale = log.vehicle.thrust_scale if log is not None else VehicleConfig().thrust_scale
+
+        def thrust_sp(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            us = int(m.timestamp)
+            return (us // 1_000_000, (us % 1_000_000) * 1000, 0.0, 0.0,
+                    float(m.xyz[2]) * scale, math.nan, math.nan, math.nan)
+        return "wrench", thrust_sp
     if msgtype == "px4_msgs/msg/VehicleOdometry":
         def odom(b: Any) -> tuple[float, ...]:
             m = decode(b)
