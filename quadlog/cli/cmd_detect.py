@@ -50,7 +50,7 @@ from quadlog.errors import EXIT_OK, QuadlogError, UsageError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm",
                   ".webp"}
-LOG_SUFFIXES = {".mcap", ".bag", ".db3"}
+LOG_SUFFIXES = {".mcap", ".bag", ".db3", ".ulg"}
 
 
 def _classify(p: Path) -> str:
@@ -155,7 +155,8 @@ def register(app: typer.Typer) -> None:
     @app.command("detect")
     def detect(
         inputs: Annotated[list[Path], typer.Argument(
-            help="Image files, folders of images, or logs (.mcap, .bag, rosbag2 folder).")],
+            help="Image files, folders of images, or logs (.mcap, .bag, rosbag2 folder, "
+                 ".ulg).")],
         as_json: JsonOpt = False,
         draw: Annotated[Path | None, typer.Option(
             "--draw", metavar="DIR", help="Save annotated frames (corners, id, axes).")] = None,

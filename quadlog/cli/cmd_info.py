@@ -56,7 +56,8 @@ def register(app: typer.Typer) -> None:
     @app.command("info")
     def info(
         log: Annotated[list[Path], typer.Argument(
-            help="Log: .mcap, ROS1 .bag, rosbag2 folder or .db3; several files are read as one"
+            help="Log: .mcap, ROS1 .bag, rosbag2 folder, .db3 or PX4 .ulg; several files are "
+                 "read as one"
                  " (split bag).")],
         config: ConfigOpt = None,
         topic: TopicOpt = None,

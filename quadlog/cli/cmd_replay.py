@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
     @app.command("replay")
     def replay_cmd(
         log: Annotated[Path, typer.Argument(
-            help="Flight log: .mcap, ROS1 .bag, or rosbag2 folder.")],
+            help="Flight log: .mcap, ROS1 .bag, rosbag2 folder, or PX4 .ulg.")],
         config: ConfigOpt = None,
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
