@@ -183,8 +183,12 @@ def test_logged_source_without_images_or_imu(tmp_path: Path) -> None:
             t = 10**9 + k * 10_000_000
             w.relative_state(t, np.array([0.0, 0.0, -1.5 + 0.001 * k]), np.zeros(3))
             w.pose("mocap_vehicle", t, np.array([0.0, 0.0, -1.5]), np.eye(3))
-    r = replay(p, state_source="logged", rate_hz=100.0)
+    from quadlog.config import load_config
+
+    cfg = load_config(overrides={"kalman": {"imu_aided": True}})
+    r = replay(p, config=cfg, state_source="logged", rate_hz=100.0)
     d = r.summary.to_dict()
     assert d["state_source"] == "logged" and d["n_steps"] > 250
+    assert any("imu_aided ignored" in w for w in d["warnings"])
     assert any(w.startswith("no IMU: attitude from the vehicle pose") for w in d["warnings"])
     assert d["tracking"]["position_rmse_m"] is not None

@@ -190,8 +190,14 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
             raise MissingTopicError("the vehicle pose topic has no messages", path=str(log_path))
         warnings.append(f"no IMU: attitude from the vehicle pose ({roles['mocap_vehicle']}), "
                         "body rates differentiated from it (log(R_k^T R_k+1) / dt), no "
-                        "specific force (the Kalman filter's IMU aiding is off)")
+                        "specific force")
         warnings.extend(notes)
+        if cfg.kalman.imu_aided:
+            import dataclasses
+
+            cfg = cfg.replace(kalman=dataclasses.replace(cfg.kalman, imu_aided=False))
+            warnings.append("[kalman] imu_aided ignored: without an IMU there is no specific "
+                            "force to predict with (the paper's filter of Remark 1 runs)")
     _report_pose_gaps(log, roles, streams, which, warnings)
 
     # ---- the step grid: the command stamps, or a fixed rate
