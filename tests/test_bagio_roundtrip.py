@@ -77,7 +77,10 @@ def _check_all(log: object, sig: dict[str, np.ndarray]) -> None:
     assert [int(f.gray[0, 0]) for f in frames] == list(range(0, N, 20))
     assert all(f.gray.shape == (48, 64) for f in frames)
     cam = lg.camera_model(CameraConfig())  # type: ignore[attr-defined]
-    assert cam.source == "camera_info" and cam.fx == 500.0 and cam.fy == 510.0
+    # the CameraInfo is 640x480, the frames 64x48: the same lens scaled by 0.1, with a warning
+    assert cam.source == "camera_info" and (cam.width, cam.height) == (64, 48)
+    assert cam.fx == pytest.approx(50.0) and cam.fy == pytest.approx(51.0)
+    assert any("K scaled by 0.1" in w for w in lg.warnings)  # type: ignore[attr-defined]
     assert np.allclose(cam.D, [0.1, -0.01, 0.001, 0.002, 0.0])
 
 
@@ -131,7 +134,8 @@ def test_mavros_profile_auto_detected(tmp_path: Path) -> None:
                              "mocap_target": "/vrpn_client_node/landing_pad/pose"}
         assert np.array_equal(log.read("mocap_target").p, sig["q"])
         assert np.allclose(log.read("imu").R, sig["R"], atol=1e-12)
-        assert any("normalised" in n for n in log.notes)  # why command stays unmapped
+        # why command stays unmapped (mavros' AttitudeTarget would be taken, normalised)
+        assert any("no command topic" in n and "AttitudeTarget" in n for n in log.notes)
     with open_log(p, profile="default") as log:  # by-type fallback still finds the IMU
         assert log.roles == {"imu": "/mavros/imu/data"}
 
@@ -309,3 +313,42 @@ def test_unindexed_bag_is_read_by_scanning(tmp_path: Path) -> None:
         assert any("unindexed" in w for w in log.warnings), log.warnings
         _check_all(log, sig)
         assert log.check_stamps()["/imu/data"].count == N
+
+
+PX4_THRUST = """uint64 timestamp
+uint64 timestamp_sample
+float32[3] xyz
+"""
+
+
+def test_px4_bridge_thrust_setpoint_is_a_normalised_command(tmp_path: Path) -> None:
+    """/fmu/out/vehicle_thrust_setpoint (normalised, FRD z up-negative) -> f [N] by the
+    [vehicle] scale, torque not carried."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from quadlog.config import VehicleConfig
+
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(PX4_THRUST, "px4_msgs/msg/VehicleThrustSetpoint"))
+    cls = store.types["px4_msgs/msg/VehicleThrustSetpoint"]
+    p = tmp_path / "px4_thrust.mcap"
+    with p.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2")
+        sid = w.register_schema("px4_msgs/msg/VehicleThrustSetpoint", "ros2msg",
+                                PX4_THRUST.encode())
+        cid = w.register_channel("/fmu/out/vehicle_thrust_setpoint", "cdr", sid)
+        for i in range(20):
+            us = 5_000_000 + i * 10_000
+            m = cls(timestamp=us, timestamp_sample=us,
+                    xyz=np.array([0.0, 0.0, -0.5], np.float32))
+            w.add_message(cid, log_time=T0 + i, data=bytes(store.serialize_cdr(m, cls.__msgtype__)),
+                          publish_time=T0 + i)
+        w.finish()
+    with open_log(p, vehicle=VehicleConfig(thrust_scale_N=30.0)) as log:
+        assert log.profile.name == "px4"
+        assert log.roles["command"] == "/fmu/out/vehicle_thrust_setpoint"
+        c = log.read("command")
+        assert np.allclose(c.f, 15.0) and np.isnan(c.tau).all()
+        assert log.command_convention == "normalised"

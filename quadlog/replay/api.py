@@ -24,6 +24,7 @@ This module ties them together.
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -34,7 +35,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import MissingTopicError, UsageError
+from quadlog.errors import UsageError
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -54,6 +55,7 @@ from quadlog.replay.inputs import (  # noqa: F401 - re-exported
     _Streams,
     available_sources,
     choose_source,
+    fixed_target,
 )
 from quadlog.replay.loop import run_loop
 from quadlog.replay.outputs import OVERLAY_BLOCK_ROWS, _make_sink, _write_outputs  # noqa: F401
@@ -78,7 +80,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
-           stack_factory: Any = None, log: Any = None, recover: bool = False) -> ReplayResult:
+           stack_factory: Any = None, log: Any = None, recover: bool = False,
+           adjust: Callable[[Config], Config] | None = None) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -105,20 +108,28 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
         recover: replay a damaged log on the messages before the damage (the reader skips the
             damaged chunks and says how many messages it kept) instead of failing.
+        adjust: applied to the config wherever it comes from (the user's, the log's
+            /sim/config, the defaults): the CLI's --topic / --camera-info
+            (quadlog.cli.options.apply_flags), so a flag keeps a simulated log's own config.
 
     Raises:
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
         LogReadError: the log cannot be read (exit 2).
     """
     cfg = _resolve_config(config)
+    if adjust is not None:
+        cfg = adjust(cfg)
     log_path = Path(log_path)
     own_log = log is None
     if own_log:
         from quadlog.bagio import open_log
 
-        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
+        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover,
+                       origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
         cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
+        if adjust is not None:
+            cfg = adjust(cfg)
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                             report, overlay, stack_factory, observer_input, notes)
     finally:
@@ -136,10 +147,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     roles = dict(log.roles)
     which = cfg.replay.stamps
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path))
-    if "imu" not in roles:
-        raise MissingTopicError("replay needs the IMU (/imu/data) for attitude and body rates; "
-                                "the log has none", path=str(log_path))
+    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    note = getattr(log, "command_note", "")
+    if note and note not in warnings:
+        warnings.append(note)  # normalised commands: their scale rests on [vehicle]
 
     # vision: the detection workers start, and are handed the first frames, before the other
     # streams are read, so that detection overlaps the replay's setup (detection is the floor)
