@@ -219,6 +219,26 @@ class TopicsConfig:
 
 
 @dataclass(frozen=True)
+class WhatifConfig:
+    """[whatif]: the closed-loop counterfactual replay's reconstruction from the log
+    (quadlog.whatif.reconstruct; docs/equations.md "What-if reconstruction")."""
+
+    sg_window_s: float = _f(0.5, lo=0.01, hi=5.0,
+                            doc="Savitzky-Golay window of the mocap smoothing differentiator "
+                                "(target p, v, a; vehicle p, v) [s]")
+    sg_polyorder: int = _f(3, lo=2, hi=6, doc="Savitzky-Golay polynomial order (>= 2: the "
+                           "target's acceleration is its second derivative)")
+    inertial_window_s: float = _f(0.5, lo=0.01, hi=10.0,
+                                  doc="Savitzky-Golay window of the vehicle's mocap track "
+                                      "once the IMU's double-integrated acceleration is "
+                                      "removed (x0, truth of s and e_v) [s]")
+    bandwidth_hz: float = _f(5.0, lo=0.05, hi=100.0,
+                             doc="low-pass bandwidth of the reconstructed d_f and d_tau [Hz] "
+                                 "(2nd-order Butterworth run forward and backward: zero "
+                                 "phase, -6 dB at this frequency)")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration."""
 
@@ -229,6 +249,7 @@ class Config:
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    whatif: WhatifConfig = field(default_factory=WhatifConfig)
 
     def replace(self, **sections: Any) -> Config:
         """Return a copy with whole sections replaced, e.g. ``cfg.replace(controller=c)``."""
