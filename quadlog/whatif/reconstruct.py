@@ -188,29 +188,50 @@ def _butter(bandwidth_hz: float, h: float) -> tuple[Any, float]:
     return butter(2, b, fs=fs, output="sos"), b
 
 
-def _filt(sos: Any, x: np.ndarray) -> np.ndarray:
+def _filt(sos: Any, x: np.ndarray, pad: int, fit: int | None = None) -> np.ndarray:
+    """Forward-backward filtering with an odd extension of ``pad`` samples at each end about
+    the end value of a least-squares line through the ``fit`` end samples (default pad/3).
+    The odd extension continues a linear trend, so the filter's start-up transient dies in the
+    padding; taking the line's end value rather than the last sample keeps that sample's noise
+    from being doubled into the extension."""
     from scipy.signal import sosfiltfilt
 
     n = x.shape[0]
-    pad = min(n - 1, 3 * 5)
     if n < 2:
         return x.copy()
-    return np.asarray(sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=pad))
+    p = min(n - 1, pad)
+    m = max(2, min(n, fit if fit is not None else max(p // 3, 2)))
+    k = np.arange(m, dtype=float)
+
+    def end_value(seg: np.ndarray) -> np.ndarray:  # the line's value at seg[0]
+        A = np.column_stack([np.ones(m), k])
+        coef, *_ = np.linalg.lstsq(A, seg, rcond=None)
+        return np.asarray(coef[0])
+
+    a0 = end_value(x[:m])
+    a1 = end_value(x[::-1][:m])
+    left = 2.0 * a0 - x[p:0:-1]
+    right = 2.0 * a1 - x[-2:-p - 2:-1]
+    xe = np.concatenate([left, x, right], axis=0)
+    y = sosfiltfilt(sos, xe, axis=0, padtype=None)
+    return np.asarray(y[p:p + n])
 
 
-def _noise_gain(sos: Any, h: float, bandwidth_hz: float, differenced: bool = False) -> float:
+def _padlen(bandwidth_hz: float, h: float) -> int:
+    """The extension of :func:`_filt`: 3/B seconds in samples (many time constants of the
+    filter, whose impulse response has decayed within ~1/B)."""
+    return int(math.ceil(3.0 / (bandwidth_hz * h)))
+
+
+def _noise_gain(sos: Any, h: float, bandwidth_hz: float, derivative: bool = False) -> float:
     """sqrt(sum h_k^2) of the forward-backward filter: the std of its output for unit white
-    input noise. ``differenced``: the input noise is a first difference of white noise
-    (x_k = (n_k+1 - n_k)/dt, as the derivative of a noisy gyro), scaled to unit std: then the
-    output std is ||L * [1, -1]|| / sqrt(2), far below the white-noise gain (a differenced
-    noise has little power at low frequency)."""
+    input noise; ``derivative``: of the time derivative of its output (np.gradient) [1/s]."""
     n = int(max(40.0 / (bandwidth_hz * h), 64))
     d = np.zeros((2 * n + 1, 1))
     d[n, 0] = 1.0
-    if differenced:
-        d[n + 1, 0] = -1.0
-        d /= math.sqrt(2.0)
-    y = _filt(sos, d)
+    y = _filt(sos, d, _padlen(bandwidth_hz, h))
+    if derivative:
+        y = np.gradient(y, h, axis=0)
     return float(np.sqrt(np.sum(y * y)))
 
 
@@ -224,8 +245,8 @@ def lowpass(t_s: np.ndarray, x: np.ndarray, bandwidth_hz: float,
     t_s = np.asarray(t_s, dtype=float)
     x2 = np.asarray(x, dtype=float).reshape(len(t_s), -1)
     tg, xg, hh = _uniform(t_s, x2, h)
-    sos, _ = _butter(bandwidth_hz, hh)
-    yg = _filt(sos, xg)
+    sos, b_used = _butter(bandwidth_hz, hh)
+    yg = _filt(sos, xg, _padlen(b_used, hh))
     tq = t_s if t_out is None else np.asarray(t_out, dtype=float)
     out = np.column_stack([np.interp(tq, tg, yg[:, i]) for i in range(yg.shape[1])])
     return out.reshape((len(tq),) + np.asarray(x).shape[1:])
@@ -242,6 +263,7 @@ class _Smooth:
     sigma_p: float  # estimated mocap position noise [m]
     noise: tuple[float, float, float]  # std of the smoothed p, v, a [m, m/s, m/s^2]
     edge_noise: tuple[float, float, float]  # the same at the first and last samples
+    short: str = ""  # set when the track was shorter than the window (then shortened)
 
     def at(self, tq: np.ndarray, which: str) -> np.ndarray:
         x = getattr(self, which)
@@ -255,10 +277,17 @@ def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
     tg, pg, h = _uniform(t, p)
     n = int(round(window_s / h)) | 1
     n = max(n, (polyorder + 1) | 1 if (polyorder + 1) % 2 else polyorder + 2)
+    short = ""
     if len(tg) < n:
-        raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer than "
-                           f"one Savitzky-Golay window ([whatif] sg_window_s = {window_s:g} s "
-                           f"= {n} samples at {1 / h:.4g} Hz)")
+        n_min = polyorder + 2 if polyorder % 2 else polyorder + 1
+        if len(tg) < n_min:
+            raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer "
+                               f"than a Savitzky-Golay fit of order {polyorder} needs")
+        n_new = len(tg) if len(tg) % 2 else len(tg) - 1
+        short = (f"{what}: {len(tg)} samples, fewer than one Savitzky-Golay window "
+                 f"({window_s:g} s = {n} samples at {1 / h:.4g} Hz): the window was shortened "
+                 f"to {n_new} samples (noisier)")
+        n = n_new
     sp = savgol_filter(pg, n, polyorder, deriv=0, delta=h, axis=0, mode="interp")
     sv = savgol_filter(pg, n, polyorder, deriv=1, delta=h, axis=0, mode="interp")
     sa = savgol_filter(pg, n, polyorder, deriv=2, delta=h, axis=0, mode="interp")
@@ -274,7 +303,7 @@ def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
     edge = tuple(sig * float(np.linalg.norm(savgol_coeffs(n, polyorder, deriv=d, delta=h,
                                                           pos=0)))
                  for d in (0, 1, 2))
-    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]))
+    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]), short)
 
 
 @dataclass
@@ -291,6 +320,7 @@ class _Track:
     dr: np.ndarray
     noise: tuple[float, float]  # std of p, v in the interior [m, m/s]
     edge_noise: tuple[float, float]  # the same at the track's first and last samples
+    short: str = ""
 
     def at(self, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = _interp3(tq, self.tr, self.r) + _interp3(tq, self.ti, self.P)
@@ -306,9 +336,9 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     vehicle's acceleration (4b), dv/dt = g e3 + d_f - (f/m) R e3, where d_f is the raw
     d_f = R (a_imu - b_a) + (f/m) R e3 at the IMU stamps tk (smooth: noise only) and the
     thrust term is integrated with the applied thrust's exact zero-order hold (its steps fall
-    between IMU samples), over the commands' span (d_f held at its end values outside tk); r = p_mocap - P is smooth (integration drift, the bias residual), so
-    a long Savitzky-Golay window suits it; v = V + dr/dt. Mocap samples outside the span are
-    not used."""
+    between IMU samples), over the commands' span (d_f held at its end values outside tk);
+    r = p_mocap - P is smooth (integration drift, the bias residual), so a long Savitzky-Golay
+    window suits it; v = V + dr/dt. Mocap samples outside the span are not used."""
     G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
     dG = np.diff(G)
     f_mean = np.diff(wrench.integral(G)[:, 0]) / dG
@@ -328,7 +358,7 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     r = p[k] - _interp3(tm, G, P)
     sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
     return _Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
-                  (sm.edge_noise[0], sm.edge_noise[1]))
+                  (sm.edge_noise[0], sm.edge_noise[1]), sm.short)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -647,6 +677,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                f"[0, {t_s[-1]:.3f}] s: held at its ends outside")
     veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
     tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
+    assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
     target_p = tgt_sm.at(t_s, "p")
     target_v = tgt_sm.at(t_s, "v")
     target_a = tgt_sm.at(t_s, "a")
@@ -659,13 +690,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
 
     # -- IMU ---------------------------------------------------------------------------------
     imu = _get(streams, "imu")
+    i_om: np.ndarray | None = None
+    i_acc: np.ndarray | None = None
     if imu is not None:
         i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel")
         ti = (i_ns - base) * 1e-9
         att_src = "IMU orientation"
     else:
         ti, i_R = tv, mv_R
-        i_om = i_acc = None
         att_src = "mocap attitude of the vehicle (no IMU)"
         assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
                            "derivative, d_f from the mocap acceleration")
@@ -696,6 +728,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         trk = _inertial_track(tv, mv_p, tk, raw, Rk, wrench, m, g, span, WI, po,
                               f"{path or 'log'}: mocap of the vehicle")
         p_v, v_v = trk.at(t_s)
+        if trk.short:
+            assumptions.append(trk.short)
         trk_src = ("mocap of the vehicle + the double integral of (4b) with the raw d_f "
                    f"and the applied thrust, residual Savitzky-Golay {WI:g} s, order "
                    f"{TRACK_POLYORDER}")
@@ -748,7 +782,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                           f"Savitzky-Golay {W:g} s, low-passed at {B:g} Hz")
         assumptions.append(f"d_f from the mocap acceleration ({why})")
     d_f, n_df = _lowpassed_with_noise(tk, raw, B, t_s)
-    noise["d_f"] = n_df
+    # from mocap the raw series is already smoothed: its noise is the Savitzky-Golay
+    # acceleration's (the low-pass at B removes little more)
+    noise["d_f"] = n_df if use_accel else veh_sm.noise[2]
 
     # -- d_tau (4d) ------------------------------------------------------------------------
     if i_om is not None:
@@ -763,17 +799,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     if len(tw) < 8:
         raise QuadlogError(f"{len(tw)} body-rate samples in the window: too few for d_tau",
                            path=path)
+    # the integrated form of (4d) on the rate samples' stamps (robust to stamp jitter: a
+    # misplaced sample errs by tau x delta once instead of by tau x delta / dt in a difference)
     q = om @ J.T  # J Omega (J symmetric)
-    dt = np.diff(tw)
-    tau_int = wrench.integral(tw)[:, 1:]
-    raw_tau = ((q[1:] - q[:-1]) / dt[:, None] + _mean_gyroscopic(om, J)
-               - (tau_int[1:] - tau_int[:-1]) / dt[:, None])
-    t_mid = 0.5 * (tw[1:] + tw[:-1])
-    d_tau, n_dt = _lowpassed_with_noise(t_mid, raw_tau, B, t_s, differenced=rate_src == "gyro")
+    integ = q + _gyroscopic_integral(tw, om, J, wrench) - wrench.integral(tw)[:, 1:]
+    d_tau, n_dt = _derivative_lowpassed(tw, integ, B, t_s)
     noise["d_tau"] = n_dt
-    sources["d_tau"] = (f"{rate_src} derivative, J and the applied torque: per sample interval "
-                        "d_tau = J dOmega/dt + mean(Omega x J Omega) - mean(tau), low-passed "
-                        f"at {B:g} Hz")
+    sources["d_tau"] = (f"{rate_src}, J and the applied torque: d_tau = d/dt of the low-passed "
+                        "J Omega + integral(Omega x J Omega - tau) (4d), low-passed at "
+                        f"{B:g} Hz")
     assumptions.append(f"d_f and d_tau are low-passed at {B:g} Hz (only the low-passed d_tau "
                        "is recoverable: a small difference of large numbers)")
 
@@ -818,6 +852,34 @@ def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
             + np.cross(D, JD) / 3.0)
 
 
+def _gyroscopic_integral(tw: np.ndarray, om: np.ndarray, J: np.ndarray,
+                         wrench: AppliedWrench) -> np.ndarray:
+    """(M, 3) the integral of Omega x J Omega from tw[0] to each rate sample's stamp.
+
+    Between two rate samples the rates follow the applied torque's steps: by (4d),
+    Omega(t) = Omega_k + J^-1 (T(t) - T(t_k)) + (t - t_k)/dt c with T the integral of the
+    applied torque and the constant c (the disturbance and gyroscopic share) fixed by
+    Omega(t_k+1). On the grid of the rate stamps and the command stamps between them Omega is
+    then linear in time on every sub-interval and :func:`_mean_gyroscopic` is exact there.
+    (With plain linear interpolation between rate samples, the first milliseconds of a flight,
+    hundreds of N m for 2 ms, leave a 0.3 N m error in the low-passed d_tau.)"""
+    c = wrench.c
+    G = np.union1d(tw, c[(c > tw[0]) & (c < tw[-1])])
+    Ji = np.linalg.inv(J)
+    T = wrench.integral(G)[:, 1:]
+    k = np.searchsorted(tw, G, side="right") - 1
+    k = np.clip(k, 0, len(tw) - 2)
+    Tk = wrench.integral(tw)[:, 1:]
+    dt = np.diff(tw)
+    corr = (om[1:] - om[:-1]) - (Tk[1:] - Tk[:-1]) @ Ji.T  # Omega_k+1 - Omega_k - J^-1 dT
+    u = ((G - tw[k]) / dt[k])[:, None]
+    omG = om[k] + (T - Tk[k]) @ Ji.T + u * corr[k]
+    cum = np.zeros((len(G), 3))
+    cum[1:] = np.cumsum(_mean_gyroscopic(omG, J) * np.diff(G)[:, None], axis=0)
+    idx = np.searchsorted(G, tw)
+    return cum[idx]
+
+
 def _robust_std(r: np.ndarray) -> float:
     """Std of the noise in residuals r (M, k) per component, averaged: 1.4826 x the median
     absolute deviation (robust to the transients of a flight's first instants)."""
@@ -825,16 +887,34 @@ def _robust_std(r: np.ndarray) -> float:
     return float(np.sqrt(np.mean((1.4826 * mad) ** 2)))
 
 
-def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray,
-                          differenced: bool = False) -> tuple[np.ndarray, float]:
+def _derivative_lowpassed(t: np.ndarray, integ: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
+    """(d/dt of the low-passed ``integ`` at t_out, its estimated noise std): ``integ`` (M, 3)
+    sampled at t, resampled on a uniform grid, low-passed (:func:`lowpass`'s filter), then
+    differentiated (np.gradient; L and d/dt commute, so this is the low-passed derivative).
+    Noise: the robust std of integ - L[integ] (white: the gyro noise times J) times the
+    derivative gain of the filter."""
+    tg, xg, h = _uniform(t, integ)
+    sos, b_used = _butter(B, h)
+    # odd extension about the end samples themselves: a line fitted to an integral's curved
+    # ends would put a step into it, and its derivative would show it
+    yg = _filt(sos, xg, _padlen(b_used, h), fit=2)
+    dg = np.gradient(yg, h, axis=0)
+    sig = _robust_std(xg - yg)
+    out = np.column_stack([np.interp(t_out, tg, dg[:, i]) for i in range(3)])
+    return out, sig * _noise_gain(sos, h, b_used, derivative=True)
+
+
+def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
     """(the low-passed series at t_out, its estimated noise std): the raw samples' residual
     against their low-passed version (robust std), scaled by the filter's white-noise gain
     (an upper estimate: the residual also holds the signal's content above B)."""
     tg, xg, h = _uniform(t, raw)
     sos, b_used = _butter(B, h)
-    yg = _filt(sos, xg)
+    yg = _filt(sos, xg, _padlen(b_used, h))
     sig = _robust_std(xg - yg)
-    gain = _noise_gain(sos, h, b_used, differenced)
+    gain = _noise_gain(sos, h, b_used)
     out = np.column_stack([np.interp(t_out, tg, yg[:, i]) for i in range(3)])
     return out, sig * gain
 
