@@ -112,6 +112,20 @@ def test_d_f_matches_the_low_passed_truth_and_excludes_the_targets_acceleration(
     assert "IMU specific force" in rec.sources["d_f"]
 
 
+def test_accelerometer_bias_is_found(rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """The bias the simulator drew (std 0.02 m/s^2 per axis) is recovered by the least-squares
+    fit of the mocap positions to the double-integrated (4b); its error budget (accelerometer
+    noise integrated twice over 6 s, the thrust's sampling) is ~0.002."""
+    from quadlog.sim.runner import _streams
+    from quadlog.sim.sensors import ImuModel
+
+    rec, _ = rec_b
+    sc = get_scenario("sim_b")
+    true = ImuModel(sc.sensors.imu, _streams(sc.seed)["imu"]).accel_bias
+    assert float(np.linalg.norm(true)) > 0.01  # a bias worth finding
+    assert np.abs(rec.accel_bias - true).max() < 0.003, (rec.accel_bias, true)
+
+
 def test_d_tau_matches_the_low_passed_truth(
         rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
     rec, tr = rec_b

@@ -330,35 +330,59 @@ class _Track:
 
 def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
                     Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
-                    span: tuple[float, float], window_s: float, polyorder: int,
-                    what: str) -> _Track:
-    """Mocap positions aided by the IMU: p(t) = P(t) + r(t) with P the double integral of the
-    vehicle's acceleration (4b), dv/dt = g e3 + d_f - (f/m) R e3, where d_f is the raw
-    d_f = R (a_imu - b_a) + (f/m) R e3 at the IMU stamps tk (smooth: noise only) and the
-    thrust term is integrated with the applied thrust's exact zero-order hold (its steps fall
-    between IMU samples), over the commands' span (d_f held at its end values outside tk);
-    r = p_mocap - P is smooth (integration drift, the bias residual), so a long Savitzky-Golay
-    window suits it; v = V + dr/dt. Mocap samples outside the span are not used."""
+                    span: tuple[float, float], window_s: float, fit_bias: bool,
+                    what: str) -> tuple[_Track, np.ndarray]:
+    """Mocap positions aided by the IMU, and the accelerometer bias: (track, b_a).
+
+    By (4a)-(4b) the position is p(t) = p0 + v0 t + P(t) - M(t) b_a, with P the double
+    integral of g e3 + d_f - (f/m) R e3 (d_f: the raw d_f = R a_imu + (f/m) R e3 at the IMU
+    stamps tk, before the bias; the thrust term with the applied thrust's exact zero-order
+    hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
+    constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
+    over the span (``fit_bias``; else b_a = 0). What remains, r = p_mocap - P + M b_a, is a
+    slow drift (integrated noise), smoothed by Savitzky-Golay of order TRACK_POLYORDER over
+    ``window_s``; p = P - M b_a + r_s, v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside
+    the span are not used."""
     G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
-    dG = np.diff(G)
-    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG
-    Re3 = _interp3(G, tk, Rk[:, :, 2])
-    Re3 /= np.linalg.norm(Re3, axis=1, keepdims=True)
+    dG = np.diff(G)[:, None]
+    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG[:, 0]
+    RG = _slerp(tk, Rk, G)
     df = _interp3(G, tk, d_f_raw)
-    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (Re3[1:] + Re3[:-1])
+    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (RG[1:, :, 2]
+                                                                       + RG[:-1, :, 2])
     a_mean[:, 2] += g
-    V = np.zeros((len(G), 3))
-    V[1:] = np.cumsum(a_mean * dG[:, None], axis=0)
-    P = np.zeros((len(G), 3))
-    P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG[:, None], axis=0)
+
+    def integ2(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(single, double) cumulative integrals on G of a (len(G)-1, k) interval mean."""
+        V = np.zeros((len(G), x.shape[1]))
+        V[1:] = np.cumsum(x * dG, axis=0)
+        P = np.zeros_like(V)
+        P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG, axis=0)
+        return V, P
+
+    V, P = integ2(a_mean)
     k = (tv >= G[0]) & (tv <= G[-1])
     if int(k.sum()) < 2:
         raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
     tm = tv[k]
     r = p[k] - _interp3(tm, G, P)
+    b = np.zeros(3)
+    if fit_bias and len(tm) >= 20:
+        MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
+        Mm = np.column_stack([np.interp(tm, G, MP[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+        n = len(tm)
+        A = np.zeros((n, 3, 9))
+        A[:, :, 0:3] = np.eye(3)
+        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
+        A[:, :, 6:9] = -Mm
+        sol, *_ = np.linalg.lstsq(A.reshape(-1, 9), r.reshape(-1), rcond=None)
+        b = np.asarray(sol[6:9])
+        V = V - MV.reshape(-1, 3, 3) @ b
+        P = P - MP.reshape(-1, 3, 3) @ b
+        r = p[k] - _interp3(tm, G, P)
     sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
-    return _Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
-                  (sm.edge_noise[0], sm.edge_noise[1]), sm.short)
+    return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
+                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -546,7 +570,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             when ``vehicle.motor_limits`` is on, else commanded = applied), "logged",
             "mixer" (the config's quad-X mixer limits on the commands), "commanded".
         accel_bias: "auto"/"mocap" (estimate the accelerometer bias against the mocap
-            acceleration), "none".
+            positions), "none".
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
 
@@ -707,26 +731,21 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     bias = np.zeros(3)
     if use_accel:
         assert i_acc is not None
-        if accel_bias in ("auto", "mocap"):
-            # b = mean(a_imu - R^T (a_mocap - g e3)) away from the mocap track's ends; the mean
-            # of a differentiated signal telescopes, so the mocap noise averages out as 1/T
-            inner = ((ti > veh_sm.t[0] + W) & (ti < veh_sm.t[-1] - W)
-                     & (ti > span[0]) & (ti <= span[1]))
-            if int(inner.sum()) >= 8:
-                am = veh_sm.at(ti[inner], "a")
-                am[:, 2] -= g
-                bias = np.mean(i_acc[inner] - np.einsum("nji,nj->ni", i_R[inner], am), axis=0)
-                sources["accel_bias"] = ("mean of a_imu - R^T (a_mocap - g e3) over "
-                                         f"{int(inner.sum())} IMU samples")
         k_df = (ti > span[0]) & (ti <= span[1])
         if int(k_df.sum()) < 8:
             raise QuadlogError(f"{int(k_df.sum())} IMU samples in the window: too few for d_f",
                                path=path)
         tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
         f_before = wrench.before(tk)[:, 0]
-        raw = np.einsum("nij,nj->ni", Rk, ak - bias + (f_before / m)[:, None] * e3)
-        trk = _inertial_track(tv, mv_p, tk, raw, Rk, wrench, m, g, span, WI, po,
-                              f"{path or 'log'}: mocap of the vehicle")
+        raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
+        trk, bias = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
+                                    accel_bias != "none",
+                                    f"{path or 'log'}: mocap of the vehicle")
+        raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
+        if accel_bias != "none":
+            sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
+                                     "b_a to the mocap positions minus the double integral of "
+                                     "(4b)")
         p_v, v_v = trk.at(t_s)
         if trk.short:
             assumptions.append(trk.short)
