@@ -331,12 +331,13 @@ def test_no_mocap_or_no_commands_is_a_clear_error(
     msg = str(e.value)
     assert msg.startswith("x.mcap: ") and "no mocap of the target" in msg
     assert "no estimator option remains" in msg
-    assert "replayed-error needs" in msg and "ideal needs" in msg and "vision needs" in msg
+    assert ("replayed-error needs the logged estimate + mocap + commands, ideal needs mocap + "
+            "commands, vision needs mocap + commands + camera images") in msg
     assert e.value.exit_code == 2
     with pytest.raises(MissingTopicError, match="no logged commands"):
         reconstruct(_drop(streams, "command"), cfg)
-    with pytest.raises(MissingTopicError, match="mocap of the vehicle and no mocap of the "
-                                                "target"):
+    with pytest.raises(MissingTopicError, match="no mocap of the vehicle, no mocap of the "
+                                                "target in the log"):
         reconstruct(_drop(streams, "mocap_vehicle", "mocap_target"), cfg)
 
 
@@ -358,18 +359,30 @@ def test_a_log_file_without_mocap_names_it_and_the_options(tmp_path: Path) -> No
     assert "no estimator option remains" in msg
 
 
+def test_a_real_log_without_mocap_or_commands(real_bags: Path) -> None:
+    """robot_localization's test bag: a real IMU stream, no mocap, no commands."""
+    path = real_bags / "robot_localization_test2.bag"
+    with pytest.raises(MissingTopicError) as e:
+        reconstruct_log(path)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: no what-if reconstruction possible: no logged commands, "
+                          "no mocap of the vehicle, no mocap of the target in the log")
+    assert "no estimator option remains" in msg and "\n" not in msg
+
+
 def test_estimator_options_say_what_remains(streams_b: tuple[dict[str, Any], Any]) -> None:
     opts = estimator_options(["command", "mocap_vehicle", "mocap_target", "imu"])
     assert opts["ideal"] is None
-    assert opts["replayed-error"] is not None and "logged estimate" in opts["replayed-error"]
-    assert opts["vision"] is not None and "camera images" in opts["vision"]
+    assert opts["replayed-error"] == "lacks the logged estimate (/estimator/relative_state)"
+    assert opts["vision"] == "lacks camera images"
     assert estimator_options(["command", "mocap_vehicle", "mocap_target",
                               "image_compressed"])["vision"] is None
     streams, cfg = streams_b
     rec = reconstruct(_drop(streams, "relative_state"), cfg)
     assert rec.est_err_s is None and rec.est_err_ev is None
     assert rec.estimators["ideal"] is None and rec.estimators["replayed-error"] is not None
-    assert any("estimator options that remain: ideal" in a for a in rec.assumptions)
+    assert any("estimator options that remain: ideal (replayed-error lacks the logged "
+               "estimate" in a for a in rec.assumptions)
 
 
 def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:

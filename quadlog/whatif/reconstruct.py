@@ -138,28 +138,33 @@ class Reconstruction:
         return int(self.t_s.shape[0])
 
 
+#: what each estimator option needs, in words
+NEEDS_TEXT = {"replayed-error": "the logged estimate + mocap + commands",
+              "ideal": "mocap + commands", "vision": "mocap + commands + camera images"}
+
+
 def estimator_options(roles: Iterable[str]) -> dict[str, str | None]:
-    """For each estimator option of a re-flight: None if the log allows it, else the reason
-    ("needs X; the log has no Y"). ``roles``: the roles the log has (``log.roles``; "image"
-    stands for raw or compressed images)."""
+    """For each estimator option of a re-flight: None if the log allows it, else why not
+    ("lacks X, Y"). ``roles``: the roles the log has (``log.roles``; "image_compressed"
+    counts as "image")."""
     have = set(roles)
     if "image_compressed" in have:
         have.add("image")
     out: dict[str, str | None] = {}
     for name, needs in ESTIMATOR_NEEDS.items():
         missing = [r for r in needs if r not in have]
-        out[name] = None if not missing else (
-            f"needs {' + '.join(ROLE_TEXT[r] for r in needs)}; the log has no "
-            f"{', '.join(ROLE_TEXT[r] for r in missing)}")
+        out[name] = None if not missing else "lacks " + ", ".join(ROLE_TEXT[r] for r in missing)
     return out
 
 
 def _options_text(opts: Mapping[str, str | None]) -> str:
+    """One clause naming the estimator options that remain, and why the others do not."""
     ok = [k for k, v in opts.items() if v is None]
-    parts = "; ".join(f"{k} {v}" for k, v in opts.items() if v is not None)
-    head = (f"estimator options that remain: {', '.join(ok)}" if ok
-            else "no estimator option remains")
-    return f"{head} ({parts})" if parts else head
+    if not ok:
+        return ("no estimator option remains (" + ", ".join(f"{k} needs {NEEDS_TEXT[k]}"
+                                                            for k in opts) + ")")
+    why = "; ".join(f"{k} {v}" for k, v in opts.items() if v is not None)
+    return f"estimator options that remain: {', '.join(ok)}" + (f" ({why})" if why else "")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -603,9 +608,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                if _get(streams, r) is None]
     if missing:
         raise MissingTopicError(
-            f"no what-if reconstruction possible: the log has no "
-            f"{' and no '.join(ROLE_TEXT[r] for r in missing)} (the initial state, the "
-            "target's trajectory and the disturbances need mocap of both bodies and the "
+            f"no what-if reconstruction possible: no "
+            f"{', no '.join(ROLE_TEXT[r] for r in missing)} in the log (the initial state, "
+            "the target's trajectory and the disturbances need mocap of both bodies and the "
             f"commands); {_options_text(opts)}", path=path)
 
     wi = getattr(cfg, "whatif", None)
