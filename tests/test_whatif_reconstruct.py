@@ -207,6 +207,42 @@ def test_open_loop_reintegration_reproduces_the_flown_path(
     assert np.abs(plant.v - res.v[i]).max() < 0.03
 
 
+def test_the_reconstruction_suffices_for_a_faithful_closed_loop_re_flight(
+        sim_b: tuple[SimResult, Path], rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """The flight's own controller re-flown on the plant from x0, with disturbance_fn(rec),
+    the reconstructed target and the flight's estimation error (replayed-error), follows the
+    logged trajectory to well under 1 cm (a minimal loop written for this check; the
+    re-flight proper lives in quadlog.whatif.reflight). The controller is given the plant's
+    true R and Omega where the flight's had the IMU's (0.5 mrad, 3 mrad/s noise)."""
+    from quadlog.bagio import open_log
+    from quadlog.controllers.stack import ControllerStack
+    from quadlog.replay.configs import resolve_config
+
+    res, path = sim_b
+    rec, _ = rec_b
+    with open_log(path) as log:
+        cfg, _ = resolve_config(log, path, None)  # the config the flight ran (/sim/config)
+    assert rec.est_err_s is not None and rec.est_err_ev is not None
+    plant = QuadPlant(cfg.vehicle, disturbance_fn(rec), max_step_s=1e-3)
+    plant.dist_time_only = True
+    plant.set_state(0.0, rec.x0.p, rec.x0.v, rec.x0.R, rec.x0.omega)
+    stack = ControllerStack(cfg)
+    p = np.empty((rec.n, 3))
+    f, tau, dt = 0.0, (0.0, 0.0, 0.0), 0.0
+    for k in range(rec.n):
+        if k:
+            plant.advance(float(rec.t_s[k]), f, tau)
+        p[k] = plant.p
+        s = plant.p - rec.target_p[k] + rec.est_err_s[k]
+        e_v = plant.v - rec.target_v[k] + rec.est_err_ev[k]
+        dt = float(rec.t_s[k + 1] - rec.t_s[k]) if k + 1 < rec.n else dt  # the period
+        out = stack.step(float(rec.t_s[k]), dt, s, e_v, plant.R, plant.omega)
+        f, tau = float(out.f), (float(out.tau[0]), float(out.tau[1]), float(out.tau[2]))
+    rmse = float(np.sqrt(np.mean(np.sum((p - res.p) ** 2, axis=1))))
+    print(f"re-flight position RMSE {rmse:.2e} m")
+    assert rmse < 0.003, rmse  # measured 0.3 mm over the 6 s
+
+
 def test_state_dependent_fan_is_carried_along_the_logged_path(tmp_path: Path) -> None:
     """exp_stationary: the fan's d_f grows near the fan and its torque depends on the attitude;
     the reconstruction recovers it along the flown path (the truth topics are along that path)
