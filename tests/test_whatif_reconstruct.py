@@ -316,6 +316,29 @@ def test_without_accelerometer_d_f_comes_from_mocap(
     assert any("no IMU" in a for a in r1.assumptions)
 
 
+def test_non_finite_and_repeated_samples_are_dropped_and_said(
+        streams_b: tuple[dict[str, Any], Any],
+        rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """Mocap that lost the vehicle (NaN poses): those samples are dropped, the reconstruction
+    says how many, and d_f is as good; a target that is never tracked is an error."""
+    streams, cfg = streams_b
+    rec, tr = rec_b
+    mv = streams["mocap_vehicle"]
+    p = mv.p.copy()
+    p[100:130] = np.nan  # a quarter second without the vehicle
+    s2 = dict(streams)
+    s2["mocap_vehicle"] = dataclasses.replace(mv, p=p)
+    r2 = reconstruct(s2, cfg)
+    assert any("mocap of the vehicle: 30 samples" in a for a in r2.assumptions)
+    assert np.all(np.isfinite(r2.d_f)) and np.all(np.isfinite(r2.s_true))
+    assert np.all(_rms(r2.d_f - tr["d_f_lp"]) < 0.02)
+    bad = dict(streams)
+    bad["mocap_target"] = dataclasses.replace(streams["mocap_target"],
+                                              p=np.full_like(streams["mocap_target"].p, np.nan))
+    with pytest.raises(MissingTopicError, match="mocap of the target: 0 usable samples"):
+        reconstruct(bad, cfg)
+
+
 def test_disturbance_fn_interpolates_in_time() -> None:
     t = np.array([0.0, 0.002, 0.004])
     z = np.zeros((3, 3))

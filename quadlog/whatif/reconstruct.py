@@ -513,19 +513,28 @@ def _get(streams: Mapping[str, Any], role: str) -> Any:
     return s
 
 
-def _sorted(stream: Any, *names: str) -> tuple[np.ndarray, ...]:
+def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
+            what: str = "") -> tuple[np.ndarray, ...]:
+    """(stamp_ns, *arrays) sorted by stamp, repeated stamps dropped (the last sample of each
+    kept) and samples with a non-finite value dropped (counted into ``dropped``)."""
     ns = np.asarray(stream.stamp_ns, dtype=np.int64)
     arrs = [np.asarray(getattr(stream, n), dtype=float) for n in names]
     if ns.size > 1 and np.any(np.diff(ns) < 0):
         o = np.argsort(ns, kind="stable")
         ns = ns[o]
         arrs = [a[o] for a in arrs]
-    # drop repeated stamps (keep the last sample of each)
+    ok = np.ones(ns.size, dtype=bool)
+    for a in arrs:
+        ok &= np.isfinite(a.reshape(ns.size, -1)).all(axis=1)
     if ns.size > 1:
-        keep = np.r_[np.diff(ns) > 0, True]
-        if not keep.all():
-            ns = ns[keep]
-            arrs = [a[keep] for a in arrs]
+        ok &= np.r_[np.diff(ns) > 0, True]
+    if not ok.all():
+        n_bad = int(np.sum(~ok))
+        if dropped is not None:
+            dropped.append(f"{what or getattr(stream, 'role', '') or 'a stream'}: {n_bad} "
+                           "samples with a repeated stamp or a non-finite value dropped")
+        ns = ns[ok]
+        arrs = [a[ok] for a in arrs]
     return (ns, *arrs)
 
 
@@ -632,7 +641,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     noise: dict[str, float] = {}
 
     # -- commands and the window -----------------------------------------------------------
-    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau")
+    dropped: list[str] = []
+    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau", dropped=dropped,
+                                       what="commands")
     base_all = int(c_ns_all[0])
     lo_ns = base_all + (int(round(t0_s * 1e9)) if t0_s is not None else 0)
     hi_ns = (base_all + int(round(t1_s * 1e9))) if t1_s is not None else int(c_ns_all[-1])
@@ -661,7 +672,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         raise MissingTopicError("actuators 'logged' needs the applied wrench "
                                 "(/sim/actuator/wrench); the log has none", path=path)
     if mode == "logged":
-        a_ns, a_f, a_tau = _sorted(applied, "f", "tau")
+        a_ns, a_f, a_tau = _sorted(applied, "f", "tau", dropped=dropped,
+                                   what="applied wrench")
         j = np.clip(np.searchsorted(a_ns, c_ns_all, side="right") - 1, 0, None)
         w_all = np.column_stack([a_f[j], a_tau[j]])
         exact = a_ns[j] == c_ns_all
@@ -696,8 +708,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                                              > 1e-9, axis=1)
 
     # -- mocap: target and vehicle -----------------------------------------------------------
-    mv_ns, mv_p, mv_R = _sorted(streams["mocap_vehicle"], "p", "R")
-    mt_ns, mt_p, mt_R = _sorted(streams["mocap_target"], "p", "R")
+    mv_ns, mv_p, mv_R = _sorted(streams["mocap_vehicle"], "p", "R", dropped=dropped,
+                                what="mocap of the vehicle")
+    mt_ns, mt_p, mt_R = _sorted(streams["mocap_target"], "p", "R", dropped=dropped,
+                                what="mocap of the target")
+    for what, n_ in (("mocap of the vehicle", len(mv_ns)), ("mocap of the target", len(mt_ns))):
+        if n_ < 2:
+            raise MissingTopicError(f"{what}: {n_} usable samples; {_options_text(opts)}",
+                                    path=path)
     tv = (mv_ns - base) * 1e-9
     tt = (mt_ns - base) * 1e-9
     for what, tm in (("mocap of the vehicle", tv), ("mocap of the target", tt)):
@@ -722,8 +740,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     i_om: np.ndarray | None = None
     i_acc: np.ndarray | None = None
     if imu is not None:
-        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel")
+        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel", dropped=dropped,
+                                         what="IMU")
         ti = (i_ns - base) * 1e-9
+        inside = int(np.sum((ti >= span[0]) & (ti <= span[1])))
+        if inside < 8:
+            dropped.append(f"IMU: {inside} usable samples in the window, not used")
+            imu = i_om = i_acc = None
+    if imu is not None:
         att_src = "IMU orientation"
     else:
         ti, i_R = tv, mv_R
@@ -839,7 +863,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     rs = _get(streams, "relative_state")
     est_s = est_ev = None
     if rs is not None:
-        r_ns, r_s, r_ev = _sorted(rs, "s", "e_v")
+        r_ns, r_s, r_ev = _sorted(rs, "s", "e_v", dropped=dropped, what="logged estimate")
         j = np.searchsorted(r_ns, stamp_ns, side="right") - 1
         ok = j >= 0
         est_s = np.full((len(t_s), 3), np.nan)
@@ -854,6 +878,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         assumptions.append("no logged estimate (/estimator/relative_state): the estimation "
                            f"error is unknown; {_options_text(opts)}")
 
+    assumptions.extend(dropped)
     rec = Reconstruction(
         t_s=t_s, stamp_ns=stamp_ns, x0=x0, target_p=target_p, target_v=target_v,
         target_a=target_a, target_R=target_R, d_f=d_f, d_tau=d_tau, est_err_s=est_s,
