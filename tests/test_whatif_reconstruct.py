@@ -107,6 +107,8 @@ def test_d_f_matches_the_low_passed_truth_and_excludes_the_targets_acceleration(
     # the trap: eta_f = -dv_t/dt + d_f holds the target's acceleration (up to 2 m/s^2 here);
     # d_f does not
     assert np.all(_rms(rec.d_f - tr["eta_f_lp"]) > 0.3)
+    # ...and eta_f of (7) is the target's part plus d_f, each reconstructed on its own
+    assert np.all(_rms(rec.d_f - rec.target_a - tr["eta_f_lp"]) < 0.06)
     # the reconstruction says its noise (within a factor 2 of what it is)
     assert 0.5 < rec.noise["d_f"] / float(np.mean(_rms(err))) < 2.0
     assert "IMU specific force" in rec.sources["d_f"]
@@ -337,6 +339,58 @@ def test_non_finite_and_repeated_samples_are_dropped_and_said(
                                               p=np.full_like(streams["mocap_target"].p, np.nan))
     with pytest.raises(MissingTopicError, match="mocap of the target: 0 usable samples"):
         reconstruct(bad, cfg)
+
+
+def test_applied_wrench_with_motor_lag_is_the_exact_first_order_response() -> None:
+    """AppliedWrench with a lag: w' = (w_sp - w)/tau_m from w_pre, setpoints held from their
+    stamps; before() and integral() against a fine numerical integration of that ODE."""
+    from quadlog.whatif.reconstruct import AppliedWrench
+
+    rng = np.random.default_rng(3)
+    c = np.cumsum(rng.uniform(0.001, 0.004, 40))
+    w = rng.normal(0.0, 5.0, (40, 4))
+    aw = AppliedWrench(c, w, (14.7, 0.0, 0.0, 0.0), lag_s=0.03)
+    h = 1e-6
+    t = np.arange(c[0], c[-1] + 0.01, h)
+    y = np.empty((len(t), 4))
+    cur = np.array([14.7, 0.0, 0.0, 0.0])
+    j = np.searchsorted(c, t, side="right") - 1
+    for i in range(len(t)):
+        y[i] = cur
+        cur = cur + h * (w[j[i]] - cur) / 0.03
+    q = t[::997][1:]
+    k = np.round((q - t[0]) / h).astype(int)
+    assert np.allclose(aw.before(q), y[k], atol=2e-3)
+    integ = np.cumsum(y, axis=0) * h
+    assert np.allclose(aw.integral(q), integ[k - 1], atol=2e-3)
+    # without lag: the held setpoints, and the left limit at a stamp is the previous one
+    aw0 = AppliedWrench(c, w, (14.7, 0.0, 0.0, 0.0))
+    assert np.array_equal(aw0.before(c[1:3]), w[0:2])
+    assert np.allclose(aw0.step_means()[:-1], w[:-1])
+
+
+def test_a_config_with_a_motor_model_is_used_when_nothing_was_logged(
+        streams_b: tuple[dict[str, Any], Any]) -> None:
+    """vehicle.motor_limits / motor_lag / motor_time_constant (the motor model's keys, read
+    when present): without a logged applied wrench, "auto" applies the config's mixer and the
+    lag, and says so."""
+    from types import SimpleNamespace
+
+    streams, cfg = streams_b
+
+    class Vehicle:
+        motor_limits, motor_lag, motor_time_constant = True, True, 0.03
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(cfg.vehicle, name)
+
+    cfg2 = SimpleNamespace(vehicle=Vehicle(), whatif=cfg.whatif)
+    rec = reconstruct(_drop(streams, "applied"), cfg2)  # type: ignore[arg-type]
+    assert "quad-X mixer" in rec.sources["applied"] and "motor lag" in rec.sources["applied"]
+    assert any("first-order motor lag of 0.03 s" in a for a in rec.assumptions)
+    assert rec.saturated is not None and rec.saturated.any()
+    plain = reconstruct(_drop(streams, "applied"), cfg, actuators="mixer")
+    assert not np.allclose(rec.applied_f, plain.applied_f)  # the lag smooths the steps
 
 
 def test_disturbance_fn_interpolates_in_time() -> None:
