@@ -245,6 +245,14 @@ def test_the_reconstruction_suffices_for_a_faithful_closed_loop_re_flight(
     assert rmse < 0.003, rmse  # measured 0.3 mm over the 6 s
 
 
+def test_no_clock_offset_is_invented(rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """On a log whose clocks agree the fitted offset stays below the threshold (measured
+    +0.3 ms +- 0.07: the IMU samples the held thrust 0.25 ms later than its time mean)."""
+    rec, _ = rec_b
+    assert "not removed" in rec.sources["mocap_clock"]
+    assert not any("mocap clock" in a for a in rec.assumptions)
+
+
 def test_state_dependent_fan_is_carried_along_the_logged_path(tmp_path: Path) -> None:
     """exp_stationary: the fan's d_f grows near the fan and its torque depends on the attitude;
     the reconstruction recovers it along the flown path (the truth topics are along that path)
@@ -256,6 +264,22 @@ def test_state_dependent_fan_is_carried_along_the_logged_path(tmp_path: Path) ->
     assert np.all(_rms(rec.d_f - tr["d_f_lp"]) < 0.02)
     assert np.all(_rms(rec.d_tau - tr["d_tau_lp"]) < 0.01)
     assert any("carried along the logged path" in a for a in rec.assumptions)
+
+
+def test_a_mocap_clock_offset_is_measured_and_removed(tmp_path: Path) -> None:
+    """Mocap stamps 20 ms late against the onboard clock ([recording] clock_offset_s, not
+    configured in [topics] clock_offsets_s): at 3 m/s that puts the target 6 cm off. The
+    offset is fitted with the accelerometer bias (regressor -v) and removed; without the fit
+    the target is off by centimetres."""
+    res, path = _simulate(tmp_path, "sim_b", 4.0, recording={"clock_offset_s": 0.02})
+    rec, _, _ = reconstruct_log(path)
+    assert any("mocap clock: +20." in a for a in rec.assumptions), rec.assumptions
+    tr = _truth(path, rec)
+    assert np.all(_rms(rec.target_p - tr["target_p"]) < 0.002)
+    assert np.abs(rec.x0.p - res.p[0]).max() < 0.003
+    assert np.all(_rms(rec.est_err_s if rec.est_err_s is not None else np.inf) < 0.002)
+    raw, _, _ = reconstruct_log(path, mocap_clock="none")
+    assert np.max(_rms(raw.target_p - tr["target_p"])) > 0.02
 
 
 def test_commanded_is_not_applied_under_saturation(tmp_path: Path) -> None:

@@ -271,8 +271,22 @@ class _Smooth:
     short: str = ""  # set when the track was shorter than the window (then shortened)
 
     def at(self, tq: np.ndarray, which: str) -> np.ndarray:
+        """``which`` ("p", "v", "a") at tq; beyond the track the position continues with the
+        end velocity, velocity and acceleration are held."""
         x = getattr(self, which)
-        return np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
+        out = np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
+        if which == "p":
+            out += _beyond(tq, self.t, self.v)
+        return out
+
+
+def _beyond(tq: np.ndarray, t: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """(M, 3) the linear continuation dx(end) (tq - end) for tq outside [t_0, t_-1], else 0."""
+    out = np.zeros((len(tq), 3))
+    lo, hi = tq < t[0], tq > t[-1]
+    out[lo] = dx[0] * (tq[lo] - t[0])[:, None]
+    out[hi] = dx[-1] * (tq[hi] - t[-1])[:, None]
+    return out
 
 
 def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
@@ -328,26 +342,43 @@ class _Track:
     short: str = ""
 
     def at(self, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = _interp3(tq, self.tr, self.r) + _interp3(tq, self.ti, self.P)
+        """p, v at tq; beyond the mocap samples the residual continues along its slope (it
+        holds the velocity: held, it would freeze the position)."""
+        r = _interp3(tq, self.tr, self.r) + _beyond(tq, self.tr, self.dr)
+        p = r + _interp3(tq, self.ti, self.P)
         v = _interp3(tq, self.tr, self.dr) + _interp3(tq, self.ti, self.V)
         return p, v
+
+
+@dataclass
+class _Clock:
+    """The mocap clock's offset against the IMU's, as fitted by :func:`_inertial_track`."""
+
+    measured: bool = False
+    applied: bool = False
+    offset_s: float = 0.0  # a mocap sample stamped s was taken at s - offset_s
+    sigma_s: float = 0.0
 
 
 def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
                     Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
                     span: tuple[float, float], window_s: float, fit_bias: bool,
-                    what: str) -> tuple[_Track, np.ndarray]:
-    """Mocap positions aided by the IMU, and the accelerometer bias: (track, b_a).
+                    fit_clock: bool, what: str) -> tuple[_Track, np.ndarray, _Clock]:
+    """Mocap positions aided by the IMU, the accelerometer bias and the mocap clock's offset:
+    (track, b_a, clock).
 
     By (4a)-(4b) the position is p(t) = p0 + v0 t + P(t) - M(t) b_a, with P the double
     integral of g e3 + d_f - (f/m) R e3 (d_f: the raw d_f = R a_imu + (f/m) R e3 at the IMU
     stamps tk, before the bias; the thrust term with the applied thrust's exact zero-order
     hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
     constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
-    over the span (``fit_bias``; else b_a = 0). What remains, r = p_mocap - P + M b_a, is a
-    slow drift (integrated noise), smoothed by Savitzky-Golay of order TRACK_POLYORDER over
-    ``window_s``; p = P - M b_a + r_s, v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside
-    the span are not used."""
+    over the span (``fit_bias``; else b_a = 0). With ``fit_clock`` the mocap stamps' offset
+    delta joins the fit: a sample stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the
+    regressor of delta is -v (the fitted velocity), iterated to convergence; it is kept when
+    it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error.
+    What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise), smoothed by
+    Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
+    v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
     G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
     dG = np.diff(G)[:, None]
     f_mean = np.diff(wrench.integral(G)[:, 0]) / dG[:, 0]
@@ -366,28 +397,70 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         return V, P
 
     V, P = integ2(a_mean)
-    k = (tv >= G[0]) & (tv <= G[-1])
-    if int(k.sum()) < 2:
-        raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
-    tm = tv[k]
-    r = p[k] - _interp3(tm, G, P)
-    b = np.zeros(3)
-    if fit_bias and len(tm) >= 20:
-        MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
-        Mm = np.column_stack([np.interp(tm, G, MP[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+    MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
+
+    def at9(t: np.ndarray, M: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(t, G, M[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+
+    def select(delta: float) -> tuple[np.ndarray, np.ndarray]:
+        """(times on the IMU's clock, positions) of the mocap samples within the span."""
+        tc = tv - delta
+        k = (tc >= G[0]) & (tc <= G[-1])
+        return tc[k], p[k]
+
+    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None
+            ) -> tuple[np.ndarray, float]:
         n = len(tm)
-        A = np.zeros((n, 3, 9))
+        cols = 9 + (vreg is not None)
+        A = np.zeros((n, 3, cols))
         A[:, :, 0:3] = np.eye(3)
-        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
-        A[:, :, 6:9] = -Mm
-        sol, *_ = np.linalg.lstsq(A.reshape(-1, 9), r.reshape(-1), rcond=None)
+        A[:, :, 3:6] = np.eye(3)[None] * (tm - G[0])[:, None, None]
+        A[:, :, 6:9] = -at9(tm, MP)
+        if vreg is not None:
+            A[:, :, 9] = -vreg
+        Af = A.reshape(-1, cols)
+        y = (pm - _interp3(tm, G, P)).reshape(-1)
+        sol, *_ = np.linalg.lstsq(Af, y, rcond=None)
+        sigma = 0.0
+        if vreg is not None:
+            res = y - Af @ sol
+            s2 = float(res @ res) / max(len(y) - cols, 1)
+            cov = np.linalg.pinv(Af.T @ Af) * s2
+            sigma = float(math.sqrt(max(cov[9, 9], 0.0)))
+        return np.asarray(sol), sigma
+
+    b = np.zeros(3)
+    clock = _Clock()
+    tm, pm = select(0.0)
+    if len(tm) < 2:
+        raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
+    if fit_bias and len(tm) >= 20:
+        sol, _ = fit(tm, pm, None)
+        if fit_clock:
+            delta, sig = 0.0, 0.0
+            for _ in range(5):
+                v0, bb = sol[3:6], sol[6:9]
+                vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
+                sol, sig = fit(tm, pm, vreg)
+                delta += float(sol[9])
+                tm, pm = select(delta)
+                if abs(float(sol[9])) < 1e-7 or len(tm) < 20:
+                    break
+            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
+            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig \
+                    and len(tm) >= 20:
+                clock.applied = True
+                sol, _ = fit(tm, pm, None)
+            else:
+                tm, pm = select(0.0)
+                sol, _ = fit(tm, pm, None)
         b = np.asarray(sol[6:9])
-        V = V - MV.reshape(-1, 3, 3) @ b
-        P = P - MP.reshape(-1, 3, 3) @ b
-        r = p[k] - _interp3(tm, G, P)
+    V = V - MV.reshape(-1, 3, 3) @ b
+    P = P - MP.reshape(-1, 3, 3) @ b
+    r = pm - _interp3(tm, G, P)
     sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
     return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
-                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b)
+                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b, clock)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -568,7 +641,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                 t0_s: float | None = None, t1_s: float | None = None,
                 sg_window_s: float | None = None, bandwidth_hz: float | None = None,
                 actuators: str = "auto", accel_bias: str = "auto",
-                roles: Iterable[str] | None = None, path: str | None = None
+                mocap_clock: str = "auto", roles: Iterable[str] | None = None,
+                path: str | None = None
                 ) -> Reconstruction:
     """Reconstruct a logged flight for a re-flight (module docstring, docs/equations.md).
 
@@ -585,6 +659,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             "mixer" (the config's quad-X mixer limits on the commands), "commanded".
         accel_bias: "auto"/"mocap" (estimate the accelerometer bias against the mocap
             positions), "none".
+        mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
+            remove it when >= 0.5 ms and 5 standard errors), "none" (stamps as given).
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
 
@@ -605,6 +681,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     if actuators not in ("auto", "logged", "mixer", "commanded"):
         raise QuadlogError(f"unknown actuators option {actuators!r}; choose auto, logged, "
                            "mixer or commanded")
+    if mocap_clock not in ("auto", "none"):
+        raise QuadlogError(f"unknown mocap_clock option {mocap_clock!r}; choose auto or none")
     if accel_bias not in ("auto", "mocap", "none"):
         raise QuadlogError(f"unknown accel_bias option {accel_bias!r}; choose auto, mocap "
                            "or none")
@@ -725,16 +803,6 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
     tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
     assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
-    target_p = tgt_sm.at(t_s, "p")
-    target_v = tgt_sm.at(t_s, "v")
-    target_a = tgt_sm.at(t_s, "a")
-    target_R = _slerp(tt, mt_R, t_s)
-    sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
-                         "(p, v, a)")
-    noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
-                 target_v_edge=tgt_sm.edge_noise[1], target_a_edge=tgt_sm.edge_noise[2],
-                 mocap_position=veh_sm.sigma_p)
-
     # -- IMU ---------------------------------------------------------------------------------
     imu = _get(streams, "imu")
     i_om: np.ndarray | None = None
@@ -767,14 +835,27 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
         f_before = wrench.before(tk)[:, 0]
         raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
-        trk, bias = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
-                                    accel_bias != "none",
-                                    f"{path or 'log'}: mocap of the vehicle")
+        trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
+                                         accel_bias != "none", mocap_clock == "auto",
+                                         f"{path or 'log'}: mocap of the vehicle")
         raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
         if accel_bias != "none":
             sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
                                      "b_a to the mocap positions minus the double integral of "
                                      "(4b)")
+        if clk.measured:
+            sources["mocap_clock"] = (f"{1e3 * clk.offset_s:+.2f} ms +- "
+                                      f"{1e3 * clk.sigma_s:.2f} against the IMU's clock, "
+                                      "fitted with the bias" + (", removed" if clk.applied
+                                                                 else ", not removed"))
+        if clk.applied:
+            tv, tt = tv - clk.offset_s, tt - clk.offset_s
+            veh_sm.t = veh_sm.t - clk.offset_s
+            tgt_sm.t = tgt_sm.t - clk.offset_s
+            assumptions.append(f"mocap clock: {1e3 * clk.offset_s:+.2f} ms against the IMU's "
+                               f"(+- {1e3 * clk.sigma_s:.2f} ms), fitted with the bias and "
+                               "removed from the mocap stamps of both bodies (set [topics] "
+                               "clock_offsets_s to fix it at the source)")
         p_v, v_v = trk.at(t_s)
         if trk.short:
             assumptions.append(trk.short)
@@ -792,6 +873,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         noise.update(vehicle_p=veh_sm.noise[0], vehicle_v=veh_sm.noise[1],
                      x0_p=veh_sm.edge_noise[0] if at_edge else veh_sm.noise[0],
                      x0_v=veh_sm.edge_noise[1] if at_edge else veh_sm.noise[1])
+    target_p = tgt_sm.at(t_s, "p")
+    target_v = tgt_sm.at(t_s, "v")
+    target_a = tgt_sm.at(t_s, "a")
+    target_R = _slerp(tt, mt_R, t_s)
+    sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
+                         "(p, v, a)")
+    noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
+                 target_v_edge=tgt_sm.edge_noise[1], target_a_edge=tgt_sm.edge_noise[2],
+                 mocap_position=veh_sm.sigma_p)
     s_true = p_v - target_p
     ev_true = v_v - target_v
     R0 = _slerp(ti, i_R, np.array([t_s[0]]))[0]
@@ -888,6 +978,11 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
         s_true=s_true, ev_true=ev_true)
     return rec
+
+
+#: a fitted mocap clock offset is removed when it exceeds both [s] and this many sigmas
+CLOCK_MIN_OFFSET_S = 0.0005
+CLOCK_MIN_SIGMAS = 5.0
 
 
 def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
