@@ -256,14 +256,42 @@ def test_no_clock_offset_is_invented(rec_b: tuple[Reconstruction, dict[str, Any]
 def test_state_dependent_fan_is_carried_along_the_logged_path(tmp_path: Path) -> None:
     """exp_stationary: the fan's d_f grows near the fan and its torque depends on the attitude;
     the reconstruction recovers it along the flown path (the truth topics are along that path)
-    and says that it is carried along it. The recording has 0.5 ms IMU stamp jitter, which
-    raises the d_tau error (documented: the integrated form keeps it at ~0.003 N m)."""
+    and says that it is carried along it. The recording has 0.5 ms of latency-like IMU stamp
+    jitter: put back on the IMU's regular clock, d_tau is as good as without jitter (as
+    logged: 0.0034 N m RMS)."""
     res, path = _simulate(tmp_path, "exp_stationary", 5.0)
     rec, _, _ = reconstruct_log(path)
     tr = _truth(path, rec)
     assert np.all(_rms(rec.d_f - tr["d_f_lp"]) < 0.02)
-    assert np.all(_rms(rec.d_tau - tr["d_tau_lp"]) < 0.01)
+    err = rec.d_tau - tr["d_tau_lp"]
+    inner = rec.t_s > 0.5  # after the start-up torques of hundreds of N m
+    assert np.all(_rms(err) < 0.006) and np.all(_rms(err[inner]) < 0.002), _rms(err[inner])
     assert any("carried along the logged path" in a for a in rec.assumptions)
+    assert any(a.startswith("IMU stamps: 0.") and "400 Hz clock" in a for a in rec.assumptions)
+    raw, _, _ = reconstruct_log(path, imu_stamps="as-logged")
+    raw_rms = _rms((raw.d_tau - tr["d_tau_lp"])[inner])
+    print("d_tau RMS after 0.5 s, regularised", _rms(err[inner]), "as logged", raw_rms)
+    assert np.all(raw_rms[:2] > 2 * _rms(err[inner])[:2])  # roll, pitch: the large torques
+
+
+def test_regular_stamps_recover_the_sensor_clock() -> None:
+    """A 400 Hz clock 50 ppm fast, drifting 0.2 ms over the record, with drops and half-normal
+    latency of 0.5 ms: the times come back to within 0.03 ms; irregular stamps are left
+    alone."""
+    from quadlog.whatif.reconstruct import _regular_stamps
+
+    rng = np.random.default_rng(1)
+    n = np.arange(8000)
+    n = n[rng.random(n.size) > 0.02]  # 2 % drops
+    true = n * 0.0025 * (1 + 5e-5) + 2e-4 * (n / n[-1]) ** 2
+    stamps = true + np.abs(rng.normal(0.0, 5e-4, true.size))
+    t, kept, jit = _regular_stamps(stamps)
+    assert jit is not None and 2e-4 < jit < 4e-4
+    assert kept.mean() > 0.99
+    assert np.abs(t - true[kept]).max() < 3e-5
+    irregular = np.cumsum(rng.uniform(0.001, 0.004, 4000))
+    t2, kept2, jit2 = _regular_stamps(irregular)
+    assert jit2 is None and np.array_equal(t2, irregular) and kept2.all()
 
 
 def test_a_mocap_clock_offset_is_measured_and_removed(tmp_path: Path) -> None:

@@ -641,7 +641,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                 t0_s: float | None = None, t1_s: float | None = None,
                 sg_window_s: float | None = None, bandwidth_hz: float | None = None,
                 actuators: str = "auto", accel_bias: str = "auto",
-                mocap_clock: str = "auto", roles: Iterable[str] | None = None,
+                mocap_clock: str = "auto", imu_stamps: str = "auto",
+                roles: Iterable[str] | None = None,
                 path: str | None = None
                 ) -> Reconstruction:
     """Reconstruct a logged flight for a re-flight (module docstring, docs/equations.md).
@@ -661,6 +662,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             positions), "none".
         mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
             remove it when >= 0.5 ms and 5 standard errors), "none" (stamps as given).
+        imu_stamps: "auto" (put jittered IMU stamps back on their regular clock when they sit
+            on one, :func:`_regular_stamps`), "as-logged".
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
 
@@ -681,6 +684,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     if actuators not in ("auto", "logged", "mixer", "commanded"):
         raise QuadlogError(f"unknown actuators option {actuators!r}; choose auto, logged, "
                            "mixer or commanded")
+    if imu_stamps not in ("auto", "as-logged"):
+        raise QuadlogError(f"unknown imu_stamps option {imu_stamps!r}; choose auto or "
+                           "as-logged")
     if mocap_clock not in ("auto", "none"):
         raise QuadlogError(f"unknown mocap_clock option {mocap_clock!r}; choose auto or none")
     if accel_bias not in ("auto", "mocap", "none"):
@@ -811,6 +817,17 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel", dropped=dropped,
                                          what="IMU")
         ti = (i_ns - base) * 1e-9
+        if imu_stamps == "auto":
+            t_reg, kept, jit = _regular_stamps(ti)
+            if jit is not None and jit > 1e-5:
+                n_drop = int(np.sum(~kept))
+                ti, i_R, i_om, i_acc = t_reg, i_R[kept], i_om[kept], i_acc[kept]
+                assumptions.append(f"IMU stamps: {1e3 * jit:.2f} ms of jitter about a regular "
+                                   f"{1.0 / float(np.median(np.diff(ti))):.4g} Hz clock, "
+                                   "removed (the samples put back on that clock"
+                                   + (f"; {n_drop} samples with an ambiguous tick dropped)"
+                                      if n_drop else ")"))
+                sources["imu_stamps"] = f"regularised ({1e3 * jit:.2f} ms jitter removed)"
         inside = int(np.sum((ti >= span[0]) & (ti <= span[1])))
         if inside < 8:
             dropped.append(f"IMU: {inside} usable samples in the window, not used")
@@ -983,6 +1000,72 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
 #: a fitted mocap clock offset is removed when it exceeds both [s] and this many sigmas
 CLOCK_MIN_OFFSET_S = 0.0005
 CLOCK_MIN_SIGMAS = 5.0
+
+
+#: IMU stamps are put back on a regular clock when their jitter about it is below this share
+#: of the period (and no two samples fall on one tick)
+REGULAR_MAX_JITTER = 0.2
+#: the block [s] over which the regular clock's slow drift against the log's is followed
+REGULAR_BLOCK_S = 1.0
+#: the percentile of the stamps' residual about the regular clock taken as zero latency
+#: (header stamps are when a sample was taken plus a driver's latency, which is >= 0)
+REGULAR_LATENCY_PCT = 2.0
+
+
+def _regular_stamps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(sample times, kept, jitter std [s] or None): an IMU samples on its own regular clock
+    and a driver stamps the samples late by a varying latency. When the stamps sit on a regular
+    grid t = a + T n_k (n_k whole, gaps allowed) to within REGULAR_MAX_JITTER T, the times are
+    put back on it: a + T n_k plus the low percentile REGULAR_LATENCY_PCT of the residual per
+    block of REGULAR_BLOCK_S (the stamp of the least delayed samples: latency ~ 0), which also
+    follows a slow drift of the two clocks. Samples whose tick is
+    ambiguous (a latency beyond half a period puts two on one tick) are dropped (``kept``
+    False; at most 1 %). Else the stamps are unchanged (None)."""
+    keep = np.ones(len(t), dtype=bool)
+    if len(t) < 50:
+        return t, keep, None
+    T = float(np.median(np.diff(t)))
+    if not T > 0:
+        return t, keep, None
+    # the period from long baselines (the median over k of (t_k+m - t_k) over the ticks
+    # between them, a drop counted as two), then the ticks from the phase of t/T, followed
+    # block by block (unwrapped) so that a period a little off does not slip a tick, and the
+    # clock (a, T) by least squares on them
+    m_ = min(100, len(t) // 4)
+    inc = np.maximum(1, np.round(np.diff(t) / T))  # ticks per step (2: a drop)
+    cum = np.r_[0.0, np.cumsum(inc)]
+    T = float(np.median((t[m_:] - t[:-m_]) / (cum[m_:] - cum[:-m_])))
+    if not T > 0:
+        return t, keep, None
+    x = (t - t[0]) / T
+    z = np.exp(2j * np.pi * (x - np.round(x)))
+    nb = max(1, len(t) // 200)
+    edges = np.linspace(0, len(t), nb + 1).astype(int)
+    psi = np.unwrap([float(np.angle(np.mean(z[edges[i]:edges[i + 1]]))) for i in range(nb)])
+    centres = np.array([0.5 * (edges[i] + edges[i + 1] - 1) for i in range(nb)])
+    phase = np.interp(np.arange(len(t)), centres, psi) / (2 * np.pi)
+    n = np.round(x - phase).astype(np.int64)
+    bad = np.zeros(len(t), dtype=bool)
+    clash = np.diff(n) <= 0
+    bad[1:] |= clash
+    bad[:-1] |= clash
+    if float(np.mean(bad)) > 0.01:
+        return t, keep, None
+    keep = ~bad
+    tk, nk = t[keep], n[keep].astype(float)
+    A = np.column_stack([np.ones(len(nk)), nk])
+    coef, *_ = np.linalg.lstsq(A, tk, rcond=None)
+    grid = A @ coef
+    r = tk - grid
+    jit = float(1.4826 * np.median(np.abs(r - np.median(r))))
+    if jit > REGULAR_MAX_JITTER * T or jit == 0.0:
+        return t, np.ones(len(t), dtype=bool), None
+    blk = np.floor((tk - tk[0]) / REGULAR_BLOCK_S).astype(np.int64)
+    ub = np.unique(blk)
+    centres = np.array([float(np.mean(tk[blk == b_])) for b_ in ub])
+    lows = np.array([float(np.percentile(r[blk == b_], REGULAR_LATENCY_PCT)) for b_ in ub])
+    slow = np.interp(tk, centres, lows)
+    return grid + slow, keep, jit
 
 
 def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
