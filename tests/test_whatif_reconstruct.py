@@ -246,8 +246,8 @@ def test_the_reconstruction_suffices_for_a_faithful_closed_loop_re_flight(
 
 
 def test_no_clock_offset_is_invented(rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
-    """On a log whose clocks agree the fitted offset stays below the threshold (measured
-    +0.3 ms +- 0.07: the IMU samples the held thrust 0.25 ms later than its time mean)."""
+    """On a log whose clocks agree the fitted offset stays below the 2 ms threshold (measured
+    +0.3 +- 0.07 ms here: the IMU samples the held thrust later than its time mean)."""
     rec, _ = rec_b
     assert "not removed" in rec.sources["mocap_clock"]
     assert not any("mocap clock" in a for a in rec.assumptions)

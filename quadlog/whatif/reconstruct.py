@@ -3,25 +3,28 @@
 From the streams of one log (already read by bagio, paper frames: world z down, body FRD) this
 module reconstructs what a re-flight of the plant (4a)-(4d) needs, on the log's command stamps:
 
-* the initial state x0 = (p, v, R, Omega) at the first command of the window (mocap + IMU);
+* the initial state x0 = (p, v, R, Omega) at the first command of the window: the vehicle's
+  mocap aided by the double-integrated IMU (p, v), the IMU orientation and gyro (R, Omega);
 * the target's trajectory p_t, v_t, a_t (and attitude) from its mocap pose by a Savitzky-Golay
   smoothing differentiator (window ``[whatif] sg_window_s``);
 * the external disturbances of the plant as time series, low-passed at ``[whatif]
   bandwidth_hz``:
   - d_f of (4b) [m/s^2, world] from the IMU's specific force, the applied thrust and the
-    attitude: d_f = R (a_imu - b_a) + (f/m) R e3 (b_a: accelerometer bias estimated against the
-    mocap acceleration); without an accelerometer from the mocap acceleration,
+    attitude: d_f = R (a_imu - b_a) + (f/m) R e3 (b_a: the accelerometer bias, fitted with
+    the mocap positions); without an accelerometer from the mocap acceleration,
     d_f = a - g e3 + (f/m) R e3. NOT the paper's eta_f = -dv_t/dt + d_f of (7): the target's
     acceleration is reconstructed separately and is not part of d_f;
-  - d_tau of (4d) [N m, body] from the gyro: over each interval between two gyro samples,
-    d_tau = J (Omega_k+1 - Omega_k)/dt + mean(Omega x J Omega) - mean(tau_applied), then
-    low-passed (the difference of two large numbers when the torques are large: only the
-    low-passed d_tau is recoverable);
+  - d_tau of (4d) [N m, body] from the gyro, J and the applied torque, in the integrated form
+    D = J Omega + integral(Omega x J Omega - tau_applied), d_tau = d/dt of the low-passed D
+    (the difference of two large numbers when the torques are large: only the low-passed
+    d_tau is recoverable);
 * the wrench that acted (commanded is not applied): the simulator's logged applied wrench
   (/sim/actuator/wrench), or the config's quad-X mixer model, or the commands themselves, each
   with the assumption stated;
 * the flight estimator's error: the logged /estimator/relative_state minus the mocap truth of
-  s and e_v, so that a counterfactual controller can be given the same errors.
+  s and e_v, so that a counterfactual controller can be given the same errors;
+* on the way, the clocks: jittered IMU stamps are put back on the IMU's regular clock, and the
+  mocap clock's offset to the onboard clock is fitted and removed when significant.
 
 Every formula is derived in docs/equations.md, section "What-if reconstruction". Pure numpy /
 scipy: no I/O library (the streams come from :mod:`quadlog.whatif.load` or
@@ -373,9 +376,11 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
     constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
     over the span (``fit_bias``; else b_a = 0). With ``fit_clock`` the mocap stamps' offset
-    delta joins the fit: a sample stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the
-    regressor of delta is -v (the fitted velocity), iterated to convergence; it is kept when
-    it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error.
+    delta is fitted first, per CLOCK_SEGMENT_S segment with its own p0, v0, b_a: a sample
+    stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the regressor of delta is -v (the
+    fitted velocity), iterated to convergence; the segments' median is kept (the stamps
+    shifted) when it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error
+    (the larger of the formal one and the segments' spread).
     What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise), smoothed by
     Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
     v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
@@ -402,10 +407,12 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     def at9(t: np.ndarray, M: np.ndarray) -> np.ndarray:
         return np.column_stack([np.interp(t, G, M[:, i]) for i in range(9)]).reshape(-1, 3, 3)
 
-    def select(delta: float) -> tuple[np.ndarray, np.ndarray]:
-        """(times on the IMU's clock, positions) of the mocap samples within the span."""
+    def select(delta: float, lo: float = -math.inf, hi: float = math.inf
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(times on the IMU's clock, positions) of the mocap samples within the span (and
+        within [lo, hi] on the IMU's clock)."""
         tc = tv - delta
-        k = (tc >= G[0]) & (tc <= G[-1])
+        k = (tc >= max(G[0], lo)) & (tc <= min(G[-1], hi))
         return tc[k], p[k]
 
     def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None
@@ -414,7 +421,7 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         cols = 9 + (vreg is not None)
         A = np.zeros((n, 3, cols))
         A[:, :, 0:3] = np.eye(3)
-        A[:, :, 3:6] = np.eye(3)[None] * (tm - G[0])[:, None, None]
+        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
         A[:, :, 6:9] = -at9(tm, MP)
         if vreg is not None:
             A[:, :, 9] = -vreg
@@ -429,31 +436,49 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
             sigma = float(math.sqrt(max(cov[9, 9], 0.0)))
         return np.asarray(sol), sigma
 
+    def fit_delta(lo: float, hi: float) -> tuple[float, float] | None:
+        """The clock offset fitted on the mocap samples within [lo, hi] (IMU clock)."""
+        tm, pm = select(0.0, lo, hi)
+        if len(tm) < 50:
+            return None
+        sol, _ = fit(tm, pm, None)
+        delta, sig = 0.0, 0.0
+        for _ in range(5):
+            v0, bb = sol[3:6], sol[6:9]
+            vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
+            sol, sig = fit(tm, pm, vreg)
+            delta += float(sol[9])
+            tm, pm = select(delta, lo, hi)
+            if abs(float(sol[9])) < 1e-7 or len(tm) < 50:
+                break
+        return delta, sig
+
     b = np.zeros(3)
     clock = _Clock()
     tm, pm = select(0.0)
     if len(tm) < 2:
         raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
+    if fit_clock and len(tm) >= 50:
+        # per segment: the double-integrated IMU noise is a smooth random curve that a fit
+        # over a long span confuses with -v delta (a 60 s Sim B log: -1.46 ms on true stamps,
+        # against -0.15 +- 0.2 ms per 6 s segment); the segments' median and spread decide
+        n_seg = max(1, int((tm[-1] - tm[0]) // CLOCK_SEGMENT_S))
+        cuts = np.linspace(tm[0], tm[-1], n_seg + 1)
+        fits = [f for f in (fit_delta(cuts[i], cuts[i + 1]) for i in range(n_seg))
+                if f is not None]
+        if fits:
+            ds = np.array([f[0] for f in fits])
+            delta = float(np.median(ds))
+            sig = float(np.median([f[1] for f in fits])) / math.sqrt(len(fits))
+            if len(fits) >= 3:
+                sig = max(sig, 1.4826 * float(np.median(np.abs(ds - delta)))
+                          / math.sqrt(len(fits)))
+            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
+            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig:
+                clock.applied = True
+                tm, pm = select(delta)
     if fit_bias and len(tm) >= 20:
         sol, _ = fit(tm, pm, None)
-        if fit_clock:
-            delta, sig = 0.0, 0.0
-            for _ in range(5):
-                v0, bb = sol[3:6], sol[6:9]
-                vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
-                sol, sig = fit(tm, pm, vreg)
-                delta += float(sol[9])
-                tm, pm = select(delta)
-                if abs(float(sol[9])) < 1e-7 or len(tm) < 20:
-                    break
-            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
-            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig \
-                    and len(tm) >= 20:
-                clock.applied = True
-                sol, _ = fit(tm, pm, None)
-            else:
-                tm, pm = select(0.0)
-                sol, _ = fit(tm, pm, None)
         b = np.asarray(sol[6:9])
     V = V - MV.reshape(-1, 3, 3) @ b
     P = P - MP.reshape(-1, 3, 3) @ b
@@ -661,7 +686,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         accel_bias: "auto"/"mocap" (estimate the accelerometer bias against the mocap
             positions), "none".
         mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
-            remove it when >= 0.5 ms and 5 standard errors), "none" (stamps as given).
+            remove it when >= 2 ms and 5 standard errors), "none" (stamps as given).
         imu_stamps: "auto" (put jittered IMU stamps back on their regular clock when they sit
             on one, :func:`_regular_stamps`), "as-logged".
         roles: the roles the log has (for the estimator options; default the stream keys).
@@ -805,7 +830,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     for what, tm in (("mocap of the vehicle", tv), ("mocap of the target", tt)):
         if tm[0] > t_s[0] + W or tm[-1] < t_s[-1] - W:
             assumptions.append(f"{what} covers [{tm[0]:.3f}, {tm[-1]:.3f}] s of the window "
-                               f"[0, {t_s[-1]:.3f}] s: held at its ends outside")
+                               f"[0, {t_s[-1]:.3f}] s: continued with its end velocity "
+                               "outside")
     veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
     tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
     assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
@@ -998,8 +1024,10 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
 
 
 #: a fitted mocap clock offset is removed when it exceeds both [s] and this many sigmas
-CLOCK_MIN_OFFSET_S = 0.0005
+CLOCK_MIN_OFFSET_S = 0.002
 CLOCK_MIN_SIGMAS = 5.0
+#: the clock offset is fitted per segment of this length [s] (the median decides)
+CLOCK_SEGMENT_S = 6.0
 
 
 #: IMU stamps are put back on a regular clock when their jitter about it is below this share
