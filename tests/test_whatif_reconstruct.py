@@ -22,6 +22,8 @@ Tolerances follow from the sensor models of the default scenarios ([sensors.imu]
 * x0 (mocap + double-integrated IMU, the residual smoothed over 0.5 s): p 0.4 mm, v 3.5 mm/s
   at the first sample. Tolerances 2 mm and 0.015 m/s; R within 2 mrad (IMU attitude noise
   0.5 mrad), Omega within 0.015 rad/s (gyro noise + bias).
+* the clocks: a mocap clock offset is fitted to ~0.3 ms (tolerances through the target's
+  position, 2 mm at 3 m/s); jittered IMU stamps are put back on the IMU's clock to 0.03 ms.
 """
 
 from __future__ import annotations
