@@ -560,3 +560,6 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
         reconstruct(streams, cfg, actuators="motors")
     with pytest.raises(MissingTopicError, match="applied wrench"):
         reconstruct(streams, cfg, actuators="logged")
+    fast = reconstruct(streams, cfg, t1_s=2.0, bandwidth_hz=400.0)  # beyond the IMU's Nyquist
+    assert fast.bandwidth_hz == pytest.approx(180.0, rel=1e-3)
+    assert any("bandwidth 400 Hz lowered to 180 Hz" in a for a in fast.assumptions)

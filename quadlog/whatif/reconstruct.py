@@ -866,6 +866,13 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
                            "derivative, d_f from the mocap acceleration")
     use_accel = i_acc is not None and bool(np.any(i_acc != 0.0))
+    # the low-pass cannot pass more than the slowest series it filters allows (Nyquist)
+    rates = [1.0 / float(np.median(np.diff(x))) for x in ((ti,) if imu is not None else (tv,))
+             if len(x) > 1]
+    if rates and B > 0.45 * min(rates):
+        B_req, B = B, 0.45 * min(rates)
+        assumptions.append(f"bandwidth {B_req:g} Hz lowered to {B:.3g} Hz (0.45 x the "
+                           f"{min(rates):.4g} Hz of the {'IMU' if imu is not None else 'mocap'})")
 
     # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
     bias = np.zeros(3)
