@@ -304,6 +304,7 @@ def test_a_mocap_clock_offset_is_measured_and_removed(tmp_path: Path) -> None:
     res, path = _simulate(tmp_path, "sim_b", 4.0, recording={"clock_offset_s": 0.02})
     rec, _, _ = reconstruct_log(path)
     assert any("mocap clock: +20." in a for a in rec.assumptions), rec.assumptions
+    assert rec.mocap_clock_offset_s == pytest.approx(0.02, abs=0.001)
     tr = _truth(path, rec)
     assert np.all(_rms(rec.target_p - tr["target_p"]) < 0.002)
     assert np.abs(rec.x0.p - res.p[0]).max() < 0.003

@@ -131,9 +131,12 @@ class Reconstruction:
     #: estimator option -> None (available) or why it is not (see :func:`estimator_options`)
     estimators: dict[str, str | None] = field(default_factory=dict)
 
-    #: (N, 3) the mocap truth of s = p - p_t [m] and e_v = v - v_t [m/s] (Savitzky-Golay)
+    #: (N, 3) the mocap truth of s = p - p_t [m] and e_v = v - v_t [m/s] (the vehicle's
+    #: mocap + IMU track minus the target's Savitzky-Golay track)
     s_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ev_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: the mocap clock offset removed from the mocap stamps [s] (0: none removed)
+    mocap_clock_offset_s: float = 0.0
 
     @property
     def n(self) -> int:
@@ -876,6 +879,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
 
     # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
     bias = np.zeros(3)
+    clock_off = 0.0
     if use_accel:
         assert i_acc is not None
         k_df = (ti > span[0]) & (ti <= span[1])
@@ -899,6 +903,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                       "fitted with the bias" + (", removed" if clk.applied
                                                                  else ", not removed"))
         if clk.applied:
+            clock_off = clk.offset_s
             tv, tt = tv - clk.offset_s, tt - clk.offset_s
             veh_sm.t = veh_sm.t - clk.offset_s
             tgt_sm.t = tgt_sm.t - clk.offset_s
@@ -1026,7 +1031,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         applied_tau=applied_tau, sources=sources, noise=noise, assumptions=assumptions,
         bandwidth_hz=B, sg_window_s=W, sg_polyorder=po,
         saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
-        s_true=s_true, ev_true=ev_true)
+        s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off)
     return rec
 
 
