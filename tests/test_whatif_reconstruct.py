@@ -561,6 +561,11 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
         reconstruct(streams, cfg, actuators="motors")
     with pytest.raises(MissingTopicError, match="applied wrench"):
         reconstruct(streams, cfg, actuators="logged")
+    c = streams["command"]
+    gap = dict(streams)
+    gap["command"] = c.take(np.r_[0:1000, 1100:len(c)])  # 0.2 s of commands missing
+    rg = reconstruct(gap, cfg)
+    assert any(a.startswith("1 gap in the commands longer than 0.1 s") for a in rg.assumptions)
     fast = reconstruct(streams, cfg, t1_s=2.0, bandwidth_hz=400.0)  # beyond the IMU's Nyquist
     assert fast.bandwidth_hz == pytest.approx(180.0, rel=1e-3)
     assert any("bandwidth 400 Hz lowered to 180 Hz" in a for a in fast.assumptions)

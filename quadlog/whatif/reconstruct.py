@@ -768,6 +768,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     t_s = (stamp_ns - base) * 1e-9
     f_log, tau_log = f_all[sel], tau_all[sel]
     tc_all = (c_ns_all - base) * 1e-9  # every command on the window's clock
+    gap_s = float(getattr(getattr(cfg, "replay", None), "max_dt_s", 0.1))
+    gaps = np.nonzero(np.diff(t_s) > gap_s)[0]
+    if gaps.size:
+        worst = int(gaps[np.argmax(np.diff(t_s)[gaps])])
+        assumptions.append(f"{gaps.size} gap{'s' if gaps.size > 1 else ''} in the commands "
+                           f"longer than {gap_s:g} s "
+                           f"([replay] max_dt_s; the longest {t_s[worst + 1] - t_s[worst]:.3f} s"
+                           f" at t = {t_s[worst]:.3f} s): the last command is taken as held "
+                           "through them, and d_f, d_tau there rest on that")
     # the data used: the window plus a margin for the filters (within the command span)
     margin = max(3.0 / B, 2.0 * W)
     span = (max(tc_all[0], t_s[0] - margin), min(tc_all[-1], t_s[-1] + margin))
