@@ -5,18 +5,24 @@
   publishes ROS frames (ENU / FLU "base_link"), so the conversion is the default one. IMU:
   ``/mavros/imu/data``. Mocap: ``/vrpn_client_node/<name>/pose``; a body whose name suggests the
   landing target (target, platform, pad, deck, boat, ugv, rover, car) is the target, the other
-  the vehicle. Command: mavros' own command topics carry *normalised* thrust
-  (``/mavros/setpoint_raw/attitude`` AttitudeTarget.thrust in [0, 1], body *rates* not torque;
-  ``/mavros/actuator_control`` normalised mixer inputs), which cannot be compared with the
-  controller's f [N] and tau [N m] without an unknown motor model; so the command role is only
-  mapped from a WrenchStamped topic (``/controller/command`` as in the default layout), and
-  otherwise left empty with that reason.
+  the vehicle. Command: a WrenchStamped ``/controller/command`` (the default layout), else
+  mavros' AttitudeTarget (``/mavros/setpoint_raw/target_attitude``, what the FCU reports, or
+  ``/mavros/setpoint_raw/attitude``): its thrust is *normalised* in [0, 1] and scaled to N with
+  ``[vehicle] thrust_scale_N`` (a motor model, flagged as an assumption); it carries body rates
+  and no torque, so only the thrust is compared.
+- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog): vehicle_attitude (imu, with the
+  rates of vehicle_angular_velocity or sensor_combined), vehicle_local_position
+  (mocap_vehicle: the EKF estimate), landing_target_pose (mocap_target), and the normalised
+  vehicle_thrust_setpoint + vehicle_torque_setpoint or actuator_controls_0 (command, scaled
+  by [vehicle] thrust_scale_N / torque_scale_Nm).
 - ``px4``: the PX4 ROS2 bridge (uXRCE-DDS, ``/fmu/out/...``), NED / FRD, so no conversion.
   ``px4_msgs`` types are not in rosbags' bundled stores and are decoded from the log's embedded
   definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
   angular_velocity) gives both the imu role (R, omega; accel NaN) and mocap_vehicle (when the
   EKF is fed by mocap this is the mocap-aided estimate); ``/fmu/out/vehicle_attitude`` is the
-  imu fallback (R only). Stamps come from the messages' ``timestamp`` [us, PX4 boot clock].
+  imu fallback (R only). ``/fmu/out/vehicle_thrust_setpoint`` (normalised, FRD) is the
+  command, compared on its thrust (the torque setpoint is a topic of its own, not joined).
+  Stamps come from the messages' ``timestamp`` [us, PX4 boot clock].
 
 Auto-detection looks at names and types: ``px4_msgs`` types or ``/fmu/`` topics mean px4;
 ``/mavros/`` or ``/vrpn_client_node/`` topics mean mavros; otherwise default. Roles a profile
@@ -33,7 +39,7 @@ PROFILE_NAMES = ("default", "mavros", "px4")
 
 ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
          "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
-         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f")
+         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "rate_setpoint")
 
 _POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
                "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
@@ -44,10 +50,15 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "image_compressed": ("sensor_msgs/msg/CompressedImage",),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
     "imu": ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
-            "px4_msgs/msg/VehicleAttitude"),
-    "mocap_vehicle": _POSE_TYPES,
-    "mocap_target": _POSE_TYPES,
-    "command": ("geometry_msgs/msg/WrenchStamped",),
+            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude"),
+    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_local_position"),
+    "mocap_target": (*_POSE_TYPES, "px4_ulog/landing_target_pose"),
+    # f [N], tau [N m]; or normalised (mavros AttitudeTarget thrust in [0, 1]; PX4's thrust /
+    # torque setpoints, actuator_controls_0), scaled with [vehicle] thrust_scale_N and
+    # torque_scale_Nm by the reader
+    "command": ("geometry_msgs/msg/WrenchStamped", "mavros_msgs/msg/AttitudeTarget",
+                "px4_ulog/vehicle_thrust_setpoint", "px4_ulog/actuator_controls_0",
+                "px4_msgs/msg/VehicleThrustSetpoint"),
     "relative_state": ("nav_msgs/msg/Odometry",),
     "tag_pose": ("geometry_msgs/msg/PoseStamped",),
     "relative_velocity": ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Vector3Stamped"),
@@ -56,6 +67,9 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_d_tau": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_eta_f": ("geometry_msgs/msg/Vector3Stamped",),
+    # body-rate setpoints of another controller (what it carries besides the thrust):
+    # compared with the replayed stack's desired rate Omega_d (26), informative
+    "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
 }
 
 #: roles placed by type when a profile's names are absent and the type is unique in the log
@@ -77,6 +91,7 @@ DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("/sim/disturbance/force",),
     "truth_d_tau": ("/sim/disturbance/torque",),
     "truth_eta_f": ("/sim/eta_f",),
+    "rate_setpoint": (),
 }
 
 _TARGET_WORDS = re.compile(r"target|platform|pad|deck|boat|ship|ugv|rover|car|landing", re.I)
@@ -100,10 +115,13 @@ def _mavros() -> Profile:
         "imu": ("/mavros/imu/data", "/imu/data"),
         "mocap_vehicle": (),  # from /vrpn_client_node/<name>/pose, see resolve()
         "mocap_target": (),
-        "command": ("/controller/command",),
+        "command": ("/controller/command", "/mavros/setpoint_raw/target_attitude",
+                    "/mavros/setpoint_raw/attitude"),
+        "rate_setpoint": ("/mavros/setpoint_raw/target_attitude",
+                          "/mavros/setpoint_raw/attitude"),
     })
-    notes = {"command": "mavros command topics (/mavros/setpoint_raw/attitude,"
-                        " /mavros/actuator_control) are normalised, not N / N m: not compared"}
+    notes = {"command": "no command topic (/controller/command WrenchStamped, or mavros' "
+                        "AttitudeTarget on /mavros/setpoint_raw/target_attitude)"}
     return Profile("mavros", "enu_flu", t, notes)
 
 
@@ -113,13 +131,18 @@ def _px4() -> Profile:
         "image": ("/camera/image_raw", "/camera"),
         "image_compressed": ("/camera/image_raw/compressed",),
         "camera_info": ("/camera/camera_info", "/camera_info"),
-        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude"),
+        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "vehicle_attitude"),
         "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
-                          "/fmu/in/vehicle_mocap_odometry"),
+                          "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
+        "mocap_target": ("landing_target_pose",),
+        "command": ("vehicle_thrust_setpoint", "actuator_controls_0",
+                    "/fmu/out/vehicle_thrust_setpoint"),
+        "rate_setpoint": ("vehicle_rates_setpoint",),
         "tag_pose": ("/vision/tag_pose",),
         "relative_state": ("/estimator/relative_state",),
     })
-    notes = {"command": "PX4 thrust/torque setpoints are normalised: not compared"}
+    notes = {"command": "no thrust setpoint (ULog vehicle_thrust_setpoint or "
+                        "actuator_controls_0, the bridge's /fmu/out/vehicle_thrust_setpoint)"}
     return Profile("px4", "ned_frd", t, notes)
 
 
@@ -132,7 +155,7 @@ PROFILES: dict[str, Profile] = {
 
 def detect_profile(topic_types: dict[str, str]) -> str:
     """Choose a profile name from the log's {topic: normalised type}."""
-    if any(t.startswith("px4_msgs/") for t in topic_types.values()) or any(
+    if any(t.startswith(("px4_msgs/", "px4_ulog/")) for t in topic_types.values()) or any(
             n.startswith("/fmu/") for n in topic_types):
         return "px4"
     if any(n.startswith(("/mavros/", "/vrpn_client_node/")) for n in topic_types):
@@ -140,27 +163,68 @@ def detect_profile(topic_types: dict[str, str]) -> str:
     return "default"
 
 
+def match_topic(name: str, topic_types: dict[str, str]) -> str | None:
+    """The log's topic that ``name`` means: itself, or with/without its leading slash (as ROS
+    tools resolve a relative name in the root namespace); None when absent."""
+    if name in topic_types:
+        return name
+    alt = name[1:] if name.startswith("/") else "/" + name
+    return alt if alt in topic_types else None
+
+
+def topics_of_types(topic_types: dict[str, str], types: tuple[str, ...]) -> list[str]:
+    return sorted(n for n, t in topic_types.items() if t in types)
+
+
+class MappingError(ValueError):
+    """A role mapped (by config or flag) to a topic that is absent or of the wrong type."""
+
+
 def resolve(profile: Profile, topic_types: dict[str, str],
-            overrides: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
+            overrides: dict[str, str] | None = None, *,
+            origins: dict[str, str] | None = None, strict: bool = False,
+            why: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
     """Map roles to topics present in the log. Returns (role -> topic, notes).
 
-    Order: explicit overrides (must exist and have an accepted type), the profile's candidate
-    names, the mavros vrpn rule, then by unique type for BY_TYPE_ROLES.
+    Order: explicit overrides (must exist and have an accepted type; a name without its leading
+    slash matches too), the profile's candidate names, the mavros vrpn rule, then by unique type
+    for BY_TYPE_ROLES.
+
+    ``origins``: role -> where its override came from (a config file, ``--topic``), used in the
+    messages. ``strict``: a bad override raises :class:`MappingError` naming the role, the
+    topic and the log's topics of an accepted type (else it is a note, as before). ``why``: a
+    dict filled with role -> how the role was resolved (``config FILE``, ``--topic``,
+    ``profile NAME``, ``type``).
     """
     roles: dict[str, str] = {}
     notes: list[str] = []
+    why = why if why is not None else {}
+    origins = origins or {}
     overrides = {k: v for k, v in (overrides or {}).items() if v}
     used: set[str] = set()
     for role, topic in overrides.items():
-        if topic not in topic_types:
-            notes.append(f"role {role}: configured topic {topic} is not in the log")
+        src = origins.get(role, "config")
+        src_text = src if src.startswith("--") else f"[topics] {role} in {src}" \
+            if src != "config" else f"[topics] {role}"
+        found = match_topic(topic, topic_types)
+        accepted = ROLE_TYPES[role]
+        if found is None or topic_types[found] not in accepted:
+            alts = topics_of_types(topic_types, accepted)
+            have = (f"topics of type {' or '.join(accepted)} in the log: {', '.join(alts)}"
+                    if alts else f"the log has no topic of type {' or '.join(accepted)}")
+            if found is None:
+                msg = f"role {role}: topic {topic} ({src_text}) is not in the log; {have}"
+            else:
+                msg = (f"role {role}: topic {found} ({src_text}) has type {topic_types[found]},"
+                       f" expected {' or '.join(accepted)}; {have}")
+            if strict:
+                raise MappingError(msg)
+            notes.append(msg)
             continue
-        if topic_types[topic] not in ROLE_TYPES[role]:
-            notes.append(f"role {role}: configured topic {topic} has type {topic_types[topic]},"
-                         f" expected {' or '.join(ROLE_TYPES[role])}")
-            continue
-        roles[role] = topic
-        used.add(topic)
+        roles[role] = found
+        used.add(found)
+        why[role] = src if src.startswith("--") else f"config {src}" if src != "config" \
+            else "config"
     for role in ROLES:
         if role in roles or role in overrides:
             continue
@@ -168,6 +232,7 @@ def resolve(profile: Profile, topic_types: dict[str, str],
             if cand in topic_types and topic_types[cand] in ROLE_TYPES[role]:
                 roles[role] = cand
                 used.add(cand)
+                why[role] = f"profile {profile.name}"
                 break
     if profile.name == "mavros":
         poses = sorted(n for n, t in topic_types.items()
@@ -178,12 +243,15 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if "mocap_target" not in roles and targets:
             roles["mocap_target"] = targets[0]
             used.add(targets[0])
+            why["mocap_target"] = "profile mavros (vrpn body name)"
         if "mocap_vehicle" not in roles and vehicles:
             roles["mocap_vehicle"] = vehicles[0]
             used.add(vehicles[0])
+            why["mocap_vehicle"] = "profile mavros (vrpn body name)"
             if len(vehicles) > 1:
                 notes.append(f"mocap_vehicle: several vrpn bodies ({', '.join(vehicles)});"
-                             f" using {vehicles[0]} (set [topics] mocap_vehicle to choose)")
+                             f" using {vehicles[0]} (set [topics] mocap_vehicle or --topic "
+                             "mocap_vehicle=TOPIC to choose)")
     for role in BY_TYPE_ROLES:
         if role in roles or role in overrides:
             continue
@@ -192,5 +260,6 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if len(cands) == 1:
             roles[role] = cands[0]
             used.add(cands[0])
+            why[role] = f"guessed from the message type {ROLE_TYPES[role][0]}"
             notes.append(f"role {role} mapped by type to {cands[0]} ({ROLE_TYPES[role][0]})")
     return roles, notes

@@ -9,8 +9,9 @@ stacked into columnar numpy arrays, and the frames are converted once, here, int
 time (``iter_images``).
 
 Damage policy: a damaged or truncated file raises ``LogReadError`` naming the file, what is
-wrong and how many messages precede the damage. ``open_log(..., recover=True)`` instead keeps the
-messages before the damage and records a warning.
+wrong and how many messages precede the damage. ``open_log(..., recover=True)`` (the CLI's
+``--recover``) instead keeps the messages before the damage (a cut file) or skips the damaged
+chunk and reads on (a corrupt chunk of an indexed file), and records a warning.
 """
 
 from __future__ import annotations
@@ -41,12 +42,13 @@ from quadlog.bagio.profiles import (
     PROFILES,
     ROLE_TYPES,
     ROLES,
+    MappingError,
     detect_profile,
     resolve,
 )
 from quadlog.bagio.streams import ROLE_STREAM, CameraInfoStream, ImageFrame, Stream
 from quadlog.bagio.timing import StampDiagnostics, diagnose
-from quadlog.config import CameraConfig, TopicsConfig
+from quadlog.config import CameraConfig, Config, TopicsConfig, VehicleConfig
 from quadlog.errors import LogReadError, MissingTopicError, UsageError
 from quadlog.geometry import so3
 
@@ -68,9 +70,18 @@ class TopicInfo:
     skip_reason: str = ""
     n_connections: int = 1
 
+    @property
+    def native_type(self) -> str:
+        """The type as the log's own ecosystem spells it: ``sensor_msgs/Imu`` in a ROS1 bag
+        (quadlog normalises every name to ROS 2's ``pkg/msg/Type`` internally)."""
+        if self.encoding == "ros1":
+            return self.msgtype.replace("/msg/", "/", 1)
+        return self.msgtype
+
     def to_dict(self) -> dict[str, Any]:
         return {
-            "name": self.name, "type": self.msgtype, "count": self.count,
+            "name": self.name, "type": self.native_type, "type_normalised": self.msgtype,
+            "count": self.count,
             "encoding": self.encoding, "role": self.role, "rate_hz": self.rate_hz,
             "stamps": self.stamps.to_dict() if self.stamps else None,
             "decodable": self.decodable, "skip_reason": self.skip_reason or None,
@@ -84,14 +95,22 @@ def _as_paths(path_or_paths: Any) -> list[Path]:
 
 
 def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "auto",
-             topics: TopicsConfig | None = None, *, recover: bool = False) -> Log:
+             topics: TopicsConfig | None = None, *, recover: bool = False,
+             origins: dict[str, str] | None = None,
+             vehicle: VehicleConfig | None = None) -> Log:
     """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files (a
     split bag, read as one log in start-time order).
 
     profile: "auto" (detected from topic names/types), "default", "mavros" or "px4"; a
     ``topics`` config may also name it and override single roles' topics, the frames and
-    per-topic clock offsets [s]. ``recover``: keep the messages before a damage instead of
-    raising. Raises LogReadError (one line naming the file) when the log cannot be read.
+    per-topic clock offsets [s]. A role mapped to a topic that is not in the log, or of a type
+    the role cannot take, raises MissingTopicError naming the role, the topic and the log's
+    topics of a matching type. ``origins``: role -> where its topic came from (a config file,
+    ``--topic``; ``Config.user_set("topics")``), named in messages and in ``Log.role_why``.
+    ``recover``: keep the messages before a damage instead of raising. ``vehicle``: the
+    [vehicle] section whose thrust_scale / torque_scale turn normalised commands (mavros
+    AttitudeTarget, PX4 setpoints) into N and N m (default: the default VehicleConfig's motor
+    model). Raises LogReadError (one line naming the file) when the log cannot be read.
     """
     paths = _as_paths(path_or_paths)
     if not paths:
@@ -109,7 +128,7 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
                 raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
                                    path=p) from None
             if src.damage and not recover:
-                hint = "; open with recover=True (--recover) to read them" if src.recovered else ""
+                hint = "; --recover reads them" if src.recovered else ""
                 src.close()
                 raise LogReadError(src.damage + hint, path=p, recovered=src.recovered or 0)
             if i and srcs:
@@ -126,7 +145,12 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
         source = srcs[0]
     else:
         source = MultiSource(str(paths[0]), "multi", srcs)
-    return Log(source, profile, topics or TopicsConfig(), recover)
+    try:
+        return Log(source, profile, topics or TopicsConfig(), recover, origins=origins,
+                   vehicle=vehicle)
+    except BaseException:
+        source.close()
+        raise
 
 
 def _rebase(src: Source, base: int) -> None:
@@ -146,8 +170,14 @@ class Log:
     """An open log. See ``open_log``."""
 
     def __init__(self, source: Source, profile: str, topics_cfg: TopicsConfig,
-                 recover: bool) -> None:
+                 recover: bool, origins: dict[str, str] | None = None,
+                 vehicle: VehicleConfig | None = None) -> None:
         self._src = source
+        self.vehicle = vehicle or VehicleConfig()
+        #: how the logged command is expressed: "wrench" (f [N], tau [N m]) or "normalised"
+        #: (scaled by the reader; see command_note)
+        self.command_convention = "wrench"
+        self.command_note = ""
         source.skip_damaged = recover
         self.path = source.path
         self.format = source.format
@@ -181,8 +211,15 @@ class Log:
         self.profile = PROFILES[name]
         self.frames = topics_cfg.frames or self.profile.frames
         overrides = {r: getattr(topics_cfg, r, "") for r in ROLES}
-        self.roles, notes = resolve(self.profile, {t: i.msgtype for t, i in self.topics.items()},
-                                    overrides)
+        #: role -> how it was resolved ("--topic", "config FILE", "profile NAME", "guessed from
+        #: the message type ...")
+        self.role_why: dict[str, str] = {}
+        try:
+            self.roles, notes = resolve(
+                self.profile, {t: i.msgtype for t, i in self.topics.items()}, overrides,
+                origins=origins, strict=True, why=self.role_why)
+        except MappingError as err:
+            raise MissingTopicError(str(err), path=self.path) from None
         self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
                               if r not in self.roles]
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
@@ -202,6 +239,20 @@ class Log:
                                   f" ({self.topics[topic].skip_reason})")
             else:
                 self.topics[topic].role = role
+        cmd = self.roles.get("command")
+        if cmd is not None and self.topics[cmd].msgtype != "geometry_msgs/msg/WrenchStamped":
+            v = self.vehicle
+            f_src = ("[vehicle] thrust_scale_N" if v.thrust_scale_N > 0 else
+                     "4 x [vehicle] motor_thrust_max, a motor model: an assumption")
+            tau = ", ".join(f"{x:.3g}" for x in v.torque_scale)
+            self.command_convention = "normalised"
+            self.command_note = (
+                f"command {cmd} ({self.topics[cmd].msgtype}) is normalised: thrust scaled by "
+                f"{v.thrust_scale:.4g} N ({f_src})"
+                + ("" if self.topics[cmd].msgtype == "mavros_msgs/msg/AttitudeTarget" else
+                   f", torque by [{tau}] N m ([vehicle] torque_scale_Nm"
+                   f"{'' if all(x > 0 for x in v.torque_scale_Nm) else ' / quad-X motor model'})"))
+            self.notes.append(self.command_note)
 
     def _warn(self, msg: str) -> None:
         if msg not in self.warnings:  # reading a role twice must not repeat its warnings
@@ -254,6 +305,8 @@ class Log:
         """Make the topic decodable; "" or the reason it is skipped."""
         cs = self._conns[topic]
         c = cs[0]
+        if c.encoding == "ulog":
+            return ""  # read as arrays by role (quadlog.bagio.ulog)
         if c.encoding not in ("ros1", "cdr"):
             return f"unsupported serialization format {c.encoding!r}"
         if not c.msgtype:
@@ -276,7 +329,15 @@ class Log:
                 yield from self._src.iter_raw(gids)
         except Damage as dmg:
             if not self.recover:
-                hint = "; open with recover=True (--recover) to read them" if dmg.recovered else ""
+                # a damaged chunk: --recover skips it and reads on (more than the messages
+                # before the damage, which is all a cut file has)
+                if dmg.recoverable is not None and dmg.recoverable == dmg.recovered:
+                    hint = "; --recover reads them" if dmg.recovered else ""
+                elif dmg.recoverable is not None:
+                    hint = (f"; --recover skips the damaged chunk and keeps {dmg.recoverable}"
+                            " messages (per the index)")
+                else:
+                    hint = "; --recover skips the damaged chunk and reads the rest"
                 raise LogReadError(dmg.what + hint, path=self.path,
                                    recovered=dmg.recovered) from None
             self._warn(f"{dmg.what}: stopped reading there")
@@ -292,7 +353,8 @@ class Log:
         readers: dict[int, tuple[str, Any]] = {}
         kinds: dict[str, str] = {}
         for name, cs in self._conns.items():
-            kind = dec.stamp_kind(cs[0].msgtype, cs[0].msgdef)
+            kind = (dec.stamp_kind(cs[0].msgtype, cs[0].msgdef) if cs[0].encoding != "ulog"
+                    else "log")
             fn = dec.make_stamp_reader(kind, cs[0].encoding) if kind != "log" else None
             kinds[name] = kind if fn is not None else "log"
             for c in cs:
@@ -330,6 +392,8 @@ class Log:
             info.rate_hz = (st.size - 1) / span if span > 0 else None
             if bad.get(name):
                 self._warn(f"{name}: {bad[name]} messages too short for a header stamp")
+        if self.format == "ulog" and self._src.span() is not None:
+            lo, hi = self._src.span()  # type: ignore[misc]  # (records stamped 0 are no start)
         self._start_ns, self._end_ns = lo, hi
         self._stamped = True
         return self.topics
@@ -428,6 +492,9 @@ class Log:
             if not info.decodable:
                 raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
                                    f" {info.skip_reason}", path=self.path)
+            if info.encoding == "ulog":
+                accs[role] = _UlogRows(self, role, topic)
+                continue
             accs[role] = (_CameraInfoRows(self, role, topic) if role == "camera_info"
                           else _ScalarRows(self, role, topic, spill))
         self._gather(list(accs.values()))
@@ -511,7 +578,7 @@ class Log:
                     "omega": B(V[:, 10:13])}
         if role in ("truth_d_f", "truth_eta_f") and kind == "vector":
             return {"v": W(V[:, 0:3])}
-        if role == "truth_d_tau" and kind == "vector":
+        if role in ("truth_d_tau", "rate_setpoint") and kind == "vector":
             return {"v": B(V[:, 0:3])}
         raise LogReadError(f"topic {topic}: role {role} cannot be built from {kind} messages",
                            path=self.path)
@@ -542,6 +609,9 @@ class Log:
         if not info.decodable:
             raise LogReadError(f"topic {topic} ({info.msgtype}) cannot be decoded:"
                                f" {info.skip_reason}", path=self.path)
+        if c0.encoding == "ulog":
+            raise LogReadError(f"topic {topic}: ULog topics are read by role (Log.read); for "
+                               "any field use pyulog directly", path=self.path)
         if self._registry is None:
             self._registry = dec.TypeRegistry()
         reason = self._registry.prepare(c0.msgtype, c0.encoding, c0.msgdef, c0.schema_encoding)
@@ -563,37 +633,126 @@ class Log:
     # ---------------------------------------------------------------------------------------
     # camera
 
-    def camera_model(self, fallback: CameraConfig | None = None) -> Any:
-        """The camera model from the first valid CameraInfo (in receive order); else
-        ``fallback`` (the config's intrinsics) with a warning.
+    def camera_model(self, fallback: CameraConfig | Config | None = None) -> Any:
+        """The camera model, in this order (each choice is a note, or a warning for the last):
 
-        The topic's messages are decoded lazily and reading stops at the first valid one
-        (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0): usually one chunk is decompressed and one
-        message decoded, not the whole topic."""
+        1. ``[camera] info_file`` (``--camera-info FILE``): a calibration file
+           (quadlog.bagio.calibration), over the log's CameraInfo;
+        2. intrinsics a user wrote in ``[camera]`` (fx, fy, cx, ...; known from
+           ``Config.origins``: a default value is not an override), over the log's CameraInfo;
+        3. the first valid CameraInfo of the log (in receive order);
+        4. the config's (default) intrinsics, with a warning.
+
+        ``fallback``: the whole Config (then 1 and 2 apply) or only its [camera] section (then
+        only 3 and 4, as before). The model is then checked against the log's first image:
+        a frame of another size is an error, unless it is the calibrated size scaled by the
+        same factor on both axes (binning, a resized stream), where K is scaled with a warning
+        (:meth:`quadlog.camera.CameraModel.scaled_to`).
+
+        The CameraInfo topic's messages are decoded lazily and reading stops at the first valid
+        one (K[0,0], K[1,1] > 0, K[2,2] != 0, width > 0)."""
+        cam = self._choose_camera(fallback)
+        return self._check_image_size(cam, assumed=cam.source == "config" and not (
+            isinstance(fallback, Config) and any(
+                k in fallback.user_set("camera") for k in CameraConfig.INTRINSIC_KEYS)))
+
+    def _choose_camera(self, fallback: CameraConfig | Config | None) -> Any:
         from quadlog.camera import CameraModel
 
-        fallback = fallback or CameraConfig()
+        user: dict[str, str] = {}
+        if isinstance(fallback, Config):
+            user = fallback.user_set("camera")
+            cam_cfg = fallback.camera
+        else:
+            cam_cfg = fallback or CameraConfig()
+        log_cam = self._log_camera_info()
+        where = " (over the log's CameraInfo)" if log_cam is not None else ""
+        if cam_cfg.info_file:
+            from quadlog.bagio.calibration import read_camera_info
+
+            cam, note = read_camera_info(cam_cfg.info_file)
+            self._note(note + where)
+            return cam
+        keys = [k for k in CameraConfig.INTRINSIC_KEYS if k in user]
+        if keys:
+            src = sorted({user[k] for k in keys})
+            self._note(f"camera intrinsics from [camera] ({', '.join(keys)}) in "
+                       f"{', '.join(src)}{where}")
+            return CameraModel.from_config(cam_cfg)
+        if log_cam is not None:
+            return log_cam
         why = "the log has no CameraInfo"
         if self.has("camera_info"):
-            topic = self.roles["camera_info"]
-            c0 = self._conns[topic][0]
-            assert self._registry is not None
-            decode = self._registry.decoder(c0.msgtype, c0.encoding)
-            raw = self._iter({c.gid for c in self._conns[topic]})
-            try:
-                for _gid, _t, data in raw:
-                    row = _camera_info_row(decode, data)
-                    if row is not None and _valid_intrinsics(row[0], row[2]):
-                        K, D, width, height, _hdr = row
-                        return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
-                                           source="camera_info")
-            finally:
-                raw.close()  # stop the source's pass (no further chunks are read)
-            why = f"{topic} has no valid intrinsics (K zero)"
+            why = f"{self.roles['camera_info']} has no valid intrinsics (K zero)"
         msg = f"{why}: using the config's camera intrinsics"
         self._warn(msg)
-        _warnings.warn(f"{self.path}: {msg}", stacklevel=2)
-        return CameraModel.from_config(fallback)
+        _warnings.warn(f"{self.path}: {msg}", stacklevel=3)
+        return CameraModel.from_config(cam_cfg)
+
+    def _note(self, msg: str) -> None:
+        if msg not in self.notes:
+            self.notes.append(msg)
+
+    def _log_camera_info(self) -> Any:
+        """The first valid CameraInfo as a CameraModel, or None."""
+        from quadlog.camera import MODEL_ALIASES, CameraModel
+
+        if not self.has("camera_info"):
+            return None
+        topic = self.roles["camera_info"]
+        c0 = self._conns[topic][0]
+        assert self._registry is not None
+        decode = self._registry.decoder(c0.msgtype, c0.encoding)
+        raw = self._iter({c.gid for c in self._conns[topic]})
+        try:
+            for _gid, _t, data in raw:
+                full = _camera_info_full(decode, data)
+                if full is not None and _valid_intrinsics(full[0], full[2]):
+                    K, D_all, width, height, name = full
+                    model = MODEL_ALIASES.get(name, "plumb_bob")
+                    n = {"equidistant": 4, "rational_polynomial": 8}.get(model, 5)
+                    D = np.concatenate([D_all, np.zeros(8)])[:n]
+                    return CameraModel(K=K / K[2, 2], D=D, width=width, height=height,
+                                       distortion_model=model, source="camera_info")
+        finally:
+            raw.close()  # stop the source's pass (no further chunks are read)
+        return None
+
+    def _check_image_size(self, cam: Any, assumed: bool = False) -> Any:
+        """The camera against the size of the log's first decodable image (see camera_model).
+        ``assumed``: the camera is the config's defaults (no calibration at all): then it is
+        only rescaled to the images, with a warning, whatever the two sizes."""
+        if not (self.has("image") or self.has("image_compressed")):
+            return cam
+        frame = None
+        it = self.iter_images()
+        try:
+            frame = next(it, None)
+        finally:
+            getattr(it, "close", lambda: None)()
+        if frame is None:
+            return cam
+        h, w = frame.gray.shape[:2]
+        if (w, h) == (cam.width, cam.height):
+            return cam
+        sx, sy = w / cam.width, h / cam.height
+        what = {"file": "the calibration file", "camera_info": "the log's CameraInfo",
+                "config": "[camera]"}.get(cam.source, cam.source)
+        if assumed:
+            self._warn(f"images on {frame.topic} are {w}x{h}, the default camera "
+                       f"{cam.width}x{cam.height}: its K scaled to the images (an assumption:"
+                       " give the calibration, --camera-info FILE or [camera])")
+            return cam.scaled_to(w, h)
+        if abs(sx - sy) > 1e-9:
+            raise LogReadError(
+                f"images on {frame.topic} are {w}x{h} but the camera from {what} is "
+                f"{cam.width}x{cam.height} (not the same scale on both axes: a calibration of "
+                "another camera or crop); give the matching calibration (--camera-info FILE or "
+                "[camera] width/height/fx/fy/cx/cy)", path=self.path)
+        self._warn(f"images on {frame.topic} are {w}x{h}, the camera from {what} is "
+                   f"{cam.width}x{cam.height}: K scaled by {sx:.4g} (binned or resized images;"
+                   " check the calibration)")
+        return cam.scaled_to(w, h)
 
     def iter_images(self, stamps: str = "header", role: str | None = None
                     ) -> Iterator[ImageFrame]:
@@ -635,6 +794,36 @@ class Log:
     # ---------------------------------------------------------------------------------------
     # what the log allows
 
+    def state_sources(self, target_position: bool = False) -> dict[str, dict[str, Any]]:
+        """What each replay state source needs and whether this log has it:
+        ``{source: {"needs": text, "ok": bool, "missing": [what]}}``.
+
+        Attitude and body rates come from the IMU, or without one from the mocap pose's
+        orientation (rates differentiated from it). ``target_position``: a fixed pad is
+        configured (``[replay] target_position``), standing in for a target pose."""
+        att = self.has("imu") or self.has("mocap_vehicle")
+        att_txt = "attitude (IMU, or the vehicle's mocap pose)"
+        cam = self.has("image") or self.has("image_compressed")
+        tgt = self.has("mocap_target") or target_position
+        spec = {
+            "vision": ("camera images and " + att_txt,
+                       [] if cam else ["camera images"]),
+            "detections": ("logged tag poses (tag_pose) and " + att_txt,
+                           [] if self.has("tag_pose") else ["tag_pose"]),
+            "logged": ("the onboard relative state (relative_state) and " + att_txt,
+                       [] if self.has("relative_state") else ["relative_state"]),
+            "mocap": ("mocap poses of the vehicle and of the target (or [replay] "
+                      "target_position, a fixed pad)",
+                      ([] if self.has("mocap_vehicle") else ["mocap_vehicle"])
+                      + ([] if tgt else ["mocap_target or [replay] target_position"])),
+        }
+        out: dict[str, dict[str, Any]] = {}
+        for name, (needs, missing) in spec.items():
+            if not att and "attitude" not in " ".join(missing):
+                missing = [*missing, "imu or mocap_vehicle (attitude)"]
+            out[name] = {"needs": needs, "ok": not missing, "missing": missing}
+        return out
+
     def capabilities(self) -> list[str]:
         """Plain sentences about what this log allows."""
         out = []
@@ -643,8 +832,14 @@ class Log:
                    else "no camera: vision replay impossible")
         if cam and not self.has("camera_info"):
             out.append("no CameraInfo: the config's intrinsics will be used")
-        out.append("IMU present: attitude and rates available" if self.has("imu")
-                   else "no IMU: attitude and body rates unavailable (replay needs them)")
+        if self.has("imu"):
+            out.append("IMU present: attitude and rates available")
+        elif self.has("mocap_vehicle"):
+            out.append("no IMU: attitude from the vehicle's mocap pose, body rates "
+                       "differentiated from it")
+        else:
+            out.append("no IMU and no vehicle pose: attitude and body rates unavailable "
+                       "(replay needs them)")
         if self.has("mocap_vehicle") and self.has("mocap_target"):
             out.append("mocap present (vehicle and target): truth metrics available")
         elif self.has("mocap_vehicle"):
@@ -653,8 +848,17 @@ class Log:
             out.append("simulator truth present: truth metrics available")
         else:
             out.append("no mocap: truth metrics unavailable")
-        out.append("logged commands present: replayed commands can be compared"
-                   if self.has("command") else "no logged commands: nothing to compare against")
+        if self.has("command") and self.command_convention == "normalised":
+            out.append("logged commands are another controller's normalised setpoints: "
+                       "compared for information only (different controller), scaled by "
+                       "[vehicle] thrust_scale_N / torque_scale_Nm")
+        else:
+            out.append("logged commands present: replayed commands can be compared"
+                       if self.has("command") else
+                       "no logged commands: nothing to compare against")
+        if self.format == "ulog" and not self.has("mocap_target"):
+            out.append("no landing_target_pose: a mocap replay needs a fixed pad "
+                       "([replay] target_position, in the log's NED frame)")
         if self.has("relative_state"):
             out.append("onboard relative state present: replay from the logged estimate possible")
         if self.has("tag_pose"):
@@ -683,8 +887,42 @@ def _quat_rows_to_R(q_xyzw: np.ndarray) -> np.ndarray:
     return R
 
 
-def _generic_row_decoder(msgtype: str, decode: Any) -> tuple[str, Any]:
-    """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages)."""
+def _generic_row_decoder(msgtype: str, decode: Any, log: Any = None,
+                         role: str = "") -> tuple[str, Any]:
+    """(kind, bytes -> row) for types without a fast decoder (PX4 uORB messages, mavros'
+    AttitudeTarget: its thrust for the command role, its body rates for rate_setpoint)."""
+    if msgtype == "mavros_msgs/msg/AttitudeTarget" and role == "rate_setpoint":
+        def att_rates(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            st = m.header.stamp
+            br = m.body_rate
+            return (int(st.sec), int(_attr(st, "nanosec", "nsec")), float(br.x), float(br.y),
+                    float(br.z))
+        return "vector", att_rates
+    if msgtype == "mavros_msgs/msg/AttitudeTarget":
+        # normalised thrust in [0, 1] -> f [N] (the log's thrust_scale); written as a wrench
+        # row whose force.z is the thrust along body up (FLU), or -f in a ned_frd log; the
+        # message carries body rates, not torque: NaN (not compared)
+        scale = log.vehicle.thrust_scale if log is not None else VehicleConfig().thrust_scale
+        sign = 1.0 if log is None or log.frames == "enu_flu" else -1.0
+
+        def att_target(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            st = m.header.stamp
+            return (int(st.sec), int(_attr(st, "nanosec", "nsec")), 0.0, 0.0,
+                    sign * float(m.thrust) * scale, math.nan, math.nan, math.nan)
+        return "wrench", att_target
+    if msgtype == "px4_msgs/msg/VehicleThrustSetpoint":
+        # normalised thrust along body z (FRD: up is -z), as a wrench row in the log's
+        # ned_frd frames (force.z = -f, see Log._fields); torque NaN (a separate topic)
+        scale = log.vehicle.thrust_scale if log is not None else VehicleConfig().thrust_scale
+
+        def thrust_sp(b: Any) -> tuple[float, ...]:
+            m = decode(b)
+            us = int(m.timestamp)
+            return (us // 1_000_000, (us % 1_000_000) * 1000, 0.0, 0.0,
+                    float(m.xyz[2]) * scale, math.nan, math.nan, math.nan)
+        return "wrench", thrust_sp
     if msgtype == "px4_msgs/msg/VehicleOdometry":
         def odom(b: Any) -> tuple[float, ...]:
             m = decode(b)
@@ -742,7 +980,7 @@ class _ScalarRows(_RoleRows):
         else:
             assert log._registry is not None
             self.kind, self.decoder = _generic_row_decoder(
-                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding))
+                c0.msgtype, log._registry.decoder(c0.msgtype, c0.encoding), log, role)
         self.width = 2 + dec.KIND_WIDTH[self.kind]
         # chunk batches (indexed ROS1 bags, MCAP with a summary) of a fast type: numpy decoding
         self.bulk = (dec.bulk_decode_ros1 if c0.encoding == "ros1" else dec.bulk_decode_cdr
@@ -889,6 +1127,19 @@ def _camera_info_row(decode: Any, data: bytes | memoryview
         return None
 
 
+def _camera_info_full(decode: Any, data: bytes | memoryview
+                      ) -> tuple[np.ndarray, np.ndarray, int, int, str] | None:
+    """(K 3x3, every D coefficient, width, height, distortion_model lower-case) of one
+    serialized CameraInfo, or None when it is malformed (one decode)."""
+    try:
+        m = decode(data)
+        K = np.array(_attr(m, "K", "k"), dtype=float).reshape(3, 3)
+        D = np.array(_attr(m, "D", "d"), dtype=float).ravel()
+        return K, D, int(m.width), int(m.height), str(m.distortion_model).strip().lower()
+    except Exception:  # noqa: BLE001 - a malformed message is skipped
+        return None
+
+
 def _valid_intrinsics(K: np.ndarray, width: int) -> bool:
     return bool(K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0 and width > 0)
 
@@ -933,3 +1184,34 @@ class _CameraInfoRows(_RoleRows):
             D=np.array([r[1] for r in got]).reshape(-1, 5)[o],
             width=np.array([r[2] for r in got], dtype=np.int64)[o],
             height=np.array([r[3] for r in got], dtype=np.int64)[o])
+
+
+class _UlogRows(_RoleRows):
+    """A role of a PX4 ULog: built from pyulog's arrays (quadlog.bagio.ulog.role_arrays), not
+    from a pass over raw messages (``gids`` is empty, so ``_gather`` skips it)."""
+
+    def __init__(self, log: Log, role: str, topic: str) -> None:
+        super().__init__(log, role, topic)
+        self.gids = set()
+
+    def add(self, t: int, data: bytes | memoryview) -> None:  # pragma: no cover - no pass
+        pass
+
+    def finish(self, stamps: str) -> Any:
+        from quadlog.bagio.ulog import UlogSource, role_arrays
+
+        log, role, topic = self.log, self.role, self.topic
+        src = log._src
+        assert isinstance(src, UlogSource)
+        try:
+            t, fields, notes = role_arrays(src, role, topic, (log.vehicle.thrust_scale,
+                                                              log.vehicle.torque_scale))
+        except (KeyError, ValueError) as err:
+            raise LogReadError(f"topic {topic}: role {role} cannot be read ({err})",
+                               path=log.path) from None
+        for n in notes:
+            log._note(n)
+        diag = diagnose(t, source="px4")
+        log.topics[topic].stamps = diag
+        stamp_ns = t + log._offset_ns(topic, role)
+        return log._build(role, topic, stamp_ns, t.copy(), t.copy(), fields, diag)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from quadlog.cli.options import CameraInfoOpt, JsonOpt, TopicOpt
 from quadlog.errors import EXIT_OK
 
 _SOURCES_HELP = "State source(s): auto, vision, detections, logged, mocap (repeatable)."
@@ -26,7 +27,7 @@ def register(app: typer.Typer) -> None:
         out: Path | None = typer.Option(None, "--out", "-o",
                                         help="Output folder (default: the pipeline's "
                                              "outputs.dir, or reports/batch)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0,
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
                                            help="Local worker processes (0: one per core)."),
         scheduler: str | None = typer.Option(None, "--scheduler",
                                              help="Run on an existing Dask cluster, "
@@ -41,24 +42,46 @@ def register(app: typer.Typer) -> None:
                                           help="Fixed replay rate [Hz] for logs without "
                                                "commands."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        topic: TopicOpt = None,
+        camera_info: CameraInfoOpt = None,
+        as_json: JsonOpt = False,
     ) -> int:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
         Exit 0 when every run succeeded, 2 when some failed (they are in the index with their
-        reason; the others still ran).
+        reason; the others still ran), 1 when every run completed but some verdict contradicts
+        an expected outcome of the pipeline (expect = {...}; docs/batch.md).
         """
         from quadlog.batch import run_batch
         from quadlog.errors import QuadlogError
 
-        res = run_batch(_pipeline_from(inputs, config, out, state_source, profile, rate),
-                        force=force, workers=workers, scheduler=scheduler, progress=not quiet,
-                        variants=variant or None)
-        _print_batch(res)
+        pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
+                           topic, camera_info)
+        res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
+                        progress=not quiet and not as_json, variants=variant or None)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "runs": len(res.results), "failed": res.n_failed, "up_to_date": res.n_cached,
+                "elapsed_s": res.elapsed_s, "index": {k: str(v) for k, v in
+                                                      res.index_paths.items()},
+                "failures": [{"task": r.task_id, "reason": str(r.reason)}
+                             for r in res.results if r.status != "ok"]}))
+        else:
+            _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
             raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
                                f"(see {res.index_paths['html']}); first: {first.task_id}: "
                                f"{first.reason}")
+        if res.n_unexpected:
+            from quadlog.errors import CheckFailed
+
+            bad = next(r for r in res.rows if str(r.get("outcome") or "").startswith("unexp"))
+            raise CheckFailed(f"{res.n_unexpected} runs contradict their expected outcomes "
+                              f"(see {res.index_paths['html']}); first: {bad['log']} "
+                              f"{bad['variant']}: {bad['outcome']}")
         return EXIT_OK
 
     @app.command("regress")
@@ -79,13 +102,18 @@ def register(app: typer.Typer) -> None:
         show_all: bool = typer.Option(False, "--all", help="List unchanged metrics too."),
         out: Path | None = typer.Option(None, "--out", "-o", help="Candidate output folder "
                                                                   "(pipeline mode)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0),
-        scheduler: str | None = typer.Option(None, "--scheduler"),
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
+                                           help="Local worker processes (pipeline mode; 0: "
+                                                "one per core)."),
+        scheduler: str | None = typer.Option(None, "--scheduler",
+                                             help="Run on an existing Dask cluster, "
+                                                  "e.g. tcp://host:8786 (pipeline mode)."),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
         allow_unmatched: bool = typer.Option(
             False, "--allow-unmatched", help="A run without a matching row on the other side "
                                              "is n/a instead of a failure."),
+        as_json: JsonOpt = False,
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
         from quadlog.batch import load_pipeline, run_batch
@@ -134,13 +162,26 @@ def register(app: typer.Typer) -> None:
         else:
             cand = load_results(Path(inputs[1]))
         comp = compare(base, cand, tol, baseline_variant=bvar, allow_unmatched=allow_unmatched)
-        print_table(comp, show_all=show_all)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "passed": comp.passed, "notes": comp.notes,
+                "checks": [{"key": list(c.key) if isinstance(c.key, tuple) else c.key,
+                            "metric": c.metric, "status": c.status, "baseline": c.baseline,
+                            "candidate": c.candidate, "delta": c.delta, "allowed": c.allowed,
+                            "direction": c.direction, "detail": c.detail}
+                           for c in comp.checks if show_all or c.status != "pass"]},
+                default=str))
+        else:
+            print_table(comp, show_all=show_all)
         if junit is not None:
             write_junit(comp, junit)
             typer.echo(f"JUnit XML: {junit}")
         if not comp.passed:
             raise CheckFailed(failure_message(comp))
-        typer.echo(f"regress: pass ({len(comp.checks)} checks)")
+        if not as_json:
+            typer.echo(f"regress: pass ({len(comp.checks)} checks)")
         return EXIT_OK
 
     base_app = typer.Typer(help="Manage regression baselines (written only on purpose).",
@@ -166,6 +207,20 @@ def register(app: typer.Typer) -> None:
     app.add_typer(base_app, name="baseline")
 
 
+def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None):
+    """The pipeline with --topic / --camera-info applied to every variant's config (their
+    origin is the flag, as in replay)."""
+    from dataclasses import replace
+
+    from quadlog.cli.options import apply_flags
+
+    if not topic and camera_info is None:
+        return pipe
+    variants = tuple(replace(v, config=apply_flags(v.config, topic, camera_info))
+                     for v in pipe.variants)
+    return replace(pipe, variants=variants)
+
+
 def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
                    state_source: list[str] | None, profile: str | None, rate: float | None):
     """A pipeline file (with command-line overrides) or an ad hoc pipeline over logs."""
@@ -184,7 +239,7 @@ def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
             changes["out_dir"] = out
         if state_source:
             changes["state_sources"] = _state_sources(state_source, "--state-source",
-                                                      "<command line>")
+                                                      "the command line")
         if profile is not None:
             changes["profile"] = profile
         if rate is not None:

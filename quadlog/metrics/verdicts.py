@@ -16,6 +16,9 @@ def _v(status: str, detail: str) -> dict[str, str]:
     return {"status": status, "detail": detail}
 
 
+DIFFERENT_CONTROLLER = "different controller"
+
+
 def _allowed(abs_tol: float, rel_tol: float | None, rms: Any) -> float:
     """The RMSE a command may have: ``rel_tol`` of its own RMS (a reproduction is at round-off,
     ~1e-15 of it), never more than the absolute tolerance; with no RMS known, the absolute one."""
@@ -25,25 +28,48 @@ def _allowed(abs_tol: float, rel_tol: float | None, rms: Any) -> float:
 
 
 def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
-                     torque_tol_Nm: float, state_source: str | None = None, *,
+                     torque_tol_Nm: float, state_source: str | None = None,
+                     other_controller: str | None = None, *,
                      rel_tol: float | None = None,
                      divergence: Mapping[str, Any] | None = None) -> dict[str, str]:
     """Pass when the thrust RMSE and every torque RMSE are within their allowed size
     (:func:`_allowed`: ``rel_tol`` of the thrust's RMS / the torque's RMS norm, at most
-    thrust_tol_N / torque_tol_Nm). A failing open-loop replay whose internal states left their
-    physical bounds (``divergence``, quadlog.metrics.feasibility.state_divergence) is
-    "diverged", not "fail": its command errors measure the divergence, not the controller."""
+    thrust_tol_N / torque_tol_Nm); a log without torque (mavros AttitudeTarget) is judged on its
+    thrust. A failing open-loop replay whose internal states left their physical bounds
+    (``divergence``, quadlog.metrics.feasibility.state_divergence) is "diverged", not "fail":
+    its command errors measure the divergence, not the controller.
+
+    ``other_controller``: the log was flown by another controller (PX4's, mavros'; see
+    ``commands.controller`` in the summary), which the paper's stack cannot be expected to
+    match: the comparison is informative only, status "n/a" with ``reason`` "different
+    controller" (never fail); tracking, safety and what-if figures are the point there."""
     if not commands.get("present") or not commands.get("n_compared"):
         return _v("n/a", "the log has no commands to compare with")
     th = commands["thrust"]["rmse_N"]
     tq = commands["torque"]["rmse_Nm"]
-    if th is None or any(x is None for x in tq):
+    if th is None:
+        return _v("n/a", "no finite command pairs")
+    no_torque = all(x is None for x in tq)
+    if not no_torque and any(x is None for x in tq):
         return _v("n/a", "no finite command pairs")
     a_th = _allowed(thrust_tol_N, rel_tol, commands["thrust"].get("rms_N"))
     a_tq = _allowed(torque_tol_Nm, rel_tol, commands["torque"].get("rms_norm_Nm"))
-    ok = th <= a_th and all(x <= a_tq for x in tq)
-    detail = (f"thrust RMSE {th:.3g} N (allowed {a_th:.3g}), torque RMSE "
-              f"[{', '.join(f'{x:.3g}' for x in tq)}] N m (allowed {a_tq:.3g})")
+    tq_text = ("torque not in the log (compared on thrust)" if no_torque else
+               f"torque RMSE [{', '.join(f'{x:.3g}' for x in tq)}] N m (allowed {a_tq:.3g})")
+    rates = commands.get("rates") or {}
+    rt = rates.get("rmse_rad_s")
+    rt_text = ""
+    if rt:
+        vals = ", ".join(f"{x:.3g}" if x is not None else "n/a" for x in rt)
+        rt_text = f", body-rate setpoint RMSE [{vals}] rad/s against Omega_d (26)"
+    if other_controller:
+        v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, not "
+                      f"the paper's stack; informative only: thrust RMSE {th:.3g} N, "
+                      f"{tq_text.split(' (allowed')[0]}{rt_text}")
+        v["reason"] = DIFFERENT_CONTROLLER
+        return v
+    ok = th <= a_th and (no_torque or all(x <= a_tq for x in tq))
+    detail = f"thrust RMSE {th:.3g} N (allowed {a_th:.3g}), {tq_text}"
     if rel_tol is not None:
         detail += f"; allowed = {rel_tol:g} of the command's RMS, at most the tolerance"
     if ok:
@@ -199,6 +225,7 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
     out = {
         "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
                                            torque_tol_Nm, summary.get("state_source"),
+                                           summary.get("commands", {}).get("controller"),
                                            rel_tol=command_rel_tol,
                                            divergence=summary.get("divergence")),
         "safety": safety_verdict(summary.get("safety", {}), gamma),

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import collections
 import warnings as _warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -36,7 +36,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import MissingTopicError, UsageError
+from quadlog.errors import UsageError
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -57,9 +57,11 @@ from quadlog.replay.inputs import (  # noqa: F401 - re-exported
     _Streams,
     available_sources,
     choose_source,
+    fixed_target,
 )
 from quadlog.replay.loop import run_loop
 from quadlog.replay.outputs import OVERLAY_BLOCK_ROWS, _make_sink, _write_outputs  # noqa: F401
+from quadlog.replay.progress import Phases
 from quadlog.replay.results import SCHEMA, ReplayResult, Summary, _jsonable  # noqa: F401
 from quadlog.replay.summary import (  # noqa: F401 - re-exported
     _col3,
@@ -86,6 +88,7 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
            stack_factory: Any = None, log: Any = None, recover: bool = False,
+           adjust: Callable[[Config], Config] | None = None,
            resync_s: float | None = None) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
@@ -113,6 +116,9 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         stack_factory, log: injection points for tests (a ControllerStack class, an open Log).
         recover: replay a damaged log on the messages before the damage (the reader skips the
             damaged chunks and says how many messages it kept) instead of failing.
+        adjust: applied to the config wherever it comes from (the user's, the log's
+            /sim/config, the defaults): the CLI's --topic / --camera-info
+            (quadlog.cli.options.apply_flags), so a flag keeps a simulated log's own config.
         resync_s: every this many seconds set the replayed stack's internal states (z, x1-x3,
             V_T) to the onboard controller's, from the log's /sim/controller/state (a k-step-
             ahead comparison of long inexact replays; UsageError when the log has none).
@@ -129,14 +135,19 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         raise UsageError(f"replay(config=...) takes a Config, a TOML path or a dict of "
                          f"sections, got {type(config).__name__}")
     cfg = _resolve_config(config)
+    if adjust is not None:
+        cfg = adjust(cfg)
     log_path = Path(log_path)
     own_log = log is None
     if own_log:
         from quadlog.bagio import open_log
 
-        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
+        log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover,
+                       origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
         cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
+        if adjust is not None:
+            cfg = adjust(cfg)
         result = _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                               report, overlay, stack_factory, observer_input, notes,
                               resync_s=resync_s)
@@ -160,10 +171,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     which = cfg.replay.stamps
     resync = _read_resync(log, log_path, resync_s) if resync_s is not None else None
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path))
-    if "imu" not in roles:
-        raise MissingTopicError("replay needs the IMU (/imu/data) for attitude and body rates; "
-                                "the log has none", path=str(log_path))
+    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    note = getattr(log, "command_note", "")
+    if note and note not in warnings:
+        warnings.append(note)  # normalised commands: their scale rests on [vehicle]
 
     # vision: the detection workers start, and are handed the first frames, before the other
     # streams are read, so that detection overlaps the replay's setup (detection is the floor)
@@ -171,11 +182,14 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # with an output folder, the input streams live in files there (quadlog._spill): the loop
     # walks them in time order, and only the pages of its current block stay in memory
     spill = Spill(Path(out_dir)) if out_dir is not None else None
+    phases = Phases(progress)  # a line per phase on stderr (reading, detection, loop, outputs)
     try:
-        streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
-        parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
-                       skipped, stack_factory, early, streams)
+        with phases.phase("reading the log"):
+            streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
+            parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
+                           skipped, stack_factory, early, streams)
     except BaseException:
+        phases.stop()
         if early is not None:
             early.close()
         if spill is not None:
@@ -184,9 +198,12 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     # handed over in a list that the callee empties: the inputs are freed once the loop ran
     inputs = list(parts)
     del parts
-    return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
-                              skipped, out_dir, report, overlay, observer_input, inputs,
-                              progress, spill, resync=resync)
+    try:
+        return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
+                                  skipped, out_dir, report, overlay, observer_input, inputs,
+                                  progress, spill, phases=phases, resync=resync)
+    finally:
+        phases.stop()
 
 
 #: the onboard controller's internal states, recorded by ``quadlog simulate``
@@ -221,7 +238,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, inputs: list[Any], progress: bool,
-                       spill: Any = None, *, resync: Any = None) -> ReplayResult:
+                       spill: Any = None, phases: Phases | None = None, *,
+                       resync: Any = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -276,16 +294,26 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                     "mocap_target")
     out = Path(out_dir) if out_dir is not None else None
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
-    bar = _progress_bar(len(grid), source_name) if progress else None
+    ph = phases if phases is not None else Phases(progress)
+    loop_name = f"control loop ({source_name})"
+    n_frames = _n_frames(log, roles) if source_name == "vision" else None
+    n_grid = len(grid)
+
+    def on_progress(k: int) -> None:
+        ph.update(loop_name, k, n_grid)
+        if n_frames:  # frames detected and handed to the estimator so far
+            ph.update("detection (frames)", len(getattr(source, "frame_stamps_ns", ())),
+                      n_frames)
+
     try:
         res = run_loop(grid, imu_ns, imu_R, imu_w, source, stack, max_dt_s=cfg.replay.max_dt_s,
                        default_dt_s=default_dt, grid_log_ns=grid_log, f_log=f_log,
-                       tau_log=tau_log, progress=bar[1] if bar else None,
+                       tau_log=tau_log, progress=on_progress if progress else None,
                        observer_drive=drive, sink=sink,
                        on_block=spill.release if spill is not None else None, resync=resync)
     finally:
-        if bar:
-            bar[0].stop()
+        ph.done("detection (frames)")
+        ph.done(loop_name)
         source.close()
         if spill is not None:
             spill.release()
@@ -355,10 +383,35 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                           traces_file=traces_file)
     result.files.update(files)
     if out is not None:
-        _write_outputs(result, out, report, overlay, traces)
+        if report and sink.n_rows:
+            with ph.phase("camera frames at key moments"):
+                _key_frames(streams, log, traces, result, cfg, which)
+        _write_outputs(result, out, report, overlay, traces, streams.report_extras, phases=ph)
     if res.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _n_frames(log: Any, roles: dict[str, str]) -> int | None:
+    """Camera frames in the log (the detection phase's total), None when unknown."""
+    topic = roles.get("image") or roles.get("image_compressed")
+    info = getattr(log, "topics", {}).get(topic) if topic else None
+    n = getattr(info, "count", None)
+    return int(n) if isinstance(n, int) and n > 0 else None
+
+
+def _key_frames(streams: _Streams, log: Any, traces: pd.DataFrame, result: ReplayResult,
+                cfg: Config, which: str) -> None:
+    """Frames at the minimum clearance and the worst vision error, for report.html."""
+    try:
+        from quadlog.report.keyframes import key_frames
+
+        frames, why = key_frames(log, traces, result.summary.to_dict(), cfg, which)
+    except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
+        frames, why = [], f"frames not extracted: {type(err).__name__}: {err}"
+    streams.report_extras["frames"] = frames
+    if why:
+        streams.report_extras["frames_missing"] = why
 
 
 def _progress_bar(total: int, source: str) -> tuple[Any, Any]:

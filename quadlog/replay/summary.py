@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import datetime as _dt
+import math
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,46 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
+def other_controller(log: Any) -> str | None:
+    """Who flew a log whose commands are not the paper's stack's: the log's commands are
+    normalised setpoints (PX4's thrust/torque setpoints or actuator_controls_0, mavros'
+    AttitudeTarget), not a WrenchStamped of f and tau; None otherwise."""
+    if getattr(log, "command_convention", "wrench") != "normalised":
+        return None
+    topic = getattr(log, "roles", {}).get("command", "")
+    info = getattr(log, "topics", {}).get(topic)
+    msgtype = getattr(info, "msgtype", "")
+    if msgtype.startswith("mavros_msgs/"):
+        return f"the autopilot's controller behind mavros ({topic}, AttitudeTarget)"
+    return f"PX4's controller ({topic}, normalised setpoints)"
+
+
+def rate_setpoints(tr: pd.DataFrame, log: Any, cfg: Config) -> dict[str, Any] | None:
+    """The log's body-rate setpoints (role rate_setpoint: mavros AttitudeTarget.body_rate, PX4
+    vehicle_rates_setpoint), held at each step (newest stamp <= the step's), against the
+    replayed desired rate Omega_d (26): per axis RMSE, bias, correlation [rad/s]. What such a
+    log carries besides its thrust; None when it has none."""
+    if "rate_setpoint" not in getattr(log, "roles", {}) or not len(tr) or \
+            not all(f"Omega_d_{a}" in tr for a in "xyz"):
+        return None
+    from quadlog import metrics as M
+
+    st = log.read("rate_setpoint", stamps=cfg.replay.stamps)
+    ns = np.asarray(st.stamp_ns, dtype=np.int64)
+    steps = tr["stamp_ns"].to_numpy(np.int64)
+    i = np.searchsorted(ns, steps, side="right") - 1
+    logged = np.full((steps.size, 3), np.nan)
+    ok = i >= 0
+    logged[ok] = np.asarray(st.v, dtype=float)[i[ok]]
+    t = tr["t_s"].to_numpy(float)
+    om = _need3(tr, "Omega_d")
+    ch = [M.compare_channel(t, logged[:, k], om[:, k], tol=math.inf, max_lag_s=0.0)
+          for k in range(3)]
+    return {"topic": log.roles["rate_setpoint"], "n_compared": int(ok.sum()),
+            "rmse_rad_s": [c.rmse for c in ch], "bias_rad_s": [c.bias for c in ch],
+            "corr": [c.corr for c in ch]}
+
+
 def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
     """name_x, name_y, name_z as (N, 3); a KeyError naming them when the traces lack one (the
     section that needs them then becomes a warning)."""
@@ -76,7 +117,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
     rc = cfg.replay
 
-    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
+    def section(name: str, fn: Any, null: Any) -> Any:
         try:
             return fn()
         except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
@@ -202,6 +243,13 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             return {}
         mx = QuadXMixer(cfg.vehicle)
         tau_log, tau = _col3(tr, "tau_log"), _col3(tr, "tau")
+        if has_cmd and (other_controller(log) is not None or tau_log is None
+                        or not np.isfinite(tau_log).any()):
+            # normalised setpoints (scaled by assumed [vehicle] scales) or no torque at all:
+            # nothing to hold against the motors' attainable set
+            return {"of": "the log's commands", "plausible": None,
+                    "note": "not judged: the log's commands are another controller's "
+                            "normalised setpoints or carry no torque"}
         if has_cmd and tau_log is not None:
             d = wrench_feasibility(t, tr["f_log"].to_numpy(float), tau_log, mx.A, mx.t_max)
             d["of"] = "the log's commands"
@@ -233,6 +281,9 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         return state_divergence(t, states, {k: bounds[k] for k in states})
 
     cmd_d = section("command", commands, null_cmd)
+    cmd_d = dict(cmd_d, convention=getattr(log, "command_convention", "wrench"),
+                 controller=other_controller(log) if has_cmd else None,
+                 rates=section("rate setpoint", lambda: rate_setpoints(tr, log, cfg), None))
     at_lim = ([("thrust", cmd_d["thrust"].get("lag_s"))]
               if cmd_d["thrust"].get("lag_at_limit") else [])
     at_lim += [(f"torque {a}", lag) for a, lag, lim in zip(
@@ -256,7 +307,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                         f"{feas_d['of']} lie far outside what the mixer can produce with "
                         f"motor thrusts in [0, {feas_d['t_max_N']:g}] N (see verdict "
                         "plausibility)")
-    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
+    if has_cmd and cmd_d["controller"] is None and source_name != "logged" \
+            and not _reproduces_onboard(log, source_name):
         warnings.append(
             f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
             "(RISE V_T (36), the differentiator (28)) integrate the difference between its "

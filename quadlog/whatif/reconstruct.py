@@ -1,0 +1,1224 @@
+"""Reconstruction of a logged flight for the closed-loop counterfactual replay (``quadlog whatif``).
+
+From the streams of one log (already read by bagio, paper frames: world z down, body FRD) this
+module reconstructs what a re-flight of the plant (4a)-(4d) needs, on the log's command stamps:
+
+* the initial state x0 = (p, v, R, Omega) at the first command of the window: the vehicle's
+  mocap aided by the double-integrated IMU (p, v), the IMU orientation and gyro (R, Omega);
+* the target's trajectory p_t, v_t, a_t (and attitude) from its mocap pose by a Savitzky-Golay
+  smoothing differentiator (window ``[whatif] sg_window_s``);
+* the external disturbances of the plant as time series, low-passed at ``[whatif]
+  bandwidth_hz``:
+  - d_f of (4b) [m/s^2, world] from the IMU's specific force, the applied thrust and the
+    attitude: d_f = R (a_imu - b_a) + (f/m) R e3 (b_a: the accelerometer bias, fitted with
+    the mocap positions); without an accelerometer from the mocap acceleration,
+    d_f = a - g e3 + (f/m) R e3. NOT the paper's eta_f = -dv_t/dt + d_f of (7): the target's
+    acceleration is reconstructed separately and is not part of d_f;
+  - d_tau of (4d) [N m, body] from the gyro, J and the applied torque, in the integrated form
+    D = J Omega + integral(Omega x J Omega - tau_applied), d_tau = d/dt of the low-passed D
+    (the difference of two large numbers when the torques are large: only the low-passed
+    d_tau is recoverable);
+* the wrench that acted (commanded is not applied): the simulator's logged applied wrench
+  (/sim/actuator/wrench), or the config's quad-X mixer model, or the commands themselves, each
+  with the assumption stated;
+* the flight estimator's error: the logged /estimator/relative_state minus the mocap truth of
+  s and e_v, so that a counterfactual controller can be given the same errors;
+* on the way, the clocks: jittered IMU stamps are put back on the IMU's regular clock, and the
+  mocap clock's offset to the onboard clock is fitted and removed when significant.
+
+Every formula is derived in docs/equations.md, section "What-if reconstruction". Pure numpy /
+scipy: no I/O library (the streams come from :mod:`quadlog.whatif.load` or
+``quadlog.bagio.open_log(path).read_many([...])``).
+
+Limitation (stated in every Reconstruction's ``assumptions``): the disturbances are functions of
+time reconstructed along the logged path; a disturbance that depends on the state (the fan of the
+experiments grows near the fan) is carried along the logged path, not re-evaluated on the
+re-flown one.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from quadlog.config import Config
+from quadlog.errors import MissingTopicError, QuadlogError
+
+#: the estimator options of a re-flight and what each needs from the log
+ESTIMATOR_NEEDS: dict[str, tuple[str, ...]] = {
+    "replayed-error": ("mocap_vehicle", "mocap_target", "command", "relative_state"),
+    "ideal": ("mocap_vehicle", "mocap_target", "command"),
+    "vision": ("mocap_vehicle", "mocap_target", "command", "image"),
+}
+#: what the roles are called in messages
+ROLE_TEXT = {"mocap_vehicle": "mocap of the vehicle", "mocap_target": "mocap of the target",
+             "command": "logged commands", "relative_state": "the logged estimate "
+             "(/estimator/relative_state)", "image": "camera images", "imu": "IMU"}
+#: the simulator's applied-wrench topic (quadlog.sim.runner.APPLIED_TOPIC), as a stream key
+APPLIED = "applied"
+#: polynomial order of the smoothing of the vehicle's mocap residual beyond the integrated IMU
+#: acceleration (a slow drift: a constant acceleration error is quadratic)
+TRACK_POLYORDER = 2
+
+DistFn = Callable[[float, float, float, float, Any],
+                  tuple[float, float, float, float, float, float]]
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """A state of the plant (4a)-(4d): p [m], v [m/s] world z down, R (3, 3) body FRD -> world,
+    omega [rad/s] body FRD (``QuadPlant.set_state(t, p, v, R, omega)`` takes it as is)."""
+
+    p: np.ndarray
+    v: np.ndarray
+    R: np.ndarray
+    omega: np.ndarray
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """A logged flight reconstructed for a re-flight (module docstring; docs/equations.md).
+
+    All (N, ...) arrays are on the log's command stamps of the window, N >= 2.
+    """
+
+    #: (N,) the command stamps, seconds from the window's first command t0 (t_s[0] = 0)
+    t_s: np.ndarray
+    #: (N,) int64, the same stamps in ns (the log's timeline)
+    stamp_ns: np.ndarray
+    #: the plant's state at t0 (mocap p, v; IMU R, Omega)
+    x0: PlantState
+    #: (N, 3) target position [m], velocity [m/s], acceleration [m/s^2] (world), Savitzky-Golay
+    target_p: np.ndarray
+    target_v: np.ndarray
+    target_a: np.ndarray
+    #: (N, 3, 3) target attitude (target -> world), None when not reconstructed
+    target_R: np.ndarray | None
+    #: (N, 3) force disturbance d_f of (4b) [m/s^2, world], low-passed; NOT eta_f
+    d_f: np.ndarray
+    #: (N, 3) torque disturbance d_tau of (4d) [N m, body], low-passed at ``bandwidth_hz``
+    d_tau: np.ndarray
+    #: (N, 3) logged estimate minus mocap truth of s [m] and e_v [m/s] (None: no logged
+    #: estimate); NaN before the first logged estimate
+    est_err_s: np.ndarray | None
+    est_err_ev: np.ndarray | None
+    #: (N,) [N] and (N, 3) [N m, FRD]: the logged commands
+    f_log: np.ndarray
+    tau_log: np.ndarray
+    #: what acted, same shapes: the mean of the acting wrench over each command period
+    applied_f: np.ndarray
+    applied_tau: np.ndarray
+    #: which source each series came from, e.g. {"d_f": "...", "d_tau": "...", "target": ...}
+    sources: dict[str, str]
+    #: estimated noise (std) of each reconstructed series, same keys as the fields [SI units]
+    noise: dict[str, float]
+    #: the assumptions the reconstruction rests on (plain sentences, for the output)
+    assumptions: list[str]
+    #: low-pass bandwidth of d_f and d_tau [Hz] (2nd-order Butterworth, forward-backward)
+    bandwidth_hz: float
+    #: the Savitzky-Golay window of the mocap differentiator [s] and its polynomial order
+    sg_window_s: float = 0.5
+    sg_polyorder: int = 3
+    #: (N,) bool: the applied wrench differs from the command (saturation), None if unknown
+    saturated: np.ndarray | None = None
+    #: (3,) accelerometer bias removed [m/s^2, body] (zeros when not estimated)
+    accel_bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    #: estimator option -> None (available) or why it is not (see :func:`estimator_options`)
+    estimators: dict[str, str | None] = field(default_factory=dict)
+
+    #: (N, 3) the mocap truth of s = p - p_t [m] and e_v = v - v_t [m/s] (the vehicle's
+    #: mocap + IMU track minus the target's Savitzky-Golay track)
+    s_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    ev_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: the mocap clock offset removed from the mocap stamps [s] (0: none removed)
+    mocap_clock_offset_s: float = 0.0
+
+    @property
+    def n(self) -> int:
+        """Number of command stamps N."""
+        return int(self.t_s.shape[0])
+
+
+#: what each estimator option needs, in words
+NEEDS_TEXT = {"replayed-error": "the logged estimate + mocap + commands",
+              "ideal": "mocap + commands", "vision": "mocap + commands + camera images"}
+
+
+def estimator_options(roles: Iterable[str]) -> dict[str, str | None]:
+    """For each estimator option of a re-flight: None if the log allows it, else why not
+    ("lacks X, Y"). ``roles``: the roles the log has (``log.roles``; "image_compressed"
+    counts as "image")."""
+    have = set(roles)
+    if "image_compressed" in have:
+        have.add("image")
+    out: dict[str, str | None] = {}
+    for name, needs in ESTIMATOR_NEEDS.items():
+        missing = [r for r in needs if r not in have]
+        out[name] = None if not missing else "lacks " + ", ".join(ROLE_TEXT[r] for r in missing)
+    return out
+
+
+def _options_text(opts: Mapping[str, str | None]) -> str:
+    """One clause naming the estimator options that remain, and why the others do not."""
+    ok = [k for k, v in opts.items() if v is None]
+    if not ok:
+        return ("no estimator option remains (" + ", ".join(f"{k} needs {NEEDS_TEXT[k]}"
+                                                            for k in opts) + ")")
+    why = "; ".join(f"{k} {v}" for k, v in opts.items() if v is not None)
+    return f"estimator options that remain: {', '.join(ok)}" + (f" ({why})" if why else "")
+
+
+# ---------------------------------------------------------------------------------------------
+# filters
+
+
+def _uniform(t: np.ndarray, x: np.ndarray, h: float | None = None
+             ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Linear resampling of samples (t (M,) increasing, x (M, k)) on a uniform grid of step h
+    (default: the median sample spacing). Returns (grid, values, h)."""
+    if h is None:
+        d = np.diff(t)
+        d = d[d > 0]
+        h = float(np.median(d)) if d.size else 1.0
+    n = max(int(math.floor((t[-1] - t[0]) / h + 1e-9)) + 1, 1)
+    tg = t[0] + h * np.arange(n)
+    xg = np.column_stack([np.interp(tg, t, x[:, i]) for i in range(x.shape[1])])
+    return tg, xg, h
+
+
+def _butter(bandwidth_hz: float, h: float) -> tuple[Any, float]:
+    from scipy.signal import butter
+
+    fs = 1.0 / h
+    b = min(float(bandwidth_hz), 0.45 * fs)
+    return butter(2, b, fs=fs, output="sos"), b
+
+
+def _filt(sos: Any, x: np.ndarray, pad: int, fit: int | None = None) -> np.ndarray:
+    """Forward-backward filtering with an odd extension of ``pad`` samples at each end about
+    the end value of a least-squares line through the ``fit`` end samples (default pad/3).
+    The odd extension continues a linear trend, so the filter's start-up transient dies in the
+    padding; taking the line's end value rather than the last sample keeps that sample's noise
+    from being doubled into the extension."""
+    from scipy.signal import sosfiltfilt
+
+    n = x.shape[0]
+    if n < 2:
+        return x.copy()
+    p = min(n - 1, pad)
+    m = max(2, min(n, fit if fit is not None else max(p // 3, 2)))
+    k = np.arange(m, dtype=float)
+
+    def end_value(seg: np.ndarray) -> np.ndarray:  # the line's value at seg[0]
+        A = np.column_stack([np.ones(m), k])
+        coef, *_ = np.linalg.lstsq(A, seg, rcond=None)
+        return np.asarray(coef[0])
+
+    a0 = end_value(x[:m])
+    a1 = end_value(x[::-1][:m])
+    left = 2.0 * a0 - x[p:0:-1]
+    right = 2.0 * a1 - x[-2:-p - 2:-1]
+    xe = np.concatenate([left, x, right], axis=0)
+    y = sosfiltfilt(sos, xe, axis=0, padtype=None)
+    return np.asarray(y[p:p + n])
+
+
+def _padlen(bandwidth_hz: float, h: float) -> int:
+    """The extension of :func:`_filt`: 3/B seconds in samples (many time constants of the
+    filter, whose impulse response has decayed within ~1/B)."""
+    return int(math.ceil(3.0 / (bandwidth_hz * h)))
+
+
+def _noise_gain(sos: Any, h: float, bandwidth_hz: float, derivative: bool = False) -> float:
+    """sqrt(sum h_k^2) of the forward-backward filter: the std of its output for unit white
+    input noise; ``derivative``: of the time derivative of its output (np.gradient) [1/s]."""
+    n = int(max(40.0 / (bandwidth_hz * h), 64))
+    d = np.zeros((2 * n + 1, 1))
+    d[n, 0] = 1.0
+    y = _filt(sos, d, _padlen(bandwidth_hz, h))
+    if derivative:
+        y = np.gradient(y, h, axis=0)
+    return float(np.sqrt(np.sum(y * y)))
+
+
+def lowpass(t_s: np.ndarray, x: np.ndarray, bandwidth_hz: float,
+            t_out: np.ndarray | None = None, h: float | None = None) -> np.ndarray:
+    """The reconstruction's low-pass: samples (t_s (M,), x (M, k)) resampled linearly on a
+    uniform grid (step h, default the median spacing), filtered by a 2nd-order Butterworth at
+    ``bandwidth_hz`` forward and backward (zero phase, -6 dB at bandwidth_hz), and interpolated
+    at ``t_out`` (default t_s). The definition of "low-passed" for d_f and d_tau, and for the
+    truth they are tested against."""
+    t_s = np.asarray(t_s, dtype=float)
+    x2 = np.asarray(x, dtype=float).reshape(len(t_s), -1)
+    tg, xg, hh = _uniform(t_s, x2, h)
+    sos, b_used = _butter(bandwidth_hz, hh)
+    yg = _filt(sos, xg, _padlen(b_used, hh))
+    tq = t_s if t_out is None else np.asarray(t_out, dtype=float)
+    out = np.column_stack([np.interp(tq, tg, yg[:, i]) for i in range(yg.shape[1])])
+    return out.reshape((len(tq),) + np.asarray(x).shape[1:])
+
+
+@dataclass
+class _Smooth:
+    """Savitzky-Golay position, velocity, acceleration of a mocap track on a uniform grid."""
+
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    sigma_p: float  # estimated mocap position noise [m]
+    noise: tuple[float, float, float]  # std of the smoothed p, v, a [m, m/s, m/s^2]
+    edge_noise: tuple[float, float, float]  # the same at the first and last samples
+    short: str = ""  # set when the track was shorter than the window (then shortened)
+
+    def at(self, tq: np.ndarray, which: str) -> np.ndarray:
+        """``which`` ("p", "v", "a") at tq; beyond the track the position continues with the
+        end velocity, velocity and acceleration are held."""
+        x = getattr(self, which)
+        out = np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
+        if which == "p":
+            out += _beyond(tq, self.t, self.v)
+        return out
+
+
+def _beyond(tq: np.ndarray, t: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """(M, 3) the linear continuation dx(end) (tq - end) for tq outside [t_0, t_-1], else 0."""
+    out = np.zeros((len(tq), 3))
+    lo, hi = tq < t[0], tq > t[-1]
+    out[lo] = dx[0] * (tq[lo] - t[0])[:, None]
+    out[hi] = dx[-1] * (tq[hi] - t[-1])[:, None]
+    return out
+
+
+def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
+            what: str) -> _Smooth:
+    from scipy.signal import savgol_coeffs, savgol_filter
+
+    tg, pg, h = _uniform(t, p)
+    n = int(round(window_s / h)) | 1
+    n = max(n, (polyorder + 1) | 1 if (polyorder + 1) % 2 else polyorder + 2)
+    short = ""
+    if len(tg) < n:
+        n_min = polyorder + 2 if polyorder % 2 else polyorder + 1
+        if len(tg) < n_min:
+            raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer "
+                               f"than a Savitzky-Golay fit of order {polyorder} needs")
+        n_new = len(tg) if len(tg) % 2 else len(tg) - 1
+        short = (f"{what}: {len(tg)} samples, fewer than one Savitzky-Golay window "
+                 f"({window_s:g} s = {n} samples at {1 / h:.4g} Hz): the window was shortened "
+                 f"to {n_new} samples (noisier)")
+        n = n_new
+    sp = savgol_filter(pg, n, polyorder, deriv=0, delta=h, axis=0, mode="interp")
+    sv = savgol_filter(pg, n, polyorder, deriv=1, delta=h, axis=0, mode="interp")
+    sa = savgol_filter(pg, n, polyorder, deriv=2, delta=h, axis=0, mode="interp")
+    c0 = savgol_coeffs(n, polyorder, deriv=0)
+    c1 = savgol_coeffs(n, polyorder, deriv=1, delta=h)
+    c2 = savgol_coeffs(n, polyorder, deriv=2, delta=h)
+    # residual (I - S) n of a projection: var = sigma^2 (1 - c0[mid]); interior samples only
+    k = n // 2
+    r = (pg - sp)[k:len(pg) - k] if len(pg) > 2 * k + 2 else pg - sp
+    sig = float(np.sqrt(np.mean(r * r)) / math.sqrt(max(1.0 - c0[k], 1e-6)))
+    noise = (sig * float(np.linalg.norm(c0)), sig * float(np.linalg.norm(c1)),
+             sig * float(np.linalg.norm(c2)))
+    edge = tuple(sig * float(np.linalg.norm(savgol_coeffs(n, polyorder, deriv=d, delta=h,
+                                                          pos=0)))
+                 for d in (0, 1, 2))
+    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]), short)
+
+
+@dataclass
+class _Track:
+    """The vehicle's position and velocity: P, V (the double and single integral of the IMU's
+    world acceleration, on the IMU's stamps) plus the Savitzky-Golay smoothed residual
+    r = p_mocap - P and its derivative (on a uniform grid of the mocap stamps)."""
+
+    ti: np.ndarray
+    P: np.ndarray
+    V: np.ndarray
+    tr: np.ndarray
+    r: np.ndarray
+    dr: np.ndarray
+    noise: tuple[float, float]  # std of p, v in the interior [m, m/s]
+    edge_noise: tuple[float, float]  # the same at the track's first and last samples
+    short: str = ""
+
+    def at(self, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """p, v at tq; beyond the mocap samples the residual continues along its slope (it
+        holds the velocity: held, it would freeze the position)."""
+        r = _interp3(tq, self.tr, self.r) + _beyond(tq, self.tr, self.dr)
+        p = r + _interp3(tq, self.ti, self.P)
+        v = _interp3(tq, self.tr, self.dr) + _interp3(tq, self.ti, self.V)
+        return p, v
+
+
+@dataclass
+class _Clock:
+    """The mocap clock's offset against the IMU's, as fitted by :func:`_inertial_track`."""
+
+    measured: bool = False
+    applied: bool = False
+    offset_s: float = 0.0  # a mocap sample stamped s was taken at s - offset_s
+    sigma_s: float = 0.0
+
+
+def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
+                    Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
+                    span: tuple[float, float], window_s: float, fit_bias: bool,
+                    fit_clock: bool, what: str) -> tuple[_Track, np.ndarray, _Clock]:
+    """Mocap positions aided by the IMU, the accelerometer bias and the mocap clock's offset:
+    (track, b_a, clock).
+
+    By (4a)-(4b) the position is p(t) = p0 + v0 t + P(t) - M(t) b_a, with P the double
+    integral of g e3 + d_f - (f/m) R e3 (d_f: the raw d_f = R a_imu + (f/m) R e3 at the IMU
+    stamps tk, before the bias; the thrust term with the applied thrust's exact zero-order
+    hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
+    constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
+    over the span (``fit_bias``; else b_a = 0). With ``fit_clock`` the mocap stamps' offset
+    delta is fitted first, per CLOCK_SEGMENT_S segment with its own p0, v0, b_a: a sample
+    stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the regressor of delta is -v (the
+    fitted velocity), iterated to convergence; the segments' median is kept (the stamps
+    shifted) when it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error
+    (the larger of the formal one and the segments' spread).
+    What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise), smoothed by
+    Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
+    v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
+    G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
+    dG = np.diff(G)[:, None]
+    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG[:, 0]
+    RG = _slerp(tk, Rk, G)
+    df = _interp3(G, tk, d_f_raw)
+    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (RG[1:, :, 2]
+                                                                       + RG[:-1, :, 2])
+    a_mean[:, 2] += g
+
+    def integ2(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(single, double) cumulative integrals on G of a (len(G)-1, k) interval mean."""
+        V = np.zeros((len(G), x.shape[1]))
+        V[1:] = np.cumsum(x * dG, axis=0)
+        P = np.zeros_like(V)
+        P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG, axis=0)
+        return V, P
+
+    V, P = integ2(a_mean)
+    MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
+
+    def at9(t: np.ndarray, M: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(t, G, M[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+
+    def select(delta: float, lo: float = -math.inf, hi: float = math.inf
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(times on the IMU's clock, positions) of the mocap samples within the span (and
+        within [lo, hi] on the IMU's clock)."""
+        tc = tv - delta
+        k = (tc >= max(G[0], lo)) & (tc <= min(G[-1], hi))
+        return tc[k], p[k]
+
+    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None
+            ) -> tuple[np.ndarray, float]:
+        n = len(tm)
+        cols = 9 + (vreg is not None)
+        A = np.zeros((n, 3, cols))
+        A[:, :, 0:3] = np.eye(3)
+        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
+        A[:, :, 6:9] = -at9(tm, MP)
+        if vreg is not None:
+            A[:, :, 9] = -vreg
+        Af = A.reshape(-1, cols)
+        y = (pm - _interp3(tm, G, P)).reshape(-1)
+        sol, *_ = np.linalg.lstsq(Af, y, rcond=None)
+        sigma = 0.0
+        if vreg is not None:
+            res = y - Af @ sol
+            s2 = float(res @ res) / max(len(y) - cols, 1)
+            cov = np.linalg.pinv(Af.T @ Af) * s2
+            sigma = float(math.sqrt(max(cov[9, 9], 0.0)))
+        return np.asarray(sol), sigma
+
+    def fit_delta(lo: float, hi: float) -> tuple[float, float] | None:
+        """The clock offset fitted on the mocap samples within [lo, hi] (IMU clock)."""
+        tm, pm = select(0.0, lo, hi)
+        if len(tm) < 50:
+            return None
+        sol, _ = fit(tm, pm, None)
+        delta, sig = 0.0, 0.0
+        for _ in range(5):
+            v0, bb = sol[3:6], sol[6:9]
+            vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
+            sol, sig = fit(tm, pm, vreg)
+            delta += float(sol[9])
+            tm, pm = select(delta, lo, hi)
+            if abs(float(sol[9])) < 1e-7 or len(tm) < 50:
+                break
+        return delta, sig
+
+    b = np.zeros(3)
+    clock = _Clock()
+    tm, pm = select(0.0)
+    if len(tm) < 2:
+        raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
+    if fit_clock and len(tm) >= 50:
+        # per segment: the double-integrated IMU noise is a smooth random curve that a fit
+        # over a long span confuses with -v delta (a 60 s Sim B log: -1.46 ms on true stamps,
+        # against -0.15 +- 0.2 ms per 6 s segment); the segments' median and spread decide
+        n_seg = max(1, int((tm[-1] - tm[0]) // CLOCK_SEGMENT_S))
+        cuts = np.linspace(tm[0], tm[-1], n_seg + 1)
+        fits = [f for f in (fit_delta(cuts[i], cuts[i + 1]) for i in range(n_seg))
+                if f is not None]
+        if fits:
+            ds = np.array([f[0] for f in fits])
+            delta = float(np.median(ds))
+            sig = float(np.median([f[1] for f in fits])) / math.sqrt(len(fits))
+            if len(fits) >= 3:
+                sig = max(sig, 1.4826 * float(np.median(np.abs(ds - delta)))
+                          / math.sqrt(len(fits)))
+            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
+            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig:
+                clock.applied = True
+                tm, pm = select(delta)
+    if fit_bias and len(tm) >= 20:
+        sol, _ = fit(tm, pm, None)
+        b = np.asarray(sol[6:9])
+    V = V - MV.reshape(-1, 3, 3) @ b
+    P = P - MP.reshape(-1, 3, 3) @ b
+    r = pm - _interp3(tm, G, P)
+    sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
+    return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
+                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b, clock)
+
+
+# ---------------------------------------------------------------------------------------------
+# the wrench that acted
+
+
+class AppliedWrench:
+    """The wrench (f, tau) acting on the plant as a function of time: each setpoint w_j (4,)
+    held from its stamp c_j (zero-order hold, the simulator's rule: a command stamped t acts
+    from t on), optionally through a first-order motor lag of time constant ``lag_s`` (the
+    lag of each motor is linear and the same for all, so the wrench obeys w' = (w_sp - w)/lag).
+    Before the first stamp: ``w_pre`` (hover m g, no torque, as the simulator holds).
+
+    Times are float seconds on one clock (the reconstruction's: seconds from a base stamp).
+    """
+
+    def __init__(self, c: np.ndarray, w: np.ndarray, w_pre: Sequence[float],
+                 lag_s: float = 0.0) -> None:
+        self.c = np.asarray(c, dtype=float)
+        self.w = np.asarray(w, dtype=float).reshape(-1, 4)
+        self.w_pre = np.asarray(w_pre, dtype=float)
+        self.lag = float(lag_s)
+        n = len(self.c)
+        dc = np.diff(self.c)
+        # y_j: the acting wrench at c_j (continuous with lag; = w_j from c_j on without)
+        y = np.empty((n, 4))
+        if self.lag > 0:
+            y[0] = self.w_pre
+            dec = np.exp(-dc / self.lag)
+            for j in range(n - 1):
+                y[j + 1] = self.w[j] + (y[j] - self.w[j]) * dec[j]
+        else:
+            y[:] = self.w
+        self.y = y
+        # F_j: integral of the acting wrench from c_0 to c_j
+        F = np.zeros((n, 4))
+        if n > 1:
+            F[1:] = np.cumsum(self._seg_integral(np.arange(n - 1), dc), axis=0)
+        self.F = F
+
+    def _seg_integral(self, j: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        dt = np.asarray(dt, dtype=float)[:, None]
+        w = self.w[j]
+        if self.lag > 0:
+            return w * dt + (self.y[j] - w) * self.lag * (1.0 - np.exp(-dt / self.lag))
+        return w * dt
+
+    def before(self, t: np.ndarray) -> np.ndarray:
+        """(M, 4) the wrench acting just before t (left limit: commands stamped < t)."""
+        t = np.asarray(t, dtype=float)
+        j = np.searchsorted(self.c, t, side="left") - 1
+        out = np.empty((len(t), 4))
+        pre = j < 0
+        out[pre] = self.w_pre
+        jj = j[~pre]
+        if self.lag > 0:
+            dt = (t[~pre] - self.c[jj])[:, None]
+            out[~pre] = self.w[jj] + (self.y[jj] - self.w[jj]) * np.exp(-dt / self.lag)
+        else:
+            out[~pre] = self.w[jj]
+        return out
+
+    def integral(self, t: np.ndarray) -> np.ndarray:
+        """(M, 4) the integral of the acting wrench from c_0 to t (negative before c_0)."""
+        t = np.asarray(t, dtype=float)
+        j = np.searchsorted(self.c, t, side="right") - 1
+        out = np.empty((len(t), 4))
+        pre = j < 0
+        out[pre] = self.w_pre[None, :] * (t[pre] - self.c[0])[:, None]
+        jj = j[~pre]
+        out[~pre] = self.F[jj] + self._seg_integral(jj, t[~pre] - self.c[jj])
+        return out
+
+    def step_means(self) -> np.ndarray:
+        """(N, 4) the mean acting wrench over each command period [c_j, c_j+1) (the last
+        period: its setpoint's value at c_N, the period is unknown)."""
+        n = len(self.c)
+        out = self.y.copy() if self.lag > 0 else self.w.copy()
+        if n > 1:
+            dc = np.diff(self.c)
+            out[:-1] = self._seg_integral(np.arange(n - 1), dc) / dc[:, None]
+        return out
+
+
+def _mixer_apply(cfg: Config, f: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                       np.ndarray]:
+    """The config's quad-X mixer (quadlog.sim.plant.QuadXMixer) applied to every command:
+    (f, tau, saturated)."""
+    from quadlog.sim.plant import QuadXMixer
+
+    mixer = QuadXMixer(cfg.vehicle)
+    apply = mixer.limit
+    fo = np.empty_like(f)
+    to = np.empty_like(tau)
+    sat = np.zeros(len(f), dtype=bool)
+    for i in range(len(f)):
+        fa, ta, s = apply(float(f[i]), (float(tau[i, 0]), float(tau[i, 1]), float(tau[i, 2])))
+        fo[i] = fa
+        to[i] = ta
+        sat[i] = bool(s)
+    return fo, to, sat
+
+
+def _exceeds_mixer(cfg: Config, f: np.ndarray, tau: np.ndarray) -> float:
+    """Fraction of commands outside the quad-X mixer's motor range of the config."""
+    from quadlog.sim.plant import QuadXMixer
+
+    mixer = QuadXMixer(cfg.vehicle)
+    T = np.column_stack([f, tau]) @ mixer.A_inv.T
+    lo = float(getattr(cfg.vehicle, "motor_thrust_min", 0.0))
+    bad = (T.min(axis=1) < lo - 1e-9) | (T.max(axis=1) > mixer.t_max + 1e-9)
+    return float(np.mean(bad)) if len(bad) else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _get(streams: Mapping[str, Any], role: str) -> Any:
+    s = streams.get(role)
+    if s is None or len(np.asarray(s.stamp_ns)) == 0:
+        return None
+    return s
+
+
+def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
+            what: str = "") -> tuple[np.ndarray, ...]:
+    """(stamp_ns, *arrays) sorted by stamp, repeated stamps dropped (the last sample of each
+    kept) and samples with a non-finite value dropped (counted into ``dropped``)."""
+    ns = np.asarray(stream.stamp_ns, dtype=np.int64)
+    arrs = [np.asarray(getattr(stream, n), dtype=float) for n in names]
+    if ns.size > 1 and np.any(np.diff(ns) < 0):
+        o = np.argsort(ns, kind="stable")
+        ns = ns[o]
+        arrs = [a[o] for a in arrs]
+    ok = np.ones(ns.size, dtype=bool)
+    for a in arrs:
+        ok &= np.isfinite(a.reshape(ns.size, -1)).all(axis=1)
+    if ns.size > 1:
+        ok &= np.r_[np.diff(ns) > 0, True]
+    if not ok.all():
+        n_bad = int(np.sum(~ok))
+        if dropped is not None:
+            dropped.append(f"{what or getattr(stream, 'role', '') or 'a stream'}: {n_bad} "
+                           "samples with a repeated stamp or a non-finite value dropped")
+        ns = ns[ok]
+        arrs = [a[ok] for a in arrs]
+    return (ns, *arrs)
+
+
+def _slerp(t: np.ndarray, R: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    if len(t) == 1:
+        return np.repeat(R[:1], len(tq), axis=0)
+    sl = Slerp(t, Rotation.from_matrix(R))
+    return np.asarray(sl(np.clip(tq, t[0], t[-1])).as_matrix())
+
+
+def _interp3(tq: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(tq, t, x[:, i]) for i in range(x.shape[1])])
+
+
+def _rates_from_attitude(t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body rates from an attitude track: Omega = Log(R_k^T R_k+1)/dt at interval midpoints."""
+    from quadlog.geometry.so3 import log_so3
+
+    dR = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    w = log_so3(dR) / np.diff(t)[:, None]
+    return 0.5 * (t[:-1] + t[1:]), w
+
+
+# ---------------------------------------------------------------------------------------------
+# the reconstruction
+
+
+def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
+                t0_s: float | None = None, t1_s: float | None = None,
+                sg_window_s: float | None = None, bandwidth_hz: float | None = None,
+                actuators: str = "auto", accel_bias: str = "auto",
+                mocap_clock: str = "auto", imu_stamps: str = "auto",
+                roles: Iterable[str] | None = None,
+                path: str | None = None
+                ) -> Reconstruction:
+    """Reconstruct a logged flight for a re-flight (module docstring, docs/equations.md).
+
+    Args:
+        streams_or_log: ``{role: stream}`` as ``Log.read_many`` returns it (roles "command",
+            "mocap_vehicle", "mocap_target", "imu", "relative_state"; optional "applied": the
+            simulator's /sim/actuator/wrench as a command-like stream with ``stamp_ns, f, tau``),
+            or an open ``quadlog.bagio`` Log (read with :func:`quadlog.whatif.load.read_streams`).
+        cfg: the config of the flight (vehicle m, g, J; mixer; ``[whatif]`` keys).
+        t0_s, t1_s: the window, seconds from the log's first command stamp (default: all).
+        sg_window_s, bandwidth_hz: override ``cfg.whatif.sg_window_s`` / ``bandwidth_hz``.
+        actuators: "auto" (the logged applied wrench if present, else the config's motor model
+            when ``vehicle.motor_limits`` is on, else commanded = applied), "logged",
+            "mixer" (the config's quad-X mixer limits on the commands), "commanded".
+        accel_bias: "auto"/"mocap" (estimate the accelerometer bias against the mocap
+            positions), "none".
+        mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
+            remove it when >= 2 ms and 5 standard errors), "none" (stamps as given).
+        imu_stamps: "auto" (put jittered IMU stamps back on their regular clock when they sit
+            on one, :func:`_regular_stamps`), "as-logged".
+        roles: the roles the log has (for the estimator options; default the stream keys).
+        path: the log's path, for messages.
+
+    Raises:
+        MissingTopicError: no commands or no mocap of both bodies (nothing can be
+            reconstructed); the message names what is missing and the estimator options.
+        QuadlogError: too short a window, an unknown option.
+    """
+    if hasattr(streams_or_log, "read_many"):
+        from quadlog.whatif.load import read_streams
+
+        log = streams_or_log
+        path = path or str(getattr(log, "path", "") or "") or None
+        roles = list(getattr(log, "roles", {}) or []) if roles is None else roles
+        streams: Mapping[str, Any] = read_streams(log)
+    else:
+        streams = streams_or_log
+    if actuators not in ("auto", "logged", "mixer", "commanded"):
+        raise QuadlogError(f"unknown actuators option {actuators!r}; choose auto, logged, "
+                           "mixer or commanded")
+    if imu_stamps not in ("auto", "as-logged"):
+        raise QuadlogError(f"unknown imu_stamps option {imu_stamps!r}; choose auto or "
+                           "as-logged")
+    if mocap_clock not in ("auto", "none"):
+        raise QuadlogError(f"unknown mocap_clock option {mocap_clock!r}; choose auto or none")
+    if accel_bias not in ("auto", "mocap", "none"):
+        raise QuadlogError(f"unknown accel_bias option {accel_bias!r}; choose auto, mocap "
+                           "or none")
+    have = [r for r in streams if _get(streams, r) is not None]
+    role_list = list(roles) if roles is not None else have
+    # a role listed by the log but empty counts as missing
+    role_set = [r for r in role_list if r not in streams or _get(streams, r) is not None]
+    opts = estimator_options(role_set)
+    missing = [r for r in ("command", "mocap_vehicle", "mocap_target")
+               if _get(streams, r) is None]
+    if missing:
+        raise MissingTopicError(
+            f"no what-if reconstruction possible: no "
+            f"{', no '.join(ROLE_TEXT[r] for r in missing)} in the log (the initial state, "
+            "the target's trajectory and the disturbances need mocap of both bodies and the "
+            f"commands); {_options_text(opts)}", path=path)
+
+    wi = getattr(cfg, "whatif", None)
+    W = float(sg_window_s if sg_window_s is not None else getattr(wi, "sg_window_s", 0.5))
+    po = int(getattr(wi, "sg_polyorder", 3))
+    WI = float(getattr(wi, "inertial_window_s", 0.5))
+    B = float(bandwidth_hz if bandwidth_hz is not None else getattr(wi, "bandwidth_hz", 5.0))
+    if not (W > 0 and B > 0):
+        raise QuadlogError(f"sg_window_s and bandwidth_hz must be > 0, got {W}, {B}")
+    veh = cfg.vehicle
+    m, g = float(veh.m), float(veh.g)
+    J = np.asarray(veh.J_array, dtype=float)
+    e3 = np.array([0.0, 0.0, 1.0])
+    assumptions = ["the disturbances are functions of time, reconstructed along the logged "
+                   "path: a disturbance that depends on the state (position, attitude: the "
+                   "fan of the experiments) is carried along the logged path, not "
+                   "re-evaluated on the re-flown one"]
+    sources: dict[str, str] = {}
+    noise: dict[str, float] = {}
+
+    # -- commands and the window -----------------------------------------------------------
+    dropped: list[str] = []
+    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau", dropped=dropped,
+                                       what="commands")
+    base_all = int(c_ns_all[0])
+    lo_ns = base_all + (int(round(t0_s * 1e9)) if t0_s is not None else 0)
+    hi_ns = (base_all + int(round(t1_s * 1e9))) if t1_s is not None else int(c_ns_all[-1])
+    sel = (c_ns_all >= lo_ns) & (c_ns_all <= hi_ns)
+    if int(sel.sum()) < 2:
+        raise QuadlogError(f"the window [{t0_s}, {t1_s}] s holds {int(sel.sum())} command "
+                           "stamps; a reconstruction needs at least 2", path=path)
+    stamp_ns = c_ns_all[sel]
+    base = int(stamp_ns[0])
+    t_s = (stamp_ns - base) * 1e-9
+    f_log, tau_log = f_all[sel], tau_all[sel]
+    tc_all = (c_ns_all - base) * 1e-9  # every command on the window's clock
+    gap_s = float(getattr(getattr(cfg, "replay", None), "max_dt_s", 0.1))
+    gaps = np.nonzero(np.diff(t_s) > gap_s)[0]
+    if gaps.size:
+        worst = int(gaps[np.argmax(np.diff(t_s)[gaps])])
+        assumptions.append(f"{gaps.size} gap{'s' if gaps.size > 1 else ''} in the commands "
+                           f"longer than {gap_s:g} s "
+                           f"([replay] max_dt_s; the longest {t_s[worst + 1] - t_s[worst]:.3f} s"
+                           f" at t = {t_s[worst]:.3f} s): the last command is taken as held "
+                           "through them, and d_f, d_tau there rest on that")
+    # the data used: the window plus a margin for the filters (within the command span)
+    margin = max(3.0 / B, 2.0 * W)
+    span = (max(tc_all[0], t_s[0] - margin), min(tc_all[-1], t_s[-1] + margin))
+
+    # -- the applied wrench ----------------------------------------------------------------
+    lag_s = (float(getattr(veh, "motor_time_constant", 0.0))
+             if getattr(veh, "motor_lag", False) else 0.0)
+    applied = _get(streams, APPLIED)
+    mode = actuators
+    if mode == "auto":
+        mode = ("logged" if applied is not None
+                else "mixer" if getattr(veh, "motor_limits", False) else "commanded")
+    if mode == "logged" and applied is None:
+        raise MissingTopicError("actuators 'logged' needs the applied wrench "
+                                "(/sim/actuator/wrench); the log has none", path=path)
+    if mode == "logged":
+        a_ns, a_f, a_tau = _sorted(applied, "f", "tau", dropped=dropped,
+                                   what="applied wrench")
+        j = np.clip(np.searchsorted(a_ns, c_ns_all, side="right") - 1, 0, None)
+        w_all = np.column_stack([a_f[j], a_tau[j]])
+        exact = a_ns[j] == c_ns_all
+        sources["applied"] = "logged applied wrench (/sim/actuator/wrench)"
+        assumptions.append("applied = the logged applied wrench of the simulator's mixer "
+                           f"({int(np.sum(~exact))} command stamps without one took the "
+                           "newest earlier sample)")
+    elif mode == "mixer":
+        fa, ta, _ = _mixer_apply(cfg, f_all, tau_all)
+        w_all = np.column_stack([fa, ta])
+        sources["applied"] = "the config's quad-X mixer model on the logged commands"
+        assumptions.append("applied = the quad-X mixer of the config (vehicle.arm_length, "
+                           "motor_thrust_max, yaw_moment_coeff) applied to each command")
+    else:
+        w_all = np.column_stack([f_all, tau_all])
+        sources["applied"] = "the logged commands (commanded = applied)"
+        frac = _exceeds_mixer(cfg, f_log, tau_log)
+        why = ("actuators = 'commanded'" if actuators == "commanded"
+               else "no applied-wrench topic and no motor model in the config")
+        assumptions.append(f"commanded = applied ({why}); "
+                           f"{100 * frac:.1f} % of the commands lie outside the config's "
+                           "quad-X motor range: if the vehicle saturated there, the "
+                           "difference lands in d_f and d_tau")
+    if lag_s > 0:
+        assumptions.append(f"first-order motor lag of {lag_s:g} s (vehicle.motor_time_constant)"
+                           " between the applied setpoint and the wrench that acted")
+        sources["applied"] += f", through the motor lag ({lag_s:g} s)"
+    wrench = AppliedWrench(tc_all, w_all, (m * g, 0.0, 0.0, 0.0), lag_s)
+    means = wrench.step_means()[sel]
+    applied_f, applied_tau = means[:, 0], means[:, 1:]
+    sat = (np.abs(w_all[sel, 0] - f_log) > 1e-9) | np.any(np.abs(w_all[sel, 1:] - tau_log)
+                                                             > 1e-9, axis=1)
+
+    # -- mocap: target and vehicle -----------------------------------------------------------
+    mv_ns, mv_p, mv_R = _sorted(streams["mocap_vehicle"], "p", "R", dropped=dropped,
+                                what="mocap of the vehicle")
+    mt_ns, mt_p, mt_R = _sorted(streams["mocap_target"], "p", "R", dropped=dropped,
+                                what="mocap of the target")
+    for what, n_ in (("mocap of the vehicle", len(mv_ns)), ("mocap of the target", len(mt_ns))):
+        if n_ < 2:
+            raise MissingTopicError(f"{what}: {n_} usable samples; {_options_text(opts)}",
+                                    path=path)
+    tv = (mv_ns - base) * 1e-9
+    tt = (mt_ns - base) * 1e-9
+    for what, tm in (("mocap of the vehicle", tv), ("mocap of the target", tt)):
+        if tm[0] > t_s[0] + W or tm[-1] < t_s[-1] - W:
+            assumptions.append(f"{what} covers [{tm[0]:.3f}, {tm[-1]:.3f}] s of the window "
+                               f"[0, {t_s[-1]:.3f}] s: continued with its end velocity "
+                               "outside")
+    veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
+    tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
+    assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
+    # -- IMU ---------------------------------------------------------------------------------
+    imu = _get(streams, "imu")
+    i_om: np.ndarray | None = None
+    i_acc: np.ndarray | None = None
+    if imu is not None:
+        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel", dropped=dropped,
+                                         what="IMU")
+        ti = (i_ns - base) * 1e-9
+        if imu_stamps == "auto":
+            t_reg, kept, jit = _regular_stamps(ti)
+            if jit is not None and jit > 1e-5:
+                n_drop = int(np.sum(~kept))
+                ti, i_R, i_om, i_acc = t_reg, i_R[kept], i_om[kept], i_acc[kept]
+                assumptions.append(f"IMU stamps: {1e3 * jit:.2f} ms of jitter about a regular "
+                                   f"{1.0 / float(np.median(np.diff(ti))):.4g} Hz clock, "
+                                   "removed (the samples put back on that clock"
+                                   + (f"; {n_drop} samples with an ambiguous tick dropped)"
+                                      if n_drop else ")"))
+                sources["imu_stamps"] = f"regularised ({1e3 * jit:.2f} ms jitter removed)"
+        inside = int(np.sum((ti >= span[0]) & (ti <= span[1])))
+        if inside < 8:
+            dropped.append(f"IMU: {inside} usable samples in the window, not used")
+            imu = i_om = i_acc = None
+    if imu is not None:
+        att_src = "IMU orientation"
+    else:
+        ti, i_R = tv, mv_R
+        att_src = "mocap attitude of the vehicle (no IMU)"
+        assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
+                           "derivative, d_f from the mocap acceleration")
+    use_accel = i_acc is not None and bool(np.any(i_acc != 0.0))
+    # the low-pass cannot pass more than the slowest series it filters allows (Nyquist)
+    rates = [1.0 / float(np.median(np.diff(x))) for x in ((ti,) if imu is not None else (tv,))
+             if len(x) > 1]
+    if rates and B > 0.45 * min(rates):
+        B_req, B = B, 0.45 * min(rates)
+        assumptions.append(f"bandwidth {B_req:g} Hz lowered to {B:.3g} Hz (0.45 x the "
+                           f"{min(rates):.4g} Hz of the {'IMU' if imu is not None else 'mocap'})")
+
+    # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
+    bias = np.zeros(3)
+    clock_off = 0.0
+    if use_accel:
+        assert i_acc is not None
+        k_df = (ti > span[0]) & (ti <= span[1])
+        if int(k_df.sum()) < 8:
+            raise QuadlogError(f"{int(k_df.sum())} IMU samples in the window: too few for d_f",
+                               path=path)
+        tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
+        f_before = wrench.before(tk)[:, 0]
+        raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
+        trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
+                                         accel_bias != "none", mocap_clock == "auto",
+                                         f"{path or 'log'}: mocap of the vehicle")
+        raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
+        if accel_bias != "none":
+            sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
+                                     "b_a to the mocap positions minus the double integral of "
+                                     "(4b)")
+        if clk.measured:
+            sources["mocap_clock"] = (f"{1e3 * clk.offset_s:+.2f} ms +- "
+                                      f"{1e3 * clk.sigma_s:.2f} against the IMU's clock, "
+                                      "fitted with the bias" + (", removed" if clk.applied
+                                                                 else ", not removed"))
+        if clk.applied:
+            clock_off = clk.offset_s
+            tv, tt = tv - clk.offset_s, tt - clk.offset_s
+            veh_sm.t = veh_sm.t - clk.offset_s
+            tgt_sm.t = tgt_sm.t - clk.offset_s
+            assumptions.append(f"mocap clock: {1e3 * clk.offset_s:+.2f} ms against the IMU's "
+                               f"(+- {1e3 * clk.sigma_s:.2f} ms), fitted with the bias and "
+                               "removed from the mocap stamps of both bodies (set [topics] "
+                               "clock_offsets_s to fix it at the source)")
+        p_v, v_v = trk.at(t_s)
+        if trk.short:
+            assumptions.append(trk.short)
+        trk_src = ("mocap of the vehicle + the double integral of (4b) with the raw d_f "
+                   f"and the applied thrust, residual Savitzky-Golay {WI:g} s, order "
+                   f"{TRACK_POLYORDER}")
+        at_edge = t_s[0] < trk.tr[0] + 0.5 * WI
+        noise.update(vehicle_p=trk.noise[0], vehicle_v=trk.noise[1],
+                     x0_p=trk.edge_noise[0] if at_edge else trk.noise[0],
+                     x0_v=trk.edge_noise[1] if at_edge else trk.noise[1])
+    else:
+        p_v, v_v = veh_sm.at(t_s, "p"), veh_sm.at(t_s, "v")
+        trk_src = f"mocap of the vehicle, Savitzky-Golay {W:g} s"
+        at_edge = t_s[0] < veh_sm.t[0] + 0.5 * W
+        noise.update(vehicle_p=veh_sm.noise[0], vehicle_v=veh_sm.noise[1],
+                     x0_p=veh_sm.edge_noise[0] if at_edge else veh_sm.noise[0],
+                     x0_v=veh_sm.edge_noise[1] if at_edge else veh_sm.noise[1])
+    target_p = tgt_sm.at(t_s, "p")
+    target_v = tgt_sm.at(t_s, "v")
+    target_a = tgt_sm.at(t_s, "a")
+    target_R = _slerp(tt, mt_R, t_s)
+    sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
+                         "(p, v, a)")
+    noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
+                 target_v_edge=tgt_sm.edge_noise[1], target_a_edge=tgt_sm.edge_noise[2],
+                 mocap_position=veh_sm.sigma_p)
+    s_true = p_v - target_p
+    ev_true = v_v - target_v
+    R0 = _slerp(ti, i_R, np.array([t_s[0]]))[0]
+    if i_om is not None:
+        om0 = _interp3(np.array([t_s[0]]), ti, i_om)[0]
+        om_src = "gyro (bias not removed)"
+    else:
+        tm_, wm = _rates_from_attitude(tv, mv_R)
+        wm_s = lowpass(tm_, wm, B)
+        om0 = _interp3(np.array([t_s[0]]), tm_, wm_s)[0]
+        om_src = f"derivative of the mocap attitude, low-passed at {B:g} Hz"
+    x0 = PlantState(p=p_v[0].copy(), v=v_v[0].copy(), R=R0, omega=om0)
+    sources["x0"] = f"p, v: {trk_src}; R: {att_src}; omega: {om_src}"
+    sources["vehicle"] = trk_src
+
+    # -- d_f (4b) --------------------------------------------------------------------------
+    if use_accel:
+        sources["d_f"] = ("IMU specific force + applied thrust + IMU attitude: "
+                          f"d_f = R (a_imu - b_a) + (f/m) R e3, low-passed at {B:g} Hz")
+    else:
+        why = "no IMU" if i_acc is None else "the accelerometer reads all zero"
+        tk = veh_sm.t[(veh_sm.t > span[0]) & (veh_sm.t <= span[1])]
+        Rk = _slerp(ti, i_R, tk)
+        acc = veh_sm.at(tk, "a")
+        f_before = wrench.before(tk)[:, 0]
+        thrust = (f_before / m)[:, None] * Rk[:, :, 2]
+        # the thrust term through the same Savitzky-Golay smoothing as the acceleration
+        from scipy.signal import savgol_filter
+
+        h_m = float(np.median(np.diff(veh_sm.t)))
+        n_w = max(int(round(W / h_m)) | 1, po + 2 if po % 2 else po + 1)
+        if len(tk) >= n_w:
+            thrust = savgol_filter(thrust, n_w, po, axis=0, mode="interp")
+        raw = acc - g * e3 + thrust
+        sources["d_f"] = (f"mocap acceleration ({why}): d_f = a - g e3 + (f/m) R e3, "
+                          f"Savitzky-Golay {W:g} s, low-passed at {B:g} Hz")
+        assumptions.append(f"d_f from the mocap acceleration ({why})")
+    d_f, n_df = _lowpassed_with_noise(tk, raw, B, t_s)
+    # from mocap the raw series is already smoothed: its noise is the Savitzky-Golay
+    # acceleration's (the low-pass at B removes little more)
+    noise["d_f"] = n_df if use_accel else veh_sm.noise[2]
+
+    # -- d_tau (4d) ------------------------------------------------------------------------
+    if i_om is not None:
+        k = (ti >= span[0]) & (ti <= span[1])
+        tw, om = ti[k], i_om[k]
+        rate_src = "gyro"
+    else:
+        tw, om = _rates_from_attitude(tv, mv_R)
+        k = (tw >= span[0]) & (tw <= span[1])
+        tw, om = tw[k], om[k]
+        rate_src = "derivative of the mocap attitude"
+    if len(tw) < 8:
+        raise QuadlogError(f"{len(tw)} body-rate samples in the window: too few for d_tau",
+                           path=path)
+    # the integrated form of (4d) on the rate samples' stamps (robust to stamp jitter: a
+    # misplaced sample errs by tau x delta once instead of by tau x delta / dt in a difference)
+    q = om @ J.T  # J Omega (J symmetric)
+    integ = q + _gyroscopic_integral(tw, om, J, wrench) - wrench.integral(tw)[:, 1:]
+    d_tau, n_dt = _derivative_lowpassed(tw, integ, B, t_s)
+    noise["d_tau"] = n_dt
+    sources["d_tau"] = (f"{rate_src}, J and the applied torque: d_tau = d/dt of the low-passed "
+                        "J Omega + integral(Omega x J Omega - tau) (4d), low-passed at "
+                        f"{B:g} Hz")
+    assumptions.append(f"d_f and d_tau are low-passed at {B:g} Hz (only the low-passed d_tau "
+                       "is recoverable: a small difference of large numbers)")
+
+    # -- the flight's estimation error -------------------------------------------------------
+    rs = _get(streams, "relative_state")
+    est_s = est_ev = None
+    if rs is not None:
+        r_ns, r_s, r_ev = _sorted(rs, "s", "e_v", dropped=dropped, what="logged estimate")
+        j = np.searchsorted(r_ns, stamp_ns, side="right") - 1
+        ok = j >= 0
+        est_s = np.full((len(t_s), 3), np.nan)
+        est_ev = np.full((len(t_s), 3), np.nan)
+        est_s[ok] = r_s[j[ok]] - s_true[ok]
+        est_ev[ok] = r_ev[j[ok]] - ev_true[ok]
+        sources["est_err"] = ("logged /estimator/relative_state (newest with stamp <= each "
+                              "command) minus the mocap truth of s and e_v")
+        noise["est_err_s"] = float(math.hypot(noise["vehicle_p"], tgt_sm.noise[0]))
+        noise["est_err_ev"] = float(math.hypot(noise["vehicle_v"], tgt_sm.noise[1]))
+    else:
+        assumptions.append("no logged estimate (/estimator/relative_state): the estimation "
+                           f"error is unknown; {_options_text(opts)}")
+
+    assumptions.extend(dropped)
+    rec = Reconstruction(
+        t_s=t_s, stamp_ns=stamp_ns, x0=x0, target_p=target_p, target_v=target_v,
+        target_a=target_a, target_R=target_R, d_f=d_f, d_tau=d_tau, est_err_s=est_s,
+        est_err_ev=est_ev, f_log=f_log, tau_log=tau_log, applied_f=applied_f,
+        applied_tau=applied_tau, sources=sources, noise=noise, assumptions=assumptions,
+        bandwidth_hz=B, sg_window_s=W, sg_polyorder=po,
+        saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
+        s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off)
+    return rec
+
+
+#: a fitted mocap clock offset is removed when it exceeds both [s] and this many sigmas
+CLOCK_MIN_OFFSET_S = 0.002
+CLOCK_MIN_SIGMAS = 5.0
+#: the clock offset is fitted per segment of this length [s] (the median decides)
+CLOCK_SEGMENT_S = 6.0
+
+
+#: IMU stamps are put back on a regular clock when their jitter about it is below this share
+#: of the period (and no two samples fall on one tick)
+REGULAR_MAX_JITTER = 0.2
+#: the block [s] over which the regular clock's slow drift against the log's is followed
+REGULAR_BLOCK_S = 1.0
+#: the percentile of the stamps' residual about the regular clock taken as zero latency
+#: (header stamps are when a sample was taken plus a driver's latency, which is >= 0)
+REGULAR_LATENCY_PCT = 2.0
+
+
+def _regular_stamps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(sample times, kept, jitter std [s] or None): an IMU samples on its own regular clock
+    and a driver stamps the samples late by a varying latency. When the stamps sit on a regular
+    grid t = a + T n_k (n_k whole, gaps allowed) to within REGULAR_MAX_JITTER T, the times are
+    put back on it: a + T n_k plus the low percentile REGULAR_LATENCY_PCT of the residual per
+    block of REGULAR_BLOCK_S (the stamp of the least delayed samples: latency ~ 0), which also
+    follows a slow drift of the two clocks. Samples whose tick is
+    ambiguous (a latency beyond half a period puts two on one tick) are dropped (``kept``
+    False; at most 1 %). Else the stamps are unchanged (None)."""
+    keep = np.ones(len(t), dtype=bool)
+    if len(t) < 50:
+        return t, keep, None
+    T = float(np.median(np.diff(t)))
+    if not T > 0:
+        return t, keep, None
+    # the period from long baselines (the median over k of (t_k+m - t_k) over the ticks
+    # between them, a drop counted as two), then the ticks from the phase of t/T, followed
+    # block by block (unwrapped) so that a period a little off does not slip a tick, and the
+    # clock (a, T) by least squares on them
+    m_ = min(100, len(t) // 4)
+    inc = np.maximum(1, np.round(np.diff(t) / T))  # ticks per step (2: a drop)
+    cum = np.r_[0.0, np.cumsum(inc)]
+    T = float(np.median((t[m_:] - t[:-m_]) / (cum[m_:] - cum[:-m_])))
+    if not T > 0:
+        return t, keep, None
+    x = (t - t[0]) / T
+    z = np.exp(2j * np.pi * (x - np.round(x)))
+    nb = max(1, len(t) // 200)
+    edges = np.linspace(0, len(t), nb + 1).astype(int)
+    psi = np.unwrap([float(np.angle(np.mean(z[edges[i]:edges[i + 1]]))) for i in range(nb)])
+    centres = np.array([0.5 * (edges[i] + edges[i + 1] - 1) for i in range(nb)])
+    phase = np.interp(np.arange(len(t)), centres, psi) / (2 * np.pi)
+    n = np.round(x - phase).astype(np.int64)
+    bad = np.zeros(len(t), dtype=bool)
+    clash = np.diff(n) <= 0
+    bad[1:] |= clash
+    bad[:-1] |= clash
+    if float(np.mean(bad)) > 0.01:
+        return t, keep, None
+    keep = ~bad
+    tk, nk = t[keep], n[keep].astype(float)
+    A = np.column_stack([np.ones(len(nk)), nk])
+    coef, *_ = np.linalg.lstsq(A, tk, rcond=None)
+    grid = A @ coef
+    r = tk - grid
+    jit = float(1.4826 * np.median(np.abs(r - np.median(r))))
+    if jit > REGULAR_MAX_JITTER * T or jit == 0.0:
+        return t, np.ones(len(t), dtype=bool), None
+    blk = np.floor((tk - tk[0]) / REGULAR_BLOCK_S).astype(np.int64)
+    ub = np.unique(blk)
+    centres = np.array([float(np.mean(tk[blk == b_])) for b_ in ub])
+    lows = np.array([float(np.percentile(r[blk == b_], REGULAR_LATENCY_PCT)) for b_ in ub])
+    slow = np.interp(tk, centres, lows)
+    return grid + slow, keep, jit
+
+
+def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """(M-1, 3) the mean of Omega x J Omega over each interval between samples, for Omega
+    linear in time on the interval (Omega = O + s D, s in [0, 1]):
+    O x JO + (O x JD + D x JO)/2 + (D x JD)/3. Exact where the trapezoid rule is not: in the
+    first milliseconds of a flight the rates change by tens of rad/s per sample."""
+    O, D = om[:-1], om[1:] - om[:-1]
+    JO, JD = O @ J.T, D @ J.T
+    return (np.cross(O, JO) + 0.5 * (np.cross(O, JD) + np.cross(D, JO))
+            + np.cross(D, JD) / 3.0)
+
+
+def _gyroscopic_integral(tw: np.ndarray, om: np.ndarray, J: np.ndarray,
+                         wrench: AppliedWrench) -> np.ndarray:
+    """(M, 3) the integral of Omega x J Omega from tw[0] to each rate sample's stamp.
+
+    Between two rate samples the rates follow the applied torque's steps: by (4d),
+    Omega(t) = Omega_k + J^-1 (T(t) - T(t_k)) + (t - t_k)/dt c with T the integral of the
+    applied torque and the constant c (the disturbance and gyroscopic share) fixed by
+    Omega(t_k+1). On the grid of the rate stamps and the command stamps between them Omega is
+    then linear in time on every sub-interval and :func:`_mean_gyroscopic` is exact there.
+    (With plain linear interpolation between rate samples, the first milliseconds of a flight,
+    hundreds of N m for 2 ms, leave a 0.3 N m error in the low-passed d_tau.)"""
+    c = wrench.c
+    G = np.union1d(tw, c[(c > tw[0]) & (c < tw[-1])])
+    Ji = np.linalg.inv(J)
+    T = wrench.integral(G)[:, 1:]
+    k = np.searchsorted(tw, G, side="right") - 1
+    k = np.clip(k, 0, len(tw) - 2)
+    Tk = wrench.integral(tw)[:, 1:]
+    dt = np.diff(tw)
+    corr = (om[1:] - om[:-1]) - (Tk[1:] - Tk[:-1]) @ Ji.T  # Omega_k+1 - Omega_k - J^-1 dT
+    u = ((G - tw[k]) / dt[k])[:, None]
+    omG = om[k] + (T - Tk[k]) @ Ji.T + u * corr[k]
+    cum = np.zeros((len(G), 3))
+    cum[1:] = np.cumsum(_mean_gyroscopic(omG, J) * np.diff(G)[:, None], axis=0)
+    idx = np.searchsorted(G, tw)
+    return cum[idx]
+
+
+def _robust_std(r: np.ndarray) -> float:
+    """Std of the noise in residuals r (M, k) per component, averaged: 1.4826 x the median
+    absolute deviation (robust to the transients of a flight's first instants)."""
+    mad = np.median(np.abs(r - np.median(r, axis=0)), axis=0)
+    return float(np.sqrt(np.mean((1.4826 * mad) ** 2)))
+
+
+def _derivative_lowpassed(t: np.ndarray, integ: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
+    """(d/dt of the low-passed ``integ`` at t_out, its estimated noise std): ``integ`` (M, 3)
+    sampled at t, resampled on a uniform grid, low-passed (:func:`lowpass`'s filter), then
+    differentiated (np.gradient; L and d/dt commute, so this is the low-passed derivative).
+    Noise: the robust std of integ - L[integ] (white: the gyro noise times J) times the
+    derivative gain of the filter."""
+    tg, xg, h = _uniform(t, integ)
+    sos, b_used = _butter(B, h)
+    # odd extension about the end samples themselves: a line fitted to an integral's curved
+    # ends would put a step into it, and its derivative would show it
+    yg = _filt(sos, xg, _padlen(b_used, h), fit=2)
+    dg = np.gradient(yg, h, axis=0)
+    sig = _robust_std(xg - yg)
+    out = np.column_stack([np.interp(t_out, tg, dg[:, i]) for i in range(3)])
+    return out, sig * _noise_gain(sos, h, b_used, derivative=True)
+
+
+def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
+    """(the low-passed series at t_out, its estimated noise std): the raw samples' residual
+    against their low-passed version (robust std), scaled by the filter's white-noise gain
+    (an upper estimate: the residual also holds the signal's content above B)."""
+    tg, xg, h = _uniform(t, raw)
+    sos, b_used = _butter(B, h)
+    yg = _filt(sos, xg, _padlen(b_used, h))
+    sig = _robust_std(xg - yg)
+    gain = _noise_gain(sos, h, b_used)
+    out = np.column_stack([np.interp(t_out, tg, yg[:, i]) for i in range(3)])
+    return out, sig * gain
+
+
+def disturbance_fn(rec: Reconstruction) -> DistFn:
+    """The plant's disturbance callable ``dist(t, px, py, pz, R9) -> (d_f x, y, z [m/s^2,
+    world], d_tau x, y, z [N m, body])`` (:class:`quadlog.sim.plant.QuadPlant`), interpolating
+    ``rec.d_f`` and ``rec.d_tau`` linearly in t [s, the clock of ``rec.t_s``] and holding the
+    end values outside. It ignores the state (the disturbances are functions of time):
+    set ``plant.dist_time_only = True``."""
+    ts = rec.t_s.tolist()
+    D = np.hstack([rec.d_f, rec.d_tau]).tolist()
+    n = len(ts)
+    first = tuple(D[0])
+    last = tuple(D[-1])
+
+    def dist(t: float, px: float, py: float, pz: float,
+             R9: Any) -> tuple[float, float, float, float, float, float]:
+        if t <= ts[0]:
+            return first
+        if t >= ts[-1]:
+            return last
+        j = bisect.bisect_right(ts, t, 1, n) - 1
+        t0 = ts[j]
+        u = (t - t0) / (ts[j + 1] - t0)
+        a = D[j]
+        b = D[j + 1]
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]),
+                a[3] + u * (b[3] - a[3]), a[4] + u * (b[4] - a[4]), a[5] + u * (b[5] - a[5]))
+
+    return dist
