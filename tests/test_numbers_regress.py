@@ -101,7 +101,7 @@ def test_regress_of_a_batch_against_its_rerun_passes_with_defaults(tmp_path, cap
     log = tmp_path / "landing_cbf_on.mcap"
     shutil.copy(sample, log)
     for out in ("R", "R2"):
-        assert run(["batch", str(log), "-s", "logged", "--out", str(tmp_path / out), "-j",
+        assert run(["batch", str(log), "-s", "logged", "--out", str(tmp_path / out), "-w",
                     "1", "--force"]) == 0
     capsys.readouterr()
     for a, b in (("R", "R"), ("R", "R2")):
