@@ -53,6 +53,19 @@ class VehicleConfig:
                            " (0.5 m frame)")
     yaw_moment_coeff: float = _f(0.016, **POS, doc="rotor torque/thrust ratio c_tau [m]")
     motor_thrust_max: float = _f(8.0, **POS, doc="per-motor thrust limit [N] (actuator limits)")
+    # motor model of the simulator's quad-X mixer (quadlog.sim.plant; docs/equations.md
+    # "Motors and mixer"). Defaults: a 1.5 kg, 0.5 m (F450-class) quad with 10" props on 2212
+    # motors: ~8 N per motor (thrust/weight 2.2), c_tau ~ 0.016 m, ~30 ms spin-up time constant
+    motor_thrust_min: float = _f(0.0, lo=0.0, doc="per-motor thrust floor [N] (idle)")
+    motor_time_constant: float = _f(0.03, **POS, hi=1.0,
+                                    doc="first-order motor lag time constant [s] (motor_lag)")
+    motor_limits: bool = _f(False, doc="simulator: per-motor thrust limits through the quad-X "
+                            "mixer (false: the wrench is applied as commanded, the paper)")
+    motor_lag: bool = _f(False, doc="simulator: first-order motor lag after the mixer "
+                         "(needs motor_limits)")
+    mixer_airmode: str = _f("roll_pitch", choices=("roll_pitch", "rpy", "disabled"),
+                            doc="saturation rule, PX4 ControlAllocationSequentialDesaturation "
+                                "MC_AIRMODE 1 / 2 / 0")
 
     @property
     def J_array(self) -> np.ndarray:
@@ -406,6 +419,16 @@ def _base_type(t: Any) -> Any:
 
 
 def _cross_check(cfg: Config, path: str) -> None:
+    v = cfg.vehicle
+    if v.motor_thrust_min >= v.motor_thrust_max:
+        raise ConfigError(f"= {v.motor_thrust_min} must be < vehicle.motor_thrust_max "
+                          f"({v.motor_thrust_max})", path=path, key="vehicle.motor_thrust_min")
+    if v.motor_lag and not v.motor_limits:
+        raise ConfigError("needs vehicle.motor_limits = true (the lag acts on the mixer's motor "
+                          "thrusts)", path=path, key="vehicle.motor_lag")
+    if v.motor_limits and 4.0 * v.motor_thrust_max <= v.m * v.g:
+        raise ConfigError(f"4 x {v.motor_thrust_max} N cannot lift m g = {v.m * v.g:.3g} N",
+                          path=path, key="vehicle.motor_thrust_max")
     c = cfg.controller
     if c.cbf and c.apf:
         raise ConfigError("cbf and apf are both true; choose one safety layer",

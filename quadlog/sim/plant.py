@@ -13,10 +13,11 @@ SO(3)). Numpy small-array overhead would dominate at these sizes, hence plain fl
 The wrench (f, tau) is held constant over each call of :meth:`QuadPlant.advance` (zero-order hold
 of the controller); disturbances are evaluated at every RK4 stage.
 
-Optional actuator limits: a quad-X mixer (arms at +-45 deg, length cfg.vehicle.arm_length,
-rotor yaw moment c_tau = cfg.vehicle.yaw_moment_coeff per newton) maps the wrench to 4 motor
-thrusts, keeps each in [0, motor_thrust_max] with attitude priority (the collective moves
-first, then the torque share is scaled) and maps back (:class:`QuadXMixer`).
+Optional motor model (``vehicle.motor_limits``, ``vehicle.motor_lag``): a quad-X mixer (arms
+at +-45 deg, length cfg.vehicle.arm_length, rotor yaw moment c_tau = cfg.vehicle.yaw_moment_coeff
+per newton) maps the wrench to 4 motor thrusts, saturates them into [motor_thrust_min,
+motor_thrust_max] by PX4's sequential desaturation (:class:`QuadXMixer`), and the motors follow
+their setpoints with a first-order lag (:class:`MotorLag`, :meth:`QuadPlant.advance_motors`).
 """
 
 from __future__ import annotations
@@ -68,7 +69,20 @@ class QuadXMixer:
 
     Motor i at (x_i, y_i) with force (0, 0, -T_i) gives torque r x F = (-y_i T_i, x_i T_i, 0);
     its drag moment is s_i c_tau T_i about z_b (s_i = +-1, alternating spin). So
-    [f, tau_x, tau_y, tau_z] = A T with rows [1], [-y_i], [x_i], [s_i c_tau].
+    [f, tau_x, tau_y, tau_z] = A T with rows [1], [-y_i], [x_i], [s_i c_tau]
+    (:meth:`from_motors`), and T = A^-1 [f, tau] (:meth:`to_motors`).
+
+    The attainable set is the image of the box [motor_thrust_min, motor_thrust_max]^4 under A;
+    :meth:`authority_check` tests membership, :meth:`torque_authority` gives its extent along a
+    torque direction at a given collective (defaults at hover: 2.60 N m about a body axis, 1.84
+    N m about the roll-pitch diagonal, 0.235 N m in yaw).
+
+    :meth:`saturate` is PX4's ``ControlAllocationSequentialDesaturation`` (PX4-Autopilot,
+    src/modules/control_allocator/ControlAllocation/ControlAllocationSequentialDesaturation.cpp)
+    in newtons per motor instead of normalised outputs; ``vehicle.mixer_airmode`` selects its
+    MC_AIRMODE: "roll_pitch" (1, default), "rpy" (2) or "disabled" (0). docs/equations.md
+    "Motors and mixer" states the rule and why it replaced the uniform torque scaling.
+    Pure numpy and floats; no state (the motor lag is :class:`MotorLag`).
     """
 
     def __init__(self, vehicle: VehicleConfig) -> None:
@@ -79,37 +93,161 @@ class QuadXMixer:
         spin = (1.0, -1.0, 1.0, -1.0)
         self.A = np.array([[1.0] * 4, [-y for y in ys], list(xs), [s * c for s in spin]])
         self.A_inv = np.linalg.inv(self.A)
+        self.t_min = float(getattr(vehicle, "motor_thrust_min", 0.0))
         self.t_max = float(vehicle.motor_thrust_max)
+        self.airmode = str(getattr(vehicle, "mixer_airmode", "roll_pitch"))
+        # columns of A^-1: motor thrust change per unit f, tau_x, tau_y, tau_z
+        self._cols = [self.A_inv[:, j].copy() for j in range(4)]
 
-    def motor_thrusts(self, f: float, tau: Sequence[float]) -> np.ndarray:
-        """Unclipped motor thrusts [N] for a wrench (f [N], tau [N m] FRD)."""
-        return self.A_inv @ np.array([f, tau[0], tau[1], tau[2]])
+    # -- maps --------------------------------------------------------------------------------
+    def to_motors(self, f: float, tau: Sequence[float]) -> np.ndarray:
+        """Unclipped motor thrusts T [N] (FR, BR, BL, FL) for a wrench (f [N], tau [N m] FRD)."""
+        return self.A_inv @ np.array([f, tau[0], tau[1], tau[2]], dtype=float)
 
-    def limit(self, f: float, tau: Sequence[float]) -> tuple[float, tuple[float, float, float],
-                                                              bool]:
-        """Per-motor limits [0, motor_thrust_max] with attitude priority; return
-        (f, tau, saturated).
+    motor_thrusts = to_motors  # the earlier name
 
-        A uniform change of all four thrusts changes only f (the torque rows of A sum to zero
-        over the motors), so the collective is moved first: the thrust share of each motor is
-        clipped to the range where the torque share still fits. If the torque share alone
-        spans more than motor_thrust_max it is scaled down (direction kept). This is the usual
-        desaturation of flight stacks: at near-zero commanded thrust (ERRATA: b1 ~ g while
-        descending) the vehicle keeps attitude authority by adding thrust.
-        """
-        T = self.motor_thrusts(f, tau)
-        base = 0.25 * float(f)
-        if float(T.min()) >= 0.0 and float(T.max()) <= self.t_max:
+    def from_motors(self, T: Sequence[float]) -> tuple[float, tuple[float, float, float]]:
+        """The wrench (f [N], tau [N m] FRD) of four motor thrusts T [N]."""
+        w = self.A @ np.asarray(T, dtype=float)
+        return float(w[0]), (float(w[1]), float(w[2]), float(w[3]))
+
+    # -- authority ---------------------------------------------------------------------------
+    def authority_check(self, f: np.ndarray | float, tau: np.ndarray | Sequence[float],
+                        tol: float = 1e-9) -> np.ndarray | bool:
+        """Is the wrench inside the attainable set (every motor of A^-1 [f, tau] within
+        [motor_thrust_min - tol, motor_thrust_max + tol])? Scalar f and a 3-vector tau give a
+        bool; arrays f (N,) and tau (N, 3) (e.g. the logged commands of a replay) give (N,)."""
+        f_a = np.asarray(f, dtype=float)
+        tau_a = np.asarray(tau, dtype=float)
+        if f_a.ndim == 0:
+            T = self.to_motors(float(f_a), tau_a.reshape(3))
+            return bool(T.min() >= self.t_min - tol and T.max() <= self.t_max + tol)
+        W = np.column_stack([f_a.reshape(-1), tau_a.reshape(-1, 3)])
+        T = W @ self.A_inv.T
+        return (T.min(axis=1) >= self.t_min - tol) & (T.max(axis=1) <= self.t_max + tol)
+
+    def torque_authority(self, f: float, direction: Sequence[float]) -> float:
+        """Largest k >= 0 [N m] with (f, k d/|d|) attainable: the authority along a torque
+        direction d at collective f [N] (0 when f itself is outside [4 T_min, 4 T_max])."""
+        d = np.asarray(direction, dtype=float)
+        d = d / float(np.linalg.norm(d))
+        T0 = self.A_inv[:, 0] * float(f)
+        if T0.min() < self.t_min - 1e-12 or T0.max() > self.t_max + 1e-12:
+            return 0.0
+        g = self.A_inv[:, 1:] @ d
+        k = math.inf
+        for t0, gi in zip(T0.tolist(), g.tolist(), strict=True):
+            if gi > 1e-15:
+                k = min(k, (self.t_max - t0) / gi)
+            elif gi < -1e-15:
+                k = min(k, (self.t_min - t0) / gi)
+        return max(0.0, k)
+
+    def hover_authority(self, m: float, g: float) -> dict[str, float]:
+        """Per-axis and diagonal torque authority at hover f = m g [N m]."""
+        f = m * g
+        return {"roll": self.torque_authority(f, (1.0, 0.0, 0.0)),
+                "pitch": self.torque_authority(f, (0.0, 1.0, 0.0)),
+                "yaw": self.torque_authority(f, (0.0, 0.0, 1.0)),
+                "roll_pitch_diagonal": self.torque_authority(f, (1.0, 1.0, 0.0))}
+
+    # -- saturation (PX4 sequential desaturation) --------------------------------------------
+    @staticmethod
+    def _gain(d: list[float], T: list[float], lo: float, hi: float) -> float:
+        """PX4 computeDesaturationGain: k_min + k_max over the saturated motors."""
+        k_min = k_max = 0.0
+        for di, ti in zip(d, T, strict=True):
+            if abs(di) < 1e-12:
+                continue
+            if ti < lo:
+                k = (lo - ti) / di
+                k_min, k_max = min(k_min, k), max(k_max, k)
+            if ti > hi:
+                k = (hi - ti) / di
+                k_min, k_max = min(k_min, k), max(k_max, k)
+        return k_min + k_max
+
+    def _desat(self, T: list[float], d: list[float], lo: float, hi: float,
+               reduce_only: bool = False) -> list[float]:
+        """PX4 desaturateActuators: move along d by the gain, then by half the new gain.
+        ``reduce_only`` (PX4's increase_only on its negative thrust column): along the
+        collective only downwards."""
+        k = self._gain(d, T, lo, hi)
+        if reduce_only and k > 0.0:
+            return T
+        T = [ti + k * di for ti, di in zip(T, d, strict=True)]
+        k = 0.5 * self._gain(d, T, lo, hi)
+        return [ti + k * di for ti, di in zip(T, d, strict=True)]
+
+    def _mix_yaw(self, T: list[float], tz: float, lo: float, hi: float) -> list[float]:
+        """PX4 mixYaw: add yaw, desaturate with yaw against a ceiling raised by 15 % of the
+        range (some yaw response at full thrust), then reduce the collective only."""
+        cf, _, _, cy = self._cols
+        T = [ti + tz * ci for ti, ci in zip(T, cy.tolist(), strict=True)]
+        T = self._desat(T, cy.tolist(), lo, hi + 0.15 * (hi - lo))
+        return self._desat(T, cf.tolist(), lo, hi, reduce_only=True)
+
+    def saturated_motors(self, f: float, tau: Sequence[float]) -> np.ndarray:
+        """Motor thrusts [N] after the documented saturation rule (always within limits)."""
+        lo, hi = self.t_min, self.t_max
+        cf, cr, cp, cy = (c.tolist() for c in self._cols)
+        tx, ty, tz = float(tau[0]), float(tau[1]), float(tau[2])
+        f = float(f)
+        if self.airmode == "rpy":
+            T = [f * a + tx * b + ty * c + tz * d for a, b, c, d in zip(cf, cr, cp, cy,
+                                                                        strict=True)]
+            T = self._desat(T, cf, lo, hi)
+            T = self._desat(T, cy, lo, hi)
+        elif self.airmode == "disabled":
+            T = [f * a + tx * b + ty * c for a, b, c in zip(cf, cr, cp, strict=True)]
+            T = self._desat(T, cf, lo, hi, reduce_only=True)
+            T = self._desat(T, cr, lo, hi)
+            T = self._desat(T, cp, lo, hi)
+            T = self._mix_yaw(T, tz, lo, hi)
+        else:  # roll_pitch
+            T = [f * a + tx * b + ty * c for a, b, c in zip(cf, cr, cp, strict=True)]
+            T = self._desat(T, cf, lo, hi)
+            T = self._mix_yaw(T, tz, lo, hi)
+        return np.clip(np.array(T), lo, hi)  # PX4 clipActuatorSetpoint
+
+    def saturate(self, f: float, tau: Sequence[float]
+                 ) -> tuple[float, tuple[float, float, float], bool]:
+        """(f_applied, tau_applied, saturated): the wrench the motors can give for a command.
+
+        Inside the attainable set the command is returned unchanged (saturated = False);
+        outside, the motor thrusts of :meth:`saturated_motors` (PX4's rule) mapped back."""
+        if self.authority_check(f, tau, tol=0.0):
             return float(f), (float(tau[0]), float(tau[1]), float(tau[2])), False
-        Tt = T - base
-        lo, hi = float(Tt.min()), float(Tt.max())
-        if hi - lo > self.t_max:
-            k = self.t_max / (hi - lo)
-            Tt *= k
-            lo, hi = lo * k, hi * k
-        c = min(max(base, -lo), self.t_max - hi)
-        w = self.A @ (Tt + c)
-        return float(w[0]), (float(w[1]), float(w[2]), float(w[3])), True
+        fa, ta = self.from_motors(self.saturated_motors(f, tau))
+        return fa, ta, True
+
+    limit = saturate  # the earlier name
+
+
+class MotorLag:
+    """First-order motor response dT/dt = (T_sp - T) / tau_m, per motor, solved exactly with
+    the setpoint held: T(t + h) = T_sp + (T(t) - T_sp) e^{-h/tau_m}.
+
+    :meth:`step` returns the *mean* thrust over the step (the exact impulse of the lagged
+    thrust, so the plant's momentum is right for any sub-step length) and advances the state.
+    """
+
+    def __init__(self, time_constant_s: float, T0: Sequence[float]) -> None:
+        if not time_constant_s > 0:
+            raise ValueError(f"motor time constant must be > 0 s, got {time_constant_s}")
+        self.tau_m = float(time_constant_s)
+        self.T = np.array(T0, dtype=float)
+
+    def step(self, T_sp: np.ndarray, h: float) -> np.ndarray:
+        """Advance by h [s] towards T_sp [N]; return the mean thrust over the step [N]."""
+        if h <= 0.0:
+            return self.T.copy()
+        x = h / self.tau_m
+        e = math.exp(-x)
+        d = self.T - T_sp
+        mean = T_sp + d * (-math.expm1(-x) / x)
+        self.T = T_sp + d * e
+        return mean
 
 
 class QuadPlant:
@@ -260,6 +398,22 @@ class QuadPlant:
         for _ in range(n):
             self.rk4_step(h, f, tau)
         self.t = t_end  # no drift of the float clock
+
+    def advance_motors(self, t_end: float, T_sp: np.ndarray, lag: MotorLag,
+                       mixer: QuadXMixer) -> None:
+        """Integrate to t_end [s] with the motors lagging towards the setpoints T_sp [N]: in
+        equal steps <= max_step_s, each with the wrench of the lag's mean thrust over it."""
+        span = t_end - self.t
+        if span <= 0.0:
+            self.t = t_end if span > -1e-12 else self.t
+            return
+        n = max(1, math.ceil(span / self.max_step_s - 1e-9))
+        h = span / n
+        A = mixer.A
+        for _ in range(n):
+            w = A @ lag.step(T_sp, h)
+            self.rk4_step(h, float(w[0]), (float(w[1]), float(w[2]), float(w[3])))
+        self.t = t_end
 
     def acceleration(self, f: float) -> tuple[list[float], list[float]]:
         """(dv/dt world [m/s^2], specific force in the body [m/s^2]) at the current state.

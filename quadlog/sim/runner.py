@@ -50,7 +50,7 @@ import numpy as np
 from quadlog.camera import CameraModel
 from quadlog.errors import QuadlogError
 from quadlog.sim.disturbances import DisturbanceModel, TargetMotion
-from quadlog.sim.plant import QuadPlant, QuadXMixer, rpy_to_R
+from quadlog.sim.plant import MotorLag, QuadPlant, QuadXMixer, rpy_to_R
 from quadlog.sim.scenario import Scenario, period_ns
 from quadlog.sim.sensors import (
     ImuModel,
@@ -61,7 +61,8 @@ from quadlog.sim.sensors import (
 
 #: topic of the effective config (std_msgs/String, TOML) written at the first stamp
 CONFIG_TOPIC = "/sim/config"
-#: with actuator limits on: the wrench the motors produced (geometry_msgs/WrenchStamped, FLU)
+#: with motor limits on: the wrench the mixer commanded the motors to after saturation
+#: (geometry_msgs/WrenchStamped, FLU; with vehicle.motor_lag the motors reach it with lag)
 APPLIED_TOPIC = "/sim/actuator/wrench"
 
 
@@ -211,7 +212,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     ini = sc.initial
     R0 = rpy_to_R(*(math.radians(a) for a in ini.rpy_deg))
     plant.set_state(0.0, ini.p, ini.v, R0, ini.omega)
-    mixer = QuadXMixer(veh) if sc.actuators.limits else None
+    # motor model (vehicle.motor_limits / motor_lag; [actuators] limits sets motor_limits):
+    # off, the commanded wrench is applied as it is (the paper, Table I scenarios)
+    mixer = QuadXMixer(veh) if veh.motor_limits else None
+    lag = (MotorLag(veh.motor_time_constant, mixer.to_motors(m * g, (0.0, 0.0, 0.0)))
+           if mixer is not None and veh.motor_lag else None)
+    T_sp = lag.T.copy() if lag is not None else None
     imu = ImuModel(sc.sensors.imu, rng["imu"])
     mocap = MocapModel(sc.sensors.mocap, rng["mocap"])
     # one stamp stream per sensor, so that skipping a sensor (no log) changes nothing else
@@ -283,6 +289,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     # -- loop state ----------------------------------------------------------------------------
     f_app, tau_app = m * g, (0.0, 0.0, 0.0)
+    f_now = f_app  # the collective the motors give now (= f_app without motor lag)
     first_ctrl_ns: int | None = None
     rows: list[tuple] = []
     vis_err: list[np.ndarray] = []
@@ -295,7 +302,11 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     for t_ns, kind in zip(times_l, kinds_l, strict=True):
         t_s = t_ns * 1e-9
-        plant.advance(t_s, f_app, tau_app)
+        if lag is None:
+            plant.advance(t_s, f_app, tau_app)
+        else:
+            plant.advance_motors(t_s, T_sp, lag, mixer)
+            f_now = float(mixer.A[0] @ lag.T)
         st = plant.state
         if kind == 4:  # ------------------------------------------------------- control
             pt = target.position(t_s)
@@ -332,8 +343,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             counts["commands"] += 1
             sat = False
             if mixer is not None:
-                f_app, tau_app, sat = mixer.limit(f_cmd, tau_cmd)
+                f_app, tau_app, sat = mixer.saturate(f_cmd, tau_cmd)
                 counts["saturated"] += int(sat)
+                if lag is not None:
+                    T_sp = mixer.to_motors(f_app, tau_app)
+                else:
+                    f_now = f_app
                 if S is not None and hasattr(S, "generic"):
                     # what the motors produced (truth), ENU/FLU like /controller/command
                     S.generic(APPLIED_TOPIC, "geometry_msgs/msg/WrenchStamped", {
@@ -344,7 +359,8 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             else:
                 f_app = f_cmd
                 tau_app = (float(tau_cmd[0]), float(tau_cmd[1]), float(tau_cmd[2]))
-            acc, _ = plant.acceleration(f_app)
+                f_now = f_app
+            acc, _ = plant.acceleration(f_now)
             at = target.acceleration(t_s)
             d = dist.eval(t_s, st[0], st[1], st[2], plant.R9)
             rows.append((stamp, t_s, *s_true, *ev_true, *s_used.tolist(), *ev_used.tolist(),
@@ -359,7 +375,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 next_progress = t_s + 0.1
         elif kind == 2:  # ---------------------------------------------------- IMU
             q = (st[6], st[7], st[8], st[9])
-            _, sf = plant.acceleration(f_app)
+            _, sf = plant.acceleration(f_now)
             R_m, om_m, acc_m = imu.measure(q, st[10:13], sf)
             stp = stamps.stamps(t_ns, offset=False)
             if stp is None:

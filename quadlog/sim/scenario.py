@@ -128,10 +128,14 @@ class Disturbance:
 
 @dataclass(frozen=True)
 class Actuators:
-    """[actuators]: quad-X mixer limits (cfg.vehicle.arm_length, motor_thrust_max,
-    yaw_moment_coeff). Off reproduces the paper; on clips each motor to [0, motor_thrust_max]."""
+    """[actuators]: ``limits = true`` is the scenario-level spelling of ``[config.vehicle]
+    motor_limits = true`` (it is folded into the flown config, so the log's /sim/config says
+    so): per-motor thrust limits through the quad-X mixer (cfg.vehicle.arm_length,
+    motor_thrust_min/max, yaw_moment_coeff, mixer_airmode). Off reproduces the paper. The
+    motor lag is ``[config.vehicle] motor_lag`` (quadlog.sim.plant)."""
 
-    limits: bool = _f(False, doc="apply per-motor thrust limits through the quad-X mixer")
+    limits: bool = _f(False, doc="apply per-motor thrust limits through the quad-X mixer "
+                      "(sets vehicle.motor_limits)")
 
 
 @dataclass(frozen=True)
@@ -297,8 +301,10 @@ def _load_section(cls: Any, data: Any, path: str, prefix: str, base: Any = None)
             changes[key] = _coerce(value, sub_t, fmap[key].metadata, dotted, path)
     out = dataclasses.replace(current, **changes)
     if cls is Scenario:
-        out = dataclasses.replace(out, config=_build_config(out.config_overrides, path),
-                                  source=path)
+        cfg = _build_config(out.config_overrides, path)
+        if out.actuators.limits and not cfg.vehicle.motor_limits:
+            cfg = cfg.replace(vehicle=dataclasses.replace(cfg.vehicle, motor_limits=True))
+        out = dataclasses.replace(out, config=cfg, source=path)
         _cross_check(out, path)
     return out
 
