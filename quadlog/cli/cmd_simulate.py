@@ -55,12 +55,14 @@ def register(app: typer.Typer) -> None:
         if list_:
             from quadlog.sim.scenario import load_scenario
 
-            for name, path in list_scenarios().items():
+            found = list_scenarios()
+            width = max((len(n) for n in found), default=0) + 1
+            for name, path in found.items():
                 try:
                     desc = load_scenario(path).description
                 except Exception as err:  # noqa: BLE001 - a broken user file is listed as such
                     desc = f"(invalid: {err})"
-                typer.echo(f"{name:<18} {desc}  [{path}]")
+                typer.echo(f"{name:<{width}} {desc}  [{path}]")
             return EXIT_OK
         if scenario is None:
             raise UsageError("missing SCENARIO (a name from `quadlog simulate --list`, a path "

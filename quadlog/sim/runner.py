@@ -133,6 +133,8 @@ class SimResult:
     accel: np.ndarray
     saturated: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
+    #: the controller's attitude error e_R (29) [rad] per step (on the IMU attitude it used)
+    e_R: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vision_errors_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
@@ -369,7 +371,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                          float(out.M_b_tight), float(out.h), bool(out.cbf_active),
                          -at[0] + d[0], -at[1] + d[1], -at[2] + d[2],
                          st[0], st[1], st[2], st[3], st[4], st[5], pt[0], pt[1], pt[2],
-                         *acc, sat))
+                         *acc, *out.e_R.tolist(), sat))
             if progress is not None and t_s >= next_progress:
                 progress(t_s)
                 next_progress = t_s + 0.1
@@ -497,12 +499,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     c += 1  # cbf_active
     etaf_a, p_a, v_a, pt_a = take(3), take(3), take(3), take(3)
     acc_a = A[:, c:c + 3]
+    e_R_a = A[:, c + 3:c + 6]
     return SimResult(
         scenario=sc, seed=seed, estimator=est_kind, stamp_ns=stamp_ns, t_s=t_arr,
         s_true=s_true_a, e_v_true=ev_true_a, s=s_a, e_v=ev_a, f=f_a, tau=tau_a,
         f_applied=fapp_a, tau_applied=tauapp_a, U=U_a, U_c=Uc_a, eta_hat=eta_a, M_b=Mb_a,
         M_b_tight=Mbt_a, h=h_a, cbf_active=flags[:, 1], eta_f_true=etaf_a, p=p_a, v=v_a,
-        p_t=pt_a, accel=acc_a, saturated=flags[:, 0], counts=counts,
+        p_t=pt_a, accel=acc_a, saturated=flags[:, 0], counts=counts, e_R=e_R_a,
         vision_errors_m=np.array(vis_err).reshape(-1, 3))
 
 
