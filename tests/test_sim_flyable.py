@@ -207,8 +207,7 @@ def test_logged_replay_of_a_flyable_sample_reproduces_its_commands(sample: str,
     from quadlog.replay import replay
 
     path = SAMPLES / sample
-    if not path.exists():
-        pytest.skip(f"{path} not bundled")
+    assert path.exists(), f"{path} is bundled (data_samples/README.md says how it was made)"
     res = replay(path, state_source="logged", out_dir=tmp_path / "r", report=False,
                  overlay=False)
     cmd = res.summary.to_dict()["commands"]
