@@ -57,7 +57,7 @@ class VehicleConfig:
     # "Motors and mixer"). Defaults: a 1.5 kg, 0.5 m (F450-class) quad with 10" props on 2212
     # motors: ~8 N per motor (thrust/weight 2.2), c_tau ~ 0.016 m, ~30 ms spin-up time constant
     motor_thrust_min: float = _f(0.0, lo=0.0, doc="per-motor thrust floor [N] (idle)")
-    motor_time_constant: float = _f(0.03, **POS, hi=1.0,
+    motor_time_constant: float = _f(0.03, lo=0.0, lo_open=True, hi=1.0,
                                     doc="first-order motor lag time constant [s] (motor_lag)")
     motor_limits: bool = _f(False, doc="simulator: per-motor thrust limits through the quad-X "
                             "mixer (false: the wrench is applied as commanded, the paper)")

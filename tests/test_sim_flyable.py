@@ -218,3 +218,11 @@ def test_logged_replay_of_a_flyable_sample_reproduces_its_commands(sample: str,
     tr = res.traces
     inside = MX.authority_check(tr["f"].to_numpy(), tr[["tau_x", "tau_y", "tau_z"]].to_numpy())
     assert np.mean(inside) >= 0.95
+
+
+def test_flyable_pipeline_parses_and_names_every_flyable_scenario() -> None:
+    from quadlog.batch.pipeline import load_pipeline
+
+    pipe = load_pipeline(ROOT / "pipelines" / "flyable.toml")
+    assert pipe.simulate is not None
+    assert set(pipe.simulate.scenarios) == set(FLYABLE_SCENARIOS)

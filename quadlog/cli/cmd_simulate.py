@@ -92,7 +92,9 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{out}: {dur:g} s of {sc.name} (seed {res.seed}, {res.estimator}, "
                    f"{fmt}, images {images}): {c['commands']} commands, {c['imu']} IMU, "
                    f"{c['frames']} frames, {c['tag_poses']} tag poses; min |s_z| - gamma = "
-                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)")
+                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)"
+                   + (f"; motor limits on: {c['saturated']} commands outside the mixer's "
+                      "authority" if sc.config.vehicle.motor_limits else ""))
         return EXIT_OK
 
     _ = simulate_cmd

@@ -100,13 +100,14 @@ class QuadXMixer:
         self._cols = [self.A_inv[:, j].copy() for j in range(4)]
 
     # -- maps --------------------------------------------------------------------------------
-    def to_motors(self, f: float, tau: Sequence[float]) -> np.ndarray:
+    def to_motors(self, f: float, tau: Sequence[float] | np.ndarray) -> np.ndarray:
         """Unclipped motor thrusts T [N] (FR, BR, BL, FL) for a wrench (f [N], tau [N m] FRD)."""
         return self.A_inv @ np.array([f, tau[0], tau[1], tau[2]], dtype=float)
 
     motor_thrusts = to_motors  # the earlier name
 
-    def from_motors(self, T: Sequence[float]) -> tuple[float, tuple[float, float, float]]:
+    def from_motors(self, T: Sequence[float] | np.ndarray
+                    ) -> tuple[float, tuple[float, float, float]]:
         """The wrench (f [N], tau [N m] FRD) of four motor thrusts T [N]."""
         w = self.A @ np.asarray(T, dtype=float)
         return float(w[0]), (float(w[1]), float(w[2]), float(w[3]))
@@ -232,7 +233,7 @@ class MotorLag:
     thrust, so the plant's momentum is right for any sub-step length) and advances the state.
     """
 
-    def __init__(self, time_constant_s: float, T0: Sequence[float]) -> None:
+    def __init__(self, time_constant_s: float, T0: Sequence[float] | np.ndarray) -> None:
         if not time_constant_s > 0:
             raise ValueError(f"motor time constant must be > 0 s, got {time_constant_s}")
         self.tau_m = float(time_constant_s)

@@ -307,6 +307,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
         if lag is None:
             plant.advance(t_s, f_app, tau_app)
         else:
+            assert mixer is not None and T_sp is not None
             plant.advance_motors(t_s, T_sp, lag, mixer)
             f_now = float(mixer.A[0] @ lag.T)
         st = plant.state
