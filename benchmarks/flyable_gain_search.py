@@ -23,7 +23,12 @@ the CBF landing do not). Among the passing candidates the search picks the small
 J = max over the vision flights of (e_R RMS / 0.05, tau RMS / (0.2 x authority))
     + (landing_flyable's min clearance) / 0.2 m
 (quiet flights, and a landing that comes as close to gamma as the CBF allows: s_d asks for
-0.4 m, below gamma). Prints one line per candidate and the winner.
+0.4 m, below gamma). Prints one line per candidate (the first is Table I, for reference) and the
+winner. Measured (2-core machine, loaded: ~5 min): Table I fails every flight; all 16 grid
+points pass; the winner is kr1 = 8, alpha = 3, kx = (2, 2, 1), kv = 0.4 (J = 0.69; the
+runner-up kr1 = 8, alpha = 3, kx = (3, 4.5, 3.3) has J = 0.83; kr1 = 16 doubles the torque RMS
+and puts up to 4.2 % of Sim A's commands outside the authority, alpha = 1.5 holds the CBF
+landing ~0.3 m above gamma).
 """
 
 from __future__ import annotations
@@ -101,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
                       "kr3": 0.5, "beta": 0.3})
     if a.quick:
         cands = cands[:2]
+    # reference row: Table I (the [controller] defaults) with the same motor model; it fails
+    from quadlog.config import ControllerConfig
+
+    t1 = ControllerConfig()
+    cands.insert(0, {k: float(getattr(t1, k)) for k in cands[0]})
     jobs = [(c, n, e, d) for c in cands for (n, e, d) in FLIGHTS]
     with ProcessPoolExecutor(max_workers=a.workers) as ex:
         out = list(ex.map(fly, jobs))

@@ -103,7 +103,9 @@ class SimResult:
     ``s_true``/``e_v_true`` are the true relative state, ``s``/``e_v`` what the controller
     used; ``eta_f_true`` = -dv_t/dt + d_f (7); ``accel`` the vehicle's true acceleration after
     the step's command was applied (for jerk); ``f_applied``/``tau_applied`` the wrench the
-    plant got (after the actuator limits, when on).
+    plant got: the command itself with the motor model off, else the mixer's saturated setpoint
+    (:meth:`QuadXMixer.saturate`), which the motors reach through the lag when
+    ``vehicle.motor_lag`` is on; ``saturated`` marks the commands outside the attainable set.
     """
 
     scenario: Scenario
