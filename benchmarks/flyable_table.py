@@ -8,8 +8,9 @@ same seed and, by default, vision in the loop (render -> detect -> pose -> (6) -
 Hz) for every scenario, Sims A-C included. Columns (quadlog.sim.flyable.flight_figures):
 peak and RMS ||tau|| of the commands, the fraction of commands outside the quad-X mixer's
 attainable set (for Table I, whose motor model is off, what *would* saturate), the minimum true
-clearance |s_z| - gamma, the settling time (0.1 m band), and the steady-state (second half) RMS
-of ||e_R||. Durations are capped by --duration (the flights are long).
+clearance |s_z| - gamma, the settling time (0.1 m band) and the steady-state (second half) RMS
+of the position error ||s - s_ref|| (s_ref = s_d, its altitude where the CBF holds the vehicle
+when the CBF is on) and of ||e_R||. Durations are capped by --duration (the flights are long).
 """
 
 from __future__ import annotations
@@ -55,19 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"estimator {a.estimator}, seed 1, flights capped at {a.duration:g} s; "
           "steady state = second half")
     print("| scenario | gains | dur [s] | peak tau [N m] | RMS tau [N m] | outside authority "
-          "| min clearance [m] | settling [s] | e_R RMS ss [rad] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| min clearance [m] | settling [s] | e_p RMS ss [m] | e_R RMS ss [rad] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         fly_ = r["name"].endswith("_flyable")
         base = r["name"][:-8] if fly_ else r["name"]
         g = "flyable, motors on" if fly_ else "Table I, motors off"
         if "error" in r:
-            print(f"| {base} | {g} | diverged: {r['error']} | | | | | | |")
+            print(f"| {base} | {g} | diverged: {r['error']} | | | | | | | |")
             continue
         print(f"| {base} | {g} | {r['duration_s']:.0f} | {_fmt(r['tau_peak_Nm'], '.3g')} | "
               f"{_fmt(r['tau_rms_Nm'], '.3g')} | {100 * r['outside_fraction']:.1f} % | "
               f"{r['min_clearance_m']:+.3f} | {_fmt(r['settling_time_s'], '.2f')} | "
-              f"{_fmt(r['e_R_rms_ss_rad'], '.4f')} |")
+              f"{_fmt(r['e_p_rms_ss_m'], '.3f')} | {_fmt(r['e_R_rms_ss_rad'], '.4f')} |")
     return 0
 
 

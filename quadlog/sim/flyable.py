@@ -65,6 +65,7 @@ class FlightFigures:
     f_in_range_fraction: float  #: commands with f in [0, 4 T_max] [-]
     min_clearance_m: float      #: min |s_z| - gamma on the truth [m]
     settling_time_s: float      #: see :func:`settling_time` (nan: never settled)
+    e_p_rms_ss_m: float         #: RMS ||s_true - s_ref||, steady state [m] (s_ref: as settling)
     rp_authority_Nm: float      #: roll/pitch authority at hover of this vehicle [N m]
 
     def to_dict(self) -> dict[str, Any]:
@@ -131,4 +132,6 @@ def flight_figures(res: Any, steady_from: float = 0.5) -> FlightFigures:
         outside_fraction=float(1.0 - inside.mean()),
         f_in_range_fraction=float(np.mean((res.f >= 0.0) & (res.f <= f_max))),
         min_clearance_m=float(res.clearance_true_m.min()),
-        settling_time_s=settling_time(t, res.s_true, s_ref), rp_authority_Nm=float(auth))
+        settling_time_s=settling_time(t, res.s_true, s_ref),
+        e_p_rms_ss_m=float(np.sqrt(np.mean(np.sum((res.s_true[ss] - s_ref[ss]) ** 2, axis=1)))),
+        rp_authority_Nm=float(auth))
