@@ -1,6 +1,7 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loaded from TOML.
 
-Section and key names of ``[vehicle]`` and ``[controller]`` are a public interface (issue #2).
+Section and key names of ``[vehicle]`` and ``[controller]`` are a public interface: user TOML files
+and pipelines name them, so they are kept exactly (renaming one breaks those files).
 Precedence is defaults < TOML file < explicit overrides (CLI flags). Unknown sections or keys,
 wrong types and out-of-range values raise :class:`~quadlog.errors.ConfigError` naming the file,
 the key and the allowed range.
@@ -18,7 +19,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, TypedDict, get_args, get_origin, get_type_hints
 
 import numpy as np
 
@@ -37,7 +38,14 @@ def _f(default: Any, *, lo: float | None = None, hi: float | None = None, lo_ope
     return field(default=default, metadata=meta)
 
 
-POS = {"lo": 0.0, "lo_open": True}
+class Bounds(TypedDict, total=False):
+    """Lower-bound keywords of :func:`_f`, typed so that ``_f(..., **POS, hi=...)`` checks."""
+
+    lo: float
+    lo_open: bool
+
+
+POS: Bounds = {"lo": 0.0, "lo_open": True}
 
 
 @dataclass(frozen=True)
