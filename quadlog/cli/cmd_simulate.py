@@ -59,12 +59,14 @@ def register(app: typer.Typer) -> None:
         if list_:
             from quadlog.sim.scenario import load_scenario
 
-            for name, path in list_scenarios().items():
+            found = list_scenarios()
+            width = max((len(n) for n in found), default=0) + 1
+            for name, path in found.items():
                 try:
                     desc = load_scenario(path).description
                 except Exception as err:  # noqa: BLE001 - a broken user file is listed as such
                     desc = f"(invalid: {err})"
-                typer.echo(f"{name:<18} {desc}  [{path}]")
+                typer.echo(f"{name:<{width}} {desc}  [{path}]")
             return EXIT_OK
         if scenario is None:
             raise UsageError("missing SCENARIO (a name from `quadlog simulate --list`, a path "
@@ -94,7 +96,9 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{out}: {dur:g} s of {sc.name} (seed {res.seed}, {res.estimator}, "
                    f"{fmt}, images {images}): {c['commands']} commands, {c['imu']} IMU, "
                    f"{c['frames']} frames, {c['tag_poses']} tag poses; min |s_z| - gamma = "
-                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)")
+                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)"
+                   + (f"; motor limits on: {c['saturated']} commands outside the mixer's "
+                      "authority" if sc.config.vehicle.motor_limits else ""))
         return EXIT_OK
 
     _ = simulate_cmd
