@@ -112,7 +112,7 @@ def test_fallback_index_page_is_self_contained_and_sortable():
 
 def test_dask_missing_scheduler_is_bad_input(tmp_path, monkeypatch, capsys):
     pytest.importorskip("dask.distributed")
-    import quadlog.batch.executor as ex
+    import quadlog.executor as ex
 
     monkeypatch.setattr(ex, "DASK_CONNECT_TIMEOUT_S", 1.0)
     (tmp_path / "a.mcap").write_bytes(b"x")

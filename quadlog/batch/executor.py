@@ -1,47 +1,45 @@
-"""Run batch tasks in local processes or on an existing Dask distributed cluster.
+"""The batch's tasks: replay one log (:class:`ReplayTask`) or simulate one scenario
+(:class:`SimulateTask`), each a picklable spec with a top-level function that turns it into a
+result and never raises for a bad log: every failure becomes a result with a one-line reason.
 
-A task is a picklable spec (:class:`ReplayTask`, :class:`SimulateTask`) and a top-level function
-that turns it into a result and never raises for a bad log: every failure becomes a result with a
-one-line reason. The executor adds the failures a task cannot report itself (a worker process that
-crashed, a Dask worker that was lost), so one log never stops the others.
-
-Local processes use ``concurrent.futures.ProcessPoolExecutor`` with the ``forkserver`` context
-(``spawn`` where it does not exist; both safe with threads and C extensions in the parent); one
-process per core by default. With a
-scheduler address (``tcp://host:8786``) the same task function runs on a Dask cluster through
-``dask.distributed.Client`` (imported only then).
+They run through the one executor of quadlog, :mod:`quadlog.executor` (local processes or an
+existing Dask cluster; shared with the what-if replay's candidates), re-exported here.
 """
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing
-import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from quadlog import executor as _executor
 from quadlog.batch import cache
 from quadlog.config import Config
-from quadlog.errors import QuadlogError, UsageError
+from quadlog.errors import QuadlogError
+from quadlog.executor import (  # noqa: F401 - re-exported (the batch's executor)
+    DASK_CONNECT_TIMEOUT_S,
+    MP_CONTEXT,
+    connect_dask,
+    default_workers,
+    error_reason,
+    one_line,
+)
 
-#: start method of local workers. forkserver (POSIX): one clean single-threaded server process
-#: imports the replay stack once (PRELOAD) and forks each worker from it, so a worker starts in
-#: milliseconds instead of re-importing numpy/pandas/pyarrow; spawn elsewhere. Both are safe
-#: with threads in the parent (plain fork is not).
-MP_CONTEXT = os.environ.get(
-    "QUADLOG_MP_CONTEXT",
-    "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
+#: modules the forkserver imports once for the batch's workers
 PRELOAD = ("quadlog.batch.executor", "quadlog.replay", "quadlog.report", "quadlog.bagio")
-#: how long to wait for a Dask scheduler before giving up [s]
-DASK_CONNECT_TIMEOUT_S = 10.0
+
+
+def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
+              workers: int = 0, scheduler: str | None = None, progress: bool = False,
+              label: str = "tasks") -> list[TaskResult]:
+    """:func:`quadlog.executor.run_tasks` with the batch's forkserver preload."""
+    return _executor.run_tasks(tasks, task_fn, workers=workers, scheduler=scheduler,
+                               progress=progress, label=label, preload=PRELOAD)
 
 
 @dataclass(frozen=True)
@@ -94,20 +92,6 @@ class SimulateTask:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_path,
                           elapsed_s=elapsed_s)
 
-
-def one_line(text: str) -> str:
-    """The first non-empty line of a message (index cells and JUnit messages are one line)."""
-    for line in str(text).splitlines():
-        if line.strip():
-            return line.strip()
-    return str(text).strip() or "unknown error"
-
-
-def error_reason(err: BaseException) -> str:
-    """A failure's one-line reason: the QuadlogError message, or a labelled internal error."""
-    if isinstance(err, QuadlogError):
-        return one_line(str(err))
-    return one_line(f"internal error: {type(err).__name__}: {err}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,192 +216,3 @@ def run_simulate_task(task: SimulateTask) -> TaskResult:
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
 
 
-# ---------------------------------------------------------------------------------------------
-# executors
-
-
-def default_workers() -> int:
-    """One worker per usable core."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-@dataclass
-class _Progress:
-    """A rich progress bar over tasks (or nothing)."""
-
-    total: int
-    label: str
-    enabled: bool
-    _bar: Any = field(default=None, init=False)
-    _tid: Any = field(default=None, init=False)
-
-    def __enter__(self) -> _Progress:
-        if self.enabled and self.total:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                                 TextColumn("{task.fields[note]}"),
-                                 console=Console(stderr=True))
-            self._bar.__enter__()
-            self._tid = self._bar.add_task(self.label, total=self.total, note="")
-        return self
-
-    def advance(self, res: TaskResult) -> None:
-        if self._bar is not None:
-            note = "" if res.status == "ok" else f"[red]failed: {res.task_id}"
-            self._bar.update(self._tid, advance=1, note=note)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
-
-
-def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
-              workers: int = 0, scheduler: str | None = None, progress: bool = False,
-              label: str = "tasks") -> list[TaskResult]:
-    """Run ``task_fn`` over ``tasks`` and return the results in task order.
-
-    ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
-    cluster at ``scheduler`` when given. ``task_fn`` must be a picklable top-level function.
-    """
-    if not tasks:
-        return []
-    with _Progress(len(tasks), label, progress) as bar:
-        if scheduler:
-            results = _run_dask(tasks, task_fn, scheduler, bar)
-        else:
-            n = workers or default_workers()
-            results = _run_local(tasks, task_fn, max(1, min(n, len(tasks))), bar)
-    return [results[t.task_id] for t in tasks]
-
-
-#: thread pools of numerical libraries, one thread each in a worker (as Dask's nanny does):
-#: parallelism is across tasks, and N workers x N BLAS threads on N cores thrash
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _worker_env() -> Iterator[None]:
-    """Environment inherited by spawned workers: one thread per numerical library, unless the
-    user set the variable."""
-    added = [k for k in _THREAD_ENV if k not in os.environ]
-    for k in added:
-        os.environ[k] = "1"
-    try:
-        yield
-    finally:
-        for k in added:
-            os.environ.pop(k, None)
-
-
-def _importable(names: Sequence[str]) -> list[str]:
-    """The modules that import cleanly here. The forkserver only survives ImportError in its
-    preload; anything else (a broken module) must surface in the task, with its reason, instead
-    of killing the server and with it every worker."""
-    import importlib
-
-    ok = []
-    for n in names:
-        try:
-            importlib.import_module(n)
-        except Exception:  # noqa: BLE001 - reported by the task that needs it
-            continue
-        ok.append(n)
-    return ok
-
-
-def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
-               bar: _Progress) -> dict[str, TaskResult]:
-    ctx = multiprocessing.get_context(MP_CONTEXT)
-    if MP_CONTEXT == "forkserver":
-        ctx.set_forkserver_preload(_importable(PRELOAD))
-    results: dict[str, TaskResult] = {}
-    orphans: list[Any] = []
-    with _worker_env():
-        return _run_local_pool(tasks, task_fn, n, bar, ctx, results, orphans)
-
-
-def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
-                    bar: _Progress, ctx: Any, results: dict[str, TaskResult],
-                    orphans: list[Any]) -> dict[str, TaskResult]:
-    # spawn starts every worker at the first submit, inside _worker_env
-    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        pending = {pool.submit(task_fn, t): t for t in tasks}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                t = pending.pop(fut)
-                try:
-                    res = fut.result()
-                except BrokenProcessPool:
-                    orphans.append(t)  # a worker died; which task killed it is not known yet
-                    continue
-                except Exception as err:  # noqa: BLE001 - e.g. the result did not pickle
-                    res = t.failed(error_reason(err))
-                results[t.task_id] = res
-                bar.advance(res)
-    # A crashed worker breaks the whole pool. Rerun the tasks it took down one at a time, each in
-    # its own process, so that only the task that crashes is marked failed.
-    for t in orphans:
-        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
-            try:
-                res = solo.submit(task_fn, t).result()
-            except BrokenProcessPool:
-                res = t.failed("the worker process died (crash or out of memory) on this task")
-            except Exception as err:  # noqa: BLE001
-                res = t.failed(error_reason(err))
-        results[t.task_id] = res
-        bar.advance(res)
-    return results
-
-
-def connect_dask(scheduler: str) -> Any:
-    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible."""
-    try:
-        from dask.distributed import Client
-    except ImportError:
-        raise UsageError("--scheduler needs dask.distributed, which is not installed: "
-                         "pip install 'quadlog[dask]'") from None
-    try:
-        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as err:
-        raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
-                         ) from None
-
-
-def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], scheduler: str,
-              bar: _Progress) -> dict[str, TaskResult]:
-    from dask.distributed import as_completed
-
-    client = connect_dask(scheduler)
-    results: dict[str, TaskResult] = {}
-    try:
-        # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
-        futures = client.map(task_fn, list(tasks), pure=False,
-                             key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
-                                  for t in tasks])
-        by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
-        for fut in as_completed(futures, loop=client.loop):
-            t = by_key[fut.key]
-            try:
-                res = fut.result()
-            except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
-                res = t.failed(f"the Dask task failed: {error_reason(err)}")
-            results[t.task_id] = res
-            bar.advance(res)
-    finally:
-        client.close()
-    return results
