@@ -1,0 +1,649 @@
+"""``whatif()``: the library entry behind ``quadlog whatif`` (closed-loop counterfactual replay).
+
+    from quadlog.whatif import whatif
+    r = whatif("flight.mcap", candidates=["kp_up.toml"], out_dir="reports/kp_up")
+    r.fidelity                 # how far the counterfactual can be trusted (baseline vs log)
+    r.figures                  # pandas DataFrame: one row per run (baseline, candidates)
+    r.candidates[0].traces     # the re-flown run, one row per command stamp
+    r.to_dict()                # whatif.json (schema "quadlog.whatif/1")
+
+Steps: the log's flown config (:func:`quadlog.replay.configs.resolve_config`, the one replay
+and batch use; or ``baseline_config``); the reconstruction from the log
+(:mod:`quadlog.whatif.reconstruct`); one re-flight per run (:mod:`quadlog.whatif.reflight`):
+the baseline (the flown config) and each candidate, in parallel processes through the shared
+executor (:mod:`quadlog.executor`); the baseline's agreement with the log (the fidelity); the
+figures of each run (:func:`quadlog.whatif.figures.run_figures`) and their verdicts; the
+files (:mod:`quadlog.whatif.outputs`).
+
+A candidate is a Config, a TOML file of the keys that change (applied on top of the baseline
+config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``, or a
+:class:`Candidate`; ``sweep="controller.kp=2,3,4.5"`` adds one candidate per value.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog.config import Config, config_hash, read_toml, to_dict
+from quadlog.errors import MissingTopicError, QuadlogError, UsageError
+from quadlog.whatif.reflight import (
+    ESTIMATORS,
+    DivergenceRule,
+    Reflight,
+    ReflightInputs,
+    reflight,
+)
+
+SCHEMA = "quadlog.whatif/1"
+#: the fidelity's departure threshold: the first time the baseline re-flight is this far from
+#: the logged position [m]
+DEPARTURE_M = 0.05
+#: modules the executor's forkserver imports once for the re-flight workers
+PRELOAD = ("quadlog.whatif.api", "quadlog.whatif.reflight", "quadlog.controllers.stack")
+
+
+# ---------------------------------------------------------------------------------------------
+# candidates
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A named candidate config; ``source`` says where it came from (a file, a sweep value)."""
+
+    name: str
+    config: Config
+    source: str = ""
+
+
+def _safe_name(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._=+-]+", "_", s).strip("_") or "candidate"
+
+
+def parse_sweep(text: str) -> tuple[str, str, list[Any]]:
+    """``"controller.kp=2,3,4.5"`` -> ("controller", "kp", [2.0, 3.0, 4.5]) (UsageError when
+    malformed; the values are validated when applied)."""
+    m = re.fullmatch(r"\s*([A-Za-z_]\w*)\.([A-Za-z_]\w*)\s*=\s*(.+)", text or "")
+    if not m:
+        raise UsageError(f"--sweep must look like section.key=v1,v2,... got {text!r}")
+    vals: list[Any] = []
+    for raw in m.group(3).split(","):
+        v = raw.strip()
+        if not v:
+            raise UsageError(f"--sweep {text!r} has an empty value")
+        low = v.lower()
+        if low in ("true", "false"):
+            vals.append(low == "true")
+            continue
+        try:
+            vals.append(int(v) if re.fullmatch(r"[+-]?\d+", v) else float(v))
+        except ValueError:
+            vals.append(v.strip("'\""))
+    return m.group(1), m.group(2), vals
+
+
+def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None = None
+                     ) -> list[Candidate]:
+    """Candidates from the ways they can be given (module docstring); unique names."""
+    out: list[Candidate] = []
+    for i, c in enumerate(candidates):
+        if isinstance(c, Candidate):
+            out.append(c)
+        elif isinstance(c, Config):
+            out.append(Candidate(f"candidate{i + 1}", c, "<Config>"))
+        elif isinstance(c, tuple) and len(c) == 2 and isinstance(c[1], Config):
+            out.append(Candidate(str(c[0]), c[1], "<Config>"))
+        elif isinstance(c, (str, Path)):
+            p = Path(c)
+            data = read_toml(p)  # ConfigError (exit 2) naming the file
+            out.append(Candidate(_safe_name(p.stem), base.with_overrides(data, source=str(p)),
+                                 str(p)))
+        else:
+            raise UsageError(f"a candidate must be a Config, a TOML path or (name, Config), "
+                             f"got {type(c).__name__}")
+    if sweep:
+        sec, key, vals = parse_sweep(sweep)
+        for v in vals:
+            cfg = base.with_overrides({sec: {key: v}}, source=f"--sweep {sweep}")
+            out.append(Candidate(_safe_name(f"{sec}.{key}={v}"), cfg, f"--sweep {sec}.{key}={v}"))
+    names: dict[str, int] = {}
+    uniq = []
+    for c in out:
+        k = names.get(c.name, 0)
+        names[c.name] = k + 1
+        uniq.append(c if k == 0 else Candidate(f"{c.name}_{k + 1}", c.config, c.source))
+    if any(c.name == "baseline" for c in uniq):
+        raise UsageError("a candidate may not be called 'baseline'")
+    return uniq
+
+
+# ---------------------------------------------------------------------------------------------
+# the re-flight tasks (run in the executor's workers)
+
+
+@dataclass(frozen=True)
+class ReflightTask:
+    """One re-flight: picklable (the reconstruction, not its disturbance closure, travels)."""
+
+    task_id: str
+    source: Any  # a Reconstruction or ReflightInputs
+    config: Config
+    estimator: str
+    actuator_limits: bool
+    plant_hz: float = 1000.0
+    divergence: DivergenceRule = field(default_factory=DivergenceRule)
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskOutcome:
+        return TaskOutcome(self.task_id, "failed", None, reason, elapsed_s)
+
+
+@dataclass
+class TaskOutcome:
+    task_id: str
+    status: str  # "ok" (the run completed or diverged) | "failed" (it could not run)
+    reflight: Reflight | None
+    reason: str | None = None
+    elapsed_s: float = 0.0
+
+
+def as_inputs(source: Any) -> ReflightInputs:
+    """ReflightInputs from a Reconstruction (quadlog.whatif.reconstruct) or as given."""
+    if isinstance(source, ReflightInputs):
+        return source
+    from quadlog.whatif.reconstruct import disturbance_fn
+
+    rec = source
+    notes: list[str] = []
+    return ReflightInputs(
+        stamps_ns=np.asarray(rec.stamp_ns, dtype=np.int64), p0=np.asarray(rec.x0.p),
+        v0=np.asarray(rec.x0.v), R0=np.asarray(rec.x0.R), omega0=np.asarray(rec.x0.omega),
+        p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=disturbance_fn(rec),
+        dist_time_only=True, s_err=rec.est_err_s, e_v_err=rec.est_err_ev,
+        R_t=rec.target_R, notes=notes)
+
+
+def run_reflight_task(task: ReflightTask) -> TaskOutcome:
+    """Fly one task; an exception becomes a failed outcome with its one-line reason."""
+    from quadlog.executor import error_reason
+
+    t0 = time.perf_counter()
+    try:
+        r = reflight(as_inputs(task.source), task.config, name=task.task_id,
+                     estimator=task.estimator, actuator_limits=task.actuator_limits,
+                     plant_hz=task.plant_hz, divergence=task.divergence)
+        return TaskOutcome(task.task_id, "ok", r, None, time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001 - one run's failure must not stop the others
+        return task.failed(error_reason(err), time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+
+
+@dataclass
+class RunResult:
+    """One run of a what-if (the baseline or a candidate), as in whatif.json."""
+
+    name: str
+    role: str  # "baseline" | "candidate"
+    config: Config
+    source: str
+    status: str  # "ok" | "diverged" | "failed"
+    figures: dict[str, Any]
+    verdicts: dict[str, dict[str, str]]
+    traces: pd.DataFrame
+    diverged_t_s: float | None = None
+    detail: str | None = None
+    changed_keys: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    elapsed_s: float = 0.0
+
+    @property
+    def config_hash(self) -> str:
+        return config_hash(self.config)
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name, "config_hash": self.config_hash,
+                             "config_source": self.source, "status": self.status,
+                             "diverged_t_s": self.diverged_t_s, "detail": self.detail,
+                             "n_steps": int(len(self.traces))}
+        if self.role == "candidate":
+            d["changed_keys"] = list(self.changed_keys)
+        d.update(self.figures)
+        d["verdicts"] = self.verdicts
+        d["notes"] = list(self.notes)
+        return d
+
+
+@dataclass
+class WhatifResult:
+    """What :func:`whatif` returns (whatif.json as dataclasses; ``figures`` as a DataFrame)."""
+
+    log: dict[str, Any]
+    estimator: str
+    actuators: dict[str, Any]
+    fidelity: dict[str, Any]
+    reconstruction: dict[str, Any]
+    logged: dict[str, Any]
+    baseline: RunResult
+    candidates: list[RunResult]
+    warnings: list[str] = field(default_factory=list)
+    files: dict[str, Path] = field(default_factory=dict)
+    logged_traces: pd.DataFrame | None = None
+    out_dir: Path | None = None
+    created_utc: str = ""
+
+    @property
+    def runs(self) -> list[RunResult]:
+        return [self.baseline, *self.candidates]
+
+    def run(self, name: str) -> RunResult:
+        for r in self.runs:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    @property
+    def figures(self) -> pd.DataFrame:
+        """One row per run (index: the run's name), columns the dotted figure names
+        (``safety.min_clearance_true_m``, ...), ``status`` and ``verdicts.overall``."""
+        rows = []
+        for r in self.runs:
+            row: dict[str, Any] = {"run": r.name, "role": r.role, "status": r.status,
+                                   "diverged_t_s": r.diverged_t_s,
+                                   "verdicts.overall": r.verdicts.get("overall", {}).get("status")}
+            for sec in ("safety", "tracking", "effort"):
+                for k, v in r.figures.get(sec, {}).items():
+                    if v is None or isinstance(v, (int, float, str, bool)):
+                        row[f"{sec}.{k}"] = v
+            rows.append(row)
+        return pd.DataFrame(rows).set_index("run")
+
+    def to_dict(self) -> dict[str, Any]:
+        from quadlog import __version__
+        from quadlog.replay.results import _jsonable
+
+        return _jsonable({
+            "schema": SCHEMA, "quadlog_version": __version__, "created_utc": self.created_utc,
+            "log": self.log, "estimator": self.estimator, "actuators": self.actuators,
+            "fidelity": self.fidelity, "reconstruction": self.reconstruction,
+            "logged": self.logged, "baseline": self.baseline.to_dict(),
+            "candidates": [c.to_dict() for c in self.candidates],
+            "warnings": list(dict.fromkeys(self.warnings)),
+        })
+
+
+# ---------------------------------------------------------------------------------------------
+# verdicts and fidelity
+
+
+def _v(status: str, detail: str) -> dict[str, str]:
+    return {"status": status, "detail": detail}
+
+
+def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
+                 diverged_t_s: float | None = None, reason: str | None = None
+                 ) -> dict[str, dict[str, str]]:
+    """Verdicts of one run (statuses as quadlog.metrics.verdicts, plus "diverged"): safety on
+    the true clearance, tracking settled, actuators within their limits; overall fail when any
+    verdict fails or the run diverged (a diverged what-if is a fail, not a partial)."""
+    names = ("safety", "tracking_converged", "actuators_within_limits")
+    if status == "failed":
+        out = {k: _v("n/a", f"the run failed: {reason}") for k in names}
+        out["overall"] = _v("fail", f"the run failed: {reason}")
+        return out
+    if status == "diverged":
+        d = f"diverged at t = {diverged_t_s:.2f} s" + (f" ({reason})" if reason else "")
+        out = {k: _v("diverged", d) for k in names}
+        out["overall"] = _v("fail", d)
+        return out
+    gamma = cfg.controller.gamma
+    saf = figures.get("safety", {})
+    true = saf.get("min_clearance_true_m")
+    out = {}
+    if true is None:
+        out["safety"] = _v("n/a", "no true relative altitude")
+    else:
+        out["safety"] = _v("pass" if true >= 0 else "fail",
+                           f"minimum true clearance {true:.3f} m (gamma {gamma:g} m)")
+    trk = figures.get("tracking", {})
+    band = cfg.replay.settle_band_m
+    ts = trk.get("settling_time_s")
+    if trk.get("position_rmse_m") is None:
+        out["tracking_converged"] = _v("n/a", "no position error")
+    elif ts is None:
+        out["tracking_converged"] = _v("fail", f"||e_p|| does not settle within {band:g} m "
+                                       "by the end")
+    else:
+        out["tracking_converged"] = _v("pass", f"||e_p|| within {band:g} m from t = {ts:.2f} "
+                                       "s to the end")
+    sf = figures.get("effort", {}).get("saturated_fraction")
+    if sf is None:
+        out["actuators_within_limits"] = _v("n/a", "no actuator model")
+    else:
+        out["actuators_within_limits"] = _v(
+            "pass" if sf == 0 else "fail",
+            f"commanded wrench outside the motor limits on {100 * sf:.2f} % of the steps")
+    failed = [k for k, v in out.items() if v["status"] == "fail"]
+    if failed:
+        out["overall"] = _v("fail", "failed: " + ", ".join(failed))
+    elif any(v["status"] == "pass" for v in out.values()):
+        out["overall"] = _v("pass", "no verdict failed")
+    else:
+        out["overall"] = _v("n/a", "nothing could be judged")
+    return out
+
+
+def _R_at(ns_src: np.ndarray, R_src: np.ndarray, ns: np.ndarray) -> np.ndarray:
+    """Attitudes at ``ns`` by element-wise linear interpolation re-projected onto SO(3) (SVD);
+    NaN outside the sampled span."""
+    x = (ns_src - ns_src[0]) * 1e-9
+    q = (ns - ns_src[0]) * 1e-9
+    M = np.stack([np.interp(q, x, R_src.reshape(-1, 9)[:, i]) for i in range(9)], axis=1)
+    U, _, Vt = np.linalg.svd(M.reshape(-1, 3, 3))
+    D = np.ones((len(q), 3))
+    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
+    R = (U * D[:, None, :]) @ Vt
+    R[(q < x[0]) | (q > x[-1])] = np.nan
+    return R
+
+
+def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
+             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M) -> dict[str, Any]:
+    """How closely the baseline re-flight reproduces the logged flight: position RMSE [m] and
+    max, attitude RMSE [rad] (geodesic angle between the re-flown and the logged attitude),
+    and ``departure_t_s``, the first time [s] the re-flown position is more than
+    ``threshold_m`` from the logged one (None: it never departs). ``trusted_until_s``: the
+    departure time, else the end of the compared span."""
+    tr = base.traces
+    out: dict[str, Any] = {"position_rmse_m": None, "position_max_m": None,
+                           "attitude_rmse_rad": None, "departure_t_s": None,
+                           "departure_threshold_m": threshold_m, "trusted_until_s": None,
+                           "compared_s": None, "n_compared": 0,
+                           "reference": "the logged mocap trajectory at the command stamps"}
+    if not len(tr) or p_log is None:
+        out["note"] = "nothing to compare (no re-flown rows or no logged trajectory)"
+        return out
+    idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
+    t = tr["t_s"].to_numpy(float)
+    p = tr[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy(float)
+    d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
+    ok = np.isfinite(d)
+    if not ok.any():
+        out["note"] = "no logged position at the re-flown stamps"
+        return out
+    out["position_rmse_m"] = math.sqrt(float(np.mean(d[ok] ** 2)))
+    out["position_max_m"] = float(d[ok].max())
+    out["n_compared"] = int(ok.sum())
+    out["compared_s"] = float(t[ok][-1] - t[ok][0])
+    far = np.flatnonzero(ok & (d > threshold_m))
+    out["departure_t_s"] = float(t[far[0]]) if far.size else None
+    out["trusted_until_s"] = out["departure_t_s"] if far.size else float(t[ok][-1])
+    if R_log is not None:
+        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
+        Rl = np.asarray(R_log)[idx].reshape(-1, 9)
+        # trace(R_log^T R) = sum of the element-wise products
+        c = np.clip((np.sum(Rl * R, axis=1) - 1.0) / 2.0, -1.0, 1.0)
+        ang = np.arccos(c)
+        ok2 = np.isfinite(ang)
+        if ok2.any():
+            out["attitude_rmse_rad"] = math.sqrt(float(np.mean(ang[ok2] ** 2)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the what-if
+
+
+def _changed(a: Config, b: Config) -> list[str]:
+    da, db = to_dict(a), to_dict(b)
+    return [f"{s}.{k}" for s in db for k in db[s] if da.get(s, {}).get(k) != db[s][k]]
+
+
+def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]:
+    """The logged flight's own figures that need no controller internals (true clearance from
+    mocap), and its traces for the report (t, s_true, p, logged commands)."""
+    from quadlog import metrics as M
+
+    if isinstance(rec, ReflightInputs) or not hasattr(rec, "s_true"):
+        return {}, None
+    s = np.asarray(rec.s_true, dtype=float)
+    if s.shape[0] != rec.n:
+        return {}, None
+    t = np.asarray(rec.t_s, dtype=float)
+    saf = M.safety_summary(t, s[:, 2], cfg.controller.gamma, s[:, 2])
+    df = pd.DataFrame({"stamp_ns": np.asarray(rec.stamp_ns), "t_s": t,
+                       **{f"s_true_{a}": s[:, i] for i, a in enumerate("xyz")},
+                       **{f"p_vehicle_{a}": s[:, i] + np.asarray(rec.target_p)[:, i]
+                          for i, a in enumerate("xyz")},
+                       "f": np.asarray(rec.f_log, dtype=float),
+                       **{f"tau_{a}": np.asarray(rec.tau_log)[:, i] for i, a in enumerate("xyz")},
+                       "f_applied": np.asarray(rec.applied_f, dtype=float),
+                       **{f"tau_applied_{a}": np.asarray(rec.applied_tau)[:, i]
+                          for i, a in enumerate("xyz")}})
+    df["clearance_true_m"] = np.abs(s[:, 2]) - cfg.controller.gamma
+    return {"safety": {"min_clearance_true_m": saf["min_clearance_true_m"],
+                       "time_below_gamma_true_s": saf["time_below_gamma_true_s"]},
+            "source": "mocap (the reconstruction's s = p - p_t)"}, df
+
+
+def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
+           baseline_config: Config | str | Path | None = None,
+           estimator: str = "replayed-error", out_dir: str | Path | None = None, *,
+           sweep: str | None = None, report: bool = True, overlay: bool = True,
+           workers: int | None = None, scheduler: str | None = None, profile: str = "auto",
+           actuator_limits: bool | None = None, plant_hz: float = 1000.0,
+           departure_threshold_m: float = DEPARTURE_M,
+           divergence: DivergenceRule | None = None, reconstruction: Any = None,
+           logged: tuple[np.ndarray | None, np.ndarray | None] | None = None,
+           progress: bool = False, log_info: dict[str, Any] | None = None) -> WhatifResult:
+    """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
+
+    Args:
+        log: the log (path, or an open quadlog.bagio Log).
+        candidates: Configs, TOML files of changed keys, (name, Config) or Candidate.
+        baseline_config: the config the flight ran (default: the log's /sim/config, else the
+            defaults; :func:`quadlog.replay.configs.resolve_config`).
+        estimator: "replayed-error" | "ideal" | "vision" (quadlog.whatif.reflight).
+        out_dir: where to write whatif.json, traces/*.parquet, whatif.mcap, report.html.
+        sweep: "section.key=v1,v2,..": one candidate per value.
+        workers: re-flight processes (None: one per run up to the cores; 1: in this process).
+        actuator_limits: clip the applied wrench at the motor limits (None: the config's
+            ``vehicle.motor_limits`` when it has that key, else on when the log carries the
+            simulator's applied wrench, i.e. its vehicle was limited, else on for a real log
+            without /sim/config and off for a simulated one).
+        departure_threshold_m: the fidelity's departure threshold [m].
+        reconstruction, logged: injection points for tests (a Reconstruction or
+            ReflightInputs; the logged (p, R) at the stamps for the fidelity).
+
+    Raises:
+        UsageError / ConfigError / MissingTopicError (exit 2): a bad estimator, an unknown
+        config key, a log without what the reconstruction needs (the message says what is
+        missing and which estimator options remain).
+    """
+    if estimator not in ESTIMATORS:
+        raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    warnings: list[str] = []
+    log_path = Path(log) if isinstance(log, (str, Path)) else Path(str(getattr(log, "path", "")))
+    linfo = dict(log_info or {"path": str(log_path), "name": _log_stem(log_path)})
+    rec_info: dict[str, Any] = {}
+    p_log = R_log = None
+    if reconstruction is None:
+        rec, cfg_base, notes, p_log, R_log, roles, linfo = _reconstruct(
+            log, log_path, baseline_config, profile, linfo)
+        warnings.extend(notes)
+    else:
+        rec, roles = reconstruction, None
+        from quadlog.replay.configs import _resolve_config
+
+        cfg_base = _resolve_config(baseline_config)
+        if logged is not None:
+            p_log, R_log = logged
+    cands = build_candidates(cfg_base, candidates, sweep)
+    if hasattr(rec, "estimators") and rec.estimators:
+        why = rec.estimators.get(estimator)
+        if why:
+            others = [k for k, v in rec.estimators.items() if not v]
+            raise MissingTopicError(f"estimator {estimator!r} is not possible: {why}; "
+                                    f"available: {', '.join(others) or 'none'}", path=log_path)
+    if hasattr(rec, "sources"):
+        rec_info = {"sources": dict(rec.sources), "noise": dict(rec.noise),
+                    "assumptions": list(rec.assumptions),
+                    "bandwidth_hz": float(rec.bandwidth_hz),
+                    "sg_window_s": float(rec.sg_window_s)}
+    else:
+        rec_info = {"sources": {"all": "given ReflightInputs"}, "noise": {}, "assumptions": [
+            "the disturbances are functions of time"]}
+    if p_log is None and hasattr(rec, "s_true"):
+        p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
+    limits, lim_why = _limits(actuator_limits, cfg_base, rec, roles)
+    actuators = {"limits_applied": limits, "why": lim_why,
+                 "model": "quad-X mixer, per-motor thrust in [0, vehicle.motor_thrust_max] "
+                          "with attitude priority (quadlog.sim.plant.QuadXMixer)"}
+    rule = divergence or DivergenceRule()
+    tasks = [ReflightTask("baseline", rec, cfg_base, estimator, limits, plant_hz, rule)]
+    tasks += [ReflightTask(c.name, rec, c.config, estimator, limits, plant_hz, rule)
+              for c in cands]
+    outcomes = _run(tasks, workers, scheduler, progress)
+    stamps = np.asarray(as_stamps(rec), dtype=np.int64)
+    runs: list[RunResult] = []
+    fid: dict[str, Any] = {}
+    for task, oc in zip(tasks, outcomes, strict=True):
+        cand = next((c for c in cands if c.name == task.task_id), None)
+        role = "baseline" if cand is None else "candidate"
+        src = cand.source if cand is not None else "the flown config"
+        if oc.reflight is None:
+            runs.append(RunResult(task.task_id, role, task.config, src, "failed",
+                                  _empty_figures(task.config), run_verdicts(
+                                      "failed", {}, task.config, reason=oc.reason),
+                                  pd.DataFrame(), detail=oc.reason,
+                                  changed_keys=_changed(cfg_base, task.config)))
+            warnings.append(f"run {task.task_id} failed: {oc.reason}")
+            continue
+        r = oc.reflight
+        from quadlog.whatif.figures import run_figures
+
+        figs = run_figures(r.traces, task.config)
+        runs.append(RunResult(
+            r.name, role, task.config, src, r.status, figs,
+            run_verdicts(r.status, figs, task.config, r.diverged_t_s, r.diverged_detail),
+            r.traces, r.diverged_t_s, r.diverged_detail,
+            _changed(cfg_base, task.config), list(dict.fromkeys(r.notes)), oc.elapsed_s))
+        if role == "baseline":
+            fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m)
+            if r.status == "diverged":
+                warnings.append(f"the baseline re-flight diverged at t = {r.diverged_t_s:.2f} s:"
+                                " the counterfactual cannot be trusted past that")
+    if not fid:
+        fid = {"position_rmse_m": None, "attitude_rmse_rad": None, "departure_t_s": None,
+               "note": "the baseline re-flight failed"}
+    dep = fid.get("departure_t_s")
+    if dep is not None:
+        warnings.append(f"the baseline re-flight departs from the logged trajectory by more "
+                        f"than {departure_threshold_m:g} m at t = {dep:.2f} s: the candidates' "
+                        "figures after that rest on the reconstruction's model error")
+    logged_d, logged_tr = _logged(rec, cfg_base)
+    res = WhatifResult(log=linfo, estimator=estimator, actuators=actuators, fidelity=fid,
+                       reconstruction=rec_info, logged=logged_d, baseline=runs[0],
+                       candidates=runs[1:], warnings=warnings, logged_traces=logged_tr,
+                       created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
+    if out_dir is not None:
+        from quadlog.whatif.outputs import write_outputs
+
+        write_outputs(res, Path(out_dir), report=report, overlay=overlay)
+    return res
+
+
+def as_stamps(source: Any) -> np.ndarray:
+    return np.asarray(source.stamps_ns if isinstance(source, ReflightInputs)
+                      else source.stamp_ns)
+
+
+def _empty_figures(cfg: Config) -> dict[str, Any]:
+    from quadlog.whatif.figures import run_figures
+
+    return run_figures(pd.DataFrame(), cfg)
+
+
+def _log_stem(p: Path) -> str:
+    name = p.name
+    for ext in (".mcap", ".bag", ".db3"):
+        if name.endswith(ext):
+            return name[: -len(ext)]
+    return name
+
+
+def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool, str]:
+    if given is not None:
+        return bool(given), "given"
+    ml = getattr(cfg.vehicle, "motor_limits", None)
+    if isinstance(ml, bool):
+        return ml, "the config's vehicle.motor_limits"
+    src = str(getattr(rec, "sources", {}).get("applied", "")) if hasattr(rec, "sources") else ""
+    if "/sim/actuator/wrench" in src or "logged applied" in src:
+        return True, "the log carries the simulator's applied wrench: its vehicle was limited"
+    if roles is not None and "sim_config" in roles:
+        return False, "a simulated log without an applied wrench: its vehicle had no limits"
+    return True, "a real vehicle's motors have limits"
+
+
+def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
+                 linfo: dict[str, Any]) -> tuple[Any, Config, list[str], Any, Any, Any,
+                                                 dict[str, Any]]:
+    from quadlog.bagio import open_log
+    from quadlog.replay.configs import CONFIG_TOPIC, _resolve_config, resolve_config
+    from quadlog.whatif.load import log_roles, read_streams
+    from quadlog.whatif.reconstruct import reconstruct
+
+    cfg0 = _resolve_config(baseline_config)
+    own = isinstance(log, (str, Path))
+    if own and not log_path.exists():
+        raise UsageError("no such file or folder", path=log_path)
+    lg = open_log(str(log_path), profile=profile, topics=cfg0.topics) if own else log
+    try:
+        cfg, notes = resolve_config(lg, log_path, baseline_config, resolved=cfg0)
+        streams = read_streams(lg, stamps=cfg.replay.stamps)
+        roles = log_roles(lg)
+        if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
+            roles = [*roles, "sim_config"]
+        rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],
+                          path=str(log_path))
+        linfo = {**linfo, "format": getattr(lg, "format", None),
+                 "duration_s": getattr(lg, "duration_s", None)}
+    finally:
+        if own:
+            lg.close()
+    stamps = np.asarray(rec.stamp_ns, dtype=np.int64)
+    p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
+    R_log = None
+    mv = streams.get("mocap_vehicle")
+    if mv is not None and len(mv.stamp_ns) > 1:
+        o = np.argsort(np.asarray(mv.stamp_ns), kind="stable")
+        R_log = _R_at(np.asarray(mv.stamp_ns)[o], np.asarray(mv.R)[o], stamps)
+    return rec, cfg, notes, p_log, R_log, roles, linfo
+
+
+def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
+         progress: bool) -> list[TaskOutcome]:
+    """The re-flights: in this process for one task or ``workers=1``, else through the shared
+    executor (processes, or Dask with ``scheduler``)."""
+    if not scheduler and (workers == 1 or len(tasks) == 1):
+        return [run_reflight_task(t) for t in tasks]
+    from quadlog.executor import default_workers, run_tasks
+
+    n = workers or min(len(tasks), default_workers())
+    return run_tasks(tasks, run_reflight_task, workers=n, scheduler=scheduler,
+                     progress=progress, label="whatif", preload=PRELOAD)
+
+
+__all__ = ["Candidate", "RunResult", "WhatifResult", "build_candidates", "fidelity",
+           "parse_sweep", "run_verdicts", "whatif", "QuadlogError"]

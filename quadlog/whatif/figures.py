@@ -1,0 +1,121 @@
+"""The figures of one re-flown (or the logged) run: ONE function, :func:`run_figures`, so that
+every what-if number comes from the same place and through quadlog.metrics (the figures of
+summary.json), with the few figures metrics does not have defined here.
+
+From quadlog.metrics (the same calls as the replay's summary, quadlog.replay.summary):
+
+* ``safety``: :func:`quadlog.metrics.safety_summary` on the clearance |s_z| - gamma (40) of
+  what the controller saw and of the truth (``min_clearance_true_m``,
+  ``time_below_gamma_true_s``, ...), and :func:`quadlog.metrics.cbf_activity`;
+* ``tracking``: :func:`quadlog.metrics.tracking_summary` on the controller's e_p (21), e_R
+  (29), e_Omega (30), settling in ``replay.settle_band_m`` (against the CBF-feasible reference
+  when the CBF is on and |s_d_z| < gamma, as the replay does).
+
+Defined here (each with its window):
+
+* ``tracking.steady_position_rmse_m``: RMS of ||e_p|| over the samples from the settling time
+  to the end; None when the run never settles;
+* ``effort.energy_N2s``: integral of the applied thrust squared, sum of f_k^2 dt_k over the
+  steps (exact for the zero-order-held thrust the plant got) [N^2 s];
+* ``effort.rms_jerk_mps3``: RMS over the whole run of ||d a/dt||, a the vehicle's true
+  acceleration (4b) after each step's command, differentiated over the step (as Sim C's
+  figures, quadlog.sim.compare, without its 2 s initial skip) [m/s^3];
+* ``effort.peak_torque_Nm``: the largest ||tau|| of the applied torque [N m];
+* ``effort.saturated_fraction``: the share of steps whose commanded wrench was outside the
+  actuators' limits (the quad-X mixer's per-motor [0, motor_thrust_max]), whether or not the
+  limits were applied.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog.config import Config
+
+
+def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
+    cols = [f"{name}_{a}" for a in "xyz"]
+    if not all(c in tr for c in cols):
+        return None
+    return tr[cols].to_numpy(dtype=float)
+
+
+def _req3(tr: pd.DataFrame, name: str) -> np.ndarray:
+    """Like _col3, NaN where the columns are absent."""
+    a = _col3(tr, name)
+    return np.full((len(tr), 3), np.nan) if a is None else a
+
+
+def _rms(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return math.sqrt(float(np.mean(x * x))) if x.size else None
+
+
+def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
+    """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
+    An empty run gives the same keys with None values."""
+    from quadlog import metrics as M
+    from quadlog.metrics.tracking import feasible_reference
+
+    tr = traces
+    n = len(tr)
+    gamma = float(cfg.controller.gamma)
+    if n == 0:
+        return {"safety": {k: None for k in ("min_clearance_m", "min_clearance_true_m",
+                                             "time_below_gamma_s", "time_below_gamma_true_s",
+                                             "cbf_active_fraction")},
+                "tracking": {k: None for k in ("position_rmse_m", "steady_position_rmse_m",
+                                               "settling_time_s", "attitude_rmse_rad")},
+                "effort": {k: None for k in ("energy_N2s", "rms_jerk_mps3", "peak_torque_Nm",
+                                             "saturated_fraction")}}
+    t = tr["t_s"].to_numpy(dtype=float)
+    s_true = _col3(tr, "s_true")
+    safety = M.safety_summary(t, tr["s_z"].to_numpy(float), gamma,
+                              s_true[:, 2] if s_true is not None else None)
+    if "cbf_active" in tr:
+        safety.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _req3(tr, "U"),
+                                     _req3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
+                                     tr["qp_status"].astype(str).tolist(),
+                                     tr["qp_iter"].to_numpy(float)))
+
+    band = float(cfg.replay.settle_band_m)
+    sd_f, clamped = feasible_reference(cfg.controller.s_d_array, gamma, bool(cfg.controller.cbf))
+    s_est = _col3(tr, "s")
+    e_p = _col3(tr, "e_p")
+    tracking = M.tracking_summary(
+        t, _req3(tr, "e_p"), _req3(tr, "e_R"), _req3(tr, "e_Omega"), settle_band_m=band,
+        e_p_true=(s_true - cfg.controller.s_d_array) if s_true is not None else None,
+        s_est=s_est if s_true is not None else None, s_true=s_true,
+        s=s_est if clamped else None, s_d_settle=sd_f if clamped else None)
+    ts = tracking.get("settling_time_s")
+    steady = None
+    if ts is not None and e_p is not None:
+        err = (np.linalg.norm(s_est - sd_f, axis=1) if clamped and s_est is not None
+               else np.linalg.norm(e_p, axis=1))
+        steady = _rms(err[t - t[0] >= ts])
+    tracking["steady_position_rmse_m"] = steady
+
+    dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
+    f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
+    tau = _col3(tr, "tau_applied")
+    if tau is None:
+        tau = _col3(tr, "tau")
+    acc = _col3(tr, "accel")
+    jerk = None
+    if acc is not None and n > 1:
+        d = np.diff(t)
+        ok = d > 0
+        jerk = _rms(np.linalg.norm(np.diff(acc, axis=0), axis=1)[ok] / d[ok])
+    effort = {
+        "energy_N2s": float(np.nansum(f * f * dt)),
+        "rms_jerk_mps3": jerk,
+        "peak_torque_Nm": (float(np.nanmax(np.linalg.norm(tau, axis=1)))
+                           if tau is not None else None),
+        "saturated_fraction": (float(np.mean(tr["saturated"].to_numpy(bool)))
+                               if "saturated" in tr else None),
+    }
+    return {"safety": safety, "tracking": tracking, "effort": effort}

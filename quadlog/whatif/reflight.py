@@ -1,0 +1,329 @@
+"""The re-flight: the simulator's plant flown by a controller from a config, closed loop, on
+a recorded flight's reconstructed disturbances, target and initial state.
+
+One re-flight (:func:`reflight`) takes a :class:`ReflightInputs` (what the reconstruction of
+a log gives, quadlog.whatif.reconstruct; :func:`inputs_from_reconstruction`) and a Config:
+
+* the plant is :class:`quadlog.sim.plant.QuadPlant` (4a)-(4d), the simulator's RK4 with the
+  wrench held over each controller period and steps <= 1/plant_hz (1 kHz: ERRATA "Sample
+  rate"), started from the reconstructed state (p, v, R, Omega) at the first command stamp;
+* its disturbances are the reconstructed d_f(t) [m/s^2] (world) and d_tau(t) [N m] (body),
+  through the plant's ``dist(t, px, py, pz, R9)`` (time only: the counterfactual assumes the
+  disturbances do not depend on the state; one that does, like the landing scenario's fan, is
+  carried along the logged path);
+* the controller is the one :class:`quadlog.controllers.stack.ControllerStack`, built from the
+  config, stepped at the log's command stamps: t = seconds since the first stamp, dt = the
+  period to the next stamp (the last reuses the previous one), as the replay does;
+* what the controller sees (``estimator``):
+
+  - ``"replayed-error"`` (default): the re-flown truth plus the flight's estimation error at
+    each stamp (logged estimate minus mocap truth of s and e_v; of R and Omega too when the
+    reconstruction gives the IMU's error), so a counterfactual controller is given the same
+    errors the flown one had;
+  - ``"ideal"``: the re-flown truth;
+  - ``"vision"``: the tag rendered from the re-flown pose with the simulator's camera
+    (quadlog.vision.render) at the camera rate, the real detection and the onboard Kalman
+    filter (quadlog.estimation.onboard, the simulator's and the replay's), IMU from the
+    re-flown truth; slower;
+
+* the actuators: :func:`actuator_model` (today the quad-X mixer and per-motor limits of the
+  config's [vehicle], quadlog.sim.plant.QuadXMixer; one function, so a motor model can take
+  its place). Whether the limits clip the applied wrench is ``actuator_limits``; in either
+  case each step says whether the commanded wrench was outside the limits (``saturated``).
+
+Divergence (:class:`DivergenceRule`): ||e_R|| > pi/2 continuously for 0.5 s, a true position
+error ||s - s_d|| beyond 10 m, or a non-finite state stop the run; it is marked ``diverged``
+with the time, and the rows before are kept.
+
+Pure numpy (no I/O library): rendering and detection are imported lazily for ``vision``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog.config import Config
+from quadlog.errors import QuadlogError, UsageError
+from quadlog.sim.plant import DistFn, QuadPlant, QuadXMixer
+
+ESTIMATORS = ("replayed-error", "ideal", "vision")
+
+#: what an actuator model returns: (applied f [N], applied tau [N m], outside the limits)
+Actuate = Callable[[float, Sequence[float]], tuple[float, tuple[float, float, float], bool]]
+
+
+@dataclass(frozen=True)
+class DivergenceRule:
+    """When a re-flight counts as diverged: ||e_R|| > ``attitude_rad`` for ``attitude_for_s``
+    without a break, or ||s_true - s_d|| > ``position_m``."""
+
+    attitude_rad: float = math.pi / 2
+    attitude_for_s: float = 0.5
+    position_m: float = 10.0
+
+
+@dataclass
+class ReflightInputs:
+    """What one re-flight needs (from the reconstruction of a log), at the N command stamps.
+
+    ``stamps_ns`` (N,) int64 sorted unique command stamps; ``p0, v0`` (3,) [m, m/s] world,
+    ``R0`` (3, 3) body FRD -> world, ``omega0`` (3,) [rad/s] body: the state at stamps_ns[0];
+    ``p_t, v_t`` (N, 3) the target's position and velocity; ``dist`` the plant's disturbance
+    function (time in seconds since stamps_ns[0]); ``dist_time_only``: it ignores the attitude;
+    ``s_err, e_v_err`` (N, 3) the flight's estimation error (estimate - truth) of s and e_v;
+    ``R_err`` (N, 3, 3) the IMU attitude error as a body rotation (R_imu = R_true R_err) and
+    ``omega_err`` (N, 3) its rate error [rad/s], or None; ``log_ns`` (N,) the log time of each
+    stamp (the overlay's timeline); ``R_t`` (N, 3, 3) the target's attitude (vision only).
+    """
+
+    stamps_ns: np.ndarray
+    p0: np.ndarray
+    v0: np.ndarray
+    R0: np.ndarray
+    omega0: np.ndarray
+    p_t: np.ndarray
+    v_t: np.ndarray
+    dist: DistFn | None = None
+    dist_time_only: bool = True
+    s_err: np.ndarray | None = None
+    e_v_err: np.ndarray | None = None
+    R_err: np.ndarray | None = None
+    omega_err: np.ndarray | None = None
+    log_ns: np.ndarray | None = None
+    R_t: np.ndarray | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return int(np.asarray(self.stamps_ns).shape[0])
+
+
+@dataclass
+class Reflight:
+    """One re-flown run: ``traces`` (one row per command stamp flown, trace column names as
+    the replay's where they mean the same, docs/INTERFACES.md "Traces"), ``status`` "ok" or
+    "diverged", ``diverged_t_s`` (time since the first stamp when the run was stopped),
+    ``diverged_detail`` and notes."""
+
+    name: str
+    estimator: str
+    traces: pd.DataFrame
+    status: str = "ok"
+    diverged_t_s: float | None = None
+    diverged_detail: str | None = None
+    n_planned: int = 0
+    actuator_limits: bool = True
+    notes: list[str] = field(default_factory=list)
+
+
+def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
+    """The vehicle's actuators as one function ``(f, tau) -> (f_applied, tau_applied,
+    saturated)``: today the quad-X mixer with per-motor thrusts in [0, motor_thrust_max] and
+    attitude priority (:class:`quadlog.sim.plant.QuadXMixer`, the simulator's); ``saturated``
+    says the commanded wrench was outside the limits. With ``limits`` False the command is
+    applied as it is (the paper's simulations) and ``saturated`` still says whether the motors
+    could have produced it. A motor model with lag replaces this one function."""
+    mixer = QuadXMixer(cfg.vehicle)
+
+    def act(f: float, tau: Sequence[float]) -> tuple[float, tuple[float, float, float], bool]:
+        fa, ta, sat = mixer.limit(f, tau)
+        if limits:
+            return fa, ta, sat
+        return float(f), (float(tau[0]), float(tau[1]), float(tau[2])), sat
+
+    return act
+
+
+#: the state columns of the traces, in row order after stamp_ns, t_s, log_ns
+_STATE_COLS = ([f"p_vehicle_{a}" for a in "xyz"] + [f"v_vehicle_{a}" for a in "xyz"]
+               + [f"R_{i}{j}" for i in range(3) for j in range(3)]
+               + [f"Omega_true_{a}" for a in "xyz"] + [f"Omega_{a}" for a in "xyz"]
+               + [f"p_target_{a}" for a in "xyz"] + [f"s_true_{a}" for a in "xyz"]
+               + [f"e_v_true_{a}" for a in "xyz"] + [f"s_{a}" for a in "xyz"]
+               + [f"e_v_{a}" for a in "xyz"] + ["f_applied"]
+               + [f"tau_applied_{a}" for a in "xyz"] + [f"accel_{a}" for a in "xyz"]
+               + ["dt_s"])
+
+
+def _rows3(a: np.ndarray | None, n: int, what: str, notes: list[str]) -> list[list[float]]:
+    """(N, 3) as lists of floats; None -> zeros; non-finite rows -> zero with a note."""
+    if a is None:
+        return [[0.0, 0.0, 0.0]] * n
+    x = np.asarray(a, dtype=np.float64).reshape(n, 3)
+    bad = np.asarray(~np.isfinite(x).all(axis=1), dtype=bool)
+    if bad.any():
+        notes.append(f"{int(bad.sum())} steps without a {what} (no estimate or no truth there): "
+                     "replayed as zero error")
+        x = np.where(bad[:, None], 0.0, x)
+    return x.tolist()
+
+
+def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
+             estimator: str = "replayed-error", actuator_limits: bool = True,
+             plant_hz: float = 1000.0, divergence: DivergenceRule | None = None,
+             stack_factory: Callable[[Config], Any] | None = None,
+             vision: Any = None) -> Reflight:
+    """Fly ``cfg``'s controller on ``inp`` (see the module docstring). Never raises for a
+    diverging run (it is marked diverged); raises UsageError for a bad estimator name and
+    QuadlogError for inputs it cannot fly (no stamps)."""
+    if estimator not in ESTIMATORS:
+        raise UsageError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    n = inp.n
+    if n < 2:
+        raise QuadlogError(f"the re-flight needs at least 2 command stamps, got {n}")
+    rule = divergence or DivergenceRule()
+    notes: list[str] = []
+    stamps = np.asarray(inp.stamps_ns, dtype=np.int64)
+    t0 = int(stamps[0])
+    t_l = ((stamps - t0) * 1e-9).tolist()
+    dts = (np.diff(stamps) * 1e-9).tolist()
+    dts.append(dts[-1])
+    log_l = (np.asarray(inp.log_ns, dtype=np.int64) if inp.log_ns is not None else stamps).tolist()
+    pt_l = np.asarray(inp.p_t, dtype=np.float64).reshape(n, 3).tolist()
+    vt_l = np.asarray(inp.v_t, dtype=np.float64).reshape(n, 3).tolist()
+    replay_err = estimator == "replayed-error"
+    se_l = _rows3(inp.s_err if replay_err else None, n, "s estimation error", notes)
+    ve_l = _rows3(inp.e_v_err if replay_err else None, n, "e_v estimation error", notes)
+    Re_l = oe_l = None
+    if replay_err and inp.R_err is not None:
+        Re = np.asarray(inp.R_err, dtype=np.float64).reshape(n, 3, 3)
+        ok = np.asarray(np.isfinite(Re).all(axis=(1, 2)), dtype=bool)
+        Re = np.where(ok[:, None, None], Re, np.eye(3))
+        Re_l = Re.reshape(n, 9).tolist()
+    if replay_err and inp.omega_err is not None:
+        oe_l = _rows3(inp.omega_err, n, "gyro error", notes)
+
+    plant = QuadPlant(cfg.vehicle, inp.dist, max_step_s=1.0 / float(plant_hz))
+    plant.dist_time_only = bool(inp.dist_time_only)
+    plant.set_state(0.0, np.asarray(inp.p0, dtype=float).tolist(),
+                    np.asarray(inp.v0, dtype=float).tolist(), np.asarray(inp.R0, dtype=float),
+                    np.asarray(inp.omega0, dtype=float).tolist())
+    act = actuator_model(cfg, actuator_limits)
+    if stack_factory is None:
+        from quadlog.controllers.stack import ControllerStack
+
+        stack = ControllerStack(cfg)
+    else:
+        stack = stack_factory(cfg)
+    vis = None
+    if estimator == "vision":
+        from quadlog.whatif.vision import VisionEstimator
+
+        vis = vision if vision is not None else VisionEstimator(cfg, inp)
+    sdx, sdy, sdz = (float(x) for x in cfg.controller.s_d)
+    att_lim, att_for, pos_lim = rule.attitude_rad, rule.attitude_for_s, rule.position_m
+    att_since: float | None = None
+    rows: list[list[float]] = []
+    outs: list[tuple[Any, ...]] = []
+    sats: list[bool] = []
+    status, div_t, div_detail = "ok", None, None
+    f_app, tau_app = cfg.vehicle.m * cfg.vehicle.g, (0.0, 0.0, 0.0)
+    for k in range(n):
+        t = t_l[k]
+        plant.advance(t, f_app, tau_app)
+        st = plant.state
+        px, py, pz, vx, vy, vz = st[0], st[1], st[2], st[3], st[4], st[5]
+        pt, vt = pt_l[k], vt_l[k]
+        s_true = [px - pt[0], py - pt[1], pz - pt[2]]
+        ev_true = [vx - vt[0], vy - vt[1], vz - vt[2]]
+        epx, epy, epz = s_true[0] - sdx, s_true[1] - sdy, s_true[2] - sdz
+        ep = math.sqrt(epx * epx + epy * epy + epz * epz)
+        if not math.isfinite(sum(st)):
+            status, div_t, div_detail = "diverged", t, "the re-flown state is not finite"
+            break
+        if ep > pos_lim:
+            status, div_t = "diverged", t
+            div_detail = f"true position error ||s - s_d|| = {ep:.3g} m > {pos_lim:g} m"
+            break
+        R9 = list(plant.R9)
+        om_true = [st[10], st[11], st[12]]
+        if Re_l is not None:
+            R9 = _mul9(R9, Re_l[k])
+        om = om_true if oe_l is None else [om_true[0] + oe_l[k][0], om_true[1] + oe_l[k][1],
+                                           om_true[2] + oe_l[k][2]]
+        if vis is not None:
+            est = vis.estimate(k, stamps[k], st, R9, om, s_true, ev_true)
+            if est is None:  # no tag fix yet: the onboard controller has not started
+                continue
+            s_used, ev_used = est
+        else:
+            se, ve = se_l[k], ve_l[k]
+            s_used = [s_true[0] + se[0], s_true[1] + se[1], s_true[2] + se[2]]
+            ev_used = [ev_true[0] + ve[0], ev_true[1] + ve[1], ev_true[2] + ve[2]]
+        out = stack.step(t, dts[k], s_used, ev_used, R9, om)
+        f_app, tau_app, sat = act(out._f, out._tau)
+        acc, _ = plant.acceleration(f_app)
+        rows.append([stamps[k], t, log_l[k], px, py, pz, vx, vy, vz, *plant.R9, *om_true, *om,
+                     *pt, *s_true, *ev_true, *s_used, *ev_used, f_app, *tau_app, *acc, dts[k]])
+        outs.append(out.as_values())
+        sats.append(sat)
+        e = out._e_R
+        eR = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        if eR > att_lim:
+            if att_since is None:
+                att_since = t
+            elif t - att_since >= att_for:
+                status, div_t = "diverged", t
+                div_detail = (f"||e_R|| > {att_lim:.4g} rad from t = {att_since:.3f} s for "
+                              f"{att_for:g} s")
+                break
+        else:
+            att_since = None
+    if vis is not None:
+        notes.extend(vis.notes)
+    traces = _frame(rows, outs, sats, cfg)
+    r = Reflight(name=name, estimator=estimator, traces=traces, status=status,
+                 diverged_t_s=div_t, diverged_detail=div_detail, n_planned=n,
+                 actuator_limits=actuator_limits, notes=inp.notes + notes)
+    return r
+
+
+def _mul9(a: list[float], b: list[float]) -> list[float]:
+    """Row-major 3x3 product a b."""
+    return [a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8]]
+
+
+def _frame(rows: list[list[float]], outs: list[tuple[Any, ...]], sats: list[bool],
+           cfg: Config) -> pd.DataFrame:
+    """The traces as a DataFrame: inputs/state, the stack's outputs (ROW_KEYS), saturation and
+    the clearances |s_z| - gamma (on what the controller saw, and on truth)."""
+    from quadlog.controllers.stack import ROW_KEYS
+
+    cols: dict[str, Any] = {}
+    n = len(rows)
+    if n:
+        A = np.array([r[1:] for r in rows], dtype=np.float64)
+        cols["stamp_ns"] = np.array([r[0] for r in rows], dtype=np.int64)
+        cols["t_s"] = A[:, 0]
+        cols["log_ns"] = A[:, 1].astype(np.int64)
+        for j, c in enumerate(_STATE_COLS):
+            cols[c] = A[:, 2 + j]
+        for k, vals in zip(ROW_KEYS, zip(*outs, strict=True), strict=True):
+            if isinstance(vals[0], str):
+                cols[k] = np.array(vals, dtype=object)
+            else:
+                cols[k] = np.array(vals)
+    else:
+        cols["stamp_ns"] = np.zeros(0, dtype=np.int64)
+        cols["t_s"] = np.zeros(0)
+        cols["log_ns"] = np.zeros(0, dtype=np.int64)
+        for c in _STATE_COLS:
+            cols[c] = np.zeros(0)
+        for k in ROW_KEYS:
+            cols[k] = np.zeros(0)
+    cols["saturated"] = np.array(sats, dtype=bool)
+    gamma = float(cfg.controller.gamma)
+    cols["clearance_m"] = np.abs(cols["s_z"]) - gamma
+    cols["clearance_true_m"] = np.abs(cols["s_true_z"]) - gamma
+    return pd.DataFrame(cols)
