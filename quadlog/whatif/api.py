@@ -478,17 +478,17 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     rec_info: dict[str, Any] = {}
     p_log = R_log = None
     if reconstruction is None:
-        rec, cfg_base, notes, p_log, R_log, roles, linfo = _reconstruct(
-            log, log_path, baseline_config, profile, linfo)
+        rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
+            log, log_path, baseline_config, profile, linfo, candidates, sweep)
         warnings.extend(notes)
     else:
         rec, roles = reconstruction, None
         from quadlog.replay.configs import _resolve_config
 
         cfg_base = _resolve_config(baseline_config)
+        cands = build_candidates(cfg_base, candidates, sweep)
         if logged is not None:
             p_log, R_log = logged
-    cands = build_candidates(cfg_base, candidates, sweep)
     if hasattr(rec, "estimators") and rec.estimators:
         why = rec.estimators.get(estimator)
         if why:
@@ -597,8 +597,11 @@ def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool
 
 
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
-                 linfo: dict[str, Any]) -> tuple[Any, Config, list[str], Any, Any, Any,
-                                                 dict[str, Any]]:
+                 linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None
+                 ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
+                            dict[str, Any]]:
+    """Open the log, resolve the flown config, build the candidates (a bad candidate fails
+    before the log is read), read the streams and reconstruct."""
     from quadlog.bagio import open_log
     from quadlog.replay.configs import CONFIG_TOPIC, _resolve_config, resolve_config
     from quadlog.whatif.load import log_roles, read_streams
@@ -611,6 +614,7 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     lg = open_log(str(log_path), profile=profile, topics=cfg0.topics) if own else log
     try:
         cfg, notes = resolve_config(lg, log_path, baseline_config, resolved=cfg0)
+        cands = build_candidates(cfg, candidates, sweep)
         streams = read_streams(lg, stamps=cfg.replay.stamps)
         roles = log_roles(lg)
         if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
@@ -629,7 +633,7 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     if mv is not None and len(mv.stamp_ns) > 1:
         o = np.argsort(np.asarray(mv.stamp_ns), kind="stable")
         R_log = _R_at(np.asarray(mv.stamp_ns)[o], np.asarray(mv.R)[o], stamps)
-    return rec, cfg, notes, p_log, R_log, roles, linfo
+    return rec, cfg, cands, notes, p_log, R_log, roles, linfo
 
 
 def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,

@@ -1,0 +1,133 @@
+"""`quadlog whatif LOG -c CANDIDATE.toml`: re-fly a logged flight closed loop with other
+controllers (the flown config as baseline first) and compare."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from quadlog.errors import EXIT_OK, UsageError
+
+ESTIMATORS = ("replayed-error", "ideal", "vision")
+
+#: the figures the table shows (dotted keys of a run in whatif.json), with units
+TABLE = (("safety.min_clearance_true_m", "m"), ("safety.time_below_gamma_true_s", "s"),
+         ("tracking.position_rmse_m", "m"), ("tracking.steady_position_rmse_m", "m"),
+         ("tracking.settling_time_s", "s"), ("effort.energy_N2s", "N^2 s"),
+         ("effort.rms_jerk_mps3", "m/s^3"), ("effort.peak_torque_Nm", "N m"),
+         ("effort.saturated_fraction", ""))
+
+
+def _get(d: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def _fmt(x: Any, unit: str = "") -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, float):
+        return f"{x:.4g}" + (f" {unit}" if unit else "")
+    return str(x)
+
+
+def _print(d: dict[str, Any], out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    con = Console(highlight=False)
+    f = d["fidelity"]
+    dep = f.get("departure_t_s")
+    con.print(f"fidelity (baseline re-flight vs the log): position RMSE "
+              f"{_fmt(f.get('position_rmse_m'), 'm')}, attitude RMSE "
+              f"{_fmt(f.get('attitude_rmse_rad'), 'rad')}, departs by > "
+              f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
+              + ("never" if dep is None else f"at t = {dep:.2f} s"))
+    runs = [d["baseline"], *d["candidates"]]
+    tab = Table(title=f"quadlog whatif: {d['log'].get('name')} ({d['estimator']})")
+    tab.add_column("figure")
+    for r in runs:
+        tab.add_column(escape(r["name"]), justify="right")
+    tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
+                                           if r.get("diverged_t_s") is not None else "")
+                            for r in runs])
+    for key, unit in TABLE:
+        tab.add_row(key, *[_fmt(_get(r, key), unit) for r in runs])
+    colour = {"pass": "green", "fail": "red", "diverged": "red"}
+    tab.add_row("overall", *[f"[{colour.get(s, 'yellow')}]{s}[/]" for s in
+                             (str(_get(r, "verdicts.overall.status")) for r in runs)])
+    con.print(tab)
+    for w in d.get("warnings", []):
+        con.print(f"[yellow]warning:[/] {escape(w)}")
+    con.print(f"wrote {out_dir}/ (whatif.json, traces/, whatif.mcap, report.html)")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("whatif")
+    def whatif_cmd(
+        log: Annotated[Path, typer.Argument(help="Flight log: .mcap, ROS1 .bag, or rosbag2 "
+                                                 "folder (needs mocap of both bodies and the "
+                                                 "commands).")],
+        config: Annotated[list[Path] | None, typer.Option(
+            "--config", "-c", help="A candidate: TOML of the keys that change, applied on the "
+                                   "flown config (repeat for several).")] = None,
+        sweep: Annotated[str | None, typer.Option(
+            "--sweep", help="One candidate per value of one key, e.g. "
+                            "controller.kp=2,3,4.5.")] = None,
+        baseline_config: Annotated[Path | None, typer.Option(
+            "--baseline-config", help="The config the flight ran (default: the log's "
+                                      "/sim/config, else the defaults).")] = None,
+        estimator: Annotated[str, typer.Option(
+            "--estimator", help="What the re-flown controller sees: replayed-error (truth + "
+                                "the flight's estimation error), ideal (truth), vision "
+                                "(rendered tag, detection, Kalman; slower).")
+        ] = "replayed-error",
+        out: Annotated[Path | None, typer.Option(
+            "--out", "-o", help="Output folder (default reports/<log name>-whatif/).")] = None,
+        workers: Annotated[int | None, typer.Option(
+            "--workers", min=0, help="Re-flight processes (0/default: one per run up to the "
+                                     "cores; 1: in this process).")] = None,
+        no_report: Annotated[bool, typer.Option("--no-report", help="Skip report.html.")
+                             ] = False,
+        no_overlay: Annotated[bool, typer.Option("--no-overlay", help="Skip whatif.mcap.")
+                              ] = False,
+        as_json: Annotated[bool, typer.Option("--json", "-j", help="Print whatif.json on "
+                                                                   "stdout.")] = False,
+        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
+                         ] = False,
+    ) -> int:
+        """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
+        initial state reconstructed from the log, with the flown controller (the baseline:
+        its agreement with the log is the fidelity) and each candidate. Writes whatif.json,
+        traces/<run>.parquet, whatif.mcap and report.html. Exit 0 when the what-if ran
+        (diverged runs included: they are marked), 2 bad input."""
+        from quadlog.whatif.api import _log_stem, whatif
+
+        if estimator not in ESTIMATORS:
+            raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, "
+                             f"got {estimator!r}")
+        if not log.exists():
+            raise UsageError(f"{log}: no such file or folder")
+        if not config and not sweep:
+            raise UsageError("no candidate: give --config CANDIDATE.toml or --sweep "
+                             "section.key=v1,v2")
+        for c in config or []:
+            if not c.is_file():
+                raise UsageError(f"{c}: no such candidate config")
+        out_dir = out if out is not None else Path("reports") / f"{_log_stem(log)}-whatif"
+        r = whatif(log, candidates=list(config or []), baseline_config=baseline_config,
+                   estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
+                   overlay=not no_overlay, workers=workers or None, progress=not quiet)
+        d = r.to_dict()
+        if as_json:
+            typer.echo(json.dumps(d, indent=2))
+        elif not quiet:
+            _print(d, out_dir)
+        return EXIT_OK
