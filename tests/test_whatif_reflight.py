@@ -19,12 +19,12 @@ import math
 
 import numpy as np
 import pytest
+from whatif_truth import inputs_from_sim
 
 from quadlog.sim.runner import simulate
 from quadlog.sim.scenario import get_scenario
 from quadlog.whatif.api import run_verdicts, whatif
 from quadlog.whatif.reflight import DivergenceRule, reflight
-from whatif_truth import inputs_from_sim
 
 NOISY = {"sensors": {"noisy_truth": {"position_noise": 0.005, "velocity_noise": 0.02}}}
 

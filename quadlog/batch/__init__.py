@@ -12,6 +12,8 @@ Layout of an output folder::
     OUT/batch-run.json                      timings and cache hits of the last run
     OUT/runs/<log>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
                                            replay.mcap, .quadlog-run.json (cache stamp)
+    OUT/runs/<log>/<variant>/whatif/whatif.json, report.html, traces/, whatif.mcap
+                                           (a ``mode = "whatif"`` variant, quadlog.whatif)
 """
 
 from __future__ import annotations
@@ -30,14 +32,16 @@ from quadlog.batch.executor import (
     ReplayTask,
     SimulateTask,
     TaskResult,
+    WhatifTask,
     default_workers,
-    run_replay_task,
+    run_replay_task,  # noqa: F401 - re-exported
     run_simulate_task,
+    run_task,
     run_tasks,
 )
 from quadlog.batch.index import DEFAULT_METRICS, columns_for, make_row, write_index
 from quadlog.batch.pipeline import Pipeline, adhoc_pipeline, load_pipeline
-from quadlog.config import Config
+from quadlog.config import Config, load_config
 from quadlog.errors import UsageError
 
 __all__ = ["BatchResult", "Pipeline", "ReplayTask", "TaskResult", "adhoc_pipeline",
@@ -49,7 +53,7 @@ class BatchResult:
     """The outcome of a batch: per-task results (task order) and the index files."""
 
     out_dir: Path
-    tasks: list[ReplayTask]
+    tasks: list[Any]
     results: list[TaskResult]
     rows: list[dict[str, Any]]
     index_paths: dict[str, Path]
@@ -104,8 +108,9 @@ def stable_config_hash(cfg: Any) -> str:
 def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                variants: Sequence[str] | None = None,
                logs: Sequence[Path] | None = None,
-               log_configs: Mapping[str, Config] | None = None) -> list[ReplayTask]:
-    """One ReplayTask per log x variant x state source, in a deterministic order.
+               log_configs: Mapping[str, Config] | None = None) -> list[Any]:
+    """One ReplayTask per log x variant x state source, in a deterministic order; a
+    ``mode = "whatif"`` variant gives one WhatifTask per log instead (``<log>/<variant>/whatif``).
 
     ``log_configs`` (normalised log path -> Config) replaces the base config for those logs (the
     simulated ones: their scenario's config); the variant's overrides apply on top.
@@ -123,7 +128,9 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                                  f"{', '.join(sorted(names))})")
         chosen = [v for v in chosen if v.name in set(variants)]
     ids = log_ids(logs)
-    tasks = []
+    tasks: list[Any] = []
+    base = (load_config(pipeline.base_config_path) if pipeline.base_config_path is not None
+            else None)
     for log, lid in zip(logs, ids, strict=True):
         own = (log_configs or {}).get(os.path.normpath(str(log)))
         for var in chosen:
@@ -131,6 +138,17 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
             if own is not None:
                 cfg = own.with_overrides(var.overrides, source=f"[variants.{var.name}]") \
                     if var.overrides else own
+            if var.mode == "whatif":
+                # one closed-loop what-if per log, keyed with the mode in place of the state
+                # source; the baseline is the flown config (the scenario's, the pipeline's
+                # base config, else the log's /sim/config or the defaults)
+                tasks.append(WhatifTask(
+                    task_id=f"{lid}/{var.name}/whatif", log_path=str(log), config=cfg,
+                    out_dir=str(pipeline.out_dir / "runs" / lid / var.name / "whatif"),
+                    baseline_config=own if own is not None else base,
+                    estimator=var.estimator, profile=pipeline.profile, keep=pipeline.keep,
+                    force=force))
+                continue
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"
                 tasks.append(ReplayTask(
@@ -237,7 +255,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         from dataclasses import replace
 
         tasks = [replace(t, vision_workers=1) for t in tasks]
-    fn = task_fn or run_replay_task
+    fn = task_fn or run_task
     to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
     ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
                                            progress=progress, label="replay")}
@@ -251,7 +269,8 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         lid, var, src = t.task_id.split("/")
         rep = Path(t.out_dir) / "report.html"
         link = _relpath(rep, out) if r.status == "ok" and rep.exists() else None
-        summ = _relpath(Path(t.out_dir) / "summary.json", out) if r.status == "ok" else None
+        sname = "whatif.json" if isinstance(t, WhatifTask) else "summary.json"
+        summ = _relpath(Path(t.out_dir) / sname, out) if r.status == "ok" else None
         rows.append(make_row(log=_label(Path(t.log_path), pipeline.base_dir), variant=var,
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,

@@ -172,6 +172,97 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
 
 
+@dataclass(frozen=True)
+class WhatifTask:
+    """One closed-loop what-if of one log (a ``mode = "whatif"`` variant): ``config`` is the
+    candidate, ``baseline_config`` the flown config (None: the log's /sim/config, else the
+    defaults; quadlog.replay.configs.resolve_config). Keyed ``<log>/<variant>/whatif``."""
+
+    task_id: str
+    log_path: str
+    config: Config
+    out_dir: str
+    baseline_config: Config | None = None
+    estimator: str = "replayed-error"
+    profile: str = "auto"
+    keep: tuple[str, ...] = ("summary.json", "report.html", "traces.parquet", "replay.mcap")
+    force: bool = False
+    vision_workers: int | None = None  # unused; for the batch's uniform handling of tasks
+    rate_hz: float | None = None
+
+    @property
+    def state_source(self) -> str:
+        return "whatif"
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
+        return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
+                          elapsed_s=elapsed_s)
+
+
+def run_whatif_task(task: WhatifTask) -> TaskResult:
+    """The what-if of ``task`` unless its outputs are up to date (the cache key covers the
+    log, both configs, the estimator and the kept files). Never raises for bad input. The
+    result's summary is the index view of whatif.json (the candidate's figures, verdicts and
+    the fidelity: :func:`quadlog.whatif.outputs.index_view`)."""
+    import json
+
+    from quadlog.batch.pipeline import WHATIF_FILES
+
+    t0 = time.perf_counter()
+    out = Path(task.out_dir)
+    files = [WHATIF_FILES[k] for k in task.keep if k in WHATIF_FILES]
+    try:
+        try:
+            log_sha = cache.hash_log(task.log_path)
+        except FileNotFoundError:
+            raise QuadlogError("no such file", path=task.log_path) from None
+        except OSError as err:
+            raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
+        base_key = ("flown" if task.baseline_config is None
+                    else json.dumps(cache.result_config_dict(task.baseline_config),
+                                    sort_keys=True))
+        key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
+                            f"{base_key}", profile=task.profile, rate_hz=None, keep=task.keep)
+        from quadlog.whatif.outputs import index_view
+
+        if not task.force and cache.is_up_to_date(out, key):
+            doc = json.loads((out / "whatif.json").read_text())
+            return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
+                              summary=index_view(doc), elapsed_s=time.perf_counter() - t0)
+        cache.invalidate(out)
+        _clear_outputs(out, list(WHATIF_FILES.values()))
+        out.mkdir(parents=True, exist_ok=True)
+        from quadlog.whatif import whatif
+
+        name = task.task_id.split("/")[1] if task.task_id.count("/") == 2 else "candidate"
+        try:
+            r = whatif(task.log_path, candidates=[(name, task.config)],
+                       baseline_config=task.baseline_config, estimator=task.estimator,
+                       out_dir=out, report="report.html" in task.keep,
+                       overlay="replay.mcap" in task.keep, workers=1, profile=task.profile)
+        except BaseException as err:
+            if not isinstance(err, Exception):
+                raise
+            cache.write_stamp(out, key, status="failed", reason=error_reason(err))
+            raise
+        doc = r.to_dict()
+        if "traces.parquet" not in task.keep:
+            _clear_outputs(out, ["traces"])
+        written = [f for f in files if (out / f).exists()]
+        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=index_view(doc),
+                          elapsed_s=time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
+        return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+def run_task(task: Any) -> TaskResult:
+    """The batch's task function: a what-if or a replay, by the task's type."""
+    if isinstance(task, WhatifTask):
+        return run_whatif_task(task)
+    return run_replay_task(task)
+
+
 def run_simulate_task(task: SimulateTask) -> TaskResult:
     """``quadlog simulate`` in a subprocess: the simulator's CLI is its contract, and a crash in
     it cannot take the worker down. Skipped when the log exists with the same arguments."""

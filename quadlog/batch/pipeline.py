@@ -14,6 +14,10 @@ rate_hz = 0.0                          # 0: replay on the command stamps
 [variants.paper]                       # a variant with no overrides = the base config
 [variants.kp_up]
 controller = { kp = 4.5 }              # sections of quadlog.config, validated
+[variants.kp_up_closed_loop]
+mode = "whatif"                        # re-fly the log closed loop with this candidate (one run
+controller = { kp = 4.5 }              # per log, keyed <log>/<variant>/whatif); estimator =
+                                       # "replayed-error" | "ideal" | "vision"
 
 [outputs]
 dir = "../reports/gain_change"         # where runs and the index go (default reports/<name>)
@@ -52,6 +56,13 @@ STATE_SOURCES = ("auto", "vision", "detections", "logged", "mocap")
 SIM_FORMATS = {"mcap": ".mcap", "bag": ".bag", "ros2": ""}
 OUTPUT_FILES = ("summary.json", "report.html", "traces.parquet", "replay.mcap")
 DEFAULT_VARIANT = "base"
+#: how a variant runs: an open-loop replay per state source, or one closed-loop what-if per log
+MODES = ("replay", "whatif")
+#: the what-if estimators (quadlog.whatif.reflight.ESTIMATORS)
+WHATIF_ESTIMATORS = ("replayed-error", "ideal", "vision")
+#: a what-if run's files, by the replay output they stand for in ``[outputs] keep``
+WHATIF_FILES = {"summary.json": "whatif.json", "report.html": "report.html",
+                "traces.parquet": "traces", "replay.mcap": "whatif.mcap"}
 
 _TOP_KEYS = {"title", "logs", "config", "state_sources", "profile", "rate_hz", "variants",
              "outputs", "executor", "simulate", "regress"}
@@ -69,6 +80,11 @@ class Variant:
     name: str
     overrides: Mapping[str, Mapping[str, Any]]
     config: Config
+    #: "replay" (one open-loop replay per state source) or "whatif" (one closed-loop re-flight
+    #: of each log with this config as the candidate, against the flown config's re-flight)
+    mode: str = "replay"
+    #: the what-if's estimator (mode "whatif")
+    estimator: str = "replayed-error"
 
 
 @dataclass(frozen=True)
@@ -200,8 +216,19 @@ def build_variants(base_config: Path | None, raw: Mapping[str, Any] | None,
         if not name or any(c in name for c in "/\\:") or name.startswith("."):
             raise ConfigError("variant names must not contain / \\ : or start with '.'",
                               path=path, key=f"variants.{name}")
+        ov = dict(ov)
+        has_est = "estimator" in ov
+        mode = ov.pop("mode", "replay")
+        est = ov.pop("estimator", "replayed-error")
+        if mode not in MODES:
+            raise ConfigError(f"= {mode!r} is not allowed; allowed: {', '.join(MODES)}",
+                              path=path, key=f"variants.{name}.mode")
+        if est not in WHATIF_ESTIMATORS or (mode != "whatif" and has_est):
+            raise ConfigError(f"= {est!r} is not allowed; allowed (mode = 'whatif'): "
+                              f"{', '.join(WHATIF_ESTIMATORS)}", path=path,
+                              key=f"variants.{name}.estimator")
         cfg = base.with_overrides(ov, source=f"{path} [variants.{name}]") if ov else base
-        out.append(Variant(name, _plain(ov), cfg))
+        out.append(Variant(name, _plain(ov), cfg, mode, est))
     return tuple(out)
 
 

@@ -18,6 +18,13 @@ Tolerances (TOML, docs/batch.md)::
 The allowed change is ``max(abs, rel * |baseline|)`` (either given alone is that one; neither:
 0, i.e. no worsening at all). One-sided directions only fail on a worsening: an improvement of
 any size passes.
+
+What-if runs (``mode = "whatif"`` variants, whatif.json ``quadlog.whatif/1``) are gated inside
+their own run: the candidate's figures against the baseline re-flight of the same log in the
+same what-if (not against the logged flight, nor a stored baseline), so that the model error of
+the counterfactual cancels. The tolerance file names what-if metrics (a run's dotted keys:
+``safety.min_clearance_true_m``, ``tracking.settling_time_s``, ``effort.saturated_fraction``).
+A "diverged" or "partial" verdict counts as a failure when the baseline's passed.
 """
 
 from __future__ import annotations
@@ -38,6 +45,9 @@ from quadlog.config import read_toml
 from quadlog.errors import ConfigError, QuadlogError, UsageError
 
 BASELINE_SCHEMA = "quadlog.baseline/1"
+WHATIF_SCHEMA = "quadlog.whatif/1"
+#: verdict statuses that fail a gate when the baseline's verdict passed
+FAILING = ("fail", "diverged", "partial")
 DIRECTIONS = ("higher_is_better", "lower_is_better", "both", "equal")
 
 Key = tuple[str, str, str]  # (log_id, variant, state_source)
@@ -346,6 +356,13 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
     checked metric (a regression is also "this log no longer replays").
     """
     comp = Comparison()
+    whatif = {k: e for k, e in candidate.items() if is_whatif(e)}
+    if whatif:
+        compare_whatif(whatif, tol, comp)
+        candidate = {k: e for k, e in candidate.items() if k not in whatif}
+        baseline = {k: e for k, e in baseline.items() if not is_whatif(e)}
+        if not candidate:
+            return comp
     pairs: list[tuple[Key, Entry | None, Entry | None]] = []
     if baseline_variant is None:
         for k in sorted(set(baseline) | set(candidate)):
@@ -389,12 +406,59 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
         if tol.no_new_failures:
             for v in tol.verdict_names:
                 bs, cs = verdict_status(b.summary, v), verdict_status(c.summary, v)
-                status = "fail" if (bs == "pass" and cs == "fail") else (
+                status = "fail" if (bs == "pass" and cs in FAILING) else (
                     "n/a" if bs is None and cs is None else "pass")
                 detail = f"{bs} -> {cs}" if bs != cs else str(bs)
                 comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs, direction="verdict",
                                          detail=detail))
     return comp
+
+
+def is_whatif(e: Entry) -> bool:
+    """A what-if run (its key's mode, or its whatif.json)."""
+    return e.key[2] == "whatif" or (e.summary or {}).get("schema") == WHATIF_SCHEMA
+
+
+def compare_whatif(entries: Mapping[Key, Entry], tol: Tolerances, comp: Comparison) -> None:
+    """Gate each what-if run's (first) candidate against the baseline re-flight of the same
+    run (module docstring). A failed run, a run without a candidate or a failed baseline
+    re-flight fails every checked metric."""
+    for k in sorted(entries):
+        e = entries[k]
+        doc = e.summary
+        base = (doc or {}).get("baseline")
+        cands = (doc or {}).get("candidates") or []
+        cand = cands[0] if cands else None
+        why = (f"the what-if run failed: {e.reason}" if doc is None else
+               "the what-if has no candidate" if cand is None else
+               "the baseline re-flight failed" if (base or {}).get("status") == "failed"
+               else None)
+        if why is not None or base is None or cand is None:
+            for t in tol.metrics:
+                comp.checks.append(Check(k, t.metric, "fail", direction=t.direction,
+                                         detail=why or "no baseline re-flight"))
+            if not tol.metrics:
+                comp.checks.append(Check(k, "run", "fail", detail=why or "no baseline"))
+            continue
+        for t in tol.metrics:
+            bv, cv = get_dotted(base, t.metric), get_dotted(cand, t.metric)
+            for name, x, y in _expand(t.metric, bv, cv):
+                comp.checks.append(compare_value(k, name, x, y, t))
+        if cand.get("status") == "diverged":
+            comp.checks.append(Check(k, "status", "fail", base.get("status"), "diverged",
+                                     direction="verdict", detail=f"the candidate diverged at "
+                                     f"t = {cand.get('diverged_t_s')} s"))
+        if tol.no_new_failures:
+            names = [*[n for n in (cand.get("verdicts") or {}) if n != "overall"], "overall"]
+            if tuple(tol.verdict_names) != (*VERDICTS, "overall"):
+                names = list(tol.verdict_names)
+            for v in names:
+                bs, cs = verdict_status(base, v), verdict_status(cand, v)
+                status = "fail" if (bs == "pass" and cs in FAILING) else (
+                    "n/a" if bs is None and cs is None else "pass")
+                detail = f"{bs} -> {cs}" if bs != cs else str(bs)
+                comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs,
+                                         direction="verdict", detail=detail))
 
 
 # ---------------------------------------------------------------------------------------------

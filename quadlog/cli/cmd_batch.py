@@ -64,9 +64,12 @@ def register(app: typer.Typer) -> None:
     @app.command("regress")
     def regress(
         inputs: list[str] = typer.Argument(..., metavar="BASELINE_DIR CANDIDATE_DIR | "
-                                                        "PIPELINE.toml",
+                                                        "PIPELINE.toml | RESULTS_DIR",
                                            help="Two results folders, or a pipeline to replay "
-                                                "now (with --baseline)."),
+                                                "now (with --baseline; a pipeline of what-if "
+                                                "variants needs none), or one results folder "
+                                                "of what-if runs (each gated against its own "
+                                                "baseline re-flight)."),
         baseline: Path | None = typer.Option(None, "--baseline", "-b",
                                              help="Baseline folder (with a PIPELINE.toml)."),
         tolerances: Path | None = typer.Option(None, "--tolerances", "-t",
@@ -97,14 +100,22 @@ def register(app: typer.Typer) -> None:
         from quadlog.errors import CheckFailed, UsageError
 
         pipe = None
+        base_dir: Path | None
         if len(inputs) == 1 and _is_pipeline(inputs[0]):
             pipe = load_pipeline(inputs[0])
             base_dir = baseline or pipe.baseline
-            if base_dir is None:
+            # what-if variants are gated inside their own run (the baseline re-flight)
+            only_whatif = all(v.mode == "whatif" for v in pipe.variants)
+            if base_dir is None and not only_whatif:
                 raise UsageError("regress PIPELINE.toml needs --baseline DIR (or [regress] "
                                  "baseline in the pipeline)")
             tol_path = tolerances or pipe.tolerances
             bvar = baseline_variant or pipe.baseline_variant
+        elif len(inputs) == 1:
+            # one results folder: its what-if runs, each against its own baseline re-flight
+            base_dir = baseline
+            tol_path = tolerances
+            bvar = None
         elif len(inputs) == 2 and not any(_is_pipeline(i) for i in inputs):
             if baseline is not None:
                 raise UsageError("give either BASELINE_DIR CANDIDATE_DIR or --baseline DIR "
@@ -118,14 +129,15 @@ def register(app: typer.Typer) -> None:
         if tol_path is None:
             raise UsageError("no tolerances: pass --tolerances FILE (format: docs/batch.md)")
         tol = load_tolerances(tol_path)
-        base = load_results(base_dir)  # bad baseline: fail before replaying anything
+        # bad baseline: fail before replaying anything
+        base = load_results(base_dir) if base_dir is not None else {}
         if pipe is not None:
             res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
                             progress=not quiet, out_dir=out)
             _print_batch(res)
             cand = load_results(res.out_dir)
         else:
-            cand = load_results(Path(inputs[1]))
+            cand = load_results(Path(inputs[-1]))
         comp = compare(base, cand, tol, baseline_variant=bvar)
         print_table(comp, show_all=show_all)
         if junit is not None:

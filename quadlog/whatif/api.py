@@ -168,7 +168,8 @@ def as_inputs(source: Any) -> ReflightInputs:
         v0=np.asarray(rec.x0.v), R0=np.asarray(rec.x0.R), omega0=np.asarray(rec.x0.omega),
         p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=disturbance_fn(rec),
         dist_time_only=True, s_err=rec.est_err_s, e_v_err=rec.est_err_ev,
-        R_t=rec.target_R, notes=notes)
+        R_t=rec.target_R, notes=notes,
+        dist_knots=(np.asarray(rec.t_s), np.hstack([rec.d_f, rec.d_tau])))
 
 
 def run_reflight_task(task: ReflightTask) -> TaskOutcome:

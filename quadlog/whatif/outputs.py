@@ -288,3 +288,17 @@ departs by more than {_fmt(fid.get('departure_threshold_m'), 'm')}:
             "</body></html>\n")
     path.write_text(html, encoding="utf-8")
     return path
+
+
+def index_view(doc: dict[str, Any]) -> dict[str, Any]:
+    """A what-if run as the batch index shows it (dotted keys like a replay's summary): the
+    first candidate's ``safety``, ``tracking``, ``effort``, ``verdicts``, ``status`` and
+    ``n_steps`` at the top level, with the ``fidelity`` and the ``baseline`` run beside them."""
+    cands = doc.get("candidates") or [{}]
+    c = cands[0]
+    return {"schema": doc.get("schema"), "mode": "whatif", "estimator": doc.get("estimator"),
+            "n_steps": c.get("n_steps"), "status": c.get("status"),
+            "diverged_t_s": c.get("diverged_t_s"), "config_hash": c.get("config_hash"),
+            "safety": c.get("safety"), "tracking": c.get("tracking"),
+            "effort": c.get("effort"), "verdicts": c.get("verdicts"),
+            "fidelity": doc.get("fidelity"), "baseline": doc.get("baseline")}

@@ -98,6 +98,10 @@ class ReflightInputs:
     log_ns: np.ndarray | None = None
     R_t: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
+    #: (t_s (M,), D (M, 6)): when ``dist`` is the piecewise-linear interpolation of D on these
+    #: knots with the ends held (quadlog.whatif.reconstruct.disturbance_fn), the re-flight uses
+    #: :class:`KnotDist`, the same numbers without a search per call
+    dist_knots: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def n(self) -> int:
@@ -122,6 +126,42 @@ class Reflight:
     notes: list[str] = field(default_factory=list)
 
 
+class KnotDist:
+    """The piecewise-linear disturbance of quadlog.whatif.reconstruct.disturbance_fn (linear
+    in t between the knots, the end values held outside), evaluated with a cursor instead of a
+    bisection: the plant asks for non-decreasing times within a re-flight (RK4 stages, then
+    the acceleration at the step's start), so the cursor only moves forward; an earlier time
+    restarts it. The formula is the same, so are the floats (tested)."""
+
+    def __init__(self, t_s: np.ndarray, D: np.ndarray) -> None:
+        self.ts = np.asarray(t_s, dtype=np.float64).tolist()
+        self.D = np.asarray(D, dtype=np.float64).reshape(len(self.ts), 6).tolist()
+        self.n = len(self.ts)
+        self.j = 0
+        self.first = tuple(self.D[0])
+        self.last = tuple(self.D[-1])
+
+    def __call__(self, t: float, px: float, py: float, pz: float, R9: Any
+                 ) -> tuple[float, float, float, float, float, float]:
+        ts = self.ts
+        if t <= ts[0]:
+            return self.first  # type: ignore[return-value]
+        if t >= ts[-1]:
+            return self.last  # type: ignore[return-value]
+        j = self.j
+        if t < ts[j]:
+            j = 0
+        while t >= ts[j + 1]:
+            j += 1
+        self.j = j
+        t0 = ts[j]
+        u = (t - t0) / (ts[j + 1] - t0)
+        a = self.D[j]
+        b = self.D[j + 1]
+        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]),
+                a[3] + u * (b[3] - a[3]), a[4] + u * (b[4] - a[4]), a[5] + u * (b[5] - a[5]))
+
+
 def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
     """The vehicle's actuators as one function ``(f, tau) -> (f_applied, tau_applied,
     saturated)``: today the quad-X mixer with per-motor thrusts in [0, motor_thrust_max] and
@@ -130,8 +170,21 @@ def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
     applied as it is (the paper's simulations) and ``saturated`` still says whether the motors
     could have produced it. A motor model with lag replaces this one function."""
     mixer = QuadXMixer(cfg.vehicle)
+    Ai = [[float(x) for x in row] for row in mixer.A_inv]
+    t_max = mixer.t_max
 
     def act(f: float, tau: Sequence[float]) -> tuple[float, tuple[float, float, float], bool]:
+        t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
+        # the mixer's own first test (all motor thrusts within [0, t_max]: unchanged), in
+        # floats, with a margin: within 1e-9 N of a bound (round-off) the mixer decides
+        inside = True
+        for r in Ai:
+            x = r[0] * f + r[1] * t0 + r[2] * t1 + r[3] * t2
+            if x < 1e-9 or x > t_max - 1e-9:
+                inside = False
+                break
+        if inside:
+            return float(f), (t0, t1, t2), False
         fa, ta, sat = mixer.limit(f, tau)
         if limits:
             return fa, ta, sat
@@ -184,7 +237,6 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     t_l = ((stamps - t0) * 1e-9).tolist()
     dts = (np.diff(stamps) * 1e-9).tolist()
     dts.append(dts[-1])
-    log_l = (np.asarray(inp.log_ns, dtype=np.int64) if inp.log_ns is not None else stamps).tolist()
     pt_l = np.asarray(inp.p_t, dtype=np.float64).reshape(n, 3).tolist()
     vt_l = np.asarray(inp.v_t, dtype=np.float64).reshape(n, 3).tolist()
     replay_err = estimator == "replayed-error"
@@ -199,7 +251,10 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     if replay_err and inp.omega_err is not None:
         oe_l = _rows3(inp.omega_err, n, "gyro error", notes)
 
-    plant = QuadPlant(cfg.vehicle, inp.dist, max_step_s=1.0 / float(plant_hz))
+    dist = inp.dist
+    if inp.dist_knots is not None:
+        dist = KnotDist(*inp.dist_knots)
+    plant = QuadPlant(cfg.vehicle, dist, max_step_s=1.0 / float(plant_hz))
     plant.dist_time_only = bool(inp.dist_time_only)
     plant.set_state(0.0, np.asarray(inp.p0, dtype=float).tolist(),
                     np.asarray(inp.v0, dtype=float).tolist(), np.asarray(inp.R0, dtype=float),
@@ -222,6 +277,7 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     rows: list[list[float]] = []
     outs: list[tuple[Any, ...]] = []
     sats: list[bool] = []
+    ks: list[int] = []
     status, div_t, div_detail = "ok", None, None
     f_app, tau_app = cfg.vehicle.m * cfg.vehicle.g, (0.0, 0.0, 0.0)
     for k in range(n):
@@ -241,7 +297,8 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
             status, div_t = "diverged", t
             div_detail = f"true position error ||s - s_d|| = {ep:.3g} m > {pos_lim:g} m"
             break
-        R9 = list(plant.R9)
+        R9t = plant.R9
+        R9 = list(R9t)
         om_true = [st[10], st[11], st[12]]
         if Re_l is not None:
             R9 = _mul9(R9, Re_l[k])
@@ -259,10 +316,11 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
         out = stack.step(t, dts[k], s_used, ev_used, R9, om)
         f_app, tau_app, sat = act(out._f, out._tau)
         acc, _ = plant.acceleration(f_app)
-        rows.append([stamps[k], t, log_l[k], px, py, pz, vx, vy, vz, *plant.R9, *om_true, *om,
+        rows.append([t, px, py, pz, vx, vy, vz, *R9t, *om_true, *om,
                      *pt, *s_true, *ev_true, *s_used, *ev_used, f_app, *tau_app, *acc, dts[k]])
         outs.append(out.as_values())
         sats.append(sat)
+        ks.append(k)
         e = out._e_R
         eR = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         if eR > att_lim:
@@ -277,7 +335,9 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
             att_since = None
     if vis is not None:
         notes.extend(vis.notes)
-    traces = _frame(rows, outs, sats, cfg)
+    ki = np.array(ks, dtype=np.int64)
+    log_a = np.asarray(inp.log_ns, dtype=np.int64) if inp.log_ns is not None else stamps
+    traces = _frame(stamps[ki], log_a[ki], rows, outs, sats, cfg)
     r = Reflight(name=name, estimator=estimator, traces=traces, status=status,
                  diverged_t_s=div_t, diverged_detail=div_detail, n_planned=n,
                  actuator_limits=actuator_limits, notes=inp.notes + notes)
@@ -294,8 +354,8 @@ def _mul9(a: list[float], b: list[float]) -> list[float]:
             a[6] * b[2] + a[7] * b[5] + a[8] * b[8]]
 
 
-def _frame(rows: list[list[float]], outs: list[tuple[Any, ...]], sats: list[bool],
-           cfg: Config) -> pd.DataFrame:
+def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
+           outs: list[tuple[Any, ...]], sats: list[bool], cfg: Config) -> pd.DataFrame:
     """The traces as a DataFrame: inputs/state, the stack's outputs (ROW_KEYS), saturation and
     the clearances |s_z| - gamma (on what the controller saw, and on truth)."""
     from quadlog.controllers.stack import ROW_KEYS
@@ -303,12 +363,12 @@ def _frame(rows: list[list[float]], outs: list[tuple[Any, ...]], sats: list[bool
     cols: dict[str, Any] = {}
     n = len(rows)
     if n:
-        A = np.array([r[1:] for r in rows], dtype=np.float64)
-        cols["stamp_ns"] = np.array([r[0] for r in rows], dtype=np.int64)
+        A = np.array(rows, dtype=np.float64)
+        cols["stamp_ns"] = stamp_ns
         cols["t_s"] = A[:, 0]
-        cols["log_ns"] = A[:, 1].astype(np.int64)
+        cols["log_ns"] = log_ns
         for j, c in enumerate(_STATE_COLS):
-            cols[c] = A[:, 2 + j]
+            cols[c] = A[:, 1 + j]
         for k, vals in zip(ROW_KEYS, zip(*outs, strict=True), strict=True):
             if isinstance(vals[0], str):
                 cols[k] = np.array(vals, dtype=object)

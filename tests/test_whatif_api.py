@@ -1,0 +1,185 @@
+"""`quadlog whatif` and `quadlog.whatif.whatif()` end to end on simulated logs (through the
+reconstruction from the log), its files, and its bad-input cases."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from quadlog.cli.main import run
+
+NOISY = ["--estimator", "noisy_truth"]
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory) -> Path:
+    """3 s of Sim B (CBF on) with the noisy onboard estimate logged."""
+    d = tmp_path_factory.mktemp("whatif_log")
+    p = d / "b.mcap"
+    assert run(["simulate", "sim_b", "--out", str(p), "--duration", "3", "--seed", "3",
+                "--images", "none", *NOISY, "--quiet"]) == 0
+    (d / "off.toml").write_text("[controller]\ncbf = false\n")
+    (d / "typo.toml").write_text("[controller]\nkpp = 4.5\n")
+    return p
+
+
+def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
+    out = tmp_path / "o"
+    code = run(["whatif", str(sim_log), "-c", str(sim_log.parent / "off.toml"), "-o",
+                str(out), "-q"])
+    assert code == 0
+    d = json.loads((out / "whatif.json").read_text())
+    assert d["schema"] == "quadlog.whatif/1"
+    assert list(d)[:9] == ["schema", "quadlog_version", "created_utc", "log", "estimator",
+                           "actuators", "fidelity", "reconstruction", "logged"]
+    for k in ("position_rmse_m", "attitude_rmse_rad", "departure_t_s"):
+        assert k in d["fidelity"]
+    assert d["fidelity"]["position_rmse_m"] < 0.01
+    assert d["fidelity"]["attitude_rmse_rad"] < 0.05
+    assert d["reconstruction"]["assumptions"]
+    runs = [d["baseline"], *d["candidates"]]
+    assert [r["name"] for r in runs] == ["baseline", "off"]
+    assert d["candidates"][0]["changed_keys"] == ["controller.cbf"]
+    for r in runs:
+        assert len(r["config_hash"]) >= 8
+        for key in ("safety.min_clearance_true_m", "safety.time_below_gamma_true_s",
+                    "tracking.position_rmse_m", "tracking.steady_position_rmse_m",
+                    "tracking.settling_time_s", "effort.energy_N2s", "effort.rms_jerk_mps3",
+                    "effort.peak_torque_Nm", "effort.saturated_fraction"):
+            sec, name = key.split(".")
+            assert name in r[sec], key
+        assert r["verdicts"]["overall"]["status"] in ("pass", "fail")
+    assert d["baseline"]["config_hash"] != d["candidates"][0]["config_hash"]
+    for name in ("baseline", "off", "logged"):
+        tr = pd.read_parquet(out / "traces" / f"{name}.parquet")
+        assert len(tr) > 100 and "t_s" in tr
+    html = (out / "report.html").read_text()
+    assert "Fidelity" in html and "<svg" in html and "off" in html
+    assert "http://" not in html.replace("http://www.w3.org", "")
+
+    from quadlog.bagio import open_log
+
+    with open_log(str(out / "whatif.mcap")) as lg:
+        topics = set(lg.topics)
+        ns = [t for t, _ in lg.iter_messages("/quadlog/whatif/off/pose")]
+    assert {"/quadlog/whatif/baseline/pose", "/quadlog/whatif/off/pose",
+            "/quadlog/whatif/off/clearance_true", "/quadlog/whatif/baseline/command"} <= topics
+    with open_log(str(sim_log)) as src:
+        cmd = [t for t, _ in src.iter_messages("/controller/command")]
+    assert ns[0] == cmd[0] and len(ns) == len(cmd)  # on the log's timeline
+
+
+def test_api_returns_dataclasses_and_dataframes(sim_log):
+    from quadlog.whatif import whatif
+
+    r = whatif(sim_log, sweep="controller.kp=2,4.5", estimator="ideal", workers=1)
+    assert [c.name for c in r.candidates] == ["controller.kp=2", "controller.kp=4.5"]
+    assert isinstance(r.figures, pd.DataFrame)
+    assert list(r.figures.index) == ["baseline", "controller.kp=2", "controller.kp=4.5"]
+    assert isinstance(r.candidates[0].traces, pd.DataFrame)
+    assert r.candidates[1].config.controller.kp == 4.5
+    assert r.baseline.config.controller.cbf  # the flown config (/sim/config)
+    assert r.files == {}  # no out_dir: nothing written
+
+
+def test_identical_candidate_through_the_reconstruction_gives_identical_figures(sim_log):
+    from quadlog.whatif import whatif
+
+    r = whatif(sim_log, sweep="controller.kp=3.0", workers=1)  # kp = 3 is the flown gain
+    assert r.candidates[0].changed_keys == []
+    assert r.candidates[0].figures == r.baseline.figures
+
+
+def test_unknown_key_in_a_candidate_is_exit_2_naming_file_and_key(sim_log, capsys):
+    typo = sim_log.parent / "typo.toml"
+    code = run(["whatif", str(sim_log), "-c", str(typo), "-o", "o", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "typo.toml" in err and "kpp" in err
+    assert "Traceback" not in err
+    assert not Path("o/whatif.json").exists()
+
+
+@pytest.mark.parametrize("args, msg", [
+    ([], "no candidate"),
+    (["--sweep", "controller.kp"], "--sweep must look like"),
+    (["--sweep", "controller.kp=2", "--estimator", "oracle"], "--estimator must be one of"),
+    (["--sweep", "controller.kp=-1"], "kp"),
+    (["--sweep", "controller.kp=2", "--estimator", "vision"], "vision"),
+])
+def test_bad_usage_is_exit_2_with_one_line(sim_log, capsys, args, msg):
+    code = run(["whatif", str(sim_log), *args, "-o", "o", "-q"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert msg in err and "Traceback" not in err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1
+
+
+def test_missing_log_is_exit_2(capsys):
+    assert run(["whatif", "nope.mcap", "--sweep", "controller.kp=2", "-q"]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_knot_dist_gives_the_reconstruction_disturbance_bit_for_bit(sim_log):
+    from quadlog.whatif.load import reconstruct_log
+    from quadlog.whatif.reconstruct import disturbance_fn
+    from quadlog.whatif.reflight import KnotDist
+
+    rec, _, _ = reconstruct_log(sim_log)
+    ref = disturbance_fn(rec)
+    fast = KnotDist(rec.t_s, np.hstack([rec.d_f, rec.d_tau]))
+    h = 1e-3 / 2  # RK4 stages of a 1 kHz plant
+    ts = [-0.1, 0.0, *(k * h for k in range(int(rec.t_s[-1] / h) + 3)), 99.0]
+    for t in ts:
+        assert fast(t, 0.0, 0.0, 0.0, None) == ref(t, 0.0, 0.0, 0.0, None), t
+    assert fast(0.5, 0, 0, 0, None) == ref(0.5, 0, 0, 0, None)  # an earlier time restarts
+
+
+@pytest.mark.slow
+def test_baseline_reflight_of_an_ideal_estimator_log_is_within_1_cm_over_10_s(tmp_path):
+    """Through the log and the reconstruction (mocap noise, the IMU, the smoothing
+    differentiator, the low-passed disturbances): the baseline re-flight of a 10 s flight
+    with ideal measurements reproduces the logged trajectory to <= 1 cm position RMSE."""
+    from quadlog.whatif import whatif
+
+    p = tmp_path / "ideal.mcap"
+    assert run(["simulate", "sim_b", "--out", str(p), "--duration", "10", "--seed", "5",
+                "--images", "none", *NOISY, "--quiet"]) == 0
+    r = whatif(p, estimator="replayed-error", workers=1)
+    f = r.fidelity
+    assert f["compared_s"] == pytest.approx(10.0, abs=0.01)
+    assert f["position_rmse_m"] <= 0.01, f
+    assert math.isfinite(f["attitude_rmse_rad"])
+
+
+@pytest.mark.slow
+def test_cbf_off_counterfactual_through_the_log_agrees_with_simulating_it(tmp_path):
+    """The CBF-on flight (Sim B, time-only disturbances, noisy estimate) re-flown from its
+    log with the CBF off enters gamma, and its minimum clearance agrees within 2 cm with the
+    simulated CBF-off flight (same start, disturbances and noise realisation: same seed)."""
+    from quadlog.sim.runner import simulate
+    from quadlog.sim.scenario import get_scenario
+    from quadlog.whatif import whatif
+
+    sc = get_scenario("sim_b").with_overrides(
+        {"sensors": {"noisy_truth": {"position_noise": 0.005, "velocity_noise": 0.02}}})
+    from quadlog.sim.runner import simulate_to_log
+
+    p = tmp_path / "b.mcap"
+    simulate_to_log(sc, p, images="none", seed=7, duration_s=6.5)
+    off = sc.config.with_overrides({"controller": {"cbf": False}})
+    r = whatif(p, candidates=[("cbf_off", off)], workers=1)
+    pred = r.run("cbf_off").figures["safety"]["min_clearance_true_m"]
+    direct = simulate(sc.replace(config=off), duration_s=6.5, seed=7)
+    assert pred < 0
+    assert abs(pred - float(direct.clearance_true_m.min())) <= 0.02
