@@ -144,7 +144,7 @@ def test_dask_path_with_an_injected_task(tmp_path):
 
 
 def test_shipped_pipelines_parse():
-    for name in ("paper.toml", "gain_change.toml"):
+    for name in ("paper.toml", "gain_change.toml", "refactor.toml"):
         p = ROOT / "pipelines" / name
         if p.exists():
             pipe = load_pipeline(p)

@@ -1,6 +1,8 @@
-"""The gain-change regression end to end, with the real replay on simulated logs and the shipped
-tolerance file: a deliberate gain change trips `quadlog regress` (exit 1, the metric named); an
-identical candidate passes (exit 0); a baseline is written only by `quadlog baseline update`."""
+"""The open-loop regression end to end (pipelines/refactor.toml, the same controller), with the
+real replay on simulated logs and the shipped tolerance file: a changed controller trips `quadlog
+regress` (exit 1, the metric named); an identical candidate passes (exit 0); a baseline is
+written only by `quadlog baseline update`. (Gain changes are gated closed loop:
+tests/test_whatif_batch.py.)"""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ import pytest
 from quadlog.cli.main import run
 
 ROOT = Path(__file__).resolve().parents[1]
-TOLERANCES = ROOT / "pipelines" / "gain_change_tolerances.toml"
+TOLERANCES = ROOT / "pipelines" / "refactor_tolerances.toml"
 SCENARIO = "sim_b"
 
 
@@ -98,10 +100,10 @@ def test_identical_candidate_passes(work, capsys):
                 "-t", str(TOLERANCES)]) == 0
 
 
-def test_shipped_gain_change_pipeline_parses():
+def test_shipped_refactor_pipeline_parses():
     from quadlog.batch import load_pipeline
 
-    pipe = load_pipeline(ROOT / "pipelines" / "gain_change.toml")
+    pipe = load_pipeline(ROOT / "pipelines" / "refactor.toml")
     assert [v.name for v in pipe.variants] == ["paper", "kp_up"]
     assert pipe.variants[1].overrides == {"controller": {"kp": 4.5}}
     assert pipe.tolerances == TOLERANCES and pipe.baseline_variant == "paper"

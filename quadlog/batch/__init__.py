@@ -147,7 +147,11 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / "whatif"),
                     baseline_config=own if own is not None else base,
                     estimator=var.estimator, profile=pipeline.profile, keep=pipeline.keep,
-                    force=force))
+                    force=force,
+                    # no config of the log known here: the candidate is the flown config
+                    # (the log's /sim/config, else the defaults) with the variant's overrides
+                    overrides=(dict(var.overrides) if own is None and base is None
+                               else None)))
                 continue
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"

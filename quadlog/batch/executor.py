@@ -189,6 +189,9 @@ class WhatifTask:
     force: bool = False
     vision_workers: int | None = None  # unused; for the batch's uniform handling of tasks
     rate_hz: float | None = None
+    #: when set, the candidate is the flown config (resolved from the log) with these
+    #: overrides, and ``config`` only names it (a log without a pipeline base config)
+    overrides: Any = None
 
     @property
     def state_source(self) -> str:
@@ -221,8 +224,10 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
         base_key = ("flown" if task.baseline_config is None
                     else json.dumps(cache.result_config_dict(task.baseline_config),
                                     sort_keys=True))
+        ov = json.dumps(task.overrides, sort_keys=True) if task.overrides is not None else ""
         key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
-                            f"{base_key}", profile=task.profile, rate_hz=None, keep=task.keep)
+                            f"{base_key}/{ov}", profile=task.profile, rate_hz=None,
+                            keep=task.keep)
         from quadlog.whatif.outputs import index_view
 
         if not task.force and cache.is_up_to_date(out, key):
@@ -236,7 +241,8 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
 
         name = task.task_id.split("/")[1] if task.task_id.count("/") == 2 else "candidate"
         try:
-            r = whatif(task.log_path, candidates=[(name, task.config)],
+            cand = (name, task.overrides) if task.overrides is not None else (name, task.config)
+            r = whatif(task.log_path, candidates=[cand],
                        baseline_config=task.baseline_config, estimator=task.estimator,
                        out_dir=out, report="report.html" in task.keep,
                        overlay="replay.mcap" in task.keep, workers=1, profile=task.profile)

@@ -16,8 +16,8 @@ figures of each run (:func:`quadlog.whatif.figures.run_figures`) and their verdi
 files (:mod:`quadlog.whatif.outputs`).
 
 A candidate is a Config, a TOML file of the keys that change (applied on top of the baseline
-config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``, or a
-:class:`Candidate`; ``sweep="controller.kp=2,3,4.5"`` adds one candidate per value.
+config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``, ``(name,
+{section: {key: value}})`` (changed keys, on the baseline config) or a :class:`Candidate`; ``sweep="controller.kp=2,3,4.5"`` adds one candidate per value.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import datetime as _dt
 import math
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -102,6 +102,10 @@ def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None 
             out.append(Candidate(f"candidate{i + 1}", c, "<Config>"))
         elif isinstance(c, tuple) and len(c) == 2 and isinstance(c[1], Config):
             out.append(Candidate(str(c[0]), c[1], "<Config>"))
+        elif isinstance(c, tuple) and len(c) == 2 and isinstance(c[1], Mapping):
+            # (name, {section: {key: value}}): the keys that change, on the baseline config
+            out.append(Candidate(str(c[0]), base.with_overrides(c[1], source=str(c[0])),
+                                 f"overrides {dict(c[1])}"))
         elif isinstance(c, (str, Path)):
             p = Path(c)
             data = read_toml(p)  # ConfigError (exit 2) naming the file
