@@ -619,6 +619,10 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     lg = open_log(str(log_path), profile=profile, topics=cfg0.topics) if own else log
     try:
         cfg, notes = resolve_config(lg, log_path, baseline_config, resolved=cfg0)
+        notes = [n.replace("pass --config to replay another one", "pass --baseline-config to "
+                           "fly another baseline").replace("the replay config differs",
+                                                          "the baseline config differs")
+                 for n in notes]
         cands = build_candidates(cfg, candidates, sweep)
         streams = read_streams(lg, stamps=cfg.replay.stamps)
         roles = log_roles(lg)

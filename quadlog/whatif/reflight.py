@@ -305,7 +305,7 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
         om = om_true if oe_l is None else [om_true[0] + oe_l[k][0], om_true[1] + oe_l[k][1],
                                            om_true[2] + oe_l[k][2]]
         if vis is not None:
-            est = vis.estimate(k, stamps[k], st, R9, om, s_true, ev_true)
+            est = vis.estimate(k, int(stamps[k]), plant, f_app, R9, om)
             if est is None:  # no tag fix yet: the onboard controller has not started
                 continue
             s_used, ev_used = est
