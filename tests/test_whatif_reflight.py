@@ -155,3 +155,18 @@ def test_unknown_estimator_is_bad_input():
     res = simulate(sc, duration_s=0.2, seed=1)
     with pytest.raises(UsageError, match="estimator"):
         reflight(inputs_from_sim(res), sc.config, estimator="oracle")
+
+
+@pytest.mark.slow
+def test_vision_estimator_reflies_a_vision_flight_to_a_centimetre():
+    """The vision estimator renders the tag from the re-flown pose and runs the real detection
+    and Kalman filter: on a vision-flown Sim B (ideal IMU aside) it reproduces the flight to
+    about its own estimation noise (a new render-noise realisation: measured ~4 mm)."""
+    sc = get_scenario("sim_b")
+    res = simulate(sc, duration_s=2.0, seed=2, estimator="vision")
+    r = reflight(inputs_from_sim(res), sc.config, estimator="vision", actuator_limits=False)
+    assert r.status == "ok" and len(r.traces) > 0.9 * len(res.t_s)
+    idx = np.searchsorted(res.stamp_ns, r.traces["stamp_ns"].to_numpy())
+    p = r.traces[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy()
+    assert _pos_rmse(p, res.p[idx]) < 0.01
+    assert any("vision estimator" in n for n in r.notes)

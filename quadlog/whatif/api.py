@@ -17,7 +17,8 @@ files (:mod:`quadlog.whatif.outputs`).
 
 A candidate is a Config, a TOML file of the keys that change (applied on top of the baseline
 config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``, ``(name,
-{section: {key: value}})`` (changed keys, on the baseline config) or a :class:`Candidate`; ``sweep="controller.kp=2,3,4.5"`` adds one candidate per value.
+{section: {key: value}})`` (changed keys, on the baseline config) or a :class:`Candidate`;
+``sweep="controller.kp=2,3,4.5"`` adds one candidate per value.
 """
 
 from __future__ import annotations
@@ -394,6 +395,9 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     out["departure_t_s"] = float(t[far[0]]) if far.size else None
     out["trusted_until_s"] = out["departure_t_s"] if far.size else float(t[ok][-1])
     if R_log is not None:
+        out["attitude_reference"] = ("the logged mocap attitude, interpolated at the command "
+                                     "stamps: attitude motion faster than half the mocap rate "
+                                     "is not resolved and counts in attitude_rmse_rad")
         R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
         Rl = np.asarray(R_log)[idx].reshape(-1, 9)
         # trace(R_log^T R) = sum of the element-wise products
@@ -647,15 +651,34 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
 
 def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
          progress: bool) -> list[TaskOutcome]:
-    """The re-flights: in this process for one task or ``workers=1``, else through the shared
-    executor (processes, or Dask with ``scheduler``)."""
+    """The re-flights: in this process for one task or ``workers=1``; else the first in this
+    process while the others run in the shared executor's processes (or on Dask with
+    ``scheduler``): a 2-core machine flies a baseline and a candidate at once, and neither the
+    baseline's inputs nor its traces cross a process boundary."""
     if not scheduler and (workers == 1 or len(tasks) == 1):
         return [run_reflight_task(t) for t in tasks]
+    import threading
+
     from quadlog.executor import default_workers, run_tasks
 
-    n = workers or min(len(tasks), default_workers())
-    return run_tasks(tasks, run_reflight_task, workers=n, scheduler=scheduler,
-                     progress=progress, label="whatif", preload=PRELOAD)
+    rest = tasks if scheduler else tasks[1:]
+    n = max(1, (workers or min(len(tasks), default_workers())) - (0 if scheduler else 1))
+    box: dict[str, Any] = {}
+
+    def pool() -> None:
+        try:
+            box["out"] = run_tasks(rest, run_reflight_task, workers=n, scheduler=scheduler,
+                                   progress=progress, label="whatif", preload=PRELOAD)
+        except BaseException as err:  # noqa: BLE001 - re-raised in the caller's thread
+            box["err"] = err
+
+    th = threading.Thread(target=pool, name="whatif-pool", daemon=True)
+    th.start()
+    first = [] if scheduler else [run_reflight_task(tasks[0])]
+    th.join()
+    if "err" in box:
+        raise box["err"]
+    return first + list(box["out"])
 
 
 __all__ = ["Candidate", "RunResult", "WhatifResult", "build_candidates", "fidelity",

@@ -144,16 +144,17 @@ class KnotDist:
     def __call__(self, t: float, px: float, py: float, pz: float, R9: Any
                  ) -> tuple[float, float, float, float, float, float]:
         ts = self.ts
-        if t <= ts[0]:
-            return self.first  # type: ignore[return-value]
-        if t >= ts[-1]:
-            return self.last  # type: ignore[return-value]
         j = self.j
-        if t < ts[j]:
-            j = 0
-        while t >= ts[j + 1]:
-            j += 1
-        self.j = j
+        if not (ts[j] <= t < ts[j + 1]):  # off the current interval: find it
+            if t <= ts[0]:
+                return self.first  # type: ignore[return-value]
+            if t >= ts[-1]:
+                return self.last  # type: ignore[return-value]
+            if t < ts[j]:
+                j = 0
+            while t >= ts[j + 1]:
+                j += 1
+            self.j = j
         t0 = ts[j]
         u = (t - t0) / (ts[j + 1] - t0)
         a = self.D[j]
@@ -178,13 +179,18 @@ def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
         # the mixer's own first test (all motor thrusts within [0, t_max]: unchanged), in
         # floats, with a margin: within 1e-9 N of a bound (round-off) the mixer decides
         inside = True
+        clearly_out = False
         for r in Ai:
             x = r[0] * f + r[1] * t0 + r[2] * t1 + r[3] * t2
             if x < 1e-9 or x > t_max - 1e-9:
                 inside = False
-                break
+                if x < -1e-9 or x > t_max + 1e-9:
+                    clearly_out = True
+                    break
         if inside:
             return float(f), (t0, t1, t2), False
+        if not limits and clearly_out:  # applied as commanded; the motors could not make it
+            return float(f), (t0, t1, t2), True
         fa, ta, sat = mixer.limit(f, tau)
         if limits:
             return fa, ta, sat
