@@ -35,10 +35,13 @@ def sim_log(tmp_path_factory) -> Path:
 
 def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
     out = tmp_path / "o"
+    capsys.readouterr()
     code = run(["whatif", str(sim_log), "-c", str(sim_log.parent / "off.toml"), "-o",
-                str(out), "-q"])
+                str(out), "--json"])
     assert code == 0
     d = json.loads((out / "whatif.json").read_text())
+    printed = json.loads(capsys.readouterr().out)  # --json: whatif.json on stdout
+    assert printed["candidates"][0]["name"] == "off" and printed["fidelity"] == d["fidelity"]
     assert d["schema"] == "quadlog.whatif/1"
     assert list(d)[:9] == ["schema", "quadlog_version", "created_utc", "log", "estimator",
                            "actuators", "fidelity", "reconstruction", "logged"]
