@@ -145,6 +145,9 @@ def test_knot_dist_gives_the_reconstruction_disturbance_bit_for_bit(sim_log):
     ts = [-0.1, 0.0, *(k * h for k in range(int(rec.t_s[-1] / h) + 3)), 99.0]
     for t in ts:
         assert fast(t, 0.0, 0.0, 0.0, None) == ref(t, 0.0, 0.0, 0.0, None), t
+    for a, b in zip(ts[:-1], ts[1:], strict=True):  # RK4's pattern: repeats, one step back
+        for t in (a, b, b, a, b):
+            assert fast(t, 0.0, 0.0, 0.0, None) == ref(t, 0.0, 0.0, 0.0, None), t
     assert fast(0.5, 0, 0, 0, None) == ref(0.5, 0, 0, 0, None)  # an earlier time restarts
 
 

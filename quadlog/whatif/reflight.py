@@ -140,9 +140,23 @@ class KnotDist:
         self.j = 0
         self.first = tuple(self.D[0])
         self.last = tuple(self.D[-1])
+        self._t1 = self._t2 = math.nan  # never equal to a time
+        self._v1 = self._v2 = self.first
 
     def __call__(self, t: float, px: float, py: float, pz: float, R9: Any
                  ) -> tuple[float, float, float, float, float, float]:
+        # RK4 asks twice for each of t + h/2 and t + h (the next step's first stage): the last
+        # two answers are kept (the same function of t, so the same numbers)
+        if t == self._t1:
+            return self._v1
+        if t == self._t2:
+            return self._v2
+        v = self._eval(t)
+        self._t2, self._v2 = self._t1, self._v1
+        self._t1, self._v1 = t, v
+        return v
+
+    def _eval(self, t: float) -> tuple[float, float, float, float, float, float]:
         ts = self.ts
         j = self.j
         if not (ts[j] <= t < ts[j + 1]):  # off the current interval: find it
@@ -375,7 +389,13 @@ def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
         cols["log_ns"] = log_ns
         for j, c in enumerate(_STATE_COLS):
             cols[c] = A[:, 1 + j]
-        for k, vals in zip(ROW_KEYS, zip(*outs, strict=True), strict=True):
+        # ROW_KEYS: floats, then cbf_active, psi_guard (bool), qp_iter (int), qp_status (str)
+        nf = len(ROW_KEYS) - 4
+        F = np.array([o[:nf] for o in outs], dtype=np.float64)
+        for j, k in enumerate(ROW_KEYS[:nf]):
+            cols[k] = F[:, j]
+        for k, vals in zip(ROW_KEYS[nf:], list(zip(*(o[nf:] for o in outs), strict=True)),
+                           strict=True):
             if isinstance(vals[0], str):
                 cols[k] = np.array(vals, dtype=object)
             else:
