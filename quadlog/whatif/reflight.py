@@ -141,7 +141,8 @@ class KnotDist:
         self.first = tuple(self.D[0])
         self.last = tuple(self.D[-1])
         self._t1 = self._t2 = math.nan  # never equal to a time
-        self._v1 = self._v2 = self.first
+        self._v1: Any = self.first
+        self._v2: Any = self.first
 
     def __call__(self, t: float, px: float, py: float, pz: float, R9: Any
                  ) -> tuple[float, float, float, float, float, float]:
