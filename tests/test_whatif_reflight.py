@@ -89,7 +89,7 @@ def test_identical_candidate_gives_identical_figures_through_the_executor():
     assert b.traces.equals(c.traces)
 
 
-def test_a_diverging_candidate_is_marked_and_the_others_complete():
+def test_a_diverging_candidate_is_marked_and_the_others_complete(tmp_path):
     """Two ways to diverge. kr2 = 300: (kr3 + kr2)/J_xx * dt = 8 at 500 Hz, far outside the
     forward-Euler stable range of the attitude loop (ERRATA "Sample rate"): the state blows up
     within steps (position rule). kr1, kr2, kr3 = 0.1, 0.1, 0.05: too weak to reject
@@ -100,7 +100,7 @@ def test_a_diverging_candidate_is_marked_and_the_others_complete():
     limp = sc.config.with_overrides({"controller": {"kr1": 0.1, "kr2": 0.1, "kr3": 0.05}})
     r = whatif(None, candidates=[("unstable", bad), ("limp", limp), ("paper", sc.config)],
                baseline_config=sc.config, reconstruction=inputs_from_sim(res),
-               logged=(res.p, None), actuator_limits=False, workers=1)
+               logged=(res.p, None), actuator_limits=False, workers=1, out_dir=tmp_path)
     u = r.run("unstable")
     assert u.status == "diverged" and u.diverged_t_s is not None and u.diverged_t_s < 0.5
     assert "position error" in (u.detail or "")
@@ -118,6 +118,20 @@ def test_a_diverging_candidate_is_marked_and_the_others_complete():
     assert r.baseline.status == "ok"
     d = r.to_dict()
     assert [c["status"] for c in d["candidates"]] == ["diverged", "diverged", "ok"]
+    # the files are written, partial runs included: strict JSON, the overlay's topics of a
+    # diverged run end where it stopped, the report shows the status
+    import json
+
+    from quadlog.bagio import open_log
+
+    doc = json.loads((tmp_path / "whatif.json").read_text())
+    assert doc["candidates"][1]["diverged_t_s"] == pytest.approx(lp.diverged_t_s)
+    with open_log(str(tmp_path / "whatif.mcap")) as lg:
+        n = {t: sum(1 for _ in lg.iter_messages(t)) for t in
+             ("/quadlog/whatif/limp/pose", "/quadlog/whatif/paper/pose")}
+    assert n["/quadlog/whatif/limp/pose"] == len(lp.traces) < n["/quadlog/whatif/paper/pose"]
+    html = (tmp_path / "report.html").read_text()
+    assert "diverged at" in html
 
 
 def test_the_divergence_rule_needs_half_a_second_above_pi_over_2():
