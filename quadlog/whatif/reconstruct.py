@@ -3,25 +3,28 @@
 From the streams of one log (already read by bagio, paper frames: world z down, body FRD) this
 module reconstructs what a re-flight of the plant (4a)-(4d) needs, on the log's command stamps:
 
-* the initial state x0 = (p, v, R, Omega) at the first command of the window (mocap + IMU);
+* the initial state x0 = (p, v, R, Omega) at the first command of the window: the vehicle's
+  mocap aided by the double-integrated IMU (p, v), the IMU orientation and gyro (R, Omega);
 * the target's trajectory p_t, v_t, a_t (and attitude) from its mocap pose by a Savitzky-Golay
   smoothing differentiator (window ``[whatif] sg_window_s``);
 * the external disturbances of the plant as time series, low-passed at ``[whatif]
   bandwidth_hz``:
   - d_f of (4b) [m/s^2, world] from the IMU's specific force, the applied thrust and the
-    attitude: d_f = R (a_imu - b_a) + (f/m) R e3 (b_a: accelerometer bias estimated against the
-    mocap acceleration); without an accelerometer from the mocap acceleration,
+    attitude: d_f = R (a_imu - b_a) + (f/m) R e3 (b_a: the accelerometer bias, fitted with
+    the mocap positions); without an accelerometer from the mocap acceleration,
     d_f = a - g e3 + (f/m) R e3. NOT the paper's eta_f = -dv_t/dt + d_f of (7): the target's
     acceleration is reconstructed separately and is not part of d_f;
-  - d_tau of (4d) [N m, body] from the gyro: over each interval between two gyro samples,
-    d_tau = J (Omega_k+1 - Omega_k)/dt + mean(Omega x J Omega) - mean(tau_applied), then
-    low-passed (the difference of two large numbers when the torques are large: only the
-    low-passed d_tau is recoverable);
+  - d_tau of (4d) [N m, body] from the gyro, J and the applied torque, in the integrated form
+    D = J Omega + integral(Omega x J Omega - tau_applied), d_tau = d/dt of the low-passed D
+    (the difference of two large numbers when the torques are large: only the low-passed
+    d_tau is recoverable);
 * the wrench that acted (commanded is not applied): the simulator's logged applied wrench
   (/sim/actuator/wrench), or the config's quad-X mixer model, or the commands themselves, each
   with the assumption stated;
 * the flight estimator's error: the logged /estimator/relative_state minus the mocap truth of
-  s and e_v, so that a counterfactual controller can be given the same errors.
+  s and e_v, so that a counterfactual controller can be given the same errors;
+* on the way, the clocks: jittered IMU stamps are put back on the IMU's regular clock, and the
+  mocap clock's offset to the onboard clock is fitted and removed when significant.
 
 Every formula is derived in docs/equations.md, section "What-if reconstruction". Pure numpy /
 scipy: no I/O library (the streams come from :mod:`quadlog.whatif.load` or
@@ -138,28 +141,33 @@ class Reconstruction:
         return int(self.t_s.shape[0])
 
 
+#: what each estimator option needs, in words
+NEEDS_TEXT = {"replayed-error": "the logged estimate + mocap + commands",
+              "ideal": "mocap + commands", "vision": "mocap + commands + camera images"}
+
+
 def estimator_options(roles: Iterable[str]) -> dict[str, str | None]:
-    """For each estimator option of a re-flight: None if the log allows it, else the reason
-    ("needs X; the log has no Y"). ``roles``: the roles the log has (``log.roles``; "image"
-    stands for raw or compressed images)."""
+    """For each estimator option of a re-flight: None if the log allows it, else why not
+    ("lacks X, Y"). ``roles``: the roles the log has (``log.roles``; "image_compressed"
+    counts as "image")."""
     have = set(roles)
     if "image_compressed" in have:
         have.add("image")
     out: dict[str, str | None] = {}
     for name, needs in ESTIMATOR_NEEDS.items():
         missing = [r for r in needs if r not in have]
-        out[name] = None if not missing else (
-            f"needs {' + '.join(ROLE_TEXT[r] for r in needs)}; the log has no "
-            f"{', '.join(ROLE_TEXT[r] for r in missing)}")
+        out[name] = None if not missing else "lacks " + ", ".join(ROLE_TEXT[r] for r in missing)
     return out
 
 
 def _options_text(opts: Mapping[str, str | None]) -> str:
+    """One clause naming the estimator options that remain, and why the others do not."""
     ok = [k for k, v in opts.items() if v is None]
-    parts = "; ".join(f"{k} {v}" for k, v in opts.items() if v is not None)
-    head = (f"estimator options that remain: {', '.join(ok)}" if ok
-            else "no estimator option remains")
-    return f"{head} ({parts})" if parts else head
+    if not ok:
+        return ("no estimator option remains (" + ", ".join(f"{k} needs {NEEDS_TEXT[k]}"
+                                                            for k in opts) + ")")
+    why = "; ".join(f"{k} {v}" for k, v in opts.items() if v is not None)
+    return f"estimator options that remain: {', '.join(ok)}" + (f" ({why})" if why else "")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -188,29 +196,50 @@ def _butter(bandwidth_hz: float, h: float) -> tuple[Any, float]:
     return butter(2, b, fs=fs, output="sos"), b
 
 
-def _filt(sos: Any, x: np.ndarray) -> np.ndarray:
+def _filt(sos: Any, x: np.ndarray, pad: int, fit: int | None = None) -> np.ndarray:
+    """Forward-backward filtering with an odd extension of ``pad`` samples at each end about
+    the end value of a least-squares line through the ``fit`` end samples (default pad/3).
+    The odd extension continues a linear trend, so the filter's start-up transient dies in the
+    padding; taking the line's end value rather than the last sample keeps that sample's noise
+    from being doubled into the extension."""
     from scipy.signal import sosfiltfilt
 
     n = x.shape[0]
-    pad = min(n - 1, 3 * 5)
     if n < 2:
         return x.copy()
-    return np.asarray(sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=pad))
+    p = min(n - 1, pad)
+    m = max(2, min(n, fit if fit is not None else max(p // 3, 2)))
+    k = np.arange(m, dtype=float)
+
+    def end_value(seg: np.ndarray) -> np.ndarray:  # the line's value at seg[0]
+        A = np.column_stack([np.ones(m), k])
+        coef, *_ = np.linalg.lstsq(A, seg, rcond=None)
+        return np.asarray(coef[0])
+
+    a0 = end_value(x[:m])
+    a1 = end_value(x[::-1][:m])
+    left = 2.0 * a0 - x[p:0:-1]
+    right = 2.0 * a1 - x[-2:-p - 2:-1]
+    xe = np.concatenate([left, x, right], axis=0)
+    y = sosfiltfilt(sos, xe, axis=0, padtype=None)
+    return np.asarray(y[p:p + n])
 
 
-def _noise_gain(sos: Any, h: float, bandwidth_hz: float, differenced: bool = False) -> float:
+def _padlen(bandwidth_hz: float, h: float) -> int:
+    """The extension of :func:`_filt`: 3/B seconds in samples (many time constants of the
+    filter, whose impulse response has decayed within ~1/B)."""
+    return int(math.ceil(3.0 / (bandwidth_hz * h)))
+
+
+def _noise_gain(sos: Any, h: float, bandwidth_hz: float, derivative: bool = False) -> float:
     """sqrt(sum h_k^2) of the forward-backward filter: the std of its output for unit white
-    input noise. ``differenced``: the input noise is a first difference of white noise
-    (x_k = (n_k+1 - n_k)/dt, as the derivative of a noisy gyro), scaled to unit std: then the
-    output std is ||L * [1, -1]|| / sqrt(2), far below the white-noise gain (a differenced
-    noise has little power at low frequency)."""
+    input noise; ``derivative``: of the time derivative of its output (np.gradient) [1/s]."""
     n = int(max(40.0 / (bandwidth_hz * h), 64))
     d = np.zeros((2 * n + 1, 1))
     d[n, 0] = 1.0
-    if differenced:
-        d[n + 1, 0] = -1.0
-        d /= math.sqrt(2.0)
-    y = _filt(sos, d)
+    y = _filt(sos, d, _padlen(bandwidth_hz, h))
+    if derivative:
+        y = np.gradient(y, h, axis=0)
     return float(np.sqrt(np.sum(y * y)))
 
 
@@ -224,8 +253,8 @@ def lowpass(t_s: np.ndarray, x: np.ndarray, bandwidth_hz: float,
     t_s = np.asarray(t_s, dtype=float)
     x2 = np.asarray(x, dtype=float).reshape(len(t_s), -1)
     tg, xg, hh = _uniform(t_s, x2, h)
-    sos, _ = _butter(bandwidth_hz, hh)
-    yg = _filt(sos, xg)
+    sos, b_used = _butter(bandwidth_hz, hh)
+    yg = _filt(sos, xg, _padlen(b_used, hh))
     tq = t_s if t_out is None else np.asarray(t_out, dtype=float)
     out = np.column_stack([np.interp(tq, tg, yg[:, i]) for i in range(yg.shape[1])])
     return out.reshape((len(tq),) + np.asarray(x).shape[1:])
@@ -242,10 +271,25 @@ class _Smooth:
     sigma_p: float  # estimated mocap position noise [m]
     noise: tuple[float, float, float]  # std of the smoothed p, v, a [m, m/s, m/s^2]
     edge_noise: tuple[float, float, float]  # the same at the first and last samples
+    short: str = ""  # set when the track was shorter than the window (then shortened)
 
     def at(self, tq: np.ndarray, which: str) -> np.ndarray:
+        """``which`` ("p", "v", "a") at tq; beyond the track the position continues with the
+        end velocity, velocity and acceleration are held."""
         x = getattr(self, which)
-        return np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
+        out = np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
+        if which == "p":
+            out += _beyond(tq, self.t, self.v)
+        return out
+
+
+def _beyond(tq: np.ndarray, t: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """(M, 3) the linear continuation dx(end) (tq - end) for tq outside [t_0, t_-1], else 0."""
+    out = np.zeros((len(tq), 3))
+    lo, hi = tq < t[0], tq > t[-1]
+    out[lo] = dx[0] * (tq[lo] - t[0])[:, None]
+    out[hi] = dx[-1] * (tq[hi] - t[-1])[:, None]
+    return out
 
 
 def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
@@ -255,10 +299,17 @@ def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
     tg, pg, h = _uniform(t, p)
     n = int(round(window_s / h)) | 1
     n = max(n, (polyorder + 1) | 1 if (polyorder + 1) % 2 else polyorder + 2)
+    short = ""
     if len(tg) < n:
-        raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer than "
-                           f"one Savitzky-Golay window ([whatif] sg_window_s = {window_s:g} s "
-                           f"= {n} samples at {1 / h:.4g} Hz)")
+        n_min = polyorder + 2 if polyorder % 2 else polyorder + 1
+        if len(tg) < n_min:
+            raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer "
+                               f"than a Savitzky-Golay fit of order {polyorder} needs")
+        n_new = len(tg) if len(tg) % 2 else len(tg) - 1
+        short = (f"{what}: {len(tg)} samples, fewer than one Savitzky-Golay window "
+                 f"({window_s:g} s = {n} samples at {1 / h:.4g} Hz): the window was shortened "
+                 f"to {n_new} samples (noisier)")
+        n = n_new
     sp = savgol_filter(pg, n, polyorder, deriv=0, delta=h, axis=0, mode="interp")
     sv = savgol_filter(pg, n, polyorder, deriv=1, delta=h, axis=0, mode="interp")
     sa = savgol_filter(pg, n, polyorder, deriv=2, delta=h, axis=0, mode="interp")
@@ -274,7 +325,7 @@ def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
     edge = tuple(sig * float(np.linalg.norm(savgol_coeffs(n, polyorder, deriv=d, delta=h,
                                                           pos=0)))
                  for d in (0, 1, 2))
-    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]))
+    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]), short)
 
 
 @dataclass
@@ -291,44 +342,150 @@ class _Track:
     dr: np.ndarray
     noise: tuple[float, float]  # std of p, v in the interior [m, m/s]
     edge_noise: tuple[float, float]  # the same at the track's first and last samples
+    short: str = ""
 
     def at(self, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = _interp3(tq, self.tr, self.r) + _interp3(tq, self.ti, self.P)
+        """p, v at tq; beyond the mocap samples the residual continues along its slope (it
+        holds the velocity: held, it would freeze the position)."""
+        r = _interp3(tq, self.tr, self.r) + _beyond(tq, self.tr, self.dr)
+        p = r + _interp3(tq, self.ti, self.P)
         v = _interp3(tq, self.tr, self.dr) + _interp3(tq, self.ti, self.V)
         return p, v
 
 
+@dataclass
+class _Clock:
+    """The mocap clock's offset against the IMU's, as fitted by :func:`_inertial_track`."""
+
+    measured: bool = False
+    applied: bool = False
+    offset_s: float = 0.0  # a mocap sample stamped s was taken at s - offset_s
+    sigma_s: float = 0.0
+
+
 def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
                     Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
-                    span: tuple[float, float], window_s: float, polyorder: int,
-                    what: str) -> _Track:
-    """Mocap positions aided by the IMU: p(t) = P(t) + r(t) with P the double integral of the
-    vehicle's acceleration (4b), dv/dt = g e3 + d_f - (f/m) R e3, where d_f is the raw
-    d_f = R (a_imu - b_a) + (f/m) R e3 at the IMU stamps tk (smooth: noise only) and the
-    thrust term is integrated with the applied thrust's exact zero-order hold (its steps fall
-    between IMU samples), over the commands' span (d_f held at its end values outside tk); r = p_mocap - P is smooth (integration drift, the bias residual), so
-    a long Savitzky-Golay window suits it; v = V + dr/dt. Mocap samples outside the span are
-    not used."""
+                    span: tuple[float, float], window_s: float, fit_bias: bool,
+                    fit_clock: bool, what: str) -> tuple[_Track, np.ndarray, _Clock]:
+    """Mocap positions aided by the IMU, the accelerometer bias and the mocap clock's offset:
+    (track, b_a, clock).
+
+    By (4a)-(4b) the position is p(t) = p0 + v0 t + P(t) - M(t) b_a, with P the double
+    integral of g e3 + d_f - (f/m) R e3 (d_f: the raw d_f = R a_imu + (f/m) R e3 at the IMU
+    stamps tk, before the bias; the thrust term with the applied thrust's exact zero-order
+    hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
+    constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
+    over the span (``fit_bias``; else b_a = 0). With ``fit_clock`` the mocap stamps' offset
+    delta is fitted first, per CLOCK_SEGMENT_S segment with its own p0, v0, b_a: a sample
+    stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the regressor of delta is -v (the
+    fitted velocity), iterated to convergence; the segments' median is kept (the stamps
+    shifted) when it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error
+    (the larger of the formal one and the segments' spread).
+    What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise), smoothed by
+    Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
+    v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
     G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
-    dG = np.diff(G)
-    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG
-    Re3 = _interp3(G, tk, Rk[:, :, 2])
-    Re3 /= np.linalg.norm(Re3, axis=1, keepdims=True)
+    dG = np.diff(G)[:, None]
+    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG[:, 0]
+    RG = _slerp(tk, Rk, G)
     df = _interp3(G, tk, d_f_raw)
-    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (Re3[1:] + Re3[:-1])
+    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (RG[1:, :, 2]
+                                                                       + RG[:-1, :, 2])
     a_mean[:, 2] += g
-    V = np.zeros((len(G), 3))
-    V[1:] = np.cumsum(a_mean * dG[:, None], axis=0)
-    P = np.zeros((len(G), 3))
-    P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG[:, None], axis=0)
-    k = (tv >= G[0]) & (tv <= G[-1])
-    if int(k.sum()) < 2:
+
+    def integ2(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(single, double) cumulative integrals on G of a (len(G)-1, k) interval mean."""
+        V = np.zeros((len(G), x.shape[1]))
+        V[1:] = np.cumsum(x * dG, axis=0)
+        P = np.zeros_like(V)
+        P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG, axis=0)
+        return V, P
+
+    V, P = integ2(a_mean)
+    MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
+
+    def at9(t: np.ndarray, M: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(t, G, M[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+
+    def select(delta: float, lo: float = -math.inf, hi: float = math.inf
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(times on the IMU's clock, positions) of the mocap samples within the span (and
+        within [lo, hi] on the IMU's clock)."""
+        tc = tv - delta
+        k = (tc >= max(G[0], lo)) & (tc <= min(G[-1], hi))
+        return tc[k], p[k]
+
+    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None
+            ) -> tuple[np.ndarray, float]:
+        n = len(tm)
+        cols = 9 + (vreg is not None)
+        A = np.zeros((n, 3, cols))
+        A[:, :, 0:3] = np.eye(3)
+        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
+        A[:, :, 6:9] = -at9(tm, MP)
+        if vreg is not None:
+            A[:, :, 9] = -vreg
+        Af = A.reshape(-1, cols)
+        y = (pm - _interp3(tm, G, P)).reshape(-1)
+        sol, *_ = np.linalg.lstsq(Af, y, rcond=None)
+        sigma = 0.0
+        if vreg is not None:
+            res = y - Af @ sol
+            s2 = float(res @ res) / max(len(y) - cols, 1)
+            cov = np.linalg.pinv(Af.T @ Af) * s2
+            sigma = float(math.sqrt(max(cov[9, 9], 0.0)))
+        return np.asarray(sol), sigma
+
+    def fit_delta(lo: float, hi: float) -> tuple[float, float] | None:
+        """The clock offset fitted on the mocap samples within [lo, hi] (IMU clock)."""
+        tm, pm = select(0.0, lo, hi)
+        if len(tm) < 50:
+            return None
+        sol, _ = fit(tm, pm, None)
+        delta, sig = 0.0, 0.0
+        for _ in range(5):
+            v0, bb = sol[3:6], sol[6:9]
+            vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
+            sol, sig = fit(tm, pm, vreg)
+            delta += float(sol[9])
+            tm, pm = select(delta, lo, hi)
+            if abs(float(sol[9])) < 1e-7 or len(tm) < 50:
+                break
+        return delta, sig
+
+    b = np.zeros(3)
+    clock = _Clock()
+    tm, pm = select(0.0)
+    if len(tm) < 2:
         raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
-    tm = tv[k]
-    r = p[k] - _interp3(tm, G, P)
+    if fit_clock and len(tm) >= 50:
+        # per segment: the double-integrated IMU noise is a smooth random curve that a fit
+        # over a long span confuses with -v delta (a 60 s Sim B log: -1.46 ms on true stamps,
+        # against -0.15 +- 0.2 ms per 6 s segment); the segments' median and spread decide
+        n_seg = max(1, int((tm[-1] - tm[0]) // CLOCK_SEGMENT_S))
+        cuts = np.linspace(tm[0], tm[-1], n_seg + 1)
+        fits = [f for f in (fit_delta(cuts[i], cuts[i + 1]) for i in range(n_seg))
+                if f is not None]
+        if fits:
+            ds = np.array([f[0] for f in fits])
+            delta = float(np.median(ds))
+            sig = float(np.median([f[1] for f in fits])) / math.sqrt(len(fits))
+            if len(fits) >= 3:
+                sig = max(sig, 1.4826 * float(np.median(np.abs(ds - delta)))
+                          / math.sqrt(len(fits)))
+            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
+            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig:
+                clock.applied = True
+                tm, pm = select(delta)
+    if fit_bias and len(tm) >= 20:
+        sol, _ = fit(tm, pm, None)
+        b = np.asarray(sol[6:9])
+    V = V - MV.reshape(-1, 3, 3) @ b
+    P = P - MP.reshape(-1, 3, 3) @ b
+    r = pm - _interp3(tm, G, P)
     sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
-    return _Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
-                  (sm.edge_noise[0], sm.edge_noise[1]))
+    return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
+                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b, clock)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,19 +611,28 @@ def _get(streams: Mapping[str, Any], role: str) -> Any:
     return s
 
 
-def _sorted(stream: Any, *names: str) -> tuple[np.ndarray, ...]:
+def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
+            what: str = "") -> tuple[np.ndarray, ...]:
+    """(stamp_ns, *arrays) sorted by stamp, repeated stamps dropped (the last sample of each
+    kept) and samples with a non-finite value dropped (counted into ``dropped``)."""
     ns = np.asarray(stream.stamp_ns, dtype=np.int64)
     arrs = [np.asarray(getattr(stream, n), dtype=float) for n in names]
     if ns.size > 1 and np.any(np.diff(ns) < 0):
         o = np.argsort(ns, kind="stable")
         ns = ns[o]
         arrs = [a[o] for a in arrs]
-    # drop repeated stamps (keep the last sample of each)
+    ok = np.ones(ns.size, dtype=bool)
+    for a in arrs:
+        ok &= np.isfinite(a.reshape(ns.size, -1)).all(axis=1)
     if ns.size > 1:
-        keep = np.r_[np.diff(ns) > 0, True]
-        if not keep.all():
-            ns = ns[keep]
-            arrs = [a[keep] for a in arrs]
+        ok &= np.r_[np.diff(ns) > 0, True]
+    if not ok.all():
+        n_bad = int(np.sum(~ok))
+        if dropped is not None:
+            dropped.append(f"{what or getattr(stream, 'role', '') or 'a stream'}: {n_bad} "
+                           "samples with a repeated stamp or a non-finite value dropped")
+        ns = ns[ok]
+        arrs = [a[ok] for a in arrs]
     return (ns, *arrs)
 
 
@@ -500,7 +666,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                 t0_s: float | None = None, t1_s: float | None = None,
                 sg_window_s: float | None = None, bandwidth_hz: float | None = None,
                 actuators: str = "auto", accel_bias: str = "auto",
-                roles: Iterable[str] | None = None, path: str | None = None
+                mocap_clock: str = "auto", imu_stamps: str = "auto",
+                roles: Iterable[str] | None = None,
+                path: str | None = None
                 ) -> Reconstruction:
     """Reconstruct a logged flight for a re-flight (module docstring, docs/equations.md).
 
@@ -516,7 +684,11 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             when ``vehicle.motor_limits`` is on, else commanded = applied), "logged",
             "mixer" (the config's quad-X mixer limits on the commands), "commanded".
         accel_bias: "auto"/"mocap" (estimate the accelerometer bias against the mocap
-            acceleration), "none".
+            positions), "none".
+        mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
+            remove it when >= 2 ms and 5 standard errors), "none" (stamps as given).
+        imu_stamps: "auto" (put jittered IMU stamps back on their regular clock when they sit
+            on one, :func:`_regular_stamps`), "as-logged".
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
 
@@ -537,6 +709,11 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     if actuators not in ("auto", "logged", "mixer", "commanded"):
         raise QuadlogError(f"unknown actuators option {actuators!r}; choose auto, logged, "
                            "mixer or commanded")
+    if imu_stamps not in ("auto", "as-logged"):
+        raise QuadlogError(f"unknown imu_stamps option {imu_stamps!r}; choose auto or "
+                           "as-logged")
+    if mocap_clock not in ("auto", "none"):
+        raise QuadlogError(f"unknown mocap_clock option {mocap_clock!r}; choose auto or none")
     if accel_bias not in ("auto", "mocap", "none"):
         raise QuadlogError(f"unknown accel_bias option {accel_bias!r}; choose auto, mocap "
                            "or none")
@@ -549,9 +726,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                if _get(streams, r) is None]
     if missing:
         raise MissingTopicError(
-            f"no what-if reconstruction possible: the log has no "
-            f"{' and no '.join(ROLE_TEXT[r] for r in missing)} (the initial state, the "
-            "target's trajectory and the disturbances need mocap of both bodies and the "
+            f"no what-if reconstruction possible: no "
+            f"{', no '.join(ROLE_TEXT[r] for r in missing)} in the log (the initial state, "
+            "the target's trajectory and the disturbances need mocap of both bodies and the "
             f"commands); {_options_text(opts)}", path=path)
 
     wi = getattr(cfg, "whatif", None)
@@ -573,7 +750,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     noise: dict[str, float] = {}
 
     # -- commands and the window -----------------------------------------------------------
-    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau")
+    dropped: list[str] = []
+    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau", dropped=dropped,
+                                       what="commands")
     base_all = int(c_ns_all[0])
     lo_ns = base_all + (int(round(t0_s * 1e9)) if t0_s is not None else 0)
     hi_ns = (base_all + int(round(t1_s * 1e9))) if t1_s is not None else int(c_ns_all[-1])
@@ -602,7 +781,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         raise MissingTopicError("actuators 'logged' needs the applied wrench "
                                 "(/sim/actuator/wrench); the log has none", path=path)
     if mode == "logged":
-        a_ns, a_f, a_tau = _sorted(applied, "f", "tau")
+        a_ns, a_f, a_tau = _sorted(applied, "f", "tau", dropped=dropped,
+                                   what="applied wrench")
         j = np.clip(np.searchsorted(a_ns, c_ns_all, side="right") - 1, 0, None)
         w_all = np.column_stack([a_f[j], a_tau[j]])
         exact = a_ns[j] == c_ns_all
@@ -637,35 +817,51 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                                              > 1e-9, axis=1)
 
     # -- mocap: target and vehicle -----------------------------------------------------------
-    mv_ns, mv_p, mv_R = _sorted(streams["mocap_vehicle"], "p", "R")
-    mt_ns, mt_p, mt_R = _sorted(streams["mocap_target"], "p", "R")
+    mv_ns, mv_p, mv_R = _sorted(streams["mocap_vehicle"], "p", "R", dropped=dropped,
+                                what="mocap of the vehicle")
+    mt_ns, mt_p, mt_R = _sorted(streams["mocap_target"], "p", "R", dropped=dropped,
+                                what="mocap of the target")
+    for what, n_ in (("mocap of the vehicle", len(mv_ns)), ("mocap of the target", len(mt_ns))):
+        if n_ < 2:
+            raise MissingTopicError(f"{what}: {n_} usable samples; {_options_text(opts)}",
+                                    path=path)
     tv = (mv_ns - base) * 1e-9
     tt = (mt_ns - base) * 1e-9
     for what, tm in (("mocap of the vehicle", tv), ("mocap of the target", tt)):
         if tm[0] > t_s[0] + W or tm[-1] < t_s[-1] - W:
             assumptions.append(f"{what} covers [{tm[0]:.3f}, {tm[-1]:.3f}] s of the window "
-                               f"[0, {t_s[-1]:.3f}] s: held at its ends outside")
+                               f"[0, {t_s[-1]:.3f}] s: continued with its end velocity "
+                               "outside")
     veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
     tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
-    target_p = tgt_sm.at(t_s, "p")
-    target_v = tgt_sm.at(t_s, "v")
-    target_a = tgt_sm.at(t_s, "a")
-    target_R = _slerp(tt, mt_R, t_s)
-    sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
-                         "(p, v, a)")
-    noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
-                 target_v_edge=tgt_sm.edge_noise[1], target_a_edge=tgt_sm.edge_noise[2],
-                 mocap_position=veh_sm.sigma_p)
-
+    assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
     # -- IMU ---------------------------------------------------------------------------------
     imu = _get(streams, "imu")
+    i_om: np.ndarray | None = None
+    i_acc: np.ndarray | None = None
     if imu is not None:
-        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel")
+        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel", dropped=dropped,
+                                         what="IMU")
         ti = (i_ns - base) * 1e-9
+        if imu_stamps == "auto":
+            t_reg, kept, jit = _regular_stamps(ti)
+            if jit is not None and jit > 1e-5:
+                n_drop = int(np.sum(~kept))
+                ti, i_R, i_om, i_acc = t_reg, i_R[kept], i_om[kept], i_acc[kept]
+                assumptions.append(f"IMU stamps: {1e3 * jit:.2f} ms of jitter about a regular "
+                                   f"{1.0 / float(np.median(np.diff(ti))):.4g} Hz clock, "
+                                   "removed (the samples put back on that clock"
+                                   + (f"; {n_drop} samples with an ambiguous tick dropped)"
+                                      if n_drop else ")"))
+                sources["imu_stamps"] = f"regularised ({1e3 * jit:.2f} ms jitter removed)"
+        inside = int(np.sum((ti >= span[0]) & (ti <= span[1])))
+        if inside < 8:
+            dropped.append(f"IMU: {inside} usable samples in the window, not used")
+            imu = i_om = i_acc = None
+    if imu is not None:
         att_src = "IMU orientation"
     else:
         ti, i_R = tv, mv_R
-        i_om = i_acc = None
         att_src = "mocap attitude of the vehicle (no IMU)"
         assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
                            "derivative, d_f from the mocap acceleration")
@@ -675,27 +871,37 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     bias = np.zeros(3)
     if use_accel:
         assert i_acc is not None
-        if accel_bias in ("auto", "mocap"):
-            # b = mean(a_imu - R^T (a_mocap - g e3)) away from the mocap track's ends; the mean
-            # of a differentiated signal telescopes, so the mocap noise averages out as 1/T
-            inner = ((ti > veh_sm.t[0] + W) & (ti < veh_sm.t[-1] - W)
-                     & (ti > span[0]) & (ti <= span[1]))
-            if int(inner.sum()) >= 8:
-                am = veh_sm.at(ti[inner], "a")
-                am[:, 2] -= g
-                bias = np.mean(i_acc[inner] - np.einsum("nji,nj->ni", i_R[inner], am), axis=0)
-                sources["accel_bias"] = ("mean of a_imu - R^T (a_mocap - g e3) over "
-                                         f"{int(inner.sum())} IMU samples")
         k_df = (ti > span[0]) & (ti <= span[1])
         if int(k_df.sum()) < 8:
             raise QuadlogError(f"{int(k_df.sum())} IMU samples in the window: too few for d_f",
                                path=path)
         tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
         f_before = wrench.before(tk)[:, 0]
-        raw = np.einsum("nij,nj->ni", Rk, ak - bias + (f_before / m)[:, None] * e3)
-        trk = _inertial_track(tv, mv_p, tk, raw, Rk, wrench, m, g, span, WI, po,
-                              f"{path or 'log'}: mocap of the vehicle")
+        raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
+        trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
+                                         accel_bias != "none", mocap_clock == "auto",
+                                         f"{path or 'log'}: mocap of the vehicle")
+        raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
+        if accel_bias != "none":
+            sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
+                                     "b_a to the mocap positions minus the double integral of "
+                                     "(4b)")
+        if clk.measured:
+            sources["mocap_clock"] = (f"{1e3 * clk.offset_s:+.2f} ms +- "
+                                      f"{1e3 * clk.sigma_s:.2f} against the IMU's clock, "
+                                      "fitted with the bias" + (", removed" if clk.applied
+                                                                 else ", not removed"))
+        if clk.applied:
+            tv, tt = tv - clk.offset_s, tt - clk.offset_s
+            veh_sm.t = veh_sm.t - clk.offset_s
+            tgt_sm.t = tgt_sm.t - clk.offset_s
+            assumptions.append(f"mocap clock: {1e3 * clk.offset_s:+.2f} ms against the IMU's "
+                               f"(+- {1e3 * clk.sigma_s:.2f} ms), fitted with the bias and "
+                               "removed from the mocap stamps of both bodies (set [topics] "
+                               "clock_offsets_s to fix it at the source)")
         p_v, v_v = trk.at(t_s)
+        if trk.short:
+            assumptions.append(trk.short)
         trk_src = ("mocap of the vehicle + the double integral of (4b) with the raw d_f "
                    f"and the applied thrust, residual Savitzky-Golay {WI:g} s, order "
                    f"{TRACK_POLYORDER}")
@@ -710,6 +916,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         noise.update(vehicle_p=veh_sm.noise[0], vehicle_v=veh_sm.noise[1],
                      x0_p=veh_sm.edge_noise[0] if at_edge else veh_sm.noise[0],
                      x0_v=veh_sm.edge_noise[1] if at_edge else veh_sm.noise[1])
+    target_p = tgt_sm.at(t_s, "p")
+    target_v = tgt_sm.at(t_s, "v")
+    target_a = tgt_sm.at(t_s, "a")
+    target_R = _slerp(tt, mt_R, t_s)
+    sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
+                         "(p, v, a)")
+    noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
+                 target_v_edge=tgt_sm.edge_noise[1], target_a_edge=tgt_sm.edge_noise[2],
+                 mocap_position=veh_sm.sigma_p)
     s_true = p_v - target_p
     ev_true = v_v - target_v
     R0 = _slerp(ti, i_R, np.array([t_s[0]]))[0]
@@ -748,7 +963,9 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                           f"Savitzky-Golay {W:g} s, low-passed at {B:g} Hz")
         assumptions.append(f"d_f from the mocap acceleration ({why})")
     d_f, n_df = _lowpassed_with_noise(tk, raw, B, t_s)
-    noise["d_f"] = n_df
+    # from mocap the raw series is already smoothed: its noise is the Savitzky-Golay
+    # acceleration's (the low-pass at B removes little more)
+    noise["d_f"] = n_df if use_accel else veh_sm.noise[2]
 
     # -- d_tau (4d) ------------------------------------------------------------------------
     if i_om is not None:
@@ -763,17 +980,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     if len(tw) < 8:
         raise QuadlogError(f"{len(tw)} body-rate samples in the window: too few for d_tau",
                            path=path)
+    # the integrated form of (4d) on the rate samples' stamps (robust to stamp jitter: a
+    # misplaced sample errs by tau x delta once instead of by tau x delta / dt in a difference)
     q = om @ J.T  # J Omega (J symmetric)
-    dt = np.diff(tw)
-    tau_int = wrench.integral(tw)[:, 1:]
-    raw_tau = ((q[1:] - q[:-1]) / dt[:, None] + _mean_gyroscopic(om, J)
-               - (tau_int[1:] - tau_int[:-1]) / dt[:, None])
-    t_mid = 0.5 * (tw[1:] + tw[:-1])
-    d_tau, n_dt = _lowpassed_with_noise(t_mid, raw_tau, B, t_s, differenced=rate_src == "gyro")
+    integ = q + _gyroscopic_integral(tw, om, J, wrench) - wrench.integral(tw)[:, 1:]
+    d_tau, n_dt = _derivative_lowpassed(tw, integ, B, t_s)
     noise["d_tau"] = n_dt
-    sources["d_tau"] = (f"{rate_src} derivative, J and the applied torque: per sample interval "
-                        "d_tau = J dOmega/dt + mean(Omega x J Omega) - mean(tau), low-passed "
-                        f"at {B:g} Hz")
+    sources["d_tau"] = (f"{rate_src}, J and the applied torque: d_tau = d/dt of the low-passed "
+                        "J Omega + integral(Omega x J Omega - tau) (4d), low-passed at "
+                        f"{B:g} Hz")
     assumptions.append(f"d_f and d_tau are low-passed at {B:g} Hz (only the low-passed d_tau "
                        "is recoverable: a small difference of large numbers)")
 
@@ -781,7 +996,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     rs = _get(streams, "relative_state")
     est_s = est_ev = None
     if rs is not None:
-        r_ns, r_s, r_ev = _sorted(rs, "s", "e_v")
+        r_ns, r_s, r_ev = _sorted(rs, "s", "e_v", dropped=dropped, what="logged estimate")
         j = np.searchsorted(r_ns, stamp_ns, side="right") - 1
         ok = j >= 0
         est_s = np.full((len(t_s), 3), np.nan)
@@ -796,6 +1011,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         assumptions.append("no logged estimate (/estimator/relative_state): the estimation "
                            f"error is unknown; {_options_text(opts)}")
 
+    assumptions.extend(dropped)
     rec = Reconstruction(
         t_s=t_s, stamp_ns=stamp_ns, x0=x0, target_p=target_p, target_v=target_v,
         target_a=target_a, target_R=target_R, d_f=d_f, d_tau=d_tau, est_err_s=est_s,
@@ -805,6 +1021,79 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
         s_true=s_true, ev_true=ev_true)
     return rec
+
+
+#: a fitted mocap clock offset is removed when it exceeds both [s] and this many sigmas
+CLOCK_MIN_OFFSET_S = 0.002
+CLOCK_MIN_SIGMAS = 5.0
+#: the clock offset is fitted per segment of this length [s] (the median decides)
+CLOCK_SEGMENT_S = 6.0
+
+
+#: IMU stamps are put back on a regular clock when their jitter about it is below this share
+#: of the period (and no two samples fall on one tick)
+REGULAR_MAX_JITTER = 0.2
+#: the block [s] over which the regular clock's slow drift against the log's is followed
+REGULAR_BLOCK_S = 1.0
+#: the percentile of the stamps' residual about the regular clock taken as zero latency
+#: (header stamps are when a sample was taken plus a driver's latency, which is >= 0)
+REGULAR_LATENCY_PCT = 2.0
+
+
+def _regular_stamps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(sample times, kept, jitter std [s] or None): an IMU samples on its own regular clock
+    and a driver stamps the samples late by a varying latency. When the stamps sit on a regular
+    grid t = a + T n_k (n_k whole, gaps allowed) to within REGULAR_MAX_JITTER T, the times are
+    put back on it: a + T n_k plus the low percentile REGULAR_LATENCY_PCT of the residual per
+    block of REGULAR_BLOCK_S (the stamp of the least delayed samples: latency ~ 0), which also
+    follows a slow drift of the two clocks. Samples whose tick is
+    ambiguous (a latency beyond half a period puts two on one tick) are dropped (``kept``
+    False; at most 1 %). Else the stamps are unchanged (None)."""
+    keep = np.ones(len(t), dtype=bool)
+    if len(t) < 50:
+        return t, keep, None
+    T = float(np.median(np.diff(t)))
+    if not T > 0:
+        return t, keep, None
+    # the period from long baselines (the median over k of (t_k+m - t_k) over the ticks
+    # between them, a drop counted as two), then the ticks from the phase of t/T, followed
+    # block by block (unwrapped) so that a period a little off does not slip a tick, and the
+    # clock (a, T) by least squares on them
+    m_ = min(100, len(t) // 4)
+    inc = np.maximum(1, np.round(np.diff(t) / T))  # ticks per step (2: a drop)
+    cum = np.r_[0.0, np.cumsum(inc)]
+    T = float(np.median((t[m_:] - t[:-m_]) / (cum[m_:] - cum[:-m_])))
+    if not T > 0:
+        return t, keep, None
+    x = (t - t[0]) / T
+    z = np.exp(2j * np.pi * (x - np.round(x)))
+    nb = max(1, len(t) // 200)
+    edges = np.linspace(0, len(t), nb + 1).astype(int)
+    psi = np.unwrap([float(np.angle(np.mean(z[edges[i]:edges[i + 1]]))) for i in range(nb)])
+    centres = np.array([0.5 * (edges[i] + edges[i + 1] - 1) for i in range(nb)])
+    phase = np.interp(np.arange(len(t)), centres, psi) / (2 * np.pi)
+    n = np.round(x - phase).astype(np.int64)
+    bad = np.zeros(len(t), dtype=bool)
+    clash = np.diff(n) <= 0
+    bad[1:] |= clash
+    bad[:-1] |= clash
+    if float(np.mean(bad)) > 0.01:
+        return t, keep, None
+    keep = ~bad
+    tk, nk = t[keep], n[keep].astype(float)
+    A = np.column_stack([np.ones(len(nk)), nk])
+    coef, *_ = np.linalg.lstsq(A, tk, rcond=None)
+    grid = A @ coef
+    r = tk - grid
+    jit = float(1.4826 * np.median(np.abs(r - np.median(r))))
+    if jit > REGULAR_MAX_JITTER * T or jit == 0.0:
+        return t, np.ones(len(t), dtype=bool), None
+    blk = np.floor((tk - tk[0]) / REGULAR_BLOCK_S).astype(np.int64)
+    ub = np.unique(blk)
+    centres = np.array([float(np.mean(tk[blk == b_])) for b_ in ub])
+    lows = np.array([float(np.percentile(r[blk == b_], REGULAR_LATENCY_PCT)) for b_ in ub])
+    slow = np.interp(tk, centres, lows)
+    return grid + slow, keep, jit
 
 
 def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
@@ -818,6 +1107,34 @@ def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
             + np.cross(D, JD) / 3.0)
 
 
+def _gyroscopic_integral(tw: np.ndarray, om: np.ndarray, J: np.ndarray,
+                         wrench: AppliedWrench) -> np.ndarray:
+    """(M, 3) the integral of Omega x J Omega from tw[0] to each rate sample's stamp.
+
+    Between two rate samples the rates follow the applied torque's steps: by (4d),
+    Omega(t) = Omega_k + J^-1 (T(t) - T(t_k)) + (t - t_k)/dt c with T the integral of the
+    applied torque and the constant c (the disturbance and gyroscopic share) fixed by
+    Omega(t_k+1). On the grid of the rate stamps and the command stamps between them Omega is
+    then linear in time on every sub-interval and :func:`_mean_gyroscopic` is exact there.
+    (With plain linear interpolation between rate samples, the first milliseconds of a flight,
+    hundreds of N m for 2 ms, leave a 0.3 N m error in the low-passed d_tau.)"""
+    c = wrench.c
+    G = np.union1d(tw, c[(c > tw[0]) & (c < tw[-1])])
+    Ji = np.linalg.inv(J)
+    T = wrench.integral(G)[:, 1:]
+    k = np.searchsorted(tw, G, side="right") - 1
+    k = np.clip(k, 0, len(tw) - 2)
+    Tk = wrench.integral(tw)[:, 1:]
+    dt = np.diff(tw)
+    corr = (om[1:] - om[:-1]) - (Tk[1:] - Tk[:-1]) @ Ji.T  # Omega_k+1 - Omega_k - J^-1 dT
+    u = ((G - tw[k]) / dt[k])[:, None]
+    omG = om[k] + (T - Tk[k]) @ Ji.T + u * corr[k]
+    cum = np.zeros((len(G), 3))
+    cum[1:] = np.cumsum(_mean_gyroscopic(omG, J) * np.diff(G)[:, None], axis=0)
+    idx = np.searchsorted(G, tw)
+    return cum[idx]
+
+
 def _robust_std(r: np.ndarray) -> float:
     """Std of the noise in residuals r (M, k) per component, averaged: 1.4826 x the median
     absolute deviation (robust to the transients of a flight's first instants)."""
@@ -825,16 +1142,34 @@ def _robust_std(r: np.ndarray) -> float:
     return float(np.sqrt(np.mean((1.4826 * mad) ** 2)))
 
 
-def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray,
-                          differenced: bool = False) -> tuple[np.ndarray, float]:
+def _derivative_lowpassed(t: np.ndarray, integ: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
+    """(d/dt of the low-passed ``integ`` at t_out, its estimated noise std): ``integ`` (M, 3)
+    sampled at t, resampled on a uniform grid, low-passed (:func:`lowpass`'s filter), then
+    differentiated (np.gradient; L and d/dt commute, so this is the low-passed derivative).
+    Noise: the robust std of integ - L[integ] (white: the gyro noise times J) times the
+    derivative gain of the filter."""
+    tg, xg, h = _uniform(t, integ)
+    sos, b_used = _butter(B, h)
+    # odd extension about the end samples themselves: a line fitted to an integral's curved
+    # ends would put a step into it, and its derivative would show it
+    yg = _filt(sos, xg, _padlen(b_used, h), fit=2)
+    dg = np.gradient(yg, h, axis=0)
+    sig = _robust_std(xg - yg)
+    out = np.column_stack([np.interp(t_out, tg, dg[:, i]) for i in range(3)])
+    return out, sig * _noise_gain(sos, h, b_used, derivative=True)
+
+
+def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray
+                          ) -> tuple[np.ndarray, float]:
     """(the low-passed series at t_out, its estimated noise std): the raw samples' residual
     against their low-passed version (robust std), scaled by the filter's white-noise gain
     (an upper estimate: the residual also holds the signal's content above B)."""
     tg, xg, h = _uniform(t, raw)
     sos, b_used = _butter(B, h)
-    yg = _filt(sos, xg)
+    yg = _filt(sos, xg, _padlen(b_used, h))
     sig = _robust_std(xg - yg)
-    gain = _noise_gain(sos, h, b_used, differenced)
+    gain = _noise_gain(sos, h, b_used)
     out = np.column_stack([np.interp(t_out, tg, yg[:, i]) for i in range(3)])
     return out, sig * gain
 
