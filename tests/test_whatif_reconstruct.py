@@ -22,6 +22,8 @@ Tolerances follow from the sensor models of the default scenarios ([sensors.imu]
 * x0 (mocap + double-integrated IMU, the residual smoothed over 0.5 s): p 0.4 mm, v 3.5 mm/s
   at the first sample. Tolerances 2 mm and 0.015 m/s; R within 2 mrad (IMU attitude noise
   0.5 mrad), Omega within 0.015 rad/s (gyro noise + bias).
+* the clocks: a mocap clock offset is fitted to ~0.3 ms (tolerances through the target's
+  position, 2 mm at 3 m/s); jittered IMU stamps are put back on the IMU's clock to 0.03 ms.
 """
 
 from __future__ import annotations
@@ -302,6 +304,7 @@ def test_a_mocap_clock_offset_is_measured_and_removed(tmp_path: Path) -> None:
     res, path = _simulate(tmp_path, "sim_b", 4.0, recording={"clock_offset_s": 0.02})
     rec, _, _ = reconstruct_log(path)
     assert any("mocap clock: +20." in a for a in rec.assumptions), rec.assumptions
+    assert rec.mocap_clock_offset_s == pytest.approx(0.02, abs=0.001)
     tr = _truth(path, rec)
     assert np.all(_rms(rec.target_p - tr["target_p"]) < 0.002)
     assert np.abs(rec.x0.p - res.p[0]).max() < 0.003
@@ -558,3 +561,11 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
         reconstruct(streams, cfg, actuators="motors")
     with pytest.raises(MissingTopicError, match="applied wrench"):
         reconstruct(streams, cfg, actuators="logged")
+    c = streams["command"]
+    gap = dict(streams)
+    gap["command"] = c.take(np.r_[0:1000, 1100:len(c)])  # 0.2 s of commands missing
+    rg = reconstruct(gap, cfg)
+    assert any(a.startswith("1 gap in the commands longer than 0.1 s") for a in rg.assumptions)
+    fast = reconstruct(streams, cfg, t1_s=2.0, bandwidth_hz=400.0)  # beyond the IMU's Nyquist
+    assert fast.bandwidth_hz == pytest.approx(180.0, rel=1e-3)
+    assert any("bandwidth 400 Hz lowered to 180 Hz" in a for a in fast.assumptions)

@@ -56,9 +56,11 @@ class SourceError(Exception):
 class Damage(Exception):
     """Damage found while reading after ``recovered`` messages."""
 
-    def __init__(self, what: str, recovered: int) -> None:
+    def __init__(self, what: str, recovered: int, recoverable: int | None = None) -> None:
         self.what = what
         self.recovered = recovered
+        #: what a reading that skips the damaged chunk keeps, when the index tells
+        self.recoverable = recoverable
         super().__init__(what)
 
 
@@ -206,7 +208,7 @@ class McapSource(Source):
                         yield g, rec.log_time, rec.data
         except errors as err:
             if self.damage is None:
-                raise Damage(f"damaged MCAP ({_err_text(err)})", n) from None
+                raise Damage(f"damaged MCAP ({_err_text(err)})", n, n) from None
             # the damage reported at open: the messages before it are all there is
 
     def iter_batches(self, gids: set[int]) -> Iterator[Any] | None:
@@ -479,7 +481,7 @@ class BagSource(Source):
                 b.conn = lut[b.conn]  # bag connection ids -> the log's ids
                 yield b
         except BagDamage as dmg:
-            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered, dmg.recoverable) from None
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
         from quadlog.bagio.ros1 import BagDamage
@@ -493,7 +495,7 @@ class BagSource(Source):
             for cid, t, data in self._bag.iter_raw(want, self.skip_damaged, self.warnings):
                 yield fwd[cid], t, data
         except BagDamage as dmg:
-            raise Damage(f"damaged bag: {dmg}", dmg.recovered) from None
+            raise Damage(f"damaged bag: {dmg}", dmg.recovered, dmg.recoverable) from None
 
     def close(self) -> None:
         self._bag.close()
@@ -560,7 +562,7 @@ class Db3Source(Source):
                 n += 1
                 yield fwd[tid], int(t), data
         except sqlite3.Error as err:
-            raise Damage(f"damaged sqlite3 storage ({_err_text(err)})", n) from None
+            raise Damage(f"damaged sqlite3 storage ({_err_text(err)})", n, n) from None
 
     def close(self) -> None:
         self._db.close()
@@ -608,7 +610,8 @@ class MultiSource(Source):
                     n += b.conn.size
                     yield b
             except Damage as dmg:
-                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered,
+                             None) from None
             done += n
 
     def iter_raw(self, gids: set[int]) -> Iterator[tuple[int, int, bytes | memoryview]]:
@@ -622,7 +625,8 @@ class MultiSource(Source):
                     n += 1
                     yield item
             except Damage as dmg:
-                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered) from None
+                raise Damage(f"{Path(p.path).name}: {dmg.what}", done + dmg.recovered,
+                             None) from None
             done += n
 
     def close(self) -> None:
@@ -735,7 +739,7 @@ def _qos_differs(storage_text: str, meta_value: Any) -> bool:
 
 
 def open_source(path: Path) -> Source:
-    """Open one path: an MCAP file, a ROS1 bag, a rosbag2 folder or a .db3 file."""
+    """Open one path: an MCAP file, a ROS1 bag, a rosbag2 folder, a .db3 file or a PX4 ULog."""
     if path.is_dir():
         return _open_ros2_folder(path)
     if not path.exists():
@@ -751,10 +755,15 @@ def open_source(path: Path) -> Source:
         return BagSource(str(path))
     if head.startswith(b"SQLite format 3"):
         return Db3Source(str(path))
+    from quadlog.bagio.ulog import UlogSource, is_ulog
+
+    if is_ulog(head):
+        return UlogSource(str(path))
     ext = path.suffix.lower()
-    kinds = {".mcap": "an MCAP file", ".bag": "a ROS1 bag", ".db3": "a sqlite3 database"}
+    kinds = {".mcap": "an MCAP file", ".bag": "a ROS1 bag", ".db3": "a sqlite3 database",
+             ".ulg": "a PX4 ULog"}
     if ext in kinds:
         raise SourceError(f"not {kinds[ext]}: the file does not start with its magic bytes"
                           f" (starts with {head[:8]!r})")
-    raise SourceError("unknown log format: expected an MCAP file, a ROS1 .bag, a rosbag2 folder"
-                      " or a .db3 file")
+    raise SourceError("unknown log format: expected an MCAP file, a ROS1 .bag, a rosbag2 folder,"
+                      " a .db3 file or a PX4 ULog (.ulg)")

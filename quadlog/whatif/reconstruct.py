@@ -131,9 +131,12 @@ class Reconstruction:
     #: estimator option -> None (available) or why it is not (see :func:`estimator_options`)
     estimators: dict[str, str | None] = field(default_factory=dict)
 
-    #: (N, 3) the mocap truth of s = p - p_t [m] and e_v = v - v_t [m/s] (Savitzky-Golay)
+    #: (N, 3) the mocap truth of s = p - p_t [m] and e_v = v - v_t [m/s] (the vehicle's
+    #: mocap + IMU track minus the target's Savitzky-Golay track)
     s_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ev_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: the mocap clock offset removed from the mocap stamps [s] (0: none removed)
+    mocap_clock_offset_s: float = 0.0
 
     @property
     def n(self) -> int:
@@ -765,6 +768,15 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     t_s = (stamp_ns - base) * 1e-9
     f_log, tau_log = f_all[sel], tau_all[sel]
     tc_all = (c_ns_all - base) * 1e-9  # every command on the window's clock
+    gap_s = float(getattr(getattr(cfg, "replay", None), "max_dt_s", 0.1))
+    gaps = np.nonzero(np.diff(t_s) > gap_s)[0]
+    if gaps.size:
+        worst = int(gaps[np.argmax(np.diff(t_s)[gaps])])
+        assumptions.append(f"{gaps.size} gap{'s' if gaps.size > 1 else ''} in the commands "
+                           f"longer than {gap_s:g} s "
+                           f"([replay] max_dt_s; the longest {t_s[worst + 1] - t_s[worst]:.3f} s"
+                           f" at t = {t_s[worst]:.3f} s): the last command is taken as held "
+                           "through them, and d_f, d_tau there rest on that")
     # the data used: the window plus a margin for the filters (within the command span)
     margin = max(3.0 / B, 2.0 * W)
     span = (max(tc_all[0], t_s[0] - margin), min(tc_all[-1], t_s[-1] + margin))
@@ -866,9 +878,17 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
                            "derivative, d_f from the mocap acceleration")
     use_accel = i_acc is not None and bool(np.any(i_acc != 0.0))
+    # the low-pass cannot pass more than the slowest series it filters allows (Nyquist)
+    rates = [1.0 / float(np.median(np.diff(x))) for x in ((ti,) if imu is not None else (tv,))
+             if len(x) > 1]
+    if rates and B > 0.45 * min(rates):
+        B_req, B = B, 0.45 * min(rates)
+        assumptions.append(f"bandwidth {B_req:g} Hz lowered to {B:.3g} Hz (0.45 x the "
+                           f"{min(rates):.4g} Hz of the {'IMU' if imu is not None else 'mocap'})")
 
     # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
     bias = np.zeros(3)
+    clock_off = 0.0
     if use_accel:
         assert i_acc is not None
         k_df = (ti > span[0]) & (ti <= span[1])
@@ -892,6 +912,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                       "fitted with the bias" + (", removed" if clk.applied
                                                                  else ", not removed"))
         if clk.applied:
+            clock_off = clk.offset_s
             tv, tt = tv - clk.offset_s, tt - clk.offset_s
             veh_sm.t = veh_sm.t - clk.offset_s
             tgt_sm.t = tgt_sm.t - clk.offset_s
@@ -1019,7 +1040,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         applied_tau=applied_tau, sources=sources, noise=noise, assumptions=assumptions,
         bandwidth_hz=B, sg_window_s=W, sg_polyorder=po,
         saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
-        s_true=s_true, ev_true=ev_true)
+        s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off)
     return rec
 
 
@@ -1189,9 +1210,9 @@ def disturbance_fn(rec: Reconstruction) -> DistFn:
     def dist(t: float, px: float, py: float, pz: float,
              R9: Any) -> tuple[float, float, float, float, float, float]:
         if t <= ts[0]:
-            return first  # type: ignore[return-value]
+            return first
         if t >= ts[-1]:
-            return last  # type: ignore[return-value]
+            return last
         j = bisect.bisect_right(ts, t, 1, n) - 1
         t0 = ts[j]
         u = (t - t0) / (ts[j + 1] - t0)
