@@ -17,7 +17,6 @@ Whatever fails here becomes a warning in whatif.json (written last): partial res
 from __future__ import annotations
 
 import json
-from html import escape
 from pathlib import Path
 from typing import Any
 
@@ -100,7 +99,9 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
     conv = frames == "enu_flu"
     world = ned_to_enu if conv else (lambda a: a)
     body = frd_to_flu if conv else (lambda a: a)
-    from quadlog.bagio.overlay import F64S, V3S, WRS
+    F64S = "quadlog_msgs/msg/Float64Stamped"
+    V3S = "geometry_msgs/msg/Vector3Stamped"
+    WRS = "geometry_msgs/msg/WrenchStamped"
 
     stamps = np.unique(np.concatenate([r.traces["stamp_ns"].to_numpy(np.int64)
                                        for r in res.runs if len(r.traces)] or
@@ -148,24 +149,16 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
 
 
 _FIG_ROWS = (
-    ("safety.min_clearance_true_m", "min true clearance", "m"),
-    ("safety.time_below_gamma_true_s", "time below gamma (truth)", "s"),
-    ("tracking.position_rmse_m", "position RMSE", "m"),
-    ("tracking.steady_position_rmse_m", "steady position RMSE", "m"),
-    ("tracking.settling_time_s", "settling time", "s"),
-    ("effort.energy_N2s", "thrust energy", "N^2 s"),
-    ("effort.rms_jerk_mps3", "RMS jerk", "m/s^3"),
-    ("effort.peak_torque_Nm", "peak torque", "N m"),
-    ("effort.saturated_fraction", "saturated fraction", ""),
+    ("safety.min_clearance_true_m", "min true clearance [m]"),
+    ("safety.time_below_gamma_true_s", "time below gamma, truth [s]"),
+    ("tracking.position_rmse_m", "position RMSE [m]"),
+    ("tracking.steady_position_rmse_m", "steady position RMSE [m]"),
+    ("tracking.settling_time_s", "settling time [s]"),
+    ("effort.energy_N2s", "thrust energy [N^2 s]"),
+    ("effort.rms_jerk_mps3", "RMS jerk [m/s^3]"),
+    ("effort.peak_torque_Nm", "peak torque [N m]"),
+    ("effort.saturated_fraction", "saturated fraction"),
 )
-
-
-def _fmt(v: Any, unit: str = "") -> str:
-    if v is None:
-        return "n/a"
-    if isinstance(v, float):
-        return f"{v:.4g}" + (f" {unit}" if unit else "")
-    return escape(str(v))
 
 
 def _get(d: Any, dotted: str) -> Any:
@@ -176,118 +169,57 @@ def _get(d: Any, dotted: str) -> Any:
     return d
 
 
-def _plots(res: Any) -> list[str]:
-    """SVG panels (matplotlib through quadlog.report.plots' helpers): height above the target
-    with gamma, true clearance, tracking error, thrust and torque norm, for the logged flight,
-    the baseline re-flight and each candidate."""
-    from quadlog.report import plots as P
-
-    P._mpl()
-    gamma = float(res.baseline.config.controller.gamma)
-    runs = [("logged", res.logged_traces)] + [(r.name, r.traces) for r in res.runs]
-    runs = [(n, t) for n, t in runs if t is not None and len(t)]
-    colours = [P.C_GREY, P.C_BLUE, P.C_ORANGE, P.C_GREEN, P.C_RED, P.C_PURPLE, P.C_SKY]
-
-    def panel(pid: str, title: str, ylabel: str, fn: Any, hline: float | None = None) -> str:
-        fig, axes = P._figure(height_in=2.8)
-        ax = axes[0][0]
-        for i, (name, tr) in enumerate(runs):
-            y = fn(tr)
-            if y is None:
-                continue
-            t = tr["t_s"].to_numpy(float)
-            td, yd = P.decimate_minmax(t, y, P.DEFAULT_BINS)
-            ax.plot(td, yd, color=colours[i % len(colours)], label=name,
-                    linestyle="--" if name == "logged" else "-")
-        if hline is not None:
-            ax.axhline(hline, color=P.C_DANGER, linewidth=0.9, label=f"{hline:g}")
-        ax.set_ylabel(ylabel)
-        ax.set_xlabel("t [s]")
-        ax.legend(loc="best", ncol=4)
-        return P.render(fig, "svg", pid, title, title)
-
-    def col(name: str) -> Any:
-        return lambda tr: tr[name].to_numpy(float) if name in tr else None
-
-    def norm3(base: str) -> Any:
-        def f(tr: pd.DataFrame) -> Any:
-            cols = [f"{base}_{a}" for a in "xyz"]
-            return np.linalg.norm(tr[cols].to_numpy(float), axis=1) if all(
-                c in tr for c in cols) else None
-        return f
-
-    def height(tr: pd.DataFrame) -> Any:
-        return -tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
-
-    def ep_true(tr: pd.DataFrame) -> Any:
-        if "s_true_x" not in tr:
-            return None
-        sd = np.asarray(res.baseline.config.controller.s_d, dtype=float)
-        return np.linalg.norm(_vec(tr, "s_true") - sd, axis=1)
-
-    return [
-        panel("height", "Height above the target -s_z (truth) and gamma", "-s_z [m]", height,
-              gamma),
-        panel("clearance", "True clearance |s_z| - gamma", "[m]", col("clearance_true_m"), 0.0),
-        panel("tracking", "True tracking error ||s - s_d||", "[m]", ep_true),
-        panel("thrust", "Applied thrust f", "[N]", col("f_applied")),
-        panel("torque", "Applied torque ||tau||", "[N m]", norm3("tau_applied")),
-    ]
-
-
 def write_report(path: Path, res: Any) -> Path:
-    """report.html: the fidelity, the figures table (logged, baseline, candidates), the
-    verdicts, the warnings and the plots; self-contained (inline SVG, no script). The one
-    place the what-if's report is drawn (to be switched to the multi-run report)."""
-    from quadlog.report.html import CSS
+    """report.html through the report's multi-run page
+    (:func:`quadlog.report.render_comparison_report`): the logged flight, the baseline
+    re-flight and each candidate overlaid on the same panels (height above the target with
+    gamma, clearance, tracking, thrust and torque, ...), with the fidelity, the figures (the
+    effort figures among them) and the verdicts as tables, the warnings and the
+    reconstruction's assumptions as notes; a diverged run is shaded after its divergence. The
+    one place the what-if's report is drawn."""
+    from quadlog.config import to_dict
+    from quadlog.report import render_comparison_report
 
     d = res.to_dict()
+    runs_d = [d["baseline"], *d["candidates"]]
+    names = [r["name"] for r in runs_d]
     fid = d["fidelity"]
-    runs = [d["baseline"], *d["candidates"]]
-    head = "".join(f"<th>{escape(r['name'])}</th>" for r in runs)
-    rows = []
-    for key, label, unit in _FIG_ROWS:
-        lg = _get(d.get("logged", {}), key) if key.startswith("safety.") else None
-        cells = "".join(f"<td>{_fmt(_get(r, key), unit)}</td>" for r in runs)
-        rows.append(f"<tr><th>{escape(label)}</th><td>{_fmt(lg, unit)}</td>{cells}</tr>")
-    st = "".join(f"<td>{escape(r['status'])}"
-                 + (f" at {r['diverged_t_s']:.2f} s" if r.get("diverged_t_s") is not None
-                    else "") + "</td>" for r in runs)
-    rows.insert(0, f"<tr><th>status</th><td>logged</td>{st}</tr>")
-    vnames = [k for k in runs[0]["verdicts"] if k != "overall"] + ["overall"]
-    vrows = []
-    for v in vnames:
-        cells = "".join(
-            f"<td class='{escape(_get(r, f'verdicts.{v}.status') or '')}'>"
-            f"{escape(str(_get(r, f'verdicts.{v}.status')))}: "
-            f"{escape(str(_get(r, f'verdicts.{v}.detail')))}</td>" for r in runs)
-        vrows.append(f"<tr><th>{escape(v)}</th>{cells}</tr>")
-    warn = "".join(f"<li>{escape(w)}</li>" for w in d.get("warnings", []))
-    assum = "".join(f"<li>{escape(a)}</li>" for a in d["reconstruction"].get("assumptions", []))
-    try:
-        plots = "".join(f"<figure>{p}</figure>" for p in _plots(res))
-    except Exception as err:  # noqa: BLE001 - the tables are still worth having
-        plots = f"<p>plots not drawn: {escape(type(err).__name__)}: {escape(str(err))}</p>"
+    fid_tbl = pd.DataFrame([{
+        "position RMSE [m]": fid.get("position_rmse_m"),
+        "position max [m]": fid.get("position_max_m"),
+        "attitude RMSE [rad]": fid.get("attitude_rmse_rad"),
+        f"departs by > {fid.get('departure_threshold_m')} m at [s]":
+            fid.get("departure_t_s") if fid.get("departure_t_s") is not None else "never",
+        "compared [s]": fid.get("compared_s")}])
+    figs = pd.DataFrame(
+        [{"figure": label, "logged": (_get(d.get("logged", {}), key)
+                                      if key.startswith("safety.") else None),
+          **{r["name"]: _get(r, key) for r in runs_d}} for key, label in _FIG_ROWS]
+        + [{"figure": "status", "logged": "logged",
+            **{r["name"]: r["status"] for r in runs_d}}])
+    vnames = [k for k in runs_d[0]["verdicts"] if k != "overall"] + ["overall"]
+    verd = pd.DataFrame([{"verdict": v, **{
+        r["name"]: f"{_get(r, f'verdicts.{v}.status')}: {_get(r, f'verdicts.{v}.detail')}"
+        for r in runs_d}} for v in vnames])
+    runs: list[tuple[str, pd.DataFrame]] = []
+    if res.logged_traces is not None and len(res.logged_traces):
+        runs.append(("logged", res.logged_traces))
+    runs += [(r.name, r.traces) for r in res.runs]
     dep = fid.get("departure_t_s")
-    body = f"""<h1>quadlog whatif: {escape(str(d['log'].get('name')))}</h1>
-<p>estimator <b>{escape(d['estimator'])}</b>; actuator limits
-{'applied' if d['actuators']['limits_applied'] else 'not applied'}
-({escape(d['actuators']['why'])})</p>
-<h2>Fidelity of the counterfactual (baseline re-flight vs the log)</h2>
-<p>position RMSE {_fmt(fid.get('position_rmse_m'), 'm')}, max {_fmt(fid.get('position_max_m'),
-'m')}; attitude RMSE {_fmt(fid.get('attitude_rmse_rad'), 'rad')};
-departs by more than {_fmt(fid.get('departure_threshold_m'), 'm')}:
-{'never' if dep is None else f'at t = {dep:.2f} s'}.</p>
-<h2>Figures</h2><table><tr><th></th><th>logged</th>{head}</tr>{''.join(rows)}</table>
-<h2>Verdicts</h2><table><tr><th></th>{head}</tr>{''.join(vrows)}</table>
-<h2>Warnings</h2><ul>{warn or '<li>none</li>'}</ul>
-<h2>Assumptions of the reconstruction</h2><ul>{assum}</ul>
-<h2>Plots</h2>{plots}"""
-    html = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
-            f"<title>quadlog whatif</title><style>{CSS}</style></head><body>{body}"
-            "</body></html>\n")
-    path.write_text(html, encoding="utf-8")
-    return path
+    notes = [f"estimator {d['estimator']}; actuator limits "
+             f"{'applied' if d['actuators']['limits_applied'] else 'not applied'} "
+             f"({d['actuators']['why']})",
+             "fidelity (baseline re-flight vs the log): position RMSE "
+             f"{fid.get('position_rmse_m')} m; departs "
+             + ("never" if dep is None else f"at t = {dep:.2f} s"),
+             *d.get("warnings", []),
+             *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", []))]
+    return render_comparison_report(
+        path, f"quadlog whatif: {d['log'].get('name')} ({', '.join(names)})", runs,
+        [("Fidelity of the counterfactual (baseline re-flight vs the log)", fid_tbl),
+         ("Figures", figs), ("Verdicts", verd)],
+        diverged_at_s={r.name: r.diverged_t_s for r in res.runs},
+        notes=notes, config=to_dict(res.baseline.config))
 
 
 def index_view(doc: dict[str, Any]) -> dict[str, Any]:
