@@ -112,7 +112,7 @@ def test_fallback_index_page_is_self_contained_and_sortable():
 
 def test_dask_missing_scheduler_is_bad_input(tmp_path, monkeypatch, capsys):
     pytest.importorskip("dask.distributed")
-    import quadlog.batch.executor as ex
+    import quadlog.executor as ex
 
     monkeypatch.setattr(ex, "DASK_CONNECT_TIMEOUT_S", 1.0)
     (tmp_path / "a.mcap").write_bytes(b"x")
@@ -144,7 +144,7 @@ def test_dask_path_with_an_injected_task(tmp_path):
 
 
 def test_shipped_pipelines_parse():
-    for name in ("paper.toml", "gain_change.toml"):
+    for name in ("paper.toml", "gain_change.toml", "refactor.toml"):
         p = ROOT / "pipelines" / name
         if p.exists():
             pipe = load_pipeline(p)

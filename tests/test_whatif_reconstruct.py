@@ -336,7 +336,10 @@ def test_commanded_is_not_applied_under_saturation(tmp_path: Path) -> None:
     mixer = reconstruct(no_topic, cfg, actuators="mixer")
     assert np.allclose(mixer.applied_f, res.f_applied)
     assert np.allclose(mixer.applied_tau, res.tau_applied)
-    naive = reconstruct(no_topic, cfg)
+    # the scenario's [actuators] limits set vehicle.motor_limits, so without the topic the
+    # automatic choice is the config's mixer; commanded = applied must be asked for
+    assert "mixer" in reconstruct(no_topic, cfg).sources["applied"]
+    naive = reconstruct(no_topic, cfg, actuators="commanded")
     assert "commanded = applied" in naive.sources["applied"]
     assert any("outside the config's quad-X motor range" in a for a in naive.assumptions)
     tr = _truth(path, auto)

@@ -91,6 +91,7 @@ COMMAND_MODULES = (
     "cmd_batch",
     "cmd_config",
     "cmd_init",
+    "cmd_whatif",
 )
 
 

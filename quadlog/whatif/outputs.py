@@ -1,0 +1,236 @@
+"""The what-if's files in its output folder:
+
+- ``whatif.json`` (schema ``quadlog.whatif/1``): the fidelity first, the reconstruction's
+  sources, noise and assumptions, the logged flight's true clearance, then ``baseline`` and
+  each entry of ``candidates`` (name, config_hash, status, safety, tracking, effort,
+  verdicts);
+- ``traces/<run>.parquet``: the rows of each run (``traces/logged.parquet``: the logged
+  flight as reconstructed);
+- ``whatif.mcap``: an overlay with each re-flown trajectory under ``/quadlog/whatif/<run>/...``
+  on the log's timeline (header stamps and log times of the log's commands), written with
+  quadlog.bagio's LogWriter, so that Foxglove shows it beside the original log;
+- ``report.html`` (:func:`write_report`): logged, baseline and candidates compared.
+
+Whatever fails here becomes a warning in whatif.json (written last): partial results are kept.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from quadlog.errors import UsageError
+
+WHATIF_JSON = "whatif.json"
+OVERLAY = "whatif.mcap"
+REPORT = "report.html"
+NAMESPACE = "/quadlog/whatif"
+
+
+def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = True) -> None:
+    """Write every file of ``res`` (a :class:`quadlog.whatif.api.WhatifResult`) into ``out``."""
+    res.out_dir = out
+    try:
+        (out / "traces").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"cannot create the output folder: {err.strerror or err}",
+                         path=out) from None
+    for r in res.runs:
+        if not len(r.traces):
+            continue
+        p = out / "traces" / f"{r.name}.parquet"
+        try:
+            r.traces.to_parquet(p, engine="pyarrow", index=False)
+            res.files[f"traces:{r.name}"] = p
+        except Exception as err:  # noqa: BLE001 - one file lost, not the results
+            res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
+    if res.logged_traces is not None:
+        p = out / "traces" / "logged.parquet"
+        try:
+            res.logged_traces.to_parquet(p, engine="pyarrow", index=False)
+            res.files["traces:logged"] = p
+        except Exception as err:  # noqa: BLE001
+            res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
+    if overlay:
+        try:
+            res.files["overlay"] = write_overlay(out / OVERLAY, res)
+        except Exception as err:  # noqa: BLE001
+            res.warnings.append(f"{OVERLAY} not written: {type(err).__name__}: {err}")
+    if report:
+        try:
+            res.files["report"] = write_report(out / REPORT, res)
+        except Exception as err:  # noqa: BLE001
+            res.warnings.append(f"{REPORT} not written: {type(err).__name__}: {err}")
+    p = out / WHATIF_JSON
+    try:
+        p.write_text(json.dumps(res.to_dict(), indent=2, allow_nan=False) + "\n")
+        res.files["whatif"] = p
+    except OSError as err:
+        raise UsageError(f"cannot write {WHATIF_JSON}: {err.strerror or err}", path=p) from None
+
+
+# ---------------------------------------------------------------------------------------------
+# the overlay
+
+
+def _vec(df: pd.DataFrame, name: str) -> np.ndarray:
+    return df[[f"{name}_{a}" for a in "xyz"]].to_numpy(dtype=np.float64)
+
+
+def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
+    """``/quadlog/whatif/<run>/pose`` (PoseStamped: the re-flown vehicle), ``.../target``
+    (PointStamped-like Vector3Stamped: the target position used), ``.../command``
+    (WrenchStamped: commanded f, tau), ``.../applied`` (the applied wrench), ``.../s_true``
+    (Vector3Stamped) and ``.../clearance_true`` (Float64Stamped, |s_z| - gamma [m]) for every
+    run, on the log's command stamps (a diverged run's topics end where it stopped). Frames:
+    ENU world / FLU body (REP 103), as the log's own topics are by default."""
+    from quadlog.bagio.writer import LogWriter
+    from quadlog.geometry.so3 import (
+        R_ned_frd_to_enu_flu,
+        frd_to_flu,
+        matrix_to_quat_xyzw,
+        ned_to_enu,
+    )
+
+    conv = frames == "enu_flu"
+    world = ned_to_enu if conv else (lambda a: a)
+    body = frd_to_flu if conv else (lambda a: a)
+    F64S = "quadlog_msgs/msg/Float64Stamped"
+    V3S = "geometry_msgs/msg/Vector3Stamped"
+    WRS = "geometry_msgs/msg/WrenchStamped"
+
+    stamps = np.unique(np.concatenate([r.traces["stamp_ns"].to_numpy(np.int64)
+                                       for r in res.runs if len(r.traces)] or
+                                      [np.zeros(0, np.int64)]))
+    n = len(stamps)
+    topics: list[tuple[str, str, str]] = []
+    values: list[np.ndarray] = []
+    oks: list[np.ndarray] = []
+    for r in res.runs:
+        tr = r.traces
+        if not len(tr):
+            continue
+        idx = np.searchsorted(stamps, tr["stamp_ns"].to_numpy(np.int64))
+
+        def put(suffix: str, msgtype: str, frame: str, v: np.ndarray,
+                idx: np.ndarray = idx, run: str = r.name) -> None:
+            full = np.full((n, v.shape[1]), np.nan)
+            full[idx] = v
+            topics.append((f"{NAMESPACE}/{run}/{suffix}", msgtype, frame))
+            values.append(full)
+            oks.append(np.isfinite(full).all(axis=1))
+
+        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
+        R = R.reshape(-1, 3, 3)
+        q = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(R) if conv else R)
+        put("pose", "geometry_msgs/msg/PoseStamped", "world",
+            np.column_stack([world(_vec(tr, "p_vehicle")), q]))
+        put("target", V3S, "world", world(_vec(tr, "p_target")))
+        put("s_true", V3S, "world", world(_vec(tr, "s_true")))
+        for suffix, fcol, tcol in (("command", "f", "tau"), ("applied", "f_applied",
+                                                             "tau_applied")):
+            f = tr[fcol].to_numpy(float)
+            z = np.zeros(len(tr))
+            put(suffix, WRS, "body", np.column_stack([z, z, f if conv else -f,
+                                                      body(_vec(tr, tcol))]))
+        put("clearance_true", F64S, "world", tr["clearance_true_m"].to_numpy(float)[:, None])
+    with LogWriter(path, "mcap", frames=frames, overwrite=True, reorder_window_s=0.0) as w:
+        if n:
+            w.floats_rows(topics, stamps, stamps, values, oks)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# the report
+
+
+_FIG_ROWS = (
+    ("safety.min_clearance_true_m", "min true clearance [m]"),
+    ("safety.time_below_gamma_true_s", "time below gamma, truth [s]"),
+    ("tracking.position_rmse_m", "position RMSE [m]"),
+    ("tracking.steady_position_rmse_m", "steady position RMSE [m]"),
+    ("tracking.settling_time_s", "settling time [s]"),
+    ("effort.energy_N2s", "thrust energy [N^2 s]"),
+    ("effort.rms_jerk_mps3", "RMS jerk [m/s^3]"),
+    ("effort.peak_torque_Nm", "peak torque [N m]"),
+    ("effort.saturated_fraction", "saturated fraction"),
+)
+
+
+def _get(d: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def write_report(path: Path, res: Any) -> Path:
+    """report.html through the report's multi-run page
+    (:func:`quadlog.report.render_comparison_report`): the logged flight, the baseline
+    re-flight and each candidate overlaid on the same panels (height above the target with
+    gamma, clearance, tracking, thrust and torque, ...), with the fidelity, the figures (the
+    effort figures among them) and the verdicts as tables, the warnings and the
+    reconstruction's assumptions as notes; a diverged run is shaded after its divergence. The
+    one place the what-if's report is drawn."""
+    from quadlog.config import to_dict
+    from quadlog.report import render_comparison_report
+
+    d = res.to_dict()
+    runs_d = [d["baseline"], *d["candidates"]]
+    names = [r["name"] for r in runs_d]
+    fid = d["fidelity"]
+    fid_tbl = pd.DataFrame([{
+        "position RMSE [m]": fid.get("position_rmse_m"),
+        "position max [m]": fid.get("position_max_m"),
+        "attitude RMSE [rad]": fid.get("attitude_rmse_rad"),
+        f"departs by > {fid.get('departure_threshold_m')} m at [s]":
+            fid.get("departure_t_s") if fid.get("departure_t_s") is not None else "never",
+        "compared [s]": fid.get("compared_s")}])
+    figs = pd.DataFrame(
+        [{"figure": label, "logged": (_get(d.get("logged", {}), key)
+                                      if key.startswith("safety.") else None),
+          **{r["name"]: _get(r, key) for r in runs_d}} for key, label in _FIG_ROWS]
+        + [{"figure": "status", "logged": "logged",
+            **{r["name"]: r["status"] for r in runs_d}}])
+    vnames = [k for k in runs_d[0]["verdicts"] if k != "overall"] + ["overall"]
+    verd = pd.DataFrame([{"verdict": v, **{
+        r["name"]: f"{_get(r, f'verdicts.{v}.status')}: {_get(r, f'verdicts.{v}.detail')}"
+        for r in runs_d}} for v in vnames])
+    runs: list[tuple[str, pd.DataFrame]] = []
+    if res.logged_traces is not None and len(res.logged_traces):
+        runs.append(("logged", res.logged_traces))
+    runs += [(r.name, r.traces) for r in res.runs]
+    dep = fid.get("departure_t_s")
+    notes = [f"estimator {d['estimator']}; actuator limits "
+             f"{'applied' if d['actuators']['limits_applied'] else 'not applied'} "
+             f"({d['actuators']['why']})",
+             "fidelity (baseline re-flight vs the log): position RMSE "
+             f"{fid.get('position_rmse_m')} m; departs "
+             + ("never" if dep is None else f"at t = {dep:.2f} s"),
+             *d.get("warnings", []),
+             *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", []))]
+    return render_comparison_report(
+        path, f"quadlog whatif: {d['log'].get('name')} ({', '.join(names)})", runs,
+        [("Fidelity of the counterfactual (baseline re-flight vs the log)", fid_tbl),
+         ("Figures", figs), ("Verdicts", verd)],
+        diverged_at_s={r.name: r.diverged_t_s for r in res.runs},
+        notes=notes, config=to_dict(res.baseline.config))
+
+
+def index_view(doc: dict[str, Any]) -> dict[str, Any]:
+    """A what-if run as the batch index shows it (dotted keys like a replay's summary): the
+    first candidate's ``safety``, ``tracking``, ``effort``, ``verdicts``, ``status`` and
+    ``n_steps`` at the top level, with the ``fidelity`` and the ``baseline`` run beside them."""
+    cands = doc.get("candidates") or [{}]
+    c = cands[0]
+    return {"schema": doc.get("schema"), "mode": "whatif", "estimator": doc.get("estimator"),
+            "n_steps": c.get("n_steps"), "status": c.get("status"),
+            "diverged_t_s": c.get("diverged_t_s"), "config_hash": c.get("config_hash"),
+            "safety": c.get("safety"), "tracking": c.get("tracking"),
+            "effort": c.get("effort"), "verdicts": c.get("verdicts"),
+            "fidelity": doc.get("fidelity"), "baseline": doc.get("baseline")}
