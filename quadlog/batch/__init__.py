@@ -319,7 +319,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
                              config_hash=stable_config_hash(t.config), metrics=metrics,
                              log_id=lid, summary_path=summ,
                              expect=pipeline.expect_for(t.log_path),
-                             config_source=t.config_source))
+                             config_source=getattr(t, "config_source", "")))
     paths = write_index(out, rows, columns_for(metrics), pipeline.title)
     elapsed = time.perf_counter() - t0
     run_info = {
