@@ -145,14 +145,14 @@ controller = { kp = 4.0 }
     (logs / "a.mcap").write_bytes(b"a" * 1500)
     r3 = run_batch(pipe, workers=2, task_fn=TASK)
     rerun = {r.task_id for r in r3.results if not r.cached}
-    assert rerun == {f"a/{v}/{s}" for v in ("paper", "kp_up") for s in ("logged", "mocap")}
+    assert rerun == {f"a.mcap/{v}/{s}" for v in ("paper", "kp_up") for s in ("logged", "mocap")}
     assert run_batch(pipe, workers=1, task_fn=TASK, force=True).n_cached == 0
 
     # a changed gain in one variant reruns that variant only
     path.write_text(path.read_text().replace("kp = 4.0", "kp = 4.5"))
     r4 = run_batch(load_pipeline(path), workers=2, task_fn=TASK)
     assert {r.task_id for r in r4.results if not r.cached} == {
-        f"{lg}/kp_up/{s}" for lg in ("a", "b") for s in ("logged", "mocap")}
+        f"{lg}.mcap/kp_up/{s}" for lg in ("a", "b") for s in ("logged", "mocap")}
 
 
 def test_cache_key_covers_log_config_source_and_version(tmp_path, monkeypatch):

@@ -44,7 +44,8 @@ def test_paths_are_relative_to_the_pipeline_file(tmp_path, monkeypatch):
     assert va.config.controller.kp == 2.5 and va.config.controller.kv == 5.0
     assert vb.config.controller.kp == 2.5 and vb.config.controller.kv == 6.0
     tasks = plan_tasks(pipe)
-    assert [t.task_id for t in tasks] == ["a/a/auto", "a/b/auto", "b/a/auto", "b/b/auto"]
+    assert [t.task_id for t in tasks] == ["a.mcap/a/auto", "a.mcap/b/auto", "b.mcap/a/auto",
+                                        "b.mcap/b/auto"]
 
 
 @pytest.mark.parametrize(("body", "match"), [
@@ -78,15 +79,16 @@ def test_bad_pipeline_exits_2_through_the_cli(tmp_path, capsys):
 def test_variant_subset_and_unknown_variant(tmp_path):
     (tmp_path / "a.mcap").write_bytes(b"x")
     pipe = load_pipeline(_p(tmp_path, 'logs = ["a.mcap"]\n[variants.v1]\n[variants.v2]\n'))
-    assert [t.task_id for t in plan_tasks(pipe, variants=["v2"])] == ["a/v2/auto"]
+    assert [t.task_id for t in plan_tasks(pipe, variants=["v2"])] == ["a.mcap/v2/auto"]
     with pytest.raises(UsageError, match="no variant 'v3'"):
         plan_tasks(pipe, variants=["v3"])
 
 
 def test_log_ids_are_unique_folder_names():
-    assert log_ids([Path("d/a.mcap"), Path("d/b.bag")]) == ["a", "b"]
+    # the rule itself: test_batch_ids.py
+    assert log_ids([Path("d/a.mcap"), Path("d/b.bag")]) == ["a.mcap", "b.bag"]
     ids = log_ids([Path("x/day1/run.mcap"), Path("x/day2/run.mcap")])
-    assert ids == ["day1__run", "day2__run"] and len(set(ids)) == 2
+    assert len(set(ids)) == 2 and all(i.startswith("run.mcap-") for i in ids)
     assert log_ids([Path("d/rosbag2_folder")]) == ["rosbag2_folder"]
 
 

@@ -205,7 +205,7 @@ def test_baseline_update_copies_summaries_and_is_explicit(tmp_path):
     man = json.loads((bl / "manifest.json").read_text())
     assert man["schema"] == "quadlog.baseline/1" and len(man["entries"]) == 2
     loaded = load_results(bl)
-    assert loaded[("a", "paper", "logged")].summary == s
+    assert loaded[("a.mcap", "paper", "logged")].summary == s
     # rewriting an existing baseline is allowed; a foreign non-empty folder is refused
     assert run(["baseline", "update", str(res), str(bl)]) == 0
     foreign = tmp_path / "foreign"
@@ -218,7 +218,7 @@ def test_baseline_update_copies_summaries_and_is_explicit(tmp_path):
     with pytest.raises(UsageError, match="no result"):
         update_baseline(part, tmp_path / "bl3")
     update_baseline(part, tmp_path / "bl3", allow_failed=True)
-    assert set(load_results(tmp_path / "bl3")) == {("a", "paper", "logged")}
+    assert set(load_results(tmp_path / "bl3")) == {("a.mcap", "paper", "logged")}
 
 
 def test_relative_change_is_not_shown_for_a_zero_baseline():

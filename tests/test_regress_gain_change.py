@@ -70,15 +70,15 @@ def test_gain_change_trips_the_regression_and_names_the_metric(work, capsys):
     root = ET.parse(junit).getroot()
     failed = {(c.get("classname"), c.get("name")) for c in root.iter("testcase")
               if c.find("failure") is not None}
-    assert ("flight.kp_up.logged", "commands.thrust.rmse_N") in failed
+    assert ("flight_mcap.kp_up.logged", "commands.thrust.rmse_N") in failed
     # the paper variant against its own baseline: no failures
-    assert not [f for f in failed if f[0] == "flight.paper.logged"]
+    assert not [f for f in failed if f[0] == "flight_mcap.paper.logged"]
     # one testcase per run x metric: both runs have the same set of checks
     names = {}
     for c in root.iter("testcase"):
         names.setdefault(c.get("classname"), set()).add(c.get("name"))
-    assert names["flight.kp_up.logged"] == names["flight.paper.logged"]
-    assert "commands.torque.rmse_Nm[0]" in names["flight.paper.logged"]
+    assert names["flight_mcap.kp_up.logged"] == names["flight_mcap.paper.logged"]
+    assert "commands.torque.rmse_Nm[0]" in names["flight_mcap.paper.logged"]
 
 
 @pytest.mark.slow

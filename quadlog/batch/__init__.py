@@ -10,7 +10,7 @@ Layout of an output folder::
 
     OUT/index.json, index.csv, index.html   deterministic (compare them across executors)
     OUT/batch-run.json                      timings and cache hits of the last run
-    OUT/runs/<log>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
+    OUT/runs/<run id>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
                                            replay.mcap, .quadlog-run.json (cache stamp)
 """
 
@@ -66,20 +66,10 @@ class BatchResult:
 
 
 def log_ids(logs: Sequence[Path]) -> list[str]:
-    """Short unique folder names for logs: the file stem, or the relative path when stems clash."""
-    stems = [_stem(p) for p in logs]
-    if len(set(stems)) == len(stems):
-        return stems
-    common = Path(os.path.commonpath([str(p.parent) for p in logs])) if logs else Path()
-    out = []
-    for p in logs:
-        rel = p.relative_to(common) if p.is_relative_to(common) else p
-        out.append("__".join((*rel.parent.parts, _stem(p))))
-    return out
+    """The run ids (folder names under runs/) of a batch's logs: quadlog.batch.ids's rule."""
+    from quadlog.batch.ids import run_ids
 
-
-def _stem(p: Path) -> str:
-    return p.name if p.is_dir() or not p.suffix else p.stem
+    return run_ids(list(logs))
 
 
 def _label(p: Path, base: Path) -> str:

@@ -120,8 +120,11 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
     d.mkdir(parents=True, exist_ok=True)
     paths = {"json": d / "index.json", "csv": d / "index.csv", "html": d / "index.html"}
     n_failed = sum(1 for r in rows if r.get("status") != "ok")
+    from quadlog.batch.ids import RUN_ID_RULE
+
     doc = {"schema": INDEX_SCHEMA, "title": title, "columns": list(columns),
-           "n_rows": len(rows), "n_failed": n_failed, "rows": [dict(r) for r in rows]}
+           "n_rows": len(rows), "n_failed": n_failed, "run_ids": RUN_ID_RULE,
+           "rows": [dict(r) for r in rows]}
     _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
                   + "\n")
     buf = io.StringIO()

@@ -33,6 +33,7 @@ from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from quadlog import __version__
+from quadlog.batch.ids import RUN_ID_RULE, migrate_rows
 from quadlog.batch.index import VERDICTS, get_dotted, read_index, verdict_status
 from quadlog.config import read_toml
 from quadlog.errors import ConfigError, QuadlogError, UsageError
@@ -178,9 +179,10 @@ def load_results(path: str | Path) -> dict[Key, Entry]:
         if not isinstance(man, dict) or man.get("schema") != BASELINE_SCHEMA:
             raise QuadlogError(f"manifest.json is not a quadlog baseline ({BASELINE_SCHEMA})",
                                path=d)
-        rows = man.get("entries", [])
+        rows = migrate_rows(man, man.get("entries", []), d / "manifest.json")
     elif (d / "index.json").is_file():
-        rows = read_index(d)["rows"]
+        doc = read_index(d)
+        rows = migrate_rows(doc, doc["rows"], d / "index.json")
     else:
         raise UsageError("has neither index.json (batch output) nor manifest.json (baseline)",
                          path=d)
@@ -236,7 +238,8 @@ def update_baseline(results_dir: str | Path, baseline_dir: str | Path, *,
                      "status": "ok", "reason": None, "summary": rel.as_posix(),
                      "config_hash": e.summary.get("config_hash"),
                      "quadlog_version": e.summary.get("quadlog_version")})
-    man = {"schema": BASELINE_SCHEMA, "created_utc": datetime.now(UTC).isoformat(),
+    man = {"schema": BASELINE_SCHEMA, "run_ids": RUN_ID_RULE,
+           "created_utc": datetime.now(UTC).isoformat(),
            "quadlog_version": __version__, "source": str(src.resolve()), "entries": rows}
     (dst / "manifest.json").write_text(json.dumps(man, indent=1) + "\n")
     return man
