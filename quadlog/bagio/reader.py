@@ -525,9 +525,9 @@ class Log:
             bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
             if bad:
                 # REP 145: an IMU without an orientation estimate sends a zero quaternion
-                # (orientation_covariance[0] = -1)
-                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no"
-                           " orientation (zero quaternion): R is NaN there")
+                # (orientation_covariance[0] = -1); a NaN one is as unusable
+                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no usable"
+                           " orientation (zero or non-finite quaternion): R is NaN there")
         return ROLE_STREAM[role](stamp_ns=stamp_ns, log_ns=log_ns, header_ns=header_ns,
                                  topic=topic, role=role, diagnostics=diag, **fields)
 

@@ -246,6 +246,10 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     skipped.update(res.skipped)
     skipped["source_out_of_order"] += int(getattr(source, "out_of_order", 0))
     warnings.extend(getattr(source, "warnings", []))
+    pipe = getattr(source, "pipeline", None)
+    if pipe is not None and pipe.bad_frames:
+        skipped["bad_frames"] += sum(pipe.bad_frames.values())
+        warnings.extend(pipe.bad_frame_notes())
     warnings.extend(_dedupe_jump_warnings(res.warnings))
     if res.error:
         warnings.append(f"{res.error}; the results below cover the steps computed before it")

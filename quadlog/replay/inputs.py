@@ -143,6 +143,20 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     if imu_ns.size == 0:
         raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
     skipped["imu_out_of_order"] += ooo
+    # a sample whose orientation is unusable (a zero or NaN quaternion gives a NaN R) is
+    # dropped on its own: the previous sample is held (ZOH), and the onboard estimator never
+    # sees it (it stopped the replay: "predict: accel must be finite")
+    bad = ~np.isfinite(imu_R.reshape(len(imu_R), -1)).all(axis=1)
+    om_bad = ~np.isfinite(imu_w).all(axis=1)
+    if om_bad.any() and not om_bad.all():  # a stream without rates (pose) keeps them NaN
+        bad |= om_bad
+    n_bad = int(bad.sum())
+    if n_bad and n_bad < len(bad):
+        keep = ~bad
+        imu_ns, imu_R, imu_w, imu_acc = imu_ns[keep], imu_R[keep], imu_w[keep], imu_acc[keep]
+        skipped["imu_bad_samples"] += n_bad
+        warnings.append(f"{n_bad} IMU samples with a zero or non-finite orientation quaternion "
+                        "or body rate dropped: the sample before each is held")
 
     # ---- the step grid: the command stamps, or a fixed rate
     cmd = None
@@ -206,8 +220,18 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     if name == "mocap":
         pv = reads.read("mocap_vehicle", stamps=which)
         pt = reads.read("mocap_target", stamps=which)
+        drop: collections.Counter = collections.Counter()
         ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
-                                        MOCAP_DIFF_WINDOW_S)
+                                        MOCAP_DIFF_WINDOW_S, dropped=drop)
+        for k, who in (("mocap_vehicle_nonfinite", "vehicle"),
+                       ("mocap_target_nonfinite", "target")):
+            if drop[k]:
+                warnings.append(f"{drop[k]} mocap samples of the {who} with a non-finite "
+                                "position (NaN/Inf) dropped one by one; the filtered derivative "
+                                "e_v restarts after each")
+        if ns.size == 0:
+            raise MissingTopicError("no mocap sample of both vehicle and target has a finite "
+                                    "position")
         return src.ZohSource("mocap", ns, s, e_v, stale)
     # detections / vision: the onboard estimator pipeline, the simulator's own code
     from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
@@ -220,9 +244,15 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         flow = (_stamps(rv, which), rv.v)
     if name == "detections":
         tp = reads.read("tag_pose", stamps=which)
+        tp_ns, tp_p = _stamps(tp, which), np.asarray(tp.p, dtype=float)
+        ok = np.isfinite(tp_p).all(axis=1)
+        if not ok.all():  # a non-finite tag position is skipped and counted, not fused
+            warnings.append(f"{int((~ok).sum())} tag poses with a non-finite position "
+                            "skipped")
+            tp_ns, tp_p = np.asarray(tp_ns)[ok], tp_p[ok]
         est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
         warnings.append("detection rate and dropouts need the images (state source vision)")
-        return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
+        return src.OnboardSource(name, est, src.tag_pose_frames(tp_ns, tp_p), flow,
                                  tag_poses=True)
     from quadlog.vision import estimate_pose
 
@@ -242,6 +272,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         keep_fixes=False)
     source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
     source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
+    source.pipeline = pipe  # its skipped frames are counted after the loop
     return source
 
 

@@ -81,20 +81,47 @@ class ZohSource:
 
 
 def mocap_relative(vehicle_ns: np.ndarray, p_vehicle: np.ndarray, target_ns: np.ndarray,
-                   p_target: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray,
-                                                                   np.ndarray]:
+                   p_target: np.ndarray, window_s: float,
+                   dropped: collections.Counter | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(stamps, s, e_v) from mocap poses: s = p_v - p_t with p_t linearly interpolated to the
-    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``."""
+    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``.
+
+    A sample with a non-finite position (NaN/Inf: a lost marker) is dropped on its own, never
+    interpolated or differentiated through (the running sums of the fit would carry an Inf to
+    every later window: six Inf samples wiped out the rest of a flight). The derivative restarts
+    after each dropped vehicle sample: the fit's windows never span one. ``dropped`` counts them
+    (``mocap_vehicle_nonfinite``, ``mocap_target_nonfinite``)."""
     from quadlog.metrics.observer import filtered_derivative
 
     vehicle_ns, p_vehicle, _ = sorted_stream(vehicle_ns, p_vehicle)
     target_ns, p_target, _ = sorted_stream(target_ns, p_target)
+    p_vehicle = np.asarray(p_vehicle, dtype=float)
+    p_target = np.asarray(p_target, dtype=float)
+    okv = np.isfinite(p_vehicle).all(axis=1)
+    okt = np.isfinite(p_target).all(axis=1)
+    if dropped is not None:
+        dropped["mocap_vehicle_nonfinite"] += int((~okv).sum())
+        dropped["mocap_target_nonfinite"] += int((~okt).sum())
+    # segment number of each kept vehicle sample: it grows after every dropped one
+    seg = np.cumsum(~okv)[okv]
+    vehicle_ns, p_vehicle = vehicle_ns[okv], p_vehicle[okv]
+    target_ns, p_target = target_ns[okt], p_target[okt]
+    if vehicle_ns.size == 0 or target_ns.size == 0:
+        z = np.zeros((0, 3))
+        return np.zeros(0, dtype=np.int64), z, z.copy()
     base = int(vehicle_ns[0])
     tv = (vehicle_ns - base) * 1e-9
     tt = (target_ns - base) * 1e-9
     pt = np.stack([np.interp(tv, tt, p_target[:, i]) for i in range(3)], axis=1)
     s = p_vehicle - pt
-    e_v = filtered_derivative(tv, s, window_s)
+    if seg.size and seg[0] == seg[-1]:
+        e_v = filtered_derivative(tv, s, window_s)
+    else:
+        e_v = np.empty_like(s)
+        cuts = np.flatnonzero(np.diff(seg)) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, seg.size], strict=True):
+            e_v[a:b] = filtered_derivative(tv[a:b], s[a:b], window_s)
     return vehicle_ns, s, e_v
 
 
@@ -223,6 +250,9 @@ class DetectionPipeline:
         self._recent: collections.deque[Any] = collections.deque(maxlen=self.RECENT)
         self.warnings: list[str] = []
         self.lost_frames = 0
+        #: frames skipped because they could not be used, by reason (empty, undecodable,
+        #: corrupt JPEG data)
+        self.bad_frames: collections.Counter[str] = collections.Counter()
         #: poses handed to the estimator from the workers / solved here (fallback)
         self.worker_poses = 0
         self.local_poses = 0
@@ -231,7 +261,9 @@ class DetectionPipeline:
         from quadlog.vision.parallel import DetectPool, PoseSpec
 
         spec = PoseSpec(self.camera, self.vision_cfg) if self.poses else None
-        return DetectPool(self.vision_cfg, workers, camera=self.camera, pose=spec, **kw)
+        pool = DetectPool(self.vision_cfg, workers, camera=self.camera, pose=spec, **kw)
+        pool.skip_bad = True  # a bad frame is skipped and counted, the replay goes on
+        return pool
 
     def pose_callable(self, fallback: Callable[[Any], Any] | None = None
                       ) -> Callable[[Any], Any]:
@@ -287,6 +319,8 @@ class DetectionPipeline:
     def __iter__(self) -> Iterator[tuple[int, list[Any]]]:
         from concurrent.futures.process import BrokenProcessPool
 
+        from quadlog.vision.parallel import BadFrame
+
         frames = iter(self.frames)
         head = self._head
         stamps: collections.deque[int] = collections.deque()
@@ -309,9 +343,13 @@ class DetectionPipeline:
         try:
             try:
                 for dets in self._pool.map(grays()):
+                    ns = stamps.popleft()
+                    if isinstance(dets, BadFrame):
+                        self._bad(dets)
+                        continue
                     if recent is not None:
                         recent.append(dets)
-                    yield stamps.popleft(), dets
+                    yield ns, dets
             except BrokenProcessPool:
                 # a worker died (killed, out of memory, or the platform cannot start workers):
                 # the frames in flight are lost; detect the rest in this process
@@ -323,11 +361,27 @@ class DetectionPipeline:
                 self.close()
                 self._pool = self._new_pool(1)
                 for dets in self._pool.map(grays()):
+                    ns = stamps.popleft()
+                    if isinstance(dets, BadFrame):
+                        self._bad(dets)
+                        continue
                     if recent is not None:
                         recent.append(dets)
-                    yield stamps.popleft(), dets
+                    yield ns, dets
         finally:
             self.close()
+
+    def _bad(self, why: str) -> None:
+        self.bad_frames[str(why)[:160]] += 1
+
+    def bad_frame_notes(self) -> list[str]:
+        """One line per kind of skipped frame (with the first reason of that kind)."""
+        kinds: dict[str, list[Any]] = {}
+        for why, n in self.bad_frames.items():
+            k = why.split(":")[0]
+            kinds.setdefault(k, [0, why])[0] += n
+        return [f"{n} camera frames skipped and the replay went on without them ({why})"
+                for _k, (n, why) in sorted(kinds.items())]
 
     def close(self) -> None:
         if self._pool is not None:

@@ -104,7 +104,9 @@ class Truth:
             self._s, self._ev = (ns, s), (ns, np.nan_to_num(e_v))
             vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
             tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
-            self._pv, self._pt = (vns, vp), (tns, tp)
+            okv, okt = np.isfinite(vp).all(axis=1), np.isfinite(tp).all(axis=1)
+            # non-finite mocap samples are dropped one by one (mocap_relative), here too
+            self._pv, self._pt = (vns[okv], vp[okv]), (tns[okt], tp[okt])
             self._mode = "mocap"
         else:
             self._mode = None

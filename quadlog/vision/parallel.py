@@ -212,12 +212,49 @@ def _worker_init(vision: VisionConfig, overrides: dict[str, Any], shm_name: str 
     _W["solve"] = pose.solver() if pose is not None else None
 
 
+class BadFrame(str):
+    """What :meth:`DetectPool.map` yields, with ``skip_bad``, for a frame that cannot be used:
+    the reason (empty, undecodable, or decoded with libjpeg's "Corrupt JPEG data" warnings)."""
+
+
+#: where libjpeg's warnings of one decode are caught (one file per process, reused)
+_ERR_FILE: Any = None
+
+
 def _decode(data: bytes) -> np.ndarray:
+    """Grey pixels of JPEG/PNG bytes. Raises ValueError for empty bytes, bytes that do not
+    decode, and images libjpeg warned about while decoding ("Corrupt JPEG data ...", which it
+    prints on stderr and otherwise decodes into wrong pixels)."""
+    import tempfile
+
     import cv2
 
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    global _ERR_FILE
+    if not len(data):
+        raise ValueError("empty image (0 bytes)")
+    if _ERR_FILE is None:
+        _ERR_FILE = tempfile.TemporaryFile()
+    err = _ERR_FILE
+    err.seek(0)
+    err.truncate()
+    saved = os.dup(2)
+    os.dup2(err.fileno(), 2)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as e:
+        img, why = None, str(e).strip().splitlines()[-1][:120]
+    else:
+        why = ""
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    err.seek(0)
+    said = err.read(4096).decode("utf-8", "replace").strip()
     if img is None:
-        raise ValueError("cannot decode image bytes (not JPEG/PNG?)")
+        raise ValueError("cannot decode image bytes (not JPEG/PNG?)"
+                         + (f": {why or said.splitlines()[0][:120]}" if why or said else ""))
+    if said:
+        raise ValueError(f"corrupt image data: {said.splitlines()[0][:120]}")
     return img
 
 
@@ -225,7 +262,11 @@ def _worker_detect(kind: str, payload: Any) -> tuple[tuple, float]:
     """Detect one frame (and solve the target's pose when asked); returns the packed result
     (see :func:`_pack_frame`) and the worker CPU time it took [s]."""
     c0 = time.process_time()
-    packed = _pack_frame(_detect_payload(kind, payload), _W.get("solve"))
+    try:
+        dets = _detect_payload(kind, payload)
+    except ValueError as err:  # an unusable frame: the parent raises it, or skips it
+        return ("bad", str(err)), time.process_time() - c0
+    packed = _pack_frame(dets, _W.get("solve"))
     return packed, time.process_time() - c0
 
 
@@ -294,6 +335,9 @@ class DetectPool:
         #: CPU seconds spent detecting (and solving poses) in the workers or in-process, and
         #: frames done
         self.detect_cpu_s = 0.0
+        #: yield a :class:`BadFrame` (its reason) for a frame that cannot be used, instead of
+        #: raising ValueError (the replay skips and counts such frames)
+        self.skip_bad = False
         self.frames_done = 0
         # encoded frames submitted by prefetch() before map() reaches them: (frame, future)
         self._ahead: deque[tuple[Any, Future]] = deque()
@@ -383,7 +427,14 @@ class DetectPool:
         if self._local is not None:
             for fr in frames:
                 c0 = time.process_time()
-                res = _in_process(self._local, fr)
+                try:
+                    res = _in_process(self._local, fr)
+                except ValueError as err:
+                    if not self.skip_bad:
+                        raise
+                    self.frames_done += 1
+                    yield BadFrame(str(err))  # type: ignore[misc]
+                    continue
                 if self._local_solve is not None:
                     idx, tp = self._local_solve(res)
                     res = FrameDetections(res, idx, tp)
@@ -440,6 +491,10 @@ class DetectPool:
         packed, cpu_s = fut.result()
         self.detect_cpu_s += cpu_s
         self.frames_done += 1
+        if len(packed) == 2 and packed[0] == "bad":
+            if not self.skip_bad:
+                raise ValueError(packed[1])
+            return BadFrame(packed[1])  # type: ignore[return-value]
         return _unpack_frame(packed)
 
 
