@@ -195,6 +195,9 @@ class ReplayConfig:
     max_lag_s: float = _f(0.1, lo=0.0, doc="largest lag searched when aligning commands [s]")
     settle_band_m: float = _f(0.1, **POS, doc="settling band on ||e_p|| [m]")
     max_dt_s: float = _f(0.1, **POS, doc="a step longer than this is a time jump: skipped, reset")
+    partial_share: float = _f(0.9, lo=0.0, hi=1.0,
+                              doc="a verdict computed on less than this share of the flight's "
+                                  "steps is partial (never a pass)")
 
 
 @dataclass(frozen=True)

@@ -122,7 +122,7 @@ keep = ["summary.json"]
     code = run(["batch", str(p), "--workers", "2", "--quiet"])
     assert code == 2  # some runs failed: bad input; the batch still finished
     err = capsys.readouterr().err
-    assert "3 of 4 runs failed" in err
+    assert "3 of 4 runs failed or are partial" in err
     doc = json.loads((sim_logs / "out_bad" / "index.json").read_text())
     rows = {r["log"]: r for r in doc["rows"]}
     assert rows["logs/flight_2.mcap"]["status"] == "ok"

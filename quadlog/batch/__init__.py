@@ -240,8 +240,9 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     for t, r in zip(tasks, results, strict=True):
         lid, var, src = t.task_id.split("/")
         rep = Path(t.out_dir) / "report.html"
-        link = _relpath(rep, out) if r.status == "ok" and rep.exists() else None
-        summ = _relpath(Path(t.out_dir) / "summary.json", out) if r.status == "ok" else None
+        kept = r.status in ("ok", "partial")  # partial: flagged results, still shown
+        link = _relpath(rep, out) if kept and rep.exists() else None
+        summ = _relpath(Path(t.out_dir) / "summary.json", out) if kept else None
         rows.append(make_row(log=_label(Path(t.log_path), pipeline.base_dir), variant=var,
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,

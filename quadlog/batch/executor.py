@@ -46,7 +46,9 @@ DASK_CONNECT_TIMEOUT_S = 10.0
 
 @dataclass(frozen=True)
 class TaskResult:
-    """What a task returns. ``status`` is "ok" or "failed"; ``reason`` is one line when failed."""
+    """What a task returns. ``status`` is "ok", "partial" (the replay stopped before the end
+    of the log, or a file could not be written: the summary is kept, flagged) or "failed";
+    ``reason`` is one line when not ok."""
 
     task_id: str
     status: str
@@ -171,8 +173,9 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         if replay_fn is None:
             from quadlog.replay import replay as replay_fn
         try:
-            replay_fn(task.log_path, config=cfg, state_source=task.state_source, out_dir=out,
-                      profile=task.profile, rate_hz=task.rate_hz, progress=False)
+            rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
+                           out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
+                           progress=False)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise
@@ -181,8 +184,15 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         summary = _load_summary(out)
         _clear_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         written = [n for n in task.keep if (out / n).exists()]
-        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
-        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=summary,
+        # a replay that stopped before the end of the log (or could not write a file) kept
+        # partial results: the row keeps them, flagged, and the batch exits 2
+        bad = getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+        status = "partial" if bad else "ok"
+        cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
+                          extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, status,
+                          reason=one_line(f"partial results: {bad}") if bad else None,
+                          out_dir=str(out), summary=summary,
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
@@ -276,7 +286,9 @@ class _Progress:
 
     def advance(self, res: TaskResult) -> None:
         if self._bar is not None:
-            note = "" if res.status == "ok" else f"[red]failed: {res.task_id}"
+            from rich.markup import escape
+
+            note = "" if res.status == "ok" else f"[red]{res.status}: {escape(res.task_id)}"
             self._bar.update(self._tid, advance=1, note=note)
 
     def __exit__(self, *exc: Any) -> None:

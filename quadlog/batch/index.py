@@ -95,7 +95,7 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
         # INTERFACES: overall = fail if any verdict fails
         st = [verdict_status(summary, v) for v in VERDICTS]
         overall = "fail" if "fail" in st else ("pass" if "pass" in st else None)
-    row["overall"] = overall if status == "ok" else "error"
+    row["overall"] = overall if status in ("ok", "partial") else "error"
     for v in VERDICTS:
         row[v] = verdict_status(summary, v)
     for m in metrics:

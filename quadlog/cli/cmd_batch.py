@@ -56,7 +56,8 @@ def register(app: typer.Typer) -> None:
         _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
-            raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
+            raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed or are "
+                               "partial "
                                f"(see {res.index_paths['html']}); first: {first.task_id}: "
                                f"{first.reason}")
         return EXIT_OK
@@ -198,9 +199,12 @@ def _print_batch(res) -> None:
     if not con.is_terminal:
         con = Console(width=200)  # logs of CI jobs: one line per failure, not wrapped at 80
     n = len(res.results)
+    n_part = sum(1 for r in res.results if r.status == "partial")
+    part = f", {n_part} partial" if n_part else ""
     con.print(f"batch: {n} runs, {n - res.n_failed} ok ({res.n_cached} up to date), "
-              f"{res.n_failed} failed, {res.elapsed_s:.1f} s -> {res.index_paths['html']}")
+              f"{res.n_failed - n_part} failed{part}, {res.elapsed_s:.1f} s -> "
+              f"{escape(str(res.index_paths['html']))}", highlight=False)
     for r in res.results:
         if r.status != "ok":
-            con.print(f"  [red]failed[/] {escape(r.task_id)}: {escape(str(r.reason))}",
-                      highlight=False)
+            con.print(f"  [red]{escape(r.status)}[/] {escape(r.task_id)}: "
+                      f"{escape(str(r.reason))}", highlight=False)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, QuadlogError, UsageError
 
 SOURCES = ("auto", "vision", "detections", "logged", "mocap")
 
@@ -24,20 +24,26 @@ def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
 
 def _print_summary(d: dict, out_dir: Path | None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
+    # every string from the log, the file system or the summary is escaped: rich markup in a
+    # file or topic name ("a[/x].mcap") crashed the CLI, "[red]c.mcap" was shown as "c.mcap"
     con = Console(stderr=False, highlight=False)
     v = d.get("verdicts", {})
-    tab = Table(title=f"quadlog replay: {d['log']['name']} ({d['state_source']}, "
-                      f"{d['n_steps']} steps)", show_lines=False)
+    tab = Table(title=f"quadlog replay: {escape(str(d['log']['name']))} "
+                      f"({escape(str(d['state_source']))}, {d['n_steps']} steps)",
+                show_lines=False)
     tab.add_column("verdict")
     tab.add_column("status")
     tab.add_column("detail")
-    colour = {"pass": "green", "fail": "red", "n/a": "yellow"}
+    colour = {"pass": "green", "fail": "red", "n/a": "yellow", "partial": "yellow",
+              "diverged": "red"}
     for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged"):
         if name in v:
             st = v[name]["status"]
-            tab.add_row(name, f"[{colour.get(st, 'white')}]{st}[/]", v[name]["detail"])
+            tab.add_row(name, f"[{colour.get(st, 'white')}]{escape(str(st))}[/]",
+                        escape(str(v[name]["detail"])))
     con.print(tab)
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
@@ -48,14 +54,16 @@ def _print_summary(d: dict, out_dir: Path | None) -> None:
               f"{_fmt(s['time_below_gamma_s'], ' s')}, CBF active "
               f"{_fmt(s['cbf_active_fraction'])}")
     con.print(f"observer: {_fmt(o['bound_violations'])} steps above M_b (eta_f from "
-              f"{o['eta_f_source'] or 'n/a'}), worst ratio {_fmt(o['max_error_over_bound'])}")
+              f"{escape(str(o['eta_f_source'] or 'n/a'))}), worst ratio "
+              f"{_fmt(o['max_error_over_bound'])}")
     con.print(f"tracking: position RMSE {_fmt(t['position_rmse_m'], ' m')}, attitude RMSE "
               f"{_fmt(t['attitude_rmse_rad'], ' rad')}, settled at "
               f"{_fmt(t['settling_time_s'], ' s')}")
     for w in d.get("warnings", []):
-        con.print(f"[yellow]warning:[/] {w}", markup=True, highlight=False)
+        con.print(f"[yellow]warning:[/] {escape(str(w))}", markup=True, highlight=False)
     if out_dir is not None:
-        con.print(f"wrote {out_dir}/ (summary.json, traces.parquet, replay.mcap, report.html)")
+        con.print(f"wrote {escape(str(out_dir))}/ (summary.json, traces.parquet, replay.mcap, "
+                  "report.html)")
 
 
 def register(app: typer.Typer) -> None:
@@ -110,6 +118,14 @@ def register(app: typer.Typer) -> None:
         d = r.summary.to_dict()
         if not quiet:
             _print_summary(d, out_dir)
+        if r.write_error:
+            raise QuadlogError(r.write_error)
+        if r.stopped:
+            cov = d.get("coverage") or {}
+            pct = 100.0 * float(cov.get("share") or 0.0)
+            raise QuadlogError(f"the replay stopped before the end of the log ({r.stopped}); "
+                               f"the partial results in {out_dir} cover {pct:.0f} % of the "
+                               "flight and are flagged partial", path=log)
         if fail_on_verdict and d.get("verdicts", {}).get("overall", {}).get("status") == "fail":
             typer.echo("quadlog: a verdict failed (--fail-on-verdict)", err=True)
             return EXIT_CHECK_FAILED

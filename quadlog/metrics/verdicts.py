@@ -1,7 +1,9 @@
 """Pass/fail verdicts from a summary dict (docs/INTERFACES.md "summary.json"). Pure.
 
 Each verdict is ``{"status": "pass" | "fail" | "n/a", "detail": str}``; ``overall`` is "fail" if
-any verdict fails, "pass" if at least one passes and none fails, "n/a" otherwise.
+any verdict fails, "pass" if at least one passes and none fails, "n/a" otherwise. A verdict
+computed on less than ``[replay] partial_share`` of the flight is "partial" (:func:`apply_partial`,
+detail "n/a (partial: 15 % of the flight) ..."): never a pass.
 """
 
 from __future__ import annotations
@@ -95,3 +97,45 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
     else:
         out["overall"] = _v("n/a", "nothing could be judged")
     return out
+
+
+#: statuses that fail ``overall`` (a diverged what-if candidate is a fail, not a partial)
+FAILING = ("fail", "diverged")
+
+
+def overall_of(out: Mapping[str, Mapping[str, str]]) -> dict[str, str]:
+    """``overall`` from the other verdicts: "fail" if any is fail or diverged; else "partial"
+    if any is partial (a partial verdict is never a pass); else "pass" if any passes; else
+    "n/a"."""
+    items = [(k, v) for k, v in out.items() if k != "overall"]
+    failed = [k for k, v in items if v.get("status") in FAILING]
+    if failed:
+        return _v("fail", "failed: " + ", ".join(failed))
+    partial = [k for k, v in items if v.get("status") == "partial"]
+    if partial:
+        return _v("partial", "n/a (partial: " + ", ".join(partial) + " computed on part of the "
+                  "flight only)")
+    if any(v.get("status") == "pass" for _k, v in items):
+        return _v("pass", "no verdict failed")
+    return _v("n/a", "nothing could be judged")
+
+
+def apply_partial(out: Mapping[str, Mapping[str, str]], share: float,
+                  min_share: float) -> dict[str, dict[str, str]]:
+    """Verdicts computed on ``share`` (0..1) of the flight's steps: below ``min_share`` a pass
+    becomes "partial" with detail "n/a (partial: 15 % of the flight) ..." (it is never a pass);
+    a fail stays a fail (what failed on part of the flight failed), its detail saying on how
+    much. ``overall`` is recomputed (:func:`overall_of`)."""
+    res = {k: dict(v) for k, v in out.items()}
+    if share >= min_share:
+        return res
+    pct = f"{100.0 * share:.0f} % of the flight"
+    for k, v in res.items():
+        if k == "overall":
+            continue
+        if v.get("status") == "pass":
+            res[k] = _v("partial", f"n/a (partial: {pct}) {v.get('detail', '')}".rstrip())
+        elif v.get("status") == "fail":
+            res[k] = _v("fail", f"{v.get('detail', '')} (on {pct})")
+    res["overall"] = overall_of(res)
+    return res

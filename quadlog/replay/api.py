@@ -267,6 +267,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     truth_notes = list(truth.warnings) if truth is not None else []
     eta_src = truth.eta_src if truth is not None and not sink.errors else None
     sink.truth = truth = None
+    n_grid = len(grid)
     del imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, stack
     streams.release(*list(streams._got))
     trim_heap()
@@ -286,15 +287,34 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
+    _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
     result = ReplayResult(summary=summary, traces=traces if out is None else None,
                           traces_file=traces_file)
     result.files.update(files)
+    result.stopped = res.error if not res.interrupted else None
     if out is not None:
         _write_outputs(result, out, report, overlay, traces)
     if res.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _mark_coverage(summary: Summary, n_steps: int, n_grid: int, stopped: str | None,
+                   min_share: float) -> None:
+    """Record how much of the flight the figures cover, and make the verdicts computed on
+    less than ``min_share`` of it partial (quadlog.metrics.verdicts.apply_partial)."""
+    from quadlog.metrics.verdicts import apply_partial
+
+    share = n_steps / n_grid if n_grid else 0.0
+    summary.coverage = {"steps": int(n_steps), "grid_steps": int(n_grid), "share": share,
+                        "stopped": stopped}
+    if summary.verdicts and share < min_share:
+        summary.verdicts = apply_partial(summary.verdicts, share, min_share)
+        summary.warnings.append(
+            f"the figures cover {100 * share:.0f} % of the flight's steps ({n_steps} of "
+            f"{n_grid}), less than [replay] partial_share {100 * min_share:.0f} %: no verdict "
+            "passes on them (partial)")
 
 
 def _progress_bar(total: int, source: str) -> tuple[Any, Any]:

@@ -34,12 +34,17 @@ class Summary:
     schema: str = SCHEMA
     quadlog_version: str = ""
     created_utc: str = ""
+    #: how much of the flight the figures cover: {"steps", "grid_steps", "share", "stopped"}
+    #: ("stopped": why the replay stopped before the end, else None)
+    coverage: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
                  "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
                  "tracking", "verdicts", "skipped", "warnings"]
+        if self.coverage is not None:
+            order.insert(order.index("verdicts"), "coverage")
         return _jsonable({k: d[k] for k in order})
 
 
@@ -58,6 +63,11 @@ class ReplayResult:
         self._traces_file = traces_file
         self.out_dir = out_dir
         self.files = files if files is not None else {}
+        #: why the replay stopped before the end of the log (None: it ran to the end); the
+        #: CLI exits 2 then: the input could not be fully used
+        self.stopped: str | None = None
+        #: a result file that could not be written (the CLI exits 2, naming it)
+        self.write_error: str | None = None
 
     @property
     def traces(self) -> pd.DataFrame:
