@@ -91,6 +91,21 @@ def stable_config_hash(cfg: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _verified(task: ReplayTask, res: TaskResult) -> TaskResult:
+    """The index is rewritten from what is complete: a run reported ok whose folder is not
+    complete (a file missing or of another size than its summary.json says) is failed."""
+    from dataclasses import replace
+
+    from quadlog.replay.outputs import check_run_dir
+
+    if res.status not in ("ok", "partial") or not res.out_dir:
+        return res
+    st, why = check_run_dir(Path(res.out_dir), hashes=False)
+    if st != "incomplete" or "lists no files" in why[0]:
+        return res  # (no file list: a summary by another replay function, or an older quadlog)
+    return replace(res, status="failed", summary=None, reason=f"incomplete outputs: {why[0]}")
+
+
 def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                variants: Sequence[str] | None = None,
                logs: Sequence[Path] | None = None,
@@ -222,6 +237,9 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     logs = pipeline.resolve_logs()
     tasks = plan_tasks(pipeline, force=force, variants=variants, logs=logs,
                        log_configs=log_configs)
+    from quadlog.batch.index import clear_index
+
+    clear_index(pipeline.out_dir)  # a killed batch leaves no index (quadlog check)
     parallel = 1 if sched else (n_workers or default_workers())
     if len(tasks) > 1 and (sched or parallel > 1):
         from dataclasses import replace
@@ -233,6 +251,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
                                            progress=progress, label="replay")}
     results = [ran.get(t.task_id) or t.failed(sim_fail[os.path.normpath(t.log_path)])
                for t in tasks]
+    results = [_verified(t, r) for t, r in zip(tasks, results, strict=True)]
 
     out = pipeline.out_dir
     metrics = list(dict.fromkeys([*DEFAULT_METRICS, *pipeline.columns]))

@@ -181,8 +181,10 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                 raise
             cache.write_stamp(out, key, status="failed", reason=error_reason(err))
             raise
+        from quadlog.replay.outputs import drop_outputs
+
+        drop_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         summary = _load_summary(out)
-        _clear_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         written = [n for n in task.keep if (out / n).exists()]
         # a replay that stopped before the end of the log (or could not write a file) kept
         # partial results: the row keeps them, flagged, and the batch exits 2

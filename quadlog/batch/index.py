@@ -125,8 +125,6 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
     doc = {"schema": INDEX_SCHEMA, "title": title, "columns": list(columns),
            "n_rows": len(rows), "n_failed": n_failed, "run_ids": RUN_ID_RULE,
            "rows": [dict(r) for r in rows]}
-    _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
-                  + "\n")
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -134,7 +132,20 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
         w.writerow({c: _csv_cell(r.get(c)) for c in columns})
     _atomic_write(paths["csv"], buf.getvalue())
     write_index_html(paths["html"], rows, columns, title)
+    # index.json last: the batch's completion marker (quadlog check)
+    _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
+                  + "\n")
     return paths
+
+
+def clear_index(out_dir: str | Path) -> None:
+    """Remove a previous batch's index, index.json (the marker) first: a batch killed before
+    it writes its own never leaves the old index saying every run is ok."""
+    d = Path(out_dir)
+    for name in ("index.json", "index.csv", "index.html"):
+        p = d / name
+        if p.is_symlink() or p.is_file():
+            p.unlink()
 
 
 def _csv_cell(v: Any) -> Any:
@@ -147,8 +158,15 @@ def _csv_cell(v: Any) -> Any:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    tmp.unlink(missing_ok=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)  # a link at ``path`` is replaced, not followed
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_index_html(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],

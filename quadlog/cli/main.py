@@ -54,6 +54,7 @@ COMMAND_MODULES = (
     "cmd_detect",
     "cmd_batch",
     "cmd_config",
+    "cmd_check",
 )
 
 

@@ -145,6 +145,16 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     early = _early_pipeline(log, cfg, which) if source_name == "vision" else None
     # with an output folder, the input streams live in files there (quadlog._spill): the loop
     # walks them in time order, and only the pages of its current block stay in memory
+    if out_dir is not None:
+        from quadlog.replay.outputs import clear_previous
+
+        # a previous run's files go first (its summary.json before the rest): a folder killed
+        # in this run never shows the old summary beside new files (README "promises")
+        try:
+            clear_previous(Path(out_dir))
+        except OSError as err:
+            raise UsageError(f"cannot clear the previous run's outputs: {err.strerror or err}",
+                             path=out_dir) from None
     spill = Spill(Path(out_dir)) if out_dir is not None else None
     try:
         streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
@@ -240,6 +250,10 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     except Exception as err:  # noqa: BLE001
         fig_errors.append(f"traces not completely written: {type(err).__name__}: {err}")
     fig_errors.extend(sink.errors)
+    traces_errors = list(sink.write_errors)
+    if traces_errors:
+        files.pop("traces", None)  # the steps are kept in memory: written after the loop
+        warnings.append(f"{traces_errors[0]}: the computed steps were kept in memory")
     # the reader may have added warnings while the replay read (camera_info fallback, frames
     # that could not be decoded): take them over
     warnings.extend(w for w in list(getattr(log, "warnings", []) or []) if w not in warnings)
@@ -289,12 +303,13 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     summary.observer["observer_input"] = obs_in
     _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
-    result = ReplayResult(summary=summary, traces=traces if out is None else None,
+    result = ReplayResult(summary=summary,
+                          traces=traces if out is None or traces_file is None else None,
                           traces_file=traces_file)
     result.files.update(files)
     result.stopped = res.error if not res.interrupted else None
     if out is not None:
-        _write_outputs(result, out, report, overlay, traces)
+        _write_outputs(result, out, report, overlay, traces, traces_errors)
     if res.interrupted:
         raise KeyboardInterrupt
     return result

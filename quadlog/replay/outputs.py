@@ -3,7 +3,11 @@ after the loop, replay.mcap, report.html and summary.json."""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +21,15 @@ from quadlog.replay.results import ReplayResult
 
 
 def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str],
-               spill: Spill | None = None) -> tuple[Any, dict[str, Path], Any]:
+               spill: Spill | None = None, write_errors: list[str] | None = None
+               ) -> tuple[Any, dict[str, Path], Any]:
     """The trace sink of a replay: (sink, files it writes, the column store). The rows go to
     a MemoryTraces (file-backed arrays with ``spill``) and, with ``out``, to traces.parquet
     while the loop runs. A folder or file that cannot be created leaves the traces to be
     written after the loop (_write_outputs), with a warning."""
     from quadlog.replay import sink as S
 
+    write_errors = write_errors if write_errors is not None else []
     memory = S.MemoryTraces(n_grid, alloc=allocator(spill))
     if out is not None:
         try:
@@ -33,7 +39,100 @@ def _make_sink(truth: Any, out: Path | None, n_grid: int, errors: list[str],
             return S.TraceSink(truth, [S.ParquetTraces(path), memory]), {"traces": path}, memory
         except OSError as err:
             errors.append(f"cannot write to {out}: {err.strerror or err}; traces kept in memory")
+            write_errors.append(write_error_text(out, err))
     return S.TraceSink(truth, [memory]), {}, memory
+
+
+# ---------------------------------------------------------------------------------------------
+# what quadlog promises about a results folder (README "What quadlog promises"):
+# - every file is written under a temporary name in the folder and renamed into place, so a
+#   file that has its name is complete, and a planted symlink is replaced, never followed;
+# - summary.json is written last, as the completion marker, listing this run's files with
+#   their sizes and sha256 (``outputs``): a folder without it is incomplete (quadlog check);
+# - at the start, the outputs of a previous run are removed, summary.json first.
+
+#: the files a replay writes (summary.json first: it is removed first and written last)
+OUTPUT_NAMES = ("summary.json", "traces.parquet", "replay.mcap", "report.html")
+#: what a killed run leaves behind: temporary names of the files above, the report's, and
+#: the spill's (quadlog._spill)
+STALE_PATTERNS = (".summary.json.*.tmp", ".traces.parquet.*.tmp", ".replay.mcap.*.tmp",
+                  ".report-*.html", ".quadlog-spill-*")
+
+
+def tmp_name(final: Path) -> Path:
+    """The temporary name of ``final`` while it is written (same folder: the rename is atomic)."""
+    return final.with_name(f".{final.name}.{os.getpid()}.tmp")
+
+
+def publish(tmp: Path, final: Path) -> None:
+    """Rename ``tmp`` into place (replacing a symlink at ``final``, never following it)."""
+    os.replace(tmp, final)
+
+
+def discard(tmp: Path) -> None:
+    with contextlib.suppress(OSError):
+        tmp.unlink()
+
+
+def write_atomic(final: Path, data: bytes) -> None:
+    """``data`` to ``final`` through a temporary name; the temporary file is opened with
+    O_EXCL | O_NOFOLLOW (a link planted at the temporary name is not followed either)."""
+    tmp = tmp_name(final)
+    discard(tmp)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0),
+                 0o644)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        publish(tmp, final)
+    except BaseException:
+        discard(tmp)
+        raise
+
+
+def free_space(path: Path) -> str:
+    """Free space where ``path`` is, e.g. "12.0 kB free" (or "free space unknown")."""
+    d = path if path.is_dir() else path.parent
+    try:
+        free = shutil.disk_usage(d).free
+    except OSError:
+        return "free space unknown"
+    for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if free >= size:
+            return f"{free / size:.1f} {unit} free"
+    return f"{free} bytes free"
+
+
+def write_error_text(path: Path, err: BaseException) -> str:
+    """One line naming the file that could not be written, why, and the free space there."""
+    why = getattr(err, "strerror", None) or f"{type(err).__name__}: {err}"
+    return f"cannot write {path}: {why} ({free_space(path)})"
+
+
+def clear_previous(out: Path) -> None:
+    """Remove what a previous run left in ``out``: its summary.json first (so that the folder
+    is never taken for complete meanwhile), its other outputs (also those this run will not
+    write: ``--no-report`` over an old folder kept the old report.html), and the temporary
+    files of a killed run. Links are removed, not followed."""
+    if not out.is_dir():
+        return
+    for name in OUTPUT_NAMES:
+        p = out / name
+        if p.is_symlink() or p.is_file():
+            p.unlink()
+    for pat in STALE_PATTERNS:
+        for p in out.glob(pat):
+            if p.is_symlink() or p.is_file():
+                discard(p)
+
+
+def file_record(path: Path) -> dict[str, Any]:
+    """{"size_bytes", "sha256"} of a written output (summary.json's ``outputs``)."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+    return {"size_bytes": path.stat().st_size, "sha256": h.hexdigest()}
 
 
 #: rows handed to the overlay writer at a time
@@ -41,52 +140,174 @@ OVERLAY_BLOCK_ROWS = 4096
 
 
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: pd.DataFrame) -> None:
+                   traces: pd.DataFrame, traces_errors: list[str] | None = None) -> None:
     """What the loop did not write (traces.parquet when the traces stayed in memory), then
-    replay.mcap, report.html and summary.json; failures become warnings. ``traces``: the
-    sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a block of rows or
-    a report panel reads is resident, and released after it)."""
+    replay.mcap, report.html and, last, summary.json (the completion marker, listing the files
+    of this run and their hashes). Each is written under a temporary name and renamed. A file
+    that cannot be written is a warning and a write error (``result.write_error``: the CLI
+    exits 2, naming it and the free space); the summary is still written if it fits.
+    ``traces``: the sink's columns as a DataFrame (file-backed in ``quadlog replay``: what a
+    block of rows or a report panel reads is resident, and released after it)."""
     result.out_dir = out
     warnings = result.summary.warnings
+    errors: list[str] = []
+
+    def failed(path: Path, err: BaseException, what: str) -> None:
+        line = write_error_text(path, err)
+        errors.append(line)
+        warnings.append(f"{what} not written: {line}")
+
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        warnings.append(f"cannot create {out}: {err.strerror or err}")
-    if "traces" not in result.files:
+        failed(out, err, "the output folder")
+    if "traces" not in result.files and len(traces):
         p = out / "traces.parquet"
+        tmp = tmp_name(p)
         try:
-            traces.to_parquet(p, engine="pyarrow", index=False)
+            traces.to_parquet(tmp, engine="pyarrow", index=False)
+            publish(tmp, p)
             result.files["traces"] = p
+        except OSError as err:
+            discard(tmp)
+            failed(p, err, "traces.parquet")
         except Exception as err:  # noqa: BLE001
+            discard(tmp)
             warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
+        if traces_errors and "traces" not in result.files:
+            # while the loop ran: the first error is the one that names the cause
+            errors[-1:] = [traces_errors[0]]
+        elif traces_errors:
+            warnings.append(f"traces.parquet written after the loop ({traces_errors[0]} "
+                            "while it ran)")
     if overlay and len(traces):
         # after the loop, not during it: the loop shares the cores with the detection workers
         p = out / "replay.mcap"
+        tmp = tmp_name(p)
         try:
             from quadlog.bagio.overlay import OverlayWriter
 
+            discard(tmp)
             log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
-            with OverlayWriter(p) as w:
+            with OverlayWriter(tmp) as w:
                 # a block of rows at a time (the overlay is the same for any blocks)
                 for i in range(0, len(traces), OVERLAY_BLOCK_ROWS):
                     w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],
                           None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
                     trim_heap()
+            publish(tmp, p)
             result.files["overlay"] = p
+        except OSError as err:
+            discard(tmp)
+            failed(p, err, "replay.mcap")
         except Exception as err:  # noqa: BLE001
-            warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
-    summary = result.summary.to_dict()
+            discard(tmp)
+            cause = err.__cause__ or err.__context__
+            if isinstance(cause, OSError):
+                failed(p, cause, "replay.mcap")
+            else:
+                warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
     if report:
         try:
             from quadlog.report import write_report
 
-            result.files["report"] = Path(write_report(out, summary, traces))
+            result.files["report"] = Path(write_report(out, result.summary.to_dict(), traces))
         except Exception as err:  # noqa: BLE001
-            warnings.append(f"report.html not written: {type(err).__name__}: {err}")
-            summary = result.summary.to_dict()
+            cause = err.__cause__ or err.__context__
+            if isinstance(err, OSError) or isinstance(cause, OSError) \
+                    or "cannot write" in str(err):
+                failed(out / "report.html", cause if isinstance(cause, OSError) else err,
+                       "report.html")
+            else:
+                warnings.append(f"report.html not written: {type(err).__name__}: {err}")
+        for q in out.glob(".report-*.html"):  # what a failed report write left
+            discard(q)
+    if errors:
+        result.write_error = errors[0] + (f" (and {len(errors) - 1} more)"
+                                          if len(errors) > 1 else "")
+    summary = result.summary.to_dict()
+    names = {"traces": "traces.parquet", "overlay": "replay.mcap", "report": "report.html"}
+    files: dict[str, Any] = {}
+    for key in ("traces", "overlay", "report"):
+        f = result.files.get(key)
+        if f is not None and Path(f).is_file():
+            files[names[key]] = file_record(Path(f))
+    summary["outputs"] = {"complete": not errors and not result.stopped, "files": files}
     p = out / "summary.json"
     try:
-        p.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        write_atomic(p, (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
         result.files["summary"] = p
     except OSError as err:
-        raise UsageError(f"cannot write the summary: {err.strerror or err}", path=p) from None
+        line = write_error_text(p, err)
+        raise UsageError(f"the summary could not be written: {line}"
+                         + (f"; also: {result.write_error}" if result.write_error else "")
+                         ) from None
+
+
+def check_run_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
+    """Whether ``d`` holds the complete results of one replay: ("complete" | "partial" |
+    "incomplete", reasons). Complete: summary.json (written last) parses and lists this run's
+    files, each present with its size (and, with ``hashes``, its sha256), and no other output
+    lies beside them. Partial: complete, but the replay stopped early or a file could not be
+    written (the figures are flagged). Incomplete: anything else (a run killed or failed)."""
+    p = d / "summary.json"
+    present = [n for n in OUTPUT_NAMES[1:] if (d / n).is_file()]
+    if not p.is_file():
+        left = f" ({', '.join(present)} left without it)" if present else ""
+        return "incomplete", [f"no summary.json: the run did not finish{left}"]
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        return "incomplete", [f"summary.json cannot be read: {err}"]
+    if not isinstance(doc, dict):
+        return "incomplete", ["summary.json is not a JSON object"]
+    outs = doc.get("outputs")
+    if not isinstance(outs, dict) or not isinstance(outs.get("files"), dict):
+        return "incomplete", ["summary.json lists no files (written by an older quadlog, or "
+                              "not by quadlog): the folder cannot be verified"]
+    problems: list[str] = []
+    files = outs["files"]
+    for name, rec in sorted(files.items()):
+        f = d / str(name)
+        if not isinstance(rec, dict) or f.is_symlink() or not f.is_file():
+            problems.append(f"{name} is listed in summary.json but missing")
+            continue
+        if f.stat().st_size != rec.get("size_bytes"):
+            problems.append(f"{name} has {f.stat().st_size} bytes, summary.json says "
+                            f"{rec.get('size_bytes')}")
+        elif hashes and file_record(f)["sha256"] != rec.get("sha256"):
+            problems.append(f"{name} does not match its sha256 in summary.json")
+    for name in present:
+        if name not in files:
+            problems.append(f"{name} is not one of this run's files (a stale or foreign file)")
+    if problems:
+        return "incomplete", problems
+    why = []
+    stopped = (doc.get("coverage") or {}).get("stopped")
+    if stopped:
+        why.append(f"the replay stopped early: {stopped}")
+    if outs.get("complete") is False and not stopped:
+        why.append("a file could not be written (see the summary's warnings)")
+    return ("partial", why) if why else ("complete", [])
+
+
+def drop_outputs(d: Path, names: list[str]) -> None:
+    """Remove some of a finished run's files (a batch's ``[outputs] keep``) and take them off
+    summary.json's list (rewritten atomically), so that the folder stays complete."""
+    gone = [n for n in names if n != "summary.json"]
+    for n in gone:
+        q = d / n
+        if q.is_symlink() or q.is_file():
+            q.unlink()
+    p = d / "summary.json"
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    files = (doc.get("outputs") or {}).get("files") if isinstance(doc, dict) else None
+    if not isinstance(files, dict) or not any(n in files for n in gone):
+        return
+    for n in gone:
+        files.pop(n, None)
+    doc["outputs"]["not_kept"] = sorted(set(doc["outputs"].get("not_kept", [])) | set(gone))
+    write_atomic(p, (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())

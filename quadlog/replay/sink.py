@@ -59,6 +59,8 @@ class TraceSink:
         self.n_rows = 0
         self._dtypes: dict[str, np.dtype] | None = None
         self.errors: list[str] = []
+        #: files that could not be written (their writer was dropped)
+        self.write_errors: list[str] = []
 
     def add(self, cols: dict[str, np.ndarray]) -> None:
         """Consecutive rows ({column: array}); the first call fixes the columns and dtypes."""
@@ -91,8 +93,8 @@ class TraceSink:
             extra = self._truth_columns(seg)
             out = _take(seg, slice(n_ctx, cut))
             out.update(_take(extra, slice(n_ctx, cut)))
-            for w in self.writers:
-                w.write(out)
+            for w in list(self.writers):
+                self._write(w, out)
             self.n_rows += cut - n_ctx
             del out, extra
             trim_heap()
@@ -104,6 +106,22 @@ class TraceSink:
             self._n_pending = n - cut
         else:
             self._context = None
+
+    def _write(self, w: Any, cols: dict[str, np.ndarray]) -> None:
+        """One writer's segment. A file writer that cannot write (a full disk, a file size
+        limit) is dropped with its error (``write_errors``, naming the file and the free
+        space): the loop goes on, and the rows stay in the other writers (memory)."""
+        if not getattr(w, "is_file", False):
+            w.write(cols)
+            return
+        try:
+            w.write(cols)
+        except OSError as err:
+            from quadlog.replay.outputs import write_error_text
+
+            self.write_errors.append(write_error_text(w.path, err))
+            self.writers.remove(w)
+            w.abort()
 
     def _truth_columns(self, seg: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if self.truth is None:
@@ -124,9 +142,18 @@ class TraceSink:
             self._flush(final=True)
         finally:
             err = None
-            for w in self.writers:
+            for w in list(self.writers):
                 try:
                     w.close()
+                except OSError as e:
+                    if not getattr(w, "is_file", False):
+                        err = err or e
+                        continue
+                    from quadlog.replay.outputs import write_error_text
+
+                    self.write_errors.append(write_error_text(w.path, e))
+                    self.writers.remove(w)
+                    w.abort()
                 except Exception as e:  # noqa: BLE001 - the first error is re-raised below
                     err = err or e
             if err is not None:
@@ -170,10 +197,18 @@ class MemoryTraces:
 
 
 class ParquetTraces:
-    """traces.parquet, one row group per segment (pyarrow's schema of the first segment)."""
+    """traces.parquet, one row group per segment (pyarrow's schema of the first segment).
+
+    Written under a temporary name in the folder and renamed into place by :meth:`close`: a
+    replay killed in the loop never leaves a traces.parquet that cannot be read."""
+
+    is_file = True
 
     def __init__(self, path: Path) -> None:
+        from quadlog.replay.outputs import tmp_name
+
         self.path = Path(path)
+        self.tmp = tmp_name(self.path)
         self._w: Any = None
 
     def write(self, cols: dict[str, np.ndarray]) -> None:
@@ -185,10 +220,30 @@ class ParquetTraces:
         table = pa.Table.from_pandas(pd.DataFrame(cols, copy=False), preserve_index=False,
                                      nthreads=1)
         if self._w is None:
-            self._w = pq.ParquetWriter(self.path, table.schema)
+            self._w = pq.ParquetWriter(self.tmp, table.schema)
         self._w.write_table(table)
 
     def close(self) -> None:
+        """Finish the file and rename it into place (nothing written: no file)."""
+        from quadlog.replay.outputs import publish
+
         if self._w is not None:
-            self._w.close()
-            self._w = None
+            w, self._w = self._w, None
+            try:
+                w.close()
+                publish(self.tmp, self.path)
+            except BaseException:
+                self.abort()
+                raise
+
+    def abort(self) -> None:
+        """Give up: close what is open and remove the temporary file."""
+        from quadlog.replay.outputs import discard
+
+        w, self._w = self._w, None
+        if w is not None:
+            try:
+                w.close()
+            except Exception:  # noqa: BLE001 - the file is discarded anyway
+                pass
+        discard(self.tmp)
