@@ -104,14 +104,14 @@ def register(app: typer.Typer) -> None:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
         from quadlog.replay import replay
-        from quadlog.replay.api import _log_name
+        from quadlog.replay.outputs import default_out_dir
 
         if state_source not in SOURCES:
             raise UsageError(f"--state-source must be one of {', '.join(SOURCES)}, "
                              f"got {state_source!r}")
         if not log.exists():
             raise UsageError(f"{log}: no such file or folder")
-        out_dir = out if out is not None else Path("reports") / _log_name(log)
+        out_dir = out if out is not None else default_out_dir(log)
         r = replay(log, config=config, state_source=state_source, out_dir=out_dir,
                    profile=profile, rate_hz=rate, progress=not quiet, report=not no_report,
                    overlay=not no_overlay, observer_input=observer_input, recover=recover)

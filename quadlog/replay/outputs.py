@@ -97,10 +97,23 @@ def free_space(path: Path) -> str:
         free = shutil.disk_usage(d).free
     except OSError:
         return "free space unknown"
+    text = _size(free) + " free"
+    try:
+        import resource
+
+        lim = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if lim != resource.RLIM_INFINITY:
+            text += f", file size limit {_size(lim)}"
+    except (ImportError, OSError, ValueError):  # pragma: no cover - not POSIX
+        pass
+    return text
+
+
+def _size(n: int) -> str:
     for unit, size in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
-        if free >= size:
-            return f"{free / size:.1f} {unit} free"
-    return f"{free} bytes free"
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n} bytes"
 
 
 def write_error_text(path: Path, err: BaseException) -> str:
@@ -311,3 +324,15 @@ def drop_outputs(d: Path, names: list[str]) -> None:
         files.pop(n, None)
     doc["outputs"]["not_kept"] = sorted(set(doc["outputs"].get("not_kept", [])) | set(gone))
     write_atomic(p, (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())
+
+
+def default_out_dir(log_path: Path, root: Path = Path("reports")) -> Path:
+    """``root/<log name>``, the default output folder of a replay, always inside ``root``: a
+    log named ``...mcap`` (name ``..``) went to ``reports/..``, the working directory."""
+    from quadlog.batch.ids import base_name
+    from quadlog.replay.summary import _log_name
+
+    name = _log_name(log_path)
+    if name in ("", ".", "..") or "/" in name or "\\" in name:
+        name = base_name(log_path)  # the whole name, suffix included: "...mcap"
+    return root / name
