@@ -277,6 +277,8 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
     shape = meta.get("shape")
 
     def bad(what: str) -> ConfigError:
+        if len(what) > 240:  # a huge value is not echoed whole (one line, not megabytes)
+            what = what[:200] + f"... ({len(what)} characters)"
         return ConfigError(what, path=path, key=key)
 
     if shape == "vec3":
@@ -429,12 +431,24 @@ def load_config(path: str | Path | None = None,
     return cfg
 
 
+#: the largest config input read (a config, pipeline, tolerance or scenario file, a log's
+#: /sim/config): a 16 MB tag_sizes table took 109 s and 287 MB
+MAX_CONFIG_BYTES = 1_000_000
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file, turning every failure into a one-line ConfigError."""
+    """Read a TOML file, turning every failure into a one-line ConfigError (also one larger
+    than MAX_CONFIG_BYTES, or nested too deeply for the parser)."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+            if len(data) > MAX_CONFIG_BYTES:
+                raise ConfigError(f"is larger than {MAX_CONFIG_BYTES // 1000} kB, the most a "
+                                  "config input may have", path=p)
+            return tomllib.loads(data.decode("utf-8"))
+    except RecursionError:
+        raise ConfigError("not valid TOML: nested too deeply", path=p) from None
     except FileNotFoundError:
         raise ConfigError("no such file", path=p) from None
     except IsADirectoryError:

@@ -117,9 +117,11 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 
         log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover)
     try:
-        cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
+        sources: dict[str, Any] = {}
+        cfg, notes = resolve_config(log, log_path, config, resolved=cfg, sources=sources)
         return _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
-                            report, overlay, stack_factory, observer_input, notes)
+                            report, overlay, stack_factory, observer_input, notes,
+                            sources=sources)
     finally:
         if own_log:
             log.close()
@@ -128,8 +130,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
 def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
                  report: bool, overlay: bool, stack_factory: Any,
-                 observer_input: str = "auto", notes: list[str] | None = None
-                 ) -> ReplayResult:
+                 observer_input: str = "auto", notes: list[str] | None = None, *,
+                 sources: dict[str, Any] | None = None) -> ReplayResult:
     warnings: list[str] = list(getattr(log, "warnings", []) or []) + list(notes or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
@@ -171,7 +173,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     del parts
     return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                               skipped, out_dir, report, overlay, observer_input, inputs,
-                              progress, spill)
+                              progress, spill, sources=sources)
 
 
 def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: str,
@@ -179,7 +181,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        roles: dict[str, str], warnings: list[str], skipped: collections.Counter,
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, inputs: list[Any], progress: bool,
-                       spill: Any = None) -> ReplayResult:
+                       spill: Any = None, *, sources: dict[str, Any] | None = None
+                       ) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -301,6 +304,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
     summary.observer["observer_input"] = obs_in
+    summary.config_sources = sources or None
     _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
     result = ReplayResult(summary=summary,

@@ -20,21 +20,67 @@ def _resolve_config(config: Config | str | Path | None) -> Config:
 CONFIG_TOPIC = "/sim/config"
 
 
-def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None:
-    """The config carried by the log on /sim/config, if any (a bad one becomes a note)."""
+#: what a log's /sim/config may set without ``--config``: the keys that describe the flight
+#: (the vehicle, the controller it flew, the camera's intrinsics and mounting, the estimator,
+#: the tags and the onboard detector's settings: tag sizes, target id, quad_decimate ...,
+#: without which a vision replay does not reproduce the flight). Tolerances ([replay]), worker
+#: and thread counts, topics and output options never come from a log: a log that set
+#: ``thrust_tol_N = 1e6`` made commands_match pass on commands scaled by 1.3, one that set
+#: ``vision.workers = 32`` started 27 processes for a 1 s log.
+FLIGHT_SECTIONS = ("vehicle", "controller", "camera", "kalman")
+FLIGHT_KEYS = {"vision": ("backend", "family", "quad_decimate", "refine_edges", "tag_size",
+                          "tag_sizes", "target_id", "ambiguity_ratio", "corner_refine")}
+
+
+def _flight_part(data: dict[str, Any]) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """(the keys of ``data`` that describe the flight, the dotted keys left out)."""
+    keep: dict[str, dict[str, Any]] = {}
+    left: list[str] = []
+    for sec, val in data.items():
+        if not isinstance(val, dict):
+            left.append(str(sec))
+            continue
+        for k, v in val.items():
+            if sec in FLIGHT_SECTIONS or k in FLIGHT_KEYS.get(sec, ()):
+                keep.setdefault(sec, {})[k] = v
+            else:
+                left.append(f"{sec}.{k}")
+    return keep, left
+
+
+def _embedded_data(log: Any, log_path: str, notes: list[str]) -> dict[str, Any] | None:
+    """The log's /sim/config as parsed TOML, validated (a bad one becomes a note)."""
     import tomllib
 
-    from quadlog.config import config_from_dict
+    from quadlog.config import MAX_CONFIG_BYTES, config_from_dict
 
     topics = getattr(log, "topics", None) or {}
     if CONFIG_TOPIC not in topics or not hasattr(log, "iter_messages"):
         return None
     try:
         for _t, m in log.iter_messages(CONFIG_TOPIC):
-            return config_from_dict(tomllib.loads(str(m.data)), source=f"{log_path}:{CONFIG_TOPIC}")
+            text = str(m.data)
+            if len(text) > MAX_CONFIG_BYTES:
+                raise ValueError(f"{len(text)} bytes, more than the {MAX_CONFIG_BYTES} a "
+                                 "config may have")
+            data = tomllib.loads(text)
+            config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}")
+            return data
+    except RecursionError:
+        notes.append(f"{CONFIG_TOPIC} could not be used: nested too deeply")
     except Exception as err:  # noqa: BLE001 - an unreadable embedded config is only a note
-        notes.append(f"{CONFIG_TOPIC} could not be used: {err}")
+        notes.append(f"{CONFIG_TOPIC} could not be used: {str(err)[:300]}")
     return None
+
+
+def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None:
+    """The config carried by the log on /sim/config, if any (a bad one becomes a note)."""
+    from quadlog.config import config_from_dict
+
+    data = _embedded_data(log, log_path, notes)
+    if data is None:
+        return None
+    return config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}")
 
 
 def _config_diff(a: Config, b: Config, most: int = 4) -> str:
@@ -45,23 +91,46 @@ def _config_diff(a: Config, b: Config, most: int = 4) -> str:
 
 
 def resolve_config(log: Any, log_path: str | Path, config: Config | str | Path | None, *,
-                   resolved: Config | None = None) -> tuple[Config, list[str]]:
+                   resolved: Config | None = None, sources: dict[str, Any] | None = None
+                   ) -> tuple[Config, list[str]]:
     """The config to replay ``log`` with, and the notes that say where it came from.
 
-    ``config`` None: the log's embedded config (CONFIG_TOPIC) when it has one, else the
-    defaults. A config given by the user wins; when it differs from the embedded one the notes
-    say in which keys (commands are then not expected to match). ``resolved``: ``config``
-    already loaded (it is not loaded again)."""
+    ``config`` None: the defaults, with the keys of the log's embedded config (CONFIG_TOPIC)
+    that describe the flight (FLIGHT_SECTIONS, FLIGHT_KEYS); its other keys (tolerances,
+    worker counts, output options) are left out with a note. A config given by the user wins
+    whole; when it differs from the embedded one the notes say in which keys (commands are
+    then not expected to match). ``resolved``: ``config`` already loaded (it is not loaded
+    again). ``sources`` (filled in when given): where the keys came from, for the summary:
+    {"user": path or "<Config>" or None, "log": [dotted keys], "log_ignored": [...],
+    "defaults": "every other key"}."""
     cfg = resolved if resolved is not None else _resolve_config(config)
     notes: list[str] = []
-    embedded = _embedded_config(log, str(log_path), notes)
-    if embedded is not None:
+    src: dict[str, Any] = {"user": None if config is None else
+                           (str(config) if not isinstance(config, Config) else "<Config>"),
+                           "log": [], "log_ignored": [], "defaults": "every other key"}
+    data = _embedded_data(log, str(log_path), notes)
+    if data is not None:
+        from quadlog.config import config_from_dict
+
+        embedded = config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}")
         if config is None:
-            cfg = embedded
+            keep, left = _flight_part(data)
+            cfg = cfg.with_overrides(keep, source=f"{log_path}:{CONFIG_TOPIC}") if keep else cfg
+            src["log"] = sorted(f"{s}.{k}" for s, d in keep.items() for k in d)
+            src["log_ignored"] = sorted(left)
             notes.append(f"using the config the flight's controller ran ({CONFIG_TOPIC} in "
-                         "the log); pass --config to replay another one")
-        elif config_hash(embedded) != config_hash(cfg):
+                         "the log) for the keys that describe the flight ([vehicle], "
+                         "[controller], [camera], [kalman], the tags and the detector in "
+                         "[vision]); pass --config to replay another one")
+            if left:
+                more = f" and {len(left) - 6} more" if len(left) > 6 else ""
+                notes.append(f"keys of {CONFIG_TOPIC} not taken from the log (tolerances, "
+                             "worker counts and output options come from your flags or the "
+                             f"defaults): {', '.join(sorted(left)[:6])}{more}")
+        elif embedded is not None and config_hash(embedded) != config_hash(cfg):
             notes.append(f"the replay config differs from the one the flight ran "
                          f"({CONFIG_TOPIC}) in {_config_diff(embedded, cfg)}: commands "
                          "are not expected to match")
+    if sources is not None:
+        sources.update(src)
     return cfg, notes

@@ -37,6 +37,9 @@ class Summary:
     #: how much of the flight the figures cover: {"steps", "grid_steps", "share", "stopped"}
     #: ("stopped": why the replay stopped before the end, else None)
     coverage: dict[str, Any] | None = None
+    #: where the config's keys came from: {"user", "log", "log_ignored", "defaults"}
+    #: (quadlog.replay.configs.resolve_config)
+    config_sources: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -45,6 +48,8 @@ class Summary:
                  "tracking", "verdicts", "skipped", "warnings"]
         if self.coverage is not None:
             order.insert(order.index("verdicts"), "coverage")
+        if self.config_sources is not None:
+            order.insert(order.index("config_hash") + 1, "config_sources")
         return _jsonable({k: d[k] for k in order})
 
 
