@@ -154,6 +154,10 @@ class Log:
         self.size_bytes = source.size_bytes
         self.recover = recover
         self.warnings: list[str] = source.warnings  # shared: sources add read-time warnings
+        #: header stamps that run backwards: "drop" them (counted per role in
+        #: backwards_dropped) or "sort" them into place
+        self.backwards = "drop"
+        self.backwards_dropped: dict[str, int] = {}
         if source.damage:
             self._warn(f"{source.damage}: {source.recovered} messages recovered"
                                  " before the damage")
@@ -842,6 +846,19 @@ class _ScalarRows(_RoleRows):
         stamp_ns = alloc(n, dtype=np.int64)
         np.add(base, log._offset_ns(topic, role), out=stamp_ns)
         srt = _sort_perm(stamp_ns)
+        if srt is not None and stamps == "header" and getattr(log, "backwards", "drop") == "drop":
+            # a message whose header stamp runs backwards against the messages around it in
+            # receive order is out of order: dropped with a note, not sorted into the past
+            # (10 state messages stamped 0.5 s early had replaced the correct ones there)
+            keep = _in_order(stamp_ns)
+            sel = np.flatnonzero(keep)
+            n_drop = int(n - sel.size)
+            log.backwards_dropped[role] = log.backwards_dropped.get(role, 0) + n_drop
+            log._warn(f"{topic}: {n_drop} messages whose header stamp runs backwards against "
+                      "the messages around them (in log-time order) dropped as out of order")
+            order = sel if order is None else order[sel]
+            stamp_ns, log_ns, header_ns = stamp_ns[sel], log_ns[sel], header_ns[sel]
+            srt = None
         # the rows are permuted once (receive order, then stamp order, composed), and not at
         # all when already in order: the transient memory is one field's copy at most
         perm = order if srt is None else srt if order is None else order[srt]
@@ -852,6 +869,33 @@ class _ScalarRows(_RoleRows):
         if self.spill is not None:
             self.spill.release()
         return out
+
+
+def _in_order(a: np.ndarray) -> np.ndarray:
+    """Mask of the samples of ``a`` (in receive order) that form its longest non-decreasing
+    subsequence: the others run backwards against their neighbours (one sample stamped far
+    ahead drops that one sample, not every sample after it)."""
+    import bisect
+
+    vals = a.tolist()
+    tails: list[int] = []  # smallest tail value of a run of each length
+    tail_i: list[int] = []
+    prev = [-1] * len(vals)
+    for i, v in enumerate(vals):
+        j = bisect.bisect_right(tails, v)
+        if j == len(tails):
+            tails.append(v)
+            tail_i.append(i)
+        else:
+            tails[j] = v
+            tail_i[j] = i
+        prev[i] = tail_i[j - 1] if j else -1
+    keep = np.zeros(len(vals), dtype=bool)
+    k = tail_i[-1] if tail_i else -1
+    while k >= 0:
+        keep[k] = True
+        k = prev[k]
+    return keep
 
 
 def _sort_perm(a: np.ndarray) -> np.ndarray | None:
@@ -865,7 +909,7 @@ def _take(a: np.ndarray, perm: np.ndarray | None, alloc: Any) -> np.ndarray:
     """``a[perm]`` (rows) in an array from ``alloc``; ``a`` itself when ``perm`` is None."""
     if perm is None:
         return a
-    out = alloc(a.shape, dtype=a.dtype)
+    out = alloc((len(perm), *a.shape[1:]), dtype=a.dtype)
     np.take(a, perm, axis=0, out=out)
     return out
 

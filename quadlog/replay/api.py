@@ -168,6 +168,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         if spill is not None:
             spill.discard_dir()
         raise
+    for role, n in sorted((getattr(log, "backwards_dropped", None) or {}).items()):
+        skipped[f"{role}_out_of_order"] += int(n)  # dropped by the reader (stamps backwards)
     # handed over in a list that the callee empties: the inputs are freed once the loop ran
     inputs = list(parts)
     del parts
