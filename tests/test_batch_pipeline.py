@@ -72,8 +72,9 @@ def test_bad_pipeline_exits_2_through_the_cli(tmp_path, capsys):
     assert run(["batch", str(p)]) == 2
     err = capsys.readouterr().err
     assert "controller.kpp" in err and "Traceback" not in err
+    # a pattern that matches nothing is a failed row, "not found" (it never vanishes)
     assert run(["batch", str(tmp_path / "none_*.mcap"), "--out", str(tmp_path / "o")]) == 2
-    assert "no logs matched" in capsys.readouterr().err
+    assert "not found" in capsys.readouterr().err
 
 
 def test_variant_subset_and_unknown_variant(tmp_path):

@@ -155,7 +155,8 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         try:
             log_sha = cache.hash_log(task.log_path)
         except FileNotFoundError:
-            raise QuadlogError("no such file", path=task.log_path) from None
+            raise QuadlogError("not found (no such file or folder, and no log matches it as "
+                               "a pattern)", path=task.log_path) from None
         except OSError as err:
             raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
         key = cache.run_key(log_sha, task.config, state_source=task.state_source,

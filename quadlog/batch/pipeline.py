@@ -120,8 +120,10 @@ class Pipeline:
     def resolve_logs(self) -> list[Path]:
         """Expand the log globs (sorted, de-duplicated) plus the simulated logs.
 
-        A pattern without wildcards is kept even when the file is missing, so that a missing log
-        shows up in the index as failed instead of silently vanishing from the batch.
+        A path that exists is used as given, even when it holds glob characters
+        (``fl[1].mcap``); else a pattern with wildcards that matches is expanded; else the path
+        is kept, so that a missing log shows up in the index as a failed row ("not found")
+        instead of silently vanishing from the batch.
         """
         out: list[Path] = []
         seen: set[str] = set()
@@ -137,12 +139,12 @@ class Pipeline:
                 add(self.simulate.log_path(sc))
         for pat in self.log_patterns:
             full = pat if os.path.isabs(pat) else str(self.base_dir / pat)
-            if glob.has_magic(full):
-                for hit in sorted(glob.glob(full, recursive=True)):
-                    if _looks_like_log(Path(hit)):
-                        add(Path(hit))
-            else:
-                add(Path(full))
+            # a path that exists is used as given (a log named fl[1].mcap is not a pattern);
+            # else one with wildcards that matches is expanded; else it is a failed row
+            hits = [] if os.path.exists(full) or not glob.has_magic(full) else [
+                h for h in sorted(glob.glob(full, recursive=True)) if _looks_like_log(Path(h))]
+            for hit in hits or [full]:
+                add(Path(hit))
         for p in self.extra_logs:
             add(p)
         return out
