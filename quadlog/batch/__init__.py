@@ -147,7 +147,8 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
 
 
 def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,
-              progress: bool) -> tuple[list[TaskResult], dict[str, Config]]:
+              progress: bool, security: Any = None
+              ) -> tuple[list[TaskResult], dict[str, Config]]:
     """Run the [simulate] step; returns its results and the config each log's scenario flew."""
     from quadlog.config import read_toml
     from quadlog.sim.scenario import get_scenario, resolve_scenario
@@ -185,7 +186,7 @@ def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str |
                                   out_path=str(out_path), args=tuple(args), force=force,
                                   scenario_digest=digest))
     results = run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
-                        progress=progress, label="simulate")
+                        progress=progress, label="simulate", security=security)
     return results, configs
 
 
@@ -212,25 +213,42 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
               scheduler: str | None = None, progress: bool = False,
               variants: Sequence[str] | None = None,
               task_fn: Callable[[ReplayTask], TaskResult] | None = None,
-              out_dir: str | Path | None = None) -> BatchResult:
+              out_dir: str | Path | None = None, security: Any = None,
+              pipeline_scheduler: bool = False) -> BatchResult:
     """Run a pipeline (simulate step first, when it has one) and write the index.
 
     ``workers``/``scheduler`` override the pipeline's [executor]; ``task_fn`` replaces the replay
     task (tests). One failing log never stops the others: it is a failed row of the index.
+
+    A Dask cluster is a trust boundary (docs/batch.md "Trust"): the pipeline's
+    ``[executor] scheduler`` is used only with ``pipeline_scheduler=True``
+    (``--pipeline-scheduler``); ``security`` (a distributed.Security or its TLS arguments as a
+    dict) authenticates the connection. The output folder is made absolute here, on the
+    client: a relative one was resolved in each worker's working directory.
     """
+    from dataclasses import replace
+
     t0 = time.perf_counter()
     if out_dir is not None:
-        from dataclasses import replace
-
         pipeline = replace(pipeline, out_dir=Path(out_dir))
+    pipeline = replace(pipeline, out_dir=Path(os.path.abspath(pipeline.out_dir)))
     n_workers = pipeline.workers if workers is None else workers
-    sched = scheduler if scheduler is not None else pipeline.scheduler
+    sched = scheduler
+    if sched is None and pipeline.scheduler:
+        if not pipeline_scheduler:
+            raise UsageError(
+                f"the pipeline names a Dask scheduler ({pipeline.scheduler}): tasks and their "
+                "results cross that connection, so it is used only when you say so: pass "
+                "--pipeline-scheduler, or --scheduler ADDRESS (docs/batch.md \"Trust\")",
+                path=pipeline.path)
+        sched = pipeline.scheduler
     sim_results: list[TaskResult] = []
     sim_fail: dict[str, str] = {}
     log_configs: dict[str, Config] = {}
     if pipeline.simulate is not None:
         sim_results, log_configs = _simulate(pipeline, force=force, workers=n_workers,
-                                             scheduler=sched, progress=progress)
+                                             scheduler=sched, progress=progress,
+                                             security=security)
         for r in sim_results:
             if r.status != "ok" and r.out_dir:
                 sim_fail[os.path.normpath(r.out_dir)] = r.reason or "simulation failed"
@@ -242,13 +260,12 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     clear_index(pipeline.out_dir)  # a killed batch leaves no index (quadlog check)
     parallel = 1 if sched else (n_workers or default_workers())
     if len(tasks) > 1 and (sched or parallel > 1):
-        from dataclasses import replace
-
         tasks = [replace(t, vision_workers=1) for t in tasks]
     fn = task_fn or run_replay_task
     to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
     ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
-                                           progress=progress, label="replay")}
+                                           progress=progress, label="replay",
+                                           security=security)}
     results = [ran.get(t.task_id) or t.failed(sim_fail[os.path.normpath(t.log_path)])
                for t in tasks]
     results = [_verified(t, r) for t, r in zip(tasks, results, strict=True)]

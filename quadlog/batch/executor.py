@@ -301,7 +301,7 @@ class _Progress:
 
 def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
               workers: int = 0, scheduler: str | None = None, progress: bool = False,
-              label: str = "tasks") -> list[TaskResult]:
+              label: str = "tasks", security: Any = None) -> list[TaskResult]:
     """Run ``task_fn`` over ``tasks`` and return the results in task order.
 
     ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
@@ -311,7 +311,7 @@ def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
         return []
     with _Progress(len(tasks), label, progress) as bar:
         if scheduler:
-            results = _run_dask(tasks, task_fn, scheduler, bar)
+            results = _run_dask(tasks, task_fn, scheduler, bar, security)
         else:
             n = workers or default_workers()
             results = _run_local(tasks, task_fn, max(1, min(n, len(tasks))), bar)
@@ -399,25 +399,84 @@ def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], 
     return results
 
 
-def connect_dask(scheduler: str) -> Any:
-    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible."""
+def connect_dask(scheduler: str, security: Any = None) -> Any:
+    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible.
+
+    ``security``: a ``distributed.Security`` (TLS: ``tls://`` addresses), a dict of its
+    arguments (``tls_ca_file``, ``tls_client_cert``, ``tls_client_key``), or None: Dask's own
+    configuration (``distributed.comm.tls.*`` in its config files or DASK_* variables). The
+    cluster is a trust boundary (docs/batch.md "Trust"): the client unpickles what it returns.
+    """
     try:
-        from dask.distributed import Client
+        from dask.distributed import Client, Security
     except ImportError:
         raise UsageError("--scheduler needs dask.distributed, which is not installed: "
                          "pip install 'quadlog[dask]'") from None
+    if isinstance(security, dict):
+        try:
+            security = Security(**security, require_encryption=True)
+        except (OSError, ValueError, TypeError) as err:
+            raise UsageError(f"bad TLS settings for the Dask client: {one_line(str(err))}"
+                             ) from None
+    kw = {} if security is None else {"security": security}
     try:
-        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as err:
+        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False,
+                      **kw)
+    except (OSError, TimeoutError, ValueError, TypeError) as err:
         raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
                          ) from None
 
 
+#: what a task's summary may hold: plain JSON data, this deep at most
+_MAX_DEPTH = 12
+
+
+def _plain_json(x: Any, depth: int = 0) -> bool:
+    if depth > _MAX_DEPTH:
+        return False
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return True
+    if isinstance(x, list):
+        return all(_plain_json(v, depth + 1) for v in x)
+    if isinstance(x, dict):
+        return all(isinstance(k, str) and _plain_json(v, depth + 1) for k, v in x.items())
+    return False
+
+
+def validate_result(res: Any, task: Any) -> TaskResult:
+    """A task's result as returned by a (Dask) worker, checked before use: a TaskResult of
+    this task, with a known status, a one-line reason, its own output folder and a summary of
+    plain JSON data. Anything else becomes a failed result saying so. (This does not make an
+    untrusted cluster safe: the client has unpickled the result already; docs/batch.md
+    "Trust".)"""
+    why = None
+    if type(res) is not TaskResult:
+        why = f"a {type(res).__name__}, not a TaskResult"
+    elif res.task_id != task.task_id:
+        why = f"the result of another task ({res.task_id!r})"
+    elif res.status not in ("ok", "partial", "failed"):
+        why = f"an unknown status {res.status!r}"
+    elif res.reason is not None and (not isinstance(res.reason, str) or "\n" in res.reason
+                                     or len(res.reason) > 2000):
+        why = "a reason that is not one line of text"
+    elif not isinstance(res.cached, bool) or not isinstance(res.elapsed_s, (int, float)):
+        why = "bad cached/elapsed_s fields"
+    elif res.out_dir is not None and os.path.normpath(str(res.out_dir)) != os.path.normpath(
+            str(getattr(task, "out_dir", getattr(task, "out_path", res.out_dir)))):
+        why = f"another output folder ({res.out_dir!r})"
+    elif res.summary is not None and not (isinstance(res.summary, dict)
+                                          and _plain_json(res.summary)):
+        why = "a summary that is not plain JSON data"
+    if why is None:
+        return res
+    return task.failed(f"the Dask worker returned an invalid result: {why}")
+
+
 def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], scheduler: str,
-              bar: _Progress) -> dict[str, TaskResult]:
+              bar: _Progress, security: Any = None) -> dict[str, TaskResult]:
     from dask.distributed import as_completed
 
-    client = connect_dask(scheduler)
+    client = connect_dask(scheduler, security)
     results: dict[str, TaskResult] = {}
     try:
         # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
@@ -428,7 +487,7 @@ def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], schedu
         for fut in as_completed(futures, loop=client.loop):
             t = by_key[fut.key]
             try:
-                res = fut.result()
+                res = validate_result(fut.result(), t)
             except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
                 res = t.failed(f"the Dask task failed: {error_reason(err)}")
             results[t.task_id] = res

@@ -41,6 +41,15 @@ def register(app: typer.Typer) -> None:
                                           help="Fixed replay rate [Hz] for logs without "
                                                "commands."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        pipeline_scheduler: bool = typer.Option(
+            False, "--pipeline-scheduler",
+            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
+        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
+                                                help="Dask TLS: CA certificate file."),
+        tls_cert: Path | None = typer.Option(None, "--tls-cert",
+                                             help="Dask TLS: this client's certificate."),
+        tls_key: Path | None = typer.Option(None, "--tls-key",
+                                            help="Dask TLS: this client's private key."),
     ) -> int:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
@@ -52,7 +61,9 @@ def register(app: typer.Typer) -> None:
 
         res = run_batch(_pipeline_from(inputs, config, out, state_source, profile, rate),
                         force=force, workers=workers, scheduler=scheduler, progress=not quiet,
-                        variants=variant or None)
+                        variants=variant or None,
+                        security=_security(tls_ca_file, tls_cert, tls_key),
+                        pipeline_scheduler=pipeline_scheduler)
         _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
@@ -84,6 +95,12 @@ def register(app: typer.Typer) -> None:
         scheduler: str | None = typer.Option(None, "--scheduler"),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        pipeline_scheduler: bool = typer.Option(
+            False, "--pipeline-scheduler",
+            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
+        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file"),
+        tls_cert: Path | None = typer.Option(None, "--tls-cert"),
+        tls_key: Path | None = typer.Option(None, "--tls-key"),
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
         from quadlog.batch import load_pipeline, run_batch
@@ -122,7 +139,9 @@ def register(app: typer.Typer) -> None:
         base = load_results(base_dir)  # bad baseline: fail before replaying anything
         if pipe is not None:
             res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
-                            progress=not quiet, out_dir=out)
+                            progress=not quiet, out_dir=out,
+                            security=_security(tls_ca_file, tls_cert, tls_key),
+                            pipeline_scheduler=pipeline_scheduler)
             _print_batch(res)
             cand = load_results(res.out_dir)
         else:
@@ -158,6 +177,20 @@ def register(app: typer.Typer) -> None:
         return EXIT_OK
 
     app.add_typer(base_app, name="baseline")
+
+
+def _security(ca: Path | None, cert: Path | None, key: Path | None) -> dict | None:
+    """The Dask client's TLS arguments from the flags (None: Dask's own configuration)."""
+    if ca is None and cert is None and key is None:
+        return None
+    from quadlog.errors import UsageError
+
+    for flag, p in (("--tls-ca-file", ca), ("--tls-cert", cert), ("--tls-key", key)):
+        if p is not None and not p.is_file():
+            raise UsageError(f"{flag}: no such file", path=p)
+    return {"tls_ca_file": str(ca) if ca else None,
+            "tls_client_cert": str(cert) if cert else None,
+            "tls_client_key": str(key) if key else None}
 
 
 def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
