@@ -63,14 +63,17 @@ def _print_rich(d: dict) -> None:
     import sys
 
     from rich.console import Console
+    from rich.markup import escape as e
     from rich.table import Table
 
+    # every string from the log or the file system is escaped: a topic named "/x[/y]" crashed
+    # the CLI (MarkupError), a file named "[red]c.mcap" was shown as "c.mcap"
     # piped output (files, grep) gets a wide table rather than rich's 80-column default
     con = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
-    con.print(f"[bold]{d['path']}[/bold]")
-    con.print(f"format {d['format']}, {d['size_bytes'] / 1e6:.3g} MB, duration "
-              f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile {d['profile']}"
-              f" ({d['frames']})")
+    con.print(f"[bold]{e(str(d['path']))}[/bold]")
+    con.print(f"format {e(str(d['format']))}, {d['size_bytes'] / 1e6:.3g} MB, duration "
+              f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile "
+              f"{e(str(d['profile']))} ({e(str(d['frames']))})")
     tab = Table(show_lines=False)
     for col, just in (("topic", "left"), ("type", "left"), ("count", "right"),
                       ("rate Hz", "right"), ("stamps", "left"), ("role", "left")):
@@ -81,16 +84,19 @@ def _print_rich(d: dict) -> None:
         stamps = "-" if st is None else _stamp_text(st)
         role = t["role"] or ""
         if not t["decodable"]:
-            role = f"[red]skipped: {t['skip_reason']}[/red]"
+            role = f"[red]skipped: {e(str(t['skip_reason']))}[/red]"
+        else:
+            role = e(role)
         rate = f"{t['rate_hz']:.1f}" if t["rate_hz"] else "-"
-        tab.add_row(t["name"], t["type"], str(t["count"]), rate, stamps, role)
+        tab.add_row(e(str(t["name"])), e(str(t["type"])), str(t["count"]), rate, e(stamps),
+                    role)
     con.print(tab)
     for line in d["allows"]:
-        con.print(f"- {line}")
+        con.print(f"- {e(str(line))}")
     for line in d["notes"]:
-        con.print(f"[dim]note: {line}[/dim]")
+        con.print(f"[dim]note: {e(str(line))}[/dim]")
     for line in d["warnings"]:
-        con.print(f"[yellow]warning: {line}[/yellow]")
+        con.print(f"[yellow]warning: {e(str(line))}[/yellow]")
 
 
 def _stamp_text(st: dict) -> str:

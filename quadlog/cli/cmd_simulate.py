@@ -127,7 +127,8 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
     from rich.markup import escape
     from rich.table import Table
 
-    t = Table(title=f"Simulation C ({cmp_.scenario}, {cmp_.duration_s:g} s, seed {cmp_.seed}, "
+    t = Table(title=f"Simulation C ({escape(str(cmp_.scenario))}, {cmp_.duration_s:g} s, "
+                    f"seed {cmp_.seed}, "
                     f"{'ideal sensors' if cmp_.ideal else 'noisy sensors'}; jerk after "
                     f"{SETTLE_S:g} s unless 'all')")
     t.add_column("controller")

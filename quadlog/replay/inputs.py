@@ -121,11 +121,21 @@ def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
     when the frames are not the encoded ones (raw images: built later, as before)."""
     if _encoded_frames(log, cfg, which) is None:
         return None
-    camera = log.camera_model(cfg.camera)
+    camera = _camera(log, cfg)
     pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
                                  workers=0, window=VISION_WINDOW, poses=True)
     pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
     return pipe
+
+
+def _camera(log: Any, cfg: Config) -> Any:
+    """The log's camera model; the reader's fallback warning (no valid CameraInfo) reaches the
+    summary through the log's warnings, and is not printed raw on stderr as well."""
+    import warnings as _w
+
+    with _w.catch_warnings():
+        _w.simplefilter("ignore", UserWarning)
+        return log.camera_model(cfg.camera)
 
 
 #: frames in flight in the vision replay: JPEG frames are small (~50 kB), and a deep window
@@ -259,7 +269,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
     if early is not None:
         pipe, camera = early, early.camera
     else:
-        camera = log.camera_model(cfg.camera)
+        camera = _camera(log, cfg)
         frames = _encoded_frames(log, cfg, which)
         if frames is None:
             frames = log.iter_images(stamps=which)
