@@ -75,8 +75,13 @@ def test_camera_info_fallback_is_in_the_summary_not_raw_on_stderr(tmp_path, monk
     cfgp = tmp_path / "cfg.toml"
     cfgp.write_text('[controller]\ns_d = [0.0, 0.0, -0.5]\n')
     out = tmp_path / "o"
-    assert run(["replay", str(path), "-c", str(cfgp), "-s", "vision", "--out", str(out), "-q",
-                "--no-report", "--no-overlay"]) == 0
+    import warnings
+
+    with warnings.catch_warnings(record=True) as rec:  # what Python would print on stderr
+        warnings.simplefilter("always")
+        assert run(["replay", str(path), "-c", str(cfgp), "-s", "vision", "--out", str(out),
+                    "-q", "--no-report", "--no-overlay"]) == 0
+    assert not [w for w in rec if "camera intrinsics" in str(w.message)]
     err = capfd.readouterr().err
     assert "camera intrinsics" not in err and "UserWarning" not in err
     d = json.loads((out / "summary.json").read_text())
