@@ -13,8 +13,9 @@ Formats
 - ``"bag"``: ROS1 Noetic ``.bag`` (``rosbags.rosbag1.Writer``); chunk compression lz4
   (default), bz2 or none.
 - ``"ros2"``: rosbag2 folder with MCAP storage and ``metadata.yaml``
-  (``rosbags.rosbag2.Writer``, version 9); compression zstd (default, per MCAP chunk — what
-  rosbag2's storage presets do) or none. Its chunk size is fixed at 1 MiB by rosbags.
+  (``rosbags.rosbag2.Writer``, version 9, with its MCAP storage written by ``mcap.writer.Writer``
+  so that chunks and summary carry CRCs, :class:`_CrcMcapStorage`); compression zstd (default,
+  per MCAP chunk — what rosbag2's storage presets do) or none. Chunk size 1 MiB.
 
 Message order
 -------------
@@ -305,12 +306,67 @@ class _Ros1Backend(_Backend):
         self._w.close()
 
 
+class _CrcMcapStorage:
+    """rosbag2's MCAP storage (rosbags' storage-writer protocol) through the mcap library's
+    Writer, so that the chunks and the summary carry CRCs like every MCAP quadlog writes
+    (rosbags' own McapWriter hard-codes a zero chunk CRC: a changed byte went undetected and
+    flipped a verdict). Same records otherwise: the ros2 profile, one schema per type, channels
+    with their offered_qos_profiles, and the "rosbag2" metadata record with the serialized
+    metadata; zstd chunks for CompressionMode.STORAGE."""
+
+    def __init__(self, path: Path, compression: Any) -> None:
+        from mcap.writer import CompressionType, Writer
+        from rosbags.rosbag2.enums import CompressionMode
+
+        self.path = path / f"{path.name}.mcap"
+        self.bio = self.path.open("xb")
+        zstd = compression == CompressionMode.STORAGE
+        self._w = Writer(self.bio, chunk_size=1 << 20,
+                         compression=CompressionType.ZSTD if zstd else CompressionType.NONE)
+        self._w.start(profile="ros2", library=f"quadlog {__version__}")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[int, int] = {}
+
+    def add_msgtype(self, connection: Any) -> None:
+        from rosbags.interfaces import MessageDefinitionFormat
+
+        d = connection.msgdef
+        enc = "ros2msg" if d.format == MessageDefinitionFormat.MSG else "ros2idl"
+        data = d.data.encode() if isinstance(d.data, str) else bytes(d.data)
+        self._schemas[connection.msgtype] = self._w.register_schema(
+            name=connection.msgtype, encoding=enc, data=data)
+
+    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
+        self._channels[connection.id] = self._w.register_channel(
+            topic=connection.topic, message_encoding=connection.ext.serialization_format,
+            schema_id=self._schemas[connection.msgtype],
+            metadata={"offered_qos_profiles": offered_qos_profiles})
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        self._w.add_message(channel_id=self._channels[connection.id], log_time=timestamp,
+                            publish_time=timestamp, data=bytes(data))
+
+    def close(self, version: int, metadata: str) -> None:
+        try:
+            self._w.add_metadata("rosbag2", {"serialized_metadata": metadata})
+            self._w.finish()
+        finally:
+            self.bio.close()
+
+    def abort(self) -> None:
+        self.bio.close()
+
+
 class _Ros2Backend(_Backend):
     def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
-        self._w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        class CrcWriter(Writer):  # rosbag2 folders with the mcap library's storage writer
+            STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS,
+                               StoragePlugin.MCAP: _CrcMcapStorage}  # type: ignore[dict-item]
+
+        self._w = CrcWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compression == "zstd":
             self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._w.set_custom_data("quadlog_version", __version__)
