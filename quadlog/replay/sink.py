@@ -141,7 +141,7 @@ class TraceSink:
         try:
             self._flush(final=True)
         finally:
-            err = None
+            err: BaseException | None = None
             for w in list(self.writers):
                 try:
                     w.close()

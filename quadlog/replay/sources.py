@@ -158,6 +158,8 @@ class OnboardSource:
         self._closer = closer
         self._stale_after_s = float(getattr(estimator.cfg, "stale_after_s", 0.25))
         self._last_n_tags = 0 if not tag_poses else -1
+        #: the vision source's DetectionPipeline (its skipped frames are counted after the loop)
+        self.pipeline: Any = None
         self.frame_stamps_ns: list[int] = []
         self.frame_n_tags: list[int] = []
         self.warnings: list[str] = []
