@@ -334,8 +334,9 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
         log.read_many(["imu"])
         assert any("malformed messages skipped" in w for w in log.warnings)
 
-    # independent check of the ordering (finish: receive order, then stamp order, one
-    # permutation): /sim/eta_f's well-formed messages sorted by log time, then by header stamp
+    # independent check of the ordering (finish: receive order, then the messages whose
+    # header stamp runs backwards dropped, reader._in_order): /sim/eta_f's well-formed
+    # messages sorted by log time, those outside the longest in-order run of stamps dropped
     f = dec.make_fast_decoder("geometry_msgs/msg/Vector3Stamped", "cdr")
     assert f is not None
     rows = []
@@ -347,8 +348,11 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
     lt = np.array([t for t, _ in rows], dtype=np.int64)
     hdr = np.array([r[0] * 10**9 + r[1] for _, r in rows], dtype=np.int64)
     V = np.array([r[2:] for _, r in rows])
+    from quadlog.bagio.reader import _in_order
+
     o = np.argsort(lt, kind="stable")
-    o = o[np.argsort(hdr[o], kind="stable")]
+    o = o[_in_order(hdr[o])]
+    assert len(o) < len(lt)  # the hand-built log has backwards stamps
     s = got["truth_eta_f"]
     assert np.array_equal(s.header_ns, hdr[o]) and np.array_equal(s.log_ns, lt[o])
     assert np.array_equal(s.v, so3.enu_to_ned(V[o]), equal_nan=True)
