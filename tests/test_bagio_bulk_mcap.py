@@ -335,8 +335,8 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
         assert any("malformed messages skipped" in w for w in log.warnings)
 
     # independent check of the ordering (finish: receive order, then the messages whose
-    # header stamp runs backwards dropped, reader._in_order): /sim/eta_f's well-formed
-    # messages sorted by log time, those outside the longest in-order run of stamps dropped
+    # header stamp runs backwards dropped, reader._in_order, then stamp order): /sim/eta_f's
+    # well-formed messages sorted by log time, then by header stamp
     f = dec.make_fast_decoder("geometry_msgs/msg/Vector3Stamped", "cdr")
     assert f is not None
     rows = []
@@ -351,8 +351,8 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
     from quadlog.bagio.reader import _in_order
 
     o = np.argsort(lt, kind="stable")
-    o = o[_in_order(hdr[o])]
-    assert len(o) < len(lt)  # the hand-built log has backwards stamps
+    o = o[_in_order(hdr[o])]  # (the hand-built log's disorder is small: all kept, sorted)
+    o = o[np.argsort(hdr[o], kind="stable")]
     s = got["truth_eta_f"]
     assert np.array_equal(s.header_ns, hdr[o]) and np.array_equal(s.log_ns, lt[o])
     assert np.array_equal(s.v, so3.enu_to_ned(V[o]), equal_nan=True)

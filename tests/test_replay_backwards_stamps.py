@@ -59,7 +59,20 @@ def test_backwards_stamps_are_dropped_and_counted(tmp_path):
 
 def test_one_sample_far_ahead_drops_only_itself():
     a = np.array([0, 1, 2, 100, 3, 4, 5, 6])
-    assert _in_order(a).tolist() == [True, True, True, False, True, True, True, True]
-    b = np.array([0, 1, 2, 3, -5, -4, 4, 5])
-    assert (~_in_order(b)).sum() == 2
-    assert _in_order(np.array([1, 1, 2])).all()  # equal stamps are not backwards
+    assert _in_order(a, 10).tolist() == [True, True, True, False, True, True, True, True]
+    b = np.array([0, 1, 2, 3, -50, -40, 4, 5])
+    assert (~_in_order(b, 10)).sum() == 2
+    assert _in_order(np.array([1, 1, 2]), 10).all()  # equal stamps are not backwards
+
+
+def test_transport_reordering_is_kept():
+    """Messages received a little out of order (log time = stamp + a few ms of jitter, more
+    than the period) are not wrong stamps: kept and sorted into place, as before."""
+    rng = np.random.default_rng(0)
+    stamp = np.arange(1000, dtype=np.int64) * 2_000_000  # 500 Hz
+    recv = stamp + rng.integers(0, 3_000_000, stamp.size)
+    a = stamp[np.argsort(recv, kind="stable")]
+    assert not np.all(np.diff(a) >= 0)
+    assert _in_order(a).all()
+    a[500:510] -= 500_000_000  # ten stamped 0.5 s early
+    assert (~_in_order(a)).sum() == 10

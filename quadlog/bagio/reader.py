@@ -851,14 +851,16 @@ class _ScalarRows(_RoleRows):
             # receive order is out of order: dropped with a note, not sorted into the past
             # (10 state messages stamped 0.5 s early had replaced the correct ones there)
             keep = _in_order(stamp_ns)
-            sel = np.flatnonzero(keep)
-            n_drop = int(n - sel.size)
-            log.backwards_dropped[role] = log.backwards_dropped.get(role, 0) + n_drop
-            log._warn(f"{topic}: {n_drop} messages whose header stamp runs backwards against "
-                      "the messages around them (in log-time order) dropped as out of order")
-            order = sel if order is None else order[sel]
-            stamp_ns, log_ns, header_ns = stamp_ns[sel], log_ns[sel], header_ns[sel]
-            srt = None
+            if not keep.all():
+                sel = np.flatnonzero(keep)
+                n_drop = int(n - sel.size)
+                log.backwards_dropped[role] = log.backwards_dropped.get(role, 0) + n_drop
+                log._warn(f"{topic}: {n_drop} messages whose header stamp runs backwards "
+                          "against the messages around them (in log-time order) dropped as "
+                          "out of order")
+                order = sel if order is None else order[sel]
+                stamp_ns, log_ns, header_ns = stamp_ns[sel], log_ns[sel], header_ns[sel]
+                srt = _sort_perm(stamp_ns)  # what the transport reordered is sorted as before
         # the rows are permuted once (receive order, then stamp order, composed), and not at
         # all when already in order: the transient memory is one field's copy at most
         perm = order if srt is None else srt if order is None else order[srt]
@@ -871,10 +873,34 @@ class _ScalarRows(_RoleRows):
         return out
 
 
-def _in_order(a: np.ndarray) -> np.ndarray:
-    """Mask of the samples of ``a`` (in receive order) that form its longest non-decreasing
-    subsequence: the others run backwards against their neighbours (one sample stamped far
-    ahead drops that one sample, not every sample after it)."""
+#: a header stamp further than this behind (or ahead of) its in-order neighbours in receive
+#: order is a wrong stamp, not transport reordering [ns] (at least; or 10 periods of the topic)
+BACKWARDS_TOL_NS = 50_000_000
+
+
+def _in_order(a: np.ndarray, tol_ns: int | None = None) -> np.ndarray:
+    """Mask of the samples of ``a`` (header stamps in receive order) that are in order: the
+    longest non-decreasing run of stamps, plus the samples outside it whose stamp lies within
+    ``tol_ns`` of their in-order neighbours (messages reordered by the transport, sorted into
+    place as before). The others run backwards (or far ahead) against their neighbours: a sample
+    stamped 0.5 s early is dropped, and one sample stamped far ahead drops only itself, not every
+    sample after it. ``tol_ns`` None: BACKWARDS_TOL_NS or 10 median periods, the larger."""
+    keep = _longest_run(a)
+    if keep.all():
+        return keep
+    if tol_ns is None:
+        d = np.diff(np.sort(a))
+        d = d[d > 0]
+        tol_ns = max(BACKWARDS_TOL_NS, int(10 * np.median(d)) if d.size else 0)
+    lo, hi = np.iinfo(np.int64).min // 4, np.iinfo(np.int64).max // 4
+    before = np.maximum.accumulate(np.where(keep, a, lo))  # newest in-order stamp so far
+    after = np.minimum.accumulate(np.where(keep, a, hi)[::-1])[::-1]  # oldest one to come
+    near = (a >= before - tol_ns) & (a <= after + tol_ns)
+    return keep | near
+
+
+def _longest_run(a: np.ndarray) -> np.ndarray:
+    """Mask of a longest non-decreasing subsequence of ``a``."""
     import bisect
 
     vals = a.tolist()

@@ -293,6 +293,8 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         "simulate": [{"task_id": r.task_id, "status": r.status, "cached": r.cached,
                       "elapsed_s": r.elapsed_s, "reason": r.reason} for r in sim_results],
     }
-    (out / "batch-run.json").write_text(json.dumps(run_info, indent=1) + "\n")
+    from quadlog.batch.index import _atomic_write
+
+    _atomic_write(out / "batch-run.json", json.dumps(run_info, indent=1) + "\n")  # no link followed
     return BatchResult(out_dir=out, tasks=tasks, results=results, rows=rows, index_paths=paths,
                        elapsed_s=elapsed, sim_results=sim_results)

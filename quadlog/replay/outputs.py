@@ -251,8 +251,9 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         write_atomic(p, (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
         result.files["summary"] = p
     except OSError as err:
-        line = write_error_text(p, err)
-        raise UsageError(f"the summary could not be written: {line}"
+        why = getattr(err, "strerror", None) or f"{type(err).__name__}: {err}"
+        line = f"cannot write the summary {p}: {why} ({free_space(p)})"
+        raise UsageError(line
                          + (f"; also: {result.write_error}" if result.write_error else "")
                          ) from None
 
