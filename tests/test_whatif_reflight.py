@@ -184,3 +184,25 @@ def test_vision_estimator_reflies_a_vision_flight_to_a_centimetre():
     p = r.traces[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy()
     assert _pos_rmse(p, res.p[idx]) < 0.01
     assert any("vision estimator" in n for n in r.notes)
+
+
+def test_a_flight_with_motor_lag_is_reflown_with_the_lag():
+    """The flyable Sim B flies with the motor model on (PX4's desaturation, a 30 ms first-order
+    lag). Its baseline re-flight models the same lag and reproduces the flight; re-flown as if
+    the motors answered at once, the trajectory departs by far more."""
+    import dataclasses
+
+    sc = get_scenario("sim_b_flyable")
+    assert sc.config.vehicle.motor_limits and sc.config.vehicle.motor_lag
+    res = simulate(sc, duration_s=4.0, seed=3)
+    inp = inputs_from_sim(res)
+    cols = [f"p_vehicle_{a}" for a in "xyz"]
+    r = reflight(inp, sc.config, estimator="ideal", actuator_limits=True)
+    assert r.status == "ok"
+    assert any("motor lag on" in n for n in r.notes)
+    err = _pos_rmse(r.traces[cols].to_numpy(), res.p)
+    no_lag = sc.config.replace(vehicle=dataclasses.replace(sc.config.vehicle, motor_lag=False))
+    r0 = reflight(inp, no_lag, estimator="ideal", actuator_limits=True)
+    err0 = _pos_rmse(r0.traces[cols].to_numpy(), res.p)
+    assert err < 1e-3, err
+    assert err0 > 5 * err, (err0, err)

@@ -26,10 +26,12 @@ a log gives, quadlog.whatif.reconstruct; :func:`inputs_from_reconstruction`) and
     filter (quadlog.estimation.onboard, the simulator's and the replay's), IMU from the
     re-flown truth; slower;
 
-* the actuators: :func:`actuator_model` (today the quad-X mixer and per-motor limits of the
-  config's [vehicle], quadlog.sim.plant.QuadXMixer; one function, so a motor model can take
-  its place). Whether the limits clip the applied wrench is ``actuator_limits``; in either
-  case each step says whether the commanded wrench was outside the limits (``saturated``).
+* the actuators: :func:`actuator_model`, the simulator's quad-X mixer with the per-motor limits
+  of the config's [vehicle] and PX4's sequential desaturation (quadlog.sim.plant.QuadXMixer),
+  then, with ``vehicle.motor_lag``, the motors' first-order lag (quadlog.sim.plant.MotorLag,
+  flown by ``QuadPlant.advance_motors`` as the simulator does). Whether the limits clip the
+  applied wrench is ``actuator_limits``; in either case each step says whether the commanded
+  wrench was outside the limits (``saturated``).
 
 Divergence (:class:`DivergenceRule`): ||e_R|| > pi/2 continuously for 0.5 s, a true position
 error ||s - s_d|| beyond 10 m, or a non-finite state stop the run; it is marked ``diverged``
@@ -50,7 +52,7 @@ import pandas as pd
 
 from quadlog.config import Config
 from quadlog.errors import QuadlogError, UsageError
-from quadlog.sim.plant import DistFn, QuadPlant, QuadXMixer
+from quadlog.sim.plant import DistFn, MotorLag, QuadPlant, QuadXMixer
 
 ESTIMATORS = ("replayed-error", "ideal", "vision")
 
@@ -180,26 +182,27 @@ class KnotDist:
 
 def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
     """The vehicle's actuators as one function ``(f, tau) -> (f_applied, tau_applied,
-    saturated)``: today the quad-X mixer with per-motor thrusts in [0, motor_thrust_max] and
-    attitude priority (:class:`quadlog.sim.plant.QuadXMixer`, the simulator's); ``saturated``
-    says the commanded wrench was outside the limits. With ``limits`` False the command is
-    applied as it is (the paper's simulations) and ``saturated`` still says whether the motors
-    could have produced it. A motor model with lag replaces this one function."""
+    saturated)``: the quad-X mixer with per-motor thrusts in [motor_thrust_min,
+    motor_thrust_max] and PX4's sequential desaturation (:class:`quadlog.sim.plant.QuadXMixer`,
+    the simulator's); ``saturated`` says the commanded wrench was outside the limits. With
+    ``limits`` False the command is applied as it is (the paper's simulations) and
+    ``saturated`` still says whether the motors could have produced it. The motors' lag, when the config has it, is applied after this
+    function, in :func:`reflight`."""
     mixer = QuadXMixer(cfg.vehicle)
     Ai = [[float(x) for x in row] for row in mixer.A_inv]
-    t_max = mixer.t_max
+    t_min, t_max = mixer.t_min, mixer.t_max
 
     def act(f: float, tau: Sequence[float]) -> tuple[float, tuple[float, float, float], bool]:
         t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
-        # the mixer's own first test (all motor thrusts within [0, t_max]: unchanged), in
+        # the mixer's own first test (all motor thrusts within [t_min, t_max]: unchanged), in
         # floats, with a margin: within 1e-9 N of a bound (round-off) the mixer decides
         inside = True
         clearly_out = False
         for r in Ai:
             x = r[0] * f + r[1] * t0 + r[2] * t1 + r[3] * t2
-            if x < 1e-9 or x > t_max - 1e-9:
+            if x < t_min + 1e-9 or x > t_max - 1e-9:
                 inside = False
-                if x < -1e-9 or x > t_max + 1e-9:
+                if x < t_min - 1e-9 or x > t_max + 1e-9:
                     clearly_out = True
                     break
         if inside:
@@ -281,6 +284,20 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
                     np.asarray(inp.v0, dtype=float).tolist(), np.asarray(inp.R0, dtype=float),
                     np.asarray(inp.omega0, dtype=float).tolist())
     act = actuator_model(cfg, actuator_limits)
+    # the motors' first-order lag (vehicle.motor_lag, with the limits on), as the simulator
+    # flies it: the motors start at hover thrust (the simulator's state before its first
+    # command) and follow the saturated setpoints; the plant gets the lag's mean wrench
+    veh = cfg.vehicle
+    lag: MotorLag | None = None
+    lag_mixer: QuadXMixer | None = None
+    T_sp: np.ndarray | None = None
+    if actuator_limits and veh.motor_limits and veh.motor_lag:
+        lag_mixer = QuadXMixer(veh)
+        lag = MotorLag(veh.motor_time_constant,
+                       lag_mixer.to_motors(veh.m * veh.g, (0.0, 0.0, 0.0)))
+        T_sp = lag.T.copy()
+        notes.append(f"motor lag on (time constant {veh.motor_time_constant:g} s): the motors "
+                     "start at hover thrust at the first command")
     if stack_factory is None:
         from quadlog.controllers.stack import ControllerStack
 
@@ -303,7 +320,11 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     f_app, tau_app = cfg.vehicle.m * cfg.vehicle.g, (0.0, 0.0, 0.0)
     for k in range(n):
         t = t_l[k]
-        plant.advance(t, f_app, tau_app)
+        if lag is None:
+            plant.advance(t, f_app, tau_app)
+        else:
+            assert lag_mixer is not None and T_sp is not None
+            plant.advance_motors(t, T_sp, lag, lag_mixer)
         st = plant.state
         px, py, pz, vx, vy, vz = st[0], st[1], st[2], st[3], st[4], st[5]
         pt, vt = pt_l[k], vt_l[k]
@@ -336,6 +357,11 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
             ev_used = [ev_true[0] + ve[0], ev_true[1] + ve[1], ev_true[2] + ve[2]]
         out = stack.step(t, dts[k], s_used, ev_used, R9, om)
         f_app, tau_app, sat = act(out._f, out._tau)
+        if lag is not None:
+            assert lag_mixer is not None
+            T_sp = lag_mixer.to_motors(f_app, tau_app)
+            w = lag_mixer.A @ lag.T  # what the lagging motors give at t
+            f_app, tau_app = float(w[0]), (float(w[1]), float(w[2]), float(w[3]))
         acc, _ = plant.acceleration(f_app)
         rows.append([t, px, py, pz, vx, vy, vz, *R9t, *om_true, *om,
                      *pt, *s_true, *ev_true, *s_used, *ev_used, f_app, *tau_app, *acc, dts[k]])
