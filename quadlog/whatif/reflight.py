@@ -186,8 +186,8 @@ def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
     motor_thrust_max] and PX4's sequential desaturation (:class:`quadlog.sim.plant.QuadXMixer`,
     the simulator's); ``saturated`` says the commanded wrench was outside the limits. With
     ``limits`` False the command is applied as it is (the paper's simulations) and
-    ``saturated`` still says whether the motors could have produced it. The motors' lag, when the config has it, is applied after this
-    function, in :func:`reflight`."""
+    ``saturated`` still says whether the motors could have produced it. The motors' lag, when
+    the config has it, is applied after this function, in :func:`reflight`."""
     mixer = QuadXMixer(cfg.vehicle)
     Ai = [[float(x) for x in row] for row in mixer.A_inv]
     t_min, t_max = mixer.t_min, mixer.t_max
