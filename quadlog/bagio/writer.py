@@ -42,7 +42,7 @@ import heapq
 import shutil
 import struct
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -364,7 +364,7 @@ class _Ros2Backend(_Backend):
 
         class CrcWriter(Writer):  # rosbag2 folders with the mcap library's storage writer
             STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS,
-                               StoragePlugin.MCAP: _CrcMcapStorage}  # type: ignore[dict-item]
+                               StoragePlugin.MCAP: _CrcMcapStorage}
 
         self._w = CrcWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compression == "zstd":
@@ -386,8 +386,8 @@ class _Ros2Backend(_Backend):
         self._w.close()
 
 
-_BACKENDS: dict[str, type[_Backend]] = {"mcap": _McapBackend, "bag": _Ros1Backend,
-                                        "ros2": _Ros2Backend}
+_BACKENDS: dict[str, Callable[[Path, str, int], _Backend]] = {
+    "mcap": _McapBackend, "bag": _Ros1Backend, "ros2": _Ros2Backend}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -537,7 +537,7 @@ class LogWriter:
         if not (p.exists() or p.is_symlink()):
             return
         if not overwrite:
-            raise LogWriteError("exists already; not overwriting (use overwrite / --force)",
+            raise LogWriteError("exists already; not overwriting (--force replaces it)",
                                 path=p)
         if p.is_dir():
             # only ever delete something that is plainly a rosbag2 folder (or empty)

@@ -12,6 +12,8 @@ Layout of an output folder::
     OUT/batch-run.json                      timings and cache hits of the last run
     OUT/runs/<run id>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
                                            replay.mcap, .quadlog-run.json (cache stamp)
+    OUT/runs/<log>/<variant>/whatif/whatif.json, report.html, traces/, whatif.mcap
+                                           (a ``mode = "whatif"`` variant, quadlog.whatif)
 """
 
 from __future__ import annotations
@@ -30,14 +32,16 @@ from quadlog.batch.executor import (
     ReplayTask,
     SimulateTask,
     TaskResult,
+    WhatifTask,
     default_workers,
-    run_replay_task,
+    run_replay_task,  # noqa: F401 - re-exported
     run_simulate_task,
+    run_task,
     run_tasks,
 )
 from quadlog.batch.index import DEFAULT_METRICS, columns_for, make_row, write_index
 from quadlog.batch.pipeline import Pipeline, adhoc_pipeline, load_pipeline
-from quadlog.config import Config
+from quadlog.config import Config, load_config
 from quadlog.errors import UsageError
 
 __all__ = ["BatchResult", "Pipeline", "ReplayTask", "TaskResult", "adhoc_pipeline",
@@ -49,7 +53,7 @@ class BatchResult:
     """The outcome of a batch: per-task results (task order) and the index files."""
 
     out_dir: Path
-    tasks: list[ReplayTask]
+    tasks: list[Any]
     results: list[TaskResult]
     rows: list[dict[str, Any]]
     index_paths: dict[str, Path]
@@ -59,6 +63,13 @@ class BatchResult:
     @property
     def n_failed(self) -> int:
         return sum(1 for r in self.results if r.status != "ok")
+
+    @property
+    def n_unexpected(self) -> int:
+        """Completed runs whose verdicts contradict their expected outcomes (an expected fail
+        that failed is not counted: it is what the pipeline asked for)."""
+        return sum(1 for r in self.rows if r.get("status") == "ok"
+                   and str(r.get("outcome") or "").startswith("unexpected"))
 
     @property
     def n_cached(self) -> int:
@@ -109,8 +120,9 @@ def _verified(task: ReplayTask, res: TaskResult) -> TaskResult:
 def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                variants: Sequence[str] | None = None,
                logs: Sequence[Path] | None = None,
-               log_configs: Mapping[str, Config] | None = None) -> list[ReplayTask]:
-    """One ReplayTask per log x variant x state source, in a deterministic order.
+               log_configs: Mapping[str, Config] | None = None) -> list[Any]:
+    """One ReplayTask per log x variant x state source, in a deterministic order; a
+    ``mode = "whatif"`` variant gives one WhatifTask per log instead (``<log>/<variant>/whatif``).
 
     ``log_configs`` (normalised log path -> Config) replaces the base config for those logs (the
     simulated ones: their scenario's config); the variant's overrides apply on top.
@@ -128,7 +140,9 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                                  f"{', '.join(sorted(names))})")
         chosen = [v for v in chosen if v.name in set(variants)]
     ids = log_ids(logs)
-    tasks = []
+    tasks: list[Any] = []
+    base = (load_config(pipeline.base_config_path) if pipeline.base_config_path is not None
+            else None)
     for log, lid in zip(logs, ids, strict=True):
         own = (log_configs or {}).get(os.path.normpath(str(log)))
         for var in chosen:
@@ -136,6 +150,21 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
             if own is not None:
                 cfg = own.with_overrides(var.overrides, source=f"[variants.{var.name}]") \
                     if var.overrides else own
+            if var.mode == "whatif":
+                # one closed-loop what-if per log, keyed with the mode in place of the state
+                # source; the baseline is the flown config (the scenario's, the pipeline's
+                # base config, else the log's /sim/config or the defaults)
+                tasks.append(WhatifTask(
+                    task_id=f"{lid}/{var.name}/whatif", log_path=str(log), config=cfg,
+                    out_dir=str(pipeline.out_dir / "runs" / lid / var.name / "whatif"),
+                    baseline_config=own if own is not None else base,
+                    estimator=var.estimator, profile=pipeline.profile, keep=pipeline.keep,
+                    force=force,
+                    # no config of the log known here: the candidate is the flown config
+                    # (the log's /sim/config, else the defaults) with the variant's overrides
+                    overrides=(dict(var.overrides) if own is None and base is None
+                               else None)))
+                continue
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"
                 tasks.append(ReplayTask(
@@ -261,7 +290,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     parallel = 1 if sched else (n_workers or default_workers())
     if len(tasks) > 1 and (sched or parallel > 1):
         tasks = [replace(t, vision_workers=1) for t in tasks]
-    fn = task_fn or run_replay_task
+    fn = task_fn or run_task
     to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
     ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
                                            progress=progress, label="replay",
@@ -278,12 +307,14 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         rep = Path(t.out_dir) / "report.html"
         kept = r.status in ("ok", "partial")  # partial: flagged results, still shown
         link = _relpath(rep, out) if kept and rep.exists() else None
-        summ = _relpath(Path(t.out_dir) / "summary.json", out) if kept else None
+        sname = "whatif.json" if isinstance(t, WhatifTask) else "summary.json"
+        summ = _relpath(Path(t.out_dir) / sname, out) if kept else None
         rows.append(make_row(log=_label(Path(t.log_path), pipeline.base_dir), variant=var,
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,
                              config_hash=stable_config_hash(t.config), metrics=metrics,
-                             log_id=lid, summary_path=summ))
+                             log_id=lid, summary_path=summ,
+                             expect=pipeline.expect_for(t.log_path)))
     paths = write_index(out, rows, columns_for(metrics), pipeline.title)
     elapsed = time.perf_counter() - t0
     run_info = {

@@ -1,47 +1,48 @@
-"""Run batch tasks in local processes or on an existing Dask distributed cluster.
+"""The batch's tasks: replay one log (:class:`ReplayTask`) or simulate one scenario
+(:class:`SimulateTask`), each a picklable spec with a top-level function that turns it into a
+result and never raises for a bad log: every failure becomes a result with a one-line reason.
 
-A task is a picklable spec (:class:`ReplayTask`, :class:`SimulateTask`) and a top-level function
-that turns it into a result and never raises for a bad log: every failure becomes a result with a
-one-line reason. The executor adds the failures a task cannot report itself (a worker process that
-crashed, a Dask worker that was lost), so one log never stops the others.
-
-Local processes use ``concurrent.futures.ProcessPoolExecutor`` with the ``forkserver`` context
-(``spawn`` where it does not exist; both safe with threads and C extensions in the parent); one
-process per core by default. With a
-scheduler address (``tcp://host:8786``) the same task function runs on a Dask cluster through
-``dask.distributed.Client`` (imported only then).
+They run through the one executor of quadlog, :mod:`quadlog.executor` (local processes or an
+existing Dask cluster; shared with the what-if replay's candidates), re-exported here.
 """
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing
 import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from quadlog import executor as _executor
 from quadlog.batch import cache
 from quadlog.config import Config
-from quadlog.errors import QuadlogError, UsageError
+from quadlog.errors import QuadlogError
+from quadlog.executor import (  # noqa: F401 - re-exported (the batch's executor)
+    DASK_CONNECT_TIMEOUT_S,
+    MP_CONTEXT,
+    connect_dask,
+    default_workers,
+    error_reason,
+    one_line,
+)
 
-#: start method of local workers. forkserver (POSIX): one clean single-threaded server process
-#: imports the replay stack once (PRELOAD) and forks each worker from it, so a worker starts in
-#: milliseconds instead of re-importing numpy/pandas/pyarrow; spawn elsewhere. Both are safe
-#: with threads in the parent (plain fork is not).
-MP_CONTEXT = os.environ.get(
-    "QUADLOG_MP_CONTEXT",
-    "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
+#: modules the forkserver imports once for the batch's workers
 PRELOAD = ("quadlog.batch.executor", "quadlog.replay", "quadlog.report", "quadlog.bagio")
-#: how long to wait for a Dask scheduler before giving up [s]
-DASK_CONNECT_TIMEOUT_S = 10.0
+
+
+def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
+              workers: int = 0, scheduler: str | None = None, progress: bool = False,
+              label: str = "tasks", security: Any = None) -> list[TaskResult]:
+    """:func:`quadlog.executor.run_tasks` with the batch's forkserver preload; what a Dask
+    worker returns is checked by :func:`validate_result` before it is used."""
+    return _executor.run_tasks(tasks, task_fn, workers=workers, scheduler=scheduler,
+                               progress=progress, label=label, preload=PRELOAD,
+                               security=security, validate=validate_result)
 
 
 @dataclass(frozen=True)
@@ -96,20 +97,6 @@ class SimulateTask:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_path,
                           elapsed_s=elapsed_s)
 
-
-def one_line(text: str) -> str:
-    """The first non-empty line of a message (index cells and JUnit messages are one line)."""
-    for line in str(text).splitlines():
-        if line.strip():
-            return line.strip()
-    return str(text).strip() or "unknown error"
-
-
-def error_reason(err: BaseException) -> str:
-    """A failure's one-line reason: the QuadlogError message, or a labelled internal error."""
-    if isinstance(err, QuadlogError):
-        return one_line(str(err))
-    return one_line(f"internal error: {type(err).__name__}: {err}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,7 +159,9 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         if task.vision_workers is not None:
             cfg = cfg.with_overrides({"vision": {"workers": task.vision_workers}})
         if replay_fn is None:
-            from quadlog.replay import replay as replay_fn
+            from quadlog.replay import replay
+
+            replay_fn = replay
         try:
             rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
                            out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
@@ -199,6 +188,103 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class WhatifTask:
+    """One closed-loop what-if of one log (a ``mode = "whatif"`` variant): ``config`` is the
+    candidate, ``baseline_config`` the flown config (None: the log's /sim/config, else the
+    defaults; quadlog.replay.configs.resolve_config). Keyed ``<log>/<variant>/whatif``."""
+
+    task_id: str
+    log_path: str
+    config: Config
+    out_dir: str
+    baseline_config: Config | None = None
+    estimator: str = "replayed-error"
+    profile: str = "auto"
+    keep: tuple[str, ...] = ("summary.json", "report.html", "traces.parquet", "replay.mcap")
+    force: bool = False
+    vision_workers: int | None = None  # unused; for the batch's uniform handling of tasks
+    rate_hz: float | None = None
+    #: when set, the candidate is the flown config (resolved from the log) with these
+    #: overrides, and ``config`` only names it (a log without a pipeline base config)
+    overrides: Any = None
+
+    @property
+    def state_source(self) -> str:
+        return "whatif"
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
+        return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
+                          elapsed_s=elapsed_s)
+
+
+def run_whatif_task(task: WhatifTask) -> TaskResult:
+    """The what-if of ``task`` unless its outputs are up to date (the cache key covers the
+    log, both configs, the estimator and the kept files). Never raises for bad input. The
+    result's summary is the index view of whatif.json (the candidate's figures, verdicts and
+    the fidelity: :func:`quadlog.whatif.outputs.index_view`)."""
+    import json
+
+    from quadlog.batch.pipeline import WHATIF_FILES
+
+    t0 = time.perf_counter()
+    out = Path(task.out_dir)
+    files = [WHATIF_FILES[k] for k in task.keep if k in WHATIF_FILES]
+    try:
+        try:
+            log_sha = cache.hash_log(task.log_path)
+        except FileNotFoundError:
+            raise QuadlogError("no such file", path=task.log_path) from None
+        except OSError as err:
+            raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
+        base_key = ("flown" if task.baseline_config is None
+                    else json.dumps(cache.result_config_dict(task.baseline_config),
+                                    sort_keys=True))
+        ov = json.dumps(task.overrides, sort_keys=True) if task.overrides is not None else ""
+        key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
+                            f"{base_key}/{ov}", profile=task.profile, rate_hz=None,
+                            keep=task.keep)
+        from quadlog.whatif.outputs import index_view
+
+        if not task.force and cache.is_up_to_date(out, key):
+            doc = json.loads((out / "whatif.json").read_text())
+            return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
+                              summary=index_view(doc), elapsed_s=time.perf_counter() - t0)
+        cache.invalidate(out)
+        _clear_outputs(out, list(WHATIF_FILES.values()))
+        out.mkdir(parents=True, exist_ok=True)
+        from quadlog.whatif import whatif
+
+        name = task.task_id.split("/")[1] if task.task_id.count("/") == 2 else "candidate"
+        try:
+            cand = (name, task.overrides) if task.overrides is not None else (name, task.config)
+            r = whatif(task.log_path, candidates=[cand],
+                       baseline_config=task.baseline_config, estimator=task.estimator,
+                       out_dir=out, report="report.html" in task.keep,
+                       overlay="replay.mcap" in task.keep, workers=1, profile=task.profile)
+        except BaseException as err:
+            if not isinstance(err, Exception):
+                raise
+            cache.write_stamp(out, key, status="failed", reason=error_reason(err))
+            raise
+        doc = r.to_dict()
+        if "traces.parquet" not in task.keep:
+            _clear_outputs(out, ["traces"])
+        written = [f for f in files if (out / f).exists()]
+        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=index_view(doc),
+                          elapsed_s=time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
+        return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+def run_task(task: Any) -> TaskResult:
+    """The batch's task function: a what-if or a replay, by the task's type."""
+    if isinstance(task, WhatifTask):
+        return run_whatif_task(task)
+    return run_replay_task(task)
 
 
 def run_simulate_task(task: SimulateTask) -> TaskResult:
@@ -245,186 +331,6 @@ def run_simulate_task(task: SimulateTask) -> TaskResult:
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
 
 
-# ---------------------------------------------------------------------------------------------
-# executors
-
-
-def default_workers() -> int:
-    """One worker per usable core."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-@dataclass
-class _Progress:
-    """A rich progress bar over tasks (or nothing)."""
-
-    total: int
-    label: str
-    enabled: bool
-    _bar: Any = field(default=None, init=False)
-    _tid: Any = field(default=None, init=False)
-
-    def __enter__(self) -> _Progress:
-        if self.enabled and self.total:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                                 TextColumn("{task.fields[note]}"),
-                                 console=Console(stderr=True))
-            self._bar.__enter__()
-            self._tid = self._bar.add_task(self.label, total=self.total, note="")
-        return self
-
-    def advance(self, res: TaskResult) -> None:
-        if self._bar is not None:
-            from rich.markup import escape
-
-            note = "" if res.status == "ok" else f"[red]{res.status}: {escape(res.task_id)}"
-            self._bar.update(self._tid, advance=1, note=note)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(*exc)
-
-
-def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
-              workers: int = 0, scheduler: str | None = None, progress: bool = False,
-              label: str = "tasks", security: Any = None) -> list[TaskResult]:
-    """Run ``task_fn`` over ``tasks`` and return the results in task order.
-
-    ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
-    cluster at ``scheduler`` when given. ``task_fn`` must be a picklable top-level function.
-    """
-    if not tasks:
-        return []
-    with _Progress(len(tasks), label, progress) as bar:
-        if scheduler:
-            results = _run_dask(tasks, task_fn, scheduler, bar, security)
-        else:
-            n = workers or default_workers()
-            results = _run_local(tasks, task_fn, max(1, min(n, len(tasks))), bar)
-    return [results[t.task_id] for t in tasks]
-
-
-#: thread pools of numerical libraries, one thread each in a worker (as Dask's nanny does):
-#: parallelism is across tasks, and N workers x N BLAS threads on N cores thrash
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _worker_env() -> Iterator[None]:
-    """Environment inherited by spawned workers: one thread per numerical library, unless the
-    user set the variable."""
-    added = [k for k in _THREAD_ENV if k not in os.environ]
-    for k in added:
-        os.environ[k] = "1"
-    try:
-        yield
-    finally:
-        for k in added:
-            os.environ.pop(k, None)
-
-
-def _importable(names: Sequence[str]) -> list[str]:
-    """The modules that import cleanly here. The forkserver only survives ImportError in its
-    preload; anything else (a broken module) must surface in the task, with its reason, instead
-    of killing the server and with it every worker."""
-    import importlib
-
-    ok = []
-    for n in names:
-        try:
-            importlib.import_module(n)
-        except Exception:  # noqa: BLE001 - reported by the task that needs it
-            continue
-        ok.append(n)
-    return ok
-
-
-def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
-               bar: _Progress) -> dict[str, TaskResult]:
-    ctx = multiprocessing.get_context(MP_CONTEXT)
-    if MP_CONTEXT == "forkserver":
-        ctx.set_forkserver_preload(_importable(PRELOAD))
-    results: dict[str, TaskResult] = {}
-    orphans: list[Any] = []
-    with _worker_env():
-        return _run_local_pool(tasks, task_fn, n, bar, ctx, results, orphans)
-
-
-def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], n: int,
-                    bar: _Progress, ctx: Any, results: dict[str, TaskResult],
-                    orphans: list[Any]) -> dict[str, TaskResult]:
-    # spawn starts every worker at the first submit, inside _worker_env
-    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        pending = {pool.submit(task_fn, t): t for t in tasks}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                t = pending.pop(fut)
-                try:
-                    res = fut.result()
-                except BrokenProcessPool:
-                    orphans.append(t)  # a worker died; which task killed it is not known yet
-                    continue
-                except Exception as err:  # noqa: BLE001 - e.g. the result did not pickle
-                    res = t.failed(error_reason(err))
-                results[t.task_id] = res
-                bar.advance(res)
-    # A crashed worker breaks the whole pool. Rerun the tasks it took down one at a time, each in
-    # its own process, so that only the task that crashes is marked failed.
-    for t in orphans:
-        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
-            try:
-                res = solo.submit(task_fn, t).result()
-            except BrokenProcessPool:
-                res = t.failed("the worker process died (crash or out of memory) on this task")
-            except Exception as err:  # noqa: BLE001
-                res = t.failed(error_reason(err))
-        results[t.task_id] = res
-        bar.advance(res)
-    return results
-
-
-def connect_dask(scheduler: str, security: Any = None) -> Any:
-    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible.
-
-    ``security``: a ``distributed.Security`` (TLS: ``tls://`` addresses), a dict of its
-    arguments (``tls_ca_file``, ``tls_client_cert``, ``tls_client_key``), or None: Dask's own
-    configuration (``distributed.comm.tls.*`` in its config files or DASK_* variables). The
-    cluster is a trust boundary (docs/batch.md "Trust"): the client unpickles what it returns.
-    """
-    try:
-        from dask.distributed import Client, Security
-    except ImportError:
-        raise UsageError("--scheduler needs dask.distributed, which is not installed: "
-                         "pip install 'quadlog[dask]'") from None
-    if isinstance(security, dict):
-        try:
-            security = Security(**security, require_encryption=True)
-        except (OSError, ValueError, TypeError) as err:
-            raise UsageError(f"bad TLS settings for the Dask client: {one_line(str(err))}"
-                             ) from None
-    kw = {} if security is None else {"security": security}
-    try:
-        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False,
-                      **kw)
-    except (OSError, TimeoutError, ValueError, TypeError) as err:
-        raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
-                         ) from None
 
 
 #: what a task's summary may hold: plain JSON data, this deep at most
@@ -469,29 +375,5 @@ def validate_result(res: Any, task: Any) -> TaskResult:
         why = "a summary that is not plain JSON data"
     if why is None:
         return res
-    return task.failed(f"the Dask worker returned an invalid result: {why}")
-
-
-def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], scheduler: str,
-              bar: _Progress, security: Any = None) -> dict[str, TaskResult]:
-    from dask.distributed import as_completed
-
-    client = connect_dask(scheduler, security)
-    results: dict[str, TaskResult] = {}
-    try:
-        # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
-        futures = client.map(task_fn, list(tasks), pure=False,
-                             key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
-                                  for t in tasks])
-        by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
-        for fut in as_completed(futures, loop=client.loop):
-            t = by_key[fut.key]
-            try:
-                res = validate_result(fut.result(), t)
-            except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
-                res = t.failed(f"the Dask task failed: {error_reason(err)}")
-            results[t.task_id] = res
-            bar.advance(res)
-    finally:
-        client.close()
-    return results
+    out: TaskResult = task.failed(f"the Dask worker returned an invalid result: {why}")
+    return out

@@ -1,4 +1,4 @@
-"""`quadlog batch`, `quadlog regress` and `quadlog baseline update` (issue 7; docs/batch.md)."""
+"""`quadlog batch`, `quadlog regress` and `quadlog baseline update` (docs/batch.md)."""
 # ruff: noqa: B008  (typer declares options as call defaults)
 
 from __future__ import annotations
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from quadlog.cli.options import CameraInfoOpt, JsonOpt, TopicOpt
 from quadlog.errors import EXIT_OK
 
 _SOURCES_HELP = "State source(s): auto, vision, detections, logged, mocap (repeatable)."
@@ -26,7 +27,7 @@ def register(app: typer.Typer) -> None:
         out: Path | None = typer.Option(None, "--out", "-o",
                                         help="Output folder (default: the pipeline's "
                                              "outputs.dir, or reports/batch)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0,
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
                                            help="Local worker processes (0: one per core)."),
         scheduler: str | None = typer.Option(None, "--scheduler",
                                              help="Run on an existing Dask cluster, "
@@ -50,35 +51,60 @@ def register(app: typer.Typer) -> None:
                                              help="Dask TLS: this client's certificate."),
         tls_key: Path | None = typer.Option(None, "--tls-key",
                                             help="Dask TLS: this client's private key."),
+        topic: TopicOpt = None,
+        camera_info: CameraInfoOpt = None,
+        as_json: JsonOpt = False,
     ) -> int:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
         Exit 0 when every run succeeded, 2 when some failed (they are in the index with their
-        reason; the others still ran).
+        reason; the others still ran), 1 when every run completed but some verdict contradicts
+        an expected outcome of the pipeline (expect = {...}; docs/batch.md).
         """
         from quadlog.batch import run_batch
         from quadlog.errors import QuadlogError
 
-        res = run_batch(_pipeline_from(inputs, config, out, state_source, profile, rate),
-                        force=force, workers=workers, scheduler=scheduler, progress=not quiet,
-                        variants=variant or None,
+        pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
+                           topic, camera_info)
+        res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
+                        progress=not quiet and not as_json, variants=variant or None,
                         security=_security(tls_ca_file, tls_cert, tls_key),
                         pipeline_scheduler=pipeline_scheduler)
-        _print_batch(res)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "runs": len(res.results), "failed": res.n_failed, "up_to_date": res.n_cached,
+                "elapsed_s": res.elapsed_s, "index": {k: str(v) for k, v in
+                                                      res.index_paths.items()},
+                "failures": [{"task": r.task_id, "reason": str(r.reason)}
+                             for r in res.results if r.status != "ok"]}))
+        else:
+            _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
             raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed or are "
                                "partial "
                                f"(see {res.index_paths['html']}); first: {first.task_id}: "
                                f"{first.reason}")
+        if res.n_unexpected:
+            from quadlog.errors import CheckFailed
+
+            bad = next(r for r in res.rows if str(r.get("outcome") or "").startswith("unexp"))
+            raise CheckFailed(f"{res.n_unexpected} runs contradict their expected outcomes "
+                              f"(see {res.index_paths['html']}); first: {bad['log']} "
+                              f"{bad['variant']}: {bad['outcome']}")
         return EXIT_OK
 
     @app.command("regress")
     def regress(
         inputs: list[str] = typer.Argument(..., metavar="BASELINE_DIR CANDIDATE_DIR | "
-                                                        "PIPELINE.toml",
+                                                        "PIPELINE.toml | RESULTS_DIR",
                                            help="Two results folders, or a pipeline to replay "
-                                                "now (with --baseline)."),
+                                                "now (with --baseline; a pipeline of what-if "
+                                                "variants needs none), or one results folder "
+                                                "of what-if runs (each gated against its own "
+                                                "baseline re-flight)."),
         baseline: Path | None = typer.Option(None, "--baseline", "-b",
                                              help="Baseline folder (with a PIPELINE.toml)."),
         tolerances: Path | None = typer.Option(None, "--tolerances", "-t",
@@ -91,16 +117,24 @@ def register(app: typer.Typer) -> None:
         show_all: bool = typer.Option(False, "--all", help="List unchanged metrics too."),
         out: Path | None = typer.Option(None, "--out", "-o", help="Candidate output folder "
                                                                   "(pipeline mode)."),
-        workers: int | None = typer.Option(None, "--workers", "-j", min=0),
-        scheduler: str | None = typer.Option(None, "--scheduler"),
+        workers: int | None = typer.Option(None, "--workers", "-w", min=0, metavar="N",
+                                           help="Local worker processes (pipeline mode; 0: "
+                                                "one per core)."),
+        scheduler: str | None = typer.Option(None, "--scheduler",
+                                             help="Run on an existing Dask cluster, "
+                                                  "e.g. tcp://host:8786 (pipeline mode)."),
         force: bool = typer.Option(False, "--force", help="Rerun even up-to-date runs."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
         pipeline_scheduler: bool = typer.Option(
             False, "--pipeline-scheduler",
             help="Use the Dask scheduler the pipeline file names (never without this flag)."),
-        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file"),
-        tls_cert: Path | None = typer.Option(None, "--tls-cert"),
-        tls_key: Path | None = typer.Option(None, "--tls-key"),
+        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
+                                                help="Dask TLS: CA certificate file."),
+        tls_cert: Path | None = typer.Option(None, "--tls-cert",
+                                             help="Dask TLS: this client's certificate."),
+        tls_key: Path | None = typer.Option(None, "--tls-key",
+                                            help="Dask TLS: this client's private key."),
+        as_json: JsonOpt = False,
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
         from quadlog.batch import load_pipeline, run_batch
@@ -115,14 +149,22 @@ def register(app: typer.Typer) -> None:
         from quadlog.errors import CheckFailed, UsageError
 
         pipe = None
+        base_dir: Path | None
         if len(inputs) == 1 and _is_pipeline(inputs[0]):
             pipe = load_pipeline(inputs[0])
             base_dir = baseline or pipe.baseline
-            if base_dir is None:
+            # what-if variants are gated inside their own run (the baseline re-flight)
+            only_whatif = all(v.mode == "whatif" for v in pipe.variants)
+            if base_dir is None and not only_whatif:
                 raise UsageError("regress PIPELINE.toml needs --baseline DIR (or [regress] "
                                  "baseline in the pipeline)")
             tol_path = tolerances or pipe.tolerances
             bvar = baseline_variant or pipe.baseline_variant
+        elif len(inputs) == 1:
+            # one results folder: its what-if runs, each against its own baseline re-flight
+            base_dir = baseline
+            tol_path = tolerances
+            bvar = None
         elif len(inputs) == 2 and not any(_is_pipeline(i) for i in inputs):
             if baseline is not None:
                 raise UsageError("give either BASELINE_DIR CANDIDATE_DIR or --baseline DIR "
@@ -136,7 +178,8 @@ def register(app: typer.Typer) -> None:
         if tol_path is None:
             raise UsageError("no tolerances: pass --tolerances FILE (format: docs/batch.md)")
         tol = load_tolerances(tol_path)
-        base = load_results(base_dir)  # bad baseline: fail before replaying anything
+        # bad baseline: fail before replaying anything
+        base = load_results(base_dir) if base_dir is not None else {}
         if pipe is not None:
             res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
                             progress=not quiet, out_dir=out,
@@ -145,15 +188,28 @@ def register(app: typer.Typer) -> None:
             _print_batch(res)
             cand = load_results(res.out_dir)
         else:
-            cand = load_results(Path(inputs[1]))
+            cand = load_results(Path(inputs[-1]))
         comp = compare(base, cand, tol, baseline_variant=bvar)
-        print_table(comp, show_all=show_all)
+        if as_json:
+            import json
+
+            typer.echo(json.dumps({
+                "passed": comp.passed, "notes": comp.notes,
+                "checks": [{"key": list(c.key) if isinstance(c.key, tuple) else c.key,
+                            "metric": c.metric, "status": c.status, "baseline": c.baseline,
+                            "candidate": c.candidate, "delta": c.delta, "allowed": c.allowed,
+                            "direction": c.direction, "detail": c.detail}
+                           for c in comp.checks if show_all or c.status != "pass"]},
+                default=str))
+        else:
+            print_table(comp, show_all=show_all)
         if junit is not None:
             write_junit(comp, junit)
             typer.echo(f"JUnit XML: {junit}")
         if not comp.passed:
             raise CheckFailed(failure_message(comp))
-        typer.echo(f"regress: pass ({len(comp.checks)} checks)")
+        if not as_json:
+            typer.echo(f"regress: pass ({len(comp.checks)} checks)")
         return EXIT_OK
 
     base_app = typer.Typer(help="Manage regression baselines (written only on purpose).",
@@ -191,6 +247,18 @@ def _security(ca: Path | None, cert: Path | None, key: Path | None) -> dict | No
     return {"tls_ca_file": str(ca) if ca else None,
             "tls_client_cert": str(cert) if cert else None,
             "tls_client_key": str(key) if key else None}
+def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None):
+    """The pipeline with --topic / --camera-info applied to every variant's config (their
+    origin is the flag, as in replay)."""
+    from dataclasses import replace
+
+    from quadlog.cli.options import apply_flags
+
+    if not topic and camera_info is None:
+        return pipe
+    variants = tuple(replace(v, config=apply_flags(v.config, topic, camera_info))
+                     for v in pipe.variants)
+    return replace(pipe, variants=variants)
 
 
 def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
@@ -211,7 +279,7 @@ def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
             changes["out_dir"] = out
         if state_source:
             changes["state_sources"] = _state_sources(state_source, "--state-source",
-                                                      "<command line>")
+                                                      "the command line")
         if profile is not None:
             changes["profile"] = profile
         if rate is not None:

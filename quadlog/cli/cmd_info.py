@@ -1,36 +1,54 @@
-"""`quadlog info LOG [--json] [--profile NAME] [--recover]`: what is in a log and what it allows."""
+"""`quadlog info LOG [-c FILE] [--topic ROLE=TOPIC] [-j] [--profile NAME] [--recover]`: what is
+in a log, which topic plays each role and why, and what the log allows."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from quadlog.cli.options import (
+    ConfigOpt,
+    JsonOpt,
+    ProfileOpt,
+    RecoverOpt,
+    TopicOpt,
+    load_with_flags,
+)
 from quadlog.errors import EXIT_OK
 
+if TYPE_CHECKING:
+    from rich.console import JustifyMethod
 
-def info_dict(log: object) -> dict:
+    from quadlog.bagio.reader import Log
+
+
+def info_dict(log: Log, target_position: bool = False) -> dict:
     """The machine-readable summary of an open Log (after check_stamps)."""
-    lg = log  # typed loosely: quadlog.bagio.reader.Log
-    topics = lg.check_stamps()  # type: ignore[attr-defined]
+    lg = log
+    topics = lg.check_stamps()
+    why = lg.role_why
     return {
         "schema": "quadlog.info/1",
-        "path": str(lg.path),  # type: ignore[attr-defined]
-        "format": lg.format,  # type: ignore[attr-defined]
-        "size_bytes": lg.size_bytes,  # type: ignore[attr-defined]
-        "profile": lg.profile.name,  # type: ignore[attr-defined]
-        "frames": lg.frames,  # type: ignore[attr-defined]
-        "start_ns": lg.start_ns,  # type: ignore[attr-defined]
-        "end_ns": lg.end_ns,  # type: ignore[attr-defined]
-        "duration_s": lg.duration_s,  # type: ignore[attr-defined]
+        "path": str(lg.path),
+        "format": lg.format,
+        "size_bytes": lg.size_bytes,
+        "profile": lg.profile.name,
+        "frames": lg.frames,
+        "start_ns": lg.start_ns,
+        "end_ns": lg.end_ns,
+        "duration_s": lg.duration_s,
         "message_count": sum(t.count or 0 for t in topics.values()),
         "topics": [t.to_dict() for t in topics.values()],
-        "roles": dict(lg.roles),  # type: ignore[attr-defined]
-        "allows": lg.capabilities(),  # type: ignore[attr-defined]
-        "notes": list(lg.notes),  # type: ignore[attr-defined]
-        "warnings": list(lg.warnings),  # type: ignore[attr-defined]
+        "roles": dict(lg.roles),
+        "role_details": [{"role": r, "topic": t, "why": why.get(r, "")}
+                         for r, t in lg.roles.items()],
+        "state_sources": lg.state_sources(target_position),
+        "allows": lg.capabilities(),
+        "notes": list(lg.notes),
+        "warnings": list(lg.warnings),
     }
 
 
@@ -38,20 +56,25 @@ def register(app: typer.Typer) -> None:
     @app.command("info")
     def info(
         log: Annotated[list[Path], typer.Argument(
-            help="Log: .mcap, ROS1 .bag, rosbag2 folder or .db3; several files are read as one"
+            help="Log: .mcap, ROS1 .bag, rosbag2 folder, .db3 or PX4 .ulg; several files are "
+                 "read as one"
                  " (split bag).")],
-        as_json: bool = typer.Option(False, "--json", help="Print JSON for machines."),
-        profile: str = typer.Option("auto", "--profile",
-                                    help="Topic profile: auto, default, mavros, px4."),
-        recover: bool = typer.Option(False, "--recover",
-                                     help="On a damaged file, show what precedes the damage."),
+        config: ConfigOpt = None,
+        topic: TopicOpt = None,
+        as_json: JsonOpt = False,
+        profile: ProfileOpt = "auto",
+        recover: RecoverOpt = False,
     ) -> int:
-        """Format, duration, topics (type, count, rate, stamp problems, role) and what the log
-        allows. Exit 2 when the log cannot be read."""
+        """Format, duration, topics (type, count, rate, stamp problems, role), each role's
+        topic and why (profile, config, flag, or guessed from the message type), what each
+        replay state source needs, and what the log allows. With --config / --topic, shows the
+        mapping a replay would use. Exit 2 when the log cannot be read or a mapping is wrong."""
         from quadlog.bagio.reader import open_log
 
-        with open_log(log if len(log) > 1 else log[0], profile=profile, recover=recover) as lg:
-            d = info_dict(lg)
+        cfg = load_with_flags(config, topic)
+        with open_log(log if len(log) > 1 else log[0], profile=profile, topics=cfg.topics,
+                      recover=recover, origins=cfg.user_set("topics")) as lg:
+            d = info_dict(lg, cfg.origin("replay", "target_position") is not None)
         if as_json:
             typer.echo(json.dumps(d, indent=2))
             return EXIT_OK
@@ -60,25 +83,27 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_rich(d: dict) -> None:
-    import sys
-
-    from rich.console import Console
+    from rich.markup import escape
     from rich.markup import escape as e
     from rich.table import Table
+
+    from quadlog.cli.options import console
 
     # every string from the log or the file system is escaped: a topic named "/x[/y]" crashed
     # the CLI (MarkupError), a file named "[red]c.mcap" was shown as "c.mcap"
     # piped output (files, grep) gets a wide table rather than rich's 80-column default
-    con = Console(highlight=False, width=None if sys.stdout.isatty() else 160)
+    con = console()
     con.print(f"[bold]{e(str(d['path']))}[/bold]")
     con.print(f"format {e(str(d['format']))}, {d['size_bytes'] / 1e6:.3g} MB, duration "
               f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile "
               f"{e(str(d['profile']))} ({e(str(d['frames']))})")
     tab = Table(show_lines=False)
-    for col, just in (("topic", "left"), ("type", "left"), ("count", "right"),
-                      ("rate Hz", "right"), ("stamps", "left"), ("role", "left")):
+    columns: tuple[tuple[str, JustifyMethod], ...] = (
+        ("topic", "left"), ("type", "left"), ("count", "right"), ("rate Hz", "right"),
+        ("stamps", "left"), ("role", "left"))
+    for col, just in columns:
         # fold, never truncate: a topic name cut with an ellipsis is useless for [topics]
-        tab.add_column(col, justify=just, overflow="fold")  # type: ignore[arg-type]
+        tab.add_column(col, justify=just, overflow="fold")
     for t in d["topics"]:
         st = t["stamps"]
         stamps = "-" if st is None else _stamp_text(st)
@@ -91,6 +116,17 @@ def _print_rich(d: dict) -> None:
         tab.add_row(e(str(t["name"])), e(str(t["type"])), str(t["count"]), rate, e(stamps),
                     role)
     con.print(tab)
+    if d.get("role_details"):
+        rt = Table(show_lines=False, title="roles")
+        for col in ("role", "topic", "why"):
+            rt.add_column(col, overflow="fold")
+        for r in d["role_details"]:
+            rt.add_row(r["role"], r["topic"], r["why"])
+        con.print(rt)
+    for name, st in d.get("state_sources", {}).items():
+        mark = "[green]ok[/green]" if st["ok"] else "[red]missing " + escape(", ".join(
+            st["missing"])) + "[/red]"
+        con.print(f"state source {name}: needs {escape(st['needs'])}: {mark}")
     for line in d["allows"]:
         con.print(f"- {e(str(line))}")
     for line in d["notes"]:

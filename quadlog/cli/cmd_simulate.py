@@ -5,14 +5,18 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
+from quadlog.cli.options import ESTIMATORS  # the values whatif's --estimator takes too
 from quadlog.errors import EXIT_OK, UsageError
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 FORMATS = ("bag", "mcap", "ros2")
 IMAGES = ("raw", "jpeg", "png", "none")
-ESTIMATORS = ("vision", "noisy_truth")
 
 
 def register(app: typer.Typer) -> None:
@@ -31,8 +35,8 @@ def register(app: typer.Typer) -> None:
         images: str = typer.Option("jpeg", "--images", help="raw | jpeg | png | none."),
         jpeg_quality: int = typer.Option(90, "--jpeg-quality", min=1, max=100,
                                          help="JPEG quality of the frames (1-100)."),
-        estimator: str | None = typer.Option(None, "--estimator",
-                                             help="vision | noisy_truth (default: the "
+        estimator: str | None = typer.Option(None, "--estimator", metavar="NAME",
+                                             help=" | ".join(ESTIMATORS) + " (default: the "
                                                   "scenario's)."),
         config: Path | None = typer.Option(None, "--config", "-c",  # noqa: B008
                                            help="quadlog config TOML applied on top of the "
@@ -40,7 +44,7 @@ def register(app: typer.Typer) -> None:
                                                 "this file)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
         list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
-        json_out: bool = typer.Option(False, "--json", help="compare: print JSON."),
+        json_out: bool = typer.Option(False, "--json", "-j", help="compare: print JSON."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ) -> int:
         """Fly a scenario of the paper in closed loop (plant (4a)-(4d), sensors, onboard
@@ -55,12 +59,14 @@ def register(app: typer.Typer) -> None:
         if list_:
             from quadlog.sim.scenario import load_scenario
 
-            for name, path in list_scenarios().items():
+            found = list_scenarios()
+            width = max((len(n) for n in found), default=0) + 1
+            for name, path in found.items():
                 try:
                     desc = load_scenario(path).description
                 except Exception as err:  # noqa: BLE001 - a broken user file is listed as such
                     desc = f"(invalid: {err})"
-                typer.echo(f"{name:<18} {desc}  [{path}]")
+                typer.echo(f"{name:<{width}} {desc}  [{path}]")
             return EXIT_OK
         if scenario is None:
             raise UsageError("missing SCENARIO (a name from `quadlog simulate --list`, a path "
@@ -90,7 +96,9 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{out}: {dur:g} s of {sc.name} (seed {res.seed}, {res.estimator}, "
                    f"{fmt}, images {images}): {c['commands']} commands, {c['imu']} IMU, "
                    f"{c['frames']} frames, {c['tag_poses']} tag poses; min |s_z| - gamma = "
-                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)")
+                   f"{float(res.clearance_true_m.min()):+.3f} m (truth)"
+                   + (f"; motor limits on: {c['saturated']} commands outside the mixer's "
+                      "authority" if sc.config.vehicle.motor_limits else ""))
         return EXIT_OK
 
     _ = simulate_cmd
@@ -158,8 +166,8 @@ class _Progress:
         self.quiet = quiet
         self.total = total_s
         self.label = label
-        self._p = None
-        self._task = None
+        self._p: Progress | None = None
+        self._task: TaskID | None = None
 
     def __enter__(self) -> _Progress:
         if not self.quiet:
@@ -173,7 +181,7 @@ class _Progress:
         return self
 
     def update(self, t_s: float) -> None:
-        if self._p is not None:
+        if self._p is not None and self._task is not None:  # set together
             self._p.update(self._task, completed=min(t_s, self.total))
 
     def __exit__(self, *exc: object) -> None:

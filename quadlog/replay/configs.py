@@ -80,7 +80,9 @@ def _embedded_config(log: Any, log_path: str, notes: list[str]) -> Config | None
     data = _embedded_data(log, log_path, notes)
     if data is None:
         return None
-    return config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}")
+    # every key is written there: none of them is a user's override (the log's CameraInfo
+    # still wins over its [camera], no fixed pad is "set")
+    return config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}").replace(origins=())
 
 
 def _config_diff(a: Config, b: Config, most: int = 4) -> str:
@@ -112,10 +114,12 @@ def resolve_config(log: Any, log_path: str | Path, config: Config | str | Path |
     if data is not None:
         from quadlog.config import config_from_dict
 
-        embedded = config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}")
+        embedded = config_from_dict(data, source=f"{log_path}:{CONFIG_TOPIC}").replace(origins=())
         if config is None:
             keep, left = _flight_part(data)
-            cfg = cfg.with_overrides(keep, source=f"{log_path}:{CONFIG_TOPIC}") if keep else cfg
+            if keep:  # the log's keys are not a user's override (origins kept as they were)
+                cfg = cfg.with_overrides(keep, source=f"{log_path}:{CONFIG_TOPIC}").replace(
+                    origins=cfg.origins)
             src["log"] = sorted(f"{s}.{k}" for s, d in keep.items() for k in d)
             src["log_ignored"] = sorted(left)
             notes.append(f"using the config the flight's controller ran ({CONFIG_TOPIC} in "

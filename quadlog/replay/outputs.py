@@ -153,7 +153,8 @@ OVERLAY_BLOCK_ROWS = 4096
 
 
 def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
-                   traces: pd.DataFrame, traces_errors: list[str] | None = None) -> None:
+                   traces: pd.DataFrame, traces_errors: list[str] | None = None,
+                   extras: dict[str, Any] | None = None, phases: Any = None) -> None:
     """What the loop did not write (traces.parquet when the traces stayed in memory), then
     replay.mcap, report.html and, last, summary.json (the completion marker, listing the files
     of this run and their hashes). Each is written under a temporary name and renamed. A file
@@ -174,11 +175,16 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         failed(out, err, "the output folder")
+    if phases is None:
+        from quadlog.replay.progress import Phases
+
+        phases = Phases(False)
     if "traces" not in result.files and len(traces):
         p = out / "traces.parquet"
         tmp = tmp_name(p)
         try:
-            traces.to_parquet(tmp, engine="pyarrow", index=False)
+            with phases.phase("writing traces.parquet"):
+                traces.to_parquet(tmp, engine="pyarrow", index=False)
             publish(tmp, p)
             result.files["traces"] = p
         except OSError as err:
@@ -202,12 +208,14 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
 
             discard(tmp)
             log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
-            with OverlayWriter(tmp) as w:
+            n_rows = len(traces)
+            with OverlayWriter(tmp) as w, phases.phase("writing replay.mcap", n_rows):
                 # a block of rows at a time (the overlay is the same for any blocks)
-                for i in range(0, len(traces), OVERLAY_BLOCK_ROWS):
+                for i in range(0, n_rows, OVERLAY_BLOCK_ROWS):
                     w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],
                           None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
                     trim_heap()
+                    phases.update("writing replay.mcap", min(i + OVERLAY_BLOCK_ROWS, n_rows))
             publish(tmp, p)
             result.files["overlay"] = p
         except OSError as err:
@@ -224,7 +232,9 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         try:
             from quadlog.report import write_report
 
-            result.files["report"] = Path(write_report(out, result.summary.to_dict(), traces))
+            with phases.phase("writing report.html"):
+                result.files["report"] = Path(write_report(out, result.summary.to_dict(), traces,
+                                                           extras=extras))
         except Exception as err:  # noqa: BLE001
             cause = err.__cause__ or err.__context__
             if isinstance(err, OSError) or isinstance(cause, OSError) \

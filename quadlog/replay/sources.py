@@ -1,6 +1,6 @@
 """State sources for the replay: where s and e_v come from at each controller step.
 
-Four sources (issue 6 item 1), all answering ``at(t_ns, dt_s)`` in increasing time:
+Four sources, all answering ``at(t_ns, dt_s)`` in increasing time:
 
 - ``logged``: the onboard estimate /estimator/relative_state, zero-order hold (the newest
   sample with stamp <= t, LOG_FORMAT.md "Time"); this is what the onboard controller used.
@@ -41,7 +41,7 @@ class StateAt:
     n_tags: int = -1  # detections in the newest frame (vision modes), -1 otherwise
 
 
-def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[Any, ...]:
     """Stable sort by stamp (logs may hold out-of-order stamps); returns (stamp, *arrays, n_ooo)
     where n_ooo counts samples whose stamp was below their predecessor's."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
@@ -50,6 +50,13 @@ def sorted_stream(stamp_ns: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray
         return (stamp_ns, *(np.asarray(a) for a in arrays), 0)
     order = np.argsort(stamp_ns, kind="stable")
     return (stamp_ns[order], *(np.asarray(a)[order] for a in arrays), n_ooo)
+
+
+def median_interval_s(stamp_ns: np.ndarray) -> float:
+    """Median positive interval of a stamp series [s]; 0 for fewer than two distinct stamps."""
+    d = np.diff(np.asarray(stamp_ns, dtype=np.int64))
+    d = d[d > 0]
+    return float(np.median(d)) * 1e-9 if d.size else 0.0
 
 
 def zoh_index(stamp_ns: np.ndarray, t_ns: int | np.ndarray) -> np.ndarray | int:
@@ -85,7 +92,10 @@ def mocap_relative(vehicle_ns: np.ndarray, p_vehicle: np.ndarray, target_ns: np.
                    dropped: collections.Counter | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(stamps, s, e_v) from mocap poses: s = p_v - p_t with p_t linearly interpolated to the
-    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``.
+    vehicle's stamps, e_v = ds/dt by a centred local-linear fit over ``window_s``, widened to
+    2.5 median sample intervals for poses logged at a low rate (a window holding fewer than two
+    samples gives no derivative: a 10 Hz pose had none with the 50 ms window). A target
+    given as one sample (a fixed pad) is held.
 
     A sample with a non-finite position (NaN/Inf: a lost marker) is dropped on its own, never
     interpolated or differentiated through (the running sums of the fit would carry an Inf to
@@ -110,6 +120,7 @@ def mocap_relative(vehicle_ns: np.ndarray, p_vehicle: np.ndarray, target_ns: np.
     if vehicle_ns.size == 0 or target_ns.size == 0:
         z = np.zeros((0, 3))
         return np.zeros(0, dtype=np.int64), z, z.copy()
+    window_s = max(window_s, 2.5 * median_interval_s(vehicle_ns))
     base = int(vehicle_ns[0])
     tv = (vehicle_ns - base) * 1e-9
     tt = (target_ns - base) * 1e-9
@@ -389,3 +400,52 @@ class DetectionPipeline:
         if self._pool is not None:
             self._pool.close()
             self._pool = None
+
+
+# ---------------------------------------------------------------------------------------------
+# logs without an IMU: the attitude from the vehicle's pose
+
+
+def attitude_from_pose(stamp_ns: np.ndarray, R: np.ndarray, max_gap_s: float
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """(stamps, R, omega, accel, notes) standing in for the IMU when the log has none: the
+    vehicle pose's orientation R (body FRD -> world), and body rates from consecutive
+    orientations, Omega_k = log(R_k^T R_{k+1}) / dt (the body-frame rate that carries R_k to
+    R_{k+1} in dt, exact for a constant rate), held at the last sample; accel NaN (no specific
+    force). Rates across a gap longer than ``max_gap_s`` (the replay's time-jump limit) are
+    NaN, and so are those of NaN orientations; the replay skips those steps."""
+    from quadlog.geometry.so3 import log_so3
+
+    stamp_ns, R, _ = sorted_stream(stamp_ns, R)
+    n = stamp_ns.shape[0]
+    omega = np.full((n, 3), np.nan)
+    notes: list[str] = []
+    if n >= 2:
+        dt = np.diff(stamp_ns).astype(float) * 1e-9
+        rel = np.einsum("nji,njk->nik", R[:-1], R[1:])  # R_k^T R_{k+1}
+        ok = (dt > 0) & (dt <= max_gap_s) & np.isfinite(rel).all(axis=(1, 2))
+        w = np.full((n - 1, 3), np.nan)
+        if ok.any():
+            w[ok] = log_so3(rel[ok]) / dt[ok, None]
+        omega[:-1] = w
+        omega[-1] = w[-1]
+        n_gap = int(np.sum(dt > max_gap_s))
+        if n_gap:
+            notes.append(f"{n_gap} gaps longer than {max_gap_s:g} s in the pose stream: no body "
+                         "rates across them")
+    return stamp_ns, R, omega, np.full((n, 3), np.nan), notes
+
+
+def pose_gaps(stamp_ns: np.ndarray, rate_hz: float | None = None, factor: float = 3.0
+              ) -> tuple[int, float]:
+    """(number of gaps, longest gap [s]) of a stamp series: intervals longer than ``factor``
+    times the median interval (or than ``factor / rate_hz`` when given)."""
+    t = np.asarray(stamp_ns, dtype=np.int64)
+    if t.size < 3:
+        return 0, 0.0
+    dt = np.diff(t).astype(float) * 1e-9
+    ref = (1.0 / rate_hz) if rate_hz else float(np.median(dt[dt > 0])) if (dt > 0).any() else 0
+    if ref <= 0:
+        return 0, 0.0
+    gaps = dt > factor * ref
+    return int(gaps.sum()), float(dt[gaps].max()) if gaps.any() else 0.0

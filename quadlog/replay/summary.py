@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import datetime as _dt
+import math
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,55 @@ def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
     return tr[cols].to_numpy(dtype=float)
 
 
+def other_controller(log: Any) -> str | None:
+    """Who flew a log whose commands are not the paper's stack's: the log's commands are
+    normalised setpoints (PX4's thrust/torque setpoints or actuator_controls_0, mavros'
+    AttitudeTarget), not a WrenchStamped of f and tau; None otherwise."""
+    if getattr(log, "command_convention", "wrench") != "normalised":
+        return None
+    topic = getattr(log, "roles", {}).get("command", "")
+    info = getattr(log, "topics", {}).get(topic)
+    msgtype = getattr(info, "msgtype", "")
+    if msgtype.startswith("mavros_msgs/"):
+        return f"the autopilot's controller behind mavros ({topic}, AttitudeTarget)"
+    return f"PX4's controller ({topic}, normalised setpoints)"
+
+
+def rate_setpoints(tr: pd.DataFrame, log: Any, cfg: Config) -> dict[str, Any] | None:
+    """The log's body-rate setpoints (role rate_setpoint: mavros AttitudeTarget.body_rate, PX4
+    vehicle_rates_setpoint), held at each step (newest stamp <= the step's), against the
+    replayed desired rate Omega_d (26): per axis RMSE, bias, correlation [rad/s]. What such a
+    log carries besides its thrust; None when it has none."""
+    if "rate_setpoint" not in getattr(log, "roles", {}) or not len(tr) or \
+            not all(f"Omega_d_{a}" in tr for a in "xyz"):
+        return None
+    from quadlog import metrics as M
+
+    st = log.read("rate_setpoint", stamps=cfg.replay.stamps)
+    ns = np.asarray(st.stamp_ns, dtype=np.int64)
+    steps = tr["stamp_ns"].to_numpy(np.int64)
+    i = np.searchsorted(ns, steps, side="right") - 1
+    logged = np.full((steps.size, 3), np.nan)
+    ok = i >= 0
+    logged[ok] = np.asarray(st.v, dtype=float)[i[ok]]
+    t = tr["t_s"].to_numpy(float)
+    om = _need3(tr, "Omega_d")
+    ch = [M.compare_channel(t, logged[:, k], om[:, k], tol=math.inf, max_lag_s=0.0)
+          for k in range(3)]
+    return {"topic": log.roles["rate_setpoint"], "n_compared": int(ok.sum()),
+            "rmse_rad_s": [c.rmse for c in ch], "bias_rad_s": [c.bias for c in ch],
+            "corr": [c.corr for c in ch]}
+
+
+def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
+    """name_x, name_y, name_z as (N, 3); a KeyError naming them when the traces lack one (the
+    section that needs them then becomes a warning)."""
+    x = _col3(tr, name)
+    if x is None:
+        raise KeyError(f"the traces have no {name}_x/y/z columns")
+    return x
+
+
 def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str]) -> Summary:
@@ -65,7 +115,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
     rc = cfg.replay
 
-    def section(name: str, fn: Any, null: dict[str, Any]) -> dict[str, Any]:
+    def section(name: str, fn: Any, null: Any) -> Any:
         try:
             return fn()
         except Exception as err:  # noqa: BLE001 - one bad figure must not lose the rest
@@ -84,13 +134,13 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     def commands() -> dict[str, Any]:
         if not has_cmd or not n:
             return null_cmd
-        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _col3(tr, "tau_log"),
-                               tr["f"].to_numpy(float), _col3(tr, "tau"),
+        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _need3(tr, "tau_log"),
+                               tr["f"].to_numpy(float), _need3(tr, "tau"),
                                thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
                                max_lag_s=rc.max_lag_s)
         return {"present": True, **d}
 
-    null_safety = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
+    null_safety: dict[str, Any] = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
                                      "min_clearance_true_m", "time_below_gamma_s",
                                      "fraction_below_gamma", "time_below_gamma_true_s",
                                      "cbf_active_fraction", "correction_max", "correction_mean",
@@ -102,8 +152,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             return null_safety
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
         d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
-        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _col3(tr, "U"),
-                                _col3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
+        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _need3(tr, "U"),
+                                _need3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
                                 tr["qp_status"].astype(str).tolist(),
                                 tr["qp_iter"].to_numpy(float)))
         if not cfg.controller.cbf:
@@ -117,7 +167,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return null_obs
         eta = _col3(tr, "eta_f_true") if eta_src else None
-        return M.observer_summary(t, _col3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
+        return M.observer_summary(t, _need3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
                                   tr["M_b_tight"].to_numpy(float), eta_src)
 
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
@@ -137,7 +187,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         # with the CBF on and |s_d_z| < gamma, settle against the reachable reference
         sd_f, clamped = feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
                                            bool(cfg.controller.cbf))
-        d = M.tracking_summary(t, _col3(tr, "e_p"), _col3(tr, "e_R"), _col3(tr, "e_Omega"),
+        d = M.tracking_summary(t, _need3(tr, "e_p"), _need3(tr, "e_R"), _need3(tr, "e_Omega"),
                                settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
                                s_est=_col3(tr, "s") if have_true else None,
                                s_true=s_true if have_true else None,
@@ -151,12 +201,16 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         return d
 
     cmd_d = section("command", commands, null_cmd)
+    cmd_d = dict(cmd_d, convention=getattr(log, "command_convention", "wrench"),
+                 controller=other_controller(log) if has_cmd else None,
+                 rates=section("rate setpoint", lambda: rate_setpoints(tr, log, cfg), None))
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)
     body = {"commands": cmd_d, "safety": saf_d, "observer": obs_d, "tracking": trk_d,
             "state_source": source_name}
-    if has_cmd and source_name != "logged" and not _reproduces_onboard(log, source_name):
+    if has_cmd and cmd_d["controller"] is None and source_name != "logged" \
+            and not _reproduces_onboard(log, source_name):
         warnings.append(
             f"open-loop replay on {source_name} inputs: the replayed controller's integrators "
             "(RISE V_T (36), the differentiator (28)) integrate the difference between its "

@@ -50,7 +50,7 @@ import numpy as np
 from quadlog.camera import CameraModel
 from quadlog.errors import QuadlogError
 from quadlog.sim.disturbances import DisturbanceModel, TargetMotion
-from quadlog.sim.plant import QuadPlant, QuadXMixer, rpy_to_R
+from quadlog.sim.plant import MotorLag, QuadPlant, QuadXMixer, rpy_to_R
 from quadlog.sim.scenario import Scenario, period_ns
 from quadlog.sim.sensors import (
     ImuModel,
@@ -61,7 +61,8 @@ from quadlog.sim.sensors import (
 
 #: topic of the effective config (std_msgs/String, TOML) written at the first stamp
 CONFIG_TOPIC = "/sim/config"
-#: with actuator limits on: the wrench the motors produced (geometry_msgs/WrenchStamped, FLU)
+#: with motor limits on: the wrench the mixer commanded the motors to after saturation
+#: (geometry_msgs/WrenchStamped, FLU; with vehicle.motor_lag the motors reach it with lag)
 APPLIED_TOPIC = "/sim/actuator/wrench"
 
 
@@ -102,7 +103,9 @@ class SimResult:
     ``s_true``/``e_v_true`` are the true relative state, ``s``/``e_v`` what the controller
     used; ``eta_f_true`` = -dv_t/dt + d_f (7); ``accel`` the vehicle's true acceleration after
     the step's command was applied (for jerk); ``f_applied``/``tau_applied`` the wrench the
-    plant got (after the actuator limits, when on).
+    plant got: the command itself with the motor model off, else the mixer's saturated setpoint
+    (:meth:`QuadXMixer.saturate`), which the motors reach through the lag when
+    ``vehicle.motor_lag`` is on; ``saturated`` marks the commands outside the attainable set.
     """
 
     scenario: Scenario
@@ -132,6 +135,8 @@ class SimResult:
     accel: np.ndarray
     saturated: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
+    #: the controller's attitude error e_R (29) [rad] per step (on the IMU attitude it used)
+    e_R: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     vision_errors_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
@@ -211,7 +216,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     ini = sc.initial
     R0 = rpy_to_R(*(math.radians(a) for a in ini.rpy_deg))
     plant.set_state(0.0, ini.p, ini.v, R0, ini.omega)
-    mixer = QuadXMixer(veh) if sc.actuators.limits else None
+    # motor model (vehicle.motor_limits / motor_lag; [actuators] limits sets motor_limits):
+    # off, the commanded wrench is applied as it is (the paper, Table I scenarios)
+    mixer = QuadXMixer(veh) if veh.motor_limits else None
+    lag = (MotorLag(veh.motor_time_constant, mixer.to_motors(m * g, (0.0, 0.0, 0.0)))
+           if mixer is not None and veh.motor_lag else None)
+    T_sp = lag.T.copy() if lag is not None else None
     imu = ImuModel(sc.sensors.imu, rng["imu"])
     mocap = MocapModel(sc.sensors.mocap, rng["mocap"])
     # one stamp stream per sensor, so that skipping a sensor (no log) changes nothing else
@@ -260,8 +270,8 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     imu_hist = ImuHistory(keep=1024)
     vis: OnboardEstimator | None = None
-    detect = None
-    deliver = None
+    detect: Callable[[np.ndarray], Any] | None = None
+    deliver: Callable[[np.ndarray], tuple] | None = None
     if est_kind == "vision":
         vis, detect = _make_vision(cfg, camera, imu_hist)
         deliver = _camera_driver(image_encoding, jpeg_quality)
@@ -283,6 +293,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     # -- loop state ----------------------------------------------------------------------------
     f_app, tau_app = m * g, (0.0, 0.0, 0.0)
+    f_now = f_app  # the collective the motors give now (= f_app without motor lag)
     first_ctrl_ns: int | None = None
     rows: list[tuple] = []
     vis_err: list[np.ndarray] = []
@@ -295,7 +306,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
 
     for t_ns, kind in zip(times_l, kinds_l, strict=True):
         t_s = t_ns * 1e-9
-        plant.advance(t_s, f_app, tau_app)
+        if lag is None:
+            plant.advance(t_s, f_app, tau_app)
+        else:
+            assert mixer is not None and T_sp is not None
+            plant.advance_motors(t_s, T_sp, lag, mixer)
+            f_now = float(mixer.A[0] @ lag.T)
         st = plant.state
         if kind == 4:  # ------------------------------------------------------- control
             pt = target.position(t_s)
@@ -332,8 +348,12 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             counts["commands"] += 1
             sat = False
             if mixer is not None:
-                f_app, tau_app, sat = mixer.limit(f_cmd, tau_cmd)
+                f_app, tau_app, sat = mixer.saturate(f_cmd, tau_cmd)
                 counts["saturated"] += int(sat)
+                if lag is not None:
+                    T_sp = mixer.to_motors(f_app, tau_app)
+                else:
+                    f_now = f_app
                 if S is not None and hasattr(S, "generic"):
                     # what the motors produced (truth), ENU/FLU like /controller/command
                     S.generic(APPLIED_TOPIC, "geometry_msgs/msg/WrenchStamped", {
@@ -344,7 +364,8 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             else:
                 f_app = f_cmd
                 tau_app = (float(tau_cmd[0]), float(tau_cmd[1]), float(tau_cmd[2]))
-            acc, _ = plant.acceleration(f_app)
+                f_now = f_app
+            acc, _ = plant.acceleration(f_now)
             at = target.acceleration(t_s)
             d = dist.eval(t_s, st[0], st[1], st[2], plant.R9)
             rows.append((stamp, t_s, *s_true, *ev_true, *s_used.tolist(), *ev_used.tolist(),
@@ -353,13 +374,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                          float(out.M_b_tight), float(out.h), bool(out.cbf_active),
                          -at[0] + d[0], -at[1] + d[1], -at[2] + d[2],
                          st[0], st[1], st[2], st[3], st[4], st[5], pt[0], pt[1], pt[2],
-                         *acc, sat))
+                         *acc, *out.e_R.tolist(), sat))
             if progress is not None and t_s >= next_progress:
                 progress(t_s)
                 next_progress = t_s + 0.1
         elif kind == 2:  # ---------------------------------------------------- IMU
             q = (st[6], st[7], st[8], st[9])
-            _, sf = plant.acceleration(f_app)
+            _, sf = plant.acceleration(f_now)
             R_m, om_m, acc_m = imu.measure(q, st[10:13], sf)
             stp = stamps.stamps(t_ns, offset=False)
             if stp is None:
@@ -390,7 +411,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
             p_true = np.array(st[0:3])
             R_W_C = R_true @ R_C_B
             p_W_C = p_true + R_true @ t_C_B
-            pt = np.array(target.position(t_s))
+            p_W_M = np.array(target.position(t_s))
             vt = target.velocity(t_s)
             R_W_M = target.R(t_s)
             lost = cam_cfg.dropout_prob > 0 and rng["frames"].random() < cam_cfg.dropout_prob
@@ -398,7 +419,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 counts["frames_lost"] += 1
                 continue
             stp = stamps_cam.stamps(t_ns, offset=True)
-            gray = render(R_W_C, p_W_C, (R_W_M, pt)) if render is not None else None
+            gray = render(R_W_C, p_W_C, (R_W_M, p_W_M)) if render is not None else None
             counts["frames"] += 1
             ev_flow = (np.array([st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]])
                        + flow_sd * rng["flow"].standard_normal(3))
@@ -408,14 +429,15 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 # logged stamp (with the recording's jitter/offset, as a real driver's); a
                 # frame the recorder dropped still reached the estimator, at its nominal stamp
                 f_ns = stp[0] if stp is not None else t0 + t_ns + stamps_cam.offset_ns
+                assert detect is not None and deliver is not None  # made with vis
                 seen, _ = deliver(gray)  # the log gets `gray`, encoded the same way
                 fix = vis.add_frame(f_ns, detect(seen))
                 vis.add_flow(f_ns, ev_flow)
-                if fix.t_M_C is not None:
+                if fix.t_M_C is not None and fix.R_M_C is not None:  # a frame fix has both
                     tag = (fix.t_M_C, fix.R_M_C)
-                    fix_truth[f_ns] = p_true - pt
+                    fix_truth[f_ns] = p_true - p_W_M
             else:
-                t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, pt)
+                t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, p_W_M)
                 if t_M_C[2] > 0.05:
                     uv = camera.project(t_M_C[None, :])[0]
                     if 0 <= uv[0] <= camera.width - 1 and 0 <= uv[1] <= camera.height - 1:
@@ -481,12 +503,13 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     c += 1  # cbf_active
     etaf_a, p_a, v_a, pt_a = take(3), take(3), take(3), take(3)
     acc_a = A[:, c:c + 3]
+    e_R_a = A[:, c + 3:c + 6]
     return SimResult(
         scenario=sc, seed=seed, estimator=est_kind, stamp_ns=stamp_ns, t_s=t_arr,
         s_true=s_true_a, e_v_true=ev_true_a, s=s_a, e_v=ev_a, f=f_a, tau=tau_a,
         f_applied=fapp_a, tau_applied=tauapp_a, U=U_a, U_c=Uc_a, eta_hat=eta_a, M_b=Mb_a,
         M_b_tight=Mbt_a, h=h_a, cbf_active=flags[:, 1], eta_f_true=etaf_a, p=p_a, v=v_a,
-        p_t=pt_a, accel=acc_a, saturated=flags[:, 0], counts=counts,
+        p_t=pt_a, accel=acc_a, saturated=flags[:, 0], counts=counts, e_R=e_R_a,
         vision_errors_m=np.array(vis_err).reshape(-1, 3))
 
 
