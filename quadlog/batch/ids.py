@@ -34,15 +34,11 @@ RUN_ID_RULE = "name+suffix/1"
 
 
 def base_name(log_path: str | Path) -> str:
-    """Step 1 of the rule: the name with its format suffix, always one safe path component."""
-    p = Path(log_path)
-    name = p.name
-    if name in ("", ".", ".."):
-        name = Path(os.path.abspath(p)).name
-    name = name.replace("/", "_").replace("\\", "_")
-    if name in ("", ".", ".."):
-        name = "log"
-    return name
+    """Step 1 of the rule: the name with its format suffix, always one safe path component
+    (:func:`quadlog.replay.summary.log_base_name`)."""
+    from quadlog.replay.summary import log_base_name
+
+    return log_base_name(log_path)
 
 
 def _content_tag(p: Path) -> str:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import collections
 import datetime as _dt
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,20 @@ def _log_size(path: Path) -> int | None:
         return path.stat().st_size
     except OSError:
         return None
+
+
+def log_base_name(log_path: str | Path) -> str:
+    """A log's file name with its format suffix, always one safe path component (a log named
+    ``...mcap`` keeps its name; ``..`` or an empty name becomes the folder's name, else "log").
+    The first step of batch's run-id rule and the default replay folder's name."""
+    p = Path(log_path)
+    name = p.name
+    if name in ("", ".", ".."):
+        name = Path(os.path.abspath(p)).name
+    name = name.replace("/", "_").replace("\\", "_")
+    if name in ("", ".", ".."):
+        name = "log"
+    return name
 
 
 def _log_name(path: Path) -> str:
