@@ -86,7 +86,7 @@ def two_formats(tmp_path_factory):
 def test_batch_of_same_stem_logs_keeps_both_results(two_formats, tmp_path):
     out = tmp_path / "O"
     code = run(["batch", str(two_formats / "x.mcap"), str(two_formats / "x.bag"), "-s",
-                "logged", "--out", str(out), "-j", "1", "-q"])
+                "logged", "--out", str(out), "-w", "1", "-q"])
     assert code == 0
     idx = json.loads((out / "index.json").read_text())
     rows = {r["log_id"]: r for r in idx["rows"]}

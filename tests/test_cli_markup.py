@@ -52,7 +52,7 @@ def test_out_folder_with_markup(flight, tmp_path, capsys):
     assert "o[/z]" in capsys.readouterr().out
     assert json.loads((out / "summary.json").read_text())["n_steps"] > 0
     assert run(["batch", str(log), "-c", str(cfgp), "-s", "logged", "--out", str(out / "b[/q]"),
-                "-q", "-j", "1"]) == 0
+                "-q", "-w", "1"]) == 0
     assert "b[/q]" in capsys.readouterr().out
 
 

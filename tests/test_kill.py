@@ -164,7 +164,7 @@ def test_batch_killed_in_each_phase_is_never_complete(phase, previous, tmp_path,
     shutil.copy(flight, other)
     out = tmp_path / "B"
     args = ["batch", str(flight), str(other), "-c", str(cfgp), "-s", "logged", "--out",
-            str(out), "-q", "-j", "1", "--force"]
+            str(out), "-q", "-w", "1", "--force"]
     assert run(args) == 0
     assert run(["check", str(out)]) == 0
     target, attr, after, env = BATCH_PHASES[phase]

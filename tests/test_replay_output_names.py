@@ -59,7 +59,7 @@ def test_log_named_dots_stays_inside_reports(flight, tmp_path, monkeypatch):
     assert not (work / "summary.json").exists() and not (tmp_path / "summary.json").exists()
     # and in a batch
     assert run(["batch", str(weird), "-c", str(cfgp), "-s", "logged", "--out", str(work / "B"),
-                "-q", "-j", "1"]) == 0
+                "-q", "-w", "1"]) == 0
     runs = work / "B" / "runs"
     found = list((work / "B").rglob("summary.json"))
     assert found and all(runs in p.parents for p in found)

@@ -57,17 +57,17 @@ def test_whatif_variants_are_rows_keyed_with_the_mode(work):
     rows = {(r["variant"], r["state_source"]): r for r in doc["rows"]}
     assert set(rows) == {("kp_up", "whatif"), ("kp_soft", "whatif")}
     r = rows[("kp_up", "whatif")]
-    assert r["status"] == "ok" and r["summary"] == "runs/flight/kp_up/whatif/whatif.json"
-    assert r["report"] == "runs/flight/kp_up/whatif/report.html"
+    assert r["status"] == "ok" and r["summary"] == "runs/flight.mcap/kp_up/whatif/whatif.json"
+    assert r["report"] == "runs/flight.mcap/kp_up/whatif/report.html"
     assert r["tracking.position_rmse_m"] is not None
     assert r["fidelity.position_rmse_m"] < 0.01
-    run_dir = work / "out" / "runs" / "flight" / "kp_up" / "whatif"
+    run_dir = work / "out" / "runs" / "flight.mcap" / "kp_up" / "whatif"
     wi = json.loads((run_dir / "whatif.json").read_text())
     assert wi["candidates"][0]["name"] == "kp_up"
     assert wi["candidates"][0]["changed_keys"] == ["controller.kp"]
     assert wi["baseline"]["config_hash"] != wi["candidates"][0]["config_hash"]
     assert not (run_dir / "traces").exists()  # not kept
-    soft = json.loads((work / "out" / "runs" / "flight" / "kp_soft" / "whatif" /
+    soft = json.loads((work / "out" / "runs" / "flight.mcap" / "kp_soft" / "whatif" /
                        "whatif.json").read_text())
     assert soft["estimator"] == "ideal"
 
@@ -94,7 +94,7 @@ def test_regress_gates_each_candidate_against_its_own_baseline_reflight(work, ca
     assert soft.status == "fail" and soft.candidate > soft.baseline
     assert up.status == "pass" and up.candidate < up.baseline
     # the baseline of each check is that run's own baseline re-flight
-    wi = json.loads((work / "out" / "runs" / "flight" / "kp_up" / "whatif" /
+    wi = json.loads((work / "out" / "runs" / "flight.mcap" / "kp_up" / "whatif" /
                      "whatif.json").read_text())
     assert up.baseline == wi["baseline"]["tracking"]["position_rmse_m"]
     # one results folder works too

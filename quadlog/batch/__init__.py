@@ -102,7 +102,7 @@ def stable_config_hash(cfg: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _verified(task: ReplayTask, res: TaskResult) -> TaskResult:
+def _verified(task: ReplayTask | WhatifTask, res: TaskResult) -> TaskResult:
     """The index is rewritten from what is complete: a run reported ok whose folder is not
     complete (a file missing or of another size than its summary.json says) is failed."""
     from dataclasses import replace
@@ -111,6 +111,11 @@ def _verified(task: ReplayTask, res: TaskResult) -> TaskResult:
 
     if res.status not in ("ok", "partial") or not res.out_dir:
         return res
+    if isinstance(task, WhatifTask):  # whatif.json, written last, is its completion marker
+        if (Path(res.out_dir) / "whatif.json").is_file():
+            return res
+        return replace(res, status="failed", summary=None,
+                       reason="incomplete outputs: no whatif.json: the run did not finish")
     st, why = check_run_dir(Path(res.out_dir), hashes=False)
     if st != "incomplete" or "lists no files" in why[0]:
         return res  # (no file list: a summary by another replay function, or an older quadlog)
