@@ -264,6 +264,9 @@ class ReplayConfig:
     max_lag_s: float = _f(0.1, lo=0.0, doc="largest lag searched when aligning commands [s]")
     settle_band_m: float = _f(0.1, **POS, doc="settling band on ||e_p|| [m]")
     max_dt_s: float = _f(0.1, **POS, doc="a step longer than this is a time jump: skipped, reset")
+    partial_share: float = _f(0.9, lo=0.0, hi=1.0,
+                              doc="a verdict computed on less than this share of the flight's "
+                                  "steps is partial (never a pass)")
     target_position: Vec3 = _f((0.0, 0.0, 0.0), shape="vec3",
                                doc="a fixed landing pad in the log's world frame [m], used when"
                                    " the log has no target pose (PX4 ULog without"
@@ -393,6 +396,8 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
     shape = meta.get("shape")
 
     def bad(what: str) -> ConfigError:
+        if len(what) > 240:  # a huge value is not echoed whole (one line, not megabytes)
+            what = what[:200] + f"... ({len(what)} characters)"
         return ConfigError(what, path=path, key=key)
 
     if shape == "vec3":
@@ -574,12 +579,24 @@ def load_config(path: str | Path | None = None,
     return cfg
 
 
+#: the largest config input read (a config, pipeline, tolerance or scenario file, a log's
+#: /sim/config): a 16 MB tag_sizes table took 109 s and 287 MB
+MAX_CONFIG_BYTES = 1_000_000
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file, turning every failure into a one-line ConfigError."""
+    """Read a TOML file, turning every failure into a one-line ConfigError (also one larger
+    than MAX_CONFIG_BYTES, or nested too deeply for the parser)."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+            if len(data) > MAX_CONFIG_BYTES:
+                raise ConfigError(f"is larger than {MAX_CONFIG_BYTES // 1000} kB, the most a "
+                                  "config input may have", path=p)
+            return tomllib.loads(data.decode("utf-8"))
+    except RecursionError:
+        raise ConfigError("not valid TOML: nested too deeply", path=p) from None
     except FileNotFoundError:
         raise ConfigError("no such file", path=p) from None
     except IsADirectoryError:

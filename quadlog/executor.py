@@ -100,7 +100,10 @@ class _Progress:
 
     def advance(self, res: Any) -> None:
         if self._bar is not None:
-            note = "" if res.status == "ok" else f"[red]failed: {res.task_id}"
+            from rich.markup import escape
+
+            note = "" if res.status == "ok" else f"[red]{escape(str(res.status))}: " \
+                f"{escape(str(res.task_id))}"
             self._bar.update(self._tid, advance=1, note=note)
 
     def __exit__(self, *exc: Any) -> None:
@@ -110,19 +113,23 @@ class _Progress:
 
 def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], Any], *,
               workers: int = 0, scheduler: str | None = None, progress: bool = False,
-              label: str = "tasks", preload: Sequence[str] = PRELOAD) -> list[Any]:
+              label: str = "tasks", preload: Sequence[str] = PRELOAD, security: Any = None,
+              validate: Callable[[Any, Any], Any] | None = None) -> list[Any]:
     """Run ``task_fn`` over ``tasks`` and return the results in task order.
 
     ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
     cluster at ``scheduler`` when given. ``task_fn`` must be a picklable top-level function;
     each result has the task's ``task_id`` and, for the progress bar, a ``status`` ("ok" or
     not). ``preload``: modules the forkserver imports once (the task function's own first).
+    ``security``: the Dask client's TLS settings (:func:`connect_dask`); ``validate(result,
+    task)``: checks what a Dask worker returned before it is used (the cluster is a trust
+    boundary), returning the result or a failed one.
     """
     if not tasks:
         return []
     with _Progress(len(tasks), label, progress) as bar:
         if scheduler:
-            results = _run_dask(tasks, task_fn, scheduler, bar)
+            results = _run_dask(tasks, task_fn, scheduler, bar, security, validate)
         else:
             n = workers or default_workers()
             results = _run_local(tasks, task_fn, max(1, min(n, len(tasks))), bar, preload)
@@ -210,25 +217,40 @@ def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], Any], n: int,
     return results
 
 
-def connect_dask(scheduler: str) -> Any:
-    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible."""
+def connect_dask(scheduler: str, security: Any = None) -> Any:
+    """A ``dask.distributed.Client`` for ``scheduler``; UsageError (exit 2) when impossible.
+
+    ``security``: a ``distributed.Security`` (TLS: ``tls://`` addresses), a dict of its
+    arguments (``tls_ca_file``, ``tls_client_cert``, ``tls_client_key``), or None: Dask's own
+    configuration (``distributed.comm.tls.*`` in its config files or DASK_* variables). The
+    cluster is a trust boundary (docs/batch.md "Trust"): the client unpickles what it returns.
+    """
     try:
-        from dask.distributed import Client
+        from dask.distributed import Client, Security
     except ImportError:
         raise UsageError("--scheduler needs dask.distributed, which is not installed: "
                          "pip install 'quadlog[dask]'") from None
+    if isinstance(security, dict):
+        try:
+            security = Security(**security, require_encryption=True)
+        except (OSError, ValueError, TypeError) as err:
+            raise UsageError(f"bad TLS settings for the Dask client: {one_line(str(err))}"
+                             ) from None
+    kw = {} if security is None else {"security": security}
     try:
-        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as err:
+        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False,
+                      **kw)
+    except (OSError, TimeoutError, ValueError, TypeError) as err:
         raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
                          ) from None
 
 
 def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], Any], scheduler: str,
-              bar: _Progress) -> dict[str, Any]:
+              bar: _Progress, security: Any = None,
+              validate: Callable[[Any, Any], Any] | None = None) -> dict[str, Any]:
     from dask.distributed import as_completed
 
-    client = connect_dask(scheduler)
+    client = connect_dask(scheduler, security)
     results: dict[str, Any] = {}
     try:
         # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
@@ -240,6 +262,8 @@ def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], Any], scheduler: st
             t = by_key[fut.key]
             try:
                 res = fut.result()
+                if validate is not None:
+                    res = validate(res, t)
             except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
                 res = t.failed(f"the Dask task failed: {error_reason(err)}")
             results[t.task_id] = res

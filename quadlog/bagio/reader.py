@@ -184,6 +184,10 @@ class Log:
         self.size_bytes = source.size_bytes
         self.recover = recover
         self.warnings: list[str] = source.warnings  # shared: sources add read-time warnings
+        #: header stamps that run backwards: "drop" them (counted per role in
+        #: backwards_dropped) or "sort" them into place
+        self.backwards = "drop"
+        self.backwards_dropped: dict[str, int] = {}
         if source.damage:
             self._warn(f"{source.damage}: {source.recovered} messages recovered"
                                  " before the damage")
@@ -592,9 +596,9 @@ class Log:
             bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
             if bad:
                 # REP 145: an IMU without an orientation estimate sends a zero quaternion
-                # (orientation_covariance[0] = -1)
-                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no"
-                           " orientation (zero quaternion): R is NaN there")
+                # (orientation_covariance[0] = -1); a NaN one is as unusable
+                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no usable"
+                           " orientation (zero or non-finite quaternion): R is NaN there")
         return ROLE_STREAM[role](stamp_ns=stamp_ns, log_ns=log_ns, header_ns=header_ns,
                                  topic=topic, role=role, diagnostics=diag, **fields)
 
@@ -1080,6 +1084,21 @@ class _ScalarRows(_RoleRows):
         stamp_ns = alloc(n, dtype=np.int64)
         np.add(base, log._offset_ns(topic, role), out=stamp_ns)
         srt = _sort_perm(stamp_ns)
+        if srt is not None and stamps == "header" and getattr(log, "backwards", "drop") == "drop":
+            # a message whose header stamp runs backwards against the messages around it in
+            # receive order is out of order: dropped with a note, not sorted into the past
+            # (10 state messages stamped 0.5 s early had replaced the correct ones there)
+            keep = _in_order(stamp_ns)
+            if not keep.all():
+                sel = np.flatnonzero(keep)
+                n_drop = int(n - sel.size)
+                log.backwards_dropped[role] = log.backwards_dropped.get(role, 0) + n_drop
+                log._warn(f"{topic}: {n_drop} messages whose header stamp runs backwards "
+                          "against the messages around them (in log-time order) dropped as "
+                          "out of order")
+                order = sel if order is None else order[sel]
+                stamp_ns, log_ns, header_ns = stamp_ns[sel], log_ns[sel], header_ns[sel]
+                srt = _sort_perm(stamp_ns)  # what the transport reordered is sorted as before
         # the rows are permuted once (receive order, then stamp order, composed), and not at
         # all when already in order: the transient memory is one field's copy at most
         perm = order if srt is None else srt if order is None else order[srt]
@@ -1090,6 +1109,57 @@ class _ScalarRows(_RoleRows):
         if self.spill is not None:
             self.spill.release()
         return stream
+
+
+#: a header stamp further than this behind (or ahead of) its in-order neighbours in receive
+#: order is a wrong stamp, not transport reordering [ns] (at least; or 10 periods of the topic)
+BACKWARDS_TOL_NS = 50_000_000
+
+
+def _in_order(a: np.ndarray, tol_ns: int | None = None) -> np.ndarray:
+    """Mask of the samples of ``a`` (header stamps in receive order) that are in order: the
+    longest non-decreasing run of stamps, plus the samples outside it whose stamp lies within
+    ``tol_ns`` of their in-order neighbours (messages reordered by the transport, sorted into
+    place as before). The others run backwards (or far ahead) against their neighbours: a sample
+    stamped 0.5 s early is dropped, and one sample stamped far ahead drops only itself, not every
+    sample after it. ``tol_ns`` None: BACKWARDS_TOL_NS or 10 median periods, the larger."""
+    keep = _longest_run(a)
+    if keep.all():
+        return keep
+    if tol_ns is None:
+        d = np.diff(np.sort(a))
+        d = d[d > 0]
+        tol_ns = max(BACKWARDS_TOL_NS, int(10 * np.median(d)) if d.size else 0)
+    lo, hi = np.iinfo(np.int64).min // 4, np.iinfo(np.int64).max // 4
+    before = np.maximum.accumulate(np.where(keep, a, lo))  # newest in-order stamp so far
+    after = np.minimum.accumulate(np.where(keep, a, hi)[::-1])[::-1]  # oldest one to come
+    near = (a >= before - tol_ns) & (a <= after + tol_ns)
+    return keep | near
+
+
+def _longest_run(a: np.ndarray) -> np.ndarray:
+    """Mask of a longest non-decreasing subsequence of ``a``."""
+    import bisect
+
+    vals = a.tolist()
+    tails: list[int] = []  # smallest tail value of a run of each length
+    tail_i: list[int] = []
+    prev = [-1] * len(vals)
+    for i, v in enumerate(vals):
+        j = bisect.bisect_right(tails, v)
+        if j == len(tails):
+            tails.append(v)
+            tail_i.append(i)
+        else:
+            tails[j] = v
+            tail_i[j] = i
+        prev[i] = tail_i[j - 1] if j else -1
+    keep = np.zeros(len(vals), dtype=bool)
+    k = tail_i[-1] if tail_i else -1
+    while k >= 0:
+        keep[k] = True
+        k = prev[k]
+    return keep
 
 
 def _sort_perm(a: np.ndarray) -> np.ndarray | None:
@@ -1103,7 +1173,7 @@ def _take(a: np.ndarray, perm: np.ndarray | None, alloc: Any) -> np.ndarray:
     """``a[perm]`` (rows) in an array from ``alloc``; ``a`` itself when ``perm`` is None."""
     if perm is None:
         return a
-    out = alloc(a.shape, dtype=a.dtype)
+    out = alloc((len(perm), *a.shape[1:]), dtype=a.dtype)
     np.take(a, perm, axis=0, out=out)
     return out
 

@@ -10,7 +10,7 @@ Layout of an output folder::
 
     OUT/index.json, index.csv, index.html   deterministic (compare them across executors)
     OUT/batch-run.json                      timings and cache hits of the last run
-    OUT/runs/<log>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
+    OUT/runs/<run id>/<variant>/<state_source>/summary.json, report.html, traces.parquet,
                                            replay.mcap, .quadlog-run.json (cache stamp)
     OUT/runs/<log>/<variant>/whatif/whatif.json, report.html, traces/, whatif.mcap
                                            (a ``mode = "whatif"`` variant, quadlog.whatif)
@@ -77,20 +77,10 @@ class BatchResult:
 
 
 def log_ids(logs: Sequence[Path]) -> list[str]:
-    """Short unique folder names for logs: the file stem, or the relative path when stems clash."""
-    stems = [_stem(p) for p in logs]
-    if len(set(stems)) == len(stems):
-        return stems
-    common = Path(os.path.commonpath([str(p.parent) for p in logs])) if logs else Path()
-    out = []
-    for p in logs:
-        rel = p.relative_to(common) if p.is_relative_to(common) else p
-        out.append("__".join((*rel.parent.parts, _stem(p))))
-    return out
+    """The run ids (folder names under runs/) of a batch's logs: quadlog.batch.ids's rule."""
+    from quadlog.batch.ids import run_ids
 
-
-def _stem(p: Path) -> str:
-    return p.name if p.is_dir() or not p.suffix else p.stem
+    return run_ids(list(logs))
 
 
 def _label(p: Path, base: Path) -> str:
@@ -110,6 +100,26 @@ def stable_config_hash(cfg: Any) -> str:
     """Hash of the result-relevant config (execution-only keys excluded)."""
     text = json.dumps(result_config_dict(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _verified(task: ReplayTask | WhatifTask, res: TaskResult) -> TaskResult:
+    """The index is rewritten from what is complete: a run reported ok whose folder is not
+    complete (a file missing or of another size than its summary.json says) is failed."""
+    from dataclasses import replace
+
+    from quadlog.replay.outputs import check_run_dir
+
+    if res.status not in ("ok", "partial") or not res.out_dir:
+        return res
+    if isinstance(task, WhatifTask):  # whatif.json, written last, is its completion marker
+        if (Path(res.out_dir) / "whatif.json").is_file():
+            return res
+        return replace(res, status="failed", summary=None,
+                       reason="incomplete outputs: no whatif.json: the run did not finish")
+    st, why = check_run_dir(Path(res.out_dir), hashes=False)
+    if st != "incomplete" or "lists no files" in why[0]:
+        return res  # (no file list: a summary by another replay function, or an older quadlog)
+    return replace(res, status="failed", summary=None, reason=f"incomplete outputs: {why[0]}")
 
 
 def plan_tasks(pipeline: Pipeline, *, force: bool = False,
@@ -202,7 +212,8 @@ def _log_config(log: Path, pipeline: Pipeline) -> tuple[Config | None, str]:
 
 
 def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,
-              progress: bool) -> tuple[list[TaskResult], dict[str, Config]]:
+              progress: bool, security: Any = None
+              ) -> tuple[list[TaskResult], dict[str, Config]]:
     """Run the [simulate] step; returns its results and the config each log's scenario flew."""
     from quadlog.config import read_toml
     from quadlog.sim.scenario import get_scenario, resolve_scenario
@@ -240,7 +251,7 @@ def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str |
                                   out_path=str(out_path), args=tuple(args), force=force,
                                   scenario_digest=digest))
     results = run_tasks(tasks, run_simulate_task, workers=workers, scheduler=scheduler,
-                        progress=progress, label="simulate")
+                        progress=progress, label="simulate", security=security)
     return results, configs
 
 
@@ -267,42 +278,62 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
               scheduler: str | None = None, progress: bool = False,
               variants: Sequence[str] | None = None,
               task_fn: Callable[[ReplayTask], TaskResult] | None = None,
-              out_dir: str | Path | None = None) -> BatchResult:
+              out_dir: str | Path | None = None, security: Any = None,
+              pipeline_scheduler: bool = False) -> BatchResult:
     """Run a pipeline (simulate step first, when it has one) and write the index.
 
     ``workers``/``scheduler`` override the pipeline's [executor]; ``task_fn`` replaces the replay
     task (tests). One failing log never stops the others: it is a failed row of the index.
+
+    A Dask cluster is a trust boundary (docs/batch.md "Trust"): the pipeline's
+    ``[executor] scheduler`` is used only with ``pipeline_scheduler=True``
+    (``--pipeline-scheduler``); ``security`` (a distributed.Security or its TLS arguments as a
+    dict) authenticates the connection. The output folder is made absolute here, on the
+    client: a relative one was resolved in each worker's working directory.
     """
+    from dataclasses import replace
+
     t0 = time.perf_counter()
     if out_dir is not None:
-        from dataclasses import replace
-
         pipeline = replace(pipeline, out_dir=Path(out_dir))
+    pipeline = replace(pipeline, out_dir=Path(os.path.abspath(pipeline.out_dir)))
     n_workers = pipeline.workers if workers is None else workers
-    sched = scheduler if scheduler is not None else pipeline.scheduler
+    sched = scheduler
+    if sched is None and pipeline.scheduler:
+        if not pipeline_scheduler:
+            raise UsageError(
+                f"the pipeline names a Dask scheduler ({pipeline.scheduler}): tasks and their "
+                "results cross that connection, so it is used only when you say so: pass "
+                "--pipeline-scheduler, or --scheduler ADDRESS (docs/batch.md \"Trust\")",
+                path=pipeline.path)
+        sched = pipeline.scheduler
     sim_results: list[TaskResult] = []
     sim_fail: dict[str, str] = {}
     log_configs: dict[str, Config] = {}
     if pipeline.simulate is not None:
         sim_results, log_configs = _simulate(pipeline, force=force, workers=n_workers,
-                                             scheduler=sched, progress=progress)
+                                             scheduler=sched, progress=progress,
+                                             security=security)
         for r in sim_results:
             if r.status != "ok" and r.out_dir:
                 sim_fail[os.path.normpath(r.out_dir)] = r.reason or "simulation failed"
     logs = pipeline.resolve_logs()
     tasks = plan_tasks(pipeline, force=force, variants=variants, logs=logs,
                        log_configs=log_configs)
+    from quadlog.batch.index import clear_index
+
+    clear_index(pipeline.out_dir)  # a killed batch leaves no index (quadlog check)
     parallel = 1 if sched else (n_workers or default_workers())
     if len(tasks) > 1 and (sched or parallel > 1):
-        from dataclasses import replace
-
         tasks = [replace(t, vision_workers=1) for t in tasks]
     fn = task_fn or run_task
     to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
     ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
-                                           progress=progress, label="replay")}
+                                           progress=progress, label="replay",
+                                           security=security)}
     results = [ran.get(t.task_id) or t.failed(sim_fail[os.path.normpath(t.log_path)])
                for t in tasks]
+    results = [_verified(t, r) for t, r in zip(tasks, results, strict=True)]
 
     out = pipeline.out_dir
     metrics = list(dict.fromkeys([*DEFAULT_METRICS, *pipeline.columns]))
@@ -310,9 +341,10 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
     for t, r in zip(tasks, results, strict=True):
         lid, var, src = t.task_id.split("/")
         rep = Path(t.out_dir) / "report.html"
-        link = _relpath(rep, out) if r.status == "ok" and rep.exists() else None
+        kept = r.status in ("ok", "partial")  # partial: flagged results, still shown
+        link = _relpath(rep, out) if kept and rep.exists() else None
         sname = "whatif.json" if isinstance(t, WhatifTask) else "summary.json"
-        summ = _relpath(Path(t.out_dir) / sname, out) if r.status == "ok" else None
+        summ = _relpath(Path(t.out_dir) / sname, out) if kept else None
         rows.append(make_row(log=_label(Path(t.log_path), pipeline.base_dir), variant=var,
                              state_source=src, status=r.status, reason=r.reason,
                              summary=r.summary, report=link,
@@ -329,6 +361,8 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         "simulate": [{"task_id": r.task_id, "status": r.status, "cached": r.cached,
                       "elapsed_s": r.elapsed_s, "reason": r.reason} for r in sim_results],
     }
-    (out / "batch-run.json").write_text(json.dumps(run_info, indent=1) + "\n")
+    from quadlog.batch.index import _atomic_write
+
+    _atomic_write(out / "batch-run.json", json.dumps(run_info, indent=1) + "\n")  # no link followed
     return BatchResult(out_dir=out, tasks=tasks, results=results, rows=rows, index_paths=paths,
                        elapsed_s=elapsed, sim_results=sim_results)

@@ -8,6 +8,7 @@ existing Dask cluster; shared with the what-if replay's candidates), re-exported
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -36,15 +37,19 @@ PRELOAD = ("quadlog.batch.executor", "quadlog.replay", "quadlog.report", "quadlo
 
 def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], TaskResult], *,
               workers: int = 0, scheduler: str | None = None, progress: bool = False,
-              label: str = "tasks") -> list[TaskResult]:
-    """:func:`quadlog.executor.run_tasks` with the batch's forkserver preload."""
+              label: str = "tasks", security: Any = None) -> list[TaskResult]:
+    """:func:`quadlog.executor.run_tasks` with the batch's forkserver preload; what a Dask
+    worker returns is checked by :func:`validate_result` before it is used."""
     return _executor.run_tasks(tasks, task_fn, workers=workers, scheduler=scheduler,
-                               progress=progress, label=label, preload=PRELOAD)
+                               progress=progress, label=label, preload=PRELOAD,
+                               security=security, validate=validate_result)
 
 
 @dataclass(frozen=True)
 class TaskResult:
-    """What a task returns. ``status`` is "ok" or "failed"; ``reason`` is one line when failed."""
+    """What a task returns. ``status`` is "ok", "partial" (the replay stopped before the end
+    of the log, or a file could not be written: the summary is kept, flagged) or "failed";
+    ``reason`` is one line when not ok."""
 
     task_id: str
     status: str
@@ -141,7 +146,8 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         try:
             log_sha = cache.hash_log(task.log_path)
         except FileNotFoundError:
-            raise QuadlogError("no such file", path=task.log_path) from None
+            raise QuadlogError("not found (no such file or folder, and no log matches it as "
+                               "a pattern)", path=task.log_path) from None
         except OSError as err:
             raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
         key = cache.run_key(log_sha, task.config, state_source=task.state_source,
@@ -167,19 +173,28 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
 
             with warnings.catch_warnings():  # they are in each run's summary and report
                 warnings.simplefilter("ignore", ReplayWarning)
-                replay_fn(task.log_path, config=cfg, state_source=task.state_source,
-                          out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
-                          progress=False)
+                rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
+                               out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
+                               progress=False)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise
             cache.write_stamp(out, key, status="failed", reason=error_reason(err))
             raise
+        from quadlog.replay.outputs import drop_outputs
+
+        drop_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         summary = _load_summary(out)
-        _clear_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         written = [n for n in task.keep if (out / n).exists()]
-        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
-        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=summary,
+        # a replay that stopped before the end of the log (or could not write a file) kept
+        # partial results: the row keeps them, flagged, and the batch exits 2
+        bad = getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+        status = "partial" if bad else "ok"
+        cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
+                          extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, status,
+                          reason=one_line(f"partial results: {bad}") if bad else None,
+                          out_dir=str(out), summary=summary,
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
@@ -326,3 +341,49 @@ def run_simulate_task(task: SimulateTask) -> TaskResult:
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
 
 
+
+
+#: what a task's summary may hold: plain JSON data, this deep at most
+_MAX_DEPTH = 12
+
+
+def _plain_json(x: Any, depth: int = 0) -> bool:
+    if depth > _MAX_DEPTH:
+        return False
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return True
+    if isinstance(x, list):
+        return all(_plain_json(v, depth + 1) for v in x)
+    if isinstance(x, dict):
+        return all(isinstance(k, str) and _plain_json(v, depth + 1) for k, v in x.items())
+    return False
+
+
+def validate_result(res: Any, task: Any) -> TaskResult:
+    """A task's result as returned by a (Dask) worker, checked before use: a TaskResult of
+    this task, with a known status, a one-line reason, its own output folder and a summary of
+    plain JSON data. Anything else becomes a failed result saying so. (This does not make an
+    untrusted cluster safe: the client has unpickled the result already; docs/batch.md
+    "Trust".)"""
+    why = None
+    if type(res) is not TaskResult:
+        why = f"a {type(res).__name__}, not a TaskResult"
+    elif res.task_id != task.task_id:
+        why = f"the result of another task ({res.task_id!r})"
+    elif res.status not in ("ok", "partial", "failed"):
+        why = f"an unknown status {res.status!r}"
+    elif res.reason is not None and (not isinstance(res.reason, str) or "\n" in res.reason
+                                     or len(res.reason) > 2000):
+        why = "a reason that is not one line of text"
+    elif not isinstance(res.cached, bool) or not isinstance(res.elapsed_s, (int, float)):
+        why = "bad cached/elapsed_s fields"
+    elif res.out_dir is not None and os.path.normpath(str(res.out_dir)) != os.path.normpath(
+            str(getattr(task, "out_dir", getattr(task, "out_path", res.out_dir)))):
+        why = f"another output folder ({res.out_dir!r})"
+    elif res.summary is not None and not (isinstance(res.summary, dict)
+                                          and _plain_json(res.summary)):
+        why = "a summary that is not plain JSON data"
+    if why is None:
+        return res
+    out: TaskResult = task.failed(f"the Dask worker returned an invalid result: {why}")
+    return out

@@ -115,7 +115,7 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
         # INTERFACES: overall = fail if any verdict fails
         st = [verdict_status(summary, v) for v in VERDICTS]
         overall = "fail" if "fail" in st else ("pass" if "pass" in st else None)
-    row["overall"] = overall if status == "ok" else "error"
+    row["overall"] = overall if status in ("ok", "partial") else "error"
     for v in VERDICTS:
         row[v] = verdict_status(summary, v)
     for m in metrics:
@@ -145,10 +145,11 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
     d.mkdir(parents=True, exist_ok=True)
     paths = {"json": d / "index.json", "csv": d / "index.csv", "html": d / "index.html"}
     n_failed = sum(1 for r in rows if r.get("status") != "ok")
+    from quadlog.batch.ids import RUN_ID_RULE
+
     doc = {"schema": INDEX_SCHEMA, "title": title, "columns": list(columns),
-           "n_rows": len(rows), "n_failed": n_failed, "rows": [dict(r) for r in rows]}
-    _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
-                  + "\n")
+           "n_rows": len(rows), "n_failed": n_failed, "run_ids": RUN_ID_RULE,
+           "rows": [dict(r) for r in rows]}
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -156,7 +157,20 @@ def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns:
         w.writerow({c: _csv_cell(r.get(c)) for c in columns})
     _atomic_write(paths["csv"], buf.getvalue())
     write_index_html(paths["html"], rows, columns, title)
+    # index.json last: the batch's completion marker (quadlog check)
+    _atomic_write(paths["json"], json.dumps(doc, indent=1, sort_keys=False, allow_nan=False)
+                  + "\n")
     return paths
+
+
+def clear_index(out_dir: str | Path) -> None:
+    """Remove a previous batch's index, index.json (the marker) first: a batch killed before
+    it writes its own never leaves the old index saying every run is ok."""
+    d = Path(out_dir)
+    for name in ("index.json", "index.csv", "index.html"):
+        p = d / name
+        if p.is_symlink() or p.is_file():
+            p.unlink()
 
 
 def _csv_cell(v: Any) -> Any:
@@ -171,8 +185,15 @@ def _csv_cell(v: Any) -> Any:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    tmp.unlink(missing_ok=True)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)  # a link at ``path`` is replaced, not followed
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_index_html(path: Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],

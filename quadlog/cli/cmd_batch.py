@@ -42,6 +42,15 @@ def register(app: typer.Typer) -> None:
                                           help="Fixed replay rate [Hz] for logs without "
                                                "commands."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+        pipeline_scheduler: bool = typer.Option(
+            False, "--pipeline-scheduler",
+            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
+        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
+                                                help="Dask TLS: CA certificate file."),
+        tls_cert: Path | None = typer.Option(None, "--tls-cert",
+                                             help="Dask TLS: this client's certificate."),
+        tls_key: Path | None = typer.Option(None, "--tls-key",
+                                            help="Dask TLS: this client's private key."),
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         as_json: JsonOpt = False,
@@ -58,7 +67,9 @@ def register(app: typer.Typer) -> None:
         pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
                            topic, camera_info)
         res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
-                        progress=not quiet and not as_json, variants=variant or None)
+                        progress=not quiet and not as_json, variants=variant or None,
+                        security=_security(tls_ca_file, tls_cert, tls_key),
+                        pipeline_scheduler=pipeline_scheduler)
         if as_json:
             import json
 
@@ -72,7 +83,8 @@ def register(app: typer.Typer) -> None:
             _print_batch(res)
         if res.n_failed:
             first = next(r for r in res.results if r.status != "ok")
-            raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed "
+            raise QuadlogError(f"{res.n_failed} of {len(res.results)} runs failed or are "
+                               "partial "
                                f"(see {res.index_paths['html']}); first: {first.task_id}: "
                                f"{first.reason}")
         if res.n_unexpected:
@@ -116,6 +128,15 @@ def register(app: typer.Typer) -> None:
         allow_unmatched: bool = typer.Option(
             False, "--allow-unmatched", help="A run without a matching row on the other side "
                                              "is n/a instead of a failure."),
+        pipeline_scheduler: bool = typer.Option(
+            False, "--pipeline-scheduler",
+            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
+        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
+                                                help="Dask TLS: CA certificate file."),
+        tls_cert: Path | None = typer.Option(None, "--tls-cert",
+                                             help="Dask TLS: this client's certificate."),
+        tls_key: Path | None = typer.Option(None, "--tls-key",
+                                            help="Dask TLS: this client's private key."),
         as_json: JsonOpt = False,
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""
@@ -168,7 +189,9 @@ def register(app: typer.Typer) -> None:
         base = load_results(base_dir) if base_dir is not None else {}
         if pipe is not None:
             res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
-                            progress=not quiet, out_dir=out)
+                            progress=not quiet, out_dir=out,
+                            security=_security(tls_ca_file, tls_cert, tls_key),
+                            pipeline_scheduler=pipeline_scheduler)
             _print_batch(res)
             cand = load_results(res.out_dir)
         else:
@@ -219,6 +242,18 @@ def register(app: typer.Typer) -> None:
     app.add_typer(base_app, name="baseline")
 
 
+def _security(ca: Path | None, cert: Path | None, key: Path | None) -> dict | None:
+    """The Dask client's TLS arguments from the flags (None: Dask's own configuration)."""
+    if ca is None and cert is None and key is None:
+        return None
+    from quadlog.errors import UsageError
+
+    for flag, p in (("--tls-ca-file", ca), ("--tls-cert", cert), ("--tls-key", key)):
+        if p is not None and not p.is_file():
+            raise UsageError(f"{flag}: no such file", path=p)
+    return {"tls_ca_file": str(ca) if ca else None,
+            "tls_client_cert": str(cert) if cert else None,
+            "tls_client_key": str(key) if key else None}
 def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None):
     """The pipeline with --topic / --camera-info applied to every variant's config (their
     origin is the flag, as in replay)."""
@@ -272,9 +307,12 @@ def _print_batch(res) -> None:
     if not con.is_terminal:
         con = Console(width=200)  # logs of CI jobs: one line per failure, not wrapped at 80
     n = len(res.results)
+    n_part = sum(1 for r in res.results if r.status == "partial")
+    part = f", {n_part} partial" if n_part else ""
     con.print(f"batch: {n} runs, {n - res.n_failed} ok ({res.n_cached} up to date), "
-              f"{res.n_failed} failed, {res.elapsed_s:.1f} s -> {res.index_paths['html']}")
+              f"{res.n_failed - n_part} failed{part}, {res.elapsed_s:.1f} s -> "
+              f"{escape(str(res.index_paths['html']))}", highlight=False)
     for r in res.results:
         if r.status != "ok":
-            con.print(f"  [red]failed[/] {escape(r.task_id)}: {escape(str(r.reason))}",
-                      highlight=False)
+            con.print(f"  [red]{escape(r.status)}[/] {escape(r.task_id)}: "
+                      f"{escape(str(r.reason))}", highlight=False)

@@ -20,7 +20,7 @@ from quadlog.cli.options import (
     apply_flags,
     parse_topics,
 )
-from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, QuadlogError, UsageError
 
 SOURCES = STATE_SOURCES
 
@@ -36,14 +36,18 @@ def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
 
 
 def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     from quadlog.cli.options import console
 
+    # every string from the log, the file system or the summary is escaped: rich markup in a
+    # file or topic name ("a[/x].mcap") crashed the CLI, "[red]c.mcap" was shown as "c.mcap"
     con = console()
     v = d.get("verdicts", {})
-    tab = Table(title=f"quadlog replay: {d['log']['name']} ({d['state_source']}, "
-                      f"{d['n_steps']} steps)", show_lines=False)
+    tab = Table(title=f"quadlog replay: {escape(str(d['log']['name']))} "
+                      f"({escape(str(d['state_source']))}, {d['n_steps']} steps)",
+                show_lines=False)
     tab.add_column("verdict")
     tab.add_column("status")
     tab.add_column("detail")
@@ -54,7 +58,8 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
         if name in v:
             st = v[name]["status"]
             shown = v[name].get("reason") or st  # "different controller": informative
-            tab.add_row(name, f"[{colour.get(st, 'white')}]{shown}[/]", v[name]["detail"])
+            tab.add_row(name, f"[{colour.get(st, 'white')}]{escape(str(shown))}[/]",
+                        escape(str(v[name]["detail"])))
     con.print(tab)
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
@@ -65,15 +70,16 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
               f"{_fmt(s['time_below_gamma_s'], ' s')}, CBF active "
               f"{_fmt(s['cbf_active_fraction'])}")
     con.print(f"observer: {_fmt(o['bound_violations'])} steps above M_b (eta_f from "
-              f"{o['eta_f_source'] or 'n/a'}), worst ratio {_fmt(o['max_error_over_bound'])}")
+              f"{escape(str(o['eta_f_source'] or 'n/a'))}), worst ratio "
+              f"{_fmt(o['max_error_over_bound'])}")
     con.print(f"tracking: position RMSE {_fmt(t['position_rmse_m'], ' m')}, attitude RMSE "
               f"{_fmt(t['attitude_rmse_rad'], ' rad')}, settled at "
               f"{_fmt(t['settling_time_s'], ' s')}")
     for w in d.get("warnings", []):
-        con.print(f"[yellow]warning:[/] {w}", markup=True, highlight=False)
+        con.print(f"[yellow]warning:[/] {escape(str(w))}", markup=True, highlight=False)
     if out_dir is not None:
         names = ", ".join(Path(p).name for p in (written or {}).values())
-        con.print(f"wrote {out_dir}/ ({names or 'nothing'})")
+        con.print(f"wrote {escape(str(out_dir))}/ ({escape(names) or 'nothing'})")
 
 
 def _check_out(out_dir: Path) -> None:
@@ -131,18 +137,16 @@ def register(app: typer.Typer) -> None:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
         from quadlog.replay import replay
-        from quadlog.replay.api import _log_name
+        from quadlog.replay.outputs import default_out_dir
 
         if state_source not in SOURCES:
             raise UsageError(f"--state-source must be one of {', '.join(SOURCES)}, "
                              f"got {state_source!r}")
         if not log.exists():
             raise UsageError(f"{log}: no such file or folder")
-        out_dir = out if out is not None else Path("reports") / _log_name(log)
+        out_dir = out if out is not None else default_out_dir(log)
         _check_out(out_dir)  # before the replay, not after it
         extra = {"resync_s": resync} if resync is not None else {}
-        # flags become config overrides (their origin is the flag); without any, the path
-        # (or None: a simulated log's own /sim/config) goes to the replay as before
         # flags become config overrides whose origin is the flag, applied to whichever config
         # runs (a simulated log's own /sim/config too, when no --config is given)
         parse_topics(topic)  # a bad --topic fails before the log is opened
@@ -170,6 +174,14 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(_jsonable(d)))
         elif not quiet:
             _print_summary(d, out_dir, r.files)
+        if r.write_error:
+            raise QuadlogError(r.write_error)
+        if r.stopped:
+            cov = d.get("coverage") or {}
+            pct = 100.0 * float(cov.get("share") or 0.0)
+            raise QuadlogError(f"the replay stopped before the end of the log ({r.stopped}); "
+                               f"the partial results in {out_dir} cover {pct:.0f} % of the "
+                               "flight and are flagged partial", path=log)
         if fail_on_verdict and d.get("verdicts", {}).get("overall", {}).get("status") == "fail":
             typer.echo("quadlog: a verdict failed (--fail-on-verdict)", err=True)
             return EXIT_CHECK_FAILED

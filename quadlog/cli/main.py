@@ -90,6 +90,7 @@ COMMAND_MODULES = (
     "cmd_detect",
     "cmd_batch",
     "cmd_config",
+    "cmd_check",
     "cmd_init",
     "cmd_whatif",
 )

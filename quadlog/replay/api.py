@@ -145,12 +145,13 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         log = open_log(str(log_path), profile=profile, topics=cfg.topics, recover=recover,
                        origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
-        cfg, notes = resolve_config(log, log_path, config, resolved=cfg)
+        sources: dict[str, Any] = {}
+        cfg, notes = resolve_config(log, log_path, config, resolved=cfg, sources=sources)
         if adjust is not None:
             cfg = adjust(cfg)
         result = _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                               report, overlay, stack_factory, observer_input, notes,
-                              resync_s=resync_s)
+                              resync_s=resync_s, sources=sources)
         # a notebook user sees them too (the CLI prints them from the summary and filters these)
         for w in result.summary.warnings:
             _warnings.warn(w, ReplayWarning, stacklevel=2)
@@ -164,7 +165,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  out_dir: str | Path | None, rate_hz: float | None, progress: bool,
                  report: bool, overlay: bool, stack_factory: Any,
                  observer_input: str = "auto", notes: list[str] | None = None, *,
-                 resync_s: float | None = None) -> ReplayResult:
+                 resync_s: float | None = None,
+                 sources: dict[str, Any] | None = None) -> ReplayResult:
     warnings: list[str] = list(getattr(log, "warnings", []) or []) + list(notes or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
@@ -181,6 +183,16 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     early = _early_pipeline(log, cfg, which) if source_name == "vision" else None
     # with an output folder, the input streams live in files there (quadlog._spill): the loop
     # walks them in time order, and only the pages of its current block stay in memory
+    if out_dir is not None:
+        from quadlog.replay.outputs import clear_previous
+
+        # a previous run's files go first (its summary.json before the rest): a folder killed
+        # in this run never shows the old summary beside new files (README "promises")
+        try:
+            clear_previous(Path(out_dir))
+        except OSError as err:
+            raise UsageError(f"cannot clear the previous run's outputs: {err.strerror or err}",
+                             path=out_dir) from None
     spill = Spill(Path(out_dir)) if out_dir is not None else None
     phases = Phases(progress)  # a line per phase on stderr (reading, detection, loop, outputs)
     try:
@@ -195,13 +207,16 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         if spill is not None:
             spill.discard_dir()
         raise
+    for role, n in sorted((getattr(log, "backwards_dropped", None) or {}).items()):
+        skipped[f"{role}_out_of_order"] += int(n)  # dropped by the reader (stamps backwards)
     # handed over in a list that the callee empties: the inputs are freed once the loop ran
     inputs = list(parts)
     del parts
     try:
         return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                                   skipped, out_dir, report, overlay, observer_input, inputs,
-                                  progress, spill, phases=phases, resync=resync)
+                                  progress, spill, phases=phases, resync=resync,
+                                  sources=sources)
     finally:
         phases.stop()
 
@@ -239,7 +254,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        out_dir: str | Path | None, report: bool, overlay: bool,
                        observer_input: str, inputs: list[Any], progress: bool,
                        spill: Any = None, phases: Phases | None = None, *,
-                       resync: Any = None) -> ReplayResult:
+                       resync: Any = None,
+                       sources: dict[str, Any] | None = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -329,12 +345,20 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     except Exception as err:  # noqa: BLE001
         fig_errors.append(f"traces not completely written: {type(err).__name__}: {err}")
     fig_errors.extend(sink.errors)
+    traces_errors = list(sink.write_errors)
+    if traces_errors:
+        files.pop("traces", None)  # the steps are kept in memory: written after the loop
+        warnings.append(f"{traces_errors[0]}: the computed steps were kept in memory")
     # the reader may have added warnings while the replay read (camera_info fallback, frames
     # that could not be decoded): take them over
     warnings.extend(w for w in list(getattr(log, "warnings", []) or []) if w not in warnings)
     skipped.update(res.skipped)
     skipped["source_out_of_order"] += int(getattr(source, "out_of_order", 0))
     warnings.extend(getattr(source, "warnings", []))
+    pipe = getattr(source, "pipeline", None)
+    if pipe is not None and pipe.bad_frames:
+        skipped["bad_frames"] += sum(pipe.bad_frames.values())
+        warnings.extend(pipe.bad_frame_notes())
     warnings.extend(_dedupe_jump_warnings(res.warnings))
     if res.error:
         warnings.append(f"{res.error}; the results below cover the steps computed before it")
@@ -352,6 +376,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     truth_notes = list(truth.warnings) if truth is not None else []
     eta_src = truth.eta_src if truth is not None and not sink.errors else None
     sink.truth = truth = None
+    n_grid = len(grid)
     del imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, stack
     streams.release(*list(streams._got))
     trim_heap()
@@ -378,20 +403,40 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
             f"onboard ones {resync.n} times; the command figures are k-step-ahead errors "
             f"(at most {resync.period_s:g} s from onboard states), not an open-loop replay; "
             "closed-loop questions belong to `quadlog whatif`")
+    summary.config_sources = sources or None
+    _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
-    result = ReplayResult(summary=summary, traces=traces if out is None else None,
+    result = ReplayResult(summary=summary,
+                          traces=traces if out is None or traces_file is None else None,
                           traces_file=traces_file)
     result.files.update(files)
+    result.stopped = res.error if not res.interrupted else None
     if out is not None:
         if report and sink.n_rows:
             with ph.phase("camera frames at key moments"):
                 _key_frames(streams, log, traces, result, cfg, which)
-        _write_outputs(result, out, report, overlay, traces, streams.report_extras, phases=ph)
+        _write_outputs(result, out, report, overlay, traces, traces_errors,
+                       streams.report_extras, phases=ph)
     if res.interrupted:
         raise KeyboardInterrupt
     return result
 
 
+def _mark_coverage(summary: Summary, n_steps: int, n_grid: int, stopped: str | None,
+                   min_share: float) -> None:
+    """Record how much of the flight the figures cover, and make the verdicts computed on
+    less than ``min_share`` of it partial (quadlog.metrics.verdicts.apply_partial)."""
+    from quadlog.metrics.verdicts import apply_partial
+
+    share = n_steps / n_grid if n_grid else 0.0
+    summary.coverage = {"steps": int(n_steps), "grid_steps": int(n_grid), "share": share,
+                        "stopped": stopped}
+    if summary.verdicts and share < min_share:
+        summary.verdicts = apply_partial(summary.verdicts, share, min_share)
+        summary.warnings.append(
+            f"the figures cover {100 * share:.0f} % of the flight's steps ({n_steps} of "
+            f"{n_grid}), less than [replay] partial_share {100 * min_share:.0f} %: no verdict "
+            "passes on them (partial)")
 def _n_frames(log: Any, roles: dict[str, str]) -> int | None:
     """Camera frames in the log (the detection phase's total), None when unknown."""
     topic = roles.get("image") or roles.get("image_compressed")

@@ -158,11 +158,21 @@ def _early_pipeline(log: Any, cfg: Config, which: str) -> Any:
     when the frames are not the encoded ones (raw images: built later, as before)."""
     if _encoded_frames(log, cfg, which) is None:
         return None
-    camera = log.camera_model(cfg)
+    camera = _camera(log, cfg)
     pipe = src.DetectionPipeline(_encoded_frames(log, cfg, which), cfg.vision, camera,
                                  workers=0, window=VISION_WINDOW, poses=True)
     pipe.prefetch(lambda: _encoded_frames(log, cfg, which))
     return pipe
+
+
+def _camera(log: Any, cfg: Config) -> Any:
+    """The log's camera model; the reader's fallback warning (no valid CameraInfo) reaches the
+    summary through the log's warnings, and is not printed raw on stderr as well."""
+    import warnings as _w
+
+    with _w.catch_warnings():
+        _w.simplefilter("ignore", UserWarning)
+        return log.camera_model(cfg)
 
 
 #: frames in flight in the vision replay: JPEG frames are small (~50 kB), and a deep window
@@ -181,6 +191,20 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         if imu_ns.size == 0:
             raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
         skipped["imu_out_of_order"] += ooo
+        # a sample whose orientation is unusable (a zero or NaN quaternion gives a NaN R) is
+        # dropped on its own: the previous sample is held (ZOH), and the onboard estimator never
+        # sees it (it stopped the replay: "predict: accel must be finite")
+        bad = ~np.isfinite(imu_R.reshape(len(imu_R), -1)).all(axis=1)
+        om_bad = ~np.isfinite(imu_w).all(axis=1)
+        if om_bad.any() and not om_bad.all():  # a stream without rates (pose) keeps them NaN
+            bad |= om_bad
+        n_bad = int(bad.sum())
+        if n_bad and n_bad < len(bad):
+            keep = ~bad
+            imu_ns, imu_R, imu_w, imu_acc = imu_ns[keep], imu_R[keep], imu_w[keep], imu_acc[keep]
+            skipped["imu_bad_samples"] += n_bad
+            warnings.append(f"{n_bad} IMU samples with a zero or non-finite orientation quaternion "
+                            "or body rate dropped: the sample before each is held")
     else:
         # no IMU: the vehicle pose's orientation, and rates differentiated from it
         pv = streams.read("mocap_vehicle")
@@ -279,6 +303,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         return src.ZohSource("logged", _stamps(rs, which), rs.s, rs.e_v, stale)
     if name == "mocap":
         pv = reads.read("mocap_vehicle", stamps=which)
+        drop: collections.Counter = collections.Counter()
         if "mocap_target" in log.roles:
             pt = reads.read("mocap_target", stamps=which)
             t_ns, t_p = _stamps(pt, which), pt.p
@@ -289,7 +314,16 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
                             f"target_position = {list(cfg.replay.target_position)} (log world "
                             f"frame), [{', '.join(f'{x:g}' for x in t_p[0])}] m in the paper's")
         ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, t_ns, t_p,
-                                        MOCAP_DIFF_WINDOW_S)
+                                        MOCAP_DIFF_WINDOW_S, dropped=drop)
+        for k, who in (("mocap_vehicle_nonfinite", "vehicle"),
+                       ("mocap_target_nonfinite", "target")):
+            if drop[k]:
+                warnings.append(f"{drop[k]} mocap samples of the {who} with a non-finite "
+                                "position (NaN/Inf) dropped one by one; the filtered derivative "
+                                "e_v restarts after each")
+        if ns.size == 0:
+            raise MissingTopicError("no mocap sample of both vehicle and target has a finite "
+                                    "position")
         return src.ZohSource("mocap", ns, s, e_v, stale)
     # detections / vision: the onboard estimator pipeline, the simulator's own code
     from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose
@@ -302,20 +336,26 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         flow = (_stamps(rv, which), rv.v)
     if name == "detections":
         tp = reads.read("tag_pose", stamps=which)
+        tp_ns, tp_p = _stamps(tp, which), np.asarray(tp.p, dtype=float)
+        ok = np.isfinite(tp_p).all(axis=1)
+        if not ok.all():  # a non-finite tag position is skipped and counted, not fused
+            warnings.append(f"{int((~ok).sum())} tag poses with a non-finite position "
+                            "skipped")
+            tp_ns, tp_p = np.asarray(tp_ns)[ok], tp_p[ok]
         if cfg.camera.info_file:  # a Kalibr camchain's mounting applies to the logged poses
             from quadlog.bagio.calibration import read_camera_info
 
             cfg = _with_mounting(cfg, read_camera_info(cfg.camera.info_file)[0], warnings)
         est = OnboardEstimator.from_config(cfg, imu, keep_fixes=False)
         warnings.append("detection rate and dropouts need the images (state source vision)")
-        return src.OnboardSource(name, est, src.tag_pose_frames(_stamps(tp, which), tp.p), flow,
+        return src.OnboardSource(name, est, src.tag_pose_frames(tp_ns, tp_p), flow,
                                  tag_poses=True)
     from quadlog.vision import estimate_pose
 
     if early is not None:
         pipe, camera = early, early.camera
     else:
-        camera = log.camera_model(cfg)
+        camera = _camera(log, cfg)
         frames = _encoded_frames(log, cfg, which)
         if frames is None:
             frames = log.iter_images(stamps=which)
@@ -333,6 +373,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
         keep_fixes=False)
     source = src.OnboardSource(name, est, iter(pipe), flow, closer=pipe.close)
     source.warnings = pipe.warnings  # the pipeline's warnings surface through the source
+    source.pipeline = pipe  # its skipped frames are counted after the loop
     return source
 
 
