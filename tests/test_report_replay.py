@@ -4,6 +4,7 @@ phase (reading, loop, frames, overlay, report) without changing any output."""
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -73,7 +74,14 @@ def test_progress_for_every_phase_changes_no_output(flight, tmp_path, monkeypatc
     def strip(s: str) -> str:
         return re.sub(r'"created_utc": "[^"]*"', "", s)
 
-    a = (tmp_path / "a" / "summary.json").read_text()
-    assert strip(a) == strip((tmp_path / "b" / "summary.json").read_text())
+    def summary(d: str) -> dict:
+        # report.html shows the creation time, so its hash in the file list differs run to run
+        doc = json.loads((tmp_path / d / "summary.json").read_text())
+        doc.pop("created_utc")
+        doc["outputs"]["files"].pop("report.html")
+        return doc
+
+    assert summary("a") == summary("b")
+    assert (tmp_path / "a" / "report.html").stat().st_size > 0
     assert (tmp_path / "a" / "replay.mcap").read_bytes() == \
         (tmp_path / "b" / "replay.mcap").read_bytes()
