@@ -9,12 +9,13 @@ From quadlog.metrics (the same calls as the replay's summary, quadlog.replay.sum
   ``time_below_gamma_true_s``, ...), and :func:`quadlog.metrics.cbf_activity`;
 * ``tracking``: :func:`quadlog.metrics.tracking_summary` on the controller's e_p (21), e_R
   (29), e_Omega (30), settling in ``replay.settle_band_m`` (against the CBF-feasible reference
-  when the CBF is on and |s_d_z| < gamma, as the replay does).
+  when the CBF is on and |s_d_z| < gamma, as the replay does), and
+  :func:`quadlog.metrics.tracking.steady_tracking` for ``steady_position_rmse_m`` (after
+  settling, against the reachable reference: the CBF's clamp, or the APF's settled mean; its
+  window and rule are in ``steady_window_s`` and ``steady_window_rule``).
 
 Defined here (each with its window):
 
-* ``tracking.steady_position_rmse_m``: RMS of ||e_p|| over the samples from the settling time
-  to the end; None when the run never settles;
 * ``effort.energy_N2s``: integral of the applied thrust squared, sum of f_k^2 dt_k over the
   steps (exact for the zero-order-held thrust the plant got) [N^2 s];
 * ``effort.rms_jerk_mps3``: RMS over the whole run of ||d a/dt||, a the vehicle's true
@@ -59,7 +60,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
     An empty run gives the same keys with None values."""
     from quadlog import metrics as M
-    from quadlog.metrics.tracking import feasible_reference
+    from quadlog.metrics.tracking import feasible_reference, steady_tracking
 
     tr = traces
     n = len(tr)
@@ -83,21 +84,25 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
                                      tr["qp_iter"].to_numpy(float)))
 
     band = float(cfg.replay.settle_band_m)
-    sd_f, clamped = feasible_reference(cfg.controller.s_d_array, gamma, bool(cfg.controller.cbf))
+    # the reference the safety layer lets the vehicle reach, as the replay's summary takes it:
+    # the CBF's clamp when |s_d_z| < gamma; for the APF (no closed form) the settled mean
+    c = cfg.controller
+    apf = bool(c.apf)
+    sd_f, clamped = feasible_reference(c.s_d_array, gamma, bool(c.cbf) and not apf)
     s_est = _col3(tr, "s")
-    e_p = _col3(tr, "e_p")
     tracking = M.tracking_summary(
         t, _req3(tr, "e_p"), _req3(tr, "e_R"), _req3(tr, "e_Omega"), settle_band_m=band,
-        e_p_true=(s_true - cfg.controller.s_d_array) if s_true is not None else None,
+        e_p_true=(s_true - c.s_d_array) if s_true is not None else None,
         s_est=s_est if s_true is not None else None, s_true=s_true,
         s=s_est if clamped else None, s_d_settle=sd_f if clamped else None)
-    ts = tracking.get("settling_time_s")
-    steady = None
-    if ts is not None and e_p is not None:
-        err = (np.linalg.norm(s_est - sd_f, axis=1) if clamped and s_est is not None
-               else np.linalg.norm(e_p, axis=1))
-        steady = _rms(err[t - t[0] >= ts])
-    tracking["steady_position_rmse_m"] = steady
+    tracking["steady_position_rmse_m"] = None
+    if s_est is not None:
+        st = steady_tracking(t, s_est, None if apf else sd_f, band)
+        tracking.update({k: v for k, v in st.items() if k != "settling_time_s"})
+        if apf:
+            tracking["settling_time_s"] = st["settling_time_s"]
+            tracking["settling_reference"] = "settled_mean"
+            tracking["settling_s_d_m"] = st["steady_s_ref_m"]
 
     dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
     f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
