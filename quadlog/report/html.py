@@ -36,13 +36,15 @@ from quadlog.report import panels as PN
 
 REPORT_NAME = "report.html"
 
-VERDICT_ORDER = ("commands_match", "safety", "observer_bound", "tracking_converged")
+VERDICT_ORDER = ("commands_match", "safety", "observer_bound", "tracking_converged",
+                 "plausibility")
 VERDICT_LABELS = {
     "overall": "Overall",
     "commands_match": "Commands match (logged vs recomputed)",
     "safety": "Safety (clearance |s_z| - gamma >= 0)",
     "observer_bound": "Observer error within M_b (eq. 20)",
     "tracking_converged": "Tracking converged (e_p settles)",
+    "plausibility": "Plausible for the vehicle (commands inside the motors' authority)",
 }
 # text symbols make the status readable without colour (print, colour-vision deficiency)
 FLAG = '<span class="flag-mark" title="outside the safe or bounded range">\u26a0 </span>'
