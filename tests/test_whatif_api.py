@@ -189,3 +189,28 @@ def test_cbf_off_counterfactual_through_the_log_agrees_with_simulating_it(tmp_pa
     direct = simulate(sc.replace(config=off), duration_s=6.5, seed=7)
     assert pred < 0
     assert abs(pred - float(direct.clearance_true_m.min())) <= 0.02
+
+
+def test_topic_flags_map_a_log_in_another_layout(tmp_path, capsys):
+    """A flight whose mocap topics are not the default ones: without a mapping the
+    reconstruction says what is missing (exit 2); with --topic it re-flies (exit 0)."""
+    from quadlog.sim.runner import simulate_to_log
+    from quadlog.sim.scenario import get_scenario
+
+    sc = get_scenario("sim_b").with_overrides({
+        "duration_s": 2.0, "sensors": {"estimator": "noisy_truth"},
+        "config": {"topics": {"mocap_vehicle": "/vrpn/quad/pose",
+                              "mocap_target": "/vrpn/pad/pose"}}})
+    p = tmp_path / "renamed.mcap"
+    simulate_to_log(sc, p, images="none")
+    from quadlog.bagio import open_log
+
+    with open_log(str(p)) as lg:
+        assert "/vrpn/quad/pose" in lg.topics and "mocap_vehicle" not in lg.roles
+    assert run(["whatif", str(p), "--sweep", "controller.kp=3.5", "-o", "a", "-q"]) == 2
+    assert "mocap" in capsys.readouterr().err
+    assert run(["whatif", str(p), "--sweep", "controller.kp=3.5", "-o", "b", "-q",
+                "--topic", "mocap_vehicle=/vrpn/quad/pose",
+                "--topic", "mocap_target=vrpn/pad/pose"]) == 0
+    d = json.loads((tmp_path / "b" / "whatif.json").read_text())
+    assert d["fidelity"]["position_rmse_m"] < 0.01

@@ -9,6 +9,13 @@ from typing import Annotated, Any
 
 import typer
 
+from quadlog.cli.options import (
+    CameraInfoOpt,
+    ProfileOpt,
+    TopicOpt,
+    apply_flags,
+    parse_topics,
+)
 from quadlog.errors import EXIT_OK, UsageError
 
 ESTIMATORS = ("replayed-error", "ideal", "vision")
@@ -102,6 +109,9 @@ def register(app: typer.Typer) -> None:
                                                                    "stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
                          ] = False,
+        topic: TopicOpt = None,
+        camera_info: CameraInfoOpt = None,
+        profile: ProfileOpt = "auto",
     ) -> int:
         """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
         initial state reconstructed from the log, with the flown controller (the baseline:
@@ -122,9 +132,16 @@ def register(app: typer.Typer) -> None:
             if not c.is_file():
                 raise UsageError(f"{c}: no such candidate config")
         out_dir = out if out is not None else Path("reports") / f"{_log_stem(log)}-whatif"
+        parse_topics(topic)  # a bad --topic fails before the log is opened
+
+        def adjust(c: Any) -> Any:
+            return apply_flags(c, topic, camera_info)
+
         r = whatif(log, candidates=list(config or []), baseline_config=baseline_config,
                    estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
-                   overlay=not no_overlay, workers=workers or None, progress=not quiet)
+                   overlay=not no_overlay, workers=workers or None, progress=not quiet,
+                   profile=profile,
+                   adjust=adjust if topic or camera_info is not None else None)
         d = r.to_dict()
         if as_json:
             typer.echo(json.dumps(d, indent=2))

@@ -27,7 +27,7 @@ import datetime as _dt
 import math
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -454,7 +454,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            departure_threshold_m: float = DEPARTURE_M,
            divergence: DivergenceRule | None = None, reconstruction: Any = None,
            logged: tuple[np.ndarray | None, np.ndarray | None] | None = None,
-           progress: bool = False, log_info: dict[str, Any] | None = None) -> WhatifResult:
+           progress: bool = False, log_info: dict[str, Any] | None = None,
+           adjust: Callable[[Config], Config] | None = None) -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
@@ -473,6 +474,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         departure_threshold_m: the fidelity's departure threshold [m].
         reconstruction, logged: injection points for tests (a Reconstruction or
             ReflightInputs; the logged (p, R) at the stamps for the fidelity).
+        adjust: applied to the baseline config before the log is opened and after it is
+            resolved, as replay's ``adjust`` (the CLI's ``--topic`` / ``--camera-info``).
 
     Raises:
         UsageError / ConfigError / MissingTopicError (exit 2): a bad estimator, an unknown
@@ -488,7 +491,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     p_log = R_log = None
     if reconstruction is None:
         rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
-            log, log_path, baseline_config, profile, linfo, candidates, sweep)
+            log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust)
         warnings.extend(notes)
     else:
         rec, roles = reconstruction, None
@@ -606,7 +609,8 @@ def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool
 
 
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
-                 linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None
+                 linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
+                 adjust: Callable[[Config], Config] | None = None
                  ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
                             dict[str, Any]]:
     """Open the log, resolve the flown config, build the candidates (a bad candidate fails
@@ -617,12 +621,17 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     from quadlog.whatif.reconstruct import reconstruct
 
     cfg0 = _resolve_config(baseline_config)
+    if adjust is not None:  # --topic / --camera-info, as replay applies them
+        cfg0 = adjust(cfg0)
     own = isinstance(log, (str, Path))
     if own and not log_path.exists():
         raise UsageError("no such file or folder", path=log_path)
-    lg = open_log(str(log_path), profile=profile, topics=cfg0.topics) if own else log
+    lg = (open_log(str(log_path), profile=profile, topics=cfg0.topics,
+                   origins=cfg0.user_set("topics"), vehicle=cfg0.vehicle) if own else log)
     try:
         cfg, notes = resolve_config(lg, log_path, baseline_config, resolved=cfg0)
+        if adjust is not None:
+            cfg = adjust(cfg)
         notes = [n.replace("pass --config to replay another one", "pass --baseline-config to "
                            "fly another baseline").replace("the replay config differs",
                                                           "the baseline config differs")
