@@ -4,11 +4,23 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from quadlog.cli.options import CameraInfoOpt, JsonOpt, TopicOpt
 from quadlog.errors import EXIT_OK
+
+# the Dask cluster's trust options, the same on batch and regress (docs/batch.md "Trust")
+PipelineSchedulerOpt = Annotated[bool, typer.Option(
+    "--pipeline-scheduler",
+    help="Use the Dask scheduler the pipeline file names (never without this flag).")]
+TlsCaOpt = Annotated[Path | None, typer.Option("--tls-ca-file",
+                                               help="Dask TLS: CA certificate file.")]
+TlsCertOpt = Annotated[Path | None, typer.Option("--tls-cert",
+                                                 help="Dask TLS: this client's certificate.")]
+TlsKeyOpt = Annotated[Path | None, typer.Option("--tls-key",
+                                                help="Dask TLS: this client's private key.")]
 
 _SOURCES_HELP = "State source(s): auto, vision, detections, logged, mocap (repeatable)."
 
@@ -42,15 +54,10 @@ def register(app: typer.Typer) -> None:
                                           help="Fixed replay rate [Hz] for logs without "
                                                "commands."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
-        pipeline_scheduler: bool = typer.Option(
-            False, "--pipeline-scheduler",
-            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
-        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
-                                                help="Dask TLS: CA certificate file."),
-        tls_cert: Path | None = typer.Option(None, "--tls-cert",
-                                             help="Dask TLS: this client's certificate."),
-        tls_key: Path | None = typer.Option(None, "--tls-key",
-                                            help="Dask TLS: this client's private key."),
+        pipeline_scheduler: PipelineSchedulerOpt = False,
+        tls_ca_file: TlsCaOpt = None,
+        tls_cert: TlsCertOpt = None,
+        tls_key: TlsKeyOpt = None,
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         as_json: JsonOpt = False,
@@ -128,15 +135,10 @@ def register(app: typer.Typer) -> None:
         allow_unmatched: bool = typer.Option(
             False, "--allow-unmatched", help="A run without a matching row on the other side "
                                              "is n/a instead of a failure."),
-        pipeline_scheduler: bool = typer.Option(
-            False, "--pipeline-scheduler",
-            help="Use the Dask scheduler the pipeline file names (never without this flag)."),
-        tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file",
-                                                help="Dask TLS: CA certificate file."),
-        tls_cert: Path | None = typer.Option(None, "--tls-cert",
-                                             help="Dask TLS: this client's certificate."),
-        tls_key: Path | None = typer.Option(None, "--tls-key",
-                                            help="Dask TLS: this client's private key."),
+        pipeline_scheduler: PipelineSchedulerOpt = False,
+        tls_ca_file: TlsCaOpt = None,
+        tls_cert: TlsCertOpt = None,
+        tls_key: TlsKeyOpt = None,
         as_json: JsonOpt = False,
     ) -> int:
         """Compare a candidate against a baseline: exit 0 pass, 1 regression, 2 bad input."""

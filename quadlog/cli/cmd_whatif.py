@@ -28,14 +28,6 @@ TABLE = (("safety.min_clearance_true_m", "m"), ("safety.time_below_gamma_true_s"
          ("effort.saturated_fraction", ""))
 
 
-def _get(d: Any, dotted: str) -> Any:
-    for part in dotted.split("."):
-        if not isinstance(d, dict) or part not in d:
-            return None
-        d = d[part]
-    return d
-
-
 def _fmt(x: Any, unit: str = "") -> str:
     if x is None:
         return "n/a"
@@ -48,6 +40,8 @@ def _print(d: dict[str, Any], out_dir: Path) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
+
+    from quadlog.whatif.outputs import _get
 
     con = Console(highlight=False)
     f = d["fidelity"]

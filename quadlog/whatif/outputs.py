@@ -162,6 +162,7 @@ _FIG_ROWS = (
 
 
 def _get(d: Any, dotted: str) -> Any:
+    """``d["a"]["b"]`` for ``"a.b"``; None where a part is missing."""
     for part in dotted.split("."):
         if not isinstance(d, dict) or part not in d:
             return None
