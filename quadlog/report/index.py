@@ -147,7 +147,7 @@ LABELS = {
     "report": "Report", "log": "Log", "variant": "Variant", "state_source": "State source",
     "status": "Run", "overall": "Overall", "outcome": "Expected outcome",
     "commands_match": "Commands", "safety": "Safety", "observer_bound": "Observer bound",
-    "tracking_converged": "Tracking", "n_steps": "Steps",
+    "tracking_converged": "Tracking", "plausibility": "Plausible", "n_steps": "Steps",
     "commands.thrust.rmse_N": "Thrust RMSE [N]", "commands.thrust.rel_rmse": "Thrust rel. RMSE",
     "safety.min_clearance_m": "Min clearance, estimate [m]",
     "safety.min_clearance_true_m": "Min clearance, truth [m]",
@@ -157,7 +157,7 @@ LABELS = {
     "observer.bound_violations": "M_b violations [steps]",
     "tracking.position_rmse_m": "Position RMSE [m]",
     "tracking.settling_time_s": "Settling time [s]",
-    "config_hash": "Config", "reason": "Reason",
+    "config": "Config from", "config_hash": "Config hash", "reason": "Reason",
 }
 _UNITS = (("_Nm", "N m"), ("_mps2", "m/s^2"), ("_rad_s", "rad/s"), ("_rad", "rad"),
           ("_hz", "Hz"), ("_N", "N"), ("_m", "m"), ("_s", "s"))
