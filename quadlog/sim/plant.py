@@ -239,6 +239,13 @@ class MotorLag:
         self.tau_m = float(time_constant_s)
         self.T = np.array(T0, dtype=float)
 
+    @classmethod
+    def at_hover(cls, vehicle: VehicleConfig, mixer: QuadXMixer) -> MotorLag:
+        """The vehicle's lag (``motor_time_constant``) with the motors at hover thrust m g and
+        no torque: the simulator's state before its first command."""
+        return cls(vehicle.motor_time_constant,
+                   mixer.to_motors(float(vehicle.m) * float(vehicle.g), (0.0, 0.0, 0.0)))
+
     def step(self, T_sp: np.ndarray, h: float) -> np.ndarray:
         """Advance by h [s] towards T_sp [N]; return the mean thrust over the step [N]."""
         if h <= 0.0:
@@ -388,14 +395,22 @@ class QuadPlant:
                       wz + h6 * (a12 + 2.0 * (b12 + c12) + e12)]
         self.t = t + h
 
-    def advance(self, t_end: float, f: float, tau: Sequence[float]) -> None:
-        """Integrate to t_end [s] with (f, tau) held, in equal steps <= max_step_s."""
+    def _substeps(self, t_end: float) -> tuple[int, float] | None:
+        """(n, h): n equal steps of h <= max_step_s from the plant's time to t_end; None when
+        there is nothing to integrate (a time within 1e-12 s behind is taken as reached)."""
         span = t_end - self.t
         if span <= 0.0:
             self.t = t_end if span > -1e-12 else self.t
-            return
+            return None
         n = max(1, math.ceil(span / self.max_step_s - 1e-9))
-        h = span / n
+        return n, span / n
+
+    def advance(self, t_end: float, f: float, tau: Sequence[float]) -> None:
+        """Integrate to t_end [s] with (f, tau) held, in equal steps <= max_step_s."""
+        steps = self._substeps(t_end)
+        if steps is None:
+            return
+        n, h = steps
         for _ in range(n):
             self.rk4_step(h, f, tau)
         self.t = t_end  # no drift of the float clock
@@ -404,12 +419,10 @@ class QuadPlant:
                        mixer: QuadXMixer) -> None:
         """Integrate to t_end [s] with the motors lagging towards the setpoints T_sp [N]: in
         equal steps <= max_step_s, each with the wrench of the lag's mean thrust over it."""
-        span = t_end - self.t
-        if span <= 0.0:
-            self.t = t_end if span > -1e-12 else self.t
+        steps = self._substeps(t_end)
+        if steps is None:
             return
-        n = max(1, math.ceil(span / self.max_step_s - 1e-9))
-        h = span / n
+        n, h = steps
         A = mixer.A
         for _ in range(n):
             w = A @ lag.step(T_sp, h)

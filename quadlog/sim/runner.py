@@ -227,7 +227,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     # motor model (vehicle.motor_limits / motor_lag; [actuators] limits sets motor_limits):
     # off, the commanded wrench is applied as it is (the paper, Table I scenarios)
     mixer = QuadXMixer(veh) if veh.motor_limits else None
-    lag = (MotorLag(veh.motor_time_constant, mixer.to_motors(m * g, (0.0, 0.0, 0.0)))
+    lag = (MotorLag.at_hover(veh, mixer)
            if mixer is not None and veh.motor_lag else None)
     T_sp = lag.T.copy() if lag is not None else None
     imu = ImuModel(sc.sensors.imu, rng["imu"])

@@ -293,8 +293,7 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     T_sp: np.ndarray | None = None
     if actuator_limits and veh.motor_limits and veh.motor_lag:
         lag_mixer = QuadXMixer(veh)
-        lag = MotorLag(veh.motor_time_constant,
-                       lag_mixer.to_motors(veh.m * veh.g, (0.0, 0.0, 0.0)))
+        lag = MotorLag.at_hover(veh, lag_mixer)
         T_sp = lag.T.copy()
         notes.append(f"motor lag on (time constant {veh.motor_time_constant:g} s): the motors "
                      "start at hover thrust at the first command")
