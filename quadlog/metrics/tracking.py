@@ -166,3 +166,21 @@ def steady_tracking(t_s: np.ndarray, s: np.ndarray, s_ref: np.ndarray | None,
                steady_window_rule=rule, settling_time_s=ts, steady_reference=kind,
                steady_s_ref_m=ref.tolist())
     return out
+
+
+def reachable_steady_tracking(t_s: np.ndarray, s: np.ndarray, reachable_ref: np.ndarray,
+                              apf: bool, band_m: float) -> dict:
+    """:func:`steady_tracking` against the reference the safety layer lets the vehicle reach,
+    as summary.json's ``tracking`` section reports it (the replay and the what-if alike).
+
+    ``reachable_ref``: :func:`feasible_reference`'s s_d' (the CBF's clamp, or s_d). With the
+    APF (``apf``), whose equilibrium has no closed form, the reference is the settled mean,
+    and the settling figures (``settling_time_s``, ``settling_reference`` = "settled_mean",
+    ``settling_s_d_m``) are judged against it too. Returns the keys to update the section with
+    (``settling_time_s`` only for the APF: otherwise tracking_summary's stands)."""
+    st = steady_tracking(t_s, s, None if apf else reachable_ref, band_m)
+    out = {k: v for k, v in st.items() if k != "settling_time_s"}
+    if apf:
+        out.update(settling_time_s=st["settling_time_s"], settling_reference="settled_mean",
+                   settling_s_d_m=st["steady_s_ref_m"])
+    return out

@@ -212,7 +212,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         s_true = _col3(tr, "s_true")
         have_true = s_true is not None and np.isfinite(s_true).any()
         e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
-        from quadlog.metrics.tracking import feasible_reference, steady_tracking
+        from quadlog.metrics.tracking import feasible_reference, reachable_steady_tracking
 
         # the reference the safety layer lets the vehicle reach: the CBF's clamp when
         # |s_d_z| < gamma; for the APF (no closed-form equilibrium) the settled mean
@@ -227,13 +227,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                                s=s_est if clamped else None,
                                s_d_settle=sd_f if clamped else None)
         if s_est is not None:
-            st = steady_tracking(t, s_est, None if apf else sd_f, rc.settle_band_m)
-            d.update({k: v for k, v in st.items() if k != "settling_time_s"})
-            if apf:
-                # judged against where the APF settles (said in the verdict)
-                d["settling_time_s"] = st["settling_time_s"]
-                d["settling_reference"] = "settled_mean"
-                d["settling_s_d_m"] = st["steady_s_ref_m"]
+            # the APF is judged against where it settles (said in the verdict)
+            d.update(reachable_steady_tracking(t, s_est, sd_f, apf, rc.settle_band_m))
         # the estimate's error against truth, named by what the estimate is
         est, _w = flown_estimator(log)
         vision_based = source_name in ("vision", "detections") or (

@@ -10,7 +10,7 @@ From quadlog.metrics (the same calls as the replay's summary, quadlog.replay.sum
 * ``tracking``: :func:`quadlog.metrics.tracking_summary` on the controller's e_p (21), e_R
   (29), e_Omega (30), settling in ``replay.settle_band_m`` (against the CBF-feasible reference
   when the CBF is on and |s_d_z| < gamma, as the replay does), and
-  :func:`quadlog.metrics.tracking.steady_tracking` for ``steady_position_rmse_m`` (after
+  :func:`quadlog.metrics.tracking.reachable_steady_tracking` for ``steady_position_rmse_m`` (after
   settling, against the reachable reference: the CBF's clamp, or the APF's settled mean; its
   window and rule are in ``steady_window_s`` and ``steady_window_rule``).
 
@@ -60,7 +60,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
     An empty run gives the same keys with None values."""
     from quadlog import metrics as M
-    from quadlog.metrics.tracking import feasible_reference, steady_tracking
+    from quadlog.metrics.tracking import feasible_reference, reachable_steady_tracking
 
     tr = traces
     n = len(tr)
@@ -97,12 +97,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
         s=s_est if clamped else None, s_d_settle=sd_f if clamped else None)
     tracking["steady_position_rmse_m"] = None
     if s_est is not None:
-        st = steady_tracking(t, s_est, None if apf else sd_f, band)
-        tracking.update({k: v for k, v in st.items() if k != "settling_time_s"})
-        if apf:
-            tracking["settling_time_s"] = st["settling_time_s"]
-            tracking["settling_reference"] = "settled_mean"
-            tracking["settling_s_d_m"] = st["steady_s_ref_m"]
+        tracking.update(reachable_steady_tracking(t, s_est, sd_f, apf, band))
 
     dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
     f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
