@@ -206,3 +206,29 @@ def test_a_flight_with_motor_lag_is_reflown_with_the_lag():
     err0 = _pos_rmse(r0.traces[cols].to_numpy(), res.p)
     assert err < 1e-3, err
     assert err0 > 5 * err, (err0, err)
+
+
+def test_actuator_model_agrees_with_the_mixer():
+    """The re-flight's per-step actuator function (floats, for the hot loop) says 'saturated'
+    exactly where the mixer's attainable-set test says the command is outside, and applies
+    the mixer's own saturation there (away from the 1e-9 N round-off margin)."""
+    from quadlog.sim.plant import QuadXMixer
+    from quadlog.sim.scenario import get_scenario
+    from quadlog.whatif.reflight import actuator_model
+
+    cfg = get_scenario("sim_b_flyable").config
+    mixer = QuadXMixer(cfg.vehicle)
+    act = actuator_model(cfg, limits=True)
+    rng = np.random.default_rng(7)
+    n_out = 0
+    for _ in range(2000):
+        f = float(rng.uniform(2.0, 30.0))
+        tau = (rng.normal(0.0, 0.6, 3) * [1.0, 1.0, 0.1]).tolist()
+        fa, ta, sat = act(f, tau)
+        inside = bool(mixer.authority_check(f, tau, tol=0.0))
+        assert sat == (not inside)
+        want = mixer.saturate(f, tau)
+        assert fa == pytest.approx(want[0], abs=1e-12)
+        assert ta == pytest.approx(want[1], abs=1e-12)
+        n_out += sat
+    assert 200 < n_out < 1800  # both sides of the boundary were tried
