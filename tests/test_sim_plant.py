@@ -75,6 +75,41 @@ def test_disturbances_enter_as_in_4b_4d() -> None:
     assert sf == pytest.approx([0.3, -0.2, 0.1 - VEH.g])
 
 
+@pytest.mark.parametrize("dist", ["none", "time", "state"])
+def test_fused_rk4_gives_the_floats_of_rk4_step(dist: str) -> None:
+    """advance's fused loop (a disturbance of time alone, or none) must be the same floats
+    as RK4 step by step through deriv: same state bits after 200 steps, tumbling, thrust on,
+    a full inertia matrix; a state-dependent disturbance takes the general path."""
+    veh = VehicleConfig(J=((0.0756, 0.004, -0.002), (0.004, 0.09, 0.003),
+                           (-0.002, 0.003, 0.1277)))
+
+    def time_dist(t: float, x: float, y: float, z: float, R: object) -> tuple[float, ...]:
+        return (0.3 * math.sin(3 * t), -0.2, 0.1 * math.cos(t), 0.01 * t, 0.02, -0.03 * t * t)
+
+    def state_dist(t: float, x: float, y: float, z: float, R: object) -> tuple[float, ...]:
+        assert R is not None
+        return (0.1 * x, 0.2 * y, -0.1 * z, 0.0, 0.01 * R[0], 0.0)  # type: ignore[index]
+
+    fn = {"none": None, "time": time_dist, "state": state_dist}[dist]
+    rng = np.random.default_rng(7)
+    for trial in range(5):
+        p0, v0 = rng.normal(size=3), rng.normal(size=3)
+        R0 = rpy_to_R(*rng.uniform(-1.0, 1.0, size=3))
+        w0 = rng.normal(scale=2.0, size=3)
+        f, tau = float(rng.uniform(5, 40)), tuple(float(x) for x in rng.normal(0, 0.3, 3))
+        a = QuadPlant(veh, dist=fn, max_step_s=1e-3)
+        b = QuadPlant(veh, dist=fn, max_step_s=1e-3)
+        a.dist_time_only = b.dist_time_only = dist != "state"
+        for pl in (a, b):
+            pl.set_state(0.1 * trial, p0, v0, R0, w0)
+        steps = b._substeps(0.1 * trial + 0.2)
+        assert steps is not None and steps[0] == 200
+        a.advance(0.1 * trial + 0.2, f, tau)  # 200 steps of ~1 ms in one call
+        for _ in range(steps[0]):
+            b.rk4_step(steps[1], f, tau)
+        assert a.state == b.state  # float equality, element by element
+
+
 def test_quaternion_matrix_is_a_rotation() -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):

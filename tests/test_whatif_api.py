@@ -149,6 +149,10 @@ def test_knot_dist_gives_the_reconstruction_disturbance_bit_for_bit(sim_log):
         for t in (a, b, b, a, b):
             assert fast(t, 0.0, 0.0, 0.0, None) == ref(t, 0.0, 0.0, 0.0, None), t
     assert fast(0.5, 0, 0, 0, None) == ref(0.5, 0, 0, 0, None)  # an earlier time restarts
+    # at_times, the plant's batch form, from a fresh cursor and then again from a late one
+    for d in (KnotDist(rec.t_s, np.hstack([rec.d_f, rec.d_tau])), fast):
+        assert d.at_times(ts) == [ref(t, 0.0, 0.0, 0.0, None) for t in ts]
+        assert d.at_times(ts[5:40]) == [ref(t, 0.0, 0.0, 0.0, None) for t in ts[5:40]]
 
 
 @pytest.mark.slow

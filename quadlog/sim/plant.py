@@ -395,6 +395,155 @@ class QuadPlant:
                       wz + h6 * (a12 + 2.0 * (b12 + c12) + e12)]
         self.t = t + h
 
+    def _rk4_run(self, n: int, h: float, f: float, tx: float, ty: float, tz: float) -> None:
+        """``n`` classical RK4 steps of length h [s] with the wrench held, for a disturbance
+        of time alone (or none): the same floats as ``n`` calls of :meth:`rk4_step` (the same
+        operations in the same order, tested bit for bit), without what a state-dependent
+        disturbance needs.
+
+        (4a)-(4d) of :meth:`deriv`, inlined: the disturbance is asked once for each time the
+        steps need (t_j, t_j + h/2 for both mid-point stages, t_j + h = t_{j+1}), in one call
+        of its ``at_times(times)`` when it has one (a list of sorted times -> a list of
+        6-tuples, the values its ``__call__`` gives); the stage positions are not formed
+        (nothing reads them). This is the hot loop of the
+        simulator and of the what-if re-flight (a thousand steps per simulated second)."""
+        dist = self.dist
+        m_inv, g = self.m_inv, self.g
+        J0, J1, J2, J3, J4, J5, J6, J7, J8 = self.J
+        I0, I1, I2, I3, I4, I5, I6, I7, I8 = self.Ji
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = self.state
+        t = self.t
+        h2 = 0.5 * h
+        h6 = h / 6.0
+        fm = f * m_inv
+        zero: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        d1 = d2 = d4 = zero
+        ds: list[tuple[float, ...]] | None = None
+        if dist is not None:  # at t_0, t_0 + h/2, t_1, ..., t_n (t_{j+1} = t_j + h)
+            times = []
+            tt = t
+            for _ in range(n):
+                times.append(tt)
+                times.append(tt + h2)
+                tt = tt + h
+            times.append(tt)
+            at_times = getattr(dist, "at_times", None)
+            ds = (at_times(times) if at_times is not None
+                  else [dist(x, px, py, pz, None) for x in times])
+        for j in range(n):
+            if ds is not None:
+                d1, d2, d4 = ds[2 * j], ds[2 * j + 1], ds[2 * j + 2]
+            # -- stage 1 at (v, q, w)
+            r02 = 2 * (qx * qz + qw * qy)
+            r12 = 2 * (qy * qz - qw * qx)
+            r22 = 1 - 2 * (qx * qx + qy * qy)
+            a3 = -fm * r02 + d1[0]
+            a4 = -fm * r12 + d1[1]
+            a5 = -fm * r22 + g + d1[2]
+            a6 = 0.5 * (-qx * wx - qy * wy - qz * wz)
+            a7 = 0.5 * (qw * wx + qy * wz - qz * wy)
+            a8 = 0.5 * (qw * wy - qx * wz + qz * wx)
+            a9 = 0.5 * (qw * wz + qx * wy - qy * wx)
+            Jw0 = J0 * wx + J1 * wy + J2 * wz
+            Jw1 = J3 * wx + J4 * wy + J5 * wz
+            Jw2 = J6 * wx + J7 * wy + J8 * wz
+            m0 = tx - (wy * Jw2 - wz * Jw1) + d1[3]
+            m1 = ty - (wz * Jw0 - wx * Jw2) + d1[4]
+            m2 = tz - (wx * Jw1 - wy * Jw0) + d1[5]
+            a10 = I0 * m0 + I1 * m1 + I2 * m2
+            a11 = I3 * m0 + I4 * m1 + I5 * m2
+            a12 = I6 * m0 + I7 * m1 + I8 * m2
+            # -- stage 2 at t + h/2 from stage 1
+            sx, sy, sz = vx + h2 * a3, vy + h2 * a4, vz + h2 * a5
+            sqw, sqx, sqy, sqz = qw + h2 * a6, qx + h2 * a7, qy + h2 * a8, qz + h2 * a9
+            swx, swy, swz = wx + h2 * a10, wy + h2 * a11, wz + h2 * a12
+            b0, b1, b2 = sx, sy, sz
+            r02 = 2 * (sqx * sqz + sqw * sqy)
+            r12 = 2 * (sqy * sqz - sqw * sqx)
+            r22 = 1 - 2 * (sqx * sqx + sqy * sqy)
+            b3 = -fm * r02 + d2[0]
+            b4 = -fm * r12 + d2[1]
+            b5 = -fm * r22 + g + d2[2]
+            b6 = 0.5 * (-sqx * swx - sqy * swy - sqz * swz)
+            b7 = 0.5 * (sqw * swx + sqy * swz - sqz * swy)
+            b8 = 0.5 * (sqw * swy - sqx * swz + sqz * swx)
+            b9 = 0.5 * (sqw * swz + sqx * swy - sqy * swx)
+            Jw0 = J0 * swx + J1 * swy + J2 * swz
+            Jw1 = J3 * swx + J4 * swy + J5 * swz
+            Jw2 = J6 * swx + J7 * swy + J8 * swz
+            m0 = tx - (swy * Jw2 - swz * Jw1) + d2[3]
+            m1 = ty - (swz * Jw0 - swx * Jw2) + d2[4]
+            m2 = tz - (swx * Jw1 - swy * Jw0) + d2[5]
+            b10 = I0 * m0 + I1 * m1 + I2 * m2
+            b11 = I3 * m0 + I4 * m1 + I5 * m2
+            b12 = I6 * m0 + I7 * m1 + I8 * m2
+            # -- stage 3 at t + h/2 from stage 2
+            sx, sy, sz = vx + h2 * b3, vy + h2 * b4, vz + h2 * b5
+            sqw, sqx, sqy, sqz = qw + h2 * b6, qx + h2 * b7, qy + h2 * b8, qz + h2 * b9
+            swx, swy, swz = wx + h2 * b10, wy + h2 * b11, wz + h2 * b12
+            c0, c1, c2 = sx, sy, sz
+            r02 = 2 * (sqx * sqz + sqw * sqy)
+            r12 = 2 * (sqy * sqz - sqw * sqx)
+            r22 = 1 - 2 * (sqx * sqx + sqy * sqy)
+            c3 = -fm * r02 + d2[0]
+            c4 = -fm * r12 + d2[1]
+            c5 = -fm * r22 + g + d2[2]
+            c6 = 0.5 * (-sqx * swx - sqy * swy - sqz * swz)
+            c7 = 0.5 * (sqw * swx + sqy * swz - sqz * swy)
+            c8 = 0.5 * (sqw * swy - sqx * swz + sqz * swx)
+            c9 = 0.5 * (sqw * swz + sqx * swy - sqy * swx)
+            Jw0 = J0 * swx + J1 * swy + J2 * swz
+            Jw1 = J3 * swx + J4 * swy + J5 * swz
+            Jw2 = J6 * swx + J7 * swy + J8 * swz
+            m0 = tx - (swy * Jw2 - swz * Jw1) + d2[3]
+            m1 = ty - (swz * Jw0 - swx * Jw2) + d2[4]
+            m2 = tz - (swx * Jw1 - swy * Jw0) + d2[5]
+            c10 = I0 * m0 + I1 * m1 + I2 * m2
+            c11 = I3 * m0 + I4 * m1 + I5 * m2
+            c12 = I6 * m0 + I7 * m1 + I8 * m2
+            # -- stage 4 at t + h from stage 3
+            sx, sy, sz = vx + h * c3, vy + h * c4, vz + h * c5
+            sqw, sqx, sqy, sqz = qw + h * c6, qx + h * c7, qy + h * c8, qz + h * c9
+            swx, swy, swz = wx + h * c10, wy + h * c11, wz + h * c12
+            r02 = 2 * (sqx * sqz + sqw * sqy)
+            r12 = 2 * (sqy * sqz - sqw * sqx)
+            r22 = 1 - 2 * (sqx * sqx + sqy * sqy)
+            e3 = -fm * r02 + d4[0]
+            e4 = -fm * r12 + d4[1]
+            e5 = -fm * r22 + g + d4[2]
+            e6 = 0.5 * (-sqx * swx - sqy * swy - sqz * swz)
+            e7 = 0.5 * (sqw * swx + sqy * swz - sqz * swy)
+            e8 = 0.5 * (sqw * swy - sqx * swz + sqz * swx)
+            e9 = 0.5 * (sqw * swz + sqx * swy - sqy * swx)
+            Jw0 = J0 * swx + J1 * swy + J2 * swz
+            Jw1 = J3 * swx + J4 * swy + J5 * swz
+            Jw2 = J6 * swx + J7 * swy + J8 * swz
+            m0 = tx - (swy * Jw2 - swz * Jw1) + d4[3]
+            m1 = ty - (swz * Jw0 - swx * Jw2) + d4[4]
+            m2 = tz - (swx * Jw1 - swy * Jw0) + d4[5]
+            e10 = I0 * m0 + I1 * m1 + I2 * m2
+            e11 = I3 * m0 + I4 * m1 + I5 * m2
+            e12 = I6 * m0 + I7 * m1 + I8 * m2
+            # -- the RK4 combination; q re-normalised
+            qw += h6 * (a6 + 2.0 * (b6 + c6) + e6)
+            qx += h6 * (a7 + 2.0 * (b7 + c7) + e7)
+            qy += h6 * (a8 + 2.0 * (b8 + c8) + e8)
+            qz += h6 * (a9 + 2.0 * (b9 + c9) + e9)
+            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+            px = px + h6 * (vx + 2.0 * (b0 + c0) + sx)
+            py = py + h6 * (vy + 2.0 * (b1 + c1) + sy)
+            pz = pz + h6 * (vz + 2.0 * (b2 + c2) + sz)
+            vx = vx + h6 * (a3 + 2.0 * (b3 + c3) + e3)
+            vy = vy + h6 * (a4 + 2.0 * (b4 + c4) + e4)
+            vz = vz + h6 * (a5 + 2.0 * (b5 + c5) + e5)
+            wx = wx + h6 * (a10 + 2.0 * (b10 + c10) + e10)
+            wy = wy + h6 * (a11 + 2.0 * (b11 + c11) + e11)
+            wz = wz + h6 * (a12 + 2.0 * (b12 + c12) + e12)
+            t = t + h
+        self.state = [px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
+        self.t = t
+
     def _substeps(self, t_end: float) -> tuple[int, float] | None:
         """(n, h): n equal steps of h <= max_step_s from the plant's time to t_end; None when
         there is nothing to integrate (a time within 1e-12 s behind is taken as reached)."""
@@ -411,8 +560,11 @@ class QuadPlant:
         if steps is None:
             return
         n, h = steps
-        for _ in range(n):
-            self.rk4_step(h, f, tau)
+        if self.dist is None or self.dist_time_only:
+            self._rk4_run(n, h, f, float(tau[0]), float(tau[1]), float(tau[2]))
+        else:
+            for _ in range(n):
+                self.rk4_step(h, f, tau)
         self.t = t_end  # no drift of the float clock
 
     def advance_motors(self, t_end: float, T_sp: np.ndarray, lag: MotorLag,

@@ -159,6 +159,36 @@ class KnotDist:
         self._t1, self._v1 = t, v
         return v
 
+    def at_times(self, times: Sequence[float]) -> list[tuple[float, ...]]:
+        """The values at sorted times, as :meth:`__call__` gives them one by one (the plant's
+        fused RK4 asks for all the times of one advance at once)."""
+        ts, D = self.ts, self.D
+        t_first, t_last = ts[0], ts[-1]
+        j = self.j
+        lo, hi = ts[j], ts[j + 1]
+        out: list[tuple[float, ...]] = []
+        for t in times:
+            if not (lo <= t < hi):
+                if t <= t_first:
+                    out.append(self.first)
+                    continue
+                if t >= t_last:
+                    out.append(self.last)
+                    continue
+                if t < lo:
+                    j = 0
+                while t >= ts[j + 1]:
+                    j += 1
+                lo, hi = ts[j], ts[j + 1]
+                self.j = j
+            u = (t - lo) / (hi - lo)
+            a = D[j]
+            b = D[j + 1]
+            out.append((a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]),
+                        a[2] + u * (b[2] - a[2]), a[3] + u * (b[3] - a[3]),
+                        a[4] + u * (b[4] - a[4]), a[5] + u * (b[5] - a[5])))
+        return out
+
     def _eval(self, t: float) -> tuple[float, float, float, float, float, float]:
         ts = self.ts
         j = self.j
