@@ -76,7 +76,7 @@ def test_no_space_left_while_the_loop_writes(flight, tmp_path, monkeypatch, caps
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(sink.ParquetTraces, "write", full)
-    monkeypatch.setattr("pandas.DataFrame.to_parquet", lambda *a, **k: full(None, None))
+    monkeypatch.setattr("quadlog.replay.outputs.write_frame", lambda *a, **k: full(None, None))
     log, cfgp = flight
     out = tmp_path / "o"
     code = run(["replay", str(log), "-c", str(cfgp), "-s", "logged", "--out", str(out), "-q",

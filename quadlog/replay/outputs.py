@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from quadlog._heap import trim_heap
+from quadlog._parquet import write_frame
 from quadlog._spill import Spill, allocator
 from quadlog.errors import UsageError
 from quadlog.replay.results import ReplayResult
@@ -184,7 +185,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         tmp = tmp_name(p)
         try:
             with phases.phase("writing traces.parquet"):
-                traces.to_parquet(tmp, engine="pyarrow", index=False)
+                write_frame(traces, tmp)
             publish(tmp, p)
             result.files["traces"] = p
         except OSError as err:

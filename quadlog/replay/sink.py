@@ -213,15 +213,13 @@ class ParquetTraces:
         self._w: Any = None
 
     def write(self, cols: dict[str, np.ndarray]) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        from quadlog._parquet import table_of, writer
 
-        # one thread: pyarrow's worker threads allocate from their own malloc arenas, which
-        # the process keeps (its memory grew row group by row group)
-        table = pa.Table.from_pandas(pd.DataFrame(cols, copy=False), preserve_index=False,
-                                     nthreads=1)
+        # one thread (table_of): pyarrow's worker threads allocate from their own malloc
+        # arenas, which the process keeps (its memory grew row group by row group)
+        table = table_of(pd.DataFrame(cols, copy=False))
         if self._w is None:
-            self._w = pq.ParquetWriter(self.tmp, table.schema)
+            self._w = writer(self.tmp, table.schema)
         self._w.write_table(table)
 
     def close(self) -> None:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog._parquet import write_frame
 from quadlog.errors import UsageError
 
 WHATIF_JSON = "whatif.json"
@@ -44,14 +45,14 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
             continue
         p = out / "traces" / f"{r.name}.parquet"
         try:
-            r.traces.to_parquet(p, engine="pyarrow", index=False)
+            write_frame(r.traces, p)
             res.files[f"traces:{r.name}"] = p
         except Exception as err:  # noqa: BLE001 - one file lost, not the results
             res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
     if res.logged_traces is not None:
         p = out / "traces" / "logged.parquet"
         try:
-            res.logged_traces.to_parquet(p, engine="pyarrow", index=False)
+            write_frame(res.logged_traces, p)
             res.files["traces:logged"] = p
         except Exception as err:  # noqa: BLE001
             res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
