@@ -117,6 +117,15 @@ def test_motor_lag_is_the_exact_first_order_response() -> None:
     a.step(sp, 0.01)
     b.step(sp, 0.02)
     assert a.T == pytest.approx(b.T, abs=1e-12)
+    # the plant's batch form: n steps at once are n single steps, float for float
+    c, d = MotorLag(0.03, [1.0, 3.0, 5.0, 7.5]), MotorLag(0.03, [1.0, 3.0, 5.0, 7.5])
+    means = c.steps(sp, 0.001, 5)
+    assert [tuple(d.step(sp, 0.001).tolist()) for _ in range(5)] == means
+    assert c.T.tolist() == d.T.tolist()
+    # the impulse of the lagged thrust over the steps is the exact integral of (T - T_sp)
+    x = 0.005 / 0.03
+    exact = 0.005 * sp + 0.03 * (1 - math.exp(-x)) * (np.array([1.0, 3.0, 5.0, 7.5]) - sp)
+    assert 0.001 * np.sum(means, axis=0) == pytest.approx(exact, abs=1e-12)
 
 
 def test_motor_keys_are_validated() -> None:

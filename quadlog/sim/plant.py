@@ -93,6 +93,7 @@ class QuadXMixer:
         spin = (1.0, -1.0, 1.0, -1.0)
         self.A = np.array([[1.0] * 4, [-y for y in ys], list(xs), [s * c for s in spin]])
         self.A_inv = np.linalg.inv(self.A)
+        self._A_rows = tuple(tuple(float(x) for x in row) for row in self.A)
         self.t_min = float(getattr(vehicle, "motor_thrust_min", 0.0))
         self.t_max = float(vehicle.motor_thrust_max)
         self.airmode = str(getattr(vehicle, "mixer_airmode", "roll_pitch"))
@@ -108,9 +109,13 @@ class QuadXMixer:
 
     def from_motors(self, T: Sequence[float] | np.ndarray
                     ) -> tuple[float, tuple[float, float, float]]:
-        """The wrench (f [N], tau [N m] FRD) of four motor thrusts T [N]."""
-        w = self.A @ np.asarray(T, dtype=float)
-        return float(w[0]), (float(w[1]), float(w[2]), float(w[3]))
+        """The wrench (f [N], tau [N m] FRD) of four motor thrusts T [N]: A T, in floats
+        (each row summed in motor order; the simulator's motor loop calls this per sub-step)."""
+        t0, t1, t2, t3 = (float(x) for x in T)
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = self._A_rows
+        return (a0 * t0 + a1 * t1 + a2 * t2 + a3 * t3,
+                (b0 * t0 + b1 * t1 + b2 * t2 + b3 * t3, c0 * t0 + c1 * t1 + c2 * t2 + c3 * t3,
+                 d0 * t0 + d1 * t1 + d2 * t2 + d3 * t3))
 
     # -- authority ---------------------------------------------------------------------------
     def authority_check(self, f: np.ndarray | float, tau: np.ndarray | Sequence[float],
@@ -250,12 +255,24 @@ class MotorLag:
         """Advance by h [s] towards T_sp [N]; return the mean thrust over the step [N]."""
         if h <= 0.0:
             return self.T.copy()
+        return np.array(self.steps(T_sp, h, 1)[0])
+
+    def steps(self, T_sp: Sequence[float] | np.ndarray, h: float, n: int
+              ) -> list[tuple[float, float, float, float]]:
+        """Advance by n steps of h > 0 [s] towards T_sp [N] held; return the mean thrust of
+        each step [N] (floats: the plant's motor loop)."""
         x = h / self.tau_m
         e = math.exp(-x)
-        d = self.T - T_sp
-        mean = T_sp + d * (-math.expm1(-x) / x)
-        self.T = T_sp + d * e
-        return mean
+        c = -math.expm1(-x) / x
+        s0, s1, s2, s3 = (float(v) for v in T_sp)
+        T0, T1, T2, T3 = self.T.tolist()
+        means = []
+        for _ in range(n):
+            d0, d1, d2, d3 = T0 - s0, T1 - s1, T2 - s2, T3 - s3
+            means.append((s0 + d0 * c, s1 + d1 * c, s2 + d2 * c, s3 + d3 * c))
+            T0, T1, T2, T3 = s0 + d0 * e, s1 + d1 * e, s2 + d2 * e, s3 + d3 * e
+        self.T = np.array([T0, T1, T2, T3])
+        return means
 
 
 class QuadPlant:
@@ -575,10 +592,13 @@ class QuadPlant:
         if steps is None:
             return
         n, h = steps
-        A = mixer.A
-        for _ in range(n):
-            w = A @ lag.step(T_sp, h)
-            self.rk4_step(h, float(w[0]), (float(w[1]), float(w[2]), float(w[3])))
+        fused = self.dist is None or self.dist_time_only
+        for mean in lag.steps(T_sp, h, n):
+            f, tau = mixer.from_motors(mean)
+            if fused:
+                self._rk4_run(1, h, f, tau[0], tau[1], tau[2])
+            else:
+                self.rk4_step(h, f, tau)
         self.t = t_end
 
     def acceleration(self, f: float) -> tuple[list[float], list[float]]:

@@ -389,8 +389,7 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
         if lag is not None:
             assert lag_mixer is not None
             T_sp = lag_mixer.to_motors(f_app, tau_app)
-            w = lag_mixer.A @ lag.T  # what the lagging motors give at t
-            f_app, tau_app = float(w[0]), (float(w[1]), float(w[2]), float(w[3]))
+            f_app, tau_app = lag_mixer.from_motors(lag.T)  # what the lagging motors give at t
         acc, _ = plant.acceleration(f_app)
         rows.append([t, px, py, pz, vx, vy, vz, *R9t, *om_true, *om,
                      *pt, *s_true, *ev_true, *s_used, *ev_used, f_app, *tau_app, *acc, dts[k]])
