@@ -1,8 +1,32 @@
-"""Giving freed heap memory back to the OS (glibc only; a no-op elsewhere)."""
+"""The process's memory: giving freed heap memory back to the OS (glibc only; a no-op
+elsewhere), and pausing the cyclic garbage collector over a hot loop."""
 
 from __future__ import annotations
 
+import contextlib
+import gc
+from collections.abc import Iterator
 from typing import Any
+
+
+@contextlib.contextmanager
+def gc_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector for the block (as it was before, after it).
+
+    A closed-loop run builds one list of floats per step and keeps them all: each few hundred
+    new containers start a collection, and the full ones walk every live object, the rows
+    kept so far included. On a 60 s re-flight (12001 steps at 200 Hz) that was 0.3 s of
+    1.4 s. Memory does not grow from the pause: reference counting frees everything the
+    loop drops; only reference cycles wait for the collector, which runs again after the
+    block (the loops under it create none that matter: the controller, the plant and the
+    traces hold plain floats, lists and tuples)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _libc_trim() -> Any:

@@ -436,14 +436,8 @@ class QuadPlant:
         zero: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         d1 = d2 = d4 = zero
         ds: list[tuple[float, ...]] | None = None
-        if dist is not None:  # at t_0, t_0 + h/2, t_1, ..., t_n (t_{j+1} = t_j + h)
-            times = []
-            tt = t
-            for _ in range(n):
-                times.append(tt)
-                times.append(tt + h2)
-                tt = tt + h
-            times.append(tt)
+        if dist is not None:
+            times = self._stage_times(t, n, h)
             at_times = getattr(dist, "at_times", None)
             ds = (at_times(times) if at_times is not None
                   else [dist(x, px, py, pz, None) for x in times])
@@ -561,15 +555,35 @@ class QuadPlant:
         self.state = [px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz]
         self.t = t
 
-    def _substeps(self, t_end: float) -> tuple[int, float] | None:
-        """(n, h): n equal steps of h <= max_step_s from the plant's time to t_end; None when
-        there is nothing to integrate (a time within 1e-12 s behind is taken as reached)."""
-        span = t_end - self.t
+    @staticmethod
+    def _stage_times(t: float, n: int, h: float) -> list[float]:
+        """The times at which n RK4 steps of h from t evaluate a disturbance of time alone:
+        t_0, t_0 + h/2, t_1, ..., t_n, with t_{j+1} = t_j + h (as :meth:`_rk4_run` steps)."""
+        h2 = 0.5 * h
+        times = []
+        for _ in range(n):
+            times.append(t)
+            times.append(t + h2)
+            t = t + h
+        times.append(t)
+        return times
+
+    def _split(self, t: float, t_end: float) -> tuple[int, float] | None:
+        """(n, h): n equal steps of h <= max_step_s from t to t_end; None when t_end is not
+        ahead of t."""
+        span = t_end - t
         if span <= 0.0:
-            self.t = t_end if span > -1e-12 else self.t
             return None
         n = max(1, math.ceil(span / self.max_step_s - 1e-9))
         return n, span / n
+
+    def _substeps(self, t_end: float) -> tuple[int, float] | None:
+        """(n, h) from the plant's time to t_end (:meth:`_split`); None when there is nothing
+        to integrate (a time within 1e-12 s behind is taken as reached)."""
+        steps = self._split(self.t, t_end)
+        if steps is None and t_end - self.t > -1e-12:
+            self.t = t_end
+        return steps
 
     def advance(self, t_end: float, f: float, tau: Sequence[float]) -> None:
         """Integrate to t_end [s] with (f, tau) held, in equal steps <= max_step_s."""

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog._heap import gc_paused
 from quadlog.config import Config
 from quadlog.errors import QuadlogError, UsageError
 from quadlog.sim.plant import DistFn, MotorLag, QuadPlant, QuadXMixer
@@ -278,7 +279,18 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
              vision: Any = None) -> Reflight:
     """Fly ``cfg``'s controller on ``inp`` (see the module docstring). Never raises for a
     diverging run (it is marked diverged); raises UsageError for a bad estimator name and
-    QuadlogError for inputs it cannot fly (no stamps)."""
+    QuadlogError for inputs it cannot fly (no stamps).
+
+    Runs with the cyclic garbage collector paused (quadlog._heap.gc_paused): it kept
+    walking the rows kept so far, 0.3 s of a 1.4 s re-flight of 60 s."""
+    with gc_paused():
+        return _reflight(inp, cfg, name, estimator, actuator_limits, plant_hz, divergence,
+                         stack_factory, vision)
+
+
+def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
+              actuator_limits: bool, plant_hz: float, divergence: DivergenceRule | None,
+              stack_factory: Callable[[Config], Any] | None, vision: Any) -> Reflight:
     if estimator not in ESTIMATORS:
         raise UsageError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
     n = inp.n
