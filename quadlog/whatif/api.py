@@ -164,14 +164,12 @@ def as_inputs(source: Any) -> ReflightInputs:
     """ReflightInputs from a Reconstruction (quadlog.whatif.reconstruct) or as given."""
     if isinstance(source, ReflightInputs):
         return source
-    from quadlog.whatif.reconstruct import disturbance_fn
-
     rec = source
     notes: list[str] = []
-    return ReflightInputs(
+    return ReflightInputs(  # the disturbance as knots: the re-flight flies KnotDist on them
         stamps_ns=np.asarray(rec.stamp_ns, dtype=np.int64), p0=np.asarray(rec.x0.p),
         v0=np.asarray(rec.x0.v), R0=np.asarray(rec.x0.R), omega0=np.asarray(rec.x0.omega),
-        p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=disturbance_fn(rec),
+        p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=None,
         dist_time_only=True, s_err=rec.est_err_s, e_v_err=rec.est_err_ev,
         R_t=rec.target_R, notes=notes,
         dist_knots=(np.asarray(rec.t_s), np.hstack([rec.d_f, rec.d_tau])))

@@ -101,9 +101,10 @@ class ReflightInputs:
     log_ns: np.ndarray | None = None
     R_t: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
-    #: (t_s (M,), D (M, 6)): when ``dist`` is the piecewise-linear interpolation of D on these
-    #: knots with the ends held (quadlog.whatif.reconstruct.disturbance_fn), the re-flight uses
-    #: :class:`KnotDist`, the same numbers without a search per call
+    #: (t_s (M,), D (M, 6)): the disturbance as the piecewise-linear interpolation of D on
+    #: these knots with the ends held (quadlog.whatif.reconstruct.disturbance_fn's); when
+    #: given, the re-flight flies :class:`KnotDist` on them (the same numbers without a
+    #: search per call) and ``dist`` is not used
     dist_knots: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
