@@ -136,6 +136,15 @@ def test_actuator_limits_log_the_applied_wrench(tmp_path: Path) -> None:
     assert fz == pytest.approx(res.f_applied) and np.all(fz >= 0)
     tx = np.array([m.wrench.torque.x for _, m in msgs])
     assert tx == pytest.approx(res.tau_applied[:, 0])
+    # read by its role (bulk decoding), in paper frames: f along -z_b, tau FRD
+    for fmt in ("mcap", "bag"):
+        p = tmp_path / f"w2.{fmt}"
+        simulate_to_log(sc, p, fmt=fmt, images="none")
+        with open_log(p) as log:
+            ap = log.read("truth_applied")
+            assert "/sim/actuator/wrench" not in (log.roles.get("command"),)
+        np.testing.assert_array_equal(ap.f, res.f_applied)
+        np.testing.assert_allclose(ap.tau, res.tau_applied, rtol=0, atol=1e-12)
 
 
 def test_deterministic_per_seed() -> None:

@@ -40,6 +40,7 @@ DEFAULT_TOPICS: dict[str, str] = {
     "truth_d_f": "/sim/disturbance/force",
     "truth_d_tau": "/sim/disturbance/torque",
     "truth_eta_f": "/sim/eta_f",
+    "truth_applied": "/sim/actuator/wrench",
 }
 
 #: role -> ROS2-style message type name (ROS1 bags store the same type as ``pkg/Type``)
@@ -59,10 +60,11 @@ ROLE_MSGTYPES: dict[str, str] = {
     "truth_d_f": "geometry_msgs/msg/Vector3Stamped",
     "truth_d_tau": "geometry_msgs/msg/Vector3Stamped",
     "truth_eta_f": "geometry_msgs/msg/Vector3Stamped",
+    "truth_applied": "geometry_msgs/msg/WrenchStamped",
 }
 
 TRUTH_ROLES = frozenset({"truth_vehicle", "truth_target", "truth_d_f", "truth_d_tau",
-                         "truth_eta_f"})
+                         "truth_eta_f", "truth_applied"})
 
 #: frame ids written in headers, per frame convention. The NED/FRD names make a log written
 #: without conversion recognisable at a glance.

@@ -39,7 +39,8 @@ PROFILE_NAMES = ("default", "mavros", "px4")
 
 ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
          "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
-         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "rate_setpoint")
+         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "truth_applied",
+         "rate_setpoint")
 
 _POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
                "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
@@ -67,6 +68,8 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_d_tau": ("geometry_msgs/msg/Vector3Stamped",),
     "truth_eta_f": ("geometry_msgs/msg/Vector3Stamped",),
+    # the wrench the simulator's motors produced (after the mixer's limits), ENU/FLU always
+    "truth_applied": ("geometry_msgs/msg/WrenchStamped",),
     # body-rate setpoints of another controller (what it carries besides the thrust):
     # compared with the replayed stack's desired rate Omega_d (26), informative
     "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
@@ -91,6 +94,7 @@ DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
     "truth_d_f": ("/sim/disturbance/force",),
     "truth_d_tau": ("/sim/disturbance/torque",),
     "truth_eta_f": ("/sim/eta_f",),
+    "truth_applied": ("/sim/actuator/wrench",),
     "rate_setpoint": (),
 }
 

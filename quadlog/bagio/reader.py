@@ -573,6 +573,10 @@ class Log:
             # force.z is the thrust along body +z (FLU: up), positive in hover; in FRD the
             # thrust acts along -z so a ned_frd log carries f as -force.z
             return {"f": V[:, 2].copy() if enu else -V[:, 2], "tau": B(V[:, 3:6])}
+        if role == "truth_applied" and kind == "wrench":
+            # the simulator writes it in ENU/FLU whatever the log's frames (quadlog.sim.runner):
+            # f = force.z, tau FRD = diag(1, -1, -1) tau FLU
+            return {"f": V[:, 2].copy(), "tau": so3.flu_to_frd(V[:, 3:6])}
         if role == "relative_state" and kind == "odom":
             return {"s": W(V[:, 0:3]), "e_v": W(V[:, 7:10])}
         if role == "relative_velocity" and kind in ("twist", "vector"):

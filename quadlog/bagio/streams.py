@@ -142,6 +142,7 @@ ROLE_STREAM = {
     "truth_d_f": VectorStream,
     "truth_d_tau": VectorStream,
     "truth_eta_f": VectorStream,
+    "truth_applied": CommandStream,  # f [N], tau [N m] FRD: what the simulated motors gave
     "rate_setpoint": VectorStream,  # body rates [rad/s], FRD
     "camera_info": CameraInfoStream,
 }
