@@ -2,12 +2,14 @@
 logged-state replay of the same log, both without report and overlay, measured in the same run.
 Target: whatif <= 3x replay. A benchmark, not a test: prints a table.
 
-    python benchmarks/bench_whatif.py [--duration 60] [--repeat 3]
+    python benchmarks/bench_whatif.py [--duration 60] [--repeat 3] [--scenario sim_b]
 
-1. Simulates (once, cached in the temp folder) Sim B at 200 Hz control with the noisy onboard
-   estimate (the log has /estimator/relative_state, so replayed-error is possible), no images.
+1. Simulates (once, cached in the temp folder) the scenario (default Sim B; landing_flyable
+   flies the motor model: per-motor limits, PX4's saturation and the motors' lag, which the
+   re-flight then flies too) at 200 Hz control with the noisy onboard estimate (the log has
+   /estimator/relative_state, so replayed-error is possible), no images.
 2. Times ``replay(log, state_source="logged", report=False, overlay=False, out_dir=...)`` and
-   ``whatif(log, candidates=[kp = 4.5], report=False, overlay=False, out_dir=...)`` (the
+   ``whatif(log, candidates=[kp x 1.5], report=False, overlay=False, out_dir=...)`` (the
    reconstruction, the baseline and the candidate re-flights, figures, whatif.json and the
    traces), alternately, after one warm-up call of each (imports and the executor's
    forkserver are outside the clock); the best of ``--repeat`` runs of each is reported, with
@@ -26,16 +28,16 @@ from pathlib import Path
 CACHE = Path(tempfile.gettempdir()) / "quadlog_bench_whatif"
 
 
-def make_log(duration_s: float) -> Path:
+def make_log(duration_s: float, scenario: str = "sim_b") -> Path:
     import quadlog
     from quadlog.sim.runner import simulate_to_log
     from quadlog.sim.scenario import get_scenario
 
-    sc = get_scenario("sim_b").with_overrides({
+    sc = get_scenario(scenario).with_overrides({
         "rates": {"control_hz": 200.0},
         "sensors": {"noisy_truth": {"position_noise": 0.005, "velocity_noise": 0.02}}})
     CACHE.mkdir(parents=True, exist_ok=True)
-    path = CACHE / f"sim_b_200hz_{int(duration_s)}s_{quadlog.__version__}.mcap"
+    path = CACHE / f"{scenario}_200hz_{int(duration_s)}s_{quadlog.__version__}.mcap"
     if not path.exists():
         t = time.perf_counter()
         simulate_to_log(sc, path, fmt="mcap", images="none", seed=1, duration_s=duration_s,
@@ -48,13 +50,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--scenario", default="sim_b",
+                    help="the simulated flight (sim_b: the issue's case; landing_flyable: the "
+                         "motor model on)")
     a = ap.parse_args(argv)
     from quadlog.config import load_config
     from quadlog.replay import replay
     from quadlog.whatif import whatif
 
-    log = make_log(a.duration)
-    cand = ("kp_up", load_config().with_overrides({"controller": {"kp": 4.5}}))
+    log = make_log(a.duration, a.scenario)
+    cand = ("kp_up", _on(load_config(), log))  # outside the clock
     tmp = Path(tempfile.mkdtemp(prefix="bench_whatif_"))
 
     def run_replay() -> float:
@@ -62,13 +67,16 @@ def main(argv: list[str] | None = None) -> int:
         replay(log, state_source="logged", out_dir=tmp / "replay", report=False, overlay=False)
         return time.perf_counter() - t
 
+    runs: dict[str, str] = {}
+
     def run_whatif(workers: int | None) -> float:
-        base = None
         t = time.perf_counter()
-        r = whatif(log, candidates=[(cand[0], _on(cand[1], log))], baseline_config=base,
-                   out_dir=tmp / "whatif", report=False, overlay=False, workers=workers)
+        r = whatif(log, candidates=[cand], out_dir=tmp / "whatif", report=False,
+                   overlay=False, workers=workers)
         el = time.perf_counter() - t
-        assert r.candidates[0].status in ("ok", "diverged")
+        for run in r.runs:  # a diverged run stops early: the time would not be comparable
+            runs[run.name] = run.status + (f" at {run.diverged_t_s:.1f} s"
+                                           if run.diverged_t_s is not None else "")
         return el
 
     try:
@@ -82,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     rep, par, ser = min(t_rep), min(t_par), min(t_ser)
-    print(f"log: {log.name} ({a.duration:g} s, 200 Hz control, best of {a.repeat})")
+    print(f"log: {log.name} ({a.duration:g} s, 200 Hz control, best of {a.repeat}); runs: "
+          + ", ".join(f"{k} {v}" for k, v in runs.items()))
     print(f"{'run':<44}{'wall [s]':>10}{'x replay':>10}")
     print(f"{'replay --state-source logged (no report/overlay)':<44}{rep:>10.2f}{1.0:>10.2f}")
     print(f"{'whatif, 1 candidate, parallel re-flights':<44}{par:>10.2f}{par / rep:>10.2f}")
@@ -94,13 +103,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _on(cfg, log):  # noqa: ANN001, ANN202
-    """The candidate as the flown config with kp = 4.5 (the log's /sim/config + the change)."""
+    """The candidate as the flown config with kp x 1.5 (the log's /sim/config + the change;
+    Sim B's kp = 3 -> 4.5)."""
     from quadlog.bagio import open_log
     from quadlog.replay.configs import resolve_config
 
     with open_log(str(log)) as lg:
         flown, _ = resolve_config(lg, log, None)
-    return flown.with_overrides({"controller": {"kp": 4.5}})
+    return flown.with_overrides({"controller": {"kp": 1.5 * float(flown.controller.kp)}})
 
 
 if __name__ == "__main__":

@@ -572,3 +572,20 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
     fast = reconstruct(streams, cfg, t1_s=2.0, bandwidth_hz=400.0)  # beyond the IMU's Nyquist
     assert fast.bandwidth_hz == pytest.approx(180.0, rel=1e-3)
     assert any("bandwidth 400 Hz lowered to 180 Hz" in a for a in fast.assumptions)
+
+
+def test_the_shared_interpolation_is_np_interp_column_by_column() -> None:
+    """The least-squares fits interpolate 12 columns at the same points: one search, and the
+    numbers of np.interp (inside, on the grid points, and held outside the grid)."""
+    from quadlog.whatif.reconstruct import _Lerp
+
+    rng = np.random.default_rng(11)
+    xp = np.cumsum(rng.uniform(0.001, 0.01, 500))
+    F = rng.normal(size=(500, 9))
+    x = np.concatenate([rng.uniform(xp[0] - 0.1, xp[-1] + 0.1, 2000), xp[::7], [xp[0], xp[-1]]])
+    got = _Lerp(xp, x)(F)
+    ref = np.column_stack([np.interp(x, xp, F[:, i]) for i in range(9)])
+    assert got.shape == (len(x), 9)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(_Lerp(xp, xp)(F), F)  # on the grid: the samples themselves
+    assert _Lerp(xp, x)(F.reshape(500, 3, 3)).shape == (len(x), 9)

@@ -407,8 +407,8 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     V, P = integ2(a_mean)
     MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
 
-    def at9(t: np.ndarray, M: np.ndarray) -> np.ndarray:
-        return np.column_stack([np.interp(t, G, M[:, i]) for i in range(9)]).reshape(-1, 3, 3)
+    def at9(L: _Lerp, M: np.ndarray) -> np.ndarray:
+        return L(M).reshape(-1, 3, 3)
 
     def select(delta: float, lo: float = -math.inf, hi: float = math.inf
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -422,14 +422,15 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
             ) -> tuple[np.ndarray, float]:
         n = len(tm)
         cols = 9 + (vreg is not None)
+        L = _Lerp(G, tm)
         A = np.zeros((n, 3, cols))
         A[:, :, 0:3] = np.eye(3)
         A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
-        A[:, :, 6:9] = -at9(tm, MP)
+        A[:, :, 6:9] = -at9(L, MP)
         if vreg is not None:
             A[:, :, 9] = -vreg
         Af = A.reshape(-1, cols)
-        y = (pm - _interp3(tm, G, P)).reshape(-1)
+        y = (pm - L(P)).reshape(-1)
         sol, *_ = np.linalg.lstsq(Af, y, rcond=None)
         sigma = 0.0
         if vreg is not None:
@@ -448,7 +449,8 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         delta, sig = 0.0, 0.0
         for _ in range(5):
             v0, bb = sol[3:6], sol[6:9]
-            vreg = v0 + _interp3(tm, G, V) - at9(tm, MV) @ bb
+            L = _Lerp(G, tm)
+            vreg = v0 + L(V) - at9(L, MV) @ bb
             sol, sig = fit(tm, pm, vreg)
             delta += float(sol[9])
             tm, pm = select(delta, lo, hi)
@@ -646,6 +648,33 @@ def _slerp(t: np.ndarray, R: np.ndarray, tq: np.ndarray) -> np.ndarray:
         return np.repeat(R[:1], len(tq), axis=0)
     sl = Slerp(t, Rotation.from_matrix(R))
     return np.asarray(sl(np.clip(tq, t[0], t[-1])).as_matrix())
+
+
+class _Lerp:
+    """Linear interpolation from the sorted grid ``xp`` at the points ``x``, for any number of
+    columns at once: np.interp's rule (linear between the grid points, the end values held
+    outside), with the search and the weights computed once (np.interp column by column
+    searched again for each of the 9 + 3 columns of each least-squares fit)."""
+
+    def __init__(self, xp: np.ndarray, x: np.ndarray) -> None:
+        xp = np.asarray(xp, dtype=float)
+        x = np.asarray(x, dtype=float)
+        if len(xp) < 2:
+            self.j = np.zeros(len(x), dtype=np.intp)
+            self.w = np.zeros(len(x))
+            return
+        j = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+        self.j = j
+        self.w = np.clip((x - xp[j]) / (xp[j + 1] - xp[j]), 0.0, 1.0)
+
+    def __call__(self, F: np.ndarray) -> np.ndarray:
+        """(len(x), k) values of the (len(xp), k) (or (len(xp), ...)) samples F."""
+        F2 = np.asarray(F, dtype=float).reshape(F.shape[0], -1)
+        j = self.j
+        if F2.shape[0] < 2:
+            return F2[j]
+        w = self.w[:, None]
+        return (1.0 - w) * F2[j] + w * F2[j + 1]  # exact at both ends of an interval
 
 
 def _interp3(tq: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
