@@ -110,6 +110,37 @@ def test_fused_rk4_gives_the_floats_of_rk4_step(dist: str) -> None:
         assert a.state == b.state  # float equality, element by element
 
 
+def test_lagged_motors_take_the_fused_loop_with_the_floats_of_rk4_step() -> None:
+    """advance_motors (the lag's mean wrench per sub-step, a disturbance of time alone) is
+    the fused loop: the same state bits as stepping rk4_step with the same wrenches."""
+    from quadlog.sim.plant import MotorLag
+
+    veh = VehicleConfig(motor_limits=True, motor_lag=True)
+    mixer = QuadXMixer(veh)
+
+    def dist(t: float, x: float, y: float, z: float, R: object) -> tuple[float, ...]:
+        return (0.2 * math.sin(t), 0.1, -0.3 * t, 0.01, -0.02 * t, 0.003)
+
+    a, b = QuadPlant(veh, dist=dist), QuadPlant(veh, dist=dist)
+    a.dist_time_only = b.dist_time_only = True
+    for pl in (a, b):
+        pl.set_state(0.0, [0.1, 0.2, -1.0], [0.3, -0.1, 0.2], rpy_to_R(0.1, -0.2, 0.3),
+                     [0.5, -0.4, 0.2])
+    la, lb = MotorLag.at_hover(veh, mixer), MotorLag.at_hover(veh, mixer)
+    T_sp = mixer.to_motors(15.0, (0.05, -0.03, 0.01))
+    for k in range(1, 21):  # 20 control periods of 5 ms, 5 sub-steps each
+        t_end = 0.005 * k
+        steps = b._substeps(t_end)
+        assert steps is not None
+        a.advance_motors(t_end, T_sp, la, mixer)
+        for mean in lb.steps(T_sp, steps[1], steps[0]):
+            f, tau = mixer.from_motors(mean)
+            b.rk4_step(steps[1], f, tau)
+        b.t = t_end
+        assert a.state == b.state
+        assert la.T.tolist() == lb.T.tolist()
+
+
 def test_quaternion_matrix_is_a_rotation() -> None:
     rng = np.random.default_rng(1)
     for _ in range(20):

@@ -412,11 +412,13 @@ class QuadPlant:
                       wz + h6 * (a12 + 2.0 * (b12 + c12) + e12)]
         self.t = t + h
 
-    def _rk4_run(self, n: int, h: float, f: float, tx: float, ty: float, tz: float) -> None:
-        """``n`` classical RK4 steps of length h [s] with the wrench held, for a disturbance
-        of time alone (or none): the same floats as ``n`` calls of :meth:`rk4_step` (the same
-        operations in the same order, tested bit for bit), without what a state-dependent
-        disturbance needs.
+    def _rk4_run(self, n: int, h: float, f: float, tx: float, ty: float, tz: float,
+                 wrenches: Sequence[tuple[float, float, float, float]] | None = None) -> None:
+        """``n`` classical RK4 steps of length h [s] with the wrench (f, tx, ty, tz) held, or
+        with ``wrenches[j]`` (f, tx, ty, tz) over step j (the lagging motors' mean wrench per
+        sub-step), for a disturbance of time alone (or none): the same floats as ``n`` calls
+        of :meth:`rk4_step` (the same operations in the same order, tested bit for bit),
+        without what a state-dependent disturbance needs.
 
         (4a)-(4d) of :meth:`deriv`, inlined: the disturbance is asked once for each time the
         steps need (t_j, t_j + h/2 for both mid-point stages, t_j + h = t_{j+1}), in one call
@@ -444,6 +446,9 @@ class QuadPlant:
         for j in range(n):
             if ds is not None:
                 d1, d2, d4 = ds[2 * j], ds[2 * j + 1], ds[2 * j + 2]
+            if wrenches is not None:
+                f, tx, ty, tz = wrenches[j]
+                fm = f * m_inv
             # -- stage 1 at (v, q, w)
             r02 = 2 * (qx * qz + qw * qy)
             r12 = 2 * (qy * qz - qw * qx)
@@ -606,13 +611,15 @@ class QuadPlant:
         if steps is None:
             return
         n, h = steps
-        fused = self.dist is None or self.dist_time_only
+        wrenches = []
         for mean in lag.steps(T_sp, h, n):
             f, tau = mixer.from_motors(mean)
-            if fused:
-                self._rk4_run(1, h, f, tau[0], tau[1], tau[2])
-            else:
-                self.rk4_step(h, f, tau)
+            wrenches.append((f, tau[0], tau[1], tau[2]))
+        if self.dist is None or self.dist_time_only:
+            self._rk4_run(n, h, *wrenches[0], wrenches=wrenches)
+        else:
+            for f, tx, ty, tz in wrenches:
+                self.rk4_step(h, f, (tx, ty, tz))
         self.t = t_end
 
     def acceleration(self, f: float) -> tuple[list[float], list[float]]:
