@@ -111,7 +111,7 @@ class QuadXMixer:
                     ) -> tuple[float, tuple[float, float, float]]:
         """The wrench (f [N], tau [N m] FRD) of four motor thrusts T [N]: A T, in floats
         (each row summed in motor order; the simulator's motor loop calls this per sub-step)."""
-        t0, t1, t2, t3 = (float(x) for x in T)
+        t0, t1, t2, t3 = T if type(T) is tuple else [float(x) for x in T]
         (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = self._A_rows
         return (a0 * t0 + a1 * t1 + a2 * t2 + a3 * t3,
                 (b0 * t0 + b1 * t1 + b2 * t2 + b3 * t3, c0 * t0 + c1 * t1 + c2 * t2 + c3 * t3,
