@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from itertools import chain, islice
 from typing import Any
 
 import numpy as np
@@ -451,7 +452,8 @@ def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
     cols: dict[str, Any] = {}
     n = len(rows)
     if n:
-        A = np.array(rows, dtype=np.float64)
+        w = len(rows[0])  # fromiter over the flattened rows: half the time of np.array
+        A = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=n * w).reshape(n, w)
         cols["stamp_ns"] = stamp_ns
         cols["t_s"] = A[:, 0]
         cols["log_ns"] = log_ns
@@ -459,7 +461,8 @@ def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
             cols[c] = A[:, 1 + j]
         # ROW_KEYS: floats, then cbf_active, psi_guard (bool), qp_iter (int), qp_status (str)
         nf = len(ROW_KEYS) - 4
-        F = np.array([o[:nf] for o in outs], dtype=np.float64)
+        F = np.fromiter(chain.from_iterable(islice(o, nf) for o in outs), dtype=np.float64,
+                        count=n * nf).reshape(n, nf)
         for j, k in enumerate(ROW_KEYS[:nf]):
             cols[k] = F[:, j]
         for k, vals in zip(ROW_KEYS[nf:], list(zip(*(o[nf:] for o in outs), strict=True)),
