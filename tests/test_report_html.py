@@ -558,3 +558,28 @@ def test_bad_figures_are_flagged_without_relying_on_colour() -> None:
     assert "Minimum clearance |s_z| - gamma (estimate)" not in flagged
     for cls, _name, value in rows:
         assert ("\u26a0" in value) == bool(cls)
+
+
+def test_motor_panel_shades_below_the_motor_floor(tmp_path: Path) -> None:
+    """The actuator range is [motor_thrust_min, motor_thrust_max]: a motor asked for less
+    than the floor (idle thrust) is saturated, though it is above 0 N."""
+    from quadlog.config import VehicleConfig
+    from quadlog.sim.plant import QuadXMixer
+
+    veh = VehicleConfig(motor_thrust_min=1.5)
+    mixer = QuadXMixer(veh)
+    df = synthetic_traces(4.0, 100.0, seed=4)
+    late = df["t_s"] >= 2.0  # from t = 2 s: 4 x 1.0 N, inside [0, 8] but below the floor
+    df.loc[late, "f"] = 4.0
+    df.loc[late, ["tau_x", "tau_y", "tau_z"]] = 0.0
+    df.loc[~late, "f"] = 4 * 3.0
+    df.loc[~late, ["tau_x", "tau_y", "tau_z"]] = 0.0
+    extras = {"mixer": {"allocation": mixer.A_inv, "motor_thrust_min": mixer.t_min,
+                        "motor_thrust_max": mixer.t_max}}
+    html = render_comparison_report(tmp_path / "m.html", "floor", [("run", df)],
+                                    extras=extras).read_text(encoding="utf-8")
+    ch = [p for p in spec_of(html)["panels"] if p["panel"] == "plot-motors"][0]["charts"][0]
+    assert {"y": 1.5, "label": "T min", "color": ch["refs"][0]["color"]} in ch["refs"]
+    iv = ch["shades"][0]["iv"]
+    assert iv and iv[0][0] == pytest.approx(2.0, abs=0.011) and iv[-1][1] >= 3.9
+    assert "motor_thrust_min = 1.5 N" in html

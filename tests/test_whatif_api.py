@@ -68,6 +68,10 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
         assert len(tr) > 100 and "t_s" in tr
     html = (out / "report.html").read_text()
     assert "Fidelity" in html and "<svg" in html and "off" in html
+    # the re-flight's own quad-X mixer goes to the report: each run's motor thrusts are drawn
+    from test_report_html import charted
+
+    assert "T1 from the recomputed wrench" in charted(html)["plot-motors"][0]
     assert "http://" not in html.replace("http://www.w3.org", "")
 
     from quadlog.bagio import open_log

@@ -233,6 +233,7 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
 
         mixer = QuadXMixer(cfg.vehicle)
         streams.report_extras["mixer"] = {"allocation": mixer.A_inv,
+                                          "motor_thrust_min": mixer.t_min,
                                           "motor_thrust_max": mixer.t_max}
     except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
         warnings.append(f"IMU spectra not computed: {type(err).__name__}: {err}")

@@ -715,6 +715,8 @@ def panel_motors(ctx: Ctx) -> Panel:
     mixer: Mapping[str, Any] = got if isinstance(got, Mapping) else {}
     tmax = mixer.get("motor_thrust_max", get(ctx.config, "vehicle.motor_thrust_max"))
     tmax = float(tmax) if isinstance(tmax, (int, float)) else float("nan")
+    tmin = mixer.get("motor_thrust_min", get(ctx.config, "vehicle.motor_thrust_min"))
+    tmin = float(tmin) if isinstance(tmin, (int, float)) else 0.0
     alloc = mixer.get("allocation")
     rec = _cache(motor_thrusts(alloc, "f", "tau"))
     logd = _cache(motor_thrusts(alloc, "f_log", "tau_log"))
@@ -727,7 +729,7 @@ def panel_motors(ctx: Ctx) -> Panel:
             if "motor_saturated" in r.df.columns:
                 return col(r.df, "motor_saturated")
             T = fn(r)
-            return None if T is None else np.asarray(((T < 0.0) | (T > tmax)).any(axis=1))
+            return None if T is None else np.asarray(((T < tmin) | (T > tmax)).any(axis=1))
         return g
 
     names = ("front-right", "back-right", "back-left", "front-left")
@@ -740,15 +742,15 @@ def panel_motors(ctx: Ctx) -> Panel:
     missing = None
     if alloc is None and not any("motor_0" in r.df.columns for r in ctx.runs):
         missing = ("no motor outputs in the log and no mixer handed to the report (the replay "
-                   "passes the vehicle's quad-X allocation)")
+                   "and the what-if pass the vehicle's quad-X allocation)")
     return Panel("plot-motors", "Motor thrusts and saturation",
                  f"Per-motor thrusts: logged motor outputs when the log has them, else allocated "
                  f"from the wrench (f, tau) by the simulator's quad-X mixer "
                  f"(quadlog.sim.plant.QuadXMixer: vehicle.arm_length, yaw_moment_coeff). Red "
-                 f"lines: the actuator range [0, motor_thrust_max = {tmax:g} N]; shaded where a "
-                 f"motor would be outside it (saturated).",
+                 f"lines: the actuator range [motor_thrust_min = {tmin:g} N, motor_thrust_max = "
+                 f"{tmax:g} N]; shaded where a motor would be outside it (saturated).",
                  [Chart("motor thrust [N]", series,
-                        refs=[(0.0, "0", C_DANGER), (tmax, "T max", C_DANGER)],
+                        refs=[(tmin, "T min", C_DANGER), (tmax, "T max", C_DANGER)],
                         shades=[Shade("saturated (recomputed)", sat(rec), C_DANGER)])],
                  missing=missing)
 

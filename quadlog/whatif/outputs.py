@@ -181,6 +181,7 @@ def write_report(path: Path, res: Any) -> Path:
     one place the what-if's report is drawn."""
     from quadlog.config import to_dict
     from quadlog.report import render_comparison_report
+    from quadlog.sim.plant import QuadXMixer  # the motor panel: the re-flight's own mixer
 
     d = res.to_dict()
     runs_d = [d["baseline"], *d["candidates"]]
@@ -203,6 +204,8 @@ def write_report(path: Path, res: Any) -> Path:
     verd = pd.DataFrame([{"verdict": v, **{
         r["name"]: f"{_get(r, f'verdicts.{v}.status')}: {_get(r, f'verdicts.{v}.detail')}"
         for r in runs_d}} for v in vnames])
+    mixer = QuadXMixer(res.baseline.config.vehicle)
+    other = [r.name for r in res.candidates if r.config.vehicle != res.baseline.config.vehicle]
     runs: list[tuple[str, pd.DataFrame]] = []
     if res.logged_traces is not None and len(res.logged_traces):
         runs.append(("logged", res.logged_traces))
@@ -215,13 +218,17 @@ def write_report(path: Path, res: Any) -> Path:
              f"{fid.get('position_rmse_m')} m; departs "
              + ("never" if dep is None else f"at t = {dep:.2f} s"),
              *d.get("warnings", []),
-             *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", []))]
+             *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", [])),
+             *([f"the motor panel allocates every run with the baseline's [vehicle]; "
+                f"{', '.join(other)} changed it (their figures use their own)"] if other else [])]
     return render_comparison_report(
         path, f"quadlog whatif: {d['log'].get('name')} ({', '.join(names)})", runs,
         [("Fidelity of the counterfactual (baseline re-flight vs the log)", fid_tbl),
          ("Figures", figs), ("Verdicts", verd)],
         diverged_at_s={r.name: r.diverged_t_s for r in res.runs},
-        notes=notes, config=to_dict(res.baseline.config))
+        notes=notes, config=to_dict(res.baseline.config),
+        extras={"mixer": {"allocation": mixer.A_inv, "motor_thrust_min": mixer.t_min,
+                          "motor_thrust_max": mixer.t_max}})
 
 
 def index_view(doc: dict[str, Any]) -> dict[str, Any]:
