@@ -111,10 +111,17 @@ class _Progress:
             self._bar.__exit__(*exc)
 
 
+def progress_bar(total: int, label: str, enabled: bool) -> _Progress:
+    """A progress bar over ``total`` tasks (a context manager; ``advance(result)`` counts one,
+    noting a result whose ``status`` is not "ok"); nothing is drawn unless ``enabled``."""
+    return _Progress(total, label, enabled)
+
+
 def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], Any], *,
               workers: int = 0, scheduler: str | None = None, progress: bool = False,
               label: str = "tasks", preload: Sequence[str] = PRELOAD, security: Any = None,
-              validate: Callable[[Any, Any], Any] | None = None) -> list[Any]:
+              validate: Callable[[Any, Any], Any] | None = None,
+              bar: Any = None) -> list[Any]:
     """Run ``task_fn`` over ``tasks`` and return the results in task order.
 
     ``workers`` local processes (0: one per core; capped at the number of tasks), or the Dask
@@ -123,11 +130,14 @@ def run_tasks(tasks: Sequence[Any], task_fn: Callable[[Any], Any], *,
     not). ``preload``: modules the forkserver imports once (the task function's own first).
     ``security``: the Dask client's TLS settings (:func:`connect_dask`); ``validate(result,
     task)``: checks what a Dask worker returned before it is used (the cluster is a trust
-    boundary), returning the result or a failed one.
+    boundary), returning the result or a failed one. ``bar``: an open :func:`progress_bar`
+    to advance instead of a new one (``progress`` and ``label`` are then unused): a caller
+    that runs some of its tasks itself counts them on the same bar.
     """
     if not tasks:
         return []
-    with _Progress(len(tasks), label, progress) as bar:
+    with contextlib.nullcontext(bar) if bar is not None else \
+            _Progress(len(tasks), label, progress) as bar:
         if scheduler:
             results = _run_dask(tasks, task_fn, scheduler, bar, security, validate)
         else:

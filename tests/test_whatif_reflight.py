@@ -232,3 +232,24 @@ def test_actuator_model_agrees_with_the_mixer():
         assert ta == pytest.approx(want[1], abs=1e-12)
         n_out += sat
     assert 200 < n_out < 1800  # both sides of the boundary were tried
+
+
+def test_a_sweep_shares_the_slots_and_keeps_its_order():
+    """Four runs on two slots: this process flies the baseline and the second candidate, one
+    worker the first and the third (two rounds, not one and three); the results come back in
+    the sweep's order, the same numbers as flown one after the other."""
+    from quadlog.whatif.api import share_of_slots
+
+    assert share_of_slots(4, 2) == ([0, 2], [1, 3])
+    assert share_of_slots(2, 2) == ([0], [1])
+    assert share_of_slots(5, 3) == ([0, 3], [1, 2, 4])
+    sc = get_scenario("sim_b").with_overrides(NOISY)
+    res = simulate(sc, duration_s=1.0, seed=2)
+    kw = dict(baseline_config=sc.config, reconstruction=inputs_from_sim(res),
+              logged=(res.p, None), actuator_limits=False, sweep="controller.kp=2,4,5")
+    par = whatif(None, workers=2, **kw)
+    ser = whatif(None, workers=1, **kw)
+    assert [r.name for r in par.runs] == [r.name for r in ser.runs] == [
+        "baseline", "controller.kp=2", "controller.kp=4", "controller.kp=5"]
+    for a, b in zip(par.runs, ser.runs, strict=True):
+        assert a.figures == b.figures and a.traces.equals(b.traces), a.name

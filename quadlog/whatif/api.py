@@ -656,36 +656,59 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     return rec, cfg, cands, notes, p_log, R_log, roles, linfo
 
 
+def share_of_slots(n_tasks: int, slots: int) -> tuple[list[int], list[int]]:
+    """(this process's task indices, the workers'): the baseline (index 0) and every
+    slot-th task after it here, the others to the ``slots - 1`` worker processes; with tasks
+    of about the same length every slot has the same number of rounds."""
+    mine = list(range(0, n_tasks, slots))
+    return mine, [i for i in range(n_tasks) if i % slots]
+
+
 def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
          progress: bool) -> list[TaskOutcome]:
-    """The re-flights: in this process for one task or ``workers=1``; else the first in this
-    process while the others run in the shared executor's processes (or on Dask with
-    ``scheduler``): a 2-core machine flies a baseline and a candidate at once, and neither the
-    baseline's inputs nor its traces cross a process boundary."""
-    if not scheduler and (workers == 1 or len(tasks) == 1):
-        return [run_reflight_task(t) for t in tasks]
+    """The re-flights, in task order: in this process for one task or ``workers=1``; on Dask
+    with ``scheduler``; else over ``workers`` slots (default: one per core, at most one per
+    task), this process being one of them: it flies the baseline and every slot-th task
+    after it while the shared executor's processes fly the others. A 2-core machine flies a
+    baseline and a candidate at once, a sweep of three candidates in two rounds (this
+    process had flown the baseline alone, then idled while one worker flew the three), and
+    the baseline's inputs and traces never cross a process boundary."""
     import threading
 
-    from quadlog.executor import default_workers, run_tasks
+    from quadlog.executor import default_workers, progress_bar, run_tasks
 
-    rest = tasks if scheduler else tasks[1:]
-    n = max(1, (workers or min(len(tasks), default_workers())) - (0 if scheduler else 1))
+    if not scheduler and ((workers or default_workers()) == 1 or len(tasks) == 1):
+        return [run_reflight_task(t) for t in tasks]
+
+    if scheduler:
+        mine: list[int] = []
+        rest = list(range(len(tasks)))
+        n = max(1, workers or len(tasks))
+    else:
+        slots = max(2, min(len(tasks), workers or default_workers()))
+        mine, rest = share_of_slots(len(tasks), slots)
+        n = slots - 1
     box: dict[str, Any] = {}
+    here: dict[int, TaskOutcome] = {}
+    with progress_bar(len(tasks), "whatif", progress) as bar:
+        def pool() -> None:
+            try:
+                box["out"] = run_tasks([tasks[i] for i in rest], run_reflight_task,
+                                       workers=n, scheduler=scheduler, preload=PRELOAD,
+                                       bar=bar)
+            except BaseException as err:  # noqa: BLE001 - re-raised in the caller's thread
+                box["err"] = err
 
-    def pool() -> None:
-        try:
-            box["out"] = run_tasks(rest, run_reflight_task, workers=n, scheduler=scheduler,
-                                   progress=progress, label="whatif", preload=PRELOAD)
-        except BaseException as err:  # noqa: BLE001 - re-raised in the caller's thread
-            box["err"] = err
-
-    th = threading.Thread(target=pool, name="whatif-pool", daemon=True)
-    th.start()
-    first = [] if scheduler else [run_reflight_task(tasks[0])]
-    th.join()
+        th = threading.Thread(target=pool, name="whatif-pool", daemon=True)
+        th.start()
+        for i in mine:
+            here[i] = run_reflight_task(tasks[i])
+            bar.advance(here[i])
+        th.join()
     if "err" in box:
         raise box["err"]
-    return first + list(box["out"])
+    out = {**here, **dict(zip(rest, box["out"], strict=True))}
+    return [out[i] for i in range(len(tasks))]
 
 
 __all__ = ["Candidate", "RunResult", "WhatifResult", "build_candidates", "fidelity",
