@@ -91,7 +91,8 @@ def register(app: typer.Typer) -> None:
                                 "(rendered tag, detection, Kalman; slower).")
         ] = "replayed-error",
         out: Annotated[Path | None, typer.Option(
-            "--out", "-o", help="Output folder (default reports/<log name>-whatif/).")] = None,
+            "--out", "-o", help="Output folder (default reports/LOG-whatif/, LOG the log's "
+                                "name).")] = None,
         workers: Annotated[int | None, typer.Option(
             "--workers", min=0, help="Re-flight processes (0/default: one per run up to the "
                                      "cores; 1: in this process).")] = None,
@@ -110,8 +111,8 @@ def register(app: typer.Typer) -> None:
         """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
         initial state reconstructed from the log, with the flown controller (the baseline:
         its agreement with the log is the fidelity) and each candidate. Writes whatif.json,
-        traces/<run>.parquet, whatif.mcap and report.html. Exit 0 when the what-if ran
-        (diverged runs included: they are marked), 2 bad input."""
+        traces/RUN.parquet (one per run), whatif.mcap and report.html. Exit 0 when the
+        what-if ran (diverged runs included: they are marked), 2 bad input."""
         from quadlog.whatif.api import _log_stem, whatif
 
         if estimator not in ESTIMATORS:
