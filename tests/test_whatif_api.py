@@ -222,3 +222,64 @@ def test_topic_flags_map_a_log_in_another_layout(tmp_path, capsys):
                 "--topic", "mocap_target=vrpn/pad/pose"]) == 0
     d = json.loads((tmp_path / "b" / "whatif.json").read_text())
     assert d["fidelity"]["position_rmse_m"] < 0.01
+
+
+def test_a_fixed_pad_stands_in_for_the_targets_mocap(tmp_path, capsys):
+    """A flight over a pad at rest whose log has no target pose: with [replay] target_position
+    the what-if flies as with the pad's mocap (same fidelity and clearance to a few mm);
+    without it, one line says what is missing and how to give the pad."""
+    from quadlog.bagio import open_log
+    from quadlog.bagio.writer import LogWriter
+    from quadlog.replay.configs import resolve_config
+    from quadlog.whatif import whatif
+
+    full = tmp_path / "stat.mcap"
+    assert run(["simulate", "exp_stationary", "--out", str(full), "--duration", "3",
+                "--seed", "2", "--images", "none", *NOISY, "--quiet"]) == 0
+    nopad = tmp_path / "nopad.mcap"
+    with open_log(str(full)) as lg, LogWriter(nopad, fmt="mcap") as w:
+        cfg, _ = resolve_config(lg, full, None)
+        im, c, rs, pv = (lg.read(r) for r in ("imu", "command", "relative_state",
+                                               "mocap_vehicle"))
+        for t, R, om, a in zip(im.stamp_ns, im.R, im.omega, im.accel, strict=True):
+            w.imu(int(t), R, om, a)
+        for t, f, tau in zip(c.stamp_ns, c.f, c.tau, strict=True):
+            w.command(int(t), float(f), tau)
+        for t, s, ev in zip(rs.stamp_ns, rs.s, rs.e_v, strict=True):
+            w.relative_state(int(t), s, ev)
+        for t, p, R in zip(pv.stamp_ns, pv.p, pv.R, strict=True):
+            w.pose("mocap_vehicle", int(t), p, R)
+    capsys.readouterr()
+    assert run(["whatif", str(nopad), "--sweep", "controller.kp=2", "-q", "-o",
+                str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "[replay] target_position" in err and err.count("\n") == 1
+    pad = cfg.with_overrides({"replay": {"target_position": [0.0, 0.0, 0.0]}})
+    a = whatif(full, baseline_config=cfg, workers=1)
+    b = whatif(nopad, baseline_config=pad, workers=1)
+    assert any("fixed pad" in x for x in b.warnings)
+    assert b.fidelity["position_rmse_m"] < 0.02
+    assert b.fidelity["position_rmse_m"] == pytest.approx(a.fidelity["position_rmse_m"],
+                                                          abs=0.005)
+    fa = a.baseline.figures["safety"]["min_clearance_true_m"]
+    fb = b.baseline.figures["safety"]["min_clearance_true_m"]
+    assert fb == pytest.approx(fa, abs=0.01)
+
+
+def test_logged_attitude_skips_samples_without_an_orientation():
+    """A pose stream with a few non-finite attitudes (a ULog's local position has gaps in
+    its orientation): the fidelity's logged attitude is interpolated over the others; with
+    fewer than two it is unknown (NaN), never an SVD failure."""
+    from quadlog.geometry.so3 import exp_so3
+    from quadlog.whatif.api import _R_at
+
+    ns = np.arange(0, 100, dtype=np.int64) * 10_000_000
+    R = exp_so3(np.outer(np.linspace(0, 1, 100), [0.0, 0.0, 0.5]))
+    R[[10, 11, 50]] = np.nan
+    q = ns[5:95] + 5_000_000
+    got = _R_at(ns, R, q)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got, exp_so3(np.outer((q * 1e-9) / 0.99, [0.0, 0.0, 0.5])),
+                               atol=1e-4)
+    R[:] = np.nan
+    assert np.isnan(_R_at(ns, R, q)).all()

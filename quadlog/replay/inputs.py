@@ -310,7 +310,7 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
             t_ns, t_p = _stamps(pt, which), pt.p
         else:  # a fixed pad, in the log's world frame converted like the poses
             t_ns = np.zeros(1, dtype=np.int64)
-            t_p = _pad_position(log, cfg)[None, :]
+            t_p = pad_position(log, cfg)[None, :]
             warnings.append(f"no target pose: the target is the fixed pad [replay] "
                             f"target_position = {list(cfg.replay.target_position)} (log world "
                             f"frame), [{', '.join(f'{x:g}' for x in t_p[0])}] m in the paper's")
@@ -425,7 +425,7 @@ def _with_mounting(cfg: Config, camera: Any, warnings: list[str]) -> Config:
     return cfg.replace(camera=cam)
 
 
-def _pad_position(log: Any, cfg: Config) -> np.ndarray:
+def pad_position(log: Any, cfg: Config) -> np.ndarray:
     """[replay] target_position (the log's world frame) in the paper's world frame."""
     p = np.array(cfg.replay.target_position, dtype=float)
     if getattr(log, "frames", "enu_flu") == "enu_flu":

@@ -349,7 +349,12 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
 
 def _R_at(ns_src: np.ndarray, R_src: np.ndarray, ns: np.ndarray) -> np.ndarray:
     """Attitudes at ``ns`` by element-wise linear interpolation re-projected onto SO(3) (SVD);
-    NaN outside the sampled span."""
+    NaN outside the sampled span. Samples with a non-finite attitude (a pose stream whose
+    orientation is missing there, e.g. a ULog's local position) are left out."""
+    ok = np.isfinite(np.asarray(R_src).reshape(len(R_src), -1)).all(axis=1)
+    if int(ok.sum()) < 2:
+        return np.full((len(ns), 3, 3), np.nan)
+    ns_src, R_src = np.asarray(ns_src)[ok], np.asarray(R_src)[ok]
     x = (ns_src - ns_src[0]) * 1e-9
     q = (ns - ns_src[0]) * 1e-9
     M = np.stack([np.interp(q, x, R_src.reshape(-1, 9)[:, i]) for i in range(9)], axis=1)
@@ -615,7 +620,8 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     before the log is read), read the streams and reconstruct."""
     from quadlog.bagio import open_log
     from quadlog.replay.configs import CONFIG_TOPIC, _resolve_config, resolve_config
-    from quadlog.whatif.load import log_roles, read_streams
+    from quadlog.replay.inputs import fixed_target, pad_position
+    from quadlog.whatif.load import log_roles, pad_target, read_streams
     from quadlog.whatif.reconstruct import reconstruct
 
     cfg0 = _resolve_config(baseline_config)
@@ -637,6 +643,15 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         cands = build_candidates(cfg, candidates, sweep)
         streams = read_streams(lg, stamps=cfg.replay.stamps)
         roles = log_roles(lg)
+        if ("mocap_target" not in streams and fixed_target(cfg)
+                and streams.get("mocap_vehicle") is not None):
+            pad = pad_position(lg, cfg)
+            streams["mocap_target"] = pad_target(streams["mocap_vehicle"], pad)
+            roles = [*roles, "mocap_target"]
+            notes.append("no target pose: the target is the fixed pad [replay] target_position "
+                         f"= {list(cfg.replay.target_position)} (log world frame), "
+                         f"[{', '.join(f'{x:g}' for x in pad)}] m in the paper's, level "
+                         "(identity attitude), at rest")
         if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
             roles = [*roles, "sim_config"]
         rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],

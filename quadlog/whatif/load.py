@@ -6,6 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from quadlog.config import Config
 from quadlog.whatif.reconstruct import APPLIED, Reconstruction, reconstruct
 
@@ -23,6 +25,19 @@ def read_streams(log: Any, stamps: str = "header") -> dict[str, Any]:
     if applied is not None and len(applied.stamp_ns):
         out[APPLIED] = applied
     return out
+
+
+def pad_target(vehicle: Any, p_pad: np.ndarray) -> Any:
+    """A fixed landing pad as the target's mocap stream: at ``p_pad`` [m, paper world frame]
+    with the identity attitude, on the vehicle's mocap stamps (so the target's smoothing
+    differentiator sees the same rate; its velocity and acceleration are then zero)."""
+    from quadlog.bagio.streams import PoseStream
+
+    n = len(vehicle.stamp_ns)
+    return PoseStream(stamp_ns=np.asarray(vehicle.stamp_ns), log_ns=np.asarray(vehicle.log_ns),
+                      header_ns=np.asarray(vehicle.header_ns), topic="[replay] target_position",
+                      role="mocap_target", p=np.repeat(np.asarray(p_pad, float)[None], n, 0),
+                      R=np.repeat(np.eye(3)[None], n, 0))
 
 
 def log_roles(log: Any) -> list[str]:

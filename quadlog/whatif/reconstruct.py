@@ -761,7 +761,10 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             f"no what-if reconstruction possible: no "
             f"{', no '.join(ROLE_TEXT[r] for r in missing)} in the log (the initial state, "
             "the target's trajectory and the disturbances need mocap of both bodies and the "
-            f"commands); {_options_text(opts)}", path=path)
+            "commands"
+            + ("; a target at rest can be given as a fixed pad, [replay] target_position"
+               if "mocap_target" in missing else "")
+            + f"); {_options_text(opts)}", path=path)
 
     wi = getattr(cfg, "whatif", None)
     W = float(sg_window_s if sg_window_s is not None else getattr(wi, "sg_window_s", 0.5))
