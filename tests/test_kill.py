@@ -173,3 +173,73 @@ def test_batch_killed_in_each_phase_is_never_complete(phase, previous, tmp_path,
     capsys.readouterr()
     assert run(["check", str(out)]) == 1
     assert "incomplete" in capsys.readouterr().out
+
+
+#: what-if phases (in one process: --workers 1)
+WHATIF_PHASES = {
+    "reflight": ("quadlog.whatif.reflight", "reflight", 0),
+    "traces": ("quadlog.whatif.outputs", "write_frame", -1),
+    "overlay": ("quadlog.whatif.outputs", "write_overlay", -1),
+    "report": ("quadlog.whatif.outputs", "write_report", 0),
+    "whatif_json": ("quadlog.replay.outputs", "write_atomic", 0),
+}
+
+
+@pytest.fixture(scope="module")
+def previous_whatif(previous, tmp_path_factory):
+    """A complete previous what-if of the flight."""
+    flight, _cfgp, _done = previous
+    d = tmp_path_factory.mktemp("kill_whatif")
+    done = d / "done"
+    args = ["whatif", str(flight), "--sweep", "controller.kp=2", "--estimator", "ideal",
+            "--workers", "1", "-q", "--out", str(done)]
+    assert run(args) == 0
+    assert run(["check", str(done)]) == 0
+    return args[:-1], done
+
+
+@pytest.mark.parametrize("phase", list(WHATIF_PHASES))
+def test_whatif_killed_in_each_phase_is_never_complete(phase, previous_whatif, tmp_path, capsys):
+    args, done = previous_whatif
+    out = tmp_path / "o"
+    shutil.copytree(done, out)
+    target, attr, after = WHATIF_PHASES[phase]
+    code = _killed(tmp_path, target, attr, [*args, str(out)], after=after)
+    assert code == -9, f"not killed in {phase}"
+    assert not (out / "whatif.json").exists()  # the old marker went first
+    capsys.readouterr()
+    assert run(["check", str(out)]) == 1
+    assert "incomplete" in capsys.readouterr().out
+    assert run([*args, str(out)]) == 0
+    assert run(["check", str(out)]) == 0
+    assert not [p.name for p in [*out.iterdir(), *(out / "traces").iterdir()]
+                if p.name.startswith(".")]
+
+
+def test_whatif_check_notices_a_changed_stale_or_missing_file(previous_whatif, tmp_path,
+                                                              capsys):
+    args, done = previous_whatif
+    out = tmp_path / "o"
+    shutil.copytree(done, out)
+    d = json.loads((out / "whatif.json").read_text())
+    assert set(d["outputs"]["files"]) == {
+        "whatif.mcap", "report.html", "traces/baseline.parquet",
+        "traces/controller.kp=2.parquet", "traces/logged.parquet"}
+    assert d["outputs"]["complete"] is True
+    data = bytearray((out / "traces" / "baseline.parquet").read_bytes())
+    data[200] ^= 0xFF
+    (out / "traces" / "baseline.parquet").write_bytes(bytes(data))
+    capsys.readouterr()
+    assert run(["check", str(out)]) == 1
+    assert "traces/baseline.parquet does not match its sha256" in capsys.readouterr().out
+    shutil.copytree(done, tmp_path / "p")
+    (tmp_path / "p" / "traces" / "old_run.parquet").write_bytes(b"x")
+    (tmp_path / "p" / "report.html").unlink()
+    assert run(["check", str(tmp_path / "p")]) == 1
+    text = capsys.readouterr().out
+    assert "old_run.parquet is not one of this what-if's files" in text
+    assert "report.html is listed in whatif.json but missing" in text
+    # --no-report --no-overlay over the old folder: the old report and overlay go
+    assert run([*args, str(out), "--no-report", "--no-overlay"]) == 0
+    assert not (out / "report.html").exists() and not (out / "whatif.mcap").exists()
+    assert run(["check", str(out)]) == 0

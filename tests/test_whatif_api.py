@@ -283,3 +283,26 @@ def test_logged_attitude_skips_samples_without_an_orientation():
                                atol=1e-4)
     R[:] = np.nan
     assert np.isnan(_R_at(ns, R, q)).all()
+
+
+def test_a_full_disk_names_the_file_exits_2_and_keeps_the_rest(sim_log, tmp_path, capsys,
+                                                               monkeypatch):
+    import errno
+
+    def full(df, path):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("quadlog.whatif.outputs.write_frame", full)
+    out = tmp_path / "o"
+    capsys.readouterr()
+    code = run(["whatif", str(sim_log), "--sweep", "controller.kp=2", "--workers", "1", "-q",
+                "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "No space left on device" in err and ".parquet" in err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1 and "Traceback" not in err
+    d = json.loads((out / "whatif.json").read_text())  # the figures are kept
+    assert d["outputs"]["complete"] is False and d["candidates"][0]["status"] == "ok"
+    assert set(d["outputs"]["files"]) == {"whatif.mcap", "report.html"}
+    assert not list((out / "traces").iterdir())  # no temporary file left
+    assert run(["check", str(out)]) == 1
+    assert "partial" in capsys.readouterr().out

@@ -273,15 +273,14 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
             r = whatif(task.log_path, candidates=[cand],
                        baseline_config=task.baseline_config, estimator=task.estimator,
                        out_dir=out, report="report.html" in task.keep,
-                       overlay="replay.mcap" in task.keep, workers=1, profile=task.profile)
+                       overlay="replay.mcap" in task.keep,
+                       traces="traces.parquet" in task.keep, workers=1, profile=task.profile)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise
             cache.write_stamp(out, key, status="failed", reason=error_reason(err))
             raise
         doc = r.to_dict()
-        if "traces.parquet" not in task.keep:
-            _clear_outputs(out, ["traces"])
         written = [f for f in files if (out / f).exists()]
         cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
         return TaskResult(task.task_id, "ok", out_dir=str(out), summary=index_view(doc),

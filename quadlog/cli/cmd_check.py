@@ -14,7 +14,8 @@ def register(app: typer.Typer) -> None:
     @app.command("check")
     def check_cmd(
         folder: Annotated[Path, typer.Argument(
-            help="A replay's output folder (summary.json ...) or a batch's (index.json).")],
+            help="A replay's output folder (summary.json ...), a what-if's (whatif.json ...) "
+                 "or a batch's (index.json).")],
         no_hash: Annotated[bool, typer.Option(
             "--no-hash", help="Check sizes only, not the files' sha256.")] = False,
     ) -> int:
@@ -23,6 +24,8 @@ def register(app: typer.Typer) -> None:
         results folder."""
         from quadlog.batch.check import check_batch_dir
         from quadlog.replay.outputs import OUTPUT_NAMES, STALE_PATTERNS, check_run_dir
+        from quadlog.whatif.outputs import OVERLAY, WHATIF_JSON, check_whatif_dir
+        from quadlog.whatif.outputs import STALE_PATTERNS as WHATIF_STALE
 
         d = folder
         if not d.is_dir():
@@ -30,13 +33,18 @@ def register(app: typer.Typer) -> None:
         if (d / "index.json").exists() or (d / "runs").is_dir():
             kind = "batch folder"
             status, why = check_batch_dir(d, hashes=not no_hash)
+        elif (d / WHATIF_JSON).exists() or (d / OVERLAY).exists() or any(
+                any(d.glob(p)) for p in WHATIF_STALE[:2]) or (
+                (d / "traces").is_dir() and not (d / "summary.json").exists()):
+            kind = "what-if folder"
+            status, why = check_whatif_dir(d, hashes=not no_hash)
         elif any((d / n).exists() for n in OUTPUT_NAMES) or any(
                 any(d.glob(p)) for p in STALE_PATTERNS):
             kind = "results folder"
             status, why = check_run_dir(d, hashes=not no_hash)
         else:
-            raise UsageError("is not a quadlog results folder (no summary.json, no index.json)",
-                             path=d)
+            raise UsageError("is not a quadlog results folder (no summary.json, whatif.json or "
+                             "index.json)", path=d)
         typer.echo(f"{d}: {kind} {status}")
         for w in why:
             typer.echo(f"  {w}")

@@ -16,7 +16,7 @@ from quadlog.cli.options import (
     apply_flags,
     parse_topics,
 )
-from quadlog.errors import EXIT_OK, UsageError
+from quadlog.errors import EXIT_OK, QuadlogError, UsageError
 
 ESTIMATORS = ("replayed-error", "ideal", "vision")
 
@@ -36,7 +36,7 @@ def _fmt(x: Any, unit: str = "") -> str:
     return str(x)
 
 
-def _print(d: dict[str, Any], out_dir: Path) -> None:
+def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
@@ -67,7 +67,12 @@ def _print(d: dict[str, Any], out_dir: Path) -> None:
     con.print(tab)
     for w in d.get("warnings", []):
         con.print(f"[yellow]warning:[/] {escape(w)}")
-    con.print(f"wrote {out_dir}/ (whatif.json, traces/, whatif.mcap, report.html)")
+    names = [n for k, n in (("whatif", "whatif.json"), ("overlay", "whatif.mcap"),
+                            ("report", "report.html")) if k in files]
+    n_tr = sum(1 for k in files if k.startswith("traces:"))
+    if n_tr:
+        names.insert(1, f"traces/ ({n_tr} files)")
+    con.print(f"wrote {escape(str(out_dir))}/ ({', '.join(names)})")
 
 
 def register(app: typer.Typer) -> None:
@@ -111,8 +116,9 @@ def register(app: typer.Typer) -> None:
         """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
         initial state reconstructed from the log, with the flown controller (the baseline:
         its agreement with the log is the fidelity) and each candidate. Writes whatif.json,
-        traces/RUN.parquet (one per run), whatif.mcap and report.html. Exit 0 when the
-        what-if ran (diverged runs included: they are marked), 2 bad input."""
+        traces/RUN.parquet (one per run), whatif.mcap and report.html (whatif.json last:
+        `quadlog check` tells a complete folder). Exit 0 when the what-if ran (diverged runs
+        included: they are marked), 2 bad input or a file that could not be written."""
         from quadlog.whatif.api import _log_stem, whatif
 
         if estimator not in ESTIMATORS:
@@ -141,5 +147,7 @@ def register(app: typer.Typer) -> None:
         if as_json:
             typer.echo(json.dumps(d, indent=2))
         elif not quiet:
-            _print(d, out_dir)
+            _print(d, out_dir, r.files)
+        if r.write_error:
+            raise QuadlogError(r.write_error)
         return EXIT_OK

@@ -245,6 +245,9 @@ class WhatifResult:
     logged_traces: pd.DataFrame | None = None
     out_dir: Path | None = None
     created_utc: str = ""
+    #: the first file that could not be written (full disk, no permission), else None: the
+    #: CLI then exits 2 naming it; whatif.json says ``outputs.complete = false``
+    write_error: str | None = None
 
     @property
     def runs(self) -> list[RunResult]:
@@ -452,6 +455,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            baseline_config: Config | str | Path | None = None,
            estimator: str = "replayed-error", out_dir: str | Path | None = None, *,
            sweep: str | None = None, report: bool = True, overlay: bool = True,
+           traces: bool = True,
            workers: int | None = None, scheduler: str | None = None, profile: str = "auto",
            actuator_limits: bool | None = None, plant_hz: float = 1000.0,
            departure_threshold_m: float = DEPARTURE_M,
@@ -469,6 +473,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         estimator: "replayed-error" | "ideal" | "vision" (quadlog.whatif.reflight).
         out_dir: where to write whatif.json, traces/*.parquet, whatif.mcap, report.html.
         sweep: "section.key=v1,v2,..": one candidate per value.
+        report, overlay, traces: write report.html, whatif.mcap, traces/*.parquet (with
+            ``out_dir``; whatif.json always).
         workers: re-flight processes (None: one per run up to the cores; 1: in this process).
         actuator_limits: clip the applied wrench at the motor limits (None: the config's
             ``vehicle.motor_limits`` when it has that key, else on when the log carries the
@@ -524,6 +530,15 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     actuators = {"limits_applied": limits, "why": lim_why,
                  "model": "quad-X mixer, per-motor thrust in [0, vehicle.motor_thrust_max] "
                           "with attitude priority (quadlog.sim.plant.QuadXMixer)"}
+    if out_dir is not None:  # the inputs are good: a previous what-if's files go now, so that
+        # a run killed from here on never leaves a folder that reads as complete
+        from quadlog.whatif.outputs import clear_previous
+
+        try:
+            clear_previous(Path(out_dir))
+        except OSError as err:
+            raise UsageError(f"cannot clear the previous what-if's files: "
+                             f"{err.strerror or err}", path=out_dir) from None
     rule = divergence or DivergenceRule()
     tasks = [ReflightTask("baseline", rec, cfg_base, estimator, limits, plant_hz, rule)]
     tasks += [ReflightTask(c.name, rec, c.config, estimator, limits, plant_hz, rule)
@@ -574,7 +589,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     if out_dir is not None:
         from quadlog.whatif.outputs import write_outputs
 
-        write_outputs(res, Path(out_dir), report=report, overlay=overlay)
+        write_outputs(res, Path(out_dir), report=report, overlay=overlay, traces=traces)
     return res
 
 

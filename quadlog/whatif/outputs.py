@@ -3,7 +3,8 @@
 - ``whatif.json`` (schema ``quadlog.whatif/1``): the fidelity first, the reconstruction's
   sources, noise and assumptions, the logged flight's true clearance, then ``baseline`` and
   each entry of ``candidates`` (name, config_hash, status, safety, tracking, effort,
-  verdicts);
+  verdicts), and ``outputs``: the other files of this what-if with their size and sha256, and
+  whether every one could be written;
 - ``traces/<run>.parquet``: the rows of each run (``traces/logged.parquet``: the logged
   flight as reconstructed);
 - ``whatif.mcap``: an overlay with each re-flown trajectory under ``/quadlog/whatif/<run>/...``
@@ -11,7 +12,11 @@
   quadlog.bagio's LogWriter, so that Foxglove shows it beside the original log;
 - ``report.html`` (:func:`write_report`): logged, baseline and candidates compared.
 
-Whatever fails here becomes a warning in whatif.json (written last): partial results are kept.
+As for a replay's folder (quadlog.replay.outputs): what a previous what-if left is removed
+first (whatif.json first), each file is written under a temporary name and renamed, and
+whatif.json comes last: it is the completion marker, so a killed what-if never leaves a
+folder that :func:`check_whatif_dir` (``quadlog check``) takes for complete. A file that
+cannot be written is a warning and ``write_error`` (the CLI exits 2); the rest is kept.
 """
 
 from __future__ import annotations
@@ -29,49 +34,176 @@ from quadlog.errors import UsageError
 WHATIF_JSON = "whatif.json"
 OVERLAY = "whatif.mcap"
 REPORT = "report.html"
+TRACES = "traces"
 NAMESPACE = "/quadlog/whatif"
+#: what a killed what-if leaves behind: the temporary names of its files and the report's
+STALE_PATTERNS = (f".{WHATIF_JSON}.*.tmp", f".{OVERLAY}.*.tmp", ".report-*.html",
+                  f"{TRACES}/.*.parquet.*.tmp")
 
 
-def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = True) -> None:
-    """Write every file of ``res`` (a :class:`quadlog.whatif.api.WhatifResult`) into ``out``."""
+def clear_previous(out: Path) -> None:
+    """Remove what a previous what-if left in ``out``: whatif.json first (the folder is then
+    never taken for complete meanwhile), the overlay, the report, the traces (also those
+    this one will not write) and the temporary files of a killed one. Links are removed, not
+    followed."""
+    from quadlog.replay.outputs import discard
+
+    if not out.is_dir():
+        return
+    for name in (WHATIF_JSON, OVERLAY, REPORT):
+        p = out / name
+        if p.is_symlink() or p.is_file():
+            p.unlink()
+    tr = out / TRACES
+    if tr.is_symlink():
+        tr.unlink()
+    elif tr.is_dir():
+        for p in tr.glob("*.parquet"):
+            if p.is_symlink() or p.is_file():
+                p.unlink()
+    for pat in STALE_PATTERNS:
+        for p in out.glob(pat):
+            if p.is_symlink() or p.is_file():
+                discard(p)
+
+
+def _present(out: Path) -> list[str]:
+    """The what-if outputs in ``out`` besides whatif.json (relative names)."""
+    names = [n for n in (OVERLAY, REPORT) if (out / n).is_file()]
+    tr = out / TRACES
+    if tr.is_dir() and not tr.is_symlink():
+        names += sorted(f"{TRACES}/{p.name}" for p in tr.glob("*.parquet") if p.is_file())
+    return names
+
+
+def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = True,
+                  traces: bool = True) -> None:
+    """Write every file of ``res`` (a :class:`quadlog.whatif.api.WhatifResult`) into ``out``
+    (module docstring: the previous what-if's files removed, temporary names, whatif.json
+    last with the list of the others)."""
+    from quadlog.replay.outputs import (
+        discard,
+        file_record,
+        free_space,
+        publish,
+        tmp_name,
+        write_atomic,
+        write_error_text,
+    )
+
     res.out_dir = out
     try:
-        (out / "traces").mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
+        clear_previous(out)
+        if traces:
+            (out / TRACES).mkdir(exist_ok=True)
     except OSError as err:
         raise UsageError(f"cannot create the output folder: {err.strerror or err}",
                          path=out) from None
-    for r in res.runs:
-        if not len(r.traces):
-            continue
-        p = out / "traces" / f"{r.name}.parquet"
+    errors: list[str] = []
+
+    def put(key: str, final: Path, write: Any) -> None:
+        tmp = tmp_name(final)
+        discard(tmp)
         try:
-            write_frame(r.traces, p)
-            res.files[f"traces:{r.name}"] = p
+            write(tmp)
+            publish(tmp, final)
+            res.files[key] = final
         except Exception as err:  # noqa: BLE001 - one file lost, not the results
-            res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
-    if res.logged_traces is not None:
-        p = out / "traces" / "logged.parquet"
-        try:
-            write_frame(res.logged_traces, p)
-            res.files["traces:logged"] = p
-        except Exception as err:  # noqa: BLE001
-            res.warnings.append(f"{p.name} not written: {type(err).__name__}: {err}")
+            discard(tmp)
+            cause = err if isinstance(err, OSError) else (err.__cause__ or err.__context__)
+            if isinstance(cause, OSError):
+                errors.append(write_error_text(final, cause))
+                res.warnings.append(f"{final.name} not written: {errors[-1]}")
+            else:
+                res.warnings.append(f"{final.name} not written: {type(err).__name__}: {err}")
+
+    if traces:
+        frames = [(r.name, r.traces) for r in res.runs if len(r.traces)]
+        if res.logged_traces is not None:
+            frames.append(("logged", res.logged_traces))
+        for name, df in frames:
+            put(f"traces:{name}", out / TRACES / f"{name}.parquet",
+                lambda tmp, df=df: write_frame(df, tmp))
     if overlay:
-        try:
-            res.files["overlay"] = write_overlay(out / OVERLAY, res)
-        except Exception as err:  # noqa: BLE001
-            res.warnings.append(f"{OVERLAY} not written: {type(err).__name__}: {err}")
+        put("overlay", out / OVERLAY, lambda tmp: write_overlay(tmp, res))
     if report:
-        try:
+        try:  # atomic by itself (quadlog.report: a temporary file renamed into place)
             res.files["report"] = write_report(out / REPORT, res)
         except Exception as err:  # noqa: BLE001
-            res.warnings.append(f"{REPORT} not written: {type(err).__name__}: {err}")
+            cause = err if isinstance(err, OSError) else (err.__cause__ or err.__context__)
+            if isinstance(cause, OSError) or "cannot write" in str(err):
+                errors.append(write_error_text(out / REPORT, cause if isinstance(
+                    cause, OSError) else err))
+                res.warnings.append(f"{REPORT} not written: {errors[-1]}")
+            else:
+                res.warnings.append(f"{REPORT} not written: {type(err).__name__}: {err}")
+        for q in out.glob(".report-*.html"):  # what a failed report write left
+            discard(q)
+    if errors:
+        res.write_error = errors[0] + (f" (and {len(errors) - 1} more)"
+                                       if len(errors) > 1 else "")
+    doc = res.to_dict()
+    doc["outputs"] = {"complete": not errors,
+                      "files": {n: file_record(out / n) for n in _present(out)}}
     p = out / WHATIF_JSON
     try:
-        p.write_text(json.dumps(res.to_dict(), indent=2, allow_nan=False) + "\n")
+        write_atomic(p, (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())
         res.files["whatif"] = p
     except OSError as err:
-        raise UsageError(f"cannot write {WHATIF_JSON}: {err.strerror or err}", path=p) from None
+        why = getattr(err, "strerror", None) or f"{type(err).__name__}: {err}"
+        raise UsageError(f"cannot write {WHATIF_JSON}: {why} ({free_space(p)})"
+                         + (f"; also: {res.write_error}" if res.write_error else ""),
+                         path=p) from None
+
+
+def check_whatif_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
+    """Whether ``d`` holds the complete results of one what-if: ("complete" | "partial" |
+    "incomplete", reasons). Complete: whatif.json (written last) parses and lists this
+    what-if's files, each present with its size (and, with ``hashes``, its sha256), and no
+    other what-if output lies beside them. Partial: complete, but a file could not be
+    written or a run failed (it has no figures). Incomplete: anything else (a what-if killed
+    or failed)."""
+    from quadlog.replay.outputs import file_record
+
+    p = d / WHATIF_JSON
+    present = _present(d)
+    if not p.is_file():
+        left = f" ({', '.join(present)} left without it)" if present else ""
+        return "incomplete", [f"no {WHATIF_JSON}: the what-if did not finish{left}"]
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        return "incomplete", [f"{WHATIF_JSON} cannot be read: {err}"]
+    outs = doc.get("outputs") if isinstance(doc, dict) else None
+    if not isinstance(outs, dict) or not isinstance(outs.get("files"), dict):
+        return "incomplete", [f"{WHATIF_JSON} lists no files (written by an older quadlog, "
+                              "or not by quadlog): the folder cannot be verified"]
+    files = outs["files"]
+    problems: list[str] = []
+    for name, rec in sorted(files.items()):
+        f = d / str(name)
+        if not isinstance(rec, dict) or f.is_symlink() or not f.is_file():
+            problems.append(f"{name} is listed in {WHATIF_JSON} but missing")
+        elif f.stat().st_size != rec.get("size_bytes"):
+            problems.append(f"{name} has {f.stat().st_size} bytes, {WHATIF_JSON} says "
+                            f"{rec.get('size_bytes')}")
+        elif hashes and file_record(f)["sha256"] != rec.get("sha256"):
+            problems.append(f"{name} does not match its sha256 in {WHATIF_JSON}")
+    problems += [f"{n} is not one of this what-if's files (a stale or foreign file)"
+                 for n in present if n not in files]
+    if problems:
+        return "incomplete", problems
+    why = []
+    if outs.get("complete") is False:
+        why.append("a file could not be written (see the warnings in whatif.json)")
+    failed = [str(r.get("name")) for r in [doc.get("baseline") or {},
+                                           *(doc.get("candidates") or [])]
+              if isinstance(r, dict) and r.get("status") == "failed"]
+    if failed:
+        why.append(f"run{'s' if len(failed) > 1 else ''} {', '.join(failed)} failed (no "
+                   "figures)")
+    return ("partial", why) if why else ("complete", [])
 
 
 # ---------------------------------------------------------------------------------------------
