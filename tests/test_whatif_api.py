@@ -306,3 +306,20 @@ def test_a_full_disk_names_the_file_exits_2_and_keeps_the_rest(sim_log, tmp_path
     assert not list((out / "traces").iterdir())  # no temporary file left
     assert run(["check", str(out)]) == 1
     assert "partial" in capsys.readouterr().out
+
+
+def test_candidate_names_are_file_names_and_not_reserved():
+    """A run's name becomes traces/NAME.parquet and a topic segment: a name given through the
+    API is made safe (no separator, no leading dot), and "baseline" and "logged" (the flown
+    config's run, the logged flight's traces) are refused with exit 2."""
+    from quadlog.config import load_config
+    from quadlog.errors import UsageError
+    from quadlog.whatif.api import build_candidates
+
+    base = load_config()
+    got = build_candidates(base, [("../up/kp", base), (".hidden", base), ("a b", base)])
+    assert [c.name for c in got] == ["up_kp", "hidden", "a_b"]
+    for bad in ("baseline", "logged"):
+        with pytest.raises(UsageError, match=f"may not be called '{bad}'") as e:
+            build_candidates(base, [(bad, base)])
+        assert e.value.exit_code == 2

@@ -67,7 +67,9 @@ class Candidate:
 
 
 def _safe_name(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._=+-]+", "_", s).strip("_") or "candidate"
+    """A run's name as a file name (traces/NAME.parquet) and a topic segment: letters,
+    digits and ``._=+-``, no leading dot."""
+    return re.sub(r"[^A-Za-z0-9._=+-]+", "_", s).lstrip("._").rstrip("_") or "candidate"
 
 
 def parse_sweep(text: str) -> tuple[str, str, list[Any]]:
@@ -123,11 +125,15 @@ def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None 
     names: dict[str, int] = {}
     uniq = []
     for c in out:
+        if _safe_name(c.name) != c.name:
+            c = Candidate(_safe_name(c.name), c.config, c.source)
         k = names.get(c.name, 0)
         names[c.name] = k + 1
         uniq.append(c if k == 0 else Candidate(f"{c.name}_{k + 1}", c.config, c.source))
-    if any(c.name == "baseline" for c in uniq):
-        raise UsageError("a candidate may not be called 'baseline'")
+    for reserved in ("baseline", "logged"):  # the flown config's run, the logged flight
+        if any(c.name == reserved for c in uniq):
+            raise UsageError(f"a candidate may not be called {reserved!r} (rename its file or "
+                             "give it another name)")
     return uniq
 
 
