@@ -292,7 +292,9 @@ class QuadPlant:
         self.J = tuple(float(x) for x in J.ravel())
         self.Ji = tuple(float(x) for x in Ji.ravel())
         self.dist = dist
-        #: the disturbance ignores the attitude (set by the runner for harmonic-only models)
+        #: the disturbance depends on time alone, neither on the position nor on the attitude
+        #: (set by the simulator's runner when no fan blows, and by the re-flight): advance()
+        #: then takes the fused loop, which asks for it at the stage times only
         self.dist_time_only = False
         self.max_step_s = float(max_step_s)
         self.state: State = [0.0] * 13
