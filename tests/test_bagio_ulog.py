@@ -50,6 +50,24 @@ def test_info_counts_agree_with_pyulog(real_logs: Path, name: str,
     assert "mocap_target or [replay] target_position" in d["state_sources"]["mocap"]["missing"]
 
 
+def test_a_cut_real_ulog_says_where_its_data_stop(real_logs: Path, tmp_path: Path) -> None:
+    """A real ULog cut inside a record reads as the shorter flight before the cut, with a
+    warning naming the cut and the time the data stop; cut on a record boundary it is a
+    valid shorter file. The intact logs carry no such warning."""
+    from quadlog.bagio.ulog import cut_short_bytes
+
+    data = (real_logs / "sample_px4_events.ulg").read_bytes()
+    for name in ("sample_log_small.ulg", "sample_px4_events.ulg"):
+        assert cut_short_bytes(str(real_logs / name)) == 0
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(data[:300_000])
+    assert cut_short_bytes(str(cut)) > 0
+    with open_log(cut) as lg:
+        w = [x for x in lg.warnings if "cut short" in x]
+        assert len(w) == 1 and "data stop at t = " in w[0]
+        assert lg.duration_s < 31.0
+
+
 def test_real_ulog_roles_read(real_logs: Path) -> None:
     with open_log(real_logs / "sample_px4_events.ulg") as lg:
         s = lg.read_many(["imu", "mocap_vehicle", "command"])
@@ -127,8 +145,11 @@ def test_damaged_ulogs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
         open_log(head)
     cut = tmp_path / "cut.ulg"
     cut.write_bytes(good[: len(good) // 2])
-    with open_log(cut) as lg:  # pyulog keeps the records before the cut
+    with open_log(cut) as lg:  # pyulog keeps the records before the cut, and we say so
         n = sum(t.count or 0 for t in lg.check_stamps().values())
         assert 0 < n < 1220
+        assert any("the file is cut short" in w for w in lg.warnings)
+    with open_log(tmp_path / "hover.ulg") as lg:  # an intact file: no such warning
+        assert not any("cut short" in w for w in lg.warnings)
     assert run(["info", str(bad)]) == 2
     assert capsys.readouterr().err.count("\n") == 1

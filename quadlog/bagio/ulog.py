@@ -42,6 +42,23 @@ def is_ulog(head: bytes) -> bool:
     return head.startswith(ULOG_MAGIC)
 
 
+def cut_short_bytes(path: str) -> int:
+    """How many bytes at the end of a ULog file belong to a record the file cuts short (0: it
+    ends on a record boundary). After the 16-byte file header every record, definitions and
+    data alike, is a 3-byte header (uint16 size, little-endian; uint8 type) and ``size``
+    bytes; a file cut while being written (power loss, a full card) ends inside one. pyulog
+    stops there without a word, so the log just reads as a shorter flight."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    n, pos = len(data), 16
+    while pos + 3 <= n:
+        end = pos + 3 + (data[pos] | (data[pos + 1] << 8))
+        if end > n:
+            break
+        pos = end
+    return max(0, n - pos)
+
+
 class UlogSource(Source):
     """A ULog file through pyulog (parsed whole at open: ULogs are small, tens of MB)."""
 
@@ -58,6 +75,14 @@ class UlogSource(Source):
         except (OSError, ValueError, IndexError, KeyError, TypeError, UnicodeDecodeError,
                 MemoryError) as err:
             raise SourceError(f"not a valid ULog file ({type(err).__name__}: {err})") from None
+        cut = cut_short_bytes(path)
+        if cut:
+            lo, hi = (int(getattr(self.ulog, k, 0)) for k in ("start_timestamp",
+                                                               "last_timestamp"))
+            self.warnings.append(
+                f"the file is cut short: it ends inside a record (the last {cut} bytes), as a "
+                "log cut while being written does (power loss, a full card); its data stop at "
+                f"t = {max(0, hi - lo) * 1e-6:.3f} s, the rest of the flight is not in it")
         if getattr(self.ulog, "file_corruption", False):
             self.warnings.append("pyulog found corrupt data in the file and skipped it "
                                  "(the counts are what it could parse)")
