@@ -323,3 +323,21 @@ def test_candidate_names_are_file_names_and_not_reserved():
         with pytest.raises(UsageError, match=f"may not be called '{bad}'") as e:
             build_candidates(base, [(bad, base)])
         assert e.value.exit_code == 2
+
+
+def test_clearing_a_whatif_folder_never_follows_a_link(tmp_path):
+    from quadlog.whatif.outputs import clear_previous
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "keep.parquet").write_bytes(b"x")
+    (outside / "whatif.json").write_text("{}")
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "traces").symlink_to(outside, target_is_directory=True)
+    (out / "whatif.json").symlink_to(outside / "whatif.json")
+    (out / ".whatif.mcap.123.tmp").write_bytes(b"partial")
+    clear_previous(out)
+    assert not (out / "traces").exists() and not (out / "whatif.json").is_symlink()
+    assert (outside / "keep.parquet").exists() and (outside / "whatif.json").exists()
+    assert list(out.iterdir()) == []

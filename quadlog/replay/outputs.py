@@ -8,6 +8,7 @@ import hashlib
 import json
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,18 +124,20 @@ def write_error_text(path: Path, err: BaseException) -> str:
     return f"cannot write {path}: {why} ({free_space(path)})"
 
 
-def clear_previous(out: Path) -> None:
+def clear_previous(out: Path, names: Sequence[str] = OUTPUT_NAMES,
+                   patterns: Sequence[str] = STALE_PATTERNS) -> None:
     """Remove what a previous run left in ``out``: its summary.json first (so that the folder
     is never taken for complete meanwhile), its other outputs (also those this run will not
     write: ``--no-report`` over an old folder kept the old report.html), and the temporary
-    files of a killed run. Links are removed, not followed."""
+    files of a killed run. Links are removed, not followed. ``names``, ``patterns``: another
+    kind of run's files, its completion marker first, and glob patterns (a what-if's)."""
     if not out.is_dir():
         return
-    for name in OUTPUT_NAMES:
+    for name in names:
         p = out / name
         if p.is_symlink() or p.is_file():
             p.unlink()
-    for pat in STALE_PATTERNS:
+    for pat in patterns:
         for p in out.glob(pat):
             if p.is_symlink() or p.is_file():
                 discard(p)
@@ -269,44 +272,56 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
                          ) from None
 
 
+def verify_manifest(d: Path, marker: str, present: list[str], what: str, *,
+                    hashes: bool = True) -> tuple[dict[str, Any] | None, list[str]]:
+    """Read the completion marker ``marker`` of folder ``d`` (summary.json of a replay,
+    whatif.json of a what-if: written last, its ``outputs.files`` listing the run's other
+    files with their size and sha256) and check the files against it: (its document, []) when
+    every listed file is there as listed and no other output (``present``: relative names of
+    the outputs found) lies beside them, else (the document or None, the reasons). ``what``
+    names the run in the messages ("run", "what-if")."""
+    p = d / marker
+    if not p.is_file():
+        left = f" ({', '.join(present)} left without it)" if present else ""
+        return None, [f"no {marker}: the {what} did not finish{left}"]
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        return None, [f"{marker} cannot be read: {err}"]
+    if not isinstance(doc, dict):
+        return None, [f"{marker} is not a JSON object"]
+    outs = doc.get("outputs")
+    if not isinstance(outs, dict) or not isinstance(outs.get("files"), dict):
+        return None, [f"{marker} lists no files (written by an older quadlog, or not by "
+                      "quadlog): the folder cannot be verified"]
+    problems: list[str] = []
+    files = outs["files"]
+    for name, rec in sorted(files.items()):
+        f = d / str(name)
+        if not isinstance(rec, dict) or f.is_symlink() or not f.is_file():
+            problems.append(f"{name} is listed in {marker} but missing")
+            continue
+        if f.stat().st_size != rec.get("size_bytes"):
+            problems.append(f"{name} has {f.stat().st_size} bytes, {marker} says "
+                            f"{rec.get('size_bytes')}")
+        elif hashes and file_record(f)["sha256"] != rec.get("sha256"):
+            problems.append(f"{name} does not match its sha256 in {marker}")
+    problems += [f"{name} is not one of this {what}'s files (a stale or foreign file)"
+                 for name in present if name not in files]
+    return doc, problems
+
+
 def check_run_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
     """Whether ``d`` holds the complete results of one replay: ("complete" | "partial" |
     "incomplete", reasons). Complete: summary.json (written last) parses and lists this run's
     files, each present with its size (and, with ``hashes``, its sha256), and no other output
     lies beside them. Partial: complete, but the replay stopped early or a file could not be
     written (the figures are flagged). Incomplete: anything else (a run killed or failed)."""
-    p = d / "summary.json"
     present = [n for n in OUTPUT_NAMES[1:] if (d / n).is_file()]
-    if not p.is_file():
-        left = f" ({', '.join(present)} left without it)" if present else ""
-        return "incomplete", [f"no summary.json: the run did not finish{left}"]
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
-        return "incomplete", [f"summary.json cannot be read: {err}"]
-    if not isinstance(doc, dict):
-        return "incomplete", ["summary.json is not a JSON object"]
-    outs = doc.get("outputs")
-    if not isinstance(outs, dict) or not isinstance(outs.get("files"), dict):
-        return "incomplete", ["summary.json lists no files (written by an older quadlog, or "
-                              "not by quadlog): the folder cannot be verified"]
-    problems: list[str] = []
-    files = outs["files"]
-    for name, rec in sorted(files.items()):
-        f = d / str(name)
-        if not isinstance(rec, dict) or f.is_symlink() or not f.is_file():
-            problems.append(f"{name} is listed in summary.json but missing")
-            continue
-        if f.stat().st_size != rec.get("size_bytes"):
-            problems.append(f"{name} has {f.stat().st_size} bytes, summary.json says "
-                            f"{rec.get('size_bytes')}")
-        elif hashes and file_record(f)["sha256"] != rec.get("sha256"):
-            problems.append(f"{name} does not match its sha256 in summary.json")
-    for name in present:
-        if name not in files:
-            problems.append(f"{name} is not one of this run's files (a stale or foreign file)")
-    if problems:
+    doc, problems = verify_manifest(d, "summary.json", present, "run", hashes=hashes)
+    if doc is None or problems:
         return "incomplete", problems
+    outs = doc["outputs"]
     why = []
     stopped = (doc.get("coverage") or {}).get("stopped")
     if stopped:

@@ -45,26 +45,15 @@ def clear_previous(out: Path) -> None:
     """Remove what a previous what-if left in ``out``: whatif.json first (the folder is then
     never taken for complete meanwhile), the overlay, the report, the traces (also those
     this one will not write) and the temporary files of a killed one. Links are removed, not
-    followed."""
-    from quadlog.replay.outputs import discard
+    followed (a link at traces/ goes before its parquet files are looked for)."""
+    from quadlog.replay import outputs as ro
 
-    if not out.is_dir():
-        return
-    for name in (WHATIF_JSON, OVERLAY, REPORT):
-        p = out / name
-        if p.is_symlink() or p.is_file():
-            p.unlink()
+    ro.clear_previous(out, (WHATIF_JSON,), ())  # the marker first
     tr = out / TRACES
     if tr.is_symlink():
         tr.unlink()
-    elif tr.is_dir():
-        for p in tr.glob("*.parquet"):
-            if p.is_symlink() or p.is_file():
-                p.unlink()
-    for pat in STALE_PATTERNS:
-        for p in out.glob(pat):
-            if p.is_symlink() or p.is_file():
-                discard(p)
+    ro.clear_previous(out, (OVERLAY, REPORT),
+                      (*STALE_PATTERNS, f"{TRACES}/*.parquet"))
 
 
 def _present(out: Path) -> list[str]:
@@ -164,36 +153,12 @@ def check_whatif_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
     other what-if output lies beside them. Partial: complete, but a file could not be
     written or a run failed (it has no figures). Incomplete: anything else (a what-if killed
     or failed)."""
-    from quadlog.replay.outputs import file_record
+    from quadlog.replay.outputs import verify_manifest
 
-    p = d / WHATIF_JSON
-    present = _present(d)
-    if not p.is_file():
-        left = f" ({', '.join(present)} left without it)" if present else ""
-        return "incomplete", [f"no {WHATIF_JSON}: the what-if did not finish{left}"]
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
-        return "incomplete", [f"{WHATIF_JSON} cannot be read: {err}"]
-    outs = doc.get("outputs") if isinstance(doc, dict) else None
-    if not isinstance(outs, dict) or not isinstance(outs.get("files"), dict):
-        return "incomplete", [f"{WHATIF_JSON} lists no files (written by an older quadlog, "
-                              "or not by quadlog): the folder cannot be verified"]
-    files = outs["files"]
-    problems: list[str] = []
-    for name, rec in sorted(files.items()):
-        f = d / str(name)
-        if not isinstance(rec, dict) or f.is_symlink() or not f.is_file():
-            problems.append(f"{name} is listed in {WHATIF_JSON} but missing")
-        elif f.stat().st_size != rec.get("size_bytes"):
-            problems.append(f"{name} has {f.stat().st_size} bytes, {WHATIF_JSON} says "
-                            f"{rec.get('size_bytes')}")
-        elif hashes and file_record(f)["sha256"] != rec.get("sha256"):
-            problems.append(f"{name} does not match its sha256 in {WHATIF_JSON}")
-    problems += [f"{n} is not one of this what-if's files (a stale or foreign file)"
-                 for n in present if n not in files]
-    if problems:
+    doc, problems = verify_manifest(d, WHATIF_JSON, _present(d), "what-if", hashes=hashes)
+    if doc is None or problems:
         return "incomplete", problems
+    outs = doc["outputs"]
     why = []
     if outs.get("complete") is False:
         why.append("a file could not be written (see the warnings in whatif.json)")
