@@ -46,7 +46,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from itertools import chain, islice
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -131,45 +131,37 @@ class Reflight:
     notes: list[str] = field(default_factory=list)
 
 
+#: one disturbance value: d_f x, y, z [m/s^2, world], d_tau x, y, z [N m, body]
+_D6 = tuple[float, float, float, float, float, float]
+
+
 class KnotDist:
     """The piecewise-linear disturbance of quadlog.whatif.reconstruct.disturbance_fn (linear
     in t between the knots, the end values held outside), evaluated with a cursor instead of a
-    bisection: the plant asks for non-decreasing times within a re-flight (RK4 stages, then
-    the acceleration at the step's start), so the cursor only moves forward; an earlier time
-    restarts it. The formula is the same, so are the floats (tested)."""
+    bisection: the plant asks for non-decreasing times within a re-flight (the RK4 stage times
+    of each advance at once through :meth:`at_times`, then the acceleration at the step's
+    start), so the cursor only moves forward; an earlier time restarts it. The formula is the
+    same, so are the floats (tested)."""
 
     def __init__(self, t_s: np.ndarray, D: np.ndarray) -> None:
         self.ts = np.asarray(t_s, dtype=np.float64).tolist()
         self.D = np.asarray(D, dtype=np.float64).reshape(len(self.ts), 6).tolist()
         self.n = len(self.ts)
         self.j = 0
-        self.first = tuple(self.D[0])
-        self.last = tuple(self.D[-1])
-        self._t1 = self._t2 = math.nan  # never equal to a time
-        self._v1: Any = self.first
-        self._v2: Any = self.first
+        self.first = cast(_D6, tuple(self.D[0]))
+        self.last = cast(_D6, tuple(self.D[-1]))
 
-    def __call__(self, t: float, px: float, py: float, pz: float, R9: Any
-                 ) -> tuple[float, float, float, float, float, float]:
-        # RK4 asks twice for each of t + h/2 and t + h (the next step's first stage): the last
-        # two answers are kept (the same function of t, so the same numbers)
-        if t == self._t1:
-            return self._v1
-        if t == self._t2:
-            return self._v2
-        v = self._eval(t)
-        self._t2, self._v2 = self._t1, self._v1
-        self._t1, self._v1 = t, v
-        return v
+    def __call__(self, t: float, px: float, py: float, pz: float, R9: Any) -> _D6:
+        return self.at_times((t,))[0]
 
-    def at_times(self, times: Sequence[float]) -> list[tuple[float, ...]]:
-        """The values at sorted times, as :meth:`__call__` gives them one by one (the plant's
-        fused RK4 asks for all the times of one advance at once)."""
+    def at_times(self, times: Sequence[float]) -> list[_D6]:
+        """The values at sorted times (the plant's fused RK4 asks for all the stage times of
+        one advance at once; :meth:`__call__` is this for one time)."""
         ts, D = self.ts, self.D
         t_first, t_last = ts[0], ts[-1]
         j = self.j
         lo, hi = ts[j], ts[j + 1]
-        out: list[tuple[float, ...]] = []
+        out: list[_D6] = []
         for t in times:
             if not (lo <= t < hi):
                 if t <= t_first:
@@ -191,26 +183,6 @@ class KnotDist:
                         a[2] + u * (b[2] - a[2]), a[3] + u * (b[3] - a[3]),
                         a[4] + u * (b[4] - a[4]), a[5] + u * (b[5] - a[5])))
         return out
-
-    def _eval(self, t: float) -> tuple[float, float, float, float, float, float]:
-        ts = self.ts
-        j = self.j
-        if not (ts[j] <= t < ts[j + 1]):  # off the current interval: find it
-            if t <= ts[0]:
-                return self.first  # type: ignore[return-value]
-            if t >= ts[-1]:
-                return self.last  # type: ignore[return-value]
-            if t < ts[j]:
-                j = 0
-            while t >= ts[j + 1]:
-                j += 1
-            self.j = j
-        t0 = ts[j]
-        u = (t - t0) / (ts[j + 1] - t0)
-        a = self.D[j]
-        b = self.D[j + 1]
-        return (a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2]),
-                a[3] + u * (b[3] - a[3]), a[4] + u * (b[4] - a[4]), a[5] + u * (b[5] - a[5]))
 
 
 def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
