@@ -119,7 +119,8 @@ def register(app: typer.Typer) -> None:
         traces/RUN.parquet (one per run), whatif.mcap and report.html (whatif.json last:
         `quadlog check` tells a complete folder). Exit 0 when the what-if ran (diverged runs
         included: they are marked), 2 bad input or a file that could not be written."""
-        from quadlog.whatif.api import _log_stem, whatif
+        from quadlog.replay.outputs import default_out_dir
+        from quadlog.whatif.api import whatif
 
         if estimator not in ESTIMATORS:
             raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, "
@@ -132,7 +133,11 @@ def register(app: typer.Typer) -> None:
         for c in config or []:
             if not c.is_file():
                 raise UsageError(f"{c}: no such candidate config")
-        out_dir = out if out is not None else Path("reports") / f"{_log_stem(log)}-whatif"
+        if out is None:  # reports/<log name>-whatif, inside reports/ as a replay's folder
+            rep = default_out_dir(log)
+            out_dir = rep.with_name(f"{rep.name}-whatif")
+        else:
+            out_dir = out
         parse_topics(topic)  # a bad --topic fails before the log is opened
 
         def adjust(c: Any) -> Any:

@@ -66,7 +66,6 @@ from quadlog.replay.results import SCHEMA, ReplayResult, Summary, _jsonable  # n
 from quadlog.replay.summary import (  # noqa: F401 - re-exported
     _col3,
     _dedupe_jump_warnings,
-    _log_name,
     _log_size,
     _reproduces_onboard,
     _skipped_dict,

@@ -356,9 +356,9 @@ def drop_outputs(d: Path, names: list[str]) -> None:
 def default_out_dir(log_path: Path, root: Path = Path("reports")) -> Path:
     """``root/<log name>``, the default output folder of a replay, always inside ``root``: a
     log named ``...mcap`` (name ``..``) went to ``reports/..``, the working directory."""
-    from quadlog.replay.summary import _log_name, log_base_name
+    from quadlog.replay.summary import log_base_name, log_stem
 
-    name = _log_name(log_path)
+    name = log_stem(log_path)
     if name in ("", ".", "..") or "/" in name or "\\" in name:
         name = log_base_name(log_path)  # the whole name, suffix included: "...mcap"
     return root / name

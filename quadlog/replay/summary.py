@@ -42,8 +42,10 @@ def log_base_name(log_path: str | Path) -> str:
     return name
 
 
-def _log_name(path: Path) -> str:
-    name = path.name
+def log_stem(path: Path) -> str:
+    """A log's file name without its format suffix (.mcap, .bag, .db3): the name in a
+    summary and a what-if, and of the default output folders."""
+    name = Path(path).name
     for ext in (".mcap", ".bag", ".db3"):
         if name.endswith(ext):
             return name[: -len(ext)]
@@ -333,7 +335,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                                                 command_rel_tol=rc.command_rel_tol), {})
     dur = float(t[-1] - t[0]) if n > 1 else 0.0
     rate = (n - 1) / dur if dur > 0 else rate_used
-    logd = {"path": str(log_path), "name": _log_name(log_path),
+    logd = {"path": str(log_path), "name": log_stem(log_path),
             "format": getattr(log, "format", None),
             "duration_s": getattr(log, "duration_s", None), "size_bytes": _log_size(log_path)}
     return Summary(

@@ -501,7 +501,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
     warnings: list[str] = []
     log_path = Path(log) if isinstance(log, (str, Path)) else Path(str(getattr(log, "path", "")))
-    linfo = dict(log_info or {"path": str(log_path), "name": _log_stem(log_path)})
+    from quadlog.replay.summary import log_stem
+
+    linfo = dict(log_info or {"path": str(log_path), "name": log_stem(log_path)})
     rec_info: dict[str, Any] = {}
     p_log = R_log = None
     if reconstruction is None:
@@ -608,14 +610,6 @@ def _empty_figures(cfg: Config) -> dict[str, Any]:
     from quadlog.whatif.figures import run_figures
 
     return run_figures(pd.DataFrame(), cfg)
-
-
-def _log_stem(p: Path) -> str:
-    name = p.name
-    for ext in (".mcap", ".bag", ".db3"):
-        if name.endswith(ext):
-            return name[: -len(ext)]
-    return name
 
 
 def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool, str]:
