@@ -8,7 +8,7 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +124,39 @@ def write_error_text(path: Path, err: BaseException) -> str:
     return f"cannot write {path}: {why} ({free_space(path)})"
 
 
+def os_cause(err: BaseException) -> OSError | None:
+    """The OSError behind a failed write: the error itself, or the one that a writer wrapped
+    (its cause or context), else None (a bug or bad data, not the disk)."""
+    if isinstance(err, OSError):
+        return err
+    cause = err.__cause__ or err.__context__
+    return cause if isinstance(cause, OSError) else None
+
+
+def write_through_tmp(final: Path, write: Callable[[Path], Any],
+                      failed: Callable[[Path, OSError], None],
+                      warn: Callable[[str], None]) -> bool:
+    """``write(tmp)`` to the temporary name of ``final`` (:func:`tmp_name`), then rename it
+    into place: True when ``final`` was published. On failure the temporary file is removed
+    and, for a write the disk refused (:func:`os_cause`), ``failed(final, oserror)`` is
+    called (the run's write error: exit 2), for anything else ``warn("NAME not written:
+    ...")``."""
+    tmp = tmp_name(final)
+    discard(tmp)
+    try:
+        write(tmp)
+        publish(tmp, final)
+        return True
+    except Exception as err:  # noqa: BLE001 - one file lost, not the results
+        discard(tmp)
+        oserr = os_cause(err)
+        if oserr is not None:
+            failed(final, oserr)
+        else:
+            warn(f"{final.name} not written: {type(err).__name__}: {err}")
+        return False
+
+
 def clear_previous(out: Path, names: Sequence[str] = OUTPUT_NAMES,
                    patterns: Sequence[str] = STALE_PATTERNS) -> None:
     """Remove what a previous run left in ``out``: its summary.json first (so that the folder
@@ -185,18 +218,14 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         phases = Phases(False)
     if "traces" not in result.files and len(traces):
         p = out / "traces.parquet"
-        tmp = tmp_name(p)
-        try:
+
+        def write_traces(tmp: Path) -> None:
             with phases.phase("writing traces.parquet"):
                 write_frame(traces, tmp)
-            publish(tmp, p)
+
+        if write_through_tmp(p, write_traces, lambda q, e: failed(q, e, q.name),
+                             warnings.append):
             result.files["traces"] = p
-        except OSError as err:
-            discard(tmp)
-            failed(p, err, "traces.parquet")
-        except Exception as err:  # noqa: BLE001
-            discard(tmp)
-            warnings.append(f"traces.parquet not written: {type(err).__name__}: {err}")
         if traces_errors and "traces" not in result.files:
             # while the loop ran: the first error is the one that names the cause
             errors[-1:] = [traces_errors[0]]
@@ -206,11 +235,10 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
     if overlay and len(traces):
         # after the loop, not during it: the loop shares the cores with the detection workers
         p = out / "replay.mcap"
-        tmp = tmp_name(p)
-        try:
+
+        def write_overlay(tmp: Path) -> None:
             from quadlog.bagio.overlay import OverlayWriter
 
-            discard(tmp)
             log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
             n_rows = len(traces)
             with OverlayWriter(tmp) as w, phases.phase("writing replay.mcap", n_rows):
@@ -220,18 +248,10 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
                           None if log_ns is None else log_ns[i:i + OVERLAY_BLOCK_ROWS])
                     trim_heap()
                     phases.update("writing replay.mcap", min(i + OVERLAY_BLOCK_ROWS, n_rows))
-            publish(tmp, p)
+
+        if write_through_tmp(p, write_overlay, lambda q, e: failed(q, e, q.name),
+                             warnings.append):
             result.files["overlay"] = p
-        except OSError as err:
-            discard(tmp)
-            failed(p, err, "replay.mcap")
-        except Exception as err:  # noqa: BLE001
-            discard(tmp)
-            cause = err.__cause__ or err.__context__
-            if isinstance(cause, OSError):
-                failed(p, cause, "replay.mcap")
-            else:
-                warnings.append(f"replay.mcap not written: {type(err).__name__}: {err}")
     if report:
         try:
             from quadlog.report import write_report
@@ -240,11 +260,9 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
                 result.files["report"] = Path(write_report(out, result.summary.to_dict(), traces,
                                                            extras=extras))
         except Exception as err:  # noqa: BLE001
-            cause = err.__cause__ or err.__context__
-            if isinstance(err, OSError) or isinstance(cause, OSError) \
-                    or "cannot write" in str(err):
-                failed(out / "report.html", cause if isinstance(cause, OSError) else err,
-                       "report.html")
+            oserr = os_cause(err)
+            if oserr is not None or "cannot write" in str(err):
+                failed(out / "report.html", oserr or err, "report.html")
             else:
                 warnings.append(f"report.html not written: {type(err).__name__}: {err}")
         for q in out.glob(".report-*.html"):  # what a failed report write left

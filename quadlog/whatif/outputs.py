@@ -74,10 +74,10 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
         discard,
         file_record,
         free_space,
-        publish,
-        tmp_name,
+        os_cause,
         write_atomic,
         write_error_text,
+        write_through_tmp,
     )
 
     res.out_dir = out
@@ -91,21 +91,13 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
                          path=out) from None
     errors: list[str] = []
 
+    def failed(path: Path, err: BaseException) -> None:
+        errors.append(write_error_text(path, err))
+        res.warnings.append(f"{path.name} not written: {errors[-1]}")
+
     def put(key: str, final: Path, write: Any) -> None:
-        tmp = tmp_name(final)
-        discard(tmp)
-        try:
-            write(tmp)
-            publish(tmp, final)
+        if write_through_tmp(final, write, failed, res.warnings.append):
             res.files[key] = final
-        except Exception as err:  # noqa: BLE001 - one file lost, not the results
-            discard(tmp)
-            cause = err if isinstance(err, OSError) else (err.__cause__ or err.__context__)
-            if isinstance(cause, OSError):
-                errors.append(write_error_text(final, cause))
-                res.warnings.append(f"{final.name} not written: {errors[-1]}")
-            else:
-                res.warnings.append(f"{final.name} not written: {type(err).__name__}: {err}")
 
     if traces:
         frames = [(r.name, r.traces) for r in res.runs if len(r.traces)]
@@ -120,11 +112,9 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
         try:  # atomic by itself (quadlog.report: a temporary file renamed into place)
             res.files["report"] = write_report(out / REPORT, res)
         except Exception as err:  # noqa: BLE001
-            cause = err if isinstance(err, OSError) else (err.__cause__ or err.__context__)
-            if isinstance(cause, OSError) or "cannot write" in str(err):
-                errors.append(write_error_text(out / REPORT, cause if isinstance(
-                    cause, OSError) else err))
-                res.warnings.append(f"{REPORT} not written: {errors[-1]}")
+            oserr = os_cause(err)
+            if oserr is not None or "cannot write" in str(err):
+                failed(out / REPORT, oserr or err)
             else:
                 res.warnings.append(f"{REPORT} not written: {type(err).__name__}: {err}")
         for q in out.glob(".report-*.html"):  # what a failed report write left
