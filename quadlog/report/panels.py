@@ -488,6 +488,18 @@ def xyz_series(base: str, *, truth: str | None = None, envelope: bool = False,
     return out
 
 
+def axes_vs_truth(ylabel: str, est: str, truth: str, truth_label: str | None = None
+                  ) -> list[Chart]:
+    """One chart per axis: the estimate ``<est>_<a>`` in the axis colour against its truth
+    ``<truth>_<a>`` (dark dashed on top, labelled ``<truth_label>_<a> (truth)``); ``ylabel``
+    a format with ``{a}``."""
+    return [Chart(ylabel.format(a=a),
+                  [Series(f"{est}_{a}", c(f"{est}_{a}"), XYZ[i]),
+                   Series(f"{truth_label or truth}_{a} (truth)", c(f"{truth}_{a}"), C_TRUTH,
+                          dash=True, width=1.2, truth=True)], height=170)
+            for i, a in enumerate("xyz")]
+
+
 def _rot(r: Run, base: str) -> np.ndarray | None:
     cols = [f"{base}_{i}{j}" for i in range(3) for j in range(3)]
     if not has(r, *cols):
@@ -634,10 +646,7 @@ def panel_velocity(ctx: Ctx) -> Panel:
     """Relative velocity e_v, estimate and truth."""
     return Panel("plot-velocity", "Relative velocity e_v: estimate vs truth",
                  "World frame (z down); truth dark dashed on top.",
-                 [Chart(f"e_v_{a} [m/s]", [Series(f"e_v_{a}", c(f"e_v_{a}"), XYZ[i]),
-                                           Series(f"e_v_true_{a} (truth)", c(f"e_v_true_{a}"),
-                                                  C_TRUTH, dash=True, width=1.2, truth=True)],
-                        height=170) for i, a in enumerate("xyz")])
+                 axes_vs_truth("e_v_{a} [m/s]", "e_v", "e_v_true"))
 
 
 @panel
@@ -778,10 +787,7 @@ def panel_eta_hat(ctx: Ctx) -> Panel:
     return Panel("plot-eta-hat", "Lumped uncertainty estimate eta_hat vs eta_f",
                  "EEQ observer output eta_hat (eq. 13, world, z down); dark dashed on top: the "
                  "reference eta_f from mocap / truth.",
-                 [Chart(f"eta_{a} [m/s^2]", [Series(f"eta_hat_{a}", c(f"eta_hat_{a}"), XYZ[i]),
-                                             Series(f"eta_f_{a} (truth)", c(f"eta_f_true_{a}"),
-                                                    C_TRUTH, dash=True, width=1.2, truth=True)],
-                        height=170) for i, a in enumerate("xyz")])
+                 axes_vs_truth("eta_{a} [m/s^2]", "eta_hat", "eta_f_true", "eta_f"))
 
 
 @panel
