@@ -418,11 +418,13 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         k = (tc >= max(G[0], lo)) & (tc <= min(G[-1], hi))
         return tc[k], p[k]
 
-    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None
-            ) -> tuple[np.ndarray, float]:
+    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None,
+            L: _Lerp | None = None) -> tuple[np.ndarray, float]:
+        """Least squares of p0, v0, b_a (and delta with the regressor ``vreg``); ``L``: the
+        interpolation from G at ``tm``, when the caller has it already."""
         n = len(tm)
         cols = 9 + (vreg is not None)
-        L = _Lerp(G, tm)
+        L = L if L is not None else _Lerp(G, tm)
         A = np.zeros((n, 3, cols))
         A[:, :, 0:3] = np.eye(3)
         A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
@@ -445,15 +447,16 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         tm, pm = select(0.0, lo, hi)
         if len(tm) < 50:
             return None
-        sol, _ = fit(tm, pm, None)
+        L = _Lerp(G, tm)
+        sol, _ = fit(tm, pm, None, L)
         delta, sig = 0.0, 0.0
         for _ in range(5):
             v0, bb = sol[3:6], sol[6:9]
-            L = _Lerp(G, tm)
             vreg = v0 + L(V) - at9(L, MV) @ bb
-            sol, sig = fit(tm, pm, vreg)
+            sol, sig = fit(tm, pm, vreg, L)
             delta += float(sol[9])
             tm, pm = select(delta, lo, hi)
+            L = _Lerp(G, tm)
             if abs(float(sol[9])) < 1e-7 or len(tm) < 50:
                 break
         return delta, sig
