@@ -24,8 +24,7 @@ def register(app: typer.Typer) -> None:
         results folder."""
         from quadlog.batch.check import check_batch_dir
         from quadlog.replay.outputs import OUTPUT_NAMES, STALE_PATTERNS, check_run_dir
-        from quadlog.whatif.outputs import OVERLAY, WHATIF_JSON, check_whatif_dir
-        from quadlog.whatif.outputs import STALE_PATTERNS as WHATIF_STALE
+        from quadlog.whatif.outputs import check_whatif_dir, is_whatif_dir
 
         d = folder
         if not d.is_dir():
@@ -33,9 +32,7 @@ def register(app: typer.Typer) -> None:
         if (d / "index.json").exists() or (d / "runs").is_dir():
             kind = "batch folder"
             status, why = check_batch_dir(d, hashes=not no_hash)
-        elif (d / WHATIF_JSON).exists() or (d / OVERLAY).exists() or any(
-                any(d.glob(p)) for p in WHATIF_STALE[:2]) or (
-                (d / "traces").is_dir() and not (d / "summary.json").exists()):
+        elif is_whatif_dir(d):
             kind = "what-if folder"
             status, why = check_whatif_dir(d, hashes=not no_hash)
         elif any((d / n).exists() for n in OUTPUT_NAMES) or any(

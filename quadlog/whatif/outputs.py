@@ -56,6 +56,14 @@ def clear_previous(out: Path) -> None:
                       (*STALE_PATTERNS, f"{TRACES}/*.parquet"))
 
 
+def is_whatif_dir(d: Path) -> bool:
+    """Does ``d`` hold a what-if's files (complete or not): its marker, its overlay, their
+    temporary names, or a traces/ folder without a replay's summary.json beside it."""
+    return ((d / WHATIF_JSON).exists() or (d / OVERLAY).exists()
+            or any(d.glob(f".{WHATIF_JSON}.*.tmp")) or any(d.glob(f".{OVERLAY}.*.tmp"))
+            or ((d / TRACES).is_dir() and not (d / "summary.json").exists()))
+
+
 def _present(out: Path) -> list[str]:
     """The what-if outputs in ``out`` besides whatif.json (relative names)."""
     names = [n for n in (OVERLAY, REPORT) if (out / n).is_file()]
