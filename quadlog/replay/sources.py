@@ -56,7 +56,9 @@ def median_interval_s(stamp_ns: np.ndarray) -> float:
     """Median positive interval of a stamp series [s]; 0 for fewer than two distinct stamps."""
     d = np.diff(np.asarray(stamp_ns, dtype=np.int64))
     d = d[d > 0]
-    return float(np.median(d)) * 1e-9 if d.size else 0.0
+    # np.median of an int64 array is a float64 array scalar; its .item() is a plain float
+    # (float() of it trips numpy >= 2.4's stubs, which type the median of ints as timedelta64)
+    return np.median(d.astype(np.float64)).item() * 1e-9 if d.size else 0.0
 
 
 def zoh_index(stamp_ns: np.ndarray, t_ns: int | np.ndarray) -> np.ndarray | int:
