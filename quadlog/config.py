@@ -24,6 +24,7 @@ from typing import Any, TypedDict, get_args, get_origin, get_type_hints
 import numpy as np
 
 from quadlog.errors import ConfigError
+from quadlog.roles import ROLE_DOCS, ROLES
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -273,25 +274,35 @@ class ReplayConfig:
                                    " landing_target_pose); only when set")
 
 
+def _role_overrides(cls: type) -> type:
+    """One ``str`` override field per role of quadlog.roles.ROLES (the one list), placed after
+    ``profile``: ``[topics] imu = "/mavros/imu/data"``."""
+    own = dict(cls.__annotations__)
+    ann: dict[str, Any] = {"profile": own.pop("profile")}
+    for role in ROLES:
+        ann[role] = "str"
+        setattr(cls, role, _f("", doc=f"override topic for role {role}: {ROLE_DOCS[role]}"))
+    ann.update(own)
+    cls.__annotations__ = ann
+    return cls
+
+
 @dataclass(frozen=True)
+@_role_overrides
 class TopicsConfig:
-    """[topics]: topic profile and per-role overrides (see LOG_FORMAT.md)."""
+    """[topics]: topic profile and per-role overrides (see LOG_FORMAT.md). The role keys
+    (one per quadlog.roles.ROLES) are added by ``_role_overrides``; read them with
+    :meth:`override`. A pose role may name a tf frame pair: ``"/tf:world>base_link"``."""
 
     profile: str = _f("auto", doc="topic profile: auto, default, mavros, px4")
-    image: str = _f("", doc="override topic for role image")
-    image_compressed: str = _f("", doc="override topic for role image (compressed)")
-    camera_info: str = _f("", doc="override topic for camera_info")
-    imu: str = _f("", doc="override topic for imu")
-    mocap_vehicle: str = _f("", doc="override topic for mocap_vehicle")
-    mocap_target: str = _f("", doc="override topic for mocap_target")
-    command: str = _f("", doc="override topic for command")
-    relative_state: str = _f("", doc="override topic for relative_state")
-    tag_pose: str = _f("", doc="override topic for tag_pose")
-    relative_velocity: str = _f("", doc="override topic for relative_velocity")
     frames: str = _f("", choices=("", "enu_flu", "ned_frd"), doc="override the profile's frames")
     clock_offsets_s: tuple[tuple[str, float], ...] = _f((), shape="strmap",
                                                        doc="per-topic clock offset [s], "
                                                            "added to stamps")
+
+    def override(self, role: str) -> str:
+        """The topic ``[topics] <role>`` names ("" when not set)."""
+        return str(getattr(self, role))
 
 
 @dataclass(frozen=True)
@@ -706,11 +717,24 @@ def without_speed_only(cfg: Config) -> Config:
     return replace(cfg, **secs)
 
 
-def config_hash(cfg: Config) -> str:
-    """A stable short hash of the effective config (for caching and reports). The speed-only
-    keys (SPEED_ONLY_KEYS) do not enter it: two configs that give the same results hash
-    alike."""
-    import hashlib
+def result_dict(cfg: Config) -> dict[str, dict[str, Any]]:
+    """The config as data (to_dict) less what cannot change a result: the speed-only keys
+    (SPEED_ONLY_KEYS) and the ``[topics]`` role overrides left unset (""). An unset override
+    is the absence of a key, so a role added to quadlog.roles.ROLES changes no existing hash.
+    What config_hash and batch's cache key are computed from."""
+    d = to_dict(cfg)
+    for sec, key in SPEED_ONLY_KEYS:
+        d[sec].pop(key, None)
+    d["topics"] = {k: v for k, v in d["topics"].items() if not (k in ROLES and v == "")}
+    return d
 
-    text = to_toml(without_speed_only(cfg), comments=False)
+
+def config_hash(cfg: Config) -> str:
+    """A stable short hash of the effective config (for caching and reports), over
+    :func:`result_dict`: two configs that give the same results hash alike, and a new role
+    (or speed-only key) at its default changes no hash."""
+    import hashlib
+    import json
+
+    text = json.dumps(result_dict(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]

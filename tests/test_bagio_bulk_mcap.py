@@ -335,7 +335,7 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
         assert any("malformed messages skipped" in w for w in log.warnings)
 
     # independent check of the ordering (finish: receive order, then the messages whose
-    # header stamp runs backwards dropped, reader._in_order, then stamp order): /sim/eta_f's
+    # header stamp runs backwards dropped, rows._in_order, then stamp order): /sim/eta_f's
     # well-formed messages sorted by log time, then by header stamp
     f = dec.make_fast_decoder("geometry_msgs/msg/Vector3Stamped", "cdr")
     assert f is not None
@@ -348,7 +348,7 @@ def test_hand_built_mcap_bulk_equals_per_message(tmp_path: Path,
     lt = np.array([t for t, _ in rows], dtype=np.int64)
     hdr = np.array([r[0] * 10**9 + r[1] for _, r in rows], dtype=np.int64)
     V = np.array([r[2:] for _, r in rows])
-    from quadlog.bagio.reader import _in_order
+    from quadlog.bagio.rows import _in_order
 
     o = np.argsort(lt, kind="stable")
     o = o[_in_order(hdr[o])]  # (the hand-built log's disorder is small: all kept, sorted)

@@ -52,6 +52,10 @@ def _msg(store: Any, msgtype: str, i: int, ros1: bool) -> tuple[Any, list[float]
         m, vals = T[msgtype](header=hdr, twist=tw), r[0:6]
     elif msgtype == "geometry_msgs/msg/Vector3Stamped":
         m, vals = T[msgtype](header=hdr, vector=V3(r[0:3])), r[0:3]
+    elif msgtype == "geometry_msgs/msg/TransformStamped":
+        tf = T["geometry_msgs/msg/Transform"](translation=V3(r[0:3]), rotation=Q(r[3:7]))
+        m = T[msgtype](header=hdr, child_frame_id="c" * int(rng.integers(0, 9)), transform=tf)
+        vals = r[0:7]
     else:
         tw = T["geometry_msgs/msg/Twist"](linear=V3(r[7:10]), angular=V3(r[10:13]))
         m = T[msgtype](header=hdr, child_frame_id="c" * int(rng.integers(0, 9)),

@@ -92,9 +92,10 @@ def test_init_writes_a_starter_config(other_layout: Path, tmp_path: Path,
     assert run(["init", str(other_layout), "-o", str(out)]) == 0
     text = out.read_text()
     assert 'imu = "/drone/imu"  # guessed from the message type' in text
-    assert "# mocap_vehicle = " in text and "/optitrack/pad, /optitrack/uav" in text
+    # the pad, a target-like name, is the vehicle's last candidate
+    assert "# mocap_vehicle = " in text and "/optitrack/uav, /optitrack/pad" in text
     # the user uncomments a line: the config maps the role
-    out.write_text(text.replace('# mocap_vehicle = "/optitrack/pad"',
+    out.write_text(text.replace('# mocap_vehicle = "/optitrack/uav"',
                                 'mocap_vehicle = "/optitrack/uav"'))
     capsys.readouterr()
     assert run(["info", str(other_layout), "-c", str(out), "-j"]) == 0

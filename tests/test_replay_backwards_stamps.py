@@ -12,7 +12,7 @@ import pytest
 from test_replay_loop import closed_loop_log
 
 from quadlog.bagio import open_log
-from quadlog.bagio.reader import _in_order
+from quadlog.bagio.rows import _in_order
 from quadlog.bagio.writer import LogWriter
 from quadlog.replay import replay
 

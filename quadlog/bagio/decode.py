@@ -1,8 +1,9 @@
 """Message decoding: fast fixed-layout decoders for the hot types, rosbags for everything else.
 
 The hot types (Imu, PoseStamped, PoseWithCovarianceStamped, WrenchStamped, TwistStamped,
-Vector3Stamped, Odometry) are a std_msgs/Header followed by float64 blocks, so after the header's
-frame_id string their layout is fixed; ``struct.unpack_from`` at the right offset decodes one
+Vector3Stamped, Odometry, TransformStamped) are a std_msgs/Header followed by float64 blocks,
+so after the header's frame_id string (and Odometry's or TransformStamped's child_frame_id)
+their layout is fixed; ``struct.unpack_from`` at the right offset decodes one
 in about a microsecond, in both ROS1 serialisation and CDR (ROS2, with its 8-byte alignment of
 float64 relative to the end of the 4-byte encapsulation header). ``bulk_decode_ros1`` and
 ``bulk_decode_cdr`` decode a whole chunk's messages of one such type with numpy, row for row
@@ -38,7 +39,11 @@ KIND_OF_TYPE = {
     "geometry_msgs/msg/TwistStamped": "twist",
     "geometry_msgs/msg/Vector3Stamped": "vector",
     "nav_msgs/msg/Odometry": "odom",
+    "geometry_msgs/msg/TransformStamped": "pose",  # translation(3), rotation xyzw(4)
 }
+
+#: types whose header is followed by a child_frame_id string before the float64 body
+_CHILD_FRAME = frozenset({"nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped"})
 
 #: number of float values after (sec, nsec) per kind
 KIND_WIDTH = {"pose": 7, "imu": 10, "wrench": 6, "twist": 6, "vector": 3, "odom": 13}
@@ -52,6 +57,7 @@ _BODY = {
     "geometry_msgs/msg/TwistStamped": "6d",
     "geometry_msgs/msg/Vector3Stamped": "3d",
     "nav_msgs/msg/Odometry": "7d288x6d",  # pose, cov(36), twist; after child_frame_id
+    "geometry_msgs/msg/TransformStamped": "7d",  # transform; after child_frame_id
 }
 
 
@@ -69,7 +75,7 @@ def make_fast_decoder(msgtype: str, encoding: str
     body = _BODY.get(msgtype)
     if body is None:
         return None
-    odom = msgtype == "nav_msgs/msg/Odometry"
+    odom = msgtype in _CHILD_FRAME  # (skip the child_frame_id string)
     if encoding == "ros1":
         st = struct.Struct("<" + body)
         u32 = struct.Struct("<I").unpack_from
@@ -135,7 +141,7 @@ def bulk_decode_ros1(msgtype: str, data: bytes, start: np.ndarray, end: np.ndarr
 
     ``data[start[i]:end[i]]`` is message i. Returns (rows (N, 2 + width): sec, nsec, values as
     the per-message decoders give them; ok (N,) bool: False for a message too short for its
-    layout, whose row is then garbage). The header's frame_id (and Odometry's child_frame_id)
+    layout, whose row is then garbage). The header's frame_id (and a child_frame_id)
     may differ in length from message to message: the body offsets are computed per message.
     """
     from quadlog.bagio.ros1 import u32_at
@@ -148,7 +154,7 @@ def bulk_decode_ros1(msgtype: str, data: bytes, start: np.ndarray, end: np.ndarr
     sec = u32_at(buf, s + 4)
     nsec = u32_at(buf, s + 8)
     body = s + 16 + u32_at(buf, s + 12)
-    if msgtype == "nav_msgs/msg/Odometry":
+    if msgtype in _CHILD_FRAME:
         ok &= body + 4 <= end
         body = np.where(ok, body, 0)
         body = body + 4 + u32_at(buf, np.minimum(body, max(size - 4, 0)))
@@ -183,7 +189,7 @@ def bulk_decode_cdr(msgtype: str, data: bytes | memoryview, start: np.ndarray, e
     ``data[start[i]:end[i]]`` is message i, starting with its 4-byte encapsulation header
     (byte 1 == 1: little-endian, else big-endian, decided per message as the per-message
     decoder does). Offsets follow CDR alignment relative to the end of that header: after the
-    header's frame_id (whose length varies per message) Odometry's child_frame_id length is
+    header's frame_id (whose length varies per message) a child_frame_id's length is
     4-aligned and the float64 body 8-aligned. Returns (rows (N, 2 + width): sec (int32), nanosec,
     values; ok (N,) bool: False where the per-message decoder raises, i.e. a message too short
     for its layout, whose row is then garbage).
@@ -206,7 +212,7 @@ def bulk_decode_cdr(msgtype: str, data: bytes | memoryview, start: np.ndarray, e
     sec = np.where(sec >= 2**31, sec - 2**32, sec)  # int32
     nsec = _u32_endian(buf, np.minimum(s + 8, max(size - 4, 0)), little)
     o = 12 + _u32_endian(buf, np.minimum(s + 12, max(size - 4, 0)), little)  # CDR offsets
-    if msgtype == "nav_msgs/msg/Odometry":
+    if msgtype in _CHILD_FRAME:
         o = (o + 3) & ~3
         ok &= s + 4 + o + 4 <= end
         at = np.where(ok, s + 4 + o, 0)

@@ -35,15 +35,17 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+from quadlog.roles import ROLES
+
+#: tf trees (ROS2 tf2_msgs, ROS1 tf2_msgs and the old tf): a pose role reads one frame pair of
+#: them, named with the topic as ``/tf:PARENT>CHILD`` (the pose of CHILD in PARENT)
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
+
 PROFILE_NAMES = ("default", "mavros", "px4")
 
-ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
-         "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
-         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "truth_applied",
-         "rate_setpoint")
-
 _POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
-               "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
+               "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
+               "geometry_msgs/msg/TransformStamped", *TF_TYPES)
 
 #: types each role accepts (normalised names)
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
@@ -73,6 +75,10 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     # body-rate setpoints of another controller (what it carries besides the thrust):
     # compared with the replayed stack's desired rate Omega_d (26), informative
     "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
+    "battery": ("sensor_msgs/msg/BatteryState", "px4_ulog/battery_status",
+                "px4_msgs/msg/BatteryStatus"),
+    "log_messages": ("rosgraph_msgs/msg/Log", "rcl_interfaces/msg/Log",
+                     "mavros_msgs/msg/StatusText", "px4_msgs/msg/LogMessage"),
 }
 
 #: roles placed by type when a profile's names are absent and the type is unique in the log
@@ -96,9 +102,16 @@ DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
     "truth_eta_f": ("/sim/eta_f",),
     "truth_applied": ("/sim/actuator/wrench",),
     "rate_setpoint": (),
+    "battery": (),
+    "log_messages": (),
 }
 
 _TARGET_WORDS = re.compile(r"target|platform|pad|deck|boat|ship|ugv|rover|car|landing", re.I)
+
+
+def is_target_name(topic: str) -> bool:
+    """Whether a topic's name suggests the landing target (target, platform, pad, deck, ...)."""
+    return bool(_TARGET_WORDS.search(topic))
 
 
 @dataclass(frozen=True)
@@ -184,10 +197,26 @@ class MappingError(ValueError):
     """A role mapped (by config or flag) to a topic that is absent or of the wrong type."""
 
 
+def split_frame_pair(value: str) -> tuple[str, tuple[str, str] | None]:
+    """``"/tf:world>base_link"`` -> ``("/tf", ("world", "base_link"))``; a plain topic ->
+    ``(topic, None)``. (ROS names hold no ``:``.) Raises MappingError on a malformed pair."""
+    topic, sep, pair = value.partition(":")
+    if not sep:
+        return value, None
+    parent, gt, child = pair.partition(">")
+    parent, child = parent.strip().strip("/"), child.strip().strip("/")
+    if not gt or not parent or not child:
+        raise MappingError(f"{value!r}: a tf frame pair is written TOPIC:PARENT>CHILD, e.g. "
+                           "/tf:world>base_link (the pose of CHILD in PARENT)")
+    return topic.strip(), (parent, child)
+
+
 def resolve(profile: Profile, topic_types: dict[str, str],
             overrides: dict[str, str] | None = None, *,
             origins: dict[str, str] | None = None, strict: bool = False,
-            why: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
+            why: dict[str, str] | None = None,
+            frame_pairs: dict[str, tuple[str, str]] | None = None
+            ) -> tuple[dict[str, str], list[str]]:
     """Map roles to topics present in the log. Returns (role -> topic, notes).
 
     Order: explicit overrides (must exist and have an accepted type; a name without its leading
@@ -198,7 +227,8 @@ def resolve(profile: Profile, topic_types: dict[str, str],
     messages. ``strict``: a bad override raises :class:`MappingError` naming the role, the
     topic and the log's topics of an accepted type (else it is a note, as before). ``why``: a
     dict filled with role -> how the role was resolved (``config FILE``, ``--topic``,
-    ``profile NAME``, ``type``).
+    ``profile NAME``, ``type``). ``frame_pairs``: a dict filled with role -> (parent, child)
+    for a role mapped to a tf topic as ``TOPIC:PARENT>CHILD`` (a tf topic needs its pair).
     """
     roles: dict[str, str] = {}
     notes: list[str] = []
@@ -206,12 +236,31 @@ def resolve(profile: Profile, topic_types: dict[str, str],
     origins = origins or {}
     overrides = {k: v for k, v in (overrides or {}).items() if v}
     used: set[str] = set()
-    for role, topic in overrides.items():
+    frame_pairs = frame_pairs if frame_pairs is not None else {}
+    for role, value in overrides.items():
         src = origins.get(role, "config")
         src_text = src if src.startswith("--") else f"[topics] {role} in {src}" \
             if src != "config" else f"[topics] {role}"
+        try:
+            topic, pair = split_frame_pair(value)
+        except MappingError as err:
+            if strict:
+                raise MappingError(f"role {role} ({src_text}): {err}") from None
+            notes.append(f"role {role} ({src_text}): {err}")
+            continue
         found = match_topic(topic, topic_types)
         accepted = ROLE_TYPES[role]
+        is_tf = found is not None and topic_types[found] in TF_TYPES
+        if found is not None and topic_types[found] in accepted and is_tf != (pair is not None):
+            msg = (f"role {role}: topic {found} ({src_text}) is a tf tree "
+                   f"({topic_types[found]}): name the frame pair, {found}:PARENT>CHILD (e.g. "
+                   f"{found}:world>base_link, the pose of CHILD in PARENT)" if is_tf else
+                   f"role {role}: {value!r} ({src_text}) names a tf frame pair, but {found} is a"
+                   f" {topic_types[found]}, not a tf tree ({' or '.join(TF_TYPES)})")
+            if strict:
+                raise MappingError(msg)
+            notes.append(msg)
+            continue
         if found is None or topic_types[found] not in accepted:
             alts = topics_of_types(topic_types, accepted)
             have = (f"topics of type {' or '.join(accepted)} in the log: {', '.join(alts)}"
@@ -226,6 +275,8 @@ def resolve(profile: Profile, topic_types: dict[str, str],
             notes.append(msg)
             continue
         roles[role] = found
+        if pair is not None:
+            frame_pairs[role] = pair
         used.add(found)
         why[role] = src if src.startswith("--") else f"config {src}" if src != "config" \
             else "config"

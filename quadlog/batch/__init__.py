@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from quadlog.batch.cache import result_config_dict
 from quadlog.batch.executor import (
     ReplayTask,
     SimulateTask,
@@ -97,9 +96,10 @@ def _relpath(p: Path, start: Path) -> str:
 
 
 def stable_config_hash(cfg: Any) -> str:
-    """Hash of the result-relevant config (execution-only keys excluded)."""
-    text = json.dumps(result_config_dict(cfg), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    """Hash of the result-relevant config: quadlog.config.config_hash (the summary's)."""
+    from quadlog.config import config_hash
+
+    return config_hash(cfg)
 
 
 def _verified(task: ReplayTask | WhatifTask, res: TaskResult) -> TaskResult:

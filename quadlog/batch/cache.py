@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from quadlog import __version__
-from quadlog.config import SPEED_ONLY_KEYS, Config, to_dict
+from quadlog.config import Config, result_dict
 
 STAMP_FILE = ".quadlog-run.json"
 _CHUNK = 1 << 20
@@ -48,11 +48,9 @@ def _update_file(h: Any, p: Path) -> None:
 
 
 def result_config_dict(cfg: Config) -> dict[str, Any]:
-    """The config as data, without keys that only change speed (so they do not bust the cache)."""
-    d = to_dict(cfg)
-    for sec, key in SPEED_ONLY_KEYS:
-        d[sec].pop(key, None)
-    return d
+    """The config as data, without keys that cannot change a result (speed-only keys, unset
+    role overrides: quadlog.config.result_dict), so they do not bust the cache."""
+    return result_dict(cfg)
 
 
 def run_key(log_sha256: str, cfg: Config, *, state_source: str, profile: str,

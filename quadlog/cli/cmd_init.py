@@ -10,6 +10,27 @@ import typer
 from quadlog.cli.options import ProfileOpt, RecoverOpt, TopicOpt, load_with_flags
 from quadlog.errors import EXIT_OK, UsageError
 
+#: words in a topic's name that make it a likelier vehicle pose, best first (motion capture and
+#: simulator ground truth before odometry; a SLAM or VIO estimate matches none and comes last)
+VEHICLE_WORDS = ("groundtruth", "ground_truth", "vrpn", "mocap", "vicon", "optitrack", "odom")
+
+
+def rank_candidates(role: str, cands: list[str]) -> list[str]:
+    """``cands`` best first for ``role``: a vehicle pose by VEHICLE_WORDS (a target-like name,
+    pad or platform, last), a target pose target-like names first; ties alphabetically."""
+    from quadlog.bagio.profiles import is_target_name
+
+    def key(name: str) -> tuple[int, int, str]:
+        low = name.lower().replace("-", "_")
+        word = next((i for i, w in enumerate(VEHICLE_WORDS) if w in low), len(VEHICLE_WORDS))
+        target = is_target_name(name)
+        if role == "mocap_target":
+            return (0 if target else 1, word, name)
+        if role == "mocap_vehicle":
+            return (1 if target else 0, word, name)
+        return (0, 0, name)
+    return sorted(cands, key=key)
+
 
 def starter_toml(lg: object) -> str:
     """The [topics] section for an open Log: every role with the topic it resolved to and why,
@@ -37,12 +58,23 @@ def starter_toml(lg: object) -> str:
             lines.append(f"{role} = {_toml_value(topic)}  # {why.get(role, 'guessed')}; "
                          f"{types[topic]}")
             continue
-        cands = topics_of_types(types, ROLE_TYPES[role])
+        cands = rank_candidates(role, topics_of_types(types, ROLE_TYPES[role]))
         if cands:
             lines.append(f"# {role} = {_toml_value(cands[0])}  # not guessed; candidates of "
-                         f"type {accepted}: {', '.join(cands)}")
+                         f"type {accepted}, likeliest first: {', '.join(cands)}")
         else:
             lines.append(f"# {role} = \"\"  # no topic of type {accepted} in this log")
+    if "mocap_target" not in log.roles:
+        enu = log.frames != "ned_frd"
+        lines += [
+            "",
+            "[replay]",
+            "# the log has no target pose (mocap_target): a mocap replay needs the landing",
+            "# pad's position [m] in quadlog's world frame (NED, z down"
+            + ("; this log is ENU: its (x, y, z) is (y, x, -z) here)" if enu else
+               ", as this log)"),
+            "# target_position = [0.0, 0.0, 0.0]",
+        ]
     lines += [
         "",
         "[camera]",

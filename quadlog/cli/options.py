@@ -19,14 +19,14 @@ from typing import Annotated, Any
 import typer
 
 from quadlog.errors import UsageError
+from quadlog.roles import ROLES
 
 #: state sources of the replay (``auto`` picks per log)
 STATE_SOURCES = ("auto", "vision", "detections", "logged", "mocap")
 #: onboard estimators of simulate and whatif
 ESTIMATORS = ("vision", "noisy_truth")
-#: the roles a --topic flag (or [topics]) can map
-TOPIC_ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle",
-               "mocap_target", "command", "relative_state", "tag_pose", "relative_velocity")
+#: the roles a --topic flag (or [topics]) can map: every role (quadlog.roles, the one list)
+TOPIC_ROLES = ROLES
 
 def _complete_roles(incomplete: str) -> list[str]:
     return [f"{r}=" for r in TOPIC_ROLES if r.startswith(incomplete)]
