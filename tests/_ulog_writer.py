@@ -19,10 +19,13 @@ def _msg(kind: bytes, payload: bytes) -> bytes:
 
 
 def write_ulog(path: Path, topics: dict[str, tuple[list[tuple[str, str]], dict[str, np.ndarray]]],
-               start_us: int = 1_000_000, instances: dict[str, int] | None = None) -> Path:
+               start_us: int = 1_000_000, instances: dict[str, int] | None = None,
+               params: dict[str, float | int] | None = None,
+               instance_shift_us: int = 0) -> Path:
     """``topics``: name -> (fields [(type, name)], columns {name: (N,) or (N, k) array});
     the first field must be ``("uint64_t", "timestamp")``. ``instances``: name -> number of
-    multi-instances (each gets the same data)."""
+    multi-instances (each gets the same data, instance k's stamps shifted by k
+    ``instance_shift_us``). ``params``: parameters (a float, or an int32 for an int)."""
     instances = instances or {}
     out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", start_us))
     out += _msg(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
@@ -31,6 +34,10 @@ def write_ulog(path: Path, topics: dict[str, tuple[list[tuple[str, str]], dict[s
         out += _msg(b"F", fmt.encode())
     key = b"char[7] sys_name"
     out += _msg(b"I", bytes([len(key)]) + key + b"quadlog")
+    for pname, val in (params or {}).items():
+        pkey = (f"int32_t {pname}" if isinstance(val, int) else f"float {pname}").encode()
+        pval = struct.pack("<i", val) if isinstance(val, int) else struct.pack("<f", val)
+        out += _msg(b"P", bytes([len(pkey)]) + pkey + pval)
     msg_id = 0
     records: list[tuple[int, bytes]] = []
     for name, (fields, cols) in topics.items():
@@ -49,7 +56,9 @@ def write_ulog(path: Path, topics: dict[str, tuple[list[tuple[str, str]], dict[s
                     else:
                         parts.append(struct.pack("<" + code, v.item() if hasattr(v, "item")
                                                  else v))
-                ts = int(cols["timestamp"][i])
+                ts = int(cols["timestamp"][i]) + (multi * instance_shift_us
+                                                  if int(cols["timestamp"][i]) else 0)
+                parts[0] = struct.pack("<Q", ts)
                 records.append((ts, _msg(b"D", struct.pack("<H", msg_id) + b"".join(parts))))
             msg_id += 1
     for _ts, rec in sorted(records, key=lambda r: r[0]):
@@ -59,10 +68,18 @@ def write_ulog(path: Path, topics: dict[str, tuple[list[tuple[str, str]], dict[s
 
 
 def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False,
-               old_layout: bool = False) -> Path:
+               old_layout: bool = False, **kw: object) -> Path:
     """A synthetic PX4 flight: hovering 1 m up (NED z = -1) with a slow yaw, thrust at
     ``hover`` (normalised 0.46 of the default 32 N = 14.7 N = m g), attitude 50 Hz, local
-    position 10 Hz, rates 100 Hz, sensor_combined 200 Hz, setpoints 100 Hz."""
+    position 10 Hz, rates 100 Hz, sensor_combined 200 Hz, setpoints 100 Hz. ``kw``: passed to
+    write_ulog (params, ...)."""
+    return write_ulog(path, hover_topics(seconds, landing_target=landing_target,
+                                         old_layout=old_layout), **kw)  # type: ignore[arg-type]
+
+
+def hover_topics(seconds: float = 2.0, *, landing_target: bool = False,
+                 old_layout: bool = False) -> dict:
+    """hover_ulog's topics (to change before write_ulog)."""
     def ts(hz: float) -> np.ndarray:
         return (1_000_000 + np.arange(int(seconds * hz)) * (1e6 / hz)).astype(np.uint64)
 
@@ -117,4 +134,4 @@ def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False
             {"timestamp": t_lt, "abs_pos_valid": np.ones(t_lt.size, bool),
              "x_abs": np.full(t_lt.size, 0.1), "y_abs": np.zeros(t_lt.size),
              "z_abs": np.zeros(t_lt.size)})
-    return write_ulog(path, topics)
+    return topics

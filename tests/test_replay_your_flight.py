@@ -81,6 +81,8 @@ def test_ulog_replay_with_a_fixed_pad(tmp_path: Path, capsys: pytest.CaptureFixt
     w = " | ".join(d["warnings"])
     assert "thrust scaled by 32 N" in w and "an assumption" in w
     assert "fixed pad" in w
+    # the vehicle's pose is the EKF's estimate, not motion capture, and the summary says so
+    assert "vehicle_local_position, PX4's EKF estimate" in w
     assert d["commands"]["rates"]["topic"] == "vehicle_rates_setpoint"
     # hovering 1 m above the pad: s_z = -1 (z down)
     assert d["safety"]["min_clearance_m"] == pytest.approx(0.3, abs=0.01)

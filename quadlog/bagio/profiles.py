@@ -10,11 +10,13 @@
   ``/mavros/setpoint_raw/attitude``): its thrust is *normalised* in [0, 1] and scaled to N with
   ``[vehicle] thrust_scale_N`` (a motor model, flagged as an assumption); it carries body rates
   and no torque, so only the thrust is compared.
-- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog): vehicle_attitude (imu, with the
-  rates of vehicle_angular_velocity or sensor_combined), vehicle_local_position
-  (mocap_vehicle: the EKF estimate), landing_target_pose (mocap_target), and the normalised
-  vehicle_thrust_setpoint + vehicle_torque_setpoint or actuator_controls_0 (command, scaled
-  by [vehicle] thrust_scale_N / torque_scale_Nm).
+- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog, quadlog.bagio.ulog_roles):
+  sensor_combined at its full rate with vehicle_attitude slerped to it (imu; vehicle_attitude
+  alone without it), vehicle_mocap_odometry / vehicle_visual_odometry, else
+  vehicle_local_position (mocap_vehicle: the EKF estimate, a warning), landing_target_pose
+  (mocap_target), and the normalised vehicle_thrust_setpoint + vehicle_torque_setpoint or
+  actuator_controls_0 (command, scaled by [vehicle] thrust_scale_N / torque_scale_Nm, or from
+  the log's hover thrust where those are not set).
 - ``px4``: the PX4 ROS2 bridge (uXRCE-DDS, ``/fmu/out/...``), NED / FRD, so no conversion.
   ``px4_msgs`` types are not in rosbags' bundled stores and are decoded from the log's embedded
   definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
@@ -53,8 +55,11 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "image_compressed": ("sensor_msgs/msg/CompressedImage",),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
     "imu": ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
-            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude"),
-    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_local_position"),
+            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude",
+            "px4_ulog/sensor_combined"),
+    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_mocap_odometry",
+                      "px4_ulog/vehicle_visual_odometry", "px4_ulog/vehicle_local_position",
+                      "px4_ulog/vehicle_odometry"),
     "mocap_target": (*_POSE_TYPES, "px4_ulog/landing_target_pose"),
     # f [N], tau [N m]; or normalised (mavros AttitudeTarget thrust in [0, 1]; PX4's thrust /
     # torque setpoints, actuator_controls_0), scaled with [vehicle] thrust_scale_N and
@@ -148,9 +153,11 @@ def _px4() -> Profile:
         "image": ("/camera/image_raw", "/camera"),
         "image_compressed": ("/camera/image_raw/compressed",),
         "camera_info": ("/camera/camera_info", "/camera_info"),
-        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "vehicle_attitude"),
+        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "sensor_combined",
+                "vehicle_attitude"),
         "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
-                          "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
+                          "/fmu/in/vehicle_mocap_odometry", "vehicle_mocap_odometry",
+                          "vehicle_visual_odometry", "vehicle_local_position"),
         "mocap_target": ("landing_target_pose",),
         "command": ("vehicle_thrust_setpoint", "actuator_controls_0",
                     "/fmu/out/vehicle_thrust_setpoint"),
@@ -186,7 +193,11 @@ def match_topic(name: str, topic_types: dict[str, str]) -> str | None:
     if name in topic_types:
         return name
     alt = name[1:] if name.startswith("/") else "/" + name
-    return alt if alt in topic_types else None
+    if alt in topic_types:
+        return alt
+    # a PX4 ULog topic logged in several instances is one topic per instance (name.N): the
+    # bare name means instance 0
+    return name + ".0" if name + ".0" in topic_types else None
 
 
 def topics_of_types(topic_types: dict[str, str], types: tuple[str, ...]) -> list[str]:
@@ -284,9 +295,11 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if role in roles or role in overrides:
             continue
         for cand in profile.topics.get(role, ()):
-            if cand in topic_types and topic_types[cand] in ROLE_TYPES[role]:
-                roles[role] = cand
-                used.add(cand)
+            found = match_topic(cand, topic_types) if not cand.startswith("/") else (
+                cand if cand in topic_types else None)
+            if found is not None and topic_types[found] in ROLE_TYPES[role]:
+                roles[role] = found
+                used.add(found)
                 why[role] = f"profile {profile.name}"
                 break
     if profile.name == "mavros":

@@ -249,19 +249,30 @@ class Log:
                                   f" ({self.topics[topic].skip_reason})")
             else:
                 self.topics[topic].role = role
+        #: where the scale of normalised commands comes from, when not from [vehicle] (a
+        #: ULog's hover thrust: quadlog.bagio.ulog_roles.adapt_log)
+        self.thrust_scale_from = self.torque_scale_from = ""
+        if self.format == "ulog":
+            from quadlog.bagio.ulog_roles import adapt_log
+
+            self.notes.extend(n for n in getattr(source, "notes", []) if n not in self.notes)
+            adapt_log(self)
         cmd = self.roles.get("command")
         if cmd is not None and self.topics[cmd].msgtype != "geometry_msgs/msg/WrenchStamped":
             v = self.vehicle
-            f_src = ("[vehicle] thrust_scale_N" if v.thrust_scale_N > 0 else
-                     "4 x [vehicle] motor_thrust_max, a motor model: an assumption")
+            f_src = self.thrust_scale_from or (
+                "[vehicle] thrust_scale_N" if v.thrust_scale_N > 0 else
+                "4 x [vehicle] motor_thrust_max, a motor model: an assumption")
+            tau_src = self.torque_scale_from or (
+                "[vehicle] torque_scale_Nm" + ("" if all(x > 0 for x in v.torque_scale_Nm)
+                                               else " / quad-X motor model"))
             tau = ", ".join(f"{x:.3g}" for x in v.torque_scale)
             self.command_convention = "normalised"
             self.command_note = (
                 f"command {cmd} ({self.topics[cmd].msgtype}) is normalised: thrust scaled by "
                 f"{v.thrust_scale:.4g} N ({f_src})"
                 + ("" if self.topics[cmd].msgtype == "mavros_msgs/msg/AttitudeTarget" else
-                   f", torque by [{tau}] N m ([vehicle] torque_scale_Nm"
-                   f"{'' if all(x > 0 for x in v.torque_scale_Nm) else ' / quad-X motor model'})"))
+                   f", torque by [{tau}] N m ({tau_src})"))
             self.notes.append(self.command_note)
 
     def _warn(self, msg: str) -> None:
@@ -773,7 +784,8 @@ class Log:
         if self.has("command") and self.command_convention == "normalised":
             out.append("logged commands are another controller's normalised setpoints: "
                        "compared for information only (different controller), scaled by "
-                       "[vehicle] thrust_scale_N / torque_scale_Nm")
+                       + ("the log's hover thrust (see the notes)" if self.thrust_scale_from
+                          else "[vehicle] thrust_scale_N / torque_scale_Nm"))
         else:
             out.append("logged commands present: replayed commands can be compared"
                        if self.has("command") else

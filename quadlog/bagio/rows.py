@@ -429,7 +429,7 @@ class _CameraInfoRows(_RoleRows):
 
 
 class _UlogRows(_RoleRows):
-    """A role of a PX4 ULog: built from pyulog's arrays (quadlog.bagio.ulog.role_arrays), not
+    """A role of a PX4 ULog: built from pyulog's arrays (quadlog.bagio.ulog_roles.role_arrays), not
     from a pass over raw messages (``gids`` is empty, so ``_gather`` skips it)."""
 
     def __init__(self, log: Any, role: str, topic: str) -> None:
@@ -440,7 +440,8 @@ class _UlogRows(_RoleRows):
         pass
 
     def finish(self, stamps: str) -> Any:
-        from quadlog.bagio.ulog import UlogSource, role_arrays
+        from quadlog.bagio.ulog import UlogSource
+        from quadlog.bagio.ulog_roles import role_arrays
 
         log, role, topic = self.log, self.role, self.topic
         src = log._src

@@ -657,6 +657,9 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                  for n in notes]
         cands = build_candidates(cfg, candidates, sweep)
         streams = read_streams(lg, stamps=cfg.replay.stamps)
+        # what the reader found (a cut file, recovered chunks, a pose that is an onboard
+        # estimate, not motion capture) reaches whatif.json's warnings
+        notes.extend(w for w in getattr(lg, "warnings", []) if w not in notes)
         roles = log_roles(lg)
         if ("mocap_target" not in streams and fixed_target(cfg)
                 and streams.get("mocap_vehicle") is not None):
