@@ -242,5 +242,6 @@ def test_index_fits_sorts_filters_and_chooses_columns(driver: Any, index_page: P
     d.find_element("css selector", ".chooser summary").click()
     shot(d, index_page, "index")
     d.find_element("css selector", 'a[href$="report.html"]').click()
-    assert d.execute_script("return document.querySelectorAll('figure.plot').length") >= 20
+    assert d.execute_script("return document.querySelectorAll('figure.plot, li.missing')"
+                            ".length") >= 20
     assert [e for e in d.get_log("browser") if e.get("level") in ("SEVERE", "WARNING")] == []

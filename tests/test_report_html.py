@@ -126,6 +126,21 @@ def parse_figures(html: str) -> dict[str, str]:
             re.finditer(r'<figure id="([^"]+)"[^>]*>(.*?)</figure>', html, flags=re.S)}
 
 
+def panels_html(html: str) -> dict[str, str]:
+    """panel id -> its HTML: the drawn figures, and the panels without data, which their
+    section lists once (a list item with the panel's id and the reason)."""
+    out = parse_figures(html)
+    out.update({m.group(1): m.group(2) for m in re.finditer(
+        r'<li id="(plot-[^"]+)" class="missing"[^>]*>(.*?)</li>', html, flags=re.S)})
+    return out
+
+
+def missing(html: str, pid: str) -> str | None:
+    """The reason a panel is not drawn (None: it is drawn)."""
+    m = re.search(rf'<li id="{pid}" class="missing"[^>]*>(.*?)</li>', html, flags=re.S)
+    return m.group(1) if m else None
+
+
 def _mixer() -> dict:
     from quadlog.config import VehicleConfig
     from quadlog.sim.plant import QuadXMixer
@@ -162,21 +177,38 @@ def test_full_report_structure(full) -> None:
     missing_refs = set(c.refs) - set(c.ids)
     assert not missing_refs, f"dangling references {sorted(missing_refs)[:5]}"
     figs = parse_figures(html)
-    assert set(ALWAYS) == set(figs), set(ALWAYS) ^ set(figs)
+    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames"}  # no extras given
+    assert set(ALWAYS) - no_extras <= set(figs), set(ALWAYS) - set(figs)
     drawn = charted(html)
     for pid in ALWAYS:
+        if pid in no_extras:  # not an empty box: listed once in its section, with why
+            assert pid not in figs
+            item = re.search(rf'<li id="{pid}" class="missing"[^>]*>(.*?)</li>', html, re.S)
+            assert item and "no " in item.group(1), pid
+            continue
         assert "<figcaption>" in figs[pid]
-        if pid in ("plot-raw-imu", "plot-spectra", "plot-frames"):  # no extras given
-            assert "Not available" in figs[pid], pid
-        elif pid == "plot-top-view":
+        if pid == "plot-top-view":
             assert "<svg" in figs[pid] and "<polyline" in figs[pid]
         else:
             assert f'id="{pid}-charts"' in figs[pid], f"{pid} has no chart box"
             assert pid in drawn, f"{pid} has no data"
-    # a table of contents links every figure
-    toc = html[html.index('<nav id="contents"'):html.index("</nav>")]
-    for pid in ALWAYS:
-        assert f'href="#{pid}"' in toc
+    assert "Not available" not in html  # no placeholder boxes
+    # the sticky navigation links every section, and every section is on the page
+    nav = html[html.index('<nav id="nav"'):html.index("</nav>")]
+    from quadlog.report.page import SECTIONS
+
+    for key, _title in SECTIONS:
+        assert f'href="#sec-{key}"' in nav and f'<section id="sec-{key}"' in html, key
+    # each figure sits in the section its panel names, and the event key is there once
+    for pid in figs:
+        sec = re.search(rf'<figure id="{pid}"[^>]*data-section="([a-z]+)"', html).group(1)
+        start = html.index(f'<section id="sec-{sec}"')
+        assert start < html.index(f'<figure id="{pid}"') < html.index("</section>", start)
+    for key in ("safety", "tracking", "control"):
+        body = html[html.index(f'<section id="sec-{key}"'):]
+        body = body[:body.index("</section>")]
+        assert body.count('class="evkey"') == 1, key
+        assert "min clearance at" in body
     assert "<table" in html and "<th scope=\"col\">" in html
 
 
@@ -243,9 +275,8 @@ def test_verdicts_come_first_then_key_figures(full) -> None:
     s, df, html = full
     i_v = html.index('id="verdicts"')
     i_k = html.index('id="key-figures"')
-    i_p = html.index('id="plots"')
     i_fig = html.index("<figure")
-    assert i_v < i_k < i_p < i_fig
+    assert i_v < i_k < i_fig
     assert html.index("<header>") < i_v
     # every verdict is a row with a word, not only a colour
     verdicts = html[i_v:i_k]
@@ -273,14 +304,16 @@ def test_header_and_key_figures_show_summary_values(full) -> None:
     for x in s["commands"]["torque"]["rmse_Nm"]:
         assert fmt_num(x) in kf
     # the command comparison table has the four channels
-    cmp_ = html[html.index('id="commands"'):html.index('id="violations"')]
+    cmp_ = html[html.index('id="commands"'):]
+    cmp_ = cmp_[:cmp_.index("</div>")]
     for ch in ("f [N]", "tau_x [N m]", "tau_y [N m]", "tau_z [N m]"):
         assert ch in cmp_
 
 
 def test_warnings_and_skipped_visible_and_escaped(full) -> None:
     s, df, html = full
-    box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
+    box = html[html.index('id="warnings"'):]
+    box = box[:box.index("</div>")]
     assert "camera_info missing" in box
     assert "<script>alert(" not in html, "a warning was not escaped"
     assert "&lt;script&gt;alert(" in box
@@ -329,21 +362,22 @@ def test_minimal_log_says_what_is_missing(minimal) -> None:
     s, df, html = minimal
     c = check(html)
     assert c.errors == [] and c.stack == []
-    figs = parse_figures(html)
+    figs = panels_html(html)
     assert set(ALWAYS) == set(figs)
-    assert 'class="plot missing"' in html
-    det = figs["plot-detection"]
-    assert "Not available" in det and "n_tags" in det
+    det = missing(html, "plot-detection")
+    assert det and "n_tags" in det
     # the top view falls back to the relative position
     assert "relative position" in figs["plot-top-view"] and "<polyline" in figs["plot-top-view"]
-    cmp_ = html[html.index('id="commands"'):html.index('id="violations"')]
+    cmp_ = html[html.index('id="commands"'):]
+    cmp_ = cmp_[:cmp_.index("</div>")]
     assert "no logged commands" in cmp_ and "<table" not in cmp_
     drawn = charted(html)
     assert drawn["plot-thrust"] == [["f recomputed"]]  # no logged side, no difference chart
-    assert "no mixer handed to the report" in figs["plot-motors"]  # rendered outside a replay
+    assert "no mixer handed to the report" in (missing(html, "plot-motors") or "")
     assert drawn["plot-observer"] == [["M_b (eq. 20)", "tight bound (ERRATA)"]]
-    box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
-    assert "Not plotted" in box and 'href="#plot-detection"' in box
+    vision = html[html.index('<section id="sec-vision"'):]
+    vision = vision[:vision.index("</section>")]
+    assert "Not drawn here" in vision and '<li id="plot-detection"' in vision
     kf = html[html.index('id="key-figures"'):html.index('id="warnings"')]
     assert "n/a" in kf
 
@@ -386,9 +420,8 @@ def test_empty_traces(tmp_path: Path, traces) -> None:
     html = out.read_text(encoding="utf-8")
     c = check(html)
     assert c.errors == [] and c.stack == []
-    figs = parse_figures(html)
-    assert set(ALWAYS) == set(figs)
-    assert all("Not available" in f for f in figs.values())
+    assert "<figure" not in html
+    assert all(missing(html, pid) for pid in ALWAYS)
     assert "qd-data" not in html  # nothing to draw: no script at all
     assert "traces are empty" in html
     assert "replay aborted at step 0" in html
@@ -425,7 +458,7 @@ def test_a_failing_panel_does_not_lose_the_report(monkeypatch) -> None:
     monkeypatch.setattr(P, "PANELS", panels)
     df = synthetic_traces(2.0, 200.0)
     html = render_report(synthetic_summary(df), df)
-    fig = parse_figures(html)["plot-altitude"]
+    fig = missing(html, "plot-altitude") or ""
     assert "could not be drawn" in fig and "unexpected shape" in fig
     assert "plot-u-z" in charted(html)
 
@@ -443,11 +476,12 @@ def test_adding_a_panel_is_adding_one_function(monkeypatch) -> None:
     df = synthetic_traces(2.0, 200.0)
     html = render_report(synthetic_summary(df), df)
     assert charted(html)["plot-qp-iter"] == [["qp_iter"]]
-    assert 'href="#plot-qp-iter"' in html
+    assert 'data-section="control"' in parse_figures(html)["plot-qp-iter"] or \
+        '<figure id="plot-qp-iter" class="plot" data-plot="plot-qp-iter" data-section="control"' \
+        in html  # a panel that names no section goes to Control
     html = render_report(synthetic_summary(df), df.drop(columns=["qp_iter"]))
     assert "plot-qp-iter" not in charted(html)  # drawn only when the data exists
-    assert "Not available: no data in the traces for qp_iter" in parse_figures(html)[
-        "plot-qp-iter"]
+    assert "no data in the traces for qp_iter" in (missing(html, "plot-qp-iter") or "")
 
 
 def test_config_table_highlights_non_defaults() -> None:
@@ -471,7 +505,8 @@ def test_diverged_run_is_flagged_and_shaded() -> None:
     sp = spec_of(html)
     assert sp["runs"][0]["diverged_at_s"] == 4.25
     assert {"t": 4.25, "label": "diverged", "color": "#000000"} in sp["runs"][0]["events"]
-    box = html[html.index('id="warnings"'):html.index('<nav id="contents"')]
+    box = html[html.index('id="warnings"'):]
+    box = box[:box.index("</div>")]
     assert "diverged at t = 4.250 s" in box
     # a ``diverged`` trace column says the same
     df2 = df.assign(diverged=df["t_s"] >= 7.0)
@@ -527,7 +562,7 @@ def test_non_numeric_columns_are_treated_as_missing() -> None:
     df = synthetic_traces(2.0, 200.0, mocap=False)
     df["s_z"] = "garbage"
     html = render_report(synthetic_summary(df, mocap=False), df)
-    assert "Not available" in parse_figures(html)["plot-altitude"]
+    assert missing(html, "plot-altitude")
     assert "plot-altitude" not in charted(html)
 
 

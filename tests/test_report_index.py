@@ -181,3 +181,43 @@ def test_charts_across_runs() -> None:
     charts = html[html.index('class="runcharts"'):html.index("</section>")]
     assert "Minimum clearance" in charts and charts.count("<rect") == 2  # two finite values
     assert 'fill="#a40e26"' in charts  # the negative clearance is red
+
+
+def test_no_two_columns_share_a_label() -> None:
+    """A gain-change index had two columns both reading "position rmse": the tracking figure
+    and the what-if's fidelity figure."""
+    from quadlog.report.index import labels
+
+    cols = ["tracking.position_rmse_m", "fidelity.position_rmse_m", "safety.min_clearance_m",
+            "a.x_m", "b.x_m"]
+    got = labels(cols)
+    assert len({g.lower() for g in got}) == len(got), got
+    assert got[0] == "Position RMSE [m]" and got[1] == "Fidelity: position rmse [m]"
+    html = render_index_html([{"status": "ok", "reason": None, "report": None,
+                               "tracking.position_rmse_m": 0.1,
+                               "fidelity.position_rmse_m": 0.02}],
+                             ["tracking.position_rmse_m", "fidelity.position_rmse_m"], "t")
+    heads = re.findall(r'<th scope="col"[^>]*><button type="button">([^<]+)</button>', html)
+    assert len(heads) == len(set(h.lower() for h in heads)), heads
+
+
+def test_every_verdict_that_decides_overall_has_a_column() -> None:
+    """A what-if row failed overall on actuators_within_limits, which had no column: every
+    visible verdict read pass."""
+    from quadlog.batch.index import columns_for, make_row
+
+    summ = {"verdicts": {"overall": {"status": "fail"}, "safety": {"status": "pass"},
+                         "tracking_converged": {"status": "pass"},
+                         "actuators_within_limits": {"status": "fail"}}}
+    row = make_row(log="a.mcap", variant="kp_up", state_source="auto", status="ok",
+                   reason=None, summary=summ, report=None, config_hash="f" * 64, metrics=[])
+    cols = columns_for([], [row])
+    assert "actuators_within_limits" in cols and row["actuators_within_limits"] == "fail"
+    html = render_index_html([row], cols, "gain change")
+    th = re.search(r'<th scope="col" class="c(\d+)" title="actuators_within_limits">', html)
+    assert th and f".c{th.group(1)}{{display:none}}" not in html  # shown, not hidden
+    cell = re.search(rf'<td class="c{th.group(1)} st st-fail"[^>]*>(.*?)</td>', html)
+    assert cell and "fail" in cell.group(1)
+    # the replay verdicts no row has stay out of the way (hidden until chosen)
+    th = re.search(r'<th scope="col" class="c(\d+)" title="commands_match">', html)
+    assert th and f".c{th.group(1)}{{display:none}}" in html

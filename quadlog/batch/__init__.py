@@ -352,7 +352,7 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
                              log_id=lid, summary_path=summ,
                              expect=pipeline.expect_for(t.log_path),
                              config_source=getattr(t, "config_source", "")))
-    paths = write_index(out, rows, columns_for(metrics), pipeline.title)
+    paths = write_index(out, rows, columns_for(metrics, rows), pipeline.title)
     elapsed = time.perf_counter() - t0
     run_info = {
         "elapsed_s": elapsed, "executor": sched or f"local processes x{min(parallel, len(tasks))}",

@@ -116,7 +116,7 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
         st = [verdict_status(summary, v) for v in VERDICTS]
         overall = "fail" if "fail" in st else ("pass" if "pass" in st else None)
     row["overall"] = overall if status in ("ok", "partial") else "error"
-    for v in VERDICTS:
+    for v in verdict_names(summary):
         row[v] = verdict_status(summary, v)
     for m in metrics:
         row[m] = _scalar(get_dotted(summary, m)) if summary is not None else None
@@ -130,12 +130,26 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
     row["source_used"] = used if isinstance(used, str) else None
     row["expect"] = dict(expect) if expect else None
     row["outcome"] = outcome(row, expect)
+    row["verdict_names"] = verdict_names(summary)[len(VERDICTS):] or None
     return row
 
 
-def columns_for(metrics: Sequence[str]) -> list[str]:
-    """The column order of the index."""
-    return [*ID_COLUMNS, *VERDICTS, *metrics, *TAIL_COLUMNS]
+def verdict_names(summary: Mapping[str, Any] | None) -> list[str]:
+    """The index's verdict columns of one run: the replay's five, then every other verdict
+    its summary has (a what-if's ``actuators_within_limits``), in the summary's order: each
+    verdict that decides ``overall`` gets a column."""
+    v = get_dotted(summary or {}, "verdicts")
+    extra = [k for k in v if k != "overall" and k not in VERDICTS] if isinstance(v, Mapping) \
+        else []
+    return [*VERDICTS, *extra]
+
+
+def columns_for(metrics: Sequence[str], rows: Sequence[Mapping[str, Any]] = ()) -> list[str]:
+    """The column order of the index: ids, the verdicts (the replay's five and any other a
+    row has), the metrics, the tail."""
+    known = set(ID_COLUMNS) | set(TAIL_COLUMNS) | set(metrics) | set(VERDICTS)
+    extra = [k for r in rows for k in r.get("verdict_names") or () if k not in known]
+    return [*ID_COLUMNS, *VERDICTS, *dict.fromkeys(extra), *metrics, *TAIL_COLUMNS]
 
 
 def write_index(out_dir: str | Path, rows: Sequence[Mapping[str, Any]], columns: Sequence[str],

@@ -338,6 +338,9 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     logd = {"path": str(log_path), "name": log_stem(log_path),
             "format": getattr(log, "format", None),
             "duration_s": getattr(log, "duration_s", None), "size_bytes": _log_size(log_path)}
+    start = getattr(log, "start_ns", None)  # the log's first message: quadlog detect's t = 0
+    if isinstance(start, int) and not isinstance(start, bool):
+        logd["start_ns"] = start
     return Summary(
         log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
         n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,

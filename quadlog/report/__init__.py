@@ -8,11 +8,7 @@ the same panels; :mod:`quadlog.report.index` writes the batch index page.
 
 from __future__ import annotations
 
-from quadlog.report.html import (
-    REPORT_NAME,
-    render_comparison_report,
-    render_report,
-    write_report,
-)
+from quadlog.report.compare import render_comparison_report
+from quadlog.report.html import REPORT_NAME, render_report, write_report
 
 __all__ = ["REPORT_NAME", "render_comparison_report", "render_report", "write_report"]

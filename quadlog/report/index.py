@@ -148,6 +148,7 @@ LABELS = {
     "status": "Run", "overall": "Overall", "outcome": "Expected outcome",
     "commands_match": "Commands", "safety": "Safety", "observer_bound": "Observer bound",
     "tracking_converged": "Tracking", "plausibility": "Plausible", "n_steps": "Steps",
+    "actuators_within_limits": "Actuators",
     "commands.thrust.rmse_N": "Thrust RMSE [N]", "commands.thrust.rel_rmse": "Thrust rel. RMSE",
     "safety.min_clearance_m": "Min clearance, estimate [m]",
     "safety.min_clearance_true_m": "Min clearance, truth [m]",
@@ -175,6 +176,29 @@ def label(col: str) -> str:
         if last.endswith(suf) and len(last) > len(suf):
             return f"{last[:-len(suf)].replace('_', ' ')} [{unit}]"
     return last.replace("_", " ")
+
+
+def labels(cols: Sequence[str]) -> list[str]:
+    """The headers of ``cols``: :func:`label`, and where two would read the same (e.g.
+    ``tracking.position_rmse_m`` and ``fidelity.position_rmse_m``, both "position RMSE [m]"),
+    each derived one prefixed with its first key part ("Fidelity: position rmse [m]"); the
+    dotted key itself as the last resort. No two columns share a label."""
+    out = [label(c) for c in cols]
+    for _ in range(2):
+        seen: dict[str, list[int]] = {}
+        for i, lb in enumerate(out):
+            seen.setdefault(lb.lower(), []).append(i)
+        clash = [ix for ix in seen.values() if len(ix) > 1]
+        if not clash:
+            return out
+        for ix in clash:
+            for i in ix:
+                c = cols[i]
+                if _ == 0 and c not in LABELS and "." in c:
+                    out[i] = f"{c.split('.')[0].replace('_', ' ').capitalize()}: {out[i]}"
+                elif _ == 1:
+                    out[i] = c
+    return out
 
 
 def _td(i: int, body: str, cls: str = "", attrs: str = "") -> str:
@@ -329,9 +353,14 @@ def render_index_html(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
                f'{"st-fail" if n_unexp else "st-pass"}">{n_unexp} unexpected</span>')
     # (and the reason column when no run failed: it would be an empty column)
     no_reason = not any(r.get("reason") for r in rows)
-    hidden = [i for i, c in enumerate(cols) if c in HIDDEN or (c == "reason" and no_reason)]
+    # a column no row has a value in (a replay verdict in a what-if batch) starts hidden too
+    empty_col = {c for c in cols if c not in REQUIRED and rows and all(
+        r.get(c) in (None, "") for r in rows)}
+    hidden = [i for i, c in enumerate(cols) if c in HIDDEN or (c == "reason" and no_reason)
+              or c in empty_col]
+    heads = labels(cols)
     head = "".join(f'<th scope="col" class="c{i}" title="{escape(c)}"><button type="button">'
-                   f"{escape(label(c))}</button></th>" for i, c in enumerate(cols))
+                   f"{escape(heads[i])}</button></th>" for i, c in enumerate(cols))
     body = "".join(
         f'<tr class="{"failed" if r.get("status") != "ok" else "ok"}">'
         + "".join(_cell(i, c, r.get(c), r) for i, c in enumerate(cols)) + "</tr>"
@@ -340,7 +369,7 @@ def render_index_html(rows: Sequence[Mapping[str, Any]], columns: Sequence[str],
              f'<tr><td colspan="{len(cols)}" class="empty">No runs in this batch.</td></tr>')
     chooser = ('<details class="chooser"><summary>Columns</summary>' + "".join(
         f'<label title="{escape(c)}"><input type="checkbox" data-col="{i}"'
-        f'{"" if i in hidden else " checked"}> {escape(label(c))}</label>'
+        f'{"" if i in hidden else " checked"}> {escape(heads[i])}</label>'
         for i, c in enumerate(cols)) + "</details>")
     hide_css = "".join(f".c{i}{{display:none}}" for i in hidden)
     return "\n".join([

@@ -73,9 +73,9 @@
           tab.push(mean, hi, lo);
           var k = series.length;
           series.push(base);
-          series.push({label: s.label + " max", stroke: hexA(colour, 0.25), width: 0.5,
+          series.push({label: s.label + " max", stroke: hexA(colour, 0.25), width: 0.5, qd: "band",
                        points: {show: false}, value: function (u, v) { return fmt(v); }});
-          series.push({label: s.label + " min", stroke: hexA(colour, 0.25), width: 0.5,
+          series.push({label: s.label + " min", stroke: hexA(colour, 0.25), width: 0.5, qd: "band",
                        points: {show: false}, value: function (u, v) { return fmt(v); }});
           bands.push({series: [k + 1, k + 2], fill: hexA(colour, 0.18)});
         } else {
@@ -146,24 +146,54 @@
       }
     });
     if (ch.time) {
-      SPEC.runs.forEach(function (run, ri) {
-        var k = 0;
-        run.events.forEach(function (ev) {
-          var x = u.valToPos(ev.t, "x", true);
-          if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) { return; }
-          ctx.strokeStyle = ev.color; ctx.lineWidth = 1.2 * dpr; ctx.setLineDash([2 * dpr, 2 * dpr]);
-          ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + h); ctx.stroke();
-          ctx.fillStyle = ev.color;
-          var lbl = SPEC.runs.length > 1 ? run.name + ": " + ev.label : ev.label;
-          var wl = ctx.measureText(lbl).width;
-          var right = x + 3 * dpr + wl > u.bbox.left + u.bbox.width;  // keep it inside
-          ctx.textAlign = right ? "right" : "left";
-          ctx.fillText(lbl, right ? x - 3 * dpr : x + 3 * dpr, top + (11 + 11 * ((k++) % 3)) * dpr);
-          ctx.textAlign = "left";
-        });
+      var lab = layoutEvents(u, ctx, dpr);
+      u.qdLabels = lab.map(function (l) { return l.box; });
+      lab.forEach(function (l) {
+        var ev = l.ev;
+        ctx.strokeStyle = ev.color; ctx.lineWidth = 1.2 * dpr; ctx.setLineDash([2 * dpr, 2 * dpr]);
+        ctx.beginPath(); ctx.moveTo(l.x, top); ctx.lineTo(l.x, top + h); ctx.stroke();
+        if (l.row < 0) { return; }  // no room: the section's event key names it
+        ctx.fillStyle = ev.color;
+        ctx.textAlign = "left";
+        ctx.fillText(l.text, l.box[0], l.box[1] + l.box[3] - 2 * dpr);
       });
     }
     ctx.restore();
+  }
+
+  // Event labels: every run's events, sorted by x; each label takes the first row (from the
+  // top) where it does not overlap a label already placed; labels that find no row are left
+  // out (the line stays; the event key of the section names them). Returns the placed boxes
+  // [x, y, w, h] in canvas pixels (kept on the chart for the browser tests).
+  function layoutEvents(u, ctx, dpr) {
+    var left = u.bbox.left, right = u.bbox.left + u.bbox.width, top = u.bbox.top;
+    var lh = 12 * dpr, gap = 4 * dpr, pad = 3 * dpr;
+    var rows = Math.max(1, Math.floor(u.bbox.height * 0.5 / lh));
+    var items = [];
+    SPEC.runs.forEach(function (run) {
+      run.events.forEach(function (ev) {
+        var x = u.valToPos(ev.t, "x", true);
+        if (x < left || x > right) { return; }
+        var text = SPEC.runs.length > 1 ? run.name + ": " + ev.label : ev.label;
+        items.push({ev: ev, x: x, text: text, w: ctx.measureText(text).width});
+      });
+    });
+    items.sort(function (a, b) { return a.x - b.x; });
+    var placed = [];
+    items.forEach(function (it) {
+      var x0 = it.x + pad;
+      if (x0 + it.w > right) { x0 = it.x - pad - it.w; }  // keep it inside the plot
+      x0 = Math.max(x0, left);
+      it.row = -1;
+      for (var r = 0; r < rows; r++) {
+        var y0 = top + r * lh + 1;
+        var clash = placed.some(function (p) {
+          return p.box[1] === y0 && x0 < p.box[0] + p.box[2] + gap && p.box[0] < x0 + it.w + gap;
+        });
+        if (!clash) { it.row = r; it.box = [x0, y0, it.w, lh - 1]; placed.push(it); break; }
+      }
+    });
+    return items;
   }
 
   function keyLine(ch) {
@@ -172,15 +202,6 @@
       items.push('<span class="key"><i style="background:' + hexA(sh.color, 0.3) + '"></i>' +
                  esc(sh.label) + " (shaded)</span>");
     });
-    if (ch.time) {
-      SPEC.runs.forEach(function (run) {
-        run.events.forEach(function (ev) {
-          items.push('<span class="key"><i class="ev" style="border-color:' + ev.color + '"></i>' +
-                     esc((SPEC.runs.length > 1 ? run.name + ": " : "") + ev.label) + " at " +
-                     fmt(ev.t) + " s</span>");
-        });
-      });
-    }
     return items.join(" ");
   }
 
@@ -229,7 +250,61 @@
     window.addEventListener("mouseup", function () { pan = null; });
   }
 
-  function width(box) { return Math.max(320, box.clientWidth - 8); }
+  // At most MAX_LEGEND entries of a chart's legend are shown; the rest behind a "+N more"
+  // toggle. The min/max lines of an envelope are never listed (the band belongs to its mean).
+  var MAX_LEGEND = 3;
+  function trimLegend(u) {
+    var rows = u.root.querySelectorAll(".u-legend tr.u-series");
+    var shown = 0, more = 0;
+    for (var i = 1; i < rows.length; i++) {
+      if (u.series[i] && u.series[i].qd === "band") { rows[i].classList.add("qd-band"); continue; }
+      shown++;
+      if (shown > MAX_LEGEND) { rows[i].classList.add("qd-more"); more++; }
+    }
+    u.qdLegend = {listed: Math.min(shown, MAX_LEGEND), more: more};
+    if (!more) { return; }
+    var leg = u.root.querySelector(".u-legend");
+    leg.classList.add("qd-collapsed");
+    var b = document.createElement("button");
+    b.type = "button";
+    b.className = "qd-more-btn";
+    b.textContent = "+" + more + " more";
+    b.setAttribute("aria-expanded", "false");
+    b.addEventListener("click", function () {
+      var open = leg.classList.toggle("qd-collapsed") === false;
+      b.textContent = open ? "fewer" : "+" + more + " more";
+      b.setAttribute("aria-expanded", open ? "true" : "false");
+    });
+    leg.parentNode.insertBefore(b, leg.nextSibling);
+  }
+
+  // Ticks of a linear y axis: the largest step of 1, 2, 2.5, 5 x 10^k that still gives at
+  // least three ticks (two on a very short chart) at least 18 px apart. uPlot's own choice
+  // keeps 30 px between ticks and can end with a single "0" on a short chart whose range sits
+  // just inside a decade step.
+  function linSplits(u, ai, mn, mx) {
+    var span = mx - mn;
+    if (!(span > 0) || !isFinite(span)) { return [mn]; }
+    var px = u.bbox.height / devicePixelRatio;
+    var want = px >= 70 ? 3 : 2;
+    var p = Math.pow(10, Math.floor(Math.log10(span)) - 2);
+    var steps = [1, 2, 2.5, 5], best = null;
+    for (var k = 0; k < 5 && best === null; k++) {
+      for (var i = steps.length - 1; i >= 0; i--) {
+        var incr = steps[i] * p * Math.pow(10, 2 - k);
+        var n = Math.floor(mx / incr + 1e-9) - Math.ceil(mn / incr - 1e-9) + 1;
+        if (n >= want && px * incr / span >= 18) { best = incr; break; }
+      }
+    }
+    if (best === null) { best = steps[0] * p; }
+    var out = [], first = Math.ceil(mn / best - 1e-9);
+    for (var j = first; j * best <= mx + best * 1e-9 && out.length < 40; j++) {
+      out.push(j === 0 ? 0 : Number((j * best).toPrecision(12)));
+    }
+    return out;
+  }
+
+  function width(div) { return Math.max(280, div.clientWidth - 4); }
 
   SPEC.panels.forEach(function (ps) {
     var box = document.getElementById(ps.panel + "-charts");
@@ -240,11 +315,12 @@
       div.className = "chart";
       box.appendChild(div);
       var opts = {
-        width: width(box), height: ch.height,
+        width: width(div), height: ch.height,
         series: d.series, bands: d.bands,
         scales: {x: {time: false}, y: ch.log ? {distr: 3} : {}},
         axes: [{label: ch.xlabel, labelSize: 18, size: 36},
                {label: ch.ylabel, labelSize: 16, size: 70, labelFont: "600 11px system-ui,sans-serif",
+                filter: ch.log ? function (u, splits) { return splits; } : undefined,
                 splits: ch.log ? function (u, ai, mn, mx) {  // log axes: the decades only
                   var out = [];
                   if (!(mn > 0) || !(mx > 0)) { return out; }
@@ -252,9 +328,10 @@
                     out.push(Math.pow(10, e));
                   }
                   return out.length ? out : [mn, mx];
-                } : undefined,
+                } : linSplits,
                 values: function (u, vals) {
                   return vals.map(function (v) {  // log axes: label the decades only
+                    if (v == null) { return ""; }
                     if (ch.log && Math.abs(Math.log10(v) - Math.round(Math.log10(v))) > 1e-6) {
                       return "";
                     }
@@ -277,7 +354,12 @@
             if (ch.ylim[0] != null) { mn = ch.ylim[0]; }
             if (ch.ylim[1] != null) { mx = ch.ylim[1]; }
           }
-          var pad = (mx - mn) * 0.05 || Math.abs(mx) * 0.1 || 1;
+          var mag = Math.max(Math.abs(mn), Math.abs(mx));
+          if (!(mx - mn > mag * 1e-6)) {  // (nearly) flat: a visible span around it
+            var half = mag * 0.05 || 1e-3;
+            mn -= half; mx += half;
+          }
+          var pad = (mx - mn) * 0.05;
           return [mn - pad, mx + pad];
         };
       }
@@ -285,6 +367,7 @@
       u.qdSync = ch.sync;
       (state.groups[ch.sync] = state.groups[ch.sync] || []).push(u);
       interact(u);
+      trimLegend(u);
       var k = keyLine(ch);
       if (k) {
         var kd = document.createElement("div");
@@ -311,8 +394,7 @@
     clearTimeout(timer);
     timer = setTimeout(function () {
       state.charts.forEach(function (c) {
-        var box = c.plot.root.parentNode.parentNode;
-        c.plot.setSize({width: width(box), height: c.plot.height});
+        c.plot.setSize({width: width(c.plot.root.parentNode), height: c.plot.height});
       });
     }, 100);
   });
