@@ -155,8 +155,12 @@ _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 @contextlib.contextmanager
 def _worker_env() -> Iterator[None]:
     """Environment inherited by spawned workers: one thread per numerical library, unless the
-    user set the variable."""
-    added = [k for k in _THREAD_ENV if k not in os.environ]
+    user set the variable; and PYTHONSAFEPATH=1 (Python >= 3.11), so that the forkserver, which
+    starts as ``python -c ...``, does not put the working directory first on its sys.path: a
+    ``quadlog/`` folder there (the checkout's parent folder, say) would otherwise shadow the
+    installed package in every worker (an editable install is found by a meta-path finder that
+    comes after the namespace portion in the working directory)."""
+    added = [k for k in (*_THREAD_ENV, "PYTHONSAFEPATH") if k not in os.environ]
     for k in added:
         os.environ[k] = "1"
     try:
@@ -164,6 +168,82 @@ def _worker_env() -> Iterator[None]:
     finally:
         for k in added:
             os.environ.pop(k, None)
+
+
+def _probe() -> tuple[str, str]:
+    """What a worker imported: quadlog's version and the folder it came from."""
+    import quadlog
+
+    return quadlog.__version__, os.path.dirname(os.path.abspath(quadlog.__file__ or ""))
+
+
+_DIAGNOSE = """
+import sys
+import quadlog
+if getattr(quadlog, "__file__", None) is None:
+    sys.stderr.write("'quadlog' resolves to the folder " + ", ".join(quadlog.__path__)
+                     + " (not the installed package): run from another folder\\n")
+    sys.exit(3)
+for name in sys.argv[1:]:
+    __import__(name)
+"""
+
+
+def _start_failure(preload: Sequence[str]) -> str:
+    """Why a worker process could not start: what an interpreter started the way the forkserver
+    starts (``python -c``: same executable, environment and folder) prints when it imports quadlog
+    and the modules the workers preload."""
+    import subprocess
+    import sys
+
+    try:
+        r = subprocess.run([sys.executable, "-c", _DIAGNOSE, *preload], capture_output=True,
+                           text=True, timeout=120, env=dict(os.environ))
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"{type(err).__name__}: {err}"
+    lines = [ln.strip() for ln in r.stderr.splitlines() if ln.strip()]
+    if lines:
+        return lines[-1]
+    return f"a worker exited at start (exit code {r.returncode} when the imports are rerun here)"
+
+
+def _shadowing_folder() -> str | None:
+    """The working directory's ``quadlog`` folder or module when the workers would import it
+    instead of this process's package: the forkserver's sys.path starts with the working
+    directory unless PYTHONSAFEPATH is non-empty (:func:`_worker_env` sets it; a user may have
+    set it empty)."""
+    if os.environ.get("PYTHONSAFEPATH") or MP_CONTEXT != "forkserver":
+        return None
+    import quadlog
+
+    ours = os.path.realpath(os.path.dirname(quadlog.__file__ or ""))
+    for cand in ("quadlog", "quadlog.py"):
+        p = os.path.join(os.getcwd(), cand)
+        if os.path.exists(p) and os.path.realpath(p) != ours:
+            return p
+    return None
+
+
+def _check_workers(pool: ProcessPoolExecutor, preload: Sequence[str]) -> None:
+    """Fail the run with one line (UsageError, exit 2) when the worker processes cannot start or
+    import another quadlog than this process: every task would fail with the same cause. The
+    known cause is checked before any worker starts (a worker that dies at start prints its
+    traceback on the terminal); a probe task catches the rest."""
+    shadow = _shadowing_folder()
+    if shadow is not None:
+        raise UsageError(f"the worker processes cannot start: they would import {shadow} as "
+                         "quadlog (PYTHONSAFEPATH is set empty): run from another folder or "
+                         "unset PYTHONSAFEPATH")
+    try:
+        theirs = pool.submit(_probe).result()
+    except BrokenProcessPool:
+        raise UsageError("the worker processes cannot start: "
+                         f"{one_line(_start_failure(preload))}") from None
+    ours = _probe()
+    if theirs != ours:
+        raise UsageError(f"the worker processes import quadlog {theirs[0]} from {theirs[1]}, "
+                         f"this process {ours[0]} from {ours[1]}: run from another folder or "
+                         "reinstall quadlog")
 
 
 def _importable(names: Sequence[str]) -> list[str]:
@@ -190,14 +270,15 @@ def _run_local(tasks: Sequence[Any], task_fn: Callable[[Any], Any], n: int,
     results: dict[str, Any] = {}
     orphans: list[Any] = []
     with _worker_env():
-        return _run_local_pool(tasks, task_fn, n, bar, ctx, results, orphans)
+        return _run_local_pool(tasks, task_fn, n, bar, ctx, results, orphans, preload)
 
 
 def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], Any], n: int,
                     bar: _Progress, ctx: Any, results: dict[str, Any],
-                    orphans: list[Any]) -> dict[str, Any]:
+                    orphans: list[Any], preload: Sequence[str] = PRELOAD) -> dict[str, Any]:
     # spawn starts every worker at the first submit, inside _worker_env
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+        _check_workers(pool, preload)
         pending = {pool.submit(task_fn, t): t for t in tasks}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -255,6 +336,25 @@ def connect_dask(scheduler: str, security: Any = None) -> Any:
                          ) from None
 
 
+def _check_dask_workers(client: Any, scheduler: str) -> None:
+    """Every Dask worker runs this process's quadlog version, checked before work is sent; a
+    mismatch or a worker that cannot import quadlog is a UsageError (exit 2) naming it."""
+    import quadlog
+
+    try:
+        theirs = client.run(_probe)
+    except Exception as err:  # noqa: BLE001 - an unpicklable probe, a worker without quadlog
+        raise UsageError(f"the Dask workers at {scheduler} cannot run quadlog: "
+                         f"{error_reason(err)}") from None
+    if not theirs:
+        raise UsageError(f"the Dask scheduler {scheduler} has no workers")
+    wrong = sorted(f"{addr} has {v[0]}" for addr, v in theirs.items()
+                   if v[0] != quadlog.__version__)
+    if wrong:
+        raise UsageError(f"the Dask workers at {scheduler} run another quadlog than this "
+                         f"process ({quadlog.__version__}): {', '.join(wrong)}")
+
+
 def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], Any], scheduler: str,
               bar: _Progress, security: Any = None,
               validate: Callable[[Any, Any], Any] | None = None) -> dict[str, Any]:
@@ -263,6 +363,7 @@ def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], Any], scheduler: st
     client = connect_dask(scheduler, security)
     results: dict[str, Any] = {}
     try:
+        _check_dask_workers(client, scheduler)
         # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
         futures = client.map(task_fn, list(tasks), pure=False,
                              key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"

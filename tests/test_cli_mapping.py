@@ -177,7 +177,9 @@ def test_no_python_api_names_in_messages(tmp_path: Path) -> None:
     assert "<command line>" not in str(ce.value)
 
 
-def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str]) -> None:
+def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the batch of missing logs writes its index to ./reports/batch
     assert run(["batch", "--help"]) == 0
     out = capsys.readouterr().out
     assert "-w" in out and "--workers" in out
