@@ -59,7 +59,8 @@ def write_ulog(path: Path, topics: dict[str, tuple[list[tuple[str, str]], dict[s
 
 
 def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False,
-               old_layout: bool = False) -> Path:
+               old_layout: bool = False, thrust_share: float | None = None,
+               extra: dict | None = None) -> Path:
     """A synthetic PX4 flight: hovering 1 m up (NED z = -1) with a slow yaw, thrust at
     ``hover`` (normalised 0.46 of the default 32 N = 14.7 N = m g), attitude 50 Hz, local
     position 10 Hz, rates 100 Hz, sensor_combined 200 Hz, setpoints 100 Hz."""
@@ -74,7 +75,7 @@ def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False
     t_av = ts(100.0)
     t_sc = ts(200.0)
     t_sp = ts(100.0)
-    u_f = 1.5 * 9.81 / 32.0
+    u_f = 1.5 * 9.81 / 32.0 if thrust_share is None else thrust_share
     topics: dict = {
         "vehicle_attitude": ([("uint64_t", "timestamp"), ("float[4]", "q")],
                              {"timestamp": t_att, "q": q}),
@@ -117,4 +118,23 @@ def hover_ulog(path: Path, seconds: float = 2.0, *, landing_target: bool = False
             {"timestamp": t_lt, "abs_pos_valid": np.ones(t_lt.size, bool),
              "x_abs": np.full(t_lt.size, 0.1), "y_abs": np.zeros(t_lt.size),
              "z_abs": np.zeros(t_lt.size)})
+    topics.update(extra or {})  # more topics, e.g. vehicle_status (ts(hz) spans the flight)
     return write_ulog(path, topics)
+
+
+def status_topics(seconds: float, armed: bool, landed: bool, hz: float = 5.0) -> dict:
+    """PX4 vehicle_status (arming_state 2 armed / 1 standby, nav_state 4 loiter) and
+    vehicle_land_detected (landed, ground_contact) constant over ``seconds``, for hover_ulog's
+    ``extra``."""
+    t = (1_000_000 + np.arange(int(seconds * hz)) * (1e6 / hz)).astype(np.uint64)
+    n = t.size
+    return {
+        "vehicle_status": ([("uint64_t", "timestamp"), ("uint8_t", "arming_state"),
+                            ("uint8_t", "nav_state")],
+                           {"timestamp": t, "arming_state": np.full(n, 2 if armed else 1),
+                            "nav_state": np.full(n, 4)}),
+        "vehicle_land_detected": ([("uint64_t", "timestamp"), ("bool", "landed"),
+                                   ("bool", "ground_contact")],
+                                  {"timestamp": t, "landed": np.full(n, landed),
+                                   "ground_contact": np.full(n, landed)}),
+    }

@@ -25,7 +25,18 @@ if TYPE_CHECKING:
     from quadlog.bagio.reader import Log
 
 
-def info_dict(log: Log, target_position: bool = False) -> dict:
+def _phases(log: Log, cfg: object) -> dict:
+    """The flight phases (quadlog.replay.phases), or why they could not be read."""
+    from quadlog.replay.phases import flight_phases
+
+    try:
+        return flight_phases(log, cfg).to_dict()  # type: ignore[arg-type]
+    except Exception as err:  # noqa: BLE001 - info shows what it can
+        return {"source": f"the phases could not be read: {type(err).__name__}: {err}",
+                "known": False, "spans": [], "events": [], "modes": [], "notes": []}
+
+
+def info_dict(log: Log, target_position: bool = False, cfg: object = None) -> dict:
     """The machine-readable summary of an open Log (after check_stamps)."""
     lg = log
     topics = lg.check_stamps()
@@ -47,6 +58,7 @@ def info_dict(log: Log, target_position: bool = False) -> dict:
                          for r, t in lg.roles.items()],
         "state_sources": lg.state_sources(target_position),
         "allows": lg.capabilities(),
+        "phases": _phases(lg, cfg),
         "notes": list(lg.notes),
         "warnings": list(lg.warnings),
     }
@@ -74,7 +86,7 @@ def register(app: typer.Typer) -> None:
         cfg = load_with_flags(config, topic)
         with open_log(log if len(log) > 1 else log[0], profile=profile, topics=cfg.topics,
                       recover=recover, origins=cfg.user_set("topics")) as lg:
-            d = info_dict(lg, cfg.origin("replay", "target_position") is not None)
+            d = info_dict(lg, cfg.origin("replay", "target_position") is not None, cfg)
         if as_json:
             typer.echo(json.dumps(d, indent=2))
             return EXIT_OK
@@ -129,10 +141,28 @@ def _print_rich(d: dict) -> None:
         con.print(f"state source {name}: needs {escape(st['needs'])}: {mark}")
     for line in d["allows"]:
         con.print(f"- {e(str(line))}")
+    _print_phases(con, d.get("phases") or {})
     for line in d["notes"]:
         con.print(f"[dim]note: {e(str(line))}[/dim]")
     for line in d["warnings"]:
         con.print(f"[yellow]warning: {e(str(line))}[/yellow]")
+
+
+def _print_phases(con: object, ph: dict) -> None:
+    """The flight phases: one line per span and the events, seconds from the log start."""
+    from rich.markup import escape as e
+
+    if not ph:
+        return
+    con.print(f"flight phases ({e(str(ph.get('source', '')))}):")  # type: ignore[attr-defined]
+    if ph.get("known", True):
+        for sp in ph.get("spans", []):
+            con.print(f"  {sp['start_s']:9.3f} - {sp['end_s']:9.3f} s  "  # type: ignore[attr-defined]
+                      f"{e(str(sp['phase']))}")
+        evs = ", ".join(f"{e(str(x['name']))} {x['t_s']:.3f} s" for x in ph.get("events", []))
+        con.print(f"  events: {evs or 'none'}")  # type: ignore[attr-defined]
+    for n in ph.get("notes", []):
+        con.print(f"  [dim]note: {e(str(n))}[/dim]")  # type: ignore[attr-defined]
 
 
 def _stamp_text(st: dict) -> str:

@@ -11,12 +11,15 @@ from quadlog.cli.options import (
     STATE_SOURCES,
     CameraInfoOpt,
     ConfigOpt,
+    FromOpt,
     JsonOpt,
     ProfileOpt,
     QuietOpt,
     RecoverOpt,
     StateSourceOpt,
+    ToOpt,
     TopicOpt,
+    WholeLogOpt,
     apply_flags,
     parse_topics,
 )
@@ -61,6 +64,10 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
             tab.add_row(name, f"[{colour.get(st, 'white')}]{escape(str(shown))}[/]",
                         escape(str(v[name]["detail"])))
     con.print(tab)
+    win = d.get("window")
+    if win:
+        con.print(f"window: {win['start_s']:.2f}-{win['end_s']:.2f} s from the log start "
+                  f"({escape(str(win['rule']))})")
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
         con.print(f"commands: thrust RMSE {_fmt(c['thrust']['rmse_N'], ' N')}, torque RMSE "
@@ -133,6 +140,9 @@ def register(app: typer.Typer) -> None:
                                       "states (z, x1-x3, V_T) to the onboard controller's "
                                       "(/sim/controller/state): a k-step-ahead command "
                                       "comparison for long inexact replays.")] = None,
+        from_: FromOpt = None,
+        to: ToOpt = None,
+        whole_log: WholeLogOpt = False,
     ) -> int:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
@@ -164,7 +174,8 @@ def register(app: typer.Typer) -> None:
                        profile=profile, rate_hz=rate, progress=not quiet,
                        report=not no_report, overlay=not no_overlay,
                        observer_input=observer_input, recover=recover,
-                       adjust=adjust if topic or camera_info is not None else None, **extra)
+                       adjust=adjust if topic or camera_info is not None else None,
+                       from_=from_, to=to, whole_log=whole_log, **extra)
         d = r.summary.to_dict()
         if as_json:
             import json

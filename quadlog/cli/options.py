@@ -126,3 +126,18 @@ def console(stderr: bool = False) -> Any:
     stream = sys.stderr if stderr else sys.stdout
     tty = bool(getattr(stream, "isatty", lambda: False)())
     return Console(stderr=stderr, highlight=False, width=None if tty else 200)
+
+
+# the analysis window (quadlog.replay.phases.flight_window): replay, whatif, batch
+FromOpt = Annotated[str | None, typer.Option(
+    "--from", metavar="T|EVENT",
+    help="Start of the analysis window: seconds from the log start, or an event (takeoff, "
+         "landing, arm, disarm, or one of the log's modes, e.g. offboard; quadlog info lists "
+         "them). Default: the takeoff.")]
+ToOpt = Annotated[str | None, typer.Option(
+    "--to", metavar="T|EVENT",
+    help="End of the analysis window (seconds from the log start, or the first such event "
+         "after --from). Default: the landing.")]
+WholeLogOpt = Annotated[bool, typer.Option(
+    "--whole-log", help="Judge the whole log, time on the ground included (default: the "
+                        "airborne window).")]

@@ -280,3 +280,13 @@ def apply_partial(out: Mapping[str, Mapping[str, str]], share: float,
             res[k] = _v("fail", f"{v.get('detail', '')} (on {pct})")
     res["overall"] = overall_of(res)
     return res
+
+
+def not_flying(out: Mapping[str, Mapping[str, str]], reason: str) -> dict[str, dict[str, str]]:
+    """Every verdict of a log with no airborne time: "n/a" with detail "n/a: not flying (...)"
+    (``reason`` is the window's rule, quadlog.metrics.phases.Window). Nothing the vehicle did
+    on the ground is judged as flight."""
+    text = reason if reason.startswith("not flying") else f"not flying ({reason})"
+    res = {k: _v("n/a", f"n/a: {text}") for k in out if k != "overall"}
+    res["overall"] = _v("n/a", f"n/a: {text}")
+    return res

@@ -88,7 +88,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
            stack_factory: Any = None, log: Any = None, recover: bool = False,
            adjust: Callable[[Config], Config] | None = None,
-           resync_s: float | None = None) -> ReplayResult:
+           resync_s: float | None = None, from_: str | float | None = None,
+           to: str | float | None = None, whole_log: bool = False) -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
@@ -121,6 +122,12 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         resync_s: every this many seconds set the replayed stack's internal states (z, x1-x3,
             V_T) to the onboard controller's, from the log's /sim/controller/state (a k-step-
             ahead comparison of long inexact replays; UsageError when the log has none).
+        from_, to, whole_log: the analysis window (quadlog.replay.phases.flight_window):
+            by default the airborne time (takeoff to landing); ``from_`` / ``to`` seconds from
+            the log start or an event name (takeoff, landing, arm, disarm, the log's modes);
+            ``whole_log`` the whole log. The stack runs over every step (so that commands
+            keep matching); the figures and verdicts are judged on the window
+            (summary.window, traces' ``t_log_s``).
 
     Raises:
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
@@ -150,7 +157,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
             cfg = adjust(cfg)
         result = _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
                               report, overlay, stack_factory, observer_input, notes,
-                              resync_s=resync_s, sources=sources)
+                              resync_s=resync_s, sources=sources,
+                              window_spec=(from_, to, whole_log))
         # a notebook user sees them too (the CLI prints them from the summary and filters these)
         for w in result.summary.warnings:
             _warnings.warn(w, ReplayWarning, stacklevel=2)
@@ -165,7 +173,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                  report: bool, overlay: bool, stack_factory: Any,
                  observer_input: str = "auto", notes: list[str] | None = None, *,
                  resync_s: float | None = None,
-                 sources: dict[str, Any] | None = None) -> ReplayResult:
+                 sources: dict[str, Any] | None = None,
+                 window_spec: tuple[Any, Any, bool] = (None, None, False)) -> ReplayResult:
     warnings: list[str] = list(getattr(log, "warnings", []) or []) + list(notes or [])
     skipped: collections.Counter = collections.Counter()
     roles = dict(log.roles)
@@ -197,6 +206,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     try:
         with phases.phase("reading the log"):
             streams = _Streams(log, which, *_stream_roles(source_name, roles, cfg), spill=spill)
+            from quadlog.replay.phases import flight_window
+
+            # before _setup, which frees the command stream the motion rule may need
+            phases_win = flight_window(log, cfg, *window_spec, streams=streams)
             parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
                            skipped, stack_factory, early, streams)
     except BaseException:
@@ -215,7 +228,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                                   skipped, out_dir, report, overlay, observer_input, inputs,
                                   progress, spill, phases=phases, resync=resync,
-                                  sources=sources)
+                                  sources=sources, flight=phases_win)
     finally:
         phases.stop()
 
@@ -254,7 +267,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        observer_input: str, inputs: list[Any], progress: bool,
                        spill: Any = None, phases: Phases | None = None, *,
                        resync: Any = None,
-                       sources: dict[str, Any] | None = None) -> ReplayResult:
+                       sources: dict[str, Any] | None = None,
+                       flight: tuple[Any, Any] | None = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -309,6 +323,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                     "mocap_target")
     out = Path(out_dir) if out_dir is not None else None
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
+    if getattr(log, "start_ns", None) is not None:
+        sink.log_start_ns = int(log.start_ns)
     ph = phases if phases is not None else Phases(progress)
     loop_name = f"control loop ({source_name})"
     n_frames = _n_frames(log, roles) if source_name == "vision" else None
@@ -392,8 +408,14 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         traces = memory.frame()
     if sink.n_rows:
         warnings.extend(truth_notes)
-    summary = _summarise(traces, log, log_path, cfg, source_name, source, has_cmd,
+    judged, window = _judged(traces, flight, warnings)
+    summary = _summarise(judged, log, log_path, cfg, source_name, source, has_cmd,
                          rate_used, eta_src, skipped, warnings + fig_errors)
+    del judged
+    if flight is not None:
+        summary.phases = flight[0].to_dict()
+    if window is not None:
+        summary.window = window.to_dict()
     summary.observer["observer_input"] = obs_in
     if resync is not None:
         summary.commands["resync"] = {"period_s": resync.period_s, "n": resync.n}
@@ -404,6 +426,10 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
             "closed-loop questions belong to `quadlog whatif`")
     summary.config_sources = sources or None
     _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
+    if window is not None and not window.flying:
+        from quadlog.metrics.verdicts import not_flying
+
+        summary.verdicts = not_flying(summary.verdicts, window.rule)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
     result = ReplayResult(summary=summary,
                           traces=traces if out is None or traces_file is None else None,
@@ -419,6 +445,30 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     if res.interrupted:
         raise KeyboardInterrupt
     return result
+
+
+def _judged(traces: pd.DataFrame, flight: tuple[Any, Any] | None, warnings: list[str]
+            ) -> tuple[pd.DataFrame, Any]:
+    """The trace rows inside the analysis window (all of them when it covers every step or
+    the log is not flying), and the window (None without phases or ``t_log_s``)."""
+    if flight is None or "t_log_s" not in traces or not len(traces):
+        return traces, None
+    window = flight[1]
+    if not window.flying:
+        warnings.append(f"{window.rule}: the figures cover the whole log and no verdict is "
+                        "judged")
+        return traces, window
+    m = window.mask(traces["t_log_s"].to_numpy(dtype=float))
+    if m.all():
+        return traces, window
+    if not m.any():
+        warnings.append(f"no replayed step lies inside the window {window.start_s:.2f}-"
+                        f"{window.end_s:.2f} s ({window.rule}): the figures are empty")
+    else:
+        warnings.append(f"figures and verdicts judged on {int(m.sum())} of {len(m)} steps, "
+                        f"{window.start_s:.2f}-{window.end_s:.2f} s from the log start "
+                        f"({window.rule}); the controller ran over every step")
+    return traces[m].reset_index(drop=True), window
 
 
 def _mark_coverage(summary: Summary, n_steps: int, n_grid: int, stopped: str | None,

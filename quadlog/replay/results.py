@@ -44,6 +44,11 @@ class Summary:
     #: where the config's keys came from: {"user", "log", "log_ignored", "defaults"}
     #: (quadlog.replay.configs.resolve_config)
     config_sources: dict[str, Any] | None = None
+    #: the span the figures and verdicts are judged on, seconds from the log start:
+    #: {"start_s", "end_s", "rule"} (quadlog.metrics.phases.Window)
+    window: dict[str, Any] | None = None
+    #: the flight phases (quadlog.metrics.phases.FlightPhases.to_dict)
+    phases: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -54,6 +59,10 @@ class Summary:
             order.insert(order.index("verdicts"), "coverage")
         if self.config_sources is not None:
             order.insert(order.index("config_hash") + 1, "config_sources")
+        if self.window is not None:
+            order.insert(order.index("n_steps"), "window")
+        if self.phases is not None:
+            order.insert(order.index("n_steps"), "phases")
         return _jsonable({k: d[k] for k in order})
 
 

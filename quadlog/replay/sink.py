@@ -61,6 +61,9 @@ class TraceSink:
         self.errors: list[str] = []
         #: files that could not be written (their writer was dropped)
         self.write_errors: list[str] = []
+        #: the log's start [ns]: each row gets ``t_log_s`` = (log_ns - it) s, the clock of
+        #: the flight phases and the analysis window (None: no such column)
+        self.log_start_ns: int | None = None
 
     def add(self, cols: dict[str, np.ndarray]) -> None:
         """Consecutive rows ({column: array}); the first call fixes the columns and dtypes."""
@@ -94,6 +97,9 @@ class TraceSink:
             extra = self._truth_columns(seg)
             out = _take(seg, slice(n_ctx, cut))
             out.update(_take(extra, slice(n_ctx, cut)))
+            if self.log_start_ns is not None and "log_ns" in out:
+                out["t_log_s"] = (np.asarray(out["log_ns"], dtype=np.int64)
+                                  - self.log_start_ns) * 1e-9
             for w in list(self.writers):
                 self._write(w, out)
             self.n_rows += cut - n_ctx
