@@ -92,9 +92,10 @@ def test_init_writes_a_starter_config(other_layout: Path, tmp_path: Path,
     assert run(["init", str(other_layout), "-o", str(out)]) == 0
     text = out.read_text()
     assert 'imu = "/drone/imu"  # guessed from the message type' in text
-    assert "# mocap_vehicle = " in text and "/optitrack/pad, /optitrack/uav" in text
+    # the pad, a target-like name, is the vehicle's last candidate
+    assert "# mocap_vehicle = " in text and "/optitrack/uav, /optitrack/pad" in text
     # the user uncomments a line: the config maps the role
-    out.write_text(text.replace('# mocap_vehicle = "/optitrack/pad"',
+    out.write_text(text.replace('# mocap_vehicle = "/optitrack/uav"',
                                 'mocap_vehicle = "/optitrack/uav"'))
     capsys.readouterr()
     assert run(["info", str(other_layout), "-c", str(out), "-j"]) == 0
@@ -177,7 +178,9 @@ def test_no_python_api_names_in_messages(tmp_path: Path) -> None:
     assert "<command line>" not in str(ce.value)
 
 
-def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str]) -> None:
+def test_batch_workers_moved_to_w(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the batch of missing logs writes its index to ./reports/batch
     assert run(["batch", "--help"]) == 0
     out = capsys.readouterr().out
     assert "-w" in out and "--workers" in out
