@@ -25,14 +25,13 @@ from typing import Any
 import numpy as np
 
 from quadlog.bagio import decode as dec
+from quadlog.bagio import logset
 from quadlog.bagio.formats import (
     LIB_ERRORS,
     Conn,
     Damage,
     MultiSource,
     Source,
-    SourceError,
-    open_source,
 )
 from quadlog.bagio.profiles import (
     PROFILE_NAMES,
@@ -102,8 +101,9 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
              topics: TopicsConfig | None = None, *, recover: bool = False,
              origins: dict[str, str] | None = None,
              vehicle: VehicleConfig | None = None) -> Log:
-    """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files (a
-    split bag, read as one log in start-time order).
+    """Open a log: an MCAP file, ROS1 .bag, rosbag2 folder (.db3/.mcap) or several files that
+    form one recording (a split bag, read as one log in start-time order; quadlog.bagio.logset:
+    files that do not, or a folder of several logs, raise UsageError with the reason).
 
     profile: "auto" (detected from topic names/types), "default", "mavros" or "px4"; a
     ``topics`` config may also name it and override single roles' topics, the frames and
@@ -121,53 +121,40 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path], profile: str = "a
         raise UsageError("no log given")
     if profile not in ("auto", *PROFILE_NAMES):
         raise UsageError(f"unknown profile {profile!r}; choose auto, {', '.join(PROFILE_NAMES)}")
-    srcs: list[Source] = []
-    try:
-        for i, p in enumerate(paths):
-            try:
-                src = open_source(p)
-            except SourceError as err:
-                raise LogReadError(str(err), path=p) from None
-            except (*LIB_ERRORS,) as err:
-                raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
-                                   path=p) from None
-            if src.damage and not recover:
-                hint = "; --recover reads them" if src.recovered else ""
-                src.close()
-                raise LogReadError(src.damage + hint, path=p, recovered=src.recovered or 0)
-            if i and srcs:
-                base = max((c.gid for s in srcs for c in s.conns), default=-1) + 1
-                for c in src.conns:
-                    c.gid += base
-                _rebase(src, base)
-            srcs.append(src)
-    except BaseException:
-        for s in srcs:
-            s.close()
-        raise
+    folder: Path | None = None
+    if len(paths) == 1 and paths[0].is_dir() and not logset.is_rosbag2_folder(paths[0]):
+        held = logset.logs_in_folder(paths[0])
+        if len(held) >= 2:  # a folder of logs: one log only where they are one recording
+            folder, paths = paths[0], held
+    srcs = logset.open_sources(paths, recover)
     if len(srcs) == 1:
         source = srcs[0]
     else:
-        source = MultiSource(str(paths[0]), "multi", srcs)
+        why, order = logset.one_recording(paths, srcs)
+        if why:
+            for s in srcs:
+                s.close()
+            if folder is not None:
+                raise UsageError(logset.folder_error(folder, paths, why), path=folder)
+            raise UsageError(logset.files_error(paths, why))
+        if folder is not None and all(p.suffix in (".db3", ".mcap") for p in paths):
+            for s in srcs:  # a rosbag2 folder that lost its metadata.yaml: read it as one
+                s.close()
+            srcs = logset.open_sources([folder], recover)
+            source = srcs[0]
+        else:
+            source = MultiSource(str(folder or paths[order[0]]), "multi",
+                                 [srcs[i] for i in order])
+            source.warnings.insert(0, (f"{folder}: no metadata.yaml; " if folder else "") + (
+                f"{len(srcs)} files read as one recording (the same topics, time spans that "
+                f"abut within {logset.ABUT_S:g} s), in start-time order: "
+                + ", ".join(paths[i].name for i in order)))
     try:
         return Log(source, profile, topics or TopicsConfig(), recover, origins=origins,
                    vehicle=vehicle)
     except BaseException:
         source.close()
         raise
-
-
-def _rebase(src: Source, base: int) -> None:
-    """Shift a source's connection ids (used when several files form one log)."""
-    parts = getattr(src, "parts", None)
-    if parts is not None:
-        for p in parts:
-            _rebase(p, base)
-        return
-    gid = getattr(src, "_gid", None)
-    if gid is not None:
-        for k in list(gid):
-            gid[k] += base
 
 
 class Log:

@@ -153,6 +153,7 @@ class Pipeline:
     def resolve_logs(self) -> list[Path]:
         """Expand the log globs (sorted, de-duplicated) plus the simulated logs.
 
+        A folder without metadata.yaml that holds logs gives each of them (one row per log).
         A path that exists is used as given, even when it holds glob characters
         (``fl[1].mcap``); else a pattern with wildcards that matches is expanded; else the path
         is kept, so that a missing log shows up in the index as a failed row ("not found")
@@ -177,10 +178,23 @@ class Pipeline:
             hits = [] if os.path.exists(full) or not glob.has_magic(full) else [
                 h for h in sorted(glob.glob(full, recursive=True)) if _looks_like_log(Path(h))]
             for hit in hits or [full]:
-                add(Path(hit))
+                for log in _logs_of(Path(hit)):
+                    add(log)
         for p in self.extra_logs:
-            add(p)
+            for log in _logs_of(p):
+                add(log)
         return out
+
+
+def _logs_of(p: Path) -> list[Path]:
+    """A folder of logs without metadata.yaml (not a rosbag2 folder): each log it holds, one
+    row each (quadlog.bagio.logset.logs_in_folder; the logs of one folder are several
+    flights, never one merged log); else the path itself."""
+    from quadlog.bagio.logset import is_rosbag2_folder, logs_in_folder
+
+    if p.is_dir() and not is_rosbag2_folder(p):
+        return logs_in_folder(p) or [p]
+    return [p]
 
 
 def _looks_like_log(p: Path) -> bool:
