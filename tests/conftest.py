@@ -50,3 +50,17 @@ def loaded_in_fresh_python(imports: tuple[str, ...], watched: tuple[str, ...]) -
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return [m for m in r.stdout.strip().split(",") if m]
+
+
+@pytest.fixture(scope="session")
+def field_flight(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The hardware-like flight (scenario field_landing, quadlog.sim.field) as a ROS1 bag in a
+    mavros + vrpn layout, flown once per session (about 5 s of flight, no images): {"bag",
+    "config" (the replay's config beside it), "result" (FieldResult)}."""
+    from quadlog.sim.field import simulate_field_to_log
+    from quadlog.sim.scenario import get_scenario
+
+    d = tmp_path_factory.mktemp("field")
+    res, cfg = simulate_field_to_log(get_scenario("field_landing"), d / "field.bag",
+                                     images=False)
+    return {"bag": d / "field.bag", "config": cfg, "result": res, "dir": d}

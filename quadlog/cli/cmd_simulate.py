@@ -89,6 +89,8 @@ def register(app: typer.Typer) -> None:
             raise UsageError("missing --out FILE")
         sc = _load(scenario, config)
         dur = sc.duration_s if duration is None else duration
+        if sc.field_flight.enabled:
+            return _field(sc, out, fmt, images, seed, duration, force)
         from quadlog.sim.runner import simulate_to_log
 
         with _Progress(quiet, dur, f"simulating {sc.name}") as prog:
@@ -106,6 +108,22 @@ def register(app: typer.Typer) -> None:
         return EXIT_OK
 
     _ = simulate_cmd
+
+
+def _field(sc, out: Path, fmt: str, images: str, seed: int | None,  # noqa: ANN001
+           duration: float | None, force: bool) -> int:
+    """A hardware-like flight ([field_flight] enabled, quadlog.sim.field): the log in a
+    mavros + vrpn layout and the config a replay takes beside it."""
+    from quadlog.sim.field import simulate_field_to_log
+
+    res, cfg_path = simulate_field_to_log(sc, out, fmt=fmt, seed=seed, duration_s=duration,
+                                          overwrite=force, images=images != "none")
+    modes = ", ".join(f"{m} {t:.2f} s" for m, t in res.modes)
+    typer.echo(f"{out}: {res.end_s:.2f} s of {sc.name} (hardware-like, {fmt}): {modes}; "
+               f"lift-off {res.lift_off_s:.2f} s, touchdown "
+               + (f"{res.touchdown_s:.2f} s" if res.touchdown_s is not None else "none")
+               + f"; {res.counts['commands']} commands; replay config {cfg_path}")
+    return EXIT_OK
 
 
 def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazily imported

@@ -275,6 +275,20 @@ class MotorLag:
         return means
 
 
+def ground_contact(state: list[float], ground_z: float) -> list[float]:
+    """The minimal ground of a hardware-like flight (world z down: the ground is the plane
+    z = ``ground_z``, a vehicle below it has ``p_z > ground_z``): a vehicle that reached the
+    ground while moving down, or rests on it while its thrust is below its weight, is held at
+    ground height with no velocity and no body rate (a perfectly inelastic contact with full
+    friction: no bounce, no sliding); its attitude is kept. A vehicle lifting off (moving up)
+    is left alone. Applied after every integration step (:meth:`QuadPlant.advance` with
+    ``QuadPlant.ground_z`` set)."""
+    if state[2] >= ground_z and state[5] >= 0.0:
+        return [state[0], state[1], float(ground_z), 0.0, 0.0, 0.0, state[6], state[7],
+                state[8], state[9], 0.0, 0.0, 0.0]
+    return state
+
+
 class QuadPlant:
     """RK4 integrator of (4a)-(4d) with a zero-order-held wrench and time-varying disturbances.
 
@@ -297,6 +311,9 @@ class QuadPlant:
         #: then takes the fused loop, which asks for it at the stage times only
         self.dist_time_only = False
         self.max_step_s = float(max_step_s)
+        #: the ground plane's z (world, down) for a hardware-like flight (ground_contact
+        #: after each step); None: no ground (the paper's simulations)
+        self.ground_z: float | None = None
         self.state: State = [0.0] * 13
         self.state[6] = 1.0
         self.t = 0.0
@@ -598,7 +615,11 @@ class QuadPlant:
         if steps is None:
             return
         n, h = steps
-        if self.dist is None or self.dist_time_only:
+        if self.ground_z is not None:
+            for _ in range(n):
+                self.rk4_step(h, f, tau)
+                self.state = ground_contact(self.state, self.ground_z)
+        elif self.dist is None or self.dist_time_only:
             self._rk4_run(n, h, f, float(tau[0]), float(tau[1]), float(tau[2]))
         else:
             for _ in range(n):
@@ -617,7 +638,11 @@ class QuadPlant:
         for mean in lag.steps(T_sp, h, n):
             f, tau = mixer.from_motors(mean)
             wrenches.append((f, tau[0], tau[1], tau[2]))
-        if self.dist is None or self.dist_time_only:
+        if self.ground_z is not None:
+            for f, tx, ty, tz in wrenches:
+                self.rk4_step(h, f, (tx, ty, tz))
+                self.state = ground_contact(self.state, self.ground_z)
+        elif self.dist is None or self.dist_time_only:
             self._rk4_run(n, h, *wrenches[0], wrenches=wrenches)
         else:
             for f, tx, ty, tz in wrenches:
@@ -637,6 +662,9 @@ class QuadPlant:
             dfx = dfy = dfz = 0.0
         fm = f / self.m
         a = [-fm * R9[2] + dfx, -fm * R9[5] + dfy, -fm * R9[8] + self.g + dfz]
+        if self.ground_z is not None and s[2] >= self.ground_z and a[2] >= 0.0 \
+                and s[3] == s[4] == s[5] == 0.0:
+            a = [0.0, 0.0, 0.0]  # resting on the ground: its normal force holds the weight
         sx, sy, sz = a[0], a[1], a[2] - self.g
         sb = [R9[0] * sx + R9[3] * sy + R9[6] * sz,
               R9[1] * sx + R9[4] * sy + R9[7] * sz,

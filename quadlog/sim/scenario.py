@@ -215,6 +215,36 @@ class Recording:
 
 
 @dataclass(frozen=True)
+class FieldFlight:
+    """[field_flight]: a hardware-like flight (quadlog.sim.field): on the ground (minimal ground
+    contact), disarmed, arms, takes off under a simple takeoff law (mode AUTO.TAKEOFF), flies
+    the landing approach under the paper's controller (OFFBOARD), lands under a simple landing
+    law (AUTO.LAND) and disarms; written in a mavros + vrpn layout. Off: the paper's
+    simulations (in the air from t = 0, no ground)."""
+
+    enabled: bool = _f(False, doc="fly the hardware-like flight instead of the paper's")
+    ground_z: float = _f(0.0, lo=-100.0, hi=100.0, doc="the ground plane's z [m], world down")
+    disarmed_s: float = _f(0.3, lo=0.0, hi=60.0, doc="time on the ground, disarmed [s]")
+    spool_s: float = _f(0.3, lo=0.0, hi=10.0, doc="armed on the ground: motors spool up [s]")
+    takeoff_height_m: float = _f(1.0, lo=0.2, hi=20.0, doc="takeoff law's height [m]")
+    climb_rate_mps: float = _f(1.0, lo=0.1, hi=5.0, doc="takeoff law's climb rate [m/s]")
+    approach_s: float = _f(1.5, lo=0.1, hi=600.0, doc="time under the paper's controller [s]")
+    descent_rate_mps: float = _f(0.6, lo=0.1, hi=3.0, doc="landing law's descent rate [m/s]")
+    disarm_after_s: float = _f(0.3, lo=0.0, hi=10.0, doc="on the ground before disarming [s]")
+    mocap_clock_offset_s: float = _f(0.012, lo=-1.0, hi=1.0,
+                                     doc="mocap header stamps minus the IMU's clock [s]")
+    mocap_latency_s: float = _f(0.008, lo=0.0, hi=1.0,
+                                doc="mocap log (receive) time minus the true time [s]")
+    imu_hz: float = _f(250.0, lo=10.0, hi=2000.0, doc="raw IMU rate (/mavros/imu/data_raw)")
+    attitude_hz: float = _f(50.0, lo=1.0, hi=500.0,
+                            doc="attitude IMU rate (/mavros/imu/data, with orientation)")
+    mocap_hz: float = _f(100.0, lo=1.0, hi=1000.0, doc="vrpn pose rate (both bodies)")
+    camera_hz: float = _f(5.0, lo=0.0, hi=60.0, doc="camera rate (0: no images)")
+    state_hz: float = _f(5.0, lo=0.5, hi=100.0,
+                         doc="/mavros/state and /mavros/extended_state rate (and on change)")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole scenario file. ``config`` is the effective quadlog Config of the scenario."""
 
@@ -229,6 +259,7 @@ class Scenario:
     actuators: Actuators = field(default_factory=Actuators)
     sensors: Sensors = field(default_factory=Sensors)
     recording: Recording = field(default_factory=Recording)
+    field_flight: FieldFlight = field(default_factory=FieldFlight)
     config_overrides: Mapping[str, Any] = field(default_factory=dict)
     config: Config = field(default_factory=Config)
     source: str = "<defaults>"
