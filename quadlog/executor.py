@@ -198,20 +198,34 @@ def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], Any], n: int,
                     orphans: list[Any]) -> dict[str, Any]:
     # spawn starts every worker at the first submit, inside _worker_env
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        pending = {pool.submit(task_fn, t): t for t in tasks}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                t = pending.pop(fut)
-                try:
-                    res = fut.result()
-                except BrokenProcessPool:
-                    orphans.append(t)  # a worker died; which task killed it is not known yet
-                    continue
-                except Exception as err:  # noqa: BLE001 - e.g. the result did not pickle
-                    res = t.failed(error_reason(err))
-                results[t.task_id] = res
-                bar.advance(res)
+        _drain(pool, tasks, task_fn, bar, results, orphans)
+    _rerun_orphans(orphans, task_fn, ctx, bar, results)
+    return results
+
+
+def _drain(pool: ProcessPoolExecutor, tasks: Sequence[Any], task_fn: Callable[[Any], Any],
+           bar: Any, results: dict[str, Any], orphans: list[Any]) -> None:
+    """Submit ``tasks`` to ``pool`` and collect each result as it comes (a failure a task
+    cannot report itself becomes its failed result; those a crashed worker took down go to
+    ``orphans``)."""
+    pending = {pool.submit(task_fn, t): t for t in tasks}
+    while pending:
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in done:
+            t = pending.pop(fut)
+            try:
+                res = fut.result()
+            except BrokenProcessPool:
+                orphans.append(t)  # a worker died; which task killed it is not known yet
+                continue
+            except Exception as err:  # noqa: BLE001 - e.g. the result did not pickle
+                res = t.failed(error_reason(err))
+            results[t.task_id] = res
+            bar.advance(res)
+
+
+def _rerun_orphans(orphans: list[Any], task_fn: Callable[[Any], Any], ctx: Any, bar: Any,
+                   results: dict[str, Any]) -> None:
     # A crashed worker breaks the whole pool. Rerun the tasks it took down one at a time, each in
     # its own process, so that only the task that crashes is marked failed.
     for t in orphans:
@@ -224,7 +238,91 @@ def _run_local_pool(tasks: Sequence[Any], task_fn: Callable[[Any], Any], n: int,
                 res = t.failed(error_reason(err))
         results[t.task_id] = res
         bar.advance(res)
-    return results
+
+
+class TaskPool:
+    """Workers kept open across several rounds of tasks (an optimiser's batches, which
+    depend on the results of the batch before): ``workers`` local processes started once, or
+    one client of the Dask cluster at ``scheduler``. ``run(tasks, task_fn, bar)`` is
+    :func:`run_tasks` on them (results in task order, every failure a task's result; a worker
+    crash reruns the tasks it took down one at a time, then the pool is started afresh).
+    ``workers=1`` without a scheduler runs each task in this process. A context manager."""
+
+    def __init__(self, workers: int = 0, scheduler: str | None = None, *,
+                 preload: Sequence[str] = PRELOAD, security: Any = None,
+                 validate: Callable[[Any, Any], Any] | None = None) -> None:
+        self.workers = workers or default_workers()
+        self.scheduler = scheduler
+        self.preload = tuple(preload)
+        self.security = security
+        self.validate = validate
+        self._pool: ProcessPoolExecutor | None = None
+        self._client: Any = None
+        self._ctx: Any = None
+        self._env: contextlib.ExitStack | None = None
+
+    def __enter__(self) -> TaskPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def _local(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            if self._ctx is None:
+                self._ctx = multiprocessing.get_context(MP_CONTEXT)
+                if MP_CONTEXT == "forkserver":
+                    self._ctx.set_forkserver_preload(_importable(self.preload))
+            if self._env is None:
+                self._env = contextlib.ExitStack()
+                self._env.enter_context(_worker_env())
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx)
+        return self._pool
+
+    def run(self, tasks: Sequence[Any], task_fn: Callable[[Any], Any],
+            bar: Any = None) -> list[Any]:
+        if not tasks:
+            return []
+        bar = bar if bar is not None else _Progress(len(tasks), "tasks", False)
+        results: dict[str, Any] = {}
+        if self.scheduler:
+            results = self._run_dask(tasks, task_fn, bar)
+        elif self.workers == 1:
+            for t in tasks:
+                try:
+                    results[t.task_id] = task_fn(t)
+                except Exception as err:  # noqa: BLE001 - a task function that raised
+                    results[t.task_id] = t.failed(error_reason(err))
+                bar.advance(results[t.task_id])
+        else:
+            orphans: list[Any] = []
+            _drain(self._local(), tasks, task_fn, bar, results, orphans)
+            if orphans:  # the pool is broken: close it, rerun, start afresh next round
+                assert self._pool is not None
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+                _rerun_orphans(orphans, task_fn, self._ctx, bar, results)
+        return [results[t.task_id] for t in tasks]
+
+    def _run_dask(self, tasks: Sequence[Any], task_fn: Callable[[Any], Any],
+                  bar: Any) -> dict[str, Any]:
+        from dask.distributed import as_completed
+
+        assert self.scheduler is not None
+        if self._client is None:
+            self._client = connect_dask(self.scheduler, self.security)
+        return _collect_dask(self._client, tasks, task_fn, bar, self.validate, as_completed)
 
 
 def connect_dask(scheduler: str, security: Any = None) -> Any:
@@ -261,23 +359,29 @@ def _run_dask(tasks: Sequence[Any], task_fn: Callable[[Any], Any], scheduler: st
     from dask.distributed import as_completed
 
     client = connect_dask(scheduler, security)
-    results: dict[str, Any] = {}
     try:
-        # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
-        futures = client.map(task_fn, list(tasks), pure=False,
-                             key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
-                                  for t in tasks])
-        by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
-        for fut in as_completed(futures, loop=client.loop):
-            t = by_key[fut.key]
-            try:
-                res = fut.result()
-                if validate is not None:
-                    res = validate(res, t)
-            except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
-                res = t.failed(f"the Dask task failed: {error_reason(err)}")
-            results[t.task_id] = res
-            bar.advance(res)
+        return _collect_dask(client, tasks, task_fn, bar, validate, as_completed)
     finally:
         client.close()
+
+
+def _collect_dask(client: Any, tasks: Sequence[Any], task_fn: Callable[[Any], Any], bar: Any,
+                  validate: Callable[[Any, Any], Any] | None, as_completed: Any
+                  ) -> dict[str, Any]:
+    results: dict[str, Any] = {}
+    # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
+    futures = client.map(task_fn, list(tasks), pure=False,
+                         key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
+                              for t in tasks])
+    by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+    for fut in as_completed(futures, loop=client.loop):
+        t = by_key[fut.key]
+        try:
+            res = fut.result()
+            if validate is not None:
+                res = validate(res, t)
+        except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...
+            res = t.failed(f"the Dask task failed: {error_reason(err)}")
+        results[t.task_id] = res
+        bar.advance(res)
     return results

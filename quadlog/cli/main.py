@@ -93,6 +93,7 @@ COMMAND_MODULES = (
     "cmd_check",
     "cmd_init",
     "cmd_whatif",
+    "cmd_tune",
 )
 
 

@@ -699,6 +699,7 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
                              notes: Sequence[str] = (),
                              config: Mapping[str, Any] | None = None,
                              extras: Mapping[str, Any] | None = None,
+                             sections: Sequence[str] = (),
                              budget_bytes: int = PN.DATA_BUDGET_BYTES) -> Path:
     """Write one self-contained HTML page overlaying several runs on the same panels.
 
@@ -726,6 +727,8 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
         extras: as :func:`write_report`'s (e.g. ``{"mixer": {"allocation":
             QuadXMixer(cfg.vehicle).A_inv, "motor_thrust_max": ...}}`` for the motor panel;
             the raw-IMU extras belong to the first run).
+        sections: HTML sections (already escaped, e.g. an inline SVG chart) placed after
+            the tables.
 
     Returns the path. Raises :class:`~quadlog.errors.QuadlogError` when it cannot be written,
     ValueError when ``runs`` is empty.
@@ -761,7 +764,7 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
         f'<span style="color:{escape(str(d["color"]))};font-weight:700">\u25a0 '
         f"{escape(d['name'])}</span>" for d in built.spec["runs"]) + "</p></header>")
     main = [f'<section id="tables"><h2>Comparison</h2>{runs_tbl}{tparts}</section>',
-            _notices({}, built.panels, extra), _toc(built.panels),
+            *sections, _notices({}, built.panels, extra), _toc(built.panels),
             _plots_section(built, max((len(r.df) for r in rs), default=0)),
             _config({"config": cfg}) if cfg else ""]
     return _atomic_write(Path(path), _page(title, header, main, built,
