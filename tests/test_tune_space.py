@@ -13,8 +13,8 @@ from quadlog.errors import ConfigError, UsageError
 from quadlog.tune.objective import (
     DEFAULT_SPEC,
     FrontPoint,
-    parse_objective,
     pareto_front,
+    parse_objective,
 )
 from quadlog.tune.space import load_space, parse_space, requirement_keys, unit_to_value
 
@@ -131,6 +131,9 @@ def test_normalised_by_the_baseline_on_the_same_flight():
                                    "tracking.settling_time_s": None, "duration_s": 10.0})
     assert norm2 == {"settling": 10.0} and len(notes2) == 2
     assert o.flight_score(half, norm2) == pytest.approx(0.5 * 2.0 / 10.0)
+    # ... and a run that does not settle counts the whole flight
+    assert o.flight_score({"tracking.settling_time_s": None, "duration_s": 10.0},
+                          norm2) == pytest.approx(0.5)
 
 
 def test_robust_worst_and_mean():

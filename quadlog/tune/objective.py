@@ -10,7 +10,9 @@ candidate c scores
 so J_f(baseline) = sum_i w_i and a candidate that halves every figure scores half of it. A
 figure the baseline does not have on a flight (the baseline never settles: no settling time and
 no steady RMSE) is normalised by the flight's duration for the settling time and dropped from
-that flight's sum otherwise, and the result says so. Across the flights the score is the worst
+that flight's sum otherwise, and the result says so; a run that does not settle within the
+flight counts its settling time as the flight's duration (a lower bound: such a run also breaks
+the settling constraint). Across the flights the score is the worst
 case (``robust = "worst"``, the default: max_f J_f) or the mean. Lower is better.
 
 The default, :data:`DEFAULT_SPEC` = ``steady_rmse=1,settling=0.5``: how closely the vehicle
@@ -80,6 +82,8 @@ class Objective:
             if name not in norm:
                 continue
             v = fig.get(TERMS[name])
+            if v is None and name == "settling" and fig.get("duration_s"):
+                v = fig["duration_s"]  # not settled within the flight: at least its duration
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 return None
             total += w * float(v) / norm[name]
