@@ -162,7 +162,7 @@ def write_report(path: Path, res: Any) -> Path:
     tables.append((f"Trials (feasible first, by objective; {len(res.trials)} in all)",
                    _trials_table(res)))
     svg = pareto_svg(res)
-    sections = ([f'<section id="pareto"><h2>Pareto front</h2><p class="note">Every flown '
+    sections = ([f'<section id="pareto"><h3>Pareto front</h3><p class="note">Every flown '
                  "trial: blue feasible, grey infeasible; red line the front; circled the "
                  "best; green square the flown gains; dashed the clearance margin.</p>"
                  f"{svg}</section>"] if svg else [])
