@@ -157,6 +157,7 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
                              figures: Sequence[tuple[str, Better, Mapping[str, Any]]] | None
                              = None,
                              baseline: str | None = None,
+                             sections: Sequence[str] = (),
                              budget_bytes: int = PN.DATA_BUDGET_BYTES) -> Path:
     """Write one self-contained HTML page overlaying several runs on the same panels.
 
@@ -192,6 +193,8 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
             key-figures table with its delta-vs-``baseline`` columns.
         baseline: the run the deltas are taken against (default: the first run after a run
             named "logged").
+        sections: further HTML blocks of the Summary, already escaped (e.g. an inline SVG
+            chart), after the tables.
 
     Returns the path. Raises :class:`~quadlog.errors.QuadlogError` when it cannot be written,
     ValueError when ``runs`` is empty.
@@ -230,6 +233,7 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
     if figures:
         summary_blocks.append(figures_table(figures, names, baseline, logged))
     summary_blocks += [table_html(cap, t) for cap, t in (tables or [])]
+    summary_blocks += [str(b) for b in sections]
     summary_blocks.append(table_html("Runs overlaid (colour in the charts)", (
         ["run", "steps", "duration [s]", "diverged at [s]"],
         [[r.name, len(r.df), float(r.t[-1] - r.t[0]) if len(r.t) > 1 else None,
