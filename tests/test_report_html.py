@@ -618,3 +618,48 @@ def test_motor_panel_shades_below_the_motor_floor(tmp_path: Path) -> None:
     iv = ch["shades"][0]["iv"]
     assert iv and iv[0][0] == pytest.approx(2.0, abs=0.011) and iv[-1][1] >= 3.9
     assert "motor_thrust_min = 1.5 N" in html
+
+
+def test_comparison_page_says_what_each_candidate_changed(tmp_path: Path) -> None:
+    """The what-if page named no candidate's change ("4.5" and "cbf = false" appeared
+    nowhere), had no delta to the baseline and four empty "Not available" boxes."""
+    from quadlog.report.compare import judge
+
+    logged = synthetic_traces(6.0, 100.0, seed=1)
+    base = synthetic_traces(6.0, 100.0, seed=2)
+    kp = synthetic_traces(6.0, 100.0, seed=3)
+    off = synthetic_traces(6.0, 100.0, seed=4)
+    figs = [("min true clearance [m]", "higher", {"logged": 0.09, "baseline": 0.1,
+                                                  "kp=4.5": 0.2, "off": -0.3}),
+            ("settling time [s]", "lower", {"baseline": 2.0, "kp=4.5": 1.5, "off": 2.0})]
+    out = render_comparison_report(
+        tmp_path / "c.html", "what if", [("logged", logged), ("baseline", base),
+                                         ("kp=4.5", kp), ("off", off)],
+        changes={"kp=4.5": {"controller.kp": {"baseline": 3.0, "candidate": 4.5}},
+                 "off": {"controller.cbf": {"baseline": True, "candidate": False}}},
+        fidelity=("Fidelity of the counterfactual", ([ "position RMSE [m]"], [[0.002]])),
+        figures=figs, baseline="baseline", extras={"fidelity": {
+            "logged": "logged", "baseline": "baseline", "threshold_m": 0.05}})
+    html = out.read_text(encoding="utf-8")
+    c = check(html)
+    assert c.errors == [] and c.stack == [] and c.external == []
+    rows = dict(re.findall(r'<tr data-candidate="([^"]+)">(.*?)</tr>', html, flags=re.S))
+    cells = {k: re.findall(r"<td[^>]*>(.*?)</td>", v) for k, v in rows.items()}
+    assert cells["kp=4.5"] == ["<code>controller.kp</code>", "3", "4.5"]
+    assert cells["off"] == ["<code>controller.cbf</code>", "true", "false"]
+    # reading order: the changes, then the fidelity, then the figures with their deltas
+    assert html.index('id="changes"') < html.index("Fidelity of the counterfactual") < \
+        html.index('id="figures-delta"')
+    judged = re.findall(r'data-judge="([a-z]*)">([^<]*)</td>', html)
+    assert judged[:4] == [("better", "0.1 (\u25b2 better)"), ("worse", "-0.4 (\u25bc worse)"),
+                          ("better", "-0.5 (\u25b2 better)"), ("same", "0 (= same)")]
+    assert judge(1.0, 2.0, "lower") == "worse" and judge(None, 2.0, "lower") == ""
+    # no empty boxes: a panel without data is listed once with why, never drawn empty
+    assert "Not available" not in html and 'class="placeholder"' not in html
+    assert html.count('<li id="plot-raw-imu" class="missing"') == 1
+    # the fidelity panel comes first, and the captions are the comparison's
+    figs_ = parse_figures(html)
+    assert list(figs_)[0] == "plot-fidelity"
+    assert "distance baseline - recorded" in charted(html)["plot-fidelity"][0]
+    assert "every run in its colour" in figs_["plot-thrust"]
+    assert "this replay's recomputation" not in html

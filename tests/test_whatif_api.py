@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,9 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
     runs = [d["baseline"], *d["candidates"]]
     assert [r["name"] for r in runs] == ["baseline", "off"]
     assert d["candidates"][0]["changed_keys"] == ["controller.cbf"]
+    # with the values: what the baseline flew and what the candidate changed it to
+    assert d["candidates"][0]["changed_values"] == {
+        "controller.cbf": {"baseline": True, "candidate": False}}
     for r in runs:
         assert len(r["config_hash"]) >= 8
         for key in ("safety.min_clearance_true_m", "safety.time_below_gamma_true_s",
@@ -71,7 +75,12 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
     # the re-flight's own quad-X mixer goes to the report: each run's motor thrusts are drawn
     from test_report_html import charted
 
-    assert "T1 from the recomputed wrench" in charted(html)["plot-motors"][0]
+    assert "T1 from the run wrench" in charted(html)["plot-motors"][0]
+    # the page says what the candidate changed, with both values
+    row = re.search(r'<tr data-candidate="off">(.*?)</tr>', html, flags=re.S)
+    assert row and "controller.cbf" in row.group(1)
+    assert re.findall(r"<td[^>]*>([^<]*)</td>", row.group(1))[-2:] == ["true", "false"]
+    assert "Not available" not in html and 'id="figures-delta"' in html
     assert "http://" not in html.replace("http://www.w3.org", "")
 
     from quadlog.bagio import open_log

@@ -48,6 +48,77 @@ from quadlog.report.panels import panel
 # the panels, in reading order
 
 
+def _stamps(r: Run) -> np.ndarray | None:
+    if "stamp_ns" not in r.df.columns or not len(r.df):
+        return None
+    return np.asarray(r.df["stamp_ns"].to_numpy(), dtype=np.float64)
+
+
+@panel
+def panel_fidelity(ctx: Ctx) -> Panel:
+    """Fidelity: the baseline re-flight against the recorded flight."""
+    fid = ctx.extras.get("fidelity")
+    pid, title = "plot-fidelity", "Fidelity: the baseline re-flight against the recorded flight"
+    if not isinstance(fid, Mapping) or len(ctx.runs) < 2:
+        return Panel(pid, title, "", omit=True, section="summary")  # a comparison's only
+    names = [r.name for r in ctx.runs]
+    lg, bl = fid.get("logged"), fid.get("baseline")
+    if lg not in names or bl not in names:
+        return Panel(pid, title, "", missing=f"no runs named {lg!r} and {bl!r}",
+                     section="summary")
+    rec = ctx.runs[names.index(lg)]
+    base = ctx.runs[names.index(bl)]
+    thr = fid.get("threshold_m")
+    thr = float(thr) if isinstance(thr, (int, float)) else float("nan")
+
+    def base_on_rec(name: str) -> Getter:
+        def g(r: Run) -> np.ndarray | None:
+            if r is not rec:
+                return None
+            xs, xb, yb = _stamps(rec), _stamps(base), col(base.df, name)
+            if xs is None or xb is None or yb is None:
+                return None
+            ok = np.isfinite(yb)
+            if ok.sum() < 2:
+                return None
+            y = np.interp(xs, xb[ok], yb[ok], left=np.nan, right=np.nan)
+            return y
+        return g
+
+    def distance(r: Run) -> np.ndarray | None:
+        parts = []
+        for a in "xyz":
+            b = base_on_rec(f"p_vehicle_{a}")(r)
+            v = col(r.df, f"p_vehicle_{a}") if r is rec else None
+            if b is None or v is None:
+                return None
+            parts.append(b - v)
+        return np.sqrt(np.sum(np.square(parts), axis=0))
+
+    def base_height(r: Run) -> np.ndarray | None:
+        y = base_on_rec("s_true_z")(r)
+        return None if y is None else -y
+
+    def rec_only(name: str) -> Getter:
+        return lambda r: neg(name)(r) if r is rec else None
+
+    return Panel(pid, title,
+                 f"How far the counterfactual can be trusted: the baseline re-flight ({bl}, the "
+                 f"flown configuration re-flown on the reconstructed disturbances) against the "
+                 f"recorded flight ({lg}). Top: distance between the two vehicle positions "
+                 f"(world frame), red the departure threshold {thr:g} m; below: the height "
+                 "above the target -s_z of both (truth). Differences between the candidates "
+                 "smaller than this distance are inside the counterfactual's error.",
+                 [Chart("||p_baseline - p_recorded|| [m]",
+                        [Series("distance baseline - recorded", distance, C_RED)],
+                        refs=[(thr, "departure threshold", C_DANGER)], height=170),
+                  Chart("height above target [m]",
+                        [Series("-s_z recorded (truth)", rec_only("s_true_z"), C_TRUTH),
+                         Series("-s_z baseline re-flight (truth)", base_height, C_BLUE,
+                                dash=True)], height=170)],
+                 section="summary", wide=True, chart_cols=2)
+
+
 @panel
 def panel_altitude(ctx: Ctx) -> Panel:
     """Relative altitude above the target."""

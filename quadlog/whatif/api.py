@@ -216,6 +216,9 @@ class RunResult:
     changed_keys: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     elapsed_s: float = 0.0
+    #: each changed key's value in the baseline and in this candidate ({key: {"baseline",
+    #: "candidate"}}, whatif.json ``changed_values``, the report's "what each candidate changed")
+    changed_values: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def config_hash(self) -> str:
@@ -228,6 +231,7 @@ class RunResult:
                              "n_steps": int(len(self.traces))}
         if self.role == "candidate":
             d["changed_keys"] = list(self.changed_keys)
+            d["changed_values"] = {k: dict(v) for k, v in self.changed_values.items()}
         d.update(self.figures)
         d["verdicts"] = self.verdicts
         d["notes"] = list(self.notes)
@@ -430,6 +434,13 @@ def _changed(a: Config, b: Config) -> list[str]:
     return [f"{s}.{k}" for s in db for k in db[s] if da.get(s, {}).get(k) != db[s][k]]
 
 
+def _changed_values(a: Config, b: Config) -> dict[str, dict[str, Any]]:
+    """{key: {"baseline": value in ``a``, "candidate": value in ``b``}} of :func:`_changed`."""
+    da, db = to_dict(a), to_dict(b)
+    return {f"{s}.{k}": {"baseline": da.get(s, {}).get(k), "candidate": db[s][k]}
+            for s in db for k in db[s] if da.get(s, {}).get(k) != db[s][k]}
+
+
 def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]:
     """The logged flight's own figures that need no controller internals (true clearance from
     mocap), and its traces for the report (t, s_true, p, logged commands)."""
@@ -581,6 +592,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             if r.status == "diverged":
                 warnings.append(f"the baseline re-flight diverged at t = {r.diverged_t_s:.2f} s:"
                                 " the counterfactual cannot be trusted past that")
+    for run in runs:
+        if run.role == "candidate":
+            run.changed_values = _changed_values(cfg_base, run.config)
     if not fid:
         fid = {"position_rmse_m": None, "attitude_rmse_rad": None, "departure_t_s": None,
                "note": "the baseline re-flight failed"}

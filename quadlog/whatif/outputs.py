@@ -244,16 +244,18 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
 # the report
 
 
+#: (figure, label, better direction): the report's key figures with their delta to the
+#: baseline re-flight
 _FIG_ROWS = (
-    ("safety.min_clearance_true_m", "min true clearance [m]"),
-    ("safety.time_below_gamma_true_s", "time below gamma, truth [s]"),
-    ("tracking.position_rmse_m", "position RMSE [m]"),
-    ("tracking.steady_position_rmse_m", "steady position RMSE [m]"),
-    ("tracking.settling_time_s", "settling time [s]"),
-    ("effort.energy_N2s", "thrust energy [N^2 s]"),
-    ("effort.rms_jerk_mps3", "RMS jerk [m/s^3]"),
-    ("effort.peak_torque_Nm", "peak torque [N m]"),
-    ("effort.saturated_fraction", "saturated fraction"),
+    ("safety.min_clearance_true_m", "min true clearance [m]", "higher"),
+    ("safety.time_below_gamma_true_s", "time below gamma, truth [s]", "lower"),
+    ("tracking.position_rmse_m", "position RMSE [m]", "lower"),
+    ("tracking.steady_position_rmse_m", "steady position RMSE [m]", "lower"),
+    ("tracking.settling_time_s", "settling time [s]", "lower"),
+    ("effort.energy_N2s", "thrust energy [N^2 s]", "lower"),
+    ("effort.rms_jerk_mps3", "RMS jerk [m/s^3]", "lower"),
+    ("effort.peak_torque_Nm", "peak torque [N m]", "lower"),
+    ("effort.saturated_fraction", "saturated fraction", "lower"),
 )
 
 
@@ -289,12 +291,13 @@ def write_report(path: Path, res: Any) -> Path:
         f"departs by > {fid.get('departure_threshold_m')} m at [s]":
             fid.get("departure_t_s") if fid.get("departure_t_s") is not None else "never",
         "compared [s]": fid.get("compared_s")}])
-    figs = pd.DataFrame(
-        [{"figure": label, "logged": (_get(d.get("logged", {}), key)
-                                      if key.startswith("safety.") else None),
-          **{r["name"]: _get(r, key) for r in runs_d}} for key, label in _FIG_ROWS]
-        + [{"figure": "status", "logged": "logged",
-            **{r["name"]: r["status"] for r in runs_d}}])
+    figs: list[tuple[str, str | None, dict[str, Any]]] = [(label, better, {"logged": (_get(d.get("logged", {}), key)
+                                        if key.startswith("safety.") else None),
+                             **{r["name"]: _get(r, key) for r in runs_d}})
+            for key, label, better in _FIG_ROWS]
+    figs.append(("status", None, {"logged": "logged", **{r["name"]: r["status"]
+                                                          for r in runs_d}}))
+    changes = {c["name"]: c.get("changed_values", {}) for c in d["candidates"]}
     vnames = [k for k in runs_d[0]["verdicts"] if k != "overall"] + ["overall"]
     verd = pd.DataFrame([{"verdict": v, **{
         r["name"]: f"{_get(r, f'verdicts.{v}.status')}: {_get(r, f'verdicts.{v}.detail')}"
@@ -310,7 +313,8 @@ def write_report(path: Path, res: Any) -> Path:
              f"{'applied' if d['actuators']['limits_applied'] else 'not applied'} "
              f"({d['actuators']['why']})",
              "fidelity (baseline re-flight vs the log): position RMSE "
-             f"{fid.get('position_rmse_m')} m; departs "
+             + (f"{rmse:.3g} m" if isinstance(rmse := fid.get("position_rmse_m"), float)
+                else f"{rmse} m") + "; departs "
              + ("never" if dep is None else f"at t = {dep:.2f} s"),
              *d.get("warnings", []),
              *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", [])),
@@ -318,12 +322,15 @@ def write_report(path: Path, res: Any) -> Path:
                 f"{', '.join(other)} changed it (their figures use their own)"] if other else [])]
     return render_comparison_report(
         path, f"quadlog whatif: {d['log'].get('name')} ({', '.join(names)})", runs,
-        [("Fidelity of the counterfactual (baseline re-flight vs the log)", fid_tbl),
-         ("Figures", figs), ("Verdicts", verd)],
+        [("Verdicts", verd)], changes=changes, figures=figs, baseline=d["baseline"]["name"],
+        fidelity=("Fidelity of the counterfactual (the baseline re-flight vs the recorded "
+                  "flight: how far the comparison can be trusted)", fid_tbl),
         diverged_at_s={r.name: r.diverged_t_s for r in res.runs},
         notes=notes, config=to_dict(res.baseline.config),
         extras={"mixer": {"allocation": mixer.A_inv, "motor_thrust_min": mixer.t_min,
-                          "motor_thrust_max": mixer.t_max}})
+                          "motor_thrust_max": mixer.t_max},
+                "fidelity": {"logged": "logged", "baseline": d["baseline"]["name"],
+                             "threshold_m": fid.get("departure_threshold_m")}})
 
 
 def index_view(doc: dict[str, Any]) -> dict[str, Any]:
