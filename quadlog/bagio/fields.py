@@ -11,7 +11,8 @@ setpoint topics) need, without a role of their own.
 ``t_ns`` is the log time [ns] (a ULog record's ``timestamp``; a bag's receive time), sorted;
 ``cols`` maps each field to an array (numbers as float64, strings as an object array; a field
 the topic lacks is absent). ULog fields use pyulog's names (``position[0]``); ROS fields are
-dotted attribute paths. A ULog topic with several instances is read at instance 0.
+dotted attribute paths. A ULog topic with several instances is read at instance 0 (its bare
+name means ``name.0``); ULog records stamped 0 are left out.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ def _ulog_fields(log: Any, topic: str, fields: Sequence[str]
     g = min(gids, key=src.multi_id)
     d = src.arrays(g)
     t = src.timestamps_ns(g)
-    order = np.argsort(t, kind="stable")
+    order = np.flatnonzero(t > 0)  # (a record stamped 0 carries no time)
+    order = order[np.argsort(t[order], kind="stable")]
     out = {f: np.asarray(d[f], dtype=float)[order] for f in fields if f in d}
     return t[order], out
 
@@ -45,7 +47,10 @@ def _get(m: Any, path: str) -> Any:
 def topic_fields(log: Any, topic: str, fields: Sequence[str]
                  ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """See the module docstring. KeyError when the log has no such topic."""
-    if topic not in getattr(log, "topics", {}):
+    topics = getattr(log, "topics", {})
+    if topic not in topics and f"{topic}.0" in topics:
+        topic = f"{topic}.0"  # a ULog topic logged in several instances: instance 0
+    if topic not in topics:
         raise KeyError(topic)
     if getattr(log, "format", "") == "ulog":
         return _ulog_fields(log, topic, fields)
