@@ -291,10 +291,11 @@ def write_report(path: Path, res: Any) -> Path:
         f"departs by > {fid.get('departure_threshold_m')} m at [s]":
             fid.get("departure_t_s") if fid.get("departure_t_s") is not None else "never",
         "compared [s]": fid.get("compared_s")}])
-    figs: list[tuple[str, str | None, dict[str, Any]]] = [(label, better, {"logged": (_get(d.get("logged", {}), key)
-                                        if key.startswith("safety.") else None),
-                             **{r["name"]: _get(r, key) for r in runs_d}})
-            for key, label, better in _FIG_ROWS]
+    figs: list[tuple[str, str | None, dict[str, Any]]] = [
+        (label, better, {"logged": (_get(d.get("logged", {}), key)
+                                    if key.startswith("safety.") else None),
+                         **{r["name"]: _get(r, key) for r in runs_d}})
+        for key, label, better in _FIG_ROWS]
     figs.append(("status", None, {"logged": "logged", **{r["name"]: r["status"]
                                                           for r in runs_d}}))
     changes = {c["name"]: c.get("changed_values", {}) for c in d["candidates"]}
