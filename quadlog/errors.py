@@ -70,3 +70,31 @@ class CheckFailed(QuadlogError):
     """A check (regression, verdict) failed. Not an input problem: exit code 1."""
 
     exit_code = EXIT_CHECK_FAILED
+
+
+class DataLoss(str):
+    """A warning that says data the flight recorded is not in what was read: a file cut short,
+    a damaged chunk skipped by ``--recover``, messages recovered only up to a damage, storage
+    files missing, a stream that ends before the flight does. A ``str`` (it is a warning line
+    like any other, in every warnings list), told apart by its type: ``replay -q`` still prints
+    these on stderr, summary.json lists them in ``data_loss``, and a batch row whose summary
+    has any is "partial" with the first as its reason."""
+
+    __slots__ = ()
+
+
+def data_loss(warnings: list[str]) -> list[str]:
+    """The data-loss lines among ``warnings`` (as plain strings)."""
+    return [str(w) for w in warnings if isinstance(w, DataLoss)]
+
+
+def lost_to_damage(message: str, warnings: list[str]) -> str:
+    """``message`` (something the job needs is missing) with the damage said, when the log was
+    read only in part (a DataLoss among ``warnings``): what is missing was then not in the part
+    read, "lost to the damage", rather than "not in the log"."""
+    lost = data_loss(warnings)
+    if not lost:
+        return message
+    return (f"{message}; the log is damaged and was read only in part ({lost[0]}): what is "
+            "missing may be lost to the damage")
+

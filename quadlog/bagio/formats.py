@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from quadlog.bagio.decode import normalize_msgtype
+from quadlog.errors import DataLoss
 
 #: exceptions the libraries raise on bad files besides their own classes
 LIB_ERRORS: tuple[type[BaseException], ...] = (
@@ -341,7 +342,7 @@ class McapSource(Source):
                         f" ({_err_text(err)})")
                 if not self.skip_damaged:
                     raise Damage(what, n) from None
-                self.warnings.append(f"{what}: skipped")
+                self.warnings.append(DataLoss(f"{what}: skipped"))
                 continue
             n += count(res)
             yield res
@@ -690,8 +691,8 @@ def _open_ros2_folder(folder: Path) -> Source:
             f" (a folder reader matching on it yields none of their {n} messages): read the"
             " storage directly")
     if missing:
-        src.warnings.append("storage files listed in metadata.yaml are missing: "
-                            + ", ".join(f.name for f in missing))
+        src.warnings.append(DataLoss("storage files listed in metadata.yaml are missing: "
+                                     + ", ".join(f.name for f in missing)))
     return src
 
 
@@ -713,9 +714,9 @@ def _parts_source(folder: Path, files: list[Path], promised: dict[str, int]) -> 
         have[c.topic] = have.get(c.topic, 0) + (c.count or 0)
     short = [(t, n, have.get(t, 0)) for t, n in promised.items() if have.get(t, 0) < n]
     if short:
-        src.warnings.append(
+        src.warnings.append(DataLoss(
             "metadata.yaml promises more messages than the storage holds: "
-            + ", ".join(f"{t} {h}/{n}" for t, n, h in short))
+            + ", ".join(f"{t} {h}/{n}" for t, n, h in short)))
     return src
 
 

@@ -54,7 +54,13 @@ from quadlog.bagio.rows import (
 from quadlog.bagio.streams import ROLE_STREAM, ImageFrame, Stream
 from quadlog.bagio.timing import StampDiagnostics, diagnose
 from quadlog.config import CameraConfig, Config, TopicsConfig, VehicleConfig
-from quadlog.errors import LogReadError, MissingTopicError, UsageError
+from quadlog.errors import (
+    DataLoss,
+    LogReadError,
+    MissingTopicError,
+    UsageError,
+    lost_to_damage,
+)
 from quadlog.geometry import so3
 
 
@@ -180,8 +186,8 @@ class Log:
         self.backwards = "drop"
         self.backwards_dropped: dict[str, int] = {}
         if source.damage:
-            self._warn(f"{source.damage}: {source.recovered} messages recovered"
-                                 " before the damage")
+            self._warn(DataLoss(f"{source.damage}: {source.recovered} messages recovered"
+                                " before the damage"))
         self._cfg = topics_cfg
         self._registry: dec.TypeRegistry | None = None
         self._conns: dict[str, list[Conn]] = {}
@@ -216,7 +222,8 @@ class Log:
                 self.profile, {t: i.msgtype for t, i in self.topics.items()}, overrides,
                 origins=origins, strict=True, why=self.role_why, frame_pairs=self.frame_pairs)
         except MappingError as err:
-            raise MissingTopicError(str(err), path=self.path) from None
+            raise MissingTopicError(lost_to_damage(str(err), self.warnings),
+                                    path=self.path) from None
         self.notes = notes + [f"{r}: {why}" for r, why in self.profile.notes.items()
                               if r not in self.roles]
         self._offsets_ns = {t: int(round(s * 1e9)) for t, s in topics_cfg.clock_offsets_s}
@@ -348,7 +355,7 @@ class Log:
                     hint = "; --recover skips the damaged chunk and reads the rest"
                 raise LogReadError(dmg.what + hint, path=self.path,
                                    recovered=dmg.recovered) from None
-            self._warn(f"{dmg.what}: stopped reading there")
+            self._warn(DataLoss(f"{dmg.what}: stopped reading there"))
         except (*LIB_ERRORS,) as err:
             raise LogReadError(f"cannot be read ({type(err).__name__}: {err})",
                                path=self.path) from None
@@ -447,10 +454,11 @@ class Log:
             accepted = " or ".join(ROLE_TYPES[role])
             why = [n for n in self.notes if n.startswith(f"role {role}: ")]
             if why:
-                raise MissingTopicError(why[0], path=self.path)
-            raise MissingTopicError(f"no topic for role {role} ({accepted}) in this log"
-                                    f" (profile {self.profile.name}; set [topics] {role} to"
-                                    " choose one)", path=self.path)
+                raise MissingTopicError(lost_to_damage(why[0], self.warnings), path=self.path)
+            raise MissingTopicError(lost_to_damage(
+                f"no topic for role {role} ({accepted}) in this log (profile "
+                f"{self.profile.name}; set [topics] {role} to choose one)", self.warnings),
+                path=self.path)
         return topic
 
     def has(self, role: str) -> bool:
@@ -640,7 +648,7 @@ class Log:
                 continue
             yield t, m
         if bad:
-            self._warn(f"{topic}: {bad} malformed messages skipped")
+            self._warn(DataLoss(f"{topic}: {bad} malformed messages skipped"))
 
     # ---------------------------------------------------------------------------------------
     # camera

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from quadlog.errors import DataLoss
+
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG_DATA = 0x02
 OP_BAG_HEADER = 0x03
@@ -277,13 +279,48 @@ class Ros1Bag:
                 else:
                     items = []
             except _CHUNK_ERRORS as err:
-                raise BagDamage(f"truncated or corrupt record at byte {pos} of {self.size} ({err})",
-                                pos, n_msgs, n_msgs) from None
+                what = f"truncated or corrupt record at byte {pos} of {self.size} ({err})"
+                kept = self._partial_chunk(pos)
+                for kind, item in kept:  # the intact messages of a cut uncompressed chunk
+                    if kind == "msg":
+                        n_msgs += 1
+                    yield kind, item
+                if kept:
+                    k = sum(kind == "msg" for kind, _ in kept)
+                    what += (f"; that uncompressed chunk's first {k} messages, before the cut, "
+                             "are intact")
+                raise BagDamage(what, pos, n_msgs, n_msgs) from None
             for kind, item in items:
                 if kind == "msg":
                     n_msgs += 1
                 yield kind, item
             pos = nxt
+
+    def _partial_chunk(self, pos: int) -> list[tuple[str, object]]:
+        """The complete records of an uncompressed chunk record at ``pos`` that the file cuts
+        short (its data runs past the end of the file): its messages are stored as they are,
+        so every message record before the cut is intact. [] for anything else (a compressed
+        chunk cannot be decompressed in part; a record that is not a chunk)."""
+        fh = self._fh
+        try:
+            fh.seek(pos)
+            (hlen,) = _U32.unpack(fh.read(4))
+            if hlen > self.size - pos:
+                return []
+            h = _fields(fh.read(hlen), 0, hlen)
+            if h.get("op", b"\xff")[0] != OP_CHUNK or h.get("compression", b"none") != b"none":
+                return []
+            fh.read(4)  # the chunk's data length (past the end of the file)
+            data = fh.read()
+        except (ValueError, KeyError, IndexError, struct.error, OSError):
+            return []
+        out: list[tuple[str, object]] = []
+        try:
+            for item in self._iter_chunk_records(data):
+                out.append(item)
+        except (ValueError, KeyError, IndexError, struct.error):
+            pass  # the record the cut runs through, and nothing after it
+        return out
 
     @staticmethod
     def _iter_chunk_records(inner: bytes) -> Iterator[tuple[str, object]]:
@@ -354,7 +391,7 @@ class Ros1Bag:
                                 for i in conn_ids)
                     raise BagDamage(what, ci.pos, n, n + later) from None
                 if warnings is not None:
-                    warnings.append(f"{what}: skipped")
+                    warnings.append(DataLoss(f"{what}: skipped"))
                 continue
             n += batch.conn.size
             yield batch

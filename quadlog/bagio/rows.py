@@ -16,7 +16,7 @@ from quadlog.bagio import decode as dec
 from quadlog.bagio.streams import CameraInfoStream
 from quadlog.bagio.timing import diagnose
 from quadlog.config import VehicleConfig
-from quadlog.errors import LogReadError
+from quadlog.errors import DataLoss, LogReadError
 from quadlog.geometry import so3
 
 _BLOCK = 8192  # rows gathered before stacking into a numpy block
@@ -172,6 +172,7 @@ class _ScalarRows(_RoleRows):
         self.rows: list[tuple[float, ...]] = []
         self.logt = array("q")
         self.skipped = 0
+        self.seen = 0  # messages of the topic met in the pass
         # rows are converted to the stream's arrays a batch at a time (Log._fields), straight
         # into arrays sized by the index's message count (grown if the count was short): the
         # raw rows are never held whole, nor thousands of per-chunk blocks and their
@@ -215,6 +216,7 @@ class _ScalarRows(_RoleRows):
             self.spill.touch(16 * k + sum(v.nbytes for v in fields.values()))
 
     def add(self, t: int, data: bytes | memoryview) -> None:
+        self.seen += 1
         try:
             row = self.decoder(data)
         except Exception:  # noqa: BLE001 - a malformed message is skipped and counted
@@ -238,6 +240,7 @@ class _ScalarRows(_RoleRows):
             super().add_batch(b, sel)
             return
         # decode the chunk's messages of this role at once with numpy
+        self.seen += int(np.count_nonzero(sel))
         R, ok = self.bulk(self.c0.msgtype, b.data, b.start[sel], b.end[sel])
         lt = b.log_ns[sel]
         if not ok.all():
@@ -249,7 +252,11 @@ class _ScalarRows(_RoleRows):
         log, topic, role = self.log, self.topic, self.role
         self._flush()
         if self.skipped:
-            log._warn(f"{topic}: {self.skipped} malformed messages skipped")
+            log._warn(DataLoss(f"{topic}: {self.skipped} malformed messages skipped"))
+        if self.seen < self._expect and any(isinstance(w, DataLoss) for w in log.warnings):
+            # the index counted messages that the damaged part held
+            log._warn(DataLoss(f"{topic}: {self.seen} of its {self._expect} messages (per the "
+                               f"index) read; {self._expect - self.seen} lost to the damage"))
         n = self._nbuf
         if n == 0 and isinstance(self.decoder, TfPairDecoder):
             d = self.decoder

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from quadlog.bagio.formats import Conn, Source, SourceError
+from quadlog.errors import DataLoss
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 TYPE_PREFIX = "px4_ulog/"
@@ -163,17 +164,18 @@ class UlogSource(Source):
         cut = cut_short_bytes(path)
         if cut:
             stop = (self._span[1] - self._span[0]) * 1e-9 if self._span else 0.0
-            self.warnings.append(
+            self.warnings.append(DataLoss(
                 f"the file is cut short: it ends inside a record (the last {cut} bytes), as a "
                 "log cut while being written does (power loss, a full card); its data stop at "
-                f"t = {stop:.3f} s, the rest of the flight is not in it")
+                f"t = {stop:.3f} s, the rest of the flight is not in it"))
         if getattr(self.ulog, "file_corruption", False):
-            self.warnings.append("pyulog found corrupt data in the file and skipped it "
-                                 "(the counts are what it could parse)")
+            self.warnings.append(DataLoss("pyulog found corrupt data in the file and skipped "
+                                          "it (the counts are what it could parse)"))
         dropouts = getattr(self.ulog, "dropouts", [])
         if dropouts:
             lost = sum(int(getattr(d, "duration", 0)) for d in dropouts)
-            self.warnings.append(f"{len(dropouts)} logging dropouts ({lost} ms of data lost)")
+            self.warnings.append(DataLoss(f"{len(dropouts)} logging dropouts ({lost} ms of data "
+                                          "lost)"))
 
     # -------------------------------------------------------------------------------------
 

@@ -186,9 +186,11 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         drop_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         summary = _load_summary(out)
         written = [n for n in task.keep if (out / n).exists()]
-        # a replay that stopped before the end of the log (or could not write a file) kept
-        # partial results: the row keeps them, flagged, and the batch exits 2
-        bad = getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+        # a replay that stopped before the end of the log (or could not write a file), or of a
+        # log read only in part (data lost to damage or a cut: the summary's data_loss), kept
+        # partial results: the row keeps them, flagged (never cached), and the batch exits 2
+        bad = (getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+               or _loss_reason(summary))
         status = "partial" if bad else "ok"
         cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
                           extra={"log_sha256": log_sha, "files": written})
@@ -198,6 +200,16 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+def _loss_reason(summary: Any) -> str | None:
+    """"data loss: ..." from a summary that lists data lost to damage or a cut (its
+    ``data_loss``, quadlog.errors.DataLoss), else None: such a row is partial, never ok."""
+    lost = list((summary or {}).get("data_loss") or []) if isinstance(summary, dict) else []
+    if not lost:
+        return None
+    more = f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""
+    return f"data loss: {lost[0]}{more}"
 
 
 @dataclass(frozen=True)

@@ -177,6 +177,9 @@ def register(app: typer.Typer) -> None:
                        adjust=adjust if topic or camera_info is not None else None,
                        from_=from_, to=to, whole_log=whole_log, **extra)
         d = r.summary.to_dict()
+        if quiet or as_json:  # no table: a loss of data is still said, on stderr
+            for line in d.get("data_loss") or ():
+                typer.echo(f"quadlog: data loss: {line}", err=True)
         if as_json:
             import json
 

@@ -149,6 +149,9 @@ def register(app: typer.Typer) -> None:
                    profile=profile,
                    adjust=adjust if topic or camera_info is not None else None)
         d = r.to_dict()
+        if quiet or as_json:  # no table: a loss of data is still said, on stderr
+            for line in d.get("data_loss") or ():
+                typer.echo(f"quadlog: data loss: {line}", err=True)
         if as_json:
             typer.echo(json.dumps(d, indent=2))
         elif not quiet:

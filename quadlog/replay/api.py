@@ -36,7 +36,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import UsageError
+from quadlog.errors import MissingTopicError, UsageError, lost_to_damage
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -181,7 +181,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     which = cfg.replay.stamps
     resync = _read_resync(log, log_path, resync_s) if resync_s is not None else None
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    try:
+        source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    except MissingTopicError as err:  # a damaged log read in part: what is missing may be lost
+        raise MissingTopicError(lost_to_damage(err.detail, warnings), path=err.path) from None
     note = getattr(log, "command_note", "")
     if note and note not in warnings:
         warnings.append(note)  # normalised commands: their scale rests on [vehicle]

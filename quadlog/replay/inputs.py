@@ -13,7 +13,7 @@ import numpy as np
 from quadlog._heap import trim_heap
 from quadlog._spill import allocator
 from quadlog.config import Config
-from quadlog.errors import MissingTopicError, UsageError
+from quadlog.errors import MissingTopicError, UsageError, lost_to_damage
 from quadlog.replay import sources as src
 from quadlog.replay.truth import MOCAP_DIFF_WINDOW_S, _stamps
 
@@ -189,7 +189,9 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
                                                                 imu.omega, imu.accel)
         if imu_ns.size == 0:
-            raise MissingTopicError("the IMU topic has no messages", path=str(log_path))
+            raise MissingTopicError(lost_to_damage(
+                "the IMU topic has no messages", getattr(log, "warnings", [])),
+                path=str(log_path))
         skipped["imu_out_of_order"] += ooo
         # a sample whose orientation is unusable (a zero or NaN quaternion gives a NaN R) is
         # dropped on its own: the previous sample is held (ZOH), and the onboard estimator never
@@ -214,7 +216,9 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
         imu_ns, imu_R, imu_w, imu_acc, notes = src.attitude_from_pose(
             pv_ns, pv.R, max(cfg.replay.max_dt_s, 3.0 * src.median_interval_s(pv_ns)))
         if imu_ns.size == 0:
-            raise MissingTopicError("the vehicle pose topic has no messages", path=str(log_path))
+            raise MissingTopicError(lost_to_damage(
+                "the vehicle pose topic has no messages", getattr(log, "warnings", [])),
+                path=str(log_path))
         warnings.append(f"no IMU: attitude from the vehicle pose ({roles['mocap_vehicle']}), "
                         "body rates differentiated from it (log(R_k^T R_k+1) / dt), no "
                         "specific force")
@@ -323,8 +327,9 @@ def _make_source(name: str, log: Any, cfg: Config, which: str, imu_ns: np.ndarra
                                 "position (NaN/Inf) dropped one by one; the filtered derivative "
                                 "e_v restarts after each")
         if ns.size == 0:
-            raise MissingTopicError("no mocap sample of both vehicle and target has a finite "
-                                    "position")
+            raise MissingTopicError(lost_to_damage(
+                "no mocap sample of both vehicle and target has a finite position",
+                getattr(log, "warnings", [])))
         return src.ZohSource("mocap", ns, s, e_v, stale)
     # detections / vision: the onboard estimator pipeline, the simulator's own code
     from quadlog.estimation.onboard import ImuHistory, OnboardEstimator, make_pose

@@ -51,10 +51,15 @@ class Summary:
     phases: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        from quadlog.errors import data_loss
+
         d = asdict(self)
+        # the warnings that say data the flight recorded was not read (quadlog.errors.DataLoss)
+        d["data_loss"] = data_loss(self.warnings)
         order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
                  "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
-                 "tracking", "feasibility", "divergence", "verdicts", "skipped", "warnings"]
+                 "tracking", "feasibility", "divergence", "verdicts", "skipped", "warnings",
+                 "data_loss"]
         if self.coverage is not None:
             order.insert(order.index("verdicts"), "coverage")
         if self.config_sources is not None:

@@ -287,6 +287,7 @@ class WhatifResult:
 
     def to_dict(self) -> dict[str, Any]:
         from quadlog import __version__
+        from quadlog.errors import data_loss
         from quadlog.replay.results import _jsonable
 
         return _jsonable({
@@ -296,6 +297,7 @@ class WhatifResult:
             "logged": self.logged, "baseline": self.baseline.to_dict(),
             "candidates": [c.to_dict() for c in self.candidates],
             "warnings": list(dict.fromkeys(self.warnings)),
+            "data_loss": data_loss(list(dict.fromkeys(self.warnings))),
         })
 
 
