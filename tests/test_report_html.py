@@ -117,7 +117,8 @@ ALWAYS = ("plot-altitude", "plot-clearance", "plot-u-z", "plot-relative-position
           "plot-position-errors", "plot-velocity", "plot-attitude-errors",
           "plot-attitude-setpoints", "plot-rate-setpoints", "plot-thrust", "plot-torque",
           "plot-motors", "plot-observer", "plot-eta-hat", "plot-cbf", "plot-detection",
-          "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames")
+          "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames",
+          "plot-world-position", "plot-world-velocity", "plot-spectrogram")
 
 
 def parse_figures(html: str) -> dict[str, str]:
@@ -177,7 +178,7 @@ def test_full_report_structure(full) -> None:
     missing_refs = set(c.refs) - set(c.ids)
     assert not missing_refs, f"dangling references {sorted(missing_refs)[:5]}"
     figs = parse_figures(html)
-    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames"}  # no extras given
+    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames", "plot-spectrogram"}  # no extras
     assert set(ALWAYS) - no_extras <= set(figs), set(ALWAYS) - set(figs)
     drawn = charted(html)
     for pid in ALWAYS:
@@ -663,3 +664,79 @@ def test_comparison_page_says_what_each_candidate_changed(tmp_path: Path) -> Non
     assert "distance baseline - recorded" in charted(html)["plot-fidelity"][0]
     assert "every run in its colour" in figs_["plot-thrust"]
     assert "this replay's recomputation" not in html
+
+
+def test_world_frame_position_and_velocity_setpoint_estimate_truth() -> None:
+    df = synthetic_traces(4.0, 100.0, seed=5)
+    html = render_report(synthetic_summary(df), df)
+    drawn = charted(html)
+    assert drawn["plot-world-position"][0] == ["p_x setpoint (p_t + s_d)", "p_x estimate (p_t + s)",
+                                               "p_x truth"]
+    assert drawn["plot-world-velocity"][2][2] == "v_z truth"
+    sp = spec_of(html)
+    ch = [p for p in sp["panels"] if p["panel"] == "plot-world-position"][0]["charts"][0]
+    est = decode(html, 0, ch["series"][1]["runs"]["0"]["y"][0])
+    np.testing.assert_allclose(est, (df["p_target_x"] + df["s_x"]).to_numpy(np.float32),
+                               rtol=1e-6)
+    ch = [p for p in sp["panels"] if p["panel"] == "plot-world-velocity"][0]["charts"][1]
+    truth = decode(html, 0, ch["series"][2]["runs"]["0"]["y"][0])
+    v = np.gradient(df["p_vehicle_y"].to_numpy(), df["t_s"].to_numpy())
+    np.testing.assert_allclose(truth[5:-5], v[5:-5].astype(np.float32), rtol=1e-5, atol=1e-6)
+    dm = synthetic_traces(4.0, 100.0, seed=5, mocap=False)
+    html = render_report(synthetic_summary(dm, mocap=False), dm)
+    assert "no world-frame positions" in (missing(html, "plot-world-position") or "")
+
+
+def test_flight_phases_are_bands_on_the_time_charts() -> None:
+    """The summary's phases are on the log's clock; the charts' t = 0 is the first replayed
+    step: the bands are shifted by the offset the traces' t_log_s gives."""
+    df = synthetic_traces(6.0, 100.0, seed=6).assign(
+        t_log_s=lambda d: d["t_s"] + 2.5)
+    s = synthetic_summary(df)
+    s["phases"] = {"source": "PX4 vehicle_status", "known": True, "end_s": 9.0,
+                   "spans": [{"phase": "disarmed", "start_s": 0.0, "end_s": 2.0},
+                             {"phase": "on_ground", "start_s": 2.0, "end_s": 3.0},
+                             {"phase": "airborne", "start_s": 3.0, "end_s": 9.0}],
+                   "modes": [{"mode": "posctl", "start_s": 0.0, "end_s": 4.0},
+                             {"mode": "offboard", "start_s": 4.0, "end_s": 9.0}]}
+    html = render_report(s, df)
+    ph = spec_of(html)["runs"][0]["phases"]
+    assert ph["spans"] == [[-2.5, -0.5, "disarmed"], [-0.5, 0.5, "on_ground"],
+                           [0.5, 6.5, "airborne"]]
+    assert ph["modes"][1] == [1.5, 6.5, "offboard"]
+    safety = html[html.index('<section id="sec-safety"'):]
+    safety = safety[:safety.index("</section>")]
+    assert "Flight phases" in safety and "on the ground (armed)" in safety and "offboard" in safety
+    assert "= log time - 2.500 s" in spec_of(html)["panels"][0]["charts"][0]["xlabel"]
+    assert "phases" not in spec_of(render_report(synthetic_summary(df), df))["runs"][0] or \
+        spec_of(render_report(synthetic_summary(df), df))["runs"][0]["phases"] is None
+
+
+def test_spectrogram_finds_a_vibration_line() -> None:
+    """A 62.5 Hz vibration on the gyro's x axis from t = 4 s: the spectrogram's strongest
+    frequency after 4 s is 62.5 Hz, before it the floor; the panel draws both sensors."""
+    from quadlog.report.panels_sensors import colour_map
+    from quadlog.report.spectra import imu_spectrogram
+
+    fs, n = 500.0, 5000
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(0)
+    gyro = rng.normal(0, 1e-3, (n, 3))
+    gyro[:, 0] += np.where(t >= 4.0, 0.2 * np.sin(2 * np.pi * 62.5 * t), 0.0)
+    acc = rng.normal(0, 1e-2, (n, 3))
+    ns = (1_700_000_000_000_000_000 + t * 1e9).astype(np.int64)
+    sg = imu_spectrogram(ns, acc, gyro)
+    assert sg is not None and sg["gyro_psd"].shape == (len(sg["f_hz"]), len(sg["t_ns"]))
+    tc = (sg["t_ns"] - ns[0]) * 1e-9
+    late = sg["gyro_psd"][:, tc > 5.0]
+    early = sg["gyro_psd"][:, tc < 3.0]
+    assert sg["f_hz"][np.argmax(late.mean(axis=1))] == pytest.approx(62.5, abs=2.0)
+    k = int(np.argmin(np.abs(sg["f_hz"] - 62.5)))
+    assert late[k].mean() > 1e3 * early[k].mean()
+    assert colour_map(np.array([[0.0, 1.0, np.nan]])).tolist() == [[[68, 1, 84], [253, 231, 37],
+                                                                   [255, 255, 255]]]
+    df = synthetic_traces(10.0, 100.0, seed=7).assign(
+        stamp_ns=lambda d: ns[0] + (d["t_s"] * 1e9).astype(np.int64))
+    html = render_report(synthetic_summary(df), df, extras={"spectrogram": sg})
+    fig = parse_figures(html)["plot-spectrogram"]
+    assert fig.count("<svg class=\"specgram\"") == 2 and "data:image/png;base64," in fig

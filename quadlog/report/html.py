@@ -83,20 +83,15 @@ def _run(name: str, df: pd.DataFrame | None, summary: Mapping[str, Any] | None,
     return PN.Run(name=name, df=d, t=PN.time_axis(d), summary=summ, diverged_at_s=div, t0_ns=t0)
 
 
-def time_label(summary: Mapping[str, Any], df: pd.DataFrame) -> str:
+def time_label(run: PN.Run) -> str:
     """The time axis' label: t = 0 at the first replayed step (the controller's origin: M_b
-    and every time in the summary count from it) and, when the summary has the log's start,
-    where that is on the log's clock, so that a time read in ``quadlog detect`` (seconds since
-    the log's first message) maps onto the charts."""
-    start = get(summary, "log.start_ns")
-    if "log_ns" in df.columns and len(df) and isinstance(start, int) and not isinstance(
-            start, bool):
-        first = pd.to_numeric(df["log_ns"].iloc[:1], errors="coerce").iloc[0]
-        if np.isfinite(first):
-            off = (float(first) - start) * 1e-9
-            return (f"t [s] since the first replayed step, {off:.3f} s after the log's start "
-                    f"(quadlog detect's t_s = t + {off:.3f})")
-    return PN.TIME_LABEL
+    and every time in the summary count from it) and, when the traces or the summary tell,
+    where that is on the log's clock (seconds since the log's first message: ``quadlog
+    detect``'s t_s and the flight phases), so that a time read there maps onto the charts."""
+    off = PN.log_offset_s(run)
+    if off is None:
+        return PN.TIME_LABEL
+    return f"t [s] from the first replayed step (= log time - {off:.3f} s)"
 
 
 def filter_line(summary: Mapping[str, Any], df: pd.DataFrame) -> str:
@@ -124,7 +119,7 @@ def render_report(summary: Mapping[str, Any] | None, traces: pd.DataFrame | None
     cfg = get(summary, "config", {})
     ctx = PN.Ctx(runs=[run], gamma_m=gamma, s_d_m=s_d, g_mps2=g,
                  config=cfg if isinstance(cfg, Mapping) else {}, extras=dict(extras or {}),
-                 time_label=time_label(summary, df))
+                 time_label=time_label(run))
     built = PN.build(ctx, budget_bytes=budget_bytes)
     if len(df) == 0:
         extra.append("the traces are empty: the replay produced no steps, so nothing is plotted")

@@ -22,6 +22,13 @@ C_TRUTH = "#111111"
 XYZ = (C_BLUE, C_ORANGE, C_GREEN)
 RUN_COLOURS = ("#333333", C_BLUE, C_RED, C_GREEN, C_PURPLE, C_ORANGE, C_SKY, "#8C564B")
 
+#: colour of each flight phase's band (quadlog.metrics.phases spans)
+PHASE_COLOURS = {"airborne": "#56B4E9", "on_ground": "#C9A227", "disarmed": "#9AA0A6",
+                 "unknown": "#DDDDDD"}
+PHASE_LABELS = {"airborne": "airborne", "on_ground": "on the ground (armed)",
+                "disarmed": "disarmed", "unknown": "phases unknown"}
+
+
 #: the time axis of every time chart (quadlog.replay.loop: t = 0 at the first replayed step)
 TIME_LABEL = "t [s] since the first replayed step"
 
@@ -134,8 +141,25 @@ class Ctx:
 # data access
 
 
+#: columns already converted while a page is built ({(id(df), name): array}): panels read the
+#: same columns several times (the cache is filled and cleared by quadlog.report.panels.build;
+#: the arrays are read-only views, nobody writes into them)
+COL_CACHE: dict[tuple[int, str], np.ndarray | None] = {}
+COL_CACHE_ON = [False]
+
+
 def col(df: pd.DataFrame, name: str) -> np.ndarray | None:
     """Column ``name`` as float64, or None when absent, empty or entirely NaN/non-numeric."""
+    if COL_CACHE_ON[0]:
+        key = (id(df), name)
+        if key not in COL_CACHE:
+            COL_CACHE[key] = _col(df, name)
+        a = COL_CACHE[key]
+        return None if a is None else a.copy()
+    return _col(df, name)
+
+
+def _col(df: pd.DataFrame, name: str) -> np.ndarray | None:
     if name not in df.columns or len(df) == 0:
         return None
     s = df[name]
@@ -214,7 +238,10 @@ def _rot(r: Run, base: str) -> np.ndarray | None:
     cols = [f"{base}_{i}{j}" for i in range(3) for j in range(3)]
     if not has(r, *cols):
         return None
-    return r.df[cols].to_numpy(dtype=float).reshape(-1, 3, 3)
+    parts = [col(r.df, k) for k in cols]
+    if any(p is None for p in parts):
+        return None
+    return np.stack(parts, axis=1).reshape(-1, 3, 3)  # type: ignore[arg-type]
 
 
 def euler_deg(base: str, axis: int) -> Getter:

@@ -69,10 +69,23 @@ def event_key(spec: Mapping[str, Any]) -> str:
             items.append(f'<span class="key"><i class="ev" style="border-color:'
                          f'{escape(str(ev["color"]))}"></i>{escape(who + ev["label"])} at '
                          f'{ev["t"]:.3g} s</span>')
-    if not items:
+    bands = ""
+    ph = next((r["phases"] for r in runs if r.get("phases")), None)
+    if ph:
+        seen = list(dict.fromkeys(sp[2] for sp in ph["spans"]))
+        keys = " ".join(f'<span class="key"><i style="background:'
+                        f'{escape(ph["colors"].get(p, "#ddd"))}"></i>'
+                        f"{escape(PN.PHASE_LABELS.get(p, p))}</span>" for p in seen)
+        modes = ", ".join(dict.fromkeys(escape(m[2]) for m in ph["modes"]))
+        bands = ('<span class="evkey-h">Flight phases (band along the top of each time chart'
+                 + (", modes below it" if modes else "") + f"):</span> {keys}"
+                 + (f" modes: {modes}" if modes else "")
+                 + f' <span class="note">({escape(ph.get("source", ""))})</span>')
+    if not items and not bands:
         return ""
-    return ('<p class="evkey"><span class="evkey-h">Event markers on the time charts:</span> '
-            + " ".join(items) + "</p>")
+    ev = ('<span class="evkey-h">Event markers on the time charts:</span> ' + " ".join(items)
+          if items else "")
+    return f'<p class="evkey">{ev}{"<br>" if ev and bands else ""}{bands}</p>'
 
 
 def section_html(key: str, title: str, blocks: Sequence[str], panels: Sequence[PN.Panel],
@@ -230,7 +243,8 @@ tr.nondefault{background:#fff8c5}tr.nondefault td:last-child{color:#7d4e00;font-
 .notdrawn ul{margin:.2em 0;padding-left:1.4em}.notdrawn strong{color:var(--fg)}
 table.msgs td,table.msgs th{padding:2px 8px;font-size:.88em}
 .msgwrap{max-height:420px;overflow:auto;max-width:1400px}
-img.specgram{width:100%;height:auto;image-rendering:pixelated;display:block}
+.specgrams{display:grid;grid-template-columns:repeat(auto-fit,minmax(560px,1fr));gap:8px 24px}
+svg.specgram{width:100%;height:auto;display:block}
 pre{background:var(--bg2);padding:10px;overflow:auto;font-size:.85em;max-height:480px}
 footer{margin-top:2em;color:var(--muted);font-size:.85em}
 @media print{body{max-width:none;padding:0;font-size:11pt}.secnav{display:none}

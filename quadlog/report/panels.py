@@ -59,6 +59,8 @@ from quadlog.report.model import (  # noqa: F401 - re-exported
     C_YELLOW,
     DATA_BUDGET_BYTES,
     MIN_BINS,
+    PHASE_COLOURS,
+    PHASE_LABELS,
     RUN_COLOURS,
     TIME_LABEL,
     XYZ,
@@ -109,6 +111,48 @@ class Built:
     points: int
 
 
+def log_offset_s(run: Run) -> float | None:
+    """Seconds from the log's start to the run's t = 0: the median of ``t_log_s - t`` (traces'
+    ``t_log_s``, quadlog.replay.sink), else from ``log_ns`` and the summary's
+    ``log.start_ns``; None when neither is there."""
+    tl = col(run.df, "t_log_s")
+    if tl is None:
+        start = get(run.summary, "log.start_ns")
+        ln = col(run.df, "log_ns")
+        if ln is None or not isinstance(start, int) or isinstance(start, bool):
+            return None
+        tl = (ln - float(start)) * 1e-9
+    d = tl - run.t
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else None
+
+
+def phase_bands(run: Run) -> dict[str, Any] | None:
+    """The flight's phases (summary ``phases``: on the log's clock) on the run's time axis:
+    ``spans`` [start, end, phase] and ``modes`` [start, end, mode], for the band at the top of
+    every time chart; None when the summary has no phases or the offset is unknown."""
+    ph = get(run.summary, "phases")
+    if not isinstance(ph, Mapping):
+        return None
+    off = log_offset_s(run)
+    if off is None:
+        return None
+
+    def num(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    spans = [[float(sp["start_s"]) - off, float(sp["end_s"]) - off, str(sp.get("phase"))]
+             for sp in ph.get("spans") or [] if isinstance(sp, Mapping)
+             and num(sp.get("start_s")) and num(sp.get("end_s"))]
+    modes = [[float(m["start_s"]) - off, float(m["end_s"]) - off, str(m.get("mode"))]
+             for m in ph.get("modes") or [] if isinstance(m, Mapping)
+             and num(m.get("start_s")) and num(m.get("end_s"))]
+    if not spans and not modes:
+        return None
+    return {"spans": spans, "modes": modes, "source": str(ph.get("source") or ""),
+            "colors": PHASE_COLOURS}
+
+
 def _events(run: Run) -> list[dict[str, Any]]:
     """Event markers of a run: (t, short label, colour)."""
     s = run.summary
@@ -150,6 +194,18 @@ def diverged_at(summary: Mapping[str, Any], df: pd.DataFrame | None = None) -> f
 
 def build(ctx: Ctx, *, budget_bytes: int = DATA_BUDGET_BYTES) -> Built:
     """Evaluate every registered panel on every run and pack the charts' data."""
+    from quadlog.report import model
+
+    model.COL_CACHE.clear()
+    model.COL_CACHE_ON[0] = True
+    try:
+        return _build(ctx, budget_bytes)
+    finally:
+        model.COL_CACHE_ON[0] = False
+        model.COL_CACHE.clear()
+
+
+def _build(ctx: Ctx, budget_bytes: int) -> Built:
     panels: list[Panel] = []
     for fn in PANELS:
         try:
@@ -195,7 +251,8 @@ def build(ctx: Ctx, *, budget_bytes: int = DATA_BUDGET_BYTES) -> Built:
     grids: dict[tuple[int, int], tuple[int, str]] = {}  # -> (bin width, x key)
     runs_data: list[dict[str, Any]] = [
         {"name": r.name, "cols": {}, "diverged_at_s": r.diverged_at_s, "events": _events(r),
-         "color": RUN_COLOURS[i % len(RUN_COLOURS)] if len(ctx.runs) > 1 else None}
+         "color": RUN_COLOURS[i % len(RUN_COLOURS)] if len(ctx.runs) > 1 else None,
+         "phases": phase_bands(r)}
         for i, r in enumerate(ctx.runs)]
     decimated = False
     points = 0

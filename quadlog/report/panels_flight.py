@@ -38,6 +38,7 @@ from quadlog.report.model import (
     col,
     diff,
     euler_deg,
+    has,
     motor_thrusts,
     neg,
     xyz_series,
@@ -180,6 +181,81 @@ def panel_relative_position(ctx: Ctx) -> Panel:
                                        Series(f"s_true_{a} (truth)", c(f"s_true_{a}"), C_TRUTH,
                                               dash=True, width=1.5, truth=True)], height=170)
                   for i, a in enumerate("xyz")], section="tracking")
+
+
+def _rate(name: str) -> Getter:
+    """d/dt of column ``name`` on the run's time (central differences; NaN across repeated
+    stamps)."""
+    def g(r: Run) -> np.ndarray | None:
+        y = col(r.df, name)
+        if y is None or len(y) < 3:
+            return None
+        t = r.t
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.gradient(y, t) if np.all(np.diff(t) > 0) else None
+        return d
+    return g
+
+
+def _sum(*gs: Getter) -> Getter:
+    def g(r: Run) -> np.ndarray | None:
+        parts = [f(r) for f in gs]
+        if any(p is None for p in parts):
+            return None
+        return np.sum(np.stack(parts), axis=0)  # type: ignore[arg-type]
+    return g
+
+
+def _const(v: float) -> Getter:
+    return lambda r: np.full(len(r.df), float(v)) if len(r.df) else None
+
+
+WORLD_MISSING = ("no world-frame positions: the log has no mocap or simulator truth of the "
+                 "vehicle and the target (the estimate is relative to the target: see "
+                 "Relative position)")
+
+
+@panel
+def panel_world_position(ctx: Ctx) -> Panel:
+    """World-frame position: setpoint, estimate, truth."""
+    charts = []
+    for i, a in enumerate("xyz"):
+        pt = c(f"p_target_{a}")
+        charts.append(Chart(
+            f"p_{a} [m]" + (" (z down)" if a == "z" else ""),
+            [Series(f"p_{a} setpoint (p_t + s_d)", _sum(pt, _const(ctx.s_d_m[i])), C_ORANGE,
+                    dash=True),
+             Series(f"p_{a} estimate (p_t + s)", _sum(pt, c(f"s_{a}")), XYZ[i]),
+             Series(f"p_{a} truth", c(f"p_vehicle_{a}"), C_TRUTH, dash=True, width=1.2,
+                    truth=True)], height=170))
+    miss = None if any(has(r, "p_target_x", "p_vehicle_x") for r in ctx.runs) else WORLD_MISSING
+    return Panel("plot-world-position", "World-frame position: setpoint, estimate and truth",
+                 "The vehicle in the world frame (paper convention, z down): the setpoint "
+                 "p_t + s_d (the target's mocap / truth position plus the desired offset s_d), "
+                 "the estimate p_t + s (the state estimate the controller used, put on the "
+                 "target's position) and the truth p (mocap / simulator), dark dashed on top.",
+                 charts, missing=miss, section="tracking")
+
+
+@panel
+def panel_world_velocity(ctx: Ctx) -> Panel:
+    """World-frame velocity: setpoint, estimate, truth."""
+    charts = []
+    for i, a in enumerate("xyz"):
+        vt = _rate(f"p_target_{a}")
+        charts.append(Chart(
+            f"v_{a} [m/s]" + (" (z down)" if a == "z" else ""),
+            [Series(f"v_{a} setpoint (v_t)", vt, C_ORANGE, dash=True),
+             Series(f"v_{a} estimate (v_t + e_v)", _sum(vt, c(f"e_v_{a}")), XYZ[i]),
+             Series(f"v_{a} truth", _rate(f"p_vehicle_{a}"), C_TRUTH, dash=True, width=1.2,
+                    truth=True)], height=170))
+    miss = None if any(has(r, "p_target_x", "p_vehicle_x") for r in ctx.runs) else WORLD_MISSING
+    return Panel("plot-world-velocity", "World-frame velocity: setpoint, estimate and truth",
+                 "World frame (z down): the setpoint velocity is the target's v_t (s_d is "
+                 "constant), the estimate v_t + e_v (the relative velocity the controller used "
+                 "on the target's velocity), the truth the vehicle's; v_t and the truth are "
+                 "central differences of the mocap / truth positions.",
+                 charts, missing=miss, section="tracking")
 
 
 @panel

@@ -169,6 +169,118 @@ def panel_spectra(ctx: Ctx) -> Panel:
 
 
 
+#: anchors of the spectrogram's colour map (viridis: perceptually uniform, readable in grey)
+_VIRIDIS = np.array([[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142],
+                     [38, 130, 142], [31, 158, 137], [53, 183, 121], [110, 206, 88],
+                     [181, 222, 43], [253, 231, 37]], dtype=float)
+#: dynamic range of the spectrogram image [dB below its maximum]
+SPEC_RANGE_DB = 60.0
+
+
+def colour_map(v: np.ndarray) -> np.ndarray:
+    """(h, w) values in [0, 1] (NaN: white) -> (h, w, 3) uint8 viridis."""
+    x = np.clip(np.nan_to_num(v, nan=0.0), 0.0, 1.0) * (len(_VIRIDIS) - 1)
+    k = np.minimum(x.astype(int), len(_VIRIDIS) - 2)
+    f = (x - k)[..., None]
+    rgb = _VIRIDIS[k] * (1 - f) + _VIRIDIS[k + 1] * f
+    rgb[~np.isfinite(v)] = 255.0
+    return rgb.astype(np.uint8)
+
+
+def spectrogram_svg(t0: float, t1: float, f_max: float, psd: np.ndarray, label: str,
+                    unit: str) -> str:
+    """One spectrogram as an SVG: the PSD image (dB, SPEC_RANGE_DB below its maximum),
+    frequency up, time along the report's time axis, ticks and a colour bar in dB."""
+    import base64
+
+    from quadlog.report.frames import png_bytes
+
+    with np.errstate(divide="ignore"):
+        db = 10.0 * np.log10(np.where(psd > 0, psd, np.nan))
+    top = float(np.nanmax(db)) if np.isfinite(db).any() else 0.0
+    img = colour_map((db - (top - SPEC_RANGE_DB)) / SPEC_RANGE_DB)[::-1]  # high f on top
+    uri = "data:image/png;base64," + base64.b64encode(png_bytes(img)).decode("ascii")
+    W, H, L, B, T = 640, 200, 58, 30, 8
+    pw, ph = W - L - 70, H - B - T
+    parts = [f'<svg class="specgram" viewBox="0 0 {W} {H}" role="img" '
+             f'aria-label="{label} spectrogram" preserveAspectRatio="xMinYMin meet">',
+             f'<image x="{L}" y="{T}" width="{pw}" height="{ph}" preserveAspectRatio="none" '
+             f'style="image-rendering:pixelated" href="{uri}"/>',
+             f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" stroke="#888"/>']
+    span = max(t1 - t0, 1e-9)
+    step = [v for v in (0.5, 1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1200)
+            if span / v <= 10][0]
+    t = math.ceil(t0 / step) * step
+    while t <= t1 + 1e-9:
+        x = L + (t - t0) / span * pw
+        parts.append(f'<line x1="{x:.1f}" y1="{T + ph}" x2="{x:.1f}" y2="{T + ph + 4}" '
+                     f'stroke="#555"/><text x="{x:.1f}" y="{T + ph + 15}" font-size="10" '
+                     f'text-anchor="middle">{t:g}</text>')
+        t += step
+    fstep = [v for v in (1, 2, 5, 10, 20, 25, 50, 100, 200, 250, 500, 1000)
+             if f_max / v <= 6][0]
+    f = 0.0
+    while f <= f_max + 1e-9:
+        y = T + ph - f / f_max * ph
+        parts.append(f'<line x1="{L - 4}" y1="{y:.1f}" x2="{L}" y2="{y:.1f}" stroke="#555"/>'
+                     f'<text x="{L - 6}" y="{y + 3:.1f}" font-size="10" text-anchor="end">'
+                     f"{f:g}</text>")
+        f += fstep
+    parts.append(f'<text x="12" y="{T + ph / 2}" font-size="11" font-weight="600" '
+                 f'text-anchor="middle" transform="rotate(-90 12 {T + ph / 2})">{label} '
+                 "f [Hz]</text>")
+    parts.append(f'<text x="{L + pw / 2}" y="{H - 2}" font-size="10" text-anchor="middle">'
+                 "t [s] from the first replayed step</text>")
+    bar = colour_map(np.linspace(1, 0, 64)[:, None] * np.ones((1, 4)))
+    buri = "data:image/png;base64," + base64.b64encode(png_bytes(bar)).decode("ascii")
+    bx = L + pw + 12
+    parts.append(f'<image x="{bx}" y="{T}" width="10" height="{ph}" preserveAspectRatio="none" '
+                 f'href="{buri}"/>')
+    for k, v in ((0, top), (1, top - SPEC_RANGE_DB / 2), (2, top - SPEC_RANGE_DB)):
+        parts.append(f'<text x="{bx + 14}" y="{T + 8 + k * (ph - 8) / 2:.1f}" font-size="9">'
+                     f"{v:.0f} dB</text>")
+    parts.append(f'<text x="{bx + 14}" y="{T + ph + 15}" font-size="8">re 1 {unit}</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+@panel
+def panel_spectrogram(ctx: Ctx) -> Panel:
+    """IMU spectrogram: PSD over time."""
+    sg = ctx.extras.get("spectrogram")
+    pid, title = "plot-spectrogram", "IMU spectrogram: vibration power over time"
+    if not isinstance(sg, Mapping) or sg.get("f_hz") is None or not ctx.runs:
+        return Panel(pid, title, "", missing="no IMU spectrogram was handed to the report (the "
+                     "replay computes it from the raw IMU stream; shorter than four 0.5 s "
+                     "segments or no usable IMU rate gives none)", section="imu")
+    run = ctx.runs[0]
+    t_ns = np.asarray(sg["t_ns"], dtype=np.int64)
+    t0_ns = run.t0_ns if run.t0_ns is not None else int(t_ns[0])
+    tc = (t_ns - t0_ns) * 1e-9
+    half = 0.5 * float(sg.get("segment_s") or 0.0)
+    t0, t1 = float(tc[0]) - half, float(tc[-1]) + half
+    f = np.asarray(sg["f_hz"], dtype=float)
+    body = []
+    for key, label, unit in (("gyro_psd", "gyro", "(rad/s)^2/Hz"),
+                             ("accel_psd", "accel", "(m/s^2)^2/Hz")):
+        if sg.get(key) is not None:
+            body.append(spectrogram_svg(t0, t1, float(f[-1]), np.asarray(sg[key], float),
+                                        label, unit))
+    if not body:
+        return Panel(pid, title, "", missing="the IMU stream has neither gyro nor accelerometer "
+                     "samples", section="imu")
+    fs = sg.get("rate_hz")
+    return Panel(pid, title,
+                 "Power spectral density over time of the raw IMU stream"
+                 + (f" ({float(fs):.0f} Hz)" if isinstance(fs, (int, float)) else "")
+                 + f", summed over the three axes (body FRD), in Hann segments of "
+                 f"{2 * half:.2g} s; colour: dB below the strongest cell ({SPEC_RANGE_DB:g} dB "
+                 "range). A vibration is a horizontal line (its frequency), a motor-speed "
+                 "change a sloped one; same time origin as the time charts.",
+                 html='<div class="specgrams">' + "".join(body) + "</div>", section="imu",
+                 wide=True)
+
+
 @panel
 def panel_frames(ctx: Ctx) -> Panel:
     """Camera frames at key moments."""

@@ -108,6 +108,7 @@
         if (b > a - 1) { ctx.fillRect(a, top, Math.max(b - a, 1), h); }
       });
     });
+    if (ch.time) { drawPhases(u); }
     if (ch.time) {
       SPEC.runs.forEach(function (run) {
         if (run.diverged_at_s == null) { return; }
@@ -127,6 +128,40 @@
       });
     }
     ctx.restore();
+  }
+
+  // The flight's phases (airborne, on the ground, disarmed) and the autopilot's modes as two
+  // thin bands along the top of a time chart, from the first run that has them; a mode's name
+  // is written in its band where it fits.
+  function drawPhases(u) {
+    var run = null;
+    for (var i = 0; i < SPEC.runs.length; i++) { if (SPEC.runs[i].phases) { run = SPEC.runs[i]; break; } }
+    if (!run) { return; }
+    var ctx = u.ctx, dpr = devicePixelRatio, top = u.bbox.top, hb = 5 * dpr;
+    var left = u.bbox.left, right = u.bbox.left + u.bbox.width;
+    function span(a, b) {
+      var x0 = Math.max(u.valToPos(a, "x", true), left), x1 = Math.min(u.valToPos(b, "x", true), right);
+      return x1 > x0 ? [x0, x1] : null;
+    }
+    var ph = run.phases;
+    ph.spans.forEach(function (sp) {
+      var s = span(sp[0], sp[1]);
+      if (!s) { return; }
+      ctx.fillStyle = hexA(ph.colors[sp[2]] || "#DDDDDD", 0.85);
+      ctx.fillRect(s[0], top, s[1] - s[0], hb);
+    });
+    ctx.font = (9 * dpr) + "px system-ui,sans-serif";
+    ph.modes.forEach(function (m, k) {
+      var s = span(m[0], m[1]);
+      if (!s) { return; }
+      ctx.fillStyle = k % 2 ? "rgba(120,120,120,0.28)" : "rgba(120,120,120,0.14)";
+      ctx.fillRect(s[0], top + hb, s[1] - s[0], 2 * hb);
+      var w = ctx.measureText(m[2]).width;
+      if (w + 4 * dpr < s[1] - s[0]) {
+        ctx.fillStyle = "#333"; ctx.textAlign = "left";
+        ctx.fillText(m[2], s[0] + 2 * dpr, top + 3 * hb - 2 * dpr);
+      }
+    });
   }
 
   function drawMarks(u, ch) {
@@ -167,6 +202,9 @@
   // [x, y, w, h] in canvas pixels (kept on the chart for the browser tests).
   function layoutEvents(u, ctx, dpr) {
     var left = u.bbox.left, right = u.bbox.left + u.bbox.width, top = u.bbox.top;
+    var ph = null;  // below the phase bands
+    SPEC.runs.forEach(function (r) { ph = ph || r.phases; });
+    if (ph) { top += (ph.modes.length ? 16 : 6) * dpr; }
     var lh = 12 * dpr, gap = 4 * dpr, pad = 3 * dpr;
     var rows = Math.max(1, Math.floor(u.bbox.height * 0.5 / lh));
     var items = [];

@@ -105,10 +105,71 @@ def imu_spectra(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray
     return out
 
 
+#: the spectrogram's segment [s] (frequency resolution ~ 1 / SPEC_SEGMENT_S) and its most
+#: time columns (longer logs get longer hops: the image stays small)
+SPEC_SEGMENT_S = 0.5
+SPEC_MAX_COLUMNS = 600
+
+
+def imu_spectrogram(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray | None,
+                    *, segment_s: float = SPEC_SEGMENT_S, max_columns: int = SPEC_MAX_COLUMNS
+                    ) -> dict[str, Any] | None:
+    """PSD over time of the raw IMU stream (Flight Review's spectrogram), per sensor the sum
+    of the three axes' PSD (the vibration power whatever its direction).
+
+    Same rate check and resampling as :func:`imu_spectra`; Hann segments of ``segment_s``
+    with at least 50 % overlap (more hop for long logs, at most ``max_columns`` segments).
+    Returns None when too short (fewer than four segments) or no usable rate; else a dict:
+    ``t_ns`` (k,) segment centres [ns, on the IMU's stamps], ``f_hz`` (m,), ``accel_psd`` /
+    ``gyro_psd`` (m, k) [(unit)^2/Hz, summed over x, y, z] (None when that sensor is
+    absent), ``rate_hz``, ``segment_s``."""
+    from scipy.signal import spectrogram
+
+    t_ns = np.asarray(stamp_ns, dtype=np.int64)
+    n = len(t_ns)
+    if n < 64:
+        return None
+    dt = np.diff(t_ns).astype(float) * 1e-9
+    ok_dt = dt[dt > 0]
+    if ok_dt.size < 32:
+        return None
+    period = float(np.median(ok_dt))
+    fs = 1.0 / period
+    t = (t_ns - t_ns[0]) * 1e-9
+    grid = np.arange(0.0, t[-1], period)
+    nper = int(max(32, 2 ** round(np.log2(max(segment_s * fs, 32)))))
+    if len(grid) < 4 * nper:
+        return None
+    hop = max(nper // 2, int(np.ceil((len(grid) - nper) / max(max_columns - 1, 1))))
+    out: dict[str, Any] = {"rate_hz": fs, "segment_s": nper / fs}
+    f = seg_t = None
+    for key, a in (("accel_psd", accel), ("gyro_psd", gyro)):
+        out[key] = None
+        if a is None:
+            continue
+        a = np.asarray(a, dtype=float)
+        if a.shape != (n, 3):
+            continue
+        good = np.isfinite(a).all(axis=1) & np.concatenate([[True], dt > 0])
+        if good.sum() < 64:
+            continue
+        u = np.stack([np.interp(grid, t[good], a[good, j]) for j in range(3)], axis=0)
+        f, seg_t, sxx = spectrogram(u, fs=fs, window="hann", nperseg=nper,
+                                    noverlap=nper - hop, detrend="linear", axis=-1,
+                                    scaling="density")
+        out[key] = sxx.sum(axis=0)  # (m, k): the three axes' power
+    if f is None or seg_t is None:
+        return None
+    out["f_hz"] = f
+    out["t_ns"] = (t_ns[0] + np.round(np.asarray(seg_t) * 1e9)).astype(np.int64)
+    return out
+
+
 def imu_extras(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray | None,
                *, max_points: int = 6000) -> dict[str, Any]:
     """What the report needs of the raw IMU, small enough to keep after the streams are
-    freed: ``spectra`` (:func:`imu_spectra`) and ``imu`` (the stream min/max-decimated to at
+    freed: ``spectra`` (:func:`imu_spectra`), ``spectrogram`` (:func:`imu_spectrogram`) and
+    ``imu`` (the stream min/max-decimated to at
     most ``max_points`` samples per axis, every extreme kept, for the raw-sensor panel)."""
     from quadlog.report.panels import bins_for, minmax, minmax_grid
 
@@ -116,6 +177,9 @@ def imu_extras(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray 
     sp = imu_spectra(stamp_ns, accel, gyro)
     if sp is not None:
         out["spectra"] = sp
+    sg = imu_spectrogram(stamp_ns, accel, gyro)
+    if sg is not None:
+        out["spectrogram"] = sg
     ns = np.asarray(stamp_ns, dtype=np.int64)
     n = len(ns)
     if n < 2:
