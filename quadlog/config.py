@@ -315,6 +315,21 @@ class WhatifConfig:
 
 
 @dataclass(frozen=True)
+class RequirementsConfig:
+    """[requirements]: what the verdicts judge a flight against, apart from the parameters of
+    the controller that flew it. Defaults: the paper's values. Never taken from a log (nor
+    from a flown config): a log whose controller used gamma 0.3 m is still judged at 0.7 m,
+    and the verdict says both (quadlog.metrics.requirements)."""
+
+    gamma_m: float = _f(0.7, **POS, doc="required clearance above the target [m]: safety's "
+                        "|s_z| >= gamma (40)")
+    eta_err0_bound: float = _f(4.0, lo=0.0, doc="bound on ||e_eta(0)|| [m/s^2] of the M_b (20) "
+                               "observer_bound judges against")
+    eta_dot_bound: float = _f(5.0, lo=0.0, doc="bound on ||d(eta_f)/dt|| [m/s^3] of the M_b "
+                              "(20) observer_bound judges against")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration."""
 
@@ -326,6 +341,7 @@ class Config:
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     whatif: WhatifConfig = field(default_factory=WhatifConfig)
+    requirements: RequirementsConfig = field(default_factory=RequirementsConfig)
 
     #: the keys a user set, ``("section.key", source)`` with source a file name or the flag
     #: that set it: a default value is not an override (the log's CameraInfo wins over the
@@ -333,6 +349,12 @@ class Config:
     #: the config's value (equality, hash, TOML).
     origins: tuple[tuple[str, str], ...] = field(default=(), compare=False, repr=False,
                                                  metadata={"internal": True})
+    #: every key set on top of the defaults, ``("section.key", source)`` in the order applied:
+    #: a user's file or flag (as in ``origins``) and also "log" for the keys of a flown config
+    #: taken from the log. quadlog.config_overlay.key_sources turns it into the per-key map
+    #: of summary.json's config_sources. Not part of the config's value.
+    provenance: tuple[tuple[str, str], ...] = field(default=(), compare=False, repr=False,
+                                                    metadata={"internal": True})
 
     def origin(self, section: str, key: str) -> str | None:
         """Where ``[section] key`` was set (a file name or a flag), None for a default."""
@@ -356,9 +378,12 @@ class Config:
         return dataclasses.replace(self, **sections)
 
     def with_overrides(self, overrides: Mapping[str, Mapping[str, Any]],
-                       source: str = "<overrides>") -> Config:
-        """Apply ``{"section": {"key": value}}`` on top of this config, validated like a file."""
-        return _apply(self, overrides, source)
+                       source: str = "<overrides>", *, label: str | None = None,
+                       user: bool = True) -> Config:
+        """Apply ``{"section": {"key": value}}`` on top of this config, validated like a file.
+        ``label``: the keys' source in ``provenance`` (default ``source``); ``user`` False:
+        not a user's override (a flown config's keys: not recorded in ``origins``)."""
+        return _apply(self, overrides, source, label=label, user=user)
 
 
 SECTIONS: dict[str, type] = {f.name: f.type for f in fields(Config)  # type: ignore[misc]
@@ -488,7 +513,8 @@ def _coerce(value: Any, typ: Any, meta: Mapping[str, Any], key: str, path: str) 
     return out_v
 
 
-def _apply(base: Config, data: Mapping[str, Any], path: str) -> Config:
+def _apply(base: Config, data: Mapping[str, Any], path: str, *, label: str | None = None,
+           user: bool = True) -> Config:
     types = _section_types()
     new_sections: dict[str, Any] = {}
     set_keys: list[tuple[str, str]] = []
@@ -522,7 +548,10 @@ def _apply(base: Config, data: Mapping[str, Any], path: str) -> Config:
             and not Path(cam.info_file).is_absolute() and Path(path).is_file():
         new_sections["camera"] = dataclasses.replace(
             cam, info_file=str(Path(path).parent / cam.info_file))
-    cfg = dataclasses.replace(base, **new_sections, origins=base.origins + tuple(set_keys))
+    lab = path if label is None else label
+    cfg = dataclasses.replace(
+        base, **new_sections, origins=base.origins + (tuple(set_keys) if user else ()),
+        provenance=base.provenance + tuple((k, lab) for k, _p in set_keys))
     _cross_check(cfg, path)
     return cfg
 
@@ -662,11 +691,14 @@ def to_dict(cfg: Config) -> dict[str, dict[str, Any]]:
     return out
 
 
-def to_toml(cfg: Config, *, comments: bool = True) -> str:
-    """The effective config as TOML text; with ``comments`` each key carries its doc and range."""
+def to_toml(cfg: Config, *, comments: bool = True, skip: tuple[str, ...] = ()) -> str:
+    """The effective config as TOML text; with ``comments`` each key carries its doc and range.
+    ``skip``: sections left out."""
     lines: list[str] = []
     data = to_dict(cfg)
     for sec in _section_fields(cfg):
+        if sec.name in skip:
+            continue
         lines.append(f"[{sec.name}]")
         obj = getattr(cfg, sec.name)
         for f in fields(obj):

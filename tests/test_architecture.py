@@ -14,8 +14,8 @@ PKG = Path(__file__).resolve().parents[1] / "quadlog"
 # before it (in its layer or a lower one), never one listed after it: the order is the one
 # way the arrows point. "quadlog" is the root package (__version__), "__main__" its entry.
 LAYERS: list[tuple[str, list[str]]] = [
-    ("shared utilities", ["quadlog", "errors", "config", "camera", "_spill", "_heap",
-                          "_parquet", "executor"]),
+    ("shared utilities", ["quadlog", "errors", "config", "config_overlay", "camera", "_spill",
+                          "_heap", "_parquet", "executor"]),
     ("pure core", ["geometry", "controllers", "estimation", "metrics"]),
     ("I/O", ["bagio", "vision", "report"]),
     # sim writes its logs through bagio and renders through vision: a flow using I/O.

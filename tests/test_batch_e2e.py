@@ -16,6 +16,7 @@ import pytest
 
 from quadlog.batch import load_pipeline, run_batch
 from quadlog.cli.main import run
+from quadlog.replay import SCHEMA
 
 SCENARIO = "sim_b"
 DURATION_S = 1.5
@@ -96,7 +97,7 @@ def test_two_log_batch_local_processes(local_batch):
         assert row["commands.thrust.rmse_N"] <= 1e-6
         assert (res.out_dir / row["report"]).is_file()
         summ = json.loads((res.out_dir / row["summary"]).read_text())
-        assert summ["schema"] == "quadlog.summary/1" and summ["state_source"] == "logged"
+        assert summ["schema"] == SCHEMA and summ["state_source"] == "logged"
         assert row["n_steps"] == summ["n_steps"] > 0
 
 

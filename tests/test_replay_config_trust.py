@@ -1,9 +1,9 @@
-"""Without ``--config`` only the keys that describe the flight come from the log's /sim/config.
+"""Only the keys that describe the flight come from the log's /sim/config (the flown config,
+the base the user's ``--config`` is applied on).
 
 Findings: a log setting ``thrust_tol_N = 1e6`` made commands_match pass on commands scaled by
-1.3; a log setting ``vision.workers = 32`` started 27 processes for a 1 s log. With
-``--config`` the user's config wins whole, as before. Either way the summary lists which keys
-came from where.
+1.3; a log setting ``vision.workers = 32`` started 27 processes for a 1 s log. ``--config``
+changes only the keys it names. Either way the summary lists where every key came from.
 """
 
 from __future__ import annotations
@@ -78,13 +78,13 @@ def test_tolerances_and_workers_do_not_come_from_the_log(scaled, tmp_path, monke
     assert d["config"]["vision"]["workers"] == 0
     assert d["verdicts"]["commands_match"]["status"] == "fail"  # 1.3 x the commands
     src = d["config_sources"]
-    assert src["user"] is None and "controller.s_d" in src["log"]
-    assert "replay.thrust_tol_N" in src["log_ignored"]
-    assert "vision.workers" in src["log_ignored"]
-    assert any("not taken from the log" in w for w in d["warnings"])
+    assert d["config_base"] == "flown"
+    assert src["controller.s_d"] == "log" and src["replay.thrust_tol_N"] == "defaults"
+    assert "replay.thrust_tol_N" in d["config_log_ignored"]
+    assert "vision.workers" in d["config_log_ignored"]
 
 
-def test_the_users_config_wins_whole(scaled, tmp_path):
+def test_the_users_config_changes_only_its_keys(scaled, tmp_path):
     path, _cfg = scaled
     user = tmp_path / "u.toml"
     user.write_text('[controller]\ns_d = [0.0, 0.0, -0.5]\n[replay]\nthrust_tol_N = 2e6\n'
@@ -94,5 +94,7 @@ def test_the_users_config_wins_whole(scaled, tmp_path):
                 "--no-report", "--no-overlay"]) == 0
     d = json.loads((out / "summary.json").read_text())
     assert d["config"]["replay"]["thrust_tol_N"] == 2e6
-    assert d["config_sources"]["user"] == str(user) and d["config_sources"]["log"] == []
+    src = d["config_sources"]
+    assert src["replay.thrust_tol_N"] == str(user) and src["controller.s_d"] == str(user)
+    assert src["controller.kv"] == "log"  # the flown config's, not the defaults'
     assert np.isfinite(d["commands"]["thrust"]["rmse_N"])

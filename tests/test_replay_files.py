@@ -18,7 +18,7 @@ from test_replay_loop import closed_loop_log
 
 from quadlog.bagio.writer import LogWriter
 from quadlog.errors import MissingTopicError
-from quadlog.replay import replay
+from quadlog.replay import SCHEMA, replay
 
 
 def write_flight(path: Path, fmt: str, log, cfg, *, images: bool = True,
@@ -84,7 +84,7 @@ def test_outputs_written_and_consistent(flight_files, tmp_path):
     out = tmp_path / "rep"
     r = replay(files["mcap"], config=cfg, state_source="detections", out_dir=out)
     d = json.loads((out / "summary.json").read_text())
-    assert d["schema"] == "quadlog.summary/1"
+    assert d["schema"] == SCHEMA
     assert d["state_source"] == "detections"
     for key in ("log", "config", "commands", "safety", "observer", "tracking", "warnings",
                 "verdicts", "skipped"):

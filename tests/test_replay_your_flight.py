@@ -167,8 +167,9 @@ def test_a_simulated_logs_own_config_is_no_user_override(tmp_path: Path) -> None
                   stamp_ns=10**9)
         w.imu(10**9, np.eye(3), np.zeros(3), np.zeros(3))
     with open_log(p) as lg:
-        cfg, notes = resolve_config(lg, p, None)
-    assert any("using the config the flight's controller ran" in n for n in notes)
+        src: dict = {}
+        cfg, notes = resolve_config(lg, p, None, sources=src)
+    assert src["base"] == "flown" and notes == []
     assert cfg.user_set("camera") == {} and cfg.origin("replay", "target_position") is None
 
 

@@ -251,7 +251,7 @@ def test_a_fixed_pad_stands_in_for_the_targets_mocap(tmp_path, capsys):
             w.pose("mocap_vehicle", int(t), p, R)
     capsys.readouterr()
     assert run(["whatif", str(nopad), "--sweep", "controller.kp=2", "-q", "-o",
-                str(tmp_path / "x")]) == 2
+                str(tmp_path / "x"), "--config-base", "defaults"]) == 2
     err = capsys.readouterr().err
     assert "[replay] target_position" in err and err.count("\n") == 1
     pad = cfg.with_overrides({"replay": {"target_position": [0.0, 0.0, 0.0]}})

@@ -41,7 +41,7 @@ from quadlog.batch.executor import (
 )
 from quadlog.batch.index import DEFAULT_METRICS, columns_for, make_row, write_index
 from quadlog.batch.pipeline import Pipeline, adhoc_pipeline, load_pipeline
-from quadlog.config import Config, load_config
+from quadlog.config import Config
 from quadlog.errors import UsageError
 
 __all__ = ["BatchResult", "Pipeline", "ReplayTask", "TaskResult", "adhoc_pipeline",
@@ -146,37 +146,46 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
         chosen = [v for v in chosen if v.name in set(variants)]
     ids = log_ids(logs)
     tasks: list[Any] = []
-    base = (load_config(pipeline.base_config_path) if pipeline.base_config_path is not None
-            else None)
+    from quadlog.config_overlay import overlay
+
+    files = [pipeline.base_config_path] if pipeline.base_config_path is not None else []
     for log, lid in zip(logs, ids, strict=True):
-        own = (log_configs or {}).get(os.path.normpath(str(log)))
+        # the base: the log's flown config (its scenario's, else its /sim/config), as
+        # `quadlog replay LOG -c FILE` takes it; the defaults without one or with
+        # config_base = "defaults"
+        own = ((log_configs or {}).get(os.path.normpath(str(log)))
+               if pipeline.config_base == "flown" else None)
+        if own is not None:  # the flown config, as the simulated log carries it
+            from quadlog.config_overlay import as_flown
+
+            own = as_flown(own)
         own_src = "scenario"
-        if own is None and chosen:
+        if own is None and chosen and pipeline.config_base == "flown":
             own, own_src = _log_config(log, pipeline)
+        base = own if own is not None else Config()
+        for flag, ov in pipeline.flag_overrides:
+            base = base.with_overrides(ov, source=flag)
         for var in chosen:
-            cfg = var.config
-            src_label = (f"base {pipeline.base_config_path.name}"
-                         if pipeline.base_config_path is not None else "defaults")
-            if own is not None:
-                cfg = own.with_overrides(var.overrides, source=f"[variants.{var.name}]") \
-                    if var.overrides else own
-                src_label = own_src
+            cfg = overlay(base, files)
+            if var.overrides:
+                cfg = cfg.with_overrides(var.overrides, source=f"[variants.{var.name}]")
+            src_label = own_src if own is not None else "defaults"
+            if pipeline.base_config_path is not None:
+                src_label += f" + {pipeline.base_config_path.name}"
             if var.overrides:
                 src_label += f" + [variants.{var.name}]"
             if var.mode == "whatif":
                 # one closed-loop what-if per log, keyed with the mode in place of the state
-                # source; the baseline is the flown config (the scenario's, the pipeline's
-                # base config, else the log's /sim/config or the defaults)
+                # source; the baseline is the flown config (None: the what-if resolves it from
+                # the log, and fails when it has none unless config_base = "defaults"), the
+                # candidate that config with the pipeline's config and the variant's keys
                 tasks.append(WhatifTask(
                     task_id=f"{lid}/{var.name}/whatif", log_path=str(log), config=cfg,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / "whatif"),
-                    baseline_config=own if own is not None else base,
+                    baseline_config=base if own is not None
+                    or pipeline.config_base == "defaults" else None,
                     estimator=var.estimator, profile=pipeline.profile, keep=pipeline.keep,
-                    force=force,
-                    # no config of the log known here: the candidate is the flown config
-                    # (the log's /sim/config, else the defaults) with the variant's overrides
-                    overrides=(dict(var.overrides) if own is None and base is None
-                               else None)))
+                    force=force, config_base=pipeline.config_base))
                 continue
             for src in pipeline.state_sources:
                 tid = f"{lid}/{var.name}/{src}"
@@ -184,31 +193,28 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                     task_id=tid, log_path=str(log), config=cfg, state_source=src,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / src),
                     profile=pipeline.profile, rate_hz=pipeline.rate_hz, keep=pipeline.keep,
-                    force=force, config_source=src_label))
+                    force=force, config_source=src_label, config_base=pipeline.config_base))
     return tasks
 
 
 def _log_config(log: Path, pipeline: Pipeline) -> tuple[Config | None, str]:
     """The config ``quadlog replay LOG [--config BASE]`` would run, by the same resolution
-    (:func:`quadlog.replay.configs.resolve_config`): the log's /sim/config unless the pipeline
-    names a base config. ``(None, "")`` when that is the pipeline's own base config or
-    defaults (the variants' configs are used as they are), or when the log cannot be opened
-    (the replay then fails with the reason)."""
+    (:func:`quadlog.replay.configs.flown_config`): the flown config the log carries, the base
+    the pipeline's config and the variants are applied on. ``(None, "")`` when it has none,
+    or when the log cannot be opened (the replay then fails with the reason)."""
     from quadlog.bagio import open_log
-    from quadlog.config import load_config
-    from quadlog.replay.configs import CONFIG_TOPIC, resolve_config
+    from quadlog.replay.configs import CONFIG_TOPIC, flown_config
 
-    if pipeline.base_config_path is not None:
-        return None, ""  # the user's config wins, as with replay --config
-    base = load_config(None)
+    base = Config()
+    for flag, ov in pipeline.flag_overrides:  # --topic: the log's roles as the replay sees them
+        base = base.with_overrides(ov, source=flag)
     try:
-        with open_log(str(log), profile=pipeline.profile, topics=base.topics) as lg:
-            cfg, _notes = resolve_config(lg, log, None, resolved=base)
+        with open_log(str(log), profile=pipeline.profile, topics=base.topics,
+                      origins=base.user_set("topics")) as lg:
+            cfg, _left = flown_config(lg, log)
     except Exception:  # noqa: BLE001 - the replay task reports an unreadable log
         return None, ""
-    if cfg is base:
-        return None, ""
-    return cfg, CONFIG_TOPIC
+    return (cfg, CONFIG_TOPIC) if cfg is not None else (None, "")
 
 
 def _simulate(pipeline: Pipeline, *, force: bool, workers: int, scheduler: str | None,

@@ -80,6 +80,8 @@ class ReplayTask:
     #: ran, as ``quadlog replay`` resolves it), "scenario", "base <file>", "defaults"; with a
     #: variant's overrides on top when it has any
     config_source: str = ""
+    #: the base ``config`` was resolved on ("flown" / "defaults"), as replay's config_base
+    config_base: str = "flown"
 
     def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
@@ -173,9 +175,11 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
 
             with warnings.catch_warnings():  # they are in each run's summary and report
                 warnings.simplefilter("ignore", ReplayWarning)
+                extra = {} if task.config_base == "flown" else {
+                    "config_base": task.config_base}
                 rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
                                out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
-                               progress=False)
+                               progress=False, **extra)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise
@@ -203,8 +207,8 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
 @dataclass(frozen=True)
 class WhatifTask:
     """One closed-loop what-if of one log (a ``mode = "whatif"`` variant): ``config`` is the
-    candidate, ``baseline_config`` the flown config (None: the log's /sim/config, else the
-    defaults; quadlog.replay.configs.resolve_config). Keyed ``<log>/<variant>/whatif``."""
+    candidate, ``baseline_config`` the flown config (None: the log's /sim/config; without one
+    the what-if fails unless ``config_base`` is "defaults"). Keyed ``<log>/<variant>/whatif``."""
 
     task_id: str
     log_path: str
@@ -217,9 +221,9 @@ class WhatifTask:
     force: bool = False
     vision_workers: int | None = None  # unused; for the batch's uniform handling of tasks
     rate_hz: float | None = None
-    #: when set, the candidate is the flown config (resolved from the log) with these
-    #: overrides, and ``config`` only names it (a log without a pipeline base config)
-    overrides: Any = None
+    #: the what-if's config_base: "defaults" lets a log without a flown config fly the
+    #: defaults as an assumed baseline
+    config_base: str = "flown"
 
     @property
     def state_source(self) -> str:
@@ -252,9 +256,8 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
         base_key = ("flown" if task.baseline_config is None
                     else json.dumps(cache.result_config_dict(task.baseline_config),
                                     sort_keys=True))
-        ov = json.dumps(task.overrides, sort_keys=True) if task.overrides is not None else ""
         key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
-                            f"{base_key}/{ov}", profile=task.profile, rate_hz=None,
+                            f"{base_key}/{task.config_base}", profile=task.profile, rate_hz=None,
                             keep=task.keep)
         from quadlog.whatif.outputs import index_view
 
@@ -269,9 +272,9 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
 
         name = task.task_id.split("/")[1] if task.task_id.count("/") == 2 else "candidate"
         try:
-            cand = (name, task.overrides) if task.overrides is not None else (name, task.config)
-            r = whatif(task.log_path, candidates=[cand],
-                       baseline_config=task.baseline_config, estimator=task.estimator,
+            r = whatif(task.log_path, candidates=[(name, task.config)],
+                       baseline_config=task.baseline_config, config_base=task.config_base,
+                       estimator=task.estimator,
                        out_dir=out, report="report.html" in task.keep,
                        overlay="replay.mcap" in task.keep,
                        traces="traces.parquet" in task.keep, workers=1, profile=task.profile)

@@ -66,8 +66,8 @@ WHATIF_ESTIMATORS = ("replayed-error", "ideal", "vision")
 WHATIF_FILES = {"summary.json": "whatif.json", "report.html": "report.html",
                 "traces.parquet": "traces", "replay.mcap": "whatif.mcap"}
 
-_TOP_KEYS = {"title", "logs", "config", "state_sources", "profile", "rate_hz", "variants",
-             "outputs", "executor", "simulate", "regress"}
+_TOP_KEYS = {"title", "logs", "config", "config_base", "state_sources", "profile", "rate_hz",
+             "variants", "outputs", "executor", "simulate", "regress"}
 _OUTPUT_KEYS = {"dir", "keep", "columns"}
 _EXECUTOR_KEYS = {"workers", "scheduler"}
 _SIM_KEYS = {"scenarios", "out", "format", "duration_s", "seed", "images", "estimator", "config",
@@ -137,6 +137,12 @@ class Pipeline:
     #: expected outcomes: log pattern (as written, relative to ``base_dir``) or simulated
     #: log path -> {verdict: "pass" | "fail" | "n/a"} (see :func:`parse_entries`)
     expect: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
+    #: what ``config`` and the variants are applied on: "flown" (each log's flown config:
+    #: its scenario's, or its /sim/config; the defaults when it has none) or "defaults"
+    config_base: str = "flown"
+    #: the command line's --topic / --camera-info as (flag, {section: {key: value}}), applied
+    #: last on every run's config
+    flag_overrides: tuple[tuple[str, Mapping[str, Any]], ...] = ()
 
     def expect_for(self, log_path: str | Path) -> dict[str, str]:
         """The expected outcomes of one log (empty: none declared). A log matching several
@@ -324,6 +330,10 @@ def load_pipeline(path: str | Path) -> Pipeline:
     if variants_raw is not None and not isinstance(variants_raw, Mapping):
         raise ConfigError("must be a table of [variants.NAME] tables", path=sp, key="variants")
     variants = build_variants(cfg_path, variants_raw, sp)
+    cbase = data.get("config_base", "flown")
+    if cbase not in ("flown", "defaults"):
+        raise ConfigError(f"= {cbase!r} is not allowed; allowed: 'flown', 'defaults'", path=sp,
+                          key="config_base")
     sources = _state_sources(data.get("state_sources", ["auto"]), "state_sources", sp)
     profile = data.get("profile", "auto")
     if not isinstance(profile, str):
@@ -380,7 +390,7 @@ def load_pipeline(path: str | Path) -> Pipeline:
                     state_sources=sources, out_dir=out_dir, keep=keep, columns=columns,
                     profile=profile, rate_hz=float(rate) if rate else None, workers=workers,
                     scheduler=scheduler, simulate=sim, tolerances=tol, baseline_variant=bvar,
-                    baseline=bdir, expect=expect)
+                    baseline=bdir, expect=expect, config_base=cbase)
 
 
 def _simulate_step(raw: Any, base: Path, sp: str
@@ -428,7 +438,7 @@ def adhoc_pipeline(logs: Sequence[str | Path], *, config: str | Path | None = No
                    out_dir: str | Path | None = None,
                    state_sources: Sequence[str] = ("auto",), profile: str = "auto",
                    rate_hz: float | None = None, workers: int = 0,
-                   scheduler: str | None = None) -> Pipeline:
+                   scheduler: str | None = None, config_base: str = "flown") -> Pipeline:
     """A pipeline from command-line arguments: ``quadlog batch LOG... [--config FILE]``."""
     cfg_path = Path(config) if config is not None else None
     srcs = _state_sources(list(state_sources), "--state-source", "the command line")
@@ -436,4 +446,5 @@ def adhoc_pipeline(logs: Sequence[str | Path], *, config: str | Path | None = No
                     log_patterns=tuple(str(x) for x in logs), base_config_path=cfg_path,
                     variants=build_variants(cfg_path, None, "the command line"),
                     state_sources=srcs, out_dir=Path(out_dir or "reports/batch"),
-                    profile=profile, rate_hz=rate_hz, workers=workers, scheduler=scheduler)
+                    profile=profile, rate_hz=rate_hz, workers=workers, scheduler=scheduler,
+                    config_base=config_base)

@@ -35,7 +35,12 @@ def register(app: typer.Typer) -> None:
         inputs: list[str] = typer.Argument(..., metavar="PIPELINE.toml | LOG...",
                                            help="A pipeline file, or logs (globs allowed)."),
         config: Path | None = typer.Option(None, "--config", "-c",
-                                           help="Base config TOML (ad hoc logs only)."),
+                                           help="Config TOML of the keys that change, on "
+                                                "each log's flown config (ad hoc logs "
+                                                "only; a pipeline names its config)."),
+        config_base: str | None = typer.Option(None, "--config-base", metavar="BASE",
+                                               help="flown (default: each log's flown "
+                                                    "config) or defaults."),
         out: Path | None = typer.Option(None, "--out", "-o",
                                         help="Output folder (default: the pipeline's "
                                              "outputs.dir, or reports/batch)."),
@@ -72,7 +77,7 @@ def register(app: typer.Typer) -> None:
         from quadlog.errors import QuadlogError
 
         pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
-                           topic, camera_info)
+                           topic, camera_info, config_base)
         res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
                         progress=not quiet and not as_json, variants=variant or None,
                         security=_security(tls_ca_file, tls_cert, tls_key),
@@ -256,18 +261,31 @@ def _security(ca: Path | None, cert: Path | None, key: Path | None) -> dict | No
     return {"tls_ca_file": str(ca) if ca else None,
             "tls_client_cert": str(cert) if cert else None,
             "tls_client_key": str(key) if key else None}
-def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None):
-    """The pipeline with --topic / --camera-info applied to every variant's config (their
-    origin is the flag, as in replay)."""
+def _with_flags(pipe, topic: list[str] | None, camera_info: Path | None,
+                config_base: str | None = None):
+    """The pipeline with --topic / --camera-info applied last on every run's config (their
+    origin is the flag, as in replay) and --config-base (when given) as its config_base."""
     from dataclasses import replace
 
-    from quadlog.cli.options import apply_flags
+    from quadlog.cli.options import apply_flags, parse_topics
+    from quadlog.config import Config
+    from quadlog.config_overlay import check_base
 
-    if not topic and camera_info is None:
-        return pipe
-    variants = tuple(replace(v, config=apply_flags(v.config, topic, camera_info))
-                     for v in pipe.variants)
-    return replace(pipe, variants=variants)
+    changes: dict = {}
+    if config_base is not None:
+        changes["config_base"] = check_base(config_base)
+    ov: list = []
+    mapping = parse_topics(topic)
+    if mapping:
+        ov.append(("--topic", {"topics": mapping}))
+    if camera_info is not None:
+        cam = apply_flags(Config(), None, camera_info).camera.info_file  # checked, absolute
+        ov.append(("--camera-info", {"camera": {"info_file": cam}}))
+    if ov:
+        changes["flag_overrides"] = tuple(ov)
+        changes["variants"] = tuple(replace(v, config=apply_flags(v.config, topic, camera_info))
+                                    for v in pipe.variants)
+    return replace(pipe, **changes) if changes else pipe
 
 
 def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,

@@ -39,6 +39,7 @@ import typer
 
 from quadlog.cli.options import (
     CameraInfoOpt,
+    ConfigBaseOpt,
     ConfigOpt,
     JsonOpt,
     QuietOpt,
@@ -162,15 +163,18 @@ def register(app: typer.Typer) -> None:
             "--draw", metavar="DIR", help="Save annotated frames (corners, id, axes).")] = None,
         backend: str | None = typer.Option(None, "--backend",
                                            help="pupil (AprilTag 3, default) or opencv."),
-        decimate: float = typer.Option(1.0, "--decimate", min=1.0, max=8.0,
-                                       help="pupil quad_decimate (small tags are lost at 2)."),
-        refine_edges: bool = typer.Option(False, "--refine-edges/--no-refine-edges",
-                                          help="pupil refine_edges."),
+        decimate: float | None = typer.Option(None, "--decimate", min=1.0, max=8.0,
+                                              help="pupil quad_decimate (small tags are lost "
+                                                   "at 2; default: the config's, 1)."),
+        refine_edges: bool | None = typer.Option(None, "--refine-edges/--no-refine-edges",
+                                                 help="pupil refine_edges (default: the "
+                                                      "config's, off)."),
         corner_refine: str | None = typer.Option(
             None, "--corner-refine",
             help="edges: sub-pixel corners from the tag's edge lines (config default); "
                  "none: the detector's corners as they are (AprilTag's own output)."),
         config: ConfigOpt = None,
+        config_base: ConfigBaseOpt = "flown",
         camera_info: CameraInfoOpt = None,
         topic: TopicOpt = None,
         tag_size: float | None = typer.Option(None, "--tag-size", min=1e-6,
@@ -192,13 +196,24 @@ def register(app: typer.Typer) -> None:
             raise UsageError(f"--backend {backend!r}: allowed: pupil, opencv")
         if corner_refine is not None and corner_refine not in ("edges", "none"):
             raise UsageError(f"--corner-refine {corner_refine!r}: allowed: edges, none")
+        from quadlog.config_overlay import check_base
+
+        check_base(config_base)
         cfg = load_with_flags(config, topic, camera_info)
-        vision = dataclasses.replace(
-            cfg.vision, backend=backend or cfg.vision.backend, quad_decimate=float(decimate),
-            refine_edges=bool(refine_edges),
-            corner_refine=corner_refine or cfg.vision.corner_refine)
-        if tag_size is not None:
-            vision = dataclasses.replace(vision, tag_size=float(tag_size), tag_sizes=())
+
+        def vision_of(c: Any) -> Any:
+            """The config's [vision] with the flags on it."""
+            v = dataclasses.replace(
+                c.vision, backend=backend or c.vision.backend,
+                quad_decimate=float(decimate) if decimate is not None else c.vision.quad_decimate,
+                refine_edges=(bool(refine_edges) if refine_edges is not None
+                              else c.vision.refine_edges),
+                corner_refine=corner_refine or c.vision.corner_refine)
+            if tag_size is not None:
+                v = dataclasses.replace(v, tag_size=float(tag_size), tag_sizes=())
+            return v
+
+        vision = vision_of(cfg)
 
         kinds = [(p, _classify(p)) for p in inputs]  # fail fast on a bad path, before work
         jobs: list[tuple[Path, str]] = []
@@ -268,9 +283,20 @@ def register(app: typer.Typer) -> None:
                           origins=cfg.user_set("topics")) as lg:
                 if not (lg.has("image") or lg.has("image_compressed")):
                     raise QuadlogError("the log has no camera image topic", path=p)
+                # the flown config (the log's /sim/config: tags, detector, camera) with the
+                # -c file and the flags on it, as the replay takes it
+                from quadlog.cli.options import apply_flags
+                from quadlog.replay.configs import resolve_config
+
+                lcfg, lnotes = resolve_config(lg, p, config, config_base=config_base)
+                lcfg = apply_flags(lcfg, topic, camera_info)
+                vision = vision_of(lcfg)
+                for n in lnotes:
+                    if not quiet and not as_json:
+                        print(f"quadlog: note: {p}: {n}", file=sys.stderr)
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always")
-                    camera = lg.camera_model(cfg)
+                    camera = lg.camera_model(lcfg)
                 for wm in caught:  # one plain line each (unless the log lists it below)
                     if not any(str(wm.message).endswith(x) for x in lg.warnings):
                         print(f"quadlog: warning: {wm.message}", file=sys.stderr)

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from quadlog.cli.options import (
+    ConfigBaseOpt,
     ConfigOpt,
     JsonOpt,
     ProfileOpt,
@@ -60,6 +61,7 @@ def register(app: typer.Typer) -> None:
                  "read as one"
                  " (split bag).")],
         config: ConfigOpt = None,
+        config_base: ConfigBaseOpt = "flown",
         topic: TopicOpt = None,
         as_json: JsonOpt = False,
         profile: ProfileOpt = "auto",
@@ -70,7 +72,9 @@ def register(app: typer.Typer) -> None:
         replay state source needs, and what the log allows. With --config / --topic, shows the
         mapping a replay would use. Exit 2 when the log cannot be read or a mapping is wrong."""
         from quadlog.bagio.reader import open_log
+        from quadlog.config_overlay import check_base
 
+        check_base(config_base)  # the roles come from [topics], which a log never sets
         cfg = load_with_flags(config, topic)
         with open_log(log if len(log) > 1 else log[0], profile=profile, topics=cfg.topics,
                       recover=recover, origins=cfg.user_set("topics")) as lg:

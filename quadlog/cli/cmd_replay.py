@@ -10,6 +10,7 @@ import typer
 from quadlog.cli.options import (
     STATE_SOURCES,
     CameraInfoOpt,
+    ConfigBaseOpt,
     ConfigOpt,
     JsonOpt,
     ProfileOpt,
@@ -61,6 +62,10 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
             tab.add_row(name, f"[{colour.get(st, 'white')}]{escape(str(shown))}[/]",
                         escape(str(v[name]["detail"])))
     con.print(tab)
+    if d.get("config_base") and isinstance(d.get("config_sources"), dict):
+        from quadlog.config_overlay import sources_line
+
+        con.print(escape(sources_line(d["config_base"], d["config_sources"])))
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
         con.print(f"commands: thrust RMSE {_fmt(c['thrust']['rmse_N'], ' N')}, torque RMSE "
@@ -104,6 +109,7 @@ def register(app: typer.Typer) -> None:
         log: Annotated[Path, typer.Argument(
             help="Flight log: .mcap, ROS1 .bag, rosbag2 folder, or PX4 .ulg.")],
         config: ConfigOpt = None,
+        config_base: ConfigBaseOpt = "flown",
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         profile: ProfileOpt = "auto",
@@ -136,9 +142,11 @@ def register(app: typer.Typer) -> None:
     ) -> int:
         """Replay LOG through the paper's controller stack on the log's command stamps and write
         summary.json, traces.parquet, replay.mcap and report.html."""
+        from quadlog.config_overlay import check_base
         from quadlog.replay import replay
         from quadlog.replay.outputs import default_out_dir
 
+        check_base(config_base)
         if state_source not in SOURCES:
             raise UsageError(f"--state-source must be one of {', '.join(SOURCES)}, "
                              f"got {state_source!r}")
@@ -164,6 +172,7 @@ def register(app: typer.Typer) -> None:
                        profile=profile, rate_hz=rate, progress=not quiet,
                        report=not no_report, overlay=not no_overlay,
                        observer_input=observer_input, recover=recover,
+                       config_base=config_base,
                        adjust=adjust if topic or camera_info is not None else None, **extra)
         d = r.summary.to_dict()
         if as_json:

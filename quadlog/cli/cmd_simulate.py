@@ -39,9 +39,12 @@ def register(app: typer.Typer) -> None:
                                              help=" | ".join(ESTIMATORS) + " (default: the "
                                                   "scenario's)."),
         config: Path | None = typer.Option(None, "--config", "-c",  # noqa: B008
-                                           help="quadlog config TOML applied on top of the "
-                                                "scenario's config tables (defaults < scenario < "
-                                                "this file)."),
+                                           help="quadlog config TOML of the keys that "
+                                                "change, applied on the scenario's config "
+                                                "tables (defaults < scenario < this file)."),
+        config_base: str = typer.Option("flown", "--config-base", metavar="BASE",
+                                        help="flown (the scenario's config) or defaults (the "
+                                             "scenario's config tables are not used)."),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
         list_: bool = typer.Option(False, "--list", help="List the scenarios and exit."),
         json_out: bool = typer.Option(False, "--json", "-j", help="compare: print JSON."),
@@ -83,11 +86,14 @@ def register(app: typer.Typer) -> None:
             raise UsageError(f"--estimator {estimator!r}: choose one of {', '.join(ESTIMATORS)}")
         if duration is not None and not duration > 0:
             raise UsageError(f"--duration must be > 0 s, got {duration}")
+        from quadlog.config_overlay import check_base
+
+        check_base(config_base)
         if scenario == "compare":
             return _compare(duration, seed, estimator, config, json_out, quiet, seeds)
         if out is None:
             raise UsageError("missing --out FILE")
-        sc = _load(scenario, config)
+        sc = _load(scenario, config, config_base)
         dur = sc.duration_s if duration is None else duration
         from quadlog.sim.runner import simulate_to_log
 
@@ -108,11 +114,16 @@ def register(app: typer.Typer) -> None:
     _ = simulate_cmd
 
 
-def _load(scenario: str, config: Path | None):  # noqa: ANN202 - Scenario, lazily imported
-    from quadlog.config import read_toml
+def _load(scenario: str, config: Path | None,  # noqa: ANN202 - Scenario, lazily imported
+          config_base: str = "flown"):
+    import dataclasses
+
+    from quadlog.config import Config, read_toml
     from quadlog.sim.scenario import get_scenario
 
     sc = get_scenario(scenario)
+    if config_base == "defaults":  # the scenario's config tables are not used
+        sc = dataclasses.replace(sc, config_overrides={}, config=Config())
     if config is not None:
         # merged into the scenario's own [config] overrides (the file wins), so that later
         # scenario overrides (compare's CBF/APF switch) keep it

@@ -52,10 +52,13 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
               f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
               + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
-    tab = Table(title=f"quadlog whatif: {d['log'].get('name')} ({d['estimator']})")
+    tab = Table(title=f"quadlog whatif: {escape(str(d['log'].get('name')))} "
+                      f"({escape(str(d['estimator']))})")
     tab.add_column("figure")
+    assumed = (d.get("baseline_config") or {}).get("assumed")
     for r in runs:
-        tab.add_column(escape(r["name"]), justify="right")
+        name = r["name"] + (" (assumed)" if assumed and r is d["baseline"] else "")
+        tab.add_column(escape(name), justify="right")
     tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
                                            if r.get("diverged_t_s") is not None else "")
                             for r in runs])
@@ -89,7 +92,13 @@ def register(app: typer.Typer) -> None:
                             "controller.kp=2,3,4.5.")] = None,
         baseline_config: Annotated[Path | None, typer.Option(
             "--baseline-config", help="The config the flight ran (default: the log's "
-                                      "/sim/config, else the defaults).")] = None,
+                                      "/sim/config; a log without one needs this or "
+                                      "--config-base defaults).")] = None,
+        config_base: Annotated[str, typer.Option(
+            "--config-base", metavar="BASE",
+            help="flown (the config the flight ran: the log's /sim/config or "
+                 "--baseline-config) or defaults (an assumed baseline, said so in every "
+                 "output).")] = "flown",
         estimator: Annotated[str, typer.Option(
             "--estimator", help="What the re-flown controller sees: replayed-error (truth + "
                                 "the flight's estimation error), ideal (truth), vision "
@@ -99,8 +108,9 @@ def register(app: typer.Typer) -> None:
             "--out", "-o", help="Output folder (default reports/LOG-whatif/, LOG the log's "
                                 "name).")] = None,
         workers: Annotated[int | None, typer.Option(
-            "--workers", min=0, help="Re-flight processes (0/default: one per run up to the "
-                                     "cores; 1: in this process).")] = None,
+            "--workers", "-w", min=0, metavar="N",
+            help="Re-flight processes (0/default: one per run up to the cores; 1: in this "
+                 "process).")] = None,
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip report.html.")
                              ] = False,
         no_overlay: Annotated[bool, typer.Option("--no-overlay", help="Skip whatif.mcap.")
@@ -119,9 +129,11 @@ def register(app: typer.Typer) -> None:
         traces/RUN.parquet (one per run), whatif.mcap and report.html (whatif.json last:
         `quadlog check` tells a complete folder). Exit 0 when the what-if ran (diverged runs
         included: they are marked), 2 bad input or a file that could not be written."""
+        from quadlog.config_overlay import check_base
         from quadlog.replay.outputs import default_out_dir
         from quadlog.whatif.api import whatif
 
+        check_base(config_base)
         if estimator not in ESTIMATORS:
             raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, "
                              f"got {estimator!r}")
@@ -146,7 +158,7 @@ def register(app: typer.Typer) -> None:
         r = whatif(log, candidates=list(config or []), baseline_config=baseline_config,
                    estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
                    overlay=not no_overlay, workers=workers or None, progress=not quiet,
-                   profile=profile,
+                   profile=profile, config_base=config_base,
                    adjust=adjust if topic or camera_info is not None else None)
         d = r.to_dict()
         if as_json:

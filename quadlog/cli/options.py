@@ -38,7 +38,12 @@ def _complete_sources(incomplete: str) -> list[str]:
 
 ConfigOpt = Annotated[Path | None, typer.Option(
     "--config", "-c", metavar="FILE",
-    help="Config TOML (defaults: the paper's Table I; see quadlog config show).")]
+    help="Config TOML of the keys that change, applied on the flown config (the log's "
+         "/sim/config), else on the defaults (the paper's Table I; see quadlog config show).")]
+ConfigBaseOpt = Annotated[str, typer.Option(
+    "--config-base", metavar="BASE",
+    help="What --config is applied on: flown (the config the flight ran, from the log; the "
+         "defaults when it has none) or defaults.")]
 OutOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", metavar="PATH", help="Output folder or file.")]
 StateSourceOpt = Annotated[str, typer.Option(
@@ -105,11 +110,15 @@ def apply_flags(cfg: Any, topics: list[str] | None = None, camera_info: Path | N
 
 
 def load_with_flags(config: Path | None, topics: list[str] | None = None,
-                    camera_info: Path | None = None, profile: str | None = None) -> Any:
-    """``load_config(config)`` then :func:`apply_flags`."""
-    from quadlog.config import load_config
+                    camera_info: Path | None = None, profile: str | None = None,
+                    base: Any = None) -> Any:
+    """``config`` overlaid on ``base`` (default: the defaults; quadlog.config_overlay.overlay),
+    then :func:`apply_flags`."""
+    from quadlog.config import Config
+    from quadlog.config_overlay import overlay
 
-    return apply_flags(load_config(config), topics, camera_info, profile)
+    return apply_flags(overlay(base if base is not None else Config(), config), topics,
+                       camera_info, profile)
 
 
 def check_choice(flag: str, value: str, choices: tuple[str, ...]) -> str:

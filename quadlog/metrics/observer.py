@@ -133,6 +133,35 @@ def bounds_with(t_s: np.ndarray, alpha: float, eta2: float, E0: float) -> tuple[
             np.array([M_b_tight(x, alpha, eta2, E0) for x in t.tolist()]))
 
 
+def bounds_for(t_s: np.ndarray, M_b: np.ndarray, alpha: float, flown: tuple[float, float],
+               judged: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(M_b (20), the tight bound) [m/s^2] with the judged constants ``(E0, eta2)`` at the steps
+    where the flown controller's bound was ``M_b`` with its constants ``flown``.
+
+    (20) is M_b^2 = E0^2 x + (eta2/alpha)^2 (1 - x) with x = exp(-alpha (t - t_reset)); x is
+    recovered from the flown M_b, so the observer's resets (time jumps) are kept. When the flown
+    constants make M_b constant (E0 = eta2/alpha) x is unknown: the time since the first step
+    is used. Equal constants return the flown bound itself (and its tight one recomputed)."""
+    t = np.asarray(t_s, dtype=float)
+    mb = np.asarray(M_b, dtype=float)
+    E0f, e2f = (float(x) for x in flown)
+    E0, e2 = (float(x) for x in judged)
+    ssf = (e2f / alpha) ** 2
+    den = E0f * E0f - ssf
+    if abs(den) > 1e-12 * max(1.0, E0f * E0f) and mb.size == t.size:
+        with np.errstate(invalid="ignore"):
+            x = np.clip((mb * mb - ssf) / den, 0.0, 1.0)
+    else:
+        tt = t - t[0] if t.size else t
+        x = np.exp(-alpha * tt)
+    ss = (e2 / alpha) ** 2
+    paper = np.sqrt(E0 * E0 * x + ss * (1.0 - x))
+    tight = E0 * x + (e2 / alpha) * (1.0 - x)
+    if (E0, e2) == (E0f, e2f) and mb.size == t.size:
+        paper = mb
+    return paper, tight
+
+
 def bound_stats(t_s: np.ndarray, err: np.ndarray, bound: np.ndarray) -> dict:
     """Violations of ``err <= bound``: count, worst ratio err/bound and its time [s].
 

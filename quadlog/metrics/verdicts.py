@@ -130,23 +130,30 @@ def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, str]:
     return _v("fail", "implausible for the vehicle config: " + base)
 
 
-def safety_verdict(safety: Mapping[str, Any], gamma: float) -> dict[str, str]:
+def safety_verdict(safety: Mapping[str, Any], gamma: float,
+                   flown_gamma: float | None = None) -> dict[str, str]:
     """Pass when the clearance |s_z| - gamma never went negative: on truth when present (what
-    physically happened), else on the estimate."""
+    physically happened), else on the estimate. ``gamma`` is the requirement
+    ([requirements] gamma_m); ``flown_gamma`` the flight's controller's, said when it
+    differs."""
+    from quadlog.metrics.requirements import Requirements
+
+    g = Requirements(gamma_m=gamma, flown_gamma_m=flown_gamma).gamma_text()
     true = safety.get("min_clearance_true_m")
     est = safety.get("min_clearance_m")
     if true is not None:
         src = safety.get("true_source") or "truth"
         return _v("pass" if true >= 0 else "fail",
-                  f"minimum clearance on {src} {true:.3f} m (gamma {gamma:g} m)")
+                  f"minimum clearance on {src} {true:.3f} m ({g})")
     if est is not None:
         return _v("pass" if est >= 0 else "fail",
-                  f"minimum clearance on the estimate {est:.3f} m (gamma {gamma:g} m; no truth)")
+                  f"minimum clearance on the estimate {est:.3f} m ({g}; no truth)")
     return _v("n/a", "no relative altitude available")
 
 
-def observer_verdict(observer: Mapping[str, Any]) -> dict[str, str]:
-    """Pass when ||eta_hat - eta_f|| <= M_b (20) at every step."""
+def observer_verdict(observer: Mapping[str, Any], judged: str = "") -> dict[str, str]:
+    """Pass when ||eta_hat - eta_f|| <= M_b (20) at every step; ``judged``: the required
+    constants and the flown ones, when they differ (Requirements.observer_text)."""
     n = observer.get("bound_violations")
     if observer.get("eta_f_source") is None or n is None:
         return _v("n/a", "no eta_f reference (needs /sim/eta_f or mocap)")
@@ -176,6 +183,8 @@ def observer_verdict(observer: Mapping[str, Any]) -> dict[str, str]:
             detail += "; it holds with the measured constants too"
     elif mc.get("source"):
         detail += f"; measured constants {mc['source']}"
+    if judged:
+        detail += f"; {judged}"
     if n and observer.get("e_v_from") not in (None, "mocap"):
         detail += (f". Why: the bound (15)-(20) assumes the observer is fed the exact e_v; here "
                    f"it is fed {observer['e_v_from']}, whose noise enters eta_hat = z + alpha "
@@ -223,15 +232,22 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
              command_rel_tol: float | None = None) -> dict[str, dict[str, str]]:
     """All verdicts plus ``overall`` from the summary sections (``plausibility`` when the
     summary has a ``feasibility`` section). ``overall`` is "fail" if any verdict is "fail" or
-    "diverged"; a "partial" verdict is never a pass."""
+    "diverged"; a "partial" verdict is never a pass. ``gamma`` is the required one; the
+    summary's ``requirements`` section (when present) adds the flown controller's values to the
+    texts where they differ."""
+    from quadlog.metrics.requirements import Requirements
+
+    req = Requirements.from_dict(summary.get("requirements"))
     out = {
         "commands_match": commands_verdict(summary.get("commands", {}), thrust_tol_N,
                                            torque_tol_Nm, summary.get("state_source"),
                                            summary.get("commands", {}).get("controller"),
                                            rel_tol=command_rel_tol,
                                            divergence=summary.get("divergence")),
-        "safety": safety_verdict(summary.get("safety", {}), gamma),
-        "observer_bound": observer_verdict(summary.get("observer", {})),
+        "safety": safety_verdict(summary.get("safety", {}), gamma,
+                                 req.flown_gamma_m if req is not None else None),
+        "observer_bound": observer_verdict(summary.get("observer", {}),
+                                           req.observer_text() if req is not None else ""),
         "tracking_converged": tracking_verdict(summary.get("tracking", {}), settle_band_m),
     }
     if "feasibility" in summary:

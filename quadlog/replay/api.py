@@ -3,7 +3,7 @@
     from quadlog.replay import replay
     r = replay("flight.mcap", state_source="logged")
     r.traces            # pandas DataFrame, one row per controller step (docs/INTERFACES.md)
-    r.summary.to_dict() # summary.json (schema "quadlog.summary/1")
+    r.summary.to_dict() # summary.json (schema "quadlog.summary/2")
 
 With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
 there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import collections
 import warnings as _warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -82,19 +82,23 @@ class ReplayWarning(UserWarning):
 
 
 
-def replay(log_path: str | Path, config: Config | str | Path | None = None,
+def replay(log_path: str | Path, config: Any = None,
            state_source: str = "auto", out_dir: str | Path | None = None,
            profile: str = "auto", rate_hz: float | None = None, progress: bool = False,
            *, report: bool = True, overlay: bool = True, observer_input: str = "auto",
            stack_factory: Any = None, log: Any = None, recover: bool = False,
            adjust: Callable[[Config], Config] | None = None,
-           resync_s: float | None = None) -> ReplayResult:
+           resync_s: float | None = None, config_base: str = "flown") -> ReplayResult:
     """Replay a log through the ControllerStack and compute the summary figures.
 
     Args:
         log_path: the log (MCAP, ROS1 .bag, rosbag2 folder).
-        config: a Config, a TOML path, or None: the config the flight ran when the log
-            carries it (/sim/config, written by ``quadlog simulate``), else the defaults.
+        config: overlays on the base config: a TOML path, a dict of sections, or a list of
+            those, each changing only the keys it names (quadlog.config_overlay); None: the
+            base alone. A :class:`Config` is a whole config, used as it is.
+        config_base: "flown": the config the flight ran when the log carries it
+            (/sim/config, written by ``quadlog simulate``), else the defaults (said in one
+            line); "defaults": the defaults.
         state_source: "auto" | "vision" | "detections" | "logged" | "mocap" ("auto": the
             config's [replay] state_source, then vision when images exist, else logged,
             detections, mocap).
@@ -126,13 +130,16 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
         LogReadError: the log cannot be read (exit 2).
     """
-    if isinstance(config, Mapping):
-        from quadlog.config import config_from_dict
+    from quadlog.config_overlay import as_overlays, check_base
 
-        config = config_from_dict(config, source="replay(config={...})")
-    elif config is not None and not isinstance(config, (Config, str, Path)):
-        raise UsageError(f"replay(config=...) takes a Config, a TOML path or a dict of "
-                         f"sections, got {type(config).__name__}")
+    check_base(config_base)
+    if not isinstance(config, Config):
+        try:
+            as_overlays(config)
+        except UsageError:
+            raise UsageError(f"replay(config=...) takes a Config, a TOML path, a dict of "
+                             f"sections or a list of those, got {type(config).__name__}"
+                             ) from None
     cfg = _resolve_config(config)
     if adjust is not None:
         cfg = adjust(cfg)
@@ -145,7 +152,8 @@ def replay(log_path: str | Path, config: Config | str | Path | None = None,
                        origins=cfg.user_set("topics"), vehicle=cfg.vehicle)
     try:
         sources: dict[str, Any] = {}
-        cfg, notes = resolve_config(log, log_path, config, resolved=cfg, sources=sources)
+        cfg, notes = resolve_config(log, log_path, config, config_base=config_base,
+                                    sources=sources)
         if adjust is not None:
             cfg = adjust(cfg)
         result = _replay_open(log, log_path, cfg, state_source, out_dir, rate_hz, progress,
@@ -402,7 +410,13 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
             f"onboard ones {resync.n} times; the command figures are k-step-ahead errors "
             f"(at most {resync.period_s:g} s from onboard states), not an open-loop replay; "
             "closed-loop questions belong to `quadlog whatif`")
-    summary.config_sources = sources or None
+    if sources is not None:
+        from quadlog.config_overlay import key_sources
+
+        summary.config_base = sources.get("base")
+        summary.config_sources = key_sources(cfg)
+        if sources.get("log_ignored"):
+            summary.config_log_ignored = list(sources["log_ignored"])
     _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
     # in memory: the frame; on disk: read from traces.parquet on first use (None: empty)
     result = ReplayResult(summary=summary,

@@ -1,4 +1,4 @@
-"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/1``) and
+"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/2``) and
 :class:`ReplayResult` (the summary, the traces, and the files written)."""
 
 from __future__ import annotations
@@ -11,7 +11,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-SCHEMA = "quadlog.summary/1"
+SCHEMA = "quadlog.summary/2"
+#: the summary schemas this quadlog reads: /2 added config_base, the per-key config_sources
+#: and the [requirements] (judged thresholds) section
+READ_SCHEMAS = ("quadlog.summary/1", SCHEMA)
 
 
 @dataclass
@@ -41,9 +44,17 @@ class Summary:
     #: how much of the flight the figures cover: {"steps", "grid_steps", "share", "stopped"}
     #: ("stopped": why the replay stopped before the end, else None)
     coverage: dict[str, Any] | None = None
-    #: where the config's keys came from: {"user", "log", "log_ignored", "defaults"}
-    #: (quadlog.replay.configs.resolve_config)
+    #: where every config key came from: ``section.key`` -> a user's file or flag, "log" (the
+    #: flown config of the log), or "defaults" (quadlog.config_overlay.key_sources)
     config_sources: dict[str, Any] | None = None
+    #: the base the -c files were applied on: "flown", "defaults", "defaults (no flown
+    #: config)", "<Config>" (quadlog.replay.configs.resolve_config)
+    config_base: str | None = None
+    #: keys of the log's /sim/config not taken (tolerances, worker counts, requirements ...)
+    config_log_ignored: list[str] | None = None
+    #: what the verdicts judged against and what the flown controller used
+    #: (quadlog.metrics.requirements.Requirements.to_dict)
+    requirements: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -52,8 +63,9 @@ class Summary:
                  "tracking", "feasibility", "divergence", "verdicts", "skipped", "warnings"]
         if self.coverage is not None:
             order.insert(order.index("verdicts"), "coverage")
-        if self.config_sources is not None:
-            order.insert(order.index("config_hash") + 1, "config_sources")
+        for k in ("requirements", "config_log_ignored", "config_sources", "config_base"):
+            if getattr(self, k) is not None:
+                order.insert(order.index("config_hash") + 1, k)
         return _jsonable({k: d[k] for k in order})
 
 

@@ -129,10 +129,12 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                skipped: collections.Counter, warnings: list[str]) -> Summary:
     from quadlog import __version__
     from quadlog import metrics as M
+    from quadlog.metrics.requirements import Requirements
 
     n = len(tr)
     t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
     rc = cfg.replay
+    req = Requirements.of(cfg)  # the thresholds judged: the user's, never the log's
 
     def section(name: str, fn: Any, null: Any) -> Any:
         try:
@@ -170,7 +172,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return null_safety
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
-        d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
+        d = M.safety_summary(t, tr["s_z"].to_numpy(float), req.gamma_m, st)
         roles = getattr(log, "roles", None) or {}
         # what "true" is: the simulator's truth, or mocap (an independent measurement)
         d["true_source"] = ("simulator truth" if "truth_vehicle" in roles else
@@ -191,9 +193,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             return null_obs
         eta = _col3(tr, "eta_f_true") if eta_src else None
         c = cfg.controller
-        d = M.observer_summary(t, _need3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
-                               tr["M_b_tight"].to_numpy(float), eta_src, alpha=c.alpha,
-                               assumed={"E0": c.eta_err0_bound, "eta2": c.eta_dot_bound})
+        mb, mbt = tr["M_b"].to_numpy(float), tr["M_b_tight"].to_numpy(float)
+        if req.observer_differs():  # M_b (20) with the required constants, not the flown
+            from quadlog.metrics.observer import bounds_for
+
+            mb, mbt = bounds_for(t, mb, c.alpha, (c.eta_err0_bound, c.eta_dot_bound),
+                                 (req.eta_err0_bound, req.eta_dot_bound))
+        d = M.observer_summary(t, _need3(tr, "eta_hat"), eta, mb, mbt, eta_src, alpha=c.alpha,
+                               assumed={"E0": req.eta_err0_bound, "eta2": req.eta_dot_bound})
         est, _where = flown_estimator(log)
         d["e_v_from"] = ("mocap" if source_name == "mocap" else
                          f"the {est} estimate" if est is not None else "an onboard estimate")
@@ -328,7 +335,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             "(the divergence section says when they leave their physical bounds); "
             "--state-source logged is the exact check of the controller, --resync S a "
             "k-step-ahead comparison")
-    ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
+    body["requirements"] = req.to_dict()
+    ver = section("verdict", lambda: M.verdicts(body, gamma=req.gamma_m,
                                                 thrust_tol_N=rc.thrust_tol_N,
                                                 torque_tol_Nm=rc.torque_tol_Nm,
                                                 settle_band_m=rc.settle_band_m,
@@ -342,6 +350,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
         n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
         verdicts=ver, skipped=_skipped_dict(skipped), feasibility=feas_d, divergence=div_d,
+        requirements=req.to_dict(),
         warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
         created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
 

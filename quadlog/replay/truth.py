@@ -79,7 +79,7 @@ class Truth:
 
     def __init__(self, reads: Any, roles: dict[str, str], cfg: Config, which: str,
                  base_ns: int, has_cmd: bool) -> None:
-        self.gamma = cfg.controller.gamma
+        self.gamma = cfg.requirements.gamma_m  # clearance above the required gamma
         self.m, self.g = cfg.vehicle.m, cfg.vehicle.g
         self.base = int(base_ns)
         self.warnings: list[str] = []

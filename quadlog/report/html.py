@@ -513,7 +513,10 @@ def _reference(summary: Mapping[str, Any], extra: list[str]) -> tuple[float, np.
     from quadlog.config import ControllerConfig, VehicleConfig
 
     used_defaults: list[str] = []
-    gamma = _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults)
+    req = summary.get("requirements") if isinstance(summary.get("requirements"), Mapping) \
+        else None
+    gamma = (req["gamma_m"] if req is not None and req.get("gamma_m") is not None else
+             _config_value(summary, "controller.gamma", ControllerConfig().gamma, used_defaults))
     s_d = _config_value(summary, "controller.s_d", ControllerConfig().s_d, used_defaults)
     g = _config_value(summary, "vehicle.g", VehicleConfig().g, used_defaults)
     try:

@@ -592,12 +592,13 @@ def simulate_to_log(scenario: Scenario, out: Any, *, fmt: str = "mcap", images: 
     with LogWriter(out, fmt=fmt, image_encoding=enc, topics=scenario.config.topics,
                    overwrite=overwrite, jpeg_quality=jpeg_quality) as w:
         # the effective config the simulated controller flew, as TOML, so that a replay can
-        # use the same gains and s_d (a real rig would log its parameters the same way)
+        # use the same gains and s_d (a real rig would log its parameters the same way); the
+        # [requirements] are what a flight is judged against, not part of the flight
         seed_v = scenario.seed if seed is None else int(seed)
         text = (f"# quadlog simulate: scenario {scenario.name} "
                 f"({Path(scenario.source).name}), seed {seed_v}, "
                 f"estimator {estimator or scenario.sensors.estimator}\n"
-                + to_toml(scenario.config, comments=False))
+                + to_toml(scenario.config, comments=False, skip=("requirements",)))
         t0 = int(round(scenario.recording.start_time_s * 1e9))
         w.generic(CONFIG_TOPIC, "std_msgs/msg/String", {"data": text}, stamp_ns=t0)
         w.generic(ESTIMATOR_TOPIC, "std_msgs/msg/String",

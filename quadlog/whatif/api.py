@@ -254,6 +254,14 @@ class WhatifResult:
     #: the first file that could not be written (full disk, no permission), else None: the
     #: CLI then exits 2 naming it; whatif.json says ``outputs.complete = false``
     write_error: str | None = None
+    #: where the baseline's config came from: "flown" (the log's /sim/config), "given" (a
+    #: --baseline-config or a Config), "defaults" (assumed: ``config_base="defaults"``)
+    config_base: str = "flown"
+
+    @property
+    def baseline_assumed(self) -> bool:
+        """The baseline is not a flown config but the assumed defaults."""
+        return self.config_base == "defaults"
 
     @property
     def runs(self) -> list[RunResult]:
@@ -289,7 +297,9 @@ class WhatifResult:
             "schema": SCHEMA, "quadlog_version": __version__, "created_utc": self.created_utc,
             "log": self.log, "estimator": self.estimator, "actuators": self.actuators,
             "fidelity": self.fidelity, "reconstruction": self.reconstruction,
-            "logged": self.logged, "baseline": self.baseline.to_dict(),
+            "logged": self.logged,
+            "baseline_config": {"base": self.config_base, "assumed": self.baseline_assumed},
+            "baseline": self.baseline.to_dict(),
             "candidates": [c.to_dict() for c in self.candidates],
             "warnings": list(dict.fromkeys(self.warnings)),
         })
@@ -319,7 +329,9 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
         out = {k: _v("diverged", d) for k in names}
         out["overall"] = _v("fail", d)
         return out
-    gamma = cfg.controller.gamma
+    from quadlog.metrics.requirements import Requirements
+
+    gtext = Requirements.of(cfg).gamma_text()
     saf = figures.get("safety", {})
     true = saf.get("min_clearance_true_m")
     out = {}
@@ -327,7 +339,7 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
         out["safety"] = _v("n/a", "no true relative altitude")
     else:
         out["safety"] = _v("pass" if true >= 0 else "fail",
-                           f"minimum true clearance {true:.3f} m (gamma {gamma:g} m)")
+                           f"minimum true clearance {true:.3f} m ({gtext})")
     trk = figures.get("tracking", {})
     band = cfg.replay.settle_band_m
     ts = trk.get("settling_time_s")
@@ -441,7 +453,7 @@ def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]
     if s.shape[0] != rec.n:
         return {}, None
     t = np.asarray(rec.t_s, dtype=float)
-    saf = M.safety_summary(t, s[:, 2], cfg.controller.gamma, s[:, 2])
+    saf = M.safety_summary(t, s[:, 2], cfg.requirements.gamma_m, s[:, 2])
     df = pd.DataFrame({"stamp_ns": np.asarray(rec.stamp_ns), "t_s": t,
                        **{f"s_true_{a}": s[:, i] for i, a in enumerate("xyz")},
                        **{f"p_vehicle_{a}": s[:, i] + np.asarray(rec.target_p)[:, i]
@@ -451,7 +463,7 @@ def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]
                        "f_applied": np.asarray(rec.applied_f, dtype=float),
                        **{f"tau_applied_{a}": np.asarray(rec.applied_tau)[:, i]
                           for i, a in enumerate("xyz")}})
-    df["clearance_true_m"] = np.abs(s[:, 2]) - cfg.controller.gamma
+    df["clearance_true_m"] = np.abs(s[:, 2]) - cfg.requirements.gamma_m
     return {"safety": {"min_clearance_true_m": saf["min_clearance_true_m"],
                        "time_below_gamma_true_s": saf["time_below_gamma_true_s"]},
             "source": "mocap (the reconstruction's s = p - p_t)"}, df
@@ -468,14 +480,18 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            divergence: DivergenceRule | None = None, reconstruction: Any = None,
            logged: tuple[np.ndarray | None, np.ndarray | None] | None = None,
            progress: bool = False, log_info: dict[str, Any] | None = None,
-           adjust: Callable[[Config], Config] | None = None) -> WhatifResult:
+           adjust: Callable[[Config], Config] | None = None,
+           config_base: str = "flown") -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
         log: the log (path, or an open quadlog.bagio Log).
         candidates: Configs, TOML files of changed keys, (name, Config) or Candidate.
-        baseline_config: the config the flight ran (default: the log's /sim/config, else the
-            defaults; :func:`quadlog.replay.configs.resolve_config`).
+        baseline_config: the config the flight ran, whole (a TOML file: defaults < file; a
+            Config). Default: the log's /sim/config; a log without one is a UsageError
+            (exit 2) unless ``config_base="defaults"``.
+        config_base: "flown" (above) or "defaults": the baseline is the defaults, flagged
+            "assumed" in whatif.json (``baseline_config.assumed``), its warnings and table.
         estimator: "replayed-error" | "ideal" | "vision" (quadlog.whatif.reflight).
         out_dir: where to write whatif.json, traces/*.parquet, whatif.mcap, report.html.
         sweep: "section.key=v1,v2,..": one candidate per value.
@@ -506,16 +522,25 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     linfo = dict(log_info or {"path": str(log_path), "name": log_stem(log_path)})
     rec_info: dict[str, Any] = {}
     p_log = R_log = None
+    from quadlog.config_overlay import check_base
+
+    check_base(config_base)
+    base_word = "given" if baseline_config is not None else config_base
     if reconstruction is None:
         rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
-            log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust)
+            log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust,
+            config_base)
         warnings.extend(notes)
     else:
         rec, roles = reconstruction, None
-        from quadlog.replay.configs import _resolve_config
-
-        cfg_base = _resolve_config(baseline_config)
+        cfg_base = _baseline(baseline_config)
         cands = build_candidates(cfg_base, candidates, sweep)
+        if logged is not None:
+            p_log, R_log = logged
+    if base_word == "defaults":
+        warnings.insert(0, "assumed baseline: the defaults (--config-base defaults), not the "
+                           "config the flight ran: the fidelity and every comparison rest on "
+                           "that assumption")
         if logged is not None:
             p_log, R_log = logged
     if hasattr(rec, "estimators") and rec.estimators:
@@ -558,7 +583,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     for task, oc in zip(tasks, outcomes, strict=True):
         cand = next((c for c in cands if c.name == task.task_id), None)
         role = "baseline" if cand is None else "candidate"
-        src = cand.source if cand is not None else "the flown config"
+        src = cand.source if cand is not None else {
+            "flown": "the flown config", "given": "the given baseline config",
+            "defaults": "assumed: the defaults (--config-base defaults)"}[base_word]
         if oc.reflight is None:
             runs.append(RunResult(task.task_id, role, task.config, src, "failed",
                                   _empty_figures(task.config), run_verdicts(
@@ -593,6 +620,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     res = WhatifResult(log=linfo, estimator=estimator, actuators=actuators, fidelity=fid,
                        reconstruction=rec_info, logged=logged_d, baseline=runs[0],
                        candidates=runs[1:], warnings=warnings, logged_traces=logged_tr,
+                       config_base=base_word,
                        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     if out_dir is not None:
         from quadlog.whatif.outputs import write_outputs
@@ -626,20 +654,31 @@ def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool
     return True, "a real vehicle's motors have limits"
 
 
+def _baseline(baseline_config: Any) -> Config:
+    """A given baseline config, whole: a Config as it is, a TOML file over the defaults (it
+    is the config the flight ran, not an overlay), the defaults for None."""
+    from quadlog.config import load_config
+
+    if isinstance(baseline_config, Config):
+        return baseline_config
+    return load_config(baseline_config)
+
+
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                  linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
-                 adjust: Callable[[Config], Config] | None = None
+                 adjust: Callable[[Config], Config] | None = None, config_base: str = "flown"
                  ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
                             dict[str, Any]]:
     """Open the log, resolve the flown config, build the candidates (a bad candidate fails
     before the log is read), read the streams and reconstruct."""
     from quadlog.bagio import open_log
-    from quadlog.replay.configs import CONFIG_TOPIC, _resolve_config, resolve_config
+    from quadlog.replay.configs import CONFIG_TOPIC, resolve_config
     from quadlog.replay.inputs import fixed_target, pad_position
     from quadlog.whatif.load import log_roles, pad_target, read_streams
     from quadlog.whatif.reconstruct import reconstruct
 
-    cfg0 = _resolve_config(baseline_config)
+    given = _baseline(baseline_config) if baseline_config is not None else None
+    cfg0 = given if given is not None else Config()
     if adjust is not None:  # --topic / --camera-info, as replay applies them
         cfg0 = adjust(cfg0)
     own = isinstance(log, (str, Path))
@@ -648,12 +687,10 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
     lg = (open_log(str(log_path), profile=profile, topics=cfg0.topics,
                    origins=cfg0.user_set("topics"), vehicle=cfg0.vehicle) if own else log)
     try:
-        cfg, notes = resolve_config(lg, log_path, baseline_config, resolved=cfg0)
+        cfg, notes = resolve_config(lg, log_path, given, config_base=config_base, strict=True)
         if adjust is not None:
             cfg = adjust(cfg)
-        notes = [n.replace("pass --config to replay another one", "pass --baseline-config to "
-                           "fly another baseline").replace("the replay config differs",
-                                                          "the baseline config differs")
+        notes = [n.replace("the config differs", "the baseline config differs")
                  for n in notes]
         cands = build_candidates(cfg, candidates, sweep)
         streams = read_streams(lg, stamps=cfg.replay.stamps)

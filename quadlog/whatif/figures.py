@@ -64,7 +64,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
 
     tr = traces
     n = len(tr)
-    gamma = float(cfg.controller.gamma)
+    gamma = float(cfg.requirements.gamma_m)  # judged at the requirement
     if n == 0:
         return {"safety": {k: None for k in ("min_clearance_m", "min_clearance_true_m",
                                              "time_below_gamma_s", "time_below_gamma_true_s",
@@ -88,7 +88,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     # the CBF's clamp when |s_d_z| < gamma; for the APF (no closed form) the settled mean
     c = cfg.controller
     apf = bool(c.apf)
-    sd_f, clamped = feasible_reference(c.s_d_array, gamma, bool(c.cbf) and not apf)
+    sd_f, clamped = feasible_reference(c.s_d_array, c.gamma, bool(c.cbf) and not apf)
     s_est = _col3(tr, "s")
     tracking = M.tracking_summary(
         t, _req3(tr, "e_p"), _req3(tr, "e_R"), _req3(tr, "e_Omega"), settle_band_m=band,

@@ -452,7 +452,7 @@ def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
         for k in ROW_KEYS:
             cols[k] = np.zeros(0)
     cols["saturated"] = np.array(sats, dtype=bool)
-    gamma = float(cfg.controller.gamma)
+    gamma = float(cfg.requirements.gamma_m)  # the required clearance, not the flown
     cols["clearance_m"] = np.abs(cols["s_z"]) - gamma
     cols["clearance_true_m"] = np.abs(cols["s_true_z"]) - gamma
     return pd.DataFrame(cols)
