@@ -161,7 +161,7 @@ def test_simulator_log_replays_exactly_in_logged_mode(tmp_path):
     # without --config the replay uses the config the flight ran (/sim/config) and says so
     r0 = replay(path, state_source="logged")
     assert r0.summary.commands["thrust"]["rel_rmse"] <= 1e-9
-    assert any("/sim/config" in w for w in r0.summary.warnings)
+    assert r0.summary.config_base == "flown"  # said in the console's config line
     # with another config it warns which keys differ
     other = sc.config.with_overrides({"controller": {"kr1": 30.0}})
     r1 = replay(path, config=other, state_source="logged")

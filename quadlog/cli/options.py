@@ -19,14 +19,14 @@ from typing import Annotated, Any
 import typer
 
 from quadlog.errors import UsageError
+from quadlog.roles import ROLES
 
 #: state sources of the replay (``auto`` picks per log)
 STATE_SOURCES = ("auto", "vision", "detections", "logged", "mocap")
 #: onboard estimators of simulate and whatif
 ESTIMATORS = ("vision", "noisy_truth")
-#: the roles a --topic flag (or [topics]) can map
-TOPIC_ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle",
-               "mocap_target", "command", "relative_state", "tag_pose", "relative_velocity")
+#: the roles a --topic flag (or [topics]) can map: every role (quadlog.roles, the one list)
+TOPIC_ROLES = ROLES
 
 def _complete_roles(incomplete: str) -> list[str]:
     return [f"{r}=" for r in TOPIC_ROLES if r.startswith(incomplete)]
@@ -135,3 +135,18 @@ def console(stderr: bool = False) -> Any:
     stream = sys.stderr if stderr else sys.stdout
     tty = bool(getattr(stream, "isatty", lambda: False)())
     return Console(stderr=stderr, highlight=False, width=None if tty else 200)
+
+
+# the analysis window (quadlog.replay.phases.flight_window): replay, whatif, batch
+FromOpt = Annotated[str | None, typer.Option(
+    "--from", metavar="T|EVENT",
+    help="Start of the analysis window: seconds from the log start, or an event (takeoff, "
+         "landing, arm, disarm, or one of the log's modes, e.g. offboard; quadlog info lists "
+         "them). Default: the takeoff.")]
+ToOpt = Annotated[str | None, typer.Option(
+    "--to", metavar="T|EVENT",
+    help="End of the analysis window (seconds from the log start, or the first such event "
+         "after --from). Default: the landing.")]
+WholeLogOpt = Annotated[bool, typer.Option(
+    "--whole-log", help="Judge the whole log, time on the ground included (default: the "
+                        "airborne window).")]

@@ -55,6 +55,11 @@ class Summary:
     #: what the verdicts judged against and what the flown controller used
     #: (quadlog.metrics.requirements.Requirements.to_dict)
     requirements: dict[str, Any] | None = None
+    #: the span the figures and verdicts are judged on, seconds from the log start:
+    #: {"start_s", "end_s", "rule"} (quadlog.metrics.phases.Window)
+    window: dict[str, Any] | None = None
+    #: the flight phases (quadlog.metrics.phases.FlightPhases.to_dict)
+    phases: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -66,6 +71,10 @@ class Summary:
         for k in ("requirements", "config_log_ignored", "config_sources", "config_base"):
             if getattr(self, k) is not None:
                 order.insert(order.index("config_hash") + 1, k)
+        if self.window is not None:
+            order.insert(order.index("n_steps"), "window")
+        if self.phases is not None:
+            order.insert(order.index("n_steps"), "phases")
         return _jsonable({k: d[k] for k in order})
 
 
