@@ -14,13 +14,13 @@ PKG = Path(__file__).resolve().parents[1] / "quadlog"
 # before it (in its layer or a lower one), never one listed after it: the order is the one
 # way the arrows point. "quadlog" is the root package (__version__), "__main__" its entry.
 LAYERS: list[tuple[str, list[str]]] = [
-    ("shared utilities", ["quadlog", "errors", "roles", "config", "camera", "_spill", "_heap",
-                          "_parquet", "executor"]),
+    ("shared utilities", ["quadlog", "errors", "roles", "config", "config_overlay", "camera",
+                          "_spill", "_heap", "_parquet", "executor"]),
     ("pure core", ["geometry", "controllers", "estimation", "metrics"]),
     ("I/O", ["bagio", "vision", "report"]),
     # sim writes its logs through bagio and renders through vision: a flow using I/O.
     # whatif re-flies logs on sim's plant with replay's config resolution; batch may run it.
-    ("flows", ["sim", "replay", "whatif", "batch"]),
+    ("flows", ["sim", "replay", "whatif", "batch", "tune"]),
     ("cli", ["cli", "__main__"]),
 ]
 ORDER = [unit for _, units in LAYERS for unit in units]
