@@ -131,7 +131,8 @@ def test_whatif_carries_the_ekf_note(tmp_path: Path) -> None:
     from quadlog.whatif.api import _reconstruct
 
     p = hover_ulog(tmp_path / "lt.ulg", seconds=1.0, landing_target=True)
-    notes = _reconstruct(str(p), p, None, "auto", {"path": str(p)}, [], None)[3]
+    notes = _reconstruct(str(p), p, None, "auto", {"path": str(p)}, [], None,
+                         config_base="defaults")[3]
     assert any("PX4's EKF estimate" in n for n in notes)
 
 
