@@ -106,7 +106,7 @@ def test_settling_against_cbf_feasible_reference():
     assert plain["settling_time_s"] is None and plain["settling_reference"] == "s_d"
     sd_f, clamped = feasible_reference(s_d, gamma, True)
     out = tracking_summary(t, e_p, np.zeros((t.size, 3)), np.zeros((t.size, 3)),
-                           settle_band_m=band, s=s, s_d_settle=sd_f)
+                           settle_band_m=band, s=s, s_ref=sd_f, reference="cbf_feasible")
     t_expect = float(t[np.flatnonzero(0.5 * np.exp(-t) > band)[-1] + 1])  # 0.5 e^-t = band
     assert clamped and out["settling_time_s"] == pytest.approx(t_expect)
     assert out["settling_time_s"] == pytest.approx(np.log(0.5 / band), abs=0.011)
@@ -115,7 +115,36 @@ def test_settling_against_cbf_feasible_reference():
     summ = _summary()
     summ["tracking"] = out
     v = verdicts(summ, **kw)["tracking_converged"]
-    assert v["status"] == "pass" and "CBF-feasible" in v["detail"] and "-0.7" in v["detail"]
+    assert v["status"] == "pass" and "s_d'" in v["detail"] and "-0.7" in v["detail"]
+    assert any("CBF" in x for x in v["details"])
     summ["tracking"] = plain
     v = verdicts(summ, **kw)["tracking_converged"]
-    assert v["status"] == "fail" and "CBF-feasible" not in v["detail"]
+    assert v["status"] == "fail" and "s_d'" not in v["detail"]
+
+
+def test_every_position_figure_is_against_the_reachable_reference():
+    """A vehicle held on the CBF boundary |s_z| = gamma under s_d 0.4 m above: against s_d'
+    the whole-run RMSE and max are the transient's only, against the raw s_d they keep the
+    constant 0.3 m offset, under their own names (Sim B: 0.414 m vs 0.123 m)."""
+    from quadlog.metrics.tracking import reachable_reference
+
+    gamma = 0.7
+    t = np.linspace(0.0, 5.0, 501)
+    z = np.full_like(t, -gamma)
+    s = np.stack([np.zeros_like(t), np.zeros_like(t), z], axis=1)
+    s_d = np.array([0.0, 0.0, -0.4])
+    kind, ref = reachable_reference(t, s, s_d, gamma, cbf=True, apf=False)
+    assert kind == "cbf_feasible" and ref[2] == -gamma
+    out = tracking_summary(t, s - s_d, np.zeros((t.size, 3)), np.zeros((t.size, 3)),
+                           settle_band_m=0.1, s_true=s, e_p_true=s - s_d, s_est=s, s=s,
+                           s_ref=ref, reference=kind)
+    assert out["position_rmse_m"] == 0.0 and out["position_max_m"] == 0.0
+    assert out["position_true_rmse_m"] == 0.0
+    assert out["position_rmse_sd_m"] == pytest.approx(0.3)
+    assert out["position_true_rmse_sd_m"] == pytest.approx(0.3)
+    assert out["settling_time_s"] == 0.0 and out["position_reference"] == "cbf_feasible"
+    # the APF: the settled mean; no safety layer: s_d itself
+    kind, ref = reachable_reference(t, s + 0.05, s_d, gamma, cbf=False, apf=True)
+    assert kind == "settled_mean" and ref[2] == pytest.approx(-gamma + 0.05)
+    kind, ref = reachable_reference(t, s, s_d, gamma, cbf=False, apf=False)
+    assert kind == "s_d" and ref.tolist() == s_d.tolist()

@@ -39,7 +39,7 @@ import json
 import math
 import shutil
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -438,6 +438,52 @@ def compare_value(key: Key, metric: str, base: Any, cand: Any, tol: Tolerance,
     return Check(key, metric, "pass" if ok else "fail", b, c, delta, allowed, d, detail)
 
 
+#: figures whose meaning changed with quadlog.summary/3: before, they were measured against the
+#: raw s_d, which the summary now reports under the *_sd_m name (their new meaning: against the
+#: reachable reference, the CBF-feasible s_d' or the APF's settled mean)
+MEANING_CHANGED_AT = 3
+MEANING_CHANGED = {"tracking.position_rmse_m": "tracking.position_rmse_sd_m",
+                   "tracking.position_max_m": "tracking.position_max_sd_m",
+                   "tracking.position_true_rmse_m": "tracking.position_true_rmse_sd_m"}
+
+
+def summary_schema(summary: Mapping[str, Any] | None) -> int | None:
+    """N of a summary's ``quadlog.summary/N`` (None: not a replay summary)."""
+    s = str((summary or {}).get("schema") or "")
+    if not s.startswith("quadlog.summary/"):
+        return None
+    try:
+        return int(s.rsplit("/", 1)[1])
+    except ValueError:
+        return None
+
+
+def by_meaning(metric: str, base: Mapping[str, Any], cand: Mapping[str, Any]
+               ) -> tuple[Any, Any, str | None]:
+    """(baseline value, candidate value, note) of ``metric``, read by the figure's meaning
+    across summary schemas: a baseline older than MEANING_CHANGED_AT measured
+    ``tracking.position_rmse_m`` against s_d, so the candidate's ``position_rmse_sd_m`` is
+    compared with it (and the other way round), the note saying so and how to rebaseline."""
+    nb, nc = summary_schema(base), summary_schema(cand)
+    old_to_new = MEANING_CHANGED
+    new_to_old = {v: k for k, v in MEANING_CHANGED.items()}
+    if nb is None or nc is None or (nb < MEANING_CHANGED_AT) == (nc < MEANING_CHANGED_AT):
+        return get_dotted(base, metric), get_dotted(cand, metric), None
+    old, new = (base, cand) if nb < MEANING_CHANGED_AT else (cand, base)
+    if metric in old_to_new:  # the old summary's metric means the new one's *_sd_m
+        ov, nv, nk = get_dotted(old, metric), get_dotted(new, old_to_new[metric]), \
+            old_to_new[metric]
+    elif metric in new_to_old:  # the new *_sd_m is the old summary's metric
+        ov, nv, nk = get_dotted(old, new_to_old[metric]), get_dotted(new, metric), metric
+    else:
+        return get_dotted(base, metric), get_dotted(cand, metric), None
+    note = (f"{metric}: the {'baseline' if old is base else 'candidate'} is quadlog.summary/"
+            f"{min(nb, nc)}, measured against s_d; compared by meaning with {nk} of the other "
+            "(against s_d); `quadlog baseline update` rebaselines to compare the reachable-"
+            "reference figure")
+    return (ov, nv, note) if old is base else (nv, ov, note)
+
+
 def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: Tolerances, *,
             baseline_variant: str | None = None, allow_unmatched: bool = False) -> Comparison:
     """Compare every candidate entry with its baseline entry.
@@ -510,12 +556,17 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
             if t.sources and k[2] not in t.sources and \
                     str(c.summary.get("state_source")) not in t.sources:
                 continue
-            bv, cv = get_dotted(b.summary, t.metric), get_dotted(c.summary, t.metric)
+            bv, cv, meaning = by_meaning(t.metric, b.summary, c.summary)
+            if meaning and meaning not in comp.notes:
+                comp.notes.append(meaning)
             raw = get_dotted(b.summary, t.scale) if t.scale else None
             sv = float(raw) if isinstance(raw, (int, float)) and not isinstance(raw, bool) \
                 else None
             for name, x, y in _expand(t.metric, bv, cv):
-                comp.checks.append(compare_value(k, name, x, y, t, sv))
+                chk = compare_value(k, name, x, y, t, sv)
+                if meaning:
+                    chk = replace(chk, detail=f"{chk.detail} (by meaning: against s_d)")
+                comp.checks.append(chk)
         if tol.no_new_failures:
             for v in tol.verdict_names:
                 bs, cs = verdict_status(b.summary, v), verdict_status(c.summary, v)

@@ -83,33 +83,77 @@ def feasible_reference(s_d: np.ndarray, gamma: float, cbf: bool) -> tuple[np.nda
     return sd, True
 
 
+def settled_mean(t_s: np.ndarray, s: np.ndarray,
+                 tail_share: float | None = None) -> np.ndarray | None:
+    """The mean of s (N, 3) over the last ``tail_share`` (default STEADY_TAIL_SHARE) of the run's
+    finite samples: where a layer without a closed-form equilibrium (the APF) settles."""
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    x = np.asarray(s, dtype=float).reshape(-1, 3)
+    ok = np.all(np.isfinite(x), axis=1) & np.isfinite(t)
+    if ok.sum() < 2:
+        return None
+    t0, t1 = float(t[ok][0]), float(t[ok][-1])
+    share = STEADY_TAIL_SHARE if tail_share is None else tail_share
+    return np.asarray(np.mean(x[ok & (t >= t1 - share * (t1 - t0))], axis=0))
+
+
+def reachable_reference(t_s: np.ndarray, s: np.ndarray | None, s_d: np.ndarray, gamma: float,
+                        cbf: bool, apf: bool) -> tuple[str, np.ndarray]:
+    """The reference the safety layer lets the vehicle reach, the one every tracking figure is
+    measured against: ``("cbf_feasible", s_d')`` when the CBF holds |s_z| >= gamma above a
+    |s_d_z| < gamma (:func:`feasible_reference`); ``("settled_mean", mean)`` for the APF, whose
+    equilibrium has no closed form (:func:`settled_mean` of ``s``); else ``("s_d", s_d)``."""
+    if apf and s is not None:
+        m = settled_mean(t_s, s)
+        if m is not None:
+            return "settled_mean", m
+    sd_f, clamped = feasible_reference(s_d, gamma, cbf and not apf)
+    return ("cbf_feasible" if clamped else "s_d"), sd_f
+
+
+#: what each reference kind is called in texts
+REFERENCE_NAMES = {"s_d": "s_d", "cbf_feasible": "the CBF-feasible s_d'",
+                   "settled_mean": "the APF's settled mean"}
+
+
 def tracking_summary(t_s: np.ndarray, e_p: np.ndarray, e_R: np.ndarray, e_Omega: np.ndarray, *,
                      settle_band_m: float, e_p_true: np.ndarray | None = None,
                      s_est: np.ndarray | None = None, s_true: np.ndarray | None = None,
-                     s: np.ndarray | None = None, s_d_settle: np.ndarray | None = None) -> dict:
+                     s: np.ndarray | None = None, s_ref: np.ndarray | None = None,
+                     reference: str = "s_d") -> dict:
     """summary.json ``tracking`` without the detection figures. Errors are vector norms:
     ||e_p|| [m] (21), ||e_R|| [rad] (29), ||e_Omega|| [rad/s] (30).
 
-    ``s`` (N, 3) and ``s_d_settle`` (3,): judge settling on ||s - s_d_settle|| instead of
-    ||e_p|| (the CBF-feasible reference, :func:`feasible_reference`); ``settling_reference``
-    says which ("s_d" or "cbf_feasible") and ``settling_s_d_m`` gives the reference used."""
-    ep = norm_rows(e_p)
-    settle_err = ep
-    ref = "s_d"
-    ref_v = None
-    if s is not None and s_d_settle is not None:
-        ref_v = np.asarray(s_d_settle, dtype=float).reshape(3)
-        settle_err = norm_rows(np.asarray(s, dtype=float) - ref_v)
-        ref = "cbf_feasible"
+    Position figures (whole-run RMSE and max, on the estimate and on truth, and the settling
+    time) are against the reachable reference: ``s`` (N, 3) minus ``s_ref`` (3,), of kind
+    ``reference`` (:func:`reachable_reference`; "s_d": ||e_p|| itself). The figures against
+    the raw s_d keep their own names, ``position_rmse_sd_m``, ``position_max_sd_m``,
+    ``position_true_rmse_sd_m`` ("against s_d", unreachable under the CBF)."""
+    ep_sd = norm_rows(e_p)
+    ep, ref_v = ep_sd, None
+    true_sd = norm_rows(e_p_true) if e_p_true is not None else None
+    true_ref = true_sd
+    if reference != "s_d" and s is not None and s_ref is not None:
+        ref_v = np.asarray(s_ref, dtype=float).reshape(3)
+        ep = norm_rows(np.asarray(s, dtype=float) - ref_v)
+        if s_true is not None:
+            true_ref = norm_rows(np.asarray(s_true, dtype=float) - ref_v)
+    else:
+        reference = "s_d"
     out = {
         "position_rmse_m": rms(ep),
         "position_max_m": maxf(ep),
-        "position_true_rmse_m": rms(norm_rows(e_p_true)) if e_p_true is not None else None,
+        "position_true_rmse_m": rms(true_ref) if true_ref is not None else None,
+        "position_reference": reference,
+        "position_s_ref_m": None if ref_v is None else ref_v.tolist(),
+        "position_rmse_sd_m": rms(ep_sd),
+        "position_max_sd_m": maxf(ep_sd),
+        "position_true_rmse_sd_m": rms(true_sd) if true_sd is not None else None,
         "attitude_rmse_rad": rms(norm_rows(e_R)),
         "attitude_max_rad": maxf(norm_rows(e_R)),
         "omega_rmse_rad_s": rms(norm_rows(e_Omega)),
-        "settling_time_s": settling_time(t_s, settle_err, settle_band_m),
-        "settling_reference": ref,
+        "settling_time_s": settling_time(t_s, ep, settle_band_m),
+        "settling_reference": reference,
         "settling_s_d_m": None if ref_v is None else ref_v.tolist(),
         "vision_rmse_m": None,
     }
@@ -168,19 +212,14 @@ def steady_tracking(t_s: np.ndarray, s: np.ndarray, s_ref: np.ndarray | None,
     return out
 
 
-def reachable_steady_tracking(t_s: np.ndarray, s: np.ndarray, reachable_ref: np.ndarray,
-                              apf: bool, band_m: float) -> dict:
-    """:func:`steady_tracking` against the reference the safety layer lets the vehicle reach,
-    as summary.json's ``tracking`` section reports it (the replay and the what-if alike).
-
-    ``reachable_ref``: :func:`feasible_reference`'s s_d' (the CBF's clamp, or s_d). With the
-    APF (``apf``), whose equilibrium has no closed form, the reference is the settled mean,
-    and the settling figures (``settling_time_s``, ``settling_reference`` = "settled_mean",
-    ``settling_s_d_m``) are judged against it too. Returns the keys to update the section with
-    (``settling_time_s`` only for the APF: otherwise tracking_summary's stands)."""
-    st = steady_tracking(t_s, s, None if apf else reachable_ref, band_m)
+def reachable_steady_tracking(t_s: np.ndarray, s: np.ndarray, reference: str,
+                              s_ref: np.ndarray, band_m: float) -> dict:
+    """:func:`steady_tracking` against the reachable reference of :func:`reachable_reference`
+    (``reference`` its kind, ``s_ref`` its value), as summary.json's ``tracking`` section
+    reports it (the replay and the what-if alike). Returns the steady keys to update the
+    section with (tracking_summary's settling time, on the same reference, stands)."""
+    st = steady_tracking(t_s, s, s_ref, band_m)
     out = {k: v for k, v in st.items() if k != "settling_time_s"}
-    if apf:
-        out.update(settling_time_s=st["settling_time_s"], settling_reference="settled_mean",
-                   settling_s_d_m=st["steady_s_ref_m"])
+    if reference == "settled_mean":
+        out["steady_reference"] = "settled_mean"
     return out

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 
-def _v(status: str, detail: str) -> dict[str, str]:
+def _v(status: str, detail: str) -> dict[str, Any]:
     return {"status": status, "detail": detail}
 
 
@@ -196,35 +196,58 @@ def _g(x: Any) -> str:
     return "n/a" if x is None else f"{x:.3g}"
 
 
-def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, str]:
-    """Pass when ||e_p|| settles inside the band and stays there to the end."""
+_REF_NAME = {"settled_mean": "the APF's settled ", "cbf_feasible": "the CBF-feasible ",
+             "baseline_s_d": "the baseline's "}
+
+
+def _vec(v: Any) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "] m" if v is not None else "n/a"
+
+
+def tracking_verdict(tracking: Mapping[str, Any], band_m: float) -> dict[str, Any]:
+    """Pass when the position error against the reachable reference (the CBF-feasible s_d',
+    the APF's settled mean, else s_d: ``tracking.position_reference``) settles inside the band
+    and stays there to the end. The detail names that reference; ``details`` say why it is the
+    reference and give the figure against the raw s_d."""
     if tracking.get("position_rmse_m") is None:
         return _v("n/a", "no position error available")
     ts = tracking.get("settling_time_s")
-    what = "||e_p||"
-    note = ""
-    if tracking.get("settling_reference") == "settled_mean":
-        ref = tracking.get("settling_s_d_m")
-        ref_s = (f"[{', '.join(f'{x:.3g}' for x in ref)}] m" if ref is not None else "")
-        what = "||s - s_ref||"
-        note = (f" (judged against where the APF settles, s_ref = {ref_s}, the mean of s over "
-                "the last 25 % of the run: the APF's equilibrium has no closed form)")
-    elif tracking.get("settling_reference") == "cbf_feasible":
-        ref = tracking.get("settling_s_d_m")
-        ref_s = (f"[{', '.join(f'{x:g}' for x in ref)}] m" if ref is not None else "")
-        what = "||s - s_d'||"
-        note = (f" (judged against the CBF-feasible reference s_d' = {ref_s}: s_d asks for "
-                "|s_d_z| < gamma, which the CBF does not allow, so s_d's z is clamped to "
-                "magnitude gamma)")
+    kind = tracking.get("position_reference") or tracking.get("settling_reference") or "s_d"
+    ref = tracking.get("position_s_ref_m") or tracking.get("settling_s_d_m")
+    what, why = {
+        "settled_mean": ("||s - s_ref||", "s_ref is where the APF settles, the mean of s over "
+                         "the last 25 % of the run: the APF's equilibrium has no closed form"),
+        "cbf_feasible": ("||s - s_d'||", "s_d' is s_d with z clamped to magnitude gamma: s_d "
+                         "asks for |s_d_z| < gamma, which the CBF does not allow"),
+        "baseline_s_d": ("||s - s_d||", "s_d of the baseline run (every candidate is measured "
+                         "on the baseline's reference)"),
+    }.get(str(kind), ("||e_p||", ""))
+    sym = what.strip("|").split(" - ")[1] if " - " in what else "s_d"
+    ref_txt = (f" against {_REF_NAME.get(str(kind), '')}{sym} = {_vec(ref)}" if ref is not None
+               else "")
+    head = (f"{what} does not settle within {band_m:g} m by the end" if ts is None
+            else f"{what} within {band_m:g} m from t = {ts:.2f} s to the end")
     steady = tracking.get("steady_position_rmse_m")
     win = tracking.get("steady_window_s")
+    tail = f"; whole-run RMSE {tracking['position_rmse_m']:.3g} m"
     if steady is not None and win:
-        note += (f"; steady RMSE {steady:.3g} m over {win[0]:.2f}-{win[1]:.2f} s "
-                 f"({tracking.get('steady_window_rule')}); whole-run RMSE "
-                 f"{tracking['position_rmse_m']:.3g} m includes the transient")
-    if ts is None:
-        return _v("fail", f"{what} does not settle within {band_m:g} m by the end{note}")
-    return _v("pass", f"{what} within {band_m:g} m from t = {ts:.2f} s to the end{note}")
+        tail = f"; steady RMSE {steady:.3g} m, whole-run {tracking['position_rmse_m']:.3g} m"
+    details = []
+    if why:
+        details.append(f"reference {sym} = {_vec(ref)}: {why}")
+    if steady is not None and win:
+        details.append(f"steady window {win[0]:.2f}-{win[1]:.2f} s "
+                       f"({tracking.get('steady_window_rule')}); the whole-run RMSE includes "
+                       "the transient")
+    sd = tracking.get("position_rmse_sd_m")
+    if kind not in ("s_d", None) and sd is not None:
+        details.append(f"whole-run RMSE {sd:.3g} m against s_d (unreachable under the CBF)"
+                       if kind == "cbf_feasible" else
+                       f"whole-run RMSE {sd:.3g} m against s_d")
+    out = _v("fail" if ts is None else "pass", head + tail + ref_txt)
+    if details:
+        out["details"] = details
+    return out
 
 
 def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,

@@ -3,7 +3,7 @@
     from quadlog.replay import replay
     r = replay("flight.mcap", state_source="logged")
     r.traces            # pandas DataFrame, one row per controller step (docs/INTERFACES.md)
-    r.summary.to_dict() # summary.json (schema "quadlog.summary/2")
+    r.summary.to_dict() # summary.json (schema "quadlog.summary/3")
 
 With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
 there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,

@@ -1,4 +1,4 @@
-"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/2``) and
+"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/3``) and
 :class:`ReplayResult` (the summary, the traces, and the files written)."""
 
 from __future__ import annotations
@@ -11,10 +11,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-SCHEMA = "quadlog.summary/2"
+SCHEMA = "quadlog.summary/3"
 #: the summary schemas this quadlog reads: /2 added config_base, the per-key config_sources
-#: and the [requirements] (judged thresholds) section
-READ_SCHEMAS = ("quadlog.summary/1", SCHEMA)
+#: and the [requirements] (judged thresholds) section; /3 measures tracking.position_rmse_m,
+#: position_max_m and position_true_rmse_m against the reachable reference (the CBF-feasible
+#: s_d', the APF's settled mean), the raw s_d's under *_sd_m (quadlog.batch.regress compares
+#: an older baseline by the figure's meaning)
+READ_SCHEMAS = ("quadlog.summary/1", "quadlog.summary/2", SCHEMA)
 
 
 @dataclass

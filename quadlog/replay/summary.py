@@ -207,6 +207,9 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         return d
 
     null_trk = {k: None for k in ("position_rmse_m", "position_max_m", "position_true_rmse_m",
+                                  "position_reference", "position_s_ref_m",
+                                  "position_rmse_sd_m", "position_max_sd_m",
+                                  "position_true_rmse_sd_m",
                                   "attitude_rmse_rad", "attitude_max_rad", "omega_rmse_rad_s",
                                   "settling_time_s", "settling_reference", "settling_s_d_m",
                                   "vision_rmse_m", "detection_rate", "estimate_rmse_m",
@@ -221,23 +224,22 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         s_true = _col3(tr, "s_true")
         have_true = s_true is not None and np.isfinite(s_true).any()
         e_p_true = (s_true - cfg.controller.s_d_array) if have_true else None
-        from quadlog.metrics.tracking import feasible_reference, reachable_steady_tracking
+        from quadlog.metrics.tracking import reachable_reference, reachable_steady_tracking
 
-        # the reference the safety layer lets the vehicle reach: the CBF's clamp when
-        # |s_d_z| < gamma; for the APF (no closed-form equilibrium) the settled mean
+        # every position figure against the reference the safety layer lets the vehicle
+        # reach: the CBF's clamp when |s_d_z| < gamma; for the APF (no closed-form
+        # equilibrium) the settled mean; the raw s_d's under their own names (*_sd_m)
         c = cfg.controller
-        apf = bool(c.apf)
-        sd_f, clamped = feasible_reference(c.s_d_array, c.gamma, bool(c.cbf) and not apf)
         s_est = _col3(tr, "s")
+        kind, ref = reachable_reference(t, s_est, c.s_d_array, c.gamma, bool(c.cbf),
+                                        bool(c.apf))
         d = M.tracking_summary(t, _need3(tr, "e_p"), _need3(tr, "e_R"), _need3(tr, "e_Omega"),
                                settle_band_m=rc.settle_band_m, e_p_true=e_p_true,
                                s_est=s_est if have_true else None,
                                s_true=s_true if have_true else None,
-                               s=s_est if clamped else None,
-                               s_d_settle=sd_f if clamped else None)
+                               s=s_est, s_ref=ref, reference=kind)
         if s_est is not None:
-            # the APF is judged against where it settles (said in the verdict)
-            d.update(reachable_steady_tracking(t, s_est, sd_f, apf, rc.settle_band_m))
+            d.update(reachable_steady_tracking(t, s_est, kind, ref, rc.settle_band_m))
         # the estimate's error against truth, named by what the estimate is
         est, _w = flown_estimator(log)
         vision_based = source_name in ("vision", "detections") or (

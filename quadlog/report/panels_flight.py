@@ -182,12 +182,40 @@ def panel_relative_position(ctx: Ctx) -> Panel:
                   for i, a in enumerate("xyz")], section="tracking")
 
 
+def _s_ref(r: Any) -> list[float] | None:
+    """The run's reachable tracking reference (summary tracking.position_s_ref_m), if any."""
+    trk = r.summary.get("tracking") if isinstance(r.summary, Mapping) else None
+    ref = trk.get("position_s_ref_m") if isinstance(trk, Mapping) else None
+    return list(ref) if isinstance(ref, (list, tuple)) and len(ref) == 3 else None
+
+
+def _error_axis(i: int, a: str) -> Any:
+    """s_a - s_ref_a against the run's reachable reference, else e_p_a (= s - s_d)."""
+    def g(r: Any) -> Any:
+        ref = _s_ref(r)
+        s = col(r.df, f"s_{a}")
+        if ref is not None and s is not None:
+            return s - float(ref[i])
+        return col(r.df, f"e_p_{a}")
+    return g
+
+
 @panel
 def panel_position_errors(ctx: Ctx) -> Panel:
-    """Position errors e_p."""
-    return Panel("plot-position-errors", "Position errors e_p",
-                 "e_p = s - s_d (world, z down) on the replayed estimate.",
-                 [Chart("e_p [m]", xyz_series("e_p"), refs=[(0.0, "", "#999999")])],
+    """Position errors against the reference the tracking figures use (the CBF-feasible s_d',
+    the APF's settled mean, else s_d)."""
+    ref = _s_ref(ctx.runs[0]) if ctx.runs else None
+    kind = (get(ctx.summary, "tracking.position_reference") or "s_d") if ref else "s_d"
+    name = {"cbf_feasible": "s_d'", "settled_mean": "s_ref"}.get(str(kind), "s_d")
+    cap = (f"s - {name} (world, z down) on the replayed estimate, {name} = "
+           f"[{', '.join(f'{x:.3g}' for x in ref)}] m: the reference the tracking figures "
+           "and settling use (the raw s_d is unreachable under the CBF)" if ref is not None
+           else "e_p = s - s_d (world, z down) on the replayed estimate.")
+    label = "e_p" if ref is None else f"s-{name}"
+    return Panel("plot-position-errors", f"Position errors {label}", cap,
+                 [Chart(f"{label} [m]", [Series(f"{label}_{a}", _error_axis(i, a), XYZ[i])
+                                         for i, a in enumerate("xyz")],
+                        refs=[(0.0, "", "#999999")])],
                  section="tracking")
 
 

@@ -30,6 +30,10 @@ from quadlog.report.fmt import (
 # sections
 
 
+#: how summary tracking.position_reference reads
+_REF = {"s_d": "s_d", "cbf_feasible": "the CBF-feasible s_d'",
+        "settled_mean": "the APF's settled mean", "baseline_s_d": "the baseline's s_d"}
+
 def _header(summary: Mapping[str, Any], n_rows: int) -> str:
     from quadlog import __version__
 
@@ -119,14 +123,19 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
                                                     "steps"),
          f"worst ratio {fmt_num(g('observer.max_error_over_tight_bound'))}; eta_f from "
          f"{escape(str(g('observer.eta_f_source') or 'n/a'))}"),
-        ("Tracking RMSE ||e_p|| (estimate)", fmt_num(g("tracking.position_rmse_m"), "m"),
-         f"max {fmt_num(g('tracking.position_max_m'), 'm')}; on truth "
-         f"{fmt_num(g('tracking.position_true_rmse_m'), 'm')}"),
+        ("Tracking RMSE (estimate, reachable reference)",
+         fmt_num(g("tracking.position_rmse_m"), "m"),
+         f"against {escape(_REF.get(str(g('tracking.position_reference')), 's_d'))}; max "
+         f"{fmt_num(g('tracking.position_max_m'), 'm')}; on truth "
+         f"{fmt_num(g('tracking.position_true_rmse_m'), 'm')}"
+         + (f"; against s_d (unreachable under the CBF) "
+            f"{fmt_num(g('tracking.position_rmse_sd_m'), 'm')}"
+            if g("tracking.position_reference") == "cbf_feasible" else "")),
         ("Attitude RMSE ||e_R||", fmt_num(g("tracking.attitude_rmse_rad"), "rad"),
          f"max {fmt_num(g('tracking.attitude_max_rad'), 'rad')}; e_Omega RMSE "
          f"{fmt_num(g('tracking.omega_rmse_rad_s'), 'rad/s')}"),
         ("Settling time", fmt_num(g("tracking.settling_time_s"), "s"),
-         "first time ||e_p|| enters the settle band and stays"),
+         "first time the position error (same reference) enters the settle band and stays"),
         ("Vision error (estimate vs mocap)", fmt_num(g("tracking.vision_rmse_m"), "m"),
          f"detection rate {fmt_pct(g('tracking.detection_rate'))}, "
          f"{fmt_num(g('tracking.dropouts'))} dropouts, longest "

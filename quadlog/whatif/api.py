@@ -591,6 +591,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     stamps = np.asarray(as_stamps(rec), dtype=np.int64)
     runs: list[RunResult] = []
     fid: dict[str, Any] = {}
+    ref: tuple[str, np.ndarray] | None = None  # the baseline's tracking reference
     for task, oc in zip(tasks, outcomes, strict=True):
         cand = next((c for c in cands if c.name == task.task_id), None)
         role = "baseline" if cand is None else "candidate"
@@ -608,7 +609,12 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         r = oc.reflight
         from quadlog.whatif.figures import run_figures
 
-        figs = run_figures(r.traces, task.config)
+        figs = run_figures(r.traces, task.config, ref)
+        if role == "baseline":  # every candidate is measured on the baseline's reference
+            trk = figs.get("tracking") or {}
+            ref = (str(trk.get("position_reference") or "s_d"),
+                   np.asarray(trk.get("position_s_ref_m") or cfg_base.controller.s_d,
+                              dtype=float))
         runs.append(RunResult(
             r.name, role, task.config, src, r.status, figs,
             run_verdicts(r.status, figs, task.config, r.diverged_t_s, r.diverged_detail),

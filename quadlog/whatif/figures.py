@@ -56,11 +56,15 @@ def _rms(x: np.ndarray) -> float | None:
     return math.sqrt(float(np.mean(x * x))) if x.size else None
 
 
-def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
+def run_figures(traces: pd.DataFrame, cfg: Config,
+                reference: tuple[str, np.ndarray] | None = None) -> dict[str, Any]:
     """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
-    An empty run gives the same keys with None values."""
+    An empty run gives the same keys with None values. ``reference``: the tracking reference
+    ``(kind, s_ref)`` to measure against (the what-if passes the baseline's to every
+    candidate, so that all runs are compared on one reference); default the run's own
+    reachable reference (quadlog.metrics.tracking.reachable_reference)."""
     from quadlog import metrics as M
-    from quadlog.metrics.tracking import feasible_reference, reachable_steady_tracking
+    from quadlog.metrics.tracking import reachable_reference, reachable_steady_tracking
 
     tr = traces
     n = len(tr)
@@ -87,17 +91,18 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     # the reference the safety layer lets the vehicle reach, as the replay's summary takes it:
     # the CBF's clamp when |s_d_z| < gamma; for the APF (no closed form) the settled mean
     c = cfg.controller
-    apf = bool(c.apf)
-    sd_f, clamped = feasible_reference(c.s_d_array, c.gamma, bool(c.cbf) and not apf)
     s_est = _col3(tr, "s")
+    kind, ref = reference if reference is not None else reachable_reference(
+        t, s_est, c.s_d_array, c.gamma, bool(c.cbf), bool(c.apf))
     tracking = M.tracking_summary(
         t, _req3(tr, "e_p"), _req3(tr, "e_R"), _req3(tr, "e_Omega"), settle_band_m=band,
         e_p_true=(s_true - c.s_d_array) if s_true is not None else None,
         s_est=s_est if s_true is not None else None, s_true=s_true,
-        s=s_est if clamped else None, s_d_settle=sd_f if clamped else None)
+        s=s_est, s_ref=ref,
+        reference="baseline_s_d" if kind == "s_d" and reference is not None else kind)
     tracking["steady_position_rmse_m"] = None
     if s_est is not None:
-        tracking.update(reachable_steady_tracking(t, s_est, sd_f, apf, band))
+        tracking.update(reachable_steady_tracking(t, s_est, kind, ref, band))
 
     dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
     f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
