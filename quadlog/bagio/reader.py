@@ -610,7 +610,11 @@ class Log:
         if role == "imu":
             R = fields["R"]
             bad = int(np.count_nonzero(np.isnan(R[:, 0, 0])))
-            if bad:
+            if bad and self.topics[topic].msgtype == "px4_ulog/sensor_combined":
+                # the attitude is vehicle_attitude's, slerped (quadlog.bagio.ulog_roles)
+                self._warn(f"{topic}: {bad} of {R.shape[0]} IMU samples outside "
+                           "vehicle_attitude's span or across its gaps: R is NaN there")
+            elif bad:
                 # REP 145: an IMU without an orientation estimate sends a zero quaternion
                 # (orientation_covariance[0] = -1); a NaN one is as unusable
                 self._warn(f"{topic}: {bad} of {R.shape[0]} IMU messages carry no usable"
@@ -723,75 +727,14 @@ class Log:
     # what the log allows
 
     def state_sources(self, target_position: bool = False) -> dict[str, dict[str, Any]]:
-        """What each replay state source needs and whether this log has it:
-        ``{source: {"needs": text, "ok": bool, "missing": [what]}}``.
+        """What each replay state source needs and whether this log has it
+        (quadlog.bagio.capabilities.state_sources)."""
+        from quadlog.bagio.capabilities import state_sources
 
-        Attitude and body rates come from the IMU, or without one from the mocap pose's
-        orientation (rates differentiated from it). ``target_position``: a fixed pad is
-        configured (``[replay] target_position``), standing in for a target pose."""
-        att = self.has("imu") or self.has("mocap_vehicle")
-        att_txt = "attitude (IMU, or the vehicle's mocap pose)"
-        cam = self.has("image") or self.has("image_compressed")
-        tgt = self.has("mocap_target") or target_position
-        spec = {
-            "vision": ("camera images and " + att_txt,
-                       [] if cam else ["camera images"]),
-            "detections": ("logged tag poses (tag_pose) and " + att_txt,
-                           [] if self.has("tag_pose") else ["tag_pose"]),
-            "logged": ("the onboard relative state (relative_state) and " + att_txt,
-                       [] if self.has("relative_state") else ["relative_state"]),
-            "mocap": ("mocap poses of the vehicle and of the target (or [replay] "
-                      "target_position, a fixed pad)",
-                      ([] if self.has("mocap_vehicle") else ["mocap_vehicle"])
-                      + ([] if tgt else ["mocap_target or [replay] target_position"])),
-        }
-        out: dict[str, dict[str, Any]] = {}
-        for name, (needs, missing) in spec.items():
-            if not att and "attitude" not in " ".join(missing):
-                missing = [*missing, "imu or mocap_vehicle (attitude)"]
-            out[name] = {"needs": needs, "ok": not missing, "missing": missing}
-        return out
+        return state_sources(self, target_position)
 
     def capabilities(self) -> list[str]:
-        """Plain sentences about what this log allows."""
-        out = []
-        cam = self.has("image") or self.has("image_compressed")
-        out.append("camera present: vision replay possible" if cam
-                   else "no camera: vision replay impossible")
-        if cam and not self.has("camera_info"):
-            out.append("no CameraInfo: the config's intrinsics will be used")
-        if self.has("imu"):
-            out.append("IMU present: attitude and rates available")
-        elif self.has("mocap_vehicle"):
-            out.append("no IMU: attitude from the vehicle's mocap pose, body rates "
-                       "differentiated from it")
-        else:
-            out.append("no IMU and no vehicle pose: attitude and body rates unavailable "
-                       "(replay needs them)")
-        if self.has("mocap_vehicle") and self.has("mocap_target"):
-            out.append("mocap present (vehicle and target): truth metrics available")
-        elif self.has("mocap_vehicle"):
-            out.append("mocap of the vehicle only: no relative truth (target pose missing)")
-        elif self.has("truth_vehicle"):
-            out.append("simulator truth present: truth metrics available")
-        else:
-            out.append("no mocap: truth metrics unavailable")
-        if self.has("command") and self.command_convention == "normalised":
-            out.append("logged commands are another controller's normalised setpoints: "
-                       "compared for information only (different controller), scaled by "
-                       + ("the log's hover thrust (see the notes)" if self.thrust_scale_from
-                          else "[vehicle] thrust_scale_N / torque_scale_Nm"))
-        else:
-            out.append("logged commands present: replayed commands can be compared"
-                       if self.has("command") else
-                       "no logged commands: nothing to compare against")
-        if self.format == "ulog" and not self.has("mocap_target"):
-            out.append("no landing_target_pose: a mocap replay needs a fixed pad "
-                       "([replay] target_position, in the log's NED frame)")
-        if self.has("relative_state"):
-            out.append("onboard relative state present: replay from the logged estimate possible")
-        if self.has("tag_pose"):
-            out.append("onboard tag detections present: replay from detections possible")
-        return out
+        """Plain sentences about what this log allows (quadlog.bagio.capabilities)."""
+        from quadlog.bagio.capabilities import capabilities
 
-
+        return capabilities(self)

@@ -207,7 +207,7 @@ def role_arrays(src: Any, role: str, topic: str, scale: tuple[float, np.ndarray]
             return np.full((tt.size, 3, 3), np.nan)
         R = slerp_rows(tt, att[0], quat_wxyz_to_R(q))
         bad = int(np.isnan(R[:, 0, 0]).sum())
-        if bad:
+        if bad and role != "imu":  # (the reader says it for the IMU)
             notes.append(f"role {role}: {bad} of {tt.size} samples outside vehicle_attitude's "
                          "span or across its gaps: R is NaN there")
         return R
