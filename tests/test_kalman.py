@@ -270,3 +270,42 @@ def test_predict_rejects_nan_period_and_accel() -> None:
             kf.predict(bad)
     with pytest.raises(ValueError, match="accel must be finite"):
         kf.predict(0.01, np.array([0.0, float("nan"), 0.0]))
+
+
+def test_innovation_nis_and_covariance_traces_from_the_printed_equations() -> None:
+    """The filter's health: y = Z - H X_{k,k-1}, S = H P_{k,k-1} H^T + O, NIS = y^T S^-1 y,
+    computed independently from the printed recursion; tr P of the position and velocity
+    blocks at any time (lazily propagated) equal the traces of the formed P."""
+    from quadlog.estimation.kalman import H_POS, phi, process_noise
+
+    cfg = KalmanConfig(position_noise=0.05, accel_noise=0.7, init_velocity_std=0.5)
+    kf = RelativeKalman(cfg)
+    rng = np.random.default_rng(4)
+    kf.update_position(np.array([1.0, -0.5, -2.0]), t=0.0)
+    x = kf.kf.x.reshape(6).copy()
+    P = kf.P.copy()
+    O = cfg.position_noise ** 2 * np.eye(3)
+    assert kf.innovation is None and kf.n_position_updates == 0  # the first fix initialises
+    for k in range(30):
+        dts = rng.uniform(0.002, 0.01, size=int(rng.integers(1, 6)))
+        for dt in dts:
+            kf.predict(dt)
+            x = phi(dt) @ x
+            P = phi(dt) @ P @ phi(dt).T + process_noise(dt, cfg.accel_noise)
+            pp, pv = kf.cov_traces()
+            assert pp == pytest.approx(np.trace(P[:3, :3]), rel=1e-9)
+            assert pv == pytest.approx(np.trace(P[3:, 3:]), rel=1e-9)
+        z = x[:3] + rng.normal(0, 0.05, 3)
+        y = z - H_POS @ x
+        S = H_POS @ P @ H_POS.T + O
+        nis = float(y @ np.linalg.solve(S, y))
+        kf.update_position(z)
+        assert kf.n_position_updates == k + 1
+        np.testing.assert_allclose(kf.innovation, y, rtol=1e-9, atol=1e-12)
+        assert kf.nis == pytest.approx(nis, rel=1e-9)
+        K = P @ H_POS.T @ np.linalg.inv(S)
+        x = x + K @ y
+        P = (np.eye(6) - K @ H_POS) @ P
+        pp, pv = kf.cov_traces()
+        assert pp == pytest.approx(np.trace(P[:3, :3]), rel=1e-6)
+        assert pv == pytest.approx(np.trace(P[3:, 3:]), rel=1e-6)

@@ -118,7 +118,7 @@ ALWAYS = ("plot-altitude", "plot-clearance", "plot-u-z", "plot-relative-position
           "plot-attitude-setpoints", "plot-rate-setpoints", "plot-thrust", "plot-torque",
           "plot-motors", "plot-observer", "plot-eta-hat", "plot-cbf", "plot-detection",
           "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames",
-          "plot-world-position", "plot-world-velocity", "plot-spectrogram")
+          "plot-world-position", "plot-world-velocity", "plot-spectrogram", "plot-kalman")
 
 
 def parse_figures(html: str) -> dict[str, str]:
@@ -740,3 +740,27 @@ def test_spectrogram_finds_a_vibration_line() -> None:
     html = render_report(synthetic_summary(df), df, extras={"spectrogram": sg})
     fig = parse_figures(html)["plot-spectrogram"]
     assert fig.count("<svg class=\"specgram\"") == 2 and "data:image/png;base64," in fig
+
+
+def test_kalman_health_panel_and_the_line_when_no_filter_ran() -> None:
+    df = synthetic_traces(6.0, 100.0, seed=8)
+    html = render_report(synthetic_summary(df), df)
+    assert charted(html)["plot-kalman"] == [["y_x", "y_y", "y_z"], ["NIS"],
+                                            ["tr P (position)"], ["tr P (velocity)"]]
+    fig = parse_figures(html)["plot-kalman"]
+    n = int(np.isfinite(df["kf_nis"]).sum())
+    assert f"{n} position updates; mean NIS" in fig and "consistent" in fig  # chi-square(3)
+    nis = [c for p in spec_of(html)["panels"] if p["panel"] == "plot-kalman"
+           for c in p["charts"]][1]
+    assert nis["log"] and [r["y"] for r in nis["refs"]] == [0.2158, 3.0, 9.3484]
+    too_small = df.assign(kf_nis=df["kf_nis"] * 1e-3)
+    assert "too small" in parse_figures(render_report(synthetic_summary(df), too_small))[
+        "plot-kalman"]
+    # a logged-source replay ran no filter: one line says so, no panel and no "not drawn"
+    s = synthetic_summary(df)
+    s["state_source"] = "logged"
+    html = render_report(s, df.drop(columns=[c for c in df.columns if c.startswith("kf_")]))
+    est = html[html.index('<section id="sec-estimation"'):]
+    est = est[:est.index("</section>")]
+    assert "No Kalman filter ran in this replay: the state source is logged" in est
+    assert "plot-kalman" not in est

@@ -39,6 +39,12 @@ still unknown (white, as in Remark 1). The prediction becomes
 
 (s += e_v T_s + u T_s^2/2, e_v += u T_s); the covariance propagation is unchanged.
 
+Filter health (the report's Estimation panels): each position update keeps its innovation
+``y = Z_k - H X_{k,k-1}`` and its normalised innovation squared ``NIS = y^T S^-1 y`` with
+``S = H P_{k,k-1} H^T + O_k`` (chi-square with 3 degrees of freedom when the filter's noises
+are right), and :meth:`RelativeKalman.cov_traces` gives tr P of the position and velocity
+blocks at the current time in O(1) from the pending sums below.
+
 Implementation: the updates are filterpy's ``KalmanFilter.update``. The prediction runs at every
 control step (200-500 Hz) while updates come at the camera rate (20 Hz), so it is written out
 for Phi's structure instead of calling ``KalmanFilter.predict`` (two 6x6 products per step):
@@ -117,6 +123,12 @@ class RelativeKalman:
         self.last_fix_t: float | None = None  # time of the newest position update [s]
         self.n_updates = 0
         self.n_predicts = 0
+        #: position updates applied (the first fix, which initialises, has no innovation)
+        self.n_position_updates = 0
+        #: innovation y (3,) [m] and NIS of the newest position update (None before one)
+        self.innovation: tuple[float, float, float] | None = None
+        self.nis: float | None = None
+        self._tr: tuple[float, float, float] | None = None  # tr P11, tr P12, tr P22 of kf.P
 
     @property
     def initialized(self) -> bool:
@@ -159,11 +171,26 @@ class RelativeKalman:
             Pn[3:, 3:] = P22 + (q2 * A0) * I3
             self.kf.P = Pn
             self._pend = (0.0, 0.0, 0.0, 0.0)
+            self._tr = None
         self.kf.x = np.array(self._x, dtype=float).reshape(6, 1)
 
     def _load(self) -> None:
         """The state back from kf.x after filterpy changed it."""
         self._x = self.kf.x.reshape(6).tolist()
+
+    def cov_traces(self) -> tuple[float, float]:
+        """(tr P_ss [m^2], tr P_vv [m^2/s^2]): the traces of the position and velocity blocks
+        of the covariance predicted to the filter's time, without forming P: with the
+        pending sums (D, A0, A1, A2) of the module docstring, tr P_ss = tr P11 + 2 D tr P12 +
+        D^2 tr P22 + 3 q^2 A2 and tr P_vv = tr P22 + 3 q^2 A0."""
+        if self._tr is None:
+            P = self.kf.P
+            self._tr = (float(P[0, 0] + P[1, 1] + P[2, 2]), float(P[0, 3] + P[1, 4] + P[2, 5]),
+                        float(P[3, 3] + P[4, 4] + P[5, 5]))
+        t11, t12, t22 = self._tr
+        D, A0, _, A2 = self._pend
+        q2 = self.cfg.accel_noise ** 2
+        return t11 + 2.0 * D * t12 + D * D * t22 + 3.0 * q2 * A2, t22 + 3.0 * q2 * A0
 
     def age(self, t: float) -> float:
         """Seconds since the newest position fix (inf if none)."""
@@ -253,7 +280,13 @@ class RelativeKalman:
             self.has_position = True
         else:
             self.kf.update(z.reshape(3, 1), R=O, H=H_POS)
+            y = np.asarray(self.kf.y, dtype=float).reshape(3)
+            S = np.asarray(self.kf.S, dtype=float)
+            self.innovation = (float(y[0]), float(y[1]), float(y[2]))
+            self.nis = float(y @ np.linalg.solve(S, y))
+            self.n_position_updates += 1
         self._load()
+        self._tr = None
         self.n_updates += 1
 
     def update_velocity(self, e_v: np.ndarray, t: float | None = None,
@@ -277,5 +310,6 @@ class RelativeKalman:
         else:
             self.kf.update(z.reshape(3, 1), R=Rv, H=H_VEL)
         self._load()
+        self._tr = None
         self.has_velocity = True
         self.n_updates += 1

@@ -334,6 +334,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
     if getattr(log, "start_ns", None) is not None:
         sink.log_start_ns = int(log.start_ns)
+    sink.side_columns = getattr(source, "health_columns", None)  # the Kalman filter's health
     ph = phases if phases is not None else Phases(progress)
     loop_name = f"control loop ({source_name})"
     n_frames = _n_frames(log, roles) if source_name == "vision" else None

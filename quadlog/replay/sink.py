@@ -64,6 +64,9 @@ class TraceSink:
         #: the log's start [ns]: each row gets ``t_log_s`` = (log_ns - it) s, the clock of
         #: the flight phases and the analysis window (None: no such column)
         self.log_start_ns: int | None = None
+        #: ``stamp_ns -> {column: array}``: columns a segment gets from elsewhere (the state
+        #: source's Kalman health, quadlog.replay.sources.OnboardSource.health_columns)
+        self.side_columns: Any = None
 
     def add(self, cols: dict[str, np.ndarray]) -> None:
         """Consecutive rows ({column: array}); the first call fixes the columns and dtypes."""
@@ -97,6 +100,8 @@ class TraceSink:
             extra = self._truth_columns(seg)
             out = _take(seg, slice(n_ctx, cut))
             out.update(_take(extra, slice(n_ctx, cut)))
+            if self.side_columns is not None and "stamp_ns" in out:
+                out.update(self.side_columns(out["stamp_ns"]))
             if self.log_start_ns is not None and "log_ns" in out:
                 out["t_log_s"] = (np.asarray(out["log_ns"], dtype=np.int64)
                                   - self.log_start_ns) * 1e-9

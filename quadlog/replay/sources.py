@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import itertools
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +29,8 @@ from typing import Any
 import numpy as np
 
 SOURCES = ("vision", "detections", "logged", "mocap")
+#: the Kalman filter's health, as trace columns of the sources that run it (OnboardSource)
+HEALTH_COLUMNS = ("kf_innov_x", "kf_innov_y", "kf_innov_z", "kf_nis", "kf_P_pos", "kf_P_vel")
 
 
 @dataclass
@@ -176,10 +179,48 @@ class OnboardSource:
         self.frame_stamps_ns: list[int] = []
         self.frame_n_tags: list[int] = []
         self.warnings: list[str] = []
+        # the filter's health at each answered step, until the trace sink takes it
+        # (:meth:`health_columns`): stamp, innovation (3), NIS, tr P_ss, tr P_vv
+        self._h_ns: list[int] = []
+        self._h_val: list[tuple[float, float, float, float, float, float]] = []
+        self._n_pos = 0
 
     @property
     def out_of_order(self) -> int:
         return int(self.est.out_of_order)
+
+    def _health(self, t_ns: int) -> None:
+        kf = self.est.kalman
+        nan = math.nan
+        if kf.n_position_updates != self._n_pos and kf.innovation is not None:
+            self._n_pos = kf.n_position_updates
+            ix, iy, iz = kf.innovation
+            nis = kf.nis if kf.nis is not None else nan
+        else:
+            ix = iy = iz = nis = nan
+        pp, pv = kf.cov_traces()
+        self._h_ns.append(t_ns)
+        self._h_val.append((ix, iy, iz, nis, pp, pv))
+
+    def health_columns(self, stamp_ns: np.ndarray) -> dict[str, np.ndarray]:
+        """The filter-health trace columns (HEALTH_COLUMNS) of the rows with these stamps, and
+        what was kept for them released: ``kf_innov_*`` [m] and ``kf_nis`` on the step where a
+        position update was applied (the newest, if several; NaN on the others), ``kf_P_pos``
+        [m^2] and ``kf_P_vel`` [m^2/s^2] the traces of the position and velocity covariance at
+        every step (quadlog.estimation.kalman)."""
+        ns = np.asarray(stamp_ns, dtype=np.int64)
+        out = {k: np.full(len(ns), np.nan) for k in HEALTH_COLUMNS}
+        if not self._h_ns or not len(ns):
+            return out
+        have = np.asarray(self._h_ns, dtype=np.int64)
+        vals = np.asarray(self._h_val, dtype=float).reshape(-1, 6)
+        i = np.searchsorted(have, ns)
+        ok = (i < len(have)) & (have[np.minimum(i, len(have) - 1)] == ns)
+        for j, k in enumerate(HEALTH_COLUMNS):
+            out[k][ok] = vals[i[ok], j]
+        keep = int(np.searchsorted(have, int(ns.max()), side="right"))
+        del self._h_ns[:keep], self._h_val[:keep]
+        return out
 
     def _feed(self, t_ns: int) -> None:
         while True:
@@ -209,6 +250,7 @@ class OnboardSource:
         x = self.est.estimate_list(t_ns)
         if x is None:
             return None
+        self._health(t_ns)
         age = self.est.age_s(t_ns)
         return StateAt(x[:3], x[3:], age, age > self._stale_after_s, self._last_n_tags)
 

@@ -73,6 +73,9 @@ class Series:
     truth: bool = False
     envelope: bool = False
     step: bool = False
+    #: values only at some steps (NaN between: the Kalman updates): drawn as points joined
+    #: across the gaps
+    sparse: bool = False
 
 
 @dataclass

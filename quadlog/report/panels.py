@@ -298,6 +298,7 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
                     series_spec.append({"label": s.label, "color": s.color, "dash": s.dash,
                                         "width": s.width, "truth": s.truth,
                                         "envelope": s.envelope, "step": s.step,
+                                        "sparse": s.sparse,
                                         "runs": per_run})
             if not series_spec:
                 continue

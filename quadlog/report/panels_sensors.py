@@ -10,9 +10,11 @@ from typing import Any
 
 import numpy as np
 
+from quadlog.report.fmt import get
 from quadlog.report.model import (
     C_BLUE,
     C_GREEN,
+    C_GREY,
     C_ORANGE,
     C_RED,
     XYZ,
@@ -46,6 +48,60 @@ def panel_observer(ctx: Ctx) -> Panel:
                                       if (e := col(r.df, "e_eta_norm")) is None
                                       or (m := col(r.df, "M_b")) is None else e > m, C_RED)],
                         log=True, height=240)], section="estimation")
+
+
+#: the 95 % two-sided band of a chi-square with 3 degrees of freedom (the NIS of a 3-D
+#: position update when the filter's noises are right), scipy.stats.chi2.ppf(0.025 / 0.975, 3)
+NIS_BAND = (0.2158, 9.3484)
+
+
+@panel
+def panel_kalman(ctx: Ctx) -> Panel:
+    """Kalman filter health: innovations, NIS, covariance."""
+    pid, title = "plot-kalman", "Kalman filter health: innovations, NIS and covariance"
+    if not any("kf_nis" in r.df.columns or "kf_P_pos" in r.df.columns for r in ctx.runs):
+        src = get(ctx.summary, "state_source")
+        if src in ("logged", "mocap"):  # the section says once that no filter ran
+            return Panel(pid, title, "", omit=True, section="estimation")
+        return Panel(pid, title, "", missing="no filter-health columns (kf_innov_*, kf_nis, "
+                     "kf_P_*) in the traces: they are recorded where the replay runs the "
+                     "Kalman filter (the vision and detections sources)", section="estimation")
+    notes = []
+    for r in ctx.runs:
+        nis = col(r.df, "kf_nis")
+        if nis is None:
+            continue
+        v = nis[np.isfinite(nis)]
+        inside = float(np.mean((v >= NIS_BAND[0]) & (v <= NIS_BAND[1])))
+        mean = float(np.mean(v))
+        verdict = ("consistent" if 0.5 * 3 <= mean <= 2 * 3 and inside >= 0.8 else
+                   "too small: the filter's noises (kalman.position_noise, accel_noise) are "
+                   "larger than the measurements' and the motion's (over-cautious)"
+                   if mean < 1.5 else
+                   "too large: the filter is over-confident (its noises are smaller than the "
+                   "measurements' or the motion's)")
+        who = f"{r.name}: " if len(ctx.runs) > 1 else ""
+        notes.append(f"{who}{len(v)} position updates; mean NIS {mean:.3g} (3 expected), "
+                     f"{100 * inside:.1f} % inside the 95 % band (95 % expected): {verdict}.")
+    return Panel(pid, title,
+                 "The relative-position Kalman filter of Remark 1 as it ran in this replay. "
+                 "Innovations y = Z - H X_{k,k-1} of each position update [m] (world, z "
+                 "down); normalised innovation squared NIS = y^T S^-1 y (S = H P H^T + O), "
+                 f"which is chi-square with 3 degrees of freedom when the filter's noises are "
+                 f"right: its 95 % band [{NIS_BAND[0]:g}, {NIS_BAND[1]:g}] in red, log scale; "
+                 "the traces of the position and velocity covariance at every step (they grow "
+                 "in a dropout and drop at an update).",
+                 [Chart("innovation [m]", [Series(f"y_{a}", c(f"kf_innov_{a}"), XYZ[i], sparse=True)
+                                           for i, a in enumerate("xyz")],
+                        refs=[(0.0, "", "#999999")], height=170),
+                  Chart("NIS (log)", [Series("NIS", c("kf_nis"), C_BLUE, sparse=True)],
+                        refs=[(NIS_BAND[0], "2.5 %", C_RED), (3.0, "3 (mean)", C_GREY),
+                              (NIS_BAND[1], "97.5 %", C_RED)], log=True, height=170),
+                  Chart("tr P_ss [m^2] (log)", [Series("tr P (position)", c("kf_P_pos"),
+                                                       C_GREEN)], log=True, height=170),
+                  Chart("tr P_vv [m^2/s^2] (log)", [Series("tr P (velocity)", c("kf_P_vel"),
+                                                           C_ORANGE)], log=True, height=170)],
+                 notes=notes, section="estimation", wide=True, chart_cols=2)
 
 
 @panel

@@ -68,6 +68,7 @@
         var base = {label: label, stroke: colour, width: s.width, dash: dash, spanGaps: false,
                     points: {show: false}, value: function (u, v) { return fmt(v); }};
         if (s.step) { base.paths = uPlot.paths.stepped({align: 1}); }
+        if (s.sparse) { base.spanGaps = true; base.points = {show: true, size: 4, width: 1}; }
         if (s.envelope) {
           var mean = decode(r, cc.keys[0]), lo = decode(r, cc.keys[1]), hi = decode(r, cc.keys[2]);
           tab.push(mean, hi, lo);
@@ -384,6 +385,17 @@
           setScale: [syncScales]
         }
       };
+      if (ch.log) {  // whole decades, with the positive reference lines (a band) in view
+        opts.scales.y.range = function (u, mn, mx) {
+          if (mn == null || mx == null || !(mn > 0) || !(mx > 0)) { return [0.1, 10]; }
+          ch.refs.forEach(function (rf) {
+            if (rf.y > 0) { mn = Math.min(mn, rf.y); mx = Math.max(mx, rf.y); }
+          });
+          var lo = Math.floor(Math.log10(mn)), hi = Math.ceil(Math.log10(mx));
+          if (hi <= lo) { hi = lo + 1; }
+          return [Math.pow(10, lo), Math.pow(10, hi)];
+        };
+      }
       if (!ch.log) {  // the reference lines (gamma, the setpoint, limits) stay in view
         opts.scales.y.range = function (u, mn, mx) {
           if (mn == null || mx == null) { return [0, 1]; }

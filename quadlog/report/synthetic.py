@@ -20,7 +20,8 @@ def synthetic_traces(duration_s: float = 60.0, rate_hz: float = 200.0, *, seed: 
 
     ``commands``/``mocap``/``vision`` drop the logged-command (``f_log``, ``tau_log_*``), truth
     (``s_true_*``, ``p_*``, ``eta_f_true_*``, ``e_eta_norm``) and detection (``n_tags``,
-    ``vision_stale``, ``input_age_s``) columns, like a log without those topics.
+    ``vision_stale``, ``input_age_s``, the Kalman health ``kf_*``) columns, like a log
+    without those topics.
     """
     rng = np.random.default_rng(seed)
     n = max(int(round(duration_s * rate_hz)), 0)
@@ -99,6 +100,15 @@ def synthetic_traces(duration_s: float = 60.0, rate_hz: float = 200.0, *, seed: 
         age = t - last_fix
         cols["input_age_s"] = age
         cols["vision_stale"] = age > 0.25
+        # the Kalman filter's health: an update at each new frame (NIS ~ chi-square(3)), the
+        # position covariance growing between updates and through the dropout
+        upd = np.concatenate([[True], np.diff(frame) > 0]) & ~dropout
+        y = rng.normal(0.0, 0.01, size=(n, 3))
+        for i, a in enumerate("xyz"):
+            cols[f"kf_innov_{a}"] = np.where(upd, y[:, i], np.nan)
+        cols["kf_nis"] = np.where(upd, (y ** 2).sum(axis=1) / 1e-4, np.nan)
+        cols["kf_P_pos"] = 3e-4 + 0.05 * age ** 2
+        cols["kf_P_vel"] = 0.02 + 0.5 * age
     return pd.DataFrame(cols)
 
 
