@@ -90,6 +90,10 @@ def _write(path: Path, fmt: str) -> Path:
                     twist=M["geometry_msgs/msg/Twist"](linear=Vec3(x=0, y=0, z=0),
                                                        angular=Vec3(x=0, y=0, z=0)),
                     covariance=cov)) for i in range(N)]),
+        "/ctrl/rates": ("geometry_msgs/msg/Vector3Stamped", [
+            M["geometry_msgs/msg/Vector3Stamped"](header=hdr(i, "base_link"),
+                                                  vector=Vec3(x=0.1, y=0.2, z=0.3))
+            for i in range(N)]),
         "/imu/data": ("sensor_msgs/msg/Imu", [
             M["sensor_msgs/msg/Imu"](
                 header=hdr(i, "base_link"), orientation=Quat(x=0, y=0, z=0, w=1.0),
@@ -170,6 +174,10 @@ def test_topic_flag_maps_every_role(rig: Path, capsys: pytest.CaptureFixture[str
     d = json.loads(capsys.readouterr().out)
     why = {r["role"]: r["topic"] for r in d["role_details"]}
     assert why["truth_vehicle"] == "/groundtruth/odom" and why["mocap_vehicle"] == "/tf"
+    with open_log(rig, topics=TopicsConfig(rate_setpoint="/ctrl/rates")) as lg:
+        # another controller's body-rate setpoints, FLU -> FRD
+        np.testing.assert_allclose(lg.read("rate_setpoint").v, np.tile([0.1, -0.2, -0.3],
+                                                                       (N, 1)))
     from quadlog.cli.options import parse_topics
 
     assert parse_topics(["rate_setpoint=/x", "truth_d_f=/y", "battery=/b"]) == {

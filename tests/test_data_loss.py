@@ -122,3 +122,11 @@ def test_data_loss_is_a_warning_line_told_apart_by_its_type() -> None:
     w = ["a note", DataLoss("the file is cut short")]
     assert data_loss(w) == ["the file is cut short"] and "the file is cut short" in w
     assert json.dumps(w) == '["a note", "the file is cut short"]'
+
+
+def test_info_lists_the_data_loss(cut_ulog: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["info", str(cut_ulog), "-j"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert any("the file is cut short" in w for w in d["data_loss"])
+    assert run(["info", str(cut_ulog.parent / "hover.ulg"), "-j"]) == 0
+    assert json.loads(capsys.readouterr().out)["data_loss"] == []

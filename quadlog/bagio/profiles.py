@@ -79,7 +79,8 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "truth_applied": ("geometry_msgs/msg/WrenchStamped",),
     # body-rate setpoints of another controller (what it carries besides the thrust):
     # compared with the replayed stack's desired rate Omega_d (26), informative
-    "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
+    "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint",
+                      "geometry_msgs/msg/Vector3Stamped"),
     "battery": ("sensor_msgs/msg/BatteryState", "px4_ulog/battery_status",
                 "px4_msgs/msg/BatteryStatus"),
     "log_messages": ("rosgraph_msgs/msg/Log", "rcl_interfaces/msg/Log",

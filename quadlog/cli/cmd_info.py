@@ -18,7 +18,7 @@ from quadlog.cli.options import (
     TopicOpt,
     load_with_flags,
 )
-from quadlog.errors import EXIT_OK
+from quadlog.errors import EXIT_OK, data_loss
 
 if TYPE_CHECKING:
     from rich.console import JustifyMethod
@@ -62,6 +62,7 @@ def info_dict(log: Log, target_position: bool = False, cfg: object = None) -> di
         "phases": _phases(lg, cfg),
         "notes": list(lg.notes),
         "warnings": list(lg.warnings),
+        "data_loss": data_loss(lg.warnings),  # those that say data was not read
     }
 
 
