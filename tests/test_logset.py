@@ -98,3 +98,22 @@ def test_batch_expands_a_folder_into_one_row_per_log(two_flights: Path, tmp_path
     res = run_batch(pipe, workers=1,
                     task_fn=functools.partial(run_replay_task, replay_fn=fake_replay))
     assert len(res.rows) == 2 and {r["status"] for r in res.rows} == {"ok"}
+
+
+def test_the_storage_files_one_metadata_lists_are_one_recording(tmp_path: Path) -> None:
+    """A rosbag2 bag split in storage files: given as files, they are the one recording its
+    metadata.yaml lists (whatever their spans); files of another folder are not."""
+    from quadlog.bagio.logset import _listed_by_one_metadata
+
+    d = tmp_path / "bag"
+    d.mkdir()
+    for n in ("bag_0.db3", "bag_1.db3"):
+        (d / n).write_bytes(b"")
+    (d / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  relative_file_paths: [bag_0.db3, bag_1.db3]\n")
+    assert _listed_by_one_metadata([d / "bag_1.db3", d / "bag_0.db3"])
+    other = tmp_path / "x.db3"
+    other.write_bytes(b"")
+    assert not _listed_by_one_metadata([d / "bag_0.db3", other])
+    (d / "metadata.yaml").write_text("not: rosbag2\n")
+    assert not _listed_by_one_metadata([d / "bag_0.db3", d / "bag_1.db3"])
