@@ -118,7 +118,8 @@ ALWAYS = ("plot-altitude", "plot-clearance", "plot-u-z", "plot-relative-position
           "plot-attitude-setpoints", "plot-rate-setpoints", "plot-thrust", "plot-torque",
           "plot-motors", "plot-observer", "plot-eta-hat", "plot-cbf", "plot-detection",
           "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames",
-          "plot-world-position", "plot-world-velocity", "plot-spectrogram", "plot-kalman")
+          "plot-world-position", "plot-world-velocity", "plot-spectrogram", "plot-kalman",
+          "plot-log-messages", "plot-battery")
 
 
 def parse_figures(html: str) -> dict[str, str]:
@@ -178,7 +179,8 @@ def test_full_report_structure(full) -> None:
     missing_refs = set(c.refs) - set(c.ids)
     assert not missing_refs, f"dangling references {sorted(missing_refs)[:5]}"
     figs = parse_figures(html)
-    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames", "plot-spectrogram"}  # no extras
+    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames", "plot-spectrogram",
+                 "plot-log-messages", "plot-battery"}  # no extras given
     assert set(ALWAYS) - no_extras <= set(figs), set(ALWAYS) - set(figs)
     drawn = charted(html)
     for pid in ALWAYS:

@@ -241,6 +241,9 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
                                           "motor_thrust_max": mixer.t_max}
     except Exception as err:  # noqa: BLE001 - the report's extras must not stop a replay
         warnings.append(f"IMU spectra not computed: {type(err).__name__}: {err}")
+    from quadlog.report.logrecords import log_records  # the log's messages and battery
+
+    streams.report_extras.update(log_records(log, roles))
     _report_pose_gaps(log, roles, streams, which, warnings)
 
     # ---- the step grid: the command stamps, or a fixed rate

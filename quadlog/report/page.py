@@ -81,6 +81,11 @@ def event_key(spec: Mapping[str, Any]) -> str:
                  + (", modes below it" if modes else "") + f"):</span> {keys}"
                  + (f" modes: {modes}" if modes else "")
                  + f' <span class="note">({escape(ph.get("source", ""))})</span>')
+    msgs = next((r["messages"] for r in runs if r.get("messages")), None)
+    if msgs:
+        bands += (("<br>" if bands else "") + '<span class="evkey-h">Log messages:</span> '
+                  f"▲ along the bottom of each time chart: {len(msgs)} at warning level or "
+                  'worse (<a href="#plot-log-messages">the messages</a>)')
     if not items and not bands:
         return ""
     ev = ('<span class="evkey-h">Event markers on the time charts:</span> ' + " ".join(items)

@@ -315,7 +315,8 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
                                                             else ""),
                                        "color": sh.color, "run": ri, "iv": iv})
             p_charts.append({"ylabel": ch.ylabel,
-                             "xlabel": ctx.time_label if ch.x is None else ch.xlabel,
+                             "xlabel": ctx.time_label if ch.x is None
+                             or ch.xlabel == TIME_LABEL else ch.xlabel,
                              "series": series_spec,
                              "refs": [{"y": y, "label": lb, "color": cl} for y, lb, cl in ch.refs
                                       if math.isfinite(y)],
@@ -326,6 +327,13 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
             p.missing = _missing_reason(p)
         if p_charts:
             charts_spec.append({"panel": p.id, "charts": p_charts})
+    if runs_data:  # the log's warnings and errors, marked on every time chart
+        from quadlog.report.panels_sensors import LEVEL_COLOURS, message_marks
+
+        marks = message_marks(ctx)
+        if marks:
+            runs_data[0]["messages"] = marks
+            runs_data[0]["level_colors"] = {str(k): v for k, v in LEVEL_COLOURS.items()}
     spec = {"runs": runs_data, "panels": charts_spec}
     return Built(spec=spec, panels=panels, decimated=decimated, points=points)
 

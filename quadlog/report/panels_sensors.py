@@ -352,3 +352,104 @@ def panel_frames(ctx: Ctx) -> Panel:
             "not extracted by this replay)"
         return Panel(pid, title, caption, missing=str(why), section="vision")
     return Panel(pid, title, caption, html=frames_html(frames), section="vision")
+
+
+def _log_t(ctx: Ctx, rec: Mapping[str, Any]) -> np.ndarray | None:
+    """A log record's times on the first run's chart axis (its ``t_log_s`` minus the run's
+    offset to the log start), or None when the offset is unknown."""
+    from quadlog.report.panels import log_offset_s
+
+    if not ctx.runs or rec.get("t_log_s") is None:
+        return None
+    off = log_offset_s(ctx.runs[0])
+    return None if off is None else np.asarray(rec["t_log_s"], dtype=float) - off
+
+
+#: severity colours of the messages' markers (syslog levels)
+LEVEL_COLOURS = {0: "#B2182B", 1: "#B2182B", 2: "#B2182B", 3: "#D55E00", 4: "#E69F00",
+                 5: "#0072B2", 6: "#555555", 7: "#999999"}
+
+
+def message_marks(ctx: Ctx) -> list[list[Any]]:
+    """[t, level, text] of the log's messages at warning level or worse, on the chart axis:
+    drawn as marks along the bottom of every time chart (the table lists them all)."""
+    msgs = ctx.extras.get("log_messages")
+    if not isinstance(msgs, Mapping):
+        return []
+    t = _log_t(ctx, msgs)
+    if t is None:
+        return []
+    lv = np.asarray(msgs["level"], dtype=int)
+    return [[float(t[i]), int(lv[i]), str(msgs["text"][i])[:120]]
+            for i in np.flatnonzero(lv <= 4)[:300]]
+
+
+@panel
+def panel_log_messages(ctx: Ctx) -> Panel:
+    """The log's own messages."""
+    from html import escape
+
+    from quadlog.report.logrecords import LEVEL_NAMES
+
+    pid, title = "plot-log-messages", "The log's own messages"
+    msgs = ctx.extras.get("log_messages")
+    if not isinstance(msgs, Mapping) or not len(msgs.get("text") or []):
+        return Panel(pid, title, "", missing="no text messages in this log (ULog logged "
+                     "messages, rosout, mavros / PX4 status text: role log_messages)",
+                     section="log")
+    t = _log_t(ctx, msgs)
+    tl = msgs.get("t_log_s")
+    rows = []
+    for i, text in enumerate(msgs["text"]):
+        lv = int(msgs["level"][i])
+        name = LEVEL_NAMES.get(lv, str(lv))
+        tc = f"{t[i]:.3f}" if t is not None else "n/a"
+        tlog = f"{tl[i]:.3f}" if tl is not None else "n/a"
+        who = msgs["name"][i] if msgs.get("name") else ""
+        rows.append(f'<tr class="lv{lv}"><td class="num">{tc}</td><td class="num">{tlog}</td>'
+                    f'<td><span style="color:{LEVEL_COLOURS.get(lv, "#555")}">●</span> '
+                    f"{escape(name)}</td><td>{escape(str(who))}</td>"
+                    f"<td>{escape(str(text))}</td></tr>")
+    notes = [str(n) for n in ctx.extras.get("log_records_notes") or []]
+    n_warn = int(np.sum(np.asarray(msgs["level"], dtype=int) <= 4))
+    table = ('<div class="msgwrap"><table class="msgs" id="log-messages"><thead><tr>'
+             '<th scope="col">t [s]</th><th scope="col">log time [s]</th><th scope="col">'
+             'level</th><th scope="col">from</th><th scope="col">message</th></tr></thead>'
+             "<tbody>" + "".join(rows) + "</tbody></table></div>")
+    return Panel(pid, title,
+                 f"{len(rows)} messages from {msgs.get('source', 'the log')}, in time order; "
+                 "t on the charts' axis (from the first replayed step), log time from the "
+                 f"log's start. The {n_warn} at warning level or worse are marked along the "
+                 "bottom of every time chart (▲, coloured by severity).",
+                 html=table, notes=notes, section="log", wide=True)
+
+
+@panel
+def panel_battery(ctx: Ctx) -> Panel:
+    """Battery voltage and current."""
+    bat = ctx.extras.get("battery")
+    pid, title = "plot-battery", "Battery: voltage, current and remaining charge"
+    if not isinstance(bat, Mapping):
+        return Panel(pid, title, "", missing="no battery topic in this log (role battery: "
+                     "sensor_msgs/BatteryState, PX4 battery_status)", section="log")
+
+    def x(r: Run) -> np.ndarray | None:
+        return _log_t(ctx, bat) if r is ctx.runs[0] else None
+
+    def field(key: str) -> Getter:
+        return lambda r: (np.asarray(bat[key], dtype=float) if r is ctx.runs[0]
+                          and bat.get(key) is not None else None)
+
+    def pct(r: Run) -> np.ndarray | None:
+        a = field("remaining")(r)
+        return None if a is None else 100.0 * a
+
+    return Panel(pid, title,
+                 f"As logged ({bat.get('source', 'battery topic')}), on the charts' time axis; "
+                 "a voltage sag under load and the current show how hard the motors work.",
+                 [Chart("voltage [V]", [Series("voltage", field("voltage_v"), C_BLUE)], x=x,
+                        height=160),
+                  Chart("current [A]", [Series("current", field("current_a"), C_ORANGE)], x=x,
+                        height=160),
+                  Chart("remaining [%]", [Series("remaining", pct, C_GREEN)], x=x,
+                        height=160)], section="log", chart_cols=2, wide=True)

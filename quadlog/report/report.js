@@ -109,7 +109,7 @@
         if (b > a - 1) { ctx.fillRect(a, top, Math.max(b - a, 1), h); }
       });
     });
-    if (ch.time) { drawPhases(u); }
+    if (ch.time) { drawPhases(u); drawMessages(u); }
     if (ch.time) {
       SPEC.runs.forEach(function (run) {
         if (run.diverged_at_s == null) { return; }
@@ -162,6 +162,21 @@
         ctx.fillStyle = "#333"; ctx.textAlign = "left";
         ctx.fillText(m[2], s[0] + 2 * dpr, top + 3 * hb - 2 * dpr);
       }
+    });
+  }
+
+  // The log's warnings and errors: a small triangle each along the bottom of a time chart,
+  // coloured by severity (the Log section's table has their text).
+  function drawMessages(u) {
+    var run = SPEC.runs[0];
+    if (!run || !run.messages) { return; }
+    var ctx = u.ctx, dpr = devicePixelRatio, y = u.bbox.top + u.bbox.height, s = 5 * dpr;
+    run.messages.forEach(function (m) {
+      var x = u.valToPos(m[0], "x", true);
+      if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) { return; }
+      ctx.fillStyle = run.level_colors[String(m[1])] || "#555";
+      ctx.beginPath(); ctx.moveTo(x, y - s * 1.6); ctx.lineTo(x - s, y); ctx.lineTo(x + s, y);
+      ctx.closePath(); ctx.fill();
     });
   }
 
