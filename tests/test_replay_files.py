@@ -192,7 +192,10 @@ def test_scalar_streams_are_read_in_one_pass(flight_files, source, kind, monkeyp
     monkeypatch.setattr(Log, "read_many", counting_read_many)
     monkeypatch.setattr(Log, "read", counting_read)
     r = replay(files[kind], config=cfg, state_source=source)
-    assert r.summary.commands["n_compared"] == 401
+    # every step replayed (the command figures of a diverged open-loop replay stop at the
+    # divergence: commands.up_to_s)
+    assert r.summary.n_steps == 401
+    assert r.summary.commands["n_compared"] == 401 or r.summary.commands.get("up_to_s")
     reads = [p for p in passes if p.startswith("read_many")]
     assert len(reads) == 1, passes
     for role in ("imu", "command", "truth_vehicle", "truth_target", "truth_eta_f"):

@@ -75,7 +75,8 @@ def test_ulog_replay_with_a_fixed_pad(tmp_path: Path, capsys: pytest.CaptureFixt
     assert d["commands"]["convention"] == "normalised"
     assert d["commands"]["controller"].startswith("PX4's controller")
     v = d["verdicts"]["commands_match"]
-    assert v["status"] == "n/a" and v["reason"] == "different controller"
+    # n/a, or diverged when the replayed stack left its bounds on PX4's flight: never a fail
+    assert v["status"] in ("n/a", "diverged") and v["reason"] == "different controller"
     assert d["verdicts"]["overall"]["status"] != "fail" or "commands_match" not in \
         d["verdicts"]["overall"]["detail"]
     w = " | ".join(d["warnings"])

@@ -188,7 +188,8 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         written = [n for n in task.keep if (out / n).exists()]
         # a replay that stopped before the end of the log (or could not write a file) kept
         # partial results: the row keeps them, flagged, and the batch exits 2
-        bad = getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+        bad = (getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+               or ((summary or {}).get("coverage") or {}).get("partial"))
         status = "partial" if bad else "ok"
         cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
                           extra={"log_sha256": log_sha, "files": written})

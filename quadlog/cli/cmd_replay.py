@@ -60,7 +60,8 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
                  "plausibility"):
         if name in v:
             st = v[name]["status"]
-            shown = v[name].get("reason") or st  # "different controller": informative
+            # "different controller": informative; a divergence is shown as diverged
+            shown = st if st in ("diverged", "partial") else (v[name].get("reason") or st)
             tab.add_row(name, f"[{colour.get(st, 'white')}]{escape(str(shown))}[/]",
                         escape(str(v[name]["detail"])))
     con.print(tab)
@@ -70,12 +71,19 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
                   f"({escape(str(win['rule']))})")
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
-        con.print(f"commands: thrust RMSE {_fmt(c['thrust']['rmse_N'], ' N')}, torque RMSE "
-                  f"{_fmt(c['torque']['rmse_Nm'], ' N m')} over {c['n_compared']} steps")
+        from quadlog.metrics.verdicts import implausible_flag
+
+        upto = c.get("up_to_s")
+        label = f" (up to the divergence at t = {upto:.2f} s)" if upto is not None else ""
+        con.print(f"commands: thrust RMSE {_fmt(c['thrust']['rmse_N'], ' N')}"
+                  f"{escape(implausible_flag(c))}, torque RMSE "
+                  f"{_fmt(c['torque']['rmse_Nm'], ' N m')} over {c['n_compared']} steps{label}")
+    cbf_to = s.get("cbf_up_to_s")
     con.print(f"safety: min clearance {_fmt(s['min_clearance_m'], ' m')} (truth "
               f"{_fmt(s['min_clearance_true_m'], ' m')}), below gamma "
               f"{_fmt(s['time_below_gamma_s'], ' s')}, CBF active "
-              f"{_fmt(s['cbf_active_fraction'])}")
+              f"{_fmt(s['cbf_active_fraction'])}"
+              + (f" (up to the divergence at t = {cbf_to:.2f} s)" if cbf_to is not None else ""))
     con.print(f"observer: {_fmt(o['bound_violations'])} steps above M_b (eta_f from "
               f"{escape(str(o['eta_f_source'] or 'n/a'))}), worst ratio "
               f"{_fmt(o['max_error_over_bound'])}")

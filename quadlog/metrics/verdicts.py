@@ -45,6 +45,16 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     ``commands.controller`` in the summary), which the paper's stack cannot be expected to
     match: the comparison is informative only, status "n/a" with ``reason`` "different
     controller" (never fail); tracking, safety and what-if figures are the point there."""
+    if (commands.get("present") and not commands.get("n_compared") and divergence
+            and divergence.get("diverged") and state_source not in (None, "logged")
+            and commands.get("up_to_s") is not None):
+        v = _v("diverged", f"replay diverged at t = {divergence.get('t_s'):.2f} s, before the "
+                           "first step judged: no command figures"
+                           + (f"; commands not comparable ({DIFFERENT_CONTROLLER}: the log was "
+                              f"flown by {other_controller})" if other_controller else ""))
+        if other_controller:
+            v["reason"] = DIFFERENT_CONTROLLER
+        return v
     if not commands.get("present") or not commands.get("n_compared"):
         return _v("n/a", "the log has no commands to compare with")
     th = commands["thrust"]["rmse_N"]
@@ -58,6 +68,11 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     a_tq = _allowed(torque_tol_Nm, rel_tol, commands["torque"].get("rms_norm_Nm"))
     tq_text = ("torque not in the log (compared on thrust)" if no_torque else
                f"torque RMSE [{', '.join(f'{x:.3g}' for x in tq)}] N m (allowed {a_tq:.3g})")
+    flag = implausible_flag(commands)
+    upto = commands.get("up_to_s")
+    span = f" (up to the divergence at t = {upto:.2f} s)" if upto is not None else ""
+    diverged = bool(divergence and divergence.get("diverged")
+                    and state_source not in (None, "logged"))
     rates = commands.get("rates") or {}
     rt = rates.get("rmse_rad_s")
     rt_text = ""
@@ -65,18 +80,25 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
         vals = ", ".join(f"{x:.3g}" if x is not None else "n/a" for x in rt)
         rt_text = f", body-rate setpoint RMSE [{vals}] rad/s against Omega_d (26)"
     if other_controller:
-        v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, not "
-                      f"the paper's stack; informative only: thrust RMSE {th:.3g} N, "
-                      f"{tq_text.split(' (allowed')[0]}{rt_text}")
+        info = (f"informative only: thrust RMSE {th:.3g} N{flag}, "
+                f"{tq_text.split(' (allowed')[0]}{rt_text}{span}")
+        if diverged:
+            v = _v("diverged", f"replay diverged at t = {divergence.get('t_s'):.2f} s; "  # type: ignore[union-attr]
+                               f"commands not comparable ({DIFFERENT_CONTROLLER}: the log was "
+                               f"flown by {other_controller}, not the paper's stack); {info}")
+        else:
+            v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, "
+                          f"not the paper's stack; {info}")
         v["reason"] = DIFFERENT_CONTROLLER
         return v
     ok = th <= a_th and (no_torque or all(x <= a_tq for x in tq))
-    detail = f"thrust RMSE {th:.3g} N (allowed {a_th:.3g}), {tq_text}"
+    detail = f"thrust RMSE {th:.3g} N{flag} (allowed {a_th:.3g}), {tq_text}{span}"
     if rel_tol is not None:
         detail += f"; allowed = {rel_tol:g} of the command's RMS, at most the tolerance"
     if ok:
         return _v("pass", detail)
-    if divergence and divergence.get("diverged") and state_source not in (None, "logged"):
+    if diverged:
+        assert divergence is not None
         t = divergence.get("t_s")
         name = divergence.get("state")
         bound = (divergence.get("bounds") or {}).get(name)
@@ -101,6 +123,24 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
                    "those of the estimate from the onboard one; --state-source logged is the "
                    "exact check")
     return _v("fail", detail)
+
+
+def implausible_flag(commands: Mapping[str, Any]) -> str:
+    """" [implausible: ...]" when the replayed commands lie far outside what the vehicle's
+    motors can give (``commands.replayed_plausible`` False: the plausibility rule's far-outside
+    test), else "": said beside the figure, never a plain number."""
+    if commands.get("replayed_plausible") is not False:
+        return ""
+    mth = commands.get("replayed_max_abs_thrust_N")
+    mtq = [x for x in commands.get("replayed_max_abs_torque_Nm") or [] if x is not None]
+    share = commands.get("replayed_far_outside_share") or 0.0
+    tmax = commands.get("t_max_N")
+    if not (isinstance(mth, (int, float)) and tmax):
+        return " [implausible: the replayed commands lie far outside the motors' attainable set]"
+    tq = f" and |tau| {max(mtq):.3g} N m" if mtq else ""
+    return (f" [implausible: the replayed commands reach |f| {mth:.3g} N{tq}, "
+            f"{100 * share:.3g} % of the steps far outside what motors of {tmax:g} N each can "
+            "give]")
 
 
 def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, str]:
@@ -135,13 +175,16 @@ def safety_verdict(safety: Mapping[str, Any], gamma: float) -> dict[str, str]:
     physically happened), else on the estimate."""
     true = safety.get("min_clearance_true_m")
     est = safety.get("min_clearance_m")
+    ref = safety.get("reference")
+    ref_s = f"; target: {ref}" if ref else ""
     if true is not None:
         src = safety.get("true_source") or "truth"
         return _v("pass" if true >= 0 else "fail",
-                  f"minimum clearance on {src} {true:.3f} m (gamma {gamma:g} m)")
+                  f"minimum clearance on {src} {true:.3f} m (gamma {gamma:g} m{ref_s})")
     if est is not None:
         return _v("pass" if est >= 0 else "fail",
-                  f"minimum clearance on the estimate {est:.3f} m (gamma {gamma:g} m; no truth)")
+                  f"minimum clearance on the estimate {est:.3f} m (gamma {gamma:g} m; no "
+                  f"truth{ref_s})")
     return _v("n/a", "no relative altitude available")
 
 
@@ -249,7 +292,10 @@ def overall_of(out: Mapping[str, Mapping[str, str]]) -> dict[str, str]:
     if any is partial (a partial verdict is never a pass); else "pass" if any passes; else
     "n/a"."""
     items = [(k, v) for k, v in out.items() if k != "overall"]
-    failed = [k for k, v in items if v.get("status") in FAILING]
+    # a diverged replay of another controller's log says the replay is not comparable, not
+    # that the flight failed (its verdict is shown as diverged, with the reason)
+    failed = [k for k, v in items if v.get("status") in FAILING
+              and v.get("reason") != DIFFERENT_CONTROLLER]
     if failed:
         return _v("fail", "failed: " + ", ".join(failed))
     partial = [k for k, v in items if v.get("status") == "partial"]
@@ -290,3 +336,22 @@ def not_flying(out: Mapping[str, Mapping[str, str]], reason: str) -> dict[str, d
     res = {k: _v("n/a", f"n/a: {text}") for k in out if k != "overall"}
     res["overall"] = _v("n/a", f"n/a: {text}")
     return res
+
+
+def setpoint_tracking_verdict(sp: Mapping[str, Any] | None, band_m: float,
+                              controller: str) -> dict[str, str]:
+    """tracking_converged of a log another controller flew: judged against the log's own
+    position setpoints (quadlog.replay.setpoints), not the paper's s_d: pass when the RMSE of
+    ||p - p_sp|| over the window is within ``band_m``; n/a with the reason when the log has no
+    setpoints."""
+    if not sp or sp.get("rmse_m") is None:
+        why = (sp or {}).get("reason") or "no setpoints"
+        return _v("n/a", f"another controller flew ({controller}): tracking is judged against "
+                         f"the log's own position setpoints, and there are none to use ({why}); "
+                         "the paper's s_d is not its reference")
+    detail = (f"against {sp['reference']}: ||p - p_sp|| RMSE {sp['rmse_m']:.3g} m (band "
+              f"{band_m:g} m), max {sp['max_m']:.3g} m at t = {sp['max_time_s']:.2f} s from the "
+              f"log start, within the band on {100 * sp['within_band_share']:.0f} % of "
+              f"{sp['n']} samples; another controller flew ({controller}): the paper's s_d is "
+              "not its reference")
+    return _v("pass" if sp["rmse_m"] <= band_m else "fail", detail)

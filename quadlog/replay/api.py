@@ -209,7 +209,9 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
             from quadlog.replay.phases import flight_window
 
             # before _setup, which frees the command stream the motion rule may need
-            phases_win = flight_window(log, cfg, *window_spec, streams=streams)
+            ph, win = flight_window(log, cfg, *window_spec, streams=streams)
+            phases_win = (ph, win, _stream_coverage(streams, log, source_name, win),
+                          _setpoints(log, streams, win, cfg))
             parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
                            skipped, stack_factory, early, streams)
     except BaseException:
@@ -268,7 +270,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        spill: Any = None, phases: Phases | None = None, *,
                        resync: Any = None,
                        sources: dict[str, Any] | None = None,
-                       flight: tuple[Any, Any] | None = None) -> ReplayResult:
+                       flight: tuple[Any, Any, Any, Any] | None = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -392,6 +394,11 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     eta_src = truth.eta_src if truth is not None and not sink.errors else None
     sink.truth = truth = None
     n_grid = len(grid)
+    n_grid_win = None  # the grid's steps inside the analysis window
+    win0 = flight[1] if flight is not None else None
+    if win0 is not None and win0.flying and getattr(log, "start_ns", None) is not None:
+        gl = np.asarray(grid_log if grid_log is not None else grid, dtype=np.int64)
+        n_grid_win = int(win0.mask((gl - int(log.start_ns)) * 1e-9).sum())
     del imu_ns, imu_R, imu_w, grid, f_log, tau_log, grid_log, stack
     streams.release(*list(streams._got))
     trim_heap()
@@ -410,7 +417,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         warnings.extend(truth_notes)
     judged, window = _judged(traces, flight, warnings)
     summary = _summarise(judged, log, log_path, cfg, source_name, source, has_cmd,
-                         rate_used, eta_src, skipped, warnings + fig_errors)
+                         rate_used, eta_src, skipped, warnings + fig_errors, full=traces)
+    n_judged = len(judged) if window is not None and window.flying else sink.n_rows
     del judged
     if flight is not None:
         summary.phases = flight[0].to_dict()
@@ -425,7 +433,12 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
             f"(at most {resync.period_s:g} s from onboard states), not an open-loop replay; "
             "closed-loop questions belong to `quadlog whatif`")
     summary.config_sources = sources or None
-    _mark_coverage(summary, sink.n_rows, n_grid, res.error, cfg.replay.partial_share)
+    _mark_coverage(summary, n_judged, n_grid_win if n_grid_win is not None else n_grid,
+                   res.error, cfg.replay.partial_share)
+    if flight is not None and summary.commands.get("controller"):
+        _judge_on_setpoints(summary, flight[3], cfg)
+    if window is not None and window.flying and flight is not None and flight[2]:
+        _mark_stream_coverage(summary, flight[2], cfg.replay.partial_share)
     if window is not None and not window.flying:
         from quadlog.metrics.verdicts import not_flying
 
@@ -447,7 +460,90 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     return result
 
 
-def _judged(traces: pd.DataFrame, flight: tuple[Any, Any] | None, warnings: list[str]
+#: the stream of the estimate each state source reads (detections and vision: their gaps are
+#: the detector's dropouts, said by tracking.dropouts, not lost data)
+_ESTIMATE_ROLE = {"logged": "relative_state", "mocap": "mocap_vehicle"}
+
+
+def _stream_coverage(streams: _Streams, log: Any, source_name: str, window: Any
+                     ) -> dict[str, Any]:
+    """{stream: quadlog.metrics.coverage.stream_coverage} of the commands, the IMU, the
+    estimate and the truth over the analysis window (log time from the log start)."""
+    from quadlog.metrics.coverage import stream_coverage
+
+    start = getattr(log, "start_ns", None)
+    if start is None or window is None or not window.flying:
+        return {}
+    got = getattr(streams, "_got", {}) or {}
+    roles = getattr(log, "roles", {}) or {}
+    which = {"commands": "command", "imu": "imu",
+             "estimate": _ESTIMATE_ROLE.get(source_name, ""),
+             "truth": "truth_vehicle" if "truth_vehicle" in got else
+             ("mocap_vehicle" if "mocap_target" in got else "")}
+    out: dict[str, Any] = {}
+    for name, role in which.items():
+        st = got.get(role) if role else None
+        if st is None or not hasattr(st, "log_ns"):
+            continue
+        t = (np.asarray(st.log_ns, dtype=np.int64) - int(start)) * 1e-9
+        out[name] = stream_coverage(t, window.start_s, window.end_s, name,
+                                    roles.get(role, ""))
+    return out
+
+
+def _setpoints(log: Any, streams: _Streams, window: Any, cfg: Config) -> dict[str, Any] | None:
+    """Tracking against the log's own setpoints (quadlog.replay.setpoints) when another
+    controller flew the log; None otherwise."""
+    from quadlog.replay.setpoints import setpoint_tracking
+    from quadlog.replay.summary import other_controller
+
+    if other_controller(log) is None:
+        return None
+    try:
+        return setpoint_tracking(log, window, cfg.replay.settle_band_m, streams)
+    except Exception as err:  # noqa: BLE001 - the verdict says why it is n/a
+        return {"reference": None, "reason": f"{type(err).__name__}: {err}"}
+
+
+def _judge_on_setpoints(summary: Summary, sp: dict[str, Any] | None, cfg: Config) -> None:
+    """tracking_converged of another controller's flight: against the log's own setpoints
+    (quadlog.metrics.verdicts.setpoint_tracking_verdict), the figures in tracking.setpoints."""
+    from quadlog.metrics.verdicts import overall_of, setpoint_tracking_verdict
+
+    summary.tracking["setpoints"] = sp
+    if not summary.verdicts or "tracking_converged" not in summary.verdicts:
+        return
+    v = dict(summary.verdicts)
+    v["tracking_converged"] = setpoint_tracking_verdict(sp, cfg.replay.settle_band_m,
+                                                        str(summary.commands["controller"]))
+    v["overall"] = overall_of(v)
+    summary.verdicts = v
+
+
+def _mark_stream_coverage(summary: Summary, cov: dict[str, Any], min_share: float) -> None:
+    """The verdicts whose streams cover less than ``min_share`` of the window become partial
+    (quadlog.metrics.coverage.apply_stream_coverage); coverage gets ``streams``,
+    ``window_share`` and ``partial`` (the reason, or None)."""
+    from quadlog.metrics.coverage import apply_stream_coverage
+
+    truth_used = {"safety": summary.safety.get("min_clearance_true_m") is not None,
+                  "observer_bound": summary.observer.get("eta_f_source") is not None}
+    # tracking judged on the log's own setpoints needs the vehicle's pose, not the commands
+    sp = (summary.tracking or {}).get("setpoints") or {}
+    needs = {"tracking_converged": ("estimate",)} if sp.get("rmse_m") is not None else None
+    summary.verdicts, reasons = apply_stream_coverage(summary.verdicts, cov, min_share,
+                                                      truth_used, needs)
+    share = min((float(c["share"]) for c in cov.values()), default=1.0)
+    summary.coverage = dict(summary.coverage or {}, streams=cov, window_share=share,
+                            partial="; ".join(reasons) or None)
+    if reasons:
+        summary.warnings.append(
+            f"partial: {'; '.join(reasons)}: the streams these verdicts need cover less than "
+            f"[replay] partial_share {100 * min_share:.0f} % of the window, so none of them "
+            "passes (coverage.streams)")
+
+
+def _judged(traces: pd.DataFrame, flight: tuple[Any, ...] | None, warnings: list[str]
             ) -> tuple[pd.DataFrame, Any]:
     """The trace rows inside the analysis window (all of them when it covers every step or
     the log is not flying), and the window (None without phases or ``t_log_s``)."""

@@ -344,6 +344,9 @@ def check_run_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
     stopped = (doc.get("coverage") or {}).get("stopped")
     if stopped:
         why.append(f"the replay stopped early: {stopped}")
+    lost = (doc.get("coverage") or {}).get("partial")
+    if lost:
+        why.append(f"the figures cover part of the flight: {lost}")
     if outs.get("complete") is False and not stopped:
         why.append("a file could not be written (see the summary's warnings)")
     return ("partial", why) if why else ("complete", [])

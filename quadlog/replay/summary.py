@@ -115,6 +115,25 @@ def rate_setpoints(tr: pd.DataFrame, log: Any, cfg: Config) -> dict[str, Any] | 
             "corr": [c.corr for c in ch]}
 
 
+def replayed_plausibility(t: np.ndarray, tr: pd.DataFrame, cfg: Config) -> dict[str, Any]:
+    """The replayed commands (f, tau) against what the vehicle's motors can give, by the
+    plausibility rule's far-outside test (quadlog.metrics.feasibility.wrench_feasibility):
+    {"replayed_plausible": bool | None, "replayed_max_abs_thrust_N", "replayed_far_outside_share"}.
+    A figure of commands no vehicle can produce is flagged where it is shown, never plain."""
+    from quadlog.metrics.feasibility import wrench_feasibility
+    from quadlog.sim.plant import QuadXMixer
+
+    tau = _col3(tr, "tau")
+    if not len(tr) or tau is None or "f" not in tr:
+        return {"replayed_plausible": None}
+    mx = QuadXMixer(cfg.vehicle)
+    d = wrench_feasibility(t, tr["f"].to_numpy(float), tau, mx.A, mx.t_max)
+    return {"replayed_plausible": d["plausible"],
+            "replayed_max_abs_thrust_N": d["max_abs_thrust_N"],
+            "replayed_far_outside_share": d["far_outside_share"], "t_max_N": d["t_max_N"],
+            "replayed_max_abs_torque_Nm": d["max_abs_torque_Nm"]}
+
+
 def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
     """name_x, name_y, name_z as (N, 3); a KeyError naming them when the traces lack one (the
     section that needs them then becomes a warning)."""
@@ -126,7 +145,8 @@ def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
 
 def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
-               skipped: collections.Counter, warnings: list[str]) -> Summary:
+               skipped: collections.Counter, warnings: list[str],
+               full: pd.DataFrame | None = None) -> Summary:
     from quadlog import __version__
     from quadlog import metrics as M
 
@@ -151,13 +171,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                                                    "lag_s", "first_divergence_s", "rel_rmse")}}
 
     def commands() -> dict[str, Any]:
-        if not has_cmd or not n:
+        tc, tt = (t, tr) if cut is None else (t[cut], tr[cut])
+        if not has_cmd or not len(tt):
             return null_cmd
-        d = M.compare_commands(t, tr["f_log"].to_numpy(float), _need3(tr, "tau_log"),
-                               tr["f"].to_numpy(float), _need3(tr, "tau"),
+        d = M.compare_commands(tc, tt["f_log"].to_numpy(float), _need3(tt, "tau_log"),
+                               tt["f"].to_numpy(float), _need3(tt, "tau"),
                                thrust_tol_N=rc.thrust_tol_N, torque_tol_Nm=rc.torque_tol_Nm,
                                max_lag_s=rc.max_lag_s)
-        return {"present": True, **d}
+        return {"present": True, **d, **replayed_plausibility(tc, tt, cfg)}
 
     null_safety: dict[str, Any] = {k: None for k in ("min_clearance_m", "min_clearance_time_s",
                                      "min_clearance_true_m", "time_below_gamma_s",
@@ -175,10 +196,19 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         # what "true" is: the simulator's truth, or mocap (an independent measurement)
         d["true_source"] = ("simulator truth" if "truth_vehicle" in roles else
                             "mocap" if "mocap_vehicle" in roles else None)
-        d.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _need3(tr, "U"),
-                                _need3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
-                                tr["qp_status"].astype(str).tolist(),
-                                tr["qp_iter"].to_numpy(float)))
+        # what the clearance is measured to (each verdict says its reference)
+        d["reference"] = (f"the target's pose ({roles['mocap_target']})"
+                          if "mocap_target" in roles else
+                          "the onboard relative estimate" if source_name == "logged" else
+                          "the fixed pad [replay] target_position"
+                          if cfg.origin("replay", "target_position") is not None else None)
+        tt = tr if cut is None else tr[cut]
+        d.update(M.cbf_activity(tt["cbf_active"].to_numpy(bool), _need3(tt, "U"),
+                                _need3(tt, "U_c"), tt["qp_slack"].to_numpy(float),
+                                tt["qp_status"].astype(str).tolist(),
+                                tt["qp_iter"].to_numpy(float)))
+        if cut is not None:
+            d["cbf_up_to_s"] = float(div_d["t_s"])
         if not cfg.controller.cbf:
             warnings.append("the CBF is off in this config: cbf_active_fraction is 0 by design")
         return d
@@ -189,11 +219,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
     def observer() -> dict[str, Any]:
         if not n:
             return null_obs
-        eta = _col3(tr, "eta_f_true") if eta_src else None
+        tt, to = (tr, t) if cut is None else (tr[cut], t[cut])
+        eta = _col3(tt, "eta_f_true") if eta_src else None
         c = cfg.controller
-        d = M.observer_summary(t, _need3(tr, "eta_hat"), eta, tr["M_b"].to_numpy(float),
-                               tr["M_b_tight"].to_numpy(float), eta_src, alpha=c.alpha,
+        d = M.observer_summary(to, _need3(tt, "eta_hat"), eta, tt["M_b"].to_numpy(float),
+                               tt["M_b_tight"].to_numpy(float), eta_src, alpha=c.alpha,
                                assumed={"E0": c.eta_err0_bound, "eta2": c.eta_dot_bound})
+        if cut is not None:
+            d["up_to_s"] = float(div_d["t_s"])
         est, _where = flown_estimator(log)
         d["e_v_from"] = ("mocap" if source_name == "mocap" else
                          f"the {est} estimate" if est is not None else "an onboard estimate")
@@ -277,7 +310,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         from quadlog.metrics.feasibility import state_bounds, state_divergence
         from quadlog.sim.plant import QuadXMixer
 
-        if not n:
+        fr = tr if full is None else full  # the stack ran over every step: judged on all
+        if not len(fr):
             return {}
         mx = QuadXMixer(cfg.vehicle)
         J = cfg.vehicle.J_array
@@ -287,12 +321,22 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                  "eta_hat_m_s2": "eta_hat"}
         states: dict[str, np.ndarray] = {}
         for k, col in names.items():
-            x = _col3(tr, col)
+            x = _col3(fr, col)
             if x is not None:
                 states[k] = x
-        return state_divergence(t, states, {k: bounds[k] for k in states})
+        return state_divergence(fr["t_s"].to_numpy(dtype=float), states,
+                                {k: bounds[k] for k in states})
 
+    div_d = section("divergence", divergence, {})
+    # an open-loop replay whose states left their bounds: the figures of the replayed
+    # controller (commands, CBF correction, observer) are taken up to the divergence, labelled
+    cut = None
+    if div_d.get("diverged") and div_d.get("t_s") is not None and n and \
+            source_name not in (None, "logged"):
+        cut = t < float(div_d["t_s"])
     cmd_d = section("command", commands, null_cmd)
+    if cut is not None:
+        cmd_d = dict(cmd_d, up_to_s=float(div_d["t_s"]))
     cmd_d = dict(cmd_d, convention=getattr(log, "command_convention", "wrench"),
                  controller=other_controller(log) if has_cmd else None,
                  rates=section("rate setpoint", lambda: rate_setpoints(tr, log, cfg), None))
@@ -307,7 +351,6 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             + f" is at the edge of the searched +-{rc.max_lag_s:g} s: the search is clipped "
             "there, the true lag may be larger ([replay] max_lag_s)")
     feas_d = section("feasibility", feasibility, {})
-    div_d = section("divergence", divergence, {})
     saf_d = section("safety", safety, null_safety)
     obs_d = section("observer", observer, null_obs)
     trk_d = section("tracking", tracking, null_trk)

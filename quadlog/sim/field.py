@@ -173,7 +173,12 @@ def simulate_field(sc: Scenario, *, sink: Any = None, seed: int | None = None,
     est = NoisyTruthEstimator(sc.sensors.noisy_truth, rng["estimate"], dt)
     stack = ControllerStack(cfg)
     p_t = np.array(sc.initial.target_p, dtype=float)
-    s_d = np.array(cfg.controller.s_d_array, dtype=float)
+    from quadlog.metrics.tracking import feasible_reference
+
+    # the position setpoint logged in OFFBOARD: where the paper's controller may go (its s_d,
+    # clamped to gamma by the CBF when s_d asks for less)
+    s_d = np.asarray(feasible_reference(cfg.controller.s_d_array, cfg.controller.gamma,
+                                        bool(cfg.controller.cbf))[0], dtype=float)
     t0 = int(round(sc.recording.start_time_s * 1e9))
     off_ns = int(round(ff.mocap_clock_offset_s * 1e9))
     lat_ns = int(round(ff.mocap_latency_s * 1e9))
