@@ -117,7 +117,8 @@ ALWAYS = ("plot-altitude", "plot-clearance", "plot-u-z", "plot-relative-position
           "plot-position-errors", "plot-velocity", "plot-attitude-errors",
           "plot-attitude-setpoints", "plot-rate-setpoints", "plot-thrust", "plot-torque",
           "plot-motors", "plot-observer", "plot-eta-hat", "plot-cbf", "plot-detection",
-          "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames")
+          "plot-raw-imu", "plot-spectra", "plot-top-view", "plot-frames",
+          "plot-world-position", "plot-world-velocity", "plot-spectrogram")
 
 
 def parse_figures(html: str) -> dict[str, str]:
@@ -177,7 +178,7 @@ def test_full_report_structure(full) -> None:
     missing_refs = set(c.refs) - set(c.ids)
     assert not missing_refs, f"dangling references {sorted(missing_refs)[:5]}"
     figs = parse_figures(html)
-    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames"}  # no extras given
+    no_extras = {"plot-raw-imu", "plot-spectra", "plot-frames", "plot-spectrogram"}  # no extras
     assert set(ALWAYS) - no_extras <= set(figs), set(ALWAYS) - set(figs)
     drawn = charted(html)
     for pid in ALWAYS:
@@ -618,3 +619,124 @@ def test_motor_panel_shades_below_the_motor_floor(tmp_path: Path) -> None:
     iv = ch["shades"][0]["iv"]
     assert iv and iv[0][0] == pytest.approx(2.0, abs=0.011) and iv[-1][1] >= 3.9
     assert "motor_thrust_min = 1.5 N" in html
+
+
+def test_comparison_page_says_what_each_candidate_changed(tmp_path: Path) -> None:
+    """The what-if page named no candidate's change ("4.5" and "cbf = false" appeared
+    nowhere), had no delta to the baseline and four empty "Not available" boxes."""
+    from quadlog.report.compare import judge
+
+    logged = synthetic_traces(6.0, 100.0, seed=1)
+    base = synthetic_traces(6.0, 100.0, seed=2)
+    kp = synthetic_traces(6.0, 100.0, seed=3)
+    off = synthetic_traces(6.0, 100.0, seed=4)
+    figs = [("min true clearance [m]", "higher", {"logged": 0.09, "baseline": 0.1,
+                                                  "kp=4.5": 0.2, "off": -0.3}),
+            ("settling time [s]", "lower", {"baseline": 2.0, "kp=4.5": 1.5, "off": 2.0})]
+    out = render_comparison_report(
+        tmp_path / "c.html", "what if", [("logged", logged), ("baseline", base),
+                                         ("kp=4.5", kp), ("off", off)],
+        changes={"kp=4.5": {"controller.kp": {"baseline": 3.0, "candidate": 4.5}},
+                 "off": {"controller.cbf": {"baseline": True, "candidate": False}}},
+        fidelity=("Fidelity of the counterfactual", ([ "position RMSE [m]"], [[0.002]])),
+        figures=figs, baseline="baseline", extras={"fidelity": {
+            "logged": "logged", "baseline": "baseline", "threshold_m": 0.05}})
+    html = out.read_text(encoding="utf-8")
+    c = check(html)
+    assert c.errors == [] and c.stack == [] and c.external == []
+    rows = dict(re.findall(r'<tr data-candidate="([^"]+)">(.*?)</tr>', html, flags=re.S))
+    cells = {k: re.findall(r"<td[^>]*>(.*?)</td>", v) for k, v in rows.items()}
+    assert cells["kp=4.5"] == ["<code>controller.kp</code>", "3", "4.5"]
+    assert cells["off"] == ["<code>controller.cbf</code>", "true", "false"]
+    # reading order: the changes, then the fidelity, then the figures with their deltas
+    assert html.index('id="changes"') < html.index("Fidelity of the counterfactual") < \
+        html.index('id="figures-delta"')
+    judged = re.findall(r'data-judge="([a-z]*)">([^<]*)</td>', html)
+    assert judged[:4] == [("better", "0.1 (\u25b2 better)"), ("worse", "-0.4 (\u25bc worse)"),
+                          ("better", "-0.5 (\u25b2 better)"), ("same", "0 (= same)")]
+    assert judge(1.0, 2.0, "lower") == "worse" and judge(None, 2.0, "lower") == ""
+    # no empty boxes: a panel without data is listed once with why, never drawn empty
+    assert "Not available" not in html and 'class="placeholder"' not in html
+    assert html.count('<li id="plot-raw-imu" class="missing"') == 1
+    # the fidelity panel comes first, and the captions are the comparison's
+    figs_ = parse_figures(html)
+    assert list(figs_)[0] == "plot-fidelity"
+    assert "distance baseline - recorded" in charted(html)["plot-fidelity"][0]
+    assert "every run in its colour" in figs_["plot-thrust"]
+    assert "this replay's recomputation" not in html
+
+
+def test_world_frame_position_and_velocity_setpoint_estimate_truth() -> None:
+    df = synthetic_traces(4.0, 100.0, seed=5)
+    html = render_report(synthetic_summary(df), df)
+    drawn = charted(html)
+    assert drawn["plot-world-position"][0] == ["p_x setpoint (p_t + s_d)", "p_x estimate (p_t + s)",
+                                               "p_x truth"]
+    assert drawn["plot-world-velocity"][2][2] == "v_z truth"
+    sp = spec_of(html)
+    ch = [p for p in sp["panels"] if p["panel"] == "plot-world-position"][0]["charts"][0]
+    est = decode(html, 0, ch["series"][1]["runs"]["0"]["y"][0])
+    np.testing.assert_allclose(est, (df["p_target_x"] + df["s_x"]).to_numpy(np.float32),
+                               rtol=1e-6)
+    ch = [p for p in sp["panels"] if p["panel"] == "plot-world-velocity"][0]["charts"][1]
+    truth = decode(html, 0, ch["series"][2]["runs"]["0"]["y"][0])
+    v = np.gradient(df["p_vehicle_y"].to_numpy(), df["t_s"].to_numpy())
+    np.testing.assert_allclose(truth[5:-5], v[5:-5].astype(np.float32), rtol=1e-5, atol=1e-6)
+    dm = synthetic_traces(4.0, 100.0, seed=5, mocap=False)
+    html = render_report(synthetic_summary(dm, mocap=False), dm)
+    assert "no world-frame positions" in (missing(html, "plot-world-position") or "")
+
+
+def test_flight_phases_are_bands_on_the_time_charts() -> None:
+    """The summary's phases are on the log's clock; the charts' t = 0 is the first replayed
+    step: the bands are shifted by the offset the traces' t_log_s gives."""
+    df = synthetic_traces(6.0, 100.0, seed=6).assign(
+        t_log_s=lambda d: d["t_s"] + 2.5)
+    s = synthetic_summary(df)
+    s["phases"] = {"source": "PX4 vehicle_status", "known": True, "end_s": 9.0,
+                   "spans": [{"phase": "disarmed", "start_s": 0.0, "end_s": 2.0},
+                             {"phase": "on_ground", "start_s": 2.0, "end_s": 3.0},
+                             {"phase": "airborne", "start_s": 3.0, "end_s": 9.0}],
+                   "modes": [{"mode": "posctl", "start_s": 0.0, "end_s": 4.0},
+                             {"mode": "offboard", "start_s": 4.0, "end_s": 9.0}]}
+    html = render_report(s, df)
+    ph = spec_of(html)["runs"][0]["phases"]
+    assert ph["spans"] == [[-2.5, -0.5, "disarmed"], [-0.5, 0.5, "on_ground"],
+                           [0.5, 6.5, "airborne"]]
+    assert ph["modes"][1] == [1.5, 6.5, "offboard"]
+    safety = html[html.index('<section id="sec-safety"'):]
+    safety = safety[:safety.index("</section>")]
+    assert "Flight phases" in safety and "on the ground (armed)" in safety and "offboard" in safety
+    assert "= log time - 2.500 s" in spec_of(html)["panels"][0]["charts"][0]["xlabel"]
+    assert "phases" not in spec_of(render_report(synthetic_summary(df), df))["runs"][0] or \
+        spec_of(render_report(synthetic_summary(df), df))["runs"][0]["phases"] is None
+
+
+def test_spectrogram_finds_a_vibration_line() -> None:
+    """A 62.5 Hz vibration on the gyro's x axis from t = 4 s: the spectrogram's strongest
+    frequency after 4 s is 62.5 Hz, before it the floor; the panel draws both sensors."""
+    from quadlog.report.panels_sensors import colour_map
+    from quadlog.report.spectra import imu_spectrogram
+
+    fs, n = 500.0, 5000
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(0)
+    gyro = rng.normal(0, 1e-3, (n, 3))
+    gyro[:, 0] += np.where(t >= 4.0, 0.2 * np.sin(2 * np.pi * 62.5 * t), 0.0)
+    acc = rng.normal(0, 1e-2, (n, 3))
+    ns = (1_700_000_000_000_000_000 + t * 1e9).astype(np.int64)
+    sg = imu_spectrogram(ns, acc, gyro)
+    assert sg is not None and sg["gyro_psd"].shape == (len(sg["f_hz"]), len(sg["t_ns"]))
+    tc = (sg["t_ns"] - ns[0]) * 1e-9
+    late = sg["gyro_psd"][:, tc > 5.0]
+    early = sg["gyro_psd"][:, tc < 3.0]
+    assert sg["f_hz"][np.argmax(late.mean(axis=1))] == pytest.approx(62.5, abs=2.0)
+    k = int(np.argmin(np.abs(sg["f_hz"] - 62.5)))
+    assert late[k].mean() > 1e3 * early[k].mean()
+    assert colour_map(np.array([[0.0, 1.0, np.nan]])).tolist() == [[[68, 1, 84], [253, 231, 37],
+                                                                   [255, 255, 255]]]
+    df = synthetic_traces(10.0, 100.0, seed=7).assign(
+        stamp_ns=lambda d: ns[0] + (d["t_s"] * 1e9).astype(np.int64))
+    html = render_report(synthetic_summary(df), df, extras={"spectrogram": sg})
+    fig = parse_figures(html)["plot-spectrogram"]
+    assert fig.count("<svg class=\"specgram\"") == 2 and "data:image/png;base64," in fig

@@ -149,10 +149,12 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
                full: pd.DataFrame | None = None) -> Summary:
     from quadlog import __version__
     from quadlog import metrics as M
+    from quadlog.metrics.requirements import Requirements
 
     n = len(tr)
     t = tr["t_s"].to_numpy(dtype=float) if n else np.zeros(0)
     rc = cfg.replay
+    req = Requirements.of(cfg)  # the thresholds judged: the user's, never the log's
 
     def section(name: str, fn: Any, null: Any) -> Any:
         try:
@@ -191,7 +193,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         if not n:
             return null_safety
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
-        d = M.safety_summary(t, tr["s_z"].to_numpy(float), cfg.controller.gamma, st)
+        d = M.safety_summary(t, tr["s_z"].to_numpy(float), req.gamma_m, st)
         roles = getattr(log, "roles", None) or {}
         # what "true" is: the simulator's truth, or mocap (an independent measurement)
         d["true_source"] = ("simulator truth" if "truth_vehicle" in roles else
@@ -222,9 +224,14 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         tt, to = (tr, t) if cut is None else (tr[cut], t[cut])
         eta = _col3(tt, "eta_f_true") if eta_src else None
         c = cfg.controller
-        d = M.observer_summary(to, _need3(tt, "eta_hat"), eta, tt["M_b"].to_numpy(float),
-                               tt["M_b_tight"].to_numpy(float), eta_src, alpha=c.alpha,
-                               assumed={"E0": c.eta_err0_bound, "eta2": c.eta_dot_bound})
+        mb, mbt = tt["M_b"].to_numpy(float), tt["M_b_tight"].to_numpy(float)
+        if req.observer_differs():  # M_b (20) with the required constants, not the flown
+            from quadlog.metrics.observer import bounds_for
+
+            mb, mbt = bounds_for(to, mb, c.alpha, (c.eta_err0_bound, c.eta_dot_bound),
+                                 (req.eta_err0_bound, req.eta_dot_bound))
+        d = M.observer_summary(to, _need3(tt, "eta_hat"), eta, mb, mbt, eta_src, alpha=c.alpha,
+                               assumed={"E0": req.eta_err0_bound, "eta2": req.eta_dot_bound})
         if cut is not None:
             d["up_to_s"] = float(div_d["t_s"])
         est, _where = flown_estimator(log)
@@ -371,7 +378,8 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
             "(the divergence section says when they leave their physical bounds); "
             "--state-source logged is the exact check of the controller, --resync S a "
             "k-step-ahead comparison")
-    ver = section("verdict", lambda: M.verdicts(body, gamma=cfg.controller.gamma,
+    body["requirements"] = req.to_dict()
+    ver = section("verdict", lambda: M.verdicts(body, gamma=req.gamma_m,
                                                 thrust_tol_N=rc.thrust_tol_N,
                                                 torque_tol_Nm=rc.torque_tol_Nm,
                                                 settle_band_m=rc.settle_band_m,
@@ -388,6 +396,7 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         log=logd, config=to_dict(cfg), config_hash=config_hash(cfg), state_source=source_name,
         n_steps=n, rate_hz=rate, commands=cmd_d, safety=saf_d, observer=obs_d, tracking=trk_d,
         verdicts=ver, skipped=_skipped_dict(skipped), feasibility=feas_d, divergence=div_d,
+        requirements=req.to_dict(),
         warnings=list(dict.fromkeys(warnings)), quadlog_version=__version__,
         created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
 
