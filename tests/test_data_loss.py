@@ -66,10 +66,10 @@ def test_a_batch_row_of_a_cut_log_is_partial(cut_ulog: Path, tmp_path: Path) -> 
     assert not again.cached and again.status == "partial"
 
 
-def _bag(path: Path, n: int = 400, target_from: int = 0) -> Path:
-    """An uncompressed ROS1 bag in one big chunk: IMU and vehicle pose at 200 Hz, the target's
-    pose from message ``target_from`` on."""
-    with LogWriter(path, fmt="bag", compression="none", chunk_size=1 << 22) as w:
+def _bag(path: Path, n: int = 400, target_from: int = 0, compression: str = "none") -> Path:
+    """A ROS1 bag in one big chunk (uncompressed by default): IMU and vehicle pose at 200 Hz,
+    the target's pose from message ``target_from`` on."""
+    with LogWriter(path, fmt="bag", compression=compression, chunk_size=1 << 22) as w:
         for i in range(n):
             t = 10**9 + i * 5_000_000
             w.imu(t, np.eye(3), np.zeros(3), np.array([0.0, 0.0, 9.81]))
@@ -79,8 +79,13 @@ def _bag(path: Path, n: int = 400, target_from: int = 0) -> Path:
     return path
 
 
-def test_recover_keeps_the_intact_messages_of_a_cut_uncompressed_chunk(tmp_path: Path) -> None:
-    full = _bag(tmp_path / "full.bag")
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_recover_keeps_the_intact_messages_of_a_cut_chunk(tmp_path: Path, compression: str
+                                                          ) -> None:
+    """Cut in the middle of its one chunk, the bag kept none of its messages; now the chunk's
+    records before the cut (an lz4 chunk's complete frame blocks) are read."""
+    full = _bag(tmp_path / "full.bag", n=1000 if compression == "lz4" else 400,
+                compression=compression)
     data = full.read_bytes()
     cut = tmp_path / "cut.bag"
     cut.write_bytes(data[: len(data) // 2])  # the one chunk, cut in the middle
@@ -89,7 +94,7 @@ def test_recover_keeps_the_intact_messages_of_a_cut_uncompressed_chunk(tmp_path:
         open_log(cut)
     with open_log(full) as a, open_log(cut, recover=True) as b:
         want, got = a.read("imu"), b.read("imu")
-        assert 150 < len(got) < 250  # half the file: about half of 400 (it kept 0 of them)
+        assert 0.25 * len(want) < len(got) < len(want)  # (it kept none of them)
         np.testing.assert_array_equal(got.stamp_ns, want.stamp_ns[:len(got)])
         lost = data_loss(b.warnings)
         assert lost and "intact" in lost[0]

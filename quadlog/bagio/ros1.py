@@ -287,8 +287,7 @@ class Ros1Bag:
                     yield kind, item
                 if kept:
                     k = sum(kind == "msg" for kind, _ in kept)
-                    what += (f"; that uncompressed chunk's first {k} messages, before the cut, "
-                             "are intact")
+                    what += (f"; that chunk's first {k} messages, before the cut, are intact")
                 raise BagDamage(what, pos, n_msgs, n_msgs) from None
             for kind, item in items:
                 if kind == "msg":
@@ -297,10 +296,11 @@ class Ros1Bag:
             pos = nxt
 
     def _partial_chunk(self, pos: int) -> list[tuple[str, object]]:
-        """The complete records of an uncompressed chunk record at ``pos`` that the file cuts
-        short (its data runs past the end of the file): its messages are stored as they are,
-        so every message record before the cut is intact. [] for anything else (a compressed
-        chunk cannot be decompressed in part; a record that is not a chunk)."""
+        """The complete records of a chunk record at ``pos`` that the file cuts short (its
+        data runs past the end of the file). An uncompressed chunk stores its messages as they
+        are, so every message record before the cut is intact; an lz4 chunk gives back its
+        complete frame blocks (bz2's 900 kB blocks rarely fit a chunk: usually nothing). []
+        for a record that is not a chunk."""
         fh = self._fh
         try:
             fh.seek(pos)
@@ -308,11 +308,20 @@ class Ros1Bag:
             if hlen > self.size - pos:
                 return []
             h = _fields(fh.read(hlen), 0, hlen)
-            if h.get("op", b"\xff")[0] != OP_CHUNK or h.get("compression", b"none") != b"none":
+            if h.get("op", b"\xff")[0] != OP_CHUNK:
                 return []
             fh.read(4)  # the chunk's data length (past the end of the file)
             data = fh.read()
-        except (ValueError, KeyError, IndexError, struct.error, OSError):
+            comp = h.get("compression", b"none")
+            if comp == b"lz4":
+                import lz4.frame
+
+                data = lz4.frame.LZ4FrameDecompressor().decompress(data)
+            elif comp == b"bz2":
+                data = bz2.BZ2Decompressor().decompress(data)
+            elif comp != b"none":
+                return []
+        except (ValueError, KeyError, IndexError, struct.error, OSError, RuntimeError, EOFError):
             return []
         out: list[tuple[str, object]] = []
         try:
