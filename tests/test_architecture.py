@@ -19,8 +19,9 @@ LAYERS: list[tuple[str, list[str]]] = [
     ("pure core", ["geometry", "controllers", "estimation", "metrics"]),
     ("I/O", ["bagio", "vision", "report"]),
     # sim writes its logs through bagio and renders through vision: a flow using I/O.
-    # whatif re-flies logs on sim's plant with replay's config resolution; batch may run it.
-    ("flows", ["sim", "replay", "whatif", "batch"]),
+    # whatif re-flies logs on sim's plant with replay's config resolution; batch may run it;
+    # tune searches gains by re-flying candidates through whatif.
+    ("flows", ["sim", "replay", "whatif", "batch", "tune"]),
     ("cli", ["cli", "__main__"]),
 ]
 ORDER = [unit for _, units in LAYERS for unit in units]
@@ -188,6 +189,7 @@ DECLARED = {
     "typer": "typer", "rich": "rich", "pupil_apriltags": "pupil-apriltags", "pyarrow": "pyarrow",
     "matplotlib": "matplotlib", "mpl_toolkits": "matplotlib",
     "lz4": "lz4", "zstandard": "zstandard", "yaml": "pyyaml", "pyulog": "pyulog",
+    "optuna": "optuna",
     "click": "typer",  # only as the fallback for typer < 0.29, which depends on click
     "dask": "dask[distributed] (extra 'dask')",
     "distributed": "dask[distributed] (extra 'dask')",
