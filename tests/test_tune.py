@@ -291,3 +291,18 @@ def test_a_foreign_flight_is_used_only_when_allowed():
     assert f.used and f.fidelity["position_rmse_m"] is None
     assert any("reconstruction alone" in n for n in f.notes)
     assert math.isnan(float("nan"))
+
+
+def test_values_the_config_rejects_are_infeasible_trials_with_the_reason(landings, tmp_path):
+    """apf = true on a CBF flight: the config refuses both safety layers at once; the trial is
+    infeasible, says why, and the search goes on."""
+    from quadlog.tune import tune
+
+    sp = _write(tmp_path / "s.toml", '[space]\n"controller.apf" = { choices = [true, false] }\n'
+                                     '"controller.kp" = { low = 0.6, high = 0.9 }\n')
+    r = tune([landings[0]], sp, trials=4, seed=1, workers=1, report=False)
+    rejected = [t for t in r.trials if t.status == "rejected"]
+    assert rejected and all(not t.feasible for t in rejected)
+    assert all("cbf and apf" in (t.reason or "") for t in rejected)
+    assert all(t.values["controller.apf"] for t in rejected)
+    assert any(t.status == "flown" for t in r.trials)
