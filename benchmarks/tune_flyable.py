@@ -56,14 +56,16 @@ def main(argv: list[str] | None = None) -> int:
         logs.append(p)
     t = time.perf_counter()
     r = tune(logs, SPACE, objective="attitude=1,torque=1", trials=a.trials, seed=a.seed,
-             workers=a.workers, report=False)
+             workers=a.workers, report=False, out_dir=CACHE / f"tune_{int(a.duration)}s")
     wall = time.perf_counter() - t
     keys = [p.key for p in r.space.params]
     flyable = {k: float(FLYABLE_GAINS[k.split(".")[1]]) for k in keys}
-    feas = sorted((x for x in r.trials if x.feasible), key=lambda x: x.objective or 0.0)
-    seen = {tuple(sorted(x.values.items())): x for x in r.trials}
-    print(f"{len(r.trials)} trials ({len(seen)} distinct points of 64), {len(feas)} feasible, "
-          f"{wall:.0f} s; the flown (flyable) gains score {r.baseline['objective']:.4g}")
+    seen: dict[tuple, object] = {}
+    for x in r.trials:  # one per distinct point (TPE asks a categorical point again)
+        seen.setdefault(tuple(sorted(x.values.items())), x)
+    feas: list = sorted((x for x in seen.values() if x.feasible), key=lambda x: x.objective or 0.0)
+    print(f"{len(r.trials)} trials ({len(seen)} distinct points of 64), {len(feas)} feasible "
+          f"points, {wall:.0f} s; the flown (flyable) gains score {r.baseline['objective']:.4g}")
     for f in r.flights:
         print(f"  {f.name}: fidelity RMSE {f.fidelity.get('position_rmse_m')}, "
               f"{'used' if f.used else 'excluded: ' + str(f.excluded)}")
@@ -72,7 +74,16 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(f"{k.split('.')[1]} = {v:g}" for k, v in x.values.items()))
     rank = next((i for i, x in enumerate(feas) if x.values == flyable), None)
     print("flyable set " + ("not among the trials" if rank is None else
-                            f"ranks {rank + 1} of {len(feas)} feasible trials"))
+                            f"ranks {rank + 1} of {len(feas)} feasible points"))
+    # the hand-made grid had the HOSM gains together: (3, 4.5, 3.3) or (2, 2, 1)
+    grid = [x for x in feas if (x.values["controller.kx1"], x.values["controller.kx2"],
+                                x.values["controller.kx3"]) in ((3.0, 4.5, 3.3), (2.0, 2.0, 1.0))]
+    if grid:
+        g = grid[0]
+        print(f"best of the hand-made grid's points flown ({len(grid)} feasible): J = "
+              f"{g.objective:.4g}, " + ", ".join(f"{k.split('.')[1]} = {v:g}"
+                                                  for k, v in g.values.items())
+              + ("  (the flyable set)" if g.values == flyable else ""))
     if r.best is not None:
         print("best: " + ", ".join(f"{k} = {v:g}" for k, v in r.best.values.items())
               + ("  (the flyable set)" if r.best.values == flyable else ""))

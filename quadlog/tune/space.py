@@ -92,9 +92,9 @@ def requirement_keys() -> set[str]:
     config's [requirements] table where the config has one; without it, the controller keys
     the verdicts read their requirement from (the collision radius gamma of (40) and the
     observer's bounds of (20))."""
-    req = next((f for f in fields(Config) if f.name == "requirements"), None)
-    if req is not None:
-        return {f"requirements.{f.name}" for f in fields(req.type)}  # type: ignore[arg-type]
+    sec = get_type_hints(Config).get("requirements")
+    if sec is not None:
+        return {f"requirements.{f.name}" for f in fields(sec)}
     return {"controller.gamma", "controller.eta_dot_bound", "controller.eta_err0_bound"}
 
 
