@@ -3,6 +3,7 @@ optimiser"): Optuna's TPE against scipy's differential evolution on one problem,
 budget, several seeds. A benchmark, not a test: prints a table.
 
     python benchmarks/tune_optimisers.py [--trials 48] [--seeds 1,2,3] [--duration 5]
+                                         [--optimizers tpe,de]
 
 The problem: three flyable landings (benchmarks/bench_tune.py's, ``--duration`` s each),
 the space of bench_tune.py (kp, kv, alpha log-scaled, kr1), the default objective
@@ -30,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--optimizers", default="tpe,de")
     a = ap.parse_args(argv)
     from quadlog.tune import tune
 
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     space.write_text(SPACE)
     marks = [a.trials // 3, 2 * a.trials // 3, a.trials]
     rows: dict[str, list[tuple[list[float], float, float]]] = {}
-    for opt in ("tpe", "de"):
+    for opt in a.optimizers.split(","):
         for seed in (int(s) for s in a.seeds.split(",")):
             t = time.perf_counter()
             r = tune(logs, space, trials=a.trials, seed=seed, optimizer=opt,

@@ -242,13 +242,16 @@ def _traces(s_z: np.ndarray, saturated: np.ndarray | None = None) -> pd.DataFram
 def test_clearance_is_judged_against_the_requirements_gamma_not_the_candidates():
     from quadlog.tune.constraints import Constraints, flight_figures, requirements_gamma
 
-    cfg = Config().with_overrides({"controller": {"gamma": 0.3}})
     assert requirements_gamma(Config()) == pytest.approx(0.7)
+    assert requirements_gamma(Config().with_overrides(
+        {"requirements": {"gamma_m": 0.5}})) == pytest.approx(0.5)
+    # a candidate whose controller keeps only 0.3 m is still judged at the required 0.7 m
+    cfg = Config().with_overrides({"controller": {"gamma": 0.3}})
+    assert requirements_gamma(cfg) == pytest.approx(0.7)
     s_z = -np.linspace(1.0, 0.6, 200)  # comes down to 0.6 m above the target
-    fig = flight_figures(_traces(s_z), cfg, 0.7, "ok")
-    # the candidate's own gamma (0.3) would call this 0.3 m clear; the requirement: -0.1 m
-    assert fig["safety.min_clearance_true_m"] == pytest.approx(0.3)
-    assert fig["min_clearance_req_m"] == pytest.approx(-0.1)
+    fig = flight_figures(_traces(s_z), cfg, requirements_gamma(cfg), "ok")
+    assert fig["min_clearance_req_m"] == pytest.approx(-0.1)  # not +0.3 against its own 0.3
+    assert fig["safety.min_clearance_true_m"] == pytest.approx(-0.1)  # whatif's, the same
     v = Constraints().violations(fig)
     assert any("clearance" in x for x in v)
     assert not any("clearance" in x for x in Constraints(margin_m=-0.2).violations(fig))

@@ -1,7 +1,7 @@
 """What makes a flight "flyable": the bounds a gain set must meet with the motor model on, and
-the per-flight figures they are judged on (shared by the gain search
-``benchmarks/flyable_gain_search.py``, the side-by-side table ``benchmarks/flyable_table.py``
-and ``tests/test_sim_flyable.py``).
+the per-flight figures they are judged on (shared by the side-by-side table
+``benchmarks/flyable_table.py`` and ``tests/test_sim_flyable.py``; the gain set itself is
+re-derived by ``quadlog tune`` in ``benchmarks/tune_flyable.py``).
 
 Bounds (with ``vehicle.motor_limits`` on):
 
@@ -25,8 +25,9 @@ import numpy as np
 
 from quadlog.sim.plant import QuadXMixer
 
-#: The flyable gain set ([controller] keys; the rest of [controller] keeps its defaults), found
-#: by benchmarks/flyable_gain_search.py and flown by every ``*_flyable`` scenario (which also
+#: The flyable gain set ([controller] keys; the rest of [controller] keeps its defaults), chosen
+#: by a grid search (re-derived by quadlog tune: benchmarks/tune_flyable.py, docs/tune.md) and
+#: flown by every ``*_flyable`` scenario (which also
 #: switch on vehicle.motor_limits and motor_lag). Why each differs from Table I:
 #: docs/equations.md "A flyable gain set".
 FLYABLE_GAINS: dict[str, float] = {

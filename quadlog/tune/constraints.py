@@ -29,9 +29,10 @@ MIN_INSIDE = 0.99
 
 
 def requirements_gamma(cfg: Config) -> float:
-    """The collision radius the safety constraint judges against [m]: the requirements'
-    ``gamma_m`` where the config has a [requirements] table, else the gamma of the config
-    the verdicts judge with (the flown config's [controller] gamma)."""
+    """The collision radius the safety constraint judges against [m]: the [requirements]
+    table's ``gamma_m`` (what the verdicts judge; from the user's side, never from a log),
+    not the candidate controller's own ``controller.gamma``; a config without the table
+    (older quadlog) falls back to its [controller] gamma."""
     req = getattr(cfg, "requirements", None)
     if req is not None and getattr(req, "gamma_m", None) is not None:
         return float(req.gamma_m)

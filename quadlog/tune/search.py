@@ -17,7 +17,7 @@ Optimisers (docs/tune.md "Choosing the optimiser"):
 
 * ``tpe`` (default): Optuna's TPE sampler, ask/tell, constrained (the constraint violations
   of each trial are told with it), ``constant_liar`` so that a batch asked before its results
-  spreads out;
+  spreads out, started from a seeded Latin hypercube (its startup trials);
 * ``de``: scipy's differential evolution on the unit cube (choices by equal shares,
   log-scaled ranges on their log), population evaluated a generation at a time, infeasible
   trials scored by a penalty above every feasible one.
@@ -323,13 +323,15 @@ def _tpe(problem: Problem, n_trials: int, seed: int, batch: int) -> list[Trial]:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     cons = problem.constraints
+    n_start = min(n_trials, max(4, min(10, n_trials // 5)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         sampler = optuna.samplers.TPESampler(
-            seed=seed, multivariate=True, constant_liar=True,
-            n_startup_trials=max(4, min(10, n_trials // 5)))
+            seed=seed, multivariate=True, constant_liar=True, n_startup_trials=n_start)
     study = optuna.create_study(direction="minimize", sampler=sampler)
     dists = _distributions(problem.space)
+    for values in _start(problem.space, n_start, seed):
+        study.enqueue_trial(values, skip_if_exists=False)
     done: list[Trial] = []
     while len(done) < n_trials:
         k = min(batch, n_trials - len(done))
@@ -344,6 +346,19 @@ def _tpe(problem: Problem, n_trials: int, seed: int, batch: int) -> list[Trial]:
             study.tell(ot, float(value))
         done.extend(trials)
     return done
+
+
+def _start(space: Space, n: int, seed: int) -> list[dict[str, Any]]:
+    """TPE's start: ``n`` points of a seeded Latin hypercube over the space (each key's range
+    cut in ``n`` equal shares, one point in each; docs/tune.md "Choosing the optimiser"),
+    instead of independent random draws, which leave parts of a range unvisited."""
+    from scipy.stats import qmc
+
+    if n < 1:
+        return []
+    pts = qmc.LatinHypercube(d=len(space.params), seed=seed).random(n)
+    return [{p.key: _clean(unit_to_value(p, u[i])) for i, p in enumerate(space.params)}
+            for u in pts]
 
 
 def _de(problem: Problem, n_trials: int, seed: int, batch: int) -> list[Trial]:

@@ -89,9 +89,8 @@ class Space:
 
 def requirement_keys() -> set[str]:
     """The keys of what the verdicts judge against (the requirements): the keys of the
-    config's [requirements] table where the config has one; without it, the controller keys
-    the verdicts read their requirement from (the collision radius gamma of (40) and the
-    observer's bounds of (20))."""
+    config's [requirements] table (a config without one, older quadlog: the controller keys
+    the verdicts then read their requirement from, gamma of (40) and the bounds of (20))."""
     sec = get_type_hints(Config).get("requirements")
     if sec is not None:
         return {f"requirements.{f.name}" for f in fields(sec)}
