@@ -68,6 +68,7 @@
         var base = {label: label, stroke: colour, width: s.width, dash: dash, spanGaps: false,
                     points: {show: false}, value: function (u, v) { return fmt(v); }};
         if (s.step) { base.paths = uPlot.paths.stepped({align: 1}); }
+        if (s.sparse) { base.spanGaps = true; base.points = {show: true, size: 4, width: 1}; }
         if (s.envelope) {
           var mean = decode(r, cc.keys[0]), lo = decode(r, cc.keys[1]), hi = decode(r, cc.keys[2]);
           tab.push(mean, hi, lo);
@@ -108,6 +109,7 @@
         if (b > a - 1) { ctx.fillRect(a, top, Math.max(b - a, 1), h); }
       });
     });
+    if (ch.time) { drawPhases(u); }
     if (ch.time) {
       SPEC.runs.forEach(function (run) {
         if (run.diverged_at_s == null) { return; }
@@ -127,6 +129,40 @@
       });
     }
     ctx.restore();
+  }
+
+  // The flight's phases (airborne, on the ground, disarmed) and the autopilot's modes as two
+  // thin bands along the top of a time chart, from the first run that has them; a mode's name
+  // is written in its band where it fits.
+  function drawPhases(u) {
+    var run = null;
+    for (var i = 0; i < SPEC.runs.length; i++) { if (SPEC.runs[i].phases) { run = SPEC.runs[i]; break; } }
+    if (!run) { return; }
+    var ctx = u.ctx, dpr = devicePixelRatio, top = u.bbox.top, hb = 5 * dpr;
+    var left = u.bbox.left, right = u.bbox.left + u.bbox.width;
+    function span(a, b) {
+      var x0 = Math.max(u.valToPos(a, "x", true), left), x1 = Math.min(u.valToPos(b, "x", true), right);
+      return x1 > x0 ? [x0, x1] : null;
+    }
+    var ph = run.phases;
+    ph.spans.forEach(function (sp) {
+      var s = span(sp[0], sp[1]);
+      if (!s) { return; }
+      ctx.fillStyle = hexA(ph.colors[sp[2]] || "#DDDDDD", 0.85);
+      ctx.fillRect(s[0], top, s[1] - s[0], hb);
+    });
+    ctx.font = (9 * dpr) + "px system-ui,sans-serif";
+    ph.modes.forEach(function (m, k) {
+      var s = span(m[0], m[1]);
+      if (!s) { return; }
+      ctx.fillStyle = k % 2 ? "rgba(120,120,120,0.28)" : "rgba(120,120,120,0.14)";
+      ctx.fillRect(s[0], top + hb, s[1] - s[0], 2 * hb);
+      var w = ctx.measureText(m[2]).width;
+      if (w + 4 * dpr < s[1] - s[0]) {
+        ctx.fillStyle = "#333"; ctx.textAlign = "left";
+        ctx.fillText(m[2], s[0] + 2 * dpr, top + 3 * hb - 2 * dpr);
+      }
+    });
   }
 
   function drawMarks(u, ch) {
@@ -167,6 +203,9 @@
   // [x, y, w, h] in canvas pixels (kept on the chart for the browser tests).
   function layoutEvents(u, ctx, dpr) {
     var left = u.bbox.left, right = u.bbox.left + u.bbox.width, top = u.bbox.top;
+    var ph = null;  // below the phase bands
+    SPEC.runs.forEach(function (r) { ph = ph || r.phases; });
+    if (ph) { top += (ph.modes.length ? 16 : 6) * dpr; }
     var lh = 12 * dpr, gap = 4 * dpr, pad = 3 * dpr;
     var rows = Math.max(1, Math.floor(u.bbox.height * 0.5 / lh));
     var items = [];
@@ -346,6 +385,17 @@
           setScale: [syncScales]
         }
       };
+      if (ch.log) {  // whole decades, with the positive reference lines (a band) in view
+        opts.scales.y.range = function (u, mn, mx) {
+          if (mn == null || mx == null || !(mn > 0) || !(mx > 0)) { return [0.1, 10]; }
+          ch.refs.forEach(function (rf) {
+            if (rf.y > 0) { mn = Math.min(mn, rf.y); mx = Math.max(mx, rf.y); }
+          });
+          var lo = Math.floor(Math.log10(mn)), hi = Math.ceil(Math.log10(mx));
+          if (hi <= lo) { hi = lo + 1; }
+          return [Math.pow(10, lo), Math.pow(10, hi)];
+        };
+      }
       if (!ch.log) {  // the reference lines (gamma, the setpoint, limits) stay in view
         opts.scales.y.range = function (u, mn, mx) {
           if (mn == null || mx == null) { return [0, 1]; }
