@@ -191,10 +191,12 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         summary = _load_summary(out)
         written = [n for n in task.keep if (out / n).exists()]
         # a replay that stopped before the end of the log (or could not write a file), or of a
-        # log read only in part (data lost to damage or a cut: the summary's data_loss), kept
-        # partial results: the row keeps them, flagged (never cached), and the batch exits 2
+        # log read only in part (data lost to damage or a cut: the summary's data_loss), or
+        # whose streams cover less than [replay] partial_share of the flight (coverage.partial),
+        # kept partial results: the row keeps them, flagged (never cached), and the batch exits 2
         bad = (getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
-               or _loss_reason(summary))
+               or _loss_reason(summary)
+               or ((summary or {}).get("coverage") or {}).get("partial"))
         status = "partial" if bad else "ok"
         cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
                           extra={"log_sha256": log_sha, "files": written})
