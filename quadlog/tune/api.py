@@ -130,7 +130,8 @@ def tune(logs: Sequence[str | Path], space: Space | str | Path, *,
          workers: int | None = None, scheduler: str | None = None,
          out_dir: str | Path | None = None, optimizer: str = "tpe",
          batch: int = DEFAULT_BATCH, margin: float = 0.0,
-         estimator: str = "replayed-error", allow_foreign: bool = False,
+         estimator: str = "replayed-error", config_base: str = "flown",
+         allow_foreign: bool = False,
          search_requirements: bool = False, progress: bool = False, profile: str = "auto",
          plant_hz: float = 1000.0, report: bool = True,
          adjust: Callable[[Config], Config] | None = None,
@@ -149,6 +150,9 @@ def tune(logs: Sequence[str | Path], space: Space | str | Path, *,
     if estimator not in ESTIMATORS:
         raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, "
                          f"got {estimator!r}")
+    from quadlog.config_overlay import check_base
+
+    check_base(config_base)
     sp = space if isinstance(space, Space) else load_space(
         space, search_requirements=search_requirements)
     obj = parse_objective(objective, robust)
@@ -157,7 +161,8 @@ def tune(logs: Sequence[str | Path], space: Space | str | Path, *,
     say = on_stage or (lambda _s: None)
     flights = load_flights(list(logs), baseline_config, estimator=estimator, holdout=holdout,
                            profile=profile, plant_hz=plant_hz, adjust=adjust,
-                           progress=lambda p: say(f"reconstructing {p}"))
+                           progress=lambda p: say(f"reconstructing {p}"),
+                           config_base=config_base)
     # every value of the space must apply to every flight's config (a cross-check between
     # keys is a trial's rejection, a bad key is refused here)
     out = Path(out_dir) if out_dir is not None else None
@@ -170,7 +175,8 @@ def tune(logs: Sequence[str | Path], space: Space | str | Path, *,
                    "workers": n_workers if not scheduler else None, "scheduler": scheduler,
                    "holdout": holdout, "resumed_from": len(store.data),
                    "baseline_config": (str(baseline_config)
-                                       if isinstance(baseline_config, (str, Path)) else None)}
+                                       if isinstance(baseline_config, (str, Path)) else None),
+                   "config_base": "given" if baseline_config is not None else config_base}
     with TaskPool(n_workers, scheduler, preload=PRELOAD) as pool:
         say("flying the baselines")
         _baselines(flights, pool, estimator, plant_hz, obj, cons, allow_foreign, warnings)

@@ -83,18 +83,20 @@ def _identity(path: Path) -> str:
 
 def load_flight(log: str | Path, baseline_config: Config | str | Path | None, *,
                 estimator: str, profile: str = "auto", plant_hz: float = 1000.0,
-                adjust: Callable[[Config], Config] | None = None) -> Flight:
-    """Open ``log``, resolve its flown config and reconstruct it (quadlog.whatif.api's steps);
-    UsageError / ConfigError / MissingTopicError (exit 2) when it cannot be re-flown."""
+                adjust: Callable[[Config], Config] | None = None,
+                config_base: str = "flown") -> Flight:
+    """Open ``log``, resolve its flown config and reconstruct it (quadlog.whatif.api's steps
+    and rules: the log's flown config, else ``baseline_config``, else an error unless
+    ``config_base = "defaults"``, an assumed baseline); UsageError / ConfigError /
+    MissingTopicError (exit 2) when it cannot be re-flown."""
     from quadlog.bagio import open_log
-    from quadlog.replay.configs import _resolve_config
     from quadlog.replay.summary import log_stem, other_controller
-    from quadlog.whatif.api import _limits, _reconstruct, as_inputs
+    from quadlog.whatif.api import _baseline, _limits, _reconstruct, as_inputs
 
     p = Path(log)
     if not p.exists():
         raise UsageError("no such file or folder", path=p)
-    cfg0 = _resolve_config(baseline_config)
+    cfg0 = _baseline(baseline_config)
     if adjust is not None:
         cfg0 = adjust(cfg0)
     lg = open_log(str(p), profile=profile, topics=cfg0.topics,
@@ -103,7 +105,7 @@ def load_flight(log: str | Path, baseline_config: Config | str | Path | None, *,
         foreign = other_controller(lg)
         rec, cfg, _c, notes, p_log, R_log, roles, _l = _reconstruct(
             lg, p, baseline_config, profile, {"path": str(p), "name": log_stem(p)}, [], None,
-            adjust)
+            adjust, config_base)
     finally:
         lg.close()
     why = (rec.estimators or {}).get(estimator)
@@ -112,6 +114,10 @@ def load_flight(log: str | Path, baseline_config: Config | str | Path | None, *,
         raise MissingTopicError(f"estimator {estimator!r} is not possible: {why}; "
                                 f"available: {', '.join(others) or 'none'}", path=p)
     limits, lim_why = _limits(None, cfg, rec, roles)
+    if baseline_config is None and config_base == "defaults":
+        notes.insert(0, "assumed baseline: the defaults (--config-base defaults), not the "
+                        "config the flight ran: the objective's normalisation and the "
+                        "fidelity rest on that assumption")
     t = np.asarray(rec.t_s, dtype=float)
     key = hashlib.sha256("|".join([_identity(p), estimator, str(limits), f"{plant_hz:g}",
                                    config_hash(cfg)]).encode()).hexdigest()[:16]
@@ -127,7 +133,8 @@ def load_flight(log: str | Path, baseline_config: Config | str | Path | None, *,
 def load_flights(logs: Sequence[str | Path], baseline_config: Config | str | Path | None, *,
                  estimator: str, holdout: int = 0, profile: str = "auto",
                  plant_hz: float = 1000.0, adjust: Callable[[Config], Config] | None = None,
-                 progress: Callable[[str], None] | None = None) -> list[Flight]:
+                 progress: Callable[[str], None] | None = None,
+                 config_base: str = "flown") -> list[Flight]:
     """Every log as a :class:`Flight` (unique names), the last ``holdout`` of them held out."""
     if not logs:
         raise UsageError("no log given")
@@ -140,7 +147,7 @@ def load_flights(logs: Sequence[str | Path], baseline_config: Config | str | Pat
         if progress is not None:
             progress(str(log))
         f = load_flight(log, baseline_config, estimator=estimator, profile=profile,
-                        plant_hz=plant_hz, adjust=adjust)
+                        plant_hz=plant_hz, adjust=adjust, config_base=config_base)
         k = seen.get(f.name, 0)
         seen[f.name] = k + 1
         if k:
