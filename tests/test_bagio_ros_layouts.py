@@ -235,3 +235,15 @@ def test_rank_candidates() -> None:
         "/gazebo/groundtruth", "/vrpn_client_node/quad/pose", "/odom", "/orb_slam/pose",
         "/vrpn_client_node/pad/pose"]
     assert rank_candidates("mocap_target", c)[0] == "/vrpn_client_node/pad/pose"
+
+
+def test_a_frame_pair_of_a_real_old_tf_tree(real_bags: Path) -> None:
+    """rosbag.js' example bag: /tf is the old tf/tfMessage, world>turtle1 and world>turtle2
+    1344 times each."""
+    p = real_bags / "rosbagjs_example-lz4.bag"
+    with open_log(p, topics=TopicsConfig(mocap_vehicle="/tf:world>turtle1",
+                                         mocap_target="/tf:world>turtle2")) as lg:
+        got = lg.read_many(["mocap_vehicle", "mocap_target"])
+        assert len(got["mocap_vehicle"]) == len(got["mocap_target"]) == 1344
+        assert np.isfinite(got["mocap_vehicle"].p).all()
+        assert not np.allclose(got["mocap_vehicle"].p, got["mocap_target"].p)
