@@ -135,3 +135,16 @@ def test_info_lists_the_data_loss(cut_ulog: Path, capsys: pytest.CaptureFixture[
     assert any("the file is cut short" in w for w in d["data_loss"])
     assert run(["info", str(cut_ulog.parent / "hover.ulg"), "-j"]) == 0
     assert json.loads(capsys.readouterr().out)["data_loss"] == []
+
+
+def test_quiet_replay_says_a_stream_ends_early(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Commands that stop at 0.8 s of a 4 s flight: -q printed nothing."""
+    from test_coverage_flight import _flight
+
+    log = _flight(tmp_path / "cut.mcap", cut=True)
+    assert run(["replay", str(log), "-s", "logged", "-q", "-o", str(tmp_path / "o"),
+                "--no-report", "--no-overlay"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    assert "quadlog: data loss: partial: commands end at 0.80 s" in cap.err

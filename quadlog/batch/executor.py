@@ -195,8 +195,8 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         # whose streams cover less than [replay] partial_share of the flight (coverage.partial),
         # kept partial results: the row keeps them, flagged (never cached), and the batch exits 2
         bad = (getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
-               or _loss_reason(summary)
-               or ((summary or {}).get("coverage") or {}).get("partial"))
+               or ((summary or {}).get("coverage") or {}).get("partial")
+               or _loss_reason(summary))
         status = "partial" if bad else "ok"
         cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
                           extra={"log_sha256": log_sha, "files": written})

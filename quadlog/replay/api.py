@@ -36,7 +36,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import MissingTopicError, UsageError, lost_to_damage
+from quadlog.errors import DataLoss, MissingTopicError, UsageError, lost_to_damage
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -555,11 +555,11 @@ def _mark_stream_coverage(summary: Summary, cov: dict[str, Any], min_share: floa
     share = min((float(c["share"]) for c in cov.values()), default=1.0)
     summary.coverage = dict(summary.coverage or {}, streams=cov, window_share=share,
                             partial="; ".join(reasons) or None)
-    if reasons:
-        summary.warnings.append(
+    if reasons:  # (streams that end early: a loss of data, said even by replay -q)
+        summary.warnings.append(DataLoss(
             f"partial: {'; '.join(reasons)}: the streams these verdicts need cover less than "
             f"[replay] partial_share {100 * min_share:.0f} % of the window, so none of them "
-            "passes (coverage.streams)")
+            "passes (coverage.streams)"))
 
 
 def _judged(traces: pd.DataFrame, flight: tuple[Any, ...] | None, warnings: list[str]
