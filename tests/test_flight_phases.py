@@ -209,3 +209,28 @@ def test_real_px4_log_window_starts_at_takeoff(px4_events: Path, tmp_path: Path,
     assert run(["replay", str(px4_events), "-c", str(_pad(tmp_path)), "-q", "-o", str(out2),
                 "--no-report", "--no-overlay", "--from", "offboard"]) == 2
     assert "no event 'offboard'" in capsys.readouterr().err
+
+
+def test_batch_judges_the_airborne_window_and_takes_the_flags(tmp_path: Path) -> None:
+    """batch replays each log on its airborne window; --whole-log / --from reach every run
+    (and make another cache key)."""
+    import numpy as np
+
+    st = status_topics(2.0, armed=True, landed=False)
+    landed = st["vehicle_land_detected"][1]
+    t = landed["timestamp"]
+    landed["landed"] = landed["ground_contact"] = (t < 1_000_000 + 800_000)
+    ulg = hover_ulog(tmp_path / "h.ulg", extra=st)
+    pad = _pad(tmp_path)
+
+    def window(*flags: str) -> dict:
+        out = tmp_path / ("b" + "".join(f.strip("-") for f in flags))
+        assert run(["batch", str(ulg), "-c", str(pad), "-s", "mocap", "-o", str(out), "-q",
+                    *flags]) == 0
+        (summary,) = list(out.rglob("summary.json"))
+        return json.loads(summary.read_text())["window"]
+
+    assert window()["start_s"] == pytest.approx(0.8)
+    assert window("--whole-log")["start_s"] == 0.0
+    w = window("--from", "1.2")
+    assert w["start_s"] == 1.2 and np.isfinite(w["end_s"])

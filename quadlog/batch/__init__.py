@@ -193,7 +193,8 @@ def plan_tasks(pipeline: Pipeline, *, force: bool = False,
                     task_id=tid, log_path=str(log), config=cfg, state_source=src,
                     out_dir=str(pipeline.out_dir / "runs" / lid / var.name / src),
                     profile=pipeline.profile, rate_hz=pipeline.rate_hz, keep=pipeline.keep,
-                    force=force, config_source=src_label, config_base=pipeline.config_base))
+                    force=force, config_source=src_label, config_base=pipeline.config_base,
+                    window=pipeline.window))
     return tasks
 
 

@@ -82,6 +82,8 @@ class ReplayTask:
     config_source: str = ""
     #: the base ``config`` was resolved on ("flown" / "defaults"), as replay's config_base
     config_base: str = "flown"
+    #: the analysis window (--from, --to, --whole-log); the default: the airborne window
+    window: tuple[str | None, str | None, bool] = (None, None, False)
 
     def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
@@ -152,7 +154,10 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                                "a pattern)", path=task.log_path) from None
         except OSError as err:
             raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
-        key = cache.run_key(log_sha, task.config, state_source=task.state_source,
+        win = tuple(task.window) != (None, None, False)
+        key = cache.run_key(log_sha, task.config,
+                            state_source=(f"{task.state_source} window {list(task.window)}"
+                                          if win else task.state_source),
                             profile=task.profile, rate_hz=task.rate_hz, keep=task.keep)
         if not task.force and cache.is_up_to_date(out, key):
             return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
@@ -175,8 +180,11 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
 
             with warnings.catch_warnings():  # they are in each run's summary and report
                 warnings.simplefilter("ignore", ReplayWarning)
-                extra = {} if task.config_base == "flown" else {
+                extra: dict[str, Any] = {} if task.config_base == "flown" else {
                     "config_base": task.config_base}
+                if win:
+                    extra.update(from_=task.window[0], to=task.window[1],
+                                 whole_log=task.window[2])
                 rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
                                out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
                                progress=False, **extra)

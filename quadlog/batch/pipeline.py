@@ -143,6 +143,9 @@ class Pipeline:
     #: the command line's --topic / --camera-info as (flag, {section: {key: value}}), applied
     #: last on every run's config
     flag_overrides: tuple[tuple[str, Mapping[str, Any]], ...] = ()
+    #: the analysis window of every replay: (--from, --to, --whole-log) as the replay takes
+    #: them (quadlog.replay.phases; default: the airborne window)
+    window: tuple[str | None, str | None, bool] = (None, None, False)
 
     def expect_for(self, log_path: str | Path) -> dict[str, str]:
         """The expected outcomes of one log (empty: none declared). A log matching several

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from quadlog.cli.options import CameraInfoOpt, JsonOpt, TopicOpt
+from quadlog.cli.options import CameraInfoOpt, FromOpt, JsonOpt, ToOpt, TopicOpt, WholeLogOpt
 from quadlog.errors import EXIT_OK
 
 # the Dask cluster's trust options, the same on batch and regress (docs/batch.md "Trust")
@@ -66,6 +66,9 @@ def register(app: typer.Typer) -> None:
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         as_json: JsonOpt = False,
+        from_: FromOpt = None,
+        to: ToOpt = None,
+        whole_log: WholeLogOpt = False,
     ) -> int:
         """Replay many logs x config variants in parallel and write index.html/json/csv.
 
@@ -78,6 +81,10 @@ def register(app: typer.Typer) -> None:
 
         pipe = _with_flags(_pipeline_from(inputs, config, out, state_source, profile, rate),
                            topic, camera_info, config_base)
+        if from_ is not None or to is not None or whole_log:
+            from dataclasses import replace
+
+            pipe = replace(pipe, window=(from_, to, whole_log))
         res = run_batch(pipe, force=force, workers=workers, scheduler=scheduler,
                         progress=not quiet and not as_json, variants=variant or None,
                         security=_security(tls_ca_file, tls_cert, tls_key),
