@@ -82,6 +82,10 @@ def register(app: typer.Typer) -> None:
         baseline_config: Annotated[Path | None, typer.Option(
             "--baseline-config", help="The config the flights ran (default: each log's "
                                       "/sim/config, else the defaults).")] = None,
+        config_base: Annotated[str, typer.Option(
+            "--config-base", metavar="BASE",
+            help="flown (the config each flight ran: its /sim/config or --baseline-config) or "
+                 "defaults (an assumed baseline, said so in the outputs).")] = "flown",
         objective: Annotated[str | None, typer.Option(
             "--objective", help="steady_rmse, or a weighted sum e.g. steady_rmse=1,"
                                 "settling=0.5,energy=0.1, each normalised by the baseline "
@@ -159,6 +163,7 @@ def register(app: typer.Typer) -> None:
                    robust=robust, trials=trials, seed=seed, holdout=holdout,
                    workers=workers or None, scheduler=scheduler, out_dir=out,
                    optimizer=optimizer, batch=batch, margin=margin, estimator=estimator,
+                   config_base=config_base,
                    allow_foreign=allow_foreign, search_requirements=search_requirements,
                    progress=not quiet and not as_json, profile=profile,
                    report=not no_report,
