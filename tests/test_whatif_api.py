@@ -341,3 +341,31 @@ def test_clearing_a_whatif_folder_never_follows_a_link(tmp_path):
     assert not (out / "traces").exists() and not (out / "whatif.json").is_symlink()
     assert (outside / "keep.parquet").exists() and (outside / "whatif.json").exists()
     assert list(out.iterdir()) == []
+
+
+def test_whatif_fidelity_is_against_the_recorded_mocap(sim_log):
+    """On a simulated flight: the fidelity figure is the RMSE against the log's raw mocap of
+    the vehicle, computed here independently; the reconstruction's track (1 mm mocap noise
+    smoothed away) would give another number."""
+    from quadlog.bagio import open_log
+    from quadlog.whatif import whatif
+
+    log = sim_log
+    r = whatif(log, estimator="ideal", workers=1)
+    f = r.fidelity
+    assert f["status"] == "ok" and f["reference"].startswith("the recorded mocap positions")
+    with open_log(log) as lg:
+        mv = lg.read("mocap_vehicle")
+    tr = r.baseline.traces
+    q = tr["stamp_ns"].to_numpy()
+    x = (np.asarray(mv.stamp_ns) - q[0]) * 1e-9
+    ref = np.column_stack([np.interp((q - q[0]) * 1e-9, x, mv.p[:, i]) for i in range(3)])
+    p = tr[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy(float)
+    d = np.linalg.norm(p - ref, axis=1)
+    inside = ((q - q[0]) * 1e-9 >= x[0]) & ((q - q[0]) * 1e-9 <= x[-1])
+    assert f["position_rmse_m"] == pytest.approx(math.sqrt(float(np.mean(d[inside] ** 2))),
+                                                 rel=1e-9)
+    assert f["n_compared"] == int(inside.sum())
+    assert r.reconstruction["mocap_clock_fit_s"] is not None
+    assert r.reconstruction["mocap_clock_offset_s"] == 0.0
+    assert r.reconstruction["mocap_clock_fit_sigma_s"] > 0

@@ -280,7 +280,7 @@ def test_regular_stamps_recover_the_sensor_clock() -> None:
     """A 400 Hz clock 50 ppm fast, drifting 0.2 ms over the record, with drops and half-normal
     latency of 0.5 ms: the times come back to within 0.03 ms; irregular stamps are left
     alone."""
-    from quadlog.whatif.reconstruct import _regular_stamps
+    from quadlog.whatif.imu_stamps import regular_stamps as _regular_stamps
 
     rng = np.random.default_rng(1)
     n = np.arange(8000)
@@ -402,7 +402,7 @@ def test_non_finite_and_repeated_samples_are_dropped_and_said(
 def test_applied_wrench_with_motor_lag_is_the_exact_first_order_response() -> None:
     """AppliedWrench with a lag: w' = (w_sp - w)/tau_m from w_pre, setpoints held from their
     stamps; before() and integral() against a fine numerical integration of that ODE."""
-    from quadlog.whatif.reconstruct import AppliedWrench
+    from quadlog.estimation.inertial import AppliedWrench
 
     rng = np.random.default_rng(3)
     c = np.cumsum(rng.uniform(0.001, 0.004, 40))
@@ -577,7 +577,7 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
 def test_the_shared_interpolation_is_np_interp_column_by_column() -> None:
     """The least-squares fits interpolate 12 columns at the same points: one search, and the
     numbers of np.interp (inside, on the grid points, and held outside the grid)."""
-    from quadlog.whatif.reconstruct import _Lerp
+    from quadlog.estimation.inertial import Lerp as _Lerp
 
     rng = np.random.default_rng(11)
     xp = np.cumsum(rng.uniform(0.001, 0.01, 500))

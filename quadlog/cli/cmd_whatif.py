@@ -46,11 +46,16 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     con = Console(highlight=False)
     f = d["fidelity"]
     dep = f.get("departure_t_s")
-    con.print(f"fidelity (baseline re-flight vs the log): position RMSE "
-              f"{_fmt(f.get('position_rmse_m'), 'm')}, attitude RMSE "
-              f"{_fmt(f.get('attitude_rmse_rad'), 'rad')}, departs by > "
-              f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
-              + ("never" if dep is None else f"at t = {dep:.2f} s"))
+    if f.get("status") == "n/a" or f.get("position_rmse_m") is None:
+        con.print(f"fidelity (baseline re-flight vs the recorded positions): "
+                  f"{escape(str(f.get('note') or 'n/a'))}")
+    else:
+        con.print(f"fidelity (baseline re-flight vs the recorded positions): position RMSE "
+                  f"{_fmt(f.get('position_rmse_m'), 'm')} over "
+                  f"{_fmt(f.get('compared_s'), 's')}, attitude RMSE "
+                  f"{_fmt(f.get('attitude_rmse_rad'), 'rad')}, departs by > "
+                  f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
+                  + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
     tab = Table(title=f"quadlog whatif: {d['log'].get('name')} ({d['estimator']})")
     tab.add_column("figure")

@@ -375,21 +375,38 @@ def _R_at(ns_src: np.ndarray, R_src: np.ndarray, ns: np.ndarray) -> np.ndarray:
     return R
 
 
+#: the fidelity needs at least this much of the flight compared [s]
+FIDELITY_MIN_S = 1.0
+#: what the fidelity is measured against, when the log's mocap is (the default)
+RAW_MOCAP = ("the recorded mocap positions of the vehicle, interpolated at the command "
+             "stamps")
+
+
 def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
-             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M) -> dict[str, Any]:
+             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M,
+             reference: str = RAW_MOCAP) -> dict[str, Any]:
     """How closely the baseline re-flight reproduces the logged flight: position RMSE [m] and
     max, attitude RMSE [rad] (geodesic angle between the re-flown and the logged attitude),
     and ``departure_t_s``, the first time [s] the re-flown position is more than
     ``threshold_m`` from the logged one (None: it never departs). ``trusted_until_s``: the
-    departure time, else the end of the compared span."""
+    departure time, else the end of the compared span. ``p_log``: the recorded positions at
+    ``stamps_ns`` (the raw mocap, never the reconstruction's own smoothed track), described
+    by ``reference``.
+
+    ``status`` "n/a" with the reason in ``note``, and no number, when the baseline diverged
+    (its figures up to the divergence describe a re-flight that left the logged one) or less
+    than FIDELITY_MIN_S was compared (one row of a run that stopped at once read 0 m)."""
     tr = base.traces
-    out: dict[str, Any] = {"position_rmse_m": None, "position_max_m": None,
+    out: dict[str, Any] = {"status": "n/a", "position_rmse_m": None, "position_max_m": None,
                            "attitude_rmse_rad": None, "departure_t_s": None,
                            "departure_threshold_m": threshold_m, "trusted_until_s": None,
-                           "compared_s": None, "n_compared": 0,
-                           "reference": "the logged mocap trajectory at the command stamps"}
+                           "compared_s": None, "n_compared": 0, "reference": reference}
+    if base.status == "diverged":
+        out["note"] = (f"n/a: the baseline re-flight diverged at t = "
+                       f"{base.diverged_t_s:.2f} s")
+        return out
     if not len(tr) or p_log is None:
-        out["note"] = "nothing to compare (no re-flown rows or no logged trajectory)"
+        out["note"] = "n/a: nothing to compare (no re-flown rows or no logged trajectory)"
         return out
     idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
     t = tr["t_s"].to_numpy(float)
@@ -397,12 +414,17 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
     ok = np.isfinite(d)
     if not ok.any():
-        out["note"] = "no logged position at the re-flown stamps"
+        out["note"] = "n/a: no logged position at the re-flown stamps"
         return out
+    compared = float(t[ok][-1] - t[ok][0])
+    out["n_compared"] = int(ok.sum())
+    out["compared_s"] = compared
+    if compared < FIDELITY_MIN_S:
+        out["note"] = (f"n/a: {compared:.2f} s compared, less than {FIDELITY_MIN_S:g} s")
+        return out
+    out["status"] = "ok"
     out["position_rmse_m"] = math.sqrt(float(np.mean(d[ok] ** 2)))
     out["position_max_m"] = float(d[ok].max())
-    out["n_compared"] = int(ok.sum())
-    out["compared_s"] = float(t[ok][-1] - t[ok][0])
     far = np.flatnonzero(ok & (d > threshold_m))
     out["departure_t_s"] = float(t[far[0]]) if far.size else None
     out["trusted_until_s"] = out["departure_t_s"] if far.size else float(t[ok][-1])
@@ -418,6 +440,26 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
         ok2 = np.isfinite(ang)
         if ok2.any():
             out["attitude_rmse_rad"] = math.sqrt(float(np.mean(ang[ok2] ** 2)))
+    return out
+
+
+def recorded_positions(ns_src: np.ndarray, p_src: np.ndarray, ns: np.ndarray,
+                       offset_s: float = 0.0) -> np.ndarray:
+    """(N, 3) the recorded positions at ``ns``: linear between the raw samples (stamps minus
+    the mocap clock offset removed), NaN outside their span and where a sample is not
+    finite."""
+    o = np.argsort(np.asarray(ns_src), kind="stable")
+    ns_src, p_src = np.asarray(ns_src)[o], np.asarray(p_src, dtype=float)[o]
+    ok = np.isfinite(p_src).all(axis=1)
+    ns_src, p_src = ns_src[ok], p_src[ok]
+    out = np.full((len(ns), 3), np.nan)
+    if len(ns_src) < 2:
+        return out
+    x = (ns_src - ns_src[0]) * 1e-9 - offset_s
+    q = (np.asarray(ns) - ns_src[0]) * 1e-9
+    inside = (q >= x[0]) & (q <= x[-1])
+    for i in range(3):
+        out[inside, i] = np.interp(q[inside], x, p_src[:, i])
     return out
 
 
@@ -528,12 +570,25 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         rec_info = {"sources": dict(rec.sources), "noise": dict(rec.noise),
                     "assumptions": list(rec.assumptions),
                     "bandwidth_hz": float(rec.bandwidth_hz),
-                    "sg_window_s": float(rec.sg_window_s)}
+                    "sg_window_s": float(rec.sg_window_s),
+                    # the mocap clock (quadlog.estimation.mocap_clock): the offset removed
+                    # (0: none), the fitted one, removed or not, its standard error, why
+                    "mocap_clock_offset_s": float(getattr(rec, "mocap_clock_offset_s", 0.0)),
+                    "mocap_clock_fit_s": getattr(rec, "mocap_clock_fit_s", None),
+                    "mocap_clock_fit_sigma_s": getattr(rec, "mocap_clock_fit_sigma_s", None),
+                    "mocap_clock_rule": getattr(rec, "mocap_clock_why", "") or None}
     else:
         rec_info = {"sources": {"all": "given ReflightInputs"}, "noise": {}, "assumptions": [
             "the disturbances are functions of time"]}
-    if p_log is None and hasattr(rec, "s_true"):
+    reference = RAW_MOCAP
+    if reconstruction is not None and logged is None and hasattr(rec, "s_true"):
+        # an injected reconstruction without the logged positions: its own track, said so
         p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
+        reference = "the reconstruction's track of the vehicle (no recorded positions given)"
+    elif reconstruction is None and hasattr(rec, "mocap_clock_offset_s"):
+        off = float(rec.mocap_clock_offset_s)
+        reference = RAW_MOCAP + (f", the mocap clock offset {1e3 * off:+.2f} ms removed"
+                                 if off else "")
     limits, lim_why = _limits(actuator_limits, cfg_base, rec, roles)
     actuators = {"limits_applied": limits, "why": lim_why,
                  "model": "quad-X mixer, per-motor thrust in [0, vehicle.motor_thrust_max] "
@@ -577,13 +632,14 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             r.traces, r.diverged_t_s, r.diverged_detail,
             _changed(cfg_base, task.config), list(dict.fromkeys(r.notes)), oc.elapsed_s))
         if role == "baseline":
-            fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m)
+            fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m, reference)
             if r.status == "diverged":
                 warnings.append(f"the baseline re-flight diverged at t = {r.diverged_t_s:.2f} s:"
                                 " the counterfactual cannot be trusted past that")
     if not fid:
-        fid = {"position_rmse_m": None, "attitude_rmse_rad": None, "departure_t_s": None,
-               "note": "the baseline re-flight failed"}
+        fid = {"status": "n/a", "position_rmse_m": None, "attitude_rmse_rad": None,
+               "departure_t_s": None, "reference": reference,
+               "note": "n/a: the baseline re-flight failed"}
     dep = fid.get("departure_t_s")
     if dep is not None:
         warnings.append(f"the baseline re-flight departs from the logged trajectory by more "
@@ -677,12 +733,14 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         if own:
             lg.close()
     stamps = np.asarray(rec.stamp_ns, dtype=np.int64)
-    p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
-    R_log = None
+    p_log = R_log = None
     mv = streams.get("mocap_vehicle")
-    if mv is not None and len(mv.stamp_ns) > 1:
+    if mv is not None and len(mv.stamp_ns) > 1:  # the raw mocap, on the clock the fit set
+        off = float(rec.mocap_clock_offset_s)
+        p_log = recorded_positions(np.asarray(mv.stamp_ns), np.asarray(mv.p), stamps, off)
         o = np.argsort(np.asarray(mv.stamp_ns), kind="stable")
-        R_log = _R_at(np.asarray(mv.stamp_ns)[o], np.asarray(mv.R)[o], stamps)
+        R_log = _R_at(np.asarray(mv.stamp_ns)[o] - int(round(off * 1e9)),
+                      np.asarray(mv.R)[o], stamps)
     return rec, cfg, cands, notes, p_log, R_log, roles, linfo
 
 

@@ -283,6 +283,7 @@ def write_report(path: Path, res: Any) -> Path:
     names = [r["name"] for r in runs_d]
     fid = d["fidelity"]
     fid_tbl = pd.DataFrame([{
+        "status": fid.get("note") or fid.get("status") or "",
         "position RMSE [m]": fid.get("position_rmse_m"),
         "position max [m]": fid.get("position_max_m"),
         "attitude RMSE [rad]": fid.get("attitude_rmse_rad"),
@@ -309,9 +310,11 @@ def write_report(path: Path, res: Any) -> Path:
     notes = [f"estimator {d['estimator']}; actuator limits "
              f"{'applied' if d['actuators']['limits_applied'] else 'not applied'} "
              f"({d['actuators']['why']})",
-             "fidelity (baseline re-flight vs the log): position RMSE "
-             f"{fid.get('position_rmse_m')} m; departs "
-             + ("never" if dep is None else f"at t = {dep:.2f} s"),
+             (f"fidelity (baseline re-flight vs {fid.get('reference')}): "
+              + (str(fid.get("note") or "n/a") if fid.get("position_rmse_m") is None
+                 else f"position RMSE {fid.get('position_rmse_m'):.4g} m over "
+                      f"{fid.get('compared_s'):.3g} s; departs "
+                      + ("never" if dep is None else f"at t = {dep:.2f} s"))),
              *d.get("warnings", []),
              *(f"assumption: {a}" for a in d["reconstruction"].get("assumptions", [])),
              *([f"the motor panel allocates every run with the baseline's [vehicle]; "

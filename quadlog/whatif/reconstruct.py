@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +48,22 @@ import numpy as np
 
 from quadlog.config import Config
 from quadlog.errors import MissingTopicError, QuadlogError
+from quadlog.estimation.inertial import (
+    AppliedWrench,
+    InertialModel,
+    interp3,
+    lstsq_fit,
+    slerp,
+)
+from quadlog.estimation.mocap_clock import ClockFit
+from quadlog.whatif.filters import (
+    beyond,
+    derivative_lowpassed,
+    lowpass,
+    lowpassed_with_noise,
+    savgol,
+)
+from quadlog.whatif.imu_stamps import regular_stamps
 
 #: the estimator options of a re-flight and what each needs from the log
 ESTIMATOR_NEEDS: dict[str, tuple[str, ...]] = {
@@ -137,6 +153,11 @@ class Reconstruction:
     ev_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     #: the mocap clock offset removed from the mocap stamps [s] (0: none removed)
     mocap_clock_offset_s: float = 0.0
+    #: the fitted offset, removed or not, and its standard error [s] (None: not fitted);
+    #: the rule of quadlog.estimation.mocap_clock decides, ``mocap_clock_why`` says why
+    mocap_clock_fit_s: float | None = None
+    mocap_clock_fit_sigma_s: float | None = None
+    mocap_clock_why: str = ""
 
     @property
     def n(self) -> int:
@@ -173,164 +194,6 @@ def _options_text(opts: Mapping[str, str | None]) -> str:
     return f"estimator options that remain: {', '.join(ok)}" + (f" ({why})" if why else "")
 
 
-# ---------------------------------------------------------------------------------------------
-# filters
-
-
-def _uniform(t: np.ndarray, x: np.ndarray, h: float | None = None
-             ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Linear resampling of samples (t (M,) increasing, x (M, k)) on a uniform grid of step h
-    (default: the median sample spacing). Returns (grid, values, h)."""
-    if h is None:
-        d = np.diff(t)
-        d = d[d > 0]
-        h = float(np.median(d)) if d.size else 1.0
-    n = max(int(math.floor((t[-1] - t[0]) / h + 1e-9)) + 1, 1)
-    tg = t[0] + h * np.arange(n)
-    xg = np.column_stack([np.interp(tg, t, x[:, i]) for i in range(x.shape[1])])
-    return tg, xg, h
-
-
-def _butter(bandwidth_hz: float, h: float) -> tuple[Any, float]:
-    from scipy.signal import butter
-
-    fs = 1.0 / h
-    b = min(float(bandwidth_hz), 0.45 * fs)
-    return butter(2, b, fs=fs, output="sos"), b
-
-
-def _filt(sos: Any, x: np.ndarray, pad: int, fit: int | None = None) -> np.ndarray:
-    """Forward-backward filtering with an odd extension of ``pad`` samples at each end about
-    the end value of a least-squares line through the ``fit`` end samples (default pad/3).
-    The odd extension continues a linear trend, so the filter's start-up transient dies in the
-    padding; taking the line's end value rather than the last sample keeps that sample's noise
-    from being doubled into the extension."""
-    from scipy.signal import sosfiltfilt
-
-    n = x.shape[0]
-    if n < 2:
-        return x.copy()
-    p = min(n - 1, pad)
-    m = max(2, min(n, fit if fit is not None else max(p // 3, 2)))
-    k = np.arange(m, dtype=float)
-
-    def end_value(seg: np.ndarray) -> np.ndarray:  # the line's value at seg[0]
-        A = np.column_stack([np.ones(m), k])
-        coef, *_ = np.linalg.lstsq(A, seg, rcond=None)
-        return np.asarray(coef[0])
-
-    a0 = end_value(x[:m])
-    a1 = end_value(x[::-1][:m])
-    left = 2.0 * a0 - x[p:0:-1]
-    right = 2.0 * a1 - x[-2:-p - 2:-1]
-    xe = np.concatenate([left, x, right], axis=0)
-    y = sosfiltfilt(sos, xe, axis=0, padtype=None)
-    return np.asarray(y[p:p + n])
-
-
-def _padlen(bandwidth_hz: float, h: float) -> int:
-    """The extension of :func:`_filt`: 3/B seconds in samples (many time constants of the
-    filter, whose impulse response has decayed within ~1/B)."""
-    return int(math.ceil(3.0 / (bandwidth_hz * h)))
-
-
-def _noise_gain(sos: Any, h: float, bandwidth_hz: float, derivative: bool = False) -> float:
-    """sqrt(sum h_k^2) of the forward-backward filter: the std of its output for unit white
-    input noise; ``derivative``: of the time derivative of its output (np.gradient) [1/s]."""
-    n = int(max(40.0 / (bandwidth_hz * h), 64))
-    d = np.zeros((2 * n + 1, 1))
-    d[n, 0] = 1.0
-    y = _filt(sos, d, _padlen(bandwidth_hz, h))
-    if derivative:
-        y = np.gradient(y, h, axis=0)
-    return float(np.sqrt(np.sum(y * y)))
-
-
-def lowpass(t_s: np.ndarray, x: np.ndarray, bandwidth_hz: float,
-            t_out: np.ndarray | None = None, h: float | None = None) -> np.ndarray:
-    """The reconstruction's low-pass: samples (t_s (M,), x (M, k)) resampled linearly on a
-    uniform grid (step h, default the median spacing), filtered by a 2nd-order Butterworth at
-    ``bandwidth_hz`` forward and backward (zero phase, -6 dB at bandwidth_hz), and interpolated
-    at ``t_out`` (default t_s). The definition of "low-passed" for d_f and d_tau, and for the
-    truth they are tested against."""
-    t_s = np.asarray(t_s, dtype=float)
-    x2 = np.asarray(x, dtype=float).reshape(len(t_s), -1)
-    tg, xg, hh = _uniform(t_s, x2, h)
-    sos, b_used = _butter(bandwidth_hz, hh)
-    yg = _filt(sos, xg, _padlen(b_used, hh))
-    tq = t_s if t_out is None else np.asarray(t_out, dtype=float)
-    out = np.column_stack([np.interp(tq, tg, yg[:, i]) for i in range(yg.shape[1])])
-    return out.reshape((len(tq),) + np.asarray(x).shape[1:])
-
-
-@dataclass
-class _Smooth:
-    """Savitzky-Golay position, velocity, acceleration of a mocap track on a uniform grid."""
-
-    t: np.ndarray
-    p: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    sigma_p: float  # estimated mocap position noise [m]
-    noise: tuple[float, float, float]  # std of the smoothed p, v, a [m, m/s, m/s^2]
-    edge_noise: tuple[float, float, float]  # the same at the first and last samples
-    short: str = ""  # set when the track was shorter than the window (then shortened)
-
-    def at(self, tq: np.ndarray, which: str) -> np.ndarray:
-        """``which`` ("p", "v", "a") at tq; beyond the track the position continues with the
-        end velocity, velocity and acceleration are held."""
-        x = getattr(self, which)
-        out = np.column_stack([np.interp(tq, self.t, x[:, i]) for i in range(3)])
-        if which == "p":
-            out += _beyond(tq, self.t, self.v)
-        return out
-
-
-def _beyond(tq: np.ndarray, t: np.ndarray, dx: np.ndarray) -> np.ndarray:
-    """(M, 3) the linear continuation dx(end) (tq - end) for tq outside [t_0, t_-1], else 0."""
-    out = np.zeros((len(tq), 3))
-    lo, hi = tq < t[0], tq > t[-1]
-    out[lo] = dx[0] * (tq[lo] - t[0])[:, None]
-    out[hi] = dx[-1] * (tq[hi] - t[-1])[:, None]
-    return out
-
-
-def _savgol(t: np.ndarray, p: np.ndarray, window_s: float, polyorder: int,
-            what: str) -> _Smooth:
-    from scipy.signal import savgol_coeffs, savgol_filter
-
-    tg, pg, h = _uniform(t, p)
-    n = int(round(window_s / h)) | 1
-    n = max(n, (polyorder + 1) | 1 if (polyorder + 1) % 2 else polyorder + 2)
-    short = ""
-    if len(tg) < n:
-        n_min = polyorder + 2 if polyorder % 2 else polyorder + 1
-        if len(tg) < n_min:
-            raise QuadlogError(f"{what}: {len(tg)} samples over {tg[-1] - tg[0]:.3g} s, fewer "
-                               f"than a Savitzky-Golay fit of order {polyorder} needs")
-        n_new = len(tg) if len(tg) % 2 else len(tg) - 1
-        short = (f"{what}: {len(tg)} samples, fewer than one Savitzky-Golay window "
-                 f"({window_s:g} s = {n} samples at {1 / h:.4g} Hz): the window was shortened "
-                 f"to {n_new} samples (noisier)")
-        n = n_new
-    sp = savgol_filter(pg, n, polyorder, deriv=0, delta=h, axis=0, mode="interp")
-    sv = savgol_filter(pg, n, polyorder, deriv=1, delta=h, axis=0, mode="interp")
-    sa = savgol_filter(pg, n, polyorder, deriv=2, delta=h, axis=0, mode="interp")
-    c0 = savgol_coeffs(n, polyorder, deriv=0)
-    c1 = savgol_coeffs(n, polyorder, deriv=1, delta=h)
-    c2 = savgol_coeffs(n, polyorder, deriv=2, delta=h)
-    # residual (I - S) n of a projection: var = sigma^2 (1 - c0[mid]); interior samples only
-    k = n // 2
-    r = (pg - sp)[k:len(pg) - k] if len(pg) > 2 * k + 2 else pg - sp
-    sig = float(np.sqrt(np.mean(r * r)) / math.sqrt(max(1.0 - c0[k], 1e-6)))
-    noise = (sig * float(np.linalg.norm(c0)), sig * float(np.linalg.norm(c1)),
-             sig * float(np.linalg.norm(c2)))
-    edge = tuple(sig * float(np.linalg.norm(savgol_coeffs(n, polyorder, deriv=d, delta=h,
-                                                          pos=0)))
-                 for d in (0, 1, 2))
-    return _Smooth(tg, sp, sv, sa, sig, noise, (edge[0], edge[1], edge[2]), short)
-
-
 @dataclass
 class _Track:
     """The vehicle's position and velocity: P, V (the double and single integral of the IMU's
@@ -350,232 +213,64 @@ class _Track:
     def at(self, tq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """p, v at tq; beyond the mocap samples the residual continues along its slope (it
         holds the velocity: held, it would freeze the position)."""
-        r = _interp3(tq, self.tr, self.r) + _beyond(tq, self.tr, self.dr)
-        p = r + _interp3(tq, self.ti, self.P)
-        v = _interp3(tq, self.tr, self.dr) + _interp3(tq, self.ti, self.V)
+        r = interp3(tq, self.tr, self.r) + beyond(tq, self.tr, self.dr)
+        p = r + interp3(tq, self.ti, self.P)
+        v = interp3(tq, self.tr, self.dr) + interp3(tq, self.ti, self.V)
         return p, v
-
-
-@dataclass
-class _Clock:
-    """The mocap clock's offset against the IMU's, as fitted by :func:`_inertial_track`."""
-
-    measured: bool = False
-    applied: bool = False
-    offset_s: float = 0.0  # a mocap sample stamped s was taken at s - offset_s
-    sigma_s: float = 0.0
 
 
 def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
                     Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
                     span: tuple[float, float], window_s: float, fit_bias: bool,
-                    fit_clock: bool, what: str) -> tuple[_Track, np.ndarray, _Clock]:
+                    fit_clock: bool, what: str, log_span_s: float | None = None
+                    ) -> tuple[_Track, np.ndarray, ClockFit]:
     """Mocap positions aided by the IMU, the accelerometer bias and the mocap clock's offset:
     (track, b_a, clock).
 
-    By (4a)-(4b) the position is p(t) = p0 + v0 t + P(t) - M(t) b_a, with P the double
-    integral of g e3 + d_f - (f/m) R e3 (d_f: the raw d_f = R a_imu + (f/m) R e3 at the IMU
-    stamps tk, before the bias; the thrust term with the applied thrust's exact zero-order
-    hold, whose steps fall between IMU samples) and M the double integral of R (the bias is
-    constant in the body). p0, v0 and b_a are fitted by least squares to the mocap positions
-    over the span (``fit_bias``; else b_a = 0). With ``fit_clock`` the mocap stamps' offset
-    delta is fitted first, per CLOCK_SEGMENT_S segment with its own p0, v0, b_a: a sample
-    stamped s holds p(s - delta) ~ p(s) - v(s) delta, so the regressor of delta is -v (the
-    fitted velocity), iterated to convergence; the segments' median is kept (the stamps
-    shifted) when it exceeds CLOCK_MIN_OFFSET_S and CLOCK_MIN_SIGMAS of its standard error
-    (the larger of the formal one and the segments' spread).
-    What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise), smoothed by
-    Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
+    The IMU's prediction p = p0 + v0 t + P - M b_a (:class:`InertialModel`); with
+    ``fit_clock`` the mocap stamps' offset is fitted and removed under the rule of
+    :mod:`quadlog.estimation.mocap_clock` (the one the replay applies); then p0, v0 and b_a
+    are fitted by least squares to the mocap positions over the span (``fit_bias``; else
+    b_a = 0). What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise),
+    smoothed by Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
     v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
-    G = np.union1d(tk, wrench.c[(wrench.c >= span[0]) & (wrench.c <= span[1])])
-    dG = np.diff(G)[:, None]
-    f_mean = np.diff(wrench.integral(G)[:, 0]) / dG[:, 0]
-    RG = _slerp(tk, Rk, G)
-    df = _interp3(G, tk, d_f_raw)
-    a_mean = 0.5 * (df[1:] + df[:-1]) - (f_mean / m)[:, None] * 0.5 * (RG[1:, :, 2]
-                                                                       + RG[:-1, :, 2])
-    a_mean[:, 2] += g
+    from quadlog.estimation.mocap_clock import fit_offset
 
-    def integ2(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(single, double) cumulative integrals on G of a (len(G)-1, k) interval mean."""
-        V = np.zeros((len(G), x.shape[1]))
-        V[1:] = np.cumsum(x * dG, axis=0)
-        P = np.zeros_like(V)
-        P[1:] = np.cumsum(0.5 * (V[1:] + V[:-1]) * dG, axis=0)
-        return V, P
+    model = InertialModel.build(tk, d_f_raw, Rk, wrench, m, g, span)
+    G = model.G
 
-    V, P = integ2(a_mean)
-    MV, MP = integ2(0.5 * (RG[1:] + RG[:-1]).reshape(-1, 9))
-
-    def at9(L: _Lerp, M: np.ndarray) -> np.ndarray:
-        return L(M).reshape(-1, 3, 3)
-
-    def select(delta: float, lo: float = -math.inf, hi: float = math.inf
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """(times on the IMU's clock, positions) of the mocap samples within the span (and
-        within [lo, hi] on the IMU's clock)."""
+    def select(delta: float) -> tuple[np.ndarray, np.ndarray]:
+        """(times on the IMU's clock, positions) of the mocap samples within the span."""
         tc = tv - delta
-        k = (tc >= max(G[0], lo)) & (tc <= min(G[-1], hi))
+        k = (tc >= G[0]) & (tc <= G[-1])
         return tc[k], p[k]
 
-    def fit(tm: np.ndarray, pm: np.ndarray, vreg: np.ndarray | None,
-            L: _Lerp | None = None) -> tuple[np.ndarray, float]:
-        """Least squares of p0, v0, b_a (and delta with the regressor ``vreg``); ``L``: the
-        interpolation from G at ``tm``, when the caller has it already."""
-        n = len(tm)
-        cols = 9 + (vreg is not None)
-        L = L if L is not None else _Lerp(G, tm)
-        A = np.zeros((n, 3, cols))
-        A[:, :, 0:3] = np.eye(3)
-        A[:, :, 3:6] = np.eye(3)[None] * (tm - tm[0])[:, None, None]
-        A[:, :, 6:9] = -at9(L, MP)
-        if vreg is not None:
-            A[:, :, 9] = -vreg
-        Af = A.reshape(-1, cols)
-        y = (pm - L(P)).reshape(-1)
-        sol, *_ = np.linalg.lstsq(Af, y, rcond=None)
-        sigma = 0.0
-        if vreg is not None:
-            res = y - Af @ sol
-            s2 = float(res @ res) / max(len(y) - cols, 1)
-            cov = np.linalg.pinv(Af.T @ Af) * s2
-            sigma = float(math.sqrt(max(cov[9, 9], 0.0)))
-        return np.asarray(sol), sigma
-
-    def fit_delta(lo: float, hi: float) -> tuple[float, float] | None:
-        """The clock offset fitted on the mocap samples within [lo, hi] (IMU clock)."""
-        tm, pm = select(0.0, lo, hi)
-        if len(tm) < 50:
-            return None
-        L = _Lerp(G, tm)
-        sol, _ = fit(tm, pm, None, L)
-        delta, sig = 0.0, 0.0
-        for _ in range(5):
-            v0, bb = sol[3:6], sol[6:9]
-            vreg = v0 + L(V) - at9(L, MV) @ bb
-            sol, sig = fit(tm, pm, vreg, L)
-            delta += float(sol[9])
-            tm, pm = select(delta, lo, hi)
-            L = _Lerp(G, tm)
-            if abs(float(sol[9])) < 1e-7 or len(tm) < 50:
-                break
-        return delta, sig
-
     b = np.zeros(3)
-    clock = _Clock()
+    clock = ClockFit(why="not asked for" if not fit_clock else "not fitted")
     tm, pm = select(0.0)
     if len(tm) < 2:
-        raise QuadlogError(f"{what}: no mocap sample within the IMU's time span")
-    if fit_clock and len(tm) >= 50:
-        # per segment: the double-integrated IMU noise is a smooth random curve that a fit
-        # over a long span confuses with -v delta (a 60 s Sim B log: -1.46 ms on true stamps,
-        # against -0.15 +- 0.2 ms per 6 s segment); the segments' median and spread decide
-        n_seg = max(1, int((tm[-1] - tm[0]) // CLOCK_SEGMENT_S))
-        cuts = np.linspace(tm[0], tm[-1], n_seg + 1)
-        fits = [f for f in (fit_delta(cuts[i], cuts[i + 1]) for i in range(n_seg))
-                if f is not None]
-        if fits:
-            ds = np.array([f[0] for f in fits])
-            delta = float(np.median(ds))
-            sig = float(np.median([f[1] for f in fits])) / math.sqrt(len(fits))
-            if len(fits) >= 3:
-                sig = max(sig, 1.4826 * float(np.median(np.abs(ds - delta)))
-                          / math.sqrt(len(fits)))
-            clock = _Clock(measured=True, offset_s=delta, sigma_s=sig)
-            if abs(delta) >= CLOCK_MIN_OFFSET_S and abs(delta) > CLOCK_MIN_SIGMAS * sig:
-                clock.applied = True
-                tm, pm = select(delta)
+        raise QuadlogError(f"{what}: {len(tm)} mocap samples within the IMU's time span "
+                           f"[{G[0]:.3f}, {G[-1]:.3f}] s: too few for the vehicle's track")
+    if fit_clock:
+        a_world = d_f_raw - (wrench.before(tk)[:, 0] / m)[:, None] * Rk[:, :, 2]
+        clock = fit_offset(model, tv, p, a_world=a_world, t_imu=tk, log_span_s=log_span_s)
+        if clock.applied:
+            tm, pm = select(clock.offset_s)
+            if len(tm) < 2:  # the rule keeps the shift within 2 % of the log: cannot happen
+                raise QuadlogError(f"{what}: the mocap clock offset "
+                                   f"{1e3 * clock.offset_s:+.1f} ms leaves {len(tm)} samples")
     if fit_bias and len(tm) >= 20:
-        sol, _ = fit(tm, pm, None)
-        b = np.asarray(sol[6:9])
-    V = V - MV.reshape(-1, 3, 3) @ b
-    P = P - MP.reshape(-1, 3, 3) @ b
-    r = pm - _interp3(tm, G, P)
-    sm = _savgol(tm, r, window_s, TRACK_POLYORDER, what)
+        A, Pm, _ = model.design(tm)
+        b = lstsq_fit(A, pm - Pm)[6:9]
+    P, V = model.with_bias(b)
+    r = pm - interp3(tm, G, P)
+    sm = savgol(tm, r, window_s, TRACK_POLYORDER, what)
     return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
                    (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b, clock)
 
 
 # ---------------------------------------------------------------------------------------------
 # the wrench that acted
-
-
-class AppliedWrench:
-    """The wrench (f, tau) acting on the plant as a function of time: each setpoint w_j (4,)
-    held from its stamp c_j (zero-order hold, the simulator's rule: a command stamped t acts
-    from t on), optionally through a first-order motor lag of time constant ``lag_s`` (the
-    lag of each motor is linear and the same for all, so the wrench obeys w' = (w_sp - w)/lag).
-    Before the first stamp: ``w_pre`` (hover m g, no torque, as the simulator holds).
-
-    Times are float seconds on one clock (the reconstruction's: seconds from a base stamp).
-    """
-
-    def __init__(self, c: np.ndarray, w: np.ndarray, w_pre: Sequence[float],
-                 lag_s: float = 0.0) -> None:
-        self.c = np.asarray(c, dtype=float)
-        self.w = np.asarray(w, dtype=float).reshape(-1, 4)
-        self.w_pre = np.asarray(w_pre, dtype=float)
-        self.lag = float(lag_s)
-        n = len(self.c)
-        dc = np.diff(self.c)
-        # y_j: the acting wrench at c_j (continuous with lag; = w_j from c_j on without)
-        y = np.empty((n, 4))
-        if self.lag > 0:
-            y[0] = self.w_pre
-            dec = np.exp(-dc / self.lag)
-            for j in range(n - 1):
-                y[j + 1] = self.w[j] + (y[j] - self.w[j]) * dec[j]
-        else:
-            y[:] = self.w
-        self.y = y
-        # F_j: integral of the acting wrench from c_0 to c_j
-        F = np.zeros((n, 4))
-        if n > 1:
-            F[1:] = np.cumsum(self._seg_integral(np.arange(n - 1), dc), axis=0)
-        self.F = F
-
-    def _seg_integral(self, j: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        dt = np.asarray(dt, dtype=float)[:, None]
-        w = self.w[j]
-        if self.lag > 0:
-            return w * dt + (self.y[j] - w) * self.lag * (1.0 - np.exp(-dt / self.lag))
-        return w * dt
-
-    def before(self, t: np.ndarray) -> np.ndarray:
-        """(M, 4) the wrench acting just before t (left limit: commands stamped < t)."""
-        t = np.asarray(t, dtype=float)
-        j = np.searchsorted(self.c, t, side="left") - 1
-        out = np.empty((len(t), 4))
-        pre = j < 0
-        out[pre] = self.w_pre
-        jj = j[~pre]
-        if self.lag > 0:
-            dt = (t[~pre] - self.c[jj])[:, None]
-            out[~pre] = self.w[jj] + (self.y[jj] - self.w[jj]) * np.exp(-dt / self.lag)
-        else:
-            out[~pre] = self.w[jj]
-        return out
-
-    def integral(self, t: np.ndarray) -> np.ndarray:
-        """(M, 4) the integral of the acting wrench from c_0 to t (negative before c_0)."""
-        t = np.asarray(t, dtype=float)
-        j = np.searchsorted(self.c, t, side="right") - 1
-        out = np.empty((len(t), 4))
-        pre = j < 0
-        out[pre] = self.w_pre[None, :] * (t[pre] - self.c[0])[:, None]
-        jj = j[~pre]
-        out[~pre] = self.F[jj] + self._seg_integral(jj, t[~pre] - self.c[jj])
-        return out
-
-    def step_means(self) -> np.ndarray:
-        """(N, 4) the mean acting wrench over each command period [c_j, c_j+1) (the last
-        period: its setpoint's value at c_N, the period is unknown)."""
-        n = len(self.c)
-        out = self.y.copy() if self.lag > 0 else self.w.copy()
-        if n > 1:
-            dc = np.diff(self.c)
-            out[:-1] = self._seg_integral(np.arange(n - 1), dc) / dc[:, None]
-        return out
 
 
 def _mixer_apply(cfg: Config, f: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray,
@@ -644,46 +339,6 @@ def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
     return (ns, *arrs)
 
 
-def _slerp(t: np.ndarray, R: np.ndarray, tq: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation, Slerp
-
-    if len(t) == 1:
-        return np.repeat(R[:1], len(tq), axis=0)
-    sl = Slerp(t, Rotation.from_matrix(R))
-    return np.asarray(sl(np.clip(tq, t[0], t[-1])).as_matrix())
-
-
-class _Lerp:
-    """Linear interpolation from the sorted grid ``xp`` at the points ``x``, for any number of
-    columns at once: np.interp's rule (linear between the grid points, the end values held
-    outside), with the search and the weights computed once (np.interp column by column
-    searched again for each of the 9 + 3 columns of each least-squares fit)."""
-
-    def __init__(self, xp: np.ndarray, x: np.ndarray) -> None:
-        xp = np.asarray(xp, dtype=float)
-        x = np.asarray(x, dtype=float)
-        if len(xp) < 2:
-            self.j = np.zeros(len(x), dtype=np.intp)
-            self.w = np.zeros(len(x))
-            return
-        j = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
-        self.j = j
-        self.w = np.clip((x - xp[j]) / (xp[j + 1] - xp[j]), 0.0, 1.0)
-
-    def __call__(self, F: np.ndarray) -> np.ndarray:
-        """(len(x), k) values of the (len(xp), k) (or (len(xp), ...)) samples F."""
-        F2 = np.asarray(F, dtype=float).reshape(F.shape[0], -1)
-        j = self.j
-        if F2.shape[0] < 2:
-            return F2[j]
-        w = self.w[:, None]
-        return (1.0 - w) * F2[j] + w * F2[j + 1]  # exact at both ends of an interval
-
-
-def _interp3(tq: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.interp(tq, t, x[:, i]) for i in range(x.shape[1])])
-
-
 def _rates_from_attitude(t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Body rates from an attitude track: Omega = Log(R_k^T R_k+1)/dt at interval midpoints."""
     from quadlog.geometry.so3 import log_so3
@@ -723,7 +378,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         mocap_clock: "auto" (fit the mocap clock's offset to the IMU's with the bias and
             remove it when >= 2 ms and 5 standard errors), "none" (stamps as given).
         imu_stamps: "auto" (put jittered IMU stamps back on their regular clock when they sit
-            on one, :func:`_regular_stamps`), "as-logged".
+            on one, :func:`regular_stamps`), "as-logged".
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
 
@@ -879,8 +534,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             assumptions.append(f"{what} covers [{tm[0]:.3f}, {tm[-1]:.3f}] s of the window "
                                f"[0, {t_s[-1]:.3f}] s: continued with its end velocity "
                                "outside")
-    veh_sm = _savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
-    tgt_sm = _savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
+    veh_sm = savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
+    tgt_sm = savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
     assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
     # -- IMU ---------------------------------------------------------------------------------
     imu = _get(streams, "imu")
@@ -891,7 +546,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                                          what="IMU")
         ti = (i_ns - base) * 1e-9
         if imu_stamps == "auto":
-            t_reg, kept, jit = _regular_stamps(ti)
+            t_reg, kept, jit = regular_stamps(ti)
             if jit is not None and jit > 1e-5:
                 n_drop = int(np.sum(~kept))
                 ti, i_R, i_om, i_acc = t_reg, i_R[kept], i_om[kept], i_acc[kept]
@@ -924,6 +579,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
     bias = np.zeros(3)
     clock_off = 0.0
+    clock_fit = ClockFit(why="no accelerometer: the mocap clock is not fitted")
     if use_accel:
         assert i_acc is not None
         k_df = (ti > span[0]) & (ti <= span[1])
@@ -935,17 +591,16 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
         trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
                                          accel_bias != "none", mocap_clock == "auto",
-                                         f"{path or 'log'}: mocap of the vehicle")
+                                         f"{path or 'log'}: mocap of the vehicle",
+                                         float(tc_all[-1] - tc_all[0]))
         raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
         if accel_bias != "none":
             sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
                                      "b_a to the mocap positions minus the double integral of "
                                      "(4b)")
-        if clk.measured:
-            sources["mocap_clock"] = (f"{1e3 * clk.offset_s:+.2f} ms +- "
-                                      f"{1e3 * clk.sigma_s:.2f} against the IMU's clock, "
-                                      "fitted with the bias" + (", removed" if clk.applied
-                                                                 else ", not removed"))
+        if mocap_clock == "auto":
+            sources["mocap_clock"] = clk.text()
+        clock_fit = clk
         if clk.applied:
             clock_off = clk.offset_s
             tv, tt = tv - clk.offset_s, tt - clk.offset_s
@@ -975,7 +630,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     target_p = tgt_sm.at(t_s, "p")
     target_v = tgt_sm.at(t_s, "v")
     target_a = tgt_sm.at(t_s, "a")
-    target_R = _slerp(tt, mt_R, t_s)
+    target_R = slerp(tt, mt_R, t_s)
     sources["target"] = (f"mocap of the target, Savitzky-Golay window {W:g} s, order {po} "
                          "(p, v, a)")
     noise.update(target_p=tgt_sm.noise[0], target_v=tgt_sm.noise[1], target_a=tgt_sm.noise[2],
@@ -983,14 +638,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                  mocap_position=veh_sm.sigma_p)
     s_true = p_v - target_p
     ev_true = v_v - target_v
-    R0 = _slerp(ti, i_R, np.array([t_s[0]]))[0]
+    R0 = slerp(ti, i_R, np.array([t_s[0]]))[0]
     if i_om is not None:
-        om0 = _interp3(np.array([t_s[0]]), ti, i_om)[0]
+        om0 = interp3(np.array([t_s[0]]), ti, i_om)[0]
         om_src = "gyro (bias not removed)"
     else:
         tm_, wm = _rates_from_attitude(tv, mv_R)
         wm_s = lowpass(tm_, wm, B)
-        om0 = _interp3(np.array([t_s[0]]), tm_, wm_s)[0]
+        om0 = interp3(np.array([t_s[0]]), tm_, wm_s)[0]
         om_src = f"derivative of the mocap attitude, low-passed at {B:g} Hz"
     x0 = PlantState(p=p_v[0].copy(), v=v_v[0].copy(), R=R0, omega=om0)
     sources["x0"] = f"p, v: {trk_src}; R: {att_src}; omega: {om_src}"
@@ -1003,7 +658,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     else:
         why = "no IMU" if i_acc is None else "the accelerometer reads all zero"
         tk = veh_sm.t[(veh_sm.t > span[0]) & (veh_sm.t <= span[1])]
-        Rk = _slerp(ti, i_R, tk)
+        Rk = slerp(ti, i_R, tk)
         acc = veh_sm.at(tk, "a")
         f_before = wrench.before(tk)[:, 0]
         thrust = (f_before / m)[:, None] * Rk[:, :, 2]
@@ -1018,7 +673,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         sources["d_f"] = (f"mocap acceleration ({why}): d_f = a - g e3 + (f/m) R e3, "
                           f"Savitzky-Golay {W:g} s, low-passed at {B:g} Hz")
         assumptions.append(f"d_f from the mocap acceleration ({why})")
-    d_f, n_df = _lowpassed_with_noise(tk, raw, B, t_s)
+    d_f, n_df = lowpassed_with_noise(tk, raw, B, t_s)
     # from mocap the raw series is already smoothed: its noise is the Savitzky-Golay
     # acceleration's (the low-pass at B removes little more)
     noise["d_f"] = n_df if use_accel else veh_sm.noise[2]
@@ -1040,7 +695,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     # misplaced sample errs by tau x delta once instead of by tau x delta / dt in a difference)
     q = om @ J.T  # J Omega (J symmetric)
     integ = q + _gyroscopic_integral(tw, om, J, wrench) - wrench.integral(tw)[:, 1:]
-    d_tau, n_dt = _derivative_lowpassed(tw, integ, B, t_s)
+    d_tau, n_dt = derivative_lowpassed(tw, integ, B, t_s)
     noise["d_tau"] = n_dt
     sources["d_tau"] = (f"{rate_src}, J and the applied torque: d_tau = d/dt of the low-passed "
                         "J Omega + integral(Omega x J Omega - tau) (4d), low-passed at "
@@ -1075,7 +730,10 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         applied_tau=applied_tau, sources=sources, noise=noise, assumptions=assumptions,
         bandwidth_hz=B, sg_window_s=W, sg_polyorder=po,
         saturated=sat if mode != "commanded" else None, accel_bias=bias, estimators=opts,
-        s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off)
+        s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off,
+        mocap_clock_fit_s=clock_fit.offset_s if clock_fit.measured else None,
+        mocap_clock_fit_sigma_s=clock_fit.sigma_s if clock_fit.measured else None,
+        mocap_clock_why=clock_fit.why)
     return rec
 
 
@@ -1084,72 +742,6 @@ CLOCK_MIN_OFFSET_S = 0.002
 CLOCK_MIN_SIGMAS = 5.0
 #: the clock offset is fitted per segment of this length [s] (the median decides)
 CLOCK_SEGMENT_S = 6.0
-
-
-#: IMU stamps are put back on a regular clock when their jitter about it is below this share
-#: of the period (and no two samples fall on one tick)
-REGULAR_MAX_JITTER = 0.2
-#: the block [s] over which the regular clock's slow drift against the log's is followed
-REGULAR_BLOCK_S = 1.0
-#: the percentile of the stamps' residual about the regular clock taken as zero latency
-#: (header stamps are when a sample was taken plus a driver's latency, which is >= 0)
-REGULAR_LATENCY_PCT = 2.0
-
-
-def _regular_stamps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
-    """(sample times, kept, jitter std [s] or None): an IMU samples on its own regular clock
-    and a driver stamps the samples late by a varying latency. When the stamps sit on a regular
-    grid t = a + T n_k (n_k whole, gaps allowed) to within REGULAR_MAX_JITTER T, the times are
-    put back on it: a + T n_k plus the low percentile REGULAR_LATENCY_PCT of the residual per
-    block of REGULAR_BLOCK_S (the stamp of the least delayed samples: latency ~ 0), which also
-    follows a slow drift of the two clocks. Samples whose tick is
-    ambiguous (a latency beyond half a period puts two on one tick) are dropped (``kept``
-    False; at most 1 %). Else the stamps are unchanged (None)."""
-    keep = np.ones(len(t), dtype=bool)
-    if len(t) < 50:
-        return t, keep, None
-    T = float(np.median(np.diff(t)))
-    if not T > 0:
-        return t, keep, None
-    # the period from long baselines (the median over k of (t_k+m - t_k) over the ticks
-    # between them, a drop counted as two), then the ticks from the phase of t/T, followed
-    # block by block (unwrapped) so that a period a little off does not slip a tick, and the
-    # clock (a, T) by least squares on them
-    m_ = min(100, len(t) // 4)
-    inc = np.maximum(1, np.round(np.diff(t) / T))  # ticks per step (2: a drop)
-    cum = np.r_[0.0, np.cumsum(inc)]
-    T = float(np.median((t[m_:] - t[:-m_]) / (cum[m_:] - cum[:-m_])))
-    if not T > 0:
-        return t, keep, None
-    x = (t - t[0]) / T
-    z = np.exp(2j * np.pi * (x - np.round(x)))
-    nb = max(1, len(t) // 200)
-    edges = np.linspace(0, len(t), nb + 1).astype(int)
-    psi = np.unwrap([float(np.angle(np.mean(z[edges[i]:edges[i + 1]]))) for i in range(nb)])
-    centres = np.array([0.5 * (edges[i] + edges[i + 1] - 1) for i in range(nb)])
-    phase = np.interp(np.arange(len(t)), centres, psi) / (2 * np.pi)
-    n = np.round(x - phase).astype(np.int64)
-    bad = np.zeros(len(t), dtype=bool)
-    clash = np.diff(n) <= 0
-    bad[1:] |= clash
-    bad[:-1] |= clash
-    if float(np.mean(bad)) > 0.01:
-        return t, keep, None
-    keep = ~bad
-    tk, nk = t[keep], n[keep].astype(float)
-    A = np.column_stack([np.ones(len(nk)), nk])
-    coef, *_ = np.linalg.lstsq(A, tk, rcond=None)
-    grid = A @ coef
-    r = tk - grid
-    jit = float(1.4826 * np.median(np.abs(r - np.median(r))))
-    if jit > REGULAR_MAX_JITTER * T or jit == 0.0:
-        return t, np.ones(len(t), dtype=bool), None
-    blk = np.floor((tk - tk[0]) / REGULAR_BLOCK_S).astype(np.int64)
-    ub = np.unique(blk)
-    centres = np.array([float(np.mean(tk[blk == b_])) for b_ in ub])
-    lows = np.array([float(np.percentile(r[blk == b_], REGULAR_LATENCY_PCT)) for b_ in ub])
-    slow = np.interp(tk, centres, lows)
-    return grid + slow, keep, jit
 
 
 def _mean_gyroscopic(om: np.ndarray, J: np.ndarray) -> np.ndarray:
@@ -1189,45 +781,6 @@ def _gyroscopic_integral(tw: np.ndarray, om: np.ndarray, J: np.ndarray,
     cum[1:] = np.cumsum(_mean_gyroscopic(omG, J) * np.diff(G)[:, None], axis=0)
     idx = np.searchsorted(G, tw)
     return cum[idx]
-
-
-def _robust_std(r: np.ndarray) -> float:
-    """Std of the noise in residuals r (M, k) per component, averaged: 1.4826 x the median
-    absolute deviation (robust to the transients of a flight's first instants)."""
-    mad = np.median(np.abs(r - np.median(r, axis=0)), axis=0)
-    return float(np.sqrt(np.mean((1.4826 * mad) ** 2)))
-
-
-def _derivative_lowpassed(t: np.ndarray, integ: np.ndarray, B: float, t_out: np.ndarray
-                          ) -> tuple[np.ndarray, float]:
-    """(d/dt of the low-passed ``integ`` at t_out, its estimated noise std): ``integ`` (M, 3)
-    sampled at t, resampled on a uniform grid, low-passed (:func:`lowpass`'s filter), then
-    differentiated (np.gradient; L and d/dt commute, so this is the low-passed derivative).
-    Noise: the robust std of integ - L[integ] (white: the gyro noise times J) times the
-    derivative gain of the filter."""
-    tg, xg, h = _uniform(t, integ)
-    sos, b_used = _butter(B, h)
-    # odd extension about the end samples themselves: a line fitted to an integral's curved
-    # ends would put a step into it, and its derivative would show it
-    yg = _filt(sos, xg, _padlen(b_used, h), fit=2)
-    dg = np.gradient(yg, h, axis=0)
-    sig = _robust_std(xg - yg)
-    out = np.column_stack([np.interp(t_out, tg, dg[:, i]) for i in range(3)])
-    return out, sig * _noise_gain(sos, h, b_used, derivative=True)
-
-
-def _lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.ndarray
-                          ) -> tuple[np.ndarray, float]:
-    """(the low-passed series at t_out, its estimated noise std): the raw samples' residual
-    against their low-passed version (robust std), scaled by the filter's white-noise gain
-    (an upper estimate: the residual also holds the signal's content above B)."""
-    tg, xg, h = _uniform(t, raw)
-    sos, b_used = _butter(B, h)
-    yg = _filt(sos, xg, _padlen(b_used, h))
-    sig = _robust_std(xg - yg)
-    gain = _noise_gain(sos, h, b_used)
-    out = np.column_stack([np.interp(t_out, tg, yg[:, i]) for i in range(3)])
-    return out, sig * gain
 
 
 def disturbance_fn(rec: Reconstruction) -> DistFn:
