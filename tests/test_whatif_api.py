@@ -369,3 +369,75 @@ def test_whatif_fidelity_is_against_the_recorded_mocap(sim_log):
     assert r.reconstruction["mocap_clock_fit_s"] is not None
     assert r.reconstruction["mocap_clock_offset_s"] == 0.0
     assert r.reconstruction["mocap_clock_fit_sigma_s"] > 0
+
+
+def test_same_named_candidates_give_three_runs_and_three_trace_files(sim_log, tmp_path):
+    """c1/kp.toml, c2/kp.toml and kp_2.toml: the second "kp" took the name kp_2 that the third
+    file has, and one's traces overwrote the other's. A numeric suffix until the name is free;
+    each run keeps its file's path."""
+    for sub in ("c1", "c2"):
+        (tmp_path / sub).mkdir()
+    (tmp_path / "c1" / "kp.toml").write_text("[controller]\nkp = 2.0\n")
+    (tmp_path / "c2" / "kp.toml").write_text("[controller]\nkp = 4.0\n")
+    (tmp_path / "kp_2.toml").write_text("[controller]\nkp = 5.0\n")
+    out = tmp_path / "o"
+    assert run(["whatif", str(sim_log), "-c", str(tmp_path / "c1" / "kp.toml"), "-c",
+                str(tmp_path / "c2" / "kp.toml"), "-c", str(tmp_path / "kp_2.toml"),
+                "--estimator", "ideal", "--workers", "1", "--no-report", "--no-overlay",
+                "-q", "-o", str(out)]) == 0
+    d = json.loads((out / "whatif.json").read_text())
+    names = [c["name"] for c in d["candidates"]]
+    assert len(set(names)) == 3 and names == ["kp", "kp_3", "kp_2"]
+    assert [c["config_source"] for c in d["candidates"]] == [
+        str(tmp_path / "c1" / "kp.toml"), str(tmp_path / "c2" / "kp.toml"),
+        str(tmp_path / "kp_2.toml")]
+    files = sorted(p.name for p in (out / "traces").glob("*.parquet"))
+    assert files == ["baseline.parquet", "kp.parquet", "kp_2.parquet", "kp_3.parquet",
+                     "logged.parquet"]
+    kp = {c["name"]: pd.read_parquet(out / "traces" / f"{c['name']}.parquet")
+          for c in d["candidates"]}
+    assert not kp["kp_2"].equals(kp["kp_3"])  # kp = 5 and kp = 4: two different runs
+    assert run(["check", str(out)]) == 0
+
+
+def test_a_run_that_could_not_be_flown_exits_2_and_a_diverged_one_fails_the_verdict(
+        sim_log, tmp_path, capsys, monkeypatch):
+    """A worker that died left a run without figures and whatif exited 0; now exit 2 naming
+    it (the folder is partial). A diverged run is flown: exit 0, or 1 with --fail-on-verdict,
+    its figures labelled partial up to the divergence."""
+    import quadlog.whatif.api as api
+
+    real = api.run_reflight_task
+
+    def dies(task):
+        if task.task_id == "controller.kp=2":
+            return task.failed("the worker process died (killed by signal 9)")
+        return real(task)
+
+    monkeypatch.setattr(api, "run_reflight_task", dies)
+    args = ["whatif", str(sim_log), "--sweep", "controller.kp=2", "--estimator", "ideal",
+            "--workers", "1", "--no-report", "--no-overlay", "-q"]
+    capsys.readouterr()
+    assert run([*args, "-o", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "could not be flown" in err and "controller.kp=2" in err and "partial" in err
+    assert len(err.strip().splitlines()) == 1
+    assert run(["check", str(tmp_path / "a")]) == 1
+
+    def diverges(task):
+        oc = real(task)
+        if task.task_id == "controller.kp=2" and oc.reflight is not None:
+            oc.reflight.status, oc.reflight.diverged_t_s = "diverged", 0.5
+            oc.reflight.traces = oc.reflight.traces[oc.reflight.traces["t_s"] <= 0.5]
+        return oc
+
+    monkeypatch.setattr(api, "run_reflight_task", diverges)
+    assert run([*args, "-o", str(tmp_path / "b")]) == 0
+    d = json.loads((tmp_path / "b" / "whatif.json").read_text())
+    c = d["candidates"][0]
+    assert c["figures_span"] == "partial: up to the divergence at t = 0.50 s"
+    assert c["verdicts"]["overall"] == {"status": "fail", "detail": "diverged at t = 0.50 s"}
+    assert d["baseline"]["figures_span"] == "the whole window"
+    capsys.readouterr()
+    assert run([*args, "--fail-on-verdict", "-o", str(tmp_path / "c")]) == 1
+    assert "diverged at t = 0.50 s" in capsys.readouterr().err

@@ -16,7 +16,7 @@ from quadlog.cli.options import (
     apply_flags,
     parse_topics,
 )
-from quadlog.errors import EXIT_OK, QuadlogError, UsageError
+from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, QuadlogError, UsageError
 
 ESTIMATORS = ("replayed-error", "ideal", "vision")
 
@@ -44,6 +44,10 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     from quadlog.whatif.outputs import _get
 
     con = Console(highlight=False)
+    ctl = d.get("log", {}).get("controller") or {}
+    warnings = list(d.get("warnings", []))
+    if ctl and not ctl.get("baseline_is_flown", True) and warnings:
+        con.print(f"[yellow]note:[/] {escape(warnings.pop(0))}")  # said first
     f = d["fidelity"]
     dep = f.get("departure_t_s")
     if f.get("status") == "n/a" or f.get("position_rmse_m") is None:
@@ -64,13 +68,16 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
                                            if r.get("diverged_t_s") is not None else "")
                             for r in runs])
+    if any(r.get("status") != "ok" for r in runs):
+        tab.add_row("figures over", *[str(r.get("figures_span", "")).split(":")[0]
+                                      for r in runs])
     for key, unit in TABLE:
         tab.add_row(key, *[_fmt(_get(r, key), unit) for r in runs])
     colour = {"pass": "green", "fail": "red", "diverged": "red"}
     tab.add_row("overall", *[f"[{colour.get(s, 'yellow')}]{s}[/]" for s in
                              (str(_get(r, "verdicts.overall.status")) for r in runs)])
     con.print(tab)
-    for w in d.get("warnings", []):
+    for w in warnings:
         con.print(f"[yellow]warning:[/] {escape(w)}")
     names = [n for k, n in (("whatif", "whatif.json"), ("overlay", "whatif.mcap"),
                             ("report", "report.html")) if k in files]
@@ -114,6 +121,10 @@ def register(app: typer.Typer) -> None:
                                                                    "stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
                          ] = False,
+        fail_on_verdict: Annotated[bool, typer.Option(
+            "--fail-on-verdict", help="Exit 1 when a run's overall verdict fails (a diverged "
+                                      "run fails; default: exit 0 when every run was "
+                                      "flown).")] = False,
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         profile: ProfileOpt = "auto",
@@ -122,8 +133,10 @@ def register(app: typer.Typer) -> None:
         initial state reconstructed from the log, with the flown controller (the baseline:
         its agreement with the log is the fidelity) and each candidate. Writes whatif.json,
         traces/RUN.parquet (one per run), whatif.mcap and report.html (whatif.json last:
-        `quadlog check` tells a complete folder). Exit 0 when the what-if ran (diverged runs
-        included: they are marked), 2 bad input or a file that could not be written."""
+        `quadlog check` tells a complete folder). Exit 0 when every run was flown (diverged
+        runs included: they are marked; with --fail-on-verdict 1 when a run's verdict fails or
+        it diverged), 2 bad input, a file that could not be written, or a run that could not
+        be flown at all (a worker died; the folder is then partial)."""
         from quadlog.replay.outputs import default_out_dir
         from quadlog.whatif.api import whatif
 
@@ -160,4 +173,18 @@ def register(app: typer.Typer) -> None:
             _print(d, out_dir, r.files)
         if r.write_error:
             raise QuadlogError(r.write_error)
+        failed = [x for x in r.runs if x.status == "failed"]
+        if failed:
+            raise QuadlogError(
+                f"{len(failed)} run{'s' if len(failed) > 1 else ''} could not be flown ("
+                + "; ".join(f"{x.name}: {x.detail}" for x in failed)
+                + f"): {out_dir}/ is partial", path=log)
+        if fail_on_verdict:
+            bad = [x for x in r.runs
+                   if x.verdicts.get("overall", {}).get("status") == "fail"]
+            if bad:
+                typer.echo("quadlog: a verdict failed (--fail-on-verdict): "
+                           + "; ".join(f"{x.name}: {x.verdicts['overall']['detail']}"
+                                       for x in bad), err=True)
+                return EXIT_CHECK_FAILED
         return EXIT_OK

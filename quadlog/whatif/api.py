@@ -122,14 +122,20 @@ def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None 
         for v in vals:
             cfg = base.with_overrides({sec: {key: v}}, source=f"--sweep {sweep}")
             out.append(Candidate(_safe_name(f"{sec}.{key}={v}"), cfg, f"--sweep {sec}.{key}={v}"))
-    names: dict[str, int] = {}
+    # unique after sanitising: a numeric suffix until the name is free (c1/kp.toml,
+    # c2/kp.toml and kp_2.toml are kp, kp_3 and kp_2: none overwrites another's traces)
+    safe = [c if _safe_name(c.name) == c.name else Candidate(_safe_name(c.name), c.config,
+                                                             c.source) for c in out]
+    wanted = {c.name for c in safe}
+    used: set[str] = set()
     uniq = []
-    for c in out:
-        if _safe_name(c.name) != c.name:
-            c = Candidate(_safe_name(c.name), c.config, c.source)
-        k = names.get(c.name, 0)
-        names[c.name] = k + 1
-        uniq.append(c if k == 0 else Candidate(f"{c.name}_{k + 1}", c.config, c.source))
+    for c in safe:
+        name, k = c.name, 1
+        while name in used or (k > 1 and name in wanted):
+            k += 1
+            name = f"{c.name}_{k}"
+        used.add(name)
+        uniq.append(c if name == c.name else Candidate(name, c.config, c.source))
     for reserved in ("baseline", "logged"):  # the flown config's run, the logged flight
         if any(c.name == reserved for c in uniq):
             raise UsageError(f"a candidate may not be called {reserved!r} (rename its file or "
@@ -221,11 +227,21 @@ class RunResult:
     def config_hash(self) -> str:
         return config_hash(self.config)
 
+    @property
+    def figures_span(self) -> str:
+        """What the figures cover: the whole window, up to a divergence (partial), or none."""
+        if self.status == "failed":
+            return "none: the run could not be flown"
+        if self.status == "diverged" and self.diverged_t_s is not None:
+            return f"partial: up to the divergence at t = {self.diverged_t_s:.2f} s"
+        return "the whole window"
+
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "config_hash": self.config_hash,
                              "config_source": self.source, "status": self.status,
                              "diverged_t_s": self.diverged_t_s, "detail": self.detail,
-                             "n_steps": int(len(self.traces))}
+                             "n_steps": int(len(self.traces)),
+                             "figures_span": self.figures_span}
         if self.role == "candidate":
             d["changed_keys"] = list(self.changed_keys)
         d.update(self.figures)
@@ -613,7 +629,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     for task, oc in zip(tasks, outcomes, strict=True):
         cand = next((c for c in cands if c.name == task.task_id), None)
         role = "baseline" if cand is None else "candidate"
-        src = cand.source if cand is not None else "the flown config"
+        src = cand.source if cand is not None else _baseline_source(linfo, baseline_config)
         if oc.reflight is None:
             runs.append(RunResult(task.task_id, role, task.config, src, "failed",
                                   _empty_figures(task.config), run_verdicts(
@@ -640,6 +656,25 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         fid = {"status": "n/a", "position_rmse_m": None, "attitude_rmse_rad": None,
                "departure_t_s": None, "reference": reference,
                "note": "n/a: the baseline re-flight failed"}
+    ctl = linfo.get("controller") or {}
+    if ctl and not ctl.get("baseline_is_flown", True):
+        who = ctl.get("flown_by")
+        top = ("the baseline is the paper's controller on this flight's reconstructed "
+               "disturbances, not the flown controller ("
+               + (f"the flight was flown by {who}" if who != "unknown"
+                  else f"the flown controller is unknown: {ctl.get('why')}")
+               + "); the candidates are compared with that baseline and with the logged "
+               "flight's own figures")
+        warnings.insert(0, top)
+        if who == "unknown":
+            fid = {**fid, "note": "the flown controller is unknown: the baseline's config is "
+                   "assumed, and the departure may be the controller's, not the "
+                   "reconstruction's"}
+        else:
+            fid = {**fid, "status": "n/a", "note": f"n/a: the flight was flown by another "
+                   f"controller ({who})", **{k: None for k in (
+                       "position_rmse_m", "position_max_m", "attitude_rmse_rad",
+                       "departure_t_s", "trusted_until_s")}}
     dep = fid.get("departure_t_s")
     if dep is not None:
         warnings.append(f"the baseline re-flight departs from the logged trajectory by more "
@@ -725,6 +760,7 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                          "(identity attitude), at rest")
         if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
             roles = [*roles, "sim_config"]
+        linfo = {**linfo, "controller": flown_controller(lg, baseline_config)}
         rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],
                           path=str(log_path))
         linfo = {**linfo, "format": getattr(lg, "format", None),
@@ -742,6 +778,39 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         R_log = _R_at(np.asarray(mv.stamp_ns)[o] - int(round(off * 1e9)),
                       np.asarray(mv.R)[o], stamps)
     return rec, cfg, cands, notes, p_log, R_log, roles, linfo
+
+
+def _baseline_source(linfo: Mapping[str, Any], baseline_config: Any) -> str:
+    ctl = linfo.get("controller") or {}
+    if ctl.get("baseline_is_flown", True):
+        return "the flown config" + (f" ({baseline_config})" if isinstance(
+            baseline_config, (str, Path)) else "")
+    if ctl.get("flown_by") == "unknown":
+        return "assumed: the paper's controller with " + (
+            str(baseline_config) if isinstance(baseline_config, (str, Path))
+            else "the given config" if baseline_config is not None else "the defaults")
+    return f"the paper's controller, not the flown one ({ctl.get('flown_by')})"
+
+
+def flown_controller(log: Any, baseline_config: Any) -> dict[str, Any]:
+    """Who flew the log, as far as it says: ``{"flown_by": text, "baseline_is_flown": bool,
+    "why": text}``. Another controller when the log's commands are not the paper's stack's
+    (quadlog.replay.summary.other_controller: PX4's or an autopilot's normalised setpoints);
+    unknown when the log carries no config of the paper's stack (/sim/config) and none was
+    given; else the paper's stack with the config the log or the user gave."""
+    from quadlog.replay.configs import CONFIG_TOPIC
+    from quadlog.replay.summary import other_controller
+
+    other = other_controller(log)
+    if other is not None:
+        return {"flown_by": other, "baseline_is_flown": False,
+                "why": "the log's commands are another controller's setpoints"}
+    if baseline_config is None and CONFIG_TOPIC not in (getattr(log, "topics", None) or {}):
+        return {"flown_by": "unknown", "baseline_is_flown": False,
+                "why": f"the log carries no {CONFIG_TOPIC} and no --baseline-config was given"}
+    return {"flown_by": "the paper's stack", "baseline_is_flown": True,
+            "why": (f"the log's {CONFIG_TOPIC}" if baseline_config is None
+                    else "the given baseline config")}
 
 
 def share_of_slots(n_tasks: int, slots: int) -> tuple[list[int], list[int]]:
