@@ -10,11 +10,13 @@
   ``/mavros/setpoint_raw/attitude``): its thrust is *normalised* in [0, 1] and scaled to N with
   ``[vehicle] thrust_scale_N`` (a motor model, flagged as an assumption); it carries body rates
   and no torque, so only the thrust is compared.
-- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog): vehicle_attitude (imu, with the
-  rates of vehicle_angular_velocity or sensor_combined), vehicle_local_position
-  (mocap_vehicle: the EKF estimate), landing_target_pose (mocap_target), and the normalised
-  vehicle_thrust_setpoint + vehicle_torque_setpoint or actuator_controls_0 (command, scaled
-  by [vehicle] thrust_scale_N / torque_scale_Nm).
+- ``px4`` also reads PX4 ULog files (quadlog.bagio.ulog, quadlog.bagio.ulog_roles):
+  sensor_combined at its full rate with vehicle_attitude slerped to it (imu; vehicle_attitude
+  alone without it), vehicle_mocap_odometry / vehicle_visual_odometry, else
+  vehicle_local_position (mocap_vehicle: the EKF estimate, a warning), landing_target_pose
+  (mocap_target), and the normalised vehicle_thrust_setpoint + vehicle_torque_setpoint or
+  actuator_controls_0 (command, scaled by [vehicle] thrust_scale_N / torque_scale_Nm, or from
+  the log's hover thrust where those are not set).
 - ``px4``: the PX4 ROS2 bridge (uXRCE-DDS, ``/fmu/out/...``), NED / FRD, so no conversion.
   ``px4_msgs`` types are not in rosbags' bundled stores and are decoded from the log's embedded
   definitions. ``/fmu/out/vehicle_odometry`` (VehicleOdometry: position, q, velocity,
@@ -35,15 +37,17 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+from quadlog.roles import ROLES
+
+#: tf trees (ROS2 tf2_msgs, ROS1 tf2_msgs and the old tf): a pose role reads one frame pair of
+#: them, named with the topic as ``/tf:PARENT>CHILD`` (the pose of CHILD in PARENT)
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
+
 PROFILE_NAMES = ("default", "mavros", "px4")
 
-ROLES = ("image", "image_compressed", "camera_info", "imu", "mocap_vehicle", "mocap_target",
-         "command", "relative_state", "tag_pose", "relative_velocity", "truth_vehicle",
-         "truth_target", "truth_d_f", "truth_d_tau", "truth_eta_f", "truth_applied",
-         "rate_setpoint")
-
 _POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
-               "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry")
+               "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
+               "geometry_msgs/msg/TransformStamped", *TF_TYPES)
 
 #: types each role accepts (normalised names)
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
@@ -51,8 +55,11 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "image_compressed": ("sensor_msgs/msg/CompressedImage",),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
     "imu": ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "px4_msgs/msg/VehicleOdometry",
-            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude"),
-    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_local_position"),
+            "px4_msgs/msg/VehicleAttitude", "px4_ulog/vehicle_attitude",
+            "px4_ulog/sensor_combined"),
+    "mocap_vehicle": (*_POSE_TYPES, "px4_ulog/vehicle_mocap_odometry",
+                      "px4_ulog/vehicle_visual_odometry", "px4_ulog/vehicle_local_position",
+                      "px4_ulog/vehicle_odometry"),
     "mocap_target": (*_POSE_TYPES, "px4_ulog/landing_target_pose"),
     # f [N], tau [N m]; or normalised (mavros AttitudeTarget thrust in [0, 1]; PX4's thrust /
     # torque setpoints, actuator_controls_0), scaled with [vehicle] thrust_scale_N and
@@ -73,6 +80,10 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     # body-rate setpoints of another controller (what it carries besides the thrust):
     # compared with the replayed stack's desired rate Omega_d (26), informative
     "rate_setpoint": ("mavros_msgs/msg/AttitudeTarget", "px4_ulog/vehicle_rates_setpoint"),
+    "battery": ("sensor_msgs/msg/BatteryState", "px4_ulog/battery_status",
+                "px4_msgs/msg/BatteryStatus"),
+    "log_messages": ("rosgraph_msgs/msg/Log", "rcl_interfaces/msg/Log",
+                     "mavros_msgs/msg/StatusText", "px4_msgs/msg/LogMessage"),
 }
 
 #: roles placed by type when a profile's names are absent and the type is unique in the log
@@ -96,9 +107,16 @@ DEFAULT_TOPICS: dict[str, tuple[str, ...]] = {
     "truth_eta_f": ("/sim/eta_f",),
     "truth_applied": ("/sim/actuator/wrench",),
     "rate_setpoint": (),
+    "battery": (),
+    "log_messages": (),
 }
 
 _TARGET_WORDS = re.compile(r"target|platform|pad|deck|boat|ship|ugv|rover|car|landing", re.I)
+
+
+def is_target_name(topic: str) -> bool:
+    """Whether a topic's name suggests the landing target (target, platform, pad, deck, ...)."""
+    return bool(_TARGET_WORDS.search(topic))
 
 
 @dataclass(frozen=True)
@@ -135,9 +153,11 @@ def _px4() -> Profile:
         "image": ("/camera/image_raw", "/camera"),
         "image_compressed": ("/camera/image_raw/compressed",),
         "camera_info": ("/camera/camera_info", "/camera_info"),
-        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "vehicle_attitude"),
+        "imu": ("/fmu/out/vehicle_odometry", "/fmu/out/vehicle_attitude", "sensor_combined",
+                "vehicle_attitude"),
         "mocap_vehicle": ("/fmu/out/vehicle_odometry", "/fmu/in/vehicle_visual_odometry",
-                          "/fmu/in/vehicle_mocap_odometry", "vehicle_local_position"),
+                          "/fmu/in/vehicle_mocap_odometry", "vehicle_mocap_odometry",
+                          "vehicle_visual_odometry", "vehicle_local_position"),
         "mocap_target": ("landing_target_pose",),
         "command": ("vehicle_thrust_setpoint", "actuator_controls_0",
                     "/fmu/out/vehicle_thrust_setpoint"),
@@ -173,7 +193,11 @@ def match_topic(name: str, topic_types: dict[str, str]) -> str | None:
     if name in topic_types:
         return name
     alt = name[1:] if name.startswith("/") else "/" + name
-    return alt if alt in topic_types else None
+    if alt in topic_types:
+        return alt
+    # a PX4 ULog topic logged in several instances is one topic per instance (name.N): the
+    # bare name means instance 0
+    return name + ".0" if name + ".0" in topic_types else None
 
 
 def topics_of_types(topic_types: dict[str, str], types: tuple[str, ...]) -> list[str]:
@@ -184,10 +208,26 @@ class MappingError(ValueError):
     """A role mapped (by config or flag) to a topic that is absent or of the wrong type."""
 
 
+def split_frame_pair(value: str) -> tuple[str, tuple[str, str] | None]:
+    """``"/tf:world>base_link"`` -> ``("/tf", ("world", "base_link"))``; a plain topic ->
+    ``(topic, None)``. (ROS names hold no ``:``.) Raises MappingError on a malformed pair."""
+    topic, sep, pair = value.partition(":")
+    if not sep:
+        return value, None
+    parent, gt, child = pair.partition(">")
+    parent, child = parent.strip().strip("/"), child.strip().strip("/")
+    if not gt or not parent or not child:
+        raise MappingError(f"{value!r}: a tf frame pair is written TOPIC:PARENT>CHILD, e.g. "
+                           "/tf:world>base_link (the pose of CHILD in PARENT)")
+    return topic.strip(), (parent, child)
+
+
 def resolve(profile: Profile, topic_types: dict[str, str],
             overrides: dict[str, str] | None = None, *,
             origins: dict[str, str] | None = None, strict: bool = False,
-            why: dict[str, str] | None = None) -> tuple[dict[str, str], list[str]]:
+            why: dict[str, str] | None = None,
+            frame_pairs: dict[str, tuple[str, str]] | None = None
+            ) -> tuple[dict[str, str], list[str]]:
     """Map roles to topics present in the log. Returns (role -> topic, notes).
 
     Order: explicit overrides (must exist and have an accepted type; a name without its leading
@@ -198,7 +238,8 @@ def resolve(profile: Profile, topic_types: dict[str, str],
     messages. ``strict``: a bad override raises :class:`MappingError` naming the role, the
     topic and the log's topics of an accepted type (else it is a note, as before). ``why``: a
     dict filled with role -> how the role was resolved (``config FILE``, ``--topic``,
-    ``profile NAME``, ``type``).
+    ``profile NAME``, ``type``). ``frame_pairs``: a dict filled with role -> (parent, child)
+    for a role mapped to a tf topic as ``TOPIC:PARENT>CHILD`` (a tf topic needs its pair).
     """
     roles: dict[str, str] = {}
     notes: list[str] = []
@@ -206,12 +247,31 @@ def resolve(profile: Profile, topic_types: dict[str, str],
     origins = origins or {}
     overrides = {k: v for k, v in (overrides or {}).items() if v}
     used: set[str] = set()
-    for role, topic in overrides.items():
+    frame_pairs = frame_pairs if frame_pairs is not None else {}
+    for role, value in overrides.items():
         src = origins.get(role, "config")
         src_text = src if src.startswith("--") else f"[topics] {role} in {src}" \
             if src != "config" else f"[topics] {role}"
+        try:
+            topic, pair = split_frame_pair(value)
+        except MappingError as err:
+            if strict:
+                raise MappingError(f"role {role} ({src_text}): {err}") from None
+            notes.append(f"role {role} ({src_text}): {err}")
+            continue
         found = match_topic(topic, topic_types)
         accepted = ROLE_TYPES[role]
+        is_tf = found is not None and topic_types[found] in TF_TYPES
+        if found is not None and topic_types[found] in accepted and is_tf != (pair is not None):
+            msg = (f"role {role}: topic {found} ({src_text}) is a tf tree "
+                   f"({topic_types[found]}): name the frame pair, {found}:PARENT>CHILD (e.g. "
+                   f"{found}:world>base_link, the pose of CHILD in PARENT)" if is_tf else
+                   f"role {role}: {value!r} ({src_text}) names a tf frame pair, but {found} is a"
+                   f" {topic_types[found]}, not a tf tree ({' or '.join(TF_TYPES)})")
+            if strict:
+                raise MappingError(msg)
+            notes.append(msg)
+            continue
         if found is None or topic_types[found] not in accepted:
             alts = topics_of_types(topic_types, accepted)
             have = (f"topics of type {' or '.join(accepted)} in the log: {', '.join(alts)}"
@@ -226,6 +286,8 @@ def resolve(profile: Profile, topic_types: dict[str, str],
             notes.append(msg)
             continue
         roles[role] = found
+        if pair is not None:
+            frame_pairs[role] = pair
         used.add(found)
         why[role] = src if src.startswith("--") else f"config {src}" if src != "config" \
             else "config"
@@ -233,9 +295,11 @@ def resolve(profile: Profile, topic_types: dict[str, str],
         if role in roles or role in overrides:
             continue
         for cand in profile.topics.get(role, ()):
-            if cand in topic_types and topic_types[cand] in ROLE_TYPES[role]:
-                roles[role] = cand
-                used.add(cand)
+            found = match_topic(cand, topic_types) if not cand.startswith("/") else (
+                cand if cand in topic_types else None)
+            if found is not None and topic_types[found] in ROLE_TYPES[role]:
+                roles[role] = found
+                used.add(found)
                 why[role] = f"profile {profile.name}"
                 break
     if profile.name == "mavros":
