@@ -11,8 +11,11 @@ import typer
 
 from quadlog.cli.options import (
     CameraInfoOpt,
+    FromOpt,
     ProfileOpt,
+    ToOpt,
     TopicOpt,
+    WholeLogOpt,
     apply_flags,
     parse_topics,
 )
@@ -128,6 +131,9 @@ def register(app: typer.Typer) -> None:
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         profile: ProfileOpt = "auto",
+        from_: FromOpt = None,
+        to: ToOpt = None,
+        whole_log: WholeLogOpt = False,
     ) -> int:
         """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
         initial state reconstructed from the log, with the flown controller (the baseline:
@@ -165,7 +171,8 @@ def register(app: typer.Typer) -> None:
                    estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
                    overlay=not no_overlay, workers=workers or None, progress=not quiet,
                    profile=profile,
-                   adjust=adjust if topic or camera_info is not None else None)
+                   adjust=adjust if topic or camera_info is not None else None,
+                   from_=from_, to=to, whole_log=whole_log)
         d = r.to_dict()
         if as_json:
             typer.echo(json.dumps(d, indent=2))

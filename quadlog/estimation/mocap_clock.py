@@ -247,8 +247,9 @@ def fit_offset(model: InertialModel, tv: np.ndarray, p: np.ndarray, *,
 
     fits = [f for f in (seg(cuts[i], cuts[i + 1]) for i in range(n_seg)) if f is not None]
     if not fits:
-        return ClockFit(why="no segment could be fitted", n_segments=0, segment_s=L_seg,
-                        corner_hz=fc)
+        return ClockFit(why=f"no segment of {L_seg:.3g} s holds {MIN_SAMPLES} mocap samples "
+                            f"({len(t_in)} in {span:.3g} s) with a converging fit",
+                        n_segments=0, segment_s=L_seg, corner_hz=fc)
     d = np.array([f.delta for f in fits])
     s = np.array([max(f.sigma, 1e-9) for f in fits])
     w = 1.0 / (s * s)

@@ -526,7 +526,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            divergence: DivergenceRule | None = None, reconstruction: Any = None,
            logged: tuple[np.ndarray | None, np.ndarray | None] | None = None,
            progress: bool = False, log_info: dict[str, Any] | None = None,
-           adjust: Callable[[Config], Config] | None = None) -> WhatifResult:
+           adjust: Callable[[Config], Config] | None = None,
+           from_: str | float | None = None, to: str | float | None = None,
+           whole_log: bool = False) -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
@@ -549,6 +551,10 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             ReflightInputs; the logged (p, R) at the stamps for the fidelity).
         adjust: applied to the baseline config before the log is opened and after it is
             resolved, as replay's ``adjust`` (the CLI's ``--topic`` / ``--camera-info``).
+        from_, to, whole_log: the window re-flown, the replay's
+            (:func:`quadlog.replay.phases.flight_window`): by default the airborne one, from
+            the takeoff to the landing; a log with no airborne time is a UsageError (exit 2)
+            unless ``whole_log``.
 
     Raises:
         UsageError / ConfigError / MissingTopicError (exit 2): a bad estimator, an unknown
@@ -566,7 +572,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     p_log = R_log = None
     if reconstruction is None:
         rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
-            log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust)
+            log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust,
+            (from_, to, whole_log))
         warnings.extend(notes)
     else:
         rec, roles = reconstruction, None
@@ -719,7 +726,8 @@ def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool
 
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                  linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
-                 adjust: Callable[[Config], Config] | None = None
+                 adjust: Callable[[Config], Config] | None = None,
+                 window_spec: tuple[Any, Any, bool] = (None, None, False)
                  ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
                             dict[str, Any]]:
     """Open the log, resolve the flown config, build the candidates (a bad candidate fails
@@ -764,8 +772,10 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
             roles = [*roles, "sim_config"]
         linfo = {**linfo, "controller": flown_controller(lg, baseline_config)}
+        t0_s, t1_s, window = _window(lg, cfg, streams, window_spec, log_path)
+        linfo = {**linfo, "window": window}
         rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],
-                          path=str(log_path))
+                          path=str(log_path), t0_s=t0_s, t1_s=t1_s)
         linfo = {**linfo, "format": getattr(lg, "format", None),
                  "duration_s": getattr(lg, "duration_s", None)}
     finally:
@@ -781,6 +791,34 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         R_log = _R_at(np.asarray(mv.stamp_ns)[o] - int(round(off * 1e9)),
                       np.asarray(mv.R)[o], stamps)
     return rec, cfg, cands, notes, p_log, R_log, roles, linfo
+
+
+def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
+            spec: tuple[Any, Any, bool], log_path: Path
+            ) -> tuple[float | None, float | None, dict[str, Any]]:
+    """(t0_s, t1_s for :func:`reconstruct`, whatif.json's ``log.window``): the replay's
+    analysis window (quadlog.replay.phases.flight_window, on the log's clock) as the command
+    stamps within it, seconds from the first command stamp (None: from the first / to the
+    last). No airborne time, or fewer than two commands in the window: exit 2 saying so."""
+    from quadlog.replay.phases import flight_window, t_log_s
+
+    _, win = flight_window(lg, cfg, *spec)
+    info = {**win.to_dict(), "flying": win.flying}
+    if not win.flying:
+        raise UsageError(f"nothing to re-fly: {win.rule}", path=log_path)
+    cmd = streams.get("command")
+    if cmd is None or not len(cmd.stamp_ns):
+        return None, None, info  # reconstruct() says that the commands are missing
+    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
+    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
+    if int(m.sum()) < 2:
+        raise UsageError(f"{int(m.sum())} logged commands in the window "
+                         f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing to "
+                         "re-fly", path=log_path)
+    if m.all():
+        return None, None, info
+    base = int(ns.min())
+    return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
 
 
 def _baseline_source(linfo: Mapping[str, Any], baseline_config: Any) -> str:
