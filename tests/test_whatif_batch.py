@@ -164,3 +164,49 @@ def test_whatif_never_imports_batch():
         assert not any(m.startswith("quadlog.batch") for m in imports(f)), f
     ex = imports(ROOT / "quadlog" / "executor.py")
     assert not any(m.startswith(("quadlog.batch", "quadlog.whatif")) for m in ex)
+
+
+def test_check_verifies_the_whatif_folders_inside_a_batch(work, tmp_path, capsys):
+    """quadlog check applied the replay's rule to a what-if variant's folder (no
+    summary.json: incomplete), so it called every such batch incomplete and never verified
+    the what-if files' hashes."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(work / "out", out)
+    capsys.readouterr()
+    assert run(["check", str(out)]) == 0, capsys.readouterr().out
+    rep = out / "runs" / "flight.mcap" / "kp_up" / "whatif" / "report.html"
+    data = bytearray(rep.read_bytes())
+    data[-20] ^= 1  # the same size, another sha256
+    rep.write_bytes(bytes(data))
+    capsys.readouterr()
+    assert run(["check", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert "kp_up" in text and "report.html" in text
+
+
+def test_a_whatif_variant_that_could_not_write_is_partial_and_never_cached(
+        work, tmp_path, monkeypatch):
+    """A what-if variant ignored its write errors: its row said ok and the cache then kept the
+    broken run ("1 up to date")."""
+    import errno
+
+    from quadlog.batch import load_pipeline, run_batch
+
+    text = (work / "wi.toml").read_text().replace('dir = "out"', f'dir = "{tmp_path / "o"}"')
+    text = text.replace('logs = ["logs/*.mcap"]', f'logs = ["{work / "logs"}/*.mcap"]')
+    text = text.split("[variants.kp_soft]")[0]
+    (tmp_path / "wi.toml").write_text(text)
+    (tmp_path / "tol.toml").write_text((work / "tol.toml").read_text())
+
+    def full(path, res):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("quadlog.whatif.outputs.write_report", full)
+    res = run_batch(load_pipeline(tmp_path / "wi.toml"), workers=1)
+    doc = json.loads((tmp_path / "o" / "index.json").read_text())
+    (row,) = doc["rows"]
+    assert row["status"] == "partial" and "No space left" in str(row["reason"])
+    res = run_batch(load_pipeline(tmp_path / "wi.toml"), workers=1)
+    assert res.n_cached == 0

@@ -111,11 +111,18 @@ def _verified(task: ReplayTask | WhatifTask, res: TaskResult) -> TaskResult:
 
     if res.status not in ("ok", "partial") or not res.out_dir:
         return res
-    if isinstance(task, WhatifTask):  # whatif.json, written last, is its completion marker
-        if (Path(res.out_dir) / "whatif.json").is_file():
-            return res
-        return replace(res, status="failed", summary=None,
-                       reason="incomplete outputs: no whatif.json: the run did not finish")
+    if isinstance(task, WhatifTask):  # whatif.json, written last, lists the other files
+        from quadlog.whatif.outputs import check_whatif_dir
+
+        wst, wwhy = check_whatif_dir(Path(res.out_dir), hashes=False)
+        if wst == "incomplete":
+            if not (Path(res.out_dir) / "whatif.json").is_file():
+                wwhy = ["no whatif.json: the run did not finish"]
+            return replace(res, status="failed", summary=None,
+                           reason=f"incomplete outputs: {wwhy[0]}")
+        if wst == "partial" and res.status == "ok":
+            return replace(res, status="partial", reason="; ".join(wwhy))
+        return res
     st, why = check_run_dir(Path(res.out_dir), hashes=False)
     if st != "incomplete" or "lists no files" in why[0]:
         return res  # (no file list: a summary by another replay function, or an older quadlog)

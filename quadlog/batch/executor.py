@@ -282,8 +282,17 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
             raise
         doc = r.to_dict()
         written = [f for f in files if (out / f).exists()]
-        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
-        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=index_view(doc),
+        # a file that could not be written or a run that could not be flown: partial, and
+        # never cached as ok (the next batch re-runs it; "1 up to date" kept a broken run)
+        failed = [x.name for x in r.runs if x.status == "failed"]
+        why = "; ".join([*([r.write_error] if r.write_error else []),
+                         *([f"run{'s' if len(failed) > 1 else ''} {', '.join(failed)} could "
+                            "not be flown"] if failed else [])])
+        status = "partial" if why else "ok"
+        cache.write_stamp(out, key, status=status, reason=why or None,
+                          extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, status, one_line(why) if why else None,
+                          out_dir=str(out), summary=index_view(doc),
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
