@@ -192,21 +192,23 @@ def test_a_whatif_variant_that_could_not_write_is_partial_and_never_cached(
     broken run ("1 up to date")."""
     import errno
 
-    from quadlog.batch import load_pipeline, run_batch
-
-    text = (work / "wi.toml").read_text().replace('dir = "out"', f'dir = "{tmp_path / "o"}"')
-    text = text.replace('logs = ["logs/*.mcap"]', f'logs = ["{work / "logs"}/*.mcap"]')
-    text = text.split("[variants.kp_soft]")[0]
-    (tmp_path / "wi.toml").write_text(text)
-    (tmp_path / "tol.toml").write_text((work / "tol.toml").read_text())
+    from quadlog.batch.executor import WhatifTask, run_whatif_task
+    from quadlog.config import load_config
 
     def full(path, res):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr("quadlog.whatif.outputs.write_report", full)
-    res = run_batch(load_pipeline(tmp_path / "wi.toml"), workers=1)
-    doc = json.loads((tmp_path / "o" / "index.json").read_text())
-    (row,) = doc["rows"]
-    assert row["status"] == "partial" and "No space left" in str(row["reason"])
-    res = run_batch(load_pipeline(tmp_path / "wi.toml"), workers=1)
-    assert res.n_cached == 0
+    task = WhatifTask(task_id="flight.mcap/kp_up/whatif",
+                      log_path=str(work / "logs" / "flight.mcap"),
+                      config=load_config().with_overrides({"controller": {"kp": 4.5}}),
+                      out_dir=str(tmp_path / "w"), estimator="ideal",
+                      keep=("summary.json", "report.html"))
+    res = run_whatif_task(task)
+    assert res.status == "partial" and "No space left" in str(res.reason)
+    again = run_whatif_task(task)
+    assert not again.cached and again.status == "partial"
+    monkeypatch.undo()
+    ok = run_whatif_task(task)
+    assert ok.status == "ok" and not ok.cached
+    assert run_whatif_task(task).cached

@@ -544,7 +544,9 @@ def test_a_real_log_without_mocap_or_commands(real_bags: Path) -> None:
 def test_estimator_options_say_what_remains(streams_b: tuple[dict[str, Any], Any]) -> None:
     opts = estimator_options(["command", "mocap_vehicle", "mocap_target", "imu"])
     assert opts["ideal"] is None
-    assert opts["replayed-error"] == "lacks the logged estimate (/estimator/relative_state)"
+    assert opts["replayed-error"] == ("lacks the logged estimate of s and e_v (role "
+                                      "relative_state: [topics] relative_state or --topic "
+                                      "relative_state=TOPIC)")
     assert opts["vision"] == "lacks camera images"
     assert estimator_options(["command", "mocap_vehicle", "mocap_target",
                               "image_compressed"])["vision"] is None
@@ -589,3 +591,22 @@ def test_the_shared_interpolation_is_np_interp_column_by_column() -> None:
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(_Lerp(xp, xp)(F), F)  # on the grid: the samples themselves
     assert _Lerp(xp, x)(F.reshape(500, 3, 3)).shape == (len(x), 9)
+
+
+def test_the_attitude_estimation_error_is_replayed(
+        rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """The re-flight accepts the attitude estimation error, but the reconstruction never
+    filled it, so a replayed-error run flew on the true attitude. Now R_err = R_mocap^T R_imu
+    at each command (the IMU's 0.5 mrad attitude noise, the mocap's, the interpolation) goes
+    to the re-flight; the gyro's error stays unknown (no truth of the rates)."""
+    from quadlog.geometry.so3 import log_so3
+    from quadlog.whatif.api import as_inputs
+
+    rec, _ = rec_b
+    assert rec.est_err_R is not None and rec.est_err_R.shape == (rec.n, 3, 3)
+    ang = np.linalg.norm(log_so3(rec.est_err_R[np.isfinite(rec.est_err_R).all(axis=(1, 2))]),
+                         axis=1)
+    assert float(np.median(ang)) < 0.004 and 0.0 < float(np.median(ang))
+    inp = as_inputs(rec)
+    assert inp.R_err is rec.est_err_R and inp.omega_err is None
+    assert "mocap attitude" in rec.sources["est_err_R"]

@@ -21,7 +21,7 @@ from quadlog.cli.options import (
 )
 from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, QuadlogError, UsageError
 
-ESTIMATORS = ("replayed-error", "ideal", "vision")
+ESTIMATORS = ("auto", "replayed-error", "ideal", "vision")
 
 #: the figures the table shows (dotted keys of a run in whatif.json), with units
 TABLE = (("safety.min_clearance_true_m", "m"), ("safety.time_below_gamma_true_s", "s"),
@@ -65,6 +65,8 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
                   + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
     tab = Table(title=f"quadlog whatif: {d['log'].get('name')} ({d['estimator']})")
+    if d.get("estimator_choice", "given") != "given":
+        con.print(f"estimator {d['estimator']}: {escape(str(d['estimator_choice']))}")
     tab.add_column("figure")
     for r in runs:
         tab.add_column(escape(r["name"]), justify="right")
@@ -106,10 +108,13 @@ def register(app: typer.Typer) -> None:
             "--baseline-config", help="The config the flight ran (default: the log's "
                                       "/sim/config, else the defaults).")] = None,
         estimator: Annotated[str, typer.Option(
-            "--estimator", help="What the re-flown controller sees: replayed-error (truth + "
-                                "the flight's estimation error), ideal (truth), vision "
-                                "(rendered tag, detection, Kalman; slower).")
-        ] = "replayed-error",
+            "--estimator", help="What the re-flown controller sees, the same for every run: "
+                                "auto (replayed-error when the log has the onboard estimate, "
+                                "else ideal; vision when a candidate changes [camera] or "
+                                "[vision]), replayed-error (truth + the flight's estimation "
+                                "error), ideal (truth), vision (rendered tag, detection, "
+                                "Kalman; slower).")
+        ] = "auto",
         out: Annotated[Path | None, typer.Option(
             "--out", "-o", help="Output folder (default reports/LOG-whatif/, LOG the log's "
                                 "name).")] = None,

@@ -183,6 +183,7 @@ def as_inputs(source: Any) -> ReflightInputs:
         v0=np.asarray(rec.x0.v), R0=np.asarray(rec.x0.R), omega0=np.asarray(rec.x0.omega),
         p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=None,
         dist_time_only=True, s_err=rec.est_err_s, e_v_err=rec.est_err_ev,
+        R_err=getattr(rec, "est_err_R", None), omega_err=getattr(rec, "est_err_omega", None),
         R_t=rec.target_R, notes=notes,
         dist_knots=(np.asarray(rec.t_s), np.hstack([rec.d_f, rec.d_tau])))
 
@@ -269,6 +270,8 @@ class WhatifResult:
     warnings: list[str] = field(default_factory=list)
     files: dict[str, Path] = field(default_factory=dict)
     logged_traces: pd.DataFrame | None = None
+    #: why this estimator flies every run (the choice of --estimator auto, or "given")
+    estimator_why: str = "given"
     out_dir: Path | None = None
     created_utc: str = ""
     #: the first file that could not be written (full disk, no permission), else None: the
@@ -311,6 +314,7 @@ class WhatifResult:
             "fidelity": self.fidelity, "reconstruction": self.reconstruction,
             "logged": self.logged, "baseline": self.baseline.to_dict(),
             "candidates": [c.to_dict() for c in self.candidates],
+            "estimator_choice": self.estimator_why,
             "warnings": list(dict.fromkeys(self.warnings)),
         })
 
@@ -357,8 +361,13 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
         out["tracking_converged"] = _v("fail", f"||e_p|| does not settle within {band:g} m "
                                        "by the end")
     else:
+        mg = trk.get("settling_margin_m")
+        firm = ("" if mg is None else
+                f"; margin {1e3 * mg:.1f} mm to the band edge over the final window"
+                + (" (fragile: under a tenth of the band, the settling time can move a lot)"
+                   if trk.get("settling_fragile") else ""))
         out["tracking_converged"] = _v("pass", f"||e_p|| within {band:g} m from t = {ts:.2f} "
-                                       "s to the end")
+                                       f"s to the end{firm}")
     sf = figures.get("effort", {}).get("saturated_fraction")
     if sf is None:
         out["actuators_within_limits"] = _v("n/a", "no actuator model")
@@ -528,7 +537,7 @@ def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]
 
 def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            baseline_config: Config | str | Path | None = None,
-           estimator: str = "replayed-error", out_dir: str | Path | None = None, *,
+           estimator: str = "auto", out_dir: str | Path | None = None, *,
            sweep: str | None = None, report: bool = True, overlay: bool = True,
            traces: bool = True,
            workers: int | None = None, scheduler: str | None = None, profile: str = "auto",
@@ -572,8 +581,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         config key, a log without what the reconstruction needs (the message says what is
         missing and which estimator options remain).
     """
-    if estimator not in ESTIMATORS:
-        raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if estimator != "auto" and estimator not in ESTIMATORS:
+        raise UsageError(f"--estimator must be auto or one of {', '.join(ESTIMATORS)}, got "
+                         f"{estimator!r}")
     warnings: list[str] = []
     log_path = Path(log) if isinstance(log, (str, Path)) else Path(str(getattr(log, "path", "")))
     from quadlog.replay.summary import log_stem
@@ -594,6 +604,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         cands = build_candidates(cfg_base, candidates, sweep)
         if logged is not None:
             p_log, R_log = logged
+    estimator, est_why = choose_estimator(estimator, rec, cfg_base, cands)
     if hasattr(rec, "estimators") and rec.estimators:
         why = rec.estimators.get(estimator)
         if why:
@@ -702,7 +713,13 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                         f"than {departure_threshold_m:g} m at t = {dep:.2f} s: the candidates' "
                         "figures after that rest on the reconstruction's model error")
     logged_d, logged_tr = _logged(rec, cfg_base)
-    res = WhatifResult(log=linfo, estimator=estimator, actuators=actuators, fidelity=fid,
+    if logged_tr is not None and p_log is not None and len(p_log) == len(logged_tr):
+        # the logged flight's positions as recorded (the fidelity's reference), beside the
+        # reconstruction's s_true
+        for i, a in enumerate("xyz"):
+            logged_tr[f"p_vehicle_{a}"] = np.asarray(p_log)[:, i]
+    res = WhatifResult(log=linfo, estimator=estimator, estimator_why=est_why,
+                       actuators=actuators, fidelity=fid,
                        reconstruction=rec_info, logged=logged_d, baseline=runs[0],
                        candidates=runs[1:], warnings=warnings, logged_traces=logged_tr,
                        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
@@ -833,6 +850,40 @@ def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
         return None, None, info
     base = int(ns.min())
     return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
+
+
+#: the config sections a candidate changes the camera geometry or the tag layout with: the
+#: logged estimation error then no longer applies, and every run flies the vision estimator
+VISION_SECTIONS = ("camera", "vision")
+
+
+def choose_estimator(given: str, rec: Any, base: Config, cands: Sequence[Candidate]
+                     ) -> tuple[str, str]:
+    """(estimator, why) for every run of a what-if: ``given`` unless "auto". Auto, once per
+    what-if so that all runs are comparable: vision when a candidate changes the camera
+    geometry or the tag layout ([camera], [vision]) and the log has images; else
+    replayed-error when the log has the onboard estimate (the flight's estimation errors),
+    else ideal."""
+    if given != "auto":
+        return given, "given"
+    opts = getattr(rec, "estimators", None) or {}
+    da = to_dict(base)
+    changed = sorted({f"{sec}.{k}" for c in cands for sec in VISION_SECTIONS
+                      for k, v in to_dict(c.config).get(sec, {}).items()
+                      if da.get(sec, {}).get(k) != v})
+    if changed:
+        if opts.get("vision", "no options") is None:
+            return "vision", (f"auto: a candidate changes {', '.join(changed)} (the camera or "
+                              "the tags): every run flies the vision estimator")
+        raise MissingTopicError(f"a candidate changes {', '.join(changed)}: the flight's "
+                                "estimation errors no longer apply and the vision estimator "
+                                f"needs camera images ({opts.get('vision') or 'none'})")
+    if opts.get("replayed-error", "no options") is None:
+        return "replayed-error", ("auto: the log has the onboard estimate: every run gets the "
+                                  "flight's estimation errors")
+    return "ideal", ("auto: the log has no onboard estimate of s and e_v ("
+                     + str(opts.get("replayed-error") or "none") + "): every run sees the "
+                     "truth")
 
 
 def _baseline_source(linfo: Mapping[str, Any], baseline_config: Any) -> str:

@@ -21,7 +21,12 @@ Defined here (each with its window):
 * ``effort.rms_jerk_mps3``: RMS over the whole run of ||d a/dt||, a the vehicle's true
   acceleration (4b) after each step's command, differentiated over the step (as Sim C's
   figures, quadlog.sim.compare, without its 2 s initial skip) [m/s^3];
-* ``effort.peak_torque_Nm``: the largest ||tau|| of the applied torque [N m];
+* ``effort.peak_torque_applied_Nm`` (also ``peak_torque_Nm``): the largest ||tau|| of the
+  torque that acted (after the actuator limits and the motors' lag) [N m];
+  ``effort.peak_torque_commanded_Nm``: of the controller's command (before limits and lag;
+  the simulator's applied-wrench topic holds the limited setpoint before the lag);
+* ``tracking.settling_margin_m`` and ``settling_fragile`` (:func:`settling_margin`): how firm
+  the settling time is;
 * ``effort.saturated_fraction``: the share of steps whose commanded wrench was outside the
   actuators' limits (the quad-X mixer's per-motor [0, motor_thrust_max]), whether or not the
   limits were applied.
@@ -56,6 +61,33 @@ def _rms(x: np.ndarray) -> float | None:
     return math.sqrt(float(np.mean(x * x))) if x.size else None
 
 
+#: a settling time is fragile when its margin to the band edge is under this share of the band
+FRAGILE_SHARE = 0.1
+
+
+def settling_margin(t: np.ndarray, err: np.ndarray, settling_time_s: float | None,
+                    band: float) -> dict[str, Any]:
+    """How firm a settling time is: ``settling_margin_m``, the band minus the largest error
+    over the final window (the later half of the settled part, [t_settle + (end - t_settle)/2,
+    end]; the error has converged there, while right after t_settle it sits at the band edge by
+    definition), ``settling_margin_window_s`` that window [s from the first row], and
+    ``settling_fragile``: the margin under FRAGILE_SHARE of the band (a candidate that moves
+    the error by that much moves the settling time by a lot: 51 % for a few mm)."""
+    out: dict[str, Any] = {"settling_margin_m": None, "settling_margin_window_s": None,
+                           "settling_fragile": None}
+    if settling_time_s is None or not len(t):
+        return out
+    rel = np.asarray(t, dtype=float) - float(t[0])
+    a = float(settling_time_s) + 0.5 * (float(rel[-1]) - float(settling_time_s))
+    k = (rel >= a - 1e-9) & np.isfinite(err)
+    if not k.any():
+        return out
+    margin = float(band - np.max(err[k]))
+    out.update(settling_margin_m=margin, settling_margin_window_s=[a, float(rel[-1])],
+               settling_fragile=bool(margin < FRAGILE_SHARE * band))
+    return out
+
+
 def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
     An empty run gives the same keys with None values."""
@@ -70,8 +102,11 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
                                              "time_below_gamma_s", "time_below_gamma_true_s",
                                              "cbf_active_fraction")},
                 "tracking": {k: None for k in ("position_rmse_m", "steady_position_rmse_m",
-                                               "settling_time_s", "attitude_rmse_rad")},
+                                               "settling_time_s", "attitude_rmse_rad",
+                                               "settling_margin_m", "settling_fragile")},
                 "effort": {k: None for k in ("energy_N2s", "rms_jerk_mps3", "peak_torque_Nm",
+                                             "peak_torque_applied_Nm",
+                                             "peak_torque_commanded_Nm",
                                              "saturated_fraction")}}
     t = tr["t_s"].to_numpy(dtype=float)
     s_true = _col3(tr, "s_true")
@@ -98,6 +133,9 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
     tracking["steady_position_rmse_m"] = None
     if s_est is not None:
         tracking.update(reachable_steady_tracking(t, s_est, sd_f, apf, band))
+    settle_err = (np.linalg.norm(s_est - sd_f, axis=1) if clamped and s_est is not None
+                  else np.linalg.norm(_req3(tr, "e_p"), axis=1))
+    tracking.update(settling_margin(t, settle_err, tracking.get("settling_time_s"), band))
 
     dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
     f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
@@ -110,11 +148,15 @@ def run_figures(traces: pd.DataFrame, cfg: Config) -> dict[str, Any]:
         d = np.diff(t)
         ok = d > 0
         jerk = _rms(np.linalg.norm(np.diff(acc, axis=0), axis=1)[ok] / d[ok])
+    tau_cmd = _col3(tr, "tau")
+    peak_applied = (float(np.nanmax(np.linalg.norm(tau, axis=1))) if tau is not None else None)
     effort = {
         "energy_N2s": float(np.nansum(f * f * dt)),
         "rms_jerk_mps3": jerk,
-        "peak_torque_Nm": (float(np.nanmax(np.linalg.norm(tau, axis=1)))
-                           if tau is not None else None),
+        "peak_torque_Nm": peak_applied,
+        "peak_torque_applied_Nm": peak_applied,
+        "peak_torque_commanded_Nm": (float(np.nanmax(np.linalg.norm(tau_cmd, axis=1)))
+                                     if tau_cmd is not None else None),
         "saturated_fraction": (float(np.mean(tr["saturated"].to_numpy(bool)))
                                if "saturated" in tr else None),
     }

@@ -73,8 +73,9 @@ ESTIMATOR_NEEDS: dict[str, tuple[str, ...]] = {
 }
 #: what the roles are called in messages
 ROLE_TEXT = {"mocap_vehicle": "mocap of the vehicle", "mocap_target": "mocap of the target",
-             "command": "logged commands", "relative_state": "the logged estimate "
-             "(/estimator/relative_state)", "image": "camera images", "imu": "IMU"}
+             "command": "logged commands", "relative_state": "the logged estimate of s "
+             "and e_v (role relative_state: [topics] relative_state or --topic "
+             "relative_state=TOPIC)", "image": "camera images", "imu": "IMU"}
 #: the simulator's applied-wrench topic (quadlog.sim.runner.APPLIED_TOPIC), as a stream key
 APPLIED = "applied"
 #: polynomial order of the smoothing of the vehicle's mocap residual beyond the integrated IMU
@@ -158,6 +159,14 @@ class Reconstruction:
     mocap_clock_fit_s: float | None = None
     mocap_clock_fit_sigma_s: float | None = None
     mocap_clock_why: str = ""
+    #: (N, 3, 3) the onboard attitude estimate's error as a body rotation (R_imu = R_mocap
+    #: R_err; None without an IMU orientation and a mocap attitude; NaN outside the mocap).
+    #: A replayed-error re-flight gives it to the controller, as it gives est_err_s /
+    #: est_err_ev. ``est_err_omega`` (N, 3) [rad/s]: the gyro's error, None: a log has no
+    #: truth of the rates (the gyro minus its low-passed self was tried: it holds the
+    #: flight's own fast rates, 2.6 rad/s RMS on Sim B against 0.003 of gyro noise)
+    est_err_R: np.ndarray | None = None
+    est_err_omega: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -704,6 +713,16 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                        "is recoverable: a small difference of large numbers)")
 
     # -- the flight's estimation error -------------------------------------------------------
+    est_R = est_om = None
+    mv_ok = np.isfinite(mv_R.reshape(len(mv_R), -1)).all(axis=1)
+    if imu is not None and int(mv_ok.sum()) >= 2:
+        R_true = slerp(tv[mv_ok], mv_R[mv_ok], t_s)
+        R_imu = slerp(ti, i_R, t_s)
+        est_R = np.einsum("nji,njk->nik", R_true, R_imu)  # R_true^T R_imu
+        outside = (t_s < tv[mv_ok][0]) | (t_s > tv[mv_ok][-1])
+        est_R[outside] = np.nan
+        sources["est_err_R"] = ("the IMU orientation (the onboard attitude estimate) against "
+                                "the mocap attitude, R_err = R_mocap^T R_imu")
     rs = _get(streams, "relative_state")
     est_s = est_ev = None
     if rs is not None:
@@ -733,7 +752,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off,
         mocap_clock_fit_s=clock_fit.offset_s if clock_fit.measured else None,
         mocap_clock_fit_sigma_s=clock_fit.sigma_s if clock_fit.measured else None,
-        mocap_clock_why=clock_fit.why)
+        mocap_clock_why=clock_fit.why, est_err_R=est_R, est_err_omega=est_om)
     return rec
 
 
