@@ -899,6 +899,10 @@ def choose_estimator(given: str, rec: Any, base: Config, cands: Sequence[Candida
     else ideal."""
     if given != "auto":
         return given, "given"
+    if isinstance(rec, ReflightInputs):  # given inputs: the error is there or not
+        return (("replayed-error", "auto: the given inputs carry the estimation error")
+                if rec.s_err is not None else
+                ("ideal", "auto: the given inputs carry no estimation error"))
     opts = getattr(rec, "estimators", None) or {}
     da = to_dict(base)
     changed = sorted({f"{sec}.{k}" for c in cands for sec in VISION_SECTIONS
