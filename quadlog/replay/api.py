@@ -3,7 +3,7 @@
     from quadlog.replay import replay
     r = replay("flight.mcap", state_source="logged")
     r.traces            # pandas DataFrame, one row per controller step (docs/INTERFACES.md)
-    r.summary.to_dict() # summary.json (schema "quadlog.summary/2")
+    r.summary.to_dict() # summary.json (schema "quadlog.summary/3")
 
 With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
 there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,
@@ -36,7 +36,7 @@ import pandas as pd
 from quadlog._heap import trim_heap
 from quadlog._spill import Spill
 from quadlog.config import Config
-from quadlog.errors import UsageError
+from quadlog.errors import MissingTopicError, UsageError, lost_to_damage
 from quadlog.replay.configs import (  # noqa: F401 - re-exported
     CONFIG_TOPIC,
     _config_diff,
@@ -190,7 +190,10 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     which = cfg.replay.stamps
     resync = _read_resync(log, log_path, resync_s) if resync_s is not None else None
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    try:
+        source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    except MissingTopicError as err:  # a damaged log read in part: what is missing may be lost
+        raise MissingTopicError(lost_to_damage(err.detail, warnings), path=err.path) from None
     note = getattr(log, "command_note", "")
     if note and note not in warnings:
         warnings.append(note)  # normalised commands: their scale rests on [vehicle]
@@ -334,6 +337,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     sink, files, memory = _make_sink(truth, out, len(grid), fig_errors, spill)
     if getattr(log, "start_ns", None) is not None:
         sink.log_start_ns = int(log.start_ns)
+    sink.side_columns = getattr(source, "health_columns", None)  # the Kalman filter's health
     ph = phases if phases is not None else Phases(progress)
     loop_name = f"control loop ({source_name})"
     n_frames = _n_frames(log, roles) if source_name == "vision" else None
