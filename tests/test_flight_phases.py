@@ -181,15 +181,18 @@ def test_real_px4_log_window_starts_at_takeoff(px4_events: Path, tmp_path: Path,
     assert run(["info", str(px4_events)]) == 0
     text = capsys.readouterr().out
     assert "flight phases (vehicle_status" in text and "airborne" in text
-    assert "takeoff 16.740 s" in text
+    # PX4's land detector clears landed at 16.74 s while the thrust ramps up on the pad
+    # (takeoff_status RAMPUP; vehicle_local_position z stays at -0.046 m, vz 0): the vehicle
+    # lifts off when takeoff_state turns FLIGHT, at 18.95 s (z moving from 18.8 s)
+    assert "not_landed 16.740 s" in text and "takeoff 18.948 s" in text
     out = tmp_path / "out"
     assert run(["replay", str(px4_events), "-c", str(_pad(tmp_path)), "-q", "-o", str(out),
                 "--no-report", "--no-overlay"]) == 0, capsys.readouterr().err
     d = json.loads((out / "summary.json").read_text())
     w = d["window"]
-    assert w["start_s"] == pytest.approx(16.74, abs=0.01)
+    assert w["start_s"] == pytest.approx(18.948, abs=0.01)
     assert w["end_s"] == pytest.approx(27.44, abs=0.01)  # touchdown (first ground contact)
-    assert "takeoff at 16.74 s" in w["rule"]
+    assert "takeoff at 18.95 s" in w["rule"] and "takeoff_state" in w["rule"]
     assert [s["phase"] for s in d["phases"]["spans"]][:3] == ["disarmed", "on_ground",
                                                                "airborne"]
     import pandas as pd

@@ -90,7 +90,7 @@ def px4_events(shared_dir: Path) -> Path:
 def test_real_px4_flight_is_judged_on_its_setpoints(px4_events: Path, tmp_path: Path) -> None:
     d = _replay([str(px4_events), "-c", str(_pad(tmp_path))], tmp_path / "o")
     s = d["tracking"]["setpoints"]
-    assert s["topic"] == "trajectory_setpoint" and s["n"] > 100
+    assert s["topic"] == "trajectory_setpoint" and s["n"] > 80  # 10 Hz over 8.5 s
     assert 0.05 < s["rmse_m"] < 0.3  # PX4 follows its own trajectory to a decimetre or so
     v = d["verdicts"]["tracking_converged"]
     assert v["detail"].startswith("against the log's own setpoints (trajectory_setpoint)")

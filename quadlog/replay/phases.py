@@ -73,8 +73,52 @@ def _px4(log: Any, start_ns: int, end_s: float) -> FlightPhases | None:
             landed = (_secs(t, start_ns), on)
     if armed is None and landed is None:
         return None
-    return phases_from_states(end_s, armed=armed, landed=landed, modes=modes,
-                              source=" + ".join(used))
+    ph = phases_from_states(end_s, armed=armed, landed=landed, modes=modes,
+                            source=" + ".join(used))
+    return _lift_off(log, ph, start_ns)
+
+
+#: PX4 takeoff_status.takeoff_state: 4 RAMPUP (thrust ramping up on the ground), 5 FLIGHT
+PX4_TAKEOFF_FLIGHT = 5
+
+
+def _lift_off(log: Any, ph: FlightPhases, start_ns: int) -> FlightPhases:
+    """PX4's land detector clears ``landed`` when the takeoff starts, while the thrust still
+    ramps up on the ground (takeoff_status RAMPUP): the vehicle lifts off when takeoff_state
+    turns FLIGHT. Each airborne interval starts there when the log has takeoff_status; the
+    land detector's moment stays an event, ``not_landed``."""
+    from dataclasses import replace
+
+    from quadlog.bagio.fields import topic_fields
+    from quadlog.metrics.phases import Event
+
+    topic = _first(log, ("takeoff_status", "/fmu/out/takeoff_status"))
+    if topic is None or not ph.airborne:
+        return ph
+    t, c = topic_fields(log, topic, ["takeoff_state"])
+    if "takeoff_state" not in c or not t.size:
+        return ph
+    ts = _secs(t, start_ns)
+    flight = c["takeoff_state"].astype(int) == PX4_TAKEOFF_FLIGHT
+    air, extra, moved = [], [], {}
+    for a, b in ph.airborne:
+        k = int(np.searchsorted(ts, a, side="right")) - 1
+        later = np.flatnonzero(flight & (ts > a) & (ts < b))
+        if (k >= 0 and flight[k]) or not later.size:  # in flight already, or no FLIGHT
+            air.append((a, b))
+            continue
+        lift = float(ts[later[0]])
+        air.append((lift, b))
+        moved[a] = lift
+        extra.append(Event("not_landed", a, f"{ph.source}: landed cleared during the "
+                                            "thrust ramp-up"))
+    if not moved:
+        return ph
+    events = [Event("takeoff", moved[e.t_s], f"{topic}.takeoff_state FLIGHT")
+              if e.name == "takeoff" and e.t_s in moved else e for e in ph.events] + extra
+    return replace(ph, airborne=tuple(air),
+                   events=tuple(sorted(events, key=lambda e: (e.t_s, e.name))),
+                   source=f"{ph.source} + {topic}.takeoff_state (lift-off at FLIGHT)")
 
 
 def touchdown(landed: np.ndarray, contact: np.ndarray) -> np.ndarray:
