@@ -204,7 +204,9 @@ def _start_failure(preload: Sequence[str]) -> str:
     lines = [ln.strip() for ln in r.stderr.splitlines() if ln.strip()]
     if lines:
         return lines[-1]
-    return f"a worker exited at start (exit code {r.returncode} when the imports are rerun here)"
+    return ("a worker exited at start, although its imports succeed when rerun here: a main "
+            "module that starts quadlog's workers outside an `if __name__ == '__main__':` block "
+            "runs again in every worker")
 
 
 def _shadowing_folder() -> str | None:

@@ -40,34 +40,37 @@ REPLAY_PHASES = {
 
 KILLER = textwrap.dedent('''
     import importlib, os, signal, sys
-    target, attr, after = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    mod, _, cls = target, None, None
-    try:
-        obj = importlib.import_module(target)
-    except ModuleNotFoundError:
-        mod, _, cls = target.rpartition(".")
-        obj = getattr(importlib.import_module(mod), cls)
-    orig = getattr(obj, attr)
-    calls = [0]
-    def die():
-        if os.environ.get("KILL_PARENT"):
-            os.kill(os.getppid(), signal.SIGKILL)
-        os.kill(os.getpid(), signal.SIGKILL)
-    def killer(*a, **k):
-        calls[0] += 1
-        if after >= 0 and calls[0] > after:
-            die()
-        r = orig(*a, **k)
-        if after < 0 and calls[0] >= -after:
-            die()
-        return r
-    setattr(obj, attr, killer if cls else killer)
-    if not cls and attr == "_setup":  # imported by name into api
-        import quadlog.replay.api as api; api._setup = killer
-    if target == "quadlog.report":  # outputs imports it at call time: the module attribute
-        pass
-    from quadlog.cli.main import run
-    sys.exit(run(sys.argv[4:]))
+    # the command runs only in the main process: a forkserver or spawn worker imports this
+    # module as __mp_main__ (the multiprocessing main-module idiom)
+    if __name__ == "__main__":
+        target, attr, after = sys.argv[1], sys.argv[2], int(sys.argv[3])
+        mod, _, cls = target, None, None
+        try:
+            obj = importlib.import_module(target)
+        except ModuleNotFoundError:
+            mod, _, cls = target.rpartition(".")
+            obj = getattr(importlib.import_module(mod), cls)
+        orig = getattr(obj, attr)
+        calls = [0]
+        def die():
+            if os.environ.get("KILL_PARENT"):
+                os.kill(os.getppid(), signal.SIGKILL)
+            os.kill(os.getpid(), signal.SIGKILL)
+        def killer(*a, **k):
+            calls[0] += 1
+            if after >= 0 and calls[0] > after:
+                die()
+            r = orig(*a, **k)
+            if after < 0 and calls[0] >= -after:
+                die()
+            return r
+        setattr(obj, attr, killer if cls else killer)
+        if not cls and attr == "_setup":  # imported by name into api
+            import quadlog.replay.api as api; api._setup = killer
+        if target == "quadlog.report":  # outputs imports it at call time: the module attribute
+            pass
+        from quadlog.cli.main import run
+        sys.exit(run(sys.argv[4:]))
 ''')
 
 
@@ -192,7 +195,7 @@ def previous_whatif(previous, tmp_path_factory):
     d = tmp_path_factory.mktemp("kill_whatif")
     done = d / "done"
     args = ["whatif", str(flight), "--sweep", "controller.kp=2", "--estimator", "ideal",
-            "--workers", "1", "-q", "--out", str(done)]
+            "--config-base", "defaults", "--workers", "1", "-q", "--out", str(done)]
     assert run(args) == 0
     assert run(["check", str(done)]) == 0
     return args[:-1], done
