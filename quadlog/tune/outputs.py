@@ -84,15 +84,18 @@ def regress_files(res: Any, out: Path) -> tuple[str, str] | None:
     lines += ["", "[outputs]", 'dir = "regress"',
               'keep = ["summary.json", "report.html"]', "", "[regress]",
               f'tolerances = "{TOLERANCES_TOML}"', ""]
-    tol = ["# tolerances of regress.toml: what the tuned config must not make worse than each "
-           "flight's baseline re-flight (docs/batch.md \"Tolerance file\")",
+    tol = ["# tolerances of regress.toml (docs/batch.md \"Tolerance file\"): what quadlog tune",
+           "# required of the best, against each flight's baseline re-flight. Safety is the",
+           "# safety verdict (true clearance >= 0 against the requirements' gamma: no new",
+           "# failure) and no new time inside gamma, not 'no less clearance than the flown",
+           "# gains': a tuned config may use the margin the flown gains left (tune's --margin",
+           f"# was {res.constraints.margin_m:g} m; a margin above 0 is tune's check, not this",
+           "# gate's).",
            "",
-           '[metrics."safety.min_clearance_true_m"]', 'direction = "higher_is_better"',
-           "abs = 0.01                          # must not drop by more than 1 cm", "",
            '[metrics."safety.time_below_gamma_true_s"]', 'direction = "lower_is_better"',
            "abs = 0.0", "",
            '[metrics."effort.saturated_fraction"]', 'direction = "lower_is_better"',
-           "abs = 0.01", ""]
+           "abs = 0.01                          # tune allowed 1 % of the steps outside", ""]
     for name, _w in res.objective.weights:
         tol += [f'[metrics."{TERMS[name]}"]', 'direction = "lower_is_better"',
                 "rel = 0.10                          # an objective term: at most 10 % worse",
