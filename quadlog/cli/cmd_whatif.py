@@ -11,14 +11,17 @@ import typer
 
 from quadlog.cli.options import (
     CameraInfoOpt,
+    FromOpt,
     ProfileOpt,
+    ToOpt,
     TopicOpt,
+    WholeLogOpt,
     apply_flags,
     parse_topics,
 )
-from quadlog.errors import EXIT_OK, QuadlogError, UsageError
+from quadlog.errors import EXIT_CHECK_FAILED, EXIT_OK, QuadlogError, UsageError
 
-ESTIMATORS = ("replayed-error", "ideal", "vision")
+ESTIMATORS = ("auto", "replayed-error", "ideal", "vision")
 
 #: the figures the table shows (dotted keys of a run in whatif.json), with units
 TABLE = (("safety.min_clearance_true_m", "m"), ("safety.time_below_gamma_true_s", "s"),
@@ -44,16 +47,27 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     from quadlog.whatif.outputs import _get
 
     con = Console(highlight=False)
+    ctl = d.get("log", {}).get("controller") or {}
+    warnings = list(d.get("warnings", []))
+    if ctl and not ctl.get("baseline_is_flown", True) and warnings:
+        con.print(f"[yellow]note:[/] {escape(warnings.pop(0))}")  # said first
     f = d["fidelity"]
     dep = f.get("departure_t_s")
-    con.print(f"fidelity (baseline re-flight vs the log): position RMSE "
-              f"{_fmt(f.get('position_rmse_m'), 'm')}, attitude RMSE "
-              f"{_fmt(f.get('attitude_rmse_rad'), 'rad')}, departs by > "
-              f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
-              + ("never" if dep is None else f"at t = {dep:.2f} s"))
+    if f.get("status") == "n/a" or f.get("position_rmse_m") is None:
+        con.print(f"fidelity (baseline re-flight vs the recorded positions): "
+                  f"{escape(str(f.get('note') or 'n/a'))}")
+    else:
+        con.print(f"fidelity (baseline re-flight vs the recorded positions): position RMSE "
+                  f"{_fmt(f.get('position_rmse_m'), 'm')} over "
+                  f"{_fmt(f.get('compared_s'), 's')}, attitude RMSE "
+                  f"{_fmt(f.get('attitude_rmse_rad'), 'rad')}, departs by > "
+                  f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
+                  + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
     tab = Table(title=f"quadlog whatif: {escape(str(d['log'].get('name')))} "
                       f"({escape(str(d['estimator']))})")
+    if d.get("estimator_choice", "given") != "given":
+        con.print(f"estimator {d['estimator']}: {escape(str(d['estimator_choice']))}")
     tab.add_column("figure")
     assumed = (d.get("baseline_config") or {}).get("assumed")
     for r in runs:
@@ -62,13 +76,16 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
                                            if r.get("diverged_t_s") is not None else "")
                             for r in runs])
+    if any(r.get("status") != "ok" for r in runs):
+        tab.add_row("figures over", *[str(r.get("figures_span", "")).split(":")[0]
+                                      for r in runs])
     for key, unit in TABLE:
         tab.add_row(key, *[_fmt(_get(r, key), unit) for r in runs])
     colour = {"pass": "green", "fail": "red", "diverged": "red"}
     tab.add_row("overall", *[f"[{colour.get(s, 'yellow')}]{s}[/]" for s in
                              (str(_get(r, "verdicts.overall.status")) for r in runs)])
     con.print(tab)
-    for w in d.get("warnings", []):
+    for w in warnings:
         con.print(f"[yellow]warning:[/] {escape(w)}")
     names = [n for k, n in (("whatif", "whatif.json"), ("overlay", "whatif.mcap"),
                             ("report", "report.html")) if k in files]
@@ -100,10 +117,13 @@ def register(app: typer.Typer) -> None:
                  "--baseline-config) or defaults (an assumed baseline, said so in every "
                  "output).")] = "flown",
         estimator: Annotated[str, typer.Option(
-            "--estimator", help="What the re-flown controller sees: replayed-error (truth + "
-                                "the flight's estimation error), ideal (truth), vision "
-                                "(rendered tag, detection, Kalman; slower).")
-        ] = "replayed-error",
+            "--estimator", help="What the re-flown controller sees, the same for every run: "
+                                "auto (replayed-error when the log has the onboard estimate, "
+                                "else ideal; vision when a candidate changes [camera] or "
+                                "[vision]), replayed-error (truth + the flight's estimation "
+                                "error), ideal (truth), vision (rendered tag, detection, "
+                                "Kalman; slower).")
+        ] = "auto",
         out: Annotated[Path | None, typer.Option(
             "--out", "-o", help="Output folder (default reports/LOG-whatif/, LOG the log's "
                                 "name).")] = None,
@@ -119,16 +139,25 @@ def register(app: typer.Typer) -> None:
                                                                    "stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
                          ] = False,
+        fail_on_verdict: Annotated[bool, typer.Option(
+            "--fail-on-verdict", help="Exit 1 when a run's overall verdict fails (a diverged "
+                                      "run fails; default: exit 0 when every run was "
+                                      "flown).")] = False,
         topic: TopicOpt = None,
         camera_info: CameraInfoOpt = None,
         profile: ProfileOpt = "auto",
+        from_: FromOpt = None,
+        to: ToOpt = None,
+        whole_log: WholeLogOpt = False,
     ) -> int:
         """Re-fly LOG closed loop: the simulator's plant driven by the disturbances, target and
         initial state reconstructed from the log, with the flown controller (the baseline:
         its agreement with the log is the fidelity) and each candidate. Writes whatif.json,
         traces/RUN.parquet (one per run), whatif.mcap and report.html (whatif.json last:
-        `quadlog check` tells a complete folder). Exit 0 when the what-if ran (diverged runs
-        included: they are marked), 2 bad input or a file that could not be written."""
+        `quadlog check` tells a complete folder). Exit 0 when every run was flown (diverged
+        runs included: they are marked; with --fail-on-verdict 1 when a run's verdict fails or
+        it diverged), 2 bad input, a file that could not be written, or a run that could not
+        be flown at all (a worker died; the folder is then partial)."""
         from quadlog.config_overlay import check_base
         from quadlog.replay.outputs import default_out_dir
         from quadlog.whatif.api import whatif
@@ -159,7 +188,8 @@ def register(app: typer.Typer) -> None:
                    estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
                    overlay=not no_overlay, workers=workers or None, progress=not quiet,
                    profile=profile, config_base=config_base,
-                   adjust=adjust if topic or camera_info is not None else None)
+                   adjust=adjust if topic or camera_info is not None else None,
+                   from_=from_, to=to, whole_log=whole_log)
         d = r.to_dict()
         if quiet or as_json:  # no table: a loss of data is still said, on stderr
             for line in d.get("data_loss") or ():
@@ -170,4 +200,18 @@ def register(app: typer.Typer) -> None:
             _print(d, out_dir, r.files)
         if r.write_error:
             raise QuadlogError(r.write_error)
+        failed = [x for x in r.runs if x.status == "failed"]
+        if failed:
+            raise QuadlogError(
+                f"{len(failed)} run{'s' if len(failed) > 1 else ''} could not be flown ("
+                + "; ".join(f"{x.name}: {x.detail}" for x in failed)
+                + f"): {out_dir}/ is partial", path=log)
+        if fail_on_verdict:
+            bad = [x for x in r.runs
+                   if x.verdicts.get("overall", {}).get("status") == "fail"]
+            if bad:
+                typer.echo("quadlog: a verdict failed (--fail-on-verdict): "
+                           + "; ".join(f"{x.name}: {x.verdicts['overall']['detail']}"
+                                       for x in bad), err=True)
+                return EXIT_CHECK_FAILED
         return EXIT_OK
