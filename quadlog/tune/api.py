@@ -234,6 +234,8 @@ def _baselines(flights: list[Flight], pool: Any, estimator: str, plant_hz: float
         else:
             f.baseline = flight_figures(r.traces, f.config, requirements_gamma(f.config),
                                         r.status, r.diverged_t_s, r.diverged_detail)
+            ref = f.baseline.get("reference")
+            f.reference = (str(ref[0]), tuple(ref[1])) if ref else None
             f.normalisers, notes = obj.normalisers(f.baseline)
             f.notes.extend(notes)
         if f.excluded:
@@ -262,7 +264,7 @@ def _holdout(res: TuneResult, prob: Problem, pool: Any) -> dict[str, Any]:
             per[f.name] = {"violations": [f"the config rejects the best values: {err}"]}
             continue
         tasks.append(TrialTask(f"holdout-{f.name}", f.inputs, cfg, prob.estimator, f.limits,
-                               prob.plant_hz, requirements_gamma(cfg)))
+                               prob.plant_hz, requirements_gamma(cfg), f.reference))
     by = {r.task_id: r for r in pool.run(tasks, run_trial_task)}
     best_s: list[float | None] = []
     base_s: list[float | None] = []

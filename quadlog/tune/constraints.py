@@ -74,13 +74,17 @@ class Constraints:
 
 
 def flight_figures(traces: pd.DataFrame, cfg: Config, gamma_req: float, status: str,
-                   diverged_t_s: float | None = None, detail: str | None = None
-                   ) -> dict[str, Any]:
+                   diverged_t_s: float | None = None, detail: str | None = None,
+                   reference: tuple[str, Any] | None = None) -> dict[str, Any]:
     """One re-flight as a trial keeps it: its status, the constraint figures and the
-    objective's figures (scalars of :func:`quadlog.whatif.figures.run_figures`)."""
+    objective's figures (scalars of :func:`quadlog.whatif.figures.run_figures`, measured
+    against ``reference``, the baseline's tracking reference ``(kind, s_ref)`` as the what-if
+    measures every candidate; None: the run's own), and ``reference``, the one used."""
     from quadlog.whatif.figures import run_figures
 
-    figs = run_figures(traces, cfg)
+    ref = None if reference is None else (str(reference[0]),
+                                          np.asarray(reference[1], dtype=float))
+    figs = run_figures(traces, cfg, ref)
     out: dict[str, Any] = {"status": status, "diverged_t_s": diverged_t_s, "detail": detail,
                            "n_steps": int(len(traces)), "gamma_req_m": float(gamma_req)}
     for sec in ("safety", "tracking", "effort"):
@@ -96,6 +100,11 @@ def flight_figures(traces: pd.DataFrame, cfg: Config, gamma_req: float, status: 
     sat = figs["effort"].get("saturated_fraction")
     out["inside_fraction"] = None if sat is None else 1.0 - float(sat)
     out["settling_time_s"] = figs["tracking"].get("settling_time_s")
+    trk = figs.get("tracking") or {}
+    s_ref = trk.get("position_s_ref_m")
+    out["reference"] = ([str(trk.get("position_reference") or "s_d"),
+                         [float(x) for x in s_ref]] if s_ref is not None
+                        else None)
     t = traces["t_s"].to_numpy(float) if len(traces) and "t_s" in traces else np.zeros(0)
     out["duration_s"] = float(t[-1] - t[0]) if t.size > 1 else 0.0
     return out

@@ -56,6 +56,9 @@ class Flight:
     excluded: str | None = None
     baseline: dict[str, Any] = field(default_factory=dict)
     normalisers: dict[str, float] = field(default_factory=dict)
+    #: the baseline re-flight's tracking reference (kind, s_ref): every candidate is measured
+    #: against it, as the what-if measures its candidates
+    reference: tuple[str, tuple[float, ...]] | None = None
 
     @property
     def used(self) -> bool:

@@ -67,6 +67,8 @@ class TrialTask:
     limits: bool
     plant_hz: float
     gamma_req: float
+    #: the baseline's tracking reference (kind, s_ref) the figures are measured against
+    reference: tuple[str, tuple[float, ...]] | None = None
 
     def failed(self, reason: str, elapsed_s: float = 0.0) -> FlightOutcome:
         return FlightOutcome(self.task_id, "failed", {"status": "failed", "detail": reason},
@@ -98,7 +100,7 @@ def run_trial_task(task: TrialTask) -> FlightOutcome:
     try:
         r = fly(task)
         figs = flight_figures(r.traces, task.config, task.gamma_req, r.status,
-                              r.diverged_t_s, r.diverged_detail)
+                              r.diverged_t_s, r.diverged_detail, task.reference)
         return FlightOutcome(task.task_id, "ok", figs, None, time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - one re-flight's failure must not stop the others
         return task.failed(error_reason(err), time.perf_counter() - t0)
@@ -247,7 +249,7 @@ class Problem:
                 tid = f"t{tr.number}-{f.name}"
                 where[tid] = (tr, f, key)
                 tasks.append(TrialTask(tid, f.inputs, cfg, self.estimator, f.limits,
-                                       self.plant_hz, requirements_gamma(cfg)))
+                                       self.plant_hz, requirements_gamma(cfg), f.reference))
         if self.bar is not None:
             self.bar.expect(len(tasks))
         results = self.pool.run(tasks, run_trial_task, bar=self.bar) if tasks else []
