@@ -127,13 +127,24 @@ def test_external_pose_before_the_ekf_and_the_ekfs_note(tmp_path: Path,
         np.testing.assert_allclose(mv.R, np.broadcast_to(np.eye(3), mv.R.shape), atol=1e-6)
 
 
-def test_whatif_carries_the_ekf_note(tmp_path: Path) -> None:
+def test_whatif_carries_the_readers_warnings(tmp_path: Path) -> None:
+    """The EKF's note and a cut file's data loss reach whatif.json's warnings (and its
+    data_loss: the DataLoss lines among them)."""
+    from quadlog.bagio.ulog import cut_short_bytes
+    from quadlog.errors import data_loss
     from quadlog.whatif.api import _reconstruct
 
-    p = hover_ulog(tmp_path / "lt.ulg", seconds=1.0, landing_target=True)
+    good = hover_ulog(tmp_path / "lt.ulg", seconds=1.0, landing_target=True).read_bytes()
+    p = tmp_path / "cut.ulg"
+    n = int(len(good) * 0.9)
+    p.write_bytes(good[:n])
+    while not cut_short_bytes(str(p)):
+        n += 1
+        p.write_bytes(good[:n])
     notes = _reconstruct(str(p), p, None, "auto", {"path": str(p)}, [], None,
                          config_base="defaults")[3]
     assert any("PX4's EKF estimate" in n for n in notes)
+    assert any("the file is cut short" in n for n in data_loss(notes))
 
 
 def test_command_scale_from_the_logs_hover_thrust(tmp_path: Path) -> None:
