@@ -81,7 +81,8 @@ def register(app: typer.Typer) -> None:
                                                                 "trials already in it).")],
         baseline_config: Annotated[Path | None, typer.Option(
             "--baseline-config", help="The config the flights ran (default: each log's "
-                                      "/sim/config, else the defaults).")] = None,
+                                      "/sim/config; a log without one needs this or "
+                                      "--config-base defaults).")] = None,
         config_base: Annotated[str, typer.Option(
             "--config-base", metavar="BASE",
             help="flown (the config each flight ran: its /sim/config or --baseline-config) or "
