@@ -134,6 +134,8 @@ def test_files(tuned, landings):
     assert len(d["trials"]) == TRIALS and d["assumptions"]
     t0 = d["trials"][0]
     assert set(t0["values"]) == {"controller.kp", "controller.kv", "controller.alpha"}
+    assert t0["overrides"] == {"controller": {k.split(".")[1]: v
+                                              for k, v in t0["values"].items()}}
     assert set(t0["flights"]) == {"land11", "land12", "land13", "land14"}
     assert "min_clearance_req_m" in t0["flights"]["land11"]
     assert d["feasible"] == [t["number"] for t in d["trials"] if t["feasible"]]

@@ -91,7 +91,9 @@ class TuneResult:
             "flights": [f.to_dict() for f in self.flights],
             "assumptions": assumptions,
             "baseline": self.baseline,
-            "trials": [t.to_dict() for t in self.trials],
+            # each trial's config: every flight's flown config with these overrides
+            "trials": [{**t.to_dict(), "overrides": self.space.overrides(t.values)}
+                       for t in self.trials],
             "feasible": [t.number for t in self.trials if t.feasible],
             "pareto_front": [{"trial": p.trial, "clearance_m": p.clearance_m,
                               "objective": p.objective, "values": p.values}
