@@ -21,12 +21,12 @@ from quadlog.errors import DataLoss, LogReadError, MissingTopicError, data_loss
 
 @pytest.fixture(scope="module")
 def cut_ulog(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 2 s PX4 hover cut inside a record at 80 % of the file (as power loss cuts it), and a
+    """A 1 s PX4 hover cut inside a record at 80 % of the file (as power loss cuts it), and a
     config with a fixed pad."""
     d = tmp_path_factory.mktemp("cut")
     from quadlog.bagio.ulog import cut_short_bytes
 
-    good = hover_ulog(d / "hover.ulg", seconds=2.0).read_bytes()
+    good = hover_ulog(d / "hover.ulg", seconds=1.0).read_bytes()
     cut = d / "cut.ulg"
     n = int(len(good) * 0.8)
     cut.write_bytes(good[:n])
