@@ -1,9 +1,13 @@
 """report.html, the comparison report and index.html in headless Chromium through Selenium and
-Debian's chromium-driver: no console message or script error, every chart present with data
-(canvas drawn, points and series), the cursor linked across charts (a mouse move over one chart
-fills the value readouts of every other), zoom followed by every chart, and the index's
-sorting, filtering and column chooser. Screenshots are saved beside the pages (and in
-$QUADLOG_SCREENSHOTS when set) for a person to look at.
+Debian's chromium-driver (one browser session for the module): no console message or script
+error; every section reachable from the sticky navigation; every drawn chart with data (canvas
+drawn, points, series with finite values); log axes labelled at their decades, linear axes with
+at least two ticks, event labels that do not overlap, at most three legend entries shown with
+the rest behind a toggle; the cursor linked across charts and the zoom followed by every chart;
+the comparison page showing each candidate's changed values; no horizontal scroll at 1400 px
+for the report and the index, and the index's sorting, filtering and column chooser.
+Screenshots of the viewport are saved beside the pages (full pages in $QUADLOG_SCREENSHOTS
+when set) for a person to look at.
 
 Skips cleanly when selenium, /usr/bin/chromium or chromedriver is missing (.ci/run installs the
 Debian packages chromium and chromium-driver).
@@ -12,6 +16,7 @@ Debian packages chromium and chromium-driver).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -64,15 +69,17 @@ def open_page(d: Any, page: Path) -> list[dict]:
 
 
 def shot(d: Any, page: Path, name: str) -> Path:
-    h = int(d.execute_script("return document.body.scrollHeight"))
-    d.set_window_size(1400, min(max(h, 600), 15000))
+    """The viewport as a PNG beside the page; the whole page too when $QUADLOG_SCREENSHOTS is
+    set (resizing the window to the page's height is slow)."""
     png = page.parent / f"{name}.png"
     d.save_screenshot(str(png))
-    d.set_window_size(1400, 1000)
     extra = os.environ.get("QUADLOG_SCREENSHOTS")
     if extra:
+        h = int(d.execute_script("return document.body.scrollHeight"))
+        d.set_window_size(1400, min(max(h, 600), 15000))
         Path(extra).mkdir(parents=True, exist_ok=True)
-        shutil.copy(png, Path(extra) / png.name)
+        d.save_screenshot(str(Path(extra) / png.name))
+        d.set_window_size(1400, 1000)
     assert png.stat().st_size > 20_000
     return png
 
@@ -80,19 +87,31 @@ def shot(d: Any, page: Path, name: str) -> Path:
 @pytest.fixture(scope="module")
 def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("reports")
-    df = synthetic_traces(60.0, 200.0, seed=11)
+    df = synthetic_traces(12.0, 200.0, seed=11)
     from test_report_html import MIXER
 
-    out = {"full": write_report(d / "full", synthetic_summary(df), df, extras=MIXER)}
-    dm = synthetic_traces(20.0, 100.0, seed=12, commands=False, mocap=False, vision=False)
+    s = synthetic_summary(df)
+    # coincident events (their labels must not overlap) and the flight's phases
+    s["tracking"]["settling_time_s"] = s["safety"]["min_clearance_time_s"] = 5.0
+    df["t_log_s"] = df["t_s"] + 1.0
+    s["phases"] = {"source": "test", "known": True, "end_s": 13.0,
+                   "spans": [{"phase": "on_ground", "start_s": 0.0, "end_s": 2.0},
+                             {"phase": "airborne", "start_s": 2.0, "end_s": 13.0}],
+                   "modes": [{"mode": "offboard", "start_s": 0.0, "end_s": 13.0}]}
+    out = {"full": write_report(d / "full", s, df, extras=MIXER)}
+    dm = synthetic_traces(8.0, 100.0, seed=12, commands=False, mocap=False, vision=False)
     out["minimal"] = write_report(d / "minimal", synthetic_summary(dm, commands=False,
                                                                    mocap=False), dm)
-    base = synthetic_traces(30.0, 100.0, seed=13)
-    cand = synthetic_traces(30.0, 100.0, seed=14)
+    base = synthetic_traces(10.0, 100.0, seed=13)
+    cand = synthetic_traces(10.0, 100.0, seed=14)
     out["compare"] = render_comparison_report(
         d / "compare" / "whatif.html", "What if", [("logged", df), ("baseline", base),
                                                     ("candidate", cand)],
-        diverged_at_s={"candidate": 12.0})
+        diverged_at_s={"candidate": 7.0},
+        changes={"candidate": {"controller.kp": {"baseline": 3.0, "candidate": 4.5},
+                               "controller.cbf": {"baseline": True, "candidate": False}}},
+        figures=[("settling time [s]", "lower", {"baseline": 2.0, "candidate": 1.5})],
+        baseline="baseline")
     return out
 
 
@@ -125,11 +144,115 @@ def test_every_chart_is_drawn_without_errors(driver: Any, pages: dict[str, Path]
                              ".length];});")
     assert boxes and all(n >= 1 for _, n in boxes), boxes  # every chart box has a canvas
     for c in got:
-        assert c["points"] > 10 and c["series"] >= 1 and c["w"] > 500 and c["h"] > 50, c
+        assert c["points"] > 10 and c["series"] >= 1 and c["w"] > 240 and c["h"] > 50, c
+    # every drawn chart has data: a series with finite values, not only a drawn frame
+    empty = d.execute_script(
+        "return window.QUADLOG.charts.filter(function(c){return !c.plot.data.slice(1).some("
+        "function(y){return Array.prototype.some.call(y, function(v){return v!=null && "
+        "isFinite(v);});});}).map(function(c){return c.panel;});")
+    assert empty == [], empty
+    # no horizontal scroll at 1400 px, and the charts side by side (a grid of two columns)
+    sw, cw = d.execute_script("return [document.documentElement.scrollWidth,"
+                              " document.documentElement.clientWidth];")
+    assert sw <= cw, (sw, cw)
+    if which == "full":
+        cols = d.execute_script("return getComputedStyle(document.querySelector('.grid'))"
+                                ".gridTemplateColumns.split(' ').length")
+        assert cols >= 2
     if which == "full":
         assert {c["panel"] for c in got} >= {"plot-altitude", "plot-u-z", "plot-torque",
                                              "plot-observer", "plot-cbf", "plot-motors"}
     shot(d, pages[which], f"report-{which}")
+
+
+def test_every_section_is_reachable_from_the_navigation(driver: Any,
+                                                      pages: dict[str, Path]) -> None:
+    from quadlog.report.page import SECTIONS
+
+    d = driver
+    open_page(d, pages["full"])
+    links = d.find_elements("css selector", "#nav a")
+    assert [a.get_attribute("href").rsplit("#", 1)[1] for a in links] == [
+        f"sec-{k}" for k, _ in SECTIONS]
+    links[3].click()  # a real click on one link, the rest in one script (each a click)
+    got = d.execute_script(
+        "var nav=document.getElementById('nav'), out=[];"
+        "Array.from(nav.querySelectorAll('a')).forEach(function(a){"
+        " window.scrollTo(0, document.body.scrollHeight); a.click();"
+        " var key=a.getAttribute('href').slice(1);"
+        " out.push([key, document.getElementById(key).getBoundingClientRect().top,"
+        "  nav.getBoundingClientRect().top, nav.getBoundingClientRect().height,"
+        "  window.innerHeight + window.scrollY >= document.body.scrollHeight - 2]);});"
+        "return out;")
+    for key, top, nav_top, nav_h, at_end in got:
+        # the section's heading just below the sticky navigation (or the page has ended),
+        # and the navigation still on screen (sticky)
+        assert (nav_h - 2 <= top <= nav_h + 60) or (at_end and 0 <= top < 1000), (key, top)
+        assert nav_top == 0, (key, nav_top)
+
+
+def test_axes_labels_and_legends_read_well(driver: Any, pages: dict[str, Path]) -> None:
+    """Log axes are labelled at their decades (every other one printed "--"); a linear axis
+    has at least two ticks (tau_z showed only "0"); event labels never overlap (two events at
+    the same time printed on top of each other); a legend lists at most three entries, the
+    rest behind "+N more"."""
+    d = driver
+    for which in ("full", "compare"):
+        open_page(d, pages[which])
+        axes = d.execute_script(
+            "return window.QUADLOG.charts.map(function(c){var a=c.plot.axes[1];"
+            " return [c.panel, (a._values||[]).map(String), !!c.plot.scales.y.distr &&"
+            " c.plot.scales.y.distr===3];});")
+        for panel, vals, log in axes:
+            assert "--" not in vals, (panel, vals)
+            shown = [v for v in vals if v]
+            assert len(shown) >= 2, (panel, vals)
+            if log:
+                assert all(re.fullmatch(r"(1e-?\d+|0\.0*1|1|10+)", v) for v in shown), vals
+        boxes = d.execute_script("return window.QUADLOG.charts.map(function(c){"
+                                 "return c.plot.qdLabels||[];});")
+        if which == "full":  # labels to keep apart: two events at the same time
+            assert max(len(bx) for bx in boxes) >= 3, boxes[:2]
+        for bx in boxes:
+            for i, a in enumerate(bx):
+                for b in bx[i + 1:]:
+                    apart = (a[0] + a[2] <= b[0] or b[0] + b[2] <= a[0]
+                             or a[1] + a[3] <= b[1] or b[1] + b[3] <= a[1])
+                    assert apart, (a, b)
+        legends = d.execute_script(
+            "return Array.from(document.querySelectorAll('.u-legend')).map(function(l){"
+            "return Array.from(l.querySelectorAll('tr.u-series')).slice(1).filter("
+            "function(r){return r.offsetParent!==null;}).length;});")
+        assert legends and max(legends) <= 3, legends
+    # the comparison's legends have more than three entries: the toggle shows them
+    btn = d.find_element("css selector", "button.qd-more-btn")
+    leg = btn.find_element("xpath", "preceding-sibling::table[1]")
+    before = len([r for r in leg.find_elements("css selector", "tr.u-series")
+                  if r.is_displayed()])
+    d.execute_script("arguments[0].scrollIntoView({block:'center'})", btn)
+    btn.click()
+    after = len([r for r in leg.find_elements("css selector", "tr.u-series")
+                 if r.is_displayed()])
+    assert after > before
+
+
+def test_comparison_page_shows_each_candidates_changes(driver: Any,
+                                                      pages: dict[str, Path]) -> None:
+    d = driver
+    assert open_page(d, pages["compare"]) == []
+    table = d.find_element("id", "changes")
+    assert table.is_displayed()
+    rows = [[c.text for c in r.find_elements("css selector", "th, td")]
+            for r in table.find_elements("css selector", "tbody tr")]
+    assert ["candidate", "controller.kp", "3", "4.5"] in rows
+    assert ["controller.cbf", "true", "false"] in rows
+    delta = d.find_element("css selector", "#figures-delta td.delta").text
+    assert delta == "-0.5 (\u25b2 better)"
+    # the page sits above the panels: the changes come before the first chart
+    y_changes = table.location["y"]
+    y_chart = d.find_element("css selector", "figure.plot").location["y"]
+    assert y_changes < y_chart
+    shot(d, pages["compare"], "compare-top")
 
 
 def test_cursor_is_linked_across_charts(driver: Any, pages: dict[str, Path]) -> None:
@@ -143,7 +266,9 @@ def test_cursor_is_linked_across_charts(driver: Any, pages: dict[str, Path]) -> 
     ActionChains(d).move_to_element_with_offset(overs[0], 60, 10).perform()
     time.sleep(0.2)
     read = d.execute_script(
-        "return Array.from(document.querySelectorAll('.u-legend')).map(function(l){"
+        "return Array.from(document.querySelectorAll('.u-legend')).filter(function(l){"
+        " return !l.closest('#plot-kalman-charts');})"  # its updates are sparse: n/a between
+        ".map(function(l){"
         " return Array.from(l.querySelectorAll('.u-value')).map(function(v){"
         "  return v.textContent;});});")
     times = d.execute_script(
@@ -162,20 +287,25 @@ def test_cursor_is_linked_across_charts(driver: Any, pages: dict[str, Path]) -> 
 def test_zoom_is_followed_by_every_chart(driver: Any, pages: dict[str, Path]) -> None:
     d = driver
     open_page(d, pages["full"])
-    d.execute_script("window.QUADLOG.charts[0].plot.setScale('x', {min: 10, max: 20});")
+    d.execute_script("window.QUADLOG.charts[0].plot.setScale('x', {min: 3, max: 8});")
     scales = d.execute_script(
         "return window.QUADLOG.charts.filter(function(c){return c.plot.qdSync==='t';})"
         ".map(function(c){return [c.plot.scales.x.min, c.plot.scales.x.max];});")
-    assert scales and all(s == [10, 20] for s in scales), scales[:3]
+    assert scales and all(s == [3, 8] for s in scales), scales[:3]
     d.find_element("id", "reset-zoom").click()
     lo, hi = d.execute_script("var p=window.QUADLOG.charts[0].plot;"
                               "return [p.scales.x.min, p.scales.x.max];")
-    assert lo == pytest.approx(0.0) and hi > 59
+    assert lo == pytest.approx(0.0) and hi > 11
 
 
-INDEX_COLS = ["log", "variant", "state_source", "status", "overall", "safety",
-              "safety.min_clearance_m", "tracking.settling_time_s", "n_steps", "config_hash",
-              "report"]
+# the columns of a gain-change what-if batch (the one whose index overflowed 1400 px): a
+# what-if's own verdict and the fidelity beside the tracking figure of the same name
+INDEX_COLS = ["log", "variant", "state_source", "status", "overall", "commands_match", "safety",
+              "observer_bound", "tracking_converged", "plausibility", "actuators_within_limits",
+              "safety.min_clearance_m", "safety.min_clearance_true_m",
+              "safety.cbf_active_fraction", "tracking.position_rmse_m",
+              "tracking.settling_time_s", "fidelity.position_rmse_m",
+              "effort.saturated_fraction", "n_steps", "config_hash", "report"]
 
 
 @pytest.fixture(scope="module")
@@ -183,7 +313,10 @@ def index_page(pages: dict[str, Path]) -> Path:
     root = pages["full"].parent.parent
     rel = os.path.relpath(pages["full"], root)
     base = {"state_source": "auto", "source_used": "logged", "config_hash": "f" * 64,
-            "n_steps": 12000, "reason": None, "report": rel}
+            "n_steps": 12000, "reason": None, "report": rel, "tracking_converged": "pass",
+            "actuators_within_limits": "fail", "safety.min_clearance_true_m": 0.0893,
+            "safety.cbf_active_fraction": 0.998, "tracking.position_rmse_m": 0.4141,
+            "fidelity.position_rmse_m": 0.002024, "effort.saturated_fraction": 0.4543}
     rows = [
         {**base, "log": "../logs/b.mcap", "variant": "base", "status": "ok", "overall": "pass",
          "safety": "pass", "safety.min_clearance_m": 0.25, "tracking.settling_time_s": 4.0},

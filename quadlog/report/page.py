@@ -193,7 +193,7 @@ color:#0550ae;font-weight:600}.secnav a:hover,.secnav a:focus-visible{background
 .secnav button{font:inherit;padding:2px 10px}.secnav .help{font-size:.85em;color:var(--muted)}
 .secnav .help p{position:absolute;max-width:560px;background:#fff;border:1px solid var(--line);
 padding:8px;margin:4px 0 0;box-shadow:0 4px 12px #0002}
-section.sec{scroll-margin-top:52px}.block{max-width:1400px}
+.block{max-width:1400px}
 .summary-grid{display:grid;grid-template-columns:1fr;gap:0 28px}
 @media (min-width:1400px){.summary-grid{grid-template-columns:minmax(0,1fr) minmax(0,1fr)}}
 table{border-collapse:collapse;width:100%;margin:.4em 0 1em;font-size:.95em}
@@ -217,8 +217,7 @@ padding:4px 16px 8px;background:var(--bg2)}
 .note{color:var(--muted)}tr.flag td.num{color:var(--fail);font-weight:700}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(620px,1fr));gap:4px 28px;
 align-items:start}
-figure.plot{margin:.6em 0 1.4em;min-width:0;break-inside:avoid;page-break-inside:avoid;
-scroll-margin-top:52px}
+figure.plot{margin:.6em 0 1.4em;min-width:0;break-inside:avoid;page-break-inside:avoid}
 figure.plot.wide{grid-column:1/-1}
 figcaption{font-size:.92em;color:var(--fg);margin-top:4px}
 .charts{width:100%}
