@@ -66,10 +66,10 @@ def test_a_batch_row_of_a_cut_log_is_partial(cut_ulog: Path, tmp_path: Path) -> 
     assert not again.cached and again.status == "partial"
 
 
-def _bag(path: Path, n: int = 400, target_from: int = 0) -> Path:
-    """An uncompressed ROS1 bag in one big chunk: IMU and vehicle pose at 200 Hz, the target's
-    pose from message ``target_from`` on."""
-    with LogWriter(path, fmt="bag", compression="none", chunk_size=1 << 22) as w:
+def _bag(path: Path, n: int = 400, target_from: int = 0, compression: str = "none") -> Path:
+    """A ROS1 bag in one big chunk (uncompressed by default): IMU and vehicle pose at 200 Hz,
+    the target's pose from message ``target_from`` on."""
+    with LogWriter(path, fmt="bag", compression=compression, chunk_size=1 << 22) as w:
         for i in range(n):
             t = 10**9 + i * 5_000_000
             w.imu(t, np.eye(3), np.zeros(3), np.array([0.0, 0.0, 9.81]))
@@ -79,8 +79,13 @@ def _bag(path: Path, n: int = 400, target_from: int = 0) -> Path:
     return path
 
 
-def test_recover_keeps_the_intact_messages_of_a_cut_uncompressed_chunk(tmp_path: Path) -> None:
-    full = _bag(tmp_path / "full.bag")
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_recover_keeps_the_intact_messages_of_a_cut_chunk(tmp_path: Path, compression: str
+                                                          ) -> None:
+    """Cut in the middle of its one chunk, the bag kept none of its messages; now the chunk's
+    records before the cut (an lz4 chunk's complete frame blocks) are read."""
+    full = _bag(tmp_path / "full.bag", n=1000 if compression == "lz4" else 400,
+                compression=compression)
     data = full.read_bytes()
     cut = tmp_path / "cut.bag"
     cut.write_bytes(data[: len(data) // 2])  # the one chunk, cut in the middle
@@ -89,7 +94,7 @@ def test_recover_keeps_the_intact_messages_of_a_cut_uncompressed_chunk(tmp_path:
         open_log(cut)
     with open_log(full) as a, open_log(cut, recover=True) as b:
         want, got = a.read("imu"), b.read("imu")
-        assert 150 < len(got) < 250  # half the file: about half of 400 (it kept 0 of them)
+        assert 0.25 * len(want) < len(got) < len(want)  # (it kept none of them)
         np.testing.assert_array_equal(got.stamp_ns, want.stamp_ns[:len(got)])
         lost = data_loss(b.warnings)
         assert lost and "intact" in lost[0]
@@ -130,3 +135,16 @@ def test_info_lists_the_data_loss(cut_ulog: Path, capsys: pytest.CaptureFixture[
     assert any("the file is cut short" in w for w in d["data_loss"])
     assert run(["info", str(cut_ulog.parent / "hover.ulg"), "-j"]) == 0
     assert json.loads(capsys.readouterr().out)["data_loss"] == []
+
+
+def test_quiet_replay_says_a_stream_ends_early(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """Commands that stop at 0.8 s of a 4 s flight: -q printed nothing."""
+    from test_coverage_flight import _flight
+
+    log = _flight(tmp_path / "cut.mcap", cut=True)
+    assert run(["replay", str(log), "-s", "logged", "-q", "-o", str(tmp_path / "o"),
+                "--no-report", "--no-overlay"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    assert "quadlog: data loss: partial: commands end at 0.80 s" in cap.err

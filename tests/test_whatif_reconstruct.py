@@ -280,7 +280,7 @@ def test_regular_stamps_recover_the_sensor_clock() -> None:
     """A 400 Hz clock 50 ppm fast, drifting 0.2 ms over the record, with drops and half-normal
     latency of 0.5 ms: the times come back to within 0.03 ms; irregular stamps are left
     alone."""
-    from quadlog.whatif.reconstruct import _regular_stamps
+    from quadlog.whatif.imu_stamps import regular_stamps as _regular_stamps
 
     rng = np.random.default_rng(1)
     n = np.arange(8000)
@@ -402,7 +402,7 @@ def test_non_finite_and_repeated_samples_are_dropped_and_said(
 def test_applied_wrench_with_motor_lag_is_the_exact_first_order_response() -> None:
     """AppliedWrench with a lag: w' = (w_sp - w)/tau_m from w_pre, setpoints held from their
     stamps; before() and integral() against a fine numerical integration of that ODE."""
-    from quadlog.whatif.reconstruct import AppliedWrench
+    from quadlog.estimation.inertial import AppliedWrench
 
     rng = np.random.default_rng(3)
     c = np.cumsum(rng.uniform(0.001, 0.004, 40))
@@ -544,7 +544,9 @@ def test_a_real_log_without_mocap_or_commands(real_bags: Path) -> None:
 def test_estimator_options_say_what_remains(streams_b: tuple[dict[str, Any], Any]) -> None:
     opts = estimator_options(["command", "mocap_vehicle", "mocap_target", "imu"])
     assert opts["ideal"] is None
-    assert opts["replayed-error"] == "lacks the logged estimate (/estimator/relative_state)"
+    assert opts["replayed-error"] == ("lacks the logged estimate of s and e_v (role "
+                                      "relative_state: [topics] relative_state or --topic "
+                                      "relative_state=TOPIC)")
     assert opts["vision"] == "lacks camera images"
     assert estimator_options(["command", "mocap_vehicle", "mocap_target",
                               "image_compressed"])["vision"] is None
@@ -577,7 +579,7 @@ def test_bad_windows_and_options(streams_b: tuple[dict[str, Any], Any]) -> None:
 def test_the_shared_interpolation_is_np_interp_column_by_column() -> None:
     """The least-squares fits interpolate 12 columns at the same points: one search, and the
     numbers of np.interp (inside, on the grid points, and held outside the grid)."""
-    from quadlog.whatif.reconstruct import _Lerp
+    from quadlog.estimation.inertial import Lerp as _Lerp
 
     rng = np.random.default_rng(11)
     xp = np.cumsum(rng.uniform(0.001, 0.01, 500))
@@ -589,3 +591,22 @@ def test_the_shared_interpolation_is_np_interp_column_by_column() -> None:
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(_Lerp(xp, xp)(F), F)  # on the grid: the samples themselves
     assert _Lerp(xp, x)(F.reshape(500, 3, 3)).shape == (len(x), 9)
+
+
+def test_the_attitude_estimation_error_is_replayed(
+        rec_b: tuple[Reconstruction, dict[str, Any]]) -> None:
+    """The re-flight accepts the attitude estimation error, but the reconstruction never
+    filled it, so a replayed-error run flew on the true attitude. Now R_err = R_mocap^T R_imu
+    at each command (the IMU's 0.5 mrad attitude noise, the mocap's, the interpolation) goes
+    to the re-flight; the gyro's error stays unknown (no truth of the rates)."""
+    from quadlog.geometry.so3 import log_so3
+    from quadlog.whatif.api import as_inputs
+
+    rec, _ = rec_b
+    assert rec.est_err_R is not None and rec.est_err_R.shape == (rec.n, 3, 3)
+    ang = np.linalg.norm(log_so3(rec.est_err_R[np.isfinite(rec.est_err_R).all(axis=(1, 2))]),
+                         axis=1)
+    assert float(np.median(ang)) < 0.004 and 0.0 < float(np.median(ang))
+    inp = as_inputs(rec)
+    assert inp.R_err is rec.est_err_R and inp.omega_err is None
+    assert "mocap attitude" in rec.sources["est_err_R"]

@@ -122,14 +122,20 @@ def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None 
         for v in vals:
             cfg = base.with_overrides({sec: {key: v}}, source=f"--sweep {sweep}")
             out.append(Candidate(_safe_name(f"{sec}.{key}={v}"), cfg, f"--sweep {sec}.{key}={v}"))
-    names: dict[str, int] = {}
+    # unique after sanitising: a numeric suffix until the name is free (c1/kp.toml,
+    # c2/kp.toml and kp_2.toml are kp, kp_3 and kp_2: none overwrites another's traces)
+    safe = [c if _safe_name(c.name) == c.name else Candidate(_safe_name(c.name), c.config,
+                                                             c.source) for c in out]
+    wanted = {c.name for c in safe}
+    used: set[str] = set()
     uniq = []
-    for c in out:
-        if _safe_name(c.name) != c.name:
-            c = Candidate(_safe_name(c.name), c.config, c.source)
-        k = names.get(c.name, 0)
-        names[c.name] = k + 1
-        uniq.append(c if k == 0 else Candidate(f"{c.name}_{k + 1}", c.config, c.source))
+    for c in safe:
+        name, k = c.name, 1
+        while name in used or (k > 1 and name in wanted):
+            k += 1
+            name = f"{c.name}_{k}"
+        used.add(name)
+        uniq.append(c if name == c.name else Candidate(name, c.config, c.source))
     for reserved in ("baseline", "logged"):  # the flown config's run, the logged flight
         if any(c.name == reserved for c in uniq):
             raise UsageError(f"a candidate may not be called {reserved!r} (rename its file or "
@@ -177,6 +183,7 @@ def as_inputs(source: Any) -> ReflightInputs:
         v0=np.asarray(rec.x0.v), R0=np.asarray(rec.x0.R), omega0=np.asarray(rec.x0.omega),
         p_t=np.asarray(rec.target_p), v_t=np.asarray(rec.target_v), dist=None,
         dist_time_only=True, s_err=rec.est_err_s, e_v_err=rec.est_err_ev,
+        R_err=getattr(rec, "est_err_R", None), omega_err=getattr(rec, "est_err_omega", None),
         R_t=rec.target_R, notes=notes,
         dist_knots=(np.asarray(rec.t_s), np.hstack([rec.d_f, rec.d_tau])))
 
@@ -224,11 +231,21 @@ class RunResult:
     def config_hash(self) -> str:
         return config_hash(self.config)
 
+    @property
+    def figures_span(self) -> str:
+        """What the figures cover: the whole window, up to a divergence (partial), or none."""
+        if self.status == "failed":
+            return "none: the run could not be flown"
+        if self.status == "diverged" and self.diverged_t_s is not None:
+            return f"partial: up to the divergence at t = {self.diverged_t_s:.2f} s"
+        return "the whole window"
+
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "config_hash": self.config_hash,
                              "config_source": self.source, "status": self.status,
                              "diverged_t_s": self.diverged_t_s, "detail": self.detail,
-                             "n_steps": int(len(self.traces))}
+                             "n_steps": int(len(self.traces)),
+                             "figures_span": self.figures_span}
         if self.role == "candidate":
             d["changed_keys"] = list(self.changed_keys)
             d["changed_values"] = {k: dict(v) for k, v in self.changed_values.items()}
@@ -253,6 +270,8 @@ class WhatifResult:
     warnings: list[str] = field(default_factory=list)
     files: dict[str, Path] = field(default_factory=dict)
     logged_traces: pd.DataFrame | None = None
+    #: why this estimator flies every run (the choice of --estimator auto, or "given")
+    estimator_why: str = "given"
     out_dir: Path | None = None
     created_utc: str = ""
     #: the first file that could not be written (full disk, no permission), else None: the
@@ -306,6 +325,7 @@ class WhatifResult:
             "baseline_config": {"base": self.config_base, "assumed": self.baseline_assumed},
             "baseline": self.baseline.to_dict(),
             "candidates": [c.to_dict() for c in self.candidates],
+            "estimator_choice": self.estimator_why,
             "warnings": list(dict.fromkeys(self.warnings)),
             "data_loss": data_loss(list(dict.fromkeys(self.warnings))),
         })
@@ -355,8 +375,13 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
         out["tracking_converged"] = _v("fail", f"||e_p|| does not settle within {band:g} m "
                                        "by the end")
     else:
+        mg = trk.get("settling_margin_m")
+        firm = ("" if mg is None else
+                f"; margin {1e3 * mg:.1f} mm to the band edge over the final window"
+                + (" (fragile: under a tenth of the band, the settling time can move a lot)"
+                   if trk.get("settling_fragile") else ""))
         out["tracking_converged"] = _v("pass", f"||e_p|| within {band:g} m from t = {ts:.2f} "
-                                       "s to the end")
+                                       f"s to the end{firm}")
     sf = figures.get("effort", {}).get("saturated_fraction")
     if sf is None:
         out["actuators_within_limits"] = _v("n/a", "no actuator model")
@@ -393,21 +418,38 @@ def _R_at(ns_src: np.ndarray, R_src: np.ndarray, ns: np.ndarray) -> np.ndarray:
     return R
 
 
+#: the fidelity needs at least this much of the flight compared [s]
+FIDELITY_MIN_S = 1.0
+#: what the fidelity is measured against, when the log's mocap is (the default)
+RAW_MOCAP = ("the recorded mocap positions of the vehicle, interpolated at the command "
+             "stamps")
+
+
 def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
-             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M) -> dict[str, Any]:
+             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M,
+             reference: str = RAW_MOCAP) -> dict[str, Any]:
     """How closely the baseline re-flight reproduces the logged flight: position RMSE [m] and
     max, attitude RMSE [rad] (geodesic angle between the re-flown and the logged attitude),
     and ``departure_t_s``, the first time [s] the re-flown position is more than
     ``threshold_m`` from the logged one (None: it never departs). ``trusted_until_s``: the
-    departure time, else the end of the compared span."""
+    departure time, else the end of the compared span. ``p_log``: the recorded positions at
+    ``stamps_ns`` (the raw mocap, never the reconstruction's own smoothed track), described
+    by ``reference``.
+
+    ``status`` "n/a" with the reason in ``note``, and no number, when the baseline diverged
+    (its figures up to the divergence describe a re-flight that left the logged one) or less
+    than FIDELITY_MIN_S was compared (one row of a run that stopped at once read 0 m)."""
     tr = base.traces
-    out: dict[str, Any] = {"position_rmse_m": None, "position_max_m": None,
+    out: dict[str, Any] = {"status": "n/a", "position_rmse_m": None, "position_max_m": None,
                            "attitude_rmse_rad": None, "departure_t_s": None,
                            "departure_threshold_m": threshold_m, "trusted_until_s": None,
-                           "compared_s": None, "n_compared": 0,
-                           "reference": "the logged mocap trajectory at the command stamps"}
+                           "compared_s": None, "n_compared": 0, "reference": reference}
+    if base.status == "diverged":
+        out["note"] = (f"n/a: the baseline re-flight diverged at t = "
+                       f"{base.diverged_t_s:.2f} s")
+        return out
     if not len(tr) or p_log is None:
-        out["note"] = "nothing to compare (no re-flown rows or no logged trajectory)"
+        out["note"] = "n/a: nothing to compare (no re-flown rows or no logged trajectory)"
         return out
     idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
     t = tr["t_s"].to_numpy(float)
@@ -415,12 +457,17 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
     ok = np.isfinite(d)
     if not ok.any():
-        out["note"] = "no logged position at the re-flown stamps"
+        out["note"] = "n/a: no logged position at the re-flown stamps"
         return out
+    compared = float(t[ok][-1] - t[ok][0])
+    out["n_compared"] = int(ok.sum())
+    out["compared_s"] = compared
+    if compared < FIDELITY_MIN_S:
+        out["note"] = (f"n/a: {compared:.2f} s compared, less than {FIDELITY_MIN_S:g} s")
+        return out
+    out["status"] = "ok"
     out["position_rmse_m"] = math.sqrt(float(np.mean(d[ok] ** 2)))
     out["position_max_m"] = float(d[ok].max())
-    out["n_compared"] = int(ok.sum())
-    out["compared_s"] = float(t[ok][-1] - t[ok][0])
     far = np.flatnonzero(ok & (d > threshold_m))
     out["departure_t_s"] = float(t[far[0]]) if far.size else None
     out["trusted_until_s"] = out["departure_t_s"] if far.size else float(t[ok][-1])
@@ -436,6 +483,26 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
         ok2 = np.isfinite(ang)
         if ok2.any():
             out["attitude_rmse_rad"] = math.sqrt(float(np.mean(ang[ok2] ** 2)))
+    return out
+
+
+def recorded_positions(ns_src: np.ndarray, p_src: np.ndarray, ns: np.ndarray,
+                       offset_s: float = 0.0) -> np.ndarray:
+    """(N, 3) the recorded positions at ``ns``: linear between the raw samples (stamps minus
+    the mocap clock offset removed), NaN outside their span and where a sample is not
+    finite."""
+    o = np.argsort(np.asarray(ns_src), kind="stable")
+    ns_src, p_src = np.asarray(ns_src)[o], np.asarray(p_src, dtype=float)[o]
+    ok = np.isfinite(p_src).all(axis=1)
+    ns_src, p_src = ns_src[ok], p_src[ok]
+    out = np.full((len(ns), 3), np.nan)
+    if len(ns_src) < 2:
+        return out
+    x = (ns_src - ns_src[0]) * 1e-9 - offset_s
+    q = (np.asarray(ns) - ns_src[0]) * 1e-9
+    inside = (q >= x[0]) & (q <= x[-1])
+    for i in range(3):
+        out[inside, i] = np.interp(q[inside], x, p_src[:, i])
     return out
 
 
@@ -484,7 +551,7 @@ def _logged(rec: Any, cfg: Config) -> tuple[dict[str, Any], pd.DataFrame | None]
 
 def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            baseline_config: Config | str | Path | None = None,
-           estimator: str = "replayed-error", out_dir: str | Path | None = None, *,
+           estimator: str = "auto", out_dir: str | Path | None = None, *,
            sweep: str | None = None, report: bool = True, overlay: bool = True,
            traces: bool = True,
            workers: int | None = None, scheduler: str | None = None, profile: str = "auto",
@@ -494,7 +561,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            logged: tuple[np.ndarray | None, np.ndarray | None] | None = None,
            progress: bool = False, log_info: dict[str, Any] | None = None,
            adjust: Callable[[Config], Config] | None = None,
-           config_base: str = "flown") -> WhatifResult:
+           from_: str | float | None = None, to: str | float | None = None,
+           whole_log: bool = False, config_base: str = "flown") -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
@@ -520,14 +588,19 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             ReflightInputs; the logged (p, R) at the stamps for the fidelity).
         adjust: applied to the baseline config before the log is opened and after it is
             resolved, as replay's ``adjust`` (the CLI's ``--topic`` / ``--camera-info``).
+        from_, to, whole_log: the window re-flown, the replay's
+            (:func:`quadlog.replay.phases.flight_window`): by default the airborne one, from
+            the takeoff to the landing; a log with no airborne time is a UsageError (exit 2)
+            unless ``whole_log``.
 
     Raises:
         UsageError / ConfigError / MissingTopicError (exit 2): a bad estimator, an unknown
         config key, a log without what the reconstruction needs (the message says what is
         missing and which estimator options remain).
     """
-    if estimator not in ESTIMATORS:
-        raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if estimator != "auto" and estimator not in ESTIMATORS:
+        raise UsageError(f"--estimator must be auto or one of {', '.join(ESTIMATORS)}, got "
+                         f"{estimator!r}")
     warnings: list[str] = []
     log_path = Path(log) if isinstance(log, (str, Path)) else Path(str(getattr(log, "path", "")))
     from quadlog.replay.summary import log_stem
@@ -542,7 +615,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     if reconstruction is None:
         rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
             log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust,
-            config_base)
+            config_base, (from_, to, whole_log))
         warnings.extend(notes)
     else:
         rec, roles = reconstruction, None
@@ -556,6 +629,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                            "that assumption")
         if logged is not None:
             p_log, R_log = logged
+    estimator, est_why = choose_estimator(estimator, rec, cfg_base, cands)
     if hasattr(rec, "estimators") and rec.estimators:
         why = rec.estimators.get(estimator)
         if why:
@@ -566,12 +640,25 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         rec_info = {"sources": dict(rec.sources), "noise": dict(rec.noise),
                     "assumptions": list(rec.assumptions),
                     "bandwidth_hz": float(rec.bandwidth_hz),
-                    "sg_window_s": float(rec.sg_window_s)}
+                    "sg_window_s": float(rec.sg_window_s),
+                    # the mocap clock (quadlog.estimation.mocap_clock): the offset removed
+                    # (0: none), the fitted one, removed or not, its standard error, why
+                    "mocap_clock_offset_s": float(getattr(rec, "mocap_clock_offset_s", 0.0)),
+                    "mocap_clock_fit_s": getattr(rec, "mocap_clock_fit_s", None),
+                    "mocap_clock_fit_sigma_s": getattr(rec, "mocap_clock_fit_sigma_s", None),
+                    "mocap_clock_rule": getattr(rec, "mocap_clock_why", "") or None}
     else:
         rec_info = {"sources": {"all": "given ReflightInputs"}, "noise": {}, "assumptions": [
             "the disturbances are functions of time"]}
-    if p_log is None and hasattr(rec, "s_true"):
+    reference = RAW_MOCAP
+    if reconstruction is not None and logged is None and hasattr(rec, "s_true"):
+        # an injected reconstruction without the logged positions: its own track, said so
         p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
+        reference = "the reconstruction's track of the vehicle (no recorded positions given)"
+    elif reconstruction is None and hasattr(rec, "mocap_clock_offset_s"):
+        off = float(rec.mocap_clock_offset_s)
+        reference = RAW_MOCAP + (f", the mocap clock offset {1e3 * off:+.2f} ms removed"
+                                 if off else "")
     limits, lim_why = _limits(actuator_limits, cfg_base, rec, roles)
     actuators = {"limits_applied": limits, "why": lim_why,
                  "model": "quad-X mixer, per-motor thrust in [0, vehicle.motor_thrust_max] "
@@ -597,9 +684,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     for task, oc in zip(tasks, outcomes, strict=True):
         cand = next((c for c in cands if c.name == task.task_id), None)
         role = "baseline" if cand is None else "candidate"
-        src = cand.source if cand is not None else {
-            "flown": "the flown config", "given": "the given baseline config",
-            "defaults": "assumed: the defaults (--config-base defaults)"}[base_word]
+        src = cand.source if cand is not None else _baseline_source(linfo, base_word)
         if oc.reflight is None:
             runs.append(RunResult(task.task_id, role, task.config, src, "failed",
                                   _empty_figures(task.config), run_verdicts(
@@ -623,7 +708,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             r.traces, r.diverged_t_s, r.diverged_detail,
             _changed(cfg_base, task.config), list(dict.fromkeys(r.notes)), oc.elapsed_s))
         if role == "baseline":
-            fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m)
+            fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m, reference)
             if r.status == "diverged":
                 warnings.append(f"the baseline re-flight diverged at t = {r.diverged_t_s:.2f} s:"
                                 " the counterfactual cannot be trusted past that")
@@ -631,15 +716,41 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         if run.role == "candidate":
             run.changed_values = _changed_values(cfg_base, run.config)
     if not fid:
-        fid = {"position_rmse_m": None, "attitude_rmse_rad": None, "departure_t_s": None,
-               "note": "the baseline re-flight failed"}
+        fid = {"status": "n/a", "position_rmse_m": None, "attitude_rmse_rad": None,
+               "departure_t_s": None, "reference": reference,
+               "note": "n/a: the baseline re-flight failed"}
+    ctl = linfo.get("controller") or {}
+    if ctl and not ctl.get("baseline_is_flown", True):
+        who = ctl.get("flown_by")
+        top = ("the baseline is the paper's controller on this flight's reconstructed "
+               "disturbances, not the flown controller ("
+               + (f"the flight was flown by {who}" if who != "unknown"
+                  else f"the flown controller is unknown: {ctl.get('why')}")
+               + "); the candidates are compared with that baseline and with the logged "
+               "flight's own figures")
+        warnings.insert(0, top)
+        if who == "unknown":
+            fid = {**fid, "note": "the flown controller is unknown: the baseline's config is "
+                   "assumed, and the departure may be the controller's, not the "
+                   "reconstruction's"}
+        else:
+            fid = {**fid, "status": "n/a", "note": f"n/a: the flight was flown by another "
+                   f"controller ({who})", **{k: None for k in (
+                       "position_rmse_m", "position_max_m", "attitude_rmse_rad",
+                       "departure_t_s", "trusted_until_s")}}
     dep = fid.get("departure_t_s")
     if dep is not None:
         warnings.append(f"the baseline re-flight departs from the logged trajectory by more "
                         f"than {departure_threshold_m:g} m at t = {dep:.2f} s: the candidates' "
                         "figures after that rest on the reconstruction's model error")
     logged_d, logged_tr = _logged(rec, cfg_base)
-    res = WhatifResult(log=linfo, estimator=estimator, actuators=actuators, fidelity=fid,
+    if logged_tr is not None and p_log is not None and len(p_log) == len(logged_tr):
+        # the logged flight's positions as recorded (the fidelity's reference), beside the
+        # reconstruction's s_true
+        for i, a in enumerate("xyz"):
+            logged_tr[f"p_vehicle_{a}"] = np.asarray(p_log)[:, i]
+    res = WhatifResult(log=linfo, estimator=estimator, estimator_why=est_why,
+                       actuators=actuators, fidelity=fid,
                        reconstruction=rec_info, logged=logged_d, baseline=runs[0],
                        candidates=runs[1:], warnings=warnings, logged_traces=logged_tr,
                        config_base=base_word,
@@ -688,7 +799,8 @@ def _baseline(baseline_config: Any) -> Config:
 
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                  linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
-                 adjust: Callable[[Config], Config] | None = None, config_base: str = "flown"
+                 adjust: Callable[[Config], Config] | None = None, config_base: str = "flown",
+                 window_spec: tuple[Any, Any, bool] = (None, None, False)
                  ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
                             dict[str, Any]]:
     """Open the log, resolve the flown config, build the candidates (a bad candidate fails
@@ -731,21 +843,128 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                          "(identity attitude), at rest")
         if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
             roles = [*roles, "sim_config"]
+        linfo = {**linfo, "controller": flown_controller(lg, baseline_config, config_base)}
+        t0_s, t1_s, window = _window(lg, cfg, streams, window_spec, log_path)
+        linfo = {**linfo, "window": window}
         rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],
-                          path=str(log_path))
+                          path=str(log_path), t0_s=t0_s, t1_s=t1_s)
         linfo = {**linfo, "format": getattr(lg, "format", None),
                  "duration_s": getattr(lg, "duration_s", None)}
     finally:
         if own:
             lg.close()
     stamps = np.asarray(rec.stamp_ns, dtype=np.int64)
-    p_log = np.asarray(rec.s_true) + np.asarray(rec.target_p)
-    R_log = None
+    p_log = R_log = None
     mv = streams.get("mocap_vehicle")
-    if mv is not None and len(mv.stamp_ns) > 1:
+    if mv is not None and len(mv.stamp_ns) > 1:  # the raw mocap, on the clock the fit set
+        off = float(rec.mocap_clock_offset_s)
+        p_log = recorded_positions(np.asarray(mv.stamp_ns), np.asarray(mv.p), stamps, off)
         o = np.argsort(np.asarray(mv.stamp_ns), kind="stable")
-        R_log = _R_at(np.asarray(mv.stamp_ns)[o], np.asarray(mv.R)[o], stamps)
+        R_log = _R_at(np.asarray(mv.stamp_ns)[o] - int(round(off * 1e9)),
+                      np.asarray(mv.R)[o], stamps)
     return rec, cfg, cands, notes, p_log, R_log, roles, linfo
+
+
+def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
+            spec: tuple[Any, Any, bool], log_path: Path
+            ) -> tuple[float | None, float | None, dict[str, Any]]:
+    """(t0_s, t1_s for :func:`reconstruct`, whatif.json's ``log.window``): the replay's
+    analysis window (quadlog.replay.phases.flight_window, on the log's clock) as the command
+    stamps within it, seconds from the first command stamp (None: from the first / to the
+    last). No airborne time, or fewer than two commands in the window: exit 2 saying so."""
+    from quadlog.replay.phases import flight_window, t_log_s
+
+    _, win = flight_window(lg, cfg, *spec)
+    info = {**win.to_dict(), "flying": win.flying}
+    if not win.flying:
+        raise UsageError(f"nothing to re-fly: {win.rule}", path=log_path)
+    cmd = streams.get("command")
+    if cmd is None or not len(cmd.stamp_ns):
+        return None, None, info  # reconstruct() says that the commands are missing
+    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
+    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
+    if int(m.sum()) < 2:
+        raise UsageError(f"{int(m.sum())} logged commands in the window "
+                         f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing to "
+                         "re-fly", path=log_path)
+    if m.all():
+        return None, None, info
+    base = int(ns.min())
+    return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
+
+
+#: the config sections a candidate changes the camera geometry or the tag layout with: the
+#: logged estimation error then no longer applies, and every run flies the vision estimator
+VISION_SECTIONS = ("camera", "vision")
+
+
+def choose_estimator(given: str, rec: Any, base: Config, cands: Sequence[Candidate]
+                     ) -> tuple[str, str]:
+    """(estimator, why) for every run of a what-if: ``given`` unless "auto". Auto, once per
+    what-if so that all runs are comparable: vision when a candidate changes the camera
+    geometry or the tag layout ([camera], [vision]) and the log has images; else
+    replayed-error when the log has the onboard estimate (the flight's estimation errors),
+    else ideal."""
+    if given != "auto":
+        return given, "given"
+    if isinstance(rec, ReflightInputs):  # given inputs: the error is there or not
+        return (("replayed-error", "auto: the given inputs carry the estimation error")
+                if rec.s_err is not None else
+                ("ideal", "auto: the given inputs carry no estimation error"))
+    opts = getattr(rec, "estimators", None) or {}
+    da = to_dict(base)
+    changed = sorted({f"{sec}.{k}" for c in cands for sec in VISION_SECTIONS
+                      for k, v in to_dict(c.config).get(sec, {}).items()
+                      if da.get(sec, {}).get(k) != v})
+    if changed:
+        if opts.get("vision", "no options") is None:
+            return "vision", (f"auto: a candidate changes {', '.join(changed)} (the camera or "
+                              "the tags): every run flies the vision estimator")
+        raise MissingTopicError(f"a candidate changes {', '.join(changed)}: the flight's "
+                                "estimation errors no longer apply and the vision estimator "
+                                f"needs camera images ({opts.get('vision') or 'none'})")
+    if opts.get("replayed-error", "no options") is None:
+        return "replayed-error", ("auto: the log has the onboard estimate: every run gets the "
+                                  "flight's estimation errors")
+    return "ideal", ("auto: the log has no onboard estimate of s and e_v ("
+                     + str(opts.get("replayed-error") or "none") + "): every run sees the "
+                     "truth")
+
+
+def _baseline_source(linfo: Mapping[str, Any], base_word: str) -> str:
+    """The baseline run's config_source: flown, given or assumed, and whether the paper's
+    controller flew the log at all."""
+    own = {"flown": "the flown config", "given": "the given baseline config",
+           "defaults": "assumed: the defaults (--config-base defaults)"}[base_word]
+    ctl = linfo.get("controller") or {}
+    if ctl.get("baseline_is_flown", True) or ctl.get("flown_by") == "unknown":
+        return own
+    return f"the paper's controller, not the flown one ({ctl.get('flown_by')}); {own}"
+
+
+def flown_controller(log: Any, baseline_config: Any, config_base: str = "flown"
+                     ) -> dict[str, Any]:
+    """Who flew the log, as far as it says: ``{"flown_by": text, "baseline_is_flown": bool,
+    "why": text}``. Another controller when the log's commands are not the paper's stack's
+    (quadlog.replay.summary.other_controller: PX4's or an autopilot's normalised setpoints);
+    unknown when the log carries no config of the paper's stack (/sim/config) and none was
+    given (``--config-base defaults``: the baseline is assumed); else the paper's stack with
+    the config the log or the user gave."""
+    from quadlog.replay.configs import CONFIG_TOPIC
+    from quadlog.replay.summary import other_controller
+
+    other = other_controller(log)
+    if other is not None:
+        return {"flown_by": other, "baseline_is_flown": False,
+                "why": "the log's commands are another controller's setpoints"}
+    if baseline_config is None and (config_base == "defaults" or CONFIG_TOPIC not in (
+            getattr(log, "topics", None) or {})):
+        return {"flown_by": "unknown", "baseline_is_flown": False,
+                "why": f"the log carries no {CONFIG_TOPIC} and no --baseline-config was "
+                       "given: the baseline's config is assumed"}
+    return {"flown_by": "the paper's stack", "baseline_is_flown": True,
+            "why": (f"the log's {CONFIG_TOPIC}" if baseline_config is None
+                    else "the given baseline config")}
 
 
 def share_of_slots(n_tasks: int, slots: int) -> tuple[list[int], list[int]]:
