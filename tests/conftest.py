@@ -3,12 +3,25 @@ when it is absent, as on a user's fresh clone."""
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-import pytest
+# The compiled core's cache (quadlog._jit) in a temporary folder for the whole session, set
+# before anything imports numba: the tests never write in the user's cache, and a run starts
+# cold, as a fresh install does. pytest-xdist's workers and the tests' subprocesses inherit
+# the variable and share the folder (the process that made it removes it at exit).
+if "QUADLOG_TEST_NUMBA_CACHE" not in os.environ:
+    os.environ["QUADLOG_TEST_NUMBA_CACHE"] = tempfile.mkdtemp(prefix="quadlog-test-numba-")
+    atexit.register(shutil.rmtree, os.environ["QUADLOG_TEST_NUMBA_CACHE"], ignore_errors=True)
+os.environ["NUMBA_CACHE_DIR"] = os.environ["QUADLOG_TEST_NUMBA_CACHE"]
+os.environ.pop("QUADLOG_NUMBA_BASE", None)
+
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("QUADLOG_SHARED", ROOT.parent / "shared"))

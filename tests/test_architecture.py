@@ -15,7 +15,7 @@ PKG = Path(__file__).resolve().parents[1] / "quadlog"
 # way the arrows point. "quadlog" is the root package (__version__), "__main__" its entry.
 LAYERS: list[tuple[str, list[str]]] = [
     ("shared utilities", ["quadlog", "errors", "roles", "config", "config_overlay", "camera",
-                          "_spill", "_heap", "_parquet", "executor"]),
+                          "_spill", "_heap", "_parquet", "executor", "_jit"]),
     ("pure core", ["geometry", "controllers", "estimation", "metrics"]),
     ("I/O", ["bagio", "vision", "report"]),
     # sim writes its logs through bagio and renders through vision: a flow using I/O.
@@ -191,6 +191,7 @@ DECLARED = {
     "lz4": "lz4", "zstandard": "zstandard", "yaml": "pyyaml", "pyulog": "pyulog",
     "optuna": "optuna",
     "click": "typer",  # only as the fallback for typer < 0.29, which depends on click
+    "numba": "numba", "llvmlite": "numba",
     "dask": "dask[distributed] (extra 'dask')",
     "distributed": "dask[distributed] (extra 'dask')",
 }
