@@ -35,7 +35,7 @@ def test_closed_form_equals_osqp_on_thousands_of_random_inputs() -> None:
         a_z, B = cbf.cbf_constraint(s, e_v, eta, M_b, K1, K2, GAMMA, G)
         Uc1, act1, sl1, st1 = cbf.solve_closed_form(U, a_z, B)
         Uc2, act2, sl2, st2, it = solver.solve(U, a_z, B)
-        assert st1 == "solved" and st2 == "solved"
+        assert cbf.STATUS_TEXT[st1] == "solved" and st2 == "solved"
         np.testing.assert_allclose(Uc2, Uc1, atol=1e-6, rtol=0)
         assert act1 == act2
         assert abs(sl1 - sl2) <= 1e-6 * max(1.0, abs(a_z))
@@ -111,7 +111,7 @@ def test_barrier_and_degenerate_constraint() -> None:
     assert a_z == 0.0 and B < 0.0
     U = (1.0, 2.0, -9.0)
     Uc, active, slack, status = cbf.solve_closed_form(U, a_z, B)
-    assert Uc == U and not active and status == "infeasible" and slack == B
+    assert Uc == U and not active and cbf.STATUS_TEXT[status] == "infeasible" and slack == B
 
 
 def test_osqp_warm_start_and_reuse() -> None:
@@ -126,7 +126,7 @@ def test_osqp_warm_start_and_reuse() -> None:
     U = (1.0, 2.0, -9.0)
     Uc, active, slack, status, _ = solver.solve(U, 0.0, -5.0)
     assert (Uc, active, slack, status) == (U, False, -5.0, "infeasible")
-    assert cbf.solve_closed_form(U, 0.0, -5.0) == (U, False, -5.0, "infeasible")
+    assert cbf.solve_closed_form(U, 0.0, -5.0) == (U, False, -5.0, cbf.INFEASIBLE)
     # and the solver recovers on the next, feasible problem
     Uc, active, _, status, _ = solver.solve((0.0, 0.0, -9.81), 2.0, -30.0)
     assert status == "solved" and Uc[2] == pytest.approx(-15.0, abs=1e-6)

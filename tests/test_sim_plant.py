@@ -75,22 +75,24 @@ def test_disturbances_enter_as_in_4b_4d() -> None:
     assert sf == pytest.approx([0.3, -0.2, 0.1 - VEH.g])
 
 
-@pytest.mark.parametrize("dist", ["none", "time", "state"])
-def test_fused_rk4_gives_the_floats_of_rk4_step(dist: str) -> None:
-    """advance's fused loop (a disturbance of time alone, or none) must be the same floats
-    as RK4 step by step through deriv: same state bits after 200 steps, tumbling, thrust on,
-    a full inertia matrix; a state-dependent disturbance takes the general path."""
+@pytest.mark.parametrize("dist", ["none", "time", "fan"])
+def test_advance_gives_the_floats_of_rk4_step(dist: str) -> None:
+    """advance (many steps in one compiled call) must be the same floats as RK4 step by step:
+    same state bits after 200 steps, tumbling, thrust on, a full inertia matrix, for no
+    disturbance, a Python function of time alone (flown as its values at the stage times) and
+    the simulator's state-dependent fan model (compiled, asked at every stage)."""
+    from quadlog.sim.disturbances import DisturbanceModel
+    from quadlog.sim.scenario import get_scenario
+
     veh = VehicleConfig(J=((0.0756, 0.004, -0.002), (0.004, 0.09, 0.003),
                            (-0.002, 0.003, 0.1277)))
 
     def time_dist(t: float, x: float, y: float, z: float, R: object) -> tuple[float, ...]:
         return (0.3 * math.sin(3 * t), -0.2, 0.1 * math.cos(t), 0.01 * t, 0.02, -0.03 * t * t)
 
-    def state_dist(t: float, x: float, y: float, z: float, R: object) -> tuple[float, ...]:
-        assert R is not None
-        return (0.1 * x, 0.2 * y, -0.1 * z, 0.0, 0.01 * R[0], 0.0)  # type: ignore[index]
-
-    fn = {"none": None, "time": time_dist, "state": state_dist}[dist]
+    fan = DisturbanceModel(get_scenario("landing").disturbance, veh.m, np.random.default_rng(2))
+    fan.fan_on = True
+    fn = {"none": None, "time": time_dist, "fan": fan.eval}[dist]
     rng = np.random.default_rng(7)
     for trial in range(5):
         p0, v0 = rng.normal(size=3), rng.normal(size=3)
@@ -99,7 +101,7 @@ def test_fused_rk4_gives_the_floats_of_rk4_step(dist: str) -> None:
         f, tau = float(rng.uniform(5, 40)), tuple(float(x) for x in rng.normal(0, 0.3, 3))
         a = QuadPlant(veh, dist=fn, max_step_s=1e-3)
         b = QuadPlant(veh, dist=fn, max_step_s=1e-3)
-        a.dist_time_only = b.dist_time_only = dist != "state"
+        a.dist_time_only = b.dist_time_only = dist != "fan"
         for pl in (a, b):
             pl.set_state(0.1 * trial, p0, v0, R0, w0)
         steps = b._substeps(0.1 * trial + 0.2)
@@ -108,6 +110,41 @@ def test_fused_rk4_gives_the_floats_of_rk4_step(dist: str) -> None:
         for _ in range(steps[0]):
             b.rk4_step(steps[1], f, tau)
         assert a.state == b.state  # float equality, element by element
+
+
+def test_a_state_dependent_python_disturbance_is_refused_with_a_clear_error() -> None:
+    """A Python callable of the state has no compiled form: the plant says so rather than
+    flying it as a function of time (it would be asked at stage times without the state)."""
+    from quadlog.errors import QuadlogError
+
+    pl = QuadPlant(VEH, dist=lambda t, x, y, z, R: (0.1 * x, 0.0, 0.0, 0.0, 0.0, 0.0))
+    pl.set_state(0.0, [1.0, 0, 0], [0, 0, 0], np.eye(3), [0, 0, 0])
+    with pytest.raises(QuadlogError, match="depends on the state"):
+        pl.advance(0.01, VEH.m * VEH.g, (0.0, 0.0, 0.0))
+    pl.dist_time_only = True  # the caller's word that it depends on time alone
+    pl.advance(0.01, VEH.m * VEH.g, (0.0, 0.0, 0.0))
+
+
+def test_fan_model_in_the_plant_is_the_model_s_eval() -> None:
+    """The compiled fan (harmonic terms, gusts, distance gain, drag, torque about r_cp) gives
+    the floats of DisturbanceModel.eval at random times, positions and attitudes."""
+    from quadlog.sim import dynamics as dyn
+    from quadlog.sim.disturbances import DisturbanceModel
+    from quadlog.sim.scenario import get_scenario
+
+    m = DisturbanceModel(get_scenario("landing").disturbance, VEH.m, np.random.default_rng(5))
+    m.fan_on = True
+    D = m.arrays()
+    assert D.fan[0] == 1.0 and not D.time_only
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        t = float(rng.uniform(0, 30))
+        Y = np.concatenate([rng.normal(size=6), [1.0, 0.0, 0.0, 0.0], rng.normal(size=3)])
+        q = rng.normal(size=4)
+        Y[6:10] = q / np.linalg.norm(q)
+        R9 = quat_wxyz_to_R9(*Y[6:10].tolist())
+        got = dyn.plant_query(dyn.Q_DIST, Y, t, 0.0, 0.0, 0.0, 0.0, np.zeros(23), *D[:5])[:6]
+        assert got == m.eval(t, float(Y[0]), float(Y[1]), float(Y[2]), R9)
 
 
 def test_lagged_motors_take_the_fused_loop_with_the_floats_of_rk4_step() -> None:

@@ -33,33 +33,34 @@ from quadlog.controllers._f3 import Mat, Vec, skew_vee_T_mat
 PSI_GUARD_TOL = 1e-3
 #: ||U_c|| [m/s^2] below which r3d is undefined and the previous R_d is kept
 U_EPS = 1e-9
+_I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
-def _from_r1_r3(r1: Vec, r3: Vec) -> Mat | None:
-    """R_d from a (not yet orthogonal) first-axis hint and the unit third axis."""
+def _from_r1_r3(r1: Vec, r3: Vec) -> tuple[bool, Mat]:
+    """(ok, R_d) from a (not yet orthogonal) first-axis hint and the unit third axis; ok is
+    False when the hint is (nearly) parallel to r3."""
     k = r1[0] * r3[0] + r1[1] * r3[1] + r1[2] * r3[2]
     a0, a1, a2 = r1[0] - k * r3[0], r1[1] - k * r3[1], r1[2] - k * r3[2]
     n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
     if n < 1e-6:
-        return None
+        return False, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     a0, a1, a2 = a0 / n, a1 / n, a2 / n
     # r2 = r3 x r1 (right-handed: r1 = r2 x r3)
     b0 = r3[1] * a2 - r3[2] * a1
     b1 = r3[2] * a0 - r3[0] * a2
     b2 = r3[0] * a1 - r3[1] * a0
-    return (a0, b0, r3[0], a1, b1, r3[1], a2, b2, r3[2])
+    return True, (a0, b0, r3[0], a1, b1, r3[1], a2, b2, r3[2])
 
 
-def desired_attitude(U_c: Sequence[float], psi_d: float, R_d_prev: Sequence[float] | None = None,
-                     tol: float = PSI_GUARD_TOL) -> tuple[Mat, bool]:
-    """(25): desired attitude R_d (row-major, body -> world) from U_c [m/s^2] and psi_d [rad].
-
-    Returns (R_d, psi_guard). ``R_d_prev`` is the previous step's R_d, used by the guard.
-    """
+def desired_attitude9(U_c: Vec, psi_d: float, R_d_prev: Mat, has_prev: bool, tol: float
+                      ) -> tuple[Mat, bool]:
+    """(25) with the guard: (R_d row-major, psi_guard); ``R_d_prev`` (the previous step's
+    R_d) is used only when ``has_prev``. The one implementation (compiled in the stack's step);
+    :func:`desired_attitude` is its Python face."""
     u0, u1, u2 = U_c[0], U_c[1], U_c[2]
     nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
     if nu < U_EPS:
-        if R_d_prev is not None:
+        if has_prev:
             p0, p1, p2, p3, p4, p5, p6, p7, p8 = R_d_prev
             return (p0, p1, p2, p3, p4, p5, p6, p7, p8), True
         u0, u1, u2, nu = 0.0, 0.0, -1.0, 1.0  # hover thrust direction
@@ -74,16 +75,28 @@ def desired_attitude(U_c: Sequence[float], psi_d: float, R_d_prev: Sequence[floa
         a1 = b2 * r3[0] - b0 * r3[2]
         a2 = b0 * r3[1] - b1 * r3[0]
         return (a0, b0, r3[0], a1, b1, r3[1], a2, b2, r3[2]), False
-    Rd = None
-    if R_d_prev is not None:
-        Rd = _from_r1_r3((R_d_prev[0], R_d_prev[3], R_d_prev[6]), r3)
-    if Rd is None:
+    ok = False
+    Rd = R_d_prev
+    if has_prev:
+        ok, Rd = _from_r1_r3((R_d_prev[0], R_d_prev[3], R_d_prev[6]), r3)
+    if not ok:
         # Psi_perp = (-s, c, 0) is the desired second axis; r1 = Psi_perp x r3
         p = (-s, c, 0.0)
         r1 = (p[1] * r3[2] - p[2] * r3[1], p[2] * r3[0] - p[0] * r3[2], p[0] * r3[1] - p[1] * r3[0])
-        Rd = _from_r1_r3(r1, r3)
-        assert Rd is not None  # Psi_perp is orthogonal to Psi, which is ~parallel to r3
+        ok, Rd = _from_r1_r3(r1, r3)
+        # ok: Psi_perp is orthogonal to Psi, which is ~parallel to r3
     return Rd, True
+
+
+def desired_attitude(U_c: Sequence[float], psi_d: float, R_d_prev: Sequence[float] | None = None,
+                     tol: float = PSI_GUARD_TOL) -> tuple[Mat, bool]:
+    """(25): desired attitude R_d (row-major, body -> world) from U_c [m/s^2] and psi_d [rad].
+
+    Returns (R_d, psi_guard). ``R_d_prev`` is the previous step's R_d, used by the guard.
+    """
+    prev = _I9 if R_d_prev is None else tuple(float(x) for x in R_d_prev)
+    return desired_attitude9((float(U_c[0]), float(U_c[1]), float(U_c[2])), psi_d,
+                             prev, R_d_prev is not None, tol)  # type: ignore[arg-type]
 
 
 def desired_rates(R_d: Sequence[float], x2: Sequence[float], x3: Sequence[float]

@@ -34,6 +34,9 @@ Vec = tuple[float, float, float]
 
 #: below this |a_z| = 2|s_z| [m] the constraint is treated as degenerate (s_z ~ 0)
 A_EPS = 1e-12
+#: the safety layer's status codes (trace column qp_status holds the text)
+SOLVED, INFEASIBLE, APF, OFF = 0, 1, 2, 3
+STATUS_TEXT = ("solved", "infeasible", "apf", "off")
 
 
 def barrier_h(s: Sequence[float], gamma: float) -> float:
@@ -53,16 +56,17 @@ def cbf_constraint(s: Sequence[float], e_v: Sequence[float], eta_hat: Sequence[f
 
 
 def solve_closed_form(U: Sequence[float], a_z: float, B: float
-                      ) -> tuple[Vec, bool, float, str]:
-    """(43) in closed form. Returns (U_c [m/s^2], active, slack B - A U_c, status)."""
+                      ) -> tuple[Vec, bool, float, int]:
+    """(43) in closed form. Returns (U_c [m/s^2], active, slack B - A U_c, status code:
+    SOLVED or INFEASIBLE, text in STATUS_TEXT)."""
     viol = a_z * U[2] - B
     if viol <= 0.0:
-        return (U[0], U[1], U[2]), False, -viol, "solved"
+        return (U[0], U[1], U[2]), False, -viol, SOLVED
     if abs(a_z) < A_EPS:  # 0 <= B with B < 0: no U_c satisfies it
-        return (U[0], U[1], U[2]), False, -viol, "infeasible"
+        return (U[0], U[1], U[2]), False, -viol, INFEASIBLE
     # U_c = U - viol A^T / (A A^T); only the z component moves. Writing it as B / a_z makes the
     # constraint hold with zero slack up to one rounding.
-    return (U[0], U[1], B / a_z), True, 0.0, "solved"
+    return (U[0], U[1], B / a_z), True, 0.0, SOLVED
 
 
 class OsqpCbfSolver:

@@ -27,42 +27,46 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-_cbrt = math.cbrt
+
+def levant_elem(a: float, b: float, c: float, y: float, kx1: float, kx2: float, kx3: float,
+                dt: float) -> tuple[float, float, float]:
+    """One forward-Euler step of (28) (ERRATA form) for one element: (x1, x2, x3) = (a, b, c)
+    towards the held input y; returns the new (x1, x2, x3). The one implementation (compiled
+    inside the controller stack's step)."""
+    e = y - a
+    if e > 0.0:
+        r = math.cbrt(e)                   # |e|^{1/3}
+        return a + kx1 * dt * r * r + dt * b, b + kx2 * dt * r + dt * c, c + kx3 * dt
+    if e < 0.0:
+        r = math.cbrt(-e)
+        return a - kx1 * dt * r * r + dt * b, b - kx2 * dt * r + dt * c, c - kx3 * dt
+    return a + dt * b, b + dt * c, c       # sign(0) = 0
+
+
+def levant_elem_substeps(a: float, b: float, c: float, y: float, kx1: float, kx2: float,
+                         kx3: float, dt: float, n: int) -> tuple[float, float, float]:
+    """``n`` forward-Euler sub-steps of dt/n with y held, for one element."""
+    h = dt / n
+    for _ in range(n):
+        a, b, c = levant_elem(a, b, c, y, kx1, kx2, kx3, h)
+    return a, b, c
 
 
 def levant_step_euler(x1: Sequence[float], x2: Sequence[float], x3: Sequence[float],
                       f: Sequence[float], kx1: float, kx2: float, kx3: float, dt: float
                       ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-    """One forward-Euler step of (28) (ERRATA form) for every element; returns (x1, x2, x3)."""
-    n1: list[float] = []
-    n2: list[float] = []
-    n3: list[float] = []
-    a1, a2, a3 = kx1 * dt, kx2 * dt, kx3 * dt
-    for a, b, c, y in zip(x1, x2, x3, f, strict=True):
-        e = y - a
-        if e > 0.0:
-            r = _cbrt(e)                   # |e|^{1/3}
-            n1.append(a + a1 * r * r + dt * b)
-            n2.append(b + a2 * r + dt * c)
-            n3.append(c + a3)
-        elif e < 0.0:
-            r = _cbrt(-e)
-            n1.append(a - a1 * r * r + dt * b)
-            n2.append(b - a2 * r + dt * c)
-            n3.append(c - a3)
-        else:                              # sign(0) = 0
-            n1.append(a + dt * b)
-            n2.append(b + dt * c)
-            n3.append(c)
+    """One forward-Euler step of (28) for every element (:func:`levant_elem`); returns
+    (x1, x2, x3)."""
+    n1, n2, n3 = zip(*(levant_elem(a, b, c, y, kx1, kx2, kx3, dt)
+                       for a, b, c, y in zip(x1, x2, x3, f, strict=True)), strict=True)
     return tuple(n1), tuple(n2), tuple(n3)
 
 
 def levant_step_substeps(x1: Sequence[float], x2: Sequence[float], x3: Sequence[float],
                          f: Sequence[float], kx1: float, kx2: float, kx3: float, dt: float,
                          n: int) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-    """``n`` forward-Euler sub-steps of dt/n with f held (scheme "exact")."""
-    h = dt / n
-    a, b, c = tuple(x1), tuple(x2), tuple(x3)
-    for _ in range(n):
-        a, b, c = levant_step_euler(a, b, c, f, kx1, kx2, kx3, h)
-    return a, b, c
+    """``n`` forward-Euler sub-steps of dt/n with f held (scheme "exact"), element by element
+    (the elements are independent: the same floats as sub-stepping all of them together)."""
+    n1, n2, n3 = zip(*(levant_elem_substeps(a, b, c, y, kx1, kx2, kx3, dt, n)
+                       for a, b, c, y in zip(x1, x2, x3, f, strict=True)), strict=True)
+    return tuple(n1), tuple(n2), tuple(n3)

@@ -20,15 +20,14 @@ the linear observer, ``exact_substeps`` Euler sub-steps for the differentiator (
 differentiator's input R_d is a ZOH staircase and sub-stepping makes its derivative estimate
 worse, see differentiator.py) and Euler for V_T, which is exact with ebar held over the step.
 
-Speed: the hot path is plain float arithmetic on tuples (see ``_f3``); StepOutput keeps the
-tuples and builds numpy arrays only when a field is read. The state is explicit
-(:class:`StackState`): copy it, save it (``to_dict``), restore it (``set_state``) and the
-continuation is bit-identical.
+Speed: the step is compiled (quadlog.controllers.kernel, on flat float arrays; the laws of
+this package compiled inside it); StepOutput keeps the step's output array and builds the
+fields only when one is read. The state is explicit (:class:`StackState`): copy it, save it
+(``to_dict``), restore it (``set_state``) and the continuation is bit-identical.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -36,13 +35,7 @@ from typing import Any
 import numpy as np
 
 from quadlog.config import Config
-from quadlog.controllers import attitude as _att
-from quadlog.controllers import attitude_ref as _ref
 from quadlog.controllers import cbf_qp as _cbf
-from quadlog.controllers import differentiator as _lev
-from quadlog.controllers import observer as _obs
-from quadlog.controllers import pbvs as _pbvs
-from quadlog.controllers.apf import apf_accel_z
 from quadlog.errors import QuadlogError
 
 _AX = ("x", "y", "z")
@@ -59,9 +52,15 @@ ROW_KEYS: tuple[str, ...] = (
 )
 
 
-def _arr(t: tuple[float, ...], shape: tuple[int, ...] | None = None) -> np.ndarray:
-    a = np.array(t, dtype=np.float64)
-    return a.reshape(shape) if shape else a
+_NF = len(ROW_KEYS) - 4  # the float columns; then cbf_active, psi_guard, qp_iter, qp_status
+_O_SLICES = {"tau": (1, 4), "U": (4, 7), "U_c": (7, 10), "eta_hat": (10, 13), "Omega_d": (13, 16),
+             "dOmega_d": (16, 19), "e_R": (19, 22), "e_Omega": (22, 25), "ebar": (25, 28),
+             "V_T": (28, 31), "e_p": (31, 34)}
+
+
+def _vec_field(name: str, doc: str) -> property:
+    i, j = _O_SLICES[name]
+    return property(lambda self: self._o[i:j].copy(), doc=doc)
 
 
 class StepOutput:
@@ -71,76 +70,54 @@ class StepOutput:
     ``dOmega_d`` [rad/s^2], ``e_R`` [rad], ``e_Omega``, ``ebar`` [rad/s], ``V_T`` [N m],
     ``e_p`` [m], ``psi_guard`` (bool), ``qp_iter`` (int), ``qp_status`` (str).
 
-    Arrays are built on first access from the float tuples the step produced (fresh copies:
-    mutating one does not affect the stack). ``V_T`` is the value used in this step's tau.
+    Built from the step's output array (``ROW_KEYS`` order, quadlog.controllers.kernel); each
+    field read is a fresh copy (mutating one does not affect the stack). ``V_T`` is the value
+    used in this step's tau.
     """
 
-    __slots__ = ("_f", "_tau", "_U", "_U_c", "_eta_hat", "_M_b", "_M_b_tight", "_h", "_qp_slack",
-                 "cbf_active", "_R_d", "_Omega_d", "_dOmega_d", "_e_R", "_e_Omega", "_ebar",
-                 "_V_T", "_e_p", "psi_guard", "qp_iter", "qp_status")
+    __slots__ = ("_o", "qp_status")
 
-    def __init__(self, f: float, tau: tuple, U: tuple, U_c: tuple, eta_hat: tuple, M_b: float,
-                 M_b_tight: float, h: float, qp_slack: float, cbf_active: bool, R_d: tuple,
-                 Omega_d: tuple, dOmega_d: tuple, e_R: tuple, e_Omega: tuple, ebar: tuple,
-                 V_T: tuple, e_p: tuple, psi_guard: bool, qp_iter: int, qp_status: str) -> None:
-        self._f = f
-        self._tau = tau
-        self._U = U
-        self._U_c = U_c
-        self._eta_hat = eta_hat
-        self._M_b = M_b
-        self._M_b_tight = M_b_tight
-        self._h = h
-        self._qp_slack = qp_slack
-        self.cbf_active = cbf_active
-        self._R_d = R_d
-        self._Omega_d = Omega_d
-        self._dOmega_d = dOmega_d
-        self._e_R = e_R
-        self._e_Omega = e_Omega
-        self._ebar = ebar
-        self._V_T = V_T
-        self._e_p = e_p
-        self.psi_guard = psi_guard
-        self.qp_iter = qp_iter
+    def __init__(self, o: np.ndarray, qp_status: str) -> None:
+        self._o = o
         self.qp_status = qp_status
 
     # scalars
-    f = property(lambda self: np.float64(self._f), doc="thrust [N] (24)")
-    M_b = property(lambda self: np.float64(self._M_b), doc="observer error bound (20) [m/s^2]")
-    M_b_tight = property(lambda self: np.float64(self._M_b_tight), doc="ERRATA tight bound")
-    h = property(lambda self: np.float64(self._h), doc="barrier h(s) (40) [m^2]")
-    qp_slack = property(lambda self: np.float64(self._qp_slack), doc="B - A U_c [m^2/s^2]")
+    f = property(lambda self: np.float64(self._o[0]), doc="thrust [N] (24)")
+    M_b = property(lambda self: np.float64(self._o[43]), doc="observer error bound (20) [m/s^2]")
+    M_b_tight = property(lambda self: np.float64(self._o[44]), doc="ERRATA tight bound")
+    h = property(lambda self: np.float64(self._o[45]), doc="barrier h(s) (40) [m^2]")
+    qp_slack = property(lambda self: np.float64(self._o[46]), doc="B - A U_c [m^2/s^2]")
+    cbf_active = property(lambda self: bool(self._o[47] != 0.0), doc="the CBF changed U")
+    psi_guard = property(lambda self: bool(self._o[48] != 0.0), doc="the (25) guard engaged")
+    qp_iter = property(lambda self: int(self._o[49]), doc="OSQP iterations (0: closed form)")
     # vectors / matrices
-    tau = property(lambda self: _arr(self._tau), doc="torque (35) [N m], body FRD")
-    U = property(lambda self: _arr(self._U), doc="nominal command (23) [m/s^2]")
-    U_c = property(lambda self: _arr(self._U_c), doc="applied command after (43) [m/s^2]")
-    eta_hat = property(lambda self: _arr(self._eta_hat), doc="observer estimate (13) [m/s^2]")
-    R_d = property(lambda self: _arr(self._R_d, (3, 3)), doc="desired attitude (25)")
-    Omega_d = property(lambda self: _arr(self._Omega_d), doc="desired rate (26) [rad/s]")
-    dOmega_d = property(lambda self: _arr(self._dOmega_d), doc="(27) [rad/s^2]")
-    e_R = property(lambda self: _arr(self._e_R), doc="attitude error (29) [rad]")
-    e_Omega = property(lambda self: _arr(self._e_Omega), doc="rate error (30) [rad/s]")
-    ebar = property(lambda self: _arr(self._ebar), doc="e_Omega + kr1 e_R (33) [rad/s]")
-    V_T = property(lambda self: _arr(self._V_T), doc="RISE integral (36) [N m]")
-    e_p = property(lambda self: _arr(self._e_p), doc="position error (21) [m]")
+    tau = _vec_field("tau", "torque (35) [N m], body FRD")
+    U = _vec_field("U", "nominal command (23) [m/s^2]")
+    U_c = _vec_field("U_c", "applied command after (43) [m/s^2]")
+    eta_hat = _vec_field("eta_hat", "observer estimate (13) [m/s^2]")
+    R_d = property(lambda self: self._o[34:43].reshape(3, 3).copy(), doc="desired attitude (25)")
+    Omega_d = _vec_field("Omega_d", "desired rate (26) [rad/s]")
+    dOmega_d = _vec_field("dOmega_d", "(27) [rad/s^2]")
+    e_R = _vec_field("e_R", "attitude error (29) [rad]")
+    e_Omega = _vec_field("e_Omega", "rate error (30) [rad/s]")
+    ebar = _vec_field("ebar", "e_Omega + kr1 e_R (33) [rad/s]")
+    V_T = _vec_field("V_T", "RISE integral (36) [N m]")
+    e_p = _vec_field("e_p", "position error (21) [m]")
 
     def as_values(self) -> tuple[Any, ...]:
         """The trace values in ``ROW_KEYS`` order (floats; cbf_active and psi_guard bool,
         qp_iter int, qp_status str): what :meth:`as_row` zips with the keys, without the dict
         (the replay stores one tuple per step)."""
-        return ((self._f,) + self._tau + self._U + self._U_c + self._eta_hat + self._Omega_d
-                + self._dOmega_d + self._e_R + self._e_Omega + self._ebar + self._V_T + self._e_p
-                + tuple(self._R_d) + (self._M_b, self._M_b_tight, self._h, self._qp_slack,
-                                      self.cbf_active, self.psi_guard, self.qp_iter,
-                                      self.qp_status))
+        v = self._o.tolist()
+        return (*v[:_NF], v[47] != 0.0, v[48] != 0.0, int(v[49]), self.qp_status)
 
     def as_row(self) -> dict[str, Any]:
         """Flat dict with the docs/INTERFACES.md "Traces" naming (keys: ``ROW_KEYS``)."""
         return dict(zip(ROW_KEYS, self.as_values(), strict=True))
 
     def __repr__(self) -> str:
-        return (f"StepOutput(f={self._f:.6g}, tau={tuple(round(x, 6) for x in self._tau)}, "
+        o = self._o
+        return (f"StepOutput(f={o[0]:.6g}, tau={tuple(round(x, 6) for x in o[1:4].tolist())}, "
                 f"cbf_active={self.cbf_active}, qp_status={self.qp_status!r})")
 
 
@@ -206,33 +183,42 @@ class StackState:
         return StackState.from_dict(self.to_dict())
 
 
-def _vec(v: Any) -> list[float]:
-    """A 3-vector as a list of floats (fast paths: a list of 3 floats, used as it is — the
-    stack never keeps or changes its inputs — and float64 arrays of shape (3,))."""
-    if type(v) is list and len(v) == 3 and type(v[0]) is type(v[1]) is type(v[2]) is float:
-        return v
-    if type(v) is np.ndarray and v.shape == (3,):
-        return v.tolist()
+def _put3(X: np.ndarray, i: int, v: Any, what: str) -> None:
+    """A 3-vector into X[i:i+3] (lists, tuples, arrays)."""
+    if type(v) is np.ndarray and v.size == 3:
+        X[i:i + 3] = v.reshape(3)
+        return
+    try:
+        if len(v) == 3:
+            X[i], X[i + 1], X[i + 2] = v
+            return
+    except TypeError:
+        pass
     a = np.asarray(v, dtype=np.float64)
     if a.size != 3:
-        raise ValueError(f"expected a 3-vector, got shape {a.shape}")
-    return a.reshape(3).tolist()
+        raise ValueError(f"expected a 3-vector for {what}, got shape {a.shape}")
+    X[i:i + 3] = a.reshape(3)
 
 
-def _mat(M: Any) -> list[float]:
-    """A 3x3 matrix as 9 floats, row-major (a flat list of 9 floats is used as it is)."""
-    if type(M) is list and len(M) == 9 and all(type(x) is float for x in M):
-        return M
+def _put9(X: np.ndarray, i: int, M: Any) -> None:
+    """A 3x3 matrix into X[i:i+9], row-major (arrays, nested or flat sequences)."""
     if type(M) is np.ndarray and M.shape == (3, 3):
-        return M.ravel().tolist()
+        X[i:i + 9] = M.reshape(9)
+        return
+    if type(M) in (list, tuple) and len(M) == 9:
+        X[i:i + 9] = M
+        return
     a = np.asarray(M, dtype=np.float64)
     if a.size != 9:
         raise ValueError(f"expected a 3x3 matrix, got shape {a.shape}")
-    return a.reshape(9).tolist()
+    X[i:i + 9] = a.reshape(9)
 
 
-_I9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-_Z9 = (0.0,) * 9
+def ro_eye() -> np.ndarray:
+    """A read-only identity (the R_d_prev of a stack that has no previous R_d)."""
+    a = np.eye(3)
+    a.setflags(write=False)
+    return a
 
 
 class ControllerStack:
@@ -241,125 +227,115 @@ class ControllerStack:
     >>> stack = ControllerStack(load_config())
     >>> stack.reset(s, e_v, R, t=0.0)
     >>> out = stack.step(t, dt, s, e_v, R, Omega)   # -> StepOutput; out.f, out.tau, ...
+
+    The step is compiled (quadlog.controllers.kernel); with ``controller.qp_solver = "osqp"``
+    the QP (43) is solved here in Python between the kernel's two halves.
     """
 
     def __init__(self, cfg: Config) -> None:
-        self.cfg = cfg
-        c, v = cfg.controller, cfg.vehicle
-        self._m, self._g = float(v.m), float(v.g)
-        self._J = tuple(float(x) for row in v.J for x in row)
-        self._alpha = c.alpha
-        self._b1, self._b2, self._kp, self._kv = c.b1, c.b2, c.kp, c.kv
-        self._kx = (c.kx1, c.kx2, c.kx3)
-        self._kr1, self._kr2, self._kr3 = c.kr1, c.kr2, c.kr3
-        self._beta, self._rise_sign = c.beta, int(c.rise_sign)
-        self._k1, self._k2, self._gamma = c.k1, c.k2, c.gamma
-        self._s_d = tuple(float(x) for x in c.s_d)
-        self._psi_d = c.psi_d
-        self._eta2, self._E0 = c.eta_dot_bound, c.eta_err0_bound
-        self._use_tight = c.mb_bound == "tight"
-        self._mode = "apf" if c.apf else ("cbf" if c.cbf else "off")
-        self._apf = (c.apf_gain, c.apf_influence)
-        self._exact = c.scheme == "exact"
-        self._nsub = int(c.exact_substeps)
-        self._psi_tol = float(c.psi_guard_tol)
-        self._osqp: _cbf.OsqpCbfSolver | None = None
-        if c.qp_solver == "osqp" and self._mode == "cbf":
-            self._osqp = _cbf.OsqpCbfSolver()
-        self._clear()
+        from quadlog.controllers import kernel as _k
 
-    def _clear(self) -> None:
-        self._z: tuple[float, ...] = (0.0, 0.0, 0.0)
-        self._x1: tuple[float, ...] = _I9
-        self._x2: tuple[float, ...] = _Z9
-        self._x3: tuple[float, ...] = _Z9
-        self._VT: tuple[float, ...] = (0.0, 0.0, 0.0)
-        self._Rd_prev: tuple[float, ...] | None = None
-        self._t_reset = 0.0
-        self._initialized = False
+        self._k = _k
+        self.cfg = cfg
+        c = cfg.controller
+        self.P = _k.params(cfg)
+        self.S = _k.new_state()
+        self._X = np.zeros(_k.NX)
+        self._W = np.zeros(_k.NW)
+        self._osqp: _cbf.OsqpCbfSolver | None = None
+        if c.qp_solver == "osqp" and not c.apf and c.cbf:
+            self._osqp = _cbf.OsqpCbfSolver()
+        from quadlog._jit import compiling_notice
+
+        compiling_notice(_k.call)
 
     # ------------------------------------------------------------------ state
     @property
     def state(self) -> StackState:
         """A frozen snapshot of every internal integrator (see :class:`StackState`)."""
-        def ro(t: tuple[float, ...], shape: tuple[int, ...]) -> np.ndarray:
-            a = np.array(t, dtype=np.float64).reshape(shape)
+        k, S = self._k, self.S
+
+        def ro(i: int, shape: tuple[int, ...]) -> np.ndarray:
+            n = int(np.prod(shape))
+            a = S[i:i + n].reshape(shape).copy()
             a.setflags(write=False)
             return a
-        Rd = self._Rd_prev if self._Rd_prev is not None else _I9
-        return StackState(z=ro(self._z, (3,)), x1=ro(self._x1, (3, 3)), x2=ro(self._x2, (3, 3)),
-                          x3=ro(self._x3, (3, 3)), V_T=ro(self._VT, (3,)),
-                          R_d_prev=ro(Rd, (3, 3)), t_reset=float(self._t_reset),
-                          initialized=bool(self._initialized))
+        init = bool(S[k.S_INIT] != 0.0)
+        Rd = ro(k.S_RDP, (3, 3)) if S[k.S_HASPREV] != 0.0 else ro_eye()
+        return StackState(z=ro(k.S_Z, (3,)), x1=ro(k.S_X1, (3, 3)), x2=ro(k.S_X2, (3, 3)),
+                          x3=ro(k.S_X3, (3, 3)), V_T=ro(k.S_VT, (3,)), R_d_prev=Rd,
+                          t_reset=float(S[k.S_TRESET]), initialized=init)
 
     def set_state(self, state: StackState) -> None:
         """Restore a snapshot taken with :attr:`state` (continuation is bit-identical)."""
-        self._z = tuple(np.asarray(state.z, dtype=np.float64).tolist())
-        self._x1 = tuple(np.asarray(state.x1, dtype=np.float64).ravel().tolist())
-        self._x2 = tuple(np.asarray(state.x2, dtype=np.float64).ravel().tolist())
-        self._x3 = tuple(np.asarray(state.x3, dtype=np.float64).ravel().tolist())
-        self._VT = tuple(np.asarray(state.V_T, dtype=np.float64).tolist())
-        self._Rd_prev = (tuple(np.asarray(state.R_d_prev, dtype=np.float64).ravel().tolist())
-                         if state.initialized else None)
-        self._t_reset = float(state.t_reset)
-        self._initialized = bool(state.initialized)
+        k, S = self._k, self.S
+        S[k.S_Z:k.S_Z + 3] = np.asarray(state.z, dtype=np.float64).reshape(3)
+        S[k.S_X1:k.S_X1 + 9] = np.asarray(state.x1, dtype=np.float64).reshape(9)
+        S[k.S_X2:k.S_X2 + 9] = np.asarray(state.x2, dtype=np.float64).reshape(9)
+        S[k.S_X3:k.S_X3 + 9] = np.asarray(state.x3, dtype=np.float64).reshape(9)
+        S[k.S_VT:k.S_VT + 3] = np.asarray(state.V_T, dtype=np.float64).reshape(3)
+        init = bool(state.initialized)
+        S[k.S_RDP:k.S_RDP + 9] = (np.asarray(state.R_d_prev, dtype=np.float64).reshape(9)
+                                  if init else np.eye(3).reshape(9))
+        S[k.S_HASPREV] = 1.0 if init else 0.0
+        S[k.S_TRESET] = float(state.t_reset)
+        S[k.S_INIT] = 1.0 if init else 0.0
 
     @property
     def initialized(self) -> bool:
-        return self._initialized
+        return bool(self.S[self._k.S_INIT] != 0.0)
+
+    # ------------------------------------------------------------------ inputs
+    def _inputs(self, s: Any, e_v: Any, R: Any, Omega: Any, U_applied: Any = None
+                ) -> np.ndarray:
+        k, X = self._k, self._X
+        _put3(X, k.X_S, s, "s")
+        _put3(X, k.X_EV, e_v, "e_v")
+        _put9(X, k.X_R, R)
+        _put3(X, k.X_OM, Omega, "Omega")
+        if U_applied is not None:
+            _put3(X, k.X_UA, U_applied, "U_applied")
+        return X
+
+    def _raise(self, code: int, t: float, dt: float) -> None:
+        if code == 1:
+            raise QuadlogError(f"controller input is not finite at t = {t!r} s "
+                               "(NaN or inf in s, e_v, R, Omega, t or dt)")
+        raise QuadlogError(f"controller period dt = {dt!r} s is negative at t = {t!r} s")
+
+    def _qp(self, O: np.ndarray) -> str:
+        """The OSQP solve of (43) on the kernel's step_pre output (self._W); its U_c, active,
+        slack and iterations into O (where the kernel's post half reads them); the status."""
+        k, W = self._k, self._W
+        assert self._osqp is not None
+        U = (float(W[k.W_U]), float(W[k.W_U + 1]), float(W[k.W_U + 2]))
+        U_c, active, slack, status, it = self._osqp.solve(U, float(W[k.W_AZ]), float(W[k.W_B]))
+        O[k.O_UC:k.O_UC + 3] = U_c
+        O[k.O_ACTIVE], O[k.O_SLACK], O[k.O_ITER] = float(active), slack, it
+        return status
+
+    def _call(self, op: int, t: float, dt: float, X: np.ndarray, use_ua: bool, O: np.ndarray
+              ) -> None:
+        code = self._k.call(op, self.P, self.S, t, dt, X, use_ua, self._W, O)
+        if code:
+            self._raise(code, t, dt)
 
     # ------------------------------------------------------------------ reset
     def reset(self, s: Any, e_v: Any, R: Any, t: float = 0.0) -> None:
         """ERRATA initial values: z = -alpha e_v, x1 = R_d(0), x2 = x3 = 0, V_T = 0; M_b's
         clock starts at ``t`` [s]. R_d(0) comes from steps 1-3 at these inputs."""
-        sv, ev, Rm = _vec(s), _vec(e_v), _mat(R)
-        self._check(sv, ev, Rm, (0.0, 0.0, 0.0), t, 0.0)
-        a = self._alpha
-        self._z = (-a * ev[0], -a * ev[1], -a * ev[2])
-        self._t_reset = float(t)
-        self._Rd_prev = None
-        self._VT = (0.0, 0.0, 0.0)
-        eta = _obs.eta_hat(self._z, ev, a)  # = 0 by construction
-        _, U_c, *_ = self._outer(t, sv, ev, eta)
-        Rd, _ = _ref.desired_attitude(U_c, self._psi_d, None, self._psi_tol)
-        self._x1, self._x2, self._x3 = tuple(Rd), _Z9, _Z9
-        self._Rd_prev = Rd
-        self._initialized = True
+        k = self._k
+        X = self._inputs(s, e_v, R, (0.0, 0.0, 0.0))
+        t = float(t)
+        O = np.zeros(k.NO)
+        if self._osqp is None:
+            self._call(k.OP_RESET, t, 0.0, X, False, O)
+            return
+        self._call(k.OP_RESET_PRE, t, 0.0, X, False, O)
+        self._qp(O)
+        self._call(k.OP_RESET_POST, t, 0.0, X, False, O)
 
     # ------------------------------------------------------------------ step
-    def _check(self, s: list[float], e_v: list[float], R: list[float], Om: Any, t: float,
-               dt: float) -> None:
-        tot = sum(s) + sum(e_v) + sum(R) + Om[0] + Om[1] + Om[2] + t + dt
-        if not math.isfinite(tot):
-            raise QuadlogError(f"controller input is not finite at t = {t!r} s "
-                               "(NaN or inf in s, e_v, R, Omega, t or dt)")
-        if dt < 0.0:
-            raise QuadlogError(f"controller period dt = {dt!r} s is negative at t = {t!r} s")
-
-    def _outer(self, t: float, s: list[float], e_v: list[float], eta: tuple
-               ) -> tuple[tuple, tuple, tuple, float, float, float, float, bool, int, str]:
-        """Step 2: U (23), M_b (20), h (40), safety layer -> U_c."""
-        e_p = _pbvs.position_error(s, self._s_d)
-        U = _pbvs.nominal_U(e_p, e_v, eta, self._b1, self._b2, self._kp, self._kv, self._g)
-        tr = t - self._t_reset
-        Mb = _obs.M_b_paper(tr, self._alpha, self._eta2, self._E0)
-        Mbt = _obs.M_b_tight(tr, self._alpha, self._eta2, self._E0)
-        a_z, B = _cbf.cbf_constraint(s, e_v, eta, Mbt if self._use_tight else Mb,
-                                     self._k1, self._k2, self._gamma, self._g)
-        mode = self._mode
-        it = 0
-        if mode == "cbf":
-            if self._osqp is None:
-                U_c, active, slack, status = _cbf.solve_closed_form(U, a_z, B)
-            else:
-                U_c, active, slack, status, it = self._osqp.solve(U, a_z, B)
-        elif mode == "apf":
-            U_c = (U[0], U[1], U[2] + apf_accel_z(s[2], self._apf[0], self._apf[1]))
-            active, slack, status = False, B - a_z * U_c[2], "apf"
-        else:
-            U_c, active, slack, status = U, False, B - a_z * U[2], "off"
-        return e_p, U_c, U, Mb, Mbt, B, slack, active, it, status
-
     def step(self, t: float, dt: float, s: Any, e_v: Any, R: Any, Omega: Any, *,
              U_applied: Any = None) -> StepOutput:
         """One controller step at time ``t`` [s] covering the period ``dt`` [s] (ERRATA order).
@@ -372,44 +348,21 @@ class ControllerStack:
         commands, U_applied = -(f_log / m) R e3. The observer (13) is then driven by it (ERRATA
         (13)); everything else is unchanged. Works with both schemes.
         """
-        sv, ev, Rm, Om = _vec(s), _vec(e_v), _mat(R), _vec(Omega)
-        self._check(sv, ev, Rm, Om, t, dt)
-        if not self._initialized:
-            self.reset(s, e_v, R, t)
-        a = self._alpha
-        # 1. (13)
-        eta = _obs.eta_hat(self._z, ev, a)
-        # 2. (23), (20), (43)
-        e_p, U_c, U, Mb, Mbt, _B, slack, active, it, status = self._outer(t, sv, ev, eta)
-        h = _cbf.barrier_h(sv, self._gamma)
-        # 3. (24), (25)
-        f = _pbvs.thrust(U_c, Rm, self._m)
-        Rd, guard = _ref.desired_attitude(U_c, self._psi_d, self._Rd_prev, self._psi_tol)
-        # 4. (26)-(27) from the differentiator's current x2, x3
-        Od, dOd = _ref.desired_rates(Rd, self._x2, self._x3)
-        # 5. (29)-(35)
-        VT = self._VT
-        tau, e_R, e_O, eb = _att.rise_control(Rm, Rd, Om, Od, dOd, VT, self._J,
-                                              self._kr1, self._kr2, self._kr3)
-        # 6. integrators, with this step's values
-        kx1, kx2, kx3 = self._kx
-        U_obs = U_c if U_applied is None else _vec(U_applied)
-        if self._exact:
-            self._z = _obs.z_step_exact(self._z, ev, U_obs, a, self._g, dt)
-            if self._nsub > 1:
-                self._x1, self._x2, self._x3 = _lev.levant_step_substeps(
-                    self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt, self._nsub)
-            else:
-                self._x1, self._x2, self._x3 = _lev.levant_step_euler(
-                    self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt)
-        else:
-            self._z = _obs.z_step_euler(self._z, ev, U_obs, a, self._g, dt)
-            self._x1, self._x2, self._x3 = _lev.levant_step_euler(
-                self._x1, self._x2, self._x3, Rd, kx1, kx2, kx3, dt)
-        self._VT = _att.V_T_step(VT, eb, self._kr2, self._kr3, self._beta, self._rise_sign, dt)
-        self._Rd_prev = Rd
-        return StepOutput(f, tau, U, U_c, eta, Mb, Mbt, h, slack, active, Rd, Od, dOd, e_R, e_O,
-                          eb, VT, e_p, guard, it, status)
+        k = self._k
+        X = self._inputs(s, e_v, R, Omega, U_applied)
+        t, dt = float(t), float(dt)
+        O = np.empty(k.NO)
+        use_ua = U_applied is not None
+        if self._osqp is None:
+            self._call(k.OP_STEP, t, dt, X, use_ua, O)
+            return StepOutput(O, _cbf.STATUS_TEXT[int(O[k.O_STATUS])])
+        self._call(k.OP_CHECK, t, dt, X, use_ua, O)
+        if not self.initialized:
+            self.reset(X[0:3].copy(), X[3:6].copy(), X[6:15].copy(), t)
+        self._call(k.OP_STEP_PRE, t, dt, X, use_ua, O)
+        status = self._qp(O)
+        self._call(k.OP_STEP_POST, t, dt, X, use_ua, O)
+        return StepOutput(O, status)
 
     def step_arrays(self, t: Any, dt: Any, s: Any, e_v: Any, R: Any, Omega: Any
                     ) -> dict[str, np.ndarray]:

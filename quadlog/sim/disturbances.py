@@ -11,10 +11,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from quadlog.sim.scenario import Disturbance, Fan, Target, Term
+
+if TYPE_CHECKING:
+    from quadlog.sim.dynamics import DistArrays
 
 Vec = tuple[float, float, float]
 
@@ -101,6 +105,27 @@ class DisturbanceModel:
         self.fan_on = fan.enabled and fan.speed_ref > 0.0 and fan.drag_coeff > 0.0
         self._cache_t = math.nan
         self._cache = (0.0,) * 6
+
+    def arrays(self) -> DistArrays:
+        """The compiled form of this model (quadlog.sim.dynamics: harmonic terms and fan), what
+        the plant flies; :meth:`eval` gives the same values from Python."""
+        from quadlog.sim import dynamics as _dyn
+
+        rows = [(float(ax), a, w, ph) for ax, a, w, ph in self.force_terms]
+        rows += [(3.0 + ax, a, w, ph) for ax, a, w, ph in self.torque_terms]
+        harm = np.array(rows, dtype=np.float64).reshape(len(rows), 4)
+        fan = np.zeros(_dyn.NFAN)
+        f = self.fan
+        if self.fan_on:
+            fan[0] = 1.0
+            fan[1:4] = f.position
+            fan[4:10] = (f.max_gain, f.distance_ref, f.speed_ref, f.gust_rel, f.drag_coeff,
+                         self.m)
+            fan[10:13] = self.fan_dir
+            fan[13:16] = f.r_cp
+            fan[16:22] = [x for wp in self.gust for x in wp]
+        z = _dyn.no_dist()
+        return _dyn.DistArrays(z.kt, z.kD, z.tab, harm, fan, not self.fan_on)
 
     def wind_speed(self, t: float, px: float, py: float, pz: float) -> float:
         """Fan wind speed at the vehicle [m/s] (0 when the fan is off)."""

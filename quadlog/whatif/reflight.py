@@ -45,7 +45,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from itertools import chain, islice
 from typing import Any, cast
 
 import numpy as np
@@ -151,6 +150,15 @@ class KnotDist:
         self.first = cast(_D6, tuple(self.D[0]))
         self.last = cast(_D6, tuple(self.D[-1]))
 
+    def arrays(self) -> Any:
+        """The compiled form (quadlog.sim.dynamics: the knots), what the plant flies."""
+        from quadlog.sim import dynamics as _dyn
+
+        z = _dyn.no_dist()
+        return _dyn.DistArrays(np.asarray(self.ts, dtype=np.float64),
+                               np.asarray(self.D, dtype=np.float64).reshape(self.n, 6), z.tab,
+                               z.harm, z.fan, True)
+
     def __call__(self, t: float, px: float, py: float, pz: float, R9: Any) -> _D6:
         return self.at_times((t,))[0]
 
@@ -192,29 +200,12 @@ def actuator_model(cfg: Config, limits: bool = True) -> Actuate:
     the simulator's); ``saturated`` says the commanded wrench was outside the limits. With
     ``limits`` False the command is applied as it is (the paper's simulations) and
     ``saturated`` still says whether the motors could have produced it. The motors' lag, when
-    the config has it, is applied after this function, in :func:`reflight`."""
+    the config has it, is applied after this function, in :func:`reflight`. (The re-flight's
+    compiled loop applies the same compiled mixer, quadlog.sim.dynamics.saturate.)"""
     mixer = QuadXMixer(cfg.vehicle)
-    Ai = [[float(x) for x in row] for row in mixer.A_inv]
-    t_min, t_max = mixer.t_min, mixer.t_max
 
     def act(f: float, tau: Sequence[float]) -> tuple[float, tuple[float, float, float], bool]:
-        t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
-        # the mixer's own first test (all motor thrusts within [t_min, t_max]: unchanged), in
-        # floats, with a margin: within 1e-9 N of a bound (round-off) the mixer decides
-        inside = True
-        clearly_out = False
-        for r in Ai:
-            x = r[0] * f + r[1] * t0 + r[2] * t1 + r[3] * t2
-            if x < t_min + 1e-9 or x > t_max - 1e-9:
-                inside = False
-                if x < t_min - 1e-9 or x > t_max + 1e-9:
-                    clearly_out = True
-                    break
-        if inside:
-            return float(f), (t0, t1, t2), False
-        if not limits and clearly_out:  # applied as commanded; the motors could not make it
-            return float(f), (t0, t1, t2), True
-        fa, ta, sat = mixer.limit(f, tau)
+        fa, ta, sat = mixer.saturate(f, tau)
         if limits:
             return fa, ta, sat
         return float(f), (float(tau[0]), float(tau[1]), float(tau[2])), sat
@@ -299,159 +290,166 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     plant.set_state(0.0, np.asarray(inp.p0, dtype=float).tolist(),
                     np.asarray(inp.v0, dtype=float).tolist(), np.asarray(inp.R0, dtype=float),
                     np.asarray(inp.omega0, dtype=float).tolist())
-    act = actuator_model(cfg, actuator_limits)
+    veh = cfg.vehicle
+    mixer = QuadXMixer(veh)
     # the motors' first-order lag (vehicle.motor_lag, with the limits on), as the simulator
     # flies it: the motors start at hover thrust (the simulator's state before its first
     # command) and follow the saturated setpoints; the plant gets the lag's mean wrench
-    veh = cfg.vehicle
-    lag: MotorLag | None = None
-    lag_mixer: QuadXMixer | None = None
-    T_sp: np.ndarray | None = None
-    if actuator_limits and veh.motor_limits and veh.motor_lag:
-        lag_mixer = QuadXMixer(veh)
-        lag = MotorLag.at_hover(veh, lag_mixer)
-        T_sp = lag.T.copy()
+    lag_on = bool(actuator_limits and veh.motor_limits and veh.motor_lag)
+    lag = MotorLag.at_hover(veh, mixer)
+    if lag_on:
         notes.append(f"motor lag on (time constant {veh.motor_time_constant:g} s): the motors "
                      "start at hover thrust at the first command")
+    stack: Any = None
     if stack_factory is None:
         from quadlog.controllers.stack import ControllerStack
 
         stack = ControllerStack(cfg)
+        py_stack = stack._osqp is not None  # the QP is solved in Python
     else:
         stack = stack_factory(cfg)
+        py_stack = True
     vis = None
     if estimator == "vision":
         from quadlog.whatif.vision import VisionEstimator
 
         vis = vision if vision is not None else VisionEstimator(cfg, inp)
-    sdx, sdy, sdz = (float(x) for x in cfg.controller.s_d)
-    att_lim, att_for, pos_lim = rule.attitude_rad, rule.attitude_for_s, rule.position_m
-    att_since: float | None = None
-    rows: list[list[float]] = []
-    outs: list[tuple[Any, ...]] = []
-    sats: list[bool] = []
-    ks: list[int] = []
-    status, div_t, div_detail = "ok", None, None
-    f_app, tau_app = cfg.vehicle.m * cfg.vehicle.g, (0.0, 0.0, 0.0)
-    for k in range(n):
-        t = t_l[k]
-        if lag is None:
-            plant.advance(t, f_app, tau_app)
-        else:
-            assert lag_mixer is not None and T_sp is not None
-            plant.advance_motors(t, T_sp, lag, lag_mixer)
-        st = plant.state
-        px, py, pz, vx, vy, vz = st[0], st[1], st[2], st[3], st[4], st[5]
-        pt, vt = pt_l[k], vt_l[k]
-        s_true = [px - pt[0], py - pt[1], pz - pt[2]]
-        ev_true = [vx - vt[0], vy - vt[1], vz - vt[2]]
-        epx, epy, epz = s_true[0] - sdx, s_true[1] - sdy, s_true[2] - sdz
-        ep = math.sqrt(epx * epx + epy * epy + epz * epz)
-        if not math.isfinite(sum(st)):
-            status, div_t, div_detail = "diverged", t, "the re-flown state is not finite"
+    from quadlog.controllers import kernel as _k
+    from quadlog.whatif import loop as _L
+
+    # the plant's sub-steps to each stamp (the plant's own split), and a Python disturbance of
+    # time alone as its values at every stage time of the flight (rows from TOFF[k])
+    nsub = np.zeros(n, dtype=np.int64)
+    hsub = np.zeros(n)
+    for k in range(1, n):
+        steps = plant._split(t_l[k - 1], t_l[k])
+        if steps is not None:
+            nsub[k], hsub[k] = steps
+    toff = np.zeros(n, dtype=np.int64)
+    D = plant._arrays
+    if D is None:
+        times: list[float] = []
+        for k in range(1, n):
+            toff[k] = len(times)
+            if nsub[k]:
+                times.extend(plant._stage_times(t_l[k - 1], int(nsub[k]), float(hsub[k])))
+        D = plant._dist(times if times else [0.0])
+    F = np.zeros(_L.NF)
+    F[_L.F_LAG] = 1.0 if lag_on else 0.0
+    F[_L.F_TAU_M] = float(getattr(veh, "motor_time_constant", 1.0) or 1.0)
+    F[_L.F_LO], F[_L.F_HI], F[_L.F_AIRMODE] = mixer.t_min, mixer.t_max, mixer.airmode_code
+    F[_L.F_LIMITS] = 1.0 if actuator_limits else 0.0
+    F[_L.F_ATT_LIM], F[_L.F_ATT_FOR], F[_L.F_POS_LIM] = (rule.attitude_rad, rule.attitude_for_s,
+                                                         rule.position_m)
+    F[_L.F_SD:_L.F_SD + 3] = [float(x) for x in cfg.controller.s_d]
+    F[_L.F_HAS_RE] = 1.0 if Re_l is not None else 0.0
+    F[_L.F_HAS_OE] = 1.0 if oe_l is not None else 0.0
+    F[_L.F_VISION] = 1.0 if vis is not None else 0.0
+    F[_L.F_PYSTACK] = 1.0 if py_stack else 0.0
+    Cy = np.zeros(_L.NCY)
+    Cy[_L.CY_F] = cfg.vehicle.m * cfg.vehicle.g
+    Cy[_L.CY_ATT_SINCE] = math.nan
+    t_a = np.asarray(t_l, dtype=np.float64)
+    arrs = (t_a, np.asarray(dts, dtype=np.float64), nsub, hsub, toff,
+            np.asarray(pt_l, dtype=np.float64).reshape(n, 3),
+            np.asarray(vt_l, dtype=np.float64).reshape(n, 3),
+            np.asarray(se_l, dtype=np.float64).reshape(n, 3),
+            np.asarray(ve_l, dtype=np.float64).reshape(n, 3),
+            np.asarray(Re_l if Re_l is not None else np.zeros((n, 9)), dtype=np.float64),
+            np.asarray(oe_l if oe_l is not None else np.zeros((n, 3)), dtype=np.float64))
+    Tsp = lag.T.copy()
+    P = stack.P if stack_factory is None else _k.params(cfg)
+    S = stack.S if stack_factory is None else _k.new_state()
+    W, X, O, Rw = np.zeros(_k.NW), np.zeros(_k.NX), np.zeros(_k.NO), np.zeros(_L.NR)
+    ROWS, OUTS = np.zeros((n, _L.NR)), np.zeros((n, _k.NO))
+    KS = np.zeros(n, dtype=np.int64)
+    statuses: list[str] = []  # the Python stack's qp_status per row (else the codes')
+    common = (plant.C, *D[:5], lag.T, Tsp, mixer.A, mixer.A_inv)
+    k, resume = 0, _L.RESUME_NONE
+    while True:
+        code, k = _L.run(k, n, resume, F, Cy, *arrs, plant.y, *common, P, S, W, X, O, Rw, ROWS,
+                         OUTS, KS)
+        if code not in (_L.NEED_ESTIMATE, _L.NEED_STACK):
             break
-        if ep > pos_lim:
-            status, div_t = "diverged", t
-            div_detail = f"true position error ||s - s_d|| = {ep:.3g} m > {pos_lim:g} m"
-            break
-        R9t = plant.R9
-        R9 = list(R9t)
-        om_true = [st[10], st[11], st[12]]
-        if Re_l is not None:
-            R9 = _mul9(R9, Re_l[k])
-        om = om_true if oe_l is None else [om_true[0] + oe_l[k][0], om_true[1] + oe_l[k][1],
-                                           om_true[2] + oe_l[k][2]]
-        if vis is not None:
-            est = vis.estimate(k, int(stamps[k]), plant, f_app, R9, om)
+        if code == _L.NEED_ESTIMATE:
+            assert vis is not None
+            plant.t = t_l[k]
+            R9 = X[_k.X_R:_k.X_R + 9].tolist()
+            om = X[_k.X_OM:_k.X_OM + 3].tolist()
+            est = vis.estimate(k, int(stamps[k]), plant, float(Cy[_L.CY_F]), R9, om)
             if est is None:  # no tag fix yet: the onboard controller has not started
+                k, resume = k + 1, _L.RESUME_NONE
+                if k >= n:
+                    code = _L.DONE
+                    break
                 continue
-            s_used, ev_used = est
-        else:
-            se, ve = se_l[k], ve_l[k]
-            s_used = [s_true[0] + se[0], s_true[1] + se[1], s_true[2] + se[2]]
-            ev_used = [ev_true[0] + ve[0], ev_true[1] + ve[1], ev_true[2] + ve[2]]
-        out = stack.step(t, dts[k], s_used, ev_used, R9, om)
-        f_app, tau_app, sat = act(out._f, out._tau)
-        if lag is not None:
-            assert lag_mixer is not None
-            T_sp = lag_mixer.to_motors(f_app, tau_app)
-            f_app, tau_app = lag_mixer.from_motors(lag.T)  # what the lagging motors give at t
-        acc, _ = plant.acceleration(f_app)
-        rows.append([t, px, py, pz, vx, vy, vz, *R9t, *om_true, *om,
-                     *pt, *s_true, *ev_true, *s_used, *ev_used, f_app, *tau_app, *acc, dts[k]])
-        outs.append(out.as_values())
-        sats.append(sat)
-        ks.append(k)
-        e = out._e_R
-        eR = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        if eR > att_lim:
-            if att_since is None:
-                att_since = t
-            elif t - att_since >= att_for:
-                status, div_t = "diverged", t
-                div_detail = (f"||e_R|| > {att_lim:.4g} rad from t = {att_since:.3f} s for "
-                              f"{att_for:g} s")
-                break
-        else:
-            att_since = None
+            X[_k.X_S:_k.X_S + 3] = est[0]
+            X[_k.X_EV:_k.X_EV + 3] = est[1]
+        resume = _L.RESUME_STACK
+        if py_stack:
+            out = stack.step(t_l[k], dts[k], X[0:3].copy(), X[3:6].copy(),
+                             X[6:15].reshape(3, 3).copy(), X[15:18].copy())
+            O[:] = _row_values(out)
+            statuses.append(str(out.qp_status))
+            resume = _L.RESUME_RECORD
+    plant.t = t_l[min(k, n - 1)]
+    status, div_t, div_detail = "ok", None, None
+    if code == _L.DIVERGED_STATE:
+        status, div_t, div_detail = "diverged", t_l[k], "the re-flown state is not finite"
+    elif code == _L.DIVERGED_POSITION:
+        status, div_t = "diverged", t_l[k]
+        div_detail = (f"true position error ||s - s_d|| = {Cy[_L.CY_FIGURE]:.3g} m > "
+                      f"{rule.position_m:g} m")
+    elif code == _L.DIVERGED_ATTITUDE:
+        status, div_t = "diverged", t_l[k]
+        div_detail = (f"||e_R|| > {rule.attitude_rad:.4g} rad from t = "
+                      f"{Cy[_L.CY_FIGURE]:.3f} s for {rule.attitude_for_s:g} s")
     if vis is not None:
         notes.extend(vis.notes)
-    ki = np.array(ks, dtype=np.int64)
+    nr = int(Cy[_L.CY_NROWS])
+    ki = KS[:nr]
     log_a = np.asarray(inp.log_ns, dtype=np.int64) if inp.log_ns is not None else stamps
-    traces = _frame(stamps[ki], log_a[ki], rows, outs, sats, cfg)
+    traces = _frame(stamps[ki], log_a[ki], ROWS[:nr], OUTS[:nr],
+                    statuses if py_stack else None, cfg)
     r = Reflight(name=name, estimator=estimator, traces=traces, status=status,
                  diverged_t_s=div_t, diverged_detail=div_detail, n_planned=n,
                  actuator_limits=actuator_limits, notes=inp.notes + notes)
     return r
 
 
-def _mul9(a: list[float], b: list[float]) -> list[float]:
-    """Row-major 3x3 product a b."""
-    return [a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
-            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
-            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
-            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
-            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
-            a[6] * b[2] + a[7] * b[5] + a[8] * b[8]]
-
-
-def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: list[list[float]],
-           outs: list[tuple[Any, ...]], sats: list[bool], cfg: Config) -> pd.DataFrame:
-    """The traces as a DataFrame: inputs/state, the stack's outputs (ROW_KEYS), saturation and
-    the clearances |s_z| - gamma (on what the controller saw, and on truth)."""
+def _row_values(out: Any) -> list[float]:
+    """A Python stack's step outputs in the kernel's output order (ROW_KEYS; flags as 0/1)."""
     from quadlog.controllers.stack import ROW_KEYS
 
-    cols: dict[str, Any] = {}
-    n = len(rows)
-    if n:
-        w = len(rows[0])  # fromiter over the flattened rows: half the time of np.array
-        A = np.fromiter(chain.from_iterable(rows), dtype=np.float64, count=n * w).reshape(n, w)
-        cols["stamp_ns"] = stamp_ns
-        cols["t_s"] = A[:, 0]
-        cols["log_ns"] = log_ns
-        for j, c in enumerate(_STATE_COLS):
-            cols[c] = A[:, 1 + j]
-        # ROW_KEYS: floats, then cbf_active, psi_guard (bool), qp_iter (int), qp_status (str)
-        nf = len(ROW_KEYS) - 4
-        F = np.fromiter(chain.from_iterable(islice(o, nf) for o in outs), dtype=np.float64,
-                        count=n * nf).reshape(n, nf)
-        for j, k in enumerate(ROW_KEYS[:nf]):
-            cols[k] = F[:, j]
-        for k, vals in zip(ROW_KEYS[nf:], list(zip(*(o[nf:] for o in outs), strict=True)),
-                           strict=True):
-            if isinstance(vals[0], str):
-                cols[k] = np.array(vals, dtype=object)
-            else:
-                cols[k] = np.array(vals)
+    vals = out.as_values() if hasattr(out, "as_values") else [out.as_row()[k] for k in ROW_KEYS]
+    return [float(v) for v in vals[:-1]] + [-1.0]
+
+
+def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: np.ndarray, outs: np.ndarray,
+           statuses: list[str] | None, cfg: Config) -> pd.DataFrame:
+    """The traces as a DataFrame: inputs/state (rows: t_s, _STATE_COLS, saturated), the stack's
+    outputs (outs, ROW_KEYS in the kernel's order; ``statuses`` the Python stack's qp_status
+    texts, else the codes'), saturation and the clearances |s_z| - gamma (on what the
+    controller saw, and on truth)."""
+    from quadlog.controllers import kernel as _k
+    from quadlog.controllers.cbf_qp import STATUS_TEXT
+    from quadlog.controllers.stack import ROW_KEYS
+
+    cols: dict[str, Any] = {"stamp_ns": stamp_ns, "t_s": rows[:, 0], "log_ns": log_ns}
+    for j, c in enumerate(_STATE_COLS):
+        cols[c] = rows[:, 1 + j]
+    nf = len(ROW_KEYS) - 4
+    for j, key in enumerate(ROW_KEYS[:nf]):
+        cols[key] = outs[:, j]
+    cols["cbf_active"] = outs[:, _k.O_ACTIVE] != 0.0
+    cols["psi_guard"] = outs[:, _k.O_GUARD] != 0.0
+    cols["qp_iter"] = outs[:, _k.O_ITER].astype(np.int64)
+    if statuses is not None:
+        cols["qp_status"] = np.array(statuses, dtype=object)
     else:
-        cols["stamp_ns"] = np.zeros(0, dtype=np.int64)
-        cols["t_s"] = np.zeros(0)
-        cols["log_ns"] = np.zeros(0, dtype=np.int64)
-        for c in _STATE_COLS:
-            cols[c] = np.zeros(0)
-        for k in ROW_KEYS:
-            cols[k] = np.zeros(0)
-    cols["saturated"] = np.array(sats, dtype=bool)
+        text = np.array(STATUS_TEXT, dtype=object)
+        cols["qp_status"] = text[outs[:, _k.O_STATUS].astype(np.int64)]
+    cols["saturated"] = rows[:, 1 + len(_STATE_COLS)] != 0.0
     gamma = float(cfg.requirements.gamma_m)  # the required clearance, not the flown
     cols["clearance_m"] = np.abs(cols["s_z"]) - gamma
     cols["clearance_true_m"] = np.abs(cols["s_true_z"]) - gamma
