@@ -352,6 +352,30 @@ def test_clearing_a_whatif_folder_never_follows_a_link(tmp_path):
     assert list(out.iterdir()) == []
 
 
+def test_a_sweep_writes_decimated_traces_by_default_and_traces_follow_the_flag(sim_log,
+                                                                            tmp_path):
+    """Sweeps write one row in 10 (and the last) of each run unless told otherwise; one
+    candidate writes every row; --traces none writes no traces/ at all."""
+    from quadlog.whatif import whatif
+    from quadlog.whatif.outputs import DECIMATE
+
+    kw = {"estimator": "ideal", "workers": 1, "report": False, "overlay": False}
+    sweep = whatif(sim_log, sweep="controller.kp=2,4.5", out_dir=tmp_path / "s", **kw)
+    full = len(sweep.candidates[0].traces)
+    got = pd.read_parquet(tmp_path / "s" / "traces" / "controller.kp=2.parquet")
+    assert len(got) == len(range(0, full, DECIMATE)) + (0 if (full - 1) % DECIMATE == 0 else 1)
+    assert got["t_s"].iloc[-1] == sweep.candidates[0].traces["t_s"].iloc[-1]
+    one = whatif(sim_log, sweep="controller.kp=2", out_dir=tmp_path / "o", **kw)
+    assert len(pd.read_parquet(tmp_path / "o" / "traces" / "controller.kp=2.parquet")) == \
+        len(one.candidates[0].traces)
+    whatif(sim_log, sweep="controller.kp=2,4.5", out_dir=tmp_path / "a", traces="all", **kw)
+    assert len(pd.read_parquet(tmp_path / "a" / "traces" / "controller.kp=2.parquet")) == full
+    whatif(sim_log, sweep="controller.kp=2", out_dir=tmp_path / "n", traces="none", **kw)
+    assert not (tmp_path / "n" / "traces").exists()
+    assert run(["whatif", str(sim_log), "--sweep", "controller.kp=2", "--traces", "some",
+                "-o", str(tmp_path / "x"), "--quiet"]) == 2
+
+
 def test_whatif_fidelity_is_against_the_recorded_mocap(sim_log):
     """On a simulated flight: the fidelity figure is the RMSE against the log's raw mocap of
     the vehicle, computed here independently; the reconstruction's track (1 mm mocap noise

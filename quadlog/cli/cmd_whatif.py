@@ -135,6 +135,11 @@ def register(app: typer.Typer) -> None:
                              ] = False,
         no_overlay: Annotated[bool, typer.Option("--no-overlay", help="Skip whatif.mcap.")
                               ] = False,
+        traces: Annotated[str | None, typer.Option(
+            "--traces", metavar="MODE",
+            help="traces/RUN.parquet: all (every row), decimated (one row in 10 and the "
+                 "last) or none (default: all for one candidate, decimated for a sweep).")
+        ] = None,
         as_json: Annotated[bool, typer.Option("--json", "-j", help="Print whatif.json on "
                                                                    "stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
@@ -163,6 +168,8 @@ def register(app: typer.Typer) -> None:
         from quadlog.whatif.api import whatif
 
         check_base(config_base)
+        if traces is not None and traces not in ("all", "decimated", "none"):
+            raise UsageError(f"--traces must be all, decimated or none, got {traces!r}")
         if estimator not in ESTIMATORS:
             raise UsageError(f"--estimator must be one of {', '.join(ESTIMATORS)}, "
                              f"got {estimator!r}")
@@ -186,7 +193,8 @@ def register(app: typer.Typer) -> None:
 
         r = whatif(log, candidates=list(config or []), baseline_config=baseline_config,
                    estimator=estimator, out_dir=out_dir, sweep=sweep, report=not no_report,
-                   overlay=not no_overlay, workers=workers or None, progress=not quiet,
+                   overlay=not no_overlay, traces=traces, workers=workers or None,
+                   progress=not quiet,
                    profile=profile, config_base=config_base,
                    adjust=adjust if topic or camera_info is not None else None,
                    from_=from_, to=to, whole_log=whole_log)

@@ -50,7 +50,8 @@ SCHEMA = "quadlog.whatif/1"
 #: the logged position [m]
 DEPARTURE_M = 0.05
 #: modules the executor's forkserver imports once for the re-flight workers
-PRELOAD = ("quadlog.whatif.api", "quadlog.whatif.reflight", "quadlog.controllers.stack")
+PRELOAD = ("quadlog.whatif.api", "quadlog.whatif.reflight", "quadlog.controllers.stack",
+           "quadlog.whatif.loop")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -553,7 +554,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            baseline_config: Config | str | Path | None = None,
            estimator: str = "auto", out_dir: str | Path | None = None, *,
            sweep: str | None = None, report: bool = True, overlay: bool = True,
-           traces: bool = True,
+           traces: bool | str | None = None,
            workers: int | None = None, scheduler: str | None = None, profile: str = "auto",
            actuator_limits: bool | None = None, plant_hz: float = 1000.0,
            departure_threshold_m: float = DEPARTURE_M,
@@ -576,8 +577,11 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         estimator: "replayed-error" | "ideal" | "vision" (quadlog.whatif.reflight).
         out_dir: where to write whatif.json, traces/*.parquet, whatif.mcap, report.html.
         sweep: "section.key=v1,v2,..": one candidate per value.
-        report, overlay, traces: write report.html, whatif.mcap, traces/*.parquet (with
-            ``out_dir``; whatif.json always).
+        report, overlay: write report.html, whatif.mcap (with ``out_dir``; whatif.json
+            always).
+        traces: traces/*.parquet: "all" (every row), "decimated" (one row in 10 and the
+            last), "none" (True / False: all / none); default all for one candidate,
+            decimated for a sweep (quadlog.whatif.outputs.traces_mode).
         workers: re-flight processes (None: one per run up to the cores; 1: in this process).
         actuator_limits: clip the applied wrench at the motor limits (None: the config's
             ``vehicle.motor_limits`` when it has that key, else on when the log carries the
@@ -756,9 +760,10 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                        config_base=base_word,
                        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     if out_dir is not None:
-        from quadlog.whatif.outputs import write_outputs
+        from quadlog.whatif.outputs import traces_mode, write_outputs
 
-        write_outputs(res, Path(out_dir), report=report, overlay=overlay, traces=traces)
+        write_outputs(res, Path(out_dir), report=report, overlay=overlay,
+                      traces=traces_mode(traces, len(res.candidates)))
     return res
 
 
@@ -1002,6 +1007,13 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
     box: dict[str, Any] = {}
     here: dict[int, TaskOutcome] = {}
     with progress_bar(len(tasks), "whatif", progress) as bar:
+        if mine:
+            # this process's first run before the others start: on a cold cache it compiles
+            # the re-flight loop once (quadlog._jit) and the workers then load the machine
+            # code instead of each compiling it at the same time; cached, it takes a blink
+            here[mine[0]] = run_reflight_task(tasks[mine[0]])
+            bar.advance(here[mine[0]])
+
         def pool() -> None:
             try:
                 box["out"] = run_tasks([tasks[i] for i in rest], run_reflight_task,
@@ -1012,7 +1024,7 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
 
         th = threading.Thread(target=pool, name="whatif-pool", daemon=True)
         th.start()
-        for i in mine:
+        for i in mine[1:]:
             here[i] = run_reflight_task(tasks[i])
             bar.advance(here[i])
         th.join()

@@ -73,11 +73,45 @@ def _present(out: Path) -> list[str]:
     return names
 
 
+#: ``--traces``: every row, one row in DECIMATE (and the last), none
+TRACE_MODES = ("all", "decimated", "none")
+DECIMATE = 10
+
+
+def traces_mode(traces: bool | str | None, n_candidates: int) -> str:
+    """The traces written: ``traces`` as given ("all" | "decimated" | "none"; True is "all",
+    False "none"), or by default "all" for a single candidate and "decimated" for a sweep (so
+    that a hundred runs do not write a gigabyte)."""
+    if traces is None:
+        return "all" if n_candidates <= 1 else "decimated"
+    if traces is True:
+        return "all"
+    if traces is False:
+        return "none"
+    if traces not in TRACE_MODES:
+        raise UsageError(f"traces must be one of {', '.join(TRACE_MODES)}, got {traces!r}")
+    return str(traces)
+
+
+def decimated(df: Any) -> Any:
+    """One row in DECIMATE, and the last (the run's end, a divergence's time)."""
+    n = len(df)
+    if n <= 1:
+        return df
+    idx = list(range(0, n, DECIMATE))
+    if idx[-1] != n - 1:
+        idx.append(n - 1)
+    return df.iloc[idx].reset_index(drop=True)
+
+
 def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = True,
-                  traces: bool = True) -> None:
+                  traces: bool | str = True) -> None:
     """Write every file of ``res`` (a :class:`quadlog.whatif.api.WhatifResult`) into ``out``
     (module docstring: the previous what-if's files removed, temporary names, whatif.json
-    last with the list of the others)."""
+    last with the list of the others). ``traces``: :func:`traces_mode` ("decimated": every
+    DECIMATE-th row of each run's traces, and the last)."""
+    mode = traces_mode(traces, 1)
+    traces = mode != "none"
     from quadlog.replay.outputs import (
         discard,
         file_record,
@@ -112,6 +146,8 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
         if res.logged_traces is not None:
             frames.append(("logged", res.logged_traces))
         for name, df in frames:
+            if mode == "decimated":
+                df = decimated(df)
             put(f"traces:{name}", out / TRACES / f"{name}.parquet",
                 lambda tmp, df=df: write_frame(df, tmp))
     if overlay:
