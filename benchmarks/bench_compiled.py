@@ -1,0 +1,241 @@
+"""The compiled core's figures in one command: each row of the speed table (stack step, one
+re-flight, whatif against the replay, a sweep, simulate, the replay), with the ratio to real
+time or to the replay measured in the same run. A benchmark, not a test: prints a table.
+
+    python benchmarks/bench_compiled.py [--duration 60] [--sweep 100] [--repeat 3] [--quick]
+
+Rows:
+1. the stack step inside a compiled loop (closed-form CBF, the default config): a compiled
+   loop of ``kernel.step`` over recorded inputs, per step; and ``ControllerStack.step`` from
+   Python (one compiled call per step) for comparison;
+2. one re-flight of ``--duration`` s at 200 Hz (plant at 1 kHz + stack + per-motor limits,
+   PX4 desaturation and the motors' lag), in this process, after a warm-up;
+3. whatif, 1 candidate, the library call against the logged-state replay of the same log
+   (bench_whatif's measurement; both without report and overlay);
+4. a whatif sweep of ``--sweep`` candidates (kp values) on the same log, summary only (no
+   traces, report or overlay), on the machine's cores;
+5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images;
+6. the logged replay (``replay()`` in memory) of the 200 Hz log.
+
+The machine's load (os.getloadavg) is printed with the table: on a shared machine the figures
+move with it. Compile time is outside the clock (a warm-up call of each path first; the cold
+and cached start-up is printed on the first line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def _best(fn, repeat: int) -> float:  # noqa: ANN001
+    return min(fn() for _ in range(repeat))
+
+
+def stack_rows(repeat: int) -> tuple[float, float]:
+    """(us per step in a compiled loop, us per step from Python)."""
+    import numpy as np
+
+    from quadlog._jit import jit
+    from quadlog.config import load_config
+    from quadlog.controllers import kernel as K
+    from quadlog.controllers.stack import ControllerStack
+
+    @jit
+    def loop(P, S, t, dt, XS, W, O):  # noqa: ANN001, ANN202
+        acc = 0.0
+        for i in range(XS.shape[0]):
+            K.step(P, S, t[i], dt, XS[i], False, W, O)
+            acc += O[0]
+        return acc
+
+    cfg = load_config()
+    n = 20000
+    rng = np.random.default_rng(0)
+    XS = np.zeros((n, K.NX))
+    XS[:, 0:3] = [0.3, -0.2, -1.5] + 0.05 * rng.normal(size=(n, 3))
+    XS[:, 3:6] = 0.2 * rng.normal(size=(n, 3))
+    XS[:, 6:15] = np.eye(3).ravel()
+    XS[:, 15:18] = 0.1 * rng.normal(size=(n, 3))
+    t = np.arange(n) * 0.005
+    P, W, O = K.params(cfg), np.zeros(K.NW), np.zeros(K.NO)
+    loop(P, K.new_state(), t, 0.005, XS[:10], W, O)  # compile / load
+
+    def compiled() -> float:
+        S = K.new_state()
+        t0 = time.perf_counter()
+        loop(P, S, t, 0.005, XS, W, O)
+        return (time.perf_counter() - t0) / n * 1e6
+
+    rows = [(float(t[i]), 0.005, XS[i, 0:3].tolist(), XS[i, 3:6].tolist(), np.eye(3),
+             XS[i, 15:18].tolist()) for i in range(4000)]
+
+    def python() -> float:
+        st = ControllerStack(cfg)
+        t0 = time.perf_counter()
+        for r in rows:
+            st.step(*r)
+        return (time.perf_counter() - t0) / len(rows) * 1e6
+
+    return _best(compiled, repeat), _best(python, repeat)
+
+
+def reflight_row(duration: float, repeat: int) -> tuple[float, str]:
+    """Wall time of one re-flight of ``duration`` s at 200 Hz with the motor model on."""
+    import numpy as np
+
+    from quadlog.sim.scenario import get_scenario
+    from quadlog.whatif.reflight import ReflightInputs, reflight
+
+    cfg = get_scenario("sim_b_flyable").config  # flyable gains, motor limits and lag on
+    assert cfg.vehicle.motor_limits and cfg.vehicle.motor_lag
+    n = int(duration * 200) + 1
+    stamps = (np.arange(n) * 5_000_000).astype(np.int64)
+    t = stamps * 1e-9
+    kt = np.linspace(0.0, duration, 601)
+    D = np.column_stack([0.3 * np.sin(0.7 * kt), 0.2 * np.cos(0.3 * kt), 0.1 * np.sin(kt),
+                         0.01 * np.sin(2 * kt), 0.0 * kt, 0.005 * np.cos(kt)])
+    p_t = np.column_stack([0.2 * np.sin(0.2 * t), 0.0 * t, 0.0 * t])
+    v_t = np.column_stack([0.04 * np.cos(0.2 * t), 0.0 * t, 0.0 * t])
+    p0 = np.asarray(cfg.controller.s_d, dtype=float) + [0.3, -0.2, -0.3]
+    inp = ReflightInputs(stamps_ns=stamps, p0=p0, v0=np.zeros(3),
+                         R0=np.eye(3), omega0=np.zeros(3), p_t=p_t, v_t=v_t,
+                         dist_knots=(kt, D))
+    status = reflight(inp, cfg, actuator_limits=True).status  # warm-up
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        reflight(inp, cfg, actuator_limits=True)
+        return time.perf_counter() - t0
+
+    return _best(once, repeat), status
+
+
+def whatif_rows(duration: float, n_sweep: int, repeat: int) -> dict[str, float]:
+    from bench_whatif import _on, make_log
+
+    from quadlog.config import load_config
+    from quadlog.replay import replay
+    from quadlog.whatif import whatif
+
+    log = make_log(duration, "sim_b_flyable")
+    cand = ("kp_up", _on(load_config(), log))
+    tmp = Path(tempfile.mkdtemp(prefix="bench_compiled_"))
+    out: dict[str, float] = {}
+    try:
+        def rep_disk() -> float:
+            t0 = time.perf_counter()
+            replay(log, state_source="logged", out_dir=tmp / "replay", report=False,
+                   overlay=False)
+            return time.perf_counter() - t0
+
+        def rep_mem() -> float:
+            t0 = time.perf_counter()
+            replay(log, state_source="logged", report=False, overlay=False)
+            return time.perf_counter() - t0
+
+        def one() -> float:
+            t0 = time.perf_counter()
+            whatif(log, candidates=[cand], out_dir=tmp / "whatif", report=False,
+                   overlay=False)
+            return time.perf_counter() - t0
+
+        rep_disk(), one()  # warm-up
+        out["replay_disk"] = _best(rep_disk, repeat)
+        out["replay_mem"] = _best(rep_mem, repeat)
+        out["whatif_1"] = _best(one, repeat)
+        if n_sweep:
+            base = cand[1].controller.kp
+            cands = [(f"kp{i:03d}", cand[1].with_overrides(
+                {"controller": {"kp": float(base) * (0.5 + i / max(1, n_sweep - 1))}}))
+                for i in range(n_sweep)]
+            t0 = time.perf_counter()
+            whatif(log, candidates=cands, out_dir=tmp / "sweep", report=False, overlay=False,
+                   traces=False)
+            out["sweep"] = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def simulate_row(duration: float) -> float:
+    """Wall time of `quadlog simulate sim_b_flyable` in process (no images, no log)."""
+    from quadlog.sim.runner import simulate
+    from quadlog.sim.scenario import get_scenario
+
+    sc = get_scenario("sim_b_flyable")
+    simulate(sc, duration_s=1.0)  # warm-up
+    t0 = time.perf_counter()
+    simulate(sc, duration_s=duration)
+    return time.perf_counter() - t0
+
+
+def startup_row() -> tuple[float, float]:
+    """(cold, cached) wall time of a fresh process's first ControllerStack step."""
+    code = ("import time; t=time.perf_counter(); import numpy as np; "
+            "from quadlog.config import load_config; "
+            "from quadlog.controllers.stack import ControllerStack; "
+            "ControllerStack(load_config()).step(0.0, 0.005, [0, 0, -1.0], [0, 0, 0], "
+            "np.eye(3), [0, 0, 0]); print(time.perf_counter() - t)")
+    d = tempfile.mkdtemp(prefix="bench_numba_")
+    env = dict(os.environ, NUMBA_CACHE_DIR=d)
+    env.pop("QUADLOG_NUMBA_BASE", None)
+    try:
+        res = [float(subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                    capture_output=True, text=True).stdout.split()[-1])
+               for _ in range(2)]
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+    return res[0], res[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--sweep", type=int, default=100)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="rows 1-2 only")
+    a = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    cold, cached = startup_row()
+    print(f"first stack step of a fresh process: {cold:.1f} s cold (compiling), "
+          f"{cached:.2f} s with the cache")
+    us_c, us_py = stack_rows(a.repeat)
+    rf, rf_status = reflight_row(a.duration, a.repeat)
+    rows = [("stack step in a compiled loop (closed-form CBF)", f"{us_c:.2f} us", ""),
+            ("stack step from Python (ControllerStack.step)", f"{us_py:.1f} us", ""),
+            (f"one {a.duration:g} s re-flight at 200 Hz (motors on; {rf_status})", f"{rf:.3f} s",
+             f"{a.duration / rf:.0f}x real time")]
+    if not a.quick:
+        w = whatif_rows(a.duration, a.sweep, a.repeat)
+        rows += [(f"replay() in memory, {a.duration:g} s at 200 Hz", f"{w['replay_mem']:.2f} s",
+                  f"{a.duration / w['replay_mem']:.0f}x real time"),
+                 ("replay --state-source logged to disk (no report/overlay)",
+                  f"{w['replay_disk']:.2f} s", "1.00x replay"),
+                 ("whatif, 1 candidate (library call, no report/overlay)",
+                  f"{w['whatif_1']:.2f} s", f"{w['whatif_1'] / w['replay_disk']:.2f}x replay")]
+        if "sweep" in w:
+            rows.append((f"whatif sweep of {a.sweep} candidates, no traces",
+                         f"{w['sweep']:.1f} s", f"{w['sweep'] / w['replay_disk']:.1f}x replay"))
+        sim = simulate_row(a.duration)
+        rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
+                     f"{sim:.2f} s", f"{a.duration / sim:.1f}x real time"))
+    load1 = os.getloadavg()
+    print(f"{'figure':<62}{'time':>12}  ratio")
+    for name, val, ratio in rows:
+        print(f"{name:<62}{val:>12}  {ratio}")
+    print(f"load average (1 min) before/after: {load0[0]:.2f} / {load1[0]:.2f} on "
+          f"{os.cpu_count()} cores")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
