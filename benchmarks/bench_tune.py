@@ -10,8 +10,9 @@ test: prints the times.
 2. Times one re-flight of one flight in this process (the unit of work) and then
    ``tune(logs, space, trials=N, ...)`` end to end (reconstruction, baselines, the search,
    the holdout-free best, tune.json, best.toml, regress.toml; no report), in a fresh output
-   folder (nothing resumed), with ``--workers`` processes; prints the wall time, the
-   re-flights per second and the ratio to the 20 s target.
+   folder (nothing resumed), with ``--workers`` processes; prints the wall time (the
+   reconstruction and baselines apart from the search), the re-flights per second and the
+   ratio to the 20 s target (with fewer ``--trials``, the search's time scaled to 200).
 """
 
 from __future__ import annotations
@@ -70,10 +71,15 @@ def main(argv: list[str] | None = None) -> int:
     one = time.perf_counter() - t
     work = Path(tempfile.mkdtemp(prefix="bench_tune_"))
     (work / "space.toml").write_text(SPACE)
+    marks: dict[str, float] = {}
+
+    def stage(text: str) -> None:
+        marks.setdefault(text.split(":")[0].split(" ")[0], time.perf_counter())
+
     try:
         t = time.perf_counter()
         r = tune(logs, work / "space.toml", trials=a.trials, seed=1, workers=a.workers,
-                 out_dir=work / "out", report=False)
+                 out_dir=work / "out", report=False, on_stage=stage)
         wall = time.perf_counter() - t
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -84,10 +90,14 @@ def main(argv: list[str] | None = None) -> int:
           f"(replayed-error, {a.workers} workers): {wall:.1f} s wall, {n} re-flights, "
           f"{n / wall:.1f} re-flights/s; best J = "
           f"{r.best.objective if r.best is not None else 'none'}")
+    setup = marks.get("searching", t) - t
+    search = wall - setup
+    print(f"  reconstruction and baselines {setup:.1f} s, search and files {search:.1f} s")
     scale = 200 * 3 / max(1, a.trials * len(logs))
+    est = setup + search * scale
     print(f"target: 200 trials x 3 flights <= {TARGET_S:g} s; this run "
           + (f"{wall / TARGET_S:.1f}x the target" if scale == 1 else
-             f"scaled to 200 trials: ~{wall * scale:.0f} s ({wall * scale / TARGET_S:.1f}x)"))
+             f"with the search scaled to 200 trials: ~{est:.0f} s ({est / TARGET_S:.1f}x)"))
     return 0
 
 
