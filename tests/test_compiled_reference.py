@@ -10,7 +10,11 @@ The reference (tests/data/compiled_reference.npz, written by tests/compiled_refe
 produced by the interpreted implementation the compiled one replaced, the same equations in
 float arithmetic: the compiled core must agree with it to 1e-12 relative to each column's
 scale (it agrees bit for bit except where the motors' mixing sums a row in another order, a
-few ulp)."""
+few ulp).
+
+A deliberate change of a law, a default or a built-in scenario changes these values: then
+regenerate the file (``python tests/compiled_reference.py tests/data/compiled_reference.npz``)
+and say why in the commit; an unintended difference is what this test is for."""
 
 from __future__ import annotations
 
