@@ -582,7 +582,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         traces: traces/*.parquet: "all" (every row), "decimated" (one row in 10 and the
             last), "none" (True / False: all / none); default all for one candidate,
             decimated for a sweep (quadlog.whatif.outputs.traces_mode).
-        workers: re-flight processes (None: one per run up to the cores; 1: in this process).
+        workers: re-flight processes (None: in this process, except with the vision estimator:
+            one per run up to the cores; 1: in this process; N: N slots, this process one).
         actuator_limits: clip the applied wrench at the motor limits (None: the config's
             ``vehicle.motor_limits`` when it has that key, else on when the log carries the
             simulator's applied wrench, i.e. its vehicle was limited, else on for a real log
@@ -994,6 +995,12 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
     from quadlog.executor import default_workers, progress_bar, run_tasks
 
     if not scheduler and ((workers or default_workers()) == 1 or len(tasks) == 1):
+        return [run_reflight_task(t) for t in tasks]
+    if not scheduler and workers is None and all(t.estimator != "vision" for t in tasks):
+        # compiled re-flights (all but the vision estimator's) are faster here than in worker
+        # processes: a 60 s re-flight takes a fraction of a second, less than shipping its
+        # inputs and traces between processes (100 candidates on a 60 s log, 2 cores: 36-40 s
+        # here, 62 s over the workers; benchmarks/bench_compiled.py); workers=N still asks
         return [run_reflight_task(t) for t in tasks]
 
     if scheduler:
