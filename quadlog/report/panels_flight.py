@@ -251,7 +251,10 @@ def panel_world_position(ctx: Ctx) -> Panel:
                  "The vehicle in the world frame (paper convention, z down): the setpoint "
                  "p_t + s_d (the target's mocap / truth position plus the desired offset s_d), "
                  "the estimate p_t + s (the state estimate the controller used, put on the "
-                 "target's position) and the truth p (mocap / simulator), dark dashed on top.",
+                 "target's position) and the truth p (mocap / simulator), dark dashed on top. "
+                 "The setpoint is the configuration's raw s_d: when it lies inside the "
+                 "collision radius the CBF holds the vehicle at the feasible s_d' instead (see "
+                 "Position errors).",
                  charts, missing=miss, section="tracking")
 
 
