@@ -138,7 +138,7 @@ def test_a_logs_gamma_and_observer_bounds_do_not_judge_its_flight(flights, tmp_p
     assert obs["assumed_constants"] == {"E0": 4.0, "eta2": 5.0}
     # (20) lies between eta2/alpha and E0: at most 4 m/s^2 (with 1000 and 1000: >= 333)
     assert obs["M_b_final"] <= 4.0 + 1e-9
-    assert "1000" in d["verdicts"]["observer_bound"]["detail"]
+    assert any("1000" in x for x in d["verdicts"]["observer_bound"]["details"])
 
 
 def test_requirements_come_from_the_users_side(flights, tmp_path):

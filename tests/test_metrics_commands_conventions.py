@@ -33,7 +33,8 @@ def test_other_controller_is_informative_not_fail() -> None:
     assert commands_verdict(c, 0.05, 0.01)["status"] == "fail"
     v = commands_verdict(c, 0.05, 0.01, other_controller="PX4's controller")
     assert v["status"] == "n/a" and v["reason"] == "different controller"
-    assert v["detail"].startswith("different controller: the log was flown by PX4's")
+    assert v["detail"].startswith("different controller: informative only")
+    assert v["details"][0].startswith("the log was flown by PX4's")
     out = verdicts({"commands": {**c, "controller": "PX4's controller"},
                     "safety": {"min_clearance_m": 0.3}}, gamma=0.7, thrust_tol_N=0.05,
                    torque_tol_Nm=0.01, settle_band_m=0.1)

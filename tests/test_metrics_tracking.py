@@ -70,7 +70,7 @@ def test_commands_verdict_notes_open_loop_sources():
     s = _summary(th=1.0)
     s["state_source"] = "vision"
     v = verdicts(s, **kw)["commands_match"]
-    assert v["status"] == "fail" and "open-loop" in v["detail"]
+    assert v["status"] == "fail" and any("open-loop" in x for x in v["details"])
     s["state_source"] = "logged"
     assert "open-loop" not in verdicts(s, **kw)["commands_match"]["detail"]
 

@@ -73,7 +73,8 @@ def test_feasible_and_implausible_commands(mixer):
     assert neg["negative_thrust_steps"] == 100 and not neg["plausible"]
     v = plausibility_verdict({**big, "of": "the log's commands",
                               "hover_authority_Nm": hover_authority(1.5, 9.81, mixer.A, 8.0)})
-    assert v["status"] == "fail" and "implausible" in v["detail"] and "2.6 N m" in v["detail"]
+    assert v["status"] == "fail" and "implausible" in v["detail"]
+    assert any("2.6 N m" in x for x in v["details"])
 
 
 def test_persistence_window():

@@ -91,7 +91,7 @@ def test_measured_constants_beside_the_assumed_ones():
     assert d["measured_constants"]["eta2"] == pytest.approx(eta2, rel=0.01)
     assert d["measured_constants"]["max_error_over_bound"] is not None
     v = observer_verdict(d)
-    assert v["status"] == "pass" and "rests on the assumed eta2" in v["detail"]
+    assert v["status"] == "pass-assumed" and "assumed eta2" in v["detail"]
     assert e.max() > 0
     d = observer_summary(t, eta_hat, eta_f, big, big, "mocap", alpha=10.0,
                          assumed={"E0": 4.0, "eta2": 5.0})
@@ -103,4 +103,4 @@ def test_a_failing_bound_on_an_estimate_says_why_in_one_line():
     d = {"eta_f_source": "truth", "bound_violations": 422, "max_error_over_bound": 1.61,
          "e_v_from": "the vision estimate"}
     v = observer_verdict(d)
-    assert v["status"] == "fail" and "assumes the observer is fed the exact e_v" in v["detail"]
+    assert v["status"] == "fail" and "not the exact e_v (15)-(20) assume" in v["detail"]

@@ -65,7 +65,7 @@ def test_sign0_effect_is_explained(tmp_path):
     if c["torque"]["norm_rmse_Nm"] < 1e-9:
         pytest.skip("OSQP reproduced the closed form bit for bit on this run")
     assert c["thrust"]["rmse_N"] <= 1e-6 * c["thrust"]["rms_N"]
-    assert v["status"] == "fail" and "sign(0)" in v["detail"]
+    assert v["status"] == "fail" and any("sign(0)" in x for x in v["details"])
 
 
 def test_replay_messages(tmp_path, capsys):
@@ -81,7 +81,7 @@ def test_replay_messages(tmp_path, capsys):
     wrote = out[out.index("wrote"):]
     assert "report.html" not in wrote and "replay.mcap" not in wrote
     # the first thing a new user sees: why the observer bound fails, in one line
-    assert "Why: the bound" in out and "exact e_v" in out
+    assert "why:" in out and "exact e_v" in out
     # the warnings do not contradict each other about /sim/config
     assert "no /sim/config" not in out
     # a bad --out is caught before the replay (exit 2, one line)

@@ -153,7 +153,8 @@ def test_mavros_attitude_target_is_a_thrust_only_command(tmp_path: Path,
     r = d["commands"]["rates"]
     assert r["topic"] == "/mavros/setpoint_raw/target_attitude" and r["n_compared"] > 150
     assert all(x is not None for x in r["rmse_rad_s"])
-    assert "body-rate setpoint RMSE" in d["verdicts"]["commands_match"]["detail"]
+    assert any("body-rate setpoint RMSE" in x
+               for x in d["verdicts"]["commands_match"]["details"])
 
 
 def test_a_simulated_logs_own_config_is_no_user_override(tmp_path: Path) -> None:

@@ -247,7 +247,8 @@ def test_clearance_is_judged_against_the_requirements_gamma_not_the_candidates()
     s_z = -np.linspace(1.0, 0.6, 200)  # comes down to 0.6 m above the target
     fig = flight_figures(_traces(s_z), cfg, 0.7, "ok")
     # the candidate's own gamma (0.3) would call this 0.3 m clear; the requirement: -0.1 m
-    assert fig["safety.min_clearance_true_m"] == pytest.approx(0.3)
+    # (the what-if's figures judge the [requirements] gamma too)
+    assert fig["safety.min_clearance_true_m"] == pytest.approx(-0.1)
     assert fig["min_clearance_req_m"] == pytest.approx(-0.1)
     v = Constraints().violations(fig)
     assert any("clearance" in x for x in v)

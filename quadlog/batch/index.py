@@ -89,9 +89,29 @@ def outcome(row: Mapping[str, Any], expect: Mapping[str, str] | None) -> str | N
         return None
     if row.get("status") != "ok":
         return "unexpected: the run failed"
+    def same(got: Any, want: str) -> bool:  # a pass-assumed meets an expected pass
+        return got == want or (want == "pass" and got == "pass-assumed")
+
     bad = [f"{k} {row.get(k) or 'missing'} (expected {v})" for k, v in expect.items()
-           if row.get(k) != v]
+           if not same(row.get(k), v)]
     return "unexpected: " + ", ".join(bad) if bad else "as expected"
+
+
+def row_verdicts(row: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A row's ``{verdict: status}`` with ``overall`` (None: the run did not complete)."""
+    if row.get("status") not in ("ok", "partial"):
+        return None
+    names = [*VERDICTS, *(row.get("verdict_names") or []), "overall"]
+    return {k: row.get(k) for k in names if isinstance(row.get(k), str)}
+
+
+def count_rows(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The batch's summary line, counted by the rows' verdicts
+    (quadlog.metrics.verdicts.count_line): "14 runs: 0 pass, 14 fail (plausibility 14), 0
+    errors"."""
+    from quadlog.metrics.verdicts import count_line
+
+    return count_line([row_verdicts(r) for r in rows])
 
 
 def make_row(*, log: str, variant: str, state_source: str, status: str, reason: str | None,
@@ -114,7 +134,8 @@ def make_row(*, log: str, variant: str, state_source: str, status: str, reason: 
     if overall is None and summary is not None:
         # INTERFACES: overall = fail if any verdict fails
         st = [verdict_status(summary, v) for v in VERDICTS]
-        overall = "fail" if "fail" in st else ("pass" if "pass" in st else None)
+        overall = "fail" if "fail" in st else (
+            "pass" if "pass" in st or "pass-assumed" in st else None)
     row["overall"] = overall if status in ("ok", "partial") else "error"
     for v in verdict_names(summary):
         row[v] = verdict_status(summary, v)
@@ -230,8 +251,8 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-_CLASS = {"pass": "pass", "ok": "pass", "fail": "fail", "failed": "fail", "error": "fail",
-          "n/a": "na"}
+_CLASS = {"pass": "pass", "pass-assumed": "pass", "ok": "pass", "fail": "fail", "failed": "fail",
+          "error": "fail", "n/a": "na"}
 
 
 def fallback_html(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], title: str) -> str:

@@ -58,6 +58,8 @@ BASELINE_SCHEMA = "quadlog.baseline/1"
 WHATIF_SCHEMA = "quadlog.whatif/1"
 #: verdict statuses that fail a gate when the baseline's verdict passed
 FAILING = ("fail", "diverged", "partial")
+#: the statuses that count as a pass (quadlog.metrics.verdicts.PASSING)
+PASSING = ("pass", "pass-assumed")
 DIRECTIONS = ("higher_is_better", "lower_is_better", "both", "equal")
 
 Key = tuple[str, str, str]  # (log_id, variant, state_source)
@@ -279,9 +281,11 @@ def load_results(path: str | Path) -> dict[Key, Entry]:
     elif (d / "index.json").is_file():
         doc = read_index(d)
         rows = migrate_rows(doc, doc["rows"], d / "index.json")
+    elif (d / "summary.json").is_file() or (d / "whatif.json").is_file():
+        return _single_run(d)
     else:
-        raise UsageError("has neither index.json (batch output) nor manifest.json (baseline)",
-                         path=d)
+        raise UsageError("has neither index.json (batch output), manifest.json (baseline), "
+                         "summary.json (a replay) nor whatif.json (a what-if)", path=d)
     out: dict[Key, Entry] = {}
     for r in rows:
         key = (str(r.get("log_id") or r["log"]), str(r["variant"]), str(r["state_source"]))
@@ -291,6 +295,34 @@ def load_results(path: str | Path) -> dict[Key, Entry]:
         out[key] = Entry(key, str(r.get("log", key[0])), str(r.get("status")), r.get("reason"),
                          summ)
     return out
+
+
+#: the key of a single replay folder's entry: two replay folders are compared with each other
+#: whatever their logs are named (the same log replayed by two versions, or two configs)
+SINGLE_REPLAY_KEY: Key = ("replay", "replay", "replay")
+
+
+def _single_run(d: Path) -> dict[Key, Entry]:
+    """The one entry of a replay folder (summary.json) or a what-if folder (whatif.json)."""
+    if (d / "whatif.json").is_file():
+        doc = _read_summary(d / "whatif.json")
+        name = str((doc.get("log") or {}).get("name") or d.name)
+        key: Key = (name, "whatif", "whatif")
+        return {key: Entry(key, name, "ok", None, doc)}
+    summ = _read_summary(d / "summary.json")
+    name = str((summ.get("log") or {}).get("name") or d.name)
+    return {SINGLE_REPLAY_KEY: Entry(SINGLE_REPLAY_KEY, name, "ok", None, summ)}
+
+
+def entry_verdicts(e: Entry) -> dict[str, Any] | None:
+    """An entry's verdicts (a what-if's: its first candidate's), None for a failed run."""
+    if e.summary is None:
+        return None
+    if is_whatif(e):
+        cands = e.summary.get("candidates") or []
+        return dict((cands[0] if cands else {}).get("verdicts") or {}) or None
+    v = e.summary.get("verdicts")
+    return dict(v) if isinstance(v, Mapping) else None
 
 
 def update_baseline(results_dir: str | Path, baseline_dir: str | Path, *,
@@ -570,7 +602,7 @@ def compare(baseline: Mapping[Key, Entry], candidate: Mapping[Key, Entry], tol: 
         if tol.no_new_failures:
             for v in tol.verdict_names:
                 bs, cs = verdict_status(b.summary, v), verdict_status(c.summary, v)
-                status = "fail" if (bs == "pass" and cs in FAILING) else (
+                status = "fail" if (bs in PASSING and cs in FAILING) else (
                     "n/a" if bs is None and cs is None else "pass")
                 detail = f"{bs} -> {cs}" if bs != cs else str(bs)
                 comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs, direction="verdict",
@@ -618,7 +650,7 @@ def compare_whatif(entries: Mapping[Key, Entry], tol: Tolerances, comp: Comparis
                 names = list(tol.verdict_names)
             for v in names:
                 bs, cs = verdict_status(base, v), verdict_status(cand, v)
-                status = "fail" if (bs == "pass" and cs in FAILING) else (
+                status = "fail" if (bs in PASSING and cs in FAILING) else (
                     "n/a" if bs is None and cs is None else "pass")
                 detail = f"{bs} -> {cs}" if bs != cs else str(bs)
                 comp.checks.append(Check(k, f"verdicts.{v}", status, bs, cs,

@@ -203,6 +203,13 @@ def register(app: typer.Typer) -> None:
             cand = load_results(res.out_dir)
         else:
             cand = load_results(Path(inputs[-1]))
+        from quadlog.batch.regress import entry_verdicts, is_whatif
+
+        if base_dir is None and not any(is_whatif(e) for e in cand.values()):
+            raise UsageError(f"{inputs[-1]} holds no what-if runs, and a replay needs a "
+                             "baseline to be compared with: give BASELINE_DIR CANDIDATE_DIR "
+                             "(two batch, baseline or replay folders), or --baseline DIR "
+                             "PIPELINE.toml")
         comp = compare(base, cand, tol, baseline_variant=bvar, allow_unmatched=allow_unmatched)
         if as_json:
             import json
@@ -220,10 +227,16 @@ def register(app: typer.Typer) -> None:
         if junit is not None:
             write_junit(comp, junit)
             typer.echo(f"JUnit XML: {junit}")
+        from quadlog.metrics.verdicts import count_line
+
+        n_fail = sum(1 for c in comp.checks if c.status == "fail")
+        line = (f"regress: {'pass' if comp.passed else 'FAIL'}, {len(comp.checks)} checks, "
+                f"{n_fail} regression{'s' if n_fail != 1 else ''}; candidate "
+                f"{count_line([entry_verdicts(e) for e in cand.values()])}")
+        if not as_json:
+            typer.echo(line)
         if not comp.passed:
             raise CheckFailed(failure_message(comp))
-        if not as_json:
-            typer.echo(f"regress: pass ({len(comp.checks)} checks)")
         return EXIT_OK
 
     base_app = typer.Typer(help="Manage regression baselines (written only on purpose).",
@@ -326,12 +339,14 @@ def _print_batch(res) -> None:
     con = Console()
     if not con.is_terminal:
         con = Console(width=200)  # logs of CI jobs: one line per failure, not wrapped at 80
-    n = len(res.results)
-    n_part = sum(1 for r in res.results if r.status == "partial")
-    part = f", {n_part} partial" if n_part else ""
-    con.print(f"batch: {n} runs, {n - res.n_failed} ok ({res.n_cached} up to date), "
-              f"{res.n_failed - n_part} failed{part}, {res.elapsed_s:.1f} s -> "
-              f"{escape(str(res.index_paths['html']))}", highlight=False)
+    from quadlog.batch.index import count_rows
+
+    n_exp = sum(1 for r in res.rows if r.get("outcome") == "as expected")
+    n_unexp = sum(1 for r in res.rows if str(r.get("outcome") or "").startswith("unexpected"))
+    expl = (f"; {n_exp} as expected, {n_unexp} unexpected" if n_exp or n_unexp else "")
+    con.print(f"batch: {count_rows(res.rows)}{expl} ({res.n_cached} up to date, "
+              f"{res.elapsed_s:.1f} s) -> {escape(str(res.index_paths['html']))}",
+              highlight=False)
     for r in res.results:
         if r.status != "ok":
             con.print(f"  [red]{escape(r.status)}[/] {escape(r.task_id)}: "

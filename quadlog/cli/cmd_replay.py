@@ -55,8 +55,8 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
     tab.add_column("verdict")
     tab.add_column("status")
     tab.add_column("detail")
-    colour = {"pass": "green", "fail": "red", "n/a": "yellow", "diverged": "red",
-              "partial": "yellow", "info": "cyan"}
+    colour = {"pass": "green", "pass-assumed": "green", "fail": "red", "n/a": "yellow",
+              "diverged": "red", "partial": "yellow", "info": "cyan"}
     for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged",
                  "plausibility"):
         if name in v:
@@ -80,11 +80,14 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
     con.print(f"safety: min clearance {_fmt(s['min_clearance_m'], ' m')} (truth "
               f"{_fmt(s['min_clearance_true_m'], ' m')}), below gamma "
               f"{_fmt(s['time_below_gamma_s'], ' s')}, CBF active "
-              f"{_fmt(s['cbf_active_fraction'])}")
+              + ("n/a" if s.get("cbf_active_fraction") is None else
+                 f"{100 * float(s['cbf_active_fraction']):.3g} % of the steps"))
     con.print(f"observer: {_fmt(o['bound_violations'])} steps above M_b (eta_f from "
               f"{escape(str(o['eta_f_source'] or 'n/a'))}), worst ratio "
               f"{_fmt(o['max_error_over_bound'])}")
-    con.print(f"tracking: position RMSE {_fmt(t['position_rmse_m'], ' m')}, attitude RMSE "
+    ref = {"cbf_feasible": " (against s_d')", "settled_mean": " (against the settled mean)"
+           }.get(str(t.get("position_reference")), "")
+    con.print(f"tracking: position RMSE {_fmt(t['position_rmse_m'], ' m')}{ref}, attitude RMSE "
               f"{_fmt(t['attitude_rmse_rad'], ' rad')}, settled at "
               f"{_fmt(t['settling_time_s'], ' s')}")
     for w in d.get("warnings", []):

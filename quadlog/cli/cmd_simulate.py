@@ -28,7 +28,9 @@ def register(app: typer.Typer) -> None:
                  "Sim C's CBF-vs-APF table."),
         out: Path | None = typer.Option(None, "--out", "-o",  # noqa: B008
                                         help="Output log (.mcap/.bag file, or ros2 folder)."),
-        fmt: str = typer.Option("mcap", "--format", "-f", help="bag | mcap | ros2."),
+        fmt: str | None = typer.Option(None, "--format", "-f",
+                                       help="bag | mcap | ros2 (default: by --out's "
+                                            "extension, .bag or .mcap; else mcap)."),
         duration: float | None = typer.Option(None, "--duration", help="Flight time in seconds."),
         seed: int | None = typer.Option(None, "--seed", help="Random seed (default: the "
                                         "scenario's); a seed reproduces a log exactly."),
@@ -78,7 +80,7 @@ def register(app: typer.Typer) -> None:
         if scenario is None:
             raise UsageError("missing SCENARIO (a name from `quadlog simulate --list`, a path "
                              "to a .toml file, or 'compare')")
-        if fmt not in FORMATS:
+        if fmt is not None and fmt not in FORMATS:
             raise UsageError(f"--format {fmt!r}: choose one of {', '.join(FORMATS)}")
         if images not in IMAGES:
             raise UsageError(f"--images {images!r}: choose one of {', '.join(IMAGES)}")
@@ -93,6 +95,7 @@ def register(app: typer.Typer) -> None:
             return _compare(duration, seed, estimator, config, json_out, quiet, seeds)
         if out is None:
             raise UsageError("missing --out FILE")
+        fmt = format_for(out, fmt)
         sc = _load(scenario, config, config_base)
         dur = sc.duration_s if duration is None else duration
         if sc.field_flight.enabled:
@@ -114,6 +117,22 @@ def register(app: typer.Typer) -> None:
         return EXIT_OK
 
     _ = simulate_cmd
+
+
+#: the log formats an output extension names
+EXTENSIONS = {".bag": "bag", ".mcap": "mcap"}
+
+
+def format_for(out: Path, fmt: str | None) -> str:
+    """The format to write ``out`` in: ``--format`` when given, else the extension's (.bag,
+    .mcap), else mcap. A --format that contradicts the extension is a UsageError (exit 2):
+    ``--out y.bag`` used to get MCAP bytes."""
+    ext = EXTENSIONS.get(out.suffix.lower())
+    if fmt is None:
+        return ext or "mcap"
+    if ext is not None and ext != fmt:
+        raise UsageError(f"--out {out} names a {ext} file but --format is {fmt}: change one")
+    return fmt
 
 
 def _field(sc, out: Path, fmt: str, images: str, seed: int | None,  # noqa: ANN001

@@ -64,10 +64,14 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
                             for r in runs])
     for key, unit in TABLE:
         tab.add_row(key, *[_fmt(_get(r, key), unit) for r in runs])
-    colour = {"pass": "green", "fail": "red", "diverged": "red"}
+    colour = {"pass": "green", "pass-assumed": "green", "fail": "red", "diverged": "red"}
     tab.add_row("overall", *[f"[{colour.get(s, 'yellow')}]{s}[/]" for s in
                              (str(_get(r, "verdicts.overall.status")) for r in runs)])
     con.print(tab)
+    from quadlog.metrics.verdicts import count_line
+
+    con.print("whatif: " + escape(count_line(
+        [r.get("verdicts") if r.get("status") != "failed" else None for r in runs])))
     for w in d.get("warnings", []):
         con.print(f"[yellow]warning:[/] {escape(w)}")
     names = [n for k, n in (("whatif", "whatif.json"), ("overlay", "whatif.mcap"),

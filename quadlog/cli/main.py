@@ -40,7 +40,7 @@ app = typer.Typer(
         "(EEQ observer, saturated PBVS, CBF-QP, geometric RISE) on MCAP and ROS bags.\n\n"
         + EXIT_CODES_HELP
     ),
-    epilog=EXIT_CODES_HELP + " Add --debug anywhere for a traceback.",
+    epilog="Add --debug anywhere for a traceback.",  # the exit codes: once, in the help
     no_args_is_help=True,
     # shell completion: `quadlog --install-completion` (bash, zsh, fish, PowerShell), or
     # `quadlog --show-completion` to copy the script (README "Shell completion")
@@ -79,7 +79,60 @@ def _wide_help_when_piped() -> None:
         ru.MAX_WIDTH = 120
 
 
+#: typer's internal type names -> what the help shows ("<list[Path]>", "<float range>" leaked)
+_TYPE_WORDS = {"path": "PATH", "str": "TEXT", "text": "TEXT", "float": "NUMBER",
+               "float range": "NUMBER", "int": "INTEGER", "int range": "INTEGER",
+               "integer": "INTEGER", "integer range": "INTEGER", "bool": "BOOL"}
+
+
+def _plain_type(text: str | None) -> str | None:
+    """``<list[Path]>`` -> ``PATH...``, ``<float range>`` -> ``NUMBER``; others unchanged."""
+    if text is None:
+        return None
+    t = str(text).strip()
+    dots = t.endswith("...")
+    t = t[:-3] if dots else t
+    if t.startswith("<") and t.endswith(">"):
+        t = t[1:-1]
+    many = t.startswith("list[") and t.endswith("]")
+    if many:
+        t = t[5:-1]
+    word = _TYPE_WORDS.get(t.lower(), t.upper() if t.isidentifier() else t)
+    return word + ("..." if many or dots else "")
+
+
+def _plain_types() -> None:
+    """Help without internal type names: option and argument types as PATH, NUMBER, TEXT;
+    the usage line's arguments as LOG (not ``{log}``)."""
+    core = getattr(typer, "core", None)
+    for cls_name in ("TyperOption", "TyperArgument"):
+        cls = getattr(core, cls_name, None)
+        orig = getattr(cls, "display_type_rich", None)
+        if cls is None or orig is None or getattr(orig, "_quadlog_types", False):
+            continue
+
+        def rich(self: Any, ctx: Any, _orig: Any = orig, _arg: bool = cls_name ==
+                 "TyperArgument") -> str | None:
+            v = _orig(self, ctx)  # an option's metavar is shown as given
+            return v if not _arg and getattr(self, "metavar", None) is not None \
+                else _plain_type(v)
+
+        rich._quadlog_types = True  # type: ignore[attr-defined]
+        cls.display_type_rich = rich
+    arg = getattr(core, "TyperArgument", None)
+    if arg is not None and hasattr(arg, "_usage_display_name") and not getattr(
+            arg._usage_display_name, "_quadlog_types", False):
+        def usage(self: Any) -> str:
+            name = str(self.metavar) if self.metavar else str(self.display_name_raw).upper()
+            name = name if self.required else f"[{name}]"
+            return name + ("..." if self.nargs != 1 and not name.endswith("...") else "")
+
+        usage._quadlog_types = True  # type: ignore[attr-defined]
+        arg._usage_display_name = usage
+
+
 _plain_flags()
+_plain_types()
 
 #: command modules, registered in this order (a missing module is skipped so that partial
 #: checkouts still start).
@@ -168,6 +221,14 @@ def run(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("quadlog: interrupted", file=sys.stderr)
         code = 130
+    except OSError as err:
+        # a file-system error (a missing folder, no permission, a full disk) is bad input:
+        # one line naming the path, exit 2 (`init -o missing_dir/q.toml` exited 3)
+        if debug:
+            traceback.print_exc()
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"quadlog: error: {where}{err.strerror or err}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
     except Exception as err:  # noqa: BLE001 - the one place where everything is caught
         if debug:
             traceback.print_exc()

@@ -1,8 +1,11 @@
 """Pass/fail verdicts from a summary dict (docs/INTERFACES.md "summary.json"). Pure.
 
-Each verdict is ``{"status": S, "detail": str}`` with S one of "pass", "fail", "n/a",
-"partial" (computed on part of the flight), "diverged" (an open-loop replay left its physical
-bounds: "diverged at t = ..."), "info". ``overall`` is "fail" if any verdict is "fail" or
+Each verdict is ``{"status": S, "detail": str, "details": [str] (optional)}``: ``detail`` one
+sentence (at most about 200 characters, with units), ``details`` the rest (the JSON and the
+report's expander). S is one of "pass", "pass-assumed" (a pass resting on assumed constants the
+measured flight exceeds: counted as a pass, flagged), "fail", "n/a", "partial" (computed on
+part of the flight), "diverged" (an open-loop replay left its physical bounds: "diverged at
+t = ..."), "info". ``overall`` is "fail" if any verdict is "fail" or
 "diverged", "pass" if at least one passes and none fails or is partial, else "partial" / "n/a".
 A verdict computed on less than ``[replay] partial_share`` of the flight is "partial"
 (:func:`apply_partial`, detail "n/a (partial: 15 % of the flight) ..."): never a pass.
@@ -10,7 +13,7 @@ A verdict computed on less than ``[replay] partial_share`` of the flight is "par
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 
@@ -29,11 +32,18 @@ def _allowed(abs_tol: float, rel_tol: float | None, rms: Any) -> float:
     return min(abs_tol, max(rel_tol * float(rms), 1e-12))
 
 
+def _with(v: dict[str, Any], details: list[str]) -> dict[str, Any]:
+    """``v`` with ``details`` (the sentences beyond the one-line detail) when there are any."""
+    if details:
+        v["details"] = details
+    return v
+
+
 def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
                      torque_tol_Nm: float, state_source: str | None = None,
                      other_controller: str | None = None, *,
                      rel_tol: float | None = None,
-                     divergence: Mapping[str, Any] | None = None) -> dict[str, str]:
+                     divergence: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Pass when the thrust RMSE and every torque RMSE are within their allowed size
     (:func:`_allowed`: ``rel_tol`` of the thrust's RMS / the torque's RMS norm, at most
     thrust_tol_N / torque_tol_Nm); a log without torque (mavros AttitudeTarget) is judged on its
@@ -56,54 +66,59 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
         return _v("n/a", "no finite command pairs")
     a_th = _allowed(thrust_tol_N, rel_tol, commands["thrust"].get("rms_N"))
     a_tq = _allowed(torque_tol_Nm, rel_tol, commands["torque"].get("rms_norm_Nm"))
-    tq_text = ("torque not in the log (compared on thrust)" if no_torque else
-               f"torque RMSE [{', '.join(f'{x:.3g}' for x in tq)}] N m (allowed {a_tq:.3g})")
+    tq_vals = "[" + ", ".join(f"{x:.3g}" for x in tq) + "] N m" if not no_torque else ""
+    tq_text = ("torque not in the log" if no_torque else
+               f"torque RMSE {tq_vals} (allowed {a_tq:.3g} N m)")
+    details: list[str] = []
     rates = commands.get("rates") or {}
     rt = rates.get("rmse_rad_s")
-    rt_text = ""
     if rt:
         vals = ", ".join(f"{x:.3g}" if x is not None else "n/a" for x in rt)
-        rt_text = f", body-rate setpoint RMSE [{vals}] rad/s against Omega_d (26)"
+        details.append(f"body-rate setpoint RMSE [{vals}] rad/s against Omega_d (26)")
     if other_controller:
-        v = _v("n/a", f"{DIFFERENT_CONTROLLER}: the log was flown by {other_controller}, not "
-                      f"the paper's stack; informative only: thrust RMSE {th:.3g} N, "
-                      f"{tq_text.split(' (allowed')[0]}{rt_text}")
+        v = _v("n/a", f"{DIFFERENT_CONTROLLER}: informative only, thrust RMSE {th:.3g} N"
+                      + (f", torque RMSE {tq_vals}" if tq_vals else ""))
         v["reason"] = DIFFERENT_CONTROLLER
-        return v
+        return _with(v, [f"the log was flown by {other_controller}, not the paper's stack",
+                         *details])
     ok = th <= a_th and (no_torque or all(x <= a_tq for x in tq))
-    detail = f"thrust RMSE {th:.3g} N (allowed {a_th:.3g}), {tq_text}"
+    detail = f"thrust RMSE {th:.3g} N (allowed {a_th:.3g} N), {tq_text}"
+    if no_torque:
+        details.insert(0, "the log has no torque: judged on the thrust")
     if rel_tol is not None:
-        detail += f"; allowed = {rel_tol:g} of the command's RMS, at most the tolerance"
+        details.append(f"allowed = {rel_tol:g} of the command's RMS, at most the tolerance "
+                       f"({thrust_tol_N:g} N, {torque_tol_Nm:g} N m)")
     if ok:
-        return _v("pass", detail)
+        return _with(_v("pass", detail), details)
     if divergence and divergence.get("diverged") and state_source not in (None, "logged"):
         t = divergence.get("t_s")
         name = divergence.get("state")
         bound = (divergence.get("bounds") or {}).get(name)
         peak = (divergence.get("peak") or {}).get(name)
-        return _v("diverged",
-                  f"diverged at t = {t:.2f} s: the replayed {name} left its physical bound "
-                  f"({bound:.3g}; peak {peak:.3g}) for {divergence.get('window_s', 0):g} s; "
-                  f"open-loop replay on {state_source} inputs integrates their difference "
-                  f"from the onboard ones; {detail}; --resync S compares k-step-ahead commands, "
-                  "--state-source logged is the exact check")
+        return _with(_v("diverged",
+                        f"diverged at t = {t:.2f} s: the replayed {name} left its physical "
+                        f"bound ({bound:.3g}; peak {peak:.3g}) for "
+                        f"{divergence.get('window_s', 0):g} s"),
+                     [f"open-loop replay on {state_source} inputs integrates their difference "
+                      "from the onboard ones", detail, "--resync S compares k-step-ahead "
+                      "commands, --state-source logged is the exact check", *details])
     rms_tq = commands["torque"].get("rms_norm_Nm")
     nrm = commands["torque"].get("norm_rmse_Nm")
     if (rel_tol is not None and th <= a_th and isinstance(rms_tq, (int, float)) and rms_tq > 0
             and isinstance(nrm, (int, float)) and nrm <= 0.3 * rms_tq):
-        detail += (f"; the thrust matches but the torque differs by {100 * nrm / rms_tq:.2g} % "
-                   "of its RMS: the differentiator (28) takes sign(0) = 0 at step 0 "
-                   "(x1(0) = R_d(0)), so a 1e-12 difference in U_c (another QP solver, "
-                   "another discretisation path) flips sign(e) and moves x3 by kx3 dt "
-                   "(docs/equations.md)")
+        details.append(f"the thrust matches but the torque differs by {100 * nrm / rms_tq:.2g} "
+                       "% of its RMS: the differentiator (28) takes sign(0) = 0 at step 0 "
+                       "(x1(0) = R_d(0)), so a 1e-12 difference in U_c (another QP solver, "
+                       "another discretisation path) flips sign(e) and moves x3 by kx3 dt "
+                       "(docs/equations.md)")
     elif state_source not in (None, "logged"):
-        detail += (f"; open-loop replay on {state_source} inputs: the differences include "
-                   "those of the estimate from the onboard one; --state-source logged is the "
-                   "exact check")
-    return _v("fail", detail)
+        details.append(f"open-loop replay on {state_source} inputs: the differences include "
+                       "those of the estimate from the onboard one; --state-source logged is "
+                       "the exact check")
+    return _with(_v("fail", detail), details)
 
 
-def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, str]:
+def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, Any]:
     """Fail ("implausible") when the log's commands sit far outside what the mixer can produce
     for the vehicle config (quadlog.metrics.feasibility.wrench_feasibility); a flag, not an
     exit code."""
@@ -113,83 +128,108 @@ def plausibility_verdict(feas: Mapping[str, Any]) -> dict[str, str]:
     tq = feas.get("max_abs_torque_Nm") or [None] * 3
     tq_s = ", ".join("n/a" if x is None else f"{x:.3g}" for x in tq)
     hov = feas.get("hover_authority_Nm") or {}
-    hov_s = (f"; at hover the motors give at most {hov['x']:.2g} N m about a body axis and "
-             f"{hov['xy_diagonal']:.2g} N m about the roll-pitch diagonal"
-             if "x" in hov and "xy_diagonal" in hov else "")
     share = feas.get("far_outside_share") or 0.0
     out_share = feas.get("outside_share") or 0.0
     mth = feas.get("max_abs_thrust_N")
-    base = (f"{which}: |f| up to {mth if mth is None else f'{mth:.3g}'} N, |tau| up to "
-            f"[{tq_s}] N m; {100 * out_share:.3g} % of the steps outside the attainable set "
-            f"(motor thrusts in [0, {feas.get('t_max_N', 0):g}] N), {100 * share:.3g} % far "
-            f"outside{hov_s}")
+    head = (f"{100 * out_share:.3g} % of {which} outside what the motors can produce (thrusts "
+            f"in [0, {feas.get('t_max_N', 0):g}] N), {100 * share:.3g} % far outside")
+    details = [f"|f| up to {'n/a' if mth is None else f'{mth:.3g}'} N, |tau| up to [{tq_s}] "
+               "N m"]
+    if "x" in hov and "xy_diagonal" in hov:
+        details.append(f"at hover the motors give at most {hov['x']:.2g} N m about a body axis "
+                       f"and {hov['xy_diagonal']:.2g} N m about the roll-pitch diagonal")
     if feas.get("absurd_steps"):
-        base += f"; {feas['absurd_steps']} steps with non-finite or absurd values"
+        details.append(f"{feas['absurd_steps']} steps with non-finite or absurd values")
     if feas["plausible"]:
-        return _v("pass", base)
-    return _v("fail", "implausible for the vehicle config: " + base)
+        return _with(_v("pass", head), details)
+    return _with(_v("fail", "implausible for the vehicle config: " + head), details)
+
+
+def _clearance(value: float, gamma: float) -> str:
+    """"0.089 m above gamma (0.7 m)" / "0.015 m below gamma (0.7 m)"."""
+    return f"{abs(value):.3f} m {'above' if value >= 0 else 'below'} gamma ({gamma:g} m)"
 
 
 def safety_verdict(safety: Mapping[str, Any], gamma: float,
-                   flown_gamma: float | None = None) -> dict[str, str]:
+                   flown_gamma: float | None = None) -> dict[str, Any]:
     """Pass when the clearance |s_z| - gamma never went negative: on truth when present (what
     physically happened), else on the estimate. ``gamma`` is the requirement
     ([requirements] gamma_m); ``flown_gamma`` the flight's controller's, said when it
-    differs."""
+    differs ("judged at gamma 0.7 m; the flight's controller used 0.3 m")."""
     from quadlog.metrics.requirements import Requirements
 
-    g = Requirements(gamma_m=gamma, flown_gamma_m=flown_gamma).gamma_text()
+    req = Requirements(gamma_m=gamma, flown_gamma_m=flown_gamma)
+    both = f"; {req.gamma_text()}" if req.gamma_differs() else ""
     true = safety.get("min_clearance_true_m")
     est = safety.get("min_clearance_m")
     if true is not None:
         src = safety.get("true_source") or "truth"
         return _v("pass" if true >= 0 else "fail",
-                  f"minimum clearance on {src} {true:.3f} m ({g})")
+                  f"minimum clearance on {src} {_clearance(true, gamma)}{both}")
     if est is not None:
         return _v("pass" if est >= 0 else "fail",
-                  f"minimum clearance on the estimate {est:.3f} m ({g}; no truth)")
+                  f"minimum clearance on the estimate {_clearance(est, gamma)}{both} (no "
+                  "truth)")
     return _v("n/a", "no relative altitude available")
 
 
-def observer_verdict(observer: Mapping[str, Any], judged: str = "") -> dict[str, str]:
+#: a pass that rests on assumed constants the measured flight exceeds: counted as a pass, with
+#: a flag (overall's ``flags``, the batch and regress lines, the index)
+PASS_ASSUMED = "pass-assumed"
+#: the statuses that count as a pass
+PASSING = ("pass", PASS_ASSUMED)
+
+
+def observer_verdict(observer: Mapping[str, Any], judged: str = "") -> dict[str, Any]:
     """Pass when ||eta_hat - eta_f|| <= M_b (20) at every step; ``judged``: the required
-    constants and the flown ones, when they differ (Requirements.observer_text)."""
+    constants and the flown ones, when they differ (Requirements.observer_text). A pass whose
+    measured constants (from the simulator's truth) exceed the assumed ones, or break the bound
+    with them, is PASS_ASSUMED: it rests on the assumption, never "PASS ... exceeded"."""
     n = observer.get("bound_violations")
     if observer.get("eta_f_source") is None or n is None:
         return _v("n/a", "no eta_f reference (needs /sim/eta_f or mocap)")
     r = observer.get("max_error_over_bound")
     rt = f"{r:.3g}" if r is not None else "inf"
-    detail = f"{n} steps above M_b, worst ratio {rt} (eta_f from {observer['eta_f_source']})"
     a = observer.get("assumed_constants") or {}
     mc = observer.get("measured_constants") or {}
+    consts = (f" (E0 {a.get('E0'):g} m/s^2, eta2 {a.get('eta2'):g} m/s^3)"
+              if a.get("E0") is not None and a.get("eta2") is not None else "")
+    detail = f"{n} steps above M_b{consts}, worst ratio {rt} (eta_f from " \
+             f"{observer['eta_f_source']})"
+    details: list[str] = []
     if a:
-        detail += (f"; M_b assumes ||e_eta(0)|| <= {a.get('E0'):g} m/s^2 and "
-                   f"||d eta_f/dt|| <= {a.get('eta2'):g} m/s^3")
+        details.append(f"M_b (20) assumes ||e_eta(0)|| <= {a.get('E0'):g} m/s^2 and "
+                       f"||d eta_f/dt|| <= {a.get('eta2'):g} m/s^3")
+    status = "pass" if n == 0 else "fail"
     if mc.get("E0") is not None and mc.get("eta2") is not None:
         mr = mc.get("max_error_over_bound")
         mt = mc.get("max_error_over_tight_bound")
-        detail += (f"; measured on {mc.get('source', 'truth')}: E0 = {mc['E0']:.3g}, eta2 = "
-                   f"{mc['eta2']:.3g}, worst ratio with them {_g(mr)} (tight {_g(mt)})")
+        details.append(f"measured on {mc.get('source', 'truth')}: E0 = {mc['E0']:.3g} m/s^2, "
+                       f"eta2 = {mc['eta2']:.3g} m/s^3, worst ratio with them {_g(mr)} "
+                       f"(tight {_g(mt)})")
         over = [k for k in ("E0", "eta2") if a.get(k) is not None and mc[k] > a[k]]
         broken = any(isinstance(x, (int, float)) and x > 1 for x in (mr, mt))
         if n == 0 and over:
-            detail += (f"; the pass rests on the assumed {' and '.join(over)}, which the "
-                       "measured flight exceeds")
+            status = PASS_ASSUMED
+            detail = (f"0 steps above M_b{consts} on the assumed {' and '.join(over)}; the "
+                      f"measured flight exceeds {'them' if len(over) > 1 else 'it'}")
         elif n == 0 and broken:
-            detail += ("; the pass rests on the slack of the assumed constants: with the "
-                       "measured ones the bound is exceeded, which (15)-(20) do not allow (the "
-                       "initial attitude transient's coupling, docs/equations.md)")
+            status = PASS_ASSUMED
+            detail = (f"0 steps above M_b{consts}; with the measured constants the worst ratio "
+                      f"is {_g(mr)}: the pass rests on the assumed ones")
+            details.append("(15)-(20) do not allow a measured ratio above 1: the initial "
+                           "attitude transient's coupling (docs/equations.md)")
         elif n == 0:
-            detail += "; it holds with the measured constants too"
+            details.append("it holds with the measured constants too")
     elif mc.get("source"):
-        detail += f"; measured constants {mc['source']}"
+        details.append(f"measured constants {mc['source']}")
     if judged:
-        detail += f"; {judged}"
+        details.insert(0, judged)
     if n and observer.get("e_v_from") not in (None, "mocap"):
-        detail += (f". Why: the bound (15)-(20) assumes the observer is fed the exact e_v; here "
-                   f"it is fed {observer['e_v_from']}, whose noise enters eta_hat = z + alpha "
-                   "e_v directly (docs/equations.md)")
-    return _v("pass" if n == 0 else "fail", detail)
+        detail += (f"; why: fed {observer['e_v_from']}, not the exact e_v (15)-(20) assume")
+        details.append(f"the noise of {observer['e_v_from']} enters eta_hat = z + alpha e_v "
+                       "directly (docs/equations.md)")
+    return _with(_v(status, detail), details)
 
 
 def _g(x: Any) -> str:
@@ -283,10 +323,10 @@ def verdicts(summary: Mapping[str, Any], *, gamma: float, thrust_tol_N: float,
 FAILING = ("fail", "diverged")
 
 
-def overall_of(out: Mapping[str, Mapping[str, str]]) -> dict[str, str]:
+def overall_of(out: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """``overall`` from the other verdicts: "fail" if any is fail or diverged; else "partial"
-    if any is partial (a partial verdict is never a pass); else "pass" if any passes; else
-    "n/a"."""
+    if any is partial (a partial verdict is never a pass); else "pass" if any passes (a
+    PASS_ASSUMED counts, and is named in ``flags``); else "n/a"."""
     items = [(k, v) for k, v in out.items() if k != "overall"]
     failed = [k for k, v in items if v.get("status") in FAILING]
     if failed:
@@ -295,9 +335,20 @@ def overall_of(out: Mapping[str, Mapping[str, str]]) -> dict[str, str]:
     if partial:
         return _v("partial", "n/a (partial: " + ", ".join(partial) + " computed on part of the "
                   "flight only)")
-    if any(v.get("status") == "pass" for _k, v in items):
+    if any(v.get("status") in PASSING for _k, v in items):
+        assumed = [k for k, v in items if v.get("status") == PASS_ASSUMED]
+        if assumed:
+            res = _v("pass", "no verdict failed; " + ", ".join(assumed) + " on assumed "
+                     "constants (pass-assumed)")
+            res["flags"] = [f"{k}: {PASS_ASSUMED}" for k in assumed]
+            return res
         return _v("pass", "no verdict failed")
     return _v("n/a", "nothing could be judged")
+
+
+def is_pass(status: Any) -> bool:
+    """A status that counts as a pass ("pass", "pass-assumed")."""
+    return status in PASSING
 
 
 def apply_partial(out: Mapping[str, Mapping[str, str]], share: float,
@@ -313,10 +364,11 @@ def apply_partial(out: Mapping[str, Mapping[str, str]], share: float,
     for k, v in res.items():
         if k == "overall":
             continue
-        if v.get("status") == "pass":
-            res[k] = _v("partial", f"n/a (partial: {pct}) {v.get('detail', '')}".rstrip())
+        if v.get("status") in PASSING:
+            res[k] = {**v, **_v("partial", f"n/a (partial: {pct}) {v.get('detail', '')}"
+                                .rstrip())}
         elif v.get("status") == "fail":
-            res[k] = _v("fail", f"{v.get('detail', '')} (on {pct})")
+            res[k] = {**v, **_v("fail", f"{v.get('detail', '')} (on {pct})")}
     res["overall"] = overall_of(res)
     return res
 
@@ -329,3 +381,41 @@ def not_flying(out: Mapping[str, Mapping[str, str]], reason: str) -> dict[str, d
     res = {k: _v("n/a", f"n/a: {text}") for k in out if k != "overall"}
     res["overall"] = _v("n/a", f"n/a: {text}")
     return res
+
+
+def count_line(runs: Sequence[Mapping[str, Any] | None], noun: str = "runs") -> str:
+    """The summary line of several runs, counted by their verdicts: ``"14 runs: 0 pass, 14 fail
+    (plausibility 14), 0 errors"``. ``runs``: each run's ``{verdict: status}`` (or the
+    summary's verdicts ``{name: {"status": ...}}``), None for a run that did not complete (an
+    error). A pass-assumed overall is a pass, counted in ``(N on assumed constants)``;
+    partial and n/a runs are counted when there are any."""
+    import collections
+
+    n_pass = n_fail = n_err = n_assumed = 0
+    other: collections.Counter = collections.Counter()
+    failed: collections.Counter = collections.Counter()
+    for r in runs:
+        if r is None:
+            n_err += 1
+            continue
+        st = {k: (v.get("status") if isinstance(v, Mapping) else v) for k, v in r.items()}
+        ov = st.get("overall") or overall_of({k: {"status": s} for k, s in st.items()
+                                              if isinstance(s, str)})["status"]
+        if ov in FAILING:
+            n_fail += 1
+            failed.update(k for k, s in st.items() if k != "overall" and s in FAILING)
+        elif ov in PASSING:
+            n_pass += 1
+            n_assumed += any(s == PASS_ASSUMED for s in st.values())
+        else:
+            other[str(ov)] += 1
+    total = n_pass + n_fail + n_err + sum(other.values())
+    text = f"{total} {noun}: {n_pass} pass"
+    if n_assumed:
+        text += f" ({n_assumed} on assumed constants)"
+    text += f", {n_fail} fail"
+    if failed:
+        text += " (" + ", ".join(f"{k} {n}" for k, n in sorted(failed.items())) + ")"
+    for k, n in sorted(other.items()):
+        text += f", {n} {k}"
+    return text + f", {n_err} error{'s' if n_err != 1 else ''}"

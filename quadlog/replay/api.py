@@ -102,8 +102,9 @@ def replay(log_path: str | Path, config: Any = None,
             (/sim/config, written by ``quadlog simulate``), else the defaults (said in one
             line); "defaults": the defaults.
         state_source: "auto" | "vision" | "detections" | "logged" | "mocap" ("auto": the
-            config's [replay] state_source, then vision when images exist, else logged,
-            detections, mocap).
+            config's [replay] state_source, then the estimator the flight ran
+            (/sim/estimator: noisy_truth -> logged, vision -> vision), then vision when
+            images exist, else logged, detections, mocap).
         out_dir: where to write summary.json, traces.parquet, replay.mcap, report.html; None
             writes nothing.
         profile: topic profile for the reader.
@@ -190,7 +191,9 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
     which = cfg.replay.stamps
     resync = _read_resync(log, log_path, resync_s) if resync_s is not None else None
     requested = state_source if state_source not in ("auto", "", None) else cfg.replay.state_source
-    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg))
+    source_name = choose_source(requested, roles, str(log_path), fixed_target(cfg),
+                                flown=flown_estimator(log)[0] if requested in ("auto", "")
+                                else None)
     note = getattr(log, "command_note", "")
     if note and note not in warnings:
         warnings.append(note)  # normalised commands: their scale rests on [vehicle]

@@ -49,8 +49,14 @@ def fixed_target(cfg: Config) -> bool:
 
 
 def choose_source(requested: str, roles: dict[str, str], log_path: str,
-                  target_position: bool = False) -> str:
-    """Resolve ``auto`` and check the requested source against the log's topics."""
+                  target_position: bool = False, flown: str | None = None) -> str:
+    """Resolve ``auto`` and check the requested source against the log's topics.
+
+    ``auto`` picks by the estimator the flight ran (``flown``, /sim/estimator:
+    quadlog.replay.configs.flown_estimator) before looking at what the log has: a flight on
+    ``noisy_truth`` replays its logged estimate (vision on its frames is another estimator, so
+    its commands cannot match), one on ``vision`` its frames; else vision when images exist,
+    then logged, detections, mocap."""
     if not has_attitude(roles):
         raise MissingTopicError(
             "replay needs the attitude and body rates: an IMU (role imu), or the vehicle's pose "
@@ -63,6 +69,10 @@ def choose_source(requested: str, roles: dict[str, str], log_path: str,
                 "no state source: the log has no images, relative_state, tag_pose or mocap of "
                 "both vehicle and target (or a fixed pad, [replay] target_position)",
                 path=log_path)
+        if flown == "noisy_truth" and "logged" in avail:
+            return "logged"
+        if flown == "vision" and "vision" in avail:
+            return "vision"
         return avail[0]
     if requested not in src.SOURCES:
         raise UsageError(f"unknown state source {requested!r}; choose one of "

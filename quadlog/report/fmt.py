@@ -24,7 +24,8 @@ VERDICT_LABELS = {
 }
 # text symbols make the status readable without colour (print, colour-vision deficiency)
 FLAG = '<span class="flag-mark" title="outside the safe or bounded range">\u26a0 </span>'
-STATUS_TEXT = {"pass": ("\u2714", "PASS"), "fail": ("\u2718", "FAIL"), "n/a": ("\u2013", "N/A")}
+STATUS_TEXT = {"pass": ("\u2714", "PASS"), "fail": ("\u2718", "FAIL"), "n/a": ("\u2013", "N/A"),
+               "pass-assumed": ("\u2714", "PASS (assumed)")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -81,7 +82,7 @@ def status_cell(status: Any) -> str:
     if st not in STATUS_TEXT:
         return f'<td class="st st-na">{escape(str(status))}</td>'
     sym, word = STATUS_TEXT[st]
-    cls = "st-na" if st == "n/a" else f"st-{st}"
+    cls = "st-na" if st == "n/a" else "st-pass" if st == "pass-assumed" else f"st-{st}"
     return f'<td class="st {cls}"><span aria-hidden="true">{sym}</span> {word}</td>'
 
 

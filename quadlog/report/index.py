@@ -28,6 +28,7 @@ REQUIRED = ("status", "reason", "report")
 # value -> (css class, symbol): the symbol keeps the meaning readable without colour
 _BADGES = {
     "pass": ("st-pass", "\u2714"), "ok": ("st-pass", "\u2714"),
+    "pass-assumed": ("st-pass", "\u2714"),
     "fail": ("st-fail", "\u2718"), "failed": ("st-fail", "\u2718"),
     "error": ("st-fail", "\u2718"),
     "n/a": ("st-na", "\u2013"), "skipped": ("st-skip", "\u25cb"),

@@ -92,6 +92,11 @@ def _verdict_row(key: str, v: Mapping[str, Any], strong: bool = False) -> str:
     if strong:
         label = f"<strong>{label}</strong>"
     detail = escape(str(v.get("detail") or ""))
+    more = [str(x) for x in (v.get("details") or []) + (v.get("flags") or [])
+            if isinstance(x, str)]
+    if more:  # the sentences beyond the one-line detail, behind an expander
+        detail += ("<details><summary>more</summary><ul>"
+                   + "".join(f"<li>{escape(x)}</li>" for x in more) + "</ul></details>")
     return (f'<tr id="verdict-{escape(key)}"><th scope="row">{label}</th>'
             f"{status_cell(v.get('status'))}<td>{detail}</td></tr>")
 

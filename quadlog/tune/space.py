@@ -94,7 +94,8 @@ def requirement_keys() -> set[str]:
     observer's bounds of (20))."""
     req = next((f for f in fields(Config) if f.name == "requirements"), None)
     if req is not None:
-        return {f"requirements.{f.name}" for f in fields(req.type)}  # type: ignore[arg-type]
+        # the field's type is a string under postponed annotations: resolve it
+        return {f"requirements.{f.name}" for f in fields(get_type_hints(Config)["requirements"])}
     return {"controller.gamma", "controller.eta_dot_bound", "controller.eta_err0_bound"}
 
 

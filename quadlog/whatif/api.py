@@ -342,19 +342,17 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
     if true is None:
         out["safety"] = _v("n/a", "no true relative altitude")
     else:
+        from quadlog.metrics.verdicts import _clearance
+
+        req = Requirements.of(cfg)
+        both = f"; {gtext}" if req.gamma_differs() else ""
         out["safety"] = _v("pass" if true >= 0 else "fail",
-                           f"minimum true clearance {true:.3f} m ({gtext})")
-    trk = figures.get("tracking", {})
-    band = cfg.replay.settle_band_m
-    ts = trk.get("settling_time_s")
-    if trk.get("position_rmse_m") is None:
-        out["tracking_converged"] = _v("n/a", "no position error")
-    elif ts is None:
-        out["tracking_converged"] = _v("fail", f"||e_p|| does not settle within {band:g} m "
-                                       "by the end")
-    else:
-        out["tracking_converged"] = _v("pass", f"||e_p|| within {band:g} m from t = {ts:.2f} "
-                                       "s to the end")
+                           f"minimum true clearance {_clearance(true, req.gamma_m)}{both}")
+    from quadlog.metrics.verdicts import tracking_verdict
+
+    # the replay's verdict, on the run's reference (the baseline's for a candidate)
+    out["tracking_converged"] = tracking_verdict(figures.get("tracking", {}),
+                                                 cfg.replay.settle_band_m)
     sf = figures.get("effort", {}).get("saturated_fraction")
     if sf is None:
         out["actuators_within_limits"] = _v("n/a", "no actuator model")
