@@ -90,6 +90,10 @@ def _write(path: Path, fmt: str) -> Path:
                     twist=M["geometry_msgs/msg/Twist"](linear=Vec3(x=0, y=0, z=0),
                                                        angular=Vec3(x=0, y=0, z=0)),
                     covariance=cov)) for i in range(N)]),
+        "/ctrl/rates": ("geometry_msgs/msg/Vector3Stamped", [
+            M["geometry_msgs/msg/Vector3Stamped"](header=hdr(i, "base_link"),
+                                                  vector=Vec3(x=0.1, y=0.2, z=0.3))
+            for i in range(N)]),
         "/imu/data": ("sensor_msgs/msg/Imu", [
             M["sensor_msgs/msg/Imu"](
                 header=hdr(i, "base_link"), orientation=Quat(x=0, y=0, z=0, w=1.0),
@@ -170,6 +174,10 @@ def test_topic_flag_maps_every_role(rig: Path, capsys: pytest.CaptureFixture[str
     d = json.loads(capsys.readouterr().out)
     why = {r["role"]: r["topic"] for r in d["role_details"]}
     assert why["truth_vehicle"] == "/groundtruth/odom" and why["mocap_vehicle"] == "/tf"
+    with open_log(rig, topics=TopicsConfig(rate_setpoint="/ctrl/rates")) as lg:
+        # another controller's body-rate setpoints, FLU -> FRD
+        np.testing.assert_allclose(lg.read("rate_setpoint").v, np.tile([0.1, -0.2, -0.3],
+                                                                       (N, 1)))
     from quadlog.cli.options import parse_topics
 
     assert parse_topics(["rate_setpoint=/x", "truth_d_f=/y", "battery=/b"]) == {
@@ -227,3 +235,15 @@ def test_rank_candidates() -> None:
         "/gazebo/groundtruth", "/vrpn_client_node/quad/pose", "/odom", "/orb_slam/pose",
         "/vrpn_client_node/pad/pose"]
     assert rank_candidates("mocap_target", c)[0] == "/vrpn_client_node/pad/pose"
+
+
+def test_a_frame_pair_of_a_real_old_tf_tree(real_bags: Path) -> None:
+    """rosbag.js' example bag: /tf is the old tf/tfMessage, world>turtle1 and world>turtle2
+    1344 times each."""
+    p = real_bags / "rosbagjs_example-lz4.bag"
+    with open_log(p, topics=TopicsConfig(mocap_vehicle="/tf:world>turtle1",
+                                         mocap_target="/tf:world>turtle2")) as lg:
+        got = lg.read_many(["mocap_vehicle", "mocap_target"])
+        assert len(got["mocap_vehicle"]) == len(got["mocap_target"]) == 1344
+        assert np.isfinite(got["mocap_vehicle"].p).all()
+        assert not np.allclose(got["mocap_vehicle"].p, got["mocap_target"].p)

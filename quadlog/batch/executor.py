@@ -82,6 +82,8 @@ class ReplayTask:
     config_source: str = ""
     #: the base ``config`` was resolved on ("flown" / "defaults"), as replay's config_base
     config_base: str = "flown"
+    #: the analysis window (--from, --to, --whole-log); the default: the airborne window
+    window: tuple[str | None, str | None, bool] = (None, None, False)
 
     def failed(self, reason: str, elapsed_s: float = 0.0) -> TaskResult:
         return TaskResult(self.task_id, "failed", one_line(reason), out_dir=self.out_dir,
@@ -152,7 +154,10 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                                "a pattern)", path=task.log_path) from None
         except OSError as err:
             raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
-        key = cache.run_key(log_sha, task.config, state_source=task.state_source,
+        win = tuple(task.window) != (None, None, False)
+        key = cache.run_key(log_sha, task.config,
+                            state_source=(f"{task.state_source} window {list(task.window)}"
+                                          if win else task.state_source),
                             profile=task.profile, rate_hz=task.rate_hz, keep=task.keep)
         if not task.force and cache.is_up_to_date(out, key):
             return TaskResult(task.task_id, "ok", cached=True, out_dir=str(out),
@@ -175,8 +180,11 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
 
             with warnings.catch_warnings():  # they are in each run's summary and report
                 warnings.simplefilter("ignore", ReplayWarning)
-                extra = {} if task.config_base == "flown" else {
+                extra: dict[str, Any] = {} if task.config_base == "flown" else {
                     "config_base": task.config_base}
+                if win:
+                    extra.update(from_=task.window[0], to=task.window[1],
+                                 whole_log=task.window[2])
                 rr = replay_fn(task.log_path, config=cfg, state_source=task.state_source,
                                out_dir=out, profile=task.profile, rate_hz=task.rate_hz,
                                progress=False, **extra)
@@ -190,9 +198,13 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
         drop_outputs(out, [n for n in OUTPUT_FILES if n not in task.keep])
         summary = _load_summary(out)
         written = [n for n in task.keep if (out / n).exists()]
-        # a replay that stopped before the end of the log (or could not write a file) kept
-        # partial results: the row keeps them, flagged, and the batch exits 2
-        bad = getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+        # a replay that stopped before the end of the log (or could not write a file), or of a
+        # log read only in part (data lost to damage or a cut: the summary's data_loss), or
+        # whose streams cover less than [replay] partial_share of the flight (coverage.partial),
+        # kept partial results: the row keeps them, flagged (never cached), and the batch exits 2
+        bad = (getattr(rr, "write_error", None) or getattr(rr, "stopped", None)
+               or _loss_reason(summary)
+               or ((summary or {}).get("coverage") or {}).get("partial"))
         status = "partial" if bad else "ok"
         cache.write_stamp(out, key, status=status, reason=one_line(bad) if bad else None,
                           extra={"log_sha256": log_sha, "files": written})
@@ -202,6 +214,16 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
+
+
+def _loss_reason(summary: Any) -> str | None:
+    """"data loss: ..." from a summary that lists data lost to damage or a cut (its
+    ``data_loss``, quadlog.errors.DataLoss), else None: such a row is partial, never ok."""
+    lost = list((summary or {}).get("data_loss") or []) if isinstance(summary, dict) else []
+    if not lost:
+        return None
+    more = f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""
+    return f"data loss: {lost[0]}{more}"
 
 
 @dataclass(frozen=True)
@@ -285,8 +307,17 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
             raise
         doc = r.to_dict()
         written = [f for f in files if (out / f).exists()]
-        cache.write_stamp(out, key, status="ok", extra={"log_sha256": log_sha, "files": written})
-        return TaskResult(task.task_id, "ok", out_dir=str(out), summary=index_view(doc),
+        # a file that could not be written or a run that could not be flown: partial, and
+        # never cached as ok (the next batch re-runs it; "1 up to date" kept a broken run)
+        failed = [x.name for x in r.runs if x.status == "failed"]
+        why = "; ".join([*([r.write_error] if r.write_error else []),
+                         *([f"run{'s' if len(failed) > 1 else ''} {', '.join(failed)} could "
+                            "not be flown"] if failed else [])])
+        status = "partial" if why else "ok"
+        cache.write_stamp(out, key, status=status, reason=why or None,
+                          extra={"log_sha256": log_sha, "files": written})
+        return TaskResult(task.task_id, status, one_line(why) if why else None,
+                          out_dir=str(out), summary=index_view(doc),
                           elapsed_s=time.perf_counter() - t0)
     except Exception as err:  # noqa: BLE001 - every failure becomes a row of the index
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)

@@ -10,9 +10,11 @@ from typing import Any
 
 import numpy as np
 
+from quadlog.report.fmt import get
 from quadlog.report.model import (
     C_BLUE,
     C_GREEN,
+    C_GREY,
     C_ORANGE,
     C_RED,
     XYZ,
@@ -46,6 +48,60 @@ def panel_observer(ctx: Ctx) -> Panel:
                                       if (e := col(r.df, "e_eta_norm")) is None
                                       or (m := col(r.df, "M_b")) is None else e > m, C_RED)],
                         log=True, height=240)], section="estimation")
+
+
+#: the 95 % two-sided band of a chi-square with 3 degrees of freedom (the NIS of a 3-D
+#: position update when the filter's noises are right), scipy.stats.chi2.ppf(0.025 / 0.975, 3)
+NIS_BAND = (0.2158, 9.3484)
+
+
+@panel
+def panel_kalman(ctx: Ctx) -> Panel:
+    """Kalman filter health: innovations, NIS, covariance."""
+    pid, title = "plot-kalman", "Kalman filter health: innovations, NIS and covariance"
+    if not any("kf_nis" in r.df.columns or "kf_P_pos" in r.df.columns for r in ctx.runs):
+        src = get(ctx.summary, "state_source")
+        if src in ("logged", "mocap"):  # the section says once that no filter ran
+            return Panel(pid, title, "", omit=True, section="estimation")
+        return Panel(pid, title, "", missing="no filter-health columns (kf_innov_*, kf_nis, "
+                     "kf_P_*) in the traces: they are recorded where the replay runs the "
+                     "Kalman filter (the vision and detections sources)", section="estimation")
+    notes = []
+    for r in ctx.runs:
+        nis = col(r.df, "kf_nis")
+        if nis is None:
+            continue
+        v = nis[np.isfinite(nis)]
+        inside = float(np.mean((v >= NIS_BAND[0]) & (v <= NIS_BAND[1])))
+        mean = float(np.mean(v))
+        verdict = ("consistent" if 0.5 * 3 <= mean <= 2 * 3 and inside >= 0.8 else
+                   "too small: the filter's noises (kalman.position_noise, accel_noise) are "
+                   "larger than the measurements' and the motion's (over-cautious)"
+                   if mean < 1.5 else
+                   "too large: the filter is over-confident (its noises are smaller than the "
+                   "measurements' or the motion's)")
+        who = f"{r.name}: " if len(ctx.runs) > 1 else ""
+        notes.append(f"{who}{len(v)} position updates; mean NIS {mean:.3g} (3 expected), "
+                     f"{100 * inside:.1f} % inside the 95 % band (95 % expected): {verdict}.")
+    return Panel(pid, title,
+                 "The relative-position Kalman filter of Remark 1 as it ran in this replay. "
+                 "Innovations y = Z - H X_{k,k-1} of each position update [m] (world, z "
+                 "down); normalised innovation squared NIS = y^T S^-1 y (S = H P H^T + O), "
+                 f"which is chi-square with 3 degrees of freedom when the filter's noises are "
+                 f"right: its 95 % band [{NIS_BAND[0]:g}, {NIS_BAND[1]:g}] in red, log scale; "
+                 "the traces of the position and velocity covariance at every step (they grow "
+                 "in a dropout and drop at an update).",
+                 [Chart("innovation [m]", [Series(f"y_{a}", c(f"kf_innov_{a}"), XYZ[i], sparse=True)
+                                           for i, a in enumerate("xyz")],
+                        refs=[(0.0, "", "#999999")], height=170),
+                  Chart("NIS (log)", [Series("NIS", c("kf_nis"), C_BLUE, sparse=True)],
+                        refs=[(NIS_BAND[0], "2.5 %", C_RED), (3.0, "3 (mean)", C_GREY),
+                              (NIS_BAND[1], "97.5 %", C_RED)], log=True, height=170),
+                  Chart("tr P_ss [m^2] (log)", [Series("tr P (position)", c("kf_P_pos"),
+                                                       C_GREEN)], log=True, height=170),
+                  Chart("tr P_vv [m^2/s^2] (log)", [Series("tr P (velocity)", c("kf_P_vel"),
+                                                           C_ORANGE)], log=True, height=170)],
+                 notes=notes, section="estimation", wide=True, chart_cols=2)
 
 
 @panel
@@ -296,3 +352,104 @@ def panel_frames(ctx: Ctx) -> Panel:
             "not extracted by this replay)"
         return Panel(pid, title, caption, missing=str(why), section="vision")
     return Panel(pid, title, caption, html=frames_html(frames), section="vision")
+
+
+def _log_t(ctx: Ctx, rec: Mapping[str, Any]) -> np.ndarray | None:
+    """A log record's times on the first run's chart axis (its ``t_log_s`` minus the run's
+    offset to the log start), or None when the offset is unknown."""
+    from quadlog.report.panels import log_offset_s
+
+    if not ctx.runs or rec.get("t_log_s") is None:
+        return None
+    off = log_offset_s(ctx.runs[0])
+    return None if off is None else np.asarray(rec["t_log_s"], dtype=float) - off
+
+
+#: severity colours of the messages' markers (syslog levels)
+LEVEL_COLOURS = {0: "#B2182B", 1: "#B2182B", 2: "#B2182B", 3: "#D55E00", 4: "#E69F00",
+                 5: "#0072B2", 6: "#555555", 7: "#999999"}
+
+
+def message_marks(ctx: Ctx) -> list[list[Any]]:
+    """[t, level, text] of the log's messages at warning level or worse, on the chart axis:
+    drawn as marks along the bottom of every time chart (the table lists them all)."""
+    msgs = ctx.extras.get("log_messages")
+    if not isinstance(msgs, Mapping):
+        return []
+    t = _log_t(ctx, msgs)
+    if t is None:
+        return []
+    lv = np.asarray(msgs["level"], dtype=int)
+    return [[float(t[i]), int(lv[i]), str(msgs["text"][i])[:120]]
+            for i in np.flatnonzero(lv <= 4)[:300]]
+
+
+@panel
+def panel_log_messages(ctx: Ctx) -> Panel:
+    """The log's own messages."""
+    from html import escape
+
+    from quadlog.report.logrecords import LEVEL_NAMES
+
+    pid, title = "plot-log-messages", "The log's own messages"
+    msgs = ctx.extras.get("log_messages")
+    if not isinstance(msgs, Mapping) or not len(msgs.get("text") or []):
+        return Panel(pid, title, "", missing="no text messages in this log (ULog logged "
+                     "messages, rosout, mavros / PX4 status text: role log_messages)",
+                     section="log")
+    t = _log_t(ctx, msgs)
+    tl = msgs.get("t_log_s")
+    rows = []
+    for i, text in enumerate(msgs["text"]):
+        lv = int(msgs["level"][i])
+        name = LEVEL_NAMES.get(lv, str(lv))
+        tc = f"{t[i]:.3f}" if t is not None else "n/a"
+        tlog = f"{tl[i]:.3f}" if tl is not None else "n/a"
+        who = msgs["name"][i] if msgs.get("name") else ""
+        rows.append(f'<tr class="lv{lv}"><td class="num">{tc}</td><td class="num">{tlog}</td>'
+                    f'<td><span style="color:{LEVEL_COLOURS.get(lv, "#555")}">●</span> '
+                    f"{escape(name)}</td><td>{escape(str(who))}</td>"
+                    f"<td>{escape(str(text))}</td></tr>")
+    notes = [str(n) for n in ctx.extras.get("log_records_notes") or []]
+    n_warn = int(np.sum(np.asarray(msgs["level"], dtype=int) <= 4))
+    table = ('<div class="msgwrap"><table class="msgs" id="log-messages"><thead><tr>'
+             '<th scope="col">t [s]</th><th scope="col">log time [s]</th><th scope="col">'
+             'level</th><th scope="col">from</th><th scope="col">message</th></tr></thead>'
+             "<tbody>" + "".join(rows) + "</tbody></table></div>")
+    return Panel(pid, title,
+                 f"{len(rows)} messages from {msgs.get('source', 'the log')}, in time order; "
+                 "t on the charts' axis (from the first replayed step), log time from the "
+                 f"log's start. The {n_warn} at warning level or worse are marked along the "
+                 "bottom of every time chart (▲, coloured by severity).",
+                 html=table, notes=notes, section="log", wide=True)
+
+
+@panel
+def panel_battery(ctx: Ctx) -> Panel:
+    """Battery voltage and current."""
+    bat = ctx.extras.get("battery")
+    pid, title = "plot-battery", "Battery: voltage, current and remaining charge"
+    if not isinstance(bat, Mapping):
+        return Panel(pid, title, "", missing="no battery topic in this log (role battery: "
+                     "sensor_msgs/BatteryState, PX4 battery_status)", section="log")
+
+    def x(r: Run) -> np.ndarray | None:
+        return _log_t(ctx, bat) if r is ctx.runs[0] else None
+
+    def field(key: str) -> Getter:
+        return lambda r: (np.asarray(bat[key], dtype=float) if r is ctx.runs[0]
+                          and bat.get(key) is not None else None)
+
+    def pct(r: Run) -> np.ndarray | None:
+        a = field("remaining")(r)
+        return None if a is None else 100.0 * a
+
+    return Panel(pid, title,
+                 f"As logged ({bat.get('source', 'battery topic')}), on the charts' time axis; "
+                 "a voltage sag under load and the current show how hard the motors work.",
+                 [Chart("voltage [V]", [Series("voltage", field("voltage_v"), C_BLUE)], x=x,
+                        height=160),
+                  Chart("current [A]", [Series("current", field("current_a"), C_ORANGE)], x=x,
+                        height=160),
+                  Chart("remaining [%]", [Series("remaining", pct, C_GREEN)], x=x,
+                        height=160)], section="log", chart_cols=2, wide=True)

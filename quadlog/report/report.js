@@ -68,6 +68,7 @@
         var base = {label: label, stroke: colour, width: s.width, dash: dash, spanGaps: false,
                     points: {show: false}, value: function (u, v) { return fmt(v); }};
         if (s.step) { base.paths = uPlot.paths.stepped({align: 1}); }
+        if (s.sparse) { base.spanGaps = true; base.points = {show: true, size: 4, width: 1}; }
         if (s.envelope) {
           var mean = decode(r, cc.keys[0]), lo = decode(r, cc.keys[1]), hi = decode(r, cc.keys[2]);
           tab.push(mean, hi, lo);
@@ -108,7 +109,7 @@
         if (b > a - 1) { ctx.fillRect(a, top, Math.max(b - a, 1), h); }
       });
     });
-    if (ch.time) { drawPhases(u); }
+    if (ch.time) { drawPhases(u); drawMessages(u); }
     if (ch.time) {
       SPEC.runs.forEach(function (run) {
         if (run.diverged_at_s == null) { return; }
@@ -161,6 +162,21 @@
         ctx.fillStyle = "#333"; ctx.textAlign = "left";
         ctx.fillText(m[2], s[0] + 2 * dpr, top + 3 * hb - 2 * dpr);
       }
+    });
+  }
+
+  // The log's warnings and errors: a small triangle each along the bottom of a time chart,
+  // coloured by severity (the Log section's table has their text).
+  function drawMessages(u) {
+    var run = SPEC.runs[0];
+    if (!run || !run.messages) { return; }
+    var ctx = u.ctx, dpr = devicePixelRatio, y = u.bbox.top + u.bbox.height, s = 5 * dpr;
+    run.messages.forEach(function (m) {
+      var x = u.valToPos(m[0], "x", true);
+      if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) { return; }
+      ctx.fillStyle = run.level_colors[String(m[1])] || "#555";
+      ctx.beginPath(); ctx.moveTo(x, y - s * 1.6); ctx.lineTo(x - s, y); ctx.lineTo(x + s, y);
+      ctx.closePath(); ctx.fill();
     });
   }
 
@@ -384,6 +400,17 @@
           setScale: [syncScales]
         }
       };
+      if (ch.log) {  // whole decades, with the positive reference lines (a band) in view
+        opts.scales.y.range = function (u, mn, mx) {
+          if (mn == null || mx == null || !(mn > 0) || !(mx > 0)) { return [0.1, 10]; }
+          ch.refs.forEach(function (rf) {
+            if (rf.y > 0) { mn = Math.min(mn, rf.y); mx = Math.max(mx, rf.y); }
+          });
+          var lo = Math.floor(Math.log10(mn)), hi = Math.ceil(Math.log10(mx));
+          if (hi <= lo) { hi = lo + 1; }
+          return [Math.pow(10, lo), Math.pow(10, hi)];
+        };
+      }
       if (!ch.log) {  // the reference lines (gamma, the setpoint, limits) stay in view
         opts.scales.y.range = function (u, mn, mx) {
           if (mn == null || mx == null) { return [0, 1]; }
