@@ -94,4 +94,4 @@ def test_real_px4_flight_is_judged_on_its_setpoints(px4_events: Path, tmp_path: 
     assert 0.05 < s["rmse_m"] < 0.3  # PX4 follows its own trajectory to a decimetre or so
     v = d["verdicts"]["tracking_converged"]
     assert v["detail"].startswith("against the log's own setpoints (trajectory_setpoint)")
-    assert "the paper's s_d is not its reference" in v["detail"]
+    assert any("the paper's s_d is not its reference" in x for x in v["details"])

@@ -80,12 +80,12 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     tq_vals = "[" + ", ".join(f"{x:.3g}" for x in tq) + "] N m" if not no_torque else ""
     tq_text = ("torque not in the log" if no_torque else
                f"torque RMSE {tq_vals} (allowed {a_tq:.3g} N m)")
-    flag = implausible_flag(commands)
+    flag = implausible_flag(commands, short=True)
     upto = commands.get("up_to_s")
     span = f" (up to the divergence at t = {upto:.2f} s)" if upto is not None else ""
     diverged = bool(divergence and divergence.get("diverged")
                     and state_source not in (None, "logged"))
-    details: list[str] = []
+    details: list[str] = [implausible_flag(commands).strip(" []")] if flag else []
     rates = commands.get("rates") or {}
     rt = rates.get("rmse_rad_s")
     if rt:
@@ -97,8 +97,7 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
         flown = f"the log was flown by {other_controller}, not the paper's stack"
         if diverged:
             v = _v("diverged", f"replay diverged at t = {divergence.get('t_s'):.2f} s; "  # type: ignore[union-attr]
-                               f"commands not comparable ({DIFFERENT_CONTROLLER})")
-            details.insert(0, info)
+                               f"commands not comparable ({DIFFERENT_CONTROLLER}); {info}")
         else:
             v = _v("n/a", f"{DIFFERENT_CONTROLLER}: {info}")
         v["reason"] = DIFFERENT_CONTROLLER
@@ -119,10 +118,11 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
         bound = (divergence.get("bounds") or {}).get(name)
         peak = (divergence.get("peak") or {}).get(name)
         return _with(_v("diverged",
-                        f"diverged at t = {t:.2f} s: the replayed {name} left its physical "
-                        f"bound ({bound:.3g}; peak {peak:.3g}) for "
-                        f"{divergence.get('window_s', 0):g} s"),
-                     [f"open-loop replay on {state_source} inputs integrates their difference "
+                        f"diverged at t = {t:.2f} s: the replayed {name} left its bound "
+                        f"({bound:.3g}; peak {peak:.3g}); thrust RMSE {th:.3g} N{flag}{span}"),
+                     [f"the replayed {name} stayed outside its physical bound for "
+                      f"{divergence.get('window_s', 0):g} s",
+                      f"open-loop replay on {state_source} inputs integrates their difference "
                       "from the onboard ones", detail, "--resync S compares k-step-ahead "
                       "commands, --state-source logged is the exact check", *details])
     rms_tq = commands["torque"].get("rms_norm_Nm")
@@ -141,7 +141,7 @@ def commands_verdict(commands: Mapping[str, Any], thrust_tol_N: float,
     return _with(_v("fail", detail), details)
 
 
-def implausible_flag(commands: Mapping[str, Any]) -> str:
+def implausible_flag(commands: Mapping[str, Any], short: bool = False) -> str:
     """" [implausible: ...]" when the replayed commands lie far outside what the vehicle's
     motors can give (``commands.replayed_plausible`` False: the plausibility rule's far-outside
     test), else "": said beside the figure, never a plain number."""
@@ -153,6 +153,8 @@ def implausible_flag(commands: Mapping[str, Any]) -> str:
     tmax = commands.get("t_max_N")
     if not (isinstance(mth, (int, float)) and tmax):
         return " [implausible: the replayed commands lie far outside the motors' attainable set]"
+    if short:  # beside the figure in a one-sentence detail; the full flag goes to details
+        return f" [implausible: the replayed commands reach |f| {mth:.3g} N]"
     tq = f" and |tau| {max(mtq):.3g} N m" if mtq else ""
     return (f" [implausible: the replayed commands reach |f| {mth:.3g} N{tq}, "
             f"{100 * share:.3g} % of the steps far outside what motors of {tmax:g} N each can "
@@ -478,8 +480,8 @@ def setpoint_tracking_verdict(sp: Mapping[str, Any] | None, band_m: float,
         return _v("n/a", f"another controller flew ({controller}): tracking is judged against "
                          f"the log's own position setpoints, and there are none to use ({why}); "
                          "the paper's s_d is not its reference")
-    detail = (f"||p - p_sp|| RMSE {sp['rmse_m']:.3g} m (band {band_m:g} m), max "
-              f"{sp['max_m']:.3g} m at t = {sp['max_time_s']:.2f} s, against {sp['reference']}")
+    detail = (f"against {sp['reference']}: ||p - p_sp|| RMSE {sp['rmse_m']:.3g} m (band "
+              f"{band_m:g} m), max {sp['max_m']:.3g} m at t = {sp['max_time_s']:.2f} s")
     return _with(_v("pass" if sp["rmse_m"] <= band_m else "fail", detail),
                  [f"within the band on {100 * sp['within_band_share']:.0f} % of {sp['n']} "
                   "samples (t from the log start)",
