@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from quadlog.config_overlay import LOG, key_sources
 from quadlog.errors import MissingTopicError, QuadlogError
 from quadlog.sim.plant import QuadPlant
 from quadlog.sim.runner import SimResult, simulate_to_log
@@ -70,8 +71,9 @@ def sim_b(tmp_path_factory: pytest.TempPathFactory) -> tuple[SimResult, Path]:
 
 @pytest.fixture(scope="module")
 def rec_b(sim_b: tuple[SimResult, Path]) -> tuple[Reconstruction, dict[str, Any]]:
-    rec, cfg, notes = reconstruct_log(sim_b[1])
-    assert any("/sim/config" in n for n in notes)  # the flight's own config (m, J)
+    rec, cfg, _notes = reconstruct_log(sim_b[1])
+    # the flight's own config (m, J) from /sim/config: the log is the source of its vehicle keys
+    assert key_sources(cfg)["vehicle.m"] == LOG
     return rec, _truth(sim_b[1], rec)
 
 
