@@ -398,7 +398,8 @@ def phases_from_motion(t_s: np.ndarray, thrust_N: np.ndarray, hover_N: float, en
     # sample, a controller's first command, is no ground)
     first = t <= t[0] + HOLD_DOWN_S
     state_air = not (bool(low_still[first].all()) and t[-1] - t[0] >= HOLD_DOWN_S)
-    ground_h: list[float] = []
+    # the resting height: the mean height of the samples on the ground so far (running sums)
+    g_sum, g_n = 0.0, 0
     run_start = 0
     for k in range(t.size):
         if state_air:
@@ -409,18 +410,16 @@ def phases_from_motion(t_s: np.ndarray, thrust_N: np.ndarray, hover_N: float, en
                 while j > 0 and low_still[j - 1]:
                     j -= 1
                 air[j:k + 1] = False
-                ground_h = [float(x) for x in h[j:k + 1]] if h is not None else []
+                g_sum, g_n = (float(np.sum(h[j:k + 1])), k + 1 - j) if h is not None else (0, 0)
                 run_start = j
             else:
                 air[k] = True
         else:
             if h is not None:
-                if not low_still[k] and ground_h and h[k] - float(np.median(ground_h)) > RISE_M:
+                if not low_still[k] and g_n and h[k] - g_sum / g_n > RISE_M:
                     state_air = True
-                elif low_still[k]:
-                    ground_h.append(float(h[k]))
-                elif not ground_h:
-                    ground_h.append(float(h[k]))
+                elif low_still[k] or not g_n:
+                    g_sum, g_n = g_sum + float(h[k]), g_n + 1
             elif up_thrust[k]:
                 state_air = True
                 j = k
