@@ -40,8 +40,15 @@ def test_resync_bounds_an_inexact_replay(sim_log):
     base = replay(sim_log, state_source="detections", report=False, overlay=False)
     rs = replay(sim_log, state_source="detections", report=False, overlay=False, resync_s=0.1)
     assert rs.summary.commands["resync"]["n"] == pytest.approx(30, abs=1)
-    a = np.linalg.norm(base.summary.commands["torque"]["rmse_Nm"])
-    b = np.linalg.norm(rs.summary.commands["torque"]["rmse_Nm"])
+    # over the whole run (a diverged open-loop replay's summary figures stop at the
+    # divergence: commands.up_to_s), the torque error with and without --resync
+
+    def rmse(tr):
+        e = tr[["tau_x", "tau_y", "tau_z"]].to_numpy() - tr[
+            ["tau_log_x", "tau_log_y", "tau_log_z"]].to_numpy()
+        return np.linalg.norm(np.sqrt(np.mean(e * e, axis=0)))
+
+    a, b = rmse(base.traces), rmse(rs.traces)
     assert b < 0.5 * a
     assert any("k-step-ahead" in w for w in rs.summary.warnings)
 

@@ -217,7 +217,13 @@ def test_mocap_source_close_to_logged(flight):
     r = replay("flight.mcap", config=cfg, state_source="mocap", log=log)
     # mocap s is exact here and e_v a filtered derivative: commands close, not exact
     assert r.summary.state_source == "mocap"
-    assert r.summary.commands["thrust"]["rel_rmse"] < 0.05
+    tr = r.traces
+    rel = np.sqrt(np.mean((tr["f"] - tr["f_log"]) ** 2)) / np.sqrt(np.mean(tr["f_log"] ** 2))
+    assert rel < 0.05  # over the whole run
+    # the open-loop replay's V_T (36) leaves its bound: the summary's figures stop there
+    c = r.summary.commands
+    if r.summary.divergence.get("diverged"):
+        assert c["up_to_s"] == r.summary.divergence["t_s"] and c["thrust"]["rel_rmse"] < 0.15
 
 
 def test_missing_source_names_the_available_ones(flight):
