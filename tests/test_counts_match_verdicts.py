@@ -85,3 +85,20 @@ def test_regress_compares_two_replay_folders(logs, tmp_path, capsys):
     assert run(["regress", str(a), str(b)]) == 0
     out = capsys.readouterr().out
     assert "regress: pass" in out and "0 regressions; candidate 1 runs: 0 pass, 1 fail" in out
+
+
+def test_the_paper_pipeline_declares_its_expected_outcomes(repo_root):
+    """Every run of pipelines/paper.toml fails plausibility (Table I's gains against four 8 N
+    motors), Sim A fails safety, the experiments observer_bound: declared, so that the batch
+    reads "as expected" rather than as a wall of red."""
+    from quadlog.batch.index import outcome
+    from quadlog.batch.pipeline import load_pipeline
+
+    p = load_pipeline(repo_root / "pipelines" / "paper.toml")
+    assert len(p.expect) == 7
+    assert all(e.get("plausibility") == "fail" for e in p.expect.values())
+    sim_a = next(e for k, e in p.expect.items() if k.endswith("sim_a.mcap"))
+    assert sim_a["safety"] == "fail"
+    row = {"status": "ok", "safety": "fail", "plausibility": "fail",
+           "observer_bound": "pass-assumed"}
+    assert outcome(row, sim_a) == "as expected"

@@ -221,7 +221,8 @@ def _check_keys(d: Mapping[str, Any], allowed: set[str], where: str, path: str) 
 
 
 #: what an expectation may name, and the outcomes it may expect
-EXPECT_VERDICTS = ("overall", "commands_match", "safety", "observer_bound", "tracking_converged")
+EXPECT_VERDICTS = ("overall", "commands_match", "safety", "observer_bound", "tracking_converged",
+                   "plausibility")
 EXPECT_VALUES = ("pass", "fail", "n/a")
 
 
