@@ -365,24 +365,26 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
     if true is None:
         out["safety"] = _v("n/a", "no true relative altitude")
     else:
+        from quadlog.metrics.verdicts import _clearance
+
+        req = Requirements.of(cfg)
+        both = f"; {gtext}" if req.gamma_differs() else ""
         out["safety"] = _v("pass" if true >= 0 else "fail",
-                           f"minimum true clearance {true:.3f} m ({gtext})")
+                           f"minimum true clearance {_clearance(true, req.gamma_m)}{both}")
+    from quadlog.metrics.verdicts import tracking_verdict
+
+    # the replay's verdict, on the run's reference (the baseline's for a candidate)
     trk = figures.get("tracking", {})
-    band = cfg.replay.settle_band_m
-    ts = trk.get("settling_time_s")
-    if trk.get("position_rmse_m") is None:
-        out["tracking_converged"] = _v("n/a", "no position error")
-    elif ts is None:
-        out["tracking_converged"] = _v("fail", f"||e_p|| does not settle within {band:g} m "
-                                       "by the end")
-    else:
-        mg = trk.get("settling_margin_m")
-        firm = ("" if mg is None else
-                f"; margin {1e3 * mg:.1f} mm to the band edge over the final window"
-                + (" (fragile: under a tenth of the band, the settling time can move a lot)"
-                   if trk.get("settling_fragile") else ""))
-        out["tracking_converged"] = _v("pass", f"||e_p|| within {band:g} m from t = {ts:.2f} "
-                                       f"s to the end{firm}")
+    tv = tracking_verdict(trk, cfg.replay.settle_band_m)
+    mg = trk.get("settling_margin_m")
+    if tv["status"] == "pass" and mg is not None:  # how firm the settling time is
+        tv["detail"] += f"; margin {1e3 * mg:.1f} mm to the band edge"
+        if trk.get("settling_fragile"):
+            tv["detail"] += " (fragile)"
+            tv.setdefault("details", []).append(
+                "fragile: the margin over the final window is under a tenth of the band, so "
+                "the settling time can move a lot")
+    out["tracking_converged"] = tv
     sf = figures.get("effort", {}).get("saturated_fraction")
     if sf is None:
         out["actuators_within_limits"] = _v("n/a", "no actuator model")
