@@ -162,8 +162,19 @@ def test_many_images_in_the_pool(tmp_path: Path, capsys: pytest.CaptureFixture[s
     bad = tmp_path / "im_bad.png"
     bad.write_bytes(b"\x89PNG garbage")
     assert run(["detect", *files, str(bad), "--json", "--workers", "2"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
     assert len(err) == 1 and "im_bad.png" in err[0]
+    # a bad image is reported and detect goes on: the good ones' detections are all there,
+    # wherever the bad one sits (it used to abort with nothing for the good ones)
+    assert [d["id"] for d in json.loads(cap.out)] == list(range(30, 39))
+    for order in ([str(bad), *files], [*files[:4], str(bad), *files[4:]]):
+        assert run(["detect", *order, "--json", "--workers", "2"]) == 2
+        cap = capsys.readouterr()
+        assert [d["id"] for d in json.loads(cap.out)] == list(range(30, 39))
+        assert len(cap.err.strip().splitlines()) == 1
+    assert run(["detect", files[0], str(bad), "--json", "--workers", "1"]) == 2
+    assert [d["id"] for d in json.loads(capsys.readouterr().out)] == [30]
 
 
 def test_same_name_in_two_folders_and_tag_size_without_camera(

@@ -113,32 +113,46 @@ PARALLEL_IMAGES = 8
 
 
 def _images_parallel(paths: list[Path], vision: Any, workers: int, camera: Any,
-                     emit: Any) -> None:
+                     emit: Any, bad: list[str]) -> list[Path]:
     """Detect many image files in the pool: the parent reads the file bytes, the workers decode
-    them (the parent never holds decoded frames)."""
+    them (the parent never holds decoded frames). An unreadable file is reported in ``bad``
+    (one line each) and skipped; returns the files not done after a damaged one stopped the
+    pool's stream (the caller detects them one by one)."""
     from quadlog.vision.parallel import DetectPool
+
+    sent: list[Path] = []
 
     def blobs() -> Iterator[bytes]:
         for q in paths:
             try:
                 data = q.read_bytes()
             except OSError as err:
-                raise QuadlogError(f"cannot read image: {err.strerror or err}", path=q) from None
+                bad.append(f"{q}: cannot read image: {err.strerror or err}")
+                continue
             if not data:
-                raise QuadlogError("cannot read image (empty file)", path=q)
+                bad.append(f"{q}: cannot read image (empty file)")
+                continue
+            sent.append(q)
             yield data
 
     if camera is not None and paths:  # the calibration's size, checked on the first file
         first = _read_image(paths[0])
         _check_size(first, camera, paths[0])
+    done = 0
     with DetectPool(vision, workers, camera=camera) as pool:
         results = pool.map(blobs())
-        for q in paths:
+        while True:
             try:
                 dets = next(results)
+            except StopIteration:
+                return []
             except ValueError:
-                raise QuadlogError("cannot read image (empty, damaged or not an image "
-                                   "format)", path=q) from None
+                q = sent[done]
+                bad.append(f"{q}: cannot read image (empty, damaged or not an image format)")
+                rest = paths[paths.index(q) + 1:]
+                return rest
+            q = sent[done]
+            done += 1
             emit(str(q), None, dets, camera, None, f"{q.stem}_det.png")
 
 
@@ -256,6 +270,7 @@ def register(app: typer.Typer) -> None:
                   "intrinsics in its camera section (fx, fy, cx, cy, width, height)",
                   file=sys.stderr)
         image_det = None
+        bad: list[str] = []  # images that could not be read: reported, then exit 2
         done: set[int] = set()
         for j, (p, k) in enumerate(jobs):
             if j in done:
@@ -265,15 +280,18 @@ def register(app: typer.Typer) -> None:
                 while run_[-1] + 1 < len(jobs) and jobs[run_[-1] + 1][1] == "image":
                     run_.append(run_[-1] + 1)
                 done.update(run_)
+                files = [jobs[i][0] for i in run_]
                 if len(run_) >= PARALLEL_IMAGES and draw is None and workers != 1:
-                    _images_parallel([jobs[i][0] for i in run_], vision, workers, cfg_camera,
-                                     emit)
-                    continue
-                if image_det is None:
+                    files = _images_parallel(files, vision, workers, cfg_camera, emit, bad)
+                if files and image_det is None:
                     image_det = make_detector(vision, camera=cfg_camera)
-                for i in run_:
-                    q = jobs[i][0]
-                    gray = _read_image(q)
+                for q in files:  # a bad image is reported and skipped; the others go on
+                    try:
+                        gray = _read_image(q)
+                    except QuadlogError as err:
+                        bad.append(str(err))
+                        continue
+                    assert image_det is not None
                     emit(str(q), gray, image_det.detect(gray), cfg_camera, None,
                          f"{q.stem}_det.png")
                 continue
@@ -321,6 +339,11 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(records))
         elif not quiet:
             typer.echo(f"{len(records)} tags in {n_frames} frames")
+        for b in bad[:-1]:
+            print(f"quadlog: warning: {b}", file=sys.stderr)
+        if bad:  # the good images' detections are out; the run still had bad input
+            more = f" ({len(bad)} images could not be read)" if len(bad) > 1 else ""
+            raise QuadlogError(f"{bad[-1]}{more}")
         return EXIT_OK
 
 

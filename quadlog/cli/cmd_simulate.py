@@ -184,7 +184,6 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
     if json_out:
         typer.echo(json.dumps(cmp_.to_dict(), indent=2))
         return EXIT_OK
-    from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
@@ -205,7 +204,9 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
                   f"{r.jerk_max_m_s3:.2f}", f"{r.jerk_rms_all_m_s3:.2f}",
                   f"{r.thrust_energy_N2s:.2f}",
                   f"{r.thrust_mean_N:.3f}", f"{100 * r.cbf_active_fraction:.0f} %")
-    con = Console()
+    from quadlog.cli.options import console
+
+    con = console()  # piped: 200 columns, as every table
     con.print(t)
     for line in cmp_.findings():
         con.print(escape(f"paper's claim: {line}"))

@@ -40,13 +40,13 @@ def _fmt(x: Any, unit: str = "") -> str:
 
 
 def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
-    from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
+    from quadlog.cli.options import console
     from quadlog.whatif.outputs import _get
 
-    con = Console(highlight=False)
+    con = console()  # piped: 200 columns like every table (sweep headers kept whole)
     ctl = d.get("log", {}).get("controller") or {}
     warnings = list(d.get("warnings", []))
     if ctl and not ctl.get("baseline_is_flown", True) and warnings:
