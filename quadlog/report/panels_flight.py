@@ -419,7 +419,8 @@ def panel_motors(ctx: Ctx) -> Panel:
         return g
 
     multi = len(ctx.runs) > 1
-    charts = [Chart(f"motor {j + 1} ({MOTOR_NAMES[j]}) [N]",
+    short = ("FR", "BR", "BL", "FL")
+    charts = [Chart(f"T{j + 1} [N] ({short[j]})",
                     [Series(f"T{j + 1} from the {'run' if multi else 'recomputed'} wrench",
                             _pick(rec, j), C_BLUE),
                      Series(f"T{j + 1} from the logged wrench", _pick(logd, j), C_GREY,
@@ -435,7 +436,8 @@ def panel_motors(ctx: Ctx) -> Panel:
     src = ("each run's commanded wrench (f, tau), in the run's colour" if multi else
            "the recomputed wrench (f, tau), and dashed from the logged one")
     return Panel("plot-motors", "Motor thrusts and saturation",
-                 f"One chart per motor (small multiples, quad-X order): the thrust allocated "
+                 f"One chart per motor (small multiples, quad-X order: T1 front-right, T2 "
+                 f"back-right, T3 back-left, T4 front-left): the thrust allocated "
                  f"from {src} by the simulator's quad-X mixer (quadlog.sim.plant.QuadXMixer: "
                  f"vehicle.arm_length, yaw_moment_coeff), and the logged motor output when the "
                  f"log has one. Red lines: the actuator range [motor_thrust_min = {tmin:g} N, "
