@@ -450,3 +450,28 @@ def test_a_run_that_could_not_be_flown_exits_2_and_a_diverged_one_fails_the_verd
     capsys.readouterr()
     assert run([*args, "--fail-on-verdict", "-o", str(tmp_path / "c")]) == 1
     assert "diverged at t = 0.50 s" in capsys.readouterr().err
+
+
+def test_reconstruct_only_writes_the_reconstruction_without_flying(sim_log, tmp_path):
+    """The reconstructed d_f, d_tau, target motion and x0 were reachable only through the
+    Python API (and hidden when every re-flight diverged): traces/reconstruction.parquet
+    with units in its column names and whatif.json's reconstruction.summary, also with
+    --reconstruct-only (nothing flown, no candidate needed)."""
+    from quadlog.whatif.load import reconstruct_log
+
+    out = tmp_path / "r"
+    assert run(["whatif", str(sim_log), "--reconstruct-only", "-q", "-o", str(out)]) == 0
+    d = json.loads((out / "whatif.json").read_text())
+    assert d["reconstruct_only"] is True and d["baseline"] is None and d["candidates"] == []
+    sm = d["reconstruction"]["summary"]
+    rec, _, _ = reconstruct_log(sim_log)
+    np.testing.assert_allclose(sm["d_f_mps2"]["rms"], np.sqrt(np.mean(rec.d_f ** 2, axis=0)))
+    np.testing.assert_allclose(sm["x0"]["p_m"], rec.x0.p)
+    tr = pd.read_parquet(out / "traces" / "reconstruction.parquet")
+    for col in ("d_f_x_mps2", "d_tau_z_Nm", "target_p_y_m", "target_v_x_mps", "f_applied_N",
+                "s_true_z_m", "est_err_s_x_m"):
+        assert col in tr, col
+    np.testing.assert_allclose(tr["d_tau_y_Nm"], rec.d_tau[:, 1])
+    assert sorted(p.name for p in (out / "traces").iterdir()) == ["logged.parquet",
+                                                                   "reconstruction.parquet"]
+    assert run(["check", str(out)]) == 0

@@ -95,6 +95,27 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     con.print(f"wrote {escape(str(out_dir))}/ ({', '.join(names)})")
 
 
+def _print_reconstruction(d: dict[str, Any], out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+
+    con = Console(highlight=False)
+    rc = d["reconstruction"]
+    sm = rc.get("summary") or {}
+    win = sm.get("window_s") or [0.0, 0.0]
+    con.print(f"reconstruction of {escape(str(d['log'].get('name')))}: {sm.get('n')} command "
+              f"stamps over {_fmt(float(win[-1]) - float(win[0]), 's')}")
+    for key, unit in (("d_f_mps2", "m/s^2"), ("d_tau_Nm", "N m"), ("target_a_mps2", "m/s^2")):
+        st = sm.get(key) or {}
+        con.print(f"  {key}: RMS [{', '.join(f'{x:.3g}' for x in st.get('rms', []))}] "
+                  f"{unit}, max |.| [{', '.join(f'{x:.3g}' for x in st.get('max_abs', []))}]")
+    con.print(f"  mocap clock: {escape(str(rc.get('sources', {}).get('mocap_clock', 'n/a')))}")
+    for w in d.get("warnings", []):
+        con.print(f"[yellow]warning:[/] {escape(w)}")
+    con.print(f"wrote {escape(str(out_dir))}/ (whatif.json, traces/reconstruction.parquet, "
+              "traces/logged.parquet)")
+
+
 def register(app: typer.Typer) -> None:
     @app.command("whatif")
     def whatif_cmd(
@@ -139,6 +160,11 @@ def register(app: typer.Typer) -> None:
                                                                    "stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No table, no progress.")
                          ] = False,
+        reconstruct_only: Annotated[bool, typer.Option(
+            "--reconstruct-only", help="Reconstruct and write the reconstruction (d_f, "
+                                       "d_tau, the target's motion, x0: whatif.json and "
+                                       "traces/reconstruction.parquet) without flying "
+                                       "anything; no candidate needed.")] = False,
         fail_on_verdict: Annotated[bool, typer.Option(
             "--fail-on-verdict", help="Exit 1 when a run's overall verdict fails (a diverged "
                                       "run fails; default: exit 0 when every run was "
@@ -168,7 +194,7 @@ def register(app: typer.Typer) -> None:
                              f"got {estimator!r}")
         if not log.exists():
             raise UsageError(f"{log}: no such file or folder")
-        if not config and not sweep:
+        if not config and not sweep and not reconstruct_only:
             raise UsageError("no candidate: give --config CANDIDATE.toml or --sweep "
                              "section.key=v1,v2")
         for c in config or []:
@@ -189,13 +215,16 @@ def register(app: typer.Typer) -> None:
                    overlay=not no_overlay, workers=workers or None, progress=not quiet,
                    profile=profile, config_base=config_base,
                    adjust=adjust if topic or camera_info is not None else None,
-                   from_=from_, to=to, whole_log=whole_log)
+                   from_=from_, to=to, whole_log=whole_log,
+                   reconstruct_only=reconstruct_only)
         d = r.to_dict()
         if quiet or as_json:  # no table: a loss of data is still said, on stderr
             for line in d.get("data_loss") or ():
                 typer.echo(f"quadlog: data loss: {line}", err=True)
         if as_json:
             typer.echo(json.dumps(d, indent=2))
+        elif not quiet and reconstruct_only:
+            _print_reconstruction(d, out_dir)
         elif not quiet:
             _print(d, out_dir, r.files)
         if r.write_error:

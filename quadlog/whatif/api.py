@@ -136,7 +136,8 @@ def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None 
             name = f"{c.name}_{k}"
         used.add(name)
         uniq.append(c if name == c.name else Candidate(name, c.config, c.source))
-    for reserved in ("baseline", "logged"):  # the flown config's run, the logged flight
+    # the flown config's run, the logged flight, the reconstruction (traces/NAME.parquet)
+    for reserved in ("baseline", "logged", "reconstruction"):
         if any(c.name == reserved for c in uniq):
             raise UsageError(f"a candidate may not be called {reserved!r} (rename its file or "
                              "give it another name)")
@@ -272,6 +273,10 @@ class WhatifResult:
     logged_traces: pd.DataFrame | None = None
     #: why this estimator flies every run (the choice of --estimator auto, or "given")
     estimator_why: str = "given"
+    #: the reconstruction as a table (traces/reconstruction.parquet), None when not built
+    #: from a log; ``reconstruct_only``: nothing was flown (``baseline`` is a placeholder)
+    reconstruction_traces: pd.DataFrame | None = None
+    reconstruct_only: bool = False
     out_dir: Path | None = None
     created_utc: str = ""
     #: the first file that could not be written (full disk, no permission), else None: the
@@ -323,8 +328,9 @@ class WhatifResult:
             "fidelity": self.fidelity, "reconstruction": self.reconstruction,
             "logged": self.logged,
             "baseline_config": {"base": self.config_base, "assumed": self.baseline_assumed},
-            "baseline": self.baseline.to_dict(),
+            "baseline": None if self.reconstruct_only else self.baseline.to_dict(),
             "candidates": [c.to_dict() for c in self.candidates],
+            "reconstruct_only": self.reconstruct_only,
             "estimator_choice": self.estimator_why,
             "warnings": list(dict.fromkeys(self.warnings)),
             "data_loss": data_loss(list(dict.fromkeys(self.warnings))),
@@ -562,7 +568,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            progress: bool = False, log_info: dict[str, Any] | None = None,
            adjust: Callable[[Config], Config] | None = None,
            from_: str | float | None = None, to: str | float | None = None,
-           whole_log: bool = False, config_base: str = "flown") -> WhatifResult:
+           whole_log: bool = False, config_base: str = "flown",
+           reconstruct_only: bool = False) -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
@@ -588,6 +595,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             ReflightInputs; the logged (p, R) at the stamps for the fidelity).
         adjust: applied to the baseline config before the log is opened and after it is
             resolved, as replay's ``adjust`` (the CLI's ``--topic`` / ``--camera-info``).
+        reconstruct_only: reconstruct and write the reconstruction (whatif.json's
+            ``reconstruction``, traces/reconstruction.parquet, traces/logged.parquet) without
+            flying anything (no candidate needed).
         from_, to, whole_log: the window re-flown, the replay's
             (:func:`quadlog.replay.phases.flight_window`): by default the airborne one, from
             the takeoff to the landing; a log with no airborne time is a UsageError (exit 2)
@@ -646,7 +656,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                     "mocap_clock_offset_s": float(getattr(rec, "mocap_clock_offset_s", 0.0)),
                     "mocap_clock_fit_s": getattr(rec, "mocap_clock_fit_s", None),
                     "mocap_clock_fit_sigma_s": getattr(rec, "mocap_clock_fit_sigma_s", None),
-                    "mocap_clock_rule": getattr(rec, "mocap_clock_why", "") or None}
+                    "mocap_clock_rule": getattr(rec, "mocap_clock_why", "") or None,
+                    "summary": reconstruction_summary(rec)}
     else:
         rec_info = {"sources": {"all": "given ReflightInputs"}, "noise": {}, "assumptions": [
             "the disturbances are functions of time"]}
@@ -676,7 +687,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     tasks = [ReflightTask("baseline", rec, cfg_base, estimator, limits, plant_hz, rule)]
     tasks += [ReflightTask(c.name, rec, c.config, estimator, limits, plant_hz, rule)
               for c in cands]
-    outcomes = _run(tasks, workers, scheduler, progress)
+    if reconstruct_only:
+        tasks = []
+    outcomes = _run(tasks, workers, scheduler, progress) if tasks else []
     stamps = np.asarray(as_stamps(rec), dtype=np.int64)
     runs: list[RunResult] = []
     fid: dict[str, Any] = {}
@@ -749,10 +762,17 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         # reconstruction's s_true
         for i, a in enumerate("xyz"):
             logged_tr[f"p_vehicle_{a}"] = np.asarray(p_log)[:, i]
+    if reconstruct_only:  # a placeholder: nothing was flown
+        runs = [RunResult("baseline", "baseline", cfg_base, "not flown (--reconstruct-only)",
+                          "not flown", _empty_figures(cfg_base), {}, pd.DataFrame())]
+        fid = {"status": "n/a", "note": "n/a: nothing was flown (--reconstruct-only)",
+               "position_rmse_m": None, "reference": reference}
     res = WhatifResult(log=linfo, estimator=estimator, estimator_why=est_why,
                        actuators=actuators, fidelity=fid,
                        reconstruction=rec_info, logged=logged_d, baseline=runs[0],
                        candidates=runs[1:], warnings=warnings, logged_traces=logged_tr,
+                       reconstruction_traces=reconstruction_frame(rec),
+                       reconstruct_only=reconstruct_only,
                        config_base=base_word,
                        created_utc=_dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"))
     if out_dir is not None:
@@ -760,6 +780,58 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
 
         write_outputs(res, Path(out_dir), report=report, overlay=overlay, traces=traces)
     return res
+
+
+def reconstruction_frame(rec: Any) -> pd.DataFrame | None:
+    """The reconstruction as a table, one row per command stamp, units in the column names:
+    d_f [m/s^2, world] and d_tau [N m, body] of (4b), (4d); the target's p, v, a; the mocap
+    truth of s and e_v; the applied wrench; the replayed estimation error (NaN where
+    unknown). traces/reconstruction.parquet."""
+    if isinstance(rec, ReflightInputs) or not hasattr(rec, "d_f"):
+        return None
+    cols: dict[str, Any] = {"stamp_ns": np.asarray(rec.stamp_ns, dtype=np.int64),
+                            "t_s": np.asarray(rec.t_s, dtype=float)}
+
+    def put(name: str, x: Any, unit: str) -> None:
+        if x is None:
+            return
+        a = np.asarray(x, dtype=float).reshape(rec.n, -1)
+        for i, ax in enumerate("xyz"[:a.shape[1]]):
+            cols[f"{name}_{ax}_{unit}"] = a[:, i]
+
+    put("d_f", rec.d_f, "mps2")
+    put("d_tau", rec.d_tau, "Nm")
+    put("target_p", rec.target_p, "m")
+    put("target_v", rec.target_v, "mps")
+    put("target_a", rec.target_a, "mps2")
+    if len(rec.s_true) == rec.n:
+        put("s_true", rec.s_true, "m")
+        put("e_v_true", rec.ev_true, "mps")
+    cols["f_applied_N"] = np.asarray(rec.applied_f, dtype=float)
+    put("tau_applied", rec.applied_tau, "Nm")
+    put("est_err_s", rec.est_err_s, "m")
+    put("est_err_e_v", rec.est_err_ev, "mps")
+    return pd.DataFrame(cols)
+
+
+def reconstruction_summary(rec: Any) -> dict[str, Any]:
+    """whatif.json's ``reconstruction.summary``: x0, and the RMS and largest magnitude per axis
+    of d_f [m/s^2], d_tau [N m] and the target's speed [m/s] and acceleration [m/s^2]."""
+    def stats(x: np.ndarray) -> dict[str, Any]:
+        a = np.asarray(x, dtype=float)
+        return {"rms": [float(v) for v in np.sqrt(np.nanmean(a * a, axis=0))],
+                "max_abs": [float(v) for v in np.nanmax(np.abs(a), axis=0)]}
+
+    from quadlog.geometry.so3 import log_so3
+
+    x0 = rec.x0
+    return {"window_s": [float(rec.t_s[0]), float(rec.t_s[-1])], "n": rec.n,
+            "x0": {"p_m": np.asarray(x0.p).tolist(), "v_mps": np.asarray(x0.v).tolist(),
+                   "R_rotvec_rad": np.asarray(log_so3(np.asarray(x0.R))).tolist(),
+                   "omega_radps": np.asarray(x0.omega).tolist()},
+            "d_f_mps2": stats(rec.d_f), "d_tau_Nm": stats(rec.d_tau),
+            "target_speed_mps_max": float(np.nanmax(np.linalg.norm(rec.target_v, axis=1))),
+            "target_a_mps2": stats(rec.target_a)}
 
 
 def as_stamps(source: Any) -> np.ndarray:

@@ -111,12 +111,15 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
         frames = [(r.name, r.traces) for r in res.runs if len(r.traces)]
         if res.logged_traces is not None:
             frames.append(("logged", res.logged_traces))
+        if getattr(res, "reconstruction_traces", None) is not None:
+            frames.append(("reconstruction", res.reconstruction_traces))
         for name, df in frames:
             put(f"traces:{name}", out / TRACES / f"{name}.parquet",
                 lambda tmp, df=df: write_frame(df, tmp))
-    if overlay:
+    flown = not getattr(res, "reconstruct_only", False)  # nothing to overlay or compare
+    if overlay and flown:
         put("overlay", out / OVERLAY, lambda tmp: write_overlay(tmp, res))
-    if report:
+    if report and flown:
         try:  # atomic by itself (quadlog.report: a temporary file renamed into place)
             res.files["report"] = write_report(out / REPORT, res)
         except Exception as err:  # noqa: BLE001
