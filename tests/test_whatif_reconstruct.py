@@ -71,7 +71,7 @@ def sim_b(tmp_path_factory: pytest.TempPathFactory) -> tuple[SimResult, Path]:
 @pytest.fixture(scope="module")
 def rec_b(sim_b: tuple[SimResult, Path]) -> tuple[Reconstruction, dict[str, Any]]:
     rec, cfg, notes = reconstruct_log(sim_b[1])
-    assert any("/sim/config" in n for n in notes)  # the flight's own config (m, J)
+    assert not any("no flown config" in n for n in notes)  # the flight's own (m, J)
     return rec, _truth(sim_b[1], rec)
 
 

@@ -211,13 +211,20 @@ def fit_offset(model: InertialModel, tv: np.ndarray, p: np.ndarray, *,
         Aw = white(A)  # along time, each axis and column
         yw = white(pm - Pm)
         Af, yf = Aw.reshape(-1, k), yw.reshape(-1)
-        sol, *_ = np.linalg.lstsq(Af, yf, rcond=None)
+        # the normal equations with the columns scaled to unit norm (10 unknowns, thousands
+        # of rows: numpy's SVD least squares took 30 ms a call, 1.5 s of a 60 s log's fit)
+        sc = np.linalg.norm(Af, axis=0)
+        sc[sc == 0] = 1.0
+        As = Af / sc
+        N = As.T @ As
+        Ni = np.linalg.pinv(N)
+        sol = (Ni @ (As.T @ yf)) / sc
         res = (yf - Af @ sol).reshape(-1, 3)
         ssr = float(np.sum(res * res))
         sigma = 0.0
         if vreg is not None:
             s2 = ssr / max(res.size - k, 1)
-            cov = np.linalg.pinv(Af.T @ Af) * s2
+            cov = Ni / np.outer(sc, sc) * s2
             num = float(np.sum(res[1:] * res[:-1]))
             den = float(np.sum(res * res))
             rho = min(RHO_MAX, max(0.0, num / den)) if den > 0 else 0.0
