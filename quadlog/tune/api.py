@@ -91,7 +91,9 @@ class TuneResult:
             "flights": [f.to_dict() for f in self.flights],
             "assumptions": assumptions,
             "baseline": self.baseline,
-            "trials": [t.to_dict() for t in self.trials],
+            # each trial's config: every flight's flown config with these overrides
+            "trials": [{**t.to_dict(), "overrides": self.space.overrides(t.values)}
+                       for t in self.trials],
             "feasible": [t.number for t in self.trials if t.feasible],
             "pareto_front": [{"trial": p.trial, "clearance_m": p.clearance_m,
                               "objective": p.objective, "values": p.values}
@@ -234,6 +236,8 @@ def _baselines(flights: list[Flight], pool: Any, estimator: str, plant_hz: float
         else:
             f.baseline = flight_figures(r.traces, f.config, requirements_gamma(f.config),
                                         r.status, r.diverged_t_s, r.diverged_detail)
+            ref = f.baseline.get("reference")
+            f.reference = (str(ref[0]), tuple(ref[1])) if ref else None
             f.normalisers, notes = obj.normalisers(f.baseline)
             f.notes.extend(notes)
         if f.excluded:
@@ -262,7 +266,7 @@ def _holdout(res: TuneResult, prob: Problem, pool: Any) -> dict[str, Any]:
             per[f.name] = {"violations": [f"the config rejects the best values: {err}"]}
             continue
         tasks.append(TrialTask(f"holdout-{f.name}", f.inputs, cfg, prob.estimator, f.limits,
-                               prob.plant_hz, requirements_gamma(cfg)))
+                               prob.plant_hz, requirements_gamma(cfg), f.reference))
     by = {r.task_id: r for r in pool.run(tasks, run_trial_task)}
     best_s: list[float | None] = []
     base_s: list[float | None] = []
