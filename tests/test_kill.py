@@ -227,7 +227,8 @@ def test_whatif_check_notices_a_changed_stale_or_missing_file(previous_whatif, t
     d = json.loads((out / "whatif.json").read_text())
     assert set(d["outputs"]["files"]) == {
         "whatif.mcap", "report.html", "traces/baseline.parquet",
-        "traces/controller.kp=2.parquet", "traces/logged.parquet"}
+        "traces/controller.kp=2.parquet", "traces/logged.parquet",
+        "traces/reconstruction.parquet"}
     assert d["outputs"]["complete"] is True
     data = bytearray((out / "traces" / "baseline.parquet").read_bytes())
     data[200] ^= 0xFF

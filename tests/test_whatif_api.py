@@ -402,7 +402,7 @@ def test_same_named_candidates_give_three_runs_and_three_trace_files(sim_log, tm
         str(tmp_path / "kp_2.toml")]
     files = sorted(p.name for p in (out / "traces").glob("*.parquet"))
     assert files == ["baseline.parquet", "kp.parquet", "kp_2.parquet", "kp_3.parquet",
-                     "logged.parquet"]
+                     "logged.parquet", "reconstruction.parquet"]
     kp = {c["name"]: pd.read_parquet(out / "traces" / f"{c['name']}.parquet")
           for c in d["candidates"]}
     assert not kp["kp_2"].equals(kp["kp_3"])  # kp = 5 and kp = 4: two different runs
