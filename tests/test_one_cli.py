@@ -63,3 +63,19 @@ def test_exit_codes_once_and_whatif_w(capsys, monkeypatch):
     assert out.count("Exit codes") == 1
     assert run(["whatif", "--help"]) == 0
     assert re.search(r"--workers\s+-w", capsys.readouterr().out)
+
+
+def test_info_escapes_markup_in_the_roles_table(tmp_path, capsys):
+    """A topic whose name holds rich markup ("[/x]") in the roles table made info exit 3."""
+    import numpy as np
+
+    from quadlog.bagio.writer import LogWriter
+    from quadlog.config import TopicsConfig
+
+    p = tmp_path / "m.mcap"
+    with LogWriter(p, fmt="mcap", topics=TopicsConfig(imu="/imu[/x]")) as w:
+        for k in range(5):
+            w.imu(10**9 + k * 10**7, np.eye(3), np.zeros(3), np.zeros(3))
+    capsys.readouterr()
+    assert run(["info", str(p), "--topic", "imu=/imu[/x]"]) == 0
+    assert "/imu[/x]" in capsys.readouterr().out

@@ -138,7 +138,7 @@ def _print_rich(d: dict) -> None:
         for col in ("role", "topic", "why"):
             rt.add_column(col, overflow="fold")
         for r in d["role_details"]:
-            rt.add_row(r["role"], r["topic"], r["why"])
+            rt.add_row(e(str(r["role"])), e(str(r["topic"])), e(str(r["why"])))
         con.print(rt)
     for name, st in d.get("state_sources", {}).items():
         mark = "[green]ok[/green]" if st["ok"] else "[red]missing " + escape(", ".join(
