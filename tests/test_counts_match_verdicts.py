@@ -12,6 +12,7 @@ error; two replay folders were refused by regress.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -102,3 +103,25 @@ def test_the_paper_pipeline_declares_its_expected_outcomes(repo_root):
     row = {"status": "ok", "safety": "fail", "plausibility": "fail",
            "observer_bound": "pass-assumed"}
     assert outcome(row, sim_a) == "as expected"
+
+
+def test_a_symlink_planted_at_a_run_folder_is_removed_not_followed(logs, tmp_path):
+    """batch used to replace the files in the target of a link planted at a run folder."""
+    from quadlog.batch import adhoc_pipeline, plan_tasks
+    from quadlog.batch.executor import run_replay_task
+
+    _frames, off = logs
+    (task,) = plan_tasks(adhoc_pipeline([off], out_dir=tmp_path / "b",
+                                        state_sources=["logged"]))
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "summary.json").write_text("mine")
+    run_dir = tmp_path / "b" / "runs"
+    link = Path(task.out_dir)
+    link.parent.mkdir(parents=True)
+    link.symlink_to(victim, target_is_directory=True)
+    assert run_dir.is_dir()
+    res = run_replay_task(task)
+    assert res.status == "ok", res.reason
+    assert (victim / "summary.json").read_text() == "mine"  # untouched
+    assert not link.is_symlink() and (link / "summary.json").is_file()

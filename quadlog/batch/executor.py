@@ -127,6 +127,15 @@ def _load_summary(out_dir: Path) -> dict[str, Any]:
     return data
 
 
+def unlink_planted(out_dir: Path) -> None:
+    """A symlink planted at a run folder (or at one of its parents under the batch's runs/) is
+    removed, never followed: batch used to replace the files in the link's target."""
+    p = Path(out_dir)
+    for q in (p, *p.parents[:2]):
+        if q.is_symlink():
+            q.unlink()
+
+
 def _clear_outputs(out_dir: Path, names: Sequence[str]) -> None:
     for n in names:
         q = out_dir / n
@@ -147,6 +156,7 @@ def run_replay_task(task: ReplayTask, replay_fn: Callable[..., Any] | None = Non
     t0 = time.perf_counter()
     out = Path(task.out_dir)
     try:
+        unlink_planted(out)  # before the cache is read: a link is nobody's run folder
         try:
             log_sha = cache.hash_log(task.log_path)
         except FileNotFoundError:
@@ -269,6 +279,7 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
     out = Path(task.out_dir)
     files = [WHATIF_FILES[k] for k in task.keep if k in WHATIF_FILES]
     try:
+        unlink_planted(out)  # before the cache is read: a link is nobody's run folder
         try:
             log_sha = cache.hash_log(task.log_path)
         except FileNotFoundError:
