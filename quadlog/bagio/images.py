@@ -8,6 +8,8 @@ jpeg or png through cv2.imdecode straight to grey.
 
 from __future__ import annotations
 
+import os
+import tempfile
 from typing import Any
 
 import numpy as np
@@ -43,16 +45,54 @@ def raw_to_gray(data: np.ndarray | bytes, encoding: str, height: int, width: int
     raise ValueError(f"unsupported image encoding {enc!r}")
 
 
-def compressed_to_gray(data: np.ndarray | bytes, fmt: str = "") -> np.ndarray:
-    """Decode jpeg/png bytes into grey uint8."""
+#: where libjpeg's warnings of one decode are caught (one file per process, reused)
+_ERR_FILE: Any = None
+
+
+def decode_bytes(data: bytes | np.ndarray) -> np.ndarray:
+    """Grey pixels of JPEG/PNG bytes. Raises ValueError for empty bytes, bytes that do not
+    decode, and images libjpeg warned about while decoding ("Corrupt JPEG data ...", which it
+    prints on stderr and otherwise decodes into wrong pixels)."""
     import cv2
 
+    global _ERR_FILE
+    if not len(data):
+        raise ValueError("empty image (0 bytes)")
+    if _ERR_FILE is None:
+        _ERR_FILE = tempfile.TemporaryFile()
+    err = _ERR_FILE
+    err.seek(0)
+    err.truncate()
+    saved = os.dup(2)
+    os.dup2(err.fileno(), 2)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as e:
+        img, why = None, str(e).strip().splitlines()[-1][:120]
+    else:
+        why = ""
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    err.seek(0)
+    said = err.read(4096).decode("utf-8", "replace").strip()
+    if img is None:
+        raise ValueError("cannot decode image bytes (not JPEG/PNG?)"
+                         + (f": {why or said.splitlines()[0][:120]}" if why or said else ""))
+    if said:
+        raise ValueError(f"corrupt image data: {said.splitlines()[0][:120]}")
+    return img
+
+
+def compressed_to_gray(data: np.ndarray | bytes, fmt: str = "") -> np.ndarray:
+    """Decode jpeg/png bytes into grey uint8 (ValueError as :func:`decode_bytes`)."""
     buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else \
         data.view(np.uint8).ravel()
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise ValueError(f"compressed image ({fmt or 'unknown format'}) does not decode")
-    return img
+    try:
+        return decode_bytes(buf)
+    except ValueError as err:
+        raise ValueError(f"compressed image ({fmt or 'unknown format'}) does not decode: {err}") \
+            from None
 
 
 def decode_image(msg: Any, compressed: bool) -> np.ndarray:

@@ -71,17 +71,20 @@ def _classify(p: Path) -> str:
 
 
 def _read_image(p: Path) -> Any:
-    import cv2
+    """Grey pixels of one image file. A file libjpeg warns about ("Corrupt JPEG data ...": it
+    decodes into wrong pixels) is refused with libjpeg's words, which never reach stderr."""
     import numpy as np
+
+    from quadlog.bagio.images import decode_bytes
 
     try:
         data = np.fromfile(str(p), dtype=np.uint8)
     except OSError as err:
         raise QuadlogError(f"cannot read image: {err.strerror or err}", path=p) from None
-    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
-    if img is None:
-        raise QuadlogError("cannot read image (empty, damaged or not an image format)", path=p)
-    return img
+    try:
+        return decode_bytes(data)
+    except ValueError as err:
+        raise QuadlogError(f"cannot read image ({err})", path=p) from None
 
 
 def _draw(gray: Any, dets: list, poses: list, camera: Any, out: Path) -> None:
@@ -146,9 +149,9 @@ def _images_parallel(paths: list[Path], vision: Any, workers: int, camera: Any,
                 dets = next(results)
             except StopIteration:
                 return []
-            except ValueError:
+            except ValueError as err:
                 q = sent[done]
-                bad.append(f"{q}: cannot read image (empty, damaged or not an image format)")
+                bad.append(f"{q}: cannot read image ({err})")
                 rest = paths[paths.index(q) + 1:]
                 return rest
             q = sent[done]

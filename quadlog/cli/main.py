@@ -10,10 +10,13 @@ Errors: a :class:`~quadlog.errors.QuadlogError` prints one line on stderr and ex
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import sys
 import traceback
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -179,6 +182,39 @@ def _register() -> None:
 _register()
 
 
+@contextlib.contextmanager
+def _runtime_warnings_as_lines() -> Iterator[None]:
+    """numpy's RuntimeWarnings (a division by zero, an invalid value, an overflow) raised while
+    a command runs become quadlog warning lines naming the place, printed once each with a
+    count when the command ends, instead of Python's two-line warning text on stderr."""
+    import warnings
+
+    seen: dict[tuple[str, str], int] = {}
+    orig = warnings.showwarning
+
+    def show(message: Any, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:
+        if not issubclass(category, RuntimeWarning):
+            orig(message, category, filename, lineno, file, line)
+            return
+        f = Path(filename)
+        parts = f.parts
+        place = ("/".join(parts[len(parts) - 1 - parts[::-1].index("quadlog"):])
+                 if "quadlog" in parts else f.name)
+        key = (" ".join(str(message).split()), f"{place}:{lineno}")
+        seen[key] = seen.get(key, 0) + 1
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RuntimeWarning)
+        warnings.showwarning = show
+        try:
+            yield
+        finally:
+            for (msg, place), n in seen.items():
+                times = f", {n} times" if n > 1 else ""
+                print(f"quadlog: warning: {msg} (at {place}{times})", file=sys.stderr)
+
+
 def run(argv: list[str] | None = None) -> int:
     """Console-script entry: returns (and exits with) the documented exit code."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -193,7 +229,8 @@ def run(argv: list[str] | None = None) -> int:
     command = typer.main.get_command(app)
     code = EXIT_OK
     try:
-        rv = command.main(args=args, prog_name="quadlog", standalone_mode=False)
+        with _runtime_warnings_as_lines():
+            rv = command.main(args=args, prog_name="quadlog", standalone_mode=False)
         code = rv if isinstance(rv, int) else EXIT_OK
     except typer.Exit as err:
         code = err.exit_code

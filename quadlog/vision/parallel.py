@@ -217,45 +217,11 @@ class BadFrame(str):
     the reason (empty, undecodable, or decoded with libjpeg's "Corrupt JPEG data" warnings)."""
 
 
-#: where libjpeg's warnings of one decode are caught (one file per process, reused)
-_ERR_FILE: Any = None
-
-
 def _decode(data: bytes) -> np.ndarray:
-    """Grey pixels of JPEG/PNG bytes. Raises ValueError for empty bytes, bytes that do not
-    decode, and images libjpeg warned about while decoding ("Corrupt JPEG data ...", which it
-    prints on stderr and otherwise decodes into wrong pixels)."""
-    import tempfile
+    """Grey pixels of JPEG/PNG bytes (:func:`quadlog.bagio.images.decode_bytes`)."""
+    from quadlog.bagio.images import decode_bytes
 
-    import cv2
-
-    global _ERR_FILE
-    if not len(data):
-        raise ValueError("empty image (0 bytes)")
-    if _ERR_FILE is None:
-        _ERR_FILE = tempfile.TemporaryFile()
-    err = _ERR_FILE
-    err.seek(0)
-    err.truncate()
-    saved = os.dup(2)
-    os.dup2(err.fileno(), 2)
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
-    except cv2.error as e:
-        img, why = None, str(e).strip().splitlines()[-1][:120]
-    else:
-        why = ""
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-    err.seek(0)
-    said = err.read(4096).decode("utf-8", "replace").strip()
-    if img is None:
-        raise ValueError("cannot decode image bytes (not JPEG/PNG?)"
-                         + (f": {why or said.splitlines()[0][:120]}" if why or said else ""))
-    if said:
-        raise ValueError(f"corrupt image data: {said.splitlines()[0][:120]}")
-    return img
+    return decode_bytes(data)
 
 
 def _worker_detect(kind: str, payload: Any) -> tuple[tuple, float]:
