@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-STATUSES = {"pass", "fail", "n/a", "partial", "diverged", "info"}
+STATUSES = {"pass", "pass-assumed", "fail", "n/a", "partial", "diverged", "info"}
 FORMATS = ("mcap", "bag", "ros2")
 _SPECIAL = [float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 0.0, 5e-324]
 
