@@ -429,13 +429,41 @@ def connect_dask(scheduler: str, security: Any = None) -> Any:
         except (OSError, ValueError, TypeError) as err:
             raise UsageError(f"bad TLS settings for the Dask client: {one_line(str(err))}"
                              ) from None
+    if scheduler.startswith("tls://") and security is None and not _dask_tls_configured():
+        raise UsageError(f"the Dask scheduler {scheduler} speaks TLS: give --tls-ca-file, "
+                         "--tls-cert and --tls-key (or set distributed.comm.tls.* in Dask's "
+                         "configuration)")
     kw = {} if security is None else {"security": security}
+    # built in two steps so that a client whose connection failed is marked closed here:
+    # otherwise its __del__ closes it again at exit (a 20 s wait for a loop that never ran,
+    # then "Exception ignored in: Client.__del__" and a traceback on stderr)
+    client = Client.__new__(Client)
     try:
-        return Client(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s", set_as_default=False,
-                      **kw)
-    except (OSError, TimeoutError, ValueError, TypeError) as err:
-        raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: {one_line(str(err))}"
-                         ) from None
+        client.__init__(scheduler, timeout=f"{DASK_CONNECT_TIMEOUT_S}s",  # type: ignore[misc]
+                        set_as_default=False, **kw)
+    except Exception as err:  # noqa: BLE001 - any failure to connect is the address's fault
+        _discard_client(client)
+        raise UsageError(f"cannot connect to the Dask scheduler {scheduler}: "
+                         f"{one_line(str(err)) or type(err).__name__}") from None
+    return client
+
+
+def _dask_tls_configured() -> bool:
+    """Dask's own configuration names a client certificate or a CA (distributed.comm.tls)."""
+    import dask
+
+    return any(dask.config.get(f"distributed.comm.tls.{k}", default=None)
+               for k in ("ca-file", "client.cert", "client.key"))
+
+
+def _discard_client(client: Any) -> None:
+    """Stop what a half-built Client started and make its later close() a no-op."""
+    import contextlib
+
+    with contextlib.suppress(Exception):
+        client.status = "closed"
+    with contextlib.suppress(Exception):
+        client._loop_runner.stop()
 
 
 def _check_dask_workers(client: Any, scheduler: str) -> None:

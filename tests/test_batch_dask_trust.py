@@ -77,8 +77,12 @@ def test_batch_on_a_local_tls_cluster(tmp_path):
 
         old, ex.DASK_CONNECT_TIMEOUT_S = ex.DASK_CONNECT_TIMEOUT_S, 2.0
         try:
-            with pytest.raises(UsageError, match="cannot connect to the Dask scheduler"):
+            with pytest.raises(UsageError, match="speaks TLS: give --tls-ca-file"):
                 run_batch(pipe, scheduler=addr, task_fn=TASK, out_dir=tmp_path / "o2")
+            # nor with a certificate of another CA
+            with pytest.raises(UsageError, match="cannot connect to the Dask scheduler"):
+                run_batch(pipe, scheduler=addr, task_fn=TASK, out_dir=tmp_path / "o3",
+                          security=Security.temporary())
         finally:
             ex.DASK_CONNECT_TIMEOUT_S = old
 
@@ -134,3 +138,38 @@ def test_a_valid_result_is_kept(tmp_path):
     assert validate_result(ok, t) is ok
     assert dataclasses.replace(ok, status="partial", reason="x") == validate_result(
         dataclasses.replace(ok, status="partial", reason="x"), t)
+
+
+def _batch_stderr(tmp_path: Path, scheduler: str, env: dict[str, str]) -> tuple[int, list[str]]:
+    """`quadlog batch` in its own process (what the interpreter prints at exit counts too)."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("dask.distributed")
+    (tmp_path / "a.mcap").write_bytes(b"a" * 10)
+    root = Path(__file__).resolve().parents[1]
+    full = {**os.environ, **env, "PYTHONPATH": f"{root}{os.pathsep}"
+            f"{os.environ.get('PYTHONPATH', '')}"}
+    p = subprocess.run([sys.executable, "-m", "quadlog", "batch", str(tmp_path / "a.mcap"),
+                        "-q", "--scheduler", scheduler, "-o", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=60, env=full, cwd=tmp_path)
+    return p.returncode, [ln for ln in p.stderr.splitlines() if ln.strip()]
+
+
+def test_a_tls_address_without_security_is_one_line_and_exit_2(tmp_path):
+    # Finding: "TLS expects a `ssl_context` argument", then a 20 s wait at exit and
+    # "Exception ignored in: <function Client.__del__ ...>" with a traceback.
+    code, err = _batch_stderr(tmp_path, "tls://127.0.0.1:9", {})
+    assert code == 2, err
+    assert len(err) == 1 and err[0].startswith("quadlog: error: "), err
+    assert "speaks TLS: give --tls-ca-file, --tls-cert and --tls-key" in err[0]
+
+
+def test_a_bad_dask_tls_configuration_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "ca.pem"
+    bad.write_text("not a certificate\n")
+    code, err = _batch_stderr(tmp_path, "tls://127.0.0.1:9",
+                              {"DASK_DISTRIBUTED__COMM__TLS__CA_FILE": str(bad)})
+    assert code == 2, err
+    assert len(err) == 1 and err[0].startswith("quadlog: error: cannot connect to the Dask "
+                                               "scheduler tls://127.0.0.1:9: "), err
