@@ -103,6 +103,17 @@ def test_outputs_written_and_consistent(flight_files, tmp_path):
     # every artefact either exists or its absence is explained
     for name, what in (("report.html", "report.html"), ("replay.mcap", "replay.mcap")):
         assert (out / name).exists() or any(what in w for w in d["warnings"])
+    # replay.mcap says what it is and in which frames (its "quadlog" metadata record)
+    from test_overlay_metadata import mcap_metadata
+
+    m = mcap_metadata(out / "replay.mcap")["quadlog"]
+    assert (m["kind"], m["source_log"], m["config_hash"], m["state_source"]) == (
+        "replay", d["log"]["path"], d["config_hash"], "detections")
+    assert m["frames"] == "ENU world / FLU body (REP-103)"
+    assert (m["frame_id.world"], m["frame_id.body"]) == ("world", "base_link")
+    assert m["verdict"] == d["verdicts"]["overall"]["status"]
+    assert {k: v for k, v in m.items() if k.startswith("verdict.")} == {
+        f"verdict.{k}": v["status"] for k, v in d["verdicts"].items() if k != "overall"}
 
 
 def test_vision_replay_detects_rendered_tag(flight_files, monkeypatch):

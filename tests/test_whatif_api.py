@@ -93,6 +93,19 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
     with open_log(str(sim_log)) as src:
         cmd = [t for t, _ in src.iter_messages("/controller/command")]
     assert ns[0] == cmd[0] and len(ns) == len(cmd)  # on the log's timeline
+    # whatif.mcap says what it is and in which frames (its "quadlog" metadata record)
+    from test_overlay_metadata import mcap_metadata
+
+    m = mcap_metadata(out / "whatif.mcap")["quadlog"]
+    assert m["kind"] == "whatif" and m["frames"] == "ENU world / FLU body (REP-103)"
+    assert m["source_log"] == d["log"]["path"]
+    for r in runs:
+        p = f"run.{r['name']}"
+        assert m[f"{p}.config_hash"] == r["config_hash"] and m[f"{p}.status"] == r["status"]
+        assert m[f"{p}.verdict"] == r["verdicts"]["overall"]["status"]
+        for name, v in r["verdicts"].items():
+            if name != "overall":
+                assert m[f"{p}.verdict.{name}"] == v["status"]
 
 
 def test_api_returns_dataclasses_and_dataframes(sim_log):

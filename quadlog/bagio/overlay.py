@@ -46,6 +46,9 @@ their order), which makes the file's log times non-decreasing without buffering.
 values for a group are all non-finite (a skipped step) is left out of that group, a command
 row with any non-finite value is left out of the command; a topic with no finite row is not
 created. ``OverlayStats`` says what was written and skipped.
+
+Metadata: an MCAP metadata record ``quadlog`` names the frame convention and frame ids, and in
+a replay's replay.mcap the source log, config hash and verdicts (quadlog.bagio.overlay_meta).
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from quadlog.bagio.overlay_meta import add_metadata, frames_metadata
 from quadlog.bagio.writer import LogWriteError, LogWriter
 from quadlog.errors import UsageError
 from quadlog.geometry.so3 import R_ned_frd_to_enu_flu, frd_to_flu, matrix_to_quat_xyzw, ned_to_enu
@@ -222,7 +226,10 @@ class OverlayWriter:
     """
 
     def __init__(self, path: str | Path, *, frames: str = "enu_flu", compression: str = "zstd",
-                 overwrite: bool = True, reorder_window_s: float = 1.0) -> None:
+                 overwrite: bool = True, reorder_window_s: float = 1.0,
+                 metadata: dict[str, str] | None = None) -> None:
+        """``metadata``: the file's ``quadlog`` metadata record (quadlog.bagio.overlay_meta);
+        None: the frame convention alone."""
         self.path = Path(path)
         if frames not in ("enu_flu", "ned_frd"):
             raise UsageError(f"unknown frames {frames!r}; choose enu_flu or ned_frd",
@@ -237,6 +244,8 @@ class OverlayWriter:
         try:
             self._w = LogWriter(self.path, "mcap", compression=compression, frames=frames,
                                 overwrite=overwrite, reorder_window_s=0.0)
+            add_metadata(self._w, metadata if metadata is not None else
+                         frames_metadata(frames))
         except OSError as exc:
             raise LogWriteError(f"cannot write the overlay: {exc}", path=self.path) from None
 

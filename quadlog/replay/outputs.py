@@ -238,10 +238,13 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
 
         def write_overlay(tmp: Path) -> None:
             from quadlog.bagio.overlay import OverlayWriter
+            from quadlog.bagio.overlay_meta import replay_metadata
 
             log_ns = traces["log_ns"].to_numpy(dtype=np.int64) if "log_ns" in traces else None
             n_rows = len(traces)
-            with OverlayWriter(tmp) as w, phases.phase("writing replay.mcap", n_rows):
+            meta = replay_metadata(result.summary)
+            with OverlayWriter(tmp, metadata=meta) as w, \
+                    phases.phase("writing replay.mcap", n_rows):
                 # a block of rows at a time (the overlay is the same for any blocks)
                 for i in range(0, n_rows, OVERLAY_BLOCK_ROWS):
                     w.add(traces.iloc[i:i + OVERLAY_BLOCK_ROWS],

@@ -273,7 +273,10 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
             put(suffix, WRS, "body", np.column_stack([z, z, f if conv else -f,
                                                       body(_vec(tr, tcol))]))
         put("clearance_true", F64S, "world", tr["clearance_true_m"].to_numpy(float)[:, None])
+    from quadlog.bagio.overlay_meta import add_metadata, whatif_metadata
+
     with LogWriter(path, "mcap", frames=frames, overwrite=True, reorder_window_s=0.0) as w:
+        add_metadata(w, whatif_metadata(res, frames))
         if n:
             w.floats_rows(topics, stamps, stamps, values, oks)
     return path
