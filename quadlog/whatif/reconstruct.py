@@ -228,17 +228,6 @@ class _Track:
         return p, v
 
 
-def _fit_clock(model: InertialModel, tv: np.ndarray, p: np.ndarray, tk: np.ndarray,
-               d_f_raw: np.ndarray, Rk: np.ndarray, wrench: AppliedWrench, m: float,
-               log_span_s: float | None) -> ClockFit:
-    """The mocap clock fit on the IMU's prediction ``model`` (quadlog.estimation.mocap_clock),
-    the IMU's world acceleration (raw d_f minus the applied thrust's) setting its whitening."""
-    from quadlog.estimation.mocap_clock import fit_offset
-
-    a_world = d_f_raw - (wrench.before(tk)[:, 0] / m)[:, None] * Rk[:, :, 2]
-    return fit_offset(model, tv, p, a_world=a_world, t_imu=tk, log_span_s=log_span_s)
-
-
 def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
                     Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
                     span: tuple[float, float], window_s: float, fit_bias: bool,
@@ -254,6 +243,8 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     b_a = 0). What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise),
     smoothed by Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
     v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
+    from quadlog.estimation.mocap_clock import fit_offset
+
     model = InertialModel.build(tk, d_f_raw, Rk, wrench, m, g, span)
     G = model.G
 
@@ -270,7 +261,8 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         raise QuadlogError(f"{what}: {len(tm)} mocap samples within the IMU's time span "
                            f"[{G[0]:.3f}, {G[-1]:.3f}] s: too few for the vehicle's track")
     if fit_clock:
-        clock = _fit_clock(model, tv, p, tk, d_f_raw, Rk, wrench, m, log_span_s)
+        a_world = d_f_raw - (wrench.before(tk)[:, 0] / m)[:, None] * Rk[:, :, 2]
+        clock = fit_offset(model, tv, p, a_world=a_world, t_imu=tk, log_span_s=log_span_s)
         if clock.applied:
             tm, pm = select(clock.offset_s)
             if len(tm) < 2:  # the rule keeps the shift within 2 % of the log: cannot happen
@@ -583,10 +575,9 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             assumptions.append(f"{what} covers [{tm[0]:.3f}, {tm[-1]:.3f}] s of the window "
                                f"[0, {t_s[-1]:.3f}] s: continued with its end velocity "
                                "outside")
-    if not clock_only:  # the fit does not use the smoothed mocap
-        veh_sm = savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
-        tgt_sm = savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
-        assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
+    veh_sm = savgol(tv, mv_p, W, po, f"{path or 'log'}: mocap of the vehicle")
+    tgt_sm = savgol(tt, mt_p, W, po, f"{path or 'log'}: mocap of the target")
+    assumptions.extend(x.short for x in (veh_sm, tgt_sm) if x.short)
     # -- IMU ---------------------------------------------------------------------------------
     imu = _get(streams, "imu")
     i_om: np.ndarray | None = None
@@ -630,8 +621,6 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     bias = np.zeros(3)
     clock_off = 0.0
     clock_fit = ClockFit(why="no accelerometer: the mocap clock is not fitted")
-    if clock_only and not use_accel:
-        return clock_fit
     if use_accel:
         assert i_acc is not None
         k_df = (ti > span[0]) & (ti <= span[1])
@@ -641,11 +630,6 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
         f_before = wrench.before(tk)[:, 0]
         raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
-        if clock_only:  # the fit _inertial_track makes, without the track it then smooths
-            if mocap_clock != "auto":
-                return ClockFit(why="not asked for")
-            return _fit_clock(InertialModel.build(tk, raw0, Rk, wrench, m, g, span), tv, mv_p,
-                              tk, raw0, Rk, wrench, m, float(tc_all[-1] - tc_all[0]))
         trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
                                          accel_bias != "none", mocap_clock == "auto",
                                          f"{path or 'log'}: mocap of the vehicle",
@@ -684,6 +668,8 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         noise.update(vehicle_p=veh_sm.noise[0], vehicle_v=veh_sm.noise[1],
                      x0_p=veh_sm.edge_noise[0] if at_edge else veh_sm.noise[0],
                      x0_v=veh_sm.edge_noise[1] if at_edge else veh_sm.noise[1])
+    if clock_only:
+        return clock_fit
     target_p = tgt_sm.at(t_s, "p")
     target_v = tgt_sm.at(t_s, "v")
     target_a = tgt_sm.at(t_s, "a")
