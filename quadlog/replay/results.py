@@ -63,9 +63,6 @@ class Summary:
     window: dict[str, Any] | None = None
     #: the flight phases (quadlog.metrics.phases.FlightPhases.to_dict)
     phases: dict[str, Any] | None = None
-    #: the mocap clock fit, the what-if's (quadlog.replay.clock): {"fit_s", "sigma_s",
-    #: "removed_s", "rule", "applied_to"}
-    mocap_clock: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from quadlog.errors import data_loss
@@ -86,8 +83,6 @@ class Summary:
             order.insert(order.index("n_steps"), "window")
         if self.phases is not None:
             order.insert(order.index("n_steps"), "phases")
-        if self.mocap_clock is not None:
-            order.insert(order.index("commands"), "mocap_clock")
         return _jsonable({k: d[k] for k in order})
 
 

@@ -958,17 +958,19 @@ def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
     info = {**win.to_dict(), "flying": win.flying}
     if not win.flying:
         raise UsageError(f"nothing to re-fly: {win.rule}", path=log_path)
-    from quadlog.whatif.load import command_window
-
     cmd = streams.get("command")
-    if cmd is not None and len(cmd.stamp_ns):
-        m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
-        if int(m.sum()) < 2:
-            raise UsageError(f"{int(m.sum())} logged commands in the window "
-                             f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing "
-                             "to re-fly", path=log_path)
-    t0, t1 = command_window(lg, win, cmd)
-    return t0, t1, info
+    if cmd is None or not len(cmd.stamp_ns):
+        return None, None, info  # reconstruct() says that the commands are missing
+    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
+    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
+    if int(m.sum()) < 2:
+        raise UsageError(f"{int(m.sum())} logged commands in the window "
+                         f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing to "
+                         "re-fly", path=log_path)
+    if m.all():
+        return None, None, info
+    base = int(ns.min())
+    return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
 
 
 #: the config sections a candidate changes the camera geometry or the tag layout with: the

@@ -27,24 +27,6 @@ def read_streams(log: Any, stamps: str = "header") -> dict[str, Any]:
     return out
 
 
-def command_window(lg: Any, win: Any, cmd: Any) -> tuple[float | None, float | None]:
-    """(t0_s, t1_s) for :func:`quadlog.whatif.reconstruct.reconstruct` from the analysis window
-    ``win`` (quadlog.replay.phases.flight_window): the command stamps within it, seconds from
-    the first command stamp (None: from the first / to the last; both None without commands,
-    with fewer than two in the window, or when it covers them all). The what-if's window and
-    the replay's clock fit (on the same window) use it."""
-    from quadlog.replay.phases import t_log_s
-
-    if cmd is None or not len(cmd.stamp_ns) or win is None or not win.flying:
-        return None, None
-    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
-    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
-    if int(m.sum()) < 2 or m.all():
-        return None, None
-    base = int(ns.min())
-    return float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9)
-
-
 def pad_target(vehicle: Any, p_pad: np.ndarray) -> Any:
     """A fixed landing pad as the target's mocap stream: at ``p_pad`` [m, paper world frame]
     with the identity attitude, on the vehicle's mocap stamps (so the target's smoothing

@@ -369,37 +369,6 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                 roles: Iterable[str] | None = None,
                 path: str | None = None
                 ) -> Reconstruction:
-    """Reconstruct a logged flight for a re-flight (:func:`_reconstruct`, which documents the
-    arguments)."""
-    rec = _reconstruct(streams_or_log, cfg, t0_s=t0_s, t1_s=t1_s, sg_window_s=sg_window_s,
-                       bandwidth_hz=bandwidth_hz, actuators=actuators, accel_bias=accel_bias,
-                       mocap_clock=mocap_clock, imu_stamps=imu_stamps, roles=roles, path=path)
-    assert isinstance(rec, Reconstruction)
-    return rec
-
-
-def fit_mocap_clock(streams: Mapping[str, Any], cfg: Config, *, t0_s: float | None = None,
-                    t1_s: float | None = None, path: str | None = None) -> ClockFit:
-    """The mocap clock fit and its rule's decision exactly as :func:`reconstruct` makes them
-    with its default options on the same streams and window (the same applied wrench, IMU
-    stamps, span and fit: quadlog.estimation.mocap_clock), without reconstructing the rest.
-    The replay reports and applies it, so that its figures against mocap and the what-if's
-    agree on time. ``ClockFit.measured`` is False (``why`` says why) without an accelerometer.
-
-    Raises what :func:`reconstruct` raises on streams it cannot use."""
-    fit = _reconstruct(streams, cfg, t0_s=t0_s, t1_s=t1_s, path=path, clock_only=True)
-    assert isinstance(fit, ClockFit)
-    return fit
-
-
-def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
-                 t0_s: float | None = None, t1_s: float | None = None,
-                 sg_window_s: float | None = None, bandwidth_hz: float | None = None,
-                 actuators: str = "auto", accel_bias: str = "auto",
-                 mocap_clock: str = "auto", imu_stamps: str = "auto",
-                 roles: Iterable[str] | None = None,
-                 path: str | None = None, clock_only: bool = False
-                 ) -> Reconstruction | ClockFit:
     """Reconstruct a logged flight for a re-flight (module docstring, docs/equations.md).
 
     Args:
@@ -421,7 +390,6 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             on one, :func:`regular_stamps`), "as-logged".
         roles: the roles the log has (for the estimator options; default the stream keys).
         path: the log's path, for messages.
-        clock_only: return the mocap clock fit (:func:`fit_mocap_clock`) once it is made.
 
     Raises:
         MissingTopicError: no commands or no mocap of both bodies (nothing can be
@@ -668,8 +636,6 @@ def _reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         noise.update(vehicle_p=veh_sm.noise[0], vehicle_v=veh_sm.noise[1],
                      x0_p=veh_sm.edge_noise[0] if at_edge else veh_sm.noise[0],
                      x0_v=veh_sm.edge_noise[1] if at_edge else veh_sm.noise[1])
-    if clock_only:
-        return clock_fit
     target_p = tgt_sm.at(t_s, "p")
     target_v = tgt_sm.at(t_s, "v")
     target_a = tgt_sm.at(t_s, "a")
