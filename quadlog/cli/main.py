@@ -182,6 +182,10 @@ def _register() -> None:
 _register()
 
 
+#: the folder that holds the quadlog package (a checkout, or site-packages)
+_ROOT = Path(__file__).resolve().parents[2]
+
+
 @contextlib.contextmanager
 def _runtime_warnings_as_lines() -> Iterator[None]:
     """numpy's RuntimeWarnings (a division by zero, an invalid value, an overflow) raised while
@@ -197,10 +201,10 @@ def _runtime_warnings_as_lines() -> Iterator[None]:
         if not issubclass(category, RuntimeWarning):
             orig(message, category, filename, lineno, file, line)
             return
-        f = Path(filename)
-        parts = f.parts
-        place = ("/".join(parts[len(parts) - 1 - parts[::-1].index("quadlog"):])
-                 if "quadlog" in parts else f.name)
+        # the place relative to the folder holding the package (quadlog/bagio/x.py, or
+        # tests/x.py in a checkout), whatever that folder is called; else the file's name
+        f = Path(filename).resolve()
+        place = f.relative_to(_ROOT).as_posix() if f.is_relative_to(_ROOT) else f.name
         key = (" ".join(str(message).split()), f"{place}:{lineno}")
         seen[key] = seen.get(key, 0) + 1
 
