@@ -68,6 +68,27 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def open_task_bar(label: str, total: int, note: str = "") -> tuple[Any, Any]:
+    """An entered rich progress bar on stderr with one task of ``total`` steps and a ``note``
+    field (description, bar, done of total, elapsed, remaining, note): (bar, task id). The
+    caller updates the task and exits the bar."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                   TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[note]}"),
+                   console=Console(stderr=True))
+    bar.__enter__()
+    return bar, bar.add_task(label, total=total, note=note)
+
+
 @dataclass
 class _Progress:
     """A rich progress bar over tasks (or nothing)."""
@@ -80,22 +101,7 @@ class _Progress:
 
     def __enter__(self) -> _Progress:
         if self.enabled and self.total:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                                 TextColumn("{task.fields[note]}"),
-                                 console=Console(stderr=True))
-            self._bar.__enter__()
-            self._tid = self._bar.add_task(self.label, total=self.total, note="")
+            self._bar, self._tid = open_task_bar(self.label, self.total)
         return self
 
     def advance(self, res: Any) -> None:

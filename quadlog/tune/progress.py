@@ -20,22 +20,9 @@ class TuneProgress:
 
     def __enter__(self) -> TuneProgress:
         if self.enabled and self.n_trials:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
+            from quadlog.executor import open_task_bar
 
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 MofNCompleteColumn(), TimeElapsedColumn(),
-                                 TimeRemainingColumn(), TextColumn("{task.fields[note]}"),
-                                 console=Console(stderr=True))
-            self._bar.__enter__()
-            self._tid = self._bar.add_task(self.label, total=self.n_trials, note=self._note())
+            self._bar, self._tid = open_task_bar(self.label, self.n_trials, self._note())
         return self
 
     def __exit__(self, *exc: Any) -> None:
