@@ -14,6 +14,14 @@ followed by a gap longer than ``max_dt_s`` is a time jump: its integrator update
 previous dt instead of integrating across the gap, and the controller is reset at the next step
 (so the observer bound M_b restarts with it). Both are reported. If a step raises, the loop stops
 and the rows computed so far are returned with the error, so that partial results are written.
+
+With the compiled ControllerStack (the default; not the OSQP variant, whose QP runs in Python,
+nor a stack that replaces its step) these steps run compiled (quadlog.replay.kloop) a block of
+CHUNK_ROWS steps at a time: the IMU and held-state sample choices are found by searchsorted for
+the block beforehand, and a source that is not a held stream (the onboard estimator of the
+detections and vision sources) is asked for each step's state from Python. Other stacks are
+stepped by the Python loop of :func:`run_loop`; both give the same rows (tests/
+test_replay_compiled_loop.py).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from quadlog.controllers.stack import ControllerStack
 from quadlog.replay.sources import StateAt
 
 _R_NAMES = [f"R_{i}{j}" for i in range(3) for j in range(3)]
@@ -136,23 +145,28 @@ class Resync:
         self.times_s: list[float] = []
 
     def __call__(self, t_ns: int, t_s: float, stack: Any) -> None:
-        if t_s + 1e-12 < self.next_t:
-            return
-        i = int(np.searchsorted(self.stamps, t_ns))
-        if i >= self.stamps.size or int(self.stamps[i]) != t_ns:
-            return  # no onboard state at this stamp: try the next step
-        from quadlog.controllers.stack import StackState
+        """The schedule at step (t_ns, t_s) on ``stack`` (a ControllerStack: its state array),
+        by the compiled loop's rule (quadlog.replay.kloop.resync_at)."""
+        from quadlog.replay import kloop as _kl
 
-        cur = stack.state
-        v = self.states[i]
-        stack.set_state(StackState(z=v[0:3], x1=v[3:12].reshape(3, 3),
-                                   x2=v[12:21].reshape(3, 3), x3=v[21:30].reshape(3, 3),
-                                   V_T=v[30:33], R_d_prev=cur.R_d_prev, t_reset=cur.t_reset,
-                                   initialized=True))
-        self.n += 1
-        self.times_s.append(t_s)
-        while self.next_t <= t_s + 1e-12:
-            self.next_t += self.period_s
+        C = np.zeros(_kl.NC)
+        self.put(C)
+        if _kl.resync_at(self.stamps, self.states, C, int(t_ns), float(t_s), stack.S):
+            self.take(C)
+            self.times_s.append(t_s)
+
+    def put(self, C: np.ndarray) -> None:
+        """The schedule into the compiled loop's carry (quadlog.replay.kloop C_RS_*)."""
+        from quadlog.replay import kloop as _kl
+
+        C[_kl.C_RS_ON], C[_kl.C_RS_NEXT] = 1.0, self.next_t
+        C[_kl.C_RS_PERIOD], C[_kl.C_RS_N] = self.period_s, float(self.n)
+
+    def take(self, C: np.ndarray) -> None:
+        """The schedule back from the compiled loop's carry."""
+        from quadlog.replay import kloop as _kl
+
+        self.next_t, self.n = float(C[_kl.C_RS_NEXT]), int(C[_kl.C_RS_N])
 
 
 def _floats(x: Any) -> list[float]:
@@ -207,6 +221,11 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     glog = grid_log_ns if grid_log_ns is not None else grid_ns
     f_all = np.asarray(f_log, dtype=float) if f_log is not None else None
     tau_all = np.asarray(tau_log, dtype=float) if f_log is not None else None
+    if _compiled(stack):
+        return _run_compiled(grid_ns, imu_ns, imu_R, imu_omega, source, stack, out,
+                             max_dt_s=max_dt_s, default_dt_s=default_dt_s, glog=glog,
+                             f_all=f_all, tau_all=tau_all, progress=progress,
+                             observer_drive=observer_drive, on_block=on_block, resync=resync)
     f_l = tau_l = None
     need_reset = True
     last_dt = default_dt_s
@@ -288,3 +307,204 @@ def run_loop(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray, imu_ome
     if progress is not None:
         progress(n)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled loop (quadlog.replay.kloop): the same steps, a block at a time
+
+
+def _compiled(stack: Any) -> bool:
+    """Whether ``stack`` is the compiled ControllerStack itself (not the OSQP variant, whose QP
+    runs in Python, nor a class that overrides its step or reset): the loop then runs compiled;
+    other stacks are stepped from the Python loop above."""
+    cls = type(stack)
+    return (isinstance(stack, ControllerStack) and getattr(stack, "_osqp", None) is None
+            and (cls.step, cls.reset) == _PLAIN_STACK)
+
+
+#: ControllerStack's own step and reset (a class or a test that replaces them is stepped from
+#: Python, so that what it does happens)
+_PLAIN_STACK = (ControllerStack.step, ControllerStack.reset)
+
+
+def _f64(a: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """A C-contiguous float64 ndarray (not a memmap subclass) of ``a`` in ``shape``."""
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64)).reshape(shape)
+
+
+def _run_compiled(grid_ns: np.ndarray, imu_ns: np.ndarray, imu_R: np.ndarray,
+                  imu_omega: np.ndarray, source: Any, stack: Any, out: LoopOutput, *,
+                  max_dt_s: float, default_dt_s: float, glog: np.ndarray,
+                  f_all: np.ndarray | None, tau_all: np.ndarray | None,
+                  progress: Callable[[int], None] | None,
+                  observer_drive: tuple[float, float] | None,
+                  on_block: Callable[[], None] | None, resync: Resync | None) -> LoopOutput:
+    """:func:`run_loop` with the steps compiled (quadlog.replay.kloop.run); a source that is
+    not a held sample stream (ZohSource) is asked for each step's state from here."""
+    from quadlog.controllers import kernel as _k
+    from quadlog.replay import kloop as K
+    from quadlog.replay.sources import ZohSource
+
+    n = int(grid_ns.size)
+    zoh = type(source) is ZohSource
+    C = np.zeros(K.NC)
+    C[K.C_LAST_DT], C[K.C_NEED_RESET], C[K.C_MAX_DT] = default_dt_s, 1.0, max_dt_s
+    if observer_drive is not None and f_all is not None:
+        C[K.C_DRIVE], C[K.C_MASS] = 1.0, float(observer_drive[0])
+    T0 = np.zeros(1, dtype=np.int64)
+    n_imu = int(np.asarray(imu_ns).size)
+    IR, IW = _f64(imu_R, (n_imu, 9)), _f64(imu_omega, (n_imu, 3))
+    if zoh:
+        C[K.C_ZOH], C[K.C_STALE_AFTER] = 1.0, float(source.stale_after_s)
+        ZN = np.ascontiguousarray(source.stamp_ns, dtype=np.int64)
+        ZS, ZE = _f64(source.s, (ZN.size, 3)), _f64(source.e_v, (ZN.size, 3))
+    else:
+        ZN, ZS, ZE = np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    if resync is not None:
+        resync.put(C)
+        RN = np.ascontiguousarray(resync.stamps, dtype=np.int64)
+        RV = _f64(resync.states, (RN.size, 33))
+    else:
+        RN, RV = np.zeros(0, dtype=np.int64), np.zeros((0, 33))
+    P, S, W = stack.P, stack.S, stack._W
+    X, O, SRC = np.zeros(_k.NX), np.zeros(_k.NO), np.zeros(3)
+    from quadlog._jit import compiling_notice
+
+    compiling_notice(K.run)
+    status_text = np.array(_cbf_status_text(), dtype=object)
+    step = 256 if progress is not None else CHUNK_ROWS
+    k0 = 0
+    j = 0
+    pending: tuple[np.ndarray, ...] | None = None
+    try:
+        for k0 in range(0, n, CHUNK_ROWS):
+            if on_block is not None:
+                on_block()
+            blk = slice(k0, k0 + CHUNK_ROWS)
+            G = np.ascontiguousarray(grid_ns[blk], dtype=np.int64)
+            B = int(G.size)
+            GL = np.ascontiguousarray(glog[blk], dtype=np.int64)
+            DT = np.asarray(_block_dts(grid_ns, k0, default_dt_s), dtype=np.float64)
+            II = np.searchsorted(imu_ns, G, side="right").astype(np.int64) - 1
+            ZI = (np.searchsorted(ZN, G, side="right").astype(np.int64) - 1 if zoh
+                  else np.zeros(0, dtype=np.int64))
+            if f_all is not None and tau_all is not None:
+                FL, TL = _f64(f_all[blk], (B,)), _f64(tau_all[blk], (B, 3))
+            else:
+                FL, TL = np.full(B, np.nan), np.full((B, 3), np.nan)
+            RI = np.empty((4, B), dtype=np.int64)
+            RF = np.empty((K.NRF, B))
+            RB = np.empty((3, B), dtype=np.bool_)
+            RO = np.empty((_k.NO, B))
+            pending = (RI, RF, RB, RO, DT)
+            C[K.C_NROWS] = 0.0
+            j = 0
+            resume = K.RESUME_NONE
+            while j < B:
+                if progress is not None and j % step == 0 and resume == K.RESUME_NONE:
+                    progress(k0 + j)
+                j_end = min(B, (j // step + 1) * step)
+                code, j = K.run(j, j_end, resume, C, T0, G, GL, DT, II, ZI, FL, TL, IR, IW, ZN,
+                                ZS, ZE, RN, RV, P, S, W, X, O, SRC, RI, RF, RB, RO)
+                resume = K.RESUME_NONE
+                if code == K.NEED_STATE:
+                    st: StateAt | None = source.at(int(G[j]), float(DT[j]))
+                    if st is None:
+                        C[K.C_SK_STATE] += 1.0
+                        j += 1
+                        continue
+                    X[_k.X_S:_k.X_S + 3] = st.s
+                    X[_k.X_EV:_k.X_EV + 3] = st.e_v
+                    SRC[:] = (float(st.age_s), 1.0 if st.stale else 0.0, float(int(st.n_tags)))
+                    resume = K.RESUME_STATE
+                elif code == K.REFUSED:
+                    pending = None
+                    _emit(out, RI, RF, RB, RO, int(C[K.C_NROWS]), DT, f_all is not None,
+                          status_text, max_dt_s, resync)
+                    try:
+                        stack._raise(int(C[K.C_ERR]), float(C[K.C_ERR_T]), float(C[K.C_ERR_DT]))
+                    except Exception as err:  # noqa: BLE001 - the message is the stack's
+                        out.error = (f"replay stopped at step {k0 + j} of {n}: "
+                                     f"{type(err).__name__}: {err}")
+                    return _finish(out, C, T0, resync, progress, n)
+            pending = None
+            _emit(out, RI, RF, RB, RO, int(C[K.C_NROWS]), DT, f_all is not None, status_text,
+                  max_dt_s, resync)
+    except KeyboardInterrupt:
+        out.interrupted = True
+        out.error = f"interrupted at step {k0 + j} of {n}"
+    except Exception as err:  # noqa: BLE001 - partial results must still be written
+        out.error = f"replay stopped at step {k0 + j} of {n}: {type(err).__name__}: {err}"
+    if pending is not None:  # the rows of the block the loop stopped in
+        pRI, pRF, pRB, pRO, pDT = pending
+        _emit(out, pRI, pRF, pRB, pRO, int(C[K.C_NROWS]), pDT, f_all is not None,
+              status_text, max_dt_s, resync)
+    return _finish(out, C, T0, resync, progress, n)
+
+
+def _cbf_status_text() -> tuple[str, ...]:
+    from quadlog.controllers.cbf_qp import STATUS_TEXT
+
+    return tuple(STATUS_TEXT)
+
+
+def _finish(out: LoopOutput, C: np.ndarray, T0: np.ndarray, resync: Resync | None,
+            progress: Callable[[int], None] | None, n: int) -> LoopOutput:
+    from quadlog.replay import kloop as K
+
+    for key, c in (("no_imu_yet", K.C_SK_IMU), ("no_state_yet", K.C_SK_STATE),
+                   ("nan_steps", K.C_SK_NAN), ("time_jumps", K.C_SK_JUMP)):
+        if C[c]:
+            out.skipped[key] += int(C[c])
+    if C[K.C_HAS_T0]:
+        out.t0_ns = int(T0[0])
+    if resync is not None:
+        resync.take(C)
+    if progress is not None:
+        progress(n)
+    return out
+
+
+def _emit(out: LoopOutput, RI: np.ndarray, RF: np.ndarray, RB: np.ndarray, RO: np.ndarray,
+          m: int, DT: np.ndarray, with_cmd: bool, status_text: np.ndarray, max_dt_s: float,
+          resync: Resync | None) -> None:
+    """A block's m rows to the sink as columns (the Python loop's columns and dtypes), its
+    time jumps as warnings, its resync times to ``resync``."""
+    from quadlog.controllers import kernel as _k
+    from quadlog.controllers.stack import ROW_KEYS
+    from quadlog.replay import kloop as K
+
+    if m == 0:
+        return
+    cols: dict[str, Any] = {"stamp_ns": RI[0, :m], "t_s": RF[K.RF_T, :m], "log_ns": RI[1, :m]}
+    names = ([f"s_{a}" for a in "xyz"] + [f"e_v_{a}" for a in "xyz"] + _R_NAMES
+             + [f"Omega_{a}" for a in "xyz"])
+    for q, name in enumerate(names):
+        cols[name] = RF[K.RF_S + q, :m]
+    cols["input_age_s"] = RF[K.RF_AGE, :m]
+    cols["vision_stale"] = RB[0, :m]
+    cols["n_tags"] = RI[2, :m]
+    cols["dt_s"] = RF[K.RF_DT, :m]
+    for q, key in enumerate(ROW_KEYS):
+        if q in (_k.O_ACTIVE, _k.O_GUARD):
+            cols[key] = RO[q, :m] != 0.0
+        elif q == _k.O_ITER:
+            cols[key] = RO[q, :m].astype(np.int64)
+        elif q == _k.O_STATUS:
+            cols[key] = status_text[RO[q, :m].astype(np.int64)]
+        else:
+            cols[key] = RO[q, :m]
+    if with_cmd:
+        cols["f_log"] = RF[K.RF_F, :m]
+        for q, a in enumerate("xyz"):
+            cols[f"tau_log_{a}"] = RF[K.RF_TAU + q, :m]
+    t_s = RF[K.RF_T, :m]
+    for r in np.flatnonzero(RB[1, :m]).tolist():
+        dt = float(DT[int(RI[3, r])])
+        out.warnings.append(
+            f"time jump of {dt:.3f} s after t = {float(t_s[r]):.3f} s (> max_dt_s "
+            f"{max_dt_s:g} s): not integrated across, controller reset after it")
+    if resync is not None:
+        resync.times_s.extend(t_s[RB[2, :m]].tolist())
+    out._n_packed += m
+    out.sink.add(cols)
