@@ -139,6 +139,24 @@ def replay(log_path: str | Path, config: Any = None,
         MissingTopicError: the requested state source, or the IMU, is not in the log (exit 2).
         LogReadError: the log cannot be read (exit 2).
     """
+    from quadlog._blas import single_threaded
+
+    # the summary's numpy / scipy calls on columns of the flight's length: one BLAS thread
+    # (quadlog._blas: a thread pool made a 60 s replay 2.7x slower on a loaded 2-core machine)
+    with single_threaded():
+        return _replay(log_path, config, state_source, out_dir, profile, rate_hz, progress,
+                       report=report, overlay=overlay, observer_input=observer_input,
+                       stack_factory=stack_factory, log=log, recover=recover, adjust=adjust,
+                       resync_s=resync_s, from_=from_, to=to, whole_log=whole_log,
+                       config_base=config_base)
+
+
+def _replay(log_path: str | Path, config: Any, state_source: str, out_dir: str | Path | None,
+            profile: str, rate_hz: float | None, progress: bool, *, report: bool,
+            overlay: bool, observer_input: str, stack_factory: Any, log: Any, recover: bool,
+            adjust: Callable[[Config], Config] | None, resync_s: float | None,
+            from_: str | float | None, to: str | float | None, whole_log: bool,
+            config_base: str) -> ReplayResult:
     from quadlog.config_overlay import as_overlays, check_base
 
     check_base(config_base)
@@ -171,7 +189,7 @@ def replay(log_path: str | Path, config: Any = None,
                               window_spec=(from_, to, whole_log))
         # a notebook user sees them too (the CLI prints them from the summary and filters these)
         for w in result.summary.warnings:
-            _warnings.warn(w, ReplayWarning, stacklevel=2)
+            _warnings.warn(w, ReplayWarning, stacklevel=3)
         return result
     finally:
         if own_log:
