@@ -23,6 +23,47 @@ import numpy as np
 HP_CUTOFF_HZ = 10.0
 
 
+class _Stamps:
+    """The rate check shared by :func:`imu_spectra` and :func:`imu_spectrogram`: the stamps'
+    median period of the increasing steps, the sample times from the first stamp, and which
+    samples of a sensor can be used."""
+
+    def __init__(self, t_ns: np.ndarray, dt: np.ndarray, period: float) -> None:
+        self.t_ns, self.dt, self.period = t_ns, dt, period
+        self.n = len(t_ns)
+        self.fs = 1.0 / period
+        self.t = (t_ns - t_ns[0]) * 1e-9
+
+    @staticmethod
+    def check(stamp_ns: np.ndarray) -> _Stamps | None:
+        """None when fewer than 64 samples, fewer than 32 increasing steps or no positive
+        median period."""
+        t_ns = np.asarray(stamp_ns, dtype=np.int64)
+        if len(t_ns) < 64:
+            return None
+        dt = np.diff(t_ns).astype(float) * 1e-9
+        ok_dt = dt[dt > 0]
+        if ok_dt.size < 32:
+            return None
+        period = float(np.median(ok_dt))
+        if not period > 0:
+            return None
+        return _Stamps(t_ns, dt, period)
+
+    def good(self, a: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(the samples as float (n, 3), the mask of finite, non-repeated ones), or None when
+        the sensor is absent, has another shape or fewer than 64 usable samples."""
+        if a is None:
+            return None
+        a = np.asarray(a, dtype=float)
+        if a.shape != (self.n, 3):
+            return None
+        ok = np.isfinite(a).all(axis=1) & np.concatenate([[True], self.dt > 0])
+        if ok.sum() < 64:
+            return None
+        return a, ok
+
+
 def imu_spectra(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray | None, *,
                 segment_s: float = 2.0) -> dict[str, Any] | None:
     """PSD of the raw IMU stream.
@@ -40,21 +81,13 @@ def imu_spectra(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray
     """
     from scipy.signal import welch
 
-    t_ns = np.asarray(stamp_ns, dtype=np.int64)
-    n = len(t_ns)
-    if n < 64:
+    st = _Stamps.check(stamp_ns)
+    if st is None:
         return None
-    dt = np.diff(t_ns).astype(float) * 1e-9
+    n, dt, t, period, fs = st.n, st.dt, st.t, st.period, st.fs
     ok_dt = dt[dt > 0]
-    if ok_dt.size < 32:
-        return None
-    period = float(np.median(ok_dt))
-    if not period > 0:
-        return None
-    fs = 1.0 / period
     notes: list[str] = []
     jitter = float(np.percentile(np.abs(ok_dt - period), 95)) / period
-    t = (t_ns - t_ns[0]) * 1e-9
     uniform = jitter <= 0.01 and ok_dt.size == dt.size
     grid = t if uniform else np.arange(0.0, t[-1], period)
     if not uniform:
@@ -64,14 +97,10 @@ def imu_spectra(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.ndarray
     nper = int(min(len(grid), max(64, 2 ** round(np.log2(max(segment_s * fs, 64))))))
 
     def prep(a: np.ndarray | None, what: str) -> np.ndarray | None:
-        if a is None:
+        g = st.good(a)
+        if g is None:
             return None
-        a = np.asarray(a, dtype=float)
-        if a.shape != (n, 3):
-            return None
-        good = np.isfinite(a).all(axis=1) & np.concatenate([[True], dt > 0])
-        if good.sum() < 64:
-            return None
+        a, good = g
         if not good.all():
             notes.append(f"{int((~good).sum())} {what} samples not finite or repeated: "
                          "interpolated over")
@@ -125,17 +154,10 @@ def imu_spectrogram(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.nda
     absent), ``rate_hz``, ``segment_s``."""
     from scipy.signal import spectrogram
 
-    t_ns = np.asarray(stamp_ns, dtype=np.int64)
-    n = len(t_ns)
-    if n < 64:
+    st = _Stamps.check(stamp_ns)
+    if st is None:
         return None
-    dt = np.diff(t_ns).astype(float) * 1e-9
-    ok_dt = dt[dt > 0]
-    if ok_dt.size < 32:
-        return None
-    period = float(np.median(ok_dt))
-    fs = 1.0 / period
-    t = (t_ns - t_ns[0]) * 1e-9
+    t_ns, t, period, fs = st.t_ns, st.t, st.period, st.fs
     grid = np.arange(0.0, t[-1], period)
     nper = int(max(32, 2 ** round(np.log2(max(segment_s * fs, 32)))))
     if len(grid) < 4 * nper:
@@ -145,14 +167,10 @@ def imu_spectrogram(stamp_ns: np.ndarray, accel: np.ndarray | None, gyro: np.nda
     f = seg_t = None
     for key, a in (("accel_psd", accel), ("gyro_psd", gyro)):
         out[key] = None
-        if a is None:
+        g = st.good(a)
+        if g is None:
             continue
-        a = np.asarray(a, dtype=float)
-        if a.shape != (n, 3):
-            continue
-        good = np.isfinite(a).all(axis=1) & np.concatenate([[True], dt > 0])
-        if good.sum() < 64:
-            continue
+        a, good = g
         u = np.stack([np.interp(grid, t[good], a[good, j]) for j in range(3)], axis=0)
         f, seg_t, sxx = spectrogram(u, fs=fs, window="hann", nperseg=nper,
                                     noverlap=nper - hop, detrend="linear", axis=-1,
