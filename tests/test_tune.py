@@ -311,3 +311,30 @@ def test_values_the_config_rejects_are_infeasible_trials_with_the_reason(landing
     assert all("cbf and apf" in (t.reason or "") for t in rejected)
     assert all(t.values["controller.apf"] for t in rejected)
     assert any(t.status == "flown" for t in r.trials)
+
+
+def test_regress_toml_gates_the_best_against_each_flights_baseline(tuned, capsys):
+    """The gate tune writes is a working pipeline: ``quadlog batch regress.toml`` re-flies each
+    log with best.toml beside its baseline re-flight, and ``quadlog regress regress.toml``
+    compares them on regress_tolerances.toml. tune's constraints (clearance above gamma with
+    its margin, at most 1 % of the steps saturated, on every tuned flight) are what the safety
+    and saturation rows check, so those rows pass on the tuned logs; the exit code says
+    whether any row regressed, and with -j stdout is the JSON alone."""
+    d = json.loads((tuned / "tune.json").read_text())
+    gated = {f["name"] for f in d["flights"] if f["used"]}
+    tuned_on = {f["name"] for f in d["flights"] if f["used"] and f["role"] == "search"}
+    assert run(["batch", str(tuned / "regress.toml"), "-w", "2", "-q"]) == 0
+    capsys.readouterr()
+    code = run(["regress", str(tuned / "regress.toml"), "-j", "--all", "-q"])
+    res = json.loads(capsys.readouterr().out)
+    checks = res["checks"]
+    logs = {Path(c["key"][0]).stem for c in checks}
+    assert logs == gated and tuned_on, (gated, logs)
+    for name in tuned_on:
+        mine = {c["metric"]: c for c in checks if Path(c["key"][0]).stem == name}
+        for metric in ("safety.time_below_gamma_true_s", "effort.saturated_fraction",
+                       "verdicts.safety"):
+            assert mine[metric]["status"] == "pass", mine[metric]
+        assert {"tracking.steady_position_rmse_m", "tracking.settling_time_s"} <= set(mine)
+    failed = [c for c in checks if c["status"] == "fail"]
+    assert res["passed"] == (not failed) and code == (1 if failed else 0)

@@ -196,7 +196,8 @@ def register(app: typer.Typer) -> None:
             from quadlog.batch.regress import default_tolerances
 
             tol = default_tolerances()  # documented in docs/batch.md "Default tolerances"
-            typer.echo("regress: default tolerances (docs/batch.md; -t FILE for others)")
+            typer.echo("regress: default tolerances (docs/batch.md; -t FILE for others)",
+                       err=as_json)
         else:
             tol = load_tolerances(tol_path)
         # bad baseline: fail before replaying anything
@@ -206,7 +207,7 @@ def register(app: typer.Typer) -> None:
                             progress=not quiet, out_dir=out,
                             security=_security(tls_ca_file, tls_cert, tls_key),
                             pipeline_scheduler=pipeline_scheduler)
-            _print_batch(res)
+            _print_batch(res, stderr=as_json)  # -j: stdout holds the JSON alone
             cand = load_results(res.out_dir)
         else:
             cand = load_results(Path(inputs[-1]))
@@ -339,13 +340,15 @@ def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
                           rate_hz=rate or None)
 
 
-def _print_batch(res) -> None:
+def _print_batch(res, *, stderr: bool = False) -> None:
+    """The batch's summary line and its failed runs (on stderr when stdout is JSON)."""
     from rich.console import Console
     from rich.markup import escape
 
-    con = Console()
+    con = Console(stderr=stderr)
+    # piped (logs of CI jobs): one line per failure, not wrapped at 80
     if not con.is_terminal:
-        con = Console(width=200)  # logs of CI jobs: one line per failure, not wrapped at 80
+        con = Console(width=200, stderr=stderr)
     from quadlog.batch.index import count_rows
 
     n_exp = sum(1 for r in res.rows if r.get("outcome") == "as expected")
