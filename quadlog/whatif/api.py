@@ -8,12 +8,13 @@
     r.to_dict()                # whatif.json (schema "quadlog.whatif/1")
 
 Steps: the log's flown config (:func:`quadlog.replay.configs.resolve_config`, the one replay
-and batch use; or ``baseline_config``); the reconstruction from the log
-(:mod:`quadlog.whatif.reconstruct`); one re-flight per run (:mod:`quadlog.whatif.reflight`):
-the baseline (the flown config) and each candidate, in parallel processes through the shared
-executor (:mod:`quadlog.executor`); the baseline's agreement with the log (the fidelity); the
-figures of each run (:func:`quadlog.whatif.figures.run_figures`) and their verdicts; the
-files (:mod:`quadlog.whatif.outputs`).
+and batch use; or ``baseline_config``) and the reconstruction from the log
+(:mod:`quadlog.whatif.prepare`, :mod:`quadlog.whatif.reconstruct`); one re-flight per run
+(:mod:`quadlog.whatif.reflight`): the baseline (the flown config) and each candidate, in
+parallel processes through the shared executor (:mod:`quadlog.executor`); the baseline's
+agreement with the log (the fidelity, :mod:`quadlog.whatif.fidelity`); the figures of each run
+(:func:`quadlog.whatif.figures.run_figures`) and their verdicts; the files
+(:mod:`quadlog.whatif.outputs`).
 
 A candidate is a Config, a TOML file of the keys that change (applied on top of the baseline
 config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``, ``(name,
@@ -24,8 +25,6 @@ config, validated: an unknown key is a ConfigError, exit 2), ``(name, Config)``,
 from __future__ import annotations
 
 import datetime as _dt
-import math
-import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,8 +34,26 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from quadlog.config import Config, config_hash, read_toml, to_dict
+from quadlog.config import Config, config_hash, to_dict
 from quadlog.errors import MissingTopicError, QuadlogError, UsageError
+from quadlog.whatif.fidelity import (  # noqa: F401 - re-exported
+    DEPARTURE_M,
+    FIDELITY_MIN_S,
+    RAW_MOCAP,
+    _R_at,
+    fidelity,
+    recorded_positions,
+)
+from quadlog.whatif.prepare import (  # noqa: F401 - re-exported
+    Candidate,
+    _baseline,
+    _reconstruct,
+    _safe_name,
+    _window,
+    build_candidates,
+    flown_controller,
+    parse_sweep,
+)
 from quadlog.whatif.reflight import (
     ESTIMATORS,
     DivergenceRule,
@@ -46,103 +63,9 @@ from quadlog.whatif.reflight import (
 )
 
 SCHEMA = "quadlog.whatif/1"
-#: the fidelity's departure threshold: the first time the baseline re-flight is this far from
-#: the logged position [m]
-DEPARTURE_M = 0.05
 #: modules the executor's forkserver imports once for the re-flight workers
 PRELOAD = ("quadlog.whatif.api", "quadlog.whatif.reflight", "quadlog.controllers.stack",
            "quadlog.whatif.loop")
-
-
-# ---------------------------------------------------------------------------------------------
-# candidates
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A named candidate config; ``source`` says where it came from (a file, a sweep value)."""
-
-    name: str
-    config: Config
-    source: str = ""
-
-
-def _safe_name(s: str) -> str:
-    """A run's name as a file name (traces/NAME.parquet) and a topic segment: letters,
-    digits and ``._=+-``, no leading dot."""
-    return re.sub(r"[^A-Za-z0-9._=+-]+", "_", s).lstrip("._").rstrip("_") or "candidate"
-
-
-def parse_sweep(text: str) -> tuple[str, str, list[Any]]:
-    """``"controller.kp=2,3,4.5"`` -> ("controller", "kp", [2.0, 3.0, 4.5]) (UsageError when
-    malformed; the values are validated when applied)."""
-    m = re.fullmatch(r"\s*([A-Za-z_]\w*)\.([A-Za-z_]\w*)\s*=\s*(.+)", text or "")
-    if not m:
-        raise UsageError(f"--sweep must look like section.key=v1,v2,... got {text!r}")
-    vals: list[Any] = []
-    for raw in m.group(3).split(","):
-        v = raw.strip()
-        if not v:
-            raise UsageError(f"--sweep {text!r} has an empty value")
-        low = v.lower()
-        if low in ("true", "false"):
-            vals.append(low == "true")
-            continue
-        try:
-            vals.append(int(v) if re.fullmatch(r"[+-]?\d+", v) else float(v))
-        except ValueError:
-            vals.append(v.strip("'\""))
-    return m.group(1), m.group(2), vals
-
-
-def build_candidates(base: Config, candidates: Sequence[Any], sweep: str | None = None
-                     ) -> list[Candidate]:
-    """Candidates from the ways they can be given (module docstring); unique names."""
-    out: list[Candidate] = []
-    for i, c in enumerate(candidates):
-        if isinstance(c, Candidate):
-            out.append(c)
-        elif isinstance(c, Config):
-            out.append(Candidate(f"candidate{i + 1}", c, "<Config>"))
-        elif isinstance(c, tuple) and len(c) == 2 and isinstance(c[1], Config):
-            out.append(Candidate(str(c[0]), c[1], "<Config>"))
-        elif isinstance(c, tuple) and len(c) == 2 and isinstance(c[1], Mapping):
-            # (name, {section: {key: value}}): the keys that change, on the baseline config
-            out.append(Candidate(str(c[0]), base.with_overrides(c[1], source=str(c[0])),
-                                 f"overrides {dict(c[1])}"))
-        elif isinstance(c, (str, Path)):
-            p = Path(c)
-            data = read_toml(p)  # ConfigError (exit 2) naming the file
-            out.append(Candidate(_safe_name(p.stem), base.with_overrides(data, source=str(p)),
-                                 str(p)))
-        else:
-            raise UsageError(f"a candidate must be a Config, a TOML path or (name, Config), "
-                             f"got {type(c).__name__}")
-    if sweep:
-        sec, key, vals = parse_sweep(sweep)
-        for v in vals:
-            cfg = base.with_overrides({sec: {key: v}}, source=f"--sweep {sweep}")
-            out.append(Candidate(_safe_name(f"{sec}.{key}={v}"), cfg, f"--sweep {sec}.{key}={v}"))
-    # unique after sanitising: a numeric suffix until the name is free (c1/kp.toml,
-    # c2/kp.toml and kp_2.toml are kp, kp_3 and kp_2: none overwrites another's traces)
-    safe = [c if _safe_name(c.name) == c.name else Candidate(_safe_name(c.name), c.config,
-                                                             c.source) for c in out]
-    wanted = {c.name for c in safe}
-    used: set[str] = set()
-    uniq = []
-    for c in safe:
-        name, k = c.name, 1
-        while name in used or (k > 1 and name in wanted):
-            k += 1
-            name = f"{c.name}_{k}"
-        used.add(name)
-        uniq.append(c if name == c.name else Candidate(name, c.config, c.source))
-    # the flown config's run, the logged flight, the reconstruction (traces/NAME.parquet)
-    for reserved in ("baseline", "logged", "reconstruction"):
-        if any(c.name == reserved for c in uniq):
-            raise UsageError(f"a candidate may not be called {reserved!r} (rename its file or "
-                             "give it another name)")
-    return uniq
 
 
 # ---------------------------------------------------------------------------------------------
@@ -407,112 +330,6 @@ def run_verdicts(status: str, figures: dict[str, Any], cfg: Config,
         out["overall"] = _v("n/a", "nothing could be judged")
     return out
 
-
-def _R_at(ns_src: np.ndarray, R_src: np.ndarray, ns: np.ndarray) -> np.ndarray:
-    """Attitudes at ``ns`` by element-wise linear interpolation re-projected onto SO(3) (SVD);
-    NaN outside the sampled span. Samples with a non-finite attitude (a pose stream whose
-    orientation is missing there, e.g. a ULog's local position) are left out."""
-    ok = np.isfinite(np.asarray(R_src).reshape(len(R_src), -1)).all(axis=1)
-    if int(ok.sum()) < 2:
-        return np.full((len(ns), 3, 3), np.nan)
-    ns_src, R_src = np.asarray(ns_src)[ok], np.asarray(R_src)[ok]
-    x = (ns_src - ns_src[0]) * 1e-9
-    q = (ns - ns_src[0]) * 1e-9
-    M = np.stack([np.interp(q, x, R_src.reshape(-1, 9)[:, i]) for i in range(9)], axis=1)
-    U, _, Vt = np.linalg.svd(M.reshape(-1, 3, 3))
-    D = np.ones((len(q), 3))
-    D[:, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = (U * D[:, None, :]) @ Vt
-    R[(q < x[0]) | (q > x[-1])] = np.nan
-    return R
-
-
-#: the fidelity needs at least this much of the flight compared [s]
-FIDELITY_MIN_S = 1.0
-#: what the fidelity is measured against, when the log's mocap is (the default)
-RAW_MOCAP = ("the recorded mocap positions of the vehicle, interpolated at the command "
-             "stamps")
-
-
-def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
-             stamps_ns: np.ndarray, threshold_m: float = DEPARTURE_M,
-             reference: str = RAW_MOCAP) -> dict[str, Any]:
-    """How closely the baseline re-flight reproduces the logged flight: position RMSE [m] and
-    max, attitude RMSE [rad] (geodesic angle between the re-flown and the logged attitude),
-    and ``departure_t_s``, the first time [s] the re-flown position is more than
-    ``threshold_m`` from the logged one (None: it never departs). ``trusted_until_s``: the
-    departure time, else the end of the compared span. ``p_log``: the recorded positions at
-    ``stamps_ns`` (the raw mocap, never the reconstruction's own smoothed track), described
-    by ``reference``.
-
-    ``status`` "n/a" with the reason in ``note``, and no number, when the baseline diverged
-    (its figures up to the divergence describe a re-flight that left the logged one) or less
-    than FIDELITY_MIN_S was compared (one row of a run that stopped at once read 0 m)."""
-    tr = base.traces
-    out: dict[str, Any] = {"status": "n/a", "position_rmse_m": None, "position_max_m": None,
-                           "attitude_rmse_rad": None, "departure_t_s": None,
-                           "departure_threshold_m": threshold_m, "trusted_until_s": None,
-                           "compared_s": None, "n_compared": 0, "reference": reference}
-    if base.status == "diverged":
-        out["note"] = (f"n/a: the baseline re-flight diverged at t = "
-                       f"{base.diverged_t_s:.2f} s")
-        return out
-    if not len(tr) or p_log is None:
-        out["note"] = "n/a: nothing to compare (no re-flown rows or no logged trajectory)"
-        return out
-    idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
-    t = tr["t_s"].to_numpy(float)
-    p = tr[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy(float)
-    d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
-    ok = np.isfinite(d)
-    if not ok.any():
-        out["note"] = "n/a: no logged position at the re-flown stamps"
-        return out
-    compared = float(t[ok][-1] - t[ok][0])
-    out["n_compared"] = int(ok.sum())
-    out["compared_s"] = compared
-    if compared < FIDELITY_MIN_S:
-        out["note"] = (f"n/a: {compared:.2f} s compared, less than {FIDELITY_MIN_S:g} s")
-        return out
-    out["status"] = "ok"
-    out["position_rmse_m"] = math.sqrt(float(np.mean(d[ok] ** 2)))
-    out["position_max_m"] = float(d[ok].max())
-    far = np.flatnonzero(ok & (d > threshold_m))
-    out["departure_t_s"] = float(t[far[0]]) if far.size else None
-    out["trusted_until_s"] = out["departure_t_s"] if far.size else float(t[ok][-1])
-    if R_log is not None:
-        out["attitude_reference"] = ("the logged mocap attitude, interpolated at the command "
-                                     "stamps: attitude motion faster than half the mocap rate "
-                                     "is not resolved and counts in attitude_rmse_rad")
-        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
-        Rl = np.asarray(R_log)[idx].reshape(-1, 9)
-        # trace(R_log^T R) = sum of the element-wise products
-        c = np.clip((np.sum(Rl * R, axis=1) - 1.0) / 2.0, -1.0, 1.0)
-        ang = np.arccos(c)
-        ok2 = np.isfinite(ang)
-        if ok2.any():
-            out["attitude_rmse_rad"] = math.sqrt(float(np.mean(ang[ok2] ** 2)))
-    return out
-
-
-def recorded_positions(ns_src: np.ndarray, p_src: np.ndarray, ns: np.ndarray,
-                       offset_s: float = 0.0) -> np.ndarray:
-    """(N, 3) the recorded positions at ``ns``: linear between the raw samples (stamps minus
-    the mocap clock offset removed), NaN outside their span and where a sample is not
-    finite."""
-    o = np.argsort(np.asarray(ns_src), kind="stable")
-    ns_src, p_src = np.asarray(ns_src)[o], np.asarray(p_src, dtype=float)[o]
-    ok = np.isfinite(p_src).all(axis=1)
-    ns_src, p_src = ns_src[ok], p_src[ok]
-    out = np.full((len(ns), 3), np.nan)
-    if len(ns_src) < 2:
-        return out
-    x = (ns_src - ns_src[0]) * 1e-9 - offset_s
-    q = (np.asarray(ns) - ns_src[0]) * 1e-9
-    inside = (q >= x[0]) & (q <= x[-1])
-    for i in range(3):
-        out[inside, i] = np.interp(q[inside], x, p_src[:, i])
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -867,111 +684,6 @@ def _limits(given: bool | None, cfg: Config, rec: Any, roles: Any) -> tuple[bool
     return True, "a real vehicle's motors have limits"
 
 
-def _baseline(baseline_config: Any) -> Config:
-    """A given baseline config, whole: a Config as it is, a TOML file over the defaults (it
-    is the config the flight ran, not an overlay), the defaults for None."""
-    from quadlog.config import load_config
-
-    if isinstance(baseline_config, Config):
-        return baseline_config
-    return load_config(baseline_config)
-
-
-def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
-                 linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
-                 adjust: Callable[[Config], Config] | None = None, config_base: str = "flown",
-                 window_spec: tuple[Any, Any, bool] = (None, None, False)
-                 ) -> tuple[Any, Config, list[Candidate], list[str], Any, Any, Any,
-                            dict[str, Any]]:
-    """Open the log, resolve the flown config, build the candidates (a bad candidate fails
-    before the log is read), read the streams and reconstruct."""
-    from quadlog.bagio import open_log
-    from quadlog.replay.configs import CONFIG_TOPIC, resolve_config
-    from quadlog.replay.inputs import fixed_target, pad_position
-    from quadlog.whatif.load import log_roles, pad_target, read_streams
-    from quadlog.whatif.reconstruct import reconstruct
-
-    given = _baseline(baseline_config) if baseline_config is not None else None
-    cfg0 = given if given is not None else Config()
-    if adjust is not None:  # --topic / --camera-info, as replay applies them
-        cfg0 = adjust(cfg0)
-    own = isinstance(log, (str, Path))
-    if own and not log_path.exists():
-        raise UsageError("no such file or folder", path=log_path)
-    lg = (open_log(str(log_path), profile=profile, topics=cfg0.topics,
-                   origins=cfg0.user_set("topics"), vehicle=cfg0.vehicle) if own else log)
-    try:
-        cfg, notes = resolve_config(lg, log_path, given, config_base=config_base, strict=True)
-        if adjust is not None:
-            cfg = adjust(cfg)
-        notes = [n.replace("the config differs", "the baseline config differs")
-                 for n in notes]
-        cands = build_candidates(cfg, candidates, sweep)
-        streams = read_streams(lg, stamps=cfg.replay.stamps)
-        # what the reader found (a cut file, recovered chunks, a pose that is an onboard
-        # estimate, not motion capture) reaches whatif.json's warnings
-        notes.extend(w for w in getattr(lg, "warnings", []) if w not in notes)
-        roles = log_roles(lg)
-        if ("mocap_target" not in streams and fixed_target(cfg)
-                and streams.get("mocap_vehicle") is not None):
-            pad = pad_position(lg, cfg)
-            streams["mocap_target"] = pad_target(streams["mocap_vehicle"], pad)
-            roles = [*roles, "mocap_target"]
-            notes.append("no target pose: the target is the fixed pad [replay] target_position "
-                         f"= {list(cfg.replay.target_position)} (log world frame), "
-                         f"[{', '.join(f'{x:g}' for x in pad)}] m in the paper's, level "
-                         "(identity attitude), at rest")
-        if CONFIG_TOPIC in (getattr(lg, "topics", None) or {}):
-            roles = [*roles, "sim_config"]
-        linfo = {**linfo, "controller": flown_controller(lg, baseline_config, config_base)}
-        t0_s, t1_s, window = _window(lg, cfg, streams, window_spec, log_path)
-        linfo = {**linfo, "window": window}
-        rec = reconstruct(streams, cfg, roles=[r for r in roles if r != "sim_config"],
-                          path=str(log_path), t0_s=t0_s, t1_s=t1_s)
-        linfo = {**linfo, "format": getattr(lg, "format", None),
-                 "duration_s": getattr(lg, "duration_s", None)}
-    finally:
-        if own:
-            lg.close()
-    stamps = np.asarray(rec.stamp_ns, dtype=np.int64)
-    p_log = R_log = None
-    mv = streams.get("mocap_vehicle")
-    if mv is not None and len(mv.stamp_ns) > 1:  # the raw mocap, on the clock the fit set
-        off = float(rec.mocap_clock_offset_s)
-        p_log = recorded_positions(np.asarray(mv.stamp_ns), np.asarray(mv.p), stamps, off)
-        o = np.argsort(np.asarray(mv.stamp_ns), kind="stable")
-        R_log = _R_at(np.asarray(mv.stamp_ns)[o] - int(round(off * 1e9)),
-                      np.asarray(mv.R)[o], stamps)
-    return rec, cfg, cands, notes, p_log, R_log, roles, linfo
-
-
-def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
-            spec: tuple[Any, Any, bool], log_path: Path
-            ) -> tuple[float | None, float | None, dict[str, Any]]:
-    """(t0_s, t1_s for :func:`reconstruct`, whatif.json's ``log.window``): the replay's
-    analysis window (quadlog.replay.phases.flight_window, on the log's clock) as the command
-    stamps within it, seconds from the first command stamp (None: from the first / to the
-    last). No airborne time, or fewer than two commands in the window: exit 2 saying so."""
-    from quadlog.replay.phases import flight_window, t_log_s
-
-    _, win = flight_window(lg, cfg, *spec)
-    info = {**win.to_dict(), "flying": win.flying}
-    if not win.flying:
-        raise UsageError(f"nothing to re-fly: {win.rule}", path=log_path)
-    cmd = streams.get("command")
-    if cmd is None or not len(cmd.stamp_ns):
-        return None, None, info  # reconstruct() says that the commands are missing
-    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
-    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
-    if int(m.sum()) < 2:
-        raise UsageError(f"{int(m.sum())} logged commands in the window "
-                         f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing to "
-                         "re-fly", path=log_path)
-    if m.all():
-        return None, None, info
-    base = int(ns.min())
-    return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
-
 
 #: the config sections a candidate changes the camera geometry or the tag layout with: the
 #: logged estimation error then no longer applies, and every run flies the vision estimator
@@ -1021,30 +733,6 @@ def _baseline_source(linfo: Mapping[str, Any], base_word: str) -> str:
         return own
     return f"the paper's controller, not the flown one ({ctl.get('flown_by')}); {own}"
 
-
-def flown_controller(log: Any, baseline_config: Any, config_base: str = "flown"
-                     ) -> dict[str, Any]:
-    """Who flew the log, as far as it says: ``{"flown_by": text, "baseline_is_flown": bool,
-    "why": text}``. Another controller when the log's commands are not the paper's stack's
-    (quadlog.replay.summary.other_controller: PX4's or an autopilot's normalised setpoints);
-    unknown when the log carries no config of the paper's stack (/sim/config) and none was
-    given (``--config-base defaults``: the baseline is assumed); else the paper's stack with
-    the config the log or the user gave."""
-    from quadlog.replay.configs import CONFIG_TOPIC
-    from quadlog.replay.summary import other_controller
-
-    other = other_controller(log)
-    if other is not None:
-        return {"flown_by": other, "baseline_is_flown": False,
-                "why": "the log's commands are another controller's setpoints"}
-    if baseline_config is None and (config_base == "defaults" or CONFIG_TOPIC not in (
-            getattr(log, "topics", None) or {})):
-        return {"flown_by": "unknown", "baseline_is_flown": False,
-                "why": f"the log carries no {CONFIG_TOPIC} and no --baseline-config was "
-                       "given: the baseline's config is assumed"}
-    return {"flown_by": "the paper's stack", "baseline_is_flown": True,
-            "why": (f"the log's {CONFIG_TOPIC}" if baseline_config is None
-                    else "the given baseline config")}
 
 
 def share_of_slots(n_tasks: int, slots: int) -> tuple[list[int], list[int]]:
