@@ -10,7 +10,15 @@ from typing import Annotated, Any
 
 import typer
 
-from quadlog.cli.options import CameraInfoOpt, ProfileOpt, TopicOpt, apply_flags, parse_topics
+from quadlog.cli.options import (
+    BaselineConfigOpt,
+    CameraInfoOpt,
+    FlownBaseOpt,
+    ProfileOpt,
+    TopicOpt,
+    apply_flags,
+    parse_topics,
+)
 from quadlog.errors import EXIT_OK, QuadlogError, UsageError
 
 
@@ -79,14 +87,8 @@ def register(app: typer.Typer) -> None:
                             "{ low = 0.4, high = 1.6 } (log = true; choices = [...]).")],
         out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (resumes the "
                                                                 "trials already in it).")],
-        baseline_config: Annotated[Path | None, typer.Option(
-            "--baseline-config", help="The config the flights ran (default: each log's "
-                                      "/sim/config; a log without one needs this or "
-                                      "--config-base defaults).")] = None,
-        config_base: Annotated[str, typer.Option(
-            "--config-base", metavar="BASE",
-            help="flown (the config each flight ran: its /sim/config or --baseline-config) or "
-                 "defaults (an assumed baseline, said so in the outputs).")] = "flown",
+        baseline_config: BaselineConfigOpt = None,
+        config_base: FlownBaseOpt = "flown",
         objective: Annotated[str | None, typer.Option(
             "--objective", help="steady_rmse, or a weighted sum e.g. steady_rmse=1,"
                                 "settling=0.5,energy=0.1, each normalised by the baseline "

@@ -10,7 +10,9 @@ from typing import Annotated, Any
 import typer
 
 from quadlog.cli.options import (
+    BaselineConfigOpt,
     CameraInfoOpt,
+    FlownBaseOpt,
     FromOpt,
     ProfileOpt,
     ToOpt,
@@ -132,15 +134,8 @@ def register(app: typer.Typer) -> None:
         sweep: Annotated[str | None, typer.Option(
             "--sweep", help="One candidate per value of one key, e.g. "
                             "controller.kp=2,3,4.5.")] = None,
-        baseline_config: Annotated[Path | None, typer.Option(
-            "--baseline-config", help="The config the flight ran (default: the log's "
-                                      "/sim/config; a log without one needs this or "
-                                      "--config-base defaults).")] = None,
-        config_base: Annotated[str, typer.Option(
-            "--config-base", metavar="BASE",
-            help="flown (the config the flight ran: the log's /sim/config or "
-                 "--baseline-config) or defaults (an assumed baseline, said so in every "
-                 "output).")] = "flown",
+        baseline_config: BaselineConfigOpt = None,
+        config_base: FlownBaseOpt = "flown",
         estimator: Annotated[str, typer.Option(
             "--estimator", help="What the re-flown controller sees, the same for every run: "
                                 "auto (replayed-error when the log has the onboard estimate, "

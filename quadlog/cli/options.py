@@ -44,6 +44,15 @@ ConfigBaseOpt = Annotated[str, typer.Option(
     "--config-base", metavar="BASE",
     help="What --config is applied on: flown (the config the flight ran, from the log; the "
          "defaults when it has none) or defaults.")]
+#: whatif and tune: the config the flights ran, and what the candidates are applied on
+BaselineConfigOpt = Annotated[Path | None, typer.Option(
+    "--baseline-config", metavar="FILE",
+    help="The config the flights ran (default: each log's /sim/config; a log without one "
+         "needs this or --config-base defaults).")]
+FlownBaseOpt = Annotated[str, typer.Option(
+    "--config-base", metavar="BASE",
+    help="flown (the config each flight ran: its /sim/config or --baseline-config) or "
+         "defaults (an assumed baseline, said so in every output).")]
 OutOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", metavar="PATH", help="Output folder or file.")]
 StateSourceOpt = Annotated[str, typer.Option(
