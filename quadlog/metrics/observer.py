@@ -125,12 +125,13 @@ def bounds_with(t_s: np.ndarray, alpha: float, eta2: float, E0: float) -> tuple[
                                                                                 np.ndarray]:
     """(M_b (20), ERRATA's tight bound) [m/s^2] at t_s [s since the observer started] with the
     constants eta2, E0 (the same formulas the controller uses, quadlog.controllers.observer)."""
-    from quadlog.controllers.observer import M_b_paper, M_b_tight
+    from quadlog.metrics._bounds import bounds
 
     t = np.asarray(t_s, dtype=float) - float(np.asarray(t_s, dtype=float)[0]) if len(t_s) else \
         np.zeros(0)
-    return (np.array([M_b_paper(x, alpha, eta2, E0) for x in t.tolist()]),
-            np.array([M_b_tight(x, alpha, eta2, E0) for x in t.tolist()]))
+    # one compiled loop over the column (a Python call per step was 0.17 s of a 60 s replay's
+    # summary under the profiler)
+    return bounds(np.ascontiguousarray(t), float(alpha), float(eta2), float(E0))
 
 
 def bounds_for(t_s: np.ndarray, M_b: np.ndarray, alpha: float, flown: tuple[float, float],

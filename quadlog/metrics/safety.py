@@ -8,7 +8,6 @@ constraint (40) is h(s) = (e3^T s)^2 - gamma^2 >= 0; the clearance reported to u
 from __future__ import annotations
 
 import math
-from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -100,7 +99,9 @@ def cbf_activity(cbf_active: np.ndarray, U: np.ndarray, U_c: np.ndarray, qp_slac
     slack = slack[np.isfinite(slack)]
     it = np.asarray(qp_iter, dtype=float)
     it = it[np.isfinite(it)]
-    counts = Counter(str(s) for s in qp_status)
+    # (np.unique of the status texts: a Counter over 12001 per-step strings cost 20 ms)
+    names, n_each = np.unique(np.asarray(qp_status, dtype=str), return_counts=True)
+    counts = dict(zip(names.tolist(), n_each.tolist(), strict=True))
     return {
         "cbf_active_fraction": float(act.mean()) if act.size else None,
         "correction_max": float(corr_ok.max()) if corr_ok.size else None,

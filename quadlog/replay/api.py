@@ -246,7 +246,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
             phases_win = (ph, win, _stream_coverage(streams, log, source_name, win),
                           _setpoints(log, streams, win, cfg))
             parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
-                           skipped, stack_factory, early, streams)
+                           skipped, stack_factory, early, streams,
+                           report=bool(report and out_dir is not None))
     except BaseException:
         phases.stop()
         if early is not None:

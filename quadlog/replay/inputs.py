@@ -193,7 +193,9 @@ VISION_WINDOW = 128
 def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
            roles: dict[str, str], rate_hz: float | None, warnings: list[str],
            skipped: collections.Counter, stack_factory: Any, early: Any,
-           streams: _Streams) -> tuple:
+           streams: _Streams, *, report: bool = True) -> tuple:
+    """The IMU, the step grid, the state source and the stack. ``report``: compute what only
+    report.html uses (the raw IMU's spectra: 12 % of a 60 s in-memory replay's time)."""
     if "imu" in roles:
         imu = streams.read("imu")
         imu_ns, imu_R, imu_w, imu_acc, ooo = src.sorted_stream(_stamps(imu, which), imu.R,
@@ -242,7 +244,8 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
     try:  # vibration spectra from the raw IMU at its own rate (the per-step samples alias)
         from quadlog.report.spectra import imu_extras
 
-        streams.report_extras = imu_extras(imu_ns, imu_acc, imu_w) if "imu" in roles else {}
+        streams.report_extras = (imu_extras(imu_ns, imu_acc, imu_w) if "imu" in roles and report
+                                 else {})
         from quadlog.sim.plant import QuadXMixer  # motor thrusts for the report, one mixer
 
         mixer = QuadXMixer(cfg.vehicle)
