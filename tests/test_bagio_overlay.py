@@ -362,9 +362,11 @@ def test_mcap_write_many_falls_back_without_the_writers_private_state(
 
     fast = write(tmp_path / "fast.mcap")
     calls = []
-    monkeypatch.setattr(W, "_CHUNK_BUILDER_ATTRS", (*W._CHUNK_BUILDER_ATTRS, "not_in_mcap"))
-    real = W._McapBackend.write
-    monkeypatch.setattr(W._McapBackend, "write",
+    import quadlog.bagio.backends as B
+
+    monkeypatch.setattr(B, "_CHUNK_BUILDER_ATTRS", (*B._CHUNK_BUILDER_ATTRS, "not_in_mcap"))
+    real = B._McapBackend.write
+    monkeypatch.setattr(B._McapBackend, "write",
                         lambda self, *a: (calls.append(a), real(self, *a))[1])
     assert write(tmp_path / "slow.mcap") == fast
     assert len(calls) == 30

@@ -273,21 +273,21 @@ def test_float64_exact_and_attitude_round_trip(tmp_path: Path, fmt: str) -> None
 
 
 def test_conversions_equal_so3_maps(tmp_path: Path) -> None:
-    """The writer's inline conversions are exactly so3's documented maps."""
+    """The writer's inline conversions (on stacks, quadlog.bagio.bulk) are exactly so3's
+    documented maps."""
+    from quadlog.bagio.bulk import body_n, quat_n, world_n
     from quadlog.geometry import so3
 
-    w = LogWriter(tmp_path / "x.mcap")
     rng = np.random.default_rng(11)
     for _ in range(20):
         v = rng.normal(size=3)
         R = so3.exp_so3(rng.normal(size=3))
-        np.testing.assert_array_equal(w._world(v), so3.ned_to_enu(v))
-        np.testing.assert_array_equal(w._body(v), so3.frd_to_flu(v))
-        np.testing.assert_array_equal(w._quat(R), so3.matrix_to_quat_xyzw(
+        np.testing.assert_array_equal(world_n(v[None], True)[0], so3.ned_to_enu(v))
+        np.testing.assert_array_equal(body_n(v[None], True)[0], so3.frd_to_flu(v))
+        np.testing.assert_array_equal(quat_n(R[None], True)[0], so3.matrix_to_quat_xyzw(
             so3.R_ned_frd_to_enu_flu(R)))
-    nan = np.array([np.nan, 1.0, 2.0])
-    np.testing.assert_array_equal(w._world(nan), [1.0, np.nan, -2.0])  # NaN stays put
-    w.close()
+    nan = np.array([[np.nan, 1.0, 2.0]])
+    np.testing.assert_array_equal(world_n(nan, True), [[1.0, np.nan, -2.0]])  # NaN stays put
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -639,6 +639,8 @@ def _as_dict(msgtype: str, v: np.ndarray, child: str) -> dict[str, Any]:
         return {"quaternion": q(v)}
     if msgtype == "quadlog_msgs/msg/Float64Stamped":
         return {"data": v[0]}
+    if msgtype == "quadlog_msgs/msg/ControllerState":
+        return {"data": v}
     from quadlog.bagio.overlay import MSG_DEFS
 
     if msgtype in MSG_DEFS:  # the overlay's signal groups: Vector3 / Quaternion / float64

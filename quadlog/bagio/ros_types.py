@@ -40,6 +40,7 @@ FLOAT_LAYOUT: dict[str, int] = {
     "nav_msgs/msg/Odometry": 85,
     "geometry_msgs/msg/QuaternionStamped": 4,  # xyzw
     "quadlog_msgs/msg/Float64Stamped": 1,  # data (a stamped scalar, see msgdefs.QUADLOG_MSGS)
+    "quadlog_msgs/msg/ControllerState": 33,  # data: float64[33] (a fixed array: no length)
 }
 HAS_CHILD_FRAME = frozenset({"nav_msgs/msg/Odometry"})
 
@@ -52,8 +53,6 @@ def register_float_layout(msgtype: str, n_floats: int) -> None:
     FLOAT_LAYOUT[msgtype] = int(n_floats)
 
 _CDR_ENCAP = b"\x00\x01\x00\x00"
-_STAMP2 = struct.Struct("<iI")
-_HDR1 = struct.Struct("<III")
 
 
 def _cdr_string(s: bytes, offset: int) -> tuple[bytes, int]:
@@ -72,7 +71,6 @@ class FastSerializer:
             raise ValueError(f"ros_version must be 1 or 2, got {ros_version}")
         self.ros_version = ros_version
         self._mid: dict[tuple[str, str, str], bytes] = {}
-        self._floats = {n: struct.Struct(f"<{n}d") for n in set(FLOAT_LAYOUT.values())}
 
     def supports(self, msgtype: str) -> bool:
         return msgtype in FLOAT_LAYOUT
@@ -103,31 +101,46 @@ class FastSerializer:
     def serialize(self, msgtype: str, stamp_ns: int, frame_id: str, values: Sequence[float],
                   seq: int = 0, child_frame_id: str = "") -> bytes:
         """Wire bytes of ``msgtype`` with header stamp ``stamp_ns`` [ns] (>= 0), ``frame_id``,
-        ROS1 ``seq`` and the float64 ``values`` in field order (see :data:`FLOAT_LAYOUT`)."""
+        ROS1 ``seq`` and the float64 ``values`` in field order (see :data:`FLOAT_LAYOUT`):
+        :meth:`serialize_many` of one message."""
         n = FLOAT_LAYOUT[msgtype]
         if len(values) != n:
             raise ValueError(f"{msgtype} needs {n} float64 values, got {len(values)}")
-        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+        data, _ = self.serialize_many(msgtype, np.array([int(stamp_ns)], dtype=np.int64),
+                                      frame_id, np.array([values], dtype=np.float64), seq,
+                                      child_frame_id)
+        return data
+
+    def serialize_many(self, msgtype: str, stamp_ns: np.ndarray, frame_id: str,
+                       values: np.ndarray, seq0: int = 0, child_frame_id: str = ""
+                       ) -> tuple[bytes, int]:
+        """The wire bytes of n messages of ``msgtype`` at once, one fixed-size record each
+        (header stamps ``stamp_ns`` (n,) [ns] >= 0, ``frame_id``, ROS1 seq ``seq0``,
+        ``seq0 + 1``, ... (mod 2^32), ``values`` (n, k) float64 in field order): built as one
+        numpy byte array (n, size) of the header, the constant strings and the float block.
+        Returns (the n records concatenated, the record size)."""
+        k = FLOAT_LAYOUT[msgtype]
+        stamp = np.asarray(stamp_ns, dtype=np.int64).reshape(-1)
+        n = stamp.shape[0]
+        v = np.ascontiguousarray(values, dtype="<f8")
+        if v.shape != (n, k):
+            raise ValueError(f"{msgtype} needs {k} float64 values per message, got shape "
+                             f"{v.shape}")
+        sec, nsec = np.divmod(stamp, NS_PER_S)
         mid = self._middle(msgtype, frame_id, child_frame_id)
-        packer = self._floats.get(n)
-        if packer is None:  # a layout declared after this serialiser was made
-            packer = self._floats[n] = struct.Struct(f"<{n}d")
-        floats = packer.pack(*values)
+        u8 = np.uint8
         if self.ros_version == 1:
-            return _HDR1.pack(seq & 0xFFFFFFFF, sec, nsec) + mid + floats
-        return _CDR_ENCAP + _STAMP2.pack(sec, nsec) + mid + floats
-
-
-_Z9 = (0.0,) * 9
-_Z36 = (0.0,) * 36
-
-
-def imu_values(q_xyzw: np.ndarray, omega: np.ndarray, accel: np.ndarray) -> list[float]:
-    """Float block of sensor_msgs/Imu with zero ("unknown") covariances."""
-    return [*q_xyzw.tolist(), *_Z9, *omega.tolist(), *_Z9, *accel.tolist(), *_Z9]
-
-
-def odometry_values(p: np.ndarray, q_xyzw: np.ndarray, v_lin: np.ndarray,
-                    v_ang: np.ndarray) -> list[float]:
-    """Float block of nav_msgs/Odometry with zero covariances."""
-    return [*p.tolist(), *q_xyzw.tolist(), *_Z36, *v_lin.tolist(), *v_ang.tolist(), *_Z36]
+            head = 12 + len(mid)
+            buf = np.empty((n, head + 8 * k), dtype=u8)
+            seqs = (np.arange(n, dtype=np.int64) + int(seq0)) & 0xFFFFFFFF
+            buf[:, 0:4] = seqs.astype("<u4").view(u8).reshape(n, 4)
+            buf[:, 4:8] = sec.astype("<u4").view(u8).reshape(n, 4)
+        else:
+            head = len(_CDR_ENCAP) + 8 + len(mid)
+            buf = np.empty((n, head + 8 * k), dtype=u8)
+            buf[:, 0:4] = np.frombuffer(_CDR_ENCAP, dtype=u8)
+            buf[:, 4:8] = sec.astype("<i4").view(u8).reshape(n, 4)
+        buf[:, 8:12] = nsec.astype("<u4").view(u8).reshape(n, 4)
+        buf[:, 12:head] = np.frombuffer(mid, dtype=u8)
+        buf[:, head:] = v.view(u8).reshape(n, 8 * k)
+        return buf.tobytes(), head + 8 * k

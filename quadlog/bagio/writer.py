@@ -40,9 +40,8 @@ from __future__ import annotations
 
 import heapq
 import shutil
-import struct
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -50,7 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from quadlog import __version__
+from quadlog.bagio.backends import _BACKENDS
+from quadlog.bagio.bulk import MAX_STAMP_NS as _MAX_STAMP_NS
+from quadlog.bagio.bulk import BulkWriter, Encoded, LogWriteError
 from quadlog.bagio.msgdefs import (
     DEFAULT_TOPICS,
     FRAME_IDS,
@@ -62,16 +63,12 @@ from quadlog.bagio.msgdefs import (
     to_ros1_name,
 )
 from quadlog.bagio.ros_types import (
-    _CDR_ENCAP,
     FLOAT_LAYOUT,
     FastSerializer,
-    imu_values,
-    odometry_values,
 )
 from quadlog.camera import CameraModel
 from quadlog.config import TopicsConfig
-from quadlog.errors import QuadlogError, UsageError
-from quadlog.geometry.so3 import matrix_to_quat_xyzw
+from quadlog.errors import UsageError
 
 FORMATS = ("mcap", "bag", "ros2")
 IMAGE_ENCODINGS = ("raw", "jpeg", "png")
@@ -84,19 +81,6 @@ COMPRESSIONS: dict[str, tuple[str, ...]] = {
 #: file suffix each format's path gets when it has none
 SUFFIX = {"mcap": ".mcap", "bag": ".bag", "ros2": ""}
 
-_MAX_STAMP_NS = (2**31 - 1) * NS_PER_S  # ROS2 Time.sec is int32; ROS1 uint32 covers it too
-_Q_IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
-# T_W = [[0,1,0],[1,0,0],[0,0,-1]] (x_enu = T_W x_ned), T_B = diag(1,-1,-1) (x_flu = T_B x_frd),
-# R_enu_flu = T_W R T_B: rows permuted by T_W, columns signed by T_B.
-_PERM_W = np.array([1, 0, 2])
-_SIGN_W = np.array([1.0, 1.0, -1.0])
-_SIGN_B = np.array([1.0, -1.0, -1.0])
-_SIGN_R = np.outer(_SIGN_W, _SIGN_B)
-_ZERO3 = np.zeros(3)
-
-
-class LogWriteError(QuadlogError):
-    """A log cannot be written (target exists, unwritable, bad value handed to the writer)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -177,220 +161,6 @@ class WriterStats:
 
 
 # ---------------------------------------------------------------------------------------------
-# backends: one per container format. They receive serialised payloads in write order.
-
-
-class _Backend:
-    ros_version = 2
-
-    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
-        raise NotImplementedError
-
-    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
-        raise NotImplementedError
-
-    def write_many(self, msgs: Sequence[tuple[Any, int, bytes, int]]) -> None:
-        """``write(*m)`` for each ``m`` of ``msgs`` (conn, log_ns, data, seq), in order."""
-        for m in msgs:
-            self.write(*m)
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-
-class _McapBackend(_Backend):
-    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
-        from mcap.writer import CompressionType, Writer
-
-        self._fh = path.open("xb")
-        self._w = Writer(self._fh, chunk_size=chunk_size,
-                         compression={"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                                      "none": CompressionType.NONE}[compression])
-        self._w.start(profile="ros2", library=f"quadlog {__version__}")
-        self._schemas: dict[str, int] = {}
-
-    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> int:
-        if msgtype not in self._schemas:
-            text, _ = factory.ts.generate_msgdef(msgtype, ros_version=2)
-            self._schemas[msgtype] = self._w.register_schema(
-                name=msgtype, encoding="ros2msg", data=text.encode())
-        return self._w.register_channel(topic=topic, message_encoding="cdr",
-                                        schema_id=self._schemas[msgtype])
-
-    def write(self, conn: int, log_ns: int, data: bytes, seq: int) -> None:
-        # publish_time = log_time: the simulator has no separate publish clock
-        self._w.add_message(channel_id=conn, log_time=log_ns, data=data, publish_time=log_ns,
-                            sequence=seq)
-
-    def write_many(self, msgs: Sequence[tuple[Any, int, bytes, int]]) -> None:
-        """What ``write`` does message by message, with the same bytes, at ~1/5 of the cost:
-        Writer.add_message -> ChunkBuilder.add_message -> Message.write, inlined (statistics,
-        the chunk's times and message index, one packed record header, the chunk-size check).
-        It reaches into the mcap Writer's private state, so it checks for it and falls back
-        to ``write`` when it is not there (another mcap version); a test compares the files
-        byte for byte."""
-        w = self._w
-        st = getattr(w, "_Writer__statistics", None)
-        cb = getattr(w, "_Writer__chunk_builder", None)
-        fin = getattr(w, "_Writer__maybe_finalize_chunk", None)
-        if (st is None or fin is None or cb is None
-                or not all(hasattr(cb, a) for a in _CHUNK_BUILDER_ATTRS)
-                or not hasattr(cb.record_writer, "_buffer")):
-            super().write_many(msgs)
-            return
-        from mcap.records import MessageIndex
-
-        pack = _MCAP_MESSAGE_HEAD.pack
-        counts = st.channel_message_counts
-        for conn, lt, data, seq in msgs:
-            # the file's Statistics, then the chunk's times: the same update on two mcap
-            # objects, written out twice on purpose (a helper call per message costs ~10 %)
-            if st.message_count == 0:
-                st.message_start_time = lt
-            elif lt < st.message_start_time:
-                st.message_start_time = lt
-            if lt > st.message_end_time:
-                st.message_end_time = lt
-            counts[conn] += 1
-            st.message_count += 1
-            if cb.num_messages == 0:
-                cb.message_start_time = lt
-            elif lt < cb.message_start_time:
-                cb.message_start_time = lt
-            if lt > cb.message_end_time:
-                cb.message_end_time = lt
-            idx = cb.message_indices.get(conn)
-            if not idx:
-                idx = cb.message_indices[conn] = MessageIndex(channel_id=conn, records=[])
-            buf = cb.record_writer._buffer  # a new one after each chunk: fetched per message
-            idx.records.append((lt, buf.tell()))
-            cb.num_messages += 1
-            # opcode MESSAGE, record length, channel, sequence, log time, publish time = log
-            buf.write(pack(0x05, 22 + len(data), conn, seq, lt, lt))
-            buf.write(data)
-            fin()
-
-    def close(self) -> None:
-        try:
-            self._w.finish()
-        finally:
-            self._fh.close()
-
-
-#: a Message record's head: opcode, length, channel_id, sequence, log_time, publish_time
-_MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
-_CHUNK_BUILDER_ATTRS = ("num_messages", "message_start_time", "message_end_time",
-                        "message_indices", "record_writer")
-
-
-class _Ros1Backend(_Backend):
-    ros_version = 1
-
-    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
-        from rosbags.rosbag1 import Writer
-
-        self._w = Writer(path)
-        if compression != "none":
-            self._w.set_compression(getattr(Writer.CompressionFormat, compression.upper()))
-        self._w.chunk_threshold = int(chunk_size)
-        self._w.open()
-
-    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
-        return self._w.add_connection(topic, msgtype, typestore=factory.ts,
-                                      callerid="/quadlog_sim")
-
-    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
-        self._w.write(conn, log_ns, data)
-
-    def close(self) -> None:
-        self._w.close()
-
-
-class _CrcMcapStorage:
-    """rosbag2's MCAP storage (rosbags' storage-writer protocol) through the mcap library's
-    Writer, so that the chunks and the summary carry CRCs like every MCAP quadlog writes
-    (rosbags' own McapWriter hard-codes a zero chunk CRC: a changed byte went undetected and
-    flipped a verdict). Same records otherwise: the ros2 profile, one schema per type, channels
-    with their offered_qos_profiles, and the "rosbag2" metadata record with the serialized
-    metadata; zstd chunks for CompressionMode.STORAGE."""
-
-    def __init__(self, path: Path, compression: Any) -> None:
-        from mcap.writer import CompressionType, Writer
-        from rosbags.rosbag2.enums import CompressionMode
-
-        self.path = path / f"{path.name}.mcap"
-        self.bio = self.path.open("xb")
-        zstd = compression == CompressionMode.STORAGE
-        self._w = Writer(self.bio, chunk_size=1 << 20,
-                         compression=CompressionType.ZSTD if zstd else CompressionType.NONE)
-        self._w.start(profile="ros2", library=f"quadlog {__version__}")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[int, int] = {}
-
-    def add_msgtype(self, connection: Any) -> None:
-        from rosbags.interfaces import MessageDefinitionFormat
-
-        d = connection.msgdef
-        enc = "ros2msg" if d.format == MessageDefinitionFormat.MSG else "ros2idl"
-        data = d.data.encode() if isinstance(d.data, str) else bytes(d.data)
-        self._schemas[connection.msgtype] = self._w.register_schema(
-            name=connection.msgtype, encoding=enc, data=data)
-
-    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
-        self._channels[connection.id] = self._w.register_channel(
-            topic=connection.topic, message_encoding=connection.ext.serialization_format,
-            schema_id=self._schemas[connection.msgtype],
-            metadata={"offered_qos_profiles": offered_qos_profiles})
-
-    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
-        self._w.add_message(channel_id=self._channels[connection.id], log_time=timestamp,
-                            publish_time=timestamp, data=bytes(data))
-
-    def close(self, version: int, metadata: str) -> None:
-        try:
-            self._w.add_metadata("rosbag2", {"serialized_metadata": metadata})
-            self._w.finish()
-        finally:
-            self.bio.close()
-
-    def abort(self) -> None:
-        self.bio.close()
-
-
-class _Ros2Backend(_Backend):
-    def __init__(self, path: Path, compression: str, chunk_size: int) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-
-        class CrcWriter(Writer):  # rosbag2 folders with the mcap library's storage writer
-            STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS,
-                               StoragePlugin.MCAP: _CrcMcapStorage}
-
-        self._w = CrcWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
-        if compression == "zstd":
-            self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self._w.set_custom_data("quadlog_version", __version__)
-        self._w.open()
-
-    def add_connection(self, topic: str, msgtype: str, factory: MsgFactory) -> Any:
-        # No offered QoS is recorded (an empty list, valid in metadata v9; `ros2 bag play` then
-        # uses its defaults). Recording one makes quadlog's folder reader (bagio/formats.py)
-        # compare metadata.yaml's structured v9 QoS list with the storage's YAML text and warn
-        # that they differ although they agree, so it stays off until that check parses both.
-        return self._w.add_connection(topic, msgtype, typestore=factory.ts)
-
-    def write(self, conn: Any, log_ns: int, data: bytes, seq: int) -> None:
-        self._w.write(conn, log_ns, data)
-
-    def close(self) -> None:
-        self._w.close()
-
-
-_BACKENDS: dict[str, Callable[[Path, str, int], _Backend]] = {
-    "mcap": _McapBackend, "bag": _Ros1Backend, "ros2": _Ros2Backend}
-
-
-# ---------------------------------------------------------------------------------------------
 # input checking
 
 
@@ -444,7 +214,7 @@ def _resolve_topics(topics: TopicsConfig | Mapping[str, str] | None) -> dict[str
 # ---------------------------------------------------------------------------------------------
 
 
-class LogWriter:
+class LogWriter(BulkWriter):
     """Write a flight log in the default topic layout (LOG_FORMAT.md), as a context manager.
 
     Args:
@@ -608,17 +378,19 @@ class LogWriter:
         self._connection(topic, msgtype)
         self._push_bytes(topic, bytes(self._serialize(msg, msgtype)), log_ns)
 
-    def _push_fast(self, topic: str, msgtype: str, stamp_ns: int, frame_key: str,
-                   values: list[float], log_ns: int, child_frame_id: str = "") -> None:
-        """Queue a header + float64-block message serialised by :class:`FastSerializer`."""
-        if self._closed:
-            raise LogWriteError("writer is closed", path=self.path)
-        self._connection(topic, msgtype)
-        seq = self._seq_hdr.get(topic, 0)
-        self._seq_hdr[topic] = seq + 1
-        data = self._fast.serialize(msgtype, stamp_ns, self.frame_ids.get(frame_key, frame_key),
-                                    values, seq, child_frame_id)
-        self._push_bytes(topic, data, log_ns)
+    def _push_one(self, enc: Encoded) -> None:
+        """Queue the message of a one-row :class:`Encoded` (none when the effects dropped it)."""
+        if len(enc):
+            self._connection(enc.topic, enc.msgtype)
+            self._push_bytes(enc.topic, enc.data, int(enc.log_ns[0]))
+
+    def _one_stamp(self, role: str, stamp_ns: Any, log_ns: Any
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+        """One message's stamps as (1,) arrays, checked with the per-message wording."""
+        s = np.array([_ns(stamp_ns, f"{role} stamp_ns")], dtype=np.int64)
+        lg = None if log_ns is None else np.array([_ns(log_ns, f"{role} log_ns")],
+                                                  dtype=np.int64)
+        return s, lg
 
     def _push_bytes(self, topic: str, data: bytes, log_ns: int) -> None:
         self.stats.payload_bytes += len(data)
@@ -656,32 +428,17 @@ class LogWriter:
         self._seq_hdr[topic] = seq + 1
         return self._factory.header(stamp_ns, self.frame_ids.get(frame_key, frame_key), seq)
 
-    # -- frame conversion (paper frames -> log frames) -----------------------------------------
-    # The same maps as so3.ned_to_enu / frd_to_flu / R_ned_frd_to_enu_flu (checked against them
-    # in the tests), written as index permutations and sign flips: exact, NaN stays in its own
-    # component, and several times faster than np.stack for one vector at a time.
-    def _world(self, v: np.ndarray) -> np.ndarray:
-        return v[_PERM_W] * _SIGN_W if self._convert else v
-
-    def _body(self, v: np.ndarray) -> np.ndarray:
-        return v * _SIGN_B if self._convert else v
-
-    def _quat(self, R: np.ndarray) -> np.ndarray:
-        return matrix_to_quat_xyzw(R[_PERM_W] * _SIGN_R if self._convert else R)
-
-    # -- role methods (INTERFACES.md "Logs — Writing") -----------------------------------------
+    # -- role methods (INTERFACES.md "Logs — Writing"): the bulk encoders (quadlog.bagio.bulk)
+    # on one row, so that one message and many give the same bytes
     def imu(self, stamp_ns: int, R: np.ndarray, omega: np.ndarray, accel: np.ndarray,
             log_ns: int | None = None) -> None:
         """sensor_msgs/Imu: orientation = attitude R (body FRD -> world NED) as an ENU/FLU
         quaternion, angular_velocity = body rates Omega [rad/s] (FLU), linear_acceleration =
         specific force [m/s^2] (FLU; +g along body up in hover)."""
-        topic = self.topics["imu"]
-        t = self._times("imu", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vals = imu_values(self._quat(_mat3(R, "imu R")), self._body(_vec3(omega, "imu omega")),
-                          self._body(_vec3(accel, "imu accel")))
-        self._push_fast(topic, ROLE_MSGTYPES["imu"], t[0], "body", vals, t[1])
+        s, lg = self._one_stamp("imu", stamp_ns, log_ns)
+        self._push_one(self.encode_imu(s, _mat3(R, "imu R")[None],
+                                       _vec3(omega, "imu omega")[None],
+                                       _vec3(accel, "imu accel")[None], lg))
 
     def pose(self, role: str, stamp_ns: int, p: np.ndarray, R: np.ndarray,
              log_ns: int | None = None) -> None:
@@ -689,63 +446,41 @@ class LogWriter:
         (NED -> ENU) and attitude R (body FRD -> world NED, written as ENU/FLU)."""
         if role not in ("mocap_vehicle", "mocap_target"):
             raise UsageError(f"pose role must be mocap_vehicle or mocap_target, got {role!r}")
-        topic = self.topics[role]
-        t = self._times(role, topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vals = [*self._world(_vec3(p, f"{role} p")).tolist(),
-                *self._quat(_mat3(R, f"{role} R")).tolist()]
-        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], "world", vals, t[1])
+        s, lg = self._one_stamp(role, stamp_ns, log_ns)
+        self._push_one(self.encode_pose(role, s, _vec3(p, f"{role} p")[None],
+                                        _mat3(R, f"{role} R")[None], lg))
 
     def tag_pose(self, stamp_ns: int, t_M_C: np.ndarray, R_M_C: np.ndarray,
                  log_ns: int | None = None) -> None:
         """geometry_msgs/PoseStamped of the tag in the camera optical frame (R_M^C, t_M^C [m]);
         no frame conversion (the optical frame is the same in every convention)."""
-        topic = self.topics["tag_pose"]
-        t = self._times("tag_pose", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vals = [*_vec3(t_M_C, "tag_pose t_M_C").tolist(),
-                *matrix_to_quat_xyzw(_mat3(R_M_C, "tag_pose R_M_C")).tolist()]
-        self._push_fast(topic, ROLE_MSGTYPES["tag_pose"], t[0], "camera", vals, t[1])
+        s, lg = self._one_stamp("tag_pose", stamp_ns, log_ns)
+        self._push_one(self.encode_tag_pose(s, _vec3(t_M_C, "tag_pose t_M_C")[None],
+                                            _mat3(R_M_C, "tag_pose R_M_C")[None], lg))
 
     def command(self, stamp_ns: int, f: float, tau: np.ndarray,
                 log_ns: int | None = None) -> None:
         """geometry_msgs/WrenchStamped: force.z = collective thrust f [N] along body up (FLU +z,
-        the paper's -z FRD), so positive in hover; torque = tau [N m] (FRD -> FLU)."""
-        topic = self.topics["command"]
-        t = self._times("command", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        f = float(f)
-        # the thrust acts along -e3 in FRD; in FLU that is +z with magnitude f. In ned_frd
-        # logs force is written as the FRD vector (0, 0, -f).
-        vals = [0.0, 0.0, f if self._convert else -f,
-                *self._body(_vec3(tau, "command tau")).tolist()]
-        self._push_fast(topic, ROLE_MSGTYPES["command"], t[0], "body", vals, t[1])
+        the paper's -z FRD), so positive in hover; torque = tau [N m] (FRD -> FLU). (In ned_frd
+        logs force is written as the FRD vector (0, 0, -f).)"""
+        s, lg = self._one_stamp("command", stamp_ns, log_ns)
+        self._push_one(self.encode_command(s, np.array([float(f)]),
+                                           _vec3(tau, "command tau")[None], lg))
 
     def relative_state(self, stamp_ns: int, s: np.ndarray, e_v: np.ndarray,
                        log_ns: int | None = None) -> None:
         """nav_msgs/Odometry: pose.position = s = p - p_t [m], twist.linear = e_v = v - v_t
         [m/s], both world frame (NED -> ENU); orientation identity, covariances zero."""
-        topic = self.topics["relative_state"]
-        t = self._times("relative_state", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vals = odometry_values(self._world(_vec3(s, "relative_state s")), _Q_IDENTITY,
-                               self._world(_vec3(e_v, "relative_state e_v")), _ZERO3)
-        self._push_fast(topic, ROLE_MSGTYPES["relative_state"], t[0], "world", vals, t[1],
-                        self.frame_ids["body"])
+        st, lg = self._one_stamp("relative_state", stamp_ns, log_ns)
+        self._push_one(self.encode_relative_state(st, _vec3(s, "relative_state s")[None],
+                                                  _vec3(e_v, "relative_state e_v")[None], lg))
 
     def relative_velocity(self, stamp_ns: int, e_v: np.ndarray,
                           log_ns: int | None = None) -> None:
         """geometry_msgs/TwistStamped: twist.linear = e_v [m/s] from optical flow, world frame."""
-        topic = self.topics["relative_velocity"]
-        t = self._times("relative_velocity", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vals = [*self._world(_vec3(e_v, "relative_velocity e_v")).tolist(), 0.0, 0.0, 0.0]
-        self._push_fast(topic, ROLE_MSGTYPES["relative_velocity"], t[0], "world", vals, t[1])
+        s, lg = self._one_stamp("relative_velocity", stamp_ns, log_ns)
+        self._push_one(self.encode_relative_velocity(
+            s, _vec3(e_v, "relative_velocity e_v")[None], lg))
 
     def image(self, stamp_ns: int, gray_uint8: np.ndarray, log_ns: int | None = None) -> None:
         """A grey frame (H x W uint8): sensor_msgs/Image mono8, or CompressedImage (format
@@ -792,16 +527,10 @@ class LogWriter:
         relative state.)"""
         if role not in ("truth_vehicle", "truth_target"):
             raise UsageError(f"truth_odom role must be truth_vehicle or truth_target, got {role!r}")
-        topic = self.topics[role]
-        t = self._times(role, topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        child = self.frame_ids["body" if role == "truth_vehicle" else "target"]
-        vals = odometry_values(self._world(_vec3(p, f"{role} p")),
-                               self._quat(_mat3(R, f"{role} R")),
-                               self._world(_vec3(v, f"{role} v")),
-                               self._body(_vec3(omega, f"{role} omega")))
-        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], "world", vals, t[1], child)
+        s, lg = self._one_stamp(role, stamp_ns, log_ns)
+        self._push_one(self.encode_truth_odom(
+            role, s, _vec3(p, f"{role} p")[None], _vec3(v, f"{role} v")[None],
+            _mat3(R, f"{role} R")[None], _vec3(omega, f"{role} omega")[None], lg))
 
     def truth_vector(self, role: str, stamp_ns: int, v: np.ndarray,
                      log_ns: int | None = None) -> None:
@@ -811,16 +540,8 @@ class LogWriter:
         if role not in ("truth_d_f", "truth_d_tau", "truth_eta_f"):
             raise UsageError(f"truth_vector role must be truth_d_f, truth_d_tau or truth_eta_f, "
                              f"got {role!r}")
-        topic = self.topics[role]
-        t = self._times(role, topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        vec = _vec3(v, f"{role} v")
-        if role == "truth_d_tau":
-            vec, frame = self._body(vec), "body"
-        else:
-            vec, frame = self._world(vec), "world"
-        self._push_fast(topic, ROLE_MSGTYPES[role], t[0], frame, vec.tolist(), t[1])
+        s, lg = self._one_stamp(role, stamp_ns, log_ns)
+        self._push_one(self.encode_truth_vector(role, s, _vec3(v, f"{role} v")[None], lg))
 
     # -- escape hatch --------------------------------------------------------------------------
     def register_msgdef(self, msgtype: str, text: str) -> None:
@@ -868,13 +589,12 @@ class LogWriter:
     def floats(self, topic: str, msgtype: str, stamp_ns: int, frame_id: str,
                values: list[float], log_ns: int | None = None, child_frame_id: str = "") -> None:
         """Fast path for a header + float64-block message (``ros_types.FLOAT_LAYOUT``): the
-        ``values`` in field order, already in the log's frames (no conversion, no effects).
-        Used by the replay overlay to write tens of thousands of rows quickly."""
+        ``values`` in field order, already in the log's frames (no conversion, no effects)."""
         if not self._fast.supports(msgtype):
             raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
-        s = _ns(stamp_ns, f"{topic} stamp_ns")
-        lg = s if log_ns is None else _ns(log_ns, f"{topic} log_ns")
-        self._push_fast(topic, msgtype, s, frame_id, values, lg, child_frame_id)
+        s, lg = self._one_stamp(topic, stamp_ns, log_ns)
+        self._push_one(self.encode_floats(topic, msgtype, s, frame_id, [values], lg,
+                                          child_frame_id))
 
     def floats_rows(self, topics: Sequence[tuple[str, str, str]], stamp_ns: np.ndarray,
                     log_ns: np.ndarray, values: Sequence[np.ndarray],
@@ -885,91 +605,25 @@ class LogWriter:
 
         would write them, with the same bytes: ``topics`` are (topic, msgtype, frame key),
         ``stamp_ns`` / ``log_ns`` (n,) integer nanoseconds, ``values[t]`` (n, k_t) float64 in
-        field order and ``ok[t]`` (n,) which rows carry topic t. The payloads of a topic are
-        serialised together with numpy, and nothing goes through the reorder heap: this path
-        is taken for ROS2 CDR writers whose heap is empty and whose reorder window is 0 (the
-        overlay's); any other writer takes the per-message loop."""
+        field order and ``ok[t]`` (n,) which rows carry topic t (encoded in bulk, queued by
+        :meth:`push_encoded` in that order)."""
         stamp = np.asarray(stamp_ns)
         logt = np.asarray(log_ns)
         n = stamp.shape[0]
-        if self._closed:
-            raise LogWriteError("writer is closed", path=self.path)
-        for topic, msgtype, _ in topics:
+        nt = len(topics)
+        parts = []
+        for t, (topic, msgtype, frame) in enumerate(topics):
             if not self._fast.supports(msgtype):
                 raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
-            if topic in self._conns:  # a topic keeps its type (raises otherwise)
-                self._connection(topic, msgtype)
-        if n and (stamp.dtype.kind not in "iu" or logt.dtype.kind not in "iu"
-                  or int(stamp.min()) < 0 or int(logt.min()) < 0
-                  or int(stamp.max()) > _MAX_STAMP_NS or int(logt.max()) > _MAX_STAMP_NS):
-            raise LogWriteError(f"stamps must be integer nanoseconds in [0, {_MAX_STAMP_NS}]")
-        if self._window_ns != 0 or self._heap or self._fast.ros_version != 2:
-            st, lg = stamp.tolist(), logt.tolist()
-            rows = [v.tolist() for v in values]
-            oks = [o.tolist() for o in ok]
-            for j in range(n):
-                for t, (topic, msgtype, frame) in enumerate(topics):
-                    if oks[t][j]:
-                        self.floats(topic, msgtype, st[j], frame, rows[t][j], lg[j])
-            return
-        sec, nsec = np.divmod(stamp.astype(np.int64), NS_PER_S)
-        payloads = []
-        for t, (_topic, msgtype, frame) in enumerate(topics):
-            mid = self._fast._middle(msgtype, self.frame_ids.get(frame, frame), "")
-            v = np.ascontiguousarray(values[t], dtype="<f8")
+            m = np.asarray(ok[t], dtype=bool).reshape(n)
+            v = np.asarray(values[t], dtype=np.float64)
             if v.shape != (n, FLOAT_LAYOUT[msgtype]):
                 raise LogWriteError(f"{msgtype} needs {FLOAT_LAYOUT[msgtype]} float64 values "
                                     f"per row, got {v.shape[1:]}")
-            head = len(_CDR_ENCAP) + 8 + len(mid)
-            buf = np.empty((n, head + 8 * v.shape[1]), dtype=np.uint8)
-            buf[:, :4] = np.frombuffer(_CDR_ENCAP, dtype=np.uint8)
-            buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
-            buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
-            buf[:, 12:head] = np.frombuffer(mid, dtype=np.uint8)
-            buf[:, head:] = v.view(np.uint8).reshape(n, -1)
-            raw = buf.tobytes()
-            size = buf.shape[1]
-            payloads.append((raw, size))
-        oks = [np.asarray(o, dtype=bool).tolist() for o in ok]
-        lg = logt.tolist()
-        conns = self._conns
-        seq, seq_hdr, written = self._seq, self._seq_hdr, self.stats.written
-        batch: list[tuple[Any, int, bytes, int]] = []
-        write = batch.append
-        last = self._last_written_ns
-        nbytes = 0
-        try:
-            for j in range(n):
-                lj = lg[j]
-                for t, (topic, msgtype, _) in enumerate(topics):
-                    if not oks[t][j]:
-                        continue
-                    if topic not in conns:
-                        # the messages before it first: a chunked MCAP writes the channel
-                        # record where it is registered
-                        self._backend.write_many(batch)
-                        batch.clear()
-                        self._connection(topic, msgtype)
-                    raw, size = payloads[t]
-                    data = raw[j * size:(j + 1) * size]
-                    nbytes += size
-                    seq_hdr[topic] = seq_hdr.get(topic, 0) + 1
-                    if lj < last:
-                        self._late(topic, lj)
-                    else:
-                        last = lj
-                    write((conns[topic][0], lj, data, seq[topic]))
-                    if len(batch) >= 4096:  # a bounded batch: memory flat in the rows
-                        self._backend.write_many(batch)
-                        batch.clear()
-                    seq[topic] += 1
-                    written[topic] += 1
-                    if lj > self._max_log_ns:
-                        self._max_log_ns = lj
-            self._backend.write_many(batch)
-        finally:
-            self._last_written_ns = last
-            self.stats.payload_bytes += nbytes
+            rows = np.flatnonzero(m)
+            parts.append((self.encode_floats(topic, msgtype, stamp[rows], frame, v[rows],
+                                             logt[rows]), rows * nt + t))
+        self.push_encoded(parts)
 
     @property
     def msg_factory(self) -> MsgFactory:

@@ -156,32 +156,50 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> quaternion [x, y, z, w] with w >= 0 (Shepperd's method)."""
+    """Rotation matrix -> quaternion [x, y, z, w] with w >= 0 (Shepperd's method).
+
+    Stacks (..., 3, 3) are converted element by element in numpy: each matrix takes the branch
+    of its largest diagonal term (the trace first), the same float operations whatever the
+    stack's size, so one matrix and the same matrix in a stack give the same bits (and the
+    bits of the former loop over the matrices)."""
     R = np.asarray(R, dtype=float)
-    Rs = R.reshape(-1, 3, 3)
-    out = np.empty((Rs.shape[0], 4))
-    for i, M in enumerate(Rs):
-        tr = M[0, 0] + M[1, 1] + M[2, 2]
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            w, x = 0.25 * s, (M[2, 1] - M[1, 2]) / s
-            y, z = (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s
-        elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[0, 0] - M[1, 1] - M[2, 2]))
-            w, x = (M[2, 1] - M[1, 2]) / s, 0.25 * s
-            y, z = (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s
-        elif M[1, 1] > M[2, 2]:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[1, 1] - M[0, 0] - M[2, 2]))
-            w, x = (M[0, 2] - M[2, 0]) / s, (M[0, 1] + M[1, 0]) / s
-            y, z = 0.25 * s, (M[1, 2] + M[2, 1]) / s
-        else:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[2, 2] - M[0, 0] - M[1, 1]))
-            w, x = (M[1, 0] - M[0, 1]) / s, (M[0, 2] + M[2, 0]) / s
-            y, z = (M[1, 2] + M[2, 1]) / s, 0.25 * s
-        q = np.array([x, y, z, w])
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out[0] if R.ndim == 2 else out.reshape(R.shape[:-2] + (4,))
+    M = R.reshape(-1, 3, 3)
+    m00, m01, m02 = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+    m10, m11, m12 = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
+    m20, m21, m22 = M[:, 2, 0], M[:, 2, 1], M[:, 2, 2]
+    tr = m00 + m11 + m22
+    q = np.empty((M.shape[0], 4))
+    b0 = tr > 0
+    b1 = ~b0 & (m00 > m11) & (m00 > m22)
+    b2 = ~b0 & ~b1 & (m11 > m22)
+    b3 = ~(b0 | b1 | b2)
+    tiny = 1e-300  # max(1e-300, nan) is 1e-300 as in Python's max: np.fmax
+    if b0.any():
+        i = b0
+        s = 2.0 * np.sqrt(tr[i] + 1.0)
+        q[i, 3], q[i, 0] = 0.25 * s, (m21[i] - m12[i]) / s
+        q[i, 1], q[i, 2] = (m02[i] - m20[i]) / s, (m10[i] - m01[i]) / s
+    if b1.any():
+        i = b1
+        s = 2.0 * np.sqrt(np.fmax(tiny, 1.0 + m00[i] - m11[i] - m22[i]))
+        q[i, 3], q[i, 0] = (m21[i] - m12[i]) / s, 0.25 * s
+        q[i, 1], q[i, 2] = (m01[i] + m10[i]) / s, (m02[i] + m20[i]) / s
+    if b2.any():
+        i = b2
+        s = 2.0 * np.sqrt(np.fmax(tiny, 1.0 + m11[i] - m00[i] - m22[i]))
+        q[i, 3], q[i, 0] = (m02[i] - m20[i]) / s, (m01[i] + m10[i]) / s
+        q[i, 1], q[i, 2] = 0.25 * s, (m12[i] + m21[i]) / s
+    if b3.any():
+        i = b3
+        s = 2.0 * np.sqrt(np.fmax(tiny, 1.0 + m22[i] - m00[i] - m11[i]))
+        q[i, 3], q[i, 0] = (m10[i] - m01[i]) / s, (m02[i] + m20[i]) / s
+        q[i, 1], q[i, 2] = (m12[i] + m21[i]) / s, 0.25 * s
+    # the norm as np.linalg.norm(q) computes it for one quaternion (a BLAS dot; the stacked
+    # matmul makes the same call per row)
+    q /= np.sqrt(q[:, None, :] @ q[:, :, None]).reshape(-1, 1)
+    neg = q[:, 3] < 0
+    q[neg] = -q[neg]
+    return q[0] if R.ndim == 2 else q.reshape(R.shape[:-2] + (4,))
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
