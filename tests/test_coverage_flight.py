@@ -55,13 +55,21 @@ class _CutSink:
     def __getattr__(self, name: str) -> Any:
         return getattr(self.w, name)
 
-    def command(self, stamp_ns: int, *a: Any, **k: Any) -> None:
-        if stamp_ns <= self.cut:
-            self.w.command(stamp_ns, *a, **k)
+    def _cut(self, encode: Any, stamp_ns: Any, *a: Any, log_ns: Any = None) -> Any:
+        import dataclasses
 
-    def relative_state(self, stamp_ns: int, *a: Any, **k: Any) -> None:
-        if stamp_ns <= self.cut:
-            self.w.relative_state(stamp_ns, *a, **k)
+        import numpy as np
+
+        keep = np.flatnonzero(np.asarray(stamp_ns) <= self.cut)
+        enc = encode(np.asarray(stamp_ns)[keep], *(np.asarray(x)[keep] for x in a),
+                     log_ns=None if log_ns is None else np.asarray(log_ns)[keep])
+        return dataclasses.replace(enc, kept=keep)  # the rows kept: their push-order keys
+
+    def encode_command(self, stamp_ns: Any, *a: Any, log_ns: Any = None) -> Any:
+        return self._cut(self.w.encode_command, stamp_ns, *a, log_ns=log_ns)
+
+    def encode_relative_state(self, stamp_ns: Any, *a: Any, log_ns: Any = None) -> Any:
+        return self._cut(self.w.encode_relative_state, stamp_ns, *a, log_ns=log_ns)
 
 
 def _flight(path: Path, cut: bool, **writer: Any) -> Path:

@@ -41,7 +41,7 @@ from __future__ import annotations
 import heapq
 import shutil
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -485,39 +485,60 @@ class LogWriter(BulkWriter):
     def image(self, stamp_ns: int, gray_uint8: np.ndarray, log_ns: int | None = None) -> None:
         """A grey frame (H x W uint8): sensor_msgs/Image mono8, or CompressedImage (format
         "jpeg" / "png", encoded with cv2.imencode) per ``image_encoding``."""
-        role = "image" if self.image_encoding == "raw" else "image_compressed"
+        self._push_one(self.encode_image(stamp_ns, gray_uint8, log_ns))
+
+    def camera_info(self, stamp_ns: int, camera: CameraModel, log_ns: int | None = None) -> None:
+        """sensor_msgs/CameraInfo: K, D (plumb_bob), width, height, R = I, P = [K | 0]."""
+        self._push_one(self.encode_camera_info(stamp_ns, camera, log_ns))
+
+    def _encoded_one(self, role: str, stamp_ns: Any, log_ns: Any,
+                     build: Callable[[str, int], Any]) -> Encoded:
+        """One typestore message (``build(topic, stamp) -> msg``) as an :class:`Encoded`
+        (none when the effects drop it). The stamps: an int or a (1,) array."""
         topic = self.topics[role]
-        t = self._times(role, topic, stamp_ns, log_ns)
+        msgtype = ROLE_MSGTYPES[role]
+        one = np.ndim(stamp_ns) == 1
+        t = self._times(role, topic, int(np.asarray(stamp_ns).reshape(-1)[0]) if one
+                        else stamp_ns,
+                        None if log_ns is None else (int(np.asarray(log_ns).reshape(-1)[0])
+                                                     if one else log_ns))
         if t is None:
-            return
+            return Encoded(topic, msgtype, b"", 0, np.zeros(0, np.int64), np.zeros(0, np.int64))
+        if self._closed:
+            raise LogWriteError("writer is closed", path=self.path)
+        data = bytes(self._serialize(build(topic, t[0]), msgtype))
+        return Encoded(topic, msgtype, data, len(data), np.array([t[1]], dtype=np.int64))
+
+    def encode_image(self, stamp_ns: Any, gray_uint8: np.ndarray, log_ns: Any = None
+                     ) -> Encoded:
+        """:meth:`image` as an :class:`Encoded` message (for :meth:`push_encoded`)."""
+        role = "image" if self.image_encoding == "raw" else "image_compressed"
         img = np.asarray(gray_uint8)
-        if img.dtype != np.uint8 or img.ndim != 2 or img.size == 0:
-            raise LogWriteError(f"image must be a non-empty H x W uint8 array, got "
-                                f"{img.dtype} {img.shape}")
-        header = self._header(topic, t[0], "camera")
-        if self.image_encoding == "raw":
-            msg = self._factory.image_mono8(header, img)
-        else:
-            # the one encoder, shared with the simulated camera driver (it must detect on exactly
-            # the pixels the log stores)
+
+        def build(topic: str, stamp: int) -> Any:
+            if img.dtype != np.uint8 or img.ndim != 2 or img.size == 0:
+                raise LogWriteError(f"image must be a non-empty H x W uint8 array, got "
+                                    f"{img.dtype} {img.shape}")
+            header = self._header(topic, stamp, "camera")
+            if self.image_encoding == "raw":
+                return self._factory.image_mono8(header, img)
+            # the one encoder, shared with the simulated camera driver (it must detect on
+            # exactly the pixels the log stores)
             from quadlog.bagio.images import encode_gray
 
             try:
                 data = encode_gray(img, self.image_encoding, self.jpeg_quality)
             except ValueError as err:
                 raise LogWriteError(str(err)) from err
-            msg = self._factory.compressed_image(header, self.image_encoding, data)
-        self._push(topic, ROLE_MSGTYPES[role], msg, t[1])
+            return self._factory.compressed_image(header, self.image_encoding, data)
+        return self._encoded_one(role, stamp_ns, log_ns, build)
 
-    def camera_info(self, stamp_ns: int, camera: CameraModel, log_ns: int | None = None) -> None:
-        """sensor_msgs/CameraInfo: K, D (plumb_bob), width, height, R = I, P = [K | 0]."""
-        topic = self.topics["camera_info"]
-        t = self._times("camera_info", topic, stamp_ns, log_ns)
-        if t is None:
-            return
-        msg = self._factory.camera_info(self._header(topic, t[0], "camera"), camera.K, camera.D,
-                                        camera.width, camera.height, camera.distortion_model)
-        self._push(topic, ROLE_MSGTYPES["camera_info"], msg, t[1])
+    def encode_camera_info(self, stamp_ns: Any, camera: CameraModel, log_ns: Any = None
+                           ) -> Encoded:
+        """:meth:`camera_info` as an :class:`Encoded` message (for :meth:`push_encoded`)."""
+        return self._encoded_one("camera_info", stamp_ns, log_ns, lambda topic, stamp: (
+            self._factory.camera_info(self._header(topic, stamp, "camera"), camera.K, camera.D,
+                                      camera.width, camera.height, camera.distortion_model)))
 
     def truth_odom(self, role: str, stamp_ns: int, p: np.ndarray, v: np.ndarray, R: np.ndarray,
                    omega: np.ndarray, log_ns: int | None = None) -> None:

@@ -36,8 +36,56 @@ def harmonic(terms: tuple[tuple[int, float, float, float], ...], t: float) -> li
     return out
 
 
+# The target's kinematics on arrays (the one implementation: TargetMotion's methods call these
+# in Python, the simulator's compiled loop compiles them, quadlog.sim.loop). TG (K, 4): the
+# terms (axis, amplitude, omega, cos-phase); TV (8): p0 (3), v_const (3), heading fixed (1/0),
+# yaw0.
+def target_velocity(TG: np.ndarray, TV: np.ndarray, t: float) -> tuple[float, float, float]:
+    """v_t(t) [m/s], world: the harmonic terms per axis, then v_const."""
+    v = [0.0, 0.0, 0.0]
+    for k in range(TG.shape[0]):
+        v[int(TG[k, 0])] += TG[k, 1] * math.cos(TG[k, 2] * t + TG[k, 3])
+    return v[0] + TV[3], v[1] + TV[4], v[2] + TV[5]
+
+
+def target_acceleration(TG: np.ndarray, TV: np.ndarray, t: float
+                        ) -> tuple[float, float, float]:
+    """dv_t/dt [m/s^2], world (exact derivative of the harmonic terms)."""
+    out = [0.0, 0.0, 0.0]
+    for k in range(TG.shape[0]):
+        a, w = TG[k, 1], TG[k, 2]
+        out[int(TG[k, 0])] -= a * w * math.sin(w * t + TG[k, 3])
+    return out[0], out[1], out[2]
+
+
+def target_position(TG: np.ndarray, TV: np.ndarray, t: float) -> tuple[float, float, float]:
+    """p_t(t) = p0 + integral of v_t [m], world."""
+    out = [TV[0] + TV[3] * t, TV[1] + TV[4] * t, TV[2] + TV[5] * t]
+    for k in range(TG.shape[0]):
+        ax, a, w, ph = int(TG[k, 0]), TG[k, 1], TG[k, 2], TG[k, 3]
+        if w == 0.0:
+            out[ax] += a * math.cos(ph) * t
+        else:
+            out[ax] += a / w * (math.sin(w * t + ph) - math.sin(ph))
+    return out[0], out[1], out[2]
+
+
+def target_yaw(TG: np.ndarray, TV: np.ndarray, t: float) -> tuple[float, float]:
+    """Target yaw [rad] and yaw rate [rad/s] (about world z, down): fixed, or along the
+    horizontal velocity."""
+    if TV[6] != 0.0:
+        return TV[7], 0.0
+    v = target_velocity(TG, TV, t)
+    a = target_acceleration(TG, TV, t)
+    sp2 = v[0] * v[0] + v[1] * v[1]
+    if sp2 < 1e-12:
+        return TV[7], 0.0
+    return math.atan2(v[1], v[0]), (v[0] * a[1] - v[1] * a[0]) / sp2
+
+
 class TargetMotion:
-    """Kinematics of the target (the tag centre): position, velocity, acceleration, yaw."""
+    """Kinematics of the target (the tag centre): position, velocity, acceleration, yaw
+    (:func:`target_position` and the others on :attr:`TG`, :attr:`TV`)."""
 
     def __init__(self, target: Target, p0: Sequence[float]) -> None:
         self.p0 = tuple(float(x) for x in p0)
@@ -45,39 +93,27 @@ class TargetMotion:
         self.terms = _terms(target.term)
         self.heading = target.heading
         self.yaw0 = math.radians(target.yaw_deg)
+        self.TG = np.array([(float(ax), a, w, ph) for ax, a, w, ph in self.terms],
+                           dtype=np.float64).reshape(len(self.terms), 4)
+        self.TV = np.array([*self.p0, *(float(x) for x in self.v_const),
+                            1.0 if self.heading == "fixed" else 0.0, self.yaw0])
 
     def velocity(self, t: float) -> list[float]:
         """v_t(t) [m/s], world."""
-        v = harmonic(self.terms, t)
-        return [v[i] + self.v_const[i] for i in range(3)]
+        return [float(x) for x in target_velocity(self.TG, self.TV, t)]
 
     def acceleration(self, t: float) -> list[float]:
         """dv_t/dt [m/s^2], world (exact derivative of the harmonic terms)."""
-        out = [0.0, 0.0, 0.0]
-        for ax, a, w, ph in self.terms:
-            out[ax] -= a * w * math.sin(w * t + ph)
-        return out
+        return [float(x) for x in target_acceleration(self.TG, self.TV, t)]
 
     def position(self, t: float) -> list[float]:
         """p_t(t) = p0 + integral of v_t [m], world."""
-        out = [self.p0[i] + self.v_const[i] * t for i in range(3)]
-        for ax, a, w, ph in self.terms:
-            if w == 0.0:
-                out[ax] += a * math.cos(ph) * t
-            else:
-                out[ax] += a / w * (math.sin(w * t + ph) - math.sin(ph))
-        return out
+        return [float(x) for x in target_position(self.TG, self.TV, t)]
 
     def yaw(self, t: float) -> tuple[float, float]:
         """Target yaw [rad] and yaw rate [rad/s] (about world z, down)."""
-        if self.heading == "fixed":
-            return self.yaw0, 0.0
-        v = self.velocity(t)
-        a = self.acceleration(t)
-        sp2 = v[0] * v[0] + v[1] * v[1]
-        if sp2 < 1e-12:
-            return self.yaw0, 0.0
-        return math.atan2(v[1], v[0]), (v[0] * a[1] - v[1] * a[0]) / sp2
+        psi, dpsi = target_yaw(self.TG, self.TV, t)
+        return float(psi), float(dpsi)
 
     def R(self, t: float) -> np.ndarray:
         """Target attitude (target body -> world): a yaw rotation about world z."""

@@ -33,6 +33,15 @@ replay therefore reproduces the onboard estimate exactly, with two documented ex
 frame the recording model drops (``recording.drop_prob``) still reached the onboard estimator
 (at its nominal stamp), and a clock offset on the camera stamps is seen by both.
 
+Speed: the event loop is compiled (quadlog.sim.loop: the plant, truth, mocap, IMU and the
+control steps with the compiled stack); it hands each camera frame to Python (render, detect,
+the vision estimator's frame update) and, with the vision estimator, each control step's
+estimate; every draw that does not depend on rendering is made before it from the same
+Generators in the same order, so a seed gives the flight it gave when the loop was Python. The
+log gets the loop's arrays every 0.25 s of flight, encoded in bulk (quadlog.bagio.bulk) and
+queued in the order the per-message path pushed them (event order, then truth, mocap, IMU,
+camera, controller within an instant), so the file is the one that path wrote.
+
 This module imports no I/O library: rendering, detection and writing come from quadlog.vision,
 quadlog.estimation and quadlog.bagio through lazy imports (or a caller's ``sink``).
 """
@@ -48,13 +57,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from quadlog.camera import CameraModel
+from quadlog.controllers import kernel as _k
 from quadlog.errors import QuadlogError
+from quadlog.sim import loop as _lp
 from quadlog.sim.disturbances import DisturbanceModel, TargetMotion
 from quadlog.sim.plant import MotorLag, QuadPlant, QuadXMixer, rpy_to_R
 from quadlog.sim.scenario import Scenario, period_ns
 from quadlog.sim.sensors import (
     ImuModel,
-    MocapModel,
     NoisyTruthEstimator,
     StampModel,
 )
@@ -81,27 +91,33 @@ class SimulationError(QuadlogError):
 
 
 class Sink(Protocol):
-    """Where messages go; :class:`quadlog.bagio.writer.LogWriter` is one."""
+    """Where messages go: :class:`quadlog.bagio.writer.LogWriter` is one. The simulator hands
+    the fixed-layout streams over in bulk (``encode_*`` from arrays, then ``push_encoded``
+    with the push-order keys; quadlog.bagio.bulk)."""
 
-    def imu(self, stamp_ns: int, R: np.ndarray, omega: np.ndarray, accel: np.ndarray,
-            log_ns: int | None = None) -> None: ...
-    def pose(self, role: str, stamp_ns: int, p: np.ndarray, R: np.ndarray,
-             log_ns: int | None = None) -> None: ...
-    def tag_pose(self, stamp_ns: int, t_M_C: np.ndarray, R_M_C: np.ndarray,
-                 log_ns: int | None = None) -> None: ...
-    def command(self, stamp_ns: int, f: float, tau: np.ndarray,
-                log_ns: int | None = None) -> None: ...
-    def relative_state(self, stamp_ns: int, s: np.ndarray, e_v: np.ndarray,
-                       log_ns: int | None = None) -> None: ...
-    def relative_velocity(self, stamp_ns: int, e_v: np.ndarray,
-                          log_ns: int | None = None) -> None: ...
-    def image(self, stamp_ns: int, gray_uint8: np.ndarray, log_ns: int | None = None) -> None: ...
     def camera_info(self, stamp_ns: int, camera: CameraModel,
                     log_ns: int | None = None) -> None: ...
-    def truth_odom(self, role: str, stamp_ns: int, p: np.ndarray, v: np.ndarray, R: np.ndarray,
-                   omega: np.ndarray, log_ns: int | None = None) -> None: ...
-    def truth_vector(self, role: str, stamp_ns: int, v: np.ndarray,
-                     log_ns: int | None = None) -> None: ...
+    def encode_imu(self, stamp_ns: Any, R: Any, omega: Any, accel: Any,
+                   log_ns: Any = None) -> Any: ...
+    def encode_pose(self, role: str, stamp_ns: Any, p: Any, R: Any,
+                    log_ns: Any = None) -> Any: ...
+    def encode_tag_pose(self, stamp_ns: Any, t_M_C: Any, R_M_C: Any,
+                        log_ns: Any = None) -> Any: ...
+    def encode_command(self, stamp_ns: Any, f: Any, tau: Any, log_ns: Any = None) -> Any: ...
+    def encode_relative_state(self, stamp_ns: Any, s: Any, e_v: Any,
+                              log_ns: Any = None) -> Any: ...
+    def encode_relative_velocity(self, stamp_ns: Any, e_v: Any, log_ns: Any = None) -> Any: ...
+    def encode_truth_odom(self, role: str, stamp_ns: Any, p: Any, v: Any, R: Any, omega: Any,
+                          log_ns: Any = None) -> Any: ...
+    def encode_truth_vector(self, role: str, stamp_ns: Any, v: Any,
+                            log_ns: Any = None) -> Any: ...
+    def encode_floats(self, topic: str, msgtype: str, stamp_ns: Any, frame_id: str,
+                      values: Any, log_ns: Any = None, child_frame_id: str = "") -> Any: ...
+    def encode_image(self, stamp_ns: Any, gray_uint8: np.ndarray, log_ns: Any = None
+                     ) -> Any: ...
+    def encode_camera_info(self, stamp_ns: Any, camera: CameraModel, log_ns: Any = None
+                           ) -> Any: ...
+    def push_encoded(self, parts: Any) -> None: ...
 
 
 @dataclass
@@ -229,9 +245,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     mixer = QuadXMixer(veh) if veh.motor_limits else None
     lag = (MotorLag.at_hover(veh, mixer)
            if mixer is not None and veh.motor_lag else None)
-    T_sp = lag.T.copy() if lag is not None else None
     imu = ImuModel(sc.sensors.imu, rng["imu"])
-    mocap = MocapModel(sc.sensors.mocap, rng["mocap"])
     # one stamp stream per sensor, so that skipping a sensor (no log) changes nothing else
     stamps = StampModel(sc.recording, rng["stamps"])
     stamps_mocap = StampModel(sc.recording, rng["stamps_mocap"])
@@ -247,9 +261,9 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                                     period_ns(sc.rates.control_hz) * 1e-9, rng["tag"])
     flow_sd = float(sc.sensors.flow_noise)
 
-    if stack_factory is None:
-        from quadlog.controllers.stack import ControllerStack
+    from quadlog.controllers.stack import ControllerStack
 
+    if stack_factory is None:
         stack = ControllerStack(cfg)
     else:
         stack = stack_factory(cfg)
@@ -296,234 +310,331 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     times = np.concatenate(ev_t)
     kinds = np.concatenate([np.full(len(a), k, np.int64) for k, a in enumerate(ev_t)])
     order = np.lexsort((kinds, times))
-    times_l = times[order].tolist()
-    kinds_l = kinds[order].tolist()
+    EV_T = np.ascontiguousarray(times[order])
+    EV_K = np.ascontiguousarray(kinds[order])
+    E_of = [np.flatnonzero(EV_K == k) for k in range(5)]  # each kind's events, in time order
+    n_imu, n_moc, n_tru, n_ctl = (len(E_of[k]) for k in (_lp.K_IMU, _lp.K_MOCAP,
+                                                          _lp.K_TRUTH, _lp.K_CONTROL))
 
-    # -- loop state ----------------------------------------------------------------------------
-    f_app, tau_app = m * g, (0.0, 0.0, 0.0)
-    f_now = f_app  # the collective the motors give now (= f_app without motor lag)
-    first_ctrl_ns: int | None = None
-    rows: list[tuple] = []
+    # -- every random draw that does not depend on rendering, before the loop (sim/loop.py) --
+    IMU_N = rng["imu"].standard_normal((n_imu, 9))
+    MOC_N = rng["mocap"].standard_normal((n_moc, 12))
+    imu_t = EV_T[E_of[_lp.K_IMU]]
+    i_st, i_lg, i_ok = stamps.many(imu_t, offset=False)
+    IMU_S = np.column_stack([i_st, i_lg, i_ok.astype(np.int64), imu_t])
+    jit_ns = int((i_st - t0 - imu_t)[i_ok].max()) if i_ok.any() else 0
+    m_st, m_lg, m_ok = stamps_mocap.many(np.repeat(EV_T[E_of[_lp.K_MOCAP]], 2), offset=True)
+    EST = (truth_est.noise(n_ctl) if est_kind == "noisy_truth" else np.zeros((1, 6)))
+
+    # -- the loop's arrays ------------------------------------------------------------------
+    F = np.zeros(_lp.NF)
+    F[_lp.F_LAG] = 1.0 if lag is not None else 0.0
+    F[_lp.F_MIXER] = 1.0 if mixer is not None else 0.0
+    if mixer is not None:
+        F[_lp.F_LO], F[_lp.F_HI], F[_lp.F_AIRMODE] = mixer.t_min, mixer.t_max, mixer.airmode_code
+    F[_lp.F_TAU_M] = lag.tau_m if lag is not None else 1.0
+    F[_lp.F_MAX_STEP], F[_lp.F_DT_CTRL] = plant.max_step_s, dt_ctrl
+    ic, mc = sc.sensors.imu, sc.sensors.mocap
+    F[_lp.F_IMU_ATT], F[_lp.F_IMU_GN], F[_lp.F_IMU_AN] = (ic.attitude_noise, ic.gyro_noise,
+                                                          ic.accel_noise)
+    F[_lp.F_MOC_PN], F[_lp.F_MOC_AN] = mc.position_noise, mc.attitude_noise
+    F[_lp.F_VISION] = 1.0 if vis is not None else 0.0
+    F[_lp.F_FRAMES] = 1.0 if vis is not None or sink is not None else 0.0
+    py_stack = not (type(stack) is ControllerStack and getattr(stack, "_osqp", 1) is None)
+    F[_lp.F_PYSTACK] = 1.0 if py_stack else 0.0
+    F[_lp.F_GB:_lp.F_GB + 3] = imu.gyro_bias
+    F[_lp.F_AB:_lp.F_AB + 3] = imu.accel_bias
+    Cy = np.zeros(_lp.NCY)
+    Cy[_lp.CY_F], Cy[_lp.CY_FNOW] = m * g, m * g  # hover thrust before the first command
+    I = np.zeros(_lp.NI, dtype=np.int64)  # noqa: E741
+    I[_lp.I_T0], I[_lp.I_JIT], I[_lp.I_FIRST] = t0, jit_ns, -1
+    D = dist.arrays()
+    if mixer is not None:
+        A_m, Ai_m = mixer.A, mixer.A_inv
+    else:
+        A_m, Ai_m = np.eye(4), np.eye(4)
+    T_m = lag.T if lag is not None else np.zeros(4)
+    Tsp = T_m.copy()
+    if py_stack:
+        P_k, S_k = _k.params(cfg), _k.new_state()
+    else:
+        P_k, S_k = stack.P, stack.S
+    W_k, X_k, O_k = np.zeros(_k.NW), np.zeros(_k.NX), np.zeros(_k.NO)
+    IMU_OUT = np.zeros((n_imu, 15))
+    MOC_OUT = np.zeros((n_moc, 24))
+    TRU_OUT = np.zeros((n_tru, _lp.NTR))
+    ROWS = np.zeros((n_ctl + 1, _lp.NRW))  # + 1: a control event's scratch row
+    RS = np.zeros((n_ctl + 1, 2), dtype=np.int64)
+    CS = np.zeros((n_ctl + 1, 33))
+    args = (EV_T, EV_K, F, Cy, I, plant.y, plant.C, *D[:5], target.TG, target.TV, T_m, Tsp,
+            A_m, Ai_m, P_k, S_k, W_k, X_k, O_k, IMU_N, IMU_S, IMU_OUT, MOC_N, MOC_OUT,
+            TRU_OUT, EST, ROWS, RS, CS)
+    from quadlog._jit import compiling_notice
+
+    compiling_notice(_lp.run)
+
+    # -- the loop ----------------------------------------------------------------------------
     vis_err: list[np.ndarray] = []
-    counts = {"imu": 0, "mocap": 0, "frames": 0, "frames_lost": 0, "fixes": 0, "commands": 0,
-              "truth": 0, "dropped": 0, "saturated": 0, "tag_poses": 0}
-    next_progress = 0.0
+    counts = {"imu": int(i_ok.sum()), "mocap": n_moc, "frames": 0, "frames_lost": 0,
+              "fixes": 0, "commands": 0, "truth": n_tru,
+              "dropped": int((~i_ok).sum()) + (int((~m_ok).sum()) if sink is not None else 0),
+              "saturated": 0, "tag_poses": 0}
     S = sink
     if S is not None:
         S.camera_info(t0, camera) if cam_cfg.enabled else None
+    frame_parts: list[tuple[Any, int]] = []  # the camera events' messages (key: event order)
+    imu_fed = 0  # IMU samples handed to imu_hist (the vision estimator's history)
 
-    for t_ns, kind in zip(times_l, kinds_l, strict=True):
+    def feed_imu() -> None:
+        """The IMU samples logged so far into imu_hist, in the order they were logged."""
+        nonlocal imu_fed
+        n_done = int(I[_lp.I_NIMU])
+        for i in range(imu_fed, n_done):
+            if i_ok[i]:
+                o = IMU_OUT[i]
+                imu_hist.append(int(i_st[i]), o[0:9].reshape(3, 3).copy(), o[12:15].copy(),
+                                o[9:12].copy())
+        imu_fed = n_done
+
+    def frame(e: int) -> None:
+        """A camera event (the plant at its time): render, the vision estimator's frame and
+        flow updates (or the noisy truth's tag pose), the frame's messages."""
+        t_ns = int(EV_T[e])
         t_s = t_ns * 1e-9
-        if lag is None:
-            plant.advance(t_s, f_app, tau_app)
-        else:
-            assert mixer is not None and T_sp is not None
-            plant.advance_motors(t_s, T_sp, lag, mixer)
-            f_now = float(mixer.A[0] @ lag.T)
         st = plant.state
-        if kind == 4:  # ------------------------------------------------------- control
-            pt = target.position(t_s)
-            vt = target.velocity(t_s)
-            s_true = [st[0] - pt[0], st[1] - pt[1], st[2] - pt[2]]
-            ev_true = [st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]]
-            if not math.isfinite(sum(st)) or max(abs(x) for x in s_true) > 1e4:
-                raise SimulationError(f"the closed loop diverged at t = {t_s:.3f} s "
-                                      f"(|s| = {math.sqrt(sum(x * x for x in s_true)):.3g} m); "
-                                      "check the rates (control >= 200 Hz) and the gains",
-                                      path=sc.source)
-            stamp = t0 + t_ns
-            sample = imu_hist.at(stamp)  # (R, accel, omega): newest logged, stamp <= t
-            est = None
-            if sample is not None:
-                if vis is not None:
-                    # the shared event order (quadlog.estimation.onboard): frames and flow
-                    # with stamp <= t, then the prediction to t (IMU-aided per cfg.kalman)
-                    est = vis.estimate(stamp)
-                else:
-                    est = truth_est.estimate(s_true, ev_true)
-            if sample is None or est is None:
-                continue  # the onboard controller has not started: hover thrust held
-            s_used, ev_used = est
-            if first_ctrl_ns is None:
-                first_ctrl_ns = stamp
-            t_ctrl = (stamp - first_ctrl_ns) * 1e-9
-            if S is not None and hasattr(S, "generic"):
-                if not stack.initialized:  # what step() would do first, done here to log it
-                    stack.reset(s_used, ev_used, sample[0], t=t_ctrl)
-                S.generic(CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE,
-                          {"data": _controller_state_values(stack)}, stamp_ns=stamp)
-            out = stack.step(t_ctrl, dt_ctrl, s_used, ev_used, sample[0], sample[2])
-            f_cmd = float(out.f)
-            tau_cmd = out.tau
-            if S is not None:
-                S.command(stamp, f_cmd, tau_cmd, log_ns=stamp)
-                S.relative_state(stamp, s_used, ev_used, log_ns=stamp)
-            counts["commands"] += 1
-            sat = False
-            if mixer is not None:
-                f_app, tau_app, sat = mixer.saturate(f_cmd, tau_cmd)
-                counts["saturated"] += int(sat)
-                if lag is not None:
-                    T_sp = mixer.to_motors(f_app, tau_app)
-                else:
-                    f_now = f_app
-                if S is not None and hasattr(S, "generic"):
-                    # what the motors produced (truth), ENU/FLU like /controller/command
-                    S.generic(APPLIED_TOPIC, "geometry_msgs/msg/WrenchStamped", {
-                        "wrench": {"force": {"x": 0.0, "y": 0.0, "z": f_app},
-                                   "torque": {"x": tau_app[0], "y": -tau_app[1],
-                                              "z": -tau_app[2]}}},
-                        stamp_ns=stamp, frame_id="base_link")
-            else:
-                f_app = f_cmd
-                tau_app = (float(tau_cmd[0]), float(tau_cmd[1]), float(tau_cmd[2]))
-                f_now = f_app
-            acc, _ = plant.acceleration(f_now)
-            at = target.acceleration(t_s)
-            d = dist.eval(t_s, st[0], st[1], st[2], plant.R9)
-            rows.append((stamp, t_s, *s_true, *ev_true, *s_used.tolist(), *ev_used.tolist(),
-                         f_cmd, *tau_cmd.tolist(), f_app, *tau_app, *out.U.tolist(),
-                         *out.U_c.tolist(), *out.eta_hat.tolist(), float(out.M_b),
-                         float(out.M_b_tight), float(out.h), bool(out.cbf_active),
-                         -at[0] + d[0], -at[1] + d[1], -at[2] + d[2],
-                         st[0], st[1], st[2], st[3], st[4], st[5], pt[0], pt[1], pt[2],
-                         *acc, *out.e_R.tolist(), sat))
-            if progress is not None and t_s >= next_progress:
-                progress(t_s)
-                next_progress = t_s + 0.1
-        elif kind == 2:  # ---------------------------------------------------- IMU
-            q = (st[6], st[7], st[8], st[9])
-            _, sf = plant.acceleration(f_now)
-            R_m, om_m, acc_m = imu.measure(q, st[10:13], sf)
-            stp = stamps.stamps(t_ns, offset=False)
-            if stp is None:
-                counts["dropped"] += 1
-                continue
-            imu_hist.append(stp[0], R_m, acc_m, om_m)
-            counts["imu"] += 1
-            if S is not None:
-                S.imu(stp[0], R_m, om_m, acc_m, log_ns=stp[1])
-        elif kind == 1:  # ---------------------------------------------------- mocap
-            counts["mocap"] += 1
-            if S is None:  # mocap only feeds the log (own random stream: skipping is exact)
-                continue
-            pt = target.position(t_s)
-            psi, _ = target.yaw(t_s)
-            p_v, R_v = mocap.measure(st[0:3], (st[6], st[7], st[8], st[9]))
-            p_tg, R_tg = mocap.measure(pt, _quat_yaw(psi))
-            for role, p_, R_ in (("mocap_vehicle", p_v, R_v), ("mocap_target", p_tg, R_tg)):
-                stp = stamps_mocap.stamps(t_ns, offset=True)
-                if stp is None:
-                    counts["dropped"] += 1
-                    continue
-                S.pose(role, stp[0], p_, R_, log_ns=stp[1])
-        elif kind == 3:  # ---------------------------------------------------- camera
-            if vis is None and S is None:  # frames only feed the log here
-                continue
-            R_true = plant.R
-            p_true = np.array(st[0:3])
-            R_W_C = R_true @ R_C_B
-            p_W_C = p_true + R_true @ t_C_B
-            p_W_M = np.array(target.position(t_s))
-            vt = target.velocity(t_s)
-            R_W_M = target.R(t_s)
-            lost = cam_cfg.dropout_prob > 0 and rng["frames"].random() < cam_cfg.dropout_prob
-            if lost:
-                counts["frames_lost"] += 1
-                continue
-            stp = stamps_cam.stamps(t_ns, offset=True)
-            gray = render(R_W_C, p_W_C, (R_W_M, p_W_M)) if render is not None else None
-            counts["frames"] += 1
-            ev_flow = (np.array([st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]])
-                       + flow_sd * rng["flow"].standard_normal(3))
-            tag = None
-            if vis is not None:
-                # the stamp the onboard stack sees is the one in the frame's header, i.e. the
-                # logged stamp (with the recording's jitter/offset, as a real driver's); a
-                # frame the recorder dropped still reached the estimator, at its nominal stamp
-                f_ns = stp[0] if stp is not None else t0 + t_ns + stamps_cam.offset_ns
-                assert detect is not None and deliver is not None  # made with vis
-                seen, _ = deliver(gray)  # the log gets `gray`, encoded the same way
-                fix = vis.add_frame(f_ns, detect(seen))
-                vis.add_flow(f_ns, ev_flow)
-                if fix.t_M_C is not None and fix.R_M_C is not None:  # a frame fix has both
-                    tag = (fix.t_M_C, fix.R_M_C)
-                    fix_truth[f_ns] = p_true - p_W_M
-            else:
-                t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, p_W_M)
-                if t_M_C[2] > 0.05:
-                    uv = camera.project(t_M_C[None, :])[0]
-                    if 0 <= uv[0] <= camera.width - 1 and 0 <= uv[1] <= camera.height - 1:
-                        tag = (t_M_C, R_M_C)
-            if S is not None and stp is not None:
-                if gray is not None and render_frames:
-                    S.image(stp[0], gray, log_ns=stp[1])  # the writer encodes as delivered
-                    S.camera_info(stp[0], camera, log_ns=stp[1])
-                if tag is not None:
-                    S.tag_pose(stp[0], tag[0], tag[1], log_ns=stp[1])
-                    counts["tag_poses"] += 1
-                S.relative_velocity(stp[0], ev_flow, log_ns=stp[1])
-            elif stp is None:
-                counts["dropped"] += 1
-        else:  # ------------------------------------------------------------- truth
-            counts["truth"] += 1
-            if S is None:
-                continue
-            stamp = t0 + t_ns
-            pt = target.position(t_s)
-            vt = target.velocity(t_s)
-            at = target.acceleration(t_s)
-            psi, dpsi = target.yaw(t_s)
-            R9 = plant.R9
-            d = dist.eval(t_s, st[0], st[1], st[2], R9)
-            S.truth_odom("truth_vehicle", stamp, np.array(st[0:3]), np.array(st[3:6]),
-                         np.array(R9).reshape(3, 3), np.array(st[10:13]))
-            c, s_ = math.cos(psi), math.sin(psi)
-            S.truth_odom("truth_target", stamp, np.array(pt), np.array(vt),
-                         np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]),
-                         np.array([0.0, 0.0, dpsi]))
-            S.truth_vector("truth_d_f", stamp, np.array(d[0:3]))
-            S.truth_vector("truth_d_tau", stamp, np.array(d[3:6]))
-            S.truth_vector("truth_eta_f", stamp,
-                           np.array([-at[0] + d[0], -at[1] + d[1], -at[2] + d[2]]))
+        R_true = plant.R
+        p_true = np.array(st[0:3])
+        R_W_C = R_true @ R_C_B
+        p_W_C = p_true + R_true @ t_C_B
+        p_W_M = np.array(target.position(t_s))
+        vt = target.velocity(t_s)
+        R_W_M = target.R(t_s)
+        lost = cam_cfg.dropout_prob > 0 and rng["frames"].random() < cam_cfg.dropout_prob
+        if lost:
+            counts["frames_lost"] += 1
+            return
+        stp = stamps_cam.stamps(t_ns, offset=True)
+        gray = render(R_W_C, p_W_C, (R_W_M, p_W_M)) if render is not None else None
+        counts["frames"] += 1
+        ev_flow = (np.array([st[3] - vt[0], st[4] - vt[1], st[5] - vt[2]])
+                   + flow_sd * rng["flow"].standard_normal(3))
+        tag = None
+        if vis is not None:
+            # the stamp the onboard stack sees is the one in the frame's header, i.e. the
+            # logged stamp (with the recording's jitter/offset, as a real driver's); a
+            # frame the recorder dropped still reached the estimator, at its nominal stamp
+            f_ns = stp[0] if stp is not None else t0 + t_ns + stamps_cam.offset_ns
+            assert detect is not None and deliver is not None  # made with vis
+            feed_imu()
+            seen, _ = deliver(gray)  # the log gets `gray`, encoded the same way
+            fix = vis.add_frame(f_ns, detect(seen))
+            vis.add_flow(f_ns, ev_flow)
+            if fix.t_M_C is not None and fix.R_M_C is not None:  # a frame fix has both
+                tag = (fix.t_M_C, fix.R_M_C)
+                fix_truth[f_ns] = p_true - p_W_M
+        else:
+            t_M_C, R_M_C = truth_est.tag_pose(R_W_C, p_W_C, R_W_M, p_W_M)
+            if t_M_C[2] > 0.05:
+                uv = camera.project(t_M_C[None, :])[0]
+                if 0 <= uv[0] <= camera.width - 1 and 0 <= uv[1] <= camera.height - 1:
+                    tag = (t_M_C, R_M_C)
+        if S is not None and stp is not None:
+            key = e * _KEYS
+            one_s, one_l = np.array([stp[0]]), np.array([stp[1]])
+            if gray is not None and render_frames:
+                # the writer encodes as delivered
+                frame_parts.append((S.encode_image(one_s, gray, one_l), key))
+                frame_parts.append((S.encode_camera_info(one_s, camera, one_l), key + 1))
+            if tag is not None:
+                frame_parts.append((S.encode_tag_pose(one_s, tag[0][None], tag[1][None],
+                                                      one_l), key + 2))
+                counts["tag_poses"] += 1
+            frame_parts.append((S.encode_relative_velocity(one_s, ev_flow[None], one_l),
+                                key + 3))
+        elif stp is None:
+            counts["dropped"] += 1
 
-    if not rows:
+    def python_stack(e: int) -> None:
+        """A stack that is not compiled steps on X; its outputs into O, its state into CS."""
+        j = int(I[_lp.I_NROWS])
+        t_ctrl = (int(RS[j, 0]) - int(I[_lp.I_FIRST])) * 1e-9
+        s_used, ev_used = X_k[0:3].copy(), X_k[3:6].copy()
+        R_used, om_used = X_k[6:15].reshape(3, 3).copy(), X_k[15:18].copy()
+        if not stack.initialized:  # what step() would do first, done here to log it
+            stack.reset(s_used, ev_used, R_used, t=t_ctrl)
+        CS[j] = _controller_state_values(stack)
+        out = stack.step(t_ctrl, dt_ctrl, s_used, ev_used, R_used, om_used)
+        O_k[_k.O_F] = float(out.f)
+        for name, i0 in _PY_OUT:
+            O_k[i0:i0 + 3] = np.asarray(getattr(out, name), dtype=float).reshape(3)
+        O_k[_k.O_MB], O_k[_k.O_MBT], O_k[_k.O_H] = (float(out.M_b), float(out.M_b_tight),
+                                                    float(out.h))
+        O_k[_k.O_ACTIVE] = 1.0 if out.cbf_active else 0.0
+
+    def diverged(e: int) -> SimulationError:
+        row = ROWS[int(I[_lp.I_NROWS])]
+        s_true = row[_lp.R_STRUE:_lp.R_STRUE + 3]
+        t_s = int(EV_T[e]) * 1e-9
+        if np.all(np.isfinite(plant.y)) and np.abs(s_true).max() <= 1e4:
+            return SimulationError(f"the controller refused its input at t = {t_s:.3f} s "
+                                   "(not finite)", path=sc.source)
+        return SimulationError(f"the closed loop diverged at t = {t_s:.3f} s "
+                               f"(|s| = {math.sqrt(float(np.sum(s_true * s_true))):.3g} m); "
+                               "check the rates (control >= 200 Hz) and the gains",
+                               path=sc.source)
+
+    marks = _lp.RESUME_NONE
+    flushed = [0, 0, 0, 0]  # rows, IMU, mocap, truth events written
+    n_ev = len(EV_T)
+    chunk_ns = 250_000_000
+    e = 0
+    while e < n_ev:
+        e1 = int(np.searchsorted(EV_T, EV_T[e] + chunk_ns, side="left"))
+        while True:
+            code, e = _lp.run(e, e1, marks, *args)
+            marks = _lp.RESUME_NONE
+            if code == _lp.DONE:
+                break
+            if code == _lp.NEED_FRAME:
+                frame(e)
+                marks = _lp.RESUME_NEXT
+            elif code == _lp.NEED_ESTIMATE:
+                assert vis is not None
+                feed_imu()
+                # the shared event order (quadlog.estimation.onboard): frames and flow with
+                # stamp <= t, then the prediction to t (IMU-aided per cfg.kalman)
+                est = vis.estimate(int(RS[int(I[_lp.I_NROWS]), 0]))
+                if est is None:
+                    marks = _lp.RESUME_NEXT
+                else:
+                    X_k[0:3], X_k[3:6] = est[0], est[1]
+                    marks = _lp.RESUME_EST
+            elif code == _lp.NEED_STACK:
+                python_stack(e)
+                marks = _lp.RESUME_STACK
+            else:
+                raise diverged(e)
+        if S is not None:
+            _flush(S, flushed, I, E_of, EV_T, ROWS, RS, CS, IMU_OUT, IMU_S, MOC_OUT, m_st, m_lg,
+                   m_ok, TRU_OUT, t0, mixer is not None, frame_parts)
+            frame_parts.clear()
+        if progress is not None:
+            progress(min(float(EV_T[e - 1]) * 1e-9, dur_s))
+
+    n = int(I[_lp.I_NROWS])
+    if n == 0:
         raise SimulationError("the onboard controller never started (no tag fix and IMU "
                               "sample); check the initial state (is the tag in view?)",
                               path=sc.source)
+    counts["commands"] = n
+    counts["saturated"] = int(np.count_nonzero(ROWS[:n, _lp.R_SAT]))
     if vis is not None:
         counts["frames_processed"] = vis.n_frames
         counts["fixes"] = vis.n_fixes
         vis_err = [f.s - fix_truth[f.stamp_ns] for f in vis.fixes if f.stamp_ns in fix_truth]
     if progress is not None:
         progress(dur_s)
-    A = np.array([r_[:-1] for r_ in rows], dtype=float)
-    flags = np.array([(r_[-1], r_[34]) for r_ in rows], dtype=bool)
-    stamp_ns = np.array([r_[0] for r_ in rows], dtype=np.int64)
-    c = 1
+    Rw = ROWS[:n]
 
-    def take(n: int) -> np.ndarray:
-        nonlocal c
-        out = A[:, c:c + n] if n > 1 else A[:, c]
-        c += n
-        return out
+    def col(i: int, k: int = 3) -> np.ndarray:
+        return Rw[:, i:i + k] if k > 1 else Rw[:, i]
 
-    t_arr = take(1)
-    s_true_a, ev_true_a, s_a, ev_a = take(3), take(3), take(3), take(3)
-    f_a, tau_a, fapp_a, tauapp_a = take(1), take(3), take(1), take(3)
-    U_a, Uc_a, eta_a = take(3), take(3), take(3)
-    Mb_a, Mbt_a, h_a = take(1), take(1), take(1)
-    c += 1  # cbf_active
-    etaf_a, p_a, v_a, pt_a = take(3), take(3), take(3), take(3)
-    acc_a = A[:, c:c + 3]
-    e_R_a = A[:, c + 3:c + 6]
     return SimResult(
-        scenario=sc, seed=seed, estimator=est_kind, stamp_ns=stamp_ns, t_s=t_arr,
-        s_true=s_true_a, e_v_true=ev_true_a, s=s_a, e_v=ev_a, f=f_a, tau=tau_a,
-        f_applied=fapp_a, tau_applied=tauapp_a, U=U_a, U_c=Uc_a, eta_hat=eta_a, M_b=Mb_a,
-        M_b_tight=Mbt_a, h=h_a, cbf_active=flags[:, 1], eta_f_true=etaf_a, p=p_a, v=v_a,
-        p_t=pt_a, accel=acc_a, saturated=flags[:, 0], counts=counts, e_R=e_R_a,
-        vision_errors_m=np.array(vis_err).reshape(-1, 3))
+        scenario=sc, seed=seed, estimator=est_kind, stamp_ns=RS[:n, 0].copy(),
+        t_s=col(_lp.R_T, 1), s_true=col(_lp.R_STRUE), e_v_true=col(_lp.R_EVTRUE),
+        s=col(_lp.R_S), e_v=col(_lp.R_EV), f=col(_lp.R_F, 1), tau=col(_lp.R_TAU),
+        f_applied=col(_lp.R_FAPP, 1), tau_applied=col(_lp.R_TAUAPP), U=col(_lp.R_U),
+        U_c=col(_lp.R_UC), eta_hat=col(_lp.R_ETA), M_b=col(_lp.R_MB, 1),
+        M_b_tight=col(_lp.R_MBT, 1), h=col(_lp.R_H, 1), cbf_active=Rw[:, _lp.R_ACTIVE] != 0,
+        eta_f_true=col(_lp.R_ETAF), p=col(_lp.R_P), v=col(_lp.R_V), p_t=col(_lp.R_PT),
+        accel=col(_lp.R_ACC), saturated=Rw[:, _lp.R_SAT] != 0, counts=counts,
+        e_R=col(_lp.R_ER), vision_errors_m=np.array(vis_err).reshape(-1, 3))
+
+
+#: the order of a control event's messages, of a truth event's, ... (push-order keys: event
+#: index * _KEYS + the message's place in its event, the order the per-message path had)
+_KEYS = 8
+_PY_OUT = (("tau", _k.O_TAU), ("U", _k.O_U), ("U_c", _k.O_UC), ("eta_hat", _k.O_ETA),
+           ("e_R", _k.O_ER))
+
+
+def _flush(S: Any, done: list[int], I: np.ndarray, E_of: list[np.ndarray], EV_T: np.ndarray,
+           ROWS: np.ndarray, RS: np.ndarray, CS: np.ndarray, IMU_OUT: np.ndarray,
+           IMU_S: np.ndarray, MOC_OUT: np.ndarray, m_st: np.ndarray, m_lg: np.ndarray,
+           m_ok: np.ndarray, TRU_OUT: np.ndarray, t0: int, motors: bool,
+           frame_parts: list[tuple[Any, int]]) -> None:
+    """The messages of the events processed since the last flush, encoded in bulk from the
+    loop's arrays and queued in the per-message path's order (quadlog.bagio.bulk)."""
+    parts: list[tuple[Any, Any]] = list(frame_parts)
+    K = _KEYS
+    # control: the controller's state, the command, the relative state, the applied wrench
+    a, b = done[0], int(I[_lp.I_NROWS])
+    if b > a:
+        R, st = ROWS[a:b], RS[a:b, 0]
+        key = RS[a:b, 1] * K
+        parts.append((S.encode_floats(CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_TYPE, st, "",
+                                      CS[a:b]), key))
+        parts.append((S.encode_command(st, R[:, _lp.R_F], R[:, _lp.R_TAU:_lp.R_TAU + 3],
+                                       log_ns=st), key + 1))
+        parts.append((S.encode_relative_state(st, R[:, _lp.R_S:_lp.R_S + 3],
+                                              R[:, _lp.R_EV:_lp.R_EV + 3], log_ns=st), key + 2))
+        if motors:
+            # what the motors produced (truth), ENU/FLU like /controller/command
+            ta = R[:, _lp.R_TAUAPP:_lp.R_TAUAPP + 3]
+            w = np.zeros((b - a, 6))
+            w[:, 2], w[:, 3], w[:, 4], w[:, 5] = R[:, _lp.R_FAPP], ta[:, 0], -ta[:, 1], -ta[:, 2]
+            parts.append((S.encode_floats(APPLIED_TOPIC, "geometry_msgs/msg/WrenchStamped", st,
+                                          "base_link", w), key + 3))
+        done[0] = b
+    # IMU samples as logged
+    a, b = done[1], int(I[_lp.I_NIMU])
+    if b > a:
+        ok = IMU_S[a:b, 2] != 0
+        o = IMU_OUT[a:b][ok]
+        parts.append((S.encode_imu(IMU_S[a:b, 0][ok], o[:, 0:9].reshape(-1, 3, 3), o[:, 9:12],
+                                   o[:, 12:15], IMU_S[a:b, 1][ok]),
+                      E_of[_lp.K_IMU][a:b][ok] * K))
+        done[1] = b
+    # mocap: the vehicle's pose, then the target's
+    a, b = done[2], int(I[_lp.I_NMOC])
+    if b > a:
+        ev = E_of[_lp.K_MOCAP][a:b] * K
+        o = MOC_OUT[a:b]
+        for body, role in enumerate(("mocap_vehicle", "mocap_target")):
+            k = 2 * np.arange(a, b) + body
+            ok = m_ok[k]
+            c = 12 * body
+            parts.append((S.encode_pose(role, m_st[k][ok], o[ok, c:c + 3],
+                                        o[ok, c + 3:c + 12].reshape(-1, 3, 3), m_lg[k][ok]),
+                          ev[ok] + body))
+        done[2] = b
+    # truth: the vehicle's and the target's odometry, d_f, d_tau, eta_f
+    a, b = done[3], int(I[_lp.I_NTRU])
+    if b > a:
+        T = TRU_OUT[a:b]
+        ev = E_of[_lp.K_TRUTH][a:b]
+        st = t0 + EV_T[ev]
+        key = ev * K
+        nt = b - a
+        cs, sn = T[:, _lp.T_C], T[:, _lp.T_S]
+        Rt = np.zeros((nt, 3, 3))
+        Rt[:, 0, 0], Rt[:, 0, 1], Rt[:, 1, 0], Rt[:, 1, 1], Rt[:, 2, 2] = cs, -sn, sn, cs, 1.0
+        om_t = np.zeros((nt, 3))
+        om_t[:, 2] = T[:, _lp.T_DPSI]
+        parts.append((S.encode_truth_odom("truth_vehicle", st, T[:, _lp.T_P:_lp.T_P + 3],
+                                          T[:, _lp.T_V:_lp.T_V + 3],
+                                          T[:, _lp.T_R:_lp.T_R + 9].reshape(nt, 3, 3),
+                                          T[:, _lp.T_OM:_lp.T_OM + 3]), key))
+        parts.append((S.encode_truth_odom("truth_target", st, T[:, _lp.T_PT:_lp.T_PT + 3],
+                                          T[:, _lp.T_VT:_lp.T_VT + 3], Rt, om_t), key + 1))
+        parts.append((S.encode_truth_vector("truth_d_f", st, T[:, _lp.T_D:_lp.T_D + 3]),
+                      key + 2))
+        parts.append((S.encode_truth_vector("truth_d_tau", st, T[:, _lp.T_D + 3:_lp.T_D + 6]),
+                      key + 3))
+        parts.append((S.encode_truth_vector("truth_eta_f", st,
+                                            T[:, _lp.T_ETAF:_lp.T_ETAF + 3]), key + 4))
+        done[3] = b
+    S.push_encoded(parts)
 
 
 def _controller_state_values(stack: Any) -> np.ndarray:

@@ -47,16 +47,61 @@ def quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, floa
     return (math.cos(0.5 * th), rx * s, ry * s, rz * s)
 
 
-def quat_to_R(q: tuple[float, float, float, float]) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] -> (3, 3) rotation matrix."""
-    w, x, y, z = q
+def quat_to_R9(w: float, x: float, y: float, z: float
+               ) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """Quaternion [w, x, y, z] (normalised here) -> rotation matrix, row-major."""
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * n, x * n, y * n, z * n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+
+
+def quat_to_R(q: tuple[float, float, float, float]) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] -> (3, 3) rotation matrix."""
+    return np.array(quat_to_R9(float(q[0]), float(q[1]), float(q[2]), float(q[3]))).reshape(3, 3)
+
+
+def imu_measure(q: tuple[float, float, float, float], om: tuple[float, float, float],
+                sf: tuple[float, float, float], n: np.ndarray, att: float, gn: float,
+                an: float, gb: tuple[float, float, float], ab: tuple[float, float, float]
+                ) -> tuple[tuple[float, ...], tuple[float, float, float],
+                           tuple[float, float, float]]:
+    """One IMU sample from 9 standard normals n (attitude, gyro, accel): (R row-major, omega,
+    accel) = (R(q (x) exp(att n[0:3])), omega + bias + gn n[3:6], sf + bias + an n[6:9])."""
+    if att > 0:
+        q = quat_mul(q, quat_exp(att * n[0], att * n[1], att * n[2]))
+    return (quat_to_R9(q[0], q[1], q[2], q[3]),
+            ((om[0] + gb[0]) + gn * n[3], (om[1] + gb[1]) + gn * n[4],
+             (om[2] + gb[2]) + gn * n[5]),
+            ((sf[0] + ab[0]) + an * n[6], (sf[1] + ab[1]) + an * n[7],
+             (sf[2] + ab[2]) + an * n[8]))
+
+
+def mocap_measure(p: tuple[float, float, float], q: tuple[float, float, float, float],
+                  n: np.ndarray, pn: float, an: float
+                  ) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """One mocap pose from 6 standard normals n: (p + pn n[0:3], R(q (x) exp(an n[3:6])))."""
+    if an > 0:
+        q = quat_mul(q, quat_exp(an * n[3], an * n[4], an * n[5]))
+    return ((p[0] + pn * n[0], p[1] + pn * n[1], p[2] + pn * n[2]),
+            quat_to_R9(q[0], q[1], q[2], q[3]))
+
+
+def cascade(w: np.ndarray, sig: np.ndarray, a: float, x: np.ndarray, out: np.ndarray) -> None:
+    """The noisy-truth estimate's noise: n steps of white noise w (n, 6) through three cascaded
+    first-order low-pass filters (pole a, states x (3, 6) advanced in place), scaled by sig
+    (6,), into out (n, 6); a = 0: white noise sig w."""
+    b = 1.0 - a
+    for j in range(w.shape[0]):
+        for i in range(6):
+            if a == 0.0:
+                out[j, i] = sig[i] * w[j, i]
+                continue
+            x[0, i] = a * x[0, i] + b * sig[i] * w[j, i]
+            x[1, i] = a * x[1, i] + b * x[0, i]
+            x[2, i] = a * x[2, i] + b * x[1, i]
+            out[j, i] = x[2, i]
 
 
 @dataclass
@@ -83,18 +128,16 @@ class ImuModel:
     def measure(self, q_wxyz: tuple[float, float, float, float], omega: list[float],
                 sf_body: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R, omega, accel) from the true attitude quaternion, body rates [rad/s] and
-        specific force [m/s^2] (all body FRD)."""
+        specific force [m/s^2] (all body FRD): :func:`imu_measure` on 9 draws."""
         c = self.cfg
         n = self.rng.standard_normal(9)
-        if c.attitude_noise > 0:
-            a = c.attitude_noise
-            q = quat_mul(q_wxyz, quat_exp(a * n[0], a * n[1], a * n[2]))
-        else:
-            q = q_wxyz
-        R = quat_to_R(q)
-        om = np.array(omega) + self.gyro_bias + c.gyro_noise * n[3:6]
-        acc = np.array(sf_body) + self.accel_bias + c.accel_noise * n[6:9]
-        return R, om, acc
+        gb, ab = self.gyro_bias.tolist(), self.accel_bias.tolist()
+        q, w, f = q_wxyz, omega, sf_body
+        R9, om, acc = imu_measure((q[0], q[1], q[2], q[3]), (w[0], w[1], w[2]),
+                                  (f[0], f[1], f[2]), n,
+                                  c.attitude_noise, c.gyro_noise, c.accel_noise,
+                                  (gb[0], gb[1], gb[2]), (ab[0], ab[1], ab[2]))
+        return np.array(R9).reshape(3, 3), np.array(om), np.array(acc)
 
 
 class MocapModel:
@@ -106,11 +149,13 @@ class MocapModel:
 
     def measure(self, p: list[float], q_wxyz: tuple[float, float, float, float]
                 ) -> tuple[np.ndarray, np.ndarray]:
-        """(p [m], R) of one body, world frame."""
+        """(p [m], R) of one body, world frame: :func:`mocap_measure` on 6 draws."""
         n = self.rng.standard_normal(6)
-        a = self.cfg.attitude_noise
-        q = quat_mul(q_wxyz, quat_exp(a * n[3], a * n[4], a * n[5])) if a > 0 else q_wxyz
-        return np.array(p) + self.cfg.position_noise * n[:3], quat_to_R(q)
+        q = q_wxyz
+        p_m, R9 = mocap_measure((p[0], p[1], p[2]), (q[0], q[1], q[2], q[3]), n,
+                                self.cfg.position_noise,
+                                self.cfg.attitude_noise)
+        return np.array(p_m), np.array(R9).reshape(3, 3)
 
 
 class NoisyTruthEstimator:
@@ -138,34 +183,24 @@ class NoisyTruthEstimator:
             gain = 1.0 / math.sqrt(float(np.sum(h * h)))
         else:
             gain = 1.0
-        self.sigma = [cfg.position_noise * gain] * 3 + [cfg.velocity_noise * gain] * 3
-        self.x1 = [0.0] * 6
-        self.x2 = [0.0] * 6
-        self.x3 = [0.0] * 6
-        self._w: list[float] = []
+        self.sigma = np.array([cfg.position_noise * gain] * 3 + [cfg.velocity_noise * gain] * 3)
+        self.x = np.zeros((3, 6))  # the three filters' states
         # start from the stationary distribution: run the filter in for 10 time constants
-        for _ in range(int(10 * 3 * tau / dt_s) if a > 0 else 0):
-            self._step()
+        self.noise(int(10 * 3 * tau / dt_s) if a > 0 else 0)
 
-    def _step(self) -> list[float]:
-        if len(self._w) < 6:  # white noise drawn in blocks (same stream, fewer calls)
-            self._w = self.rng.standard_normal(6 * 512).tolist()[::-1]
-        w = self._w
-        sig = self.sigma
-        a = self.a
-        b = 1.0 - a
-        x1, x2, x3 = self.x1, self.x2, self.x3
-        if a == 0.0:
-            return [sig[i] * w.pop() for i in range(6)]
-        for i in range(6):
-            x1[i] = a * x1[i] + b * sig[i] * w.pop()
-            x2[i] = a * x2[i] + b * x1[i]
-            x3[i] = a * x3[i] + b * x2[i]
-        return x3
+    def noise(self, n: int) -> np.ndarray:
+        """The next n noise rows (n, 6) (s [m], e_v [m/s]) of the stream: n x 6 draws through
+        :func:`cascade` (compiled, quadlog.sim.loop)."""
+        from quadlog.sim.loop import cascade_run
+
+        out = np.empty((n, 6))
+        if n:
+            cascade_run(self.rng.standard_normal((n, 6)), self.sigma, self.a, self.x, out)
+        return out
 
     def estimate(self, s: list[float], e_v: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """(s [m], e_v [m/s]) as the controller gets them (one control step later)."""
-        n = self._step()
+        n = self.noise(1)[0].tolist()
         return (np.array([s[0] + n[0], s[1] + n[1], s[2] + n[2]]),
                 np.array([e_v[0] + n[3], e_v[1] + n[4], e_v[2] + n[5]]))
 
@@ -208,3 +243,21 @@ class StampModel:
         if offset:
             stamp += self.offset_ns
         return stamp, log
+
+    def many(self, t_ns: np.ndarray, offset: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`stamps` of samples taken at t_ns (n,) in turn: (stamp_ns, log_ns, logged),
+        int64, int64, bool (the stamps of a dropped sample are 0)."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        r = self.rec
+        if not (r.drop_prob > 0 or r.jitter_s > 0):  # no draws: the same sums on the arrays
+            stamp = self.t0_ns + t
+            return (stamp + self.offset_ns if offset else stamp, stamp + self.latency_ns,
+                    np.ones(t.shape[0], dtype=bool))
+        st = np.zeros(t.shape[0], dtype=np.int64)
+        lg = np.zeros(t.shape[0], dtype=np.int64)
+        ok = np.zeros(t.shape[0], dtype=bool)
+        for i, ti in enumerate(t.tolist()):
+            out = self.stamps(ti, offset)
+            if out is not None:
+                st[i], lg[i], ok[i] = out[0], out[1], True
+        return st, lg, ok
