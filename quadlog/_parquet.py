@@ -31,16 +31,32 @@ def table_of(df: pd.DataFrame) -> Any:
     return pa.Table.from_pandas(df, preserve_index=False, nthreads=1)
 
 
-def writer(path: str | Path, schema: Any) -> Any:
+def with_metadata(schema: Any, metadata: dict[str, Any] | None) -> Any:
+    """``schema`` with the file-level key-value ``metadata`` added (values as JSON): what the
+    traces' frames and units are (key ``quadlog.frames``) travels with the file."""
+    if not metadata:
+        return schema
+    import json
+
+    return schema.with_metadata({**(schema.metadata or {}),
+                                 **{k.encode(): json.dumps(v).encode()
+                                    for k, v in metadata.items()}})
+
+
+def writer(path: str | Path, schema: Any, metadata: dict[str, Any] | None = None) -> Any:
     """A pyarrow ParquetWriter for ``schema`` at ``path`` (row groups added by the caller)."""
     import pyarrow.parquet as pq
 
-    return pq.ParquetWriter(str(path), schema, use_dictionary=dictionary_columns(schema))
+    return pq.ParquetWriter(str(path), with_metadata(schema, metadata),
+                            use_dictionary=dictionary_columns(schema))
 
 
-def write_frame(df: pd.DataFrame, path: str | Path) -> None:
-    """Write ``df`` (no index) to ``path`` as one Parquet file."""
+def write_frame(df: pd.DataFrame, path: str | Path,
+                metadata: dict[str, Any] | None = None) -> None:
+    """Write ``df`` (no index) to ``path`` as one Parquet file, with the file-level
+    ``metadata`` (see :func:`with_metadata`)."""
     import pyarrow.parquet as pq
 
     table = table_of(df)
+    table = table.replace_schema_metadata(with_metadata(table.schema, metadata).metadata)
     pq.write_table(table, str(path), use_dictionary=dictionary_columns(table.schema))

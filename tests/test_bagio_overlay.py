@@ -80,26 +80,30 @@ def xyz(v: Any) -> np.ndarray:
 
 GROUPS = {"/quadlog/command", "/quadlog/command_logged", "/quadlog/world", "/quadlog/body",
           "/quadlog/scalars"}
+#: the bodies' poses (traces p_vehicle, p_target) and their transforms
+POSES = {"/quadlog/vehicle_pose", "/quadlog/target_pose", "/tf"}
 
 
 def test_topics_counts_stamps_log_times(tmp_path: Path) -> None:
     """Five wide messages per step (one per signal group), not one per vector: 30 rows give
-    150 messages where the one-signal-per-topic overlay wrote about 900."""
+    150 messages where the one-signal-per-topic overlay wrote about 900; plus the two bodies'
+    poses and one /tf message per step, interleaved in log-time order."""
     df, log = make_traces()
     p = tmp_path / "replay.mcap"
     stats = write_overlay(p, df, log)
     msgs, order, schemas = read_overlay(p)
     n = len(df)
-    assert set(msgs) == GROUPS
+    assert set(msgs) == GROUPS | POSES
     counts = {t: len(v) for t, v in msgs.items()}
     assert set(counts.values()) == {n}  # a NaN in one field keeps the group's row
-    assert sum(counts.values()) == 5 * n
+    assert sum(counts.values()) == 8 * n
     assert dict(stats.written) == counts and not stats.skipped
     assert order == sorted(order)  # file order non-decreasing in log time
     log_of = dict(zip(df["stamp_ns"].tolist(), log.tolist(), strict=True))
     for topic, lst in msgs.items():
         for ln, m in lst:
-            assert ln == log_of[stamp_ns(m)], topic  # header = step stamp, log = its input's
+            for h in ([m] if topic != "/tf" else m.transforms):
+                assert ln == log_of[stamp_ns(h)], topic  # header = step stamp, log = input's
     for topic in ("/quadlog/world", "/quadlog/body", "/quadlog/scalars"):
         assert schemas[topic].encoding == "ros2msg"
         assert schemas[topic].data.decode().startswith("std_msgs/Header header\n")

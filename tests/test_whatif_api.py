@@ -89,7 +89,14 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
         topics = set(lg.topics)
         ns = [t for t, _ in lg.iter_messages("/quadlog/whatif/off/pose")]
     assert {"/quadlog/whatif/baseline/pose", "/quadlog/whatif/off/pose",
-            "/quadlog/whatif/off/clearance_true", "/quadlog/whatif/baseline/command"} <= topics
+            "/quadlog/whatif/off/clearance_true", "/quadlog/whatif/baseline/command",
+            "/quadlog/whatif/target", "/tf"} <= topics
+    # whatif.json and the traces name their frames (the paper's; whatif.mcap: ENU, below)
+    import pyarrow.parquet as pq
+
+    assert "z down" in d["frames"]["world"]
+    assert json.loads(pq.read_schema(out / "traces" / "off.parquet").metadata[
+        b"quadlog.frames"]) == d["frames"]
     with open_log(str(sim_log)) as src:
         cmd = [t for t, _ in src.iter_messages("/controller/command")]
     assert ns[0] == cmd[0] and len(ns) == len(cmd)  # on the log's timeline

@@ -28,7 +28,16 @@ topic                       type                                  content (frame
                                                                   input_age, cbf_active,
                                                                   psi_guard, vision_stale,
                                                                   qp_iter, n_tags (0/1 bools)
+/quadlog/vehicle_pose       geometry_msgs/PoseStamped             p_vehicle, q_vehicle (else
+                                                                  R) in frame_id world
+/quadlog/target_pose        geometry_msgs/PoseStamped             p_target, q_target (else the
+                                                                  world's axes)
+/tf                         tf2_msgs/TFMessage                    world -> base_link, world ->
+                                                                  target: the two poses
 ==========================  ====================================  ============================
+
+The poses and /tf are what Foxglove's 3D panel draws; a row whose pose is not finite (no truth
+there) carries no pose message and leaves that body out of its /tf message.
 
 Field names are the traces' prefixes in lower case (ROS 2 field names are snake case). The
 group types are plain ``.msg`` definitions built from std_msgs/Header, geometry_msgs/Vector3 and
@@ -60,10 +69,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from quadlog.bagio.msgdefs import FRAME_IDS
 from quadlog.bagio.overlay_meta import add_metadata, frames_metadata
+from quadlog.bagio.ros_types import TF_MSGTYPE, TfSerializer
 from quadlog.bagio.writer import LogWriteError, LogWriter
 from quadlog.errors import UsageError
-from quadlog.geometry.so3 import R_ned_frd_to_enu_flu, frd_to_flu, matrix_to_quat_xyzw, ned_to_enu
+from quadlog.geometry.so3 import (
+    R_ned_frd_to_enu_flu,
+    frd_to_flu,
+    matrix_to_quat_xyzw,
+    ned_to_enu,
+    quat_xyzw_to_matrix,
+)
 
 NAMESPACE = "/quadlog"
 V3S = "geometry_msgs/msg/Vector3Stamped"
@@ -71,6 +88,11 @@ WRS = "geometry_msgs/msg/WrenchStamped"
 WORLD_T = "quadlog_msgs/msg/ReplayWorld"
 BODY_T = "quadlog_msgs/msg/ReplayBody"
 SCALARS_T = "quadlog_msgs/msg/ReplayScalars"
+POSE_T = "geometry_msgs/msg/PoseStamped"
+#: the bodies' poses (PoseStamped in the world frame, and /tf world -> body / target)
+VEHICLE_POSE = f"{NAMESPACE}/vehicle_pose"
+TARGET_POSE = f"{NAMESPACE}/target_pose"
+TF_TOPIC = "/tf"
 
 #: traces vector prefixes of the world group (ENU) and the body group (FLU), in field order
 WORLD_VECTORS = ("U", "U_c", "eta_hat", "e_p", "s", "e_v", "s_true", "e_v_true", "eta_f_true")
@@ -135,6 +157,40 @@ def _vec_cols(df: pd.DataFrame, name: str) -> np.ndarray | None:
 _BLOCK = 4096
 
 
+def body_pose(traces: pd.DataFrame, name: str, conv: bool, attitude: str | None = None
+              ) -> np.ndarray | None:
+    """(N, 7) pose of a body in the written frames (position xyz, orientation xyzw) from the
+    traces' ``p_<name>_*`` (paper world frame) and ``q_<name>_*`` (quaternion xyzw of body
+    FRD -> world NED), or, without those, the attitude matrix columns ``<attitude>_RC``; with
+    neither the orientation is the written world frame's axes (identity). None without a
+    position. A row without a finite position or attitude is NaN (no message)."""
+    p = _vec_cols(traces, f"p_{name}")
+    if p is None:
+        return None
+    n = len(p)
+    q_cols = [f"q_{name}_{a}" for a in "xyzw"]
+    R_cols = [f"{attitude}_{r}{c}" for r in range(3) for c in range(3)] if attitude else []
+    out = np.full((n, 7), np.nan)
+    out[:, :3] = ned_to_enu(p) if conv else p
+    R = None
+    if all(c in traces.columns for c in q_cols):
+        q = traces[q_cols].to_numpy(dtype=np.float64)
+        ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 0)
+        R = np.full((n, 3, 3), np.nan)
+        if ok.any():
+            R[ok] = quat_xyzw_to_matrix(q[ok])
+    elif R_cols and all(c in traces.columns for c in R_cols):
+        R = traces[R_cols].to_numpy(dtype=np.float64).reshape(n, 3, 3)
+    if R is None:
+        out[:, 3:] = (0.0, 0.0, 0.0, 1.0)
+    else:
+        ok = np.isfinite(R).all(axis=(1, 2))
+        if ok.any():
+            out[ok, 3:] = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(R[ok]) if conv else R[ok])
+    out[~np.isfinite(out).all(axis=1)] = np.nan
+    return out
+
+
 def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.ndarray]]:
     """topic -> (msgtype, frame key, (N, k) float64 values in the log's frames) for the rows
     of ``traces`` (a block of the replay's traces). A group's field whose columns are absent
@@ -184,6 +240,10 @@ def _series(traces: pd.DataFrame, conv: bool) -> dict[str, tuple[str, str, np.nd
             present = True
     if present:
         series[f"{NAMESPACE}/scalars"] = (SCALARS_T, "world", block)
+    for topic, name in ((VEHICLE_POSE, "vehicle"), (TARGET_POSE, "target")):
+        pose = body_pose(traces, name, conv, "R" if name == "vehicle" else None)
+        if pose is not None:
+            series[topic] = (POSE_T, "world", pose)
     return series
 
 
@@ -238,6 +298,8 @@ class OverlayWriter:
             raise UsageError(f"reorder_window_s must be >= 0, got {reorder_window_s}",
                              path=self.path)
         self._conv = frames == "enu_flu"
+        ids = FRAME_IDS[frames]
+        self._tf = TfSerializer(ids["world"], [ids["body"], ids["target"]])
         self._window_ns = int(round(reorder_window_s * 1e9))
         self._held: tuple[pd.DataFrame, np.ndarray] | None = None  # rows not yet written
         self.stats = OverlayStats(path=self.path)
@@ -285,12 +347,25 @@ class OverlayWriter:
                 blk = slice(b0, b0 + _BLOCK) if in_order else order[b0:b0 + _BLOCK]
                 series = _series(traces.iloc[blk], self._conv)
                 # a command is written when it is complete, a group when any field is finite
-                oks = [np.isfinite(v).all(axis=1) if msgtype == WRS else
+                oks = [np.isfinite(v).all(axis=1) if msgtype in (WRS, POSE_T) else
                        np.isfinite(v).any(axis=1) for msgtype, _, v in series.values()]
+                # /tf: world -> base_link and world -> target, from the pose topics' rows
+                poses = [series[t][2] if t in series else None
+                         for t in (VEHICLE_POSE, TARGET_POSE)]
+                raw = []
+                if any(p is not None for p in poses):
+                    nb = len(stamp[blk])
+                    tf = self._tf.rows(stamp[blk], [p if p is not None else
+                                                    np.full((nb, 7), np.nan) for p in poses])
+                    raw.append((TF_TOPIC, TF_MSGTYPE, tf))
                 # row by row, topic by topic, as LogWriter.floats would write them one by one
                 w.floats_rows([(t, msgtype, frame) for t, (msgtype, frame, _) in series.items()],
-                              stamp[blk], log[blk], [v for _, _, v in series.values()], oks)
-                for t, o in zip(series, oks, strict=True):
+                              stamp[blk], log[blk], [v for _, _, v in series.values()], oks,
+                              raw)
+                counts = [(t, o) for t, o in zip(series, oks, strict=True)]
+                counts += [(t, np.array([m is not None for m in pl], dtype=bool))
+                           for t, _, pl in raw]
+                for t, o in counts:
                     k = int(o.sum())
                     if k:
                         stats.written[t] += k

@@ -14,6 +14,10 @@ source_log          the replayed log's path
 frames              ``ENU world / FLU body (REP-103)`` (the default) or ``NED world / FRD
                     body (the paper's frames, unconverted)``
 frame_id.<role>     the frame ids used for world, body, target
+poses               what the pose topics and /tf carry: in a replay the truth the verdicts use
+                    (``simulator truth`` or ``mocap``, interpolated to the replay steps), in a
+                    what-if the re-flown vehicles and the logged target; ``none`` when absent
+poses.topics        the pose topics and the transforms of /tf (tf2_msgs/TFMessage)
 config_hash         (replay) the replayed config's hash
 state_source        (replay) where the replayed state came from
 verdict             (replay) the overall verdict's status
@@ -45,6 +49,24 @@ def frames_metadata(frames: str) -> dict[str, str]:
             **{f"frame_id.{k}": ids[k] for k in ("world", "body", "target")}}
 
 
+def poses_metadata(kind: str, source: str | None, frames: str = "enu_flu") -> dict[str, str]:
+    """The ``poses`` keys: where the bodies' poses (PoseStamped topics and /tf) come from."""
+    ids = FRAME_IDS[frames]
+    w, b, t = ids["world"], ids["body"], ids["target"]
+    if kind == "replay":
+        what = (f"{source}, interpolated to the replay steps (position and attitude of both "
+                "bodies)" if source else "none (no truth of both bodies: no pose topics, no /tf)")
+        topics = (f"/quadlog/vehicle_pose, /quadlog/target_pose (PoseStamped, frame_id {w}); "
+                  f"/tf: {w} -> {b}, {w} -> {t}")
+    else:
+        what = ("the re-flown vehicle of each run (simulated truth) and the logged target's "
+                f"position (the target's orientation is not kept: {t} is drawn with the axes "
+                f"of {w})")
+        topics = (f"/quadlog/whatif/<run>/pose, /quadlog/whatif/target (PoseStamped, frame_id "
+                  f"{w}); /tf: {w} -> <run>/{b} per run, {w} -> {t}")
+    return {"poses": what, "poses.topics": topics}
+
+
 def _verdicts(verdicts: dict[str, Any] | None, prefix: str) -> dict[str, str]:
     out: dict[str, str] = {}
     for name, v in (verdicts or {}).items():
@@ -59,6 +81,7 @@ def replay_metadata(summary: Any, frames: str = "enu_flu") -> dict[str, str]:
     log = summary.log or {}
     return {"kind": "replay", "quadlog_version": __version__,
             "source_log": str(log.get("path", "")), **frames_metadata(frames),
+            **poses_metadata("replay", (summary.safety or {}).get("true_source"), frames),
             "config_hash": str(summary.config_hash), "state_source": str(summary.state_source),
             **_verdicts(summary.verdicts, "verdict")}
 
@@ -67,7 +90,8 @@ def whatif_metadata(res: Any, frames: str = "enu_flu") -> dict[str, str]:
     """The record of a what-if's whatif.mcap, from its :class:`~quadlog.whatif.api.WhatifResult`."""
     log = res.log or {}
     out = {"kind": "whatif", "quadlog_version": __version__,
-           "source_log": str(log.get("path", "")), **frames_metadata(frames)}
+           "source_log": str(log.get("path", "")), **frames_metadata(frames),
+           **poses_metadata("whatif", None, frames)}
     for r in [res.baseline, *res.candidates]:
         p = f"run.{r.name}"
         out.update({f"{p}.role": str(r.role), f"{p}.status": str(r.status),

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 
@@ -131,3 +132,65 @@ def odometry_values(p: np.ndarray, q_xyzw: np.ndarray, v_lin: np.ndarray,
                     v_ang: np.ndarray) -> list[float]:
     """Float block of nav_msgs/Odometry with zero covariances."""
     return [*p.tolist(), *q_xyzw.tolist(), *_Z36, *v_lin.tolist(), *v_ang.tolist(), *_Z36]
+
+
+#: tf2's transform message (a sequence of geometry_msgs/TransformStamped), written by the
+#: overlays as /tf so that Foxglove's 3D panel places the bodies
+TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
+
+
+class TfSerializer:
+    """ROS2 CDR bytes of ``tf2_msgs/msg/TFMessage``: for each row, one TransformStamped per
+    transform present on it (header stamp, parent frame, child frame, translation xyz,
+    rotation xyzw). The frame ids are fixed per serialiser, so the layout of each combination
+    of present transforms is one ``struct`` format, built once. Checked against rosbags'
+    serialiser in tests/test_overlay_tf.py."""
+
+    def __init__(self, parent: str, children: Sequence[str]) -> None:
+        self.parent = parent.encode()
+        self.children = [c.encode() for c in children]
+        self._formats: dict[tuple[int, ...], tuple[struct.Struct, list[bytes]]] = {}
+
+    def _format(self, present: tuple[int, ...]) -> tuple[struct.Struct, list[bytes]]:
+        got = self._formats.get(present)
+        if got is not None:
+            return got
+        fmt, consts, off = ["<I"], [], 4  # offsets after the encapsulation header
+        for k in present:
+            fmt.append("x" * ((-off) % 4) + "iI")
+            off += (-off) % 4 + 8
+            for s in (self.parent, self.children[k]):
+                pad = (-off) % 4
+                fmt.append("x" * pad + f"I{len(s) + 1}s")
+                off += pad + 4 + len(s) + 1
+                consts.append(s + b"\x00")
+            pad = (-off) % 8
+            fmt.append("x" * pad + "7d")
+            off += pad + 56
+        got = self._formats[present] = (struct.Struct("".join(fmt)), consts)
+        return got
+
+    def serialize(self, stamp_ns: int, transforms: Sequence[Sequence[float] | None]) -> bytes:
+        """One message at ``stamp_ns`` [ns] with the transforms (7 floats each, in the order
+        of the children; None: that child is not on this row)."""
+        present = tuple(k for k, t in enumerate(transforms) if t is not None)
+        packer, consts = self._format(present)
+        sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+        args: list[object] = [len(present)]
+        for i, k in enumerate(present):
+            args += [sec, nsec, len(consts[2 * i]), consts[2 * i],
+                     len(consts[2 * i + 1]), consts[2 * i + 1], *transforms[k]]  # type: ignore[misc]
+        return _CDR_ENCAP + packer.pack(*args)
+
+    def rows(self, stamp_ns: np.ndarray, values: Sequence[np.ndarray]) -> list[bytes | None]:
+        """One message per row: ``values[k]`` (n, 7) the k-th child's transform per row; a row
+        of child k is present when all its 7 values are finite; a row with none is None."""
+        stamps = np.asarray(stamp_ns, dtype=np.int64).tolist()
+        cols = [np.asarray(v, dtype=np.float64) for v in values]
+        oks = [cast("list[bool]", np.isfinite(v).all(axis=1).tolist()) for v in cols]
+        lists: list[list[list[float]]] = [v.tolist() for v in cols]
+        out: list[bytes | None] = []
+        for j, st in enumerate(stamps):
+            tfs = [lists[k][j] if oks[k][j] else None for k in range(len(cols))]
+            out.append(self.serialize(st, tfs) if any(t is not None for t in tfs) else None)
+        return out

@@ -878,7 +878,9 @@ class LogWriter:
 
     def floats_rows(self, topics: Sequence[tuple[str, str, str]], stamp_ns: np.ndarray,
                     log_ns: np.ndarray, values: Sequence[np.ndarray],
-                    ok: Sequence[np.ndarray]) -> None:
+                    ok: Sequence[np.ndarray],
+                    serialized: Sequence[tuple[str, str, Sequence[bytes | None]]] = ()
+                    ) -> None:
         """Many :meth:`floats` messages at once, in the order the loop
 
             for j in rows: for t in topics: if ok[t][j]: floats(topic_t, ..., values[t][j])
@@ -888,7 +890,11 @@ class LogWriter:
         field order and ``ok[t]`` (n,) which rows carry topic t. The payloads of a topic are
         serialised together with numpy, and nothing goes through the reorder heap: this path
         is taken for ROS2 CDR writers whose heap is empty and whose reorder window is 0 (the
-        overlay's); any other writer takes the per-message loop."""
+        overlay's); any other writer takes the per-message loop.
+
+        ``serialized``: (topic, msgtype, payloads) of topics whose messages are already serialised
+        (ROS2 CDR, e.g. ros_types.TfSerializer's /tf), one payload or None per row, written
+        after the row's float topics (ROS2 writers only)."""
         stamp = np.asarray(stamp_ns)
         logt = np.asarray(log_ns)
         n = stamp.shape[0]
@@ -898,6 +904,13 @@ class LogWriter:
             if not self._fast.supports(msgtype):
                 raise LogWriteError(f"{msgtype} has no fast layout; use generic()")
             if topic in self._conns:  # a topic keeps its type (raises otherwise)
+                self._connection(topic, msgtype)
+        if serialized and self._backend.ros_version != 2:
+            raise LogWriteError("pre-serialised (CDR) rows need a ROS2 writer", path=self.path)
+        for topic, msgtype, pl in serialized:
+            if len(pl) != n:
+                raise LogWriteError(f"{topic}: {len(pl)} payloads for {n} rows")
+            if topic in self._conns:
                 self._connection(topic, msgtype)
         if n and (stamp.dtype.kind not in "iu" or logt.dtype.kind not in "iu"
                   or int(stamp.min()) < 0 or int(logt.min()) < 0
@@ -911,6 +924,10 @@ class LogWriter:
                 for t, (topic, msgtype, frame) in enumerate(topics):
                     if oks[t][j]:
                         self.floats(topic, msgtype, st[j], frame, rows[t][j], lg[j])
+                for topic, msgtype, pl in serialized:
+                    if pl[j] is not None:
+                        self._connection(topic, msgtype)
+                        self._push_bytes(topic, pl[j], lg[j])  # type: ignore[arg-type]
             return
         sec, nsec = np.divmod(stamp.astype(np.int64), NS_PER_S)
         payloads = []
@@ -960,6 +977,27 @@ class LogWriter:
                         last = lj
                     write((conns[topic][0], lj, data, seq[topic]))
                     if len(batch) >= 4096:  # a bounded batch: memory flat in the rows
+                        self._backend.write_many(batch)
+                        batch.clear()
+                    seq[topic] += 1
+                    written[topic] += 1
+                    if lj > self._max_log_ns:
+                        self._max_log_ns = lj
+                for topic, msgtype, pl in serialized:
+                    blob = pl[j]
+                    if blob is None:
+                        continue
+                    if topic not in conns:
+                        self._backend.write_many(batch)
+                        batch.clear()
+                        self._connection(topic, msgtype)
+                    nbytes += len(blob)
+                    if lj < last:
+                        self._late(topic, lj)
+                    else:
+                        last = lj
+                    write((conns[topic][0], lj, blob, seq[topic]))
+                    if len(batch) >= 4096:
                         self._backend.write_many(batch)
                         batch.clear()
                     seq[topic] += 1

@@ -16,6 +16,19 @@ import math
 
 import numpy as np
 
+#: the frames of quadlog's own outputs in the paper's frames (summary.json ``frames``, the
+#: traces' Parquet metadata ``quadlog.frames``); replay.mcap and whatif.mcap say theirs in
+#: their ``quadlog`` metadata record (quadlog.bagio.overlay_meta)
+PAPER_FRAMES: dict[str, str] = {
+    "world": "the paper's world frame, NED-like: x, y level, z down (x_ned = y_enu, "
+             "y_ned = x_enu, z_ned = -z_enu from a ROS ENU log)",
+    "body": "FRD (x forward, y right, z down)",
+    "attitude": "R (R_ij, R_d_ij) maps body vectors to world vectors; quaternions q_* are "
+                "xyzw of the same R",
+    "relative": "s = p_vehicle - p_target in the world frame (s_z < 0: above the target)",
+    "units": "SI (m, s, m/s, rad, rad/s, N, N m); *_ns integer nanoseconds",
+}
+
 T_W = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 T_B = np.diag([1.0, -1.0, -1.0])
 

@@ -19,6 +19,7 @@ from quadlog._heap import trim_heap
 from quadlog._parquet import write_frame
 from quadlog._spill import Spill, allocator
 from quadlog.errors import UsageError
+from quadlog.geometry.so3 import PAPER_FRAMES
 from quadlog.replay.results import ReplayResult
 
 
@@ -221,7 +222,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
 
         def write_traces(tmp: Path) -> None:
             with phases.phase("writing traces.parquet"):
-                write_frame(traces, tmp)
+                write_frame(traces, tmp, {"quadlog.frames": PAPER_FRAMES})
 
         if write_through_tmp(p, write_traces, lambda q, e: failed(q, e, q.name),
                              warnings.append):

@@ -70,8 +70,11 @@ class Summary:
         d = asdict(self)
         # the warnings that say data the flight recorded was not read (quadlog.errors.DataLoss)
         d["data_loss"] = data_loss(self.warnings)
+        from quadlog.geometry.so3 import PAPER_FRAMES
+
+        d["frames"] = dict(PAPER_FRAMES)  # every figure's frame (replay.mcap: ENU, its record)
         order = ["schema", "quadlog_version", "created_utc", "log", "config", "config_hash",
-                 "state_source", "n_steps", "rate_hz", "commands", "safety", "observer",
+                 "state_source", "frames", "n_steps", "rate_hz", "commands", "safety", "observer",
                  "tracking", "feasibility", "divergence", "verdicts", "skipped", "warnings",
                  "data_loss"]
         if self.coverage is not None:

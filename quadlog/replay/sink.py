@@ -230,7 +230,9 @@ class ParquetTraces:
         # arenas, which the process keeps (its memory grew row group by row group)
         table = table_of(pd.DataFrame(cols, copy=False))
         if self._w is None:
-            self._w = writer(self.tmp, table.schema)
+            from quadlog.geometry.so3 import PAPER_FRAMES
+
+            self._w = writer(self.tmp, table.schema, {"quadlog.frames": PAPER_FRAMES})
         self._w.write_table(table)
 
     def close(self) -> None:

@@ -29,7 +29,8 @@ _R_COLS = [f"R_{i}{j}" for i in range(3) for j in range(3)]
 #: the columns :meth:`Truth.columns` adds, in trace order
 NAMES = (["clearance_m"] + [f"{v}_{a}" for v in ("s_true", "e_v_true", "p_vehicle", "p_target")
                             for a in "xyz"]
-         + ["clearance_true_m"] + [f"eta_f_true_{a}" for a in "xyz"] + ["e_eta_norm"])
+         + ["clearance_true_m"] + [f"eta_f_true_{a}" for a in "xyz"] + ["e_eta_norm"]
+         + [f"{v}_{a}" for v in ("q_vehicle", "q_target") for a in "xyzw"])
 
 
 def nan_columns(n: int) -> dict[str, np.ndarray]:
@@ -39,6 +40,24 @@ def nan_columns(n: int) -> dict[str, np.ndarray]:
 
 def _stamps(stream: Any, which: str) -> np.ndarray:
     return np.asarray(stream.log_ns if which == "log" else stream.stamp_ns, dtype=np.int64)
+
+
+def attitude_quats(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) attitudes -> (N, 4) quaternions xyzw, sign-continuous along the series (q and
+    -q are one attitude; the flips make the linear interpolation between neighbours take the
+    short way). A non-finite matrix gives a NaN row and does not break the continuity."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    q = np.full((len(R), 4), np.nan)
+    ok = np.isfinite(R).all(axis=(1, 2))
+    if ok.any():
+        from quadlog.geometry.so3 import matrix_to_quat_xyzw
+
+        qo = np.asarray(matrix_to_quat_xyzw(R[ok])).reshape(-1, 4)
+        if len(qo) > 1:
+            d = np.einsum("ij,ij->i", qo[1:], qo[:-1])
+            qo[1:] *= np.cumprod(np.where(d < 0, -1.0, 1.0))[:, None]
+        q[ok] = qo
+    return q
 
 
 def interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -66,6 +85,21 @@ def interp(t_ns: np.ndarray, base: int, x_ns: np.ndarray, x: np.ndarray) -> np.n
     return out
 
 
+def _att(stream: Any) -> np.ndarray:
+    """A pose stream's attitudes (N, 3, 3); NaN where the stream has none."""
+    n = len(np.asarray(stream.p))
+    R = getattr(stream, "R", None)
+    R = None if R is None else np.asarray(R, dtype=float)
+    return R if R is not None and R.shape == (n, 3, 3) else np.full((n, 3, 3), np.nan)
+
+
+def _quat_pair(ns: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(stamps, quaternions) of the finite attitudes of a pose stream; None without any."""
+    q = attitude_quats(R)
+    ok = np.isfinite(q).all(axis=1)
+    return (ns[ok], q[ok]) if ok.any() else None
+
+
 class Truth:
     """Truth streams of one replay and the columns they give.
 
@@ -83,17 +117,21 @@ class Truth:
         self.m, self.g = cfg.vehicle.m, cfg.vehicle.g
         self.base = int(base_ns)
         self.warnings: list[str] = []
-        #: (stamps, p_vehicle, p_target, s, e_v) as (stamp, values) pairs per quantity
+        #: (stamps, p_vehicle, p_target, s, e_v) as (stamp, values) pairs per quantity; the
+        #: bodies' attitudes as quaternions (q_vehicle, q_target: replay.mcap's /tf)
         self._pv = self._pt = self._s = self._ev = None
+        self._qv: tuple[np.ndarray, np.ndarray] | None = None
+        self._qt: tuple[np.ndarray, np.ndarray] | None = None
         self._eta: tuple[np.ndarray, np.ndarray] | None = None
         self.eta_src: str | None = None
         self.f_col = "f_log" if has_cmd else "f"
         if "truth_vehicle" in roles and "truth_target" in roles:
             tv = reads.read("truth_vehicle", stamps=which)
             tt = reads.read("truth_target", stamps=which)
-            vns, vp, vv, _ = src.sorted_stream(_stamps(tv, which), tv.p, tv.v)
-            tns, tp, tvv, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v)
+            vns, vp, vv, vR, _ = src.sorted_stream(_stamps(tv, which), tv.p, tv.v, _att(tv))
+            tns, tp, tvv, tR, _ = src.sorted_stream(_stamps(tt, which), tt.p, tt.v, _att(tt))
             self._pv, self._pt = (vns, vp), (tns, tp)
+            self._qv, self._qt = _quat_pair(vns, vR), _quat_pair(tns, tR)
             self._vv, self._tv = (vns, vv), (tns, tvv)
             self._mode: str | None = "truth"
         elif "mocap_vehicle" in roles and "mocap_target" in roles:
@@ -102,11 +140,12 @@ class Truth:
             ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
                                             MOCAP_DIFF_WINDOW_S)
             self._s, self._ev = (ns, s), (ns, np.nan_to_num(e_v))
-            vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
-            tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
+            vns, vp, vR, _ = src.sorted_stream(_stamps(pv, which), pv.p, _att(pv))
+            tns, tp, tR, _ = src.sorted_stream(_stamps(pt, which), pt.p, _att(pt))
             okv, okt = np.isfinite(vp).all(axis=1), np.isfinite(tp).all(axis=1)
             # non-finite mocap samples are dropped one by one (mocap_relative), here too
             self._pv, self._pt = (vns[okv], vp[okv]), (tns[okt], tp[okt])
+            self._qv, self._qt = _quat_pair(vns[okv], vR[okv]), _quat_pair(tns[okt], tR[okt])
             self._mode = "mocap"
         else:
             self._mode = None
@@ -182,4 +221,12 @@ class Truth:
             out["e_eta_norm"] = np.linalg.norm(eh - eta, axis=1)
         else:
             out["e_eta_norm"] = np.full(n, np.nan)
+        for name, pair in (("q_vehicle", self._qv), ("q_target", self._qt)):
+            q = at(pair)
+            if q is None:
+                q = np.full((n, 4), np.nan)
+            else:  # the linear interpolation between two unit quaternions, normalised
+                q = q / np.linalg.norm(q, axis=1, keepdims=True)
+            for i, ax in enumerate("xyzw"):
+                out[f"{name}_{ax}"] = q[:, i]
         return out

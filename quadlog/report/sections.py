@@ -52,8 +52,11 @@ def _header(summary: Mapping[str, Any], n_rows: int) -> str:
         ("Config hash", f'<code title="{escape(str(chash))}">{escape(str(chash)[:16])}</code>'
                         if chash else "n/a"),
         ("Created (UTC)", escape(str(get(summary, "created_utc", "n/a")))),
+        # every chart is in the paper's frames; replay.mcap is in ENU/FLU (its own record)
+        ("Frames", "the paper's: world z down (NED-like), body FRD; replay.mcap: ENU / FLU"),
     ]
-    dl = "".join(f'<div{" class=wide" if k in ("Path", "Created (UTC)") else ""}><dt>{k}</dt>'
+    dl = "".join(f'<div{" class=wide" if k in ("Path", "Created (UTC)", "Frames") else ""}>'
+                 f'<dt>{k}</dt>'
                  f"<dd>{v}</dd></div>" for k, v in items)
     return (f'<header><h1>Replay report: {escape(name)}</h1>'
             f'<dl class="meta">{dl}</dl></header>')

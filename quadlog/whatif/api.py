@@ -321,6 +321,7 @@ class WhatifResult:
     def to_dict(self) -> dict[str, Any]:
         from quadlog import __version__
         from quadlog.errors import data_loss
+        from quadlog.geometry.so3 import PAPER_FRAMES
         from quadlog.replay.results import _jsonable
 
         return _jsonable({
@@ -333,6 +334,7 @@ class WhatifResult:
             "candidates": [c.to_dict() for c in self.candidates],
             "reconstruct_only": self.reconstruct_only,
             "estimator_choice": self.estimator_why,
+            "frames": dict(PAPER_FRAMES),  # whatif.mcap: ENU, said in its metadata record
             "warnings": list(dict.fromkeys(self.warnings)),
             "data_loss": data_loss(list(dict.fromkeys(self.warnings))),
         })

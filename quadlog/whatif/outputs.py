@@ -30,6 +30,7 @@ import pandas as pd
 
 from quadlog._parquet import write_frame
 from quadlog.errors import UsageError
+from quadlog.geometry.so3 import PAPER_FRAMES
 
 WHATIF_JSON = "whatif.json"
 OVERLAY = "whatif.mcap"
@@ -151,7 +152,7 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
             if mode == "decimated":
                 df = decimated(df)
             put(f"traces:{name}", out / TRACES / f"{name}.parquet",
-                lambda tmp, df=df: write_frame(df, tmp))
+                lambda tmp, df=df: write_frame(df, tmp, {"quadlog.frames": PAPER_FRAMES}))
     flown = not getattr(res, "reconstruct_only", False)  # nothing to overlay or compare
     if overlay and flown:
         put("overlay", out / OVERLAY, lambda tmp: write_overlay(tmp, res))
@@ -221,8 +222,11 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
     (PointStamped-like Vector3Stamped: the target position used), ``.../command``
     (WrenchStamped: commanded f, tau), ``.../applied`` (the applied wrench), ``.../s_true``
     (Vector3Stamped) and ``.../clearance_true`` (Float64Stamped, |s_z| - gamma [m]) for every
-    run, on the log's command stamps (a diverged run's topics end where it stopped). Frames:
-    ENU world / FLU body (REP 103), as the log's own topics are by default."""
+    run, on the log's command stamps (a diverged run's topics end where it stopped);
+    ``/quadlog/whatif/target`` (PoseStamped: the target, with the world frame's axes) and
+    ``/tf`` (tf2_msgs/TFMessage: world -> ``<run>/base_link`` per run, world -> target).
+    Frames: ENU world / FLU body (REP 103), as the log's own topics are by default; frame ids
+    msgdefs.FRAME_IDS."""
     from quadlog.bagio.writer import LogWriter
     from quadlog.geometry.so3 import (
         R_ned_frd_to_enu_flu,
@@ -245,6 +249,8 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
     topics: list[tuple[str, str, str]] = []
     values: list[np.ndarray] = []
     oks: list[np.ndarray] = []
+    vehicles: list[tuple[str, np.ndarray]] = []  # (run, (n, 7) pose) for /tf
+    target = np.full((n, 3), np.nan)
     for r in res.runs:
         tr = r.traces
         if not len(tr):
@@ -262,6 +268,7 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
         R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
         R = R.reshape(-1, 3, 3)
         q = matrix_to_quat_xyzw(R_ned_frd_to_enu_flu(R) if conv else R)
+        pose_at = len(values)
         put("pose", "geometry_msgs/msg/PoseStamped", "world",
             np.column_stack([world(_vec(tr, "p_vehicle")), q]))
         put("target", V3S, "world", world(_vec(tr, "p_target")))
@@ -273,12 +280,29 @@ def write_overlay(path: Path, res: Any, frames: str = "enu_flu") -> Path:
             put(suffix, WRS, "body", np.column_stack([z, z, f if conv else -f,
                                                       body(_vec(tr, tcol))]))
         put("clearance_true", F64S, "world", tr["clearance_true_m"].to_numpy(float)[:, None])
+        vehicles.append((r.name, values[pose_at]))
+        full = np.full((n, 3), np.nan)
+        full[idx] = _vec(tr, "p_target")
+        target = np.where(np.isfinite(target), target, full)  # the first run that has it
+    from quadlog.bagio.msgdefs import FRAME_IDS
     from quadlog.bagio.overlay_meta import add_metadata, whatif_metadata
+    from quadlog.bagio.ros_types import TF_MSGTYPE, TfSerializer
 
+    # the target as a pose (its orientation is not kept: the world frame's axes) and /tf:
+    # world -> <run>/base_link per run, world -> target (Foxglove's 3D panel draws them)
+    ids = FRAME_IDS[frames]
+    tpose = np.column_stack([world(target), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))])
+    topics.append((f"{NAMESPACE}/target", "geometry_msgs/msg/PoseStamped", "world"))
+    values.append(tpose)
+    oks.append(np.isfinite(tpose).all(axis=1))
+    tf = TfSerializer(ids["world"], [*(f"{name}/{ids['body']}" for name, _ in vehicles),
+                                     ids["target"]])
+    raw = [("/tf", TF_MSGTYPE, tf.rows(stamps, [v for _, v in vehicles] + [tpose]))] \
+        if n else []
     with LogWriter(path, "mcap", frames=frames, overwrite=True, reorder_window_s=0.0) as w:
         add_metadata(w, whatif_metadata(res, frames))
         if n:
-            w.floats_rows(topics, stamps, stamps, values, oks)
+            w.floats_rows(topics, stamps, stamps, values, oks, raw)
     return path
 
 
