@@ -60,6 +60,67 @@ def error_reason(err: BaseException) -> str:
 
 
 
+class WorkerWarning(RuntimeWarning):
+    """A RuntimeWarning (numpy's division by zero, invalid value, overflow) a worker process
+    raised while it ran a task, raised again in this process once per message and place with
+    how many times the worker saw it (``count``), so that the command reports it as its own
+    (quadlog.cli.main: one "quadlog: warning: ... (at place, N times)" line), not the worker
+    printing Python's two-line text on stderr."""
+
+    def __init__(self, message: str, count: int = 1) -> None:
+        super().__init__(message)
+        self.count = count
+
+
+@dataclass
+class _Captured:
+    """What :func:`_call_capturing` returns from a worker: the task's result and the
+    RuntimeWarnings it raised, as (message, file, line, count)."""
+
+    result: Any
+    warnings: list[tuple[str, str, int, int]]
+
+
+def _call_capturing(task_fn: Callable[[Any], Any], task: Any) -> _Captured:
+    """Run ``task_fn(task)`` in a worker with its RuntimeWarnings counted instead of printed
+    (the worker's stderr is the terminal's; its lines would land among the progress bar)."""
+    import warnings
+
+    seen: dict[tuple[str, str, int], int] = {}
+    orig = warnings.showwarning
+
+    def show(message: Any, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:
+        if not issubclass(category, RuntimeWarning):
+            orig(message, category, filename, lineno, file, line)
+            return
+        key = (str(message), str(filename), int(lineno))
+        seen[key] = seen.get(key, 0) + getattr(message, "count", 1)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", RuntimeWarning)
+        warnings.showwarning = show
+        res = task_fn(task)
+    return _Captured(res, [(m, f, n, c) for (m, f, n), c in seen.items()])
+
+
+def _unwrap(res: Any) -> Any:
+    """The task's result from a worker's :class:`_Captured`, its warnings raised here as
+    :class:`WorkerWarning` (a malformed entry, from a Dask worker, is dropped)."""
+    if not isinstance(res, _Captured):
+        return res
+    import warnings
+
+    for entry in res.warnings if isinstance(res.warnings, list) else []:
+        try:
+            msg, filename, lineno, count = entry
+            warnings.warn_explicit(WorkerWarning(str(msg), int(count)), WorkerWarning,
+                                   str(filename), int(lineno))
+        except (TypeError, ValueError):
+            continue
+    return res.result
+
+
 def default_workers() -> int:
     """One worker per usable core."""
     try:
@@ -297,13 +358,13 @@ def _drain(pool: ProcessPoolExecutor, tasks: Sequence[Any], task_fn: Callable[[A
     """Submit ``tasks`` to ``pool`` and collect each result as it comes (a failure a task
     cannot report itself becomes its failed result; those a crashed worker took down go to
     ``orphans``)."""
-    pending = {pool.submit(task_fn, t): t for t in tasks}
+    pending = {pool.submit(_call_capturing, task_fn, t): t for t in tasks}
     while pending:
         done, _ = wait(pending, return_when=FIRST_COMPLETED)
         for fut in done:
             t = pending.pop(fut)
             try:
-                res = fut.result()
+                res = _unwrap(fut.result())
             except BrokenProcessPool:
                 orphans.append(t)  # a worker died; which task killed it is not known yet
                 continue
@@ -320,7 +381,7 @@ def _rerun_orphans(orphans: list[Any], task_fn: Callable[[Any], Any], ctx: Any, 
     for t in orphans:
         with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as solo:
             try:
-                res = solo.submit(task_fn, t).result()
+                res = _unwrap(solo.submit(_call_capturing, task_fn, t).result())
             except BrokenProcessPool:
                 res = t.failed("the worker process died (crash or out of memory) on this task")
             except Exception as err:  # noqa: BLE001
@@ -509,14 +570,14 @@ def _collect_dask(client: Any, tasks: Sequence[Any], task_fn: Callable[[Any], An
                   ) -> dict[str, Any]:
     results: dict[str, Any] = {}
     # pure=False: a rerun must run again (the cache decides what to skip, not Dask)
-    futures = client.map(task_fn, list(tasks), pure=False,
+    futures = client.map(_call_capturing, [task_fn] * len(tasks), list(tasks), pure=False,
                          key=[f"quadlog-{t.task_id}-{os.getpid()}-{time.time_ns()}"
                               for t in tasks])
     by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
     for fut in as_completed(futures, loop=client.loop):
         t = by_key[fut.key]
         try:
-            res = fut.result()
+            res = _unwrap(fut.result())
             if validate is not None:
                 res = validate(res, t)
         except Exception as err:  # noqa: BLE001 - KilledWorker, a lost connection, ...

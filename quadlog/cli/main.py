@@ -190,7 +190,9 @@ _ROOT = Path(__file__).resolve().parents[2]
 def _runtime_warnings_as_lines() -> Iterator[None]:
     """numpy's RuntimeWarnings (a division by zero, an invalid value, an overflow) raised while
     a command runs become quadlog warning lines naming the place, printed once each with a
-    count when the command ends, instead of Python's two-line warning text on stderr."""
+    count when the command ends, instead of Python's two-line warning text on stderr. Those of
+    the worker processes (batch, whatif, tune) come back with each task's result and are
+    counted here the same way (quadlog.executor.WorkerWarning)."""
     import warnings
 
     seen: dict[tuple[str, str], int] = {}
@@ -206,7 +208,8 @@ def _runtime_warnings_as_lines() -> Iterator[None]:
         f = Path(filename).resolve()
         place = f.relative_to(_ROOT).as_posix() if f.is_relative_to(_ROOT) else f.name
         key = (" ".join(str(message).split()), f"{place}:{lineno}")
-        seen[key] = seen.get(key, 0) + 1
+        # a worker process's warning comes back once with its count (executor.WorkerWarning)
+        seen[key] = seen.get(key, 0) + int(getattr(message, "count", 1))
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", RuntimeWarning)
