@@ -28,11 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from quadlog.batch.executor import (
+    GroupResult,
     ReplayTask,
     SimulateTask,
     TaskResult,
     WhatifTask,
     default_workers,
+    group_whatif_tasks,
     run_replay_task,  # noqa: F401 - re-exported
     run_simulate_task,
     run_task,
@@ -342,9 +344,13 @@ def run_batch(pipeline: Pipeline, *, force: bool = False, workers: int | None = 
         tasks = [replace(t, vision_workers=1) for t in tasks]
     fn = task_fn or run_task
     to_run = [t for t in tasks if os.path.normpath(t.log_path) not in sim_fail]
-    ran = {r.task_id: r for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched,
-                                           progress=progress, label="replay",
-                                           security=security)}
+    if task_fn is None:  # the what-if variants of a log that share its baseline: one task
+        to_run = group_whatif_tasks(to_run)
+    ran: dict[str, TaskResult] = {}
+    for r in run_tasks(to_run, fn, workers=n_workers, scheduler=sched, progress=progress,
+                       label="replay", security=security):
+        for one in (r.results if isinstance(r, GroupResult) else (r,)):
+            ran[one.task_id] = one
     results = [ran.get(t.task_id) or t.failed(sim_fail[os.path.normpath(t.log_path)])
                for t in tasks]
     results = [_verified(t, r) for t, r in zip(tasks, results, strict=True)]

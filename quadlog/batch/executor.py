@@ -266,11 +266,16 @@ class WhatifTask:
                           elapsed_s=elapsed_s)
 
 
-def run_whatif_task(task: WhatifTask) -> TaskResult:
+def run_whatif_task(task: WhatifTask, inputs: Callable[[], Any] | None = None
+                    ) -> TaskResult:
     """The what-if of ``task`` unless its outputs are up to date (the cache key covers the
     log, both configs, the estimator and the kept files). Never raises for bad input. The
     result's summary is the index view of whatif.json (the candidate's figures, verdicts and
-    the fidelity: :func:`quadlog.whatif.outputs.index_view`)."""
+    the fidelity: :func:`quadlog.whatif.outputs.index_view`).
+
+    ``inputs``: called (only when the what-if has to run) for the log's what-if inputs read
+    and reconstructed once (:func:`quadlog.whatif.prepare.prepare`), shared with the other
+    variants of a :class:`WhatifGroupTask`, with the baseline re-flight flown on them."""
     import json
 
     from quadlog.batch.pipeline import WHATIF_FILES
@@ -280,18 +285,7 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
     files = [WHATIF_FILES[k] for k in task.keep if k in WHATIF_FILES]
     try:
         unlink_planted(out)  # before the cache is read: a link is nobody's run folder
-        try:
-            log_sha = cache.hash_log(task.log_path)
-        except FileNotFoundError:
-            raise QuadlogError("no such file", path=task.log_path) from None
-        except OSError as err:
-            raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
-        base_key = ("flown" if task.baseline_config is None
-                    else json.dumps(cache.result_config_dict(task.baseline_config),
-                                    sort_keys=True))
-        key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
-                            f"{base_key}/{task.config_base}", profile=task.profile, rate_hz=None,
-                            keep=task.keep)
+        key, log_sha = _whatif_key(task)
         from quadlog.whatif.outputs import index_view
 
         if not task.force and cache.is_up_to_date(out, key):
@@ -305,12 +299,14 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
 
         name = task.task_id.split("/")[1] if task.task_id.count("/") == 2 else "candidate"
         try:
+            shared = inputs() if inputs is not None else None
             r = whatif(task.log_path, candidates=[(name, task.config)],
                        baseline_config=task.baseline_config, config_base=task.config_base,
                        estimator=task.estimator,
                        out_dir=out, report="report.html" in task.keep,
                        overlay="replay.mcap" in task.keep,
-                       traces="traces.parquet" in task.keep, workers=1, profile=task.profile)
+                       traces="traces.parquet" in task.keep, workers=1, profile=task.profile,
+                       inputs=shared)
         except BaseException as err:
             if not isinstance(err, Exception):
                 raise
@@ -334,8 +330,125 @@ def run_whatif_task(task: WhatifTask) -> TaskResult:
         return task.failed(error_reason(err), elapsed_s=time.perf_counter() - t0)
 
 
+def _whatif_key(task: WhatifTask) -> tuple[str, str]:
+    """(the cache key of ``task``'s outputs, the log's sha256); QuadlogError naming the log
+    when it cannot be read."""
+
+    try:
+        log_sha = cache.hash_log(task.log_path)
+    except FileNotFoundError:
+        raise QuadlogError("no such file", path=task.log_path) from None
+    except OSError as err:
+        raise QuadlogError(f"cannot read: {err.strerror or err}", path=task.log_path) from None
+    key = cache.run_key(log_sha, task.config, state_source=f"whatif/{task.estimator}/"
+                        f"{_baseline_key(task)}/{task.config_base}", profile=task.profile,
+                        rate_hz=None, keep=task.keep)
+    return key, log_sha
+
+
+def _baseline_key(task: WhatifTask) -> str:
+    """The baseline config of ``task`` as text: "flown" (the log's own), else its
+    result-relevant keys as sorted JSON."""
+    import json
+
+    return ("flown" if task.baseline_config is None
+            else json.dumps(cache.result_config_dict(task.baseline_config), sort_keys=True))
+
+
+@dataclass(frozen=True)
+class GroupResult:
+    """What a :class:`WhatifGroupTask` returns: one TaskResult per variant, in its order;
+    ``status`` the worst of theirs (for the progress bar)."""
+
+    task_id: str
+    status: str
+    results: tuple[TaskResult, ...]
+
+
+@dataclass(frozen=True)
+class WhatifGroupTask:
+    """The what-if variants of one log that share the baseline: the same log, baseline
+    config, config base, estimator and profile (:func:`whatif_group_key`). Run by
+    :func:`run_whatif_group`: the log read and reconstructed once, the baseline flown once
+    for every variant that has to run, each variant's folder, cache entry and row its own."""
+
+    task_id: str
+    tasks: tuple[WhatifTask, ...]
+
+    def failed(self, reason: str, elapsed_s: float = 0.0) -> GroupResult:
+        return GroupResult(self.task_id, "failed",
+                           tuple(t.failed(reason, elapsed_s) for t in self.tasks))
+
+
+def whatif_group_key(task: WhatifTask) -> tuple[str, ...]:
+    """What the variants sharing one baseline re-flight have in common: the log, the baseline
+    config, the config base, the estimator asked for and the reader profile (the what-if
+    reconstructs with the baseline config, on the same window, and flies the baseline with
+    the estimator: auto's choice, made per what-if, is matched again when it is flown)."""
+    return (os.path.normpath(task.log_path), _baseline_key(task), task.config_base,
+            task.estimator, task.profile)
+
+
+def group_whatif_tasks(tasks: Sequence[Any]) -> list[Any]:
+    """``tasks`` with the what-if tasks of :func:`whatif_group_key` merged into one
+    :class:`WhatifGroupTask` each (at the place of the group's first), the others as they
+    are; a group of one stays a WhatifTask."""
+    groups: dict[tuple[str, ...], list[WhatifTask]] = {}
+    for t in tasks:
+        if isinstance(t, WhatifTask):
+            groups.setdefault(whatif_group_key(t), []).append(t)
+    out: list[Any] = []
+    seen: set[tuple[str, ...]] = set()
+    for t in tasks:
+        if not isinstance(t, WhatifTask):
+            out.append(t)
+            continue
+        k = whatif_group_key(t)
+        if k in seen:
+            continue
+        seen.add(k)
+        members = groups[k]
+        out.append(members[0] if len(members) == 1 else WhatifGroupTask(
+            task_id=f"{members[0].task_id} (+{len(members) - 1} sharing its baseline)",
+            tasks=tuple(members)))
+    return out
+
+
+def run_whatif_group(group: WhatifGroupTask) -> GroupResult:
+    """Each variant of ``group`` as :func:`run_whatif_task` runs it alone (its cache entry
+    checked on its own: an up-to-date variant is skipped), with the log read and
+    reconstructed once, when the first variant that has to run asks for it, and the baseline
+    flown once (:func:`quadlog.whatif.prepare.prepare`). A variant that fails never marks
+    the others; when the log cannot be read or reconstructed, every variant that had to run
+    fails with that reason, as each alone would."""
+    box: dict[str, Any] = {}
+    t0 = group.tasks[0]
+
+    def inputs() -> Any:
+        if "err" in box:
+            raise box["err"]
+        if "in" not in box:
+            from quadlog.whatif.prepare import prepare
+
+            try:
+                box["in"] = prepare(t0.log_path, t0.baseline_config, profile=t0.profile,
+                                    config_base=t0.config_base)
+            except Exception as err:
+                box["err"] = err
+                raise
+        return box["in"]
+
+    results = tuple(run_whatif_task(t, inputs=inputs) for t in group.tasks)
+    order = ("ok", "partial", "failed")
+    worst = max((r.status for r in results), key=lambda s: order.index(s) if s in order else 2)
+    return GroupResult(group.task_id, worst, results)
+
+
 def run_task(task: Any) -> TaskResult:
-    """The batch's task function: a what-if or a replay, by the task's type."""
+    """The batch's task function: a what-if, a group of what-ifs sharing the baseline or a
+    replay, by the task's type."""
+    if isinstance(task, WhatifGroupTask):
+        return run_whatif_group(task)  # type: ignore[return-value]
     if isinstance(task, WhatifTask):
         return run_whatif_task(task)
     return run_replay_task(task)
@@ -408,7 +521,16 @@ def validate_result(res: Any, task: Any) -> TaskResult:
     this task, with a known status, a one-line reason, its own output folder and a summary of
     plain JSON data. Anything else becomes a failed result saying so. (This does not make an
     untrusted cluster safe: the client has unpickled the result already; docs/batch.md
-    "Trust".)"""
+    "Trust".) A group's result is checked member by member against its tasks."""
+    if isinstance(task, WhatifGroupTask):
+        if (type(res) is not GroupResult or res.task_id != task.task_id
+                or not isinstance(res.results, tuple)
+                or len(res.results) != len(task.tasks)):
+            return task.failed("the Dask worker returned an invalid result: not this "
+                               "group's results")  # type: ignore[return-value]
+        members = tuple(validate_result(r, t)
+                        for r, t in zip(res.results, task.tasks, strict=True))
+        return GroupResult(task.task_id, res.status, members)  # type: ignore[return-value]
     why = None
     if type(res) is not TaskResult:
         why = f"a {type(res).__name__}, not a TaskResult"

@@ -46,6 +46,7 @@ from quadlog.whatif.fidelity import (  # noqa: F401 - re-exported
 )
 from quadlog.whatif.prepare import (  # noqa: F401 - re-exported
     Candidate,
+    LogInputs,
     _baseline,
     _reconstruct,
     _safe_name,
@@ -389,7 +390,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
            adjust: Callable[[Config], Config] | None = None,
            from_: str | float | None = None, to: str | float | None = None,
            whole_log: bool = False, config_base: str = "flown",
-           reconstruct_only: bool = False) -> WhatifResult:
+           reconstruct_only: bool = False, inputs: LogInputs | None = None) -> WhatifResult:
     """Re-fly ``log`` with the flown config (the baseline) and each candidate, closed loop.
 
     Args:
@@ -426,6 +427,11 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
             (:func:`quadlog.replay.phases.flight_window`): by default the airborne one, from
             the takeoff to the landing; a log with no airborne time is a UsageError (exit 2)
             unless ``whole_log``.
+        inputs: the log read and reconstructed once (:func:`quadlog.whatif.prepare.prepare`,
+            with this call's ``baseline_config``, ``config_base``, window and ``profile``,
+            which are then not read again): several what-ifs of one log share the
+            reconstruction and the baseline re-flight (flown by the first what-if that needs
+            it, re-used by the others: the same files as each what-if alone).
 
     Raises:
         UsageError / ConfigError / MissingTopicError (exit 2): a bad estimator, an unknown
@@ -446,7 +452,15 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
 
     check_base(config_base)
     base_word = "given" if baseline_config is not None else config_base
-    if reconstruction is None:
+    if inputs is not None:  # the log read and reconstructed once for several what-ifs
+        if reconstruction is not None:
+            raise UsageError("give the inputs (prepare) or a reconstruction, not both")
+        rec, cfg_base, roles, base_word = (inputs.rec, inputs.cfg_base, inputs.roles,
+                                           inputs.base_word)
+        p_log, R_log, linfo = inputs.p_log, inputs.R_log, dict(inputs.linfo)
+        cands = build_candidates(cfg_base, candidates, sweep)
+        warnings.extend(inputs.notes)
+    elif reconstruction is None:
         rec, cfg_base, cands, notes, p_log, R_log, roles, linfo = _reconstruct(
             log, log_path, baseline_config, profile, linfo, candidates, sweep, adjust,
             config_base, (from_, to, whole_log))
@@ -513,7 +527,21 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
               for c in cands]
     if reconstruct_only:
         tasks = []
-    outcomes = _run(tasks, workers, scheduler, progress) if tasks else []
+    # the baseline flown on shared inputs for the same estimator, limits, rate and rule: the
+    # same re-flight (deterministic), flown once for all the what-ifs of the log
+    bkey = (estimator, limits, float(plant_hz), rule)
+    shared = inputs.baselines.get(bkey) if inputs is not None and tasks else None
+    to_fly = tasks[1:] if shared is not None else tasks
+    outcomes = _run(to_fly, workers, scheduler, progress) if to_fly else []
+    if shared is not None:  # its own copy of the traces: no what-if sees another's edits
+        from dataclasses import replace
+
+        r0 = shared.reflight
+        outcomes = [replace(shared, reflight=None if r0 is None else replace(
+            r0, traces=r0.traces.copy(), notes=list(r0.notes))), *outcomes]
+    elif inputs is not None and outcomes:
+        inputs.baselines[bkey] = outcomes[0]
+        inputs.n_baseline_flights += 1
     stamps = np.asarray(as_stamps(rec), dtype=np.int64)
     runs: list[RunResult] = []
     fid: dict[str, Any] = {}

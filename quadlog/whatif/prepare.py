@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -243,3 +243,52 @@ def flown_controller(log: Any, baseline_config: Any, config_base: str = "flown"
             "why": (f"the log's {CONFIG_TOPIC}" if baseline_config is None
                     else "the given baseline config")}
 
+
+
+@dataclass
+class LogInputs:
+    """A log's what-if inputs, read and reconstructed once by :func:`prepare`, for every
+    what-if of that log with the same baseline config, config base, window and profile
+    (``whatif(log, candidates, inputs=...)``): the reconstruction, the resolved baseline config
+    and what the reader noted, the recorded positions and attitudes at the command stamps (the
+    fidelity's reference), the log's roles and whatif.json's ``log`` block.
+
+    ``baselines`` holds the baseline re-flights flown on them, one per (estimator, actuator
+    limits, plant rate, divergence rule): a what-if given these inputs re-uses the baseline
+    flown for its own choice instead of flying it again, so N what-ifs of one log fly one
+    baseline (the same floats: a re-flight is deterministic). ``n_baseline_flights`` counts
+    the baselines actually flown."""
+
+    log_path: Path
+    rec: Any
+    cfg_base: Config
+    notes: list[str]
+    p_log: np.ndarray | None
+    R_log: np.ndarray | None
+    roles: Any
+    linfo: dict[str, Any]
+    #: where the baseline's config came from: "flown", "given" or "defaults"
+    base_word: str
+    baselines: dict[tuple[Any, ...], Any] = field(default_factory=dict)
+    n_baseline_flights: int = 0
+
+
+def prepare(log: str | Path | Any, baseline_config: Config | str | Path | None = None, *,
+            profile: str = "auto", adjust: Callable[[Config], Config] | None = None,
+            config_base: str = "flown", from_: str | float | None = None,
+            to: str | float | None = None, whole_log: bool = False,
+            log_info: dict[str, Any] | None = None) -> LogInputs:
+    """Read and reconstruct ``log`` once for several what-ifs (the arguments are
+    :func:`quadlog.whatif.whatif`'s of the same names). Raises what that what-if would raise
+    reading the log: UsageError, ConfigError, MissingTopicError (exit 2)."""
+    from quadlog.config_overlay import check_base
+    from quadlog.replay.summary import log_stem
+
+    log_path = Path(log) if isinstance(log, (str, Path)) else Path(str(getattr(log, "path", "")))
+    linfo = dict(log_info or {"path": str(log_path), "name": log_stem(log_path)})
+    check_base(config_base)
+    rec, cfg, _cands, notes, p_log, R_log, roles, linfo = _reconstruct(
+        log, log_path, baseline_config, profile, linfo, (), None, adjust, config_base,
+        (from_, to, whole_log))
+    return LogInputs(log_path, rec, cfg, notes, p_log, R_log, roles, linfo,
+                     "given" if baseline_config is not None else config_base)
