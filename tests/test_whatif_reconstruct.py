@@ -282,7 +282,7 @@ def test_regular_stamps_recover_the_sensor_clock() -> None:
     """A 400 Hz clock 50 ppm fast, drifting 0.2 ms over the record, with drops and half-normal
     latency of 0.5 ms: the times come back to within 0.03 ms; irregular stamps are left
     alone."""
-    from quadlog.whatif.imu_stamps import regular_stamps as _regular_stamps
+    from quadlog.estimation.imu_stamps import regular_stamps as _regular_stamps
 
     rng = np.random.default_rng(1)
     n = np.arange(8000)

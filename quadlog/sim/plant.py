@@ -183,6 +183,22 @@ class QuadXMixer:
 
     limit = saturate  # the earlier name
 
+    def saturate_all(self, f: np.ndarray, tau: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`saturate` on each of a series of commands (f (N,), tau (N, 3)): (f_applied,
+        tau_applied, saturated (N,) bool), the wrench the config's mixer model gives (the
+        what-if reconstruction's and the replay's mocap clock fit's actuator model)."""
+        fo = np.empty_like(f)
+        to = np.empty_like(tau)
+        sat = np.zeros(len(f), dtype=bool)
+        for i in range(len(f)):
+            fa, ta, s = self.saturate(float(f[i]), (float(tau[i, 0]), float(tau[i, 1]),
+                                                    float(tau[i, 2])))
+            fo[i] = fa
+            to[i] = ta
+            sat[i] = bool(s)
+        return fo, to, sat
+
 
 class MotorLag:
     """First-order motor response dT/dt = (T_sp - T) / tau_m, per motor, solved exactly with

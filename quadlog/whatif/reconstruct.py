@@ -48,6 +48,17 @@ import numpy as np
 
 from quadlog.config import Config
 from quadlog.errors import MissingTopicError, QuadlogError
+from quadlog.estimation.clock_inputs import (
+    APPLIED,
+    applied_wrench,
+    filter_span,
+    fit_clock,
+    imu_on_clock,
+    present,
+    sorted_stream,
+    window_commands,
+    world_accel,
+)
 from quadlog.estimation.inertial import (
     AppliedWrench,
     InertialModel,
@@ -63,7 +74,6 @@ from quadlog.whatif.filters import (
     lowpassed_with_noise,
     savgol,
 )
-from quadlog.whatif.imu_stamps import regular_stamps
 
 #: the estimator options of a re-flight and what each needs from the log
 ESTIMATOR_NEEDS: dict[str, tuple[str, ...]] = {
@@ -76,8 +86,7 @@ ROLE_TEXT = {"mocap_vehicle": "mocap of the vehicle", "mocap_target": "mocap of 
              "command": "logged commands", "relative_state": "the logged estimate of s "
              "and e_v (role relative_state: [topics] relative_state or --topic "
              "relative_state=TOPIC)", "image": "camera images", "imu": "IMU"}
-#: the simulator's applied-wrench topic (quadlog.sim.runner.APPLIED_TOPIC), as a stream key
-APPLIED = "applied"
+#: the simulator's applied-wrench topic as a stream key: APPLIED (quadlog.estimation.clock_inputs)
 #: polynomial order of the smoothing of the vehicle's mocap residual beyond the integrated IMU
 #: acceleration (a slow drift: a constant acceleration error is quadratic)
 TRACK_POLYORDER = 2
@@ -228,24 +237,17 @@ class _Track:
         return p, v
 
 
-def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.ndarray,
-                    Rk: np.ndarray, wrench: AppliedWrench, m: float, g: float,
-                    span: tuple[float, float], window_s: float, fit_bias: bool,
-                    fit_clock: bool, what: str, log_span_s: float | None = None
-                    ) -> tuple[_Track, np.ndarray, ClockFit]:
-    """Mocap positions aided by the IMU, the accelerometer bias and the mocap clock's offset:
-    (track, b_a, clock).
+def _inertial_track(model: InertialModel, tv: np.ndarray, p: np.ndarray, clock: ClockFit,
+                    window_s: float, fit_bias: bool, what: str) -> tuple[_Track, np.ndarray]:
+    """Mocap positions aided by the IMU and the accelerometer bias: (track, b_a).
 
-    The IMU's prediction p = p0 + v0 t + P - M b_a (:class:`InertialModel`); with
-    ``fit_clock`` the mocap stamps' offset is fitted and removed under the rule of
-    :mod:`quadlog.estimation.mocap_clock` (the one the replay applies); then p0, v0 and b_a
+    The IMU's prediction p = p0 + v0 t + P - M b_a (:class:`InertialModel`); the mocap
+    stamps' offset ``clock`` (quadlog.estimation.clock_inputs.fit_clock, the fit the replay
+    makes too) is removed when its rule says so; then p0, v0 and b_a
     are fitted by least squares to the mocap positions over the span (``fit_bias``; else
     b_a = 0). What remains, r = p_mocap - P + M b_a, is a slow drift (integrated noise),
     smoothed by Savitzky-Golay of order TRACK_POLYORDER over ``window_s``; p = P - M b_a + r_s,
     v = V - (dM/dt) b_a + dr_s/dt. Mocap samples outside the span are not used."""
-    from quadlog.estimation.mocap_clock import fit_offset
-
-    model = InertialModel.build(tk, d_f_raw, Rk, wrench, m, g, span)
     G = model.G
 
     def select(delta: float) -> tuple[np.ndarray, np.ndarray]:
@@ -255,19 +257,15 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
         return tc[k], p[k]
 
     b = np.zeros(3)
-    clock = ClockFit(why="not asked for" if not fit_clock else "not fitted")
     tm, pm = select(0.0)
     if len(tm) < 2:
         raise QuadlogError(f"{what}: {len(tm)} mocap samples within the IMU's time span "
                            f"[{G[0]:.3f}, {G[-1]:.3f}] s: too few for the vehicle's track")
-    if fit_clock:
-        a_world = d_f_raw - (wrench.before(tk)[:, 0] / m)[:, None] * Rk[:, :, 2]
-        clock = fit_offset(model, tv, p, a_world=a_world, t_imu=tk, log_span_s=log_span_s)
-        if clock.applied:
-            tm, pm = select(clock.offset_s)
-            if len(tm) < 2:  # the rule keeps the shift within 2 % of the log: cannot happen
-                raise QuadlogError(f"{what}: the mocap clock offset "
-                                   f"{1e3 * clock.offset_s:+.1f} ms leaves {len(tm)} samples")
+    if clock.applied:
+        tm, pm = select(clock.offset_s)
+        if len(tm) < 2:  # the rule keeps the shift within 2 % of the log: cannot happen
+            raise QuadlogError(f"{what}: the mocap clock offset "
+                               f"{1e3 * clock.offset_s:+.1f} ms leaves {len(tm)} samples")
     if fit_bias and len(tm) >= 20:
         A, Pm, _ = model.design(tm)
         b = lstsq_fit(A, pm - Pm)[6:9]
@@ -275,7 +273,7 @@ def _inertial_track(tv: np.ndarray, p: np.ndarray, tk: np.ndarray, d_f_raw: np.n
     r = pm - interp3(tm, G, P)
     sm = savgol(tm, r, window_s, TRACK_POLYORDER, what)
     return (_Track(G, P, V, sm.t, sm.p, sm.v, (sm.noise[0], sm.noise[1]),
-                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b, clock)
+                   (sm.edge_noise[0], sm.edge_noise[1]), sm.short), b)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,17 +286,7 @@ def _mixer_apply(cfg: Config, f: np.ndarray, tau: np.ndarray) -> tuple[np.ndarra
     (f, tau, saturated)."""
     from quadlog.sim.plant import QuadXMixer
 
-    mixer = QuadXMixer(cfg.vehicle)
-    apply = mixer.limit
-    fo = np.empty_like(f)
-    to = np.empty_like(tau)
-    sat = np.zeros(len(f), dtype=bool)
-    for i in range(len(f)):
-        fa, ta, s = apply(float(f[i]), (float(tau[i, 0]), float(tau[i, 1]), float(tau[i, 2])))
-        fo[i] = fa
-        to[i] = ta
-        sat[i] = bool(s)
-    return fo, to, sat
+    return QuadXMixer(cfg.vehicle).saturate_all(f, tau)
 
 
 def _exceeds_mixer(cfg: Config, f: np.ndarray, tau: np.ndarray) -> float:
@@ -316,36 +304,8 @@ def _exceeds_mixer(cfg: Config, f: np.ndarray, tau: np.ndarray) -> float:
 # helpers
 
 
-def _get(streams: Mapping[str, Any], role: str) -> Any:
-    s = streams.get(role)
-    if s is None or len(np.asarray(s.stamp_ns)) == 0:
-        return None
-    return s
-
-
-def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
-            what: str = "") -> tuple[np.ndarray, ...]:
-    """(stamp_ns, *arrays) sorted by stamp, repeated stamps dropped (the last sample of each
-    kept) and samples with a non-finite value dropped (counted into ``dropped``)."""
-    ns = np.asarray(stream.stamp_ns, dtype=np.int64)
-    arrs = [np.asarray(getattr(stream, n), dtype=float) for n in names]
-    if ns.size > 1 and np.any(np.diff(ns) < 0):
-        o = np.argsort(ns, kind="stable")
-        ns = ns[o]
-        arrs = [a[o] for a in arrs]
-    ok = np.ones(ns.size, dtype=bool)
-    for a in arrs:
-        ok &= np.isfinite(a.reshape(ns.size, -1)).all(axis=1)
-    if ns.size > 1:
-        ok &= np.r_[np.diff(ns) > 0, True]
-    if not ok.all():
-        n_bad = int(np.sum(~ok))
-        if dropped is not None:
-            dropped.append(f"{what or getattr(stream, 'role', '') or 'a stream'}: {n_bad} "
-                           "samples with a repeated stamp or a non-finite value dropped")
-        ns = ns[ok]
-        arrs = [a[ok] for a in arrs]
-    return (ns, *arrs)
+_get = present  # the stream of a role, None when absent or empty
+_sorted = sorted_stream  # sorted, repeated stamps and non-finite samples dropped
 
 
 def _rates_from_attitude(t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -452,21 +412,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     noise: dict[str, float] = {}
 
     # -- commands and the window -----------------------------------------------------------
+    # (the stages the mocap clock fit reads are quadlog.estimation.clock_inputs', which the
+    # replay calls too in the same order: its fit is this one to the bit)
     dropped: list[str] = []
-    c_ns_all, f_all, tau_all = _sorted(streams["command"], "f", "tau", dropped=dropped,
-                                       what="commands")
-    base_all = int(c_ns_all[0])
-    lo_ns = base_all + (int(round(t0_s * 1e9)) if t0_s is not None else 0)
-    hi_ns = (base_all + int(round(t1_s * 1e9))) if t1_s is not None else int(c_ns_all[-1])
-    sel = (c_ns_all >= lo_ns) & (c_ns_all <= hi_ns)
-    if int(sel.sum()) < 2:
-        raise QuadlogError(f"the window [{t0_s}, {t1_s}] s holds {int(sel.sum())} command "
-                           "stamps; a reconstruction needs at least 2", path=path)
-    stamp_ns = c_ns_all[sel]
-    base = int(stamp_ns[0])
-    t_s = (stamp_ns - base) * 1e-9
+    cmd = window_commands(streams["command"], t0_s, t1_s, dropped, path)
+    sel, stamp_ns, base, t_s = cmd.sel, cmd.stamp_ns, cmd.base, cmd.t_s
+    f_all, tau_all = cmd.f, cmd.tau
     f_log, tau_log = f_all[sel], tau_all[sel]
-    tc_all = (c_ns_all - base) * 1e-9  # every command on the window's clock
+    tc_all = cmd.tc_all  # every command on the window's clock
     gap_s = float(getattr(getattr(cfg, "replay", None), "max_dt_s", 0.1))
     gaps = np.nonzero(np.diff(t_s) > gap_s)[0]
     if gaps.size:
@@ -477,38 +430,24 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
                            f" at t = {t_s[worst]:.3f} s): the last command is taken as held "
                            "through them, and d_f, d_tau there rest on that")
     # the data used: the window plus a margin for the filters (within the command span)
-    margin = max(3.0 / B, 2.0 * W)
-    span = (max(tc_all[0], t_s[0] - margin), min(tc_all[-1], t_s[-1] + margin))
+    span = filter_span(cmd, W, B)
 
     # -- the applied wrench ----------------------------------------------------------------
-    lag_s = (float(getattr(veh, "motor_time_constant", 0.0))
-             if getattr(veh, "motor_lag", False) else 0.0)
-    applied = _get(streams, APPLIED)
-    mode = actuators
-    if mode == "auto":
-        mode = ("logged" if applied is not None
-                else "mixer" if getattr(veh, "motor_limits", False) else "commanded")
-    if mode == "logged" and applied is None:
-        raise MissingTopicError("actuators 'logged' needs the applied wrench "
-                                "(/sim/actuator/wrench); the log has none", path=path)
+    def mixer(f: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _mixer_apply(cfg, f, tau)
+
+    act = applied_wrench(veh, cmd, _get(streams, APPLIED), actuators, mixer, dropped, path)
+    mode, w_all, lag_s, wrench = act.mode, act.w, act.lag_s, act.wrench
     if mode == "logged":
-        a_ns, a_f, a_tau = _sorted(applied, "f", "tau", dropped=dropped,
-                                   what="applied wrench")
-        j = np.clip(np.searchsorted(a_ns, c_ns_all, side="right") - 1, 0, None)
-        w_all = np.column_stack([a_f[j], a_tau[j]])
-        exact = a_ns[j] == c_ns_all
         sources["applied"] = "logged applied wrench (/sim/actuator/wrench)"
         assumptions.append("applied = the logged applied wrench of the simulator's mixer "
-                           f"({int(np.sum(~exact))} command stamps without one took the "
+                           f"({act.n_inexact} command stamps without one took the "
                            "newest earlier sample)")
     elif mode == "mixer":
-        fa, ta, _ = _mixer_apply(cfg, f_all, tau_all)
-        w_all = np.column_stack([fa, ta])
         sources["applied"] = "the config's quad-X mixer model on the logged commands"
         assumptions.append("applied = the quad-X mixer of the config (vehicle.arm_length, "
                            "motor_thrust_max, yaw_moment_coeff) applied to each command")
     else:
-        w_all = np.column_stack([f_all, tau_all])
         sources["applied"] = "the logged commands (commanded = applied)"
         frac = _exceeds_mixer(cfg, f_log, tau_log)
         why = ("actuators = 'commanded'" if actuators == "commanded"
@@ -521,7 +460,6 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         assumptions.append(f"first-order motor lag of {lag_s:g} s (vehicle.motor_time_constant)"
                            " between the applied setpoint and the wrench that acted")
         sources["applied"] += f", through the motor lag ({lag_s:g} s)"
-    wrench = AppliedWrench(tc_all, w_all, (m * g, 0.0, 0.0, 0.0), lag_s)
     means = wrench.step_means()[sel]
     applied_f, applied_tau = means[:, 0], means[:, 1:]
     sat = (np.abs(w_all[sel, 0] - f_log) > 1e-9) | np.any(np.abs(w_all[sel, 1:] - tau_log)
@@ -550,24 +488,19 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     imu = _get(streams, "imu")
     i_om: np.ndarray | None = None
     i_acc: np.ndarray | None = None
+    imu_c = None
     if imu is not None:
-        i_ns, i_R, i_om, i_acc = _sorted(imu, "R", "omega", "accel", dropped=dropped,
-                                         what="IMU")
-        ti = (i_ns - base) * 1e-9
-        if imu_stamps == "auto":
-            t_reg, kept, jit = regular_stamps(ti)
-            if jit is not None and jit > 1e-5:
-                n_drop = int(np.sum(~kept))
-                ti, i_R, i_om, i_acc = t_reg, i_R[kept], i_om[kept], i_acc[kept]
-                assumptions.append(f"IMU stamps: {1e3 * jit:.2f} ms of jitter about a regular "
-                                   f"{1.0 / float(np.median(np.diff(ti))):.4g} Hz clock, "
-                                   "removed (the samples put back on that clock"
-                                   + (f"; {n_drop} samples with an ambiguous tick dropped)"
-                                      if n_drop else ")"))
-                sources["imu_stamps"] = f"regularised ({1e3 * jit:.2f} ms jitter removed)"
-        inside = int(np.sum((ti >= span[0]) & (ti <= span[1])))
-        if inside < 8:
-            dropped.append(f"IMU: {inside} usable samples in the window, not used")
+        imu_c = imu_on_clock(imu, base, span, imu_stamps, dropped)
+        ti, i_R, i_om, i_acc = imu_c.t, imu_c.R, imu_c.omega, imu_c.accel
+        jit, n_drop = imu_c.jitter_s, imu_c.n_ambiguous
+        if jit is not None:
+            assumptions.append(f"IMU stamps: {1e3 * jit:.2f} ms of jitter about a regular "
+                               f"{1.0 / float(np.median(np.diff(ti))):.4g} Hz clock, "
+                               "removed (the samples put back on that clock"
+                               + (f"; {n_drop} samples with an ambiguous tick dropped)"
+                                  if n_drop else ")"))
+            sources["imu_stamps"] = f"regularised ({1e3 * jit:.2f} ms jitter removed)"
+        if not imu_c.usable:
             imu = i_om = i_acc = None
     if imu is not None:
         att_src = "IMU orientation"
@@ -576,7 +509,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         att_src = "mocap attitude of the vehicle (no IMU)"
         assumptions.append("no IMU: attitude from the vehicle's mocap, body rates from its "
                            "derivative, d_f from the mocap acceleration")
-    use_accel = i_acc is not None and bool(np.any(i_acc != 0.0))
+    use_accel = imu_c is not None and imu_c.has_accel
     # the low-pass cannot pass more than the slowest series it filters allows (Nyquist)
     rates = [1.0 / float(np.median(np.diff(x))) for x in ((ti,) if imu is not None else (tv,))
              if len(x) > 1]
@@ -590,18 +523,14 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     clock_off = 0.0
     clock_fit = ClockFit(why="no accelerometer: the mocap clock is not fitted")
     if use_accel:
-        assert i_acc is not None
-        k_df = (ti > span[0]) & (ti <= span[1])
-        if int(k_df.sum()) < 8:
-            raise QuadlogError(f"{int(k_df.sum())} IMU samples in the window: too few for d_f",
-                               path=path)
-        tk, Rk, ak = ti[k_df], i_R[k_df], i_acc[k_df]
-        f_before = wrench.before(tk)[:, 0]
-        raw0 = np.einsum("nij,nj->ni", Rk, ak + (f_before / m)[:, None] * e3)
-        trk, bias, clk = _inertial_track(tv, mv_p, tk, raw0, Rk, wrench, m, g, span, WI,
-                                         accel_bias != "none", mocap_clock == "auto",
-                                         f"{path or 'log'}: mocap of the vehicle",
-                                         float(tc_all[-1] - tc_all[0]))
+        assert imu_c is not None
+        tk, Rk, raw0 = world_accel(imu_c, span, wrench, m, path)
+        model = InertialModel.build(tk, raw0, Rk, wrench, m, g, span)
+        clk = (fit_clock(model, tv, mv_p, tk, raw0, Rk, wrench, m,
+                         float(tc_all[-1] - tc_all[0]))
+               if mocap_clock == "auto" else ClockFit(why="not asked for"))
+        trk, bias = _inertial_track(model, tv, mv_p, clk, WI, accel_bias != "none",
+                                    f"{path or 'log'}: mocap of the vehicle")
         raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
         if accel_bias != "none":
             sources["accel_bias"] = ("least-squares fit of p0 + v0 t - (double integral of R) "
