@@ -74,6 +74,11 @@ def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -
     if win:
         con.print(f"window: {win['start_s']:.2f}-{win['end_s']:.2f} s from the log start "
                   f"({escape(str(win['rule']))})")
+    from quadlog.report.fmt import clock_line
+
+    clock = clock_line(d.get("mocap_clock"))
+    if clock:
+        con.print(escape(clock))
     c, s, o, t = d["commands"], d["safety"], d["observer"], d["tracking"]
     if c.get("present"):
         from quadlog.metrics.verdicts import implausible_flag

@@ -3,7 +3,7 @@
     from quadlog.replay import replay
     r = replay("flight.mcap", state_source="logged")
     r.traces            # pandas DataFrame, one row per controller step (docs/INTERFACES.md)
-    r.summary.to_dict() # summary.json (schema "quadlog.summary/3")
+    r.summary.to_dict() # summary.json (schema "quadlog.summary/4")
 
 With ``out_dir`` it writes summary.json, traces.parquet, replay.mcap (overlay) and report.html
 there; ``out_dir=None`` writes nothing. Whatever fails after the loop (a metric, the overlay,
@@ -227,6 +227,7 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
             ph, win = flight_window(log, cfg, *window_spec, streams=streams)
             phases_win = (ph, win, _stream_coverage(streams, log, source_name, win),
                           _setpoints(log, streams, win, cfg))
+            clock = _clock(log, streams, roles, cfg, win, which, warnings)
             parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
                            skipped, stack_factory, early, streams)
     except BaseException:
@@ -245,9 +246,23 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
         return _run_and_summarise(streams, log_path, cfg, which, source_name, roles, warnings,
                                   skipped, out_dir, report, overlay, observer_input, inputs,
                                   progress, spill, phases=phases, resync=resync,
-                                  sources=sources, flight=phases_win)
+                                  sources=sources, flight=phases_win, clock=clock)
     finally:
         phases.stop()
+
+
+def _clock(log: Any, streams: _Streams, roles: dict[str, str], cfg: Config, win: Any,
+           which: str, warnings: list[str]) -> tuple[dict[str, Any], float]:
+    """summary.json's ``mocap_clock`` and the offset removed from the mocap truth's stamps
+    (quadlog.replay.clock); a fit that cannot be made loses the fit, not the replay."""
+    from quadlog.replay.clock import not_fitted, replay_clock
+
+    try:
+        return replay_clock(log, streams, roles, cfg, win, which)
+    except Exception as err:  # noqa: BLE001 - the replay's figures do not need the fit
+        why = f"{type(err).__name__}: {err}"
+        warnings.append(f"mocap clock not fitted: {why}")
+        return not_fitted(why), 0.0
 
 
 #: the onboard controller's internal states, recorded by ``quadlog simulate``
@@ -285,7 +300,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                        spill: Any = None, phases: Phases | None = None, *,
                        resync: Any = None,
                        sources: dict[str, Any] | None = None,
-                       flight: tuple[Any, Any, Any, Any] | None = None) -> ReplayResult:
+                       flight: tuple[Any, Any, Any, Any] | None = None,
+                       clock: tuple[dict[str, Any], float] | None = None) -> ReplayResult:
     """The loop, the summary and the outputs. ``inputs``: _setup's (imu_ns, imu_R, imu_w,
     grid, f_log, tau_log, grid_log, rate_used, source, stack), emptied here so that the
     input streams are freed when the loop is done (the summary and the report, where the
@@ -331,7 +347,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     fig_errors: list[str] = []
     try:
         truth = Truth(streams, roles, cfg, which, int(grid[0]) if len(grid) else 0,
-                      f_log is not None)
+                      f_log is not None, mocap_offset_s=clock[1] if clock else 0.0)
     except Exception as err:  # noqa: BLE001 - the truth figures are lost, not the replay
         truth = None
         fig_errors.append(f"truth columns could not be computed: {type(err).__name__}: {err}")
@@ -408,6 +424,7 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
                              frame_n_tags=list(getattr(source, "frame_n_tags", [])))
     truth_notes = list(truth.warnings) if truth is not None else []
     eta_src = truth.eta_src if truth is not None and not sink.errors else None
+    truth_mode = truth.mode if truth is not None else None
     sink.truth = truth = None
     n_grid = len(grid)
     n_grid_win = None  # the grid's steps inside the analysis window
@@ -441,6 +458,12 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
     if window is not None:
         summary.window = window.to_dict()
     summary.observer["observer_input"] = obs_in
+    if clock is not None:
+        mode = truth_mode
+        summary.mocap_clock = {**clock[0], "applied_to": (
+            "the mocap truth" if mode == "mocap" and clock[1] else
+            "nothing: the truth columns are the simulator's truth, not mocap"
+            if mode == "truth" else "nothing")}
     if resync is not None:
         summary.commands["resync"] = {"period_s": resync.period_s, "n": resync.n}
         summary.warnings.append(

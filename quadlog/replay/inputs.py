@@ -160,6 +160,9 @@ def _stream_roles(source_name: str, roles: dict[str, str], cfg: Config
         opt = []
     if "truth_eta_f" in roles:
         opt.append("truth_eta_f")
+    from quadlog.replay.clock import fit_roles
+
+    opt += [r for r in fit_roles(roles) if r not in opt]  # the mocap clock fit's
     return ess, [r for r in opt if r not in ess]
 
 

@@ -246,3 +246,19 @@ def t_log_s(stamp_ns: np.ndarray, log: Any) -> np.ndarray:
     """Seconds from the log start of log-time stamps [ns] (traces' ``t_log_s``)."""
     start = getattr(log, "start_ns", None) or 0
     return _secs(stamp_ns, int(start))
+
+
+def command_window(log: Any, win: Any, cmd: Any) -> tuple[float | None, float | None]:
+    """(t0_s, t1_s) of the analysis window ``win`` (:func:`flight_window`) as the command
+    stamps within it, seconds from the first command stamp (None: from the first / to the
+    last; both None without commands, with fewer than two in the window, or when it covers
+    them all). The what-if's reconstruction window and the replay's mocap clock fit (on the
+    same window, so that the two fits are one) both take it from here."""
+    if cmd is None or not len(cmd.stamp_ns) or win is None or not win.flying:
+        return None, None
+    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
+    m = win.mask(t_log_s(np.asarray(cmd.log_ns), log))
+    if int(m.sum()) < 2 or m.all():
+        return None, None
+    base = int(ns.min())
+    return float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9)

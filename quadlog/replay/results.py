@@ -1,4 +1,4 @@
-"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/3``) and
+"""The replay's results: :class:`Summary` (summary.json, schema ``quadlog.summary/4``) and
 :class:`ReplayResult` (the summary, the traces, and the files written)."""
 
 from __future__ import annotations
@@ -11,13 +11,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-SCHEMA = "quadlog.summary/3"
+SCHEMA = "quadlog.summary/4"
 #: the summary schemas this quadlog reads: /2 added config_base, the per-key config_sources
 #: and the [requirements] (judged thresholds) section; /3 measures tracking.position_rmse_m,
 #: position_max_m and position_true_rmse_m against the reachable reference (the CBF-feasible
 #: s_d', the APF's settled mean), the raw s_d's under *_sd_m (quadlog.batch.regress compares
-#: an older baseline by the figure's meaning)
-READ_SCHEMAS = ("quadlog.summary/1", "quadlog.summary/2", SCHEMA)
+#: an older baseline by the figure's meaning); /4 adds mocap_clock (the what-if's mocap clock
+#: fit), and the figures against the mocap truth are on the clock its rule sets (the same
+#: figures as /3 where it removes nothing)
+READ_SCHEMAS = ("quadlog.summary/1", "quadlog.summary/2", "quadlog.summary/3", SCHEMA)
 
 
 @dataclass
@@ -63,6 +65,9 @@ class Summary:
     window: dict[str, Any] | None = None
     #: the flight phases (quadlog.metrics.phases.FlightPhases.to_dict)
     phases: dict[str, Any] | None = None
+    #: the mocap clock fit, the what-if's (quadlog.replay.clock): {"fit_s", "sigma_s",
+    #: "removed_s", "rule", "applied_to"} (schema /4)
+    mocap_clock: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from quadlog.errors import data_loss
@@ -83,6 +88,8 @@ class Summary:
             order.insert(order.index("n_steps"), "window")
         if self.phases is not None:
             order.insert(order.index("n_steps"), "phases")
+        if self.mocap_clock is not None:
+            order.insert(order.index("commands"), "mocap_clock")
         return _jsonable({k: d[k] for k in order})
 
 

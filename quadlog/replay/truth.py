@@ -75,10 +75,13 @@ class Truth:
         base_ns: the time base of the interpolation (the replay grid's first stamp).
         has_cmd: the traces carry the logged thrust ``f_log`` (else eta_f is reconstructed
             with the recomputed ``f``, and a warning says so).
+        mocap_offset_s: the mocap clock's offset removed from the mocap stamps (a sample
+            stamped s was taken at s - offset; quadlog.replay.clock decides it by the
+            what-if's rule); the simulator's truth is never shifted.
     """
 
     def __init__(self, reads: Any, roles: dict[str, str], cfg: Config, which: str,
-                 base_ns: int, has_cmd: bool) -> None:
+                 base_ns: int, has_cmd: bool, mocap_offset_s: float = 0.0) -> None:
         self.gamma = cfg.requirements.gamma_m  # clearance above the required gamma
         self.m, self.g = cfg.vehicle.m, cfg.vehicle.g
         self.base = int(base_ns)
@@ -99,11 +102,12 @@ class Truth:
         elif "mocap_vehicle" in roles and "mocap_target" in roles:
             pv = reads.read("mocap_vehicle", stamps=which)
             pt = reads.read("mocap_target", stamps=which)
-            ns, s, e_v = src.mocap_relative(_stamps(pv, which), pv.p, _stamps(pt, which), pt.p,
-                                            MOCAP_DIFF_WINDOW_S)
+            shift = int(round(mocap_offset_s * 1e9))
+            sv, st = _stamps(pv, which) - shift, _stamps(pt, which) - shift
+            ns, s, e_v = src.mocap_relative(sv, pv.p, st, pt.p, MOCAP_DIFF_WINDOW_S)
             self._s, self._ev = (ns, s), (ns, np.nan_to_num(e_v))
-            vns, vp, _ = src.sorted_stream(_stamps(pv, which), pv.p)
-            tns, tp, _ = src.sorted_stream(_stamps(pt, which), pt.p)
+            vns, vp, _ = src.sorted_stream(sv, pv.p)
+            tns, tp, _ = src.sorted_stream(st, pt.p)
             okv, okt = np.isfinite(vp).all(axis=1), np.isfinite(tp).all(axis=1)
             # non-finite mocap samples are dropped one by one (mocap_relative), here too
             self._pv, self._pt = (vns[okv], vp[okv]), (tns[okt], tp[okt])
@@ -125,6 +129,11 @@ class Truth:
         else:
             self.warnings.append("no eta_f reference (neither /sim/eta_f nor mocap of both "
                                  "bodies): observer bound figures are null")
+
+    @property
+    def mode(self) -> str | None:
+        """Where the truth columns come from: "truth" (the simulator's), "mocap", or None."""
+        return self._mode
 
     @property
     def halo_s(self) -> float:

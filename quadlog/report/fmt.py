@@ -69,6 +69,28 @@ def fmt_num(v: Any, unit: str = "", digits: int = 4) -> str:
     return f"{s} {unit}".rstrip() if unit else s
 
 
+def clock_line(mc: Any) -> str | None:
+    """summary.json's ``mocap_clock`` in one line of plain text (the console's and the
+    report's), None when the summary has none."""
+    if not isinstance(mc, Mapping):
+        return None
+    rule = str(mc.get("rule") or "")
+    fit, sg = mc.get("fit_s"), mc.get("sigma_s")
+    if not (_is_num(fit) and math.isfinite(float(fit))):
+        return f"mocap clock: {rule or 'not fitted'}"
+    head = f"mocap clock: {1e3 * float(fit):+.2f}"
+    if _is_num(sg) and math.isfinite(float(sg)):
+        head += f" +- {1e3 * float(sg):.2f}"
+    head += " ms against the IMU's clock"
+    removed = mc.get("removed_s")
+    if _is_num(removed) and float(removed) != 0.0:
+        to, why = str(mc.get("applied_to") or "the mocap truth"), rule.removeprefix("removed: ")
+        if to.startswith("nothing"):
+            return f"{head}, removed ({why}); nothing shifted{to.removeprefix('nothing')}"
+        return f"{head}, removed from {to} ({why})"
+    return f"{head}, {rule}"
+
+
 def fmt_pct(v: Any) -> str:
     """A fraction in [0, 1] as a percentage."""
     if not _is_num(v) or not math.isfinite(float(v)):

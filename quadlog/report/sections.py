@@ -20,6 +20,7 @@ from quadlog.report.fmt import (
     _fmt_counts,
     _is_num,
     _log_name,
+    clock_line,
     fmt_num,
     fmt_pct,
     get,
@@ -149,6 +150,12 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
          f"status {_fmt_counts(g('safety.qp_status_counts'))}; max iterations "
          f"{fmt_num(g('safety.qp_iter_max'))}"),
     ]
+    clock = clock_line(g("mocap_clock"))
+    if clock:  # the mocap clock fit (the what-if's), removed from the mocap truth or not
+        fit = g("mocap_clock.fit_s")
+        rows.append(("Mocap clock offset (against the IMU)",
+                     fmt_num(1e3 * fit, "ms") if _is_num(fit) else "n/a",
+                     escape(clock.removeprefix("mocap clock: "))))
     # figures that mean "something went wrong" get a marker (symbol + colour) next to the value
     def bad(key: str, limit: float, below: bool) -> bool:
         v = g(key)

@@ -952,25 +952,21 @@ def _window(lg: Any, cfg: Config, streams: Mapping[str, Any],
     analysis window (quadlog.replay.phases.flight_window, on the log's clock) as the command
     stamps within it, seconds from the first command stamp (None: from the first / to the
     last). No airborne time, or fewer than two commands in the window: exit 2 saying so."""
-    from quadlog.replay.phases import flight_window, t_log_s
+    from quadlog.replay.phases import command_window, flight_window, t_log_s
 
     _, win = flight_window(lg, cfg, *spec)
     info = {**win.to_dict(), "flying": win.flying}
     if not win.flying:
         raise UsageError(f"nothing to re-fly: {win.rule}", path=log_path)
     cmd = streams.get("command")
-    if cmd is None or not len(cmd.stamp_ns):
-        return None, None, info  # reconstruct() says that the commands are missing
-    ns = np.asarray(cmd.stamp_ns, dtype=np.int64)
-    m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
-    if int(m.sum()) < 2:
-        raise UsageError(f"{int(m.sum())} logged commands in the window "
-                         f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing to "
-                         "re-fly", path=log_path)
-    if m.all():
-        return None, None, info
-    base = int(ns.min())
-    return (float((ns[m].min() - base) * 1e-9), float((ns[m].max() - base) * 1e-9), info)
+    if cmd is not None and len(cmd.stamp_ns):
+        m = win.mask(t_log_s(np.asarray(cmd.log_ns), lg))
+        if int(m.sum()) < 2:
+            raise UsageError(f"{int(m.sum())} logged commands in the window "
+                             f"[{win.start_s:.2f}, {win.end_s:.2f}] s ({win.rule}): nothing "
+                             "to re-fly", path=log_path)
+    t0, t1 = command_window(lg, win, cmd)
+    return t0, t1, info
 
 
 #: the config sections a candidate changes the camera geometry or the tag layout with: the
