@@ -671,35 +671,34 @@ def _fmt(v: Any) -> str:
 
 def print_table(comp: Comparison, *, show_all: bool = False, console: Any = None) -> None:
     """A rich table of what changed (and every failure); ``show_all`` lists unchanged ones too."""
-    from rich.console import Console
     from rich.markup import escape
-    from rich.table import Table
 
-    con = console or Console()
-    if console is None and not con.is_terminal:
-        con = Console(width=200)  # CI logs: keep metric names whole rather than wrapped at 80
+    from quadlog._console import add_column, table
+    from quadlog._console import console as _console
+
+    con = console or _console()  # piped (CI logs): metric names whole, not wrapped at 80
     rows = [c for c in comp.checks
             if show_all or c.status == "fail" or c.direction == "match"
             or (c.delta not in (None, 0.0))
             or (c.delta is None and c.baseline != c.candidate)]
     n_fail = len(comp.failures)
-    table = Table(title=f"quadlog regress: {len(comp.checks)} checks, {n_fail} regression(s)",
-                  show_lines=False)
+    tab = table(f"quadlog regress: {len(comp.checks)} checks, {n_fail} regression(s)",
+                show_lines=False)
     columns: tuple[tuple[str, JustifyMethod], ...] = (
         ("run", "left"), ("metric", "left"), ("baseline", "right"), ("candidate", "right"),
         ("change", "right"), ("change %", "right"), ("allowed", "right"), ("result", "left"))
     for col, just in columns:
-        table.add_column(col, justify=just, overflow="fold")
+        add_column(tab, col, justify=just)
     for c in rows:
         rd = c.rel_delta
         style = {"fail": "bold red", "pass": "green", "n/a": "dim"}[c.status]
-        table.add_row(escape("/".join(c.key)), escape(c.metric), escape(_fmt(c.baseline)),
-                      escape(_fmt(c.candidate)),
-                      f"{c.delta:+.6g}" if c.delta is not None else "-",
-                      f"{100 * rd:+.3g}%" if rd is not None else "-",
-                      _fmt(c.allowed), f"[{style}]{c.status}[/] {escape(c.detail)}")
+        tab.add_row(escape("/".join(c.key)), escape(c.metric), escape(_fmt(c.baseline)),
+                    escape(_fmt(c.candidate)),
+                    f"{c.delta:+.6g}" if c.delta is not None else "-",
+                    f"{100 * rd:+.3g}%" if rd is not None else "-",
+                    _fmt(c.allowed), f"[{style}]{c.status}[/] {escape(c.detail)}")
     if rows:
-        con.print(table)
+        con.print(tab)
     else:
         con.print(f"quadlog regress: {len(comp.checks)} checks, no changes")
     for n in comp.notes:

@@ -342,13 +342,11 @@ def _pipeline_from(inputs: list[str], config: Path | None, out: Path | None,
 
 def _print_batch(res, *, stderr: bool = False) -> None:
     """The batch's summary line and its failed runs (on stderr when stdout is JSON)."""
-    from rich.console import Console
     from rich.markup import escape
 
-    con = Console(stderr=stderr)
-    # piped (logs of CI jobs): one line per failure, not wrapped at 80
-    if not con.is_terminal:
-        con = Console(width=200, stderr=stderr)
+    from quadlog._console import console
+
+    con = console(stderr)  # piped (logs of CI jobs): one line per failure, not wrapped at 80
     from quadlog.batch.index import count_rows
 
     n_exp = sum(1 for r in res.rows if r.get("outcome") == "as expected")

@@ -102,9 +102,8 @@ def register(app: typer.Typer) -> None:
 def _print_rich(d: dict) -> None:
     from rich.markup import escape
     from rich.markup import escape as e
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
 
     # every string from the log or the file system is escaped: a topic named "/x[/y]" crashed
     # the CLI (MarkupError), a file named "[red]c.mcap" was shown as "c.mcap"
@@ -114,13 +113,13 @@ def _print_rich(d: dict) -> None:
     con.print(f"format {e(str(d['format']))}, {d['size_bytes'] / 1e6:.3g} MB, duration "
               f"{d['duration_s']:.3f} s, {d['message_count']} messages, profile "
               f"{e(str(d['profile']))} ({e(str(d['frames']))})")
-    tab = Table(show_lines=False)
+    tab = table(show_lines=False)
     columns: tuple[tuple[str, JustifyMethod], ...] = (
         ("topic", "left"), ("type", "left"), ("count", "right"), ("rate Hz", "right"),
         ("stamps", "left"), ("role", "left"))
     for col, just in columns:
         # fold, never truncate: a topic name cut with an ellipsis is useless for [topics]
-        tab.add_column(col, justify=just, overflow="fold")
+        add_column(tab, col, justify=just)
     for t in d["topics"]:
         st = t["stamps"]
         stamps = "-" if st is None else _stamp_text(st)
@@ -134,9 +133,9 @@ def _print_rich(d: dict) -> None:
                     role)
     con.print(tab)
     if d.get("role_details"):
-        rt = Table(show_lines=False, title="roles")
+        rt = table("roles", show_lines=False)
         for col in ("role", "topic", "why"):
-            rt.add_column(col, overflow="fold")
+            add_column(rt, col)
         for r in d["role_details"]:
             rt.add_row(e(str(r["role"])), e(str(r["topic"])), e(str(r["why"])))
         con.print(rt)

@@ -41,20 +41,17 @@ def _fmt(x: object, unit: str = "", digits: int = 3) -> str:
 
 def _print_summary(d: dict, out_dir: Path | None, written: dict | None = None) -> None:
     from rich.markup import escape
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
 
     # every string from the log, the file system or the summary is escaped: rich markup in a
     # file or topic name ("a[/x].mcap") crashed the CLI, "[red]c.mcap" was shown as "c.mcap"
     con = console()
     v = d.get("verdicts", {})
-    tab = Table(title=f"quadlog replay: {escape(str(d['log']['name']))} "
-                      f"({escape(str(d['state_source']))}, {d['n_steps']} steps)",
-                show_lines=False)
-    tab.add_column("verdict")
-    tab.add_column("status")
-    tab.add_column("detail")
+    tab = table(f"quadlog replay: {escape(str(d['log']['name']))} "
+                f"({escape(str(d['state_source']))}, {d['n_steps']} steps)", show_lines=False)
+    for col in ("verdict", "status", "detail"):
+        add_column(tab, col)
     colour = {"pass": "green", "pass-assumed": "green", "fail": "red", "n/a": "yellow",
               "diverged": "red", "partial": "yellow", "info": "cyan"}
     for name in ("overall", "commands_match", "safety", "observer_bound", "tracking_converged",

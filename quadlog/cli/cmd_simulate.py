@@ -185,27 +185,22 @@ def _compare(duration: float | None, seed: int | None, estimator: str | None,
         typer.echo(json.dumps(cmp_.to_dict(), indent=2))
         return EXIT_OK
     from rich.markup import escape
-    from rich.table import Table
 
-    t = Table(title=f"Simulation C ({escape(str(cmp_.scenario))}, {cmp_.duration_s:g} s, "
+    from quadlog._console import add_column, console, table
+
+    t = table(f"Simulation C ({escape(str(cmp_.scenario))}, {cmp_.duration_s:g} s, "
                     f"seed {cmp_.seed}, "
                     f"{'ideal sensors' if cmp_.ideal else 'noisy sensors'}; jerk after "
                     f"{SETTLE_S:g} s unless 'all')")
-    t.add_column("controller")
-    t.add_column(escape("min clearance [m]"), justify="right")
-    t.add_column(escape("RMS jerk [m/s^3]"), justify="right")
-    t.add_column(escape("max jerk [m/s^3]"), justify="right")
-    t.add_column(escape("RMS jerk, all [m/s^3]"), justify="right")
-    t.add_column(escape("int f^2 dt [N^2 s]"), justify="right")
-    t.add_column(escape("mean f [N]"), justify="right")
-    t.add_column("CBF active", justify="right")
+    add_column(t, "controller")
+    for col in ("min clearance [m]", "RMS jerk [m/s^3]", "max jerk [m/s^3]",
+                "RMS jerk, all [m/s^3]", "int f^2 dt [N^2 s]", "mean f [N]", "CBF active"):
+        add_column(t, escape(col), justify="right")
     for r in (cmp_.cbf, cmp_.apf):
         t.add_row(r.name, f"{r.min_clearance_m:+.3f}", f"{r.jerk_rms_m_s3:.3f}",
                   f"{r.jerk_max_m_s3:.2f}", f"{r.jerk_rms_all_m_s3:.2f}",
                   f"{r.thrust_energy_N2s:.2f}",
                   f"{r.thrust_mean_N:.3f}", f"{100 * r.cbf_active_fraction:.0f} %")
-    from quadlog.cli.options import console
-
     con = console()  # piped: 200 columns, as every table
     con.print(t)
     for line in cmp_.findings():

@@ -32,14 +32,13 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 def _print(res: Any, out_dir: Path) -> None:
     from rich.markup import escape
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
 
     con = console()
-    tab = Table(title="quadlog tune: flights")
+    tab = table("quadlog tune: flights")
     for c in ("flight", "role", "fidelity RMSE [m]", "used", "J baseline", "J best"):
-        tab.add_column(c)
+        add_column(tab, escape(c))
     best = res.best
     held = res.holdout.get("per_flight", {})
     for f in res.flights:

@@ -43,9 +43,8 @@ def _fmt(x: Any, unit: str = "") -> str:
 
 def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     from rich.markup import escape
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
     from quadlog.whatif.outputs import _get
 
     con = console()  # piped: 200 columns like every table (sweep headers kept whole)
@@ -66,15 +65,15 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
                   f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
                   + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
-    tab = Table(title=f"quadlog whatif: {escape(str(d['log'].get('name')))} "
+    tab = table(f"quadlog whatif: {escape(str(d['log'].get('name')))} "
                       f"({escape(str(d['estimator']))})")
     if d.get("estimator_choice", "given") != "given":
         con.print(f"estimator {d['estimator']}: {escape(str(d['estimator_choice']))}")
-    tab.add_column("figure")
+    add_column(tab, "figure")
     assumed = (d.get("baseline_config") or {}).get("assumed")
     for r in runs:
         name = r["name"] + (" (assumed)" if assumed and r is d["baseline"] else "")
-        tab.add_column(escape(name), justify="right")
+        add_column(tab, escape(name), justify="right")
     tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
                                            if r.get("diverged_t_s") is not None else "")
                             for r in runs])
@@ -102,10 +101,11 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
 
 
 def _print_reconstruction(d: dict[str, Any], out_dir: Path) -> None:
-    from rich.console import Console
     from rich.markup import escape
 
-    con = Console(highlight=False)
+    from quadlog._console import console
+
+    con = console()
     rc = d["reconstruction"]
     sm = rc.get("summary") or {}
     win = sm.get("window_s") or [0.0, 0.0]

@@ -12,7 +12,6 @@ Used by info, replay, detect, batch, init and whatif (docs/INTERFACES.md "CLI op
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -137,13 +136,11 @@ def check_choice(flag: str, value: str, choices: tuple[str, ...]) -> str:
 
 
 def console(stderr: bool = False) -> Any:
-    """A rich Console for tables and summaries: the terminal's width, or 200 columns when the
-    output is piped (files, grep, CI logs), not rich's 80."""
-    from rich.console import Console
+    """A rich Console for tables and summaries (quadlog._console: the terminal's width, or 200
+    columns when piped)."""
+    from quadlog._console import console as _console
 
-    stream = sys.stderr if stderr else sys.stdout
-    tty = bool(getattr(stream, "isatty", lambda: False)())
-    return Console(stderr=stderr, highlight=False, width=None if tty else 200)
+    return _console(stderr)
 
 
 # the analysis window (quadlog.replay.phases.flight_window): replay, whatif, batch
