@@ -49,7 +49,8 @@ class LogWriteError(QuadlogError):
 class Encoded:
     """n serialised messages of one topic: the records concatenated (``size`` bytes each) and
     their log times (n,) [ns]; ``kept``: which of the rows given were kept by the recording
-    effects (None: all), so that keys given per row still apply."""
+    effects (None: all), so that keys given per row still apply; ``offsets`` (n + 1,): the
+    records' bounds in ``data`` when their sizes differ (then ``size`` is unused)."""
 
     topic: str
     msgtype: str
@@ -57,6 +58,13 @@ class Encoded:
     size: int
     log_ns: np.ndarray
     kept: np.ndarray | None = None
+    offsets: np.ndarray | None = None
+
+    def record(self, i: int) -> bytes:
+        """The i-th message's bytes."""
+        if self.offsets is not None:
+            return self.data[int(self.offsets[i]):int(self.offsets[i + 1])]
+        return self.data[i * self.size:(i + 1) * self.size]
 
     def __len__(self) -> int:
         return int(self.log_ns.shape[0])
@@ -368,8 +376,7 @@ class BulkWriter:
                 return heap[j]
             e = parts[int(part_of[j - n_old])][0]
             i = int(idx[j - n_old])
-            return (int(log_new[j - n_old]), seq0 + j - n_old, e.topic,
-                    e.data[i * e.size:(i + 1) * e.size])
+            return (int(log_new[j - n_old]), seq0 + j - n_old, e.topic, e.record(i))
 
         batch: list[tuple[Any, int, bytes, int]] = []
         r = 0

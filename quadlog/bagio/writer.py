@@ -619,7 +619,9 @@ class LogWriter(BulkWriter):
 
     def floats_rows(self, topics: Sequence[tuple[str, str, str]], stamp_ns: np.ndarray,
                     log_ns: np.ndarray, values: Sequence[np.ndarray],
-                    ok: Sequence[np.ndarray]) -> None:
+                    ok: Sequence[np.ndarray],
+                    serialized: Sequence[tuple[str, str, Sequence[bytes | None]]] = ()
+                    ) -> None:
         """Many :meth:`floats` messages at once, in the order the loop
 
             for j in rows: for t in topics: if ok[t][j]: floats(topic_t, ..., values[t][j])
@@ -627,11 +629,24 @@ class LogWriter(BulkWriter):
         would write them, with the same bytes: ``topics`` are (topic, msgtype, frame key),
         ``stamp_ns`` / ``log_ns`` (n,) integer nanoseconds, ``values[t]`` (n, k_t) float64 in
         field order and ``ok[t]`` (n,) which rows carry topic t (encoded in bulk, queued by
-        :meth:`push_encoded` in that order)."""
+        :meth:`push_encoded` in that order).
+
+        ``serialized``: (topic, msgtype, payloads) of topics whose messages are already serialised
+        (ROS2 CDR, e.g. ros_types.TfSerializer's /tf), one payload or None per row, written
+        after the row's float topics (ROS2 writers only)."""
         stamp = np.asarray(stamp_ns)
         logt = np.asarray(log_ns)
         n = stamp.shape[0]
-        nt = len(topics)
+        nt = len(topics) + len(serialized)
+        if serialized and self._backend.ros_version != 2:
+            raise LogWriteError("pre-serialised (CDR) rows need a ROS2 writer", path=self.path)
+        for topic, msgtype, pl in serialized:
+            if len(pl) != n:
+                raise LogWriteError(f"{topic}: {len(pl)} payloads for {n} rows")
+            got = self._conns.get(topic)
+            if got is not None and got[1] != msgtype:
+                raise LogWriteError(f"topic {topic} already carries {got[1]}, not {msgtype}",
+                                    path=self.path)
         parts = []
         for t, (topic, msgtype, frame) in enumerate(topics):
             if not self._fast.supports(msgtype):
@@ -644,6 +659,14 @@ class LogWriter(BulkWriter):
             rows = np.flatnonzero(m)
             parts.append((self.encode_floats(topic, msgtype, stamp[rows], frame, v[rows],
                                              logt[rows]), rows * nt + t))
+        for i, (topic, msgtype, pl) in enumerate(serialized):
+            rows = np.array([j for j, b in enumerate(pl) if b is not None], dtype=np.int64)
+            blobs = [pl[j] for j in rows.tolist()]
+            sizes = np.array([len(b) for b in blobs], dtype=np.int64)  # type: ignore[arg-type]
+            offsets = np.concatenate([[0], np.cumsum(sizes)])
+            enc = Encoded(topic, msgtype, b"".join(blobs), 0,  # type: ignore[arg-type]
+                          np.asarray(logt, dtype=np.int64)[rows], offsets=offsets)
+            parts.append((enc, rows * nt + len(topics) + i))
         self.push_encoded(parts)
 
     @property
