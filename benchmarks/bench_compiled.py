@@ -16,7 +16,11 @@ Rows:
    traces, report or overlay), in this process (the default for compiled re-flights) and
    over 2 worker processes (``workers=2``): the faster is the default;
 5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images;
-6. the logged replay (``replay()`` in memory) of the 200 Hz log.
+6. the logged replay (``replay()`` in memory) of the 200 Hz log: wall time and CPU time of the
+   process (on a shared machine the CPU time is the steadier figure); in --quick too;
+7. with ``--long``: the 60 min logged replay's peak resident memory and time against a 6 min
+   one (``quadlog replay --out`` in a fresh process each, logs made by concatenation;
+   bench_replay_long.py, which also runs on its own).
 
 The machine's load (os.getloadavg) is printed with the table: on a shared machine the figures
 move with it. Compile time is outside the clock (a warm-up call of each path first; the cold
@@ -168,6 +172,24 @@ def whatif_rows(duration: float, n_sweep: int, repeat: int) -> dict[str, float]:
     return out
 
 
+def replay_row(duration: float, repeat: int) -> tuple[float, float]:
+    """(best wall, best CPU) time of ``replay()`` in memory of the 200 Hz log (no report, no
+    overlay), after a warm-up call."""
+    from bench_whatif import make_log
+
+    from quadlog.replay import replay
+
+    log = make_log(duration, "sim_b_flyable")
+    replay(log, state_source="logged", report=False, overlay=False)  # warm-up
+    walls, cpus = [], []
+    for _ in range(repeat):
+        t, c = time.perf_counter(), time.process_time()
+        replay(log, state_source="logged", report=False, overlay=False)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return min(walls), min(cpus)
+
+
 def simulate_row(duration: float) -> float:
     """Wall time of `quadlog simulate sim_b_flyable` in process (no images, no log)."""
     from quadlog.sim.runner import simulate
@@ -199,12 +221,20 @@ def startup_row() -> tuple[float, float]:
     return res[0], res[1]
 
 
+def make_base_log(duration: float) -> Path:
+    from bench_whatif import make_log
+
+    return make_log(duration, "sim_b_flyable")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sweep", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="rows 1-2 only")
+    ap.add_argument("--quick", action="store_true", help="rows 1-2 and 6 only")
+    ap.add_argument("--long", action="store_true",
+                    help="also the 60 min replay's memory row (bench_replay_long.py; minutes)")
     a = ap.parse_args(argv)
     load0 = os.getloadavg()
     cold, cached = startup_row()
@@ -216,11 +246,14 @@ def main(argv: list[str] | None = None) -> int:
             ("stack step from Python (ControllerStack.step)", f"{us_py:.1f} us", ""),
             (f"one {a.duration:g} s re-flight at 200 Hz (motors on; {rf_status})", f"{rf:.3f} s",
              f"{a.duration / rf:.0f}x real time")]
+    rw, rc = replay_row(a.duration, a.repeat)
+    rows += [(f"replay() in memory, {a.duration:g} s at 200 Hz (wall)", f"{rw:.3f} s",
+              f"{a.duration / rw:.0f}x real time"),
+             (f"replay() in memory, {a.duration:g} s at 200 Hz (CPU of the process)",
+              f"{rc:.3f} s", f"{a.duration / rc:.0f}x real time")]
     if not a.quick:
         w = whatif_rows(a.duration, a.sweep, a.repeat)
-        rows += [(f"replay() in memory, {a.duration:g} s at 200 Hz", f"{w['replay_mem']:.2f} s",
-                  f"{a.duration / w['replay_mem']:.0f}x real time"),
-                 ("replay --state-source logged to disk (no report/overlay)",
+        rows += [("replay --state-source logged to disk (no report/overlay)",
                   f"{w['replay_disk']:.2f} s", "1.00x replay"),
                  ("whatif, 1 candidate (library call, no report/overlay)",
                   f"{w['whatif_1']:.2f} s", f"{w['whatif_1'] / w['replay_disk']:.2f}x replay")]
@@ -233,6 +266,20 @@ def main(argv: list[str] | None = None) -> int:
         sim = simulate_row(a.duration)
         rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
                      f"{sim:.2f} s", f"{a.duration / sim:.1f}x real time"))
+    if a.long:
+        from bench_replay_long import CACHE, concatenated, measure
+
+        base = make_base_log(a.duration)
+        res = {}
+        for mins in (6, 60):
+            copies = max(1, int(round(mins * 60 / a.duration)))
+            log = concatenated(base, copies, CACHE / f"{base.stem}_x{copies}.mcap")
+            res[mins] = measure(log, [])
+        (_c6, w6, c6, r6), (_c60, w60, c60, r60) = res[6], res[60]
+        rows.append(("60 min logged replay (quadlog replay --out), peak RSS",
+                     f"{r60:.0f} MB", f"6 min: {r6:.0f} MB"))
+        rows.append(("60 min logged replay, time against 6 min (10x the log)",
+                     f"{w60:.0f} s", f"{w60 / w6:.1f}x wall, {c60 / c6:.1f}x CPU"))
     load1 = os.getloadavg()
     print(f"{'figure':<62}{'time':>12}  ratio")
     for name, val, ratio in rows:
