@@ -8,7 +8,6 @@ constraint (40) is h(s) = (e3^T s)^2 - gamma^2 >= 0; the clearance reported to u
 from __future__ import annotations
 
 import math
-from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -100,7 +99,17 @@ def cbf_activity(cbf_active: np.ndarray, U: np.ndarray, U_c: np.ndarray, qp_slac
     slack = slack[np.isfinite(slack)]
     it = np.asarray(qp_iter, dtype=float)
     it = it[np.isfinite(it)]
-    counts = Counter(str(s) for s in qp_status)
+    import pandas as pd
+
+    # counted by a hash table (a few distinct texts in thousands of rows), keyed by str();
+    # missing values (None, nan: rare) one by one, since the table takes them for one
+    counts: dict[str, int] = {}
+    st = np.asarray(qp_status, dtype=object).reshape(-1)
+    na = np.asarray(pd.isna(st), dtype=bool)
+    for k, c in pd.Series(st[~na]).value_counts(sort=False).items():
+        counts[str(k)] = counts.get(str(k), 0) + int(c)
+    for v in st[na]:
+        counts[str(v)] = counts.get(str(v), 0) + 1
     return {
         "cbf_active_fraction": float(act.mean()) if act.size else None,
         "correction_max": float(corr_ok.max()) if corr_ok.size else None,

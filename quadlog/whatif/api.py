@@ -37,6 +37,7 @@ import pandas as pd
 
 from quadlog.config import Config, config_hash, read_toml, to_dict
 from quadlog.errors import MissingTopicError, QuadlogError, UsageError
+from quadlog.whatif.columns import LazyFrame, columns_of
 from quadlog.whatif.reflight import (
     ESTIMATORS,
     DivergenceRule,
@@ -178,7 +179,26 @@ def as_inputs(source: Any) -> ReflightInputs:
     """ReflightInputs from a Reconstruction (quadlog.whatif.reconstruct) or as given."""
     if isinstance(source, ReflightInputs):
         return source
-    rec = source
+    return _inputs_of(source)
+
+
+def _sharing_inputs(tasks: list[ReflightTask]) -> list[ReflightTask]:
+    """The tasks with one ReflightInputs per reconstruction as their source: the runs flown in
+    this process share it, and the re-flight keeps what it prepares from it on it
+    (quadlog.whatif.reflight._prepared: a sweep's candidates prepare the inputs once)."""
+    import dataclasses
+
+    built: dict[int, tuple[Any, ReflightInputs]] = {}
+    out = []
+    for t in tasks:
+        hit = built.get(id(t.source))
+        if hit is None or hit[0] is not t.source:
+            hit = built[id(t.source)] = (t.source, as_inputs(t.source))
+        out.append(t if hit[1] is t.source else dataclasses.replace(t, source=hit[1]))
+    return out
+
+
+def _inputs_of(rec: Any) -> ReflightInputs:
     notes: list[str] = []
     return ReflightInputs(  # the disturbance as knots: the re-flight flies KnotDist on them
         stamps_ns=np.asarray(rec.stamp_ns, dtype=np.int64), p0=np.asarray(rec.x0.p),
@@ -219,7 +239,8 @@ class RunResult:
     status: str  # "ok" | "diverged" | "failed"
     figures: dict[str, Any]
     verdicts: dict[str, dict[str, str]]
-    traces: pd.DataFrame
+    #: a DataFrame when read; a re-flight's columns until then (quadlog.whatif.columns)
+    traces: pd.DataFrame = LazyFrame()
     diverged_t_s: float | None = None
     detail: str | None = None
     changed_keys: list[str] = field(default_factory=list)
@@ -246,7 +267,7 @@ class RunResult:
         d: dict[str, Any] = {"name": self.name, "config_hash": self.config_hash,
                              "config_source": self.source, "status": self.status,
                              "diverged_t_s": self.diverged_t_s, "detail": self.detail,
-                             "n_steps": int(len(self.traces)),
+                             "n_steps": int(len(columns_of(self))),
                              "figures_span": self.figures_span}
         if self.role == "candidate":
             d["changed_keys"] = list(self.changed_keys)
@@ -448,7 +469,7 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     ``status`` "n/a" with the reason in ``note``, and no number, when the baseline diverged
     (its figures up to the divergence describe a re-flight that left the logged one) or less
     than FIDELITY_MIN_S was compared (one row of a run that stopped at once read 0 m)."""
-    tr = base.traces
+    tr = columns_of(base)
     out: dict[str, Any] = {"status": "n/a", "position_rmse_m": None, "position_max_m": None,
                            "attitude_rmse_rad": None, "departure_t_s": None,
                            "departure_threshold_m": threshold_m, "trusted_until_s": None,
@@ -460,9 +481,9 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     if not len(tr) or p_log is None:
         out["note"] = "n/a: nothing to compare (no re-flown rows or no logged trajectory)"
         return out
-    idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
-    t = tr["t_s"].to_numpy(float)
-    p = tr[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy(float)
+    idx = np.searchsorted(stamps_ns, np.asarray(tr["stamp_ns"]))
+    t = np.asarray(tr["t_s"], dtype=float)
+    p = np.column_stack([np.asarray(tr[f"p_vehicle_{a}"], dtype=float) for a in "xyz"])
     d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
     ok = np.isfinite(d)
     if not ok.any():
@@ -484,7 +505,8 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
         out["attitude_reference"] = ("the logged mocap attitude, interpolated at the command "
                                      "stamps: attitude motion faster than half the mocap rate "
                                      "is not resolved and counts in attitude_rmse_rad")
-        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
+        R = np.column_stack([np.asarray(tr[f"R_{i}{j}"], dtype=float) for i in range(3)
+                             for j in range(3)])
         Rl = np.asarray(R_log)[idx].reshape(-1, 9)
         # trace(R_log^T R) = sum of the element-wise products
         c = np.clip((np.sum(Rl * R, axis=1) - 1.0) / 2.0, -1.0, 1.0)
@@ -519,14 +541,17 @@ def recorded_positions(ns_src: np.ndarray, p_src: np.ndarray, ns: np.ndarray,
 # the what-if
 
 
-def _changed(a: Config, b: Config) -> list[str]:
-    da, db = to_dict(a), to_dict(b)
-    return [f"{s}.{k}" for s in db for k in db[s] if da.get(s, {}).get(k) != db[s][k]]
+def _changed(a: Config, b: Config, da: dict[str, Any] | None = None) -> list[str]:
+    """The dotted keys whose value in ``b`` differs from ``a``'s (``da``: ``to_dict(a)``)."""
+    return list(_changed_values(a, b, da))
 
 
-def _changed_values(a: Config, b: Config) -> dict[str, dict[str, Any]]:
-    """{key: {"baseline": value in ``a``, "candidate": value in ``b``}} of :func:`_changed`."""
-    da, db = to_dict(a), to_dict(b)
+def _changed_values(a: Config, b: Config, da: dict[str, Any] | None = None
+                    ) -> dict[str, dict[str, Any]]:
+    """{key: {"baseline": value in ``a``, "candidate": value in ``b``}} of :func:`_changed`
+    (``da``: ``to_dict(a)``, when the caller has it: a sweep compares each candidate with one
+    baseline)."""
+    da, db = (to_dict(a) if da is None else da), to_dict(b)
     return {f"{s}.{k}": {"baseline": da.get(s, {}).get(k), "candidate": db[s][k]}
             for s in db for k in db[s] if da.get(s, {}).get(k) != db[s][k]}
 
@@ -699,6 +724,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     outcomes = _run(tasks, workers, scheduler, progress) if tasks else []
     stamps = np.asarray(as_stamps(rec), dtype=np.int64)
     runs: list[RunResult] = []
+    d_base = to_dict(cfg_base)
     fid: dict[str, Any] = {}
     ref: tuple[str, np.ndarray] | None = None  # the baseline's tracking reference
     for task, oc in zip(tasks, outcomes, strict=True):
@@ -710,13 +736,13 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                                   _empty_figures(task.config), run_verdicts(
                                       "failed", {}, task.config, reason=oc.reason),
                                   pd.DataFrame(), detail=oc.reason,
-                                  changed_keys=_changed(cfg_base, task.config)))
+                                  changed_keys=_changed(cfg_base, task.config, d_base)))
             warnings.append(f"run {task.task_id} failed: {oc.reason}")
             continue
         r = oc.reflight
         from quadlog.whatif.figures import run_figures
 
-        figs = run_figures(r.traces, task.config, ref)
+        figs = run_figures(columns_of(r), task.config, ref)
         if role == "baseline":  # every candidate is measured on the baseline's reference
             trk = figs.get("tracking") or {}
             ref = (str(trk.get("position_reference") or "s_d"),
@@ -725,8 +751,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         runs.append(RunResult(
             r.name, role, task.config, src, r.status, figs,
             run_verdicts(r.status, figs, task.config, r.diverged_t_s, r.diverged_detail),
-            r.traces, r.diverged_t_s, r.diverged_detail,
-            _changed(cfg_base, task.config), list(dict.fromkeys(r.notes)), oc.elapsed_s))
+            columns_of(r), r.diverged_t_s, r.diverged_detail,
+            _changed(cfg_base, task.config, d_base), list(dict.fromkeys(r.notes)),
+            oc.elapsed_s))
         if role == "baseline":
             fid = fidelity(r, p_log, R_log, stamps, departure_threshold_m, reference)
             if r.status == "diverged":
@@ -734,7 +761,7 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                                 " the counterfactual cannot be trusted past that")
     for run in runs:
         if run.role == "candidate":
-            run.changed_values = _changed_values(cfg_base, run.config)
+            run.changed_values = _changed_values(cfg_base, run.config, d_base)
     if not fid:
         fid = {"status": "n/a", "position_rmse_m": None, "attitude_rmse_rad": None,
                "departure_t_s": None, "reference": reference,
@@ -1069,13 +1096,13 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
     from quadlog.executor import default_workers, progress_bar, run_tasks
 
     if not scheduler and ((workers or default_workers()) == 1 or len(tasks) == 1):
-        return [run_reflight_task(t) for t in tasks]
+        return [run_reflight_task(t) for t in _sharing_inputs(tasks)]
     if not scheduler and workers is None and all(t.estimator != "vision" for t in tasks):
         # compiled re-flights (all but the vision estimator's) are faster here than in worker
         # processes: a 60 s re-flight takes a fraction of a second, less than shipping its
         # inputs and traces between processes (100 candidates on a 60 s log, 2 cores: 36-40 s
         # here, 62 s over the workers; benchmarks/bench_compiled.py); workers=N still asks
-        return [run_reflight_task(t) for t in tasks]
+        return [run_reflight_task(t) for t in _sharing_inputs(tasks)]
 
     if scheduler:
         mine: list[int] = []
@@ -1087,12 +1114,13 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
         n = slots - 1
     box: dict[str, Any] = {}
     here: dict[int, TaskOutcome] = {}
+    local = dict(zip(mine, _sharing_inputs([tasks[i] for i in mine]), strict=True))
     with progress_bar(len(tasks), "whatif", progress) as bar:
         if mine:
             # this process's first run before the others start: on a cold cache it compiles
             # the re-flight loop once (quadlog._jit) and the workers then load the machine
             # code instead of each compiling it at the same time; cached, it takes a blink
-            here[mine[0]] = run_reflight_task(tasks[mine[0]])
+            here[mine[0]] = run_reflight_task(local[mine[0]])
             bar.advance(here[mine[0]])
 
         def pool() -> None:
@@ -1106,7 +1134,7 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
         th = threading.Thread(target=pool, name="whatif-pool", daemon=True)
         th.start()
         for i in mine[1:]:
-            here[i] = run_reflight_task(tasks[i])
+            here[i] = run_reflight_task(local[i])
             bar.advance(here[i])
         th.join()
     if "err" in box:

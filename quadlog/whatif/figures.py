@@ -41,16 +41,21 @@ import numpy as np
 import pandas as pd
 
 from quadlog.config import Config
+from quadlog.whatif.columns import Columns, columns_of
 
 
-def _col3(tr: pd.DataFrame, name: str) -> np.ndarray | None:
+def _col3(tr: Columns, name: str) -> np.ndarray | None:
     cols = [f"{name}_{a}" for a in "xyz"]
     if not all(c in tr for c in cols):
         return None
-    return tr[cols].to_numpy(dtype=float)
+    return np.column_stack([np.asarray(tr[c], dtype=float) for c in cols])
 
 
-def _req3(tr: pd.DataFrame, name: str) -> np.ndarray:
+def _f(tr: Columns, name: str) -> np.ndarray:
+    return np.asarray(tr[name], dtype=float)
+
+
+def _req3(tr: Columns, name: str) -> np.ndarray:
     """Like _col3, NaN where the columns are absent."""
     a = _col3(tr, name)
     return np.full((len(tr), 3), np.nan) if a is None else a
@@ -88,17 +93,18 @@ def settling_margin(t: np.ndarray, err: np.ndarray, settling_time_s: float | Non
     return out
 
 
-def run_figures(traces: pd.DataFrame, cfg: Config,
+def run_figures(traces: pd.DataFrame | Columns, cfg: Config,
                 reference: tuple[str, np.ndarray] | None = None) -> dict[str, Any]:
     """``{"safety": {...}, "tracking": {...}, "effort": {...}}`` of one run (module docstring).
     An empty run gives the same keys with None values. ``reference``: the tracking reference
     ``(kind, s_ref)`` to measure against (the what-if passes the baseline's to every
     candidate, so that all runs are compared on one reference); default the run's own
-    reachable reference (quadlog.metrics.tracking.reachable_reference)."""
+    reachable reference (quadlog.metrics.tracking.reachable_reference). ``traces``: a
+    DataFrame or its columns (quadlog.whatif.columns: a re-flight's, before any DataFrame)."""
     from quadlog import metrics as M
     from quadlog.metrics.tracking import reachable_reference, reachable_steady_tracking
 
-    tr = traces
+    tr = columns_of(traces)
     n = len(tr)
     gamma = float(cfg.requirements.gamma_m)  # judged at the requirement
     if n == 0:
@@ -112,15 +118,15 @@ def run_figures(traces: pd.DataFrame, cfg: Config,
                                              "peak_torque_applied_Nm",
                                              "peak_torque_commanded_Nm",
                                              "saturated_fraction")}}
-    t = tr["t_s"].to_numpy(dtype=float)
+    t = _f(tr, "t_s")
     s_true = _col3(tr, "s_true")
-    safety = M.safety_summary(t, tr["s_z"].to_numpy(float), gamma,
+    safety = M.safety_summary(t, _f(tr, "s_z"), gamma,
                               s_true[:, 2] if s_true is not None else None)
     if "cbf_active" in tr:
-        safety.update(M.cbf_activity(tr["cbf_active"].to_numpy(bool), _req3(tr, "U"),
-                                     _req3(tr, "U_c"), tr["qp_slack"].to_numpy(float),
-                                     tr["qp_status"].astype(str).tolist(),
-                                     tr["qp_iter"].to_numpy(float)))
+        safety.update(M.cbf_activity(np.asarray(tr["cbf_active"], dtype=bool), _req3(tr, "U"),
+                                     _req3(tr, "U_c"), _f(tr, "qp_slack"),
+                                     np.asarray(tr["qp_status"], dtype=object),
+                                     _f(tr, "qp_iter")))
 
     band = float(cfg.replay.settle_band_m)
     # the reference the safety layer lets the vehicle reach, as the replay's summary takes it:
@@ -143,8 +149,8 @@ def run_figures(traces: pd.DataFrame, cfg: Config,
                   else np.linalg.norm(_req3(tr, "e_p"), axis=1))
     tracking.update(settling_margin(t, settle_err, tracking.get("settling_time_s"), band))
 
-    dt = tr["dt_s"].to_numpy(float) if "dt_s" in tr else M.safety.step_durations(t)
-    f = tr["f_applied"].to_numpy(float) if "f_applied" in tr else tr["f"].to_numpy(float)
+    dt = _f(tr, "dt_s") if "dt_s" in tr else M.safety.step_durations(t)
+    f = _f(tr, "f_applied") if "f_applied" in tr else _f(tr, "f")
     tau = _col3(tr, "tau_applied")
     if tau is None:
         tau = _col3(tr, "tau")
@@ -163,7 +169,7 @@ def run_figures(traces: pd.DataFrame, cfg: Config,
         "peak_torque_applied_Nm": peak_applied,
         "peak_torque_commanded_Nm": (float(np.nanmax(np.linalg.norm(tau_cmd, axis=1)))
                                      if tau_cmd is not None else None),
-        "saturated_fraction": (float(np.mean(tr["saturated"].to_numpy(bool)))
+        "saturated_fraction": (float(np.mean(np.asarray(tr["saturated"], dtype=bool)))
                                if "saturated" in tr else None),
     }
     return {"safety": safety, "tracking": tracking, "effort": effort}

@@ -50,10 +50,10 @@ from typing import Any, cast
 import numpy as np
 import pandas as pd
 
-from quadlog._heap import gc_paused
 from quadlog.config import Config
 from quadlog.errors import QuadlogError, UsageError
-from quadlog.sim.plant import DistFn, MotorLag, QuadPlant, QuadXMixer
+from quadlog.sim.plant import DistArrays, DistFn, MotorLag, QuadPlant, QuadXMixer
+from quadlog.whatif.columns import Columns, LazyFrame
 
 ESTIMATORS = ("replayed-error", "ideal", "vision")
 
@@ -121,7 +121,8 @@ class Reflight:
 
     name: str
     estimator: str
-    traces: pd.DataFrame
+    #: a DataFrame when read; held as the loop's arrays (quadlog.whatif.columns) until then
+    traces: pd.DataFrame = LazyFrame()
     status: str = "ok"
     diverged_t_s: float | None = None
     diverged_detail: str | None = None
@@ -149,15 +150,19 @@ class KnotDist:
         self.j = 0
         self.first = cast(_D6, tuple(self.D[0]))
         self.last = cast(_D6, tuple(self.D[-1]))
+        self._arrays: Any = None
 
     def arrays(self) -> Any:
         """The compiled form (quadlog.sim.dynamics: the knots), what the plant flies."""
         from quadlog.sim import dynamics as _dyn
 
-        z = _dyn.no_dist()
-        return _dyn.DistArrays(np.asarray(self.ts, dtype=np.float64),
-                               np.asarray(self.D, dtype=np.float64).reshape(self.n, 6), z.tab,
-                               z.harm, z.fan, True)
+        if self._arrays is None:  # built once: every run of a sweep flies the same knots
+            z = _dyn.no_dist()
+            self._arrays = _dyn.DistArrays(
+                np.asarray(self.ts, dtype=np.float64),
+                np.asarray(self.D, dtype=np.float64).reshape(self.n, 6), z.tab, z.harm,
+                z.fan, True)
+        return self._arrays
 
     def __call__(self, t: float, px: float, py: float, pz: float, R9: Any) -> _D6:
         return self.at_times((t,))[0]
@@ -224,17 +229,104 @@ _STATE_COLS = ([f"p_vehicle_{a}" for a in "xyz"] + [f"v_vehicle_{a}" for a in "x
                + ["dt_s"])
 
 
-def _rows3(a: np.ndarray | None, n: int, what: str, notes: list[str]) -> list[list[float]]:
-    """(N, 3) as lists of floats; None -> zeros; non-finite rows -> zero with a note."""
+def _rows3(a: np.ndarray | None, n: int, what: str, notes: list[str]) -> np.ndarray:
+    """(N, 3) float64; None -> zeros; non-finite rows -> zero with a note."""
     if a is None:
-        return [[0.0, 0.0, 0.0]] * n
+        return np.zeros((n, 3))
     x = np.asarray(a, dtype=np.float64).reshape(n, 3)
     bad = np.asarray(~np.isfinite(x).all(axis=1), dtype=bool)
     if bad.any():
         notes.append(f"{int(bad.sum())} steps without a {what} (no estimate or no truth there): "
                      "replayed as zero error")
         x = np.where(bad[:, None], 0.0, x)
-    return x.tolist()
+    return np.ascontiguousarray(x)
+
+
+_A = np.ndarray
+_Arrs = tuple[_A, _A, _A, _A, _A, _A, _A, _A, _A, _A, _A]
+
+
+@dataclass
+class _Prepared:
+    """What a re-flight flies that depends on the inputs alone, not on the config: the stamps'
+    times and periods, the plant's sub-steps to each stamp, the per-stamp target and
+    estimation errors as float64 arrays, the disturbance (its compiled knots). Built once per
+    ReflightInputs, estimator and plant rate (:func:`_prepared`), shared by every run of a
+    what-if or a sweep."""
+
+    stamps: np.ndarray
+    t_l: list[float]
+    dts: list[float]
+    arrs: _Arrs  # t, dt, nsub, hsub, toff, PT, VT, SE, VE, RE, OE
+    has_re: bool
+    has_oe: bool
+    dist: Any
+    D: DistArrays | None  # the disturbance's compiled arrays (None: a Python function)
+    notes: list[str]
+
+
+def _split_all(t: np.ndarray, max_step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(n, h) of QuadPlant._split for every stamp k >= 1 (from t[k-1] to t[k]; 0, 0 when the
+    stamp is not ahead): the same floats, n = max(1, ceil(span / max_step - 1e-9)) and
+    h = span / n, element-wise."""
+    span = np.diff(t)
+    n = np.maximum(1.0, np.ceil(span / max_step_s - 1e-9))
+    ok = span > 0.0
+    nsub = np.zeros(len(t), dtype=np.int64)
+    hsub = np.zeros(len(t))
+    nsub[1:] = np.where(ok, n, 0.0).astype(np.int64)
+    hsub[1:] = np.where(ok, span / n, 0.0)
+    return nsub, hsub
+
+
+def _prepared(inp: ReflightInputs, estimator: str, plant_hz: float) -> _Prepared:
+    """The inputs' part of a re-flight (:class:`_Prepared`), kept on ``inp`` for the next run
+    with the same estimator and plant rate (a new array given to a field starts afresh; the
+    arrays are not to be changed in place between runs)."""
+    key = (estimator, plant_hz, *(id(getattr(inp, f)) for f in (
+        "stamps_ns", "p_t", "v_t", "s_err", "e_v_err", "R_err", "omega_err", "dist",
+        "dist_knots")))
+    cache = inp.__dict__.setdefault("_prepared", {})
+    hit = cache.get(key)
+    if hit is not None:
+        return cast(_Prepared, hit)
+    n = inp.n
+    notes: list[str] = []
+    stamps = np.asarray(inp.stamps_ns, dtype=np.int64)
+    t_a = (stamps - int(stamps[0])) * 1e-9
+    dt_a = np.empty(n)
+    dt_a[:-1] = np.diff(stamps) * 1e-9
+    dt_a[-1] = dt_a[-2]
+    replay_err = estimator == "replayed-error"
+    se = _rows3(inp.s_err if replay_err else None, n, "s estimation error", notes)
+    ve = _rows3(inp.e_v_err if replay_err else None, n, "e_v estimation error", notes)
+    Re = None
+    oe = None
+    if replay_err and inp.R_err is not None:
+        Re = np.asarray(inp.R_err, dtype=np.float64).reshape(n, 3, 3)
+        ok = np.asarray(np.isfinite(Re).all(axis=(1, 2)), dtype=bool)
+        Re = np.ascontiguousarray(np.where(ok[:, None, None], Re, np.eye(3)).reshape(n, 9))
+    if replay_err and inp.omega_err is not None:
+        oe = _rows3(inp.omega_err, n, "gyro error", notes)
+    dist: Any = inp.dist
+    D = None
+    if inp.dist_knots is not None:
+        dist = KnotDist(*inp.dist_knots)
+        from quadlog.sim.plant import dist_arrays
+
+        D = dist_arrays(dist)
+    nsub, hsub = _split_all(t_a, 1.0 / float(plant_hz))
+    f64 = np.float64
+    arrs = (t_a, dt_a, nsub, hsub, np.zeros(n, dtype=np.int64),
+            np.ascontiguousarray(np.asarray(inp.p_t, dtype=f64).reshape(n, 3)),
+            np.ascontiguousarray(np.asarray(inp.v_t, dtype=f64).reshape(n, 3)), se, ve,
+            Re if Re is not None else np.zeros((n, 9)),
+            oe if oe is not None else np.zeros((n, 3)))
+    prep = _Prepared(stamps, t_a.tolist(), dt_a.tolist(), arrs, Re is not None,
+                     oe is not None, dist, D, notes)
+    cache.clear()  # one entry: the last estimator and rate
+    cache[key] = prep
+    return prep
 
 
 def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
@@ -246,11 +338,14 @@ def reflight(inp: ReflightInputs, cfg: Config, *, name: str = "baseline",
     diverging run (it is marked diverged); raises UsageError for a bad estimator name and
     QuadlogError for inputs it cannot fly (no stamps).
 
-    Runs with the cyclic garbage collector paused (quadlog._heap.gc_paused): it kept
-    walking the rows kept so far, 0.3 s of a 1.4 s re-flight of 60 s."""
-    with gc_paused():
-        return _reflight(inp, cfg, name, estimator, actuator_limits, plant_hz, divergence,
-                         stack_factory, vision)
+    What depends on ``inp`` alone (the stamps' sub-steps, the per-stamp arrays, the
+    disturbance's knots) is prepared once and kept on ``inp`` for the next run
+    (:func:`_prepared`); the traces are the loop's arrays until read as a DataFrame
+    (quadlog.whatif.columns). The steps run compiled and keep no Python objects per step, so
+    the garbage collector is left alone (pausing it made its next full pass, over every
+    object of the process, land on each run: 24 ms of a sweep's candidate)."""
+    return _reflight(inp, cfg, name, estimator, actuator_limits, plant_hz, divergence,
+                     stack_factory, vision)
 
 
 def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
@@ -262,29 +357,11 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     if n < 2:
         raise QuadlogError(f"the re-flight needs at least 2 command stamps, got {n}")
     rule = divergence or DivergenceRule()
-    notes: list[str] = []
-    stamps = np.asarray(inp.stamps_ns, dtype=np.int64)
-    t0 = int(stamps[0])
-    t_l = ((stamps - t0) * 1e-9).tolist()
-    dts = (np.diff(stamps) * 1e-9).tolist()
-    dts.append(dts[-1])
-    pt_l = np.asarray(inp.p_t, dtype=np.float64).reshape(n, 3).tolist()
-    vt_l = np.asarray(inp.v_t, dtype=np.float64).reshape(n, 3).tolist()
-    replay_err = estimator == "replayed-error"
-    se_l = _rows3(inp.s_err if replay_err else None, n, "s estimation error", notes)
-    ve_l = _rows3(inp.e_v_err if replay_err else None, n, "e_v estimation error", notes)
-    Re_l = oe_l = None
-    if replay_err and inp.R_err is not None:
-        Re = np.asarray(inp.R_err, dtype=np.float64).reshape(n, 3, 3)
-        ok = np.asarray(np.isfinite(Re).all(axis=(1, 2)), dtype=bool)
-        Re = np.where(ok[:, None, None], Re, np.eye(3))
-        Re_l = Re.reshape(n, 9).tolist()
-    if replay_err and inp.omega_err is not None:
-        oe_l = _rows3(inp.omega_err, n, "gyro error", notes)
-
-    dist = inp.dist
-    if inp.dist_knots is not None:
-        dist = KnotDist(*inp.dist_knots)
+    prep = _prepared(inp, estimator, float(plant_hz))
+    notes = list(prep.notes)
+    stamps, t_l, dts = prep.stamps, prep.t_l, prep.dts
+    Re_l, oe_l = prep.has_re, prep.has_oe
+    dist = prep.dist
     plant = QuadPlant(cfg.vehicle, dist, max_step_s=1.0 / float(plant_hz))
     plant.dist_time_only = bool(inp.dist_time_only)
     plant.set_state(0.0, np.asarray(inp.p0, dtype=float).tolist(),
@@ -317,22 +394,15 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     from quadlog.controllers import kernel as _k
     from quadlog.whatif import loop as _L
 
-    # the plant's sub-steps to each stamp (the plant's own split), and a Python disturbance of
-    # time alone as its values at every stage time of the flight (rows from TOFF[k])
-    nsub = np.zeros(n, dtype=np.int64)
-    hsub = np.zeros(n)
-    for k in range(1, n):
-        steps = plant._split(t_l[k - 1], t_l[k])
-        if steps is not None:
-            nsub[k], hsub[k] = steps
-    toff = np.zeros(n, dtype=np.int64)
-    D = plant._arrays
-    if D is None:
+    D = prep.D if prep.D is not None else plant._arrays
+    if D is None:  # a Python disturbance of time alone: its values at every stage time
         times: list[float] = []
+        toff = prep.arrs[4]
         for k in range(1, n):
             toff[k] = len(times)
-            if nsub[k]:
-                times.extend(plant._stage_times(t_l[k - 1], int(nsub[k]), float(hsub[k])))
+            if prep.arrs[2][k]:
+                times.extend(plant._stage_times(t_l[k - 1], int(prep.arrs[2][k]),
+                                                float(prep.arrs[3][k])))
         D = plant._dist(times if times else [0.0])
     F = np.zeros(_L.NF)
     F[_L.F_LAG] = 1.0 if lag_on else 0.0
@@ -342,21 +412,14 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     F[_L.F_ATT_LIM], F[_L.F_ATT_FOR], F[_L.F_POS_LIM] = (rule.attitude_rad, rule.attitude_for_s,
                                                          rule.position_m)
     F[_L.F_SD:_L.F_SD + 3] = [float(x) for x in cfg.controller.s_d]
-    F[_L.F_HAS_RE] = 1.0 if Re_l is not None else 0.0
-    F[_L.F_HAS_OE] = 1.0 if oe_l is not None else 0.0
+    F[_L.F_HAS_RE] = 1.0 if Re_l else 0.0
+    F[_L.F_HAS_OE] = 1.0 if oe_l else 0.0
     F[_L.F_VISION] = 1.0 if vis is not None else 0.0
     F[_L.F_PYSTACK] = 1.0 if py_stack else 0.0
     Cy = np.zeros(_L.NCY)
     Cy[_L.CY_F] = cfg.vehicle.m * cfg.vehicle.g
     Cy[_L.CY_ATT_SINCE] = math.nan
-    t_a = np.asarray(t_l, dtype=np.float64)
-    arrs = (t_a, np.asarray(dts, dtype=np.float64), nsub, hsub, toff,
-            np.asarray(pt_l, dtype=np.float64).reshape(n, 3),
-            np.asarray(vt_l, dtype=np.float64).reshape(n, 3),
-            np.asarray(se_l, dtype=np.float64).reshape(n, 3),
-            np.asarray(ve_l, dtype=np.float64).reshape(n, 3),
-            np.asarray(Re_l if Re_l is not None else np.zeros((n, 9)), dtype=np.float64),
-            np.asarray(oe_l if oe_l is not None else np.zeros((n, 3)), dtype=np.float64))
+    arrs = prep.arrs
     Tsp = lag.T.copy()
     P = stack.P if stack_factory is None else _k.params(cfg)
     S = stack.S if stack_factory is None else _k.new_state()
@@ -409,8 +472,8 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     nr = int(Cy[_L.CY_NROWS])
     ki = KS[:nr]
     log_a = np.asarray(inp.log_ns, dtype=np.int64) if inp.log_ns is not None else stamps
-    traces = _frame(stamps[ki], log_a[ki], ROWS[:nr], OUTS[:nr],
-                    statuses if py_stack else None, cfg)
+    traces = _columns(stamps[ki], log_a[ki], ROWS[:nr], OUTS[:nr],
+                      statuses if py_stack else None, cfg)
     r = Reflight(name=name, estimator=estimator, traces=traces, status=status,
                  diverged_t_s=div_t, diverged_detail=div_detail, n_planned=n,
                  actuator_limits=actuator_limits, notes=inp.notes + notes)
@@ -425,9 +488,10 @@ def _row_values(out: Any) -> list[float]:
     return [float(v) for v in vals[:-1]] + [-1.0]
 
 
-def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: np.ndarray, outs: np.ndarray,
-           statuses: list[str] | None, cfg: Config) -> pd.DataFrame:
-    """The traces as a DataFrame: inputs/state (rows: t_s, _STATE_COLS, saturated), the stack's
+def _columns(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: np.ndarray, outs: np.ndarray,
+             statuses: list[str] | None, cfg: Config) -> Columns:
+    """The traces as columns (the DataFrame is built when read: quadlog.whatif.columns):
+    inputs/state (rows: t_s, _STATE_COLS, saturated), the stack's
     outputs (outs, ROW_KEYS in the kernel's order; ``statuses`` the Python stack's qp_status
     texts, else the codes'), saturation and the clearances |s_z| - gamma (on what the
     controller saw, and on truth)."""
@@ -453,4 +517,4 @@ def _frame(stamp_ns: np.ndarray, log_ns: np.ndarray, rows: np.ndarray, outs: np.
     gamma = float(cfg.requirements.gamma_m)  # the required clearance, not the flown
     cols["clearance_m"] = np.abs(cols["s_z"]) - gamma
     cols["clearance_true_m"] = np.abs(cols["s_true_z"]) - gamma
-    return pd.DataFrame(cols)
+    return Columns(cols, len(stamp_ns))
