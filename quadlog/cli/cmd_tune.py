@@ -10,7 +10,15 @@ from typing import Annotated, Any
 
 import typer
 
-from quadlog.cli.options import CameraInfoOpt, ProfileOpt, TopicOpt, apply_flags, parse_topics
+from quadlog.cli.options import (
+    BaselineConfigOpt,
+    CameraInfoOpt,
+    FlownBaseOpt,
+    ProfileOpt,
+    TopicOpt,
+    apply_flags,
+    parse_topics,
+)
 from quadlog.errors import EXIT_OK, QuadlogError, UsageError
 
 
@@ -24,14 +32,13 @@ def _fmt(x: Any, digits: int = 4) -> str:
 
 def _print(res: Any, out_dir: Path) -> None:
     from rich.markup import escape
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
 
     con = console()
-    tab = Table(title="quadlog tune: flights")
+    tab = table("quadlog tune: flights")
     for c in ("flight", "role", "fidelity RMSE [m]", "used", "J baseline", "J best"):
-        tab.add_column(c)
+        add_column(tab, escape(c))
     best = res.best
     held = res.holdout.get("per_flight", {})
     for f in res.flights:
@@ -79,14 +86,8 @@ def register(app: typer.Typer) -> None:
                             "{ low = 0.4, high = 1.6 } (log = true; choices = [...]).")],
         out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (resumes the "
                                                                 "trials already in it).")],
-        baseline_config: Annotated[Path | None, typer.Option(
-            "--baseline-config", help="The config the flights ran (default: each log's "
-                                      "/sim/config; a log without one needs this or "
-                                      "--config-base defaults).")] = None,
-        config_base: Annotated[str, typer.Option(
-            "--config-base", metavar="BASE",
-            help="flown (the config each flight ran: its /sim/config or --baseline-config) or "
-                 "defaults (an assumed baseline, said so in the outputs).")] = "flown",
+        baseline_config: BaselineConfigOpt = None,
+        config_base: FlownBaseOpt = "flown",
         objective: Annotated[str | None, typer.Option(
             "--objective", help="steady_rmse, or a weighted sum e.g. steady_rmse=1,"
                                 "settling=0.5,energy=0.1, each normalised by the baseline "

@@ -10,7 +10,9 @@ from typing import Annotated, Any
 import typer
 
 from quadlog.cli.options import (
+    BaselineConfigOpt,
     CameraInfoOpt,
+    FlownBaseOpt,
     FromOpt,
     ProfileOpt,
     ToOpt,
@@ -41,9 +43,8 @@ def _fmt(x: Any, unit: str = "") -> str:
 
 def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
     from rich.markup import escape
-    from rich.table import Table
 
-    from quadlog.cli.options import console
+    from quadlog._console import add_column, console, table
     from quadlog.whatif.outputs import _get
 
     con = console()  # piped: 200 columns like every table (sweep headers kept whole)
@@ -64,15 +65,15 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
                   f"{_fmt(f.get('departure_threshold_m'), 'm')}: "
                   + ("never" if dep is None else f"at t = {dep:.2f} s"))
     runs = [d["baseline"], *d["candidates"]]
-    tab = Table(title=f"quadlog whatif: {escape(str(d['log'].get('name')))} "
+    tab = table(f"quadlog whatif: {escape(str(d['log'].get('name')))} "
                       f"({escape(str(d['estimator']))})")
     if d.get("estimator_choice", "given") != "given":
         con.print(f"estimator {d['estimator']}: {escape(str(d['estimator_choice']))}")
-    tab.add_column("figure")
+    add_column(tab, "figure")
     assumed = (d.get("baseline_config") or {}).get("assumed")
     for r in runs:
         name = r["name"] + (" (assumed)" if assumed and r is d["baseline"] else "")
-        tab.add_column(escape(name), justify="right")
+        add_column(tab, escape(name), justify="right")
     tab.add_row("status", *[r["status"] + (f" at {r['diverged_t_s']:.2f} s"
                                            if r.get("diverged_t_s") is not None else "")
                             for r in runs])
@@ -100,10 +101,11 @@ def _print(d: dict[str, Any], out_dir: Path, files: dict[str, Path]) -> None:
 
 
 def _print_reconstruction(d: dict[str, Any], out_dir: Path) -> None:
-    from rich.console import Console
     from rich.markup import escape
 
-    con = Console(highlight=False)
+    from quadlog._console import console
+
+    con = console()
     rc = d["reconstruction"]
     sm = rc.get("summary") or {}
     win = sm.get("window_s") or [0.0, 0.0]
@@ -132,15 +134,8 @@ def register(app: typer.Typer) -> None:
         sweep: Annotated[str | None, typer.Option(
             "--sweep", help="One candidate per value of one key, e.g. "
                             "controller.kp=2,3,4.5.")] = None,
-        baseline_config: Annotated[Path | None, typer.Option(
-            "--baseline-config", help="The config the flight ran (default: the log's "
-                                      "/sim/config; a log without one needs this or "
-                                      "--config-base defaults).")] = None,
-        config_base: Annotated[str, typer.Option(
-            "--config-base", metavar="BASE",
-            help="flown (the config the flight ran: the log's /sim/config or "
-                 "--baseline-config) or defaults (an assumed baseline, said so in every "
-                 "output).")] = "flown",
+        baseline_config: BaselineConfigOpt = None,
+        config_base: FlownBaseOpt = "flown",
         estimator: Annotated[str, typer.Option(
             "--estimator", help="What the re-flown controller sees, the same for every run: "
                                 "auto (replayed-error when the log has the onboard estimate, "
