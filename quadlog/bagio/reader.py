@@ -580,6 +580,8 @@ class Log:
         if role in ("mocap_vehicle", "mocap_target", "tag_pose") and kind in ("pose", "odom"):
             if role == "tag_pose":  # camera optical frame: never converted
                 return {"p": V[:, 0:3].copy(), "R": _quat_rows_to_R(V[:, 3:7])}
+            if kind == "odom":  # twist.linear: the world velocity (LOG_FORMAT.md's odometry)
+                return {"p": W(V[:, 0:3]), "R": RR(V[:, 3:7]), "v": W(V[:, 7:10])}
             return {"p": W(V[:, 0:3]), "R": RR(V[:, 3:7])}
         if role == "command" and kind == "wrench":
             # force.z is the thrust along body +z (FLU: up), positive in hover; in FRD the

@@ -83,6 +83,21 @@ class ImuStream(Stream):
 class PoseStream(Stream):
     p: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # [m]
     R: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    #: the velocity the pose topic carries [m/s, world], NaN where it has none: a
+    #: nav_msgs/Odometry's twist.linear (world frame, as LOG_FORMAT.md's odometry), PX4's
+    #: vehicle_local_position vx, vy, vz (where v_xy_valid / v_z_valid) or vehicle_odometry's
+    #: velocity; all NaN for a PoseStamped
+    v: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        n = int(np.shape(self.p)[0])
+        if int(np.shape(self.v)[0]) != n:  # no velocity given: NaN, one row per sample
+            object.__setattr__(self, "v", np.full((n, 3), np.nan))
+
+    @property
+    def has_velocity(self) -> bool:
+        """Whether any sample carries a finite velocity."""
+        return bool(np.isfinite(self.v).all(axis=1).any()) if len(self.v) else False
 
 
 @dataclass(frozen=True)

@@ -148,6 +148,35 @@ def _position(d: dict[str, np.ndarray]) -> np.ndarray | None:
     return p
 
 
+def _velocity(uorb: str, d: dict[str, np.ndarray], ok: np.ndarray, R: np.ndarray
+              ) -> np.ndarray:
+    """The velocity a pose topic carries [m/s, world NED] at its samples ``ok``, NaN where it
+    has none: vehicle_local_position's vx, vy, vz where v_xy_valid (x, y) and v_z_valid (z)
+    are set; vehicle_odometry's (and the mocap / visual odometry's) ``velocity`` (or vx, vy,
+    vz), in the world frame (velocity_frame NED or FRD, the pose's) or rotated into it by R
+    (BODY_FRD)."""
+    n = int(ok.sum())
+    v = _vec(d, "velocity")
+    if v is None and all(k in d for k in ("vx", "vy", "vz")):
+        v = np.column_stack([np.asarray(d[k], dtype=float) for k in ("vx", "vy", "vz")])
+    if v is None:
+        return np.full((n, 3), np.nan)
+    v = np.array(v, dtype=float)
+    if uorb == "vehicle_local_position":
+        for flag, cols in (("v_xy_valid", slice(0, 2)), ("v_z_valid", slice(2, 3))):
+            if flag in d:
+                bad = ~np.asarray(d[flag]).astype(bool)
+                v[bad, cols] = np.nan
+        return v[ok]
+    v = v[ok]
+    frame = np.asarray(d["velocity_frame"])[ok] if "velocity_frame" in d else None
+    if frame is not None:  # 1 NED, 2 FRD (a world frame: the pose's), 3 body FRD
+        body = frame == 3
+        v[body] = np.einsum("nij,nj->ni", R[body], v[body])
+        v[(frame != 1) & (frame != 2) & ~body] = np.nan
+    return v
+
+
 def valid_position(uorb: str, d: dict[str, np.ndarray]) -> np.ndarray:
     """The samples of a pose topic that hold a position: finite, and for the EKF's
     vehicle_local_position with xy_valid and z_valid set."""
@@ -247,7 +276,7 @@ def role_arrays(src: Any, role: str, topic: str, scale: tuple[float, np.ndarray]
             if "pose_frame" in d and frame == 2:
                 notes.append(f"{topic}: pose_frame FRD (a world frame of arbitrary heading, "
                              "z down), not NED")
-        return t, {"p": p, "R": R}, notes
+        return t, {"p": p, "R": R, "v": _velocity(uorb, d, ok, R)}, notes
     if role == "command":
         return _command(tp, uorb, topic, t, d, scale, notes)
     if role == "rate_setpoint":
