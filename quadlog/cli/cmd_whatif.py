@@ -115,6 +115,7 @@ def _print_reconstruction(d: dict[str, Any], out_dir: Path) -> None:
         st = sm.get(key) or {}
         con.print(f"  {key}: RMS [{', '.join(f'{x:.3g}' for x in st.get('rms', []))}] "
                   f"{unit}, max |.| [{', '.join(f'{x:.3g}' for x in st.get('max_abs', []))}]")
+    con.print(f"  d_f: {escape(str(rc.get('sources', {}).get('d_f', 'n/a')))}")
     con.print(f"  mocap clock: {escape(str(rc.get('sources', {}).get('mocap_clock', 'n/a')))}")
     for w in d.get("warnings", []):
         con.print(f"[yellow]warning:[/] {escape(w)}")

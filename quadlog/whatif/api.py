@@ -489,6 +489,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
                     "assumptions": list(rec.assumptions),
                     "bandwidth_hz": float(rec.bandwidth_hz),
                     "sg_window_s": float(rec.sg_window_s),
+                    # without an accelerometer: the velocity d_f's acceleration came from
+                    # ("logged <topic>" / "differentiated") and the window chosen for it
+                    "d_f_smoothing": dict(getattr(rec, "d_f_smoothing", None) or {}),
                     # the mocap clock (quadlog.estimation.mocap_clock): the offset removed
                     # (0: none), the fitted one, removed or not, its standard error, why
                     "mocap_clock_offset_s": float(getattr(rec, "mocap_clock_offset_s", 0.0)),

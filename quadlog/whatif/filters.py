@@ -205,3 +205,74 @@ def lowpassed_with_noise(t: np.ndarray, raw: np.ndarray, B: float, t_out: np.nda
     gain = noise_gain(sos, h, b_used)
     out = np.column_stack([np.interp(t_out, tg, yg[:, i]) for i in range(3)])
     return out, sig * gain
+
+
+#: the Savitzky-Golay differentiator of a track without an accelerometer keeps at least this
+#: share of a sinusoid at the reconstruction's bandwidth (the low-pass then sets the band)
+BAND_GAIN = 0.9
+
+
+def savgol_gain(n: int, polyorder: int, deriv: int, h: float, f_hz: float) -> float:
+    """|response| of the centred Savitzky-Golay ``deriv``-th derivative (``n`` samples, step
+    ``h``) to a sinusoid of ``f_hz``, relative to the true derivative's, (2 pi f)^deriv."""
+    from scipy.signal import savgol_coeffs
+
+    c = savgol_coeffs(n, polyorder, deriv=deriv, delta=h, use="dot")
+    w = 2.0 * math.pi * f_hz
+    k = np.arange(n) - n // 2
+    return float(abs(np.sum(c * np.exp(1j * w * k * h))) / w ** deriv)
+
+
+def band_window(h: float, polyorder: int, deriv: int, bandwidth_hz: float, max_window_s: float,
+                min_gain: float = BAND_GAIN) -> tuple[int, float]:
+    """(n samples, its gain at ``bandwidth_hz``): the longest odd Savitzky-Golay window, at most
+    ``max_window_s`` and at least the fit's minimum, whose ``deriv``-th derivative keeps
+    ``min_gain`` of a sinusoid at ``bandwidth_hz`` on samples ``h`` apart (the minimum when none
+    does: the samples are too sparse for that band; the gain says how much is lost). A window
+    fixed in seconds keeps less the more it differentiates: 0.5 s of 50 Hz positions
+    differentiated twice keeps 13 % of a 3 Hz force; 0.1 s keeps 95 %."""
+    n_min = polyorder + 2 if polyorder % 2 else polyorder + 1
+    n_max = max(n_min, int(round(max_window_s / h)) | 1)
+    best = n_min
+    for n in range(n_min, n_max + 1, 2):
+        if savgol_gain(n, polyorder, deriv, h, bandwidth_hz) >= min_gain:
+            best = n
+        else:
+            break  # the gain falls with the window
+    return best, savgol_gain(best, polyorder, deriv, h, bandwidth_hz)
+
+
+def cascade_impulse(n: int, polyorder: int, deriv: int, h: float, bandwidth_hz: float,
+                    half: int) -> np.ndarray:
+    """(2 half + 1,) the impulse response of the ``deriv``-th Savitzky-Golay derivative
+    (``n`` samples, step ``h``) then low-passed at ``bandwidth_hz`` (:func:`lowpass`'s
+    filter); its norm is the std of the output for unit white input noise [1/s^deriv]."""
+    from scipy.signal import savgol_coeffs
+
+    sos, b = butter(bandwidth_hz, h)
+    d = np.zeros(2 * half + 1)
+    d[half] = 1.0
+    y = np.convolve(d, savgol_coeffs(n, polyorder, deriv=deriv, delta=h), mode="same")
+    return np.asarray(filt(sos, y[:, None], padlen(b, h))[:, 0])
+
+
+def cascade_noise_gain(n: int, polyorder: int, deriv: int, h: float,
+                       bandwidth_hz: float) -> float:
+    """The norm of :func:`cascade_impulse`: the noise of d_f from a track of unit noise."""
+    half = int(max(40.0 / (min(bandwidth_hz, 0.45 / h) * h), 64)) + n
+    return float(np.linalg.norm(cascade_impulse(n, polyorder, deriv, h, bandwidth_hz, half)))
+
+
+def white_sigma(x: np.ndarray, n: int, polyorder: int) -> float:
+    """The std of the white noise on uniform samples ``x`` (M, k): the residual against a
+    Savitzky-Golay smoothing of ``n`` samples, interior samples, scaled as a projection's
+    (:func:`savgol`)."""
+    from scipy.signal import savgol_coeffs, savgol_filter
+
+    if len(x) < n + 2:
+        return 0.0
+    sm = savgol_filter(x, n, polyorder, axis=0, mode="interp")
+    k = n // 2
+    r = (x - sm)[k:len(x) - k]
+    c0 = savgol_coeffs(n, polyorder)[k]
+    return float(np.sqrt(np.mean(r * r)) / math.sqrt(max(1.0 - c0, 1e-6)))

@@ -57,6 +57,7 @@ from quadlog.estimation.inertial import (
 )
 from quadlog.estimation.mocap_clock import ClockFit
 from quadlog.whatif.filters import (
+    BAND_GAIN,
     beyond,
     derivative_lowpassed,
     lowpass,
@@ -64,6 +65,7 @@ from quadlog.whatif.filters import (
     savgol,
 )
 from quadlog.whatif.imu_stamps import regular_stamps
+from quadlog.whatif.mocap_accel import track_acceleration
 
 #: the estimator options of a re-flight and what each needs from the log
 ESTIMATOR_NEEDS: dict[str, tuple[str, ...]] = {
@@ -167,6 +169,12 @@ class Reconstruction:
     #: flight's own fast rates, 2.6 rad/s RMS on Sim B against 0.003 of gyro noise)
     est_err_R: np.ndarray | None = None
     est_err_omega: np.ndarray | None = None
+    #: how d_f's acceleration was had without an accelerometer (quadlog.whatif.mocap_accel):
+    #: ``velocity_source`` "logged <topic>" (its velocity differentiated once) or
+    #: "differentiated" (the positions twice), the Savitzky-Golay ``window_s`` chosen from the
+    #: track's ``rate_hz`` and the bandwidth, its ``gain_at_bandwidth``; with an
+    #: accelerometer ``velocity_source`` says so and ``window_s`` is None
+    d_f_smoothing: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -346,6 +354,16 @@ def _sorted(stream: Any, *names: str, dropped: list[str] | None = None,
         ns = ns[ok]
         arrs = [a[ok] for a in arrs]
     return (ns, *arrs)
+
+
+def _logged_velocity(stream: Any, base: int) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(t [s from ``base``], v (K, 3) [m/s, world], topic) of the samples of a pose stream that
+    carry a velocity (quadlog.bagio.streams.PoseStream.v), None when none does."""
+    v = getattr(stream, "v", None)
+    if v is None or not len(v) or not np.isfinite(np.asarray(v, float)).all(axis=1).any():
+        return None
+    ns, vv = _sorted(stream, "v")
+    return (ns - base) * 1e-9, vv, str(getattr(stream, "topic", "") or "the vehicle's pose")
 
 
 def _rates_from_attitude(t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -661,31 +679,51 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     sources["vehicle"] = trk_src
 
     # -- d_f (4b) --------------------------------------------------------------------------
+    lv = _logged_velocity(streams["mocap_vehicle"], base)
+    d_f_smoothing: dict[str, Any] = {
+        "velocity_source": "none: the accelerometer (IMU)", "window_s": None,
+        "logged_velocity": None if lv is None else f"{lv[2]} (not needed: the accelerometer "
+                                                   "gives d_f without a differentiation)"}
     if use_accel:
         sources["d_f"] = ("IMU specific force + applied thrust + IMU attitude: "
                           f"d_f = R (a_imu - b_a) + (f/m) R e3, low-passed at {B:g} Hz")
     else:
         why = "no IMU" if i_acc is None else "the accelerometer reads all zero"
-        tk = veh_sm.t[(veh_sm.t > span[0]) & (veh_sm.t <= span[1])]
+        acc_t = track_acceleration(tv, mv_p, span, B, W, po, lv)
+        tk = acc_t.t
         Rk = slerp(ti, i_R, tk)
-        acc = veh_sm.at(tk, "a")
         f_before = wrench.before(tk)[:, 0]
-        thrust = (f_before / m)[:, None] * Rk[:, :, 2]
         # the thrust term through the same Savitzky-Golay smoothing as the acceleration
-        from scipy.signal import savgol_filter
-
-        h_m = float(np.median(np.diff(veh_sm.t)))
-        n_w = max(int(round(W / h_m)) | 1, po + 2 if po % 2 else po + 1)
-        if len(tk) >= n_w:
-            thrust = savgol_filter(thrust, n_w, po, axis=0, mode="interp")
-        raw = acc - g * e3 + thrust
-        sources["d_f"] = (f"mocap acceleration ({why}): d_f = a - g e3 + (f/m) R e3, "
-                          f"Savitzky-Golay {W:g} s, low-passed at {B:g} Hz")
-        assumptions.append(f"d_f from the mocap acceleration ({why})")
+        thrust = acc_t.smooth((f_before / m)[:, None] * Rk[:, :, 2], po)
+        raw = acc_t.a - g * e3 + thrust
+        how = ("the logged velocity differentiated once" if acc_t.deriv == 1
+               else "the positions differentiated twice")
+        sources["d_f"] = (f"mocap acceleration ({why}; {how}, {acc_t.velocity_source}): "
+                          f"d_f = a - g e3 + (f/m) R e3, Savitzky-Golay {acc_t.window_n} "
+                          f"samples = {acc_t.window_s:.3g} s at {acc_t.rate_hz:.4g} Hz (the "
+                          "least estimated error; keeps "
+                          f"{100 * acc_t.gain_at_bandwidth:.0f} % at {B:g} Hz), low-passed at "
+                          f"{B:g} Hz")
+        assumptions.append(f"d_f from the mocap acceleration ({why}; {how})")
+        if acc_t.note:
+            assumptions.append(acc_t.note)
+        if acc_t.gain_at_bandwidth < BAND_GAIN:
+            assumptions.append(
+                f"d_f keeps {100 * acc_t.gain_at_bandwidth:.0f} % of its content at {B:g} Hz: "
+                + (f"the track's {acc_t.rate_hz:.4g} Hz is too sparse for that band (the "
+                   f"shortest window, {acc_t.window_n} samples)"
+                   if acc_t.window_s <= acc_t.band_window_s else
+                   f"the Savitzky-Golay window {acc_t.window_s:.3g} s has the least estimated "
+                   f"error (noise {acc_t.noise_mps2:.3g} m/s^2; the {acc_t.band_window_s:.3g} "
+                   "s window that keeps the band is noisier than what it recovers)"))
+        d_f_smoothing = {"velocity_source": acc_t.velocity_source,
+                         "window_s": acc_t.window_s, "window_samples": acc_t.window_n,
+                         "rate_hz": acc_t.rate_hz, "band_window_s": acc_t.band_window_s,
+                         "gain_at_bandwidth": acc_t.gain_at_bandwidth,
+                         "noise_mps2": acc_t.noise_mps2,
+                         "logged_velocity": None if lv is None else lv[2]}
     d_f, n_df = lowpassed_with_noise(tk, raw, B, t_s)
-    # from mocap the raw series is already smoothed: its noise is the Savitzky-Golay
-    # acceleration's (the low-pass at B removes little more)
-    noise["d_f"] = n_df if use_accel else veh_sm.noise[2]
+    noise["d_f"] = n_df
 
     # -- d_tau (4d) ------------------------------------------------------------------------
     if i_om is not None:
@@ -752,7 +790,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         s_true=s_true, ev_true=ev_true, mocap_clock_offset_s=clock_off,
         mocap_clock_fit_s=clock_fit.offset_s if clock_fit.measured else None,
         mocap_clock_fit_sigma_s=clock_fit.sigma_s if clock_fit.measured else None,
-        mocap_clock_why=clock_fit.why, est_err_R=est_R, est_err_omega=est_om)
+        mocap_clock_why=clock_fit.why, est_err_R=est_R, est_err_omega=est_om,
+        d_f_smoothing=d_f_smoothing)
     return rec
 
 
