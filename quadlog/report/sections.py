@@ -20,6 +20,7 @@ from quadlog.report.fmt import (
     _fmt_counts,
     _is_num,
     _log_name,
+    clock_line,
     fmt_num,
     fmt_pct,
     get,
@@ -52,8 +53,11 @@ def _header(summary: Mapping[str, Any], n_rows: int) -> str:
         ("Config hash", f'<code title="{escape(str(chash))}">{escape(str(chash)[:16])}</code>'
                         if chash else "n/a"),
         ("Created (UTC)", escape(str(get(summary, "created_utc", "n/a")))),
+        # every chart is in the paper's frames; replay.mcap is in ENU/FLU (its own record)
+        ("Frames", "the paper's: world z down (NED-like), body FRD; replay.mcap: ENU / FLU"),
     ]
-    dl = "".join(f'<div{" class=wide" if k in ("Path", "Created (UTC)") else ""}><dt>{k}</dt>'
+    dl = "".join(f'<div{" class=wide" if k in ("Path", "Created (UTC)", "Frames") else ""}>'
+                 f'<dt>{k}</dt>'
                  f"<dd>{v}</dd></div>" for k, v in items)
     return (f'<header><h1>Replay report: {escape(name)}</h1>'
             f'<dl class="meta">{dl}</dl></header>')
@@ -149,6 +153,12 @@ def _key_figures(summary: Mapping[str, Any]) -> str:
          f"status {_fmt_counts(g('safety.qp_status_counts'))}; max iterations "
          f"{fmt_num(g('safety.qp_iter_max'))}"),
     ]
+    clock = clock_line(g("mocap_clock"))
+    if clock:  # the mocap clock fit (the what-if's), removed from the mocap truth or not
+        fit = g("mocap_clock.fit_s")
+        rows.append(("Mocap clock offset (against the IMU)",
+                     fmt_num(1e3 * fit, "ms") if _is_num(fit) else "n/a",
+                     escape(clock.removeprefix("mocap clock: "))))
     # figures that mean "something went wrong" get a marker (symbol + colour) next to the value
     def bad(key: str, limit: float, below: bool) -> bool:
         v = g(key)
