@@ -159,6 +159,33 @@ def test_the_clock_only_path_is_the_reconstructions_fit(flights: dict[float, Pat
         assert fit.removed_s == rec.mocap_clock_offset_s and fit.why == rec.mocap_clock_why
 
 
+def test_an_accelerometer_that_reads_zero_is_not_fitted(flights: dict[float, Path]) -> None:
+    """No accelerometer, no fit: in the replay's words and in the what-if's alike."""
+    import dataclasses
+
+    from quadlog.bagio import open_log
+    from quadlog.estimation.clock_inputs import fit_mocap_clock
+    from quadlog.replay.clock import replay_clock
+    from quadlog.replay.configs import resolve_config
+    from quadlog.whatif.load import read_streams
+    from quadlog.whatif.reconstruct import reconstruct
+
+    with open_log(str(flights[0.0])) as lg:
+        cfg, _ = resolve_config(lg, flights[0.0], None)
+        streams = read_streams(lg, stamps=cfg.replay.stamps)
+    streams["imu"] = dataclasses.replace(streams["imu"],
+                                         accel=np.zeros_like(streams["imu"].accel))
+    fit = fit_mocap_clock(streams, cfg)
+    rec = reconstruct(streams, cfg)
+    assert not fit.measured and rec.mocap_clock_fit_s is None
+    assert fit.why == rec.mocap_clock_why
+    reads = _Reads({"imu": streams["imu"], "command": streams["command"],
+                    "mocap_vehicle": streams["mocap_vehicle"]})
+    clk, off = replay_clock(None, reads, {"imu": "i", "command": "c", "mocap_vehicle": "v"},
+                            cfg, None, "header")
+    assert clk["rule"] == "not fitted (no accelerometer)" and off == 0.0
+
+
 def test_a_log_without_mocap_of_the_vehicle_is_not_fitted() -> None:
     from quadlog.replay.clock import replay_clock
 

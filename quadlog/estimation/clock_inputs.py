@@ -35,6 +35,8 @@ APPLIED = "applied"
 MIN_JITTER_S = 1e-5
 #: IMU samples a window needs for the IMU to be used
 MIN_IMU_SAMPLES = 8
+#: the reason of a fit not made for want of an accelerometer (none, or one that reads all zero)
+NO_ACCELEROMETER = "no accelerometer: the mocap clock is not fitted"
 #: (f (N,), tau (N, 3)) -> (f, tau, saturated (N,) bool): the config's mixer on each command
 MixerFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -264,7 +266,7 @@ def fit_mocap_clock(streams: Mapping[str, Any], cfg: Any, *, t0_s: float | None 
     tv = (mv_ns - cmd.base) * 1e-9
     imu = imu_on_clock(streams["imu"], cmd.base, span, "auto", dropped)
     if not imu.has_accel:
-        return ClockFit(why="no accelerometer: the mocap clock is not fitted")
+        return ClockFit(why=NO_ACCELEROMETER)
     tk, Rk, raw0 = world_accel(imu, span, wr.wrench, m, path)
     model = InertialModel.build(tk, raw0, Rk, wr.wrench, m, g, span)
     return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m,

@@ -43,7 +43,7 @@ def replay_clock(log: Any, reads: Any, roles: dict[str, str] | list[str], cfg: C
     none) for a replay. ``reads``: the replay's streams (``read(role, stamps)``); ``win``: the
     analysis window (quadlog.replay.phases.flight_window), whose commands bound the fit's span
     as they bound the what-if's reconstruction."""
-    from quadlog.estimation.clock_inputs import APPLIED, fit_mocap_clock
+    from quadlog.estimation.clock_inputs import APPLIED, NO_ACCELEROMETER, fit_mocap_clock
     from quadlog.replay.phases import command_window
 
     if "mocap_vehicle" not in roles:
@@ -61,7 +61,7 @@ def replay_clock(log: Any, reads: Any, roles: dict[str, str] | list[str], cfg: C
     path = str(getattr(log, "path", "") or "") or None
     fit = fit_mocap_clock(streams, cfg, t0_s=t0, t1_s=t1, mixer=_mixer(cfg), path=path)
     if not fit.measured:
-        return not_fitted(fit.why), 0.0
+        return not_fitted("no accelerometer" if fit.why == NO_ACCELEROMETER else fit.why), 0.0
     return ({"fit_s": fit.offset_s, "sigma_s": fit.sigma_s, "removed_s": fit.removed_s,
              "rule": f"{'removed' if fit.applied else 'not removed'}: {fit.why}"},
             fit.removed_s)

@@ -50,6 +50,7 @@ from quadlog.config import Config
 from quadlog.errors import MissingTopicError, QuadlogError
 from quadlog.estimation.clock_inputs import (
     APPLIED,
+    NO_ACCELEROMETER,
     applied_wrench,
     filter_span,
     fit_clock,
@@ -521,7 +522,7 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
     # -- accelerometer bias, the vehicle's track, x0 ---------------------------------------------
     bias = np.zeros(3)
     clock_off = 0.0
-    clock_fit = ClockFit(why="no accelerometer: the mocap clock is not fitted")
+    clock_fit = ClockFit(why=NO_ACCELEROMETER)
     if use_accel:
         assert imu_c is not None
         tk, Rk, raw0 = world_accel(imu_c, span, wrench, m, path)
