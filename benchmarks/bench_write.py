@@ -9,7 +9,8 @@ typed, frame-converting path costs on top of raw container writing.
 
 A second table times ``write_overlay`` (the replay's /quadlog/... MCAP) on a synthetic 500 Hz
 trace with every INTERFACES.md column: rows/s and messages/s, against the same raw-mcap
-baseline.
+baseline, and the same traces without the bodies' poses (no pose topics, no /tf): what they
+cost.
 
 Run: ``python benchmarks/bench_write.py [--duration 5] [--repeat 3]``; numbers on a loaded
 2-core machine are indicative.
@@ -123,6 +124,14 @@ def overlay_traces(duration_s: float):  # -> pandas.DataFrame
             cols[f"R_d_{r}{c}"] = Rd[:, r, c]
     for c in SCALARS:
         cols[c] = rng.normal(size=n)
+    # the bodies' poses (the replay's truth columns): /quadlog/*_pose and /tf
+    for body in ("vehicle", "target"):
+        q = rng.normal(size=(n, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        for a in "xyz":
+            cols[f"p_{body}_{a}"] = rng.normal(size=n)
+        for i, a in enumerate("xyzw"):
+            cols[f"q_{body}_{a}"] = q[:, i]
     return pd.DataFrame(cols)
 
 
@@ -145,6 +154,18 @@ def bench_overlay(tmp: Path, duration_s: float, repeat: int) -> None:
     print(f"{'rows/s':>9} {'msgs/s':>9} {'x realtime':>10} {'vs raw mcap':>11}")
     print(f"{len(tr) / best:>9.0f} {nmsg / best:>9.0f} {duration_s / best:>10.1f} "
           f"{bdt / best:>11.3f}")
+    # what the poses and /tf cost: the same traces without the pose columns, in the same run
+    bare = tr.drop(columns=[c for c in tr.columns if c.startswith(("p_", "q_"))])
+    nbest = min(_timed(lambda r=r: write_overlay(tmp / f"ovn_{r}.mcap", bare, log))
+                for r in range(repeat))
+    print(f"without the poses and /tf: {nbest:.3f} s; with them {best:.3f} s "
+          f"(ratio {best / nbest:.2f})")
+
+
+def _timed(fn) -> float:  # noqa: ANN001
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def size_of(path: Path) -> int:

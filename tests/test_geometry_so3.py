@@ -151,6 +151,23 @@ def test_quaternion_round_trips_both_orders(v: np.ndarray) -> None:
     np.testing.assert_allclose(q2, q, atol=1e-12)
 
 
+def test_stacked_quaternions_are_those_of_one_at_a_time() -> None:
+    """A stack of attitudes (the overlay's every replay step) is converted as arrays, to the
+    bit what one matrix at a time gives, in each of Shepperd's four branches (half turns about
+    x, y, z put the pivot on the diagonal) and for a non-finite matrix (all NaN)."""
+    rng = np.random.default_rng(7)
+    R = np.concatenate([so3.exp_so3(rng.normal(0, 2.0, (400, 3))),
+                        np.diag([1.0, -1.0, -1.0])[None], np.diag([-1.0, 1.0, -1.0])[None],
+                        np.diag([-1.0, -1.0, 1.0])[None], np.eye(3)[None],
+                        so3.exp_so3(np.array([[np.pi - 1e-9, 0, 0], [0, np.pi, 0]])),
+                        np.full((1, 3, 3), np.nan)])
+    one = np.array([so3.matrix_to_quat_xyzw(m) for m in R])
+    stacked = so3.matrix_to_quat_xyzw(R)
+    assert np.array_equal(stacked, one, equal_nan=True)
+    assert np.isnan(stacked[-1]).all() and (stacked[:-1, 3] >= 0).all()
+    assert so3.matrix_to_quat_xyzw(R[:405].reshape(3, 135, 3, 3)).shape == (3, 135, 4)
+
+
 def test_quaternion_rejects_zero() -> None:
     with pytest.raises(ValueError):
         so3.quat_xyzw_to_matrix(np.zeros(4))

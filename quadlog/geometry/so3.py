@@ -169,32 +169,77 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> quaternion [x, y, z, w] with w >= 0 (Shepperd's method)."""
+    """Rotation matrix -> quaternion [x, y, z, w] with w >= 0 (Shepperd's method: of the four
+    candidate pivots the largest of the trace and the diagonal entries, per matrix). Stacks are
+    converted at once (the overlay converts every replay step's attitudes)."""
     R = np.asarray(R, dtype=float)
-    Rs = R.reshape(-1, 3, 3)
-    out = np.empty((Rs.shape[0], 4))
-    for i, M in enumerate(Rs):
-        tr = M[0, 0] + M[1, 1] + M[2, 2]
-        if tr > 0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            w, x = 0.25 * s, (M[2, 1] - M[1, 2]) / s
-            y, z = (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s
-        elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[0, 0] - M[1, 1] - M[2, 2]))
-            w, x = (M[2, 1] - M[1, 2]) / s, 0.25 * s
-            y, z = (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s
-        elif M[1, 1] > M[2, 2]:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[1, 1] - M[0, 0] - M[2, 2]))
-            w, x = (M[0, 2] - M[2, 0]) / s, (M[0, 1] + M[1, 0]) / s
-            y, z = 0.25 * s, (M[1, 2] + M[2, 1]) / s
-        else:
-            s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[2, 2] - M[0, 0] - M[1, 1]))
-            w, x = (M[1, 0] - M[0, 1]) / s, (M[0, 2] + M[2, 0]) / s
-            y, z = (M[1, 2] + M[2, 1]) / s, 0.25 * s
-        q = np.array([x, y, z, w])
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out[0] if R.ndim == 2 else out.reshape(R.shape[:-2] + (4,))
+    if R.ndim == 2:
+        return _quat_one(R)
+    M = R.reshape(-1, 3, 3)
+    if M.shape[0] < _STACK:  # one at a time (the log writer's messages): scalar arithmetic
+        out = np.array([_quat_one(m) for m in M]).reshape(-1, 4)
+        return out[0] if R.ndim == 2 else out.reshape(R.shape[:-2] + (4,))
+    m00, m11, m22 = M[:, 0, 0], M[:, 1, 1], M[:, 2, 2]
+    tr = m00 + m11 + m22
+    # the branch of each matrix, in the order the cases are tried
+    b0 = tr > 0
+    b1 = ~b0 & (m00 > m11) & (m00 > m22)
+    b2 = ~b0 & ~b1 & (m11 > m22)
+    b3 = ~(b0 | b1 | b2)
+    d21, d12 = M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0]
+    d10 = M[:, 1, 0] - M[:, 0, 1]
+    s01, s02 = M[:, 0, 1] + M[:, 1, 0], M[:, 0, 2] + M[:, 2, 0]
+    s12 = M[:, 1, 2] + M[:, 2, 1]
+    q = np.empty((M.shape[0], 4))
+    with np.errstate(invalid="ignore", divide="ignore"):  # each row takes its own branch
+        for mask, rad, parts in (
+                (b0, tr + 1.0, lambda s: (d21 / s, d12 / s, d10 / s, 0.25 * s)),
+                (b1, 1.0 + m00 - m11 - m22, lambda s: (0.25 * s, s01 / s, s02 / s, d21 / s)),
+                (b2, 1.0 + m11 - m00 - m22, lambda s: (s01 / s, 0.25 * s, s12 / s, d12 / s)),
+                (b3, 1.0 + m22 - m00 - m11, lambda s: (s02 / s, s12 / s, 0.25 * s, d10 / s))):
+            if not mask.any():
+                continue
+            s = 2.0 * np.sqrt(rad if mask is b0 else np.maximum(1e-300, rad))
+            x, y, z, w = parts(s)
+            q[mask] = np.stack([x, y, z, w], axis=-1)[mask]
+    q /= _row_norms(q)[:, None]
+    q[q[:, 3] < 0] *= -1.0
+    return q[0] if R.ndim == 2 else q.reshape(R.shape[:-2] + (4,))
+
+
+#: from this many matrices on, matrix_to_quat_xyzw converts them as arrays
+_STACK = 16
+
+
+def _quat_one(M: np.ndarray) -> np.ndarray:
+    """One matrix -> quaternion xyzw, w >= 0: the same arithmetic as the stacked branch."""
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x = 0.25 * s, (M[2, 1] - M[1, 2]) / s
+        y, z = (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s
+    elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
+        s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[0, 0] - M[1, 1] - M[2, 2]))
+        w, x = (M[2, 1] - M[1, 2]) / s, 0.25 * s
+        y, z = (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s
+    elif M[1, 1] > M[2, 2]:
+        s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[1, 1] - M[0, 0] - M[2, 2]))
+        w, x = (M[0, 2] - M[2, 0]) / s, (M[0, 1] + M[1, 0]) / s
+        y, z = 0.25 * s, (M[1, 2] + M[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(max(1e-300, 1.0 + M[2, 2] - M[0, 0] - M[1, 1]))
+        w, x = (M[1, 0] - M[0, 1]) / s, (M[0, 2] + M[2, 0]) / s
+        y, z = (M[1, 2] + M[2, 1]) / s, 0.25 * s
+    q = np.array([x, y, z, w])
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def _row_norms(q: np.ndarray) -> np.ndarray:
+    """Each row's norm as np.linalg.norm of the row alone computes it (a dot product whose
+    summation order the vectorised forms do not reproduce): the quaternions stay the same to
+    the bit as converted one at a time."""
+    return np.sqrt(np.fromiter((r.dot(r) for r in q), dtype=float, count=len(q)))
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
