@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from quadlog.whatif.columns import columns_of
 from quadlog.whatif.reflight import Reflight
 
 #: the fidelity's departure threshold: the first time the baseline re-flight is this far from
@@ -56,7 +57,7 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     ``status`` "n/a" with the reason in ``note``, and no number, when the baseline diverged
     (its figures up to the divergence describe a re-flight that left the logged one) or less
     than FIDELITY_MIN_S was compared (one row of a run that stopped at once read 0 m)."""
-    tr = base.traces
+    tr = columns_of(base)  # the arrays, no DataFrame built
     out: dict[str, Any] = {"status": "n/a", "position_rmse_m": None, "position_max_m": None,
                            "attitude_rmse_rad": None, "departure_t_s": None,
                            "departure_threshold_m": threshold_m, "trusted_until_s": None,
@@ -68,9 +69,9 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
     if not len(tr) or p_log is None:
         out["note"] = "n/a: nothing to compare (no re-flown rows or no logged trajectory)"
         return out
-    idx = np.searchsorted(stamps_ns, tr["stamp_ns"].to_numpy())
-    t = tr["t_s"].to_numpy(float)
-    p = tr[[f"p_vehicle_{a}" for a in "xyz"]].to_numpy(float)
+    idx = np.searchsorted(stamps_ns, np.asarray(tr["stamp_ns"]))
+    t = np.asarray(tr["t_s"], dtype=float)
+    p = np.column_stack([np.asarray(tr[f"p_vehicle_{a}"], dtype=float) for a in "xyz"])
     d = np.linalg.norm(p - np.asarray(p_log)[idx], axis=1)
     ok = np.isfinite(d)
     if not ok.any():
@@ -92,7 +93,8 @@ def fidelity(base: Reflight, p_log: np.ndarray | None, R_log: np.ndarray | None,
         out["attitude_reference"] = ("the logged mocap attitude, interpolated at the command "
                                      "stamps: attitude motion faster than half the mocap rate "
                                      "is not resolved and counts in attitude_rmse_rad")
-        R = tr[[f"R_{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float)
+        R = np.column_stack([np.asarray(tr[f"R_{i}{j}"], dtype=float) for i in range(3)
+                             for j in range(3)])
         Rl = np.asarray(R_log)[idx].reshape(-1, 9)
         # trace(R_log^T R) = sum of the element-wise products
         c = np.clip((np.sum(Rl * R, axis=1) - 1.0) / 2.0, -1.0, 1.0)
