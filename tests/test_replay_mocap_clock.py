@@ -237,3 +237,41 @@ def test_the_console_and_the_report_say_it_in_one_line() -> None:
     html = _key_figures({"mocap_clock": removed})
     assert "Mocap clock offset" in html and "9.44 ms" in html
     assert "Mocap clock" not in _key_figures({})
+
+
+def test_a_mocap_truth_is_put_on_the_imus_clock_when_the_rule_removes_the_offset(
+        flights: dict[float, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The +10 ms flight replayed with its mocap as the truth (the simulator's truth roles
+    taken away, as on a real log): the removed offset puts the mocap truth back on the IMU's
+    clock, so its positions are nearer the simulator's truth than the same mocap on its own
+    stamps (the rule made to keep the offset: nothing shifted, the rule says so)."""
+    import quadlog.estimation.mocap_clock as mc
+    from quadlog.bagio import open_log
+    from quadlog.replay.api import replay
+
+    path = flights[0.010]
+    cols = ["p_vehicle_x", "p_vehicle_y", "p_vehicle_z"]
+    sim = replay(path, state_source="logged", report=False, overlay=False).traces[cols]
+
+    def mocap_truth() -> tuple[dict[str, Any], Any]:
+        with open_log(str(path)) as lg:
+            for role in ("truth_vehicle", "truth_target"):
+                lg.roles.pop(role, None)
+            r = replay(path, log=lg, state_source="logged", report=False, overlay=False)
+        return r.summary.to_dict()["mocap_clock"], r.traces[cols]
+
+    clk, shifted = mocap_truth()
+    assert clk["removed_s"] == clk["fit_s"] and clk["applied_to"] == "the mocap truth"
+    monkeypatch.setattr(mc, "MIN_SIGMAS", 1e9)  # the rule keeps any offset
+    kept, as_stamped = mocap_truth()
+    assert kept["fit_s"] == clk["fit_s"] and kept["removed_s"] == 0.0
+    assert kept["rule"].startswith("not removed") and kept["applied_to"] == "nothing"
+
+    def rms(x: Any) -> float:
+        d = (x - sim).to_numpy()
+        d = d[np.isfinite(d).all(axis=1)]
+        return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+    print(f"mocap truth vs the simulator's: {1e3 * rms(as_stamped):.2f} mm on its stamps, "
+          f"{1e3 * rms(shifted):.2f} mm with {1e3 * clk['removed_s']:+.2f} ms removed")
+    assert rms(shifted) < 0.5 * rms(as_stamped)
