@@ -176,3 +176,30 @@ def test_different_estimators_or_baselines_are_separate_groups(tmp_path):
     e = replace(a, task_id="m/a/whatif", log_path="m.mcap", out_dir="o/e")
     units = group_whatif_tasks([a, b, c, d, e])
     assert [getattr(u, "tasks", (u,)) for u in units] == [(a, b), (c,), (d,), (e,)]
+
+
+def test_a_group_result_from_a_worker_is_checked_member_by_member():
+    """What a Dask worker returns for a group is validated against each of its tasks, as a
+    single task's result is."""
+    from quadlog.batch.executor import (
+        GroupResult,
+        TaskResult,
+        WhatifGroupTask,
+        WhatifTask,
+        validate_result,
+    )
+    from quadlog.config import Config
+
+    a = WhatifTask("l/a/whatif", "l.mcap", Config(), "o/a")
+    b = WhatifTask("l/b/whatif", "l.mcap", Config(), "o/b")
+    g = WhatifGroupTask("l/a/whatif (+1 sharing its baseline)", (a, b))
+    good = GroupResult(g.task_id, "ok", (TaskResult(a.task_id, "ok", out_dir="o/a"),
+                                         TaskResult(b.task_id, "ok", out_dir="o/b")))
+    assert validate_result(good, g) == good
+    swapped = GroupResult(g.task_id, "ok", (good.results[1], good.results[0]))
+    checked = validate_result(swapped, g)
+    assert [r.status for r in checked.results] == ["failed", "failed"]
+    assert "another task" in str(checked.results[0].reason)
+    short = validate_result(GroupResult(g.task_id, "ok", good.results[:1]), g)
+    assert [r.status for r in short.results] == ["failed", "failed"]
+    assert [r.task_id for r in short.results] == [a.task_id, b.task_id]
