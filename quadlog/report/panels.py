@@ -217,27 +217,30 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
                       missing=f"could not be drawn: {type(err).__name__}: {err}")
         panels.append(p)
 
-    # pass 1: evaluate every series on every run (full resolution); runs' x arrays by identity
-    Ev = list[list[tuple[int, list["np.ndarray | None"]]]]  # chart -> run -> (x id, ys)
+    # pass 1: evaluate every series on every run (full resolution) to know which are drawn
+    # and on which x (runs' x arrays by identity); only whether each is drawn is kept: pass 2
+    # evaluates it again, so that one series at a time is held, not every one (the copies of
+    # every column held at once were the replay's memory peak: +626 MB for a 60 min log)
+    Ev = list[list[tuple[int, list[bool]]]]  # chart -> run -> (x id, drawn per series)
     evaluated: list[Ev] = []
     n_cols: dict[tuple[int, int], int] = {}  # (run, x id) -> columns on that x
     xs: dict[tuple[int, int], np.ndarray] = {}
     for p in panels:
         pe: Ev = []
         for ch in p.charts:
-            ce: list[tuple[int, list[np.ndarray | None]]] = []
+            ce: list[tuple[int, list[bool]]] = []
             for ri, run in enumerate(ctx.runs):
                 x = run.t if ch.x is None else ch.x(run)
                 xa = None if x is None else np.asarray(x, dtype=float)
                 xid = 0 if ch.x is None or xa is None else id(xa)
-                ys: list[np.ndarray | None] = []
+                ys: list[bool] = []
                 for s in ch.series:
                     y = s.get(run) if xa is not None and len(xa) else None
                     if y is not None:
                         y = np.asarray(y, dtype=float)
                         if xa is None or y.shape != xa.shape or not np.isfinite(y).any():
                             y = None
-                    ys.append(y)
+                    ys.append(y is not None)
                     if y is not None and xa is not None:
                         xs.setdefault((ri, xid), xa)
                         n_cols[(ri, xid)] = n_cols.get((ri, xid), 0) + (3 if s.envelope else 1)
@@ -268,7 +271,10 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
 
     charts_spec: list[dict[str, Any]] = []
     ncol = 0
+    from quadlog._heap import trim_heap
+
     for p, pe in zip(panels, evaluated, strict=True):
+        trim_heap()  # the previous panel's series, and the pages of the columns it read
         drawn_any = False
         p_charts: list[dict[str, Any]] = []
         for ch, ce in zip(p.charts, pe, strict=True):
@@ -278,9 +284,9 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
                 s = ch.series[si]
                 per_run: dict[str, Any] = {}
                 for ri, (xid, ys) in enumerate(ce):
-                    y = ys[si]
-                    if y is None:
+                    if not ys[si]:
                         continue
+                    y = np.asarray(s.get(ctx.runs[ri]), dtype=float)  # as pass 1 had it
                     w, xkey = grids[(ri, xid)]
                     keys = []
                     arrs: tuple[np.ndarray, ...]
