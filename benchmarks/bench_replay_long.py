@@ -92,6 +92,12 @@ def concatenated(base: Path, copies: int, out: Path) -> Path:
 def child(log: str, out_dir: str, flags: list[str]) -> None:
     from quadlog.cli.main import run
 
+    if "--no-clock-fit" in flags:  # a diagnostic: the replay without the mocap clock fit
+        flags = [f for f in flags if f != "--no-clock-fit"]
+        import quadlog.replay.clock as clock
+
+        clock.replay_clock = lambda *a, **k: (clock.not_fitted("benchmark: not fitted"), 0.0)
+
     t, c = time.perf_counter(), time.process_time()
     code = run(["replay", log, "--state-source", "logged", "--out", out_dir, "-q", *flags])
     print(f"RESULT {code} {time.perf_counter() - t:.3f} {time.process_time() - c:.3f} "
@@ -121,13 +127,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--base", type=float, default=60.0, help="the repeated log's length [s]")
     ap.add_argument("--no-report", action="store_true")
     ap.add_argument("--no-overlay", action="store_true")
+    ap.add_argument("--no-clock-fit", action="store_true",
+                    help="a diagnostic: skip the mocap clock fit (quadlog.replay.clock), to "
+                         "see the rest of the replay's memory")
     a = ap.parse_args(argv)
     from bench_whatif import make_log
 
     base = make_log(a.base, "sim_b_flyable")
     CACHE.mkdir(parents=True, exist_ok=True)
-    flags = (["--no-report"] if a.no_report else []) + (["--no-overlay"] if a.no_overlay
-                                                         else [])
+    flags = ((["--no-report"] if a.no_report else []) + (["--no-overlay"] if a.no_overlay
+                                                          else [])
+             + (["--no-clock-fit"] if a.no_clock_fit else []))
     load0 = os.getloadavg()
     rows = []
     for m in [float(x) for x in a.minutes.split(",")]:
