@@ -155,8 +155,9 @@ def test_bulk_equals_one_by_one(tmp_path: Path, fmt: str, late: bool) -> None:
 @pytest.mark.parametrize("window", [0.0, 0.01])
 def test_bulk_equals_one_by_one_with_other_windows(tmp_path: Path, window: float) -> None:
     msgs = _messages(400, seed=5, late=True)
-    a = _write(tmp_path / "one.mcap", "mcap", msgs, [0], bulk=False, reorder_window_s=window)
-    b = _write(tmp_path / "bulk.mcap", "mcap", msgs, [0], bulk=True, reorder_window_s=window)
+    kw = {"reorder_window_s": window, "chunk_size": 2048}  # many chunks
+    a = _write(tmp_path / "one.mcap", "mcap", msgs, [0], bulk=False, **kw)
+    b = _write(tmp_path / "bulk.mcap", "mcap", msgs, [0], bulk=True, **kw)
     assert a.stats.written == b.stats.written
     assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "bulk.mcap").read_bytes()
 

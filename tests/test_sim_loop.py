@@ -30,7 +30,7 @@ def _counting(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
 def test_noisy_truth_without_frames_runs_in_compiled_segments(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """No camera, noisy-truth estimate: one compiled call per 0.25 s segment, none per event
+    """No camera, noisy-truth estimate: one compiled call per 1 s segment, none per event
     (the loop returns to Python only between segments, to hand the log its rows)."""
     import quadlog.sim.loop as L
 
@@ -39,7 +39,7 @@ def test_noisy_truth_without_frames_runs_in_compiled_segments(
                                         "camera": {"enabled": False}}})
     codes = _counting(monkeypatch)
     res = simulate(sc)
-    assert len(res.f) == 501 and codes == [L.DONE] * 5  # [0, 0.25), ..., [1, 1.25)
+    assert len(res.f) == 501 and codes == [L.DONE] * 2  # [0, 1), [1, 2)
 
 
 def test_camera_frames_and_vision_estimates_call_back(monkeypatch: pytest.MonkeyPatch) -> None:

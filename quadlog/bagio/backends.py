@@ -9,6 +9,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from quadlog import __version__
 from quadlog.bagio.msgdefs import MsgFactory
 
@@ -26,6 +28,12 @@ class _Backend:
         """``write(*m)`` for each ``m`` of ``msgs`` (conn, log_ns, data, seq), in order."""
         for m in msgs:
             self.write(*m)
+
+    def write_block(self, conns: Sequence[Any], log_ns: np.ndarray, seqs: np.ndarray,
+                    datas: Sequence[bytes]) -> None:
+        """:meth:`write_many` of the messages given as columns (log times and sequence
+        numbers as int64 arrays)."""
+        self.write_many(list(zip(conns, log_ns.tolist(), datas, seqs.tolist(), strict=True)))
 
     def close(self) -> None:
         raise NotImplementedError
@@ -103,6 +111,74 @@ class _McapBackend(_Backend):
             buf.write(data)
             fin()
 
+    def write_block(self, conns: Sequence[Any], log_ns: np.ndarray, seqs: np.ndarray,
+                    datas: Sequence[bytes]) -> None:
+        """What :meth:`write_many` does, the records of a chunk built at once with numpy: the
+        messages up to the one after which the chunk is over its size (the check the mcap
+        Writer makes after each message) are laid out as one buffer (record heads from a
+        packed structured array, the payloads between them), their message index entries,
+        the chunk's and the file's times and counts updated together; same bytes (tests
+        compare the files with the per-message path)."""
+        w = self._w
+        st = getattr(w, "_Writer__statistics", None)
+        fin = getattr(w, "_Writer__maybe_finalize_chunk", None)
+        limit = getattr(w, "_Writer__chunk_size", None)
+        cb = getattr(w, "_Writer__chunk_builder", None)
+        if (st is None or fin is None or cb is None or limit is None
+                or not all(hasattr(cb, a) for a in _CHUNK_BUILDER_ATTRS)
+                or not hasattr(cb.record_writer, "_buffer")):
+            super().write_block(conns, log_ns, seqs, datas)
+            return
+        from mcap.records import MessageIndex
+
+        n = len(datas)
+        ch = np.asarray(conns, dtype=np.int64)
+        lt = np.asarray(log_ns, dtype=np.int64)
+        sizes = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n) + _HEAD.itemsize
+        pos = 0
+        while pos < n:
+            cb = getattr(w, "_Writer__chunk_builder")  # noqa: B009  (a new one after each chunk)
+            buf = cb.record_writer._buffer
+            start = buf.tell()
+            ends = start + np.cumsum(sizes[pos:])
+            over = np.flatnonzero(ends > limit)
+            end = pos + (int(over[0]) + 1 if over.size else n - pos)
+            k = end - pos
+            offs = np.concatenate([[start], ends[:k - 1]])  # each record's offset in the chunk
+            head = np.zeros(k, dtype=_HEAD)
+            head["op"] = 0x05
+            head["len"] = sizes[pos:end] - 9
+            head["ch"], head["seq"] = ch[pos:end], seqs[pos:end]
+            head["lt"] = head["pt"] = lt[pos:end]
+            out = np.empty(int(ends[k - 1] - start), dtype=np.uint8)
+            at = (offs - start)[:, None] + np.arange(_HEAD.itemsize)
+            out[at] = head.view(np.uint8).reshape(k, _HEAD.itemsize)
+            body = np.ones(out.shape[0], dtype=bool)
+            body[at] = False
+            out[body] = np.frombuffer(b"".join(datas[pos:end]), dtype=np.uint8)
+            buf.write(out.data)
+            seg_lt = lt[pos:end]
+            lo, hi = int(seg_lt.min()), int(seg_lt.max())
+            uniq, first = np.unique(ch[pos:end], return_index=True)
+            for c in uniq[np.argsort(first)].tolist():  # as first seen (the index's order)
+                m = ch[pos:end] == c
+                idx = cb.message_indices.get(c)
+                if not idx:
+                    idx = cb.message_indices[c] = _message_index(MessageIndex)(channel_id=c,
+                                                                                records=[])
+                idx.records.extend(zip(seg_lt[m].tolist(), offs[m].tolist(), strict=True))
+                st.channel_message_counts[c] += int(m.sum())
+            st.message_start_time = lo if st.message_count == 0 else min(
+                st.message_start_time, lo)
+            st.message_end_time = max(st.message_end_time, hi)
+            st.message_count += k
+            cb.message_start_time = lo if cb.num_messages == 0 else min(
+                cb.message_start_time, lo)
+            cb.message_end_time = max(cb.message_end_time, hi)
+            cb.num_messages += k
+            fin()
+            pos = end
+
     def close(self) -> None:
         try:
             self._w.finish()
@@ -112,6 +188,27 @@ class _McapBackend(_Backend):
 
 #: a Message record's head: opcode, length, channel_id, sequence, log_time, publish_time
 _MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_FAST_INDEX: list[Any] = []
+
+
+def _message_index(base: Any) -> Any:
+    """mcap's MessageIndex whose write packs its (log time, offset) pairs at once (the same
+    bytes as its per-pair write8 calls, which took most of a chunk's finishing time)."""
+    if not _FAST_INDEX:
+        class FastMessageIndex(base):
+            def write(self, stream: Any) -> None:
+                stream.start_record(0x07)  # Opcode.MESSAGE_INDEX
+                stream.write2(self.channel_id)
+                stream.write4(len(self.records) * 16)
+                stream.write(np.array(self.records, dtype="<u8").reshape(-1).tobytes())
+                stream.finish_record()
+        _FAST_INDEX.append(FastMessageIndex)
+    return _FAST_INDEX[0]
+
+
+#: the same head as a packed numpy record (31 bytes)
+_HEAD = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"),
+                  ("pt", "<u8")])
 _CHUNK_BUILDER_ATTRS = ("num_messages", "message_start_time", "message_end_time",
                         "message_indices", "record_writer")
 

@@ -369,42 +369,46 @@ class BulkWriter:
                                seq0 + np.arange(n)])
         wr = np.flatnonzero(steps < n)
         wr = wr[np.lexsort((pseq[wr], logs[wr], steps[wr]))]
-        n_old = log_old.shape[0]
-
-        def entry(j: int) -> tuple[int, int, str, bytes]:
-            if j < n_old:
-                return heap[j]
-            e = parts[int(part_of[j - n_old])][0]
-            i = int(idx[j - n_old])
-            return (int(log_new[j - n_old]), seq0 + j - n_old, e.topic, e.record(i))
-
-        batch: list[tuple[Any, int, bytes, int]] = []
-        r = 0
-        conns, seq, written = self._conns, self._seq, self.stats.written
+        # every message as the heap holds it: (log time, push order, topic, bytes)
+        allents: list[Any] = list(heap)
+        allents.extend([None] * n)
+        lg_l = log_new.tolist()
+        for i, (e, _) in enumerate(parts):
+            pos = np.flatnonzero(part_of == i)
+            topic, data, size, n_old = e.topic, e.data, e.size, len(heap)
+            for p, r in zip(pos.tolist(), idx[pos].tolist(), strict=True):
+                allents[n_old + p] = (lg_l[p], seq0 + p, topic,
+                                      data[r * size:(r + 1) * size] if e.offsets is None
+                                      else e.record(r))
+        # the written messages in order: their bytes, topics, log times; then the late ones
+        # (a log time below the newest written before it), the per-topic sequence numbers
+        ents = [allents[j] for j in wr.tolist()]
+        lts = logs[wr]
         last = self._last_written_ns
-        try:
-            for j, st in zip(wr.tolist(), steps[wr].tolist(), strict=True):
-                while r < len(regs) and regs[r][0] <= st:
-                    self._backend.write_many(batch)  # the messages before it first
-                    batch.clear()
-                    self._connection(regs[r][1], regs[r][2])
-                    r += 1
-                lg, _, topic, data = entry(j)
-                if lg < last:
-                    self._late(topic, lg)
-                else:
-                    last = lg
-                batch.append((conns[topic][0], lg, data, seq[topic]))
-                seq[topic] += 1
-                written[topic] += 1
-                if len(batch) >= _BATCH:
-                    self._backend.write_many(batch)
-                    batch.clear()
-            self._backend.write_many(batch)
-            for reg in regs[r:]:
+        if lts.shape[0]:
+            prev = np.maximum.accumulate(np.concatenate([[last], lts]))
+            for k in np.flatnonzero(lts < prev[:-1]).tolist():
+                self._late(ents[k][2], int(lts[k]))
+            self._last_written_ns = int(prev[-1])
+        seqs = np.empty(len(ents), dtype=np.int64)
+        seq, written = self._seq, self.stats.written
+        for k, ent in enumerate(ents):
+            topic = ent[2]
+            seqs[k] = seq[topic]
+            seq[topic] += 1
+            written[topic] += 1
+        # the channels registered where their first message was pushed: the writes before
+        # that push step first
+        cuts = [int(np.searchsorted(steps[wr], reg[0], side="left")) for reg in regs]
+        a = 0
+        for cut, reg in [*zip(cuts, regs, strict=True), (len(ents), None)]:
+            for b0 in range(a, cut, _BATCH):
+                b1 = min(cut, b0 + _BATCH)
+                self._backend.write_block([self._conns[e[2]][0] for e in ents[b0:b1]],
+                                          lts[b0:b1], seqs[b0:b1], [e[3] for e in ents[b0:b1]])
+            if reg is not None:
                 self._connection(reg[1], reg[2])
-        finally:
-            self._last_written_ns = last
-        held = [entry(j) for j in np.flatnonzero(steps >= n).tolist()]
+            a = max(a, cut)
+        held = [allents[j] for j in np.flatnonzero(steps >= n).tolist()]
         heapq.heapify(held)
         self._heap = held

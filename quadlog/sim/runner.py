@@ -38,7 +38,7 @@ control steps with the compiled stack); it hands each camera frame to Python (re
 the vision estimator's frame update) and, with the vision estimator, each control step's
 estimate; every draw that does not depend on rendering is made before it from the same
 Generators in the same order, so a seed gives the flight it gave when the loop was Python. The
-log gets the loop's arrays every 0.25 s of flight, encoded in bulk (quadlog.bagio.bulk) and
+log gets the loop's arrays every 1 s of flight, encoded in bulk (quadlog.bagio.bulk) and
 queued in the order the per-message path pushed them (event order, then truth, mocap, IMU,
 camera, controller within an instant), so the file is the one that path wrote.
 
@@ -486,7 +486,7 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     marks = _lp.RESUME_NONE
     flushed = [0, 0, 0, 0]  # rows, IMU, mocap, truth events written
     n_ev = len(EV_T)
-    chunk_ns = 250_000_000
+    chunk_ns = 1_000_000_000
     e = 0
     while e < n_ev:
         e1 = int(np.searchsorted(EV_T, EV_T[e] + chunk_ns, side="left"))
