@@ -168,16 +168,31 @@ def whatif_rows(duration: float, n_sweep: int, repeat: int) -> dict[str, float]:
     return out
 
 
-def simulate_row(duration: float) -> float:
-    """Wall time of `quadlog simulate sim_b_flyable` in process (no images, no log)."""
-    from quadlog.sim.runner import simulate
+def simulate_row(duration: float, repeat: int) -> tuple[float, float]:
+    """(no log, with its MCAP log): the best wall time of `quadlog simulate sim_b_flyable
+    --images none` in process, the flight alone and the flight written to an MCAP log (what
+    the command does after start-up)."""
+    from quadlog.sim.runner import simulate, simulate_to_log
     from quadlog.sim.scenario import get_scenario
 
     sc = get_scenario("sim_b_flyable")
-    simulate(sc, duration_s=1.0)  # warm-up
-    t0 = time.perf_counter()
-    simulate(sc, duration_s=duration)
-    return time.perf_counter() - t0
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
+    try:
+        simulate_to_log(sc, tmp / "w.mcap", images="none", duration_s=1.0)  # warm-up
+
+        def flight() -> float:
+            t0 = time.perf_counter()
+            simulate(sc, duration_s=duration)
+            return time.perf_counter() - t0
+
+        def logged() -> float:
+            t0 = time.perf_counter()
+            simulate_to_log(sc, tmp / "x.mcap", images="none", duration_s=duration,
+                            overwrite=True)
+            return time.perf_counter() - t0
+        return _best(flight, repeat), _best(logged, repeat)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def startup_row() -> tuple[float, float]:
@@ -204,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sweep", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="rows 1-2 only")
+    ap.add_argument("--quick", action="store_true",
+                    help="rows 1, 2 and 5 only (no what-if or replay rows)")
     a = ap.parse_args(argv)
     load0 = os.getloadavg()
     cold, cached = startup_row()
@@ -230,9 +246,11 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(("the same sweep over 2 processes (--workers 2)",
                          f"{w['sweep_par']:.1f} s",
                          f"{w['sweep_par'] / w['replay_disk']:.1f}x replay"))
-        sim = simulate_row(a.duration)
-        rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
-                     f"{sim:.2f} s", f"{a.duration / sim:.1f}x real time"))
+    sim, sim_log = simulate_row(a.duration, a.repeat)
+    rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
+                 f"{sim:.2f} s", f"{a.duration / sim:.0f}x real time"))
+    rows.append(("  the same written to its MCAP log (the command's work)", f"{sim_log:.2f} s",
+                 f"{a.duration / sim_log:.0f}x real time"))
     load1 = os.getloadavg()
     print(f"{'figure':<62}{'time':>12}  ratio")
     for name, val, ratio in rows:
