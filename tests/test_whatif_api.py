@@ -72,6 +72,7 @@ def test_cli_writes_every_file_with_the_schema(sim_log, tmp_path, capsys):
         assert len(tr) > 100 and "t_s" in tr
     html = (out / "report.html").read_text()
     assert "Fidelity" in html and "<svg" in html and "off" in html
+    assert "Frames: the paper's, world z down" in html  # the header names the frames
     # the re-flight's own quad-X mixer goes to the report: each run's motor thrusts are drawn
     from test_report_html import charted
 

@@ -244,7 +244,9 @@ def render_comparison_report(path: str | os.PathLike[str], title: str,
     header = (f"<header><h1>{escape(title)}</h1><p>Each run in its own colour; within a chart "
               "each series in its own dash: " + ", ".join(
                   f'<span style="color:{escape(str(d["color"]))};font-weight:700">\u25a0 '
-                  f"{escape(d['name'])}</span>" for d in built.spec["runs"]) + "</p></header>")
+                  f"{escape(d['name'])}</span>" for d in built.spec["runs"])
+              + ". Frames: the paper's, world z down (NED-like), body FRD; whatif.mcap: ENU / "
+              "FLU.</p></header>")
     by = PG.by_section(built.panels)
     main = [PG.nav()] + [
         PG.section_html(k, t, [b for b in blocks.get(k, []) if b],
