@@ -562,12 +562,8 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
     shared = inputs.baselines.get(bkey) if inputs is not None and tasks else None
     to_fly = tasks[1:] if shared is not None else tasks
     outcomes = _run(to_fly, workers, scheduler, progress) if to_fly else []
-    if shared is not None:  # its own copy of the traces: no what-if sees another's edits
-        from dataclasses import replace
-
-        r0 = shared.reflight
-        outcomes = [replace(shared, reflight=None if r0 is None else replace(
-            r0, traces=r0.traces.copy(), notes=list(r0.notes))), *outcomes]
+    if shared is not None:  # the same outcome: its columns are read, never written
+        outcomes = [shared, *outcomes]
     elif inputs is not None and outcomes:
         inputs.baselines[bkey] = outcomes[0]
         inputs.n_baseline_flights += 1
