@@ -247,7 +247,8 @@ def _replay_open(log: Any, log_path: Path, cfg: Config, state_source: str,
                           _setpoints(log, streams, win, cfg))
             clock = _clock(log, streams, roles, cfg, win, which, warnings)
             parts = _setup(log, log_path, cfg, which, source_name, roles, rate_hz, warnings,
-                           skipped, stack_factory, early, streams)
+                           skipped, stack_factory, early, streams,
+                           report=bool(report and out_dir is not None))
     except BaseException:
         phases.stop()
         if early is not None:
