@@ -138,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     flags = ((["--no-report"] if a.no_report else []) + (["--no-overlay"] if a.no_overlay
                                                           else [])
              + (["--no-clock-fit"] if a.no_clock_fit else []))
+    # a first replay of the base log outside the table: a fresh cache folder (any change of
+    # quadlog's sources starts one) is compiled there, not in the first measured row
+    measure(concatenated(base, 1, CACHE / f"{base.stem}_x1.mcap"), flags)
     load0 = os.getloadavg()
     rows = []
     for m in [float(x) for x in a.minutes.split(",")]:

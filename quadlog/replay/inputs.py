@@ -222,6 +222,10 @@ def _setup(log: Any, log_path: Path, cfg: Config, which: str, source_name: str,
             skipped["imu_bad_samples"] += n_bad
             warnings.append(f"{n_bad} IMU samples with a zero or non-finite orientation quaternion "
                             "or body rate dropped: the sample before each is held")
+        del bad, om_bad
+        # the pages of the file-backed IMU arrays the checks read, and their temporaries (a
+        # 60 min log's IMU is 180 MB: held until the trim below, they were its memory peak)
+        trim_heap()
     else:
         # no IMU: the vehicle pose's orientation, and rates differentiated from it
         pv = streams.read("mocap_vehicle")

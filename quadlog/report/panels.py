@@ -225,7 +225,10 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
     evaluated: list[Ev] = []
     n_cols: dict[tuple[int, int], int] = {}  # (run, x id) -> columns on that x
     xs: dict[tuple[int, int], np.ndarray] = {}
+    from quadlog._heap import trim_heap
+
     for p in panels:
+        trim_heap()  # the previous panel's series, and the pages of the columns it read
         pe: Ev = []
         for ch in p.charts:
             ce: list[tuple[int, list[bool]]] = []
@@ -271,8 +274,6 @@ def _build(ctx: Ctx, budget_bytes: int) -> Built:
 
     charts_spec: list[dict[str, Any]] = []
     ncol = 0
-    from quadlog._heap import trim_heap
-
     for p, pe in zip(panels, evaluated, strict=True):
         trim_heap()  # the previous panel's series, and the pages of the columns it read
         drawn_any = False
