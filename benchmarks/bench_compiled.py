@@ -6,8 +6,10 @@ time or to the replay measured in the same run. A benchmark, not a test: prints 
 
 Rows:
 1. the stack step inside a compiled loop (closed-form CBF, the default config): a compiled
-   loop of ``kernel.step`` over recorded inputs, per step; and ``ControllerStack.step`` from
-   Python (one compiled call per step) for comparison;
+   loop of ``kernel.step`` over recorded inputs, per step (the fastest of many chunks of 1000
+   steps); ``ControllerStack.step`` from Python (one compiled call per step) for comparison;
+   and the structure-of-arrays prototype: 100 candidates (kp values) stepping together, one
+   step of all before the next, against the same 100 flown one after the other;
 2. one re-flight of ``--duration`` s at 200 Hz (plant at 1 kHz + stack + per-motor limits,
    PX4 desaturation and the motors' lag), in this process, after a warm-up;
 3. whatif, 1 candidate, the library call against the logged-state replay of the same log
@@ -26,6 +28,7 @@ and cached start-up is printed on the first line).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import subprocess
@@ -41,8 +44,12 @@ def _best(fn, repeat: int) -> float:  # noqa: ANN001
     return min(fn() for _ in range(repeat))
 
 
-def stack_rows(repeat: int) -> tuple[float, float]:
-    """(us per step in a compiled loop, us per step from Python)."""
+def stack_rows(repeat: int) -> tuple[float, float, float, float]:
+    """(us per step in a compiled loop, us per step from Python, us per candidate-step of
+    100 candidates stepping together (structure of arrays), us per step of the same 100 one
+    after the other). The compiled figures are the fastest of many chunks of 1000 steps (on
+    a shared machine a whole 20000-step loop is nearly always pre-empted: the minimum of
+    short chunks is the step's own cost)."""
     import numpy as np
 
     from quadlog._jit import jit
@@ -58,6 +65,26 @@ def stack_rows(repeat: int) -> tuple[float, float]:
             acc += O[0]
         return acc
 
+    @jit
+    def soa(PP, SS, t, dt, XS, W, O):  # noqa: ANN001, ANN202
+        """The prototype of many candidates stepping together: candidate j's parameters and
+        state are row j of PP, SS; every step flies all of them before the next."""
+        acc = 0.0
+        for i in range(XS.shape[0]):
+            for j in range(PP.shape[0]):
+                K.step(PP[j], SS[j], t[i], dt, XS[i], False, W, O)
+                acc += O[0]
+        return acc
+
+    @jit
+    def aos(PP, SS, t, dt, XS, W, O):  # noqa: ANN001, ANN202
+        acc = 0.0
+        for j in range(PP.shape[0]):
+            for i in range(XS.shape[0]):
+                K.step(PP[j], SS[j], t[i], dt, XS[i], False, W, O)
+                acc += O[0]
+        return acc
+
     cfg = load_config()
     n = 20000
     rng = np.random.default_rng(0)
@@ -68,13 +95,36 @@ def stack_rows(repeat: int) -> tuple[float, float]:
     XS[:, 15:18] = 0.1 * rng.normal(size=(n, 3))
     t = np.arange(n) * 0.005
     P, W, O = K.params(cfg), np.zeros(K.NW), np.zeros(K.NO)
-    loop(P, K.new_state(), t, 0.005, XS[:10], W, O)  # compile / load
+    S0 = K.new_state()
+    loop(P, S0, t, 0.005, XS, W, O)  # compile / load, and a state well into a run
+    m, chunks = 1000, max(100, 100 * repeat)
 
     def compiled() -> float:
-        S = K.new_state()
-        t0 = time.perf_counter()
-        loop(P, S, t, 0.005, XS, W, O)
-        return (time.perf_counter() - t0) / n * 1e6
+        best = math.inf
+        for r in range(chunks):
+            i = (r * m) % (n - m)
+            S = S0.copy()
+            t0 = time.perf_counter()
+            loop(P, S, t[i:i + m], 0.005, XS[i:i + m], W, O)
+            best = min(best, (time.perf_counter() - t0) / m)
+        return best * 1e6
+
+    nc = 100
+    PP = np.tile(P, (nc, 1))
+    PP[:, K.P_KP] *= np.linspace(0.5, 1.5, nc)
+    soa(PP, np.tile(S0, (nc, 1)), t[:2], 0.005, XS[:2], W, O)
+    aos(PP, np.tile(S0, (nc, 1)), t[:2], 0.005, XS[:2], W, O)
+    k = 50
+
+    def together(fn) -> float:  # noqa: ANN001
+        best = math.inf
+        for r in range(max(20, 10 * repeat)):
+            i = (r * k) % (n - k)
+            SS = np.tile(S0, (nc, 1))
+            t0 = time.perf_counter()
+            fn(PP, SS, t[i:i + k], 0.005, XS[i:i + k], W, O)
+            best = min(best, (time.perf_counter() - t0) / (k * nc))
+        return best * 1e6
 
     rows = [(float(t[i]), 0.005, XS[i, 0:3].tolist(), XS[i, 3:6].tolist(), np.eye(3),
              XS[i, 15:18].tolist()) for i in range(4000)]
@@ -86,7 +136,7 @@ def stack_rows(repeat: int) -> tuple[float, float]:
             st.step(*r)
         return (time.perf_counter() - t0) / len(rows) * 1e6
 
-    return _best(compiled, repeat), _best(python, repeat)
+    return compiled(), _best(python, repeat), together(soa), together(aos)
 
 
 def reflight_row(duration: float, repeat: int) -> tuple[float, str]:
@@ -210,10 +260,12 @@ def main(argv: list[str] | None = None) -> int:
     cold, cached = startup_row()
     print(f"first stack step of a fresh process: {cold:.1f} s cold (compiling), "
           f"{cached:.2f} s with the cache")
-    us_c, us_py = stack_rows(a.repeat)
+    us_c, us_py, us_soa, us_aos = stack_rows(a.repeat)
     rf, rf_status = reflight_row(a.duration, a.repeat)
     rows = [("stack step in a compiled loop (closed-form CBF)", f"{us_c:.2f} us", ""),
             ("stack step from Python (ControllerStack.step)", f"{us_py:.1f} us", ""),
+            ("100 candidates stepping together (SoA prototype), per step", f"{us_soa:.2f} us",
+             f"{us_soa / us_aos:.2f}x one after the other ({us_aos:.2f} us)"),
             (f"one {a.duration:g} s re-flight at 200 Hz (motors on; {rf_status})", f"{rf:.3f} s",
              f"{a.duration / rf:.0f}x real time")]
     if not a.quick:

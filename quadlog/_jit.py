@@ -6,9 +6,10 @@ Import this module only where compiled code is needed: importing it imports numb
 * :func:`jit` compiles a function (``numba.njit``: nopython mode, ``cache=True``, no fast-math:
   the compiled floats are the interpreter's, same operations in the same order; the "numpy"
   error model: a float division by zero gives inf or nan as in C, not an exception).
-* :func:`jitable` marks a plain function as callable from compiled code (``register_jitable``)
-  while Python callers keep calling the plain function: the laws of quadlog.controllers are
-  written once, as such functions, and compiled inside the loops that call them.
+* :func:`jitable` marks a plain function as callable from compiled code (``register_jitable``,
+  without the C / CPython wrappers a function called from Python needs) while Python callers
+  keep calling the plain function: the laws of quadlog.controllers are written once, as such
+  functions, and compiled inside the loops that call them.
 
 Cache: compiled code is kept in the user's cache folder (``$XDG_CACHE_HOME/quadlog/numba`` or
 ``~/.cache/quadlog/numba``; an install may be read-only), or under ``NUMBA_CACHE_DIR`` when it
@@ -96,9 +97,19 @@ def jit(fn: F) -> F:
                               fastmath=False))
 
 
+#: how the laws compile inside the loops: the loops' error model (as :func:`jit`), and no C
+#: or CPython wrapper (only compiled code calls them; Python calls the plain function), which
+#: numba otherwise builds and optimises for each law and signature (49 of them in the
+#: stack's step). Measured on the stack's loop, cold cache, 2 cores at load ~10, twice each:
+#: 6.3 / 6.3 s -> 5.4 / 5.2 s CPU to compile, the same floats (the final state to the bit)
+#: and the same step time.
+_JITABLE_OPTS: dict[str, Any] = dict(no_cfunc_wrapper=True, no_cpython_wrapper=True,
+                                     error_model="numpy")
+
+
 def jitable(fn: F) -> F:
     """``fn`` itself, also callable from compiled code (compiled inline into its callers)."""
-    register_jitable(fn)
+    register_jitable(**_JITABLE_OPTS)(fn)
     return fn
 
 
