@@ -15,8 +15,9 @@ Rows:
 3. whatif, 1 candidate, the library call against the logged-state replay of the same log
    (bench_whatif's measurement; both without report and overlay);
 4. a whatif sweep of ``--sweep`` candidates (kp values) on the same log, summary only (no
-   traces, report or overlay), in this process (the default for compiled re-flights) and
-   over 2 worker processes (``workers=2``): the faster is the default;
+   traces, report or overlay): in this process on one thread per core (the default for
+   compiled re-flights: the compiled loop releases the GIL), on one thread (``workers=1``)
+   and over 2 worker processes (``workers=2``);
 5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images;
 6. the logged replay (``replay()`` in memory) of the 200 Hz log.
 
@@ -208,7 +209,8 @@ def whatif_rows(duration: float, n_sweep: int, repeat: int) -> dict[str, float]:
             cands = [(f"kp{i:03d}", cand[1].with_overrides(
                 {"controller": {"kp": float(base) * (0.5 + i / max(1, n_sweep - 1))}}))
                 for i in range(n_sweep)]
-            for key, w in (("sweep", None), ("sweep_par", 2)):  # in process (the default), 2
+            # in process on a thread per core (the default), on one thread, over 2 processes
+            for key, w in (("sweep", None), ("sweep_1", 1), ("sweep_par", 2)):
                 t0 = time.perf_counter()
                 whatif(log, candidates=cands, out_dir=tmp / key, report=False, overlay=False,
                        traces=False, workers=w)
@@ -277,8 +279,10 @@ def main(argv: list[str] | None = None) -> int:
                  ("whatif, 1 candidate (library call, no report/overlay)",
                   f"{w['whatif_1']:.2f} s", f"{w['whatif_1'] / w['replay_disk']:.2f}x replay")]
         if "sweep" in w:
-            rows.append((f"whatif sweep of {a.sweep} candidates, no traces, in process",
+            rows.append((f"whatif sweep of {a.sweep} candidates, no traces (threads)",
                          f"{w['sweep']:.1f} s", f"{w['sweep'] / w['replay_disk']:.1f}x replay"))
+            rows.append(("the same sweep on one thread (--workers 1)", f"{w['sweep_1']:.1f} s",
+                         f"{w['sweep_1'] / w['replay_disk']:.1f}x replay"))
             rows.append(("the same sweep over 2 processes (--workers 2)",
                          f"{w['sweep_par']:.1f} s",
                          f"{w['sweep_par'] / w['replay_disk']:.1f}x replay"))

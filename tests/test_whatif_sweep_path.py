@@ -82,3 +82,33 @@ def test_qp_status_counts_are_each_rows_text_counted():
     got = cbf_activity(np.zeros(5000, bool), z, z, np.zeros(5000), st, np.zeros(5000))
     assert got["qp_status_counts"] == dict(sorted(Counter(str(s) for s in st).items()))
     assert list(got["qp_status_counts"]) == sorted(got["qp_status_counts"])
+
+
+def test_a_sweep_on_threads_flies_the_same_runs_as_one_after_the_other(monkeypatch):
+    import threading
+
+    import quadlog.executor
+    import quadlog.whatif.api as api
+
+    sc, res, inp = _flight()
+    kp = sc.config.controller.kp
+    cands = [(f"kp{i}", sc.config.with_overrides({"controller": {"kp": kp * f}}))
+             for i, f in enumerate((0.7, 0.9, 1.1, 1.3))]
+    kw = dict(baseline_config=sc.config, reconstruction=inp, logged=(res.p, None),
+              actuator_limits=False, estimator="ideal")
+    serial = whatif(None, candidates=cands, workers=1, **kw)
+    monkeypatch.setattr(quadlog.executor, "default_workers", lambda: 2)
+    seen: set[str] = set()
+    fly = api.run_reflight_task
+
+    def spy(task):  # noqa: ANN001, ANN202
+        seen.add(threading.current_thread().name)
+        return fly(task)
+
+    monkeypatch.setattr(api, "run_reflight_task", spy)
+    threaded = whatif(None, candidates=cands, **kw)  # workers=None: threads, one per core
+    assert any(n.startswith("whatif") for n in seen)  # the pool's threads flew runs
+    assert [r.name for r in threaded.runs] == [r.name for r in serial.runs]
+    for a, b in zip(serial.runs, threaded.runs, strict=True):
+        assert a.figures == b.figures and a.verdicts == b.verdicts and a.status == b.status
+        assert a.traces.equals(b.traces)

@@ -150,9 +150,10 @@ def register(app: typer.Typer) -> None:
                                 "name).")] = None,
         workers: Annotated[int | None, typer.Option(
             "--workers", "-w", min=0, metavar="N",
-            help="Re-flight processes (0/default: in this process, where the compiled "
-                 "re-flights are fastest, or one per run up to the cores with the vision "
-                 "estimator; N: N processes, this one included).")] = None,
+            help="Re-flight processes (0/default: in this process on one thread per core, "
+                 "where the compiled re-flights are fastest, or one process per run up to "
+                 "the cores with the vision estimator; 1: one thread; N: N processes, this "
+                 "one included).")] = None,
         no_report: Annotated[bool, typer.Option("--no-report", help="Skip report.html.")
                              ] = False,
         no_overlay: Annotated[bool, typer.Option("--no-overlay", help="Skip whatif.mcap.")

@@ -435,8 +435,9 @@ def whatif(log: str | Path | Any, candidates: Sequence[Any] = (),
         traces: traces/*.parquet: "all" (every row), "decimated" (one row in 10 and the
             last), "none" (True / False: all / none); default all for one candidate,
             decimated for a sweep (quadlog.whatif.outputs.traces_mode).
-        workers: re-flight processes (None: in this process, except with the vision estimator:
-            one per run up to the cores; 1: in this process; N: N slots, this process one).
+        workers: re-flight processes (None: in this process on one thread per core, except
+            with the vision estimator: one process per run up to the cores; 1: in this
+            process, one thread; N: N process slots, this process one).
         actuator_limits: clip the applied wrench at the motor limits (None: the config's
             ``vehicle.motor_limits`` when it has that key, else on when the log carries the
             simulator's applied wrench, i.e. its vehicle was limited, else on for a real log
@@ -802,6 +803,20 @@ def share_of_slots(n_tasks: int, slots: int) -> tuple[list[int], list[int]]:
     return mine, [i for i in range(n_tasks) if i % slots]
 
 
+def _run_threads(tasks: list[ReflightTask], n: int) -> list[TaskOutcome]:
+    """The tasks on ``n`` threads of this process, in task order. The first flies alone (on
+    a cold cache it compiles the loop once; it prepares the shared inputs: quadlog.whatif.
+    reflight._prepared), then the others on the threads."""
+    if n <= 1 or len(tasks) <= 2:
+        return [run_reflight_task(t) for t in tasks]
+    from concurrent.futures import ThreadPoolExecutor
+
+    first = run_reflight_task(tasks[0])
+    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="whatif") as ex:
+        rest = list(ex.map(run_reflight_task, tasks[1:]))
+    return [first, *rest]
+
+
 def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
          progress: bool) -> list[TaskOutcome]:
     """The re-flights, in task order: in this process for one task or ``workers=1``; on Dask
@@ -818,11 +833,16 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
     if not scheduler and ((workers or default_workers()) == 1 or len(tasks) == 1):
         return [run_reflight_task(t) for t in _sharing_inputs(tasks)]
     if not scheduler and workers is None and all(t.estimator != "vision" for t in tasks):
-        # compiled re-flights (all but the vision estimator's) are faster here than in worker
-        # processes: a 60 s re-flight takes a fraction of a second, less than shipping its
-        # inputs and traces between processes (100 candidates on a 60 s log, 2 cores: 36-40 s
-        # here, 62 s over the workers; benchmarks/bench_compiled.py); workers=N still asks
-        return [run_reflight_task(t) for t in _sharing_inputs(tasks)]
+        # compiled re-flights (all but the vision estimator's) run here, on threads: the
+        # compiled loop releases the GIL (quadlog._jit.jit: nogil), so one thread per core
+        # flies while the others do their Python part, with no inputs or traces shipped
+        # between processes and one prepared input for every run (100 candidates on the
+        # 60 s Sim B flyable log, summary only, 2 cores at load ~6: 37.5 s on one thread,
+        # 70.8 s over 2 worker processes; benchmarks/bench_compiled.py). workers=N still asks
+        # for processes. Stepping the candidates together (structure of arrays) does not pay
+        # either: 0.99x the per-step time of flying them one after the other (the prototype
+        # row of bench_compiled)
+        return _run_threads(_sharing_inputs(tasks), default_workers())
 
     if scheduler:
         mine: list[int] = []
