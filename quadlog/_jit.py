@@ -28,7 +28,9 @@ import hashlib
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
@@ -114,13 +116,27 @@ def jitable(fn: F) -> F:
 
 
 _noticed = False
+#: set by :func:`notices_off` (per thread): the caller says itself which entry points it runs
+_quiet: ContextVar[bool] = ContextVar("quadlog_jit_quiet", default=False)
+
+
+@contextmanager
+def notices_off() -> Iterator[None]:
+    """No :func:`compiling_notice` inside the block (this thread): for objects built by a
+    caller that runs other entry points than theirs (the what-if's re-flight builds a
+    ControllerStack and a QuadPlant but flies quadlog.whatif.loop.run) and announces those."""
+    tok = _quiet.set(True)
+    try:
+        yield
+    finally:
+        _quiet.reset(tok)
 
 
 def compiling_notice(*dispatchers: Any) -> None:
     """Say once per process, on stderr, that a first run compiles, when one of ``dispatchers``
     (compiled functions) has no machine code yet in this process and none in the cache."""
     global _noticed
-    if _noticed:
+    if _noticed or _quiet.get():
         return
     for d in dispatchers:
         if d.signatures:

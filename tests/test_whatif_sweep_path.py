@@ -112,3 +112,29 @@ def test_a_sweep_on_threads_flies_the_same_runs_as_one_after_the_other(monkeypat
     for a, b in zip(serial.runs, threaded.runs, strict=True):
         assert a.figures == b.figures and a.verdicts == b.verdicts and a.status == b.status
         assert a.traces.equals(b.traces)
+
+
+def test_a_reflight_announces_compiling_only_for_the_loop_it_flies(monkeypatch):
+    """The notice ("compiling the simulation core") is for what runs: the re-flight's loop,
+    not the stack's or the plant's entries it builds but does not call (a warm cache printed
+    it for them in every what-if process)."""
+    import quadlog._jit as J
+    from quadlog.controllers import kernel as K
+    from quadlog.whatif import loop as L
+
+    sc, _, inp = _flight()  # the simulator announces its own entries
+    asked: list[tuple[object, ...]] = []
+    real = J.compiling_notice
+
+    def record(*ds):  # noqa: ANN002, ANN202
+        if not J._quiet.get():
+            asked.append(ds)
+        return real(*ds)
+
+    monkeypatch.setattr(J, "compiling_notice", record)
+    reflight(inp, sc.config, estimator="ideal", actuator_limits=False)
+    assert asked == [(L.run,)]
+    asked.clear()
+    osqp = sc.config.with_overrides({"controller": {"qp_solver": "osqp"}})
+    reflight(inp, osqp, estimator="ideal", actuator_limits=False)
+    assert asked == [(L.run, K.call)]  # the QP in Python: the stack's entry runs too

@@ -362,7 +362,12 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     stamps, t_l, dts = prep.stamps, prep.t_l, prep.dts
     Re_l, oe_l = prep.has_re, prep.has_oe
     dist = prep.dist
-    plant = QuadPlant(cfg.vehicle, dist, max_step_s=1.0 / float(plant_hz))
+    from quadlog._jit import compiling_notice, notices_off
+    from quadlog.controllers import kernel as _k
+    from quadlog.whatif import loop as _L
+
+    with notices_off():  # the plant's and the stack's entries are not what is flown here
+        plant = QuadPlant(cfg.vehicle, dist, max_step_s=1.0 / float(plant_hz))
     plant.dist_time_only = bool(inp.dist_time_only)
     plant.set_state(0.0, np.asarray(inp.p0, dtype=float).tolist(),
                     np.asarray(inp.v0, dtype=float).tolist(), np.asarray(inp.R0, dtype=float),
@@ -381,7 +386,8 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
     if stack_factory is None:
         from quadlog.controllers.stack import ControllerStack
 
-        stack = ControllerStack(cfg)
+        with notices_off():
+            stack = ControllerStack(cfg)
         py_stack = stack._osqp is not None  # the QP is solved in Python
     else:
         stack = stack_factory(cfg)
@@ -391,9 +397,7 @@ def _reflight(inp: ReflightInputs, cfg: Config, name: str, estimator: str,
         from quadlog.whatif.vision import VisionEstimator
 
         vis = vision if vision is not None else VisionEstimator(cfg, inp)
-    from quadlog.controllers import kernel as _k
-    from quadlog.whatif import loop as _L
-
+    compiling_notice(_L.run, *((_k.call,) if py_stack else ()))
     D = prep.D if prep.D is not None else plant._arrays
     if D is None:  # a Python disturbance of time alone: its values at every stage time
         times: list[float] = []
