@@ -195,9 +195,11 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
         d = M.safety_summary(t, tr["s_z"].to_numpy(float), req.gamma_m, st)
         roles = getattr(log, "roles", None) or {}
-        # what "true" is: the simulator's truth, or mocap (an independent measurement)
-        d["true_source"] = ("simulator truth" if "truth_vehicle" in roles else
-                            "mocap" if "mocap_vehicle" in roles else None)
+        # what "true" is: the simulator's truth, or mocap (an independent measurement), by
+        # the rule the truth columns follow (replay.truth.Truth: both bodies or neither)
+        d["true_source"] = ("simulator truth" if {"truth_vehicle", "truth_target"} <= set(roles)
+                            else "mocap" if {"mocap_vehicle", "mocap_target"} <= set(roles)
+                            else None)
         # what the clearance is measured to (each verdict says its reference)
         d["reference"] = (f"the target's pose ({roles['mocap_target']})"
                           if "mocap_target" in roles else
