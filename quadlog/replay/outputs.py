@@ -204,10 +204,20 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
     warnings = result.summary.warnings
     errors: list[str] = []
 
+    #: outputs asked for but not written for another reason than the disk (a fault of the
+    #: writer): a warning each, and the folder is not complete
+    lost: list[str] = []
+
     def failed(path: Path, err: BaseException, what: str) -> None:
         line = write_error_text(path, err)
         errors.append(line)
         warnings.append(f"{what} not written: {line}")
+
+    def lost_warn(name: str) -> Callable[[str], None]:
+        def warn(line: str) -> None:
+            lost.append(name)
+            warnings.append(line)
+        return warn
 
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -225,7 +235,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
                 write_frame(traces, tmp, {"quadlog.frames": PAPER_FRAMES})
 
         if write_through_tmp(p, write_traces, lambda q, e: failed(q, e, q.name),
-                             warnings.append):
+                             lost_warn("traces.parquet")):
             result.files["traces"] = p
         if traces_errors and "traces" not in result.files:
             # while the loop ran: the first error is the one that names the cause
@@ -254,7 +264,7 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
                     phases.update("writing replay.mcap", min(i + OVERLAY_BLOCK_ROWS, n_rows))
 
         if write_through_tmp(p, write_overlay, lambda q, e: failed(q, e, q.name),
-                             warnings.append):
+                             lost_warn("replay.mcap")):
             result.files["overlay"] = p
     if report:
         try:
@@ -268,7 +278,8 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
             if oserr is not None or "cannot write" in str(err):
                 failed(out / "report.html", oserr or err, "report.html")
             else:
-                warnings.append(f"report.html not written: {type(err).__name__}: {err}")
+                lost_warn("report.html")(f"report.html not written: {type(err).__name__}: "
+                                         f"{err}")
         for q in out.glob(".report-*.html"):  # what a failed report write left
             discard(q)
     if errors:
@@ -281,7 +292,10 @@ def _write_outputs(result: ReplayResult, out: Path, report: bool, overlay: bool,
         f = result.files.get(key)
         if f is not None and Path(f).is_file():
             files[names[key]] = file_record(Path(f))
-    summary["outputs"] = {"complete": not errors and not result.stopped, "files": files}
+    summary["outputs"] = {"complete": not errors and not lost and not result.stopped,
+                          "files": files}
+    if lost:
+        summary["outputs"]["not_written"] = lost
     p = out / "summary.json"
     try:
         write_atomic(p, (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
@@ -351,7 +365,10 @@ def check_run_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
     lost = (doc.get("coverage") or {}).get("partial")
     if lost:
         why.append(f"the figures cover part of the flight: {lost}")
-    if outs.get("complete") is False and not stopped:
+    if outs.get("not_written"):
+        why.append(f"not written by a fault of the writer: {', '.join(outs['not_written'])} "
+                   "(see the summary's warnings)")
+    elif outs.get("complete") is False and not stopped:
         why.append("a file could not be written (see the summary's warnings)")
     return ("partial", why) if why else ("complete", [])
 

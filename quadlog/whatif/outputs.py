@@ -138,8 +138,17 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
         errors.append(write_error_text(path, err))
         res.warnings.append(f"{path.name} not written: {errors[-1]}")
 
+    #: files asked for but not written for another reason than the disk (a fault of the
+    #: writer): a warning each, and the folder is not complete
+    lost: list[str] = []
+
+    def lose(name: str, line: str) -> None:
+        lost.append(name)
+        res.warnings.append(line)
+
     def put(key: str, final: Path, write: Any) -> None:
-        if write_through_tmp(final, write, failed, res.warnings.append):
+        if write_through_tmp(final, write, failed,
+                             lambda line: lose(str(final.relative_to(out)), line)):
             res.files[key] = final
 
     if traces:
@@ -164,15 +173,17 @@ def write_outputs(res: Any, out: Path, *, report: bool = True, overlay: bool = T
             if oserr is not None or "cannot write" in str(err):
                 failed(out / REPORT, oserr or err)
             else:
-                res.warnings.append(f"{REPORT} not written: {type(err).__name__}: {err}")
+                lose(REPORT, f"{REPORT} not written: {type(err).__name__}: {err}")
         for q in out.glob(".report-*.html"):  # what a failed report write left
             discard(q)
     if errors:
         res.write_error = errors[0] + (f" (and {len(errors) - 1} more)"
                                        if len(errors) > 1 else "")
     doc = res.to_dict()
-    doc["outputs"] = {"complete": not errors,
+    doc["outputs"] = {"complete": not errors and not lost,
                       "files": {n: file_record(out / n) for n in _present(out)}}
+    if lost:
+        doc["outputs"]["not_written"] = lost
     p = out / WHATIF_JSON
     try:
         write_atomic(p, (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())
@@ -198,7 +209,10 @@ def check_whatif_dir(d: Path, *, hashes: bool = True) -> tuple[str, list[str]]:
         return "incomplete", problems
     outs = doc["outputs"]
     why = []
-    if outs.get("complete") is False:
+    if outs.get("not_written"):
+        why.append(f"not written by a fault of the writer: {', '.join(outs['not_written'])} "
+                   "(see the warnings in whatif.json)")
+    elif outs.get("complete") is False:
         why.append("a file could not be written (see the warnings in whatif.json)")
     failed = [str(r.get("name")) for r in [doc.get("baseline") or {},
                                            *(doc.get("candidates") or [])]
