@@ -15,7 +15,8 @@ Rows:
 4. a whatif sweep of ``--sweep`` candidates (kp values) on the same log, summary only (no
    traces, report or overlay), in this process (the default for compiled re-flights) and
    over 2 worker processes (``workers=2``): the faster is the default;
-5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images;
+5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images: the
+   flight alone and written to its MCAP log (what ``quadlog simulate`` does after start-up);
 6. the logged replay (``replay()`` in memory) of the 200 Hz log: wall time and CPU time of the
    process (on a shared machine the CPU time is the steadier figure); in --quick too;
 7. with ``--long``: the 60 min logged replay's peak resident memory and time against a 6 min
@@ -190,16 +191,31 @@ def replay_row(duration: float, repeat: int) -> tuple[float, float]:
     return min(walls), min(cpus)
 
 
-def simulate_row(duration: float) -> float:
-    """Wall time of `quadlog simulate sim_b_flyable` in process (no images, no log)."""
-    from quadlog.sim.runner import simulate
+def simulate_row(duration: float, repeat: int) -> tuple[float, float]:
+    """(no log, with its MCAP log): the best wall time of `quadlog simulate sim_b_flyable
+    --images none` in process, the flight alone and the flight written to an MCAP log (what
+    the command does after start-up)."""
+    from quadlog.sim.runner import simulate, simulate_to_log
     from quadlog.sim.scenario import get_scenario
 
     sc = get_scenario("sim_b_flyable")
-    simulate(sc, duration_s=1.0)  # warm-up
-    t0 = time.perf_counter()
-    simulate(sc, duration_s=duration)
-    return time.perf_counter() - t0
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
+    try:
+        simulate_to_log(sc, tmp / "w.mcap", images="none", duration_s=1.0)  # warm-up
+
+        def flight() -> float:
+            t0 = time.perf_counter()
+            simulate(sc, duration_s=duration)
+            return time.perf_counter() - t0
+
+        def logged() -> float:
+            t0 = time.perf_counter()
+            simulate_to_log(sc, tmp / "x.mcap", images="none", duration_s=duration,
+                            overwrite=True)
+            return time.perf_counter() - t0
+        return _best(flight, repeat), _best(logged, repeat)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def startup_row() -> tuple[float, float]:
@@ -232,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--sweep", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="rows 1-2 and 6 only")
+    ap.add_argument("--quick", action="store_true", help="rows 1-2, 5 and 6 only")
     ap.add_argument("--long", action="store_true",
                     help="also the 60 min replay's memory row (bench_replay_long.py; minutes)")
     a = ap.parse_args(argv)
@@ -263,9 +279,11 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(("the same sweep over 2 processes (--workers 2)",
                          f"{w['sweep_par']:.1f} s",
                          f"{w['sweep_par'] / w['replay_disk']:.1f}x replay"))
-        sim = simulate_row(a.duration)
-        rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
-                     f"{sim:.2f} s", f"{a.duration / sim:.1f}x real time"))
+    sim, sim_log = simulate_row(a.duration, a.repeat)
+    rows.append((f"simulate sim_b_flyable {a.duration:g} s (500 Hz control, no images)",
+                 f"{sim:.2f} s", f"{a.duration / sim:.0f}x real time"))
+    rows.append(("  the same written to its MCAP log (the command's work)", f"{sim_log:.2f} s",
+                 f"{a.duration / sim_log:.0f}x real time"))
     if a.long:
         from bench_replay_long import CACHE, concatenated, measure
 
