@@ -319,7 +319,7 @@ def test_a_full_disk_names_the_file_exits_2_and_keeps_the_rest(sim_log, tmp_path
                                                                monkeypatch):
     import errno
 
-    def full(df, path):
+    def full(df, path, *a, **k):  # noqa: ANN002, ANN003
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr("quadlog.whatif.outputs.write_frame", full)
