@@ -18,7 +18,6 @@ one row.
 
 from __future__ import annotations
 
-import heapq
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -369,46 +368,67 @@ class BulkWriter:
                                seq0 + np.arange(n)])
         wr = np.flatnonzero(steps < n)
         wr = wr[np.lexsort((pseq[wr], logs[wr], steps[wr]))]
-        # every message as the heap holds it: (log time, push order, topic, bytes)
-        allents: list[Any] = list(heap)
-        allents.extend([None] * n)
-        lg_l = log_new.tolist()
-        for i, (e, _) in enumerate(parts):
-            pos = np.flatnonzero(part_of == i)
-            topic, data, size, n_old = e.topic, e.data, e.size, len(heap)
-            for p, r in zip(pos.tolist(), idx[pos].tolist(), strict=True):
-                allents[n_old + p] = (lg_l[p], seq0 + p, topic,
-                                      data[r * size:(r + 1) * size] if e.offsets is None
-                                      else e.record(r))
-        # the written messages in order: their bytes, topics, log times; then the late ones
-        # (a log time below the newest written before it), the per-topic sequence numbers
-        ents = [allents[j] for j in wr.tolist()]
+        # per message (held ones first, then the new in push order): its topic's number
+        n_old = len(heap)
+        names = sorted({h[2] for h in heap} | {e.topic for e, _ in parts})
+        tnum = {t: i for i, t in enumerate(names)}
+        tid = np.concatenate([np.array([tnum[h[2]] for h in heap], dtype=np.int64),
+                              np.array([tnum[e.topic] for e, _ in parts],
+                                       dtype=np.int64)[part_of]])
+
+        def datas(js: np.ndarray) -> np.ndarray:
+            """The bytes of messages js (held: from the heap's tuples; new: cut from their
+            block), as an object array in the order of js."""
+            out = np.empty(js.shape[0], dtype=object)
+            old = js < n_old
+            out[old] = [heap[j][3] for j in js[old].tolist()]
+            new = js - n_old
+            for i, (e, _) in enumerate(parts):
+                sel = np.flatnonzero(~old & (part_of[np.maximum(new, 0)] == i))
+                if sel.size:
+                    d, z = e.data, e.size
+                    rows = idx[new[sel]].tolist()
+                    out[sel] = ([d[r * z:(r + 1) * z] for r in rows] if e.offsets is None
+                                else [e.record(r) for r in rows])
+            return out
+
+        # the written messages in order: log times, the late ones (a log time below the
+        # newest written before it), the per-topic sequence numbers and counts
         lts = logs[wr]
+        tw = tid[wr]
         last = self._last_written_ns
         if lts.shape[0]:
             prev = np.maximum.accumulate(np.concatenate([[last], lts]))
             for k in np.flatnonzero(lts < prev[:-1]).tolist():
-                self._late(ents[k][2], int(lts[k]))
+                self._late(names[int(tw[k])], int(lts[k]))
             self._last_written_ns = int(prev[-1])
-        seqs = np.empty(len(ents), dtype=np.int64)
+        seqs = np.empty(lts.shape[0], dtype=np.int64)
         seq, written = self._seq, self.stats.written
-        for k, ent in enumerate(ents):
-            topic = ent[2]
-            seqs[k] = seq[topic]
-            seq[topic] += 1
-            written[topic] += 1
+        for t in np.unique(tw).tolist():
+            m = tw == t
+            c = int(m.sum())
+            seqs[m] = seq[names[t]] + np.arange(c)
+            seq[names[t]] += c
+            written[names[t]] += c
+        data_w = datas(wr)
         # the channels registered where their first message was pushed: the writes before
         # that push step first
         cuts = [int(np.searchsorted(steps[wr], reg[0], side="left")) for reg in regs]
         a = 0
-        for cut, reg in [*zip(cuts, regs, strict=True), (len(ents), None)]:
-            for b0 in range(a, cut, _BATCH):
-                b1 = min(cut, b0 + _BATCH)
-                self._backend.write_block([self._conns[e[2]][0] for e in ents[b0:b1]],
-                                          lts[b0:b1], seqs[b0:b1], [e[3] for e in ents[b0:b1]])
+        for cut, reg in [*zip(cuts, regs, strict=True), (lts.shape[0], None)]:
+            if cut > a:
+                conn_of = np.empty(len(names), dtype=object)
+                conn_of[:] = [self._conns[t][0] if t in self._conns else None for t in names]
+                for b0 in range(a, cut, _BATCH):
+                    b1 = min(cut, b0 + _BATCH)
+                    self._backend.write_block(conn_of[tw[b0:b1]].tolist(), lts[b0:b1],
+                                              seqs[b0:b1], data_w[b0:b1].tolist())
             if reg is not None:
                 self._connection(reg[1], reg[2])
             a = max(a, cut)
-        held = [allents[j] for j in np.flatnonzero(steps >= n).tolist()]
-        heapq.heapify(held)
-        self._heap = held
+        # the rest is held: (log time, push order, topic, bytes), a sorted list is a heap
+        hj = np.flatnonzero(steps >= n)
+        hj = hj[np.lexsort((pseq[hj], logs[hj]))]
+        self._heap = list(zip(logs[hj].tolist(), pseq[hj].tolist(),
+                              [names[t] for t in tid[hj].tolist()], datas(hj).tolist(),
+                              strict=True))

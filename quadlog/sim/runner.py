@@ -383,6 +383,9 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
     if S is not None:
         S.camera_info(t0, camera) if cam_cfg.enabled else None
     frame_parts: list[tuple[Any, int]] = []  # the camera events' messages (key: event order)
+    # the camera events' tag poses and flows (key, stamp, log, values...), encoded in bulk
+    tags: list[tuple[int, int, int, np.ndarray, np.ndarray]] = []
+    flows: list[tuple[int, int, int, np.ndarray]] = []
     imu_fed = 0  # IMU samples handed to imu_hist (the vision estimator's history)
 
     def feed_imu() -> None:
@@ -446,11 +449,9 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 frame_parts.append((S.encode_image(one_s, gray, one_l), key))
                 frame_parts.append((S.encode_camera_info(one_s, camera, one_l), key + 1))
             if tag is not None:
-                frame_parts.append((S.encode_tag_pose(one_s, tag[0][None], tag[1][None],
-                                                      one_l), key + 2))
+                tags.append((key + 2, stp[0], stp[1], tag[0], tag[1]))
                 counts["tag_poses"] += 1
-            frame_parts.append((S.encode_relative_velocity(one_s, ev_flow[None], one_l),
-                                key + 3))
+            flows.append((key + 3, stp[0], stp[1], ev_flow))
         elif stp is None:
             counts["dropped"] += 1
 
@@ -516,8 +517,10 @@ def simulate(scenario: Scenario, *, seed: int | None = None, duration_s: float |
                 raise diverged(e)
         if S is not None:
             _flush(S, flushed, I, E_of, EV_T, ROWS, RS, CS, IMU_OUT, IMU_S, MOC_OUT, m_st, m_lg,
-                   m_ok, TRU_OUT, t0, mixer is not None, frame_parts)
+                   m_ok, TRU_OUT, t0, mixer is not None, frame_parts, tags, flows)
             frame_parts.clear()
+            tags.clear()
+            flows.clear()
         if progress is not None:
             progress(min(float(EV_T[e - 1]) * 1e-9, dur_s))
 
@@ -562,10 +565,19 @@ def _flush(S: Any, done: list[int], I: np.ndarray, E_of: list[np.ndarray], EV_T:
            ROWS: np.ndarray, RS: np.ndarray, CS: np.ndarray, IMU_OUT: np.ndarray,
            IMU_S: np.ndarray, MOC_OUT: np.ndarray, m_st: np.ndarray, m_lg: np.ndarray,
            m_ok: np.ndarray, TRU_OUT: np.ndarray, t0: int, motors: bool,
-           frame_parts: list[tuple[Any, int]]) -> None:
+           frame_parts: list[tuple[Any, int]], tags: list[tuple], flows: list[tuple]) -> None:
     """The messages of the events processed since the last flush, encoded in bulk from the
     loop's arrays and queued in the per-message path's order (quadlog.bagio.bulk)."""
     parts: list[tuple[Any, Any]] = list(frame_parts)
+    # the camera frames' tag poses and optical flow
+    if tags:
+        tk, ts, tl, tv, tR = zip(*tags, strict=True)
+        parts.append((S.encode_tag_pose(np.array(ts), np.array(tv), np.array(tR),
+                                        log_ns=np.array(tl)), np.array(tk)))
+    if flows:
+        fk, fs, fl, fv = zip(*flows, strict=True)
+        parts.append((S.encode_relative_velocity(np.array(fs), np.array(fv),
+                                                 log_ns=np.array(fl)), np.array(fk)))
     K = _KEYS
     # control: the controller's state, the command, the relative state, the applied wrench
     a, b = done[0], int(I[_lp.I_NROWS])
