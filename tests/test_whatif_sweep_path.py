@@ -117,7 +117,8 @@ def test_a_sweep_on_threads_flies_the_same_runs_as_one_after_the_other(monkeypat
 def test_a_reflight_announces_compiling_only_for_the_loop_it_flies(monkeypatch):
     """The notice ("compiling the simulation core") is for what runs: the re-flight's loop,
     not the stack's or the plant's entries it builds but does not call (a warm cache printed
-    it for them in every what-if process)."""
+    it for them in every what-if process, and in the replay: the stack and the plant now say
+    it at their first compiled call, not when built)."""
     import quadlog._jit as J
     from quadlog.controllers import kernel as K
     from quadlog.whatif import loop as L
@@ -137,4 +138,5 @@ def test_a_reflight_announces_compiling_only_for_the_loop_it_flies(monkeypatch):
     asked.clear()
     osqp = sc.config.with_overrides({"controller": {"qp_solver": "osqp"}})
     reflight(inp, osqp, estimator="ideal", actuator_limits=False)
-    assert asked == [(L.run, K.call)]  # the QP in Python: the stack's entry runs too
+    assert asked[0] == (L.run, K.call)  # the QP in Python: the stack's entry runs too
+    assert set(asked[1:]) <= {(K.call,)}

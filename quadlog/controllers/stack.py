@@ -245,9 +245,7 @@ class ControllerStack:
         self._osqp: _cbf.OsqpCbfSolver | None = None
         if c.qp_solver == "osqp" and not c.apf and c.cbf:
             self._osqp = _cbf.OsqpCbfSolver()
-        from quadlog._jit import compiling_notice
-
-        compiling_notice(_k.call)
+        self._announced = False  # the compiling notice, at the first compiled call
 
     # ------------------------------------------------------------------ state
     @property
@@ -316,6 +314,11 @@ class ControllerStack:
 
     def _call(self, op: int, t: float, dt: float, X: np.ndarray, use_ua: bool, O: np.ndarray
               ) -> None:
+        if not self._announced:  # here, not when built: a loop may use P and S itself
+            from quadlog._jit import compiling_notice
+
+            compiling_notice(self._k.call)
+            self._announced = True
         code = self._k.call(op, self.P, self.S, t, dt, X, use_ua, self._W, O)
         if code:
             self._raise(code, t, dt)

@@ -289,9 +289,7 @@ class QuadPlant:
         self.y = np.zeros(13)
         self.y[6] = 1.0
         self.t = 0.0
-        from quadlog._jit import compiling_notice
-
-        compiling_notice(_dyn.plant_advance)
+        self._announced = False  # the compiling notice, at the first compiled advance
 
     @property
     def ground_z(self) -> float | None:
@@ -448,6 +446,11 @@ class QuadPlant:
                  tau: Sequence[float], lag: tuple[MotorLag, Any, QuadXMixer] | None,
                  D: DistArrays) -> float:
         """The compiled advance (quadlog.sim.dynamics.plant_advance); returns the time."""
+        if not self._announced:  # here, not when built: a loop may fly the plant's arrays
+            from quadlog._jit import compiling_notice
+
+            compiling_notice(_dyn.plant_advance)
+            self._announced = True
         if lag is not None:
             lg, T_sp, mixer = lag
             L = (lg.T, np.asarray(T_sp, dtype=np.float64).reshape(4), lg.tau_m, mixer.A)
