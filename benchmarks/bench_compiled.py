@@ -6,15 +6,18 @@ time or to the replay measured in the same run. A benchmark, not a test: prints 
 
 Rows:
 1. the stack step inside a compiled loop (closed-form CBF, the default config): a compiled
-   loop of ``kernel.step`` over recorded inputs, per step; and ``ControllerStack.step`` from
-   Python (one compiled call per step) for comparison;
+   loop of ``kernel.step`` over recorded inputs, per step (the fastest of many chunks of 1000
+   steps); ``ControllerStack.step`` from Python (one compiled call per step) for comparison;
+   and the structure-of-arrays prototype: 100 candidates (kp values) stepping together, one
+   step of all before the next, against the same 100 flown one after the other;
 2. one re-flight of ``--duration`` s at 200 Hz (plant at 1 kHz + stack + per-motor limits,
    PX4 desaturation and the motors' lag), in this process, after a warm-up;
 3. whatif, 1 candidate, the library call against the logged-state replay of the same log
    (bench_whatif's measurement; both without report and overlay);
 4. a whatif sweep of ``--sweep`` candidates (kp values) on the same log, summary only (no
-   traces, report or overlay), in this process (the default for compiled re-flights) and
-   over 2 worker processes (``workers=2``): the faster is the default;
+   traces, report or overlay): in this process on one thread per core (the default for
+   compiled re-flights: the compiled loop releases the GIL), on one thread (``workers=1``)
+   and over 2 worker processes (``workers=2``);
 5. ``simulate`` of sim_b_flyable for ``--duration`` s at its 500 Hz control, no images: the
    flight alone and written to its MCAP log (what ``quadlog simulate`` does after start-up);
 6. the logged replay (``replay()`` in memory) of the 200 Hz log: wall time and CPU time of the
@@ -31,6 +34,7 @@ and cached start-up is printed on the first line).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import subprocess
@@ -46,8 +50,12 @@ def _best(fn, repeat: int) -> float:  # noqa: ANN001
     return min(fn() for _ in range(repeat))
 
 
-def stack_rows(repeat: int) -> tuple[float, float]:
-    """(us per step in a compiled loop, us per step from Python)."""
+def stack_rows(repeat: int) -> tuple[float, float, float, float]:
+    """(us per step in a compiled loop, us per step from Python, us per candidate-step of
+    100 candidates stepping together (structure of arrays), us per step of the same 100 one
+    after the other). The compiled figures are the fastest of many chunks of 1000 steps (on
+    a shared machine a whole 20000-step loop is nearly always pre-empted: the minimum of
+    short chunks is the step's own cost)."""
     import numpy as np
 
     from quadlog._jit import jit
@@ -63,6 +71,26 @@ def stack_rows(repeat: int) -> tuple[float, float]:
             acc += O[0]
         return acc
 
+    @jit
+    def soa(PP, SS, t, dt, XS, W, O):  # noqa: ANN001, ANN202
+        """The prototype of many candidates stepping together: candidate j's parameters and
+        state are row j of PP, SS; every step flies all of them before the next."""
+        acc = 0.0
+        for i in range(XS.shape[0]):
+            for j in range(PP.shape[0]):
+                K.step(PP[j], SS[j], t[i], dt, XS[i], False, W, O)
+                acc += O[0]
+        return acc
+
+    @jit
+    def aos(PP, SS, t, dt, XS, W, O):  # noqa: ANN001, ANN202
+        acc = 0.0
+        for j in range(PP.shape[0]):
+            for i in range(XS.shape[0]):
+                K.step(PP[j], SS[j], t[i], dt, XS[i], False, W, O)
+                acc += O[0]
+        return acc
+
     cfg = load_config()
     n = 20000
     rng = np.random.default_rng(0)
@@ -73,13 +101,36 @@ def stack_rows(repeat: int) -> tuple[float, float]:
     XS[:, 15:18] = 0.1 * rng.normal(size=(n, 3))
     t = np.arange(n) * 0.005
     P, W, O = K.params(cfg), np.zeros(K.NW), np.zeros(K.NO)
-    loop(P, K.new_state(), t, 0.005, XS[:10], W, O)  # compile / load
+    S0 = K.new_state()
+    loop(P, S0, t, 0.005, XS, W, O)  # compile / load, and a state well into a run
+    m, chunks = 1000, max(100, 100 * repeat)
 
     def compiled() -> float:
-        S = K.new_state()
-        t0 = time.perf_counter()
-        loop(P, S, t, 0.005, XS, W, O)
-        return (time.perf_counter() - t0) / n * 1e6
+        best = math.inf
+        for r in range(chunks):
+            i = (r * m) % (n - m)
+            S = S0.copy()
+            t0 = time.perf_counter()
+            loop(P, S, t[i:i + m], 0.005, XS[i:i + m], W, O)
+            best = min(best, (time.perf_counter() - t0) / m)
+        return best * 1e6
+
+    nc = 100
+    PP = np.tile(P, (nc, 1))
+    PP[:, K.P_KP] *= np.linspace(0.5, 1.5, nc)
+    soa(PP, np.tile(S0, (nc, 1)), t[:2], 0.005, XS[:2], W, O)
+    aos(PP, np.tile(S0, (nc, 1)), t[:2], 0.005, XS[:2], W, O)
+    k = 50
+
+    def together(fn) -> float:  # noqa: ANN001
+        best = math.inf
+        for r in range(max(20, 10 * repeat)):
+            i = (r * k) % (n - k)
+            SS = np.tile(S0, (nc, 1))
+            t0 = time.perf_counter()
+            fn(PP, SS, t[i:i + k], 0.005, XS[i:i + k], W, O)
+            best = min(best, (time.perf_counter() - t0) / (k * nc))
+        return best * 1e6
 
     rows = [(float(t[i]), 0.005, XS[i, 0:3].tolist(), XS[i, 3:6].tolist(), np.eye(3),
              XS[i, 15:18].tolist()) for i in range(4000)]
@@ -91,7 +142,7 @@ def stack_rows(repeat: int) -> tuple[float, float]:
             st.step(*r)
         return (time.perf_counter() - t0) / len(rows) * 1e6
 
-    return _best(compiled, repeat), _best(python, repeat)
+    return compiled(), _best(python, repeat), together(soa), together(aos)
 
 
 def reflight_row(duration: float, repeat: int) -> tuple[float, str]:
@@ -163,7 +214,8 @@ def whatif_rows(duration: float, n_sweep: int, repeat: int) -> dict[str, float]:
             cands = [(f"kp{i:03d}", cand[1].with_overrides(
                 {"controller": {"kp": float(base) * (0.5 + i / max(1, n_sweep - 1))}}))
                 for i in range(n_sweep)]
-            for key, w in (("sweep", None), ("sweep_par", 2)):  # in process (the default), 2
+            # in process on a thread per core (the default), on one thread, over 2 processes
+            for key, w in (("sweep", None), ("sweep_1", 1), ("sweep_par", 2)):
                 t0 = time.perf_counter()
                 whatif(log, candidates=cands, out_dir=tmp / key, report=False, overlay=False,
                        traces=False, workers=w)
@@ -256,10 +308,12 @@ def main(argv: list[str] | None = None) -> int:
     cold, cached = startup_row()
     print(f"first stack step of a fresh process: {cold:.1f} s cold (compiling), "
           f"{cached:.2f} s with the cache")
-    us_c, us_py = stack_rows(a.repeat)
+    us_c, us_py, us_soa, us_aos = stack_rows(a.repeat)
     rf, rf_status = reflight_row(a.duration, a.repeat)
     rows = [("stack step in a compiled loop (closed-form CBF)", f"{us_c:.2f} us", ""),
             ("stack step from Python (ControllerStack.step)", f"{us_py:.1f} us", ""),
+            ("100 candidates stepping together (SoA prototype), per step", f"{us_soa:.2f} us",
+             f"{us_soa / us_aos:.2f}x one after the other ({us_aos:.2f} us)"),
             (f"one {a.duration:g} s re-flight at 200 Hz (motors on; {rf_status})", f"{rf:.3f} s",
              f"{a.duration / rf:.0f}x real time")]
     rw, rc = replay_row(a.duration, a.repeat)
@@ -274,8 +328,10 @@ def main(argv: list[str] | None = None) -> int:
                  ("whatif, 1 candidate (library call, no report/overlay)",
                   f"{w['whatif_1']:.2f} s", f"{w['whatif_1'] / w['replay_disk']:.2f}x replay")]
         if "sweep" in w:
-            rows.append((f"whatif sweep of {a.sweep} candidates, no traces, in process",
+            rows.append((f"whatif sweep of {a.sweep} candidates, no traces (threads)",
                          f"{w['sweep']:.1f} s", f"{w['sweep'] / w['replay_disk']:.1f}x replay"))
+            rows.append(("the same sweep on one thread (--workers 1)", f"{w['sweep_1']:.1f} s",
+                         f"{w['sweep_1'] / w['replay_disk']:.1f}x replay"))
             rows.append(("the same sweep over 2 processes (--workers 2)",
                          f"{w['sweep_par']:.1f} s",
                          f"{w['sweep_par'] / w['replay_disk']:.1f}x replay"))

@@ -82,3 +82,61 @@ def test_qp_status_counts_are_each_rows_text_counted():
     got = cbf_activity(np.zeros(5000, bool), z, z, np.zeros(5000), st, np.zeros(5000))
     assert got["qp_status_counts"] == dict(sorted(Counter(str(s) for s in st).items()))
     assert list(got["qp_status_counts"]) == sorted(got["qp_status_counts"])
+
+
+def test_a_sweep_on_threads_flies_the_same_runs_as_one_after_the_other(monkeypatch):
+    import threading
+
+    import quadlog.executor
+    import quadlog.whatif.api as api
+
+    sc, res, inp = _flight()
+    kp = sc.config.controller.kp
+    cands = [(f"kp{i}", sc.config.with_overrides({"controller": {"kp": kp * f}}))
+             for i, f in enumerate((0.7, 0.9, 1.1, 1.3))]
+    kw = dict(baseline_config=sc.config, reconstruction=inp, logged=(res.p, None),
+              actuator_limits=False, estimator="ideal")
+    serial = whatif(None, candidates=cands, workers=1, **kw)
+    monkeypatch.setattr(quadlog.executor, "default_workers", lambda: 2)
+    seen: set[str] = set()
+    fly = api.run_reflight_task
+
+    def spy(task):  # noqa: ANN001, ANN202
+        seen.add(threading.current_thread().name)
+        return fly(task)
+
+    monkeypatch.setattr(api, "run_reflight_task", spy)
+    threaded = whatif(None, candidates=cands, **kw)  # workers=None: threads, one per core
+    assert any(n.startswith("whatif") for n in seen)  # the pool's threads flew runs
+    assert [r.name for r in threaded.runs] == [r.name for r in serial.runs]
+    for a, b in zip(serial.runs, threaded.runs, strict=True):
+        assert a.figures == b.figures and a.verdicts == b.verdicts and a.status == b.status
+        assert a.traces.equals(b.traces)
+
+
+def test_a_reflight_announces_compiling_only_for_the_loop_it_flies(monkeypatch):
+    """The notice ("compiling the simulation core") is for what runs: the re-flight's loop,
+    not the stack's or the plant's entries it builds but does not call (a warm cache printed
+    it for them in every what-if process, and in the replay: the stack and the plant now say
+    it at their first compiled call, not when built)."""
+    import quadlog._jit as J
+    from quadlog.controllers import kernel as K
+    from quadlog.whatif import loop as L
+
+    sc, _, inp = _flight()  # the simulator announces its own entries
+    asked: list[tuple[object, ...]] = []
+    real = J.compiling_notice
+
+    def record(*ds):  # noqa: ANN002, ANN202
+        if not J._quiet.get():
+            asked.append(ds)
+        return real(*ds)
+
+    monkeypatch.setattr(J, "compiling_notice", record)
+    reflight(inp, sc.config, estimator="ideal", actuator_limits=False)
+    assert asked == [(L.run,)]
+    asked.clear()
+    osqp = sc.config.with_overrides({"controller": {"qp_solver": "osqp"}})
+    reflight(inp, osqp, estimator="ideal", actuator_limits=False)
+    assert asked[0] == (L.run, K.call)  # the QP in Python: the stack's entry runs too
+    assert set(asked[1:]) <= {(K.call,)}
