@@ -833,8 +833,9 @@ def _run(tasks: list[ReflightTask], workers: int | None, scheduler: str | None,
         # compiled loop releases the GIL (quadlog._jit.jit: nogil), so one thread per core
         # flies while the others do their Python part, with no inputs or traces shipped
         # between processes and one prepared input for every run (100 candidates on the
-        # 60 s Sim B flyable log, summary only, 2 cores at load ~6: 37.5 s on one thread,
-        # 70.8 s over 2 worker processes; benchmarks/bench_compiled.py). workers=N still asks
+        # 60 s Sim B flyable log, summary only, 2 shared cores: 8.3 s here against 12.1 s on
+        # one thread at load 5.5, 10.2 s against 9.3 s at load 5 when no core was free;
+        # 16.8 s over 2 worker processes; benchmarks/bench_compiled.py). workers=N still asks
         # for processes. Stepping the candidates together (structure of arrays) does not pay
         # either: 0.99x the per-step time of flying them one after the other (the prototype
         # row of bench_compiled)
