@@ -139,7 +139,8 @@ def compiling_notice(*dispatchers: Any) -> None:
     if _noticed or _quiet.get():
         return
     for d in dispatchers:
-        if d.signatures:
+        # a plain function (NUMBA_DISABLE_JIT=1, or a test's stand-in) compiles nothing
+        if not hasattr(d, "signatures") or d.signatures:
             continue
         try:
             cached = _has_index(d)

@@ -80,3 +80,13 @@ def test_cli_help_imports_no_compiler() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "False False"
+
+
+def test_the_notice_ignores_a_function_that_compiles_nothing(monkeypatch, capsys):
+    """With NUMBA_DISABLE_JIT=1 (or a stand-in) an entry point is a plain function: no
+    notice, no AttributeError."""
+    from quadlog import _jit
+
+    monkeypatch.setattr(_jit, "_noticed", False)
+    _jit.compiling_notice(lambda: None)
+    assert capsys.readouterr().err == "" and _jit._noticed is False
