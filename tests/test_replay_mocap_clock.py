@@ -275,3 +275,26 @@ def test_a_mocap_truth_is_put_on_the_imus_clock_when_the_rule_removes_the_offset
     print(f"mocap truth vs the simulator's: {1e3 * rms(as_stamped):.2f} mm on its stamps, "
           f"{1e3 * rms(shifted):.2f} mm with {1e3 * clk['removed_s']:+.2f} ms removed")
     assert rms(shifted) < 0.5 * rms(as_stamped)
+
+
+def test_a_long_window_is_fitted_on_its_middle_by_both(
+        flights: dict[float, Path], runs: dict[float, tuple[dict[str, Any], dict[str, Any]]],
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The fit uses at most MAX_FIT_SPAN_S of the window, its middle (an hour-long window's
+    IMU prediction peaked at 2.1 GB): the replay and the what-if bound it alike, so they still
+    read the same fit; here the bound is lowered under the 4 s flight to exercise it."""
+    from quadlog.estimation import clock_inputs as CI
+    from quadlog.replay.api import replay
+    from quadlog.whatif.api import whatif
+
+    assert CI.fit_span((0.0, 100.0)) == (0.0, 100.0)
+    assert CI.fit_span((0.0, 300.0)) == (90.0, 210.0)
+    monkeypatch.setattr(CI, "MAX_FIT_SPAN_S", 2.0)
+    rep = replay(flights[0.010], state_source="logged", report=False, overlay=False)
+    wi = whatif(flights[0.010], out_dir=tmp_path / "wi", reconstruct_only=True, report=False,
+                overlay=False)
+    clk, rec = rep.summary.to_dict()["mocap_clock"], dict(wi.reconstruction)
+    assert clk["fit_s"] == rec["mocap_clock_fit_s"]
+    assert clk["sigma_s"] == rec["mocap_clock_fit_sigma_s"]
+    whole = runs[0.010][0]["mocap_clock"]
+    assert clk["sigma_s"] > whole["sigma_s"]  # half the samples: a less certain fit

@@ -37,6 +37,11 @@ MIN_JITTER_S = 1e-5
 MIN_IMU_SAMPLES = 8
 #: the reason of a fit not made for want of an accelerometer (none, or one that reads all zero)
 NO_ACCELEROMETER = "no accelerometer: the mocap clock is not fitted"
+#: the longest span [s] the mocap clock fit uses: the offset is one constant, and 120 s of a
+#: landing give it a sigma well under a millisecond (segments of a few seconds each), while the
+#: IMU's prediction over a whole hour-long window (InertialModel on ~2 M grid points, several
+#: (n, 9) arrays) peaked at 2.1 GB in a 60-min replay (benchmarks/bench_replay_long.py)
+MAX_FIT_SPAN_S = 120.0
 #: (f (N,), tau (N, 3)) -> (f, tau, saturated (N,) bool): the config's mixer on each command
 MixerFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -115,6 +120,26 @@ def filter_span(cmd: Commands, window_s: float, bandwidth_hz: float) -> tuple[fl
     (max(3 / bandwidth, 2 x the Savitzky-Golay window)), within the command span."""
     margin = max(3.0 / bandwidth_hz, 2.0 * window_s)
     return (max(cmd.tc_all[0], cmd.t_s[0] - margin), min(cmd.tc_all[-1], cmd.t_s[-1] + margin))
+
+
+def fit_span(span: tuple[float, float]) -> tuple[float, float]:
+    """The part of the filters' ``span`` the clock fit uses: all of it up to MAX_FIT_SPAN_S,
+    else the MAX_FIT_SPAN_S in its middle (the analysis window is the airborne one: its middle
+    is flight, its ends may be take-off and touch-down)."""
+    if span[1] - span[0] <= MAX_FIT_SPAN_S:
+        return span
+    mid = 0.5 * (span[0] + span[1])
+    return (mid - 0.5 * MAX_FIT_SPAN_S, mid + 0.5 * MAX_FIT_SPAN_S)
+
+
+def fit_model(imu: ImuOnClock, span: tuple[float, float], wrench: AppliedWrench, m: float,
+              g: float, path: str | None = None
+              ) -> tuple[InertialModel, np.ndarray, np.ndarray, np.ndarray]:
+    """(model, tk, Rk, raw d_f): the IMU's prediction :func:`fit_clock` fits the mocap clock
+    on, over :func:`fit_span` of ``span``."""
+    fs = fit_span(span)
+    tk, Rk, raw0 = world_accel(imu, fs, wrench, m, path)
+    return InertialModel.build(tk, raw0, Rk, wrench, m, g, fs), tk, Rk, raw0
 
 
 @dataclass(frozen=True)
@@ -267,7 +292,6 @@ def fit_mocap_clock(streams: Mapping[str, Any], cfg: Any, *, t0_s: float | None 
     imu = imu_on_clock(streams["imu"], cmd.base, span, "auto", dropped)
     if not imu.has_accel:
         return ClockFit(why=NO_ACCELEROMETER)
-    tk, Rk, raw0 = world_accel(imu, span, wr.wrench, m, path)
-    model = InertialModel.build(tk, raw0, Rk, wr.wrench, m, g, span)
+    model, tk, Rk, raw0 = fit_model(imu, span, wr.wrench, m, g, path)
     return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m,
                      float(cmd.tc_all[-1] - cmd.tc_all[0]))
