@@ -290,10 +290,23 @@ def test_a_long_window_is_fitted_on_its_middle_by_both(
     assert CI.fit_span((0.0, 100.0)) == (0.0, 100.0)
     assert CI.fit_span((0.0, 300.0)) == (90.0, 210.0)
     monkeypatch.setattr(CI, "MAX_FIT_SPAN_S", 2.0)
+    from quadlog.whatif import reconstruct as RC
+
+    calls: list[str] = []
+    orig = CI.long_window_fit
+
+    def counted(*a: Any, **k: Any) -> Any:
+        calls.append("fit")
+        return orig(*a, **k)
+
+    # on the IMU around the fit's span only (never the whole stream), in both
+    monkeypatch.setattr(CI, "long_window_fit", counted)
+    monkeypatch.setattr(RC, "long_window_fit", counted)
     rep = replay(flights[0.010], state_source="logged", report=False, overlay=False)
     wi = whatif(flights[0.010], out_dir=tmp_path / "wi", reconstruct_only=True, report=False,
                 overlay=False)
     clk, rec = rep.summary.to_dict()["mocap_clock"], dict(wi.reconstruction)
+    assert calls == ["fit", "fit"]
     assert clk["fit_s"] == rec["mocap_clock_fit_s"]
     assert clk["sigma_s"] == rec["mocap_clock_fit_sigma_s"]
     whole = runs[0.010][0]["mocap_clock"]

@@ -132,6 +132,58 @@ def fit_span(span: tuple[float, float]) -> tuple[float, float]:
     return (mid - 0.5 * MAX_FIT_SPAN_S, mid + 0.5 * MAX_FIT_SPAN_S)
 
 
+#: what a long window's fit reads around its span [s]: room for the regular clock's blocks
+#: and the filters at its edges
+FIT_MARGIN_S = 1.0
+
+
+def stream_around(stream: Any, base: int, lo: float, hi: float, *names: str) -> Any:
+    """A stream's samples stamped within [lo, hi] [s from ``base``] (copies of that part
+    only: the fit of a long window never holds a whole stream)."""
+    from types import SimpleNamespace
+
+    ns = np.asarray(stream.stamp_ns, dtype=np.int64)
+    t = (ns - base) * 1e-9
+    k = np.flatnonzero((t >= lo) & (t <= hi))
+    return SimpleNamespace(stamp_ns=ns[k], role=getattr(stream, "role", ""),
+                           **{n: np.asarray(getattr(stream, n))[k] for n in names})
+
+
+def long_window_fit(cmd: Commands, applied: Any, actuators: str, vehicle: Any,
+                    mixer: MixerFn | None, imu_stream: Any, imu_stamps: str, tv: np.ndarray,
+                    p: np.ndarray, span: tuple[float, float], path: str | None = None
+                    ) -> ClockFit:
+    """The fit of a window longer than MAX_FIT_SPAN_S (``fit_span(span) != span``), the same
+    for the replay and the what-if, on what lies around the fit's span only (its margin
+    FIT_MARGIN_S): the commands and the wrench that acted (:func:`applied_wrench` on them),
+    the vehicle's mocap (``tv``, ``p``: sorted, on the window's clock), and the IMU, its
+    regular clock fitted on that part. An hour-long window's whole streams peaked at 2.1 GB
+    in the replay."""
+    m, g = float(vehicle.m), float(vehicle.g)
+    fs = fit_span(span)
+    lo, hi = fs[0] - FIT_MARGIN_S, fs[1] + FIT_MARGIN_S
+    k = (cmd.tc_all >= lo) & (cmd.tc_all <= hi)
+    if int(k.sum()) < 2:
+        return ClockFit(why=f"{int(k.sum())} commands in the fit's middle "
+                            f"{MAX_FIT_SPAN_S:g} s of the window")
+    near = Commands(ns=cmd.ns[k], f=cmd.f[k], tau=cmd.tau[k], sel=cmd.sel[k],
+                    stamp_ns=cmd.stamp_ns, base=cmd.base, t_s=cmd.t_s, tc_all=cmd.tc_all[k])
+    ap = (None if applied is None else
+          stream_around(applied, cmd.base, lo - 1.0, hi, "f", "tau"))
+    wrench = applied_wrench(vehicle, near, ap, actuators, mixer, [], path).wrench
+    j = (tv >= lo) & (tv <= hi)
+    imu = imu_on_clock(stream_around(imu_stream, cmd.base, lo, hi, "R", "omega", "accel"),
+                       cmd.base, fs, imu_stamps, [])
+    if not imu.usable:
+        return ClockFit(why=f"{imu.n_inside} IMU samples in the fit's middle "
+                            f"{MAX_FIT_SPAN_S:g} s of the window")
+    if not imu.has_accel:
+        return ClockFit(why=NO_ACCELEROMETER)
+    model, tk, Rk, raw0 = fit_model(imu, span, wrench, m, g, path)
+    return fit_clock(model, tv[j], p[j], tk, raw0, Rk, wrench, m,
+                     float(cmd.tc_all[-1] - cmd.tc_all[0]))
+
+
 def fit_model(imu: ImuOnClock, span: tuple[float, float], wrench: AppliedWrench, m: float,
               g: float, path: str | None = None
               ) -> tuple[InertialModel, np.ndarray, np.ndarray, np.ndarray]:
@@ -283,15 +335,20 @@ def fit_mocap_clock(streams: Mapping[str, Any], cfg: Any, *, t0_s: float | None 
     dropped: list[str] = []
     cmd = window_commands(streams["command"], t0_s, t1_s, dropped, path)
     span = filter_span(cmd, W, B)
-    wr = applied_wrench(veh, cmd, present(streams, APPLIED), "auto", mixer, dropped, path)
+    long = fit_span(span) != span
+    wr = (None if long else
+          applied_wrench(veh, cmd, present(streams, APPLIED), "auto", mixer, dropped, path))
     mv_ns, mv_p, _ = sorted_stream(streams["mocap_vehicle"], "p", "R", dropped=dropped,
                                    what="mocap of the vehicle")
     if len(mv_ns) < 2:
         return ClockFit(why=f"mocap of the vehicle: {len(mv_ns)} usable samples")
     tv = (mv_ns - cmd.base) * 1e-9
+    log_span = float(cmd.tc_all[-1] - cmd.tc_all[0])
+    if wr is None:
+        return long_window_fit(cmd, present(streams, APPLIED), "auto", veh, mixer,
+                               streams["imu"], "auto", tv, mv_p, span, path)
     imu = imu_on_clock(streams["imu"], cmd.base, span, "auto", dropped)
     if not imu.has_accel:
         return ClockFit(why=NO_ACCELEROMETER)
     model, tk, Rk, raw0 = fit_model(imu, span, wr.wrench, m, g, path)
-    return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m,
-                     float(cmd.tc_all[-1] - cmd.tc_all[0]))
+    return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m, log_span)

@@ -282,6 +282,9 @@ def _clock(log: Any, streams: _Streams, roles: dict[str, str], cfg: Config, win:
         why = f"{type(err).__name__}: {err}"
         warnings.append(f"mocap clock not fitted: {why}")
         return not_fitted(why), 0.0
+    finally:
+        # the fit's temporaries and the stream pages it touched, before the setup reads more
+        trim_heap()
 
 
 #: the onboard controller's internal states, recorded by ``quadlog simulate``

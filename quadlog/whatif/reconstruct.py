@@ -54,9 +54,9 @@ from quadlog.estimation.clock_inputs import (
     applied_wrench,
     filter_span,
     fit_clock,
-    fit_model,
     fit_span,
     imu_on_clock,
+    long_window_fit,
     present,
     sorted_stream,
     window_commands,
@@ -552,10 +552,11 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
         else:
             # the fit on at most MAX_FIT_SPAN_S of the span, as the replay's (the same model
             # when the span is shorter)
-            fm = ((model, tk, Rk, raw0) if fit_span(span) == span
-                  else fit_model(imu_c, span, wrench, m, g, path))
-            clk = fit_clock(fm[0], tv, mv_p, fm[1], fm[3], fm[2], wrench, m,
-                            float(tc_all[-1] - tc_all[0]))
+            log_span = float(tc_all[-1] - tc_all[0])
+            clk = (fit_clock(model, tv, mv_p, tk, raw0, Rk, wrench, m, log_span)
+                   if fit_span(span) == span else
+                   long_window_fit(cmd, _get(streams, APPLIED), actuators, veh, mixer, imu,
+                                   imu_stamps, tv, mv_p, span, path))
         trk, bias = _inertial_track(model, tv, mv_p, clk, WI, accel_bias != "none",
                                     f"{path or 'log'}: mocap of the vehicle")
         raw = raw0 - np.einsum("nij,j->ni", Rk, bias)
