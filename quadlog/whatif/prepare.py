@@ -122,6 +122,37 @@ def _baseline(baseline_config: Any) -> Config:
     return load_config(baseline_config)
 
 
+def _pad_from_candidates(cfg: Config, cands: list[Candidate], raw: Sequence[Any],
+                         sweep: str | None) -> tuple[Config, list[Candidate], str | None]:
+    """The pad (``[replay] target_position``) describes the flight, not the controller: given
+    in a candidate's file and not in the flown config, it is the flight's, for the baseline and
+    every candidate (which are built again on it). Candidates that give different pads are a
+    usage error (exit 2): one flight has one pad."""
+    from quadlog.replay.inputs import fixed_target
+
+    if fixed_target(cfg):
+        return cfg, cands, None
+    pads: dict[tuple[float, ...], list[Candidate]] = {}
+    for c in cands:
+        if fixed_target(c.config):
+            key = tuple(float(x) for x in c.config.replay.target_position)
+            pads.setdefault(key, []).append(c)
+    if not pads:
+        return cfg, cands, None
+    if len(pads) > 1:
+        raise UsageError("the candidates give different pads ([replay] target_position: "
+                         + "; ".join(f"{list(k)} in {', '.join(c.source for c in v)}"
+                                     for k, v in pads.items())
+                         + "); the pad describes the flight: give one, in every candidate "
+                           "or in --baseline-config")
+    ((pad, who),) = pads.items()
+    src = who[0].config.origin("replay", "target_position") or who[0].source
+    base = cfg.with_overrides({"replay": {"target_position": list(pad)}}, source=src)
+    return (base, build_candidates(base, raw, sweep),
+            f"the pad [replay] target_position = {list(pad)} is taken from {src}: it "
+            "describes the flight, so the baseline and every candidate land on it")
+
+
 def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
                  linfo: dict[str, Any], candidates: Sequence[Any], sweep: str | None,
                  adjust: Callable[[Config], Config] | None = None, config_base: str = "flown",
@@ -152,6 +183,9 @@ def _reconstruct(log: Any, log_path: Path, baseline_config: Any, profile: str,
         notes = [n.replace("the config differs", "the baseline config differs")
                  for n in notes]
         cands = build_candidates(cfg, candidates, sweep)
+        cfg, cands, pad_note = _pad_from_candidates(cfg, cands, candidates, sweep)
+        if pad_note:
+            notes.append(pad_note)
         streams = read_streams(lg, stamps=cfg.replay.stamps)
         # what the reader found (a cut file, recovered chunks, a pose that is an onboard
         # estimate, not motion capture) reaches whatif.json's warnings

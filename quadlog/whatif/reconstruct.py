@@ -410,7 +410,8 @@ def reconstruct(streams_or_log: Mapping[str, Any] | Any, cfg: Config, *,
             f"{', no '.join(ROLE_TEXT[r] for r in missing)} in the log (the initial state, "
             "the target's trajectory and the disturbances need mocap of both bodies and the "
             "commands"
-            + ("; a target at rest can be given as a fixed pad, [replay] target_position"
+            + ("; a target at rest can be given as a fixed pad, [replay] target_position "
+               "in --baseline-config or a -c file"
                if "mocap_target" in missing else "")
             + f"); {_options_text(opts)}", path=path)
 
