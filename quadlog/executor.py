@@ -81,12 +81,15 @@ class _Captured:
     warnings: list[tuple[str, str, int, int]]
 
 
-def _call_capturing(task_fn: Callable[[Any], Any], task: Any) -> _Captured:
-    """Run ``task_fn(task)`` in a worker with its RuntimeWarnings counted instead of printed
-    (the worker's stderr is the terminal's; its lines would land among the progress bar)."""
+@contextlib.contextmanager
+def runtime_warnings_to(count: Callable[[str, str, int, int], None]) -> Iterator[None]:
+    """Inside the block every RuntimeWarning (numpy's division by zero, invalid value,
+    overflow) goes to ``count(message, filename, lineno, n)`` instead of stderr, ``n`` the
+    occurrences it stands for (a worker's :class:`WorkerWarning` carries its count); other
+    warnings are shown as before. Used by the workers (:func:`_call_capturing`) and by the
+    CLI, which prints each place once with its count."""
     import warnings
 
-    seen: dict[tuple[str, str, int], int] = {}
     orig = warnings.showwarning
 
     def show(message: Any, category: type[Warning], filename: str, lineno: int,
@@ -94,12 +97,23 @@ def _call_capturing(task_fn: Callable[[Any], Any], task: Any) -> _Captured:
         if not issubclass(category, RuntimeWarning):
             orig(message, category, filename, lineno, file, line)
             return
-        key = (str(message), str(filename), int(lineno))
-        seen[key] = seen.get(key, 0) + getattr(message, "count", 1)
+        count(str(message), str(filename), int(lineno), int(getattr(message, "count", 1)))
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", RuntimeWarning)
         warnings.showwarning = show
+        yield
+
+
+def _call_capturing(task_fn: Callable[[Any], Any], task: Any) -> _Captured:
+    """Run ``task_fn(task)`` in a worker with its RuntimeWarnings counted instead of printed
+    (the worker's stderr is the terminal's; its lines would land among the progress bar)."""
+    seen: dict[tuple[str, str, int], int] = {}
+
+    def count(msg: str, filename: str, lineno: int, n: int) -> None:
+        seen[(msg, filename, lineno)] = seen.get((msg, filename, lineno), 0) + n
+
+    with runtime_warnings_to(count):
         res = task_fn(task)
     return _Captured(res, [(m, f, n, c) for (m, f, n), c in seen.items()])
 

@@ -193,32 +193,24 @@ def _runtime_warnings_as_lines() -> Iterator[None]:
     count when the command ends, instead of Python's two-line warning text on stderr. Those of
     the worker processes (batch, whatif, tune) come back with each task's result and are
     counted here the same way (quadlog.executor.WorkerWarning)."""
-    import warnings
+    from quadlog.executor import runtime_warnings_to
 
     seen: dict[tuple[str, str], int] = {}
-    orig = warnings.showwarning
 
-    def show(message: Any, category: type[Warning], filename: str, lineno: int,
-             file: Any = None, line: str | None = None) -> None:
-        if not issubclass(category, RuntimeWarning):
-            orig(message, category, filename, lineno, file, line)
-            return
+    def count(message: str, filename: str, lineno: int, n: int) -> None:
         # the place relative to the folder holding the package (quadlog/bagio/x.py, or
         # tests/x.py in a checkout), whatever that folder is called; else the file's name
         f = Path(filename).resolve()
         place = f.relative_to(_ROOT).as_posix() if f.is_relative_to(_ROOT) else f.name
-        key = (" ".join(str(message).split()), f"{place}:{lineno}")
-        # a worker process's warning comes back once with its count (executor.WorkerWarning)
-        seen[key] = seen.get(key, 0) + int(getattr(message, "count", 1))
+        key = (" ".join(message.split()), f"{place}:{lineno}")
+        seen[key] = seen.get(key, 0) + n
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("always", RuntimeWarning)
-        warnings.showwarning = show
+    with runtime_warnings_to(count):
         try:
             yield
         finally:
-            for (msg, place), n in seen.items():
-                times = f", {n} times" if n > 1 else ""
+            for (msg, place), k in seen.items():
+                times = f", {k} times" if k > 1 else ""
                 print(f"quadlog: warning: {msg} (at {place}{times})", file=sys.stderr)
 
 
