@@ -29,6 +29,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
+from quadlog._warn import runtime_warnings_to
 from quadlog.errors import QuadlogError, UsageError
 
 #: start method of local workers. forkserver (POSIX): one clean single-threaded server process
@@ -79,30 +80,6 @@ class _Captured:
 
     result: Any
     warnings: list[tuple[str, str, int, int]]
-
-
-@contextlib.contextmanager
-def runtime_warnings_to(count: Callable[[str, str, int, int], None]) -> Iterator[None]:
-    """Inside the block every RuntimeWarning (numpy's division by zero, invalid value,
-    overflow) goes to ``count(message, filename, lineno, n)`` instead of stderr, ``n`` the
-    occurrences it stands for (a worker's :class:`WorkerWarning` carries its count); other
-    warnings are shown as before. Used by the workers (:func:`_call_capturing`) and by the
-    CLI, which prints each place once with its count."""
-    import warnings
-
-    orig = warnings.showwarning
-
-    def show(message: Any, category: type[Warning], filename: str, lineno: int,
-             file: Any = None, line: str | None = None) -> None:
-        if not issubclass(category, RuntimeWarning):
-            orig(message, category, filename, lineno, file, line)
-            return
-        count(str(message), str(filename), int(lineno), int(getattr(message, "count", 1)))
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("always", RuntimeWarning)
-        warnings.showwarning = show
-        yield
 
 
 def _call_capturing(task_fn: Callable[[Any], Any], task: Any) -> _Captured:

@@ -15,7 +15,8 @@ PKG = Path(__file__).resolve().parents[1] / "quadlog"
 # way the arrows point. "quadlog" is the root package (__version__), "__main__" its entry.
 LAYERS: list[tuple[str, list[str]]] = [
     ("shared utilities", ["quadlog", "errors", "roles", "config", "config_overlay", "camera",
-                          "_spill", "_heap", "_parquet", "_console", "executor", "_jit", "_blas"]),
+                          "_spill", "_heap", "_parquet", "_console", "_warn", "executor", "_jit",
+                          "_blas"]),
     ("pure core", ["geometry", "controllers", "estimation", "metrics"]),
     ("I/O", ["bagio", "vision", "report"]),
     # sim writes its logs through bagio and renders through vision: a flow using I/O.

@@ -193,7 +193,7 @@ def _runtime_warnings_as_lines() -> Iterator[None]:
     count when the command ends, instead of Python's two-line warning text on stderr. Those of
     the worker processes (batch, whatif, tune) come back with each task's result and are
     counted here the same way (quadlog.executor.WorkerWarning)."""
-    from quadlog.executor import runtime_warnings_to
+    from quadlog._warn import runtime_warnings_to
 
     seen: dict[tuple[str, str], int] = {}
 
