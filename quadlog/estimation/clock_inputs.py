@@ -168,8 +168,10 @@ def long_window_fit(cmd: Commands, applied: Any, actuators: str, vehicle: Any,
                             f"{MAX_FIT_SPAN_S:g} s of the window")
     near = Commands(ns=cmd.ns[k], f=cmd.f[k], tau=cmd.tau[k], sel=cmd.sel[k],
                     stamp_ns=cmd.stamp_ns, base=cmd.base, t_s=cmd.t_s, tc_all=cmd.tc_all[k])
+    # the applied samples from a little before the first command: each command takes the
+    # newest applied sample stamped at or before it (applied_wrench)
     ap = (None if applied is None else
-          stream_around(applied, cmd.base, lo - 1.0, hi, "f", "tau"))
+          stream_around(applied, cmd.base, lo - FIT_MARGIN_S, hi, "f", "tau"))
     wrench = applied_wrench(vehicle, near, ap, actuators, mixer, [], path).wrench
     j = (tv >= lo) & (tv <= hi)
     imu = imu_on_clock(stream_around(imu_stream, cmd.base, lo, hi, "R", "omega", "accel"),
@@ -335,20 +337,18 @@ def fit_mocap_clock(streams: Mapping[str, Any], cfg: Any, *, t0_s: float | None 
     dropped: list[str] = []
     cmd = window_commands(streams["command"], t0_s, t1_s, dropped, path)
     span = filter_span(cmd, W, B)
-    long = fit_span(span) != span
-    wr = (None if long else
-          applied_wrench(veh, cmd, present(streams, APPLIED), "auto", mixer, dropped, path))
     mv_ns, mv_p, _ = sorted_stream(streams["mocap_vehicle"], "p", "R", dropped=dropped,
                                    what="mocap of the vehicle")
     if len(mv_ns) < 2:
         return ClockFit(why=f"mocap of the vehicle: {len(mv_ns)} usable samples")
     tv = (mv_ns - cmd.base) * 1e-9
-    log_span = float(cmd.tc_all[-1] - cmd.tc_all[0])
-    if wr is None:
+    if fit_span(span) != span:
         return long_window_fit(cmd, present(streams, APPLIED), "auto", veh, mixer,
                                streams["imu"], "auto", tv, mv_p, span, path)
+    wr = applied_wrench(veh, cmd, present(streams, APPLIED), "auto", mixer, dropped, path)
     imu = imu_on_clock(streams["imu"], cmd.base, span, "auto", dropped)
     if not imu.has_accel:
         return ClockFit(why=NO_ACCELEROMETER)
     model, tk, Rk, raw0 = fit_model(imu, span, wr.wrench, m, g, path)
-    return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m, log_span)
+    return fit_clock(model, tv, mv_p, tk, raw0, Rk, wr.wrench, m,
+                     float(cmd.tc_all[-1] - cmd.tc_all[0]))
