@@ -472,7 +472,8 @@ def _run_and_summarise(streams: _Streams, log_path: Path, cfg: Config, which: st
         warnings.extend(truth_notes)
     judged, window = _judged(traces, flight, warnings)
     summary = _summarise(judged, log, log_path, cfg, source_name, source, has_cmd,
-                         rate_used, eta_src, skipped, warnings + fig_errors, full=traces)
+                         rate_used, eta_src, skipped, warnings + fig_errors, full=traces,
+                         truth_mode=truth_mode)
     n_judged = len(judged) if window is not None and window.flying else sink.n_rows
     del judged
     if flight is not None:

@@ -146,7 +146,7 @@ def _need3(tr: pd.DataFrame, name: str) -> np.ndarray:
 def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_name: str,
                source: Any, has_cmd: bool, rate_used: float | None, eta_src: str | None,
                skipped: collections.Counter, warnings: list[str],
-               full: pd.DataFrame | None = None) -> Summary:
+               full: pd.DataFrame | None = None, truth_mode: str | None = None) -> Summary:
     from quadlog import __version__
     from quadlog import metrics as M
     from quadlog.metrics.requirements import Requirements
@@ -195,11 +195,9 @@ def _summarise(tr: pd.DataFrame, log: Any, log_path: Path, cfg: Config, source_n
         st = tr["s_true_z"].to_numpy(float) if "s_true_z" in tr else None
         d = M.safety_summary(t, tr["s_z"].to_numpy(float), req.gamma_m, st)
         roles = getattr(log, "roles", None) or {}
-        # what "true" is: the simulator's truth, or mocap (an independent measurement), by
-        # the rule the truth columns follow (replay.truth.Truth: both bodies or neither)
-        d["true_source"] = ("simulator truth" if {"truth_vehicle", "truth_target"} <= set(roles)
-                            else "mocap" if {"mocap_vehicle", "mocap_target"} <= set(roles)
-                            else None)
+        # what "true" is: where the truth columns came from (replay.truth.Truth.mode: the
+        # simulator's truth, or mocap, an independent measurement)
+        d["true_source"] = {"truth": "simulator truth", "mocap": "mocap"}.get(truth_mode or "")
         # what the clearance is measured to (each verdict says its reference)
         d["reference"] = (f"the target's pose ({roles['mocap_target']})"
                           if "mocap_target" in roles else
